@@ -1,0 +1,217 @@
+//! Experiment archives: one directory per experiment holding a column file
+//! per field, an episode index and JSON metadata. See docs/FORMAT.md.
+//!
+//! [`ArchiveWriter`] appends episodes crash-safely and seals; [`Archive`]
+//! maps an archive read-only in time independent of its size; [`verify`]
+//! checks every checksum and reports the file and byte offset of damage.
+
+mod format;
+mod meta;
+mod reader;
+mod verify;
+mod writer;
+
+pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_LEN};
+pub use meta::{ArchiveMeta, ColumnMeta, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
+pub use reader::Archive;
+pub use verify::{verify, Damage, VerifyReport};
+pub use writer::{ArchiveWriter, FaultPlan, Recovery, WriterOptions};
+
+use std::path::{Path, PathBuf};
+use thiserror::Error;
+
+/// Errors of archive reading, writing and verification.
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum ArchiveError {
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path}: missing (an archive needs it)")]
+    Missing { path: PathBuf },
+    #[error("{path}: corrupted at byte offset {offset}: {what}")]
+    Corrupted { path: PathBuf, offset: u64, what: String },
+    #[error("{path}: not a raed archive: {what}")]
+    Foreign { path: PathBuf, what: String },
+    #[error("{path}: the archive is sealed; it cannot be written")]
+    Sealed { path: PathBuf },
+    #[error("invalid episode: {what}")]
+    InvalidEpisode { what: String },
+    #[error("{path}: injected fault (crash test): the writer is dead")]
+    InjectedFault { path: PathBuf },
+    #[error(transparent)]
+    Schema(#[from] crate::schema::SchemaError),
+}
+
+impl ArchiveError {
+    pub(crate) fn io(path: &Path, source: std::io::Error) -> ArchiveError {
+        if source.kind() == std::io::ErrorKind::NotFound {
+            ArchiveError::Missing { path: path.to_path_buf() }
+        } else {
+            ArchiveError::Io {
+                path: path.to_path_buf(),
+                source,
+            }
+        }
+    }
+
+    pub(crate) fn corrupted(path: &Path, offset: u64, what: impl Into<String>) -> ArchiveError {
+        ArchiveError::Corrupted {
+            path: path.to_path_buf(),
+            offset,
+            what: what.into(),
+        }
+    }
+}
+
+/// File names inside an archive directory.
+pub const META_FILE: &str = "meta.json";
+pub const SEAL_FILE: &str = "seal.json";
+
+/// Reads and checks `meta.json` of an archive directory.
+pub(crate) fn read_meta(dir: &Path) -> Result<ArchiveMeta, ArchiveError> {
+    let path = dir.join(META_FILE);
+    let text = std::fs::read(&path).map_err(|e| ArchiveError::io(&path, e))?;
+    let meta: ArchiveMeta = serde_json::from_slice(&text).map_err(|e| ArchiveError::Foreign {
+        path: path.clone(),
+        what: format!("meta.json does not parse: {e}"),
+    })?;
+    meta.consistent().map_err(|what| ArchiveError::Foreign { path, what })?;
+    Ok(meta)
+}
+
+/// Reads `seal.json` if the archive is sealed.
+pub(crate) fn read_seal(dir: &Path) -> Result<Option<SealInfo>, ArchiveError> {
+    let path = dir.join(SEAL_FILE);
+    match std::fs::read(&path) {
+        Ok(text) => serde_json::from_slice(&text).map(Some).map_err(|e| {
+            ArchiveError::corrupted(&path, e.column() as u64, format!("seal.json does not parse: {e}"))
+        }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(ArchiveError::io(&path, e)),
+    }
+}
+
+/// Per-column checksums of one episode: CRC-32C of its bytes in each
+/// column. `columns[i]` is column i's data (after the header).
+pub(crate) fn episode_sums(columns: &[&[u8]], strides: &[u64], first: u64, len: u64) -> Option<Vec<u32>> {
+    columns
+        .iter()
+        .zip(strides)
+        .map(|(c, &s)| {
+            let a = usize::try_from(first.checked_mul(s)?).ok()?;
+            let b = usize::try_from(first.checked_add(len)?.checked_mul(s)?).ok()?;
+            Some(crc32c::crc32c(c.get(a..b)?))
+        })
+        .collect()
+}
+
+/// Encodes per-column checksums as a `sums.bin` entry.
+pub(crate) fn sums_entry(sums: &[u32]) -> Vec<u8> {
+    sums.iter().flat_map(|s| s.to_le_bytes()).collect()
+}
+
+/// Decodes a `sums.bin` entry.
+pub(crate) fn decode_sums(entry: &[u8]) -> Vec<u32> {
+    entry
+        .chunks_exact(4)
+        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect()
+}
+
+/// Outcome of scanning an index for its committed prefix.
+pub(crate) struct Scan {
+    pub records: Vec<EpisodeRecord>,
+    pub steps: u64,
+    /// Why the scan stopped before the end of the index file, if it did:
+    /// byte offset in the index file and the reason.
+    pub stopped: Option<(u64, String)>,
+}
+
+/// Finds the committed prefix of an index: the records, in order, whose
+/// checksum holds, that continue the previous one (first step, position),
+/// whose steps lie inside every column (`col_steps` is the shortest
+/// column's length in whole steps) and whose `sums.bin` entry exists and
+/// matches the record (`sums` is that file's body, `sums_len` its entry
+/// length).
+pub(crate) fn scan_index(index: &[u8], tag: u64, col_steps: u64, sums: &[u8], sums_len: usize) -> Scan {
+    let body = index.get(HEADER_LEN..).unwrap_or(&[]);
+    let mut records = Vec::with_capacity(body.len() / RECORD_LEN);
+    let mut steps = 0u64;
+    let mut stopped = None;
+    for (i, chunk) in body.chunks(RECORD_LEN).enumerate() {
+        let off = (HEADER_LEN + i * RECORD_LEN) as u64;
+        let rec = match EpisodeRecord::decode(chunk, tag) {
+            Ok(r) => r,
+            Err((o, what)) => {
+                stopped = Some((off + o as u64, what));
+                break;
+            }
+        };
+        let entry = sums.get(i * sums_len..(i + 1) * sums_len);
+        let what = if rec.first_step != steps {
+            Some(format!("record starts at step {}, expected {steps}", rec.first_step))
+        } else if rec.position != i as u64 {
+            Some(format!("record has position {}, expected {i}", rec.position))
+        } else if rec.length == 0 {
+            Some("record has length 0".to_string())
+        } else if rec.first_step.saturating_add(rec.length) > col_steps {
+            Some(format!(
+                "record covers steps {}..{} but the columns hold {col_steps} steps",
+                rec.first_step,
+                rec.first_step.saturating_add(rec.length)
+            ))
+        } else if entry.is_none_or(|e| crc32c::crc32c(e) != rec.data_crc) {
+            Some("the record's checksum entry in sums.bin is missing or differs".to_string())
+        } else {
+            None
+        };
+        if let Some(what) = what {
+            stopped = Some((off, what));
+            break;
+        }
+        steps += rec.length;
+        records.push(rec);
+    }
+    Scan { records, steps, stopped }
+}
+
+pub(crate) fn now_unix_ms() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis() as u64)
+        .unwrap_or(0)
+}
+
+/// The archive directory of `id` under a data root.
+pub fn archive_dir(root: &Path, id: &str) -> PathBuf {
+    root.join("archives").join(id)
+}
+
+/// Lists the archive directories under a data root, oldest first. Entries
+/// that are not directories, or whose names start with `.` (archives being
+/// created), are skipped.
+pub fn list_archive_dirs(root: &Path) -> Result<Vec<PathBuf>, ArchiveError> {
+    let dir = root.join("archives");
+    let rd = match std::fs::read_dir(&dir) {
+        Ok(rd) => rd,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+        Err(e) => return Err(ArchiveError::io(&dir, e)),
+    };
+    let mut out = Vec::new();
+    for entry in rd {
+        let entry = entry.map_err(|e| ArchiveError::io(&dir, e))?;
+        let name = entry.file_name();
+        if name.to_string_lossy().starts_with('.') {
+            continue;
+        }
+        if entry.file_type().map(|t| t.is_dir()).unwrap_or(false) {
+            out.push(entry.path());
+        }
+    }
+    out.sort();
+    Ok(out)
+}

@@ -1,0 +1,302 @@
+//! The archive reader: maps an archive read-only. Opening reads the JSON
+//! metadata and the file headers only (for a sealed archive), so it takes
+//! the same time for a kilobyte as for a terabyte; data pages are touched
+//! only where a sampler reads them.
+
+use super::format::{decode_table_header, ColumnHeader, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC};
+use super::meta::{ArchiveMeta, ReturnStats, SealInfo};
+use super::{decode_sums, read_meta, read_seal, scan_index, ArchiveError};
+use crate::schema::Schema;
+use memmap2::{Advice, Mmap};
+use std::fs::File;
+use std::os::unix::fs::FileExt;
+use std::path::{Path, PathBuf};
+
+/// Maps a whole file read-only.
+///
+/// # Safety
+/// The caller promises that no byte of the file that it will read is
+/// changed, and that the file is not truncated below those bytes, while the
+/// map lives. raed upholds this by mapping only sealed (read-only) files and
+/// the committed prefix of unsealed ones, which the writer never rewrites.
+unsafe fn map_file(file: &File, path: &Path) -> Result<Mmap, ArchiveError> {
+    // SAFETY: forwarded to the caller's promise above.
+    let map = unsafe { Mmap::map(file) }.map_err(|e| ArchiveError::io(path, e))?;
+    // Sampling reads are random: no readahead.
+    let _ = map.advise(Advice::Random);
+    Ok(map)
+}
+
+/// One opened file of an archive: its path, length and map.
+struct Mapped {
+    path: PathBuf,
+    len: u64,
+    map: Option<Mmap>,
+}
+
+impl Mapped {
+    fn bytes(&self) -> &[u8] {
+        self.map.as_deref().unwrap_or(&[])
+    }
+}
+
+fn open_file(path: &Path) -> Result<(File, u64), ArchiveError> {
+    let f = File::open(path).map_err(|e| ArchiveError::io(path, e))?;
+    let len = f.metadata().map_err(|e| ArchiveError::io(path, e))?.len();
+    Ok((f, len))
+}
+
+fn read_header(f: &File, path: &Path, len: u64) -> Result<[u8; HEADER_LEN], ArchiveError> {
+    if len < HEADER_LEN as u64 {
+        return Err(ArchiveError::corrupted(path, len, format!("file is {len} bytes, shorter than its {HEADER_LEN}-byte header")));
+    }
+    let mut b = [0u8; HEADER_LEN];
+    f.read_exact_at(&mut b, 0).map_err(|e| ArchiveError::io(path, e))?;
+    Ok(b)
+}
+
+/// A read-only, memory-mapped archive.
+pub struct Archive {
+    dir: PathBuf,
+    meta: ArchiveMeta,
+    seal: Option<SealInfo>,
+    tag: u64,
+    columns: Vec<Mapped>,
+    strides: Vec<u64>,
+    index: Mapped,
+    sums: Mapped,
+    sums_len: usize,
+    steps: u64,
+    episodes: u64,
+}
+
+impl std::fmt::Debug for Archive {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Archive")
+            .field("dir", &self.dir)
+            .field("id", &self.meta.id)
+            .field("steps", &self.steps)
+            .field("episodes", &self.episodes)
+            .field("sealed", &self.seal.is_some())
+            .finish()
+    }
+}
+
+impl Archive {
+    /// Opens an archive directory. A sealed archive must be exactly as its
+    /// seal describes; an unsealed one (being written, or whose writer died)
+    /// shows its committed prefix. Any damage found on the way is an error
+    /// naming the file and byte offset.
+    pub fn open(dir: &Path) -> Result<Archive, ArchiveError> {
+        let meta = read_meta(dir)?;
+        let seal = read_seal(dir)?;
+        let tag = meta.tag_value().unwrap_or(0);
+        let fields = meta.schema.columns();
+
+        let mut files = Vec::with_capacity(fields.len());
+        let mut strides = Vec::with_capacity(fields.len());
+        for (f, c) in fields.iter().zip(&meta.columns) {
+            let path = dir.join(&c.file);
+            let (file, len) = open_file(&path)?;
+            let b = read_header(&file, &path, len)?;
+            let got = ColumnHeader::decode(&b).map_err(|(o, what)| ArchiveError::corrupted(&path, o as u64, what))?;
+            let want = ColumnHeader::for_field(f, tag);
+            if got.tag != tag {
+                return Err(ArchiveError::corrupted(&path, super::format::COL_TAG as u64, format!("file belongs to another archive (tag {:016x}, expected {tag:016x})", got.tag)));
+            }
+            if got != want {
+                return Err(ArchiveError::corrupted(&path, 0, format!("header {got:?} disagrees with meta.json ({want:?})")));
+            }
+            files.push((file, path, len));
+            strides.push(f.stride() as u64);
+        }
+        let sums_len = meta.index.sums_record_len;
+        let open_table = |name: &str, magic: [u8; 8], record_len: usize| -> Result<(File, PathBuf, u64), ArchiveError> {
+            let path = dir.join(name);
+            let (file, len) = open_file(&path)?;
+            let b = read_header(&file, &path, len)?;
+            let t = decode_table_header(&b, magic, record_len as u32).map_err(|(o, what)| ArchiveError::corrupted(&path, o as u64, what))?;
+            if t != tag {
+                return Err(ArchiveError::corrupted(&path, super::format::IDX_TAG as u64, format!("file belongs to another archive (tag {t:016x}, expected {tag:016x})")));
+            }
+            Ok((file, path, len))
+        };
+        let (ifile, ipath, ilen) = open_table(&meta.index.file, INDEX_MAGIC, RECORD_LEN)?;
+        let (sfile, spath, slen) = open_table(&meta.index.sums_file, SUMS_MAGIC, sums_len)?;
+
+        let (steps, episodes) = match &seal {
+            Some(s) => {
+                let want = (HEADER_LEN as u64).checked_add(s.episodes.saturating_mul(RECORD_LEN as u64));
+                if want != Some(ilen) {
+                    let off = ilen.min(want.unwrap_or(u64::MAX));
+                    return Err(ArchiveError::corrupted(&ipath, off, format!("index is {ilen} bytes; the seal's {} episodes need {}", s.episodes, want.map_or("overflow".into(), |w| w.to_string()))));
+                }
+                let want = (HEADER_LEN as u64).checked_add(s.episodes.saturating_mul(sums_len as u64));
+                if want != Some(slen) {
+                    let off = slen.min(want.unwrap_or(u64::MAX));
+                    return Err(ArchiveError::corrupted(&spath, off, format!("checksum file is {slen} bytes; the seal's {} episodes need {}", s.episodes, want.map_or("overflow".into(), |w| w.to_string()))));
+                }
+                for ((_, path, len), &stride) in files.iter().zip(&strides) {
+                    let want = s.steps.checked_mul(stride).and_then(|b| b.checked_add(HEADER_LEN as u64));
+                    if want != Some(*len) {
+                        let off = (*len).min(want.unwrap_or(u64::MAX));
+                        return Err(ArchiveError::corrupted(path, off, format!("column is {len} bytes; the seal's {} steps need {}", s.steps, want.map_or("overflow".into(), |w| w.to_string()))));
+                    }
+                }
+                (s.steps, s.episodes)
+            }
+            None => (0, 0),
+        };
+
+        // SAFETY: a sealed index is read-only and never changes; an unsealed
+        // one is only appended to past what we read, or cut back to its
+        // committed prefix, which is what `scan_index` reads.
+        let imap = if ilen > 0 { Some(unsafe { map_file(&ifile, &ipath) }?) } else { None };
+        let index = Mapped { path: ipath, len: ilen, map: imap };
+        // SAFETY: as for the index.
+        let smap = if slen > 0 { Some(unsafe { map_file(&sfile, &spath) }?) } else { None };
+        let sums = Mapped { path: spath, len: slen, map: smap };
+        let (steps, episodes) = if seal.is_some() {
+            (steps, episodes)
+        } else {
+            let col_steps = files
+                .iter()
+                .zip(&strides)
+                .map(|((_, _, len), s)| len.saturating_sub(HEADER_LEN as u64) / s)
+                .min()
+                .unwrap_or(0);
+            let scan = scan_index(index.bytes(), tag, col_steps, sums.bytes().get(HEADER_LEN..).unwrap_or(&[]), sums_len);
+            (scan.steps, scan.records.len() as u64)
+        };
+        let mut columns = Vec::with_capacity(files.len());
+        for (file, path, len) in files {
+            // SAFETY: as for the index; we read only the committed steps,
+            // which lie inside the file (checked above or by the scan).
+            let map = if len > HEADER_LEN as u64 { Some(unsafe { map_file(&file, &path) }?) } else { None };
+            columns.push(Mapped { path, len, map });
+        }
+        Ok(Archive {
+            dir: dir.to_path_buf(),
+            meta,
+            seal,
+            tag,
+            columns,
+            strides,
+            index,
+            sums,
+            sums_len,
+            steps,
+            episodes,
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+    pub fn id(&self) -> &str {
+        &self.meta.id
+    }
+    pub fn meta(&self) -> &ArchiveMeta {
+        &self.meta
+    }
+    pub fn schema(&self) -> &Schema {
+        &self.meta.schema
+    }
+    pub fn seal(&self) -> Option<&SealInfo> {
+        self.seal.as_ref()
+    }
+    pub fn is_sealed(&self) -> bool {
+        self.seal.is_some()
+    }
+    /// Committed steps.
+    pub fn steps(&self) -> u64 {
+        self.steps
+    }
+    /// Committed episodes.
+    pub fn episodes(&self) -> u64 {
+        self.episodes
+    }
+    pub(crate) fn strides(&self) -> &[u64] {
+        &self.strides
+    }
+    pub(crate) fn column_path(&self, i: usize) -> &Path {
+        &self.columns[i].path
+    }
+    pub(crate) fn index_path(&self) -> &Path {
+        &self.index.path
+    }
+    pub(crate) fn index_bytes(&self) -> &[u8] {
+        self.index.bytes()
+    }
+    pub(crate) fn sums_path(&self) -> &Path {
+        &self.sums.path
+    }
+
+    /// The per-column checksums of episode `i` and the CRC of their entry
+    /// (which its record must carry).
+    pub(crate) fn episode_sums(&self, i: u64) -> Result<(Vec<u32>, u32), ArchiveError> {
+        let off = HEADER_LEN + i as usize * self.sums_len;
+        let entry = self
+            .sums
+            .bytes()
+            .get(off..off + self.sums_len)
+            .ok_or_else(|| ArchiveError::corrupted(&self.sums.path, self.sums.len, format!("no checksum entry for episode {i}")))?;
+        Ok((decode_sums(entry), crc32c::crc32c(entry)))
+    }
+
+    /// The committed data of column `i` (in [`Schema::columns`] order):
+    /// `steps * stride` bytes.
+    pub fn column(&self, i: usize) -> &[u8] {
+        let n = (self.steps * self.strides[i]) as usize;
+        let b = self.columns[i].bytes();
+        b.get(HEADER_LEN..HEADER_LEN + n).unwrap_or(&[])
+    }
+
+    /// The committed data of a column by field name.
+    pub fn column_by_name(&self, name: &str) -> Option<&[u8]> {
+        self.meta.schema.column_index(name).map(|i| self.column(i))
+    }
+
+    /// Index record `i`, checked (checksum, and that it lies inside the
+    /// columns).
+    pub fn record(&self, i: u64) -> Result<EpisodeRecord, ArchiveError> {
+        let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
+        if i >= self.episodes {
+            return Err(ArchiveError::corrupted(&self.index.path, off, format!("episode {i} does not exist ({} episodes)", self.episodes)));
+        }
+        let b = self.index.bytes();
+        let chunk = b.get(off as usize..off as usize + RECORD_LEN).ok_or_else(|| ArchiveError::corrupted(&self.index.path, b.len() as u64, "index ends inside a record"))?;
+        let r = EpisodeRecord::decode(chunk, self.tag).map_err(|(o, what)| ArchiveError::corrupted(&self.index.path, off + o as u64, what))?;
+        if r.length == 0 || r.first_step.checked_add(r.length).is_none_or(|e| e > self.steps) {
+            return Err(ArchiveError::corrupted(&self.index.path, off, format!("record points at steps {}..{} past the end of the columns ({} steps)", r.first_step, r.first_step.saturating_add(r.length), self.steps)));
+        }
+        Ok(r)
+    }
+
+    /// Every index record, checked one by one and for continuity.
+    pub fn records(&self) -> Result<Vec<EpisodeRecord>, ArchiveError> {
+        let mut out = Vec::with_capacity(self.episodes as usize);
+        let mut next = 0u64;
+        for i in 0..self.episodes {
+            let r = self.record(i)?;
+            if r.first_step != next || r.position != i {
+                let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
+                return Err(ArchiveError::corrupted(&self.index.path, off, format!("record {i} starts at step {} (expected {next}) with position {}", r.first_step, r.position)));
+            }
+            next += r.length;
+            out.push(r);
+        }
+        if next != self.steps {
+            return Err(ArchiveError::corrupted(&self.index.path, self.index.len, format!("records cover {next} steps, the archive holds {}", self.steps)));
+        }
+        Ok(out)
+    }
+
+    /// Return statistics: the seal's, or computed from the index.
+    pub fn return_stats(&self) -> Result<ReturnStats, ArchiveError> {
+        match &self.seal {
+            Some(s) => Ok(s.returns.clone()),
+            None => Ok(ReturnStats::from_records(&self.records()?)),
+        }
+    }
+}
