@@ -1,10 +1,31 @@
 //! raed-client: the library every part of raed links.
 //!
 //! - [`schema`]: named, typed step fields and their compatibility.
-//! - [`archive`]: the on-disk experiment archive (writer, reader, verify).
 //! - [`steps`]: columnar runs of steps that writers append.
+//! - [`archive`]: the on-disk experiment archive (writer, reader, verify).
+//! - [`ring`]: the online ring in shared memory (one writer, many readers).
+//! - [`select`]: which offline archives and episodes a stream replays.
+//! - [`mix`]: exact per-batch offline quotas and schedules.
+//! - [`batch`]: item kinds and the struct-of-arrays batch layout.
+//! - [`sampler`]: fills batches from archives and the ring.
+//! - [`rng`]: the pinned pseudo-random generator behind every draw.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod archive;
+pub mod batch;
+pub mod mix;
+pub mod ring;
+pub mod rng;
+pub mod sampler;
 pub mod schema;
+pub mod select;
 pub mod steps;
+
+pub use archive::{Archive, ArchiveError, ArchiveWriter, EpisodeEnd, ExperimentInfo};
+pub use batch::{Batch, BatchBuf, BatchLayout, ItemKind, ItemSpec};
+pub use mix::{Ratio, Schedule};
+pub use ring::{RingReader, RingWriter};
+pub use sampler::{Sampler, SamplerConfig};
+pub use schema::{DType, Field, Schema};
+pub use select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};
+pub use steps::{StepBuf, Steps};

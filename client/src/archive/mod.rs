@@ -215,3 +215,18 @@ pub fn list_archive_dirs(root: &Path) -> Result<Vec<PathBuf>, ArchiveError> {
     out.sort();
     Ok(out)
 }
+
+/// Opens every archive under a data root. Archives that fail to open are
+/// returned beside the others with their errors (a damaged archive never
+/// hides the healthy ones).
+pub fn open_all(root: &Path) -> Result<(Vec<std::sync::Arc<Archive>>, Vec<ArchiveError>), ArchiveError> {
+    let mut ok = Vec::new();
+    let mut bad = Vec::new();
+    for dir in list_archive_dirs(root)? {
+        match Archive::open(&dir) {
+            Ok(a) => ok.push(std::sync::Arc::new(a)),
+            Err(e) => bad.push(e),
+        }
+    }
+    Ok((ok, bad))
+}

@@ -1,0 +1,554 @@
+//! The mixed sampler: fills struct-of-arrays batches with offline items
+//! (gathered straight from memory-mapped archives) and online items (from
+//! the shared-memory ring), exactly `quota` of the former per batch.
+//!
+//! Offline draws use their own random stream, which depends only on the
+//! seed, the selection and the archives' contents; online draws and the
+//! shared-pool coin flips use two others. Hence the offline index stream is
+//! reproducible whatever the online side does.
+
+use crate::batch::{check_buffer, Batch, BatchBuf, BatchError, BatchLayout, ItemKind, ItemSpec};
+use crate::mix::{Mixer, Schedule};
+use crate::ring::{RingReader, NONE};
+use crate::rng::{derive_seed, Rng};
+use crate::schema::{Schema, SchemaError, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
+use crate::select::{OfflineSet, Run};
+use serde::{Deserialize, Serialize};
+use std::sync::atomic::Ordering;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum SampleError {
+    #[error(transparent)]
+    Batch(#[from] BatchError),
+    #[error("archive {archive}: {source}")]
+    Schema {
+        archive: String,
+        #[source]
+        source: SchemaError,
+    },
+    #[error("the online ring: {0}")]
+    RingSchema(#[source] SchemaError),
+    #[error("the schedule needs offline data but the selection is empty")]
+    NoOffline,
+    #[error("the schedule needs online data but there is no ring")]
+    NoOnline,
+    #[error("the offline selection holds no item of this kind (episodes too short?)")]
+    NoOfflineItems,
+    #[error("no sampleable online item after {attempts} draws ({committed} steps committed); wait for more data")]
+    OnlineStarved { attempts: u32, committed: u64 },
+    #[error("{0}")]
+    Config(String),
+}
+
+/// Settings of one batch stream.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SamplerConfig {
+    pub batch_size: usize,
+    #[serde(default)]
+    pub item: ItemSpec,
+    #[serde(default)]
+    pub schedule: Schedule,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+impl Default for SamplerConfig {
+    fn default() -> Self {
+        SamplerConfig { batch_size: 256, item: ItemSpec::default(), schedule: Schedule::default(), seed: 0 }
+    }
+}
+
+/// What one call produced.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct BatchInfo {
+    /// Index of the batch in the stream.
+    pub index: u64,
+    pub offline: usize,
+    pub online: usize,
+}
+
+/// Running totals of a stream.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize)]
+pub struct SamplerStats {
+    pub batches: u64,
+    pub offline_items: u64,
+    pub online_items: u64,
+    /// Offline items per archive of the offline set.
+    pub per_archive: Vec<u64>,
+    /// Draws rejected (step not a valid item start).
+    pub offline_redraws: u64,
+    /// Online draws rejected (not yet complete, or overwritten while read).
+    pub online_redraws: u64,
+}
+
+/// Base pointers of the columns a sampler reads, in its own column order:
+/// observations, action, reward, discount.
+struct Columns {
+    base: Vec<*const u8>,
+    stride: Vec<usize>,
+    /// The ring's capacity (steps wrap), or None for an archive.
+    wrap: Option<u64>,
+}
+
+impl Columns {
+    #[inline]
+    fn ptr(&self, col: usize, step: u64) -> *const u8 {
+        let slot = match self.wrap {
+            Some(c) => step % c,
+            None => step,
+        };
+        // SAFETY: callers pass steps inside the archive's committed range
+        // (runs come from checked index records) or ring steps (reduced
+        // modulo the capacity): the result lies inside the mapping.
+        unsafe { self.base[col].add(slot as usize * self.stride[col]) }
+    }
+
+    #[inline]
+    fn f32_at(&self, col: usize, step: u64, k: usize) -> f32 {
+        // SAFETY: as for `ptr`; element k < the field's element count.
+        unsafe { std::ptr::read_unaligned((self.ptr(col, step) as *const f32).add(k)) }
+    }
+}
+
+/// Where each output array goes and what it holds.
+struct Plan {
+    obs: Vec<ObsPlan>,
+    action: (usize, usize),
+    reward: (usize, usize),
+    discount: usize,
+    steps: Option<usize>,
+    flags: Option<usize>,
+    source: usize,
+    key: usize,
+    reward_elems: usize,
+    history: usize,
+}
+
+struct ObsPlan {
+    col: usize,
+    frames: usize,
+    stride: usize,
+    obs: (usize, usize),
+    next: Option<(usize, usize)>,
+}
+
+/// One item, resolved: the steps it reads.
+struct Resolved {
+    /// `chain[..history]` the frames before `t` (oldest first, clamped),
+    /// then `t` and the following steps.
+    n_eff: usize,
+    terminal: bool,
+}
+
+/// A batch stream over an offline set and an online ring.
+pub struct Sampler {
+    cfg: SamplerConfig,
+    layout: BatchLayout,
+    plan: Plan,
+    offline: Option<OfflineSet>,
+    offline_cols: Vec<Columns>,
+    online: Option<RingReader>,
+    online_cols: Option<Columns>,
+    mixer: Mixer,
+    rng_offline: Rng,
+    rng_online: Rng,
+    rng_mix: Rng,
+    chain: Vec<u64>,
+    stats: SamplerStats,
+    offline_items: u64,
+}
+
+// SAFETY: the raw pointers point into maps owned by the Arc<Archive>s and
+// the RingReader that the sampler owns; they are only read.
+unsafe impl Send for Sampler {}
+
+/// Draws before giving up on one item.
+const MAX_DRAWS: u32 = 10_000;
+
+fn map_columns(consumer: &Schema, provider: &Schema) -> Vec<usize> {
+    let pcols = provider.columns();
+    let find = |name: &str| pcols.iter().position(|f| f.name == name).unwrap_or(usize::MAX);
+    let mut m: Vec<usize> = consumer.observations.iter().map(|f| find(&f.name)).collect();
+    m.push(find("action"));
+    m.push(find("reward"));
+    m.push(find("discount"));
+    m
+}
+
+impl Sampler {
+    /// A stream of batches of `schema` items. `schema` is what the learner
+    /// sees; every archive and the ring must be compatible with it
+    /// ([`Schema::check_compatible`]).
+    pub fn new(cfg: SamplerConfig, schema: &Schema, offline: Option<OfflineSet>, online: Option<RingReader>) -> Result<Sampler, SampleError> {
+        let layout = BatchLayout::new(schema, &cfg.item, cfg.batch_size)?;
+        let offline = offline.filter(|o| !o.is_empty());
+        if cfg.schedule.uses_offline() && offline.is_none() {
+            return Err(SampleError::NoOffline);
+        }
+        if cfg.schedule.uses_online() && online.is_none() {
+            return Err(SampleError::NoOnline);
+        }
+        let seq_len = match cfg.item.kind {
+            ItemKind::Sequence { len } => Some(u64::from(len)),
+            ItemKind::NStep { .. } => None,
+        };
+        let mut offline_cols = Vec::new();
+        let mut offline_items = 0;
+        if let Some(o) = &offline {
+            for a in &o.archives {
+                schema
+                    .check_compatible(a.schema())
+                    .map_err(|source| SampleError::Schema { archive: a.id().to_string(), source })?;
+                let m = map_columns(schema, a.schema());
+                let strides = a.strides();
+                let mut cols = Columns { base: Vec::new(), stride: Vec::new(), wrap: None };
+                for &c in &m {
+                    cols.base.push(a.column(c).as_ptr());
+                    cols.stride.push(strides[c] as usize);
+                }
+                // The flags column, last.
+                let fc = a.schema().columns().len() - 1;
+                cols.base.push(a.column(fc).as_ptr());
+                cols.stride.push(1);
+                offline_cols.push(cols);
+            }
+            offline_items = o.items(seq_len);
+            if cfg.schedule.uses_offline() && offline_items == 0 {
+                return Err(SampleError::NoOfflineItems);
+            }
+        }
+        let online_cols = match &online {
+            Some(r) => {
+                schema.check_compatible(r.schema()).map_err(SampleError::RingSchema)?;
+                let m = map_columns(schema, r.schema());
+                let mut cols = Columns { base: Vec::new(), stride: Vec::new(), wrap: Some(r.capacity()) };
+                for &c in &m {
+                    cols.base.push(r.data_ptr(c, 0));
+                    cols.stride.push(r.strides()[c]);
+                }
+                Some(cols)
+            }
+            None => None,
+        };
+        let plan = make_plan(schema, &cfg.item, &layout);
+        let n_archives = offline.as_ref().map_or(0, |o| o.archives.len());
+        Ok(Sampler {
+            rng_offline: Rng::new(derive_seed(cfg.seed, "offline")),
+            rng_online: Rng::new(derive_seed(cfg.seed, "online")),
+            rng_mix: Rng::new(derive_seed(cfg.seed, "mix")),
+            mixer: Mixer::new(cfg.schedule),
+            cfg,
+            layout,
+            plan,
+            offline,
+            offline_cols,
+            online,
+            online_cols,
+            chain: Vec::with_capacity(64),
+            stats: SamplerStats { per_archive: vec![0; n_archives], ..SamplerStats::default() },
+            offline_items,
+        })
+    }
+
+    pub fn layout(&self) -> &BatchLayout {
+        &self.layout
+    }
+    pub fn config(&self) -> &SamplerConfig {
+        &self.cfg
+    }
+    pub fn stats(&self) -> &SamplerStats {
+        &self.stats
+    }
+    pub fn offline(&self) -> Option<&OfflineSet> {
+        self.offline.as_ref()
+    }
+    pub fn online(&self) -> Option<&RingReader> {
+        self.online.as_ref()
+    }
+
+    /// Samples the next batch into `buf` and returns a view of it.
+    pub fn sample<'a>(&'a mut self, buf: &'a mut BatchBuf) -> Result<Batch<'a>, SampleError> {
+        self.sample_into(buf.as_bytes_mut())?;
+        Ok(Batch::new(&self.layout, buf.as_bytes())?)
+    }
+
+    /// Samples the next batch into `out` (64-byte aligned, at least
+    /// `layout().total_len` bytes): offline items first, then online ones.
+    pub fn sample_into(&mut self, out: &mut [u8]) -> Result<BatchInfo, SampleError> {
+        check_buffer(&self.layout, out.as_ptr(), out.len())?;
+        let b = self.cfg.batch_size;
+        let online_pool = self.online.as_ref().map_or(0, |r| r.len());
+        let q = self.mixer.next_quota(b, (self.offline_items, online_pool), &mut self.rng_mix);
+        if q < b && self.online.is_none() {
+            return Err(SampleError::NoOnline);
+        }
+        for i in 0..q {
+            self.offline_item(out, i)?;
+        }
+        for i in q..b {
+            self.online_item(out, i)?;
+        }
+        let index = self.stats.batches;
+        self.stats.batches += 1;
+        self.stats.offline_items += q as u64;
+        self.stats.online_items += (b - q) as u64;
+        Ok(BatchInfo { index, offline: q, online: b - q })
+    }
+
+    fn offline_item(&mut self, out: &mut [u8], i: usize) -> Result<(), SampleError> {
+        let o = self.offline.as_ref().ok_or(SampleError::NoOffline)?;
+        for _ in 0..MAX_DRAWS {
+            let s = o.pick_source(&mut self.rng_offline);
+            let src = &o.sources[s];
+            let (t, run) = src.step_at(self.rng_offline.below(src.steps()));
+            let cols = &self.offline_cols[src.archive];
+            let flags = |step: u64| -> u8 {
+                // SAFETY: steps stay inside `run`, inside the archive.
+                unsafe { *cols.ptr(cols.base.len() - 1, step) }
+            };
+            if let Some(r) = resolve_archive(&self.cfg.item.kind, self.plan.history, &flags, run, t, &mut self.chain) {
+                write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, src.archive as i32 + 1, t);
+                self.stats.per_archive[src.archive] += 1;
+                return Ok(());
+            }
+            self.stats.offline_redraws += 1;
+        }
+        Err(SampleError::NoOfflineItems)
+    }
+
+    fn online_item(&mut self, out: &mut [u8], i: usize) -> Result<(), SampleError> {
+        let ring = self.online.as_ref().ok_or(SampleError::NoOnline)?;
+        let cols = self.online_cols.as_ref().ok_or(SampleError::NoOnline)?;
+        let cap = ring.capacity();
+        for _ in 0..MAX_DRAWS {
+            let committed = ring.committed();
+            let lo = ring.reserved().saturating_sub(cap);
+            if committed <= lo {
+                break;
+            }
+            let t = lo + self.rng_online.below(committed - lo);
+            let flags = |step: u64| -> u8 { ring.meta(step).flags.load(Ordering::Acquire) as u8 };
+            if let Some(r) = resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, &mut self.chain) {
+                write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, 0, t);
+                let min = self.chain.iter().copied().min().unwrap_or(t);
+                if ring.intact_from(min) && self.chain.iter().all(|&s| ring.meta(s).step.load(Ordering::Acquire) == s) {
+                    return Ok(());
+                }
+            }
+            self.stats.online_redraws += 1;
+        }
+        Err(SampleError::OnlineStarved { attempts: MAX_DRAWS, committed: ring.committed() })
+    }
+}
+
+fn make_plan(schema: &Schema, spec: &ItemSpec, layout: &BatchLayout) -> Plan {
+    let at = |name: &str| {
+        let a = layout.array(name).expect("layout built from the same schema");
+        (a.offset, a.item_bytes())
+    };
+    let nstep = matches!(spec.kind, ItemKind::NStep { .. });
+    let obs = schema
+        .observations
+        .iter()
+        .enumerate()
+        .map(|(col, f)| ObsPlan {
+            col,
+            frames: spec.frames(&f.name) as usize,
+            stride: f.stride(),
+            obs: at(&format!("obs/{}", f.name)),
+            next: nstep.then(|| at(&format!("next_obs/{}", f.name))),
+        })
+        .collect();
+    Plan {
+        obs,
+        action: at("action"),
+        reward: at("reward"),
+        discount: layout.array("discount").map_or(0, |a| a.offset),
+        steps: layout.array("steps").map(|a| a.offset),
+        flags: layout.array("flags").map(|a| a.offset),
+        source: at("source").0,
+        key: at("key").0,
+        reward_elems: schema.reward.elements(),
+        history: spec.max_frames() as usize - 1,
+    }
+}
+
+/// Resolves an item starting at archive step `t` inside `run`, or None when
+/// `t` starts no valid item. Fills `chain`.
+fn resolve_archive(kind: &ItemKind, history: usize, flags: &dyn Fn(u64) -> u8, run: Run, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+    chain.clear();
+    let mut cur = t;
+    for _ in 0..history {
+        if flags(cur) & FLAG_FIRST == 0 && cur > run.start {
+            cur -= 1;
+        }
+        chain.push(cur);
+    }
+    chain.reverse();
+    chain.push(t);
+    match *kind {
+        ItemKind::NStep { n, .. } => {
+            if flags(t) & FLAG_LAST != 0 {
+                return None;
+            }
+            let mut s = t;
+            for k in 1..=n as usize {
+                s += 1;
+                if s >= run.end {
+                    return None; // flags disagree with the index: skip
+                }
+                chain.push(s);
+                let f = flags(s);
+                if f & FLAG_LAST != 0 {
+                    return Some(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
+                }
+            }
+            Some(Resolved { n_eff: n as usize, terminal: false })
+        }
+        ItemKind::Sequence { len } => {
+            let mut s = t;
+            for _ in 1..len {
+                if flags(s) & FLAG_LAST != 0 || s + 1 >= run.end {
+                    return None;
+                }
+                s += 1;
+                chain.push(s);
+            }
+            Some(Resolved { n_eff: len as usize, terminal: false })
+        }
+    }
+}
+
+/// Resolves an item starting at ring step `t`, following the episode links;
+/// None when `t` starts no complete item (yet), or its history is gone.
+fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+    chain.clear();
+    let meta = |s: u64| ring.meta(s);
+    if meta(t).step.load(Ordering::Acquire) != t {
+        return None;
+    }
+    let mut cur = t;
+    for _ in 0..history {
+        let m = meta(cur);
+        let prev = m.prev.load(Ordering::Acquire);
+        if m.flags.load(Ordering::Acquire) as u8 & FLAG_FIRST == 0 {
+            if prev == NONE || prev < lo {
+                return None;
+            }
+            cur = prev;
+        }
+        chain.push(cur);
+    }
+    chain.reverse();
+    chain.push(t);
+    let steps = match *kind {
+        ItemKind::NStep { n, .. } => n as usize,
+        ItemKind::Sequence { len } => len as usize - 1,
+    };
+    let is_nstep = matches!(kind, ItemKind::NStep { .. });
+    if is_nstep && meta(t).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
+        return None;
+    }
+    let mut s = t;
+    for k in 1..=steps {
+        if !is_nstep && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
+            return None;
+        }
+        let next = meta(s).next.load(Ordering::Acquire);
+        if next == NONE {
+            return None;
+        }
+        s = next;
+        chain.push(s);
+        let f = meta(s).flags.load(Ordering::Acquire) as u8;
+        if is_nstep && f & FLAG_LAST != 0 {
+            return Some(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
+        }
+    }
+    Some(Resolved { n_eff: steps.max(1), terminal: false })
+}
+
+#[inline]
+fn copy_from(out: &mut [u8], dst: usize, src: *const u8, n: usize) {
+    let d = &mut out[dst..dst + n];
+    // SAFETY: `src` points at `n` readable bytes of a mapped column (see
+    // Columns::ptr); `d` is a distinct, writable buffer.
+    unsafe { std::ptr::copy_nonoverlapping(src, d.as_mut_ptr(), n) };
+}
+
+/// Writes item `i` of the batch from its resolved chain.
+#[allow(clippy::too_many_arguments)]
+fn write_item(plan: &Plan, kind: &ItemKind, out: &mut [u8], i: usize, cols: &Columns, chain: &[u64], r: &Resolved, flags: &dyn Fn(u64) -> u8, source: i32, key: u64) {
+    let h = plan.history;
+    let ncols = plan.obs.len();
+    let (act_col, rew_col, disc_col) = (ncols, ncols + 1, ncols + 2);
+    let frames_into = |out: &mut [u8], o: &ObsPlan, dst: usize, at: usize| {
+        // Frames at chain[at - (frames-1) ..= at], oldest first.
+        for f in 0..o.frames {
+            let s = chain[at + 1 + f - o.frames];
+            copy_from(out, dst + f * o.stride, cols.ptr(o.col, s), o.stride);
+        }
+    };
+    match *kind {
+        ItemKind::NStep { gamma, .. } => {
+            for o in &plan.obs {
+                frames_into(out, o, o.obs.0 + i * o.obs.1, h);
+                if let Some(next) = o.next {
+                    frames_into(out, o, next.0 + i * next.1, h + r.n_eff);
+                }
+            }
+            let t = chain[h];
+            copy_from(out, plan.action.0 + i * plan.action.1, cols.ptr(act_col, t), plan.action.1);
+            let mut ret = [0f32; 64];
+            let mut ret_big = Vec::new();
+            let ret: &mut [f32] = if plan.reward_elems <= 64 {
+                &mut ret[..plan.reward_elems]
+            } else {
+                ret_big.resize(plan.reward_elems, 0.0);
+                &mut ret_big
+            };
+            let mut scale = 1.0f32;
+            for k in 0..r.n_eff {
+                let s = chain[h + k];
+                for (e, v) in ret.iter_mut().enumerate() {
+                    *v += scale * cols.f32_at(rew_col, s, e);
+                }
+                scale *= gamma * cols.f32_at(disc_col, s, 0);
+            }
+            let disc = if r.terminal { 0.0 } else { scale };
+            let rb = plan.reward.0 + i * plan.reward.1;
+            for (e, v) in ret.iter().enumerate() {
+                out[rb + 4 * e..rb + 4 * e + 4].copy_from_slice(&v.to_le_bytes());
+            }
+            out[plan.discount + 4 * i..plan.discount + 4 * i + 4].copy_from_slice(&disc.to_le_bytes());
+            if let Some(so) = plan.steps {
+                out[so + 4 * i..so + 4 * i + 4].copy_from_slice(&(r.n_eff as i32).to_le_bytes());
+            }
+        }
+        ItemKind::Sequence { len } => {
+            let l = len as usize;
+            for o in &plan.obs {
+                let per = o.frames * o.stride;
+                for j in 0..l {
+                    frames_into(out, o, o.obs.0 + i * o.obs.1 + j * per, h + j);
+                }
+            }
+            let (astride, rstride) = (plan.action.1 / l, plan.reward.1 / l);
+            for j in 0..l {
+                let s = chain[h + j];
+                copy_from(out, plan.action.0 + i * plan.action.1 + j * astride, cols.ptr(act_col, s), astride);
+                copy_from(out, plan.reward.0 + i * plan.reward.1 + j * rstride, cols.ptr(rew_col, s), rstride);
+                let d = plan.discount + 4 * (i * l + j);
+                copy_from(out, d, cols.ptr(disc_col, s), 4);
+                if let Some(fo) = plan.flags {
+                    out[fo + i * l + j] = flags(s);
+                }
+            }
+        }
+    }
+    out[plan.source + 4 * i..plan.source + 4 * i + 4].copy_from_slice(&source.to_le_bytes());
+    out[plan.key + 8 * i..plan.key + 8 * i + 8].copy_from_slice(&(key as i64).to_le_bytes());
+}

@@ -1,0 +1,410 @@
+//! Offline data selection: which archives (by id, name, tag or lineage) and
+//! which of their episodes (all; first or last by position; a seeded
+//! uniform subset; a return quantile range) a stream replays, and with what
+//! weight. A resolved [`OfflineSet`] is a pure function of the selection and
+//! the archives' contents.
+
+use crate::archive::{Archive, ArchiveError, EpisodeRecord};
+use crate::rng::{derive_seed, Rng};
+use serde::{Deserialize, Serialize};
+use std::collections::HashSet;
+use std::fmt;
+use std::sync::Arc;
+use thiserror::Error;
+
+#[derive(Debug, Error)]
+#[non_exhaustive]
+pub enum SelectError {
+    #[error("source {source_index}: {what}")]
+    Invalid { source_index: usize, what: String },
+    #[error("source {source_index}: no archive matches {selector}")]
+    NoArchive { source_index: usize, selector: String },
+    #[error("weights must be given for every source or for none")]
+    MixedWeights,
+    #[error(transparent)]
+    Archive(#[from] ArchiveError),
+}
+
+/// Which archives a source takes.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ArchiveSelector {
+    /// Every archive given.
+    All,
+    /// Archives by id (a unique prefix of an id also matches).
+    Ids(Vec<String>),
+    /// Archives by experiment name.
+    Names(Vec<String>),
+    /// Archives carrying any of these tags.
+    Tags(Vec<String>),
+    /// The archive with this id or name and every archive it replayed,
+    /// transitively (its lineage of RaE iterations).
+    Lineage(String),
+}
+
+impl fmt::Display for ArchiveSelector {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            ArchiveSelector::All => write!(f, "all archives"),
+            ArchiveSelector::Ids(v) => write!(f, "ids {v:?}"),
+            ArchiveSelector::Names(v) => write!(f, "names {v:?}"),
+            ArchiveSelector::Tags(v) => write!(f, "tags {v:?}"),
+            ArchiveSelector::Lineage(v) => write!(f, "the lineage of {v:?}"),
+        }
+    }
+}
+
+/// An amount of episodes: a fraction of them or a count.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum Amount {
+    Fraction(f64),
+    Count(u64),
+}
+
+impl Amount {
+    fn of(self, total: usize) -> usize {
+        match self {
+            Amount::Fraction(f) => ((f * total as f64).round() as usize).min(total),
+            Amount::Count(c) => (c as usize).min(total),
+        }
+    }
+}
+
+/// Which episodes of each selected archive.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum EpisodeFilter {
+    #[default]
+    All,
+    /// The earliest episodes by position (the paper's low-return regime).
+    First(Amount),
+    /// The latest episodes by position (the high-return regime).
+    Last(Amount),
+    /// A uniform random subset of `count` episodes, drawn with `seed`
+    /// (the mixed regime).
+    Uniform { count: u64, seed: u64 },
+    /// Episodes whose return rank lies in the quantile range `[lo, hi)`
+    /// (`hi = 1` includes the best).
+    ReturnQuantile { lo: f64, hi: f64 },
+}
+
+impl fmt::Display for EpisodeFilter {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let amount = |a: &Amount| match a {
+            Amount::Fraction(x) => format!("{}%", x * 100.0),
+            Amount::Count(c) => format!("{c} episodes"),
+        };
+        match self {
+            EpisodeFilter::All => write!(f, "all"),
+            EpisodeFilter::First(a) => write!(f, "first {}", amount(a)),
+            EpisodeFilter::Last(a) => write!(f, "last {}", amount(a)),
+            EpisodeFilter::Uniform { count, seed } => write!(f, "uniform {count} (seed {seed})"),
+            EpisodeFilter::ReturnQuantile { lo, hi } => write!(f, "return quantiles [{lo}, {hi})"),
+        }
+    }
+}
+
+/// One source of offline data.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SourceSpec {
+    pub archives: ArchiveSelector,
+    #[serde(default)]
+    pub episodes: EpisodeFilter,
+    /// Share of offline items (relative to the other sources). Default:
+    /// proportional to the selected steps.
+    #[serde(default)]
+    pub weight: Option<f64>,
+}
+
+impl SourceSpec {
+    pub fn all() -> SourceSpec {
+        SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }
+    }
+}
+
+/// A full offline selection: any number of sources.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Selection {
+    pub sources: Vec<SourceSpec>,
+}
+
+/// A run of consecutive selected steps (whole adjacent episodes).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Run {
+    pub start: u64,
+    pub end: u64,
+}
+
+/// One selected archive with its chosen episodes.
+#[derive(Debug)]
+pub struct OfflineSource {
+    /// Index into [`OfflineSet::archives`].
+    pub archive: usize,
+    /// Index of the [`SourceSpec`] that chose it.
+    pub spec: usize,
+    pub runs: Vec<Run>,
+    /// `prefix[i]`: steps in runs before run i; the last entry is the total.
+    pub prefix: Vec<u64>,
+    pub episodes: u64,
+    pub lengths: Vec<u64>,
+    /// Normalised share of offline items.
+    pub weight: f64,
+}
+
+impl OfflineSource {
+    pub fn steps(&self) -> u64 {
+        *self.prefix.last().unwrap_or(&0)
+    }
+
+    /// The step at position `u` (< steps) of the selection.
+    #[inline]
+    pub fn step_at(&self, u: u64) -> (u64, Run) {
+        // Runs are few for most selections; a binary search otherwise.
+        let i = self.prefix.partition_point(|&p| p <= u) - 1;
+        let r = self.runs[i];
+        (r.start + (u - self.prefix[i]), r)
+    }
+}
+
+/// The resolved offline data of a stream.
+#[derive(Debug)]
+pub struct OfflineSet {
+    pub archives: Vec<Arc<Archive>>,
+    pub sources: Vec<OfflineSource>,
+    /// Cumulative source weights (last = 1).
+    cumulative: Vec<f64>,
+}
+
+fn matches_id(a: &Archive, id: &str) -> bool {
+    a.id() == id || (id.len() >= 4 && a.id().starts_with(id))
+}
+
+impl OfflineSet {
+    /// Resolves a selection against candidate archives (typically every
+    /// archive under a data root).
+    pub fn resolve(selection: &Selection, candidates: &[Arc<Archive>]) -> Result<OfflineSet, SelectError> {
+        let weighted = selection.sources.iter().filter(|s| s.weight.is_some()).count();
+        if weighted != 0 && weighted != selection.sources.len() {
+            return Err(SelectError::MixedWeights);
+        }
+        let mut archives: Vec<Arc<Archive>> = Vec::new();
+        let mut sources = Vec::new();
+        for (si, spec) in selection.sources.iter().enumerate() {
+            let invalid = |what: String| SelectError::Invalid { source_index: si, what };
+            if let Some(w) = spec.weight {
+                if !(w.is_finite() && w >= 0.0) {
+                    return Err(invalid(format!("weight {w} must be finite and >= 0")));
+                }
+            }
+            let chosen = select_archives(&spec.archives, candidates);
+            if chosen.is_empty() {
+                return Err(SelectError::NoArchive { source_index: si, selector: spec.archives.to_string() });
+            }
+            let first_new = sources.len();
+            for a in chosen {
+                let ai = match archives.iter().position(|x| Arc::ptr_eq(x, &a)) {
+                    Some(i) => i,
+                    None => {
+                        archives.push(a.clone());
+                        archives.len() - 1
+                    }
+                };
+                let records = a.records()?;
+                let picked = filter_episodes(&spec.episodes, &records).map_err(invalid)?;
+                if picked.is_empty() {
+                    continue;
+                }
+                let mut runs: Vec<Run> = Vec::new();
+                let mut lengths = Vec::with_capacity(picked.len());
+                for r in &picked {
+                    lengths.push(r.length);
+                    match runs.last_mut() {
+                        Some(last) if last.end == r.first_step => last.end += r.length,
+                        _ => runs.push(Run { start: r.first_step, end: r.first_step + r.length }),
+                    }
+                }
+                let mut prefix = vec![0u64];
+                for r in &runs {
+                    prefix.push(prefix.last().unwrap_or(&0) + (r.end - r.start));
+                }
+                sources.push(OfflineSource { archive: ai, spec: si, runs, prefix, episodes: picked.len() as u64, lengths, weight: 0.0 });
+            }
+            // An explicit weight is split over the source's archives in
+            // proportion to their selected steps.
+            if let Some(w) = spec.weight {
+                let steps: u64 = sources[first_new..].iter().map(|s| s.steps()).sum();
+                for s in &mut sources[first_new..] {
+                    s.weight = if steps == 0 { 0.0 } else { w * s.steps() as f64 / steps as f64 };
+                }
+            } else {
+                for s in &mut sources[first_new..] {
+                    s.weight = s.steps() as f64;
+                }
+            }
+        }
+        sources.retain(|s| s.weight > 0.0);
+        let total: f64 = sources.iter().map(|s| s.weight).sum();
+        let mut cumulative = Vec::with_capacity(sources.len());
+        let mut acc = 0.0;
+        for s in &mut sources {
+            s.weight /= total;
+            acc += s.weight;
+            cumulative.push(acc);
+        }
+        if let Some(last) = cumulative.last_mut() {
+            *last = 1.0;
+        }
+        Ok(OfflineSet { archives, sources, cumulative })
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.sources.is_empty()
+    }
+
+    /// Selected steps over all sources.
+    pub fn steps(&self) -> u64 {
+        self.sources.iter().map(|s| s.steps()).sum()
+    }
+
+    /// Draws a source by weight.
+    #[inline]
+    pub fn pick_source(&self, rng: &mut Rng) -> usize {
+        let u = rng.unit();
+        self.cumulative.partition_point(|&c| c <= u).min(self.sources.len() - 1)
+    }
+
+    /// Items available for an item kind: per episode of `len` steps,
+    /// `len - 1` N-step transitions or `len - L + 1` sequences of L.
+    pub fn items(&self, sequence_len: Option<u64>) -> u64 {
+        self.sources
+            .iter()
+            .flat_map(|s| s.lengths.iter())
+            .map(|&l| match sequence_len {
+                None => l - 1,
+                Some(sl) => (l + 1).saturating_sub(sl),
+            })
+            .sum()
+    }
+}
+
+fn select_archives(sel: &ArchiveSelector, candidates: &[Arc<Archive>]) -> Vec<Arc<Archive>> {
+    match sel {
+        ArchiveSelector::All => candidates.to_vec(),
+        ArchiveSelector::Ids(ids) => candidates.iter().filter(|a| ids.iter().any(|i| matches_id(a, i))).cloned().collect(),
+        ArchiveSelector::Names(names) => candidates.iter().filter(|a| names.contains(&a.meta().experiment.name)).cloned().collect(),
+        ArchiveSelector::Tags(tags) => candidates
+            .iter()
+            .filter(|a| a.meta().experiment.tags.iter().any(|t| tags.contains(t)))
+            .cloned()
+            .collect(),
+        ArchiveSelector::Lineage(root) => {
+            let mut out: Vec<Arc<Archive>> = Vec::new();
+            let mut seen = HashSet::new();
+            let mut todo: Vec<Arc<Archive>> = candidates
+                .iter()
+                .filter(|a| matches_id(a, root) || a.meta().experiment.name == *root)
+                .cloned()
+                .collect();
+            while let Some(a) = todo.pop() {
+                if !seen.insert(a.id().to_string()) {
+                    continue;
+                }
+                for s in &a.meta().experiment.sources {
+                    if let Some(p) = candidates.iter().find(|c| c.id() == s.archive_id) {
+                        todo.push(p.clone());
+                    }
+                }
+                out.push(a);
+            }
+            out.sort_by(|a, b| a.id().cmp(b.id()));
+            out
+        }
+    }
+}
+
+/// The chosen episodes, in position order.
+fn filter_episodes(f: &EpisodeFilter, records: &[EpisodeRecord]) -> Result<Vec<EpisodeRecord>, String> {
+    let n = records.len();
+    let check_fraction = |a: &Amount| match a {
+        Amount::Fraction(x) if !(x.is_finite() && (0.0..=1.0).contains(x)) => Err(format!("fraction {x} is not in [0, 1]")),
+        _ => Ok(()),
+    };
+    Ok(match f {
+        EpisodeFilter::All => records.to_vec(),
+        EpisodeFilter::First(a) => {
+            check_fraction(a)?;
+            records[..a.of(n)].to_vec()
+        }
+        EpisodeFilter::Last(a) => {
+            check_fraction(a)?;
+            records[n - a.of(n)..].to_vec()
+        }
+        EpisodeFilter::Uniform { count, seed } => {
+            let k = (*count as usize).min(n);
+            let mut idx: Vec<usize> = (0..n).collect();
+            let mut rng = Rng::new(derive_seed(*seed, "episode-subset"));
+            for i in 0..k {
+                let j = i + rng.below((n - i) as u64) as usize;
+                idx.swap(i, j);
+            }
+            let mut chosen = idx[..k].to_vec();
+            chosen.sort_unstable();
+            chosen.into_iter().map(|i| records[i]).collect()
+        }
+        EpisodeFilter::ReturnQuantile { lo, hi } => {
+            if !(lo.is_finite() && hi.is_finite() && 0.0 <= *lo && lo <= hi && *hi <= 1.0) {
+                return Err(format!("quantile range [{lo}, {hi}) must satisfy 0 <= lo <= hi <= 1"));
+            }
+            let mut by_return: Vec<usize> = (0..n).collect();
+            by_return.sort_by(|&a, &b| records[a].episode_return.total_cmp(&records[b].episode_return).then(a.cmp(&b)));
+            let from = (lo * n as f64).floor() as usize;
+            let to = ((hi * n as f64).ceil() as usize).min(n);
+            let mut chosen = by_return[from.min(to)..to].to_vec();
+            chosen.sort_unstable();
+            chosen.into_iter().map(|i| records[i]).collect()
+        }
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::archive::EpisodeEnd;
+
+    fn recs(returns: &[f64]) -> Vec<EpisodeRecord> {
+        let mut first = 0;
+        returns
+            .iter()
+            .enumerate()
+            .map(|(i, &r)| {
+                let rec = EpisodeRecord { first_step: first, length: 3, position: i as u64, episode_return: r, commit_us: 0, actor: 0, end: EpisodeEnd::Truncated, data_crc: 0 };
+                first += 3;
+                rec
+            })
+            .collect()
+    }
+
+    fn positions(v: &[EpisodeRecord]) -> Vec<u64> {
+        v.iter().map(|r| r.position).collect()
+    }
+
+    #[test]
+    fn episode_filters() {
+        let r = recs(&[5.0, 1.0, 4.0, 2.0, 3.0, 0.0, 9.0, 8.0, 7.0, 6.0]);
+        assert_eq!(positions(&filter_episodes(&EpisodeFilter::First(Amount::Fraction(0.3)), &r).unwrap()), [0, 1, 2]);
+        assert_eq!(positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(2)), &r).unwrap()), [8, 9]);
+        assert_eq!(positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(20)), &r).unwrap()).len(), 10);
+        assert_eq!(positions(&filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.8, hi: 1.0 }, &r).unwrap()), [6, 7]);
+        assert_eq!(positions(&filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.0, hi: 0.2 }, &r).unwrap()), [1, 5]);
+        let u1 = filter_episodes(&EpisodeFilter::Uniform { count: 4, seed: 3 }, &r).unwrap();
+        let u2 = filter_episodes(&EpisodeFilter::Uniform { count: 4, seed: 3 }, &r).unwrap();
+        assert_eq!(positions(&u1), positions(&u2));
+        assert_eq!(u1.len(), 4);
+        assert!(u1.windows(2).all(|w| w[0].position < w[1].position));
+        assert!(filter_episodes(&EpisodeFilter::First(Amount::Fraction(1.5)), &r).is_err());
+        assert!(filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.5, hi: 0.2 }, &r).is_err());
+    }
+}
