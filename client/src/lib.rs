@@ -20,6 +20,8 @@ pub mod sampler;
 pub mod schema;
 pub mod select;
 pub mod steps;
+#[doc(hidden)]
+pub mod testing;
 
 pub use archive::{Archive, ArchiveError, ArchiveWriter, EpisodeEnd, ExperimentInfo};
 pub use batch::{Batch, BatchBuf, BatchLayout, ItemKind, ItemSpec};

@@ -219,7 +219,8 @@ impl Mixer {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use proptest::prelude::*;
+    use crate::rng::Rng;
+    use proptest::prelude::{prop_assert, prop_assume, prop_oneof, proptest, Just};
 
     #[test]
     fn ratios_parse_exactly() {

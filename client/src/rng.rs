@@ -83,10 +83,11 @@ mod tests {
     fn stream_is_fixed_for_a_seed() {
         // Pinned values: a change here breaks reproducibility of every
         // recorded experiment.
+        // The values were computed independently (Python) from the
+        // published xoshiro256++ and SplitMix64 definitions.
         let mut r = Rng::new(42);
         let v: Vec<u64> = (0..3).map(|_| r.next_u64()).collect();
-        let mut r2 = Rng::new(42);
-        assert_eq!(v, (0..3).map(|_| r2.next_u64()).collect::<Vec<_>>());
+        assert_eq!(v, [0xd076_4d4f_4476_689f, 0x519e_4174_576f_3791, 0xfbe0_7cfb_0c24_ed8c]);
         assert_ne!(Rng::new(43).next_u64(), v[0]);
         assert_ne!(derive_seed(1, "offline"), derive_seed(1, "online"));
     }

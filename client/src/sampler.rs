@@ -552,3 +552,7 @@ fn write_item(plan: &Plan, kind: &ItemKind, out: &mut [u8], i: usize, cols: &Col
     out[plan.source + 4 * i..plan.source + 4 * i + 4].copy_from_slice(&source.to_le_bytes());
     out[plan.key + 8 * i..plan.key + 8 * i + 8].copy_from_slice(&(key as i64).to_le_bytes());
 }
+
+#[cfg(test)]
+#[path = "sampler_tests.rs"]
+mod tests;

@@ -11,6 +11,9 @@ mod reader;
 mod verify;
 mod writer;
 
+#[cfg(test)]
+mod tests;
+
 pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_LEN};
 pub use meta::{ArchiveMeta, ColumnMeta, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
 pub use reader::Archive;
