@@ -1,1 +1,98 @@
-fn main(){}
+//! `raed`: the command line of raed. Today: the archive commands
+//! (`raed archives list|inspect|verify`), `raed demo` (the storage layer end
+//! to end) and `raed bench` (sampling throughput beside memcpy).
+
+mod archives;
+mod bench;
+mod demo;
+
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+/// raed: keep every experiment's data and replay it in the next one
+/// (Replay across Experiments).
+#[derive(Parser, Debug)]
+#[command(version, about, long_about = None)]
+struct Cli {
+    /// Data root holding `archives/`. Default: $RAED_ROOT, else
+    /// $XDG_DATA_HOME/raed, else $HOME/.local/share/raed, else ./raed-data.
+    #[arg(long, global = true, env = "RAED_ROOT")]
+    root: Option<PathBuf>,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// List, inspect and verify experiment archives.
+    Archives {
+        #[command(subcommand)]
+        command: ArchivesCommand,
+    },
+    /// Write two experiments' archives (the second replaying the first
+    /// while its own steps stream through an online ring), reopen them,
+    /// sample mixed batches, and report what happened and the realised mix.
+    Demo(demo::DemoArgs),
+    /// Measure sampling of 5-step batches from an archive and a ring, beside
+    /// a random-gather memcpy of the same bytes.
+    Bench(bench::BenchArgs),
+}
+
+#[derive(Subcommand, Debug)]
+enum ArchivesCommand {
+    /// One line per archive: id, experiment, steps, episodes, returns, state.
+    List {
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Everything about one archive (id, unique id prefix, or name).
+    Inspect {
+        id: String,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Check structure and every checksum; exit code 1 if anything is
+    /// damaged, naming the file and byte offset.
+    Verify {
+        /// One archive (id, prefix or name); default: all.
+        id: Option<String>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+/// The default data root (see `--root`).
+fn default_root() -> PathBuf {
+    if let Some(x) = std::env::var_os("XDG_DATA_HOME").filter(|x| !x.is_empty()) {
+        return PathBuf::from(x).join("raed");
+    }
+    if let Some(h) = std::env::var_os("HOME").filter(|x| !x.is_empty()) {
+        return PathBuf::from(h).join(".local/share/raed");
+    }
+    PathBuf::from("raed-data")
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let root = cli.root.unwrap_or_else(default_root);
+    let result = match cli.command {
+        Command::Archives { command } => match command {
+            ArchivesCommand::List { json } => archives::list(&root, json),
+            ArchivesCommand::Inspect { id, json } => archives::inspect(&root, &id, json),
+            ArchivesCommand::Verify { id, json } => archives::verify(&root, id.as_deref(), json),
+        },
+        Command::Demo(args) => demo::run(&root, &args),
+        Command::Bench(args) => bench::run(&args),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("raed: error: {e:#}");
+            ExitCode::from(2)
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! `raed archives list|inspect|verify`: read-only views of the archives
+//! under a data root. Damage is reported, never fatal to the listing.
+
+use anyhow::{bail, Context, Result};
+use raed_client::archive::{self, verify as verify_dir, Archive, ArchiveError};
+use serde_json::json;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Finds an archive directory by id, unique id prefix, or experiment name.
+pub fn resolve(root: &Path, id: &str) -> Result<PathBuf> {
+    let dirs = archive::list_archive_dirs(root).with_context(|| format!("cannot list archives under {}", root.display()))?;
+    let name_of = |d: &PathBuf| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    if let Some(d) = dirs.iter().find(|d| name_of(d) == id) {
+        return Ok(d.clone());
+    }
+    let by_prefix: Vec<&PathBuf> = dirs.iter().filter(|d| name_of(d).starts_with(id)).collect();
+    if by_prefix.len() == 1 {
+        return Ok(by_prefix[0].clone());
+    }
+    let by_name: Vec<&PathBuf> = dirs
+        .iter()
+        .filter(|d| {
+            std::fs::read(d.join(archive::META_FILE))
+                .ok()
+                .and_then(|t| serde_json::from_slice::<serde_json::Value>(&t).ok())
+                .and_then(|v| v.pointer("/experiment/name").and_then(|n| n.as_str()).map(|n| n == id))
+                .unwrap_or(false)
+        })
+        .collect();
+    let candidates = if by_prefix.len() > 1 { by_prefix } else { by_name };
+    match candidates.len() {
+        0 => bail!("no archive `{id}` under {}", root.display()),
+        1 => Ok(candidates[0].clone()),
+        _ => bail!(
+            "`{id}` names {} archives: {}",
+            candidates.len(),
+            candidates.iter().map(|d| name_of(d)).collect::<Vec<_>>().join(", ")
+        ),
+    }
+}
+
+fn state(a: &Archive) -> &'static str {
+    match a.seal() {
+        Some(s) if s.recovered => "recovered",
+        Some(_) => "sealed",
+        None => "open",
+    }
+}
+
+fn summary_json(a: &Archive) -> Result<serde_json::Value> {
+    let r = a.return_stats()?;
+    let e = &a.meta().experiment;
+    Ok(json!({
+        "id": a.id(),
+        "name": e.name,
+        "task": e.task,
+        "algorithm": e.algorithm,
+        "seed": e.seed,
+        "tags": e.tags,
+        "steps": a.steps(),
+        "episodes": a.episodes(),
+        "return_mean": r.mean,
+        "return_min": r.min,
+        "return_max": r.max,
+        "state": state(a),
+        "sources": e.sources.iter().map(|s| s.archive_id.clone()).collect::<Vec<_>>(),
+    }))
+}
+
+fn error_json(dir: &Path, e: &ArchiveError) -> serde_json::Value {
+    json!({ "dir": dir.display().to_string(), "state": "damaged", "error": e.to_string() })
+}
+
+pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
+    let dirs = archive::list_archive_dirs(root).with_context(|| format!("cannot list archives under {}", root.display()))?;
+    let mut rows = Vec::new();
+    let mut damaged = false;
+    for d in &dirs {
+        match Archive::open(d).and_then(|a| summary_json(&a).map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })) {
+            Ok(v) => rows.push(v),
+            Err(e) => {
+                damaged = true;
+                rows.push(error_json(d, &e));
+            }
+        }
+    }
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&rows)?);
+    } else if rows.is_empty() {
+        println!("no archives under {}", root.display());
+    } else {
+        println!("{:<44} {:<16} {:>10} {:>8} {:>10} {:<9}", "ID", "EXPERIMENT", "STEPS", "EPISODES", "RETURN", "STATE");
+        for r in &rows {
+            if r["state"] == "damaged" {
+                println!("{:<44} damaged: {}", r["dir"].as_str().unwrap_or(""), r["error"].as_str().unwrap_or(""));
+                continue;
+            }
+            println!(
+                "{:<44} {:<16} {:>10} {:>8} {:>10.2} {:<9}",
+                r["id"].as_str().unwrap_or(""),
+                r["name"].as_str().unwrap_or(""),
+                r["steps"].as_u64().unwrap_or(0),
+                r["episodes"].as_u64().unwrap_or(0),
+                r["return_mean"].as_f64().unwrap_or(f64::NAN),
+                r["state"].as_str().unwrap_or("")
+            );
+        }
+    }
+    Ok(if damaged { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
+    let dir = resolve(root, id)?;
+    let a = Archive::open(&dir).with_context(|| format!("cannot open archive {}", dir.display()))?;
+    let records = a.records()?;
+    let summary = summary_json(&a)?;
+    if as_json {
+        let v = json!({
+            "summary": summary,
+            "dir": dir.display().to_string(),
+            "meta": a.meta(),
+            "seal": a.seal(),
+            "episodes": records,
+        });
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let m = a.meta();
+    let e = &m.experiment;
+    println!("archive    {}", m.id);
+    println!("dir        {}", dir.display());
+    println!("experiment {} (task {:?}, algorithm {:?}, seed {})", e.name, e.task, e.algorithm, e.seed);
+    println!("tags       {}", if e.tags.is_empty() { "-".into() } else { e.tags.join(", ") });
+    println!("state      {} (format version {})", state(&a), m.format_version);
+    println!("steps      {}   episodes {}", a.steps(), a.episodes());
+    let r = a.return_stats()?;
+    println!("returns    mean {:.3}  std {:.3}  min {:.3}  max {:.3}", r.mean, r.std, r.min, r.max);
+    if e.sources.is_empty() {
+        println!("replayed   nothing (trained from scratch)");
+    }
+    for s in &e.sources {
+        println!("replayed   {} ({}; episodes: {}; weight {:.3})", s.archive_id, s.name, s.episodes, s.weight);
+    }
+    println!("schema     {}", m.schema);
+    println!("columns");
+    for c in &m.columns {
+        println!("  {:<22} {:<4} {:<14} stride {:>7}  offset {}  ({})", c.field, c.dtype.to_string(), format!("{:?}", c.shape), c.stride, c.offset, c.file);
+    }
+    let show = 5.min(records.len());
+    println!("episodes (first and last {show})");
+    let mut shown: Vec<usize> = (0..show).collect();
+    shown.extend(records.len().saturating_sub(show).max(show)..records.len());
+    for i in shown {
+        let rec = &records[i];
+        println!(
+            "  #{:<6} steps {:>8}..{:<8} return {:>9.3}  {:?}  actor {}",
+            rec.position,
+            rec.first_step,
+            rec.first_step + rec.length,
+            rec.episode_return,
+            rec.end,
+            rec.actor
+        );
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> {
+    let dirs = match id {
+        Some(id) => vec![resolve(root, id)?],
+        None => archive::list_archive_dirs(root).with_context(|| format!("cannot list archives under {}", root.display()))?,
+    };
+    let mut damaged = 0usize;
+    let mut reports = Vec::new();
+    for d in &dirs {
+        let rep = verify_dir(d);
+        if !rep.ok() {
+            damaged += 1;
+        }
+        if !as_json {
+            let name = rep.id.clone().unwrap_or_else(|| d.display().to_string());
+            if rep.ok() {
+                println!("ok       {name}: {} episodes, {} steps, every checksum holds", rep.episodes_checked, rep.steps);
+            } else {
+                println!("DAMAGED  {name}:");
+                for dmg in &rep.damage {
+                    println!("  {dmg}");
+                }
+            }
+        }
+        reports.push(rep);
+    }
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&reports)?);
+    } else if dirs.is_empty() {
+        println!("no archives under {}", root.display());
+    } else {
+        println!("{} archive(s) checked, {damaged} damaged", dirs.len());
+    }
+    Ok(if damaged > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
