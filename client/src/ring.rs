@@ -337,12 +337,12 @@ impl RingWriter {
                 return Err(bad(format!("step {i}: is_last before the end of the chunk")));
             }
         }
-        for c in &steps.columns[ncols - 3..ncols - 1] {
-            if let Some(i) = c.chunks_exact(4).position(|b| {
+        for (c, what, min) in [(ncols - 3, "reward", f32::NEG_INFINITY), (ncols - 2, "discount", 0.0)] {
+            if let Some(i) = steps.columns[c].chunks_exact(4).position(|b| {
                 let v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-                !v.is_finite()
+                !(v.is_finite() && v >= min)
             }) {
-                return Err(bad(format!("element {i} of reward/discount is not finite")));
+                return Err(bad(format!("element {i} of the {what} is not finite{}", if min == 0.0 { " and >= 0" } else { "" })));
             }
         }
         let data_cols = &steps.columns[..ncols - 1];
@@ -363,7 +363,8 @@ impl RingWriter {
                 unsafe { std::ptr::copy_nonoverlapping(data.as_ptr().add(i * s), base.add(dst), s) };
             }
             let prev = if f & FLAG_FIRST != 0 { NONE } else { self.open.get(&episode).copied().unwrap_or(NONE) };
-            let pos = if prev == NONE { 0 } else { self.view.meta(prev).pos.load(Ordering::Relaxed).wrapping_add(1) };
+            let live = prev != NONE && prev + self.capacity() > g;
+            let pos = if live { self.view.meta(prev).pos.load(Ordering::Relaxed).wrapping_add(1) } else { 0 };
             let m = self.view.meta(g);
             m.step.store(g, Ordering::Relaxed);
             m.episode.store(episode, Ordering::Relaxed);
@@ -372,7 +373,7 @@ impl RingWriter {
             m.flags.store(u32::from(f), Ordering::Relaxed);
             m.pos.store(pos, Ordering::Relaxed);
             // Link the previous step to this one (if its slot still holds it).
-            if prev != NONE && prev + self.capacity() > g {
+            if live {
                 self.view.meta(prev).next.store(g, Ordering::Release);
             }
             if f & FLAG_LAST != 0 {

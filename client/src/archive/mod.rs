@@ -41,6 +41,8 @@ pub enum ArchiveError {
     Foreign { path: PathBuf, what: String },
     #[error("{path}: the archive is sealed; it cannot be written")]
     Sealed { path: PathBuf },
+    #[error("{path}: an earlier append failed mid-write; reopen the archive (recovery) before writing or sealing")]
+    Poisoned { path: PathBuf },
     #[error("invalid episode: {what}")]
     InvalidEpisode { what: String },
     #[error("{path}: injected fault (crash test): the writer is dead")]
@@ -78,6 +80,22 @@ pub const SEAL_FILE: &str = "seal.json";
 pub(crate) fn read_meta(dir: &Path) -> Result<ArchiveMeta, ArchiveError> {
     let path = dir.join(META_FILE);
     let text = std::fs::read(&path).map_err(|e| ArchiveError::io(&path, e))?;
+    // The format name and version first, so that a newer archive gets a
+    // clear version error rather than "unknown field".
+    let loose: serde_json::Value = serde_json::from_slice(&text).map_err(|e| ArchiveError::Foreign {
+        path: path.clone(),
+        what: format!("meta.json does not parse: {e}"),
+    })?;
+    if loose.get("format").and_then(|f| f.as_str()) != Some(format::FORMAT_NAME) {
+        return Err(ArchiveError::Foreign { path, what: "meta.json does not name the raed-archive format".into() });
+    }
+    let version = loose.get("format_version").and_then(|v| v.as_u64());
+    if version != Some(u64::from(FORMAT_VERSION)) {
+        return Err(ArchiveError::Foreign {
+            path,
+            what: format!("format version {version:?}; this build reads version {FORMAT_VERSION}"),
+        });
+    }
     let meta: ArchiveMeta = serde_json::from_slice(&text).map_err(|e| ArchiveError::Foreign {
         path: path.clone(),
         what: format!("meta.json does not parse: {e}"),
@@ -90,9 +108,9 @@ pub(crate) fn read_meta(dir: &Path) -> Result<ArchiveMeta, ArchiveError> {
 pub(crate) fn read_seal(dir: &Path) -> Result<Option<SealInfo>, ArchiveError> {
     let path = dir.join(SEAL_FILE);
     match std::fs::read(&path) {
-        Ok(text) => serde_json::from_slice(&text).map(Some).map_err(|e| {
-            ArchiveError::corrupted(&path, e.column() as u64, format!("seal.json does not parse: {e}"))
-        }),
+        Ok(text) => serde_json::from_slice(&text)
+            .map(Some)
+            .map_err(|e| ArchiveError::corrupted(&path, 0, format!("seal.json does not parse: {e}"))),
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
         Err(e) => Err(ArchiveError::io(&path, e)),
     }
@@ -180,6 +198,13 @@ pub(crate) fn scan_index(index: &[u8], tag: u64, col_steps: u64, sums: &[u8], su
         records.push(rec);
     }
     Scan { records, steps, stopped }
+}
+
+pub(crate) fn now_unix_us() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_micros() as u64)
+        .unwrap_or(0)
 }
 
 pub(crate) fn now_unix_ms() -> u64 {

@@ -101,6 +101,9 @@ pub fn verify(dir: &Path) -> VerifyReport {
     let cols: Vec<&[u8]> = (0..ncols).map(|i| archive.column(i)).collect();
     let flags = cols[ncols - 1];
     let mut next = 0u64;
+    // After a record that cannot be read, continuity is checked afresh from
+    // the next readable one (one damaged record is one finding).
+    let mut resync = false;
     let mut good = Vec::new();
     for i in 0..archive.episodes() {
         if report.damage.len() >= MAX_DAMAGE {
@@ -111,9 +114,13 @@ pub fn verify(dir: &Path) -> VerifyReport {
             Ok(r) => r,
             Err(e) => {
                 report.damage.push(e.into());
+                resync = true;
                 continue;
             }
         };
+        if std::mem::take(&mut resync) {
+            next = r.first_step;
+        }
         let ipath = archive.index_path().to_path_buf();
         if r.first_step != next || r.position != i {
             report.damage.push(Damage {
@@ -176,6 +183,7 @@ pub fn verify(dir: &Path) -> VerifyReport {
         good.push(r);
     }
     if next != archive.steps() && report.damage.is_empty() {
+        // (Only reported when nothing else was: damage above explains it.)
         report.damage.push(Damage {
             path: archive.index_path().to_path_buf(),
             offset: archive.index_bytes().len() as u64,

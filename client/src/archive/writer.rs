@@ -138,6 +138,10 @@ pub struct ArchiveWriter {
     episodes: u64,
     opts: WriterOptions,
     flags_scratch: Vec<u8>,
+    /// Set when an append failed after it began writing: the files may hold
+    /// a record that is valid on disk but not counted here, so the writer
+    /// refuses further appends until reopened (which recovers).
+    poisoned: bool,
 }
 
 fn open_rw(path: &Path, fault: &Option<Arc<FaultPlan>>, create: bool) -> Result<Io, ArchiveError> {
@@ -300,6 +304,7 @@ impl ArchiveWriter {
             episodes: 0,
             opts,
             flags_scratch: Vec::new(),
+            poisoned: false,
         };
         let rec = if recover {
             w.recover()?
@@ -412,10 +417,23 @@ impl ArchiveWriter {
     }
 
     /// Appends one whole episode and commits it. `actor` names its producer.
-    /// On error nothing is committed and earlier episodes are untouched; a
-    /// later append overwrites the uncommitted bytes.
+    /// An invalid episode is rejected before anything is written. After an
+    /// I/O error the episode may or may not be committed (its record can
+    /// reach the disk before a failing sync); earlier episodes are untouched
+    /// and the writer refuses further appends until reopened with
+    /// [`ArchiveWriter::reopen`], which settles the question.
     pub fn append_episode(&mut self, steps: &Steps<'_>, actor: u32) -> Result<EpisodeRecord, ArchiveError> {
+        if self.poisoned {
+            return Err(ArchiveError::Poisoned { path: self.dir.clone() });
+        }
         let (end, ret) = check_episode(&self.meta.schema, steps)?;
+        self.poisoned = true;
+        let rec = self.write_episode(steps, actor, end, ret)?;
+        self.poisoned = false;
+        Ok(rec)
+    }
+
+    fn write_episode(&mut self, steps: &Steps<'_>, actor: u32, end: EpisodeEnd, ret: f64) -> Result<EpisodeRecord, ArchiveError> {
         let first = self.steps;
         let n = steps.len as u64;
         let mut sums = Vec::with_capacity(self.columns.len());
@@ -436,7 +454,7 @@ impl ArchiveWriter {
             length: n,
             position: self.episodes,
             episode_return: ret,
-            commit_us: now_unix_ms() * 1000,
+            commit_us: super::now_unix_us(),
             actor,
             end,
             data_crc: crc32c::crc32c(&entry),
@@ -470,6 +488,9 @@ impl ArchiveWriter {
     }
 
     pub(crate) fn seal_as(self, recovered: bool) -> Result<SealInfo, ArchiveError> {
+        if self.poisoned {
+            return Err(ArchiveError::Poisoned { path: self.dir.clone() });
+        }
         for io in self.files() {
             io.sync()?;
         }
