@@ -369,3 +369,30 @@ fn sampling_a_million_step_archive_does_not_read_it_whole() {
     assert!(r2 < 0.3, "sampling 1024 items brought {r2:.2} of the column into memory");
     assert!(rss < size / 2, "RSS grew by {rss} bytes for a {size}-byte column");
 }
+
+/// The sample archive of format version 1 (tests/data/v1) still opens,
+/// verifies, and holds exactly what its writer wrote. Set
+/// RAED_WRITE_FIXTURES=1 to write it anew (only when a format version is
+/// released).
+#[test]
+fn the_version_1_sample_archive_still_opens() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("data/v1");
+    if std::env::var_os("RAED_WRITE_FIXTURES").is_some() {
+        let _ = std::fs::remove_dir_all(&root);
+        let schema = small_schema();
+        let info = ExperimentInfo { name: "fixture-v1".into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["fixture".into()], sources: vec![] };
+        let mut w = ArchiveWriter::create(&root, info, schema.clone(), WriterOptions::default()).unwrap();
+        for i in 0..4 {
+            w.append_episode(&episode(&schema, i, episode_len(i), episode_end(i)).as_steps(), 0).unwrap();
+        }
+        w.seal().unwrap();
+    }
+    let dirs = archive::list_archive_dirs(&root).unwrap();
+    assert_eq!(dirs.len(), 1, "one sample archive under {}", root.display());
+    let a = Archive::open(&dirs[0]).unwrap();
+    assert!(a.is_sealed());
+    assert_eq!(a.meta().format_version, 1);
+    assert_eq!(check_synthetic(&a).unwrap(), 4);
+    let rep = archive::verify(&dirs[0]);
+    assert!(rep.ok(), "{:?}", rep.damage);
+}
