@@ -71,8 +71,6 @@ pub enum RingError {
 pub struct SlotMeta {
     /// Global step number the slot holds.
     pub step: AtomicU64,
-    /// Episode key given by the writer.
-    pub episode: AtomicU64,
     /// Previous step of the episode, or [`NONE`].
     pub prev: AtomicU64,
     /// Next step of the episode, or [`NONE`] while not yet written.
@@ -80,10 +78,9 @@ pub struct SlotMeta {
     pub flags: AtomicU32,
     /// Index of the step within its episode.
     pub pos: AtomicU32,
-    _pad: u64,
 }
 const META_LEN: usize = std::mem::size_of::<SlotMeta>();
-const _: () = assert!(META_LEN == 48);
+const _: () = assert!(META_LEN == 32);
 
 /// Where everything lives in the ring file; a pure function of the schema
 /// and the capacity, so readers recompute it.
@@ -174,7 +171,7 @@ impl RingView {
 
     fn meta(&self, step: u64) -> &SlotMeta {
         let slot = (step % self.layout.capacity) as usize;
-        // SAFETY: slot < capacity, so the 48-byte record lies inside the
+        // SAFETY: slot < capacity, so the 32-byte record lies inside the
         // meta array; the array starts page-aligned and META_LEN is a
         // multiple of 8, so every field is aligned.
         unsafe { &*(self.base.add(self.layout.meta_offset + slot * META_LEN) as *const SlotMeta) }
@@ -367,7 +364,6 @@ impl RingWriter {
             let pos = if live { self.view.meta(prev).pos.load(Ordering::Relaxed).wrapping_add(1) } else { 0 };
             let m = self.view.meta(g);
             m.step.store(g, Ordering::Relaxed);
-            m.episode.store(episode, Ordering::Relaxed);
             m.prev.store(prev, Ordering::Relaxed);
             m.next.store(NONE, Ordering::Relaxed);
             m.flags.store(u32::from(f), Ordering::Relaxed);
@@ -491,6 +487,14 @@ impl RingReader {
     }
     pub(crate) fn strides(&self) -> &[usize] {
         &self.view.layout.strides
+    }
+
+    /// Prefetches the metadata of steps `t..=t+h` (contiguous slots: the
+    /// common case of a chunk written by one actor).
+    pub(crate) fn prefetch_meta(&self, t: u64, h: u64) {
+        for s in t..=t + h {
+            crate::sampler::prefetch(self.view.meta(s) as *const SlotMeta as *const u8);
+        }
     }
 
     /// True when every step in `lo..` is still intact: none has been

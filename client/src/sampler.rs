@@ -106,11 +106,42 @@ impl Columns {
         unsafe { self.base[col].add(slot as usize * self.stride[col]) }
     }
 
+    /// Prefetches the cache lines an item at `t` reading `h` steps ahead
+    /// will touch first: small columns at t and t+h, the flags between.
+    #[inline]
+    fn prefetch_item(&self, t: u64, h: u64) {
+        for c in 0..self.base.len() {
+            let s = self.stride[c];
+            prefetch(self.ptr(c, t));
+            if s <= 512 {
+                prefetch(self.ptr(c, t + h));
+                if s > 64 {
+                    // SAFETY: inside the same step's bytes.
+                    prefetch(unsafe { self.ptr(c, t).add(s - 1) });
+                    prefetch(unsafe { self.ptr(c, t + h).add(s - 1) });
+                }
+            }
+        }
+    }
+
     #[inline]
     fn f32_at(&self, col: usize, step: u64, k: usize) -> f32 {
         // SAFETY: as for `ptr`; element k < the field's element count.
         unsafe { std::ptr::read_unaligned((self.ptr(col, step) as *const f32).add(k)) }
     }
+}
+
+/// Hints the CPU to load the cache line at `p` (no effect on other targets;
+/// never faults).
+#[inline(always)]
+pub(crate) fn prefetch(p: *const u8) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: prefetch never faults, whatever the address.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch(p as *const i8, std::arch::x86_64::_MM_HINT_T0)
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
 }
 
 /// Where each output array goes and what it holds.
@@ -125,6 +156,8 @@ struct Plan {
     key: usize,
     reward_elems: usize,
     history: usize,
+    /// Steps after `t` an item reads at most (n, or the sequence length - 1).
+    horizon: u64,
 }
 
 struct ObsPlan {
@@ -157,6 +190,10 @@ pub struct Sampler {
     rng_online: Rng,
     rng_mix: Rng,
     chain: Vec<u64>,
+    /// Offline draws of the batch in progress: (archive, step, run).
+    draws: Vec<(usize, u64, Run)>,
+    /// Online draws of the batch in progress: (lowest intact step, step).
+    online_draws: Vec<Option<(u64, u64)>>,
     stats: SamplerStats,
     offline_items: u64,
 }
@@ -248,6 +285,8 @@ impl Sampler {
             online,
             online_cols,
             chain: Vec::with_capacity(64),
+            draws: Vec::new(),
+            online_draws: Vec::new(),
             stats: SamplerStats { per_archive: vec![0; n_archives], ..SamplerStats::default() },
             offline_items,
         })
@@ -285,12 +324,8 @@ impl Sampler {
         if q < b && self.online.is_none() {
             return Err(SampleError::NoOnline);
         }
-        for i in 0..q {
-            self.offline_item(out, i)?;
-        }
-        for i in q..b {
-            self.online_item(out, i)?;
-        }
+        self.offline_items_into(out, q)?;
+        self.online_items_into(out, q, b)?;
         let index = self.stats.batches;
         self.stats.batches += 1;
         self.stats.offline_items += q as u64;
@@ -298,49 +333,100 @@ impl Sampler {
         Ok(BatchInfo { index, offline: q, online: b - q })
     }
 
-    fn offline_item(&mut self, out: &mut [u8], i: usize) -> Result<(), SampleError> {
+    /// Offline items `0..q`: all draws first, with their cache lines
+    /// prefetched, then each resolved and copied (a rejected draw is redrawn
+    /// in place). The draws are a pure function of the offline stream.
+    fn offline_items_into(&mut self, out: &mut [u8], q: usize) -> Result<(), SampleError> {
+        if q == 0 {
+            return Ok(());
+        }
         let o = self.offline.as_ref().ok_or(SampleError::NoOffline)?;
-        for _ in 0..MAX_DRAWS {
+        let horizon = self.plan.horizon;
+        self.draws.clear();
+        for _ in 0..q {
             let s = o.pick_source(&mut self.rng_offline);
             let src = &o.sources[s];
             let (t, run) = src.step_at(self.rng_offline.below(src.steps()));
             let cols = &self.offline_cols[src.archive];
-            let flags = |step: u64| -> u8 {
-                // SAFETY: steps stay inside `run`, inside the archive.
-                unsafe { *cols.ptr(cols.base.len() - 1, step) }
-            };
-            if let Some(r) = resolve_archive(&self.cfg.item.kind, self.plan.history, &flags, run, t, &mut self.chain) {
-                write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, src.archive as i32 + 1, t);
-                self.stats.per_archive[src.archive] += 1;
-                return Ok(());
-            }
-            self.stats.offline_redraws += 1;
+            cols.prefetch_item(t, horizon.min(run.end - 1 - t));
+            self.draws.push((src.archive, t, run));
         }
-        Err(SampleError::NoOfflineItems)
+        for i in 0..q {
+            let (mut archive, mut t, mut run) = self.draws[i];
+            let mut tries = 0;
+            loop {
+                let cols = &self.offline_cols[archive];
+                let flags = |step: u64| -> u8 {
+                    // SAFETY: steps stay inside `run`, inside the archive.
+                    unsafe { *cols.ptr(cols.base.len() - 1, step) }
+                };
+                if let Some(r) = resolve_archive(&self.cfg.item.kind, self.plan.history, &flags, run, t, &mut self.chain) {
+                    write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, archive as i32 + 1, t);
+                    self.stats.per_archive[archive] += 1;
+                    break;
+                }
+                self.stats.offline_redraws += 1;
+                tries += 1;
+                if tries >= MAX_DRAWS {
+                    return Err(SampleError::NoOfflineItems);
+                }
+                let s = o.pick_source(&mut self.rng_offline);
+                let src = &o.sources[s];
+                (t, run) = src.step_at(self.rng_offline.below(src.steps()));
+                archive = src.archive;
+            }
+        }
+        Ok(())
     }
 
-    fn online_item(&mut self, out: &mut [u8], i: usize) -> Result<(), SampleError> {
+    /// Online items `from..to`, drawn and prefetched first like the offline
+    /// ones, each validated after its copy and redrawn if the writer
+    /// overwrote any step it read.
+    fn online_items_into(&mut self, out: &mut [u8], from: usize, to: usize) -> Result<(), SampleError> {
+        if from == to {
+            return Ok(());
+        }
         let ring = self.online.as_ref().ok_or(SampleError::NoOnline)?;
         let cols = self.online_cols.as_ref().ok_or(SampleError::NoOnline)?;
         let cap = ring.capacity();
-        for _ in 0..MAX_DRAWS {
+        let horizon = self.plan.horizon;
+        let draw = |rng: &mut Rng| -> Option<(u64, u64)> {
             let committed = ring.committed();
             let lo = ring.reserved().saturating_sub(cap);
-            if committed <= lo {
-                break;
+            (committed > lo).then(|| (lo, lo + rng.below(committed - lo)))
+        };
+        self.online_draws.clear();
+        for _ in from..to {
+            let d = draw(&mut self.rng_online);
+            if let Some((_, t)) = d {
+                ring.prefetch_meta(t, horizon);
+                cols.prefetch_item(t, horizon);
             }
-            let t = lo + self.rng_online.below(committed - lo);
-            let flags = |step: u64| -> u8 { ring.meta(step).flags.load(Ordering::Acquire) as u8 };
-            if let Some(r) = resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, &mut self.chain) {
-                write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, 0, t);
-                let min = self.chain.iter().copied().min().unwrap_or(t);
-                if ring.intact_from(min) && self.chain.iter().all(|&s| ring.meta(s).step.load(Ordering::Acquire) == s) {
-                    return Ok(());
-                }
-            }
-            self.stats.online_redraws += 1;
+            self.online_draws.push(d);
         }
-        Err(SampleError::OnlineStarved { attempts: MAX_DRAWS, committed: ring.committed() })
+        for i in from..to {
+            let mut d = self.online_draws[i - from];
+            let mut tries = 0;
+            loop {
+                if let Some((lo, t)) = d {
+                    let flags = |step: u64| -> u8 { ring.meta(step).flags.load(Ordering::Acquire) as u8 };
+                    if let Some(r) = resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, &mut self.chain) {
+                        write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, 0, t);
+                        let min = self.chain.iter().copied().min().unwrap_or(t);
+                        if ring.intact_from(min) && self.chain.iter().all(|&s| ring.meta(s).step.load(Ordering::Acquire) == s) {
+                            break;
+                        }
+                    }
+                    self.stats.online_redraws += 1;
+                }
+                tries += 1;
+                if tries >= MAX_DRAWS {
+                    return Err(SampleError::OnlineStarved { attempts: MAX_DRAWS, committed: ring.committed() });
+                }
+                d = draw(&mut self.rng_online);
+            }
+        }
+        Ok(())
     }
 }
 
@@ -373,12 +459,16 @@ fn make_plan(schema: &Schema, spec: &ItemSpec, layout: &BatchLayout) -> Plan {
         key: at("key").0,
         reward_elems: schema.reward.elements(),
         history: spec.max_frames() as usize - 1,
+        horizon: match spec.kind {
+            ItemKind::NStep { n, .. } => u64::from(n),
+            ItemKind::Sequence { len } => u64::from(len) - 1,
+        },
     }
 }
 
 /// Resolves an item starting at archive step `t` inside `run`, or None when
 /// `t` starts no valid item. Fills `chain`.
-fn resolve_archive(kind: &ItemKind, history: usize, flags: &dyn Fn(u64) -> u8, run: Run, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+fn resolve_archive(kind: &ItemKind, history: usize, flags: &impl Fn(u64) -> u8, run: Run, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
     chain.clear();
     let mut cur = t;
     for _ in 0..history {
@@ -481,7 +571,7 @@ fn copy_from(out: &mut [u8], dst: usize, src: *const u8, n: usize) {
 
 /// Writes item `i` of the batch from its resolved chain.
 #[allow(clippy::too_many_arguments)]
-fn write_item(plan: &Plan, kind: &ItemKind, out: &mut [u8], i: usize, cols: &Columns, chain: &[u64], r: &Resolved, flags: &dyn Fn(u64) -> u8, source: i32, key: u64) {
+fn write_item(plan: &Plan, kind: &ItemKind, out: &mut [u8], i: usize, cols: &Columns, chain: &[u64], r: &Resolved, flags: &impl Fn(u64) -> u8, source: i32, key: u64) {
     let h = plan.history;
     let ncols = plan.obs.len();
     let (act_col, rew_col, disc_col) = (ncols, ncols + 1, ncols + 2);
