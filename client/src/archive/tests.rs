@@ -221,3 +221,28 @@ proptest! {
         prop_assert!(rep.ok(), "{:?}", rep.damage);
     }
 }
+
+#[test]
+fn verify_finds_a_damaged_record_in_the_middle_of_an_unsealed_index() {
+    let dir = tempfile::tempdir().unwrap();
+    let schema = small_schema();
+    let mut w = ArchiveWriter::create(dir.path(), info("mid"), schema.clone(), WriterOptions::default()).unwrap();
+    for i in 0..5 {
+        w.append_episode(&episode(&schema, i, len_of(i), end_of(i)).as_steps(), 0).unwrap();
+    }
+    let path = w.dir().to_path_buf();
+    drop(w);
+    assert!(verify(&path).ok());
+    let off = (HEADER_LEN + 2 * RECORD_LEN + 5) as u64;
+    {
+        use std::os::unix::fs::FileExt;
+        let f = std::fs::OpenOptions::new().write(true).open(path.join("index.bin")).unwrap();
+        f.write_all_at(&[0xEE], off).unwrap();
+    }
+    let a = Archive::open(&path).unwrap();
+    assert_eq!(a.episodes(), 2, "the committed prefix stops at the damaged record");
+    let rep = verify(&path);
+    assert_eq!(rep.damage.len(), 1, "{:?}", rep.damage);
+    assert_eq!(rep.damage[0].offset, (HEADER_LEN + 2 * RECORD_LEN) as u64);
+    assert!(rep.damage[0].what.contains("in the middle"));
+}
