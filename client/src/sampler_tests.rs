@@ -272,21 +272,22 @@ proptest! {
     }
 }
 
-/// Ring wrap-around with a writer and concurrent readers: no item is ever
-/// torn or mixes steps overwritten while it was read.
-#[test]
-fn ring_readers_never_see_torn_items() {
+/// Ring wrap-around with a writer and two concurrent readers: no item is
+/// ever torn or mixes steps overwritten while it was read. Every byte of
+/// every frame is checked against the step its `id` names.
+fn ring_wraps_without_torn_items(cap: u64, max_chunk: u64, eps_len: u64, frames: u32, n: u32, writes: usize) {
     use crate::schema::{DType, Field, Schema};
-    let schema = Schema::new(vec![Field::new("id", DType::I64, &[2]), Field::new("blob", DType::U8, &[8192])], (DType::F32, &[1])).unwrap();
+    let schema = Schema::new(vec![Field::new("id", DType::I64, &[2]), Field::new("blob", DType::U8, &[4096])], (DType::F32, &[1])).unwrap();
     let shm = tempfile::tempdir_in("/dev/shm").unwrap();
     let path = shm.path().join("wrap");
-    let mut w = RingWriter::create(&path, &schema, 64).unwrap();
+    let mut w = RingWriter::create(&path, &schema, cap).unwrap();
     let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let eps_len = 9u64;
     // Pre-fill so readers find items at once.
-    for e in 0..8 {
-        w.append(e, &crate::testing::episode(&schema, e, eps_len, EpisodeEnd::Truncated).as_steps()).unwrap();
+    for e in 0..(cap / eps_len).max(1) {
+        let ep = crate::testing::episode(&schema, e, eps_len.min(cap), EpisodeEnd::Truncated);
+        w.append(e, &ep.as_steps()).unwrap();
     }
+    let fb = frames as usize;
     let readers: Vec<_> = (0..2)
         .map(|r| {
             let stop = stop.clone();
@@ -294,7 +295,7 @@ fn ring_readers_never_see_torn_items() {
             let path = path.clone();
             std::thread::spawn(move || {
                 let ring = RingReader::open(&path).unwrap();
-                let cfg = SamplerConfig { batch_size: 16, item: ItemSpec::nstep(3, 0.9).with_frames("blob", 2), schedule: Schedule::OnlineOnly, seed: r };
+                let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(n, 0.9).with_frames("blob", frames), schedule: Schedule::OnlineOnly, seed: r };
                 let mut s = Sampler::new(cfg, &schema, None, Some(ring)).unwrap();
                 let mut buf = BatchBuf::for_layout(s.layout());
                 let mut checked = 0u64;
@@ -308,44 +309,51 @@ fn ring_readers_never_see_torn_items() {
                     let (nids, _) = b.array::<i64>("next_obs/id").unwrap();
                     let (blob, _) = b.array::<u8>("obs/blob").unwrap();
                     let (steps_used, _) = b.array::<i32>("steps").unwrap();
-                    for i in 0..16 {
+                    for i in 0..8 {
                         let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
                         assert_eq!((nids[2 * i] as u64, nids[2 * i + 1] as u64), (ep, t + steps_used[i] as u64));
-                        for f in 0..2u64 {
-                            let st = t.saturating_sub(1 - f);
-                            let frame = &blob[(i * 2 + f as usize) * 8192..(i * 2 + f as usize + 1) * 8192];
+                        for f in 0..fb {
+                            let st = t.saturating_sub((fb - 1 - f) as u64);
+                            let frame = &blob[(i * fb + f) * 4096..(i * fb + f + 1) * 4096];
                             for (k, &v) in frame.iter().enumerate() {
                                 assert_eq!(v, crate::testing::byte(ep, st, 1, k), "torn frame: item {i} ep {ep} step {st} byte {k}");
                             }
                         }
                     }
-                    checked += 16;
+                    checked += 8;
                 }
-                (checked, s.stats().online_redraws)
+                checked
             })
         })
         .collect();
-    // Writer: many wraps, chunks of 1..4 steps, 3 interleaved episodes.
-    let mut open: Vec<(u64, u64)> = (0..3).map(|k| (100 + k, 0)).collect();
-    let mut next_ep = 103;
-    let mut rng = crate::rng::Rng::new(5);
-    for _ in 0..20_000 {
+    // Writer: many wraps, chunks of 1..=max_chunk steps, 3 interleaved episodes.
+    let mut open: Vec<(u64, u64)> = (0..3).map(|k| (1000 + k, 0)).collect();
+    let mut next_ep = 1003;
+    let mut rng = crate::rng::Rng::new(cap ^ max_chunk);
+    for _ in 0..writes {
         let k = rng.below(3) as usize;
         let (ep, pos) = open[k];
-        let n = (1 + rng.below(3)).min(eps_len - pos);
-        let chunk = crate::testing::steps(&schema, ep, pos, pos + n, eps_len, EpisodeEnd::Truncated);
+        let len = (1 + rng.below(max_chunk)).min(eps_len - pos);
+        let chunk = crate::testing::steps(&schema, ep, pos, pos + len, eps_len, EpisodeEnd::Truncated);
         w.append(ep, &chunk.as_steps()).unwrap();
-        open[k] = if pos + n == eps_len {
+        open[k] = if pos + len == eps_len {
             next_ep += 1;
             (next_ep - 1, 0)
         } else {
-            (ep, pos + n)
+            (ep, pos + len)
         };
     }
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     for r in readers {
-        let (checked, _redraws) = r.join().unwrap();
-        assert!(checked > 0);
+        assert!(r.join().unwrap() > 0);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 8, ..ProptestConfig::default() })]
+    #[test]
+    fn ring_wraparound_with_concurrent_readers(cap in 16u64..128, max_chunk in 1u64..6, eps_len in 2u64..14, frames in 1u32..4, n in 1u32..6) {
+        ring_wraps_without_torn_items(cap, max_chunk, eps_len, frames, n, 6000);
     }
 }
 

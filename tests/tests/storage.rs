@@ -396,3 +396,71 @@ fn the_version_1_sample_archive_still_opens() {
     let rep = archive::verify(&dirs[0]);
     assert!(rep.ok(), "{:?}", rep.damage);
 }
+
+/// Random damage of every kind to a sealed archive (bytes flipped in any
+/// file, files cut short or grown, files swapped): opening, verifying,
+/// selecting and sampling never panic, and anything that opens and
+/// verifies clean samples items whose frames are the archive's own.
+#[test]
+fn random_damage_never_panics() {
+    let base = tempfile::tempdir().unwrap();
+    let good = sealed_archive(base.path());
+    let files: Vec<PathBuf> = {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&good).unwrap().map(|e| e.unwrap().path()).collect();
+        v.sort();
+        v
+    };
+    let mut rng = raed_client::rng::Rng::new(2024);
+    let schema = small_schema();
+    for round in 0..300 {
+        let (_r, dir) = copy_of(&good);
+        for _ in 0..1 + rng.below(3) {
+            let f = dir.join(files[rng.below(files.len() as u64) as usize].file_name().unwrap());
+            let len = std::fs::metadata(&f).unwrap().len();
+            match rng.below(4) {
+                0 if len > 0 => {
+                    let at = rng.below(len);
+                    patch(&f, at, &[rng.next_u64() as u8]);
+                }
+                1 => {
+                    let to = rng.below(len + 1);
+                    std::fs::OpenOptions::new().write(true).open(&f).unwrap().set_len(to).unwrap();
+                }
+                2 => {
+                    let extra: Vec<u8> = (0..rng.below(200)).map(|_| rng.next_u64() as u8).collect();
+                    patch(&f, len, &extra);
+                }
+                _ => {
+                    let g = dir.join(files[rng.below(files.len() as u64) as usize].file_name().unwrap());
+                    std::fs::copy(&g, &f).unwrap();
+                }
+            }
+        }
+        let rep = archive::verify(&dir);
+        let Ok(a) = Archive::open(&dir) else {
+            assert!(!rep.ok(), "round {round}: open failed but verify is clean");
+            continue;
+        };
+        let a = std::sync::Arc::new(a);
+        let _ = a.records();
+        let _ = a.return_stats();
+        let Ok(set) = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a.clone()]) else { continue };
+        for spec in [ItemSpec::nstep(5, 0.9).with_frames("img", 3), ItemSpec::sequence(3)] {
+            let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a.clone()]).unwrap();
+            let cfg = SamplerConfig { batch_size: 16, item: spec, schedule: Schedule::OfflineOnly, seed: round };
+            if let Ok(mut s) = Sampler::new(cfg, &schema, Some(set), None) {
+                let mut buf = BatchBuf::for_layout(s.layout());
+                for _ in 0..3 {
+                    if s.sample(&mut buf).is_err() {
+                        break;
+                    }
+                }
+            }
+        }
+        drop(set);
+        if rep.ok() {
+            // A clean verify vouches for every byte an item reads.
+            assert_eq!(check_synthetic(&a).map_err(|e| format!("round {round}: {e}")).unwrap(), 10);
+        }
+    }
+}

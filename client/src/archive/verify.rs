@@ -194,7 +194,14 @@ pub fn verify(dir: &Path) -> VerifyReport {
         let stats = ReturnStats::from_records(&good);
         let terminal = good.iter().filter(|r| r.end == EpisodeEnd::Terminal).count() as u64;
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-9 * (1.0 + a.abs().max(b.abs()));
-        if report.damage.is_empty() && (seal.returns.episodes != stats.episodes || !close(seal.returns.mean, stats.mean) || seal.terminal_episodes != terminal) {
+        let r = &seal.returns;
+        let same = r.episodes == stats.episodes
+            && close(r.mean, stats.mean)
+            && close(r.std, stats.std)
+            && close(r.min, stats.min)
+            && close(r.max, stats.max)
+            && seal.terminal_episodes == terminal;
+        if report.damage.is_empty() && !same {
             report.damage.push(Damage {
                 path: dir.join(super::SEAL_FILE),
                 offset: 0,
