@@ -20,6 +20,7 @@ pub mod sampler;
 pub mod schema;
 pub mod select;
 pub mod steps;
+pub mod wire;
 #[doc(hidden)]
 pub mod testing;
 
