@@ -126,11 +126,11 @@ impl ArrayDesc {
 /// The arrays of a batch and where they lie. N-step batches hold
 /// `obs/<field>`, `next_obs/<field>`, `action`, `reward` (the n-step
 /// return), `discount` (the n-step discount), `steps` (u32: n actually used)
-/// per item; sequence batches hold `obs/<field>`, `action`, `reward`,
-/// `discount`, `flags` with a sequence dimension after the batch dimension.
-/// Both end with `source` (u32: 0 for online, k+1 for offline archive k of
-/// the sampler) and `key` (u64: the step's index in that archive, or its
-/// global step number in the ring).
+/// per item (i32); sequence batches hold `obs/<field>`, `action`, `reward`,
+/// `discount`, `flags` (u8) with a sequence dimension after the batch
+/// dimension. Both end with `source` (i32: 0 for online, k+1 for offline
+/// archive k of the sampler) and `key` (i64: the step's index in that
+/// archive, or its global step number in the ring).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BatchLayout {
     pub batch_size: usize,
@@ -141,16 +141,22 @@ pub struct BatchLayout {
 impl BatchLayout {
     pub fn new(schema: &Schema, spec: &ItemSpec, batch_size: usize) -> Result<BatchLayout, BatchError> {
         spec.validate(schema)?;
-        if batch_size == 0 {
-            return Err(BatchError::Spec("batch size must be at least 1".into()));
+        if batch_size == 0 || batch_size > 1 << 20 {
+            return Err(BatchError::Spec(format!("batch size {batch_size}: must be in 1..=2^20")));
         }
         let b = batch_size;
         let mut arrays = Vec::new();
         let mut off = 0usize;
+        let mut too_big = false;
         let mut push = |name: String, dtype: DType, shape: Vec<usize>| {
-            let len = shape.iter().product::<usize>() * dtype.size();
-            arrays.push(ArrayDesc { name, dtype, shape, offset: off, len });
-            off = (off + len).div_ceil(BATCH_ALIGN) * BATCH_ALIGN;
+            let len = shape.iter().try_fold(dtype.size(), |a, &d| a.checked_mul(d));
+            match len.and_then(|l| off.checked_add(l).map(|end| (l, end))) {
+                Some((len, end)) if end <= 1 << 40 => {
+                    arrays.push(ArrayDesc { name, dtype, shape, offset: off, len });
+                    off = end.div_ceil(BATCH_ALIGN) * BATCH_ALIGN;
+                }
+                _ => too_big = true,
+            }
         };
         let with_frames = |name: &str, shape: &[usize]| {
             let k = spec.frames(name) as usize;
@@ -198,6 +204,9 @@ impl BatchLayout {
         }
         push("source".into(), DType::I32, vec![b]);
         push("key".into(), DType::I64, vec![b]);
+        if too_big {
+            return Err(BatchError::Spec("a batch of this size would exceed 1 TiB".into()));
+        }
         Ok(BatchLayout { batch_size, arrays, total_len: off })
     }
 

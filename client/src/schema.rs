@@ -149,14 +149,19 @@ impl Field {
         }
     }
 
-    /// Elements per step.
+    /// Elements per step (saturating: a validated schema never gets near).
     pub fn elements(&self) -> usize {
-        self.shape.iter().product()
+        self.shape.iter().fold(1usize, |a, &d| a.saturating_mul(d))
     }
 
-    /// Bytes per step.
+    /// Bytes per step (saturating, as `elements`).
     pub fn stride(&self) -> usize {
-        self.elements() * self.dtype.size()
+        self.elements().saturating_mul(self.dtype.size())
+    }
+
+    /// Bytes per step, or None on overflow.
+    fn checked_stride(&self) -> Option<usize> {
+        self.shape.iter().try_fold(self.dtype.size(), |a, &d| a.checked_mul(d))
     }
 
     fn type_text(&self) -> String {
@@ -271,7 +276,7 @@ impl Schema {
             if f.shape.iter().any(|&d| d == 0 || d > u32::MAX as usize) {
                 return Err(bad(&f.name, "dimensions must be in 1..=2^32-1".into()));
             }
-            if f.stride() > 1 << 30 {
+            if f.checked_stride().is_none_or(|s| s > 1 << 30) {
                 return Err(bad(&f.name, "a step of one field may hold at most 1 GiB".into()));
             }
         }
@@ -458,6 +463,9 @@ mod tests {
         let zero = Schema::new(vec![Field::new("z", DType::F32, &[0])], (DType::F32, &[1]));
         assert!(zero.is_err());
         assert!(Schema::parse("x:q8[2];action:f32").is_err());
+        // Shapes whose product overflows are an error, not a panic.
+        assert!(Schema::parse("x:u8[4294967295,4294967295,4294967295];action:f32").is_err());
+        assert!(Schema::parse("x:u8[65536,65536,65536,65536];action:f32").is_err());
         assert!(Schema::parse("x:f32[2]").is_err());
     }
 

@@ -41,6 +41,8 @@ pub enum ArchiveError {
     Foreign { path: PathBuf, what: String },
     #[error("{path}: the archive is sealed; it cannot be written")]
     Sealed { path: PathBuf },
+    #[error("{path}: another process is writing this archive")]
+    Locked { path: PathBuf },
     #[error("{path}: an earlier append failed mid-write; reopen the archive (recovery) before writing or sealing")]
     Poisoned { path: PathBuf },
     #[error("invalid episode: {what}")]
@@ -79,7 +81,7 @@ pub const SEAL_FILE: &str = "seal.json";
 /// Reads and checks `meta.json` of an archive directory.
 pub(crate) fn read_meta(dir: &Path) -> Result<ArchiveMeta, ArchiveError> {
     let path = dir.join(META_FILE);
-    let text = std::fs::read(&path).map_err(|e| ArchiveError::io(&path, e))?;
+    let text = read_small(&path, 16 << 20)?;
     // The format name and version first, so that a newer archive gets a
     // clear version error rather than "unknown field".
     let loose: serde_json::Value = serde_json::from_slice(&text).map_err(|e| ArchiveError::Foreign {
@@ -107,13 +109,42 @@ pub(crate) fn read_meta(dir: &Path) -> Result<ArchiveMeta, ArchiveError> {
 /// Reads `seal.json` if the archive is sealed.
 pub(crate) fn read_seal(dir: &Path) -> Result<Option<SealInfo>, ArchiveError> {
     let path = dir.join(SEAL_FILE);
-    match std::fs::read(&path) {
-        Ok(text) => serde_json::from_slice(&text)
-            .map(Some)
-            .map_err(|e| ArchiveError::corrupted(&path, 0, format!("seal.json does not parse: {e}"))),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(ArchiveError::io(&path, e)),
+    match std::fs::symlink_metadata(&path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        _ => {}
     }
+    let text = read_small(&path, 1 << 20)?;
+    serde_json::from_slice(&text)
+        .map(Some)
+        .map_err(|e| ArchiveError::corrupted(&path, 0, format!("seal.json does not parse: {e}")))
+}
+
+/// Opens a file for reading, refusing anything but a regular file (a FIFO
+/// or device would block or lie). Returns the file and its length.
+pub(crate) fn open_regular(path: &Path) -> Result<(std::fs::File, u64), ArchiveError> {
+    use std::os::unix::fs::OpenOptionsExt;
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .custom_flags(libc::O_NONBLOCK)
+        .open(path)
+        .map_err(|e| ArchiveError::io(path, e))?;
+    let m = f.metadata().map_err(|e| ArchiveError::io(path, e))?;
+    if !m.is_file() {
+        return Err(ArchiveError::corrupted(path, 0, "not a regular file"));
+    }
+    Ok((f, m.len()))
+}
+
+/// Reads a small regular file whole, refusing one longer than `max`.
+fn read_small(path: &Path, max: u64) -> Result<Vec<u8>, ArchiveError> {
+    use std::io::Read;
+    let (mut f, len) = open_regular(path)?;
+    if len > max {
+        return Err(ArchiveError::corrupted(path, max, format!("{len} bytes: larger than any valid file of its kind ({max})")));
+    }
+    let mut text = Vec::with_capacity(len as usize);
+    f.read_to_end(&mut text).map_err(|e| ArchiveError::io(path, e))?;
+    Ok(text)
 }
 
 /// Per-column checksums of one episode: CRC-32C of its bytes in each
@@ -152,52 +183,107 @@ pub(crate) struct Scan {
     pub stopped: Option<(u64, String)>,
 }
 
+/// Records read per `pread` while scanning.
+const SCAN_BLOCK: usize = 1024;
+
 /// Finds the committed prefix of an index: the records, in order, whose
-/// checksum holds, that continue the previous one (first step, position),
-/// whose steps lie inside every column (`col_steps` is the shortest
-/// column's length in whole steps) and whose `sums.bin` entry exists and
-/// matches the record (`sums` is that file's body, `sums_len` its entry
-/// length).
-pub(crate) fn scan_index(index: &[u8], tag: u64, col_steps: u64, sums: &[u8], sums_len: usize) -> Scan {
-    let body = index.get(HEADER_LEN..).unwrap_or(&[]);
-    let mut records = Vec::with_capacity(body.len() / RECORD_LEN);
+/// checksum holds, that continue the previous one (first step, position)
+/// and whose `sums.bin` entry exists and matches the record. Reads both
+/// files with `pread` in blocks (never through a map, so a concurrent
+/// truncation of the tail is harmless, and never more than it needs).
+pub(crate) fn scan_files(index: &std::fs::File, ipath: &Path, sums: &std::fs::File, spath: &Path, tag: u64, sums_len: usize) -> Result<Scan, ArchiveError> {
+    use std::os::unix::fs::FileExt;
+    let mut records = Vec::new();
     let mut steps = 0u64;
-    let mut stopped = None;
-    for (i, chunk) in body.chunks(RECORD_LEN).enumerate() {
-        let off = (HEADER_LEN + i * RECORD_LEN) as u64;
-        let rec = match EpisodeRecord::decode(chunk, tag) {
-            Ok(r) => r,
-            Err((o, what)) => {
-                stopped = Some((off + o as u64, what));
+    let mut ibuf = vec![0u8; SCAN_BLOCK * RECORD_LEN];
+    let mut sbuf = vec![0u8; SCAN_BLOCK * sums_len];
+    let read = |f: &std::fs::File, p: &Path, buf: &mut [u8], off: u64| -> Result<usize, ArchiveError> {
+        let mut n = 0;
+        while n < buf.len() {
+            match f.read_at(&mut buf[n..], off + n as u64) {
+                Ok(0) => break,
+                Ok(k) => n += k,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(ArchiveError::io(p, e)),
+            }
+        }
+        Ok(n)
+    };
+    loop {
+        let i0 = records.len();
+        let ioff = (HEADER_LEN + i0 * RECORD_LEN) as u64;
+        let got = read(index, ipath, &mut ibuf, ioff)?;
+        let sgot = read(sums, spath, &mut sbuf, (HEADER_LEN + i0 * sums_len) as u64)?;
+        let whole = got / RECORD_LEN;
+        for k in 0..whole {
+            let i = i0 + k;
+            let off = ioff + (k * RECORD_LEN) as u64;
+            let rec = match EpisodeRecord::decode(&ibuf[k * RECORD_LEN..(k + 1) * RECORD_LEN], tag) {
+                Ok(r) => r,
+                Err((o, what)) => return Ok(Scan { records, steps, stopped: Some((off + o as u64, what)) }),
+            };
+            let entry = sbuf.get(k * sums_len..(k + 1) * sums_len).filter(|_| (k + 1) * sums_len <= sgot);
+            let what = if rec.first_step != steps {
+                Some(format!("record starts at step {}, expected {steps}", rec.first_step))
+            } else if rec.position != i as u64 {
+                Some(format!("record has position {}, expected {i}", rec.position))
+            } else if rec.length == 0 || rec.first_step.checked_add(rec.length).is_none() {
+                Some(format!("record has length {}", rec.length))
+            } else if entry.is_none_or(|e| crc32c::crc32c(e) != rec.data_crc) {
+                Some("the record's checksum entry in sums.bin is missing or differs".to_string())
+            } else {
+                None
+            };
+            if let Some(what) = what {
+                return Ok(Scan { records, steps, stopped: Some((off, what)) });
+            }
+            steps += rec.length;
+            records.push(rec);
+        }
+        if whole < SCAN_BLOCK {
+            let stopped = (got % RECORD_LEN != 0).then(|| (ioff + (whole * RECORD_LEN) as u64, "a torn record ends the index".to_string()));
+            return Ok(Scan { records, steps, stopped });
+        }
+    }
+}
+
+impl Scan {
+    /// Drops records (from the end) that reach past `col_steps`, the
+    /// shortest column's length in whole steps.
+    pub(crate) fn trim(&mut self, col_steps: u64) {
+        while let Some(last) = self.records.last() {
+            if last.first_step + last.length <= col_steps {
                 break;
             }
-        };
-        let entry = sums.get(i * sums_len..(i + 1) * sums_len);
-        let what = if rec.first_step != steps {
-            Some(format!("record starts at step {}, expected {steps}", rec.first_step))
-        } else if rec.position != i as u64 {
-            Some(format!("record has position {}, expected {i}", rec.position))
-        } else if rec.length == 0 {
-            Some("record has length 0".to_string())
-        } else if rec.first_step.saturating_add(rec.length) > col_steps {
-            Some(format!(
-                "record covers steps {}..{} but the columns hold {col_steps} steps",
-                rec.first_step,
-                rec.first_step.saturating_add(rec.length)
-            ))
-        } else if entry.is_none_or(|e| crc32c::crc32c(e) != rec.data_crc) {
-            Some("the record's checksum entry in sums.bin is missing or differs".to_string())
-        } else {
-            None
-        };
-        if let Some(what) = what {
-            stopped = Some((off, what));
-            break;
+            let off = (HEADER_LEN + (self.records.len() - 1) * RECORD_LEN) as u64;
+            self.stopped = Some((off, format!("record covers steps {}..{} but the columns hold {col_steps} steps", last.first_step, last.first_step + last.length)));
+            self.steps -= last.length;
+            self.records.pop();
         }
-        steps += rec.length;
-        records.push(rec);
     }
-    Scan { records, steps, stopped }
+}
+
+/// Offset of the first intact record after `after` records in an index
+/// file (looking at most 65536 records further), if any: evidence that the
+/// committed prefix stops at damage, not at a torn tail.
+pub(crate) fn intact_record_after(index: &std::fs::File, tag: u64, after: u64) -> Option<u64> {
+    use std::os::unix::fs::FileExt;
+    let mut buf = vec![0u8; SCAN_BLOCK * RECORD_LEN];
+    let mut at = after + 1;
+    for _ in 0..64 {
+        let off = HEADER_LEN as u64 + at * RECORD_LEN as u64;
+        let got = index.read_at(&mut buf, off).ok()?;
+        for k in 0..got / RECORD_LEN {
+            if EpisodeRecord::decode(&buf[k * RECORD_LEN..(k + 1) * RECORD_LEN], tag).is_ok() {
+                return Some(off + (k * RECORD_LEN) as u64);
+            }
+        }
+        if got < buf.len() {
+            return None;
+        }
+        at += SCAN_BLOCK as u64;
+    }
+    None
 }
 
 pub(crate) fn now_unix_us() -> u64 {

@@ -5,23 +5,24 @@
 
 use super::format::{decode_table_header, ColumnHeader, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC};
 use super::meta::{ArchiveMeta, ReturnStats, SealInfo};
-use super::{decode_sums, read_meta, read_seal, scan_index, ArchiveError};
+use super::{decode_sums, open_regular, read_meta, read_seal, scan_files, ArchiveError};
 use crate::schema::Schema;
-use memmap2::{Advice, Mmap};
+use memmap2::{Advice, Mmap, MmapOptions};
 use std::fs::File;
 use std::os::unix::fs::FileExt;
 use std::path::{Path, PathBuf};
 
-/// Maps a whole file read-only.
+/// Maps the first `len` bytes of a file read-only.
 ///
 /// # Safety
-/// The caller promises that no byte of the file that it will read is
-/// changed, and that the file is not truncated below those bytes, while the
-/// map lives. raed upholds this by mapping only sealed (read-only) files and
-/// the committed prefix of unsealed ones, which the writer never rewrites.
-unsafe fn map_file(file: &File, path: &Path) -> Result<Mmap, ArchiveError> {
+/// The caller promises that none of these bytes is changed, and that the
+/// file is not truncated below `len`, while the map lives. raed upholds this
+/// by mapping only sealed (read-only) files and the committed prefix of
+/// unsealed ones, which the writer never rewrites and recovery never cuts.
+unsafe fn map_file(file: &File, path: &Path, len: u64) -> Result<Mmap, ArchiveError> {
+    let len = usize::try_from(len).map_err(|_| ArchiveError::corrupted(path, 0, "file too large for this machine"))?;
     // SAFETY: forwarded to the caller's promise above.
-    let map = unsafe { Mmap::map(file) }.map_err(|e| ArchiveError::io(path, e))?;
+    let map = unsafe { MmapOptions::new().len(len).map(file) }.map_err(|e| ArchiveError::io(path, e))?;
     // Sampling reads are random: no readahead.
     let _ = map.advise(Advice::Random);
     Ok(map)
@@ -41,9 +42,7 @@ impl Mapped {
 }
 
 fn open_file(path: &Path) -> Result<(File, u64), ArchiveError> {
-    let f = File::open(path).map_err(|e| ArchiveError::io(path, e))?;
-    let len = f.metadata().map_err(|e| ArchiveError::io(path, e))?.len();
-    Ok((f, len))
+    open_regular(path)
 }
 
 fn read_header(f: &File, path: &Path, len: u64) -> Result<[u8; HEADER_LEN], ArchiveError> {
@@ -93,7 +92,7 @@ impl Archive {
         let tag = meta.tag_value().unwrap_or(0);
         let fields = meta.schema.columns();
 
-        let mut files = Vec::with_capacity(fields.len());
+        let mut files: Vec<(File, PathBuf, u64)> = Vec::with_capacity(fields.len());
         let mut strides = Vec::with_capacity(fields.len());
         for (f, c) in fields.iter().zip(&meta.columns) {
             let path = dir.join(&c.file);
@@ -124,55 +123,56 @@ impl Archive {
         let (ifile, ipath, ilen) = open_table(&meta.index.file, INDEX_MAGIC, RECORD_LEN)?;
         let (sfile, spath, slen) = open_table(&meta.index.sums_file, SUMS_MAGIC, sums_len)?;
 
+        let bad_len = |path: &Path, len: u64, want: Option<u64>, what: String| {
+            ArchiveError::corrupted(path, len.min(want.unwrap_or(u64::MAX)), format!("{what} is {len} bytes; {}", want.map_or("the seal's counts overflow".into(), |w| format!("the seal needs {w}"))))
+        };
         let (steps, episodes) = match &seal {
             Some(s) => {
-                let want = (HEADER_LEN as u64).checked_add(s.episodes.saturating_mul(RECORD_LEN as u64));
+                let want = s.episodes.checked_mul(RECORD_LEN as u64).and_then(|b| b.checked_add(HEADER_LEN as u64));
                 if want != Some(ilen) {
-                    let off = ilen.min(want.unwrap_or(u64::MAX));
-                    return Err(ArchiveError::corrupted(&ipath, off, format!("index is {ilen} bytes; the seal's {} episodes need {}", s.episodes, want.map_or("overflow".into(), |w| w.to_string()))));
+                    return Err(bad_len(&ipath, ilen, want, "the index".into()));
                 }
-                let want = (HEADER_LEN as u64).checked_add(s.episodes.saturating_mul(sums_len as u64));
+                let want = s.episodes.checked_mul(sums_len as u64).and_then(|b| b.checked_add(HEADER_LEN as u64));
                 if want != Some(slen) {
-                    let off = slen.min(want.unwrap_or(u64::MAX));
-                    return Err(ArchiveError::corrupted(&spath, off, format!("checksum file is {slen} bytes; the seal's {} episodes need {}", s.episodes, want.map_or("overflow".into(), |w| w.to_string()))));
+                    return Err(bad_len(&spath, slen, want, "the checksum file".into()));
                 }
                 for ((_, path, len), &stride) in files.iter().zip(&strides) {
                     let want = s.steps.checked_mul(stride).and_then(|b| b.checked_add(HEADER_LEN as u64));
                     if want != Some(*len) {
-                        let off = (*len).min(want.unwrap_or(u64::MAX));
-                        return Err(ArchiveError::corrupted(path, off, format!("column is {len} bytes; the seal's {} steps need {}", s.steps, want.map_or("overflow".into(), |w| w.to_string()))));
+                        return Err(bad_len(path, *len, want, "the column".into()));
                     }
                 }
                 (s.steps, s.episodes)
             }
-            None => (0, 0),
+            None => {
+                // The committed prefix: the index first, then the column
+                // lengths (which only grow), so every record found has its
+                // data in place.
+                let mut scan = scan_files(&ifile, &ipath, &sfile, &spath, tag, sums_len)?;
+                let mut col_steps = u64::MAX;
+                for ((f, path, len), s) in files.iter_mut().zip(&strides) {
+                    *len = f.metadata().map_err(|e| ArchiveError::io(path, e))?.len();
+                    col_steps = col_steps.min(len.saturating_sub(HEADER_LEN as u64) / s);
+                }
+                scan.trim(col_steps);
+                (scan.steps, scan.records.len() as u64)
+            }
         };
 
-        // SAFETY: a sealed index is read-only and never changes; an unsealed
-        // one is only appended to past what we read, or cut back to its
-        // committed prefix, which is what `scan_index` reads.
-        let imap = if ilen > 0 { Some(unsafe { map_file(&ifile, &ipath) }?) } else { None };
-        let index = Mapped { path: ipath, len: ilen, map: imap };
+        // Map exactly the committed bytes (the whole file when sealed).
+        let ilen_c = HEADER_LEN as u64 + episodes * RECORD_LEN as u64;
+        let slen_c = HEADER_LEN as u64 + episodes * sums_len as u64;
+        // SAFETY: a sealed file is read-only and never changes; an unsealed
+        // one is only appended to past its committed prefix, which is all
+        // we map.
+        let index = Mapped { path: ipath.clone(), len: ilen, map: Some(unsafe { map_file(&ifile, &ipath, ilen_c) }?) };
         // SAFETY: as for the index.
-        let smap = if slen > 0 { Some(unsafe { map_file(&sfile, &spath) }?) } else { None };
-        let sums = Mapped { path: spath, len: slen, map: smap };
-        let (steps, episodes) = if seal.is_some() {
-            (steps, episodes)
-        } else {
-            let col_steps = files
-                .iter()
-                .zip(&strides)
-                .map(|((_, _, len), s)| len.saturating_sub(HEADER_LEN as u64) / s)
-                .min()
-                .unwrap_or(0);
-            let scan = scan_index(index.bytes(), tag, col_steps, sums.bytes().get(HEADER_LEN..).unwrap_or(&[]), sums_len);
-            (scan.steps, scan.records.len() as u64)
-        };
+        let sums = Mapped { path: spath.clone(), len: slen, map: Some(unsafe { map_file(&sfile, &spath, slen_c) }?) };
         let mut columns = Vec::with_capacity(files.len());
-        for (file, path, len) in files {
-            // SAFETY: as for the index; we read only the committed steps,
-            // which lie inside the file (checked above or by the scan).
-            let map = if len > HEADER_LEN as u64 { Some(unsafe { map_file(&file, &path) }?) } else { None };
+        for ((file, path, len), &stride) in files.into_iter().zip(&strides) {
+            let clen = HEADER_LEN as u64 + steps * stride;
+            // SAFETY: as for the index; `clen <= len` (checked above).
+            let map = Some(unsafe { map_file(&file, &path, clen) }?);
             columns.push(Mapped { path, len, map });
         }
         Ok(Archive {
@@ -228,6 +228,16 @@ impl Archive {
     pub(crate) fn index_bytes(&self) -> &[u8] {
         self.index.bytes()
     }
+    /// The offset of an intact index record past the committed prefix of
+    /// an unsealed archive, if there is one (see `verify`).
+    pub(crate) fn intact_record_past_prefix(&self) -> Option<u64> {
+        if self.seal.is_some() {
+            return None;
+        }
+        let f = File::open(&self.index.path).ok()?;
+        super::intact_record_after(&f, self.tag, self.episodes)
+    }
+
     pub(crate) fn sums_path(&self) -> &Path {
         &self.sums.path
     }
@@ -260,10 +270,11 @@ impl Archive {
     /// Index record `i`, checked (checksum, and that it lies inside the
     /// columns).
     pub fn record(&self, i: u64) -> Result<EpisodeRecord, ArchiveError> {
-        let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
         if i >= self.episodes {
+            let off = (HEADER_LEN as u64).saturating_add(i.saturating_mul(RECORD_LEN as u64));
             return Err(ArchiveError::corrupted(&self.index.path, off, format!("episode {i} does not exist ({} episodes)", self.episodes)));
         }
+        let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
         let b = self.index.bytes();
         let chunk = b.get(off as usize..off as usize + RECORD_LEN).ok_or_else(|| ArchiveError::corrupted(&self.index.path, b.len() as u64, "index ends inside a record"))?;
         let r = EpisodeRecord::decode(chunk, self.tag).map_err(|(o, what)| ArchiveError::corrupted(&self.index.path, off + o as u64, what))?;
@@ -275,7 +286,7 @@ impl Archive {
 
     /// Every index record, checked one by one and for continuity.
     pub fn records(&self) -> Result<Vec<EpisodeRecord>, ArchiveError> {
-        let mut out = Vec::with_capacity(self.episodes as usize);
+        let mut out = Vec::with_capacity(self.episodes.min(1 << 16) as usize);
         let mut next = 0u64;
         for i in 0..self.episodes {
             let r = self.record(i)?;

@@ -246,3 +246,33 @@ fn verify_finds_a_damaged_record_in_the_middle_of_an_unsealed_index() {
     assert_eq!(rep.damage[0].offset, (HEADER_LEN + 2 * RECORD_LEN) as u64);
     assert!(rep.damage[0].what.contains("in the middle"));
 }
+
+#[test]
+fn hostile_files_are_errors_not_hangs_or_aborts() {
+    let dir = tempfile::tempdir().unwrap();
+    let schema = small_schema();
+    let mut w = ArchiveWriter::create(dir.path(), info("hostile"), schema.clone(), WriterOptions::default()).unwrap();
+    w.append_episode(&episode(&schema, 0, 5, EpisodeEnd::Terminal).as_steps(), 0).unwrap();
+    let path = w.dir().to_path_buf();
+    // One writer per archive, across processes (flock).
+    assert!(matches!(ArchiveWriter::reopen(&path, WriterOptions::default()), Err(ArchiveError::Locked { .. })));
+    drop(w);
+    // A sparse terabyte index: the scan reads what it needs, allocates nothing big.
+    let idx = path.join("index.bin");
+    std::fs::OpenOptions::new().write(true).open(&idx).unwrap().set_len(1 << 40).unwrap();
+    let a = Archive::open(&path).unwrap();
+    assert_eq!(a.episodes(), 1);
+    drop(a);
+    let (w, rec) = ArchiveWriter::reopen(&path, WriterOptions::default()).unwrap();
+    assert_eq!(rec.episodes, 1);
+    drop(w);
+    assert_eq!(std::fs::metadata(&idx).unwrap().len(), (HEADER_LEN + RECORD_LEN) as u64);
+    // A FIFO in place of meta.json: an error, not a hang.
+    std::fs::remove_file(path.join(META_FILE)).unwrap();
+    let c = std::ffi::CString::new(path.join(META_FILE).as_os_str().as_encoded_bytes()).unwrap();
+    // SAFETY: valid C string.
+    assert_eq!(unsafe { libc::mkfifo(c.as_ptr(), 0o600) }, 0);
+    let e = Archive::open(&path).unwrap_err();
+    assert!(e.to_string().contains("not a regular file"), "{e}");
+    assert!(!verify(&path).ok());
+}

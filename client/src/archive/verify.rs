@@ -213,21 +213,16 @@ pub fn verify(dir: &Path) -> VerifyReport {
     // writer died; recovery cuts it. It is not damage, unless an intact
     // record follows the point where the committed prefix stops: then a
     // record in the middle was damaged, and recovery would cut good data.
-    if !archive.is_sealed() {
-        let tag = archive.meta().tag_value().unwrap_or(0);
-        let stop = HEADER_LEN + archive.episodes() as usize * RECORD_LEN;
-        let body = archive.index_bytes().get(stop..).unwrap_or(&[]);
-        if let Some(j) = body.chunks_exact(RECORD_LEN).skip(1).position(|c| super::format::EpisodeRecord::decode(c, tag).is_ok()) {
-            report.damage.push(Damage {
-                path: archive.index_path().to_path_buf(),
-                offset: stop as u64,
-                what: format!(
-                    "the committed prefix ends at record {} but record {} after it is intact: a record in the middle is damaged",
-                    archive.episodes(),
-                    archive.episodes() as usize + j + 1
-                ),
-            });
-        }
+    if let Some(at) = archive.intact_record_past_prefix() {
+        let stop = HEADER_LEN as u64 + archive.episodes() * RECORD_LEN as u64;
+        report.damage.push(Damage {
+            path: archive.index_path().to_path_buf(),
+            offset: stop,
+            what: format!(
+                "the committed prefix ends at record {} but the record at byte {at} after it is intact: a record in the middle is damaged",
+                archive.episodes()
+            ),
+        });
     }
     report
 }

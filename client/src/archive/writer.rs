@@ -4,7 +4,7 @@
 
 use super::format::{decode_table_header, encode_table_header, ColumnHeader, EpisodeEnd, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC};
 use super::meta::{ArchiveMeta, ExperimentInfo, ReturnStats, SealInfo};
-use super::{decode_sums, now_unix_ms, read_meta, read_seal, scan_index, sums_entry, ArchiveError, META_FILE, SEAL_FILE};
+use super::{decode_sums, now_unix_ms, read_meta, read_seal, scan_files, sums_entry, ArchiveError, META_FILE, SEAL_FILE};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::Steps;
 use std::fs::{File, OpenOptions};
@@ -151,6 +151,9 @@ fn open_rw(path: &Path, fault: &Option<Arc<FaultPlan>>, create: bool) -> Result<
         o.create_new(true);
     }
     let file = o.open(path).map_err(|e| ArchiveError::io(path, e))?;
+    if !file.metadata().map_err(|e| ArchiveError::io(path, e))?.is_file() {
+        return Err(ArchiveError::corrupted(path, 0, "not a regular file"));
+    }
     Ok(Io {
         file,
         path: path.to_path_buf(),
@@ -289,6 +292,7 @@ impl ArchiveWriter {
             strides.push(f.stride() as u64);
         }
         let index = open_rw(&dir.join(&meta.index.file), &opts.fault, false)?;
+        lock_writer(&index, &dir)?;
         let sums = open_rw(&dir.join(&meta.index.sums_file), &opts.fault, false)?;
         let sums_len = meta.index.sums_record_len;
         let mut w = ArchiveWriter {
@@ -321,15 +325,13 @@ impl ArchiveWriter {
 
     /// Finds the committed prefix and cuts everything after it.
     fn recover(&mut self) -> Result<Recovery, ArchiveError> {
-        let read = |io: &Io| std::fs::read(&io.path).map_err(|e| ArchiveError::io(&io.path, e));
-        let index_bytes = read(&self.index)?;
-        let sums_bytes = read(&self.sums)?;
-        let ipath = &self.index.path;
-        let spath = &self.sums.path;
-        decode_table_header(&index_bytes, INDEX_MAGIC, RECORD_LEN as u32)
-            .map_err(|(o, what)| ArchiveError::corrupted(ipath, o as u64, what))?;
-        decode_table_header(&sums_bytes, SUMS_MAGIC, self.sums_len as u32)
-            .map_err(|(o, what)| ArchiveError::corrupted(spath, o as u64, what))?;
+        let mut hdr = [0u8; HEADER_LEN];
+        for (io, magic, rl) in [(&self.index, INDEX_MAGIC, RECORD_LEN as u32), (&self.sums, SUMS_MAGIC, self.sums_len as u32)] {
+            io.file.read_exact_at(&mut hdr, 0).map_err(|e| ArchiveError::corrupted(&io.path, 0, format!("cannot read the header: {e}")))?;
+            decode_table_header(&hdr, magic, rl).map_err(|(o, what)| ArchiveError::corrupted(&io.path, o as u64, what))?;
+        }
+        let (index_len, sums_len_bytes) = (self.index.len()?, self.sums.len()?);
+        let mut scan = scan_files(&self.index.file, &self.index.path, &self.sums.file, &self.sums.path, self.tag, self.sums_len)?;
         let mut col_steps = u64::MAX;
         let mut col_lens = Vec::new();
         for (io, &s) in self.columns.iter().zip(&self.strides) {
@@ -337,21 +339,21 @@ impl ArchiveWriter {
             col_lens.push(len);
             col_steps = col_steps.min(len.saturating_sub(HEADER_LEN as u64) / s);
         }
-        let sums_body = &sums_bytes[HEADER_LEN..];
-        let mut scan = scan_index(&index_bytes, self.tag, col_steps, sums_body, self.sums_len);
+        scan.trim(col_steps);
         // With `sync` the data of a record is durable before the record; a
         // writer without it can leave a record whose data never reached the
         // disk. Drop trailing records whose data fails its checksums.
+        let mut entry = vec![0u8; self.sums_len];
         while let Some(last) = scan.records.last().copied() {
             let i = scan.records.len() - 1;
-            let want = decode_sums(&sums_body[i * self.sums_len..(i + 1) * self.sums_len]);
+            self.sums
+                .file
+                .read_exact_at(&mut entry, (HEADER_LEN + i * self.sums_len) as u64)
+                .map_err(|e| ArchiveError::io(&self.sums.path, e))?;
+            let want = decode_sums(&entry);
             let mut ok = true;
             for ((io, &s), &w) in self.columns.iter().zip(&self.strides).zip(&want) {
-                let mut buf = vec![0u8; (last.length * s) as usize];
-                io.file
-                    .read_exact_at(&mut buf, HEADER_LEN as u64 + last.first_step * s)
-                    .map_err(|e| ArchiveError::io(&io.path, e))?;
-                ok &= crc32c::crc32c(&buf) == w;
+                ok &= crc_of_range(io, HEADER_LEN as u64 + last.first_step * s, last.length * s)? == w;
             }
             if ok {
                 break;
@@ -366,10 +368,10 @@ impl ArchiveWriter {
         let n = scan.records.len() as u64;
         let mut cut = 0u64;
         let idx_len = HEADER_LEN as u64 + n * RECORD_LEN as u64;
-        cut += (index_bytes.len() as u64).saturating_sub(idx_len);
+        cut += index_len.saturating_sub(idx_len);
         self.index.set_len(idx_len)?;
         let sums_len = HEADER_LEN as u64 + n * self.sums_len as u64;
-        cut += (sums_bytes.len() as u64).saturating_sub(sums_len);
+        cut += sums_len_bytes.saturating_sub(sums_len);
         self.sums.set_len(sums_len)?;
         for ((io, &s), &len) in self.columns.iter().zip(&self.strides).zip(&col_lens) {
             let want = HEADER_LEN as u64 + scan.steps * s;
@@ -491,13 +493,17 @@ impl ArchiveWriter {
         if self.poisoned {
             return Err(ArchiveError::Poisoned { path: self.dir.clone() });
         }
+        // Exactly the committed bytes, nothing after them.
+        for (io, &s) in self.columns.iter().zip(&self.strides) {
+            io.set_len(HEADER_LEN as u64 + self.steps * s)?;
+        }
+        self.index.set_len(HEADER_LEN as u64 + self.episodes * RECORD_LEN as u64)?;
+        self.sums.set_len(HEADER_LEN as u64 + self.episodes * self.sums_len as u64)?;
         for io in self.files() {
             io.sync()?;
         }
-        let read = |io: &Io| std::fs::read(&io.path).map_err(|e| ArchiveError::io(&io.path, e));
-        let index_bytes = read(&self.index)?;
-        let sums_bytes = read(&self.sums)?;
-        let scan = scan_index(&index_bytes, self.tag, self.steps, sums_bytes.get(HEADER_LEN..).unwrap_or(&[]), self.sums_len);
+        let mut scan = scan_files(&self.index.file, &self.index.path, &self.sums.file, &self.sums.path, self.tag, self.sums_len)?;
+        scan.trim(self.steps);
         if scan.records.len() as u64 != self.episodes || scan.steps != self.steps {
             let (off, what) = scan.stopped.unwrap_or((0, "index disagrees with the writer".into()));
             return Err(ArchiveError::corrupted(&self.index.path, off, what));
@@ -535,6 +541,37 @@ impl ArchiveWriter {
         let seal = w.seal_as(true)?;
         Ok((rec, seal))
     }
+}
+
+/// CRC-32C of `len` bytes of a file from `off`, read in 1 MiB pieces.
+fn crc_of_range(io: &Io, off: u64, len: u64) -> Result<u32, ArchiveError> {
+    let mut buf = vec![0u8; len.min(1 << 20) as usize];
+    let mut crc = 0u32;
+    let mut done = 0u64;
+    while done < len {
+        let n = (len - done).min(buf.len() as u64) as usize;
+        io.file.read_exact_at(&mut buf[..n], off + done).map_err(|e| ArchiveError::io(&io.path, e))?;
+        crc = crc32c::crc32c_append(crc, &buf[..n]);
+        done += n as u64;
+    }
+    Ok(crc)
+}
+
+/// Takes the archive's writer lock (an exclusive `flock` on its index,
+/// held as long as the file is open): one writer per archive, across
+/// processes.
+fn lock_writer(io: &Io, dir: &Path) -> Result<(), ArchiveError> {
+    use std::os::unix::io::AsRawFd;
+    // SAFETY: a valid open fd.
+    let rc = unsafe { libc::flock(io.file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) };
+    if rc != 0 {
+        let e = std::io::Error::last_os_error();
+        if e.raw_os_error() == Some(libc::EWOULDBLOCK) {
+            return Err(ArchiveError::Locked { path: dir.to_path_buf() });
+        }
+        return Err(ArchiveError::io(&io.path, e));
+    }
+    Ok(())
 }
 
 fn check_column_header(io: &Io, want: &ColumnHeader) -> Result<(), ArchiveError> {
