@@ -13,9 +13,9 @@
 
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::Steps;
-use memmap2::{Mmap, MmapMut};
+use memmap2::{MmapOptions, MmapRaw};
 use std::collections::HashMap;
-use std::fs::{File, OpenOptions};
+use std::fs::OpenOptions;
 use std::os::unix::fs::{OpenOptionsExt, PermissionsExt};
 use std::os::unix::io::AsRawFd;
 use std::path::{Path, PathBuf};
@@ -96,8 +96,8 @@ pub struct RingLayout {
     pub total_len: usize,
 }
 
-fn round_up(x: usize, a: usize) -> usize {
-    x.div_ceil(a) * a
+fn round_up(x: usize, a: usize) -> Option<usize> {
+    x.div_ceil(a).checked_mul(a)
 }
 
 impl RingLayout {
@@ -106,14 +106,15 @@ impl RingLayout {
             return Err("capacity must be at least 1".into());
         }
         let cap = usize::try_from(capacity).map_err(|_| "capacity too large")?;
-        let header_len = round_up(H_SCHEMA + schema_json_len, PAGE);
+        let header_len = round_up(H_SCHEMA.checked_add(schema_json_len).ok_or("schema too large")?, PAGE).ok_or("schema too large")?;
         let meta_offset = header_len;
         let mut off = round_up(
             meta_offset
                 .checked_add(cap.checked_mul(META_LEN).ok_or("capacity too large")?)
                 .ok_or("capacity too large")?,
             PAGE,
-        );
+        )
+        .ok_or("capacity too large")?;
         let cols = schema.columns();
         let mut column_offsets = Vec::new();
         let mut strides = Vec::new();
@@ -121,7 +122,7 @@ impl RingLayout {
             column_offsets.push(off);
             strides.push(f.stride());
             let bytes = cap.checked_mul(f.stride()).ok_or("ring too large")?;
-            off = round_up(off.checked_add(bytes).ok_or("ring too large")?, PAGE);
+            off = round_up(off.checked_add(bytes).ok_or("ring too large")?, PAGE).ok_or("ring too large")?;
         }
         Ok(RingLayout {
             capacity,
@@ -152,7 +153,9 @@ fn get_u64(b: &[u8], off: usize) -> u64 {
 /// Shared read access to a mapped ring: the cursors, slot metadata and
 /// column data. Both the writer and readers use it.
 struct RingView {
-    base: *const u8,
+    /// Raw pointer to the mapping (writable for the writer); no Rust
+    /// reference ever spans memory another process writes.
+    base: *mut u8,
     layout: RingLayout,
 }
 
@@ -195,7 +198,8 @@ impl RingView {
 
 /// The single writer of a ring.
 pub struct RingWriter {
-    map: MmapMut,
+    /// Keeps the mapping alive; all access goes through `view`.
+    _map: MmapRaw,
     view: RingView,
     path: PathBuf,
     schema: Schema,
@@ -245,18 +249,21 @@ impl RingWriter {
         }
         // SAFETY: we created the file and are its only writer; readers map
         // it read-only and access shared words atomically.
-        let mut map = unsafe { MmapMut::map_mut(&file) }.map_err(io).map_err(cleanup)?;
+        let map = MmapRaw::map_raw(&file).map_err(io).map_err(cleanup)?;
         {
-            let b = &mut map[..];
+            let mut b = vec![0u8; H_SCHEMA + json.len()];
             b[H_MAGIC..H_MAGIC + 8].copy_from_slice(&RING_MAGIC);
-            put_u32(b, H_VERSION, RING_VERSION);
-            put_u64(b, H_CAPACITY, capacity);
-            put_u64(b, H_TOTAL, layout.total_len as u64);
-            put_u32(b, H_SCHEMA_LEN, json.len() as u32);
-            put_u32(b, H_WRITER_PID, std::process::id());
-            b[H_SCHEMA..H_SCHEMA + json.len()].copy_from_slice(&json);
+            put_u32(&mut b, H_VERSION, RING_VERSION);
+            put_u64(&mut b, H_CAPACITY, capacity);
+            put_u64(&mut b, H_TOTAL, layout.total_len as u64);
+            put_u32(&mut b, H_SCHEMA_LEN, json.len() as u32);
+            put_u32(&mut b, H_WRITER_PID, std::process::id());
+            b[H_SCHEMA..].copy_from_slice(&json);
+            // SAFETY: the header lies inside the fresh mapping; no reader
+            // looks before the ready word is set below.
+            unsafe { std::ptr::copy_nonoverlapping(b.as_ptr(), map.as_mut_ptr(), b.len()) };
         }
-        let view = RingView { base: map.as_ptr(), layout };
+        let view = RingView { base: map.as_mut_ptr(), layout };
         for g in 0..capacity {
             let m = view.meta(g);
             m.step.store(NONE, Ordering::Relaxed);
@@ -266,9 +273,9 @@ impl RingWriter {
         // The ready word last: readers check it.
         fence(Ordering::Release);
         // SAFETY: H_READY is 4-aligned inside the header.
-        unsafe { &*(map.as_ptr().add(H_READY) as *const AtomicU32) }.store(READY, Ordering::Release);
+        unsafe { &*(map.as_mut_ptr().add(H_READY) as *const AtomicU32) }.store(READY, Ordering::Release);
         Ok(RingWriter {
-            map,
+            _map: map,
             view,
             path: path.to_path_buf(),
             schema: schema.clone(),
@@ -345,7 +352,7 @@ impl RingWriter {
         let data_cols = &steps.columns[..ncols - 1];
         let reserved = self.view.atomic_u64(H_RESERVED);
         let committed = self.view.atomic_u64(H_COMMITTED);
-        let base = self.map.as_mut_ptr();
+        let base = self.view.base;
         for (i, &f) in flags.iter().enumerate() {
             let g = self.head;
             // Announce the overwrite of slot g % cap before touching it.
@@ -409,7 +416,7 @@ impl Drop for RingWriter {
 
 /// A reader of a ring, in any process.
 pub struct RingReader {
-    _map: Mmap,
+    _map: MmapRaw,
     view: RingView,
     path: PathBuf,
     schema: Schema,
@@ -419,39 +426,60 @@ impl RingReader {
     /// Opens a ring file read-only, checking its header.
     pub fn open(path: &Path) -> Result<RingReader, RingError> {
         let inval = |what: String| RingError::Invalid { path: path.into(), what };
-        let file = File::open(path).map_err(|e| RingError::Io { path: path.into(), source: e })?;
-        let len = file.metadata().map_err(|e| RingError::Io { path: path.into(), source: e })?.len();
+        let ioerr = |e| RingError::Io { path: path.into(), source: e };
+        let file = OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK).open(path).map_err(ioerr)?;
+        let md = file.metadata().map_err(ioerr)?;
+        if !md.is_file() {
+            return Err(inval("not a regular file".into()));
+        }
+        // Owner-only: a ring another user could plant or resize is refused.
+        // SAFETY: geteuid has no preconditions.
+        let me = unsafe { libc::geteuid() };
+        if std::os::unix::fs::MetadataExt::uid(&md) != me || md.permissions().mode() & 0o077 != 0 {
+            return Err(inval(format!("must be owned by uid {me} and private to it (mode {:o})", md.permissions().mode() & 0o777)));
+        }
+        let len = md.len();
         if len < PAGE as u64 {
             return Err(inval(format!("file is {len} bytes, shorter than a ring header")));
         }
         // SAFETY: the ring file is fully allocated at creation and never
         // shrinks while its writer lives; shared words are read atomically
         // and data copies are validated after the fact.
-        let map = unsafe { Mmap::map(&file) }.map_err(|e| RingError::Io { path: path.into(), source: e })?;
-        let b = &map[..];
+        let map = MmapOptions::new().map_raw_read_only(&file).map_err(ioerr)?;
+        let base = map.as_ptr() as *mut u8;
+        let copy = |off: usize, n: usize| -> Vec<u8> {
+            let mut v = vec![0u8; n];
+            // SAFETY: callers keep off + n within the mapping (checked).
+            unsafe { std::ptr::copy_nonoverlapping(base.add(off), v.as_mut_ptr(), n) };
+            v
+        };
+        let b = copy(0, H_SCHEMA);
         if b[H_MAGIC..H_MAGIC + 8] != RING_MAGIC {
             return Err(inval("bad magic".into()));
         }
         // SAFETY: 4-aligned offset inside the first page.
-        let ready = unsafe { &*(map.as_ptr().add(H_READY) as *const AtomicU32) }.load(Ordering::Acquire);
+        let ready = unsafe { &*(base.add(H_READY) as *const AtomicU32) }.load(Ordering::Acquire);
         if ready != READY {
             return Err(inval("the ring is not initialised (yet)".into()));
         }
-        let version = get_u32(b, H_VERSION);
+        let version = get_u32(&b, H_VERSION);
         if version != RING_VERSION {
             return Err(inval(format!("ring version {version}, this build reads {RING_VERSION}")));
         }
-        let capacity = get_u64(b, H_CAPACITY);
-        let total = get_u64(b, H_TOTAL);
-        let slen = get_u32(b, H_SCHEMA_LEN) as usize;
-        let json = b.get(H_SCHEMA..H_SCHEMA + slen).ok_or_else(|| inval("schema length out of range".into()))?;
-        let schema: Schema = serde_json::from_slice(json).map_err(|e| inval(format!("schema does not parse: {e}")))?;
+        let capacity = get_u64(&b, H_CAPACITY);
+        let total = get_u64(&b, H_TOTAL);
+        let slen = get_u32(&b, H_SCHEMA_LEN) as usize;
+        if (H_SCHEMA + slen) as u64 > len {
+            return Err(inval("schema length out of range".into()));
+        }
+        let json = copy(H_SCHEMA, slen);
+        let schema: Schema = serde_json::from_slice(&json).map_err(|e| inval(format!("schema does not parse: {e}")))?;
         schema.validate()?;
         let layout = RingLayout::new(&schema, capacity, slen).map_err(inval)?;
         if layout.total_len as u64 != total || total > len {
             return Err(inval(format!("ring is {len} bytes; its header says {total}, its layout needs {}", layout.total_len)));
         }
-        let view = RingView { base: map.as_ptr(), layout };
+        let view = RingView { base, layout };
         Ok(RingReader { _map: map, view, path: path.to_path_buf(), schema })
     }
 
@@ -492,9 +520,22 @@ impl RingReader {
     /// Prefetches the metadata of steps `t..=t+h` (contiguous slots: the
     /// common case of a chunk written by one actor).
     pub(crate) fn prefetch_meta(&self, t: u64, h: u64) {
-        for s in t..=t + h {
-            crate::sampler::prefetch(self.view.meta(s) as *const SlotMeta as *const u8);
+        for k in 0..=h {
+            crate::sampler::prefetch(self.view.meta(t.wrapping_add(k)) as *const SlotMeta as *const u8);
         }
+    }
+
+    /// The cursors `(reserved, committed)`, checked for sanity. The writer
+    /// stores `reserved = g + 1` before `committed = g + 1`, so loading
+    /// `reserved` first gives `committed + 1 >= reserved`; a ring that
+    /// breaks that, or claims 2^62 steps, is corrupt or foreign.
+    pub(crate) fn cursors(&self) -> Result<(u64, u64), RingError> {
+        let r = self.reserved();
+        let c = self.committed();
+        if c.saturating_add(1) < r || c > 1 << 62 {
+            return Err(RingError::Invalid { path: self.path.clone(), what: format!("cursors reserved {r}, committed {c} are inconsistent") });
+        }
+        Ok((r, c))
     }
 
     /// True when every step in `lo..` is still intact: none has been

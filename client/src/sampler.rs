@@ -12,7 +12,7 @@ use crate::mix::{Mixer, Schedule};
 use crate::ring::{RingReader, NONE};
 use crate::rng::{derive_seed, Rng};
 use crate::schema::{Schema, SchemaError, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
-use crate::select::{OfflineSet, Run};
+use crate::select::{EpisodeSpan, OfflineSet};
 use serde::{Deserialize, Serialize};
 use std::sync::atomic::Ordering;
 use thiserror::Error;
@@ -40,6 +40,8 @@ pub enum SampleError {
     OnlineStarved { attempts: u32, committed: u64 },
     #[error("{0}")]
     Config(String),
+    #[error(transparent)]
+    Ring(#[from] crate::ring::RingError),
 }
 
 /// Settings of one batch stream.
@@ -78,8 +80,6 @@ pub struct SamplerStats {
     pub online_items: u64,
     /// Offline items per archive of the offline set.
     pub per_archive: Vec<u64>,
-    /// Draws rejected (step not a valid item start).
-    pub offline_redraws: u64,
     /// Online draws rejected (not yet complete, or overwritten while read).
     pub online_redraws: u64,
 }
@@ -112,13 +112,14 @@ impl Columns {
     fn prefetch_item(&self, t: u64, h: u64) {
         for c in 0..self.base.len() {
             let s = self.stride[c];
+            let th = t.wrapping_add(h);
             prefetch(self.ptr(c, t));
             if s <= 512 {
-                prefetch(self.ptr(c, t + h));
+                prefetch(self.ptr(c, th));
                 if s > 64 {
                     // SAFETY: inside the same step's bytes.
                     prefetch(unsafe { self.ptr(c, t).add(s - 1) });
-                    prefetch(unsafe { self.ptr(c, t + h).add(s - 1) });
+                    prefetch(unsafe { self.ptr(c, th).add(s - 1) });
                 }
             }
         }
@@ -176,6 +177,14 @@ struct Resolved {
     terminal: bool,
 }
 
+/// Item starts of one offline source: `prefix[e]` items before episode e.
+struct SourceItems {
+    source: usize,
+    prefix: Vec<u64>,
+    /// Cumulative normalised weight up to and including this source.
+    cum: f64,
+}
+
 /// A batch stream over an offline set and an online ring.
 pub struct Sampler {
     cfg: SamplerConfig,
@@ -183,6 +192,8 @@ pub struct Sampler {
     plan: Plan,
     offline: Option<OfflineSet>,
     offline_cols: Vec<Columns>,
+    /// The offline sources that hold items of this kind.
+    item_index: Vec<SourceItems>,
     online: Option<RingReader>,
     online_cols: Option<Columns>,
     mixer: Mixer,
@@ -190,12 +201,11 @@ pub struct Sampler {
     rng_online: Rng,
     rng_mix: Rng,
     chain: Vec<u64>,
-    /// Offline draws of the batch in progress: (archive, step, run).
-    draws: Vec<(usize, u64, Run)>,
+    /// Offline draws of the batch in progress: (archive, step, episode).
+    draws: Vec<(usize, u64, EpisodeSpan)>,
     /// Online draws of the batch in progress: (lowest intact step, step).
     online_draws: Vec<Option<(u64, u64)>>,
     stats: SamplerStats,
-    offline_items: u64,
 }
 
 // SAFETY: the raw pointers point into maps owned by the Arc<Archive>s and
@@ -234,6 +244,7 @@ impl Sampler {
         };
         let mut offline_cols = Vec::new();
         let mut offline_items = 0;
+        let mut item_index: Vec<SourceItems> = Vec::new();
         if let Some(o) = &offline {
             for a in &o.archives {
                 schema
@@ -246,13 +257,32 @@ impl Sampler {
                     cols.base.push(a.column(c).as_ptr());
                     cols.stride.push(strides[c] as usize);
                 }
-                // The flags column, last.
-                let fc = a.schema().columns().len() - 1;
-                cols.base.push(a.column(fc).as_ptr());
-                cols.stride.push(1);
                 offline_cols.push(cols);
             }
-            offline_items = o.items(seq_len);
+            // Per source, the item starts of each episode (prefix sums):
+            // an item is drawn uniformly among them, with no rejection.
+            let mut cum = 0.0;
+            for (si, src) in o.sources.iter().enumerate() {
+                let mut prefix = Vec::with_capacity(src.episodes.len() + 1);
+                prefix.push(0u64);
+                for e in &src.episodes {
+                    let items = match seq_len {
+                        None => e.len - 1,
+                        Some(l) => (e.len + 1).saturating_sub(l),
+                    };
+                    prefix.push(prefix[prefix.len() - 1] + items);
+                }
+                let items = prefix[prefix.len() - 1];
+                offline_items += items;
+                if items > 0 {
+                    cum += src.weight;
+                    item_index.push(SourceItems { source: si, prefix, cum });
+                }
+            }
+            if let Some(last) = item_index.last_mut() {
+                let total = last.cum;
+                item_index.iter_mut().for_each(|x| x.cum /= total);
+            }
             if cfg.schedule.uses_offline() && offline_items == 0 {
                 return Err(SampleError::NoOfflineItems);
             }
@@ -282,13 +312,13 @@ impl Sampler {
             plan,
             offline,
             offline_cols,
+            item_index,
             online,
             online_cols,
             chain: Vec::with_capacity(64),
             draws: Vec::new(),
             online_draws: Vec::new(),
             stats: SamplerStats { per_archive: vec![0; n_archives], ..SamplerStats::default() },
-            offline_items,
         })
     }
 
@@ -319,13 +349,22 @@ impl Sampler {
     pub fn sample_into(&mut self, out: &mut [u8]) -> Result<BatchInfo, SampleError> {
         check_buffer(&self.layout, out.as_ptr(), out.len())?;
         let b = self.cfg.batch_size;
+        // The shared pool weighs steps against steps.
+        let offline_steps = self.offline.as_ref().map_or(0, |o| o.steps());
         let online_pool = self.online.as_ref().map_or(0, |r| r.len());
-        let q = self.mixer.next_quota(b, (self.offline_items, online_pool), &mut self.rng_mix);
-        if q < b && self.online.is_none() {
-            return Err(SampleError::NoOnline);
+        // The quota is taken only if the batch succeeds, so a batch that
+        // fails (no online data yet) does not shift the realised ratio.
+        let snapshot = (self.mixer.clone(), self.rng_mix.clone(), self.rng_offline.clone(), self.rng_online.clone(), self.stats.clone());
+        let q = self.mixer.next_quota(b, (offline_steps, online_pool), &mut self.rng_mix);
+        let filled = if q < b && self.online.is_none() {
+            Err(SampleError::NoOnline)
+        } else {
+            self.offline_items_into(out, q).and_then(|_| self.online_items_into(out, q, b))
+        };
+        if let Err(e) = filled {
+            (self.mixer, self.rng_mix, self.rng_offline, self.rng_online, self.stats) = snapshot;
+            return Err(e);
         }
-        self.offline_items_into(out, q)?;
-        self.online_items_into(out, q, b)?;
         let index = self.stats.batches;
         self.stats.batches += 1;
         self.stats.offline_items += q as u64;
@@ -333,48 +372,52 @@ impl Sampler {
         Ok(BatchInfo { index, offline: q, online: b - q })
     }
 
+    /// One offline draw: a source by weight, then an item uniformly among
+    /// its item starts. A pure function of the offline stream.
+    fn draw_offline(&mut self) -> (usize, u64, EpisodeSpan) {
+        let o = self.offline.as_ref().expect("checked by the caller");
+        let u = self.rng_offline.unit();
+        let k = self.item_index.partition_point(|x| x.cum <= u).min(self.item_index.len() - 1);
+        let si = &self.item_index[k];
+        let src = &o.sources[si.source];
+        let v = self.rng_offline.below(si.prefix[si.prefix.len() - 1]);
+        let e = si.prefix.partition_point(|&p| p <= v) - 1;
+        let span = src.episodes[e];
+        (src.archive, span.first + (v - si.prefix[e]), span)
+    }
+
     /// Offline items `0..q`: all draws first, with their cache lines
-    /// prefetched, then each resolved and copied (a rejected draw is redrawn
-    /// in place). The draws are a pure function of the offline stream.
+    /// prefetched, then each resolved and copied.
     fn offline_items_into(&mut self, out: &mut [u8], q: usize) -> Result<(), SampleError> {
         if q == 0 {
             return Ok(());
         }
-        let o = self.offline.as_ref().ok_or(SampleError::NoOffline)?;
+        if self.offline.is_none() || self.item_index.is_empty() {
+            return Err(SampleError::NoOfflineItems);
+        }
         let horizon = self.plan.horizon;
         self.draws.clear();
         for _ in 0..q {
-            let s = o.pick_source(&mut self.rng_offline);
-            let src = &o.sources[s];
-            let (t, run) = src.step_at(self.rng_offline.below(src.steps()));
-            let cols = &self.offline_cols[src.archive];
-            cols.prefetch_item(t, horizon.min(run.end - 1 - t));
-            self.draws.push((src.archive, t, run));
+            let (archive, t, span) = self.draw_offline();
+            self.offline_cols[archive].prefetch_item(t, horizon.min(span.last() - t));
+            self.draws.push((archive, t, span));
         }
         for i in 0..q {
-            let (mut archive, mut t, mut run) = self.draws[i];
-            let mut tries = 0;
-            loop {
-                let cols = &self.offline_cols[archive];
-                let flags = |step: u64| -> u8 {
-                    // SAFETY: steps stay inside `run`, inside the archive.
-                    unsafe { *cols.ptr(cols.base.len() - 1, step) }
-                };
-                if let Some(r) = resolve_archive(&self.cfg.item.kind, self.plan.history, &flags, run, t, &mut self.chain) {
-                    write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, archive as i32 + 1, t);
-                    self.stats.per_archive[archive] += 1;
-                    break;
+            let (archive, t, span) = self.draws[i];
+            let cols = &self.offline_cols[archive];
+            let flags = |step: u64| -> u8 {
+                let mut f = 0;
+                if step == span.first {
+                    f |= FLAG_FIRST;
                 }
-                self.stats.offline_redraws += 1;
-                tries += 1;
-                if tries >= MAX_DRAWS {
-                    return Err(SampleError::NoOfflineItems);
+                if step == span.last() {
+                    f |= FLAG_LAST | if span.terminal { FLAG_TERMINAL } else { 0 };
                 }
-                let s = o.pick_source(&mut self.rng_offline);
-                let src = &o.sources[s];
-                (t, run) = src.step_at(self.rng_offline.below(src.steps()));
-                archive = src.archive;
-            }
+                f
+            };
+            let r = resolve_archive(&self.cfg.item.kind, self.plan.history, span, t, &mut self.chain);
+            write_item(&self.plan, &self.cfg.item.kind, out, i, cols, &self.chain, &r, &flags, archive as i32 + 1, t);
+            self.stats.per_archive[archive] += 1;
         }
         Ok(())
     }
@@ -390,14 +433,14 @@ impl Sampler {
         let cols = self.online_cols.as_ref().ok_or(SampleError::NoOnline)?;
         let cap = ring.capacity();
         let horizon = self.plan.horizon;
-        let draw = |rng: &mut Rng| -> Option<(u64, u64)> {
-            let committed = ring.committed();
-            let lo = ring.reserved().saturating_sub(cap);
-            (committed > lo).then(|| (lo, lo + rng.below(committed - lo)))
+        let draw = |rng: &mut Rng| -> Result<Option<(u64, u64)>, SampleError> {
+            let (reserved, committed) = ring.cursors().map_err(SampleError::Ring)?;
+            let lo = reserved.saturating_sub(cap);
+            Ok((committed > lo).then(|| (lo, lo + rng.below(committed - lo))))
         };
         self.online_draws.clear();
         for _ in from..to {
-            let d = draw(&mut self.rng_online);
+            let d = draw(&mut self.rng_online)?;
             if let Some((_, t)) = d {
                 ring.prefetch_meta(t, horizon);
                 cols.prefetch_item(t, horizon);
@@ -423,7 +466,7 @@ impl Sampler {
                 if tries >= MAX_DRAWS {
                     return Err(SampleError::OnlineStarved { attempts: MAX_DRAWS, committed: ring.committed() });
                 }
-                d = draw(&mut self.rng_online);
+                d = draw(&mut self.rng_online)?;
             }
         }
         Ok(())
@@ -466,50 +509,20 @@ fn make_plan(schema: &Schema, spec: &ItemSpec, layout: &BatchLayout) -> Plan {
     }
 }
 
-/// Resolves an item starting at archive step `t` inside `run`, or None when
-/// `t` starts no valid item. Fills `chain`.
-fn resolve_archive(kind: &ItemKind, history: usize, flags: &impl Fn(u64) -> u8, run: Run, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+/// Resolves the item starting at archive step `t` of episode `span` (a
+/// valid item start by construction). Fills `chain`.
+fn resolve_archive(kind: &ItemKind, history: usize, span: EpisodeSpan, t: u64, chain: &mut Vec<u64>) -> Resolved {
     chain.clear();
-    let mut cur = t;
-    for _ in 0..history {
-        if flags(cur) & FLAG_FIRST == 0 && cur > run.start {
-            cur -= 1;
-        }
-        chain.push(cur);
+    for k in (1..=history as u64).rev() {
+        chain.push(t.saturating_sub(k).max(span.first));
     }
-    chain.reverse();
-    chain.push(t);
-    match *kind {
-        ItemKind::NStep { n, .. } => {
-            if flags(t) & FLAG_LAST != 0 {
-                return None;
-            }
-            let mut s = t;
-            for k in 1..=n as usize {
-                s += 1;
-                if s >= run.end {
-                    return None; // flags disagree with the index: skip
-                }
-                chain.push(s);
-                let f = flags(s);
-                if f & FLAG_LAST != 0 {
-                    return Some(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
-                }
-            }
-            Some(Resolved { n_eff: n as usize, terminal: false })
-        }
-        ItemKind::Sequence { len } => {
-            let mut s = t;
-            for _ in 1..len {
-                if flags(s) & FLAG_LAST != 0 || s + 1 >= run.end {
-                    return None;
-                }
-                s += 1;
-                chain.push(s);
-            }
-            Some(Resolved { n_eff: len as usize, terminal: false })
-        }
-    }
+    let n = match *kind {
+        ItemKind::NStep { n, .. } => u64::from(n).min(span.last() - t),
+        ItemKind::Sequence { len } => u64::from(len) - 1,
+    };
+    chain.extend(t..=t + n);
+    let terminal = matches!(kind, ItemKind::NStep { .. }) && t + n == span.last() && span.terminal;
+    Resolved { n_eff: n.max(1) as usize, terminal }
 }
 
 /// Resolves an item starting at ring step `t`, following the episode links;

@@ -157,6 +157,16 @@ fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     let b2 = Arc::new(Archive::open(b.dir()).unwrap());
     assert_eq!(run(7, &[a.clone(), b.clone()]), run(7, &[b2, a2]));
     assert_ne!(run(7, &[a.clone(), b.clone()]), run(8, &[a.clone(), b.clone()]));
+    // The same for a selector that takes every candidate.
+    let all = |archives: &[Arc<Archive>]| -> Vec<u8> {
+        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, archives).unwrap();
+        let cfg = SamplerConfig { batch_size: 64, item: ItemSpec::nstep(3, 0.9), schedule: Schedule::OfflineOnly, seed: 5 };
+        let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
+        let mut buf = BatchBuf::for_layout(s.layout());
+        s.sample(&mut buf).unwrap();
+        buf.as_bytes().to_vec()
+    };
+    assert_eq!(all(&[a.clone(), b.clone()]), all(&[b.clone(), a.clone(), b.clone()]));
     // Weights are honoured: about 1/4 from a, 3/4 from b.
     let set = OfflineSet::resolve(&sel, &[a.clone(), b.clone()]).unwrap();
     let cfg = SamplerConfig { batch_size: 200, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 1 };

@@ -131,11 +131,21 @@ pub struct Selection {
     pub sources: Vec<SourceSpec>,
 }
 
-/// A run of consecutive selected steps (whole adjacent episodes).
+/// One selected episode: where its steps are and how it ended.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Run {
-    pub start: u64,
-    pub end: u64,
+pub struct EpisodeSpan {
+    /// Its first step in the archive's columns.
+    pub first: u64,
+    /// Its steps, the final observation included (>= 1).
+    pub len: u64,
+    pub terminal: bool,
+}
+
+impl EpisodeSpan {
+    /// Index of its last step.
+    pub fn last(&self) -> u64 {
+        self.first + self.len - 1
+    }
 }
 
 /// One selected archive with its chosen episodes.
@@ -145,28 +155,12 @@ pub struct OfflineSource {
     pub archive: usize,
     /// Index of the [`SourceSpec`] that chose it.
     pub spec: usize,
-    pub runs: Vec<Run>,
-    /// `prefix[i]`: steps in runs before run i; the last entry is the total.
-    pub prefix: Vec<u64>,
-    pub episodes: u64,
-    pub lengths: Vec<u64>,
+    /// The chosen episodes, in position order.
+    pub episodes: Vec<EpisodeSpan>,
+    /// Steps in the chosen episodes.
+    pub steps: u64,
     /// Normalised share of offline items.
     pub weight: f64,
-}
-
-impl OfflineSource {
-    pub fn steps(&self) -> u64 {
-        *self.prefix.last().unwrap_or(&0)
-    }
-
-    /// The step at position `u` (< steps) of the selection.
-    #[inline]
-    pub fn step_at(&self, u: u64) -> (u64, Run) {
-        // Runs are few for most selections; a binary search otherwise.
-        let i = self.prefix.partition_point(|&p| p <= u) - 1;
-        let r = self.runs[i];
-        (r.start + (u - self.prefix[i]), r)
-    }
 }
 
 /// The resolved offline data of a stream.
@@ -174,12 +168,20 @@ impl OfflineSource {
 pub struct OfflineSet {
     pub archives: Vec<Arc<Archive>>,
     pub sources: Vec<OfflineSource>,
-    /// Cumulative source weights (last = 1).
-    cumulative: Vec<f64>,
 }
 
-fn matches_id(a: &Archive, id: &str) -> bool {
-    a.id() == id || (id.len() >= 4 && a.id().starts_with(id))
+/// The archives an id names: the one with exactly that id, else the one
+/// whose id it is a prefix of, if exactly one is.
+fn by_id(candidates: &[Arc<Archive>], id: &str) -> Vec<Arc<Archive>> {
+    if let Some(a) = candidates.iter().find(|a| a.id() == id) {
+        return vec![a.clone()];
+    }
+    let p: Vec<Arc<Archive>> = candidates.iter().filter(|a| a.id().starts_with(id)).cloned().collect();
+    if p.len() == 1 {
+        p
+    } else {
+        Vec::new()
+    }
 }
 
 impl OfflineSet {
@@ -190,6 +192,12 @@ impl OfflineSet {
         if weighted != 0 && weighted != selection.sources.len() {
             return Err(SelectError::MixedWeights);
         }
+        // Candidates in id order, each once: the result does not depend on
+        // the order the caller lists them in.
+        let mut sorted: Vec<Arc<Archive>> = candidates.to_vec();
+        sorted.sort_by(|a, b| a.id().cmp(b.id()));
+        sorted.dedup_by(|a, b| a.id() == b.id());
+        let candidates = &sorted[..];
         let mut archives: Vec<Arc<Archive>> = Vec::new();
         let mut sources = Vec::new();
         for (si, spec) in selection.sources.iter().enumerate() {
@@ -205,7 +213,7 @@ impl OfflineSet {
             }
             let first_new = sources.len();
             for a in chosen {
-                let ai = match archives.iter().position(|x| Arc::ptr_eq(x, &a)) {
+                let ai = match archives.iter().position(|x| x.id() == a.id()) {
                     Some(i) => i,
                     None => {
                         archives.push(a.clone());
@@ -217,47 +225,32 @@ impl OfflineSet {
                 if picked.is_empty() {
                     continue;
                 }
-                let mut runs: Vec<Run> = Vec::new();
-                let mut lengths = Vec::with_capacity(picked.len());
-                for r in &picked {
-                    lengths.push(r.length);
-                    match runs.last_mut() {
-                        Some(last) if last.end == r.first_step => last.end += r.length,
-                        _ => runs.push(Run { start: r.first_step, end: r.first_step + r.length }),
-                    }
-                }
-                let mut prefix = vec![0u64];
-                for r in &runs {
-                    prefix.push(prefix.last().unwrap_or(&0) + (r.end - r.start));
-                }
-                sources.push(OfflineSource { archive: ai, spec: si, runs, prefix, episodes: picked.len() as u64, lengths, weight: 0.0 });
+                let episodes: Vec<EpisodeSpan> = picked
+                    .iter()
+                    .map(|r| EpisodeSpan { first: r.first_step, len: r.length, terminal: r.end == crate::archive::EpisodeEnd::Terminal })
+                    .collect();
+                let steps = episodes.iter().map(|e| e.len).sum();
+                sources.push(OfflineSource { archive: ai, spec: si, episodes, steps, weight: 0.0 });
             }
             // An explicit weight is split over the source's archives in
             // proportion to their selected steps.
             if let Some(w) = spec.weight {
-                let steps: u64 = sources[first_new..].iter().map(|s| s.steps()).sum();
+                let steps: u64 = sources[first_new..].iter().map(|s| s.steps).sum();
                 for s in &mut sources[first_new..] {
-                    s.weight = if steps == 0 { 0.0 } else { w * s.steps() as f64 / steps as f64 };
+                    s.weight = if steps == 0 { 0.0 } else { w * s.steps as f64 / steps as f64 };
                 }
             } else {
                 for s in &mut sources[first_new..] {
-                    s.weight = s.steps() as f64;
+                    s.weight = s.steps as f64;
                 }
             }
         }
         sources.retain(|s| s.weight > 0.0);
         let total: f64 = sources.iter().map(|s| s.weight).sum();
-        let mut cumulative = Vec::with_capacity(sources.len());
-        let mut acc = 0.0;
         for s in &mut sources {
             s.weight /= total;
-            acc += s.weight;
-            cumulative.push(acc);
         }
-        if let Some(last) = cumulative.last_mut() {
-            *last = 1.0;
-        }
-        Ok(OfflineSet { archives, sources, cumulative })
+        Ok(OfflineSet { archives, sources })
     }
 
     pub fn is_empty(&self) -> bool {
@@ -266,34 +259,19 @@ impl OfflineSet {
 
     /// Selected steps over all sources.
     pub fn steps(&self) -> u64 {
-        self.sources.iter().map(|s| s.steps()).sum()
-    }
-
-    /// Draws a source by weight.
-    #[inline]
-    pub fn pick_source(&self, rng: &mut Rng) -> usize {
-        let u = rng.unit();
-        self.cumulative.partition_point(|&c| c <= u).min(self.sources.len() - 1)
-    }
-
-    /// Items available for an item kind: per episode of `len` steps,
-    /// `len - 1` N-step transitions or `len - L + 1` sequences of L.
-    pub fn items(&self, sequence_len: Option<u64>) -> u64 {
-        self.sources
-            .iter()
-            .flat_map(|s| s.lengths.iter())
-            .map(|&l| match sequence_len {
-                None => l - 1,
-                Some(sl) => (l + 1).saturating_sub(sl),
-            })
-            .sum()
+        self.sources.iter().map(|s| s.steps).sum()
     }
 }
 
 fn select_archives(sel: &ArchiveSelector, candidates: &[Arc<Archive>]) -> Vec<Arc<Archive>> {
     match sel {
         ArchiveSelector::All => candidates.to_vec(),
-        ArchiveSelector::Ids(ids) => candidates.iter().filter(|a| ids.iter().any(|i| matches_id(a, i))).cloned().collect(),
+        ArchiveSelector::Ids(ids) => {
+            let mut v: Vec<Arc<Archive>> = ids.iter().flat_map(|i| by_id(candidates, i)).collect();
+            v.sort_by(|a, b| a.id().cmp(b.id()));
+            v.dedup_by(|a, b| a.id() == b.id());
+            v
+        }
         ArchiveSelector::Names(names) => candidates.iter().filter(|a| names.contains(&a.meta().experiment.name)).cloned().collect(),
         ArchiveSelector::Tags(tags) => candidates
             .iter()
@@ -303,11 +281,10 @@ fn select_archives(sel: &ArchiveSelector, candidates: &[Arc<Archive>]) -> Vec<Ar
         ArchiveSelector::Lineage(root) => {
             let mut out: Vec<Arc<Archive>> = Vec::new();
             let mut seen = HashSet::new();
-            let mut todo: Vec<Arc<Archive>> = candidates
-                .iter()
-                .filter(|a| matches_id(a, root) || a.meta().experiment.name == *root)
-                .cloned()
-                .collect();
+            let mut todo = by_id(candidates, root);
+            if todo.is_empty() {
+                todo = candidates.iter().filter(|a| a.meta().experiment.name == *root).cloned().collect();
+            }
             while let Some(a) = todo.pop() {
                 if !seen.insert(a.id().to_string()) {
                     continue;
@@ -360,7 +337,7 @@ fn filter_episodes(f: &EpisodeFilter, records: &[EpisodeRecord]) -> Result<Vec<E
             }
             let mut by_return: Vec<usize> = (0..n).collect();
             by_return.sort_by(|&a, &b| records[a].episode_return.total_cmp(&records[b].episode_return).then(a.cmp(&b)));
-            let from = (lo * n as f64).floor() as usize;
+            let from = ((lo * n as f64).ceil() as usize).min(n);
             let to = ((hi * n as f64).ceil() as usize).min(n);
             let mut chosen = by_return[from.min(to)..to].to_vec();
             chosen.sort_unstable();
@@ -399,6 +376,12 @@ mod tests {
         assert_eq!(positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(20)), &r).unwrap()).len(), 10);
         assert_eq!(positions(&filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.8, hi: 1.0 }, &r).unwrap()), [6, 7]);
         assert_eq!(positions(&filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.0, hi: 0.2 }, &r).unwrap()), [1, 5]);
+        // Adjacent ranges partition the episodes; an empty range is empty.
+        let r3 = recs(&[3.0, 1.0, 2.0]);
+        let a = filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.0, hi: 0.5 }, &r3).unwrap();
+        let b = filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.5, hi: 1.0 }, &r3).unwrap();
+        assert_eq!(a.len() + b.len(), 3);
+        assert!(filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.4, hi: 0.4 }, &r3).unwrap().is_empty());
         let u1 = filter_episodes(&EpisodeFilter::Uniform { count: 4, seed: 3 }, &r).unwrap();
         let u2 = filter_episodes(&EpisodeFilter::Uniform { count: 4, seed: 3 }, &r).unwrap();
         assert_eq!(positions(&u1), positions(&u2));

@@ -180,19 +180,24 @@ pub struct ChunkLayout {
 }
 
 impl ChunkLayout {
-    pub fn new(schema: &Schema, capacity: u32) -> ChunkLayout {
+    /// The layout, or None when it would not fit in memory (a hostile
+    /// capacity).
+    pub fn new(schema: &Schema, capacity: u32) -> Option<ChunkLayout> {
         let strides: Vec<usize> = schema.columns().iter().map(|f| f.stride()).collect();
         let mut offsets = Vec::with_capacity(strides.len());
         let mut off = CHUNK_HEADER_LEN;
         for &s in &strides {
             offsets.push(off);
-            off = (off + s * capacity as usize).div_ceil(64) * 64;
+            off = off.checked_add(s.checked_mul(capacity as usize)?)?.div_ceil(64).checked_mul(64)?;
         }
-        ChunkLayout { capacity, strides, offsets, total_len: off }
+        Some(ChunkLayout { capacity, strides, offsets, total_len: off })
     }
 
     /// The `steps` steps of a received chunk, read in place.
     pub fn steps<'a>(&self, chunk: &'a [u8], steps: u32) -> Result<Steps<'a>, WireError> {
+        if steps > self.capacity {
+            return Err(WireError::Steps { steps, capacity: self.capacity });
+        }
         if chunk.len() < self.total_len {
             return Err(WireError::Size { len: chunk.len(), capacity: self.capacity, need: self.total_len });
         }
@@ -228,13 +233,15 @@ mod tests {
     #[test]
     fn layout_is_aligned() {
         let s = small_schema();
-        let l = ChunkLayout::new(&s, 10);
+        let l = ChunkLayout::new(&s, 10).unwrap();
+        assert!(ChunkLayout::new(&s, u32::MAX).is_some_and(|l| l.total_len > 0) || cfg!(target_pointer_width = "32"));
         assert!(l.offsets.iter().all(|o| o % 64 == 0));
         assert_eq!(l.offsets[0], 64);
         assert!(l.steps(&vec![0u8; l.total_len - 1], 1).is_err());
         let buf = vec![0u8; l.total_len];
         let st = l.steps(&buf, 3).unwrap();
         st.check(&s).unwrap();
+        assert!(matches!(l.steps(&buf, 11), Err(WireError::Steps { .. })));
         assert_ne!(schema_hash(&s), schema_hash(&crate::Schema::parse("a:u8[1];action:f32[1]").unwrap()));
     }
 }

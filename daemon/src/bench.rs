@@ -160,6 +160,9 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
         );
         println!("{:<20} {:<16} {:>10} {:>9} {:>9} {:>8} {:>12} {:>9}", "shape", "source", "batches/s", "p50 us", "p99 us", "GB/s", "memcpy GB/s", "% memcpy");
     }
+    if args.pixel_steps < 2 || args.state_steps < 2 || args.batches == 0 || args.repeats == 0 || b == 0 {
+        bail!("--pixel-steps and --state-steps must be at least 2, --batches, --repeats and --batch-size at least 1");
+    }
     for s in shapes(args)? {
         let tmp = TempDir::new(&base)?;
         let (archive, ring) = build(&tmp.0, &shm, &s)?;
@@ -216,14 +219,14 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// A temporary directory removed on drop (sealed files are read-only, so
-/// permissions are restored first).
+/// A temporary directory, removed with its contents on drop (read-only
+/// files in a writable directory can be removed).
 struct TempDir(PathBuf);
 
 impl TempDir {
     fn new(base: &Path) -> Result<TempDir> {
-        let p = base.join(format!("raed-bench-{}-{}", std::process::id(), Instant::now().elapsed().as_nanos()));
-        std::fs::create_dir_all(&p)?;
+        let p = base.join(format!("raed-bench-{}-{:016x}", std::process::id(), raed_client::rng::derive_seed(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64), "tmp")));
+        std::fs::create_dir(&p)?;
         Ok(TempDir(p))
     }
 }

@@ -226,7 +226,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![a_id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
     let offline = OfflineSet::resolve(&sel, &[a.clone()])?;
     let sources = vec![SourceRef { archive_id: a_id.clone(), name: "demo-a".into(), episodes: EpisodeFilter::All.to_string(), weight: 1.0 }];
-    let mut wb = ArchiveWriter::create(root, info("demo-b", "scripted-controller", args.seed + 1, sources), schema.clone(), WriterOptions::default())?;
+    let mut wb = ArchiveWriter::create(root, info("demo-b", "scripted-controller", args.seed.wrapping_add(1), sources), schema.clone(), WriterOptions::default())?;
     let shm = Path::new("/dev/shm");
     let ring_dir = if shm.is_dir() { shm.to_path_buf() } else { std::env::temp_dir() };
     let ring_path = ring_dir.join(format!("raed-demo-{}", std::process::id()));
@@ -236,7 +236,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     let cfg = SamplerConfig { batch_size: 256, item: spec, schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: args.seed };
     let mut sampler = Sampler::new(cfg, &schema, Some(offline), Some(RingReader::open(&ring_path)?))?;
     let mut buf = BatchBuf::for_layout(sampler.layout());
-    let mut actors: Vec<Actor> = (0..ACTORS).map(|k| Actor::new(&schema, args.seed + 100 + k, Policy::Controller, k)).collect();
+    let mut actors: Vec<Actor> = (0..ACTORS).map(|k| Actor::new(&schema, args.seed.wrapping_add(100 + k), Policy::Controller, k)).collect();
     let (mut episodes_b, mut steps_since, mut example) = (0u64, 0usize, None);
     let mut turn = 0usize;
     while episodes_b < args.episodes_b {
@@ -286,7 +286,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     if let Some(e) = example {
         println!("      {e}");
     }
-    println!("      redraws: {} offline (last steps), {} online (incomplete or overwritten)", st.offline_redraws, st.online_redraws);
+    println!("      online redraws (item not complete yet, or overwritten while read): {}", st.online_redraws);
     drop(sampler);
     drop(ring);
 
@@ -315,7 +315,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     let per: Vec<String> = set
         .sources
         .iter()
-        .map(|s| format!("{}: {} episodes, weight {:.3}", set.archives[s.archive].meta().experiment.name, s.episodes, s.weight))
+        .map(|s| format!("{}: {} episodes, weight {:.3}", set.archives[s.archive].meta().experiment.name, s.episodes.len(), s.weight))
         .collect();
     let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: args.seed };
     let mut s = Sampler::new(cfg, &schema, Some(set), None)?;
