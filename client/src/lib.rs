@@ -13,6 +13,7 @@
 
 pub mod archive;
 pub mod batch;
+pub mod ipc;
 pub mod mix;
 pub mod ring;
 pub mod rng;

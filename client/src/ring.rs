@@ -394,15 +394,32 @@ impl RingWriter {
     /// last written step becomes `is_last` (not terminal), so the step is
     /// bootstrapped from. Returns false when the episode is not open.
     pub fn truncate_episode(&mut self, episode: u64) -> bool {
+        self.end_episode(episode, false)
+    }
+
+    /// Ends an open episode at its last written step: `is_last`, and
+    /// `is_terminal` if `terminal`. Returns false when it is not open.
+    pub fn end_episode(&mut self, episode: u64, terminal: bool) -> bool {
         match self.open.remove(&episode) {
             Some(last) => {
                 if last + self.capacity() > self.head {
-                    self.view.meta(last).flags.fetch_or(u32::from(FLAG_LAST), Ordering::Release);
+                    let f = FLAG_LAST | if terminal { FLAG_TERMINAL } else { 0 };
+                    self.view.meta(last).flags.fetch_or(u32::from(f), Ordering::Release);
                 }
                 true
             }
             None => false,
         }
+    }
+
+    /// Whether an episode is open (begun, not ended).
+    pub fn is_open(&self, episode: u64) -> bool {
+        self.open.contains_key(&episode)
+    }
+
+    /// Bytes of shared memory the ring holds.
+    pub fn shm_bytes(&self) -> u64 {
+        self.view.layout.total_len as u64
     }
 }
 

@@ -571,6 +571,12 @@ fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: 
             return Some(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
         }
     }
+    // The window's final step must be known not to end its episode (a
+    // later step exists); until then it might still turn out terminal,
+    // which would change the discount (or the flags of a sequence).
+    if meta(s).next.load(Ordering::Acquire) == NONE && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST == 0 {
+        return None;
+    }
     Some(Resolved { n_eff: steps.max(1), terminal: false })
 }
 

@@ -407,3 +407,24 @@ fn ring_rejects_bad_chunks_whole_and_truncates_dead_episodes() {
     use std::os::unix::fs::PermissionsExt;
     assert_eq!(std::fs::metadata(w.path()).unwrap().permissions().mode() & 0o777, 0o600);
 }
+
+/// An online item whose window ends at the last step written so far is not
+/// served until that step is known not to end its episode (a later step
+/// arrives) or its end arrives: it might turn out terminal.
+#[test]
+fn ring_items_wait_for_the_end_of_their_window() {
+    let schema = small_schema();
+    let shm = tempfile::tempdir_in("/dev/shm").unwrap();
+    let mut w = RingWriter::create(&shm.path().join("open"), &schema, 100).unwrap();
+    // Six steps of an episode whose end has not arrived (no is_last yet).
+    let open = steps(&schema, 1, 0, 6, 100, EpisodeEnd::Terminal);
+    w.append(1, &open.as_steps()).unwrap();
+    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::nstep(5, 0.9), schedule: Schedule::OnlineOnly, seed: 0 };
+    let mut s = Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
+    let mut buf = BatchBuf::for_layout(s.layout());
+    assert!(matches!(s.sample(&mut buf), Err(SampleError::OnlineStarved { .. })));
+    assert!(w.end_episode(1, true));
+    let b = s.sample(&mut buf).unwrap();
+    let (disc, _) = b.array::<f32>("discount").unwrap();
+    assert!(disc.iter().all(|&d| d == 0.0), "the window reaches a terminal step: {disc:?}");
+}

@@ -15,6 +15,23 @@ pub struct Steps<'a> {
 }
 
 impl Steps<'_> {
+    /// Checks that every f32 and f64 value is finite (observations,
+    /// actions, rewards, discounts); returns the first offender's column.
+    pub fn check_finite(&self, schema: &Schema) -> Result<(), String> {
+        use crate::schema::DType;
+        for (f, c) in schema.columns().iter().zip(&self.columns) {
+            let bad = match f.dtype {
+                DType::F32 => c.chunks_exact(4).position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
+                DType::F64 => c.chunks_exact(8).position(|b| !f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]).is_finite()),
+                _ => None,
+            };
+            if let Some(i) = bad {
+                return Err(format!("field `{}`: element {i} is not finite", f.name));
+            }
+        }
+        Ok(())
+    }
+
     /// Checks the column count and sizes against a schema.
     pub fn check(&self, schema: &Schema) -> Result<(), String> {
         let fields = schema.columns();
@@ -100,6 +117,19 @@ impl StepBuf {
         self.columns[n].push(flags);
         self.len += 1;
         Ok(())
+    }
+
+    /// Appends every step of `steps` (same schema).
+    pub fn extend_from(&mut self, steps: &Steps<'_>) {
+        for (c, data) in self.columns.iter_mut().zip(&steps.columns) {
+            c.extend_from_slice(data);
+        }
+        self.len += steps.len;
+    }
+
+    /// The flags of the last step, if any.
+    pub fn last_flags(&self) -> Option<u8> {
+        self.columns.last().and_then(|c| c.last().copied())
     }
 
     /// Sets the flags of the last step (e.g. to end an episode).

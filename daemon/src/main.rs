@@ -5,6 +5,11 @@
 mod archives;
 mod bench;
 mod demo;
+mod experiment;
+mod expcmd;
+mod limiter;
+mod start;
+mod stream;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -34,6 +39,21 @@ enum Command {
     /// while its own steps stream through an online ring), reopen them,
     /// sample mixed batches, and report what happened and the realised mix.
     Demo(demo::DemoArgs),
+    /// Run the daemon in the foreground: ingest from actors, archive every
+    /// step, serve mixed batches to learners. Works with no arguments.
+    Start(start::StartArgs),
+    /// Create, close and list experiments on the running daemon.
+    Experiment {
+        #[command(subcommand)]
+        command: expcmd::ExperimentCommand,
+    },
+    /// What the daemon of the root is doing (per experiment: steps,
+    /// episodes, ring fill, batches, realised mix, rates, rejects).
+    Status {
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
     /// Measure sampling of 5-step batches from an archive and a ring, beside
     /// a random-gather memcpy of the same bytes.
     Bench(bench::BenchArgs),
@@ -86,6 +106,9 @@ fn main() -> ExitCode {
             ArchivesCommand::Verify { id, json } => archives::verify(&root, id.as_deref(), json),
         },
         Command::Demo(args) => demo::run(&root, &args),
+        Command::Start(args) => start::run(&root, &args),
+        Command::Status { json } => start::status(&root, json),
+        Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
     };
     match result {

@@ -1,0 +1,229 @@
+//! The control service: create, close and list experiments, open and close
+//! batch streams, ask for status. Small JSON messages over iceoryx2
+//! request/response (this is not the hot path).
+
+use super::{ipc_err, names, service_name, IpcError, Svc};
+use crate::batch::BatchLayout;
+use crate::mix::Schedule;
+use crate::sampler::SamplerConfig;
+use crate::schema::Schema;
+use crate::select::Selection;
+use iceoryx2::port::client::Client;
+use iceoryx2::prelude::*;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// Reverb-style rate limits of an experiment's streams.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RateLimits {
+    /// Steps the ring must hold before any batch with online items is served.
+    #[serde(default = "default_min_size")]
+    pub min_size_to_sample: u64,
+    /// Items sampled (all streams, offline and online) per step inserted;
+    /// None: no limit.
+    #[serde(default)]
+    pub samples_per_insert: Option<f64>,
+    /// How far (in items) sampling may run ahead of or behind
+    /// `samples_per_insert` before the faster side waits.
+    #[serde(default = "default_error_buffer")]
+    pub error_buffer: f64,
+    /// Lockstep: batch k is served exactly when `min_size_to_sample +
+    /// ceil(k·B / samples_per_insert)` steps have been inserted, and ingest
+    /// pauses there until it is. With one actor (or a fixed actor
+    /// schedule) the whole batch stream is reproducible.
+    #[serde(default)]
+    pub lockstep: bool,
+    /// Longest a batch request waits for the limiter before it is answered
+    /// with an error saying why, in milliseconds.
+    #[serde(default = "default_wait_ms")]
+    pub max_wait_ms: u64,
+}
+
+fn default_min_size() -> u64 {
+    1
+}
+fn default_error_buffer() -> f64 {
+    1e6
+}
+fn default_wait_ms() -> u64 {
+    10_000
+}
+
+impl Default for RateLimits {
+    fn default() -> Self {
+        RateLimits { min_size_to_sample: 1, samples_per_insert: None, error_buffer: default_error_buffer(), lockstep: false, max_wait_ms: default_wait_ms() }
+    }
+}
+
+/// What an experiment is, as a client creates it.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentSpec {
+    pub name: String,
+    #[serde(default)]
+    pub task: String,
+    #[serde(default)]
+    pub algorithm: String,
+    #[serde(default)]
+    pub seed: u64,
+    #[serde(default)]
+    pub tags: Vec<String>,
+    pub schema: Schema,
+    /// Steps the online ring holds.
+    #[serde(default = "default_ring")]
+    pub ring_capacity: u64,
+    /// Offline data (empty: none).
+    #[serde(default)]
+    pub selection: Selection,
+    #[serde(default)]
+    pub schedule: Schedule,
+    #[serde(default)]
+    pub rate: RateLimits,
+    /// Steps per ingest chunk (actors' writers loan chunks this large).
+    #[serde(default = "default_chunk")]
+    pub chunk_steps: u32,
+}
+
+fn default_ring() -> u64 {
+    100_000
+}
+fn default_chunk() -> u32 {
+    32
+}
+
+/// A batch stream request.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamSpec {
+    pub experiment: String,
+    /// Batch size, item kind, seed (the schedule is the experiment's).
+    pub sampler: SamplerConfig,
+    /// Batches kept in flight (requested ahead of use).
+    #[serde(default = "default_prefetch")]
+    pub prefetch: u32,
+}
+
+fn default_prefetch() -> u32 {
+    2
+}
+
+/// Control requests.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "op", rename_all = "snake_case")]
+pub enum ControlRequest {
+    CreateExperiment(ExperimentSpec),
+    CloseExperiment { name: String },
+    /// What an actor needs to publish: the schema and chunk size.
+    OpenWriter { experiment: String },
+    OpenStream(StreamSpec),
+    CloseStream { id: u64 },
+    ListExperiments,
+    ListArchives,
+    Status,
+    /// Answered once the daemon has taken every chunk of `actor` up to
+    /// sequence number `seq` (a writer's flush barrier before it exits).
+    Barrier { experiment: String, actor: u64, seq: u64 },
+    /// Stop the daemon cleanly (as SIGTERM does).
+    Shutdown,
+}
+
+/// The answer to `OpenWriter`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WriterInfo {
+    pub schema: Schema,
+    pub chunk_steps: u32,
+    pub service: String,
+    pub rejects: String,
+}
+
+/// The answer to `OpenStream`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StreamInfo {
+    pub id: u64,
+    pub service: String,
+    pub layout: BatchLayout,
+    pub schema: Schema,
+}
+
+/// A control client of a data root's daemon.
+pub struct Control {
+    root: PathBuf,
+    _node: Node<Svc>,
+    client: Client<Svc, [u8], (), [u8], ()>,
+}
+
+/// How long a control call waits for the daemon.
+pub const CONTROL_TIMEOUT: Duration = Duration::from_secs(20);
+
+impl Control {
+    /// Connects to the daemon of `root` (fails at once if none runs).
+    pub fn connect(root: &Path) -> Result<Control, IpcError> {
+        let node = super::node(root, "raed-control-client")?;
+        let svc = node
+            .service_builder(&service_name(names::CONTROL)?)
+            .request_response::<[u8], [u8]>()
+            .open()
+            .map_err(|_| IpcError::NoDaemon { root: root.to_path_buf() })?;
+        let client = svc
+            .client_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(ipc_err("control client"))?;
+        Ok(Control { root: root.to_path_buf(), _node: node, client })
+    }
+
+    /// Sends a request; returns the daemon's JSON answer, or its refusal.
+    pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
+        let body = serde_json::to_vec(req).map_err(|e| IpcError::Protocol(e.to_string()))?;
+        // A client just created may not be connected to the server yet:
+        // retry briefly before concluding that no daemon runs.
+        let mut tries = 0;
+        let pending = loop {
+            let p = self
+                .client
+                .loan_slice_uninit(body.len())
+                .map_err(ipc_err("loan"))?
+                .write_from_slice(&body)
+                .send()
+                .map_err(ipc_err("send"))?;
+            if p.number_of_server_connections() > 0 {
+                break p;
+            }
+            tries += 1;
+            if tries > 100 {
+                return Err(IpcError::NoDaemon { root: self.root.clone() });
+            }
+            drop(p);
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let start = Instant::now();
+        loop {
+            if let Some(resp) = pending.receive().map_err(ipc_err("receive"))? {
+                let v: serde_json::Value = serde_json::from_slice(resp.payload()).map_err(|e| IpcError::Protocol(e.to_string()))?;
+                return match v.get("error").and_then(|e| e.as_str()) {
+                    Some(e) => Err(IpcError::Refused(e.to_string())),
+                    None => Ok(v.get("ok").cloned().unwrap_or(serde_json::Value::Null)),
+                };
+            }
+            if !pending.is_connected() {
+                return Err(IpcError::NoDaemon { root: self.root.clone() });
+            }
+            if start.elapsed() > CONTROL_TIMEOUT {
+                return Err(IpcError::Timeout { what: "the daemon's answer".into(), waited_ms: start.elapsed().as_millis() as u64 });
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
+    }
+
+    /// `call`, with the answer parsed into `T`.
+    pub fn call_as<T: serde::de::DeserializeOwned>(&self, req: &ControlRequest) -> Result<T, IpcError> {
+        serde_json::from_value(self.call(req)?).map_err(|e| IpcError::Protocol(e.to_string()))
+    }
+
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+}

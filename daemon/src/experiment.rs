@@ -1,0 +1,349 @@
+//! One experiment inside the daemon: its ingest service, online ring and
+//! archive. Each received chunk is validated whole, then copied once into
+//! the ring and staged per actor episode; a finished episode is appended to
+//! the archive (so every step any actor sends is kept). A dead actor's open
+//! episode is closed as truncated.
+
+use raed_client::archive::{ArchiveWriter, ExperimentInfo, SealInfo, SourceRef, WriterOptions};
+use raed_client::ipc::control::ExperimentSpec;
+use raed_client::ipc::{names, Svc};
+use raed_client::ring::RingWriter;
+use raed_client::schema::{Schema, FLAG_LAST, FLAG_TERMINAL};
+use raed_client::steps::StepBuf;
+use raed_client::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout};
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
+use iceoryx2::service::port_factory::PortFactory as _;
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// An episode being received: its ring key and its steps so far.
+struct OpenEpisode {
+    key: u64,
+    pid: u32,
+    steps: StepBuf,
+}
+
+/// Counters of one experiment (shown by `raed status`).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct IngestStats {
+    pub chunks: u64,
+    pub steps: u64,
+    pub episodes: u64,
+    pub episodes_truncated_by_dead_actors: u64,
+    pub rejected: BTreeMap<String, u64>,
+    pub bytes: u64,
+}
+
+pub struct Experiment {
+    pub spec: ExperimentSpec,
+    pub schema: Schema,
+    hash: u64,
+    layouts: HashMap<u32, Option<ChunkLayout>>,
+    steps_svc: PortFactory<Svc, [u8], ()>,
+    subscriber: Subscriber<Svc, [u8], ()>,
+    rejects: Publisher<Svc, [u8], ()>,
+    _params_svc: PortFactory<Svc, [u8], ()>,
+    _rejects_svc: PortFactory<Svc, [u8], ()>,
+    pub ring: RingWriter,
+    archive: Option<ArchiveWriter>,
+    pub archive_id: String,
+    open: HashMap<(u64, u64), OpenEpisode>,
+    next_key: u64,
+    pub stats: IngestStats,
+    /// Actors seen, with the last time they sent.
+    pub actors: HashMap<u64, Instant>,
+    /// The last chunk sequence number taken from each actor.
+    pub last_seq: HashMap<u64, u64>,
+    /// When the experiment was created.
+    pub created: Instant,
+}
+
+/// Runs `create` until it succeeds, cleaning up the resources of dead
+/// processes between tries (a daemon killed earlier leaves its services
+/// behind; this daemon holds the root's lock, so whatever it finds is
+/// stale). Gives up after about 5 s.
+pub fn create_cleaning_stale<T, E: std::fmt::Debug>(node: &Node<Svc>, mut create: impl FnMut() -> Result<T, E>) -> Result<T, E> {
+    let mut tries = 0;
+    loop {
+        match create() {
+            Ok(t) => return Ok(t),
+            Err(e) if tries >= 50 => return Err(e),
+            Err(_) => {
+                tries += 1;
+                let _ = node.try_cleanup_dead_nodes();
+                let _ = Node::<Svc>::list(node.config(), |state| {
+                    if let NodeState::Dead(view) = state {
+                        let _ = view.try_remove_stale_resources();
+                    }
+                    CallbackProgression::Continue
+                });
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+        }
+    }
+}
+
+fn pub_sub(node: &Node<Svc>, name: &str, publishers: usize, subscribers: usize, lossless: bool, history: usize) -> Result<PortFactory<Svc, [u8], ()>, String> {
+    let sn = ServiceName::new(name).map_err(|e| format!("service name {name}: {e:?}"))?;
+    create_cleaning_stale(node, || {
+        node.service_builder(&sn)
+            .publish_subscribe::<[u8]>()
+            .max_publishers(publishers)
+            .max_subscribers(subscribers)
+            .max_nodes(publishers + subscribers + 4)
+            .subscriber_max_buffer_size(64)
+            .history_size(history)
+            .enable_safe_overflow(!lossless)
+            .create()
+    })
+    .map_err(|e| format!("create service {name}: {e:?}"))
+}
+
+impl Experiment {
+    /// Creates the experiment: its services, ring and archive.
+    pub fn create(node: &Node<Svc>, root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<SourceRef>, sync: bool) -> Result<Experiment, String> {
+        spec.schema.validate().map_err(|e| e.to_string())?;
+        if spec.chunk_steps == 0 || spec.chunk_steps > 1 << 16 {
+            return Err(format!("chunk_steps {}: must be in 1..=65536", spec.chunk_steps));
+        }
+        if spec.ring_capacity < u64::from(spec.chunk_steps) {
+            return Err(format!("ring_capacity {} is smaller than one chunk ({} steps)", spec.ring_capacity, spec.chunk_steps));
+        }
+        let steps_svc = pub_sub(node, &names::steps(&spec.name), raed_client::ipc::MAX_ACTORS, 1, true, 0)?;
+        let subscriber = steps_svc.subscriber_builder().buffer_size(64).create().map_err(|e| format!("steps subscriber: {e:?}"))?;
+        let rejects_svc = pub_sub(node, &names::rejects(&spec.name), 1, raed_client::ipc::MAX_ACTORS, false, 0)?;
+        let rejects = rejects_svc
+            .publisher_builder()
+            .initial_max_slice_len(256)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| format!("rejects publisher: {e:?}"))?;
+        let params_svc = pub_sub(node, &names::params(&spec.name), 4, raed_client::ipc::MAX_ACTORS + 4, false, 1)?;
+        let ring_path: PathBuf = shm_dir.join(format!("raed-{}-{}", std::process::id(), spec.name));
+        let _ = std::fs::remove_file(&ring_path);
+        let ring = RingWriter::create(&ring_path, &spec.schema, spec.ring_capacity).map_err(|e| e.to_string())?;
+        let info = ExperimentInfo {
+            name: spec.name.clone(),
+            task: spec.task.clone(),
+            algorithm: spec.algorithm.clone(),
+            seed: spec.seed,
+            tags: spec.tags.clone(),
+            sources,
+        };
+        let archive = ArchiveWriter::create(root, info, spec.schema.clone(), WriterOptions { sync, fault: None }).map_err(|e| e.to_string())?;
+        Ok(Experiment {
+            hash: schema_hash(&spec.schema),
+            schema: spec.schema.clone(),
+            archive_id: archive.id().to_string(),
+            spec,
+            layouts: HashMap::new(),
+            steps_svc,
+            subscriber,
+            rejects,
+            _params_svc: params_svc,
+            _rejects_svc: rejects_svc,
+            ring,
+            archive: Some(archive),
+            open: HashMap::new(),
+            next_key: 0,
+            stats: IngestStats::default(),
+            actors: HashMap::new(),
+            last_seq: HashMap::new(),
+            created: Instant::now(),
+        })
+    }
+
+    pub fn ring_path(&self) -> &Path {
+        self.ring.path()
+    }
+
+    /// Actor processes connected to the steps service.
+    pub fn connected_actors(&self) -> usize {
+        self.steps_svc.dynamic_config().number_of_publishers()
+    }
+
+    /// Archive counters so far (committed episodes and steps).
+    pub fn archived(&self) -> (u64, u64) {
+        self.archive.as_ref().map_or((0, 0), |a| (a.episodes(), a.steps()))
+    }
+
+    fn reject(&mut self, actor: u64, seq: u64, kind: &str, reason: String) {
+        *self.stats.rejected.entry(kind.to_string()).or_default() += 1;
+        let msg = serde_json::json!({ "actor": actor, "seq": seq, "kind": kind, "reason": reason }).to_string();
+        if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
+            let _ = s.write_from_slice(msg.as_bytes()).send();
+        }
+    }
+
+    /// Takes up to `burst` chunks; returns how many it took. `allow` says
+    /// how many more steps the rate limiter lets in (None: any).
+    pub fn ingest(&mut self, burst: usize, allow: Option<u64>) -> usize {
+        let mut taken = 0;
+        let mut budget = allow;
+        while taken < burst {
+            if budget == Some(0) {
+                break;
+            }
+            let sample = match self.subscriber.receive() {
+                Ok(Some(s)) => s,
+                _ => break,
+            };
+            taken += 1;
+            let n = self.handle_chunk(sample.payload());
+            if let Some(b) = budget.as_mut() {
+                *b = b.saturating_sub(n);
+            }
+        }
+        taken
+    }
+
+    /// Validates and applies one chunk; returns the steps it added.
+    fn handle_chunk(&mut self, p: &[u8]) -> u64 {
+        let h = match ChunkHeader::decode(p) {
+            Ok(h) => h,
+            Err(e) => {
+                self.reject(0, 0, "malformed header", e.to_string());
+                return 0;
+            }
+        };
+        self.actors.insert(h.actor, Instant::now());
+        self.last_seq.insert(h.actor, h.seq);
+        if h.schema_hash != self.hash {
+            self.reject(h.actor, h.seq, "wrong schema", format!("schema hash {:#018x}, the experiment's is {:#018x}", h.schema_hash, self.hash));
+            return 0;
+        }
+        let schema = &self.schema;
+        let layout = self.layouts.entry(h.capacity).or_insert_with(|| ChunkLayout::new(schema, h.capacity)).clone();
+        let Some(layout) = layout else {
+            self.reject(h.actor, h.seq, "wrong sizes", format!("capacity {} is too large", h.capacity));
+            return 0;
+        };
+        let id = (h.actor, h.episode);
+        if h.kind == ChunkKind::End {
+            if h.end == ChunkEnd::Open {
+                self.reject(h.actor, h.seq, "malformed header", "an end marker that ends nothing".into());
+                return 0;
+            }
+            match self.open.remove(&id) {
+                Some(ep) => self.finish(ep, h.end == ChunkEnd::Terminal, false),
+                None => self.reject(h.actor, h.seq, "unknown episode", format!("episode {} of actor {} is not open", h.episode, h.actor)),
+            }
+            return 0;
+        }
+        let steps = match layout.steps(p, h.steps) {
+            Ok(s) => s,
+            Err(e) => {
+                self.reject(h.actor, h.seq, "wrong sizes", e.to_string());
+                return 0;
+            }
+        };
+        if steps.len == 0 {
+            self.reject(h.actor, h.seq, "wrong sizes", "a steps chunk with no steps".into());
+            return 0;
+        }
+        if let Err(e) = steps.check_finite(&self.schema) {
+            self.reject(h.actor, h.seq, "non-finite value", e);
+            return 0;
+        }
+        let staged = self.open.get(&id).map_or(0, |e| e.steps.len() as u64);
+        if u64::from(h.first_pos) != staged {
+            self.reject(h.actor, h.seq, "out of order", format!("chunk starts at step {} of episode {}, {staged} received", h.first_pos, h.episode));
+            return 0;
+        }
+        let key = match self.open.get(&id) {
+            Some(e) => e.key,
+            None => {
+                self.next_key += 1;
+                self.next_key
+            }
+        };
+        // The ring validates flags, sizes and rewards whole; a rejected
+        // chunk leaves ring and archive untouched.
+        if let Err(e) = self.ring.append(key, &steps) {
+            self.reject(h.actor, h.seq, "invalid steps", e.to_string());
+            return 0;
+        }
+        let n = steps.len as u64;
+        self.stats.chunks += 1;
+        self.stats.steps += n;
+        self.stats.bytes += steps.columns.iter().map(|c| c.len() as u64).sum::<u64>();
+        let schema = self.schema.clone();
+        let ep = self.open.entry(id).or_insert_with(|| OpenEpisode { key, pid: h.pid, steps: StepBuf::new(&schema) });
+        ep.steps.extend_from(&steps);
+        if ep.steps.last_flags().is_some_and(|f| f & FLAG_LAST != 0) {
+            if let Some(ep) = self.open.remove(&id) {
+                self.finish(ep, false, true);
+            }
+        }
+        n
+    }
+
+    /// Appends a finished episode to the archive. `flagged`: its last step
+    /// already carries its end; otherwise it ends now (`terminal` or
+    /// truncated).
+    fn finish(&mut self, mut ep: OpenEpisode, terminal: bool, flagged: bool) {
+        if !flagged {
+            self.ring.end_episode(ep.key, terminal);
+            let f = ep.steps.last_flags().unwrap_or(0) | FLAG_LAST | if terminal { FLAG_TERMINAL } else { 0 };
+            ep.steps.set_last_flags(f);
+        }
+        let Some(archive) = self.archive.as_mut() else { return };
+        match archive.append_episode(&ep.steps.as_steps(), (ep.key & 0xffff_ffff) as u32) {
+            Ok(_) => self.stats.episodes += 1,
+            Err(e) => {
+                eprintln!("raed: experiment {}: archive append failed: {e}", self.spec.name);
+                *self.stats.rejected.entry("archive error".into()).or_default() += 1;
+            }
+        }
+    }
+
+    /// Closes the open episodes of actors whose processes are gone, as
+    /// truncated. Returns how many.
+    pub fn reap_dead_actors(&mut self) -> usize {
+        let dead: Vec<(u64, u64)> = self
+            .open
+            .iter()
+            .filter(|(_, e)| !pid_alive(e.pid))
+            .map(|(k, _)| *k)
+            .collect();
+        for id in &dead {
+            if let Some(ep) = self.open.remove(id) {
+                self.finish(ep, false, false);
+                self.stats.episodes_truncated_by_dead_actors += 1;
+            }
+        }
+        dead.len()
+    }
+
+    /// Closes the experiment: open episodes end truncated, the archive is
+    /// sealed, the ring removed.
+    pub fn close(mut self) -> Result<SealInfo, String> {
+        let ids: Vec<(u64, u64)> = self.open.keys().copied().collect();
+        for id in ids {
+            if let Some(ep) = self.open.remove(&id) {
+                self.finish(ep, false, false);
+            }
+        }
+        let archive = self.archive.take().ok_or("already closed")?;
+        archive.seal().map_err(|e| e.to_string())
+    }
+
+    /// Episodes begun and not yet ended.
+    pub fn episodes_open(&self) -> usize {
+        self.open.len()
+    }
+}
+
+/// Whether a process exists (signal 0).
+pub fn pid_alive(pid: u32) -> bool {
+    if pid == 0 {
+        return true;
+    }
+    // SAFETY: kill with signal 0 only checks permissions and existence.
+    let rc = unsafe { libc::kill(pid as libc::pid_t, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}

@@ -1,0 +1,113 @@
+//! The rate limiter of one experiment, in Reverb's terms: a minimum ring
+//! size before sampling, a samples-per-insert ratio with an error buffer
+//! (whichever side runs ahead waits), and a lockstep mode in which batch k
+//! is served exactly when `min + ceil(k·B / spi)` steps are in, with ingest
+//! paused there until it is, so the stream is reproducible.
+
+use raed_client::ipc::control::RateLimits;
+
+#[derive(Clone, Debug)]
+pub struct Limiter {
+    pub limits: RateLimits,
+    /// Whether batches need online items (else the minimum size is moot).
+    pub needs_online: bool,
+    /// Steps inserted into the ring.
+    pub inserted: u64,
+    /// Items sampled, over all streams.
+    pub sampled: u64,
+    pub offline_items: u64,
+    pub online_items: u64,
+    pub batches: u64,
+}
+
+impl Limiter {
+    pub fn new(limits: RateLimits, needs_online: bool) -> Limiter {
+        Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0 }
+    }
+
+    fn spi(&self) -> Option<f64> {
+        self.limits.samples_per_insert.filter(|s| s.is_finite() && *s > 0.0)
+    }
+
+    /// Steps that must be in before the next batch of `b` items in lockstep.
+    fn lockstep_target(&self, b: u64) -> Option<u64> {
+        let spi = self.spi()?;
+        self.limits.lockstep.then(|| self.limits.min_size_to_sample + ((self.batches * b) as f64 / spi).ceil() as u64)
+    }
+
+    /// Whether a batch of `b` items may be sampled now, or why it waits.
+    pub fn may_sample(&self, b: u64) -> Result<(), String> {
+        let min = self.limits.min_size_to_sample;
+        if self.needs_online && self.inserted < min {
+            return Err(format!("the ring holds {} steps; min_size_to_sample is {min}", self.inserted));
+        }
+        if let Some(target) = self.lockstep_target(b) {
+            if self.inserted < target {
+                return Err(format!("lockstep: batch {} is served at {target} inserted steps, {} are in", self.batches, self.inserted));
+            }
+            return Ok(());
+        }
+        if let Some(spi) = self.spi() {
+            let allowed = spi * self.inserted.saturating_sub(min) as f64 + self.limits.error_buffer;
+            if (self.sampled + b) as f64 > allowed {
+                return Err(format!(
+                    "samples per insert {spi}: {} items sampled for {} steps inserted (error buffer {}): sampling waits for inserts",
+                    self.sampled, self.inserted, self.limits.error_buffer
+                ));
+            }
+        }
+        Ok(())
+    }
+
+    /// Steps the ingest may take now (None: no limit).
+    pub fn insert_allowance(&self, b: u64) -> Option<u64> {
+        if let Some(target) = self.lockstep_target(b) {
+            return Some(target.saturating_sub(self.inserted));
+        }
+        let spi = self.spi()?;
+        let cap = ((self.sampled as f64 + self.limits.error_buffer) / spi).floor() as u64 + self.limits.min_size_to_sample;
+        Some(cap.saturating_sub(self.inserted))
+    }
+
+    pub fn sampled(&mut self, b: u64, offline: u64, online: u64) {
+        self.sampled += b;
+        self.offline_items += offline;
+        self.online_items += online;
+        self.batches += 1;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn minimum_size_and_ratio() {
+        let mut l = Limiter::new(RateLimits { min_size_to_sample: 100, samples_per_insert: Some(2.0), error_buffer: 64.0, ..RateLimits::default() }, true);
+        l.inserted = 50;
+        assert!(l.may_sample(32).unwrap_err().contains("min_size_to_sample"));
+        l.inserted = 100;
+        l.may_sample(32).unwrap(); // 32 <= 0*2 + 64
+        l.sampled(32, 16, 16);
+        l.sampled(32, 16, 16);
+        assert!(l.may_sample(32).unwrap_err().contains("samples per insert"));
+        l.inserted = 116; // 16 more steps allow 32 more items
+        l.may_sample(32).unwrap();
+        // Inserts wait when sampling lags: 64 sampled + 64 buffer = 128 items = 64 steps past min.
+        assert_eq!(l.insert_allowance(32), Some(164 - 116));
+    }
+
+    #[test]
+    fn lockstep_targets() {
+        let mut l = Limiter::new(RateLimits { min_size_to_sample: 10, samples_per_insert: Some(4.0), lockstep: true, ..RateLimits::default() }, true);
+        assert_eq!(l.insert_allowance(8), Some(10));
+        l.inserted = 10;
+        l.may_sample(8).unwrap();
+        assert_eq!(l.insert_allowance(8), Some(0));
+        l.sampled(8, 4, 4);
+        assert_eq!(l.insert_allowance(8), Some(2)); // batch 1 at 10 + ceil(8/4)
+        assert!(l.may_sample(8).is_err());
+        l.inserted = 12;
+        l.may_sample(8).unwrap();
+    }
+}

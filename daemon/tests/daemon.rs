@@ -1,0 +1,461 @@
+//! The daemon with real processes: `raed start`, actor and learner
+//! processes (this test binary re-run in a child role), SIGKILL of each
+//! kind of peer, malformed chunks, lockstep reproducibility. Every wait is
+//! bounded by a watchdog; nothing asserts a time. Each test has its own data
+//! root, hence its own iceoryx2 services.
+
+use raed_client::archive::{self, Archive, EpisodeEnd};
+use raed_client::batch::ItemSpec;
+use raed_client::ipc::actor::ActorWriter;
+use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits, StreamSpec};
+use raed_client::ipc::learner::BatchStream;
+use raed_client::mix::{Ratio, Schedule};
+use raed_client::sampler::SamplerConfig;
+use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
+use raed_client::testing::{self, small_schema};
+use raed_client::wire::{ChunkEnd, ChunkHeader, ChunkKind};
+use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+const WATCHDOG: Duration = Duration::from_secs(120);
+
+/// Steps of synthetic episode `ep` (1 to 45).
+fn len_of(ep: u64) -> u64 {
+    1 + (ep * 13 + 5) % 45
+}
+fn end_of(ep: u64) -> EpisodeEnd {
+    if ep % 3 == 0 {
+        EpisodeEnd::Terminal
+    } else {
+        EpisodeEnd::Truncated
+    }
+}
+fn ep_id(actor: u64, e: u64) -> u64 {
+    actor * 1_000_000 + e
+}
+
+/// A running daemon, killed on drop.
+struct Daemon {
+    child: Child,
+    root: PathBuf,
+}
+
+impl Daemon {
+    fn start(root: &Path) -> Daemon {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
+            .args(["start", "--root"])
+            .arg(root)
+            .args(["--sync", "false", "--liveness-ms", "50"])
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let until = Instant::now() + WATCHDOG;
+        while Control::connect(root).is_err() {
+            if let Some(status) = child.try_wait().unwrap() {
+                let mut log = String::new();
+                std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut log).unwrap();
+                panic!("the daemon exited with {status}: {log}");
+            }
+            assert!(Instant::now() < until, "the daemon did not come up");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Daemon { child, root: root.to_path_buf() }
+    }
+
+    fn control(&self) -> Control {
+        Control::connect(&self.root).unwrap()
+    }
+
+    /// Stops it with SIGTERM and returns its log.
+    fn stop(mut self) -> String {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        let status = wait_with_watchdog(&mut self.child);
+        let mut log = String::new();
+        if let Some(e) = self.child.stderr.take() {
+            for l in BufReader::new(e).lines() {
+                log.push_str(&l.unwrap_or_default());
+                log.push('\n');
+            }
+        }
+        assert!(status.success(), "daemon exited with {status}: {log}");
+        log
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn wait_with_watchdog(c: &mut Child) -> std::process::ExitStatus {
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        if let Some(s) = c.try_wait().unwrap() {
+            return s;
+        }
+        if Instant::now() > until {
+            let _ = c.kill();
+            panic!("a child process ran past the watchdog");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec {
+    ExperimentSpec {
+        name: name.into(),
+        task: "synthetic".into(),
+        algorithm: "none".into(),
+        seed: 0,
+        tags: vec![],
+        schema: small_schema(),
+        ring_capacity: 50_000,
+        selection,
+        schedule,
+        rate: RateLimits { min_size_to_sample: 1, ..RateLimits::default() },
+        chunk_steps: 16,
+    }
+}
+
+/// Re-runs this test binary as a child in a role.
+fn child(role: &str, root: &Path, args: &[String]) -> Child {
+    Command::new(std::env::current_exe().unwrap())
+        .args(["--exact", "child_role", "--nocapture", "--test-threads", "1"])
+        .env("RAED_TEST_ROLE", role)
+        .env("RAED_TEST_ROOT", root)
+        .env("RAED_TEST_ARGS", args.join(" "))
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// The line a child printed after `RESULT `.
+fn result_of(mut c: Child) -> serde_json::Value {
+    let status = wait_with_watchdog(&mut c);
+    let mut out = String::new();
+    for l in BufReader::new(c.stdout.take().unwrap()).lines() {
+        out.push_str(&l.unwrap_or_default());
+        out.push('\n');
+    }
+    assert!(status.success(), "child failed: {out}");
+    let line = out.lines().find_map(|l| l.split_once("RESULT ").map(|x| x.1)).unwrap_or_else(|| panic!("no RESULT in {out}"));
+    serde_json::from_str(line).unwrap()
+}
+
+/// The entry point of child processes (a no-op in a normal test run).
+#[test]
+fn child_role() {
+    let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
+    let root = PathBuf::from(std::env::var("RAED_TEST_ROOT").unwrap());
+    let args: Vec<String> = std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
+    let v = match role.as_str() {
+        "actor" => actor_role(&root, &args),
+        "learner" => learner_role(&root, &args),
+        other => panic!("unknown role {other}"),
+    };
+    println!("RESULT {v}");
+}
+
+/// args: experiment, actor index, episodes, [stall]: publish episodes;
+/// with `stall`, leave the last one open and wait to be killed.
+fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
+    let (exp, actor, episodes) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<u64>().unwrap());
+    let stall = args.get(3).is_some_and(|a| a == "stall");
+    let control = Control::connect(root).unwrap();
+    let mut w = ActorWriter::connect(&control, exp).unwrap();
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    let mut steps = 0u64;
+    for e in 0..episodes {
+        let ep = ep_id(actor, e);
+        let len = len_of(ep);
+        for s in 0..len {
+            testing::step_values(&schema, ep, s, &mut vals);
+            let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+            w.append_step(&refs).unwrap();
+            steps += 1;
+            if steps % 7 == 0 {
+                w.flush().unwrap();
+            }
+        }
+        if stall && e + 1 == episodes {
+            w.sync().unwrap();
+            println!("RESULT {{\"stalled\": true}}");
+            loop {
+                std::thread::sleep(Duration::from_secs(1));
+            }
+        }
+        w.end_episode(end_of(ep)).unwrap();
+    }
+    w.close().unwrap();
+    serde_json::json!({ "steps": steps })
+}
+
+/// args: experiment, batches, batch size, seed, expected offline count per
+/// batch (or -1): receive batches, check every item against the
+/// reference, print counts and a digest of the batch bytes.
+fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
+    let (exp, batches, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
+    let want_offline: i64 = args[4].parse().unwrap();
+    let control = Control::connect(root).unwrap();
+    let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, ..SamplerConfig::default() }, prefetch: 2 };
+    let mut stream = BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap();
+    let (mut off, mut on, mut digest) = (0u64, 0u64, 0u64);
+    for _ in 0..batches {
+        let got = stream.next().unwrap();
+        if want_offline >= 0 {
+            assert_eq!(i64::from(got.offline), want_offline, "batch {}", got.index);
+        }
+        off += u64::from(got.offline);
+        on += u64::from(got.online);
+        let batch = got.batch().unwrap();
+        let (ids, _) = batch.array::<i64>("obs/id").unwrap();
+        let (nids, _) = batch.array::<i64>("next_obs/id").unwrap();
+        let (rew, _) = batch.array::<f32>("reward").unwrap();
+        let (disc, _) = batch.array::<f32>("discount").unwrap();
+        let (used, _) = batch.array::<i32>("steps").unwrap();
+        for i in 0..b {
+            let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
+            let (r, d, n) = testing::nstep_reference(ep, t, len_of(ep), end_of(ep), 5, 0.9, 1);
+            assert_eq!(used[i] as u64, n, "item {i}: ep {ep} t {t}");
+            assert!((rew[i] - r[0]).abs() < 1e-4, "item {i}: return {} vs {}", rew[i], r[0]);
+            assert!((disc[i] - d).abs() < 1e-6, "item {i}: discount {} vs {d}", disc[i]);
+            assert_eq!((nids[2 * i] as u64, nids[2 * i + 1] as u64), (ep, t + n));
+        }
+        for (k, &x) in batch.bytes("obs/id").unwrap().iter().enumerate() {
+            digest = digest.wrapping_mul(31).wrapping_add(u64::from(x) ^ k as u64);
+        }
+    }
+    serde_json::json!({ "offline": off, "online": on, "digest": digest })
+}
+
+/// Every episode each actor sent is in the archive exactly once, byte for byte.
+fn check_archive(root: &Path, id: &str, actors: &[(u64, u64)]) -> u64 {
+    let a = Archive::open(&archive::archive_dir(root, id)).unwrap();
+    let schema = small_schema();
+    let records = a.records().unwrap();
+    let mut seen = std::collections::HashSet::new();
+    for r in &records {
+        let ids = a.column_by_name("id").unwrap();
+        let first = &ids[(r.first_step * 16) as usize..(r.first_step * 16 + 8) as usize];
+        let ep = i64::from_le_bytes(first.try_into().unwrap()) as u64;
+        assert!(seen.insert(ep), "episode {ep} twice");
+        let want = testing::episode(&schema, ep, r.length, r.end);
+        for (c, f) in schema.columns().iter().enumerate() {
+            let s = f.stride() as u64;
+            assert_eq!(&a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize], want.column(c), "episode {ep}, {}", f.name);
+        }
+    }
+    for &(actor, episodes) in actors {
+        for e in 0..episodes {
+            assert!(seen.contains(&ep_id(actor, e)), "episode {e} of actor {actor} missing");
+        }
+    }
+    records.len() as u64
+}
+
+#[test]
+fn eight_actors_two_learners_mixed_batches() {
+    let root = tempfile::tempdir().unwrap();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    // A prior experiment, archived by two actors.
+    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    for a in [result_of(child("actor", root.path(), &["prior".into(), "100".into(), "8".into()])), result_of(child("actor", root.path(), &["prior".into(), "101".into(), "8".into()]))] {
+        assert!(a["steps"].as_u64().unwrap() > 0);
+    }
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    let prior_id = closed["archive"].as_str().unwrap().to_string();
+    assert_eq!(check_archive(root.path(), &prior_id, &[(100, 8), (101, 8)]), 16);
+    // The main experiment replays it 50/50; 8 actors and 2 learners at once.
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
+    let created = c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();
+    let main_id = created["archive"].as_str().unwrap().to_string();
+    let actors: Vec<Child> = (0..8u64).map(|k| child("actor", root.path(), &["main".into(), k.to_string(), "10".into()])).collect();
+    let learners: Vec<Child> = (0..2u64).map(|k| child("learner", root.path(), &["main".into(), "40".into(), "64".into(), k.to_string(), "32".into()])).collect();
+    let mut steps = 0;
+    for a in actors {
+        steps += result_of(a)["steps"].as_u64().unwrap();
+    }
+    for l in learners {
+        let v = result_of(l);
+        assert_eq!((v["offline"].as_u64(), v["online"].as_u64()), (Some(40 * 32), Some(40 * 32)));
+    }
+    let status = c.call(&ControlRequest::Status).unwrap();
+    let e = &status["experiments"][0];
+    assert_eq!(e["steps_ingested"].as_u64(), Some(steps));
+    assert!(e["rejected_chunks"].as_object().unwrap().is_empty(), "{e}");
+    assert_eq!(e["realised_offline_share"].as_f64(), Some(0.5));
+    c.call(&ControlRequest::CloseExperiment { name: "main".into() }).unwrap();
+    let actors: Vec<(u64, u64)> = (0..8).map(|k| (k, 10)).collect();
+    assert_eq!(check_archive(root.path(), &main_id, &actors), 80);
+    let meta = Archive::open(&archive::archive_dir(root.path(), &main_id)).unwrap();
+    assert_eq!(meta.meta().experiment.sources[0].archive_id, prior_id, "lineage recorded");
+    let log = d.stop();
+    assert!(log.contains("stopped"), "{log}");
+}
+
+#[test]
+fn killed_actor_learner_and_daemon() {
+    let root = tempfile::tempdir().unwrap();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let created = c.call(&ControlRequest::CreateExperiment(spec("run", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let id = created["archive"].as_str().unwrap().to_string();
+    // An actor killed with an episode open: the episode ends truncated.
+    // (Its second episode, left open, would have ended truncated anyway,
+    // so items from it match the reference.)
+    assert_eq!(end_of(ep_id(7, 1)), EpisodeEnd::Truncated);
+    let mut stalled = child("actor", root.path(), &["run".into(), "7".into(), "2".into(), "stall".into()]);
+    let mut out = BufReader::new(stalled.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("RESULT") {
+        line.clear();
+        assert!(out.read_line(&mut line).unwrap() > 0, "the stalling actor ended early");
+    }
+    stalled.kill().unwrap();
+    stalled.wait().unwrap();
+    // Others go on meanwhile; a learner is killed mid-stream.
+    let other = child("actor", root.path(), &["run".into(), "8".into(), "4".into()]);
+    let mut learner = child("learner", root.path(), &["run".into(), "1000000".into(), "16".into(), "1".into(), "-1".into()]);
+    assert_eq!(result_of(other)["steps"].as_u64().map(|s| s > 0), Some(true));
+    learner.kill().unwrap();
+    learner.wait().unwrap();
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let s = c.call(&ControlRequest::Status).unwrap();
+        let e = &s["experiments"][0];
+        if e["episodes_truncated_by_dead_actors"].as_u64() == Some(1) && e["streams"].as_array().unwrap().is_empty() {
+            break;
+        }
+        assert!(Instant::now() < until, "dead actor or learner not noticed: {e}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // A fresh learner is served.
+    let v = result_of(child("learner", root.path(), &["run".into(), "5".into(), "16".into(), "2".into(), "0".into()]));
+    assert_eq!(v["online"].as_u64(), Some(80));
+    // The daemon is killed: no committed data lost; a restart recovers it.
+    drop(c);
+    drop(d);
+    let d = Daemon::start(root.path());
+    let a = Archive::open(&archive::archive_dir(root.path(), &id)).unwrap();
+    assert!(a.is_sealed() && a.seal().unwrap().recovered);
+    // Actor 7's first episode and its truncated second, actor 8's four.
+    let n = check_archive(root.path(), &id, &[(7, 2), (8, 4)]);
+    assert_eq!(n, 6);
+    let rec = a.records().unwrap();
+    let truncated = rec.iter().filter(|r| r.end == EpisodeEnd::Truncated).count();
+    assert!(truncated >= 1);
+    // The crashed experiment's archive serves as offline data.
+    let c = d.control();
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
+    c.call(&ControlRequest::CreateExperiment(spec("next", sel, Schedule::OfflineOnly))).unwrap();
+    let v = result_of(child("learner", root.path(), &["next".into(), "3".into(), "16".into(), "0".into(), "16".into()]));
+    assert_eq!(v["offline"].as_u64(), Some(48));
+    drop(c);
+    d.stop();
+}
+
+#[test]
+fn malformed_chunks_are_rejected_whole_with_a_reason() {
+    let root = tempfile::tempdir().unwrap();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("bad", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let mut w = ActorWriter::connect(&c, "bad").unwrap();
+    let (layout, hash, actor, pid) = w.raw_parts();
+    let schema = small_schema();
+    let good = |steps: u32, first_pos: u32, ep: u64| -> Vec<u8> {
+        let mut buf = vec![0u8; layout.total_len];
+        let h = ChunkHeader { kind: ChunkKind::Steps, schema_hash: hash, actor, episode: ep, first_pos, steps, capacity: layout.capacity, end: ChunkEnd::Open, seq: 0, pid };
+        h.encode(&mut buf);
+        let st = testing::steps(&schema, 5, u64::from(first_pos), u64::from(first_pos + steps), 100, EpisodeEnd::Truncated);
+        for (c, (&off, &s)) in layout.offsets.iter().zip(&layout.strides).enumerate() {
+            buf[off..off + steps as usize * s].copy_from_slice(st.column(c));
+        }
+        buf
+    };
+    let mut cases: Vec<(&str, Vec<u8>)> = Vec::new();
+    cases.push(("malformed header", vec![1, 2, 3]));
+    let mut b = good(4, 0, 1);
+    b[0] ^= 0xff;
+    cases.push(("malformed header", b));
+    let mut b = good(4, 0, 1);
+    b[8] ^= 1; // schema hash
+    cases.push(("wrong schema", b));
+    let b = good(4, 0, 1);
+    cases.push(("wrong sizes", b[..b.len() - 64].to_vec()));
+    let mut b = good(4, 0, 1);
+    let rc = schema.column_index("reward").unwrap();
+    b[layout.offsets[rc]..layout.offsets[rc] + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    cases.push(("non-finite value", b));
+    cases.push(("out of order", good(4, 3, 1)));
+    let mut b = good(4, 0, 1);
+    b[layout.offsets[layout.offsets.len() - 1]] = 0; // first step without is_first
+    cases.push(("invalid steps", b));
+    let mut end = vec![0u8; layout.total_len];
+    ChunkHeader { kind: ChunkKind::End, schema_hash: hash, actor, episode: 99, first_pos: 0, steps: 0, capacity: layout.capacity, end: ChunkEnd::Terminal, seq: 0, pid }.encode(&mut end);
+    cases.push(("unknown episode", end));
+    for (_, bytes) in &cases {
+        w.send_raw(bytes).unwrap();
+    }
+    let reasons = w.rejections(Duration::from_secs(3));
+    let until = Instant::now() + WATCHDOG;
+    let e = loop {
+        let s = c.call(&ControlRequest::Status).unwrap();
+        let e = s["experiments"][0].clone();
+        let total: u64 = e["rejected_chunks"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        if total == cases.len() as u64 {
+            break e;
+        }
+        assert!(Instant::now() < until, "rejections not counted: {e}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    for (kind, _) in &cases {
+        assert!(e["rejected_chunks"][kind].as_u64().unwrap() >= 1, "{kind}: {e}");
+    }
+    assert_eq!(e["steps_ingested"].as_u64(), Some(0), "ring untouched");
+    assert_eq!(e["archived_steps"].as_u64(), Some(0), "archive untouched");
+    // The reasons reached the sender (those carrying its actor id).
+    assert!(reasons.len() >= cases.len() - 2, "{reasons:?}");
+    // A good chunk after all that is taken.
+    w.send_raw(&good(4, 0, 1)).unwrap();
+    let until = Instant::now() + WATCHDOG;
+    while c.call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64() != Some(4) {
+        assert!(Instant::now() < until);
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Unknown experiment: the writer is refused with the reason.
+    let err = ActorWriter::connect(&c, "nope").err().unwrap().to_string();
+    assert!(err.contains("no experiment"), "{err}");
+    drop(w);
+    drop(c);
+    d.stop();
+}
+
+#[test]
+fn lockstep_streams_are_reproducible() {
+    let run = || -> u64 {
+        let root = tempfile::tempdir().unwrap();
+        let d = Daemon::start(root.path());
+        let c = d.control();
+        let mut s = spec("ls", Selection::default(), Schedule::OnlineOnly);
+        s.rate = RateLimits { min_size_to_sample: 64, samples_per_insert: Some(4.0), lockstep: true, ..RateLimits::default() };
+        c.call(&ControlRequest::CreateExperiment(s)).unwrap();
+        let learner = child("learner", root.path(), &["ls".into(), "20".into(), "32".into(), "7".into(), "0".into()]);
+        let mut actor = child("actor", root.path(), &["ls".into(), "3".into(), "40".into()]);
+        let v = result_of(learner);
+        // Lockstep holds the actor back once the learner stops asking.
+        let _ = actor.kill();
+        let _ = actor.wait();
+        drop(c);
+        drop(d);
+        v["digest"].as_u64().unwrap()
+    };
+    assert_eq!(run(), run());
+}
