@@ -60,6 +60,7 @@ pub struct Experiment {
     pub last_seq: HashMap<u64, u64>,
     /// When the experiment was created.
     pub created: Instant,
+    receive_error_logged: bool,
 }
 
 /// Runs `create` until it succeeds, cleaning up the resources of dead
@@ -154,6 +155,7 @@ impl Experiment {
             actors: HashMap::new(),
             last_seq: HashMap::new(),
             created: Instant::now(),
+            receive_error_logged: false,
         })
     }
 
@@ -183,6 +185,7 @@ impl Experiment {
     /// how many more steps the rate limiter lets in (None: any).
     pub fn ingest(&mut self, burst: usize, allow: Option<u64>) -> usize {
         let mut taken = 0;
+        let mut acked: Vec<(u64, u64)> = Vec::new();
         let mut budget = allow;
         while taken < burst {
             if budget == Some(0) {
@@ -190,12 +193,32 @@ impl Experiment {
             }
             let sample = match self.subscriber.receive() {
                 Ok(Some(s)) => s,
-                _ => break,
+                Ok(None) => break,
+                Err(e) => {
+                    if !self.receive_error_logged {
+                        eprintln!("raed: experiment {}: receiving chunks failed: {e:?}", self.spec.name);
+                        self.receive_error_logged = true;
+                    }
+                    break;
+                }
             };
             taken += 1;
+            if let Ok(h) = ChunkHeader::decode(sample.payload()) {
+                match acked.iter_mut().find(|(a, _)| *a == h.actor) {
+                    Some(x) => x.1 = x.1.max(h.seq),
+                    None => acked.push((h.actor, h.seq)),
+                }
+            }
             let n = self.handle_chunk(sample.payload());
             if let Some(b) = budget.as_mut() {
                 *b = b.saturating_sub(n);
+            }
+        }
+        // Acknowledge what was taken: writers keep a bounded window in flight.
+        for (actor, seq) in acked {
+            let msg = serde_json::json!({ "actor": actor, "taken": seq }).to_string();
+            if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
+                let _ = s.write_from_slice(msg.as_bytes()).send();
             }
         }
         taken

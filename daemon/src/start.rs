@@ -430,6 +430,7 @@ impl Daemon {
             "connected_actors": e.exp.connected_actors(),
             "active_actors": e.exp.actors.len(),
             "open_episodes": e.exp.episodes_open(),
+            "last_chunk_by_actor": e.exp.last_seq.iter().map(|(a, s)| (a.to_string(), *s)).collect::<BTreeMap<String, u64>>(),
             "streams": streams,
         })
     }

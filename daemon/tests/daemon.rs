@@ -328,7 +328,14 @@ fn killed_actor_learner_and_daemon() {
     learner.wait().unwrap();
     let until = Instant::now() + WATCHDOG;
     loop {
-        let s = c.call(&ControlRequest::Status).unwrap();
+        let s = match c.call(&ControlRequest::Status) {
+            Ok(s) => s,
+            Err(e) => {
+                let mut d = d;
+                let alive = d.child.try_wait().unwrap().is_none();
+                panic!("status failed ({e}); daemon alive: {alive}; log: {}", if alive { String::new() } else { d.stop() });
+            }
+        };
         let e = &s["experiments"][0];
         if e["episodes_truncated_by_dead_actors"].as_u64() == Some(1) && e["streams"].as_array().unwrap().is_empty() {
             break;
@@ -458,4 +465,29 @@ fn lockstep_streams_are_reproducible() {
         v["digest"].as_u64().unwrap()
     };
     assert_eq!(run(), run());
+}
+
+#[test]
+fn params_channel_hands_actors_the_newest() {
+    use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
+    let root = tempfile::tempdir().unwrap();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("p", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let publisher = ParamsPublisher::open(root.path(), "p").unwrap();
+    let mut early = ParamsReader::open(root.path(), "p").unwrap();
+    assert_eq!(early.latest().unwrap(), None, "nothing published yet: no wait, no value");
+    for v in 1..=3u64 {
+        publisher.publish(v, &vec![v as u8; 1000 * v as usize]).unwrap();
+    }
+    // A reader that was there sees the newest; one that joins late too.
+    let (v, blob) = early.latest().unwrap().unwrap();
+    assert_eq!((v, blob.len(), blob[0]), (3, 3000, 3));
+    let mut late = ParamsReader::open(root.path(), "p").unwrap();
+    publisher.refresh().unwrap();
+    assert_eq!(late.latest().unwrap().map(|(v, _)| v), Some(3));
+    assert_eq!(late.latest().unwrap(), None, "nothing new since");
+    assert!(ParamsReader::open(root.path(), "nope").is_err());
+    drop(c);
+    d.stop();
 }

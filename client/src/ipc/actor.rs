@@ -17,6 +17,10 @@ use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Duration;
 
+/// Chunks a writer keeps in flight before it waits for the daemon's
+/// acknowledgement (below the daemon's queue of 64).
+pub const WINDOW: u64 = 32;
+
 /// How long a send waits for the daemon to take a chunk before failing.
 pub const DEFAULT_SEND_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -43,6 +47,9 @@ pub struct ActorWriter {
     pos: u32,
     seq: u64,
     rejected: Vec<String>,
+    /// The daemon's last acknowledged chunk of this writer.
+    acked: Option<u64>,
+    send_timeout: Duration,
     /// Chunks sent.
     pub chunks_sent: u64,
     /// Steps sent.
@@ -91,7 +98,7 @@ impl ActorWriter {
         let publisher = svc
             .publisher_builder()
             .initial_max_slice_len(layout.total_len)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .allocation_strategy(AllocationStrategy::Static)
             .max_loaned_samples(2)
             .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
             .set_backpressure_handler(move |i: &BackpressureInfo| {
@@ -108,7 +115,7 @@ impl ActorWriter {
             .publish_subscribe::<[u8]>()
             .open()
             .map_err(ipc_err("open the rejects service"))?;
-        let rejects = rsvc.subscriber_builder().create().map_err(ipc_err("rejects subscriber"))?;
+        let rejects = rsvc.subscriber_builder().buffer_size(64).create().map_err(ipc_err("feedback subscriber"))?;
         let pid = std::process::id();
         Ok(ActorWriter {
             control: own_control,
@@ -128,6 +135,8 @@ impl ActorWriter {
             pos: 0,
             seq: 0,
             rejected: Vec::new(),
+            acked: None,
+            send_timeout,
             chunks_sent: 0,
             steps_sent: 0,
         })
@@ -253,6 +262,17 @@ impl ActorWriter {
     }
 
     fn send_kind(&mut self, kind: ChunkKind, end: ChunkEnd) -> Result<(), IpcError> {
+        // Flow control: at most WINDOW chunks in flight (sent, not yet
+        // acknowledged), fewer than the daemon's queue holds, so a send
+        // never meets a full queue.
+        let start = std::time::Instant::now();
+        while self.seq >= self.acked.map_or(0, |a| a + 1) + WINDOW {
+            self.poll_feedback()?;
+            if start.elapsed() > self.send_timeout {
+                return Err(IpcError::Timeout { what: "the daemon to take chunks (is it running? rate-limited?)".into(), waited_ms: start.elapsed().as_millis() as u64 });
+            }
+            std::thread::sleep(Duration::from_micros(50));
+        }
         let n = if kind == ChunkKind::End { 0 } else { self.n };
         let h = ChunkHeader {
             kind,
@@ -270,10 +290,13 @@ impl ActorWriter {
         let c = self.chunk.take().expect("a chunk is loaned");
         // SAFETY: every byte was initialised when the chunk was loaned.
         let c = unsafe { c.assume_init() };
-        c.send().map_err(|e| match e {
+        let delivered = c.send().map_err(|e| match e {
             iceoryx2::port::SendError::UnableToDeliver => IpcError::Timeout { what: "the daemon to take a chunk (is it running? rate-limited?)".into(), waited_ms: 0 },
             e => IpcError::Ipc(format!("send a chunk: {e:?}")),
         })?;
+        if delivered == 0 {
+            return Err(IpcError::Ipc(format!("chunk {} reached no daemon", self.seq)));
+        }
         self.seq += 1;
         self.chunks_sent += 1;
         self.steps_sent += u64::from(n);
@@ -310,14 +333,26 @@ impl ActorWriter {
         self.sync()
     }
 
-    /// Rejections the daemon reported for this actor's chunks.
-    fn check_rejected(&mut self) -> Result<(), IpcError> {
-        while let Some(s) = self.rejects.receive().map_err(ipc_err("rejects"))? {
+    /// Reads the daemon's feedback: acknowledgements and rejections.
+    fn poll_feedback(&mut self) -> Result<(), IpcError> {
+        while let Some(s) = self.rejects.receive().map_err(ipc_err("feedback"))? {
             let v: serde_json::Value = serde_json::from_slice(s.payload()).unwrap_or_default();
-            if v.get("actor").and_then(|a| a.as_u64()) == Some(self.actor) {
-                self.rejected.push(v.get("reason").and_then(|r| r.as_str()).unwrap_or("rejected").to_string());
+            if v.get("actor").and_then(|a| a.as_u64()) != Some(self.actor) {
+                continue;
+            }
+            if let Some(t) = v.get("taken").and_then(|t| t.as_u64()) {
+                self.acked = Some(self.acked.map_or(t, |a| a.max(t)));
+            }
+            if let Some(r) = v.get("reason").and_then(|r| r.as_str()) {
+                self.rejected.push(r.to_string());
             }
         }
+        Ok(())
+    }
+
+    /// Rejections the daemon reported for this actor's chunks.
+    fn check_rejected(&mut self) -> Result<(), IpcError> {
+        self.poll_feedback()?;
         match self.rejected.pop() {
             Some(r) => Err(IpcError::Refused(format!("a chunk was rejected: {r}"))),
             None => Ok(()),

@@ -178,8 +178,9 @@ impl Control {
     /// Sends a request; returns the daemon's JSON answer, or its refusal.
     pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
         let body = serde_json::to_vec(req).map_err(|e| IpcError::Protocol(e.to_string()))?;
-        // A client just created may not be connected to the server yet:
-        // retry briefly before concluding that no daemon runs.
+        // A client just created may not be connected to the server yet (a
+        // busy daemon connects it on its next turn): retry for up to 5 s
+        // before concluding that no daemon runs.
         let mut tries = 0;
         let pending = loop {
             let p = self
@@ -193,7 +194,7 @@ impl Control {
                 break p;
             }
             tries += 1;
-            if tries > 100 {
+            if tries > 500 {
                 return Err(IpcError::NoDaemon { root: self.root.clone() });
             }
             drop(p);

@@ -1,7 +1,8 @@
 //! The params channel: a learner publishes policy parameters (an opaque
 //! byte blob with a version number); actors read the newest without
 //! blocking. iceoryx2 publish-subscribe with history 1 and overwrite: a
-//! late or slow actor sees only the latest.
+//! slow actor sees only the latest; one that joins after the last publish
+//! gets it at the publisher's next `publish` or `refresh`.
 
 use super::{ipc_err, names, service_name, IpcError, Svc};
 use iceoryx2::port::publisher::Publisher;
@@ -34,9 +35,18 @@ impl ParamsPublisher {
             .publisher_builder()
             .initial_max_slice_len(4096)
             .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .max_loaned_samples(2)
             .create()
             .map_err(ipc_err("params publisher"))?;
         Ok(ParamsPublisher { _node: node, publisher })
+    }
+
+    /// Connects readers that joined since the last call and hands them the
+    /// newest parameters (iceoryx2 delivers history on connection). Cheap;
+    /// call it in the training loop between publishes.
+    pub fn refresh(&self) -> Result<(), IpcError> {
+        use iceoryx2::port::update_connections::UpdateConnections;
+        self.publisher.update_connections().map_err(ipc_err("update connections"))
     }
 
     /// Publishes `blob` as version `version` (8 bytes of version, then the blob).
