@@ -44,6 +44,13 @@ pub struct BenchArgs {
     /// Print JSON lines instead of a table.
     #[arg(long)]
     json: bool,
+    /// Measure the daemon with real actor and learner processes instead
+    /// (ingest GB/s, batches to a learner process, sampling by size).
+    #[arg(long)]
+    ipc: bool,
+    /// With --ipc: the large stored size for the sampling-by-size figure.
+    #[arg(long, default_value_t = 10_000_000)]
+    big_steps: u64,
 }
 
 struct Shape {
@@ -149,6 +156,9 @@ fn time(args: &BenchArgs, bytes: usize, mut f: impl FnMut() -> Result<()>) -> Re
 
 pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     let base = args.dir.clone().unwrap_or_else(std::env::temp_dir);
+    if args.ipc {
+        return crate::benchipc::run(&base, args.big_steps.max(100_000), args.json);
+    }
     let shm = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { std::env::temp_dir() };
     let b = args.batch_size;
     if !args.json {

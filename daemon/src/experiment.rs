@@ -203,7 +203,8 @@ impl Experiment {
                 }
             };
             taken += 1;
-            if let Ok(h) = ChunkHeader::decode(sample.payload()) {
+            // Every 8th chunk of an actor is acknowledged (its window is 32).
+            if let Some(h) = ChunkHeader::decode(sample.payload()).ok().filter(|h| h.seq % 8 == 7) {
                 match acked.iter_mut().find(|(a, _)| *a == h.actor) {
                     Some(x) => x.1 = x.1.max(h.seq),
                     None => acked.push((h.actor, h.seq)),

@@ -4,6 +4,7 @@
 
 mod archives;
 mod bench;
+mod benchipc;
 mod demo;
 mod experiment;
 mod expcmd;
@@ -54,6 +55,9 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// (internal) A worker process of `raed bench --ipc`.
+    #[command(hide = true)]
+    BenchRole { args: Vec<String> },
     /// Measure sampling of 5-step batches from an archive and a ring, beside
     /// a random-gather memcpy of the same bytes.
     Bench(bench::BenchArgs),
@@ -110,6 +114,7 @@ fn main() -> ExitCode {
         Command::Status { json } => start::status(&root, json),
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
+        Command::BenchRole { args } => benchipc::role(&args),
     };
     match result {
         Ok(code) => code,

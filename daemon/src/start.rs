@@ -171,8 +171,8 @@ pub fn run(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     let svc = crate::experiment::create_cleaning_stale(&node, || {
         node.service_builder(&control_name)
             .request_response::<[u8], [u8]>()
-            .max_clients(256)
-            .max_nodes(512)
+            .max_clients(128)
+            .max_nodes(256)
             .max_active_requests_per_client(4)
             .create()
     })
@@ -205,8 +205,16 @@ pub fn run(root: &Path, args: &StartArgs) -> Result<ExitCode> {
 impl Daemon {
     fn run(&mut self) {
         let mut last_tick = Instant::now();
+        let mut last_control = Instant::now();
         while !self.stop {
-            let mut work = self.control_turn();
+            // Control requests are few; polling their server costs a scan of
+            // its client slots, so it runs every millisecond, not every turn.
+            let mut work = 0;
+            if last_control.elapsed() >= Duration::from_millis(1) {
+                last_control = Instant::now();
+                work += self.control_turn();
+                work += self.barrier_turn();
+            }
             for e in self.experiments.values_mut() {
                 e.limiter.inserted = e.exp.ring.committed();
                 let b = self.streams.values().find(|s| s.experiment == e.exp.spec.name).map_or(0, |s| s.sampler.config().batch_size as u64);
@@ -214,7 +222,6 @@ impl Daemon {
                 work += e.exp.ingest(self.settings.burst, allow);
                 e.limiter.inserted = e.exp.ring.committed();
             }
-            work += self.barrier_turn();
             for s in self.streams.values_mut() {
                 if let Some(e) = self.experiments.get_mut(&s.experiment) {
                     let wait = Duration::from_millis(e.exp.spec.rate.max_wait_ms);

@@ -44,19 +44,19 @@ struct Daemon {
 
 impl Daemon {
     fn start(root: &Path) -> Daemon {
+        // The log goes to a file: a pipe nobody drains could fill and block it.
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(root.join("daemon.log")).unwrap();
         let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
             .args(["start", "--root"])
             .arg(root)
             .args(["--sync", "false", "--liveness-ms", "50"])
-            .stderr(Stdio::piped())
+            .stderr(Stdio::from(log))
             .spawn()
             .unwrap();
         let until = Instant::now() + WATCHDOG;
         while Control::connect(root).is_err() {
             if let Some(status) = child.try_wait().unwrap() {
-                let mut log = String::new();
-                std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut log).unwrap();
-                panic!("the daemon exited with {status}: {log}");
+                panic!("the daemon exited with {status}: {}", std::fs::read_to_string(root.join("daemon.log")).unwrap_or_default());
             }
             assert!(Instant::now() < until, "the daemon did not come up");
             std::thread::sleep(Duration::from_millis(20));
@@ -73,13 +73,7 @@ impl Daemon {
         // SAFETY: signalling our own child.
         unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
         let status = wait_with_watchdog(&mut self.child);
-        let mut log = String::new();
-        if let Some(e) = self.child.stderr.take() {
-            for l in BufReader::new(e).lines() {
-                log.push_str(&l.unwrap_or_default());
-                log.push('\n');
-            }
-        }
+        let log = std::fs::read_to_string(self.root.join("daemon.log")).unwrap_or_default();
         assert!(status.success(), "daemon exited with {status}: {log}");
         log
     }
@@ -87,6 +81,9 @@ impl Daemon {
 
 impl Drop for Daemon {
     fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("daemon log:\n{}", std::fs::read_to_string(self.root.join("daemon.log")).unwrap_or_default());
+        }
         let _ = self.child.kill();
         let _ = self.child.wait();
     }

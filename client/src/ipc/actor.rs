@@ -176,7 +176,6 @@ impl ActorWriter {
     /// (every column but flags; unset bytes are zero). The step belongs to
     /// the current episode (a new one after `end_episode`).
     pub fn next_step(&mut self) -> Result<StepSlot<'_>, IpcError> {
-        self.check_rejected()?;
         if self.chunk.is_some() && self.n == self.layout.capacity {
             self.send(ChunkEnd::Open)?;
         }
@@ -258,7 +257,9 @@ impl ActorWriter {
     }
 
     fn send(&mut self, end: ChunkEnd) -> Result<(), IpcError> {
-        self.send_kind(ChunkKind::Steps, end)
+        self.send_kind(ChunkKind::Steps, end)?;
+        // Rejections of earlier chunks surface here, once per chunk.
+        self.check_rejected()
     }
 
     fn send_kind(&mut self, kind: ChunkKind, end: ChunkEnd) -> Result<(), IpcError> {
