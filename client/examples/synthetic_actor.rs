@@ -28,6 +28,7 @@ fn main() {
     let run = || -> Result<u64, raed_client::ipc::IpcError> {
         let control = Control::connect(&root)?;
         let mut w = ActorWriter::connect(&control, &args[2])?;
+        drop(control);
         let schema = w.schema().clone();
         let mut vals = Vec::new();
         let mut steps = 0;

@@ -114,6 +114,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
     match args[0].as_str() {
         "actor" => {
             let mut w = ActorWriter::connect(&control, exp).map_err(|e| anyhow!("{e}"))?;
+            drop(control);
             let schema = w.schema().clone();
             let mut rng = Rng::new(std::process::id() as u64);
             let cols: Vec<Vec<u8>> = schema.columns()[..schema.columns().len() - 1]

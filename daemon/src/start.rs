@@ -122,6 +122,11 @@ struct Daemon {
 
 type ControlReq = iceoryx2::active_request::ActiveRequest<Svc, [u8], (), [u8], ()>;
 
+/// Control clients at once (each actor, learner and CLI call holds one).
+/// iceoryx2's server scans its client slots when clients come and go, at a
+/// cost that grows with this number: keep it modest.
+const CONTROL_CLIENTS: usize = 40;
+
 /// How long a flush barrier may wait.
 const BARRIER_TIMEOUT: Duration = Duration::from_secs(30);
 
@@ -171,9 +176,10 @@ pub fn run(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     let svc = crate::experiment::create_cleaning_stale(&node, || {
         node.service_builder(&control_name)
             .request_response::<[u8], [u8]>()
-            .max_clients(128)
-            .max_nodes(256)
-            .max_active_requests_per_client(4)
+            .max_clients(CONTROL_CLIENTS)
+            .max_nodes(2 * CONTROL_CLIENTS)
+            .max_active_requests_per_client(2)
+            .max_response_buffer_size(2)
             .create()
     })
     .map_err(|e| anyhow!("cannot create the control service (is another daemon running on this root?): {e:?}"))?;

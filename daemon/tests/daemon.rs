@@ -165,6 +165,7 @@ fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
     let stall = args.get(3).is_some_and(|a| a == "stall");
     let control = Control::connect(root).unwrap();
     let mut w = ActorWriter::connect(&control, exp).unwrap();
+    drop(control);
     let schema = w.schema().clone();
     let mut vals = Vec::new();
     let mut steps = 0u64;

@@ -86,8 +86,10 @@ impl ActorWriter {
     }
 
     pub fn connect_with(control: &Control, experiment: &str, send_timeout: Duration) -> Result<ActorWriter, IpcError> {
-        let info: WriterInfo = control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
+        // The writer keeps a control connection of its own (for its flush
+        // barrier); `control` only names the root.
         let own_control = Control::connect(control.root())?;
+        let info: WriterInfo = own_control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
         let node = super::node(control.root(), "raed-actor")?;
         let svc = node
             .service_builder(&service_name(&info.service)?)
