@@ -14,6 +14,7 @@
 pub mod archive;
 pub mod batch;
 pub mod ipc;
+mod le;
 pub mod mix;
 pub mod ring;
 pub mod rng;

@@ -11,6 +11,7 @@
 //! it needs, then checks that none of the steps it read was reserved for
 //! overwriting meanwhile, and redraws if one was (the seqlock pattern).
 
+use crate::le::{put_u32, put_u64, u32_at, u64_at};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::Steps;
 use memmap2::{MmapOptions, MmapRaw};
@@ -135,20 +136,6 @@ impl RingLayout {
     }
 }
 
-fn put_u32(b: &mut [u8], off: usize, v: u32) {
-    b[off..off + 4].copy_from_slice(&v.to_le_bytes());
-}
-fn put_u64(b: &mut [u8], off: usize, v: u64) {
-    b[off..off + 8].copy_from_slice(&v.to_le_bytes());
-}
-fn get_u32(b: &[u8], off: usize) -> u32 {
-    u32::from_le_bytes([b[off], b[off + 1], b[off + 2], b[off + 3]])
-}
-fn get_u64(b: &[u8], off: usize) -> u64 {
-    let mut a = [0u8; 8];
-    a.copy_from_slice(&b[off..off + 8]);
-    u64::from_le_bytes(a)
-}
 
 /// Shared read access to a mapped ring: the cursors, slot metadata and
 /// column data. Both the writer and readers use it.
@@ -479,13 +466,13 @@ impl RingReader {
         if ready != READY {
             return Err(inval("the ring is not initialised (yet)".into()));
         }
-        let version = get_u32(&b, H_VERSION);
+        let version = u32_at(&b, H_VERSION);
         if version != RING_VERSION {
             return Err(inval(format!("ring version {version}, this build reads {RING_VERSION}")));
         }
-        let capacity = get_u64(&b, H_CAPACITY);
-        let total = get_u64(&b, H_TOTAL);
-        let slen = get_u32(&b, H_SCHEMA_LEN) as usize;
+        let capacity = u64_at(&b, H_CAPACITY);
+        let total = u64_at(&b, H_TOTAL);
+        let slen = u32_at(&b, H_SCHEMA_LEN) as usize;
         if (H_SCHEMA + slen) as u64 > len {
             return Err(inval("schema length out of range".into()));
         }

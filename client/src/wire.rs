@@ -7,6 +7,7 @@
 //!
 //! All multi-byte integers are little-endian.
 
+use crate::le::{u16_at, u32_at, u64_at};
 use crate::schema::Schema;
 use crate::steps::Steps;
 use thiserror::Error;
@@ -88,17 +89,6 @@ pub struct ChunkHeader {
     pub pid: u32,
 }
 
-fn u16_at(b: &[u8], o: usize) -> u16 {
-    u16::from_le_bytes([b[o], b[o + 1]])
-}
-fn u32_at(b: &[u8], o: usize) -> u32 {
-    u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
-}
-fn u64_at(b: &[u8], o: usize) -> u64 {
-    let mut a = [0u8; 8];
-    a.copy_from_slice(&b[o..o + 8]);
-    u64::from_le_bytes(a)
-}
 
 impl ChunkHeader {
     pub fn encode(&self, b: &mut [u8]) {

@@ -3,6 +3,7 @@
 //! offset here is built from the previous field. All multi-byte integers are
 //! little-endian.
 
+use crate::le::{put_u32, put_u64, u32_at, u64_at};
 use crate::schema::{DType, Field, MAX_RANK};
 
 /// Version of the archive format this code writes and reads.
@@ -80,25 +81,9 @@ impl EpisodeEnd {
     }
 }
 
-fn u32_at(b: &[u8], off: usize) -> u32 {
-    let mut a = [0u8; 4];
-    a.copy_from_slice(&b[off..off + 4]);
-    u32::from_le_bytes(a)
-}
 
-fn u64_at(b: &[u8], off: usize) -> u64 {
-    let mut a = [0u8; 8];
-    a.copy_from_slice(&b[off..off + 8]);
-    u64::from_le_bytes(a)
-}
 
-fn put_u32(b: &mut [u8], off: usize, v: u32) {
-    b[off..off + 4].copy_from_slice(&v.to_le_bytes());
-}
 
-fn put_u64(b: &mut [u8], off: usize, v: u64) {
-    b[off..off + 8].copy_from_slice(&v.to_le_bytes());
-}
 
 /// Checksum of a header or record: CRC-32C of every byte before its last four.
 pub fn block_crc(block: &[u8]) -> u32 {

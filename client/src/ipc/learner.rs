@@ -8,6 +8,7 @@
 use super::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use super::{ipc_err, service_name, IpcError, Svc};
 use crate::batch::{Batch, BatchLayout};
+use crate::le::{u32_at, u64_at};
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
@@ -38,14 +39,6 @@ pub fn encode_response_header(b: &mut [u8], status: u32, index: u64, offline: u3
     b[36..40].copy_from_slice(&msg_len.to_le_bytes());
 }
 
-fn u32_at(b: &[u8], o: usize) -> u32 {
-    u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
-}
-fn u64_at(b: &[u8], o: usize) -> u64 {
-    let mut a = [0u8; 8];
-    a.copy_from_slice(&b[o..o + 8]);
-    u64::from_le_bytes(a)
-}
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
 
