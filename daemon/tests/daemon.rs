@@ -183,6 +183,15 @@ fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
         }
         if stall && e + 1 == episodes {
             w.sync().unwrap();
+            // Killed mid-chunk: three more steps sit in a loaned, unsent
+            // chunk (they never reach the daemon; what it has stays valid).
+            for s in len..len + 3 {
+                testing::step_values(&schema, ep, s, &mut vals);
+                let mut slot = w.next_step().unwrap();
+                for (c, v) in vals.iter().enumerate() {
+                    slot.column(c).copy_from_slice(v);
+                }
+            }
             println!("RESULT {{\"stalled\": true}}");
             loop {
                 std::thread::sleep(Duration::from_secs(1));
@@ -302,6 +311,10 @@ fn eight_actors_two_learners_mixed_batches() {
 fn killed_actor_learner_and_daemon() {
     let root = tempfile::tempdir().unwrap();
     let d = Daemon::start(root.path());
+    // A second daemon on the same root refuses, with the reason.
+    let second = Command::new(env!("CARGO_BIN_EXE_raed")).args(["start", "--root"]).arg(root.path()).output().unwrap();
+    assert_eq!(second.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&second.stderr).contains("another raed daemon runs"), "{second:?}");
     let c = d.control();
     let created = c.call(&ControlRequest::CreateExperiment(spec("run", Selection::default(), Schedule::OnlineOnly))).unwrap();
     let id = created["archive"].as_str().unwrap().to_string();
