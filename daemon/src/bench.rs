@@ -51,6 +51,9 @@ pub struct BenchArgs {
     /// With --ipc: the large stored size for the sampling-by-size figure.
     #[arg(long, default_value_t = 10_000_000)]
     big_steps: u64,
+    /// With --ipc: steps each of the 4 ingest actors publishes.
+    #[arg(long, default_value_t = 1500)]
+    ingest_steps: u64,
 }
 
 struct Shape {
@@ -157,7 +160,7 @@ fn time(args: &BenchArgs, bytes: usize, mut f: impl FnMut() -> Result<()>) -> Re
 pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     let base = args.dir.clone().unwrap_or_else(std::env::temp_dir);
     if args.ipc {
-        return crate::benchipc::run(&base, args.big_steps.max(100_000), args.json);
+        return crate::benchipc::run(&base, args.big_steps.max(100_000), args.ingest_steps, args.json);
     }
     let shm = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { std::env::temp_dir() };
     let b = args.batch_size;

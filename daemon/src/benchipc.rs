@@ -55,6 +55,26 @@ fn memcpy_gbps(bytes: usize) -> f64 {
     median(&mut r)
 }
 
+/// Buffered write of `bytes` to a file in `dir` in 1 MiB pieces, as the
+/// archive writes (no sync; the daemon ran with --sync false): GB/s.
+fn disk_write_gbps(dir: &Path, bytes: usize) -> Result<f64> {
+    use std::io::Write;
+    let p = dir.join("disk-reference.bin");
+    let buf = vec![5u8; 1 << 20];
+    let t = Instant::now();
+    let mut f = std::fs::File::create(&p)?;
+    let mut left = bytes;
+    while left > 0 {
+        let n = left.min(buf.len());
+        f.write_all(&buf[..n])?;
+        left -= n;
+    }
+    let secs = t.elapsed().as_secs_f64();
+    drop(f);
+    let _ = std::fs::remove_file(&p);
+    Ok(bytes as f64 / secs / 1e9)
+}
+
 /// Random-gather memcpy of `2·b` steps of `stride` bytes from `col` (GB/s).
 fn gather_gbps(col: &[u8], stride: usize, b: usize) -> f64 {
     let steps = (col.len() / stride) as u64;
@@ -195,7 +215,7 @@ fn batches_through_daemon(c: &Control, root: &Path, tag: &str, schema: Schema, o
     Ok((v, gather_gbps(a.column(0), stride, b), stride))
 }
 
-pub fn run(dir: &Path, big_steps: u64, json_out: bool) -> Result<ExitCode> {
+pub fn run(dir: &Path, big_steps: u64, ingest_steps: u64, json_out: bool) -> Result<ExitCode> {
     let root = dir.join(format!("raed-bench-ipc-{}", std::process::id()));
     std::fs::create_dir_all(&root)?;
     let _cleanup = scopeguard(root.clone());
@@ -221,7 +241,7 @@ pub fn run(dir: &Path, big_steps: u64, json_out: bool) -> Result<ExitCode> {
     let mut results = Vec::new();
     // Ingest: 4 actor processes of pixel steps.
     c.call(&ControlRequest::CreateExperiment(spec("ingest", pixels(), 4096, Selection::default(), Schedule::OnlineOnly))).map_err(|e| anyhow!("{e}"))?;
-    let per = 1500u64;
+    let per = ingest_steps.max(1);
     let t = Instant::now();
     let actors: Vec<Child> = (0..4).map(|_| spawn_role(&["actor".into(), root.display().to_string(), "ingest".into(), per.to_string()])).collect::<Result<_>>()?;
     let mut bytes = 0u64;
@@ -235,7 +255,8 @@ pub fn run(dir: &Path, big_steps: u64, json_out: bool) -> Result<ExitCode> {
     c.call(&ControlRequest::CloseExperiment { name: "ingest".into() }).map_err(|e| anyhow!("{e}"))?;
     let ingest_gbps = bytes as f64 / slowest / 1e9;
     let mc = memcpy_gbps(bytes as usize);
-    results.push(json!({"workload": "ingest u8[84,84,3] from 4 actor processes into ring and archive", "bytes": bytes, "ingest_gbps": ingest_gbps, "wall_s": wall, "ingest_memcpy_gbps": mc, "ingest_ratio_to_memcpy": ingest_gbps / mc}));
+    let disk = disk_write_gbps(&root, bytes as usize)?;
+    results.push(json!({"workload": "ingest u8[84,84,3] from 4 actor processes into ring and archive", "bytes": bytes, "ingest_gbps": ingest_gbps, "wall_s": wall, "ingest_memcpy_gbps": mc, "ingest_ratio_to_memcpy": ingest_gbps / mc, "ingest_disk_write_gbps": disk, "ingest_ratio_to_disk_write": ingest_gbps / disk}));
     // Batches to a learner process.
     for (tag, schema, steps, batches) in [("px", pixels(), 6000u64, 200u64), ("st", state(), 100_000, 2000)] {
         let (v, gather, stride) = batches_through_daemon(&c, &root, tag, schema.clone(), steps, batches, 256)?;
@@ -289,8 +310,9 @@ pub fn run(dir: &Path, big_steps: u64, json_out: bool) -> Result<ExitCode> {
     } else {
         println!("raed bench --ipc: the daemon with real actor and learner processes ({} cores)", std::thread::available_parallelism().map_or(0, |n| n.get()));
         let r = &results[0];
-        println!("ingest, 4 actor processes, u8[84,84,3]: {:.2} GB/s into ring and archive ({:.0} MB in {:.2} s); memcpy of the same bytes {:.2} GB/s: {:.0}%",
-            r["ingest_gbps"].as_f64().unwrap_or(0.0), r["bytes"].as_f64().unwrap_or(0.0) / 1e6, r["wall_s"].as_f64().unwrap_or(0.0), r["ingest_memcpy_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["ingest_ratio_to_memcpy"].as_f64().unwrap_or(0.0));
+        println!("ingest, 4 actor processes, u8[84,84,3]: {:.2} GB/s into ring and archive ({:.0} MB in {:.2} s); memcpy of the same bytes {:.2} GB/s: {:.0}%; buffered write of the same bytes to the archive's disk {:.2} GB/s: {:.0}%",
+            r["ingest_gbps"].as_f64().unwrap_or(0.0), r["bytes"].as_f64().unwrap_or(0.0) / 1e6, r["wall_s"].as_f64().unwrap_or(0.0), r["ingest_memcpy_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["ingest_ratio_to_memcpy"].as_f64().unwrap_or(0.0),
+            r["ingest_disk_write_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["ingest_ratio_to_disk_write"].as_f64().unwrap_or(0.0));
         for r in &results[1..3] {
             println!("{}: {:.0} batches/s, {:.2} GB/s, p50 {:.0} us, p99 {:.0} us, offline share {:.3}; random-gather memcpy {:.2} GB/s: {:.0}%",
                 r["workload"].as_str().unwrap_or(""), r["batches_per_s"].as_f64().unwrap_or(0.0), r["batch_gbps"].as_f64().unwrap_or(0.0), r["p50_us"].as_f64().unwrap_or(0.0), r["p99_us"].as_f64().unwrap_or(0.0), r["offline_share"].as_f64().unwrap_or(0.0), r["batch_memcpy_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["batch_ratio_to_memcpy"].as_f64().unwrap_or(0.0));
