@@ -274,6 +274,15 @@ impl ActorWriter {
             if start.elapsed() > self.send_timeout {
                 return Err(IpcError::Timeout { what: "the daemon to take chunks (is it running? rate-limited?)".into(), waited_ms: start.elapsed().as_millis() as u64 });
             }
+            if start.elapsed() > Duration::from_millis(200) {
+                // Acknowledgements travel on a lossy broadcast; after a
+                // while ask the daemon directly (a barrier on the chunk
+                // this send needs taken).
+                let need = self.seq + 1 - WINDOW;
+                self.control.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq: need })?;
+                self.acked = Some(self.acked.map_or(need, |a| a.max(need)));
+                break;
+            }
             std::thread::sleep(Duration::from_micros(50));
         }
         let n = if kind == ChunkKind::End { 0 } else { self.n };
