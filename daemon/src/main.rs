@@ -1,6 +1,7 @@
-//! `raed`: the command line of raed. Today: the archive commands
-//! (`raed archives list|inspect|verify`), `raed demo` (the storage layer end
-//! to end) and `raed bench` (sampling throughput beside memcpy).
+//! `raed`: the daemon (`raed start`) and the command line of raed:
+//! `raed status`, `raed experiment create|close|list`, `raed archives
+//! list|inspect|verify`, `raed demo` (the storage layer end to end) and
+//! `raed bench` (sampling and, with --ipc, the daemon, beside memcpy).
 
 mod archives;
 mod bench;
@@ -59,7 +60,8 @@ enum Command {
     #[command(hide = true)]
     BenchRole { args: Vec<String> },
     /// Measure sampling of 5-step batches from an archive and a ring, beside
-    /// a random-gather memcpy of the same bytes.
+    /// a random-gather memcpy of the same bytes; with --ipc, the daemon with
+    /// real actor and learner processes.
     Bench(bench::BenchArgs),
 }
 
