@@ -61,18 +61,22 @@ pub struct Experiment {
     /// When the experiment was created.
     pub created: Instant,
     receive_error_logged: bool,
+    sync: bool,
+    /// Set when the archive could not take an episode even after reopening
+    /// (recovery): flush barriers then fail with it, so writers learn.
+    pub archive_error: Option<String>,
 }
 
 /// Runs `create` until it succeeds, cleaning up the resources of dead
 /// processes between tries (a daemon killed earlier leaves its services
 /// behind; this daemon holds the root's lock, so whatever it finds is
-/// stale). Gives up after about 5 s.
+/// stale; a live holder is not waited for). Gives up after about 0.5 s.
 pub fn create_cleaning_stale<T, E: std::fmt::Debug>(node: &Node<Svc>, mut create: impl FnMut() -> Result<T, E>) -> Result<T, E> {
     let mut tries = 0;
     loop {
         match create() {
             Ok(t) => return Ok(t),
-            Err(e) if tries >= 50 => return Err(e),
+            Err(e) if tries >= 5 => return Err(e),
             Err(_) => {
                 tries += 1;
                 let _ = node.try_cleanup_dead_nodes();
@@ -156,6 +160,8 @@ impl Experiment {
             last_seq: HashMap::new(),
             created: Instant::now(),
             receive_error_logged: false,
+            sync,
+            archive_error: None,
         })
     }
 
@@ -178,6 +184,16 @@ impl Experiment {
         let msg = serde_json::json!({ "actor": actor, "seq": seq, "kind": kind, "reason": reason }).to_string();
         if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
             let _ = s.write_from_slice(msg.as_bytes()).send();
+        }
+    }
+
+    /// Rejects a chunk of episode `id`; an episode already open is ended
+    /// there, truncated, so that nothing is left waiting for steps that
+    /// will never fit (the writer's later chunks of it are rejected too).
+    fn reject_in_episode(&mut self, id: (u64, u64), seq: u64, kind: &str, reason: String) {
+        self.reject(id.0, seq, kind, format!("{reason} (episode {} ends here, truncated)", id.1));
+        if let Some(ep) = self.open.remove(&id) {
+            self.finish(ep, false, false);
         }
     }
 
@@ -234,12 +250,12 @@ impl Experiment {
                 return 0;
             }
         };
-        self.actors.insert(h.actor, Instant::now());
-        self.last_seq.insert(h.actor, h.seq);
         if h.schema_hash != self.hash {
             self.reject(h.actor, h.seq, "wrong schema", format!("schema hash {:#018x}, the experiment's is {:#018x}", h.schema_hash, self.hash));
             return 0;
         }
+        self.actors.insert(h.actor, Instant::now());
+        self.last_seq.insert(h.actor, h.seq);
         let schema = &self.schema;
         let layout = self.layouts.entry(h.capacity).or_insert_with(|| ChunkLayout::new(schema, h.capacity)).clone();
         let Some(layout) = layout else {
@@ -261,21 +277,22 @@ impl Experiment {
         let steps = match layout.steps(p, h.steps) {
             Ok(s) => s,
             Err(e) => {
-                self.reject(h.actor, h.seq, "wrong sizes", e.to_string());
+                self.reject_in_episode(id, h.seq, "wrong sizes", e.to_string());
                 return 0;
             }
         };
         if steps.len == 0 {
-            self.reject(h.actor, h.seq, "wrong sizes", "a steps chunk with no steps".into());
+            self.reject_in_episode(id, h.seq, "wrong sizes", "a steps chunk with no steps".into());
             return 0;
         }
         if let Err(e) = steps.check_finite(&self.schema) {
-            self.reject(h.actor, h.seq, "non-finite value", e);
+            self.reject_in_episode(id, h.seq, "non-finite value", e);
             return 0;
         }
         let staged = self.open.get(&id).map_or(0, |e| e.steps.len() as u64);
         if u64::from(h.first_pos) != staged {
-            self.reject(h.actor, h.seq, "out of order", format!("chunk starts at step {} of episode {}, {staged} received", h.first_pos, h.episode));
+            let why = format!("chunk starts at step {} of episode {}, {staged} received", h.first_pos, h.episode);
+            self.reject_in_episode(id, h.seq, "out of order", why);
             return 0;
         }
         let key = match self.open.get(&id) {
@@ -288,7 +305,7 @@ impl Experiment {
         // The ring validates flags, sizes and rewards whole; a rejected
         // chunk leaves ring and archive untouched.
         if let Err(e) = self.ring.append(key, &steps) {
-            self.reject(h.actor, h.seq, "invalid steps", e.to_string());
+            self.reject_in_episode(id, h.seq, "invalid steps", e.to_string());
             return 0;
         }
         let n = steps.len as u64;
@@ -316,11 +333,32 @@ impl Experiment {
             ep.steps.set_last_flags(f);
         }
         let Some(archive) = self.archive.as_mut() else { return };
-        match archive.append_episode(&ep.steps.as_steps(), (ep.key & 0xffff_ffff) as u32) {
-            Ok(_) => self.stats.episodes += 1,
+        let first = archive.append_episode(&ep.steps.as_steps(), ep.pid);
+        let result = match first {
+            Ok(_) => Ok(()),
             Err(e) => {
-                eprintln!("raed: experiment {}: archive append failed: {e}", self.spec.name);
+                // After an I/O error the writer must be reopened (recovery
+                // settles whether the episode was committed); then retry.
+                eprintln!("raed: experiment {}: archive append failed ({e}); reopening the archive", self.spec.name);
+                let dir = archive.dir().to_path_buf();
+                let episodes_before = archive.episodes();
+                self.archive = None;
+                match ArchiveWriter::reopen(&dir, WriterOptions { sync: self.sync, fault: None }) {
+                    Ok((mut w, _)) => {
+                        let r = if w.episodes() > episodes_before { Ok(()) } else { w.append_episode(&ep.steps.as_steps(), ep.pid).map(|_| ()) };
+                        self.archive = Some(w);
+                        r.map_err(|e| e.to_string())
+                    }
+                    Err(e) => Err(format!("cannot reopen the archive: {e}")),
+                }
+            }
+        };
+        match result {
+            Ok(()) => self.stats.episodes += 1,
+            Err(e) => {
+                eprintln!("raed: experiment {}: an episode could not be archived: {e}", self.spec.name);
                 *self.stats.rejected.entry("archive error".into()).or_default() += 1;
+                self.archive_error = Some(e);
             }
         }
     }

@@ -20,6 +20,41 @@ pub struct Limiter {
     pub batches: u64,
 }
 
+/// Checks rate limits when an experiment is created: values that would
+/// overflow, never let anything through, or deadlock are refused.
+pub fn validate(l: &RateLimits) -> Result<(), String> {
+    if !(l.error_buffer.is_finite() && l.error_buffer >= 0.0) {
+        return Err(format!("error_buffer {} must be finite and >= 0", l.error_buffer));
+    }
+    if let Some(spi) = l.samples_per_insert {
+        if !(spi.is_finite() && (1e-3..=1e6).contains(&spi)) {
+            return Err(format!("samples_per_insert {spi} must be in [0.001, 1e6]"));
+        }
+    } else if l.lockstep {
+        return Err("lockstep needs samples_per_insert".into());
+    }
+    if l.min_size_to_sample > 1 << 48 {
+        return Err(format!("min_size_to_sample {} is beyond any ring", l.min_size_to_sample));
+    }
+    if l.max_wait_ms == 0 || l.max_wait_ms > 3_600_000 {
+        return Err(format!("max_wait_ms {} must be in 1..=3600000", l.max_wait_ms));
+    }
+    Ok(())
+}
+
+/// Checks a stream against its experiment's limits: outside lockstep, the
+/// error buffer must cover one batch plus one chunk of inserts, or sampling
+/// and inserting could each wait for the other forever.
+pub fn validate_stream(l: &RateLimits, batch: u64, chunk_steps: u64) -> Result<(), String> {
+    if let (Some(spi), false) = (l.samples_per_insert, l.lockstep) {
+        let need = batch as f64 + spi * chunk_steps as f64;
+        if l.error_buffer < need {
+            return Err(format!("error_buffer {} is too small for batches of {batch} at samples_per_insert {spi} with chunks of {chunk_steps} steps (needs >= {need})", l.error_buffer));
+        }
+    }
+    Ok(())
+}
+
 impl Limiter {
     pub fn new(limits: RateLimits, needs_online: bool) -> Limiter {
         Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0 }
@@ -32,7 +67,8 @@ impl Limiter {
     /// Steps that must be in before the next batch of `b` items in lockstep.
     fn lockstep_target(&self, b: u64) -> Option<u64> {
         let spi = self.spi()?;
-        self.limits.lockstep.then(|| self.limits.min_size_to_sample + ((self.batches * b) as f64 / spi).ceil() as u64)
+        let ahead = (self.batches.saturating_mul(b) as f64 / spi).ceil() as u64;
+        self.limits.lockstep.then(|| self.limits.min_size_to_sample.saturating_add(ahead))
     }
 
     /// Whether a batch of `b` items may be sampled now, or why it waits.
@@ -65,7 +101,7 @@ impl Limiter {
             return Some(target.saturating_sub(self.inserted));
         }
         let spi = self.spi()?;
-        let cap = ((self.sampled as f64 + self.limits.error_buffer) / spi).floor() as u64 + self.limits.min_size_to_sample;
+        let cap = (((self.sampled as f64 + self.limits.error_buffer) / spi).floor() as u64).saturating_add(self.limits.min_size_to_sample);
         Some(cap.saturating_sub(self.inserted))
     }
 
@@ -95,6 +131,25 @@ mod tests {
         l.may_sample(32).unwrap();
         // Inserts wait when sampling lags: 64 sampled + 64 buffer = 128 items = 64 steps past min.
         assert_eq!(l.insert_allowance(32), Some(164 - 116));
+    }
+
+    #[test]
+    fn hostile_limits_are_refused_not_overflowed() {
+        let mut l = RateLimits { samples_per_insert: Some(1e-14), ..RateLimits::default() };
+        assert!(validate(&l).is_err());
+        l.samples_per_insert = Some(1.0);
+        l.error_buffer = f64::NAN;
+        assert!(validate(&l).is_err());
+        l.error_buffer = 10.0;
+        assert!(validate(&l).is_ok());
+        assert!(validate_stream(&l, 32, 16).is_err(), "a buffer below one batch deadlocks");
+        l.error_buffer = 64.0;
+        assert!(validate_stream(&l, 32, 16).is_ok());
+        assert!(validate(&RateLimits { lockstep: true, ..RateLimits::default() }).is_err());
+        // Even unvalidated extremes saturate instead of panicking.
+        let x = Limiter::new(RateLimits { samples_per_insert: Some(1e-300), min_size_to_sample: u64::MAX, ..RateLimits::default() }, true);
+        let _ = x.insert_allowance(8);
+        let _ = x.may_sample(8);
     }
 
     #[test]

@@ -197,7 +197,9 @@ pub fn run(root: &Path, args: &StartArgs) -> Result<ExitCode> {
         control,
         experiments: BTreeMap::new(),
         streams: BTreeMap::new(),
-        next_stream: 1,
+        // Stream ids differ across daemon restarts, so a learner of an old
+        // daemon never holds the name of a new stream.
+        next_stream: (u64::from(std::process::id()) << 20) + 1,
         started: Instant::now(),
         stop: false,
         barriers: Vec::new(),
@@ -258,7 +260,9 @@ impl Daemon {
             while e.history.len() > 25 {
                 e.history.pop_front();
             }
-            e.exp.actors.retain(|_, t| t.elapsed() < Duration::from_secs(10));
+            e.exp.actors.retain(|_, t| t.elapsed() < Duration::from_secs(60));
+            let actors = &e.exp.actors;
+            e.exp.last_seq.retain(|a, _| actors.contains_key(a));
         }
         let _ = self.node.try_cleanup_dead_nodes();
         // A stream whose learner is gone (no client for 5 s) is closed.
@@ -297,7 +301,8 @@ impl Daemon {
             let (_, exp, actor, seq, since) = &self.barriers[i];
             let verdict = match self.experiments.get(exp) {
                 None => Some(Err(anyhow!("no experiment `{exp}`"))),
-                Some(e) if e.exp.last_seq.get(actor).is_some_and(|s| s >= seq) => Some(Ok(json!({ "taken": seq }))),
+                Some(e) if e.exp.archive_error.is_some() => Some(Err(anyhow!("the archive cannot take episodes: {}", e.exp.archive_error.clone().unwrap_or_default()))),
+                Some(e) if e.exp.last_seq.get(actor).is_some_and(|s| s >= seq) => Some(Ok(json!({ "taken": e.exp.last_seq[actor] }))),
                 Some(_) if since.elapsed() > BARRIER_TIMEOUT => Some(Err(anyhow!("chunk {seq} of actor {actor} did not arrive within {} s", BARRIER_TIMEOUT.as_secs()))),
                 Some(_) => None,
             };
@@ -373,6 +378,7 @@ impl Daemon {
         if spec.schedule.uses_offline() && sources.is_empty() {
             bail!("the schedule needs offline data but the selection names none");
         }
+        crate::limiter::validate(&spec.rate).map_err(|e| anyhow!("rate limits: {e}"))?;
         let needs_online = spec.schedule.uses_online();
         let limits = spec.rate.clone();
         let exp = Experiment::create(&self.node, &self.root, &self.settings.shm_dir, spec, sources, self.settings.sync).map_err(|e| anyhow!(e))?;
@@ -387,6 +393,7 @@ impl Daemon {
             bail!("{} streams are open; close one first", self.streams.len());
         }
         let e = self.experiments.get(&spec.experiment).ok_or_else(|| anyhow!("no experiment `{}`", spec.experiment))?;
+        crate::limiter::validate_stream(&e.exp.spec.rate, spec.sampler.batch_size as u64, u64::from(e.exp.spec.chunk_steps)).map_err(|e| anyhow!("rate limits: {e}"))?;
         let offline = if e.exp.spec.selection.sources.is_empty() {
             None
         } else {

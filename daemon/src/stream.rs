@@ -154,6 +154,7 @@ impl Stream {
         let pad = (64 - addr % 64) % 64;
         let start = RESPONSE_HEADER_LEN + pad;
         let info = self.sampler.sample_into(&mut bytes[start..start + total])?;
+        bytes[..start].fill(0);
         encode_response_header(bytes, STATUS_OK, info.index, info.offline as u32, info.online as u32, pad as u32, total as u64, 0);
         // SAFETY: as above: every byte is initialised memory.
         let resp = unsafe { resp.assume_init() };

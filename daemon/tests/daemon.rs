@@ -448,6 +448,22 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
         assert!(Instant::now() < until);
         std::thread::sleep(Duration::from_millis(20));
     }
+    // A bad chunk inside an open episode ends that episode there, truncated:
+    // nothing is left waiting for steps that can never fit.
+    let mut bad = good(4, 4, 1);
+    let xc = schema.column_index("x").unwrap();
+    bad[layout.offsets[xc]..layout.offsets[xc] + 4].copy_from_slice(&f32::INFINITY.to_le_bytes());
+    w.send_raw(&bad).unwrap();
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let e = c.call(&ControlRequest::Status).unwrap()["experiments"][0].clone();
+        if e["open_episodes"].as_u64() == Some(0) && e["archived_episodes"].as_u64() == Some(1) {
+            assert_eq!(e["archived_steps"].as_u64(), Some(4));
+            break;
+        }
+        assert!(Instant::now() < until, "the open episode was not ended: {e}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     // Unknown experiment: the writer is refused with the reason.
     let err = ActorWriter::connect(&c, "nope").err().unwrap().to_string();
     assert!(err.contains("no experiment"), "{err}");

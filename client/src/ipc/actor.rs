@@ -28,7 +28,10 @@ type Chunk = SampleMutUninit<Svc, [MaybeUninit<u8>], ()>;
 
 /// Publishes steps of one experiment.
 pub struct ActorWriter {
-    control: Control,
+    /// A control connection, opened only when needed (flush barriers), so
+    /// that idle writers hold none of the daemon's control slots.
+    control: Option<Control>,
+    root: std::path::PathBuf,
     experiment: String,
     closed: bool,
     _node: Node<Svc>,
@@ -86,10 +89,7 @@ impl ActorWriter {
     }
 
     pub fn connect_with(control: &Control, experiment: &str, send_timeout: Duration) -> Result<ActorWriter, IpcError> {
-        // The writer keeps a control connection of its own (for its flush
-        // barrier); `control` only names the root.
-        let own_control = Control::connect(control.root())?;
-        let info: WriterInfo = own_control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
+        let info: WriterInfo = control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
         let node = super::node(control.root(), "raed-actor")?;
         let svc = node
             .service_builder(&service_name(&info.service)?)
@@ -120,7 +120,8 @@ impl ActorWriter {
         let rejects = rsvc.subscriber_builder().buffer_size(64).create().map_err(ipc_err("feedback subscriber"))?;
         let pid = std::process::id();
         Ok(ActorWriter {
-            control: own_control,
+            control: None,
+            root: control.root().to_path_buf(),
             experiment: experiment.to_string(),
             closed: false,
             _node: node,
@@ -247,7 +248,9 @@ impl ActorWriter {
         }
         self.episode += 1;
         self.pos = 0;
-        Ok(())
+        // Rejections of earlier chunks are reported once the episode has
+        // ended here too, so the writer's state stays true.
+        self.check_rejected()
     }
 
     /// Sends the steps gathered so far (the episode stays open).
@@ -259,9 +262,7 @@ impl ActorWriter {
     }
 
     fn send(&mut self, end: ChunkEnd) -> Result<(), IpcError> {
-        self.send_kind(ChunkKind::Steps, end)?;
-        // Rejections of earlier chunks surface here, once per chunk.
-        self.check_rejected()
+        self.send_kind(ChunkKind::Steps, end)
     }
 
     fn send_kind(&mut self, kind: ChunkKind, end: ChunkEnd) -> Result<(), IpcError> {
@@ -279,8 +280,8 @@ impl ActorWriter {
                 // while ask the daemon directly (a barrier on the chunk
                 // this send needs taken).
                 let need = self.seq + 1 - WINDOW;
-                self.control.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq: need })?;
-                self.acked = Some(self.acked.map_or(need, |a| a.max(need)));
+                let taken = self.barrier(need)?;
+                self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
                 break;
             }
             std::thread::sleep(Duration::from_micros(50));
@@ -321,11 +322,25 @@ impl ActorWriter {
     /// publisher whose process ends before they are read: an actor must
     /// close before it exits). An open episode stays open.
     pub fn sync(&mut self) -> Result<(), IpcError> {
-        self.flush()?;
+        if self.chunk.is_some() && self.n > 0 {
+            self.send(ChunkEnd::Open)?;
+        }
         if self.seq > 0 {
-            self.control.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq: self.seq - 1 })?;
+            let taken = self.barrier(self.seq - 1)?;
+            self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
         }
         self.check_rejected()
+    }
+
+    /// Waits until the daemon has taken chunk `seq`; returns the last chunk
+    /// it has taken from this writer.
+    fn barrier(&mut self, seq: u64) -> Result<u64, IpcError> {
+        if self.control.is_none() {
+            self.control = Some(Control::connect(&self.root)?);
+        }
+        let c = self.control.as_ref().expect("just connected");
+        let v = c.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq })?;
+        Ok(v.get("taken").and_then(|t| t.as_u64()).unwrap_or(seq))
     }
 
     /// Ends an open episode as truncated, sends everything and waits until
@@ -339,10 +354,11 @@ impl ActorWriter {
             return Ok(());
         }
         self.closed = true;
-        if self.pos > 0 {
-            self.end_episode(EpisodeEnd::Truncated)?;
-        }
-        self.sync()
+        // The barrier always runs, whatever went wrong before it: chunks
+        // still queued would be lost when the process exits.
+        let ended = if self.pos > 0 { self.end_episode(EpisodeEnd::Truncated) } else { Ok(()) };
+        let synced = self.sync();
+        ended.and(synced)
     }
 
     /// Reads the daemon's feedback: acknowledgements and rejections.
