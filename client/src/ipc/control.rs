@@ -166,12 +166,19 @@ impl Control {
             .request_response::<[u8], [u8]>()
             .open()
             .map_err(|_| IpcError::NoDaemon { root: root.to_path_buf() })?;
-        let client = svc
-            .client_builder()
-            .initial_max_slice_len(4096)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
-            .map_err(ipc_err("control client"))?;
+        // The daemon serves a bounded number of control clients at once;
+        // when all are taken, wait (up to 5 s) for one to be free.
+        let mut tries = 0;
+        let client = loop {
+            match svc.client_builder().initial_max_slice_len(4096).allocation_strategy(AllocationStrategy::PowerOfTwo).create() {
+                Ok(c) => break c,
+                Err(e) if tries >= 100 => return Err(IpcError::Ipc(format!("control client: {e:?}"))),
+                Err(_) => {
+                    tries += 1;
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+            }
+        };
         Ok(Control { root: root.to_path_buf(), _node: node, client })
     }
 
