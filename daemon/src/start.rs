@@ -405,6 +405,12 @@ impl Daemon {
         let ring = RingReader::open(e.exp.ring_path())?;
         let cfg = SamplerConfig { schedule: e.exp.spec.schedule, ..spec.sampler.clone() };
         let sampler = Sampler::new(cfg, &e.exp.schema, offline, Some(ring))?;
+        // A response buffer is shared memory the daemon loans per batch: keep
+        // it to what a learner can use (and what /dev/shm can hold).
+        let bytes = sampler.layout().total_len as u64;
+        if bytes > 1 << 31 {
+            bail!("a batch of this stream would take {bytes} bytes; the most is 2 GiB");
+        }
         let id = self.next_stream;
         self.next_stream += 1;
         let stream = Stream::create(&self.node, id, &spec.experiment, sampler, spec.prefetch).map_err(|e| anyhow!(e))?;
