@@ -363,6 +363,23 @@ impl Experiment {
         }
     }
 
+    /// Repeats the latest acknowledgement of every actor seen in the last
+    /// second (the feedback broadcast may have overwritten one).
+    pub fn reacknowledge(&mut self) {
+        let recent: Vec<(u64, u64)> = self
+            .actors
+            .iter()
+            .filter(|(_, t)| t.elapsed() < std::time::Duration::from_secs(1))
+            .filter_map(|(a, _)| self.last_seq.get(a).map(|s| (*a, *s)))
+            .collect();
+        for (actor, seq) in recent {
+            let msg = serde_json::json!({ "actor": actor, "taken": seq }).to_string();
+            if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
+                let _ = s.write_from_slice(msg.as_bytes()).send();
+            }
+        }
+    }
+
     /// Closes the open episodes of actors whose processes are gone, as
     /// truncated. Returns how many.
     pub fn reap_dead_actors(&mut self) -> usize {

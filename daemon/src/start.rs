@@ -252,6 +252,7 @@ impl Daemon {
     fn tick(&mut self) {
         let now = Instant::now();
         for e in self.experiments.values_mut() {
+            e.exp.reacknowledge();
             let n = e.exp.reap_dead_actors();
             if n > 0 {
                 eprintln!("raed: experiment {}: {n} episode(s) of dead actors closed as truncated", e.exp.spec.name);
