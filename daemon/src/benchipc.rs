@@ -270,6 +270,7 @@ pub fn run(dir: &Path, big_steps: u64, ingest_steps: u64, json_out: bool) -> Res
     }
     drop(c);
     drop(daemon);
+    let _ = raed_client::ipc::remove_shm_of(&root);
     // Sampling speed against stored offline steps (in process).
     let mut per_size = Vec::new();
     for steps in [100_000u64, big_steps] {

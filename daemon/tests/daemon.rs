@@ -89,6 +89,26 @@ impl Drop for Daemon {
     }
 }
 
+/// A test's data root; on drop, after every process of it is gone, its
+/// iceoryx2 segments are removed from /dev/shm (killed processes leave
+/// theirs behind).
+struct Root(tempfile::TempDir);
+
+impl Root {
+    fn new() -> Root {
+        Root(tempfile::tempdir().unwrap())
+    }
+    fn path(&self) -> &Path {
+        self.0.path()
+    }
+}
+
+impl Drop for Root {
+    fn drop(&mut self) {
+        let _ = raed_client::ipc::remove_shm_of(self.0.path());
+    }
+}
+
 fn wait_with_watchdog(c: &mut Child) -> std::process::ExitStatus {
     let until = Instant::now() + WATCHDOG;
     loop {
@@ -268,7 +288,7 @@ fn check_archive(root: &Path, id: &str, actors: &[(u64, u64)]) -> u64 {
 
 #[test]
 fn eight_actors_two_learners_mixed_batches() {
-    let root = tempfile::tempdir().unwrap();
+    let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
     // A prior experiment, archived by two actors.
@@ -309,7 +329,7 @@ fn eight_actors_two_learners_mixed_batches() {
 
 #[test]
 fn killed_actor_learner_and_daemon() {
-    let root = tempfile::tempdir().unwrap();
+    let root = Root::new();
     let d = Daemon::start(root.path());
     // A second daemon on the same root refuses, with the reason.
     let second = Command::new(env!("CARGO_BIN_EXE_raed")).args(["start", "--root"]).arg(root.path()).output().unwrap();
@@ -381,7 +401,7 @@ fn killed_actor_learner_and_daemon() {
 
 #[test]
 fn malformed_chunks_are_rejected_whole_with_a_reason() {
-    let root = tempfile::tempdir().unwrap();
+    let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
     c.call(&ControlRequest::CreateExperiment(spec("bad", Selection::default(), Schedule::OnlineOnly))).unwrap();
@@ -475,7 +495,7 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
 #[test]
 fn lockstep_streams_are_reproducible() {
     let run = || -> u64 {
-        let root = tempfile::tempdir().unwrap();
+        let root = Root::new();
         let d = Daemon::start(root.path());
         let c = d.control();
         let mut s = spec("ls", Selection::default(), Schedule::OnlineOnly);
@@ -497,7 +517,7 @@ fn lockstep_streams_are_reproducible() {
 #[test]
 fn params_channel_hands_actors_the_newest() {
     use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
-    let root = tempfile::tempdir().unwrap();
+    let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
     c.call(&ControlRequest::CreateExperiment(spec("p", Selection::default(), Schedule::OnlineOnly))).unwrap();

@@ -46,20 +46,42 @@ pub(crate) fn ipc_err<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> IpcEr
     move |e| IpcError::Ipc(format!("{what}: {e:?}"))
 }
 
-/// The iceoryx2 configuration of a data root.
-pub fn config(root: &Path) -> Result<Config, IpcError> {
-    std::fs::create_dir_all(root.join("ipc"))?;
+/// The shared-memory name prefix of a data root's iceoryx2 segments.
+pub fn shm_prefix(root: &Path) -> Result<String, IpcError> {
     let abs = std::fs::canonicalize(root)?;
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;
     for b in abs.as_os_str().as_encoded_bytes() {
         h ^= u64::from(*b);
         h = h.wrapping_mul(0x100_0000_01b3);
     }
+    Ok(format!("raed_{:08x}_", h as u32))
+}
+
+/// Removes every iceoryx2 segment of a data root from /dev/shm. Only for
+/// when no process of the root runs any more (tests, benchmarks): processes
+/// killed with SIGKILL leave their segments behind, and when every process
+/// of a root is gone nobody else cleans them.
+pub fn remove_shm_of(root: &Path) -> Result<usize, IpcError> {
+    let prefix = shm_prefix(root)?;
+    let mut n = 0;
+    for e in std::fs::read_dir("/dev/shm")?.flatten() {
+        if e.file_name().to_string_lossy().starts_with(&prefix) && std::fs::remove_file(e.path()).is_ok() {
+            n += 1;
+        }
+    }
+    Ok(n)
+}
+
+/// The iceoryx2 configuration of a data root.
+pub fn config(root: &Path) -> Result<Config, IpcError> {
+    std::fs::create_dir_all(root.join("ipc"))?;
+    let prefix = shm_prefix(root)?;
+    let abs = std::fs::canonicalize(root)?;
     let mut c = Config::default();
     let dir = format!("{}/", abs.join("ipc").display());
     c.global
         .set_root_path(&iceoryx2::prelude::Path::new(dir.as_bytes()).map_err(ipc_err("root path"))?);
-    c.global.prefix = FileName::new(format!("raed_{:08x}_", h as u32).as_bytes()).map_err(ipc_err("prefix"))?;
+    c.global.prefix = FileName::new(prefix.as_bytes()).map_err(ipc_err("prefix"))?;
     c.global.node.cleanup_dead_nodes_on_creation = true;
     c.global.service.cleanup_dead_nodes_on_open = true;
     Ok(c)
