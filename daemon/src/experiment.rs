@@ -257,6 +257,10 @@ impl Experiment {
         self.actors.insert(h.actor, Instant::now());
         self.last_seq.insert(h.actor, h.seq);
         let schema = &self.schema;
+        if self.layouts.len() > 16 && !self.layouts.contains_key(&h.capacity) {
+            // Capacities come from headers: keep the cache small.
+            self.layouts.clear();
+        }
         let layout = self.layouts.entry(h.capacity).or_insert_with(|| ChunkLayout::new(schema, h.capacity)).clone();
         let Some(layout) = layout else {
             self.reject(h.actor, h.seq, "wrong sizes", format!("capacity {} is too large", h.capacity));

@@ -179,6 +179,9 @@ impl ActorWriter {
     /// (every column but flags; unset bytes are zero). The step belongs to
     /// the current episode (a new one after `end_episode`).
     pub fn next_step(&mut self) -> Result<StepSlot<'_>, IpcError> {
+        if self.pos == u32::MAX {
+            return Err(IpcError::InvalidStep("an episode holds at most 2^32 - 1 steps".into()));
+        }
         if self.chunk.is_some() && self.n == self.layout.capacity {
             self.send(ChunkEnd::Open)?;
         }
