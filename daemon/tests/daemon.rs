@@ -538,3 +538,41 @@ fn params_channel_hands_actors_the_newest() {
     drop(c);
     d.stop();
 }
+
+#[test]
+fn command_line_drives_the_daemon() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let raed = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(root.path()).args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr))
+    };
+    let (code, out) = raed(&["experiment", "create", "cli", "--schema", "id:i64[2],x:f32[3],img:u8[4,4,3];action:f32[2]", "--ring-capacity", "1000", "--tag", "t1"]);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("\"archive\""), "{out}");
+    let (code, out) = raed(&["experiment", "create", "cli", "--schema", "x:f32[1];action:f32[1]"]);
+    assert_eq!(code, Some(2), "a second experiment of that name is refused: {out}");
+    assert!(out.contains("exists"), "{out}");
+    let (code, out) = raed(&["experiment", "create", "bad", "--schema", "x:f32[1];action:f32[1]", "--samples-per-insert", "0"]);
+    assert_eq!(code, Some(2), "{out}");
+    assert!(out.contains("samples_per_insert"), "{out}");
+    result_of(child("actor", root.path(), &["cli".into(), "1".into(), "3".into()]));
+    let (code, out) = raed(&["status"]);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("experiment cli") && out.contains("steps"), "{out}");
+    let (code, out) = raed(&["status", "--json"]);
+    assert_eq!(code, Some(0));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let steps: u64 = (0..3).map(|e| len_of(ep_id(1, e))).sum();
+    assert_eq!(v["experiments"][0]["steps_ingested"].as_u64(), Some(steps));
+    let (code, out) = raed(&["experiment", "list"]);
+    assert_eq!((code, out.contains("\"cli\"")), (Some(0), true), "{out}");
+    let (code, out) = raed(&["experiment", "close", "cli"]);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(out.contains("\"episodes\": 3"), "{out}");
+    d.stop();
+    // With no daemon, the commands say so.
+    let (code, out) = raed(&["status"]);
+    assert_eq!(code, Some(2));
+    assert!(out.contains("no raed daemon"), "{out}");
+}
