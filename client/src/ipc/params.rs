@@ -23,14 +23,22 @@ pub struct ParamsReader {
     version: Option<u64>,
 }
 
+type Service = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>;
+
+/// A node and the params service of `experiment` (created by the daemon).
+fn open_service(root: &Path, node_name: &str, experiment: &str) -> Result<(Node<Svc>, Service), IpcError> {
+    let node = super::node(root, node_name)?;
+    let svc = node
+        .service_builder(&service_name(&names::params(experiment))?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(ipc_err("open the params service (does the experiment exist?)"))?;
+    Ok((node, svc))
+}
+
 impl ParamsPublisher {
     pub fn open(root: &Path, experiment: &str) -> Result<ParamsPublisher, IpcError> {
-        let node = super::node(root, "raed-params-pub")?;
-        let svc = node
-            .service_builder(&service_name(&names::params(experiment))?)
-            .publish_subscribe::<[u8]>()
-            .open()
-            .map_err(ipc_err("open the params service (does the experiment exist?)"))?;
+        let (node, svc) = open_service(root, "raed-params-pub", experiment)?;
         let publisher = svc
             .publisher_builder()
             .initial_max_slice_len(4096)
@@ -64,12 +72,7 @@ impl ParamsPublisher {
 
 impl ParamsReader {
     pub fn open(root: &Path, experiment: &str) -> Result<ParamsReader, IpcError> {
-        let node = super::node(root, "raed-params-sub")?;
-        let svc = node
-            .service_builder(&service_name(&names::params(experiment))?)
-            .publish_subscribe::<[u8]>()
-            .open()
-            .map_err(ipc_err("open the params service (does the experiment exist?)"))?;
+        let (node, svc) = open_service(root, "raed-params-sub", experiment)?;
         let subscriber = svc.subscriber_builder().buffer_size(1).create().map_err(ipc_err("params subscriber"))?;
         Ok(ParamsReader { _node: node, subscriber, version: None })
     }
