@@ -1,22 +1,93 @@
 #!/usr/bin/env bash
 # Idempotent set-up of everything raed needs to build, run and test on a
-# fresh machine: quick when already done. Today: a Rust toolchain (checked,
-# not installed: the machine's rustup provides it) and numpy for the format
-# test that reads an archive from Python.
+# fresh machine; quick when already done.
+#
+#   scripts/setup.sh          build and run: MuJoCo 3.17.0 (the library from the
+#                             PyPI wheel), the Control Suite models (the PyPI
+#                             package dm-control 1.0.50, files only), the EGL
+#                             software renderer's Debian packages, numpy
+#   scripts/setup.sh --test   also Python dm_control 1.0.50 on mujoco 3.17.0,
+#                             the reference the task tests compare against
+#
+# Everything lands in .deps/ (git-ignored). With RAED_DEPS=DIR set, .deps is
+# a link to DIR, so that several clones (and CI) share one installation.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+
+MUJOCO_VERSION=3.17.0
+DM_CONTROL_VERSION=1.0.50
+want_test=0
+for a in "$@"; do
+    case "$a" in
+        --test) want_test=1 ;;
+        *) echo "setup: unknown argument $a" >&2; exit 2 ;;
+    esac
+done
 
 if ! command -v cargo >/dev/null 2>&1; then
     echo "setup: cargo not found; install Rust (rustup) first" >&2
     exit 2
 fi
+if ! command -v python3 >/dev/null 2>&1; then
+    echo "setup: python3 not found: it is needed to fetch MuJoCo and the Control Suite from PyPI" >&2
+    exit 2
+fi
 
-if command -v python3 >/dev/null 2>&1; then
-    if ! python3 -c 'import numpy' >/dev/null 2>&1; then
-        echo "setup: installing numpy (for the archive format test)"
-        python3 -m pip install --quiet --disable-pip-version-check 'numpy>=1.24' \
-            || { echo "setup: could not install numpy" >&2; exit 2; }
+if [ -n "${RAED_DEPS:-}" ] && [ ! -e .deps ]; then
+    mkdir -p "$RAED_DEPS"
+    ln -s "$RAED_DEPS" .deps
+fi
+mkdir -p .deps
+deps="$(cd .deps && pwd -P)"
+
+pip_target() { # DIR SPEC... : pip install into DIR, atomically (a half install is never used)
+    local dir="$1"; shift
+    rm -rf "$dir.partial"
+    python3 -m pip install --quiet --disable-pip-version-check --no-warn-script-location \
+        --target "$dir.partial" "$@" \
+        || { rm -rf "$dir.partial"; echo "setup: pip install $* failed" >&2; exit 2; }
+    rm -rf "$dir"
+    mv "$dir.partial" "$dir"
+}
+
+# MuJoCo: the shared library of the PyPI wheel (it depends only on glibc).
+if [ ! -e "$deps/mujoco/lib/libmujoco.so" ] || [ "$(cat "$deps/mujoco/VERSION" 2>/dev/null)" != "$MUJOCO_VERSION" ]; then
+    echo "setup: MuJoCo $MUJOCO_VERSION from the PyPI wheel into .deps/mujoco"
+    pip_target "$deps/mujoco/py" --no-deps "mujoco==$MUJOCO_VERSION"
+    mkdir -p "$deps/mujoco/lib"
+    ln -sf "../py/mujoco/libmujoco.so.$MUJOCO_VERSION" "$deps/mujoco/lib/libmujoco.so.$MUJOCO_VERSION"
+    ln -sf "libmujoco.so.$MUJOCO_VERSION" "$deps/mujoco/lib/libmujoco.so"
+    echo "$MUJOCO_VERSION" > "$deps/mujoco/VERSION"
+fi
+
+# The Control Suite's model files, read from the installed package.
+if [ ! -e "$deps/models/py/dm_control/suite/cartpole.xml" ] || [ "$(cat "$deps/models/VERSION" 2>/dev/null)" != "$DM_CONTROL_VERSION" ]; then
+    echo "setup: Control Suite models (dm-control $DM_CONTROL_VERSION, files only) into .deps/models"
+    pip_target "$deps/models/py" --no-deps "dm-control==$DM_CONTROL_VERSION"
+    echo "$DM_CONTROL_VERSION" > "$deps/models/VERSION"
+fi
+
+# Headless rendering on the CPU: Mesa's EGL (llvmpipe).
+if ! ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0'; then
+    echo "setup: installing Mesa EGL (libegl1 libegl-mesa0 libgl1-mesa-dri) for headless rendering"
+    sudo_cmd=""
+    [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null; }; then
+        echo "setup: could not install Mesa EGL: pixel observations will fail to render" >&2
     fi
-else
-    echo "setup: python3 not found: the numpy format test will be skipped"
+fi
+
+if ! python3 -c 'import numpy' >/dev/null 2>&1; then
+    echo "setup: installing numpy (for the archive format test)"
+    python3 -m pip install --quiet --disable-pip-version-check 'numpy>=1.24' \
+        || { echo "setup: could not install numpy" >&2; exit 2; }
+fi
+
+# The reference for the task tests: Python dm_control on the same MuJoCo.
+if [ "$want_test" = 1 ]; then
+    if [ ! -e "$deps/ref/py/dm_control/suite/__init__.py" ] || [ "$(cat "$deps/ref/VERSION" 2>/dev/null)" != "$DM_CONTROL_VERSION+$MUJOCO_VERSION" ]; then
+        echo "setup: Python dm_control $DM_CONTROL_VERSION on mujoco $MUJOCO_VERSION into .deps/ref (a few minutes, once)"
+        pip_target "$deps/ref/py" "dm-control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION"
+        echo "$DM_CONTROL_VERSION+$MUJOCO_VERSION" > "$deps/ref/VERSION"
+    fi
 fi
