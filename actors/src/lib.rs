@@ -10,9 +10,11 @@
 //! - [`pixels`]: headless CPU rendering of `u8[H,W,3]` frames.
 //! - [`policy`]: the `Policy` interface actors act through.
 
+pub mod actor;
 pub mod env;
 pub mod physics;
 pub mod pixels;
+pub mod policy;
 pub mod random;
 pub mod rewards;
 pub mod tasks;

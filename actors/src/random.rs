@@ -5,6 +5,7 @@
 
 use raed_client::rng::Rng;
 
+#[derive(Clone, Debug)]
 pub struct Random {
     rng: Rng,
     spare: Option<f64>,

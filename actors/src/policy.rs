@@ -1,0 +1,453 @@
+//! How actors choose actions: the [`Policy`] interface, the uniform random
+//! policy, a portable MLP policy (a learner exports its trained policy in
+//! this form and actors evaluate it in plain Rust), Gaussian exploration
+//! noise, and [`ParamsPolicy`], which follows the newest parameters a
+//! learner publishes on an experiment's params channel.
+//!
+//! Actions are `f32`, inside the task's action bounds.
+
+use crate::env::{ActionSpec, Observation};
+use crate::random::Random;
+use raed_client::ipc::params::ParamsReader;
+
+/// A policy maps an observation to an action.
+pub trait Policy {
+    /// Writes the action for `obs` into `action` (one entry per actuator).
+    /// `explore`: training (sample or add exploration noise) rather than
+    /// evaluation (the deterministic action).
+    fn act(&mut self, obs: &Observation, explore: bool, action: &mut [f32]);
+
+    /// Picks up newer parameters if there are any; returns the version in
+    /// use (`None`: fixed parameters).
+    fn refresh(&mut self) -> Result<Option<u64>, PolicyError> {
+        Ok(None)
+    }
+}
+
+impl<P: Policy + ?Sized> Policy for Box<P> {
+    fn act(&mut self, obs: &Observation, explore: bool, action: &mut [f32]) {
+        (**self).act(obs, explore, action)
+    }
+    fn refresh(&mut self) -> Result<Option<u64>, PolicyError> {
+        (**self).refresh()
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PolicyError {
+    #[error("policy parameters: {0}")]
+    Format(String),
+    #[error("policy does not fit the task: {0}")]
+    Mismatch(String),
+    #[error("params channel: {0}")]
+    Channel(String),
+}
+
+/// Uniform in the action bounds (both finite).
+pub struct RandomPolicy {
+    spec: ActionSpec,
+    random: Random,
+}
+
+impl RandomPolicy {
+    pub fn new(spec: &ActionSpec, seed: u64) -> Result<RandomPolicy, PolicyError> {
+        if spec.minimum.iter().chain(&spec.maximum).any(|b| !b.is_finite()) {
+            return Err(PolicyError::Mismatch("a random policy needs finite action bounds".into()));
+        }
+        Ok(RandomPolicy { spec: spec.clone(), random: Random::new(seed) })
+    }
+}
+
+impl Policy for RandomPolicy {
+    fn act(&mut self, _obs: &Observation, _explore: bool, action: &mut [f32]) {
+        for (i, a) in action.iter_mut().enumerate() {
+            *a = self.random.uniform(self.spec.minimum[i], self.spec.maximum[i]) as f32;
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Activation {
+    Linear,
+    Relu,
+    Elu,
+    Tanh,
+}
+
+/// How the last layer's outputs become an action.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Head {
+    /// `A` outputs, clipped to the bounds.
+    Clip,
+    /// `A` outputs through tanh, scaled to the bounds.
+    Tanh,
+    /// `2A` outputs: mean and log standard deviation (clamped to
+    /// [-20, 2]) of a Gaussian squashed by tanh (SAC's policy): training
+    /// samples, evaluation takes tanh(mean); scaled to the bounds.
+    TanhGaussian,
+}
+
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+struct MlpHeader {
+    /// Observation fields concatenated (in this order) as the input.
+    fields: Vec<String>,
+    /// `(inputs, outputs, activation)` per layer.
+    layers: Vec<(usize, usize, Activation)>,
+    head: Head,
+}
+
+const MLP_MAGIC: &[u8; 8] = b"RAEDMLP1";
+
+/// A multilayer perceptron over the concatenated state fields: weights
+/// row-major `[out][in]`, then biases, per layer.
+#[derive(Clone, Debug)]
+pub struct MlpPolicy {
+    header: MlpHeader,
+    params: Vec<Vec<f32>>,
+    min: Vec<f32>,
+    max: Vec<f32>,
+    scratch: [Vec<f32>; 2],
+    random: Random,
+}
+
+impl MlpPolicy {
+    /// A policy of the given layers: `(weights [out·in], biases [out],
+    /// activation)`; the inputs of the first layer are the listed fields.
+    pub fn new(
+        fields: &[&str],
+        layers: Vec<(Vec<f32>, Vec<f32>, Activation)>,
+        head: Head,
+    ) -> Result<MlpPolicy, PolicyError> {
+        let mut shapes = Vec::new();
+        let mut params = Vec::new();
+        for (w, b, act) in layers {
+            if b.is_empty() || w.len() % b.len() != 0 {
+                return Err(PolicyError::Format(format!("layer of {} weights and {} biases", w.len(), b.len())));
+            }
+            shapes.push((w.len() / b.len(), b.len(), act));
+            params.push(w);
+            params.push(b);
+        }
+        let header = MlpHeader { fields: fields.iter().map(|s| s.to_string()).collect(), layers: shapes, head };
+        check_header(&header)?;
+        Ok(MlpPolicy { header, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
+    }
+
+    /// A linear policy `clip(W·x + b)`.
+    pub fn linear(fields: &[&str], w: Vec<f32>, b: Vec<f32>) -> Result<MlpPolicy, PolicyError> {
+        MlpPolicy::new(fields, vec![(w, b, Activation::Linear)], Head::Clip)
+    }
+
+    pub fn encode(&self) -> Vec<u8> {
+        let header = serde_json::to_vec(&self.header).expect("header serialises");
+        let mut out = Vec::with_capacity(12 + header.len() + 4 * self.params.iter().map(Vec::len).sum::<usize>());
+        out.extend_from_slice(MLP_MAGIC);
+        out.extend_from_slice(&(header.len() as u32).to_le_bytes());
+        out.extend_from_slice(&header);
+        for p in &self.params {
+            for x in p {
+                out.extend_from_slice(&x.to_le_bytes());
+            }
+        }
+        out
+    }
+
+    pub fn decode(bytes: &[u8]) -> Result<MlpPolicy, PolicyError> {
+        let bad = |m: &str| PolicyError::Format(m.to_string());
+        if bytes.len() < 12 || &bytes[..8] != MLP_MAGIC {
+            return Err(bad("not an MLP policy (magic RAEDMLP1 missing)"));
+        }
+        let hlen = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
+        let body = &bytes[12..];
+        if hlen > body.len() {
+            return Err(bad("header runs past the end"));
+        }
+        let header: MlpHeader =
+            serde_json::from_slice(&body[..hlen]).map_err(|e| PolicyError::Format(format!("header: {e}")))?;
+        check_header(&header)?;
+        let mut rest = &body[hlen..];
+        let mut params = Vec::new();
+        for &(i, o, _) in &header.layers {
+            for n in [i * o, o] {
+                if rest.len() < 4 * n {
+                    return Err(bad("parameters are truncated"));
+                }
+                let v: Vec<f32> =
+                    rest[..4 * n].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+                if v.iter().any(|x| !x.is_finite()) {
+                    return Err(bad("a parameter is not finite"));
+                }
+                params.push(v);
+                rest = &rest[4 * n..];
+            }
+        }
+        if !rest.is_empty() {
+            return Err(PolicyError::Format(format!("{} bytes after the parameters", rest.len())));
+        }
+        Ok(MlpPolicy { header, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
+    }
+
+    /// Binds the policy to a task: its fields must exist with the input
+    /// sizes, its outputs must match the actions; `seed` drives sampling.
+    pub fn bind(mut self, obs: &Observation, spec: &ActionSpec, seed: u64) -> Result<MlpPolicy, PolicyError> {
+        let mut inputs = 0;
+        for f in &self.header.fields {
+            inputs += obs.get(f).ok_or_else(|| PolicyError::Mismatch(format!("the task has no field {f:?}")))?.len();
+        }
+        let (first_in, _, _) = self.header.layers[0];
+        if inputs != first_in {
+            return Err(PolicyError::Mismatch(format!("fields {:?} hold {inputs} values, the first layer takes {first_in}", self.header.fields)));
+        }
+        let out = self.header.layers.last().expect("layers").1;
+        let want = if self.header.head == Head::TanhGaussian { 2 * spec.len() } else { spec.len() };
+        if out != want {
+            return Err(PolicyError::Mismatch(format!("the last layer gives {out} outputs, the head needs {want}")));
+        }
+        if self.header.head != Head::Clip && spec.minimum.iter().chain(&spec.maximum).any(|b| !b.is_finite()) {
+            return Err(PolicyError::Mismatch("a tanh head needs finite action bounds".into()));
+        }
+        self.min = spec.minimum.iter().map(|&x| x as f32).collect();
+        self.max = spec.maximum.iter().map(|&x| x as f32).collect();
+        self.random = Random::new(seed);
+        Ok(self)
+    }
+
+    /// The network's raw outputs for an input vector.
+    pub fn forward(&mut self, x: &[f32]) -> &[f32] {
+        let [a, b] = &mut self.scratch;
+        a.clear();
+        a.extend_from_slice(x);
+        for (l, &(ni, no, act)) in self.header.layers.iter().enumerate() {
+            let (w, bias) = (&self.params[2 * l], &self.params[2 * l + 1]);
+            b.clear();
+            for o in 0..no {
+                let row = &w[o * ni..(o + 1) * ni];
+                let mut s = bias[o];
+                for (wi, xi) in row.iter().zip(a.iter()) {
+                    s += wi * xi;
+                }
+                b.push(match act {
+                    Activation::Linear => s,
+                    Activation::Relu => s.max(0.0),
+                    Activation::Elu => {
+                        if s > 0.0 {
+                            s
+                        } else {
+                            s.exp_m1()
+                        }
+                    }
+                    Activation::Tanh => s.tanh(),
+                });
+            }
+            std::mem::swap(a, b);
+        }
+        a
+    }
+}
+
+fn check_header(h: &MlpHeader) -> Result<(), PolicyError> {
+    if h.fields.is_empty() || h.layers.is_empty() {
+        return Err(PolicyError::Format("an MLP needs input fields and at least one layer".into()));
+    }
+    for w in h.layers.windows(2) {
+        if w[0].1 != w[1].0 {
+            return Err(PolicyError::Format(format!("a layer of {} outputs feeds one of {} inputs", w[0].1, w[1].0)));
+        }
+    }
+    if h.layers.iter().any(|&(i, o, _)| i == 0 || o == 0 || i.saturating_mul(o) > 1 << 26) {
+        return Err(PolicyError::Format("a layer is empty or too large".into()));
+    }
+    Ok(())
+}
+
+impl Policy for MlpPolicy {
+    fn act(&mut self, obs: &Observation, explore: bool, action: &mut [f32]) {
+        let mut x = Vec::with_capacity(self.header.layers[0].0);
+        for f in &self.header.fields {
+            x.extend(obs.get(f).unwrap_or(&[]).iter().map(|&v| v as f32));
+        }
+        let head = self.header.head;
+        let n = action.len();
+        let y = self.forward(&x).to_vec();
+        for i in 0..n {
+            let (lo, hi) = (self.min[i], self.max[i]);
+            action[i] = match head {
+                Head::Clip => y[i].clamp(lo, hi),
+                Head::Tanh => lo + (y[i].tanh() + 1.0) * 0.5 * (hi - lo),
+                Head::TanhGaussian => {
+                    let u = if explore {
+                        let std = y[n + i].clamp(-20.0, 2.0).exp();
+                        y[i] + std * self.random.randn() as f32
+                    } else {
+                        y[i]
+                    };
+                    lo + (u.tanh() + 1.0) * 0.5 * (hi - lo)
+                }
+            };
+        }
+    }
+}
+
+/// Adds Gaussian noise of standard deviation `sigma` (per unit of the
+/// half-range of each action) when exploring, then clips to the bounds.
+pub struct Noisy<P> {
+    pub inner: P,
+    sigma: f64,
+    spec: ActionSpec,
+    random: Random,
+}
+
+impl<P: Policy> Noisy<P> {
+    pub fn new(inner: P, sigma: f64, spec: &ActionSpec, seed: u64) -> Noisy<P> {
+        Noisy { inner, sigma, spec: spec.clone(), random: Random::new(seed) }
+    }
+}
+
+impl<P: Policy> Policy for Noisy<P> {
+    fn act(&mut self, obs: &Observation, explore: bool, action: &mut [f32]) {
+        self.inner.act(obs, explore, action);
+        if explore && self.sigma > 0.0 {
+            for (i, a) in action.iter_mut().enumerate() {
+                let (lo, hi) = (self.spec.minimum[i], self.spec.maximum[i]);
+                let half = if lo.is_finite() && hi.is_finite() { 0.5 * (hi - lo) } else { 1.0 };
+                *a = (*a as f64 + self.sigma * half * self.random.randn()).clamp(lo, hi) as f32;
+            }
+        }
+    }
+
+    fn refresh(&mut self) -> Result<Option<u64>, PolicyError> {
+        self.inner.refresh()
+    }
+}
+
+/// Turns a published parameter blob into a policy for this task.
+pub type Decoder = dyn Fn(&[u8], &Observation, &ActionSpec, u64) -> Result<Box<dyn Policy>, PolicyError>;
+
+/// The decoder of the formats this crate knows (the portable MLP).
+pub fn decode_builtin(blob: &[u8], obs: &Observation, spec: &ActionSpec, seed: u64) -> Result<Box<dyn Policy>, PolicyError> {
+    Ok(Box::new(MlpPolicy::decode(blob)?.bind(obs, spec, seed)?))
+}
+
+/// Follows the newest parameters on an experiment's params channel; acts
+/// with `fallback` (e.g. uniform random) until the first arrive. A blob
+/// that does not decode is reported and the previous policy stays.
+pub struct ParamsPolicy<'d> {
+    reader: ParamsReader,
+    decode: &'d Decoder,
+    current: Box<dyn Policy>,
+    version: Option<u64>,
+    obs: Observation,
+    spec: ActionSpec,
+    seed: u64,
+}
+
+impl<'d> ParamsPolicy<'d> {
+    pub fn new(
+        reader: ParamsReader,
+        decode: &'d Decoder,
+        fallback: Box<dyn Policy>,
+        obs: &Observation,
+        spec: &ActionSpec,
+        seed: u64,
+    ) -> ParamsPolicy<'d> {
+        ParamsPolicy { reader, decode, current: fallback, version: None, obs: obs.clone(), spec: spec.clone(), seed }
+    }
+}
+
+impl Policy for ParamsPolicy<'_> {
+    fn act(&mut self, obs: &Observation, explore: bool, action: &mut [f32]) {
+        self.current.act(obs, explore, action);
+    }
+
+    fn refresh(&mut self) -> Result<Option<u64>, PolicyError> {
+        let latest = self.reader.latest().map_err(|e| PolicyError::Channel(e.to_string()))?;
+        if let Some((version, blob)) = latest {
+            if Some(version) != self.version {
+                let seed = raed_client::rng::derive_seed(self.seed, &format!("policy-{version}"));
+                self.current = (self.decode)(&blob, &self.obs, &self.spec, seed)?;
+                self.version = Some(version);
+            }
+        }
+        Ok(self.version)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn obs() -> Observation {
+        let mut o = Observation::default();
+        o.vector("position", &[0.5, -1.0]);
+        o.scalar("speed", 2.0);
+        o
+    }
+
+    fn spec() -> ActionSpec {
+        ActionSpec { minimum: vec![-1.0, -2.0], maximum: vec![1.0, 2.0] }
+    }
+
+    #[test]
+    fn linear_policy_computes_clipped_affine_actions() {
+        // a0 = 0.5·1 + (-1)·0 + 2·0.1 + 0 = 0.7; a1 = clip(0.5·0 + (-1)·3 + 0 + 0.5) = -2 (clipped from -2.5)
+        let w = vec![1.0, 0.0, 0.1, 0.0, 3.0, 0.0];
+        let p = MlpPolicy::linear(&["position", "speed"], w, vec![0.0, 0.5]).unwrap();
+        let mut p = p.bind(&obs(), &spec(), 0).unwrap();
+        let mut a = [0.0f32; 2];
+        p.act(&obs(), false, &mut a);
+        assert!((a[0] - 0.7).abs() < 1e-6 && a[1] == -2.0, "{a:?}");
+    }
+
+    #[test]
+    fn blobs_round_trip_and_bad_blobs_are_refused() {
+        let layers = vec![
+            ((0..12).map(|i| i as f32 * 0.1).collect(), vec![0.1; 4], Activation::Relu),
+            (vec![0.2; 16], vec![0.0; 4], Activation::Linear),
+        ];
+        let p = MlpPolicy::new(&["position", "speed"], layers, Head::TanhGaussian).unwrap();
+        let blob = p.encode();
+        let q = MlpPolicy::decode(&blob).unwrap();
+        assert_eq!(q.encode(), blob);
+        let mut q = q.bind(&obs(), &spec(), 3).unwrap();
+        let (mut a, mut b) = ([0.0f32; 2], [0.0f32; 2]);
+        q.act(&obs(), false, &mut a);
+        q.act(&obs(), false, &mut b);
+        assert_eq!(a, b, "evaluation is deterministic");
+        q.act(&obs(), true, &mut b);
+        assert_ne!(a, b, "training samples");
+        assert!(b[0].abs() <= 1.0 && b[1].abs() <= 2.0);
+
+        assert!(MlpPolicy::decode(&blob[..blob.len() - 1]).is_err());
+        assert!(MlpPolicy::decode(b"RAEDMLP1\xff\xff\xff\xff").is_err());
+        assert!(MlpPolicy::decode(b"nonsense").is_err());
+        let mut nan = blob.clone();
+        let n = nan.len();
+        nan[n - 4..].copy_from_slice(&f32::NAN.to_le_bytes());
+        assert!(MlpPolicy::decode(&nan).is_err());
+        // Wrong task: a field it lacks, or the wrong number of actions.
+        let mut other = Observation::default();
+        other.vector("position", &[0.0, 0.0]);
+        assert!(MlpPolicy::decode(&blob).unwrap().bind(&other, &spec(), 0).is_err());
+        let one = ActionSpec { minimum: vec![-1.0], maximum: vec![1.0] };
+        assert!(MlpPolicy::decode(&blob).unwrap().bind(&obs(), &one, 0).is_err());
+    }
+
+    #[test]
+    fn noise_explores_within_bounds_and_not_in_evaluation() {
+        let w = vec![0.0; 6];
+        let p = MlpPolicy::linear(&["position", "speed"], w, vec![0.9, 0.0]).unwrap().bind(&obs(), &spec(), 0).unwrap();
+        let mut n = Noisy::new(p, 0.5, &spec(), 1);
+        let mut a = [0.0f32; 2];
+        n.act(&obs(), false, &mut a);
+        assert_eq!(a, [0.9, 0.0]);
+        let mut moved = 0;
+        for _ in 0..100 {
+            n.act(&obs(), true, &mut a);
+            assert!(a[0].abs() <= 1.0 && a[1].abs() <= 2.0);
+            moved += (a[1] != 0.0) as usize;
+        }
+        assert_eq!(moved, 100);
+    }
+}
