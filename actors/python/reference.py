@@ -56,6 +56,8 @@ def main():
         "control_timestep": env.control_timestep(),
         "step_limit": env._step_limit,
         "observation_spec": {k: list(v.shape) for k, v in env.observation_spec().items()},
+        # JSON objects carry no order for the Rust side (serde_json sorts keys).
+        "observation_names": list(env.observation_spec().keys()),
         "action_minimum": spec.minimum.tolist(),
         "action_maximum": spec.maximum.tolist(),
         "episodes": [],

@@ -142,7 +142,9 @@ fn check(task: &str, resets: u64) -> f64 {
     let spec = env.observation_spec();
     let want = r["observation_spec"].as_object().unwrap();
     let names: Vec<&str> = spec.iter().map(|s| s.name.as_str()).collect();
-    let want_names: Vec<&str> = want.keys().map(String::as_str).collect();
+    // The order comes as a list: serde_json's objects sort their keys.
+    let want_names: Vec<&str> =
+        r["observation_names"].as_array().unwrap().iter().map(|n| n.as_str().unwrap()).collect();
     assert_eq!(names, want_names, "{task}: observation names and order");
     for s in &spec {
         assert_eq!(s.shape, usizes(&want[&s.name]), "{task}: shape of {}", s.name);
@@ -206,6 +208,21 @@ fn cartpole_swingup() {
 #[test]
 fn cartpole_swingup_sparse() {
     check("cartpole.swingup_sparse", 100);
+}
+
+#[test]
+fn walker_stand() {
+    check("walker.stand", 100);
+}
+
+#[test]
+fn walker_walk() {
+    check("walker.walk", 100);
+}
+
+#[test]
+fn walker_run() {
+    check("walker.run", 100);
 }
 
 /// The table covers every task this file checks.
