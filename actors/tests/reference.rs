@@ -225,6 +225,26 @@ fn walker_run() {
     check("walker.run", 100);
 }
 
+#[test]
+fn manipulator_bring_ball() {
+    check("manipulator.bring_ball", 100);
+}
+
+#[test]
+fn manipulator_bring_peg() {
+    check("manipulator.bring_peg", 100);
+}
+
+#[test]
+fn manipulator_insert_ball() {
+    check("manipulator.insert_ball", 100);
+}
+
+#[test]
+fn manipulator_insert_peg() {
+    check("manipulator.insert_peg", 100);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

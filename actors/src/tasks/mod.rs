@@ -7,6 +7,7 @@ use crate::physics::{Physics, PhysicsError};
 use std::path::Path;
 
 pub mod cartpole;
+pub mod manipulator;
 pub mod walker;
 
 /// How to build one task.
@@ -26,6 +27,7 @@ pub fn all() -> impl Iterator<Item = &'static TaskDef> {
     cartpole::TASKS
         .iter()
         .chain(walker::TASKS.iter())
+        .chain(manipulator::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
