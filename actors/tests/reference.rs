@@ -245,6 +245,21 @@ fn manipulator_insert_peg() {
     check("manipulator.insert_peg", 100);
 }
 
+#[test]
+fn humanoid_stand() {
+    check("humanoid.stand", 100);
+}
+
+#[test]
+fn humanoid_walk() {
+    check("humanoid.walk", 100);
+}
+
+#[test]
+fn humanoid_run() {
+    check("humanoid.run", 100);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

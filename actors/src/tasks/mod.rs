@@ -7,6 +7,7 @@ use crate::physics::{Physics, PhysicsError};
 use std::path::Path;
 
 pub mod cartpole;
+pub mod humanoid;
 pub mod manipulator;
 pub mod walker;
 
@@ -28,6 +29,7 @@ pub fn all() -> impl Iterator<Item = &'static TaskDef> {
         .iter()
         .chain(walker::TASKS.iter())
         .chain(manipulator::TASKS.iter())
+        .chain(humanoid::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
