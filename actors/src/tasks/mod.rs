@@ -7,6 +7,9 @@ use crate::physics::{Physics, PhysicsError};
 use std::path::Path;
 
 pub mod cartpole;
+pub mod humanoid;
+pub mod manipulator;
+pub mod walker;
 
 /// How to build one task.
 pub struct TaskDef {
@@ -22,7 +25,11 @@ pub struct TaskDef {
 }
 
 pub fn all() -> impl Iterator<Item = &'static TaskDef> {
-    cartpole::TASKS.iter()
+    cartpole::TASKS
+        .iter()
+        .chain(walker::TASKS.iter())
+        .chain(manipulator::TASKS.iter())
+        .chain(humanoid::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
