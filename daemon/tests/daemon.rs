@@ -14,12 +14,14 @@ use raed_client::sampler::SamplerConfig;
 use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
 use raed_client::testing::{self, small_schema};
 use raed_client::wire::{ChunkEnd, ChunkHeader, ChunkKind};
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
-const WATCHDOG: Duration = Duration::from_secs(120);
+mod common;
+use common::{child, result_of, Daemon, Root, WATCHDOG};
+
 
 /// Steps of synthetic episode `ep` (1 to 45).
 fn len_of(ep: u64) -> u64 {
@@ -36,93 +38,6 @@ fn ep_id(actor: u64, e: u64) -> u64 {
     actor * 1_000_000 + e
 }
 
-/// A running daemon, killed on drop.
-struct Daemon {
-    child: Child,
-    root: PathBuf,
-}
-
-impl Daemon {
-    fn start(root: &Path) -> Daemon {
-        // The log goes to a file: a pipe nobody drains could fill and block it.
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(root.join("daemon.log")).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
-            .args(["start", "--root"])
-            .arg(root)
-            .args(["--sync", "false", "--liveness-ms", "50"])
-            .stderr(Stdio::from(log))
-            .spawn()
-            .unwrap();
-        let until = Instant::now() + WATCHDOG;
-        while Control::connect(root).is_err() {
-            if let Some(status) = child.try_wait().unwrap() {
-                panic!("the daemon exited with {status}: {}", std::fs::read_to_string(root.join("daemon.log")).unwrap_or_default());
-            }
-            assert!(Instant::now() < until, "the daemon did not come up");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        Daemon { child, root: root.to_path_buf() }
-    }
-
-    fn control(&self) -> Control {
-        Control::connect(&self.root).unwrap()
-    }
-
-    /// Stops it with SIGTERM and returns its log.
-    fn stop(mut self) -> String {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
-        let status = wait_with_watchdog(&mut self.child);
-        let log = std::fs::read_to_string(self.root.join("daemon.log")).unwrap_or_default();
-        assert!(status.success(), "daemon exited with {status}: {log}");
-        log
-    }
-}
-
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            eprintln!("daemon log:\n{}", std::fs::read_to_string(self.root.join("daemon.log")).unwrap_or_default());
-        }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
-
-/// A test's data root; on drop, after every process of it is gone, its
-/// iceoryx2 segments are removed from /dev/shm (killed processes leave
-/// theirs behind).
-struct Root(tempfile::TempDir);
-
-impl Root {
-    fn new() -> Root {
-        Root(tempfile::tempdir().unwrap())
-    }
-    fn path(&self) -> &Path {
-        self.0.path()
-    }
-}
-
-impl Drop for Root {
-    fn drop(&mut self) {
-        let _ = raed_client::ipc::remove_shm_of(self.0.path());
-    }
-}
-
-fn wait_with_watchdog(c: &mut Child) -> std::process::ExitStatus {
-    let until = Instant::now() + WATCHDOG;
-    loop {
-        if let Some(s) = c.try_wait().unwrap() {
-            return s;
-        }
-        if Instant::now() > until {
-            let _ = c.kill();
-            panic!("a child process ran past the watchdog");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-}
-
 fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec {
     ExperimentSpec {
         name: name.into(),
@@ -137,31 +52,6 @@ fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec 
         rate: RateLimits { min_size_to_sample: 1, ..RateLimits::default() },
         chunk_steps: 16,
     }
-}
-
-/// Re-runs this test binary as a child in a role.
-fn child(role: &str, root: &Path, args: &[String]) -> Child {
-    Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_role", "--nocapture", "--test-threads", "1"])
-        .env("RAED_TEST_ROLE", role)
-        .env("RAED_TEST_ROOT", root)
-        .env("RAED_TEST_ARGS", args.join(" "))
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap()
-}
-
-/// The line a child printed after `RESULT `.
-fn result_of(mut c: Child) -> serde_json::Value {
-    let status = wait_with_watchdog(&mut c);
-    let mut out = String::new();
-    for l in BufReader::new(c.stdout.take().unwrap()).lines() {
-        out.push_str(&l.unwrap_or_default());
-        out.push('\n');
-    }
-    assert!(status.success(), "child failed: {out}");
-    let line = out.lines().find_map(|l| l.split_once("RESULT ").map(|x| x.1)).unwrap_or_else(|| panic!("no RESULT in {out}"));
-    serde_json::from_str(line).unwrap()
 }
 
 /// The entry point of child processes (a no-op in a normal test run).

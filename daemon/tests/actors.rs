@@ -1,0 +1,134 @@
+//! MuJoCo actor processes and the daemon: three processes (this test binary
+//! re-run in the actor role, which runs `raed_actors::actor::run`, the code
+//! behind `rae-actor`) publish `cartpole.swingup` with 64×64 pixels to one
+//! experiment; every training episode lands in the archive complete, with
+//! the returns the actors saw, and evaluation episodes stay out of it.
+
+use raed_actors::actor::{self, ActorOptions, PolicyChoice};
+use raed_actors::policy::decode_builtin;
+use raed_actors::{Env, EnvConfig, PixelConfig};
+use raed_client::archive::{self, Archive, EpisodeEnd};
+use raed_client::ipc::control::{ControlRequest, ExperimentSpec, RateLimits};
+use raed_client::mix::Schedule;
+use raed_client::schema::{FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
+use raed_client::select::Selection;
+use std::collections::HashSet;
+use std::path::{Path, PathBuf};
+
+mod common;
+use common::{child, result_of, Daemon, Root};
+
+const TASK: &str = "cartpole.swingup";
+/// One simulated second: 100 steps per episode.
+const TIME_LIMIT: f64 = 1.0;
+
+/// The entry point of child processes (a no-op in a normal test run).
+#[test]
+fn child_role() {
+    let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
+    assert_eq!(role, "actor");
+    let root = PathBuf::from(std::env::var("RAED_TEST_ROOT").unwrap());
+    let args: Vec<String> = std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
+    let mut opts = ActorOptions::new(root, &args[0], TASK);
+    opts.seed = args[1].parse().unwrap();
+    opts.episodes = Some(args[2].parse().unwrap());
+    opts.pixels = Some(PixelConfig::default());
+    opts.time_limit = Some(TIME_LIMIT);
+    opts.envs = 2;
+    opts.policy = PolicyChoice::Random;
+    opts.eval_every = 1;
+    opts.eval_episodes = 1;
+    let mut lines = Vec::new();
+    let summary = actor::run(&opts, &decode_builtin, &mut lines).unwrap();
+    let episodes: Vec<serde_json::Value> =
+        String::from_utf8(lines).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    println!("RESULT {}", serde_json::json!({ "summary": summary, "episodes": episodes }));
+}
+
+fn experiment(name: &str, schema: raed_client::schema::Schema) -> ExperimentSpec {
+    ExperimentSpec {
+        name: name.into(),
+        task: TASK.into(),
+        algorithm: "random".into(),
+        seed: 0,
+        tags: vec![],
+        schema,
+        ring_capacity: 10_000,
+        selection: Selection::default(),
+        schedule: Schedule::OnlineOnly,
+        rate: RateLimits::default(),
+        chunk_steps: 32,
+    }
+}
+
+fn archive_of(root: &Path, id: &str) -> Archive {
+    Archive::open(&archive::archive_dir(root, id)).unwrap()
+}
+
+#[test]
+fn three_pixel_actors_fill_an_archive_with_complete_episodes() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let env = Env::new(&EnvConfig::new(TASK, 0).pixels(PixelConfig::default())).unwrap();
+    let schema = env.schema();
+    c.call(&ControlRequest::CreateExperiment(experiment("pixels", schema.clone()))).unwrap();
+
+    let per_actor = 3u64;
+    let kids: Vec<_> =
+        (0..3u64).map(|i| child("actor", root.path(), &["pixels".into(), (10 + i).to_string(), per_actor.to_string()])).collect();
+    let results: Vec<serde_json::Value> = kids.into_iter().map(result_of).collect();
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "pixels".into() }).unwrap();
+    let id = closed["archive"].as_str().unwrap().to_string();
+    drop(c);
+    d.stop();
+
+    // What the actors reported: training returns (published) and
+    // evaluation episodes (not published).
+    let mut train_returns = Vec::new();
+    let mut evals = 0;
+    for r in &results {
+        assert_eq!(r["summary"]["episodes"], per_actor);
+        for e in r["episodes"].as_array().unwrap() {
+            if e["eval"].as_bool().unwrap() {
+                evals += 1;
+            } else {
+                assert_eq!(e["steps"], 100);
+                train_returns.push(e["return"].as_f64().unwrap());
+            }
+        }
+    }
+    assert!(evals >= 3, "evaluation episodes ran ({evals})");
+
+    let a = archive_of(root.path(), &id);
+    assert!(a.is_sealed());
+    a.schema().check_compatible(&schema).unwrap();
+    let records = a.records().unwrap();
+    assert_eq!(records.len() as u64, 3 * per_actor, "every training episode, and no evaluation episode, is archived");
+    let flags = a.column_by_name("flags").unwrap();
+    let pixels = a.column_by_name("pixels").unwrap();
+    let frame = 64 * 64 * 3;
+    let actors: HashSet<u32> = records.iter().map(|r| r.actor).collect();
+    assert_eq!(actors.len(), 3, "three actor processes (records carry the pid)");
+    let mut unmatched = train_returns.clone();
+    for r in &records {
+        assert_eq!(r.length, 101, "100 transitions and the final observation");
+        assert_eq!(r.end, EpisodeEnd::Truncated, "the time limit truncates");
+        let (f0, fl) = (r.first_step as usize, (r.first_step + r.length - 1) as usize);
+        assert_eq!(flags[f0] & FLAG_FIRST, FLAG_FIRST);
+        assert_eq!(flags[fl] & (FLAG_LAST | FLAG_TERMINAL), FLAG_LAST);
+        assert!(flags[f0 + 1..fl].iter().all(|&f| f == 0));
+        // Frames are real renderings that change along the episode.
+        let first = &pixels[f0 * frame..(f0 + 1) * frame];
+        let last = &pixels[fl * frame..(fl + 1) * frame];
+        assert!(first.iter().any(|&b| b != first[0]), "a blank frame");
+        assert_ne!(first, last, "the frames do not follow the episode");
+        // The archived return is one an actor reported (f32 rewards).
+        let k = unmatched
+            .iter()
+            .position(|&x| (x - r.episode_return).abs() < 1e-3)
+            .unwrap_or_else(|| panic!("return {} was not reported by any actor", r.episode_return));
+        unmatched.swap_remove(k);
+    }
+    assert!(unmatched.is_empty());
+}
