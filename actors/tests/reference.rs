@@ -208,6 +208,11 @@ fn cartpole_swingup_sparse() {
     check("cartpole.swingup_sparse", 100);
 }
 
+#[test]
+fn pendulum_swingup() {
+    check("pendulum.swingup", 300);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

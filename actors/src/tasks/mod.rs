@@ -7,6 +7,7 @@ use crate::physics::{Physics, PhysicsError};
 use std::path::Path;
 
 pub mod cartpole;
+pub mod pendulum;
 
 /// How to build one task.
 pub struct TaskDef {
@@ -22,7 +23,7 @@ pub struct TaskDef {
 }
 
 pub fn all() -> impl Iterator<Item = &'static TaskDef> {
-    cartpole::TASKS.iter()
+    cartpole::TASKS.iter().chain(pendulum::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
