@@ -213,6 +213,11 @@ fn pendulum_swingup() {
     check("pendulum.swingup", 300);
 }
 
+#[test]
+fn point_mass_easy() {
+    check("point_mass.easy", 300);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

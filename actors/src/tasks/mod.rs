@@ -8,6 +8,8 @@ use std::path::Path;
 
 pub mod cartpole;
 pub mod pendulum;
+pub mod point_mass;
+mod randomizers;
 
 /// How to build one task.
 pub struct TaskDef {
@@ -23,7 +25,7 @@ pub struct TaskDef {
 }
 
 pub fn all() -> impl Iterator<Item = &'static TaskDef> {
-    cartpole::TASKS.iter().chain(pendulum::TASKS.iter())
+    cartpole::TASKS.iter().chain(pendulum::TASKS.iter()).chain(point_mass::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
