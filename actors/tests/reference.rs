@@ -218,6 +218,16 @@ fn point_mass_easy() {
     check("point_mass.easy", 300);
 }
 
+#[test]
+fn reacher_easy() {
+    check("reacher.easy", 300);
+}
+
+#[test]
+fn reacher_hard() {
+    check("reacher.hard", 300);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

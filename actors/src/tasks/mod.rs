@@ -9,6 +9,7 @@ use std::path::Path;
 pub mod cartpole;
 pub mod pendulum;
 pub mod point_mass;
+pub mod reacher;
 mod randomizers;
 
 /// How to build one task.
@@ -25,7 +26,11 @@ pub struct TaskDef {
 }
 
 pub fn all() -> impl Iterator<Item = &'static TaskDef> {
-    cartpole::TASKS.iter().chain(pendulum::TASKS.iter()).chain(point_mass::TASKS.iter())
+    cartpole::TASKS
+        .iter()
+        .chain(pendulum::TASKS.iter())
+        .chain(point_mass::TASKS.iter())
+        .chain(reacher::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
