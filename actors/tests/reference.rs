@@ -228,6 +228,11 @@ fn reacher_hard() {
     check("reacher.hard", 300);
 }
 
+#[test]
+fn ball_in_cup_catch() {
+    check("ball_in_cup.catch", 200);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

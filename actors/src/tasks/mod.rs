@@ -6,6 +6,7 @@ use crate::env::Task;
 use crate::physics::{Physics, PhysicsError};
 use std::path::Path;
 
+pub mod ball_in_cup;
 pub mod cartpole;
 pub mod pendulum;
 pub mod point_mass;
@@ -31,6 +32,7 @@ pub fn all() -> impl Iterator<Item = &'static TaskDef> {
         .chain(pendulum::TASKS.iter())
         .chain(point_mass::TASKS.iter())
         .chain(reacher::TASKS.iter())
+        .chain(ball_in_cup::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
