@@ -233,6 +233,11 @@ fn ball_in_cup_catch() {
     check("ball_in_cup.catch", 200);
 }
 
+#[test]
+fn cheetah_run() {
+    check("cheetah.run", 500);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

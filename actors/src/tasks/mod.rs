@@ -8,6 +8,7 @@ use std::path::Path;
 
 pub mod ball_in_cup;
 pub mod cartpole;
+pub mod cheetah;
 pub mod pendulum;
 pub mod point_mass;
 pub mod reacher;
@@ -33,6 +34,7 @@ pub fn all() -> impl Iterator<Item = &'static TaskDef> {
         .chain(point_mass::TASKS.iter())
         .chain(reacher::TASKS.iter())
         .chain(ball_in_cup::TASKS.iter())
+        .chain(cheetah::TASKS.iter())
 }
 
 pub fn find(name: &str) -> Option<&'static TaskDef> {
