@@ -11,8 +11,8 @@ pub mod cartpole;
 pub mod cheetah;
 pub mod pendulum;
 pub mod point_mass;
-pub mod reacher;
 mod randomizers;
+pub mod reacher;
 
 /// How to build one task.
 pub struct TaskDef {
