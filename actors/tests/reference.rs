@@ -260,6 +260,36 @@ fn humanoid_run() {
     check("humanoid.run", 100);
 }
 
+#[test]
+fn pendulum_swingup() {
+    check("pendulum.swingup", 300);
+}
+
+#[test]
+fn point_mass_easy() {
+    check("point_mass.easy", 300);
+}
+
+#[test]
+fn reacher_easy() {
+    check("reacher.easy", 300);
+}
+
+#[test]
+fn reacher_hard() {
+    check("reacher.hard", 300);
+}
+
+#[test]
+fn ball_in_cup_catch() {
+    check("ball_in_cup.catch", 200);
+}
+
+#[test]
+fn cheetah_run() {
+    check("cheetah.run", 500);
+}
+
 /// The table covers every task this file checks.
 #[test]
 fn every_task_is_checked_here() {

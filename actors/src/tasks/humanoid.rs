@@ -2,7 +2,7 @@
 //! for standing (`stand`) and for moving at a target speed (`walk`, `run`),
 //! with egocentric feature observations.
 
-use super::walker::randomize_limited_and_rotational_joints;
+use super::randomizers::randomize_limited_and_rotational_joints;
 use super::{load, TaskDef};
 use crate::env::{Observation, Task};
 use crate::physics::{Physics, PhysicsError};

@@ -6,9 +6,15 @@ use crate::env::Task;
 use crate::physics::{Physics, PhysicsError};
 use std::path::Path;
 
+pub mod ball_in_cup;
 pub mod cartpole;
+pub mod cheetah;
 pub mod humanoid;
 pub mod manipulator;
+pub mod pendulum;
+pub mod point_mass;
+mod randomizers;
+pub mod reacher;
 pub mod walker;
 
 /// How to build one task.
@@ -27,6 +33,11 @@ pub struct TaskDef {
 pub fn all() -> impl Iterator<Item = &'static TaskDef> {
     cartpole::TASKS
         .iter()
+        .chain(pendulum::TASKS.iter())
+        .chain(point_mass::TASKS.iter())
+        .chain(reacher::TASKS.iter())
+        .chain(ball_in_cup::TASKS.iter())
+        .chain(cheetah::TASKS.iter())
         .chain(walker::TASKS.iter())
         .chain(manipulator::TASKS.iter())
         .chain(humanoid::TASKS.iter())
