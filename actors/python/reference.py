@@ -5,7 +5,7 @@
 
 Loads `suite.load(domain, task)` with task seed S, and for each of E episodes
 records, after `reset()`, the model fields tasks randomise at reset
-(body_pos, body_quat, geom_pos, geom_size) and the full integration state
+(body_pos, body_quat, geom_pos, geom_size, wrap_prm) and the full integration state
 (mj_getState, mjSTATE_INTEGRATION), then N uniform random actions (float32
 values) with the observation, reward and discount after each. With K > 0 it
 also records the mean, standard deviation, minimum and maximum of qpos and
@@ -23,7 +23,7 @@ import mujoco  # noqa: E402
 import numpy as np  # noqa: E402
 from dm_control import suite  # noqa: E402
 
-MODEL_FIELDS = ("body_pos", "body_quat", "geom_pos", "geom_size")
+MODEL_FIELDS = ("body_pos", "body_quat", "geom_pos", "geom_size", "wrap_prm")
 
 
 def observation(obs):

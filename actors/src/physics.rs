@@ -43,6 +43,27 @@ pub fn suite_dir() -> Result<PathBuf, PhysicsError> {
     }
 }
 
+/// Sends MuJoCo's warnings and errors to stderr, each distinct message once per
+/// process (by default MuJoCo appends warnings to `MUJOCO_LOG.TXT` in the
+/// working directory). Installed before the first model loads.
+fn route_mujoco_log() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    fn handler(m: &MjLogMessage) {
+        if matches!(m.level(), MjtLogLevel::mjLOG_DEBUG | MjtLogLevel::mjLOG_INFO) {
+            return;
+        }
+        static SEEN: std::sync::Mutex<std::collections::BTreeSet<String>> =
+            std::sync::Mutex::new(std::collections::BTreeSet::new());
+        let subject = m.subject().to_string();
+        if SEEN.lock().map(|mut s| s.insert(subject.clone())).unwrap_or(true) {
+            eprintln!("mujoco {:?}: {subject}", m.level());
+        }
+    }
+    // SAFETY: it only swaps MuJoCo's global log callback; it runs once,
+    // before this process loads its first model.
+    ONCE.call_once(|| unsafe { set_log_handler(handler) });
+}
+
 /// A joint's addresses in `qpos` and `qvel`.
 #[derive(Clone, Copy, Debug)]
 pub struct Joint {
@@ -76,6 +97,7 @@ fn obj_kind(kind: mjtObj) -> &'static str {
 impl Physics {
     /// Loads an MJCF file (its includes resolve relative to it).
     pub fn from_xml(path: &Path) -> Result<Physics, PhysicsError> {
+        route_mujoco_log();
         let model = MjModel::from_xml(path)
             .map_err(|e| PhysicsError::Load { path: path.display().to_string(), reason: e.to_string() })?;
         let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
@@ -86,6 +108,7 @@ impl Physics {
     /// text is written to a private temporary file beside nothing else and
     /// includes are made absolute, so the installed package stays untouched.
     pub fn from_xml_text(text: &str, dir: &Path, name: &str) -> Result<Physics, PhysicsError> {
+        route_mujoco_log();
         let dir_s = dir.to_string_lossy();
         let text = text.replace("file=\"./", &format!("file=\"{dir_s}/"));
         let tmp = std::env::temp_dir().join(format!("raed-{}-{}-{}.xml", name, std::process::id(), unique()));

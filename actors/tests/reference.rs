@@ -4,7 +4,7 @@
 //! For every task: the specs agree (observation names and shapes, action
 //! bounds, action repeat, steps per episode); from the same physics state
 //! (Python's state after its reset, and the model fields tasks randomise at
-//! reset) and the same actions, observations, rewards, discounts and episode
+//! reset: body and geom poses, geom sizes, tendon wrap coefficients) and the same actions, observations, rewards, discounts and episode
 //! ends agree step by step within `TOL`; and the initial-state distributions
 //! agree (mean and spread of every qpos and qvel entry over many resets of
 //! each, within sampling error).
@@ -89,6 +89,10 @@ fn set_model_fields(env: &mut Env, fields: &Value) {
     copy3(model.body_pos_mut(), floats(&fields["body_pos"]));
     copy3(model.geom_pos_mut(), floats(&fields["geom_pos"]));
     copy3(model.geom_size_mut(), floats(&fields["geom_size"]));
+    let wrap = floats(&fields["wrap_prm"]);
+    assert_eq!(model.wrap_prm().len(), wrap.len());
+    // SAFETY: the same model as dm_control's, so the same kinds of wraps.
+    unsafe { model.wrap_prm_mut() }.copy_from_slice(&wrap);
     let quat = floats(&fields["body_quat"]);
     let dst = model.body_quat_mut();
     assert_eq!(dst.len() * 4, quat.len());
@@ -268,6 +272,11 @@ fn pendulum_swingup() {
 #[test]
 fn point_mass_easy() {
     check("point_mass.easy", 300);
+}
+
+#[test]
+fn point_mass_hard() {
+    check("point_mass.hard", 300);
 }
 
 #[test]

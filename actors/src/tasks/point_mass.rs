@@ -1,9 +1,7 @@
 //! Point mass (dm_control `suite/point_mass.py`): drive a planar point mass
 //! to the target at the centre of its arena.
-//!
-//! Only `point_mass.easy` is here: `point_mass.hard` also randomises the
-//! actuation directions in `model.wrap_prm` at each reset, a model field the
-//! reference comparison does not yet carry over from dm_control.
+//! `point_mass.hard` also randomises, at each reset, the directions in
+//! which the two controls push (the tendon coefficients in `wrap_prm`).
 
 use super::randomizers::randomize_limited_and_rotational_joints;
 use super::{load, TaskDef};
@@ -15,25 +13,57 @@ use std::path::Path;
 
 const TIME_LIMIT: f64 = 20.0;
 
-pub static TASKS: [TaskDef; 1] =
-    [TaskDef { name: "point_mass.easy", build, time_limit: TIME_LIMIT, control_timestep: None }];
+pub static TASKS: [TaskDef; 2] = [
+    TaskDef { name: "point_mass.easy", build: |s| build(s, false), time_limit: TIME_LIMIT, control_timestep: None },
+    TaskDef { name: "point_mass.hard", build: |s| build(s, true), time_limit: TIME_LIMIT, control_timestep: None },
+];
 
-fn build(suite: &Path) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
+fn build(suite: &Path, randomize_gains: bool) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
     let physics = load(suite, "point_mass.xml")?;
     let target = physics.geom("target")?;
     let mass = physics.geom("pointmass")?;
-    Ok((physics, Box::new(PointMass { target, mass })))
+    if randomize_gains {
+        let m = physics.model();
+        let joint_wraps = m.wrap_type().iter().take(4).all(|&t| t == mujoco_rs::prelude::MjtWrap::mjWRAP_JOINT);
+        if m.wrap_prm().len() != 4 || !joint_wraps {
+            return Err(PhysicsError::Other("point_mass.xml: expected two tendons of two joints each".into()));
+        }
+    }
+    Ok((physics, Box::new(PointMass { target, mass, randomize_gains })))
 }
 
 struct PointMass {
     target: usize,
     mass: usize,
+    randomize_gains: bool,
+}
+
+fn unit2(r: &mut Random) -> [f64; 2] {
+    let (x, y) = (r.randn(), r.randn());
+    let n = (x * x + y * y).sqrt();
+    [x / n, y / n]
 }
 
 impl Task for PointMass {
-    /// Both slide joints uniformly in their ranges, at rest.
+    /// Both slide joints uniformly in their ranges, at rest (and for
+    /// `hard`, new actuation directions).
     fn initialize_episode(&mut self, p: &mut Physics, r: &mut Random) -> Result<(), PhysicsError> {
         randomize_limited_and_rotational_joints(p, r);
+        if self.randomize_gains {
+            // Two unit actuation directions, not too parallel.
+            let dir1 = unit2(r);
+            let dir2 = loop {
+                let d = unit2(r);
+                if (dir1[0] * d[0] + dir1[1] * d[1]).abs() <= 0.9 {
+                    break d;
+                }
+            };
+            // SAFETY: both tendons wrap joints (checked at build: the
+            // entries are joint coefficients, not site ids).
+            let prm = unsafe { p.model_mut().wrap_prm_mut() };
+            prm[..2].copy_from_slice(&dir1);
+            prm[2..4].copy_from_slice(&dir2);
+        }
         Ok(())
     }
 
