@@ -2,17 +2,19 @@
 # The main job on its built-in default. Sets up, builds, then:
 #  1. `raed demo`: the storage layer (two experiments archived, reopened,
 #     sampled as mixed batches from the archives and an online ring);
-#  2. the daemon end to end: `raed start`, an experiment that replays the
-#     demo's archives at 1/2, four synthetic actor processes publishing
-#     steps, one learner process receiving mixed batches, `raed status`,
-#     then the experiment is closed (its archive sealed) and the daemon
-#     stopped. It ends by itself and prints the realised mix.
+#  2. MuJoCo actors and the daemon end to end: `raed start`; a prior
+#     experiment on cartpole.swingup with 64x64 pixels, filled by two
+#     rae-actor processes (random policy) and sealed; then an experiment
+#     that replays it at 1/2 while two more actors publish and one learner
+#     process receives mixed batches; `raed status`; the experiment is
+#     closed (its archive sealed) and the daemon stopped. It ends by itself
+#     and prints the realised mix.
 # The data root is $RAED_ROOT, else $XDG_DATA_HOME/raed, else
 # ~/.local/share/raed (the same default as `raed`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
-cargo build --quiet --release --locked -p raed --bins
+cargo build --quiet --release --locked -p raed -p raed-actors --bins
 cargo build --quiet --release --locked -p raed-client --examples
 BIN=${CARGO_TARGET_DIR:-target}/release
 ROOT=${RAED_ROOT:-${XDG_DATA_HOME:-$HOME/.local/share}/raed}
@@ -22,19 +24,33 @@ echo "== 1/2: the storage layer (raed demo) =="
 "$BIN/raed" demo
 
 echo
-echo "== 2/2: the daemon end to end =="
+echo "== 2/2: MuJoCo actors and the daemon end to end =="
 "$BIN/raed" start 2> >(sed 's/^/  [daemon] /' >&2) &
 DAEMON=$!
 trap 'kill -TERM $DAEMON 2>/dev/null || true; wait $DAEMON 2>/dev/null || true' EXIT
 for _ in $(seq 100); do "$BIN/raed" status >/dev/null 2>&1 && break; sleep 0.1; done
-SCHEMA='position:f32[2],velocity:f32[2],camera:u8[16,16,3];action:f32[2]'
-NAME=live-$(date +%s)
-"$BIN/raed" experiment create "$NAME" --schema "$SCHEMA" --offline lineage:demo-b --ratio 1/2 \
-    --ring-capacity 20000 --task demo.synthetic --algorithm none >/dev/null
-echo "experiment $NAME replays the lineage of demo-b at 1/2; 4 actors and 1 learner start"
+TASK=cartpole.swingup
+SCHEMA=$("$BIN/rae-actor" --task $TASK --pixels 64x64 --print-schema)
+STAMP=$(date +%s)
+PRIOR=prior-$STAMP
+NAME=rae-$STAMP
+echo "task $TASK with 64x64 pixels: $SCHEMA"
+"$BIN/raed" experiment create "$PRIOR" --schema "$SCHEMA" \
+    --task $TASK --algorithm random >/dev/null
+echo "experiment $PRIOR: 2 actor processes (random policy) publish 4 episodes each"
 PIDS=()
-for k in 0 1 2 3; do
-    "$BIN/examples/synthetic_actor" "$ROOT" "$NAME" --episodes 20 --len 60 --actor "$k" --flush-every 16 >/dev/null &
+for k in 0 1; do
+    "$BIN/rae-actor" -x "$PRIOR" --task $TASK --pixels 64x64 --seed "$k" --episodes 4 -q | sed 's/^/  actor: /' &
+    PIDS+=($!)
+done
+for p in "${PIDS[@]}"; do wait "$p"; done
+"$BIN/raed" experiment close "$PRIOR" >/dev/null
+"$BIN/raed" experiment create "$NAME" --schema "$SCHEMA" --offline "lineage:$PRIOR" --ratio 1/2 \
+    --ring-capacity 20000 --task $TASK --algorithm none >/dev/null
+echo "experiment $NAME replays $PRIOR at 1/2; 2 actors and 1 learner start"
+PIDS=()
+for k in 2 3; do
+    "$BIN/rae-actor" -x "$NAME" --task $TASK --pixels 64x64 --seed "$k" --episodes 3 -q >/dev/null &
     PIDS+=($!)
 done
 "$BIN/examples/minimal_learner" "$ROOT" "$NAME" --batches 50 --batch-size 256 2>/dev/null | sed 's/^/learner: /'

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Sets up and runs the whole test suite.
+# Sets up (with the Python dm_control reference the task tests compare
+# against) and runs the whole test suite.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-./scripts/setup.sh
+./scripts/setup.sh --test
 exec cargo test --workspace --locked "$@"
