@@ -43,7 +43,7 @@ deps="$(cd .deps && pwd -P)"
 pip_target() { # DIR SPEC... : pip install into DIR, atomically (a half install is never used)
     local dir="$1"; shift
     rm -rf "$dir.partial"
-    python3 -m pip install --quiet --disable-pip-version-check --no-warn-script-location \
+    python3 -m pip install --quiet --disable-pip-version-check --no-warn-script-location --root-user-action=ignore \
         --target "$dir.partial" "$@" \
         || { rm -rf "$dir.partial"; echo "setup: pip install $* failed" >&2; exit 2; }
     rm -rf "$dir"

@@ -59,6 +59,9 @@ pub struct ActorOptions {
     pub publish_eval: bool,
     /// Check for new policy parameters every this many steps.
     pub refresh_steps: u64,
+    /// With a params policy: wait up to this long for the first parameters
+    /// before acting (instead of acting randomly until they arrive).
+    pub wait_params: Option<Duration>,
     /// Create the experiment (online data only, no replay) with this task's
     /// schema when it is missing.
     pub create: bool,
@@ -87,6 +90,7 @@ impl ActorOptions {
             eval_episodes: 1,
             publish_eval: false,
             refresh_steps: 100,
+            wait_params: None,
             create: false,
             no_publish: false,
             episode_lines: true,
@@ -258,6 +262,18 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
     let start = Instant::now();
     for s in slots.iter_mut() {
         summary.policy_version = s.policy.refresh()?.or(summary.policy_version);
+    }
+    if let (PolicyChoice::Params, Some(wait)) = (&opts.policy, opts.wait_params) {
+        let until = Instant::now() + wait;
+        for s in slots.iter_mut() {
+            while s.policy.refresh()?.is_none() {
+                if Instant::now() > until {
+                    return Err(ActorError::Other(format!("no policy parameters on {:?} within {wait:?}", opts.experiment)));
+                }
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+        summary.policy_version = slots[0].policy.refresh()?.or(summary.policy_version);
     }
     loop {
         let stopping = STOP.load(Ordering::SeqCst) || opts.steps.is_some_and(|n| summary.steps >= n);

@@ -55,6 +55,11 @@ fn route_mujoco_log() {
         static SEEN: std::sync::Mutex<std::collections::BTreeSet<String>> =
             std::sync::Mutex::new(std::collections::BTreeSet::new());
         let subject = m.subject().to_string();
+        // The suite's own models use attributes MuJoCo 3.17 calls
+        // deprecated (cheetah's `settotalmass`); that is not news to a user.
+        if subject.contains("is deprecated") && std::env::var_os("RAED_MUJOCO_VERBOSE").is_none() {
+            return;
+        }
         if SEEN.lock().map(|mut s| s.insert(subject.clone())).unwrap_or(true) {
             eprintln!("mujoco {:?}: {subject}", m.level());
         }

@@ -2,11 +2,15 @@
 //! re-run in the actor role, which runs `raed_actors::actor::run`, the code
 //! behind `rae-actor`) publish `cartpole.swingup` with 64×64 pixels to one
 //! experiment; every training episode lands in the archive complete, with
-//! the returns the actors saw, and evaluation episodes stay out of it.
+//! the returns the actors saw, and evaluation episodes stay out of it. And
+//! an actor acting with the policy a learner publishes on the params
+//! channel: every archived action is that policy's for the archived
+//! observation.
 
 use raed_actors::actor::{self, ActorOptions, PolicyChoice};
-use raed_actors::policy::decode_builtin;
-use raed_actors::{Env, EnvConfig, PixelConfig};
+use raed_actors::policy::{decode_builtin, MlpPolicy, Policy};
+use raed_actors::{Env, EnvConfig, Observation, PixelConfig};
+use raed_client::ipc::params::ParamsPublisher;
 use raed_client::archive::{self, Archive, EpisodeEnd};
 use raed_client::ipc::control::{ControlRequest, ExperimentSpec, RateLimits};
 use raed_client::mix::Schedule;
@@ -16,7 +20,7 @@ use std::collections::HashSet;
 use std::path::{Path, PathBuf};
 
 mod common;
-use common::{child, result_of, Daemon, Root};
+use common::{child, result_of, Daemon, Root, WATCHDOG};
 
 const TASK: &str = "cartpole.swingup";
 /// One simulated second: 100 steps per episode.
@@ -32,12 +36,17 @@ fn child_role() {
     let mut opts = ActorOptions::new(root, &args[0], TASK);
     opts.seed = args[1].parse().unwrap();
     opts.episodes = Some(args[2].parse().unwrap());
-    opts.pixels = Some(PixelConfig::default());
     opts.time_limit = Some(TIME_LIMIT);
-    opts.envs = 2;
-    opts.policy = PolicyChoice::Random;
-    opts.eval_every = 1;
-    opts.eval_episodes = 1;
+    if args[3] == "params" {
+        opts.policy = PolicyChoice::Params;
+        opts.wait_params = Some(std::time::Duration::from_secs(60));
+    } else {
+        opts.pixels = Some(PixelConfig::default());
+        opts.envs = 2;
+        opts.policy = PolicyChoice::Random;
+        opts.eval_every = 1;
+        opts.eval_episodes = 1;
+    }
     let mut lines = Vec::new();
     let summary = actor::run(&opts, &decode_builtin, &mut lines).unwrap();
     let episodes: Vec<serde_json::Value> =
@@ -76,7 +85,7 @@ fn three_pixel_actors_fill_an_archive_with_complete_episodes() {
 
     let per_actor = 3u64;
     let kids: Vec<_> =
-        (0..3u64).map(|i| child("actor", root.path(), &["pixels".into(), (10 + i).to_string(), per_actor.to_string()])).collect();
+        (0..3u64).map(|i| child("actor", root.path(), &["pixels".into(), (10 + i).to_string(), per_actor.to_string(), "pixels".into()])).collect();
     let results: Vec<serde_json::Value> = kids.into_iter().map(result_of).collect();
     let closed = c.call(&ControlRequest::CloseExperiment { name: "pixels".into() }).unwrap();
     let id = closed["archive"].as_str().unwrap().to_string();
@@ -131,4 +140,55 @@ fn three_pixel_actors_fill_an_archive_with_complete_episodes() {
         unmatched.swap_remove(k);
     }
     assert!(unmatched.is_empty());
+}
+
+#[test]
+fn an_actor_acts_with_the_published_policy() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let env = Env::new(&EnvConfig::new(TASK, 0)).unwrap();
+    c.call(&ControlRequest::CreateExperiment(experiment("lin", env.schema()))).unwrap();
+    // A linear policy on (position[3], velocity[2]) → action[1], clipped.
+    let w = vec![0.8, -0.3, 0.5, 1.7, -0.05];
+    let policy = MlpPolicy::linear(&["position", "velocity"], w, vec![0.1]).unwrap();
+    let blob = policy.encode();
+    let publisher = ParamsPublisher::open(root.path(), "lin").unwrap();
+    publisher.publish(7, &blob).unwrap();
+    let mut kid = child("actor", root.path(), &["lin".into(), "5".into(), "2".into(), "params".into()]);
+    // Late readers get the newest parameters when the publisher refreshes.
+    let until = std::time::Instant::now() + WATCHDOG;
+    while kid.try_wait().unwrap().is_none() {
+        publisher.refresh().unwrap();
+        assert!(std::time::Instant::now() < until, "the actor ran past the watchdog");
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let r = result_of(kid);
+    assert_eq!(r["summary"]["policy_version"], 7);
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "lin".into() }).unwrap();
+    drop(c);
+    d.stop();
+
+    let a = archive_of(root.path(), closed["archive"].as_str().unwrap());
+    let records = a.records().unwrap();
+    assert_eq!(records.len(), 2);
+    let f32s = |name: &str| -> Vec<f32> {
+        a.column_by_name(name).unwrap().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+    };
+    let (pos, vel, act) = (f32s("position"), f32s("velocity"), f32s("action"));
+    let mut reference = MlpPolicy::decode(&blob).unwrap().bind(env.observation(), env.action_spec(), 0).unwrap();
+    let mut checked = 0;
+    for r in &records {
+        for t in r.first_step..r.first_step + r.length - 1 {
+            let t = t as usize;
+            let mut obs = Observation::default();
+            obs.vector("position", &pos[3 * t..3 * t + 3].iter().map(|&x| x as f64).collect::<Vec<_>>());
+            obs.vector("velocity", &vel[2 * t..2 * t + 2].iter().map(|&x| x as f64).collect::<Vec<_>>());
+            let mut want = [0.0f32];
+            reference.act(&obs, true, &mut want);
+            assert_eq!(act[t], want[0], "step {t}: the archived action is not the published policy's");
+            checked += 1;
+        }
+    }
+    assert_eq!(checked, 200);
 }

@@ -74,6 +74,10 @@ struct Args {
     /// Check for new policy parameters every this many steps.
     #[arg(long, default_value_t = 100)]
     refresh_steps: u64,
+    /// With `--policy params`: wait up to this many seconds for the first
+    /// parameters instead of acting randomly until they arrive.
+    #[arg(long)]
+    wait_params: Option<f64>,
     /// Create the experiment with this task's schema if it does not exist.
     #[arg(long)]
     create: bool,
@@ -87,7 +91,8 @@ struct Args {
     /// --schema`) and exit.
     #[arg(long)]
     print_schema: bool,
-    /// List the tasks and exit.
+    /// List the tasks (actions, action repeat, steps per episode,
+    /// observation fields) and exit.
     #[arg(long)]
     list_tasks: bool,
 }
@@ -105,8 +110,17 @@ fn default_root() -> PathBuf {
 fn main() -> ExitCode {
     let a = Args::parse();
     if a.list_tasks {
+        println!("{:<26} {:>7} {:>6} {:>7}  observations", "task", "actions", "repeat", "steps");
         for t in raed_actors::tasks::names() {
-            println!("{t}");
+            match Env::new(&EnvConfig::new(t, 0)) {
+                Ok(env) => {
+                    let obs: Vec<String> =
+                        env.observation_spec().iter().map(|f| format!("{}{:?}", f.name, f.shape)).collect();
+                    let steps = env.step_limit();
+                    println!("{t:<26} {:>7} {:>6} {steps:>7}  {}", env.action_spec().len(), env.n_sub_steps(), obs.join(" "));
+                }
+                Err(e) => println!("{t:<26} cannot load: {e}"),
+            }
         }
         return ExitCode::SUCCESS;
     }
@@ -156,6 +170,14 @@ fn main() -> ExitCode {
     opts.eval_episodes = a.eval_episodes;
     opts.publish_eval = a.publish_eval;
     opts.refresh_steps = a.refresh_steps;
+    opts.wait_params = match a.wait_params {
+        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
+        Some(_) => {
+            eprintln!("rae-actor: --wait-params must be a number of seconds >= 0");
+            return ExitCode::from(2);
+        }
+        None => None,
+    };
     opts.create = a.create;
     opts.no_publish = a.no_publish;
     opts.episode_lines = !a.quiet;
