@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Reference trajectories from Python dm_control, for the Rust tasks' tests.
 
-    reference.py TASK [--seed S] [--episodes E] [--steps N] [--resets K]
+    reference.py TASK [--seed S] [--episodes E] [--steps N] [--resets K] [--set J=V,...]
 
 Loads `suite.load(domain, task)` with task seed S, and for each of E episodes
 records, after `reset()`, the model fields tasks randomise at reset
@@ -38,6 +38,8 @@ def main():
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--resets", type=int, default=0)
+    ap.add_argument("--set", default="", help="JOINT=VALUE,...: positions set after each reset "
+                    "(to start from states the random reset rarely reaches)")
     args = ap.parse_args()
     if mujoco.__version__ != "3.17.0":
         sys.exit(f"reference.py: mujoco {mujoco.__version__}, expected 3.17.0 (the engine mujoco-rs links)")
@@ -62,8 +64,14 @@ def main():
         "action_maximum": spec.maximum.tolist(),
         "episodes": [],
     }
+    overrides = [kv.split("=") for kv in args.set.split(",") if kv]
     for _ in range(args.episodes):
         ts = env.reset()
+        if overrides:
+            for joint, value in overrides:
+                physics.named.data.qpos[joint] = float(value)
+            physics.after_reset()
+            ts = ts._replace(observation=env.task.get_observation(physics))
         state = np.zeros(mujoco.mj_stateSize(model, state_spec))
         mujoco.mj_getState(model, data, state, state_spec)
         episode = {

@@ -27,7 +27,7 @@ fn env_u64(name: &str, default: u64) -> u64 {
     std::env::var(name).ok().and_then(|v| v.parse().ok()).unwrap_or(default)
 }
 
-fn reference(task: &str, seed: u64, episodes: u64, steps: u64, resets: u64) -> Value {
+fn reference(task: &str, seed: u64, episodes: u64, steps: u64, resets: u64, set: &str) -> Value {
     let pythonpath = std::env::var("RAED_REFERENCE_PYTHONPATH")
         .ok()
         .or_else(|| option_env!("RAED_REFERENCE_PYTHONPATH").map(String::from))
@@ -41,7 +41,7 @@ fn reference(task: &str, seed: u64, episodes: u64, steps: u64, resets: u64) -> V
         .arg(&script)
         .arg(task)
         .args(["--seed", &seed.to_string(), "--episodes", &episodes.to_string()])
-        .args(["--steps", &steps.to_string(), "--resets", &resets.to_string()])
+        .args(["--steps", &steps.to_string(), "--resets", &resets.to_string(), "--set", set])
         .env("PYTHONPATH", &pythonpath)
         .env("MUJOCO_GL", "disable")
         .output()
@@ -134,12 +134,20 @@ fn check_resets(task: &str, env: &mut Env, want: &Value, k: usize) {
     }
 }
 
-/// Compares `task` with dm_control; returns the largest deviation seen.
-fn check(task: &str, resets: u64) -> f64 {
+/// Compares `task` with dm_control; returns the largest deviation seen and
+/// the sum of the rewards compared.
+fn check(task: &str, resets: u64) -> (f64, f64) {
+    check_from(task, resets, "")
+}
+
+/// `check`, with joint positions (`joint=value,...`) set after each of
+/// dm_control's resets: trajectories from states a random reset rarely
+/// reaches.
+fn check_from(task: &str, resets: u64, set: &str) -> (f64, f64) {
     let steps = env_u64("RAED_REFERENCE_STEPS", 300);
     let episodes = env_u64("RAED_REFERENCE_EPISODES", 1);
     let seed = env_u64("RAED_REFERENCE_SEED", 1);
-    let r = reference(task, seed, episodes, steps, resets);
+    let r = reference(task, seed, episodes, steps, resets, set);
     let mut env = Env::new(&EnvConfig::new(task, seed)).unwrap_or_else(|e| panic!("{task}: {e}"));
 
     // Specs.
@@ -166,6 +174,7 @@ fn check(task: &str, resets: u64) -> f64 {
     // Trajectories.
     let mut dev = 0.0f64;
     let mut compared = 0usize;
+    let mut rewards = 0.0;
     for (e, ep) in r["episodes"].as_array().unwrap().iter().enumerate() {
         env.reset().unwrap();
         set_model_fields(&mut env, &ep["model"]);
@@ -181,6 +190,7 @@ fn check(task: &str, resets: u64) -> f64 {
             assert!((ts.discount - discount).abs() <= TOL, "{at}: discount {} vs dm_control {discount}", ts.discount);
             assert_eq!(ts.last(), st["last"].as_bool().unwrap(), "{at}: episode end");
             dev = dev.max((ts.reward - reward).abs());
+            rewards += reward;
             dev = dev.max(observation_deviation(&env, &st["observation"], &at));
             compared += 1;
         }
@@ -190,8 +200,8 @@ fn check(task: &str, resets: u64) -> f64 {
     if resets > 0 {
         check_resets(task, &mut env, &r["resets"], resets as usize);
     }
-    println!("{task}: {compared} steps match dm_control; largest deviation {dev:e}");
-    dev
+    println!("{task}: {compared} steps match dm_control; largest deviation {dev:e}; rewards {rewards:.3}");
+    (dev, rewards)
 }
 
 #[test]
@@ -292,6 +302,28 @@ fn reacher_hard() {
 #[test]
 fn ball_in_cup_catch() {
     check("ball_in_cup.catch", 200);
+}
+
+/// Tasks whose rewards random actions from a random start never reach
+/// start where they pay, so that the rewarding branches are compared too.
+#[test]
+fn rewarding_starts() {
+    for (task, set) in [
+        ("cartpole.swingup_sparse", "slider=0,hinge_1=0"),
+        ("pendulum.swingup", "hinge=0"),
+        ("point_mass.easy", "root_x=0,root_y=0"),
+        ("point_mass.hard", "root_x=0,root_y=0"),
+    ] {
+        let (_, rewards) = check_from(task, 0, set);
+        assert!(rewards > 1.0, "{task} from {set}: rewards {rewards}");
+    }
+}
+
+/// The ball starts inside the cup: the sparse reward's rewarding branch.
+#[test]
+fn ball_in_cup_catch_from_inside_the_cup() {
+    let (_, rewards) = check_from("ball_in_cup.catch", 0, "ball_x=0,ball_z=0.35");
+    assert!(rewards >= 1.0, "the ball never counted as in the cup");
 }
 
 #[test]
