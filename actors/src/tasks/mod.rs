@@ -17,12 +17,15 @@ mod randomizers;
 pub mod reacher;
 pub mod walker;
 
+/// A loaded model and its task.
+pub type Built = (Physics, Box<dyn Task>);
+
 /// How to build one task.
 pub struct TaskDef {
     /// `domain.task`, as dm_control's `suite.load(domain, task)`.
     pub name: &'static str,
     /// Loads the model from the suite directory and makes the task.
-    pub build: fn(&Path) -> Result<(Physics, Box<dyn Task>), PhysicsError>,
+    pub build: fn(&Path) -> Result<Built, PhysicsError>,
     /// Seconds of simulated time per episode.
     pub time_limit: f64,
     /// Seconds per action (action repeat = control / physics timestep);
