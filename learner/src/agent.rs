@@ -1,0 +1,37 @@
+//! What the training loop needs of an agent, and the agents by name.
+
+use crate::data::{Features, TrainBatch};
+use crate::sac::{Sac, SacConfig};
+use burn::tensor::Device;
+use raed_actors::policy::MlpPolicy;
+use std::path::Path;
+
+pub trait Agent {
+    /// One update from a batch; returns the update's metrics.
+    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value;
+    /// The current policy in the actors' portable format.
+    fn export_policy(&self) -> MlpPolicy;
+    /// Updates so far.
+    fn updates(&self) -> u64;
+    /// Saves networks and optimiser state under `dir`.
+    fn save(&self, dir: &Path) -> anyhow::Result<()>;
+    /// Restores what `save` wrote.
+    fn load(&mut self, dir: &Path) -> anyhow::Result<()>;
+    /// Random weight reset: fresh networks and optimiser state (the
+    /// paper's reset baseline). The update count continues.
+    fn reset_weights(&mut self);
+}
+
+/// The agent names `make` knows.
+pub const ALGORITHMS: &[&str] = &["sac"];
+
+/// Builds an agent by name from its TOML config (empty: defaults).
+pub fn make(name: &str, config: &str, features: Features, device: &Device) -> anyhow::Result<Box<dyn Agent>> {
+    match name {
+        "sac" => {
+            let cfg: SacConfig = if config.trim().is_empty() { SacConfig::default() } else { toml::from_str(config)? };
+            Ok(Box::new(Sac::new(cfg, features, device).map_err(anyhow::Error::msg)?))
+        }
+        other => anyhow::bail!("unknown algorithm {other:?}; known: {}", ALGORITHMS.join(", ")),
+    }
+}

@@ -1,0 +1,269 @@
+//! Soft Actor-Critic (Haarnoja et al. 2018, with a learned temperature):
+//! twin critics with Polyak-averaged targets, a tanh-squashed Gaussian
+//! policy, and the entropy temperature α tuned to a target entropy (−|A| by
+//! default). Targets use the sampler's N-step items:
+//! `y = R + Γ·(min_j Q'_j(s', a') − α log π(a'|s'))`, `a' ~ π(·|s')`, with
+//! `R` the N-step return and `Γ = γ^n Π d` (0 after a terminal step).
+
+use crate::data::{Features, TrainBatch};
+use crate::nets::{activation_code, soft_update, Mlp};
+use burn::module::{Module, Param};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Distribution, Tensor};
+use raed_actors::policy::{Head, MlpPolicy};
+use serde::{Deserialize, Serialize};
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SacConfig {
+    pub policy_hidden: Vec<usize>,
+    pub critic_hidden: Vec<usize>,
+    pub activation: String,
+    pub actor_lr: f64,
+    pub critic_lr: f64,
+    pub alpha_lr: f64,
+    pub tau: f32,
+    pub init_alpha: f32,
+    /// Default: −(number of actions).
+    pub target_entropy: Option<f32>,
+}
+
+impl Default for SacConfig {
+    fn default() -> Self {
+        SacConfig {
+            policy_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+            activation: "relu".into(),
+            actor_lr: 3e-4,
+            critic_lr: 3e-4,
+            alpha_lr: 3e-4,
+            tau: 0.005,
+            init_alpha: 1.0,
+            target_entropy: None,
+        }
+    }
+}
+
+/// Two critics, optimised together.
+#[derive(Module, Debug)]
+pub struct Twin {
+    pub q1: Mlp,
+    pub q2: Mlp,
+}
+
+impl Twin {
+    pub fn forward(&self, obs: Tensor<2>, action: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+        let x = Tensor::cat(vec![obs, action], 1);
+        (self.q1.forward(x.clone()).squeeze_dim(1), self.q2.forward(x).squeeze_dim(1))
+    }
+}
+
+#[derive(Module, Debug)]
+pub struct Temperature {
+    pub log_alpha: Param<Tensor<1>>,
+}
+
+/// `log_std` bounds, the same the actors' `tanh_gaussian` head applies.
+const LOG_STD_MIN: f32 = -20.0;
+const LOG_STD_MAX: f32 = 2.0;
+
+/// A tanh-squashed Gaussian sample and its log-density (per item).
+pub fn sample_tanh_gaussian(out: Tensor<2>, act_dim: usize, device: &Device) -> (Tensor<2>, Tensor<1>) {
+    let b = out.dims()[0];
+    let mean = out.clone().narrow(1, 0, act_dim);
+    let log_std = out.narrow(1, act_dim, act_dim).clamp(LOG_STD_MIN, LOG_STD_MAX);
+    let eps = Tensor::<2>::random([b, act_dim], Distribution::Normal(0.0, 1.0), &device.clone().without_autodiff());
+    let u = mean + log_std.clone().exp() * eps.clone();
+    let a = u.clone().tanh();
+    // log N(u; mean, std) − Σ log(1 − tanh(u)²), the latter as
+    // 2·(log 2 − u − softplus(−2u)) for stability.
+    let gauss = (eps.powf_scalar(2.0).mul_scalar(-0.5) - log_std).sum_dim(1).squeeze_dim(1)
+        - (act_dim as f32) * 0.5 * (2.0 * std::f32::consts::PI).ln();
+    let softplus = burn::tensor::activation::softplus(u.clone().mul_scalar(-2.0), 1.0);
+    let correction = (u.neg() - softplus).add_scalar(std::f32::consts::LN_2).mul_scalar(2.0).sum_dim(1).squeeze_dim(1);
+    (a, gauss - correction)
+}
+
+/// What one update measured.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct SacMetrics {
+    pub critic_loss: f32,
+    pub actor_loss: f32,
+    pub alpha: f32,
+    pub entropy: f32,
+    pub q: f32,
+}
+
+pub struct Sac {
+    pub config: SacConfig,
+    pub features: Features,
+    device: Device,
+    pub policy: Mlp,
+    pub critics: Twin,
+    target: Twin,
+    pub temperature: Temperature,
+    opt_policy: ModuleOptimizer,
+    opt_critics: ModuleOptimizer,
+    opt_alpha: ModuleOptimizer,
+    target_entropy: f32,
+    pub updates: u64,
+}
+
+impl Sac {
+    /// Fresh networks (the RaE default: every experiment starts from new
+    /// weights). `device` must have autodiff.
+    pub fn new(config: SacConfig, features: Features, device: &Device) -> Result<Sac, String> {
+        if features.pixels.is_some() {
+            return Err("SAC here trains on state observations; pixel encoders are not built yet".into());
+        }
+        let act = activation_code(&config.activation)?;
+        let (d, a) = (features.state_dim(), features.action_dim);
+        let sizes = |input: usize, hidden: &[usize], out: usize| {
+            let mut s = vec![input];
+            s.extend_from_slice(hidden);
+            s.push(out);
+            s
+        };
+        let policy = Mlp::new(&sizes(d, &config.policy_hidden, 2 * a), act, device);
+        let critic = |dev: &Device| Mlp::new(&sizes(d + a, &config.critic_hidden, 1), act, dev);
+        let critics = Twin { q1: critic(device), q2: critic(device) };
+        let target = critics.valid();
+        let temperature = Temperature {
+            log_alpha: Param::from_tensor(Tensor::<1>::from_floats([config.init_alpha.ln()], device)),
+        };
+        let target_entropy = config.target_entropy.unwrap_or(-(a as f32));
+        Ok(Sac {
+            opt_policy: AdamConfig::new().init(),
+            opt_critics: AdamConfig::new().init(),
+            opt_alpha: AdamConfig::new().init(),
+            config,
+            features,
+            device: device.clone(),
+            policy,
+            critics,
+            target,
+            temperature,
+            target_entropy,
+            updates: 0,
+        })
+    }
+
+    pub fn alpha(&self) -> f32 {
+        self.temperature.log_alpha.val().exp().into_scalar::<f32>()
+    }
+
+    /// One gradient step on critics, policy and temperature, then the
+    /// target update.
+    pub fn update(&mut self, b: &TrainBatch) -> SacMetrics {
+        let a_dim = self.features.action_dim;
+        let alpha = self.alpha();
+        let plain = self.device.clone().without_autodiff();
+
+        // Critic targets, without a graph.
+        let next_obs = b.next_obs.clone().without_autodiff();
+        let (a_next, logp_next) = sample_tanh_gaussian(self.policy.valid().forward(next_obs.clone()), a_dim, &plain);
+        let (t1, t2) = self.target.forward(next_obs, a_next);
+        let v_next = t1.min_pair(t2) - logp_next.mul_scalar(alpha);
+        let y = b.reward.clone().without_autodiff() + b.discount.clone().without_autodiff() * v_next;
+
+        let (q1, q2) = self.critics.forward(b.obs.clone(), b.action.clone());
+        let q_mean = q1.clone().mean().into_scalar::<f32>();
+        let critic_loss = (q1 - y.clone()).powf_scalar(2.0).mean() + (q2 - y).powf_scalar(2.0).mean();
+        let critic_loss_v = critic_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
+        self.critics = self.opt_critics.step(self.config.critic_lr, self.critics.clone(), grads);
+
+        // Policy, through the (frozen) critics.
+        let (a_new, logp) = sample_tanh_gaussian(self.policy.forward(b.obs.clone()), a_dim, &self.device);
+        let (p1, p2) = self.critics.valid().forward(b.obs.clone(), a_new);
+        let actor_loss = (logp.clone().mul_scalar(alpha) - p1.min_pair(p2)).mean();
+        let actor_loss_v = actor_loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(actor_loss.backward(), &self.policy);
+        self.policy = self.opt_policy.step(self.config.actor_lr, self.policy.clone(), grads);
+
+        // Temperature towards the target entropy.
+        let logp_const = logp.without_autodiff().detach();
+        let entropy = -logp_const.clone().mean().into_scalar::<f32>();
+        let gap = logp_const.add_scalar(self.target_entropy).mean().autodiff();
+        let alpha_loss = (self.temperature.log_alpha.val() * gap).neg().mean();
+        let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.temperature);
+        self.temperature = self.opt_alpha.step(self.config.alpha_lr, self.temperature.clone(), grads);
+
+        self.target = soft_update(self.target.clone(), &self.critics, self.config.tau);
+        self.updates += 1;
+        SacMetrics { critic_loss: critic_loss_v, actor_loss: actor_loss_v, alpha, entropy, q: q_mean }
+    }
+
+    /// The policy in the actors' portable format: a tanh-Gaussian head over
+    /// the state fields (actors sample in training, take the mean in
+    /// evaluation, and scale to the action bounds as this side normalises).
+    pub fn export_policy(&self) -> MlpPolicy {
+        self.policy.to_policy(&self.features.state_names(), Head::TanhGaussian).expect("a valid MLP")
+    }
+}
+
+fn write(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
+    std::fs::write(path, bytes).map_err(|e| anyhow::anyhow!("write {}: {e}", path.display()))
+}
+
+fn read(path: &std::path::Path) -> anyhow::Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| anyhow::anyhow!("read {}: {e}", path.display()))
+}
+
+impl crate::agent::Agent for Sac {
+    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
+        serde_json::to_value(Sac::update(self, batch)).expect("metrics serialise")
+    }
+
+    fn export_policy(&self) -> MlpPolicy {
+        Sac::export_policy(self)
+    }
+
+    fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        let e = |e: burn::store::RecordError| anyhow::anyhow!("save: {e:?}");
+        self.policy.clone().save_file(dir.join("policy.bpk")).map_err(e)?;
+        self.critics.clone().save_file(dir.join("critics.bpk")).map_err(e)?;
+        self.target.clone().save_file(dir.join("target.bpk")).map_err(e)?;
+        self.temperature.clone().save_file(dir.join("temperature.bpk")).map_err(e)?;
+        for (name, opt) in [("policy", &self.opt_policy), ("critics", &self.opt_critics), ("alpha", &self.opt_alpha)] {
+            let bytes = opt.into_bytes().map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))?;
+            write(&dir.join(format!("optim-{name}.bpk")), &bytes)?;
+        }
+        let meta = serde_json::json!({ "algorithm": "sac", "updates": self.updates, "config": self.config });
+        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+    }
+
+    fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
+        let e = |what: &str| {
+            let what = what.to_string();
+            move |err: burn::store::RecordError| anyhow::anyhow!("load {what}: {err:?}")
+        };
+        let meta: serde_json::Value = serde_json::from_slice(&read(&dir.join("agent.json"))?)?;
+        if meta["algorithm"] != "sac" {
+            anyhow::bail!("{} holds a {} checkpoint, not sac", dir.display(), meta["algorithm"]);
+        }
+        self.policy = self.policy.clone().try_load_file(dir.join("policy.bpk")).map_err(e("policy"))?;
+        self.critics = self.critics.clone().try_load_file(dir.join("critics.bpk")).map_err(e("critics"))?;
+        self.target = self.target.clone().try_load_file(dir.join("target.bpk")).map_err(e("target"))?;
+        self.temperature = self.temperature.clone().try_load_file(dir.join("temperature.bpk")).map_err(e("temperature"))?;
+        for (name, opt) in [("policy", &mut self.opt_policy), ("critics", &mut self.opt_critics), ("alpha", &mut self.opt_alpha)] {
+            let bytes = read(&dir.join(format!("optim-{name}.bpk")))?;
+            let fresh = AdamConfig::new().init();
+            *opt = fresh.from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes)).map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))?;
+        }
+        self.updates = meta["updates"].as_u64().unwrap_or(0);
+        Ok(())
+    }
+
+    fn reset_weights(&mut self) {
+        let fresh = Sac::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
+        let updates = self.updates;
+        *self = fresh;
+        self.updates = updates;
+    }
+}

@@ -1,0 +1,251 @@
+//! The training loop of a learner process: batches from a daemon stream,
+//! updates, the policy published on the params channel every K updates,
+//! evaluation episodes on a schedule, metrics as JSON lines and a progress
+//! line, checkpoints, and the paper's conventions (fresh weights by
+//! default, finetuning from a checkpoint, random weight resets).
+
+use crate::agent::{self, Agent};
+use crate::data::{Features, HostBatch};
+use raed_actors::policy::Policy;
+use raed_actors::{Env, EnvConfig};
+use raed_client::batch::ItemSpec;
+use raed_client::ipc::control::{Control, ControlRequest, StreamSpec};
+use raed_client::ipc::learner::BatchStream;
+use raed_client::ipc::params::ParamsPublisher;
+use raed_client::ipc::IpcError;
+use raed_client::sampler::SamplerConfig;
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainOptions {
+    pub root: PathBuf,
+    pub experiment: String,
+    /// The task (for action bounds and evaluation episodes).
+    pub task: String,
+    pub algorithm: String,
+    /// The agent's TOML config (empty: its defaults).
+    pub agent_config: String,
+    pub seed: u64,
+    pub threads: usize,
+    pub batch_size: usize,
+    pub nstep: u32,
+    pub gamma: f32,
+    /// Stop after this many updates.
+    pub max_updates: Option<u64>,
+    /// Stop once the experiment holds this many environment steps.
+    pub max_env_steps: Option<u64>,
+    /// Publish the policy every this many updates.
+    pub publish_every: u64,
+    /// Evaluate every this many environment steps (0: never).
+    pub eval_every_steps: u64,
+    pub eval_episodes: u64,
+    /// JSON-lines metrics file.
+    pub metrics: Option<PathBuf>,
+    /// Save a checkpoint here every `checkpoint_every` updates and at the end.
+    pub checkpoint_dir: Option<PathBuf>,
+    pub checkpoint_every: u64,
+    /// Start from this checkpoint's weights (finetuning, or resuming).
+    pub init_from: Option<PathBuf>,
+    /// Random weight reset every this many updates (0: never).
+    pub reset_every: u64,
+    /// Print a progress line every this many seconds (0: never).
+    pub progress_secs: f64,
+}
+
+impl TrainOptions {
+    pub fn new(root: PathBuf, experiment: &str, task: &str, algorithm: &str) -> TrainOptions {
+        TrainOptions {
+            root,
+            experiment: experiment.into(),
+            task: task.into(),
+            algorithm: algorithm.into(),
+            agent_config: String::new(),
+            seed: 0,
+            threads: 1,
+            batch_size: 256,
+            nstep: 5,
+            gamma: 0.99,
+            max_updates: None,
+            max_env_steps: None,
+            publish_every: 100,
+            eval_every_steps: 10_000,
+            eval_episodes: 2,
+            metrics: None,
+            checkpoint_dir: None,
+            checkpoint_every: 10_000,
+            init_from: None,
+            reset_every: 0,
+            progress_secs: 10.0,
+        }
+    }
+}
+
+/// Where training ended.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct TrainSummary {
+    pub updates: u64,
+    pub env_steps: u64,
+    pub seconds: f64,
+    pub updates_per_s: f64,
+    pub offline_items: u64,
+    pub online_items: u64,
+    pub last_eval_return: Option<f64>,
+    pub stopped_by: String,
+}
+
+/// Runs evaluation episodes of `policy` on a fresh environment: the
+/// deterministic policy, nothing published.
+pub fn evaluate(task: &str, policy: &mut dyn Policy, episodes: u64, seed: u64) -> anyhow::Result<Vec<f64>> {
+    let mut env = Env::new(&EnvConfig::new(task, seed))?;
+    let mut returns = Vec::new();
+    let mut action = vec![0.0f32; env.action_spec().len()];
+    for _ in 0..episodes {
+        env.reset()?;
+        let mut ret = 0.0;
+        loop {
+            policy.act(env.observation(), false, &mut action);
+            let ts = env.step_f32(&action)?;
+            ret += ts.reward;
+            if ts.last() {
+                break;
+            }
+        }
+        returns.push(ret);
+    }
+    Ok(returns)
+}
+
+/// Environment steps (transitions) the experiment holds: ingested steps
+/// less each finished episode's final observation.
+fn env_steps(control: &Control, experiment: &str) -> Option<u64> {
+    let v = control.call(&ControlRequest::ListExperiments).ok()?;
+    let e = v.as_array()?.iter().find(|e| e["name"] == experiment)?;
+    Some(e["steps_ingested"].as_u64()?.saturating_sub(e["episodes"].as_u64()?))
+}
+
+pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSummary> {
+    let device = crate::cpu_device(opts.threads, opts.seed);
+    let env = Env::new(&EnvConfig::new(&opts.task, opts.seed))?;
+    let control = Control::connect(&opts.root)?;
+    let spec = StreamSpec {
+        experiment: opts.experiment.clone(),
+        sampler: SamplerConfig {
+            batch_size: opts.batch_size,
+            item: ItemSpec::nstep(opts.nstep, opts.gamma),
+            seed: opts.seed,
+            ..SamplerConfig::default()
+        },
+        prefetch: 2,
+    };
+    let mut stream = BatchStream::open(&control, spec, Duration::from_secs(5))?;
+    let schema = stream.info().schema.clone();
+    let features = Features::new(&schema, None, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    let mut agent: Box<dyn Agent> = agent::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
+    if let Some(dir) = &opts.init_from {
+        agent.load(dir)?;
+    }
+    let publisher = ParamsPublisher::open(&opts.root, &opts.experiment)?;
+    let mut metrics = match &opts.metrics {
+        Some(p) => {
+            if let Some(d) = p.parent() {
+                std::fs::create_dir_all(d)?;
+            }
+            Some(std::io::BufWriter::new(std::fs::OpenOptions::new().create(true).append(true).open(p)?))
+        }
+        None => None,
+    };
+    let start = Instant::now();
+    let start_updates = agent.updates();
+    let mut summary = TrainSummary::default();
+    let mut last_progress = Instant::now();
+    let mut steps = env_steps(&control, &opts.experiment).unwrap_or(0);
+    let mut steps_checked = Instant::now();
+    let mut next_eval = opts.eval_every_steps;
+    let mut version = 0u64;
+    let publish = |agent: &dyn Agent, version: u64| publisher.publish(version, &agent.export_policy().encode());
+    publish(agent.as_ref(), version)?;
+    loop {
+        publisher.refresh()?;
+        if steps_checked.elapsed() > Duration::from_millis(200) {
+            steps = env_steps(&control, &opts.experiment).unwrap_or(steps);
+            steps_checked = Instant::now();
+        }
+        if opts.max_updates.is_some_and(|n| agent.updates() >= n) {
+            summary.stopped_by = "updates".into();
+            break;
+        }
+        if opts.max_env_steps.is_some_and(|n| steps >= n) {
+            summary.stopped_by = "env_steps".into();
+            break;
+        }
+        let got = match stream.next() {
+            Ok(b) => b,
+            Err(IpcError::Refused(why)) if why.contains("closed") || why.contains("no experiment") => {
+                summary.stopped_by = format!("experiment ended: {why}");
+                break;
+            }
+            Err(IpcError::Refused(_)) | Err(IpcError::Timeout { .. }) => continue, // waiting for data
+            Err(e) => return Err(e.into()),
+        };
+        let host = HostBatch::from_batch(&got.batch()?, &features)?;
+        summary.offline_items += got.offline as u64;
+        summary.online_items += got.online as u64;
+        drop(got);
+        let b = host.to_device(&features, &device);
+        let last_metrics = agent.update(&b);
+        let u = agent.updates();
+        if opts.reset_every > 0 && u % opts.reset_every == 0 {
+            agent.reset_weights();
+        }
+        if u % opts.publish_every.max(1) == 0 {
+            version += 1;
+            publish(agent.as_ref(), version)?;
+        }
+        if let (Some(dir), true) = (&opts.checkpoint_dir, opts.checkpoint_every > 0 && u % opts.checkpoint_every == 0) {
+            agent.save(dir)?;
+        }
+        let eval = if opts.eval_every_steps > 0 && steps >= next_eval {
+            next_eval = (steps / opts.eval_every_steps + 1) * opts.eval_every_steps;
+            let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
+            let r = evaluate(&opts.task, &mut policy, opts.eval_episodes, opts.seed.wrapping_add(1_000_003))?;
+            let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
+            summary.last_eval_return = Some(mean);
+            Some((mean, r))
+        } else {
+            None
+        };
+        if eval.is_some() || u % 1000 == 0 {
+            let share = summary.offline_items as f64 / (summary.offline_items + summary.online_items).max(1) as f64;
+            let line = serde_json::json!({
+                "update": u, "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
+                "offline_share": share, "losses": last_metrics,
+                "eval_return": eval.as_ref().map(|e| e.0), "eval_returns": eval.as_ref().map(|e| e.1.clone()),
+            });
+            if let Some(m) = metrics.as_mut() {
+                writeln!(m, "{line}")?;
+                m.flush()?;
+            }
+        }
+        if opts.progress_secs > 0.0 && last_progress.elapsed().as_secs_f64() >= opts.progress_secs {
+            last_progress = Instant::now();
+            let ups = (u - start_updates) as f64 / start.elapsed().as_secs_f64();
+            let share = summary.offline_items as f64 / (summary.offline_items + summary.online_items).max(1) as f64;
+            let eval = summary.last_eval_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+            let _ = writeln!(out, "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline share {share:.3}");
+        }
+    }
+    if let Some(dir) = &opts.checkpoint_dir {
+        agent.save(dir)?;
+    }
+    version += 1;
+    publish(agent.as_ref(), version)?;
+    publisher.refresh()?;
+    summary.updates = agent.updates();
+    summary.env_steps = steps;
+    summary.seconds = start.elapsed().as_secs_f64();
+    summary.updates_per_s = (summary.updates - start_updates) as f64 / summary.seconds.max(1e-9);
+    Ok(summary)
+}
