@@ -42,6 +42,8 @@ pub struct TrainOptions {
     /// Evaluate every this many environment steps (0: never).
     pub eval_every_steps: u64,
     pub eval_episodes: u64,
+    /// Seeds the evaluation environment (default: derived from `seed`).
+    pub eval_seed: Option<u64>,
     /// JSON-lines metrics file.
     pub metrics: Option<PathBuf>,
     /// Save a checkpoint here every `checkpoint_every` updates and at the end.
@@ -73,6 +75,7 @@ impl TrainOptions {
             publish_every: 100,
             eval_every_steps: 10_000,
             eval_episodes: 2,
+            eval_seed: None,
             metrics: None,
             checkpoint_dir: None,
             checkpoint_every: 10_000,
@@ -210,7 +213,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         let eval = if opts.eval_every_steps > 0 && steps >= next_eval {
             next_eval = (steps / opts.eval_every_steps + 1) * opts.eval_every_steps;
             let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
-            let r = evaluate(&opts.task, &mut policy, opts.eval_episodes, opts.seed.wrapping_add(1_000_003))?;
+            let seed = opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003));
+            let r = evaluate(&opts.task, &mut policy, opts.eval_episodes, seed)?;
             let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
             summary.last_eval_return = Some(mean);
             Some((mean, r))
