@@ -54,6 +54,26 @@ pub struct BenchArgs {
     /// With --ipc: steps each of the 4 ingest actors publishes.
     #[arg(long, default_value_t = 1500)]
     ingest_steps: u64,
+    /// raed's side of the peer benchmark (`bench/peers/run.sh`): insert from
+    /// 4 actor processes, mixed batches to a learner process, memory, and
+    /// the open time of a large archive; JSON lines, `--repeats` times.
+    #[arg(long)]
+    peers: bool,
+    /// With --peers: state `f32[24]` steps inserted (and pre-filled offline).
+    #[arg(long, default_value_t = 1_000_000)]
+    peer_state_steps: u64,
+    /// With --peers: vision `u8[84,84,3]` steps inserted (and pre-filled offline).
+    #[arg(long, default_value_t = 100_000)]
+    peer_vision_steps: u64,
+    /// With --peers: state batches sampled per repetition.
+    #[arg(long, default_value_t = 2000)]
+    peer_state_batches: u64,
+    /// With --peers: vision batches sampled per repetition.
+    #[arg(long, default_value_t = 200)]
+    peer_vision_batches: u64,
+    /// With --peers: steps of the state archive whose open time is measured.
+    #[arg(long, default_value_t = 10_000_000)]
+    peer_open_steps: u64,
 }
 
 struct Shape {
@@ -159,6 +179,17 @@ fn time(args: &BenchArgs, bytes: usize, mut f: impl FnMut() -> Result<()>) -> Re
 
 pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     let base = args.dir.clone().unwrap_or_else(std::env::temp_dir);
+    if args.peers {
+        return crate::benchpeers::run(&crate::benchpeers::PeerArgs {
+            dir: base,
+            state_steps: args.peer_state_steps,
+            vision_steps: args.peer_vision_steps,
+            state_batches: args.peer_state_batches,
+            vision_batches: args.peer_vision_batches,
+            open_steps: args.peer_open_steps,
+            repeats: args.repeats.max(1),
+        });
+    }
     if args.ipc {
         return crate::benchipc::run(&base, args.big_steps.max(100_000), args.ingest_steps, args.json);
     }

@@ -6,6 +6,7 @@
 mod archives;
 mod bench;
 mod benchipc;
+mod benchpeers;
 mod demo;
 mod experiment;
 mod expcmd;
@@ -116,6 +117,7 @@ fn main() -> ExitCode {
         Command::Status { json } => start::status(&root, json),
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
+        Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => benchpeers::role(&args),
         Command::BenchRole { args } => benchipc::role(&args),
     };
     match result {
