@@ -501,12 +501,8 @@ def open_load(system, steps, d):
         rb.loads(os.path.join(d, "saved"))
         x = rb.sample(B)
     elif system == "cpprb":
-        import cpprb
-
-        o = {"shape": 24, "dtype": np.float32}
-        env = {"obs": o, "act": {"shape": 6, "dtype": np.float32}, "rew": {}, "next_obs": o, "done": {}}
-        # The saved rewards are already N-step returns: load into a plain buffer.
-        rb = cpprb.ReplayBuffer(steps, env)
+        # A buffer configured as the saved one (cpprb refuses Nstep data in a plain buffer).
+        rb = Cpprb("state", steps).off
         rb.load_transitions(os.path.join(d, "saved.npz"))
         x = rb.sample(B)
     elif system == "sb3":

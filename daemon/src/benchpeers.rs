@@ -342,6 +342,7 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         let daemon_after_insert = proc_kb(daemon.0.id(), "VmRSS");
         let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
         let sample_s = v["seconds"].as_f64().unwrap_or(f64::INFINITY);
+        let inproc = inprocess_bps(&root, &offline_id, created["ring"].as_str().unwrap_or_default(), &sch, batches)?;
         let daemon_rss = proc_kb(daemon.0.id(), "VmRSS").max(daemon_after_insert);
         let shm = shm_used().saturating_sub(shm0);
         let disk = du(&root.join("archives"));
@@ -361,6 +362,10 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             "producers": "4 actor processes (ActorWriter, iceoryx2 zero-copy chunks of 32 steps) -> daemon",
             "consumer": "1 learner process (BatchStream, prefetch 4; batch read in place in shared memory)",
         }));
+        out.push(json!({
+            "system": "raed-lib", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": inproc,
+            "how": "raed_client's Sampler in the consumer's own process over the mapped offline archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 5-step batches",
+        }));
         c.call(&ControlRequest::CloseExperiment { name: name.clone() }).map_err(|e| anyhow!("{e}"))?;
         drop(c);
         drop(daemon);
@@ -371,6 +376,24 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         }
     }
     Ok(out)
+}
+
+/// The same mixed batches sampled in this process (the library path):
+/// offline archive mapped, the daemon's ring read in place; batches/s.
+fn inprocess_bps(root: &Path, offline_id: &str, ring: &str, sch: &Schema, batches: u64) -> Result<f64> {
+    let a = std::sync::Arc::new(Archive::open(&raed_client::archive::archive_dir(root, offline_id))?);
+    let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a])?;
+    let cfg = SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: 2 };
+    let mut s = Sampler::new(cfg, sch, Some(set), Some(raed_client::ring::RingReader::open(Path::new(ring))?))?;
+    let mut buf = BatchBuf::for_layout(s.layout());
+    for _ in 0..10 {
+        s.sample(&mut buf)?;
+    }
+    let t = Instant::now();
+    for _ in 0..batches {
+        std::hint::black_box(s.sample(&mut buf)?.array::<f32>("reward")?.0[0]);
+    }
+    Ok(batches as f64 / t.elapsed().as_secs_f64())
 }
 
 fn open_run(a: &PeerArgs) -> Result<Vec<Value>> {

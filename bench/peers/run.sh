@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# The peer benchmark: raed, TorchRL, cpprb, Stable-Baselines3 and Reverb on
+# the same workloads, shapes and machine, in one run; writes docs/BENCHMARKS.md.
+#
+#   bench/peers/run.sh            # the full run (about 25 minutes on a 2-core VM)
+#   bench/peers/run.sh --quick    # small sizes, one repetition: for development
+#
+# Not part of the main build, the tests or CI.
+set -euo pipefail
+here="$(cd "$(dirname "$0")" && pwd)"
+repo="$(cd "$here/../.." && pwd)"
+cd "$repo"
+quick=0
+[[ "${1:-}" == "--quick" ]] && quick=1
+export CARGO_TARGET_DIR="${CARGO_TARGET_DIR:-$repo/target}"
+scratch="${PEERS_SCRATCH:-/var/tmp/raed-peers-$$}"   # on disk, not tmpfs
+mkdir -p "$scratch" "$here/results"
+trap 'rm -rf "$scratch"' EXIT
+
+if [[ $quick == 1 ]]; then
+  REPS=1 STATE=100000 VISION=8000 SB=300 VB=30 OPEN=1000000 RV_STATE=20000 RV_VISION=2000 RV_SB=100 RV_VB=10 CAP=60
+else
+  REPS=3 STATE=1000000 VISION=100000 SB=2000 VB=200 OPEN=10000000 RV_STATE=100000 RV_VISION=10000 RV_SB=300 RV_VB=50 CAP=180
+fi
+
+cargo build --release -p raed
+"$here/setup.sh"
+raed="$CARGO_TARGET_DIR/release/raed"
+out="$here/results/run-$(date +%Y%m%d-%H%M%S).jsonl"
+: >"$out"
+log() { echo "run.sh: $*" >&2; }
+quiet() { grep -v -E '^\S*20[0-9][0-9]-.*(I|W|E) (tensorflow|external)|TensorRT|rebuild TensorFlow|cpu_feature_guard|\[torchrl\]\[INFO\]|replay server' >&2 || true; }
+
+log "raed ($REPS repetitions)"
+"$raed" bench --peers --json --repeats "$REPS" --dir "$scratch" \
+  --peer-state-steps "$STATE" --peer-vision-steps "$VISION" \
+  --peer-state-batches "$SB" --peer-vision-batches "$VB" --peer-open-steps "$OPEN" >>"$out"
+
+py="$here/.venv/bin/python"
+for sys in cpprb sb3 torchrl; do
+  for shape in state vision; do
+    n=$STATE b=$SB
+    [[ $shape == vision ]] && n=$VISION b=$VB
+    log "$sys $shape"
+    "$py" "$here/peers.py" "$sys" "$shape" --steps "$n" --batches "$b" --repeats "$REPS" --dir "$scratch" 2> >(quiet) >>"$out"
+  done
+  log "$sys open"
+  "$py" "$here/peers.py" "$sys" open --steps "$OPEN" --repeats "$REPS" --cap "$CAP" --dir "$scratch" 2> >(quiet) >>"$out"
+done
+
+if [[ -f "$here/.venv-reverb/.reverb-installed" ]]; then
+  for shape in state vision; do
+    n=$RV_STATE b=$RV_SB
+    [[ $shape == vision ]] && n=$RV_VISION b=$RV_VB
+    log "reverb $shape"
+    "$here/.venv-reverb/bin/python" "$here/peers.py" reverb "$shape" --steps "$n" --batches "$b" --repeats "$REPS" --dir "$scratch" 2> >(quiet) >>"$out"
+  done
+fi
+
+cmd="bench/peers/run.sh${1:+ $1}"
+python3 "$here/report.py" "$out" --command "$cmd" --quick "$quick" >"$repo/docs/BENCHMARKS.md"
+log "wrote docs/BENCHMARKS.md (raw results: $out)"
