@@ -497,7 +497,7 @@ def open_load(system, steps, d):
         import torch
         from torchrl.data import LazyMemmapStorage, ReplayBuffer
 
-        rb = ReplayBuffer(storage=LazyMemmapStorage(steps, scratch_dir=os.path.join(d, "scratch2")))
+        rb = ReplayBuffer(storage=LazyMemmapStorage(steps, scratch_dir=tempfile.mkdtemp(prefix="load-", dir=d)))
         rb.loads(os.path.join(d, "saved"))
         x = rb.sample(B)
     elif system == "cpprb":

@@ -10,8 +10,8 @@ py="${PYTHON:-python3}"
 mkdir -p "$here/results"
 
 # Versions verified on this project's VM (Python 3.11, x86_64 Linux).
-PEERS=(torchrl cpprb stable-baselines3 numpy psutil)
-REVERB=(dm-reverb[tensorflow]==0.14.0 psutil)
+PEERS=(torch==2.15.0 torchrl==0.15.0 tensordict==0.15.7 cpprb==11.0.0 stable-baselines3==2.9.2 gymnasium==1.4.0 numpy==2.4.6 psutil==7.2.2)
+REVERB=(dm-reverb==0.14.0 tensorflow==2.15.1 numpy==1.26.4 psutil==7.2.2)
 
 stamp="$here/.venv/.peers-installed"
 want="${PEERS[*]}"
