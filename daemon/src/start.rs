@@ -212,6 +212,7 @@ pub fn run(root: &Path, args: &StartArgs) -> Result<ExitCode> {
 
 impl Daemon {
     fn run(&mut self) {
+        let mut idle = 0u32;
         let mut last_tick = Instant::now();
         let mut last_control = Instant::now();
         while !self.stop {
@@ -240,7 +241,15 @@ impl Daemon {
                 last_tick = Instant::now();
                 self.tick();
             }
-            let pause = if work == 0 { self.settings.poll } else { Duration::ZERO };
+            // Idle for long (about 0.1 s at the default poll): wake ten times
+            // less often, so an idle daemon costs next to no CPU; any work
+            // brings back the short poll at once.
+            idle = if work == 0 { idle.saturating_add(1) } else { 0 };
+            let pause = match idle {
+                0 => Duration::ZERO,
+                1..=1000 => self.settings.poll,
+                _ => (self.settings.poll * 10).min(Duration::from_millis(2)).max(self.settings.poll),
+            };
             if self.node.wait(pause).is_err() {
                 eprintln!("raed: termination requested");
                 self.stop = true;
