@@ -1,6 +1,8 @@
 //! What the training loop needs of an agent, and the agents by name.
 
+use crate::d4pg::{D4pg, D4pgConfig};
 use crate::data::{Features, TrainBatch};
+use crate::dmpo::{Dmpo, DmpoConfig};
 use crate::sac::{Sac, SacConfig};
 use burn::tensor::Device;
 use raed_actors::policy::MlpPolicy;
@@ -23,7 +25,7 @@ pub trait Agent {
 }
 
 /// The agent names `make` knows.
-pub const ALGORITHMS: &[&str] = &["sac"];
+pub const ALGORITHMS: &[&str] = &["sac", "d4pg", "dmpo"];
 
 /// Builds an agent by name from its TOML config (empty: defaults).
 pub fn make(name: &str, config: &str, features: Features, device: &Device) -> anyhow::Result<Box<dyn Agent>> {
@@ -31,6 +33,14 @@ pub fn make(name: &str, config: &str, features: Features, device: &Device) -> an
         "sac" => {
             let cfg: SacConfig = if config.trim().is_empty() { SacConfig::default() } else { toml::from_str(config)? };
             Ok(Box::new(Sac::new(cfg, features, device).map_err(anyhow::Error::msg)?))
+        }
+        "d4pg" => {
+            let cfg: D4pgConfig = if config.trim().is_empty() { D4pgConfig::default() } else { toml::from_str(config)? };
+            Ok(Box::new(D4pg::new(cfg, features, device).map_err(anyhow::Error::msg)?))
+        }
+        "dmpo" => {
+            let cfg: DmpoConfig = if config.trim().is_empty() { DmpoConfig::default() } else { toml::from_str(config)? };
+            Ok(Box::new(Dmpo::new(cfg, features, device).map_err(anyhow::Error::msg)?))
         }
         other => anyhow::bail!("unknown algorithm {other:?}; known: {}", ALGORITHMS.join(", ")),
     }

@@ -3,8 +3,10 @@
 //! actors, and evaluate them.
 
 pub mod agent;
+pub mod d4pg;
 pub mod data;
 pub mod dist;
+pub mod dmpo;
 pub mod nets;
 pub mod sac;
 pub mod train;

@@ -1,0 +1,293 @@
+//! D4PG (Barth-Maron et al. 2018, "Distributed Distributional Deterministic
+//! Policy Gradients"), as in Acme's D4PG learner, on the sampler's N-step
+//! items.
+//!
+//! * Policy: a deterministic `μ(s) = tanh(MLP(s))` in the normalised action
+//!   range [-1, 1] (data.rs maps the task's bounds to it).
+//! * Critic: categorical over `K` atoms `z_k` on `[v_min, v_max]` (dist.rs).
+//!   With the N-step item `(s, a, R, Γ, s')` (`R = Σ_k γ^k Π d r_k`,
+//!   `Γ = γ^n Π d`, 0 after a terminal step), the target distribution is
+//!   `Φ(R + Γ·z, p'(s', μ'(s')))`, the target critic's distribution at the
+//!   target policy's action shifted and projected back onto the atoms
+//!   (`dist::project`); the critic minimises the cross-entropy
+//!   `−Σ_k Φ_k log p_k(s, a)`.
+//! * Policy loss: `−mean_s E[Z(s, μ(s))] = −mean_s Σ_k z_k p_k(s, μ(s))`
+//!   through the critic held fixed (`critic.valid()`): the deterministic
+//!   policy gradient `∇_a Q(s, a)|_{a=μ(s)} ∇_θ μ(s)`.
+//! * Targets: both target networks are copies of the online ones refreshed
+//!   every `target_update_period` updates (Acme's D4PG: 100), or, with
+//!   `tau` set, Polyak-averaged every update.
+//! * Exploration is the actors' business: they add Gaussian noise
+//!   (`rae-actor --noise σ`, σ per half-range of each action; Acme's D4PG
+//!   default σ = 0.3) to the exported deterministic policy.
+//!
+//! Defaults follow Acme's D4PG (Adam, learning rate 1e-4 for both
+//! networks, target period 100, 51 atoms) except the network sizes
+//! (256-256 for both; Acme uses a layer-normalised 256-256-256 policy and
+//! 512-512-256 critic) and the support (dist.rs's default [-10, 110], which
+//! covers Control Suite returns at γ = 0.99; Acme uses [-150, 150]).
+//! Not implemented: Acme's clipping of each network's gradients to a
+//! global norm of 40 (burn's clipping is per tensor, so it is left out
+//! rather than approximated), layer normalisation in the first layer.
+
+use crate::data::{Features, TrainBatch};
+use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
+use crate::nets::{activation_code, soft_update, Mlp};
+use burn::module::Module;
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::activation::softmax;
+use burn::tensor::{Device, Tensor};
+use raed_actors::policy::{Head, MlpPolicy};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct D4pgConfig {
+    pub policy_hidden: Vec<usize>,
+    pub critic_hidden: Vec<usize>,
+    /// Hidden activation: relu, elu or tanh.
+    pub activation: String,
+    pub policy_lr: f64,
+    pub critic_lr: f64,
+    /// The critic's support.
+    pub atoms: Atoms,
+    /// Copy the online networks to the targets every this many updates.
+    pub target_update_period: u64,
+    /// If set, Polyak averaging `target ← (1−τ)·target + τ·online` every
+    /// update instead of the periodic copies.
+    pub tau: Option<f32>,
+}
+
+impl Default for D4pgConfig {
+    fn default() -> Self {
+        D4pgConfig {
+            policy_hidden: vec![256, 256],
+            critic_hidden: vec![256, 256],
+            activation: "elu".into(),
+            policy_lr: 1e-4,
+            critic_lr: 1e-4,
+            atoms: Atoms::default(),
+            target_update_period: 100,
+            tau: None,
+        }
+    }
+}
+
+/// `[input, hidden..., output]`.
+pub(crate) fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+    let mut s = vec![input];
+    s.extend_from_slice(hidden);
+    s.push(output);
+    s
+}
+
+/// Checks the target-update settings and the support.
+pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), String> {
+    if atoms.count < 2 || !(atoms.v_min < atoms.v_max) {
+        return Err(format!("atoms: need count ≥ 2 and v_min < v_max, have {atoms:?}"));
+    }
+    if period == 0 {
+        return Err("target_update_period must be at least 1".into());
+    }
+    if let Some(t) = tau {
+        if !(t > 0.0 && t <= 1.0) {
+            return Err(format!("tau {t} must be in (0, 1]"));
+        }
+    }
+    Ok(())
+}
+
+/// A target network after `updates` updates: a fresh copy every `period`
+/// updates, or Polyak-averaged with `tau`.
+pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period: u64, tau: Option<f32>) -> M {
+    match tau {
+        Some(tau) => soft_update(target, online, tau),
+        None if updates.is_multiple_of(period) => online.valid(),
+        None => target,
+    }
+}
+
+pub(crate) fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    std::fs::write(path, bytes).map_err(|e| anyhow::anyhow!("write {}: {e}", path.display()))
+}
+
+pub(crate) fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
+    std::fs::read(path).map_err(|e| anyhow::anyhow!("read {}: {e}", path.display()))
+}
+
+pub(crate) fn save_module<M: Module>(m: &M, dir: &Path, name: &str) -> anyhow::Result<()> {
+    m.clone().save_file(dir.join(format!("{name}.bpk"))).map_err(|e| anyhow::anyhow!("save {name}: {e:?}"))
+}
+
+pub(crate) fn load_module<M: Module>(m: &M, dir: &Path, name: &str) -> anyhow::Result<M> {
+    m.clone().try_load_file(dir.join(format!("{name}.bpk"))).map_err(|e| anyhow::anyhow!("load {name}: {e:?}"))
+}
+
+pub(crate) fn save_optim(opt: &ModuleOptimizer, dir: &Path, name: &str) -> anyhow::Result<()> {
+    let bytes = opt.into_bytes().map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))?;
+    write(&dir.join(format!("optim-{name}.bpk")), &bytes)
+}
+
+pub(crate) fn load_optim(dir: &Path, name: &str) -> anyhow::Result<ModuleOptimizer> {
+    let bytes = read(&dir.join(format!("optim-{name}.bpk")))?;
+    AdamConfig::new()
+        .init()
+        .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+        .map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))
+}
+
+/// Reads `agent.json` and checks it is `algorithm`'s; returns the updates.
+pub(crate) fn read_meta(dir: &Path, algorithm: &str) -> anyhow::Result<u64> {
+    let meta: serde_json::Value = serde_json::from_slice(&read(&dir.join("agent.json"))?)?;
+    if meta["algorithm"] != algorithm {
+        anyhow::bail!("{} holds a {} checkpoint, not {algorithm}", dir.display(), meta["algorithm"]);
+    }
+    Ok(meta["updates"].as_u64().unwrap_or(0))
+}
+
+/// What one update measured.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct D4pgMetrics {
+    pub critic_loss: f32,
+    pub policy_loss: f32,
+    /// Mean `E[Z(s, a)]` of the batch's actions.
+    pub q: f32,
+}
+
+pub struct D4pg {
+    pub config: D4pgConfig,
+    pub features: Features,
+    device: Device,
+    /// Outputs the pre-tanh action.
+    pub policy: Mlp,
+    pub critic: CategoricalCritic,
+    target_policy: Mlp,
+    target_critic: CategoricalCritic,
+    opt_policy: ModuleOptimizer,
+    opt_critic: ModuleOptimizer,
+    pub updates: u64,
+}
+
+impl D4pg {
+    /// Fresh networks; `device` must have autodiff.
+    pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, String> {
+        if features.pixels.is_some() {
+            return Err("D4PG here trains on state observations; pixel encoders are not built yet".into());
+        }
+        check_common(&config.atoms, config.target_update_period, config.tau)?;
+        let act = activation_code(&config.activation)?;
+        let (d, a) = (features.state_dim(), features.action_dim);
+        let policy = Mlp::new(&sizes(d, &config.policy_hidden, a), act, device);
+        let critic = CategoricalCritic::new(d, a, &config.critic_hidden, act, config.atoms.count, device);
+        Ok(D4pg {
+            target_policy: policy.valid(),
+            target_critic: critic.valid(),
+            policy,
+            critic,
+            opt_policy: AdamConfig::new().init(),
+            opt_critic: AdamConfig::new().init(),
+            config,
+            features,
+            device: device.clone(),
+            updates: 0,
+        })
+    }
+
+    /// The policy's actions in [-1, 1]: `tanh(MLP(s))`.
+    pub fn act(&self, obs: Tensor<2>) -> Tensor<2> {
+        self.policy.forward(obs).tanh()
+    }
+
+    /// One critic step towards the projected N-step target; returns the
+    /// cross-entropy and the mean Q of the batch's actions.
+    pub fn critic_step(&mut self, b: &TrainBatch) -> (f32, f32) {
+        let atoms = &self.config.atoms;
+        let next_obs = b.next_obs.clone().without_autodiff();
+        let a_next = self.target_policy.forward(next_obs.clone()).tanh();
+        let probs = softmax(self.target_critic.logits(next_obs, a_next), 1);
+        let target = project(probs, b.reward.clone().without_autodiff(), b.discount.clone().without_autodiff(), atoms);
+        let logits = self.critic.logits(b.obs.clone(), b.action.clone());
+        let q = mean_q(logits.clone().detach(), atoms).mean().into_scalar::<f32>();
+        let loss = cross_entropy(logits, target.detach()).mean();
+        let loss_v = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+        self.critic = self.opt_critic.step(self.config.critic_lr, self.critic.clone(), grads);
+        (loss_v, q)
+    }
+
+    /// One deterministic policy-gradient step at the states `obs`, through
+    /// the current critic held fixed; returns the loss `−mean Q(s, μ(s))`.
+    pub fn policy_step(&mut self, obs: &Tensor<2>) -> f32 {
+        let a = self.act(obs.clone());
+        let q = mean_q(self.critic.valid().logits(obs.clone(), a), &self.config.atoms);
+        let loss = q.mean().neg();
+        let loss_v = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), grads);
+        loss_v
+    }
+
+    /// Critic step, policy step (at the batch's states), target update.
+    pub fn update(&mut self, b: &TrainBatch) -> D4pgMetrics {
+        let (critic_loss, q) = self.critic_step(b);
+        let policy_loss = self.policy_step(&b.obs);
+        self.updates += 1;
+        let (u, p, tau) = (self.updates, self.config.target_update_period, self.config.tau);
+        self.target_policy = next_target(self.target_policy.clone(), &self.policy, u, p, tau);
+        self.target_critic = next_target(self.target_critic.clone(), &self.critic, u, p, tau);
+        D4pgMetrics { critic_loss, policy_loss, q }
+    }
+
+    /// The deterministic policy for the actors: `Head::Tanh` over the state
+    /// fields (actors map tanh's [-1, 1] to the task's bounds, the inverse
+    /// of data.rs's normalisation) and explore with `--noise`.
+    pub fn export_policy(&self) -> MlpPolicy {
+        self.policy.to_policy(&self.features.state_names(), Head::Tanh).expect("a valid MLP")
+    }
+}
+
+impl crate::agent::Agent for D4pg {
+    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
+        serde_json::to_value(D4pg::update(self, batch)).expect("metrics serialise")
+    }
+
+    fn export_policy(&self) -> MlpPolicy {
+        D4pg::export_policy(self)
+    }
+
+    fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    fn save(&self, dir: &Path) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        save_module(&self.policy, dir, "policy")?;
+        save_module(&self.critic, dir, "critic")?;
+        save_module(&self.target_policy, dir, "target-policy")?;
+        save_module(&self.target_critic, dir, "target-critic")?;
+        save_optim(&self.opt_policy, dir, "policy")?;
+        save_optim(&self.opt_critic, dir, "critic")?;
+        let meta = serde_json::json!({ "algorithm": "d4pg", "updates": self.updates, "config": self.config });
+        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+    }
+
+    fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
+        let updates = read_meta(dir, "d4pg")?;
+        self.policy = load_module(&self.policy, dir, "policy")?;
+        self.critic = load_module(&self.critic, dir, "critic")?;
+        self.target_policy = load_module(&self.target_policy, dir, "target-policy")?;
+        self.target_critic = load_module(&self.target_critic, dir, "target-critic")?;
+        self.opt_policy = load_optim(dir, "policy")?;
+        self.opt_critic = load_optim(dir, "critic")?;
+        self.updates = updates;
+        Ok(())
+    }
+
+    fn reset_weights(&mut self) {
+        let fresh = D4pg::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
+        let updates = self.updates;
+        *self = fresh;
+        self.updates = updates;
+    }
+}

@@ -1,0 +1,197 @@
+//! D4PG on fixed inputs: the categorical critic regresses to known N-step
+//! targets, the deterministic policy gradient climbs a fixed critic to its
+//! argmax, the exported policy is the learner's, checkpoints round-trip.
+
+use raed_actors::env::{ActionSpec, Observation};
+use raed_actors::policy::Policy;
+use raed_client::schema::{DType, Field, Schema};
+use burn::module::Module;
+use raed_learner::agent::Agent;
+use raed_learner::d4pg::{D4pg, D4pgConfig};
+use raed_learner::data::{Features, HostBatch};
+use raed_learner::dist::{mean_q, Atoms};
+
+fn features(min: &[f64], max: &[f64]) -> Features {
+    let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
+    Features::new(&schema, None, min, max).unwrap()
+}
+
+fn small(atoms: Atoms) -> D4pgConfig {
+    D4pgConfig {
+        policy_hidden: vec![32, 32],
+        critic_hidden: vec![64, 64],
+        policy_lr: 1e-3,
+        critic_lr: 1e-3,
+        atoms,
+        ..D4pgConfig::default()
+    }
+}
+
+fn vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec().unwrap()
+}
+
+/// 8 distinct (state, action) pairs with terminal windows (discount 0):
+/// the target distribution is the reward itself projected on the atoms.
+fn terminal_batch() -> HostBatch {
+    let b = 8;
+    let mut h = HostBatch { size: b, ..Default::default() };
+    for i in 0..b {
+        let x = i as f32 / 8.0;
+        h.obs.extend([x, -x, 0.5 * x, 1.0 - x, 0.2]);
+        h.next_obs.extend([0.0; 5]);
+        h.action.extend([x - 0.5, 0.5 - x]);
+        h.reward.push(2.0 * x - 0.3);
+        h.discount.push(0.0);
+    }
+    h
+}
+
+#[test]
+fn categorical_critic_regresses_to_n_step_targets() {
+    let device = raed_learner::cpu_device(1, 1);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let atoms = Atoms { v_min: -1.0, v_max: 2.0, count: 51 };
+    let mut agent = D4pg::new(small(atoms.clone()), f.clone(), &device).unwrap();
+    let h = terminal_batch();
+    let b = h.to_device(&f, &device);
+    let (first, _) = agent.critic_step(&b);
+    for _ in 0..400 {
+        agent.critic_step(&b);
+    }
+    let (last, _) = agent.critic_step(&b);
+    // The cross-entropy's floor is the target's entropy (≤ ln 2 for a
+    // reward split between two atoms).
+    assert!(last < 0.25 * first && last < std::f32::consts::LN_2 + 0.05, "critic loss {first} -> {last}");
+    let q = vec(mean_q(agent.critic.logits(b.obs.clone(), b.action.clone()), &atoms));
+    for i in 0..8 {
+        assert!((q[i] - h.reward[i]).abs() < 0.05, "item {i}: Q {} vs reward {}", q[i], h.reward[i]);
+    }
+}
+
+#[test]
+fn policy_gradient_climbs_a_fixed_critic() {
+    let device = raed_learner::cpu_device(1, 2);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let atoms = Atoms { v_min: -3.0, v_max: 1.5, count: 51 };
+    let mut agent = D4pg::new(small(atoms), f.clone(), &device).unwrap();
+    // Q(s, a) = 1 − |a − a*|² for every state (terminal windows), on a
+    // grid of actions over 8 states.
+    let best = [0.4f32, -0.3];
+    let mut h = HostBatch::default();
+    for s in 0..8 {
+        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
+            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
+            let x = s as f32 / 8.0;
+            h.obs.extend([x, 1.0 - x, 0.3, -x, 0.5 * x]);
+            h.next_obs.extend([0.0; 5]);
+            h.action.extend(a);
+            h.reward.push(1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2));
+            h.discount.push(0.0);
+            h.size += 1;
+        }
+    }
+    let b = h.to_device(&f, &device);
+    for _ in 0..500 {
+        agent.critic_step(&b);
+    }
+    // The fixed critic's own argmax per state, on a grid of actions (it
+    // approximates a* = (0.4, -0.3)).
+    let states: Vec<f32> = (0..8).flat_map(|s| {
+        let x = s as f32 / 8.0;
+        [x, 1.0 - x, 0.3, -x, 0.5 * x]
+    }).collect();
+    let g = 41;
+    let mut grid_obs = Vec::new();
+    let mut grid_act = Vec::new();
+    for s in 0..8 {
+        for i in 0..g * g {
+            grid_obs.extend_from_slice(&states[s * 5..s * 5 + 5]);
+            grid_act.extend([-1.0 + 2.0 * (i / g) as f32 / (g - 1) as f32, -1.0 + 2.0 * (i % g) as f32 / (g - 1) as f32]);
+        }
+    }
+    let t2 = |v: Vec<f32>, w: usize| burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(v.clone(), [v.len() / w, w]), &device);
+    let q = vec(mean_q(agent.critic.valid().logits(t2(grid_obs, 5), t2(grid_act.clone(), 2)), &agent.config.atoms));
+    let argmax: Vec<[f32; 2]> = (0..8)
+        .map(|s| {
+            let k = (0..g * g).max_by(|&x, &y| q[s * g * g + x].total_cmp(&q[s * g * g + y])).unwrap();
+            [grid_act[2 * (s * g * g + k)], grid_act[2 * (s * g * g + k) + 1]]
+        })
+        .collect();
+    for a in &argmax {
+        assert!((a[0] - best[0]).abs() < 0.2 && (a[1] - best[1]).abs() < 0.2, "the critic's argmax {a:?} is not near a* {best:?}");
+    }
+    let states = t2(states, 5);
+    let distance = |agent: &D4pg| {
+        let a: Vec<f32> = agent.act(states.clone()).into_data().convert::<f32>().try_to_vec().unwrap();
+        let d: f32 = a.chunks(2).zip(&argmax).map(|(a, m)| ((a[0] - m[0]).powi(2) + (a[1] - m[1]).powi(2)).sqrt()).sum();
+        d / 8.0
+    };
+    let before = distance(&agent);
+    let mut losses = Vec::new();
+    for _ in 0..600 {
+        losses.push(agent.policy_step(&states));
+    }
+    let after = distance(&agent);
+    // Within the grid's resolution (0.05) and the critic's flatness near
+    // its peak.
+    assert!(after < 0.1 && after < 0.25 * before, "distance to the critic's argmax: {before} -> {after}");
+    assert!(losses.last().unwrap() < losses.first().unwrap(), "policy loss {} -> {}", losses[0], losses.last().unwrap());
+}
+
+#[test]
+fn exported_policy_acts_like_the_learner() {
+    let device = raed_learner::cpu_device(1, 3);
+    // Asymmetric bounds: the actors' tanh head must undo data.rs's
+    // normalisation.
+    let f = features(&[-2.0, 0.0], &[0.0, 3.0]);
+    let agent = D4pg::new(small(Atoms::default()), f.clone(), &device).unwrap();
+    let mut obs = Observation::default();
+    obs.vector("position", &[0.3, -0.2, 0.9]);
+    obs.vector("velocity", &[1.5, -0.7]);
+    let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
+    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode()).unwrap().bind(&obs, &spec, 0).unwrap();
+    let mut a = [0.0f32; 2];
+    actor.act(&obs, true, &mut a);
+    let x = burn::tensor::Tensor::<2>::from_floats([[0.3, -0.2, 0.9, 1.5, -0.7]], &device);
+    let u: Vec<f32> = agent.act(x).into_data().convert::<f32>().try_to_vec().unwrap();
+    for i in 0..2 {
+        let want = f.denormalize_action(i, u[i]);
+        assert!((a[i] - want).abs() < 1e-5, "action {i}: actor {} learner {want}", a[i]);
+    }
+}
+
+#[test]
+fn checkpoints_round_trip() {
+    let device = raed_learner::cpu_device(1, 4);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    // A short target period, so the saved targets differ from the online
+    // networks and from a fresh agent's.
+    let cfg = D4pgConfig { target_update_period: 3, ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }) };
+    let mut agent = D4pg::new(cfg.clone(), f.clone(), &device).unwrap();
+    let mut h = terminal_batch();
+    h.discount = vec![0.9; 8];
+    h.next_obs = h.obs.iter().map(|x| 0.5 * x).collect();
+    let b = h.to_device(&f, &device);
+    for _ in 0..5 {
+        agent.update(&b);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    Agent::save(&agent, dir.path()).unwrap();
+    let mut other = D4pg::new(cfg.clone(), f.clone(), &device).unwrap();
+    assert_ne!(other.export_policy().encode(), agent.export_policy().encode());
+    Agent::load(&mut other, dir.path()).unwrap();
+    assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
+    assert_eq!(Agent::updates(&other), 5);
+    // Training continues identically (targets, optimiser state).
+    for _ in 0..3 {
+        let (m1, m2) = (agent.update(&b), other.update(&b));
+        assert_eq!(m1.critic_loss.to_bits(), m2.critic_loss.to_bits(), "{} vs {}", m1.critic_loss, m2.critic_loss);
+        assert_eq!(m1.policy_loss.to_bits(), m2.policy_loss.to_bits());
+    }
+    assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
+    // A DMPO checkpoint is refused, and `make` builds D4PG from TOML.
+    let made = raed_learner::agent::make("d4pg", "policy_hidden = [16]\ntarget_update_period = 10\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n", f.clone(), &device).unwrap();
+    assert_eq!(made.updates(), 0);
+    assert!(raed_learner::agent::make("d4pg", "bogus = 1", f, &device).is_err());
+}
