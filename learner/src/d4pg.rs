@@ -84,7 +84,7 @@ pub(crate) fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize>
 
 /// Checks the target-update settings and the support.
 pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), String> {
-    if atoms.count < 2 || !(atoms.v_min < atoms.v_max) {
+    if atoms.count < 2 || !(atoms.v_min.is_finite() && atoms.v_max.is_finite()) || atoms.v_min >= atoms.v_max {
         return Err(format!("atoms: need count ≥ 2 and v_min < v_max, have {atoms:?}"));
     }
     if period == 0 {
@@ -103,7 +103,7 @@ pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Resu
 pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period: u64, tau: Option<f32>) -> M {
     match tau {
         Some(tau) => soft_update(target, online, tau),
-        None if updates.is_multiple_of(period) => online.valid(),
+        None if updates % period == 0 => online.valid(),
         None => target,
     }
 }

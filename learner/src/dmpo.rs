@@ -24,10 +24,10 @@
 //! * M-step, decoupled (Abdolmaleki et al. 2018b): with `π_μ = N(μ_online,
 //!   σ_target)` and `π_σ = N(μ_target, σ_online)`, the policy minimises
 //!   `−mean_j Σ_i q_ij [log π_μ(a_ij) + log π_σ(a_ij)]
-//!    + Σ_d α_μ,d KL_μ,d + Σ_d α_σ,d KL_σ,d`,
-//!   `KL_μ,d = mean_j KL(π_target ‖ π_μ)_d`, `KL_σ,d` likewise with `π_σ`;
-//!   the multipliers minimise `Σ_d α_μ,d (ε_μ − KL_μ,d) + Σ_d α_σ,d (ε_σ −
-//!   KL_σ,d)` (the KLs held fixed).
+//!   + Σ_d α_μ,d KL_μ,d + Σ_d α_σ,d KL_σ,d`, with
+//!   `KL_μ,d = mean_j KL(π_target ‖ π_μ)_d` and `KL_σ,d` likewise with
+//!   `π_σ`; the multipliers minimise
+//!   `Σ_d α_μ,d (ε_μ − KL_μ,d) + Σ_d α_σ,d (ε_σ − KL_σ,d)` (KLs fixed).
 //! * The duals `η, α_μ, α_σ` are `softplus(raw) + 1e-8` of learned raw
 //!   parameters (Acme's parameterisation), optimised by their own Adam.
 //! * Targets: the policy and critic are copied to their targets every

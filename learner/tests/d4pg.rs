@@ -64,8 +64,8 @@ fn categorical_critic_regresses_to_n_step_targets() {
     // reward split between two atoms).
     assert!(last < 0.25 * first && last < std::f32::consts::LN_2 + 0.05, "critic loss {first} -> {last}");
     let q = vec(mean_q(agent.critic.logits(b.obs.clone(), b.action.clone()), &atoms));
-    for i in 0..8 {
-        assert!((q[i] - h.reward[i]).abs() < 0.05, "item {i}: Q {} vs reward {}", q[i], h.reward[i]);
+    for (i, (q, r)) in q.iter().zip(&h.reward).enumerate() {
+        assert!((q - r).abs() < 0.05, "item {i}: Q {q} vs reward {r}");
     }
 }
 
@@ -133,6 +133,7 @@ fn policy_gradient_climbs_a_fixed_critic() {
         losses.push(agent.policy_step(&states));
     }
     let after = distance(&agent);
+    eprintln!("distance to the critic's argmax {argmax:?}: {before} -> {after}");
     // Within the grid's resolution (0.05) and the critic's flatness near
     // its peak.
     assert!(after < 0.1 && after < 0.25 * before, "distance to the critic's argmax: {before} -> {after}");

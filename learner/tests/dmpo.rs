@@ -1,0 +1,235 @@
+//! DMPO on fixed inputs: the temperature's dual reaches the η* computed
+//! independently, the categorical critic regresses to known N-step
+//! targets, the policy's mean moves to the argmax of the critic, the
+//! exported mean policy is the learner's, checkpoints round-trip.
+
+use burn::optim::{AdamConfig, GradientsParams};
+use burn::tensor::Tensor;
+use raed_actors::env::{ActionSpec, Observation};
+use raed_actors::policy::Policy;
+use raed_client::schema::{DType, Field, Schema};
+use raed_learner::agent::Agent;
+use raed_learner::data::{Features, HostBatch};
+use raed_learner::dist::{mean_q, Atoms};
+use raed_learner::dmpo::{temperature_dual, Dmpo, DmpoConfig, Duals};
+
+fn features(min: &[f64], max: &[f64]) -> Features {
+    let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
+    Features::new(&schema, None, min, max).unwrap()
+}
+
+fn small(atoms: Atoms) -> DmpoConfig {
+    DmpoConfig {
+        policy_hidden: vec![32, 32],
+        critic_hidden: vec![64, 64],
+        policy_lr: 1e-3,
+        critic_lr: 1e-3,
+        atoms,
+        ..DmpoConfig::default()
+    }
+}
+
+fn vec1(t: Tensor<1>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec().unwrap()
+}
+
+/// g'(η) = ε − mean_j KL(softmax_i(Q_ij/η) ‖ uniform), in f64.
+fn dual_derivative(q: &[Vec<f64>], eta: f64, epsilon: f64) -> f64 {
+    let m = q.len() as f64;
+    let b = q[0].len();
+    let mut kl = 0.0;
+    for j in 0..b {
+        let x: Vec<f64> = q.iter().map(|row| row[j] / eta).collect();
+        let top = x.iter().cloned().fold(f64::NEG_INFINITY, f64::max);
+        let lse = x.iter().map(|v| (v - top).exp()).sum::<f64>().ln() + top;
+        // log mean exp(x) − Σ w x = −(KL(w ‖ uniform)).
+        let wx: f64 = x.iter().map(|v| (v - lse).exp() * v).sum();
+        kl += wx - (lse - m.ln());
+    }
+    epsilon - kl / b as f64
+}
+
+#[test]
+fn temperature_dual_reaches_the_known_minimiser() {
+    let device = raed_learner::cpu_device(1, 11);
+    let (m, b, epsilon) = (20usize, 6usize, 0.1f32);
+    let q: Vec<Vec<f64>> = (0..m).map(|i| (0..b).map(|j| (1.3 * i as f64 + 0.7 * j as f64).sin() * (1.0 + 0.3 * j as f64) + 0.1 * j as f64).collect()).collect();
+    // η* by bisection on g' (g is convex in η: g' increases from
+    // ε − KL(argmax ‖ uniform) < 0 to ε > 0).
+    let (mut lo, mut hi) = (1e-3f64, 1e3f64);
+    assert!(dual_derivative(&q, lo, epsilon as f64) < 0.0 && dual_derivative(&q, hi, epsilon as f64) > 0.0);
+    for _ in 0..200 {
+        let mid = (lo * hi).sqrt();
+        if dual_derivative(&q, mid, epsilon as f64) < 0.0 {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    let eta_star = 0.5 * (lo + hi);
+
+    // The agent's rule: Adam on the raw parameter of η = softplus(raw) +
+    // 1e-8, here from η ≈ 1.31 with a decaying learning rate.
+    let flat: Vec<f32> = q.iter().flatten().map(|&v| v as f32).collect();
+    let qt = Tensor::<2>::from_data(burn::tensor::TensorData::new(flat, [m, b]), &device);
+    let mut duals = Duals::new(1.0, 1.0, 1.0, 2, &device);
+    let mut opt = AdamConfig::new().init();
+    for step in 0..1500 {
+        let lr = if step < 800 { 2e-2 } else if step < 1200 { 2e-3 } else { 2e-4 };
+        let loss = temperature_dual(qt.clone(), duals.temperature(), epsilon);
+        let grads = GradientsParams::from_grads(loss.backward(), &duals);
+        duals = opt.step(lr, duals, grads);
+    }
+    let eta = vec1(duals.temperature())[0] as f64;
+    eprintln!("η {eta} η* {eta_star}");
+    assert!((eta - eta_star).abs() < 0.01 * eta_star, "η {eta} vs η* {eta_star}");
+    // And the dual's value there is g's minimum (a coarse scan agrees).
+    let g = |e: f64| {
+        let t = Tensor::<1>::from_floats([e as f32], &device);
+        vec1(temperature_dual(qt.clone(), t, epsilon))[0] as f64
+    };
+    for e in [0.5 * eta_star, 0.8 * eta_star, 1.25 * eta_star, 2.0 * eta_star] {
+        assert!(g(e) > g(eta), "g({e}) = {} ≤ g(η) = {}", g(e), g(eta));
+    }
+}
+
+/// 8 distinct (state, action) pairs with terminal windows (discount 0).
+fn terminal_batch() -> HostBatch {
+    let b = 8;
+    let mut h = HostBatch { size: b, ..Default::default() };
+    for i in 0..b {
+        let x = i as f32 / 8.0;
+        h.obs.extend([x, -x, 0.5 * x, 1.0 - x, 0.2]);
+        h.next_obs.extend([0.1 * x; 5]);
+        h.action.extend([x - 0.5, 0.5 - x]);
+        h.reward.push(2.0 * x - 0.3);
+        h.discount.push(0.0);
+    }
+    h
+}
+
+#[test]
+fn categorical_critic_regresses_to_n_step_targets() {
+    let device = raed_learner::cpu_device(1, 12);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let atoms = Atoms { v_min: -1.0, v_max: 2.0, count: 51 };
+    let mut agent = Dmpo::new(small(atoms.clone()), f.clone(), &device).unwrap();
+    let h = terminal_batch();
+    let b = h.to_device(&f, &device);
+    let first = agent.update(&b).critic_loss;
+    for _ in 0..400 {
+        agent.update(&b);
+    }
+    let last = agent.update(&b);
+    assert!(last.critic_loss < 0.25 * first && last.critic_loss < std::f32::consts::LN_2 + 0.05, "critic loss {first} -> {}", last.critic_loss);
+    assert!(last.temperature.is_finite() && last.policy_loss.is_finite() && last.kl_mean >= 0.0 && last.kl_stddev >= 0.0, "{last:?}");
+    let q = vec1(mean_q(agent.critic.logits(b.obs.clone(), b.action.clone()), &atoms));
+    for (i, (q, r)) in q.iter().zip(&h.reward).enumerate() {
+        assert!((q - r).abs() < 0.05, "item {i}: Q {q} vs reward {r}");
+    }
+}
+
+#[test]
+fn policy_mean_moves_to_the_critics_argmax() {
+    let device = raed_learner::cpu_device(1, 13);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let atoms = Atoms { v_min: -3.0, v_max: 1.5, count: 51 };
+    // Looser mean constraint and per-update targets, so that a few hundred
+    // updates can move the mean far.
+    let cfg = DmpoConfig { epsilon_mean: 0.05, target_update_period: 1, ..small(atoms) };
+    let mut agent = Dmpo::new(cfg, f.clone(), &device).unwrap();
+    // Q(s, a) = 1 − |a − a*|² everywhere (terminal windows); the policy
+    // improves at the batch's next states.
+    let best = [0.4f32, -0.3];
+    let mut h = HostBatch::default();
+    for s in 0..4 {
+        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
+            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
+            let x = s as f32 / 4.0;
+            h.obs.extend([x, 1.0 - x, 0.3, -x, 0.5 * x]);
+            h.next_obs.extend([x, 1.0 - x, 0.3, -x, 0.5 * x]);
+            h.action.extend(a);
+            h.reward.push(1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2));
+            h.discount.push(0.0);
+            h.size += 1;
+        }
+    }
+    let b = h.to_device(&f, &device);
+    let distance = |agent: &Dmpo| {
+        let (mean, _) = agent.distribution(b.next_obs.clone());
+        let a: Vec<f32> = mean.into_data().convert::<f32>().try_to_vec().unwrap();
+        let d: f32 = a.chunks(2).map(|a| ((a[0] - best[0]).powi(2) + (a[1] - best[1]).powi(2)).sqrt()).sum();
+        d / (a.len() / 2) as f32
+    };
+    let before = distance(&agent);
+    for _ in 0..400 {
+        agent.update(&b);
+    }
+    let after = distance(&agent);
+    eprintln!("distance of the mean to a*: {before} -> {after}");
+    assert!(after < 0.15 && after < 0.5 * before, "distance of the mean to a*: {before} -> {after}");
+}
+
+#[test]
+fn exported_policy_acts_like_the_learner() {
+    let device = raed_learner::cpu_device(1, 14);
+    let f = features(&[-2.0, 0.0], &[0.0, 3.0]);
+    let agent = Dmpo::new(small(Atoms::default()), f.clone(), &device).unwrap();
+    let mut obs = Observation::default();
+    obs.vector("position", &[0.3, -0.2, 0.9]);
+    obs.vector("velocity", &[1.5, -0.7]);
+    let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
+    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode()).unwrap().bind(&obs, &spec, 0).unwrap();
+    let x = Tensor::<2>::from_floats([[0.3, -0.2, 0.9, 1.5, -0.7]], &device);
+    let (mean, _) = agent.distribution(x);
+    let u: Vec<f32> = mean.into_data().convert::<f32>().try_to_vec().unwrap();
+    for explore in [false, true] {
+        let mut a = [0.0f32; 2];
+        actor.act(&obs, explore, &mut a);
+        for i in 0..2 {
+            let want = f.denormalize_action(i, u[i]);
+            assert!((a[i] - want).abs() < 1e-5, "action {i}: actor {} learner {want}", a[i]);
+        }
+    }
+}
+
+#[test]
+fn checkpoints_round_trip() {
+    let device = raed_learner::cpu_device(1, 15);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let cfg = DmpoConfig { target_update_period: 3, ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }) };
+    let mut agent = Dmpo::new(cfg.clone(), f.clone(), &device).unwrap();
+    let mut h = terminal_batch();
+    h.discount = vec![0.9; 8];
+    let b = h.to_device(&f, &device);
+    for _ in 0..5 {
+        agent.update(&b);
+    }
+    let dir = tempfile::tempdir().unwrap();
+    Agent::save(&agent, dir.path()).unwrap();
+    let mut other = Dmpo::new(cfg, f.clone(), &device).unwrap();
+    assert_ne!(other.export_policy().encode(), agent.export_policy().encode());
+    Agent::load(&mut other, dir.path()).unwrap();
+    assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
+    assert_eq!(Agent::updates(&other), 5);
+    // With the same samples (the device reseeded before each), training
+    // continues identically: targets, duals and optimiser states restored.
+    for k in 0..3 {
+        device.seed(100 + k);
+        let m1 = agent.update(&b);
+        device.seed(100 + k);
+        let m2 = other.update(&b);
+        assert_eq!(m1.critic_loss.to_bits(), m2.critic_loss.to_bits(), "{} vs {}", m1.critic_loss, m2.critic_loss);
+        assert_eq!(m1.policy_loss.to_bits(), m2.policy_loss.to_bits(), "{} vs {}", m1.policy_loss, m2.policy_loss);
+        assert_eq!(m1.temperature.to_bits(), m2.temperature.to_bits());
+    }
+    assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
+    // A D4PG checkpoint is refused; `make` builds DMPO from TOML.
+    let d4pg = raed_learner::d4pg::D4pg::new(raed_learner::d4pg::D4pgConfig { policy_hidden: vec![8], critic_hidden: vec![8], ..Default::default() }, f.clone(), &device).unwrap();
+    let dir2 = tempfile::tempdir().unwrap();
+    Agent::save(&d4pg, dir2.path()).unwrap();
+    assert!(Agent::load(&mut other, dir2.path()).is_err());
+    let made = raed_learner::agent::make("dmpo", "num_samples = 4\nepsilon_mean = 0.01\n", f.clone(), &device).unwrap();
+    assert_eq!(made.updates(), 0);
+    assert!(raed_learner::agent::make("dmpo", "epsilon = -1.0", f, &device).is_err());
+}
