@@ -30,13 +30,19 @@
 //!   `Σ_d α_μ,d (ε_μ − KL_μ,d) + Σ_d α_σ,d (ε_σ − KL_σ,d)` (KLs fixed).
 //! * The duals `η, α_μ, α_σ` are `softplus(raw) + 1e-8` of learned raw
 //!   parameters (Acme's parameterisation), optimised by their own Adam.
+//! * The KLs compare the online policy with the target policy before this
+//!   update's step, so they are 0 right after a target copy and the
+//!   constraints bound how far the policy drifts within a target period
+//!   (with `target_update_period = 1` they never bind).
 //! * Targets: the policy and critic are copied to their targets every
 //!   `target_update_period` updates (Acme: 100), or Polyak-averaged with
 //!   `tau` if set.
 //!
 //! Defaults are Acme's DMPO learner's: M = 20, ε = 0.1, ε_μ = 2.5e-3,
 //! ε_σ = 1e-6, initial raw duals 10 / 10 / 1000, Adam 1e-4 (policy and
-//! critic) and 1e-2 (duals), target period 100, init_scale 0.3 and
+//! critic) and 1e-2 (duals; from η ≈ 10, which suits Control Suite returns
+//! of tens, Adam moves the raw parameter by about 1e-2 per update), target
+//! period 100, init_scale 0.3 and
 //! min_scale 1e-6 (Acme's Gaussian head defaults); networks 256-256 with
 //! elu and dist.rs's default support. Not implemented: Acme's global-norm
 //! gradient clipping (40), action penalisation, layer normalisation.

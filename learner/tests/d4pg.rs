@@ -11,6 +11,16 @@ use raed_learner::d4pg::{D4pg, D4pgConfig};
 use raed_learner::data::{Features, HostBatch};
 use raed_learner::dist::{mean_q, Atoms};
 
+/// burn's flex RNG is one process-wide state: tests in this binary run on
+/// parallel threads, so each holds this lock for its whole run to keep its
+/// draws (weight init, samples) its own and the results deterministic.
+static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn seeded(seed: u64) -> (std::sync::MutexGuard<'static, ()>, burn::tensor::Device) {
+    let guard = RNG.lock().unwrap_or_else(|e| e.into_inner());
+    (guard, raed_learner::cpu_device(1, seed))
+}
+
 fn features(min: &[f64], max: &[f64]) -> Features {
     let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
     Features::new(&schema, None, min, max).unwrap()
@@ -49,7 +59,7 @@ fn terminal_batch() -> HostBatch {
 
 #[test]
 fn categorical_critic_regresses_to_n_step_targets() {
-    let device = raed_learner::cpu_device(1, 1);
+    let (_rng, device) = seeded(1);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -1.0, v_max: 2.0, count: 51 };
     let mut agent = D4pg::new(small(atoms.clone()), f.clone(), &device).unwrap();
@@ -71,7 +81,7 @@ fn categorical_critic_regresses_to_n_step_targets() {
 
 #[test]
 fn policy_gradient_climbs_a_fixed_critic() {
-    let device = raed_learner::cpu_device(1, 2);
+    let (_rng, device) = seeded(2);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -3.0, v_max: 1.5, count: 51 };
     let mut agent = D4pg::new(small(atoms), f.clone(), &device).unwrap();
@@ -142,7 +152,7 @@ fn policy_gradient_climbs_a_fixed_critic() {
 
 #[test]
 fn exported_policy_acts_like_the_learner() {
-    let device = raed_learner::cpu_device(1, 3);
+    let (_rng, device) = seeded(3);
     // Asymmetric bounds: the actors' tanh head must undo data.rs's
     // normalisation.
     let f = features(&[-2.0, 0.0], &[0.0, 3.0]);
@@ -164,7 +174,7 @@ fn exported_policy_acts_like_the_learner() {
 
 #[test]
 fn checkpoints_round_trip() {
-    let device = raed_learner::cpu_device(1, 4);
+    let (_rng, device) = seeded(4);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     // A short target period, so the saved targets differ from the online
     // networks and from a fresh agent's.

@@ -1,6 +1,6 @@
 //! DMPO on fixed inputs: the temperature's dual reaches the η* computed
 //! independently, the categorical critic regresses to known N-step
-//! targets, the policy's mean moves to the argmax of the critic, the
+//! targets, the policy's mean moves to the optimum of a learned critic, the
 //! exported mean policy is the learner's, checkpoints round-trip.
 
 use burn::optim::{AdamConfig, GradientsParams};
@@ -12,6 +12,16 @@ use raed_learner::agent::Agent;
 use raed_learner::data::{Features, HostBatch};
 use raed_learner::dist::{mean_q, Atoms};
 use raed_learner::dmpo::{temperature_dual, Dmpo, DmpoConfig, Duals};
+
+/// burn's flex RNG is one process-wide state: tests in this binary run on
+/// parallel threads, so each holds this lock for its whole run to keep its
+/// draws (weight init, samples) its own and the results deterministic.
+static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn seeded(seed: u64) -> (std::sync::MutexGuard<'static, ()>, burn::tensor::Device) {
+    let guard = RNG.lock().unwrap_or_else(|e| e.into_inner());
+    (guard, raed_learner::cpu_device(1, seed))
+}
 
 fn features(min: &[f64], max: &[f64]) -> Features {
     let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
@@ -51,7 +61,7 @@ fn dual_derivative(q: &[Vec<f64>], eta: f64, epsilon: f64) -> f64 {
 
 #[test]
 fn temperature_dual_reaches_the_known_minimiser() {
-    let device = raed_learner::cpu_device(1, 11);
+    let (_rng, device) = seeded(11);
     let (m, b, epsilon) = (20usize, 6usize, 0.1f32);
     let q: Vec<Vec<f64>> = (0..m).map(|i| (0..b).map(|j| (1.3 * i as f64 + 0.7 * j as f64).sin() * (1.0 + 0.3 * j as f64) + 0.1 * j as f64).collect()).collect();
     // η* by bisection on g' (g is convex in η: g' increases from
@@ -110,7 +120,7 @@ fn terminal_batch() -> HostBatch {
 
 #[test]
 fn categorical_critic_regresses_to_n_step_targets() {
-    let device = raed_learner::cpu_device(1, 12);
+    let (_rng, device) = seeded(12);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -1.0, v_max: 2.0, count: 51 };
     let mut agent = Dmpo::new(small(atoms.clone()), f.clone(), &device).unwrap();
@@ -130,24 +140,26 @@ fn categorical_critic_regresses_to_n_step_targets() {
 }
 
 #[test]
-fn policy_mean_moves_to_the_critics_argmax() {
-    let device = raed_learner::cpu_device(1, 13);
+fn policy_mean_moves_to_the_optimum_of_a_learned_critic() {
+    let (_rng, device) = seeded(13);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -3.0, v_max: 1.5, count: 51 };
-    // Looser mean constraint and per-update targets, so that a few hundred
-    // updates can move the mean far.
-    let cfg = DmpoConfig { epsilon_mean: 0.05, target_update_period: 1, ..small(atoms) };
+    // A temperature near this Q's scale (Acme's initial η = 10 suits
+    // returns of tens), a looser mean constraint and a short target
+    // period, so that a few hundred updates can move the mean far.
+    let cfg = DmpoConfig { init_log_temperature: 0.0, epsilon_mean: 0.01, target_update_period: 10, ..small(atoms) };
     let mut agent = Dmpo::new(cfg, f.clone(), &device).unwrap();
-    // Q(s, a) = 1 − |a − a*|² everywhere (terminal windows); the policy
-    // improves at the batch's next states.
+    // Q(s, a) = 1 − |a − a*|² everywhere (terminal windows) on a grid of
+    // actions; the policy improves at the batch's next states.
     let best = [0.4f32, -0.3];
+    let n = 7;
+    let states: Vec<[f32; 5]> = (0..2).map(|s| s as f32 / 2.0).map(|x| [x, 1.0 - x, 0.3, -x, 0.5 * x]).collect();
     let mut h = HostBatch::default();
-    for s in 0..4 {
-        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
-            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
-            let x = s as f32 / 4.0;
-            h.obs.extend([x, 1.0 - x, 0.3, -x, 0.5 * x]);
-            h.next_obs.extend([x, 1.0 - x, 0.3, -x, 0.5 * x]);
+    for st in &states {
+        for k in 0..n * n {
+            let a = [-1.0 + 2.0 * (k / n) as f32 / (n - 1) as f32, -1.0 + 2.0 * (k % n) as f32 / (n - 1) as f32];
+            h.obs.extend(st);
+            h.next_obs.extend(st);
             h.action.extend(a);
             h.reward.push(1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2));
             h.discount.push(0.0);
@@ -155,24 +167,33 @@ fn policy_mean_moves_to_the_critics_argmax() {
         }
     }
     let b = h.to_device(&f, &device);
-    let distance = |agent: &Dmpo| {
-        let (mean, _) = agent.distribution(b.next_obs.clone());
-        let a: Vec<f32> = mean.into_data().convert::<f32>().try_to_vec().unwrap();
-        let d: f32 = a.chunks(2).map(|a| ((a[0] - best[0]).powi(2) + (a[1] - best[1]).powi(2)).sqrt()).sum();
-        d / (a.len() / 2) as f32
+    let means = |agent: &Dmpo| -> Vec<f32> {
+        let obs: Vec<f32> = states.iter().flatten().copied().collect();
+        let (mean, _) = agent.distribution(Tensor::<2>::from_data(burn::tensor::TensorData::new(obs, [2, 5]), &device));
+        mean.into_data().convert::<f32>().try_to_vec().unwrap()
     };
-    let before = distance(&agent);
-    for _ in 0..400 {
-        agent.update(&b);
+    let start = means(&agent);
+    let mut kl_seen = false;
+    for _ in 0..600 {
+        let m = agent.update(&b);
+        kl_seen |= m.kl_mean > 0.0;
     }
-    let after = distance(&agent);
-    eprintln!("distance of the mean to a*: {before} -> {after}");
-    assert!(after < 0.15 && after < 0.5 * before, "distance of the mean to a*: {before} -> {after}");
+    let end = means(&agent);
+    // The critic fits 1 − |a − a*|² from a grid of actions; the mean of
+    // π maximises the critic's Gaussian-smoothed Q, whose optimum is a*
+    // for a quadratic, so the mean should be near a*.
+    let distance = |m: &[f32]| m.chunks(2).map(|a| ((a[0] - best[0]).powi(2) + (a[1] - best[1]).powi(2)).sqrt()).sum::<f32>() / 2.0;
+    let (before, after) = (distance(&start), distance(&end));
+    eprintln!("distance of the mean to a*: {before} -> {after} ({end:?})");
+    assert!(after < 0.05 && after < 0.2 * before, "distance of the mean to a*: {before} -> {after}");
+    // Between target copies the online policy moves away from the target:
+    // the decoupled mean KL is measured.
+    assert!(kl_seen, "the mean KL was never positive");
 }
 
 #[test]
 fn exported_policy_acts_like_the_learner() {
-    let device = raed_learner::cpu_device(1, 14);
+    let (_rng, device) = seeded(14);
     let f = features(&[-2.0, 0.0], &[0.0, 3.0]);
     let agent = Dmpo::new(small(Atoms::default()), f.clone(), &device).unwrap();
     let mut obs = Observation::default();
@@ -195,7 +216,7 @@ fn exported_policy_acts_like_the_learner() {
 
 #[test]
 fn checkpoints_round_trip() {
-    let device = raed_learner::cpu_device(1, 15);
+    let (_rng, device) = seeded(15);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let cfg = DmpoConfig { target_update_period: 3, ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }) };
     let mut agent = Dmpo::new(cfg.clone(), f.clone(), &device).unwrap();
