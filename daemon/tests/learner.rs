@@ -34,7 +34,7 @@ fn child_role() {
             o.policy = PolicyChoice::Params;
             o.refresh_steps = 50;
             o.episode_lines = false;
-            let s = actor::run(&o, &decode_builtin, std::io::sink()).unwrap();
+            let s = actor::run(&o, &decode_builtin, std::io::sink()).unwrap_or_else(|e| panic!("actor: {e}"));
             println!("RESULT {}", serde_json::to_string(&s).unwrap());
         }
         "learner" => {
@@ -42,13 +42,15 @@ fn child_role() {
             o.agent_config = "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\nactor_lr = 1e-3\ncritic_lr = 1e-3\nalpha_lr = 1e-3\n".into();
             o.seed = 3;
             o.batch_size = 128;
-            o.max_env_steps = Some(2 * STEPS_PER_ACTOR - 200);
+            // Until every actor step is in: the limiter lets actors insert
+            // only as far as the learner samples.
+            o.max_env_steps = Some(2 * STEPS_PER_ACTOR);
             o.publish_every = 20;
-            o.eval_every_steps = 2 * STEPS_PER_ACTOR - 200;
+            o.eval_every_steps = 2 * STEPS_PER_ACTOR; // and a final evaluation
             o.eval_episodes = 2;
             o.eval_seed = Some(EVAL_SEED);
             o.progress_secs = 0.0;
-            let s = train::train(&o, std::io::sink()).unwrap();
+            let s = train::train(&o, std::io::sink()).unwrap_or_else(|e| panic!("learner: {e:#}"));
             println!("RESULT {}", serde_json::to_string(&s).unwrap());
         }
         other => panic!("unknown role {other}"),
@@ -79,8 +81,8 @@ fn actors_learn_from_the_published_policy() {
     c.call(&ControlRequest::CreateExperiment(spec)).unwrap();
     let learner = child("learner", root.path(), &["learn".into()]);
     let actors: Vec<_> = (0..2).map(|i| child("actor", root.path(), &["learn".into(), (40 + i).to_string()])).collect();
-    let actor_results: Vec<_> = actors.into_iter().map(result_of).collect();
     let learned = result_of(learner);
+    let actor_results: Vec<_> = actors.into_iter().map(result_of).collect();
     c.call(&ControlRequest::CloseExperiment { name: "learn".into() }).unwrap();
     drop(c);
     d.stop();

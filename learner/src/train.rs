@@ -241,6 +241,22 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             let _ = writeln!(out, "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline share {share:.3}");
         }
     }
+    // A last evaluation of the final policy.
+    if opts.eval_every_steps > 0 && opts.eval_episodes > 0 {
+        let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
+        let seed = opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003));
+        let r = evaluate(&opts.task, &mut policy, opts.eval_episodes, seed)?;
+        let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
+        summary.last_eval_return = Some(mean);
+        let line = serde_json::json!({
+            "update": agent.updates(), "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
+            "eval_return": mean, "eval_returns": r, "final": true,
+        });
+        if let Some(m) = metrics.as_mut() {
+            writeln!(m, "{line}")?;
+            m.flush()?;
+        }
+    }
     if let Some(dir) = &opts.checkpoint_dir {
         agent.save(dir)?;
     }

@@ -13,15 +13,8 @@ use raed_learner::data::{Features, HostBatch};
 use raed_learner::dist::{mean_q, Atoms};
 use raed_learner::dmpo::{temperature_dual, Dmpo, DmpoConfig, Duals};
 
-/// burn's flex RNG is one process-wide state: tests in this binary run on
-/// parallel threads, so each holds this lock for its whole run to keep its
-/// draws (weight init, samples) its own and the results deterministic.
-static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn seeded(seed: u64) -> (std::sync::MutexGuard<'static, ()>, burn::tensor::Device) {
-    let guard = RNG.lock().unwrap_or_else(|e| e.into_inner());
-    (guard, raed_learner::cpu_device(1, seed))
-}
+mod common;
+use common::seeded;
 
 fn features(min: &[f64], max: &[f64]) -> Features {
     let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();

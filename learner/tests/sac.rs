@@ -9,6 +9,9 @@ use raed_learner::agent::Agent;
 use raed_learner::data::{Features, HostBatch};
 use raed_learner::sac::{Sac, SacConfig};
 
+mod common;
+use common::seeded;
+
 fn features() -> Features {
     let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
     Features::new(&schema, None, &[-1.0, -1.0], &[1.0, 1.0]).unwrap()
@@ -36,7 +39,7 @@ fn terminal_batch() -> HostBatch {
 
 #[test]
 fn critics_regress_to_n_step_targets() {
-    let device = raed_learner::cpu_device(1, 1);
+    let (_g, device) = seeded(1);
     let f = features();
     let mut sac = Sac::new(small(), f.clone(), &device).unwrap();
     let h = terminal_batch();
@@ -57,7 +60,7 @@ fn critics_regress_to_n_step_targets() {
 
 #[test]
 fn exported_policy_acts_like_the_learner() {
-    let device = raed_learner::cpu_device(1, 2);
+    let (_g, device) = seeded(2);
     let f = features();
     let sac = Sac::new(small(), f.clone(), &device).unwrap();
     let mut actor = raed_actors::policy::MlpPolicy::decode(&sac.export_policy().encode()).unwrap();
@@ -78,7 +81,7 @@ fn exported_policy_acts_like_the_learner() {
 
 #[test]
 fn checkpoints_round_trip() {
-    let device = raed_learner::cpu_device(1, 3);
+    let (_g, device) = seeded(3);
     let f = features();
     let mut sac = Sac::new(small(), f.clone(), &device).unwrap();
     let b = terminal_batch().to_device(&f, &device);
@@ -94,6 +97,9 @@ fn checkpoints_round_trip() {
     assert_eq!(Agent::updates(&other), 5);
     // Training continues identically from both (same optimiser state; the
     // critic loss, which samples no noise, agrees).
-    let (l1, l2) = (sac.update(&b).critic_loss, other.update(&b).critic_loss);
-    assert!((l1 - l2).abs() < 1e-4 * l1.abs().max(1.0), "{l1} vs {l2}");
+    device.seed(9);
+    let l1 = sac.update(&b).critic_loss;
+    device.seed(9);
+    let l2 = other.update(&b).critic_loss;
+    assert_eq!(l1, l2, "the same state and noise give the same update");
 }
