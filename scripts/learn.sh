@@ -7,11 +7,14 @@
 #
 #   scripts/learn.sh [TASK] [ALGO] [SEED] [STEPS] [OUT] [ACTORS]
 #   (defaults: cartpole.swingup sac 0 100000 runs/TASK-ALGO-SEED 1)
+# SAC's actors sample its stochastic policy; D4PG's and DMPO's act with
+# the deterministic policy plus Gaussian noise (NOISE, default 0.2).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 task="${1:-cartpole.swingup}"; algo="${2:-sac}"; seed="${3:-0}"; steps="${4:-100000}"
 out="${5:-runs/$task-$algo-$seed}"; actors="${6:-1}"
 batch=256
+noise="${NOISE:-0.2}"; [ "$algo" = sac ] && noise="${NOISE:-0}"
 ./scripts/setup.sh >/dev/null
 cargo build --release --locked -q -p raed -p raed-actors -p raed-learner --bins
 bin="${CARGO_TARGET_DIR:-target}/release"
@@ -29,7 +32,7 @@ pids=()
 per_actor=$(( (steps + actors - 1) / actors + 1000 ))
 for k in $(seq 1 "$actors"); do
     "$bin/rae-actor" --root "$root" -x run --task "$task" --seed "$((seed * 100 + k))" --policy params \
-        --steps "$per_actor" -q > "$out/actor-$k.log" 2>&1 &
+        --noise "$noise" --steps "$per_actor" -q > "$out/actor-$k.log" 2>&1 &
     pids+=($!)
 done
 "$bin/rae-learner" --root "$root" -x run --task "$task" --algo "$algo" --seed "$seed" --batch-size "$batch" \
