@@ -39,6 +39,7 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
 use raed_actors::policy::{Head, MlpPolicy};
 use serde::{Deserialize, Serialize};
+use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
 use std::path::Path;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -106,44 +107,6 @@ pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period
         None if updates % period == 0 => online.valid(),
         None => target,
     }
-}
-
-pub(crate) fn write(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
-    std::fs::write(path, bytes).map_err(|e| anyhow::anyhow!("write {}: {e}", path.display()))
-}
-
-pub(crate) fn read(path: &Path) -> anyhow::Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| anyhow::anyhow!("read {}: {e}", path.display()))
-}
-
-pub(crate) fn save_module<M: Module>(m: &M, dir: &Path, name: &str) -> anyhow::Result<()> {
-    m.clone().save_file(dir.join(format!("{name}.bpk"))).map_err(|e| anyhow::anyhow!("save {name}: {e:?}"))
-}
-
-pub(crate) fn load_module<M: Module>(m: &M, dir: &Path, name: &str) -> anyhow::Result<M> {
-    m.clone().try_load_file(dir.join(format!("{name}.bpk"))).map_err(|e| anyhow::anyhow!("load {name}: {e:?}"))
-}
-
-pub(crate) fn save_optim(opt: &ModuleOptimizer, dir: &Path, name: &str) -> anyhow::Result<()> {
-    let bytes = opt.into_bytes().map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))?;
-    write(&dir.join(format!("optim-{name}.bpk")), &bytes)
-}
-
-pub(crate) fn load_optim(dir: &Path, name: &str) -> anyhow::Result<ModuleOptimizer> {
-    let bytes = read(&dir.join(format!("optim-{name}.bpk")))?;
-    AdamConfig::new()
-        .init()
-        .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-        .map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))
-}
-
-/// Reads `agent.json` and checks it is `algorithm`'s; returns the updates.
-pub(crate) fn read_meta(dir: &Path, algorithm: &str) -> anyhow::Result<u64> {
-    let meta: serde_json::Value = serde_json::from_slice(&read(&dir.join("agent.json"))?)?;
-    if meta["algorithm"] != algorithm {
-        anyhow::bail!("{} holds a {} checkpoint, not {algorithm}", dir.display(), meta["algorithm"]);
-    }
-    Ok(meta["updates"].as_u64().unwrap_or(0))
 }
 
 /// What one update measured.

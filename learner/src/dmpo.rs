@@ -56,7 +56,8 @@
 //! of the half-range, i.e. the policy's own scale: the `std` metric is a
 //! guide), not by sampling π.
 
-use crate::d4pg::{check_common, load_module, load_optim, next_target, read_meta, save_module, save_optim, sizes, write};
+use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::d4pg::{check_common, next_target, sizes};
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, project, Atoms, CategoricalCritic};
 use crate::nets::{activation_code, Mlp};

@@ -3,6 +3,7 @@
 //! actors, and evaluate them.
 
 pub mod agent;
+pub mod checkpoint;
 pub mod d4pg;
 pub mod data;
 pub mod dist;

@@ -5,6 +5,7 @@
 //! `y = R + Γ·(min_j Q'_j(s', a') − α log π(a'|s'))`, `a' ~ π(·|s')`, with
 //! `R` the N-step return and `Γ = γ^n Π d` (0 after a terminal step).
 
+use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
 use crate::data::{Features, TrainBatch};
 use crate::nets::{activation_code, soft_update, Mlp};
 use burn::module::{Module, Param};
@@ -202,14 +203,6 @@ impl Sac {
     }
 }
 
-fn write(path: &std::path::Path, bytes: &[u8]) -> anyhow::Result<()> {
-    std::fs::write(path, bytes).map_err(|e| anyhow::anyhow!("write {}: {e}", path.display()))
-}
-
-fn read(path: &std::path::Path) -> anyhow::Result<Vec<u8>> {
-    std::fs::read(path).map_err(|e| anyhow::anyhow!("read {}: {e}", path.display()))
-}
-
 impl crate::agent::Agent for Sac {
     fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
         serde_json::to_value(Sac::update(self, batch)).expect("metrics serialise")
@@ -225,38 +218,27 @@ impl crate::agent::Agent for Sac {
 
     fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
-        let e = |e: burn::store::RecordError| anyhow::anyhow!("save: {e:?}");
-        self.policy.clone().save_file(dir.join("policy.bpk")).map_err(e)?;
-        self.critics.clone().save_file(dir.join("critics.bpk")).map_err(e)?;
-        self.target.clone().save_file(dir.join("target.bpk")).map_err(e)?;
-        self.temperature.clone().save_file(dir.join("temperature.bpk")).map_err(e)?;
-        for (name, opt) in [("policy", &self.opt_policy), ("critics", &self.opt_critics), ("alpha", &self.opt_alpha)] {
-            let bytes = opt.into_bytes().map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))?;
-            write(&dir.join(format!("optim-{name}.bpk")), &bytes)?;
-        }
+        save_module(&self.policy, dir, "policy")?;
+        save_module(&self.critics, dir, "critics")?;
+        save_module(&self.target, dir, "target")?;
+        save_module(&self.temperature, dir, "temperature")?;
+        save_optim(&self.opt_policy, dir, "policy")?;
+        save_optim(&self.opt_critics, dir, "critics")?;
+        save_optim(&self.opt_alpha, dir, "alpha")?;
         let meta = serde_json::json!({ "algorithm": "sac", "updates": self.updates, "config": self.config });
         write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
     }
 
     fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
-        let e = |what: &str| {
-            let what = what.to_string();
-            move |err: burn::store::RecordError| anyhow::anyhow!("load {what}: {err:?}")
-        };
-        let meta: serde_json::Value = serde_json::from_slice(&read(&dir.join("agent.json"))?)?;
-        if meta["algorithm"] != "sac" {
-            anyhow::bail!("{} holds a {} checkpoint, not sac", dir.display(), meta["algorithm"]);
-        }
-        self.policy = self.policy.clone().try_load_file(dir.join("policy.bpk")).map_err(e("policy"))?;
-        self.critics = self.critics.clone().try_load_file(dir.join("critics.bpk")).map_err(e("critics"))?;
-        self.target = self.target.clone().try_load_file(dir.join("target.bpk")).map_err(e("target"))?;
-        self.temperature = self.temperature.clone().try_load_file(dir.join("temperature.bpk")).map_err(e("temperature"))?;
-        for (name, opt) in [("policy", &mut self.opt_policy), ("critics", &mut self.opt_critics), ("alpha", &mut self.opt_alpha)] {
-            let bytes = read(&dir.join(format!("optim-{name}.bpk")))?;
-            let fresh = AdamConfig::new().init();
-            *opt = fresh.from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes)).map_err(|e| anyhow::anyhow!("optimiser {name}: {e:?}"))?;
-        }
-        self.updates = meta["updates"].as_u64().unwrap_or(0);
+        let updates = read_meta(dir, "sac")?;
+        self.policy = load_module(&self.policy, dir, "policy")?;
+        self.critics = load_module(&self.critics, dir, "critics")?;
+        self.target = load_module(&self.target, dir, "target")?;
+        self.temperature = load_module(&self.temperature, dir, "temperature")?;
+        self.opt_policy = load_optim(dir, "policy")?;
+        self.opt_critics = load_optim(dir, "critics")?;
+        self.opt_alpha = load_optim(dir, "alpha")?;
+        self.updates = updates;
         Ok(())
     }
 
