@@ -4,20 +4,14 @@
 
 use raed_actors::env::{ActionSpec, Observation};
 use raed_actors::policy::Policy;
-use raed_client::schema::{DType, Field, Schema};
 use burn::module::Module;
 use raed_learner::agent::Agent;
 use raed_learner::d4pg::{D4pg, D4pgConfig};
-use raed_learner::data::{Features, HostBatch};
+use raed_learner::data::HostBatch;
 use raed_learner::dist::{mean_q, Atoms};
 
 mod common;
-use common::seeded;
-
-fn features(min: &[f64], max: &[f64]) -> Features {
-    let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
-    Features::new(&schema, None, min, max).unwrap()
-}
+use common::{features, seeded, terminal_batch};
 
 fn small(atoms: Atoms) -> D4pgConfig {
     D4pgConfig {
@@ -32,22 +26,6 @@ fn small(atoms: Atoms) -> D4pgConfig {
 
 fn vec(t: burn::tensor::Tensor<1>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_to_vec().unwrap()
-}
-
-/// 8 distinct (state, action) pairs with terminal windows (discount 0):
-/// the target distribution is the reward itself projected on the atoms.
-fn terminal_batch() -> HostBatch {
-    let b = 8;
-    let mut h = HostBatch { size: b, ..Default::default() };
-    for i in 0..b {
-        let x = i as f32 / 8.0;
-        h.obs.extend([x, -x, 0.5 * x, 1.0 - x, 0.2]);
-        h.next_obs.extend([0.0; 5]);
-        h.action.extend([x - 0.5, 0.5 - x]);
-        h.reward.push(2.0 * x - 0.3);
-        h.discount.push(0.0);
-    }
-    h
 }
 
 #[test]

@@ -7,19 +7,13 @@ use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Tensor;
 use raed_actors::env::{ActionSpec, Observation};
 use raed_actors::policy::Policy;
-use raed_client::schema::{DType, Field, Schema};
 use raed_learner::agent::Agent;
-use raed_learner::data::{Features, HostBatch};
+use raed_learner::data::HostBatch;
 use raed_learner::dist::{mean_q, Atoms};
 use raed_learner::dmpo::{temperature_dual, Dmpo, DmpoConfig, Duals};
 
 mod common;
-use common::seeded;
-
-fn features(min: &[f64], max: &[f64]) -> Features {
-    let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
-    Features::new(&schema, None, min, max).unwrap()
-}
+use common::{features, seeded, terminal_batch};
 
 fn small(atoms: Atoms) -> DmpoConfig {
     DmpoConfig {
@@ -94,21 +88,6 @@ fn temperature_dual_reaches_the_known_minimiser() {
     for e in [0.5 * eta_star, 0.8 * eta_star, 1.25 * eta_star, 2.0 * eta_star] {
         assert!(g(e) > g(eta), "g({e}) = {} ≤ g(η) = {}", g(e), g(eta));
     }
-}
-
-/// 8 distinct (state, action) pairs with terminal windows (discount 0).
-fn terminal_batch() -> HostBatch {
-    let b = 8;
-    let mut h = HostBatch { size: b, ..Default::default() };
-    for i in 0..b {
-        let x = i as f32 / 8.0;
-        h.obs.extend([x, -x, 0.5 * x, 1.0 - x, 0.2]);
-        h.next_obs.extend([0.1 * x; 5]);
-        h.action.extend([x - 0.5, 0.5 - x]);
-        h.reward.push(2.0 * x - 0.3);
-        h.discount.push(0.0);
-    }
-    h
 }
 
 #[test]

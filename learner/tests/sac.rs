@@ -4,43 +4,20 @@
 
 use raed_actors::env::Observation;
 use raed_actors::policy::Policy;
-use raed_client::schema::{DType, Field, Schema};
 use raed_learner::agent::Agent;
-use raed_learner::data::{Features, HostBatch};
 use raed_learner::sac::{Sac, SacConfig};
 
 mod common;
-use common::seeded;
-
-fn features() -> Features {
-    let schema = Schema::new(vec![Field::new("position", DType::F32, &[3]), Field::new("velocity", DType::F32, &[2])], (DType::F32, &[2])).unwrap();
-    Features::new(&schema, None, &[-1.0, -1.0], &[1.0, 1.0]).unwrap()
-}
+use common::{features, seeded, terminal_batch};
 
 fn small() -> SacConfig {
     SacConfig { policy_hidden: vec![32, 32], critic_hidden: vec![32, 32], critic_lr: 1e-3, ..SacConfig::default() }
 }
 
-/// A tiny MDP of 8 distinct (state, action) pairs with terminal N-step
-/// windows (discount 0): the critic target is the return itself.
-fn terminal_batch() -> HostBatch {
-    let b = 8;
-    let mut h = HostBatch { size: b, ..Default::default() };
-    for i in 0..b {
-        let x = i as f32 / 8.0;
-        h.obs.extend([x, -x, 0.5 * x, 1.0 - x, 0.2]);
-        h.next_obs.extend([0.0; 5]);
-        h.action.extend([x - 0.5, 0.5 - x]);
-        h.reward.push(2.0 * x - 0.3);
-        h.discount.push(0.0);
-    }
-    h
-}
-
 #[test]
 fn critics_regress_to_n_step_targets() {
     let (_g, device) = seeded(1);
-    let f = features();
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let mut sac = Sac::new(small(), f.clone(), &device).unwrap();
     let h = terminal_batch();
     let b = h.to_device(&f, &device);
@@ -61,7 +38,7 @@ fn critics_regress_to_n_step_targets() {
 #[test]
 fn exported_policy_acts_like_the_learner() {
     let (_g, device) = seeded(2);
-    let f = features();
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let sac = Sac::new(small(), f.clone(), &device).unwrap();
     let mut actor = raed_actors::policy::MlpPolicy::decode(&sac.export_policy().encode()).unwrap();
     let mut obs = Observation::default();
@@ -82,7 +59,7 @@ fn exported_policy_acts_like_the_learner() {
 #[test]
 fn checkpoints_round_trip() {
     let (_g, device) = seeded(3);
-    let f = features();
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let mut sac = Sac::new(small(), f.clone(), &device).unwrap();
     let b = terminal_batch().to_device(&f, &device);
     for _ in 0..5 {
