@@ -1,5 +1,7 @@
 //! What the training loop needs of an agent, and the agents by name.
 
+use crate::bc::{Bc, BcConfig};
+use crate::crr::{Crr, CrrConfig};
 use crate::d4pg::{D4pg, D4pgConfig};
 use crate::data::{Features, TrainBatch};
 use crate::dmpo::{Dmpo, DmpoConfig};
@@ -25,7 +27,7 @@ pub trait Agent {
 }
 
 /// The agent names `make` knows.
-pub const ALGORITHMS: &[&str] = &["sac", "d4pg", "dmpo"];
+pub const ALGORITHMS: &[&str] = &["sac", "d4pg", "dmpo", "crr", "bc"];
 
 /// Builds an agent by name from its TOML config (empty: defaults).
 pub fn make(name: &str, config: &str, features: Features, device: &Device) -> anyhow::Result<Box<dyn Agent>> {
@@ -41,6 +43,14 @@ pub fn make(name: &str, config: &str, features: Features, device: &Device) -> an
         "dmpo" => {
             let cfg: DmpoConfig = if config.trim().is_empty() { DmpoConfig::default() } else { toml::from_str(config)? };
             Ok(Box::new(Dmpo::new(cfg, features, device).map_err(anyhow::Error::msg)?))
+        }
+        "crr" => {
+            let cfg: CrrConfig = if config.trim().is_empty() { CrrConfig::default() } else { toml::from_str(config)? };
+            Ok(Box::new(Crr::new(cfg, features, device).map_err(anyhow::Error::msg)?))
+        }
+        "bc" => {
+            let cfg: BcConfig = if config.trim().is_empty() { BcConfig::default() } else { toml::from_str(config)? };
+            Ok(Box::new(Bc::new(cfg, features, device).map_err(anyhow::Error::msg)?))
         }
         other => anyhow::bail!("unknown algorithm {other:?}; known: {}", ALGORITHMS.join(", ")),
     }

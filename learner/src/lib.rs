@@ -3,11 +3,14 @@
 //! actors, and evaluate them.
 
 pub mod agent;
+pub mod bc;
 pub mod checkpoint;
+pub mod crr;
 pub mod d4pg;
 pub mod data;
 pub mod dist;
 pub mod dmpo;
+pub mod mixture;
 pub mod nets;
 pub mod sac;
 pub mod train;

@@ -1,0 +1,131 @@
+//! Behaviour cloning: the policy family of CRR (mixture.rs: a Gaussian
+//! mixture, `mixture_components`, 5 by default; 1 gives a diagonal
+//! Gaussian around a tanh mean) trained to maximise `mean log π(a|s)` on
+//! the batch's `(s, a)`; no critic. The batch's rewards, discounts and next
+//! states are unused.
+//!
+//! Defaults: Adam 1e-4, policy 256-256, elu.
+//!
+//! Export as CRR's (mixture.rs): the actors act with component 0's mean,
+//! exact for one component, not the mixture for more.
+
+use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::crr::check_mixture;
+use crate::d4pg::sizes;
+use crate::data::{Features, TrainBatch};
+use crate::mixture::{export_component_mean, output_size, Mixture};
+use crate::nets::{activation_code, Mlp};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor};
+use raed_actors::policy::MlpPolicy;
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BcConfig {
+    pub policy_hidden: Vec<usize>,
+    /// Hidden activation: relu, elu or tanh.
+    pub activation: String,
+    pub policy_lr: f64,
+    /// Gaussian components of the policy (K).
+    pub mixture_components: usize,
+}
+
+impl Default for BcConfig {
+    fn default() -> Self {
+        BcConfig { policy_hidden: vec![256, 256], activation: "elu".into(), policy_lr: 1e-4, mixture_components: 5 }
+    }
+}
+
+/// What one update measured.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct BcMetrics {
+    /// `−mean log π(a|s)`.
+    pub policy_loss: f32,
+}
+
+pub struct Bc {
+    pub config: BcConfig,
+    pub features: Features,
+    device: Device,
+    pub policy: Mlp,
+    opt_policy: ModuleOptimizer,
+    pub updates: u64,
+}
+
+impl Bc {
+    /// A fresh network; `device` must have autodiff.
+    pub fn new(config: BcConfig, features: Features, device: &Device) -> Result<Bc, String> {
+        if features.pixels.is_some() {
+            return Err("BC here trains on state observations; pixel encoders are not built yet".into());
+        }
+        check_mixture(config.mixture_components)?;
+        let act = activation_code(&config.activation)?;
+        let (d, a) = (features.state_dim(), features.action_dim);
+        let policy = Mlp::new(&sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)), act, device);
+        Ok(Bc { policy, opt_policy: AdamConfig::new().init(), config, features, device: device.clone(), updates: 0 })
+    }
+
+    /// The policy at `obs`.
+    pub fn distribution(&self, obs: Tensor<2>) -> Mixture {
+        Mixture::from_output(self.policy.forward(obs), self.config.mixture_components, self.features.action_dim)
+    }
+
+    /// What the exported policy does: component 0's mean, in [-1, 1].
+    pub fn act(&self, obs: Tensor<2>) -> Tensor<2> {
+        self.distribution(obs).component_mean(0)
+    }
+
+    /// One maximum-likelihood step on the batch's `(s, a)`.
+    pub fn update(&mut self, b: &TrainBatch) -> BcMetrics {
+        let loss = self.distribution(b.obs.clone()).log_prob(b.action.clone()).mean().neg();
+        let policy_loss = loss.clone().into_scalar::<f32>();
+        let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), grads);
+        self.updates += 1;
+        BcMetrics { policy_loss }
+    }
+
+    /// Component 0's mean as an MLP with `Head::Tanh`.
+    pub fn export_policy(&self) -> MlpPolicy {
+        export_component_mean(&self.policy, self.config.mixture_components, self.features.action_dim, 0, &self.features.state_names())
+    }
+}
+
+impl crate::agent::Agent for Bc {
+    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
+        serde_json::to_value(Bc::update(self, batch)).expect("metrics serialise")
+    }
+
+    fn export_policy(&self) -> MlpPolicy {
+        Bc::export_policy(self)
+    }
+
+    fn updates(&self) -> u64 {
+        self.updates
+    }
+
+    fn save(&self, dir: &Path) -> anyhow::Result<()> {
+        std::fs::create_dir_all(dir)?;
+        save_module(&self.policy, dir, "policy")?;
+        save_optim(&self.opt_policy, dir, "policy")?;
+        let meta = serde_json::json!({ "algorithm": "bc", "updates": self.updates, "config": self.config });
+        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+    }
+
+    fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
+        let updates = read_meta(dir, "bc")?;
+        self.policy = load_module(&self.policy, dir, "policy")?;
+        self.opt_policy = load_optim(dir, "policy")?;
+        self.updates = updates;
+        Ok(())
+    }
+
+    fn reset_weights(&mut self) {
+        let fresh = Bc::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
+        let updates = self.updates;
+        *self = fresh;
+        self.updates = updates;
+    }
+}
