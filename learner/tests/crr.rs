@@ -269,3 +269,48 @@ fn make_builds_crr_and_bc_from_toml() {
     assert!(raed_learner::agent::make("bc", "critic_hidden = [16]", f, &device).is_err());
     assert_eq!(CrrConfig::rl_unplugged().critic_hidden, vec![512, 512, 256]);
 }
+
+#[test]
+fn crr_filters_out_the_worse_action_where_bc_averages() {
+    // Every state has two logged actions: (0.5, 0.5) with return 1 and
+    // (−0.5, −0.5) with return 0 (terminal windows). BC's Gaussian sits
+    // between them; CRR's weights keep the better one.
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let mut h = HostBatch::default();
+    for i in 0..8 {
+        let x = i as f32 / 8.0;
+        for (a, r) in [(0.5f32, 1.0f32), (-0.5, 0.0)] {
+            h.obs.extend([x, -x, 0.5 * x, 1.0 - x, 0.2]);
+            h.next_obs.extend([0.0; 5]);
+            h.action.extend([a, a]);
+            h.reward.push(r);
+            h.discount.push(0.0);
+            h.size += 1;
+        }
+    }
+    let states: Vec<f32> = h.obs.chunks(5).step_by(2).flatten().copied().collect();
+    for variant in [CrrVariant::Binary, CrrVariant::Exp] {
+        let (_rng, device) = seeded(17);
+        let b = h.to_device(&f, &device);
+        let s = Tensor::<2>::from_data(TensorData::new(states.clone(), [8, 5]), &device);
+        let cfg = CrrConfig { variant, beta: 0.1, mixture_components: 1, ..small(Atoms { v_min: -0.5, v_max: 1.5, count: 21 }) };
+        let mut crr = Crr::new(cfg, f.clone(), &device).unwrap();
+        for _ in 0..300 {
+            crr.critic_step(&b);
+        }
+        for _ in 0..1500 {
+            crr.update(&b);
+        }
+        let mut bc = Bc::new(small_bc(1), f.clone(), &device).unwrap();
+        for _ in 0..1500 {
+            bc.update(&b);
+        }
+        let (c, m) = (host(crr.act(s.clone())), host(bc.act(s)));
+        eprintln!("{variant:?}: CRR means {c:?}\nBC means {m:?}");
+        // On the better action's side (the critic's extrapolation past the
+        // logged actions lets the means drift beyond 0.5 once the weights
+        // of both actions vanish).
+        assert!(c.iter().all(|&u| u > 0.35 && u < 0.9), "{variant:?}: CRR's means {c:?} are not near the better action 0.5");
+        assert!(m.iter().all(|&u| u.abs() < 0.3), "BC's means {m:?} are not between the two actions");
+    }
+}
