@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # One learning run end to end, from scratch (online data only): a daemon on
 # a fresh root, an experiment paced at one update per environment step
-# (samples per insert = batch size), ACTORS rae-actor processes acting with
+# (samples per insert = batch size; the daemon's default error buffer lets
+# actors run up to ~4k steps ahead, so short runs see fewer updates than
+# steps), ACTORS rae-actor processes acting with
 # the newest published policy, and rae-learner, until STEPS environment
 # steps. Metrics (JSON lines, eval returns) go to OUT/metrics.jsonl.
 #

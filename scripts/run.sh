@@ -7,24 +7,28 @@
 #     rae-actor processes (random policy) and sealed; then an experiment
 #     that replays it at 1/2 while two more actors publish and one learner
 #     process receives mixed batches; `raed status`; the experiment is
-#     closed (its archive sealed) and the daemon stopped. It ends by itself
-#     and prints the realised mix.
+#     closed (its archive sealed) and the daemon stopped; it prints the
+#     realised mix;
+#  3. learning: scripts/learn.sh runs SAC from scratch on cartpole.balance
+#     for 10k steps (a daemon of its own, an actor with the published
+#     policy, rae-learner) and prints its evaluation returns.
+# It ends by itself.
 # The data root is $RAED_ROOT, else $XDG_DATA_HOME/raed, else
 # ~/.local/share/raed (the same default as `raed`).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh
-cargo build --quiet --release --locked -p raed -p raed-actors --bins
+cargo build --quiet --release --locked -p raed -p raed-actors -p raed-learner --bins
 cargo build --quiet --release --locked -p raed-client --examples
 BIN=${CARGO_TARGET_DIR:-target}/release
 ROOT=${RAED_ROOT:-${XDG_DATA_HOME:-$HOME/.local/share}/raed}
 export RAED_ROOT=$ROOT
 
-echo "== 1/2: the storage layer (raed demo) =="
+echo "== 1/3: the storage layer (raed demo) =="
 "$BIN/raed" demo
 
 echo
-echo "== 2/2: MuJoCo actors and the daemon end to end =="
+echo "== 2/3: MuJoCo actors and the daemon end to end =="
 "$BIN/raed" start 2> >(sed 's/^/  [daemon] /' >&2) &
 DAEMON=$!
 trap 'kill -TERM $DAEMON 2>/dev/null || true; wait $DAEMON 2>/dev/null || true' EXIT
@@ -58,3 +62,19 @@ for p in "${PIDS[@]}"; do wait "$p"; done
 "$BIN/raed" status
 "$BIN/raed" experiment close "$NAME" >/dev/null
 echo "experiment $NAME closed: its archive is sealed and joins the lineage for the next run"
+
+echo
+echo "== 3/3: learning: SAC from scratch on cartpole.balance, 10k steps =="
+# A daemon of its own, an actor acting with the published policy, the
+# learner paced at one update per step; evaluation returns as it goes.
+kill -TERM $DAEMON 2>/dev/null || true; wait $DAEMON 2>/dev/null || true
+trap - EXIT
+./scripts/learn.sh cartpole.balance sac 0 10000 "$ROOT/runs/cartpole.balance-sac-0" 1 \
+    | sed 's/^/  /'
+python3 - "$ROOT/runs/cartpole.balance-sac-0/metrics.jsonl" <<'PY'
+import json, sys
+evals = [json.loads(l) for l in open(sys.argv[1]) if '"eval_return":' in l and '"eval_return":null' not in l]
+print("  evaluation return (mean of 5 episodes) by environment steps:",
+      ", ".join(f"{e['env_steps']}: {e['eval_return']:.0f}" for e in evals))
+print("  metrics:", sys.argv[1])
+PY
