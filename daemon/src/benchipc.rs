@@ -42,7 +42,7 @@ fn median(v: &mut [f64]) -> f64 {
 }
 
 /// Sequential memcpy bandwidth over `bytes` (GB/s), median of 5.
-fn memcpy_gbps(bytes: usize) -> f64 {
+pub(crate) fn memcpy_gbps(bytes: usize) -> f64 {
     let src = vec![7u8; bytes];
     let mut dst = vec![0u8; bytes];
     let mut r = Vec::new();
@@ -95,11 +95,11 @@ fn gather_gbps(col: &[u8], stride: usize, b: usize) -> f64 {
     median(&mut r)
 }
 
-fn spawn_role(args: &[String]) -> Result<Child> {
+pub(crate) fn spawn_role(args: &[String]) -> Result<Child> {
     Ok(Command::new(std::env::current_exe()?).arg("bench-role").args(args).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn()?)
 }
 
-fn role_result(c: Child) -> Result<Value> {
+pub(crate) fn role_result(c: Child) -> Result<Value> {
     let out = c.wait_with_output()?;
     if !out.status.success() {
         bail!("a benchmark process failed: {}", String::from_utf8_lossy(&out.stdout));

@@ -110,21 +110,6 @@ fn median(v: &[f64]) -> f64 {
     v[v.len() / 2]
 }
 
-/// Sequential memcpy bandwidth over `bytes` (GB/s), median of 5.
-fn memcpy_gbps(bytes: usize) -> f64 {
-    let src = vec![7u8; bytes];
-    let mut dst = vec![0u8; bytes];
-    let r: Vec<f64> = (0..5)
-        .map(|_| {
-            let t = Instant::now();
-            dst.copy_from_slice(&src);
-            std::hint::black_box(&dst);
-            bytes as f64 / t.elapsed().as_secs_f64() / 1e9
-        })
-        .collect();
-    median(&r)
-}
-
 /// Random-gather memcpy of a batch's bytes from the mapped archive: per item
 /// the observation at t and t+5, action, reward and discount at t (GB/s).
 pub fn gather_gbps(a: &Archive, b: usize) -> f64 {
@@ -184,18 +169,7 @@ fn write_archive(root: &Path, name: &str, schema: &Schema, steps: u64) -> Result
     Ok(id)
 }
 
-fn spawn_role(args: &[String]) -> Result<Child> {
-    Ok(Command::new(std::env::current_exe()?).arg("bench-role").args(args).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn()?)
-}
-
-fn role_result(c: Child) -> Result<Value> {
-    let out = c.wait_with_output()?;
-    if !out.status.success() {
-        bail!("a benchmark process failed: {}", String::from_utf8_lossy(&out.stdout));
-    }
-    let text = String::from_utf8_lossy(&out.stdout);
-    Ok(serde_json::from_str(text.lines().last().ok_or_else(|| anyhow!("no result"))?)?)
-}
+use crate::benchipc::{memcpy_gbps, role_result, spawn_role};
 
 struct Daemon(Child);
 impl Drop for Daemon {
