@@ -26,6 +26,36 @@ pub trait Agent {
     fn reset_weights(&mut self);
 }
 
+/// The parts of an `Agent` impl every agent shares: metrics of its own
+/// `update` as JSON, its own `export_policy`, the update count, and weight
+/// resets by rebuilding from the same config (the count continues). Each
+/// agent has `config`, `features`, `device` and `updates` fields and a
+/// `new(config, features, &device)`.
+#[macro_export]
+macro_rules! agent_common {
+    ($ty:ident) => {
+        fn update(&mut self, batch: &$crate::data::TrainBatch) -> serde_json::Value {
+            serde_json::to_value($ty::update(self, batch)).expect("metrics serialise")
+        }
+
+        fn export_policy(&self) -> raed_actors::policy::MlpPolicy {
+            $ty::export_policy(self)
+        }
+
+        fn updates(&self) -> u64 {
+            self.updates
+        }
+
+        fn reset_weights(&mut self) {
+            let fresh =
+                $ty::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
+            let updates = self.updates;
+            *self = fresh;
+            self.updates = updates;
+        }
+    };
+}
+
 /// The agent names `make` knows.
 pub const ALGORITHMS: &[&str] = &["sac", "d4pg", "dmpo", "crr", "bc"];
 

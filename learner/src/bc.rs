@@ -94,17 +94,7 @@ impl Bc {
 }
 
 impl crate::agent::Agent for Bc {
-    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
-        serde_json::to_value(Bc::update(self, batch)).expect("metrics serialise")
-    }
-
-    fn export_policy(&self) -> MlpPolicy {
-        Bc::export_policy(self)
-    }
-
-    fn updates(&self) -> u64 {
-        self.updates
-    }
+    crate::agent_common!(Bc);
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
@@ -122,10 +112,4 @@ impl crate::agent::Agent for Bc {
         Ok(())
     }
 
-    fn reset_weights(&mut self) {
-        let fresh = Bc::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
-        let updates = self.updates;
-        *self = fresh;
-        self.updates = updates;
-    }
 }

@@ -279,17 +279,7 @@ impl Crr {
 }
 
 impl crate::agent::Agent for Crr {
-    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
-        serde_json::to_value(Crr::update(self, batch)).expect("metrics serialise")
-    }
-
-    fn export_policy(&self) -> MlpPolicy {
-        Crr::export_policy(self)
-    }
-
-    fn updates(&self) -> u64 {
-        self.updates
-    }
+    crate::agent_common!(Crr);
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
@@ -315,10 +305,4 @@ impl crate::agent::Agent for Crr {
         Ok(())
     }
 
-    fn reset_weights(&mut self) {
-        let fresh = Crr::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
-        let updates = self.updates;
-        *self = fresh;
-        self.updates = updates;
-    }
 }

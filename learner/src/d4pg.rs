@@ -211,17 +211,7 @@ impl D4pg {
 }
 
 impl crate::agent::Agent for D4pg {
-    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
-        serde_json::to_value(D4pg::update(self, batch)).expect("metrics serialise")
-    }
-
-    fn export_policy(&self) -> MlpPolicy {
-        D4pg::export_policy(self)
-    }
-
-    fn updates(&self) -> u64 {
-        self.updates
-    }
+    crate::agent_common!(D4pg);
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
@@ -247,10 +237,4 @@ impl crate::agent::Agent for D4pg {
         Ok(())
     }
 
-    fn reset_weights(&mut self) {
-        let fresh = D4pg::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
-        let updates = self.updates;
-        *self = fresh;
-        self.updates = updates;
-    }
 }

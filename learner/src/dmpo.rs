@@ -362,17 +362,7 @@ impl Dmpo {
 }
 
 impl crate::agent::Agent for Dmpo {
-    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
-        serde_json::to_value(Dmpo::update(self, batch)).expect("metrics serialise")
-    }
-
-    fn export_policy(&self) -> MlpPolicy {
-        Dmpo::export_policy(self)
-    }
-
-    fn updates(&self) -> u64 {
-        self.updates
-    }
+    crate::agent_common!(Dmpo);
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
@@ -402,10 +392,4 @@ impl crate::agent::Agent for Dmpo {
         Ok(())
     }
 
-    fn reset_weights(&mut self) {
-        let fresh = Dmpo::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
-        let updates = self.updates;
-        *self = fresh;
-        self.updates = updates;
-    }
 }

@@ -204,17 +204,7 @@ impl Sac {
 }
 
 impl crate::agent::Agent for Sac {
-    fn update(&mut self, batch: &TrainBatch) -> serde_json::Value {
-        serde_json::to_value(Sac::update(self, batch)).expect("metrics serialise")
-    }
-
-    fn export_policy(&self) -> MlpPolicy {
-        Sac::export_policy(self)
-    }
-
-    fn updates(&self) -> u64 {
-        self.updates
-    }
+    crate::agent_common!(Sac);
 
     fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
@@ -242,10 +232,4 @@ impl crate::agent::Agent for Sac {
         Ok(())
     }
 
-    fn reset_weights(&mut self) {
-        let fresh = Sac::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
-        let updates = self.updates;
-        *self = fresh;
-        self.updates = updates;
-    }
 }
