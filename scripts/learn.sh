@@ -9,6 +9,7 @@
 #
 #   scripts/learn.sh [TASK] [ALGO] [SEED] [STEPS] [OUT] [ACTORS]
 #   (defaults: cartpole.swingup sac 0 100000 runs/TASK-ALGO-SEED 1)
+# RAED_BIN_DIR=DIR uses the binaries in DIR instead of building them.
 # SAC's actors sample its stochastic policy; D4PG's and DMPO's act with
 # the deterministic policy plus Gaussian noise (NOISE, default 0.2).
 set -euo pipefail
@@ -18,8 +19,12 @@ out="${5:-runs/$task-$algo-$seed}"; actors="${6:-1}"
 batch=256
 noise="${NOISE:-0.2}"; [ "$algo" = sac ] && noise="${NOISE:-0}"
 ./scripts/setup.sh >/dev/null
-cargo build --release --locked -q -p raed -p raed-actors -p raed-learner --bins
-bin="${CARGO_TARGET_DIR:-target}/release"
+if [ -n "${RAED_BIN_DIR:-}" ]; then
+    bin="$RAED_BIN_DIR" # prebuilt raed, rae-actor and rae-learner (no build)
+else
+    cargo build --release --locked -q -p raed -p raed-actors -p raed-learner --bins
+    bin="${CARGO_TARGET_DIR:-target}/release"
+fi
 mkdir -p "$out"
 root="$(mktemp -d /tmp/raed-learn.XXXXXX)"
 "$bin/raed" start --root "$root" --sync false 2>"$out/daemon.log" &

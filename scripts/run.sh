@@ -9,9 +9,11 @@
 #     process receives mixed batches; `raed status`; the experiment is
 #     closed (its archive sealed) and the daemon stopped; it prints the
 #     realised mix;
-#  3. learning: scripts/learn.sh runs SAC from scratch on cartpole.balance
-#     for 10k steps (a daemon of its own, an actor with the published
-#     policy, rae-learner) and prints its evaluation returns.
+#  3. a study (`raed run studies/quick.toml`): SAC on cartpole.balance, a
+#     prior experiment from scratch, then scratch against RaE replaying the
+#     prior's archive at 1/2, each run a daemon experiment with an actor
+#     process and a learner process; it ends with the report's table and
+#     learning-curve plots.
 # It ends by itself.
 # The data root is $RAED_ROOT, else $XDG_DATA_HOME/raed, else
 # ~/.local/share/raed (the same default as `raed`).
@@ -64,17 +66,12 @@ for p in "${PIDS[@]}"; do wait "$p"; done
 echo "experiment $NAME closed: its archive is sealed and joins the lineage for the next run"
 
 echo
-echo "== 3/3: learning: SAC from scratch on cartpole.balance, 10k steps =="
-# A daemon of its own, an actor acting with the published policy, the
-# learner paced at one update per step; evaluation returns as it goes.
+echo "== 3/3: a study: a prior experiment, then scratch against RaE replaying it (studies/quick.toml) =="
+# SAC on cartpole.balance: a prior run of 10k steps from scratch, then 5k
+# steps from scratch and 5k steps of RaE replaying the prior's archive at
+# 1/2 (fresh networks). `raed run` uses the daemon of the root (started
+# above; stopped here so that it starts its own) and ends with the report.
 kill -TERM $DAEMON 2>/dev/null || true; wait $DAEMON 2>/dev/null || true
 trap - EXIT
-./scripts/learn.sh cartpole.balance sac 0 10000 "$ROOT/runs/cartpole.balance-sac-0" 1 \
-    | sed 's/^/  /'
-python3 - "$ROOT/runs/cartpole.balance-sac-0/metrics.jsonl" <<'PY'
-import json, sys
-evals = [json.loads(l) for l in open(sys.argv[1]) if '"eval_return":' in l and '"eval_return":null' not in l]
-print("  evaluation return (mean of 5 episodes) by environment steps:",
-      ", ".join(f"{e['env_steps']}: {e['eval_return']:.0f}" for e in evals))
-print("  metrics:", sys.argv[1])
-PY
+"$BIN/raed" run studies/quick.toml --out "$ROOT/studies/quick-$STAMP"
+echo "runs, metrics, checkpoints and plots: $ROOT/studies/quick-$STAMP (raed report DIR redraws them)"

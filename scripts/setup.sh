@@ -5,7 +5,8 @@
 #   scripts/setup.sh          build and run: MuJoCo 3.17.0 (the library from the
 #                             PyPI wheel), the Control Suite models (the PyPI
 #                             package dm-control 1.0.50, files only), the EGL
-#                             software renderer's Debian packages, numpy
+#                             software renderer's Debian packages, a font
+#                             for plots (fonts-dejavu-core), numpy
 #   scripts/setup.sh --test   also Python dm_control 1.0.50 on mujoco 3.17.0,
 #                             the reference the task tests compare against
 #
@@ -74,6 +75,16 @@ if ! ldconfig -p 2>/dev/null | grep -q 'libEGL_mesa.so.0'; then
     [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
     if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null; }; then
         echo "setup: could not install Mesa EGL: pixel observations will fail to render" >&2
+    fi
+fi
+
+# A TrueType font for the text of `raed report`'s plots.
+if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ] && [ -z "${RAED_FONT:-}" ]; then
+    echo "setup: installing fonts-dejavu-core (the plots' text)"
+    sudo_cmd=""
+    [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq fonts-dejavu-core >/dev/null; }; then
+        echo "setup: could not install fonts-dejavu-core: raed report cannot draw plots (set RAED_FONT to a .ttf)" >&2
     fi
 fi
 

@@ -11,6 +11,7 @@
 //! - [`policy`]: the `Policy` interface actors act through.
 
 pub mod actor;
+pub mod cli;
 pub mod env;
 pub mod physics;
 pub mod pixels;

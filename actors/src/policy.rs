@@ -87,6 +87,24 @@ pub enum Head {
     /// [-20, 2]) of a Gaussian squashed by tanh (SAC's policy): training
     /// samples, evaluation takes tanh(mean); scaled to the bounds.
     TanhGaussian,
+    /// `K + 2·K·A` outputs: a mixture of `K` Gaussians in the normalised
+    /// action range (CRR's and BC's policy): logits `[K]`, means `[K·A]`
+    /// through tanh and scales `[K·A]` through softplus (plus 1e-4),
+    /// component-major. Training samples a component by its weight, then
+    /// the Gaussian (clipped to [-1, 1]); evaluation takes the mean of the
+    /// most likely component; scaled to the bounds.
+    Mixture { components: usize },
+}
+
+impl Head {
+    /// Outputs of the last layer for `a` actions.
+    pub fn outputs(self, a: usize) -> usize {
+        match self {
+            Head::Clip | Head::Tanh => a,
+            Head::TanhGaussian => 2 * a,
+            Head::Mixture { components: k } => k + 2 * k * a,
+        }
+    }
 }
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -201,7 +219,7 @@ impl MlpPolicy {
             return Err(PolicyError::Mismatch(format!("fields {:?} hold {inputs} values, the first layer takes {first_in}", self.header.fields)));
         }
         let out = self.header.layers.last().expect("layers").1;
-        let want = if self.header.head == Head::TanhGaussian { 2 * spec.len() } else { spec.len() };
+        let want = self.header.head.outputs(spec.len());
         if out != want {
             return Err(PolicyError::Mismatch(format!("the last layer gives {out} outputs, the head needs {want}")));
         }
@@ -271,6 +289,33 @@ impl Policy for MlpPolicy {
         let head = self.header.head;
         let n = action.len();
         let y = self.forward(&x).to_vec();
+        if let Head::Mixture { components: k } = head {
+            // The component: sampled by weight, or the most likely.
+            let logits = &y[..k];
+            let top = logits.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let c = if explore {
+                let w: Vec<f64> = logits.iter().map(|&l| f64::from(l - top).exp()).collect();
+                let mut u = self.random.rand() * w.iter().sum::<f64>();
+                w.iter().position(|&x| {
+                    u -= x;
+                    u < 0.0
+                })
+                .unwrap_or(k - 1)
+            } else {
+                logits.iter().position(|&l| l == top).unwrap_or(0)
+            };
+            for i in 0..n {
+                let (lo, hi) = (self.min[i], self.max[i]);
+                let mut u = y[k + c * n + i].tanh();
+                if explore {
+                    let raw = y[k + k * n + c * n + i];
+                    let scale = if raw > 20.0 { raw } else { raw.exp().ln_1p() } + 1e-4;
+                    u = (u + scale * self.random.randn() as f32).clamp(-1.0, 1.0);
+                }
+                action[i] = lo + (u + 1.0) * 0.5 * (hi - lo);
+            }
+            return;
+        }
         for i in 0..n {
             let (lo, hi) = (self.min[i], self.max[i]);
             action[i] = match head {
@@ -285,6 +330,7 @@ impl Policy for MlpPolicy {
                     };
                     lo + (u.tanh() + 1.0) * 0.5 * (hi - lo)
                 }
+                Head::Mixture { .. } => unreachable!("handled above"),
             };
         }
     }
@@ -398,6 +444,45 @@ mod tests {
         let mut a = [0.0f32; 2];
         p.act(&obs(), false, &mut a);
         assert!((a[0] - 0.7).abs() < 1e-6 && a[1] == -2.0, "{a:?}");
+    }
+
+    #[test]
+    fn mixture_head_samples_components_by_weight_and_evaluates_the_top_one() {
+        // Zero weights: the outputs are the biases. Three well-separated
+        // components over two actions: weights softmax(logits), means
+        // tanh(raw), scales softplus(-6) + 1e-4 ≈ 0.0026 (normalised units).
+        let logits = [0.0f32, 1.0, -0.5];
+        let raw_means = [-1.0f32, -1.0, 0.0, 0.5, 1.0, 1.2];
+        let bias: Vec<f32> = logits.iter().chain(&raw_means).copied().chain(std::iter::repeat_n(-6.0, 6)).collect();
+        let p = MlpPolicy::new(&["position", "speed"], vec![(vec![0.0; 3 * bias.len()], bias, Activation::Linear)], Head::Mixture { components: 3 }).unwrap();
+        let p = MlpPolicy::decode(&p.encode()).unwrap();
+        let mut p = p.bind(&obs(), &spec(), 5).unwrap();
+        let scale = |i: usize, u: f32| (spec().minimum[i] + (f64::from(u) + 1.0) * 0.5 * (spec().maximum[i] - spec().minimum[i])) as f32;
+        let mean = |c: usize| [scale(0, raw_means[2 * c].tanh()), scale(1, raw_means[2 * c + 1].tanh())];
+        let mut a = [0.0f32; 2];
+        p.act(&obs(), false, &mut a);
+        assert!((a[0] - mean(1)[0]).abs() < 1e-6 && (a[1] - mean(1)[1]).abs() < 1e-6, "evaluation: the most likely component's mean, {a:?}");
+        let z: f32 = logits.iter().map(|l| l.exp()).sum();
+        let n = 30_000;
+        let mut counts = [0usize; 3];
+        for _ in 0..n {
+            p.act(&obs(), true, &mut a);
+            let c = (0..3).min_by(|&i, &j| {
+                let d = |c: usize| (a[0] - mean(c)[0]).abs() + (a[1] - mean(c)[1]).abs();
+                d(i).total_cmp(&d(j))
+            });
+            let c = c.unwrap();
+            assert!((a[0] - mean(c)[0]).abs() < 0.05 && (a[1] - mean(c)[1]).abs() < 0.05, "a draw far from every component: {a:?}");
+            counts[c] += 1;
+        }
+        for c in 0..3 {
+            let (share, w) = (counts[c] as f64 / n as f64, f64::from(logits[c].exp() / z));
+            // 5 standard errors of a binomial share.
+            assert!((share - w).abs() < 5.0 * (w * (1.0 - w) / n as f64).sqrt(), "component {c}: weight {w:.4}, drawn {share:.4}");
+        }
+        // The last layer must give K + 2·K·A outputs.
+        let short = MlpPolicy::new(&["position", "speed"], vec![(vec![0.0; 3 * 14], vec![0.0; 14], Activation::Linear)], Head::Mixture { components: 3 }).unwrap();
+        assert!(short.bind(&obs(), &spec(), 0).is_err());
     }
 
     #[test]

@@ -179,6 +179,18 @@ impl Mixer {
         self.schedule
     }
 
+    /// Whether the next batch is offline data only (offline RL, a ratio of
+    /// 1, or the offline phase of `OfflineThenShared`): it needs nothing
+    /// from the online ring, so rate limits on online data do not apply.
+    pub fn next_is_offline_only(&self) -> bool {
+        match self.schedule {
+            Schedule::OfflineOnly => true,
+            Schedule::Constant { ratio } => ratio.num == ratio.den,
+            Schedule::OfflineThenShared { offline_batches } => self.batches < offline_batches,
+            Schedule::OnlineOnly => false,
+        }
+    }
+
     /// Batches decided so far.
     pub fn batches(&self) -> u64 {
         self.batches

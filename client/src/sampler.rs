@@ -328,6 +328,11 @@ impl Sampler {
     pub fn config(&self) -> &SamplerConfig {
         &self.cfg
     }
+    /// Whether the next batch holds offline items only (see
+    /// [`Mixer::next_is_offline_only`]).
+    pub fn next_is_offline_only(&self) -> bool {
+        self.mixer.next_is_offline_only()
+    }
     pub fn stats(&self) -> &SamplerStats {
         &self.stats
     }

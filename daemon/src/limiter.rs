@@ -18,6 +18,8 @@ pub struct Limiter {
     pub offline_items: u64,
     pub online_items: u64,
     pub batches: u64,
+    /// Batches that held online items (lockstep counts these).
+    pub paced_batches: u64,
 }
 
 /// Checks rate limits when an experiment is created: values that would
@@ -57,7 +59,7 @@ pub fn validate_stream(l: &RateLimits, batch: u64, chunk_steps: u64) -> Result<(
 
 impl Limiter {
     pub fn new(limits: RateLimits, needs_online: bool) -> Limiter {
-        Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0 }
+        Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0, paced_batches: 0 }
     }
 
     fn spi(&self) -> Option<f64> {
@@ -67,19 +69,25 @@ impl Limiter {
     /// Steps that must be in before the next batch of `b` items in lockstep.
     fn lockstep_target(&self, b: u64) -> Option<u64> {
         let spi = self.spi()?;
-        let ahead = (self.batches.saturating_mul(b) as f64 / spi).ceil() as u64;
+        let ahead = (self.paced_batches.saturating_mul(b) as f64 / spi).ceil() as u64;
         self.limits.lockstep.then(|| self.limits.min_size_to_sample.saturating_add(ahead))
     }
 
     /// Whether a batch of `b` items may be sampled now, or why it waits.
-    pub fn may_sample(&self, b: u64) -> Result<(), String> {
+    /// A batch of offline items only (offline RL, or AWAC's offline
+    /// phase before any online data) never waits: the limits pace
+    /// sampling to the online data.
+    pub fn may_sample(&self, b: u64, offline_only: bool) -> Result<(), String> {
+        if offline_only {
+            return Ok(());
+        }
         let min = self.limits.min_size_to_sample;
         if self.needs_online && self.inserted < min {
             return Err(format!("the ring holds {} steps; min_size_to_sample is {min}", self.inserted));
         }
         if let Some(target) = self.lockstep_target(b) {
             if self.inserted < target {
-                return Err(format!("lockstep: batch {} is served at {target} inserted steps, {} are in", self.batches, self.inserted));
+                return Err(format!("lockstep: batch {} is served at {target} inserted steps, {} are in", self.paced_batches, self.inserted));
             }
             return Ok(());
         }
@@ -105,8 +113,13 @@ impl Limiter {
         Some(cap.saturating_sub(self.inserted))
     }
 
-    pub fn sampled(&mut self, b: u64, offline: u64, online: u64) {
-        self.sampled += b;
+    /// Counts a served batch; offline-only batches do not count toward
+    /// samples per insert.
+    pub fn sampled(&mut self, b: u64, offline: u64, online: u64, offline_only: bool) {
+        if !offline_only {
+            self.sampled += b;
+            self.paced_batches += 1;
+        }
         self.offline_items += offline;
         self.online_items += online;
         self.batches += 1;
@@ -121,14 +134,14 @@ mod tests {
     fn minimum_size_and_ratio() {
         let mut l = Limiter::new(RateLimits { min_size_to_sample: 100, samples_per_insert: Some(2.0), error_buffer: 64.0, ..RateLimits::default() }, true);
         l.inserted = 50;
-        assert!(l.may_sample(32).unwrap_err().contains("min_size_to_sample"));
+        assert!(l.may_sample(32, false).unwrap_err().contains("min_size_to_sample"));
         l.inserted = 100;
-        l.may_sample(32).unwrap(); // 32 <= 0*2 + 64
-        l.sampled(32, 16, 16);
-        l.sampled(32, 16, 16);
-        assert!(l.may_sample(32).unwrap_err().contains("samples per insert"));
+        l.may_sample(32, false).unwrap(); // 32 <= 0*2 + 64
+        l.sampled(32, 16, 16, false);
+        l.sampled(32, 16, 16, false);
+        assert!(l.may_sample(32, false).unwrap_err().contains("samples per insert"));
         l.inserted = 116; // 16 more steps allow 32 more items
-        l.may_sample(32).unwrap();
+        l.may_sample(32, false).unwrap();
         // Inserts wait when sampling lags: 64 sampled + 64 buffer = 128 items = 64 steps past min.
         assert_eq!(l.insert_allowance(32), Some(164 - 116));
     }
@@ -149,7 +162,7 @@ mod tests {
         // Even unvalidated extremes saturate instead of panicking.
         let x = Limiter::new(RateLimits { samples_per_insert: Some(1e-300), min_size_to_sample: u64::MAX, ..RateLimits::default() }, true);
         let _ = x.insert_allowance(8);
-        let _ = x.may_sample(8);
+        let _ = x.may_sample(8, false);
     }
 
     #[test]
@@ -157,12 +170,12 @@ mod tests {
         let mut l = Limiter::new(RateLimits { min_size_to_sample: 10, samples_per_insert: Some(4.0), lockstep: true, ..RateLimits::default() }, true);
         assert_eq!(l.insert_allowance(8), Some(10));
         l.inserted = 10;
-        l.may_sample(8).unwrap();
+        l.may_sample(8, false).unwrap();
         assert_eq!(l.insert_allowance(8), Some(0));
-        l.sampled(8, 4, 4);
+        l.sampled(8, 4, 4, false);
         assert_eq!(l.insert_allowance(8), Some(2)); // batch 1 at 10 + ceil(8/4)
-        assert!(l.may_sample(8).is_err());
+        assert!(l.may_sample(8, false).is_err());
         l.inserted = 12;
-        l.may_sample(8).unwrap();
+        l.may_sample(8, false).unwrap();
     }
 }

@@ -1,7 +1,11 @@
 //! `raed`: the daemon (`raed start`) and the command line of raed:
 //! `raed status`, `raed experiment create|close|list`, `raed archives
 //! list|inspect|verify`, `raed demo` (the storage layer end to end) and
-//! `raed bench` (sampling and, with --ipc, the daemon, beside memcpy).
+//! `raed bench` (sampling and, with --ipc, the daemon, beside memcpy),
+//! `raed run STUDY.toml` (a study: conditions × seeds of actor and learner
+//! processes on the daemon) and `raed report RUN_DIR...` (its tables and
+//! learning curves). `raed actor ...` and `raed learner ...` are
+//! `rae-actor` and `rae-learner` (the processes `raed run` spawns).
 
 mod archives;
 mod bench;
@@ -11,8 +15,10 @@ mod demo;
 mod experiment;
 mod expcmd;
 mod limiter;
+mod report;
 mod start;
 mod stream;
+mod study;
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -56,6 +62,31 @@ enum Command {
         /// Print JSON.
         #[arg(long)]
         json: bool,
+    },
+    /// Run a study: every condition and seed of STUDY.toml as actor and
+    /// learner processes on the daemon of the root (started if none runs),
+    /// with live progress; leaves per run its config, metrics, checkpoint
+    /// and archive id, and at the end the report. A rerun skips complete
+    /// runs. (`raed actor`/`raed learner` take rae-actor's/rae-learner's
+    /// arguments.)
+    Run {
+        study: PathBuf,
+        /// Output directory (default: the study's `out`, else runs/NAME).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print the runs it would do and exit.
+        #[arg(long)]
+        dry_run: bool,
+    },
+    /// Tables (Markdown, JSON) and learning-curve plots (PNG, SVG) of the
+    /// studies' complete runs.
+    Report {
+        #[arg(required = true)]
+        dirs: Vec<PathBuf>,
+        /// Where to write report.md, report.json and the curves (default:
+        /// the first directory).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// (internal) A worker process of `raed bench --ipc`.
     #[command(hide = true)]
@@ -104,7 +135,16 @@ fn default_root() -> PathBuf {
 }
 
 fn main() -> ExitCode {
+    // `raed actor ARGS` and `raed learner ARGS`: the actor and learner
+    // command lines, whole.
+    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
+    match args.get(1).and_then(|a| a.to_str()) {
+        Some("actor") => return raed_actors::cli::main_from(std::iter::once("raed actor".into()).chain(args[2..].iter().cloned())),
+        Some("learner") => return raed_learner::cli::main_from(std::iter::once("raed learner".into()).chain(args[2..].iter().cloned())),
+        _ => {}
+    }
     let cli = Cli::parse();
+    let root_given = cli.root.is_some();
     let root = cli.root.unwrap_or_else(default_root);
     let result = match cli.command {
         Command::Archives { command } => match command {
@@ -117,6 +157,16 @@ fn main() -> ExitCode {
         Command::Status { json } => start::status(&root, json),
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
+        Command::Run { study, out, dry_run } => {
+            study::run(&study::RunOptions { study, root, root_given, out, dry_run }).and_then(|out| {
+                if dry_run {
+                    return Ok(ExitCode::SUCCESS);
+                }
+                report::run(&[out], None)?;
+                Ok(ExitCode::SUCCESS)
+            })
+        }
+        Command::Report { dirs, out } => report::run(&dirs, out.as_deref()).map(|_| ExitCode::SUCCESS),
         Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => benchpeers::role(&args),
         Command::BenchRole { args } => benchipc::role(&args),
     };

@@ -128,7 +128,11 @@ type ControlReq = iceoryx2::active_request::ActiveRequest<Svc, [u8], (), [u8], (
 const CONTROL_CLIENTS: usize = 40;
 
 /// How long a flush barrier may wait.
-const BARRIER_TIMEOUT: Duration = Duration::from_secs(30);
+/// A flush barrier not reached by then is answered `pending` with what
+/// was taken so far; the writer asks again while the daemon makes progress
+/// (a rate-limited experiment takes chunks only as fast as its learners
+/// sample).
+const BARRIER_PARTIAL: Duration = Duration::from_secs(5);
 
 fn answer(req: ControlReq, v: Result<Value>) {
     let body = match v {
@@ -313,7 +317,7 @@ impl Daemon {
                 None => Some(Err(anyhow!("no experiment `{exp}`"))),
                 Some(e) if e.exp.archive_error.is_some() => Some(Err(anyhow!("the archive cannot take episodes: {}", e.exp.archive_error.clone().unwrap_or_default()))),
                 Some(e) if e.exp.last_seq.get(actor).is_some_and(|s| s >= seq) => Some(Ok(json!({ "taken": e.exp.last_seq[actor] }))),
-                Some(_) if since.elapsed() > BARRIER_TIMEOUT => Some(Err(anyhow!("chunk {seq} of actor {actor} did not arrive within {} s", BARRIER_TIMEOUT.as_secs()))),
+                Some(e) if since.elapsed() > BARRIER_PARTIAL => Some(Ok(json!({ "taken": e.exp.last_seq.get(actor).copied(), "pending": true }))),
                 Some(_) => None,
             };
             match verdict {
@@ -424,7 +428,8 @@ impl Daemon {
         let id = self.next_stream;
         self.next_stream += 1;
         let stream = Stream::create(&self.node, id, &spec.experiment, sampler, spec.prefetch).map_err(|e| anyhow!(e))?;
-        let info = StreamInfo { id, service: stream.service(), layout: stream.layout().clone(), schema: e.exp.schema.clone() };
+        let archives = stream.sampler.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default();
+        let info = StreamInfo { id, service: stream.service(), layout: stream.layout().clone(), schema: e.exp.schema.clone(), archives };
         self.streams.insert(id, stream);
         Ok(serde_json::to_value(info)?)
     }

@@ -96,7 +96,8 @@ impl Stream {
                 continue;
             }
             let b = self.sampler.config().batch_size as u64;
-            if let Err(why) = limiter.may_sample(b) {
+            let offline_only = self.sampler.next_is_offline_only();
+            if let Err(why) = limiter.may_sample(b, offline_only) {
                 if since.elapsed() > max_wait {
                     let (req, _) = self.queue.pop_front().expect("front exists");
                     self.fail(req, &format!("rate limiter: waited {} ms: {why}", max_wait.as_millis()));
@@ -107,7 +108,7 @@ impl Stream {
             }
             match self.respond() {
                 Ok(Some((off, on))) => {
-                    limiter.sampled(b, off, on);
+                    limiter.sampled(b, off, on, offline_only);
                     served += 1;
                     self.waiting = None;
                 }

@@ -6,14 +6,13 @@
 //!
 //! Defaults: Adam 1e-4, policy 256-256, elu.
 //!
-//! Export as CRR's (mixture.rs): the actors act with component 0's mean,
-//! exact for one component, not the mixture for more.
+//! Export as CRR's (mixture.rs): the mixture with the actors' mixture head.
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
 use crate::crr::check_mixture;
 use crate::d4pg::sizes;
 use crate::data::{Features, TrainBatch};
-use crate::mixture::{export_component_mean, output_size, Mixture};
+use crate::mixture::{export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, Mlp};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
@@ -72,9 +71,10 @@ impl Bc {
         Mixture::from_output(self.policy.forward(obs), self.config.mixture_components, self.features.action_dim)
     }
 
-    /// What the exported policy does: component 0's mean, in [-1, 1].
+    /// What the exported policy does in evaluation: the mean of the most
+    /// likely component, in [-1, 1].
     pub fn act(&self, obs: Tensor<2>) -> Tensor<2> {
-        self.distribution(obs).component_mean(0)
+        self.distribution(obs).mode_mean()
     }
 
     /// One maximum-likelihood step on the batch's `(s, a)`.
@@ -87,9 +87,9 @@ impl Bc {
         BcMetrics { policy_loss }
     }
 
-    /// Component 0's mean as an MLP with `Head::Tanh`.
+    /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
-        export_component_mean(&self.policy, self.config.mixture_components, self.features.action_dim, 0, &self.features.state_names())
+        export_mixture(&self.policy, self.config.mixture_components, &self.features.state_names())
     }
 }
 

@@ -26,16 +26,15 @@
 //! 512-512-256). Not implemented: global-norm gradient clipping, layer
 //! normalisation.
 //!
-//! Export (mixture.rs): the actors act with **component 0's mean**. With
-//! `mixture_components = 1` that is the Gaussian policy's mean exactly;
-//! with more it is a deterministic policy that is not the mixture's mode;
-//! acting with the mixture needs a mixture head in the actors' format.
+//! Export (mixture.rs): the whole mixture, with the actors' mixture head
+//! (exploration samples it; evaluation takes the most likely component's
+//! mean).
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
 use crate::d4pg::{check_common, next_target, sizes};
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
-use crate::mixture::{export_component_mean, output_size, Mixture};
+use crate::mixture::{export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, Mlp};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -205,9 +204,10 @@ impl Crr {
         Mixture::from_output(self.policy.forward(obs), self.config.mixture_components, self.features.action_dim)
     }
 
-    /// What the exported policy does: component 0's mean, in [-1, 1].
+    /// What the exported policy does in evaluation: the mean of the most
+    /// likely component, in [-1, 1].
     pub fn act(&self, obs: Tensor<2>) -> Tensor<2> {
-        self.distribution(obs).component_mean(0)
+        self.distribution(obs).mode_mean()
     }
 
     /// One critic step towards the projected N-step target; returns the
@@ -271,10 +271,9 @@ impl Crr {
         CrrMetrics { critic_loss, policy_loss, q, advantage, weight }
     }
 
-    /// Component 0's mean as an MLP with `Head::Tanh` (see the module docs:
-    /// exact for one component, not the mixture for more).
+    /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
-        export_component_mean(&self.policy, self.config.mixture_components, self.features.action_dim, 0, &self.features.state_names())
+        export_mixture(&self.policy, self.config.mixture_components, &self.features.state_names())
     }
 }
 

@@ -5,6 +5,7 @@
 pub mod agent;
 pub mod bc;
 pub mod checkpoint;
+pub mod cli;
 pub mod crr;
 pub mod d4pg;
 pub mod data;

@@ -8,12 +8,10 @@
 //! `π(a|s) = Σ_c w_c(s) Π_d N(a_d; μ_cd(s), σ_cd(s))`, `w = softmax(logits)`;
 //! with `K = 1` a diagonal Gaussian around a tanh mean.
 //!
-//! Export: the actors' portable format has no mixture head, so actors get
-//! component 0's mean `tanh(h_μ0(s))` as an MLP with `Head::Tanh` (the last
-//! layer cut to those `A` outputs). With `K = 1` that is the Gaussian's
-//! mean, exactly. With `K > 1` it is a deterministic policy that is **not**
-//! the mixture's mode nor its mean: acting with the mixture itself needs a
-//! mixture head in the actors' format (not there yet).
+//! Export: the whole mixture MLP with the actors' `Head::Mixture` head:
+//! exploring actors sample it (a component by weight, then its Gaussian,
+//! clipped to [-1, 1]); evaluation acts with the mean of the most likely
+//! component ([`Mixture::mode_mean`]).
 
 use crate::nets::Mlp;
 use burn::tensor::activation::{log_softmax, softplus};
@@ -74,6 +72,17 @@ impl Mixture {
         self.means.clone().narrow(1, c, 1).reshape([b as i32, a as i32])
     }
 
+    /// The mean of each row's most likely component `[B, A]` (no graph):
+    /// what evaluation acts with. Ties take every tied component's mean
+    /// summed, which no trained network meets in practice.
+    pub fn mode_mean(&self) -> Tensor<2> {
+        let [b, k, a] = self.means.dims();
+        let (bi, ki, ai) = (b as i32, k as i32, a as i32);
+        let logits = self.logits.clone().without_autodiff();
+        let onehot = (logits.clone() - logits.max_dim(1)).greater_equal_elem(0.0).float().reshape([bi, ki, 1]);
+        (self.means.clone().without_autodiff() * onehot).sum_dim(1).reshape([bi, ai])
+    }
+
     /// One sample per row `[B, A]` (not clipped to [-1, 1]; no graph):
     /// a component by the Gumbel-max trick, then its Gaussian. `device`
     /// should be one without autodiff.
@@ -91,14 +100,8 @@ impl Mixture {
     }
 }
 
-/// The actors' policy: component `c`'s mean of the mixture MLP `net` (`k`
-/// components, `a` actions) as an MLP with `Head::Tanh` over `fields` (see
-/// the module docs for what this is and is not).
-pub fn export_component_mean(net: &Mlp, k: usize, a: usize, c: usize, fields: &[&str]) -> MlpPolicy {
-    let mut layers = net.export_layers();
-    let (w, bias, act) = layers.pop().expect("layers");
-    let inputs = w.len() / bias.len();
-    let rows = k + c * a..k + (c + 1) * a;
-    layers.push((w[rows.start * inputs..rows.end * inputs].to_vec(), bias[rows].to_vec(), act));
-    MlpPolicy::new(fields, layers, Head::Tanh).expect("a valid MLP")
+/// The actors' policy: the mixture MLP `net` (`k` components) with
+/// `Head::Mixture` over `fields`.
+pub fn export_mixture(net: &Mlp, k: usize, fields: &[&str]) -> MlpPolicy {
+    MlpPolicy::new(fields, net.export_layers(), Head::Mixture { components: k }).expect("a valid MLP")
 }

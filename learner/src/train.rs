@@ -97,6 +97,9 @@ pub struct TrainSummary {
     pub online_items: u64,
     pub last_eval_return: Option<f64>,
     pub stopped_by: String,
+    /// Offline items trained on, by archive id (from the batches' `source`
+    /// tags).
+    pub offline_items_by_archive: std::collections::BTreeMap<String, u64>,
 }
 
 /// Runs evaluation episodes of `policy` on a fresh environment: the
@@ -145,6 +148,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     };
     let mut stream = BatchStream::open(&control, spec, Duration::from_secs(5))?;
     let schema = stream.info().schema.clone();
+    let archives = stream.info().archives.clone();
     let features = Features::new(&schema, None, &env.action_spec().minimum, &env.action_spec().maximum)?;
     let mut agent: Box<dyn Agent> = agent::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
@@ -193,7 +197,15 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             Err(IpcError::Refused(_)) | Err(IpcError::Timeout { .. }) => continue, // waiting for data
             Err(e) => return Err(e.into()),
         };
-        let host = HostBatch::from_batch(&got.batch()?, &features)?;
+        let batch = got.batch()?;
+        if got.offline > 0 {
+            let (source, _) = batch.array::<i32>("source")?;
+            for &k in source.iter().filter(|&&k| k > 0) {
+                let id = archives.get(k as usize - 1).map(String::as_str).unwrap_or("unknown");
+                *summary.offline_items_by_archive.entry(id.to_string()).or_default() += 1;
+            }
+        }
+        let host = HostBatch::from_batch(&batch, &features)?;
         summary.offline_items += got.offline as u64;
         summary.online_items += got.online as u64;
         drop(got);

@@ -11,7 +11,7 @@ use raed_learner::bc::{Bc, BcConfig};
 use raed_learner::crr::{weights, Crr, CrrConfig, CrrVariant};
 use raed_learner::data::HostBatch;
 use raed_learner::dist::{mean_q, Atoms};
-use raed_learner::mixture::{export_component_mean, Mixture, MIN_SCALE};
+use raed_learner::mixture::{Mixture, MIN_SCALE};
 
 mod common;
 use common::{features, seeded, terminal_batch};
@@ -170,23 +170,35 @@ fn exported_policy_acts_like_the_learner() {
     let check = |policy: raed_actors::policy::MlpPolicy, u: Vec<f32>, what: &str| {
         let mut actor = raed_actors::policy::MlpPolicy::decode(&policy.encode()).unwrap().bind(&obs, &spec, 0).unwrap();
         let mut a = [0.0f32; 2];
-        actor.act(&obs, true, &mut a);
+        actor.act(&obs, false, &mut a);
         for i in 0..2 {
             let want = f.denormalize_action(i, u[i]);
             assert!((a[i] - want).abs() < 1e-5, "{what} action {i}: actor {} learner {want}", a[i]);
         }
     };
-    // One component: the Gaussian's mean, exactly.
+    // Evaluation: the mean of the most likely component.
     let crr = Crr::new(CrrConfig { mixture_components: 1, ..small(Atoms::default()) }, f.clone(), &device).unwrap();
     check(crr.export_policy(), host(crr.act(x.clone())), "crr K=1");
     let bc = Bc::new(small_bc(1), f.clone(), &device).unwrap();
     check(bc.export_policy(), host(bc.act(x.clone())), "bc K=1");
-    // Five components: component 0's mean (and another component's mean
-    // exports the same way).
     let crr = Crr::new(small(Atoms::default()), f.clone(), &device).unwrap();
-    check(crr.export_policy(), host(crr.act(x.clone())), "crr K=5");
     let mix = crr.distribution(x.clone());
-    check(export_component_mean(&crr.policy, 5, 2, 3, &f.state_names()), host(mix.component_mean(3)), "crr K=5 component 3");
+    let logits = host(mix.logits.clone());
+    let top = (0..5).max_by(|&i, &j| logits[i].total_cmp(&logits[j])).unwrap();
+    assert_eq!(host(crr.act(x.clone())), host(mix.component_mean(top)), "the mode is the top component's mean");
+    check(crr.export_policy(), host(crr.act(x.clone())), "crr K=5");
+
+    // Exploration samples the mixture (its distribution is tested in the
+    // actors' policy tests): actions in bounds that vary.
+    let mut actor = raed_actors::policy::MlpPolicy::decode(&crr.export_policy().encode()).unwrap().bind(&obs, &spec, 7).unwrap();
+    let mut seen = Vec::new();
+    for _ in 0..100 {
+        let mut a = [0.0f32; 2];
+        actor.act(&obs, true, &mut a);
+        assert!(a[0] >= -2.0 && a[0] <= 0.0 && a[1] >= 0.0 && a[1] <= 3.0, "out of bounds: {a:?}");
+        seen.push(a);
+    }
+    assert!(seen.iter().any(|a| a != &seen[0]), "exploration samples");
 }
 
 #[test]

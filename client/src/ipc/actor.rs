@@ -15,7 +15,11 @@ use iceoryx2::prelude::*;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
+
+/// How long a flush barrier waits without the daemon taking any of the
+/// writer's chunks before it fails.
+const BARRIER_STALL: Duration = Duration::from_secs(60);
 
 /// Chunks a writer keeps in flight before it waits for the daemon's
 /// acknowledgement (below the daemon's queue of 64).
@@ -272,7 +276,7 @@ impl ActorWriter {
         // Flow control: at most WINDOW chunks in flight (sent, not yet
         // acknowledged), fewer than the daemon's queue holds, so a send
         // never meets a full queue.
-        let start = std::time::Instant::now();
+        let start = Instant::now();
         while self.seq >= self.acked.map_or(0, |a| a + 1) + WINDOW {
             self.poll_feedback()?;
             if start.elapsed() > self.send_timeout {
@@ -342,8 +346,26 @@ impl ActorWriter {
             self.control = Some(Control::connect(&self.root)?);
         }
         let c = self.control.as_ref().expect("just connected");
-        let v = c.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq })?;
-        Ok(v.get("taken").and_then(|t| t.as_u64()).unwrap_or(seq))
+        // The daemon answers `pending` after a few seconds; ask again while
+        // it keeps taking this writer's chunks (a paced experiment takes
+        // them as fast as its learners sample), give up once it has taken
+        // none for BARRIER_STALL.
+        let (start, mut progress, mut last) = (Instant::now(), Instant::now(), None);
+        loop {
+            let v = c.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq })?;
+            let taken = v.get("taken").and_then(|t| t.as_u64());
+            if v.get("pending").and_then(|p| p.as_bool()) != Some(true) {
+                return Ok(taken.unwrap_or(seq));
+            }
+            if taken > last {
+                (last, progress) = (taken, Instant::now());
+            } else if progress.elapsed() > BARRIER_STALL {
+                return Err(IpcError::Timeout {
+                    what: format!("the daemon to take chunk {seq}: it took none of this writer's for {} s (last taken: {last:?})", BARRIER_STALL.as_secs()),
+                    waited_ms: start.elapsed().as_millis() as u64,
+                });
+            }
+        }
     }
 
     /// Ends an open episode as truncated, sends everything and waits until

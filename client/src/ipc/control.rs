@@ -145,6 +145,10 @@ pub struct StreamInfo {
     pub service: String,
     pub layout: BatchLayout,
     pub schema: Schema,
+    /// The offline archives' ids in the order of the batches' `source`
+    /// tags (`source` k+1 is `archives[k]`).
+    #[serde(default)]
+    pub archives: Vec<String>,
 }
 
 /// A control client of a data root's daemon.

@@ -1,0 +1,422 @@
+//! `raed report RUN_DIR...`: the outcome of studies. Per condition, the
+//! final evaluation return (mean and 95% interval across seeds, Student's
+//! t) and the mean as a percentage of the study's scratch condition (the
+//! one named `scratch`, else the first of that kind: the way the paper's
+//! Table 1 states it), in Markdown and JSON; and learning
+//! curves (evaluation return against online environment steps, the mean
+//! across seeds with its 95% interval shaded, one line per condition) as
+//! PNG and SVG. Everything is computed from the runs' `run.json` and
+//! `metrics.jsonl` files alone.
+
+use crate::study::{read_record, Kind, Phase, RunRecord};
+use anyhow::{anyhow, bail, Context, Result};
+use plotters::coord::Shift;
+use plotters::prelude::*;
+use serde::Serialize;
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// One run's evaluation curve and final return.
+#[derive(Clone, Debug, Serialize)]
+pub struct RunResult {
+    pub dir: PathBuf,
+    pub seed: u64,
+    /// (online env steps, evaluation return), on the study's evaluation
+    /// grid; the final evaluation sits at the budget.
+    pub curve: Vec<(u64, f64)>,
+    pub final_return: Option<f64>,
+    pub wall_seconds: f64,
+    pub updates: Option<u64>,
+    pub updates_per_s: Option<f64>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct CurvePoint {
+    pub env_steps: u64,
+    pub n: usize,
+    pub mean: f64,
+    /// The 95% interval (equal to the mean with one seed).
+    pub lo: f64,
+    pub hi: f64,
+}
+
+/// One row of the table: a condition (or a phase or iteration of one).
+#[derive(Clone, Debug, Serialize)]
+pub struct ConditionResult {
+    pub study: String,
+    pub task: String,
+    pub label: String,
+    pub condition: String,
+    pub kind: Kind,
+    pub phase: Phase,
+    pub iteration: u32,
+    pub algorithm: String,
+    pub seeds: Vec<u64>,
+    pub final_returns: Vec<f64>,
+    pub mean: Option<f64>,
+    /// Half-width of the 95% interval (None with fewer than 2 seeds).
+    pub ci95: Option<f64>,
+    pub percent_of_scratch: Option<f64>,
+    pub mean_wall_seconds: f64,
+    pub mean_updates_per_s: Option<f64>,
+    pub curve: Vec<CurvePoint>,
+    pub runs: Vec<RunResult>,
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Report {
+    pub conditions: Vec<ConditionResult>,
+    /// Runs found but not complete (left out).
+    pub incomplete: Vec<String>,
+}
+
+/// Student's t quantile t(0.975, df).
+fn t975(df: usize) -> f64 {
+    const T: [f64; 30] = [
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060,
+        2.056, 2.052, 2.048, 2.045, 2.042,
+    ];
+    if df == 0 {
+        f64::NAN
+    } else if df <= 30 {
+        T[df - 1]
+    } else {
+        1.96
+    }
+}
+
+/// Mean and 95% interval half-width (None below 2 values).
+pub fn mean_ci(v: &[f64]) -> (Option<f64>, Option<f64>) {
+    if v.is_empty() {
+        return (None, None);
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    if v.len() < 2 {
+        return (Some(mean), None);
+    }
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1.0);
+    (Some(mean), Some(t975(v.len() - 1) * (var / n).sqrt()))
+}
+
+/// Reads a run's metrics: its evaluation curve on the grid and its final
+/// return.
+pub fn read_run(rec: &RunRecord, dir: &Path) -> Result<RunResult> {
+    let path = dir.join("metrics.jsonl");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let grid = rec.plan.eval_every_steps.max(1);
+    let mut curve: BTreeMap<u64, f64> = BTreeMap::new();
+    let mut final_return = None;
+    for (i, line) in text.lines().enumerate() {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let v: Value = serde_json::from_str(line).with_context(|| format!("{}:{}", path.display(), i + 1))?;
+        let Some(r) = v["eval_return"].as_f64() else { continue };
+        let steps = v["env_steps"].as_u64().unwrap_or(0);
+        let fin = v["final"].as_bool().unwrap_or(false);
+        if fin {
+            final_return = Some(r);
+        }
+        if rec.plan.phase == Phase::Online {
+            // Evaluations run at the first update past each multiple of the
+            // grid; the final one at the budget.
+            let x = if fin { rec.plan.budget } else { steps / grid * grid };
+            curve.insert(x, r);
+        }
+    }
+    let s = rec.summary.as_ref();
+    Ok(RunResult {
+        dir: dir.to_path_buf(),
+        seed: rec.plan.seed,
+        curve: curve.into_iter().collect(),
+        final_return,
+        wall_seconds: rec.wall_seconds,
+        updates: s.and_then(|s| s["updates"].as_u64()),
+        updates_per_s: s.and_then(|s| s["updates_per_s"].as_f64()),
+    })
+}
+
+fn find_records(dir: &Path, depth: usize, out: &mut Vec<(PathBuf, RunRecord)>, bad: &mut Vec<String>) {
+    if dir.join("run.json").is_file() {
+        match read_record(dir) {
+            Some(r) => out.push((dir.to_path_buf(), r)),
+            None => bad.push(format!("{}: unreadable run.json", dir.display())),
+        }
+        return;
+    }
+    if depth == 0 {
+        return;
+    }
+    let Ok(rd) = std::fs::read_dir(dir) else { return };
+    let mut entries: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+    entries.sort();
+    for e in entries {
+        find_records(&e, depth - 1, out, bad);
+    }
+}
+
+/// The report of the runs under `dirs` (study output directories or run
+/// directories).
+pub fn build(dirs: &[PathBuf]) -> Result<Report> {
+    let mut recs = Vec::new();
+    let mut incomplete = Vec::new();
+    for d in dirs {
+        if !d.is_dir() {
+            bail!("{} is not a directory", d.display());
+        }
+        find_records(d, 3, &mut recs, &mut incomplete);
+    }
+    // Conditions in plan order: a study's groups, then by label.
+    let mut order: Vec<(String, String)> = Vec::new();
+    let mut groups: BTreeMap<(String, String), Vec<(PathBuf, RunRecord)>> = BTreeMap::new();
+    for (dir, r) in recs {
+        if r.status != "complete" {
+            incomplete.push(format!("{} ({})", dir.display(), r.status));
+            continue;
+        }
+        let key = (r.plan.study.clone(), r.plan.label.clone());
+        if !order.contains(&key) {
+            order.push(key.clone());
+        }
+        groups.entry(key).or_default().push((dir, r));
+    }
+    let mut conditions = Vec::new();
+    for key in &order {
+        let runs = &groups[key];
+        let first = &runs[0].1;
+        let mut results = Vec::new();
+        for (dir, r) in runs {
+            results.push(read_run(r, dir)?);
+        }
+        results.sort_by_key(|r| r.seed);
+        let finals: Vec<f64> = results.iter().filter_map(|r| r.final_return).collect();
+        let (mean, ci95) = mean_ci(&finals);
+        let mut xs: Vec<u64> = results.iter().flat_map(|r| r.curve.iter().map(|p| p.0)).collect();
+        xs.sort_unstable();
+        xs.dedup();
+        let curve = xs
+            .into_iter()
+            .filter_map(|x| {
+                let v: Vec<f64> = results.iter().filter_map(|r| r.curve.iter().find(|p| p.0 == x).map(|p| p.1)).collect();
+                let (m, ci) = mean_ci(&v);
+                let m = m?;
+                let h = ci.unwrap_or(0.0);
+                Some(CurvePoint { env_steps: x, n: v.len(), mean: m, lo: m - h, hi: m + h })
+            })
+            .collect();
+        let ups: Vec<f64> = results.iter().filter_map(|r| r.updates_per_s).collect();
+        conditions.push(ConditionResult {
+            study: key.0.clone(),
+            task: first.plan.task.clone(),
+            label: key.1.clone(),
+            condition: first.plan.condition.clone(),
+            kind: first.plan.kind,
+            phase: first.plan.phase,
+            iteration: first.plan.iteration,
+            algorithm: first.plan.algorithm.clone(),
+            seeds: results.iter().map(|r| r.seed).collect(),
+            final_returns: finals,
+            mean,
+            ci95,
+            percent_of_scratch: None,
+            mean_wall_seconds: results.iter().map(|r| r.wall_seconds).sum::<f64>() / results.len() as f64,
+            mean_updates_per_s: (!ups.is_empty()).then(|| ups.iter().sum::<f64>() / ups.len() as f64),
+            curve,
+            runs: results,
+        });
+    }
+    // Percent of the same study's scratch condition: the one named
+    // `scratch`, else the first of kind scratch.
+    for i in 0..conditions.len() {
+        let study = &conditions[i].study;
+        let is_scratch = |c: &&ConditionResult| &c.study == study && c.kind == Kind::Scratch && c.phase == Phase::Online;
+        let scratch = conditions.iter().filter(is_scratch).find(|c| c.label == "scratch").or_else(|| conditions.iter().find(is_scratch)).and_then(|c| c.mean);
+        if let (Some(s), Some(m), Phase::Online) = (scratch, conditions[i].mean, conditions[i].phase) {
+            if s.abs() > 1e-12 {
+                conditions[i].percent_of_scratch = Some(100.0 * m / s);
+            }
+        }
+    }
+    if conditions.is_empty() {
+        bail!("no complete runs under {}", dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "));
+    }
+    Ok(Report { conditions, incomplete })
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map(|x| format!("{x:.digits$}")).unwrap_or_else(|| "-".into())
+}
+
+pub fn markdown(r: &Report) -> String {
+    let mut s = String::new();
+    let mut studies: Vec<&str> = r.conditions.iter().map(|c| c.study.as_str()).collect();
+    studies.dedup();
+    for study in studies {
+        let rows: Vec<&ConditionResult> = r.conditions.iter().filter(|c| c.study == study).collect();
+        s += &format!("### {study}: {}\n\n", rows[0].task);
+        s += "| condition | kind | agent | seeds | final return | 95% CI | % of scratch | updates/s | wall-clock (min) |\n";
+        s += "|---|---|---|---|---|---|---|---|---|\n";
+        for c in rows {
+            let kind = match (c.phase, c.iteration) {
+                (Phase::Offline, _) => format!("{:?} (offline phase)", c.kind).to_lowercase(),
+                (_, i) if i > 1 => format!("rae (iteration {i})"),
+                _ => format!("{:?}", c.kind).to_lowercase(),
+            };
+            let ci = c.ci95.map(|h| format!("± {h:.1}")).unwrap_or_else(|| "-".into());
+            s += &format!(
+                "| {} | {kind} | {} | {} | {} | {ci} | {} | {} | {:.1} |\n",
+                c.label,
+                c.algorithm,
+                c.seeds.len(),
+                fmt_opt(c.mean, 1),
+                c.percent_of_scratch.map(|p| format!("{p:.0}%")).unwrap_or_else(|| "-".into()),
+                fmt_opt(c.mean_updates_per_s, 0),
+                c.mean_wall_seconds / 60.0
+            );
+        }
+        s += "\nFinal return: the last evaluation of each run (mean over its evaluation episodes), averaged over seeds; 95% CI: Student's t over seeds.\n\n";
+    }
+    if !r.incomplete.is_empty() {
+        s += &format!("Left out (not complete): {}\n", r.incomplete.join(", "));
+    }
+    s
+}
+
+static FONT: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new();
+
+/// Registers a TrueType font for plot text ($RAED_FONT, else DejaVu Sans,
+/// which scripts/setup.sh installs if the system lacks it).
+fn font() -> Result<()> {
+    FONT.get_or_init(|| {
+        let mut candidates: Vec<PathBuf> = std::env::var_os("RAED_FONT").map(PathBuf::from).into_iter().collect();
+        for p in [
+            "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
+            "/usr/share/fonts/TTF/DejaVuSans.ttf",
+            "/usr/share/fonts/dejavu/DejaVuSans.ttf",
+            "/usr/share/fonts/truetype/liberation/LiberationSans-Regular.ttf",
+        ] {
+            candidates.push(PathBuf::from(p));
+        }
+        for p in &candidates {
+            if let Ok(bytes) = std::fs::read(p) {
+                let bytes: &'static [u8] = Box::leak(bytes.into_boxed_slice());
+                if plotters::style::register_font("sans-serif", FontStyle::Normal, bytes).is_ok() {
+                    return Ok(());
+                }
+            }
+        }
+        Err("no TrueType font for the plots' text: run scripts/setup.sh (it installs fonts-dejavu-core) or set RAED_FONT to a .ttf file".into())
+    })
+    .clone()
+    .map_err(|e| anyhow!(e))
+}
+
+const COLORS: [RGBColor; 8] = [
+    RGBColor(31, 119, 180),
+    RGBColor(255, 127, 14),
+    RGBColor(44, 160, 44),
+    RGBColor(214, 39, 40),
+    RGBColor(148, 103, 189),
+    RGBColor(140, 86, 75),
+    RGBColor(227, 119, 194),
+    RGBColor(127, 127, 127),
+];
+
+fn draw<DB: DrawingBackend>(area: DrawingArea<DB, Shift>, rows: &[&ConditionResult]) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("plot: {e}");
+    area.fill(&WHITE).map_err(e)?;
+    let pts = rows.iter().flat_map(|c| c.curve.iter());
+    let xmax = pts.clone().map(|p| p.env_steps).max().unwrap_or(1).max(1) as f64;
+    let lo = pts.clone().map(|p| p.lo).fold(f64::INFINITY, f64::min);
+    let hi = pts.map(|p| p.hi).fold(f64::NEG_INFINITY, f64::max);
+    let (lo, hi) = if lo.is_finite() && hi.is_finite() { (lo.min(0.0), hi) } else { (0.0, 1.0) };
+    let pad = ((hi - lo) * 0.05).max(1.0);
+    let title = format!("{}: {} (mean over seeds, 95% CI shaded)", rows[0].study, rows[0].task);
+    let mut chart = ChartBuilder::on(&area)
+        .caption(title, ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0f64..xmax * 1.02, lo - pad..hi + pad)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc("online environment steps")
+        .y_desc("evaluation return")
+        .x_label_formatter(&|x| if xmax >= 20_000.0 { format!("{:.0}k", x / 1000.0) } else { format!("{:.1}k", x / 1000.0) })
+        .y_label_formatter(&|y| format!("{y:.0}"))
+        .light_line_style(WHITE)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(e)?;
+    for (i, c) in rows.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        if c.curve.iter().any(|p| p.n >= 2) {
+            let upper = c.curve.iter().map(|p| (p.env_steps as f64, p.hi));
+            let lower: Vec<(f64, f64)> = c.curve.iter().rev().map(|p| (p.env_steps as f64, p.lo)).collect();
+            chart.draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), color.mix(0.18).filled()))).map_err(e)?;
+        }
+        let n = c.seeds.len();
+        chart
+            .draw_series(LineSeries::new(c.curve.iter().map(|p| (p.env_steps as f64, p.mean)), color.stroke_width(2)))
+            .map_err(e)?
+            .label(format!("{} ({n} seed{})", c.label, if n == 1 { "" } else { "s" }))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::LowerRight)
+        .draw()
+        .map_err(e)?;
+    area.present().map_err(e)?;
+    Ok(())
+}
+
+/// Writes report.md, report.json and the curves (one PNG and one SVG per
+/// study: `curves.png`/`curves.svg`, or `curves-STUDY.*` for several) into
+/// `out`; returns the files written.
+pub fn write(r: &Report, out: &Path) -> Result<Vec<PathBuf>> {
+    std::fs::create_dir_all(out)?;
+    let mut files = vec![out.join("report.md"), out.join("report.json")];
+    std::fs::write(&files[0], markdown(r))?;
+    std::fs::write(&files[1], serde_json::to_vec_pretty(r)?)?;
+    font()?;
+    let mut studies: Vec<&str> = r.conditions.iter().map(|c| c.study.as_str()).collect();
+    studies.dedup();
+    let several = studies.len() > 1;
+    for study in &studies {
+        let rows: Vec<&ConditionResult> = r.conditions.iter().filter(|c| &c.study == study && c.phase == Phase::Online && !c.curve.is_empty()).collect();
+        if rows.is_empty() {
+            continue;
+        }
+        let stem = if several { format!("curves-{study}") } else { "curves".into() };
+        let png = out.join(format!("{stem}.png"));
+        let svg = out.join(format!("{stem}.svg"));
+        draw(BitMapBackend::new(&png, (1000, 620)).into_drawing_area(), &rows)?;
+        draw(SVGBackend::new(&svg, (1000, 620)).into_drawing_area(), &rows)?;
+        files.push(png);
+        files.push(svg);
+    }
+    Ok(files)
+}
+
+/// `raed report`: builds, writes (into `out`, default the first directory)
+/// and prints the table.
+pub fn run(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
+    let r = build(dirs)?;
+    let out = out.map(Path::to_path_buf).unwrap_or_else(|| dirs[0].clone());
+    let files = write(&r, &out)?;
+    print!("{}", markdown(&r));
+    for f in files {
+        eprintln!("raed report: wrote {}", f.display());
+    }
+    Ok(())
+}

@@ -1,0 +1,136 @@
+//! `raed run` and `raed report` end to end, as a user runs them: a tiny
+//! study (a scratch condition and an RaE condition replaying it, one seed,
+//! SAC on `cartpole.balance`) produces its table and both plot files; the
+//! report's numbers are those of the metrics files; the RaE run receives
+//! offline items from the scratch run's archive (the daemon's counters and
+//! the batches' source tags say so); a second study selecting the first
+//! study's archive by tag receives items from it; a rerun skips complete
+//! runs.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::Command;
+
+mod common;
+use common::Root;
+
+const COMMON: &str = r#"
+task = "cartpole.balance"
+algorithm = "sac"
+agent = { policy_hidden = [32, 32], critic_hidden = [32, 32] }
+seeds = [0]
+env_steps = 1500
+batch_size = 32
+min_size = 300
+updates_per_step = 0.25
+eval_every_steps = 500
+eval_episodes = 1
+"#;
+
+fn raed(root: &Path, args: &[&str]) -> (bool, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(root).args(args).output().unwrap();
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.success(), text)
+}
+
+fn json(p: &Path) -> Value {
+    serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))).unwrap()
+}
+
+/// Every evaluation line of a metrics file: (env steps, return, final).
+fn evals(p: &Path) -> Vec<(u64, f64, bool)> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str::<Value>(l).unwrap())
+        .filter(|v| v["eval_return"].is_f64())
+        .map(|v| (v["env_steps"].as_u64().unwrap(), v["eval_return"].as_f64().unwrap(), v["final"].as_bool().unwrap_or(false)))
+        .collect()
+}
+
+#[test]
+fn a_study_runs_reports_replays_and_resumes() {
+    let root = Root::new();
+    let work = tempfile::tempdir().unwrap();
+    let out_a = work.path().join("a");
+    let study_a = work.path().join("a.toml");
+    std::fs::write(
+        &study_a,
+        format!("name = \"tinya\"\n{COMMON}\n[[condition]]\nname = \"prior\"\nkind = \"scratch\"\n\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nfrom = [\"prior\"]\n"),
+    )
+    .unwrap();
+    let (ok, log) = raed(root.path(), &["run", study_a.to_str().unwrap(), "--out", out_a.to_str().unwrap()]);
+    assert!(ok, "raed run failed:\n{log}");
+
+    // The table and both plots.
+    let md = std::fs::read_to_string(out_a.join("report.md")).unwrap();
+    assert!(md.contains("| prior | scratch |") && md.contains("| rae | rae |"), "{md}");
+    let png = std::fs::read(out_a.join("curves.png")).unwrap();
+    assert!(png.len() > 10_000 && png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG of a plot ({} bytes)", png.len());
+    let svg = std::fs::read_to_string(out_a.join("curves.svg")).unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains("polyline") && svg.contains("prior (1 seed)"), "not the curves' SVG");
+
+    // The report's numbers are the metrics files'.
+    let report = json(&out_a.join("report.json"));
+    let conditions = report["conditions"].as_array().unwrap();
+    assert_eq!(conditions.len(), 2);
+    let mut finals = Vec::new();
+    for c in conditions {
+        let label = c["label"].as_str().unwrap();
+        let e = evals(&out_a.join(label).join("seed0").join("metrics.jsonl"));
+        let fin = e.iter().rev().find(|x| x.2).expect("a final evaluation").1;
+        assert_eq!(c["final_returns"][0].as_f64().unwrap(), fin, "{label}");
+        assert_eq!(c["mean"].as_f64().unwrap(), fin, "{label}: one seed's mean is its value");
+        assert!(md.contains(&format!("| {label} | {} | sac | 1 | {fin:.1} |", c["kind"].as_str().unwrap())), "{label} row of\n{md}");
+        // Each curve point is that evaluation, on the 500-step grid.
+        let curve = c["curve"].as_array().unwrap();
+        assert!(curve.len() >= 3, "{label}: {curve:?}");
+        for p in curve {
+            let x = p["env_steps"].as_u64().unwrap();
+            let want = if x == 1500 { fin } else { e.iter().rev().find(|v| !v.2 && v.0 / 500 * 500 == x).unwrap().1 };
+            assert_eq!(p["mean"].as_f64().unwrap(), want, "{label} at {x}");
+        }
+        finals.push(fin);
+    }
+    let pct = conditions[1]["percent_of_scratch"].as_f64().unwrap();
+    assert!((pct - 100.0 * finals[1] / finals[0]).abs() < 1e-9);
+
+    // The RaE run replayed the prior run's archive at 1/2.
+    let prior = json(&out_a.join("prior/seed0/run.json"));
+    let rae = json(&out_a.join("rae/seed0/run.json"));
+    let prior_id = prior["archive"].as_str().unwrap().to_string();
+    assert_eq!(prior["status"], "complete");
+    assert!(prior["seal"]["steps"].as_u64().unwrap() >= 1500, "{prior}");
+    assert_eq!(rae["sources"], serde_json::json!([prior_id]));
+    let d = &rae["daemon_status"];
+    let (off, on) = (d["offline_items"].as_u64().unwrap(), d["online_items"].as_u64().unwrap());
+    assert!(off > 0 && (off as i64 - on as i64).abs() <= 1, "daemon counters: {off} offline, {on} online");
+    let by_archive = rae["summary"]["offline_items_by_archive"].as_object().unwrap();
+    assert_eq!(by_archive.keys().collect::<Vec<_>>(), vec![&prior_id], "source tags name the prior archive only");
+    assert_eq!(by_archive[&prior_id].as_u64().unwrap(), rae["summary"]["offline_items"].as_u64().unwrap());
+    assert_eq!(prior["daemon_status"]["offline_items"], 0);
+
+    // A second study selects the first study's archive by its tag.
+    let out_b = work.path().join("b");
+    let study_b = work.path().join("b.toml");
+    std::fs::write(
+        &study_b,
+        format!("name = \"tinyb\"\n{COMMON}\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nratio = 0.25\nselect = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"),
+    )
+    .unwrap();
+    let (ok, log) = raed(root.path(), &["run", study_b.to_str().unwrap(), "--out", out_b.to_str().unwrap()]);
+    assert!(ok, "second study failed:\n{log}");
+    let rb = json(&out_b.join("rae/seed0/run.json"));
+    let by_archive = rb["summary"]["offline_items_by_archive"].as_object().unwrap();
+    assert_eq!(by_archive.keys().collect::<Vec<_>>(), vec![&prior_id], "{rb}");
+    let d = &rb["daemon_status"];
+    let (off, on) = (d["offline_items"].as_u64().unwrap() as f64, d["online_items"].as_u64().unwrap() as f64);
+    assert!(off > 0.0 && (off / (off + on) - 0.25).abs() < 0.01, "realised share {}", off / (off + on));
+
+    // A rerun skips both complete runs and changes none of them.
+    let before = std::fs::read(out_a.join("rae/seed0/run.json")).unwrap();
+    let (ok, log) = raed(root.path(), &["run", study_a.to_str().unwrap(), "--out", out_a.to_str().unwrap()]);
+    assert!(ok, "rerun failed:\n{log}");
+    assert_eq!(log.matches("is complete: skipped").count(), 2, "{log}");
+    assert_eq!(std::fs::read(out_a.join("rae/seed0/run.json")).unwrap(), before);
+}

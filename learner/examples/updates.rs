@@ -1,0 +1,67 @@
+//! Updates per second of an agent on fixed random batches (the update
+//! alone: batches are on the device before timing), for the speed
+//! comparison with PyTorch (scripts/bench-learner.sh).
+//!
+//! ```text
+//! cargo run --release -p raed-learner --example updates -- \
+//!     --algo sac --obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 \
+//!     --updates 300 --warmup 20 --reps 3
+//! ```
+//! Prints one JSON line: updates/s per repetition and the median.
+
+use raed_client::schema::{DType, Field, Schema};
+use raed_learner::agent;
+use raed_learner::data::{Features, HostBatch};
+use std::time::Instant;
+
+fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
+    match args.iter().position(|a| a == name) {
+        Some(i) => args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{name} takes a value")),
+        None => default,
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().collect();
+    let algo: String = arg(&args, "--algo", "sac".to_string());
+    let (d, a, b): (usize, usize, usize) = (arg(&args, "--obs", 5), arg(&args, "--act", 1), arg(&args, "--batch", 256));
+    let hidden: String = arg(&args, "--hidden", "256,256".to_string());
+    let threads: usize = arg(&args, "--threads", 1);
+    let (updates, warmup, reps): (usize, usize, usize) = (arg(&args, "--updates", 300), arg(&args, "--warmup", 20), arg(&args, "--reps", 3));
+    let schema = Schema::new(vec![Field::new("state", DType::F32, &[d])], (DType::F32, &[a])).expect("a valid schema");
+    let features = Features::new(&schema, None, &vec![-1.0; a], &vec![1.0; a]).expect("state features");
+    let device = raed_learner::cpu_device(threads, 0);
+    let config = format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n");
+    let mut agent = agent::make(&algo, &config, features.clone(), &device).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
+    let mut rng = raed_client::rng::Rng::new(1);
+    let mut u = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| lo + (hi - lo) * rng.unit() as f32).collect() };
+    let batches: Vec<_> = (0..8)
+        .map(|_| {
+            let h = HostBatch {
+                size: b,
+                obs: u(b * d, -1.0, 1.0),
+                next_obs: u(b * d, -1.0, 1.0),
+                action: u(b * a, -1.0, 1.0),
+                reward: u(b, 0.0, 1.0),
+                discount: vec![0.95; b],
+                ..HostBatch::default()
+            };
+            h.to_device(&features, &device)
+        })
+        .collect();
+    for i in 0..warmup {
+        agent.update(&batches[i % 8]);
+    }
+    let mut rates = Vec::new();
+    for _ in 0..reps {
+        let t = Instant::now();
+        for i in 0..updates {
+            agent.update(&batches[i % 8]);
+        }
+        rates.push(updates as f64 / t.elapsed().as_secs_f64());
+    }
+    let mut sorted = rates.clone();
+    sorted.sort_by(f64::total_cmp);
+    let line = serde_json::json!({ "impl": "burn", "algo": algo, "threads": threads, "batch": b, "obs": d, "act": a, "hidden": hidden, "updates_per_s": rates, "median": sorted[sorted.len() / 2] });
+    println!("{line}");
+}

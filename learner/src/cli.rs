@@ -1,0 +1,121 @@
+//! `rae-learner`: trains an agent from an experiment's mixed batch stream
+//! and publishes its policy to the actors.
+//!
+//! ```text
+//! rae-learner --root R -x run-1 --task cartpole.swingup --algo sac --seed 1 \
+//!     [--config agent.toml] [--max-env-steps N | --max-updates U] \
+//!     [--publish-every K] [--eval-every-steps E --eval-episodes M] \
+//!     [--metrics run/metrics.jsonl] [--checkpoint-dir run/ckpt] \
+//!     [--init-from DIR] [--reset-every K] [--threads T]
+//! ```
+
+use clap::Parser;
+use crate::train::{self, TrainOptions};
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+#[derive(Parser, Debug)]
+#[command(name = "rae-learner", version, about = "Train an off-policy agent from a raed experiment's mixed batches")]
+struct Args {
+    #[arg(long, env = "RAED_ROOT")]
+    root: PathBuf,
+    #[arg(long, short = 'x')]
+    experiment: String,
+    /// The task (action bounds, evaluation episodes).
+    #[arg(long, short = 't')]
+    task: String,
+    /// The agent (see --list).
+    #[arg(long, default_value = "sac")]
+    algo: String,
+    /// A TOML file with the agent's settings (unknown keys are refused).
+    #[arg(long)]
+    config: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// burn's CPU threads (one leaves the other core to actors and the daemon).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
+    #[arg(long, default_value_t = 256)]
+    batch_size: usize,
+    #[arg(long, default_value_t = 5)]
+    nstep: u32,
+    #[arg(long, default_value_t = 0.99)]
+    gamma: f32,
+    #[arg(long)]
+    max_updates: Option<u64>,
+    #[arg(long)]
+    max_env_steps: Option<u64>,
+    #[arg(long, default_value_t = 100)]
+    publish_every: u64,
+    #[arg(long, default_value_t = 10_000)]
+    eval_every_steps: u64,
+    #[arg(long, default_value_t = 2)]
+    eval_episodes: u64,
+    /// Seeds the evaluation episodes (default: derived from --seed); give
+    /// runs that are compared the same one.
+    #[arg(long)]
+    eval_seed: Option<u64>,
+    #[arg(long)]
+    metrics: Option<PathBuf>,
+    #[arg(long)]
+    checkpoint_dir: Option<PathBuf>,
+    #[arg(long, default_value_t = 10_000)]
+    checkpoint_every: u64,
+    /// Start from a checkpoint's weights (finetune; or resume).
+    #[arg(long)]
+    init_from: Option<PathBuf>,
+    /// Random weight reset every K updates (0: never).
+    #[arg(long, default_value_t = 0)]
+    reset_every: u64,
+    #[arg(long, default_value_t = 10.0)]
+    progress_secs: f64,
+}
+
+/// Runs the command line `args` (the first is the program name), as
+/// `rae-learner` and `raed learner` do.
+pub fn main_from<I, T>(args: I) -> ExitCode
+where
+    I: IntoIterator<Item = T>,
+    T: Into<std::ffi::OsString> + Clone,
+{
+    let a = Args::parse_from(args);
+    let agent_config = match &a.config {
+        Some(p) => match std::fs::read_to_string(p) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("rae-learner: cannot read {}: {e}", p.display());
+                return ExitCode::from(2);
+            }
+        },
+        None => String::new(),
+    };
+    let mut o = TrainOptions::new(a.root, &a.experiment, &a.task, &a.algo);
+    o.agent_config = agent_config;
+    o.seed = a.seed;
+    o.threads = a.threads;
+    o.batch_size = a.batch_size;
+    o.nstep = a.nstep;
+    o.gamma = a.gamma;
+    o.max_updates = a.max_updates;
+    o.max_env_steps = a.max_env_steps;
+    o.publish_every = a.publish_every;
+    o.eval_every_steps = a.eval_every_steps;
+    o.eval_episodes = a.eval_episodes;
+    o.eval_seed = a.eval_seed;
+    o.metrics = a.metrics;
+    o.checkpoint_dir = a.checkpoint_dir;
+    o.checkpoint_every = a.checkpoint_every;
+    o.init_from = a.init_from;
+    o.reset_every = a.reset_every;
+    o.progress_secs = a.progress_secs;
+    match train::train(&o, std::io::stderr()) {
+        Ok(s) => {
+            println!("{}", serde_json::json!({ "event": "summary", "summary": s }));
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("rae-learner: {e:#}");
+            ExitCode::from(1)
+        }
+    }
+}
