@@ -6,14 +6,19 @@
 # in the same run. Medians of REPS repetitions of UPDATES updates.
 #
 #   scripts/bench-learner.sh [UPDATES] [REPS]     (defaults 300 3)
+# RAED_UPDATES_BIN=PATH uses a prebuilt `updates` example.
 # Pixel agents (64x64) are not measured: the pixel encoder is not built.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 updates="${1:-300}"; reps="${2:-3}"
 ./scripts/setup.sh >/dev/null
 ./bench/learner/setup.sh >/dev/null
-cargo build --release --locked -q -p raed-learner --example updates
-bin="${CARGO_TARGET_DIR:-target}/release/examples/updates"
+if [ -n "${RAED_UPDATES_BIN:-}" ]; then
+    bin="$RAED_UPDATES_BIN" # a prebuilt `updates` example (no build)
+else
+    cargo build --release --locked -q -p raed-learner --example updates
+    bin="${CARGO_TARGET_DIR:-target}/release/examples/updates"
+fi
 shape=(--obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 --updates "$updates" --warmup 20 --reps "$reps")
 out="$(mktemp)"
 bench/learner/.venv/bin/python bench/learner/sac_torch.py "${shape[@]}" | tee -a "$out"

@@ -158,12 +158,19 @@ fn main() -> ExitCode {
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
         Command::Run { study, out, dry_run } => {
-            study::run(&study::RunOptions { study, root, root_given, out, dry_run }).and_then(|out| {
+            study::run(&study::RunOptions { study, root, root_given, out, dry_run }).and_then(|(out, failures)| {
                 if dry_run {
                     return Ok(ExitCode::SUCCESS);
                 }
-                report::run(&[out], None)?;
-                Ok(ExitCode::SUCCESS)
+                // The report of what is complete, failures or not.
+                let reported = report::run(&[out], None);
+                if !failures.is_empty() {
+                    if let Err(e) = reported {
+                        eprintln!("raed: report: {e:#}");
+                    }
+                    return Ok(ExitCode::from(1));
+                }
+                reported.map(|_| ExitCode::SUCCESS)
             })
         }
         Command::Report { dirs, out } => report::run(&dirs, out.as_deref()).map(|_| ExitCode::SUCCESS),

@@ -7,7 +7,8 @@
 //! archive and leaves the run's config, metrics, checkpoint and archive id
 //! in its directory. Conditions that replay data name earlier conditions
 //! (`from`), whose archives are found through their runs' `run.json`.
-//! A rerun skips complete runs; Ctrl-C stops cleanly (runs in flight end
+//! A failed run is recorded and the others go on; a rerun skips complete
+//! runs (and retries the rest); Ctrl-C stops cleanly (runs in flight end
 //! `interrupted` and rerun from the start next time).
 
 use anyhow::{anyhow, bail, Context, Result};
@@ -887,8 +888,9 @@ fn finish(a: &mut Active, root: &Path, mp: &MultiProgress, status: &str, error: 
     Ok(rec)
 }
 
-/// `raed run`: runs the study's plan; returns its output directory.
-pub fn run(o: &RunOptions) -> Result<PathBuf> {
+/// `raed run`: runs the study's plan; returns its output directory and
+/// the runs that failed (a failed run does not stop the others).
+pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     let study = Study::load(&o.study)?;
     let out = o.out.clone().or_else(|| study.out.clone()).unwrap_or_else(|| PathBuf::from("runs").join(&study.name));
     let root = if o.root_given { o.root.clone() } else { study.root.clone().unwrap_or_else(|| o.root.clone()) };
@@ -899,7 +901,7 @@ pub fn run(o: &RunOptions) -> Result<PathBuf> {
                 println!("{:<28} {:?} {:?} algo {} budget {} from {:?} -> {}", format!("{}/seed{}", r.label, r.seed), r.phase, r.schedule, r.algorithm, r.budget, r.from, r.dir.display());
             }
         }
-        return Ok(out);
+        return Ok((out, Vec::new()));
     }
     plan_pixels(&study)?;
     std::fs::create_dir_all(&out)?;
@@ -916,6 +918,7 @@ pub fn run(o: &RunOptions) -> Result<PathBuf> {
     let hidden = mp.is_hidden();
     let total: usize = plan.groups.iter().map(Vec::len).sum();
     let mut done = 0usize;
+    let mut failures: Vec<String> = Vec::new();
     let result = (|| -> Result<()> {
         for g in &plan.groups {
             let mut queue: Vec<&RunPlan> = Vec::new();
@@ -929,16 +932,19 @@ pub fn run(o: &RunOptions) -> Result<PathBuf> {
             }
             queue.reverse();
             let mut active: Vec<Active> = Vec::new();
-            let mut failed: Option<anyhow::Error> = None;
             while !queue.is_empty() || !active.is_empty() {
-                while active.len() < study.parallel && failed.is_none() && !STOP.load(Ordering::SeqCst) {
+                while active.len() < study.parallel && !STOP.load(Ordering::SeqCst) {
                     let Some(r) = queue.pop() else { break };
                     match start_run(&study, r, &plan.groups, &root, &mp) {
                         Ok(a) => active.push(a),
-                        Err(e) => failed = Some(e.context(format!("starting {}/seed{}", r.label, r.seed))),
+                        Err(e) => {
+                            let line = format!("{}/seed{}: cannot start: {e:#}", r.label, r.seed);
+                            eprintln!("raed run: {line}");
+                            failures.push(line);
+                        }
                     }
                 }
-                if STOP.load(Ordering::SeqCst) || failed.is_some() {
+                if STOP.load(Ordering::SeqCst) {
                     queue.clear();
                 }
                 let mut k = 0;
@@ -948,22 +954,17 @@ pub fn run(o: &RunOptions) -> Result<PathBuf> {
                         Ok(Some(rec)) => {
                             active.remove(k);
                             done += usize::from(rec.status == "complete");
-                            if rec.status == "failed" && failed.is_none() {
-                                failed = Some(anyhow!("{}/seed{} failed: {}", rec.plan.label, rec.plan.seed, rec.error.unwrap_or_default()));
-                                STOP.store(true, Ordering::SeqCst);
+                            if rec.status == "failed" {
+                                failures.push(format!("{}/seed{}: {}", rec.plan.label, rec.plan.seed, rec.error.unwrap_or_default()));
                             }
                         }
                         Err(e) => {
-                            active.remove(k);
-                            failed.get_or_insert(e);
-                            STOP.store(true, Ordering::SeqCst);
+                            let a = active.remove(k);
+                            failures.push(format!("{}/seed{}: {e:#}", a.plan.label, a.plan.seed));
                         }
                     }
                 }
                 std::thread::sleep(Duration::from_millis(250));
-            }
-            if let Some(e) = failed {
-                return Err(e);
             }
             if STOP.load(Ordering::SeqCst) {
                 bail!("interrupted: {done} of {total} runs complete; rerun the same command to continue");
@@ -973,6 +974,12 @@ pub fn run(o: &RunOptions) -> Result<PathBuf> {
     })();
     daemon.stop();
     result?;
+    if !failures.is_empty() {
+        // Later runs went on (those needing a failed run's data could not
+        // start); a rerun retries every run that is not complete.
+        eprintln!("raed run: {} of {total} runs complete; {} failed:\n  {}", done, failures.len(), failures.join("\n  "));
+        return Ok((out, failures));
+    }
     eprintln!("raed run: {total} runs complete in {}", out.display());
-    Ok(out)
+    Ok((out, failures))
 }

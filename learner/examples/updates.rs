@@ -31,7 +31,8 @@ fn main() {
     let schema = Schema::new(vec![Field::new("state", DType::F32, &[d])], (DType::F32, &[a])).expect("a valid schema");
     let features = Features::new(&schema, None, &vec![-1.0; a], &vec![1.0; a]).expect("state features");
     let device = raed_learner::cpu_device(threads, 0);
-    let config = format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n");
+    // BC has no critic.
+    let config = if algo == "bc" { format!("policy_hidden = [{hidden}]\n") } else { format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n") };
     let mut agent = agent::make(&algo, &config, features.clone(), &device).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
     let mut rng = raed_client::rng::Rng::new(1);
     let mut u = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| lo + (hi - lo) * rng.unit() as f32).collect() };

@@ -190,8 +190,9 @@ impl Control {
     pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
         let body = serde_json::to_vec(req).map_err(|e| IpcError::Protocol(e.to_string()))?;
         // A client just created may not be connected to the server yet (a
-        // busy daemon connects it on its next turn): retry for up to 5 s
-        // before concluding that no daemon runs.
+        // busy daemon connects it on its next turn, and on a saturated
+        // machine that turn can take seconds): retry for up to
+        // CONTROL_TIMEOUT before concluding that no daemon runs.
         let mut tries = 0;
         let pending = loop {
             let p = self
@@ -205,7 +206,7 @@ impl Control {
                 break p;
             }
             tries += 1;
-            if tries > 500 {
+            if tries > CONTROL_TIMEOUT.as_millis() / 10 {
                 return Err(IpcError::NoDaemon { root: self.root.clone() });
             }
             drop(p);
