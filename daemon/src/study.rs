@@ -442,6 +442,9 @@ pub struct RunRecord {
     /// (steps, episodes, batches, offline and online items, the realised
     /// share).
     pub daemon_status: Option<Value>,
+    /// Failed actor processes replaced during the run.
+    #[serde(default)]
+    pub actor_restarts: u64,
     pub wall_seconds: f64,
     pub error: Option<String>,
 }
@@ -609,6 +612,7 @@ struct Active {
     bar: ProgressBar,
     sources: Vec<String>,
     init_from: Option<PathBuf>,
+    actor_restarts: u64,
 }
 
 fn exe() -> Result<PathBuf> {
@@ -739,29 +743,8 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         .context("cannot start the learner")?;
     let mut actors = Vec::new();
     if online {
-        let per_actor = plan.budget.div_ceil(study.actors as u64) + 2000;
         for k in 0..study.actors {
-            let mut a = Command::new(exe()?);
-            a.arg("actor")
-                .arg("--root")
-                .arg(root)
-                .args(["-x", &plan.experiment, "--task", &plan.task, "--policy", "params", "-q"])
-                .args(["--seed", &(plan.seed * 1000 + k as u64 + 1).to_string(), "--envs", &study.envs_per_actor.to_string()])
-                .args(["--noise", &study.noise(&plan.algorithm).to_string(), "--steps", &per_actor.to_string()]);
-            if let Some(p) = &study.pixels {
-                a.args(["--pixels", p]);
-                if study.pixels_only {
-                    a.arg("--pixels-only");
-                }
-            }
-            let a = a
-                .stdin(Stdio::null())
-                .stdout(std::fs::File::create(plan.dir.join(format!("actor-{k}.jsonl")))?)
-                .stderr(std::fs::File::create(plan.dir.join(format!("actor-{k}.log")))?)
-                .process_group(0)
-                .spawn()
-                .context("cannot start an actor")?;
-            actors.push(a);
+            actors.push(spawn_actor(study, plan, root, k, 0)?);
         }
     }
     let bar = mp.add(ProgressBar::new(plan.budget));
@@ -772,15 +755,40 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     );
     bar.set_prefix(format!("{}/seed{}", plan.label, plan.seed));
     bar.set_message(if online { "starting" } else { "offline updates" });
-    Ok(Active { plan: plan.clone(), learner, actors, started: Instant::now(), actors_done_at: None, tail: Tail::default(), bar, sources, init_from })
+    Ok(Active { plan: plan.clone(), learner, actors, started: Instant::now(), actors_done_at: None, tail: Tail::default(), bar, sources, init_from, actor_restarts: 0 })
 }
+
+/// Actor process `k` of a run; a replacement (`attempt` > 0) gets its own
+/// seed and appends to the same log.
+fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u64) -> Result<Child> {
+    let per_actor = plan.budget.div_ceil(study.actors as u64) + 2000;
+    let mut a = Command::new(exe()?);
+    a.arg("actor")
+        .arg("--root")
+        .arg(root)
+        .args(["-x", &plan.experiment, "--task", &plan.task, "--policy", "params", "-q"])
+        .args(["--seed", &(plan.seed * 1000 + k as u64 + 1 + 100 * attempt).to_string(), "--envs", &study.envs_per_actor.to_string()])
+        .args(["--noise", &study.noise(&plan.algorithm).to_string(), "--steps", &per_actor.to_string()]);
+    if let Some(p) = &study.pixels {
+        a.args(["--pixels", p]);
+        if study.pixels_only {
+            a.arg("--pixels-only");
+        }
+    }
+    let log = std::fs::OpenOptions::new().create(true).append(true).open(plan.dir.join(format!("actor-{k}.log")))?;
+    let out = std::fs::OpenOptions::new().create(true).append(true).open(plan.dir.join(format!("actor-{k}.jsonl")))?;
+    a.stdin(Stdio::null()).stdout(out).stderr(log).process_group(0).spawn().context("cannot start an actor")
+}
+
+/// Replacements of failed actors a run may make.
+const ACTOR_RESTARTS: u64 = 5;
 
 fn plan_pixels(study: &Study) -> Result<Option<raed_actors::PixelConfig>> {
     study.pixels.as_deref().map(raed_actors::PixelConfig::parse).transpose().map_err(|e| anyhow!("pixels: {e}"))
 }
 
 /// Polls a run; `Some` once it has ended.
-fn poll_run(a: &mut Active, root: &Path, mp: &MultiProgress, hidden: bool) -> Result<Option<RunRecord>> {
+fn poll_run(study: &Study, a: &mut Active, root: &Path, mp: &MultiProgress, hidden: bool) -> Result<Option<RunRecord>> {
     a.tail.poll(&a.plan.dir.join("metrics.jsonl"));
     let online = a.plan.phase == Phase::Online;
     a.bar.set_position(if online { a.tail.env_steps.min(a.plan.budget) } else { a.tail.update.min(a.plan.budget) });
@@ -802,6 +810,21 @@ fn poll_run(a: &mut Active, root: &Path, mp: &MultiProgress, hidden: bool) -> Re
             None
         }
         None => {
+            // An actor that failed (a crash, a lost daemon connection) while
+            // the run goes on is replaced, a few times at most; one that
+            // ended its step budget is not.
+            for k in 0..a.actors.len() {
+                if let Ok(Some(st)) = a.actors[k].try_wait() {
+                    if !st.success() && a.actor_restarts < ACTOR_RESTARTS && a.tail.env_steps < a.plan.budget {
+                        a.actor_restarts += 1;
+                        let line = format!("raed run: {}/seed{}: actor {k} exited ({st}); starting a replacement", a.plan.label, a.plan.seed);
+                        if mp.println(&line).is_err() || hidden {
+                            eprintln!("{line}");
+                        }
+                        a.actors[k] = spawn_actor(study, &a.plan, root, k, a.actor_restarts)?;
+                    }
+                }
+            }
             if online && a.actors.iter_mut().all(|c| matches!(c.try_wait(), Ok(Some(_)))) {
                 let since = *a.actors_done_at.get_or_insert_with(Instant::now);
                 if since.elapsed() > Duration::from_secs(120) {
@@ -874,6 +897,7 @@ fn finish(a: &mut Active, root: &Path, mp: &MultiProgress, status: &str, error: 
         summary,
         seal,
         daemon_status,
+        actor_restarts: a.actor_restarts,
         wall_seconds: a.started.elapsed().as_secs_f64(),
         error,
     };
@@ -949,7 +973,7 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
                 }
                 let mut k = 0;
                 while k < active.len() {
-                    match poll_run(&mut active[k], &root, &mp, hidden) {
+                    match poll_run(&study, &mut active[k], &root, &mp, hidden) {
                         Ok(None) => k += 1,
                         Ok(Some(rec)) => {
                             active.remove(k);
