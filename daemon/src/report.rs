@@ -168,7 +168,24 @@ pub fn build(dirs: &[PathBuf]) -> Result<Report> {
         }
         find_records(d, 3, &mut recs, &mut incomplete);
     }
-    // Conditions in plan order: a study's groups, then by label.
+    // Conditions in plan order: studies as given, and within one the order
+    // of its study.json (the order the runs ran in), else by label.
+    let mut plan_order: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for d in dirs {
+        if let Ok(bytes) = std::fs::read(d.join("study.json")) {
+            if let Ok(v) = serde_json::from_slice::<Value>(&bytes) {
+                let study = v["study"]["name"].as_str().unwrap_or_default().to_string();
+                let labels = plan_order.entry(study).or_default();
+                for r in v["runs"].as_array().into_iter().flatten().flat_map(|g| g.as_array().into_iter().flatten()) {
+                    if let Some(l) = r["label"].as_str() {
+                        if !labels.iter().any(|x| x == l) {
+                            labels.push(l.to_string());
+                        }
+                    }
+                }
+            }
+        }
+    }
     let mut order: Vec<(String, String)> = Vec::new();
     let mut groups: BTreeMap<(String, String), Vec<(PathBuf, RunRecord)>> = BTreeMap::new();
     for (dir, r) in recs {
@@ -182,6 +199,16 @@ pub fn build(dirs: &[PathBuf]) -> Result<Report> {
         }
         groups.entry(key).or_default().push((dir, r));
     }
+    let studies: Vec<String> = order.iter().fold(Vec::new(), |mut v, k| {
+        if !v.contains(&k.0) {
+            v.push(k.0.clone());
+        }
+        v
+    });
+    order.sort_by_key(|(study, label)| {
+        let rank = plan_order.get(study).and_then(|l| l.iter().position(|x| x == label)).unwrap_or(usize::MAX);
+        (studies.iter().position(|s| s == study), rank, label.clone())
+    });
     let mut conditions = Vec::new();
     for key in &order {
         let runs = &groups[key];
