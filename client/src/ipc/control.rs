@@ -187,7 +187,30 @@ impl Control {
     }
 
     /// Sends a request; returns the daemon's JSON answer, or its refusal.
+    /// A request that only reads (status, lists, a writer's info, a flush
+    /// barrier) is sent again when its answer channel drops while the
+    /// daemon's service stands (seen under heavy load and while the daemon
+    /// cleans up a killed peer's resources), a few times within
+    /// CONTROL_TIMEOUT.
     pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
+        let idempotent = matches!(
+            req,
+            ControlRequest::Status | ControlRequest::ListExperiments | ControlRequest::ListArchives | ControlRequest::OpenWriter { .. } | ControlRequest::Barrier { .. }
+        );
+        let start = Instant::now();
+        let mut tries = 0;
+        loop {
+            match self.call_once(req) {
+                Err(IpcError::NoDaemon { .. }) if idempotent && tries < 5 && start.elapsed() < CONTROL_TIMEOUT => {
+                    tries += 1;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
+                r => return r,
+            }
+        }
+    }
+
+    fn call_once(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
         let body = serde_json::to_vec(req).map_err(|e| IpcError::Protocol(e.to_string()))?;
         // A client just created may not be connected to the server yet (a
         // busy daemon connects it on its next turn, and on a saturated
