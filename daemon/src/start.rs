@@ -238,7 +238,8 @@ impl Daemon {
             for s in self.streams.values_mut() {
                 if let Some(e) = self.experiments.get_mut(&s.experiment) {
                     let wait = Duration::from_millis(e.exp.spec.rate.max_wait_ms);
-                    work += s.serve(&mut e.limiter, wait);
+                    let env_steps = e.exp.stats.steps.saturating_sub(e.exp.stats.episodes);
+                    work += s.serve(&mut e.limiter, wait, env_steps);
                 }
             }
             if last_tick.elapsed() >= self.settings.liveness {

@@ -81,7 +81,7 @@ impl Stream {
     }
 
     /// Serves what it can; returns the batches served.
-    pub fn serve(&mut self, limiter: &mut Limiter, max_wait: Duration) -> usize {
+    pub fn serve(&mut self, limiter: &mut Limiter, max_wait: Duration, env_steps: u64) -> usize {
         while let Ok(Some(r)) = self.server.receive() {
             self.queue.push_back((r, Instant::now()));
         }
@@ -106,7 +106,7 @@ impl Stream {
                 self.waiting = Some(why);
                 break;
             }
-            match self.respond() {
+            match self.respond(env_steps) {
                 Ok(Some((off, on))) => {
                     limiter.sampled(b, off, on, offline_only);
                     served += 1;
@@ -134,7 +134,7 @@ impl Stream {
     }
 
     /// Samples into the loaned response of the front request and sends it.
-    fn respond(&mut self) -> Result<Option<(u64, u64)>, SampleError> {
+    fn respond(&mut self, env_steps: u64) -> Result<Option<(u64, u64)>, SampleError> {
         let total = self.sampler.layout().total_len;
         let (req, _) = self.queue.front().expect("front exists");
         let mut resp = match req.loan_slice_uninit(RESPONSE_HEADER_LEN + 64 + total) {
@@ -156,7 +156,7 @@ impl Stream {
         let start = RESPONSE_HEADER_LEN + pad;
         let info = self.sampler.sample_into(&mut bytes[start..start + total])?;
         bytes[..start].fill(0);
-        encode_response_header(bytes, STATUS_OK, info.index, info.offline as u32, info.online as u32, pad as u32, total as u64, 0);
+        encode_response_header(bytes, STATUS_OK, info.index, info.offline as u32, info.online as u32, pad as u32, total as u64, 0, env_steps);
         // SAFETY: as above: every byte is initialised memory.
         let resp = unsafe { resp.assume_init() };
         let _ = resp.send();
@@ -171,7 +171,7 @@ impl Stream {
         if let Ok(mut r) = req.loan_slice_uninit(RESPONSE_HEADER_LEN + msg.len()) {
             let p = r.payload_mut();
             let mut head = [0u8; RESPONSE_HEADER_LEN];
-            encode_response_header(&mut head, STATUS_ERROR, 0, 0, 0, 0, 0, msg.len() as u32);
+            encode_response_header(&mut head, STATUS_ERROR, 0, 0, 0, 0, 0, msg.len() as u32, 0);
             for (d, s) in p.iter_mut().zip(head.iter().chain(msg)) {
                 d.write(*s);
             }

@@ -122,9 +122,11 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
     let control = Control::connect(root).unwrap();
     let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, ..SamplerConfig::default() }, prefetch: 2 };
     let mut stream = BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap();
-    let (mut off, mut on, mut digest) = (0u64, 0u64, 0u64);
+    let (mut off, mut on, mut digest, mut env_steps) = (0u64, 0u64, 0u64, 0u64);
     for _ in 0..batches {
         let got = stream.next().unwrap();
+        assert!(got.env_steps >= env_steps, "the experiment's env steps went back: {} after {env_steps}", got.env_steps);
+        env_steps = got.env_steps;
         if want_offline >= 0 {
             assert_eq!(i64::from(got.offline), want_offline, "batch {}", got.index);
         }
@@ -148,7 +150,7 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             digest = digest.wrapping_mul(31).wrapping_add(u64::from(x) ^ k as u64);
         }
     }
-    serde_json::json!({ "offline": off, "online": on, "digest": digest })
+    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps })
 }
 
 /// Every episode each actor sent is in the archive exactly once, byte for byte.
@@ -199,13 +201,22 @@ fn eight_actors_two_learners_mixed_batches() {
     for a in actors {
         steps += result_of(a)["steps"].as_u64().unwrap();
     }
+    let mut stamped = Vec::new();
     for l in learners {
         let v = result_of(l);
         assert_eq!((v["offline"].as_u64(), v["online"].as_u64()), (Some(40 * 32), Some(40 * 32)));
+        stamped.push(v["env_steps"].as_u64().unwrap());
     }
     let status = c.call(&ControlRequest::Status).unwrap();
     let e = &status["experiments"][0];
     assert_eq!(e["steps_ingested"].as_u64(), Some(steps));
+    // Each batch carried the experiment's env steps (transitions: steps
+    // less one per episode) at its sampling: online items were there, so
+    // some, and never more than the actors sent.
+    let transitions = steps - e["episodes"].as_u64().unwrap();
+    for s in stamped {
+        assert!(s > 0 && s <= transitions, "a batch stamped {s} env steps of {transitions}");
+    }
     assert!(e["rejected_chunks"].as_object().unwrap().is_empty(), "{e}");
     assert_eq!(e["realised_offline_share"].as_f64(), Some(0.5));
     c.call(&ControlRequest::CloseExperiment { name: "main".into() }).unwrap();

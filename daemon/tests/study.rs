@@ -82,11 +82,13 @@ fn a_study_runs_reports_replays_and_resumes() {
         assert_eq!(c["final_returns"][0].as_f64().unwrap(), fin, "{label}");
         assert_eq!(c["mean"].as_f64().unwrap(), fin, "{label}: one seed's mean is its value");
         assert!(md.contains(&format!("| {label} | {} | sac | 1 | {fin:.1} |", c["kind"].as_str().unwrap())), "{label} row of\n{md}");
-        // Each curve point is that evaluation, on the 500-step grid (how
-        // many periodic evaluations a run gets depends on how far the
-        // actors ran ahead of the learner; at least one, and the final).
+        // Each curve point is that evaluation, on the 500-step grid: the
+        // learner's clock is the env-step count the daemon stamps on each
+        // batch, so every grid point gets its evaluation however fast the
+        // actors run (pacing bounds how far they run ahead), then the final.
         let curve = c["curve"].as_array().unwrap();
-        assert!(curve.len() >= 2 && curve.last().unwrap()["env_steps"] == 1500, "{label}: {curve:?}");
+        let xs: Vec<u64> = curve.iter().map(|p| p["env_steps"].as_u64().unwrap()).collect();
+        assert_eq!(xs, [500, 1000, 1500], "{label}: {curve:?}");
         for p in curve {
             let x = p["env_steps"].as_u64().unwrap();
             let want = if x == 1500 { fin } else { e.iter().rev().find(|v| !v.2 && v.0 / 500 * 500 == x).unwrap().1 };

@@ -197,6 +197,11 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             Err(IpcError::Refused(_)) | Err(IpcError::Timeout { .. }) => continue, // waiting for data
             Err(e) => return Err(e.into()),
         };
+        // The daemon stamps each batch with the experiment's env steps: the
+        // evaluation grid and the budget follow them exactly, however fast
+        // the actors run (the 200 ms poll above covers the waits between
+        // batches).
+        steps = steps.max(got.env_steps);
         let batch = got.batch()?;
         if got.offline > 0 {
             let (source, _) = batch.array::<i32>("source")?;
@@ -222,7 +227,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         if let (Some(dir), true) = (&opts.checkpoint_dir, opts.checkpoint_every > 0 && u % opts.checkpoint_every == 0) {
             agent.save(dir)?;
         }
-        let eval = if opts.eval_every_steps > 0 && steps >= next_eval {
+        // At the budget the final evaluation below stands for this one.
+        let at_budget = opts.max_env_steps.is_some_and(|n| steps >= n);
+        let eval = if opts.eval_every_steps > 0 && steps >= next_eval && !at_budget {
             next_eval = (steps / opts.eval_every_steps + 1) * opts.eval_every_steps;
             let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
             let seed = opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003));

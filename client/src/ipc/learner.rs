@@ -26,9 +26,10 @@ pub const STATUS_ERROR: u32 = 1;
 
 /// Encodes a response header: magic, status, batch index, offline and
 /// online item counts, padding before the batch, batch length, message
-/// length (an error message follows the header when status != 0).
+/// length (an error message follows the header when status != 0), and the
+/// experiment's environment steps when the batch was sampled.
 #[allow(clippy::too_many_arguments)]
-pub fn encode_response_header(b: &mut [u8], status: u32, index: u64, offline: u32, online: u32, pad: u32, len: u64, msg_len: u32) {
+pub fn encode_response_header(b: &mut [u8], status: u32, index: u64, offline: u32, online: u32, pad: u32, len: u64, msg_len: u32, env_steps: u64) {
     b[0..4].copy_from_slice(&RESPONSE_MAGIC.to_le_bytes());
     b[4..8].copy_from_slice(&status.to_le_bytes());
     b[8..16].copy_from_slice(&index.to_le_bytes());
@@ -37,6 +38,7 @@ pub fn encode_response_header(b: &mut [u8], status: u32, index: u64, offline: u3
     b[24..28].copy_from_slice(&pad.to_le_bytes());
     b[28..36].copy_from_slice(&len.to_le_bytes());
     b[36..40].copy_from_slice(&msg_len.to_le_bytes());
+    b[40..48].copy_from_slice(&env_steps.to_le_bytes());
 }
 
 
@@ -50,6 +52,10 @@ pub struct ReceivedBatch {
     pub index: u64,
     pub offline: u32,
     pub online: u32,
+    /// The experiment's environment steps (transitions ingested) when the
+    /// daemon sampled this batch: a learner's clock in env steps, exact per
+    /// batch, with no control call.
+    pub env_steps: u64,
     offset: usize,
 }
 
@@ -155,6 +161,7 @@ impl BatchStream {
             return Err(IpcError::Refused(msg));
         }
         let (index, offline, online, pad) = (u64_at(p, 8), u32_at(p, 16), u32_at(p, 20), u32_at(p, 24) as usize);
-        Ok(ReceivedBatch { response: resp, layout: self.layout.clone(), index, offline, online, offset: RESPONSE_HEADER_LEN + pad })
+        let env_steps = u64_at(p, 40);
+        Ok(ReceivedBatch { response: resp, layout: self.layout.clone(), index, offline, online, env_steps, offset: RESPONSE_HEADER_LEN + pad })
     }
 }
