@@ -9,7 +9,8 @@
 #
 #   scripts/learn.sh [TASK] [ALGO] [SEED] [STEPS] [OUT] [ACTORS]
 #   (defaults: cartpole.swingup sac 0 100000 runs/TASK-ALGO-SEED 1)
-# RAED_BIN_DIR=DIR uses the binaries in DIR instead of building them.
+# RAED_BIN_DIR=DIR uses the binaries in DIR instead of building them;
+# CONFIG=FILE gives the agent its TOML settings (default: the agent's own).
 # SAC's actors sample its stochastic policy; D4PG's and DMPO's act with
 # the deterministic policy plus Gaussian noise (NOISE, default 0.2).
 set -euo pipefail
@@ -44,6 +45,6 @@ for k in $(seq 1 "$actors"); do
 done
 "$bin/rae-learner" --root "$root" -x run --task "$task" --algo "$algo" --seed "$seed" --batch-size "$batch" \
     --max-env-steps "$steps" --eval-every-steps 5000 --eval-episodes 5 --metrics "$out/metrics.jsonl" \
-    --checkpoint-dir "$out/checkpoint" --progress-secs 30 > "$out/summary.json"
+    --checkpoint-dir "$out/checkpoint" --progress-secs 30 ${CONFIG:+--config "$CONFIG"} > "$out/summary.json"
 for p in "${pids[@]}"; do kill -TERM "$p" 2>/dev/null || true; wait "$p" 2>/dev/null || true; done
 cat "$out/summary.json"
