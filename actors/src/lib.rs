@@ -12,6 +12,7 @@
 
 pub mod actor;
 pub mod cli;
+pub mod conv;
 pub mod env;
 pub mod physics;
 pub mod pixels;

@@ -6,6 +6,7 @@
 //!
 //! Actions are `f32`, inside the task's action bounds.
 
+pub use crate::conv::{ConvLayer, Encoder, EncoderHeader, EncoderParams};
 use crate::env::{ActionSpec, Observation};
 use crate::random::Random;
 use raed_client::ipc::params::ParamsReader;
@@ -109,6 +110,10 @@ impl Head {
 
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 struct MlpHeader {
+    /// A pixel encoder whose features come first in the input (absent in
+    /// state policies; its parameters precede the MLP's).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    encoder: Option<EncoderHeader>,
     /// Observation fields concatenated (in this order) as the input.
     fields: Vec<String>,
     /// `(inputs, outputs, activation)` per layer.
@@ -119,10 +124,12 @@ struct MlpHeader {
 const MLP_MAGIC: &[u8; 8] = b"RAEDMLP1";
 
 /// A multilayer perceptron over the concatenated state fields: weights
-/// row-major `[out][in]`, then biases, per layer.
+/// row-major `[out][in]`, then biases, per layer; optionally over a pixel
+/// encoder's features too ([`MlpPolicy::with_encoder`]).
 #[derive(Clone, Debug)]
 pub struct MlpPolicy {
     header: MlpHeader,
+    encoder: Option<Encoder>,
     params: Vec<Vec<f32>>,
     min: Vec<f32>,
     max: Vec<f32>,
@@ -138,6 +145,19 @@ impl MlpPolicy {
         layers: Vec<(Vec<f32>, Vec<f32>, Activation)>,
         head: Head,
     ) -> Result<MlpPolicy, PolicyError> {
+        MlpPolicy::with_encoder(None, fields, layers, head)
+    }
+
+    /// As [`MlpPolicy::new`], with a pixel encoder in front: the first
+    /// layer's inputs are its features, then the fields (none for a
+    /// pixels-only policy). Actors feed it one frame (its input must have
+    /// 3 channels).
+    pub fn with_encoder(
+        encoder: Option<EncoderParams>,
+        fields: &[&str],
+        layers: Vec<(Vec<f32>, Vec<f32>, Activation)>,
+        head: Head,
+    ) -> Result<MlpPolicy, PolicyError> {
         let mut shapes = Vec::new();
         let mut params = Vec::new();
         for (w, b, act) in layers {
@@ -148,9 +168,15 @@ impl MlpPolicy {
             params.push(w);
             params.push(b);
         }
-        let header = MlpHeader { fields: fields.iter().map(|s| s.to_string()).collect(), layers: shapes, head };
+        let encoder = encoder.map(Encoder::from_params).transpose().map_err(PolicyError::Format)?;
+        let header = MlpHeader {
+            encoder: encoder.as_ref().map(|e| e.header.clone()),
+            fields: fields.iter().map(|s| s.to_string()).collect(),
+            layers: shapes,
+            head,
+        };
         check_header(&header)?;
-        Ok(MlpPolicy { header, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
+        Ok(MlpPolicy { header, encoder, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
     }
 
     /// A linear policy `clip(W·x + b)`.
@@ -160,11 +186,12 @@ impl MlpPolicy {
 
     pub fn encode(&self) -> Vec<u8> {
         let header = serde_json::to_vec(&self.header).expect("header serialises");
-        let mut out = Vec::with_capacity(12 + header.len() + 4 * self.params.iter().map(Vec::len).sum::<usize>());
+        let enc = self.encoder.as_ref().map_or(&[][..], |e| e.params());
+        let mut out = Vec::with_capacity(12 + header.len() + 4 * enc.iter().chain(&self.params).map(Vec::len).sum::<usize>());
         out.extend_from_slice(MLP_MAGIC);
         out.extend_from_slice(&(header.len() as u32).to_le_bytes());
         out.extend_from_slice(&header);
-        for p in &self.params {
+        for p in enc.iter().chain(&self.params) {
             for x in p {
                 out.extend_from_slice(&x.to_le_bytes());
             }
@@ -187,30 +214,49 @@ impl MlpPolicy {
         check_header(&header)?;
         let mut rest = &body[hlen..];
         let mut params = Vec::new();
-        for &(i, o, _) in &header.layers {
-            for n in [i * o, o] {
-                if rest.len() < 4 * n {
-                    return Err(bad("parameters are truncated"));
-                }
-                let v: Vec<f32> =
-                    rest[..4 * n].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
-                if v.iter().any(|x| !x.is_finite()) {
-                    return Err(bad("a parameter is not finite"));
-                }
-                params.push(v);
-                rest = &rest[4 * n..];
+        let enc_sizes = header.encoder.as_ref().map(EncoderHeader::param_sizes).unwrap_or_default();
+        let mlp_sizes = header.layers.iter().flat_map(|&(i, o, _)| [i * o, o]);
+        for n in enc_sizes.iter().copied().chain(mlp_sizes) {
+            if rest.len() < 4 * n {
+                return Err(bad("parameters are truncated"));
             }
+            let v: Vec<f32> =
+                rest[..4 * n].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+            if v.iter().any(|x| !x.is_finite()) {
+                return Err(bad("a parameter is not finite"));
+            }
+            params.push(v);
+            rest = &rest[4 * n..];
         }
         if !rest.is_empty() {
             return Err(PolicyError::Format(format!("{} bytes after the parameters", rest.len())));
         }
-        Ok(MlpPolicy { header, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
+        let encoder = match &header.encoder {
+            Some(h) => {
+                let p: Vec<Vec<f32>> = params.drain(..enc_sizes.len()).collect();
+                Some(Encoder::new(h.clone(), p).map_err(PolicyError::Format)?)
+            }
+            None => None,
+        };
+        Ok(MlpPolicy { header, encoder, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
     }
 
     /// Binds the policy to a task: its fields must exist with the input
     /// sizes, its outputs must match the actions; `seed` drives sampling.
     pub fn bind(mut self, obs: &Observation, spec: &ActionSpec, seed: u64) -> Result<MlpPolicy, PolicyError> {
         let mut inputs = 0;
+        if let Some(e) = &self.header.encoder {
+            let [c, h, w] = e.input;
+            if c != 3 {
+                return Err(PolicyError::Mismatch(format!("the encoder takes {c} channels; actors feed it one RGB frame (3)")));
+            }
+            match obs.pixels.as_ref().map(Vec::len) {
+                Some(n) if n == h * w * 3 => {}
+                Some(n) => return Err(PolicyError::Mismatch(format!("frames of {n} bytes, the encoder takes {h}x{w}x3"))),
+                None => return Err(PolicyError::Mismatch("the policy reads pixels; the task renders none".into())),
+            }
+            inputs += e.features;
+        }
         for f in &self.header.fields {
             inputs += obs.get(f).ok_or_else(|| PolicyError::Mismatch(format!("the task has no field {f:?}")))?.len();
         }
@@ -266,8 +312,11 @@ impl MlpPolicy {
 }
 
 fn check_header(h: &MlpHeader) -> Result<(), PolicyError> {
-    if h.fields.is_empty() || h.layers.is_empty() {
-        return Err(PolicyError::Format("an MLP needs input fields and at least one layer".into()));
+    if (h.fields.is_empty() && h.encoder.is_none()) || h.layers.is_empty() {
+        return Err(PolicyError::Format("an MLP needs input fields or an encoder, and at least one layer".into()));
+    }
+    if let Some(e) = &h.encoder {
+        e.check().map_err(PolicyError::Format)?;
     }
     for w in h.layers.windows(2) {
         if w[0].1 != w[1].0 {
@@ -283,6 +332,13 @@ fn check_header(h: &MlpHeader) -> Result<(), PolicyError> {
 impl Policy for MlpPolicy {
     fn act(&mut self, obs: &Observation, explore: bool, action: &mut [f32]) {
         let mut x = Vec::with_capacity(self.header.layers[0].0);
+        if let Some(e) = self.encoder.as_mut() {
+            match &obs.pixels {
+                Some(frame) => e.forward(frame, &mut x),
+                // `bind` saw the frames; a step without one reads zeros.
+                None => x.resize(e.features(), 0.0),
+            }
+        }
         for f in &self.header.fields {
             x.extend(obs.get(f).unwrap_or(&[]).iter().map(|&v| v as f32));
         }

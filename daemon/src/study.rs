@@ -734,6 +734,9 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     if let Some(c) = &init_from {
         learner.arg("--init-from").arg(c);
     }
+    if let Some(camera) = plan_pixels(study)?.and_then(|p| p.camera) {
+        learner.args(["--camera", &camera]); // evaluation renders what the actors see
+    }
     let learner = learner
         .stdin(Stdio::null())
         .stdout(std::fs::File::create(plan.dir.join("learner.json"))?)

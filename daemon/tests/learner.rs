@@ -95,7 +95,7 @@ fn actors_learn_from_the_published_policy() {
     let learned_return = learned["last_eval_return"].as_f64().expect("an evaluation ran");
     // The random policy on the same evaluation episodes.
     let mut random = RandomPolicy::new(env.action_spec(), 5).unwrap();
-    let r = train::evaluate(TASK, &mut random, 3, EVAL_SEED).unwrap();
+    let r = train::evaluate(&raed_actors::EnvConfig::new(TASK, EVAL_SEED), &mut random, 3).unwrap();
     let random_return = r.iter().sum::<f64>() / r.len() as f64;
     // Seen over repeated runs: 435-971 against 355 (the interleaving of the
     // two actors with the learner's updates varies from run to run).

@@ -55,6 +55,10 @@ struct Args {
     /// runs that are compared the same one.
     #[arg(long)]
     eval_seed: Option<u64>,
+    /// The camera evaluation renders when the experiment has pixels (a
+    /// name or index; default camera 0, as the actors).
+    #[arg(long)]
+    camera: Option<String>,
     #[arg(long)]
     metrics: Option<PathBuf>,
     #[arg(long)]
@@ -102,6 +106,7 @@ where
     o.eval_every_steps = a.eval_every_steps;
     o.eval_episodes = a.eval_episodes;
     o.eval_seed = a.eval_seed;
+    o.camera = a.camera;
     o.metrics = a.metrics;
     o.checkpoint_dir = a.checkpoint_dir;
     o.checkpoint_every = a.checkpoint_every;

@@ -82,6 +82,11 @@ impl Features {
         })
     }
 
+    /// `[3·frames, H, W]`: the encoder's input, when there are pixels.
+    pub fn pixel_input(&self) -> Option<[usize; 3]> {
+        self.pixels.as_ref().map(|(_, [k, h, w])| [3 * k, *h, *w])
+    }
+
     pub fn state_dim(&self) -> usize {
         self.state.iter().map(|s| s.1).sum()
     }

@@ -11,6 +11,7 @@ pub mod d4pg;
 pub mod data;
 pub mod dist;
 pub mod dmpo;
+pub mod encoder;
 pub mod mixture;
 pub mod nets;
 pub mod sac;

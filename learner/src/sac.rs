@@ -4,9 +4,16 @@
 //! default). Targets use the sampler's N-step items:
 //! `y = R + Γ·(min_j Q'_j(s', a') − α log π(a'|s'))`, `a' ~ π(·|s')`, with
 //! `R` the N-step return and `Γ = γ^n Π d` (0 after a terminal step).
+//!
+//! With pixels, an IMPALA encoder (`encoder.rs`) sits in front of the
+//! critics and is trained by their loss (its Polyak-averaged copy in the
+//! target); the policy reads the online encoder's features with the
+//! gradient stopped (as in SAC-AE and DrQ), and the exported policy carries
+//! the encoder.
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
 use crate::data::{Features, TrainBatch};
+use crate::encoder::{EncoderConfig, Torso};
 use crate::nets::{activation_code, soft_update, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -27,6 +34,8 @@ pub struct SacConfig {
     pub init_alpha: f32,
     /// Default: −(number of actions).
     pub target_entropy: Option<f32>,
+    /// The pixel encoder (used when the task has pixels).
+    pub encoder: EncoderConfig,
 }
 
 impl Default for SacConfig {
@@ -41,20 +50,29 @@ impl Default for SacConfig {
             tau: 0.005,
             init_alpha: 1.0,
             target_entropy: None,
+            encoder: EncoderConfig::default(),
         }
     }
 }
 
-/// Two critics, optimised together.
+/// Two critics over one torso (the pixel encoder, if any), optimised
+/// together.
 #[derive(Module, Debug)]
 pub struct Twin {
+    pub torso: Torso,
     pub q1: Mlp,
     pub q2: Mlp,
 }
 
 impl Twin {
-    pub fn forward(&self, obs: Tensor<2>, action: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
-        let x = Tensor::cat(vec![obs, action], 1);
+    /// The torso's features of a batch's observations.
+    pub fn features(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
+        self.torso.forward(state, pixels)
+    }
+
+    /// Both critics on features (from `features`) and actions.
+    pub fn forward(&self, feats: Tensor<2>, action: Tensor<2>) -> (Tensor<1>, Tensor<1>) {
+        let x = Tensor::cat(vec![feats, action], 1);
         (self.q1.forward(x.clone()).squeeze_dim(1), self.q2.forward(x).squeeze_dim(1))
     }
 }
@@ -114,11 +132,10 @@ impl Sac {
     /// Fresh networks (the RaE default: every experiment starts from new
     /// weights). `device` must have autodiff.
     pub fn new(config: SacConfig, features: Features, device: &Device) -> Result<Sac, String> {
-        if features.pixels.is_some() {
-            return Err("SAC here trains on state observations; pixel encoders are not built yet".into());
-        }
+        config.encoder.check()?;
         let act = activation_code(&config.activation)?;
-        let (d, a) = (features.state_dim(), features.action_dim);
+        let torso = Torso::new(&config.encoder, features.pixel_input(), device);
+        let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let sizes = |input: usize, hidden: &[usize], out: usize| {
             let mut s = vec![input];
             s.extend_from_slice(hidden);
@@ -127,7 +144,7 @@ impl Sac {
         };
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, 2 * a), act, device);
         let critic = |dev: &Device| Mlp::new(&sizes(d + a, &config.critic_hidden, 1), act, dev);
-        let critics = Twin { q1: critic(device), q2: critic(device) };
+        let critics = Twin { torso, q1: critic(device), q2: critic(device) };
         let target = critics.valid();
         let temperature = Temperature {
             log_alpha: Param::from_tensor(Tensor::<1>::from_floats([config.init_alpha.ln()], device)),
@@ -160,14 +177,24 @@ impl Sac {
         let alpha = self.alpha();
         let plain = self.device.clone().without_autodiff();
 
-        // Critic targets, without a graph.
+        // Critic targets, without a graph: the policy on the online torso's
+        // features, the target critics on the target torso's.
         let next_obs = b.next_obs.clone().without_autodiff();
-        let (a_next, logp_next) = sample_tanh_gaussian(self.policy.valid().forward(next_obs.clone()), a_dim, &plain);
-        let (t1, t2) = self.target.forward(next_obs, a_next);
+        let next_pix = b.next_pixels.clone().map(|p| p.without_autodiff());
+        let next_feats = match next_pix {
+            Some(_) => self.critics.valid().features(next_obs.clone(), next_pix.clone()),
+            None => next_obs.clone(),
+        };
+        let (a_next, logp_next) = sample_tanh_gaussian(self.policy.valid().forward(next_feats), a_dim, &plain);
+        let (t1, t2) = self.target.forward(self.target.features(next_obs, next_pix), a_next);
         let v_next = t1.min_pair(t2) - logp_next.mul_scalar(alpha);
         let y = b.reward.clone().without_autodiff() + b.discount.clone().without_autodiff() * v_next;
 
-        let (q1, q2) = self.critics.forward(b.obs.clone(), b.action.clone());
+        let feats = self.critics.features(b.obs.clone(), b.pixels.clone());
+        // The policy's input: the same features with the gradient stopped
+        // (the encoder learns from the critics only).
+        let policy_in = feats.clone().detach();
+        let (q1, q2) = self.critics.forward(feats, b.action.clone());
         let q_mean = q1.clone().mean().into_scalar::<f32>();
         let critic_loss = (q1 - y.clone()).powf_scalar(2.0).mean() + (q2 - y).powf_scalar(2.0).mean();
         let critic_loss_v = critic_loss.clone().into_scalar::<f32>();
@@ -175,8 +202,8 @@ impl Sac {
         self.critics = self.opt_critics.step(self.config.critic_lr, self.critics.clone(), grads);
 
         // Policy, through the (frozen) critics.
-        let (a_new, logp) = sample_tanh_gaussian(self.policy.forward(b.obs.clone()), a_dim, &self.device);
-        let (p1, p2) = self.critics.valid().forward(b.obs.clone(), a_new);
+        let (a_new, logp) = sample_tanh_gaussian(self.policy.forward(policy_in.clone()), a_dim, &self.device);
+        let (p1, p2) = self.critics.valid().forward(policy_in, a_new);
         let actor_loss = (logp.clone().mul_scalar(alpha) - p1.min_pair(p2)).mean();
         let actor_loss_v = actor_loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(actor_loss.backward(), &self.policy);
@@ -199,7 +226,8 @@ impl Sac {
     /// the state fields (actors sample in training, take the mean in
     /// evaluation, and scale to the action bounds as this side normalises).
     pub fn export_policy(&self) -> MlpPolicy {
-        self.policy.to_policy(&self.features.state_names(), Head::TanhGaussian).expect("a valid MLP")
+        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        self.critics.torso.to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::TanhGaussian).expect("a valid policy")
     }
 }
 

@@ -6,6 +6,7 @@
 
 use crate::agent::{self, Agent};
 use crate::data::{Features, HostBatch};
+use raed_actors::pixels::PixelConfig;
 use raed_actors::policy::Policy;
 use raed_actors::{Env, EnvConfig};
 use raed_client::batch::ItemSpec;
@@ -14,6 +15,7 @@ use raed_client::ipc::learner::BatchStream;
 use raed_client::ipc::params::ParamsPublisher;
 use raed_client::ipc::IpcError;
 use raed_client::sampler::SamplerConfig;
+use raed_client::schema::DType;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::PathBuf;
@@ -55,6 +57,10 @@ pub struct TrainOptions {
     pub reset_every: u64,
     /// Print a progress line every this many seconds (0: never).
     pub progress_secs: f64,
+    /// The camera evaluation episodes render when the experiment's steps
+    /// carry `pixels` (default: camera 0, the actors' default).
+    #[serde(default)]
+    pub camera: Option<String>,
 }
 
 impl TrainOptions {
@@ -82,6 +88,7 @@ impl TrainOptions {
             init_from: None,
             reset_every: 0,
             progress_secs: 10.0,
+            camera: None,
         }
     }
 }
@@ -102,10 +109,11 @@ pub struct TrainSummary {
     pub offline_items_by_archive: std::collections::BTreeMap<String, u64>,
 }
 
-/// Runs evaluation episodes of `policy` on a fresh environment: the
-/// deterministic policy, nothing published.
-pub fn evaluate(task: &str, policy: &mut dyn Policy, episodes: u64, seed: u64) -> anyhow::Result<Vec<f64>> {
-    let mut env = Env::new(&EnvConfig::new(task, seed))?;
+/// Runs evaluation episodes of `policy` on a fresh environment made from
+/// `config` (its seed seeds the episodes): the deterministic policy,
+/// nothing published.
+pub fn evaluate(config: &EnvConfig, policy: &mut dyn Policy, episodes: u64) -> anyhow::Result<Vec<f64>> {
+    let mut env = Env::new(config)?;
     let mut returns = Vec::new();
     let mut action = vec![0.0f32; env.action_spec().len()];
     for _ in 0..episodes {
@@ -132,9 +140,23 @@ fn env_steps(control: &Control, experiment: &str) -> Option<u64> {
     Some(e["steps_ingested"].as_u64()?.saturating_sub(e["episodes"].as_u64()?))
 }
 
+/// The environment the learner evaluates on: the task, rendering `pixels`
+/// at the size the experiment's schema has (with the state fields when the
+/// schema has them).
+fn eval_env(task: &str, schema: &raed_client::schema::Schema, camera: Option<String>, seed: u64) -> EnvConfig {
+    let mut config = EnvConfig::new(task, seed);
+    if let Some(f) = schema.observations.iter().find(|f| f.name == PIXELS && f.dtype == DType::U8 && f.shape.len() == 3) {
+        config = config.pixels(PixelConfig { width: f.shape[1], height: f.shape[0], camera });
+        config.state = schema.observations.iter().any(|f| f.dtype == DType::F32);
+    }
+    config
+}
+
+/// The observation field of rendered frames (the actors' name).
+pub const PIXELS: &str = "pixels";
+
 pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSummary> {
     let device = crate::cpu_device(opts.threads, opts.seed);
-    let env = Env::new(&EnvConfig::new(&opts.task, opts.seed))?;
     let control = Control::connect(&opts.root)?;
     let spec = StreamSpec {
         experiment: opts.experiment.clone(),
@@ -149,7 +171,11 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     let mut stream = BatchStream::open(&control, spec, Duration::from_secs(5))?;
     let schema = stream.info().schema.clone();
     let archives = stream.info().archives.clone();
-    let features = Features::new(&schema, None, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    let env_config = eval_env(&opts.task, &schema, opts.camera.clone(), opts.seed);
+    let env = Env::new(&env_config)?;
+    let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
+    let features = Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    let eval_config = EnvConfig { seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)), ..env_config.clone() };
     let mut agent: Box<dyn Agent> = agent::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
         agent.load(dir)?;
@@ -232,8 +258,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         let eval = if opts.eval_every_steps > 0 && steps >= next_eval && !at_budget {
             next_eval = (steps / opts.eval_every_steps + 1) * opts.eval_every_steps;
             let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
-            let seed = opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003));
-            let r = evaluate(&opts.task, &mut policy, opts.eval_episodes, seed)?;
+            let r = evaluate(&eval_config, &mut policy, opts.eval_episodes)?;
             let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
             summary.last_eval_return = Some(mean);
             Some((mean, r))
@@ -263,8 +288,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     // A last evaluation of the final policy.
     if opts.eval_every_steps > 0 && opts.eval_episodes > 0 {
         let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
-        let seed = opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003));
-        let r = evaluate(&opts.task, &mut policy, opts.eval_episodes, seed)?;
+        let r = evaluate(&eval_config, &mut policy, opts.eval_episodes)?;
         let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
         summary.last_eval_return = Some(mean);
         let line = serde_json::json!({
