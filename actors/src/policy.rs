@@ -179,6 +179,11 @@ impl MlpPolicy {
         Ok(MlpPolicy { header, encoder, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
     }
 
+    /// The pixel encoder in front, if any.
+    pub fn encoder(&self) -> Option<&Encoder> {
+        self.encoder.as_ref()
+    }
+
     /// A linear policy `clip(W·x + b)`.
     pub fn linear(fields: &[&str], w: Vec<f32>, b: Vec<f32>) -> Result<MlpPolicy, PolicyError> {
         MlpPolicy::new(fields, vec![(w, b, Activation::Linear)], Head::Clip)

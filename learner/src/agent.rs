@@ -6,7 +6,7 @@ use crate::d4pg::{D4pg, D4pgConfig};
 use crate::data::{Features, TrainBatch};
 use crate::dmpo::{Dmpo, DmpoConfig};
 use crate::sac::{Sac, SacConfig};
-use burn::tensor::Device;
+use burn::tensor::{Device, Tensor};
 use raed_actors::policy::MlpPolicy;
 use std::path::Path;
 
@@ -15,6 +15,10 @@ pub trait Agent {
     fn update(&mut self, batch: &TrainBatch) -> serde_json::Value;
     /// The current policy in the actors' portable format.
     fn export_policy(&self) -> MlpPolicy;
+    /// What that policy does in evaluation, computed here: the
+    /// deterministic action in [-1, 1] for states `[B, S]` (the state
+    /// fields, concatenated) and frames `[B, 3, H, W]` in [0, 1].
+    fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2>;
     /// Updates so far.
     fn updates(&self) -> u64;
     /// Saves networks and optimiser state under `dir`.

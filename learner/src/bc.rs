@@ -12,6 +12,7 @@ use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_op
 use crate::crr::check_mixture;
 use crate::d4pg::sizes;
 use crate::data::{Features, TrainBatch};
+use crate::encoder::{EncoderConfig, Torso};
 use crate::mixture::{export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, Mlp};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -29,11 +30,20 @@ pub struct BcConfig {
     pub policy_lr: f64,
     /// Gaussian components of the policy (K).
     pub mixture_components: usize,
+    /// The pixel encoder (used when the task has pixels; trained by the
+    /// likelihood with the policy).
+    pub encoder: EncoderConfig,
 }
 
 impl Default for BcConfig {
     fn default() -> Self {
-        BcConfig { policy_hidden: vec![256, 256], activation: "elu".into(), policy_lr: 1e-4, mixture_components: 5 }
+        BcConfig {
+            policy_hidden: vec![256, 256],
+            activation: "elu".into(),
+            policy_lr: 1e-4,
+            mixture_components: 5,
+            encoder: EncoderConfig::default(),
+        }
     }
 }
 
@@ -48,7 +58,9 @@ pub struct Bc {
     pub config: BcConfig,
     pub features: Features,
     device: Device,
+    pub torso: Torso,
     pub policy: Mlp,
+    opt_torso: ModuleOptimizer,
     opt_policy: ModuleOptimizer,
     pub updates: u64,
 }
@@ -56,14 +68,22 @@ pub struct Bc {
 impl Bc {
     /// A fresh network; `device` must have autodiff.
     pub fn new(config: BcConfig, features: Features, device: &Device) -> Result<Bc, String> {
-        if features.pixels.is_some() {
-            return Err("BC here trains on state observations; pixel encoders are not built yet".into());
-        }
         check_mixture(config.mixture_components)?;
+        config.encoder.check()?;
         let act = activation_code(&config.activation)?;
-        let (d, a) = (features.state_dim(), features.action_dim);
+        let torso = Torso::new(&config.encoder, features.pixel_input(), device);
+        let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)), act, device);
-        Ok(Bc { policy, opt_policy: AdamConfig::new().init(), config, features, device: device.clone(), updates: 0 })
+        Ok(Bc {
+            torso,
+            policy,
+            opt_torso: AdamConfig::new().init(),
+            opt_policy: AdamConfig::new().init(),
+            config,
+            features,
+            device: device.clone(),
+            updates: 0,
+        })
     }
 
     /// The policy at `obs`.
@@ -77,29 +97,43 @@ impl Bc {
         self.distribution(obs).mode_mean()
     }
 
-    /// One maximum-likelihood step on the batch's `(s, a)`.
+    /// One maximum-likelihood step on the batch's `(s, a)` (through the
+    /// encoder too, when there are pixels).
     pub fn update(&mut self, b: &TrainBatch) -> BcMetrics {
-        let loss = self.distribution(b.obs.clone()).log_prob(b.action.clone()).mean().neg();
+        let obs = self.torso.forward(b.obs.clone(), b.pixels.clone());
+        let loss = self.distribution(obs).log_prob(b.action.clone()).mean().neg();
         let policy_loss = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
-        self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), grads);
+        let mut grads = loss.backward();
+        let policy_grads = GradientsParams::from_module(&mut grads, &self.policy);
+        if self.torso.encoder.is_some() {
+            let torso_grads = GradientsParams::from_module(&mut grads, &self.torso);
+            self.torso = self.opt_torso.step(self.config.policy_lr, self.torso.clone(), torso_grads);
+        }
+        self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), policy_grads);
         self.updates += 1;
         BcMetrics { policy_loss }
     }
 
     /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
-        export_mixture(&self.policy, self.config.mixture_components, &self.features.state_names())
+        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        export_mixture(&self.torso, &self.policy, self.config.mixture_components, pixel_field, &self.features.state_names())
     }
 }
 
 impl crate::agent::Agent for Bc {
     crate::agent_common!(Bc);
 
+    fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
+        self.act(self.torso.forward(state, pixels))
+    }
+
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
         save_module(&self.policy, dir, "policy")?;
+        save_module(&self.torso, dir, "torso")?;
         save_optim(&self.opt_policy, dir, "policy")?;
+        save_optim(&self.opt_torso, dir, "torso")?;
         let meta = serde_json::json!({ "algorithm": "bc", "updates": self.updates, "config": self.config });
         write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
     }
@@ -107,7 +141,9 @@ impl crate::agent::Agent for Bc {
     fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
         let updates = read_meta(dir, "bc")?;
         self.policy = load_module(&self.policy, dir, "policy")?;
+        self.torso = load_module(&self.torso, dir, "torso")?;
         self.opt_policy = load_optim(dir, "policy")?;
+        self.opt_torso = load_optim(dir, "torso")?;
         self.updates = updates;
         Ok(())
     }

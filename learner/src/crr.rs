@@ -34,6 +34,7 @@ use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_op
 use crate::d4pg::{check_common, next_target, sizes};
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
+use crate::encoder::{detached, encode_batch, EncoderConfig, Torso};
 use crate::mixture::{export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, Mlp};
 use burn::module::Module;
@@ -69,6 +70,9 @@ pub struct CrrConfig {
     pub target_update_period: u64,
     /// If set, Polyak averaging every update instead of periodic copies.
     pub tau: Option<f32>,
+    /// The pixel encoder (used when the task has pixels; in the critic,
+    /// trained by its loss).
+    pub encoder: EncoderConfig,
     pub variant: CrrVariant,
     /// The exp variant's temperature β.
     pub beta: f32,
@@ -90,6 +94,7 @@ impl Default for CrrConfig {
             atoms: Atoms::default(),
             target_update_period: 100,
             tau: None,
+            encoder: EncoderConfig::default(),
             variant: CrrVariant::Exp,
             beta: 1.0,
             advantage_samples: 4,
@@ -170,9 +175,7 @@ fn scalar(t: Tensor<1>) -> f32 {
 impl Crr {
     /// Fresh networks; `device` must have autodiff.
     pub fn new(config: CrrConfig, features: Features, device: &Device) -> Result<Crr, String> {
-        if features.pixels.is_some() {
-            return Err("CRR here trains on state observations; pixel encoders are not built yet".into());
-        }
+        config.encoder.check()?;
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         check_mixture(config.mixture_components)?;
         if config.advantage_samples < 1 {
@@ -182,9 +185,10 @@ impl Crr {
             return Err(format!("beta {} must be positive", config.beta));
         }
         let act = activation_code(&config.activation)?;
-        let (d, a) = (features.state_dim(), features.action_dim);
+        let torso = Torso::new(&config.encoder, features.pixel_input(), device);
+        let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)), act, device);
-        let critic = CategoricalCritic::new(d, a, &config.critic_hidden, act, config.atoms.count, device);
+        let critic = CategoricalCritic::new(torso, d, a, &config.critic_hidden, act, config.atoms.count, device);
         Ok(Crr {
             target_policy: policy.valid(),
             target_critic: critic.valid(),
@@ -259,11 +263,14 @@ impl Crr {
 
     /// Weights (from the networks before this update), critic step, policy
     /// step, target update.
+    /// With pixels, the critic's torso encodes the batch first (the target
+    /// torso the next observations); the policy reads the features detached.
     pub fn update(&mut self, b: &TrainBatch) -> CrrMetrics {
-        let (adv, w) = self.advantage_weights(b);
+        let b = &encode_batch(&self.critic.torso, &self.target_critic.torso, b);
+        let (adv, w) = self.advantage_weights(&detached(b));
         let (advantage, weight) = (scalar(adv), scalar(w.clone()));
         let (critic_loss, q) = self.critic_step(b);
-        let policy_loss = self.policy_step(b, w);
+        let policy_loss = self.policy_step(&detached(b), w);
         self.updates += 1;
         let (u, p, tau) = (self.updates, self.config.target_update_period, self.config.tau);
         self.target_policy = next_target(self.target_policy.clone(), &self.policy, u, p, tau);
@@ -273,12 +280,17 @@ impl Crr {
 
     /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
-        export_mixture(&self.policy, self.config.mixture_components, &self.features.state_names())
+        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        export_mixture(&self.critic.torso, &self.policy, self.config.mixture_components, pixel_field, &self.features.state_names())
     }
 }
 
 impl crate::agent::Agent for Crr {
     crate::agent_common!(Crr);
+
+    fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
+        self.act(self.critic.torso.forward(state, pixels))
+    }
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;

@@ -26,12 +26,16 @@
 //! (256-256 for both; Acme uses a layer-normalised 256-256-256 policy and
 //! 512-512-256 critic) and the support (dist.rs's default [-10, 110], which
 //! covers Control Suite returns at γ = 0.99; Acme uses [-150, 150]).
+//! With pixels, an IMPALA encoder (`encoder.rs`) in the critic, trained by
+//! its loss; the policy reads its features detached; the exported policy
+//! carries it.
 //! Not implemented: Acme's clipping of each network's gradients to a
 //! global norm of 40 (burn's clipping is per tensor, so it is left out
 //! rather than approximated), layer normalisation in the first layer.
 
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
+use crate::encoder::{encode_batch, EncoderConfig, Torso};
 use crate::nets::{activation_code, soft_update, Mlp};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -58,6 +62,8 @@ pub struct D4pgConfig {
     /// If set, Polyak averaging `target ← (1−τ)·target + τ·online` every
     /// update instead of the periodic copies.
     pub tau: Option<f32>,
+    /// The pixel encoder (used when the task has pixels).
+    pub encoder: EncoderConfig,
 }
 
 impl Default for D4pgConfig {
@@ -71,6 +77,7 @@ impl Default for D4pgConfig {
             atoms: Atoms::default(),
             target_update_period: 100,
             tau: None,
+            encoder: EncoderConfig::default(),
         }
     }
 }
@@ -135,14 +142,13 @@ pub struct D4pg {
 impl D4pg {
     /// Fresh networks; `device` must have autodiff.
     pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, String> {
-        if features.pixels.is_some() {
-            return Err("D4PG here trains on state observations; pixel encoders are not built yet".into());
-        }
         check_common(&config.atoms, config.target_update_period, config.tau)?;
+        config.encoder.check()?;
         let act = activation_code(&config.activation)?;
-        let (d, a) = (features.state_dim(), features.action_dim);
+        let torso = Torso::new(&config.encoder, features.pixel_input(), device);
+        let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, a), act, device);
-        let critic = CategoricalCritic::new(d, a, &config.critic_hidden, act, config.atoms.count, device);
+        let critic = CategoricalCritic::new(torso, d, a, &config.critic_hidden, act, config.atoms.count, device);
         Ok(D4pg {
             target_policy: policy.valid(),
             target_critic: critic.valid(),
@@ -192,9 +198,13 @@ impl D4pg {
     }
 
     /// Critic step, policy step (at the batch's states), target update.
+    /// With pixels, the critic's torso encodes the batch first (the target
+    /// torso the next observations) and the policy reads the features
+    /// detached.
     pub fn update(&mut self, b: &TrainBatch) -> D4pgMetrics {
+        let b = &encode_batch(&self.critic.torso, &self.target_critic.torso, b);
         let (critic_loss, q) = self.critic_step(b);
-        let policy_loss = self.policy_step(&b.obs);
+        let policy_loss = self.policy_step(&b.obs.clone().detach());
         self.updates += 1;
         let (u, p, tau) = (self.updates, self.config.target_update_period, self.config.tau);
         self.target_policy = next_target(self.target_policy.clone(), &self.policy, u, p, tau);
@@ -206,12 +216,17 @@ impl D4pg {
     /// fields (actors map tanh's [-1, 1] to the task's bounds, the inverse
     /// of data.rs's normalisation) and explore with `--noise`.
     pub fn export_policy(&self) -> MlpPolicy {
-        self.policy.to_policy(&self.features.state_names(), Head::Tanh).expect("a valid MLP")
+        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        self.critic.torso.to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::Tanh).expect("a valid policy")
     }
 }
 
 impl crate::agent::Agent for D4pg {
     crate::agent_common!(D4pg);
+
+    fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
+        self.act(self.critic.torso.forward(state, pixels))
+    }
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;

@@ -4,6 +4,7 @@
 //! `R + Γ·z` of the target network's distribution is projected back onto
 //! the atoms, and the critic minimises the cross-entropy to it.
 
+use crate::encoder::Torso;
 use crate::nets::Mlp;
 use burn::module::Module;
 use burn::tensor::activation::{log_softmax, relu, softmax};
@@ -41,18 +42,22 @@ impl Atoms {
 /// A critic `Q(s, a)` as logits over the atoms.
 #[derive(Module, Debug)]
 pub struct CategoricalCritic {
+    /// The pixel encoder (when the task has pixels), trained by this
+    /// critic's loss.
+    pub torso: Torso,
     pub net: Mlp,
 }
 
 impl CategoricalCritic {
-    pub fn new(obs_dim: usize, act_dim: usize, hidden: &[usize], activation: u8, atoms: usize, device: &Device) -> Self {
+    /// `obs_dim`: the size of the torso's features.
+    pub fn new(torso: Torso, obs_dim: usize, act_dim: usize, hidden: &[usize], activation: u8, atoms: usize, device: &Device) -> Self {
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend_from_slice(hidden);
         sizes.push(atoms);
-        CategoricalCritic { net: Mlp::new(&sizes, activation, device) }
+        CategoricalCritic { torso, net: Mlp::new(&sizes, activation, device) }
     }
 
-    /// `[B, K]` logits.
+    /// `[B, K]` logits of the torso's features `obs` and actions.
     pub fn logits(&self, obs: Tensor<2>, action: Tensor<2>) -> Tensor<2> {
         self.net.forward(Tensor::cat(vec![obs, action], 1))
     }

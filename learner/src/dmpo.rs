@@ -60,6 +60,7 @@ use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_op
 use crate::d4pg::{check_common, next_target, sizes};
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, project, Atoms, CategoricalCritic};
+use crate::encoder::{encode_batch, EncoderConfig, Torso};
 use crate::nets::{activation_code, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -98,6 +99,9 @@ pub struct DmpoConfig {
     pub target_update_period: u64,
     /// If set, Polyak averaging every update instead of periodic copies.
     pub tau: Option<f32>,
+    /// The pixel encoder (used when the task has pixels; in the critic,
+    /// trained by its loss; the policy reads its features detached).
+    pub encoder: EncoderConfig,
 }
 
 impl Default for DmpoConfig {
@@ -121,6 +125,7 @@ impl Default for DmpoConfig {
             min_scale: 1e-6,
             target_update_period: 100,
             tau: None,
+            encoder: EncoderConfig::default(),
         }
     }
 }
@@ -229,9 +234,7 @@ pub struct Dmpo {
 impl Dmpo {
     /// Fresh networks; `device` must have autodiff.
     pub fn new(config: DmpoConfig, features: Features, device: &Device) -> Result<Dmpo, String> {
-        if features.pixels.is_some() {
-            return Err("DMPO here trains on state observations; pixel encoders are not built yet".into());
-        }
+        config.encoder.check()?;
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         if config.num_samples < 1 {
             return Err("num_samples must be at least 1".into());
@@ -243,9 +246,10 @@ impl Dmpo {
             return Err("init_scale must be positive and min_scale non-negative".into());
         }
         let act = activation_code(&config.activation)?;
-        let (d, a) = (features.state_dim(), features.action_dim);
+        let torso = Torso::new(&config.encoder, features.pixel_input(), device);
+        let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, 2 * a), act, device);
-        let critic = CategoricalCritic::new(d, a, &config.critic_hidden, act, config.atoms.count, device);
+        let critic = CategoricalCritic::new(torso, d, a, &config.critic_hidden, act, config.atoms.count, device);
         let duals = Duals::new(config.init_log_temperature, config.init_log_alpha_mean, config.init_log_alpha_stddev, a, device);
         Ok(Dmpo {
             target_policy: policy.valid(),
@@ -268,8 +272,11 @@ impl Dmpo {
         gaussian(self.policy.forward(obs), self.features.action_dim, self.config.init_scale, self.config.min_scale)
     }
 
-    /// One update: critic, policy (E- and M-step), duals, targets.
+    /// One update: critic, policy (E- and M-step), duals, targets. With
+    /// pixels the critic's torso encodes the batch first (the target torso
+    /// the next observations, which the M-step's policy reads).
     pub fn update(&mut self, b: &TrainBatch) -> DmpoMetrics {
+        let b = &encode_batch(&self.critic.torso, &self.target_critic.torso, b);
         let cfg = self.config.clone();
         let (m, n, a_dim) = (cfg.num_samples, b.size, self.features.action_dim);
         let (mi, ni, ai) = (m as i32, n as i32, a_dim as i32);
@@ -357,12 +364,17 @@ impl Dmpo {
         let (w, bias, act) = layers.pop().expect("layers");
         let inputs = w.len() / bias.len();
         layers.push((w[..a * inputs].to_vec(), bias[..a].to_vec(), act));
-        MlpPolicy::new(&self.features.state_names(), layers, Head::Tanh).expect("a valid MLP")
+        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        MlpPolicy::with_encoder(self.critic.torso.export(pixel_field), &self.features.state_names(), layers, Head::Tanh).expect("a valid policy")
     }
 }
 
 impl crate::agent::Agent for Dmpo {
     crate::agent_common!(Dmpo);
+
+    fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
+        self.distribution(self.critic.torso.forward(state, pixels)).0
+    }
 
     fn save(&self, dir: &Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;

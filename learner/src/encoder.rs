@@ -13,6 +13,7 @@
 //! [`Torso`] is what the agents hold: the encoder (when the task has
 //! pixels) and the state fields beside it, `[encoder features, state]`.
 
+use crate::data::TrainBatch;
 use crate::nets::Mlp;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -173,7 +174,36 @@ impl Torso {
     /// `head_net` over this torso as an actor policy: the encoder (of the
     /// field `pixel_field`) and the state fields into the MLP.
     pub fn to_policy(&self, head_net: &Mlp, pixel_field: Option<&str>, fields: &[&str], head: Head) -> Result<MlpPolicy, PolicyError> {
-        let encoder = self.encoder.as_ref().zip(pixel_field).map(|(e, f)| e.export(f));
-        MlpPolicy::with_encoder(encoder, fields, head_net.export_layers(), head)
+        MlpPolicy::with_encoder(self.export(pixel_field), fields, head_net.export_layers(), head)
     }
+
+    /// The encoder in the actors' format, reading `pixel_field`.
+    pub fn export(&self, pixel_field: Option<&str>) -> Option<EncoderParams> {
+        self.encoder.as_ref().zip(pixel_field).map(|(e, f)| e.export(f))
+    }
+}
+
+/// A batch as an agent's networks read it: `obs` = the `online` torso's
+/// features (with the graph into the encoder, for the critic's loss),
+/// `next_obs` = the `target` torso's (no graph); the frames are consumed.
+/// Without an encoder, the batch itself.
+pub fn encode_batch(online: &Torso, target: &Torso, b: &TrainBatch) -> TrainBatch {
+    if online.encoder.is_none() {
+        return b.clone();
+    }
+    let next_state = b.next_obs.clone().without_autodiff();
+    let next_pixels = b.next_pixels.clone().map(|p| p.without_autodiff());
+    TrainBatch {
+        obs: online.forward(b.obs.clone(), b.pixels.clone()),
+        next_obs: target.forward(next_state, next_pixels),
+        pixels: None,
+        next_pixels: None,
+        ..b.clone()
+    }
+}
+
+/// `b` with its observations' features detached: what a policy trains on
+/// (the encoder learns from the critic only).
+pub fn detached(b: &TrainBatch) -> TrainBatch {
+    TrainBatch { obs: b.obs.clone().detach(), ..b.clone() }
 }

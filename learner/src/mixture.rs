@@ -13,6 +13,7 @@
 //! clipped to [-1, 1]); evaluation acts with the mean of the most likely
 //! component ([`Mixture::mode_mean`]).
 
+use crate::encoder::Torso;
 use crate::nets::Mlp;
 use burn::tensor::activation::{log_softmax, softplus};
 use burn::tensor::{Device, Distribution, Tensor};
@@ -102,6 +103,6 @@ impl Mixture {
 
 /// The actors' policy: the mixture MLP `net` (`k` components) with
 /// `Head::Mixture` over `fields`.
-pub fn export_mixture(net: &Mlp, k: usize, fields: &[&str]) -> MlpPolicy {
-    MlpPolicy::new(fields, net.export_layers(), Head::Mixture { components: k }).expect("a valid MLP")
+pub fn export_mixture(torso: &Torso, net: &Mlp, k: usize, pixel_field: Option<&str>, fields: &[&str]) -> MlpPolicy {
+    torso.to_policy(net, pixel_field, fields, Head::Mixture { components: k }).expect("a valid policy")
 }

@@ -234,6 +234,11 @@ impl Sac {
 impl crate::agent::Agent for Sac {
     crate::agent_common!(Sac);
 
+    fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
+        let out = self.policy.forward(self.critics.features(state, pixels));
+        out.narrow(1, 0, self.features.action_dim).tanh()
+    }
+
     fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
         std::fs::create_dir_all(dir)?;
         save_module(&self.policy, dir, "policy")?;

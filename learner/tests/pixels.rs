@@ -158,3 +158,54 @@ fn pixel_critics_regress_through_the_encoder() {
     Agent::load(&mut other, dir.path()).unwrap();
     assert_eq!(other.export_policy().encode(), sac.export_policy().encode());
 }
+
+/// Every agent trains from frames and states: a few updates move its
+/// encoder, the exported policy acts as the agent's own
+/// `deterministic_action` on the same frame and state, checkpoints carry it.
+#[test]
+fn every_agent_trains_and_exports_a_pixel_policy() {
+    let (_g, device) = seeded(4);
+    let (h, w) = (12, 16);
+    let f = pixel_features(h, w, false);
+    let enc = "[encoder]\nchannels = [4, 8]\nblocks = [1, 1]\nfeatures = 16\n";
+    let critic = "policy_hidden = [32]\ncritic_hidden = [32]\n";
+    let mut hb = colour_batch(h, w);
+    hb.obs = (0..16).map(|k| k as f32 / 16.0 - 0.5).collect();
+    hb.next_obs = hb.obs.iter().map(|x| -x).collect();
+    hb.discount = vec![0.9; 8];
+    let b = hb.to_device(&f, &device);
+    let spec = ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
+    for algo in raed_learner::agent::ALGORITHMS {
+        let config = if *algo == "bc" { format!("policy_hidden = [32]\n{enc}") } else { format!("{critic}{enc}") };
+        let mut agent = raed_learner::agent::make(algo, &config, f.clone(), &device).unwrap();
+        let before = agent.export_policy();
+        for _ in 0..3 {
+            let m = agent.update(&b);
+            assert!(m.as_object().unwrap().values().all(|v| v.as_f64().is_some_and(f64::is_finite)), "{algo}: {m}");
+        }
+        let after = agent.export_policy();
+        let (e0, e1) = (before.encoder().unwrap().params(), after.encoder().unwrap().params());
+        assert!(e0.iter().zip(e1).any(|(a, b)| a != b), "{algo}: the encoder did not train");
+
+        let blob = after.encode();
+        let img = frame(h, w, 7);
+        let mut obs = Observation::default();
+        obs.vector("velocity", &[0.25, -0.5]);
+        obs.pixels = Some(img.clone());
+        let mut actor = MlpPolicy::decode(&blob).unwrap().bind(&obs, &spec, 0).unwrap();
+        let mut a = [0.0f32; 2];
+        actor.act(&obs, false, &mut a);
+        let px = Tensor::<4>::from_data(TensorData::new(chw(&img, h, w), [1, 3, h, w]), &device);
+        let st = Tensor::<2>::from_data(TensorData::new(vec![0.25f32, -0.5], [1, 2]), &device);
+        let want: Vec<f32> = agent.deterministic_action(st, Some(px)).into_data().convert::<f32>().try_to_vec().unwrap();
+        for i in 0..2 {
+            assert!((a[i] - want[i]).abs() < 1e-4, "{algo} action {i}: actor {} learner {}", a[i], want[i]);
+        }
+
+        let dir = tempfile::tempdir().unwrap();
+        agent.save(dir.path()).unwrap();
+        let mut other = raed_learner::agent::make(algo, &config, f.clone(), &device).unwrap();
+        other.load(dir.path()).unwrap();
+        assert_eq!(other.export_policy().encode(), blob, "{algo}: checkpoint round trip");
+    }
+}
