@@ -5,8 +5,10 @@
 //! ```text
 //! cargo run --release -p raed-learner --example updates -- \
 //!     --algo sac --obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 \
-//!     --updates 300 --warmup 20 --reps 3
+//!     --updates 300 --warmup 20 --reps 3 [--pixels 64x64]
 //! ```
+//! `--pixels WxH` adds a frame `u8[H,W,3]` to the state (the agents' IMPALA
+//! encoder, default sizes; frames in the batch as `f32[B,3,H,W]`).
 //! Prints one JSON line: updates/s per repetition and the median.
 
 use raed_client::schema::{DType, Field, Schema};
@@ -28,8 +30,18 @@ fn main() {
     let hidden: String = arg(&args, "--hidden", "256,256".to_string());
     let threads: usize = arg(&args, "--threads", 1);
     let (updates, warmup, reps): (usize, usize, usize) = (arg(&args, "--updates", 300), arg(&args, "--warmup", 20), arg(&args, "--reps", 3));
-    let schema = Schema::new(vec![Field::new("state", DType::F32, &[d])], (DType::F32, &[a])).expect("a valid schema");
-    let features = Features::new(&schema, None, &vec![-1.0; a], &vec![1.0; a]).expect("state features");
+    let pixels: String = arg(&args, "--pixels", String::new());
+    let frame: Option<(usize, usize)> = (!pixels.is_empty()).then(|| {
+        let (w, h) = pixels.split_once('x').expect("--pixels WxH");
+        (h.parse().expect("a height"), w.parse().expect("a width"))
+    });
+    let mut fields = vec![Field::new("state", DType::F32, &[d])];
+    if let Some((h, w)) = frame {
+        fields.push(Field::new("pixels", DType::U8, &[h, w, 3]));
+    }
+    let schema = Schema::new(fields, (DType::F32, &[a])).expect("a valid schema");
+    let features = Features::new(&schema, frame.map(|_| ("pixels", 1)), &vec![-1.0; a], &vec![1.0; a]).expect("features");
+    let plane = frame.map_or(0, |(h, w)| 3 * h * w);
     let device = raed_learner::cpu_device(threads, 0);
     // BC has no critic.
     let config = if algo == "bc" { format!("policy_hidden = [{hidden}]\n") } else { format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n") };
@@ -45,6 +57,8 @@ fn main() {
                 action: u(b * a, -1.0, 1.0),
                 reward: u(b, 0.0, 1.0),
                 discount: vec![0.95; b],
+                pixels: u(b * plane, 0.0, 1.0),
+                next_pixels: u(b * plane, 0.0, 1.0),
                 ..HostBatch::default()
             };
             h.to_device(&features, &device)
@@ -63,6 +77,6 @@ fn main() {
     }
     let mut sorted = rates.clone();
     sorted.sort_by(f64::total_cmp);
-    let line = serde_json::json!({ "impl": "burn", "algo": algo, "threads": threads, "batch": b, "obs": d, "act": a, "hidden": hidden, "updates_per_s": rates, "median": sorted[sorted.len() / 2] });
+    let line = serde_json::json!({ "impl": "burn", "algo": algo, "threads": threads, "batch": b, "obs": d, "act": a, "hidden": hidden, "pixels": pixels, "updates_per_s": rates, "median": sorted[sorted.len() / 2] });
     println!("{line}");
 }
