@@ -581,6 +581,54 @@ mod tests {
     }
 
     #[test]
+    fn pixel_blobs_round_trip_and_damaged_ones_are_refused() {
+        let h = EncoderHeader { field: "pixels".into(), input: [3, 6, 5], channels: vec![2], blocks: vec![1], features: 3 };
+        let sizes = h.param_sizes();
+        let mut k = 0;
+        let mut next = |n: usize| -> Vec<f32> {
+            (0..n).map(|_| { k += 1; ((k * 37) % 19) as f32 / 19.0 - 0.5 }).collect()
+        };
+        let p: Vec<Vec<f32>> = sizes.iter().map(|&n| next(n)).collect();
+        let conv = |w: &Vec<f32>, b: &Vec<f32>, i: usize| ConvLayer { inputs: i, outputs: b.len(), weights: w.clone(), biases: b.clone() };
+        let params = EncoderParams {
+            field: "pixels".into(),
+            input: [3, 6, 5],
+            stages: vec![(conv(&p[0], &p[1], 3), vec![(conv(&p[2], &p[3], 2), conv(&p[4], &p[5], 2))])],
+            linear: (p[6].clone(), p[7].clone()),
+        };
+        // Encoder features (3) then the 2 `position` values into 2 actions.
+        let layers = vec![(next(10), next(2), Activation::Linear)];
+        let policy = MlpPolicy::with_encoder(Some(params), &["position"], layers, Head::Tanh).unwrap();
+        let blob = policy.encode();
+        let q = MlpPolicy::decode(&blob).unwrap();
+        assert_eq!(q.encode(), blob);
+        assert_eq!(q.encoder().unwrap().params(), &p[..]);
+        let mut o = Observation::default();
+        o.vector("position", &[0.3, -0.1]);
+        o.pixels = Some((0..90).map(|i| (i * 7 % 256) as u8).collect());
+        let mut q = q.bind(&o, &spec(), 0).unwrap();
+        let mut a = [0.0f32; 2];
+        q.act(&o, false, &mut a);
+        assert!(a.iter().all(|x| x.is_finite()));
+        o.pixels = Some(vec![255; 90]);
+        let mut b = [0.0f32; 2];
+        q.act(&o, false, &mut b);
+        assert_ne!(a, b, "the frame moves the action");
+        for cut in [1, 4 * 8, blob.len() / 2] {
+            assert!(MlpPolicy::decode(&blob[..blob.len() - cut]).is_err(), "cut {cut}");
+        }
+        // A header whose encoder shape does not match its parameters.
+        let key = b"\"features\":3";
+        let at = blob.windows(key.len()).position(|w| w == key).expect("the header names the features");
+        let mut bad = blob.clone();
+        bad[at + key.len() - 1] = b'4';
+        assert!(MlpPolicy::decode(&bad).is_err());
+        // Frames of another size, or none.
+        o.pixels = Some(vec![0; 89]);
+        assert!(MlpPolicy::decode(&blob).unwrap().bind(&o, &spec(), 0).is_err());
+    }
+
+    #[test]
     fn noise_explores_within_bounds_and_not_in_evaluation() {
         let w = vec![0.0; 6];
         let p = MlpPolicy::linear(&["position", "speed"], w, vec![0.9, 0.0]).unwrap().bind(&obs(), &spec(), 0).unwrap();
