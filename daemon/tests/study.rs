@@ -138,3 +138,46 @@ fn a_study_runs_reports_replays_and_resumes() {
     assert_eq!(log.matches("is complete: skipped").count(), 2, "{log}");
     assert_eq!(std::fs::read(out_a.join("rae/seed0/run.json")).unwrap(), before);
 }
+
+/// A study on pixels: actors render frames, the learner trains SAC through
+/// the encoder and publishes pixel policies (encoder and MLP), the actors
+/// decode and act with them (a policy they could not decode would end
+/// them: no actor is replaced), the learner evaluates on rendered frames.
+#[test]
+fn a_pixel_study_runs_end_to_end() {
+    let root = Root::new();
+    let work = tempfile::tempdir().unwrap();
+    let out = work.path().join("p");
+    let study = work.path().join("p.toml");
+    std::fs::write(
+        &study,
+        r#"name = "tinyp"
+task = "cartpole.balance"
+pixels = "24x24"
+algorithm = "sac"
+agent = { policy_hidden = [16], critic_hidden = [16], encoder = { channels = [4], blocks = [1], features = 16 } }
+seeds = [0]
+env_steps = 1000
+batch_size = 16
+min_size = 200
+updates_per_step = 0.25
+eval_every_steps = 500
+eval_episodes = 1
+
+[[condition]]
+name = "scratch"
+kind = "scratch"
+"#,
+    )
+    .unwrap();
+    let (ok, log) = raed(root.path(), &["run", study.to_str().unwrap(), "--out", out.to_str().unwrap()]);
+    assert!(ok, "raed run failed:\n{log}");
+    let run = json(&out.join("scratch/seed0/run.json"));
+    assert_eq!(run["status"], "complete", "{run}");
+    assert_eq!(run["actor_restarts"], 0, "an actor failed (a pixel policy it could not use?): {run}");
+    assert!(run["summary"]["updates"].as_u64().unwrap() > 100, "{run}");
+    let e = evals(&out.join("scratch/seed0/metrics.jsonl"));
+    assert!(e.iter().any(|x| x.2) && e.iter().all(|x| x.1.is_finite() && x.1 > 0.0), "evaluations: {e:?}");
+    let learner = std::fs::read_to_string(out.join("scratch/seed0/learner.log")).unwrap();
+    assert!(learner.contains("pixels 1x24x24x3 through the encoder"), "the learner did not train on frames:\n{learner}");
+}

@@ -176,6 +176,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
     let features = Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
     let eval_config = EnvConfig { seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)), ..env_config.clone() };
+    let frames = features.pixels.as_ref().map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder")).unwrap_or_default();
+    let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
     let mut agent: Box<dyn Agent> = agent::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
         agent.load(dir)?;
