@@ -280,7 +280,7 @@ impl Crr {
 
     /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
-        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        let pixel_field = self.features.pixel_field();
         export_mixture(&self.critic.torso, &self.policy, self.config.mixture_components, pixel_field, &self.features.state_names())
     }
 }

@@ -216,7 +216,7 @@ impl D4pg {
     /// fields (actors map tanh's [-1, 1] to the task's bounds, the inverse
     /// of data.rs's normalisation) and explore with `--noise`.
     pub fn export_policy(&self) -> MlpPolicy {
-        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        let pixel_field = self.features.pixel_field();
         self.critic.torso.to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::Tanh).expect("a valid policy")
     }
 }

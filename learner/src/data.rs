@@ -82,6 +82,11 @@ impl Features {
         })
     }
 
+    /// The name of the pixel field, if any.
+    pub fn pixel_field(&self) -> Option<&str> {
+        self.pixels.as_ref().map(|p| p.0.as_str())
+    }
+
     /// `[3·frames, H, W]`: the encoder's input, when there are pixels.
     pub fn pixel_input(&self) -> Option<[usize; 3]> {
         self.pixels.as_ref().map(|(_, [k, h, w])| [3 * k, *h, *w])

@@ -364,7 +364,7 @@ impl Dmpo {
         let (w, bias, act) = layers.pop().expect("layers");
         let inputs = w.len() / bias.len();
         layers.push((w[..a * inputs].to_vec(), bias[..a].to_vec(), act));
-        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        let pixel_field = self.features.pixel_field();
         MlpPolicy::with_encoder(self.critic.torso.export(pixel_field), &self.features.state_names(), layers, Head::Tanh).expect("a valid policy")
     }
 }

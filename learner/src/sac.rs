@@ -226,7 +226,7 @@ impl Sac {
     /// the state fields (actors sample in training, take the mean in
     /// evaluation, and scale to the action bounds as this side normalises).
     pub fn export_policy(&self) -> MlpPolicy {
-        let pixel_field = self.features.pixels.as_ref().map(|p| p.0.as_str());
+        let pixel_field = self.features.pixel_field();
         self.critics.torso.to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::TanhGaussian).expect("a valid policy")
     }
 }
