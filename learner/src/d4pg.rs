@@ -29,14 +29,14 @@
 //! With pixels, an IMPALA encoder (`encoder.rs`) in the critic, trained by
 //! its loss; the policy reads its features detached; the exported policy
 //! carries it.
-//! Not implemented: Acme's clipping of each network's gradients to a
-//! global norm of 40 (burn's clipping is per tensor, so it is left out
-//! rather than approximated), layer normalisation in the first layer.
+//! Each network's gradients are clipped to a global norm of 40 as Acme's
+//! (`clip_grad_norm`; `nets::clip_global_norm`). Not implemented: layer
+//! normalisation in the first layer.
 
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
-use crate::nets::{activation_code, soft_update, Mlp};
+use crate::nets::{activation_code, clip_global_norm, soft_update, Mlp};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::softmax;
@@ -64,6 +64,9 @@ pub struct D4pgConfig {
     pub tau: Option<f32>,
     /// The pixel encoder (used when the task has pixels).
     pub encoder: EncoderConfig,
+    /// Each network's gradients clipped to this global norm (Acme: 40);
+    /// none: unclipped.
+    pub clip_grad_norm: Option<f32>,
 }
 
 impl Default for D4pgConfig {
@@ -78,7 +81,16 @@ impl Default for D4pgConfig {
             target_update_period: 100,
             tau: None,
             encoder: EncoderConfig::default(),
+            clip_grad_norm: Some(40.0),
         }
+    }
+}
+
+/// `grads` clipped to `max_norm` when it is set.
+pub(crate) fn clipped<M: Module>(grads: GradientsParams, module: &M, max_norm: Option<f32>) -> GradientsParams {
+    match max_norm {
+        Some(c) => clip_global_norm(grads, module, c).0,
+        None => grads,
     }
 }
 
@@ -180,7 +192,7 @@ impl D4pg {
         let q = mean_q(logits.clone().detach(), atoms).mean().into_scalar::<f32>();
         let loss = cross_entropy(logits, target.detach()).mean();
         let loss_v = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.critic);
+        let grads = clipped(GradientsParams::from_grads(loss.backward(), &self.critic), &self.critic, self.config.clip_grad_norm);
         self.critic = self.opt_critic.step(self.config.critic_lr, self.critic.clone(), grads);
         (loss_v, q)
     }
@@ -192,7 +204,7 @@ impl D4pg {
         let q = mean_q(self.critic.valid().logits(obs.clone(), a), &self.config.atoms);
         let loss = q.mean().neg();
         let loss_v = loss.clone().into_scalar::<f32>();
-        let grads = GradientsParams::from_grads(loss.backward(), &self.policy);
+        let grads = clipped(GradientsParams::from_grads(loss.backward(), &self.policy), &self.policy, self.config.clip_grad_norm);
         self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), grads);
         loss_v
     }

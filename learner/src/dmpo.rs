@@ -44,8 +44,9 @@
 //! of tens, Adam moves the raw parameter by about 1e-2 per update), target
 //! period 100, init_scale 0.3 and
 //! min_scale 1e-6 (Acme's Gaussian head defaults); networks 256-256 with
-//! elu and dist.rs's default support. Not implemented: Acme's global-norm
-//! gradient clipping (40), action penalisation, layer normalisation.
+//! elu and dist.rs's default support; the policy's and the critic's
+//! gradients clipped to a global norm of 40 as Acme's (`clip_grad_norm`).
+//! Not implemented: action penalisation, layer normalisation.
 //!
 //! Export: actors get the mean `tanh(h_μ(s))` as an MLP (the last layer cut
 //! to the `A` mean outputs) with `Head::Tanh`, which the actors scale to the
@@ -57,7 +58,7 @@
 //! guide), not by sampling π.
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
-use crate::d4pg::{check_common, next_target, sizes};
+use crate::d4pg::{check_common, clipped, next_target, sizes};
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
@@ -102,6 +103,9 @@ pub struct DmpoConfig {
     /// The pixel encoder (used when the task has pixels; in the critic,
     /// trained by its loss; the policy reads its features detached).
     pub encoder: EncoderConfig,
+    /// The policy's and the critic's gradients clipped to this global norm
+    /// (Acme's MPO: 40); none: unclipped. The duals are not clipped.
+    pub clip_grad_norm: Option<f32>,
 }
 
 impl Default for DmpoConfig {
@@ -126,6 +130,7 @@ impl Default for DmpoConfig {
             target_update_period: 100,
             tau: None,
             encoder: EncoderConfig::default(),
+            clip_grad_norm: Some(40.0),
         }
     }
 }
@@ -301,7 +306,7 @@ impl Dmpo {
         let online = self.critic.logits(b.obs.clone(), b.action.clone());
         let critic_loss = cross_entropy(online, target.detach()).mean();
         let critic_loss_v = scalar(critic_loss.clone());
-        let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critic);
+        let grads = clipped(GradientsParams::from_grads(critic_loss.backward(), &self.critic), &self.critic, cfg.clip_grad_norm);
         self.critic = self.opt_critic.step(cfg.critic_lr, self.critic.clone(), grads);
 
         // E-step weights at the current temperature.
@@ -327,7 +332,7 @@ impl Dmpo {
         let alpha_std = positive(self.duals.raw_alpha_stddev.val()).without_autodiff().detach();
         let policy_loss = nll_mean + nll_std + (alpha_mean.clone() * kl_mean.clone()).sum() + (alpha_std.clone() * kl_std.clone()).sum();
         let policy_loss_v = scalar(policy_loss.clone());
-        let grads = GradientsParams::from_grads(policy_loss.backward(), &self.policy);
+        let grads = clipped(GradientsParams::from_grads(policy_loss.backward(), &self.policy), &self.policy, cfg.clip_grad_norm);
         self.policy = self.opt_policy.step(cfg.policy_lr, self.policy.clone(), grads);
 
         // Duals: the temperature's dual and the multipliers' (KLs fixed).

@@ -3,6 +3,7 @@
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
 use raed_actors::policy::{Activation, Head, MlpPolicy, PolicyError};
 
@@ -133,4 +134,81 @@ pub fn soft_update<M: Module>(target: M, online: &M, tau: f32) -> M {
     let out = target.map(&mut blend);
     debug_assert_eq!(blend.next, blend.online.len(), "target and online networks differ");
     out
+}
+
+/// Sums the squares of the gradients of a module's parameters.
+struct SquaredNorm<'a> {
+    grads: &'a GradientsParams,
+    sum: f32,
+}
+
+impl ModuleVisitor for SquaredNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            self.sum += g.powf_scalar(2.0).sum().into_scalar::<f32>();
+        }
+    }
+}
+
+/// Multiplies the gradients of a module's parameters by `scale`.
+struct ScaleGrads<'a> {
+    grads: &'a mut GradientsParams,
+    scale: f32,
+}
+
+impl ModuleVisitor for ScaleGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register(param.id, g.mul_scalar(self.scale));
+        }
+    }
+}
+
+/// Acme's gradient clipping (`snt.clip_by_global_norm`): when the global
+/// norm `‖g‖ = sqrt(Σ over every parameter of module of Σ g²)` exceeds
+/// `max_norm`, every gradient is scaled by `max_norm / ‖g‖` (directions
+/// kept). Returns the gradients and the norm before clipping.
+pub fn clip_global_norm<M: Module>(mut grads: GradientsParams, module: &M, max_norm: f32) -> (GradientsParams, f32) {
+    let mut n = SquaredNorm { grads: &grads, sum: 0.0 };
+    module.visit(&mut n);
+    let norm = n.sum.sqrt();
+    if norm > max_norm && norm.is_finite() {
+        module.visit(&mut ScaleGrads { grads: &mut grads, scale: max_norm / norm });
+    }
+    (grads, norm)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn norm_of(grads: &GradientsParams, m: &Mlp) -> f32 {
+        let mut n = SquaredNorm { grads, sum: 0.0 };
+        m.visit(&mut n);
+        n.sum.sqrt()
+    }
+
+    #[test]
+    fn global_norm_clipping_scales_every_gradient_alike() {
+        let device = crate::cpu_device(1, 5);
+        let m = Mlp::new(&[3, 8, 2], RELU, &device);
+        let x = Tensor::<2>::from_floats([[1.0, -2.0, 3.0], [0.5, 0.5, -1.0]], &device);
+        let loss = |scale: f32| m.forward(x.clone()).sum().mul_scalar(scale);
+        // Large gradients: clipped to norm 1, each one scaled by the same factor.
+        let big = GradientsParams::from_grads(loss(1000.0).backward(), &m);
+        let before = norm_of(&big, &m);
+        let w0 = big.get::<2>(m.layers[0].weight.id).unwrap().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        let (clipped, reported) = clip_global_norm(big, &m, 1.0);
+        assert!((reported - before).abs() <= 1e-3 * before && before > 1.0);
+        assert!((norm_of(&clipped, &m) - 1.0).abs() < 1e-4, "norm after clipping {}", norm_of(&clipped, &m));
+        let w1 = clipped.get::<2>(m.layers[0].weight.id).unwrap().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        for (a, b) in w0.iter().zip(&w1) {
+            assert!((a / before - b).abs() < 1e-5, "{a} / {before} vs {b}");
+        }
+        // Small gradients: untouched.
+        let small = GradientsParams::from_grads(loss(1e-4).backward(), &m);
+        let n = norm_of(&small, &m);
+        let (same, _) = clip_global_norm(small, &m, 1.0);
+        assert_eq!(norm_of(&same, &m), n);
+    }
 }
