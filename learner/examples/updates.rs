@@ -5,8 +5,9 @@
 //! ```text
 //! cargo run --release -p raed-learner --example updates -- \
 //!     --algo sac --obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 \
-//!     --updates 300 --warmup 20 --reps 3 [--pixels 64x64]
+//!     --updates 300 --warmup 20 --reps 3 [--pixels 64x64] [--set 'num_samples = 8']
 //! ```
+//! `--set TOML` appends agent settings to the config (e.g. for profiling).
 //! `--pixels WxH` adds a frame `u8[H,W,3]` to the state (the agents' IMPALA
 //! encoder, default sizes; frames in the batch as `f32[B,3,H,W]`).
 //! Prints one JSON line: updates/s per repetition and the median.
@@ -45,6 +46,7 @@ fn main() {
     let device = raed_learner::cpu_device(threads, 0);
     // BC has no critic.
     let config = if algo == "bc" { format!("policy_hidden = [{hidden}]\n") } else { format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n") };
+    let config = format!("{config}{}\n", arg(&args, "--set", String::new()));
     let mut agent = agent::make(&algo, &config, features.clone(), &device).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
     let mut rng = raed_client::rng::Rng::new(1);
     let mut u = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| lo + (hi - lo) * rng.unit() as f32).collect() };

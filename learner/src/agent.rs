@@ -63,6 +63,29 @@ macro_rules! agent_common {
 /// The agent names `make` knows.
 pub const ALGORITHMS: &[&str] = &["sac", "d4pg", "dmpo", "crr", "bc"];
 
+/// The network-size presets `with_preset` knows.
+pub const PRESETS: &[&str] = &["rl-unplugged"];
+
+/// The agent config `config` (TOML) with the sizes of `preset` filled in
+/// where the config leaves them unset; what the config sets wins.
+/// `rl-unplugged`: the paper's RL Unplugged sizes, policy 256-256-128 and
+/// critic 512-512-256 (BC has no critic).
+pub fn with_preset(algorithm: &str, preset: &str, config: &str) -> anyhow::Result<String> {
+    let sizes: &[(&str, &[i64])] = match preset {
+        "rl-unplugged" => &[("policy_hidden", &[256, 256, 128]), ("critic_hidden", &[512, 512, 256])],
+        other => anyhow::bail!("unknown preset {other:?}; known: {}", PRESETS.join(", ")),
+    };
+    let mut table: toml::Table = toml::from_str(config)?;
+    for (key, value) in sizes {
+        if algorithm == "bc" && *key == "critic_hidden" {
+            continue;
+        }
+        let value = toml::Value::Array(value.iter().map(|&v| toml::Value::Integer(v)).collect());
+        table.entry(key.to_string()).or_insert(value);
+    }
+    Ok(toml::to_string(&table)?)
+}
+
 /// Builds an agent by name from its TOML config (empty: defaults).
 pub fn make(name: &str, config: &str, features: Features, device: &Device) -> anyhow::Result<Box<dyn Agent>> {
     match name {

@@ -3,7 +3,7 @@
 //!
 //! ```text
 //! rae-learner --root R -x run-1 --task cartpole.swingup --algo sac --seed 1 \
-//!     [--config agent.toml] [--max-env-steps N | --max-updates U] \
+//!     [--config agent.toml] [--preset rl-unplugged] [--max-env-steps N | --max-updates U] \
 //!     [--publish-every K] [--eval-every-steps E --eval-episodes M] \
 //!     [--metrics run/metrics.jsonl] [--checkpoint-dir run/ckpt] \
 //!     [--init-from DIR] [--reset-every K] [--threads T]
@@ -30,6 +30,10 @@ struct Args {
     /// A TOML file with the agent's settings (unknown keys are refused).
     #[arg(long)]
     config: Option<PathBuf>,
+    /// Network sizes by name, where --config leaves them unset:
+    /// rl-unplugged (the paper's: policy 256-256-128, critic 512-512-256).
+    #[arg(long)]
+    preset: Option<String>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// burn's CPU threads (one leaves the other core to actors and the daemon).
@@ -92,6 +96,16 @@ where
             }
         },
         None => String::new(),
+    };
+    let agent_config = match &a.preset {
+        Some(p) => match crate::agent::with_preset(&a.algo, p, &agent_config) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("rae-learner: --preset {p}: {e:#}");
+                return ExitCode::from(2);
+            }
+        },
+        None => agent_config,
     };
     let mut o = TrainOptions::new(a.root, &a.experiment, &a.task, &a.algo);
     o.agent_config = agent_config;

@@ -283,6 +283,27 @@ fn make_builds_crr_and_bc_from_toml() {
 }
 
 #[test]
+fn the_rl_unplugged_preset_sets_the_papers_sizes_unless_the_config_does() {
+    use raed_learner::agent::with_preset;
+    let text = with_preset("crr", "rl-unplugged", "").unwrap();
+    let cfg: CrrConfig = toml::from_str(&text).unwrap();
+    assert_eq!(cfg, CrrConfig::rl_unplugged());
+    // What the config sets wins; other settings pass through.
+    let text = with_preset("d4pg", "rl-unplugged", "critic_hidden = [64]\npolicy_lr = 3e-4\n").unwrap();
+    let cfg: raed_learner::d4pg::D4pgConfig = toml::from_str(&text).unwrap();
+    assert_eq!((cfg.policy_hidden, cfg.critic_hidden, cfg.policy_lr), (vec![256, 256, 128], vec![64], 3e-4));
+    // BC has no critic: the preset gives it the policy only, and it builds.
+    let device = raed_learner::cpu_device(1, 0);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    for algo in raed_learner::agent::ALGORITHMS {
+        let text = with_preset(algo, "rl-unplugged", "").unwrap();
+        assert!(raed_learner::agent::make(algo, &text, f.clone(), &device).is_ok(), "{algo}: {text}");
+    }
+    assert!(with_preset("sac", "huge", "").is_err());
+    assert!(with_preset("sac", "rl-unplugged", "policy_hidden = [").is_err());
+}
+
+#[test]
 fn crr_filters_out_the_worse_action_where_bc_averages() {
     // Every state has two logged actions: (0.5, 0.5) with return 1 and
     // (−0.5, −0.5) with return 0 (terminal windows). BC's Gaussian sits
