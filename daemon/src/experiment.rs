@@ -13,10 +13,12 @@ use raed_client::steps::StepBuf;
 use raed_client::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::ReceiveError;
 use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
@@ -45,6 +47,13 @@ pub struct Experiment {
     layouts: HashMap<u32, Option<ChunkLayout>>,
     steps_svc: PortFactory<Svc, [u8], ()>,
     subscriber: Subscriber<Svc, [u8], ()>,
+    /// Chunks received but not yet taken, per writer (actor id; malformed
+    /// headers under `u64::MAX`), at most iceoryx2's per-publisher borrow
+    /// limit (2) each: `ingest` takes them round-robin, so that a rate
+    /// limit shares out the steps it admits among the writers.
+    held: BTreeMap<u64, VecDeque<Sample<Svc, [u8], ()>>>,
+    /// The writer `ingest` took from last.
+    served: Option<u64>,
     rejects: Publisher<Svc, [u8], ()>,
     _params_svc: PortFactory<Svc, [u8], ()>,
     _rejects_svc: PortFactory<Svc, [u8], ()>,
@@ -148,6 +157,8 @@ impl Experiment {
             layouts: HashMap::new(),
             steps_svc,
             subscriber,
+            held: BTreeMap::new(),
+            served: None,
             rejects,
             _params_svc: params_svc,
             _rejects_svc: rejects_svc,
@@ -197,8 +208,48 @@ impl Experiment {
         }
     }
 
+    /// Receives what the writers have sent, up to the borrow limit per
+    /// writer (iceoryx2's `receive` passes over a publisher that has that
+    /// many held, and otherwise always serves the first publisher with
+    /// data first: taken in that order, one busy writer would starve the
+    /// others whenever a rate limit admits less than they send).
+    fn receive_all(&mut self) {
+        loop {
+            match self.subscriber.receive() {
+                Ok(Some(s)) => {
+                    let writer = ChunkHeader::decode(s.payload()).map_or(u64::MAX, |h| h.actor);
+                    self.held.entry(writer).or_default().push_back(s);
+                }
+                Ok(None) | Err(ReceiveError::ExceedsMaxBorrows) => return,
+                Err(e) => {
+                    if !self.receive_error_logged {
+                        eprintln!("raed: experiment {}: receiving chunks failed: {e:?}", self.spec.name);
+                        self.receive_error_logged = true;
+                    }
+                    return;
+                }
+            }
+        }
+    }
+
+    /// The next held chunk, round-robin over the writers.
+    fn next_held(&mut self) -> Option<Sample<Svc, [u8], ()>> {
+        let after = self.served.map(|w| (std::ops::Bound::Excluded(w), std::ops::Bound::Unbounded));
+        let writer = after
+            .and_then(|r| self.held.range(r).next().map(|(w, _)| *w))
+            .or_else(|| self.held.keys().next().copied())?;
+        let queue = self.held.get_mut(&writer)?;
+        let sample = queue.pop_front();
+        if queue.is_empty() {
+            self.held.remove(&writer);
+        }
+        self.served = Some(writer);
+        sample
+    }
+
     /// Takes up to `burst` chunks; returns how many it took. `allow` says
-    /// how many more steps the rate limiter lets in (None: any).
+    /// how many more steps the rate limiter lets in (None: any). Writers
+    /// take turns, a chunk each.
     pub fn ingest(&mut self, burst: usize, allow: Option<u64>) -> usize {
         let mut taken = 0;
         let mut acked: Vec<(u64, u64)> = Vec::new();
@@ -207,17 +258,8 @@ impl Experiment {
             if budget == Some(0) {
                 break;
             }
-            let sample = match self.subscriber.receive() {
-                Ok(Some(s)) => s,
-                Ok(None) => break,
-                Err(e) => {
-                    if !self.receive_error_logged {
-                        eprintln!("raed: experiment {}: receiving chunks failed: {e:?}", self.spec.name);
-                        self.receive_error_logged = true;
-                    }
-                    break;
-                }
-            };
+            self.receive_all();
+            let Some(sample) = self.next_held() else { break };
             taken += 1;
             // Every 8th chunk of an actor is acknowledged (its window is 32).
             if let Some(h) = ChunkHeader::decode(sample.payload()).ok().filter(|h| h.seq % 8 == 7) {

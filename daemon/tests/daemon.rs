@@ -477,3 +477,47 @@ fn command_line_drives_the_daemon() {
     assert_eq!(code, Some(2));
     assert!(out.contains("no raed daemon"), "{out}");
 }
+
+/// A rate limit that admits fewer steps than the writers send shares them
+/// out: two actors held back by one slow learner progress together (before,
+/// the daemon always took the first publisher's chunks first, and a second
+/// actor waited until the first was done; on a slow pixel learner it gave
+/// up after a minute).
+#[test]
+fn a_rate_limit_shares_ingest_among_writers() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let mut s = spec("fair", Selection::default(), Schedule::OnlineOnly);
+    // Each batch of 8 lets 2 steps in, past a slack of 32 steps.
+    s.rate = RateLimits { min_size_to_sample: 16, samples_per_insert: Some(4.0), error_buffer: 128.0, ..RateLimits::default() };
+    c.call(&ControlRequest::CreateExperiment(s)).unwrap();
+    let mut actors: Vec<Child> = (1..=2).map(|a| child("actor", root.path(), &["fair".into(), a.to_string(), "60".into()])).collect();
+    let spec = StreamSpec { experiment: "fair".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 1, ..SamplerConfig::default() }, prefetch: 1 };
+    let mut stream = BatchStream::open(&c, spec, WATCHDOG).unwrap();
+    let until = Instant::now() + WATCHDOG;
+    let mut shares = None;
+    while actors.iter_mut().any(|a| a.try_wait().unwrap().is_none()) {
+        assert!(Instant::now() < until, "the actors ran past the watchdog");
+        drop(stream.next().unwrap());
+        let finished = actors.iter_mut().filter_map(|a| a.try_wait().unwrap()).count();
+        if finished > 0 && shares.is_none() {
+            // The moment the first is done: how far the other got.
+            let status = c.call(&ControlRequest::Status).unwrap();
+            let chunks: Vec<u64> = status["experiments"][0]["last_chunk_by_actor"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).collect();
+            shares = Some(chunks);
+        }
+    }
+    let chunks = shares.unwrap();
+    assert_eq!(chunks.len(), 2, "{chunks:?}");
+    let (lo, hi) = (chunks.iter().min().unwrap(), chunks.iter().max().unwrap());
+    // Round-robin keeps them within a few chunks; the old order left the
+    // second with at most its 32-chunk window.
+    assert!(3 * lo >= 2 * hi, "chunks taken per actor when the first finished: {chunks:?}");
+    for a in actors {
+        let r = result_of(a);
+        assert!(r["steps"].as_u64().unwrap() > 0, "{r}");
+    }
+    drop(c);
+    d.stop();
+}

@@ -1,11 +1,12 @@
-//! A learner process and two actor processes on one experiment: the actors
-//! act with the policy the learner publishes (SAC on `cartpole.balance`),
-//! the daemon paces them to the learner (samples per insert), and after a
-//! 15 000 steps the learned policy's evaluation return beats the
-//! uniform random policy's on the same evaluation episodes.
+//! A learner process and two actor processes on one experiment, per agent:
+//! the actors act with the policy the learner publishes on
+//! `cartpole.balance` (BC's with a linear expert it clones), the daemon paces
+//! them to the learner (samples per insert), and after 15 000 steps
+//! the learned policy's evaluation return beats the uniform random
+//! policy's on the same evaluation episodes.
 
 use raed_actors::actor::{self, ActorOptions, PolicyChoice};
-use raed_actors::policy::{decode_builtin, RandomPolicy};
+use raed_actors::policy::{decode_builtin, MlpPolicy, RandomPolicy};
 use raed_actors::{Env, EnvConfig};
 use raed_client::ipc::control::{ControlRequest, ExperimentSpec, RateLimits};
 use raed_client::mix::Schedule;
@@ -14,10 +15,16 @@ use raed_learner::train::{self, TrainOptions};
 use std::path::PathBuf;
 
 mod common;
-use common::{child, result_of, Daemon, Root};
+use common::{child, result_within, Daemon, Root};
+use std::time::Duration;
+
+/// A learning run's children: minutes on a loaded 2-core machine, not hours.
+const LEARNING_WATCHDOG: Duration = Duration::from_secs(600);
 
 const TASK: &str = "cartpole.balance";
-const STEPS_PER_ACTOR: u64 = 7500;
+/// One learning test at a time: each runs a learner and two actors, which
+/// fill a 2-core machine.
+static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 const EVAL_SEED: u64 = 77;
 
 /// The entry point of child processes (a no-op in a normal test run).
@@ -28,25 +35,28 @@ fn child_role() {
     let args: Vec<String> = std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
     match role.as_str() {
         "actor" => {
+            let expert = root.join(EXPERT);
             let mut o = ActorOptions::new(root, &args[0], TASK);
             o.seed = args[1].parse().unwrap();
-            o.steps = Some(STEPS_PER_ACTOR);
-            o.policy = PolicyChoice::Params;
+            o.steps = Some(steps_per_actor(&args[2]));
+            // BC's actors act with the expert; the others with what the learner publishes.
+            o.policy = if args[2] == "bc" { PolicyChoice::File(expert) } else { PolicyChoice::Params };
+            o.noise = noise(&args[2]);
             o.refresh_steps = 50;
             o.episode_lines = false;
             let s = actor::run(&o, &decode_builtin, std::io::sink()).unwrap_or_else(|e| panic!("actor: {e}"));
             println!("RESULT {}", serde_json::to_string(&s).unwrap());
         }
         "learner" => {
-            let mut o = TrainOptions::new(root, &args[0], TASK, "sac");
-            o.agent_config = "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\nactor_lr = 1e-3\ncritic_lr = 1e-3\nalpha_lr = 1e-3\ninit_alpha = 0.1\n".into();
+            let mut o = TrainOptions::new(root, &args[0], TASK, &args[1]);
+            o.agent_config = agent_config(&args[1]).into();
             o.seed = 3;
             o.batch_size = 128;
             // Until every actor step is in: the limiter lets actors insert
             // only as far as the learner samples.
-            o.max_env_steps = Some(2 * STEPS_PER_ACTOR);
+            o.max_env_steps = Some(2 * steps_per_actor(&args[1]));
             o.publish_every = 20;
-            o.eval_every_steps = 2 * STEPS_PER_ACTOR; // and a final evaluation
+            o.eval_every_steps = 2 * steps_per_actor(&args[1]); // and a final evaluation
             o.eval_episodes = 3;
             o.eval_seed = Some(EVAL_SEED);
             o.progress_secs = 0.0;
@@ -57,8 +67,71 @@ fn child_role() {
     }
 }
 
+/// Small networks and fast learning rates, so that 15 000 steps suffice.
+fn agent_config(algo: &str) -> &'static str {
+    match algo {
+        "sac" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\nactor_lr = 1e-3\ncritic_lr = 1e-3\nalpha_lr = 1e-3\ninit_alpha = 0.1\n",
+        "d4pg" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\n",
+        "dmpo" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\nnum_samples = 8\nepsilon_mean = 0.05\n",
+        "crr" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\n",
+        "bc" => "policy_hidden = [64, 64]\npolicy_lr = 1e-3\n",
+        other => panic!("no test settings for {other}"),
+    }
+}
+
+/// Each actor's steps (at 2500 SAC failed once in three).
+fn steps_per_actor(_algo: &str) -> u64 {
+    7500
+}
+
+/// The actors' Gaussian exploration noise: SAC's and CRR's actors sample
+/// the exported stochastic policy; D4PG's and DMPO's export a mean.
+fn noise(algo: &str) -> f64 {
+    match algo {
+        "d4pg" | "dmpo" => 0.2,
+        _ => 0.0,
+    }
+}
+
 #[test]
-fn actors_learn_from_the_published_policy() {
+fn sac_actors_learn_from_the_published_policy() {
+    learns_online("sac");
+}
+
+#[test]
+fn d4pg_actors_learn_from_the_published_policy() {
+    learns_online("d4pg");
+}
+
+#[test]
+fn dmpo_actors_learn_from_the_published_policy() {
+    learns_online("dmpo");
+}
+
+#[test]
+fn crr_actors_learn_from_the_published_policy() {
+    learns_online("crr");
+}
+
+/// BC has nothing to improve on in its own data: its actors act with a
+/// linear expert that balances the pole (999.7 of 1000 on three episodes
+/// of dm_control's cartpole.balance), and BC's clone must beat random too.
+#[test]
+fn bc_clones_an_expert_through_the_daemon() {
+    learns_online("bc");
+}
+
+/// Where the BC test's expert policy is written, under the root.
+const EXPERT: &str = "expert.policy";
+
+/// `a = clip(0.5·x + 10·sin θ + ẋ + θ̇)` on (cart position, cos θ, sin θ,
+/// cart velocity, angular velocity).
+fn expert() -> MlpPolicy {
+    MlpPolicy::linear(&["position", "velocity"], vec![0.5, 0.0, 10.0, 1.0, 1.0], vec![0.0]).unwrap()
+}
+
+fn learns_online(algo: &str) {
+    let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
@@ -66,7 +139,7 @@ fn actors_learn_from_the_published_policy() {
     let spec = ExperimentSpec {
         name: "learn".into(),
         task: TASK.into(),
-        algorithm: "sac".into(),
+        algorithm: algo.into(),
         seed: 0,
         tags: vec![],
         schema: env.schema(),
@@ -79,17 +152,20 @@ fn actors_learn_from_the_published_policy() {
         chunk_steps: 32,
     };
     c.call(&ControlRequest::CreateExperiment(spec)).unwrap();
-    let learner = child("learner", root.path(), &["learn".into()]);
-    let actors: Vec<_> = (0..2).map(|i| child("actor", root.path(), &["learn".into(), (40 + i).to_string()])).collect();
-    let learned = result_of(learner);
-    let actor_results: Vec<_> = actors.into_iter().map(result_of).collect();
+    std::fs::write(root.path().join(EXPERT), expert().encode()).unwrap();
+    let learner = child("learner", root.path(), &["learn".into(), algo.into()]);
+    let actors: Vec<_> = (0..2).map(|i| child("actor", root.path(), &["learn".into(), (40 + i).to_string(), algo.into()])).collect();
+    let learned = result_within(learner, LEARNING_WATCHDOG);
+    let actor_results: Vec<_> = actors.into_iter().map(|a| result_within(a, LEARNING_WATCHDOG)).collect();
     c.call(&ControlRequest::CloseExperiment { name: "learn".into() }).unwrap();
     drop(c);
     d.stop();
 
     for a in &actor_results {
-        assert_eq!(a["steps"], STEPS_PER_ACTOR);
-        assert!(a["policy_version"].as_u64().unwrap() > 1, "the actors picked up published policies: {a}");
+        assert_eq!(a["steps"], steps_per_actor(algo));
+        if algo != "bc" {
+            assert!(a["policy_version"].as_u64().unwrap() > 1, "the actors picked up published policies: {a}");
+        }
     }
     assert!(learned["updates"].as_u64().unwrap() > 1000, "{learned}");
     let learned_return = learned["last_eval_return"].as_f64().expect("an evaluation ran");
@@ -97,8 +173,8 @@ fn actors_learn_from_the_published_policy() {
     let mut random = RandomPolicy::new(env.action_spec(), 5).unwrap();
     let r = train::evaluate(&raed_actors::EnvConfig::new(TASK, EVAL_SEED), &mut random, 3).unwrap();
     let random_return = r.iter().sum::<f64>() / r.len() as f64;
-    // Seen over repeated runs: 435-971 against 355 (the interleaving of the
-    // two actors with the learner's updates varies from run to run).
-    assert!(learned_return > random_return, "learned {learned_return} vs random {random_return}");
-    println!("cartpole.balance after {} env steps: learned {learned_return:.1}, random {random_return:.1}", learned["env_steps"]);
+    // Seen over repeated runs (SAC): 435-971 against 355 (the interleaving
+    // of the two actors with the learner's updates varies from run to run).
+    assert!(learned_return > random_return, "{algo}: learned {learned_return} vs random {random_return}");
+    println!("{algo} on cartpole.balance after {} env steps: learned {learned_return:.1}, random {random_return:.1}", learned["env_steps"]);
 }

@@ -21,9 +21,18 @@ pub fn activation_code(name: &str) -> Result<u8, String> {
     }
 }
 
+/// `elu(x) = x` for `x > 0`, `exp(x) − 1` otherwise, as
+/// `relu(x) + exp(min(x, 0)) − 1`: burn's `activation::elu` computes
+/// `exp(x)` everywhere and masks it, so an input above ~88 (f32's `exp`
+/// overflows) makes its gradient `0 · ∞ = NaN`, which is how D4PG and
+/// DMPO diverged after tens of thousands of updates.
+pub fn elu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    burn::tensor::activation::relu(x.clone()) + x.clamp_max(0.0).exp().sub_scalar(1.0)
+}
+
 fn activate<const D: usize>(x: Tensor<D>, code: u8) -> Tensor<D> {
     match code {
-        ELU => burn::tensor::activation::elu(x, 1.0),
+        ELU => elu(x),
         TANH => x.tanh(),
         _ => burn::tensor::activation::relu(x),
     }
@@ -186,6 +195,29 @@ mod tests {
         let mut n = SquaredNorm { grads, sum: 0.0 };
         m.visit(&mut n);
         n.sum.sqrt()
+    }
+
+    #[test]
+    fn elu_and_its_gradient_stay_finite_for_large_inputs() {
+        let device = crate::cpu_device(1, 5);
+        let x = Tensor::<1>::from_floats([-100.0, -1.0, 0.0, 0.5, 100.0, 1000.0], &device).require_grad();
+        let y = elu(x.clone());
+        let values = y.clone().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        let want = [(-100f32).exp() - 1.0, (-1f32).exp() - 1.0, 0.0, 0.5, 100.0, 1000.0];
+        for (a, b) in values.iter().zip(want) {
+            assert!((a - b).abs() < 1e-6, "{a} vs {b}");
+        }
+        let grads = y.sum().backward();
+        let g = x.grad(&grads).unwrap().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        // d elu / dx: exp(x) below 0, 1 from 0 up.
+        let want = [(-100f32).exp(), (-1f32).exp(), 1.0, 1.0, 1.0, 1.0];
+        for (i, (a, b)) in g.iter().zip(want).enumerate() {
+            assert!(a.is_finite() && (a - b).abs() < 1e-6, "{i}: {a} vs {b}");
+        }
+        // What this replaces: burn 0.22's elu has a NaN gradient there.
+        let x = Tensor::<1>::from_floats([100.0], &device).require_grad();
+        let grads = burn::tensor::activation::elu(x.clone(), 1.0).sum().backward();
+        assert!(x.grad(&grads).unwrap().into_scalar::<f32>().is_nan());
     }
 
     #[test]

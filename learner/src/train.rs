@@ -245,6 +245,10 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         let b = host.to_device(&features, &device);
         let last_metrics = agent.update(&b);
         let u = agent.updates();
+        if let Some(bad) = non_finite(&last_metrics) {
+            // Diverged: stop before the parameters reach the actors or a checkpoint.
+            anyhow::bail!("update {u}: the loss metric {bad:?} is not finite ({last_metrics}); nothing from this update was published or saved");
+        }
         if opts.reset_every > 0 && u % opts.reset_every == 0 {
             agent.reset_weights();
         }
@@ -313,4 +317,27 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     summary.seconds = start.elapsed().as_secs_f64();
     summary.updates_per_s = (summary.updates - start_updates) as f64 / summary.seconds.max(1e-9);
     Ok(summary)
+}
+
+/// The first metric of an update that is a non-finite number (serde_json
+/// writes NaN and ±∞ as null), by name.
+fn non_finite(metrics: &serde_json::Value) -> Option<String> {
+    let map = metrics.as_object()?;
+    map.iter().find(|(_, v)| v.is_null() || v.as_f64().is_some_and(|x| !x.is_finite())).map(|(k, _)| k.clone())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::non_finite;
+
+    #[test]
+    fn a_nan_or_infinite_metric_is_found_by_name() {
+        let ok = serde_json::json!({ "critic_loss": 1.5, "q": -3.0 });
+        assert_eq!(non_finite(&ok), None);
+        // serde_json turns NaN into null, as the agents' metrics become.
+        let nan = serde_json::to_value(crate::d4pg::D4pgMetrics { critic_loss: f32::NAN, ..Default::default() }).unwrap();
+        assert_eq!(non_finite(&nan), Some("critic_loss".to_string()));
+        let inf = serde_json::to_value(crate::d4pg::D4pgMetrics { q: f32::INFINITY, ..Default::default() }).unwrap();
+        assert_eq!(non_finite(&inf), Some("q".to_string()));
+    }
 }

@@ -85,7 +85,12 @@ impl Drop for Root {
 }
 
 pub fn wait_with_watchdog(c: &mut Child) -> std::process::ExitStatus {
-    let until = Instant::now() + WATCHDOG;
+    wait_within(c, WATCHDOG)
+}
+
+/// Waits for `c`, killing it (and failing) after `limit`.
+pub fn wait_within(c: &mut Child, limit: Duration) -> std::process::ExitStatus {
+    let until = Instant::now() + limit;
     loop {
         if let Some(s) = c.try_wait().unwrap() {
             return s;
@@ -111,8 +116,13 @@ pub fn child(role: &str, root: &Path, args: &[String]) -> Child {
 }
 
 /// The line a child printed after `RESULT `.
-pub fn result_of(mut c: Child) -> serde_json::Value {
-    let status = wait_with_watchdog(&mut c);
+pub fn result_of(c: Child) -> serde_json::Value {
+    result_within(c, WATCHDOG)
+}
+
+/// `result_of` with its own watchdog (learning runs take minutes).
+pub fn result_within(mut c: Child, limit: Duration) -> serde_json::Value {
+    let status = wait_within(&mut c, limit);
     let mut out = String::new();
     for l in BufReader::new(c.stdout.take().unwrap()).lines() {
         out.push_str(&l.unwrap_or_default());
