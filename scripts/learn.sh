@@ -12,13 +12,14 @@
 # RAED_BIN_DIR=DIR uses the binaries in DIR instead of building them;
 # CONFIG=FILE gives the agent its TOML settings (default: the agent's own).
 # SAC's actors sample its stochastic policy; D4PG's and DMPO's act with
-# the deterministic policy plus Gaussian noise (NOISE, default 0.2).
+# the deterministic policy plus Gaussian noise (NOISE; default 0.3 for
+# D4PG, Acme's, 0.2 for the others).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 task="${1:-cartpole.swingup}"; algo="${2:-sac}"; seed="${3:-0}"; steps="${4:-100000}"
 out="${5:-runs/$task-$algo-$seed}"; actors="${6:-1}"
 batch=256
-noise="${NOISE:-0.2}"; [ "$algo" = sac ] && noise="${NOISE:-0}"
+case "$algo" in sac) noise="${NOISE:-0}" ;; d4pg) noise="${NOISE:-0.3}" ;; *) noise="${NOISE:-0.2}" ;; esac
 ./scripts/setup.sh >/dev/null
 if [ -n "${RAED_BIN_DIR:-}" ]; then
     bin="$RAED_BIN_DIR" # prebuilt raed, rae-actor and rae-learner (no build)

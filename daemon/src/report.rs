@@ -1,8 +1,8 @@
 //! `raed report RUN_DIR...`: the outcome of studies. Per condition, the
 //! final evaluation return (mean and 95% interval across seeds, Student's
-//! t) and the mean as a percentage of the study's scratch condition (the
-//! one named `scratch`, else the first of that kind: the way the paper's
-//! Table 1 states it), in Markdown and JSON; and learning
+//! t) and the mean as a percentage of the study's scratch condition of
+//! the same agent (`scratch_baseline`: the way the paper's Table 1 states
+//! it), in Markdown and JSON; and learning
 //! curves (evaluation return against online environment steps, the mean
 //! across seeds with its 95% interval shaded, one line per condition) as
 //! PNG and SVG. Everything is computed from the runs' `run.json` and
@@ -62,6 +62,26 @@ pub struct ConditionResult {
     pub mean_updates_per_s: Option<f64>,
     pub curve: Vec<CurvePoint>,
     pub runs: Vec<RunResult>,
+}
+
+/// The condition that `conditions[i]`'s "% of scratch" compares with: a
+/// scratch condition (online) of the same study and agent, the one named
+/// `scratch` or else the first; without one of the same agent (finetuning
+/// with CRR in a SAC study), the study's `scratch`, else its first scratch
+/// condition. So a study comparing agents compares each with its own
+/// scratch runs.
+pub fn scratch_baseline(conditions: &[ConditionResult], i: usize) -> Option<usize> {
+    let c = &conditions[i];
+    let scratch = |j: &usize| {
+        let s = &conditions[*j];
+        s.study == c.study && s.kind == Kind::Scratch && s.phase == Phase::Online
+    };
+    let pick = |same_agent: bool| {
+        let found: Vec<usize> =
+            (0..conditions.len()).filter(scratch).filter(|&j| !same_agent || conditions[j].algorithm == c.algorithm).collect();
+        found.iter().copied().find(|&j| conditions[j].label == "scratch").or(found.first().copied())
+    };
+    pick(true).or_else(|| pick(false))
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -254,12 +274,8 @@ pub fn build(dirs: &[PathBuf]) -> Result<Report> {
             runs: results,
         });
     }
-    // Percent of the same study's scratch condition: the one named
-    // `scratch`, else the first of kind scratch.
     for i in 0..conditions.len() {
-        let study = &conditions[i].study;
-        let is_scratch = |c: &&ConditionResult| &c.study == study && c.kind == Kind::Scratch && c.phase == Phase::Online;
-        let scratch = conditions.iter().filter(is_scratch).find(|c| c.label == "scratch").or_else(|| conditions.iter().find(is_scratch)).and_then(|c| c.mean);
+        let scratch = scratch_baseline(&conditions, i).and_then(|j| conditions[j].mean);
         if let (Some(s), Some(m), Phase::Online) = (scratch, conditions[i].mean, conditions[i].phase) {
             if s.abs() > 1e-12 {
                 conditions[i].percent_of_scratch = Some(100.0 * m / s);
@@ -446,4 +462,51 @@ pub fn run(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
         eprintln!("raed report: wrote {}", f.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn condition(label: &str, kind: Kind, algorithm: &str) -> ConditionResult {
+        ConditionResult {
+            study: "s".into(),
+            task: "t".into(),
+            label: label.into(),
+            condition: label.into(),
+            kind,
+            phase: Phase::Online,
+            iteration: 0,
+            algorithm: algorithm.into(),
+            seeds: vec![0],
+            final_returns: vec![1.0],
+            mean: Some(1.0),
+            ci95: None,
+            percent_of_scratch: None,
+            mean_wall_seconds: 1.0,
+            mean_updates_per_s: None,
+            curve: Vec::new(),
+            runs: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn each_agent_is_compared_with_its_own_scratch_runs() {
+        // A study of agents: a SAC prior, then D4PG and DMPO from scratch
+        // and with RaE, and CRR (finetuning) with no scratch runs of its own.
+        let c = vec![
+            condition("prior", Kind::Scratch, "sac"),
+            condition("d4pg", Kind::Scratch, "d4pg"),
+            condition("d4pg-rae", Kind::Rae, "d4pg"),
+            condition("dmpo", Kind::Scratch, "dmpo"),
+            condition("dmpo-rae", Kind::Rae, "dmpo"),
+            condition("finetune", Kind::Finetune, "crr"),
+        ];
+        let base: Vec<Option<usize>> = (0..c.len()).map(|i| scratch_baseline(&c, i)).collect();
+        assert_eq!(base, [Some(0), Some(1), Some(1), Some(3), Some(3), Some(0)]);
+        // One agent: the condition named `scratch`, not the prior before it.
+        let c = vec![condition("prior", Kind::Scratch, "sac"), condition("scratch", Kind::Scratch, "sac"), condition("rae", Kind::Rae, "sac"), condition("awac", Kind::Awac, "crr")];
+        let base: Vec<Option<usize>> = (0..c.len()).map(|i| scratch_baseline(&c, i)).collect();
+        assert_eq!(base, [Some(1), Some(1), Some(1), Some(1)]);
+    }
 }

@@ -72,7 +72,8 @@ pub struct Study {
     #[serde(default = "default_eval_episodes")]
     pub eval_episodes: u64,
     /// Actors' Gaussian exploration noise (default: 0 for SAC, whose
-    /// policy explores by itself, else 0.2).
+    /// policy explores by itself, 0.3 for D4PG (Acme's, and what its
+    /// learning runs used), else 0.2).
     #[serde(default)]
     pub noise: Option<f64>,
     /// Runs of one condition that run at once.
@@ -422,7 +423,11 @@ impl Study {
     }
 
     fn noise(&self, algorithm: &str) -> f64 {
-        self.noise.unwrap_or(if algorithm == "sac" { 0.0 } else { 0.2 })
+        self.noise.unwrap_or(match algorithm {
+            "sac" => 0.0,
+            "d4pg" => 0.3,
+            _ => 0.2,
+        })
     }
 }
 

@@ -32,6 +32,15 @@
 //! Each network's gradients are clipped to a global norm of 40 as Acme's
 //! (`clip_grad_norm`; `nets::clip_global_norm`). Not implemented: layer
 //! normalisation in the first layer.
+//!
+//! One addition: the policy loss adds `β · mean(x²)` of the pre-tanh
+//! outputs `x` (`pre_tanh_penalty`, default β = 0.01; SAC's original code
+//! regularises its pre-tanh mean the same way). Without it, on
+//! `cartpole.swingup` the policy gradient drove 95% of the batch's actions
+//! past |tanh x| = 0.99 within 5k updates, where `1 − tanh²` is below 0.02
+//! and falling, and the policy kept one return (123.75) for 70k steps;
+//! with it the pre-activations stop where the critic's pull through tanh
+//! equals the penalty's (docs/LEARNER.md, Learning).
 
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
@@ -67,6 +76,11 @@ pub struct D4pgConfig {
     /// Each network's gradients clipped to this global norm (Acme: 40);
     /// none: unclipped.
     pub clip_grad_norm: Option<f32>,
+    /// If set, `β · mean(x²)` of the policy's pre-tanh outputs `x` is added
+    /// to its loss: it keeps tanh out of saturation, where the policy
+    /// gradient vanishes (`1 − tanh²(x) → 0`) and a policy pushed to the
+    /// bounds early can no longer move (see `saturation`).
+    pub pre_tanh_penalty: Option<f32>,
 }
 
 impl Default for D4pgConfig {
@@ -82,6 +96,7 @@ impl Default for D4pgConfig {
             tau: None,
             encoder: EncoderConfig::default(),
             clip_grad_norm: Some(40.0),
+            pre_tanh_penalty: Some(0.01),
         }
     }
 }
@@ -135,6 +150,9 @@ pub struct D4pgMetrics {
     pub policy_loss: f32,
     /// Mean `E[Z(s, a)]` of the batch's actions.
     pub q: f32,
+    /// Fraction of the policy's action components at the batch's states
+    /// with `|tanh(x)| > 0.99` (where tanh's gradient is below 0.02).
+    pub saturation: f32,
 }
 
 pub struct D4pg {
@@ -156,6 +174,11 @@ impl D4pg {
     pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, String> {
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         config.encoder.check()?;
+        if let Some(beta) = config.pre_tanh_penalty {
+            if !(beta.is_finite() && beta >= 0.0) {
+                return Err(format!("pre_tanh_penalty {beta} must be finite and at least 0"));
+            }
+        }
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
@@ -198,15 +221,22 @@ impl D4pg {
     }
 
     /// One deterministic policy-gradient step at the states `obs`, through
-    /// the current critic held fixed; returns the loss `−mean Q(s, μ(s))`.
-    pub fn policy_step(&mut self, obs: &Tensor<2>) -> f32 {
-        let a = self.act(obs.clone());
-        let q = mean_q(self.critic.valid().logits(obs.clone(), a), &self.config.atoms);
+    /// the current critic held fixed (plus the pre-tanh penalty if set);
+    /// returns the loss `−mean Q(s, μ(s))` and the saturated fraction.
+    pub fn policy_step(&mut self, obs: &Tensor<2>) -> (f32, f32) {
+        let pre = self.policy.forward(obs.clone());
+        // |x| > atanh(0.99)
+        let saturation = pre.clone().detach().abs().greater_elem(2.646_652_4).float().mean().into_scalar::<f32>();
+        let q = mean_q(self.critic.valid().logits(obs.clone(), pre.clone().tanh()), &self.config.atoms);
         let loss = q.mean().neg();
         let loss_v = loss.clone().into_scalar::<f32>();
+        let loss = match self.config.pre_tanh_penalty {
+            Some(beta) => loss + pre.powf_scalar(2.0).mean().mul_scalar(beta),
+            None => loss,
+        };
         let grads = clipped(GradientsParams::from_grads(loss.backward(), &self.policy), &self.policy, self.config.clip_grad_norm);
         self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), grads);
-        loss_v
+        (loss_v, saturation)
     }
 
     /// Critic step, policy step (at the batch's states), target update.
@@ -216,12 +246,12 @@ impl D4pg {
     pub fn update(&mut self, b: &TrainBatch) -> D4pgMetrics {
         let b = &encode_batch(&self.critic.torso, &self.target_critic.torso, b);
         let (critic_loss, q) = self.critic_step(b);
-        let policy_loss = self.policy_step(&b.obs.clone().detach());
+        let (policy_loss, saturation) = self.policy_step(&b.obs.clone().detach());
         self.updates += 1;
         let (u, p, tau) = (self.updates, self.config.target_update_period, self.config.tau);
         self.target_policy = next_target(self.target_policy.clone(), &self.policy, u, p, tau);
         self.target_critic = next_target(self.target_critic.clone(), &self.critic, u, p, tau);
-        D4pgMetrics { critic_loss, policy_loss, q }
+        D4pgMetrics { critic_loss, policy_loss, q, saturation }
     }
 
     /// The deterministic policy for the actors: `Head::Tanh` over the state

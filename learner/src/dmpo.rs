@@ -38,9 +38,14 @@
 //!   `target_update_period` updates (Acme: 100), or Polyak-averaged with
 //!   `tau` if set.
 //!
-//! Defaults are Acme's DMPO learner's: M = 20, ε = 0.1, ε_μ = 2.5e-3,
-//! ε_σ = 1e-6, initial raw duals 10 / 10 / 1000, Adam 1e-4 (policy and
-//! critic) and 1e-2 (duals; from η ≈ 10, which suits Control Suite returns
+//! Defaults are Acme's DMPO learner's except three measured on
+//! `cartpole.swingup` (docs/LEARNER.md, Learning): Adam 3e-4 for the policy
+//! and the critic (Acme: 1e-4), ε_μ = 0.05 (Acme: 2.5e-3, whose bound held
+//! the mean to ~0.02 per target period here) and M = 8 (Acme: 20); with
+//! Acme's three DMPO reached ~200 at 30k steps, with these ≥ 795 at 100k on
+//! three seeds. The rest are Acme's: ε = 0.1,
+//! ε_σ = 1e-6, initial raw duals 10 / 10 / 1000, Adam
+//! 1e-2 for the duals (from η ≈ 10, which suits Control Suite returns
 //! of tens, Adam moves the raw parameter by about 1e-2 per update), target
 //! period 100, init_scale 0.3 and
 //! min_scale 1e-6 (Acme's Gaussian head defaults); networks 256-256 with
@@ -114,13 +119,13 @@ impl Default for DmpoConfig {
             policy_hidden: vec![256, 256],
             critic_hidden: vec![256, 256],
             activation: "elu".into(),
-            policy_lr: 1e-4,
-            critic_lr: 1e-4,
+            policy_lr: 3e-4,
+            critic_lr: 3e-4,
             dual_lr: 1e-2,
             atoms: Atoms::default(),
-            num_samples: 20,
+            num_samples: 8,
             epsilon: 0.1,
-            epsilon_mean: 2.5e-3,
+            epsilon_mean: 0.05,
             epsilon_stddev: 1e-6,
             init_log_temperature: 10.0,
             init_log_alpha_mean: 10.0,

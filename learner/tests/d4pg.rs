@@ -111,7 +111,7 @@ fn policy_gradient_climbs_a_fixed_critic() {
     let before = distance(&agent);
     let mut losses = Vec::new();
     for _ in 0..600 {
-        losses.push(agent.policy_step(&states));
+        losses.push(agent.policy_step(&states).0);
     }
     let after = distance(&agent);
     eprintln!("distance to the critic's argmax {argmax:?}: {before} -> {after}");
@@ -119,6 +119,60 @@ fn policy_gradient_climbs_a_fixed_critic() {
     // its peak.
     assert!(after < 0.1 && after < 0.25 * before, "distance to the critic's argmax: {before} -> {after}");
     assert!(losses.last().unwrap() < losses.first().unwrap(), "policy loss {} -> {}", losses[0], losses.last().unwrap());
+}
+
+/// A critic that rises towards the action bounds, `Q(s, a) = (a₀ + a₁)/2`
+/// (terminal windows on a grid of actions), and the policy's pre-tanh
+/// outputs after `steps` policy steps with `penalty`: (mean |x|, the last
+/// step's saturated fraction).
+fn pushed_to_the_bounds(penalty: Option<f32>, steps: usize) -> (f32, f32) {
+    let (_rng, device) = seeded(4);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let atoms = Atoms { v_min: -1.5, v_max: 1.5, count: 51 };
+    let mut agent = D4pg::new(D4pgConfig { pre_tanh_penalty: penalty, ..small(atoms) }, f.clone(), &device).unwrap();
+    let state = |s: usize| {
+        let x = s as f32 / 8.0;
+        [x, 1.0 - x, 0.3, -x, 0.5 * x]
+    };
+    let mut h = HostBatch::default();
+    for s in 0..8 {
+        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
+            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
+            h.obs.extend(state(s));
+            h.next_obs.extend([0.0; 5]);
+            h.action.extend(a);
+            h.reward.push(0.5 * (a[0] + a[1]));
+            h.discount.push(0.0);
+            h.size += 1;
+        }
+    }
+    let b = h.to_device(&f, &device);
+    for _ in 0..300 {
+        agent.critic_step(&b);
+    }
+    let states: Vec<f32> = (0..8).flat_map(state).collect();
+    let states = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [8, 5]), &device);
+    let mut saturation = 0.0;
+    for _ in 0..steps {
+        saturation = agent.policy_step(&states).1;
+    }
+    let x: Vec<f32> = agent.policy.forward(states).into_data().convert::<f32>().try_to_vec().unwrap();
+    (x.iter().map(|x| x.abs()).sum::<f32>() / x.len() as f32, saturation)
+}
+
+#[test]
+fn the_pre_tanh_penalty_keeps_the_policy_out_of_saturation() {
+    // Without the penalty the policy gradient pushes tanh's input on past
+    // saturation, where its gradient vanishes (1 − tanh² → 0) and the
+    // policy can no longer follow a critic that changes its mind; with
+    // β = 0.01 it stops where −Q's gradient through tanh and the
+    // penalty's balance (|x| ≈ 2.5 for this slope).
+    let (free, free_saturation) = pushed_to_the_bounds(None, 3000);
+    let (held, held_saturation) = pushed_to_the_bounds(Some(0.01), 3000);
+    eprintln!("mean |x|: {free} without the penalty ({free_saturation} saturated), {held} with it ({held_saturation})");
+    assert!(free > 5.0 && free_saturation > 0.9, "without the penalty: mean |x| {free}, saturated {free_saturation}");
+    assert!(held < 3.5 && held > 1.0, "with the penalty: mean |x| {held}");
+    assert!(held_saturation < free_saturation, "saturated fraction {held_saturation} vs {free_saturation}");
 }
 
 #[test]
