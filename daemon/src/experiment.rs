@@ -10,7 +10,7 @@ use raed_client::ipc::{names, Svc};
 use raed_client::ring::RingWriter;
 use raed_client::schema::{Schema, FLAG_LAST, FLAG_TERMINAL};
 use raed_client::steps::StepBuf;
-use raed_client::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout};
+use raed_client::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, WireError};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::ReceiveError;
@@ -21,6 +21,9 @@ use iceoryx2::service::port_factory::PortFactory as _;
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+
+/// A received chunk and its header, decoded once on receipt.
+type Held = (Result<ChunkHeader, WireError>, Sample<Svc, [u8], ()>);
 
 /// An episode being received: its ring key and its steps so far.
 struct OpenEpisode {
@@ -51,7 +54,7 @@ pub struct Experiment {
     /// headers under `u64::MAX`), at most iceoryx2's per-publisher borrow
     /// limit (2) each: `ingest` takes them round-robin, so that a rate
     /// limit shares out the steps it admits among the writers.
-    held: BTreeMap<u64, VecDeque<Sample<Svc, [u8], ()>>>,
+    held: BTreeMap<u64, VecDeque<Held>>,
     /// The writer `ingest` took from last.
     served: Option<u64>,
     rejects: Publisher<Svc, [u8], ()>,
@@ -217,8 +220,9 @@ impl Experiment {
         loop {
             match self.subscriber.receive() {
                 Ok(Some(s)) => {
-                    let writer = ChunkHeader::decode(s.payload()).map_or(u64::MAX, |h| h.actor);
-                    self.held.entry(writer).or_default().push_back(s);
+                    let header = ChunkHeader::decode(s.payload());
+                    let writer = header.as_ref().map_or(u64::MAX, |h| h.actor);
+                    self.held.entry(writer).or_default().push_back((header, s));
                 }
                 Ok(None) | Err(ReceiveError::ExceedsMaxBorrows) => return,
                 Err(e) => {
@@ -233,7 +237,7 @@ impl Experiment {
     }
 
     /// The next held chunk, round-robin over the writers.
-    fn next_held(&mut self) -> Option<Sample<Svc, [u8], ()>> {
+    fn next_held(&mut self) -> Option<Held> {
         let after = self.served.map(|w| (std::ops::Bound::Excluded(w), std::ops::Bound::Unbounded));
         let writer = after
             .and_then(|r| self.held.range(r).next().map(|(w, _)| *w))
@@ -259,16 +263,16 @@ impl Experiment {
                 break;
             }
             self.receive_all();
-            let Some(sample) = self.next_held() else { break };
+            let Some((header, sample)) = self.next_held() else { break };
             taken += 1;
             // Every 8th chunk of an actor is acknowledged (its window is 32).
-            if let Some(h) = ChunkHeader::decode(sample.payload()).ok().filter(|h| h.seq % 8 == 7) {
+            if let Some(h) = header.as_ref().ok().filter(|h| h.seq % 8 == 7) {
                 match acked.iter_mut().find(|(a, _)| *a == h.actor) {
                     Some(x) => x.1 = x.1.max(h.seq),
                     None => acked.push((h.actor, h.seq)),
                 }
             }
-            let n = self.handle_chunk(sample.payload());
+            let n = self.handle_chunk(header, sample.payload());
             if let Some(b) = budget.as_mut() {
                 *b = b.saturating_sub(n);
             }
@@ -283,9 +287,10 @@ impl Experiment {
         taken
     }
 
-    /// Validates and applies one chunk; returns the steps it added.
-    fn handle_chunk(&mut self, p: &[u8]) -> u64 {
-        let h = match ChunkHeader::decode(p) {
+    /// Validates and applies one chunk (`header`: its header, decoded on
+    /// receipt); returns the steps it added.
+    fn handle_chunk(&mut self, header: Result<ChunkHeader, WireError>, p: &[u8]) -> u64 {
+        let h = match header {
             Ok(h) => h,
             Err(e) => {
                 self.reject(0, 0, "malformed header", e.to_string());

@@ -50,6 +50,30 @@ fn categorical_critic_regresses_to_n_step_targets() {
     }
 }
 
+/// The `s`-th of 8 fixed states.
+fn grid_state(s: usize) -> [f32; 5] {
+    let x = s as f32 / 8.0;
+    [x, 1.0 - x, 0.3, -x, 0.5 * x]
+}
+
+/// Terminal windows (the target is the reward) at 8 states × a 5×5 grid of
+/// actions, rewarded `q(a)`: a critic trained on them learns `Q(s, a) = q(a)`.
+fn grid_batch(q: impl Fn([f32; 2]) -> f32) -> HostBatch {
+    let mut h = HostBatch::default();
+    for s in 0..8 {
+        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
+            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
+            h.obs.extend(grid_state(s));
+            h.next_obs.extend([0.0; 5]);
+            h.action.extend(a);
+            h.reward.push(q(a));
+            h.discount.push(0.0);
+            h.size += 1;
+        }
+    }
+    h
+}
+
 #[test]
 fn policy_gradient_climbs_a_fixed_critic() {
     let (_rng, device) = seeded(2);
@@ -59,29 +83,13 @@ fn policy_gradient_climbs_a_fixed_critic() {
     // Q(s, a) = 1 − |a − a*|² for every state (terminal windows), on a
     // grid of actions over 8 states.
     let best = [0.4f32, -0.3];
-    let mut h = HostBatch::default();
-    for s in 0..8 {
-        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
-            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
-            let x = s as f32 / 8.0;
-            h.obs.extend([x, 1.0 - x, 0.3, -x, 0.5 * x]);
-            h.next_obs.extend([0.0; 5]);
-            h.action.extend(a);
-            h.reward.push(1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2));
-            h.discount.push(0.0);
-            h.size += 1;
-        }
-    }
-    let b = h.to_device(&f, &device);
+    let b = grid_batch(|a| 1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2)).to_device(&f, &device);
     for _ in 0..500 {
         agent.critic_step(&b);
     }
     // The fixed critic's own argmax per state, on a grid of actions (it
     // approximates a* = (0.4, -0.3)).
-    let states: Vec<f32> = (0..8).flat_map(|s| {
-        let x = s as f32 / 8.0;
-        [x, 1.0 - x, 0.3, -x, 0.5 * x]
-    }).collect();
+    let states: Vec<f32> = (0..8).flat_map(grid_state).collect();
     let g = 41;
     let mut grid_obs = Vec::new();
     let mut grid_act = Vec::new();
@@ -130,27 +138,11 @@ fn pushed_to_the_bounds(penalty: Option<f32>, steps: usize) -> (f32, f32) {
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -1.5, v_max: 1.5, count: 51 };
     let mut agent = D4pg::new(D4pgConfig { pre_tanh_penalty: penalty, ..small(atoms) }, f.clone(), &device).unwrap();
-    let state = |s: usize| {
-        let x = s as f32 / 8.0;
-        [x, 1.0 - x, 0.3, -x, 0.5 * x]
-    };
-    let mut h = HostBatch::default();
-    for s in 0..8 {
-        for (i, j) in (0..5).flat_map(|i| (0..5).map(move |j| (i, j))) {
-            let a = [-1.0 + 0.5 * i as f32, -1.0 + 0.5 * j as f32];
-            h.obs.extend(state(s));
-            h.next_obs.extend([0.0; 5]);
-            h.action.extend(a);
-            h.reward.push(0.5 * (a[0] + a[1]));
-            h.discount.push(0.0);
-            h.size += 1;
-        }
-    }
-    let b = h.to_device(&f, &device);
+    let b = grid_batch(|a| 0.5 * (a[0] + a[1])).to_device(&f, &device);
     for _ in 0..300 {
         agent.critic_step(&b);
     }
-    let states: Vec<f32> = (0..8).flat_map(state).collect();
+    let states: Vec<f32> = (0..8).flat_map(grid_state).collect();
     let states = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [8, 5]), &device);
     let mut saturation = 0.0;
     for _ in 0..steps {
