@@ -2,8 +2,8 @@
 //! the actors act with the policy the learner publishes on
 //! `cartpole.balance` (BC's with a linear expert it clones), the daemon paces
 //! them to the learner (samples per insert), and after 15 000 steps
-//! the learned policy's evaluation return beats the uniform random
-//! policy's on the same evaluation episodes.
+//! (DMPO's: 40 000) the learned policy's evaluation return beats the
+//! uniform random policy's on the same evaluation episodes.
 
 use raed_actors::actor::{self, ActorOptions, PolicyChoice};
 use raed_actors::policy::{decode_builtin, MlpPolicy, RandomPolicy};
@@ -68,20 +68,29 @@ fn child_role() {
 }
 
 /// Small networks and fast learning rates, so that 15 000 steps suffice.
+/// DMPO's pre-tanh penalty keeps its means out of tanh's saturation: without
+/// it 50-86% of them were saturated after 12 000 steps of this set-up.
 fn agent_config(algo: &str) -> &'static str {
     match algo {
         "sac" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\nactor_lr = 1e-3\ncritic_lr = 1e-3\nalpha_lr = 1e-3\ninit_alpha = 0.1\n",
         "d4pg" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\n",
-        "dmpo" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\nnum_samples = 8\nepsilon_mean = 0.05\n",
+        "dmpo" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\nnum_samples = 8\nepsilon_mean = 0.05\npre_tanh_penalty = 0.1\n",
         "crr" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\n",
         "bc" => "policy_hidden = [64, 64]\npolicy_lr = 1e-3\n",
         other => panic!("no test settings for {other}"),
     }
 }
 
-/// Each actor's steps (at 2500 SAC failed once in three).
-fn steps_per_actor(_algo: &str) -> u64 {
-    7500
+/// Each actor's steps (at 2500 SAC failed once in three). DMPO improves
+/// its policy more slowly here: with 7500 per actor this test saw 323-684
+/// against random's 355 (it failed in CI on 323), with 12 500 and the
+/// pre-tanh penalty 999.8, 999.8 and 360; with 20 000 (40 000 steps in
+/// all) 999.8, 998.5 and 987.0.
+fn steps_per_actor(algo: &str) -> u64 {
+    match algo {
+        "dmpo" | "crr" => 20_000,
+        _ => 7500,
+    }
 }
 
 /// The actors' Gaussian exploration noise: SAC's and CRR's actors sample

@@ -169,16 +169,20 @@ pub struct D4pg {
     pub updates: u64,
 }
 
+/// A pre-tanh penalty, if set, must be finite and non-negative.
+pub(crate) fn check_pre_tanh_penalty(beta: Option<f32>) -> Result<(), String> {
+    match beta {
+        Some(b) if !(b.is_finite() && b >= 0.0) => Err(format!("pre_tanh_penalty {b} must be finite and at least 0")),
+        _ => Ok(()),
+    }
+}
+
 impl D4pg {
     /// Fresh networks; `device` must have autodiff.
     pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, String> {
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         config.encoder.check()?;
-        if let Some(beta) = config.pre_tanh_penalty {
-            if !(beta.is_finite() && beta >= 0.0) {
-                return Err(format!("pre_tanh_penalty {beta} must be finite and at least 0"));
-            }
-        }
+        check_pre_tanh_penalty(config.pre_tanh_penalty)?;
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);

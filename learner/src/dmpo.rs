@@ -53,6 +53,15 @@
 //! gradients clipped to a global norm of 40 as Acme's (`clip_grad_norm`).
 //! Not implemented: action penalisation, layer normalisation.
 //!
+//! With a tanh mean the weighted samples beyond the bounds (which the
+//! critic sees clipped) pull `h_μ` on into tanh's saturation, where the
+//! mean stops moving: `saturation` reports the share of means with
+//! |μ| > 0.99 (50-86% after 12 000 steps on `cartpole.balance` with
+//! 64-64 networks at Adam 1e-3). `pre_tanh_penalty = β` adds
+//! `β · mean(h_μ²)` to the policy loss, as D4PG's; at 0.1 the share stayed
+//! at 0-1% there. It is off by default: the measured defaults above ran
+//! without it.
+//!
 //! Export: actors get the mean `tanh(h_μ(s))` as an MLP (the last layer cut
 //! to the `A` mean outputs) with `Head::Tanh`, which the actors scale to the
 //! task's bounds exactly as data.rs normalises them. The actors' own
@@ -63,7 +72,7 @@
 //! guide), not by sampling π.
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
-use crate::d4pg::{check_common, clipped, next_target, sizes};
+use crate::d4pg::{check_common, check_pre_tanh_penalty, clipped, next_target, sizes};
 use crate::data::{Features, TrainBatch};
 use crate::dist::{cross_entropy, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
@@ -111,6 +120,12 @@ pub struct DmpoConfig {
     /// The policy's and the critic's gradients clipped to this global norm
     /// (Acme's MPO: 40); none: unclipped. The duals are not clipped.
     pub clip_grad_norm: Option<f32>,
+    /// If set, `β · mean(h_μ²)` of the mean's pre-tanh outputs is added to
+    /// the policy loss (as D4PG's): the weighted samples beyond the bounds
+    /// (the critic sees them clipped) otherwise pull `h_μ` without limit,
+    /// into tanh's saturation, where the mean can no longer move (see
+    /// `saturation`).
+    pub pre_tanh_penalty: Option<f32>,
 }
 
 impl Default for DmpoConfig {
@@ -136,6 +151,7 @@ impl Default for DmpoConfig {
             tau: None,
             encoder: EncoderConfig::default(),
             clip_grad_norm: Some(40.0),
+            pre_tanh_penalty: None,
         }
     }
 }
@@ -223,6 +239,9 @@ pub struct DmpoMetrics {
     pub q: f32,
     /// Mean policy standard deviation (in the [-1, 1] action units).
     pub std: f32,
+    /// The share of the batch's policy means with |μ| > 0.99, where tanh's
+    /// gradient is below 0.02.
+    pub saturation: f32,
 }
 
 pub struct Dmpo {
@@ -255,6 +274,7 @@ impl Dmpo {
         if !(config.init_scale > 0.0 && config.min_scale >= 0.0) {
             return Err("init_scale must be positive and min_scale non-negative".into());
         }
+        check_pre_tanh_penalty(config.pre_tanh_penalty)?;
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
@@ -320,7 +340,10 @@ impl Dmpo {
 
         // M-step, decoupled: mean with the target's std, std with the
         // target's mean.
-        let (mean_o, std_o) = self.distribution(b.next_obs.clone());
+        let out = self.policy.forward(b.next_obs.clone());
+        let pre_mean = out.clone().narrow(1, 0, a_dim);
+        let (mean_o, std_o) = gaussian(out, a_dim, cfg.init_scale, cfg.min_scale);
+        let saturation = mean_o.clone().without_autodiff().abs().greater_elem(0.99).float().mean().into_scalar::<f32>();
         let (mean_o, std_o) = (mean_o.reshape([1, ni, ai]), std_o.reshape([1, ni, ai]));
         let samples = samples.detach();
         let nll_mean = (weights.clone() * log_density(samples.clone(), mean_o.clone(), std_t.clone())).sum_dim(0).mean().neg();
@@ -337,6 +360,10 @@ impl Dmpo {
         let alpha_std = positive(self.duals.raw_alpha_stddev.val()).without_autodiff().detach();
         let policy_loss = nll_mean + nll_std + (alpha_mean.clone() * kl_mean.clone()).sum() + (alpha_std.clone() * kl_std.clone()).sum();
         let policy_loss_v = scalar(policy_loss.clone());
+        let policy_loss = match cfg.pre_tanh_penalty {
+            Some(beta) => policy_loss + pre_mean.powf_scalar(2.0).mean().mul_scalar(beta).reshape([1]),
+            None => policy_loss,
+        };
         let grads = clipped(GradientsParams::from_grads(policy_loss.backward(), &self.policy), &self.policy, cfg.clip_grad_norm);
         self.policy = self.opt_policy.step(cfg.policy_lr, self.policy.clone(), grads);
 
@@ -363,6 +390,7 @@ impl Dmpo {
             kl_stddev: scalar(kl_std),
             q: scalar(q.reshape([mi * ni])),
             std: scalar(std_o.without_autodiff().reshape([ni * ai])),
+            saturation,
         }
     }
 

@@ -1,6 +1,7 @@
 //! DMPO on fixed inputs: the temperature's dual reaches the η* computed
 //! independently, the categorical critic regresses to known N-step
-//! targets, the policy's mean moves to the optimum of a learned critic, the
+//! targets, the policy's mean moves to the optimum of a learned critic
+//! and, with the pre-tanh penalty, stays out of tanh's saturation, the
 //! exported mean policy is the learner's, checkpoints round-trip.
 
 use burn::optim::{AdamConfig, GradientsParams};
@@ -111,6 +112,60 @@ fn categorical_critic_regresses_to_n_step_targets() {
     }
 }
 
+fn two_states() -> Vec<[f32; 5]> {
+    (0..2).map(|s| s as f32 / 2.0).map(|x| [x, 1.0 - x, 0.3, -x, 0.5 * x]).collect()
+}
+
+/// Terminal windows at `states` (also their next states, where the policy
+/// improves) × a 7×7 grid of actions, rewarded `q(a)`: a critic trained
+/// on them learns `Q(s, a) = q(a)`.
+fn grid_batch(states: &[[f32; 5]], q: impl Fn([f32; 2]) -> f32) -> HostBatch {
+    let n = 7;
+    let mut h = HostBatch::default();
+    for st in states {
+        for k in 0..n * n {
+            let a = [-1.0 + 2.0 * (k / n) as f32 / (n - 1) as f32, -1.0 + 2.0 * (k % n) as f32 / (n - 1) as f32];
+            h.obs.extend(st);
+            h.next_obs.extend(st);
+            h.action.extend(a);
+            h.reward.push(q(a));
+            h.discount.push(0.0);
+            h.size += 1;
+        }
+    }
+    h
+}
+
+/// The share of saturated means after `updates` updates on a critic that
+/// rises to the upper bounds, `Q(s, a) = (a₀ + a₁)/2`.
+fn saturation_at_the_bounds(pre_tanh_penalty: Option<f32>, updates: usize) -> f32 {
+    let (_rng, device) = seeded(15);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let atoms = Atoms { v_min: -1.5, v_max: 1.5, count: 51 };
+    let cfg = DmpoConfig { init_log_temperature: 0.0, epsilon_mean: 0.05, target_update_period: 10, pre_tanh_penalty, ..small(atoms) };
+    let mut agent = Dmpo::new(cfg, f.clone(), &device).unwrap();
+    let b = grid_batch(&two_states(), |a| 0.5 * (a[0] + a[1])).to_device(&f, &device);
+    let mut last = 0.0;
+    for _ in 0..updates {
+        last = agent.update(&b).saturation;
+    }
+    last
+}
+
+#[test]
+fn the_pre_tanh_penalty_keeps_the_means_out_of_saturation() {
+    // The critic sees samples beyond the bounds clipped, so the best
+    // samples lie past them and the weighted likelihood pulls tanh's input
+    // on without limit; the penalty holds it where the two balance.
+    let free = saturation_at_the_bounds(None, 1500);
+    let held = saturation_at_the_bounds(Some(0.1), 1500);
+    eprintln!("saturated means: {free} without the penalty, {held} with it");
+    assert!(free > 0.9, "without the penalty: {free} saturated");
+    assert!(held < 0.1, "with the penalty: {held} saturated");
+    let refused = Dmpo::new(DmpoConfig { pre_tanh_penalty: Some(-1.0), ..DmpoConfig::default() }, features(&[-1.0, -1.0], &[1.0, 1.0]), &seeded(16).1);
+    assert!(refused.is_err_and(|e| e.contains("pre_tanh_penalty")));
+}
+
 #[test]
 fn policy_mean_moves_to_the_optimum_of_a_learned_critic() {
     let (_rng, device) = seeded(13);
@@ -124,21 +179,8 @@ fn policy_mean_moves_to_the_optimum_of_a_learned_critic() {
     // Q(s, a) = 1 − |a − a*|² everywhere (terminal windows) on a grid of
     // actions; the policy improves at the batch's next states.
     let best = [0.4f32, -0.3];
-    let n = 7;
-    let states: Vec<[f32; 5]> = (0..2).map(|s| s as f32 / 2.0).map(|x| [x, 1.0 - x, 0.3, -x, 0.5 * x]).collect();
-    let mut h = HostBatch::default();
-    for st in &states {
-        for k in 0..n * n {
-            let a = [-1.0 + 2.0 * (k / n) as f32 / (n - 1) as f32, -1.0 + 2.0 * (k % n) as f32 / (n - 1) as f32];
-            h.obs.extend(st);
-            h.next_obs.extend(st);
-            h.action.extend(a);
-            h.reward.push(1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2));
-            h.discount.push(0.0);
-            h.size += 1;
-        }
-    }
-    let b = h.to_device(&f, &device);
+    let states = two_states();
+    let b = grid_batch(&states, |a| 1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2)).to_device(&f, &device);
     let means = |agent: &Dmpo| -> Vec<f32> {
         let obs: Vec<f32> = states.iter().flatten().copied().collect();
         let (mean, _) = agent.distribution(Tensor::<2>::from_data(burn::tensor::TensorData::new(obs, [2, 5]), &device));
