@@ -2,7 +2,7 @@
 //! the actors act with the policy the learner publishes on
 //! `cartpole.balance` (BC's with a linear expert it clones), the daemon paces
 //! them to the learner (samples per insert), and after 15 000 steps
-//! (DMPO's: 40 000) the learned policy's evaluation return beats the
+//! (DMPO's and CRR's: 40 000) the learned policy's evaluation return beats the
 //! uniform random policy's on the same evaluation episodes.
 
 use raed_actors::actor::{self, ActorOptions, PolicyChoice};
@@ -85,7 +85,9 @@ fn agent_config(algo: &str) -> &'static str {
 /// its policy more slowly here: with 7500 per actor this test saw 323-684
 /// against random's 355 (it failed in CI on 323), with 12 500 and the
 /// pre-tanh penalty 999.8, 999.8 and 360; with 20 000 (40 000 steps in
-/// all) 999.8, 998.5 and 987.0.
+/// all) 999.8, 998.5 and 987.0. CRR, which improves only by reweighting
+/// the actions its own stochastic policy took, ended at 493, 508 and 373
+/// with 7500 per actor, at 933, 899 and 961 with 20 000.
 fn steps_per_actor(algo: &str) -> u64 {
     match algo {
         "dmpo" | "crr" => 20_000,
