@@ -15,6 +15,8 @@ pub mod archive;
 pub mod batch;
 pub mod ipc;
 mod le;
+pub mod gather;
+mod prefetch;
 pub mod mix;
 pub mod ring;
 pub mod rng;

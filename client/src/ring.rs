@@ -525,7 +525,7 @@ impl RingReader {
     /// common case of a chunk written by one actor).
     pub(crate) fn prefetch_meta(&self, t: u64, h: u64) {
         for k in 0..=h {
-            crate::sampler::prefetch(self.view.meta(t.wrapping_add(k)) as *const SlotMeta as *const u8);
+            crate::prefetch::prefetch(self.view.meta(t.wrapping_add(k)) as *const SlotMeta as *const u8);
         }
     }
 

@@ -428,3 +428,45 @@ fn ring_items_wait_for_the_end_of_their_window() {
     let (disc, _) = b.array::<f32>("discount").unwrap();
     assert!(disc.iter().all(|&d| d == 0.0), "the window reaches a terminal step: {disc:?}");
 }
+
+/// A batch filled by several threads, each a part of its items in any
+/// order, is byte for byte the batch one thread fills: an item's draws
+/// depend on its position in the stream, not on who gathers it.
+#[test]
+fn parts_filled_on_many_threads_equal_one_fill() {
+    use crate::sampler::BatchOut;
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<(u64, EpisodeEnd)> = (0..12).map(|i| (8 + i % 7, if i % 2 == 0 { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated })).collect();
+    let a = make_archive(dir.path(), "a", 0, &eps);
+    let schema = small_schema();
+    let shm = tempfile::tempdir_in("/dev/shm").unwrap();
+    let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 400).unwrap();
+    for e in 0..12u64 {
+        w.append(7000 + e, &episode(&schema, 7000 + e, 15, EpisodeEnd::Truncated).as_steps()).unwrap();
+    }
+    let make = || {
+        let cfg = SamplerConfig { batch_size: 96, item: ItemSpec::nstep(3, 0.9).with_frames("x", 2), schedule: Schedule::Constant { ratio: "3/8".parse().unwrap() }, seed: 11 };
+        Sampler::new(cfg, &schema, Some(offline_set(&[a.clone()])), Some(RingReader::open(w.path()).unwrap())).unwrap()
+    };
+    let mut one = make();
+    let mut many = make();
+    let mut buf_one = BatchBuf::for_layout(one.layout());
+    let mut buf_many = BatchBuf::for_layout(many.layout());
+    for _ in 0..5 {
+        one.sample_into(buf_one.as_bytes_mut()).unwrap();
+        let t = many.plan().unwrap();
+        let core = many.core().clone();
+        let out = BatchOut::new(buf_many.as_bytes_mut());
+        // Uneven parts, run in reverse on four threads.
+        let cuts = [0usize, 5, 36, 37, 80, 96];
+        std::thread::scope(|s| {
+            for k in (0..cuts.len() - 1).rev() {
+                let (core, out, t) = (&core, &out, &t);
+                // SAFETY: the parts are disjoint item ranges.
+                s.spawn(move || unsafe { core.fill(t, cuts[k]..cuts[k + 1], out) }.unwrap());
+            }
+        });
+        assert_eq!(buf_one.as_bytes(), buf_many.as_bytes());
+    }
+    assert_eq!(one.stats(), many.stats());
+}
