@@ -139,6 +139,11 @@ impl StepBuf {
         }
     }
 
+    /// Bytes held, over every column.
+    pub fn bytes(&self) -> usize {
+        self.columns.iter().map(Vec::len).sum()
+    }
+
     /// Raw column bytes.
     pub fn column(&self, i: usize) -> &[u8] {
         &self.columns[i]

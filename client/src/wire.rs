@@ -7,7 +7,7 @@
 //!
 //! All multi-byte integers are little-endian.
 
-use crate::le::{u16_at, u32_at, u64_at};
+use crate::le::{put_u32, put_u64, u16_at, u32_at, u64_at};
 use crate::schema::Schema;
 use crate::steps::Steps;
 use thiserror::Error;
@@ -67,6 +67,12 @@ pub enum WireError {
     Size { len: usize, capacity: u32, need: usize },
     #[error("unknown episode end code {0}")]
     End(u32),
+    #[error("batch response of {len} bytes is shorter than its {RESPONSE_HEADER_LEN}-byte header")]
+    ResponseShort { len: usize },
+    #[error("bad batch-response magic {0:#010x}")]
+    ResponseMagic(u32),
+    #[error("unknown batch-response status {0}")]
+    Status(u32),
 }
 
 /// The decoded header of a chunk.
@@ -197,6 +203,131 @@ impl ChunkLayout {
     }
 }
 
+/// The batch-response header: what the daemon writes in front of every
+/// batch it answers a learner's request with (then `pad` bytes, so that
+/// the batch starts 64-byte aligned, then the batch), or in front of the
+/// reason it could not serve one.
+pub const RESPONSE_MAGIC: u32 = u32::from_le_bytes(*b"RBAT");
+pub const RESPONSE_HEADER_LEN: usize = 64;
+
+// Response header fields, each after the previous.
+const R_MAGIC: usize = 0;
+const R_STATUS: usize = R_MAGIC + 4;
+const R_INDEX: usize = R_STATUS + 4;
+const R_OFFLINE: usize = R_INDEX + 8;
+const R_ONLINE: usize = R_OFFLINE + 4;
+const R_PAD: usize = R_ONLINE + 4;
+const R_LEN: usize = R_PAD + 4;
+const R_MSG_LEN: usize = R_LEN + 8;
+const R_ENV_STEPS: usize = R_MSG_LEN + 4;
+const _: () = assert!(R_ENV_STEPS + 8 <= RESPONSE_HEADER_LEN);
+
+/// Why a batch request was answered the way it was. Learners act on the
+/// code, never on the text that comes with it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize)]
+#[non_exhaustive]
+pub enum BatchStatus {
+    /// A batch follows the header.
+    Ok = 0,
+    /// Anything else (the reason says what); the stream stays usable.
+    Error = 1,
+    /// The rate limiter held the request past `max_wait_ms`; ask again.
+    RateLimited = 2,
+    /// No complete online item yet; ask again.
+    NoData = 3,
+    /// The stream or its experiment is closed: no more batches will come.
+    Closed = 4,
+    /// The daemon could not take the request now (no response buffer);
+    /// ask again.
+    Busy = 5,
+}
+
+impl BatchStatus {
+    pub fn from_code(code: u32) -> Option<BatchStatus> {
+        Some(match code {
+            0 => BatchStatus::Ok,
+            1 => BatchStatus::Error,
+            2 => BatchStatus::RateLimited,
+            3 => BatchStatus::NoData,
+            4 => BatchStatus::Closed,
+            5 => BatchStatus::Busy,
+            _ => return None,
+        })
+    }
+
+    /// Whether asking again may get a batch.
+    pub fn is_transient(self) -> bool {
+        matches!(self, BatchStatus::RateLimited | BatchStatus::NoData | BatchStatus::Busy)
+    }
+}
+
+/// A decoded batch-response header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ResponseHeader {
+    pub status: BatchStatus,
+    /// The batch's index in its stream.
+    pub index: u64,
+    pub offline: u32,
+    pub online: u32,
+    /// Bytes between the header and the batch.
+    pub pad: u32,
+    /// Bytes of the batch.
+    pub len: u64,
+    /// Bytes of the reason that follows the header when status is not Ok.
+    pub msg_len: u32,
+    /// The experiment's environment steps when the batch was sampled.
+    pub env_steps: u64,
+}
+
+impl ResponseHeader {
+    /// The header of a response that carries `reason` instead of a batch.
+    pub fn refusal(status: BatchStatus, reason: &str) -> ResponseHeader {
+        ResponseHeader { status, index: 0, offline: 0, online: 0, pad: 0, len: 0, msg_len: reason.len() as u32, env_steps: 0 }
+    }
+
+    /// Writes the header into `b[..RESPONSE_HEADER_LEN]` (unused bytes zero).
+    pub fn encode(&self, b: &mut [u8]) {
+        let b = &mut b[..RESPONSE_HEADER_LEN];
+        b.fill(0);
+        put_u32(b, R_MAGIC, RESPONSE_MAGIC);
+        put_u32(b, R_STATUS, self.status as u32);
+        put_u64(b, R_INDEX, self.index);
+        put_u32(b, R_OFFLINE, self.offline);
+        put_u32(b, R_ONLINE, self.online);
+        put_u32(b, R_PAD, self.pad);
+        put_u64(b, R_LEN, self.len);
+        put_u32(b, R_MSG_LEN, self.msg_len);
+        put_u64(b, R_ENV_STEPS, self.env_steps);
+    }
+
+    pub fn decode(b: &[u8]) -> Result<ResponseHeader, WireError> {
+        if b.len() < RESPONSE_HEADER_LEN {
+            return Err(WireError::ResponseShort { len: b.len() });
+        }
+        let magic = u32_at(b, R_MAGIC);
+        if magic != RESPONSE_MAGIC {
+            return Err(WireError::ResponseMagic(magic));
+        }
+        let code = u32_at(b, R_STATUS);
+        let status = BatchStatus::from_code(code).ok_or(WireError::Status(code))?;
+        Ok(ResponseHeader {
+            status,
+            index: u64_at(b, R_INDEX),
+            offline: u32_at(b, R_OFFLINE),
+            online: u32_at(b, R_ONLINE),
+            pad: u32_at(b, R_PAD),
+            len: u64_at(b, R_LEN),
+            msg_len: u32_at(b, R_MSG_LEN),
+            env_steps: u64_at(b, R_ENV_STEPS),
+        })
+    }
+
+    /// The reason that follows a refusal's header in `b`.
+    pub fn reason(&self, b: &[u8]) -> String {
+        b.get(RESPONSE_HEADER_LEN..RESPONSE_HEADER_LEN + self.msg_len as usize).map(|m| String::from_utf8_lossy(m).into_owned()).unwrap_or_default()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -233,5 +364,26 @@ mod tests {
         st.check(&s).unwrap();
         assert!(matches!(l.steps(&buf, 11), Err(WireError::Steps { .. })));
         assert_ne!(schema_hash(&s), schema_hash(&crate::Schema::parse("a:u8[1];action:f32[1]").unwrap()));
+    }
+
+    #[test]
+    fn response_headers_round_trip_and_refuse_garbage() {
+        use super::{BatchStatus, ResponseHeader, WireError, RESPONSE_HEADER_LEN};
+        let h = ResponseHeader { status: BatchStatus::Ok, index: 7, offline: 3, online: 5, pad: 16, len: 1 << 33, msg_len: 0, env_steps: 99 };
+        let mut b = [0xffu8; RESPONSE_HEADER_LEN];
+        h.encode(&mut b);
+        assert_eq!(ResponseHeader::decode(&b), Ok(h));
+        // The layout FORMAT.md documents: status at 4, env steps at 40.
+        assert_eq!(u32::from_le_bytes(b[4..8].try_into().unwrap()), 0);
+        assert_eq!(u64::from_le_bytes(b[40..48].try_into().unwrap()), 99);
+        let r = ResponseHeader::refusal(BatchStatus::Closed, "gone");
+        r.encode(&mut b);
+        assert_eq!(ResponseHeader::decode(&b).unwrap().status, BatchStatus::Closed);
+        assert!(BatchStatus::RateLimited.is_transient() && !BatchStatus::Closed.is_transient());
+        b[4] = 77;
+        assert_eq!(ResponseHeader::decode(&b), Err(WireError::Status(77)));
+        b[0] ^= 1;
+        assert!(matches!(ResponseHeader::decode(&b), Err(WireError::ResponseMagic(_))));
+        assert!(matches!(ResponseHeader::decode(&b[..10]), Err(WireError::ResponseShort { len: 10 })));
     }
 }

@@ -3,6 +3,13 @@
 //! (whichever side runs ahead waits), and a lockstep mode in which batch k
 //! is served exactly when `min + ceil(k·B / spi)` steps are in, with ingest
 //! paused there until it is, so the stream is reproducible.
+//!
+//! Ingest and the streams share it (behind the experiment's lock): ingest
+//! sets `inserted` and asks `insert_allowance`; a stream asks `may_sample`
+//! before it plans a batch, counts it with `sampled` when planned and with
+//! `gathered` once its items are written. In lockstep, ingest waits until
+//! every planned batch is gathered, so the items of a batch are drawn from
+//! a ring that does not move while they are.
 
 use raed_client::ipc::control::RateLimits;
 
@@ -18,8 +25,12 @@ pub struct Limiter {
     pub offline_items: u64,
     pub online_items: u64,
     pub batches: u64,
-    /// Batches that held online items (lockstep counts these).
+    /// Batches that held online items (lockstep counts these), planned.
     pub paced_batches: u64,
+    /// Of those, the ones whose items are all written.
+    pub paced_done: u64,
+    /// The batch size lockstep paces ingest by (the first stream's).
+    pub batch: u64,
 }
 
 /// Checks rate limits when an experiment is created: values that would
@@ -59,17 +70,17 @@ pub fn validate_stream(l: &RateLimits, batch: u64, chunk_steps: u64) -> Result<(
 
 impl Limiter {
     pub fn new(limits: RateLimits, needs_online: bool) -> Limiter {
-        Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0, paced_batches: 0 }
+        Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0, paced_batches: 0, paced_done: 0, batch: 0 }
     }
 
     fn spi(&self) -> Option<f64> {
         self.limits.samples_per_insert.filter(|s| s.is_finite() && *s > 0.0)
     }
 
-    /// Steps that must be in before the next batch of `b` items in lockstep.
-    fn lockstep_target(&self, b: u64) -> Option<u64> {
+    /// Steps that must be in before paced batch `k` of `b` items in lockstep.
+    fn lockstep_target(&self, k: u64, b: u64) -> Option<u64> {
         let spi = self.spi()?;
-        let ahead = (self.paced_batches.saturating_mul(b) as f64 / spi).ceil() as u64;
+        let ahead = (k.saturating_mul(b) as f64 / spi).ceil() as u64;
         self.limits.lockstep.then(|| self.limits.min_size_to_sample.saturating_add(ahead))
     }
 
@@ -85,7 +96,7 @@ impl Limiter {
         if self.needs_online && self.inserted < min {
             return Err(format!("the ring holds {} steps; min_size_to_sample is {min}", self.inserted));
         }
-        if let Some(target) = self.lockstep_target(b) {
+        if let Some(target) = self.lockstep_target(self.paced_batches, b) {
             if self.inserted < target {
                 return Err(format!("lockstep: batch {} is served at {target} inserted steps, {} are in", self.paced_batches, self.inserted));
             }
@@ -103,9 +114,11 @@ impl Limiter {
         Ok(())
     }
 
-    /// Steps the ingest may take now (None: no limit).
-    pub fn insert_allowance(&self, b: u64) -> Option<u64> {
-        if let Some(target) = self.lockstep_target(b) {
+    /// Steps the ingest may take now (None: no limit). In lockstep none
+    /// while a planned batch is still being gathered (every planned batch's
+    /// target is at or below `inserted`), then up to the next target.
+    pub fn insert_allowance(&self) -> Option<u64> {
+        if let Some(target) = self.lockstep_target(self.paced_done, self.batch) {
             return Some(target.saturating_sub(self.inserted));
         }
         let spi = self.spi()?;
@@ -113,7 +126,15 @@ impl Limiter {
         Some(cap.saturating_sub(self.inserted))
     }
 
-    /// Counts a served batch; offline-only batches do not count toward
+    /// Counts a batch whose items are all written (`offline_only` as it was
+    /// planned).
+    pub fn gathered(&mut self, offline_only: bool) {
+        if !offline_only {
+            self.paced_done += 1;
+        }
+    }
+
+    /// Counts a planned batch; offline-only batches do not count toward
     /// samples per insert.
     pub fn sampled(&mut self, b: u64, offline: u64, online: u64, offline_only: bool) {
         if !offline_only {
@@ -143,7 +164,7 @@ mod tests {
         l.inserted = 116; // 16 more steps allow 32 more items
         l.may_sample(32, false).unwrap();
         // Inserts wait when sampling lags: 64 sampled + 64 buffer = 128 items = 64 steps past min.
-        assert_eq!(l.insert_allowance(32), Some(164 - 116));
+        assert_eq!(l.insert_allowance(), Some(164 - 116));
     }
 
     #[test]
@@ -161,19 +182,23 @@ mod tests {
         assert!(validate(&RateLimits { lockstep: true, ..RateLimits::default() }).is_err());
         // Even unvalidated extremes saturate instead of panicking.
         let x = Limiter::new(RateLimits { samples_per_insert: Some(1e-300), min_size_to_sample: u64::MAX, ..RateLimits::default() }, true);
-        let _ = x.insert_allowance(8);
+        let _ = x.insert_allowance();
         let _ = x.may_sample(8, false);
     }
 
     #[test]
     fn lockstep_targets() {
         let mut l = Limiter::new(RateLimits { min_size_to_sample: 10, samples_per_insert: Some(4.0), lockstep: true, ..RateLimits::default() }, true);
-        assert_eq!(l.insert_allowance(8), Some(10));
+        l.batch = 8;
+        assert_eq!(l.insert_allowance(), Some(10));
         l.inserted = 10;
         l.may_sample(8, false).unwrap();
-        assert_eq!(l.insert_allowance(8), Some(0));
+        assert_eq!(l.insert_allowance(), Some(0));
         l.sampled(8, 4, 4, false);
-        assert_eq!(l.insert_allowance(8), Some(2)); // batch 1 at 10 + ceil(8/4)
+        // Planned, not yet gathered: ingest still waits.
+        assert_eq!(l.insert_allowance(), Some(0));
+        l.gathered(false);
+        assert_eq!(l.insert_allowance(), Some(2)); // batch 1 at 10 + ceil(8/4)
         assert!(l.may_sample(8, false).is_err());
         l.inserted = 12;
         l.may_sample(8, false).unwrap();

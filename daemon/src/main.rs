@@ -7,18 +7,9 @@
 //! learning curves). `raed actor ...` and `raed learner ...` are
 //! `rae-actor` and `rae-learner` (the processes `raed run` spawns).
 
-mod archives;
-mod bench;
-mod benchipc;
-mod benchpeers;
-mod demo;
-mod experiment;
-mod expcmd;
-mod limiter;
-mod report;
-mod start;
-mod stream;
-mod study;
+mod tools;
+
+use tools::{archives, bench, benchipc, benchpeers, demo, expcmd, report, study};
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -50,7 +41,7 @@ enum Command {
     Demo(demo::DemoArgs),
     /// Run the daemon in the foreground: ingest from actors, archive every
     /// step, serve mixed batches to learners. Works with no arguments.
-    Start(start::StartArgs),
+    Start(raed::settings::StartArgs),
     /// Create, close and list experiments on the running daemon.
     Experiment {
         #[command(subcommand)]
@@ -153,8 +144,8 @@ fn main() -> ExitCode {
             ArchivesCommand::Verify { id, json } => archives::verify(&root, id.as_deref(), json),
         },
         Command::Demo(args) => demo::run(&root, &args),
-        Command::Start(args) => start::run(&root, &args),
-        Command::Status { json } => start::status(&root, json),
+        Command::Start(args) => raed::start(&root, &args),
+        Command::Status { json } => raed::status::status(&root, json),
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
         Command::Run { study, out, dry_run } => {

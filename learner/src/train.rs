@@ -218,11 +218,13 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         }
         let got = match stream.next() {
             Ok(b) => b,
-            Err(IpcError::Refused(why)) if why.contains("closed") || why.contains("no experiment") => {
+            Err(IpcError::StreamClosed(why)) => {
                 summary.stopped_by = format!("experiment ended: {why}");
                 break;
             }
-            Err(IpcError::Refused(_)) | Err(IpcError::Timeout { .. }) => continue, // waiting for data
+            // Waiting for data or for the rate limiter.
+            Err(IpcError::NoBatch { status, .. }) if status.is_transient() => continue,
+            Err(IpcError::Timeout { .. }) => continue,
             Err(e) => return Err(e.into()),
         };
         // The daemon stamps each batch with the experiment's env steps: the

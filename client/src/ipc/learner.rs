@@ -8,7 +8,6 @@
 use super::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use super::{ipc_err, service_name, IpcError, Svc};
 use crate::batch::{Batch, BatchLayout};
-use crate::le::{u32_at, u64_at};
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
@@ -16,31 +15,7 @@ use iceoryx2::response::Response;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-/// The response header in front of every batch (then padding to a 64-byte
-/// boundary, then the batch).
-pub const RESPONSE_HEADER_LEN: usize = 64;
-pub const RESPONSE_MAGIC: u32 = u32::from_le_bytes(*b"RBAT");
-/// Status codes of a response.
-pub const STATUS_OK: u32 = 0;
-pub const STATUS_ERROR: u32 = 1;
-
-/// Encodes a response header: magic, status, batch index, offline and
-/// online item counts, padding before the batch, batch length, message
-/// length (an error message follows the header when status != 0), and the
-/// experiment's environment steps when the batch was sampled.
-#[allow(clippy::too_many_arguments)]
-pub fn encode_response_header(b: &mut [u8], status: u32, index: u64, offline: u32, online: u32, pad: u32, len: u64, msg_len: u32, env_steps: u64) {
-    b[0..4].copy_from_slice(&RESPONSE_MAGIC.to_le_bytes());
-    b[4..8].copy_from_slice(&status.to_le_bytes());
-    b[8..16].copy_from_slice(&index.to_le_bytes());
-    b[16..20].copy_from_slice(&offline.to_le_bytes());
-    b[20..24].copy_from_slice(&online.to_le_bytes());
-    b[24..28].copy_from_slice(&pad.to_le_bytes());
-    b[28..36].copy_from_slice(&len.to_le_bytes());
-    b[36..40].copy_from_slice(&msg_len.to_le_bytes());
-    b[40..48].copy_from_slice(&env_steps.to_le_bytes());
-}
-
+pub use crate::wire::{BatchStatus, ResponseHeader, RESPONSE_HEADER_LEN};
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
 
@@ -125,9 +100,10 @@ impl BatchStream {
         Ok(())
     }
 
-    /// The next batch. Waits at most the stream's timeout; a batch the
-    /// daemon could not serve (rate limiter, no data) is an error with its
-    /// reason, and the stream stays usable.
+    /// The next batch. Waits at most the stream's timeout. A batch the
+    /// daemon could not serve is [`IpcError::NoBatch`] with its status code
+    /// (transient ones: the rate limiter, no data yet; the stream stays
+    /// usable) and reason; a closed stream is [`IpcError::StreamClosed`].
     pub fn next(&mut self) -> Result<ReceivedBatch, IpcError> {
         if self.pending.is_empty() {
             self.request()?;
@@ -139,7 +115,7 @@ impl BatchStream {
                 break r;
             }
             if !front.is_connected() && !front.has_response() {
-                return Err(IpcError::Refused("the daemon closed the stream".into()));
+                return Err(IpcError::StreamClosed("the daemon closed the stream".into()));
             }
             if start.elapsed() > self.timeout {
                 return Err(IpcError::Timeout { what: "a batch".into(), waited_ms: start.elapsed().as_millis() as u64 });
@@ -151,17 +127,12 @@ impl BatchStream {
             self.request()?;
         }
         let p = resp.payload();
-        if p.len() < RESPONSE_HEADER_LEN || u32_at(p, 0) != RESPONSE_MAGIC {
-            return Err(IpcError::Protocol("bad batch response".into()));
+        let h = ResponseHeader::decode(p).map_err(|e| IpcError::Protocol(e.to_string()))?;
+        match h.status {
+            BatchStatus::Ok => {}
+            BatchStatus::Closed => return Err(IpcError::StreamClosed(h.reason(p))),
+            status => return Err(IpcError::NoBatch { status, reason: h.reason(p) }),
         }
-        let status = u32_at(p, 4);
-        if status != STATUS_OK {
-            let n = u32_at(p, 36) as usize;
-            let msg = p.get(RESPONSE_HEADER_LEN..RESPONSE_HEADER_LEN + n).map(|m| String::from_utf8_lossy(m).into_owned()).unwrap_or_default();
-            return Err(IpcError::Refused(msg));
-        }
-        let (index, offline, online, pad) = (u64_at(p, 8), u32_at(p, 16), u32_at(p, 20), u32_at(p, 24) as usize);
-        let env_steps = u64_at(p, 40);
-        Ok(ReceivedBatch { response: resp, layout: self.layout.clone(), index, offline, online, env_steps, offset: RESPONSE_HEADER_LEN + pad })
+        Ok(ReceivedBatch { response: resp, layout: self.layout.clone(), index: h.index, offline: h.offline, online: h.online, env_steps: h.env_steps, offset: RESPONSE_HEADER_LEN + h.pad as usize })
     }
 }

@@ -31,6 +31,10 @@ pub enum IpcError {
     Timeout { what: String, waited_ms: u64 },
     #[error("the daemon refused: {0}")]
     Refused(String),
+    #[error("no batch ({status:?}): {reason}")]
+    NoBatch { status: crate::wire::BatchStatus, reason: String },
+    #[error("the stream is closed: {0}")]
+    StreamClosed(String),
     #[error("protocol: {0}")]
     Protocol(String),
     #[error("invalid step: {0}")]

@@ -180,7 +180,7 @@ fn time(args: &BenchArgs, bytes: usize, mut f: impl FnMut() -> Result<()>) -> Re
 pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     let base = args.dir.clone().unwrap_or_else(std::env::temp_dir);
     if args.peers {
-        return crate::benchpeers::run(&crate::benchpeers::PeerArgs {
+        return crate::tools::benchpeers::run(&crate::tools::benchpeers::PeerArgs {
             dir: base,
             state_steps: args.peer_state_steps,
             vision_steps: args.peer_vision_steps,
@@ -191,7 +191,7 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
         });
     }
     if args.ipc {
-        return crate::benchipc::run(&base, args.big_steps.max(100_000), args.ingest_steps, args.json);
+        return crate::tools::benchipc::run(&base, args.big_steps.max(100_000), args.ingest_steps, args.json);
     }
     let shm = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { std::env::temp_dir() };
     let b = args.batch_size;

@@ -169,7 +169,7 @@ fn write_archive(root: &Path, name: &str, schema: &Schema, steps: u64) -> Result
     Ok(id)
 }
 
-use crate::benchipc::{memcpy_gbps, role_result, spawn_role};
+use crate::tools::benchipc::{memcpy_gbps, role_result, spawn_role};
 
 struct Daemon(Child);
 impl Drop for Daemon {

@@ -8,7 +8,7 @@
 //! PNG and SVG. Everything is computed from the runs' `run.json` and
 //! `metrics.jsonl` files alone.
 
-use crate::study::{read_record, Kind, Phase, RunRecord};
+use crate::tools::study::{read_record, Kind, Phase, RunRecord};
 use anyhow::{anyhow, bail, Context, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;

@@ -1,0 +1,126 @@
+//! Archive writing, off the ingest path: one thread per experiment appends
+//! the episodes ingest finished to the experiment's archive (the kernel's
+//! copy into the page cache, the checksums and the syncs happen here), and
+//! seals it at the end. An append that fails (a full disk) reopens the
+//! archive (recovery settles whether the episode was committed) and tries
+//! once more; if that fails too, the episode is counted as an archive
+//! error and flush barriers fail with the reason from then on.
+
+use crate::experiment::ExpShared;
+use crossbeam_channel::{Receiver, Sender};
+use raed_client::archive::{ArchiveWriter, SealInfo, WriterOptions};
+use raed_client::steps::StepBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::thread::JoinHandle;
+
+/// What the archive thread is asked to do.
+pub enum ArchiveCmd {
+    /// Append one finished episode (its flags already end it).
+    Episode { steps: StepBuf, pid: u32 },
+    /// Seal the archive, answer, and stop.
+    Seal { reply: Sender<Result<SealInfo, String>> },
+}
+
+/// The ingest side's handle on an experiment's archive thread.
+pub struct Archiver {
+    tx: Sender<ArchiveCmd>,
+    thread: Option<JoinHandle<()>>,
+    shared: Arc<ExpShared>,
+}
+
+impl Archiver {
+    /// Starts the archive thread of `writer`.
+    pub fn spawn(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>) -> std::io::Result<Archiver> {
+        let (tx, rx) = crossbeam_channel::unbounded();
+        let s = shared.clone();
+        let thread = std::thread::Builder::new().name(format!("raed-archive-{}", shared.spec.name)).spawn(move || run(writer, sync, s, rx))?;
+        Ok(Archiver { tx, thread: Some(thread), shared })
+    }
+
+    /// Queues a finished episode; its bytes count toward the backlog until
+    /// it is written.
+    pub fn append(&self, steps: StepBuf, pid: u32) {
+        self.shared.archive.backlog.fetch_add(steps.bytes() as u64, Ordering::AcqRel);
+        if self.tx.send(ArchiveCmd::Episode { steps, pid }).is_err() {
+            // The thread is gone (it only stops after sealing): say so.
+            self.shared.archive.fail("the archive writer has stopped".into());
+        }
+    }
+
+    /// Bytes queued and not yet written.
+    pub fn backlog(&self) -> u64 {
+        self.shared.archive.backlog.load(Ordering::Acquire)
+    }
+
+    /// Asks for the seal; the answer goes to `reply` once every queued
+    /// episode is written.
+    pub fn seal(mut self, reply: Sender<Result<SealInfo, String>>) {
+        if self.tx.send(ArchiveCmd::Seal { reply: reply.clone() }).is_err() {
+            let _ = reply.send(Err("the archive writer has stopped".into()));
+        }
+        // The thread ends after sealing; nobody waits for it here.
+        drop(self.thread.take());
+    }
+}
+
+fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<ArchiveCmd>) {
+    let name = shared.spec.name.clone();
+    let mut writer = Some(writer);
+    while let Ok(cmd) = rx.recv() {
+        match cmd {
+            ArchiveCmd::Episode { steps, pid } => {
+                let bytes = steps.bytes() as u64;
+                let r = append(&mut writer, &steps, pid, sync, &name);
+                let a = &shared.archive;
+                match r {
+                    Ok((episodes, total)) => {
+                        a.episodes.store(episodes, Ordering::Release);
+                        a.steps.store(total, Ordering::Release);
+                    }
+                    Err(e) => {
+                        eprintln!("raed: experiment {name}: an episode could not be archived: {e}");
+                        a.fail(e);
+                    }
+                }
+                a.backlog.fetch_sub(bytes, Ordering::AcqRel);
+                a.done.fetch_add(1, Ordering::AcqRel);
+            }
+            ArchiveCmd::Seal { reply } => {
+                let r = match writer.take() {
+                    Some(w) => w.seal().map_err(|e| e.to_string()),
+                    None => Err(shared.archive.error().unwrap_or_else(|| "the archive could not be reopened".into())),
+                };
+                let _ = reply.send(r);
+                return;
+            }
+        }
+    }
+    // Dropped without a seal (the daemon is going down hard): the archive
+    // stays unsealed and the next start recovers it.
+}
+
+/// Appends one episode; returns the archive's committed (episodes, steps).
+fn append(writer: &mut Option<ArchiveWriter>, steps: &StepBuf, pid: u32, sync: bool, name: &str) -> Result<(u64, u64), String> {
+    let Some(archive) = writer.as_mut() else { return Err("the archive could not be reopened".into()) };
+    match archive.append_episode(&steps.as_steps(), pid) {
+        Ok(_) => Ok((archive.episodes(), archive.steps())),
+        Err(e) => {
+            // After an I/O error the writer must be reopened (recovery
+            // settles whether the episode was committed); then retry.
+            eprintln!("raed: experiment {name}: archive append failed ({e}); reopening the archive");
+            let dir = archive.dir().to_path_buf();
+            let episodes_before = archive.episodes();
+            *writer = None;
+            match ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }) {
+                Ok((mut w, _)) => {
+                    let r = if w.episodes() > episodes_before { Ok(()) } else { w.append_episode(&steps.as_steps(), pid).map(|_| ()) };
+                    let counts = (w.episodes(), w.steps());
+                    *writer = Some(w);
+                    r.map(|_| counts).map_err(|e| e.to_string())
+                }
+                Err(e) => Err(format!("cannot reopen the archive: {e}")),
+            }
+        }
+    }
+}

@@ -1,0 +1,395 @@
+//! The control service: creating, closing and listing experiments, opening
+//! and closing streams, flush barriers, status. It runs on its own thread
+//! (the daemon's main thread) and never waits behind a gather or an archive
+//! write: experiments' data work is the ingest thread's and the archive
+//! writers', batches are the streams thread's and the sampler workers'.
+//! Requests that need another thread's work to finish (closing an
+//! experiment seals its archive; a barrier waits for an actor's chunks)
+//! are answered when it has, while other requests go on being served.
+
+use crate::dispatch::{DispatchCmd, StreamShared};
+use crate::experiment::{self, lock, ExpShared};
+use crate::ingest::IngestCmd;
+use crate::limiter::Limiter;
+use crate::root::create_cleaning_stale;
+use crate::settings::Settings;
+use anyhow::{anyhow, bail, Context, Result};
+use crossbeam_channel::{Receiver, Sender, TryRecvError};
+use iceoryx2::port::server::Server;
+use iceoryx2::prelude::*;
+use raed_client::archive::{self, SealInfo, SourceRef};
+use raed_client::ipc::control::{ControlRequest, ExperimentSpec, StreamInfo, StreamSpec, WriterInfo};
+use raed_client::ipc::{names, valid_experiment_name, Svc};
+use raed_client::ring::RingReader;
+use raed_client::sampler::{Sampler, SamplerConfig};
+use raed_client::select::OfflineSet;
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, VecDeque};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+pub type ControlReq = iceoryx2::active_request::ActiveRequest<Svc, [u8], (), [u8], ()>;
+
+/// Control clients at once (each actor, learner and CLI call holds one).
+/// iceoryx2's server scans its client slots when clients come and go, at a
+/// cost that grows with this number: keep it modest.
+const CONTROL_CLIENTS: usize = 40;
+
+/// How long a flush barrier may wait.
+/// A flush barrier not reached by then is answered `pending` with what
+/// was taken so far; the writer asks again while the daemon makes progress
+/// (a rate-limited experiment takes chunks only as fast as its learners
+/// sample).
+const BARRIER_PARTIAL: Duration = Duration::from_secs(5);
+
+/// Longest the control thread waits for the ingest or streams thread to
+/// take a new experiment or stream (each answers between two turns).
+const HANDOFF: Duration = Duration::from_secs(30);
+
+/// One experiment as control keeps it.
+pub struct Entry {
+    pub shared: Arc<ExpShared>,
+    /// (time, steps inserted, items sampled) snapshots for rates.
+    pub history: VecDeque<(Instant, u64, u64)>,
+}
+
+/// A flush barrier: answered once the daemon has taken the actor's chunk
+/// `seq` and archived every episode finished by then.
+struct Barrier {
+    req: ControlReq,
+    experiment: String,
+    actor: u64,
+    seq: u64,
+    since: Instant,
+    /// Episodes handed to the archive writer when `seq` was seen taken.
+    need: Option<u64>,
+}
+
+/// A request answered when another thread is done with it.
+struct Deferred {
+    req: ControlReq,
+    rx: Receiver<Result<SealInfo, String>>,
+    then: Box<dyn FnOnce(Result<SealInfo, String>) -> Result<Value>>,
+}
+
+pub struct Control {
+    pub root: PathBuf,
+    pub settings: Settings,
+    pub node: Node<Svc>,
+    server: Server<Svc, [u8], (), [u8], ()>,
+    _svc: iceoryx2::service::port_factory::request_response::PortFactory<Svc, [u8], (), [u8], ()>,
+    ingest: Sender<IngestCmd>,
+    dispatch: Sender<DispatchCmd>,
+    pub experiments: BTreeMap<String, Entry>,
+    pub streams: BTreeMap<u64, Arc<StreamShared>>,
+    next_stream: u64,
+    pub started: Instant,
+    pub stop: bool,
+    barriers: Vec<Barrier>,
+    deferred: Vec<Deferred>,
+}
+
+pub fn answer(req: ControlReq, v: Result<Value>) {
+    let body = match v {
+        Ok(v) => json!({ "ok": v }),
+        Err(e) => json!({ "error": format!("{e:#}") }),
+    }
+    .to_string();
+    if let Ok(r) = req.loan_slice_uninit(body.len()) {
+        let _ = r.write_from_slice(body.as_bytes()).send();
+    }
+}
+
+fn wait_reply<T>(rx: &Receiver<Result<T, String>>, who: &str) -> Result<T> {
+    match rx.recv_timeout(HANDOFF) {
+        Ok(r) => r.map_err(|e| anyhow!(e)),
+        Err(_) => bail!("the {who} thread did not answer within {} s", HANDOFF.as_secs()),
+    }
+}
+
+impl Control {
+    /// Creates the control service on this thread's node.
+    pub fn new(root: &Path, settings: Settings, ingest: Sender<IngestCmd>, dispatch: Sender<DispatchCmd>) -> Result<Control> {
+        let node = raed_client::ipc::node(root, "raed-daemon").map_err(|e| anyhow!("{e}"))?;
+        let control_name = ServiceName::new(names::CONTROL).map_err(|e| anyhow!("{e:?}"))?;
+        let svc = create_cleaning_stale(&node, || {
+            node.service_builder(&control_name)
+                .request_response::<[u8], [u8]>()
+                .max_clients(CONTROL_CLIENTS)
+                .max_nodes(2 * CONTROL_CLIENTS)
+                .max_active_requests_per_client(2)
+                .max_response_buffer_size(2)
+                .create()
+        })
+        .map_err(|e| anyhow!("cannot create the control service (is another daemon running on this root?): {e:?}"))?;
+        let server = svc
+            .server_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(|e| anyhow!("control server: {e:?}"))?;
+        Ok(Control {
+            root: root.to_path_buf(),
+            settings,
+            node,
+            server,
+            _svc: svc,
+            ingest,
+            dispatch,
+            experiments: BTreeMap::new(),
+            streams: BTreeMap::new(),
+            // Stream ids differ across daemon restarts, so a learner of an
+            // old daemon never holds the name of a new stream.
+            next_stream: (u64::from(std::process::id()) << 20) + 1,
+            started: Instant::now(),
+            stop: false,
+            barriers: Vec::new(),
+            deferred: Vec::new(),
+        })
+    }
+
+    /// Serves until a shutdown request or SIGINT/SIGTERM.
+    pub fn run(&mut self) {
+        let mut last_tick = Instant::now();
+        while !self.stop {
+            let work = self.control_turn() + self.barrier_turn() + self.deferred_turn();
+            if last_tick.elapsed() >= self.settings.liveness {
+                last_tick = Instant::now();
+                self.tick();
+            }
+            let pause = if work == 0 { Duration::from_millis(1) } else { Duration::ZERO };
+            if self.node.wait(pause).is_err() {
+                eprintln!("raed: termination requested");
+                self.stop = true;
+            }
+        }
+        // Requests still waiting are answered: the daemon is going.
+        for b in self.barriers.drain(..) {
+            answer(b.req, Err(anyhow!("the daemon is stopping")));
+        }
+    }
+
+    /// Periodic work: rates, streams the streams thread closed, dead nodes.
+    fn tick(&mut self) {
+        let now = Instant::now();
+        for e in self.experiments.values_mut() {
+            let steps = lock(&e.shared.ingest).stats.steps;
+            let sampled = lock(&e.shared.limiter).sampled;
+            e.history.push_back((now, steps, sampled));
+            while e.history.len() > 25 {
+                e.history.pop_front();
+            }
+        }
+        self.streams.retain(|_, s| !s.closed.load(Ordering::Acquire));
+        let _ = self.node.try_cleanup_dead_nodes();
+    }
+
+    fn control_turn(&mut self) -> usize {
+        let mut n = 0;
+        loop {
+            let req = match self.server.receive() {
+                Ok(Some(r)) => r,
+                _ => break,
+            };
+            n += 1;
+            match serde_json::from_slice::<ControlRequest>(req.payload()) {
+                Ok(ControlRequest::Barrier { experiment, actor, seq }) => self.barriers.push(Barrier { req, experiment, actor, seq, since: Instant::now(), need: None }),
+                Ok(ControlRequest::CloseExperiment { name }) => self.close_experiment(req, name),
+                Ok(r) => {
+                    let v = self.handle(r);
+                    answer(req, v);
+                }
+                Err(e) => answer(req, Err(anyhow!("malformed control request: {e}"))),
+            }
+        }
+        n
+    }
+
+    /// Answers the flush barriers that are reached (or hopeless).
+    fn barrier_turn(&mut self) -> usize {
+        let mut n = 0;
+        let mut i = 0;
+        while i < self.barriers.len() {
+            let b = &mut self.barriers[i];
+            let verdict = match self.experiments.get(&b.experiment) {
+                None => Some(Err(anyhow!("no experiment `{}`", b.experiment))),
+                Some(e) => {
+                    let (taken, submitted) = {
+                        let v = lock(&e.shared.ingest);
+                        (v.last_seq.get(&b.actor).copied(), v.episodes_submitted)
+                    };
+                    if b.need.is_none() && taken.is_some_and(|s| s >= b.seq) {
+                        b.need = Some(submitted);
+                    }
+                    let archived = e.shared.archive.done.load(Ordering::Acquire);
+                    match (b.need, e.shared.archive.error()) {
+                        (_, Some(err)) => Some(Err(anyhow!("the archive cannot take episodes: {err}"))),
+                        (Some(need), None) if archived >= need => Some(Ok(json!({ "taken": taken }))),
+                        _ if b.since.elapsed() > BARRIER_PARTIAL => Some(Ok(json!({ "taken": taken, "pending": true }))),
+                        _ => None,
+                    }
+                }
+            };
+            match verdict {
+                Some(v) => {
+                    let b = self.barriers.swap_remove(i);
+                    answer(b.req, v);
+                    n += 1;
+                }
+                None => i += 1,
+            }
+        }
+        n
+    }
+
+    /// Answers the deferred requests whose work is done.
+    fn deferred_turn(&mut self) -> usize {
+        let mut n = 0;
+        let mut i = 0;
+        while i < self.deferred.len() {
+            match self.deferred[i].rx.try_recv() {
+                Err(TryRecvError::Empty) => i += 1,
+                r => {
+                    let d = self.deferred.swap_remove(i);
+                    let r = r.unwrap_or_else(|_| Err("the thread doing it stopped".into()));
+                    answer(d.req, (d.then)(r));
+                    n += 1;
+                }
+            }
+        }
+        n
+    }
+
+    fn close_experiment(&mut self, req: ControlReq, name: String) {
+        let Some(e) = self.experiments.remove(&name) else {
+            answer(req, Err(anyhow!("no experiment `{name}`")));
+            return;
+        };
+        let _ = self.dispatch.send(DispatchCmd::CloseOf { experiment: name.clone() });
+        self.streams.retain(|_, s| s.experiment != name);
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        if self.ingest.send(IngestCmd::Close { name: name.clone(), reply: tx }).is_err() {
+            answer(req, Err(anyhow!("the ingest thread has stopped")));
+            return;
+        }
+        let id = e.shared.archive_id.clone();
+        let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
+            let seal = r.map_err(|e| anyhow!(e))?;
+            eprintln!("raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps);
+            Ok(json!({ "archive": id, "seal": seal }))
+        });
+        self.deferred.push(Deferred { req, rx, then });
+    }
+
+    fn handle(&mut self, req: ControlRequest) -> Result<Value> {
+        match req {
+            ControlRequest::CreateExperiment(spec) => self.create(spec),
+            ControlRequest::OpenWriter { experiment } => {
+                let e = self.experiments.get(&experiment).ok_or_else(|| anyhow!("no experiment `{experiment}`"))?;
+                let s = &e.shared.spec;
+                let info = WriterInfo { schema: s.schema.clone(), chunk_steps: s.chunk_steps, service: names::steps(&experiment), rejects: names::rejects(&experiment) };
+                Ok(serde_json::to_value(info)?)
+            }
+            ControlRequest::OpenStream(spec) => self.open_stream(spec),
+            ControlRequest::CloseStream { id } => {
+                let (tx, rx) = crossbeam_channel::bounded(1);
+                self.dispatch.send(DispatchCmd::Close { id, reply: tx }).map_err(|_| anyhow!("the streams thread has stopped"))?;
+                let found = rx.recv_timeout(HANDOFF).unwrap_or(false);
+                self.streams.remove(&id);
+                if !found {
+                    bail!("no stream {id}");
+                }
+                Ok(json!({ "closed": id }))
+            }
+            ControlRequest::ListExperiments => Ok(Value::Array(self.experiments.values().map(|e| crate::status::experiment(e, &self.streams)).collect())),
+            ControlRequest::ListArchives => {
+                let (ok, bad) = archive::open_all(&self.root)?;
+                Ok(json!({
+                    "archives": ok.iter().map(|a| json!({"id": a.id(), "name": a.meta().experiment.name, "steps": a.steps(), "episodes": a.episodes(), "sealed": a.is_sealed()})).collect::<Vec<_>>(),
+                    "damaged": bad.iter().map(|e| e.to_string()).collect::<Vec<_>>(),
+                }))
+            }
+            ControlRequest::Status => Ok(crate::status::daemon(self)),
+            ControlRequest::Barrier { .. } | ControlRequest::CloseExperiment { .. } => Err(anyhow!("answered by the loop")),
+            ControlRequest::Shutdown => {
+                self.stop = true;
+                Ok(json!({ "stopping": true }))
+            }
+        }
+    }
+
+    fn create(&mut self, spec: ExperimentSpec) -> Result<Value> {
+        if !valid_experiment_name(&spec.name) {
+            bail!("experiment name `{}`: 1-64 characters of [A-Za-z0-9_.-]", spec.name);
+        }
+        if self.experiments.contains_key(&spec.name) {
+            bail!("experiment `{}` exists", spec.name);
+        }
+        // Offline data is resolved now, to check it and record the lineage.
+        let mut sources = Vec::new();
+        if !spec.selection.sources.is_empty() {
+            let (all, _bad) = archive::open_all(&self.root)?;
+            let set = OfflineSet::resolve(&spec.selection, &all)?;
+            for s in &set.sources {
+                let a = &set.archives[s.archive];
+                spec.schema.check_compatible(a.schema()).with_context(|| format!("archive {}", a.id()))?;
+                let f = &spec.selection.sources[s.spec];
+                sources.push(SourceRef { archive_id: a.id().to_string(), name: a.meta().experiment.name.clone(), episodes: f.episodes.to_string(), weight: s.weight });
+            }
+        }
+        if spec.schedule.uses_offline() && sources.is_empty() {
+            bail!("the schedule needs offline data but the selection names none");
+        }
+        crate::limiter::validate(&spec.rate).map_err(|e| anyhow!("rate limits: {e}"))?;
+        let limiter = Limiter::new(spec.rate.clone(), spec.schedule.uses_online());
+        let exp = experiment::create(&self.root, &self.settings.shm_dir, spec, sources, self.settings.sync, limiter).map_err(|e| anyhow!(e))?;
+        let shared = exp.shared.clone();
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        self.ingest.send(IngestCmd::Add { exp, reply: tx }).map_err(|_| anyhow!("the ingest thread has stopped"))?;
+        wait_reply(&rx, "ingest")?;
+        let v = json!({ "name": shared.name(), "archive": shared.archive_id, "ring": shared.ring_path.display().to_string() });
+        eprintln!("raed: experiment {} created (archive {})", shared.name(), shared.archive_id);
+        self.experiments.insert(shared.name().to_string(), Entry { shared, history: VecDeque::new() });
+        Ok(v)
+    }
+
+    fn open_stream(&mut self, spec: StreamSpec) -> Result<Value> {
+        if self.streams.len() >= raed_client::ipc::MAX_STREAMS {
+            bail!("{} streams are open; close one first", self.streams.len());
+        }
+        let e = self.experiments.get(&spec.experiment).ok_or_else(|| anyhow!("no experiment `{}`", spec.experiment))?;
+        let x = &e.shared.spec;
+        crate::limiter::validate_stream(&x.rate, spec.sampler.batch_size as u64, u64::from(x.chunk_steps)).map_err(|e| anyhow!("rate limits: {e}"))?;
+        let offline = if x.selection.sources.is_empty() {
+            None
+        } else {
+            let (all, _bad) = archive::open_all(&self.root)?;
+            let own = e.shared.archive_id.clone();
+            let all: Vec<_> = all.into_iter().filter(|a| a.id() != own).collect();
+            Some(OfflineSet::resolve(&x.selection, &all)?)
+        };
+        let ring = RingReader::open(&e.shared.ring_path)?;
+        let cfg = SamplerConfig { schedule: x.schedule, ..spec.sampler.clone() };
+        let sampler = Sampler::new(cfg, &x.schema, offline, Some(ring))?;
+        // A response buffer is shared memory the daemon loans per batch: keep
+        // it to what a learner can use (and what /dev/shm can hold).
+        let bytes = sampler.layout().total_len as u64;
+        if bytes > 1 << 31 {
+            bail!("a batch of this stream would take {bytes} bytes; the most is 2 GiB");
+        }
+        let layout = sampler.layout().clone();
+        let schema = x.schema.clone();
+        let id = self.next_stream;
+        self.next_stream += 1;
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        self.dispatch
+            .send(DispatchCmd::Open { id, exp: e.shared.clone(), sampler: Box::new(sampler), prefetch: spec.prefetch, reply: tx })
+            .map_err(|_| anyhow!("the streams thread has stopped"))?;
+        let shared = wait_reply(&rx, "streams")?;
+        let info = StreamInfo { id, service: names::stream(id), layout, schema, archives: shared.archives() };
+        self.streams.insert(id, shared);
+        Ok(serde_json::to_value(info)?)
+    }
+}

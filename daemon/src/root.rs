@@ -1,0 +1,97 @@
+//! A data root's daemon-wide state at start: the root lock (one daemon per
+//! root), recovery of the archives a crashed daemon left open, removal of
+//! dead daemons' rings, and cleaning of stale iceoryx2 resources.
+
+use anyhow::{bail, Context, Result};
+use iceoryx2::prelude::*;
+use raed_client::archive::{self, ArchiveWriter};
+use raed_client::ipc::Svc;
+use std::os::unix::io::AsRawFd;
+use std::path::Path;
+
+/// Takes `<root>/daemon.lock` (flock): one daemon per root. The lock lives
+/// as long as the returned file.
+pub fn lock_root(root: &Path) -> Result<std::fs::File> {
+    std::fs::create_dir_all(root).with_context(|| format!("cannot create the data root {}", root.display()))?;
+    let path = root.join("daemon.lock");
+    let f = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).with_context(|| format!("cannot open {}", path.display()))?;
+    // SAFETY: a valid fd.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let pid = std::fs::read_to_string(&path).unwrap_or_default();
+        bail!("another raed daemon runs on {} (pid {})", root.display(), pid.trim());
+    }
+    f.set_len(0)?;
+    use std::io::Write;
+    (&f).write_all(std::process::id().to_string().as_bytes())?;
+    Ok(f)
+}
+
+/// Recovers and seals the archives of experiments a crashed daemon left
+/// open (anything past the last committed record is cut).
+pub fn recover_archives(root: &Path) -> Result<()> {
+    for dir in archive::list_archive_dirs(root)? {
+        if dir.join(archive::SEAL_FILE).exists() {
+            continue;
+        }
+        match ArchiveWriter::recover_and_seal(&dir) {
+            Ok((rec, seal)) => eprintln!(
+                "raed: recovered {}: {} episodes, {} steps kept, {} uncommitted bytes cut",
+                dir.display(),
+                seal.episodes,
+                seal.steps,
+                rec.bytes_cut
+            ),
+            Err(e) => eprintln!("raed: cannot recover {}: {e}", dir.display()),
+        }
+    }
+    Ok(())
+}
+
+/// Removes the rings (`raed-<pid>-<experiment>`) of daemons that died
+/// without cleaning up.
+pub fn remove_dead_rings(shm_dir: &Path) {
+    let Ok(rd) = std::fs::read_dir(shm_dir) else { return };
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let pid = name.strip_prefix("raed-").and_then(|r| r.split('-').next()).and_then(|p| p.parse::<u32>().ok());
+        if let Some(pid) = pid.filter(|&p| p != std::process::id() && !pid_alive(p)) {
+            let _ = std::fs::remove_file(e.path());
+            eprintln!("raed: removed the ring {name} of dead daemon {pid}");
+        }
+    }
+}
+
+/// Whether a process exists (signal 0).
+pub fn pid_alive(pid: u32) -> bool {
+    if pid == 0 {
+        return true;
+    }
+    // SAFETY: kill with signal 0 only checks permissions and existence.
+    let rc = unsafe { libc::kill(pid as libc::pid_t, 0) };
+    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}
+
+/// Runs `create` until it succeeds, cleaning up the resources of dead
+/// processes between tries (a daemon killed earlier leaves its services
+/// behind; this daemon holds the root's lock, so whatever it finds is
+/// stale; a live holder is not waited for). Gives up after about 0.5 s.
+pub fn create_cleaning_stale<T, E: std::fmt::Debug>(node: &Node<Svc>, mut create: impl FnMut() -> Result<T, E>) -> Result<T, E> {
+    let mut tries = 0;
+    loop {
+        match create() {
+            Ok(t) => return Ok(t),
+            Err(e) if tries >= 5 => return Err(e),
+            Err(_) => {
+                tries += 1;
+                let _ = node.try_cleanup_dead_nodes();
+                let _ = Node::<Svc>::list(node.config(), |state| {
+                    if let NodeState::Dead(view) = state {
+                        let _ = view.try_remove_stale_resources();
+                    }
+                    CallbackProgression::Continue
+                });
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+        }
+    }
+}

@@ -1,0 +1,142 @@
+//! The daemon's settings: `raed start` flags over a TOML file whose unknown
+//! keys are refused.
+
+use anyhow::{bail, Context, Result};
+use serde::Deserialize;
+use std::path::PathBuf;
+use std::time::Duration;
+
+#[derive(clap::Args, Debug, Default, Clone)]
+pub struct StartArgs {
+    /// TOML config file; unknown keys are an error. Flags override it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Sleep of an idle loop turn, in microseconds (default 100).
+    #[arg(long)]
+    pub poll_us: Option<u64>,
+    /// Interval of dead-actor and dead-learner checks, in ms (default 200).
+    #[arg(long)]
+    pub liveness_ms: Option<u64>,
+    /// Directory of the online rings (default /dev/shm).
+    #[arg(long)]
+    pub shm_dir: Option<PathBuf>,
+    /// fdatasync every archive append (default true).
+    #[arg(long)]
+    pub sync: Option<bool>,
+    /// Most chunks taken from one experiment per ingest turn (default 16).
+    #[arg(long)]
+    pub ingest_burst: Option<usize>,
+    /// Sampler worker threads that gather batches for every stream
+    /// (default: the cores left after ingest, at least 1).
+    #[arg(long)]
+    pub sampler_workers: Option<usize>,
+    /// Most bytes of finished episodes waiting for the archive writer of
+    /// one experiment, in MiB, before ingest waits for the disk (default 1024).
+    #[arg(long)]
+    pub archive_backlog_mib: Option<u64>,
+}
+
+/// The config file: every key is also a flag.
+#[derive(Debug, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct FileConfig {
+    poll_us: Option<u64>,
+    liveness_ms: Option<u64>,
+    shm_dir: Option<PathBuf>,
+    sync: Option<bool>,
+    ingest_burst: Option<usize>,
+    sampler_workers: Option<usize>,
+    archive_backlog_mib: Option<u64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub poll: Duration,
+    pub liveness: Duration,
+    pub shm_dir: PathBuf,
+    pub sync: bool,
+    pub burst: usize,
+    pub workers: usize,
+    pub archive_backlog: u64,
+}
+
+/// Most sampler workers (more gain nothing on any machine this runs on).
+pub const MAX_WORKERS: usize = 256;
+
+/// The default worker count: the cores left after the ingest thread.
+pub fn default_workers() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).saturating_sub(1).max(1)
+}
+
+impl Settings {
+    pub fn from_args(args: &StartArgs) -> Result<Settings> {
+        let file = match &args.config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p).with_context(|| format!("cannot read config {}", p.display()))?;
+                toml::from_str::<FileConfig>(&text).with_context(|| format!("config {}", p.display()))?
+            }
+            None => FileConfig::default(),
+        };
+        let workers = args.sampler_workers.or(file.sampler_workers).unwrap_or_else(default_workers);
+        if workers == 0 || workers > MAX_WORKERS {
+            bail!("sampler_workers {workers}: must be in 1..={MAX_WORKERS}");
+        }
+        let backlog = args.archive_backlog_mib.or(file.archive_backlog_mib).unwrap_or(1024);
+        if backlog == 0 || backlog > 1 << 20 {
+            bail!("archive_backlog_mib {backlog}: must be in 1..=1048576");
+        }
+        Ok(Settings {
+            poll: Duration::from_micros(args.poll_us.or(file.poll_us).unwrap_or(100)),
+            liveness: Duration::from_millis(args.liveness_ms.or(file.liveness_ms).unwrap_or(200)),
+            shm_dir: args.shm_dir.clone().or(file.shm_dir).unwrap_or_else(|| PathBuf::from("/dev/shm")),
+            sync: args.sync.or(file.sync).unwrap_or(true),
+            burst: args.ingest_burst.or(file.ingest_burst).unwrap_or(16).max(1),
+            workers,
+            archive_backlog: backlog << 20,
+        })
+    }
+}
+
+/// An adaptive idle wait: no pause while there is work, the short poll for
+/// a while after it, then ten times less often (at most 2 ms), so an idle
+/// daemon costs next to no CPU and any work brings the short poll back.
+pub struct Idle {
+    turns: u32,
+    poll: Duration,
+}
+
+impl Idle {
+    pub fn new(poll: Duration) -> Idle {
+        Idle { turns: 0, poll }
+    }
+
+    /// The pause after a turn that did `work` units.
+    pub fn pause(&mut self, work: usize) -> Duration {
+        self.turns = if work == 0 { self.turns.saturating_add(1) } else { 0 };
+        match self.turns {
+            0 => Duration::ZERO,
+            1..=1000 => self.poll,
+            _ => (self.poll * 10).min(Duration::from_millis(2)).max(self.poll),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn flags_override_the_file_and_bad_values_are_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("raed.toml");
+        std::fs::write(&p, "sampler_workers = 3\nsync = false\n").unwrap();
+        let s = Settings::from_args(&StartArgs { config: Some(p.clone()), ..StartArgs::default() }).unwrap();
+        assert_eq!((s.workers, s.sync), (3, false));
+        let s = Settings::from_args(&StartArgs { config: Some(p.clone()), sampler_workers: Some(5), ..StartArgs::default() }).unwrap();
+        assert_eq!(s.workers, 5);
+        assert!(Settings::from_args(&StartArgs { sampler_workers: Some(0), ..StartArgs::default() }).is_err());
+        std::fs::write(&p, "workers = 3\n").unwrap();
+        let e = Settings::from_args(&StartArgs { config: Some(p), ..StartArgs::default() }).unwrap_err();
+        assert!(format!("{e:#}").contains("unknown field"), "{e:#}");
+    }
+}

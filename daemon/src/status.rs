@@ -1,0 +1,123 @@
+//! Status: what `raed status` shows, composed from the counters every
+//! thread publishes (ingest, archive writers, streams, limiters), and the
+//! `raed status` command that asks a daemon for it.
+
+use crate::control::{Control, Entry};
+use crate::dispatch::StreamShared;
+use crate::experiment::lock;
+use anyhow::{anyhow, Result};
+use raed_client::ipc::control::ControlRequest;
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::ExitCode;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Instant;
+
+/// One experiment's status.
+pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Value {
+    let x = &e.shared;
+    let v = lock(&x.ingest).clone();
+    let l = lock(&x.limiter).clone();
+    let rate = |f: fn(&(Instant, u64, u64)) -> u64| -> f64 {
+        match (e.history.front(), e.history.back()) {
+            (Some(a), Some(b)) if b.0 > a.0 => (f(b) - f(a)) as f64 / (b.0 - a.0).as_secs_f64(),
+            _ => 0.0,
+        }
+    };
+    let streams: Vec<Value> = streams
+        .values()
+        .filter(|s| s.experiment == x.name() && !s.closed.load(Ordering::Acquire))
+        .map(|s| json!({"id": s.id, "batches": s.served.load(Ordering::Relaxed), "errors": s.errors.load(Ordering::Relaxed), "learners": s.clients.load(Ordering::Relaxed), "waiting": s.waiting(), "stats": s.stats()}))
+        .collect();
+    let items = l.offline_items + l.online_items;
+    json!({
+        "name": x.name(),
+        "archive": x.archive_id,
+        "age_s": x.created.elapsed().as_secs_f64(),
+        "steps_ingested": v.stats.steps,
+        "chunks": v.stats.chunks,
+        "episodes": v.stats.episodes,
+        "episodes_truncated_by_dead_actors": v.stats.episodes_truncated_by_dead_actors,
+        "archived_episodes": x.archive.episodes.load(Ordering::Acquire),
+        "archived_steps": x.archive.steps.load(Ordering::Acquire),
+        "archive_backlog_bytes": x.archive.backlog.load(Ordering::Acquire),
+        "archive_error": x.archive.error(),
+        "ring_capacity": x.ring_capacity,
+        "ring_fill": v.ring_committed.min(x.ring_capacity) as f64 / x.ring_capacity as f64,
+        "batches_served": l.batches,
+        "offline_items": l.offline_items,
+        "online_items": l.online_items,
+        "realised_offline_share": if items == 0 { Value::Null } else { json!(l.offline_items as f64 / items as f64) },
+        "insert_rate_steps_per_s": rate(|x| x.1),
+        "sample_rate_items_per_s": rate(|x| x.2),
+        "rejected_chunks": v.stats.rejected,
+        "connected_actors": v.connected_actors,
+        "active_actors": v.active_actors,
+        "open_episodes": v.open_episodes,
+        "last_chunk_by_actor": v.last_seq.iter().map(|(a, s)| (a.to_string(), *s)).collect::<BTreeMap<String, u64>>(),
+        "streams": streams,
+    })
+}
+
+/// The daemon's status: itself and every experiment.
+pub fn daemon(c: &Control) -> Value {
+    let rss = std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1).and_then(|x| x.parse::<u64>().ok()))
+        .map_or(0, |p| p * 4096);
+    let shm: u64 = c.experiments.values().map(|e| e.shared.ring_shm_bytes).sum();
+    json!({
+        "daemon": { "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm, "sampler_workers": c.settings.workers },
+        "experiments": c.experiments.values().map(|e| experiment(e, &c.streams)).collect::<Vec<_>>(),
+    })
+}
+
+/// `raed status`: asks the daemon of a root.
+pub fn status(root: &Path, as_json: bool) -> Result<ExitCode> {
+    let c = raed_client::ipc::control::Control::connect(root).map_err(|e| anyhow!("{e}"))?;
+    let v = c.call(&ControlRequest::Status).map_err(|e| anyhow!("{e}"))?;
+    if as_json {
+        println!("{}", serde_json::to_string_pretty(&v)?);
+        return Ok(ExitCode::SUCCESS);
+    }
+    let d = &v["daemon"];
+    println!(
+        "daemon pid {} on {}: up {:.0} s, RSS {:.1} MB, ring shared memory {:.1} MB",
+        d["pid"],
+        d["root"].as_str().unwrap_or(""),
+        d["uptime_s"].as_f64().unwrap_or(0.0),
+        d["rss_bytes"].as_f64().unwrap_or(0.0) / 1e6,
+        d["ring_shm_bytes"].as_f64().unwrap_or(0.0) / 1e6
+    );
+    for e in v["experiments"].as_array().into_iter().flatten() {
+        println!(
+            "experiment {} (archive {}): {} steps, {} episodes ({} archived), ring {:.0}% of {}, {} actors",
+            e["name"].as_str().unwrap_or(""),
+            e["archive"].as_str().unwrap_or(""),
+            e["steps_ingested"],
+            e["episodes"],
+            e["archived_episodes"],
+            100.0 * e["ring_fill"].as_f64().unwrap_or(0.0),
+            e["ring_capacity"],
+            e["connected_actors"]
+        );
+        println!(
+            "  batches {}: offline {} / online {} items (offline share {}), insert {:.0} steps/s, sample {:.0} items/s",
+            e["batches_served"],
+            e["offline_items"],
+            e["online_items"],
+            e["realised_offline_share"].as_f64().map_or("-".into(), |x| format!("{x:.4}")),
+            e["insert_rate_steps_per_s"].as_f64().unwrap_or(0.0),
+            e["sample_rate_items_per_s"].as_f64().unwrap_or(0.0)
+        );
+        if let Some(r) = e["rejected_chunks"].as_object().filter(|r| !r.is_empty()) {
+            println!("  rejected chunks: {}", r.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "));
+        }
+        for s in e["streams"].as_array().into_iter().flatten() {
+            println!("  stream {}: {} batches, {} learner(s){}", s["id"], s["batches"], s["learners"], s["waiting"].as_str().map_or(String::new(), |w| format!(", waiting: {w}")));
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
