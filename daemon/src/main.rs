@@ -4,8 +4,8 @@
 //! `raed bench` (sampling and, with --ipc, the daemon, beside memcpy),
 //! `raed run STUDY.toml` (a study: conditions × seeds of actor and learner
 //! processes on the daemon) and `raed report RUN_DIR...` (its tables and
-//! learning curves). `raed actor ...` and `raed learner ...` are
-//! `rae-actor` and `rae-learner` (the processes `raed run` spawns).
+//! learning curves; it spawns `rae-actor` and `rae-learner` processes).
+//! `raed` links neither burn nor MuJoCo.
 
 mod tools;
 
@@ -58,8 +58,8 @@ enum Command {
     /// learner processes on the daemon of the root (started if none runs),
     /// with live progress; leaves per run its config, metrics, checkpoint
     /// and archive id, and at the end the report. A rerun skips complete
-    /// runs. (`raed actor`/`raed learner` take rae-actor's/rae-learner's
-    /// arguments.)
+    /// runs. Actors and learners are `rae-actor` and `rae-learner` processes
+    /// (beside `raed`, or in $RAED_BIN_DIR).
     Run {
         study: PathBuf,
         /// Output directory (default: the study's `out`, else runs/NAME).
@@ -126,14 +126,6 @@ fn default_root() -> PathBuf {
 }
 
 fn main() -> ExitCode {
-    // `raed actor ARGS` and `raed learner ARGS`: the actor and learner
-    // command lines, whole.
-    let args: Vec<std::ffi::OsString> = std::env::args_os().collect();
-    match args.get(1).and_then(|a| a.to_str()) {
-        Some("actor") => return raed_actors::cli::main_from(std::iter::once("raed actor".into()).chain(args[2..].iter().cloned())),
-        Some("learner") => return raed_learner::cli::main_from(std::iter::once("raed learner".into()).chain(args[2..].iter().cloned())),
-        _ => {}
-    }
     let cli = Cli::parse();
     let root_given = cli.root.is_some();
     let root = cli.root.unwrap_or_else(default_root);

@@ -63,6 +63,7 @@ fn child_role() {
     let v = match role.as_str() {
         "actor" => actor_role(&root, &args),
         "learner" => learner_role(&root, &args),
+        "timed" => timed_learner_role(&root, &args),
         other => panic!("unknown role {other}"),
     };
     println!("RESULT {v}");
@@ -73,6 +74,9 @@ fn child_role() {
 fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
     let (exp, actor, episodes) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<u64>().unwrap());
     let stall = args.get(3).is_some_and(|a| a == "stall");
+    // `pace=MS`: a pause after each episode, so that the actor keeps
+    // publishing for a while.
+    let pace = args.iter().find_map(|a| a.strip_prefix("pace=")).map(|ms| Duration::from_millis(ms.parse().unwrap()));
     let control = Control::connect(root).unwrap();
     let mut w = ActorWriter::connect(&control, exp).unwrap();
     drop(control);
@@ -108,9 +112,52 @@ fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
             }
         }
         w.end_episode(end_of(ep)).unwrap();
+        if let Some(p) = pace {
+            w.flush().unwrap();
+            std::thread::sleep(p);
+        }
     }
     w.close().unwrap();
     serde_json::json!({ "steps": steps })
+}
+
+/// Checks every item of a batch against the reference (the values the
+/// actors wrote, which `check_archive` finds in the archive); returns a
+/// digest of every byte of every array.
+fn check_batch(got: &raed_client::ipc::learner::ReceivedBatch, b: usize, want_offline: i64) -> u64 {
+    if want_offline >= 0 {
+        assert_eq!(i64::from(got.offline), want_offline, "batch {}", got.index);
+    }
+    let batch = got.batch().unwrap();
+    let (ids, _) = batch.array::<i64>("obs/id").unwrap();
+    let (nids, _) = batch.array::<i64>("next_obs/id").unwrap();
+    let (rew, _) = batch.array::<f32>("reward").unwrap();
+    let (disc, _) = batch.array::<f32>("discount").unwrap();
+    let (used, _) = batch.array::<i32>("steps").unwrap();
+    let (src, _) = batch.array::<i32>("source").unwrap();
+    for i in 0..b {
+        let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
+        let (r, d, n) = testing::nstep_reference(ep, t, len_of(ep), end_of(ep), 5, 0.9, 1);
+        assert_eq!(used[i] as u64, n, "item {i}: ep {ep} t {t}");
+        assert!((rew[i] - r[0]).abs() < 1e-4, "item {i}: return {} vs {}", rew[i], r[0]);
+        assert!((disc[i] - d).abs() < 1e-6, "item {i}: discount {} vs {d}", disc[i]);
+        assert_eq!((nids[2 * i] as u64, nids[2 * i + 1] as u64), (ep, t + n));
+        assert_eq!(src[i] > 0, (i as u32) < got.offline, "item {i}: offline items come first");
+    }
+    // A digest of every byte of every array (the whole batch).
+    let mut digest = 0u64;
+    for a in &batch.layout().arrays {
+        for (k, &x) in batch.bytes(&a.name).unwrap().iter().enumerate() {
+            digest = digest.wrapping_mul(31).wrapping_add(u64::from(x) ^ k as u64);
+        }
+    }
+    digest
+}
+
+fn open_stream(root: &Path, exp: &str, b: usize, seed: u64) -> BatchStream {
+    let control = Control::connect(root).unwrap();
+    let spec = StreamSpec { experiment: exp.into(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, ..SamplerConfig::default() }, prefetch: 2 };
+    BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap()
 }
 
 /// args: experiment, batches, batch size, seed, expected offline count per
@@ -119,38 +166,37 @@ fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
 fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
     let (exp, batches, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
     let want_offline: i64 = args[4].parse().unwrap();
-    let control = Control::connect(root).unwrap();
-    let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, ..SamplerConfig::default() }, prefetch: 2 };
-    let mut stream = BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap();
+    let mut stream = open_stream(root, exp, b, seed);
     let (mut off, mut on, mut digest, mut env_steps) = (0u64, 0u64, 0u64, 0u64);
     for _ in 0..batches {
         let got = stream.next().unwrap();
         assert!(got.env_steps >= env_steps, "the experiment's env steps went back: {} after {env_steps}", got.env_steps);
         env_steps = got.env_steps;
-        if want_offline >= 0 {
-            assert_eq!(i64::from(got.offline), want_offline, "batch {}", got.index);
-        }
         off += u64::from(got.offline);
         on += u64::from(got.online);
-        let batch = got.batch().unwrap();
-        let (ids, _) = batch.array::<i64>("obs/id").unwrap();
-        let (nids, _) = batch.array::<i64>("next_obs/id").unwrap();
-        let (rew, _) = batch.array::<f32>("reward").unwrap();
-        let (disc, _) = batch.array::<f32>("discount").unwrap();
-        let (used, _) = batch.array::<i32>("steps").unwrap();
-        for i in 0..b {
-            let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
-            let (r, d, n) = testing::nstep_reference(ep, t, len_of(ep), end_of(ep), 5, 0.9, 1);
-            assert_eq!(used[i] as u64, n, "item {i}: ep {ep} t {t}");
-            assert!((rew[i] - r[0]).abs() < 1e-4, "item {i}: return {} vs {}", rew[i], r[0]);
-            assert!((disc[i] - d).abs() < 1e-6, "item {i}: discount {} vs {d}", disc[i]);
-            assert_eq!((nids[2 * i] as u64, nids[2 * i + 1] as u64), (ep, t + n));
-        }
-        for (k, &x) in batch.bytes("obs/id").unwrap().iter().enumerate() {
-            digest = digest.wrapping_mul(31).wrapping_add(u64::from(x) ^ k as u64);
-        }
+        digest = digest.wrapping_mul(1_000_003).wrapping_add(check_batch(&got, b, want_offline));
     }
     serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps })
+}
+
+fn unix_ms() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_millis() as u64
+}
+
+/// args: experiment, run time in ms, batch size, seed, expected offline
+/// count: receive and check batches for that long; print when each came.
+fn timed_learner_role(root: &Path, args: &[String]) -> serde_json::Value {
+    let (exp, ms, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
+    let want_offline: i64 = args[4].parse().unwrap();
+    let mut stream = open_stream(root, exp, b, seed);
+    let end = unix_ms() + ms;
+    let mut times = Vec::new();
+    while unix_ms() < end {
+        let got = stream.next().unwrap();
+        check_batch(&got, b, want_offline);
+        times.push(unix_ms());
+    }
+    serde_json::json!({ "times": times })
 }
 
 /// Every episode each actor sent is in the archive exactly once, byte for byte.
@@ -393,16 +439,19 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
     d.stop();
 }
 
+/// Lockstep gives the same batch stream, byte for byte (every array of
+/// every batch, online items included), run to run and whatever the number
+/// of sampler workers gathering it.
 #[test]
-fn lockstep_streams_are_reproducible() {
-    let run = || -> u64 {
+fn lockstep_streams_are_reproducible_with_any_number_of_workers() {
+    let run = |workers: &str| -> u64 {
         let root = Root::new();
-        let d = Daemon::start(root.path());
+        let d = Daemon::start_with(root.path(), &["--sampler-workers", workers]);
         let c = d.control();
         let mut s = spec("ls", Selection::default(), Schedule::OnlineOnly);
-        s.rate = RateLimits { min_size_to_sample: 64, samples_per_insert: Some(4.0), lockstep: true, ..RateLimits::default() };
+        s.rate = RateLimits { min_size_to_sample: 64, samples_per_insert: Some(8.0), lockstep: true, ..RateLimits::default() };
         c.call(&ControlRequest::CreateExperiment(s)).unwrap();
-        let learner = child("learner", root.path(), &["ls".into(), "20".into(), "32".into(), "7".into(), "0".into()]);
+        let learner = child("learner", root.path(), &["ls".into(), "20".into(), "64".into(), "7".into(), "0".into()]);
         let mut actor = child("actor", root.path(), &["ls".into(), "3".into(), "40".into()]);
         let v = result_of(learner);
         // Lockstep holds the actor back once the learner stops asking.
@@ -412,7 +461,9 @@ fn lockstep_streams_are_reproducible() {
         drop(d);
         v["digest"].as_u64().unwrap()
     };
-    assert_eq!(run(), run());
+    let one = run("1");
+    assert_eq!(one, run("1"), "run to run");
+    assert_eq!(one, run("4"), "one worker against four");
 }
 
 #[test]
@@ -518,6 +569,65 @@ fn a_rate_limit_shares_ingest_among_writers() {
         let r = result_of(a);
         assert!(r["steps"].as_u64().unwrap() > 0, "{r}");
     }
+    drop(c);
+    d.stop();
+}
+
+/// Eight actors, four learner streams and four sampler workers at once,
+/// on a ring that wraps while they sample: every item of every batch
+/// matches what the actors wrote (and the archive holds every episode once);
+/// a learner stopped with SIGSTOP for seconds does not slow the other three
+/// below half their rate before it (its requests simply wait).
+#[test]
+fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
+    let root = Root::new();
+    let d = Daemon::start_with(root.path(), &["--sampler-workers", "4"]);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    result_of(child("actor", root.path(), &["prior".into(), "100".into(), "12".into()]));
+    c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
+    let mut s = spec("stress", sel, Schedule::Constant { ratio: Ratio::HALF });
+    s.ring_capacity = 4000;
+    let id = c.call(&ControlRequest::CreateExperiment(s)).unwrap()["archive"].as_str().unwrap().to_string();
+    let actors: Vec<Child> = (0..8u64).map(|k| child("actor", root.path(), &["stress".into(), k.to_string(), "150".into(), "pace=10".into()])).collect();
+    // Learners start once there is online data.
+    let until = Instant::now() + WATCHDOG;
+    while c.call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64().unwrap_or(0) < 500 {
+        assert!(Instant::now() < until, "no data arrived");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let learners: Vec<Child> = (0..4u64).map(|k| child("timed", root.path(), &["stress".into(), "9000".into(), "64".into(), k.to_string(), "32".into()])).collect();
+    std::thread::sleep(Duration::from_secs(3));
+    let stopped_at = unix_ms();
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(learners[0].id() as i32, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_secs(3));
+    let resumed_at = unix_ms();
+    // SAFETY: as above.
+    unsafe { libc::kill(learners[0].id() as i32, libc::SIGCONT) };
+    let window = resumed_at - stopped_at;
+    let mut rates = Vec::new();
+    for (k, l) in learners.into_iter().enumerate() {
+        let times: Vec<u64> = result_of(l)["times"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
+        let before = times.iter().filter(|&&t| t >= stopped_at - window && t < stopped_at).count();
+        let during = times.iter().filter(|&&t| t >= stopped_at && t < resumed_at).count();
+        rates.push((k, before, during));
+    }
+    for &(k, before, during) in &rates[1..] {
+        assert!(before > 0, "learner {k} received nothing before the stop: {rates:?}");
+        assert!(2 * during >= before, "learner {k} slowed below half its rate while learner 0 was stopped (batches before, during): {rates:?}");
+    }
+    let mut steps = 0;
+    for a in actors {
+        steps += result_of(a)["steps"].as_u64().unwrap();
+    }
+    assert!(steps > 4000, "the ring wrapped: {steps} steps into 4000 slots");
+    let e = c.call(&ControlRequest::Status).unwrap()["experiments"][0].clone();
+    assert!(e["rejected_chunks"].as_object().unwrap().is_empty(), "{e}");
+    c.call(&ControlRequest::CloseExperiment { name: "stress".into() }).unwrap();
+    let actors: Vec<(u64, u64)> = (0..8).map(|k| (k, 150)).collect();
+    assert_eq!(check_archive(root.path(), &id, &actors), 8 * 150);
     drop(c);
     d.stop();
 }

@@ -28,6 +28,7 @@ eval_episodes = 1
 "#;
 
 fn raed(root: &Path, args: &[&str]) -> (bool, String) {
+    common::ensure_programs();
     let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(root).args(args).output().unwrap();
     let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     (out.status.success(), text)

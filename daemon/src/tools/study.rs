@@ -2,8 +2,9 @@
 //! an agent, seeds, an environment-step budget and conditions (the paper's
 //! `scratch`, `rae`, `finetune`, `awac` and `reset`); `raed run` starts a
 //! daemon if none runs on the root, and for every run creates an
-//! experiment, spawns its learner and actor processes (`raed learner`,
-//! `raed actor`), shows live progress, stops it at its budget, seals its
+//! experiment, spawns its learner and actor processes (`rae-learner`,
+//! `rae-actor`, found beside `raed` or in `$RAED_BIN_DIR`), shows live
+//! progress, stops it at its budget, seals its
 //! archive and leaves the run's config, metrics, checkpoint and archive id
 //! in its directory. Conditions that replay data name earlier conditions
 //! (`from`), whose archives are found through their runs' `run.json`.
@@ -670,8 +671,7 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     std::fs::create_dir_all(&plan.dir)?;
     let (selection, sources) = sources_of(plan, groups)?;
     let init_from = plan.init_from_best_of.as_deref().map(|l| best_checkpoint(l, groups)).transpose()?;
-    let pixels = plan_pixels(study)?;
-    let env = raed_actors::Env::new(&raed_actors::EnvConfig { task: plan.task.clone(), seed: 0, time_limit: None, pixels, state: !study.pixels_only })?;
+    let schema = task_schema(study, &plan.task)?;
     let online = plan.phase == Phase::Online;
     let spi = study.batch_size as f64 * study.updates_per_step;
     // Paced: the learner samples `updates_per_step` batches per inserted
@@ -693,7 +693,7 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
             format!("seed={}", plan.seed),
             format!("iteration={}", plan.iteration),
         ],
-        schema: env.schema(),
+        schema,
         ring_capacity: if online { study.ring_capacity.unwrap_or(plan.budget + 10_000) } else { 1024 },
         selection,
         schedule: plan.schedule,
@@ -711,9 +711,8 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     }
     std::fs::write(plan.dir.join("agent.toml"), &plan.agent_config)?;
     std::fs::write(plan.dir.join("config.json"), serde_json::to_vec_pretty(&json!({ "plan": plan, "experiment": spec, "sources": sources, "init_from": init_from }))?)?;
-    let mut learner = Command::new(exe()?);
+    let mut learner = Command::new(program("rae-learner")?);
     learner
-        .arg("learner")
         .arg("--root")
         .arg(root)
         .args(["-x", &plan.experiment, "--task", &plan.task, "--algo", &plan.algorithm])
@@ -739,8 +738,8 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     if let Some(c) = &init_from {
         learner.arg("--init-from").arg(c);
     }
-    if let Some(camera) = plan_pixels(study)?.and_then(|p| p.camera) {
-        learner.args(["--camera", &camera]); // evaluation renders what the actors see
+    if let Some(camera) = study.pixels.as_deref().and_then(|p| p.split_once(':')).map(|(_, c)| c).filter(|c| !c.is_empty()) {
+        learner.args(["--camera", camera]); // evaluation renders what the actors see
     }
     let learner = learner
         .stdin(Stdio::null())
@@ -770,9 +769,8 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
 /// seed and appends to the same log.
 fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u64) -> Result<Child> {
     let per_actor = plan.budget.div_ceil(study.actors as u64) + 2000;
-    let mut a = Command::new(exe()?);
-    a.arg("actor")
-        .arg("--root")
+    let mut a = Command::new(program("rae-actor")?);
+    a.arg("--root")
         .arg(root)
         .args(["-x", &plan.experiment, "--task", &plan.task, "--policy", "params", "-q"])
         .args(["--seed", &(plan.seed * 1000 + k as u64 + 1 + 100 * attempt).to_string(), "--envs", &study.envs_per_actor.to_string()])
@@ -791,8 +789,37 @@ fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u6
 /// Replacements of failed actors a run may make.
 const ACTOR_RESTARTS: u64 = 5;
 
-fn plan_pixels(study: &Study) -> Result<Option<raed_actors::PixelConfig>> {
-    study.pixels.as_deref().map(raed_actors::PixelConfig::parse).transpose().map_err(|e| anyhow!("pixels: {e}"))
+/// The schema of `task`'s steps as the study's actors publish them (with
+/// its pixels), from `rae-actor --print-schema` (which also checks the
+/// task name and the pixel size).
+fn task_schema(study: &Study, task: &str) -> Result<raed_client::schema::Schema> {
+    let mut c = Command::new(program("rae-actor")?);
+    c.args(["--task", task, "--print-schema"]);
+    if let Some(p) = &study.pixels {
+        c.args(["--pixels", p]);
+        if study.pixels_only {
+            c.arg("--pixels-only");
+        }
+    }
+    let out = c.stdin(Stdio::null()).output().context("cannot run rae-actor --print-schema")?;
+    if !out.status.success() {
+        bail!("task {task}: {}", String::from_utf8_lossy(&out.stderr).trim());
+    }
+    let text = String::from_utf8_lossy(&out.stdout);
+    raed_client::schema::Schema::parse(text.trim()).map_err(|e| anyhow!("task {task}: rae-actor printed a schema that does not parse ({e}): {text}"))
+}
+
+/// A raed program: `$RAED_BIN_DIR/NAME`, else beside this executable (where
+/// cargo builds them), else NAME on the PATH.
+pub fn program(name: &str) -> Result<PathBuf> {
+    if let Some(dir) = std::env::var_os("RAED_BIN_DIR").filter(|d| !d.is_empty()) {
+        return Ok(PathBuf::from(dir).join(name));
+    }
+    let beside = exe()?.parent().map(|d| d.join(name));
+    match beside {
+        Some(p) if p.is_file() => Ok(p),
+        _ => Ok(PathBuf::from(name)),
+    }
 }
 
 /// Polls a run; `Some` once it has ended.
@@ -935,7 +962,9 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
         }
         return Ok((out, Vec::new()));
     }
-    plan_pixels(&study)?;
+    for task in plan.groups.iter().flatten().map(|r| r.task.as_str()).collect::<std::collections::BTreeSet<_>>() {
+        task_schema(&study, task)?;
+    }
     std::fs::create_dir_all(&out)?;
     std::fs::write(out.join("study.toml"), std::fs::read(&o.study)?)?;
     std::fs::write(out.join("study.json"), serde_json::to_vec_pretty(&json!({ "study": study, "root": root, "runs": plan.groups }))?)?;

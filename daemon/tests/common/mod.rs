@@ -19,12 +19,18 @@ pub struct Daemon {
 
 impl Daemon {
     pub fn start(root: &Path) -> Daemon {
+        Daemon::start_with(root, &[])
+    }
+
+    /// A daemon with more `raed start` flags.
+    pub fn start_with(root: &Path, flags: &[&str]) -> Daemon {
         // The log goes to a file: a pipe nobody drains could fill and block it.
         let log = std::fs::OpenOptions::new().create(true).append(true).open(root.join("daemon.log")).unwrap();
         let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
             .args(["start", "--root"])
             .arg(root)
             .args(["--sync", "false", "--liveness-ms", "50"])
+            .args(flags)
             .stderr(Stdio::from(log))
             .spawn()
             .unwrap();
@@ -131,4 +137,20 @@ pub fn result_within(mut c: Child, limit: Duration) -> serde_json::Value {
     assert!(status.success(), "child failed: {out}");
     let line = out.lines().find_map(|l| l.split_once("RESULT ").map(|x| x.1)).unwrap_or_else(|| panic!("no RESULT in {out}"));
     serde_json::from_str(line).unwrap()
+}
+
+/// Makes sure `rae-actor` and `rae-learner` sit beside the `raed` binary
+/// (where `raed run` looks for them). `cargo test --workspace` builds them
+/// there; a test run of this package alone builds them once here.
+pub fn ensure_programs() {
+    let dir = Path::new(env!("CARGO_BIN_EXE_raed")).parent().unwrap().to_path_buf();
+    if ["rae-actor", "rae-learner"].iter().all(|p| dir.join(p).is_file()) {
+        return;
+    }
+    let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let st = Command::new(cargo)
+        .args(["build", "--profile", "test", "-p", "raed-actors", "-p", "raed-learner", "--bins"])
+        .status()
+        .unwrap();
+    assert!(st.success(), "cannot build rae-actor and rae-learner");
 }
