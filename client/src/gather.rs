@@ -203,6 +203,8 @@ pub struct SamplerCore {
     per_archive: Vec<AtomicU64>,
     /// Online draws rejected (not yet complete, or overwritten while read).
     online_redraws: AtomicU64,
+    /// Readiness probes made (each draws from a generator of its own).
+    probes: AtomicU64,
 }
 
 // SAFETY: the raw pointers point into maps owned by the Arc<Archive>s and
@@ -317,6 +319,7 @@ impl SamplerCore {
             seed_online: seeds.1,
             per_archive: (0..n_archives).map(|_| AtomicU64::new(0)).collect(),
             online_redraws: AtomicU64::new(0),
+            probes: AtomicU64::new(0),
         })
     }
 
@@ -346,10 +349,12 @@ impl SamplerCore {
     }
 
     /// Whether the ring holds a complete online item now: up to `tries`
-    /// random draws (from a generator of its own, so no stream moves).
+    /// random draws, from a generator of the probe's own (no stream
+    /// moves; each probe draws differently, so a ring that does not change
+    /// is not judged on the same draws twice).
     pub fn online_ready(&self, tries: u32) -> bool {
         let (Some(ring), Some(_)) = (self.online.as_ref(), self.online_cols.as_ref()) else { return false };
-        let mut rng = item_rng(self.seed_online ^ 0x5052_4f42_4553, ring.committed());
+        let mut rng = item_rng(self.seed_online ^ 0x5052_4f42_4553, self.probes.fetch_add(1, Ordering::Relaxed));
         let mut chain = Vec::with_capacity(64);
         for _ in 0..tries {
             let Ok(Some((lo, t))) = draw_online(ring, &mut rng) else { return false };

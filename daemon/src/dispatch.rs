@@ -112,7 +112,7 @@ struct Stream {
 
 /// Draws the readiness probe of a stream makes before planning a batch
 /// with online items.
-const READY_TRIES: u32 = 64;
+const READY_TRIES: u32 = 256;
 
 impl Stream {
     fn create(node: &Node<Svc>, id: u64, exp: Arc<ExpShared>, sampler: Box<Sampler>, prefetch: u32) -> Result<Stream, String> {

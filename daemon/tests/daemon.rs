@@ -189,14 +189,20 @@ fn timed_learner_role(root: &Path, args: &[String]) -> serde_json::Value {
     let (exp, ms, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
     let want_offline: i64 = args[4].parse().unwrap();
     let mut stream = open_stream(root, exp, b, seed);
-    let end = unix_ms() + ms;
-    let mut times = Vec::new();
-    while unix_ms() < end {
+    let start = unix_ms();
+    // Batches received per 100 ms from `start` (a short line: the parent
+    // reads the pipe only once this process is done).
+    let mut bins = vec![0u64; ms.div_ceil(100) as usize];
+    loop {
         let got = stream.next().unwrap();
         check_batch(&got, b, want_offline);
-        times.push(unix_ms());
+        let k = ((unix_ms() - start) / 100) as usize;
+        match bins.get_mut(k) {
+            Some(n) => *n += 1,
+            None => break,
+        }
     }
-    serde_json::json!({ "times": times })
+    serde_json::json!({ "start": start, "bins": bins })
 }
 
 /// Every episode each actor sent is in the archive exactly once, byte for byte.
@@ -609,10 +615,12 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
     let window = resumed_at - stopped_at;
     let mut rates = Vec::new();
     for (k, l) in learners.into_iter().enumerate() {
-        let times: Vec<u64> = result_of(l)["times"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
-        let before = times.iter().filter(|&&t| t >= stopped_at - window && t < stopped_at).count();
-        let during = times.iter().filter(|&&t| t >= stopped_at && t < resumed_at).count();
-        rates.push((k, before, during));
+        let v = result_of(l);
+        let start = v["start"].as_u64().unwrap();
+        let bins: Vec<u64> = v["bins"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
+        // Whole bins inside each window.
+        let count = |from: u64, to: u64| -> u64 { bins.iter().enumerate().filter(|(i, _)| { let t = start + 100 * *i as u64; t >= from && t + 100 <= to }).map(|(_, n)| n).sum() };
+        rates.push((k, count(stopped_at - window, stopped_at), count(stopped_at, resumed_at)));
     }
     for &(k, before, during) in &rates[1..] {
         assert!(before > 0, "learner {k} received nothing before the stop: {rates:?}");

@@ -145,45 +145,48 @@ pub struct HostBatch {
     pub offline_items: usize,
 }
 
-fn f32s(batch: &Batch, name: &str) -> Result<Vec<f32>, DataError> {
+fn f32s<'a>(batch: &Batch<'a>, name: &str, want: usize) -> Result<&'a [f32], DataError> {
     let (v, _) = batch.array::<f32>(name).map_err(|e| DataError::Batch(e.to_string()))?;
-    Ok(v.to_vec())
+    if v.len() != want {
+        return Err(DataError::Batch(format!("{name}: {} values, expected {want}", v.len())));
+    }
+    Ok(v)
 }
 
-/// `u8[B, (k,) H, W, 3]` → `f32[B, 3k, H, W] / 255`.
+/// `u8[B, (k,) H, W, 3]` → `f32[B, 3k, H, W] / 255`, in one pass of
+/// writes (each frame's three planes read from its interleaved pixels).
 fn frames_chw(bytes: &[u8], b: usize, [k, h, w]: [usize; 3], out: &mut Vec<f32>) {
     out.clear();
-    out.resize(b * 3 * k * h * w, 0.0);
-    let plane = h * w;
-    for i in 0..b {
-        for f in 0..k {
-            let src = &bytes[(i * k + f) * plane * 3..(i * k + f + 1) * plane * 3];
-            let dst = &mut out[(i * k + f) * 3 * plane..(i * k + f + 1) * 3 * plane];
-            for (p, px) in src.chunks_exact(3).enumerate() {
-                dst[p] = px[0] as f32 * (1.0 / 255.0);
-                dst[plane + p] = px[1] as f32 * (1.0 / 255.0);
-                dst[2 * plane + p] = px[2] as f32 * (1.0 / 255.0);
-            }
+    out.reserve(b * 3 * k * h * w);
+    let frame = h * w * 3;
+    for src in bytes.chunks_exact(frame).take(b * k) {
+        for c in 0..3 {
+            out.extend(src.chunks_exact(3).map(|px| px[c] as f32 * (1.0 / 255.0)));
         }
     }
 }
 
 impl HostBatch {
-    /// Reads a sampled batch (N-step items).
+    /// Reads a sampled batch (N-step items) from where it lies (the
+    /// daemon's shared memory, in place): one pass per field, straight into
+    /// the arrays the tensors take over ([`HostBatch::into_device`]), with
+    /// no intermediate copy.
     pub fn from_batch(batch: &Batch, f: &Features) -> Result<HostBatch, DataError> {
         let b = batch.layout().batch_size;
         let d = f.state_dim();
         let mut h = HostBatch { size: b, ..Default::default() };
         for (prefix, out) in [("obs", &mut h.obs), ("next_obs", &mut h.next_obs)] {
+            if f.state.len() == 1 {
+                // One field: the batch array is the [B, d] matrix already.
+                out.extend_from_slice(f32s(batch, &format!("{prefix}/{}", f.state[0].0), b * d)?);
+                continue;
+            }
             out.resize(b * d, 0.0);
             let mut off = 0;
             for (name, n) in &f.state {
-                let v = f32s(batch, &format!("{prefix}/{name}"))?;
-                if v.len() != b * n {
-                    return Err(DataError::Batch(format!("{prefix}/{name}: {} values, expected {}", v.len(), b * n)));
-                }
-                for i in 0..b {
-                    out[i * d + off..i * d + off + n].copy_from_slice(&v[i * n..(i + 1) * n]);
+                let v = f32s(batch, &format!("{prefix}/{name}"), b * n)?;
+                for (dst, src) in out.chunks_exact_mut(d).zip(v.chunks_exact(*n)) {
+                    dst[off..off + n].copy_from_slice(src);
                 }
                 off += n;
             }
@@ -197,21 +200,42 @@ impl HostBatch {
                 frames_chw(bytes, b, *shape, out);
             }
         }
-        let a = f32s(batch, "action")?;
-        if a.len() != b * f.action_dim {
-            return Err(DataError::Batch("action size".into()));
-        }
+        let a = f32s(batch, "action", b * f.action_dim)?;
         h.action = a.iter().enumerate().map(|(k, &x)| f.normalize_action(k % f.action_dim, x)).collect();
-        h.reward = f32s(batch, "reward")?;
-        if h.reward.len() != b {
-            return Err(DataError::Batch("rewards must be scalars".into()));
-        }
-        h.discount = f32s(batch, "discount")?;
+        h.reward = f32s(batch, "reward", b).map_err(|_| DataError::Batch("rewards must be scalars".into()))?.to_vec();
+        h.discount = f32s(batch, "discount", b)?.to_vec();
         let (src, _) = batch.array::<i32>("source").map_err(|e| DataError::Batch(e.to_string()))?;
         h.offline_items = src.iter().filter(|&&s| s > 0).count();
         Ok(h)
     }
 
+    /// The batch as tensors, taking its arrays over (no copy on the CPU
+    /// backend).
+    pub fn into_device(self, f: &Features, device: &Device) -> TrainBatch {
+        let b = self.size;
+        let d = f.state_dim();
+        let t2 = |v: Vec<f32>, n: usize| Tensor::<2>::from_data(TensorData::new(v, [b, n]), device);
+        let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [b]), device);
+        let t4 = |v: Vec<f32>, [k, h, w]: [usize; 3]| Tensor::<4>::from_data(TensorData::new(v, [b, 3 * k, h, w]), device);
+        let (pixels, next_pixels) = match &f.pixels {
+            Some((_, s)) => (Some(t4(self.pixels, *s)), Some(t4(self.next_pixels, *s))),
+            None => (None, None),
+        };
+        TrainBatch {
+            obs: t2(self.obs, d),
+            next_obs: t2(self.next_obs, d),
+            pixels,
+            next_pixels,
+            action: t2(self.action, f.action_dim),
+            reward: t1(self.reward),
+            discount: t1(self.discount),
+            size: b,
+            offline_items: self.offline_items,
+        }
+    }
+
+    /// The batch as tensors, keeping it (for tests and benchmarks that
+    /// reuse one batch; the training loop uses [`HostBatch::into_device`]).
     pub fn to_device(&self, f: &Features, device: &Device) -> TrainBatch {
         let b = self.size;
         let d = f.state_dim();
@@ -235,5 +259,75 @@ impl HostBatch {
             size: b,
             offline_items: self.offline_items,
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use raed_client::batch::{BatchBuf, BatchLayout, ItemSpec};
+    use raed_client::schema::Field;
+
+    /// A batch of two state fields and 2×3 frames, every value a function
+    /// of its position; read into host arrays: the fields interleave per
+    /// item in schema order, the frames become planes scaled to [0, 1],
+    /// actions are normalised, and nothing else moves.
+    #[test]
+    fn batches_read_in_place_into_the_arrays_tensors_take() {
+        let schema = Schema::new(
+            vec![Field::new("a", DType::F32, &[2]), Field::new("pixels", DType::U8, &[2, 3, 3]), Field::new("b", DType::F32, &[3])],
+            (DType::F32, &[1]),
+        )
+        .unwrap();
+        let b = 4;
+        let layout = BatchLayout::new(&schema, &ItemSpec::nstep(1, 0.9), b).unwrap();
+        let mut buf = BatchBuf::for_layout(&layout);
+        let bytes = buf.as_bytes_mut();
+        for a in &layout.arrays {
+            let dst = &mut bytes[a.offset..a.offset + a.len];
+            match a.dtype {
+                DType::F32 => {
+                    for (k, c) in dst.chunks_exact_mut(4).enumerate() {
+                        let v = if a.name == "source" { 0.0 } else { (a.name.len() * 100 + k) as f32 };
+                        c.copy_from_slice(&v.to_le_bytes());
+                    }
+                }
+                DType::U8 => dst.iter_mut().enumerate().for_each(|(k, x)| *x = (k % 251) as u8),
+                _ => {}
+            }
+        }
+        // Two offline items (source > 0).
+        let src = layout.array("source").unwrap();
+        for i in 0..2 {
+            bytes[src.offset + 4 * i..src.offset + 4 * i + 4].copy_from_slice(&(1i32).to_le_bytes());
+        }
+        let batch = Batch::new(&layout, buf.as_bytes()).unwrap();
+        let f = Features::new(&schema, Some(("pixels", 1)), &[-2.0], &[2.0]).unwrap();
+        let h = HostBatch::from_batch(&batch, &f).unwrap();
+        let val = |name: &str, k: usize| (name.len() * 100 + k) as f32;
+        for (prefix, got) in [("obs", &h.obs), ("next_obs", &h.next_obs)] {
+            assert_eq!(got.len(), b * 5);
+            for i in 0..b {
+                let want: Vec<f32> = (0..2).map(|j| val(&format!("{prefix}/a"), i * 2 + j)).chain((0..3).map(|j| val(&format!("{prefix}/b"), i * 3 + j))).collect();
+                assert_eq!(&got[i * 5..i * 5 + 5], &want[..], "{prefix} item {i}");
+            }
+        }
+        let (raw, _) = batch.array::<u8>("obs/pixels").unwrap();
+        assert_eq!(h.pixels.len(), b * 3 * 2 * 3);
+        for i in 0..b {
+            for c in 0..3 {
+                for p in 0..6 {
+                    assert_eq!(h.pixels[i * 18 + c * 6 + p], raw[i * 18 + p * 3 + c] as f32 * (1.0 / 255.0), "item {i} channel {c} pixel {p}");
+                }
+            }
+        }
+        for i in 0..b {
+            assert_eq!(h.action[i], f.normalize_action(0, val("action", i)));
+            assert_eq!(h.reward[i], val("reward", i));
+            assert_eq!(h.discount[i], val("discount", i));
+        }
+        assert_eq!(h.offline_items, 2);
+        let t = h.clone().into_device(&f, &burn::tensor::Device::flex());
+        assert_eq!(t.obs.into_data().to_vec::<f32>().unwrap(), h.obs);
     }
 }

@@ -10,7 +10,7 @@ use raed_actors::pixels::PixelConfig;
 use raed_actors::policy::Policy;
 use raed_actors::{Env, EnvConfig};
 use raed_client::batch::ItemSpec;
-use raed_client::ipc::control::{Control, ControlRequest, StreamSpec};
+use raed_client::ipc::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use raed_client::ipc::learner::BatchStream;
 use raed_client::ipc::params::ParamsPublisher;
 use raed_client::ipc::IpcError;
@@ -107,6 +107,111 @@ pub struct TrainSummary {
     /// Offline items trained on, by archive id (from the batches' `source`
     /// tags).
     pub offline_items_by_archive: std::collections::BTreeMap<String, u64>,
+    /// The share of wall time the training loop waited for a batch or
+    /// turned one into tensors (receiving and reading batches runs on a
+    /// thread of its own, beside the updates).
+    pub stall_share: f64,
+}
+
+/// A batch as the prefetch thread hands it over: read out of shared memory
+/// into the arrays its tensors take over.
+pub struct Prefetched {
+    pub host: HostBatch,
+    pub offline: u32,
+    pub online: u32,
+    pub env_steps: u64,
+    /// Offline items per source tag (archive k + 1).
+    pub sources: Vec<(i32, u64)>,
+}
+
+/// What the prefetch thread hands over next.
+pub enum Fetched {
+    Batch(Box<Prefetched>),
+    /// The stream ended (its experiment closed).
+    Closed(String),
+    Failed(anyhow::Error),
+}
+
+/// Receives and reads batches on a thread of its own, one batch ahead of
+/// the updates (the daemon samples `prefetch` more ahead of that), so
+/// receiving and reading the next batch overlaps the current update.
+pub struct Prefetcher {
+    pub info: StreamInfo,
+    features: Option<crossbeam_channel::Sender<Features>>,
+    rx: crossbeam_channel::Receiver<Fetched>,
+    _thread: std::thread::JoinHandle<()>,
+}
+
+impl Prefetcher {
+    /// Opens the stream (on the thread, which owns it from then on).
+    pub fn open(root: &std::path::Path, spec: StreamSpec) -> anyhow::Result<Prefetcher> {
+        let (info_tx, info_rx) = crossbeam_channel::bounded::<Result<StreamInfo, String>>(1);
+        let (features_tx, features_rx) = crossbeam_channel::bounded::<Features>(1);
+        let (tx, rx) = crossbeam_channel::bounded::<Fetched>(1);
+        let root = root.to_path_buf();
+        let thread = std::thread::Builder::new().name("raed-prefetch".into()).spawn(move || {
+            let opened = Control::connect(&root).and_then(|c| BatchStream::open(&c, spec, Duration::from_secs(5)));
+            let mut stream = match opened {
+                Ok(s) => {
+                    let _ = info_tx.send(Ok(s.info().clone()));
+                    s
+                }
+                Err(e) => {
+                    let _ = info_tx.send(Err(e.to_string()));
+                    return;
+                }
+            };
+            let Ok(features) = features_rx.recv() else { return };
+            loop {
+                let fetched = match stream.next() {
+                    Ok(got) => match read(&got, &features) {
+                        Ok(p) => Fetched::Batch(Box::new(p)),
+                        Err(e) => Fetched::Failed(e),
+                    },
+                    Err(IpcError::StreamClosed(why)) => Fetched::Closed(why),
+                    // Waiting for data or for the rate limiter.
+                    Err(IpcError::NoBatch { status, .. }) if status.is_transient() => continue,
+                    Err(IpcError::Timeout { .. }) => continue,
+                    Err(e) => Fetched::Failed(e.into()),
+                };
+                let last = !matches!(fetched, Fetched::Batch(_));
+                if tx.send(fetched).is_err() || last {
+                    return;
+                }
+            }
+        })?;
+        let info = info_rx.recv().map_err(|_| anyhow::anyhow!("the prefetch thread stopped"))?.map_err(|e| anyhow::anyhow!(e))?;
+        Ok(Prefetcher { info, features: Some(features_tx), rx, _thread: thread })
+    }
+
+    /// Starts receiving, reading batches for `features`.
+    pub fn start(&mut self, features: Features) {
+        if let Some(tx) = self.features.take() {
+            let _ = tx.send(features);
+        }
+    }
+
+    /// The next batch (waits for it).
+    pub fn next(&mut self) -> Fetched {
+        self.rx.recv().unwrap_or_else(|_| Fetched::Failed(anyhow::anyhow!("the prefetch thread stopped")))
+    }
+}
+
+/// Reads a received batch out of shared memory.
+fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> anyhow::Result<Prefetched> {
+    let batch = got.batch()?;
+    let mut sources: Vec<(i32, u64)> = Vec::new();
+    if got.offline > 0 {
+        let (source, _) = batch.array::<i32>("source")?;
+        for &k in source.iter().filter(|&&k| k > 0) {
+            match sources.iter_mut().find(|s| s.0 == k) {
+                Some(s) => s.1 += 1,
+                None => sources.push((k, 1)),
+            }
+        }
+    }
+    let host = HostBatch::from_batch(&batch, features)?;
+    Ok(Prefetched { host, offline: got.offline, online: got.online, env_steps: got.env_steps, sources })
 }
 
 /// Runs evaluation episodes of `policy` on a fresh environment made from
@@ -168,9 +273,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         },
         prefetch: 2,
     };
-    let mut stream = BatchStream::open(&control, spec, Duration::from_secs(5))?;
-    let schema = stream.info().schema.clone();
-    let archives = stream.info().archives.clone();
+    let mut stream = Prefetcher::open(&opts.root, spec)?;
+    let schema = stream.info.schema.clone();
+    let archives = stream.info.archives.clone();
     let env_config = eval_env(&opts.task, &schema, opts.camera.clone(), opts.seed);
     let env = Env::new(&env_config)?;
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
@@ -178,6 +283,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     let eval_config = EnvConfig { seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)), ..env_config.clone() };
     let frames = features.pixels.as_ref().map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder")).unwrap_or_default();
     let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
+    stream.start(features.clone());
     let mut agent: Box<dyn Agent> = agent::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
         agent.load(dir)?;
@@ -194,6 +300,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     };
     let start = Instant::now();
     let start_updates = agent.updates();
+    // Time the loop waited for a batch or turned one into tensors.
+    let mut stall = Duration::ZERO;
     let mut summary = TrainSummary::default();
     let mut last_progress = Instant::now();
     let mut steps = env_steps(&control, &opts.experiment).unwrap_or(0);
@@ -216,35 +324,28 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             summary.stopped_by = "env_steps".into();
             break;
         }
+        let waited = Instant::now();
         let got = match stream.next() {
-            Ok(b) => b,
-            Err(IpcError::StreamClosed(why)) => {
+            Fetched::Batch(b) => b,
+            Fetched::Closed(why) => {
                 summary.stopped_by = format!("experiment ended: {why}");
                 break;
             }
-            // Waiting for data or for the rate limiter.
-            Err(IpcError::NoBatch { status, .. }) if status.is_transient() => continue,
-            Err(IpcError::Timeout { .. }) => continue,
-            Err(e) => return Err(e.into()),
+            Fetched::Failed(e) => return Err(e),
         };
         // The daemon stamps each batch with the experiment's env steps: the
         // evaluation grid and the budget follow them exactly, however fast
         // the actors run (the 200 ms poll above covers the waits between
         // batches).
         steps = steps.max(got.env_steps);
-        let batch = got.batch()?;
-        if got.offline > 0 {
-            let (source, _) = batch.array::<i32>("source")?;
-            for &k in source.iter().filter(|&&k| k > 0) {
-                let id = archives.get(k as usize - 1).map(String::as_str).unwrap_or("unknown");
-                *summary.offline_items_by_archive.entry(id.to_string()).or_default() += 1;
-            }
+        for (k, n) in &got.sources {
+            let id = archives.get(*k as usize - 1).map(String::as_str).unwrap_or("unknown");
+            *summary.offline_items_by_archive.entry(id.to_string()).or_default() += n;
         }
-        let host = HostBatch::from_batch(&batch, &features)?;
-        summary.offline_items += got.offline as u64;
-        summary.online_items += got.online as u64;
-        drop(got);
-        let b = host.to_device(&features, &device);
+        summary.offline_items += u64::from(got.offline);
+        summary.online_items += u64::from(got.online);
+        let b = got.host.into_device(&features, &device);
+        stall += waited.elapsed();
         let last_metrics = agent.update(&b);
         let u = agent.updates();
         if let Some(bad) = non_finite(&last_metrics) {
@@ -277,7 +378,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             let share = summary.offline_items as f64 / (summary.offline_items + summary.online_items).max(1) as f64;
             let line = serde_json::json!({
                 "update": u, "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
-                "offline_share": share, "losses": last_metrics,
+                "offline_share": share, "stall_share": stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9), "losses": last_metrics,
                 "eval_return": eval.as_ref().map(|e| e.0), "eval_returns": eval.as_ref().map(|e| e.1.clone()),
             });
             if let Some(m) = metrics.as_mut() {
@@ -290,7 +391,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             let ups = (u - start_updates) as f64 / start.elapsed().as_secs_f64();
             let share = summary.offline_items as f64 / (summary.offline_items + summary.online_items).max(1) as f64;
             let eval = summary.last_eval_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
-            let _ = writeln!(out, "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline share {share:.3}");
+            let stalled = stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9);
+            let _ = writeln!(out, "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline share {share:.3} | stall {:.1}%", 100.0 * stalled);
         }
     }
     // A last evaluation of the final policy.
@@ -318,6 +420,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     summary.env_steps = steps;
     summary.seconds = start.elapsed().as_secs_f64();
     summary.updates_per_s = (summary.updates - start_updates) as f64 / summary.seconds.max(1e-9);
+    summary.stall_share = stall.as_secs_f64() / summary.seconds.max(1e-9);
     Ok(summary)
 }
 
