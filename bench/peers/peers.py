@@ -521,6 +521,7 @@ def main():
     ap.add_argument("--steps", type=int, default=1_000_000)
     ap.add_argument("--batches", type=int, default=2000)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--first-rep", type=int, default=0, help="the repetition number of the first result (run.sh alternates systems)")
     ap.add_argument("--cap", type=float, default=180.0)
     ap.add_argument("--dir", default="/var/tmp/peers-scratch")
     ap.add_argument("--load", action="store_true", help=argparse.SUPPRESS)
@@ -535,7 +536,7 @@ def main():
             t = time.perf_counter()
             disk = open_prepare(a.system, a.steps, d)
             prep = time.perf_counter() - t
-            for rep in range(a.repeats):
+            for rep in range(a.first_rep, a.first_rep + a.repeats):
                 try:
                     r = subprocess.run([sys.executable, __file__, a.system, "open", "--load", "--steps", str(a.steps), "--dir", d],
                                        capture_output=True, text=True, timeout=a.cap)
@@ -551,7 +552,7 @@ def main():
             shutil.rmtree(d, ignore_errors=True)
         return
     sb = step_bytes(a.shape)
-    for rep in range(a.repeats):
+    for rep in range(a.first_rep, a.first_rep + a.repeats):
         r = shape_rep(a.system, a.shape, a.steps, a.batches, a.dir)
         r.update({"system": a.system, "shape": a.shape, "rep": rep, "batches": a.batches,
                   "insert_steps_per_s": r["insert_steps"] / r["insert_s"], "insert_gbps": r["insert_steps"] * sb / r["insert_s"] / 1e9,

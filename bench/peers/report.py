@@ -96,6 +96,11 @@ def main():
     w(machine() + "\n")
     w(f"Command: `{a.command}` (from the repository root; it builds raed in release, installs the peers with "
       "`bench/peers/setup.sh`, runs every workload, writes this file; the raw JSON lines stay in `bench/peers/results/`).\n")
+    workers = sorted({r.get("sampler_workers") for r in rows if r.get("system") == "raed" and r.get("sampler_workers")})
+    w("Order: each repetition runs raed and then every peer on one workload before the next workload, so raed and "
+      "the peers are measured alternately and a drift in the machine's load reaches all of them. "
+      + (f"raed's daemon ran with {', '.join(map(str, workers))} sampler worker(s). " if workers else "")
+      + "Run it on an otherwise idle machine: no build, test or learning run beside it.\n")
 
     # references (measured by raed's side, same bytes)
     ref = {}

@@ -23,7 +23,7 @@ else
   REPS=3 STATE=1000000 VISION=100000 SB=2000 VB=200 OPEN=10000000 RV_STATE=100000 RV_VISION=10000 RV_SB=300 RV_VB=50 CAP=180
 fi
 
-cargo build --release -p raed
+cargo build --release --locked -p raed
 "$here/setup.sh"
 raed="$CARGO_TARGET_DIR/release/raed"
 out="$here/results/run-$(date +%Y%m%d-%H%M%S).jsonl"
@@ -31,31 +31,38 @@ out="$here/results/run-$(date +%Y%m%d-%H%M%S).jsonl"
 log() { echo "run.sh: $*" >&2; }
 quiet() { grep -v -E '^\S*20[0-9][0-9]-.*(I|W|E) (tensorflow|external)|TensorRT|rebuild TensorFlow|cpu_feature_guard|\[torchrl\]\[INFO\]|replay server' >&2 || true; }
 
-log "raed ($REPS repetitions)"
-"$raed" bench --peers --json --repeats "$REPS" --dir "$scratch" \
-  --peer-state-steps "$STATE" --peer-vision-steps "$VISION" \
-  --peer-state-batches "$SB" --peer-vision-batches "$VB" --peer-open-steps "$OPEN" >>"$out"
-
+# Each repetition measures raed and every peer once, one after the other
+# (alternately, so that a drift in the machine's load hits all of them),
+# on each workload in turn. raed's daemon runs with $WORKERS sampler workers.
+WORKERS="${WORKERS:-2}"
 py="$here/.venv/bin/python"
-for sys in cpprb sb3 torchrl; do
+reverb=0
+[[ -f "$here/.venv-reverb/.reverb-installed" ]] && reverb=1
+for ((rep = 0; rep < REPS; rep++)); do
   for shape in state vision; do
     n=$STATE b=$SB
     [[ $shape == vision ]] && n=$VISION b=$VB
-    log "$sys $shape"
-    "$py" "$here/peers.py" "$sys" "$shape" --steps "$n" --batches "$b" --repeats "$REPS" --dir "$scratch" 2> >(quiet) >>"$out"
+    log "repetition $rep: raed $shape ($WORKERS sampler workers)"
+    "$raed" bench --peers --json --repeats 1 --peer-first-rep "$rep" --peer-workloads "$shape" --peer-workers "$WORKERS" --dir "$scratch" \
+      --peer-state-steps "$STATE" --peer-vision-steps "$VISION" \
+      --peer-state-batches "$SB" --peer-vision-batches "$VB" >>"$out"
+    for sys in cpprb sb3 torchrl; do
+      log "repetition $rep: $sys $shape"
+      "$py" "$here/peers.py" "$sys" "$shape" --steps "$n" --batches "$b" --repeats 1 --first-rep "$rep" --dir "$scratch" 2> >(quiet) >>"$out"
+    done
+    if [[ $reverb == 1 ]]; then
+      n=$RV_STATE b=$RV_SB
+      [[ $shape == vision ]] && n=$RV_VISION b=$RV_VB
+      log "repetition $rep: reverb $shape"
+      "$here/.venv-reverb/bin/python" "$here/peers.py" reverb "$shape" --steps "$n" --batches "$b" --repeats 1 --first-rep "$rep" --dir "$scratch" 2> >(quiet) >>"$out"
+    fi
   done
-  log "$sys open"
-  "$py" "$here/peers.py" "$sys" open --steps "$OPEN" --repeats "$REPS" --cap "$CAP" --dir "$scratch" 2> >(quiet) >>"$out"
+  log "repetition $rep: open"
+  "$raed" bench --peers --json --repeats 1 --peer-first-rep "$rep" --peer-workloads open --dir "$scratch" --peer-open-steps "$OPEN" >>"$out"
+  for sys in cpprb sb3 torchrl; do
+    "$py" "$here/peers.py" "$sys" open --steps "$OPEN" --repeats 1 --first-rep "$rep" --cap "$CAP" --dir "$scratch" 2> >(quiet) >>"$out"
+  done
 done
-
-if [[ -f "$here/.venv-reverb/.reverb-installed" ]]; then
-  for shape in state vision; do
-    n=$RV_STATE b=$RV_SB
-    [[ $shape == vision ]] && n=$RV_VISION b=$RV_VB
-    log "reverb $shape"
-    "$here/.venv-reverb/bin/python" "$here/peers.py" reverb "$shape" --steps "$n" --batches "$b" --repeats "$REPS" --dir "$scratch" 2> >(quiet) >>"$out"
-  done
-fi
 
 cmd="bench/peers/run.sh${1:+ $1}"
 python3 "$here/report.py" "$out" --command "$cmd" --quick "$quick" >"$repo/docs/BENCHMARKS.md"

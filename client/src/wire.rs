@@ -373,9 +373,12 @@ mod tests {
         let mut b = [0xffu8; RESPONSE_HEADER_LEN];
         h.encode(&mut b);
         assert_eq!(ResponseHeader::decode(&b), Ok(h));
-        // The layout FORMAT.md documents: status at 4, env steps at 40.
-        assert_eq!(u32::from_le_bytes(b[4..8].try_into().unwrap()), 0);
-        assert_eq!(u64::from_le_bytes(b[40..48].try_into().unwrap()), 99);
+        // The layout docs/FORMAT.md documents ("Batch responses").
+        let u32_at = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap());
+        let u64_at = |o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap());
+        assert_eq!(&b[0..4], b"RBAT");
+        assert_eq!((u32_at(4), u64_at(8), u32_at(16), u32_at(20), u32_at(24), u64_at(28), u32_at(36), u64_at(40)), (0, 7, 3, 5, 16, 1 << 33, 0, 99));
+        assert!(b[48..].iter().all(|&x| x == 0));
         let r = ResponseHeader::refusal(BatchStatus::Closed, "gone");
         r.encode(&mut b);
         assert_eq!(ResponseHeader::decode(&b).unwrap().status, BatchStatus::Closed);

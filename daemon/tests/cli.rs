@@ -123,3 +123,33 @@ fn bench_runs_on_small_shapes() {
     // The temporary archives are gone.
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0);
 }
+
+/// `raed bench --ipc --json` on tiny sizes: one JSON object per figure,
+/// each with the keys the benchmark documents, every figure beside its
+/// memcpy reference, for each worker count asked.
+#[test]
+fn ipc_bench_prints_every_figure_as_json() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_raed"))
+        .args(["bench", "--ipc", "--json", "--workers", "1,2", "--ipc-vision-steps", "4000", "--ipc-state-steps", "20000", "--sizes", "20000", "--repeats", "1", "--dir"])
+        .arg(dir.path())
+        .output()
+        .unwrap();
+    let t = text(&out);
+    assert_eq!(out.status.code(), Some(0), "{t}");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    let count = |w: &str| lines.iter().filter(|v| v["workload"] == w).count();
+    assert_eq!((count("ingest_vision"), count("vision_mixed"), count("state_mixed"), count("state_latency"), count("sampling_by_size")), (2, 2, 2, 4, 1), "{t}");
+    for v in &lines {
+        for k in ["threads", "gbps", "memcpy_gbps", "ratio_to_memcpy"] {
+            assert!(v[k].is_number(), "{k} missing: {v}");
+        }
+        assert!(v["batches_per_s"].as_f64().or(v["steps_per_s"].as_f64()).is_some_and(|x| x > 0.0), "{v}");
+        if v["workload"] == "state_latency" {
+            assert!(v["p50_us"].is_number() && v["p99_us"].is_number() && v["concurrent_ingest"].is_boolean(), "{v}");
+        }
+    }
+    let threads: Vec<u64> = lines.iter().filter(|v| v["workload"] == "vision_mixed").map(|v| v["threads"].as_u64().unwrap()).collect();
+    assert_eq!(threads, [1, 2]);
+    assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the temporary root is gone");
+}

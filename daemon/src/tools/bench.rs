@@ -48,12 +48,20 @@ pub struct BenchArgs {
     /// (ingest GB/s, batches to a learner process, sampling by size).
     #[arg(long)]
     ipc: bool,
-    /// With --ipc: the large stored size for the sampling-by-size figure.
-    #[arg(long, default_value_t = 10_000_000)]
-    big_steps: u64,
-    /// With --ipc: steps each of the 4 ingest actors publishes.
-    #[arg(long, default_value_t = 1500)]
-    ingest_steps: u64,
+    /// With --ipc: sampler worker counts to measure (a daemon each).
+    #[arg(long, value_delimiter = ',', default_value = "1,2")]
+    workers: Vec<usize>,
+    /// With --ipc: `u8[84,84,3]` steps of the offline archive and of the
+    /// online ring each (the peer benchmark's size); the archive is written
+    /// by 4 actor processes (the ingest figure).
+    #[arg(long, default_value_t = 100_000)]
+    ipc_vision_steps: u64,
+    /// With --ipc: `f32[24]` steps of the offline archive and the ring each.
+    #[arg(long, default_value_t = 1_000_000)]
+    ipc_state_steps: u64,
+    /// With --ipc: stored offline steps of the sampling-by-size figure.
+    #[arg(long, value_delimiter = ',', default_value = "100000,1000000,10000000")]
+    sizes: Vec<u64>,
     /// raed's side of the peer benchmark (`bench/peers/run.sh`): insert from
     /// 4 actor processes, mixed batches to a learner process, memory, and
     /// the open time of a large archive; JSON lines, `--repeats` times.
@@ -74,6 +82,16 @@ pub struct BenchArgs {
     /// With --peers: steps of the state archive whose open time is measured.
     #[arg(long, default_value_t = 10_000_000)]
     peer_open_steps: u64,
+    /// With --peers: only these workloads (`state`, `vision`, `open`), so a
+    /// driver can alternate raed and the peers.
+    #[arg(long, value_delimiter = ',', default_value = "state,vision,open")]
+    peer_workloads: Vec<String>,
+    /// With --peers: the daemon's sampler workers.
+    #[arg(long, default_value_t = 2)]
+    peer_workers: usize,
+    /// With --peers: the repetition number the first result line carries.
+    #[arg(long, default_value_t = 0)]
+    peer_first_rep: usize,
 }
 
 struct Shape {
@@ -188,10 +206,21 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             vision_batches: args.peer_vision_batches,
             open_steps: args.peer_open_steps,
             repeats: args.repeats.max(1),
+            workloads: args.peer_workloads.clone(),
+            workers: args.peer_workers.max(1),
+            first_rep: args.peer_first_rep,
         });
     }
     if args.ipc {
-        return crate::tools::benchipc::run(&base, args.big_steps.max(100_000), args.ingest_steps, args.json);
+        return crate::tools::benchipc::run(&crate::tools::benchipc::IpcArgs {
+            dir: base,
+            workers: args.workers.clone(),
+            vision_steps: args.ipc_vision_steps.max(4000),
+            state_steps: args.ipc_state_steps.max(4000),
+            repeats: args.repeats.max(1),
+            sizes: args.sizes.clone(),
+            json: args.json,
+        });
     }
     let shm = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { std::env::temp_dir() };
     let b = args.batch_size;

@@ -1,13 +1,18 @@
 //! `raed bench --ipc`: the daemon with real processes. It starts `raed
-//! start` on a temporary root and measures, each beside this machine's
-//! memcpy of the same bytes in the same run:
-//! - ingest from 4 actor processes of `u8[84,84,3]` steps into ring and
-//!   archive (GB/s);
-//! - mixed 50/50 5-step batches of `u8[84,84,3]` and of `f32[24]` to one
-//!   learner process (batches/s, GB/s, p50/p99 latency of a prefetched
-//!   batch);
-//! - in-process sampling from 1e5 and `--big-steps` stored offline steps
-//!   (it must not fall with size).
+//! start` on a temporary root and prints one JSON object per figure (with
+//! --json), each beside this machine's memcpy of the same bytes in the same
+//! run:
+//! - `ingest_vision`: 4 actor processes publishing `u8[84,84,3]` steps into
+//!   ring and archive (steps/s, GB/s; memcpy and a buffered write of the
+//!   same bytes), alone and while a learner samples;
+//! - `vision_mixed`, `state_mixed`: mixed 50/50 5-step batches of 256 x
+//!   `u8[84,84,3]` or `f32[24]` to a learner process, for each sampler
+//!   worker count, beside a random gather of the same bytes on as many
+//!   threads;
+//! - `state_latency`: p50/p99 of a prefetched state batch, with and without
+//!   4 actor processes ingesting at full speed into the same experiment;
+//! - `sampling_by_size`: in-process offline sampling from archives of each
+//!   stored size (the cost per item must not grow with size).
 //!
 //! Actors and learners are this binary re-run in a hidden role
 //! (`raed bench-role ...`).
@@ -75,22 +80,31 @@ fn disk_write_gbps(dir: &Path, bytes: usize) -> Result<f64> {
     Ok(bytes as f64 / secs / 1e9)
 }
 
-/// Random-gather memcpy of `2·b` steps of `stride` bytes from `col` (GB/s).
-fn gather_gbps(col: &[u8], stride: usize, b: usize) -> f64 {
+/// Random-gather memcpy of `2·b` steps of `stride` bytes from `col` per
+/// batch, on `threads` threads sharing each batch (GB/s, median of 5).
+fn gather_gbps(col: &[u8], stride: usize, b: usize, threads: usize) -> f64 {
     let steps = (col.len() / stride) as u64;
-    let mut out = vec![0u8; 2 * b * stride];
-    let mut rng = Rng::new(3);
+    let threads = threads.max(1);
+    let per = (2 * b).div_ceil(threads);
+    let mut outs: Vec<Vec<u8>> = (0..threads).map(|_| vec![0u8; per * stride]).collect();
     let mut r = Vec::new();
-    for _ in 0..5 {
+    for rep in 0..5 {
         let t = Instant::now();
-        for _ in 0..20 {
-            for i in 0..2 * b {
-                let s = rng.below(steps) as usize;
-                out[i * stride..(i + 1) * stride].copy_from_slice(&col[s * stride..(s + 1) * stride]);
+        std::thread::scope(|sc| {
+            for (k, out) in outs.iter_mut().enumerate() {
+                sc.spawn(move || {
+                    let mut rng = Rng::new(3 + 97 * rep + k as u64);
+                    for _ in 0..20 {
+                        for i in 0..per {
+                            let s = rng.below(steps) as usize;
+                            out[i * stride..(i + 1) * stride].copy_from_slice(&col[s * stride..(s + 1) * stride]);
+                        }
+                        std::hint::black_box(&out);
+                    }
+                });
             }
-            std::hint::black_box(&out);
-        }
-        r.push((20 * out.len()) as f64 / t.elapsed().as_secs_f64() / 1e9);
+        });
+        r.push((20 * threads * per * stride) as f64 / t.elapsed().as_secs_f64() / 1e9);
     }
     median(&mut r)
 }
@@ -159,28 +173,43 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             println!("{}", json!({ "steps": n, "bytes": n as usize * schema.step_bytes(), "seconds": secs }));
         }
         "learner" => {
+            // n batches per repetition; `reps` repetitions (rates per
+            // repetition, latencies over all).
             let b: usize = args.get(4).and_then(|a| a.parse().ok()).unwrap_or(256);
+            let reps: usize = args.get(5).and_then(|a| a.parse().ok()).unwrap_or(1);
             let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed: 1, ..SamplerConfig::default() }, prefetch: 4 };
             let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
             for _ in 0..10 {
                 s.next().map_err(|e| anyhow!("{e}"))?;
             }
-            let mut lat = Vec::with_capacity(n as usize);
-            let t = Instant::now();
+            let mut lat = Vec::with_capacity(n as usize * reps);
+            let mut rates = Vec::new();
             let mut offline = 0u64;
-            for _ in 0..n {
-                let t1 = Instant::now();
-                let got = s.next().map_err(|e| anyhow!("{e}"))?;
-                lat.push(t1.elapsed().as_secs_f64() * 1e6);
-                offline += u64::from(got.offline);
-                std::hint::black_box(got.batch().map_err(|e| anyhow!("{e}"))?.bytes("reward").map_err(|e| anyhow!("{e}"))?[0]);
+            for _ in 0..reps.max(1) {
+                let t = Instant::now();
+                for _ in 0..n {
+                    let t1 = Instant::now();
+                    let got = s.next().map_err(|e| anyhow!("{e}"))?;
+                    lat.push(t1.elapsed().as_secs_f64() * 1e6);
+                    offline += u64::from(got.offline);
+                    std::hint::black_box(got.batch().map_err(|e| anyhow!("{e}"))?.bytes("reward").map_err(|e| anyhow!("{e}"))?[0]);
+                }
+                rates.push(n as f64 / t.elapsed().as_secs_f64());
             }
-            let secs = t.elapsed().as_secs_f64();
             lat.sort_by(|a, b| a.total_cmp(b));
             println!(
                 "{}",
-                json!({ "batches": n, "seconds": secs, "p50_us": lat[lat.len() / 2], "p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)], "offline_share": offline as f64 / (n as f64 * b as f64) })
+                json!({ "batches": n * reps as u64, "rates": rates, "p50_us": lat[lat.len() / 2], "p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)], "offline_share": offline as f64 / (n as f64 * reps as f64 * b as f64) })
             );
+        }
+        "sampler" => {
+            // Samples until killed (load beside another figure).
+            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), seed: 2, ..SamplerConfig::default() }, prefetch: 4 };
+            let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
+            loop {
+                let got = s.next().map_err(|e| anyhow!("{e}"))?;
+                std::hint::black_box(got.batch().map_err(|e| anyhow!("{e}"))?.bytes("reward").map_err(|e| anyhow!("{e}"))?[0]);
+            }
         }
         other => bail!("unknown role {other}"),
     }
@@ -196,84 +225,170 @@ impl Drop for DaemonChild {
     }
 }
 
-/// One workload: an archive of `offline_steps` (written by actors through
-/// the daemon), then a 50/50 experiment whose ring an actor fills, then a
-/// learner process timing `batches` batches.
-fn batches_through_daemon(c: &Control, root: &Path, tag: &str, schema: Schema, offline_steps: u64, batches: u64, b: usize) -> Result<(Value, f64, usize)> {
-    c.call(&ControlRequest::CreateExperiment(spec(&format!("{tag}-prior"), schema.clone(), 4096, Selection::default(), Schedule::OnlineOnly))).map_err(|e| anyhow!("{e}"))?;
-    role_result(spawn_role(&["actor".into(), root.display().to_string(), format!("{tag}-prior"), offline_steps.to_string()])?)?;
-    let closed = c.call(&ControlRequest::CloseExperiment { name: format!("{tag}-prior") }).map_err(|e| anyhow!("{e}"))?;
-    let id = closed["archive"].as_str().unwrap_or_default().to_string();
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
-    let name = format!("{tag}-mixed");
-    c.call(&ControlRequest::CreateExperiment(spec(&name, schema.clone(), 8192, sel, Schedule::Constant { ratio: Ratio::HALF }))).map_err(|e| anyhow!("{e}"))?;
-    role_result(spawn_role(&["actor".into(), root.display().to_string(), name.clone(), "4000".into()])?)?;
-    let v = role_result(spawn_role(&["learner".into(), root.display().to_string(), name.clone(), batches.to_string(), b.to_string()])?)?;
-    c.call(&ControlRequest::CloseExperiment { name }).map_err(|e| anyhow!("{e}"))?;
-    let a = Archive::open(&raed_client::archive::archive_dir(root, &id))?;
-    let stride = schema.observations[0].stride();
-    Ok((v, gather_gbps(a.column(0), stride, b), stride))
+/// A child killed on drop (load processes).
+struct Load(Child);
+impl Drop for Load {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
 }
 
-pub fn run(dir: &Path, big_steps: u64, ingest_steps: u64, json_out: bool) -> Result<ExitCode> {
-    let root = dir.join(format!("raed-bench-ipc-{}", std::process::id()));
-    std::fs::create_dir_all(&root)?;
-    let _cleanup = scopeguard(root.clone());
+/// What `raed bench --ipc` measures.
+pub struct IpcArgs {
+    pub dir: PathBuf,
+    pub workers: Vec<usize>,
+    pub vision_steps: u64,
+    pub state_steps: u64,
+    pub repeats: usize,
+    pub sizes: Vec<u64>,
+    pub json: bool,
+}
+
+/// Starts a daemon on `root` with `workers` sampler workers.
+fn start_daemon(root: &Path, workers: usize) -> Result<(DaemonChild, Control)> {
     let daemon = DaemonChild(
         Command::new(std::env::current_exe()?)
             .args(["start", "--root"])
-            .arg(&root)
-            .args(["--sync", "false", "--poll-us", "20"])
+            .arg(root)
+            .args(["--sync", "false", "--poll-us", "20", "--sampler-workers", &workers.to_string()])
             .stderr(Stdio::null())
             .spawn()
             .context("cannot start the daemon")?,
     );
     let until = Instant::now() + Duration::from_secs(30);
-    let c = loop {
-        if let Ok(c) = Control::connect(&root) {
-            break c;
+    loop {
+        if let Ok(c) = Control::connect(root) {
+            return Ok((daemon, c));
         }
         if Instant::now() > until {
             bail!("the daemon did not come up");
         }
         std::thread::sleep(Duration::from_millis(20));
-    };
-    let mut results = Vec::new();
-    // Ingest: 4 actor processes of pixel steps.
-    c.call(&ControlRequest::CreateExperiment(spec("ingest", pixels(), 4096, Selection::default(), Schedule::OnlineOnly))).map_err(|e| anyhow!("{e}"))?;
-    let per = ingest_steps.max(1);
-    let t = Instant::now();
-    let actors: Vec<Child> = (0..4).map(|_| spawn_role(&["actor".into(), root.display().to_string(), "ingest".into(), per.to_string()])).collect::<Result<_>>()?;
-    let mut bytes = 0u64;
-    let mut slowest = 0f64;
-    for a in actors {
-        let v = role_result(a)?;
+    }
+}
+
+fn call(c: &Control, r: &ControlRequest) -> Result<Value> {
+    c.call(r).map_err(|e| anyhow!("{e}"))
+}
+
+/// `actors` actor processes publishing `steps` steps in all to `exp`;
+/// returns (bytes, seconds of the slowest).
+fn publish(root: &Path, exp: &str, steps: u64, actors: u64) -> Result<(u64, f64)> {
+    let per = steps.div_ceil(actors);
+    let kids: Vec<Child> = (0..actors).map(|_| spawn_role(&["actor".into(), root.display().to_string(), exp.into(), per.to_string()])).collect::<Result<_>>()?;
+    let (mut bytes, mut slowest) = (0u64, 0f64);
+    for k in kids {
+        let v = role_result(k)?;
         bytes += v["bytes"].as_u64().unwrap_or(0);
         slowest = slowest.max(v["seconds"].as_f64().unwrap_or(0.0));
     }
-    let wall = t.elapsed().as_secs_f64();
-    c.call(&ControlRequest::CloseExperiment { name: "ingest".into() }).map_err(|e| anyhow!("{e}"))?;
-    let ingest_gbps = bytes as f64 / slowest / 1e9;
-    let mc = memcpy_gbps(bytes as usize);
-    let disk = disk_write_gbps(&root, bytes as usize)?;
-    results.push(json!({"workload": "ingest u8[84,84,3] from 4 actor processes into ring and archive", "bytes": bytes, "ingest_gbps": ingest_gbps, "wall_s": wall, "ingest_memcpy_gbps": mc, "ingest_ratio_to_memcpy": ingest_gbps / mc, "ingest_disk_write_gbps": disk, "ingest_ratio_to_disk_write": ingest_gbps / disk}));
-    // Batches to a learner process.
-    for (tag, schema, steps, batches) in [("px", pixels(), 6000u64, 200u64), ("st", state(), 100_000, 2000)] {
-        let (v, gather, stride) = batches_through_daemon(&c, &root, tag, schema.clone(), steps, batches, 256)?;
-        let bps = v["batches"].as_f64().unwrap_or(0.0) / v["seconds"].as_f64().unwrap_or(f64::INFINITY);
-        let gbps = bps * (2 * stride * 256) as f64 / 1e9;
-        results.push(json!({
-            "workload": format!("mixed 1/2 5-step batches of 256 x {} to one learner process", schema.observations[0]),
-            "batches_per_s": bps, "batch_gbps": gbps, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"],
-            "batch_memcpy_gbps": gather, "batch_ratio_to_memcpy": gbps / gather,
-        }));
+    Ok((bytes, slowest))
+}
+
+/// An archive of `steps` steps written through the daemon by 4 actors;
+/// returns its id and the ingest figure (bytes, seconds).
+fn prior(c: &Control, root: &Path, name: &str, schema: Schema, steps: u64) -> Result<(String, u64, f64)> {
+    call(c, &ControlRequest::CreateExperiment(spec(name, schema, 8192, Selection::default(), Schedule::OnlineOnly)))?;
+    let (bytes, secs) = publish(root, name, steps, 4)?;
+    let closed = call(c, &ControlRequest::CloseExperiment { name: name.into() })?;
+    Ok((closed["archive"].as_str().unwrap_or_default().to_string(), bytes, secs))
+}
+
+/// A 50/50 experiment replaying archive `id`, its ring filled with `steps`.
+fn mixed(c: &Control, root: &Path, name: &str, schema: Schema, id: &str, steps: u64) -> Result<()> {
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.into()]), episodes: EpisodeFilter::All, weight: None }] };
+    call(c, &ControlRequest::CreateExperiment(spec(name, schema, steps, sel, Schedule::Constant { ratio: Ratio::HALF })))?;
+    publish(root, name, steps, 4)?;
+    Ok(())
+}
+
+fn learner(root: &Path, exp: &str, batches: u64, reps: usize) -> Result<Value> {
+    role_result(spawn_role(&["learner".into(), root.display().to_string(), exp.into(), batches.to_string(), "256".into(), reps.to_string()])?)
+}
+
+fn rates_median(v: &Value) -> f64 {
+    let mut r: Vec<f64> = v["rates"].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
+    if r.is_empty() {
+        return 0.0;
     }
-    drop(c);
-    drop(daemon);
+    median(&mut r)
+}
+
+pub fn run(a: &IpcArgs) -> Result<ExitCode> {
+    let root = a.dir.join(format!("raed-bench-ipc-{}", std::process::id()));
+    std::fs::create_dir_all(&root)?;
+    let _cleanup = scopeguard(root.clone());
+    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
+    let mut out = Vec::new();
+    let emit = |v: Value, out: &mut Vec<Value>| {
+        if a.json {
+            println!("{v}");
+        }
+        out.push(v);
+    };
+    let workers: Vec<usize> = if a.workers.is_empty() { vec![1] } else { a.workers.clone() };
+    let (vision_id, state_id) = {
+        let (_d, c) = start_daemon(&root, *workers.iter().max().unwrap_or(&1))?;
+        // The vision archive, written by 4 actor processes: the ingest figure.
+        let (vid, bytes, secs) = prior(&c, &root, "vision-prior", pixels(), a.vision_steps)?;
+        let mc = memcpy_gbps((bytes as usize).min(1 << 30));
+        let disk = disk_write_gbps(&root, (bytes as usize).min(2 << 30))?;
+        let gbps = bytes as f64 / secs / 1e9;
+        emit(
+            json!({"workload": "ingest_vision", "threads": 1, "actors": 4, "concurrent_sampling": false, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps,
+                   "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc, "disk_write_gbps": disk, "ratio_to_disk_write": gbps / disk}),
+            &mut out,
+        );
+        let (sid, _, _) = prior(&c, &root, "state-prior", state(), a.state_steps)?;
+        (vid, sid)
+    };
+    let varc = Archive::open(&raed_client::archive::archive_dir(&root, &vision_id))?;
+    let sarc = Archive::open(&raed_client::archive::archive_dir(&root, &state_id))?;
+    for (k, &w) in workers.iter().enumerate() {
+        let (_d, c) = start_daemon(&root, w)?;
+        for (tag, schema, id, arc, steps, batches) in [("vision", pixels(), &vision_id, &varc, a.vision_steps, 500u64), ("state", state(), &state_id, &sarc, a.state_steps, 5000)] {
+            let name = format!("{tag}-mixed-{w}");
+            mixed(&c, &root, &name, schema.clone(), id, steps)?;
+            let v = learner(&root, &name, batches, a.repeats)?;
+            let stride = schema.observations[0].stride();
+            let gather = gather_gbps(arc.column(0), stride, 256, w);
+            let bps = rates_median(&v);
+            let gbps = bps * (2 * stride * 256) as f64 / 1e9;
+            emit(
+                json!({"workload": format!("{tag}_mixed"), "threads": w, "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather,
+                       "memcpy": "random gather of the same blocks from the archive column on as many threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}),
+                &mut out,
+            );
+            if tag == "state" {
+                emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
+                // The same while 4 actors ingest into the experiment at full speed.
+                let per = (4 * steps).max(400_000);
+                let actors: Vec<Load> = (0..4).map(|_| spawn_role(&["actor".into(), root.display().to_string(), name.clone(), per.to_string()]).map(Load)).collect::<Result<_>>()?;
+                std::thread::sleep(Duration::from_millis(300));
+                let v = learner(&root, &name, batches, a.repeats)?;
+                drop(actors);
+                let bps = rates_median(&v);
+                let gbps = bps * (2 * stride * 256) as f64 / 1e9;
+                emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
+            }
+            if tag == "vision" && k + 1 == workers.len() {
+                // Ingest while a learner samples the same experiment.
+                let load = Load(spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?);
+                std::thread::sleep(Duration::from_millis(300));
+                let (bytes, secs) = publish(&root, &name, a.vision_steps, 4)?;
+                drop(load);
+                let mc = memcpy_gbps((bytes as usize).min(1 << 30));
+                let gbps = bytes as f64 / secs / 1e9;
+                emit(json!({"workload": "ingest_vision", "threads": w, "actors": 4, "concurrent_sampling": true, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps, "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc}), &mut out);
+            }
+            call(&c, &ControlRequest::CloseExperiment { name })?;
+        }
+        drop(c);
+    }
     let _ = raed_client::ipc::remove_shm_of(&root);
     // Sampling speed against stored offline steps (in process).
-    let mut per_size = Vec::new();
-    for steps in [100_000u64, big_steps] {
+    for &steps in &a.sizes {
         let dirp = root.join(format!("size-{steps}"));
         let mut w = ArchiveWriter::create(&dirp, ExperimentInfo { name: "size".into(), ..ExperimentInfo::default() }, state(), WriterOptions { sync: false, fault: None })?;
         let len = 1000usize;
@@ -281,45 +396,46 @@ pub fn run(dir: &Path, big_steps: u64, ingest_steps: u64, json_out: bool) -> Res
         let act = vec![0u8; len * 24];
         let rew: Vec<u8> = (0..len).flat_map(|_| 0.5f32.to_le_bytes()).collect();
         let disc: Vec<u8> = (0..len).flat_map(|_| 1.0f32.to_le_bytes()).collect();
-        for _ in 0..steps / len as u64 {
+        for _ in 0..steps.div_ceil(len as u64) {
             w.append_episode_with_end(&[&obs, &act, &rew, &disc], len, EpisodeEnd::Truncated, 0)?;
         }
         let d = w.dir().to_path_buf();
         w.seal()?;
-        let a = Arc::new(Archive::open(&d)?);
-        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a])?;
+        let arc = Arc::new(Archive::open(&d)?);
+        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[arc.clone()])?;
         let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0 }, &state(), Some(set), None)?;
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut r = Vec::new();
-        for _ in 0..5 {
+        for _ in 0..a.repeats.max(3) {
             let t = Instant::now();
             for _ in 0..500 {
                 s.sample(&mut buf)?;
             }
             r.push(500.0 / t.elapsed().as_secs_f64());
         }
-        per_size.push((steps, median(&mut r)));
+        let bps = median(&mut r);
+        let gather = gather_gbps(arc.column(0), 96, 256, 1);
+        let gbps = bps * (2 * 96 * 256) as f64 / 1e9;
+        emit(json!({"workload": "sampling_by_size", "threads": 1, "stored_steps": steps, "batches_per_s": bps, "ns_per_item": 1e9 / (bps * 256.0), "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
+        drop(s);
         let _ = std::fs::remove_dir_all(&dirp);
     }
-    results.push(json!({"workload": "offline-only 5-step batches of 256 x f32[24], in process, by stored steps",
-        "stored_steps": per_size.iter().map(|x| x.0).collect::<Vec<_>>(), "batches_per_s": per_size.iter().map(|x| x.1).collect::<Vec<_>>(),
-        "ratio_large_to_small": per_size[1].1 / per_size[0].1}));
-    if json_out {
-        for r in &results {
-            println!("{r}");
+    if !a.json {
+        println!("raed bench --ipc: the daemon with real actor and learner processes ({cores} cores)");
+        for v in &out {
+            let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+            match v["workload"].as_str().unwrap_or("") {
+                "ingest_vision" => println!(
+                    "ingest_vision (4 actors, u8[84,84,3]{}): {:.0} steps/s, {:.2} GB/s into ring and archive; memcpy {:.2} GB/s ({:.0}%){}",
+                    if v["concurrent_sampling"] == true { ", a learner sampling" } else { "" },
+                    f("steps_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
+                    if v["disk_write_gbps"].is_f64() { format!("; buffered write of the same bytes {:.2} GB/s ({:.0}%)", f("disk_write_gbps"), 100.0 * f("ratio_to_disk_write")) } else { String::new() }
+                ),
+                "state_latency" => println!("state_latency ({} workers, ingest {}): p50 {:.0} us, p99 {:.0} us at {:.0} batches/s", v["threads"], v["concurrent_ingest"], f("p50_us"), f("p99_us"), f("batches_per_s")),
+                "sampling_by_size" => println!("sampling_by_size ({} steps): {:.0} batches/s, {:.0} ns per item", v["stored_steps"], f("batches_per_s"), f("ns_per_item")),
+                w => println!("{w} ({} workers): {:.0} batches/s, {:.2} GB/s; random gather on as many threads {:.2} GB/s ({:.0}%)", v["threads"], f("batches_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy")),
+            }
         }
-    } else {
-        println!("raed bench --ipc: the daemon with real actor and learner processes ({} cores)", std::thread::available_parallelism().map_or(0, |n| n.get()));
-        let r = &results[0];
-        println!("ingest, 4 actor processes, u8[84,84,3]: {:.2} GB/s into ring and archive ({:.0} MB in {:.2} s); memcpy of the same bytes {:.2} GB/s: {:.0}%; buffered write of the same bytes to the archive's disk {:.2} GB/s: {:.0}%",
-            r["ingest_gbps"].as_f64().unwrap_or(0.0), r["bytes"].as_f64().unwrap_or(0.0) / 1e6, r["wall_s"].as_f64().unwrap_or(0.0), r["ingest_memcpy_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["ingest_ratio_to_memcpy"].as_f64().unwrap_or(0.0),
-            r["ingest_disk_write_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["ingest_ratio_to_disk_write"].as_f64().unwrap_or(0.0));
-        for r in &results[1..3] {
-            println!("{}: {:.0} batches/s, {:.2} GB/s, p50 {:.0} us, p99 {:.0} us, offline share {:.3}; random-gather memcpy {:.2} GB/s: {:.0}%",
-                r["workload"].as_str().unwrap_or(""), r["batches_per_s"].as_f64().unwrap_or(0.0), r["batch_gbps"].as_f64().unwrap_or(0.0), r["p50_us"].as_f64().unwrap_or(0.0), r["p99_us"].as_f64().unwrap_or(0.0), r["offline_share"].as_f64().unwrap_or(0.0), r["batch_memcpy_gbps"].as_f64().unwrap_or(0.0), 100.0 * r["batch_ratio_to_memcpy"].as_f64().unwrap_or(0.0));
-        }
-        let r = &results[3];
-        println!("sampling by stored offline steps {:?}: {:?} batches/s (large/small {:.2})", r["stored_steps"], r["batches_per_s"].as_array().map(|v| v.iter().map(|x| x.as_f64().unwrap_or(0.0).round()).collect::<Vec<_>>()), r["ratio_large_to_small"].as_f64().unwrap_or(0.0));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -53,6 +53,12 @@ pub struct PeerArgs {
     pub vision_batches: u64,
     pub open_steps: u64,
     pub repeats: usize,
+    /// Which of `state`, `vision`, `open` to run.
+    pub workloads: Vec<String>,
+    /// The daemon's sampler workers.
+    pub workers: usize,
+    /// The repetition number of the first result.
+    pub first_rep: usize,
 }
 
 fn schema(shape: &str) -> Schema {
@@ -180,12 +186,12 @@ impl Drop for Daemon {
     }
 }
 
-fn start_daemon(root: &Path) -> Result<(Daemon, Control)> {
+fn start_daemon(root: &Path, workers: usize) -> Result<(Daemon, Control)> {
     let d = Daemon(
         Command::new(std::env::current_exe()?)
             .args(["start", "--root"])
             .arg(root)
-            .args(["--sync", "false", "--poll-us", "20"])
+            .args(["--sync", "false", "--poll-us", "20", "--sampler-workers", &workers.to_string()])
             .stderr(Stdio::null())
             .spawn()
             .context("cannot start the daemon")?,
@@ -300,9 +306,9 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
     let ingest_bytes = steps as usize * step_bytes(&sch);
     let batch_bytes = B * item_bytes(&sch);
     let mut out = Vec::new();
-    for rep in 0..a.repeats {
+    for rep in a.first_rep..a.first_rep + a.repeats {
         let shm0 = shm_used();
-        let (daemon, c) = start_daemon(&root)?;
+        let (daemon, c) = start_daemon(&root, a.workers)?;
         let name = format!("online-{rep}");
         let created = c.call(&ControlRequest::CreateExperiment(exp_spec(&name, sch.clone(), steps.max(8192), &offline_id))).map_err(|e| anyhow!("{e}"))?;
         let per = steps / PRODUCERS as u64;
@@ -324,7 +330,7 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         let sample_ref = gather_gbps(&offline, B);
         let bps = batches as f64 / sample_s;
         out.push(json!({
-            "system": "raed", "shape": shape, "rep": rep,
+            "system": "raed", "shape": shape, "rep": rep, "sampler_workers": a.workers,
             "insert_steps": per * PRODUCERS as u64, "insert_s": insert_s, "insert_steps_per_s": (per * PRODUCERS as u64) as f64 / insert_s,
             "insert_gbps": ingest_bytes as f64 / insert_s / 1e9, "insert_memcpy_gbps": insert_ref,
             "batches": batches, "batches_per_s": bps, "sample_gbps": bps * batch_bytes as f64 / 1e9, "sample_memcpy_gbps": sample_ref,
@@ -380,7 +386,7 @@ fn open_run(a: &PeerArgs) -> Result<Vec<Value>> {
     let write_s = t.elapsed().as_secs_f64();
     let disk = du(&root.join("archives"));
     let mut out = Vec::new();
-    for rep in 0..a.repeats {
+    for rep in a.first_rep..a.first_rep + a.repeats {
         let v = role_result(spawn_role(&["peer-open".into(), root.display().to_string()])?)?;
         out.push(json!({"system": "raed", "shape": "open", "rep": rep, "steps": v["steps"], "open_first_batch_s": v["seconds"], "rss_bytes": v["hwm"], "disk_bytes": disk, "prepare_s": write_s,
             "how": "fresh process: open every archive of the root (mmap), resolve the selection, build the sampler, sample one 5-step batch of 256"}));
@@ -390,13 +396,22 @@ fn open_run(a: &PeerArgs) -> Result<Vec<Value>> {
 
 pub fn run(a: &PeerArgs) -> Result<ExitCode> {
     std::fs::create_dir_all(&a.dir)?;
-    for shape in ["state", "vision"] {
-        for v in shape_run(a, shape)? {
-            println!("{v}");
+    for w in &a.workloads {
+        if !["state", "vision", "open"].contains(&w.as_str()) {
+            bail!("--peer-workloads: `{w}` is not one of state, vision, open");
         }
     }
-    for v in open_run(a)? {
-        println!("{v}");
+    for shape in ["state", "vision"] {
+        if a.workloads.iter().any(|w| w == shape) {
+            for v in shape_run(a, shape)? {
+                println!("{v}");
+            }
+        }
+    }
+    if a.workloads.iter().any(|w| w == "open") {
+        for v in open_run(a)? {
+            println!("{v}");
+        }
     }
     Ok(ExitCode::SUCCESS)
 }
