@@ -115,7 +115,11 @@ pub fn create(root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<So
     if spec.ring_capacity < u64::from(spec.chunk_steps) {
         return Err(format!("ring_capacity {} is smaller than one chunk ({} steps)", spec.ring_capacity, spec.chunk_steps));
     }
-    let ring_path: PathBuf = shm_dir.join(format!("raed-{}-{}", std::process::id(), spec.name));
+    // Unique per experiment of this daemon: a closing experiment's ring is
+    // removed by the ingest thread, perhaps after a new one of the same
+    // name was created.
+    static RINGS: AtomicU64 = AtomicU64::new(0);
+    let ring_path: PathBuf = shm_dir.join(format!("raed-{}-{}-{}", std::process::id(), RINGS.fetch_add(1, Ordering::Relaxed), spec.name));
     let _ = std::fs::remove_file(&ring_path);
     let ring = RingWriter::create(&ring_path, &spec.schema, spec.ring_capacity).map_err(|e| e.to_string())?;
     let info = ExperimentInfo {

@@ -47,7 +47,7 @@ pub fn recover_archives(root: &Path) -> Result<()> {
     Ok(())
 }
 
-/// Removes the rings (`raed-<pid>-<experiment>`) of daemons that died
+/// Removes the rings (`raed-<pid>-<n>-<experiment>`) of daemons that died
 /// without cleaning up.
 pub fn remove_dead_rings(shm_dir: &Path) {
     let Ok(rd) = std::fs::read_dir(shm_dir) else { return };
