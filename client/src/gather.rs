@@ -186,6 +186,9 @@ struct SourceItems {
 /// Draws before giving up on one online item.
 pub const MAX_DRAWS: u32 = 10_000;
 
+/// How many items ahead of the one being copied a fill prefetches.
+const AHEAD: usize = 12;
+
 /// What a stream reads and how; see the module doc.
 pub struct SamplerCore {
     cfg: SamplerConfig,
@@ -423,12 +426,20 @@ impl SamplerCore {
         let mut draws = Vec::with_capacity(range.len());
         for i in range.clone() {
             let mut rng = item_rng(self.seed_offline, ticket.offline_base + i as u64);
-            let (archive, t, span) = self.draw_offline(&mut rng);
-            self.offline_cols[archive].prefetch_item(t, horizon.min(span.last() - t));
-            draws.push((archive, t, span));
+            draws.push(self.draw_offline(&mut rng));
         }
+        // Software pipelining: the lines of item k + AHEAD are requested
+        // while item k is copied, so a bounded number of misses is in
+        // flight and each line is still in L1 when its item is copied.
+        let prefetch = |k: usize| {
+            if let Some(&(archive, t, span)) = draws.get(k) {
+                self.offline_cols[archive].prefetch_item(t, horizon.min(span.last() - t));
+            }
+        };
+        (0..AHEAD).for_each(prefetch);
         let mut counts = LocalCounts::default();
-        for (i, &(archive, t, span)) in range.zip(&draws) {
+        for (k, (i, &(archive, t, span))) in range.zip(&draws).enumerate() {
+            prefetch(k + AHEAD);
             let cols = &self.offline_cols[archive];
             let flags = |step: u64| -> u8 {
                 let mut f = 0;
@@ -460,14 +471,20 @@ impl SamplerCore {
         for i in range.clone() {
             let mut rng = item_rng(self.seed_online, ticket.online_base + (i - q) as u64);
             let d = draw_online(ring, &mut rng)?;
-            if let Some((_, t)) = d {
-                ring.prefetch_meta(t, horizon);
-                cols.prefetch_item(t, horizon);
-            }
             draws.push((d, rng));
         }
+        let prefetch = |k: usize| {
+            if let Some((Some((_, t)), _)) = draws.get(k) {
+                ring.prefetch_meta(*t, horizon);
+                cols.prefetch_item(*t, horizon);
+            }
+        };
+        (0..AHEAD).for_each(prefetch);
         let mut redraws = 0;
-        for (i, (mut d, mut rng)) in range.zip(draws) {
+        for k in 0..draws.len() {
+            prefetch(k + AHEAD);
+            let i = range.start + k;
+            let (mut d, mut rng) = draws[k].clone();
             let mut tries = 0;
             loop {
                 if let Some((lo, t)) = d {
