@@ -27,15 +27,29 @@ pub struct Archiver {
     tx: Sender<ArchiveCmd>,
     thread: Option<JoinHandle<()>>,
     shared: Arc<ExpShared>,
+    /// Staging buffers the thread has written and hands back, emptied but
+    /// with their memory, so that staging an episode neither faults in
+    /// fresh pages nor grows (and copies) its buffer step by step.
+    recycled: Receiver<StepBuf>,
 }
+
+/// Emptied staging buffers kept for reuse, at most.
+const POOL: usize = 8;
 
 impl Archiver {
     /// Starts the archive thread of `writer`.
     pub fn spawn(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>) -> std::io::Result<Archiver> {
         let (tx, rx) = crossbeam_channel::unbounded();
+        let (back, recycled) = crossbeam_channel::bounded(POOL);
         let s = shared.clone();
-        let thread = std::thread::Builder::new().name(format!("raed-archive-{}", shared.spec.name)).spawn(move || run(writer, sync, s, rx))?;
-        Ok(Archiver { tx, thread: Some(thread), shared })
+        let thread = std::thread::Builder::new().name(format!("raed-archive-{}", shared.spec.name)).spawn(move || run(writer, sync, s, rx, back))?;
+        Ok(Archiver { tx, thread: Some(thread), shared, recycled })
+    }
+
+    /// An empty staging buffer for a new episode: a recycled one when
+    /// there is one.
+    pub fn staging(&self, schema: &raed_client::schema::Schema) -> StepBuf {
+        self.recycled.try_recv().unwrap_or_else(|_| StepBuf::new(schema))
     }
 
     /// Queues a finished episode; its bytes count toward the backlog until
@@ -64,12 +78,12 @@ impl Archiver {
     }
 }
 
-fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<ArchiveCmd>) {
+fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<ArchiveCmd>, back: Sender<StepBuf>) {
     let name = shared.spec.name.clone();
     let mut writer = Some(writer);
     while let Ok(cmd) = rx.recv() {
         match cmd {
-            ArchiveCmd::Episode { steps, pid } => {
+            ArchiveCmd::Episode { mut steps, pid } => {
                 let bytes = steps.bytes() as u64;
                 let r = append(&mut writer, &steps, pid, sync, &name);
                 let a = &shared.archive;
@@ -85,6 +99,8 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
                 }
                 a.backlog.fetch_sub(bytes, Ordering::AcqRel);
                 a.done.fetch_add(1, Ordering::AcqRel);
+                steps.clear();
+                let _ = back.try_send(steps);
             }
             ArchiveCmd::Seal { reply } => {
                 let r = match writer.take() {

@@ -325,8 +325,10 @@ impl Ingest {
         self.stats.chunks += 1;
         self.stats.steps += n;
         self.stats.bytes += steps.columns.iter().map(|c| c.len() as u64).sum::<u64>();
-        let schema = self.schema.clone();
-        let ep = self.open.entry(id).or_insert_with(|| OpenEpisode { key, pid: h.pid, steps: StepBuf::new(&schema) });
+        let ep = match self.open.entry(id) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => e.insert(OpenEpisode { key, pid: h.pid, steps: self.archiver.staging(&self.schema) }),
+        };
         ep.steps.extend_from(&steps);
         if ep.steps.last_flags().is_some_and(|f| f & FLAG_LAST != 0) {
             if let Some(ep) = self.open.remove(&id) {
