@@ -78,6 +78,7 @@ def main():
     ap.add_argument("results")
     ap.add_argument("--command", default="bench/peers/run.sh")
     ap.add_argument("--quick", default="0")
+    ap.add_argument("--ipc", help="JSON lines of `raed bench --ipc --json` from the same run")
     a = ap.parse_args()
     rows = [json.loads(l) for l in open(a.results) if l.strip().startswith("{")]
     by = {}
@@ -129,7 +130,7 @@ def main():
       "5-step batch of 256 (page cache warm: the dataset was just written).\n")
 
     w("### How each system was used\n")
-    w("- **raed**: `raed start` (one daemon thread; `--sync false`); 4 actor processes write through `raed_client::ipc::actor::ActorWriter` "
+    w("- **raed**: `raed start` (a thread per role and " + (f"{', '.join(map(str, workers))} sampler worker(s)" if workers else "its sampler workers") + "; `--sync false`); 4 actor processes write through `raed_client::ipc::actor::ActorWriter` "
       "(iceoryx2 zero-copy chunks of 32 steps) into an experiment with ratio 1/2 over the offline archive; every step lands in the online "
       "ring (shared memory, capacity = the inserted steps) and in the experiment's archive on disk. One learner process receives the batches "
       "through `BatchStream` (prefetch 4), gathered by the daemon with N-step returns into shared memory and read in place. "
@@ -247,6 +248,9 @@ def main():
     else:
         w("Reverb was not run in this run.\n")
 
+    if a.ipc and os.path.exists(a.ipc):
+        ipc_section(w, [json.loads(l) for l in open(a.ipc) if l.strip().startswith("{")])
+
     # Targets
     w("## Targets (DESIGN.md, Performance targets)\n")
     for shape in ("state", "vision"):
@@ -261,6 +265,50 @@ def main():
     if os.path.exists(analysis):
         w(open(analysis).read().strip() + "\n")
     print("\n".join(out))
+
+
+def ipc_section(w, rows):
+    """The daemon's own figures (`raed bench --ipc --json`): the scaling
+    table and every figure beside its memcpy reference."""
+    w("## Through the daemon: `raed bench --ipc`\n")
+    w("The daemon with real actor and learner processes, each figure beside this machine's memcpy of the same bytes "
+      "measured in the same run (a fresh daemon per sampler-worker count; repetitions' median).\n")
+    mixed = [r for r in rows if r["workload"] in ("vision_mixed", "state_mixed")]
+    if mixed:
+        w("### Mixed 50/50 5-step batches of 256 to a learner process, by sampler workers\n")
+        w("| workload | sampler workers | batches/s | GB/s | random gather on as many threads, GB/s | share |")
+        w("|---|---|---|---|---|---|")
+        for r in mixed:
+            w(f"| {r['workload']} | {r['threads']} | {fmt(r['batches_per_s'])} | {r['gbps']:.2f} | {r['memcpy_gbps']:.2f} | {100 * r['ratio_to_memcpy']:.0f}% |")
+        w("")
+    lat = [r for r in rows if r["workload"] == "state_latency"]
+    if lat:
+        w("### A prefetched state batch's latency (`BatchStream::next`, 256 x f32[24])\n")
+        w("| sampler workers | 4 actors ingesting | p50 µs | p99 µs | batches/s |")
+        w("|---|---|---|---|---|")
+        for r in lat:
+            w(f"| {r['threads']} | {'yes' if r['concurrent_ingest'] else 'no'} | {r['p50_us']:.0f} | {r['p99_us']:.0f} | {fmt(r['batches_per_s'])} |")
+        w("")
+    ing = [r for r in rows if r["workload"] == "ingest_vision"]
+    if ing:
+        w("### Ingest, 4 actor processes of u8[84,84,3] steps into ring and archive\n")
+        w("| a learner sampling | steps | steps/s | GB/s | memcpy GB/s | share | buffered write of the same bytes, GB/s | share |")
+        w("|---|---|---|---|---|---|---|---|")
+        for r in ing:
+            dw = r.get("disk_write_gbps")
+            disk = f"{dw:.2f} | {100 * r['ratio_to_disk_write']:.0f}%" if dw else " | "
+            w(f"| {'yes' if r['concurrent_sampling'] else 'no'} | {fmt(r['bytes'] / 21200)} | {fmt(r['steps_per_s'])} | {r['gbps']:.2f} | {r['memcpy_gbps']:.2f} | "
+              f"{100 * r['ratio_to_memcpy']:.0f}% | {disk} |")
+        w("")
+    size = [r for r in rows if r["workload"] == "sampling_by_size"]
+    if size:
+        w("### Offline sampling cost per item by stored steps (in process, one thread, f32[24])\n")
+        w("| stored steps | batches/s | ns per item | relative to the smallest |")
+        w("|---|---|---|---|")
+        base = size[0]["ns_per_item"]
+        for r in size:
+            w(f"| {fmt(r['stored_steps'])} | {fmt(r['batches_per_s'])} | {r['ns_per_item']:.0f} | {r['ns_per_item'] / base:.2f} |")
+        w("")
 
 
 if __name__ == "__main__":

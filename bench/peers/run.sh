@@ -64,6 +64,16 @@ for ((rep = 0; rep < REPS; rep++)); do
   done
 done
 
+# The daemon's own figures, by sampler workers (1 and 2 here; more where the
+# machine has the cores: IPC_WORKERS=1,2,4,8).
+ipc="${out%.jsonl}-ipc.jsonl"
+log "raed bench --ipc (sampler workers ${IPC_WORKERS:-1,2})"
+if [[ $quick == 1 ]]; then
+  "$raed" bench --ipc --json --workers "${IPC_WORKERS:-1,2}" --repeats 1 --ipc-vision-steps "$VISION" --ipc-state-steps "$STATE" --sizes 100000,1000000 --dir "$scratch" >"$ipc"
+else
+  "$raed" bench --ipc --json --workers "${IPC_WORKERS:-1,2}" --repeats "$REPS" --ipc-vision-steps "$VISION" --ipc-state-steps "$STATE" --dir "$scratch" >"$ipc"
+fi
+
 cmd="bench/peers/run.sh${1:+ $1}"
-python3 "$here/report.py" "$out" --command "$cmd" --quick "$quick" >"$repo/docs/BENCHMARKS.md"
+python3 "$here/report.py" "$out" --ipc "$ipc" --command "$cmd" --quick "$quick" >"$repo/docs/BENCHMARKS.md"
 log "wrote docs/BENCHMARKS.md (raw results: $out)"
