@@ -328,6 +328,6 @@ mod tests {
         }
         assert_eq!(h.offline_items, 2);
         let t = h.clone().into_device(&f, &burn::tensor::Device::flex());
-        assert_eq!(t.obs.into_data().to_vec::<f32>().unwrap(), h.obs);
+        assert_eq!(t.obs.into_data().try_to_vec::<f32>().unwrap(), h.obs);
     }
 }
