@@ -303,11 +303,11 @@ def ipc_section(w, rows):
     size = [r for r in rows if r["workload"] == "sampling_by_size"]
     if size:
         w("### Offline sampling cost per item by stored steps (in process, one thread, f32[24])\n")
-        w("| stored steps | batches/s | ns per item | relative to the smallest |")
-        w("|---|---|---|---|")
+        w("| stored steps | batches/s | ns per item | relative to the smallest | random gather of the observations, GB/s | share |")
+        w("|---|---|---|---|---|---|")
         base = size[0]["ns_per_item"]
         for r in size:
-            w(f"| {fmt(r['stored_steps'])} | {fmt(r['batches_per_s'])} | {r['ns_per_item']:.0f} | {r['ns_per_item'] / base:.2f} |")
+            w(f"| {fmt(r['stored_steps'])} | {fmt(r['batches_per_s'])} | {r['ns_per_item']:.0f} | {r['ns_per_item'] / base:.2f} | {r['memcpy_gbps']:.2f} | {100 * r['ratio_to_memcpy']:.0f}% |")
         w("")
 
 

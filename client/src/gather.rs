@@ -481,10 +481,10 @@ impl SamplerCore {
         };
         (0..AHEAD).for_each(prefetch);
         let mut redraws = 0;
-        for k in 0..draws.len() {
+        for (k, (d, rng)) in draws.iter().enumerate() {
             prefetch(k + AHEAD);
             let i = range.start + k;
-            let (mut d, mut rng) = draws[k].clone();
+            let (mut d, mut rng) = (*d, rng.clone());
             let mut tries = 0;
             loop {
                 if let Some((lo, t)) = d {

@@ -446,7 +446,7 @@ fn parts_filled_on_many_threads_equal_one_fill() {
     }
     let make = || {
         let cfg = SamplerConfig { batch_size: 96, item: ItemSpec::nstep(3, 0.9).with_frames("x", 2), schedule: Schedule::Constant { ratio: "3/8".parse().unwrap() }, seed: 11 };
-        Sampler::new(cfg, &schema, Some(offline_set(&[a.clone()])), Some(RingReader::open(w.path()).unwrap())).unwrap()
+        Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), Some(RingReader::open(w.path()).unwrap())).unwrap()
     };
     let mut one = make();
     let mut many = make();

@@ -347,7 +347,7 @@ impl Control {
         let exp = experiment::create(&self.root, &self.settings.shm_dir, spec, sources, self.settings.sync, limiter).map_err(|e| anyhow!(e))?;
         let shared = exp.shared.clone();
         let (tx, rx) = crossbeam_channel::bounded(1);
-        self.ingest.send(IngestCmd::Add { exp, reply: tx }).map_err(|_| anyhow!("the ingest thread has stopped"))?;
+        self.ingest.send(IngestCmd::Add { exp: Box::new(exp), reply: tx }).map_err(|_| anyhow!("the ingest thread has stopped"))?;
         wait_reply(&rx, "ingest")?;
         let v = json!({ "name": shared.name(), "archive": shared.archive_id, "ring": shared.ring_path.display().to_string() });
         eprintln!("raed: experiment {} created (archive {})", shared.name(), shared.archive_id);

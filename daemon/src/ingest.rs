@@ -425,7 +425,7 @@ impl Ingest {
 pub enum IngestCmd {
     /// Take an experiment (its services are created here); the answer says
     /// whether they could be.
-    Add { exp: NewExperiment, reply: Sender<Result<(), String>> },
+    Add { exp: Box<NewExperiment>, reply: Sender<Result<(), String>> },
     /// Close an experiment; `reply` gets its seal once its archive has it.
     Close { name: String, reply: Sender<Result<SealInfo, String>> },
 }
@@ -433,14 +433,17 @@ pub enum IngestCmd {
 /// Starts the ingest thread on `root`; it runs until `stop` is set and then
 /// closes every experiment it has (their seals go to the returned
 /// handle's join value).
-pub fn spawn(root: &Path, settings: Settings, stop: Arc<AtomicBool>) -> std::io::Result<(Sender<IngestCmd>, JoinHandle<Vec<(String, Result<SealInfo, String>)>>)> {
+/// Each experiment's seal (or why not) when the ingest thread stops.
+pub type Seals = Vec<(String, Result<SealInfo, String>)>;
+
+pub fn spawn(root: &Path, settings: Settings, stop: Arc<AtomicBool>) -> std::io::Result<(Sender<IngestCmd>, JoinHandle<Seals>)> {
     let (tx, rx) = crossbeam_channel::unbounded();
     let root = root.to_path_buf();
     let h = std::thread::Builder::new().name("raed-ingest".into()).spawn(move || run(&root, settings, stop, rx))?;
     Ok((tx, h))
 }
 
-fn run(root: &Path, settings: Settings, stop: Arc<AtomicBool>, rx: Receiver<IngestCmd>) -> Vec<(String, Result<SealInfo, String>)> {
+fn run(root: &Path, settings: Settings, stop: Arc<AtomicBool>, rx: Receiver<IngestCmd>) -> Seals {
     let node = match raed_client::ipc::node(root, "raed-ingest") {
         Ok(n) => Some(n),
         Err(e) => {
@@ -459,7 +462,7 @@ fn run(root: &Path, settings: Settings, stop: Arc<AtomicBool>, rx: Receiver<Inge
                 IngestCmd::Add { exp, reply } => {
                     let name = exp.shared.spec.name.clone();
                     let r = match &node {
-                        Some(n) => Ingest::new(n, exp).map(|i| {
+                        Some(n) => Ingest::new(n, *exp).map(|i| {
                             exps.insert(name, i);
                         }),
                         None => Err("the ingest thread has no iceoryx2 node".into()),

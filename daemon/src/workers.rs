@@ -82,6 +82,7 @@ impl Workers {
     /// # Safety
     /// `out..out + len` must stay writable, mapped and touched by nothing
     /// else until `done` has received this job's [`Done`].
+    #[allow(clippy::too_many_arguments)]
     pub unsafe fn submit(&self, stream: u64, job: u64, core: Arc<SamplerCore>, ticket: Ticket, out: *mut u8, len: usize, done: Sender<Done>) {
         let b = ticket.items();
         let parts = self.n.min(b.div_ceil(MIN_PART)).max(1);

@@ -79,6 +79,19 @@ fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
     let pace = args.iter().find_map(|a| a.strip_prefix("pace=")).map(|ms| Duration::from_millis(ms.parse().unwrap()));
     let control = Control::connect(root).unwrap();
     let mut w = ActorWriter::connect(&control, exp).unwrap();
+    // `wait=N`: start once N writers are connected (no head start).
+    if let Some(n) = args.iter().find_map(|a| a.strip_prefix("wait=")).map(|n| n.parse::<u64>().unwrap()) {
+        let until = Instant::now() + WATCHDOG;
+        loop {
+            let s = control.call(&ControlRequest::Status).unwrap();
+            let e = s["experiments"].as_array().unwrap().iter().find(|e| e["name"] == exp.as_str()).cloned().unwrap();
+            if e["connected_actors"].as_u64().unwrap() >= n {
+                break;
+            }
+            assert!(Instant::now() < until, "the other writers did not connect");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
     drop(control);
     let schema = w.schema().clone();
     let mut vals = Vec::new();
@@ -547,16 +560,22 @@ fn a_rate_limit_shares_ingest_among_writers() {
     let c = d.control();
     let mut s = spec("fair", Selection::default(), Schedule::OnlineOnly);
     // Each batch of 8 lets 2 steps in, past a slack of 32 steps.
-    s.rate = RateLimits { min_size_to_sample: 16, samples_per_insert: Some(4.0), error_buffer: 128.0, ..RateLimits::default() };
+    s.rate = RateLimits { min_size_to_sample: 16, samples_per_insert: Some(4.0), error_buffer: 128.0, max_wait_ms: 500, ..RateLimits::default() };
     c.call(&ControlRequest::CreateExperiment(s)).unwrap();
-    let mut actors: Vec<Child> = (1..=2).map(|a| child("actor", root.path(), &["fair".into(), a.to_string(), "60".into()])).collect();
+    let mut actors: Vec<Child> = (1..=2).map(|a| child("actor", root.path(), &["fair".into(), a.to_string(), "60".into(), "wait=2".into()])).collect();
     let spec = StreamSpec { experiment: "fair".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 1, ..SamplerConfig::default() }, prefetch: 1 };
     let mut stream = BatchStream::open(&c, spec, WATCHDOG).unwrap();
     let until = Instant::now() + WATCHDOG;
     let mut shares = None;
     while actors.iter_mut().any(|a| a.try_wait().unwrap().is_none()) {
         assert!(Instant::now() < until, "the actors ran past the watchdog");
-        drop(stream.next().unwrap());
+        match stream.next() {
+            Ok(b) => drop(b),
+            // Once both actors' last steps are in, sampling waits for
+            // inserts that never come: ask again while an actor runs.
+            Err(raed_client::ipc::IpcError::NoBatch { status, .. }) if status.is_transient() => {}
+            Err(e) => panic!("{e}"),
+        }
         let finished = actors.iter_mut().filter_map(|a| a.try_wait().unwrap()).count();
         if finished > 0 && shares.is_none() {
             // The moment the first is done: how far the other got.

@@ -192,7 +192,7 @@ impl Prefetcher {
     }
 
     /// The next batch (waits for it).
-    pub fn next(&mut self) -> Fetched {
+    pub fn recv(&mut self) -> Fetched {
         self.rx.recv().unwrap_or_else(|_| Fetched::Failed(anyhow::anyhow!("the prefetch thread stopped")))
     }
 }
@@ -325,7 +325,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             break;
         }
         let waited = Instant::now();
-        let got = match stream.next() {
+        let got = match stream.recv() {
             Fetched::Batch(b) => b,
             Fetched::Closed(why) => {
                 summary.stopped_by = format!("experiment ended: {why}");

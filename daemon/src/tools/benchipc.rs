@@ -216,7 +216,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-struct DaemonChild(Child);
+pub(crate) struct DaemonChild(pub(crate) Child);
 impl Drop for DaemonChild {
     fn drop(&mut self) {
         // SAFETY: signalling our own child.
@@ -246,7 +246,7 @@ pub struct IpcArgs {
 }
 
 /// Starts a daemon on `root` with `workers` sampler workers.
-fn start_daemon(root: &Path, workers: usize) -> Result<(DaemonChild, Control)> {
+pub(crate) fn start_daemon(root: &Path, workers: usize) -> Result<(DaemonChild, Control)> {
     let daemon = DaemonChild(
         Command::new(std::env::current_exe()?)
             .args(["start", "--root"])
@@ -402,7 +402,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         let d = w.dir().to_path_buf();
         w.seal()?;
         let arc = Arc::new(Archive::open(&d)?);
-        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[arc.clone()])?;
+        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&arc))?;
         let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0 }, &state(), Some(set), None)?;
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut r = Vec::new();

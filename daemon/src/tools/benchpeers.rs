@@ -25,7 +25,7 @@
 //! and discount; a batch item is observation, bootstrap observation,
 //! action, N-step return and discount. The peers use the same counts.
 
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{anyhow, bail, Result};
 use raed_client::archive::{Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, WriterOptions};
 use raed_client::batch::{BatchBuf, ItemSpec};
 use raed_client::ipc::actor::ActorWriter;
@@ -38,7 +38,7 @@ use raed_client::schema::{DType, Field, Schema};
 use raed_client::select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};
 use serde_json::{json, Value};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitCode, Stdio};
+use std::process::{Child, ExitCode};
 use std::time::{Duration, Instant};
 
 const EPISODE: usize = 1000;
@@ -175,38 +175,7 @@ fn write_archive(root: &Path, name: &str, schema: &Schema, steps: u64) -> Result
     Ok(id)
 }
 
-use crate::tools::benchipc::{memcpy_gbps, role_result, spawn_role};
-
-struct Daemon(Child);
-impl Drop for Daemon {
-    fn drop(&mut self) {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let _ = self.0.wait();
-    }
-}
-
-fn start_daemon(root: &Path, workers: usize) -> Result<(Daemon, Control)> {
-    let d = Daemon(
-        Command::new(std::env::current_exe()?)
-            .args(["start", "--root"])
-            .arg(root)
-            .args(["--sync", "false", "--poll-us", "20", "--sampler-workers", &workers.to_string()])
-            .stderr(Stdio::null())
-            .spawn()
-            .context("cannot start the daemon")?,
-    );
-    let until = Instant::now() + Duration::from_secs(30);
-    loop {
-        if let Ok(c) = Control::connect(root) {
-            return Ok((d, c));
-        }
-        if Instant::now() > until {
-            bail!("the daemon did not come up");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
+use crate::tools::benchipc::{memcpy_gbps, role_result, spawn_role, start_daemon};
 
 /// The hidden roles: `peer-actor ROOT EXP STEPS`, `peer-learner ROOT EXP
 /// BATCHES`, `peer-open ROOT`.
