@@ -131,7 +131,11 @@ fn gather(part: Part) {
         // the job is done, which is after this part; parts are disjoint.
         let out = unsafe { BatchOut::from_raw(job.out.ptr, job.out.len) };
         // SAFETY: the parts of a job are disjoint item ranges.
-        if let Err(e) = unsafe { job.core.fill(&job.ticket, part.items.clone(), &out) } {
+        let filled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { job.core.fill(&job.ticket, part.items.clone(), &out) }));
+        // A panic (a bug) fails this batch instead of leaving it in flight
+        // forever (its stream would wait for it, and so would a shutdown).
+        let r = filled.unwrap_or_else(|_| Err(SampleError::Config("a sampler worker panicked while gathering this batch".into())));
+        if let Err(e) = r {
             let mut slot = job.error.lock().unwrap_or_else(|p| p.into_inner());
             slot.get_or_insert(e);
         }
