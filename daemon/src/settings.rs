@@ -11,10 +11,11 @@ pub struct StartArgs {
     /// TOML config file; unknown keys are an error. Flags override it.
     #[arg(long)]
     pub config: Option<PathBuf>,
-    /// Sleep of an idle loop turn, in microseconds (default 100).
+    /// Sleep of an idle loop turn, in microseconds (default 100; 1..=100000).
     #[arg(long)]
     pub poll_us: Option<u64>,
-    /// Interval of dead-actor and dead-learner checks, in ms (default 200).
+    /// Interval of dead-actor and dead-learner checks, in ms (default 200;
+    /// 10..=60000).
     #[arg(long)]
     pub liveness_ms: Option<u64>,
     /// Directory of the online rings (default /dev/shm).
@@ -81,13 +82,23 @@ impl Settings {
         if workers == 0 || workers > MAX_WORKERS {
             bail!("sampler_workers {workers}: must be in 1..={MAX_WORKERS}");
         }
+        // A poll or liveness interval this long would leave requests or dead
+        // peers unanswered for good: refused, with the range.
+        let poll_us = args.poll_us.or(file.poll_us).unwrap_or(100);
+        if !(1..=100_000).contains(&poll_us) {
+            bail!("poll_us {poll_us}: must be in 1..=100000 (at most 0.1 s)");
+        }
+        let liveness_ms = args.liveness_ms.or(file.liveness_ms).unwrap_or(200);
+        if !(10..=60_000).contains(&liveness_ms) {
+            bail!("liveness_ms {liveness_ms}: must be in 10..=60000");
+        }
         let backlog = args.archive_backlog_mib.or(file.archive_backlog_mib).unwrap_or(1024);
         if backlog == 0 || backlog > 1 << 20 {
             bail!("archive_backlog_mib {backlog}: must be in 1..=1048576");
         }
         Ok(Settings {
-            poll: Duration::from_micros(args.poll_us.or(file.poll_us).unwrap_or(100)),
-            liveness: Duration::from_millis(args.liveness_ms.or(file.liveness_ms).unwrap_or(200)),
+            poll: Duration::from_micros(poll_us),
+            liveness: Duration::from_millis(liveness_ms),
             shm_dir: args.shm_dir.clone().or(file.shm_dir).unwrap_or_else(|| PathBuf::from("/dev/shm")),
             sync: args.sync.or(file.sync).unwrap_or(true),
             burst: args.ingest_burst.or(file.ingest_burst).unwrap_or(16).max(1),
@@ -135,6 +146,10 @@ mod tests {
         let s = Settings::from_args(&StartArgs { config: Some(p.clone()), sampler_workers: Some(5), ..StartArgs::default() }).unwrap();
         assert_eq!(s.workers, 5);
         assert!(Settings::from_args(&StartArgs { sampler_workers: Some(0), ..StartArgs::default() }).is_err());
+        // A daemon that would never answer is refused at start.
+        let e = Settings::from_args(&StartArgs { poll_us: Some(60_000_000), ..StartArgs::default() }).unwrap_err();
+        assert!(format!("{e}").contains("poll_us"), "{e}");
+        assert!(Settings::from_args(&StartArgs { liveness_ms: Some(0), ..StartArgs::default() }).is_err());
         std::fs::write(&p, "workers = 3\n").unwrap();
         let e = Settings::from_args(&StartArgs { config: Some(p), ..StartArgs::default() }).unwrap_err();
         assert!(format!("{e:#}").contains("unknown field"), "{e:#}");
