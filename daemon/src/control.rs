@@ -17,7 +17,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use crossbeam_channel::{Receiver, Sender, TryRecvError};
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
-use raed_client::archive::{self, SealInfo, SourceRef};
+use raed_client::archive::{SealInfo, SourceRef};
 use raed_client::ipc::control::{ControlRequest, ExperimentSpec, StreamInfo, StreamSpec, WriterInfo};
 use raed_client::ipc::{names, valid_experiment_name, Svc};
 use raed_client::ring::RingReader;
@@ -84,6 +84,8 @@ pub struct Control {
     dispatch: Sender<DispatchCmd>,
     pub experiments: BTreeMap<String, Entry>,
     pub streams: BTreeMap<u64, Arc<StreamShared>>,
+    /// The root's sealed archives, mapped once for every stream.
+    pub catalog: crate::catalog::Catalog,
     next_stream: u64,
     pub started: Instant,
     pub stop: bool,
@@ -140,6 +142,7 @@ impl Control {
             dispatch,
             experiments: BTreeMap::new(),
             streams: BTreeMap::new(),
+            catalog: crate::catalog::Catalog::new(root.to_path_buf()),
             // Stream ids differ across daemon restarts, so a learner of an
             // old daemon never holds the name of a new stream.
             next_stream: (u64::from(std::process::id()) << 20) + 1,
@@ -305,7 +308,7 @@ impl Control {
             }
             ControlRequest::ListExperiments => Ok(Value::Array(self.experiments.values().map(|e| crate::status::experiment(e, &self.streams)).collect())),
             ControlRequest::ListArchives => {
-                let (ok, bad) = archive::open_all(&self.root)?;
+                let (ok, bad) = self.catalog.all()?;
                 Ok(json!({
                     "archives": ok.iter().map(|a| json!({"id": a.id(), "name": a.meta().experiment.name, "steps": a.steps(), "episodes": a.episodes(), "sealed": a.is_sealed()})).collect::<Vec<_>>(),
                     "damaged": bad.iter().map(|e| e.to_string()).collect::<Vec<_>>(),
@@ -330,7 +333,7 @@ impl Control {
         // Offline data is resolved now, to check it and record the lineage.
         let mut sources = Vec::new();
         if !spec.selection.sources.is_empty() {
-            let (all, _bad) = archive::open_all(&self.root)?;
+            let (all, _bad) = self.catalog.all()?;
             let set = OfflineSet::resolve(&spec.selection, &all)?;
             for s in &set.sources {
                 let a = &set.archives[s.archive];
@@ -365,7 +368,7 @@ impl Control {
         let offline = if x.selection.sources.is_empty() {
             None
         } else {
-            let (all, _bad) = archive::open_all(&self.root)?;
+            let (all, _bad) = self.catalog.all()?;
             let own = e.shared.archive_id.clone();
             let all: Vec<_> = all.into_iter().filter(|a| a.id() != own).collect();
             Some(OfflineSet::resolve(&x.selection, &all)?)

@@ -17,11 +17,13 @@
 //!   parallel;
 //!
 //! with [`settings`], [`root`] (the lock, recovery, stale resources),
+//! [`catalog`] (sealed archives mapped once, shared by every stream),
 //! [`experiment`] (what the threads share about an experiment) and
 //! [`status`]. It links neither burn nor MuJoCo.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod archiver;
+pub mod catalog;
 pub mod control;
 pub mod dispatch;
 pub mod experiment;

@@ -69,7 +69,7 @@ pub fn daemon(c: &Control) -> Value {
         .map_or(0, |p| p * 4096);
     let shm: u64 = c.experiments.values().map(|e| e.shared.ring_shm_bytes).sum();
     json!({
-        "daemon": { "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm, "sampler_workers": c.settings.workers },
+        "daemon": { "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm, "sampler_workers": c.settings.workers, "archives_mapped": c.catalog.len() },
         "experiments": c.experiments.values().map(|e| experiment(e, &c.streams)).collect::<Vec<_>>(),
     })
 }

@@ -658,3 +658,33 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
     drop(c);
     d.stop();
 }
+
+/// Streams share the daemon's mappings of an archive: three streams
+/// replaying one archive map its files no more often than one stream does
+/// (before, every stream mapped every selected archive again).
+#[test]
+fn streams_share_the_daemons_archive_mappings() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    result_of(child("actor", root.path(), &["prior".into(), "100".into(), "6".into()]));
+    let id = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap()["archive"].as_str().unwrap().to_string();
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
+    c.call(&ControlRequest::CreateExperiment(spec("replay", sel, Schedule::OfflineOnly))).unwrap();
+    let maps = || std::fs::read_to_string(format!("/proc/{}/maps", d.child.id())).unwrap().lines().filter(|l| l.contains(&id)).count();
+    let open = || open_stream(root.path(), "replay", 16, 1);
+    let mut one = open();
+    one.next().unwrap();
+    let with_one = maps();
+    assert!(with_one > 0, "the archive is mapped");
+    let mut more: Vec<BatchStream> = (0..2).map(|_| open()).collect();
+    for s in &mut more {
+        s.next().unwrap();
+    }
+    assert_eq!(maps(), with_one, "three streams map the archive as often as one");
+    assert_eq!(c.call(&ControlRequest::Status).unwrap()["daemon"]["archives_mapped"].as_u64(), Some(1));
+    drop((one, more));
+    drop(c);
+    d.stop();
+}
