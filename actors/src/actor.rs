@@ -224,8 +224,7 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
         let base: Box<dyn Policy> = match &opts.policy {
             PolicyChoice::Random => Box::new(random()?),
             PolicyChoice::File(path) => {
-                let blob = std::fs::read(path)
-                    .map_err(|e| ActorError::Other(format!("cannot read policy {}: {e}", path.display())))?;
+                let blob = read_policy_file(path)?;
                 Box::new(MlpPolicy::decode(&blob)?.bind(env.observation(), env.action_spec(), pseed)?)
             }
             PolicyChoice::Params => {
@@ -435,4 +434,29 @@ fn open_writer(control: &Control, opts: &ActorOptions, schema: &raed_client::sch
         }
         Err(e) => Err(e.into()),
     }
+}
+
+/// Largest policy file taken (a portable MLP of this size has some 60
+/// million weights, beyond any actor's network here).
+pub const MAX_POLICY_BYTES: u64 = 256 << 20;
+
+/// Reads a policy file: a regular file of at most [`MAX_POLICY_BYTES`]
+/// (not a device or a pipe that never ends).
+pub fn read_policy_file(path: &std::path::Path) -> Result<Vec<u8>, ActorError> {
+    use std::io::Read;
+    let err = |what: String| ActorError::Other(format!("cannot read policy {}: {what}", path.display()));
+    let f = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
+    let md = f.metadata().map_err(|e| err(e.to_string()))?;
+    if !md.is_file() {
+        return Err(err("not a regular file".into()));
+    }
+    if md.len() > MAX_POLICY_BYTES {
+        return Err(err(format!("{} bytes, more than the {MAX_POLICY_BYTES} a policy may have", md.len())));
+    }
+    let mut blob = Vec::with_capacity(md.len() as usize);
+    f.take(MAX_POLICY_BYTES + 1).read_to_end(&mut blob).map_err(|e| err(e.to_string()))?;
+    if blob.len() as u64 > MAX_POLICY_BYTES {
+        return Err(err(format!("it grew past the {MAX_POLICY_BYTES} bytes a policy may have")));
+    }
+    Ok(blob)
 }

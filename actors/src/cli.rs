@@ -42,9 +42,10 @@ struct Args {
     /// Pixels without the state observations.
     #[arg(long, requires = "pixels")]
     pixels_only: bool,
-    /// Environments run by this process, each with its own writer.
-    #[arg(long, default_value_t = 1)]
-    envs: usize,
+    /// Environments run by this process, each with its own writer (at
+    /// most 64, the writers one experiment takes).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=raed_client::ipc::MAX_ACTORS as i64))]
+    envs: u16,
     /// Training episodes to run, over all environments.
     #[arg(long, conflicts_with = "steps")]
     episodes: Option<u64>,
@@ -162,7 +163,7 @@ where
     opts.seed = a.seed;
     opts.pixels = pixels;
     opts.state = !a.pixels_only;
-    opts.envs = a.envs;
+    opts.envs = usize::from(a.envs);
     opts.episodes = a.episodes;
     opts.steps = a.steps;
     opts.time_limit = a.time_limit;

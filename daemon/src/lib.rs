@@ -45,8 +45,12 @@ use std::sync::Arc;
 /// shutdown request or SIGINT/SIGTERM; then open episodes end truncated
 /// and every experiment's archive is sealed.
 pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
-    let settings = Settings::from_args(args)?;
+    let mut settings = Settings::from_args(args)?;
     let _lock = root::lock_root(root)?;
+    let runtime = raed_client::ipc::create_runtime(root).map_err(|e| anyhow!("cannot set up the root's runtime directory: {e}"))?;
+    if settings.shm_dir.as_os_str().is_empty() {
+        settings.shm_dir = runtime.dir.clone();
+    }
     root::recover_archives(root)?;
     root::remove_dead_rings(&settings.shm_dir);
     let stop = Arc::new(AtomicBool::new(false));

@@ -6,15 +6,34 @@ use anyhow::{bail, Context, Result};
 use iceoryx2::prelude::*;
 use raed_client::archive::{self, ArchiveWriter};
 use raed_client::ipc::Svc;
+use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt, PermissionsExt};
 use std::os::unix::io::AsRawFd;
 use std::path::Path;
 
 /// Takes `<root>/daemon.lock` (flock): one daemon per root. The lock lives
 /// as long as the returned file.
 pub fn lock_root(root: &Path) -> Result<std::fs::File> {
-    std::fs::create_dir_all(root).with_context(|| format!("cannot create the data root {}", root.display()))?;
+    // A new root is owner-only; an existing one keeps its mode (its
+    // archives are owner-only files whatever the folder's mode).
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(root)
+        .with_context(|| format!("cannot create the data root {}", root.display()))?;
     let path = root.join("daemon.lock");
-    let f = std::fs::OpenOptions::new().read(true).write(true).create(true).truncate(false).open(&path).with_context(|| format!("cannot open {}", path.display()))?;
+    // Owner-only: anyone who can open the lock can hold it (flock needs
+    // only a descriptor) and keep every daemon off the root.
+    let f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .mode(0o600)
+        .open(&path)
+        .with_context(|| format!("cannot open {}", path.display()))?;
+    if f.metadata()?.permissions().mode() & 0o077 != 0 {
+        f.set_permissions(std::fs::Permissions::from_mode(0o600)).with_context(|| format!("cannot make {} owner-only", path.display()))?;
+    }
     // SAFETY: a valid fd.
     if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let pid = std::fs::read_to_string(&path).unwrap_or_default();

@@ -18,7 +18,8 @@ pub struct StartArgs {
     /// 10..=60000).
     #[arg(long)]
     pub liveness_ms: Option<u64>,
-    /// Directory of the online rings (default /dev/shm).
+    /// Directory of the online rings (default: the root's owner-only
+    /// runtime directory under /dev/shm).
     #[arg(long)]
     pub shm_dir: Option<PathBuf>,
     /// fdatasync every archive append (default true).
@@ -54,6 +55,8 @@ struct FileConfig {
 pub struct Settings {
     pub poll: Duration,
     pub liveness: Duration,
+    /// Where the online rings live; empty until `start` resolves the
+    /// default, the root's runtime directory.
     pub shm_dir: PathBuf,
     pub sync: bool,
     pub burst: usize,
@@ -99,7 +102,7 @@ impl Settings {
         Ok(Settings {
             poll: Duration::from_micros(poll_us),
             liveness: Duration::from_millis(liveness_ms),
-            shm_dir: args.shm_dir.clone().or(file.shm_dir).unwrap_or_else(|| PathBuf::from("/dev/shm")),
+            shm_dir: args.shm_dir.clone().or(file.shm_dir).unwrap_or_default(),
             sync: args.sync.or(file.sync).unwrap_or(true),
             burst: args.ingest_burst.or(file.ingest_burst).unwrap_or(16).max(1),
             workers,

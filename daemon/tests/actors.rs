@@ -192,3 +192,25 @@ fn an_actor_acts_with_the_published_policy() {
     }
     assert_eq!(checked, 200);
 }
+
+/// `rae-actor`'s bad values get a refusal, not an allocation abort or a
+/// read without end: more environments than an experiment takes writers,
+/// a policy "file" that is a device.
+#[test]
+fn rae_actor_refuses_bad_values() {
+    common::ensure_programs();
+    let bin = Path::new(env!("CARGO_BIN_EXE_raed")).parent().unwrap().join("rae-actor");
+    let root = Root::new();
+    let run = |args: &[&str]| {
+        let out = std::process::Command::new(&bin).arg("--root").arg(root.path()).args(["--task", TASK, "--no-publish", "--episodes", "1"]).args(args).output().unwrap();
+        (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
+    };
+    for n in ["4294967295", "65", "0"] {
+        let (code, err) = run(&["--envs", n]);
+        assert_eq!(code, Some(2), "--envs {n}: {err}");
+        assert!(err.contains("--envs"), "--envs {n}: {err}");
+    }
+    let (code, err) = run(&["--policy", "/dev/zero"]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("not a regular file"), "{err}");
+}

@@ -153,3 +153,24 @@ fn ipc_bench_prints_every_figure_as_json() {
     assert_eq!(threads, [1, 2]);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the temporary root is gone");
 }
+
+/// Bad values get a clear refusal: NaN and infinite rates (JSON would
+/// carry them as "no limit"), and a client on a mistyped root leaves
+/// nothing behind.
+#[test]
+fn bad_values_are_refused_and_a_mistyped_root_stays_untouched() {
+    let base = tempfile::tempdir().unwrap();
+    let root = base.path().join("no-such-root");
+    for v in ["nan", "inf", "-inf", "-1", "0"] {
+        let flag = format!("--samples-per-insert={v}");
+        let out = raed(&root, &["experiment", "create", "x", "--schema", "obs:f32[2];action:f32[1]", &flag]);
+        assert_eq!(out.status.code(), Some(2), "{v}: {}", text(&out));
+        assert!(text(&out).contains("finite number above 0") || text(&out).contains("invalid"), "{v}: {}", text(&out));
+    }
+    for args in [&["status"][..], &["experiment", "create", "x", "--schema", "obs:f32[2];action:f32[1]"]] {
+        let out = raed(&root, args);
+        assert_ne!(out.status.code(), Some(0), "{args:?}: {}", text(&out));
+        assert!(text(&out).contains("no raed daemon"), "{args:?}: {}", text(&out));
+    }
+    assert!(!root.exists(), "a client made {}", root.display());
+}

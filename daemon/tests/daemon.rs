@@ -524,7 +524,7 @@ fn command_line_drives_the_daemon() {
     let (code, out) = raed(&["experiment", "create", "cli", "--schema", "x:f32[1];action:f32[1]"]);
     assert_eq!(code, Some(2), "a second experiment of that name is refused: {out}");
     assert!(out.contains("exists"), "{out}");
-    let (code, out) = raed(&["experiment", "create", "bad", "--schema", "x:f32[1];action:f32[1]", "--samples-per-insert", "0"]);
+    let (code, out) = raed(&["experiment", "create", "bad", "--schema", "x:f32[1];action:f32[1]", "--samples-per-insert", "1e-9"]);
     assert_eq!(code, Some(2), "{out}");
     assert!(out.contains("samples_per_insert"), "{out}");
     result_of(child("actor", root.path(), &["cli".into(), "1".into(), "3".into()]));
@@ -685,6 +685,153 @@ fn streams_share_the_daemons_archive_mappings() {
     assert_eq!(maps(), with_one, "three streams map the archive as often as one");
     assert_eq!(c.call(&ControlRequest::Status).unwrap()["daemon"]["archives_mapped"].as_u64(), Some(1));
     drop((one, more));
+    drop(c);
+    d.stop();
+}
+
+/// Actors and learners of a daemon killed with SIGKILL notice within
+/// seconds (about 1 s here) and exit with the reason, instead of waiting
+/// out their timeouts.
+#[test]
+fn a_killed_daemon_is_noticed_by_its_actors_and_learners() {
+    let root = Root::new();
+    let mut d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("dead", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    drop(c);
+    let actor = child("actor", root.path(), &["dead".into(), "3".into(), "100000".into(), "pace=20".into()]);
+    let learner = child("learner", root.path(), &["dead".into(), "100000000".into(), "8".into(), "1".into(), "-1".into()]);
+    // Both under way: data in, a batch out.
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let s = d.control().call(&ControlRequest::Status).unwrap();
+        if s["experiments"][0]["batches_served"].as_u64().unwrap_or(0) > 0 {
+            break;
+        }
+        assert!(Instant::now() < until, "nothing happened: {s}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+    // The promise is 2 s; the bound leaves room for a loaded machine and
+    // stays far below the clients' 20-60 s timeouts.
+    let killed = Instant::now();
+    for (name, mut kid) in [("actor", actor), ("learner", learner)] {
+        let status = common::wait_within(&mut kid, Duration::from_secs(8));
+        eprintln!("the {name} exited {:?} after the daemon's death", killed.elapsed());
+        assert!(!status.success(), "the {name} cannot have finished its work");
+    }
+}
+
+/// A uid with no account: what another local user of the workstation runs as.
+const OTHER_UID: u32 = 61_234;
+
+/// Runs `program args` as [`OTHER_UID`].
+fn as_other_user(program: &str, args: &[&std::ffi::OsStr]) -> std::process::Output {
+    use std::os::unix::process::CommandExt;
+    Command::new(program).args(args).uid(OTHER_UID).gid(OTHER_UID).env("HOME", "/tmp").output().unwrap()
+}
+
+/// Every path under `dir` (itself included), not following links.
+fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
+    out.push(dir.to_path_buf());
+    for e in std::fs::read_dir(dir).into_iter().flatten().flatten() {
+        match e.file_type() {
+            Ok(t) if t.is_dir() => walk(&e.path(), out),
+            _ => out.push(e.path()),
+        }
+    }
+}
+
+/// Another local user can neither read, write nor deny service: not before
+/// the owner's first daemon (the root's names cannot be predicted), not
+/// while it runs (every file raed and iceoryx2 make is owner-only or under
+/// the owner-only runtime directory), not across a restart; and what it is
+/// refused is told as a permission problem. Needs root to act as the other
+/// user (CI runs as root); elsewhere it says so and passes.
+#[test]
+fn another_local_user_can_neither_read_write_nor_deny_service() {
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: acting as a second user needs root (CI runs as root)");
+        return;
+    }
+    let base = Root::new();
+    std::fs::set_permissions(base.path(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    // A root others can list, as an existing root may be.
+    let root = base.path().join("root");
+    std::fs::DirBuilder::new().mode(0o755).create(&root).unwrap();
+    let raed = env!("CARGO_BIN_EXE_raed");
+    let shm_before: std::collections::HashSet<_> = std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).collect();
+
+    // Before the owner's first daemon: the other user tries to take the root.
+    let out = as_other_user(raed, &["--root".as_ref(), root.as_os_str(), "start".as_ref()]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Permission denied"), "{}", String::from_utf8_lossy(&out.stderr));
+
+    let d = Daemon::start(&root);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("mine", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let mut w = ActorWriter::connect(&c, "mine").unwrap();
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    for s in 0..len_of(1) {
+        testing::step_values(&schema, 1, s, &mut vals);
+        let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+        w.append_step(&refs).unwrap();
+    }
+    w.end_episode(end_of(1)).unwrap();
+    w.sync().unwrap();
+
+    // While it runs, with an actor connected: the other user's client is
+    // told it lacks permission, not an iceoryx2 error.
+    for cmd in [&["status"][..], &["archives", "list"], &["archives", "verify"]] {
+        let mut args: Vec<&std::ffi::OsStr> = vec!["--root".as_ref(), root.as_os_str()];
+        args.extend(cmd.iter().map(|a| std::ffi::OsStr::new(a)));
+        let out = as_other_user(raed, &args);
+        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(!out.status.success(), "{cmd:?} as another user succeeded: {text}");
+        assert!(text.to_lowercase().contains("permission denied"), "{cmd:?}: {text}");
+        assert!(!text.contains("damaged:") && !text.contains("DAMAGED") && !text.contains("InternalError"), "{cmd:?}: {text}");
+    }
+    // Every file of the root, of its runtime directory and new in /dev/shm:
+    // the other user can open none for reading or writing, nor make a file
+    // in any of its folders.
+    let runtime = raed_client::ipc::runtime(&root).unwrap();
+    let mut paths = Vec::new();
+    walk(&runtime.dir, &mut paths);
+    walk(&root, &mut paths);
+    // (The daemon's log is this test's file, made by its harness.)
+    paths.retain(|p| p.file_name() != Some("daemon.log".as_ref()));
+    paths.extend(std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).filter(|p| !shm_before.contains(p)));
+    assert!(paths.len() > 20, "too few files to mean anything: {paths:?}");
+    let script = r#"for f; do
+        if [ -d "$f" ]; then
+            ls "$f" >/dev/null 2>&1 && [ "$f" != "$RAED_ROOT" ] && echo "listed $f"
+            touch "$f/intruder" 2>/dev/null && echo "created in $f"
+        else
+            cat "$f" >/dev/null 2>&1 && echo "read $f"
+            ( : >> "$f" ) 2>/dev/null && echo "opened for writing $f"
+        fi
+    done; true"#;
+    let mut args: Vec<&std::ffi::OsStr> = vec!["-c".as_ref(), script.as_ref(), "sh".as_ref()];
+    args.extend(paths.iter().map(|p| p.as_os_str()));
+    use std::os::unix::process::CommandExt;
+    let out = Command::new("sh").args(&args).env("RAED_ROOT", &root).uid(OTHER_UID).gid(OTHER_UID).output().unwrap();
+    let found = String::from_utf8_lossy(&out.stdout);
+    assert!(found.trim().is_empty(), "another user reached the owner's files:\n{found}");
+
+    // The owner's root still serves: a new client and actor, and a daemon
+    // started again on it.
+    w.close().unwrap();
+    c.call(&ControlRequest::CloseExperiment { name: "mine".into() }).unwrap();
+    drop(c);
+    d.stop();
+    let d = Daemon::start(&root);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("again", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    assert_eq!(c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(), 1);
     drop(c);
     d.stop();
 }

@@ -182,3 +182,43 @@ kind = "scratch"
     let learner = std::fs::read_to_string(out.join("scratch/seed0/learner.log")).unwrap();
     assert!(learner.contains("pixels 1x24x24x3 through the encoder"), "the learner did not train on frames:\n{learner}");
 }
+
+/// What the real run would refuse, the dry run refuses first, with the
+/// value named: numbers out of bounds, a plan that would be millions of
+/// runs, a condition with no budget, an unknown task or agent, an agent
+/// setting the agent does not have.
+#[test]
+fn bad_study_values_are_refused_by_the_dry_run() {
+    let root = Root::new();
+    let work = tempfile::tempdir().unwrap();
+    let scratch = "[[condition]]\nname = \"s\"\nkind = \"scratch\"\n";
+    let cases: &[(&str, &str, &str)] = &[
+        ("gamma = nan\n", scratch, "gamma = NaN"),
+        ("gamma = 5.0\n", scratch, "gamma = 5"),
+        ("nstep = 0\n", scratch, "nstep = 0"),
+        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nenv_steps = 0\n", "env_steps must be > 0"),
+        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\n[[condition]]\nname = \"r\"\nkind = \"rae\"\nfrom = [\"s\"]\niterations = 100000\n", "at most 100"),
+        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nalgorithm = \"nosuch\"\n", "unknown algorithm"),
+        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nagent = { no_such_setting = 1 }\n", "no_such_setting"),
+    ];
+    let mut checked = 0;
+    for (i, (top, conditions, want)) in cases.iter().enumerate() {
+        let path = work.path().join(format!("bad{i}.toml"));
+        std::fs::write(&path, format!("name = \"bad{i}\"\n{top}{COMMON}\n{conditions}")).unwrap();
+        let (ok, text) = raed(root.path(), &["run", path.to_str().unwrap(), "--dry-run"]);
+        assert!(!ok, "case {i} ({want}) was accepted: {text}");
+        assert!(text.contains(want), "case {i}: wanted {want:?} in: {text}");
+        checked += 1;
+    }
+    // An unknown task (COMMON names the task, so it is replaced).
+    let path = work.path().join("badtask.toml");
+    std::fs::write(&path, format!("name = \"badtask\"\n{}\n{scratch}", COMMON.replace("cartpole.balance", "nosuch.task"))).unwrap();
+    let (ok, text) = raed(root.path(), &["run", path.to_str().unwrap(), "--dry-run"]);
+    assert!(!ok && text.contains("nosuch.task"), "{text}");
+    // The same study with good values plans.
+    let path = work.path().join("good.toml");
+    std::fs::write(&path, format!("name = \"good\"\n{COMMON}\n{scratch}")).unwrap();
+    let (ok, text) = raed(root.path(), &["run", path.to_str().unwrap(), "--dry-run"]);
+    assert!(ok, "{text}");
+    assert_eq!(checked, cases.len());
+}

@@ -17,10 +17,15 @@ use std::process::ExitCode;
 #[derive(Parser, Debug)]
 #[command(name = "rae-learner", version, about = "Train an off-policy agent from a raed experiment's mixed batches")]
 struct Args {
-    #[arg(long, env = "RAED_ROOT")]
-    root: PathBuf,
-    #[arg(long, short = 'x')]
-    experiment: String,
+    #[arg(long, env = "RAED_ROOT", required_unless_present = "check")]
+    root: Option<PathBuf>,
+    #[arg(long, short = 'x', required_unless_present = "check")]
+    experiment: Option<String>,
+    /// Check, without a daemon, what a run on an experiment of this schema
+    /// would refuse (the agent and its settings, the task, --nstep,
+    /// --gamma, --batch-size), print `ok` and exit.
+    #[arg(long, value_name = "SCHEMA")]
+    check: Option<String>,
     /// The task (action bounds, evaluation episodes).
     #[arg(long, short = 't')]
     task: String,
@@ -107,7 +112,7 @@ where
         },
         None => agent_config,
     };
-    let mut o = TrainOptions::new(a.root, &a.experiment, &a.task, &a.algo);
+    let mut o = TrainOptions::new(a.root.clone().unwrap_or_default(), a.experiment.as_deref().unwrap_or_default(), &a.task, &a.algo);
     o.agent_config = agent_config;
     o.seed = a.seed;
     o.threads = a.threads;
@@ -127,6 +132,19 @@ where
     o.init_from = a.init_from;
     o.reset_every = a.reset_every;
     o.progress_secs = a.progress_secs;
+    if let Some(text) = &a.check {
+        let checked = raed_client::schema::Schema::parse(text).map_err(anyhow::Error::from).and_then(|schema| train::check(&o, &schema));
+        return match checked {
+            Ok(()) => {
+                println!("ok");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("rae-learner: {e:#}");
+                ExitCode::from(2)
+            }
+        };
+    }
     match train::train(&o, std::io::stderr()) {
         Ok(s) => {
             println!("{}", serde_json::json!({ "event": "summary", "summary": s }));

@@ -260,6 +260,23 @@ fn eval_env(task: &str, schema: &raed_client::schema::Schema, camera: Option<Str
 /// The observation field of rendered frames (the actors' name).
 pub const PIXELS: &str = "pixels";
 
+/// Checks, without a daemon, what [`train`] would refuse on an experiment of
+/// `schema`: the batch size, the n-step item, the task's evaluation
+/// environment and the agent built from its settings (`raed run --dry-run`
+/// asks this of every condition).
+pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> anyhow::Result<()> {
+    if opts.batch_size == 0 {
+        anyhow::bail!("batch size 0");
+    }
+    ItemSpec::nstep(opts.nstep, opts.gamma).validate(schema)?;
+    let env_config = eval_env(&opts.task, schema, opts.camera.clone(), opts.seed);
+    let env = Env::new(&env_config)?;
+    let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
+    let features = Features::new(schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    agent::make(&opts.algorithm, &opts.agent_config, features, &crate::cpu_device(1, opts.seed))?;
+    Ok(())
+}
+
 pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSummary> {
     let device = crate::cpu_device(opts.threads, opts.seed);
     let control = Control::connect(&opts.root)?;

@@ -18,7 +18,7 @@ pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_L
 pub use meta::{ArchiveMeta, ColumnMeta, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
 pub use reader::Archive;
 pub use verify::{verify, Damage, VerifyReport};
-pub use writer::{ArchiveWriter, FaultPlan, Recovery, WriterOptions};
+pub use writer::{writer_holds_lock, ArchiveWriter, FaultPlan, Recovery, WriterOptions};
 
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -54,6 +54,12 @@ pub enum ArchiveError {
 }
 
 impl ArchiveError {
+    /// Whether the archive could not be read for lack of permission (it is
+    /// another user's), as opposed to damage.
+    pub fn is_permission_denied(&self) -> bool {
+        matches!(self, ArchiveError::Io { source, .. } if source.kind() == std::io::ErrorKind::PermissionDenied)
+    }
+
     pub(crate) fn io(path: &Path, source: std::io::Error) -> ArchiveError {
         if source.kind() == std::io::ErrorKind::NotFound {
             ArchiveError::Missing { path: path.to_path_buf() }

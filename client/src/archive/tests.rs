@@ -276,3 +276,41 @@ fn hostile_files_are_errors_not_hangs_or_aborts() {
     assert!(e.to_string().contains("not a regular file"), "{e}");
     assert!(!verify(&path).ok());
 }
+
+/// `verify` while a writer appends (a live archive) checks the committed
+/// prefix and never calls the growing tail damage; once the writer is gone
+/// the whole archive verifies, and the lock is seen exactly while held.
+#[test]
+fn verify_during_appends_never_reports_damage() {
+    let dir = tempfile::tempdir().unwrap();
+    let schema = small_schema();
+    let mut w = ArchiveWriter::create(dir.path(), info("live"), schema.clone(), WriterOptions { sync: false, ..WriterOptions::default() }).unwrap();
+    w.append_episode(&episode(&schema, 0, 3, EpisodeEnd::Terminal).as_steps(), 0).unwrap();
+    let path = w.dir().to_path_buf();
+    assert!(writer_holds_lock(&path.join("index.bin")), "the writer's lock is not seen");
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let writer = {
+        let (stop, schema) = (stop.clone(), schema.clone());
+        std::thread::spawn(move || {
+            let mut i = 1;
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) && i < 20_000 {
+                w.append_episode(&episode(&schema, i, len_of(i), end_of(i)).as_steps(), 0).unwrap();
+                i += 1;
+            }
+            w
+        })
+    };
+    let mut live = 0;
+    for _ in 0..300 {
+        let rep = verify(&path);
+        assert!(rep.ok(), "a live archive reported damaged: {:?}", rep.damage);
+        live += usize::from(rep.live);
+    }
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let w = writer.join().unwrap();
+    assert!(live > 0, "no verify saw the writer");
+    drop(w);
+    assert!(!writer_holds_lock(&path.join("index.bin")), "the lock outlived its writer");
+    let rep = verify(&path);
+    assert!(rep.ok() && !rep.live, "{:?}", rep.damage);
+}

@@ -33,12 +33,18 @@ pub struct VerifyReport {
     pub episodes: u64,
     /// Episodes whose data checksum was recomputed and matched.
     pub episodes_checked: u64,
+    /// A writer had the archive open (its lock was held): what was checked
+    /// is the committed prefix as of the open, and the tail past it is in
+    /// progress, not damage.
+    pub live: bool,
+    /// The archive could not be read for lack of permission (not damage).
+    pub unreadable: Option<String>,
     pub damage: Vec<Damage>,
 }
 
 impl VerifyReport {
     pub fn ok(&self) -> bool {
-        self.damage.is_empty()
+        self.damage.is_empty() && self.unreadable.is_none()
     }
 }
 
@@ -84,10 +90,16 @@ pub fn verify(dir: &Path) -> VerifyReport {
         steps: 0,
         episodes: 0,
         episodes_checked: 0,
+        live: false,
+        unreadable: None,
         damage: Vec::new(),
     };
     let archive = match Archive::open(dir) {
         Ok(a) => a,
+        Err(e) if e.is_permission_denied() => {
+            report.unreadable = Some(e.to_string());
+            return report;
+        }
         Err(e) => {
             report.damage.push(e.into());
             return report;
@@ -213,6 +225,13 @@ pub fn verify(dir: &Path) -> VerifyReport {
     // writer died; recovery cuts it. It is not damage, unless an intact
     // record follows the point where the committed prefix stops: then a
     // record in the middle was damaged, and recovery would cut good data.
+    // While a writer lives, the tail is the episodes it appended since the
+    // open (the prefix was fixed then) or the one it is writing now: in
+    // progress, and not looked at.
+    report.live = !report.sealed && super::writer_holds_lock(archive.index_path());
+    if report.live {
+        return report;
+    }
     if let Some(at) = archive.intact_record_past_prefix() {
         let stop = HEADER_LEN as u64 + archive.episodes() * RECORD_LEN as u64;
         report.damage.push(Damage {

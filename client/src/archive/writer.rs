@@ -238,7 +238,10 @@ impl ArchiveWriter {
     pub fn create(root: &Path, info: ExperimentInfo, schema: Schema, opts: WriterOptions) -> Result<ArchiveWriter, ArchiveError> {
         schema.validate()?;
         let archives = root.join("archives");
-        std::fs::create_dir_all(&archives).map_err(|e| ArchiveError::io(&archives, e))?;
+        // Owner-only: the names of experiments are nobody else's business.
+        std::os::unix::fs::DirBuilderExt::mode(std::fs::DirBuilder::new().recursive(true), 0o700)
+            .create(&archives)
+            .map_err(|e| ArchiveError::io(&archives, e))?;
         let now = now_unix_ms();
         let tag = random_u64();
         let id = format!("{}-{}-{:04x}", utc_stamp(now), sanitize(&info.name), tag & 0xffff);
@@ -555,6 +558,26 @@ fn crc_of_range(io: &Io, off: u64, len: u64) -> Result<u32, ArchiveError> {
         done += n as u64;
     }
     Ok(crc)
+}
+
+/// Whether some process holds the writer lock of the archive whose index is
+/// `index` (a writer lives). Read from /proc/locks, which takes no lock and
+/// so never makes a writer's open fail; where it cannot be read, the
+/// answer is a shared lock tried and dropped at once.
+pub fn writer_holds_lock(index: &Path) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    use std::os::unix::io::AsRawFd;
+    let Ok(md) = std::fs::metadata(index) else { return false };
+    if let Ok(locks) = std::fs::read_to_string("/proc/locks") {
+        // "1: FLOCK  ADVISORY  WRITE 1234 08:01:5678 0 EOF": device
+        // major:minor (hex) and inode of the locked file.
+        let (major, minor) = (libc::major(md.dev()), libc::minor(md.dev()));
+        let want = format!("{major:02x}:{minor:02x}:{}", md.ino());
+        return locks.lines().any(|l| l.contains("FLOCK") && l.split_whitespace().any(|w| w == want));
+    }
+    let Ok(f) = std::fs::File::open(index) else { return false };
+    // SAFETY: a valid open fd; the lock goes with the file.
+    unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_SH | libc::LOCK_NB) != 0 }
 }
 
 /// Takes the archive's writer lock (an exclusive `flock` on its index,

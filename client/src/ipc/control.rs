@@ -23,11 +23,11 @@ pub struct RateLimits {
     pub min_size_to_sample: u64,
     /// Items sampled (all streams, offline and online) per step inserted;
     /// None: no limit.
-    #[serde(default)]
+    #[serde(default, serialize_with = "finite::option")]
     pub samples_per_insert: Option<f64>,
     /// How far (in items) sampling may run ahead of or behind
     /// `samples_per_insert` before the faster side waits.
-    #[serde(default = "default_error_buffer")]
+    #[serde(default = "default_error_buffer", serialize_with = "finite::value")]
     pub error_buffer: f64,
     /// Lockstep: batch k is served exactly when `min_size_to_sample +
     /// ceil(k·B / samples_per_insert)` steps have been inserted, and ingest
@@ -39,6 +39,27 @@ pub struct RateLimits {
     /// with an error saying why, in milliseconds.
     #[serde(default = "default_wait_ms")]
     pub max_wait_ms: u64,
+}
+
+/// Floats that JSON cannot carry are refused when a request is encoded:
+/// serde_json writes NaN and infinities as `null`, which for an optional
+/// limit reads back as "no limit".
+mod finite {
+    use serde::{ser::Error, Serializer};
+
+    pub fn value<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if !v.is_finite() {
+            return Err(S::Error::custom(format!("{v} is not a finite number")));
+        }
+        s.serialize_f64(*v)
+    }
+
+    pub fn option<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(x) => value(x, s),
+            None => s.serialize_none(),
+        }
+    }
 }
 
 fn default_min_size() -> u64 {
@@ -261,5 +282,23 @@ impl Control {
 
     pub fn root(&self) -> &Path {
         &self.root
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn non_finite_limits_are_refused_not_sent_as_null() {
+        for v in [f64::NAN, f64::INFINITY, f64::NEG_INFINITY] {
+            let l = RateLimits { samples_per_insert: Some(v), ..RateLimits::default() };
+            assert!(serde_json::to_vec(&l).is_err(), "samples_per_insert {v} was encoded");
+            let l = RateLimits { error_buffer: v, ..RateLimits::default() };
+            assert!(serde_json::to_vec(&l).is_err(), "error_buffer {v} was encoded");
+        }
+        let l = RateLimits { samples_per_insert: Some(2.5), ..RateLimits::default() };
+        let back: RateLimits = serde_json::from_slice(&serde_json::to_vec(&l).unwrap()).unwrap();
+        assert_eq!(back, l);
     }
 }

@@ -4,9 +4,11 @@
 //! [`learner`] for receiving batches, [`params`] for policy parameters).
 //!
 //! Every process that uses the same data root uses the same iceoryx2
-//! configuration: node files under `<root>/ipc/` and a shared-memory prefix
-//! derived from the root's path. Two roots never see each other's services,
-//! so tests run in parallel on their own roots.
+//! configuration, that of the root's [`Runtime`]: node and service files in
+//! an owner-only directory under /dev/shm and a shared-memory prefix, both
+//! named by a random key the daemon keeps in the root. Two roots never see
+//! each other's services, so tests run in parallel on their own roots, and
+//! no other user can reach them.
 
 pub mod actor;
 pub mod control;
@@ -17,9 +19,6 @@ use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
 
-/// The iceoryx2 service kind raed uses (single-threaded ports).
-pub type Svc = ipc::Service;
-
 #[derive(Debug, Error)]
 #[non_exhaustive]
 pub enum IpcError {
@@ -27,6 +26,8 @@ pub enum IpcError {
     Ipc(String),
     #[error("no raed daemon answers on {root} (is `raed start --root {root}` running?)")]
     NoDaemon { root: PathBuf },
+    #[error("permission denied: {path}: {detail}")]
+    PermissionDenied { path: PathBuf, detail: String },
     #[error("timed out after {waited_ms} ms waiting for {what}")]
     Timeout { what: String, waited_ms: u64 },
     #[error("the daemon refused: {0}")]
@@ -50,42 +51,212 @@ pub(crate) fn ipc_err<E: std::fmt::Debug>(what: &str) -> impl FnOnce(E) -> IpcEr
     move |e| IpcError::Ipc(format!("{what}: {e:?}"))
 }
 
-/// The shared-memory name prefix of a data root's iceoryx2 segments.
-pub fn shm_prefix(root: &Path) -> Result<String, IpcError> {
-    let abs = std::fs::canonicalize(root)?;
-    let mut h: u64 = 0xcbf2_9ce4_8422_2325;
-    for b in abs.as_os_str().as_encoded_bytes() {
-        h ^= u64::from(*b);
-        h = h.wrapping_mul(0x100_0000_01b3);
+/// raed's iceoryx2 service type: iceoryx2's `ipc::Service` with every
+/// file it makes inside the root's owner-only runtime directory
+/// ([`Runtime`], on the same tmpfs as /dev/shm), not at the top of
+/// /dev/shm. There, `ipc::Service` would put segments whose names anyone
+/// can list, and so predict for services yet to come and pre-create, and
+/// its node counter, which it makes world-writable (0666): one write to it
+/// denies every new node of the root. Memory, connections, events and
+/// storages are iceoryx2's file-based variants of the same code.
+#[derive(Debug, Clone)]
+pub struct Svc {}
+
+mod service_type {
+    use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
+    use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
+    use iceoryx2_bb_lock_free::mpmc::counting_bit_set::RelocatableCountingBitSet;
+    use iceoryx2_cal::event::trigger::{unix_datagram_socket::GenericUnixDatagramSocketTrigger, State};
+    use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
+    use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
+    use iceoryx2_cal::*;
+    use std::fmt::Debug;
+
+    type Memory<A> = shared_memory::file::Memory<A>;
+
+    impl iceoryx2::service::Service for super::Svc {
+        type StaticStorage = static_storage::recommended::Ipc;
+        type ConfigSerializer = serialize::recommended::Recommended;
+        type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::file::Storage<T>;
+        type Bag = bag::recommended::Recommended;
+        type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::file::Storage<T>;
+        type ServiceNameHasher = hash::recommended::Recommended;
+        type SharedMemory = Memory<PoolAllocator>;
+        type ResizableSharedMemory = resizable_shared_memory::dynamic::DynamicMemory<PoolAllocator, Memory<PoolAllocator>>;
+        type Connection = zero_copy_connection::file::Connection;
+        type Event = GenericUnixDatagramSocketTrigger<RelocatableCountingBitSet, dynamic_storage::file::Storage<State<RelocatableCountingBitSet, ()>>>;
+        type Monitoring = monitoring::recommended::Ipc;
+        type Reactor = reactor::recommended::Ipc;
+        type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> = arc_sync_policy::single_threaded::SingleThreaded<T>;
+        type BlackboardMgmt<KeyType: Send + Sync + Debug + ZeroCopySend + 'static> = dynamic_storage::file::Storage<KeyType>;
+        type BlackboardPayload = Memory<BumpAllocator>;
+        type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
     }
-    Ok(format!("raed_{:08x}_", h as u32))
+
+    impl iceoryx2::service::internal::ServiceInternal<super::Svc> for super::Svc {}
 }
 
-/// Removes every iceoryx2 segment of a data root from /dev/shm. Only for
-/// when no process of the root runs any more (tests, benchmarks): processes
-/// killed with SIGKILL leave their segments behind, and when every process
-/// of a root is gone nobody else cleans them.
-pub fn remove_shm_of(root: &Path) -> Result<usize, IpcError> {
-    let prefix = shm_prefix(root)?;
-    let mut n = 0;
-    for e in std::fs::read_dir("/dev/shm")?.flatten() {
-        if e.file_name().to_string_lossy().starts_with(&prefix) && std::fs::remove_file(e.path()).is_ok() {
-            n += 1;
+/// The file in a data root that holds its runtime key (owner-only).
+pub const KEY_FILE: &str = "ipc.key";
+
+/// Where a data root's processes meet: an owner-only directory under
+/// /dev/shm named by a random key kept in `<root>/ipc.key` (mode 0600).
+/// It holds every iceoryx2 file of the root (see [`Svc`]) and the
+/// daemon's online rings. Another user can read neither the key nor the
+/// directory, so can open nothing there; a directory of that name made by
+/// someone else is refused, and the daemon then draws a new key. As
+/// nothing of it lives on the data root's filesystem, a full disk there
+/// cuts no process off.
+#[derive(Debug, Clone)]
+pub struct Runtime {
+    /// The owner-only directory (`/dev/shm/raed-<key>`).
+    pub dir: PathBuf,
+}
+
+fn permission_denied(path: &Path, e: &std::io::Error) -> IpcError {
+    let owner = std::fs::metadata(path).or_else(|_| std::fs::metadata(path.parent().unwrap_or(path))).map(|m| std::os::unix::fs::MetadataExt::uid(&m)).ok();
+    IpcError::PermissionDenied {
+        path: path.to_path_buf(),
+        detail: match owner {
+            Some(uid) => format!("{e}; it belongs to uid {uid}, and this process runs as uid {}", euid()),
+            None => e.to_string(),
+        },
+    }
+}
+
+fn euid() -> u32 {
+    // SAFETY: geteuid has no preconditions.
+    unsafe { libc::geteuid() }
+}
+
+fn runtime_of(key: &str) -> Result<Runtime, IpcError> {
+    if key.len() != 32 || !key.bytes().all(|b| b.is_ascii_hexdigit()) {
+        return Err(IpcError::Protocol(format!("the runtime key is damaged (expected 32 hex digits, found {key:?}); remove {KEY_FILE} with no raed process running on the root")));
+    }
+    Ok(Runtime { dir: PathBuf::from(format!("/dev/shm/raed-{key}")) })
+}
+
+/// Checks that `dir` is a directory (not a link) of this user that no one
+/// else can enter.
+fn check_private_dir(dir: &Path) -> Result<(), IpcError> {
+    use std::os::unix::fs::{MetadataExt, PermissionsExt};
+    let md = std::fs::symlink_metadata(dir).map_err(|e| match e.kind() {
+        std::io::ErrorKind::PermissionDenied => permission_denied(dir, &e),
+        _ => IpcError::Io(e),
+    })?;
+    if !md.is_dir() || md.uid() != euid() || md.permissions().mode() & 0o077 != 0 {
+        return Err(IpcError::Protocol(format!(
+            "refusing the runtime directory {}: it must be a directory of uid {} that only it can enter (found uid {}, mode {:o}{})",
+            dir.display(),
+            euid(),
+            md.uid(),
+            md.permissions().mode() & 0o7777,
+            if md.is_dir() { "" } else { ", not a directory" }
+        )));
+    }
+    Ok(())
+}
+
+/// The runtime of a data root whose daemon has run: reads the key, and
+/// checks the directory. Creates nothing, so a mistyped root leaves
+/// nothing behind.
+pub fn runtime(root: &Path) -> Result<Runtime, IpcError> {
+    let path = root.join(KEY_FILE);
+    let key = match std::fs::read_to_string(&path) {
+        Ok(k) => k,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(IpcError::NoDaemon { root: root.to_path_buf() }),
+        Err(e) => return Err(io_at(&path, e)),
+    };
+    let rt = runtime_of(key.trim())?;
+    match std::fs::symlink_metadata(&rt.dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(IpcError::NoDaemon { root: root.to_path_buf() }),
+        _ => check_private_dir(&rt.dir)?,
+    }
+    Ok(rt)
+}
+
+/// The runtime of a data root for its daemon, which holds the root's lock:
+/// creates the key (kept for the root's life, so that clients of an
+/// earlier daemon find this one) and the directory when missing. A
+/// directory of the key's name that is not this user's own and private
+/// (someone made it while it was gone) is left alone, and a new key drawn.
+pub fn create_runtime(root: &Path) -> Result<Runtime, IpcError> {
+    use std::os::unix::fs::DirBuilderExt;
+    let path = root.join(KEY_FILE);
+    if !path.exists() {
+        write_new_key(root)?;
+    }
+    for attempt in 0..2 {
+        let key = std::fs::read_to_string(&path).map_err(|e| io_at(&path, e))?;
+        let rt = runtime_of(key.trim())?;
+        match std::fs::DirBuilder::new().mode(0o700).create(&rt.dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(io_at(&rt.dir, e)),
+        }
+        match check_private_dir(&rt.dir) {
+            Ok(()) => return Ok(rt),
+            Err(e) if attempt == 0 => {
+                eprintln!("raed: {e}; drawing a new runtime key for {}", root.display());
+                write_new_key(root)?;
+            }
+            Err(e) => return Err(e),
         }
     }
-    Ok(n)
+    unreachable!("the loop returns")
+}
+
+fn io_at(path: &Path, e: std::io::Error) -> IpcError {
+    match e.kind() {
+        std::io::ErrorKind::PermissionDenied => permission_denied(path, &e),
+        _ => IpcError::Io(std::io::Error::new(e.kind(), format!("{}: {e}", path.display()))),
+    }
+}
+
+/// Writes a new random key to `<root>/ipc.key` (0600): whole under a
+/// temporary name, then renamed into place, so nobody ever reads half a key.
+fn write_new_key(root: &Path) -> Result<(), IpcError> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut raw = [0u8; 16];
+    std::fs::File::open("/dev/urandom").and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))?;
+    let key: String = raw.iter().map(|b| format!("{b:02x}")).collect();
+    let tmp = root.join(format!(".{KEY_FILE}.{}", std::process::id()));
+    let _ = std::fs::remove_file(&tmp);
+    let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&tmp).map_err(|e| io_at(&tmp, e))?;
+    let done = f.write_all(format!("{key}\n").as_bytes()).and_then(|_| f.sync_all()).and_then(|_| std::fs::rename(&tmp, root.join(KEY_FILE)));
+    if let Err(e) = done {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(io_at(&root.join(KEY_FILE), e));
+    }
+    Ok(())
+}
+
+/// Removes a data root's runtime directory, and with it every iceoryx2
+/// file of the root. Only for when no process of the root runs any more
+/// (tests, benchmarks): processes killed with SIGKILL leave their files
+/// behind, and when every process of a root is gone nobody else cleans
+/// them. Returns whether there was one.
+pub fn remove_runtime_of(root: &Path) -> Result<bool, IpcError> {
+    match runtime(root) {
+        Ok(rt) => Ok(std::fs::remove_dir_all(&rt.dir).is_ok()),
+        Err(IpcError::NoDaemon { .. }) => Ok(false),
+        Err(e) => Err(e),
+    }
 }
 
 /// The iceoryx2 configuration of a data root.
 pub fn config(root: &Path) -> Result<Config, IpcError> {
-    std::fs::create_dir_all(root.join("ipc"))?;
-    let prefix = shm_prefix(root)?;
-    let abs = std::fs::canonicalize(root)?;
+    config_of(&runtime(root)?)
+}
+
+/// The iceoryx2 configuration of a runtime.
+pub fn config_of(rt: &Runtime) -> Result<Config, IpcError> {
     let mut c = Config::default();
-    let dir = format!("{}/", abs.join("ipc").display());
+    let dir = format!("{}/", rt.dir.display());
     c.global
         .set_root_path(&iceoryx2::prelude::Path::new(dir.as_bytes()).map_err(ipc_err("root path"))?);
-    c.global.prefix = FileName::new(prefix.as_bytes()).map_err(ipc_err("prefix"))?;
+    c.global.prefix = FileName::new(b"raed_").map_err(ipc_err("prefix"))?;
     c.global.node.cleanup_dead_nodes_on_creation = true;
     c.global.service.cleanup_dead_nodes_on_open = true;
     Ok(c)

@@ -69,7 +69,8 @@ fn summary_json(a: &Archive) -> Result<serde_json::Value> {
 }
 
 fn error_json(dir: &Path, e: &ArchiveError) -> serde_json::Value {
-    json!({ "dir": dir.display().to_string(), "state": "damaged", "error": e.to_string() })
+    let state = if e.is_permission_denied() { "unreadable" } else { "damaged" };
+    json!({ "dir": dir.display().to_string(), "state": state, "error": e.to_string() })
 }
 
 pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
@@ -92,8 +93,9 @@ pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
     } else {
         println!("{:<44} {:<16} {:>10} {:>8} {:>10} {:<9}", "ID", "EXPERIMENT", "STEPS", "EPISODES", "RETURN", "STATE");
         for r in &rows {
-            if r["state"] == "damaged" {
-                println!("{:<44} damaged: {}", r["dir"].as_str().unwrap_or(""), r["error"].as_str().unwrap_or(""));
+            if r["state"] == "damaged" || r["state"] == "unreadable" {
+                let why = if r["state"] == "damaged" { "damaged" } else { "unreadable (permission denied)" };
+                println!("{:<44} {why}: {}", r["dir"].as_str().unwrap_or(""), r["error"].as_str().unwrap_or(""));
                 continue;
             }
             println!(
@@ -180,8 +182,15 @@ pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> 
         }
         if !as_json {
             let name = rep.id.clone().unwrap_or_else(|| d.display().to_string());
-            if rep.ok() {
+            if rep.ok() && rep.live {
+                println!(
+                    "ok       {name}: {} episodes, {} steps, every checksum holds (live: its writer is appending; the tail past these is in progress)",
+                    rep.episodes_checked, rep.steps
+                );
+            } else if rep.ok() {
                 println!("ok       {name}: {} episodes, {} steps, every checksum holds", rep.episodes_checked, rep.steps);
+            } else if let Some(why) = &rep.unreadable {
+                println!("UNREADABLE {name}: {why}");
             } else {
                 println!("DAMAGED  {name}:");
                 for dmg in &rep.damage {
@@ -196,7 +205,12 @@ pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> 
     } else if dirs.is_empty() {
         println!("no archives under {}", root.display());
     } else {
-        println!("{} archive(s) checked, {damaged} damaged", dirs.len());
+        let unreadable = reports.iter().filter(|r| r.unreadable.is_some()).count();
+        if unreadable > 0 {
+            println!("{} archive(s) checked, {} damaged, {unreadable} unreadable (permission denied)", dirs.len(), damaged - unreadable);
+        } else {
+            println!("{} archive(s) checked, {damaged} damaged", dirs.len());
+        }
     }
     Ok(if damaged > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
 }

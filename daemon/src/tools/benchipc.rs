@@ -386,7 +386,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         }
         drop(c);
     }
-    let _ = raed_client::ipc::remove_shm_of(&root);
+    let _ = raed_client::ipc::remove_runtime_of(&root);
     // Sampling speed against stored offline steps (in process).
     for &steps in &a.sizes {
         let dirp = root.join(format!("size-{steps}"));

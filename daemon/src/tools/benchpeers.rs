@@ -318,7 +318,7 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         c.call(&ControlRequest::CloseExperiment { name: name.clone() }).map_err(|e| anyhow!("{e}"))?;
         drop(c);
         drop(daemon);
-        let _ = raed_client::ipc::remove_shm_of(&root);
+        let _ = raed_client::ipc::remove_runtime_of(&root);
         let id = created["archive"].as_str().unwrap_or_default();
         if !id.is_empty() {
             let _ = std::fs::remove_dir_all(raed_client::archive::archive_dir(&root, id));

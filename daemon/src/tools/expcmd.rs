@@ -56,11 +56,20 @@ pub struct CreateArgs {
     #[arg(long, default_value_t = 1)]
     min_size: u64,
     /// Items sampled per step inserted (Reverb's samples-per-insert).
-    #[arg(long)]
+    #[arg(long, value_parser = finite_positive)]
     samples_per_insert: Option<f64>,
     /// Lockstep rate limiting (reproducible streams; needs --samples-per-insert).
     #[arg(long)]
     lockstep: bool,
+}
+
+/// A finite number above 0 (clap's own f64 parser takes "nan" and "inf").
+fn finite_positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a finite number above 0")),
+        Err(e) => Err(e.to_string()),
+    }
 }
 
 fn selector(text: &str) -> Result<ArchiveSelector> {

@@ -253,6 +253,13 @@ pub struct Plan {
     pub groups: Vec<Vec<RunPlan>>,
 }
 
+/// Bounds of a study's plan (the paper's studies use 3-10 seeds and up to
+/// 5 RaE iterations; these leave room and keep a mistyped number from
+/// planning millions of runs).
+pub const MAX_SEEDS: usize = 100;
+pub const MAX_CONDITIONS: usize = 100;
+pub const MAX_ITERATIONS: u32 = 100;
+
 impl Study {
     pub fn load(path: &Path) -> Result<Study> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
@@ -271,6 +278,17 @@ impl Study {
         }
         if !(self.updates_per_step.is_finite() && self.updates_per_step > 0.0) {
             bail!("updates_per_step {} must be > 0", self.updates_per_step);
+        }
+        // The learner's own bounds (raed_client::batch::ItemSpec), told
+        // here, before any run starts.
+        if self.nstep == 0 || self.nstep > 1000 {
+            bail!("nstep = {}: must be in 1..=1000", self.nstep);
+        }
+        if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
+            bail!("gamma = {}: must be a number in [0, 1]", self.gamma);
+        }
+        if self.seeds.len() > MAX_SEEDS || self.conditions.len() > MAX_CONDITIONS {
+            bail!("{} seeds and {} conditions: at most {MAX_SEEDS} and {MAX_CONDITIONS}", self.seeds.len(), self.conditions.len());
         }
         if self.conditions.is_empty() {
             bail!("no [[condition]]");
@@ -297,6 +315,15 @@ impl Study {
             }
             if c.iterations == 0 || (c.iterations > 1 && c.kind != Kind::Rae) {
                 bail!("condition `{}`: iterations must be 1 (or more for rae)", c.name);
+            }
+            if c.iterations > MAX_ITERATIONS {
+                bail!("condition `{}`: {} iterations; at most {MAX_ITERATIONS}", c.name, c.iterations);
+            }
+            if c.env_steps == Some(0) {
+                bail!("condition `{}`: env_steps must be > 0", c.name);
+            }
+            if c.seeds.as_ref().is_some_and(|s| s.is_empty() || s.len() > MAX_SEEDS) {
+                bail!("condition `{}`: seeds must list 1 to {MAX_SEEDS}", c.name);
             }
             if c.kind == Kind::Rae {
                 self.ratio_of(c)?;
@@ -809,6 +836,38 @@ fn task_schema(study: &Study, task: &str) -> Result<raed_client::schema::Schema>
     raed_client::schema::Schema::parse(text.trim()).map_err(|e| anyhow!("task {task}: rae-actor printed a schema that does not parse ({e}): {text}"))
 }
 
+/// Asks `rae-learner --check` whether a run's agent, settings, task and
+/// n-step item would be taken.
+fn check_agent(study: &Study, r: &RunPlan, schema: &raed_client::schema::Schema) -> Result<()> {
+    let dir = tempfile_dir()?;
+    let config = dir.join("agent.toml");
+    std::fs::write(&config, &r.agent_config)?;
+    let out = Command::new(program("rae-learner")?)
+        .args(["--check", &schema.to_string(), "--task", &r.task, "--algo", &r.algorithm])
+        .arg("--config")
+        .arg(&config)
+        .args(["--batch-size", &study.batch_size.to_string(), "--nstep", &study.nstep.to_string(), "--gamma", &study.gamma.to_string()])
+        .stdin(Stdio::null())
+        .output()
+        .context("cannot run rae-learner --check");
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = out?;
+    if !out.status.success() {
+        bail!("condition `{}` ({} on {}): {}", r.condition, r.algorithm, r.task, String::from_utf8_lossy(&out.stderr).trim());
+    }
+    Ok(())
+}
+
+/// A private scratch directory for this process.
+fn tempfile_dir() -> Result<PathBuf> {
+    use std::os::unix::fs::DirBuilderExt;
+    static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let dir = std::env::temp_dir().join(format!("raed-check-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::DirBuilder::new().mode(0o700).create(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    Ok(dir)
+}
+
 /// A raed program: `$RAED_BIN_DIR/NAME`, else beside this executable (where
 /// cargo builds them), else NAME on the PATH.
 pub fn program(name: &str) -> Result<PathBuf> {
@@ -954,6 +1013,19 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     let out = o.out.clone().or_else(|| study.out.clone()).unwrap_or_else(|| PathBuf::from("runs").join(&study.name));
     let root = if o.root_given { o.root.clone() } else { study.root.clone().unwrap_or_else(|| o.root.clone()) };
     let plan = study.plan(&out)?;
+    // What the runs' programs would refuse is told now, with the dry run
+    // too: each task's schema from rae-actor, and each agent with its
+    // settings, n-step item and task checked by rae-learner.
+    let mut schemas = std::collections::BTreeMap::new();
+    for task in plan.groups.iter().flatten().map(|r| r.task.as_str()).collect::<std::collections::BTreeSet<_>>() {
+        schemas.insert(task.to_string(), task_schema(&study, task)?);
+    }
+    let mut checked = std::collections::BTreeSet::new();
+    for r in plan.groups.iter().flatten() {
+        if checked.insert((r.task.clone(), r.algorithm.clone(), r.agent_config.clone())) {
+            check_agent(&study, r, &schemas[&r.task])?;
+        }
+    }
     if o.dry_run {
         for g in &plan.groups {
             for r in g {
@@ -961,9 +1033,6 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
             }
         }
         return Ok((out, Vec::new()));
-    }
-    for task in plan.groups.iter().flatten().map(|r| r.task.as_str()).collect::<std::collections::BTreeSet<_>>() {
-        task_schema(&study, task)?;
     }
     std::fs::create_dir_all(&out)?;
     std::fs::write(out.join("study.toml"), std::fs::read(&o.study)?)?;

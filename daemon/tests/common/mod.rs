@@ -86,7 +86,7 @@ impl Root {
 
 impl Drop for Root {
     fn drop(&mut self) {
-        let _ = raed_client::ipc::remove_shm_of(self.0.path());
+        let _ = raed_client::ipc::remove_runtime_of(self.0.path());
     }
 }
 
