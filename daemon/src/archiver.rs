@@ -3,8 +3,10 @@
 //! copy into the page cache, the checksums and the syncs happen here), and
 //! seals it at the end. An append that fails (a full disk) reopens the
 //! archive (recovery settles whether the episode was committed) and tries
-//! once more; if that fails too, the episode is counted as an archive
-//! error and flush barriers fail with the reason from then on.
+//! once more; if that fails too, the episode is counted lost, flush
+//! barriers spanning it fail with the reason, and the archive's error
+//! stands until an episode is archived again (the disk has room). Losses
+//! are logged at a bounded rate.
 
 use crate::experiment::ExpShared;
 use crossbeam_channel::{Receiver, Sender};
@@ -78,22 +80,61 @@ impl Archiver {
     }
 }
 
+/// The log of lost episodes: the first loss of a spell in full, then at
+/// most one line per [`LOSS_LOG_EVERY`] with the count since, and one line
+/// when the archive takes episodes again (a full disk that loses hundreds
+/// of episodes writes a handful of lines, not two per episode).
+struct LossLog {
+    name: String,
+    spell: u64,
+    unlogged: u64,
+    logged_at: Option<std::time::Instant>,
+}
+
+const LOSS_LOG_EVERY: std::time::Duration = std::time::Duration::from_secs(10);
+
+impl LossLog {
+    fn lost(&mut self, why: &str) {
+        self.spell += 1;
+        match self.logged_at {
+            Some(t) if t.elapsed() < LOSS_LOG_EVERY => self.unlogged += 1,
+            _ => {
+                let more = std::mem::take(&mut self.unlogged);
+                let since = if more > 0 { format!(" ({more} more lost since the last line)") } else { String::new() };
+                eprintln!("raed: experiment {}: an episode could not be archived{since}: {why}", self.name);
+                self.logged_at = Some(std::time::Instant::now());
+            }
+        }
+    }
+
+    fn archived(&mut self) {
+        if self.spell > 0 {
+            eprintln!("raed: experiment {}: the archive takes episodes again, after {} lost", self.name, self.spell);
+        }
+        *self = LossLog { name: std::mem::take(&mut self.name), spell: 0, unlogged: 0, logged_at: None };
+    }
+}
+
 fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<ArchiveCmd>, back: Sender<StepBuf>) {
     let name = shared.spec.name.clone();
+    let dir = writer.dir().to_path_buf();
     let mut writer = Some(writer);
+    let mut log = LossLog { name: name.clone(), spell: 0, unlogged: 0, logged_at: None };
     while let Ok(cmd) = rx.recv() {
         match cmd {
             ArchiveCmd::Episode { mut steps, pid } => {
                 let bytes = steps.bytes() as u64;
-                let r = append(&mut writer, &steps, pid, sync, &name);
+                let r = append(&mut writer, &dir, &steps, pid, sync);
                 let a = &shared.archive;
                 match r {
                     Ok((episodes, total)) => {
                         a.episodes.store(episodes, Ordering::Release);
                         a.steps.store(total, Ordering::Release);
+                        a.recovered();
+                        log.archived();
                     }
                     Err(e) => {
-                        eprintln!("raed: experiment {name}: an episode could not be archived: {e}");
+                        log.lost(&e);
                         a.fail(e);
                     }
                 }
@@ -103,10 +144,11 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
                 let _ = back.try_send(steps);
             }
             ArchiveCmd::Seal { reply } => {
-                let r = match writer.take() {
-                    Some(w) => w.seal().map_err(|e| e.to_string()),
-                    None => Err(shared.archive.error().unwrap_or_else(|| "the archive could not be reopened".into())),
+                let w = match writer.take() {
+                    Some(w) => Ok(w),
+                    None => ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }).map(|(w, _)| w).map_err(|e| format!("cannot reopen the archive: {e}")),
                 };
+                let r = w.and_then(|w| w.seal().map_err(|e| e.to_string()));
                 let _ = reply.send(r);
                 return;
             }
@@ -117,26 +159,23 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
 }
 
 /// Appends one episode; returns the archive's committed (episodes, steps).
-fn append(writer: &mut Option<ArchiveWriter>, steps: &StepBuf, pid: u32, sync: bool, name: &str) -> Result<(u64, u64), String> {
-    let Some(archive) = writer.as_mut() else { return Err("the archive could not be reopened".into()) };
-    match archive.append_episode(&steps.as_steps(), pid) {
-        Ok(_) => Ok((archive.episodes(), archive.steps())),
-        Err(e) => {
-            // After an I/O error the writer must be reopened (recovery
-            // settles whether the episode was committed); then retry.
-            eprintln!("raed: experiment {name}: archive append failed ({e}); reopening the archive");
-            let dir = archive.dir().to_path_buf();
-            let episodes_before = archive.episodes();
-            *writer = None;
-            match ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }) {
-                Ok((mut w, _)) => {
-                    let r = if w.episodes() > episodes_before { Ok(()) } else { w.append_episode(&steps.as_steps(), pid).map(|_| ()) };
-                    let counts = (w.episodes(), w.steps());
-                    *writer = Some(w);
-                    r.map(|_| counts).map_err(|e| e.to_string())
-                }
-                Err(e) => Err(format!("cannot reopen the archive: {e}")),
-            }
-        }
-    }
+/// Appends one episode; returns the archive's committed (episodes, steps).
+/// After an I/O error the writer is reopened (recovery settles whether the
+/// episode was committed) and the append tried once more; a writer that
+/// could not be reopened is reopened at the next episode, so that the
+/// archive takes episodes again once the disk has room.
+fn append(writer: &mut Option<ArchiveWriter>, dir: &std::path::Path, steps: &StepBuf, pid: u32, sync: bool) -> Result<(u64, u64), String> {
+    let before = match writer.as_mut() {
+        Some(archive) => match archive.append_episode(&steps.as_steps(), pid) {
+            Ok(_) => return Ok((archive.episodes(), archive.steps())),
+            Err(_) => Some(archive.episodes()),
+        },
+        None => None,
+    };
+    *writer = None;
+    let (mut w, _) = ArchiveWriter::reopen(dir, WriterOptions { sync, fault: None }).map_err(|e| format!("cannot reopen the archive: {e}"))?;
+    let r = if before.is_some_and(|b| w.episodes() > b) { Ok(()) } else { w.append_episode(&steps.as_steps(), pid).map(|_| ()) };
+    let counts = (w.episodes(), w.steps());
+    *writer = Some(w);
+    r.map(|_| counts).map_err(|e| e.to_string())
 }

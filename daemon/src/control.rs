@@ -17,7 +17,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use crossbeam_channel::{Receiver, Sender, TryRecvError};
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
-use raed_client::archive::{SealInfo, SourceRef};
+use raed_client::archive::{ArchiveWriter, SealInfo, SourceRef, WriterOptions};
 use raed_client::ipc::control::{ControlRequest, ExperimentSpec, StreamInfo, StreamSpec, WriterInfo};
 use raed_client::ipc::{names, valid_experiment_name, Svc};
 use raed_client::ring::RingReader;
@@ -27,7 +27,7 @@ use serde_json::{json, Value};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::Ordering;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 pub type ControlReq = iceoryx2::active_request::ActiveRequest<Svc, [u8], (), [u8], ()>;
@@ -65,6 +65,8 @@ struct Barrier {
     since: Instant,
     /// Episodes handed to the archive writer when `seq` was seen taken.
     need: Option<u64>,
+    /// Episodes the archive had lost when the barrier was asked for.
+    lost_before: Option<u64>,
 }
 
 /// A request answered when another thread is done with it.
@@ -91,6 +93,11 @@ pub struct Control {
     pub stop: bool,
     barriers: Vec<Barrier>,
     deferred: Vec<Deferred>,
+    /// Closed experiments whose archive could not be sealed (a full disk),
+    /// by name: their archive directory and why. They stay here, shown by
+    /// status, until a `close` of the name seals them (or the daemon's
+    /// stop or next start does).
+    pub unsealed: Arc<Mutex<BTreeMap<String, (PathBuf, String)>>>,
 }
 
 pub fn answer(req: ControlReq, v: Result<Value>) {
@@ -150,6 +157,7 @@ impl Control {
             stop: false,
             barriers: Vec::new(),
             deferred: Vec::new(),
+            unsealed: Arc::default(),
         })
     }
 
@@ -198,7 +206,10 @@ impl Control {
             };
             n += 1;
             match serde_json::from_slice::<ControlRequest>(req.payload()) {
-                Ok(ControlRequest::Barrier { experiment, actor, seq }) => self.barriers.push(Barrier { req, experiment, actor, seq, since: Instant::now(), need: None }),
+                Ok(ControlRequest::Barrier { experiment, actor, seq }) => {
+                    let lost_before = self.experiments.get(&experiment).map(|e| e.shared.archive.lost.load(Ordering::Acquire));
+                    self.barriers.push(Barrier { req, experiment, actor, seq, since: Instant::now(), need: None, lost_before })
+                }
                 Ok(ControlRequest::CloseExperiment { name }) => self.close_experiment(req, name),
                 Ok(r) => {
                     let v = self.handle(r);
@@ -227,8 +238,10 @@ impl Control {
                         b.need = Some(submitted);
                     }
                     let archived = e.shared.archive.done.load(Ordering::Acquire);
-                    match (b.need, e.shared.archive.error()) {
-                        (_, Some(err)) => Some(Err(anyhow!("the archive cannot take episodes: {err}"))),
+                    let lost = e.shared.archive.lost.load(Ordering::Acquire) - b.lost_before.unwrap_or(0);
+                    let failed = (lost > 0).then(|| (lost, e.shared.archive.last_loss().unwrap_or_default()));
+                    match (b.need, failed) {
+                        (_, Some((lost, why))) => Some(Err(anyhow!("the archive cannot take episodes: {lost} lost since this flush began: {why}"))),
                         (Some(need), None) if archived >= need => Some(Ok(json!({ "taken": taken }))),
                         _ if b.since.elapsed() > BARRIER_PARTIAL => Some(Ok(json!({ "taken": taken, "pending": true }))),
                         _ => None,
@@ -267,7 +280,11 @@ impl Control {
 
     fn close_experiment(&mut self, req: ControlReq, name: String) {
         let Some(e) = self.experiments.remove(&name) else {
-            answer(req, Err(anyhow!("no experiment `{name}`")));
+            let known = lock(&self.unsealed).get(&name).cloned();
+            match known {
+                Some((dir, _)) => self.reseal(req, name, dir),
+                None => answer(req, Err(anyhow!("no experiment `{name}`"))),
+            }
             return;
         };
         let _ = self.dispatch.send(DispatchCmd::CloseOf { experiment: name.clone() });
@@ -278,10 +295,50 @@ impl Control {
             return;
         }
         let id = e.shared.archive_id.clone();
+        let dir = self.root.join("archives").join(&id);
+        let unsealed = self.unsealed.clone();
         let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
-            let seal = r.map_err(|e| anyhow!(e))?;
+            let seal = r.map_err(|why| {
+                eprintln!("raed: experiment {name} closed, but its archive {id} could not be sealed: {why} (close it again once the disk has room)");
+                lock(&unsealed).insert(name.clone(), (dir, why.clone()));
+                anyhow!("the archive {id} could not be sealed: {why}; the daemon keeps it, and `close {name}` again seals it")
+            })?;
             eprintln!("raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps);
             Ok(json!({ "archive": id, "seal": seal }))
+        });
+        self.deferred.push(Deferred { req, rx, then });
+    }
+
+    /// Seals, on a thread of its own (recovery reads the archive), the
+    /// archive of a closed experiment whose seal failed.
+    fn reseal(&mut self, req: ControlReq, name: String, dir: PathBuf) {
+        let (tx, rx) = crossbeam_channel::bounded(1);
+        let sync = self.settings.sync;
+        let spawned = std::thread::Builder::new().name("raed-reseal".into()).spawn(move || {
+            let r = ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }).and_then(|(w, _)| w.seal()).map_err(|e| e.to_string());
+            let _ = tx.send(r);
+        });
+        if let Err(e) = spawned {
+            answer(req, Err(anyhow!("cannot start a thread to seal the archive: {e}")));
+            return;
+        }
+        let unsealed = self.unsealed.clone();
+        let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
+            let mut u = lock(&unsealed);
+            match r {
+                Ok(seal) => {
+                    let (dir, _) = u.remove(&name).unwrap_or_default();
+                    let id = dir.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+                    eprintln!("raed: experiment {name}: archive {id} sealed on a second close ({} episodes, {} steps)", seal.episodes, seal.steps);
+                    Ok(json!({ "archive": id, "seal": seal }))
+                }
+                Err(why) => {
+                    if let Some(entry) = u.get_mut(&name) {
+                        entry.1 = why.clone();
+                    }
+                    Err(anyhow!("the archive still cannot be sealed: {why}"))
+                }
+            }
         });
         self.deferred.push(Deferred { req, rx, then });
     }

@@ -53,16 +53,37 @@ pub struct ArchiveView {
     pub done: AtomicU64,
     /// Bytes queued and not yet written.
     pub backlog: AtomicU64,
-    /// Why the archive could not take an episode even after reopening.
-    error: Mutex<Option<String>>,
+    /// Episodes that could not be archived even after reopening.
+    pub lost: AtomicU64,
+    /// Whether the last append failed (a full disk that has not yet freed).
+    failing: std::sync::atomic::AtomicBool,
+    /// Why the last lost episode was lost.
+    last_loss: Mutex<Option<String>>,
 }
 
 impl ArchiveView {
+    /// An episode could not be archived.
     pub fn fail(&self, why: String) {
-        *lock(&self.error) = Some(why);
+        *lock(&self.last_loss) = Some(why);
+        self.lost.fetch_add(1, Ordering::AcqRel);
+        self.failing.store(true, Ordering::Release);
     }
+    /// An episode was archived: the archive takes episodes again.
+    pub fn recovered(&self) {
+        self.failing.store(false, Ordering::Release);
+    }
+    /// Why the archive cannot take episodes now (None once it can again).
     pub fn error(&self) -> Option<String> {
-        lock(&self.error).clone()
+        if self.failing.load(Ordering::Acquire) {
+            self.last_loss()
+        } else {
+            None
+        }
+    }
+    /// Why the last lost episode was lost, even if the archive has since
+    /// taken episodes again.
+    pub fn last_loss(&self) -> Option<String> {
+        lock(&self.last_loss).clone()
     }
 }
 

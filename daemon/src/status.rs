@@ -44,6 +44,8 @@ pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Valu
         "archived_steps": x.archive.steps.load(Ordering::Acquire),
         "archive_backlog_bytes": x.archive.backlog.load(Ordering::Acquire),
         "archive_error": x.archive.error(),
+        "archive_lost_episodes": x.archive.lost.load(Ordering::Acquire),
+        "archive_last_loss": x.archive.last_loss(),
         "ring_capacity": x.ring_capacity,
         "ring_fill": v.ring_committed.min(x.ring_capacity) as f64 / x.ring_capacity as f64,
         "batches_served": l.batches,
@@ -71,6 +73,7 @@ pub fn daemon(c: &Control) -> Value {
     json!({
         "daemon": { "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm, "sampler_workers": c.settings.workers, "archives_mapped": c.catalog.len() },
         "experiments": c.experiments.values().map(|e| experiment(e, &c.streams)).collect::<Vec<_>>(),
+        "unsealed": crate::experiment::lock(&c.unsealed).iter().map(|(name, (dir, why))| json!({ "name": name, "dir": dir.display().to_string(), "error": why })).collect::<Vec<_>>(),
     })
 }
 
@@ -112,12 +115,20 @@ pub fn status(root: &Path, as_json: bool) -> Result<ExitCode> {
             e["insert_rate_steps_per_s"].as_f64().unwrap_or(0.0),
             e["sample_rate_items_per_s"].as_f64().unwrap_or(0.0)
         );
+        if let Some(err) = e["archive_error"].as_str() {
+            println!("  ARCHIVE FAILING: {err} ({} episode(s) lost so far)", e["archive_lost_episodes"]);
+        } else if e["archive_lost_episodes"].as_u64().unwrap_or(0) > 0 {
+            println!("  archive: {} episode(s) lost earlier ({}); it takes episodes again", e["archive_lost_episodes"], e["archive_last_loss"].as_str().unwrap_or(""));
+        }
         if let Some(r) = e["rejected_chunks"].as_object().filter(|r| !r.is_empty()) {
             println!("  rejected chunks: {}", r.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "));
         }
         for s in e["streams"].as_array().into_iter().flatten() {
             println!("  stream {}: {} batches, {} learner(s){}", s["id"], s["batches"], s["learners"], s["waiting"].as_str().map_or(String::new(), |w| format!(", waiting: {w}")));
         }
+    }
+    for u in v["unsealed"].as_array().into_iter().flatten() {
+        println!("closed, NOT SEALED: {} ({}): {}; `raed experiment close {}` again seals it", u["name"].as_str().unwrap_or(""), u["dir"].as_str().unwrap_or(""), u["error"].as_str().unwrap_or(""), u["name"].as_str().unwrap_or(""));
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -835,3 +835,123 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     drop(c);
     d.stop();
 }
+
+/// A small filesystem (tmpfs) mounted for a test, unmounted on drop.
+struct Mounted(PathBuf);
+
+impl Mounted {
+    /// None where mounting is not permitted (not root, no CAP_SYS_ADMIN).
+    fn tmpfs(at: &Path, size: &str) -> Option<Mounted> {
+        std::fs::create_dir_all(at).unwrap();
+        let st = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size},mode=0700"), "tmpfs"]).arg(at).status().ok()?;
+        st.success().then(|| Mounted(at.to_path_buf()))
+    }
+}
+
+impl Drop for Mounted {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Fills the filesystem of `dir` to the last page with `dir/filler`.
+fn fill(dir: &Path) {
+    use std::io::Write;
+    let mut f = std::fs::File::create(dir.join("filler")).unwrap();
+    for chunk in [1 << 20, 4096, 512] {
+        let buf = vec![7u8; chunk];
+        while f.write_all(&buf).is_ok() {}
+    }
+}
+
+/// Publishes episodes `from..from + n` and asks for a flush barrier.
+fn publish(w: &mut ActorWriter, from: u64, n: u64) -> Result<(), raed_client::ipc::IpcError> {
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    for ep in from..from + n {
+        for s in 0..len_of(ep) {
+            testing::step_values(&schema, ep, s, &mut vals);
+            let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+            w.append_step(&refs)?;
+        }
+        w.end_episode(end_of(ep))?;
+    }
+    w.sync()
+}
+
+/// A full disk under the root: control and status still answer (every
+/// process meets under /dev/shm, not on the full disk); the episodes that
+/// find no room are lost and said lost (flush barriers fail, status
+/// counts them, the log has a few lines, not one per episode); once there
+/// is room again the archive takes episodes and its error clears; a close
+/// whose seal fails leaves the archive known to the daemon, and a second
+/// close seals it. Needs root to mount a small filesystem (CI runs as
+/// root); elsewhere it says so and passes.
+#[test]
+fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
+    let base = Root::new();
+    let root = base.path().join("small");
+    let Some(_mount) = Mounted::tmpfs(&root, "4m") else {
+        eprintln!("skipped: mounting a small filesystem needs root (CI runs as root)");
+        return;
+    };
+    let log = base.path().join("daemon.log");
+    let d = Daemon::start_logging_to(&root, &log, &[]);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("full", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let mut w = ActorWriter::connect(&c, "full").unwrap();
+    let exp = |c: &Control| c.call(&ControlRequest::Status).unwrap()["experiments"][0].clone();
+    publish(&mut w, 0, 5).unwrap();
+    assert_eq!(exp(&c)["archived_episodes"], 5);
+
+    fill(&root);
+    let e = publish(&mut w, 100, 40).unwrap_err().to_string();
+    assert!(e.contains("lost") && e.contains("space"), "{e}");
+    // (The barrier fails at the first loss; the writer goes on through
+    // the queue. Pages the files already had take a few episodes.)
+    let until = Instant::now() + WATCHDOG;
+    let s = loop {
+        let s = exp(&c);
+        if s["archive_backlog_bytes"] == 0 {
+            break s;
+        }
+        assert!(Instant::now() < until, "the archive writer does not drain: {s}");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let (archived, lost) = (s["archived_episodes"].as_u64().unwrap(), s["archive_lost_episodes"].as_u64().unwrap());
+    assert!(archived >= 5 && lost > 20 && archived + lost == 45, "{s}");
+    assert!(s["archive_error"].as_str().is_some_and(|e| e.contains("space")), "{s}");
+    // Clients on the full disk: a new control client, the command line.
+    let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(&root).arg("status").output().unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success() && text.contains("ARCHIVE FAILING"), "{text}{}", String::from_utf8_lossy(&out.stderr));
+    let lines = std::fs::read_to_string(&log).unwrap().lines().filter(|l| l.contains("could not be archived")).count();
+    assert!((1..=3).contains(&lines), "{lines} log lines for {lost} lost episodes");
+
+    // Room again: the archive takes episodes, its error clears.
+    std::fs::remove_file(root.join("filler")).unwrap();
+    publish(&mut w, 200, 5).unwrap();
+    let s = exp(&c);
+    assert_eq!(s["archived_episodes"].as_u64().unwrap(), archived + 5, "{s}");
+    assert!(s["archive_error"].is_null(), "{s}");
+    assert_eq!(s["archive_lost_episodes"].as_u64().unwrap(), lost, "{s}");
+    w.close().unwrap();
+
+    // A close on a full disk: the seal fails, the daemon keeps the archive.
+    fill(&root);
+    let e = c.call(&ControlRequest::CloseExperiment { name: "full".into() }).unwrap_err().to_string();
+    assert!(e.contains("could not be sealed"), "{e}");
+    let st = c.call(&ControlRequest::Status).unwrap();
+    assert_eq!(st["unsealed"][0]["name"], "full", "{st}");
+    std::fs::remove_file(root.join("filler")).unwrap();
+    let v = c.call(&ControlRequest::CloseExperiment { name: "full".into() }).unwrap();
+    assert_eq!(v["seal"]["episodes"].as_u64().unwrap(), archived + 5, "{v}");
+    assert!(c.call(&ControlRequest::Status).unwrap()["unsealed"].as_array().unwrap().is_empty());
+    let dir = archive::list_archive_dirs(&root).unwrap().pop().unwrap();
+    let a = Archive::open(&dir).unwrap();
+    assert!(a.is_sealed());
+    assert_eq!(a.episodes(), archived + 5);
+    assert!(archive::verify(&dir).ok());
+    drop(c);
+    d.stop();
+}

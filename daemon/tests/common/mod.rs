@@ -15,6 +15,7 @@ pub const WATCHDOG: Duration = Duration::from_secs(120);
 pub struct Daemon {
     pub child: Child,
     pub root: PathBuf,
+    pub log: PathBuf,
 }
 
 impl Daemon {
@@ -24,8 +25,13 @@ impl Daemon {
 
     /// A daemon with more `raed start` flags.
     pub fn start_with(root: &Path, flags: &[&str]) -> Daemon {
+        Daemon::start_logging_to(root, &root.join("daemon.log"), flags)
+    }
+
+    /// A daemon whose log goes to `log_path`.
+    pub fn start_logging_to(root: &Path, log_path: &Path, flags: &[&str]) -> Daemon {
         // The log goes to a file: a pipe nobody drains could fill and block it.
-        let log = std::fs::OpenOptions::new().create(true).append(true).open(root.join("daemon.log")).unwrap();
+        let log = std::fs::OpenOptions::new().create(true).append(true).open(log_path).unwrap();
         let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
             .args(["start", "--root"])
             .arg(root)
@@ -37,12 +43,12 @@ impl Daemon {
         let until = Instant::now() + WATCHDOG;
         while Control::connect(root).is_err() {
             if let Some(status) = child.try_wait().unwrap() {
-                panic!("the daemon exited with {status}: {}", std::fs::read_to_string(root.join("daemon.log")).unwrap_or_default());
+                panic!("the daemon exited with {status}: {}", std::fs::read_to_string(log_path).unwrap_or_default());
             }
             assert!(Instant::now() < until, "the daemon did not come up");
             std::thread::sleep(Duration::from_millis(20));
         }
-        Daemon { child, root: root.to_path_buf() }
+        Daemon { child, root: root.to_path_buf(), log: log_path.to_path_buf() }
     }
 
     pub fn control(&self) -> Control {
@@ -54,7 +60,7 @@ impl Daemon {
         // SAFETY: signalling our own child.
         unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
         let status = wait_with_watchdog(&mut self.child);
-        let log = std::fs::read_to_string(self.root.join("daemon.log")).unwrap_or_default();
+        let log = std::fs::read_to_string(&self.log).unwrap_or_default();
         assert!(status.success(), "daemon exited with {status}: {log}");
         log
     }
@@ -63,7 +69,7 @@ impl Daemon {
 impl Drop for Daemon {
     fn drop(&mut self) {
         if std::thread::panicking() {
-            eprintln!("daemon log:\n{}", std::fs::read_to_string(self.root.join("daemon.log")).unwrap_or_default());
+            eprintln!("daemon log:\n{}", std::fs::read_to_string(&self.log).unwrap_or_default());
         }
         let _ = self.child.kill();
         let _ = self.child.wait();
