@@ -387,6 +387,7 @@ impl Control {
         if self.experiments.contains_key(&spec.name) {
             bail!("experiment `{}` exists", spec.name);
         }
+        self.settings.budget.check(&format!("experiment `{}`", spec.name)).map_err(|e| anyhow!(e))?;
         // Offline data is resolved now, to check it and record the lineage.
         let mut sources = Vec::new();
         if !spec.selection.sources.is_empty() {
@@ -430,6 +431,9 @@ impl Control {
             let all: Vec<_> = all.into_iter().filter(|a| a.id() != own).collect();
             Some(OfflineSet::resolve(&x.selection, &all)?)
         };
+        // (Checked after the archives are mapped, right before the
+        // stream's iceoryx2 service is made.)
+        self.settings.budget.check(&format!("a stream of `{}`", spec.experiment)).map_err(|e| anyhow!(e))?;
         let ring = RingReader::open(&e.shared.ring_path)?;
         let cfg = SamplerConfig { schedule: x.schedule, ..spec.sampler.clone() };
         let sampler = Sampler::new(cfg, &x.schema, offline, Some(ring))?;

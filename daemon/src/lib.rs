@@ -16,13 +16,15 @@
 //! - [`workers`]: the sampler workers that gather every stream's batches in
 //!   parallel;
 //!
-//! with [`settings`], [`root`] (the lock, recovery, stale resources),
+//! with [`settings`], [`budget`] (the kernel's mapping and descriptor
+//! limits), [`root`] (the lock, recovery, stale resources),
 //! [`catalog`] (sealed archives mapped once, shared by every stream),
 //! [`experiment`] (what the threads share about an experiment) and
 //! [`status`]. It links neither burn nor MuJoCo.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod archiver;
+pub mod budget;
 pub mod catalog;
 pub mod control;
 pub mod dispatch;

@@ -36,6 +36,10 @@ pub struct StartArgs {
     /// one experiment, in MiB, before ingest waits for the disk (default 1024).
     #[arg(long)]
     pub archive_backlog_mib: Option<u64>,
+    /// Most memory mappings the daemon holds before it refuses new
+    /// experiments and streams (default: the kernel's vm.max_map_count).
+    #[arg(long)]
+    pub max_mappings: Option<usize>,
 }
 
 /// The config file: every key is also a flag.
@@ -49,6 +53,7 @@ struct FileConfig {
     ingest_burst: Option<usize>,
     sampler_workers: Option<usize>,
     archive_backlog_mib: Option<u64>,
+    max_mappings: Option<usize>,
 }
 
 #[derive(Debug, Clone)]
@@ -62,6 +67,7 @@ pub struct Settings {
     pub burst: usize,
     pub workers: usize,
     pub archive_backlog: u64,
+    pub budget: crate::budget::Budget,
 }
 
 /// Most sampler workers (more gain nothing on any machine this runs on).
@@ -107,6 +113,7 @@ impl Settings {
             burst: args.ingest_burst.or(file.ingest_burst).unwrap_or(16).max(1),
             workers,
             archive_backlog: backlog << 20,
+            budget: crate::budget::Budget::at_start(args.max_mappings.or(file.max_mappings)),
         })
     }
 }

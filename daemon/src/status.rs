@@ -70,8 +70,14 @@ pub fn daemon(c: &Control) -> Value {
         .and_then(|s| s.split_whitespace().nth(1).and_then(|x| x.parse::<u64>().ok()))
         .map_or(0, |p| p * 4096);
     let shm: u64 = c.experiments.values().map(|e| e.shared.ring_shm_bytes).sum();
+    let (maps, fds) = crate::budget::Budget::in_use();
+    let b = &c.settings.budget;
     json!({
-        "daemon": { "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm, "sampler_workers": c.settings.workers, "archives_mapped": c.catalog.len() },
+        "daemon": {
+            "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm,
+            "sampler_workers": c.settings.workers, "archives_mapped": c.catalog.len(),
+            "mappings": maps, "max_mappings": b.max_maps, "fds": fds, "max_fds": b.max_fds,
+        },
         "experiments": c.experiments.values().map(|e| experiment(e, &c.streams)).collect::<Vec<_>>(),
         "unsealed": crate::experiment::lock(&c.unsealed).iter().map(|(name, (dir, why))| json!({ "name": name, "dir": dir.display().to_string(), "error": why })).collect::<Vec<_>>(),
     })

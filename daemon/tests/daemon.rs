@@ -955,3 +955,118 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
     drop(c);
     d.stop();
 }
+
+/// Seals `n` small archives of 3 episodes each on `root`.
+fn sealed_archives(root: &Path, n: u64) {
+    use raed_client::archive::{ArchiveWriter, ExperimentInfo, WriterOptions};
+    let schema = small_schema();
+    for a in 0..n {
+        let info = ExperimentInfo { name: format!("old{a}"), ..ExperimentInfo::default() };
+        let mut w = ArchiveWriter::create(root, info, schema.clone(), WriterOptions { sync: false, fault: None }).unwrap();
+        for e in 0..3 {
+            w.append_episode(&testing::episode(&schema, a * 10 + e, len_of(e), end_of(e)).as_steps(), 0).unwrap();
+        }
+        w.seal().unwrap();
+    }
+}
+
+/// Many archives × many streams under a lowered mapping budget: new
+/// streams are refused, naming the limit, before the daemon runs out;
+/// the daemon and its open streams go on; closing streams gives the room
+/// back. No signal, whatever the count.
+#[test]
+fn streams_past_the_mapping_budget_are_refused_naming_it() {
+    let root = Root::new();
+    sealed_archives(root.path(), 40);
+    let all = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }] };
+    // The cost of a stream, measured on this machine first.
+    let (base, per_stream) = {
+        let d = Daemon::start(root.path());
+        let c = d.control();
+        c.call(&ControlRequest::CreateExperiment(spec("probe", all.clone(), Schedule::OfflineOnly))).unwrap();
+        let maps = |c: &Control| c.call(&ControlRequest::Status).unwrap()["daemon"]["mappings"].as_u64().unwrap();
+        let mut s1 = open_stream(root.path(), "probe", 8, 1);
+        s1.next().unwrap();
+        let m1 = maps(&c);
+        let mut s2 = open_stream(root.path(), "probe", 8, 2);
+        s2.next().unwrap();
+        let m2 = maps(&c);
+        drop((s1, s2, c));
+        d.stop();
+        (m1, m2.saturating_sub(m1).max(1))
+    };
+    let budget = base + 512 + 3 * per_stream;
+    let d = Daemon::start_with(root.path(), &["--max-mappings", &budget.to_string()]);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("replay", all, Schedule::OfflineOnly))).unwrap();
+    let mut open = Vec::new();
+    let refusal = loop {
+        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: open.len() as u64, ..SamplerConfig::default() }, prefetch: 1 };
+        match BatchStream::open(&c, spec, Duration::from_secs(60)) {
+            Ok(mut s) => {
+                s.next().unwrap();
+                open.push(s);
+            }
+            Err(e) => break e.to_string(),
+        }
+        assert!(open.len() < raed_client::ipc::MAX_STREAMS, "no refusal under a budget of {budget} mappings (base {base}, {per_stream} per stream)");
+    };
+    assert!(!open.is_empty(), "not even one stream: {refusal}");
+    assert!(refusal.contains("vm.max_map_count") && refusal.contains("--max-mappings"), "{refusal}");
+    // The daemon goes on: status, and batches from every open stream.
+    assert!(c.call(&ControlRequest::Status).is_ok());
+    for s in &mut open {
+        s.next().unwrap();
+    }
+    // Room comes back with the streams closed.
+    let n = open.len();
+    drop(open);
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 99, ..SamplerConfig::default() }, prefetch: 1 };
+        if let Ok(mut s) = BatchStream::open(&c, spec, Duration::from_secs(60)) {
+            s.next().unwrap();
+            break;
+        }
+        assert!(Instant::now() < until, "no room after closing {n} streams");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    drop(c);
+    d.stop();
+}
+
+/// Under `ulimit -n 256`, experiments past the descriptor limit are
+/// refused, naming it; the daemon goes on serving what it has, and
+/// closing an experiment gives the room back.
+#[test]
+fn experiments_past_the_descriptor_limit_are_refused_naming_it() {
+    let root = Root::new();
+    let d = Daemon::start_with_nofile(root.path(), 256);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("first", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let mut w = ActorWriter::connect(&c, "first").unwrap();
+    publish(&mut w, 0, 3).unwrap();
+    let mut s = open_stream(root.path(), "first", 4, 1);
+    s.next().unwrap();
+    let mut made = 0;
+    let refusal = loop {
+        match c.call(&ControlRequest::CreateExperiment(spec(&format!("e{made}"), Selection::default(), Schedule::OnlineOnly))) {
+            Ok(_) => made += 1,
+            Err(e) => break e.to_string(),
+        }
+        assert!(made < 200, "no refusal under 256 descriptors");
+    };
+    assert!(made > 0, "not even a second experiment: {refusal}");
+    assert!(refusal.contains("RLIMIT_NOFILE"), "{refusal}");
+    assert_eq!(c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(), made + 1);
+    // What the daemon has goes on: steps in, batches out.
+    publish(&mut w, 10, 3).unwrap();
+    s.next().unwrap();
+    // Room comes back with experiments closed.
+    for i in 0..made {
+        c.call(&ControlRequest::CloseExperiment { name: format!("e{i}") }).unwrap();
+    }
+    c.call(&ControlRequest::CreateExperiment(spec("later", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    drop((s, w, c));
+    d.stop();
+}

@@ -30,16 +30,36 @@ impl Daemon {
 
     /// A daemon whose log goes to `log_path`.
     pub fn start_logging_to(root: &Path, log_path: &Path, flags: &[&str]) -> Daemon {
+        Daemon::spawn(root, log_path, flags, None)
+    }
+
+    /// A daemon started with soft and hard `RLIMIT_NOFILE` of `nofile`
+    /// (as `ulimit -n` sets them).
+    pub fn start_with_nofile(root: &Path, nofile: u64) -> Daemon {
+        Daemon::spawn(root, &root.join("daemon.log"), &[], Some(nofile))
+    }
+
+    fn spawn(root: &Path, log_path: &Path, flags: &[&str], nofile: Option<u64>) -> Daemon {
+        use std::os::unix::process::CommandExt;
         // The log goes to a file: a pipe nobody drains could fill and block it.
         let log = std::fs::OpenOptions::new().create(true).append(true).open(log_path).unwrap();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
-            .args(["start", "--root"])
-            .arg(root)
-            .args(["--sync", "false", "--liveness-ms", "50"])
-            .args(flags)
-            .stderr(Stdio::from(log))
-            .spawn()
-            .unwrap();
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_raed"));
+        cmd.args(["start", "--root"]).arg(root).args(["--sync", "false", "--liveness-ms", "50"]).args(flags).stderr(Stdio::from(log));
+        if let Some(n) = nofile {
+            // SAFETY: setrlimit is async-signal-safe; nothing else runs in
+            // the child before exec.
+            unsafe {
+                cmd.pre_exec(move || {
+                    let r = libc::rlimit { rlim_cur: n, rlim_max: n };
+                    if libc::setrlimit(libc::RLIMIT_NOFILE, &r) == 0 {
+                        Ok(())
+                    } else {
+                        Err(std::io::Error::last_os_error())
+                    }
+                });
+            }
+        }
+        let mut child = cmd.spawn().unwrap();
         let until = Instant::now() + WATCHDOG;
         while Control::connect(root).is_err() {
             if let Some(status) = child.try_wait().unwrap() {
