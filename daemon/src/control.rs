@@ -130,14 +130,14 @@ impl Control {
                 .max_nodes(2 * CONTROL_CLIENTS)
                 .max_active_requests_per_client(2)
                 .max_response_buffer_size(2)
-                .create()
+                // Opened when clients of a killed daemon still hold it
+                // (this daemon holds the root's lock: the service is its).
+                .open_or_create()
         })
-        .map_err(|e| anyhow!("cannot create the control service (is another daemon running on this root?): {e:?}"))?;
-        let server = svc
-            .server_builder()
-            .initial_max_slice_len(4096)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
+        .map_err(|e| anyhow!("cannot create the control service: {e:?}"))?;
+        // A killed daemon's server stays registered until its node is
+        // cleaned up, which create_cleaning_stale does between tries.
+        let server = create_cleaning_stale(&node, || svc.server_builder().initial_max_slice_len(4096).allocation_strategy(AllocationStrategy::PowerOfTwo).create())
             .map_err(|e| anyhow!("control server: {e:?}"))?;
         Ok(Control {
             root: root.to_path_buf(),

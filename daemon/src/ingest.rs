@@ -86,7 +86,8 @@ fn pub_sub(node: &Node<Svc>, name: &str, publishers: usize, subscribers: usize, 
             .subscriber_max_buffer_size(64)
             .history_size(history)
             .enable_safe_overflow(!lossless)
-            .create()
+            // Opened when peers of a killed daemon still hold it.
+            .open_or_create()
     })
     .map_err(|e| format!("create service {name}: {e:?}"))
 }
@@ -97,13 +98,9 @@ impl Ingest {
         let NewExperiment { shared, ring, archiver } = exp;
         let name = shared.spec.name.clone();
         let steps_svc = pub_sub(node, &names::steps(&name), raed_client::ipc::MAX_ACTORS, 1, true, 0)?;
-        let subscriber = steps_svc.subscriber_builder().buffer_size(64).create().map_err(|e| format!("steps subscriber: {e:?}"))?;
+        let subscriber = create_cleaning_stale(node, || steps_svc.subscriber_builder().buffer_size(64).create()).map_err(|e| format!("steps subscriber: {e:?}"))?;
         let rejects_svc = pub_sub(node, &names::rejects(&name), 1, raed_client::ipc::MAX_ACTORS, false, 0)?;
-        let rejects = rejects_svc
-            .publisher_builder()
-            .initial_max_slice_len(256)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
+        let rejects = create_cleaning_stale(node, || rejects_svc.publisher_builder().initial_max_slice_len(256).allocation_strategy(AllocationStrategy::PowerOfTwo).create())
             .map_err(|e| format!("rejects publisher: {e:?}"))?;
         let params_svc = pub_sub(node, &names::params(&name), 4, raed_client::ipc::MAX_ACTORS + 4, false, 1)?;
         Ok(Ingest {

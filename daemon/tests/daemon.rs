@@ -806,13 +806,15 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     paths.retain(|p| p.file_name() != Some("daemon.log".as_ref()));
     paths.extend(std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).filter(|p| !shm_before.contains(p)));
     assert!(paths.len() > 20, "too few files to mean anything: {paths:?}");
+    // (Files of tests running beside this one may vanish meanwhile: the
+    // writes never create.)
     let script = r#"for f; do
         if [ -d "$f" ]; then
             ls "$f" >/dev/null 2>&1 && [ "$f" != "$RAED_ROOT" ] && echo "listed $f"
             touch "$f/intruder" 2>/dev/null && echo "created in $f"
         else
             cat "$f" >/dev/null 2>&1 && echo "read $f"
-            ( : >> "$f" ) 2>/dev/null && echo "opened for writing $f"
+            dd if=/dev/null of="$f" conv=notrunc,nocreat status=none 2>/dev/null && echo "opened for writing $f"
         fi
     done; true"#;
     let mut args: Vec<&std::ffi::OsStr> = vec!["-c".as_ref(), script.as_ref(), "sh".as_ref()];
@@ -834,6 +836,7 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     assert_eq!(c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(), 1);
     drop(c);
     d.stop();
+    raed_client::ipc::remove_runtime_of(&root).unwrap();
 }
 
 /// A small filesystem (tmpfs) mounted for a test, unmounted on drop.
@@ -954,6 +957,7 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
     assert!(archive::verify(&dir).ok());
     drop(c);
     d.stop();
+    raed_client::ipc::remove_runtime_of(&root).unwrap();
 }
 
 /// Seals `n` small archives of 3 episodes each on `root`.
@@ -1069,4 +1073,30 @@ fn experiments_past_the_descriptor_limit_are_refused_naming_it() {
     c.call(&ControlRequest::CreateExperiment(spec("later", Selection::default(), Schedule::OnlineOnly))).unwrap();
     drop((s, w, c));
     d.stop();
+}
+
+/// A daemon killed with SIGKILL while its clients live: a new daemon
+/// starts on the root at once (the control service the clients hold open
+/// is taken over, not refused as "AlreadyExists"), and new clients work.
+#[test]
+fn a_daemon_starts_after_a_kill_while_old_clients_live() {
+    let root = Root::new();
+    for round in 0..3 {
+        let mut d = Daemon::start(root.path());
+        let c = d.control();
+        let name = format!("r{round}");
+        c.call(&ControlRequest::CreateExperiment(spec(&name, Selection::default(), Schedule::OnlineOnly))).unwrap();
+        let mut w = ActorWriter::connect(&c, &name).unwrap();
+        publish(&mut w, 0, 2).unwrap();
+        d.child.kill().unwrap();
+        d.child.wait().unwrap();
+        // The old clients are still here while the next daemon starts.
+        let next = Daemon::start(root.path());
+        let c2 = next.control();
+        if let Err(e) = c2.call(&ControlRequest::Status) {
+            panic!("round {round}: {e}: {}", std::fs::read_to_string(&next.log).unwrap_or_default());
+        }
+        drop((w, c, c2));
+        next.stop();
+    }
 }

@@ -61,7 +61,10 @@ impl Daemon {
         }
         let mut child = cmd.spawn().unwrap();
         let until = Instant::now() + WATCHDOG;
-        while Control::connect(root).is_err() {
+        // Up once this daemon answers (a killed one's service may linger).
+        let me = u64::from(child.id());
+        let answers = || Control::connect(root).ok().and_then(|c| c.call(&raed_client::ipc::control::ControlRequest::Status).ok()).is_some_and(|s| s["daemon"]["pid"].as_u64() == Some(me));
+        while !answers() {
             if let Some(status) = child.try_wait().unwrap() {
                 panic!("the daemon exited with {status}: {}", std::fs::read_to_string(log_path).unwrap_or_default());
             }
