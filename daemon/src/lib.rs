@@ -90,6 +90,9 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
         }
         Err(_) => eprintln!("raed: the ingest thread failed; open archives are recovered at the next start"),
     }
+    let config = control.node.config().clone();
+    drop(control);
+    root::remove_runtime_if_unused(&runtime, &config);
     eprintln!("raed: stopped");
     Ok(ExitCode::SUCCESS)
 }

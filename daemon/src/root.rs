@@ -114,3 +114,21 @@ pub fn create_cleaning_stale<T, E: std::fmt::Debug>(node: &Node<Svc>, mut create
         }
     }
 }
+
+/// At a clean stop, removes the root's runtime directory (every iceoryx2
+/// file and ring of the root) when no other process of the root still has
+/// a node there; a live client, or one whose state cannot be read, keeps
+/// it. (Without this, the files of the root would stay in /dev/shm until
+/// the next daemon's dead-node cleanup.)
+pub fn remove_runtime_if_unused(rt: &raed_client::ipc::Runtime, config: &iceoryx2::config::Config) {
+    let mut others = 0;
+    let listed = Node::<Svc>::list(config, |state| {
+        if !matches!(state, NodeState::Dead(_)) {
+            others += 1;
+        }
+        CallbackProgression::Continue
+    });
+    if listed.is_ok() && others == 0 && std::fs::remove_dir_all(&rt.dir).is_ok() {
+        eprintln!("raed: removed the runtime directory {}", rt.dir.display());
+    }
+}

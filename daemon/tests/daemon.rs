@@ -1098,5 +1098,9 @@ fn a_daemon_starts_after_a_kill_while_old_clients_live() {
         }
         drop((w, c, c2));
         next.stop();
+        // A clean stop with no client left takes the root's files out of
+        // /dev/shm, the killed daemon's with them.
+        let dir = std::fs::read_to_string(root.path().join("ipc.key")).map(|k| PathBuf::from(format!("/dev/shm/raed-{}", k.trim()))).unwrap();
+        assert!(!dir.exists(), "round {round}: {} outlived the daemon", dir.display());
     }
 }
