@@ -233,6 +233,14 @@ pub fn verify(dir: &Path) -> VerifyReport {
         return report;
     }
     if let Some(at) = archive.intact_record_past_prefix() {
+        // The lock can be missed (/proc/locks is read in pieces, and locks
+        // taken and dropped meanwhile can skip an entry). A writer appends
+        // in order, so an intact record past the prefix that a reopen takes
+        // into its prefix is growth, not damage; damage never heals.
+        if Archive::open(dir).is_ok_and(|again| again.episodes() > archive.episodes()) {
+            report.live = true;
+            return report;
+        }
         let stop = HEADER_LEN as u64 + archive.episodes() * RECORD_LEN as u64;
         report.damage.push(Damage {
             path: archive.index_path().to_path_buf(),
