@@ -788,7 +788,7 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     // told it lacks permission, not an iceoryx2 error.
     for cmd in [&["status"][..], &["archives", "list"], &["archives", "verify"]] {
         let mut args: Vec<&std::ffi::OsStr> = vec!["--root".as_ref(), root.as_os_str()];
-        args.extend(cmd.iter().map(|a| std::ffi::OsStr::new(a)));
+        args.extend(cmd.iter().map(std::ffi::OsStr::new));
         let out = as_other_user(raed, &args);
         let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(!out.status.success(), "{cmd:?} as another user succeeded: {text}");
