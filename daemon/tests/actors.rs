@@ -214,3 +214,46 @@ fn rae_actor_refuses_bad_values() {
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("not a regular file"), "{err}");
 }
+
+/// `rae-actor` and `rae-learner` of a daemon killed with SIGKILL exit
+/// within seconds, saying the daemon is gone (before, the actor went on
+/// for its send timeouts, 60 s and more, and the learner took the closed
+/// stream for the experiment's end and exited 0).
+#[test]
+fn rae_actor_and_rae_learner_notice_a_killed_daemon() {
+    common::ensure_programs();
+    let dir = Path::new(env!("CARGO_BIN_EXE_raed")).parent().unwrap().to_path_buf();
+    let root = Root::new();
+    let mut d = Daemon::start(root.path());
+    let spawn = |program: &str, args: &[&str]| {
+        std::process::Command::new(dir.join(program))
+            .arg("--root")
+            .arg(root.path())
+            .args(["-x", "gone", "--task", "cartpole.balance"])
+            .args(args)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let actor = spawn("rae-actor", &["--create", "--steps", "1000000000", "--quiet"]);
+    let until = std::time::Instant::now() + WATCHDOG;
+    while d.control().call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64().unwrap_or(0) < 2000 {
+        assert!(std::time::Instant::now() < until, "the actor does not publish");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let learner = spawn("rae-learner", &["--batch-size", "16", "--max-updates", "1000000000", "--eval-every-steps", "1000000000", "--progress-secs", "1000"]);
+    while d.control().call(&ControlRequest::Status).unwrap()["experiments"][0]["batches_served"].as_u64().unwrap_or(0) < 5 {
+        assert!(std::time::Instant::now() < until, "the learner does not sample");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+    for (name, mut kid) in [("rae-actor", actor), ("rae-learner", learner)] {
+        let status = common::wait_within(&mut kid, std::time::Duration::from_secs(10));
+        let mut err = String::new();
+        std::io::Read::read_to_string(kid.stderr.as_mut().unwrap(), &mut err).unwrap();
+        assert!(!status.success(), "{name} exited 0: {err}");
+        assert!(err.contains("is gone"), "{name}: {err}");
+    }
+}

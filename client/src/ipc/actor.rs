@@ -57,6 +57,7 @@ pub struct ActorWriter {
     /// The daemon's last acknowledged chunk of this writer.
     acked: Option<u64>,
     send_timeout: Duration,
+    watch: super::DaemonWatch,
     /// Chunks sent.
     pub chunks_sent: u64,
     /// Steps sent.
@@ -124,6 +125,7 @@ impl ActorWriter {
         let rejects = rsvc.subscriber_builder().buffer_size(64).create().map_err(ipc_err("feedback subscriber"))?;
         let pid = std::process::id();
         Ok(ActorWriter {
+            watch: control.watch(),
             control: None,
             root: control.root().to_path_buf(),
             experiment: experiment.to_string(),
@@ -277,7 +279,9 @@ impl ActorWriter {
         // acknowledged), fewer than the daemon's queue holds, so a send
         // never meets a full queue.
         let start = Instant::now();
+        self.watch.check()?;
         while self.seq >= self.acked.map_or(0, |a| a + 1) + WINDOW {
+            self.watch.check()?;
             self.poll_feedback()?;
             if start.elapsed() > self.send_timeout {
                 return Err(IpcError::Timeout { what: "the daemon to take chunks (is it running? rate-limited?)".into(), waited_ms: start.elapsed().as_millis() as u64 });

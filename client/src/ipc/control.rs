@@ -177,6 +177,7 @@ pub struct Control {
     root: PathBuf,
     _node: Node<Svc>,
     client: Client<Svc, [u8], (), [u8], ()>,
+    watch: super::DaemonWatch,
 }
 
 /// How long a control call waits for the daemon.
@@ -204,7 +205,7 @@ impl Control {
                 }
             }
         };
-        Ok(Control { root: root.to_path_buf(), _node: node, client })
+        Ok(Control { root: root.to_path_buf(), _node: node, client, watch: super::DaemonWatch::new(root) })
     }
 
     /// Sends a request; returns the daemon's JSON answer, or its refusal.
@@ -253,6 +254,7 @@ impl Control {
             if tries > CONTROL_TIMEOUT.as_millis() / 10 {
                 return Err(IpcError::NoDaemon { root: self.root.clone() });
             }
+            self.watch.check()?;
             drop(p);
             std::thread::sleep(Duration::from_millis(10));
         };
@@ -271,8 +273,14 @@ impl Control {
             if start.elapsed() > CONTROL_TIMEOUT {
                 return Err(IpcError::Timeout { what: "the daemon's answer".into(), waited_ms: start.elapsed().as_millis() as u64 });
             }
+            self.watch.check()?;
             std::thread::sleep(Duration::from_micros(50));
         }
+    }
+
+    /// A watch on the daemon this client connected to.
+    pub(crate) fn watch(&self) -> super::DaemonWatch {
+        super::DaemonWatch::new(&self.root)
     }
 
     /// `call`, with the answer parsed into `T`.

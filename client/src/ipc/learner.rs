@@ -54,6 +54,7 @@ pub struct BatchStream {
     pending: VecDeque<Pending>,
     prefetch: usize,
     timeout: Duration,
+    watch: super::DaemonWatch,
 }
 
 impl BatchStream {
@@ -74,7 +75,7 @@ impl BatchStream {
             .create()
             .map_err(ipc_err("stream client"))?;
         let layout = std::sync::Arc::new(info.layout.clone());
-        let mut s = BatchStream { _node: node, client, info, layout, pending: VecDeque::new(), prefetch, timeout };
+        let mut s = BatchStream { _node: node, client, info, layout, pending: VecDeque::new(), prefetch, timeout, watch: control.watch() };
         while s.pending.len() < s.prefetch {
             s.request()?;
         }
@@ -115,8 +116,11 @@ impl BatchStream {
                 break r;
             }
             if !front.is_connected() && !front.has_response() {
+                // Closed by the daemon, or the daemon is gone.
+                self.watch.check_now()?;
                 return Err(IpcError::StreamClosed("the daemon closed the stream".into()));
             }
+            self.watch.check()?;
             if start.elapsed() > self.timeout {
                 return Err(IpcError::Timeout { what: "a batch".into(), waited_ms: start.elapsed().as_millis() as u64 });
             }

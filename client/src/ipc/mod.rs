@@ -36,6 +36,8 @@ pub enum IpcError {
     NoBatch { status: crate::wire::BatchStatus, reason: String },
     #[error("the stream is closed: {0}")]
     StreamClosed(String),
+    #[error("the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed")]
+    DaemonGone { root: PathBuf, pid: u32 },
     #[error("protocol: {0}")]
     Protocol(String),
     #[error("invalid step: {0}")]
@@ -94,6 +96,48 @@ mod service_type {
     }
 
     impl iceoryx2::service::internal::ServiceInternal<super::Svc> for super::Svc {}
+}
+
+/// A root's daemon as a process: its pid, read from `<root>/daemon.lock`
+/// when a client connects, is checked (signal 0) at most every
+/// [`WATCH_EVERY`] by the waits of actors, learners and control calls, so
+/// that a killed daemon is noticed within about a second whatever the
+/// client is doing, instead of after its timeouts.
+#[derive(Debug)]
+pub(crate) struct DaemonWatch {
+    root: PathBuf,
+    pid: Option<u32>,
+    checked: std::cell::Cell<std::time::Instant>,
+}
+
+pub(crate) const WATCH_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
+
+impl DaemonWatch {
+    pub(crate) fn new(root: &Path) -> DaemonWatch {
+        let pid = std::fs::read_to_string(root.join("daemon.lock")).ok().and_then(|s| s.trim().parse::<u32>().ok()).filter(|&p| p > 0);
+        DaemonWatch { root: root.to_path_buf(), pid, checked: std::cell::Cell::new(std::time::Instant::now()) }
+    }
+
+    /// `DaemonGone` once the daemon's process has ended (looked at no
+    /// more often than every WATCH_EVERY).
+    pub(crate) fn check(&self) -> Result<(), IpcError> {
+        if self.checked.get().elapsed() < WATCH_EVERY {
+            return Ok(());
+        }
+        self.check_now()
+    }
+
+    /// `check`, looking now.
+    pub(crate) fn check_now(&self) -> Result<(), IpcError> {
+        let Some(pid) = self.pid else { return Ok(()) };
+        self.checked.set(std::time::Instant::now());
+        // SAFETY: signal 0 only checks that the process exists.
+        let gone = unsafe { libc::kill(pid as libc::pid_t, 0) } != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+        if gone {
+            return Err(IpcError::DaemonGone { root: self.root.clone(), pid });
+        }
+        Ok(())
+    }
 }
 
 /// The file in a data root that holds its runtime key (owner-only).
