@@ -108,10 +108,11 @@ impl LossLog {
     }
 
     fn archived(&mut self) {
-        if self.spell > 0 {
-            eprintln!("raed: experiment {}: the archive takes episodes again, after {} lost", self.name, self.spell);
+        if self.spell == 0 {
+            return;
         }
-        *self = LossLog { name: std::mem::take(&mut self.name), spell: 0, unlogged: 0, logged_at: None };
+        eprintln!("raed: experiment {}: the archive takes episodes again, after {} lost", self.name, self.spell);
+        (self.spell, self.unlogged, self.logged_at) = (0, 0, None);
     }
 }
 

@@ -105,6 +105,10 @@ impl Settings {
         if backlog == 0 || backlog > 1 << 20 {
             bail!("archive_backlog_mib {backlog}: must be in 1..=1048576");
         }
+        let max_mappings = args.max_mappings.or(file.max_mappings);
+        if let Some(m) = max_mappings.filter(|&m| m <= crate::budget::RESERVE_MAPS) {
+            bail!("max_mappings {m}: must be above {}, the reserve kept free for one experiment or stream", crate::budget::RESERVE_MAPS);
+        }
         Ok(Settings {
             poll: Duration::from_micros(poll_us),
             liveness: Duration::from_millis(liveness_ms),
@@ -113,7 +117,7 @@ impl Settings {
             burst: args.ingest_burst.or(file.ingest_burst).unwrap_or(16).max(1),
             workers,
             archive_backlog: backlog << 20,
-            budget: crate::budget::Budget::at_start(args.max_mappings.or(file.max_mappings)),
+            budget: crate::budget::Budget::at_start(max_mappings),
         })
     }
 }
@@ -157,6 +161,7 @@ mod tests {
         assert_eq!(s.workers, 5);
         assert!(Settings::from_args(&StartArgs { sampler_workers: Some(0), ..StartArgs::default() }).is_err());
         // A daemon that would never answer is refused at start.
+        assert!(Settings::from_args(&StartArgs { max_mappings: Some(0), ..StartArgs::default() }).is_err());
         let e = Settings::from_args(&StartArgs { poll_us: Some(60_000_000), ..StartArgs::default() }).unwrap_err();
         assert!(format!("{e}").contains("poll_us"), "{e}");
         assert!(Settings::from_args(&StartArgs { liveness_ms: Some(0), ..StartArgs::default() }).is_err());
