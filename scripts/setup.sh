@@ -8,7 +8,14 @@
 #                             software renderer's Debian packages, a font
 #                             for plots (fonts-dejavu-core), numpy
 #   scripts/setup.sh --test   also Python dm_control 1.0.50 on mujoco 3.17.0,
-#                             the reference the task tests compare against
+#                             the reference the task tests compare against,
+#                             and PyTorch 2.15.0 in the venv (the policy
+#                             exporter's test and the Python examples)
+#   scripts/setup.sh --torch  PyTorch without the test reference
+#
+# Both also build the Python package `raed` (python/, PyO3 + maturin) into
+# the project's virtual environment .deps/venv with numpy, pytest,
+# Gymnasium and dm_env: `.deps/venv/bin/python -c "import raed"`.
 #
 # Everything lands in .deps/ (git-ignored). With RAED_DEPS=DIR set, .deps is
 # a link to DIR, so that several clones (and CI) share one installation.
@@ -18,9 +25,11 @@ cd "$(dirname "$0")/.."
 MUJOCO_VERSION=3.17.0
 DM_CONTROL_VERSION=1.0.50
 want_test=0
+want_torch=0
 for a in "$@"; do
     case "$a" in
-        --test) want_test=1 ;;
+        --test) want_test=1; want_torch=1 ;;
+        --torch) want_torch=1 ;;
         *) echo "setup: unknown argument $a" >&2; exit 2 ;;
     esac
 done
@@ -102,3 +111,34 @@ if [ "$want_test" = 1 ]; then
         echo "$DM_CONTROL_VERSION+$MUJOCO_VERSION" > "$deps/ref/VERSION"
     fi
 fi
+
+# The project's virtual environment: the Python package `raed` and what its
+# tests and examples import. Pins are checked (a stamp per set), so a second
+# run only rebuilds the package (incremental, seconds).
+VENV="$deps/venv"
+PY_PINS=(numpy==2.4.6 maturin==1.16.0 pytest==9.2.0 gymnasium==1.4.0 dm-env==2.0)
+TORCH_PINS=(torch==2.15.0)
+if [ ! -x "$VENV/bin/python" ]; then
+    echo "setup: Python virtual environment in .deps/venv"
+    rm -rf "$VENV"
+    python3 -m venv "$VENV" || { echo "setup: python3 -m venv failed (Debian: apt-get install python3-venv)" >&2; exit 2; }
+fi
+venv_pip() { "$VENV/bin/python" -m pip install --quiet --disable-pip-version-check "$@"; }
+if [ "$(cat "$VENV/.pins" 2>/dev/null)" != "${PY_PINS[*]}" ]; then
+    echo "setup: ${PY_PINS[*]} into .deps/venv"
+    venv_pip "${PY_PINS[@]}" || { echo "setup: pip install ${PY_PINS[*]} failed" >&2; exit 2; }
+    echo "${PY_PINS[*]}" > "$VENV/.pins"
+fi
+if [ "$want_torch" = 1 ] && [ "$(cat "$VENV/.torch" 2>/dev/null)" != "${TORCH_PINS[*]}" ]; then
+    echo "setup: ${TORCH_PINS[*]} into .deps/venv (the PyPI wheel, about 5 GB with its CUDA libraries; once)"
+    if venv_pip "${TORCH_PINS[@]}"; then
+        echo "${TORCH_PINS[*]}" > "$VENV/.torch"
+    else
+        echo "setup: could not install ${TORCH_PINS[*]}: the Python tests that need PyTorch will say SKIPPED" >&2
+    fi
+fi
+# The package itself, built from python/ against the client crate (release,
+# in the shared build directory) and installed editable into the venv.
+echo "setup: building the Python package raed (python/) into .deps/venv"
+( cd python && VIRTUAL_ENV="$VENV" PATH="$VENV/bin:$PATH" "$VENV/bin/python" -m maturin develop --release --quiet ) \
+    || { echo "setup: building the Python package failed" >&2; exit 2; }

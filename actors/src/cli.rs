@@ -23,7 +23,7 @@ use std::process::ExitCode;
 #[command(name = "rae-actor", version, about = "Run Control Suite environments and publish every step to a raed experiment")]
 struct Args {
     /// The daemon's data root.
-    #[arg(long, env = "RAED_ROOT", default_value_os_t = default_root())]
+    #[arg(long, env = "RAED_ROOT", default_value_os_t = raed_client::default_root())]
     root: PathBuf,
     /// The experiment to publish to.
     #[arg(long, short = 'x', default_value = "")]
@@ -96,16 +96,6 @@ struct Args {
     /// observation fields) and exit.
     #[arg(long)]
     list_tasks: bool,
-}
-
-fn default_root() -> PathBuf {
-    if let Some(d) = std::env::var_os("XDG_DATA_HOME") {
-        return PathBuf::from(d).join("raed");
-    }
-    match std::env::var_os("HOME") {
-        Some(h) => PathBuf::from(h).join(".local/share/raed"),
-        None => PathBuf::from("raed-data"),
-    }
 }
 
 /// Runs the command line `args` (the first is the program name), as

@@ -36,3 +36,20 @@ pub use sampler::{Sampler, SamplerConfig};
 pub use schema::{DType, Field, Schema};
 pub use select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};
 pub use steps::{StepBuf, Steps};
+
+/// The default data root: `$RAED_ROOT`, else `$XDG_DATA_HOME/raed`, else
+/// `$HOME/.local/share/raed`, else `./raed-data` (empty variables count as
+/// unset). The CLI, `rae-actor` and the Python package all use it.
+pub fn default_root() -> std::path::PathBuf {
+    let var = |k: &str| std::env::var_os(k).filter(|x| !x.is_empty());
+    if let Some(r) = var("RAED_ROOT") {
+        return r.into();
+    }
+    if let Some(x) = var("XDG_DATA_HOME") {
+        return std::path::PathBuf::from(x).join("raed");
+    }
+    if let Some(h) = var("HOME") {
+        return std::path::PathBuf::from(h).join(".local/share/raed");
+    }
+    std::path::PathBuf::from("raed-data")
+}

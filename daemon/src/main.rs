@@ -114,21 +114,10 @@ enum ArchivesCommand {
     },
 }
 
-/// The default data root (see `--root`).
-fn default_root() -> PathBuf {
-    if let Some(x) = std::env::var_os("XDG_DATA_HOME").filter(|x| !x.is_empty()) {
-        return PathBuf::from(x).join("raed");
-    }
-    if let Some(h) = std::env::var_os("HOME").filter(|x| !x.is_empty()) {
-        return PathBuf::from(h).join(".local/share/raed");
-    }
-    PathBuf::from("raed-data")
-}
-
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let root_given = cli.root.is_some();
-    let root = cli.root.unwrap_or_else(default_root);
+    let root = cli.root.unwrap_or_else(raed_client::default_root);
     let result = match cli.command {
         Command::Archives { command } => match command {
             ArchivesCommand::List { json } => archives::list(&root, json),

@@ -1,0 +1,590 @@
+//! `raed._raed`: the Python face of the client crate. Everything that
+//! touches the daemon, shared memory or an archive is the Rust client
+//! itself (no second implementation of the wire format); this file only
+//! turns its types into Python objects and its errors into exceptions.
+//! The Pythonic layer (experiments as keyword arguments, context managers,
+//! Gymnasium and dm_env wrappers, torch helpers) is `raed/*.py`.
+//!
+//! Zero copy: a batch's arrays are numpy arrays over the shared-memory
+//! response (read-only, their `base` is the batch object, so the response
+//! stays loaned to this process while any of them lives); a step's
+//! in-place views are writable numpy arrays over the loaned chunk, made
+//! read-only by the writer's next call.
+//!
+//! iceoryx2's ports here are single-threaded, so every class is
+//! `unsendable`: an object belongs to the Python thread that made it.
+
+use numpy::npyffi::{self, npy_intp, NpyTypes, PY_ARRAY_API};
+use numpy::{PyArrayDescr, PyArrayDescrMethods, PyUntypedArray, PyUntypedArrayMethods};
+use pyo3::create_exception;
+use pyo3::exceptions::{PyException, PyValueError};
+use pyo3::prelude::*;
+use pyo3::types::{PyBytes, PyDict, PyList};
+use raed_client::ipc::actor::ActorWriter;
+use raed_client::ipc::control::{Control, ControlRequest, StreamSpec};
+use raed_client::ipc::learner::{BatchStream, ReceivedBatch};
+use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
+use raed_client::ipc::IpcError;
+use raed_client::schema::DType;
+use raed_client::{Archive, EpisodeEnd, Schema};
+use std::os::raw::{c_int, c_void};
+use std::path::PathBuf;
+use std::time::Duration;
+
+create_exception!(_raed, RaedError, PyException, "Any error of raed; the message carries the daemon's or the client's reason.");
+create_exception!(_raed, NoDaemonError, RaedError, "No raed daemon answers on the data root.");
+create_exception!(_raed, DaemonGoneError, RaedError, "The daemon this client talked to was killed or crashed.");
+create_exception!(_raed, RefusedError, RaedError, "The daemon refused the request (unknown experiment, schema mismatch, bad value, ...): the message is its reason.");
+create_exception!(_raed, StreamClosedError, RaedError, "The batch stream was closed (the experiment closed, or the daemon stopped).");
+create_exception!(_raed, NoBatchError, RaedError, "The daemon could not serve this batch (rate limiter, no data yet); the stream stays usable.");
+create_exception!(_raed, RaedTimeoutError, RaedError, "A wait for the daemon ran past its timeout.");
+create_exception!(_raed, RaedPermissionError, RaedError, "The data root or its runtime directory belongs to someone else.");
+create_exception!(_raed, ArchiveError, RaedError, "An archive could not be opened or read.");
+
+fn err(e: IpcError) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        IpcError::NoDaemon { .. } => NoDaemonError::new_err(msg),
+        IpcError::DaemonGone { .. } => DaemonGoneError::new_err(msg),
+        IpcError::Refused(_) => RefusedError::new_err(msg),
+        IpcError::StreamClosed(_) => StreamClosedError::new_err(msg),
+        IpcError::NoBatch { .. } => NoBatchError::new_err(msg),
+        IpcError::Timeout { .. } => RaedTimeoutError::new_err(msg),
+        IpcError::PermissionDenied { .. } => RaedPermissionError::new_err(msg),
+        IpcError::InvalidStep(_) => PyValueError::new_err(msg),
+        _ => RaedError::new_err(msg),
+    }
+}
+
+/// Runs `f` with the GIL released. The client's objects are not `Send`
+/// (iceoryx2's single-threaded ports), but `detach` runs `f` on this very
+/// thread, so handing them in is sound.
+fn without_gil<T, F: FnOnce() -> T>(py: Python<'_>, f: F) -> T {
+    struct SameThread<F>(F);
+    // SAFETY: `Python::detach` calls the closure synchronously on the
+    // calling thread; nothing crosses to another thread.
+    unsafe impl<F> Send for SameThread<F> {}
+    struct Out<T>(T);
+    // SAFETY: as above, the result is handed back on the same thread.
+    unsafe impl<T> Send for Out<T> {}
+    let g = SameThread(f);
+    let out = py.detach(move || {
+        let g = g;
+        Out((g.0)())
+    });
+    out.0
+}
+
+fn descr<'py>(py: Python<'py>, d: DType) -> Bound<'py, PyArrayDescr> {
+    match d {
+        DType::U8 => numpy::dtype::<u8>(py),
+        DType::I8 => numpy::dtype::<i8>(py),
+        DType::U16 => numpy::dtype::<u16>(py),
+        DType::I16 => numpy::dtype::<i16>(py),
+        DType::I32 => numpy::dtype::<i32>(py),
+        DType::I64 => numpy::dtype::<i64>(py),
+        DType::F32 => numpy::dtype::<f32>(py),
+        DType::F64 => numpy::dtype::<f64>(py),
+    }
+}
+
+/// A C-contiguous numpy array over `data` whose `base` is `owner`.
+///
+/// # Safety
+/// `data` must hold `shape.iter().product() * d.size()` bytes aligned for
+/// `d`, valid for as long as `owner` lives (and writable if `writable`).
+unsafe fn view<'py>(py: Python<'py>, d: DType, shape: &[usize], data: *const u8, writable: bool, owner: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+    let mut dims: Vec<npy_intp> = shape.iter().map(|&x| x as npy_intp).collect();
+    let mut flags = npyffi::NPY_ARRAY_C_CONTIGUOUS | npyffi::NPY_ARRAY_ALIGNED;
+    if writable {
+        flags |= npyffi::NPY_ARRAY_WRITEABLE;
+    }
+    // SAFETY: numpy's C API with the GIL held; NewFromDescr steals the
+    // descriptor reference, SetBaseObject steals the owner reference (and
+    // on failure the array is released).
+    unsafe {
+        let arr = PY_ARRAY_API.PyArray_NewFromDescr(
+            py,
+            npyffi::get_type_object(py, NpyTypes::PyArray_Type),
+            descr(py, d).into_ptr() as *mut npyffi::PyArray_Descr,
+            dims.len() as c_int,
+            dims.as_mut_ptr(),
+            std::ptr::null_mut(),
+            data as *mut c_void,
+            flags,
+            std::ptr::null_mut(),
+        );
+        if arr.is_null() {
+            return Err(PyErr::fetch(py));
+        }
+        let arr = Bound::from_owned_ptr(py, arr);
+        if PY_ARRAY_API.PyArray_SetBaseObject(py, arr.as_ptr() as *mut npyffi::PyArrayObject, owner.clone().into_ptr()) < 0 {
+            return Err(PyErr::fetch(py));
+        }
+        Ok(arr)
+    }
+}
+
+fn schema_json(s: &Schema) -> String {
+    serde_json::to_string(s).expect("a schema serialises")
+}
+
+/// Parses schema text (`obs:f32[3],img:u8[8,8,3];action:f32[1]`) into the
+/// schema's JSON, with the client's own validation.
+#[pyfunction]
+fn parse_schema(text: &str) -> PyResult<String> {
+    let s = Schema::parse(text).map_err(|e| PyValueError::new_err(e.to_string()))?;
+    Ok(schema_json(&s))
+}
+
+/// The default data root (`$RAED_ROOT`, `$XDG_DATA_HOME/raed`, ...), as the CLI.
+#[pyfunction]
+fn default_root() -> PathBuf {
+    raed_client::default_root()
+}
+
+/// A control connection to the daemon of a data root.
+#[pyclass(unsendable, module = "raed._raed")]
+struct Client {
+    control: Control,
+}
+
+#[pymethods]
+impl Client {
+    #[new]
+    fn new(py: Python<'_>, root: PathBuf) -> PyResult<Client> {
+        let control = without_gil(py, || Control::connect(&root)).map_err(err)?;
+        Ok(Client { control })
+    }
+
+    /// Sends one control request (JSON of `ControlRequest`); returns the
+    /// daemon's answer as JSON, or raises its refusal.
+    fn call(&self, py: Python<'_>, request: &str) -> PyResult<String> {
+        let req: ControlRequest = serde_json::from_str(request).map_err(|e| PyValueError::new_err(format!("bad request: {e}")))?;
+        let v = without_gil(py, || self.control.call(&req)).map_err(err)?;
+        Ok(v.to_string())
+    }
+
+    #[getter]
+    fn root(&self) -> PathBuf {
+        self.control.root().to_path_buf()
+    }
+}
+
+/// Publishes steps of one experiment (see `raed.Writer`).
+#[pyclass(unsendable, module = "raed._raed")]
+struct Writer {
+    w: Option<ActorWriter>,
+    /// Column strides and dtypes (every column but flags).
+    cols: Vec<(String, DType, Vec<usize>, usize)>,
+    /// The in-place views handed out for the current step.
+    views: Vec<Py<PyAny>>,
+}
+
+impl Writer {
+    fn live(&mut self) -> PyResult<&mut ActorWriter> {
+        self.w.as_mut().ok_or_else(|| RaedError::new_err("the writer is closed"))
+    }
+
+    /// The views of the step being written become read-only: the step is
+    /// about to be sent (or to move on) and writes through them would land
+    /// in a chunk that is no longer this step's.
+    fn retire_views(&mut self, py: Python<'_>) -> PyResult<()> {
+        for v in self.views.drain(..) {
+            v.bind(py).call_method1("setflags", (false,))?;
+        }
+        Ok(())
+    }
+}
+
+#[pymethods]
+impl Writer {
+    #[new]
+    fn new(py: Python<'_>, client: &Client, experiment: &str) -> PyResult<Writer> {
+        let w = without_gil(py, || ActorWriter::connect(&client.control, experiment)).map_err(err)?;
+        let s = w.schema();
+        let cols = s.columns().into_iter().filter(|f| f.name != "flags").map(|f| (f.name.clone(), f.dtype, f.shape.clone(), f.stride())).collect();
+        Ok(Writer { w: Some(w), cols, views: Vec::new() })
+    }
+
+    /// The experiment's schema as JSON.
+    fn schema(&mut self) -> PyResult<String> {
+        Ok(schema_json(self.live()?.schema()))
+    }
+
+    /// Columns a step carries: (name, numpy dtype string, shape), in order.
+    fn columns(&self, py: Python<'_>) -> PyResult<Py<PyList>> {
+        let l = PyList::empty(py);
+        for (n, d, s, _) in &self.cols {
+            l.append((n, d.numpy(), s.clone()))?;
+        }
+        Ok(l.unbind())
+    }
+
+    /// Appends one step: one array per column, in `columns()` order, each
+    /// C-contiguous with the column's dtype and shape; one copy, into the
+    /// shared-memory chunk.
+    fn append(&mut self, py: Python<'_>, values: Vec<Bound<'_, PyUntypedArray>>) -> PyResult<()> {
+        self.retire_views(py)?;
+        if values.len() != self.cols.len() {
+            return Err(PyValueError::new_err(format!("{} values given; the schema has {} columns ({})", values.len(), self.cols.len(), self.cols.iter().map(|c| c.0.as_str()).collect::<Vec<_>>().join(", "))));
+        }
+        let mut parts: Vec<&[u8]> = Vec::with_capacity(values.len());
+        for (v, (name, d, shape, stride)) in values.iter().zip(&self.cols) {
+            if !v.dtype().is_equiv_to(&descr(py, *d)) {
+                return Err(PyValueError::new_err(format!("column {name}: dtype {} given, the schema has {}", v.dtype(), d.numpy())));
+            }
+            if v.shape() != shape.as_slice() && !(v.len() == 1 && shape.is_empty() && v.ndim() <= 1) {
+                return Err(PyValueError::new_err(format!("column {name}: shape {:?} given, the schema has {:?}", v.shape(), shape)));
+            }
+            if !v.is_c_contiguous() {
+                return Err(PyValueError::new_err(format!("column {name}: the array is not C-contiguous")));
+            }
+            // SAFETY: a C-contiguous array of this dtype and shape holds
+            // exactly `stride` bytes at its data pointer; `values` keeps it
+            // alive for this call.
+            parts.push(unsafe { std::slice::from_raw_parts((*v.as_array_ptr()).fields.data as *const u8, *stride) });
+        }
+        // A full chunk is sent here, which may wait for the daemon (flow
+        // control, a rate limiter): without the GIL, so that a learner
+        // thread of this process keeps running.
+        let w = self.live()?;
+        without_gil(py, || w.append_step(&parts)).map_err(err)
+    }
+
+    /// Begins the next step and returns writable numpy views of its
+    /// columns in the loaned chunk (zeroed), in `columns()` order. They stay
+    /// writable until the writer's next call, which makes them read-only.
+    fn begin_step<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyList>> {
+        let py = slf.py();
+        let mut me = slf.borrow_mut();
+        me.retire_views(py)?;
+        let w = me.live()?;
+        let ptrs: Vec<usize> = without_gil(py, || -> Result<Vec<usize>, IpcError> {
+            let mut slot = w.next_step()?;
+            Ok((0..slot.len()).map(|i| slot.column(i).as_mut_ptr() as usize).collect())
+        })
+        .map_err(err)?;
+        let cols = me.cols.clone();
+        drop(me);
+        let out = PyList::empty(py);
+        let mut views = Vec::with_capacity(cols.len());
+        for (p, (_, d, shape, _)) in ptrs.into_iter().zip(&cols) {
+            // SAFETY: the column's bytes of this step lie in the chunk the
+            // writer holds on loan until its next call (which retires these
+            // views); the owner (the writer) keeps the mapping alive. The
+            // chunk's columns are aligned to their element size.
+            let a = unsafe { view(py, *d, shape, p as *const u8, true, slf.as_any())? };
+            views.push(a.clone().unbind());
+            out.append(a)?;
+        }
+        slf.borrow_mut().views = views;
+        Ok(out)
+    }
+
+    /// Ends the episode at its last step (which holds the final
+    /// observation): terminal, or truncated (bootstrapped from).
+    fn end_episode(&mut self, py: Python<'_>, terminal: bool) -> PyResult<()> {
+        self.retire_views(py)?;
+        let end = if terminal { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
+        let w = self.live()?;
+        without_gil(py, || w.end_episode(end)).map_err(err)
+    }
+
+    /// Sends the steps gathered so far (the episode stays open).
+    fn flush(&mut self, py: Python<'_>) -> PyResult<()> {
+        self.retire_views(py)?;
+        let w = self.live()?;
+        without_gil(py, || w.flush()).map_err(err)
+    }
+
+    /// Waits until the daemon has every chunk sent so far.
+    fn sync(&mut self, py: Python<'_>) -> PyResult<()> {
+        self.retire_views(py)?;
+        let w = self.live()?;
+        without_gil(py, || w.sync()).map_err(err)
+    }
+
+    /// Sends what is pending and waits until the daemon has it all; an
+    /// episode still open stays open (the daemon ends it truncated when the
+    /// experiment closes). A second close does nothing.
+    fn close(&mut self, py: Python<'_>) -> PyResult<()> {
+        self.retire_views(py)?;
+        match self.w.take() {
+            Some(w) => without_gil(py, || w.close()).map_err(err),
+            None => Ok(()),
+        }
+    }
+
+    #[getter]
+    fn actor_id(&mut self) -> PyResult<u64> {
+        Ok(self.live()?.actor_id())
+    }
+    #[getter]
+    fn episode(&mut self) -> PyResult<u64> {
+        Ok(self.live()?.episode())
+    }
+    #[getter]
+    fn steps_sent(&mut self) -> PyResult<u64> {
+        Ok(self.live()?.steps_sent)
+    }
+    #[getter]
+    fn closed(&self) -> bool {
+        self.w.is_none()
+    }
+}
+
+/// A stream of mixed batches of one experiment (see `raed.Stream`).
+#[pyclass(unsendable, module = "raed._raed")]
+struct Stream {
+    s: Option<BatchStream>,
+    info: String,
+    /// (name, dtype, shape, offset) of every array.
+    arrays: std::sync::Arc<Vec<(String, DType, Vec<usize>, usize)>>,
+    batch_size: usize,
+}
+
+#[pymethods]
+impl Stream {
+    /// `spec`: JSON of the client's `StreamSpec`; `timeout`: seconds any
+    /// wait for a batch may take.
+    #[new]
+    fn new(py: Python<'_>, client: &Client, spec: &str, timeout: f64) -> PyResult<Stream> {
+        let spec: StreamSpec = serde_json::from_str(spec).map_err(|e| PyValueError::new_err(format!("bad stream spec: {e}")))?;
+        if !(timeout.is_finite() && timeout > 0.0) {
+            return Err(PyValueError::new_err(format!("timeout {timeout}: must be a positive number of seconds")));
+        }
+        let s = without_gil(py, || BatchStream::open(&client.control, spec, Duration::from_secs_f64(timeout))).map_err(err)?;
+        let info = serde_json::to_string(s.info()).expect("stream info serialises");
+        let l = s.layout();
+        let arrays = std::sync::Arc::new(l.arrays.iter().map(|a| (a.name.clone(), a.dtype, a.shape.clone(), a.offset)).collect());
+        let batch_size = l.batch_size;
+        Ok(Stream { s: Some(s), info, arrays, batch_size })
+    }
+
+    /// The daemon's answer to the open: id, layout, schema, archives (JSON).
+    fn info(&self) -> String {
+        self.info.clone()
+    }
+
+    /// The next batch (waits at most the stream's timeout, without the GIL).
+    fn next(&mut self, py: Python<'_>) -> PyResult<Batch> {
+        let s = self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
+        let got = without_gil(py, || s.next()).map_err(err)?;
+        Ok(Batch { got, arrays: self.arrays.clone(), batch_size: self.batch_size })
+    }
+
+    /// Closes the stream (batches already received stay readable).
+    fn close(&mut self) {
+        self.s = None;
+    }
+}
+
+/// One batch in shared memory (see `raed.Batch`).
+#[pyclass(unsendable, module = "raed._raed")]
+struct Batch {
+    got: ReceivedBatch,
+    arrays: std::sync::Arc<Vec<(String, DType, Vec<usize>, usize)>>,
+    batch_size: usize,
+}
+
+impl Batch {
+    fn base(&self) -> PyResult<(*const u8, usize)> {
+        let b = self.got.batch().map_err(err)?;
+        let first = self.arrays.first().map(|a| a.0.as_str()).unwrap_or("source");
+        let bytes = b.bytes(first).map_err(|e| RaedError::new_err(e.to_string()))?;
+        let off = self.arrays.first().map_or(0, |a| a.3);
+        // SAFETY: the first array lies `off` bytes into the batch.
+        Ok((unsafe { bytes.as_ptr().sub(off) }, b.layout().total_len))
+    }
+}
+
+#[pymethods]
+impl Batch {
+    #[getter]
+    fn index(&self) -> u64 {
+        self.got.index
+    }
+    /// Offline items (the first `offline` of the batch).
+    #[getter]
+    fn offline(&self) -> u32 {
+        self.got.offline
+    }
+    /// Online items (the rest).
+    #[getter]
+    fn online(&self) -> u32 {
+        self.got.online
+    }
+    /// The experiment's environment steps when the daemon sampled it.
+    #[getter]
+    fn env_steps(&self) -> u64 {
+        self.got.env_steps
+    }
+    fn __len__(&self) -> usize {
+        self.batch_size
+    }
+    /// (address, bytes) of the batch in the shared-memory response.
+    fn buffer_range(&self) -> PyResult<(usize, usize)> {
+        let (p, n) = self.base()?;
+        Ok((p as usize, n))
+    }
+    fn keys(&self) -> Vec<String> {
+        self.arrays.iter().map(|a| a.0.clone()).collect()
+    }
+
+    /// Every array, as read-only numpy views of the shared memory.
+    fn arrays<'py>(slf: &Bound<'py, Self>) -> PyResult<Bound<'py, PyDict>> {
+        let py = slf.py();
+        let me = slf.borrow();
+        let (base, _) = me.base()?;
+        let d = PyDict::new(py);
+        for (name, dt, shape, off) in me.arrays.iter() {
+            // SAFETY: the layout puts this array `off` bytes into the batch,
+            // 64-byte aligned, inside the response that `slf` holds on loan
+            // for as long as the view (whose base it is) lives.
+            let a = unsafe { view(py, *dt, shape, base.add(*off), false, slf.as_any())? };
+            d.set_item(name, a)?;
+        }
+        Ok(d)
+    }
+
+    fn __getitem__<'py>(slf: &Bound<'py, Self>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+        let py = slf.py();
+        let me = slf.borrow();
+        let (base, _) = me.base()?;
+        let (_, dt, shape, off) = me.arrays.iter().find(|a| a.0 == name).ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
+        // SAFETY: as in `arrays`.
+        unsafe { view(py, *dt, shape, base.add(*off), false, slf.as_any()) }
+    }
+}
+
+/// Publishes policy parameters on an experiment's params channel.
+#[pyclass(unsendable, module = "raed._raed")]
+struct ParamsWriter {
+    p: ParamsPublisher,
+}
+
+#[pymethods]
+impl ParamsWriter {
+    #[new]
+    fn new(root: PathBuf, experiment: &str) -> PyResult<ParamsWriter> {
+        Ok(ParamsWriter { p: ParamsPublisher::open(&root, experiment).map_err(err)? })
+    }
+    /// Publishes `data` as version `version`.
+    fn publish(&self, version: u64, data: &[u8]) -> PyResult<()> {
+        self.p.publish(version, data).map_err(err)
+    }
+    /// Hands the newest parameters to readers that joined since.
+    fn refresh(&self) -> PyResult<()> {
+        self.p.refresh().map_err(err)
+    }
+}
+
+/// Reads the newest parameters of an experiment.
+#[pyclass(unsendable, module = "raed._raed")]
+struct ParamsListener {
+    r: ParamsReader,
+}
+
+#[pymethods]
+impl ParamsListener {
+    #[new]
+    fn new(root: PathBuf, experiment: &str) -> PyResult<ParamsListener> {
+        Ok(ParamsListener { r: ParamsReader::open(&root, experiment).map_err(err)? })
+    }
+    /// (version, bytes) of the newest parameters published since the last
+    /// call, or None. Never blocks.
+    fn latest<'py>(&mut self, py: Python<'py>) -> PyResult<Option<(u64, Bound<'py, PyBytes>)>> {
+        Ok(self.r.latest().map_err(err)?.map(|(v, b)| (v, PyBytes::new(py, &b))))
+    }
+    #[getter]
+    fn version(&self) -> Option<u64> {
+        self.r.version()
+    }
+}
+
+/// An archive opened by memory map (read-only).
+#[pyclass(unsendable, module = "raed._raed")]
+struct ArchiveReader {
+    a: Archive,
+}
+
+#[pymethods]
+impl ArchiveReader {
+    #[new]
+    fn new(dir: PathBuf) -> PyResult<ArchiveReader> {
+        Ok(ArchiveReader { a: Archive::open(&dir).map_err(|e| ArchiveError::new_err(e.to_string()))? })
+    }
+    #[getter]
+    fn id(&self) -> String {
+        self.a.id().to_string()
+    }
+    #[getter]
+    fn steps(&self) -> u64 {
+        self.a.steps()
+    }
+    #[getter]
+    fn sealed(&self) -> bool {
+        self.a.is_sealed()
+    }
+    fn schema(&self) -> String {
+        schema_json(self.a.schema())
+    }
+    /// The archive's metadata (experiment, lineage, tags, ...) as JSON.
+    fn meta(&self) -> String {
+        serde_json::to_string(self.a.meta()).expect("meta serialises")
+    }
+    /// Committed episodes: (position, first_step, length, terminal, return).
+    fn episodes(&self) -> PyResult<Vec<(u64, u64, u64, bool, f64)>> {
+        let r = self.a.records().map_err(|e| ArchiveError::new_err(e.to_string()))?;
+        Ok(r.iter().map(|e| (e.position, e.first_step, e.length, e.end == EpisodeEnd::Terminal, e.episode_return)).collect())
+    }
+    /// One column of every committed step, `[steps, *shape]`, a read-only
+    /// view of the mapped file.
+    fn column<'py>(slf: &Bound<'py, Self>, name: &str) -> PyResult<Bound<'py, PyAny>> {
+        let py = slf.py();
+        let me = slf.borrow();
+        let f = me.a.schema().columns().into_iter().find(|f| f.name == name).ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
+        let bytes = me.a.column_by_name(name).ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
+        let steps = me.a.steps() as usize;
+        let n = steps * f.stride();
+        if bytes.len() < n {
+            return Err(ArchiveError::new_err(format!("column {name}: {} bytes mapped, {n} committed", bytes.len())));
+        }
+        let mut shape = vec![steps];
+        shape.extend(&f.shape);
+        if steps == 0 || (bytes.as_ptr() as usize) % f.dtype.size() != 0 {
+            // Nothing mapped (or, never in practice, misaligned): a copy.
+            let out = numpy::PyArray1::<u8>::from_slice(py, &bytes[..n]);
+            return out.call_method1("view", (descr(py, f.dtype),))?.call_method1("reshape", (shape,));
+        }
+        // SAFETY: `n` bytes of committed steps lie at the mapping, which the
+        // archive (owned by `slf`, the view's base) keeps mapped; committed
+        // steps never change.
+        unsafe { view(py, f.dtype, &shape, bytes.as_ptr(), false, slf.as_any()) }
+    }
+}
+
+#[pymodule]
+fn _raed(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    let py = m.py();
+    m.add_function(wrap_pyfunction!(parse_schema, m)?)?;
+    m.add_function(wrap_pyfunction!(default_root, m)?)?;
+    m.add_class::<Client>()?;
+    m.add_class::<Writer>()?;
+    m.add_class::<Stream>()?;
+    m.add_class::<Batch>()?;
+    m.add_class::<ParamsWriter>()?;
+    m.add_class::<ParamsListener>()?;
+    m.add_class::<ArchiveReader>()?;
+    m.add("RaedError", py.get_type::<RaedError>())?;
+    m.add("NoDaemonError", py.get_type::<NoDaemonError>())?;
+    m.add("DaemonGoneError", py.get_type::<DaemonGoneError>())?;
+    m.add("RefusedError", py.get_type::<RefusedError>())?;
+    m.add("StreamClosedError", py.get_type::<StreamClosedError>())?;
+    m.add("NoBatchError", py.get_type::<NoBatchError>())?;
+    m.add("RaedTimeoutError", py.get_type::<RaedTimeoutError>())?;
+    m.add("RaedPermissionError", py.get_type::<RaedPermissionError>())?;
+    m.add("ArchiveError", py.get_type::<ArchiveError>())?;
+    Ok(())
+}
