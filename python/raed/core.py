@@ -131,7 +131,7 @@ class Client:
     def call(self, op: str, **fields: Any) -> Any:
         """One control request (``op`` and its fields, as the daemon's
         protocol names them); the daemon's answer as Python values."""
-        return json.loads(self._c.call(json.dumps({"op": op, **fields})))
+        return json.loads(self._c.call(json.dumps({"op": op, **fields}, allow_nan=False)))
 
     def create_experiment(
         self,
@@ -172,6 +172,11 @@ class Client:
                 if ratio is not None:
                     raise ValueError("ratio without offline data: give offline= or selection=")
                 schedule = {"schedule": "online_only"}
+        import math
+
+        for k, v in (("samples_per_insert", samples_per_insert), ("error_buffer", error_buffer)):
+            if v is not None and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{k} = {v}: must be a finite number above 0")
         rate: dict[str, Any] = {"lockstep": bool(lockstep)}
         for k, v in (("min_size_to_sample", min_size), ("samples_per_insert", samples_per_insert), ("error_buffer", error_buffer), ("max_wait_ms", max_wait_ms)):
             if v is not None:

@@ -31,15 +31,15 @@ use std::os::raw::{c_int, c_void};
 use std::path::PathBuf;
 use std::time::Duration;
 
-create_exception!(_raed, RaedError, PyException, "Any error of raed; the message carries the daemon's or the client's reason.");
-create_exception!(_raed, NoDaemonError, RaedError, "No raed daemon answers on the data root.");
-create_exception!(_raed, DaemonGoneError, RaedError, "The daemon this client talked to was killed or crashed.");
-create_exception!(_raed, RefusedError, RaedError, "The daemon refused the request (unknown experiment, schema mismatch, bad value, ...): the message is its reason.");
-create_exception!(_raed, StreamClosedError, RaedError, "The batch stream was closed (the experiment closed, or the daemon stopped).");
-create_exception!(_raed, NoBatchError, RaedError, "The daemon could not serve this batch (rate limiter, no data yet); the stream stays usable.");
-create_exception!(_raed, RaedTimeoutError, RaedError, "A wait for the daemon ran past its timeout.");
-create_exception!(_raed, RaedPermissionError, RaedError, "The data root or its runtime directory belongs to someone else.");
-create_exception!(_raed, ArchiveError, RaedError, "An archive could not be opened or read.");
+create_exception!(raed, RaedError, PyException, "Any error of raed; the message carries the daemon's or the client's reason.");
+create_exception!(raed, NoDaemonError, RaedError, "No raed daemon answers on the data root.");
+create_exception!(raed, DaemonGoneError, RaedError, "The daemon this client talked to was killed or crashed.");
+create_exception!(raed, RefusedError, RaedError, "The daemon refused the request (unknown experiment, schema mismatch, bad value, ...): the message is its reason.");
+create_exception!(raed, StreamClosedError, RaedError, "The batch stream was closed (the experiment closed, or the daemon stopped).");
+create_exception!(raed, NoBatchError, RaedError, "The daemon could not serve this batch (rate limiter, no data yet); the stream stays usable.");
+create_exception!(raed, RaedTimeoutError, RaedError, "A wait for the daemon ran past its timeout.");
+create_exception!(raed, RaedPermissionError, RaedError, "The data root or its runtime directory belongs to someone else.");
+create_exception!(raed, ArchiveError, RaedError, "An archive could not be opened or read.");
 
 fn err(e: IpcError) -> PyErr {
     let msg = e.to_string();

@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 pub use crate::wire::{BatchStatus, ResponseHeader, RESPONSE_HEADER_LEN};
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
+type Service = iceoryx2::service::port_factory::request_response::PortFactory<Svc, [u8], (), [u8], ()>;
 
 /// One received batch, held in shared memory until dropped.
 pub struct ReceivedBatch {
@@ -48,7 +49,11 @@ impl ReceivedBatch {
 /// A stream of batches from the daemon.
 pub struct BatchStream {
     _node: Node<Svc>,
+    svc: Service,
     client: Client<Svc, [u8], (), [u8], ()>,
+    /// Why the stream ended, once the daemon said so: later calls answer
+    /// at once instead of waiting on requests nobody serves.
+    closed: Option<String>,
     info: StreamInfo,
     layout: std::sync::Arc<BatchLayout>,
     pending: VecDeque<Pending>,
@@ -75,7 +80,7 @@ impl BatchStream {
             .create()
             .map_err(ipc_err("stream client"))?;
         let layout = std::sync::Arc::new(info.layout.clone());
-        let mut s = BatchStream { _node: node, client, info, layout, pending: VecDeque::new(), prefetch, timeout, watch: control.watch() };
+        let mut s = BatchStream { _node: node, svc, client, closed: None, info, layout, pending: VecDeque::new(), prefetch, timeout, watch: control.watch() };
         while s.pending.len() < s.prefetch {
             s.request()?;
         }
@@ -106,6 +111,9 @@ impl BatchStream {
     /// (transient ones: the rate limiter, no data yet; the stream stays
     /// usable) and reason; a closed stream is [`IpcError::StreamClosed`].
     pub fn next(&mut self) -> Result<ReceivedBatch, IpcError> {
+        if let Some(why) = &self.closed {
+            return Err(IpcError::StreamClosed(why.clone()));
+        }
         if self.pending.is_empty() {
             self.request()?;
         }
@@ -115,10 +123,14 @@ impl BatchStream {
             if let Some(r) = front.receive().map_err(ipc_err("receive a batch"))? {
                 break r;
             }
-            if !front.is_connected() && !front.has_response() {
-                // Closed by the daemon, or the daemon is gone.
+            // Closed by the daemon, or the daemon is gone. A request sent
+            // after the daemon dropped the stream's server can still look
+            // connected: the service's server count says it is not.
+            if !front.has_response() && (!front.is_connected() || self.svc.dynamic_config().number_of_servers() == 0) {
                 self.watch.check_now()?;
-                return Err(IpcError::StreamClosed("the daemon closed the stream".into()));
+                let why = "the daemon closed the stream".to_string();
+                self.closed = Some(why.clone());
+                return Err(IpcError::StreamClosed(why));
             }
             self.watch.check()?;
             if start.elapsed() > self.timeout {
@@ -134,7 +146,12 @@ impl BatchStream {
         let h = ResponseHeader::decode(p).map_err(|e| IpcError::Protocol(e.to_string()))?;
         match h.status {
             BatchStatus::Ok => {}
-            BatchStatus::Closed => return Err(IpcError::StreamClosed(h.reason(p))),
+            BatchStatus::Closed => {
+                let why = h.reason(p);
+                self.closed = Some(why.clone());
+                self.pending.clear();
+                return Err(IpcError::StreamClosed(why));
+            }
             status => return Err(IpcError::NoBatch { status, reason: h.reason(p) }),
         }
         Ok(ReceivedBatch { response: resp, layout: self.layout.clone(), index: h.index, offline: h.offline, online: h.online, env_steps: h.env_steps, offset: RESPONSE_HEADER_LEN + h.pad as usize })

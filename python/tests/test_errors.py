@@ -1,0 +1,185 @@
+"""Every failure reaches Python as an exception carrying the reason; none
+is a crash."""
+
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+
+import numpy as np
+import pytest
+
+import raed
+
+SCHEMA = "x:f32[3];action:f32[1]"
+
+
+def fill(c, name, episodes=3, length=20):
+    with c.writer(name) as w:
+        for e in range(episodes):
+            for t in range(length):
+                w.append(x=np.full(3, t, np.float32), action=[0.0], reward=1.0)
+            w.append(x=np.zeros(3, np.float32))
+            w.end_episode(terminal=True)
+
+
+def test_no_daemon(root):
+    with pytest.raises(raed.NoDaemonError, match="no raed daemon answers on"):
+        raed.connect(root)
+    # Nothing was made on the root by trying.
+    assert list(root.iterdir()) == []
+
+
+def test_unknown_experiment(daemon):
+    c = daemon.client()
+    with pytest.raises(raed.RefusedError, match="nope"):
+        c.writer("nope")
+    with pytest.raises(raed.RefusedError, match="nope"):
+        c.stream("nope")
+    with pytest.raises(raed.RefusedError, match="nope"):
+        c.close_experiment("nope")
+
+
+def test_schema_mismatch_and_bad_steps(daemon):
+    c = daemon.client()
+    c.create_experiment("a", SCHEMA)
+    fill(c, "a")
+    c.close_experiment("a")
+    # Offline data of another schema: the daemon names the field.
+    with pytest.raises(raed.RefusedError) as e:
+        c.create_experiment("b", "x:f32[4];action:f32[1]", offline="names:a")
+    print(e.value)
+    assert "`x`" in str(e.value) or "x:" in str(e.value) or "field x" in str(e.value), str(e.value)
+    with pytest.raises(ValueError, match="unknown dtype"):
+        c.create_experiment("c", "x:f99[4];action:f32[1]")
+    c.create_experiment("d", SCHEMA, max_wait_ms=300)
+    with c.writer("d") as w:
+        with pytest.raises(ValueError, match="shape"):
+            w.append(x=np.zeros(4, np.float32), action=[0.0])
+        with pytest.raises(ValueError, match="unknown fields"):
+            w.append(x=np.zeros(3, np.float32), action=[0.0], y=1)
+        with pytest.raises(ValueError, match="without field"):
+            w.append(action=[0.0])
+        with pytest.raises(ValueError, match="no episode in progress"):
+            w.end_episode()
+        w.append(x=np.zeros(3, np.float32))
+        w.end_episode()
+    # One step is no transition: the daemon says why there is no batch, and
+    # the stream stays usable.
+    s = c.stream("d", batch_size=4, n=1)
+    with pytest.raises(raed.NoBatchError, match="no complete online item"):
+        s.next()
+    fill(c, "d")
+    for _ in range(3):  # the requests in flight were answered before the fill
+        try:
+            b = s.next()
+            break
+        except raed.NoBatchError:
+            pass
+    with pytest.raises(KeyError):
+        b["obs/y"]
+
+
+def test_closed_stream_ends_iteration(daemon):
+    c = daemon.client()
+    c.create_experiment("e", SCHEMA)
+    fill(c, "e")
+    s = c.stream("e", batch_size=8, n=1)
+    s.next()
+    c.close_experiment("e")
+    with pytest.raises(raed.StreamClosedError):
+        for _ in range(100):
+            s.next()
+    # As an iterator it simply stops.
+    c.create_experiment("f", SCHEMA)
+    fill(c, "f")
+    s = c.stream("f", batch_size=8, n=1)
+    it = iter(s)
+    next(it)
+    c.close_experiment("f")
+    assert sum(1 for _ in it) <= 16
+    s.close()
+    with pytest.raises(raed.StreamClosedError, match="closed"):
+        s.next()
+
+
+def test_writer_after_close(daemon):
+    c = daemon.client()
+    c.create_experiment("g", SCHEMA)
+    w = c.writer("g")
+    w.close()
+    w.close()
+    with pytest.raises(raed.RaedError, match="closed"):
+        w.append(x=np.zeros(3, np.float32), action=[0.0])
+
+
+def test_a_killed_daemon_is_noticed_mid_stream(daemon):
+    c = daemon.client()
+    c.create_experiment("k", SCHEMA, min_size=10_000, max_wait_ms=60_000)
+    fill(c, "k", episodes=1)
+    s = c.stream("k", batch_size=8, n=1, timeout=60)
+    w = c.writer("k")
+    daemon.kill()
+    t = time.monotonic()
+    with pytest.raises(raed.DaemonGoneError, match=f"pid {daemon.proc.pid}"):
+        s.next()
+    assert time.monotonic() - t < 10
+    with pytest.raises(raed.DaemonGoneError):
+        for _ in range(10_000):
+            w.append(x=np.zeros(3, np.float32), action=[0.0])
+    with pytest.raises(raed.RaedError):
+        c.status()
+
+
+USE_AFTER_RELEASE = textwrap.dedent(r"""
+    import gc, sys, numpy as np, raed
+    c = raed.connect(sys.argv[1])
+    s = c.stream("u", batch_size=32, n=1)
+    b = s.next()
+    obs, key = b["obs/x"], b["key"]
+    want = obs.copy()
+    step = b.step() if hasattr(b, "step") else None
+    del b
+    gc.collect()
+    # Many batches later, and after the stream is closed, the kept arrays
+    # still hold their batch's memory: the same values, no crash.
+    for _ in range(200):
+        s.next()
+    s.close()
+    del s
+    gc.collect()
+    assert np.array_equal(obs, want), "a kept array changed"
+    assert obs.sum() == want.sum() and key.shape == (32,)
+    # A step view used after the writer moved on is read-only, not a write
+    # into someone else's chunk.
+    w = c.writer("u")
+    st = w.step()
+    st["x"][:] = 1.0
+    view = st["x"]
+    w.append(x=np.zeros(3, np.float32), action=[0.0])
+    try:
+        view[:] = 2.0
+    except ValueError:
+        print("retired")
+    w.close()
+    print("ok")
+""")
+
+
+def test_arrays_outlive_their_batch_and_stream_without_a_crash(daemon):
+    c = daemon.client()
+    c.create_experiment("u", SCHEMA)
+    fill(c, "u")
+    r = subprocess.run([sys.executable, "-c", USE_AFTER_RELEASE, str(daemon.root)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, f"exit {r.returncode} (a negative code is a signal): {r.stderr}"
+    assert r.stdout.split() == ["retired", "ok"], r.stdout + r.stderr
+
+
+def test_non_finite_rates_are_refused_before_sending(daemon):
+    c = daemon.client()
+    with pytest.raises(ValueError, match="finite"):
+        c.create_experiment("n", SCHEMA, samples_per_insert=float("nan"))
+    with pytest.raises(ValueError, match="timeout"):
+        raed.Stream(c, "n", timeout=float("inf"))
