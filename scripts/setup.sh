@@ -9,9 +9,10 @@
 #                             for plots (fonts-dejavu-core), numpy
 #   scripts/setup.sh --test   also Python dm_control 1.0.50 on mujoco 3.17.0,
 #                             the reference the task tests compare against,
-#                             and PyTorch 2.15.0 in the venv (the policy
-#                             exporter's test and the Python examples)
-#   scripts/setup.sh --torch  PyTorch without the test reference
+#                             and PyTorch 2.15.0 with TorchRL 0.15.0 in the
+#                             venv (the Python tests of the policy exporter,
+#                             the torch helpers and the TorchRL path)
+#   scripts/setup.sh --torch  those without the test reference
 #
 # Both also build the Python package `raed` (python/, PyO3 + maturin) into
 # the project's virtual environment .deps/venv with numpy, pytest,
@@ -117,7 +118,7 @@ fi
 # run only rebuilds the package (incremental, seconds).
 VENV="$deps/venv"
 PY_PINS=(numpy==2.4.6 maturin==1.16.0 pytest==9.2.0 gymnasium==1.4.0 dm-env==2.0)
-TORCH_PINS=(torch==2.15.0)
+TORCH_PINS=(torch==2.15.0 torchrl==0.15.0 tensordict==0.15.7)
 if [ ! -x "$VENV/bin/python" ]; then
     echo "setup: Python virtual environment in .deps/venv"
     rm -rf "$VENV"

@@ -1,7 +1,12 @@
 #!/usr/bin/env bash
 # Sets up (with the Python dm_control reference the task tests compare
-# against) and runs the whole test suite.
+# against, and PyTorch for the Python tests) and runs the whole test suite:
+# the workspace's Rust tests, then the Python package's pytest tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh --test
-exec cargo test --workspace --locked "$@"
+cargo test --workspace --locked "$@"
+# The Python package's tests (python/tests), against the daemon and actors
+# cargo just built.
+target="${CARGO_TARGET_DIR:-target}"
+RAED_BIN_DIR="$(cd "$target" && pwd)/debug" exec .deps/venv/bin/python -m pytest -q python/tests
