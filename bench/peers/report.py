@@ -10,8 +10,8 @@ import sys
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 REPO = os.path.dirname(os.path.dirname(HERE))
-NAMES = {"raed": "raed", "raed-lib": "raed library, in process", "torchrl": "TorchRL", "cpprb": "cpprb", "sb3": "Stable-Baselines3", "reverb": "Reverb (dm-reverb)"}
-ORDER = ["raed", "raed-lib", "torchrl", "cpprb", "sb3", "reverb"]
+NAMES = {"raed": "raed", "raed-python": "raed (Python client)", "raed-lib": "raed library, in process", "torchrl": "TorchRL", "cpprb": "cpprb", "sb3": "Stable-Baselines3", "reverb": "Reverb (dm-reverb)"}
+ORDER = ["raed", "raed-python", "raed-lib", "torchrl", "cpprb", "sb3", "reverb"]
 SHAPES = {"state": "state: obs f32[24], action f32[6]", "vision": "vision: obs u8[84,84,3], action f32[6]"}
 
 
@@ -189,6 +189,15 @@ def main():
             w(f"| {NAMES[s]} | {rr[0]['batches']:,} | {spread(v)} | {spread(g)} | {fmt(raed_b / med(v))}× | {spread([100 * x for x in share], 2)}% |")
         if rf:
             w(f"\nRandom-gather memcpy of the same bytes, this run: {rf['sample']:.2f} GB/s.\n")
+        pr = by.get(("raed-python", shape))
+        if pr:
+            over = [r["overhead_us"] for r in pr]
+            layer = [r["layer_us"] for r in pr]
+            w(f"Python client: {spread([r['batches_per_s'] for r in pr])} batches/s against the Rust client's "
+              f"{spread([r['rust_batches_per_s'] for r in pr])} on the same experiment, one after the other; the Python "
+              f"layer adds {spread(over, 2)} µs per batch (1/rate difference; target < 20 µs: "
+              f"**{'met' if med(over) < 20 else 'not met'}**), of which wrapping the batch's {pr[0]['arrays']} arrays as "
+              f"numpy views costs {spread(layer, 2)} µs (timed alone on a held batch).\n")
         if peers_b:
             bp = max(peers_b, key=peers_b.get)
             best[shape] = (bp, raed_b / peers_b[bp], raed_b * 256 * ib / 1e9 / rf["sample"] if rf else float("nan"))

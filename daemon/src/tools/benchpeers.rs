@@ -291,6 +291,7 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         let daemon_after_insert = proc_kb(daemon.0.id(), "VmRSS");
         let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
         let sample_s = v["seconds"].as_f64().unwrap_or(f64::INFINITY);
+        let py = python_learner(&root, &name, batches)?;
         let inproc = inprocess_bps(&root, &offline_id, created["ring"].as_str().unwrap_or_default(), &sch, batches)?;
         let daemon_rss = proc_kb(daemon.0.id(), "VmRSS").max(daemon_after_insert);
         let shm = shm_used().saturating_sub(shm0);
@@ -315,6 +316,15 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             "system": "raed-lib", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": inproc,
             "how": "raed_client's Sampler in the consumer's own process over the mapped offline archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 5-step batches",
         }));
+        if let Some(p) = py {
+            let pbps = batches as f64 / p["seconds"].as_f64().unwrap_or(f64::INFINITY);
+            out.push(json!({
+                "system": "raed-python", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": pbps,
+                "offline_share": p["offline_share"], "layer_us": p["layer_us"], "arrays": p["arrays"],
+                "overhead_us": (1.0 / pbps - 1.0 / bps) * 1e6, "rust_batches_per_s": bps, "learner_peak": p["hwm"],
+                "how": "a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment right after the Rust learner; each batch a raed.Batch whose arrays are numpy views of the shared memory",
+            }));
+        }
         c.call(&ControlRequest::CloseExperiment { name: name.clone() }).map_err(|e| anyhow!("{e}"))?;
         drop(c);
         drop(daemon);
@@ -325,6 +335,22 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         }
     }
     Ok(out)
+}
+
+/// The Python learner (bench/peers/raed_python.py, compiled in) with the
+/// interpreter `$RAED_PYTHON` (one that imports `raed`: .deps/venv/bin/python
+/// after scripts/setup.sh); None when it is not set.
+fn python_learner(root: &Path, exp: &str, batches: u64) -> Result<Option<Value>> {
+    let Some(python) = std::env::var_os("RAED_PYTHON").filter(|p| !p.is_empty()) else { return Ok(None) };
+    let child = std::process::Command::new(&python)
+        .args(["-c", include_str!("../../../bench/peers/raed_python.py")])
+        .arg(root)
+        .arg(exp)
+        .arg(batches.to_string())
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .map_err(|e| anyhow!("RAED_PYTHON={}: {e}", python.to_string_lossy()))?;
+    role_result(child).map(Some)
 }
 
 /// The same mixed batches sampled in this process (the library path):
