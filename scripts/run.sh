@@ -6,7 +6,8 @@
 #     experiment on cartpole.swingup with 64x64 pixels, filled by two
 #     rae-actor processes (random policy) and sealed; then an experiment
 #     that replays it at 1/2 while two more actors publish and one learner
-#     process receives mixed batches; `raed status`; the experiment is
+#     process receives mixed batches, then a Python learner (the `raed`
+#     package) and a Gymnasium actor in Python; `raed status`; the experiment is
 #     closed (its archive sealed) and the daemon stopped; it prints the
 #     realised mix;
 #  3. a study (`raed run studies/quick.toml`): SAC on cartpole.balance, a
@@ -60,6 +61,8 @@ for k in 2 3; do
     PIDS+=($!)
 done
 "$BIN/examples/minimal_learner" "$ROOT" "$NAME" --batches 50 --batch-size 256 2>/dev/null | sed 's/^/learner: /'
+echo "the same from Python (python/examples/quickstart.py), then a Gymnasium actor in Python:"
+.deps/venv/bin/python python/examples/quickstart.py --experiment "$NAME" --batches 50 | sed 's/^/  python: /'
 for p in "${PIDS[@]}"; do wait "$p"; done
 "$BIN/raed" status
 "$BIN/raed" experiment close "$NAME" >/dev/null
