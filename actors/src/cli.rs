@@ -107,16 +107,26 @@ where
 {
     let a = Args::parse_from(args);
     if a.list_tasks {
-        println!("{:<26} {:>7} {:>6} {:>7}  observations", "task", "actions", "repeat", "steps");
+        // Written, not println!ed: a reader that stops early (`| head`)
+        // ends the listing instead of panicking on the closed pipe.
+        use std::io::Write;
+        let mut out = std::io::stdout().lock();
+        let mut say = |line: String| writeln!(out, "{line}").is_ok();
+        if !say(format!("{:<26} {:>7} {:>6} {:>7}  observations", "task", "actions", "repeat", "steps")) {
+            return ExitCode::SUCCESS;
+        }
         for t in crate::tasks::names() {
-            match Env::new(&EnvConfig::new(t, 0)) {
+            let line = match Env::new(&EnvConfig::new(t, 0)) {
                 Ok(env) => {
                     let obs: Vec<String> =
                         env.observation_spec().iter().map(|f| format!("{}{:?}", f.name, f.shape)).collect();
                     let steps = env.step_limit();
-                    println!("{t:<26} {:>7} {:>6} {steps:>7}  {}", env.action_spec().len(), env.n_sub_steps(), obs.join(" "));
+                    format!("{t:<26} {:>7} {:>6} {steps:>7}  {}", env.action_spec().len(), env.n_sub_steps(), obs.join(" "))
                 }
-                Err(e) => println!("{t:<26} cannot load: {e}"),
+                Err(e) => format!("{t:<26} cannot load: {e}"),
+            };
+            if !say(line) {
+                break;
             }
         }
         return ExitCode::SUCCESS;

@@ -204,3 +204,19 @@ def test_a_writer_and_a_learner_share_a_process(daemon):
     t.join(60)
     assert not t.is_alive() and len(got) == 30
     assert got == sorted(got)
+
+
+def test_sequences_and_frame_stacks(daemon):
+    c = daemon.client()
+    c.create_experiment("sq", SCHEMA)
+    with c.writer("sq") as w:
+        write_episodes(w, episodes=3, length=20)
+    b = c.stream("sq", batch_size=8, sequence=4).next()
+    assert b["obs/g_f32"].shape == (8, 4, 4) and b["flags"].shape == (8, 4)
+    for i, k in enumerate(b.key):
+        for t in range(4):
+            np.testing.assert_array_equal(b["obs/g_f32"][i, t], value("g_f32", np.float32, (4,), int(k) + t))
+    b = c.stream("sq", batch_size=8, n=1, frame_stack={"a_u8": 3}).next()
+    assert b["obs/a_u8"].shape == (8, 3, 2, 3, 3) and b["obs/g_f32"].shape == (8, 4)
+    for i, k in enumerate(b.key):
+        np.testing.assert_array_equal(b["obs/a_u8"][i, 2], value("a_u8", np.uint8, (2, 3, 3), int(k)))
