@@ -213,32 +213,33 @@ def main():
             w(f"| {NAMES[s]} | {gb(med([r['rss_bytes'] for r in rr]))} | {detail} | {gb(med([r.get('disk_bytes', 0) for r in rr]))} | {gb(med([r.get('shm_bytes', 0) for r in rr]))} |")
         w("")
 
-    w("### Open a 1e7-step offline dataset and sample the first batch (state shape)\n")
-    w("| system | saved as | steps | open + first batch, s | peer / raed | bytes on disk | RSS of the process |")
-    w("|---|---|---|---|---|---|---|")
-    saved = {"raed": "sealed archive (columns, mmap)", "torchrl": "`ReplayBuffer.dumps` (memmap directory) → `loads`",
-             "cpprb": "`save_transitions(safe=True)` (.npz) → `load_transitions`", "sb3": "pickle (`save_to_pkl`, what `save_replay_buffer` does) → `load_from_pkl`"}
-    raed_open = med([r["open_first_batch_s"] for r in by.get(("raed", "open"), [])]) if ("raed", "open") in by else float("nan")
-    for s in systems:
-        rr = by.get((s, "open"))
-        if not rr:
-            continue
-        ok = [r["open_first_batch_s"] for r in rr if "open_first_batch_s" in r]
-        capped = [r for r in rr if "capped_s" in r]
-        errs = [r for r in rr if "error" in r]
-        if ok:
-            t = spread(ok) + (f"; {len(capped)} of {len(rr)} runs > {capped[0]['capped_s']:.0f} s" if capped else "")
-            ratio = f"{fmt(med(ok) / raed_open)}×" if s != "raed" else "1×"
-        elif capped:
-            t, ratio = f"> {capped[0]['capped_s']:.0f} s (capped)", f"> {fmt(capped[0]['capped_s'] / raed_open)}×"
-        else:
-            t, ratio = "failed: " + (errs[0]["error"].strip().splitlines() or ["?"])[-1][:200] if errs else "?", "n/a"
-        steps = int(next((r["steps"] for r in rr if "steps" in r), 0))
-        rss = med([r["rss_bytes"] for r in rr if "rss_bytes" in r]) if ok else float("nan")
-        w(f"| {NAMES[s]} | {saved.get(s, '')} | {steps:,} | {t} | {ratio} | {gb(rr[0].get('disk_bytes', 0))} | {gb(rss) if rss == rss else 'n/a'} |")
-    if "reverb" in systems:
-        w("| Reverb (dm-reverb) | not measured | | | | | |")
-    w("")
+    if any(k[1] == "open" for k in by):
+        w("### Open a 1e7-step offline dataset and sample the first batch (state shape)\n")
+        w("| system | saved as | steps | open + first batch, s | peer / raed | bytes on disk | RSS of the process |")
+        w("|---|---|---|---|---|---|---|")
+        saved = {"raed": "sealed archive (columns, mmap)", "torchrl": "`ReplayBuffer.dumps` (memmap directory) → `loads`",
+                 "cpprb": "`save_transitions(safe=True)` (.npz) → `load_transitions`", "sb3": "pickle (`save_to_pkl`, what `save_replay_buffer` does) → `load_from_pkl`"}
+        raed_open = med([r["open_first_batch_s"] for r in by.get(("raed", "open"), [])]) if ("raed", "open") in by else float("nan")
+        for s in systems:
+            rr = by.get((s, "open"))
+            if not rr:
+                continue
+            ok = [r["open_first_batch_s"] for r in rr if "open_first_batch_s" in r]
+            capped = [r for r in rr if "capped_s" in r]
+            errs = [r for r in rr if "error" in r]
+            if ok:
+                t = spread(ok) + (f"; {len(capped)} of {len(rr)} runs > {capped[0]['capped_s']:.0f} s" if capped else "")
+                ratio = f"{fmt(med(ok) / raed_open)}×" if s != "raed" else "1×"
+            elif capped:
+                t, ratio = f"> {capped[0]['capped_s']:.0f} s (capped)", f"> {fmt(capped[0]['capped_s'] / raed_open)}×"
+            else:
+                t, ratio = "failed: " + (errs[0]["error"].strip().splitlines() or ["?"])[-1][:200] if errs else "?", "n/a"
+            steps = int(next((r["steps"] for r in rr if "steps" in r), 0))
+            rss = med([r["rss_bytes"] for r in rr if "rss_bytes" in r]) if ok else float("nan")
+            w(f"| {NAMES[s]} | {saved.get(s, '')} | {steps:,} | {t} | {ratio} | {gb(rr[0].get('disk_bytes', 0))} | {gb(rss) if rss == rss else 'n/a'} |")
+        if "reverb" in systems:
+            w("| Reverb (dm-reverb) | not measured | | | | | |")
+        w("")
 
     # Reverb install status
     w("### Reverb\n")
