@@ -125,6 +125,12 @@ unsafe fn view<'py>(py: Python<'py>, d: DType, shape: &[usize], data: *const u8,
     }
 }
 
+/// (name, dtype, shape, byte offset) of every array of a stream's batches.
+type Arrays = std::sync::Arc<Vec<(String, DType, Vec<usize>, usize)>>;
+
+/// (position, first step, length, terminal, return) of an episode.
+type EpisodeRow = (u64, u64, u64, bool, f64);
+
 fn schema_json(s: &Schema) -> String {
     serde_json::to_string(s).expect("a schema serialises")
 }
@@ -339,8 +345,7 @@ impl Writer {
 struct Stream {
     s: Option<BatchStream>,
     info: String,
-    /// (name, dtype, shape, offset) of every array.
-    arrays: std::sync::Arc<Vec<(String, DType, Vec<usize>, usize)>>,
+    arrays: Arrays,
     batch_size: usize,
 }
 
@@ -384,7 +389,7 @@ impl Stream {
 #[pyclass(unsendable, module = "raed._raed")]
 struct Batch {
     got: ReceivedBatch,
-    arrays: std::sync::Arc<Vec<(String, DType, Vec<usize>, usize)>>,
+    arrays: Arrays,
     batch_size: usize,
 }
 
@@ -535,7 +540,7 @@ impl ArchiveReader {
         serde_json::to_string(self.a.meta()).expect("meta serialises")
     }
     /// Committed episodes: (position, first_step, length, terminal, return).
-    fn episodes(&self) -> PyResult<Vec<(u64, u64, u64, bool, f64)>> {
+    fn episodes(&self) -> PyResult<Vec<EpisodeRow>> {
         let r = self.a.records().map_err(|e| ArchiveError::new_err(e.to_string()))?;
         Ok(r.iter().map(|e| (e.position, e.first_step, e.length, e.end == EpisodeEnd::Terminal, e.episode_return)).collect())
     }
