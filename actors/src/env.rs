@@ -426,6 +426,7 @@ fn action_spec_of(physics: &Physics) -> ActionSpec {
         // SAFETY: i < nu; ctrlrange has 2·nu entries.
         let limited = unsafe { *m.actuator_ctrllimited.add(i) };
         if limited {
+            // SAFETY: as above, entries 2i and 2i + 1 < 2·nu.
             unsafe {
                 minimum[i] = *m.actuator_ctrlrange.add(2 * i);
                 maximum[i] = *m.actuator_ctrlrange.add(2 * i + 1);

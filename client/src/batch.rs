@@ -251,6 +251,7 @@ impl BatchBuf {
 
 // SAFETY: Block is plain bytes with no padding.
 unsafe impl bytemuck::Zeroable for Block {}
+// SAFETY: as above: 64 bytes, any bit pattern valid, Copy, repr(C).
 unsafe impl bytemuck::Pod for Block {}
 
 /// A read-only view of a batch in a byte buffer: arrays are read in place.

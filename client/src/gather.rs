@@ -53,6 +53,7 @@ pub struct BatchOut<'a> {
 // SAFETY: a BatchOut only hands out writes through `SamplerCore::fill`,
 // whose callers promise disjoint item ranges (see there).
 unsafe impl Send for BatchOut<'_> {}
+// SAFETY: as for Send: shared use writes disjoint item ranges only.
 unsafe impl Sync for BatchOut<'_> {}
 
 impl<'a> BatchOut<'a> {
@@ -130,6 +131,7 @@ impl Columns {
                 if s > 64 {
                     // SAFETY: inside the same step's bytes.
                     prefetch(unsafe { self.ptr(c, t).add(s - 1) });
+                    // SAFETY: as above, for step t + h.
                     prefetch(unsafe { self.ptr(c, th).add(s - 1) });
                 }
             }
@@ -214,6 +216,7 @@ pub struct SamplerCore {
 // the RingReader that the core owns; they are only read (ring data through
 // copies validated afterwards). Counters are atomics.
 unsafe impl Send for SamplerCore {}
+// SAFETY: as for Send: shared use only reads the maps and updates atomics.
 unsafe impl Sync for SamplerCore {}
 
 fn map_columns(consumer: &Schema, provider: &Schema) -> Vec<usize> {

@@ -150,6 +150,7 @@ struct RingView {
 // RingReader that holds it; all concurrent accesses go through atomics or
 // through copies validated afterwards.
 unsafe impl Send for RingView {}
+// SAFETY: as for Send: shared accesses are atomics or validated copies.
 unsafe impl Sync for RingView {}
 
 impl RingView {
@@ -198,6 +199,7 @@ pub struct RingWriter {
 
 fn shm_available(dir: &Path) -> Option<u64> {
     let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()).ok()?;
+    // SAFETY: statvfs is plain C data (integers): all zeros is a valid value.
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
     // SAFETY: `c` is a valid C string and `st` a valid out-pointer.
     let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };

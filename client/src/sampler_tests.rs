@@ -84,7 +84,7 @@ fn nstep_items_from_archives_match_the_reference() {
             spec = spec.with_frames("id", frames as u32);
         }
         let cfg = SamplerConfig { batch_size: 64, item: spec, schedule: Schedule::OfflineOnly, seed: 3 };
-        let mut s = Sampler::new(cfg, &schema, Some(offline_set(&[a.clone()])), None).unwrap();
+        let mut s = Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         for _ in 0..20 {
             let b = s.sample(&mut buf).unwrap();

@@ -35,6 +35,7 @@ struct OutPtr {
 // SAFETY: the pointer is to shared memory the dispatcher keeps loaned (and
 // mapped) until the job is done; parts write disjoint items of it.
 unsafe impl Send for OutPtr {}
+// SAFETY: as for Send: shared use writes disjoint items only.
 unsafe impl Sync for OutPtr {}
 
 /// A finished batch: the stream and job it belongs to, and whether every

@@ -143,8 +143,8 @@ fn pixel_critics_regress_through_the_encoder() {
     let feats = sac.critics.features(b.obs.clone(), b.pixels.clone());
     let (q1, _) = sac.critics.forward(feats, b.action.clone());
     let q1: Vec<f32> = q1.into_data().convert::<f32>().try_to_vec().unwrap();
-    for i in 0..8 {
-        assert!((q1[i] - hb.reward[i]).abs() < 0.1, "item {i}: {} vs {}", q1[i], hb.reward[i]);
+    for (i, (q, r)) in q1.iter().zip(&hb.reward).take(8).enumerate() {
+        assert!((q - r).abs() < 0.1, "item {i}: {q} vs {r}");
     }
     let conv_after: Vec<f32> = sac.critics.torso.encoder.as_ref().unwrap().stages[0].conv.weight.val().into_data().convert::<f32>().try_to_vec().unwrap();
     assert!(conv_before.iter().zip(&conv_after).any(|(a, b)| a != b), "the first convolution never moved");

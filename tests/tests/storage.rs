@@ -444,9 +444,9 @@ fn random_damage_never_panics() {
         let a = std::sync::Arc::new(a);
         let _ = a.records();
         let _ = a.return_stats();
-        let Ok(set) = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a.clone()]) else { continue };
+        let Ok(set) = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&a)) else { continue };
         for spec in [ItemSpec::nstep(5, 0.9).with_frames("img", 3), ItemSpec::sequence(3)] {
-            let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a.clone()]).unwrap();
+            let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&a)).unwrap();
             let cfg = SamplerConfig { batch_size: 16, item: spec, schedule: Schedule::OfflineOnly, seed: round };
             if let Ok(mut s) = Sampler::new(cfg, &schema, Some(set), None) {
                 let mut buf = BatchBuf::for_layout(s.layout());

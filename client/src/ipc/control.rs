@@ -131,6 +131,9 @@ fn default_prefetch() -> u32 {
 }
 
 /// Control requests.
+// One is built per call and serialised at once, never stored in bulk: the
+// size of the experiment variant costs nothing.
+#[allow(clippy::large_enum_variant)]
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "op", rename_all = "snake_case")]
 pub enum ControlRequest {

@@ -110,6 +110,9 @@ impl BatchStream {
     /// daemon could not serve is [`IpcError::NoBatch`] with its status code
     /// (transient ones: the rate limiter, no data yet; the stream stays
     /// usable) and reason; a closed stream is [`IpcError::StreamClosed`].
+    // Not `Iterator::next`: a stream's errors (the limiter, a closed stream,
+    // a gone daemon) are answers the caller acts on, not an end.
+    #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> Result<ReceivedBatch, IpcError> {
         if let Some(why) = &self.closed {
             return Err(IpcError::StreamClosed(why.clone()));

@@ -264,7 +264,7 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             ("ring", Schedule::OnlineOnly, false, true),
             ("mixed 1/2", Schedule::Constant { ratio: Ratio::HALF }, true, true),
         ] {
-            let off = if offline { Some(OfflineSet::resolve(&sel, &[archive.clone()])?) } else { None };
+            let off = if offline { Some(OfflineSet::resolve(&sel, std::slice::from_ref(&archive))?) } else { None };
             let on = if online { Some(RingReader::open(ring.path())?) } else { None };
             let cfg = SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), schedule, seed: 0 };
             let mut sampler = Sampler::new(cfg, &s.schema, off, on)?;

@@ -102,6 +102,7 @@ fn du(p: &Path) -> u64 {
 
 /// Bytes used in /dev/shm (statvfs).
 fn shm_used() -> u64 {
+    // SAFETY: statvfs is plain C data (integers): all zeros is a valid value.
     let mut s: libc::statvfs = unsafe { std::mem::zeroed() };
     // SAFETY: a valid C string and an out-parameter of the right type.
     if unsafe { libc::statvfs(c"/dev/shm".as_ptr(), &mut s) } != 0 {

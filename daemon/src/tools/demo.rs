@@ -82,9 +82,9 @@ impl PointMass {
     /// Returns (reward, terminal, truncated).
     fn step(&mut self, a: [f32; 2]) -> (f32, bool, bool) {
         const DT: f32 = 0.1;
-        for k in 0..2 {
-            self.vel[k] = 0.9 * self.vel[k] + DT * a[k].clamp(-1.0, 1.0);
-            self.pos[k] += DT * self.vel[k];
+        for ((v, p), a) in self.vel.iter_mut().zip(&mut self.pos).zip(a) {
+            *v = 0.9 * *v + DT * a.clamp(-1.0, 1.0);
+            *p += DT * *v;
         }
         self.t += 1;
         let d = ((self.pos[0] - self.target[0]).powi(2) + (self.pos[1] - self.target[1]).powi(2)).sqrt();
@@ -224,7 +224,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     // while a sampler mixes A's archive and the ring 50/50.
     let a = Arc::new(Archive::open(&a_dir)?);
     let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![a_id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
-    let offline = OfflineSet::resolve(&sel, &[a.clone()])?;
+    let offline = OfflineSet::resolve(&sel, std::slice::from_ref(&a))?;
     let sources = vec![SourceRef { archive_id: a_id.clone(), name: "demo-a".into(), episodes: EpisodeFilter::All.to_string(), weight: 1.0 }];
     let mut wb = ArchiveWriter::create(root, info("demo-b", "scripted-controller", args.seed.wrapping_add(1), sources), schema.clone(), WriterOptions::default())?;
     let shm = Path::new("/dev/shm");

@@ -9,6 +9,8 @@ use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec}
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+// Parsed once from the command line.
+#[allow(clippy::large_enum_variant)]
 #[derive(clap::Subcommand, Debug)]
 pub enum ExperimentCommand {
     /// Create an experiment on the running daemon.

@@ -12,7 +12,7 @@ fn main() {
     let mut args = std::env::args().skip(1);
     let root = args.next().expect("usage: raed-test-writer ROOT [EPISODES] [SYNC]");
     let limit: u64 = args.next().and_then(|a| a.parse().ok()).unwrap_or(u64::MAX);
-    let sync = args.next().map_or(true, |a| a != "nosync");
+    let sync = args.next().is_none_or(|a| a != "nosync");
     let schema = small_schema();
     let info = ExperimentInfo { name: "crash".into(), ..ExperimentInfo::default() };
     let mut w = ArchiveWriter::create(std::path::Path::new(&root), info, schema.clone(), WriterOptions { sync, fault: None })
