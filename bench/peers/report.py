@@ -194,7 +194,7 @@ def main():
             over = [r["overhead_us"] for r in pr]
             layer = [r["layer_us"] for r in pr]
             w(f"Python client: {spread([r['batches_per_s'] for r in pr])} batches/s against the Rust client's "
-              f"{spread([r['rust_batches_per_s'] for r in pr])} on the same experiment, one after the other; the Python "
+              f"{spread([r['rust_batches_per_s'] for r in pr])} in the run right after it (same experiment, same warm page cache); the Python "
               f"layer adds {spread(over, 2)} µs per batch (1/rate difference; target < 20 µs: "
               f"**{'met' if med(over) < 20 else 'not met'}**), of which wrapping the batch's {pr[0]['arrays']} arrays as "
               f"numpy views costs {spread(layer, 2)} µs (timed alone on a held batch).\n")

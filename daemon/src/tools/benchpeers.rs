@@ -292,7 +292,16 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         let daemon_after_insert = proc_kb(daemon.0.id(), "VmRSS");
         let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
         let sample_s = v["seconds"].as_f64().unwrap_or(f64::INFINITY);
+        // The Python learner, then the Rust learner once more: the second
+        // Rust run meets the same warm page cache and daemon as the Python
+        // one did, so the two compare (the first Rust run is the raed row).
         let py = python_learner(&root, &name, batches)?;
+        let rust_again = if py.is_some() {
+            let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
+            Some(batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY))
+        } else {
+            None
+        };
         let inproc = inprocess_bps(&root, &offline_id, created["ring"].as_str().unwrap_or_default(), &sch, batches)?;
         let daemon_rss = proc_kb(daemon.0.id(), "VmRSS").max(daemon_after_insert);
         let shm = shm_used().saturating_sub(shm0);
@@ -317,13 +326,13 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             "system": "raed-lib", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": inproc,
             "how": "raed_client's Sampler in the consumer's own process over the mapped offline archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 5-step batches",
         }));
-        if let Some(p) = py {
+        if let (Some(p), Some(rbps)) = (py, rust_again) {
             let pbps = batches as f64 / p["seconds"].as_f64().unwrap_or(f64::INFINITY);
             out.push(json!({
                 "system": "raed-python", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": pbps,
                 "offline_share": p["offline_share"], "layer_us": p["layer_us"], "arrays": p["arrays"],
-                "overhead_us": (1.0 / pbps - 1.0 / bps) * 1e6, "rust_batches_per_s": bps, "learner_peak": p["hwm"],
-                "how": "a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment right after the Rust learner; each batch a raed.Batch whose arrays are numpy views of the shared memory",
+                "overhead_us": (1.0 / pbps - 1.0 / rbps) * 1e6, "rust_batches_per_s": rbps, "learner_peak": p["hwm"],
+                "how": "a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment right after the Rust learner, then the Rust learner again (the Python row's comparison: same warm state); each batch a raed.Batch whose arrays are numpy views of the shared memory",
             }));
         }
         c.call(&ControlRequest::CloseExperiment { name: name.clone() }).map_err(|e| anyhow!("{e}"))?;
