@@ -3,6 +3,7 @@ return (5 episodes of the deterministic policy) per checkpoint, and an SVG
 plot.
 
     python examples/curve.py runs/sac-0 runs/rae-sac-0 --svg curve.svg
+    (a run directory holding metrics.jsonl, or the .jsonl file itself)
 """
 
 import argparse
@@ -15,7 +16,8 @@ COLOURS = ["#1f77b4", "#d62728", "#2ca02c", "#9467bd"]
 
 def curve(run):
     by = defaultdict(list)
-    for line in open(Path(run) / "metrics.jsonl"):
+    path = Path(run)
+    for line in open(path / "metrics.jsonl" if path.is_dir() else path):
         e = json.loads(line)
         if "eval_return" in e:
             by[e["env_steps_of_actor"]].append(e["eval_return"])
@@ -23,7 +25,7 @@ def curve(run):
 
 
 def svg(curves, path, width=640, height=360, pad=48):
-    xmax = max(s for c in curves.values() for s, _ in c)
+    xmax = -(-max(s for c in curves.values() for s, _ in c) // 10_000) * 10_000
     ymax = 1000.0
     sx = lambda x: pad + (width - 2 * pad) * x / xmax
     sy = lambda y: height - pad - (height - 2 * pad) * y / ymax
@@ -53,7 +55,7 @@ def main():
     p.add_argument("runs", nargs="+")
     p.add_argument("--svg")
     a = p.parse_args()
-    curves = {Path(r).name: curve(r) for r in a.runs}
+    curves = {Path(r).name.removesuffix(".jsonl"): curve(r) for r in a.runs}
     steps = sorted({s for c in curves.values() for s, _ in c})
     print("| env steps | " + " | ".join(curves) + " |")
     print("|---|" + "---|" * len(curves))
