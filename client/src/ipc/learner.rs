@@ -18,7 +18,6 @@ use std::time::{Duration, Instant};
 pub use crate::wire::{BatchStatus, ResponseHeader, RESPONSE_HEADER_LEN};
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
-type Service = iceoryx2::service::port_factory::request_response::PortFactory<Svc, [u8], (), [u8], ()>;
 
 /// One received batch, held in shared memory until dropped.
 pub struct ReceivedBatch {
@@ -49,11 +48,12 @@ impl ReceivedBatch {
 /// A stream of batches from the daemon.
 pub struct BatchStream {
     _node: Node<Svc>,
-    svc: Service,
     client: Client<Svc, [u8], (), [u8], ()>,
     /// Why the stream ended, once the daemon said so: later calls answer
     /// at once instead of waiting on requests nobody serves.
     closed: Option<String>,
+    /// Whether a request of this stream ever reached the daemon's server.
+    served: bool,
     info: StreamInfo,
     layout: std::sync::Arc<BatchLayout>,
     pending: VecDeque<Pending>,
@@ -80,8 +80,8 @@ impl BatchStream {
             .create()
             .map_err(ipc_err("stream client"))?;
         let layout = std::sync::Arc::new(info.layout.clone());
-        let mut s = BatchStream { _node: node, svc, client, closed: None, info, layout, pending: VecDeque::new(), prefetch, timeout, watch: control.watch() };
-        while s.pending.len() < s.prefetch {
+        let mut s = BatchStream { _node: node, client, closed: None, served: false, info, layout, pending: VecDeque::new(), prefetch, timeout, watch: control.watch() };
+        while s.pending.len() < s.prefetch && s.closed.is_none() {
             s.request()?;
         }
         Ok(s)
@@ -102,6 +102,15 @@ impl BatchStream {
             .write_from_slice(&0u64.to_le_bytes())
             .send()
             .map_err(ipc_err("request a batch"))?;
+        // A request sent once the daemon has dropped the stream's server
+        // reaches nobody and would never be answered (nor look
+        // disconnected): the stream is closed, and the next call says so.
+        if p.number_of_server_connections() > 0 {
+            self.served = true;
+        } else if self.served {
+            self.closed.get_or_insert_with(|| "the daemon closed the stream".into());
+            return Ok(());
+        }
         self.pending.push_back(p);
         Ok(())
     }
@@ -119,6 +128,9 @@ impl BatchStream {
         }
         if self.pending.is_empty() {
             self.request()?;
+            if let Some(why) = &self.closed {
+                return Err(IpcError::StreamClosed(why.clone()));
+            }
         }
         let start = Instant::now();
         let resp = loop {
@@ -126,10 +138,8 @@ impl BatchStream {
             if let Some(r) = front.receive().map_err(ipc_err("receive a batch"))? {
                 break r;
             }
-            // Closed by the daemon, or the daemon is gone. A request sent
-            // after the daemon dropped the stream's server can still look
-            // connected: the service's server count says it is not.
-            if !front.has_response() && (!front.is_connected() || self.svc.dynamic_config().number_of_servers() == 0) {
+            if !front.is_connected() && !front.has_response() {
+                // Closed by the daemon, or the daemon is gone.
                 self.watch.check_now()?;
                 let why = "the daemon closed the stream".to_string();
                 self.closed = Some(why.clone());
@@ -142,7 +152,7 @@ impl BatchStream {
             std::thread::sleep(Duration::from_micros(20));
         };
         self.pending.pop_front();
-        while self.pending.len() < self.prefetch {
+        while self.pending.len() < self.prefetch && self.closed.is_none() {
             self.request()?;
         }
         let p = resp.payload();
