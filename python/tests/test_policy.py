@@ -105,10 +105,12 @@ def test_params_channel_from_python_to_python_and_to_rust_actors(daemon, tmp_pat
         stderr=subprocess.PIPE,
         text=True,
     )
-    while actor.poll() is None:
-        pub.refresh()
-        import time
+    import time
 
+    deadline = time.monotonic() + 120
+    while actor.poll() is None:  # the publisher hands late readers the newest on refresh
+        assert time.monotonic() < deadline, "the actor did not finish within 120 s"
+        pub.refresh()
         time.sleep(0.01)
     assert actor.returncode == 0, actor.stderr.read()
     c.close_experiment("pp")
