@@ -130,7 +130,8 @@ impl ArrayDesc {
 /// `discount`, `flags` (u8) with a sequence dimension after the batch
 /// dimension. Both end with `source` (i32: 0 for online, k+1 for offline
 /// archive k of the sampler) and `key` (i64: the step's index in that
-/// archive, or its global step number in the ring).
+/// archive, or its global step number in the ring); prioritized streams
+/// add `weight` and `prob` ([`BatchLayout::with_weights`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct BatchLayout {
     pub batch_size: usize,
@@ -208,6 +209,20 @@ impl BatchLayout {
             return Err(BatchError::Spec("a batch of this size would exceed 1 TiB".into()));
         }
         Ok(BatchLayout { batch_size, arrays, total_len: off })
+    }
+
+    /// The layout plus `weight` (f32: the item's importance-sampling
+    /// weight, normalised by the batch's largest) and `prob` (f32: the
+    /// probability of the item's draw within its side), which batches of
+    /// prioritized streams carry.
+    pub fn with_weights(mut self) -> BatchLayout {
+        for name in ["weight", "prob"] {
+            let offset = self.total_len;
+            let len = 4 * self.batch_size;
+            self.arrays.push(ArrayDesc { name: name.into(), dtype: DType::F32, shape: vec![self.batch_size], offset, len });
+            self.total_len = (offset + len).div_ceil(BATCH_ALIGN) * BATCH_ALIGN;
+        }
+        self
     }
 
     pub fn array(&self, name: &str) -> Option<&ArrayDesc> {

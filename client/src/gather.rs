@@ -11,6 +11,8 @@
 //! are split among threads, nor on the order the parts run.
 
 use crate::batch::{BatchLayout, ItemKind, ItemSpec};
+use crate::picks::Picks;
+use crate::priority::SumTree;
 use crate::prefetch::prefetch;
 use crate::ring::{RingReader, NONE};
 use crate::rng::Rng;
@@ -20,10 +22,11 @@ use crate::select::{EpisodeSpan, OfflineSet};
 use std::marker::PhantomData;
 use std::ops::Range;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 
 /// The draw decisions of one batch: its index and where its items sit in
 /// the offline and online item streams. Items `0..offline` are offline.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Ticket {
     /// Index of the batch in its stream.
     pub index: u64,
@@ -33,6 +36,9 @@ pub struct Ticket {
     pub offline_base: u64,
     /// Online items drawn by earlier batches.
     pub online_base: u64,
+    /// The items of non-uniform sides, and the IS weights (see
+    /// [`crate::picks`]); None when both sides are uniform.
+    pub picks: Option<Arc<Picks>>,
 }
 
 impl Ticket {
@@ -155,6 +161,8 @@ struct Plan {
     flags: Option<usize>,
     source: usize,
     key: usize,
+    /// `weight` and `prob` (prioritized streams).
+    weights: Option<(usize, usize)>,
     reward_elems: usize,
     history: usize,
     /// Steps after `t` an item reads at most (n, or the sequence length - 1).
@@ -170,7 +178,7 @@ struct ObsPlan {
 }
 
 /// One item, resolved: the steps it reads.
-struct Resolved {
+pub(crate) struct Resolved {
     /// `chain[..history]` the frames before `t` (oldest first, clamped),
     /// then `t` and the following steps.
     n_eff: usize,
@@ -183,6 +191,8 @@ struct SourceItems {
     prefix: Vec<u64>,
     /// Cumulative normalised weight up to and including this source.
     cum: f64,
+    /// This source's normalised weight.
+    share: f64,
 }
 
 /// Draws before giving up on one online item.
@@ -240,7 +250,11 @@ fn item_rng(seed: u64, k: u64) -> Rng {
 
 impl SamplerCore {
     pub(crate) fn new(cfg: SamplerConfig, schema: &Schema, offline: Option<OfflineSet>, online: Option<RingReader>, seeds: (u64, u64)) -> Result<SamplerCore, SampleError> {
-        let layout = BatchLayout::new(schema, &cfg.item, cfg.batch_size)?;
+        cfg.selectors.validate().map_err(SampleError::Config)?;
+        let mut layout = BatchLayout::new(schema, &cfg.item, cfg.batch_size)?;
+        if cfg.selectors.weighted() {
+            layout = layout.with_weights();
+        }
         let offline = offline.filter(|o| !o.is_empty());
         if cfg.schedule.uses_offline() && offline.is_none() {
             return Err(SampleError::NoOffline);
@@ -286,12 +300,15 @@ impl SamplerCore {
                 offline_items += items;
                 if items > 0 {
                     cum += src.weight;
-                    item_index.push(SourceItems { source: si, prefix, cum });
+                    item_index.push(SourceItems { source: si, prefix, cum, share: src.weight });
                 }
             }
             if let Some(last) = item_index.last_mut() {
                 let total = last.cum;
-                item_index.iter_mut().for_each(|x| x.cum /= total);
+                item_index.iter_mut().for_each(|x| {
+                    x.cum /= total;
+                    x.share /= total;
+                });
             }
             if cfg.schedule.uses_offline() && offline_items == 0 {
                 return Err(SampleError::NoOfflineItems);
@@ -354,6 +371,43 @@ impl SamplerCore {
         self.online_redraws.load(Ordering::Relaxed)
     }
 
+    /// Per offline source holding items: (archive, item prefix sums per
+    /// episode, episodes).
+    pub(crate) fn item_sources(&self) -> impl Iterator<Item = (usize, &[u64], &[EpisodeSpan])> {
+        let o = self.offline.as_ref();
+        self.item_index.iter().map(move |si| {
+            let src = &o.expect("item sources come from the offline set").sources[si.source];
+            (src.archive, &si.prefix[..], &src.episodes[..])
+        })
+    }
+    pub(crate) fn item_prefix(&self, k: usize) -> &[u64] {
+        &self.item_index[k].prefix
+    }
+    /// Frames before `t` an item reads.
+    pub(crate) fn history(&self) -> usize {
+        self.plan.history
+    }
+
+    /// One prioritized offline draw: a source by weight, then an item by
+    /// its leaf in that source's tree. Returns (archive, step, episode,
+    /// probability of the draw, items of the source × the item's share of
+    /// the source's priority: the IS weight's base).
+    pub(crate) fn draw_prioritized(&self, trees: &[SumTree], rng: &mut Rng) -> (usize, u64, EpisodeSpan, f64, f64) {
+        let o = self.offline.as_ref().expect("checked by the caller");
+        let u = rng.unit();
+        let k = self.item_index.partition_point(|x| x.cum <= u).min(self.item_index.len() - 1);
+        let si = &self.item_index[k];
+        let tree = &trees[k];
+        let v = tree.find(rng.unit() * tree.total()).expect("offline leaves are positive");
+        let rel = f64::from(tree.get(v)) / tree.total();
+        let src = &o.sources[si.source];
+        let v = v as u64;
+        let e = si.prefix.partition_point(|&p| p <= v) - 1;
+        let span = src.episodes[e];
+        let items = si.prefix[si.prefix.len() - 1] as f64;
+        (src.archive, span.first + (v - si.prefix[e]), span, si.share * rel, items * rel)
+    }
+
     /// Whether the ring holds a complete online item now: up to `tries`
     /// random draws, from a generator of the probe's own (no stream
     /// moves; each probe draws differently, so a ring that does not change
@@ -406,8 +460,8 @@ impl SamplerCore {
     }
 
     /// One offline draw: a source by weight, then an item uniformly among
-    /// its item starts.
-    fn draw_offline(&self, rng: &mut Rng) -> (usize, u64, EpisodeSpan) {
+    /// its item starts. Returns (archive, step, episode, probability).
+    fn draw_offline(&self, rng: &mut Rng) -> (usize, u64, EpisodeSpan, f32) {
         let o = self.offline.as_ref().expect("checked by the caller");
         let u = rng.unit();
         let k = self.item_index.partition_point(|x| x.cum <= u).min(self.item_index.len() - 1);
@@ -416,7 +470,8 @@ impl SamplerCore {
         let v = rng.below(si.prefix[si.prefix.len() - 1]);
         let e = si.prefix.partition_point(|&p| p <= v) - 1;
         let span = src.episodes[e];
-        (src.archive, span.first + (v - si.prefix[e]), span)
+        let prob = (si.share / si.prefix[si.prefix.len() - 1] as f64) as f32;
+        (src.archive, span.first + (v - si.prefix[e]), span, prob)
     }
 
     /// Offline items `range` (< the ticket's quota): all draws first, with
@@ -426,22 +481,32 @@ impl SamplerCore {
             return Err(SampleError::NoOfflineItems);
         }
         let horizon = self.plan.horizon;
+        let picks = ticket.picks.as_deref();
+        let picked = picks.filter(|p| !p.offline.is_empty());
         let mut draws = Vec::with_capacity(range.len());
         for i in range.clone() {
-            let mut rng = item_rng(self.seed_offline, ticket.offline_base + i as u64);
-            draws.push(self.draw_offline(&mut rng));
+            match picked {
+                Some(p) => {
+                    let (a, t, span) = *p.offline.get(i).ok_or_else(|| SampleError::Config("picks shorter than the quota".into()))?;
+                    draws.push((a, t, span, p.prob[i]));
+                }
+                None => {
+                    let mut rng = item_rng(self.seed_offline, ticket.offline_base + i as u64);
+                    draws.push(self.draw_offline(&mut rng));
+                }
+            }
         }
         // Software pipelining: the lines of item k + AHEAD are requested
         // while item k is copied, so a bounded number of misses is in
         // flight and each line is still in L1 when its item is copied.
         let prefetch = |k: usize| {
-            if let Some(&(archive, t, span)) = draws.get(k) {
+            if let Some(&(archive, t, span, _)) = draws.get(k) {
                 self.offline_cols[archive].prefetch_item(t, horizon.min(span.last() - t));
             }
         };
         (0..AHEAD).for_each(prefetch);
         let mut counts = LocalCounts::default();
-        for (k, (i, &(archive, t, span))) in range.zip(&draws).enumerate() {
+        for (k, (i, &(archive, t, span, prob))) in range.zip(&draws).enumerate() {
             prefetch(k + AHEAD);
             let cols = &self.offline_cols[archive];
             let flags = |step: u64| -> u8 {
@@ -456,6 +521,11 @@ impl SamplerCore {
             };
             let r = resolve_archive(&self.cfg.item.kind, self.plan.history, span, t, chain);
             write_item(&self.plan, &self.cfg.item.kind, out, i, cols, chain, &r, &flags, archive as i32 + 1, t);
+            if let (Some((wo, po)), Some(p)) = (self.plan.weights, picks) {
+                let w = if picked.is_some() { p.weight[i] } else { p.uniform_weight };
+                out.put(wo + 4 * i, &w.to_le_bytes());
+                out.put(po + 4 * i, &prob.to_le_bytes());
+            }
             counts.add(archive, &self.per_archive);
         }
         counts.flush(&self.per_archive);
@@ -470,10 +540,19 @@ impl SamplerCore {
         let cols = self.online_cols.as_ref().ok_or(SampleError::NoOnline)?;
         let horizon = self.plan.horizon;
         let q = ticket.offline;
+        let picks = ticket.picks.as_deref();
+        let picked = picks.filter(|p| !p.online.is_empty());
         let mut draws = Vec::with_capacity(range.len());
         for i in range.clone() {
             let mut rng = item_rng(self.seed_online, ticket.online_base + (i - q) as u64);
-            let d = draw_online(ring, &mut rng)?;
+            let d = match picked {
+                Some(p) => {
+                    let t = *p.online.get(i - q).ok_or_else(|| SampleError::Config("picks shorter than the online share".into()))?;
+                    let (reserved, _) = ring.cursors().map_err(SampleError::Ring)?;
+                    Some((reserved.saturating_sub(ring.capacity()), t))
+                }
+                None => draw_online(ring, &mut rng)?,
+            };
             draws.push((d, rng));
         }
         let prefetch = |k: usize| {
@@ -489,6 +568,10 @@ impl SamplerCore {
             let i = range.start + k;
             let (mut d, mut rng) = (*d, rng.clone());
             let mut tries = 0;
+            // A picked item is the pick, unless the writer overwrote it
+            // since: then a uniform draw replaces it (and says so in its
+            // weight and probability).
+            let mut is_pick = picked.is_some();
             loop {
                 if let Some((lo, t)) = d {
                     let flags = |step: u64| -> u8 { ring.meta(step).flags.load(Ordering::Acquire) as u8 };
@@ -496,11 +579,22 @@ impl SamplerCore {
                         write_item(&self.plan, &self.cfg.item.kind, out, i, cols, chain, &r, &flags, 0, t);
                         let min = chain.iter().copied().min().unwrap_or(t);
                         if ring.intact_from(min) && chain.iter().all(|&s| ring.meta(s).step.load(Ordering::Acquire) == s) {
+                            if let (Some((wo, po)), Some(p)) = (self.plan.weights, picks) {
+                                let (w, prob) = if is_pick && !p.prob[i].is_nan() {
+                                    (p.weight[i], p.prob[i])
+                                } else {
+                                    let (reserved, committed) = ring.cursors().map_err(SampleError::Ring)?;
+                                    (p.uniform_weight, 1.0 / committed.saturating_sub(reserved.saturating_sub(ring.capacity())).max(1) as f32)
+                                };
+                                out.put(wo + 4 * i, &w.to_le_bytes());
+                                out.put(po + 4 * i, &prob.to_le_bytes());
+                            }
                             break;
                         }
                     }
                     redraws += 1;
                 }
+                is_pick = false;
                 tries += 1;
                 if tries >= MAX_DRAWS {
                     self.online_redraws.fetch_add(redraws, Ordering::Relaxed);
@@ -578,6 +672,7 @@ fn make_plan(schema: &Schema, spec: &ItemSpec, layout: &BatchLayout) -> Plan {
         flags: layout.array("flags").map(|a| a.offset),
         source: at("source").0,
         key: at("key").0,
+        weights: layout.array("weight").zip(layout.array("prob")).map(|(w, p)| (w.offset, p.offset)),
         reward_elems: schema.reward.elements(),
         history: spec.max_frames() as usize - 1,
         horizon: match spec.kind {
@@ -606,10 +701,31 @@ fn resolve_archive(kind: &ItemKind, history: usize, span: EpisodeSpan, t: u64, c
 /// Resolves an item starting at ring step `t`, following the episode links;
 /// None when `t` starts no complete item (yet), or its history is gone.
 fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+    match ring_item(ring, kind, history, lo, t, chain) {
+        RingItem::Ready(r) => Some(r),
+        RingItem::NotYet | RingItem::Never => None,
+    }
+}
+
+/// What a committed ring step `t` starts.
+pub(crate) enum RingItem {
+    /// A complete item.
+    Ready(Resolved),
+    /// An item whose window is not written yet.
+    NotYet,
+    /// No item, ever: it ends its episode, its window crosses an episode's
+    /// end, or its history (or the step itself) was overwritten.
+    Never,
+}
+
+/// Classifies the item starting at ring step `t` (see [`RingItem`]),
+/// filling `chain` when it is ready.
+pub(crate) fn ring_item(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> RingItem {
+    use RingItem::{Never, NotYet, Ready};
     chain.clear();
     let meta = |s: u64| ring.meta(s);
     if meta(t).step.load(Ordering::Acquire) != t {
-        return None;
+        return Never;
     }
     let mut cur = t;
     for _ in 0..history {
@@ -617,7 +733,7 @@ fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: 
         let prev = m.prev.load(Ordering::Acquire);
         if m.flags.load(Ordering::Acquire) as u8 & FLAG_FIRST == 0 {
             if prev == NONE || prev < lo {
-                return None;
+                return Never;
             }
             cur = prev;
         }
@@ -631,31 +747,31 @@ fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: 
     };
     let is_nstep = matches!(kind, ItemKind::NStep { .. });
     if is_nstep && meta(t).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
-        return None;
+        return Never;
     }
     let mut s = t;
     for k in 1..=steps {
         if !is_nstep && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
-            return None;
+            return Never;
         }
         let next = meta(s).next.load(Ordering::Acquire);
         if next == NONE {
-            return None;
+            return NotYet;
         }
         s = next;
         chain.push(s);
         let f = meta(s).flags.load(Ordering::Acquire) as u8;
         if is_nstep && f & FLAG_LAST != 0 {
-            return Some(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
+            return Ready(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
         }
     }
     // The window's final step must be known not to end its episode (a
     // later step exists); until then it might still turn out terminal,
     // which would change the discount (or the flags of a sequence).
     if meta(s).next.load(Ordering::Acquire) == NONE && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST == 0 {
-        return None;
+        return NotYet;
     }
-    Some(Resolved { n_eff: steps.max(1), terminal: false })
+    Ready(Resolved { n_eff: steps.max(1), terminal: false })
 }
 
 /// Writes item `i` of the batch from its resolved chain.

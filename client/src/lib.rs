@@ -8,6 +8,8 @@
 //! - [`mix`]: exact per-batch offline quotas and schedules.
 //! - [`batch`]: item kinds and the struct-of-arrays batch layout.
 //! - [`sampler`]: fills batches from archives and the ring.
+//! - [`priority`], [`picks`]: selectors (uniform, prioritized, FIFO, LIFO)
+//!   and the priorities behind them.
 //! - [`rng`]: the pinned pseudo-random generator behind every draw.
 #![deny(unsafe_op_in_unsafe_fn)]
 
@@ -18,6 +20,8 @@ mod le;
 pub mod gather;
 mod prefetch;
 pub mod mix;
+pub mod picks;
+pub mod priority;
 pub mod ring;
 pub mod rng;
 pub mod sampler;
@@ -32,6 +36,7 @@ pub use archive::{Archive, ArchiveError, ArchiveWriter, EpisodeEnd, ExperimentIn
 pub use batch::{Batch, BatchBuf, BatchLayout, ItemKind, ItemSpec};
 pub use mix::{Ratio, Schedule};
 pub use ring::{RingReader, RingWriter};
+pub use priority::{Selector, Selectors};
 pub use sampler::{Sampler, SamplerConfig};
 pub use schema::{DType, Field, Schema};
 pub use select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};

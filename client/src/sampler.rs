@@ -14,6 +14,8 @@
 use crate::batch::{check_buffer, Batch, BatchBuf, BatchError, BatchLayout, ItemSpec};
 pub use crate::gather::{BatchOut, SamplerCore, Ticket};
 use crate::mix::{Mixer, Schedule};
+pub use crate::picks::{Picker, Picks};
+pub use crate::priority::{PriorityStats, Selector, Selectors};
 use crate::ring::RingReader;
 use crate::rng::{derive_seed, Rng};
 use crate::schema::{Schema, SchemaError};
@@ -45,6 +47,9 @@ pub enum SampleError {
     OnlineStarved { attempts: u32, committed: u64 },
     #[error("{0}")]
     Config(String),
+    /// A FIFO, LIFO or prioritized side has too few items yet: wait.
+    #[error("{0}; wait for more data")]
+    Waiting(String),
     #[error(transparent)]
     Ring(#[from] crate::ring::RingError),
 }
@@ -60,11 +65,14 @@ pub struct SamplerConfig {
     pub schedule: Schedule,
     #[serde(default)]
     pub seed: u64,
+    /// How each side picks its items (uniform unless said).
+    #[serde(default)]
+    pub selectors: Selectors,
 }
 
 impl Default for SamplerConfig {
     fn default() -> Self {
-        SamplerConfig { batch_size: 256, item: ItemSpec::default(), schedule: Schedule::default(), seed: 0 }
+        SamplerConfig { batch_size: 256, item: ItemSpec::default(), schedule: Schedule::default(), seed: 0, selectors: Selectors::default() }
     }
 }
 
@@ -96,6 +104,7 @@ pub struct SamplerStats {
 /// [`SamplerCore::fill`] of disjoint item ranges anywhere).
 pub struct Sampler {
     core: Arc<SamplerCore>,
+    picker: Picker,
     mixer: Mixer,
     rng_mix: Rng,
     counts: Counts,
@@ -118,7 +127,8 @@ impl Sampler {
         let rng_mix = Rng::new(derive_seed(cfg.seed, "mix"));
         let mixer = Mixer::new(cfg.schedule);
         let core = SamplerCore::new(cfg, schema, offline, online, seeds)?;
-        Ok(Sampler { core: Arc::new(core), mixer, rng_mix, counts: Counts::default() })
+        let picker = Picker::new(&core);
+        Ok(Sampler { core: Arc::new(core), picker, mixer, rng_mix, counts: Counts::default() })
     }
 
     /// The gathering half, to fill planned batches on other threads.
@@ -150,6 +160,20 @@ impl Sampler {
     pub fn offline(&self) -> Option<&OfflineSet> {
         self.core.offline()
     }
+    /// Whether the online side is picked at plan time (not uniform): then
+    /// [`Sampler::plan`] itself says when the ring has too little yet.
+    pub fn picks_online(&self) -> bool {
+        self.picker.picks_online()
+    }
+    /// What the selectors hold and what priority updates did.
+    pub fn priority_stats(&self) -> PriorityStats {
+        self.picker.stats()
+    }
+    /// Applies priority updates by item (`source` and `key` as a batch
+    /// gives them); see [`Picker::update`]. Returns how many applied.
+    pub fn update_priorities(&mut self, sources: &[i32], keys: &[i64], priorities: &[f32]) -> u64 {
+        self.picker.update(&self.core, sources, keys, priorities)
+    }
     pub fn online(&self) -> Option<&RingReader> {
         self.core.online()
     }
@@ -176,7 +200,14 @@ impl Sampler {
             (self.mixer, self.rng_mix) = (mixer, rng_mix);
             return Err(e);
         }
-        let t = Ticket { index: self.counts.batches, offline: q, online: b - q, offline_base: self.counts.offline_items, online_base: self.counts.online_items };
+        let mut t = Ticket { index: self.counts.batches, offline: q, online: b - q, offline_base: self.counts.offline_items, online_base: self.counts.online_items, picks: None };
+        match self.picker.pick(&self.core, &t) {
+            Ok(p) => t.picks = p.map(Arc::new),
+            Err(e) => {
+                (self.mixer, self.rng_mix) = (mixer, rng_mix);
+                return Err(e);
+            }
+        }
         self.counts.batches += 1;
         self.counts.offline_items += q as u64;
         self.counts.online_items += (b - q) as u64;
@@ -188,6 +219,9 @@ impl Sampler {
     /// it does not shift the realised ratio or the streams.
     pub fn unplan(&mut self, t: &Ticket, mixer: Mixer, rng_mix: Rng) {
         debug_assert_eq!(t.index + 1, self.counts.batches);
+        if let Some(p) = &t.picks {
+            self.picker.unpick(p);
+        }
         self.counts = Counts { batches: t.index, offline_items: t.offline_base, online_items: t.online_base };
         (self.mixer, self.rng_mix) = (mixer, rng_mix);
     }

@@ -2,34 +2,15 @@
 //! archives and on the ring, including the ring under concurrent writing.
 
 use super::*;
-use crate::archive::{Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, WriterOptions};
+use crate::archive::{Archive, EpisodeEnd};
 use crate::batch::{BatchBuf, ItemSpec};
 use crate::mix::Ratio;
 use crate::ring::{RingReader, RingWriter};
 use crate::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
-use crate::testing::{episode, nstep_reference, small_schema, steps};
+use crate::testing::{episode, make_archive, nstep_reference, offline_set, small_schema, steps};
 use proptest::prelude::{prop_assert, prop_assert_eq, proptest, ProptestConfig};
 use std::collections::HashMap;
-use std::path::Path;
 use std::sync::Arc;
-
-/// Writes episodes (ep ids `base..`, given lengths and ends) into a sealed
-/// archive; returns it opened.
-fn make_archive(root: &Path, name: &str, base: u64, eps: &[(u64, EpisodeEnd)]) -> Arc<Archive> {
-    let schema = small_schema();
-    let info = ExperimentInfo { name: name.into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(root, info, schema.clone(), WriterOptions { sync: false, fault: None }).unwrap();
-    for (i, &(len, end)) in eps.iter().enumerate() {
-        w.append_episode(&episode(&schema, base + i as u64, len, end).as_steps(), 0).unwrap();
-    }
-    let dir = w.dir().to_path_buf();
-    w.seal().unwrap();
-    Arc::new(Archive::open(&dir).unwrap())
-}
-
-fn offline_set(archives: &[Arc<Archive>]) -> OfflineSet {
-    OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, archives).unwrap()
-}
 
 fn id_at(b: &Batch<'_>, name: &str, i: usize, frames: usize, f: usize) -> (u64, u64) {
     let (ids, _) = b.array::<i64>(name).unwrap();
@@ -83,7 +64,7 @@ fn nstep_items_from_archives_match_the_reference() {
         if frames > 1 {
             spec = spec.with_frames("id", frames as u32);
         }
-        let cfg = SamplerConfig { batch_size: 64, item: spec, schedule: Schedule::OfflineOnly, seed: 3 };
+        let cfg = SamplerConfig { batch_size: 64, item: spec, schedule: Schedule::OfflineOnly, seed: 3, selectors: Default::default() };
         let mut s = Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         for _ in 0..20 {
@@ -99,7 +80,7 @@ fn sequences_stay_inside_episodes() {
     let eps: Vec<(u64, EpisodeEnd)> = (0..20).map(|i| (2 + i % 9, EpisodeEnd::Terminal)).collect();
     let a = make_archive(dir.path(), "seq", 0, &eps);
     let schema = small_schema();
-    let cfg = SamplerConfig { batch_size: 32, item: ItemSpec::sequence(4).with_frames("id", 2), schedule: Schedule::OfflineOnly, seed: 9 };
+    let cfg = SamplerConfig { batch_size: 32, item: ItemSpec::sequence(4).with_frames("id", 2), schedule: Schedule::OfflineOnly, seed: 9, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, Some(offline_set(&[a])), None).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let b = s.sample(&mut buf).unwrap();
@@ -123,7 +104,7 @@ fn sequences_stay_inside_episodes() {
     // Episodes all shorter than the sequence: a clear error, no hang.
     let dir2 = tempfile::tempdir().unwrap();
     let short = make_archive(dir2.path(), "short", 0, &[(3, EpisodeEnd::Terminal)]);
-    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::sequence(8), schedule: Schedule::OfflineOnly, seed: 0 };
+    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::sequence(8), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() };
     assert!(matches!(Sampler::new(cfg, &schema, Some(offline_set(&[short])), None), Err(SampleError::NoOfflineItems)));
 }
 
@@ -142,7 +123,7 @@ fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     };
     let run = |seed: u64, archives: &[Arc<Archive>]| -> Vec<u8> {
         let set = OfflineSet::resolve(&sel, archives).unwrap();
-        let cfg = SamplerConfig { batch_size: 50, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed };
+        let cfg = SamplerConfig { batch_size: 50, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed, selectors: Default::default() };
         let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut all = Vec::new();
@@ -160,7 +141,7 @@ fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     // The same for a selector that takes every candidate.
     let all = |archives: &[Arc<Archive>]| -> Vec<u8> {
         let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, archives).unwrap();
-        let cfg = SamplerConfig { batch_size: 64, item: ItemSpec::nstep(3, 0.9), schedule: Schedule::OfflineOnly, seed: 5 };
+        let cfg = SamplerConfig { batch_size: 64, item: ItemSpec::nstep(3, 0.9), schedule: Schedule::OfflineOnly, seed: 5, selectors: Default::default() };
         let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         s.sample(&mut buf).unwrap();
@@ -169,7 +150,7 @@ fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     assert_eq!(all(&[a.clone(), b.clone()]), all(&[b.clone(), a.clone(), b.clone()]));
     // Weights are honoured: about 1/4 from a, 3/4 from b.
     let set = OfflineSet::resolve(&sel, &[a.clone(), b.clone()]).unwrap();
-    let cfg = SamplerConfig { batch_size: 200, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 1 };
+    let cfg = SamplerConfig { batch_size: 200, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 1, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let mut from_a = 0;
@@ -201,7 +182,7 @@ fn mixed_batches_take_the_exact_quota() {
     }
     let reader = RingReader::open(w.path()).unwrap();
     let ratio: Ratio = "1/3".parse().unwrap();
-    let cfg = SamplerConfig { batch_size: 100, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio }, seed: 2 };
+    let cfg = SamplerConfig { batch_size: 100, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio }, seed: 2, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, Some(offline_set(&[a])), Some(reader)).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let mut offline = 0;
@@ -239,7 +220,7 @@ proptest! {
         let has_items = eps.iter().any(|&(l, _)| l > 1);
         // Archive.
         let a = make_archive(dir.path(), "p", 0, &eps);
-        let cfg = SamplerConfig { batch_size: 32, item: spec.clone(), schedule: Schedule::OfflineOnly, seed };
+        let cfg = SamplerConfig { batch_size: 32, item: spec.clone(), schedule: Schedule::OfflineOnly, seed, selectors: Default::default() };
         match Sampler::new(cfg, &schema, Some(offline_set(&[a])), None) {
             Ok(mut s) => {
                 prop_assert!(has_items);
@@ -268,7 +249,7 @@ proptest! {
             if !any { break; }
         }
         prop_assert_eq!(w.open_episodes(), 0);
-        let cfg = SamplerConfig { batch_size: 32, item: spec, schedule: Schedule::OnlineOnly, seed };
+        let cfg = SamplerConfig { batch_size: 32, item: spec, schedule: Schedule::OnlineOnly, seed, selectors: Default::default() };
         let mut s = Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         match s.sample(&mut buf) {
@@ -305,7 +286,7 @@ fn ring_wraps_without_torn_items(cap: u64, max_chunk: u64, eps_len: u64, frames:
             let path = path.clone();
             std::thread::spawn(move || {
                 let ring = RingReader::open(&path).unwrap();
-                let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(n, 0.9).with_frames("blob", frames), schedule: Schedule::OnlineOnly, seed: r };
+                let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(n, 0.9).with_frames("blob", frames), schedule: Schedule::OnlineOnly, seed: r, selectors: Default::default() };
                 let mut s = Sampler::new(cfg, &schema, None, Some(ring)).unwrap();
                 let mut buf = BatchBuf::for_layout(s.layout());
                 let mut checked = 0u64;
@@ -389,7 +370,7 @@ fn ring_rejects_bad_chunks_whole_and_truncates_dead_episodes() {
     assert!(w.truncate_episode(2));
     assert!(!w.truncate_episode(2));
     let r = RingReader::open(w.path()).unwrap();
-    let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(5, 1.0), schedule: Schedule::OnlineOnly, seed: 0 };
+    let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(5, 1.0), schedule: Schedule::OnlineOnly, seed: 0, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, None, Some(r)).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let b = s.sample(&mut buf).unwrap();
@@ -419,7 +400,7 @@ fn ring_items_wait_for_the_end_of_their_window() {
     // Six steps of an episode whose end has not arrived (no is_last yet).
     let open = steps(&schema, 1, 0, 6, 100, EpisodeEnd::Terminal);
     w.append(1, &open.as_steps()).unwrap();
-    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::nstep(5, 0.9), schedule: Schedule::OnlineOnly, seed: 0 };
+    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::nstep(5, 0.9), schedule: Schedule::OnlineOnly, seed: 0, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     assert!(matches!(s.sample(&mut buf), Err(SampleError::OnlineStarved { .. })));
@@ -445,7 +426,7 @@ fn parts_filled_on_many_threads_equal_one_fill() {
         w.append(7000 + e, &episode(&schema, 7000 + e, 15, EpisodeEnd::Truncated).as_steps()).unwrap();
     }
     let make = || {
-        let cfg = SamplerConfig { batch_size: 96, item: ItemSpec::nstep(3, 0.9).with_frames("x", 2), schedule: Schedule::Constant { ratio: "3/8".parse().unwrap() }, seed: 11 };
+        let cfg = SamplerConfig { batch_size: 96, item: ItemSpec::nstep(3, 0.9).with_frames("x", 2), schedule: Schedule::Constant { ratio: "3/8".parse().unwrap() }, seed: 11, selectors: Default::default() };
         Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), Some(RingReader::open(w.path()).unwrap())).unwrap()
     };
     let mut one = make();

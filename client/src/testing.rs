@@ -3,7 +3,10 @@
 //! it is handed against the data it came from. Field `id` (i64[2]), where a
 //! schema has it, holds (episode, step) exactly.
 
-use crate::archive::EpisodeEnd;
+use crate::archive::{Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, WriterOptions};
+use crate::select::{OfflineSet, Selection, SourceSpec};
+use std::path::Path;
+use std::sync::Arc;
 use crate::schema::{DType, Field, Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::StepBuf;
 
@@ -121,4 +124,22 @@ pub fn nstep_reference(ep: u64, t: u64, len: u64, end: EpisodeEnd, n: u64, gamma
     }
     let hits_terminal = t + n_eff == len - 1 && end == EpisodeEnd::Terminal;
     (ret, if hits_terminal { 0.0 } else { scale }, n_eff)
+}
+
+/// Writes episodes (ep ids `base..`, given lengths and ends) into a sealed
+/// archive; returns it opened.
+pub fn make_archive(root: &Path, name: &str, base: u64, eps: &[(u64, EpisodeEnd)]) -> Arc<Archive> {
+    let schema = small_schema();
+    let info = ExperimentInfo { name: name.into(), ..ExperimentInfo::default() };
+    let mut w = ArchiveWriter::create(root, info, schema.clone(), WriterOptions { sync: false, fault: None }).unwrap();
+    for (i, &(len, end)) in eps.iter().enumerate() {
+        w.append_episode(&episode(&schema, base + i as u64, len, end).as_steps(), 0).unwrap();
+    }
+    let dir = w.dir().to_path_buf();
+    w.seal().unwrap();
+    Arc::new(Archive::open(&dir).unwrap())
+}
+
+pub fn offline_set(archives: &[Arc<Archive>]) -> OfflineSet {
+    OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, archives).unwrap()
 }

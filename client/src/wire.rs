@@ -67,6 +67,8 @@ pub enum WireError {
     Size { len: usize, capacity: u32, need: usize },
     #[error("unknown episode end code {0}")]
     End(u32),
+    #[error("batch request: {0}")]
+    Request(String),
     #[error("batch response of {len} bytes is shorter than its {RESPONSE_HEADER_LEN}-byte header")]
     ResponseShort { len: usize },
     #[error("bad batch-response magic {0:#010x}")]
@@ -328,6 +330,85 @@ impl ResponseHeader {
     }
 }
 
+/// A batch request: what a learner sends for each batch. A plain request
+/// is 8 zero bytes. A request that carries priority updates (made since
+/// the learner's previous request, applied by the daemon right before it
+/// plans this request's batch) is a 16-byte header, then `n` keys (i64),
+/// `n` sources (i32) and `n` priorities (f32), each array after the
+/// previous, little-endian.
+pub const REQUEST_MAGIC: u32 = u32::from_le_bytes(*b"RPRI");
+pub const REQUEST_HEADER_LEN: usize = 16;
+/// Most priority updates one request carries.
+pub const MAX_REQUEST_UPDATES: usize = 1 << 24;
+
+// Request header fields, each after the previous.
+const Q_MAGIC: usize = 0;
+const Q_COUNT: usize = Q_MAGIC + 4;
+const Q_RESERVED: usize = Q_COUNT + 4;
+const _: () = assert!(Q_RESERVED + 8 == REQUEST_HEADER_LEN);
+
+/// Priority updates by item, as a batch's `source` and `key` arrays name
+/// items.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct PriorityUpdates {
+    pub sources: Vec<i32>,
+    pub keys: Vec<i64>,
+    pub priorities: Vec<f32>,
+}
+
+impl PriorityUpdates {
+    pub fn len(&self) -> usize {
+        self.keys.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.keys.is_empty()
+    }
+    pub fn clear(&mut self) {
+        self.sources.clear();
+        self.keys.clear();
+        self.priorities.clear();
+    }
+
+    /// The request carrying these updates (a plain request when empty).
+    pub fn encode_request(&self, out: &mut Vec<u8>) {
+        out.clear();
+        if self.is_empty() {
+            out.extend_from_slice(&0u64.to_le_bytes());
+            return;
+        }
+        let n = self.len();
+        out.resize(REQUEST_HEADER_LEN, 0);
+        put_u32(out, Q_MAGIC, REQUEST_MAGIC);
+        put_u32(out, Q_COUNT, n as u32);
+        out.reserve(n * 16);
+        self.keys.iter().for_each(|k| out.extend_from_slice(&k.to_le_bytes()));
+        self.sources.iter().for_each(|s| out.extend_from_slice(&s.to_le_bytes()));
+        self.priorities.iter().for_each(|p| out.extend_from_slice(&p.to_le_bytes()));
+    }
+
+    /// The updates a request carries (none for a plain request).
+    pub fn decode_request(b: &[u8]) -> Result<PriorityUpdates, WireError> {
+        let bad = |what: String| WireError::Request(what);
+        if b.len() == 8 && b.iter().all(|&x| x == 0) {
+            return Ok(PriorityUpdates::default());
+        }
+        if b.len() < REQUEST_HEADER_LEN || u32_at(b, Q_MAGIC) != REQUEST_MAGIC {
+            return Err(bad(format!("a request of {} bytes is neither plain nor a priority update", b.len())));
+        }
+        let n = u32_at(b, Q_COUNT) as usize;
+        if n > MAX_REQUEST_UPDATES || b.len() != REQUEST_HEADER_LEN + 16 * n {
+            return Err(bad(format!("a request of {} bytes cannot hold {n} priority updates", b.len())));
+        }
+        let (keys, rest) = b[REQUEST_HEADER_LEN..].split_at(8 * n);
+        let (sources, prios) = rest.split_at(4 * n);
+        Ok(PriorityUpdates {
+            keys: keys.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes"))).collect(),
+            sources: sources.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+            priorities: prios.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+        })
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -388,5 +469,25 @@ mod tests {
         b[0] ^= 1;
         assert!(matches!(ResponseHeader::decode(&b), Err(WireError::ResponseMagic(_))));
         assert!(matches!(ResponseHeader::decode(&b[..10]), Err(WireError::ResponseShort { len: 10 })));
+    }
+
+    #[test]
+    fn requests_round_trip_and_refuse_garbage() {
+        let mut b = Vec::new();
+        let none = PriorityUpdates::default();
+        none.encode_request(&mut b);
+        assert_eq!(b, [0u8; 8]);
+        assert_eq!(PriorityUpdates::decode_request(&b).unwrap(), none);
+        let u = PriorityUpdates { sources: vec![0, 3], keys: vec![-1, 1 << 40], priorities: vec![0.5, f32::NAN] };
+        u.encode_request(&mut b);
+        assert_eq!(b.len(), REQUEST_HEADER_LEN + 32);
+        assert_eq!(&b[0..4], b"RPRI");
+        let d = PriorityUpdates::decode_request(&b).unwrap();
+        assert_eq!((d.sources.clone(), d.keys.clone(), d.priorities[0]), (u.sources.clone(), u.keys.clone(), 0.5));
+        assert!(d.priorities[1].is_nan());
+        assert!(PriorityUpdates::decode_request(&b[..b.len() - 1]).is_err());
+        assert!(PriorityUpdates::decode_request(&[1u8; 8]).is_err());
+        b[4] = 0xff;
+        assert!(PriorityUpdates::decode_request(&b).is_err());
     }
 }

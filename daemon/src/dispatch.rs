@@ -20,8 +20,8 @@ use iceoryx2::response_mut_uninit::ResponseMutUninit;
 use iceoryx2::service::port_factory::request_response::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 use raed_client::ipc::{names, Svc};
-use raed_client::sampler::{SampleError, Sampler, SamplerCore, SamplerStats, Ticket};
-use raed_client::wire::{BatchStatus, ResponseHeader, RESPONSE_HEADER_LEN};
+use raed_client::sampler::{PriorityStats, SampleError, Sampler, SamplerCore, SamplerStats, Selectors, Ticket};
+use raed_client::wire::{BatchStatus, PriorityUpdates, ResponseHeader, RESPONSE_HEADER_LEN};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::mem::MaybeUninit;
 use std::path::Path;
@@ -47,6 +47,8 @@ pub struct StreamShared {
     /// or its learner's death).
     pub closed: AtomicBool,
     waiting: Mutex<Option<String>>,
+    pub selectors: Selectors,
+    priorities: Mutex<PriorityStats>,
 }
 
 impl StreamShared {
@@ -62,6 +64,10 @@ impl StreamShared {
             per_archive: self.core.per_archive(),
             online_redraws: self.core.online_redraws(),
         }
+    }
+    /// What the stream's selectors hold and what its priority updates did.
+    pub fn priorities(&self) -> PriorityStats {
+        lock(&self.priorities).clone()
     }
     pub fn archives(&self) -> Vec<String> {
         self.core.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default()
@@ -100,7 +106,9 @@ struct Stream {
     svc: PortFactory<Svc, [u8], (), [u8], ()>,
     server: Server<Svc, [u8], (), [u8], ()>,
     sampler: Box<Sampler>,
-    queue: VecDeque<(Request, Instant)>,
+    /// Requests in order: when each came, and whether the priority updates
+    /// it carries were applied (once, right before its batch is planned).
+    queue: VecDeque<(Request, Instant, bool)>,
     in_flight: HashMap<u64, InFlight>,
     next_job: u64,
     /// When the stream last had a client (to close abandoned streams).
@@ -150,6 +158,8 @@ impl Stream {
             clients: AtomicUsize::new(0),
             closed: AtomicBool::new(false),
             waiting: Mutex::new(None),
+            selectors: sampler.config().selectors,
+            priorities: Mutex::new(sampler.priority_stats()),
         });
         Ok(Stream { shared, exp, svc, server, sampler, queue: VecDeque::new(), in_flight: HashMap::new(), next_job: 0, last_client: Instant::now(), closing: false })
     }
@@ -168,10 +178,10 @@ impl Stream {
     /// batches handed to the workers.
     fn serve(&mut self, workers: &Workers, done: &Sender<Done>) -> usize {
         while let Ok(Some(r)) = self.server.receive() {
-            self.queue.push_back((r, Instant::now()));
+            self.queue.push_back((r, Instant::now(), false));
         }
         if self.closing {
-            while let Some((req, _)) = self.queue.pop_front() {
+            while let Some((req, _, _)) = self.queue.pop_front() {
                 self.fail(req, BatchStatus::Closed, "the stream is closed");
             }
             return 0;
@@ -179,11 +189,26 @@ impl Stream {
         let max_wait = Duration::from_millis(self.exp.spec.rate.max_wait_ms);
         let b = self.sampler.config().batch_size as u64;
         let mut n = 0;
-        while let Some((req, since)) = self.queue.front() {
+        while let Some((req, since, applied)) = self.queue.front_mut() {
             let since = *since;
             if !req.is_connected() {
                 self.queue.pop_front();
                 continue;
+            }
+            if !*applied {
+                *applied = true;
+                match PriorityUpdates::decode_request(req.payload()) {
+                    Ok(u) if u.is_empty() => {}
+                    Ok(u) => {
+                        self.sampler.update_priorities(&u.sources, &u.keys, &u.priorities);
+                        *lock(&self.shared.priorities) = self.sampler.priority_stats();
+                    }
+                    Err(e) => {
+                        let (req, _, _) = self.queue.pop_front().expect("front exists");
+                        self.fail(req, BatchStatus::Error, &e.to_string());
+                        continue;
+                    }
+                }
             }
             let offline_only = self.sampler.next_is_offline_only();
             let limited = lock(&self.exp.limiter).may_sample(b, offline_only).err();
@@ -196,13 +221,19 @@ impl Stream {
             let (mixer, rng) = self.sampler.mix_state();
             let t = match self.sampler.plan() {
                 Ok(t) => t,
+                Err(SampleError::Waiting(why)) => {
+                    if self.hold(since, max_wait, BatchStatus::NoData, why.clone(), why) {
+                        break;
+                    }
+                    continue;
+                }
                 Err(e) => {
-                    let (req, _) = self.queue.pop_front().expect("front exists");
+                    let (req, _, _) = self.queue.pop_front().expect("front exists");
                     self.fail(req, BatchStatus::Error, &e.to_string());
                     continue;
                 }
             };
-            if t.online > 0 && !self.sampler.core().online_ready(READY_TRIES) {
+            if t.online > 0 && !self.sampler.picks_online() && !self.sampler.core().online_ready(READY_TRIES) {
                 self.sampler.unplan(&t, mixer, rng);
                 let committed = self.sampler.online().map_or(0, |r| r.committed());
                 let why = format!("no complete online item yet ({committed} steps in the ring)");
@@ -212,12 +243,12 @@ impl Stream {
                 continue;
             }
             let total = self.sampler.layout().total_len;
-            let (req, _) = self.queue.front().expect("front exists");
+            let (req, _, _) = self.queue.front().expect("front exists");
             let mut resp = match req.loan_slice_uninit(RESPONSE_HEADER_LEN + 64 + total) {
                 Ok(r) => r,
                 Err(e) => {
                     self.sampler.unplan(&t, mixer, rng);
-                    let (req, _) = self.queue.pop_front().expect("front exists");
+                    let (req, _, _) = self.queue.pop_front().expect("front exists");
                     self.fail(req, BatchStatus::Busy, &format!("cannot loan a response: {e:?}"));
                     continue;
                 }
@@ -234,8 +265,11 @@ impl Stream {
             // SAFETY: the response stays loaned (held in `in_flight`, its
             // segment mapped by this stream's server) until the workers
             // report this job done; nothing else writes its batch bytes.
-            unsafe { workers.submit(self.shared.id, job, self.sampler.core().clone(), t, base.add(RESPONSE_HEADER_LEN + pad), total, done.clone()) };
-            let (req, _) = self.queue.pop_front().expect("front exists");
+            unsafe { workers.submit(self.shared.id, job, self.sampler.core().clone(), t.clone(), base.add(RESPONSE_HEADER_LEN + pad), total, done.clone()) };
+            if t.picks.is_some() {
+                *lock(&self.shared.priorities) = self.sampler.priority_stats();
+            }
+            let (req, _, _) = self.queue.pop_front().expect("front exists");
             self.in_flight.insert(job, InFlight { req, resp, ticket: t, offline_only, pad, env_steps: self.exp.env_steps() });
             self.shared.set_waiting(None);
             n += 1;
@@ -247,7 +281,7 @@ impl Stream {
     /// (`why`), false when it has waited `max_wait` and was failed.
     fn hold(&mut self, since: Instant, max_wait: Duration, status: BatchStatus, failure: String, why: String) -> bool {
         if since.elapsed() > max_wait {
-            let (req, _) = self.queue.pop_front().expect("front exists");
+            let (req, _, _) = self.queue.pop_front().expect("front exists");
             self.fail(req, status, &failure);
             return false;
         }

@@ -29,7 +29,7 @@ pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Valu
     let streams: Vec<Value> = streams
         .values()
         .filter(|s| s.experiment == x.name() && !s.closed.load(Ordering::Acquire))
-        .map(|s| json!({"id": s.id, "batches": s.served.load(Ordering::Relaxed), "errors": s.errors.load(Ordering::Relaxed), "learners": s.clients.load(Ordering::Relaxed), "waiting": s.waiting(), "stats": s.stats()}))
+        .map(|s| json!({"id": s.id, "batches": s.served.load(Ordering::Relaxed), "errors": s.errors.load(Ordering::Relaxed), "learners": s.clients.load(Ordering::Relaxed), "waiting": s.waiting(), "stats": s.stats(), "selectors": {"offline": s.selectors.offline.to_string(), "online": s.selectors.online.to_string()}, "priorities": s.priorities()}))
         .collect();
     let items = l.offline_items + l.online_items;
     json!({
@@ -131,6 +131,19 @@ pub fn status(root: &Path, as_json: bool) -> Result<ExitCode> {
         }
         for s in e["streams"].as_array().into_iter().flatten() {
             println!("  stream {}: {} batches, {} learner(s){}", s["id"], s["batches"], s["learners"], s["waiting"].as_str().map_or(String::new(), |w| format!(", waiting: {w}")));
+            let (off, on) = (s["selectors"]["offline"].as_str().unwrap_or("uniform"), s["selectors"]["online"].as_str().unwrap_or("uniform"));
+            if off != "uniform" || on != "uniform" {
+                let p = &s["priorities"];
+                println!(
+                    "    selectors: offline {off}, online {on}; priority state {:.1} MiB; updates {} applied, {} stale, {} unknown, {} invalid; {} FIFO/LIFO items overwritten unserved",
+                    p["bytes"].as_f64().unwrap_or(0.0) / (1u64 << 20) as f64,
+                    p["updates"],
+                    p["stale"],
+                    p["unknown"],
+                    p["invalid"],
+                    p["skipped"]
+                );
+            }
         }
     }
     for u in v["unsealed"].as_array().into_iter().flatten() {

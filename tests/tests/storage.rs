@@ -356,7 +356,7 @@ fn sampling_a_million_step_archive_does_not_read_it_whole() {
     let r1 = resident_fraction(&column);
     assert!(r1 - r0 < 0.01, "opening read {:.3} of the column", r1 - r0);
     let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a]).unwrap();
-    let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0 };
+    let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..4 {
@@ -447,7 +447,7 @@ fn random_damage_never_panics() {
         let Ok(set) = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&a)) else { continue };
         for spec in [ItemSpec::nstep(5, 0.9).with_frames("img", 3), ItemSpec::sequence(3)] {
             let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&a)).unwrap();
-            let cfg = SamplerConfig { batch_size: 16, item: spec, schedule: Schedule::OfflineOnly, seed: round };
+            let cfg = SamplerConfig { batch_size: 16, item: spec, schedule: Schedule::OfflineOnly, seed: round, selectors: Default::default() };
             if let Ok(mut s) = Sampler::new(cfg, &schema, Some(set), None) {
                 let mut buf = BatchBuf::for_layout(s.layout());
                 for _ in 0..3 {

@@ -15,7 +15,7 @@ use iceoryx2::response::Response;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-pub use crate::wire::{BatchStatus, ResponseHeader, RESPONSE_HEADER_LEN};
+pub use crate::wire::{BatchStatus, PriorityUpdates, ResponseHeader, MAX_REQUEST_UPDATES, RESPONSE_HEADER_LEN};
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
 
@@ -60,6 +60,9 @@ pub struct BatchStream {
     prefetch: usize,
     timeout: Duration,
     watch: super::DaemonWatch,
+    /// Priority updates not sent yet: they go with the next request.
+    updates: PriorityUpdates,
+    request_buf: Vec<u8>,
 }
 
 impl BatchStream {
@@ -80,7 +83,20 @@ impl BatchStream {
             .create()
             .map_err(ipc_err("stream client"))?;
         let layout = std::sync::Arc::new(info.layout.clone());
-        let mut s = BatchStream { _node: node, client, closed: None, served: false, info, layout, pending: VecDeque::new(), prefetch, timeout, watch: control.watch() };
+        let mut s = BatchStream {
+            _node: node,
+            client,
+            closed: None,
+            served: false,
+            info,
+            layout,
+            pending: VecDeque::new(),
+            prefetch,
+            timeout,
+            watch: control.watch(),
+            updates: PriorityUpdates::default(),
+            request_buf: Vec::new(),
+        };
         while s.pending.len() < s.prefetch && s.closed.is_none() {
             s.request()?;
         }
@@ -94,14 +110,42 @@ impl BatchStream {
         &self.layout
     }
 
+    /// Queues priority updates for items of earlier batches (`sources`
+    /// and `keys` as the batches' arrays give them; priorities >= 0, e.g.
+    /// |TD error|). Never blocks and sends nothing now: the updates go
+    /// with the stream's next batch request, and the daemon applies them
+    /// right before it plans that request's batch. (With `prefetch` batches
+    /// in flight, the batches already requested do not see them.) Updates
+    /// of keys the stream no longer holds are dropped and counted (`raed
+    /// status`, the stream's `priorities`).
+    pub fn update_priorities(&mut self, sources: &[i32], keys: &[i64], priorities: &[f32]) -> Result<(), IpcError> {
+        if sources.len() != keys.len() || keys.len() != priorities.len() {
+            return Err(IpcError::Protocol(format!("priority updates: {} sources, {} keys, {} priorities; they must be as many", sources.len(), keys.len(), priorities.len())));
+        }
+        if self.updates.len() + keys.len() > MAX_REQUEST_UPDATES {
+            return Err(IpcError::Protocol(format!("more than {MAX_REQUEST_UPDATES} priority updates are waiting for the next request")));
+        }
+        self.updates.sources.extend_from_slice(sources);
+        self.updates.keys.extend_from_slice(keys);
+        self.updates.priorities.extend_from_slice(priorities);
+        Ok(())
+    }
+
+    /// Priority updates waiting for the next request.
+    pub fn pending_updates(&self) -> usize {
+        self.updates.len()
+    }
+
     fn request(&mut self) -> Result<(), IpcError> {
+        self.updates.encode_request(&mut self.request_buf);
         let p = self
             .client
-            .loan_slice_uninit(8)
+            .loan_slice_uninit(self.request_buf.len())
             .map_err(ipc_err("loan a request"))?
-            .write_from_slice(&0u64.to_le_bytes())
+            .write_from_slice(&self.request_buf)
             .send()
             .map_err(ipc_err("request a batch"))?;
+        self.updates.clear();
         // A request sent once the daemon has dropped the stream's server
         // reaches nobody and would never be answered (nor look
         // disconnected): the stream is closed, and the next call says so.

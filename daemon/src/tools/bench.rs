@@ -266,7 +266,7 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
         ] {
             let off = if offline { Some(OfflineSet::resolve(&sel, std::slice::from_ref(&archive))?) } else { None };
             let on = if online { Some(RingReader::open(ring.path())?) } else { None };
-            let cfg = SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), schedule, seed: 0 };
+            let cfg = SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), schedule, seed: 0, selectors: Default::default() };
             let mut sampler = Sampler::new(cfg, &s.schema, off, on)?;
             let mut buf = BatchBuf::for_layout(sampler.layout());
             let fig = time(args, obs_bytes, || {

@@ -403,7 +403,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         w.seal()?;
         let arc = Arc::new(Archive::open(&d)?);
         let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&arc))?;
-        let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0 }, &state(), Some(set), None)?;
+        let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() }, &state(), Some(set), None)?;
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut r = Vec::new();
         for _ in 0..a.repeats.max(3) {

@@ -236,7 +236,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             let (all, _bad) = raed_client::archive::open_all(&root)?;
             let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &all)?;
             let sch = all.first().ok_or_else(|| anyhow!("no archive"))?.schema().clone();
-            let mut s = Sampler::new(SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0 }, &sch, Some(set), None)?;
+            let mut s = Sampler::new(SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() }, &sch, Some(set), None)?;
             let mut buf = BatchBuf::for_layout(s.layout());
             let b = s.sample(&mut buf)?;
             std::hint::black_box(b.array::<f32>("reward")?.0[0]);
@@ -368,7 +368,7 @@ fn python_learner(root: &Path, exp: &str, batches: u64) -> Result<Option<Value>>
 fn inprocess_bps(root: &Path, offline_id: &str, ring: &str, sch: &Schema, batches: u64) -> Result<f64> {
     let a = std::sync::Arc::new(Archive::open(&raed_client::archive::archive_dir(root, offline_id))?);
     let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a])?;
-    let cfg = SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: 2 };
+    let cfg = SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: 2, selectors: Default::default() };
     let mut s = Sampler::new(cfg, sch, Some(set), Some(raed_client::ring::RingReader::open(Path::new(ring))?))?;
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..10 {

@@ -233,7 +233,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     let _ = std::fs::remove_file(&ring_path);
     let mut ring = RingWriter::create(&ring_path, &schema, 2048)?;
     let spec = ItemSpec::nstep(5, 0.99).with_frames("camera", 2);
-    let cfg = SamplerConfig { batch_size: 256, item: spec, schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: args.seed };
+    let cfg = SamplerConfig { batch_size: 256, item: spec, schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: args.seed, selectors: Default::default() };
     let mut sampler = Sampler::new(cfg, &schema, Some(offline), Some(RingReader::open(&ring_path)?))?;
     let mut buf = BatchBuf::for_layout(sampler.layout());
     let mut actors: Vec<Actor> = (0..ACTORS).map(|k| Actor::new(&schema, args.seed.wrapping_add(100 + k), Policy::Controller, k)).collect();
@@ -317,7 +317,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         .iter()
         .map(|s| format!("{}: {} episodes, weight {:.3}", set.archives[s.archive].meta().experiment.name, s.episodes.len(), s.weight))
         .collect();
-    let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: args.seed };
+    let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: args.seed, selectors: Default::default() };
     let mut s = Sampler::new(cfg, &schema, Some(set), None)?;
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..20 {

@@ -1,0 +1,380 @@
+//! The plan-time half of the non-uniform selectors ([`crate::priority`]):
+//! a [`Picker`] holds a stream's priorities (one sum tree per offline
+//! source, one over the ring's slots) and FIFO/LIFO queues, applies
+//! priority updates, and picks the items of prioritized, FIFO and LIFO
+//! sides when a batch is planned, in order, on one thread. What it picks
+//! travels in the batch's [`Ticket`] as [`Picks`]; the gathering threads
+//! only copy. So a stream's batches depend on the seed, the data, and the
+//! priority updates applied before each batch, not on timing.
+//!
+//! Ring items enter when complete (their whole window written) at the
+//! running maximum priority, and leave, with their priorities, a margin
+//! before the writer overwrites them.
+
+use crate::gather::{ring_item, RingItem, SamplerCore, Ticket};
+use crate::priority::{leaf_value, PriorityStats, Selector, SumTree, MIN_PRIORITY};
+use crate::rng::{derive_seed, Rng};
+use crate::sampler::SampleError;
+use crate::select::EpisodeSpan;
+use std::collections::BTreeSet;
+
+/// What the picker chose for one batch.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Picks {
+    /// Offline items (archive, step, episode), when that side is
+    /// prioritized; else empty (the gatherers draw uniformly).
+    pub offline: Vec<(usize, u64, EpisodeSpan)>,
+    /// Online items' ring steps, when that side is not uniform.
+    pub online: Vec<u64>,
+    /// Per item of the batch, when a side is prioritized: the probability
+    /// of its draw within its side and its normalised IS weight (items of
+    /// a uniform side: NaN here, filled in by the gatherer).
+    pub prob: Vec<f32>,
+    pub weight: Vec<f32>,
+    /// The normalised weight of an item of a non-prioritized side.
+    pub uniform_weight: f32,
+}
+
+struct OfflineSide {
+    alpha: f32,
+    sel: Selector,
+    max_p: f32,
+    /// One per sampler item source (`SamplerCore::item_sources`).
+    trees: Vec<SumTree>,
+    /// Per archive of the offline set: (episode's first step, item source,
+    /// episode index), sorted, for updates by key.
+    by_archive: Vec<Vec<(u64, u32, u32)>>,
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum OnlineKind {
+    Prioritized { alpha: f32 },
+    Fifo,
+    Lifo,
+}
+
+struct OnlineSide {
+    kind: OnlineKind,
+    sel: Selector,
+    max_p: f32,
+    /// Prioritized: leaf per ring slot.
+    tree: Option<SumTree>,
+    /// Items in the tree.
+    live: u64,
+    /// FIFO/LIFO: complete items not served yet.
+    unserved: BTreeSet<u64>,
+    /// Steps below `seen` have been looked at.
+    seen: u64,
+    /// Items below `evict_to` have left.
+    evict_to: u64,
+    /// Steps whose items were not complete yet, oldest first.
+    pending: Vec<u64>,
+    chain: Vec<u64>,
+}
+
+/// A stream's non-uniform selection state; see the module doc.
+pub struct Picker {
+    offline: Option<OfflineSide>,
+    online: Option<OnlineSide>,
+    seed: u64,
+    stats: PriorityStats,
+}
+
+/// Generator of pick `k` of a side of a stream (independent per item).
+fn pick_rng(seed: u64, k: u64) -> Rng {
+    let mut s = k;
+    Rng::new(seed ^ crate::rng::splitmix64(&mut s))
+}
+
+impl Picker {
+    pub(crate) fn new(core: &SamplerCore) -> Picker {
+        let sel = core.config().selectors;
+        let offline = match sel.offline {
+            Selector::Prioritized { alpha, .. } if core.has_offline_items() => {
+                let init = leaf_value(1.0, alpha);
+                let mut trees = Vec::new();
+                let n_archives = core.offline().map_or(0, |o| o.archives.len());
+                let mut by_archive = vec![Vec::new(); n_archives];
+                for (k, (archive, prefix, episodes)) in core.item_sources().enumerate() {
+                    let items = *prefix.last().expect("a prefix per source") as usize;
+                    trees.push(SumTree::new(items, init));
+                    for (e, span) in episodes.iter().enumerate() {
+                        if prefix[e + 1] > prefix[e] {
+                            by_archive[archive].push((span.first, k as u32, e as u32));
+                        }
+                    }
+                }
+                by_archive.iter_mut().for_each(|v| v.sort_unstable());
+                Some(OfflineSide { alpha, sel: sel.offline, max_p: 1.0, trees, by_archive })
+            }
+            _ => None,
+        };
+        let online = core.online().and_then(|ring| {
+            let kind = match sel.online {
+                Selector::Prioritized { alpha, .. } => OnlineKind::Prioritized { alpha },
+                Selector::Fifo => OnlineKind::Fifo,
+                Selector::Lifo => OnlineKind::Lifo,
+                Selector::Uniform => return None,
+            };
+            let tree = matches!(kind, OnlineKind::Prioritized { .. }).then(|| SumTree::new(ring.capacity() as usize, 0.0));
+            Some(OnlineSide { kind, sel: sel.online, max_p: 1.0, tree, live: 0, unserved: BTreeSet::new(), seen: 0, evict_to: 0, pending: Vec::new(), chain: Vec::with_capacity(64) })
+        });
+        let mut p = Picker { offline, online, seed: derive_seed(core.config().seed, "picks"), stats: PriorityStats::default() };
+        p.refresh_stats();
+        p
+    }
+
+    /// Whether a side is picked here (not uniform).
+    pub fn picks_online(&self) -> bool {
+        self.online.is_some()
+    }
+
+    pub fn stats(&self) -> PriorityStats {
+        self.stats.clone()
+    }
+
+    fn refresh_stats(&mut self) {
+        let off = self.offline.as_ref().map_or(0, |o| o.trees.iter().map(SumTree::bytes).sum::<usize>() + o.by_archive.iter().map(|v| v.len() * 16).sum::<usize>());
+        let on = self.online.as_ref().map_or(0, |o| o.tree.as_ref().map_or(0, SumTree::bytes) + o.unserved.len() * 16 + o.pending.len() * 8);
+        self.stats.bytes = (off + on) as u64;
+        self.stats.max_offline = self.offline.as_ref().map_or(0.0, |o| o.max_p);
+        self.stats.max_online = self.online.as_ref().map_or(0.0, |o| o.max_p);
+    }
+
+    /// Applies priority updates by item: `sources[i]` and `keys[i]` as a
+    /// batch's `source` and `key` arrays give them, `priorities[i]` the new
+    /// priority (e.g. |TD error|). Dropped updates are counted in
+    /// [`PriorityStats`]. Returns how many were applied.
+    pub fn update(&mut self, core: &SamplerCore, sources: &[i32], keys: &[i64], priorities: &[f32]) -> u64 {
+        let mut applied = 0;
+        for ((&s, &k), &p) in sources.iter().zip(keys).zip(priorities) {
+            if !(p.is_finite() && p >= 0.0) {
+                self.stats.invalid += 1;
+                continue;
+            }
+            let ok = match s {
+                0 => self.update_online(k, p),
+                s if s > 0 => self.update_offline(core, s as usize - 1, k, p),
+                _ => Err(false),
+            };
+            match ok {
+                Ok(()) => applied += 1,
+                Err(true) => self.stats.stale += 1,
+                Err(false) => self.stats.unknown += 1,
+            }
+        }
+        self.stats.updates += applied;
+        self.refresh_stats();
+        applied
+    }
+
+    /// Err(true): stale; Err(false): unknown.
+    fn update_offline(&mut self, core: &SamplerCore, archive: usize, key: i64, p: f32) -> Result<(), bool> {
+        let o = self.offline.as_mut().ok_or(false)?;
+        let t = u64::try_from(key).map_err(|_| false)?;
+        let eps = o.by_archive.get(archive).ok_or(false)?;
+        let j = eps.partition_point(|e| e.0 <= t);
+        if j == 0 {
+            return Err(false);
+        }
+        let first = eps[j - 1].0;
+        let mut hit = false;
+        for &(f, k, e) in eps[..j].iter().rev().take_while(|e| e.0 == first) {
+            let prefix = core.item_prefix(k as usize);
+            let (e, off) = (e as usize, t - f);
+            if off < prefix[e + 1] - prefix[e] {
+                o.trees[k as usize].set((prefix[e] + off) as usize, leaf_value(p, o.alpha));
+                hit = true;
+            }
+        }
+        if hit {
+            o.max_p = o.max_p.max(p.max(MIN_PRIORITY));
+            Ok(())
+        } else {
+            Err(false)
+        }
+    }
+
+    fn update_online(&mut self, key: i64, p: f32) -> Result<(), bool> {
+        let o = self.online.as_mut().ok_or(false)?;
+        let OnlineKind::Prioritized { alpha } = o.kind else { return Err(false) };
+        let t = u64::try_from(key).map_err(|_| false)?;
+        let tree = o.tree.as_mut().expect("a prioritized ring side has a tree");
+        if t < o.evict_to || t >= o.seen {
+            return Err(true);
+        }
+        let slot = (t % tree.len() as u64) as usize;
+        if tree.get(slot) <= 0.0 {
+            return Err(true);
+        }
+        tree.set(slot, leaf_value(p, alpha));
+        o.max_p = o.max_p.max(p.max(MIN_PRIORITY));
+        Ok(())
+    }
+
+    /// Brings the ring side up to the ring: complete items enter, items
+    /// about to be overwritten leave.
+    fn sync(&mut self, core: &SamplerCore) -> Result<(), SampleError> {
+        let (Some(o), Some(ring)) = (self.online.as_mut(), core.online()) else { return Ok(()) };
+        let (reserved, committed) = ring.cursors()?;
+        let cap = ring.capacity();
+        let (kind, history) = (&core.config().item.kind, core.history());
+        let margin = history as u64 + cap / 16;
+        let ring_lo = reserved.saturating_sub(cap);
+        let lo = (reserved + history as u64 + margin).saturating_sub(cap);
+        if lo > o.evict_to {
+            if let Some(tree) = o.tree.as_mut() {
+                let (from, to) = (o.evict_to.max(o.seen.saturating_sub(cap)), lo.min(o.seen));
+                if to > from && to - from >= cap {
+                    tree.clear();
+                    o.live = 0;
+                } else {
+                    for t in from..to {
+                        let slot = (t % cap) as usize;
+                        if tree.get(slot) > 0.0 {
+                            tree.set(slot, 0.0);
+                            o.live -= 1;
+                        }
+                    }
+                }
+            }
+            while o.unserved.first().is_some_and(|&t| t < lo) {
+                o.unserved.pop_first();
+                self.stats.skipped += 1;
+            }
+            o.pending.retain(|&t| t >= lo);
+            o.evict_to = lo;
+        }
+        o.seen = o.seen.max(lo);
+        let enter = |o: &mut OnlineSide, t: u64| match o.kind {
+            OnlineKind::Prioritized { alpha } => {
+                let tree = o.tree.as_mut().expect("a prioritized ring side has a tree");
+                let slot = (t % cap) as usize;
+                if tree.get(slot) <= 0.0 {
+                    o.live += 1;
+                }
+                tree.set(slot, leaf_value(o.max_p, alpha));
+            }
+            OnlineKind::Fifo | OnlineKind::Lifo => {
+                o.unserved.insert(t);
+            }
+        };
+        let mut pending = std::mem::take(&mut o.pending);
+        pending.retain(|&t| match ring_item(ring, kind, history, ring_lo, t, &mut o.chain) {
+            RingItem::Ready(_) => {
+                enter(o, t);
+                false
+            }
+            RingItem::NotYet => true,
+            RingItem::Never => false,
+        });
+        for t in o.seen..committed {
+            match ring_item(ring, kind, history, ring_lo, t, &mut o.chain) {
+                RingItem::Ready(_) => enter(o, t),
+                RingItem::NotYet => pending.push(t),
+                RingItem::Never => {}
+            }
+        }
+        o.pending = pending;
+        o.seen = o.seen.max(committed);
+        Ok(())
+    }
+
+    /// Picks the non-uniform sides' items of the batch `t` (its quota and
+    /// stream positions set). Takes nothing when it fails; a side that has
+    /// too few items yet is [`SampleError::Waiting`].
+    pub(crate) fn pick(&mut self, core: &SamplerCore, t: &Ticket) -> Result<Option<Picks>, SampleError> {
+        let weighted = core.config().selectors.weighted();
+        if self.offline.is_none() && self.online.is_none() && !weighted {
+            return Ok(None);
+        }
+        let b = t.items();
+        let mut picks = Picks { prob: if weighted { vec![f32::NAN; b] } else { Vec::new() }, weight: if weighted { vec![f32::NAN; b] } else { Vec::new() }, ..Picks::default() };
+        // Raw IS weights of prioritized items; 1 for the others.
+        let mut raw = vec![1.0f64; b];
+        let mut plain = false;
+        if t.offline > 0 {
+            match self.offline.as_ref() {
+                Some(o) => {
+                    let beta = f64::from(o.sel.beta_at(t.index));
+                    for i in 0..t.offline {
+                        let mut rng = pick_rng(self.seed, 2 * (t.offline_base + i as u64));
+                        let (a, step, span, prob, rel) = core.draw_prioritized(&o.trees, &mut rng);
+                        picks.offline.push((a, step, span));
+                        picks.prob[i] = prob as f32;
+                        raw[i] = rel.powf(-beta);
+                    }
+                }
+                None => plain = true,
+            }
+        }
+        if t.online > 0 {
+            self.sync(core)?;
+            let q = t.offline;
+            match self.online.as_mut() {
+                Some(o) => match o.kind {
+                    OnlineKind::Prioritized { .. } => {
+                        let tree = o.tree.as_ref().expect("a prioritized ring side has a tree");
+                        if o.live == 0 {
+                            return Err(SampleError::Waiting("no complete online item yet".into()));
+                        }
+                        let cap = tree.len() as u64;
+                        let beta = f64::from(o.sel.beta_at(t.index));
+                        let total = tree.total();
+                        for j in 0..t.online {
+                            let mut rng = pick_rng(self.seed, 2 * (t.online_base + j as u64) + 1);
+                            let slot = tree.find(rng.unit() * total).expect("live items have weight") as u64;
+                            // The step in the window [evict_to, evict_to + cap) at this slot.
+                            let step = o.evict_to + (slot + cap - o.evict_to % cap) % cap;
+                            picks.online.push(step);
+                            let prob = f64::from(tree.get(slot as usize)) / total;
+                            picks.prob[q + j] = prob as f32;
+                            raw[q + j] = (o.live as f64 * prob).powf(-beta);
+                        }
+                    }
+                    OnlineKind::Fifo | OnlineKind::Lifo => {
+                        if (o.unserved.len() as u64) < t.online as u64 {
+                            let order = if o.kind == OnlineKind::Fifo { "FIFO" } else { "LIFO" };
+                            return Err(SampleError::Waiting(format!("{order}: {} complete online items not yet served; the batch needs {}", o.unserved.len(), t.online)));
+                        }
+                        for _ in 0..t.online {
+                            let s = if o.kind == OnlineKind::Fifo { o.unserved.pop_first() } else { o.unserved.pop_last() };
+                            picks.online.push(s.expect("counted above"));
+                        }
+                        plain = true;
+                    }
+                },
+                None => plain = true,
+            }
+        }
+        if weighted {
+            let max = raw.iter().copied().fold(if plain { 1.0 } else { 0.0 }, f64::max).max(f64::MIN_POSITIVE);
+            picks.uniform_weight = (1.0 / max) as f32;
+            for (i, w) in raw.iter().enumerate() {
+                if !picks.prob[i].is_nan() {
+                    picks.weight[i] = (w / max) as f32;
+                }
+            }
+        }
+        self.refresh_stats();
+        Ok(Some(picks))
+    }
+
+    /// Takes back the picks of a batch that is not served (FIFO/LIFO items
+    /// go back to their queue).
+    pub(crate) fn unpick(&mut self, picks: &Picks) {
+        if let Some(o) = self.online.as_mut() {
+            if matches!(o.kind, OnlineKind::Fifo | OnlineKind::Lifo) {
+                for &s in &picks.online {
+                    if s >= o.evict_to {
+                        o.unserved.insert(s);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+#[path = "picks_tests.rs"]
+mod tests;
