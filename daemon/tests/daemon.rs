@@ -10,7 +10,7 @@ use raed_client::ipc::actor::ActorWriter;
 use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits, StreamSpec};
 use raed_client::ipc::learner::BatchStream;
 use raed_client::mix::{Ratio, Schedule};
-use raed_client::sampler::SamplerConfig;
+use raed_client::sampler::{SamplerConfig, Selector, Selectors};
 use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
 use raed_client::testing::{self, small_schema};
 use raed_client::wire::{ChunkEnd, ChunkHeader, ChunkKind};
@@ -168,28 +168,71 @@ fn check_batch(got: &raed_client::ipc::learner::ReceivedBatch, b: usize, want_of
 }
 
 fn open_stream(root: &Path, exp: &str, b: usize, seed: u64) -> BatchStream {
+    open_stream_with(root, exp, b, seed, Selectors::default())
+}
+
+fn open_stream_with(root: &Path, exp: &str, b: usize, seed: u64, selectors: Selectors) -> BatchStream {
     let control = Control::connect(root).unwrap();
-    let spec = StreamSpec { experiment: exp.into(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, ..SamplerConfig::default() }, prefetch: 2 };
+    let spec = StreamSpec { experiment: exp.into(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, selectors, ..SamplerConfig::default() }, prefetch: 2 };
     BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap()
 }
 
 /// args: experiment, batches, batch size, seed, expected offline count per
-/// batch (or -1): receive batches, check every item against the
-/// reference, print counts and a digest of the batch bytes.
+/// batch (or -1), [per]: receive batches, check every item against the
+/// reference, print counts and a digest of the batch bytes. With `per`,
+/// the stream is prioritized on both sides and the learner sends a
+/// priority update for every item it receives (a function of the item's
+/// key and the batch index), then waits until the daemon has accounted
+/// for every update it sent.
 fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
     let (exp, batches, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
     let want_offline: i64 = args[4].parse().unwrap();
-    let mut stream = open_stream(root, exp, b, seed);
-    let (mut off, mut on, mut digest, mut env_steps) = (0u64, 0u64, 0u64, 0u64);
-    for _ in 0..batches {
+    let per = args.get(5).is_some_and(|a| a == "per");
+    let selectors = if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
+    let mut stream = open_stream_with(root, exp, b, seed, selectors);
+    let (mut off, mut on, mut digest, mut env_steps, mut sent) = (0u64, 0u64, 0u64, 0u64, 0u64);
+    for k in 0..batches {
         let got = stream.next().unwrap();
         assert!(got.env_steps >= env_steps, "the experiment's env steps went back: {} after {env_steps}", got.env_steps);
         env_steps = got.env_steps;
         off += u64::from(got.offline);
         on += u64::from(got.online);
         digest = digest.wrapping_mul(1_000_003).wrapping_add(check_batch(&got, b, want_offline));
+        if per {
+            let batch = got.batch().unwrap();
+            let (w, _) = batch.array::<f32>("weight").unwrap();
+            assert!(w.iter().all(|&x| x > 0.0 && x <= 1.0) && w.contains(&1.0), "weights {w:?}");
+            let (src, _) = batch.array::<i32>("source").unwrap();
+            let (keys, _) = batch.array::<i64>("key").unwrap();
+            let p: Vec<f32> = keys.iter().map(|&t| ((t as u64 * 31 + k) % 17) as f32 + 0.5).collect();
+            let (src, keys) = (src.to_vec(), keys.to_vec());
+            drop(got);
+            stream.update_priorities(&src, &keys, &p).unwrap();
+            sent += b as u64;
+        }
     }
-    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps })
+    let mut accounted = 0;
+    if per {
+        // Updates still waiting for a request were never sent.
+        sent -= stream.pending_updates() as u64;
+        let control = Control::connect(root).unwrap();
+        let until = Instant::now() + WATCHDOG;
+        loop {
+            let st = control.call(&ControlRequest::Status).unwrap();
+            let e = st["experiments"].as_array().unwrap().iter().find(|e| e["name"] == exp.as_str()).cloned().unwrap();
+            let s = e["streams"].as_array().unwrap().iter().find(|s| s["id"] == stream.info().id).cloned().unwrap();
+            let p = &s["priorities"];
+            accounted = ["updates", "stale", "unknown", "invalid"].iter().map(|k| p[k].as_u64().unwrap()).sum::<u64>();
+            if accounted >= sent {
+                assert_eq!(p["unknown"].as_u64(), Some(0), "{p}");
+                assert!(p["bytes"].as_u64().unwrap() > 0);
+                break;
+            }
+            assert!(Instant::now() < until, "the daemon accounted for {accounted} of {sent} priority updates");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted })
 }
 
 fn unix_ms() -> u64 {
@@ -461,16 +504,45 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
 /// Lockstep gives the same batch stream, byte for byte (every array of
 /// every batch, online items included), run to run and whatever the number
 /// of sampler workers gathering it.
+/// A prioritized learner updates priorities while four actors ingest: every
+/// item matches the data, weights are normalised, and the daemon accounts
+/// for every update sent (applied, or dropped and counted).
+#[test]
+fn a_prioritized_learner_updates_priorities_while_four_actors_ingest() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    result_of(child("actor", root.path(), &["prior".into(), "100".into(), "8".into()]));
+    c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
+    c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();
+    let actors: Vec<Child> = (0..4u64).map(|k| child("actor", root.path(), &["main".into(), k.to_string(), "12".into(), "pace=5".into()])).collect();
+    let learner = child("learner", root.path(), &["main".into(), "60".into(), "64".into(), "3".into(), "32".into(), "per".into()]);
+    let v = result_of(learner);
+    assert_eq!((v["offline"].as_u64(), v["online"].as_u64()), (Some(60 * 32), Some(60 * 32)));
+    assert!(v["updates_sent"].as_u64().unwrap() >= 55 * 64, "{v}");
+    for a in actors {
+        assert!(result_of(a)["steps"].as_u64().unwrap() > 0);
+    }
+    drop(c);
+    drop(d);
+}
+
 #[test]
 fn lockstep_streams_are_reproducible_with_any_number_of_workers() {
-    let run = |workers: &str| -> u64 {
+    let run = |workers: &str, per: bool| -> u64 {
         let root = Root::new();
         let d = Daemon::start_with(root.path(), &["--sampler-workers", workers]);
         let c = d.control();
         let mut s = spec("ls", Selection::default(), Schedule::OnlineOnly);
         s.rate = RateLimits { min_size_to_sample: 64, samples_per_insert: Some(8.0), lockstep: true, ..RateLimits::default() };
         c.call(&ControlRequest::CreateExperiment(s)).unwrap();
-        let learner = child("learner", root.path(), &["ls".into(), "20".into(), "64".into(), "7".into(), "0".into()]);
+        let mut args: Vec<String> = ["ls", "20", "64", "7", "0"].map(String::from).to_vec();
+        if per {
+            args.push("per".into());
+        }
+        let learner = child("learner", root.path(), &args);
         let mut actor = child("actor", root.path(), &["ls".into(), "3".into(), "40".into()]);
         let v = result_of(learner);
         // Lockstep holds the actor back once the learner stops asking.
@@ -480,9 +552,13 @@ fn lockstep_streams_are_reproducible_with_any_number_of_workers() {
         drop(d);
         v["digest"].as_u64().unwrap()
     };
-    let one = run("1");
-    assert_eq!(one, run("1"), "run to run");
-    assert_eq!(one, run("4"), "one worker against four");
+    let one = run("1", false);
+    assert_eq!(one, run("1", false), "run to run");
+    assert_eq!(one, run("4", false), "one worker against four");
+    // Prioritized, with the learner's priority updates: the same again.
+    let per = run("1", true);
+    assert_eq!(per, run("4", true), "prioritized: one worker against four, run to run");
+    assert_ne!(per, one);
 }
 
 #[test]
