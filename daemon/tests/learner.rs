@@ -60,6 +60,9 @@ fn child_role() {
             o.eval_episodes = 3;
             o.eval_seed = Some(EVAL_SEED);
             o.progress_secs = 0.0;
+            if args.get(2).is_some_and(|a| a == "per") {
+                o.selectors = raed_client::Selectors::both(raed_client::Selector::PRIORITIZED);
+            }
             let s = train::train(&o, std::io::sink()).unwrap_or_else(|e| panic!("learner: {e:#}"));
             println!("RESULT {}", serde_json::to_string(&s).unwrap());
         }
@@ -109,6 +112,13 @@ fn sac_actors_learn_from_the_published_policy() {
     learns_online("sac");
 }
 
+/// The same with prioritized replay: IS-weighted critic losses, |TD|
+/// priorities sent back for every item.
+#[test]
+fn sac_with_prioritized_replay_learns() {
+    learns_online_with("sac", true);
+}
+
 #[test]
 fn d4pg_actors_learn_from_the_published_policy() {
     learns_online("d4pg");
@@ -142,6 +152,10 @@ fn expert() -> MlpPolicy {
 }
 
 fn learns_online(algo: &str) {
+    learns_online_with(algo, false)
+}
+
+fn learns_online_with(algo: &str, per: bool) {
     let _one = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let root = Root::new();
     let d = Daemon::start(root.path());
@@ -164,7 +178,11 @@ fn learns_online(algo: &str) {
     };
     c.call(&ControlRequest::CreateExperiment(spec)).unwrap();
     std::fs::write(root.path().join(EXPERT), expert().encode()).unwrap();
-    let learner = child("learner", root.path(), &["learn".into(), algo.into()]);
+    let mut args: Vec<String> = vec!["learn".into(), algo.into()];
+    if per {
+        args.push("per".into());
+    }
+    let learner = child("learner", root.path(), &args);
     let actors: Vec<_> = (0..2).map(|i| child("actor", root.path(), &["learn".into(), (40 + i).to_string(), algo.into()])).collect();
     let learned = result_within(learner, LEARNING_WATCHDOG);
     let actor_results: Vec<_> = actors.into_iter().map(|a| result_within(a, LEARNING_WATCHDOG)).collect();
@@ -179,6 +197,12 @@ fn learns_online(algo: &str) {
         }
     }
     assert!(learned["updates"].as_u64().unwrap() > 1000, "{learned}");
+    let sent = learned["priority_updates"].as_u64().unwrap();
+    if per {
+        assert_eq!(sent, 128 * learned["updates"].as_u64().unwrap(), "a priority per item of every update: {learned}");
+    } else {
+        assert_eq!(sent, 0);
+    }
     let learned_return = learned["last_eval_return"].as_f64().expect("an evaluation ran");
     // The random policy on the same evaluation episodes.
     let mut random = RandomPolicy::new(env.action_spec(), 5).unwrap();

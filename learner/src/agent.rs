@@ -28,6 +28,17 @@ pub trait Agent {
     /// Random weight reset: fresh networks and optimiser state (the
     /// paper's reset baseline). The update count continues.
     fn reset_weights(&mut self);
+    /// The last update's per-item priorities for prioritized replay, if it
+    /// had IS weights and the agent computes them (SAC: the mean absolute
+    /// TD error of its twin critics; D4PG: the distributional loss), taken.
+    fn take_priorities(&mut self) -> Option<Vec<f32>> {
+        None
+    }
+}
+
+/// A 1-D tensor's values, for priorities.
+pub(crate) fn values(t: Tensor<1>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 values")
 }
 
 /// The parts of an `Agent` impl every agent shares: metrics of its own

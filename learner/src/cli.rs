@@ -82,6 +82,18 @@ struct Args {
     reset_every: u64,
     #[arg(long, default_value_t = 10.0)]
     progress_secs: f64,
+    /// How the stream picks items, both sides: uniform, prioritized (PER:
+    /// α 0.6, β 0.4), prioritized:alpha=A,beta=B[,beta_final=C,beta_batches=N],
+    /// or fifo / lifo (the online ring; the offline side stays uniform).
+    /// Prioritized needs sac or d4pg.
+    #[arg(long, value_name = "SELECTOR")]
+    selector: Option<raed_client::Selector>,
+    /// The offline side's selector (overrides --selector there).
+    #[arg(long, value_name = "SELECTOR")]
+    offline_selector: Option<raed_client::Selector>,
+    /// The online side's selector (overrides --selector there).
+    #[arg(long, value_name = "SELECTOR")]
+    online_selector: Option<raed_client::Selector>,
 }
 
 /// Runs the command line `args` (the first is the program name), as
@@ -132,6 +144,14 @@ where
     o.init_from = a.init_from;
     o.reset_every = a.reset_every;
     o.progress_secs = a.progress_secs;
+    let mut sel = a.selector.map(raed_client::Selectors::both).unwrap_or_default();
+    if let Some(s) = a.offline_selector {
+        sel.offline = s;
+    }
+    if let Some(s) = a.online_selector {
+        sel.online = s;
+    }
+    o.selectors = sel;
     if let Some(text) = &a.check {
         let checked = raed_client::schema::Schema::parse(text).map_err(anyhow::Error::from).and_then(|schema| train::check(&o, &schema));
         return match checked {

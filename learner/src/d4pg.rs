@@ -167,6 +167,9 @@ pub struct D4pg {
     opt_policy: ModuleOptimizer,
     opt_critic: ModuleOptimizer,
     pub updates: u64,
+    /// The last prioritized update's per-item losses (see
+    /// `Agent::take_priorities`).
+    last_priorities: Option<Vec<f32>>,
 }
 
 /// A pre-tanh penalty, if set, must be finite and non-negative.
@@ -199,6 +202,7 @@ impl D4pg {
             features,
             device: device.clone(),
             updates: 0,
+            last_priorities: None,
         })
     }
 
@@ -217,7 +221,16 @@ impl D4pg {
         let target = project(probs, b.reward.clone().without_autodiff(), b.discount.clone().without_autodiff(), atoms);
         let logits = self.critic.logits(b.obs.clone(), b.action.clone());
         let q = mean_q(logits.clone().detach(), atoms).mean().into_scalar::<f32>();
-        let loss = cross_entropy(logits, target.detach()).mean();
+        let per_item = cross_entropy(logits, target.detach());
+        // Prioritized replay: the loss weighted by the IS weights; each
+        // item's new priority its own distributional loss.
+        let loss = match &b.weight {
+            Some(w) => {
+                self.last_priorities = Some(crate::agent::values(per_item.clone().detach().without_autodiff()));
+                (per_item * w.clone()).mean()
+            }
+            None => per_item.mean(),
+        };
         let loss_v = loss.clone().into_scalar::<f32>();
         let grads = clipped(GradientsParams::from_grads(loss.backward(), &self.critic), &self.critic, self.config.clip_grad_norm);
         self.critic = self.opt_critic.step(self.config.critic_lr, self.critic.clone(), grads);
@@ -269,6 +282,10 @@ impl D4pg {
 
 impl crate::agent::Agent for D4pg {
     crate::agent_common!(D4pg);
+
+    fn take_priorities(&mut self) -> Option<Vec<f32>> {
+        self.last_priorities.take()
+    }
 
     fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
         self.act(self.critic.torso.forward(state, pixels))

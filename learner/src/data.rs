@@ -128,6 +128,9 @@ pub struct TrainBatch {
     pub size: usize,
     /// Items from offline archives (source > 0).
     pub offline_items: usize,
+    /// Importance-sampling weights (prioritized streams): losses weight
+    /// each item by them.
+    pub weight: Option<Tensor<1>>,
 }
 
 /// Host-side arrays of a batch (what `TrainBatch` is built from; also how
@@ -143,6 +146,8 @@ pub struct HostBatch {
     pub reward: Vec<f32>,
     pub discount: Vec<f32>,
     pub offline_items: usize,
+    /// IS weights (empty unless the stream is prioritized).
+    pub weight: Vec<f32>,
 }
 
 fn f32s<'a>(batch: &Batch<'a>, name: &str, want: usize) -> Result<&'a [f32], DataError> {
@@ -206,6 +211,9 @@ impl HostBatch {
         h.discount = f32s(batch, "discount", b)?.to_vec();
         let (src, _) = batch.array::<i32>("source").map_err(|e| DataError::Batch(e.to_string()))?;
         h.offline_items = src.iter().filter(|&&s| s > 0).count();
+        if batch.layout().array("weight").is_some() {
+            h.weight = f32s(batch, "weight", b)?.to_vec();
+        }
         Ok(h)
     }
 
@@ -231,6 +239,7 @@ impl HostBatch {
             discount: t1(self.discount),
             size: b,
             offline_items: self.offline_items,
+            weight: (!self.weight.is_empty()).then(|| t1(self.weight)),
         }
     }
 
@@ -258,6 +267,7 @@ impl HostBatch {
             discount: t1(&self.discount),
             size: b,
             offline_items: self.offline_items,
+            weight: (!self.weight.is_empty()).then(|| t1(&self.weight)),
         }
     }
 }

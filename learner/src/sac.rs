@@ -126,6 +126,8 @@ pub struct Sac {
     opt_alpha: ModuleOptimizer,
     target_entropy: f32,
     pub updates: u64,
+    /// The last prioritized update's |TD errors| (see `Agent::take_priorities`).
+    last_priorities: Option<Vec<f32>>,
 }
 
 impl Sac {
@@ -163,6 +165,7 @@ impl Sac {
             temperature,
             target_entropy,
             updates: 0,
+            last_priorities: None,
         })
     }
 
@@ -196,7 +199,16 @@ impl Sac {
         let policy_in = feats.clone().detach();
         let (q1, q2) = self.critics.forward(feats, b.action.clone());
         let q_mean = q1.clone().mean().into_scalar::<f32>();
-        let critic_loss = (q1 - y.clone()).powf_scalar(2.0).mean() + (q2 - y).powf_scalar(2.0).mean();
+        let (e1, e2) = (q1 - y.clone(), q2 - y);
+        // Prioritized replay: each item's squared errors weighted by its IS
+        // weight; its new priority the twins' mean |TD error|.
+        let critic_loss = match &b.weight {
+            Some(w) => {
+                self.last_priorities = Some(crate::agent::values((e1.clone().abs() + e2.clone().abs()).mul_scalar(0.5).detach().without_autodiff()));
+                (e1.powf_scalar(2.0) * w.clone()).mean() + (e2.powf_scalar(2.0) * w.clone()).mean()
+            }
+            None => e1.powf_scalar(2.0).mean() + e2.powf_scalar(2.0).mean(),
+        };
         let critic_loss_v = critic_loss.clone().into_scalar::<f32>();
         let grads = GradientsParams::from_grads(critic_loss.backward(), &self.critics);
         self.critics = self.opt_critics.step(self.config.critic_lr, self.critics.clone(), grads);
@@ -233,6 +245,10 @@ impl Sac {
 
 impl crate::agent::Agent for Sac {
     crate::agent_common!(Sac);
+
+    fn take_priorities(&mut self) -> Option<Vec<f32>> {
+        self.last_priorities.take()
+    }
 
     fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
         let out = self.policy.forward(self.critics.features(state, pixels));

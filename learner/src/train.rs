@@ -14,7 +14,7 @@ use raed_client::ipc::control::{Control, ControlRequest, StreamInfo, StreamSpec}
 use raed_client::ipc::learner::BatchStream;
 use raed_client::ipc::params::ParamsPublisher;
 use raed_client::ipc::IpcError;
-use raed_client::sampler::SamplerConfig;
+use raed_client::sampler::{SamplerConfig, Selectors};
 use raed_client::schema::DType;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -61,6 +61,11 @@ pub struct TrainOptions {
     /// carry `pixels` (default: camera 0, the actors' default).
     #[serde(default)]
     pub camera: Option<String>,
+    /// How the stream picks items on each side (uniform by default). With a
+    /// prioritized side, batches carry IS weights that weight the critic
+    /// loss, and the agent's per-item errors go back as priorities.
+    #[serde(default)]
+    pub selectors: Selectors,
 }
 
 impl TrainOptions {
@@ -89,6 +94,7 @@ impl TrainOptions {
             reset_every: 0,
             progress_secs: 10.0,
             camera: None,
+            selectors: Selectors::default(),
         }
     }
 }
@@ -111,6 +117,8 @@ pub struct TrainSummary {
     /// turned one into tensors (receiving and reading batches runs on a
     /// thread of its own, beside the updates).
     pub stall_share: f64,
+    /// Priority updates sent back (prioritized streams).
+    pub priority_updates: u64,
 }
 
 /// A batch as the prefetch thread hands it over: read out of shared memory
@@ -122,6 +130,9 @@ pub struct Prefetched {
     pub env_steps: u64,
     /// Offline items per source tag (archive k + 1).
     pub sources: Vec<(i32, u64)>,
+    /// Each item's `source` and `key` (prioritized streams: what priority
+    /// updates name).
+    pub keys: Option<(Vec<i32>, Vec<i64>)>,
 }
 
 /// What the prefetch thread hands over next.
@@ -138,6 +149,7 @@ pub enum Fetched {
 pub struct Prefetcher {
     pub info: StreamInfo,
     features: Option<crossbeam_channel::Sender<Features>>,
+    priorities: crossbeam_channel::Sender<(Vec<i32>, Vec<i64>, Vec<f32>)>,
     rx: crossbeam_channel::Receiver<Fetched>,
     _thread: std::thread::JoinHandle<()>,
 }
@@ -148,6 +160,7 @@ impl Prefetcher {
         let (info_tx, info_rx) = crossbeam_channel::bounded::<Result<StreamInfo, String>>(1);
         let (features_tx, features_rx) = crossbeam_channel::bounded::<Features>(1);
         let (tx, rx) = crossbeam_channel::bounded::<Fetched>(1);
+        let (prio_tx, prio_rx) = crossbeam_channel::unbounded::<(Vec<i32>, Vec<i64>, Vec<f32>)>();
         let root = root.to_path_buf();
         let thread = std::thread::Builder::new().name("raed-prefetch".into()).spawn(move || {
             let opened = Control::connect(&root).and_then(|c| BatchStream::open(&c, spec, Duration::from_secs(5)));
@@ -163,6 +176,13 @@ impl Prefetcher {
             };
             let Ok(features) = features_rx.recv() else { return };
             loop {
+                // Priority updates of earlier batches ride on the next request.
+                for (s, k, p) in prio_rx.try_iter() {
+                    if let Err(e) = stream.update_priorities(&s, &k, &p) {
+                        let _ = tx.send(Fetched::Failed(e.into()));
+                        return;
+                    }
+                }
                 let fetched = match stream.next() {
                     Ok(got) => match read(&got, &features) {
                         Ok(p) => Fetched::Batch(Box::new(p)),
@@ -181,7 +201,7 @@ impl Prefetcher {
             }
         })?;
         let info = info_rx.recv().map_err(|_| anyhow::anyhow!("the prefetch thread stopped"))?.map_err(|e| anyhow::anyhow!(e))?;
-        Ok(Prefetcher { info, features: Some(features_tx), rx, _thread: thread })
+        Ok(Prefetcher { info, features: Some(features_tx), priorities: prio_tx, rx, _thread: thread })
     }
 
     /// Starts receiving, reading batches for `features`.
@@ -189,6 +209,12 @@ impl Prefetcher {
         if let Some(tx) = self.features.take() {
             let _ = tx.send(features);
         }
+    }
+
+    /// Sends priority updates for items of batches received (never blocks;
+    /// they go with the next batch request).
+    pub fn update_priorities(&self, sources: Vec<i32>, keys: Vec<i64>, priorities: Vec<f32>) {
+        let _ = self.priorities.send((sources, keys, priorities));
     }
 
     /// The next batch (waits for it).
@@ -211,7 +237,12 @@ fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> 
         }
     }
     let host = HostBatch::from_batch(&batch, features)?;
-    Ok(Prefetched { host, offline: got.offline, online: got.online, env_steps: got.env_steps, sources })
+    let keys = if host.weight.is_empty() {
+        None
+    } else {
+        Some((batch.array::<i32>("source")?.0.to_vec(), batch.array::<i64>("key")?.0.to_vec()))
+    };
+    Ok(Prefetched { host, offline: got.offline, online: got.online, env_steps: got.env_steps, sources, keys })
 }
 
 /// Runs evaluation episodes of `policy` on a fresh environment made from
@@ -265,6 +296,7 @@ pub const PIXELS: &str = "pixels";
 /// environment and the agent built from its settings (`raed run --dry-run`
 /// asks this of every condition).
 pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> anyhow::Result<()> {
+    check_selectors(opts)?;
     if opts.batch_size == 0 {
         anyhow::bail!("batch size 0");
     }
@@ -277,7 +309,22 @@ pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> anyho
     Ok(())
 }
 
+/// The agents that turn IS weights into weighted losses and send back
+/// priorities.
+pub const PRIORITIZED_AGENTS: &[&str] = &["sac", "d4pg"];
+
+/// A prioritized stream needs an agent that weights its losses and sends
+/// priorities back.
+fn check_selectors(opts: &TrainOptions) -> anyhow::Result<()> {
+    opts.selectors.validate().map_err(|e| anyhow::anyhow!("selectors: {e}"))?;
+    if opts.selectors.weighted() && !PRIORITIZED_AGENTS.contains(&opts.algorithm.as_str()) {
+        anyhow::bail!("prioritized replay needs an agent that sends priorities back ({}); {} does not", PRIORITIZED_AGENTS.join(", "), opts.algorithm);
+    }
+    Ok(())
+}
+
 pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSummary> {
+    check_selectors(opts)?;
     let device = crate::cpu_device(opts.threads, opts.seed);
     let control = Control::connect(&opts.root)?;
     let spec = StreamSpec {
@@ -286,6 +333,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             batch_size: opts.batch_size,
             item: ItemSpec::nstep(opts.nstep, opts.gamma),
             seed: opts.seed,
+            selectors: opts.selectors,
             ..SamplerConfig::default()
         },
         prefetch: 2,
@@ -361,9 +409,14 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         }
         summary.offline_items += u64::from(got.offline);
         summary.online_items += u64::from(got.online);
+        let keys = got.keys;
         let b = got.host.into_device(&features, &device);
         stall += waited.elapsed();
         let last_metrics = agent.update(&b);
+        if let (Some((sources, keys)), Some(p)) = (keys, agent.take_priorities()) {
+            summary.priority_updates += p.len() as u64;
+            stream.update_priorities(sources, keys, p);
+        }
         let u = agent.updates();
         if let Some(bad) = non_finite(&last_metrics) {
             // Diverged: stop before the parameters reach the actors or a checkpoint.
@@ -451,6 +504,17 @@ fn non_finite(metrics: &serde_json::Value) -> Option<String> {
 #[cfg(test)]
 mod tests {
     use super::non_finite;
+
+    #[test]
+    fn prioritized_replay_needs_an_agent_that_sends_priorities() {
+        let mut o = TrainOptions::new("/nonexistent".into(), "x", "cartpole.balance", "dmpo");
+        o.selectors = Selectors::both(raed_client::Selector::PRIORITIZED);
+        assert!(check_selectors(&o).unwrap_err().to_string().contains("sac, d4pg"));
+        o.algorithm = "d4pg".into();
+        check_selectors(&o).unwrap();
+        o.selectors = Selectors { offline: raed_client::Selector::Fifo, online: raed_client::Selector::Uniform };
+        assert!(check_selectors(&o).is_err());
+    }
 
     #[test]
     fn a_nan_or_infinite_metric_is_found_by_name() {

@@ -169,6 +169,11 @@ pub struct Condition {
     pub seeds: Option<Vec<u64>>,
     #[serde(default)]
     pub env_steps: Option<u64>,
+    /// How the online runs' streams pick items: "uniform" (default),
+    /// "prioritized" (PER, sac or d4pg), "prioritized:alpha=..,beta=..",
+    /// "fifo" or "lifo" (both sides; FIFO/LIFO only the ring's).
+    #[serde(default)]
+    pub selector: Option<String>,
 }
 
 fn default_algorithm() -> String {
@@ -240,6 +245,9 @@ pub struct RunPlan {
     /// return) of this label.
     pub init_from_best_of: Option<String>,
     pub reset_every: u64,
+    /// The learner's `--selector` (online phases).
+    #[serde(default)]
+    pub selector: Option<String>,
     /// Online: environment steps; offline: updates.
     pub budget: u64,
     pub eval_every_steps: u64,
@@ -325,6 +333,10 @@ impl Study {
             if c.seeds.as_ref().is_some_and(|s| s.is_empty() || s.len() > MAX_SEEDS) {
                 bail!("condition `{}`: seeds must list 1 to {MAX_SEEDS}", c.name);
             }
+            // (Whether the agent can use it, `rae-learner --check` says.)
+            if let Some(s) = &c.selector {
+                s.parse::<raed_client::Selector>().map_err(|e| anyhow!("condition `{}`: {e}", c.name))?;
+            }
             if c.kind == Kind::Rae {
                 self.ratio_of(c)?;
             } else if c.ratio.is_some() {
@@ -370,6 +382,7 @@ impl Study {
                 select: c.select.clone(),
                 init_from_best_of: None,
                 reset_every: 0,
+                selector: if phase == Phase::Online { c.selector.clone() } else { None },
                 budget,
                 eval_every_steps: self.eval_every_steps,
                 eval_episodes: self.eval_episodes,
@@ -762,6 +775,9 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     if plan.reset_every > 0 {
         learner.args(["--reset-every", &plan.reset_every.to_string()]);
     }
+    if let Some(s) = &plan.selector {
+        learner.args(["--selector", s]);
+    }
     if let Some(c) = &init_from {
         learner.arg("--init-from").arg(c);
     }
@@ -847,6 +863,7 @@ fn check_agent(study: &Study, r: &RunPlan, schema: &raed_client::schema::Schema)
         .arg("--config")
         .arg(&config)
         .args(["--batch-size", &study.batch_size.to_string(), "--nstep", &study.nstep.to_string(), "--gamma", &study.gamma.to_string()])
+        .args(r.selector.as_deref().map(|s| ["--selector", s]).into_iter().flatten())
         .stdin(Stdio::null())
         .output()
         .context("cannot run rae-learner --check");
