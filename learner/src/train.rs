@@ -503,7 +503,7 @@ fn non_finite(metrics: &serde_json::Value) -> Option<String> {
 
 #[cfg(test)]
 mod tests {
-    use super::non_finite;
+    use super::{check_selectors, non_finite, Selectors, TrainOptions};
 
     #[test]
     fn prioritized_replay_needs_an_agent_that_sends_priorities() {
