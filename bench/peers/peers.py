@@ -3,6 +3,8 @@
     python peers.py SYSTEM SHAPE --steps N --batches K --repeats R
     python peers.py SYSTEM open --steps N --repeats R --cap S --dir D
 
+    python peers.py cpprb-per|torchrl-per SHAPE --steps N --batches K  (prioritized; run by `raed bench --ipc`)
+
 SYSTEM: torchrl | cpprb | sb3 | reverb.  SHAPE: state (obs f32[24]) or
 vision (obs u8[84,84,3]); action f32[6], reward f32, discount/done.
 
@@ -302,6 +304,104 @@ class TorchRL:
         return du(self.scratch)
 
 
+# ---------------------------------------------------------------- prioritized replay
+
+
+class CpprbPer:
+    name = "cpprb-per"
+    how = ("cpprb.PrioritizedReplayBuffer(alpha=0.6, Nstep={size:5, gamma:0.99}) x2 (offline, online), obs and next_obs "
+           "stored; batch = sample(128, beta=0.4) from each, concatenated; then update_priorities(indexes, p) on each "
+           "(256 updates per batch)")
+
+    def __init__(self, shape, cap):
+        import cpprb
+
+        o = {"shape": obs_shape(shape), "dtype": obs_dtype(shape)}
+        env = {"obs": o, "act": {"shape": 6, "dtype": np.float32}, "rew": {}, "next_obs": o, "done": {}}
+        kw = dict(alpha=0.6, Nstep={"size": N_STEP, "gamma": GAMMA, "rew": "rew", "next": "next_obs"})
+        self.bufs = [cpprb.PrioritizedReplayBuffer(cap, env, **kw), cpprb.PrioritizedReplayBuffer(cap, env, **kw)]
+
+    def prefill(self, k, obs, act, rew):
+        n = len(act)
+        rb = self.bufs[k]
+        rb.add(obs=obs[:n].copy(), act=act.copy(), rew=rew.copy(), next_obs=obs[1:].copy(), done=np.zeros(n, np.float32))
+        rb.on_episode_end()
+
+    def sample(self):
+        a = self.bufs[0].sample(HALF, beta=0.4)
+        b = self.bufs[1].sample(HALF, beta=0.4)
+        return a, b
+
+    def update(self, batch, prios):
+        a, b = batch
+        self.bufs[0].update_priorities(a["indexes"], prios[:HALF])
+        self.bufs[1].update_priorities(b["indexes"], prios[HALF:])
+
+
+class TorchRLPer:
+    name = "torchrl-per"
+    how = ("torchrl TensorDictReplayBuffer(LazyTensorStorage, PrioritizedSampler(alpha=0.6, beta=0.4), batch_size=128) x2 "
+           "(offline, online); N-step by MultiStep(0.99, 5) at insert; batch = sample() from each, torch.cat; then "
+           "update_tensordict_priority on each with a `td_error` of 128 (256 updates per batch)")
+
+    def __init__(self, shape, cap):
+        import torch
+        from torchrl.data import LazyTensorStorage, PrioritizedSampler, TensorDictReplayBuffer
+        from torchrl.data.postprocs import MultiStep
+
+        torch.set_num_threads(1)
+        self.bufs = [TensorDictReplayBuffer(storage=LazyTensorStorage(cap), sampler=PrioritizedSampler(cap, alpha=0.6, beta=0.4),
+                                            batch_size=HALF, priority_key="td_error") for _ in range(2)]
+        self.helper = TorchRL.__new__(TorchRL)
+        self.helper.ms = MultiStep(gamma=GAMMA, n_steps=N_STEP)
+
+    def prefill(self, k, obs, act, rew):
+        self.bufs[k].extend(TorchRL._td(self.helper, obs.copy(), act.copy(), rew.copy()))
+
+    def sample(self):
+        import torch
+
+        a = self.bufs[0].sample()
+        b = self.bufs[1].sample()
+        return a, b, torch.cat([a, b])
+
+    def update(self, batch, prios):
+        import torch
+
+        a, b, _ = batch
+        p = torch.from_numpy(prios)
+        a.set("td_error", p[:HALF])
+        b.set("td_error", p[HALF:])
+        self.bufs[0].update_tensordict_priority(a)
+        self.bufs[1].update_tensordict_priority(b)
+
+
+def per_rep(system, shape, steps, batches):
+    """Prioritized 50/50 batches of 256 with 256 priority updates each, from two buffers of `steps` steps each
+    (pre-filled, not timed): batches/s of sample + update, and updates/s of the updates alone."""
+    buf = CpprbPer(shape, steps) if system == "cpprb-per" else TorchRLPer(shape, steps)
+    rng = np.random.default_rng(1)
+    obs, act, rew = episode(shape, rng, EPISODE)
+    for k in range(2):
+        left = steps
+        while left > 0:
+            n = min(EPISODE, left)
+            buf.prefill(k, obs[: n + 1], act[:n], rew[:n])
+            left -= n
+    prios = [rng.random(B).astype(np.float32) + 0.01 for _ in range(16)]
+    for i in range(5):
+        buf.update(buf.sample(), prios[i % 16])
+    t = time.perf_counter()
+    upd = 0.0
+    for i in range(batches):
+        x = buf.sample()
+        u = time.perf_counter()
+        buf.update(x, prios[i % 16])
+        upd += time.perf_counter() - u
+    secs = time.perf_counter() - t
+    return {"batches_per_s": batches / secs, "updates_per_s": batches * B / upd, "update_share": upd / secs}
+
+
 # ---------------------------------------------------------------- Reverb
 
 
@@ -529,6 +629,14 @@ def main():
     os.makedirs(a.dir, exist_ok=True)
     if a.load:
         return open_load(a.system, a.steps, a.dir)
+    if a.system in ("cpprb-per", "torchrl-per"):
+        how = CpprbPer.how if a.system == "cpprb-per" else TorchRLPer.how
+        for rep in range(a.first_rep, a.first_rep + a.repeats):
+            r = per_rep(a.system, a.shape, a.steps, a.batches)
+            r.update({"workload": f"per_{a.shape}", "system": a.system.removesuffix("-per"), "shape": a.shape, "rep": rep,
+                      "steps_per_side": a.steps, "batches": a.batches, "how": how})
+            print(json.dumps(r), flush=True)
+        return
     how = {"cpprb": Cpprb.how, "sb3": Sb3.how, "torchrl": TorchRL.how, "reverb": Reverb.how}[a.system]
     if a.shape == "open":
         d = tempfile.mkdtemp(prefix=f"open-{a.system}-", dir=a.dir)

@@ -6,8 +6,9 @@
 //! serve each complete online item once, oldest or newest first.
 //!
 //! Priorities live in a [`SumTree`]: leaves hold p^α as f32 (4 bytes per
-//! item), and blocks of 64 leaves are summed in f64 in a binary tree, so a
-//! draw and an update cost O(log n) and 1e8 items take about 425 MB.
+//! item), and blocks of 16 leaves are summed in f64 in a binary tree, so a
+//! draw and an update cost O(log n) and 1e8 items take about 535 MB
+//! ([`SumTree::bytes_for`]).
 //! Block sums are recomputed from their leaves on every update (no drift),
 //! so a tree's state depends only on the sequence of updates.
 
@@ -166,7 +167,7 @@ impl Selectors {
 }
 
 /// Leaves per block of a [`SumTree`].
-const BLOCK: usize = 64;
+const BLOCK: usize = 16;
 
 /// A sum tree over `n` non-negative f32 leaves; see the module doc.
 #[derive(Clone, Debug)]
@@ -200,6 +201,10 @@ impl SumTree {
     /// Bytes held.
     pub fn bytes(&self) -> usize {
         self.leaves.len() * 4 + self.nodes.len() * 8
+    }
+    /// Bytes a tree of `n` leaves holds.
+    pub fn bytes_for(n: usize) -> usize {
+        n * 4 + 2 * n.div_ceil(BLOCK).max(1).next_power_of_two() * 8
     }
     pub fn total(&self) -> f64 {
         self.nodes[1]
@@ -327,7 +332,10 @@ mod tests {
         }
         let one = SumTree::new(1, 0.5);
         assert_eq!(one.find(0.2), Some(0));
-        assert!(SumTree::new(100_000_000 / 64, 1.0).bytes() < 8_000_000);
+        for n in [1, 15, 16, 17, 1000, 123_457] {
+            assert_eq!(SumTree::new(n, 1.0).bytes(), SumTree::bytes_for(n));
+        }
+        assert!(SumTree::bytes_for(100_000_000) < 600 << 20, "1e8 items in {} bytes", SumTree::bytes_for(100_000_000));
     }
 
     #[test]

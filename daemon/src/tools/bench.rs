@@ -62,6 +62,11 @@ pub struct BenchArgs {
     /// With --ipc: stored offline steps of the sampling-by-size figure.
     #[arg(long, value_delimiter = ',', default_value = "100000,1000000,10000000")]
     sizes: Vec<u64>,
+    /// With --ipc: which figures (ingest, mixed, latency, per, size; all by
+    /// default). `per` runs cpprb's and TorchRL's prioritized buffers too
+    /// when RAED_PEERS_PYTHON names bench/peers' interpreter.
+    #[arg(long, value_delimiter = ',', default_value = "all")]
+    ipc_workloads: Vec<String>,
     /// raed's side of the peer benchmark (`bench/peers/run.sh`): insert from
     /// 4 actor processes, mixed batches to a learner process, memory, and
     /// the open time of a large archive; JSON lines, `--repeats` times.
@@ -220,6 +225,7 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             repeats: args.repeats.max(1),
             sizes: args.sizes.clone(),
             json: args.json,
+            workloads: args.ipc_workloads.clone(),
         });
     }
     let shm = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { std::env::temp_dir() };

@@ -12,7 +12,14 @@
 //! - `state_latency`: p50/p99 of a prefetched state batch, with and without
 //!   4 actor processes ingesting at full speed into the same experiment;
 //! - `sampling_by_size`: in-process offline sampling from archives of each
-//!   stored size (the cost per item must not grow with size).
+//!   stored size (the cost per item must not grow with size);
+//! - `per_state`, `per_vision`: prioritized (α 0.6, β 0.4) mixed 50/50
+//!   5-step batches of 256 to a learner process that sends 256 priority
+//!   updates per batch, beside the uniform stream on the same data (the
+//!   cost of PER), the sum trees' update throughput in process, and, when
+//!   `RAED_PEERS_PYTHON` names the peers' interpreter (bench/peers/.venv),
+//!   cpprb's PrioritizedReplayBuffer and TorchRL's PrioritizedSampler on
+//!   the same shapes and sizes in the same run.
 //!
 //! Actors and learners are this binary re-run in a hidden role
 //! (`raed bench-role ...`).
@@ -25,7 +32,7 @@ use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLim
 use raed_client::ipc::learner::BatchStream;
 use raed_client::mix::{Ratio, Schedule};
 use raed_client::rng::Rng;
-use raed_client::sampler::{Sampler, SamplerConfig};
+use raed_client::sampler::{Sampler, SamplerConfig, Selector, Selectors};
 use raed_client::schema::{DType, Field, Schema};
 use raed_client::select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};
 use serde_json::{json, Value};
@@ -177,10 +184,25 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             // repetition, latencies over all).
             let b: usize = args.get(4).and_then(|a| a.parse().ok()).unwrap_or(256);
             let reps: usize = args.get(5).and_then(|a| a.parse().ok()).unwrap_or(1);
-            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed: 1, ..SamplerConfig::default() }, prefetch: 4 };
+            // `per`: prioritized on both sides, 256 priority updates per batch.
+            let per = args.get(6).is_some_and(|a| a == "per");
+            let selectors = if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
+            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed: 1, selectors, ..SamplerConfig::default() }, prefetch: 4 };
             let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
+            let mut prng = Rng::new(11);
+            let mut update = |s: &mut BatchStream, got: &raed_client::ipc::learner::ReceivedBatch| -> Result<()> {
+                if per {
+                    let batch = got.batch().map_err(|e| anyhow!("{e}"))?;
+                    let src = batch.array::<i32>("source").map_err(|e| anyhow!("{e}"))?.0.to_vec();
+                    let keys = batch.array::<i64>("key").map_err(|e| anyhow!("{e}"))?.0.to_vec();
+                    let p: Vec<f32> = (0..b).map(|_| prng.unit() as f32 + 0.01).collect();
+                    s.update_priorities(&src, &keys, &p).map_err(|e| anyhow!("{e}"))?;
+                }
+                Ok(())
+            };
             for _ in 0..10 {
-                s.next().map_err(|e| anyhow!("{e}"))?;
+                let got = s.next().map_err(|e| anyhow!("{e}"))?;
+                update(&mut s, &got)?;
             }
             let mut lat = Vec::with_capacity(n as usize * reps);
             let mut rates = Vec::new();
@@ -193,6 +215,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                     lat.push(t1.elapsed().as_secs_f64() * 1e6);
                     offline += u64::from(got.offline);
                     std::hint::black_box(got.batch().map_err(|e| anyhow!("{e}"))?.bytes("reward").map_err(|e| anyhow!("{e}"))?[0]);
+                    update(&mut s, &got)?;
                 }
                 rates.push(n as f64 / t.elapsed().as_secs_f64());
             }
@@ -243,6 +266,8 @@ pub struct IpcArgs {
     pub repeats: usize,
     pub sizes: Vec<u64>,
     pub json: bool,
+    /// Which figures: ingest, mixed, latency, per, size.
+    pub workloads: Vec<String>,
 }
 
 /// Starts a daemon on `root` with `workers` sampler workers.
@@ -307,6 +332,54 @@ fn learner(root: &Path, exp: &str, batches: u64, reps: usize) -> Result<Value> {
     role_result(spawn_role(&["learner".into(), root.display().to_string(), exp.into(), batches.to_string(), "256".into(), reps.to_string()])?)
 }
 
+fn per_learner(root: &Path, exp: &str, batches: u64, reps: usize) -> Result<Value> {
+    role_result(spawn_role(&["learner".into(), root.display().to_string(), exp.into(), batches.to_string(), "256".into(), reps.to_string(), "per".into()])?)
+}
+
+/// Priority updates per second of a prioritized sampler over `arc` (one
+/// offline source of its steps), 256 random keys per call: the daemon's
+/// sum-tree cost, in process.
+fn update_rate(arc: &Arc<Archive>) -> Result<f64> {
+    let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(arc))?;
+    let sel = Selectors { offline: Selector::PRIORITIZED, online: Selector::Uniform };
+    let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: sel }, arc.schema(), Some(set), None)?;
+    let n = arc.steps();
+    let mut rng = Rng::new(5);
+    let calls: Vec<(Vec<i64>, Vec<f32>)> = (0..64).map(|_| ((0..256).map(|_| rng.below(n) as i64).collect(), (0..256).map(|_| rng.unit() as f32 + 0.01).collect())).collect();
+    let src = vec![1i32; 256];
+    let mut r = Vec::new();
+    for _ in 0..5 {
+        let t = Instant::now();
+        for _ in 0..20 {
+            for (k, p) in &calls {
+                s.update_priorities(&src, k, p);
+            }
+        }
+        r.push((20 * 64 * 256) as f64 / t.elapsed().as_secs_f64());
+    }
+    Ok(median(&mut r))
+}
+
+/// The peers' prioritized buffers on `shape` (bench/peers/peers.py, compiled
+/// in) with `$RAED_PEERS_PYTHON`; none when it is not set.
+fn per_peers(shape: &str, steps: u64, batches: u64) -> Result<Vec<Value>> {
+    let Some(py) = std::env::var_os("RAED_PEERS_PYTHON").filter(|p| !p.is_empty()) else { return Ok(Vec::new()) };
+    let mut out = Vec::new();
+    for sys in ["cpprb-per", "torchrl-per"] {
+        let o = Command::new(&py)
+            .args(["-c", include_str!("../../../bench/peers/peers.py"), sys, shape, "--steps", &steps.to_string(), "--batches", &batches.to_string(), "--repeats", "1"])
+            .stderr(Stdio::null())
+            .output()
+            .with_context(|| format!("cannot run {}", Path::new(&py).display()))?;
+        let text = String::from_utf8_lossy(&o.stdout);
+        match text.lines().last().and_then(|l| serde_json::from_str::<Value>(l).ok()) {
+            Some(v) if o.status.success() => out.push(v),
+            _ => out.push(json!({"workload": format!("per_{shape}"), "system": sys.trim_end_matches("-per"), "error": format!("exit {:?}: {}", o.status.code(), text.lines().last().unwrap_or(""))})),
+        }
+    }
+    Ok(out)
+}
+
 fn rates_median(v: &Value) -> f64 {
     let mut r: Vec<f64> = v["rates"].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
     if r.is_empty() {
@@ -328,23 +401,26 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         out.push(v);
     };
     let workers: Vec<usize> = if a.workers.is_empty() { vec![1] } else { a.workers.clone() };
+    let want = |w: &str| a.workloads.is_empty() || a.workloads.iter().any(|x| x == w || x == "all");
     let (vision_id, state_id) = {
         let (_d, c) = start_daemon(&root, *workers.iter().max().unwrap_or(&1))?;
         // The vision archive, written by 4 actor processes: the ingest figure.
         let (vid, bytes, secs) = prior(&c, &root, "vision-prior", pixels(), a.vision_steps)?;
-        let mc = memcpy_gbps((bytes as usize).min(1 << 30));
-        let disk = disk_write_gbps(&root, (bytes as usize).min(2 << 30))?;
-        let gbps = bytes as f64 / secs / 1e9;
-        emit(
-            json!({"workload": "ingest_vision", "threads": 1, "actors": 4, "concurrent_sampling": false, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps,
-                   "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc, "disk_write_gbps": disk, "ratio_to_disk_write": gbps / disk}),
-            &mut out,
-        );
+        if want("ingest") {
+            let mc = memcpy_gbps((bytes as usize).min(1 << 30));
+            let disk = disk_write_gbps(&root, (bytes as usize).min(2 << 30))?;
+            let gbps = bytes as f64 / secs / 1e9;
+            emit(
+                json!({"workload": "ingest_vision", "threads": 1, "actors": 4, "concurrent_sampling": false, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps,
+                       "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc, "disk_write_gbps": disk, "ratio_to_disk_write": gbps / disk}),
+                &mut out,
+            );
+        }
         let (sid, _, _) = prior(&c, &root, "state-prior", state(), a.state_steps)?;
         (vid, sid)
     };
-    let varc = Archive::open(&raed_client::archive::archive_dir(&root, &vision_id))?;
-    let sarc = Archive::open(&raed_client::archive::archive_dir(&root, &state_id))?;
+    let varc = Arc::new(Archive::open(&raed_client::archive::archive_dir(&root, &vision_id))?);
+    let sarc = Arc::new(Archive::open(&raed_client::archive::archive_dir(&root, &state_id))?);
     for (k, &w) in workers.iter().enumerate() {
         let (_d, c) = start_daemon(&root, w)?;
         for (tag, schema, id, arc, steps, batches) in [("vision", pixels(), &vision_id, &varc, a.vision_steps, 500u64), ("state", state(), &state_id, &sarc, a.state_steps, 5000)] {
@@ -355,12 +431,38 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
             let gather = gather_gbps(arc.column(0), stride, 256, w);
             let bps = rates_median(&v);
             let gbps = bps * (2 * stride * 256) as f64 / 1e9;
-            emit(
-                json!({"workload": format!("{tag}_mixed"), "threads": w, "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather,
-                       "memcpy": "random gather of the same blocks from the archive column on as many threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}),
-                &mut out,
-            );
-            if tag == "state" {
+            if want("mixed") {
+                emit(
+                    json!({"workload": format!("{tag}_mixed"), "threads": w, "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather,
+                           "memcpy": "random gather of the same blocks from the archive column on as many threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}),
+                    &mut out,
+                );
+            }
+            if want("per") {
+                // The same data, prioritized on both sides, 256 updates a batch.
+                let p = per_learner(&root, &name, batches, a.repeats)?;
+                let pbps = rates_median(&p);
+                let pgbps = pbps * (2 * stride * 256) as f64 / 1e9;
+                let ups = if k == 0 { Some(update_rate(arc)?) } else { None };
+                let mut line = json!({"workload": format!("per_{tag}"), "system": "raed", "threads": w, "batches_per_s": pbps, "gbps": pgbps, "memcpy_gbps": gather, "ratio_to_memcpy": pgbps / gather,
+                       "uniform_batches_per_s": bps, "per_cost": bps / pbps, "updates_per_batch": 256, "p50_us": p["p50_us"], "p99_us": p["p99_us"], "offline_share": p["offline_share"],
+                       "steps_per_side": steps, "updates_per_s_inprocess": ups, "cores": cores,
+                       "how": "a learner process: raed BatchStream, prioritized (alpha 0.6, beta 0.4) on both sides, prefetch 4; after each batch 256 priority updates by the batch's keys (sent with the next request, applied by the daemon before it plans that batch)"});
+                if k + 1 == workers.len() {
+                    let peers = per_peers(tag, steps, batches)?;
+                    let best = peers.iter().filter_map(|v| v["batches_per_s"].as_f64()).fold(0.0, f64::max);
+                    if best > 0.0 {
+                        line["ratio_to_best_peer"] = json!(pbps / best);
+                    }
+                    emit(line, &mut out);
+                    for pv in peers {
+                        emit(pv, &mut out);
+                    }
+                } else {
+                    emit(line, &mut out);
+                }
+            }
+            if tag == "state" && want("latency") {
                 emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
                 // The same while 4 actors ingest into the experiment at full speed.
                 let per = (4 * steps).max(400_000);
@@ -372,7 +474,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
                 let gbps = bps * (2 * stride * 256) as f64 / 1e9;
                 emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
             }
-            if tag == "vision" && k + 1 == workers.len() {
+            if tag == "vision" && k + 1 == workers.len() && want("ingest") {
                 // Ingest while a learner samples the same experiment.
                 let load = Load(spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?);
                 std::thread::sleep(Duration::from_millis(300));
@@ -388,7 +490,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     }
     let _ = raed_client::ipc::remove_runtime_of(&root);
     // Sampling speed against stored offline steps (in process).
-    for &steps in &a.sizes {
+    for &steps in a.sizes.iter().filter(|_| want("size")) {
         let dirp = root.join(format!("size-{steps}"));
         let mut w = ArchiveWriter::create(&dirp, ExperimentInfo { name: "size".into(), ..ExperimentInfo::default() }, state(), WriterOptions { sync: false, fault: None })?;
         let len = 1000usize;
@@ -433,6 +535,20 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
                 ),
                 "state_latency" => println!("state_latency ({} workers, ingest {}): p50 {:.0} us, p99 {:.0} us at {:.0} batches/s", v["threads"], v["concurrent_ingest"], f("p50_us"), f("p99_us"), f("batches_per_s")),
                 "sampling_by_size" => println!("sampling_by_size ({} steps): {:.0} batches/s, {:.0} ns per item", v["stored_steps"], f("batches_per_s"), f("ns_per_item")),
+                w if w.starts_with("per_") && v["system"] != "raed" => println!(
+                    "{w} {}: {}",
+                    v["system"].as_str().unwrap_or("?"),
+                    match v["error"].as_str() {
+                        Some(e) => format!("failed: {e}"),
+                        None => format!("{:.0} batches/s (sample + 256 updates), updates alone {:.0}/s", f("batches_per_s"), f("updates_per_s")),
+                    }
+                ),
+                w if w.starts_with("per_") => println!(
+                    "{w} raed ({} workers): {:.0} batches/s with 256 updates each; uniform {:.0} (PER costs {:.2}x); {:.2} GB/s, gather {:.2} GB/s ({:.0}%){}{}",
+                    v["threads"], f("batches_per_s"), f("uniform_batches_per_s"), f("per_cost"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
+                    v["updates_per_s_inprocess"].as_f64().map_or(String::new(), |u| format!("; sum-tree updates {u:.0}/s in process")),
+                    v["ratio_to_best_peer"].as_f64().map_or(String::new(), |r| format!("; {r:.2}x the faster peer"))
+                ),
                 w => println!("{w} ({} workers): {:.0} batches/s, {:.2} GB/s; random gather on as many threads {:.2} GB/s ({:.0}%)", v["threads"], f("batches_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy")),
             }
         }
