@@ -354,7 +354,9 @@ class Batch(Mapping):
     batch's memory). N-step batches hold ``obs/F``, ``next_obs/F``,
     ``action``, ``reward`` (the n-step return), ``discount``, ``steps``,
     ``source`` (0 online, k+1 offline archive k) and ``key``; the first
-    ``offline`` items are offline."""
+    ``offline`` items are offline. Prioritized streams add ``weight`` (the
+    IS weight, normalised by the batch's largest) and ``prob`` (the
+    probability of the item's draw within its side)."""
 
     __slots__ = ("_b", "_arrays")
 
@@ -399,6 +401,16 @@ class Batch(Mapping):
     def key(self) -> np.ndarray:
         return self._arrays["key"]
 
+    @property
+    def weight(self) -> np.ndarray | None:
+        """Importance-sampling weights (prioritized streams), else None."""
+        return self._arrays.get("weight")
+
+    @property
+    def prob(self) -> np.ndarray | None:
+        """Each item's draw probability within its side (prioritized streams), else None."""
+        return self._arrays.get("prob")
+
     def buffer_range(self) -> tuple[int, int]:
         """(address, bytes) of the batch in shared memory."""
         return self._b.buffer_range()
@@ -417,7 +429,13 @@ class Stream(Iterator):
     """Mixed batches of one experiment, sampled by the daemon ahead of use
     (``prefetch`` in flight). Items are N-step transitions (``n``,
     ``gamma``) or, with ``sequence=L``, sequences of L steps;
-    ``frame_stack={"camera": 3}`` stacks observation frames."""
+    ``frame_stack={"camera": 3}`` stacks observation frames.
+
+    ``selector`` picks items on both sides (``"uniform"``, ``"prioritized"``
+    for PER with α 0.6 and β 0.4, ``"prioritized:alpha=0.7,beta=0.5,beta_final=1,beta_batches=100000"``,
+    or ``"fifo"``/``"lifo"`` on the online ring); ``offline_selector`` and
+    ``online_selector`` set one side. With a prioritized side, batches carry
+    ``weight`` and ``prob``, and ``update_priorities`` sends new priorities."""
 
     def __init__(
         self,
@@ -432,10 +450,24 @@ class Stream(Iterator):
         seed: int = 0,
         prefetch: int = 2,
         timeout: float = 30.0,
+        selector: str | None = None,
+        offline_selector: str | None = None,
+        online_selector: str | None = None,
     ):
         kind = {"kind": "sequence", "len": int(sequence)} if sequence else {"kind": "n_step", "n": int(n), "gamma": float(gamma)}
         item = {"kind": kind, "frame_stack": [[f, int(k)] for f, k in (frame_stack or {}).items()]}
-        spec = {"experiment": experiment, "sampler": {"batch_size": int(batch_size), "item": item, "seed": int(seed)}, "prefetch": int(prefetch)}
+        sampler: dict[str, Any] = {"batch_size": int(batch_size), "item": item, "seed": int(seed)}
+        selectors = {}
+        if selector is not None:
+            both = json.loads(_raed.parse_selector(selector))
+            selectors = {"offline": both if both["kind"] not in ("fifo", "lifo") else {"kind": "uniform"}, "online": both}
+        if offline_selector is not None:
+            selectors["offline"] = json.loads(_raed.parse_selector(offline_selector))
+        if online_selector is not None:
+            selectors["online"] = json.loads(_raed.parse_selector(online_selector))
+        if selectors:
+            sampler["selectors"] = selectors
+        spec = {"experiment": experiment, "sampler": sampler, "prefetch": int(prefetch)}
         self.experiment = experiment
         self._s = _raed.Stream(client._c, json.dumps(spec), float(timeout))
         self.info = json.loads(self._s.info())
@@ -448,6 +480,25 @@ class Stream(Iterator):
     def next(self) -> Batch:
         """The next batch; raises ``StreamClosedError`` when the stream ends."""
         return Batch(self._s.next())
+
+    def update_priorities(self, source: Any, key: Any, priority: Any) -> None:
+        """New priorities (e.g. |TD error|) for items of batches received,
+        named by their ``source`` and ``key`` (a batch's arrays; numpy
+        arrays, torch tensors or sequences). Never blocks: they go with the
+        next batch request, and the daemon applies them before it plans
+        that batch. Keys the stream no longer holds are dropped and counted
+        (``raed status``)."""
+        def arr(x: Any, dt: Any) -> np.ndarray:
+            if hasattr(x, "detach"):
+                x = x.detach().cpu().numpy()
+            return np.ascontiguousarray(x, dtype=dt).reshape(-1)
+
+        self._s.update_priorities(arr(source, np.int32), arr(key, np.int64), arr(priority, np.float32))
+
+    @property
+    def pending_updates(self) -> int:
+        """Priority updates waiting for the next request."""
+        return self._s.pending_updates()
 
     def __next__(self) -> Batch:
         try:

@@ -50,6 +50,8 @@ def to_tensordict(batch: Batch, *, obs_key: str | None = "observation", device: 
             "steps_to_next_obs": t["steps"].reshape(b, 1),
             "source": t["source"],
             "key": t["key"],
+            # Prioritized streams: TorchRL's name for the IS weights.
+            **({"_weight": t["weight"], "prob": t["prob"]} if "weight" in t else {}),
         },
         batch_size=[b],
         device=device,

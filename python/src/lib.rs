@@ -15,7 +15,7 @@
 //! `unsendable`: an object belongs to the Python thread that made it.
 
 use numpy::npyffi::{self, npy_intp, NpyTypes, PY_ARRAY_API};
-use numpy::{PyArrayDescr, PyArrayDescrMethods, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{PyArrayDescr, PyArrayDescrMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
@@ -141,6 +141,14 @@ fn schema_json(s: &Schema) -> String {
 fn parse_schema(text: &str) -> PyResult<String> {
     let s = Schema::parse(text).map_err(|e| PyValueError::new_err(e.to_string()))?;
     Ok(schema_json(&s))
+}
+
+/// Parses a selector (`uniform`, `prioritized[:alpha=..,beta=..,beta_final=..,beta_batches=..]`,
+/// `fifo`, `lifo`) into its JSON, with the client's own validation.
+#[pyfunction]
+fn parse_selector(text: &str) -> PyResult<String> {
+    let s: raed_client::Selector = text.parse().map_err(|e| PyValueError::new_err(format!("selector `{text}`: {e}")))?;
+    Ok(serde_json::to_string(&s).expect("a selector serialises"))
 }
 
 /// The default data root (`$RAED_ROOT`, `$XDG_DATA_HOME/raed`, ...), as the CLI.
@@ -379,6 +387,23 @@ impl Stream {
         Ok(Batch { got, arrays: self.arrays.clone(), batch_size: self.batch_size })
     }
 
+    /// Queues priority updates (sent with the next batch request; never
+    /// blocks): `source` int32, `key` int64, `priority` float32, as long
+    /// as each other.
+    fn update_priorities(&mut self, source: PyReadonlyArray1<'_, i32>, key: PyReadonlyArray1<'_, i64>, priority: PyReadonlyArray1<'_, f32>) -> PyResult<()> {
+        let s = self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
+        let bad = |what: &str| PyValueError::new_err(format!("{what} must be a contiguous 1-D array"));
+        let src = source.as_slice().map_err(|_| bad("source"))?;
+        let k = key.as_slice().map_err(|_| bad("key"))?;
+        let p = priority.as_slice().map_err(|_| bad("priority"))?;
+        s.update_priorities(src, k, p).map_err(err)
+    }
+
+    /// Priority updates waiting for the next request.
+    fn pending_updates(&self) -> usize {
+        self.s.as_ref().map_or(0, BatchStream::pending_updates)
+    }
+
     /// Closes the stream (batches already received stay readable).
     fn close(&mut self) {
         self.s = None;
@@ -574,6 +599,7 @@ impl ArchiveReader {
 fn _raed(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
     m.add_function(wrap_pyfunction!(parse_schema, m)?)?;
+    m.add_function(wrap_pyfunction!(parse_selector, m)?)?;
     m.add_function(wrap_pyfunction!(default_root, m)?)?;
     m.add_class::<Client>()?;
     m.add_class::<Writer>()?;
