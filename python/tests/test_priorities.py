@@ -72,10 +72,10 @@ def test_updates_steer_prioritized_draws(daemon):
     with pytest.raises(raed.RaedError):
         s.update_priorities([0, 0], [1], [1.0])
     pytest.importorskip("torchrl")
-    import raed.torchrl
+    from raed.torchrl import to_tensordict
 
     b = s.next()
-    td = raed.torchrl.to_tensordict(b)
+    td = to_tensordict(b)
     assert torch.equal(td["_weight"], torch.from_numpy(b.weight.copy()))
 
 
