@@ -79,7 +79,10 @@ def main():
     ap.add_argument("--command", default="bench/peers/run.sh")
     ap.add_argument("--quick", default="0")
     ap.add_argument("--ipc", help="JSON lines of `raed bench --ipc --json` from the same run")
+    ap.add_argument("--per", action="store_true", help="RESULTS are `raed bench --ipc --ipc-workloads per --json` lines: write the prioritized-replay page")
     a = ap.parse_args()
+    if a.per:
+        return per_page(a)
     rows = [json.loads(l) for l in open(a.results) if l.strip().startswith("{")]
     by = {}
     for r in rows:
@@ -277,6 +280,59 @@ def main():
     print("\n".join(out))
 
 
+def per_section(w, rows):
+    """Prioritized replay (`per_state`, `per_vision`): raed through the
+    daemon beside cpprb's and TorchRL's prioritized buffers."""
+    per = [r for r in rows if str(r.get("workload", "")).startswith("per_")]
+    if not per:
+        return
+    w("## Prioritized replay: `raed bench --ipc --ipc-workloads per`\n")
+    w("Prioritized (proportional, α 0.6, β 0.4) mixed 50/50 5-step batches of 256 with 256 priority updates per batch, "
+      "from an offline store and an online store of the same size each. raed: a learner process on the daemon, prefetch 4, "
+      "prioritized on both sides, updating the priorities of every item it received (sent with its next request); "
+      "`uniform` is the same stream without selectors on the same data, `PER cost` their ratio. cpprb and TorchRL: two "
+      "prioritized buffers (offline, online) of the same size in the learner's own process, 128 items from each, then "
+      "128 priority updates on each. `updates/s` is the update calls alone: for raed the daemon's sum trees in process "
+      "(256 random keys per call over the offline set), for the peers their update calls in the loop.\n")
+    w("| shape | system | sampler workers | steps per side | batches/s (sample + 256 updates) | uniform, batches/s | PER cost | updates/s | vs the faster peer | GB/s | random gather, GB/s | share |")
+    w("|---|---|---|---|---|---|---|---|---|---|---|---|")
+    for shape in ("state", "vision"):
+        rs = [r for r in per if r["workload"] == f"per_{shape}"]
+        peers = [r for r in rs if r.get("system") != "raed" and "batches_per_s" in r]
+        best = max((r["batches_per_s"] for r in peers), default=None)
+        ups_raed = next((r["updates_per_s_inprocess"] for r in rs if r.get("system") == "raed" and r.get("updates_per_s_inprocess")), None)
+        for r in rs:
+            if r.get("system") == "raed":
+                vs = f"**{r['batches_per_s'] / best:.2f}×**" if best else ""
+                w(f"| {shape} | raed | {r['threads']} | {fmt(r['steps_per_side'])} | {fmt(r['batches_per_s'])} | {fmt(r['uniform_batches_per_s'])} | "
+                  f"{r['per_cost']:.2f}× | {fmt(ups_raed) if ups_raed else ''} | {vs} | {r['gbps']:.2f} | {r['memcpy_gbps']:.2f} | {100 * r['ratio_to_memcpy']:.0f}% |")
+            elif "error" in r:
+                w(f"| {shape} | {r['system']} | | | failed: {r['error'][:80]} | | | | | | | |")
+            else:
+                w(f"| {shape} | {r['system']} | | {fmt(r['steps_per_side'])} | {fmt(r['batches_per_s'])} | | | {fmt(r['updates_per_s'])} | | | | |")
+    w("")
+    hows = {r["system"]: r["how"] for r in per if r.get("how")}
+    if hows:
+        w("How each ran:\n")
+        for s, h in hows.items():
+            w(f"- **{s}**: {h}")
+        w("")
+
+
+def per_page(a):
+    rows = [json.loads(l) for l in open(a.results) if l.strip().startswith("{")]
+    out = []
+    w = out.append
+    w("# Prioritized replay against cpprb and TorchRL\n")
+    w("Written by `bench/peers/run.sh --per` (do not edit by hand: rerun it): raed, cpprb and TorchRL on the same shapes "
+      "and sizes in one run of `raed bench --ipc --ipc-workloads per` (which runs the peers itself through "
+      "`RAED_PEERS_PYTHON`). Run it on an otherwise idle machine.\n")
+    w("## Machine\n")
+    w(machine() + "\n")
+    per_section(w, rows)
+    print("\n".join(out))
+
+
 def ipc_section(w, rows):
     """The daemon's own figures (`raed bench --ipc --json`): the scaling
     table and every figure beside its memcpy reference."""
@@ -319,6 +375,7 @@ def ipc_section(w, rows):
         for r in size:
             w(f"| {fmt(r['stored_steps'])} | {fmt(r['batches_per_s'])} | {r['ns_per_item']:.0f} | {r['ns_per_item'] / base:.2f} | {r['memcpy_gbps']:.2f} | {100 * r['ratio_to_memcpy']:.0f}% |")
         w("")
+    per_section(w, rows)
 
 
 if __name__ == "__main__":

@@ -4,6 +4,9 @@
 #
 #   bench/peers/run.sh            # the full run (about 25 minutes on a 2-core VM)
 #   bench/peers/run.sh --quick    # small sizes, one repetition: for development
+#   bench/peers/run.sh --per      # prioritized replay: raed beside cpprb's and
+#                                 # TorchRL's prioritized buffers, full sizes,
+#                                 # REPS repetitions (3); writes docs/BENCHMARKS-PER.md
 #   bench/peers/run.sh --python   # sampling by the Python client beside the Rust
 #                                 # client, cpprb and TorchRL: full sizes, one
 #                                 # repetition (REPS=N for more), no open/ipc/SB3/
@@ -22,6 +25,8 @@ quick=0
 python_only=0
 [[ "${1:-}" == "--quick" ]] && quick=1
 [[ "${1:-}" == "--python" ]] && python_only=1
+per_only=0
+[[ "${1:-}" == "--per" ]] && per_only=1
 if [[ -z "${RAED_PYTHON:-}" && -x "$repo/.deps/venv/bin/python" ]]; then
   export RAED_PYTHON="$repo/.deps/venv/bin/python"
 fi
@@ -45,6 +50,15 @@ fi
 cargo build --release --locked -p raed
 "$here/setup.sh"
 raed="$CARGO_TARGET_DIR/release/raed"
+# `raed bench --ipc` runs cpprb's and TorchRL's prioritized buffers with it.
+export RAED_PEERS_PYTHON="$here/.venv/bin/python"
+if [[ $per_only == 1 ]]; then
+  out="$here/results/per-$(date +%Y%m%d-%H%M%S).jsonl"
+  "$raed" bench --ipc --json --ipc-workloads per --workers "${IPC_WORKERS:-1,2}" --repeats "${REPS:-3}" --ipc-vision-steps 100000 --ipc-state-steps 1000000 --dir "$scratch" >"$out"
+  python3 "$here/report.py" "$out" --per >"$repo/docs/BENCHMARKS-PER.md"
+  echo "run.sh: wrote docs/BENCHMARKS-PER.md (raw results: $out)" >&2
+  exit 0
+fi
 out="$here/results/run-$(date +%Y%m%d-%H%M%S).jsonl"
 : >"$out"
 log() { echo "run.sh: $*" >&2; }
