@@ -297,12 +297,12 @@ impl Picker {
             match self.offline.as_ref() {
                 Some(o) => {
                     let beta = f64::from(o.sel.beta_at(t.index));
-                    for i in 0..t.offline {
+                    for (i, (r, p)) in raw.iter_mut().zip(picks.prob.iter_mut()).enumerate().take(t.offline) {
                         let mut rng = pick_rng(self.seed, 2 * (t.offline_base + i as u64));
                         let (a, step, span, prob, rel) = core.draw_prioritized(&o.trees, &mut rng);
                         picks.offline.push((a, step, span));
-                        picks.prob[i] = prob as f32;
-                        raw[i] = rel.powf(-beta);
+                        *p = prob as f32;
+                        *r = rel.powf(-beta);
                     }
                 }
                 None => plain = true,

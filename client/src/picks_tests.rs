@@ -90,7 +90,7 @@ fn importance_weights_match_a_hand_computation() {
             assert!((f64::from(p[i]) - (k[i] + 1) as f64 / 10.0).abs() < 1e-6, "prob of key {}: {}", k[i], p[i]);
             assert!((f64::from(w[i]) - raw[i] / max).abs() < 1e-5, "batch {index} item {i}: weight {} vs {}", w[i], raw[i] / max);
         }
-        assert!(w.iter().any(|&x| x == 1.0));
+        assert!(w.contains(&1.0));
     }
     // Uniform streams carry no weights.
     let plain = Sampler::new(config(8, Schedule::OfflineOnly, Selectors::uniform(), 1), &small_schema(), Some(offline_set(&[make_archive(dir.path(), "b", 9, &[(5, EpisodeEnd::Truncated)])])), None).unwrap();
