@@ -16,7 +16,9 @@ use crate::priority::{leaf_value, PriorityStats, Selector, SumTree, MIN_PRIORITY
 use crate::rng::{derive_seed, Rng};
 use crate::sampler::SampleError;
 use crate::select::EpisodeSpan;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeSet;
+use std::path::PathBuf;
 
 /// What the picker chose for one batch.
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -372,6 +374,222 @@ impl Picker {
                 }
             }
         }
+    }
+}
+
+/// The first bytes of a saved priority state.
+pub const PRIORITY_MAGIC: [u8; 8] = *b"RAEDPRI1";
+
+/// What a saved priority state's header records (JSON), before the leaves.
+#[derive(Serialize, Deserialize)]
+struct SavedHeader {
+    /// The offline sources the trees belong to, in order: (archive id, items,
+    /// a digest of the episode spans).
+    offline: Option<(f32, f32, Vec<(String, u64, u64)>)>,
+    /// The ring side: kind, alpha, max priority, ring path, capacity,
+    /// seen, evict_to, live, pending, unserved.
+    online: Option<SavedRing>,
+    stats: PriorityStats,
+}
+
+#[derive(Serialize, Deserialize)]
+struct SavedRing {
+    kind: String,
+    alpha: f32,
+    max_p: f32,
+    ring: PathBuf,
+    capacity: u64,
+    seen: u64,
+    evict_to: u64,
+    live: u64,
+    pending: u64,
+    unserved: u64,
+}
+
+/// What a restore did.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct RestoreReport {
+    pub offline_items: u64,
+    /// "restored", "none" or why the ring side starts over.
+    pub online: String,
+}
+
+fn spans_digest(archive: &str, episodes: &[EpisodeSpan]) -> u64 {
+    let mut h = crc32c::crc32c(archive.as_bytes()) as u64;
+    for e in episodes {
+        h = h.wrapping_mul(0x100_0000_01b3) ^ e.first.wrapping_mul(31).wrapping_add(e.len);
+    }
+    h
+}
+
+fn kind_name(k: OnlineKind) -> &'static str {
+    match k {
+        OnlineKind::Prioritized { .. } => "prioritized",
+        OnlineKind::Fifo => "fifo",
+        OnlineKind::Lifo => "lifo",
+    }
+}
+
+impl Picker {
+    /// The stream's priority state as bytes: magic, header length (u32),
+    /// the JSON header, the offline trees' leaves (f32), the ring tree's
+    /// leaves, the pending and unserved ring steps (u64), a CRC32C of all
+    /// of it.
+    pub(crate) fn save(&self, core: &SamplerCore) -> Vec<u8> {
+        let ids: Vec<String> = core.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default();
+        let header = SavedHeader {
+            offline: self.offline.as_ref().map(|o| {
+                let sources = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
+                (o.alpha, o.max_p, sources)
+            }),
+            online: self.online.as_ref().zip(core.online()).map(|(o, ring)| SavedRing {
+                kind: kind_name(o.kind).into(),
+                alpha: if let OnlineKind::Prioritized { alpha } = o.kind { alpha } else { 0.0 },
+                max_p: o.max_p,
+                ring: ring.path().to_path_buf(),
+                capacity: ring.capacity(),
+                seen: o.seen,
+                evict_to: o.evict_to,
+                live: o.live,
+                pending: o.pending.len() as u64,
+                unserved: o.unserved.len() as u64,
+            }),
+            stats: self.stats.clone(),
+        };
+        let json = serde_json::to_vec(&header).expect("the header serialises");
+        let mut out = Vec::with_capacity(16 + json.len() + self.stats.bytes as usize);
+        out.extend_from_slice(&PRIORITY_MAGIC);
+        out.extend_from_slice(&(json.len() as u32).to_le_bytes());
+        out.extend_from_slice(&json);
+        let leaves = |out: &mut Vec<u8>, t: &SumTree| t.leaves().iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
+        if let Some(o) = &self.offline {
+            o.trees.iter().for_each(|t| leaves(&mut out, t));
+        }
+        if let Some(o) = &self.online {
+            if let Some(t) = &o.tree {
+                leaves(&mut out, t);
+            }
+            o.pending.iter().chain(o.unserved.iter()).for_each(|s| out.extend_from_slice(&s.to_le_bytes()));
+        }
+        let crc = crc32c::crc32c(&out);
+        out.extend_from_slice(&crc.to_le_bytes());
+        out
+    }
+
+    /// Restores what [`Picker::save`] wrote, for the same offline
+    /// selection (else a clear error, and nothing changes). The ring side
+    /// is restored only onto the same live ring (same file and capacity,
+    /// not behind what was saved); otherwise it starts over, empty, new
+    /// items entering at the initial priority (the report says why).
+    pub(crate) fn restore(&mut self, core: &SamplerCore, b: &[u8]) -> Result<RestoreReport, String> {
+        if b.len() < 16 || b[..8] != PRIORITY_MAGIC {
+            return Err("not a raed priority state (bad magic or too short)".into());
+        }
+        let (body, crc) = b.split_at(b.len() - 4);
+        if crc32c::crc32c(body) != u32::from_le_bytes(crc.try_into().expect("4 bytes")) {
+            return Err("damaged: its checksum does not match".into());
+        }
+        let hl = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes")) as usize;
+        let json = body.get(12..12 + hl).ok_or("damaged: the header runs past the end")?;
+        let h: SavedHeader = serde_json::from_slice(json).map_err(|e| format!("damaged header: {e}"))?;
+        let mut rest = &body[12 + hl..];
+        let mut take = |n: usize| -> Result<&[u8], String> {
+            if rest.len() < n {
+                return Err("damaged: shorter than its header says".into());
+            }
+            let (a, r) = rest.split_at(n);
+            rest = r;
+            Ok(a)
+        };
+        let f32s = |x: &[u8]| -> Vec<f32> { x.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect() };
+        let u64s = |x: &[u8]| -> Vec<u64> { x.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes"))).collect() };
+        // Offline: the same sources, or an error.
+        let ids: Vec<String> = core.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default();
+        let mut new_trees = Vec::new();
+        let mut offline_items = 0;
+        match (&self.offline, &h.offline) {
+            (None, None) => {}
+            (Some(o), Some((alpha, _, sources))) => {
+                if *alpha != o.alpha {
+                    return Err(format!("saved with offline alpha {alpha}; this stream's is {}", o.alpha));
+                }
+                let ours: Vec<(String, u64, u64)> = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
+                if &ours != sources {
+                    return Err(format!(
+                        "saved for another offline selection ({} sources, first {:?}); this stream has {} (first {:?})",
+                        sources.len(),
+                        sources.first().map(|s| (&s.0, s.1)),
+                        ours.len(),
+                        ours.first().map(|s| (&s.0, s.1))
+                    ));
+                }
+                for (_, n, _) in sources {
+                    let v = f32s(take(*n as usize * 4)?);
+                    if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
+                        return Err("damaged: an offline priority is not a positive number".into());
+                    }
+                    offline_items += v.len() as u64;
+                    let mut t = SumTree::new(v.len(), 0.0);
+                    t.set_all(&v);
+                    new_trees.push(t);
+                }
+            }
+            (Some(_), None) => return Err("saved by a stream whose offline side was not prioritized".into()),
+            (None, Some(_)) => return Err("saved by a stream with a prioritized offline side; this one's is not".into()),
+        }
+        // The ring side.
+        let mut online = "none".to_string();
+        let mut new_online = None;
+        if let (Some(o), Some(r), Some(ring)) = (&self.online, &h.online, core.online()) {
+            let committed = ring.committed();
+            let why = if r.kind != kind_name(o.kind) {
+                Some(format!("saved as {}, this stream's ring side is {}", r.kind, kind_name(o.kind)))
+            } else if r.ring != ring.path() || r.capacity != ring.capacity() {
+                Some("saved for another ring".to_string())
+            } else if r.seen > committed {
+                Some(format!("the ring holds {committed} steps, fewer than the {} saved (a new ring)", r.seen))
+            } else if matches!(o.kind, OnlineKind::Prioritized { alpha } if alpha != r.alpha) {
+                Some(format!("saved with online alpha {}", r.alpha))
+            } else {
+                None
+            };
+            let tree = match (&o.tree, why.is_none()) {
+                (Some(_), true) => {
+                    let v = f32s(take(r.capacity as usize * 4)?);
+                    if v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
+                        return Err("damaged: a ring priority is not a number >= 0".into());
+                    }
+                    let mut t = SumTree::new(v.len(), 0.0);
+                    t.set_all(&v);
+                    Some(t)
+                }
+                _ => None,
+            };
+            match why {
+                Some(w) => online = format!("started over: {w}"),
+                None => {
+                    let pending = u64s(take(r.pending as usize * 8)?);
+                    let unserved = u64s(take(r.unserved as usize * 8)?);
+                    new_online = Some((tree, r.max_p, r.seen, r.evict_to, r.live, pending, unserved));
+                    online = "restored".into();
+                }
+            }
+        }
+        // Everything checked: apply.
+        if let Some(o) = self.offline.as_mut() {
+            o.trees = new_trees;
+            o.max_p = h.offline.as_ref().map_or(o.max_p, |x| x.1);
+        }
+        if let (Some(o), Some((tree, max_p, seen, evict_to, live, pending, unserved))) = (self.online.as_mut(), new_online) {
+            if tree.is_some() {
+                o.tree = tree;
+            }
+            (o.max_p, o.seen, o.evict_to, o.live, o.pending) = (max_p, seen, evict_to, live, pending);
+            o.unserved = unserved.into_iter().collect();
+        }
+        self.stats = PriorityStats { bytes: 0, ..h.stats };
+        self.refresh_stats();
+        Ok(RestoreReport { offline_items, online })
     }
 }
 

@@ -261,3 +261,78 @@ fn prioritized_streams_are_reproducible_with_updates() {
     assert_eq!(one, two);
     assert_ne!(one, other);
 }
+
+/// A saved priority state restores onto a new stream of the same selection
+/// (the same batches follow); a damaged, truncated, missing or foreign one
+/// is a clear error and changes nothing; a ring side saved for another ring
+/// starts over.
+#[test]
+fn priority_state_saves_restores_and_refuses_damage() {
+    let dir = tempfile::tempdir().unwrap();
+    let eps: Vec<(u64, EpisodeEnd)> = (0..5).map(|i| (12 + i, EpisodeEnd::Terminal)).collect();
+    let a = make_archive(dir.path(), "a", 0, &eps);
+    let other = make_archive(dir.path(), "b", 50, &eps);
+    let schema = small_schema();
+    let shm = tempfile::tempdir_in("/dev/shm").unwrap();
+    let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 200).unwrap();
+    w.append(900, &episode(&schema, 900, 30, EpisodeEnd::Truncated).as_steps()).unwrap();
+    let sel = Selectors::both(per(0.6, 0.4));
+    let make = |arc: &std::sync::Arc<crate::archive::Archive>, ring: &std::path::Path| {
+        let cfg = SamplerConfig { batch_size: 16, item: ItemSpec::nstep(2, 0.9), schedule: Schedule::Constant { ratio: crate::mix::Ratio::HALF }, seed: 4, selectors: sel };
+        Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(arc))), Some(RingReader::open(ring).unwrap())).unwrap()
+    };
+    let mut s = make(&a, w.path());
+    let mut buf = BatchBuf::for_layout(s.layout());
+    for k in 0..5u64 {
+        let b = s.sample(&mut buf).unwrap();
+        let (src, keys) = keys_of(&b);
+        let p: Vec<f32> = keys.iter().map(|&t| ((t as u64 * 7 + k) % 11) as f32 + 0.1).collect();
+        s.update_priorities(&src, &keys, &p);
+    }
+    let path = dir.path().join("prio.bin");
+    let bytes = s.save_priorities(&path).unwrap();
+    assert_eq!(std::fs::metadata(&path).unwrap().len(), bytes);
+    // A new stream of the same selection, restored, draws as the old one
+    // would from here (their batch counters differ, so compare probabilities).
+    let mut r = make(&a, w.path());
+    let rep = r.restore_priorities(&path).unwrap();
+    assert_eq!(rep.online, "restored");
+    assert_eq!(r.priority_stats(), s.priority_stats());
+    // Saved again, the restored state is byte for byte what was saved.
+    r.save_priorities(&dir.path().join("again.bin")).unwrap();
+    assert_eq!(std::fs::read(dir.path().join("again.bin")).unwrap(), std::fs::read(&path).unwrap());
+    let mut buf2 = BatchBuf::for_layout(r.layout());
+    let b1 = s.sample(&mut buf).unwrap();
+    let (k1, p1) = (keys_of(&b1).1, b1.array::<f32>("prob").unwrap().0.to_vec());
+    let b2 = r.sample(&mut buf2).unwrap();
+    let (k2, p2) = (keys_of(&b2).1, b2.array::<f32>("prob").unwrap().0.to_vec());
+    let prob_of = |keys: &[i64], probs: &[f32], want: i64, offline: bool| keys.iter().zip(probs).enumerate().find(|(i, (k, _))| **k == want && ((*i < 8) == offline)).map(|(_, (_, p))| *p);
+    for (i, &k) in k2.iter().enumerate() {
+        if let Some(p) = prob_of(&k1, &p1, k, i < 8) {
+            assert!((p - p2[i]).abs() < 1e-6, "key {k}: {p} vs {}", p2[i]);
+        }
+    }
+    // Damage: a flipped byte, a cut, garbage, a missing file.
+    let good = std::fs::read(&path).unwrap();
+    let mut flipped = good.clone();
+    flipped[good.len() / 2] ^= 0x40;
+    let cases: Vec<(Vec<u8>, &str)> = vec![(flipped, "checksum"), (good[..good.len() - 9].to_vec(), "checksum"), (b"hello".to_vec(), "magic")];
+    for (bytes, want) in cases {
+        std::fs::write(dir.path().join("bad.bin"), &bytes).unwrap();
+        let mut t = make(&a, w.path());
+        let before = t.priority_stats();
+        let e = t.restore_priorities(&dir.path().join("bad.bin")).unwrap_err().to_string();
+        assert!(e.contains(want) && e.contains("bad.bin"), "{e}");
+        assert_eq!(t.priority_stats(), before, "a failed restore changes nothing");
+    }
+    assert!(make(&a, w.path()).restore_priorities(&dir.path().join("none.bin")).unwrap_err().to_string().contains("none.bin"));
+    // Another offline selection: refused.
+    let e = make(&other, w.path()).restore_priorities(&path).unwrap_err().to_string();
+    assert!(e.contains("another offline selection"), "{e}");
+    // Another ring: the offline side restores, the ring side starts over.
+    let mut w2 = RingWriter::create(&shm.path().join("ring2"), &schema, 200).unwrap();
+    w2.append(901, &episode(&schema, 901, 30, EpisodeEnd::Truncated).as_steps()).unwrap();
+    let rep = make(&a, w2.path()).restore_priorities(&path).unwrap();
+    assert!(rep.online.starts_with("started over"), "{rep:?}");
+    assert!(rep.offline_items > 0);
+}

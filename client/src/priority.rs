@@ -235,6 +235,17 @@ impl SumTree {
         }
     }
 
+    /// Every leaf from `values` (as many as the tree has), sums rebuilt.
+    pub fn set_all(&mut self, values: &[f32]) {
+        self.leaves.copy_from_slice(values);
+        for b in 0..self.leaves.len().div_ceil(BLOCK) {
+            self.nodes[self.nb + b] = self.block_sum(b);
+        }
+        for i in (1..self.nb).rev() {
+            self.nodes[i] = self.nodes[2 * i] + self.nodes[2 * i + 1];
+        }
+    }
+
     /// Every leaf to 0.
     pub fn clear(&mut self) {
         self.leaves.iter_mut().for_each(|v| *v = 0.0);
@@ -285,7 +296,7 @@ pub fn leaf_value(p: f32, alpha: f32) -> f32 {
 }
 
 /// What a stream's priority updates did, and what its selectors hold.
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 pub struct PriorityStats {
     /// Bytes of priority state (sum trees, FIFO/LIFO queues).
     pub bytes: u64,

@@ -14,7 +14,7 @@
 use crate::batch::{check_buffer, Batch, BatchBuf, BatchError, BatchLayout, ItemSpec};
 pub use crate::gather::{BatchOut, SamplerCore, Ticket};
 use crate::mix::{Mixer, Schedule};
-pub use crate::picks::{Picker, Picks};
+pub use crate::picks::{Picker, Picks, RestoreReport};
 pub use crate::priority::{PriorityStats, Selector, Selectors};
 use crate::ring::RingReader;
 use crate::rng::{derive_seed, Rng};
@@ -169,6 +169,33 @@ impl Sampler {
     pub fn priority_stats(&self) -> PriorityStats {
         self.picker.stats()
     }
+    /// The stream's priority state (sum trees, FIFO/LIFO queues, counts),
+    /// written to `path` atomically (a temporary file, synced, renamed);
+    /// returns its bytes.
+    pub fn save_priorities(&self, path: &std::path::Path) -> Result<u64, SampleError> {
+        let bytes = self.picker.save(&self.core);
+        let io = |e: std::io::Error| SampleError::Config(format!("priority state {}: {e}", path.display()));
+        let tmp = path.with_extension("tmp");
+        {
+            use std::io::Write;
+            use std::os::unix::fs::OpenOptionsExt;
+            let mut f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&tmp).map_err(io)?;
+            f.write_all(&bytes).map_err(io)?;
+            f.sync_all().map_err(io)?;
+        }
+        std::fs::rename(&tmp, path).map_err(io)?;
+        Ok(bytes.len() as u64)
+    }
+
+    /// Restores a priority state [`Sampler::save_priorities`] wrote, for
+    /// the same offline selection; a damaged, foreign or missing file is a
+    /// clear error and changes nothing (see [`Picker::restore`] for the
+    /// ring side).
+    pub fn restore_priorities(&mut self, path: &std::path::Path) -> Result<RestoreReport, SampleError> {
+        let bytes = std::fs::read(path).map_err(|e| SampleError::Config(format!("priority state {}: {e}", path.display())))?;
+        self.picker.restore(&self.core, &bytes).map_err(|e| SampleError::Config(format!("priority state {}: {e}", path.display())))
+    }
+
     /// Applies priority updates by item (`source` and `key` as a batch
     /// gives them); see [`Picker::update`]. Returns how many applied.
     pub fn update_priorities(&mut self, sources: &[i32], keys: &[i64], priorities: &[f32]) -> u64 {
