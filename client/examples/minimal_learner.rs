@@ -25,7 +25,7 @@ fn main() {
     let (batches, b, seed) = (arg(&args, "--batches", 20), arg(&args, "--batch-size", 256) as usize, arg(&args, "--seed", 0));
     let run = || -> Result<(u64, u64, f64), raed_client::ipc::IpcError> {
         let control = Control::connect(&root)?;
-        let spec = StreamSpec { experiment: args[2].clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed, ..SamplerConfig::default() }, prefetch: 2 };
+        let spec = StreamSpec { experiment: args[2].clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed, ..SamplerConfig::default() }, prefetch: 2, priorities: None };
         let mut stream = BatchStream::open(&control, spec, Duration::from_secs(30))?;
         let (mut off, mut on) = (0u64, 0u64);
         let t0 = Instant::now();

@@ -407,7 +407,7 @@ struct SavedRing {
 }
 
 /// What a restore did.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RestoreReport {
     pub offline_items: u64,
     /// "restored", "none" or why the ring side starts over.

@@ -363,6 +363,15 @@ impl Control {
                 }
                 Ok(json!({ "closed": id }))
             }
+            ControlRequest::SavePriorities { stream, path } => {
+                if !path.is_absolute() {
+                    bail!("{} is not an absolute path", path.display());
+                }
+                let (tx, rx) = crossbeam_channel::bounded(1);
+                self.dispatch.send(DispatchCmd::SavePriorities { id: stream, path, reply: tx }).map_err(|_| anyhow!("the streams thread has stopped"))?;
+                let bytes = wait_reply(&rx, "streams")?;
+                Ok(json!({ "bytes": bytes }))
+            }
             ControlRequest::ListExperiments => Ok(Value::Array(self.experiments.values().map(|e| crate::status::experiment(e, &self.streams)).collect())),
             ControlRequest::ListArchives => {
                 let (ok, bad) = self.catalog.all()?;
@@ -436,7 +445,12 @@ impl Control {
         self.settings.budget.check(&format!("a stream of `{}`", spec.experiment)).map_err(|e| anyhow!(e))?;
         let ring = RingReader::open(&e.shared.ring_path)?;
         let cfg = SamplerConfig { schedule: x.schedule, ..spec.sampler.clone() };
-        let sampler = Sampler::new(cfg, &x.schema, offline, Some(ring))?;
+        let mut sampler = Sampler::new(cfg, &x.schema, offline, Some(ring))?;
+        let restored = match &spec.priorities {
+            Some(p) if !p.is_absolute() => bail!("priorities: {} is not an absolute path", p.display()),
+            Some(p) => Some(sampler.restore_priorities(p)?),
+            None => None,
+        };
         // A response buffer is shared memory the daemon loans per batch: keep
         // it to what a learner can use (and what /dev/shm can hold).
         let bytes = sampler.layout().total_len as u64;
@@ -452,7 +466,7 @@ impl Control {
             .send(DispatchCmd::Open { id, exp: e.shared.clone(), sampler: Box::new(sampler), prefetch: spec.prefetch, reply: tx })
             .map_err(|_| anyhow!("the streams thread has stopped"))?;
         let shared = wait_reply(&rx, "streams")?;
-        let info = StreamInfo { id, service: names::stream(id), layout, schema, archives: shared.archives() };
+        let info = StreamInfo { id, service: names::stream(id), layout, schema, archives: shared.archives(), priorities_restored: restored };
         self.streams.insert(id, shared);
         Ok(serde_json::to_value(info)?)
     }

@@ -88,6 +88,8 @@ pub enum DispatchCmd {
     Close { id: u64, reply: Sender<bool> },
     /// Close every stream of an experiment.
     CloseOf { experiment: String },
+    /// Write a stream's priority state to a file (the answer: its bytes).
+    SavePriorities { id: u64, path: std::path::PathBuf, reply: Sender<Result<u64, String>> },
 }
 
 /// A batch being gathered: the request it answers and its loaned response.
@@ -386,6 +388,13 @@ fn run(root: &Path, settings: Settings, workers: Workers, stop: Arc<AtomicBool>,
                 DispatchCmd::CloseOf { experiment } => streams.values_mut().filter(|s| s.exp.name() == experiment).for_each(|s| {
                     s.close();
                 }),
+                DispatchCmd::SavePriorities { id, path, reply } => {
+                    let r = match streams.get(&id) {
+                        Some(s) => s.sampler.save_priorities(&path).map_err(|e| e.to_string()),
+                        None => Err(format!("no stream {id}")),
+                    };
+                    let _ = reply.send(r);
+                }
             }
         }
         for s in streams.values_mut() {

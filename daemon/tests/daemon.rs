@@ -173,7 +173,7 @@ fn open_stream(root: &Path, exp: &str, b: usize, seed: u64) -> BatchStream {
 
 fn open_stream_with(root: &Path, exp: &str, b: usize, seed: u64, selectors: Selectors) -> BatchStream {
     let control = Control::connect(root).unwrap();
-    let spec = StreamSpec { experiment: exp.into(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, selectors, ..SamplerConfig::default() }, prefetch: 2 };
+    let spec = StreamSpec { experiment: exp.into(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, selectors, ..SamplerConfig::default() }, prefetch: 2, priorities: None };
     BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap()
 }
 
@@ -529,6 +529,55 @@ fn a_prioritized_learner_updates_priorities_while_four_actors_ingest() {
     drop(d);
 }
 
+/// A stream's priorities saved through the daemon restore onto a new stream
+/// of the same experiment; a damaged file refuses the stream, naming it.
+#[test]
+fn stream_priorities_save_and_restore_through_the_daemon() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    result_of(child("actor", root.path(), &["prior".into(), "100".into(), "6".into()]));
+    c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
+    c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();
+    result_of(child("actor", root.path(), &["main".into(), "1".into(), "6".into()]));
+    let mut s = open_stream_with(root.path(), "main", 32, 1, Selectors::both(Selector::PRIORITIZED));
+    for k in 0..6u64 {
+        let got = s.next().unwrap();
+        let b = got.batch().unwrap();
+        let (src, keys) = (b.array::<i32>("source").unwrap().0.to_vec(), b.array::<i64>("key").unwrap().0.to_vec());
+        drop(got);
+        let p: Vec<f32> = keys.iter().map(|&t| (t as u64 % 7 + k) as f32 + 0.5).collect();
+        s.update_priorities(&src, &keys, &p).unwrap();
+    }
+    let path = root.path().join("prio.bin");
+    let saved = c.call(&ControlRequest::SavePriorities { stream: s.info().id, path: path.clone() }).unwrap();
+    assert!(saved["bytes"].as_u64().unwrap() > 0 && path.exists(), "{saved}");
+    assert!(c.call(&ControlRequest::SavePriorities { stream: s.info().id, path: "relative.bin".into() }).is_err());
+    let open = |p: &Path| {
+        let spec = StreamSpec {
+            experiment: "main".into(),
+            sampler: SamplerConfig { batch_size: 32, item: ItemSpec::nstep(5, 0.9), seed: 1, selectors: Selectors::both(Selector::PRIORITIZED), ..SamplerConfig::default() },
+            prefetch: 2,
+            priorities: Some(p.to_path_buf()),
+        };
+        BatchStream::open(&c, spec, Duration::from_secs(60))
+    };
+    let r = open(&path).unwrap();
+    assert_eq!(r.info().priorities_restored.as_ref().map(|x| x.online.as_str()), Some("restored"));
+    let mut bytes = std::fs::read(&path).unwrap();
+    let n = bytes.len();
+    bytes[n / 2] ^= 1;
+    let bad = root.path().join("bad.bin");
+    std::fs::write(&bad, &bytes).unwrap();
+    let e = open(&bad).err().expect("a damaged priority file is refused").to_string();
+    assert!(e.contains("bad.bin") && e.contains("checksum"), "{e}");
+    drop((s, r));
+    drop(c);
+    drop(d);
+}
+
 #[test]
 fn lockstep_streams_are_reproducible_with_any_number_of_workers() {
     let run = |workers: &str, per: bool| -> u64 {
@@ -639,7 +688,7 @@ fn a_rate_limit_shares_ingest_among_writers() {
     s.rate = RateLimits { min_size_to_sample: 16, samples_per_insert: Some(4.0), error_buffer: 128.0, max_wait_ms: 500, ..RateLimits::default() };
     c.call(&ControlRequest::CreateExperiment(s)).unwrap();
     let mut actors: Vec<Child> = (1..=2).map(|a| child("actor", root.path(), &["fair".into(), a.to_string(), "60".into(), "wait=2".into()])).collect();
-    let spec = StreamSpec { experiment: "fair".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 1, ..SamplerConfig::default() }, prefetch: 1 };
+    let spec = StreamSpec { experiment: "fair".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 1, ..SamplerConfig::default() }, prefetch: 1, priorities: None };
     let mut stream = BatchStream::open(&c, spec, WATCHDOG).unwrap();
     let until = Instant::now() + WATCHDOG;
     let mut shares = None;
@@ -1081,7 +1130,7 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
     c.call(&ControlRequest::CreateExperiment(spec("replay", all, Schedule::OfflineOnly))).unwrap();
     let mut open = Vec::new();
     let refusal = loop {
-        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: open.len() as u64, ..SamplerConfig::default() }, prefetch: 1 };
+        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: open.len() as u64, ..SamplerConfig::default() }, prefetch: 1, priorities: None };
         match BatchStream::open(&c, spec, Duration::from_secs(60)) {
             Ok(mut s) => {
                 s.next().unwrap();
@@ -1103,7 +1152,7 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
     drop(open);
     let until = Instant::now() + WATCHDOG;
     loop {
-        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 99, ..SamplerConfig::default() }, prefetch: 1 };
+        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 99, ..SamplerConfig::default() }, prefetch: 1, priorities: None };
         if let Ok(mut s) = BatchStream::open(&c, spec, Duration::from_secs(60)) {
             s.next().unwrap();
             break;

@@ -62,6 +62,8 @@ fn child_role() {
             o.progress_secs = 0.0;
             if args.get(2).is_some_and(|a| a == "per") {
                 o.selectors = raed_client::Selectors::both(raed_client::Selector::PRIORITIZED);
+                // The checkpoint holds the stream's priorities too.
+                o.checkpoint_dir = Some(o.root.join("per-checkpoint"));
             }
             let s = train::train(&o, std::io::sink()).unwrap_or_else(|e| panic!("learner: {e:#}"));
             println!("RESULT {}", serde_json::to_string(&s).unwrap());
@@ -200,6 +202,8 @@ fn learns_online_with(algo: &str, per: bool) {
     let sent = learned["priority_updates"].as_u64().unwrap();
     if per {
         assert_eq!(sent, 128 * learned["updates"].as_u64().unwrap(), "a priority per item of every update: {learned}");
+        let saved = root.path().join("per-checkpoint").join(train::PRIORITIES_FILE);
+        assert!(std::fs::metadata(&saved).is_ok_and(|m| m.len() > 0), "{} was written with the checkpoint", saved.display());
     } else {
         assert_eq!(sent, 0);
     }

@@ -309,6 +309,19 @@ pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> anyho
     Ok(())
 }
 
+/// The stream's priority state, in a checkpoint directory.
+pub const PRIORITIES_FILE: &str = "priorities.bin";
+
+/// A prioritized run's checkpoint holds its stream's priorities (the
+/// daemon writes them; `--init-from` restores them).
+fn save_priorities(opts: &TrainOptions, control: &Control, stream: u64, dir: &std::path::Path) -> anyhow::Result<()> {
+    if opts.selectors.weighted() {
+        let path = std::path::absolute(dir.join(PRIORITIES_FILE))?;
+        control.call(&ControlRequest::SavePriorities { stream, path })?;
+    }
+    Ok(())
+}
+
 /// The agents that turn IS weights into weighted losses and send back
 /// priorities.
 pub const PRIORITIZED_AGENTS: &[&str] = &["sac", "d4pg"];
@@ -337,6 +350,14 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             ..SamplerConfig::default()
         },
         prefetch: 2,
+        // Resuming a prioritized run: its priorities, saved with the checkpoint.
+        priorities: opts
+            .init_from
+            .as_ref()
+            .map(|d| d.join(PRIORITIES_FILE))
+            .filter(|p| opts.selectors.weighted() && p.exists())
+            .map(|p| std::path::absolute(&p))
+            .transpose()?,
     };
     let mut stream = Prefetcher::open(&opts.root, spec)?;
     let schema = stream.info.schema.clone();
@@ -431,6 +452,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         }
         if let (Some(dir), true) = (&opts.checkpoint_dir, opts.checkpoint_every > 0 && u % opts.checkpoint_every == 0) {
             agent.save(dir)?;
+            save_priorities(opts, &control, stream.info.id, dir)?;
         }
         // At the budget the final evaluation below stands for this one.
         let at_budget = opts.max_env_steps.is_some_and(|n| steps >= n);
@@ -482,6 +504,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     }
     if let Some(dir) = &opts.checkpoint_dir {
         agent.save(dir)?;
+        save_priorities(opts, &control, stream.info.id, dir)?;
     }
     version += 1;
     publish(agent.as_ref(), version)?;

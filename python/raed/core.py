@@ -435,7 +435,9 @@ class Stream(Iterator):
     for PER with α 0.6 and β 0.4, ``"prioritized:alpha=0.7,beta=0.5,beta_final=1,beta_batches=100000"``,
     or ``"fifo"``/``"lifo"`` on the online ring); ``offline_selector`` and
     ``online_selector`` set one side. With a prioritized side, batches carry
-    ``weight`` and ``prob``, and ``update_priorities`` sends new priorities."""
+    ``weight`` and ``prob``, and ``update_priorities`` sends new priorities;
+    ``save_priorities(path)`` writes them and ``priorities=path`` restores
+    them (a damaged or foreign file refuses the stream)."""
 
     def __init__(
         self,
@@ -453,6 +455,7 @@ class Stream(Iterator):
         selector: str | None = None,
         offline_selector: str | None = None,
         online_selector: str | None = None,
+        priorities: str | os.PathLike | None = None,
     ):
         kind = {"kind": "sequence", "len": int(sequence)} if sequence else {"kind": "n_step", "n": int(n), "gamma": float(gamma)}
         item = {"kind": kind, "frame_stack": [[f, int(k)] for f, k in (frame_stack or {}).items()]}
@@ -468,6 +471,9 @@ class Stream(Iterator):
         if selectors:
             sampler["selectors"] = selectors
         spec = {"experiment": experiment, "sampler": sampler, "prefetch": int(prefetch)}
+        if priorities is not None:
+            spec["priorities"] = os.path.abspath(priorities)
+        self._client = client
         self.experiment = experiment
         self._s = _raed.Stream(client._c, json.dumps(spec), float(timeout))
         self.info = json.loads(self._s.info())
@@ -494,6 +500,13 @@ class Stream(Iterator):
             return np.ascontiguousarray(x, dtype=dt).reshape(-1)
 
         self._s.update_priorities(arr(source, np.int32), arr(key, np.int64), arr(priority, np.float32))
+
+    def save_priorities(self, path: str | os.PathLike) -> int:
+        """Writes the stream's priority state (the daemon does, atomically,
+        owner-only); returns its bytes. ``c.stream(..., priorities=path)``
+        restores it onto a stream of the same selection. Updates still
+        waiting for a request are not in it."""
+        return self._client.call("save_priorities", stream=self.info["id"], path=os.path.abspath(path))["bytes"]
 
     @property
     def pending_updates(self) -> int:

@@ -99,3 +99,29 @@ def test_bad_selectors_are_refused_by_name(daemon):
             c.stream("x", selector=bad)
     with pytest.raises(raed.RaedError, match="offline side"):
         c.stream("x", offline_selector="fifo")
+
+
+def test_priorities_save_and_restore(daemon, tmp_path):
+    c = daemon.client()
+    c.create_experiment("prior", SCHEMA)
+    with c.writer("prior") as w:
+        write(w, episodes=2, length=11)
+    c.close_experiment("prior")
+    c.create_experiment("per", SCHEMA, offline="names:prior", ratio="1/2")
+    with c.writer("per") as w:
+        write(w, episodes=1, length=11)
+    s = c.stream("per", batch_size=16, n=1, selector="prioritized", prefetch=1)
+    b = s.next()
+    s.update_priorities(b.source, b.key, np.arange(16, dtype=np.float32) + 1)
+    s.next()
+    s.next()
+    path = tmp_path / "prio.bin"
+    assert s.save_priorities(path) == path.stat().st_size > 0
+    r = c.stream("per", batch_size=16, n=1, selector="prioritized", priorities=path)
+    assert r.info["priorities_restored"]["online"] == "restored"
+    bad = tmp_path / "bad.bin"
+    data = bytearray(path.read_bytes())
+    data[len(data) // 2] ^= 1
+    bad.write_bytes(bytes(data))
+    with pytest.raises(raed.RaedError, match="checksum"):
+        c.stream("per", batch_size=16, n=1, selector="prioritized", priorities=bad)

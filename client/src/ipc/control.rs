@@ -124,6 +124,11 @@ pub struct StreamSpec {
     /// Batches kept in flight (requested ahead of use).
     #[serde(default = "default_prefetch")]
     pub prefetch: u32,
+    /// Restore the stream's priorities from this file (absolute; written by
+    /// `SavePriorities` for a stream of the same selection) before its
+    /// first batch. A damaged or foreign file refuses the stream.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub priorities: Option<std::path::PathBuf>,
 }
 
 fn default_prefetch() -> u32 {
@@ -143,6 +148,9 @@ pub enum ControlRequest {
     OpenWriter { experiment: String },
     OpenStream(StreamSpec),
     CloseStream { id: u64 },
+    /// Write a stream's priority state (sum trees, FIFO/LIFO queues) to
+    /// `path` (absolute, written atomically, owner-only); answers its bytes.
+    SavePriorities { stream: u64, path: std::path::PathBuf },
     ListExperiments,
     ListArchives,
     Status,
@@ -173,6 +181,9 @@ pub struct StreamInfo {
     /// tags (`source` k+1 is `archives[k]`).
     #[serde(default)]
     pub archives: Vec<String>,
+    /// What restoring `StreamSpec::priorities` did, when asked.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub priorities_restored: Option<crate::picks::RestoreReport>,
 }
 
 /// A control client of a data root's daemon.

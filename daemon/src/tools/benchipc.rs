@@ -187,7 +187,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             // `per`: prioritized on both sides, 256 priority updates per batch.
             let per = args.get(6).is_some_and(|a| a == "per");
             let selectors = if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
-            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed: 1, selectors, ..SamplerConfig::default() }, prefetch: 4 };
+            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed: 1, selectors, ..SamplerConfig::default() }, prefetch: 4, priorities: None };
             let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
             let mut prng = Rng::new(11);
             let mut update = |s: &mut BatchStream, got: &raed_client::ipc::learner::ReceivedBatch| -> Result<()> {
@@ -227,7 +227,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
         }
         "sampler" => {
             // Samples until killed (load beside another figure).
-            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), seed: 2, ..SamplerConfig::default() }, prefetch: 4 };
+            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), seed: 2, ..SamplerConfig::default() }, prefetch: 4, priorities: None };
             let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
             loop {
                 let got = s.next().map_err(|e| anyhow!("{e}"))?;

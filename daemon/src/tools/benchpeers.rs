@@ -212,7 +212,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 w.close().map_err(|e| anyhow!("{e}"))?;
                 println!("{}", json!({"steps": n, "seconds": t.elapsed().as_secs_f64(), "hwm": proc_kb(std::process::id(), "VmHWM")}));
             } else {
-                let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), seed: 1, ..SamplerConfig::default() }, prefetch: 4 };
+                let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), seed: 1, ..SamplerConfig::default() }, prefetch: 4, priorities: None };
                 let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
                 for _ in 0..10 {
                     s.next().map_err(|e| anyhow!("{e}"))?;
