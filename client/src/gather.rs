@@ -388,17 +388,18 @@ impl SamplerCore {
         self.plan.history
     }
 
-    /// One prioritized offline draw: a source by weight, then an item by
-    /// its leaf in that source's tree. Returns (archive, step, episode,
-    /// probability of the draw, items of the source × the item's share of
-    /// the source's priority: the IS weight's base).
-    pub(crate) fn draw_prioritized(&self, trees: &[SumTree], rng: &mut Rng) -> (usize, u64, EpisodeSpan, f64, f64) {
+    /// The offline source (of the sources holding items) a uniform `u` picks by weight.
+    pub(crate) fn pick_source(&self, u: f64) -> usize {
+        self.item_index.partition_point(|x| x.cum <= u).min(self.item_index.len() - 1)
+    }
+
+    /// Item `v` of source `k`'s tree as (archive, step, episode, probability
+    /// of its draw, items of the source × its share of the source's
+    /// priority).
+    pub(crate) fn resolve_pick(&self, trees: &[SumTree], k: usize, v: usize) -> (usize, u64, EpisodeSpan, f64, f64) {
         let o = self.offline.as_ref().expect("checked by the caller");
-        let u = rng.unit();
-        let k = self.item_index.partition_point(|x| x.cum <= u).min(self.item_index.len() - 1);
         let si = &self.item_index[k];
         let tree = &trees[k];
-        let v = tree.find(rng.unit() * tree.total()).expect("offline leaves are positive");
         let rel = f64::from(tree.get(v)) / tree.total();
         let src = &o.sources[si.source];
         let v = v as u64;

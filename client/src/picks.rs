@@ -299,9 +299,30 @@ impl Picker {
             match self.offline.as_ref() {
                 Some(o) => {
                     let beta = f64::from(o.sel.beta_at(t.index));
-                    for (i, (r, p)) in raw.iter_mut().zip(picks.prob.iter_mut()).enumerate().take(t.offline) {
+                    // Each item's source and point, then every source's
+                    // descents at once (find_many), then the items.
+                    let (mut ks, mut us) = (Vec::with_capacity(t.offline), Vec::with_capacity(t.offline));
+                    for i in 0..t.offline {
                         let mut rng = pick_rng(self.seed, 2 * (t.offline_base + i as u64));
-                        let (a, step, span, prob, rel) = core.draw_prioritized(&o.trees, &mut rng);
+                        let k = core.pick_source(rng.unit());
+                        ks.push(k);
+                        us.push(rng.unit() * o.trees[k].total());
+                    }
+                    let mut vs = vec![0usize; t.offline];
+                    if ks.iter().all(|&k| k == ks[0]) {
+                        o.trees[ks[0]].find_many(&us, &mut vs);
+                    } else {
+                        let mut order: Vec<usize> = (0..t.offline).collect();
+                        order.sort_by_key(|&i| ks[i]);
+                        for group in order.chunk_by(|&a, &b| ks[a] == ks[b]) {
+                            let sub: Vec<f64> = group.iter().map(|&i| us[i]).collect();
+                            let mut got = vec![0usize; group.len()];
+                            o.trees[ks[group[0]]].find_many(&sub, &mut got);
+                            group.iter().zip(got).for_each(|(&i, v)| vs[i] = v);
+                        }
+                    }
+                    for (i, (r, p)) in raw.iter_mut().zip(picks.prob.iter_mut()).enumerate().take(t.offline) {
+                        let (a, step, span, prob, rel) = core.resolve_pick(&o.trees, ks[i], vs[i]);
                         picks.offline.push((a, step, span));
                         *p = prob as f32;
                         *r = rel.powf(-beta);
@@ -323,9 +344,11 @@ impl Picker {
                         let cap = tree.len() as u64;
                         let beta = f64::from(o.sel.beta_at(t.index));
                         let total = tree.total();
-                        for j in 0..t.online {
-                            let mut rng = pick_rng(self.seed, 2 * (t.online_base + j as u64) + 1);
-                            let slot = tree.find(rng.unit() * total).expect("live items have weight") as u64;
+                        let us: Vec<f64> = (0..t.online).map(|j| pick_rng(self.seed, 2 * (t.online_base + j as u64) + 1).unit() * total).collect();
+                        let mut slots = vec![0usize; t.online];
+                        tree.find_many(&us, &mut slots);
+                        for (j, &slot) in slots.iter().enumerate() {
+                            let slot = slot as u64;
                             // The step in the window [evict_to, evict_to + cap) at this slot.
                             let step = o.evict_to + (slot + cap - o.evict_to % cap) % cap;
                             picks.online.push(step);

@@ -272,7 +272,13 @@ impl SumTree {
                 k = 2 * k + 1;
             }
         }
-        let b = k - self.nb;
+        self.scan_block(k - self.nb, u)
+    }
+
+    /// The leaf of block `b` whose cumulative range holds `u` (the block's
+    /// last positive leaf if rounding left `u` past them).
+    #[inline]
+    fn scan_block(&self, b: usize, u: f64) -> Option<usize> {
         let end = ((b + 1) * BLOCK).min(self.leaves.len());
         let mut acc = 0.0f64;
         let mut last = None;
@@ -287,6 +293,40 @@ impl SumTree {
             }
         }
         last
+    }
+
+    /// [`SumTree::find`] of every `us[i]` into `out[i]`, the descents run
+    /// level by level across all of them so that their cache misses
+    /// overlap (a batch's draws from a large tree). The same leaves as
+    /// `find`, one by one. False (and `out` untouched) when the total is 0.
+    pub fn find_many(&self, us: &[f64], out: &mut [usize]) -> bool {
+        if self.total() <= 0.0 {
+            return false;
+        }
+        let n = us.len().min(out.len());
+        let mut st: Vec<(usize, f64)> = us[..n].iter().map(|&u| (1usize, u.max(0.0))).collect();
+        let mut k0 = 1;
+        while k0 < self.nb {
+            for (k, u) in st.iter_mut() {
+                let (l, r) = (self.nodes[2 * *k], self.nodes[2 * *k + 1]);
+                if *u < l || r <= 0.0 {
+                    *u = u.min(l);
+                    *k *= 2;
+                } else {
+                    *u -= l;
+                    *k = 2 * *k + 1;
+                }
+                // The next level's pair, or the leaf block (wrapping_add:
+                // a hint, never dereferenced here).
+                let next = if *k < self.nb { self.nodes.as_ptr().wrapping_add(2 * *k) as *const u8 } else { self.leaves.as_ptr().wrapping_add((*k - self.nb) * BLOCK) as *const u8 };
+                crate::prefetch::prefetch(next);
+            }
+            k0 *= 2;
+        }
+        for (o, &(k, u)) in out.iter_mut().zip(&st) {
+            *o = self.scan_block(k - self.nb, u).expect("a positive total reaches a positive leaf");
+        }
+        true
     }
 }
 
@@ -343,6 +383,26 @@ mod tests {
         }
         let one = SumTree::new(1, 0.5);
         assert_eq!(one.find(0.2), Some(0));
+        // find_many is find, item by item, on trees with zero leaves too.
+        let mut rng = crate::rng::Rng::new(3);
+        for n in [1usize, 5, 16, 17, 1000, 4099] {
+            let mut t = SumTree::new(n, 0.0);
+            for i in 0..n {
+                if rng.below(3) > 0 {
+                    t.set(i, (rng.unit() * 5.0) as f32);
+                }
+            }
+            let mut out = vec![0; 300];
+            if !t.find_many(&[0.5], &mut out[..1]) {
+                assert_eq!(t.total(), 0.0);
+                continue;
+            }
+            let us: Vec<f64> = (0..300).map(|_| rng.unit() * t.total() * 1.001).collect();
+            assert!(t.find_many(&us, &mut out));
+            for (u, o) in us.iter().zip(&out) {
+                assert_eq!(t.find(*u), Some(*o), "n {n} u {u}");
+            }
+        }
         for n in [1, 15, 16, 17, 1000, 123_457] {
             assert_eq!(SumTree::new(n, 1.0).bytes(), SumTree::bytes_for(n));
         }
