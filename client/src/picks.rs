@@ -11,7 +11,8 @@
 //! running maximum priority, and leave, with their priorities, a margin
 //! before the writer overwrites them.
 
-use crate::gather::{ring_item, RingItem, SamplerCore, Ticket};
+use crate::gather::{SamplerCore, Ticket};
+use crate::ring::{ring_item, RingItem};
 use crate::priority::{leaf_value, PriorityStats, Selector, SumTree, MIN_PRIORITY};
 use crate::rng::{derive_seed, Rng};
 use crate::sampler::SampleError;
@@ -403,12 +404,16 @@ impl Picker {
 /// The first bytes of a saved priority state.
 pub const PRIORITY_MAGIC: [u8; 8] = *b"RAEDPRI1";
 
+/// An offline source as a saved state names it: (archive id, items, a
+/// digest of its episode spans).
+type SavedSource = (String, u64, u64);
+
 /// What a saved priority state's header records (JSON), before the leaves.
 #[derive(Serialize, Deserialize)]
 struct SavedHeader {
-    /// The offline sources the trees belong to, in order: (archive id, items,
-    /// a digest of the episode spans).
-    offline: Option<(f32, f32, Vec<(String, u64, u64)>)>,
+    /// Alpha, the largest priority, and the offline sources the trees
+    /// belong to, in order.
+    offline: Option<(f32, f32, Vec<SavedSource>)>,
     /// The ring side: kind, alpha, max priority, ring path, capacity,
     /// seen, evict_to, live, pending, unserved.
     online: Option<SavedRing>,
@@ -536,7 +541,7 @@ impl Picker {
                 if *alpha != o.alpha {
                     return Err(format!("saved with offline alpha {alpha}; this stream's is {}", o.alpha));
                 }
-                let ours: Vec<(String, u64, u64)> = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
+                let ours: Vec<SavedSource> = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
                 if &ours != sources {
                     return Err(format!(
                         "saved for another offline selection ({} sources, first {:?}); this stream has {} (first {:?})",
