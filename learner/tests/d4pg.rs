@@ -219,7 +219,28 @@ fn checkpoints_round_trip() {
     }
     assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
     // A DMPO checkpoint is refused, and `make` builds D4PG from TOML.
-    let made = raed_learner::agent::make("d4pg", "policy_hidden = [16]\ntarget_update_period = 10\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n", f.clone(), &device).unwrap();
+    let made = raed_learner::factory::make("d4pg", "policy_hidden = [16]\ntarget_update_period = 10\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n", f.clone(), &device).unwrap();
     assert_eq!(made.updates(), 0);
-    assert!(raed_learner::agent::make("d4pg", "bogus = 1", f, &device).is_err());
+    assert!(raed_learner::factory::make("d4pg", "bogus = 1", f, &device).is_err());
+}
+
+/// With IS weights (a prioritized batch) the critic's loss is the weighted
+/// mean of the items' distributional losses, and those losses are the
+/// priorities the agent hands back.
+#[test]
+fn prioritized_batches_weight_the_loss_and_give_the_items_losses_as_priorities() {
+    let (_rng, device) = seeded(3);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let mut agent = D4pg::new(small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }), f.clone(), &device).unwrap();
+    let mut h = terminal_batch();
+    assert!(Agent::take_priorities(&mut agent).is_none());
+    agent.critic_step(&h.to_device(&f, &device));
+    assert!(Agent::take_priorities(&mut agent).is_none(), "no weights, no priorities");
+    h.weight = vec![0.0, 0.0, 0.5, 0.5, 1.0, 1.0, 0.25, 0.75];
+    let (loss, _) = agent.critic_step(&h.to_device(&f, &device));
+    let p = Agent::take_priorities(&mut agent).expect("a weighted batch gives priorities");
+    assert_eq!(p.len(), 8);
+    assert!(p.iter().all(|x| x.is_finite() && *x >= 0.0), "{p:?}");
+    let weighted: f32 = p.iter().zip(&h.weight).map(|(p, w)| p * w).sum::<f32>() / 8.0;
+    assert!((loss - weighted).abs() < 1e-4 * (1.0 + loss.abs()), "loss {loss} vs the weighted mean of the priorities {weighted}");
 }

@@ -80,3 +80,29 @@ fn checkpoints_round_trip() {
     let l2 = other.update(&b).critic_loss;
     assert_eq!(l1, l2, "the same state and noise give the same update");
 }
+
+/// With IS weights the critics' loss weights every item: all-zero weights
+/// give a zero critic loss; the agent hands back one finite priority per
+/// item (the twins' mean |TD error|).
+#[test]
+fn prioritized_batches_weight_the_critic_loss_and_give_priorities() {
+    let (_rng, device) = seeded(4);
+    let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
+    let mut agent = Sac::new(small(), f.clone(), &device).unwrap();
+    let mut h = terminal_batch();
+    agent.update(&h.to_device(&f, &device));
+    assert!(Agent::take_priorities(&mut agent).is_none(), "no weights, no priorities");
+    h.weight = vec![0.0; 8];
+    let m = agent.update(&h.to_device(&f, &device));
+    assert_eq!(m.critic_loss, 0.0);
+    h.weight = vec![1.0; 8];
+    let m = agent.update(&h.to_device(&f, &device));
+    let p = Agent::take_priorities(&mut agent).expect("a weighted batch gives priorities");
+    assert_eq!(p.len(), 8);
+    assert!(p.iter().all(|x| x.is_finite() && *x >= 0.0) && p.iter().any(|&x| x > 0.0), "{p:?}");
+    // Terminal windows: the targets are the rewards, so each priority is
+    // the mean of |Q1 - r| and |Q2 - r|, and with unit weights the loss is
+    // at least twice the square of the mean priority (Jensen).
+    let mean = p.iter().sum::<f32>() / 8.0;
+    assert!(m.critic_loss + 1e-5 >= 2.0 * mean * mean, "critic loss {} vs mean priority {mean}", m.critic_loss);
+}
