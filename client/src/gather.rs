@@ -14,7 +14,7 @@ use crate::batch::{BatchLayout, ItemKind, ItemSpec};
 use crate::picks::Picks;
 use crate::priority::SumTree;
 use crate::prefetch::prefetch;
-use crate::ring::{RingReader, NONE};
+use crate::ring::{resolve_ring, RingReader, Resolved};
 use crate::rng::Rng;
 use crate::sampler::{SampleError, SamplerConfig};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
@@ -175,14 +175,6 @@ struct ObsPlan {
     stride: usize,
     obs: (usize, usize),
     next: Option<(usize, usize)>,
-}
-
-/// One item, resolved: the steps it reads.
-pub(crate) struct Resolved {
-    /// `chain[..history]` the frames before `t` (oldest first, clamped),
-    /// then `t` and the following steps.
-    n_eff: usize,
-    terminal: bool,
 }
 
 /// Item starts of one offline source: `prefix[e]` items before episode e.
@@ -575,11 +567,11 @@ impl SamplerCore {
             let mut is_pick = picked.is_some();
             loop {
                 if let Some((lo, t)) = d {
-                    let flags = |step: u64| -> u8 { ring.meta(step).flags.load(Ordering::Acquire) as u8 };
+                    let flags = |step: u64| -> u8 { ring.flags_at(step) };
                     if let Some(r) = resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, chain) {
                         write_item(&self.plan, &self.cfg.item.kind, out, i, cols, chain, &r, &flags, 0, t);
                         let min = chain.iter().copied().min().unwrap_or(t);
-                        if ring.intact_from(min) && chain.iter().all(|&s| ring.meta(s).step.load(Ordering::Acquire) == s) {
+                        if ring.intact_from(min) && chain.iter().all(|&s| ring.holds(s)) {
                             if let (Some((wo, po)), Some(p)) = (self.plan.weights, picks) {
                                 let (w, prob) = if is_pick && !p.prob[i].is_nan() {
                                     (p.weight[i], p.prob[i])
@@ -697,82 +689,6 @@ fn resolve_archive(kind: &ItemKind, history: usize, span: EpisodeSpan, t: u64, c
     chain.extend(t..=t + n);
     let terminal = matches!(kind, ItemKind::NStep { .. }) && t + n == span.last() && span.terminal;
     Resolved { n_eff: n.max(1) as usize, terminal }
-}
-
-/// Resolves an item starting at ring step `t`, following the episode links;
-/// None when `t` starts no complete item (yet), or its history is gone.
-fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
-    match ring_item(ring, kind, history, lo, t, chain) {
-        RingItem::Ready(r) => Some(r),
-        RingItem::NotYet | RingItem::Never => None,
-    }
-}
-
-/// What a committed ring step `t` starts.
-pub(crate) enum RingItem {
-    /// A complete item.
-    Ready(Resolved),
-    /// An item whose window is not written yet.
-    NotYet,
-    /// No item, ever: it ends its episode, its window crosses an episode's
-    /// end, or its history (or the step itself) was overwritten.
-    Never,
-}
-
-/// Classifies the item starting at ring step `t` (see [`RingItem`]),
-/// filling `chain` when it is ready.
-pub(crate) fn ring_item(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> RingItem {
-    use RingItem::{Never, NotYet, Ready};
-    chain.clear();
-    let meta = |s: u64| ring.meta(s);
-    if meta(t).step.load(Ordering::Acquire) != t {
-        return Never;
-    }
-    let mut cur = t;
-    for _ in 0..history {
-        let m = meta(cur);
-        let prev = m.prev.load(Ordering::Acquire);
-        if m.flags.load(Ordering::Acquire) as u8 & FLAG_FIRST == 0 {
-            if prev == NONE || prev < lo {
-                return Never;
-            }
-            cur = prev;
-        }
-        chain.push(cur);
-    }
-    chain.reverse();
-    chain.push(t);
-    let steps = match *kind {
-        ItemKind::NStep { n, .. } => n as usize,
-        ItemKind::Sequence { len } => len as usize - 1,
-    };
-    let is_nstep = matches!(kind, ItemKind::NStep { .. });
-    if is_nstep && meta(t).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
-        return Never;
-    }
-    let mut s = t;
-    for k in 1..=steps {
-        if !is_nstep && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
-            return Never;
-        }
-        let next = meta(s).next.load(Ordering::Acquire);
-        if next == NONE {
-            return NotYet;
-        }
-        s = next;
-        chain.push(s);
-        let f = meta(s).flags.load(Ordering::Acquire) as u8;
-        if is_nstep && f & FLAG_LAST != 0 {
-            return Ready(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
-        }
-    }
-    // The window's final step must be known not to end its episode (a
-    // later step exists); until then it might still turn out terminal,
-    // which would change the discount (or the flags of a sequence).
-    if meta(s).next.load(Ordering::Acquire) == NONE && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST == 0 {
-        return NotYet;
-    }
-    Ready(Resolved { n_eff: steps.max(1), terminal: false })
 }
 
 /// Writes item `i` of the batch from its resolved chain.

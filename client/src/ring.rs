@@ -11,6 +11,7 @@
 //! it needs, then checks that none of the steps it read was reserved for
 //! overwriting meanwhile, and redraws if one was (the seqlock pattern).
 
+use crate::batch::ItemKind;
 use crate::le::{put_u32, put_u64, u32_at, u64_at};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::Steps;
@@ -550,5 +551,103 @@ impl RingReader {
     pub(crate) fn intact_from(&self, lo: u64) -> bool {
         fence(Ordering::Acquire);
         self.view.reserved() <= lo.saturating_add(self.capacity())
+    }
+}
+
+// ---- Walking the slot links: what an item starting at a step reads.
+
+/// One item, resolved: the steps it reads.
+pub(crate) struct Resolved {
+    /// Steps of the N-step window actually used (`chain[..history]` holds
+    /// the frames before `t`, oldest first, clamped; then `t` and the
+    /// following steps).
+    pub(crate) n_eff: usize,
+    pub(crate) terminal: bool,
+}
+
+/// Resolves an item starting at ring step `t`, following the episode links;
+/// None when `t` starts no complete item (yet), or its history is gone.
+pub(crate) fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+    match ring_item(ring, kind, history, lo, t, chain) {
+        RingItem::Ready(r) => Some(r),
+        RingItem::NotYet | RingItem::Never => None,
+    }
+}
+
+/// What a committed ring step `t` starts.
+pub(crate) enum RingItem {
+    /// A complete item.
+    Ready(Resolved),
+    /// An item whose window is not written yet.
+    NotYet,
+    /// No item, ever: it ends its episode, its window crosses an episode's
+    /// end, or its history (or the step itself) was overwritten.
+    Never,
+}
+
+/// Classifies the item starting at ring step `t` (see [`RingItem`]),
+/// filling `chain` when it is ready.
+pub(crate) fn ring_item(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> RingItem {
+    use RingItem::{Never, NotYet, Ready};
+    chain.clear();
+    let meta = |s: u64| ring.meta(s);
+    if meta(t).step.load(Ordering::Acquire) != t {
+        return Never;
+    }
+    let mut cur = t;
+    for _ in 0..history {
+        let m = meta(cur);
+        let prev = m.prev.load(Ordering::Acquire);
+        if m.flags.load(Ordering::Acquire) as u8 & FLAG_FIRST == 0 {
+            if prev == NONE || prev < lo {
+                return Never;
+            }
+            cur = prev;
+        }
+        chain.push(cur);
+    }
+    chain.reverse();
+    chain.push(t);
+    let steps = match *kind {
+        ItemKind::NStep { n, .. } => n as usize,
+        ItemKind::Sequence { len } => len as usize - 1,
+    };
+    let is_nstep = matches!(kind, ItemKind::NStep { .. });
+    if is_nstep && meta(t).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
+        return Never;
+    }
+    let mut s = t;
+    for k in 1..=steps {
+        if !is_nstep && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST != 0 {
+            return Never;
+        }
+        let next = meta(s).next.load(Ordering::Acquire);
+        if next == NONE {
+            return NotYet;
+        }
+        s = next;
+        chain.push(s);
+        let f = meta(s).flags.load(Ordering::Acquire) as u8;
+        if is_nstep && f & FLAG_LAST != 0 {
+            return Ready(Resolved { n_eff: k, terminal: f & FLAG_TERMINAL != 0 });
+        }
+    }
+    // The window's final step must be known not to end its episode (a
+    // later step exists); until then it might still turn out terminal,
+    // which would change the discount (or the flags of a sequence).
+    if meta(s).next.load(Ordering::Acquire) == NONE && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST == 0 {
+        return NotYet;
+    }
+    Ready(Resolved { n_eff: steps.max(1), terminal: false })
+}
+
+impl RingReader {
+    /// The flags of ring step `step`'s slot.
+    pub(crate) fn flags_at(&self, step: u64) -> u8 {
+        self.meta(step).flags.load(Ordering::Acquire) as u8
+    }
+    /// Whether `step`'s slot still holds that step.
+    pub(crate) fn holds(&self, step: u64) -> bool {
+        self.meta(step).step.load(Ordering::Acquire) == step
     }
 }

@@ -13,7 +13,7 @@
 //! Prints one JSON line: updates/s per repetition and the median.
 
 use raed_client::schema::{DType, Field, Schema};
-use raed_learner::agent;
+use raed_learner::factory;
 use raed_learner::data::{Features, HostBatch};
 use std::time::Instant;
 
@@ -47,7 +47,7 @@ fn main() {
     // BC has no critic.
     let config = if algo == "bc" { format!("policy_hidden = [{hidden}]\n") } else { format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n") };
     let config = format!("{config}{}\n", arg(&args, "--set", String::new()));
-    let mut agent = agent::make(&algo, &config, features.clone(), &device).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
+    let mut agent = factory::make(&algo, &config, features.clone(), &device).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
     let mut rng = raed_client::rng::Rng::new(1);
     let mut u = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| lo + (hi - lo) * rng.unit() as f32).collect() };
     let batches: Vec<_> = (0..8)

@@ -9,12 +9,10 @@
 //! Export as CRR's (mixture.rs): the mixture with the actors' mixture head.
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
-use crate::crr::check_mixture;
-use crate::d4pg::sizes;
 use crate::data::{Features, TrainBatch};
 use crate::encoder::{EncoderConfig, Torso};
-use crate::mixture::{export_mixture, output_size, Mixture};
-use crate::nets::{activation_code, Mlp};
+use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
+use crate::nets::{activation_code, sizes, Mlp};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
 use raed_actors::policy::MlpPolicy;

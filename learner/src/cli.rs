@@ -115,7 +115,7 @@ where
         None => String::new(),
     };
     let agent_config = match &a.preset {
-        Some(p) => match crate::agent::with_preset(&a.algo, p, &agent_config) {
+        Some(p) => match crate::factory::with_preset(&a.algo, p, &agent_config) {
             Ok(t) => t,
             Err(e) => {
                 eprintln!("rae-learner: --preset {p}: {e:#}");

@@ -31,12 +31,11 @@
 //! mean).
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
-use crate::d4pg::{check_common, next_target, sizes};
 use crate::data::{Features, TrainBatch};
-use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
+use crate::dist::{check_common, cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{detached, encode_batch, EncoderConfig, Torso};
-use crate::mixture::{export_mixture, output_size, Mixture};
-use crate::nets::{activation_code, Mlp};
+use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
+use crate::nets::{activation_code, next_target, sizes, Mlp};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::softmax;
@@ -131,14 +130,6 @@ pub fn weights(q: &[f32], q_samples: &[Vec<f32>], variant: CrrVariant, beta: f32
     let qs = Tensor::<2>::from_data(TensorData::new(flat, [q.len(), m]), &device);
     let q = Tensor::<1>::from_floats(q, &device);
     weights_tensor(q, qs, variant, beta).into_data().convert::<f32>().try_to_vec().expect("f32")
-}
-
-/// Checks the policy family's settings.
-pub(crate) fn check_mixture(components: usize) -> Result<(), String> {
-    if components < 1 {
-        return Err("mixture_components must be at least 1".into());
-    }
-    Ok(())
 }
 
 /// What one update measured.

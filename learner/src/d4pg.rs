@@ -43,9 +43,9 @@
 //! equals the penalty's (docs/LEARNER.md, Learning).
 
 use crate::data::{Features, TrainBatch};
-use crate::dist::{cross_entropy, mean_q, project, Atoms, CategoricalCritic};
+use crate::dist::{check_common, cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
-use crate::nets::{activation_code, clip_global_norm, soft_update, Mlp};
+use crate::nets::{activation_code, check_pre_tanh_penalty, clipped, next_target, sizes, Mlp};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::softmax;
@@ -101,48 +101,6 @@ impl Default for D4pgConfig {
     }
 }
 
-/// `grads` clipped to `max_norm` when it is set.
-pub(crate) fn clipped<M: Module>(grads: GradientsParams, module: &M, max_norm: Option<f32>) -> GradientsParams {
-    match max_norm {
-        Some(c) => clip_global_norm(grads, module, c).0,
-        None => grads,
-    }
-}
-
-/// `[input, hidden..., output]`.
-pub(crate) fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
-    let mut s = vec![input];
-    s.extend_from_slice(hidden);
-    s.push(output);
-    s
-}
-
-/// Checks the target-update settings and the support.
-pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), String> {
-    if atoms.count < 2 || !(atoms.v_min.is_finite() && atoms.v_max.is_finite()) || atoms.v_min >= atoms.v_max {
-        return Err(format!("atoms: need count ≥ 2 and v_min < v_max, have {atoms:?}"));
-    }
-    if period == 0 {
-        return Err("target_update_period must be at least 1".into());
-    }
-    if let Some(t) = tau {
-        if !(t > 0.0 && t <= 1.0) {
-            return Err(format!("tau {t} must be in (0, 1]"));
-        }
-    }
-    Ok(())
-}
-
-/// A target network after `updates` updates: a fresh copy every `period`
-/// updates, or Polyak-averaged with `tau`.
-pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period: u64, tau: Option<f32>) -> M {
-    match tau {
-        Some(tau) => soft_update(target, online, tau),
-        None if updates % period == 0 => online.valid(),
-        None => target,
-    }
-}
-
 /// What one update measured.
 #[derive(Clone, Debug, Default, Serialize)]
 pub struct D4pgMetrics {
@@ -170,14 +128,6 @@ pub struct D4pg {
     /// The last prioritized update's per-item losses (see
     /// `Agent::take_priorities`).
     last_priorities: Option<Vec<f32>>,
-}
-
-/// A pre-tanh penalty, if set, must be finite and non-negative.
-pub(crate) fn check_pre_tanh_penalty(beta: Option<f32>) -> Result<(), String> {
-    match beta {
-        Some(b) if !(b.is_finite() && b >= 0.0) => Err(format!("pre_tanh_penalty {b} must be finite and at least 0")),
-        _ => Ok(()),
-    }
 }
 
 impl D4pg {

@@ -91,6 +91,22 @@ pub fn cross_entropy(logits: Tensor<2>, target: Tensor<2>) -> Tensor<1> {
     (target * log_softmax(logits, 1)).sum_dim(1).squeeze_dim(1).neg()
 }
 
+/// Checks the target-update settings and the support.
+pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), String> {
+    if atoms.count < 2 || !(atoms.v_min.is_finite() && atoms.v_max.is_finite()) || atoms.v_min >= atoms.v_max {
+        return Err(format!("atoms: need count ≥ 2 and v_min < v_max, have {atoms:?}"));
+    }
+    if period == 0 {
+        return Err("target_update_period must be at least 1".into());
+    }
+    if let Some(t) = tau {
+        if !(t > 0.0 && t <= 1.0) {
+            return Err(format!("tau {t} must be in (0, 1]"));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

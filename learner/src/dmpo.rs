@@ -72,11 +72,10 @@
 //! guide), not by sampling π.
 
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
-use crate::d4pg::{check_common, check_pre_tanh_penalty, clipped, next_target, sizes};
 use crate::data::{Features, TrainBatch};
-use crate::dist::{cross_entropy, project, Atoms, CategoricalCritic};
+use crate::dist::{check_common, cross_entropy, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
-use crate::nets::{activation_code, Mlp};
+use crate::nets::{activation_code, check_pre_tanh_penalty, clipped, next_target, sizes, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{softmax, softplus};

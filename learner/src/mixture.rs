@@ -106,3 +106,12 @@ impl Mixture {
 pub fn export_mixture(torso: &Torso, net: &Mlp, k: usize, pixel_field: Option<&str>, fields: &[&str]) -> MlpPolicy {
     torso.to_policy(net, pixel_field, fields, Head::Mixture { components: k }).expect("a valid policy")
 }
+
+/// Checks the policy family's settings.
+pub(crate) fn check_mixture(components: usize) -> Result<(), String> {
+    if components < 1 {
+        return Err("mixture_components must be at least 1".into());
+    }
+    Ok(())
+}
+

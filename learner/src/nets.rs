@@ -1,5 +1,6 @@
 //! Networks: MLPs of configurable sizes and their export to the actors'
-//! portable policy format, and Polyak averaging of target networks.
+//! portable policy format, target networks (Polyak averaging, periodic
+//! copies), gradient clipping, and the settings checks every agent shares.
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
@@ -185,6 +186,40 @@ pub fn clip_global_norm<M: Module>(mut grads: GradientsParams, module: &M, max_n
         module.visit(&mut ScaleGrads { grads: &mut grads, scale: max_norm / norm });
     }
     (grads, norm)
+}
+
+/// `grads` clipped to `max_norm` when it is set.
+pub(crate) fn clipped<M: Module>(grads: GradientsParams, module: &M, max_norm: Option<f32>) -> GradientsParams {
+    match max_norm {
+        Some(c) => clip_global_norm(grads, module, c).0,
+        None => grads,
+    }
+}
+
+/// `[input, hidden..., output]`.
+pub(crate) fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize> {
+    let mut s = vec![input];
+    s.extend_from_slice(hidden);
+    s.push(output);
+    s
+}
+
+/// A target network after `updates` updates: a fresh copy every `period`
+/// updates, or Polyak-averaged with `tau`.
+pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period: u64, tau: Option<f32>) -> M {
+    match tau {
+        Some(tau) => soft_update(target, online, tau),
+        None if updates % period == 0 => online.valid(),
+        None => target,
+    }
+}
+
+/// A pre-tanh penalty, if set, must be finite and non-negative.
+pub(crate) fn check_pre_tanh_penalty(beta: Option<f32>) -> Result<(), String> {
+    match beta {
+        Some(b) if !(b.is_finite() && b >= 0.0) => Err(format!("pre_tanh_penalty {b} must be finite and at least 0")),
+        _ => Ok(()),
+    }
 }
 
 #[cfg(test)]

@@ -14,7 +14,7 @@
 use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
 use crate::data::{Features, TrainBatch};
 use crate::encoder::{EncoderConfig, Torso};
-use crate::nets::{activation_code, soft_update, Mlp};
+use crate::nets::{activation_code, sizes, soft_update, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Distribution, Tensor};
@@ -138,12 +138,6 @@ impl Sac {
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
-        let sizes = |input: usize, hidden: &[usize], out: usize| {
-            let mut s = vec![input];
-            s.extend_from_slice(hidden);
-            s.push(out);
-            s
-        };
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, 2 * a), act, device);
         let critic = |dev: &Device| Mlp::new(&sizes(d + a, &config.critic_hidden, 1), act, dev);
         let critics = Twin { torso, q1: critic(device), q2: critic(device) };

@@ -4,7 +4,8 @@
 //! line, checkpoints, and the paper's conventions (fresh weights by
 //! default, finetuning from a checkpoint, random weight resets).
 
-use crate::agent::{self, Agent};
+use crate::agent::Agent;
+use crate::factory;
 use crate::data::{Features, HostBatch};
 use raed_actors::pixels::PixelConfig;
 use raed_actors::policy::Policy;
@@ -305,7 +306,7 @@ pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> anyho
     let env = Env::new(&env_config)?;
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
     let features = Features::new(schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
-    agent::make(&opts.algorithm, &opts.agent_config, features, &crate::cpu_device(1, opts.seed))?;
+    factory::make(&opts.algorithm, &opts.agent_config, features, &crate::cpu_device(1, opts.seed))?;
     Ok(())
 }
 
@@ -370,7 +371,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     let frames = features.pixels.as_ref().map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder")).unwrap_or_default();
     let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
     stream.start(features.clone());
-    let mut agent: Box<dyn Agent> = agent::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
+    let mut agent: Box<dyn Agent> = factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
         agent.load(dir)?;
     }

@@ -264,7 +264,7 @@ fn bc_checkpoints_round_trip() {
 fn make_builds_crr_and_bc_from_toml() {
     let (_rng, device) = seeded(16);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
-    let made = raed_learner::agent::make(
+    let made = raed_learner::factory::make(
         "crr",
         "policy_hidden = [16]\ncritic_hidden = [16]\nvariant = \"binary\"\nm = 2\nmixture_components = 1\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n",
         f.clone(),
@@ -272,19 +272,19 @@ fn make_builds_crr_and_bc_from_toml() {
     )
     .unwrap();
     assert_eq!(made.updates(), 0);
-    assert!(raed_learner::agent::make("crr", "variant = \"soft\"", f.clone(), &device).is_err());
-    assert!(raed_learner::agent::make("crr", "bogus = 1", f.clone(), &device).is_err());
-    assert!(raed_learner::agent::make("crr", "mixture_components = 0", f.clone(), &device).is_err());
-    let mut bc = raed_learner::agent::make("bc", "policy_hidden = [16]\nmixture_components = 2\n", f.clone(), &device).unwrap();
+    assert!(raed_learner::factory::make("crr", "variant = \"soft\"", f.clone(), &device).is_err());
+    assert!(raed_learner::factory::make("crr", "bogus = 1", f.clone(), &device).is_err());
+    assert!(raed_learner::factory::make("crr", "mixture_components = 0", f.clone(), &device).is_err());
+    let mut bc = raed_learner::factory::make("bc", "policy_hidden = [16]\nmixture_components = 2\n", f.clone(), &device).unwrap();
     let b = terminal_batch().to_device(&f, &device);
     assert!(bc.update(&b)["policy_loss"].as_f64().unwrap().is_finite());
-    assert!(raed_learner::agent::make("bc", "critic_hidden = [16]", f, &device).is_err());
+    assert!(raed_learner::factory::make("bc", "critic_hidden = [16]", f, &device).is_err());
     assert_eq!(CrrConfig::rl_unplugged().critic_hidden, vec![512, 512, 256]);
 }
 
 #[test]
 fn the_rl_unplugged_preset_sets_the_papers_sizes_unless_the_config_does() {
-    use raed_learner::agent::with_preset;
+    use raed_learner::factory::with_preset;
     let text = with_preset("crr", "rl-unplugged", "").unwrap();
     let cfg: CrrConfig = toml::from_str(&text).unwrap();
     assert_eq!(cfg, CrrConfig::rl_unplugged());
@@ -295,9 +295,9 @@ fn the_rl_unplugged_preset_sets_the_papers_sizes_unless_the_config_does() {
     // BC has no critic: the preset gives it the policy only, and it builds.
     let device = raed_learner::cpu_device(1, 0);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
-    for algo in raed_learner::agent::ALGORITHMS {
+    for algo in raed_learner::factory::ALGORITHMS {
         let text = with_preset(algo, "rl-unplugged", "").unwrap();
-        assert!(raed_learner::agent::make(algo, &text, f.clone(), &device).is_ok(), "{algo}: {text}");
+        assert!(raed_learner::factory::make(algo, &text, f.clone(), &device).is_ok(), "{algo}: {text}");
     }
     assert!(with_preset("sac", "huge", "").is_err());
     assert!(with_preset("sac", "rl-unplugged", "policy_hidden = [").is_err());

@@ -264,7 +264,7 @@ fn checkpoints_round_trip() {
     let dir2 = tempfile::tempdir().unwrap();
     Agent::save(&d4pg, dir2.path()).unwrap();
     assert!(Agent::load(&mut other, dir2.path()).is_err());
-    let made = raed_learner::agent::make("dmpo", "num_samples = 4\nepsilon_mean = 0.01\n", f.clone(), &device).unwrap();
+    let made = raed_learner::factory::make("dmpo", "num_samples = 4\nepsilon_mean = 0.01\n", f.clone(), &device).unwrap();
     assert_eq!(made.updates(), 0);
-    assert!(raed_learner::agent::make("dmpo", "epsilon = -1.0", f, &device).is_err());
+    assert!(raed_learner::factory::make("dmpo", "epsilon = -1.0", f, &device).is_err());
 }

@@ -175,9 +175,9 @@ fn every_agent_trains_and_exports_a_pixel_policy() {
     hb.discount = vec![0.9; 8];
     let b = hb.to_device(&f, &device);
     let spec = ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
-    for algo in raed_learner::agent::ALGORITHMS {
+    for algo in raed_learner::factory::ALGORITHMS {
         let config = if *algo == "bc" { format!("policy_hidden = [32]\n{enc}") } else { format!("{critic}{enc}") };
-        let mut agent = raed_learner::agent::make(algo, &config, f.clone(), &device).unwrap();
+        let mut agent = raed_learner::factory::make(algo, &config, f.clone(), &device).unwrap();
         let before = agent.export_policy();
         for _ in 0..3 {
             let m = agent.update(&b);
@@ -204,7 +204,7 @@ fn every_agent_trains_and_exports_a_pixel_policy() {
 
         let dir = tempfile::tempdir().unwrap();
         agent.save(dir.path()).unwrap();
-        let mut other = raed_learner::agent::make(algo, &config, f.clone(), &device).unwrap();
+        let mut other = raed_learner::factory::make(algo, &config, f.clone(), &device).unwrap();
         other.load(dir.path()).unwrap();
         assert_eq!(other.export_policy().encode(), blob, "{algo}: checkpoint round trip");
     }
