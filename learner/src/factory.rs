@@ -36,29 +36,20 @@ pub fn with_preset(algorithm: &str, preset: &str, config: &str) -> anyhow::Resul
     Ok(toml::to_string(&table)?)
 }
 
+/// An agent's config from TOML (empty: its defaults).
+fn config<C: Default + serde::de::DeserializeOwned>(text: &str) -> anyhow::Result<C> {
+    Ok(if text.trim().is_empty() { C::default() } else { toml::from_str(text)? })
+}
+
 /// Builds an agent by name from its TOML config (empty: defaults).
-pub fn make(name: &str, config: &str, features: Features, device: &Device) -> anyhow::Result<Box<dyn Agent>> {
+pub fn make(name: &str, text: &str, features: Features, device: &Device) -> anyhow::Result<Box<dyn Agent>> {
+    let boxed = |a: Result<Box<dyn Agent>, String>| a.map_err(anyhow::Error::msg);
     match name {
-        "sac" => {
-            let cfg: SacConfig = if config.trim().is_empty() { SacConfig::default() } else { toml::from_str(config)? };
-            Ok(Box::new(Sac::new(cfg, features, device).map_err(anyhow::Error::msg)?))
-        }
-        "d4pg" => {
-            let cfg: D4pgConfig = if config.trim().is_empty() { D4pgConfig::default() } else { toml::from_str(config)? };
-            Ok(Box::new(D4pg::new(cfg, features, device).map_err(anyhow::Error::msg)?))
-        }
-        "dmpo" => {
-            let cfg: DmpoConfig = if config.trim().is_empty() { DmpoConfig::default() } else { toml::from_str(config)? };
-            Ok(Box::new(Dmpo::new(cfg, features, device).map_err(anyhow::Error::msg)?))
-        }
-        "crr" => {
-            let cfg: CrrConfig = if config.trim().is_empty() { CrrConfig::default() } else { toml::from_str(config)? };
-            Ok(Box::new(Crr::new(cfg, features, device).map_err(anyhow::Error::msg)?))
-        }
-        "bc" => {
-            let cfg: BcConfig = if config.trim().is_empty() { BcConfig::default() } else { toml::from_str(config)? };
-            Ok(Box::new(Bc::new(cfg, features, device).map_err(anyhow::Error::msg)?))
-        }
+        "sac" => boxed(Sac::new(config::<SacConfig>(text)?, features, device).map(|a| Box::new(a) as Box<dyn Agent>)),
+        "d4pg" => boxed(D4pg::new(config::<D4pgConfig>(text)?, features, device).map(|a| Box::new(a) as Box<dyn Agent>)),
+        "dmpo" => boxed(Dmpo::new(config::<DmpoConfig>(text)?, features, device).map(|a| Box::new(a) as Box<dyn Agent>)),
+        "crr" => boxed(Crr::new(config::<CrrConfig>(text)?, features, device).map(|a| Box::new(a) as Box<dyn Agent>)),
+        "bc" => boxed(Bc::new(config::<BcConfig>(text)?, features, device).map(|a| Box::new(a) as Box<dyn Agent>)),
         other => anyhow::bail!("unknown algorithm {other:?}; known: {}", ALGORITHMS.join(", ")),
     }
 }

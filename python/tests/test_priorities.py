@@ -19,6 +19,18 @@ def write(w, episodes, length):
         w.end_episode(terminal=False)
 
 
+def prior_and_main(c, prior_episodes):
+    """An archived experiment "prior" of 11-step episodes, and "per"
+    replaying it at 1/2 with one episode of its own."""
+    c.create_experiment("prior", SCHEMA)
+    with c.writer("prior") as w:
+        write(w, episodes=prior_episodes, length=11)
+    c.close_experiment("prior")
+    c.create_experiment("per", SCHEMA, offline="names:prior", ratio="1/2")
+    with c.writer("per") as w:
+        write(w, episodes=1, length=11)
+
+
 def stream_status(c, exp, sid):
     e = next(e for e in c.status()["experiments"] if e["name"] == exp)
     return next(s for s in e["streams"] if s["id"] == sid)
@@ -26,13 +38,7 @@ def stream_status(c, exp, sid):
 
 def test_updates_steer_prioritized_draws(daemon):
     c = daemon.client()
-    c.create_experiment("prior", SCHEMA)
-    with c.writer("prior") as w:
-        write(w, episodes=1, length=11)  # keys 0..9 start 1-step items
-    c.close_experiment("prior")
-    c.create_experiment("per", SCHEMA, offline="names:prior", ratio="1/2")
-    with c.writer("per") as w:
-        write(w, episodes=1, length=11)
+    prior_and_main(c, prior_episodes=1)  # keys 0..9 start 1-step items
     s = c.stream("per", batch_size=64, n=1, selector="prioritized:alpha=1,beta=0.5", prefetch=1)
     b = s.next()
     assert b.weight is not None and b.prob is not None
@@ -103,13 +109,7 @@ def test_bad_selectors_are_refused_by_name(daemon):
 
 def test_priorities_save_and_restore(daemon, tmp_path):
     c = daemon.client()
-    c.create_experiment("prior", SCHEMA)
-    with c.writer("prior") as w:
-        write(w, episodes=2, length=11)
-    c.close_experiment("prior")
-    c.create_experiment("per", SCHEMA, offline="names:prior", ratio="1/2")
-    with c.writer("per") as w:
-        write(w, episodes=1, length=11)
+    prior_and_main(c, prior_episodes=2)
     s = c.stream("per", batch_size=16, n=1, selector="prioritized", prefetch=1)
     b = s.next()
     s.update_priorities(b.source, b.key, np.arange(16, dtype=np.float32) + 1)

@@ -401,6 +401,10 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         out.push(v);
     };
     let workers: Vec<usize> = if a.workers.is_empty() { vec![1] } else { a.workers.clone() };
+    const WORKLOADS: [&str; 6] = ["all", "ingest", "mixed", "latency", "per", "size"];
+    if let Some(bad) = a.workloads.iter().find(|w| !WORKLOADS.contains(&w.as_str())) {
+        bail!("--ipc-workloads: unknown figure `{bad}` (known: {})", WORKLOADS.join(", "));
+    }
     let want = |w: &str| a.workloads.is_empty() || a.workloads.iter().any(|x| x == w || x == "all");
     let (vision_id, state_id) = {
         let (_d, c) = start_daemon(&root, *workers.iter().max().unwrap_or(&1))?;
