@@ -21,7 +21,7 @@ fn save(path: &str, rgb: &[u8], w: usize, h: usize) -> anyhow::Result<()> {
 fn main() -> anyhow::Result<()> {
     let args: Vec<String> = std::env::args().collect();
     let task = args.get(1).map(String::as_str).unwrap_or("cartpole.swingup");
-    let pixels = PixelConfig::parse(args.get(2).map(String::as_str).unwrap_or("64x64")).map_err(anyhow::Error::msg)?;
+    let pixels = PixelConfig::parse(args.get(2).map(String::as_str).unwrap_or("64x64"))?;
     let steps: usize = args.get(3).and_then(|s| s.parse().ok()).unwrap_or(50);
     let prefix = args.get(4).cloned().unwrap_or_else(|| task.replace('.', "-"));
     let (w, h) = (pixels.width, pixels.height);

@@ -138,20 +138,16 @@ pub struct ActorSummary {
     pub policy_version: Option<u64>,
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
+/// Set by SIGINT or SIGTERM once [`stop_on_signals`] registered them.
+static STOP: std::sync::LazyLock<std::sync::Arc<AtomicBool>> = std::sync::LazyLock::new(Default::default);
 
 /// SIGINT and SIGTERM end the run cleanly: open episodes are truncated and
 /// every published step reaches the daemon.
-pub fn stop_on_signals() {
-    // SAFETY: the handler only stores to an atomic.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+pub fn stop_on_signals() -> std::io::Result<()> {
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&STOP))?;
     }
+    Ok(())
 }
 
 struct Slot<'d> {

@@ -188,7 +188,10 @@ where
     opts.create = a.create;
     opts.no_publish = a.no_publish;
     opts.episode_lines = !a.quiet;
-    actor::stop_on_signals();
+    if let Err(e) = actor::stop_on_signals() {
+        eprintln!("rae-actor: cannot handle SIGINT/SIGTERM: {e}");
+        return ExitCode::from(2);
+    }
     match actor::run(&opts, &decode_builtin, std::io::stdout().lock()) {
         Ok(summary) => {
             println!("{}", serde_json::json!({ "event": "summary", "summary": summary }));

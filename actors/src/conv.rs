@@ -46,25 +46,45 @@ pub struct EncoderHeader {
     pub features: usize,
 }
 
+/// Why an encoder's shape or parameters are refused.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum EncoderError {
+    #[error("encoder input {0:?} is empty or too large (channels at most 64, sides at most 4096)")]
+    Input([usize; 3]),
+    #[error("encoder: {channels} stages of channels, {blocks} of blocks")]
+    Stages { channels: usize, blocks: usize },
+    #[error("encoder: channels {channels:?} must be in 1..=1024, blocks {blocks:?} at most 64")]
+    StageSize { channels: Vec<usize>, blocks: Vec<usize> },
+    #[error("encoder: the linear layer ({inputs} inputs, {features} features) is empty or too large")]
+    Linear { inputs: usize, features: usize },
+    #[error("encoder parameters do not match its shape: sizes {given:?}, expected {expected:?}")]
+    Params { expected: Vec<usize>, given: Vec<usize> },
+    #[error("a stage's convolution takes {takes} channels, gets {gets}")]
+    Chain { takes: usize, gets: usize },
+    #[error("a residual block must keep its stage's {channels} channels")]
+    Block { channels: usize },
+}
+
 /// `⌈n/2⌉`: the size after a 3×3 pool with stride 2 and padding 1.
 pub fn pooled(n: usize) -> usize {
     (n + 2 - 3) / 2 + 1
 }
 
 impl EncoderHeader {
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), EncoderError> {
         let [c, h, w] = self.input;
         if c == 0 || h == 0 || w == 0 || h > 4096 || w > 4096 || c > 64 {
-            return Err(format!("encoder input {:?} is empty or too large", self.input));
+            return Err(EncoderError::Input(self.input));
         }
         if self.channels.is_empty() || self.channels.len() != self.blocks.len() {
-            return Err(format!("encoder: {} stages of channels, {} of blocks", self.channels.len(), self.blocks.len()));
+            return Err(EncoderError::Stages { channels: self.channels.len(), blocks: self.blocks.len() });
         }
         if self.channels.iter().any(|&c| c == 0 || c > 1024) || self.blocks.iter().any(|&b| b > 64) {
-            return Err("encoder: channels must be in 1..=1024, blocks at most 64".into());
+            return Err(EncoderError::StageSize { channels: self.channels.clone(), blocks: self.blocks.clone() });
         }
         if self.features == 0 || self.flat().saturating_mul(self.features) > 1 << 26 {
-            return Err("encoder: the linear layer is empty or too large".into());
+            return Err(EncoderError::Linear { inputs: self.flat(), features: self.features });
         }
         Ok(())
     }
@@ -104,17 +124,17 @@ pub struct Encoder {
 
 impl Encoder {
     /// From a header and its parameters (sizes as `param_sizes`).
-    pub fn new(header: EncoderHeader, params: Vec<Vec<f32>>) -> Result<Encoder, String> {
+    pub fn new(header: EncoderHeader, params: Vec<Vec<f32>>) -> Result<Encoder, EncoderError> {
         header.check()?;
         let sizes = header.param_sizes();
         if params.len() != sizes.len() || params.iter().zip(&sizes).any(|(p, &n)| p.len() != n) {
-            return Err("encoder parameters do not match its shape".into());
+            return Err(EncoderError::Params { expected: sizes, given: params.iter().map(Vec::len).collect() });
         }
         Ok(Encoder { header, params, bufs: Default::default() })
     }
 
     /// From what a learner exports; checks that the layers chain.
-    pub fn from_params(p: EncoderParams) -> Result<Encoder, String> {
+    pub fn from_params(p: EncoderParams) -> Result<Encoder, EncoderError> {
         let channels: Vec<usize> = p.stages.iter().map(|s| s.0.outputs).collect();
         let blocks: Vec<usize> = p.stages.iter().map(|s| s.1.len()).collect();
         let features = p.linear.1.len();
@@ -123,13 +143,13 @@ impl Encoder {
         let mut cin = p.input[0];
         for (conv, bs) in p.stages {
             if conv.inputs != cin {
-                return Err(format!("a stage's convolution takes {} channels, gets {cin}", conv.inputs));
+                return Err(EncoderError::Chain { takes: conv.inputs, gets: cin });
             }
             cin = conv.outputs;
             params.extend([conv.weights, conv.biases]);
             for (a, b) in bs {
                 if (a.inputs, a.outputs, b.inputs, b.outputs) != (cin, cin, cin, cin) {
-                    return Err("a residual block must keep its stage's channels".into());
+                    return Err(EncoderError::Block { channels: cin });
                 }
                 params.extend([a.weights, a.biases, b.weights, b.biases]);
             }

@@ -169,7 +169,7 @@ pub enum EnvError {
     #[error("unknown task {0:?}; known: {1}")]
     UnknownTask(String, String),
     #[error("pixels: {0}")]
-    Pixels(String),
+    Pixels(#[from] crate::pixels::PixelsError),
     #[error("{0}")]
     Config(String),
 }

@@ -38,6 +38,8 @@ impl<P: Policy + ?Sized> Policy for Box<P> {
 pub enum PolicyError {
     #[error("policy parameters: {0}")]
     Format(String),
+    #[error("policy encoder: {0}")]
+    Encoder(#[from] crate::conv::EncoderError),
     #[error("policy does not fit the task: {0}")]
     Mismatch(String),
     #[error("params channel: {0}")]
@@ -168,7 +170,7 @@ impl MlpPolicy {
             params.push(w);
             params.push(b);
         }
-        let encoder = encoder.map(Encoder::from_params).transpose().map_err(PolicyError::Format)?;
+        let encoder = encoder.map(Encoder::from_params).transpose()?;
         let header = MlpHeader {
             encoder: encoder.as_ref().map(|e| e.header.clone()),
             fields: fields.iter().map(|s| s.to_string()).collect(),
@@ -239,7 +241,7 @@ impl MlpPolicy {
         let encoder = match &header.encoder {
             Some(h) => {
                 let p: Vec<Vec<f32>> = params.drain(..enc_sizes.len()).collect();
-                Some(Encoder::new(h.clone(), p).map_err(PolicyError::Format)?)
+                Some(Encoder::new(h.clone(), p)?)
             }
             None => None,
         };
@@ -321,7 +323,7 @@ fn check_header(h: &MlpHeader) -> Result<(), PolicyError> {
         return Err(PolicyError::Format("an MLP needs input fields or an encoder, and at least one layer".into()));
     }
     if let Some(e) = &h.encoder {
-        e.check().map_err(PolicyError::Format)?;
+        e.check()?;
     }
     for w in h.layers.windows(2) {
         if w[0].1 != w[1].0 {

@@ -196,11 +196,15 @@ def main():
         if pr:
             over = [r["overhead_us"] for r in pr]
             layer = [r["layer_us"] for r in pr]
+            rel = [r["release_overhead_us"] for r in pr if "release_overhead_us" in r]
+            rounds = f" ({len(pr)} rounds)" if len(pr) > 1 else ""
             w(f"Python client: {spread([r['batches_per_s'] for r in pr])} batches/s against the Rust client's "
-              f"{spread([r['rust_batches_per_s'] for r in pr])} in the run right after it (same experiment, same warm page cache); the Python "
+              f"{spread([r['rust_batches_per_s'] for r in pr])} in the run right after it{rounds} (same experiment, same warm page cache); the Python "
               f"layer adds {spread(over, 2)} µs per batch (1/rate difference; target < 20 µs: "
               f"**{'met' if med(over) < 20 else 'not met'}**), of which wrapping the batch's {pr[0]['arrays']} arrays as "
-              f"numpy views costs {spread(layer, 2)} µs (timed alone on a held batch).\n")
+              f"numpy views costs {spread(layer, 2)} µs (timed alone on a held batch)."
+              + (f" Releasing each batch before the next (`del b`, as the Rust learner does): {spread([r['release_batches_per_s'] for r in pr if 'release_batches_per_s' in r])} batches/s, "
+                 f"{spread(rel, 2)} µs per batch beyond the Rust client." if rel else "") + "\n")
         if peers_b:
             bp = max(peers_b, key=peers_b.get)
             best[shape] = (bp, raed_b / peers_b[bp], raed_b * 256 * ib / 1e9 / rf["sample"] if rf else float("nan"))

@@ -9,7 +9,9 @@
 #                                 # REPS repetitions (3); writes docs/BENCHMARKS-PER.md
 #   bench/peers/run.sh --python   # sampling by the Python client beside the Rust
 #                                 # client, cpprb and TorchRL: full sizes, one
-#                                 # repetition (REPS=N for more), no open/ipc/SB3/
+#                                 # repetition (REPS=N for more), ROUNDS (3) rounds
+#                                 # of Python and Rust learners per repetition,
+#                                 # 1000 vision batches each, no open/ipc/SB3/
 #                                 # Reverb; writes docs/BENCHMARKS-PYTHON.md
 #
 # The "raed (Python client)" row needs the package (scripts/setup.sh):
@@ -45,6 +47,9 @@ fi
 if [[ $python_only == 1 ]]; then
   REPS=${env_reps:-1}
   PEER_SYSTEMS="cpprb torchrl"
+  # Enough batches and rounds that the Python layer's per-batch cost
+  # (µs) stands out of the run-to-run noise of a vision batch (~2 ms).
+  VB=${VB:-1000}
   [[ -n "${RAED_PYTHON:-}" ]] || { echo "run.sh --python: no RAED_PYTHON (run scripts/setup.sh)" >&2; exit 2; }
 fi
 cargo build --release --locked -p raed
@@ -78,7 +83,7 @@ for ((rep = 0; rep < REPS; rep++)); do
     log "repetition $rep: raed $shape ($WORKERS sampler workers)"
     "$raed" bench --peers --json --repeats 1 --peer-first-rep "$rep" --peer-workloads "$shape" --peer-workers "$WORKERS" --dir "$scratch" \
       --peer-state-steps "$STATE" --peer-vision-steps "$VISION" \
-      --peer-state-batches "$SB" --peer-vision-batches "$VB" >>"$out"
+      --peer-state-batches "$SB" --peer-vision-batches "$VB" --peer-python-rounds "${ROUNDS:-$([[ $python_only == 1 ]] && echo 3 || echo 1)}" >>"$out"
     for sys in $PEER_SYSTEMS; do
       log "repetition $rep: $sys $shape"
       "$py" "$here/peers.py" "$sys" "$shape" --steps "$n" --batches "$b" --repeats 1 --first-rep "$rep" --dir "$scratch" 2> >(quiet) >>"$out"

@@ -242,7 +242,7 @@ fn item_rng(seed: u64, k: u64) -> Rng {
 
 impl SamplerCore {
     pub(crate) fn new(cfg: SamplerConfig, schema: &Schema, offline: Option<OfflineSet>, online: Option<RingReader>, seeds: (u64, u64)) -> Result<SamplerCore, SampleError> {
-        cfg.selectors.validate().map_err(SampleError::Config)?;
+        cfg.selectors.validate()?;
         let mut layout = BatchLayout::new(schema, &cfg.item, cfg.batch_size)?;
         if cfg.selectors.weighted() {
             layout = layout.with_weights();

@@ -408,6 +408,21 @@ pub const PRIORITY_MAGIC: [u8; 8] = *b"RAEDPRI1";
 /// digest of its episode spans).
 type SavedSource = (String, u64, u64);
 
+/// Why a saved priority state cannot be restored onto a stream.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum PriorityStateError {
+    #[error("not a raed priority state (bad magic or too short)")]
+    NotPriorityState,
+    #[error("damaged: {0}")]
+    Damaged(&'static str),
+    #[error("damaged header: {0}")]
+    Header(#[source] serde_json::Error),
+    /// Sound, but saved for another stream (selection, alpha or sides).
+    #[error("{0}")]
+    OtherStream(String),
+}
+
 /// What a saved priority state's header records (JSON), before the leaves.
 #[derive(Serialize, Deserialize)]
 struct SavedHeader {
@@ -509,21 +524,21 @@ impl Picker {
     /// is restored only onto the same live ring (same file and capacity,
     /// not behind what was saved); otherwise it starts over, empty, new
     /// items entering at the initial priority (the report says why).
-    pub(crate) fn restore(&mut self, core: &SamplerCore, b: &[u8]) -> Result<RestoreReport, String> {
+    pub(crate) fn restore(&mut self, core: &SamplerCore, b: &[u8]) -> Result<RestoreReport, PriorityStateError> {
         if b.len() < 16 || b[..8] != PRIORITY_MAGIC {
-            return Err("not a raed priority state (bad magic or too short)".into());
+            return Err(PriorityStateError::NotPriorityState);
         }
         let (body, crc) = b.split_at(b.len() - 4);
         if crc32c::crc32c(body) != u32::from_le_bytes(crc.try_into().expect("4 bytes")) {
-            return Err("damaged: its checksum does not match".into());
+            return Err(PriorityStateError::Damaged("its checksum does not match"));
         }
         let hl = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes")) as usize;
-        let json = body.get(12..12 + hl).ok_or("damaged: the header runs past the end")?;
-        let h: SavedHeader = serde_json::from_slice(json).map_err(|e| format!("damaged header: {e}"))?;
+        let json = body.get(12..12 + hl).ok_or(PriorityStateError::Damaged("the header runs past the end"))?;
+        let h: SavedHeader = serde_json::from_slice(json).map_err(PriorityStateError::Header)?;
         let mut rest = &body[12 + hl..];
-        let mut take = |n: usize| -> Result<&[u8], String> {
+        let mut take = |n: usize| -> Result<&[u8], PriorityStateError> {
             if rest.len() < n {
-                return Err("damaged: shorter than its header says".into());
+                return Err(PriorityStateError::Damaged("shorter than its header says"));
             }
             let (a, r) = rest.split_at(n);
             rest = r;
@@ -539,22 +554,22 @@ impl Picker {
             (None, None) => {}
             (Some(o), Some((alpha, _, sources))) => {
                 if *alpha != o.alpha {
-                    return Err(format!("saved with offline alpha {alpha}; this stream's is {}", o.alpha));
+                    return Err(PriorityStateError::OtherStream(format!("saved with offline alpha {alpha}; this stream's is {}", o.alpha)));
                 }
                 let ours: Vec<SavedSource> = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
                 if &ours != sources {
-                    return Err(format!(
+                    return Err(PriorityStateError::OtherStream(format!(
                         "saved for another offline selection ({} sources, first {:?}); this stream has {} (first {:?})",
                         sources.len(),
                         sources.first().map(|s| (&s.0, s.1)),
                         ours.len(),
                         ours.first().map(|s| (&s.0, s.1))
-                    ));
+                    )));
                 }
                 for (_, n, _) in sources {
                     let v = f32s(take(*n as usize * 4)?);
                     if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
-                        return Err("damaged: an offline priority is not a positive number".into());
+                        return Err(PriorityStateError::Damaged("an offline priority is not a positive number"));
                     }
                     offline_items += v.len() as u64;
                     let mut t = SumTree::new(v.len(), 0.0);
@@ -562,8 +577,8 @@ impl Picker {
                     new_trees.push(t);
                 }
             }
-            (Some(_), None) => return Err("saved by a stream whose offline side was not prioritized".into()),
-            (None, Some(_)) => return Err("saved by a stream with a prioritized offline side; this one's is not".into()),
+            (Some(_), None) => return Err(PriorityStateError::OtherStream("saved by a stream whose offline side was not prioritized".into())),
+            (None, Some(_)) => return Err(PriorityStateError::OtherStream("saved by a stream with a prioritized offline side; this one's is not".into())),
         }
         // The ring side.
         let mut online = "none".to_string();
@@ -585,7 +600,7 @@ impl Picker {
                 (Some(_), true) => {
                     let v = f32s(take(r.capacity as usize * 4)?);
                     if v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
-                        return Err("damaged: a ring priority is not a number >= 0".into());
+                        return Err(PriorityStateError::Damaged("a ring priority is not a number >= 0"));
                     }
                     let mut t = SumTree::new(v.len(), 0.0);
                     t.set_all(&v);

@@ -12,6 +12,7 @@
 //! Block sums are recomputed from their leaves on every update (no drift),
 //! so a tree's state depends only on the sequence of updates.
 
+use thiserror::Error;
 use serde::{Deserialize, Serialize};
 use std::fmt;
 
@@ -64,21 +65,41 @@ impl Selector {
         }
     }
 
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SelectorError> {
         if let Selector::Prioritized { alpha, beta, beta_final, .. } = *self {
             if !(alpha.is_finite() && (0.0..=10.0).contains(&alpha)) {
-                return Err(format!("prioritized: alpha = {alpha}; must be in [0, 10]"));
+                return Err(SelectorError::OutOfRange { name: "alpha", value: alpha, min: 0.0, max: 10.0 });
             }
             for (name, b) in [("beta", Some(beta)), ("beta_final", beta_final)] {
                 if let Some(b) = b {
                     if !(b.is_finite() && (0.0..=1.0).contains(&b)) {
-                        return Err(format!("prioritized: {name} = {b}; must be in [0, 1]"));
+                        return Err(SelectorError::OutOfRange { name, value: b, min: 0.0, max: 1.0 });
                     }
                 }
             }
         }
         Ok(())
     }
+}
+
+/// Why a selector's text or values are refused.
+#[derive(Debug, Error, PartialEq)]
+#[non_exhaustive]
+pub enum SelectorError {
+    #[error("prioritized: {name} = {value}; must be in [{min}, {max}]")]
+    OutOfRange { name: &'static str, value: f32, min: f32, max: f32 },
+    #[error("selector `{text}`: `{pair}` is not key=value")]
+    NotKeyValue { text: String, pair: String },
+    #[error("selector `{text}`: {key} = `{value}`: {reason}")]
+    BadValue { text: String, key: String, value: String, reason: String },
+    #[error("selector `{text}`: unknown parameter `{key}` (alpha, beta, beta_final, beta_batches)")]
+    UnknownParameter { text: String, key: String },
+    #[error("unknown selector `{name}` (uniform, prioritized[:alpha=..,beta=..], fifo, lifo)")]
+    Unknown { name: String },
+    #[error("selector `{name}` takes no parameters")]
+    NoParameters { name: String },
+    #[error("the offline side cannot be `{0}`: FIFO and LIFO apply to the online ring")]
+    OfflineOrder(Selector),
 }
 
 impl fmt::Display for Selector {
@@ -99,10 +120,10 @@ impl fmt::Display for Selector {
 }
 
 impl std::str::FromStr for Selector {
-    type Err = String;
+    type Err = SelectorError;
     /// `uniform`, `fifo`, `lifo`, `prioritized` (α 0.6, β 0.4) or
     /// `prioritized:alpha=A,beta=B[,beta_final=C,beta_batches=N]`.
-    fn from_str(s: &str) -> Result<Selector, String> {
+    fn from_str(s: &str) -> Result<Selector, SelectorError> {
         let (name, args) = s.trim().split_once(':').unwrap_or((s.trim(), ""));
         let sel = match name {
             "uniform" => Selector::Uniform,
@@ -111,22 +132,22 @@ impl std::str::FromStr for Selector {
             "prioritized" | "per" => {
                 let Selector::Prioritized { mut alpha, mut beta, mut beta_final, mut beta_batches } = Selector::PRIORITIZED else { unreachable!() };
                 for kv in args.split(',').map(str::trim).filter(|x| !x.is_empty()) {
-                    let (k, v) = kv.split_once('=').ok_or_else(|| format!("selector `{s}`: `{kv}` is not key=value"))?;
-                    let bad = |e: &dyn fmt::Display| format!("selector `{s}`: {k} = `{v}`: {e}");
+                    let (k, v) = kv.split_once('=').ok_or_else(|| SelectorError::NotKeyValue { text: s.into(), pair: kv.into() })?;
+                    let bad = |e: &dyn fmt::Display| SelectorError::BadValue { text: s.into(), key: k.trim().into(), value: v.trim().into(), reason: e.to_string() };
                     match k.trim() {
                         "alpha" => alpha = v.trim().parse().map_err(|e| bad(&e))?,
                         "beta" => beta = v.trim().parse().map_err(|e| bad(&e))?,
                         "beta_final" => beta_final = Some(v.trim().parse().map_err(|e| bad(&e))?),
                         "beta_batches" => beta_batches = v.trim().parse().map_err(|e| bad(&e))?,
-                        other => return Err(format!("selector `{s}`: unknown parameter `{other}` (alpha, beta, beta_final, beta_batches)")),
+                        other => return Err(SelectorError::UnknownParameter { text: s.into(), key: other.into() }),
                     }
                 }
                 Selector::Prioritized { alpha, beta, beta_final, beta_batches }
             }
-            other => return Err(format!("unknown selector `{other}` (uniform, prioritized[:alpha=..,beta=..], fifo, lifo)")),
+            other => return Err(SelectorError::Unknown { name: other.into() }),
         };
         if !args.is_empty() && !sel.is_prioritized() {
-            return Err(format!("selector `{name}` takes no parameters"));
+            return Err(SelectorError::NoParameters { name: name.into() });
         }
         sel.validate()?;
         Ok(sel)
@@ -157,9 +178,9 @@ impl Selectors {
     pub fn weighted(&self) -> bool {
         self.offline.is_prioritized() || self.online.is_prioritized()
     }
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), SelectorError> {
         if matches!(self.offline, Selector::Fifo | Selector::Lifo) {
-            return Err(format!("the offline side cannot be `{}`: FIFO and LIFO apply to the online ring", self.offline));
+            return Err(SelectorError::OfflineOrder(self.offline));
         }
         self.offline.validate()?;
         self.online.validate()

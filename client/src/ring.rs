@@ -63,8 +63,22 @@ pub enum RingError {
     Invalid { path: PathBuf, what: String },
     #[error("rejected chunk: {what}")]
     BadChunk { what: String },
+    #[error("rejected chunk: {0}")]
+    BadSteps(#[from] crate::steps::StepsError),
     #[error(transparent)]
     Schema(#[from] crate::schema::SchemaError),
+}
+
+/// Why a ring of a schema and capacity has no layout.
+#[derive(Debug, Error, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum LayoutError {
+    #[error("capacity must be at least 1")]
+    ZeroCapacity,
+    #[error("a ring of {capacity} steps is larger than this machine can address")]
+    TooLarge { capacity: u64 },
+    #[error("a schema of {bytes} bytes is too large for a ring header")]
+    SchemaTooLarge { bytes: usize },
 }
 
 /// Per-slot metadata. Every word is atomic: the writer may update a
@@ -103,28 +117,24 @@ fn round_up(x: usize, a: usize) -> Option<usize> {
 }
 
 impl RingLayout {
-    pub fn new(schema: &Schema, capacity: u64, schema_json_len: usize) -> Result<RingLayout, String> {
+    pub fn new(schema: &Schema, capacity: u64, schema_json_len: usize) -> Result<RingLayout, LayoutError> {
         if capacity == 0 {
-            return Err("capacity must be at least 1".into());
+            return Err(LayoutError::ZeroCapacity);
         }
-        let cap = usize::try_from(capacity).map_err(|_| "capacity too large")?;
-        let header_len = round_up(H_SCHEMA.checked_add(schema_json_len).ok_or("schema too large")?, PAGE).ok_or("schema too large")?;
+        let too_large = || LayoutError::TooLarge { capacity };
+        let cap = usize::try_from(capacity).map_err(|_| too_large())?;
+        let header_len = round_up(H_SCHEMA.checked_add(schema_json_len).ok_or(LayoutError::SchemaTooLarge { bytes: schema_json_len })?, PAGE)
+            .ok_or(LayoutError::SchemaTooLarge { bytes: schema_json_len })?;
         let meta_offset = header_len;
-        let mut off = round_up(
-            meta_offset
-                .checked_add(cap.checked_mul(META_LEN).ok_or("capacity too large")?)
-                .ok_or("capacity too large")?,
-            PAGE,
-        )
-        .ok_or("capacity too large")?;
+        let mut off = round_up(meta_offset.checked_add(cap.checked_mul(META_LEN).ok_or_else(too_large)?).ok_or_else(too_large)?, PAGE).ok_or_else(too_large)?;
         let cols = schema.columns();
         let mut column_offsets = Vec::new();
         let mut strides = Vec::new();
         for f in &cols[..cols.len() - 1] {
             column_offsets.push(off);
             strides.push(f.stride());
-            let bytes = cap.checked_mul(f.stride()).ok_or("ring too large")?;
-            off = round_up(off.checked_add(bytes).ok_or("ring too large")?, PAGE).ok_or("ring too large")?;
+            let bytes = cap.checked_mul(f.stride()).ok_or_else(too_large)?;
+            off = round_up(off.checked_add(bytes).ok_or_else(too_large)?, PAGE).ok_or_else(too_large)?;
         }
         Ok(RingLayout {
             capacity,
@@ -214,7 +224,7 @@ impl RingWriter {
     pub fn create(path: &Path, schema: &Schema, capacity: u64) -> Result<RingWriter, RingError> {
         schema.validate()?;
         let json = serde_json::to_vec(schema).map_err(|e| RingError::Invalid { path: path.into(), what: e.to_string() })?;
-        let layout = RingLayout::new(schema, capacity, json.len()).map_err(|what| RingError::Invalid { path: path.into(), what })?;
+        let layout = RingLayout::new(schema, capacity, json.len()).map_err(|e| RingError::Invalid { path: path.into(), what: e.to_string() })?;
         let io = |e| RingError::Io { path: path.into(), source: e };
         if let Some(avail) = path.parent().and_then(shm_available) {
             if avail < layout.total_len as u64 {
@@ -304,7 +314,7 @@ impl RingWriter {
     /// and discounts. A rejected chunk leaves the ring untouched.
     pub fn append(&mut self, episode: u64, steps: &Steps<'_>) -> Result<(), RingError> {
         let bad = |what: String| RingError::BadChunk { what };
-        steps.check(&self.schema).map_err(bad)?;
+        steps.check(&self.schema)?;
         let n = steps.len;
         if n as u64 > self.capacity() {
             return Err(bad(format!("{n} steps exceed the ring's capacity {}", self.capacity())));
@@ -482,7 +492,7 @@ impl RingReader {
         let json = copy(H_SCHEMA, slen);
         let schema: Schema = serde_json::from_slice(&json).map_err(|e| inval(format!("schema does not parse: {e}")))?;
         schema.validate()?;
-        let layout = RingLayout::new(&schema, capacity, slen).map_err(inval)?;
+        let layout = RingLayout::new(&schema, capacity, slen).map_err(|e| inval(e.to_string()))?;
         if layout.total_len as u64 != total || total > len {
             return Err(inval(format!("ring is {len} bytes; its header says {total}, its layout needs {}", layout.total_len)));
         }

@@ -52,6 +52,20 @@ pub enum SampleError {
     Waiting(String),
     #[error(transparent)]
     Ring(#[from] crate::ring::RingError),
+    #[error("selectors: {0}")]
+    Selectors(#[from] crate::priority::SelectorError),
+    #[error("priority state {path}: {source}")]
+    PriorityIo {
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("priority state {path}: {source}")]
+    PriorityState {
+        path: std::path::PathBuf,
+        #[source]
+        source: crate::picks::PriorityStateError,
+    },
 }
 
 /// Settings of one batch stream.
@@ -174,7 +188,7 @@ impl Sampler {
     /// returns its bytes.
     pub fn save_priorities(&self, path: &std::path::Path) -> Result<u64, SampleError> {
         let bytes = self.picker.save(&self.core);
-        let io = |e: std::io::Error| SampleError::Config(format!("priority state {}: {e}", path.display()));
+        let io = |source: std::io::Error| SampleError::PriorityIo { path: path.into(), source };
         let tmp = path.with_extension("tmp");
         {
             use std::io::Write;
@@ -192,8 +206,8 @@ impl Sampler {
     /// clear error and changes nothing (see [`Picker::restore`] for the
     /// ring side).
     pub fn restore_priorities(&mut self, path: &std::path::Path) -> Result<RestoreReport, SampleError> {
-        let bytes = std::fs::read(path).map_err(|e| SampleError::Config(format!("priority state {}: {e}", path.display())))?;
-        self.picker.restore(&self.core, &bytes).map_err(|e| SampleError::Config(format!("priority state {}: {e}", path.display())))
+        let bytes = std::fs::read(path).map_err(|source| SampleError::PriorityIo { path: path.into(), source })?;
+        self.picker.restore(&self.core, &bytes).map_err(|source| SampleError::PriorityState { path: path.into(), source })
     }
 
     /// Applies priority updates by item (`source` and `key` as a batch

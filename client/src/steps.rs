@@ -4,6 +4,25 @@
 
 use crate::archive::EpisodeEnd;
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
+use thiserror::Error;
+
+/// Why a run of steps does not fit its schema.
+#[derive(Debug, Error, PartialEq, Eq)]
+#[non_exhaustive]
+pub enum StepsError {
+    #[error("field `{field}`: element {element} is not finite")]
+    NotFinite { field: String, element: usize },
+    #[error("{given} columns given, the schema has {expected}")]
+    ColumnCount { given: usize, expected: usize },
+    #[error("field `{field}`: {bytes} bytes for {steps} steps, expected {expected} ({stride} per step)")]
+    ColumnSize { field: String, bytes: usize, steps: usize, expected: usize, stride: usize },
+    #[error("{steps} steps of field `{field}` do not fit in memory")]
+    TooManySteps { field: String, steps: usize },
+    #[error("{given} values given, expected {expected}")]
+    ValueCount { given: usize, expected: usize },
+    #[error("column {column}: {bytes} bytes, expected {expected}")]
+    ValueSize { column: usize, bytes: usize, expected: usize },
+}
 
 /// `len` consecutive steps: `columns[i]` holds column i of
 /// [`Schema::columns`] for every step (`len * stride` bytes), the flags
@@ -17,7 +36,7 @@ pub struct Steps<'a> {
 impl Steps<'_> {
     /// Checks that every f32 and f64 value is finite (observations,
     /// actions, rewards, discounts); returns the first offender's column.
-    pub fn check_finite(&self, schema: &Schema) -> Result<(), String> {
+    pub fn check_finite(&self, schema: &Schema) -> Result<(), StepsError> {
         use crate::schema::DType;
         for (f, c) in schema.columns().iter().zip(&self.columns) {
             let bad = match f.dtype {
@@ -26,28 +45,22 @@ impl Steps<'_> {
                 _ => None,
             };
             if let Some(i) = bad {
-                return Err(format!("field `{}`: element {i} is not finite", f.name));
+                return Err(StepsError::NotFinite { field: f.name.clone(), element: i });
             }
         }
         Ok(())
     }
 
     /// Checks the column count and sizes against a schema.
-    pub fn check(&self, schema: &Schema) -> Result<(), String> {
+    pub fn check(&self, schema: &Schema) -> Result<(), StepsError> {
         let fields = schema.columns();
         if self.columns.len() != fields.len() {
-            return Err(format!("{} columns given, the schema has {}", self.columns.len(), fields.len()));
+            return Err(StepsError::ColumnCount { given: self.columns.len(), expected: fields.len() });
         }
         for (f, c) in fields.iter().zip(&self.columns) {
-            let want = self.len.checked_mul(f.stride()).ok_or("too many steps")?;
+            let want = self.len.checked_mul(f.stride()).ok_or_else(|| StepsError::TooManySteps { field: f.name.clone(), steps: self.len })?;
             if c.len() != want {
-                return Err(format!(
-                    "field `{}`: {} bytes for {} steps, expected {want} ({} per step)",
-                    f.name,
-                    c.len(),
-                    self.len,
-                    f.stride()
-                ));
+                return Err(StepsError::ColumnSize { field: f.name.clone(), bytes: c.len(), steps: self.len, expected: want, stride: f.stride() });
             }
         }
         Ok(())
@@ -101,14 +114,14 @@ impl StepBuf {
 
     /// Appends one step: `values[i]` is the bytes of column i (all columns
     /// but flags), followed by its flags.
-    pub fn push(&mut self, values: &[&[u8]], flags: u8) -> Result<(), String> {
+    pub fn push(&mut self, values: &[&[u8]], flags: u8) -> Result<(), StepsError> {
         let n = self.strides.len() - 1;
         if values.len() != n {
-            return Err(format!("{} values given, expected {n}", values.len()));
+            return Err(StepsError::ValueCount { given: values.len(), expected: n });
         }
         for (i, v) in values.iter().enumerate() {
             if v.len() != self.strides[i] {
-                return Err(format!("column {i}: {} bytes, expected {}", v.len(), self.strides[i]));
+                return Err(StepsError::ValueSize { column: i, bytes: v.len(), expected: self.strides[i] });
             }
         }
         for (c, v) in self.columns.iter_mut().zip(values) {

@@ -296,7 +296,7 @@ impl Ingest {
             return 0;
         }
         if let Err(e) = steps.check_finite(&self.schema) {
-            self.reject_in_episode(id, h.seq, "non-finite value", e);
+            self.reject_in_episode(id, h.seq, "non-finite value", e.to_string());
             return 0;
         }
         let staged = self.open.get(&id).map_or(0, |e| e.steps.len() as u64);

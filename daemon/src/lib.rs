@@ -26,6 +26,7 @@
 pub mod archiver;
 pub mod budget;
 pub mod catalog;
+pub mod child;
 pub mod control;
 pub mod dispatch;
 pub mod experiment;

@@ -26,8 +26,10 @@ const TASK: &str = "cartpole.swingup";
 /// One simulated second: 100 steps per episode.
 const TIME_LIMIT: f64 = 1.0;
 
-/// The entry point of child processes (a no-op in a normal test run).
+/// The entry point of child processes, which `common::child` starts as
+/// `--ignored --exact child_role`: not a test, so a normal run skips it.
 #[test]
+#[ignore = "the entry point of the child processes the other tests start"]
 fn child_role() {
     let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
     assert_eq!(role, "actor");

@@ -27,8 +27,10 @@ const TASK: &str = "cartpole.balance";
 static ONE_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 const EVAL_SEED: u64 = 77;
 
-/// The entry point of child processes (a no-op in a normal test run).
+/// The entry point of child processes, which `common::child` starts as
+/// `--ignored --exact child_role`: not a test, so a normal run skips it.
 #[test]
+#[ignore = "the entry point of the child processes the other tests start"]
 fn child_role() {
     let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
     let root = PathBuf::from(std::env::var("RAED_TEST_ROOT").unwrap());

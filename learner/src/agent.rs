@@ -1,5 +1,6 @@
 //! What the training loop needs of an agent (the agents by name: `factory.rs`).
 
+use crate::checkpoint::CheckpointError;
 use crate::data::TrainBatch;
 use burn::tensor::Tensor;
 use raed_actors::policy::MlpPolicy;
@@ -17,9 +18,9 @@ pub trait Agent {
     /// Updates so far.
     fn updates(&self) -> u64;
     /// Saves networks and optimiser state under `dir`.
-    fn save(&self, dir: &Path) -> anyhow::Result<()>;
+    fn save(&self, dir: &Path) -> Result<(), CheckpointError>;
     /// Restores what `save` wrote.
-    fn load(&mut self, dir: &Path) -> anyhow::Result<()>;
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError>;
     /// Random weight reset: fresh networks and optimiser state (the
     /// paper's reset baseline). The update count continues.
     fn reset_weights(&mut self);

@@ -8,8 +8,9 @@
 //!
 //! Export as CRR's (mixture.rs): the mixture with the actors' mixture head.
 
-use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
 use crate::data::{Features, TrainBatch};
+use crate::error::ConfigError;
 use crate::encoder::{EncoderConfig, Torso};
 use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, sizes, Mlp};
@@ -65,7 +66,7 @@ pub struct Bc {
 
 impl Bc {
     /// A fresh network; `device` must have autodiff.
-    pub fn new(config: BcConfig, features: Features, device: &Device) -> Result<Bc, String> {
+    pub fn new(config: BcConfig, features: Features, device: &Device) -> Result<Bc, ConfigError> {
         check_mixture(config.mixture_components)?;
         config.encoder.check()?;
         let act = activation_code(&config.activation)?;
@@ -126,17 +127,16 @@ impl crate::agent::Agent for Bc {
         self.act(self.torso.forward(state, pixels))
     }
 
-    fn save(&self, dir: &Path) -> anyhow::Result<()> {
-        std::fs::create_dir_all(dir)?;
+    fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        create_dir(dir)?;
         save_module(&self.policy, dir, "policy")?;
         save_module(&self.torso, dir, "torso")?;
         save_optim(&self.opt_policy, dir, "policy")?;
         save_optim(&self.opt_torso, dir, "torso")?;
-        let meta = serde_json::json!({ "algorithm": "bc", "updates": self.updates, "config": self.config });
-        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+        write_meta(dir, "bc", self.updates, &self.config)
     }
 
-    fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let updates = read_meta(dir, "bc")?;
         self.policy = load_module(&self.policy, dir, "policy")?;
         self.torso = load_module(&self.torso, dir, "torso")?;

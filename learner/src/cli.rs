@@ -153,7 +153,7 @@ where
     }
     o.selectors = sel;
     if let Some(text) = &a.check {
-        let checked = raed_client::schema::Schema::parse(text).map_err(anyhow::Error::from).and_then(|schema| train::check(&o, &schema));
+        let checked = raed_client::schema::Schema::parse(text).map_err(anyhow::Error::from).and_then(|schema| Ok(train::check(&o, &schema)?));
         return match checked {
             Ok(()) => {
                 println!("ok");

@@ -30,8 +30,9 @@
 //! (exploration samples it; evaluation takes the most likely component's
 //! mean).
 
-use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
 use crate::data::{Features, TrainBatch};
+use crate::error::ConfigError;
 use crate::dist::{check_common, cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{detached, encode_batch, EncoderConfig, Torso};
 use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
@@ -165,15 +166,15 @@ fn scalar(t: Tensor<1>) -> f32 {
 
 impl Crr {
     /// Fresh networks; `device` must have autodiff.
-    pub fn new(config: CrrConfig, features: Features, device: &Device) -> Result<Crr, String> {
+    pub fn new(config: CrrConfig, features: Features, device: &Device) -> Result<Crr, ConfigError> {
         config.encoder.check()?;
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         check_mixture(config.mixture_components)?;
         if config.advantage_samples < 1 {
-            return Err("advantage_samples (m) must be at least 1".into());
+            return Err(ConfigError::TooSmall { name: "advantage_samples", min: 1, value: config.advantage_samples as u64 });
         }
         if !(config.beta > 0.0 && config.beta.is_finite()) {
-            return Err(format!("beta {} must be positive", config.beta));
+            return Err(ConfigError::OutOfRange { name: "beta", value: config.beta.into(), range: "positive" });
         }
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
@@ -283,19 +284,18 @@ impl crate::agent::Agent for Crr {
         self.act(self.critic.torso.forward(state, pixels))
     }
 
-    fn save(&self, dir: &Path) -> anyhow::Result<()> {
-        std::fs::create_dir_all(dir)?;
+    fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        create_dir(dir)?;
         save_module(&self.policy, dir, "policy")?;
         save_module(&self.critic, dir, "critic")?;
         save_module(&self.target_policy, dir, "target-policy")?;
         save_module(&self.target_critic, dir, "target-critic")?;
         save_optim(&self.opt_policy, dir, "policy")?;
         save_optim(&self.opt_critic, dir, "critic")?;
-        let meta = serde_json::json!({ "algorithm": "crr", "updates": self.updates, "config": self.config });
-        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+        write_meta(dir, "crr", self.updates, &self.config)
     }
 
-    fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let updates = read_meta(dir, "crr")?;
         self.policy = load_module(&self.policy, dir, "policy")?;
         self.critic = load_module(&self.critic, dir, "critic")?;

@@ -43,6 +43,7 @@
 //! equals the penalty's (docs/LEARNER.md, Learning).
 
 use crate::data::{Features, TrainBatch};
+use crate::error::ConfigError;
 use crate::dist::{check_common, cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
 use crate::nets::{activation_code, check_pre_tanh_penalty, clipped, next_target, sizes, Mlp};
@@ -52,7 +53,7 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
 use raed_actors::policy::{Head, MlpPolicy};
 use serde::{Deserialize, Serialize};
-use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
 use std::path::Path;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -132,7 +133,7 @@ pub struct D4pg {
 
 impl D4pg {
     /// Fresh networks; `device` must have autodiff.
-    pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, String> {
+    pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, ConfigError> {
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         config.encoder.check()?;
         check_pre_tanh_penalty(config.pre_tanh_penalty)?;
@@ -241,19 +242,18 @@ impl crate::agent::Agent for D4pg {
         self.act(self.critic.torso.forward(state, pixels))
     }
 
-    fn save(&self, dir: &Path) -> anyhow::Result<()> {
-        std::fs::create_dir_all(dir)?;
+    fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        create_dir(dir)?;
         save_module(&self.policy, dir, "policy")?;
         save_module(&self.critic, dir, "critic")?;
         save_module(&self.target_policy, dir, "target-policy")?;
         save_module(&self.target_critic, dir, "target-critic")?;
         save_optim(&self.opt_policy, dir, "policy")?;
         save_optim(&self.opt_critic, dir, "critic")?;
-        let meta = serde_json::json!({ "algorithm": "d4pg", "updates": self.updates, "config": self.config });
-        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+        write_meta(dir, "d4pg", self.updates, &self.config)
     }
 
-    fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let updates = read_meta(dir, "d4pg")?;
         self.policy = load_module(&self.policy, dir, "policy")?;
         self.critic = load_module(&self.critic, dir, "critic")?;

@@ -4,6 +4,7 @@
 //! `R + Γ·z` of the target network's distribution is projected back onto
 //! the atoms, and the critic minimises the cross-entropy to it.
 
+use crate::error::ConfigError;
 use crate::encoder::Torso;
 use crate::nets::Mlp;
 use burn::module::Module;
@@ -92,16 +93,16 @@ pub fn cross_entropy(logits: Tensor<2>, target: Tensor<2>) -> Tensor<1> {
 }
 
 /// Checks the target-update settings and the support.
-pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), String> {
+pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), ConfigError> {
     if atoms.count < 2 || !(atoms.v_min.is_finite() && atoms.v_max.is_finite()) || atoms.v_min >= atoms.v_max {
-        return Err(format!("atoms: need count ≥ 2 and v_min < v_max, have {atoms:?}"));
+        return Err(ConfigError::Atoms(atoms.clone()));
     }
     if period == 0 {
-        return Err("target_update_period must be at least 1".into());
+        return Err(ConfigError::TooSmall { name: "target_update_period", min: 1, value: period });
     }
     if let Some(t) = tau {
         if !(t > 0.0 && t <= 1.0) {
-            return Err(format!("tau {t} must be in (0, 1]"));
+            return Err(ConfigError::OutOfRange { name: "tau", value: t.into(), range: "in (0, 1]" });
         }
     }
     Ok(())

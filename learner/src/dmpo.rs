@@ -71,8 +71,9 @@
 //! of the half-range, i.e. the policy's own scale: the `std` metric is a
 //! guide), not by sampling π.
 
-use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
 use crate::data::{Features, TrainBatch};
+use crate::error::ConfigError;
 use crate::dist::{check_common, cross_entropy, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
 use crate::nets::{activation_code, check_pre_tanh_penalty, clipped, next_target, sizes, Mlp};
@@ -261,17 +262,19 @@ pub struct Dmpo {
 
 impl Dmpo {
     /// Fresh networks; `device` must have autodiff.
-    pub fn new(config: DmpoConfig, features: Features, device: &Device) -> Result<Dmpo, String> {
+    pub fn new(config: DmpoConfig, features: Features, device: &Device) -> Result<Dmpo, ConfigError> {
         config.encoder.check()?;
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         if config.num_samples < 1 {
-            return Err("num_samples must be at least 1".into());
+            return Err(ConfigError::TooSmall { name: "num_samples", min: 1, value: config.num_samples as u64 });
         }
-        if !(config.epsilon > 0.0 && config.epsilon_mean > 0.0 && config.epsilon_stddev > 0.0) {
-            return Err("the KL bounds epsilon, epsilon_mean, epsilon_stddev must be positive".into());
+        // The KL bounds and the initial scale are positive, the scale's floor non-negative.
+        let positive = [("epsilon", config.epsilon), ("epsilon_mean", config.epsilon_mean), ("epsilon_stddev", config.epsilon_stddev), ("init_scale", config.init_scale)];
+        if let Some(&(name, v)) = positive.iter().find(|(_, v)| v.is_nan() || *v <= 0.0) {
+            return Err(ConfigError::OutOfRange { name, value: v.into(), range: "positive" });
         }
-        if !(config.init_scale > 0.0 && config.min_scale >= 0.0) {
-            return Err("init_scale must be positive and min_scale non-negative".into());
+        if config.min_scale.is_nan() || config.min_scale < 0.0 {
+            return Err(ConfigError::OutOfRange { name: "min_scale", value: config.min_scale.into(), range: "at least 0" });
         }
         check_pre_tanh_penalty(config.pre_tanh_penalty)?;
         let act = activation_code(&config.activation)?;
@@ -413,8 +416,8 @@ impl crate::agent::Agent for Dmpo {
         self.distribution(self.critic.torso.forward(state, pixels)).0
     }
 
-    fn save(&self, dir: &Path) -> anyhow::Result<()> {
-        std::fs::create_dir_all(dir)?;
+    fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
+        create_dir(dir)?;
         save_module(&self.policy, dir, "policy")?;
         save_module(&self.critic, dir, "critic")?;
         save_module(&self.duals, dir, "duals")?;
@@ -423,11 +426,10 @@ impl crate::agent::Agent for Dmpo {
         save_optim(&self.opt_policy, dir, "policy")?;
         save_optim(&self.opt_critic, dir, "critic")?;
         save_optim(&self.opt_duals, dir, "duals")?;
-        let meta = serde_json::json!({ "algorithm": "dmpo", "updates": self.updates, "config": self.config });
-        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+        write_meta(dir, "dmpo", self.updates, &self.config)
     }
 
-    fn load(&mut self, dir: &Path) -> anyhow::Result<()> {
+    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
         let updates = read_meta(dir, "dmpo")?;
         self.policy = load_module(&self.policy, dir, "policy")?;
         self.critic = load_module(&self.critic, dir, "critic")?;

@@ -13,6 +13,7 @@
 //! [`Torso`] is what the agents hold: the encoder (when the task has
 //! pixels) and the state fields beside it, `[encoder features, state]`.
 
+use crate::error::ConfigError;
 use crate::data::TrainBatch;
 use crate::nets::Mlp;
 use burn::module::Module;
@@ -43,12 +44,12 @@ impl Default for EncoderConfig {
 }
 
 impl EncoderConfig {
-    pub fn check(&self) -> Result<(), String> {
+    pub fn check(&self) -> Result<(), ConfigError> {
         if self.channels.is_empty() || self.channels.len() != self.blocks.len() {
-            return Err(format!("encoder: {} stages of channels, {} of blocks", self.channels.len(), self.blocks.len()));
+            return Err(ConfigError::EncoderStages { channels: self.channels.len(), blocks: self.blocks.len() });
         }
         if self.channels.contains(&0) || self.features == 0 {
-            return Err("encoder: channels and features must be positive".into());
+            return Err(ConfigError::EncoderSize { channels: self.channels.clone(), features: self.features });
         }
         Ok(())
     }

@@ -12,6 +12,7 @@ pub mod data;
 pub mod dist;
 pub mod dmpo;
 pub mod encoder;
+pub mod error;
 pub mod factory;
 pub mod mixture;
 pub mod nets;

@@ -13,6 +13,7 @@
 //! clipped to [-1, 1]); evaluation acts with the mean of the most likely
 //! component ([`Mixture::mode_mean`]).
 
+use crate::error::ConfigError;
 use crate::encoder::Torso;
 use crate::nets::Mlp;
 use burn::tensor::activation::{log_softmax, softplus};
@@ -108,9 +109,9 @@ pub fn export_mixture(torso: &Torso, net: &Mlp, k: usize, pixel_field: Option<&s
 }
 
 /// Checks the policy family's settings.
-pub(crate) fn check_mixture(components: usize) -> Result<(), String> {
+pub(crate) fn check_mixture(components: usize) -> Result<(), ConfigError> {
     if components < 1 {
-        return Err("mixture_components must be at least 1".into());
+        return Err(ConfigError::TooSmall { name: "mixture_components", min: 1, value: components as u64 });
     }
     Ok(())
 }

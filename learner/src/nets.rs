@@ -2,6 +2,7 @@
 //! portable policy format, target networks (Polyak averaging, periodic
 //! copies), gradient clipping, and the settings checks every agent shares.
 
+use crate::error::ConfigError;
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::optim::GradientsParams;
@@ -13,12 +14,12 @@ pub const RELU: u8 = 0;
 pub const ELU: u8 = 1;
 pub const TANH: u8 = 2;
 
-pub fn activation_code(name: &str) -> Result<u8, String> {
+pub fn activation_code(name: &str) -> Result<u8, ConfigError> {
     match name {
         "relu" => Ok(RELU),
         "elu" => Ok(ELU),
         "tanh" => Ok(TANH),
-        other => Err(format!("activation {other:?}: use relu, elu or tanh")),
+        other => Err(ConfigError::Activation(other.into())),
     }
 }
 
@@ -215,9 +216,9 @@ pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period
 }
 
 /// A pre-tanh penalty, if set, must be finite and non-negative.
-pub(crate) fn check_pre_tanh_penalty(beta: Option<f32>) -> Result<(), String> {
+pub(crate) fn check_pre_tanh_penalty(beta: Option<f32>) -> Result<(), ConfigError> {
     match beta {
-        Some(b) if !(b.is_finite() && b >= 0.0) => Err(format!("pre_tanh_penalty {b} must be finite and at least 0")),
+        Some(b) if !(b.is_finite() && b >= 0.0) => Err(ConfigError::OutOfRange { name: "pre_tanh_penalty", value: b.into(), range: "finite and at least 0" }),
         _ => Ok(()),
     }
 }

@@ -11,8 +11,9 @@
 //! gradient stopped (as in SAC-AE and DrQ), and the exported policy carries
 //! the encoder.
 
-use crate::checkpoint::{load_module, load_optim, read_meta, save_module, save_optim, write};
+use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
 use crate::data::{Features, TrainBatch};
+use crate::error::ConfigError;
 use crate::encoder::{EncoderConfig, Torso};
 use crate::nets::{activation_code, sizes, soft_update, Mlp};
 use burn::module::{Module, Param};
@@ -133,7 +134,7 @@ pub struct Sac {
 impl Sac {
     /// Fresh networks (the RaE default: every experiment starts from new
     /// weights). `device` must have autodiff.
-    pub fn new(config: SacConfig, features: Features, device: &Device) -> Result<Sac, String> {
+    pub fn new(config: SacConfig, features: Features, device: &Device) -> Result<Sac, ConfigError> {
         config.encoder.check()?;
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
@@ -249,8 +250,8 @@ impl crate::agent::Agent for Sac {
         out.narrow(1, 0, self.features.action_dim).tanh()
     }
 
-    fn save(&self, dir: &std::path::Path) -> anyhow::Result<()> {
-        std::fs::create_dir_all(dir)?;
+    fn save(&self, dir: &std::path::Path) -> Result<(), CheckpointError> {
+        create_dir(dir)?;
         save_module(&self.policy, dir, "policy")?;
         save_module(&self.critics, dir, "critics")?;
         save_module(&self.target, dir, "target")?;
@@ -258,11 +259,10 @@ impl crate::agent::Agent for Sac {
         save_optim(&self.opt_policy, dir, "policy")?;
         save_optim(&self.opt_critics, dir, "critics")?;
         save_optim(&self.opt_alpha, dir, "alpha")?;
-        let meta = serde_json::json!({ "algorithm": "sac", "updates": self.updates, "config": self.config });
-        write(&dir.join("agent.json"), serde_json::to_string_pretty(&meta)?.as_bytes())
+        write_meta(dir, "sac", self.updates, &self.config)
     }
 
-    fn load(&mut self, dir: &std::path::Path) -> anyhow::Result<()> {
+    fn load(&mut self, dir: &std::path::Path) -> Result<(), CheckpointError> {
         let updates = read_meta(dir, "sac")?;
         self.policy = load_module(&self.policy, dir, "policy")?;
         self.critics = load_module(&self.critics, dir, "critics")?;

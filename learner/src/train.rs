@@ -5,7 +5,9 @@
 //! default, finetuning from a checkpoint, random weight resets).
 
 use crate::agent::Agent;
-use crate::factory;
+use crate::checkpoint::CheckpointError;
+use crate::data::DataError;
+use crate::factory::{self, AgentError};
 use crate::data::{Features, HostBatch};
 use raed_actors::pixels::PixelConfig;
 use raed_actors::policy::Policy;
@@ -136,12 +138,55 @@ pub struct Prefetched {
     pub keys: Option<(Vec<i32>, Vec<i64>)>,
 }
 
+/// Why training stopped short or could not start.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum TrainError {
+    #[error(transparent)]
+    Ipc(#[from] IpcError),
+    #[error(transparent)]
+    Agent(#[from] AgentError),
+    #[error("checkpoint: {0}")]
+    Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Data(#[from] DataError),
+    #[error(transparent)]
+    Batch(#[from] raed_client::batch::BatchError),
+    #[error("the evaluation environment: {0}")]
+    Env(#[from] raed_actors::env::EnvError),
+    #[error("the evaluation policy: {0}")]
+    Policy(#[from] raed_actors::policy::PolicyError),
+    #[error("selectors: {0}")]
+    Selectors(#[from] raed_client::priority::SelectorError),
+    #[error("prioritized replay needs an agent that sends priorities back ({known}); {algorithm} does not", known = PRIORITIZED_AGENTS.join(", "))]
+    NotPrioritized { algorithm: String },
+    #[error("batch size 0")]
+    ZeroBatch,
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot start the prefetch thread: {0}")]
+    Thread(#[source] std::io::Error),
+    #[error("the prefetch thread stopped")]
+    PrefetchStopped,
+    /// An update's loss metric was NaN or infinite.
+    #[error("update {update}: the loss metric {metric:?} is not finite ({metrics}); nothing from this update was published or saved")]
+    Diverged { update: u64, metric: String, metrics: serde_json::Value },
+}
+
+fn io(path: &std::path::Path) -> impl FnOnce(std::io::Error) -> TrainError + '_ {
+    move |source| TrainError::Io { path: path.into(), source }
+}
+
 /// What the prefetch thread hands over next.
 pub enum Fetched {
     Batch(Box<Prefetched>),
     /// The stream ended (its experiment closed).
     Closed(String),
-    Failed(anyhow::Error),
+    Failed(TrainError),
 }
 
 /// Receives and reads batches on a thread of its own, one batch ahead of
@@ -157,8 +202,8 @@ pub struct Prefetcher {
 
 impl Prefetcher {
     /// Opens the stream (on the thread, which owns it from then on).
-    pub fn open(root: &std::path::Path, spec: StreamSpec) -> anyhow::Result<Prefetcher> {
-        let (info_tx, info_rx) = crossbeam_channel::bounded::<Result<StreamInfo, String>>(1);
+    pub fn open(root: &std::path::Path, spec: StreamSpec) -> Result<Prefetcher, TrainError> {
+        let (info_tx, info_rx) = crossbeam_channel::bounded::<Result<StreamInfo, IpcError>>(1);
         let (features_tx, features_rx) = crossbeam_channel::bounded::<Features>(1);
         let (tx, rx) = crossbeam_channel::bounded::<Fetched>(1);
         let (prio_tx, prio_rx) = crossbeam_channel::unbounded::<(Vec<i32>, Vec<i64>, Vec<f32>)>();
@@ -171,7 +216,7 @@ impl Prefetcher {
                     s
                 }
                 Err(e) => {
-                    let _ = info_tx.send(Err(e.to_string()));
+                    let _ = info_tx.send(Err(e));
                     return;
                 }
             };
@@ -200,8 +245,8 @@ impl Prefetcher {
                     return;
                 }
             }
-        })?;
-        let info = info_rx.recv().map_err(|_| anyhow::anyhow!("the prefetch thread stopped"))?.map_err(|e| anyhow::anyhow!(e))?;
+        }).map_err(TrainError::Thread)?;
+        let info = info_rx.recv().map_err(|_| TrainError::PrefetchStopped)??;
         Ok(Prefetcher { info, features: Some(features_tx), priorities: prio_tx, rx, _thread: thread })
     }
 
@@ -220,12 +265,12 @@ impl Prefetcher {
 
     /// The next batch (waits for it).
     pub fn recv(&mut self) -> Fetched {
-        self.rx.recv().unwrap_or_else(|_| Fetched::Failed(anyhow::anyhow!("the prefetch thread stopped")))
+        self.rx.recv().unwrap_or(Fetched::Failed(TrainError::PrefetchStopped))
     }
 }
 
 /// Reads a received batch out of shared memory.
-fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> anyhow::Result<Prefetched> {
+fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> Result<Prefetched, TrainError> {
     let batch = got.batch()?;
     let mut sources: Vec<(i32, u64)> = Vec::new();
     if got.offline > 0 {
@@ -249,7 +294,7 @@ fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> 
 /// Runs evaluation episodes of `policy` on a fresh environment made from
 /// `config` (its seed seeds the episodes): the deterministic policy,
 /// nothing published.
-pub fn evaluate(config: &EnvConfig, policy: &mut dyn Policy, episodes: u64) -> anyhow::Result<Vec<f64>> {
+pub fn evaluate(config: &EnvConfig, policy: &mut dyn Policy, episodes: u64) -> Result<Vec<f64>, raed_actors::env::EnvError> {
     let mut env = Env::new(config)?;
     let mut returns = Vec::new();
     let mut action = vec![0.0f32; env.action_spec().len()];
@@ -296,10 +341,10 @@ pub const PIXELS: &str = "pixels";
 /// `schema`: the batch size, the n-step item, the task's evaluation
 /// environment and the agent built from its settings (`raed run --dry-run`
 /// asks this of every condition).
-pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> anyhow::Result<()> {
+pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Result<(), TrainError> {
     check_selectors(opts)?;
     if opts.batch_size == 0 {
-        anyhow::bail!("batch size 0");
+        return Err(TrainError::ZeroBatch);
     }
     ItemSpec::nstep(opts.nstep, opts.gamma).validate(schema)?;
     let env_config = eval_env(&opts.task, schema, opts.camera.clone(), opts.seed);
@@ -315,9 +360,10 @@ pub const PRIORITIES_FILE: &str = "priorities.bin";
 
 /// A prioritized run's checkpoint holds its stream's priorities (the
 /// daemon writes them; `--init-from` restores them).
-fn save_priorities(opts: &TrainOptions, control: &Control, stream: u64, dir: &std::path::Path) -> anyhow::Result<()> {
+fn save_priorities(opts: &TrainOptions, control: &Control, stream: u64, dir: &std::path::Path) -> Result<(), TrainError> {
     if opts.selectors.weighted() {
-        let path = std::path::absolute(dir.join(PRIORITIES_FILE))?;
+        let path = dir.join(PRIORITIES_FILE);
+        let path = std::path::absolute(&path).map_err(io(&path))?;
         control.call(&ControlRequest::SavePriorities { stream, path })?;
     }
     Ok(())
@@ -329,15 +375,15 @@ pub const PRIORITIZED_AGENTS: &[&str] = &["sac", "d4pg"];
 
 /// A prioritized stream needs an agent that weights its losses and sends
 /// priorities back.
-fn check_selectors(opts: &TrainOptions) -> anyhow::Result<()> {
-    opts.selectors.validate().map_err(|e| anyhow::anyhow!("selectors: {e}"))?;
+fn check_selectors(opts: &TrainOptions) -> Result<(), TrainError> {
+    opts.selectors.validate()?;
     if opts.selectors.weighted() && !PRIORITIZED_AGENTS.contains(&opts.algorithm.as_str()) {
-        anyhow::bail!("prioritized replay needs an agent that sends priorities back ({}); {} does not", PRIORITIZED_AGENTS.join(", "), opts.algorithm);
+        return Err(TrainError::NotPrioritized { algorithm: opts.algorithm.clone() });
     }
     Ok(())
 }
 
-pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSummary> {
+pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, TrainError> {
     check_selectors(opts)?;
     let device = crate::cpu_device(opts.threads, opts.seed);
     let control = Control::connect(&opts.root)?;
@@ -357,7 +403,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             .as_ref()
             .map(|d| d.join(PRIORITIES_FILE))
             .filter(|p| opts.selectors.weighted() && p.exists())
-            .map(|p| std::path::absolute(&p))
+            .map(|p| std::path::absolute(&p).map_err(io(&p)))
             .transpose()?,
     };
     let mut stream = Prefetcher::open(&opts.root, spec)?;
@@ -379,9 +425,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
     let mut metrics = match &opts.metrics {
         Some(p) => {
             if let Some(d) = p.parent() {
-                std::fs::create_dir_all(d)?;
+                std::fs::create_dir_all(d).map_err(io(d))?;
             }
-            Some(std::io::BufWriter::new(std::fs::OpenOptions::new().create(true).append(true).open(p)?))
+            Some((std::io::BufWriter::new(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(io(p))?), p.as_path()))
         }
         None => None,
     };
@@ -442,7 +488,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
         let u = agent.updates();
         if let Some(bad) = non_finite(&last_metrics) {
             // Diverged: stop before the parameters reach the actors or a checkpoint.
-            anyhow::bail!("update {u}: the loss metric {bad:?} is not finite ({last_metrics}); nothing from this update was published or saved");
+            return Err(TrainError::Diverged { update: u, metric: bad, metrics: last_metrics });
         }
         if opts.reset_every > 0 && u % opts.reset_every == 0 {
             agent.reset_weights();
@@ -474,9 +520,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
                 "offline_share": share, "stall_share": stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9), "losses": last_metrics,
                 "eval_return": eval.as_ref().map(|e| e.0), "eval_returns": eval.as_ref().map(|e| e.1.clone()),
             });
-            if let Some(m) = metrics.as_mut() {
-                writeln!(m, "{line}")?;
-                m.flush()?;
+            if let Some((m, path)) = metrics.as_mut() {
+                writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
             }
         }
         if opts.progress_secs > 0.0 && last_progress.elapsed().as_secs_f64() >= opts.progress_secs {
@@ -498,9 +543,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> anyhow::Result<TrainSu
             "update": agent.updates(), "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
             "eval_return": mean, "eval_returns": r, "final": true,
         });
-        if let Some(m) = metrics.as_mut() {
-            writeln!(m, "{line}")?;
-            m.flush()?;
+        if let Some((m, path)) = metrics.as_mut() {
+            writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
         }
     }
     if let Some(dir) = &opts.checkpoint_dir {

@@ -163,7 +163,7 @@ fn the_pre_tanh_penalty_keeps_the_means_out_of_saturation() {
     assert!(free > 0.9, "without the penalty: {free} saturated");
     assert!(held < 0.1, "with the penalty: {held} saturated");
     let refused = Dmpo::new(DmpoConfig { pre_tanh_penalty: Some(-1.0), ..DmpoConfig::default() }, features(&[-1.0, -1.0], &[1.0, 1.0]), &seeded(16).1);
-    assert!(refused.is_err_and(|e| e.contains("pre_tanh_penalty")));
+    assert!(matches!(refused, Err(raed_learner::error::ConfigError::OutOfRange { name: "pre_tanh_penalty", .. })));
 }
 
 #[test]

@@ -12,6 +12,7 @@ mod verify;
 mod writer;
 
 #[cfg(test)]
+#[path = "archive_tests.rs"]
 mod tests;
 
 pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_LEN};

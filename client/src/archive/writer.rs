@@ -202,21 +202,10 @@ pub(crate) fn random_u64() -> u64 {
 }
 
 /// `YYYYMMDD-HHMMSS` (UTC) of a Unix time in milliseconds.
-fn utc_stamp(ms: u64) -> String {
-    let secs = ms / 1000;
-    let days = (secs / 86_400) as i64;
-    let rem = secs % 86_400;
-    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let d = doy - (153 * mp + 2) / 5 + 1;
-    let m = if mp < 10 { mp + 3 } else { mp - 9 };
-    let y = yoe + era * 400 + i64::from(m <= 2);
-    format!("{y:04}{m:02}{d:02}-{:02}{:02}{:02}", rem / 3600, rem % 3600 / 60, rem % 60)
+pub(super) fn utc_stamp(ms: u64) -> String {
+    // Past year 9999 (`time`'s range) the stamp stays at its last second.
+    let t = i64::try_from(ms / 1000).ok().and_then(|s| time::OffsetDateTime::from_unix_timestamp(s).ok()).unwrap_or(time::PrimitiveDateTime::MAX.assume_utc());
+    format!("{:04}{:02}{:02}-{:02}{:02}{:02}", t.year(), u8::from(t.month()), t.day(), t.hour(), t.minute(), t.second())
 }
 
 fn sanitize(name: &str) -> String {
@@ -615,7 +604,7 @@ fn check_column_header(io: &Io, want: &ColumnHeader) -> Result<(), ArchiveError>
 /// how it ended and its undiscounted return.
 pub(crate) fn check_episode(schema: &Schema, steps: &Steps<'_>) -> Result<(EpisodeEnd, f64), ArchiveError> {
     let bad = |what: String| ArchiveError::InvalidEpisode { what };
-    steps.check(schema).map_err(bad)?;
+    steps.check(schema).map_err(|e| bad(e.to_string()))?;
     let n = steps.len;
     if n == 0 {
         return Err(bad("an episode has at least one step".into()));

@@ -97,6 +97,10 @@ pub struct BenchArgs {
     /// With --peers: the repetition number the first result line carries.
     #[arg(long, default_value_t = 0)]
     peer_first_rep: usize,
+    /// With --peers and `$RAED_PYTHON`: rounds of the Python learner and
+    /// the Rust learner after it, per repetition.
+    #[arg(long, default_value_t = 1)]
+    peer_python_rounds: usize,
 }
 
 struct Shape {
@@ -214,6 +218,7 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             workloads: args.peer_workloads.clone(),
             workers: args.peer_workers.max(1),
             first_rep: args.peer_first_rep,
+            python_rounds: args.peer_python_rounds,
         });
     }
     if args.ipc {
@@ -243,7 +248,7 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
         bail!("--pixel-steps and --state-steps must be at least 2, --batches, --repeats and --batch-size at least 1");
     }
     for s in shapes(args)? {
-        let tmp = TempDir::new(&base)?;
+        let tmp = super::ScratchDir::new(base.join(format!("raed-bench-{}-{:016x}", std::process::id(), raed_client::rng::derive_seed(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64), "tmp"))))?;
         let (archive, ring) = build(&tmp.0, &shm, &s)?;
         let obs = &s.schema.observations[0];
         let stride = obs.stride();
@@ -298,20 +303,3 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// A temporary directory, removed with its contents on drop (read-only
-/// files in a writable directory can be removed).
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn new(base: &Path) -> Result<TempDir> {
-        let p = base.join(format!("raed-bench-{}-{:016x}", std::process::id(), raed_client::rng::derive_seed(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64), "tmp")));
-        std::fs::create_dir(&p)?;
-        Ok(TempDir(p))
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}

@@ -40,6 +40,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use raed::child::ChildGuard;
 
 fn pixels() -> Schema {
     Schema::new(vec![Field::new("camera", DType::U8, &[84, 84, 3])], (DType::F32, &[6])).expect("valid")
@@ -239,23 +240,10 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-pub(crate) struct DaemonChild(pub(crate) Child);
-impl Drop for DaemonChild {
-    fn drop(&mut self) {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.0.id() as i32, libc::SIGTERM) };
-        let _ = self.0.wait();
-    }
-}
-
-/// A child killed on drop (load processes).
-struct Load(Child);
-impl Drop for Load {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
+/// The benchmark's daemon: stopped cleanly (SIGTERM) when dropped.
+pub(crate) type DaemonChild = ChildGuard;
+/// How long the daemon may take to stop before it is killed.
+const DAEMON_GRACE: Duration = Duration::from_secs(30);
 
 /// What `raed bench --ipc` measures.
 pub struct IpcArgs {
@@ -272,7 +260,7 @@ pub struct IpcArgs {
 
 /// Starts a daemon on `root` with `workers` sampler workers.
 pub(crate) fn start_daemon(root: &Path, workers: usize) -> Result<(DaemonChild, Control)> {
-    let daemon = DaemonChild(
+    let daemon = ChildGuard::new(
         Command::new(std::env::current_exe()?)
             .args(["start", "--root"])
             .arg(root)
@@ -280,6 +268,7 @@ pub(crate) fn start_daemon(root: &Path, workers: usize) -> Result<(DaemonChild, 
             .stderr(Stdio::null())
             .spawn()
             .context("cannot start the daemon")?,
+        DAEMON_GRACE,
     );
     let until = Instant::now() + Duration::from_secs(30);
     loop {
@@ -390,8 +379,7 @@ fn rates_median(v: &Value) -> f64 {
 
 pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     let root = a.dir.join(format!("raed-bench-ipc-{}", std::process::id()));
-    std::fs::create_dir_all(&root)?;
-    let _cleanup = scopeguard(root.clone());
+    let _cleanup = super::ScratchDir::new(root.clone())?;
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let mut out = Vec::new();
     let emit = |v: Value, out: &mut Vec<Value>| {
@@ -470,7 +458,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
                 emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
                 // The same while 4 actors ingest into the experiment at full speed.
                 let per = (4 * steps).max(400_000);
-                let actors: Vec<Load> = (0..4).map(|_| spawn_role(&["actor".into(), root.display().to_string(), name.clone(), per.to_string()]).map(Load)).collect::<Result<_>>()?;
+                let actors: Vec<ChildGuard> = (0..4).map(|_| spawn_role(&["actor".into(), root.display().to_string(), name.clone(), per.to_string()]).map(|c| ChildGuard::new(c, Duration::ZERO))).collect::<Result<_>>()?;
                 std::thread::sleep(Duration::from_millis(300));
                 let v = learner(&root, &name, batches, a.repeats)?;
                 drop(actors);
@@ -480,7 +468,7 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
             }
             if tag == "vision" && k + 1 == workers.len() && want("ingest") {
                 // Ingest while a learner samples the same experiment.
-                let load = Load(spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?);
+                let load = ChildGuard::new(spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?, Duration::ZERO);
                 std::thread::sleep(Duration::from_millis(300));
                 let (bytes, secs) = publish(&root, &name, a.vision_steps, 4)?;
                 drop(load);
@@ -560,13 +548,3 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Removes the benchmark root on the way out.
-fn scopeguard(p: PathBuf) -> impl Drop {
-    struct G(PathBuf);
-    impl Drop for G {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-    G(p)
-}

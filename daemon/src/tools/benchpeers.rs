@@ -59,6 +59,8 @@ pub struct PeerArgs {
     pub workers: usize,
     /// The repetition number of the first result.
     pub first_rep: usize,
+    /// With `$RAED_PYTHON`: Python/Rust learner rounds per repetition.
+    pub python_rounds: usize,
 }
 
 fn schema(shape: &str) -> Schema {
@@ -268,9 +270,7 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
     let sch = schema(shape);
     let (steps, batches) = if shape == "vision" { (a.vision_steps, a.vision_batches) } else { (a.state_steps, a.state_batches) };
     let root = a.dir.join(format!("raed-peers-{shape}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    std::fs::create_dir_all(&root)?;
-    let _g = Cleanup(root.clone());
+    let _g = super::ScratchDir::new(root.clone())?;
     let offline_id = write_archive(&root, "offline", &sch, steps)?;
     let offline = Archive::open(&raed_client::archive::archive_dir(&root, &offline_id))?;
     let ingest_bytes = steps as usize * step_bytes(&sch);
@@ -289,21 +289,23 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             actor_hwm += role_result(ac)?["hwm"].as_u64().unwrap_or(0);
         }
         let insert_s = t.elapsed().as_secs_f64();
-        let daemon_after_insert = proc_kb(daemon.0.id(), "VmRSS");
+        let daemon_after_insert = proc_kb(daemon.child.id(), "VmRSS");
         let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
         let sample_s = v["seconds"].as_f64().unwrap_or(f64::INFINITY);
-        // The Python learner, then the Rust learner once more: the second
-        // Rust run meets the same warm page cache and daemon as the Python
-        // one did, so the two compare (the first Rust run is the raed row).
-        let py = python_learner(&root, &name, batches)?;
-        let rust_again = if py.is_some() {
+        // Rounds of the Python learner (holding each batch while it asks for
+        // the next, as `for b in stream` does; then releasing it first, as
+        // the Rust learner does), then the Rust learner once more: the
+        // runs of a round meet the same warm page cache and daemon, so they
+        // compare (the first Rust run is the raed row).
+        let mut rounds = Vec::new();
+        for _ in 0..a.python_rounds.max(1) {
+            let Some(hold) = python_learner(&root, &name, batches, "hold")? else { break };
+            let release = python_learner(&root, &name, batches, "release")?.unwrap_or(Value::Null);
             let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
-            Some(batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY))
-        } else {
-            None
-        };
+            rounds.push((hold, release, batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY)));
+        }
         let inproc = inprocess_bps(&root, &offline_id, created["ring"].as_str().unwrap_or_default(), &sch, batches)?;
-        let daemon_rss = proc_kb(daemon.0.id(), "VmRSS").max(daemon_after_insert);
+        let daemon_rss = proc_kb(daemon.child.id(), "VmRSS").max(daemon_after_insert);
         let shm = shm_used().saturating_sub(shm0);
         let disk = du(&root.join("archives"));
         let insert_ref = memcpy_gbps(ingest_bytes);
@@ -326,13 +328,15 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             "system": "raed-lib", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": inproc,
             "how": "raed_client's Sampler in the consumer's own process over the mapped offline archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 5-step batches",
         }));
-        if let (Some(p), Some(rbps)) = (py, rust_again) {
-            let pbps = batches as f64 / p["seconds"].as_f64().unwrap_or(f64::INFINITY);
+        for (round, (p, r, rbps)) in rounds.into_iter().enumerate() {
+            let bps_of = |v: &Value| batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY);
+            let (pbps, release_bps) = (bps_of(&p), bps_of(&r));
             out.push(json!({
-                "system": "raed-python", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": pbps,
+                "system": "raed-python", "shape": shape, "rep": rep, "round": round, "batches": batches, "batches_per_s": pbps,
                 "offline_share": p["offline_share"], "layer_us": p["layer_us"], "arrays": p["arrays"],
                 "overhead_us": (1.0 / pbps - 1.0 / rbps) * 1e6, "rust_batches_per_s": rbps, "learner_peak": p["hwm"],
-                "how": "a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment right after the Rust learner, then the Rust learner again (the Python row's comparison: same warm state); each batch a raed.Batch whose arrays are numpy views of the shared memory",
+                "release_batches_per_s": release_bps, "release_overhead_us": (1.0 / release_bps - 1.0 / rbps) * 1e6,
+                "how": "rounds of a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment after the Rust learner: holding each batch while it receives the next (`for b in stream`), then releasing each before the next (`del b`, as the Rust learner's loop does), then the Rust learner again (the comparison: same warm state); each batch a raed.Batch whose arrays are numpy views of the shared memory",
             }));
         }
         c.call(&ControlRequest::CloseExperiment { name: name.clone() }).map_err(|e| anyhow!("{e}"))?;
@@ -350,13 +354,14 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
 /// The Python learner (bench/peers/raed_python.py, compiled in) with the
 /// interpreter `$RAED_PYTHON` (one that imports `raed`: .deps/venv/bin/python
 /// after scripts/setup.sh); None when it is not set.
-fn python_learner(root: &Path, exp: &str, batches: u64) -> Result<Option<Value>> {
+fn python_learner(root: &Path, exp: &str, batches: u64, mode: &str) -> Result<Option<Value>> {
     let Some(python) = std::env::var_os("RAED_PYTHON").filter(|p| !p.is_empty()) else { return Ok(None) };
     let child = std::process::Command::new(&python)
         .args(["-c", include_str!("../../../bench/peers/raed_python.py")])
         .arg(root)
         .arg(exp)
         .arg(batches.to_string())
+        .arg(mode)
         .stdout(std::process::Stdio::piped())
         .spawn()
         .map_err(|e| anyhow!("RAED_PYTHON={}: {e}", python.to_string_lossy()))?;
@@ -383,9 +388,7 @@ fn inprocess_bps(root: &Path, offline_id: &str, ring: &str, sch: &Schema, batche
 
 fn open_run(a: &PeerArgs) -> Result<Vec<Value>> {
     let root = a.dir.join(format!("raed-peers-open-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&root);
-    std::fs::create_dir_all(&root)?;
-    let _g = Cleanup(root.clone());
+    let _g = super::ScratchDir::new(root.clone())?;
     let t = Instant::now();
     write_archive(&root, "big", &schema("state"), a.open_steps)?;
     let write_s = t.elapsed().as_secs_f64();
@@ -421,10 +424,3 @@ pub fn run(a: &PeerArgs) -> Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
-/// Removes a benchmark root on the way out.
-struct Cleanup(PathBuf);
-impl Drop for Cleanup {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}

@@ -25,6 +25,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use raed::child::{sigterm, terminate, wait_for};
 
 /// A study file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -506,11 +507,8 @@ fn write_record(r: &RunRecord) -> Result<()> {
     Ok(())
 }
 
-static STOP: AtomicBool = AtomicBool::new(false);
-
-extern "C" fn on_signal(_: libc::c_int) {
-    STOP.store(true, Ordering::SeqCst);
-}
+/// Set by SIGINT or SIGTERM while a study runs.
+static STOP: std::sync::LazyLock<std::sync::Arc<AtomicBool>> = std::sync::LazyLock::new(Default::default);
 
 /// Options of `raed run`.
 pub struct RunOptions {
@@ -579,30 +577,6 @@ impl Drop for DaemonHandle {
 
 fn status_ok(root: &Path) -> bool {
     Control::connect(root).and_then(|c| c.call(&ControlRequest::Status)).is_ok()
-}
-
-fn wait_for(c: &mut Child, limit: Duration) -> Option<std::process::ExitStatus> {
-    let deadline = Instant::now() + limit;
-    loop {
-        match c.try_wait() {
-            Ok(Some(s)) => return Some(s),
-            Ok(None) if Instant::now() < deadline => std::thread::sleep(Duration::from_millis(50)),
-            _ => return None,
-        }
-    }
-}
-
-/// SIGTERM, then SIGKILL after `grace`.
-fn terminate(c: &mut Child, grace: Duration) {
-    if let Ok(Some(_)) = c.try_wait() {
-        return;
-    }
-    // SAFETY: kill(2) on our own child's pid.
-    unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
-    if wait_for(c, grace).is_none() {
-        let _ = c.kill();
-        let _ = c.wait();
-    }
 }
 
 /// Follows a learner's metrics file.
@@ -966,10 +940,7 @@ fn finish(a: &mut Active, root: &Path, mp: &MultiProgress, status: &str, error: 
     // chunks (the learner has stopped sampling), so after a moment the
     // experiment is closed (its open episodes end truncated and are
     // archived), which ends any wait of theirs, and stragglers are killed.
-    for c in &mut a.actors {
-        // SAFETY: kill(2) on our own child's pid.
-        unsafe { libc::kill(c.id() as libc::pid_t, libc::SIGTERM) };
-    }
+    a.actors.iter_mut().for_each(sigterm);
     let deadline = Instant::now() + Duration::from_secs(3);
     while Instant::now() < deadline && !a.actors.iter_mut().all(|c| matches!(c.try_wait(), Ok(Some(_)))) {
         std::thread::sleep(Duration::from_millis(20));
@@ -1055,10 +1026,8 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     std::fs::write(out.join("study.toml"), std::fs::read(&o.study)?)?;
     std::fs::write(out.join("study.json"), serde_json::to_vec_pretty(&json!({ "study": study, "root": root, "runs": plan.groups }))?)?;
     STOP.store(false, Ordering::SeqCst);
-    // SAFETY: the handler only stores to an atomic.
-    unsafe {
-        libc::signal(libc::SIGINT, on_signal as *const () as libc::sighandler_t);
-        libc::signal(libc::SIGTERM, on_signal as *const () as libc::sighandler_t);
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&STOP))?;
     }
     let mut daemon = DaemonHandle::ensure(&root, &out.join("daemon.log"))?;
     let mp = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());

@@ -80,8 +80,7 @@ impl Daemon {
 
     /// Stops it with SIGTERM and returns its log.
     pub fn stop(mut self) -> String {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.child.id() as i32, libc::SIGTERM) };
+        raed::child::sigterm(&mut self.child);
         let status = wait_with_watchdog(&mut self.child);
         let log = std::fs::read_to_string(&self.log).unwrap_or_default();
         assert!(status.success(), "daemon exited with {status}: {log}");
@@ -94,8 +93,7 @@ impl Drop for Daemon {
         if std::thread::panicking() {
             eprintln!("daemon log:\n{}", std::fs::read_to_string(&self.log).unwrap_or_default());
         }
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        raed::child::terminate(&mut self.child, Duration::ZERO);
     }
 }
 
@@ -141,7 +139,7 @@ pub fn wait_within(c: &mut Child, limit: Duration) -> std::process::ExitStatus {
 /// Re-runs this test binary as a child in a role.
 pub fn child(role: &str, root: &Path, args: &[String]) -> Child {
     Command::new(std::env::current_exe().unwrap())
-        .args(["--exact", "child_role", "--nocapture", "--test-threads", "1"])
+        .args(["--ignored", "--exact", "child_role", "--nocapture", "--test-threads", "1"])
         .env("RAED_TEST_ROLE", role)
         .env("RAED_TEST_ROOT", root)
         .env("RAED_TEST_ARGS", args.join(" "))

@@ -314,3 +314,12 @@ fn verify_during_appends_never_reports_damage() {
     let rep = verify(&path);
     assert!(rep.ok() && !rep.live, "{:?}", rep.damage);
 }
+
+#[test]
+fn archive_ids_carry_the_utc_time_of_creation() {
+    use super::writer::utc_stamp;
+    assert_eq!(utc_stamp(0), "19700101-000000");
+    assert_eq!(utc_stamp(951_782_400_000 + 999), "20000229-000000"); // a leap day; milliseconds dropped
+    assert_eq!(utc_stamp(1_700_000_000_000), "20231114-221320");
+    assert_eq!(utc_stamp(u64::MAX), "99991231-235959");
+}
