@@ -49,7 +49,7 @@ if [[ $python_only == 1 ]]; then
   PEER_SYSTEMS="cpprb torchrl"
   # Enough batches and rounds that the Python layer's per-batch cost
   # (µs) stands out of the run-to-run noise of a vision batch (~2 ms).
-  VB=${VB:-1000}
+  VB=${PY_VISION_BATCHES:-1000}
   [[ -n "${RAED_PYTHON:-}" ]] || { echo "run.sh --python: no RAED_PYTHON (run scripts/setup.sh)" >&2; exit 2; }
 fi
 cargo build --release --locked -p raed
