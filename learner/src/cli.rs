@@ -6,7 +6,7 @@
 //!     [--config agent.toml] [--preset rl-unplugged] [--max-env-steps N | --max-updates U] \
 //!     [--publish-every K] [--eval-every-steps E --eval-episodes M] \
 //!     [--metrics run/metrics.jsonl] [--checkpoint-dir run/ckpt] \
-//!     [--init-from DIR] [--reset-every K] [--threads T]
+//!     [--init-from DIR] [--reset-every K] [--threads T] [--device cpu|cuda:N|wgpu|vulkan]
 //! ```
 
 use clap::Parser;
@@ -44,6 +44,10 @@ struct Args {
     /// burn's CPU threads (one leaves the other core to actors and the daemon).
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// Where the agent trains: cpu, or (when built with the feature of the
+    /// same name) cuda[:N], wgpu, vulkan.
+    #[arg(long, default_value = "cpu")]
+    device: crate::device::DeviceChoice,
     #[arg(long, default_value_t = 256)]
     batch_size: usize,
     #[arg(long, default_value_t = 5)]
@@ -128,6 +132,7 @@ where
     o.agent_config = agent_config;
     o.seed = a.seed;
     o.threads = a.threads;
+    o.device = a.device;
     o.batch_size = a.batch_size;
     o.nstep = a.nstep;
     o.gamma = a.gamma;

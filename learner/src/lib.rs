@@ -9,6 +9,7 @@ pub mod cli;
 pub mod crr;
 pub mod d4pg;
 pub mod data;
+pub mod device;
 pub mod dist;
 pub mod dmpo;
 pub mod encoder;

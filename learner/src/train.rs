@@ -8,7 +8,9 @@ use crate::agent::Agent;
 use crate::checkpoint::CheckpointError;
 use crate::data::DataError;
 use crate::factory::{self, AgentError};
-use crate::data::{Features, HostBatch};
+use crate::data::{Features, HostBatch, TrainBatch};
+use crate::device::{DeviceChoice, DeviceError};
+use burn::tensor::Device;
 use raed_actors::pixels::PixelConfig;
 use raed_actors::policy::Policy;
 use raed_actors::{Env, EnvConfig};
@@ -69,6 +71,9 @@ pub struct TrainOptions {
     /// loss, and the agent's per-item errors go back as priorities.
     #[serde(default)]
     pub selectors: Selectors,
+    /// Where the agent trains (`cpu` unless a GPU backend is built in and asked for).
+    #[serde(default)]
+    pub device: DeviceChoice,
 }
 
 impl TrainOptions {
@@ -98,6 +103,7 @@ impl TrainOptions {
             progress_secs: 10.0,
             camera: None,
             selectors: Selectors::default(),
+            device: DeviceChoice::Cpu,
         }
     }
 }
@@ -125,9 +131,11 @@ pub struct TrainSummary {
 }
 
 /// A batch as the prefetch thread hands it over: read out of shared memory
-/// into the arrays its tensors take over.
+/// into the arrays its tensors take over, and those moved onto the
+/// training device (on the thread, so the copy to a GPU overlaps the
+/// update of the batch before).
 pub struct Prefetched {
-    pub host: HostBatch,
+    pub batch: TrainBatch,
     pub offline: u32,
     pub online: u32,
     pub env_steps: u64,
@@ -148,6 +156,8 @@ pub enum TrainError {
     Agent(#[from] AgentError),
     #[error("checkpoint: {0}")]
     Checkpoint(#[from] CheckpointError),
+    #[error(transparent)]
+    Device(#[from] DeviceError),
     #[error(transparent)]
     Data(#[from] DataError),
     #[error(transparent)]
@@ -194,7 +204,7 @@ pub enum Fetched {
 /// receiving and reading the next batch overlaps the current update.
 pub struct Prefetcher {
     pub info: StreamInfo,
-    features: Option<crossbeam_channel::Sender<Features>>,
+    features: Option<crossbeam_channel::Sender<(Features, Device)>>,
     priorities: crossbeam_channel::Sender<(Vec<i32>, Vec<i64>, Vec<f32>)>,
     rx: crossbeam_channel::Receiver<Fetched>,
     _thread: std::thread::JoinHandle<()>,
@@ -204,7 +214,7 @@ impl Prefetcher {
     /// Opens the stream (on the thread, which owns it from then on).
     pub fn open(root: &std::path::Path, spec: StreamSpec) -> Result<Prefetcher, TrainError> {
         let (info_tx, info_rx) = crossbeam_channel::bounded::<Result<StreamInfo, IpcError>>(1);
-        let (features_tx, features_rx) = crossbeam_channel::bounded::<Features>(1);
+        let (features_tx, features_rx) = crossbeam_channel::bounded::<(Features, Device)>(1);
         let (tx, rx) = crossbeam_channel::bounded::<Fetched>(1);
         let (prio_tx, prio_rx) = crossbeam_channel::unbounded::<(Vec<i32>, Vec<i64>, Vec<f32>)>();
         let root = root.to_path_buf();
@@ -220,7 +230,7 @@ impl Prefetcher {
                     return;
                 }
             };
-            let Ok(features) = features_rx.recv() else { return };
+            let Ok((features, device)) = features_rx.recv() else { return };
             loop {
                 // Priority updates of earlier batches ride on the next request.
                 for (s, k, p) in prio_rx.try_iter() {
@@ -230,7 +240,7 @@ impl Prefetcher {
                     }
                 }
                 let fetched = match stream.next() {
-                    Ok(got) => match read(&got, &features) {
+                    Ok(got) => match read(&got, &features, &device) {
                         Ok(p) => Fetched::Batch(Box::new(p)),
                         Err(e) => Fetched::Failed(e),
                     },
@@ -250,10 +260,10 @@ impl Prefetcher {
         Ok(Prefetcher { info, features: Some(features_tx), priorities: prio_tx, rx, _thread: thread })
     }
 
-    /// Starts receiving, reading batches for `features`.
-    pub fn start(&mut self, features: Features) {
+    /// Starts receiving, reading batches for `features` onto `device`.
+    pub fn start(&mut self, features: Features, device: Device) {
         if let Some(tx) = self.features.take() {
-            let _ = tx.send(features);
+            let _ = tx.send((features, device));
         }
     }
 
@@ -270,7 +280,7 @@ impl Prefetcher {
 }
 
 /// Reads a received batch out of shared memory.
-fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> Result<Prefetched, TrainError> {
+fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features, device: &Device) -> Result<Prefetched, TrainError> {
     let batch = got.batch()?;
     let mut sources: Vec<(i32, u64)> = Vec::new();
     if got.offline > 0 {
@@ -288,7 +298,7 @@ fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features) -> 
     } else {
         Some((batch.array::<i32>("source")?.0.to_vec(), batch.array::<i64>("key")?.0.to_vec()))
     };
-    Ok(Prefetched { host, offline: got.offline, online: got.online, env_steps: got.env_steps, sources, keys })
+    Ok(Prefetched { batch: host.into_device(features, device), offline: got.offline, online: got.online, env_steps: got.env_steps, sources, keys })
 }
 
 /// Runs evaluation episodes of `policy` on a fresh environment made from
@@ -346,6 +356,7 @@ pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Resul
     if opts.batch_size == 0 {
         return Err(TrainError::ZeroBatch);
     }
+    crate::device::open(opts.device, 1, opts.seed)?;
     ItemSpec::nstep(opts.nstep, opts.gamma).validate(schema)?;
     let env_config = eval_env(&opts.task, schema, opts.camera.clone(), opts.seed);
     let env = Env::new(&env_config)?;
@@ -385,7 +396,7 @@ fn check_selectors(opts: &TrainOptions) -> Result<(), TrainError> {
 
 pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, TrainError> {
     check_selectors(opts)?;
-    let device = crate::cpu_device(opts.threads, opts.seed);
+    let device = crate::device::open(opts.device, opts.threads, opts.seed)?;
     let control = Control::connect(&opts.root)?;
     let spec = StreamSpec {
         experiment: opts.experiment.clone(),
@@ -416,7 +427,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
     let eval_config = EnvConfig { seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)), ..env_config.clone() };
     let frames = features.pixels.as_ref().map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder")).unwrap_or_default();
     let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
-    stream.start(features.clone());
+    stream.start(features.clone(), device.clone());
     let mut agent: Box<dyn Agent> = factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
         agent.load(dir)?;
@@ -478,7 +489,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         summary.offline_items += u64::from(got.offline);
         summary.online_items += u64::from(got.online);
         let keys = got.keys;
-        let b = got.host.into_device(&features, &device);
+        let b = got.batch;
         stall += waited.elapsed();
         let last_metrics = agent.update(&b);
         if let (Some((sources, keys)), Some(p)) = (keys, agent.take_priorities()) {

@@ -84,6 +84,11 @@ pub struct Study {
     /// burn threads per learner.
     #[serde(default = "one")]
     pub threads: usize,
+    /// Where the learners train: `cpu` (the default), or `cuda:N`, `wgpu`,
+    /// `vulkan` with a `rae-learner` built with that feature (`--check`
+    /// refuses one that is not built in or cannot run, before any run).
+    #[serde(default)]
+    pub device: Option<String>,
     /// Online ring size in steps (default: the budget plus 10 000, the
     /// whole run).
     #[serde(default)]
@@ -733,6 +738,7 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         .arg("--config")
         .arg(plan.dir.join("agent.toml"))
         .args(["--seed", &plan.seed.to_string(), "--threads", &study.threads.to_string()])
+        .args(study.device.as_deref().map(|d| ["--device", d]).into_iter().flatten())
         .args(["--batch-size", &study.batch_size.to_string(), "--nstep", &study.nstep.to_string(), "--gamma", &study.gamma.to_string()])
         .args(["--eval-episodes", &plan.eval_episodes.to_string(), "--eval-seed", &(1_000_000 + plan.seed).to_string()])
         .arg("--metrics")
@@ -838,6 +844,7 @@ fn check_agent(study: &Study, r: &RunPlan, schema: &raed_client::schema::Schema)
         .arg(&config)
         .args(["--batch-size", &study.batch_size.to_string(), "--nstep", &study.nstep.to_string(), "--gamma", &study.gamma.to_string()])
         .args(r.selector.as_deref().map(|s| ["--selector", s]).into_iter().flatten())
+        .args(study.device.as_deref().map(|d| ["--device", d]).into_iter().flatten())
         .stdin(Stdio::null())
         .output()
         .context("cannot run rae-learner --check");
