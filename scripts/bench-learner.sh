@@ -10,6 +10,9 @@
 #
 #   scripts/bench-learner.sh [UPDATES] [REPS] [PIXEL_UPDATES]   (defaults 300 3 3)
 # RAED_UPDATES_BIN=PATH uses a prebuilt `updates` example.
+# DEVICE=cuda:0 FEATURES=cuda runs both sides on that device (the example
+# built with raed-learner's feature, and bench/learner/.venv's torch must
+# be a CUDA build); the default is the CPU.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 updates="${1:-300}"; reps="${2:-3}"; pix_updates="${3:-3}"
@@ -18,10 +21,10 @@ updates="${1:-300}"; reps="${2:-3}"; pix_updates="${3:-3}"
 if [ -n "${RAED_UPDATES_BIN:-}" ]; then
     bin="$RAED_UPDATES_BIN" # a prebuilt `updates` example (no build)
 else
-    cargo build --release --locked -q -p raed-learner --example updates
+    cargo build --release --locked -q -p raed-learner --example updates ${FEATURES:+--features "$FEATURES"}
     bin="${CARGO_TARGET_DIR:-target}/release/examples/updates"
 fi
-base=(--obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 --reps "$reps")
+base=(--obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 --reps "$reps" --device "${DEVICE:-cpu}")
 out="$(mktemp)"
 for shape in "--updates $updates --warmup 20" "--updates $pix_updates --warmup 1 --pixels 64x64"; do
     # shellcheck disable=SC2086

@@ -14,7 +14,7 @@ state after them) detached, and the next observations' features of the
 online encoder without a graph; as sac.rs does.
 
     python sac_torch.py --obs 5 --act 1 --batch 256 --hidden 256,256 \
-        --threads 1 --updates 300 --warmup 20 --reps 3 [--pixels 64x64]
+        --threads 1 --updates 300 --warmup 20 --reps 3 [--pixels 64x64] [--device cuda]
 
 Prints one JSON line: updates/s per repetition and the median.
 """
@@ -88,8 +88,12 @@ def main():
     p.add_argument("--warmup", type=int, default=20)
     p.add_argument("--reps", type=int, default=3)
     p.add_argument("--pixels", default="")
+    p.add_argument("--device", default="cpu", help="cpu, or cuda[:N] with a CUDA build of torch")
     o = p.parse_args()
     torch.set_num_threads(o.threads)
+    # Every module and tensor below is made on the device; each update
+    # reads the temperature back (.item()), which waits for the GPU.
+    torch.set_default_device(o.device)
     torch.manual_seed(0)
     h = [int(x) for x in o.hidden.split(",")]
     d, a, b = o.obs, o.act, o.batch
@@ -147,7 +151,7 @@ def main():
         for i in range(o.updates):
             update(batches[i % 8])
         rates.append(o.updates / (time.perf_counter() - t))
-    print(json.dumps({"impl": "pytorch", "torch": torch.__version__, "threads": o.threads, "batch": b,
+    print(json.dumps({"impl": "pytorch", "torch": torch.__version__, "threads": o.threads, "device": o.device, "batch": b,
                       "obs": d, "act": a, "hidden": h, "pixels": o.pixels, "updates_per_s": rates, "median": statistics.median(rates)}))
 
 

@@ -5,8 +5,10 @@
 //! ```text
 //! cargo run --release -p raed-learner --example updates -- \
 //!     --algo sac --obs 5 --act 1 --batch 256 --hidden 256,256 --threads 1 \
-//!     --updates 300 --warmup 20 --reps 3 [--pixels 64x64] [--set 'num_samples = 8']
+//!     --updates 300 --warmup 20 --reps 3 [--pixels 64x64] [--set 'num_samples = 8'] \
+//!     [--device cpu|cuda:N|wgpu|vulkan]
 //! ```
+//! `--device` needs the example built with that feature (`--features cuda`).
 //! `--set TOML` appends agent settings to the config (e.g. for profiling).
 //! `--pixels WxH` adds a frame `u8[H,W,3]` to the state (the agents' IMPALA
 //! encoder, default sizes; frames in the batch as `f32[B,3,H,W]`).
@@ -43,7 +45,8 @@ fn main() {
     let schema = Schema::new(fields, (DType::F32, &[a])).expect("a valid schema");
     let features = Features::new(&schema, frame.map(|_| ("pixels", 1)), &vec![-1.0; a], &vec![1.0; a]).expect("features");
     let plane = frame.map_or(0, |(h, w)| 3 * h * w);
-    let device = raed_learner::cpu_device(threads, 0);
+    let choice: raed_learner::device::DeviceChoice = arg(&args, "--device", raed_learner::device::DeviceChoice::Cpu);
+    let device = raed_learner::device::open(choice, threads, 0).unwrap_or_else(|e| panic!("{e}"));
     // BC has no critic.
     let config = if algo == "bc" { format!("policy_hidden = [{hidden}]\n") } else { format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n") };
     let config = format!("{config}{}\n", arg(&args, "--set", String::new()));
@@ -79,6 +82,6 @@ fn main() {
     }
     let mut sorted = rates.clone();
     sorted.sort_by(f64::total_cmp);
-    let line = serde_json::json!({ "impl": "burn", "algo": algo, "threads": threads, "batch": b, "obs": d, "act": a, "hidden": hidden, "pixels": pixels, "updates_per_s": rates, "median": sorted[sorted.len() / 2] });
+    let line = serde_json::json!({ "impl": "burn", "algo": algo, "threads": threads, "device": choice.to_string(), "batch": b, "obs": d, "act": a, "hidden": hidden, "pixels": pixels, "updates_per_s": rates, "median": sorted[sorted.len() / 2] });
     println!("{line}");
 }
