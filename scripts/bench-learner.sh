@@ -11,8 +11,8 @@
 #   scripts/bench-learner.sh [UPDATES] [REPS] [PIXEL_UPDATES]   (defaults 300 3 3)
 # RAED_UPDATES_BIN=PATH uses a prebuilt `updates` example.
 # DEVICE=cuda:0 FEATURES=cuda runs both sides on that device (the example
-# built with raed-learner's feature, and bench/learner/.venv's torch must
-# be a CUDA build); the default is the CPU.
+# built with raed-learner's feature; PyPI's torch, which bench/learner/
+# setup.sh installs, is a CUDA build); the default is the CPU.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 updates="${1:-300}"; reps="${2:-3}"; pix_updates="${3:-3}"
