@@ -104,6 +104,17 @@ if ! python3 -c 'import numpy' >/dev/null 2>&1; then
         || { echo "setup: could not install numpy" >&2; exit 2; }
 fi
 
+# The learner's device tests (scripts/test.sh): burn's wgpu backend on
+# Mesa's software Vulkan driver (lavapipe) where there is no GPU.
+if [ "$want_test" = 1 ] && ! ls /usr/share/vulkan/icd.d/lvp_icd.*.json >/dev/null 2>&1; then
+    echo "setup: installing Mesa's software Vulkan driver (mesa-vulkan-drivers libvulkan1) for the learner's device tests"
+    sudo_cmd=""
+    [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null; }; then
+        echo "setup: could not install lavapipe: the learner's device tests will say SKIPPED" >&2
+    fi
+fi
+
 # The reference for the task tests: Python dm_control on the same MuJoCo.
 if [ "$want_test" = 1 ]; then
     if [ ! -e "$deps/ref/py/dm_control/suite/__init__.py" ] || [ "$(cat "$deps/ref/VERSION" 2>/dev/null)" != "$DM_CONTROL_VERSION+$MUJOCO_VERSION" ]; then

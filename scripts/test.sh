@@ -1,11 +1,16 @@
 #!/usr/bin/env bash
 # Sets up (with the Python dm_control reference the task tests compare
 # against, and PyTorch for the Python tests) and runs the whole test suite:
-# the workspace's Rust tests, then the Python package's pytest tests.
+# the workspace's Rust tests, the learner's device tests (wgpu), then the
+# Python package's pytest tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ./scripts/setup.sh --test
 cargo test --workspace --locked "$@"
+# The agents on burn's wgpu backend (Mesa's software Vulkan driver where
+# there is no GPU; learner/tests/devices.rs says SKIPPED where no adapter
+# opens).
+cargo test -p raed-learner --features wgpu --test devices --locked
 # The Python package's tests (python/tests), against the daemon and actors
 # cargo just built.
 target="${CARGO_TARGET_DIR:-target}"

@@ -1,12 +1,12 @@
-//! The agents on a burn backend other than flex, for a machine with a GPU:
-//! built with `--features cuda`, `wgpu` or `vulkan` and run on the device
-//! `RAED_TEST_DEVICE` names (default: `cuda:0`, else `vulkan`, else `wgpu`),
-//! e.g. `RAED_TEST_DEVICE=cuda:0 cargo test -p raed-learner --features cuda
-//! --test devices`. Each test says SKIPPED with the reason when the device
-//! does not open. The default build has none of these tests, and CI does
-//! not run them: on this project's CPU-only machines Mesa's software Vulkan
-//! driver (lavapipe) crashes (SIGSEGV in vkCreateComputePipelines) on
-//! burn's first SPIR-V kernel (docs/LEARNER.md, "Devices").
+//! The agents on a burn backend other than flex: built with `--features
+//! wgpu`, `vulkan` or `cuda` and run on the device `RAED_TEST_DEVICE` names
+//! (default: `cuda:0`, else `vulkan`, else `wgpu`). `scripts/test.sh` runs
+//! them with `--features wgpu`: on a machine without a GPU, on Mesa's
+//! software Vulkan driver (lavapipe, from `scripts/setup.sh --test`), where
+//! burn's WGSL kernels run (its direct SPIR-V path, `--features vulkan`,
+//! crashes lavapipe: docs/LEARNER.md, "Devices"). Each test says SKIPPED
+//! with the reason when the device does not open; the default build has
+//! none of these tests.
 #![cfg(any(feature = "cuda", feature = "wgpu", feature = "vulkan"))]
 
 use raed_actors::env::Observation;
