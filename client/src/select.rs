@@ -357,7 +357,7 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, &r)| {
-                let rec = EpisodeRecord { first_step: first, length: 3, position: i as u64, episode_return: r, commit_us: 0, actor: 0, end: EpisodeEnd::Truncated, data_crc: 0 };
+                let rec = EpisodeRecord { first_step: first, length: 3, position: i as u64, episode_return: r, commit_us: 0, actor: 0, end: EpisodeEnd::Truncated, data_crc: 0, origin: 0 };
                 first += 3;
                 rec
             })

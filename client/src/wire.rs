@@ -158,6 +158,19 @@ impl ChunkHeader {
     }
 }
 
+/// The origin key of episode `episode` of the actor writer `actor`, as the
+/// daemon records it in the episode's archive record
+/// ([`crate::archive::EpisodeRecord::origin`]): a splitmix64 finaliser of
+/// the pair, never 0 (0 means "no origin"). A daemon that resumes an
+/// archive after a crash skips an episode whose origin the archive holds
+/// (an actor sends again what it does not know to be archived).
+pub fn episode_origin(actor: u64, episode: u64) -> u64 {
+    let mut z = actor ^ episode.wrapping_add(0x9e37_79b9_7f4a_7c15).rotate_left(29);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    (z ^ (z >> 31)).max(1)
+}
+
 /// FNV-1a (64-bit) of a schema's text form: chunks name their schema by it.
 pub fn schema_hash(schema: &Schema) -> u64 {
     let mut h: u64 = 0xcbf2_9ce4_8422_2325;

@@ -19,7 +19,7 @@ use std::thread::JoinHandle;
 /// What the archive thread is asked to do.
 pub enum ArchiveCmd {
     /// Append one finished episode (its flags already end it).
-    Episode { steps: StepBuf, pid: u32 },
+    Episode { steps: StepBuf, pid: u32, origin: u64 },
     /// Seal the archive, answer, and stop.
     Seal { reply: Sender<Result<SealInfo, String>> },
 }
@@ -56,9 +56,9 @@ impl Archiver {
 
     /// Queues a finished episode; its bytes count toward the backlog until
     /// it is written.
-    pub fn append(&self, steps: StepBuf, pid: u32) {
+    pub fn append(&self, steps: StepBuf, pid: u32, origin: u64) {
         self.shared.archive.backlog.fetch_add(steps.bytes() as u64, Ordering::AcqRel);
-        if self.tx.send(ArchiveCmd::Episode { steps, pid }).is_err() {
+        if self.tx.send(ArchiveCmd::Episode { steps, pid, origin }).is_err() {
             // The thread is gone (it only stops after sealing): say so.
             self.shared.archive.fail("the archive writer has stopped".into());
         }
@@ -123,9 +123,9 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
     let mut log = LossLog { name: name.clone(), spell: 0, unlogged: 0, logged_at: None };
     while let Ok(cmd) = rx.recv() {
         match cmd {
-            ArchiveCmd::Episode { mut steps, pid } => {
+            ArchiveCmd::Episode { mut steps, pid, origin } => {
                 let bytes = steps.bytes() as u64;
-                let r = append(&mut writer, &dir, &steps, pid, sync);
+                let r = append(&mut writer, &dir, &steps, pid, origin, sync);
                 let a = &shared.archive;
                 match r {
                     Ok((episodes, total)) => {
@@ -160,14 +160,13 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
 }
 
 /// Appends one episode; returns the archive's committed (episodes, steps).
-/// Appends one episode; returns the archive's committed (episodes, steps).
 /// After an I/O error the writer is reopened (recovery settles whether the
 /// episode was committed) and the append tried once more; a writer that
 /// could not be reopened is reopened at the next episode, so that the
 /// archive takes episodes again once the disk has room.
-fn append(writer: &mut Option<ArchiveWriter>, dir: &std::path::Path, steps: &StepBuf, pid: u32, sync: bool) -> Result<(u64, u64), String> {
+fn append(writer: &mut Option<ArchiveWriter>, dir: &std::path::Path, steps: &StepBuf, pid: u32, origin: u64, sync: bool) -> Result<(u64, u64), String> {
     let before = match writer.as_mut() {
-        Some(archive) => match archive.append_episode(&steps.as_steps(), pid) {
+        Some(archive) => match archive.append_episode_from(&steps.as_steps(), pid, origin) {
             Ok(_) => return Ok((archive.episodes(), archive.steps())),
             Err(_) => Some(archive.episodes()),
         },
@@ -175,7 +174,7 @@ fn append(writer: &mut Option<ArchiveWriter>, dir: &std::path::Path, steps: &Ste
     };
     *writer = None;
     let (mut w, _) = ArchiveWriter::reopen(dir, WriterOptions { sync, fault: None }).map_err(|e| format!("cannot reopen the archive: {e}"))?;
-    let r = if before.is_some_and(|b| w.episodes() > b) { Ok(()) } else { w.append_episode(&steps.as_steps(), pid).map(|_| ()) };
+    let r = if before.is_some_and(|b| w.episodes() > b) { Ok(()) } else { w.append_episode_from(&steps.as_steps(), pid, origin).map(|_| ()) };
     let counts = (w.episodes(), w.steps());
     *writer = Some(w);
     r.map(|_| counts).map_err(|e| e.to_string())

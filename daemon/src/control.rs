@@ -297,7 +297,12 @@ impl Control {
         let id = e.shared.archive_id.clone();
         let dir = self.root.join("archives").join(&id);
         let unsealed = self.unsealed.clone();
+        let root = self.root.clone();
         let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
+            // Closed: whatever came of the seal, a later start does not
+            // resume it (an archive left unsealed is sealed then). Removed
+            // after the seal, which is what needs the disk's room.
+            crate::live::remove(&root, &id);
             let seal = r.map_err(|why| {
                 eprintln!("raed: experiment {name} closed, but its archive {id} could not be sealed: {why} (close it again once the disk has room)");
                 lock(&unsealed).insert(name.clone(), (dir, why.clone()));
@@ -415,14 +420,43 @@ impl Control {
         crate::limiter::validate(&spec.rate).map_err(|e| anyhow!("rate limits: {e}"))?;
         let limiter = Limiter::new(spec.rate.clone(), spec.schedule.uses_online());
         let exp = experiment::create(&self.root, &self.settings.shm_dir, spec, sources, self.settings.sync, limiter).map_err(|e| anyhow!(e))?;
+        let shared = self.adopt(exp)?;
+        eprintln!("raed: experiment {} created (archive {})", shared.name(), shared.archive_id);
+        Ok(json!({ "name": shared.name(), "archive": shared.archive_id, "ring": shared.ring_path.display().to_string() }))
+    }
+
+    /// Hands a new or resumed experiment to the ingest thread and serves it.
+    fn adopt(&mut self, exp: experiment::NewExperiment) -> Result<Arc<ExpShared>> {
         let shared = exp.shared.clone();
         let (tx, rx) = crossbeam_channel::bounded(1);
         self.ingest.send(IngestCmd::Add { exp: Box::new(exp), reply: tx }).map_err(|_| anyhow!("the ingest thread has stopped"))?;
         wait_reply(&rx, "ingest")?;
-        let v = json!({ "name": shared.name(), "archive": shared.archive_id, "ring": shared.ring_path.display().to_string() });
-        eprintln!("raed: experiment {} created (archive {})", shared.name(), shared.archive_id);
-        self.experiments.insert(shared.name().to_string(), Entry { shared, history: VecDeque::new() });
-        Ok(v)
+        self.experiments.insert(shared.name().to_string(), Entry { shared: shared.clone(), history: VecDeque::new() });
+        Ok(shared)
+    }
+
+    /// Resumes an experiment a crashed daemon left open (before this daemon
+    /// serves any request): its actors and learners reconnect to it.
+    pub fn resume(&mut self, rec: &crate::live::LiveRecord) -> Result<()> {
+        let spec = &rec.spec;
+        if self.experiments.contains_key(&spec.name) {
+            bail!("another open archive of experiment `{}` was resumed first", spec.name);
+        }
+        self.settings.budget.check(&format!("experiment `{}`", spec.name)).map_err(|e| anyhow!(e))?;
+        crate::limiter::validate(&spec.rate).map_err(|e| anyhow!("rate limits: {e}"))?;
+        let limiter = Limiter::new(spec.rate.clone(), spec.schedule.uses_online());
+        let (exp, recovery) = experiment::resume(&self.root, &self.settings.shm_dir, rec, self.settings.sync, limiter).map_err(|e| anyhow!(e))?;
+        let ring = exp.resumed.as_ref().map_or(0, |_| exp.ring.committed());
+        let shared = self.adopt(exp)?;
+        eprintln!(
+            "raed: experiment {} resumed (archive {}: {} episodes, {} steps kept, {} uncommitted bytes cut; {ring} steps back in the ring)",
+            shared.name(),
+            shared.archive_id,
+            recovery.episodes,
+            recovery.steps,
+            recovery.bytes_cut
+        );
+        Ok(())
     }
 
     fn open_stream(&mut self, spec: StreamSpec) -> Result<Value> {

@@ -37,9 +37,17 @@ type Held = (Result<ChunkHeader, WireError>, Sample<Svc, [u8], ()>);
 
 /// An episode being received: its ring key and its steps so far.
 struct OpenEpisode {
+    /// (actor, episode).
+    id: (u64, u64),
     key: u64,
     pid: u32,
     steps: StepBuf,
+    /// Its origin key (actor and episode), recorded in the archive.
+    origin: u64,
+    /// The archive already holds it (an actor sent it again after a crash
+    /// of the daemon): its steps are checked and acknowledged, and go
+    /// neither to the ring nor to the archive.
+    duplicate: bool,
 }
 
 /// One experiment's ingest: its steps, feedback and params services, its
@@ -73,6 +81,15 @@ pub struct Ingest {
     /// The last chunk sequence number taken from each actor.
     last_seq: HashMap<u64, u64>,
     receive_error_logged: bool,
+    /// Origins of the episodes the archive held when the experiment was
+    /// resumed (empty for a new one).
+    origins: std::collections::HashSet<u64>,
+    /// Per actor, its finished episodes not yet known to be archived:
+    /// (episode, the number of episodes submitted once it was).
+    finished: HashMap<u64, VecDeque<(u64, u64)>>,
+    /// Per actor, the last episode known to be handled by the archive
+    /// writer (acknowledged as `archived`: the writer may forget it).
+    archived: HashMap<u64, u64>,
 }
 
 fn pub_sub(node: &Node<Svc>, name: &str, publishers: usize, subscribers: usize, lossless: bool, history: usize) -> Result<PortFactory<Svc, [u8], ()>, String> {
@@ -95,7 +112,9 @@ fn pub_sub(node: &Node<Svc>, name: &str, publishers: usize, subscribers: usize, 
 impl Ingest {
     /// Creates the experiment's services on this thread's node.
     fn new(node: &Node<Svc>, exp: NewExperiment) -> Result<Ingest, String> {
-        let NewExperiment { shared, ring, archiver } = exp;
+        let NewExperiment { shared, ring, archiver, resumed } = exp;
+        let resumed = resumed.unwrap_or_default();
+        let stats = IngestStats { steps: resumed.steps, episodes: resumed.episodes, ..IngestStats::default() };
         let name = shared.spec.name.clone();
         let steps_svc = pub_sub(node, &names::steps(&name), raed_client::ipc::MAX_ACTORS, 1, true, 0)?;
         let subscriber = create_cleaning_stale(node, || steps_svc.subscriber_builder().buffer_size(64).create()).map_err(|e| format!("steps subscriber: {e:?}"))?;
@@ -118,12 +137,15 @@ impl Ingest {
             ring,
             archiver,
             open: HashMap::new(),
-            next_key: 0,
-            stats: IngestStats::default(),
+            next_key: resumed.ring_keys,
+            stats,
             submitted: 0,
             actors: HashMap::new(),
             last_seq: HashMap::new(),
             receive_error_logged: false,
+            origins: resumed.origins,
+            finished: HashMap::new(),
+            archived: HashMap::new(),
         })
     }
 
@@ -225,12 +247,31 @@ impl Ingest {
         }
         // Acknowledge what was taken: writers keep a bounded window in flight.
         for (actor, seq) in acked {
-            let msg = serde_json::json!({ "actor": actor, "taken": seq }).to_string();
-            if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
-                let _ = s.write_from_slice(msg.as_bytes()).send();
-            }
+            self.acknowledge(actor, seq);
         }
         taken
+    }
+
+    /// Tells `actor` that its chunks up to `seq` are taken and, where
+    /// known, up to which episode the archive writer has handled its
+    /// episodes (what it may stop keeping for a resend after a crash).
+    fn acknowledge(&mut self, actor: u64, seq: u64) {
+        let done = self.shared.archive.done.load(Ordering::Acquire);
+        if let Some(q) = self.finished.get_mut(&actor) {
+            while let Some(&(episode, need)) = q.front().filter(|(_, need)| *need <= done) {
+                let _ = need;
+                self.archived.insert(actor, episode);
+                q.pop_front();
+            }
+        }
+        let msg = match self.archived.get(&actor) {
+            Some(e) => serde_json::json!({ "actor": actor, "taken": seq, "archived": e }),
+            None => serde_json::json!({ "actor": actor, "taken": seq }),
+        }
+        .to_string();
+        if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
+            let _ = s.write_from_slice(msg.as_bytes()).send();
+        }
     }
 
     /// Hands the counters to the other threads, a burst's effects whole.
@@ -305,26 +346,40 @@ impl Ingest {
             self.reject_in_episode(id, h.seq, "out of order", why);
             return 0;
         }
-        let key = match self.open.get(&id) {
-            Some(e) => e.key,
+        let origin = raed_client::wire::episode_origin(h.actor, h.episode);
+        let (key, duplicate) = match self.open.get(&id) {
+            Some(e) => (e.key, e.duplicate),
+            None if self.origins.contains(&origin) => (0, true),
             None => {
                 self.next_key += 1;
-                self.next_key
+                (self.next_key, false)
             }
         };
         // The ring validates flags, sizes and rewards whole; a rejected
-        // chunk leaves ring and archive untouched.
-        if let Err(e) = self.ring.append(key, &steps) {
-            self.reject_in_episode(id, h.seq, "invalid steps", e.to_string());
+        // chunk leaves ring and archive untouched. An episode the archive
+        // already holds is only checked.
+        let checked = if duplicate { steps.check(&self.schema).map_err(|e| e.to_string()) } else { self.ring.append(key, &steps).map_err(|e| e.to_string()) };
+        if let Err(e) = checked {
+            self.reject_in_episode(id, h.seq, "invalid steps", e);
             return 0;
         }
         let n = steps.len as u64;
+        if duplicate {
+            let ep = self.open.entry(id).or_insert_with(|| OpenEpisode { id, key, pid: h.pid, steps: StepBuf::new(&self.schema), origin, duplicate });
+            ep.steps.extend_from(&steps);
+            if ep.steps.last_flags().is_some_and(|f| f & FLAG_LAST != 0) {
+                if let Some(ep) = self.open.remove(&id) {
+                    self.finish(ep, false, true);
+                }
+            }
+            return 0;
+        }
         self.stats.chunks += 1;
         self.stats.steps += n;
         self.stats.bytes += steps.columns.iter().map(|c| c.len() as u64).sum::<u64>();
         let ep = match self.open.entry(id) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-            std::collections::hash_map::Entry::Vacant(e) => e.insert(OpenEpisode { key, pid: h.pid, steps: self.archiver.staging(&self.schema) }),
+            std::collections::hash_map::Entry::Vacant(e) => e.insert(OpenEpisode { id, key, pid: h.pid, steps: self.archiver.staging(&self.schema), origin, duplicate }),
         };
         ep.steps.extend_from(&steps);
         if ep.steps.last_flags().is_some_and(|f| f & FLAG_LAST != 0) {
@@ -339,6 +394,14 @@ impl Ingest {
     /// step already carries its end; otherwise it ends now (`terminal` or
     /// truncated).
     fn finish(&mut self, mut ep: OpenEpisode, terminal: bool, flagged: bool) {
+        let (actor, episode) = ep.id;
+        if ep.duplicate {
+            // The archive has it: acknowledged as archived once what was
+            // submitted before it is.
+            self.stats.duplicates_skipped += 1;
+            self.finished.entry(actor).or_default().push_back((episode, self.submitted));
+            return;
+        }
         if !flagged {
             self.ring.end_episode(ep.key, terminal);
             let f = ep.steps.last_flags().unwrap_or(0) | FLAG_LAST | if terminal { FLAG_TERMINAL } else { 0 };
@@ -346,7 +409,8 @@ impl Ingest {
         }
         self.stats.episodes += 1;
         self.submitted += 1;
-        self.archiver.append(ep.steps, ep.pid);
+        self.finished.entry(actor).or_default().push_back((episode, self.submitted));
+        self.archiver.append(ep.steps, ep.pid, ep.origin);
     }
 
     /// Repeats the latest acknowledgement of every actor seen in the last
@@ -359,10 +423,7 @@ impl Ingest {
             .filter_map(|(a, _)| self.last_seq.get(a).map(|s| (*a, *s)))
             .collect();
         for (actor, seq) in recent {
-            let msg = serde_json::json!({ "actor": actor, "taken": seq }).to_string();
-            if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
-                let _ = s.write_from_slice(msg.as_bytes()).send();
-            }
+            self.acknowledge(actor, seq);
         }
     }
 
@@ -408,6 +469,8 @@ impl Ingest {
         self.actors.retain(|_, t| t.elapsed() < Duration::from_secs(60));
         let actors = &self.actors;
         self.last_seq.retain(|a, _| actors.contains_key(a));
+        self.finished.retain(|a, _| actors.contains_key(a));
+        self.archived.retain(|a, _| actors.contains_key(a));
         self.publish();
     }
 

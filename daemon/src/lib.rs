@@ -32,6 +32,7 @@ pub mod dispatch;
 pub mod experiment;
 pub mod ingest;
 pub mod limiter;
+pub mod live;
 pub mod root;
 pub mod settings;
 pub mod status;
@@ -54,7 +55,16 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     if settings.shm_dir.as_os_str().is_empty() {
         settings.shm_dir = runtime.dir.clone();
     }
-    root::recover_archives(root)?;
+    // Experiments a crashed daemon left open are resumed (their archives
+    // reopened, not sealed) unless `--no-resume`; every other open archive
+    // is recovered and sealed.
+    let mut resumable = live::open_records(root);
+    if !settings.resume {
+        resumable.iter().for_each(|r| live::remove(root, &r.archive_id));
+        resumable.clear();
+    }
+    let keep: Vec<&str> = resumable.iter().map(|r| r.archive_id.as_str()).collect();
+    root::recover_archives(root, &keep)?;
     root::remove_dead_rings(&settings.shm_dir);
     let stop = Arc::new(AtomicBool::new(false));
     let (ingest, ingest_thread) = ingest::spawn(root, settings.clone(), stop.clone()).map_err(|e| anyhow!("cannot start the ingest thread: {e}"))?;
@@ -69,6 +79,13 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
             return Err(e);
         }
     };
+    for rec in &resumable {
+        if let Err(e) = control.resume(rec) {
+            eprintln!("raed: cannot resume experiment {} (archive {}): {e:#}; sealing its archive", rec.spec.name, rec.archive_id);
+            root::recover_one(&raed_client::archive::archive_dir(root, &rec.archive_id));
+            live::remove(root, &rec.archive_id);
+        }
+    }
     eprintln!(
         "raed: daemon {} on {} (control service {}, {} sampler workers)",
         std::process::id(),
@@ -83,6 +100,8 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
         Ok(seals) => {
             for (name, r) in seals {
                 let id = control.experiments.get(&name).map(|e| e.shared.archive_id.clone()).unwrap_or_default();
+                // A clean stop closes: nothing is resumed after it.
+                live::remove(root, &id);
                 match r {
                     Ok(seal) => eprintln!("raed: {name}: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps),
                     Err(err) => eprintln!("raed: {name}: archive {id} not sealed: {err} (recovered at the next start)"),

@@ -9,7 +9,7 @@
 
 mod tools;
 
-use tools::{archives, bench, benchipc, benchpeers, demo, expcmd, report, study};
+use tools::{archives, bench, benchipc, benchpeers, demo, expcmd, report, soak, study};
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -79,7 +79,14 @@ enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// (internal) A worker process of `raed bench --ipc`.
+    /// The reliability soak (not in CI): actors and learners on a scratch
+    /// root, one process (the daemon included) killed and started again
+    /// every ~20 s; at the end, every episode the daemon acknowledged must
+    /// be in the archive exactly once with its bytes, nothing left in
+    /// /dev/shm, and the daemon's footprint flat. Prints a JSON report;
+    /// exit code 1 when a check fails.
+    Soak(soak::SoakArgs),
+    /// (internal) A worker process of `raed bench --ipc` and `raed soak`.
     #[command(hide = true)]
     BenchRole { args: Vec<String> },
     /// Measure sampling of 5-step batches from an archive and a ring, beside
@@ -146,7 +153,9 @@ fn main() -> ExitCode {
             })
         }
         Command::Report { dirs, out } => report::run(&dirs, out.as_deref()).map(|_| ExitCode::SUCCESS),
+        Command::Soak(args) => soak::run(&args),
         Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => benchpeers::role(&args),
+        Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("soak-")) => soak::role(&args),
         Command::BenchRole { args } => benchipc::role(&args),
     };
     match result {

@@ -46,24 +46,25 @@ pub fn lock_root(root: &Path) -> Result<std::fs::File> {
 }
 
 /// Recovers and seals the archives of experiments a crashed daemon left
-/// open (anything past the last committed record is cut).
-pub fn recover_archives(root: &Path) -> Result<()> {
+/// open (anything past the last committed record is cut), but those of
+/// `keep` (ids of archives whose experiments are resumed).
+pub fn recover_archives(root: &Path, keep: &[&str]) -> Result<()> {
     for dir in archive::list_archive_dirs(root)? {
-        if dir.join(archive::SEAL_FILE).exists() {
+        let id = dir.file_name().and_then(|f| f.to_str()).unwrap_or_default();
+        if dir.join(archive::SEAL_FILE).exists() || keep.contains(&id) {
             continue;
         }
-        match ArchiveWriter::recover_and_seal(&dir) {
-            Ok((rec, seal)) => eprintln!(
-                "raed: recovered {}: {} episodes, {} steps kept, {} uncommitted bytes cut",
-                dir.display(),
-                seal.episodes,
-                seal.steps,
-                rec.bytes_cut
-            ),
-            Err(e) => eprintln!("raed: cannot recover {}: {e}", dir.display()),
-        }
+        recover_one(&dir);
     }
     Ok(())
+}
+
+/// Recovers and seals one archive a crashed writer left open.
+pub fn recover_one(dir: &Path) {
+    match ArchiveWriter::recover_and_seal(dir) {
+        Ok((rec, seal)) => eprintln!("raed: recovered {}: {} episodes, {} steps kept, {} uncommitted bytes cut", dir.display(), seal.episodes, seal.steps, rec.bytes_cut),
+        Err(e) => eprintln!("raed: cannot recover {}: {e}", dir.display()),
+    }
 }
 
 /// Removes the rings (`raed-<pid>-<n>-<experiment>`) of daemons that died

@@ -40,6 +40,11 @@ pub struct StartArgs {
     /// experiments and streams (default: the kernel's vm.max_map_count).
     #[arg(long)]
     pub max_mappings: Option<usize>,
+    /// Seal the archives of experiments a crashed daemon left open instead
+    /// of resuming those experiments (by default a start after a crash
+    /// resumes them, so their actors and learners reconnect).
+    #[arg(long)]
+    pub no_resume: bool,
 }
 
 /// The config file: every key is also a flag.
@@ -54,6 +59,7 @@ struct FileConfig {
     sampler_workers: Option<usize>,
     archive_backlog_mib: Option<u64>,
     max_mappings: Option<usize>,
+    resume: Option<bool>,
 }
 
 #[derive(Debug, Clone)]
@@ -68,6 +74,9 @@ pub struct Settings {
     pub workers: usize,
     pub archive_backlog: u64,
     pub budget: crate::budget::Budget,
+    /// Resume the experiments a crashed daemon left open (`--no-resume`:
+    /// seal them).
+    pub resume: bool,
 }
 
 /// Most sampler workers (more gain nothing on any machine this runs on).
@@ -118,6 +127,7 @@ impl Settings {
             workers,
             archive_backlog: backlog << 20,
             budget: crate::budget::Budget::at_start(max_mappings),
+            resume: !args.no_resume && file.resume.unwrap_or(true),
         })
     }
 }

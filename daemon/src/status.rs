@@ -40,6 +40,7 @@ pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Valu
         "chunks": v.stats.chunks,
         "episodes": v.stats.episodes,
         "episodes_truncated_by_dead_actors": v.stats.episodes_truncated_by_dead_actors,
+        "duplicates_skipped": v.stats.duplicates_skipped,
         "archived_episodes": x.archive.episodes.load(Ordering::Acquire),
         "archived_steps": x.archive.steps.load(Ordering::Acquire),
         "archive_backlog_bytes": x.archive.backlog.load(Ordering::Acquire),

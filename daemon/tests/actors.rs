@@ -233,6 +233,8 @@ fn rae_actor_and_rae_learner_notice_a_killed_daemon() {
             .arg(root.path())
             .args(["-x", "gone", "--task", "cartpole.balance"])
             .args(args)
+            // A second for a new daemon, then they give up.
+            .env("RAED_RECONNECT_S", "1")
             .stdout(std::process::Stdio::null())
             .stderr(std::process::Stdio::piped())
             .spawn()

@@ -20,7 +20,7 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{child, result_of, Daemon, Root, WATCHDOG};
+use common::{child, child_with_env, result_of, Daemon, Root, WATCHDOG};
 
 
 /// Steps of synthetic episode `ep` (1 to 45).
@@ -132,8 +132,9 @@ fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
             std::thread::sleep(p);
         }
     }
+    let (reconnects, resent) = (w.reconnects, w.chunks_resent);
     w.close().unwrap();
-    serde_json::json!({ "steps": steps })
+    serde_json::json!({ "steps": steps, "reconnects": reconnects, "chunks_resent": resent })
 }
 
 /// Checks every item of a batch against the reference (the values the
@@ -186,17 +187,29 @@ fn open_stream_with(root: &Path, exp: &str, b: usize, seed: u64, selectors: Sele
 /// priority update for every item it receives (a function of the item's
 /// key and the batch index), then waits until the daemon has accounted
 /// for every update it sent.
+///
+/// With `reconnect`, it goes on past `batches` until its stream has been
+/// opened again on a new daemon, and then for `batches` more.
 fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
     let (exp, batches, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
     let want_offline: i64 = args[4].parse().unwrap();
     let per = args.get(5).is_some_and(|a| a == "per");
+    let reconnect = args.iter().any(|a| a == "reconnect");
     let selectors = if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
     let mut stream = open_stream_with(root, exp, b, seed, selectors);
     let (mut off, mut on, mut digest, mut env_steps, mut sent) = (0u64, 0u64, 0u64, 0u64, 0u64);
-    for k in 0..batches {
+    let (mut k, mut after) = (0u64, 0u64);
+    let until = Instant::now() + WATCHDOG;
+    while k < batches || (reconnect && (stream.reconnects == 0 || after < batches)) {
+        assert!(Instant::now() < until, "the stream was not opened again on a new daemon");
+        let before = stream.reconnects;
         let got = stream.next().unwrap();
-        assert!(got.env_steps >= env_steps, "the experiment's env steps went back: {} after {env_steps}", got.env_steps);
+        // A resumed experiment counts what its archive holds: the steps of
+        // episodes in flight at the crash are no longer counted.
+        assert!(got.env_steps >= env_steps || stream.reconnects > before, "the experiment's env steps went back: {} after {env_steps}", got.env_steps);
         env_steps = got.env_steps;
+        after += u64::from(stream.reconnects > 0);
+        k += 1;
         off += u64::from(got.offline);
         on += u64::from(got.online);
         digest = digest.wrapping_mul(1_000_003).wrapping_add(check_batch(&got, b, want_offline));
@@ -234,7 +247,7 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted })
+    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted, "reconnects": stream.reconnects, "batches": k })
 }
 
 fn unix_ms() -> u64 {
@@ -388,10 +401,11 @@ fn killed_actor_learner_and_daemon() {
     // A fresh learner is served.
     let v = result_of(child("learner", root.path(), &["run".into(), "5".into(), "16".into(), "2".into(), "0".into()]));
     assert_eq!(v["online"].as_u64(), Some(80));
-    // The daemon is killed: no committed data lost; a restart recovers it.
+    // The daemon is killed: no committed data lost; a restart that does
+    // not resume the experiment recovers and seals its archive.
     drop(c);
     drop(d);
-    let d = Daemon::start(root.path());
+    let d = Daemon::start_with(root.path(), &["--no-resume"]);
     let a = Archive::open(&archive::archive_dir(root.path(), &id)).unwrap();
     assert!(a.is_sealed() && a.seal().unwrap().recovered);
     // Actor 7's first episode and its truncated second, actor 8's four.
@@ -826,8 +840,10 @@ fn a_killed_daemon_is_noticed_by_its_actors_and_learners() {
     let c = d.control();
     c.call(&ControlRequest::CreateExperiment(spec("dead", Selection::default(), Schedule::OnlineOnly))).unwrap();
     drop(c);
-    let actor = child("actor", root.path(), &["dead".into(), "3".into(), "100000".into(), "pace=20".into()]);
-    let learner = child("learner", root.path(), &["dead".into(), "100000000".into(), "8".into(), "1".into(), "-1".into()]);
+    // They wait a second for a new daemon, then give up.
+    let env = [("RAED_RECONNECT_S", "1")];
+    let actor = child_with_env("actor", root.path(), &["dead".into(), "3".into(), "100000".into(), "pace=20".into()], &env);
+    let learner = child_with_env("learner", root.path(), &["dead".into(), "100000000".into(), "8".into(), "1".into(), "-1".into()], &env);
     // Both under way: data in, a batch out.
     let until = Instant::now() + WATCHDOG;
     loop {
@@ -848,6 +864,56 @@ fn a_killed_daemon_is_noticed_by_its_actors_and_learners() {
         eprintln!("the {name} exited {:?} after the daemon's death", killed.elapsed());
         assert!(!status.success(), "the {name} cannot have finished its work");
     }
+}
+
+/// A daemon killed with SIGKILL while actors publish and a learner samples,
+/// and a new one started on the root: it resumes the experiment in the
+/// same archive, the actors reconnect and send again what the dead daemon
+/// had not archived, the learner's stream opens again and its items still
+/// match the data. At the close, every episode of every actor is in the
+/// archive exactly once, with its values.
+#[test]
+fn a_restarted_daemon_resumes_the_experiment_and_its_clients_reconnect() {
+    let root = Root::new();
+    let mut d = Daemon::start(root.path());
+    let c = d.control();
+    let created = c.call(&ControlRequest::CreateExperiment(spec("re", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let id = created["archive"].as_str().unwrap().to_string();
+    drop(c);
+    let actors: Vec<(u64, Child)> = (0..3u64).map(|a| (a, child("actor", root.path(), &["re".into(), a.to_string(), "120".into(), "pace=15".into()]))).collect();
+    let learner = child("learner", root.path(), &["re".into(), "40".into(), "16".into(), "5".into(), "-1".into(), "reconnect".into()]);
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let s = d.control().call(&ControlRequest::Status).unwrap();
+        let e = &s["experiments"][0];
+        if e["episodes"].as_u64().unwrap_or(0) >= 30 && e["batches_served"].as_u64().unwrap_or(0) > 0 {
+            break;
+        }
+        assert!(Instant::now() < until, "nothing happened: {s}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    let d = Daemon::start(root.path());
+    let v = result_of(learner);
+    assert_eq!(v["reconnects"].as_u64(), Some(1), "{v}");
+    for (a, kid) in actors {
+        let r = result_of(kid);
+        assert_eq!(r["reconnects"].as_u64(), Some(1), "actor {a}: {r}");
+    }
+    let c = d.control();
+    let s = c.call(&ControlRequest::Status).unwrap();
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "re".into() }).unwrap();
+    assert_eq!(closed["archive"].as_str(), Some(id.as_str()), "the experiment went on in its archive");
+    let n = check_archive(root.path(), &id, &[(0, 120), (1, 120), (2, 120)]);
+    assert_eq!(n, 360, "{s}");
+    let a = Archive::open(&archive::archive_dir(root.path(), &id)).unwrap();
+    assert!(a.is_sealed() && !a.seal().unwrap().recovered);
+    assert!(a.records().unwrap().iter().all(|r| r.origin != 0));
+    assert!(!root.path().join("live").join(format!("{id}.json")).exists(), "the live record outlived the seal");
+    drop(c);
+    d.stop();
 }
 
 /// A uid with no account: what another local user of the workstation runs as.

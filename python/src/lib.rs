@@ -45,7 +45,7 @@ fn err(e: IpcError) -> PyErr {
     let msg = e.to_string();
     match e {
         IpcError::NoDaemon { .. } => NoDaemonError::new_err(msg),
-        IpcError::DaemonGone { .. } => DaemonGoneError::new_err(msg),
+        IpcError::DaemonGone { .. } | IpcError::DaemonNotBack { .. } => DaemonGoneError::new_err(msg),
         IpcError::Refused(_) => RefusedError::new_err(msg),
         IpcError::StreamClosed(_) => StreamClosedError::new_err(msg),
         IpcError::NoBatch { .. } => NoBatchError::new_err(msg),

@@ -115,7 +115,9 @@ def test_writer_after_close(daemon):
         w.append(x=np.zeros(3, np.float32), action=[0.0])
 
 
-def test_a_killed_daemon_is_noticed_mid_stream(daemon):
+def test_a_killed_daemon_is_noticed_mid_stream(daemon, monkeypatch):
+    # Streams and writers wait this long for a new daemon (default 30 s).
+    monkeypatch.setenv("RAED_RECONNECT_S", "1")
     c = daemon.client()
     c.create_experiment("k", SCHEMA, min_size=10_000, max_wait_ms=60_000)
     fill(c, "k", episodes=1)

@@ -50,9 +50,9 @@ pub const REC_COMMIT_US: usize = REC_RETURN + 8;
 pub const REC_ACTOR: usize = REC_COMMIT_US + 8;
 pub const REC_END: usize = REC_ACTOR + 4;
 pub const REC_DATA_CRC: usize = REC_END + 4;
-pub const REC_RESERVED: usize = REC_DATA_CRC + 4;
+pub const REC_ORIGIN: usize = REC_DATA_CRC + 4;
 pub const REC_CRC: usize = RECORD_LEN - 4;
-const _: () = assert!(REC_RESERVED <= REC_CRC);
+const _: () = assert!(REC_ORIGIN + 8 <= REC_CRC);
 
 /// How an episode ended, as stored in a record's `end` word.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
@@ -220,6 +220,12 @@ pub struct EpisodeRecord {
     /// CRC-32C of the episode's entry in `sums.bin` (its per-column
     /// checksums), which ties that entry to this record.
     pub data_crc: u32,
+    /// The episode's origin: a key its writer gave it (raed's daemon: a
+    /// hash of the actor writer's id and episode number), by which a
+    /// daemon resuming the archive after a crash recognises an episode an
+    /// actor sends again. 0: none given (archives written before the key
+    /// existed read it as 0).
+    pub origin: u64,
 }
 
 impl EpisodeRecord {
@@ -233,6 +239,7 @@ impl EpisodeRecord {
         put_u32(&mut b, REC_ACTOR, self.actor);
         put_u32(&mut b, REC_END, self.end.code());
         put_u32(&mut b, REC_DATA_CRC, self.data_crc);
+        put_u64(&mut b, REC_ORIGIN, self.origin);
         let crc = record_crc(&b, tag);
         put_u32(&mut b, REC_CRC, crc);
         b
@@ -263,6 +270,7 @@ impl EpisodeRecord {
             actor: u32_at(b, REC_ACTOR),
             end,
             data_crc: u32_at(b, REC_DATA_CRC),
+            origin: u64_at(b, REC_ORIGIN),
         })
     }
 }
@@ -302,9 +310,11 @@ mod tests {
             actor: 3,
             end: EpisodeEnd::Truncated,
             data_crc: 99,
+            origin: 0x0123_4567_89ab_cdef,
         };
         let b = r.encode(1);
         assert_eq!(EpisodeRecord::decode(&b, 1).unwrap(), r);
+        assert_eq!(b[REC_ORIGIN..REC_ORIGIN + 8], r.origin.to_le_bytes());
         assert_eq!(EpisodeRecord::decode(&b, 2).unwrap_err().0, REC_CRC);
         assert_eq!(decode_table_header(&encode_table_header(INDEX_MAGIC, RECORD_LEN as u32, 5), INDEX_MAGIC, RECORD_LEN as u32).unwrap(), 5);
         assert!(decode_table_header(&encode_table_header(SUMS_MAGIC, 8, 5), INDEX_MAGIC, 8).is_err());

@@ -417,17 +417,23 @@ impl ArchiveWriter {
     /// and the writer refuses further appends until reopened with
     /// [`ArchiveWriter::reopen`], which settles the question.
     pub fn append_episode(&mut self, steps: &Steps<'_>, actor: u32) -> Result<EpisodeRecord, ArchiveError> {
+        self.append_episode_from(steps, actor, 0)
+    }
+
+    /// [`ArchiveWriter::append_episode`], recording the episode's `origin`
+    /// key in its record (see [`EpisodeRecord::origin`]).
+    pub fn append_episode_from(&mut self, steps: &Steps<'_>, actor: u32, origin: u64) -> Result<EpisodeRecord, ArchiveError> {
         if self.poisoned {
             return Err(ArchiveError::Poisoned { path: self.dir.clone() });
         }
         let (end, ret) = check_episode(&self.meta.schema, steps)?;
         self.poisoned = true;
-        let rec = self.write_episode(steps, actor, end, ret)?;
+        let rec = self.write_episode(steps, actor, origin, end, ret)?;
         self.poisoned = false;
         Ok(rec)
     }
 
-    fn write_episode(&mut self, steps: &Steps<'_>, actor: u32, end: EpisodeEnd, ret: f64) -> Result<EpisodeRecord, ArchiveError> {
+    fn write_episode(&mut self, steps: &Steps<'_>, actor: u32, origin: u64, end: EpisodeEnd, ret: f64) -> Result<EpisodeRecord, ArchiveError> {
         let first = self.steps;
         let n = steps.len as u64;
         let mut sums = Vec::with_capacity(self.columns.len());
@@ -452,6 +458,7 @@ impl ArchiveWriter {
             actor,
             end,
             data_crc: crc32c::crc32c(&entry),
+            origin,
         };
         self.index
             .write_at(&rec.encode(self.tag), (HEADER_LEN + self.episodes as usize * RECORD_LEN) as u64)?;

@@ -2,6 +2,17 @@
 //! Each step's fields are written straight into a loaned shared-memory
 //! chunk (columnar, see [`crate::wire`]); a full chunk, an episode end or a
 //! flush sends it. Nothing is serialised.
+//!
+//! **Reconnection.** A writer keeps a private copy of every chunk of the
+//! episodes the daemon has not yet said are archived (at most
+//! [`DEFAULT_RESEND_LIMIT`] bytes; see [`ActorWriter::set_resend_limit`]).
+//! When its daemon dies, the writer waits for a new daemon on the root
+//! (up to [`super::reconnect_wait`]), which resumes the experiment from
+//! its archive, and sends those chunks again: the new daemon skips the
+//! episodes its archive already holds (by their origin key), so every
+//! episode is archived once. An episode in flight whose copy outgrew the
+//! limit cannot be sent whole: it is truncated there, and its remaining
+//! steps go on as a new episode.
 
 use super::control::{Control, ControlRequest, WriterInfo};
 use super::{ipc_err, service_name, IpcError, Svc};
@@ -14,6 +25,7 @@ use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use std::mem::MaybeUninit;
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -28,7 +40,66 @@ pub const WINDOW: u64 = 32;
 /// How long a send waits for the daemon to take a chunk before failing.
 pub const DEFAULT_SEND_TIMEOUT: Duration = Duration::from_secs(30);
 
+/// Most bytes of chunk copies a writer keeps for a resend after a crash of
+/// the daemon (the episodes not yet archived: typically the one in
+/// flight).
+pub const DEFAULT_RESEND_LIMIT: usize = 256 << 20;
+
 type Chunk = SampleMutUninit<Svc, [MaybeUninit<u8>], ()>;
+
+/// A sent chunk kept for a resend: its episode and its bytes.
+struct Kept {
+    episode: u64,
+    bytes: Vec<u8>,
+}
+
+/// The iceoryx2 side of a writer, made again on reconnection.
+struct Ports {
+    node: Node<Svc>,
+    publisher: Publisher<Svc, [u8], ()>,
+    rejects: Subscriber<Svc, [u8], ()>,
+}
+
+fn ports(root: &std::path::Path, info: &WriterInfo, layout: &ChunkLayout, send_timeout: Duration) -> Result<Ports, IpcError> {
+    let node = super::node(root, "raed-actor")?;
+    let svc = node
+        .service_builder(&service_name(&info.service)?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(ipc_err("open the steps service"))?;
+    let publisher = svc
+        .publisher_builder()
+        .initial_max_slice_len(layout.total_len)
+        .allocation_strategy(AllocationStrategy::Static)
+        .max_loaned_samples(2)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .set_backpressure_handler(move |i: &BackpressureInfo| {
+            if i.elapsed_time > send_timeout {
+                BackpressureAction::DiscardDataAndFail
+            } else {
+                BackpressureAction::Retry
+            }
+        })
+        .create()
+        .map_err(ipc_err("steps publisher"))?;
+    let rsvc = node
+        .service_builder(&service_name(&info.rejects)?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(ipc_err("open the rejects service"))?;
+    let rejects = rsvc.subscriber_builder().buffer_size(64).create().map_err(ipc_err("feedback subscriber"))?;
+    Ok(Ports { node, publisher, rejects })
+}
+
+/// A writer id: 64 random bits (never 0), so that writers of processes
+/// whose ids the kernel reuses never share one, nor origin keys.
+fn new_actor_id() -> u64 {
+    let mut raw = [0u8; 8];
+    let random = std::fs::File::open("/dev/urandom").and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw)).is_ok();
+    let fallback = (u64::from(std::process::id()) << 24) ^ NEXT_ACTOR.fetch_add(1, Ordering::Relaxed) ^ crate::archive::now_unix_us().rotate_left(40);
+    let id = if random { u64::from_le_bytes(raw) } else { fallback };
+    id.max(1)
+}
 
 /// Publishes steps of one experiment.
 pub struct ActorWriter {
@@ -38,9 +109,10 @@ pub struct ActorWriter {
     root: std::path::PathBuf,
     experiment: String,
     closed: bool,
-    _node: Node<Svc>,
+    // Dropped before the node (fields drop in order).
     publisher: Publisher<Svc, [u8], ()>,
     rejects: Subscriber<Svc, [u8], ()>,
+    _node: Node<Svc>,
     schema: Schema,
     layout: ChunkLayout,
     hash: u64,
@@ -58,10 +130,32 @@ pub struct ActorWriter {
     acked: Option<u64>,
     send_timeout: Duration,
     watch: super::DaemonWatch,
+    /// The first chunk sent to the current daemon (barriers ask for
+    /// nothing before it).
+    first_seq: u64,
+    /// Copies of the sent chunks of episodes not yet archived, in order.
+    kept: VecDeque<Kept>,
+    kept_bytes: usize,
+    resend_limit: usize,
+    /// Emptied copies, for reuse.
+    spare: Vec<Vec<u8>>,
+    /// The episode in flight whose copy outgrew the limit, if any.
+    uncovered: Option<u64>,
+    /// The last episode the daemon has said is archived.
+    archived: Option<u64>,
+    reconnect_wait: Duration,
     /// Chunks sent.
     pub chunks_sent: u64,
     /// Steps sent.
     pub steps_sent: u64,
+    /// Times this writer reconnected to a new daemon.
+    pub reconnects: u64,
+    /// Chunks sent again after reconnecting.
+    pub chunks_resent: u64,
+    /// Episodes truncated at a reconnection (their copy had outgrown the
+    /// resend limit), and episodes not sent again for the same reason.
+    pub episodes_truncated: u64,
+    pub episodes_unsent: u64,
 }
 
 static NEXT_ACTOR: AtomicU64 = AtomicU64::new(0);
@@ -95,34 +189,8 @@ impl ActorWriter {
 
     pub fn connect_with(control: &Control, experiment: &str, send_timeout: Duration) -> Result<ActorWriter, IpcError> {
         let info: WriterInfo = control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
-        let node = super::node(control.root(), "raed-actor")?;
-        let svc = node
-            .service_builder(&service_name(&info.service)?)
-            .publish_subscribe::<[u8]>()
-            .open()
-            .map_err(ipc_err("open the steps service"))?;
         let layout = ChunkLayout::new(&info.schema, info.chunk_steps).ok_or_else(|| IpcError::Protocol("chunk too large".into()))?;
-        let publisher = svc
-            .publisher_builder()
-            .initial_max_slice_len(layout.total_len)
-            .allocation_strategy(AllocationStrategy::Static)
-            .max_loaned_samples(2)
-            .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
-            .set_backpressure_handler(move |i: &BackpressureInfo| {
-                if i.elapsed_time > send_timeout {
-                    BackpressureAction::DiscardDataAndFail
-                } else {
-                    BackpressureAction::Retry
-                }
-            })
-            .create()
-            .map_err(ipc_err("steps publisher"))?;
-        let rsvc = node
-            .service_builder(&service_name(&info.rejects)?)
-            .publish_subscribe::<[u8]>()
-            .open()
-            .map_err(ipc_err("open the rejects service"))?;
-        let rejects = rsvc.subscriber_builder().buffer_size(64).create().map_err(ipc_err("feedback subscriber"))?;
+        let Ports { node, publisher, rejects } = ports(control.root(), &info, &layout, send_timeout)?;
         let pid = std::process::id();
         Ok(ActorWriter {
             watch: control.watch(),
@@ -136,7 +204,7 @@ impl ActorWriter {
             hash: schema_hash(&info.schema),
             schema: info.schema,
             layout,
-            actor: (u64::from(pid) << 24) | (NEXT_ACTOR.fetch_add(1, Ordering::Relaxed) & 0xff_ffff),
+            actor: new_actor_id(),
             pid,
             chunk: None,
             n: 0,
@@ -146,9 +214,49 @@ impl ActorWriter {
             rejected: Vec::new(),
             acked: None,
             send_timeout,
+            first_seq: 0,
+            kept: VecDeque::new(),
+            kept_bytes: 0,
+            resend_limit: DEFAULT_RESEND_LIMIT,
+            spare: Vec::new(),
+            uncovered: None,
+            archived: None,
+            reconnect_wait: super::reconnect_wait(),
             chunks_sent: 0,
             steps_sent: 0,
+            reconnects: 0,
+            chunks_resent: 0,
+            episodes_truncated: 0,
+            episodes_unsent: 0,
         })
+    }
+
+    /// Most bytes of chunk copies kept for a resend after a crash of the
+    /// daemon (default [`DEFAULT_RESEND_LIMIT`]; 0: keep none, so an
+    /// episode in flight at a crash is truncated and the episodes the
+    /// daemon had not archived are lost).
+    pub fn set_resend_limit(&mut self, bytes: usize) {
+        self.resend_limit = bytes;
+        self.trim_kept();
+    }
+
+    /// How long to wait for a new daemon once this one is gone (default
+    /// [`super::reconnect_wait`]; zero: fail at once with
+    /// [`IpcError::DaemonGone`]).
+    pub fn set_reconnect_wait(&mut self, wait: Duration) {
+        self.reconnect_wait = wait;
+    }
+
+    /// The last episode of this writer the daemon has said is archived
+    /// (every earlier one is too): what survives any crash from now on.
+    /// Known from the daemon's acknowledgements, and after `sync`.
+    pub fn archived_through(&self) -> Option<u64> {
+        self.archived
+    }
+
+    /// Bytes of chunk copies kept for a resend now.
+    pub fn kept_bytes(&self) -> usize {
+        self.kept_bytes
     }
 
     pub fn schema(&self) -> &Schema {
@@ -275,6 +383,41 @@ impl ActorWriter {
     }
 
     fn send_kind(&mut self, kind: ChunkKind, end: ChunkEnd) -> Result<(), IpcError> {
+        let n = if kind == ChunkKind::End { 0 } else { self.n };
+        loop {
+            let h = ChunkHeader {
+                kind,
+                schema_hash: self.hash,
+                actor: self.actor,
+                episode: self.episode,
+                first_pos: self.pos - n,
+                steps: n,
+                capacity: self.layout.capacity,
+                end,
+                seq: self.seq,
+                pid: self.pid,
+            };
+            match self.transmit(h) {
+                Err(IpcError::DaemonGone { pid, .. }) => {
+                    if !self.reconnect(pid)? {
+                        self.n = 0;
+                        return Ok(());
+                    }
+                }
+                Ok(()) => {
+                    self.n = 0;
+                    return Ok(());
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    /// Sends the loaned chunk with header `h` (its seq this writer's next),
+    /// after waiting for the flow-control window, and keeps a copy of it
+    /// for a resend. `DaemonGone` before the send leaves the chunk loaned;
+    /// after it, the chunk counts as sent (its copy goes again).
+    fn transmit(&mut self, mut h: ChunkHeader) -> Result<(), IpcError> {
         // Flow control: at most WINDOW chunks in flight (sent, not yet
         // acknowledged), fewer than the daemon's queue holds, so a send
         // never meets a full queue.
@@ -297,34 +440,182 @@ impl ActorWriter {
             }
             std::thread::sleep(Duration::from_micros(50));
         }
-        let n = if kind == ChunkKind::End { 0 } else { self.n };
-        let h = ChunkHeader {
-            kind,
-            schema_hash: self.hash,
-            actor: self.actor,
-            episode: self.episode,
-            first_pos: self.pos - n,
-            steps: n,
-            capacity: self.layout.capacity,
-            end,
-            seq: self.seq,
-            pid: self.pid,
-        };
+        h.seq = self.seq;
         h.encode(&mut self.payload()[..CHUNK_HEADER_LEN]);
+        self.keep(h.episode);
         let c = self.chunk.take().expect("a chunk is loaned");
         // SAFETY: every byte was initialised when the chunk was loaned.
         let c = unsafe { c.assume_init() };
-        let delivered = c.send().map_err(|e| match e {
-            iceoryx2::port::SendError::UnableToDeliver => IpcError::Timeout { what: "the daemon to take a chunk (is it running? rate-limited?)".into(), waited_ms: 0 },
-            e => IpcError::Ipc(format!("send a chunk: {e:?}")),
-        })?;
-        if delivered == 0 {
-            return Err(IpcError::Ipc(format!("chunk {} reached no daemon", self.seq)));
+        let sent = c.send();
+        if !matches!(sent, Ok(d) if d > 0) {
+            if let Err(gone) = self.watch.check_now() {
+                // Sent as far as this writer can tell: its copy goes to the
+                // next daemon.
+                self.count_sent(&h);
+                return Err(gone);
+            }
         }
+        match sent {
+            Ok(0) => Err(IpcError::Ipc(format!("chunk {} reached no daemon", h.seq))),
+            Ok(_) => {
+                self.count_sent(&h);
+                Ok(())
+            }
+            Err(iceoryx2::port::SendError::UnableToDeliver) => Err(IpcError::Timeout { what: "the daemon to take a chunk (is it running? rate-limited?)".into(), waited_ms: 0 }),
+            Err(e) => Err(IpcError::Ipc(format!("send a chunk: {e:?}"))),
+        }
+    }
+
+    fn count_sent(&mut self, h: &ChunkHeader) {
         self.seq += 1;
         self.chunks_sent += 1;
-        self.steps_sent += u64::from(n);
-        self.n = 0;
+        self.steps_sent += u64::from(h.steps);
+    }
+
+    /// Keeps a copy of the loaned chunk (of `episode`) for a resend,
+    /// within the resend limit.
+    fn keep(&mut self, episode: u64) {
+        if self.resend_limit == 0 || self.uncovered == Some(episode) {
+            return;
+        }
+        let mut copy = self.spare.pop().unwrap_or_default();
+        copy.clear();
+        copy.extend_from_slice(self.payload());
+        self.kept_bytes += copy.len();
+        self.kept.push_back(Kept { episode, bytes: copy });
+        self.trim_kept();
+    }
+
+    /// Drops the oldest episodes' copies while over the limit; once only
+    /// the episode in flight is left, it stops being covered.
+    fn trim_kept(&mut self) {
+        while self.kept_bytes > self.resend_limit {
+            let Some(oldest) = self.kept.front().map(|k| k.episode) else { break };
+            if oldest == self.episode {
+                self.uncovered = Some(oldest);
+            } else {
+                self.episodes_unsent += 1;
+            }
+            self.forget(|e| e == oldest);
+        }
+    }
+
+    /// Drops the copies of the episodes `done` says are settled.
+    fn forget(&mut self, done: impl Fn(u64) -> bool) {
+        while let Some(k) = self.kept.front() {
+            if !done(k.episode) {
+                break;
+            }
+            let k = self.kept.pop_front().expect("just looked");
+            self.kept_bytes -= k.bytes.len();
+            if self.spare.len() < 4 {
+                self.spare.push(k.bytes);
+            }
+        }
+    }
+
+    /// After the daemon died (`gone`, its pid): waits for a new daemon on
+    /// the root, reopens the experiment there and sends the kept chunks
+    /// again. Returns whether the chunk in hand, if any, is still to be
+    /// sent (false: there is none, or it was an end marker of an episode
+    /// the new daemon cannot have).
+    fn reconnect(&mut self, mut gone: u32) -> Result<bool, IpcError> {
+        let deadline = Instant::now() + self.reconnect_wait;
+        let n = self.n;
+        // The chunk in hand belongs to the old daemon's publisher: its
+        // bytes go into a chunk of the new one.
+        let mut in_hand: Option<Vec<u8>> = None;
+        if self.chunk.is_some() {
+            in_hand = Some(self.payload().to_vec());
+            self.chunk = None;
+        }
+        self.control = None;
+        let mut kept: VecDeque<Kept> = VecDeque::new();
+        loop {
+            // What a daemon that died during the resend took again comes
+            // first, then what was not sent yet.
+            let mut again = std::mem::take(&mut self.kept);
+            again.append(&mut kept);
+            kept = again;
+            self.kept_bytes = 0;
+            let control = super::wait_for_daemon(&self.root, gone, deadline, self.reconnect_wait)?;
+            let info: WriterInfo = match control.call_as(&ControlRequest::OpenWriter { experiment: self.experiment.clone() }) {
+                Ok(i) => i,
+                Err(IpcError::DaemonGone { pid, .. }) => {
+                    gone = pid;
+                    continue;
+                }
+                Err(IpcError::Refused(why)) => {
+                    return Err(IpcError::Refused(format!("the daemon of {} is back, without experiment `{}` (it was closed, or not resumed): {why}", self.root.display(), self.experiment)))
+                }
+                Err(_) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(100));
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            if schema_hash(&info.schema) != self.hash || info.chunk_steps != self.layout.capacity {
+                return Err(IpcError::Protocol(format!("experiment `{}` came back with another schema or chunk size", self.experiment)));
+            }
+            let p = ports(&self.root, &info, &self.layout, self.send_timeout)?;
+            (self.publisher, self.rejects, self._node) = (p.publisher, p.rejects, p.node);
+            self.watch = control.watch();
+            self.control = Some(control);
+            // The new daemon has taken nothing of this writer.
+            self.acked = self.seq.checked_sub(1);
+            self.first_seq = self.seq;
+            self.reconnects += 1;
+            match self.resend(&mut kept) {
+                Ok(()) => break,
+                Err(IpcError::DaemonGone { pid, .. }) => gone = pid,
+                Err(e) => return Err(e),
+            }
+        }
+        let episode_covered = self.uncovered != Some(self.episode);
+        if !episode_covered && self.pos > 0 {
+            // Its first steps cannot be sent again: the episode is
+            // truncated where the new daemon takes over, and its remaining
+            // steps begin a new episode.
+            self.episodes_truncated += 1;
+            self.uncovered = None;
+            self.episode += 1;
+            match &mut in_hand {
+                Some(bytes) if ChunkHeader::decode(bytes).is_ok_and(|h| h.kind == ChunkKind::Steps) => {
+                    let flags = self.layout.offsets[self.layout.offsets.len() - 1];
+                    bytes[flags] |= crate::schema::FLAG_FIRST;
+                    self.pos = n;
+                }
+                _ => {
+                    self.pos = 0;
+                    in_hand = None;
+                }
+            }
+        }
+        match in_hand {
+            Some(bytes) => {
+                self.loan()?;
+                self.payload().copy_from_slice(&bytes);
+                self.n = n;
+                Ok(true)
+            }
+            None => Ok(false),
+        }
+    }
+
+    /// Sends `kept` (copies of chunks sent to a daemon now gone) again, in
+    /// order, with new sequence numbers; each is kept again as it goes.
+    fn resend(&mut self, kept: &mut VecDeque<Kept>) -> Result<(), IpcError> {
+        while let Some(k) = kept.front() {
+            let h = ChunkHeader::decode(&k.bytes).map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
+            self.loan()?;
+            self.payload().copy_from_slice(&k.bytes);
+            self.transmit(h)?;
+            self.chunks_resent += 1;
+            let k = kept.pop_front().expect("just looked");
+            if self.spare.len() < 4 {
+                self.spare.push(k.bytes);
+            }
+        }
         Ok(())
     }
 
@@ -336,9 +627,23 @@ impl ActorWriter {
         if self.chunk.is_some() && self.n > 0 {
             self.send(ChunkEnd::Open)?;
         }
-        if self.seq > 0 {
-            let taken = self.barrier(self.seq - 1)?;
-            self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
+        while self.seq > self.first_seq {
+            match self.barrier(self.seq - 1) {
+                Ok(taken) => {
+                    self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
+                    // Every episode ended before is archived now.
+                    let current = self.episode;
+                    self.forget(|e| e < current);
+                    if let Some(last) = current.checked_sub(1) {
+                        self.archived = Some(self.archived.map_or(last, |a| a.max(last)));
+                    }
+                    break;
+                }
+                Err(IpcError::DaemonGone { pid, .. }) => {
+                    self.reconnect(pid)?;
+                }
+                Err(e) => return Err(e),
+            }
         }
         self.check_rejected()
     }
@@ -346,8 +651,15 @@ impl ActorWriter {
     /// Waits until the daemon has taken chunk `seq`; returns the last chunk
     /// it has taken from this writer.
     fn barrier(&mut self, seq: u64) -> Result<u64, IpcError> {
+        self.watch.check_now()?;
         if self.control.is_none() {
-            self.control = Some(Control::connect(&self.root)?);
+            match Control::connect(&self.root) {
+                Ok(c) => self.control = Some(c),
+                Err(e) => {
+                    self.watch.check_now()?;
+                    return Err(e);
+                }
+            }
         }
         let c = self.control.as_ref().expect("just connected");
         // The daemon answers `pending` after a few seconds; ask again while
@@ -356,7 +668,14 @@ impl ActorWriter {
         // none for BARRIER_STALL.
         let (start, mut progress, mut last) = (Instant::now(), Instant::now(), None);
         loop {
-            let v = c.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq })?;
+            let v = match c.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq }) {
+                Ok(v) => v,
+                Err(e) => {
+                    // A daemon that died mid-call is said as such.
+                    self.watch.check_now()?;
+                    return Err(e);
+                }
+            };
             let taken = v.get("taken").and_then(|t| t.as_u64());
             if v.get("pending").and_then(|p| p.as_bool()) != Some(true) {
                 return Ok(taken.unwrap_or(seq));
@@ -399,6 +718,10 @@ impl ActorWriter {
             }
             if let Some(t) = v.get("taken").and_then(|t| t.as_u64()) {
                 self.acked = Some(self.acked.map_or(t, |a| a.max(t)));
+            }
+            if let Some(a) = v.get("archived").and_then(|a| a.as_u64()) {
+                self.forget(|e| e <= a);
+                self.archived = Some(self.archived.map_or(a, |x| x.max(a)));
             }
             if let Some(r) = v.get("reason").and_then(|r| r.as_str()) {
                 self.rejected.push(r.to_string());

@@ -4,6 +4,12 @@
 //! reads its arrays in place ([`ReceivedBatch::batch`]), with no copy and no
 //! deserialisation. `prefetch` requests stay in flight, so the daemon
 //! samples ahead while the learner trains.
+//!
+//! When the daemon dies, a stream waits for a new daemon on the root (up
+//! to [`super::reconnect_wait`]), which resumes the experiment, and opens
+//! the same stream there (same spec; priorities start afresh, since the
+//! dead daemon's are gone). Batches held from the old daemon stay
+//! readable.
 
 use super::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use super::{ipc_err, service_name, IpcError, Svc};
@@ -18,6 +24,7 @@ use std::time::{Duration, Instant};
 pub use crate::wire::{BatchStatus, PriorityUpdates, ResponseHeader, MAX_REQUEST_UPDATES, RESPONSE_HEADER_LEN};
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
+type StreamClient = Client<Svc, [u8], (), [u8], ()>;
 
 /// One received batch, held in shared memory until dropped.
 pub struct ReceivedBatch {
@@ -47,8 +54,14 @@ impl ReceivedBatch {
 
 /// A stream of batches from the daemon.
 pub struct BatchStream {
+    // Dropped before the node (fields drop in order).
+    client: StreamClient,
     _node: Node<Svc>,
-    client: Client<Svc, [u8], (), [u8], ()>,
+    root: std::path::PathBuf,
+    spec: StreamSpec,
+    reconnect_wait: Duration,
+    /// Times this stream was opened again on a new daemon.
+    pub reconnects: u64,
     /// Why the stream ended, once the daemon said so: later calls answer
     /// at once instead of waiting on requests nobody serves.
     closed: Option<String>,
@@ -69,23 +82,16 @@ impl BatchStream {
     /// Opens a stream; `timeout` bounds every wait for a batch.
     pub fn open(control: &Control, spec: StreamSpec, timeout: Duration) -> Result<BatchStream, IpcError> {
         let prefetch = spec.prefetch.clamp(1, 16) as usize;
-        let info: StreamInfo = control.call_as(&ControlRequest::OpenStream(spec))?;
-        let node = super::node(control.root(), "raed-learner")?;
-        let svc = node
-            .service_builder(&service_name(&info.service)?)
-            .request_response::<[u8], [u8]>()
-            .open()
-            .map_err(ipc_err("open the stream service"))?;
-        let client = svc
-            .client_builder()
-            .initial_max_slice_len(16)
-            .allocation_strategy(AllocationStrategy::PowerOfTwo)
-            .create()
-            .map_err(ipc_err("stream client"))?;
+        let info: StreamInfo = control.call_as(&ControlRequest::OpenStream(spec.clone()))?;
+        let (node, client) = Self::client(control.root(), &info)?;
         let layout = std::sync::Arc::new(info.layout.clone());
         let mut s = BatchStream {
             _node: node,
             client,
+            root: control.root().to_path_buf(),
+            spec,
+            reconnect_wait: super::reconnect_wait(),
+            reconnects: 0,
             closed: None,
             served: false,
             info,
@@ -101,6 +107,69 @@ impl BatchStream {
             s.request()?;
         }
         Ok(s)
+    }
+
+    fn client(root: &std::path::Path, info: &StreamInfo) -> Result<(Node<Svc>, StreamClient), IpcError> {
+        let node = super::node(root, "raed-learner")?;
+        let svc = node
+            .service_builder(&service_name(&info.service)?)
+            .request_response::<[u8], [u8]>()
+            .open()
+            .map_err(ipc_err("open the stream service"))?;
+        let client = svc
+            .client_builder()
+            .initial_max_slice_len(16)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+            .map_err(ipc_err("stream client"))?;
+        Ok((node, client))
+    }
+
+    /// How long to wait for a new daemon once this one is gone (default
+    /// [`super::reconnect_wait`]; zero: fail at once with
+    /// [`IpcError::DaemonGone`]).
+    pub fn set_reconnect_wait(&mut self, wait: Duration) {
+        self.reconnect_wait = wait;
+    }
+
+    /// After the daemon died (`gone`, its pid): waits for a new one and
+    /// opens the stream there. Its batches must have the same layout.
+    fn reconnect(&mut self, mut gone: u32) -> Result<(), IpcError> {
+        let deadline = Instant::now() + self.reconnect_wait;
+        self.pending.clear();
+        // The dead daemon's priorities are gone, and a file restored at
+        // the first open is older than what the learner has learnt since.
+        let spec = StreamSpec { priorities: None, ..self.spec.clone() };
+        loop {
+            let control = super::wait_for_daemon(&self.root, gone, deadline, self.reconnect_wait)?;
+            let info: StreamInfo = match control.call_as(&ControlRequest::OpenStream(spec.clone())) {
+                Ok(i) => i,
+                Err(IpcError::DaemonGone { pid, .. }) => {
+                    gone = pid;
+                    continue;
+                }
+                Err(IpcError::Refused(why)) => {
+                    return Err(IpcError::StreamClosed(format!("the daemon of {} is back, but cannot open this stream again: {why}", self.root.display())));
+                }
+                Err(_) if Instant::now() < deadline => {
+                    std::thread::sleep(Duration::from_millis(100));
+                    continue;
+                }
+                Err(e) => return Err(e),
+            };
+            if info.layout != *self.layout {
+                return Err(IpcError::Protocol(format!("the stream of `{}` came back with another batch layout", self.spec.experiment)));
+            }
+            let (node, client) = Self::client(&self.root, &info)?;
+            (self.client, self._node) = (client, node);
+            self.info = info;
+            self.watch = control.watch();
+            self.served = false;
+            self.closed = None;
+            self.updates.clear();
+            self.reconnects += 1;
+            return Ok(());
+        }
     }
 
     pub fn info(&self) -> &StreamInfo {
@@ -152,6 +221,8 @@ impl BatchStream {
         if p.number_of_server_connections() > 0 {
             self.served = true;
         } else if self.served {
+            // Not when the daemon is gone: then the stream is opened again.
+            self.watch.check_now()?;
             self.closed.get_or_insert_with(|| "the daemon closed the stream".into());
             return Ok(());
         }
@@ -167,6 +238,16 @@ impl BatchStream {
     // a gone daemon) are answers the caller acts on, not an end.
     #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> Result<ReceivedBatch, IpcError> {
+        loop {
+            match self.next_here() {
+                Err(IpcError::DaemonGone { pid, .. }) => self.reconnect(pid)?,
+                r => return r,
+            }
+        }
+    }
+
+    /// `next`, from the daemon connected now.
+    fn next_here(&mut self) -> Result<ReceivedBatch, IpcError> {
         if let Some(why) = &self.closed {
             return Err(IpcError::StreamClosed(why.clone()));
         }

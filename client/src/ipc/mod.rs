@@ -38,6 +38,8 @@ pub enum IpcError {
     StreamClosed(String),
     #[error("the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed")]
     DaemonGone { root: PathBuf, pid: u32 },
+    #[error("the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed, and no daemon came back within {waited_s} s (set RAED_RECONNECT_S to wait longer)")]
+    DaemonNotBack { root: PathBuf, pid: u32, waited_s: u64 },
     #[error("protocol: {0}")]
     Protocol(String),
     #[error("invalid step: {0}")]
@@ -114,7 +116,7 @@ pub(crate) const WATCH_EVERY: std::time::Duration = std::time::Duration::from_mi
 
 impl DaemonWatch {
     pub(crate) fn new(root: &Path) -> DaemonWatch {
-        let pid = std::fs::read_to_string(root.join("daemon.lock")).ok().and_then(|s| s.trim().parse::<u32>().ok()).filter(|&p| p > 0);
+        let pid = daemon_pid(root);
         DaemonWatch { root: root.to_path_buf(), pid, checked: std::cell::Cell::new(std::time::Instant::now()) }
     }
 
@@ -137,6 +139,44 @@ impl DaemonWatch {
             return Err(IpcError::DaemonGone { root: self.root.clone(), pid });
         }
         Ok(())
+    }
+}
+
+/// How long actors and learners wait for a new daemon on their root once
+/// theirs is gone, before they fail with [`IpcError::DaemonNotBack`]:
+/// `$RAED_RECONNECT_S` seconds (0: fail at once with
+/// [`IpcError::DaemonGone`]), else [`DEFAULT_RECONNECT_WAIT`].
+pub fn reconnect_wait() -> std::time::Duration {
+    std::env::var("RAED_RECONNECT_S").ok().and_then(|v| v.trim().parse::<f64>().ok()).filter(|s| s.is_finite() && *s >= 0.0).map_or(DEFAULT_RECONNECT_WAIT, |s| std::time::Duration::from_secs_f64(s.min(86_400.0)))
+}
+
+/// The default of [`reconnect_wait`].
+pub const DEFAULT_RECONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
+
+/// The pid in `<root>/daemon.lock`, if any.
+fn daemon_pid(root: &Path) -> Option<u32> {
+    std::fs::read_to_string(root.join("daemon.lock")).ok().and_then(|s| s.trim().parse::<u32>().ok()).filter(|&p| p > 0)
+}
+
+/// Waits until a daemon other than `gone` (a pid) runs on `root` and its
+/// control service can be opened, until `deadline`; `wait` is how long
+/// that was (for the error). A zero wait fails at once with `DaemonGone`.
+pub(crate) fn wait_for_daemon(root: &Path, gone: u32, deadline: std::time::Instant, wait: std::time::Duration) -> Result<control::Control, IpcError> {
+    if wait.is_zero() {
+        return Err(IpcError::DaemonGone { root: root.to_path_buf(), pid: gone });
+    }
+    loop {
+        // SAFETY: signal 0 only checks that the process exists.
+        let alive = |p: u32| unsafe { libc::kill(p as libc::pid_t, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
+        if daemon_pid(root).is_some_and(|p| p != gone && alive(p)) {
+            if let Ok(c) = control::Control::connect(root) {
+                return Ok(c);
+            }
+        }
+        if std::time::Instant::now() >= deadline {
+            return Err(IpcError::DaemonNotBack { root: root.to_path_buf(), pid: gone, waited_s: wait.as_secs() });
+        }
+        std::thread::sleep(std::time::Duration::from_millis(100));
     }
 }
 

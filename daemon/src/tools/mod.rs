@@ -10,6 +10,7 @@ pub mod benchpeers;
 pub mod demo;
 pub mod expcmd;
 pub mod report;
+pub mod soak;
 pub mod study;
 
 /// A benchmark's scratch directory, removed with its contents (read-only

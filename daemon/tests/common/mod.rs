@@ -138,8 +138,14 @@ pub fn wait_within(c: &mut Child, limit: Duration) -> std::process::ExitStatus {
 
 /// Re-runs this test binary as a child in a role.
 pub fn child(role: &str, root: &Path, args: &[String]) -> Child {
+    child_with_env(role, root, args, &[])
+}
+
+/// `child`, with environment variables set for it.
+pub fn child_with_env(role: &str, root: &Path, args: &[String], env: &[(&str, &str)]) -> Child {
     Command::new(std::env::current_exe().unwrap())
         .args(["--ignored", "--exact", "child_role", "--nocapture", "--test-threads", "1"])
+        .envs(env.iter().copied())
         .env("RAED_TEST_ROLE", role)
         .env("RAED_TEST_ROOT", root)
         .env("RAED_TEST_ARGS", args.join(" "))
