@@ -435,6 +435,20 @@ impl<P: Policy> Policy for Noisy<P> {
 pub type Decoder = dyn Fn(&[u8], &Observation, &ActionSpec, u64) -> Result<Box<dyn Policy>, PolicyError>;
 
 /// The decoder of the formats this crate knows (the portable MLP).
+/// The fuzz target of the policy decoder (`fuzz/`, and the corpus replay
+/// in `actors/tests/policy_corpus.rs`): any bytes decode or are refused,
+/// a policy that decodes encodes to the same bytes' policy again, and it
+/// runs forward.
+#[doc(hidden)]
+pub fn fuzz_decode(data: &[u8]) {
+    let Ok(mut p) = MlpPolicy::decode(data) else { return };
+    let again = MlpPolicy::decode(&p.encode()).expect("a decoded policy encodes to bytes that decode");
+    assert_eq!(again.encode(), p.encode(), "a policy changed on its way through bytes");
+    if p.encoder().is_none() {
+        let _ = p.forward(&[0.25; 64]);
+    }
+}
+
 pub fn decode_builtin(blob: &[u8], obs: &Observation, spec: &ActionSpec, seed: u64) -> Result<Box<dyn Policy>, PolicyError> {
     Ok(Box::new(MlpPolicy::decode(blob)?.bind(obs, spec, seed)?))
 }

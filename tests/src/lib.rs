@@ -5,6 +5,8 @@
 use raed_client::archive::{Archive, EpisodeEnd};
 use raed_client::testing::{episode, small_schema};
 
+pub mod fuzz;
+
 /// Length of synthetic episode `i` (1 to 200 steps: appends of different sizes).
 pub fn episode_len(i: u64) -> u64 {
     1 + (i * 37 + 11) % 200

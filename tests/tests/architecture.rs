@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-const CRATES: &[&str] = &["client", "daemon", "actors", "learner", "python", "tests"];
+const CRATES: &[&str] = &["client", "daemon", "actors", "learner", "python", "tests", "fuzz"];
 
 fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
     for e in std::fs::read_dir(dir).unwrap() {
