@@ -160,7 +160,7 @@ pub fn chunk(data: &[u8]) {
     });
     let mut ring = ring.lock().unwrap_or_else(|p| p.into_inner());
     // Two episode keys: the chunk continues episode 1 or begins episode 2.
-    let _ = ring.append(1 + u64::from(h.episode % 2), &steps);
+    let _ = ring.append(1 + h.episode % 2, &steps);
 }
 
 /// Schema strings (`raed experiment create --schema`) and the other words
