@@ -4,7 +4,7 @@
 //! weight. A resolved [`OfflineSet`] is a pure function of the selection and
 //! the archives' contents.
 
-use crate::archive::{Archive, ArchiveError, EpisodeRecord};
+use crate::archive::{Archive, ArchiveError, ArchiveMeta, EpisodeRecord, SealInfo};
 use crate::rng::{derive_seed, Rng};
 use serde::{Deserialize, Serialize};
 use std::collections::HashSet;
@@ -170,13 +170,69 @@ pub struct OfflineSet {
     pub sources: Vec<OfflineSource>,
 }
 
+/// What choosing archives looks at: an archive's id and metadata. Both an
+/// open [`Archive`] and a [`Listing`] (its `meta.json` alone, nothing
+/// mapped) have them, so that a daemon of many archives can choose first
+/// and map only what it chose ([`chosen`]).
+pub trait Listed: Clone {
+    fn id(&self) -> &str;
+    fn meta(&self) -> &ArchiveMeta;
+}
+
+impl Listed for Arc<Archive> {
+    fn id(&self) -> &str {
+        Archive::id(self)
+    }
+    fn meta(&self) -> &ArchiveMeta {
+        Archive::meta(self)
+    }
+}
+
+/// An archive as its `meta.json` and `seal.json` describe it, read
+/// without mapping anything.
+#[derive(Clone, Debug)]
+pub struct Listing {
+    pub dir: std::path::PathBuf,
+    pub meta: Arc<ArchiveMeta>,
+    pub seal: Option<SealInfo>,
+}
+
+impl Listing {
+    /// Reads (and checks) the archive's `meta.json` and `seal.json`.
+    pub fn read(dir: &std::path::Path) -> Result<Listing, ArchiveError> {
+        let meta = crate::archive::read_meta(dir)?;
+        let seal = crate::archive::read_seal(dir)?;
+        Ok(Listing { dir: dir.to_path_buf(), meta: Arc::new(meta), seal })
+    }
+}
+
+impl Listed for Listing {
+    fn id(&self) -> &str {
+        &self.meta.id
+    }
+    fn meta(&self) -> &ArchiveMeta {
+        &self.meta
+    }
+}
+
+/// Every archive some source of `selection` chooses among `candidates`
+/// (their lineages included), each once, in id order: what must be open
+/// to resolve the selection ([`OfflineSet::resolve`] over these gives what
+/// it gives over every candidate).
+pub fn chosen<A: Listed>(selection: &Selection, candidates: &[A]) -> Vec<A> {
+    let mut out: Vec<A> = selection.sources.iter().flat_map(|s| select_archives(&s.archives, candidates)).collect();
+    out.sort_by(|a, b| a.id().cmp(b.id()));
+    out.dedup_by(|a, b| a.id() == b.id());
+    out
+}
+
 /// The archives an id names: the one with exactly that id, else the one
 /// whose id it is a prefix of, if exactly one is.
-fn by_id(candidates: &[Arc<Archive>], id: &str) -> Vec<Arc<Archive>> {
+fn by_id<A: Listed>(candidates: &[A], id: &str) -> Vec<A> {
     if let Some(a) = candidates.iter().find(|a| a.id() == id) {
         return vec![a.clone()];
     }
-    let p: Vec<Arc<Archive>> = candidates.iter().filter(|a| a.id().starts_with(id)).cloned().collect();
+    let p: Vec<A> = candidates.iter().filter(|a| a.id().starts_with(id)).cloned().collect();
     if p.len() == 1 {
         p
     } else {
@@ -263,11 +319,11 @@ impl OfflineSet {
     }
 }
 
-fn select_archives(sel: &ArchiveSelector, candidates: &[Arc<Archive>]) -> Vec<Arc<Archive>> {
+fn select_archives<A: Listed>(sel: &ArchiveSelector, candidates: &[A]) -> Vec<A> {
     match sel {
         ArchiveSelector::All => candidates.to_vec(),
         ArchiveSelector::Ids(ids) => {
-            let mut v: Vec<Arc<Archive>> = ids.iter().flat_map(|i| by_id(candidates, i)).collect();
+            let mut v: Vec<A> = ids.iter().flat_map(|i| by_id(candidates, i)).collect();
             v.sort_by(|a, b| a.id().cmp(b.id()));
             v.dedup_by(|a, b| a.id() == b.id());
             v
@@ -279,7 +335,7 @@ fn select_archives(sel: &ArchiveSelector, candidates: &[Arc<Archive>]) -> Vec<Ar
             .cloned()
             .collect(),
         ArchiveSelector::Lineage(root) => {
-            let mut out: Vec<Arc<Archive>> = Vec::new();
+            let mut out: Vec<A> = Vec::new();
             let mut seen = HashSet::new();
             let mut todo = by_id(candidates, root);
             if todo.is_empty() {

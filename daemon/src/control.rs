@@ -379,11 +379,21 @@ impl Control {
             }
             ControlRequest::ListExperiments => Ok(Value::Array(self.experiments.values().map(|e| crate::status::experiment(e, &self.streams)).collect())),
             ControlRequest::ListArchives => {
-                let (ok, bad) = self.catalog.all()?;
-                Ok(json!({
-                    "archives": ok.iter().map(|a| json!({"id": a.id(), "name": a.meta().experiment.name, "steps": a.steps(), "episodes": a.episodes(), "sealed": a.is_sealed()})).collect::<Vec<_>>(),
-                    "damaged": bad.iter().map(|e| e.to_string()).collect::<Vec<_>>(),
-                }))
+                let (ok, mut bad) = self.catalog.listings()?;
+                let mut archives = Vec::with_capacity(ok.len());
+                for l in ok {
+                    // A sealed archive's counts are its seal's; an open one
+                    // is opened for its committed prefix (and closed again).
+                    let counts = match &l.seal {
+                        Some(s) => Ok((s.steps, s.episodes)),
+                        None => raed_client::archive::Archive::open(&l.dir).map(|a| (a.steps(), a.episodes())),
+                    };
+                    match counts {
+                        Ok((steps, episodes)) => archives.push(json!({"id": l.meta.id, "name": l.meta.experiment.name, "steps": steps, "episodes": episodes, "sealed": l.seal.is_some()})),
+                        Err(e) => bad.push(e),
+                    }
+                }
+                Ok(json!({ "archives": archives, "damaged": bad.iter().map(|e| e.to_string()).collect::<Vec<_>>() }))
             }
             ControlRequest::Status => Ok(crate::status::daemon(self)),
             ControlRequest::Barrier { .. } | ControlRequest::CloseExperiment { .. } => Err(anyhow!("answered by the loop")),
@@ -405,8 +415,8 @@ impl Control {
         // Offline data is resolved now, to check it and record the lineage.
         let mut sources = Vec::new();
         if !spec.selection.sources.is_empty() {
-            let (all, _bad) = self.catalog.all()?;
-            let set = OfflineSet::resolve(&spec.selection, &all)?;
+            let chosen = self.catalog.open_chosen(&spec.selection, None)?;
+            let set = OfflineSet::resolve(&spec.selection, &chosen)?;
             for s in &set.sources {
                 let a = &set.archives[s.archive];
                 spec.schema.check_compatible(a.schema()).with_context(|| format!("archive {}", a.id()))?;
@@ -469,10 +479,9 @@ impl Control {
         let offline = if x.selection.sources.is_empty() {
             None
         } else {
-            let (all, _bad) = self.catalog.all()?;
             let own = e.shared.archive_id.clone();
-            let all: Vec<_> = all.into_iter().filter(|a| a.id() != own).collect();
-            Some(OfflineSet::resolve(&x.selection, &all)?)
+            let chosen = self.catalog.open_chosen(&x.selection, Some(&own))?;
+            Some(OfflineSet::resolve(&x.selection, &chosen)?)
         };
         // (Checked after the archives are mapped, right before the
         // stream's iceoryx2 service is made.)

@@ -1167,6 +1167,77 @@ fn sealed_archives(root: &Path, n: u64) {
     }
 }
 
+/// A root of more archives than the mapping budget could hold mapped:
+/// choosing reads only their metadata, and only the archives the streams'
+/// experiments select are mapped. Here 400 archives (some 3 200 files)
+/// under a budget of 2 000 mappings serve 16 experiments of one archive
+/// each, a stream on each.
+#[test]
+fn only_the_selected_archives_of_a_large_root_are_mapped() {
+    let root = Root::new();
+    sealed_archives(root.path(), 400);
+    let d = Daemon::start_with(root.path(), &["--max-mappings", "2000"]);
+    let c = d.control();
+    let mut streams = Vec::new();
+    for k in 0..16u64 {
+        let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Names(vec![format!("old{}", k * 25)]), episodes: EpisodeFilter::All, weight: None }] };
+        let name = format!("few{k}");
+        c.call(&ControlRequest::CreateExperiment(spec(&name, sel, Schedule::OfflineOnly))).unwrap();
+        let mut s = open_stream(root.path(), &name, 8, k);
+        let got = s.next().unwrap();
+        let b = got.batch().unwrap();
+        let (ids, _) = b.array::<i64>("obs/id").unwrap();
+        assert!(ids.chunks(2).all(|p| p[0] as u64 / 10 == k * 25), "stream {k} sampled another archive: {ids:?}");
+        drop(got);
+        streams.push(s);
+    }
+    let st = c.call(&ControlRequest::Status).unwrap();
+    assert_eq!(st["daemon"]["archives_mapped"].as_u64(), Some(16), "{}", st["daemon"]);
+    let listed = c.call(&ControlRequest::ListArchives).unwrap();
+    assert_eq!(listed["archives"].as_array().unwrap().len(), 400 + 16);
+    drop((streams, c));
+    d.stop();
+}
+
+/// The same at full scale, outside CI (it writes 10 000 archives, some
+/// 100 000 files): `cargo test -p raed --test daemon -- --ignored
+/// ten_thousand`. 16 experiments of 10 archives each, a stream on each,
+/// under the kernel's own mapping limit.
+#[test]
+#[ignore]
+fn ten_thousand_archives_and_sixteen_streams() {
+    let root = Root::new();
+    let t = Instant::now();
+    sealed_archives(root.path(), 10_000);
+    eprintln!("10 000 archives written in {:.0} s", t.elapsed().as_secs_f64());
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let mut streams = Vec::new();
+    for k in 0..16u64 {
+        let names = (0..10).map(|j| format!("old{}", k * 600 + j * 7)).collect();
+        let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Names(names), episodes: EpisodeFilter::All, weight: None }] };
+        let name = format!("few{k}");
+        let t = Instant::now();
+        c.call(&ControlRequest::CreateExperiment(spec(&name, sel, Schedule::OfflineOnly))).unwrap();
+        let mut s = open_stream(root.path(), &name, 64, k);
+        s.next().unwrap();
+        eprintln!("experiment and stream {k}: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+        streams.push(s);
+    }
+    for s in &mut streams {
+        s.next().unwrap();
+    }
+    let st = c.call(&ControlRequest::Status).unwrap();
+    eprintln!("daemon: {}", st["daemon"]);
+    assert_eq!(st["daemon"]["archives_mapped"].as_u64(), Some(160));
+    let t = Instant::now();
+    let listed = c.call(&ControlRequest::ListArchives).unwrap();
+    assert_eq!(listed["archives"].as_array().unwrap().len(), 10_016);
+    eprintln!("list of 10 016 archives: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+    drop((streams, c));
+    d.stop();
+}
+
 /// Many archives × many streams under a lowered mapping budget: new
 /// streams are refused, naming the limit, before the daemon runs out;
 /// the daemon and its open streams go on; closing streams gives the room
