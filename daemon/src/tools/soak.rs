@@ -49,6 +49,10 @@ pub struct SoakArgs {
     /// uniformly from half to one and a half times it).
     #[arg(long, default_value_t = 20.0)]
     pub kill_every_s: f64,
+    /// Never kill the daemon (kill only actors and learners): one daemon
+    /// life, to see its footprint over the whole run.
+    #[arg(long)]
+    pub spare_daemon: bool,
     /// Seed of the kill schedule.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -356,7 +360,7 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             continue;
         }
         next_kill = Instant::now() + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
-        let victim = rng.below(procs.len() as u64 + 1) as usize;
+        let victim = rng.below(procs.len() as u64 + u64::from(!args.spare_daemon)) as usize;
         if victim == procs.len() {
             daemon.child.kill()?;
             daemon.child.wait()?;
@@ -438,6 +442,7 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             let (first, last) = (s[0], s[s.len() - 1]);
             let peak = s.iter().map(|x| x.1).max().unwrap_or(0);
             json!({ "daemon": g, "samples": s.len(), "seconds": last.0,
+                    "rss_kb_every_minute": s.iter().step_by(12).map(|x| x.1).collect::<Vec<_>>(),
                     "rss_kb_first": first.1, "rss_kb_last": last.1, "rss_kb_peak": peak,
                     "fds_first": first.2, "fds_last": last.2, "maps_first": first.3, "maps_last": last.3 })
         })
@@ -446,7 +451,7 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     let report = json!({
         "ok": ok,
         "minutes": started.elapsed().as_secs_f64() / 60.0,
-        "actors": args.actors, "learners": args.learners, "kill_every_s": args.kill_every_s, "seed": args.seed,
+        "actors": args.actors, "learners": args.learners, "kill_every_s": args.kill_every_s, "seed": args.seed, "spare_daemon": args.spare_daemon,
         "kills": kills, "daemon_starts": soak.daemons,
         "archive": archive_id, "episodes_archived": seen.len(), "steps_archived": a.steps(),
         "episodes_acknowledged": acked, "acknowledged_missing": missing.len(), "missing_examples": missing.iter().take(5).collect::<Vec<_>>(),
