@@ -77,6 +77,11 @@ class Daemon:
 def root():
     d = Path(tempfile.mkdtemp(prefix="raed-py-"))
     yield d
+    # The root's files in /dev/shm: a daemon's clean stop leaves them while
+    # a client of the test is alive, and a killed daemon always does.
+    key = d / "ipc.key"
+    if key.exists():
+        shutil.rmtree(Path("/dev/shm") / f"raed-{key.read_text().strip()}", ignore_errors=True)
     shutil.rmtree(d, ignore_errors=True)
 
 

@@ -7,7 +7,9 @@
 //! - every episode an actor was told is archived is in the archive, once,
 //!   with the values the actor wrote (so is every other episode there: a
 //!   killed actor's open episode is archived truncated, never garbled);
-//! - no file is left in /dev/shm once the daemon stops cleanly;
+//! - no file of the root is left in /dev/shm once the daemon stops
+//!   cleanly (its runtime directory, where every one of them lives, is
+//!   gone);
 //! - the daemon's memory stays flat within each of its lives (RSS, open
 //!   descriptors and mappings, sampled every few seconds).
 //!
@@ -276,10 +278,6 @@ fn footprint(pid: u32) -> Option<(u64, usize, usize)> {
     Some((rss, fds, maps))
 }
 
-fn shm_entries() -> HashSet<PathBuf> {
-    std::fs::read_dir("/dev/shm").map(|rd| rd.flatten().map(|e| e.path()).collect()).unwrap_or_default()
-}
-
 pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     if args.actors == 0 || args.actors > 32 || args.learners > 16 {
         bail!("--actors must be in 1..=32 and --learners at most 16");
@@ -289,7 +287,6 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     for sub in ["logs", "acked"] {
         std::fs::create_dir_all(dir.join(sub))?;
     }
-    let shm_before = shm_entries();
     let mut soak = Soak { root: dir.join("root"), stop: dir.join("stop"), exe: std::env::current_exe()?, dir: dir.clone(), daemons: 0 };
     let mut daemon = soak.start_daemon()?;
     // A prior experiment, replayed by the soak's at 1/2.
@@ -434,7 +431,12 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             }
         }
     }
-    let leaked: Vec<String> = shm_entries().difference(&shm_before).map(|p| p.display().to_string()).collect();
+    // Every file of the root in /dev/shm lives in its runtime directory
+    // (other roots' directories, of other processes, are not the soak's).
+    let key = std::fs::read_to_string(soak.root.join(raed_client::ipc::KEY_FILE)).unwrap_or_default();
+    let runtime = PathBuf::from(format!("/dev/shm/raed-{}", key.trim()));
+    let leaked: Vec<String> = if runtime.exists() { std::fs::read_dir(&runtime).map(|rd| rd.flatten().map(|e| e.path().display().to_string()).collect()).unwrap_or_default() } else { Vec::new() };
+    let leaked = if runtime.exists() && leaked.is_empty() { vec![runtime.display().to_string()] } else { leaked };
     let rss: Vec<Value> = lives
         .iter()
         .filter(|(_, s)| !s.is_empty())
