@@ -82,9 +82,9 @@ enum Command {
     /// The reliability soak (not in CI): actors and learners on a scratch
     /// root, one process (the daemon included) killed and started again
     /// every ~20 s; at the end, every episode the daemon acknowledged must
-    /// be in the archive exactly once with its bytes, nothing left in
-    /// /dev/shm, and the daemon's footprint flat. Prints a JSON report;
-    /// exit code 1 when a check fails.
+    /// be in the archive exactly once with its bytes, and nothing of the
+    /// root left in /dev/shm. Prints a JSON report with the daemon's
+    /// footprint per life; exit code 1 when a check fails.
     Soak(soak::SoakArgs),
     /// (internal) A worker process of `raed bench --ipc` and `raed soak`.
     #[command(hide = true)]

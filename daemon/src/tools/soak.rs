@@ -9,9 +9,10 @@
 //!   killed actor's open episode is archived truncated, never garbled);
 //! - no file of the root is left in /dev/shm once the daemon stops
 //!   cleanly (its runtime directory, where every one of them lives, is
-//!   gone);
-//! - the daemon's memory stays flat within each of its lives (RSS, open
-//!   descriptors and mappings, sampled every few seconds).
+//!   gone),
+//!
+//! and it reports the daemon's footprint in each of its lives (RSS, open
+//! descriptors and mappings, sampled every 5 s).
 //!
 //! Actors write synthetic episodes whose every byte is a function of the
 //! episode's id and the step (`raed_client::testing`), so the archive can
