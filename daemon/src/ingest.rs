@@ -276,7 +276,9 @@ impl Ingest {
 
     /// Hands the counters to the other threads, a burst's effects whole.
     fn publish(&mut self) {
-        self.shared.env_steps.store(self.stats.steps.saturating_sub(self.stats.episodes), Ordering::Release);
+        // Never back: an end marker finishes an episode whose last step
+        // was counted as a transition when it came.
+        self.shared.env_steps.fetch_max(self.stats.steps.saturating_sub(self.stats.episodes), Ordering::AcqRel);
         let mut v = lock(&self.shared.ingest);
         v.stats.clone_from(&self.stats);
         v.last_seq.clone_from(&self.last_seq);
