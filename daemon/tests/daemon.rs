@@ -894,7 +894,6 @@ fn a_restarted_daemon_resumes_the_experiment_and_its_clients_reconnect() {
     }
     d.child.kill().unwrap();
     d.child.wait().unwrap();
-    std::thread::sleep(Duration::from_millis(300));
     let d = Daemon::start(root.path());
     let v = result_of(learner);
     assert_eq!(v["reconnects"].as_u64(), Some(1), "{v}");

@@ -283,6 +283,13 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     if args.actors == 0 || args.actors > 32 || args.learners > 16 {
         bail!("--actors must be in 1..=32 and --learners at most 16");
     }
+    // (Durations from NaN, negative or huge seconds would panic.)
+    if !(args.minutes.is_finite() && args.minutes > 0.0 && args.minutes <= 7.0 * 24.0 * 60.0) {
+        bail!("--minutes {}: must be a number in (0, 10080]", args.minutes);
+    }
+    if !(args.kill_every_s.is_finite() && args.kill_every_s >= 1.0 && args.kill_every_s <= 86_400.0) {
+        bail!("--kill-every-s {}: must be a number in [1, 86400]", args.kill_every_s);
+    }
     let dir = args.dir.clone().unwrap_or_else(|| PathBuf::from(format!("/var/tmp/raed-soak-{}", std::process::id())));
     let scratch = ScratchDir::new(dir.clone()).with_context(|| format!("cannot make {}", dir.display()))?;
     for sub in ["logs", "acked"] {
