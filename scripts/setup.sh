@@ -11,7 +11,9 @@
 #                             the reference the task tests compare against,
 #                             and PyTorch 2.15.0 with TorchRL 0.15.0 in the
 #                             venv (the Python tests of the policy exporter,
-#                             the torch helpers and the TorchRL path)
+#                             the torch helpers and the TorchRL path), and
+#                             rliable 1.2.0 in .deps/stats (the reference of
+#                             raed report's statistics)
 #   scripts/setup.sh --torch  those without the test reference
 #
 # Both also build the Python package `raed` (python/, PyO3 + maturin) into
@@ -122,6 +124,18 @@ if [ "$want_test" = 1 ]; then
         pip_target "$deps/ref/py" "dm-control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION"
         echo "$DM_CONTROL_VERSION+$MUJOCO_VERSION" > "$deps/ref/VERSION"
     fi
+fi
+
+# The reference for `raed report`'s statistics (daemon/src/tools/stats_tests.rs):
+# rliable, the library of Agarwal et al. (NeurIPS 2021), on arch 7.2.0 and
+# pandas 2.3.3 (arch 7.2.0 does not import under pandas 3).
+RLIABLE_PINS="rliable==1.2.0 arch==7.2.0 pandas==2.3.3"
+if [ "$want_test" = 1 ] && [ "$(cat "$deps/stats/VERSION" 2>/dev/null)" != "$RLIABLE_PINS" ]; then
+    echo "setup: $RLIABLE_PINS into .deps/stats (once)"
+    mkdir -p "$deps/stats"
+    # shellcheck disable=SC2086
+    pip_target "$deps/stats/py" $RLIABLE_PINS
+    echo "$RLIABLE_PINS" > "$deps/stats/VERSION"
 fi
 
 # The project's virtual environment: the Python package `raed` and what its

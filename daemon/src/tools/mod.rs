@@ -11,6 +11,7 @@ pub mod demo;
 pub mod expcmd;
 pub mod report;
 pub mod soak;
+pub mod stats;
 pub mod study;
 
 /// A benchmark's scratch directory, removed with its contents (read-only
