@@ -9,7 +9,7 @@
 
 mod tools;
 
-use tools::{archives, bench, benchipc, benchpeers, demo, expcmd, report, soak, study};
+use tools::{archives, bench, benchipc, benchpeers, demo, expcmd, report, soak, stats, study};
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -74,10 +74,20 @@ enum Command {
     Report {
         #[arg(required = true)]
         dirs: Vec<PathBuf>,
-        /// Where to write report.md, report.json and the curves (default:
-        /// the first directory).
+        /// Where to write report.md, report.json, the curves and the
+        /// performance profiles (default: the first directory).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Per-task normalisation of scores for the profiles and the
+        /// across-task figures.
+        #[arg(long, value_enum, default_value = "max")]
+        normalize: report::Normalize,
+        /// Bootstrap resamples behind every interval (100 to 1 000 000).
+        #[arg(long, default_value_t = 10_000, value_parser = clap::value_parser!(u64).range(100..=1_000_000))]
+        bootstrap_reps: u64,
+        /// The bootstrap's seed: the same runs and seed give the same report.
+        #[arg(long, default_value_t = 0)]
+        bootstrap_seed: u64,
     },
     /// The reliability soak (not in CI): actors and learners on a scratch
     /// root, one process (the daemon included) killed and started again
@@ -142,7 +152,7 @@ fn main() -> ExitCode {
                     return Ok(ExitCode::SUCCESS);
                 }
                 // The report of what is complete, failures or not.
-                let reported = report::run(&[out], None);
+                let reported = report::run(&[out], None, &report::Options::default());
                 if !failures.is_empty() {
                     if let Err(e) = reported {
                         eprintln!("raed: report: {e:#}");
@@ -152,7 +162,10 @@ fn main() -> ExitCode {
                 reported.map(|_| ExitCode::SUCCESS)
             })
         }
-        Command::Report { dirs, out } => report::run(&dirs, out.as_deref()).map(|_| ExitCode::SUCCESS),
+        Command::Report { dirs, out, normalize, bootstrap_reps, bootstrap_seed } => {
+            let opts = report::Options { normalize, bootstrap: stats::Bootstrap { reps: bootstrap_reps as usize, seed: bootstrap_seed } };
+            report::run(&dirs, out.as_deref(), &opts).map(|_| ExitCode::SUCCESS)
+        }
         Command::Soak(args) => soak::run(&args),
         Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => benchpeers::role(&args),
         Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("soak-")) => soak::role(&args),

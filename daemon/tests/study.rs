@@ -1,7 +1,8 @@
 //! `raed run` and `raed report` end to end, as a user runs them: a tiny
-//! study (a scratch condition and an RaE condition replaying it, one seed,
-//! SAC on `cartpole.balance`) produces its table and both plot files; the
-//! report's numbers are those of the metrics files; the RaE run receives
+//! study (a scratch condition, one seed, and an RaE condition replaying it,
+//! two seeds, SAC on `cartpole.balance`) produces its tables and its plot
+//! files (curves, performance profiles); the report's numbers are those of
+//! the metrics files, its robust statistics those of the final returns; the RaE run receives
 //! offline items from the scratch run's archive (the daemon's counters and
 //! the batches' source tags say so); a second study selecting the first
 //! study's archive by tag receives items from it; a rerun skips complete
@@ -57,7 +58,7 @@ fn a_study_runs_reports_replays_and_resumes() {
     let study_a = work.path().join("a.toml");
     std::fs::write(
         &study_a,
-        format!("name = \"tinya\"\n{COMMON}\n[[condition]]\nname = \"prior\"\nkind = \"scratch\"\n\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nfrom = [\"prior\"]\n"),
+        format!("name = \"tinya\"\n{COMMON}\n[[condition]]\nname = \"prior\"\nkind = \"scratch\"\n\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nseeds = [0, 1]\nfrom = [\"prior\"]\n"),
     )
     .unwrap();
     let (ok, log) = raed(root.path(), &["run", study_a.to_str().unwrap(), "--out", out_a.to_str().unwrap()]);
@@ -76,29 +77,68 @@ fn a_study_runs_reports_replays_and_resumes() {
     let conditions = report["conditions"].as_array().unwrap();
     assert_eq!(conditions.len(), 2);
     let mut finals = Vec::new();
-    for c in conditions {
+    let mut all_finals = Vec::new();
+    for (c, seeds) in conditions.iter().zip([1, 2]) {
         let label = c["label"].as_str().unwrap();
+        let fins: Vec<f64> = (0..seeds).map(|s| evals(&out_a.join(label).join(format!("seed{s}")).join("metrics.jsonl")).iter().rev().find(|x| x.2).expect("a final evaluation").1).collect();
         let e = evals(&out_a.join(label).join("seed0").join("metrics.jsonl"));
-        let fin = e.iter().rev().find(|x| x.2).expect("a final evaluation").1;
-        assert_eq!(c["final_returns"][0].as_f64().unwrap(), fin, "{label}");
-        assert_eq!(c["mean"].as_f64().unwrap(), fin, "{label}: one seed's mean is its value");
-        assert!(md.contains(&format!("| {label} | {} | sac | 1 | {fin:.1} |", c["kind"].as_str().unwrap())), "{label} row of\n{md}");
-        // Each curve point is that evaluation, on the 500-step grid: the
-        // learner's clock is the env-step count the daemon stamps on each
-        // batch, so every grid point gets its evaluation however fast the
-        // actors run (pacing bounds how far they run ahead), then the final.
+        let fin = fins[0];
+        let mean = fins.iter().sum::<f64>() / seeds as f64;
+        assert_eq!(c["final_returns"], serde_json::json!(fins), "{label}");
+        assert!((c["mean"].as_f64().unwrap() - mean).abs() < 1e-9, "{label}: the mean of its seeds");
+        assert!(md.contains(&format!("| {label} | {} | sac | {seeds} | {mean:.1} |", c["kind"].as_str().unwrap())), "{label} row of\n{md}");
+        // Robust statistics: with one or two seeds the IQM is the mean
+        // (nothing is trimmed), and the bootstrap's 95% interval spans the
+        // seeds' values.
+        let iqm = &c["robust"]["final_return"]["iqm"];
+        let (lo, hi) = (fins.iter().copied().fold(f64::INFINITY, f64::min), fins.iter().copied().fold(f64::NEG_INFINITY, f64::max));
+        assert!((iqm["point"].as_f64().unwrap() - mean).abs() < 1e-9 && iqm["lo"].as_f64().unwrap() == lo && iqm["hi"].as_f64().unwrap() == hi, "{label}: {iqm}");
+        all_finals.push(fins.clone());
+        // Each curve point is the mean of the seeds' evaluations, on the
+        // 500-step grid: the learner's clock is the env-step count the
+        // daemon stamps on each batch, so every grid point gets its
+        // evaluation however fast the actors run (pacing bounds how far
+        // they run ahead), then the final. The run-average return is the
+        // mean of a run's curve.
         let curve = c["curve"].as_array().unwrap();
         let xs: Vec<u64> = curve.iter().map(|p| p["env_steps"].as_u64().unwrap()).collect();
         assert_eq!(xs, [500, 1000, 1500], "{label}: {curve:?}");
+        let mut per_seed = vec![Vec::new(); seeds];
         for p in curve {
             let x = p["env_steps"].as_u64().unwrap();
-            let want = if x == 1500 { fin } else { e.iter().rev().find(|v| !v.2 && v.0 / 500 * 500 == x).unwrap().1 };
-            assert_eq!(p["mean"].as_f64().unwrap(), want, "{label} at {x}");
+            let mut sum = 0.0;
+            for (s, run) in per_seed.iter_mut().enumerate() {
+                let e = if s == 0 { e.clone() } else { evals(&out_a.join(label).join(format!("seed{s}")).join("metrics.jsonl")) };
+                let v = if x == 1500 { fins[s] } else { e.iter().rev().find(|v| !v.2 && v.0 / 500 * 500 == x).unwrap().1 };
+                run.push(v);
+                sum += v;
+            }
+            assert!((p["mean"].as_f64().unwrap() - sum / seeds as f64).abs() < 1e-9, "{label} at {x}");
         }
+        let averages: Vec<f64> = per_seed.iter().map(|r| r.iter().sum::<f64>() / r.len() as f64).collect();
+        let got: Vec<f64> = c["average_returns"].as_array().unwrap().iter().map(|v| v.as_f64().unwrap()).collect();
+        assert!(got.len() == seeds && got.iter().zip(&averages).all(|(a, b)| (a - b).abs() < 1e-9), "{label}: {got:?} vs {averages:?}");
         finals.push(fin);
     }
     let pct = conditions[1]["percent_of_scratch"].as_f64().unwrap();
-    assert!((pct - 100.0 * finals[1] / finals[0]).abs() < 1e-9);
+    let rae_mean = all_finals[1].iter().sum::<f64>() / 2.0;
+    assert!((pct - 100.0 * rae_mean / finals[0]).abs() < 1e-9);
+    // P(rae > prior): the share of (rae seed, prior seed) pairs rae wins,
+    // ties counting half.
+    let wins: f64 = all_finals[1].iter().map(|&x| if x > finals[0] { 1.0 } else if x == finals[0] { 0.5 } else { 0.0 }).sum::<f64>() / 2.0;
+    let poi = &conditions[1]["robust"]["improvement"];
+    assert_eq!(poi["over"], "prior");
+    assert!((poi["final_return"]["point"].as_f64().unwrap() - wins).abs() < 1e-9, "{poi}");
+    assert!(conditions[0]["robust"]["improvement"].is_null(), "the baseline is not compared with itself");
+    assert!(md.contains("| condition | seeds | IQM final [95% CI] |"), "{md}");
+    let png = std::fs::read(out_a.join("profiles.png")).unwrap();
+    assert!(png.len() > 10_000 && png.starts_with(b"\x89PNG\r\n\x1a\n"), "not a PNG of the profiles");
+    let profiles = report["profiles"].as_array().unwrap();
+    assert_eq!(profiles.len(), 2);
+    for p in profiles {
+        let share = p["share"].as_array().unwrap();
+        assert_eq!(share[0]["point"].as_f64().unwrap(), 1.0, "every return is above 0: {p}");
+    }
 
     // The RaE run replayed the prior run's archive at 1/2.
     let prior = json(&out_a.join("prior/seed0/run.json"));
@@ -136,7 +176,7 @@ fn a_study_runs_reports_replays_and_resumes() {
     let before = std::fs::read(out_a.join("rae/seed0/run.json")).unwrap();
     let (ok, log) = raed(root.path(), &["run", study_a.to_str().unwrap(), "--out", out_a.to_str().unwrap()]);
     assert!(ok, "rerun failed:\n{log}");
-    assert_eq!(log.matches("is complete: skipped").count(), 2, "{log}");
+    assert_eq!(log.matches("is complete: skipped").count(), 3, "{log}");
     assert_eq!(std::fs::read(out_a.join("rae/seed0/run.json")).unwrap(), before);
 }
 

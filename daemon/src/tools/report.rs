@@ -5,9 +5,17 @@
 //! it), in Markdown and JSON; and learning
 //! curves (evaluation return against online environment steps, the mean
 //! across seeds with its 95% interval shaded, one line per condition) as
-//! PNG and SVG. Everything is computed from the runs' `run.json` and
-//! `metrics.jsonl` files alone.
+//! PNG and SVG. Beside them, the robust statistics the field now expects of
+//! few-run evidence (`stats`: Agarwal et al., NeurIPS 2021): per condition
+//! the mean, median and IQM of the final return and of the return averaged
+//! over the run's evaluations, each with a 95% stratified-bootstrap
+//! interval, and the probability of improvement over its scratch
+//! condition; the same across tasks on normalised scores when several
+//! studies share condition names; performance profiles (PNG, SVG).
+//! Everything is computed from the runs' `run.json` and `metrics.jsonl`
+//! files alone, and the bootstrap is seeded, so a report is reproducible.
 
+use crate::tools::stats::{self, Bootstrap, Interval, Stat};
 use crate::tools::study::{read_record, Kind, Phase, RunRecord};
 use anyhow::{anyhow, bail, Context, Result};
 use plotters::coord::Shift;
@@ -26,6 +34,9 @@ pub struct RunResult {
     /// grid; the final evaluation sits at the budget.
     pub curve: Vec<(u64, f64)>,
     pub final_return: Option<f64>,
+    /// The mean of the run's evaluations on the grid, the final one
+    /// included (the area under its curve, per step of the grid).
+    pub average_return: Option<f64>,
     pub wall_seconds: f64,
     pub updates: Option<u64>,
     pub updates_per_s: Option<f64>,
@@ -52,12 +63,18 @@ pub struct ConditionResult {
     pub phase: Phase,
     pub iteration: u32,
     pub algorithm: String,
+    /// Online environment steps per run.
+    pub budget: u64,
     pub seeds: Vec<u64>,
     pub final_returns: Vec<f64>,
     pub mean: Option<f64>,
     /// Half-width of the 95% interval (None with fewer than 2 seeds).
     pub ci95: Option<f64>,
     pub percent_of_scratch: Option<f64>,
+    /// Per seed (in `seeds` order), the mean of its evaluations.
+    pub average_returns: Vec<f64>,
+    /// Robust statistics, in return units (None for offline phases).
+    pub robust: Option<Robust>,
     pub mean_wall_seconds: f64,
     pub mean_updates_per_s: Option<f64>,
     pub curve: Vec<CurvePoint>,
@@ -84,11 +101,115 @@ pub fn scratch_baseline(conditions: &[ConditionResult], i: usize) -> Option<usiz
     pick(true).or_else(|| pick(false))
 }
 
+/// Mean, median and IQM of one score, each with its 95% interval.
+#[derive(Clone, Debug, Serialize)]
+pub struct Aggregates {
+    pub mean: Interval,
+    pub median: Interval,
+    pub iqm: Interval,
+}
+
+impl Aggregates {
+    fn of(tasks: &[Vec<f64>], b: Bootstrap, what: &str) -> Aggregates {
+        let b = |stat: &str| Bootstrap { seed: raed_client::rng::derive_seed(b.seed, &format!("{what}/{stat}")), ..b };
+        Aggregates { mean: stats::aggregate(tasks, Stat::Mean, b("mean")), median: stats::aggregate(tasks, Stat::Median, b("median")), iqm: stats::aggregate(tasks, Stat::Iqm, b("iqm")) }
+    }
+}
+
+/// The probability that a run of a condition beats a run of `over`.
+#[derive(Clone, Debug, Serialize)]
+pub struct Improvement {
+    pub over: String,
+    pub final_return: Interval,
+    pub average_return: Interval,
+}
+
+impl Improvement {
+    fn of(over: &str, x: [&[Vec<f64>]; 2], y: [&[Vec<f64>]; 2], b: Bootstrap, what: &str) -> Improvement {
+        let b = |score: &str| Bootstrap { seed: raed_client::rng::derive_seed(b.seed, &format!("{what}/poi/{score}")), ..b };
+        Improvement {
+            over: over.to_string(),
+            final_return: stats::improvement_interval(x[0], y[0], b("final")),
+            average_return: stats::improvement_interval(x[1], y[1], b("average")),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize)]
+pub struct Robust {
+    pub final_return: Aggregates,
+    pub average_return: Aggregates,
+    /// Over the condition's scratch baseline (`scratch_baseline`); None
+    /// for the baseline itself.
+    pub improvement: Option<Improvement>,
+}
+
+/// How scores are normalised per task for profiles and across tasks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Normalize {
+    /// By 1000, the most a Control Suite episode can return (every task of
+    /// `rae-actor` is one: 1000 steps, rewards in [0, 1]).
+    Max,
+    /// By the best final return of the condition's scratch baseline.
+    ScratchBest,
+}
+
+impl Normalize {
+    pub fn describe(self) -> &'static str {
+        match self {
+            Normalize::Max => "return / 1000 (the Control Suite's maximum episode return)",
+            Normalize::ScratchBest => "return / the best final return of the task's scratch condition",
+        }
+    }
+}
+
+/// What `build` computes beside the runs' numbers.
+#[derive(Clone, Copy, Debug)]
+pub struct Options {
+    pub normalize: Normalize,
+    pub bootstrap: Bootstrap,
+}
+
+impl Default for Options {
+    fn default() -> Options {
+        Options { normalize: Normalize::Max, bootstrap: Bootstrap { reps: 10_000, seed: 0 } }
+    }
+}
+
+/// A condition across the tasks of several studies (same label), on
+/// normalised scores.
+#[derive(Clone, Debug, Serialize)]
+pub struct AcrossTasks {
+    pub label: String,
+    pub tasks: Vec<String>,
+    pub runs: usize,
+    pub final_score: Aggregates,
+    pub average_score: Aggregates,
+    pub improvement: Option<Improvement>,
+}
+
+/// A performance profile: at each τ, the share of runs whose normalised
+/// final score exceeds τ (averaged over tasks), with its 95% band.
+#[derive(Clone, Debug, Serialize)]
+pub struct Profile {
+    /// The study, or "across tasks".
+    pub scope: String,
+    pub label: String,
+    pub taus: Vec<f64>,
+    pub share: Vec<Interval>,
+}
+
 #[derive(Clone, Debug, Serialize)]
 pub struct Report {
     pub conditions: Vec<ConditionResult>,
     /// Runs found but not complete (left out).
     pub incomplete: Vec<String>,
+    pub normalization: String,
+    /// The intervals' bootstrap: percentile, stratified by task.
+    pub bootstrap: Bootstrap,
+    pub across_tasks: Vec<AcrossTasks>,
+    pub profiles: Vec<Profile>,
 }
 
 /// Student's t quantile t(0.975, df).
@@ -147,11 +268,13 @@ pub fn read_run(rec: &RunRecord, dir: &Path) -> Result<RunResult> {
         }
     }
     let s = rec.summary.as_ref();
+    let average_return = (!curve.is_empty()).then(|| curve.values().sum::<f64>() / curve.len() as f64);
     Ok(RunResult {
         dir: dir.to_path_buf(),
         seed: rec.plan.seed,
         curve: curve.into_iter().collect(),
         final_return,
+        average_return,
         wall_seconds: rec.wall_seconds,
         updates: s.and_then(|s| s["updates"].as_u64()),
         updates_per_s: s.and_then(|s| s["updates_per_s"].as_f64()),
@@ -179,7 +302,7 @@ fn find_records(dir: &Path, depth: usize, out: &mut Vec<(PathBuf, RunRecord)>, b
 
 /// The report of the runs under `dirs` (study output directories or run
 /// directories).
-pub fn build(dirs: &[PathBuf]) -> Result<Report> {
+pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
     let mut recs = Vec::new();
     let mut incomplete = Vec::new();
     for d in dirs {
@@ -263,11 +386,14 @@ pub fn build(dirs: &[PathBuf]) -> Result<Report> {
             phase: first.plan.phase,
             iteration: first.plan.iteration,
             algorithm: first.plan.algorithm.clone(),
+            budget: first.plan.budget,
             seeds: results.iter().map(|r| r.seed).collect(),
             final_returns: finals,
             mean,
             ci95,
             percent_of_scratch: None,
+            average_returns: results.iter().filter_map(|r| r.average_return).collect(),
+            robust: None,
             mean_wall_seconds: results.iter().map(|r| r.wall_seconds).sum::<f64>() / results.len() as f64,
             mean_updates_per_s: (!ups.is_empty()).then(|| ups.iter().sum::<f64>() / ups.len() as f64),
             curve,
@@ -285,7 +411,141 @@ pub fn build(dirs: &[PathBuf]) -> Result<Report> {
     if conditions.is_empty() {
         bail!("no complete runs under {}", dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "));
     }
-    Ok(Report { conditions, incomplete })
+    let (across_tasks, profiles) = robust(&mut conditions, opts);
+    Ok(Report { conditions, incomplete, normalization: opts.normalize.describe().to_string(), bootstrap: opts.bootstrap, across_tasks, profiles })
+}
+
+/// The profiles' thresholds: 0 to the largest normalised score (at least
+/// 1), 101 points.
+fn taus(top: f64) -> Vec<f64> {
+    let top = if top.is_finite() { top.max(1.0) } else { 1.0 };
+    (0..=100).map(|i| top * i as f64 / 100.0).collect()
+}
+
+/// Fills every online condition's robust statistics; returns the
+/// across-task aggregates and the performance profiles.
+fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTasks>, Vec<Profile>) {
+    let b = opts.bootstrap;
+    let online: Vec<usize> = (0..conditions.len()).filter(|&i| conditions[i].phase == Phase::Online && !conditions[i].final_returns.is_empty()).collect();
+    let base: Vec<Option<usize>> = (0..conditions.len()).map(|i| scratch_baseline(conditions, i)).collect();
+    let scores = |c: &ConditionResult| [vec![c.final_returns.clone()], vec![c.average_returns.clone()]];
+    // Per task, in return units.
+    for &i in &online {
+        let c = &conditions[i];
+        let what = format!("{}/{}", c.study, c.label);
+        let [fin, avg] = scores(c);
+        // Runs of another budget (the prior) are not compared with scratch.
+        let improvement = base[i].filter(|&j| j != i && !conditions[j].final_returns.is_empty() && conditions[j].budget == c.budget).map(|j| {
+            let [bf, ba] = scores(&conditions[j]);
+            Improvement::of(&conditions[j].label, [&fin, &avg], [&bf, &ba], b, &what)
+        });
+        conditions[i].robust = Some(Robust { final_return: Aggregates::of(&fin, b, &format!("{what}/final")), average_return: Aggregates::of(&avg, b, &format!("{what}/average")), improvement });
+    }
+    // Normalised scores.
+    let scale: Vec<f64> = (0..conditions.len())
+        .map(|i| match opts.normalize {
+            Normalize::Max => 1.0 / 1000.0,
+            Normalize::ScratchBest => {
+                let best = base[i].map(|j| conditions[j].final_returns.iter().copied().fold(f64::NEG_INFINITY, f64::max)).unwrap_or(f64::NAN);
+                if best.is_finite() && best.abs() > 1e-12 {
+                    1.0 / best
+                } else {
+                    f64::NAN
+                }
+            }
+        })
+        .collect();
+    let norm = |i: usize, v: &[f64]| -> Vec<f64> { v.iter().map(|x| x * scale[i]).collect() };
+    let mut profiles = Vec::new();
+    let mut studies: Vec<&str> = online.iter().map(|&i| conditions[i].study.as_str()).collect();
+    studies.dedup();
+    for study in &studies {
+        let rows: Vec<usize> = online.iter().copied().filter(|&i| conditions[i].study == *study && scale[i].is_finite()).collect();
+        let top = rows.iter().flat_map(|&i| norm(i, &conditions[i].final_returns)).fold(0.0, f64::max);
+        let t = taus(top);
+        for &i in &rows {
+            let seed = raed_client::rng::derive_seed(b.seed, &format!("{study}/{}/profile", conditions[i].label));
+            let share = stats::profile_intervals(&[norm(i, &conditions[i].final_returns)], &t, Bootstrap { seed, ..b });
+            profiles.push(Profile { scope: study.to_string(), label: conditions[i].label.clone(), taus: t.clone(), share });
+        }
+    }
+    // Across tasks: conditions of the same label in studies of different
+    // tasks, each task one stratum.
+    let mut labels: Vec<&str> = Vec::new();
+    for &i in &online {
+        if !labels.contains(&conditions[i].label.as_str()) {
+            labels.push(&conditions[i].label);
+        }
+    }
+    let members = |label: &str| -> Vec<usize> { online.iter().copied().filter(|&i| conditions[i].label == label && scale[i].is_finite()).collect() };
+    let tasks_of = |m: &[usize]| -> Vec<String> {
+        let mut t: Vec<String> = m.iter().map(|&i| conditions[i].task.clone()).collect();
+        t.sort();
+        t.dedup();
+        t
+    };
+    let strata = |m: &[usize], tasks: &[String], avg: bool| -> Vec<Vec<f64>> {
+        tasks.iter().map(|t| m.iter().filter(|&&i| &conditions[i].task == t).flat_map(|&i| norm(i, if avg { &conditions[i].average_returns } else { &conditions[i].final_returns })).collect()).collect()
+    };
+    let mut across = Vec::new();
+    let mut across_profiles = Vec::new();
+    for label in &labels {
+        let m = members(label);
+        let tasks = tasks_of(&m);
+        if tasks.len() < 2 {
+            continue;
+        }
+        let (fin, avg) = (strata(&m, &tasks, false), strata(&m, &tasks, true));
+        let what = format!("across/{label}");
+        // The baseline: the label the members' scratch baselines share.
+        let mut over: Vec<&str> = m.iter().filter_map(|&i| base[i].filter(|&j| conditions[j].budget == conditions[i].budget).map(|j| conditions[j].label.as_str())).collect();
+        if over.len() < m.len() {
+            over.push(""); // a member without a comparable baseline: no comparison
+        }
+        over.sort();
+        over.dedup();
+        let improvement = match over.as_slice() {
+            [o] if o != label => {
+                let bm = members(o);
+                (tasks_of(&bm) == tasks).then(|| Improvement::of(o, [&fin, &avg], [&strata(&bm, &tasks, false), &strata(&bm, &tasks, true)], b, &what))
+            }
+            _ => None,
+        };
+        across_profiles.push((label.to_string(), fin.clone()));
+        across.push(AcrossTasks {
+            label: label.to_string(),
+            runs: fin.iter().map(Vec::len).sum(),
+            final_score: Aggregates::of(&fin, b, &format!("{what}/final")),
+            average_score: Aggregates::of(&avg, b, &format!("{what}/average")),
+            tasks,
+            improvement,
+        });
+    }
+    let top = across_profiles.iter().flat_map(|(_, f)| f.iter().flatten().copied()).fold(0.0, f64::max);
+    let t = taus(top);
+    for (label, fin) in across_profiles {
+        let seed = raed_client::rng::derive_seed(b.seed, &format!("across/{label}/profile"));
+        profiles.push(Profile { scope: ACROSS.to_string(), label, taus: t.clone(), share: stats::profile_intervals(&fin, &t, Bootstrap { seed, ..b }) });
+    }
+    (across, profiles)
+}
+
+/// The scope of the across-task profiles.
+pub const ACROSS: &str = "across tasks";
+
+fn fmt_i(v: Interval, digits: usize) -> String {
+    format!("{:.digits$} [{:.digits$}, {:.digits$}]", v.point, v.lo, v.hi)
+}
+
+fn fmt_p(v: Interval) -> String {
+    fmt_i(v, 2)
+}
+
+fn robust_legend(r: &Report) -> String {
+    format!(
+        "IQM: interquartile mean (the mean of the middle half of the runs); run-average: the mean of a run's evaluations over its budget; P(X > base): the probability that a run of the condition beats a run of its scratch baseline (ties count half; Agarwal et al., NeurIPS 2021). Intervals: 95% percentile, stratified bootstrap over runs, {} resamples, seed {}.",
+        r.bootstrap.reps, r.bootstrap.seed
+    )
 }
 
 fn fmt_opt(v: Option<f64>, digits: usize) -> String {
@@ -301,7 +561,7 @@ pub fn markdown(r: &Report) -> String {
         s += &format!("### {study}: {}\n\n", rows[0].task);
         s += "| condition | kind | agent | seeds | final return | 95% CI | % of scratch | updates/s | wall-clock (min) |\n";
         s += "|---|---|---|---|---|---|---|---|---|\n";
-        for c in rows {
+        for c in &rows {
             let kind = match (c.phase, c.iteration) {
                 (Phase::Offline, _) => format!("{:?} (offline phase)", c.kind).to_lowercase(),
                 (_, i) if i > 1 => format!("rae (iteration {i})"),
@@ -320,6 +580,49 @@ pub fn markdown(r: &Report) -> String {
             );
         }
         s += "\nFinal return: the last evaluation of each run (mean over its evaluation episodes), averaged over seeds; 95% CI: Student's t over seeds.\n\n";
+        let robust: Vec<(&ConditionResult, &Robust)> = rows.iter().filter_map(|c| c.robust.as_ref().map(|x| (*c, x))).collect();
+        if !robust.is_empty() {
+            s += "| condition | seeds | IQM final [95% CI] | median final | mean final | IQM run-average | P(final > base) | P(run-average > base) | base |\n";
+            s += "|---|---|---|---|---|---|---|---|---|\n";
+            for (c, x) in robust {
+                let (pf, pa, over) = match &x.improvement {
+                    Some(i) => (fmt_p(i.final_return), fmt_p(i.average_return), i.over.as_str()),
+                    None => ("-".into(), "-".into(), "-"),
+                };
+                s += &format!(
+                    "| {} | {} | {} | {} | {} | {} | {pf} | {pa} | {over} |\n",
+                    c.label,
+                    c.final_returns.len(),
+                    fmt_i(x.final_return.iqm, 1),
+                    fmt_i(x.final_return.median, 1),
+                    fmt_i(x.final_return.mean, 1),
+                    fmt_i(x.average_return.iqm, 1)
+                );
+            }
+            s += &format!("\n{}\n\n", robust_legend(r));
+        }
+    }
+    if !r.across_tasks.is_empty() {
+        s += &format!("### Across tasks (normalised scores: {})\n\n", r.normalization);
+        s += "| condition | tasks | runs | IQM final [95% CI] | median final | mean final | IQM run-average | P(final > base) | P(run-average > base) | base |\n";
+        s += "|---|---|---|---|---|---|---|---|---|---|\n";
+        for a in &r.across_tasks {
+            let (pf, pa, over) = match &a.improvement {
+                Some(i) => (fmt_p(i.final_return), fmt_p(i.average_return), i.over.as_str()),
+                None => ("-".into(), "-".into(), "-"),
+            };
+            s += &format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {pf} | {pa} | {over} |\n",
+                a.label,
+                a.tasks.join(", "),
+                a.runs,
+                fmt_i(a.final_score.iqm, 3),
+                fmt_i(a.final_score.median, 3),
+                fmt_i(a.final_score.mean, 3),
+                fmt_i(a.average_score.iqm, 3)
+            );
+        }
+        s += &format!("\n{} Each task is one stratum of the bootstrap; the mean is of the task means.\n\n", robust_legend(r));
     }
     if !r.incomplete.is_empty() {
         s += &format!("Left out (not complete): {}\n", r.incomplete.join(", "));
@@ -423,9 +726,56 @@ where
     Ok(())
 }
 
-/// Writes report.md, report.json and the curves (one PNG and one SVG per
-/// study: `curves.png`/`curves.svg`, or `curves-STUDY.*` for several) into
-/// `out`; returns the files written.
+fn draw_profiles<DB: DrawingBackend>(area: DrawingArea<DB, Shift>, scope: &str, rows: &[&Profile], normalization: &str) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let e = |e: DrawingAreaErrorKind<DB::ErrorType>| anyhow!("plot: {e}");
+    area.fill(&WHITE).map_err(e)?;
+    let xmax = rows.iter().flat_map(|p| p.taus.last().copied()).fold(1.0, f64::max);
+    let mut chart = ChartBuilder::on(&area)
+        .caption(format!("{scope}: performance profiles (95% CI shaded)"), ("sans-serif", 22))
+        .margin(16)
+        .x_label_area_size(48)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0f64..xmax, 0f64..1.02)
+        .map_err(e)?;
+    chart
+        .configure_mesh()
+        .x_desc(format!("normalised final score τ ({normalization})"))
+        .y_desc("fraction of runs with score > τ")
+        .y_label_formatter(&|y| format!("{y:.1}"))
+        .light_line_style(WHITE)
+        .label_style(("sans-serif", 15))
+        .draw()
+        .map_err(e)?;
+    for (i, p) in rows.iter().enumerate() {
+        let color = COLORS[i % COLORS.len()];
+        let upper = p.taus.iter().zip(&p.share).map(|(t, s)| (*t, s.hi));
+        let lower: Vec<(f64, f64)> = p.taus.iter().zip(&p.share).rev().map(|(t, s)| (*t, s.lo)).collect();
+        chart.draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), color.mix(0.15).filled()))).map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(p.taus.iter().zip(&p.share).map(|(t, s)| (*t, s.point)), color.stroke_width(2)))
+            .map_err(e)?
+            .label(p.label.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+    }
+    chart
+        .configure_series_labels()
+        .label_font(("sans-serif", 15))
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperRight)
+        .draw()
+        .map_err(e)?;
+    area.present().map_err(e)?;
+    Ok(())
+}
+
+/// Writes report.md, report.json, the curves (one PNG and one SVG per
+/// study: `curves.png`/`curves.svg`, or `curves-STUDY.*` for several) and
+/// the performance profiles (`profiles.*` or `profiles-STUDY.*`, and
+/// `profiles-across-tasks.*`) into `out`; returns the files written.
 pub fn write(r: &Report, out: &Path) -> Result<Vec<PathBuf>> {
     std::fs::create_dir_all(out)?;
     let mut files = vec![out.join("report.md"), out.join("report.json")];
@@ -448,13 +798,33 @@ pub fn write(r: &Report, out: &Path) -> Result<Vec<PathBuf>> {
         files.push(png);
         files.push(svg);
     }
+    // Performance profiles: one plot per study, and one across tasks.
+    let mut scopes: Vec<&str> = r.profiles.iter().map(|p| p.scope.as_str()).collect();
+    scopes.dedup();
+    let short = r.normalization.split(" (").next().unwrap_or_default();
+    for scope in scopes {
+        let rows: Vec<&Profile> = r.profiles.iter().filter(|p| p.scope == scope).collect();
+        let stem = if scope == ACROSS {
+            "profiles-across-tasks".to_string()
+        } else if several {
+            format!("profiles-{scope}")
+        } else {
+            "profiles".into()
+        };
+        let png = out.join(format!("{stem}.png"));
+        let svg = out.join(format!("{stem}.svg"));
+        draw_profiles(BitMapBackend::new(&png, (1000, 620)).into_drawing_area(), scope, &rows, short)?;
+        draw_profiles(SVGBackend::new(&svg, (1000, 620)).into_drawing_area(), scope, &rows, short)?;
+        files.push(png);
+        files.push(svg);
+    }
     Ok(files)
 }
 
 /// `raed report`: builds, writes (into `out`, default the first directory)
 /// and prints the table.
-pub fn run(dirs: &[PathBuf], out: Option<&Path>) -> Result<()> {
-    let r = build(dirs)?;
+pub fn run(dirs: &[PathBuf], out: Option<&Path>, opts: &Options) -> Result<()> {
+    let r = build(dirs, opts)?;
     let out = out.map(Path::to_path_buf).unwrap_or_else(|| dirs[0].clone());
     let files = write(&r, &out)?;
     print!("{}", markdown(&r));
@@ -478,11 +848,14 @@ mod tests {
             phase: Phase::Online,
             iteration: 0,
             algorithm: algorithm.into(),
+            budget: 1,
             seeds: vec![0],
             final_returns: vec![1.0],
             mean: Some(1.0),
             ci95: None,
             percent_of_scratch: None,
+            average_returns: vec![1.0],
+            robust: None,
             mean_wall_seconds: 1.0,
             mean_updates_per_s: None,
             curve: Vec::new(),

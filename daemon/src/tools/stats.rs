@@ -27,12 +27,6 @@ pub struct Interval {
     pub hi: f64,
 }
 
-impl Interval {
-    pub fn scaled(self, k: f64) -> Interval {
-        Interval { point: self.point * k, lo: self.lo * k, hi: self.hi * k }
-    }
-}
-
 /// How the interval estimates are drawn.
 #[derive(Clone, Copy, Debug, Serialize)]
 pub struct Bootstrap {
