@@ -48,6 +48,8 @@ pub struct ActorOptions {
     /// Training steps to run (in total); open episodes end truncated.
     pub steps: Option<u64>,
     pub time_limit: Option<f64>,
+    /// Edits of the model's parameters (`dynamics`), in every environment.
+    pub model_edits: Vec<crate::dynamics::ModelEdit>,
     pub policy: PolicyChoice,
     /// Gaussian exploration noise, per half-range of each action.
     pub noise: f64,
@@ -84,6 +86,7 @@ impl ActorOptions {
             episodes: None,
             steps: None,
             time_limit: None,
+            model_edits: Vec::new(),
             policy: PolicyChoice::Random,
             noise: 0.0,
             eval_every: 0,
@@ -104,6 +107,7 @@ impl ActorOptions {
             time_limit: self.time_limit,
             pixels: self.pixels.clone(),
             state: self.state,
+            model_edits: self.model_edits.clone(),
         }
     }
 }
@@ -419,6 +423,7 @@ fn open_writer(control: &Control, opts: &ActorOptions, schema: &raed_client::sch
                 schedule: raed_client::mix::Schedule::OnlineOnly,
                 rate: RateLimits::default(),
                 chunk_steps: 32,
+                model_edits: opts.model_edits.iter().map(|e| e.to_string()).collect(),
             };
             if let Err(ce) = control.call(&ControlRequest::CreateExperiment(spec)) {
                 // Another actor may have created it meanwhile.

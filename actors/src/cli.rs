@@ -5,7 +5,8 @@
 //! rae-actor --root R --experiment run-1 --task cartpole.swingup --seed 3 \
 //!     [--pixels 64x64[:camera]] [--pixels-only] [--envs N] \
 //!     [--episodes E | --steps S] [--policy random|params|FILE] [--noise SIGMA] \
-//!     [--eval-every K --eval-episodes M [--publish-eval]] [--create]
+//!     [--eval-every K --eval-episodes M [--publish-eval]] [--create] \
+//!     [--model-set body_mass:left_foot=+0.5 ...]
 //! rae-actor --task walker.walk --pixels 64x64 --print-schema
 //! rae-actor --list-tasks
 //! ```
@@ -56,6 +57,14 @@ struct Args {
     /// Seconds of simulated time per episode (default: the task's).
     #[arg(long)]
     time_limit: Option<f64>,
+    /// Edit a model parameter before the first episode: `FIELD:NAME=VALUE`
+    /// with FIELD `body_mass` (inertia scaled with it), `geom_friction`,
+    /// `dof_damping` (a joint's) or `actuator_gear`, NAME an element or
+    /// `*` (all), VALUE `X` (set), `+X`/`-X` (add) or `*X` (scale).
+    /// Repeatable; applied in order. With --create, recorded in the
+    /// experiment's metadata.
+    #[arg(long = "model-set", value_name = "EDIT")]
+    model_set: Vec<String>,
     /// `random`, `params` (the newest parameters on the experiment's params
     /// channel, random until they arrive) or a policy file (portable MLP).
     #[arg(long, default_value = "random")]
@@ -138,8 +147,16 @@ where
             return ExitCode::from(2);
         }
     };
+    let model_edits = match crate::dynamics::parse_all(&a.model_set) {
+        Ok(e) => e,
+        Err(e) => {
+            eprintln!("rae-actor: {e}");
+            return ExitCode::from(2);
+        }
+    };
     if a.print_schema {
-        let cfg = EnvConfig { task: a.task.clone(), seed: 0, time_limit: None, pixels, state: !a.pixels_only };
+        // Edits are applied too, so that a study's dry run checks them.
+        let cfg = EnvConfig { task: a.task.clone(), seed: 0, time_limit: None, pixels, state: !a.pixels_only, model_edits };
         return match Env::new(&cfg) {
             Ok(env) => {
                 println!("{}", env.schema());
@@ -167,6 +184,7 @@ where
     opts.episodes = a.episodes;
     opts.steps = a.steps;
     opts.time_limit = a.time_limit;
+    opts.model_edits = model_edits;
     opts.policy = match a.policy.as_str() {
         "random" => PolicyChoice::Random,
         "params" => PolicyChoice::Params,

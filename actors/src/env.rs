@@ -172,6 +172,8 @@ pub enum EnvError {
     Pixels(#[from] crate::pixels::PixelsError),
     #[error("{0}")]
     Config(String),
+    #[error(transparent)]
+    Edit(#[from] crate::dynamics::EditError),
 }
 
 /// How to build an environment.
@@ -185,11 +187,14 @@ pub struct EnvConfig {
     pub pixels: Option<PixelConfig>,
     /// Keep the state observations (false: pixels only).
     pub state: bool,
+    /// Edits of the model's parameters, applied in order before the first
+    /// episode (`dynamics`: changed dynamics).
+    pub model_edits: Vec<crate::dynamics::ModelEdit>,
 }
 
 impl EnvConfig {
     pub fn new(task: &str, seed: u64) -> EnvConfig {
-        EnvConfig { task: task.to_string(), seed, time_limit: None, pixels: None, state: true }
+        EnvConfig { task: task.to_string(), seed, time_limit: None, pixels: None, state: true, model_edits: Vec::new() }
     }
     pub fn pixels(mut self, p: PixelConfig) -> EnvConfig {
         self.pixels = Some(p);
@@ -211,6 +216,7 @@ pub struct Env {
     action: Vec<f64>,
     renderer: Option<Pixels>,
     state: bool,
+    model_changes: Vec<crate::dynamics::Changed>,
 }
 
 /// `round(control / physics)`, which must be an integer (dm_control's
@@ -237,6 +243,7 @@ impl Env {
         })?;
         let suite = crate::physics::suite_dir()?;
         let (mut physics, task) = (def.build)(&suite)?;
+        let model_changes = crate::dynamics::apply(&mut physics, &config.model_edits)?;
         let n_sub_steps = match def.control_timestep {
             Some(c) => compute_n_steps(c, physics.timestep())?,
             None => 1,
@@ -272,6 +279,7 @@ impl Env {
             action_spec,
             renderer,
             state: config.state,
+            model_changes,
         };
         // The spec comes from one observation, as in dm_control.
         env.observe()?;
@@ -280,6 +288,11 @@ impl Env {
 
     pub fn name(&self) -> &'static str {
         self.def.name
+    }
+
+    /// The model values the config's edits changed, in order.
+    pub fn model_changes(&self) -> &[crate::dynamics::Changed] {
+        &self.model_changes
     }
 
     /// Starts a new episode.

@@ -9,10 +9,12 @@
 //! - [`tasks`]: the task table (`cartpole.swingup`, ...).
 //! - [`pixels`]: headless CPU rendering of `u8[H,W,3]` frames.
 //! - [`policy`]: the `Policy` interface actors act through.
+//! - [`dynamics`]: edits of a task's model parameters (changed dynamics).
 
 pub mod actor;
 pub mod cli;
 pub mod conv;
+pub mod dynamics;
 pub mod env;
 pub mod physics;
 pub mod pixels;

@@ -199,6 +199,7 @@ pub fn create(root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<So
         seed: spec.seed,
         tags: spec.tags.clone(),
         sources: sources.clone(),
+        model_edits: spec.model_edits.clone(),
     };
     let writer = ArchiveWriter::create(root, info, spec.schema.clone(), WriterOptions { sync, fault: None }).map_err(|e| e.to_string())?;
     let rec = crate::live::LiveRecord { archive_id: writer.id().to_string(), spec: spec.clone(), sources };

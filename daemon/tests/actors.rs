@@ -69,6 +69,7 @@ fn experiment(name: &str, schema: raed_client::schema::Schema) -> ExperimentSpec
         schedule: Schedule::OnlineOnly,
         rate: RateLimits::default(),
         chunk_steps: 32,
+        model_edits: Vec::new(),
     }
 }
 

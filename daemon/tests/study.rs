@@ -160,7 +160,7 @@ fn a_study_runs_reports_replays_and_resumes() {
     let study_b = work.path().join("b.toml");
     std::fs::write(
         &study_b,
-        format!("name = \"tinyb\"\n{COMMON}\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nratio = 0.25\nselect = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"),
+        format!("name = \"tinyb\"\n{COMMON}\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nmodel_set = [\"body_mass:pole_1=*1.5\"]\nratio = 0.25\nselect = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"),
     )
     .unwrap();
     let (ok, log) = raed(root.path(), &["run", study_b.to_str().unwrap(), "--out", out_b.to_str().unwrap()]);
@@ -171,6 +171,15 @@ fn a_study_runs_reports_replays_and_resumes() {
     let d = &rb["daemon_status"];
     let (off, on) = (d["offline_items"].as_u64().unwrap() as f64, d["online_items"].as_u64().unwrap() as f64);
     assert!(off > 0.0 && (off / (off + on) - 0.25).abs() < 0.01, "realised share {}", off / (off + on));
+    // Its changed dynamics are in its archive's metadata, and inspect
+    // shows them; the learner evaluated on them too.
+    let id = rb["archive"].as_str().unwrap();
+    let (ok, text) = raed(root.path(), &["archives", "inspect", id]);
+    assert!(ok && text.contains("dynamics   body_mass:pole_1=*1.5"), "{text}");
+    let (ok, text) = raed(root.path(), &["archives", "inspect", &prior_id]);
+    assert!(ok && !text.contains("dynamics"), "{text}");
+    let learner = std::fs::read_to_string(out_b.join("rae/seed0/learner.log")).unwrap();
+    assert!(learner.contains("body_mass:pole_1"), "the learner does not say it evaluates on changed dynamics:\n{learner}");
 
     // A rerun skips both complete runs and changes none of them.
     let before = std::fs::read(out_a.join("rae/seed0/run.json")).unwrap();
@@ -226,7 +235,7 @@ kind = "scratch"
 /// What the real run would refuse, the dry run refuses first, with the
 /// value named: numbers out of bounds, a plan that would be millions of
 /// runs, a condition with no budget, an unknown task or agent, an agent
-/// setting the agent does not have.
+/// setting the agent does not have, model edits the task cannot take.
 #[test]
 fn bad_study_values_are_refused_by_the_dry_run() {
     let root = Root::new();
@@ -240,6 +249,9 @@ fn bad_study_values_are_refused_by_the_dry_run() {
         ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\n[[condition]]\nname = \"r\"\nkind = \"rae\"\nfrom = [\"s\"]\niterations = 100000\n", "at most 100"),
         ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nalgorithm = \"nosuch\"\n", "unknown algorithm"),
         ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nagent = { no_such_setting = 1 }\n", "no_such_setting"),
+        ("model_set = [\"body_mass:no_such_body=+1\"]\n", scratch, "no_such_body"),
+        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nmodel_set = [\"body_mass:pole_1=-5\"]\n", "a mass must be > 0"),
+        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nmodel_set = [\"mass:pole_1=1\"]\n", "unknown field"),
     ];
     let mut checked = 0;
     for (i, (top, conditions, want)) in cases.iter().enumerate() {

@@ -72,6 +72,10 @@ struct Args {
     /// name or index; default camera 0, as the actors).
     #[arg(long)]
     camera: Option<String>,
+    /// Evaluate on a task with edited model parameters, as `rae-actor
+    /// --model-set` (repeatable; give the actors' edits).
+    #[arg(long = "model-set", value_name = "EDIT")]
+    model_set: Vec<String>,
     #[arg(long)]
     metrics: Option<PathBuf>,
     #[arg(long)]
@@ -143,6 +147,7 @@ where
     o.eval_episodes = a.eval_episodes;
     o.eval_seed = a.eval_seed;
     o.camera = a.camera;
+    o.model_edits = a.model_set;
     o.metrics = a.metrics;
     o.checkpoint_dir = a.checkpoint_dir;
     o.checkpoint_every = a.checkpoint_every;

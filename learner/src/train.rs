@@ -66,6 +66,11 @@ pub struct TrainOptions {
     /// carry `pixels` (default: camera 0, the actors' default).
     #[serde(default)]
     pub camera: Option<String>,
+    /// Edits of the task's model parameters (`rae-actor --model-set`) the
+    /// evaluation episodes run with: give the actors' edits, so that the
+    /// agent is evaluated on the dynamics it trains on.
+    #[serde(default)]
+    pub model_edits: Vec<String>,
     /// How the stream picks items on each side (uniform by default). With a
     /// prioritized side, batches carry IS weights that weight the critic
     /// loss, and the agent's per-item errors go back as priorities.
@@ -102,6 +107,7 @@ impl TrainOptions {
             reset_every: 0,
             progress_secs: 10.0,
             camera: None,
+            model_edits: Vec::new(),
             selectors: Selectors::default(),
             device: DeviceChoice::Cpu,
         }
@@ -334,14 +340,16 @@ fn env_steps(control: &Control, experiment: &str) -> Option<u64> {
 
 /// The environment the learner evaluates on: the task, rendering `pixels`
 /// at the size the experiment's schema has (with the state fields when the
-/// schema has them).
-fn eval_env(task: &str, schema: &raed_client::schema::Schema, camera: Option<String>, seed: u64) -> EnvConfig {
+/// schema has them), with the model edits of `opts`.
+fn eval_env(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Result<EnvConfig, raed_actors::env::EnvError> {
+    let (task, camera, seed) = (opts.task.as_str(), opts.camera.clone(), opts.seed);
     let mut config = EnvConfig::new(task, seed);
+    config.model_edits = raed_actors::dynamics::parse_all(&opts.model_edits)?;
     if let Some(f) = schema.observations.iter().find(|f| f.name == PIXELS && f.dtype == DType::U8 && f.shape.len() == 3) {
         config = config.pixels(PixelConfig { width: f.shape[1], height: f.shape[0], camera });
         config.state = schema.observations.iter().any(|f| f.dtype == DType::F32);
     }
-    config
+    Ok(config)
 }
 
 /// The observation field of rendered frames (the actors' name).
@@ -358,7 +366,7 @@ pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Resul
     }
     crate::device::open(opts.device, 1, opts.seed)?;
     ItemSpec::nstep(opts.nstep, opts.gamma).validate(schema)?;
-    let env_config = eval_env(&opts.task, schema, opts.camera.clone(), opts.seed);
+    let env_config = eval_env(opts, schema)?;
     let env = Env::new(&env_config)?;
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
     let features = Features::new(schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
@@ -420,13 +428,16 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
     let mut stream = Prefetcher::open(&opts.root, spec)?;
     let schema = stream.info.schema.clone();
     let archives = stream.info.archives.clone();
-    let env_config = eval_env(&opts.task, &schema, opts.camera.clone(), opts.seed);
+    let env_config = eval_env(opts, &schema)?;
     let env = Env::new(&env_config)?;
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
     let features = Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
     let eval_config = EnvConfig { seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)), ..env_config.clone() };
     let frames = features.pixels.as_ref().map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder")).unwrap_or_default();
     let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
+    for c in env.model_changes() {
+        let _ = writeln!(out, "evaluating on changed dynamics: {} {} -> {}", c.what, c.before, c.after);
+    }
     stream.start(features.clone(), device.clone());
     let mut agent: Box<dyn Agent> = factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {

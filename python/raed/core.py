@@ -153,6 +153,7 @@ class Client:
         task: str = "",
         algorithm: str = "",
         seed: int = 0,
+        model_edits: Sequence[str] = (),
     ) -> Any:
         """Creates an experiment, with the options of ``raed experiment
         create``: ``offline`` (``all``, ``lineage:ID``, ``names:a,b``,
@@ -160,7 +161,10 @@ class Client:
         JSON form, with episode filters and weights); the offline share
         ``ratio`` (``"1/2"``, ``0.5`` or ``(1, 2)``; default 1/2 with offline
         data) or a ``schedule`` (e.g. ``{"schedule": "offline_then_shared",
-        "offline_batches": 1000}``); Reverb-style rate limits."""
+        "offline_batches": 1000}``); Reverb-style rate limits;
+        ``model_edits`` (``rae-actor --model-set`` edits such as
+        ``"body_mass:left_foot=+0.5"``) are recorded in the archive's
+        metadata."""
         if not isinstance(schema, Schema):
             schema = Schema(schema)
         if selection is None:
@@ -194,6 +198,8 @@ class Client:
             "rate": rate,
             "chunk_steps": int(chunk_steps),
         }
+        if model_edits:
+            spec["model_edits"] = [str(e) for e in model_edits]
         return self.call("create_experiment", **spec)
 
     def close_experiment(self, name: str) -> Any:

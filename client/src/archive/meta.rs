@@ -22,6 +22,10 @@ pub struct ExperimentInfo {
     /// The archives this experiment replayed, so iterations form a lineage.
     #[serde(default)]
     pub sources: Vec<SourceRef>,
+    /// Edits of the task's model parameters the actors ran with (changed
+    /// dynamics), as `FIELD:NAME=VALUE`; absent when none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub model_edits: Vec<String>,
 }
 
 /// One archive an experiment replayed, and how.

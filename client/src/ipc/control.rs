@@ -105,6 +105,12 @@ pub struct ExperimentSpec {
     /// Steps per ingest chunk (actors' writers loan chunks this large).
     #[serde(default = "default_chunk")]
     pub chunk_steps: u32,
+    /// Edits of the task's model parameters its actors run with
+    /// (`rae-actor --model-set`, e.g. `body_mass:left_foot=+0.5`), recorded
+    /// in the archive's metadata. The daemon records them and checks
+    /// nothing of them: the actors apply them.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub model_edits: Vec<String>,
 }
 
 fn default_ring() -> u64 {

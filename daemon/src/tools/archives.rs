@@ -58,6 +58,7 @@ fn summary_json(a: &Archive) -> Result<serde_json::Value> {
         "algorithm": e.algorithm,
         "seed": e.seed,
         "tags": e.tags,
+        "model_edits": e.model_edits,
         "steps": a.steps(),
         "episodes": a.episodes(),
         "return_mean": r.mean,
@@ -134,6 +135,9 @@ pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
     println!("dir        {}", dir.display());
     println!("experiment {} (task {:?}, algorithm {:?}, seed {})", e.name, e.task, e.algorithm, e.seed);
     println!("tags       {}", if e.tags.is_empty() { "-".into() } else { e.tags.join(", ") });
+    if !e.model_edits.is_empty() {
+        println!("dynamics   {} (model edits the actors ran with)", e.model_edits.join(", "));
+    }
     println!("state      {} (format version {})", state(&a), m.format_version);
     println!("steps      {}   episodes {}", a.steps(), a.episodes());
     let r = a.return_stats()?;

@@ -144,6 +144,7 @@ fn spec(name: &str, schema: Schema, ring: u64, selection: Selection, schedule: S
         schedule,
         rate: RateLimits::default(),
         chunk_steps: 32,
+        model_edits: Vec::new(),
     }
 }
 

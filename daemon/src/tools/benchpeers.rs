@@ -263,6 +263,7 @@ fn exp_spec(name: &str, schema: Schema, ring: u64, offline_id: &str) -> Experime
         schedule: Schedule::Constant { ratio: Ratio::HALF },
         rate: RateLimits::default(),
         chunk_steps: 32,
+        model_edits: Vec::new(),
     }
 }
 

@@ -47,6 +47,11 @@ pub struct CreateArgs {
     /// Steps per ingest chunk.
     #[arg(long, default_value_t = 32)]
     chunk_steps: u32,
+    /// Edits of the task's model parameters the actors run with
+    /// (`rae-actor --model-set`, e.g. `body_mass:left_foot=+0.5`), recorded
+    /// in the archive's metadata (repeatable; the actors apply them).
+    #[arg(long = "model-set", value_name = "EDIT")]
+    model_set: Vec<String>,
     /// Offline data: `all`, `lineage:ID_OR_NAME`, `names:a,b`, `tags:a,b`,
     /// `ids:a,b` (default: none, online only).
     #[arg(long)]
@@ -114,6 +119,7 @@ fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
         schedule,
         rate: RateLimits { min_size_to_sample: a.min_size, samples_per_insert: a.samples_per_insert, lockstep: a.lockstep, ..RateLimits::default() },
         chunk_steps: a.chunk_steps,
+        model_edits: a.model_set.clone(),
     })
 }
 

@@ -102,6 +102,7 @@ fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec 
         schedule,
         rate: RateLimits::default(),
         chunk_steps: 16,
+        model_edits: Vec::new(),
     }
 }
 

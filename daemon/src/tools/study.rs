@@ -42,6 +42,11 @@ pub struct Study {
     pub pixels: Option<String>,
     #[serde(default)]
     pub pixels_only: bool,
+    /// Edits of the task's model parameters (`rae-actor --model-set`,
+    /// e.g. `"body_mass:left_foot=+0.5"`): changed dynamics, for every
+    /// condition that gives none of its own.
+    #[serde(default)]
+    pub model_set: Vec<String>,
     /// The agent (sac, d4pg, dmpo, crr, bc) and its settings (a table of
     /// its config keys; empty: its defaults).
     #[serde(default = "default_algorithm")]
@@ -133,6 +138,10 @@ pub enum RatioValue {
 pub struct Condition {
     pub name: String,
     pub kind: Kind,
+    /// This condition's model edits, in place of the study's (`[]`: the
+    /// unchanged model).
+    #[serde(default)]
+    pub model_set: Option<Vec<String>>,
     /// The agent of this condition (default: the study's; `awac`: crr).
     #[serde(default)]
     pub algorithm: Option<String>,
@@ -239,6 +248,9 @@ pub struct RunPlan {
     pub iteration: u32,
     pub seed: u64,
     pub task: String,
+    /// Model edits the actors and the evaluation run with.
+    #[serde(default)]
+    pub model_set: Vec<String>,
     pub algorithm: String,
     pub agent_config: String,
     pub schedule: Schedule,
@@ -379,6 +391,7 @@ impl Study {
                 iteration,
                 seed,
                 task: self.task.clone(),
+                model_set: c.model_set.clone().unwrap_or_else(|| self.model_set.clone()),
                 algorithm: c.algorithm.clone().unwrap_or_else(|| if c.kind == Kind::Awac { "crr".into() } else { self.algorithm.clone() }),
                 agent_config: agent_text(c.agent.as_ref().unwrap_or(&self.agent)),
                 schedule: Schedule::OnlineOnly,
@@ -690,7 +703,7 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     std::fs::create_dir_all(&plan.dir)?;
     let (selection, sources) = sources_of(plan, groups)?;
     let init_from = plan.init_from_best_of.as_deref().map(|l| best_checkpoint(l, groups)).transpose()?;
-    let schema = task_schema(study, &plan.task)?;
+    let schema = task_schema(study, &plan.task, &plan.model_set)?;
     let online = plan.phase == Phase::Online;
     let spi = study.batch_size as f64 * study.updates_per_step;
     // Paced: the learner samples `updates_per_step` batches per inserted
@@ -718,6 +731,7 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         schedule: plan.schedule,
         rate,
         chunk_steps: 32,
+        model_edits: plan.model_set.clone(),
     };
     let ctl = Control::connect(root)?;
     if let Err(e) = ctl.call(&ControlRequest::CreateExperiment(spec.clone())) {
@@ -746,6 +760,9 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         .arg("--checkpoint-dir")
         .arg(plan.dir.join("checkpoint"))
         .args(["--progress-secs", "60"]);
+    for e in &plan.model_set {
+        learner.args(["--model-set", e]);
+    }
     if online {
         learner.args(["--max-env-steps", &plan.budget.to_string(), "--eval-every-steps", &plan.eval_every_steps.to_string()]);
     } else {
@@ -796,6 +813,7 @@ fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u6
     a.arg("--root")
         .arg(root)
         .args(["-x", &plan.experiment, "--task", &plan.task, "--policy", "params", "-q"])
+        .args(plan.model_set.iter().flat_map(|e| ["--model-set", e.as_str()]))
         .args(["--seed", &(plan.seed * 1000 + k as u64 + 1 + 100 * attempt).to_string(), "--envs", &study.envs_per_actor.to_string()])
         .args(["--noise", &study.noise(&plan.algorithm).to_string(), "--steps", &per_actor.to_string()]);
     if let Some(p) = &study.pixels {
@@ -814,10 +832,13 @@ const ACTOR_RESTARTS: u64 = 5;
 
 /// The schema of `task`'s steps as the study's actors publish them (with
 /// its pixels), from `rae-actor --print-schema` (which also checks the
-/// task name and the pixel size).
-fn task_schema(study: &Study, task: &str) -> Result<raed_client::schema::Schema> {
+/// task name, the pixel size and the model edits).
+fn task_schema(study: &Study, task: &str, model_set: &[String]) -> Result<raed_client::schema::Schema> {
     let mut c = Command::new(program("rae-actor")?);
     c.args(["--task", task, "--print-schema"]);
+    for e in model_set {
+        c.args(["--model-set", e]);
+    }
     if let Some(p) = &study.pixels {
         c.args(["--pixels", p]);
         if study.pixels_only {
@@ -1012,8 +1033,9 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     // too: each task's schema from rae-actor, and each agent with its
     // settings, n-step item and task checked by rae-learner.
     let mut schemas = std::collections::BTreeMap::new();
-    for task in plan.groups.iter().flatten().map(|r| r.task.as_str()).collect::<std::collections::BTreeSet<_>>() {
-        schemas.insert(task.to_string(), task_schema(&study, task)?);
+    for (task, edits) in plan.groups.iter().flatten().map(|r| (r.task.clone(), r.model_set.clone())).collect::<std::collections::BTreeSet<_>>() {
+        let schema = task_schema(&study, &task, &edits)?;
+        schemas.insert(task, schema);
     }
     let mut checked = std::collections::BTreeSet::new();
     for r in plan.groups.iter().flatten() {
