@@ -18,7 +18,9 @@
 #
 # Both also build the Python package `raed` (python/, PyO3 + maturin) into
 # the project's virtual environment .deps/venv with numpy, pytest,
-# Gymnasium and dm_env: `.deps/venv/bin/python -c "import raed"`.
+# Gymnasium, dm_env, and h5py and Minari (with JAX, which Minari's
+# DataCollector needs) for `raed import` / `raed export`:
+# `.deps/venv/bin/python -c "import raed"`.
 #
 # Everything lands in .deps/ (git-ignored). With RAED_DEPS=DIR set, .deps is
 # a link to DIR, so that several clones (and CI) share one installation.
@@ -142,7 +144,7 @@ fi
 # tests and examples import. Pins are checked (a stamp per set), so a second
 # run only rebuilds the package (incremental, seconds).
 VENV="$deps/venv"
-PY_PINS=(numpy==2.4.6 maturin==1.16.0 pytest==9.2.0 gymnasium==1.4.0 dm-env==2.0)
+PY_PINS=(numpy==2.4.6 maturin==1.16.0 pytest==9.2.0 gymnasium==1.4.0 dm-env==2.0 h5py==3.16.0 pillow==12.1.0 "minari[create]==0.5.4" jax==0.10.2 jaxlib==0.10.2)
 TORCH_PINS=(torch==2.15.0 torchrl==0.15.0 tensordict==0.15.7)
 if [ ! -x "$VENV/bin/python" ]; then
     echo "setup: Python virtual environment in .deps/venv"

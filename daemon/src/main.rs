@@ -9,7 +9,7 @@
 
 mod tools;
 
-use tools::{archives, bench, benchipc, benchpeers, demo, expcmd, report, soak, stats, study};
+use tools::{archives, bench, benchipc, benchpeers, datasets, demo, expcmd, report, soak, stats, study};
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -96,6 +96,25 @@ enum Command {
     /// root left in /dev/shm. Prints a JSON report with the daemon's
     /// footprint per life; exit code 1 when a check fails.
     Soak(soak::SoakArgs),
+    /// Import a dataset into a new sealed archive, through the format's own
+    /// library: `raed import d4rl FILE.hdf5` (h5py) or `raed import minari
+    /// DIR` (Minari). Options: --name, --tags a,b, --task, --fields
+    /// name=key,... (select and rename observation fields), --episodes N or
+    /// A:B, -q. Bad input is an error naming the file and the record and
+    /// leaves no archive. `raed import --help` for the module's own help.
+    #[command(disable_help_flag = true)]
+    Import {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
+    /// Export an archive as a dataset: `raed export minari ARCHIVE DEST
+    /// [--dataset-id ns/name-v0]` writes a Minari dataset under DEST
+    /// (`minari.load_dataset` reads it with MINARI_DATASETS_PATH=DEST).
+    #[command(disable_help_flag = true)]
+    Export {
+        #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+        args: Vec<String>,
+    },
     /// (internal) A worker process of `raed bench --ipc` and `raed soak`.
     #[command(hide = true)]
     BenchRole { args: Vec<String> },
@@ -167,6 +186,8 @@ fn main() -> ExitCode {
             report::run(&dirs, out.as_deref(), &opts).map(|_| ExitCode::SUCCESS)
         }
         Command::Soak(args) => soak::run(&args),
+        Command::Import { args } => datasets::run(&root, "import", &args),
+        Command::Export { args } => datasets::run(&root, "export", &args),
         Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => benchpeers::role(&args),
         Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("soak-")) => soak::role(&args),
         Command::BenchRole { args } => benchipc::role(&args),

@@ -595,6 +595,103 @@ impl ArchiveReader {
     }
 }
 
+/// Writes a new archive outside any experiment (`raed import`): built in a
+/// staging directory under the root (`.import-*`, never listed as an
+/// archive), moved into `archives/` only once sealed, removed on `abort`,
+/// on an error of `seal` or when dropped unsealed. So an import that fails
+/// leaves no half-written archive.
+#[pyclass(unsendable, module = "raed._raed")]
+struct ArchiveWriter {
+    w: Option<raed_client::ArchiveWriter>,
+    staging: PathBuf,
+    root: PathBuf,
+}
+
+impl ArchiveWriter {
+    fn writer(&mut self) -> PyResult<&mut raed_client::ArchiveWriter> {
+        self.w.as_mut().ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))
+    }
+}
+
+#[pymethods]
+impl ArchiveWriter {
+    /// `info`: JSON of the experiment info (name, task, algorithm, seed,
+    /// tags); `schema`: its text form; `source`: JSON of the data source.
+    #[new]
+    fn new(root: PathBuf, info: &str, schema: &str, source: &str) -> PyResult<ArchiveWriter> {
+        let info: raed_client::archive::ExperimentInfo = serde_json::from_str(info).map_err(|e| PyValueError::new_err(format!("bad experiment info: {e}")))?;
+        let source: raed_client::archive::DataSource = serde_json::from_str(source).map_err(|e| PyValueError::new_err(format!("bad data source: {e}")))?;
+        let schema = Schema::parse(schema).map_err(|e| PyValueError::new_err(format!("bad schema: {e}")))?;
+        let staging = root.join(format!(".import-{}-{:08x}", std::process::id(), raed_client::rng::Rng::new(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)).next_u64() as u32));
+        let opts = raed_client::archive::WriterOptions { sync: false, fault: None };
+        match raed_client::ArchiveWriter::create_from(&staging, info, schema, opts, Some(source)) {
+            Ok(w) => Ok(ArchiveWriter { w: Some(w), staging, root }),
+            Err(e) => {
+                let _ = std::fs::remove_dir_all(&staging);
+                Err(ArchiveError::new_err(e.to_string()))
+            }
+        }
+    }
+
+    #[getter]
+    fn id(&mut self) -> PyResult<String> {
+        Ok(self.writer()?.id().to_string())
+    }
+
+    /// Appends one episode: `columns` holds every column of the schema
+    /// but `flags`, in order, each the raw bytes (1-D uint8) of its
+    /// `length` steps; `terminal` says how it ended. The archive checks
+    /// it whole (sizes, finite values, discounts) and names what misfits.
+    fn append_episode(&mut self, columns: Vec<PyReadonlyArray1<'_, u8>>, length: usize, terminal: bool) -> PyResult<u64> {
+        let w = self.writer()?;
+        let cols: Vec<&[u8]> = columns.iter().map(|c| c.as_slice()).collect::<Result<_, _>>().map_err(|_| PyValueError::new_err("columns must be contiguous 1-D uint8 arrays"))?;
+        let want = w.schema().columns().len() - 1;
+        if cols.len() != want {
+            return Err(PyValueError::new_err(format!("{} columns given, the schema has {want} besides flags", cols.len())));
+        }
+        for (c, f) in cols.iter().zip(w.schema().columns()) {
+            if c.len() != length * f.stride() {
+                return Err(PyValueError::new_err(format!("column {}: {} bytes for {length} steps of {} bytes", f.name, c.len(), f.stride())));
+            }
+        }
+        let end = if terminal { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
+        let rec = w.append_episode_with_end(&cols, length, end, 0).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        Ok(rec.position)
+    }
+
+    /// Seals the archive (synced to disk), moves it into the root's
+    /// `archives/` and returns its id.
+    fn seal(&mut self) -> PyResult<String> {
+        let w = self.w.take().ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))?;
+        let (id, dir) = (w.id().to_string(), w.dir().to_path_buf());
+        let result = (|| -> Result<(), String> {
+            // Sealing syncs every file.
+            w.seal().map_err(|e| e.to_string())?;
+            let archives = self.root.join("archives");
+            std::os::unix::fs::DirBuilderExt::mode(std::fs::DirBuilder::new().recursive(true), 0o700).create(&archives).map_err(|e| format!("{}: {e}", archives.display()))?;
+            let to = archives.join(&id);
+            std::fs::rename(&dir, &to).map_err(|e| format!("cannot move {} to {}: {e}", dir.display(), to.display()))?;
+            std::fs::File::open(&archives).and_then(|d| d.sync_all()).map_err(|e| e.to_string())
+        })();
+        let _ = std::fs::remove_dir_all(&self.staging);
+        result.map(|_| id).map_err(ArchiveError::new_err)
+    }
+
+    /// Drops the archive being written: nothing of it stays.
+    fn abort(&mut self) {
+        self.w = None;
+        let _ = std::fs::remove_dir_all(&self.staging);
+    }
+}
+
+impl Drop for ArchiveWriter {
+    fn drop(&mut self) {
+        if self.w.take().is_some() {
+            let _ = std::fs::remove_dir_all(&self.staging);
+        }
+    }
+}
+
 #[pymodule]
 fn _raed(m: &Bound<'_, PyModule>) -> PyResult<()> {
     let py = m.py();
@@ -608,6 +705,7 @@ fn _raed(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<ParamsWriter>()?;
     m.add_class::<ParamsListener>()?;
     m.add_class::<ArchiveReader>()?;
+    m.add_class::<ArchiveWriter>()?;
     m.add("RaedError", py.get_type::<RaedError>())?;
     m.add("NoDaemonError", py.get_type::<NoDaemonError>())?;
     m.add("DaemonGoneError", py.get_type::<DaemonGoneError>())?;

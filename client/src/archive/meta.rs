@@ -80,6 +80,32 @@ pub struct ArchiveMeta {
     pub created_unix_ms: u64,
     pub columns: Vec<ColumnMeta>,
     pub index: IndexMeta,
+    /// Where the data came from when it was imported from another
+    /// format (`raed import`); absent for experiments' own archives.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source: Option<DataSource>,
+}
+
+/// The dataset an imported archive was made from.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataSource {
+    /// `d4rl`, `minari`, `rlds`.
+    pub format: String,
+    /// The file or directory read.
+    pub path: String,
+    /// The dataset's name and version where the source says them.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dataset: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub version: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub license: Option<String>,
+    /// Which of its episodes were taken, in words (`all`, `0..100`).
+    pub episodes: String,
+    /// Observation fields: raed's name → the source's.
+    #[serde(default)]
+    pub fields: std::collections::BTreeMap<String, String>,
 }
 
 impl ArchiveMeta {
@@ -115,6 +141,7 @@ impl ArchiveMeta {
                 sums_file: "sums.bin".into(),
                 sums_record_len,
             },
+            source: None,
         }
     }
 

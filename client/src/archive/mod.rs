@@ -16,7 +16,7 @@ mod writer;
 mod tests;
 
 pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_LEN};
-pub use meta::{ArchiveMeta, ColumnMeta, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
+pub use meta::{ArchiveMeta, ColumnMeta, DataSource, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
 pub use reader::Archive;
 pub use verify::{verify, Damage, VerifyReport};
 pub use writer::{writer_holds_lock, ArchiveWriter, FaultPlan, Recovery, WriterOptions};

@@ -225,6 +225,12 @@ impl ArchiveWriter {
     /// Creates a new archive under `root/archives/`. The archive appears
     /// atomically: it is built in a hidden directory and renamed into place.
     pub fn create(root: &Path, info: ExperimentInfo, schema: Schema, opts: WriterOptions) -> Result<ArchiveWriter, ArchiveError> {
+        ArchiveWriter::create_from(root, info, schema, opts, None)
+    }
+
+    /// [`ArchiveWriter::create`] for data imported from another format,
+    /// recording where it came from in `meta.json`.
+    pub fn create_from(root: &Path, info: ExperimentInfo, schema: Schema, opts: WriterOptions, source: Option<super::meta::DataSource>) -> Result<ArchiveWriter, ArchiveError> {
         schema.validate()?;
         let archives = root.join("archives");
         // Owner-only: the names of experiments are nobody else's business.
@@ -234,7 +240,8 @@ impl ArchiveWriter {
         let now = now_unix_ms();
         let tag = random_u64();
         let id = format!("{}-{}-{:04x}", utc_stamp(now), sanitize(&info.name), tag & 0xffff);
-        let meta = ArchiveMeta::new(id.clone(), tag, info, schema, now);
+        let mut meta = ArchiveMeta::new(id.clone(), tag, info, schema, now);
+        meta.source = source;
         let tmp = archives.join(format!(".tmp-{id}"));
         std::fs::DirBuilder::new()
             .mode(0o700)

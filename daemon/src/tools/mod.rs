@@ -7,6 +7,7 @@ pub mod archives;
 pub mod bench;
 pub mod benchipc;
 pub mod benchpeers;
+pub mod datasets;
 pub mod demo;
 pub mod expcmd;
 pub mod report;

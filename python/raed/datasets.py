@@ -1,0 +1,496 @@
+"""Import the field's datasets into raed archives, and export archives
+back: ``raed import FORMAT SOURCE`` and ``raed export FORMAT ARCHIVE DEST``
+run this module.
+
+Formats, each read and written by its maintainers' own library:
+
+- ``d4rl``: a D4RL-layout HDF5 file (``observations``, ``actions``,
+  ``rewards``, ``terminals``, ``timeouts``, optional ``next_observations``
+  and ``infos/*``), read with h5py;
+- ``minari``: a Minari dataset directory (``data/main_data.hdf5`` and
+  ``data/metadata.json``, or its ``data`` directory), read and written
+  with Minari itself.
+
+RLDS (TFDS TFRecord shards) is not supported yet: its readers and writers
+need TensorFlow, which the project does not install.
+
+Each episode becomes a raed episode of T + 1 steps (the RLDS convention:
+step t holds o_t, a_t, r_t and the discount after a_t; the last step holds
+only the final observation), terminal or truncated as the source says.
+An import streams one episode at a time (memory stays bounded), writes a
+new archive in a staging directory and moves it into the root only once
+it is complete and sealed: bad input (missing keys, mismatched lengths,
+NaN rewards, an episode with no steps, unknown dtypes) is an error naming
+the file and the record, and leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Sequence
+
+import numpy as np
+
+from . import _raed
+from .core import Archive, dtype_name
+
+FORMATS = ("d4rl", "minari")
+
+
+class ImportError_(ValueError):
+    """Bad input: the message names the file and the record."""
+
+
+class _Episode:
+    """One episode in raed's layout: ``obs`` maps each field to T + 1
+    values, ``action`` has T rows, ``reward`` T, and how it ended."""
+
+    def __init__(self, obs: dict[str, np.ndarray], action: np.ndarray, reward: np.ndarray, terminal: bool):
+        self.obs, self.action, self.reward, self.terminal = obs, action, reward, terminal
+
+
+def _field_name(key: str) -> str:
+    name = "".join(c if c.isalnum() or c == "_" else "_" for c in key)
+    return name if name and not name[0].isdigit() else f"f_{name}"
+
+
+def _parse_fields(text: str | None) -> list[tuple[str, str]] | None:
+    """``--fields obs=observations,qpos=infos/qpos`` (raed name = the
+    source's key; a key alone keeps its name)."""
+    if not text:
+        return None
+    out = []
+    for part in text.split(","):
+        part = part.strip()
+        if not part:
+            continue
+        name, _, key = part.partition("=")
+        out.append((name.strip(), key.strip()) if key else (_field_name(name.strip()), name.strip()))
+    return out
+
+
+def _parse_episodes(text: str | None) -> range | None:
+    """``--episodes N`` (the first N) or ``A:B`` (episodes A to B-1)."""
+    if not text:
+        return None
+    try:
+        if ":" in text:
+            a, b = text.split(":", 1)
+            r = range(int(a or 0), int(b) if b else sys.maxsize)
+        else:
+            r = range(0, int(text))
+    except ValueError:
+        raise ImportError_(f"--episodes {text!r}: give N (the first N) or A:B") from None
+    if r.start < 0 or r.stop <= r.start:
+        raise ImportError_(f"--episodes {text!r}: an empty or negative range")
+    return r
+
+
+def _check_dtype(where: str, a: np.ndarray) -> np.ndarray:
+    if a.dtype == np.bool_:
+        return a.astype(np.uint8)
+    try:
+        dtype_name(a.dtype)
+    except ValueError:
+        raise ImportError_(f"{where}: dtype {a.dtype} has no raed column type (u8, i8, u16, i16, i32, i64, f32, f64)") from None
+    return a
+
+
+class _Sink:
+    """The archive being written, its schema fixed by the first episode."""
+
+    def __init__(self, root: Path, info: dict[str, Any], source: dict[str, Any]):
+        self.root, self.info, self.source = root, info, source
+        self.w: Any = None
+        self.columns: list[tuple[str, np.dtype, tuple[int, ...]]] = []
+        self.episodes = self.steps = 0
+
+    def _open(self, ep: _Episode, where: str) -> None:
+        obs = [(k, v.dtype, v.shape[1:]) for k, v in ep.obs.items()]
+        act = (ep.action.dtype, ep.action.shape[1:])
+        rew = ep.reward.shape[1:]
+        text = ",".join(f"{k}:{dtype_name(d)}[{','.join(map(str, s))}]" for k, d, s in obs)
+        text += f";action:{dtype_name(act[0])}[{','.join(map(str, act[1]))}];reward:f32[{','.join(map(str, rew))}]"
+        try:
+            self.w = _raed.ArchiveWriter(str(self.root), json.dumps(self.info), text, json.dumps(self.source))
+        except ValueError as e:
+            raise ImportError_(f"{where}: {e}") from None
+        self.columns = [(k, np.dtype(d), tuple(s)) for k, d, s in obs] + [("action", np.dtype(act[0]), tuple(act[1])), ("reward", np.dtype(np.float32), tuple(rew)), ("discount", np.dtype(np.float32), ())]
+
+    def add(self, ep: _Episode, where: str) -> None:
+        t = len(ep.reward)
+        if t == 0:
+            raise ImportError_(f"{where}: an episode with no steps")
+        if len(ep.action) != t:
+            raise ImportError_(f"{where}: {len(ep.action)} actions for {t} rewards")
+        for k, v in ep.obs.items():
+            if len(v) != t + 1:
+                raise ImportError_(f"{where}: observation {k!r} has {len(v)} values for {t} steps (want {t + 1})")
+        bad = ~np.isfinite(np.asarray(ep.reward, dtype=np.float64))
+        if bad.any():
+            i = int(np.argwhere(bad)[0][0])
+            raise ImportError_(f"{where}: reward at step {i} is {ep.reward[i]}")
+        if self.w is None:
+            self._open(ep, where)
+        pad = lambda a, rows: np.concatenate([a, np.zeros((rows,) + a.shape[1:], a.dtype)])  # noqa: E731
+        discount = np.ones(t + 1, np.float32)
+        if ep.terminal:
+            discount[t - 1] = 0.0
+        values = {**ep.obs, "action": pad(ep.action, 1), "reward": pad(ep.reward.astype(np.float32), 1), "discount": discount}
+        cols = []
+        for name, dtype, shape in self.columns:
+            v = values.get(name)
+            if v is None:
+                raise ImportError_(f"{where}: no {name!r}, which the first episode had")
+            if v.dtype != dtype or v.shape[1:] != shape:
+                raise ImportError_(f"{where}: {name!r} is {v.dtype}{list(v.shape[1:])}, the first episode's was {dtype}{list(shape)}")
+            cols.append(np.ascontiguousarray(v).reshape(-1).view(np.uint8))
+        try:
+            self.w.append_episode(cols, t + 1, bool(ep.terminal))
+        except ValueError as e:
+            raise ImportError_(f"{where}: {e}") from None
+        self.episodes += 1
+        self.steps += t + 1
+
+    def seal(self) -> str:
+        if self.w is None:
+            raise ImportError_(f"{self.source['path']}: no episodes to import")
+        return self.w.seal()
+
+    def abort(self) -> None:
+        if self.w is not None:
+            self.w.abort()
+
+
+def _pick(available: dict[str, str], fields: list[tuple[str, str]] | None, where: str) -> list[tuple[str, str]]:
+    """(raed name, source key) of the observation fields taken."""
+    if fields is None:
+        return [(_field_name(n), k) for n, k in available.items()]
+    for name, key in fields:
+        if key not in available.values():
+            raise ImportError_(f"{where}: no observation {key!r} (it has {', '.join(available.values())})")
+        if _field_name(name) != name or name in ("action", "reward", "discount", "flags"):
+            raise ImportError_(f"--fields: {name!r} is not a usable field name (letters, digits, _; not action, reward, discount, flags)")
+    return fields
+
+
+# -- D4RL ---------------------------------------------------------------
+
+
+def _d4rl_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range | None) -> tuple[Iterator[tuple[str, _Episode]], dict[str, Any]]:
+    import h5py
+
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, ValueError) as e:
+        raise ImportError_(f"{path}: not a readable HDF5 file ({e})") from None
+    where = str(path)
+    for key in ("observations", "actions", "rewards", "terminals"):
+        if key not in f:
+            f.close()
+            raise ImportError_(f"{where}: no {key!r} dataset (D4RL has observations, actions, rewards, terminals, timeouts)")
+    n = len(f["rewards"])
+    avail = {"observation": "observations"}
+    if "infos" in f and isinstance(f["infos"], h5py.Group):
+        for k, v in f["infos"].items():
+            if isinstance(v, h5py.Dataset):
+                avail[_field_name(k)] = f"infos/{k}"
+    picked = _pick(avail, fields, where) if fields is not None else [("observation", "observations")]
+    keys = ["actions", "terminals"] + (["timeouts"] if "timeouts" in f else []) + (["next_observations"] if "next_observations" in f else []) + [k for _, k in picked]
+    for k in keys:
+        if (rows := len(f[k])) != n:
+            f.close()
+            raise ImportError_(f"{where}: {k!r} has {rows} rows, 'rewards' has {n}")
+    # Episode boundaries from the flags alone (N bytes; the data stays on disk).
+    ends = np.asarray(f["terminals"][:], dtype=bool)
+    term = ends.copy()
+    if "timeouts" in f:
+        ends |= np.asarray(f["timeouts"][:], dtype=bool)
+    stops = list(np.flatnonzero(ends))
+    if not stops or stops[-1] != n - 1:
+        stops.append(n - 1)  # the file ends mid-episode: truncated there
+    has_next = "next_observations" in f
+    source = {"format": "d4rl", "path": str(path.resolve()), "episodes": "all", "fields": {name: key for name, key in picked}}
+    for attr in ("dataset", "name", "env_name"):
+        if attr in f.attrs:
+            source["dataset"] = str(f.attrs[attr])
+            break
+    for attr in ("version", "license"):
+        if attr in f.attrs:
+            source[attr] = str(f.attrs[attr])
+
+    def episodes() -> Iterator[tuple[str, _Episode]]:
+        try:
+            start = 0
+            for e, stop in enumerate(stops):
+                i, j = start, int(stop) + 1  # transitions i..j-1
+                start = j
+                if take is not None and e not in take:
+                    if e >= take.stop:
+                        break
+                    continue
+                w = f"{where}: episode {e} (rows {i}..{j - 1})"
+                terminal = bool(term[j - 1])
+                obs = {}
+                for name, key in picked:
+                    o = _check_dtype(f"{where}: {key}", np.asarray(f[key][i:j]))
+                    if key == "observations" and has_next:
+                        last = _check_dtype(f"{where}: next_observations", np.asarray(f["next_observations"][j - 1 : j]))
+                        o = np.concatenate([o, last.astype(o.dtype)])
+                    elif terminal or has_next:
+                        # The state after the last transition is not in the
+                        # file (a terminal state, never bootstrapped from:
+                        # discount 0; or an info field): its last value again.
+                        o = np.concatenate([o, o[-1:]])
+                    obs[name] = o
+                act = _check_dtype(f"{where}: actions", np.asarray(f["actions"][i:j]))
+                rew = np.asarray(f["rewards"][i:j])
+                if rew.dtype.kind not in "fiu":
+                    raise ImportError_(f"{w}: rewards of dtype {rew.dtype}")
+                if not has_next and not terminal:
+                    # A timeout's next observation is the next episode's
+                    # reset: unknown. Its last transition is dropped (as
+                    # D4RL's own qlearning_dataset drops it).
+                    act, rew = act[:-1], rew[:-1]
+                yield w, _Episode(obs, act, rew, terminal)
+        finally:
+            f.close()
+
+    return episodes(), source
+
+
+# -- Minari -------------------------------------------------------------
+
+
+def _minari_dir(path: Path) -> Path:
+    for p in (path, path / "data"):
+        if (p / "metadata.json").is_file():
+            return p
+    raise ImportError_(f"{path}: not a Minari dataset (no metadata.json in it or in its data/ directory)")
+
+
+def _flatten(prefix: str, value: Any, where: str) -> dict[str, np.ndarray]:
+    if isinstance(value, dict):
+        out = {}
+        for k, v in value.items():
+            out.update(_flatten(f"{prefix}/{k}" if prefix else str(k), v, where))
+        return out
+    if isinstance(value, (tuple, list)):
+        raise ImportError_(f"{where}: tuple observation spaces are not supported")
+    return {prefix or "observation": np.asarray(value)}
+
+
+def _minari_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range | None) -> tuple[Iterator[tuple[str, _Episode]], dict[str, Any]]:
+    import minari
+
+    d = _minari_dir(path)
+    try:
+        ds = minari.MinariDataset(d)
+    except Exception as e:  # noqa: BLE001 - Minari raises many kinds
+        raise ImportError_(f"{d}: Minari cannot open it: {e}") from None
+    meta = ds.storage.metadata
+    where = str(d)
+    total = ds.total_episodes
+    source = {"format": "minari", "path": str(path.resolve()), "episodes": "all", "dataset": meta.get("dataset_id"), "version": meta.get("minari_version")}
+    if meta.get("license"):
+        source["license"] = str(meta["license"])
+    source = {k: v for k, v in source.items() if v is not None}
+    picked: list[tuple[str, str]] = []
+
+    def episodes() -> Iterator[tuple[str, _Episode]]:
+        nonlocal picked
+        ids = range(total) if take is None else range(take.start, min(take.stop, total))
+        for e in ids:
+            w = f"{where}: episode {e}"
+            try:
+                ep = next(iter(ds.iterate_episodes([e])))
+            except Exception as ex:  # noqa: BLE001
+                raise ImportError_(f"{w}: Minari cannot read it: {ex}") from None
+            flat = _flatten("", ep.observations, w)
+            if not picked:
+                picked = _pick({_field_name(k): k for k in flat}, fields, where)
+                source["fields"] = {n: k for n, k in picked}
+            obs = {}
+            for name, key in picked:
+                if key not in flat:
+                    raise ImportError_(f"{w}: no observation {key!r}")
+                obs[name] = _check_dtype(f"{w}: observation {key}", flat[key])
+            act = ep.actions
+            if isinstance(act, dict):
+                raise ImportError_(f"{w}: dict action spaces are not supported")
+            act = _check_dtype(f"{w}: actions", np.asarray(act))
+            if act.ndim == 1 and act.dtype.kind in "iu":
+                act = act.astype(np.int64)  # a Discrete space: one integer per step
+            terms, truncs = np.asarray(ep.terminations, bool), np.asarray(ep.truncations, bool)
+            if len(terms) and terms[:-1].any():
+                raise ImportError_(f"{w}: terminated at step {int(np.flatnonzero(terms)[0])}, before its last step")
+            yield w, _Episode(obs, act, np.asarray(ep.rewards), bool(len(terms) and terms[-1]))
+
+    return episodes(), source
+
+
+# -- import / export ----------------------------------------------------
+
+
+def import_dataset(
+    fmt: str,
+    source: str | os.PathLike,
+    *,
+    root: str | os.PathLike | None = None,
+    name: str | None = None,
+    tags: Sequence[str] = (),
+    task: str = "",
+    fields: str | None = None,
+    episodes: str | None = None,
+    progress: bool = True,
+) -> str:
+    """Imports a dataset into a new sealed archive under ``root`` (the
+    CLI's default root); returns the archive's id. ``fields``:
+    ``name=key,...`` selects and renames observation fields; ``episodes``:
+    ``N`` or ``A:B``."""
+    if fmt not in FORMATS:
+        raise ImportError_(f"unknown format {fmt!r}: raed imports {', '.join(FORMATS)} (RLDS needs TensorFlow, which is not installed)")
+    path = Path(source)
+    if not path.exists():
+        raise ImportError_(f"{path}: no such file or directory")
+    root = Path(root) if root is not None else Path(_raed.default_root())
+    take = _parse_episodes(episodes)
+    picked = _parse_fields(fields)
+    eps, src = (_d4rl_episodes if fmt == "d4rl" else _minari_episodes)(path, picked, take)
+    if take is not None:
+        src["episodes"] = f"{take.start}..{take.stop if take.stop != sys.maxsize else ''}"
+    info = {"name": name or f"{fmt}-{path.stem if path.is_file() else path.name}", "task": task, "algorithm": "", "seed": 0, "tags": list(tags) + [f"import={fmt}"], "sources": []}
+    sink = _Sink(root, info, src)
+    t0 = last = time.monotonic()
+    try:
+        for where, ep in eps:
+            sink.source = src
+            sink.add(ep, where)
+            now = time.monotonic()
+            if progress and now - last > 2.0:
+                print(f"raed import: {sink.episodes} episodes, {sink.steps} steps ({sink.steps / (now - t0):.0f} steps/s)", file=sys.stderr)
+                last = now
+        archive = sink.seal()
+    except BaseException:
+        sink.abort()
+        raise
+    if progress:
+        print(f"raed import: {sink.episodes} episodes, {sink.steps} steps into archive {archive}", file=sys.stderr)
+    return archive
+
+
+def _episodes_of(a: Archive) -> Iterable[tuple[dict[str, np.ndarray], np.ndarray, np.ndarray, bool]]:
+    cols = {f: a.column(f) for f in list(a.schema.observations) + ["action", "reward"]}
+    for e in a.episodes():
+        s, n = e["first_step"], e["length"]
+        obs = {k: np.asarray(cols[k][s : s + n]) for k in a.schema.observations}
+        yield obs, np.asarray(cols["action"][s : s + n - 1]), np.asarray(cols["reward"][s : s + n - 1]), e["terminal"]
+
+
+def export_dataset(fmt: str, archive: str, dest: str | os.PathLike, *, root: str | os.PathLike | None = None, dataset_id: str | None = None, progress: bool = True) -> Path:
+    """Writes an archive as a dataset others' tools load: ``minari``, a
+    Minari dataset ``dest/<namespace>/<name>-v0`` (``minari.load_dataset``
+    with ``MINARI_DATASETS_PATH=dest``; ``dataset_id`` default
+    ``raed/<archive name>-v0``). Writes in chunks of episodes."""
+    if fmt != "minari":
+        raise ImportError_(f"unknown export format {fmt!r}: raed exports minari (RLDS needs TensorFlow, which is not installed)")
+    import gymnasium as gym
+    import minari  # noqa: F401 - the storage below is Minari's
+    from minari.data_collector.episode_buffer import EpisodeBuffer
+    from minari.dataset.minari_storage import MinariStorage
+
+    root = Path(root) if root is not None else Path(_raed.default_root())
+    a = Archive.find(root, archive)
+    name = _field_name(a.meta["experiment"]["name"]).replace("_", "-").strip("-") or "archive"
+    dataset_id = dataset_id or f"raed/{name}-v0"
+    obs_fields = a.schema.observations
+    if not obs_fields:
+        raise ImportError_(f"archive {a.id}: no observation fields")
+
+    def box(dtype: np.dtype, shape: tuple[int, ...]) -> Any:
+        if dtype.kind == "f":
+            return gym.spaces.Box(-np.inf, np.inf, shape, dtype)
+        info = np.iinfo(dtype)
+        return gym.spaces.Box(info.min, info.max, shape, dtype)
+
+    dict_obs = len(obs_fields) > 1
+    obs_space = gym.spaces.Dict({k: box(d, s) for k, (d, s) in obs_fields.items()}) if dict_obs else box(*next(iter(obs_fields.values())))
+    act_space = box(*a.schema.action)
+    dest = Path(dest)
+    ns, _, rest = dataset_id.rpartition("/")
+    path = dest / dataset_id / "data"
+    if path.exists():
+        raise ImportError_(f"{path} exists: give another DEST or --dataset-id")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    storage = MinariStorage.new(path, observation_space=obs_space, action_space=act_space, jpeg_encoding=False)
+    storage.update_metadata(
+        {
+            "dataset_id": dataset_id,
+            "algorithm_name": a.meta["experiment"].get("algorithm") or "unknown",
+            "description": f"raed archive {a.id} ({a.meta['experiment']['name']}, task {a.meta['experiment'].get('task') or '?'})",
+            "minari_version": minari.__version__,
+        }
+    )
+    if ns and not (dest / ns / "namespace_metadata.json").exists():
+        (dest / ns / "namespace_metadata.json").write_text(json.dumps({}))
+    chunk: list[Any] = []
+    count = 0
+    for i, (obs, act, rew, terminal) in enumerate(_episodes_of(a)):
+        t = len(rew)
+        if t == 0:
+            continue  # a one-step episode has no transition to give
+        o = obs if dict_obs else next(iter(obs.values()))
+        terms = np.zeros(t, bool)
+        terms[-1] = terminal
+        rew1 = rew.reshape(t, -1)[:, 0] if rew.ndim > 1 else rew
+        chunk.append(EpisodeBuffer(id=i, observations=o, actions=act, rewards=rew1.astype(np.float64), terminations=terms, truncations=~terms & (np.arange(t) == t - 1), infos={}))
+        count += 1
+        if len(chunk) == 64:
+            storage.update_episodes(chunk)
+            chunk = []
+    if chunk:
+        storage.update_episodes(chunk)
+    if progress:
+        print(f"raed export: {count} episodes of archive {a.id} into {path.parent} (dataset id {dataset_id})", file=sys.stderr)
+    return path.parent
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="raed", description="Import datasets into raed archives, and export archives.")
+    p.add_argument("--root", default=None, help="data root (default: the CLI's)")
+    sub = p.add_subparsers(dest="command", required=True)
+    i = sub.add_parser("import", help="a dataset into a new sealed archive")
+    i.add_argument("format", choices=FORMATS)
+    i.add_argument("source")
+    i.add_argument("--name")
+    i.add_argument("--tags", default="", help="comma-separated")
+    i.add_argument("--task", default="")
+    i.add_argument("--fields", help="name=key,... (select and rename observation fields)")
+    i.add_argument("--episodes", help="N (the first N) or A:B")
+    i.add_argument("-q", "--quiet", action="store_true")
+    e = sub.add_parser("export", help="an archive as a dataset")
+    e.add_argument("format", choices=("minari",))
+    e.add_argument("archive", help="id, unique id prefix or experiment name")
+    e.add_argument("dest")
+    e.add_argument("--dataset-id")
+    e.add_argument("-q", "--quiet", action="store_true")
+    a = p.parse_args(argv)
+    try:
+        if a.command == "import":
+            tags = [t for t in a.tags.split(",") if t]
+            print(import_dataset(a.format, a.source, root=a.root, name=a.name, tags=tags, task=a.task, fields=a.fields, episodes=a.episodes, progress=not a.quiet))
+        else:
+            print(export_dataset(a.format, a.archive, a.dest, root=a.root, dataset_id=a.dataset_id, progress=not a.quiet))
+    except (ImportError_, _raed.RaedError) as ex:
+        print(f"raed {a.command}: {ex}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

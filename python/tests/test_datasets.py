@@ -1,0 +1,221 @@
+"""`raed import` / `raed export` on datasets written by the formats' own
+libraries: h5py writing the D4RL layout, Minari's DataCollector on
+Gymnasium environments. Every step's values, flags and episode boundaries
+equal the source's; the archive verifies and serves as offline data;
+export to Minari reads back through Minari's own loader; bad input is an
+error naming the file and the record and leaves no archive."""
+
+import json
+import os
+import subprocess
+from pathlib import Path
+
+import gymnasium as gym
+import h5py
+import numpy as np
+import pytest
+
+import raed
+from raed.datasets import ImportError_, export_dataset, import_dataset
+
+from conftest import Daemon, binary
+
+
+def raed_cli(root, *args):
+    return subprocess.run([binary("raed"), "--root", str(root), *args], capture_output=True, text=True)
+
+
+def nothing_left(root: Path) -> None:
+    archives = root / "archives"
+    assert not archives.exists() or not any(archives.iterdir()), list(archives.iterdir())
+    assert not [p for p in root.iterdir() if p.name.startswith(".import-")] if root.exists() else True
+
+
+def d4rl_file(path: Path, n=300, next_obs=False, seed=0):
+    rng = np.random.default_rng(seed)
+    terminals = np.zeros(n, bool)
+    timeouts = np.zeros(n, bool)
+    terminals[[40, 190]] = True
+    timeouts[[120]] = True
+    with h5py.File(path, "w") as f:
+        f["observations"] = rng.standard_normal((n, 5)).astype(np.float32)
+        f["actions"] = rng.uniform(-1, 1, (n, 2)).astype(np.float32)
+        f["rewards"] = rng.uniform(0, 1, n)
+        f["terminals"] = terminals
+        f["timeouts"] = timeouts
+        f["infos/qpos"] = rng.standard_normal((n, 3))
+        if next_obs:
+            f["next_observations"] = rng.standard_normal((n, 5)).astype(np.float32)
+        f.attrs["env_name"] = "synthetic-medium-v2"
+    return path
+
+
+def episode_steps(a: raed.Archive):
+    cols = {k: a.column(k) for k in list(a.schema.observations) + ["action", "reward", "discount", "flags"]}
+    for e in a.episodes():
+        s, n = e["first_step"], e["length"]
+        yield e, {k: np.asarray(v[s : s + n]) for k, v in cols.items()}
+
+
+@pytest.mark.parametrize("next_obs", [False, True])
+def test_d4rl_steps_flags_and_boundaries_equal_the_file(root, tmp_path, next_obs):
+    path = d4rl_file(tmp_path / "d.hdf5", next_obs=next_obs)
+    aid = import_dataset("d4rl", path, root=root, name="d4rl", fields="observation=observations,qpos=infos/qpos", progress=False)
+    a = raed.Archive.find(root, aid)
+    assert a.sealed and a.meta["source"]["format"] == "d4rl" and a.meta["source"]["dataset"] == "synthetic-medium-v2"
+    assert a.meta["source"]["fields"] == {"observation": "observations", "qpos": "infos/qpos"}
+    with h5py.File(path) as f:
+        obs, act, rew, nxt = f["observations"][:], f["actions"][:], f["rewards"][:], (f["next_observations"][:] if next_obs else None)
+        qpos = f["infos/qpos"][:]
+    # Episodes: rows 0..40 (terminal), 41..120 (timeout), 121..190
+    # (terminal), 191..299 (the file's end: truncated).
+    bounds = [(0, 41, True), (41, 121, False), (121, 191, True), (191, 300, False)]
+    eps = list(episode_steps(a))
+    assert len(eps) == 4
+    for (i, j, terminal), (e, c) in zip(bounds, eps):
+        t = j - i if (terminal or next_obs) else j - i - 1  # a timeout's last transition has no next observation
+        assert e["terminal"] == terminal and e["length"] == t + 1
+        np.testing.assert_array_equal(c["observation"][:t], obs[i : i + t])
+        np.testing.assert_array_equal(c["qpos"][:t], qpos[i : i + t])
+        if next_obs:
+            np.testing.assert_array_equal(c["observation"][t], nxt[j - 1])
+        np.testing.assert_array_equal(c["action"][:t], act[i : i + t])
+        np.testing.assert_array_equal(c["reward"][:t], rew[i : i + t].astype(np.float32))
+        want_flags = np.zeros(t + 1, np.uint8)
+        want_flags[0] |= 1
+        want_flags[-1] |= 2 | (4 if terminal else 0)
+        np.testing.assert_array_equal(c["flags"], want_flags)
+        want_discount = np.ones(t + 1, np.float32)
+        if terminal:
+            want_discount[t - 1] = 0
+        np.testing.assert_array_equal(c["discount"], want_discount)
+    r = raed_cli(root, "archives", "verify", aid)
+    assert r.returncode == 0, r.stdout + r.stderr
+
+
+def test_an_imported_archive_serves_as_offline_data(root, tmp_path):
+    aid = import_dataset("d4rl", d4rl_file(tmp_path / "d.hdf5"), root=root, name="imported", progress=False)
+    d = Daemon(root)
+    try:
+        c = d.client()
+        c.create_experiment("replay", "observation:f32[5];action:f32[2]", offline="names:imported", schedule={"schedule": "offline_only"})
+        s = c.stream("replay", batch_size=32, n=1)
+        assert s.archives == [aid]
+        a = raed.Archive.find(root, aid)
+        obs = a.column("observation")
+        for _ in range(5):
+            b = s.next()
+            assert b.offline == 32
+            np.testing.assert_array_equal(b["obs/observation"], obs[b["key"]])
+        s.close()
+    finally:
+        d.stop()
+
+
+def minari_dataset(base: Path, env_id: str, episodes: int, seed: int, **make):
+    from minari import DataCollector
+
+    os.environ["MINARI_DATASETS_PATH"] = str(base)
+    env = DataCollector(gym.make(env_id, **make))
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        while True:
+            _, _, term, trunc, _ = env.step(env.action_space.sample())
+            if term or trunc:
+                break
+    name = env_id.split("-")[0].lower()
+    env.create_dataset(f"test/{name}-v0", algorithm_name="random", description="raed's test")
+    return base / "test" / f"{name}-v0"
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+@pytest.mark.parametrize("env_id,make", [("Pendulum-v1", {"max_episode_steps": 30}), ("CartPole-v1", {})])
+def test_minari_steps_flags_and_boundaries_equal_the_dataset_and_export_reads_back(root, tmp_path, env_id, make):
+    import minari
+
+    path = minari_dataset(tmp_path / "minari", env_id, 6, seed=3, **make)
+    aid = import_dataset("minari", path, root=root, name="m", progress=False)
+    a = raed.Archive.find(root, aid)
+    assert a.meta["source"]["dataset"] == f"test/{env_id.split('-')[0].lower()}-v0"
+    src = minari.MinariDataset(path / "data")
+    eps = list(episode_steps(a))
+    assert len(eps) == src.total_episodes == 6
+    for ep, (e, c) in zip(src.iterate_episodes(), eps):
+        t = len(ep.rewards)
+        assert e["length"] == t + 1 and e["terminal"] == bool(ep.terminations[-1])
+        np.testing.assert_array_equal(c["observation"], ep.observations)
+        np.testing.assert_array_equal(c["action"][:t], ep.actions)
+        np.testing.assert_array_equal(c["reward"][:t], ep.rewards.astype(np.float32))
+    assert raed_cli(root, "archives", "verify", aid).returncode == 0
+
+    # Export, then Minari's own loader.
+    out = tmp_path / "exported"
+    export_dataset("minari", aid, out, root=root, dataset_id="raed/exported-v0", progress=False)
+    os.environ["MINARI_DATASETS_PATH"] = str(out)
+    back = minari.load_dataset("raed/exported-v0")
+    assert back.total_episodes == 6
+    for ep, mine in zip(back.iterate_episodes(), src.iterate_episodes()):
+        np.testing.assert_array_equal(ep.observations, mine.observations)
+        np.testing.assert_array_equal(ep.actions, mine.actions)
+        np.testing.assert_array_equal(ep.rewards, mine.rewards.astype(np.float32))
+        np.testing.assert_array_equal(ep.terminations, mine.terminations)
+        np.testing.assert_array_equal(ep.truncations[-1], not mine.terminations[-1])
+
+
+def test_the_cli_imports_a_subset_and_refuses_bad_input(root, tmp_path):
+    path = d4rl_file(tmp_path / "d.hdf5")
+    r = raed_cli(root, "import", "d4rl", str(path), "--name", "sub", "--episodes", "1:3", "--tags", "a,b", "-q")
+    assert r.returncode == 0, r.stderr
+    aid = r.stdout.strip()
+    a = raed.Archive.find(root, aid)
+    assert len(a.episodes()) == 2 and a.meta["source"]["episodes"] == "1..3" and {"a", "b"} <= set(a.meta["experiment"]["tags"])
+    r = raed_cli(root, "import", "rlds", str(path))
+    assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def bad(path: Path, edit) -> Path:
+    d4rl_file(path)
+    with h5py.File(path, "a") as f:
+        edit(f)
+    return path
+
+
+CASES = [
+    ("missing key", lambda f: f.__delitem__("actions"), "no 'actions' dataset"),
+    ("mismatched lengths", lambda f: (f.__delitem__("actions"), f.create_dataset("actions", data=np.zeros((299, 2), np.float32))), "'actions' has 299 rows, 'rewards' has 300"),
+    ("NaN reward", lambda f: f["rewards"].__setitem__(150, np.nan), "episode 2 (rows 121..190): reward at step 29 is nan"),
+    ("no steps", lambda f: f["timeouts"].__setitem__(41, True), "episode 1 (rows 41..41): an episode with no steps"),
+    ("unknown dtype", lambda f: (f.__delitem__("observations"), f.create_dataset("observations", data=np.zeros((300, 5), np.complex64))), "dtype complex64 has no raed column type"),
+]
+
+
+@pytest.mark.parametrize("case,edit,says", CASES, ids=[c[0] for c in CASES])
+def test_bad_d4rl_input_names_the_file_and_record_and_leaves_no_archive(root, tmp_path, case, edit, says):
+    path = bad(tmp_path / "bad.hdf5", edit)
+    with pytest.raises(ImportError_) as e:
+        import_dataset("d4rl", path, root=root, progress=False)
+    assert str(path) in str(e.value) and says in str(e.value), str(e.value)
+    nothing_left(root)
+
+
+def test_a_truncated_file_is_refused_and_leaves_no_archive(root, tmp_path):
+    path = d4rl_file(tmp_path / "t.hdf5")
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    r = raed_cli(root, "import", "d4rl", str(path))
+    assert r.returncode == 2 and str(path) in r.stderr, r.stderr
+    nothing_left(root)
+
+
+@pytest.mark.filterwarnings("ignore::UserWarning")
+def test_a_minari_episode_that_terminates_early_is_refused(root, tmp_path):
+    path = minari_dataset(tmp_path / "minari", "Pendulum-v1", 2, seed=0, max_episode_steps=10)
+    with h5py.File(path / "data" / "main_data.hdf5", "a") as f:
+        t = f["episode_1/terminations"]
+        v = t[:]
+        v[3] = True
+        t[...] = v
+    with pytest.raises(ImportError_) as e:
+        import_dataset("minari", path, root=root, progress=False)
+    assert "episode 1: terminated at step 3, before its last step" in str(e.value)
+    nothing_left(root)
