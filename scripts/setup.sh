@@ -13,7 +13,9 @@
 #                             venv (the Python tests of the policy exporter,
 #                             the torch helpers and the TorchRL path), and
 #                             rliable 1.2.0 in .deps/stats (the reference of
-#                             raed report's statistics)
+#                             raed report's statistics), and TensorFlow
+#                             Datasets in .deps/rlds (RLDS import/export)
+#   scripts/setup.sh --rlds   TensorFlow Datasets for RLDS without the rest
 #   scripts/setup.sh --torch  those without the test reference
 #
 # Both also build the Python package `raed` (python/, PyO3 + maturin) into
@@ -31,9 +33,11 @@ MUJOCO_VERSION=3.17.0
 DM_CONTROL_VERSION=1.0.50
 want_test=0
 want_torch=0
+want_rlds=0
 for a in "$@"; do
     case "$a" in
-        --test) want_test=1; want_torch=1 ;;
+        --test) want_test=1; want_torch=1; want_rlds=1 ;;
+        --rlds) want_rlds=1 ;;
         --torch) want_torch=1 ;;
         *) echo "setup: unknown argument $a" >&2; exit 2 ;;
     esac
@@ -126,6 +130,18 @@ if [ "$want_test" = 1 ]; then
         pip_target "$deps/ref/py" "dm-control==$DM_CONTROL_VERSION" "mujoco==$MUJOCO_VERSION"
         echo "$DM_CONTROL_VERSION+$MUJOCO_VERSION" > "$deps/ref/VERSION"
     fi
+fi
+
+# RLDS for `raed import rlds` / `raed export rlds` (python/raed/datasets.py):
+# TensorFlow Datasets on TensorFlow (CPU), 1.8 GB, in a directory of their
+# own that the package appends to its path only for RLDS.
+RLDS_PINS="tensorflow-cpu==2.22.0 tensorflow-datasets==4.9.10"
+if [ "$want_rlds" = 1 ] && [ "$(cat "$deps/rlds/VERSION" 2>/dev/null)" != "$RLDS_PINS" ]; then
+    echo "setup: $RLDS_PINS into .deps/rlds (about 1.8 GB, once)"
+    mkdir -p "$deps/rlds"
+    # shellcheck disable=SC2086
+    pip_target "$deps/rlds/py" $RLDS_PINS
+    echo "$RLDS_PINS" > "$deps/rlds/VERSION"
 fi
 
 # The reference for `raed report`'s statistics (daemon/src/tools/stats_tests.rs):

@@ -97,10 +97,10 @@ enum Command {
     /// footprint per life; exit code 1 when a check fails.
     Soak(soak::SoakArgs),
     /// Import a dataset into a new sealed archive, through the format's own
-    /// library: `raed import d4rl FILE.hdf5` (h5py) or `raed import minari
-    /// DIR` (Minari). Options: --name, --tags a,b, --task, --fields
-    /// name=key,... (select and rename observation fields), --episodes N or
-    /// A:B, -q. Bad input is an error naming the file and the record and
+    /// library: `raed import d4rl FILE.hdf5` (h5py), `raed import minari
+    /// DIR` (Minari) or `raed import rlds DIR` (TensorFlow Datasets).
+    /// Options: --name, --tags a,b, --task, --fields name=key,... (select
+    /// and rename observation fields), --episodes N or A:B, --split, -q. Bad input is an error naming the file and the record and
     /// leaves no archive. `raed import --help` for the module's own help.
     #[command(disable_help_flag = true)]
     Import {
@@ -109,7 +109,9 @@ enum Command {
     },
     /// Export an archive as a dataset: `raed export minari ARCHIVE DEST
     /// [--dataset-id ns/name-v0]` writes a Minari dataset under DEST
-    /// (`minari.load_dataset` reads it with MINARI_DATASETS_PATH=DEST).
+    /// (`minari.load_dataset` reads it with MINARI_DATASETS_PATH=DEST);
+    /// `raed export rlds ARCHIVE DEST [--dataset-id NAME]` a TFDS dataset of
+    /// RLDS episodes, DEST/NAME/1.0.0 (`tfds.builder_from_directory`).
     #[command(disable_help_flag = true)]
     Export {
         #[arg(trailing_var_arg = true, allow_hyphen_values = true)]

@@ -9,10 +9,12 @@ Formats, each read and written by its maintainers' own library:
   and ``infos/*``), read with h5py;
 - ``minari``: a Minari dataset directory (``data/main_data.hdf5`` and
   ``data/metadata.json``, or its ``data`` directory), read and written
-  with Minari itself.
-
-RLDS (TFDS TFRecord shards) is not supported yet: its readers and writers
-need TensorFlow, which the project does not install.
+  with Minari itself;
+- ``rlds``: a TFDS dataset directory of RLDS episodes (TFRecord shards,
+  ``dataset_info.json``, ``features.json``: what TFDS and envlogger write
+  and RL Unplugged publishes), read with ``tfds.builder_from_directory``
+  and written with TFDS's ``SequentialWriter``; TensorFlow and TFDS live
+  in ``.deps/rlds/py`` (``scripts/setup.sh --rlds``, or ``--test``).
 
 Each episode becomes a raed episode of T + 1 steps (the RLDS convention:
 step t holds o_t, a_t, r_t and the discount after a_t; the last step holds
@@ -29,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import sys
 import time
 from pathlib import Path
@@ -39,7 +42,8 @@ import numpy as np
 from . import _raed
 from .core import Archive, dtype_name
 
-FORMATS = ("d4rl", "minari")
+FORMATS = ("d4rl", "minari", "rlds")
+EXPORTS = ("minari", "rlds")
 
 
 class ImportError_(ValueError):
@@ -48,10 +52,12 @@ class ImportError_(ValueError):
 
 class _Episode:
     """One episode in raed's layout: ``obs`` maps each field to T + 1
-    values, ``action`` has T rows, ``reward`` T, and how it ended."""
+    values, ``action`` has T rows, ``reward`` T, and how it ended. With
+    ``discount`` (RLDS), every array has all T + 1 rows of the source (its
+    last step's action, reward and discount are the source's padding)."""
 
-    def __init__(self, obs: dict[str, np.ndarray], action: np.ndarray, reward: np.ndarray, terminal: bool):
-        self.obs, self.action, self.reward, self.terminal = obs, action, reward, terminal
+    def __init__(self, obs: dict[str, np.ndarray], action: np.ndarray, reward: np.ndarray, terminal: bool, discount: np.ndarray | None = None):
+        self.obs, self.action, self.reward, self.terminal, self.discount = obs, action, reward, terminal, discount
 
 
 def _field_name(key: str) -> str:
@@ -123,10 +129,13 @@ class _Sink:
         self.columns = [(k, np.dtype(d), tuple(s)) for k, d, s in obs] + [("action", np.dtype(act[0]), tuple(act[1])), ("reward", np.dtype(np.float32), tuple(rew)), ("discount", np.dtype(np.float32), ())]
 
     def add(self, ep: _Episode, where: str) -> None:
-        t = len(ep.reward)
-        if t == 0:
+        full = ep.discount is not None
+        t = len(ep.reward) - 1 if full else len(ep.reward)
+        if t < 0 or (t == 0 and not full):
             raise ImportError_(f"{where}: an episode with no steps")
-        if len(ep.action) != t:
+        if full and (len(ep.action) != t + 1 or len(ep.discount) != t + 1):
+            raise ImportError_(f"{where}: {len(ep.action)} actions and {len(ep.discount)} discounts for {t + 1} steps")
+        elif not full and len(ep.action) != t:
             raise ImportError_(f"{where}: {len(ep.action)} actions for {t} rewards")
         for k, v in ep.obs.items():
             if len(v) != t + 1:
@@ -138,10 +147,13 @@ class _Sink:
         if self.w is None:
             self._open(ep, where)
         pad = lambda a, rows: np.concatenate([a, np.zeros((rows,) + a.shape[1:], a.dtype)])  # noqa: E731
-        discount = np.ones(t + 1, np.float32)
-        if ep.terminal:
-            discount[t - 1] = 0.0
-        values = {**ep.obs, "action": pad(ep.action, 1), "reward": pad(ep.reward.astype(np.float32), 1), "discount": discount}
+        if full:
+            values = {**ep.obs, "action": ep.action, "reward": ep.reward.astype(np.float32), "discount": ep.discount.astype(np.float32)}
+        else:
+            discount = np.ones(t + 1, np.float32)
+            if ep.terminal:
+                discount[t - 1] = 0.0
+            values = {**ep.obs, "action": pad(ep.action, 1), "reward": pad(ep.reward.astype(np.float32), 1), "discount": discount}
         cols = []
         for name, dtype, shape in self.columns:
             v = values.get(name)
@@ -334,6 +346,106 @@ def _minari_episodes(path: Path, fields: list[tuple[str, str]] | None, take: ran
     return episodes(), source
 
 
+# -- RLDS ---------------------------------------------------------------
+
+
+def _tfds() -> Any:
+    """TFDS (and TensorFlow) from .deps/rlds/py (or ``$RAED_RLDS_PATH``),
+    after this environment's own packages so that they keep precedence."""
+    os.environ.setdefault("TF_CPP_MIN_LOG_LEVEL", "3")
+    try:
+        import tensorflow_datasets as tfds
+
+        return tfds
+    except ImportError:
+        pass
+    extra = os.environ.get("RAED_RLDS_PATH") or str(Path(__file__).resolve().parents[2] / ".deps" / "rlds" / "py")
+    if not Path(extra, "tensorflow_datasets").is_dir():
+        raise ImportError_(f"RLDS needs TensorFlow Datasets, which is not installed (scripts/setup.sh --rlds installs it into .deps/rlds/py; or set RAED_RLDS_PATH)")
+    sys.path.append(extra)
+    import tensorflow_datasets as tfds
+
+    return tfds
+
+
+def _rlds_dir(path: Path) -> Path:
+    if (path / "dataset_info.json").is_file():
+        return path
+    versions = sorted((p for p in path.iterdir() if (p / "dataset_info.json").is_file()), key=lambda p: [int(x) if x.isdigit() else 0 for x in p.name.split(".")]) if path.is_dir() else []
+    if not versions:
+        raise ImportError_(f"{path}: not a TFDS dataset directory (no dataset_info.json in it or in a version directory under it)")
+    return versions[-1]
+
+
+def _rlds_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range | None, split: str | None) -> tuple[Iterator[tuple[str, _Episode]], dict[str, Any]]:
+    tfds = _tfds()
+    d = _rlds_dir(path)
+    where = str(d)
+    try:
+        b = tfds.builder_from_directory(str(d))
+    except Exception as e:  # noqa: BLE001 - TFDS raises many kinds
+        raise ImportError_(f"{d}: TFDS cannot open it: {e}") from None
+    if "steps" not in b.info.features:
+        raise ImportError_(f"{d}: not RLDS (its episodes have no 'steps')")
+    splits = list(b.info.splits.keys())
+    split = split or ("train" if "train" in splits else (splits[0] if splits else None))
+    if split not in splits:
+        raise ImportError_(f"{d}: no split {split!r} (it has {', '.join(splits)})")
+    source = {"format": "rlds", "path": str(path.resolve()), "episodes": "all", "dataset": f"{b.info.name}/{split}", "version": str(b.info.version)}
+    lic = getattr(getattr(b.info, "redistribution_info", None), "license", "")
+    if lic:
+        source["license"] = str(lic)
+    picked: list[tuple[str, str]] = []
+    si = b.info.splits[split]
+    bounds = np.cumsum([0] + list(si.shard_lengths))
+
+    def shard_of(e: int) -> str:
+        """The shard file and record of episode e (files are read in order)."""
+        k = int(np.searchsorted(bounds, e, side="right")) - 1
+        if 0 <= k < len(si.filenames):
+            return f"{d / si.filenames[k]} record {e - int(bounds[k])}"
+        return f"{split} episode {e}"
+
+    def episodes() -> Iterator[tuple[str, _Episode]]:
+        nonlocal picked
+        ds = b.as_dataset(split=split, shuffle_files=False)
+        if take is not None:
+            ds = ds.skip(take.start).take(take.stop - take.start if take.stop != sys.maxsize else -1)
+        it = iter(tfds.as_numpy(ds))
+        e = take.start if take is not None else 0
+        while True:
+            w = f"{shard_of(e)} ({split} episode {e})"
+            try:
+                ep = next(it)
+                steps = list(ep["steps"])
+            except StopIteration:
+                return
+            except Exception as ex:  # noqa: BLE001 - a truncated shard, a wrong CRC, ...
+                msg = str(ex).strip().splitlines()[0] if str(ex).strip() else ""
+                msg = re.sub(r"\{\{function_node [^}]*\}\}\s*|\s*\[Op:[^\]]*\].*$", "", msg)
+                raise ImportError_(f"{w}: {type(ex).__name__}: {msg}") from None
+            if not steps:
+                raise ImportError_(f"{w}: an episode with no steps")
+            for k in ("observation", "action", "reward", "discount", "is_first", "is_last", "is_terminal"):
+                if k not in steps[0]:
+                    raise ImportError_(f"{w}: its steps have no {k!r}")
+            col = lambda k: np.stack([np.asarray(s[k]) for s in steps])  # noqa: E731
+            first, last, term = col("is_first"), col("is_last"), col("is_terminal")
+            n = len(steps)
+            if not first[0] or first[1:].any() or not last[-1] or last[:-1].any() or term[:-1].any():
+                raise ImportError_(f"{w}: is_first/is_last/is_terminal do not mark one episode of {n} steps")
+            flat = [_flatten("", s["observation"], w) for s in steps]
+            if not picked:
+                picked = _pick({_field_name(k): k for k in flat[0]}, fields, where)
+                source["fields"] = {nm: k for nm, k in picked}
+            obs = {nm: _check_dtype(f"{w}: observation {k}", np.stack([f[k] for f in flat])) for nm, k in picked}
+            act = _check_dtype(f"{w}: action", col("action"))
+            yield w, _Episode(obs, act, col("reward"), bool(term[-1]), discount=col("discount"))
+            e += 1
+
+    return episodes(), source
+
+
 # -- import / export ----------------------------------------------------
 
 
@@ -347,6 +459,7 @@ def import_dataset(
     task: str = "",
     fields: str | None = None,
     episodes: str | None = None,
+    split: str | None = None,
     progress: bool = True,
 ) -> str:
     """Imports a dataset into a new sealed archive under ``root`` (the
@@ -354,14 +467,17 @@ def import_dataset(
     ``name=key,...`` selects and renames observation fields; ``episodes``:
     ``N`` or ``A:B``."""
     if fmt not in FORMATS:
-        raise ImportError_(f"unknown format {fmt!r}: raed imports {', '.join(FORMATS)} (RLDS needs TensorFlow, which is not installed)")
+        raise ImportError_(f"unknown format {fmt!r}: raed imports {', '.join(FORMATS)}")
     path = Path(source)
     if not path.exists():
         raise ImportError_(f"{path}: no such file or directory")
     root = Path(root) if root is not None else Path(_raed.default_root())
     take = _parse_episodes(episodes)
     picked = _parse_fields(fields)
-    eps, src = (_d4rl_episodes if fmt == "d4rl" else _minari_episodes)(path, picked, take)
+    if fmt == "rlds":
+        eps, src = _rlds_episodes(path, picked, take, split)
+    else:
+        eps, src = (_d4rl_episodes if fmt == "d4rl" else _minari_episodes)(path, picked, take)
     if take is not None:
         src["episodes"] = f"{take.start}..{take.stop if take.stop != sys.maxsize else ''}"
     info = {"name": name or f"{fmt}-{path.stem if path.is_file() else path.name}", "task": task, "algorithm": "", "seed": 0, "tags": list(tags) + [f"import={fmt}"], "sources": []}
@@ -393,19 +509,84 @@ def _episodes_of(a: Archive) -> Iterable[tuple[dict[str, np.ndarray], np.ndarray
 
 
 def export_dataset(fmt: str, archive: str, dest: str | os.PathLike, *, root: str | os.PathLike | None = None, dataset_id: str | None = None, progress: bool = True) -> Path:
-    """Writes an archive as a dataset others' tools load: ``minari``, a
-    Minari dataset ``dest/<namespace>/<name>-v0`` (``minari.load_dataset``
-    with ``MINARI_DATASETS_PATH=dest``; ``dataset_id`` default
-    ``raed/<archive name>-v0``). Writes in chunks of episodes."""
-    if fmt != "minari":
-        raise ImportError_(f"unknown export format {fmt!r}: raed exports minari (RLDS needs TensorFlow, which is not installed)")
+    """Writes an archive as a dataset others' tools load, in chunks of
+    episodes: ``minari``, a Minari dataset ``dest/<namespace>/<name>-v0``
+    (``minari.load_dataset`` with ``MINARI_DATASETS_PATH=dest``;
+    ``dataset_id`` default ``raed/<archive name>-v0``); ``rlds``, a TFDS
+    dataset ``dest/<name>/1.0.0`` of RLDS episodes
+    (``tfds.builder_from_directory``; ``dataset_id`` the name)."""
+    if fmt not in EXPORTS:
+        raise ImportError_(f"unknown export format {fmt!r}: raed exports {', '.join(EXPORTS)}")
+    root = Path(root) if root is not None else Path(_raed.default_root())
+    a = Archive.find(root, archive)
+    if fmt == "rlds":
+        return _export_rlds(a, Path(dest), dataset_id, progress)
+    return _export_minari(a, Path(dest), dataset_id, progress)
+
+
+def _export_rlds(a: Archive, dest: Path, name: str | None, progress: bool) -> Path:
+    tfds = _tfds()
+    from tensorflow_datasets.rlds import rlds_base
+
+    name = name or _field_name(a.meta["experiment"]["name"]).lower()
+    if not name.replace("_", "").isalnum():
+        raise ImportError_(f"--dataset-id {name!r}: TFDS names are letters, digits and _")
+    out = dest / name / "1.0.0"
+    if out.exists():
+        raise ImportError_(f"{out} exists: give another DEST or --dataset-id")
+    out.mkdir(parents=True)
+    t = lambda d, s: tfds.features.Tensor(shape=tuple(s), dtype=d)  # noqa: E731
+    fields = a.schema.observations
+    obs_info = {k: t(d, s) for k, (d, s) in fields.items()} if len(fields) > 1 else t(*next(iter(fields.values())))
+    cfg = rlds_base.DatasetConfig(
+        name=name,
+        description=f"raed archive {a.id} ({a.meta['experiment']['name']}, task {a.meta['experiment'].get('task') or '?'})",
+        observation_info=obs_info,
+        action_info=t(*a.schema.action),
+        reward_info=t(np.float32, a.schema.reward_shape),
+        discount_info=np.float32,
+    )
+    ident = tfds.core.dataset_info.DatasetIdentity(name=name, version=tfds.core.Version("1.0.0"), data_dir=str(out), module_name="")
+    w = tfds.core.SequentialWriter(ds_info=rlds_base.build_info(cfg, ident), max_examples_per_shard=1000)
+    w.initialize_splits(["train"])
+    cols = {f: a.column(f) for f in list(fields) + ["action", "reward", "discount", "flags"]}
+    chunk, count = [], 0
+    for e in a.episodes():
+        s, n = e["first_step"], e["length"]
+        flags = np.asarray(cols["flags"][s : s + n])
+        steps = []
+        for i in range(n):
+            o = {k: np.asarray(cols[k][s + i]) for k in fields}
+            steps.append(
+                {
+                    "observation": o if len(fields) > 1 else next(iter(o.values())),
+                    "action": np.asarray(cols["action"][s + i]),
+                    "reward": np.asarray(cols["reward"][s + i]),
+                    "discount": np.float32(cols["discount"][s + i]),
+                    "is_first": bool(flags[i] & 1),
+                    "is_last": bool(flags[i] & 2),
+                    "is_terminal": bool(flags[i] & 4),
+                }
+            )
+        chunk.append({"steps": steps})
+        count += 1
+        if len(chunk) == 64:
+            w.add_examples({"train": chunk})
+            chunk = []
+    if chunk:
+        w.add_examples({"train": chunk})
+    w.close_all()
+    if progress:
+        print(f"raed export: {count} episodes of archive {a.id} into {out} (RLDS, split train)", file=sys.stderr)
+    return out
+
+
+def _export_minari(a: Archive, dest: Path, dataset_id: str | None, progress: bool) -> Path:
     import gymnasium as gym
     import minari  # noqa: F401 - the storage below is Minari's
     from minari.data_collector.episode_buffer import EpisodeBuffer
     from minari.dataset.minari_storage import MinariStorage
 
-    root = Path(root) if root is not None else Path(_raed.default_root())
-    a = Archive.find(root, archive)
     name = _field_name(a.meta["experiment"]["name"]).replace("_", "-").strip("-") or "archive"
     dataset_id = dataset_id or f"raed/{name}-v0"
     obs_fields = a.schema.observations
@@ -421,7 +602,6 @@ def export_dataset(fmt: str, archive: str, dest: str | os.PathLike, *, root: str
     dict_obs = len(obs_fields) > 1
     obs_space = gym.spaces.Dict({k: box(d, s) for k, (d, s) in obs_fields.items()}) if dict_obs else box(*next(iter(obs_fields.values())))
     act_space = box(*a.schema.action)
-    dest = Path(dest)
     ns, _, rest = dataset_id.rpartition("/")
     path = dest / dataset_id / "data"
     if path.exists():
@@ -472,18 +652,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     i.add_argument("--task", default="")
     i.add_argument("--fields", help="name=key,... (select and rename observation fields)")
     i.add_argument("--episodes", help="N (the first N) or A:B")
+    i.add_argument("--split", help="rlds: the split (default: train, else the first)")
     i.add_argument("-q", "--quiet", action="store_true")
     e = sub.add_parser("export", help="an archive as a dataset")
-    e.add_argument("format", choices=("minari",))
+    e.add_argument("format", choices=EXPORTS)
     e.add_argument("archive", help="id, unique id prefix or experiment name")
     e.add_argument("dest")
-    e.add_argument("--dataset-id")
+    e.add_argument("--dataset-id", help="minari: namespace/name-v0; rlds: the dataset's name")
     e.add_argument("-q", "--quiet", action="store_true")
     a = p.parse_args(argv)
     try:
         if a.command == "import":
             tags = [t for t in a.tags.split(",") if t]
-            print(import_dataset(a.format, a.source, root=a.root, name=a.name, tags=tags, task=a.task, fields=a.fields, episodes=a.episodes, progress=not a.quiet))
+            print(import_dataset(a.format, a.source, root=a.root, name=a.name, tags=tags, task=a.task, fields=a.fields, episodes=a.episodes, split=a.split, progress=not a.quiet))
         else:
             print(export_dataset(a.format, a.archive, a.dest, root=a.root, dataset_id=a.dataset_id, progress=not a.quiet))
     except (ImportError_, _raed.RaedError) as ex:

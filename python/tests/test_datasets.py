@@ -169,8 +169,10 @@ def test_the_cli_imports_a_subset_and_refuses_bad_input(root, tmp_path):
     aid = r.stdout.strip()
     a = raed.Archive.find(root, aid)
     assert len(a.episodes()) == 2 and a.meta["source"]["episodes"] == "1..3" and {"a", "b"} <= set(a.meta["experiment"]["tags"])
-    r = raed_cli(root, "import", "rlds", str(path))
+    r = raed_cli(root, "import", "hdf5", str(path))
     assert r.returncode == 2 and "invalid choice" in r.stderr
+    r = raed_cli(root, "import", "minari", str(path))
+    assert r.returncode == 2 and "not a Minari dataset" in r.stderr and str(path) in r.stderr
 
 
 def bad(path: Path, edit) -> Path:
@@ -218,4 +220,124 @@ def test_a_minari_episode_that_terminates_early_is_refused(root, tmp_path):
     with pytest.raises(ImportError_) as e:
         import_dataset("minari", path, root=root, progress=False)
     assert "episode 1: terminated at step 3, before its last step" in str(e.value)
+    nothing_left(root)
+
+
+# -- RLDS: datasets written by TFDS's own SequentialWriter ---------------
+
+
+def tfds_or_skip():
+    from raed.datasets import _tfds
+
+    try:
+        return _tfds()
+    except ImportError_ as e:
+        pytest.skip(str(e))
+
+
+def rlds_dataset(out: Path, episodes=7, shard=3, empty_at=None, seed=0):
+    """An RLDS dataset as envlogger's TFDS backend writes one: dict
+    observations, terminal and truncated episodes, a one-step episode."""
+    tfds = tfds_or_skip()
+    from tensorflow_datasets.rlds import rlds_base
+
+    cfg = rlds_base.DatasetConfig(
+        name="toy",
+        observation_info={"pos": tfds.features.Tensor(shape=(3,), dtype=np.float32), "pixels": tfds.features.Tensor(shape=(4, 4, 3), dtype=np.uint8)},
+        action_info=tfds.features.Tensor(shape=(2,), dtype=np.float32),
+        reward_info=np.float32,
+        discount_info=np.float32,
+    )
+    d = out / "toy" / "1.0.0"
+    d.mkdir(parents=True)
+    ident = tfds.core.dataset_info.DatasetIdentity(name="toy", version=tfds.core.Version("1.0.0"), data_dir=str(d), module_name="")
+    w = tfds.core.SequentialWriter(ds_info=rlds_base.build_info(cfg, ident), max_examples_per_shard=shard)
+    w.initialize_splits(["train"])
+    rng = np.random.default_rng(seed)
+    eps = []
+    for e in range(episodes):
+        n = 0 if e == empty_at else (1 if e == 2 else 5 + e)
+        steps = []
+        for t in range(n):
+            last = t == n - 1
+            steps.append(
+                {
+                    "observation": {"pos": rng.standard_normal(3).astype(np.float32), "pixels": rng.integers(0, 255, (4, 4, 3), dtype=np.uint8)},
+                    "action": rng.uniform(-1, 1, 2).astype(np.float32),
+                    "reward": np.float32(rng.random()),
+                    "discount": np.float32(0.0 if last and e % 2 == 0 else 1.0),
+                    "is_first": t == 0,
+                    "is_last": last,
+                    "is_terminal": last and e % 2 == 0,
+                }
+            )
+        eps.append({"steps": steps})
+    w.add_examples({"train": eps})
+    w.close_all()
+    return d
+
+
+def rlds_steps(tfds, d: Path):
+    b = tfds.builder_from_directory(str(d))
+    return [list(ep["steps"]) for ep in tfds.as_numpy(b.as_dataset(split="train", shuffle_files=False))]
+
+
+def test_rlds_steps_flags_and_boundaries_equal_the_dataset_and_export_reads_back(root, tmp_path):
+    tfds = tfds_or_skip()
+    d = rlds_dataset(tmp_path / "rlds")
+    aid = import_dataset("rlds", d.parent, root=root, name="toy", progress=False)
+    a = raed.Archive.find(root, aid)
+    assert a.meta["source"]["dataset"] == "toy/train" and a.meta["source"]["version"] == "1.0.0"
+    src = rlds_steps(tfds, d)
+    eps = list(episode_steps(a))
+    assert len(eps) == len(src) == 7
+    for steps, (e, c) in zip(src, eps):
+        assert e["length"] == len(steps) and e["terminal"] == bool(steps[-1]["is_terminal"])
+        for i, s in enumerate(steps):
+            np.testing.assert_array_equal(c["pos"][i], s["observation"]["pos"])
+            np.testing.assert_array_equal(c["pixels"][i], s["observation"]["pixels"])
+            for k in ("action", "reward", "discount"):
+                np.testing.assert_array_equal(c[k][i], s[k])
+            assert c["flags"][i] == (1 if s["is_first"] else 0) | (2 if s["is_last"] else 0) | (4 if s["is_terminal"] else 0)
+    assert raed_cli(root, "archives", "verify", aid).returncode == 0
+
+    out = export_dataset("rlds", aid, tmp_path / "exported", root=root, progress=False)
+    back = rlds_steps(tfds, out)
+    assert len(back) == len(src)
+    for x, y in zip(src, back):
+        assert len(x) == len(y)
+        for s1, s2 in zip(x, y):
+            for k in ("action", "reward", "discount", "is_first", "is_last", "is_terminal"):
+                np.testing.assert_array_equal(s1[k], s2[k])
+            for k in ("pos", "pixels"):
+                np.testing.assert_array_equal(s1["observation"][k], s2["observation"][k])
+
+
+def damage(d: Path, how: str) -> Path:
+    shard = d / "toy-train.tfrecord-00001"
+    data = bytearray(shard.read_bytes())
+    if how == "truncated":
+        shard.write_bytes(bytes(data[: len(data) - 40]))
+    else:  # a wrong CRC: one byte of the first record's data flipped
+        data[20] ^= 0xFF
+        shard.write_bytes(bytes(data))
+    return shard
+
+
+@pytest.mark.parametrize("how,says", [("truncated", "record 2 (train episode 5): DataLossError: truncated record at"), ("crc", "record 0 (train episode 3): DataLossError: corrupted record at 12")])
+def test_a_damaged_rlds_shard_names_the_shard_and_record_and_leaves_no_archive(root, tmp_path, how, says):
+    d = rlds_dataset(tmp_path / "rlds")
+    shard = damage(d, how)
+    with pytest.raises(ImportError_) as e:
+        import_dataset("rlds", d, root=root, progress=False)
+    text = str(e.value)
+    assert str(shard) in text and says in text, text
+    nothing_left(root)
+
+
+def test_an_rlds_episode_with_no_steps_is_refused(root, tmp_path):
+    d = rlds_dataset(tmp_path / "rlds", empty_at=4)
+    with pytest.raises(ImportError_) as e:
+        import_dataset("rlds", d, root=root, progress=False)
+    assert "toy-train.tfrecord-00001 record 1 (train episode 4): an episode with no steps" in str(e.value), str(e.value)
     nothing_left(root)

@@ -1,6 +1,7 @@
 //! `raed import FORMAT SOURCE` and `raed export FORMAT ARCHIVE DEST`: the
 //! field's datasets into raed archives and back, through the formats' own
-//! libraries (h5py for D4RL's HDF5 layout, Minari for Minari datasets),
+//! libraries (h5py for D4RL's HDF5 layout, Minari for Minari datasets,
+//! TensorFlow Datasets for RLDS),
 //! which the Python package `raed` drives (`python/raed/datasets.py`; the
 //! archive itself is written by this crate's archive writer, linked into
 //! that package). This command runs that module with the project's Python.
