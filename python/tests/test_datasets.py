@@ -91,6 +91,8 @@ def test_d4rl_steps_flags_and_boundaries_equal_the_file(root, tmp_path, next_obs
         np.testing.assert_array_equal(c["discount"], want_discount)
     r = raed_cli(root, "archives", "verify", aid)
     assert r.returncode == 0, r.stdout + r.stderr
+    r = raed_cli(root, "archives", "inspect", aid)
+    assert f"imported   d4rl {path.resolve()} (dataset synthetic-medium-v2; episodes all)" in r.stdout, r.stdout
 
 
 def test_an_imported_archive_serves_as_offline_data(root, tmp_path):

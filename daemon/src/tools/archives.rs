@@ -59,6 +59,7 @@ fn summary_json(a: &Archive) -> Result<serde_json::Value> {
         "seed": e.seed,
         "tags": e.tags,
         "model_edits": e.model_edits,
+        "source": a.meta().source,
         "steps": a.steps(),
         "episodes": a.episodes(),
         "return_mean": r.mean,
@@ -142,7 +143,10 @@ pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
     println!("steps      {}   episodes {}", a.steps(), a.episodes());
     let r = a.return_stats()?;
     println!("returns    mean {:.3}  std {:.3}  min {:.3}  max {:.3}", r.mean, r.std, r.min, r.max);
-    if e.sources.is_empty() {
+    if let Some(src) = &m.source {
+        let said: Vec<String> = [("dataset", &src.dataset), ("version", &src.version), ("license", &src.license)].iter().filter_map(|(k, v)| v.as_ref().map(|v| format!("{k} {v}"))).collect();
+        println!("imported   {} {} ({}episodes {})", src.format, src.path, said.iter().map(|x| format!("{x}; ")).collect::<String>(), src.episodes);
+    } else if e.sources.is_empty() {
         println!("replayed   nothing (trained from scratch)");
     }
     for s in &e.sources {
