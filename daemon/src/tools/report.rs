@@ -65,6 +65,10 @@ pub struct ConditionResult {
     pub algorithm: String,
     /// Online environment steps per run.
     pub budget: u64,
+    /// RaE conditions: the offline share of every batch (`Schedule::Constant`).
+    pub offline_share: Option<f64>,
+    /// The data regime of the replayed episodes (`all`, `last 10`, ...).
+    pub regime: String,
     pub seeds: Vec<u64>,
     pub final_returns: Vec<f64>,
     pub mean: Option<f64>,
@@ -387,6 +391,15 @@ pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
             iteration: first.plan.iteration,
             algorithm: first.plan.algorithm.clone(),
             budget: first.plan.budget,
+            offline_share: match first.plan.schedule {
+                raed_client::Schedule::Constant { ratio } if first.plan.kind == Kind::Rae => Some(ratio.as_f64()),
+                _ => None,
+            },
+            regime: if first.plan.select.is_empty() || first.plan.episodes != raed_client::EpisodeFilter::All {
+                first.plan.episodes.to_string()
+            } else {
+                first.plan.select.iter().map(|x| x.episodes.to_string()).collect::<Vec<_>>().join(" + ")
+            },
             seeds: results.iter().map(|r| r.seed).collect(),
             final_returns: finals,
             mean,
@@ -533,6 +546,48 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
 /// The scope of the across-task profiles.
 pub const ACROSS: &str = "across tasks";
 
+/// The paper's Table 1: RaE conditions of one study by online share
+/// (columns) and data regime (rows), each cell the mean final return as a
+/// percentage of scratch, with the IQM and its interval beside it; empty
+/// unless the study varies both.
+fn share_by_regime(rows: &[&ConditionResult]) -> String {
+    let rae: Vec<&&ConditionResult> = rows.iter().filter(|c| c.offline_share.is_some() && c.phase == Phase::Online && c.iteration <= 1).collect();
+    let mut shares: Vec<f64> = rae.iter().filter_map(|c| c.offline_share).collect();
+    shares.sort_by(|a, b| b.total_cmp(a));
+    shares.dedup();
+    let mut regimes: Vec<&str> = Vec::new();
+    for c in &rae {
+        if !regimes.contains(&c.regime.as_str()) {
+            regimes.push(&c.regime);
+        }
+    }
+    if shares.len() < 2 || regimes.len() < 2 {
+        return String::new();
+    }
+    let mut s = String::from("Online share × data regime (the paper's Table 1): mean final return as a percentage of scratch; IQM of the final return [95% CI] beside it.\n\n| data regime |");
+    for sh in &shares {
+        s += &format!(" {:.0}% online |", 100.0 * (1.0 - sh));
+    }
+    s += "\n|---|";
+    s += &"---|".repeat(shares.len());
+    s += "\n";
+    for reg in &regimes {
+        s += &format!("| {reg} |");
+        for sh in &shares {
+            let cell = rae.iter().find(|c| c.regime == *reg && c.offline_share == Some(*sh)).map(|c| {
+                let pct = c.percent_of_scratch.map(|p| format!("{p:.0}%")).unwrap_or_else(|| "-".into());
+                match &c.robust {
+                    Some(x) => format!("{pct} · {}", fmt_i(x.final_return.iqm, 0)),
+                    None => pct,
+                }
+            });
+            s += &format!(" {} |", cell.unwrap_or_else(|| "-".into()));
+        }
+        s += "\n";
+    }
+    s + "\n"
+}
+
 fn fmt_i(v: Interval, digits: usize) -> String {
     format!("{:.digits$} [{:.digits$}, {:.digits$}]", v.point, v.lo, v.hi)
 }
@@ -601,6 +656,7 @@ pub fn markdown(r: &Report) -> String {
             }
             s += &format!("\n{}\n\n", robust_legend(r));
         }
+        s += &share_by_regime(&rows);
     }
     if !r.across_tasks.is_empty() {
         s += &format!("### Across tasks (normalised scores: {})\n\n", r.normalization);
@@ -849,6 +905,8 @@ mod tests {
             iteration: 0,
             algorithm: algorithm.into(),
             budget: 1,
+            offline_share: None,
+            regime: "all".into(),
             seeds: vec![0],
             final_returns: vec![1.0],
             mean: Some(1.0),
@@ -861,6 +919,24 @@ mod tests {
             curve: Vec::new(),
             runs: Vec::new(),
         }
+    }
+
+    #[test]
+    fn rae_conditions_are_tabled_by_online_share_and_data_regime() {
+        let mut rows = vec![condition("scratch", Kind::Scratch, "sac")];
+        for (share, regime, pct) in [(0.5, "all", 120.0), (0.1, "all", 90.0), (0.5, "last 10", 130.0), (0.1, "first 10", 70.0)] {
+            let mut c = condition(&format!("r{share}-{regime}"), Kind::Rae, "sac");
+            c.offline_share = Some(share);
+            c.regime = regime.into();
+            c.percent_of_scratch = Some(pct);
+            rows.push(c);
+        }
+        let refs: Vec<&ConditionResult> = rows.iter().collect();
+        let t = share_by_regime(&refs);
+        assert!(t.contains("| data regime | 50% online | 90% online |"), "{t}");
+        assert!(t.contains("| all | 120% | 90% |") && t.contains("| last 10 | 130% | - |") && t.contains("| first 10 | - | 70% |"), "{t}");
+        // One share only: no table.
+        assert_eq!(share_by_regime(&refs[..2]), "");
     }
 
     #[test]
