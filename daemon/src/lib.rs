@@ -20,7 +20,9 @@
 //! limits), [`root`] (the lock, recovery, stale resources),
 //! [`catalog`] (sealed archives mapped once, shared by every stream),
 //! [`experiment`] (what the threads share about an experiment) and
-//! [`status`]. It links neither burn nor MuJoCo.
+//! [`status`]; and [`study`], the study runner `raed run` drives (here, not
+//! with the other commands, so that its parser can be fuzzed). It links
+//! neither burn nor MuJoCo.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod archiver;
@@ -36,6 +38,7 @@ pub mod live;
 pub mod root;
 pub mod settings;
 pub mod status;
+pub mod study;
 pub mod workers;
 
 use anyhow::{anyhow, Result};

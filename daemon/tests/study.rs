@@ -274,3 +274,23 @@ fn bad_study_values_are_refused_by_the_dry_run() {
     assert!(ok, "{text}");
     assert_eq!(checked, cases.len());
 }
+
+/// Every study file the fuzzer kept (`fuzz/corpus/study/`) and every crash
+/// it found (`fuzz/regressions/study/`) parses, checks and plans without a
+/// panic (the fuzzer itself runs outside CI: `fuzz/README.md`).
+#[test]
+fn every_kept_study_fuzz_input_runs_through_its_target() {
+    let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz");
+    let mut n = 0;
+    for dir in [base.join("corpus/study"), base.join("regressions/study")] {
+        let Ok(rd) = std::fs::read_dir(&dir) else { continue };
+        for f in rd.flatten() {
+            let data = std::fs::read(f.path()).unwrap();
+            let r = std::panic::catch_unwind(|| raed::study::fuzz_parse(&data));
+            assert!(r.is_ok(), "the study target panicked on {}", f.path().display());
+            n += 1;
+        }
+    }
+    assert!(n > 0, "no corpus for the study target");
+}
+

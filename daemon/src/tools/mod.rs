@@ -13,7 +13,7 @@ pub mod expcmd;
 pub mod report;
 pub mod soak;
 pub mod stats;
-pub mod study;
+pub use raed::study;
 
 /// A benchmark's scratch directory, removed with its contents (read-only
 /// files in it included) on the way out, error or not.

@@ -25,7 +25,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use raed::child::{sigterm, terminate, wait_for};
+use crate::child::{sigterm, terminate, wait_for};
 
 /// A study file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -289,7 +289,13 @@ pub const MAX_ITERATIONS: u32 = 100;
 impl Study {
     pub fn load(path: &Path) -> Result<Study> {
         let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let s: Study = toml::from_str(&text).with_context(|| format!("{}", path.display()))?;
+        Study::parse(&text).with_context(|| format!("{}", path.display()))
+    }
+
+    /// A study file's text, parsed and checked (everything `--dry-run`
+    /// checks without running `rae-actor` and `rae-learner`).
+    pub fn parse(text: &str) -> Result<Study> {
+        let s: Study = toml::from_str(text)?;
         s.validate()?;
         Ok(s)
     }
@@ -374,6 +380,8 @@ impl Study {
     }
 
     /// The runs, in the order they run.
+    /// The runs of the study, in order, with their output directories under
+    /// `out` (nothing is written).
     pub fn plan(&self, out: &Path) -> Result<Plan> {
         let mut groups: Vec<Vec<RunPlan>> = Vec::new();
         let agent_text = |t: &toml::Table| toml::to_string(t).expect("a TOML table serialises");
@@ -1127,4 +1135,16 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     }
     eprintln!("raed run: {total} runs complete in {}", out.display());
     Ok((out, failures))
+}
+
+/// The `study` fuzz target (`fuzz/`): any bytes as a study file are parsed,
+/// checked and planned without a panic; a study that plans has at most the
+/// runs the limits allow.
+pub fn fuzz_parse(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else { return };
+    let Ok(study) = Study::parse(text) else { return };
+    if let Ok(plan) = study.plan(Path::new("/nonexistent/raed-fuzz")) {
+        let runs: usize = plan.groups.iter().map(Vec::len).sum();
+        assert!(runs <= MAX_CONDITIONS * MAX_SEEDS * MAX_ITERATIONS as usize * 2, "{runs} runs planned");
+    }
 }
