@@ -69,6 +69,16 @@ pip_target() { # DIR SPEC... : pip install into DIR, atomically (a half install 
     mv "$dir.partial" "$dir"
 }
 
+pip_stamped() { # NAME "PINS" NOTE: PINS into .deps/NAME/py unless .deps/NAME/VERSION says they are there
+    local name="$1" pins="$2"
+    [ "$(cat "$deps/$name/VERSION" 2>/dev/null)" = "$pins" ] && return 0
+    echo "setup: $pins into .deps/$name ($3)"
+    mkdir -p "$deps/$name"
+    # shellcheck disable=SC2086
+    pip_target "$deps/$name/py" $pins
+    echo "$pins" > "$deps/$name/VERSION"
+}
+
 # MuJoCo: the shared library of the PyPI wheel (it depends only on glibc).
 if [ ! -e "$deps/mujoco/lib/libmujoco.so" ] || [ "$(cat "$deps/mujoco/VERSION" 2>/dev/null)" != "$MUJOCO_VERSION" ]; then
     echo "setup: MuJoCo $MUJOCO_VERSION from the PyPI wheel into .deps/mujoco"
@@ -136,25 +146,13 @@ fi
 # TensorFlow Datasets on TensorFlow (CPU), 1.8 GB, in a directory of their
 # own that the package appends to its path only for RLDS.
 RLDS_PINS="tensorflow-cpu==2.22.0 tensorflow-datasets==4.9.10"
-if [ "$want_rlds" = 1 ] && [ "$(cat "$deps/rlds/VERSION" 2>/dev/null)" != "$RLDS_PINS" ]; then
-    echo "setup: $RLDS_PINS into .deps/rlds (about 1.8 GB, once)"
-    mkdir -p "$deps/rlds"
-    # shellcheck disable=SC2086
-    pip_target "$deps/rlds/py" $RLDS_PINS
-    echo "$RLDS_PINS" > "$deps/rlds/VERSION"
-fi
+[ "$want_rlds" = 1 ] && pip_stamped rlds "$RLDS_PINS" "about 1.8 GB, once"
 
 # The reference for `raed report`'s statistics (daemon/src/tools/stats_tests.rs):
 # rliable, the library of Agarwal et al. (NeurIPS 2021), on arch 7.2.0 and
 # pandas 2.3.3 (arch 7.2.0 does not import under pandas 3).
 RLIABLE_PINS="rliable==1.2.0 arch==7.2.0 pandas==2.3.3"
-if [ "$want_test" = 1 ] && [ "$(cat "$deps/stats/VERSION" 2>/dev/null)" != "$RLIABLE_PINS" ]; then
-    echo "setup: $RLIABLE_PINS into .deps/stats (once)"
-    mkdir -p "$deps/stats"
-    # shellcheck disable=SC2086
-    pip_target "$deps/stats/py" $RLIABLE_PINS
-    echo "$RLIABLE_PINS" > "$deps/stats/VERSION"
-fi
+[ "$want_test" = 1 ] && pip_stamped stats "$RLIABLE_PINS" "once"
 
 # The project's virtual environment: the Python package `raed` and what its
 # tests and examples import. Pins are checked (a stamp per set), so a second
