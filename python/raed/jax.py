@@ -35,9 +35,12 @@ def as_arrays(batch: Batch | Mapping[str, np.ndarray], device: Any = None, *, ne
     x64 = bool(jax.config.jax_enable_x64)
     keep = [k for k in batch.keys() if not x64 and batch[k].dtype.kind in "iu" and batch[k].dtype.itemsize == 8]
     names = [k for k in batch.keys() if k not in keep]
-    # device_put copies host arrays it cannot alias; np.array(copy=True)
-    # first guarantees no JAX buffer ever aliases the shared memory.
-    arrays = jax.device_put([np.array(batch[k], copy=True) for k in names], device)
+    # To an accelerator, device_put is the one copy. On the CPU, JAX may
+    # alias a host array instead of copying it: there the one copy is
+    # np.array's, so that no JAX buffer ever aliases the shared memory.
+    platform = device.platform if device is not None else jax.default_backend()
+    host = (lambda a: np.array(a, copy=True)) if platform == "cpu" else (lambda a: a)
+    arrays = jax.device_put([host(batch[k]) for k in names], device)
     pairs = list(zip(names, arrays)) + [(k, np.array(batch[k], copy=True)) for k in keep]
     out: dict[str, Any] = {}
     for k, a in pairs:
