@@ -59,11 +59,7 @@ impl Budget {
     pub fn check(&self, what: &str) -> Result<(), String> {
         let (maps, fds) = Budget::in_use();
         if maps + RESERVE_MAPS > self.max_maps {
-            return Err(format!(
-                "refusing {what}: the daemon holds {maps} memory mappings, and the budget is {} (vm.max_map_count{}); close experiments or streams, select fewer archives, or raise vm.max_map_count",
-                self.max_maps,
-                if self.max_maps < kernel_max_maps() { ", lowered by --max-mappings" } else { "" }
-            ));
+            return Err(self.refusal_maps(what, maps));
         }
         if fds + RESERVE_FDS > self.max_fds {
             return Err(format!(
@@ -72,6 +68,18 @@ impl Budget {
             ));
         }
         Ok(())
+    }
+}
+
+impl Budget {
+    /// The refusal of `what`, which would leave the daemon holding `maps`
+    /// mappings.
+    pub fn refusal_maps(&self, what: &str, maps: usize) -> String {
+        format!(
+            "refusing {what}: the daemon would hold {maps} memory mappings, and the budget is {} with {RESERVE_MAPS} kept free (vm.max_map_count{}); close experiments or streams, select fewer archives, or raise vm.max_map_count",
+            self.max_maps,
+            if self.max_maps < kernel_max_maps() { ", lowered by --max-mappings" } else { "" }
+        )
     }
 }
 

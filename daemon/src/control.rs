@@ -139,6 +139,7 @@ impl Control {
         // cleaned up, which create_cleaning_stale does between tries.
         let server = create_cleaning_stale(&node, || svc.server_builder().initial_max_slice_len(4096).allocation_strategy(AllocationStrategy::PowerOfTwo).create())
             .map_err(|e| anyhow!("control server: {e:?}"))?;
+        let catalog = crate::catalog::Catalog::new(root.to_path_buf(), settings.archive_resident);
         Ok(Control {
             root: root.to_path_buf(),
             settings,
@@ -149,7 +150,7 @@ impl Control {
             dispatch,
             experiments: BTreeMap::new(),
             streams: BTreeMap::new(),
-            catalog: crate::catalog::Catalog::new(root.to_path_buf()),
+            catalog,
             // Stream ids differ across daemon restarts, so a learner of an
             // old daemon never holds the name of a new stream.
             next_stream: (u64::from(std::process::id()) << 20) + 1,
@@ -415,7 +416,7 @@ impl Control {
         // Offline data is resolved now, to check it and record the lineage.
         let mut sources = Vec::new();
         if !spec.selection.sources.is_empty() {
-            let chosen = self.catalog.open_chosen(&spec.selection, None)?;
+            let chosen = self.catalog.open_chosen(&spec.selection, None, &self.settings.budget)?;
             let set = OfflineSet::resolve(&spec.selection, &chosen)?;
             for s in &set.sources {
                 let a = &set.archives[s.archive];
@@ -480,7 +481,7 @@ impl Control {
             None
         } else {
             let own = e.shared.archive_id.clone();
-            let chosen = self.catalog.open_chosen(&x.selection, Some(&own))?;
+            let chosen = self.catalog.open_chosen(&x.selection, Some(&own), &self.settings.budget)?;
             Some(OfflineSet::resolve(&x.selection, &chosen)?)
         };
         // (Checked after the archives are mapped, right before the

@@ -40,6 +40,11 @@ pub struct StartArgs {
     /// experiments and streams (default: the kernel's vm.max_map_count).
     #[arg(long)]
     pub max_mappings: Option<usize>,
+    /// Most KiB of an archive's smallest files the daemon reads into memory
+    /// rather than maps, so that many small archives stay within the
+    /// mapping limit (default 1024; 0 maps every file; at most 1048576).
+    #[arg(long)]
+    pub archive_resident_kib: Option<u64>,
     /// Seal the archives of experiments a crashed daemon left open instead
     /// of resuming those experiments (by default a start after a crash
     /// resumes them, so their actors and learners reconnect).
@@ -59,6 +64,7 @@ struct FileConfig {
     sampler_workers: Option<usize>,
     archive_backlog_mib: Option<u64>,
     max_mappings: Option<usize>,
+    archive_resident_kib: Option<u64>,
     resume: Option<bool>,
 }
 
@@ -74,6 +80,8 @@ pub struct Settings {
     pub workers: usize,
     pub archive_backlog: u64,
     pub budget: crate::budget::Budget,
+    /// Bytes of each archive read into memory rather than mapped.
+    pub archive_resident: u64,
     /// Resume the experiments a crashed daemon left open (`--no-resume`:
     /// seal them).
     pub resume: bool,
@@ -118,6 +126,10 @@ impl Settings {
         if let Some(m) = max_mappings.filter(|&m| m <= crate::budget::RESERVE_MAPS) {
             bail!("max_mappings {m}: must be above {}, the reserve kept free for one experiment or stream", crate::budget::RESERVE_MAPS);
         }
+        let resident_kib = args.archive_resident_kib.or(file.archive_resident_kib).unwrap_or(1024);
+        if resident_kib > 1 << 20 {
+            bail!("archive_resident_kib {resident_kib}: must be in 0..=1048576 (1 GiB)");
+        }
         Ok(Settings {
             poll: Duration::from_micros(poll_us),
             liveness: Duration::from_millis(liveness_ms),
@@ -127,6 +139,7 @@ impl Settings {
             workers,
             archive_backlog: backlog << 20,
             budget: crate::budget::Budget::at_start(max_mappings),
+            archive_resident: resident_kib << 10,
             resume: !args.no_resume && file.resume.unwrap_or(true),
         })
     }
@@ -172,6 +185,8 @@ mod tests {
         assert!(Settings::from_args(&StartArgs { sampler_workers: Some(0), ..StartArgs::default() }).is_err());
         // A daemon that would never answer is refused at start.
         assert!(Settings::from_args(&StartArgs { max_mappings: Some(0), ..StartArgs::default() }).is_err());
+        assert!(Settings::from_args(&StartArgs { archive_resident_kib: Some(1 << 21), ..StartArgs::default() }).is_err());
+        assert_eq!(Settings::from_args(&StartArgs { archive_resident_kib: Some(0), ..StartArgs::default() }).unwrap().archive_resident, 0);
         let e = Settings::from_args(&StartArgs { poll_us: Some(60_000_000), ..StartArgs::default() }).unwrap_err();
         assert!(format!("{e}").contains("poll_us"), "{e}");
         assert!(Settings::from_args(&StartArgs { liveness_ms: Some(0), ..StartArgs::default() }).is_err());

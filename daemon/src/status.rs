@@ -76,7 +76,7 @@ pub fn daemon(c: &Control) -> Value {
     json!({
         "daemon": {
             "pid": std::process::id(), "root": c.root.display().to_string(), "uptime_s": c.started.elapsed().as_secs_f64(), "rss_bytes": rss, "ring_shm_bytes": shm,
-            "sampler_workers": c.settings.workers, "archives_mapped": c.catalog.len(),
+            "sampler_workers": c.settings.workers, "archives_mapped": c.catalog.len(), "archives_resident_bytes": c.catalog.resident_bytes(),
             "mappings": maps, "max_mappings": b.max_maps, "fds": fds, "max_fds": b.max_fds,
         },
         "experiments": c.experiments.values().map(|e| experiment(e, &c.streams)).collect::<Vec<_>>(),

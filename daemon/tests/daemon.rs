@@ -1199,9 +1199,54 @@ fn only_the_selected_archives_of_a_large_root_are_mapped() {
     d.stop();
 }
 
+/// Small archives are read into memory, not mapped: a stream selects all
+/// 400 archives of a root (some 3 200 files) under a budget of 2 000
+/// mappings, and samples from all of them. With every file mapped
+/// (`--archive-resident-kib 0`) the same selection is refused, naming the
+/// limit, before a mapping fails; the daemon goes on, and a smaller
+/// selection works.
+#[test]
+fn a_selection_of_more_small_archives_than_mappings_is_served() {
+    let root = Root::new();
+    sealed_archives(root.path(), 400);
+    let all = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }] };
+    {
+        let d = Daemon::start_with(root.path(), &["--max-mappings", "2000"]);
+        let c = d.control();
+        c.call(&ControlRequest::CreateExperiment(spec("all", all.clone(), Schedule::OfflineOnly))).unwrap();
+        let mut s = open_stream(root.path(), "all", 256, 1);
+        let mut seen = std::collections::BTreeSet::new();
+        for _ in 0..40 {
+            let got = s.next().unwrap();
+            let (ids, _) = got.batch().unwrap().array::<i64>("obs/id").unwrap();
+            seen.extend(ids.iter().map(|&i| i as u64 / 10));
+        }
+        assert!(seen.len() > 350 && seen.iter().all(|&a| a < 400), "sampled {} archives", seen.len());
+        let st = c.call(&ControlRequest::Status).unwrap();
+        let daemon = &st["daemon"];
+        assert_eq!(daemon["archives_mapped"].as_u64(), Some(400), "{daemon}");
+        assert!(daemon["mappings"].as_u64().unwrap() < 1500, "{daemon}");
+        assert!(daemon["archives_resident_bytes"].as_u64().unwrap() > 0, "{daemon}");
+        drop((s, c));
+        d.stop();
+    }
+    let d = Daemon::start_with(root.path(), &["--max-mappings", "2000", "--archive-resident-kib", "0"]);
+    let c = d.control();
+    let e = c.call(&ControlRequest::CreateExperiment(spec("all", all, Schedule::OfflineOnly))).unwrap_err().to_string();
+    assert!(e.contains("memory mappings") && e.contains("vm.max_map_count") && e.contains("--max-mappings"), "{e}");
+    assert!(c.call(&ControlRequest::Status).is_ok());
+    let names = (0..20).map(|j| format!("old{j}")).collect();
+    let few = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Names(names), episodes: EpisodeFilter::All, weight: None }] };
+    c.call(&ControlRequest::CreateExperiment(spec("few", few, Schedule::OfflineOnly))).unwrap();
+    open_stream(root.path(), "few", 8, 2).next().unwrap();
+    drop(c);
+    d.stop();
+}
+
 /// The same at full scale, outside CI (it writes 10 000 archives, some
 /// 100 000 files): `cargo test -p raed --test daemon -- --ignored
 /// ten_thousand`. 16 experiments of 10 archives each, a stream on each,
+/// and one more that selects all 10 000 archives, with 16 streams on it,
 /// under the kernel's own mapping limit.
 #[test]
 #[ignore]
@@ -1230,10 +1275,35 @@ fn ten_thousand_archives_and_sixteen_streams() {
     let st = c.call(&ControlRequest::Status).unwrap();
     eprintln!("daemon: {}", st["daemon"]);
     assert_eq!(st["daemon"]["archives_mapped"].as_u64(), Some(160));
+    let all = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }] };
+    let t = Instant::now();
+    c.call(&ControlRequest::CreateExperiment(spec("every", all, Schedule::OfflineOnly))).unwrap();
+    eprintln!("experiment of all 10 000 archives: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+    let mut every = Vec::new();
+    for k in 0..16u64 {
+        let t = Instant::now();
+        let mut s = open_stream(root.path(), "every", 256, 100 + k);
+        s.next().unwrap();
+        eprintln!("stream {k} of all 10 000 archives: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+        every.push(s);
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for s in &mut every {
+        for _ in 0..20 {
+            let got = s.next().unwrap();
+            let (ids, _) = got.batch().unwrap().array::<i64>("obs/id").unwrap();
+            seen.extend(ids.iter().map(|&i| i as u64 / 10));
+        }
+    }
+    let st = c.call(&ControlRequest::Status).unwrap();
+    eprintln!("daemon with 32 streams: {}", st["daemon"]);
+    assert_eq!(st["daemon"]["archives_mapped"].as_u64(), Some(10_000));
+    assert!(seen.len() > 9_000, "the streams of all archives sampled {} of them", seen.len());
+    drop(every);
     let t = Instant::now();
     let listed = c.call(&ControlRequest::ListArchives).unwrap();
-    assert_eq!(listed["archives"].as_array().unwrap().len(), 10_016);
-    eprintln!("list of 10 016 archives: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
+    assert_eq!(listed["archives"].as_array().unwrap().len(), 10_017);
+    eprintln!("list of 10 017 archives: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
     drop((streams, c));
     d.stop();
 }

@@ -75,6 +75,46 @@ fn write_reopen_seal_verify() {
     assert_eq!(dirs, vec![path]);
 }
 
+/// An archive's smallest files are read into memory up to the resident
+/// allowance and the rest mapped; the bytes are the same either way, for
+/// an archive being written and a sealed one.
+#[test]
+fn small_files_are_read_large_ones_mapped_with_the_same_bytes() {
+    let dir = tempfile::tempdir().unwrap();
+    let schema = small_schema();
+    let mut w = ArchiveWriter::create(dir.path(), info("exp"), schema.clone(), WriterOptions::default()).unwrap();
+    for i in 0..10 {
+        w.append_episode(&episode(&schema, i, len_of(i), end_of(i)).as_steps(), 0).unwrap();
+    }
+    let path = w.dir().to_path_buf();
+    let mut w = Some(w);
+    let files = 2 + schema.columns().len();
+    let sizes = |a: &Archive| {
+        let mut v: Vec<u64> = (0..schema.columns().len()).map(|c| 64 + a.column(c).len() as u64).collect();
+        v.push(64 + a.episodes() * 64);
+        v.sort();
+        v
+    };
+    for sealed in [false, true] {
+        if sealed {
+            w.take().unwrap().seal().unwrap();
+        }
+        let all_mapped = Archive::open_resident(&path, 0).unwrap();
+        assert_eq!((all_mapped.mappings(), all_mapped.resident_bytes()), (files, 0));
+        check_content(&all_mapped, &schema, 10);
+        let all_read = Archive::open(&path).unwrap();
+        assert_eq!(all_read.mappings(), 0, "a small archive is read whole");
+        check_content(&all_read, &schema, 10);
+        // Room for the two smallest files only: the others are mapped.
+        let s = sizes(&all_mapped);
+        let two = Archive::open_resident(&path, s[0] + s[1]).unwrap();
+        assert!(two.mappings() >= files - 3 && two.mappings() <= files - 2, "{} mappings", two.mappings());
+        assert!(two.resident_bytes() as u64 <= s[0] + s[1] && two.resident_bytes() > 0);
+        check_content(&two, &schema, 10);
+        assert_eq!(two.records().unwrap(), all_read.records().unwrap());
+    }
+}
+
 #[test]
 fn invalid_episodes_are_rejected_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();

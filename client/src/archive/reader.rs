@@ -2,6 +2,14 @@
 //! metadata and the file headers only (for a sealed archive), so it takes
 //! the same time for a kilobyte as for a terabyte; data pages are touched
 //! only where a sampler reads them.
+//!
+//! Each mapping counts against the kernel's `vm.max_map_count` (65 530 by
+//! default), and an archive has a file per column besides its index and
+//! checksums: mapped whole, 10 000 small archives would need 80 000. So
+//! the smallest files of an archive, up to [`RESIDENT_PER_ARCHIVE`] bytes
+//! in all, are read into one block of memory instead, and only the rest
+//! are mapped: an archive of a short run takes one mapping or none, and a
+//! large one a mapping per large column.
 
 use super::format::{decode_table_header, ColumnHeader, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC};
 use super::meta::{ArchiveMeta, ReturnStats, SealInfo};
@@ -28,17 +36,26 @@ unsafe fn map_file(file: &File, path: &Path, len: u64) -> Result<Mmap, ArchiveEr
     Ok(map)
 }
 
-/// One opened file of an archive: its path, length and map.
+/// The bytes of an archive's files [`Archive::open`] reads into memory
+/// rather than maps, at most: its smallest files, while they fit.
+pub const RESIDENT_PER_ARCHIVE: u64 = 1 << 20;
+
+/// glibc serves allocations from this size up with a mapping of their
+/// own (`M_MMAP_THRESHOLD`'s default), below it from the heap.
+const MALLOC_MMAP_THRESHOLD: usize = 128 << 10;
+
+/// Where a file's committed bytes are.
+enum Backing {
+    Mapped(Mmap),
+    /// A range of the archive's resident block.
+    Resident(std::ops::Range<usize>),
+}
+
+/// One opened file of an archive: its path, length and bytes.
 struct Mapped {
     path: PathBuf,
     len: u64,
-    map: Option<Mmap>,
-}
-
-impl Mapped {
-    fn bytes(&self) -> &[u8] {
-        self.map.as_deref().unwrap_or(&[])
-    }
+    backing: Backing,
 }
 
 fn open_file(path: &Path) -> Result<(File, u64), ArchiveError> {
@@ -67,6 +84,8 @@ pub struct Archive {
     sums_len: usize,
     steps: u64,
     episodes: u64,
+    /// The files read rather than mapped, one after another.
+    resident: Box<[u8]>,
 }
 
 impl std::fmt::Debug for Archive {
@@ -87,6 +106,12 @@ impl Archive {
     /// shows its committed prefix. Any damage found on the way is an error
     /// naming the file and byte offset.
     pub fn open(dir: &Path) -> Result<Archive, ArchiveError> {
+        Archive::open_resident(dir, RESIDENT_PER_ARCHIVE)
+    }
+
+    /// [`Archive::open`], reading at most `resident` bytes of the smallest
+    /// files into memory instead of mapping them (0: map every file).
+    pub fn open_resident(dir: &Path, resident: u64) -> Result<Archive, ArchiveError> {
         let meta = read_meta(dir)?;
         let seal = read_seal(dir)?;
         let tag = meta.tag_value().unwrap_or(0);
@@ -159,22 +184,41 @@ impl Archive {
             }
         };
 
-        // Map exactly the committed bytes (the whole file when sealed).
-        let ilen_c = HEADER_LEN as u64 + episodes * RECORD_LEN as u64;
-        let slen_c = HEADER_LEN as u64 + episodes * sums_len as u64;
-        // SAFETY: a sealed file is read-only and never changes; an unsealed
-        // one is only appended to past its committed prefix, which is all
-        // we map.
-        let index = Mapped { path: ipath.clone(), len: ilen, map: Some(unsafe { map_file(&ifile, &ipath, ilen_c) }?) };
-        // SAFETY: as for the index.
-        let sums = Mapped { path: spath.clone(), len: slen, map: Some(unsafe { map_file(&sfile, &spath, slen_c) }?) };
-        let mut columns = Vec::with_capacity(files.len());
-        for ((file, path, len), &stride) in files.into_iter().zip(&strides) {
-            let clen = HEADER_LEN as u64 + steps * stride;
-            // SAFETY: as for the index; `clen <= len` (checked above).
-            let map = Some(unsafe { map_file(&file, &path, clen) }?);
-            columns.push(Mapped { path, len, map });
+        // Exactly the committed bytes (the whole file when sealed): the
+        // index, the checksums, then the columns.
+        let mut opened = vec![(ifile, ipath, ilen, HEADER_LEN as u64 + episodes * RECORD_LEN as u64), (sfile, spath, slen, HEADER_LEN as u64 + episodes * sums_len as u64)];
+        opened.extend(files.into_iter().zip(&strides).map(|((file, path, len), &stride)| (file, path, len, HEADER_LEN as u64 + steps * stride)));
+        // The smallest files, while they fit in `resident` bytes, are read.
+        let mut order: Vec<usize> = (0..opened.len()).collect();
+        order.sort_by_key(|&i| opened[i].3);
+        let mut reads = vec![None; opened.len()];
+        let mut total = 0usize;
+        for i in order {
+            let n = opened[i].3;
+            if total as u64 + n > resident {
+                break;
+            }
+            reads[i] = Some(total..total + n as usize);
+            total += n as usize;
         }
+        let mut block = vec![0u8; total].into_boxed_slice();
+        let mut out = Vec::with_capacity(opened.len());
+        for ((file, path, len, clen), read) in opened.into_iter().zip(reads) {
+            let backing = match read {
+                Some(r) => {
+                    file.read_exact_at(&mut block[r.clone()], 0).map_err(|e| ArchiveError::io(&path, e))?;
+                    Backing::Resident(r)
+                }
+                // SAFETY: a sealed file is read-only and never changes; an
+                // unsealed one is only appended to past its committed
+                // prefix, which is all we map (`clen <= len`, checked above).
+                None => Backing::Mapped(unsafe { map_file(&file, &path, clen) }?),
+            };
+            out.push(Mapped { path, len, backing });
+        }
+        let mut out = out.into_iter();
+        let (index, sums) = (out.next().expect("the index"), out.next().expect("the checksums"));
+        let columns: Vec<Mapped> = out.collect();
         Ok(Archive {
             dir: dir.to_path_buf(),
             meta,
@@ -187,7 +231,28 @@ impl Archive {
             sums_len,
             steps,
             episodes,
+            resident: block,
         })
+    }
+
+    /// The committed bytes of one of this archive's files.
+    fn bytes<'a>(&'a self, m: &'a Mapped) -> &'a [u8] {
+        match &m.backing {
+            Backing::Mapped(map) => map,
+            Backing::Resident(r) => &self.resident[r.clone()],
+        }
+    }
+
+    /// The memory mappings this archive holds: one per mapped file, and
+    /// one for its resident block where the allocator maps it.
+    pub fn mappings(&self) -> usize {
+        let files = [&self.index, &self.sums].into_iter().chain(&self.columns);
+        files.filter(|m| matches!(m.backing, Backing::Mapped(_))).count() + usize::from(self.resident.len() >= MALLOC_MMAP_THRESHOLD)
+    }
+
+    /// The bytes of its files this archive holds in memory (not mapped).
+    pub fn resident_bytes(&self) -> usize {
+        self.resident.len()
     }
 
     pub fn dir(&self) -> &Path {
@@ -226,7 +291,7 @@ impl Archive {
         &self.index.path
     }
     pub(crate) fn index_bytes(&self) -> &[u8] {
-        self.index.bytes()
+        self.bytes(&self.index)
     }
     /// The offset of an intact index record past the committed prefix of
     /// an unsealed archive, if there is one (see `verify`).
@@ -246,9 +311,7 @@ impl Archive {
     /// (which its record must carry).
     pub(crate) fn episode_sums(&self, i: u64) -> Result<(Vec<u32>, u32), ArchiveError> {
         let off = HEADER_LEN + i as usize * self.sums_len;
-        let entry = self
-            .sums
-            .bytes()
+        let entry = self.bytes(&self.sums)
             .get(off..off + self.sums_len)
             .ok_or_else(|| ArchiveError::corrupted(&self.sums.path, self.sums.len, format!("no checksum entry for episode {i}")))?;
         Ok((decode_sums(entry), crc32c::crc32c(entry)))
@@ -258,7 +321,7 @@ impl Archive {
     /// `steps * stride` bytes.
     pub fn column(&self, i: usize) -> &[u8] {
         let n = (self.steps * self.strides[i]) as usize;
-        let b = self.columns[i].bytes();
+        let b = self.bytes(&self.columns[i]);
         b.get(HEADER_LEN..HEADER_LEN + n).unwrap_or(&[])
     }
 
@@ -275,7 +338,7 @@ impl Archive {
             return Err(ArchiveError::corrupted(&self.index.path, off, format!("episode {i} does not exist ({} episodes)", self.episodes)));
         }
         let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
-        let b = self.index.bytes();
+        let b = self.bytes(&self.index);
         let chunk = b.get(off as usize..off as usize + RECORD_LEN).ok_or_else(|| ArchiveError::corrupted(&self.index.path, b.len() as u64, "index ends inside a record"))?;
         let r = EpisodeRecord::decode(chunk, self.tag).map_err(|(o, what)| ArchiveError::corrupted(&self.index.path, off + o as u64, what))?;
         if r.length == 0 || r.first_step.checked_add(r.length).is_none_or(|e| e > self.steps) {
