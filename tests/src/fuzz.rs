@@ -74,7 +74,9 @@ fn copy_dir(from: &Path, to: &Path) {
 /// second how the rest of the input damages it (replaces it, overwrites it
 /// at an offset, or cuts it). Then `Archive::open` and its records,
 /// `verify`, and (unsealed) `ArchiveWriter::reopen` and a second open must
-/// answer, never panic.
+/// answer, never panic. The archive opened with every file mapped, with
+/// some read into memory and with all read must agree: the same error, or
+/// the same records and bytes.
 pub fn archive(data: &[u8]) {
     if data.len() < 4 {
         return;
@@ -108,6 +110,20 @@ pub fn archive(data: &[u8]) {
         }
     }
     std::fs::write(file, &bytes).expect("the damaged file");
+    let ways = [0, 4096, archive::RESIDENT_PER_ARCHIVE].map(|r| Archive::open_resident(&dir, r));
+    for w in &ways[1..] {
+        match (&ways[0], w) {
+            (Ok(a), Ok(b)) => {
+                assert_eq!(a.records().map_err(|e| e.to_string()), b.records().map_err(|e| e.to_string()), "records differ mapped and read");
+                assert_eq!((a.steps(), a.episodes()), (b.steps(), b.episodes()));
+                for c in 0..a.schema().columns().len() {
+                    assert!(a.column(c) == b.column(c), "column {c} differs mapped and read");
+                }
+            }
+            (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
+            (a, b) => panic!("mapped: {:?}; read: {:?}", a.as_ref().map(|_| ()), b.as_ref().map(|_| ())),
+        }
+    }
     if let Ok(a) = Archive::open(&dir) {
         if let Ok(records) = a.records() {
             for r in records.iter().take(16) {

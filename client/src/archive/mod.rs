@@ -17,7 +17,7 @@ mod tests;
 
 pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_LEN};
 pub use meta::{ArchiveMeta, ColumnMeta, DataSource, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
-pub use reader::Archive;
+pub use reader::{Archive, RESIDENT_PER_ARCHIVE};
 pub use verify::{verify, Damage, VerifyReport};
 pub use writer::{writer_holds_lock, ArchiveWriter, FaultPlan, Recovery, WriterOptions};
 
