@@ -284,27 +284,6 @@ impl crate::agent::Agent for Crr {
         self.act(self.critic.torso.forward(state, pixels))
     }
 
-    fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
-        create_dir(dir)?;
-        save_module(&self.policy, dir, "policy")?;
-        save_module(&self.critic, dir, "critic")?;
-        save_module(&self.target_policy, dir, "target-policy")?;
-        save_module(&self.target_critic, dir, "target-critic")?;
-        save_optim(&self.opt_policy, dir, "policy")?;
-        save_optim(&self.opt_critic, dir, "critic")?;
-        write_meta(dir, "crr", self.updates, &self.config)
-    }
-
-    fn load(&mut self, dir: &Path) -> Result<(), CheckpointError> {
-        let updates = read_meta(dir, "crr")?;
-        self.policy = load_module(&self.policy, dir, "policy")?;
-        self.critic = load_module(&self.critic, dir, "critic")?;
-        self.target_policy = load_module(&self.target_policy, dir, "target-policy")?;
-        self.target_critic = load_module(&self.target_critic, dir, "target-critic")?;
-        self.opt_policy = load_optim(dir, "policy")?;
-        self.opt_critic = load_optim(dir, "critic")?;
-        self.updates = updates;
-        Ok(())
-    }
+    crate::actor_critic_checkpoint!("crr");
 
 }
