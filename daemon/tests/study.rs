@@ -294,3 +294,20 @@ fn every_kept_study_fuzz_input_runs_through_its_target() {
     assert!(n > 0, "no corpus for the study target");
 }
 
+
+/// Every study of `studies/` passes `raed run --dry-run` (parsed, checked
+/// with `rae-actor --print-schema` and `rae-learner --check`, planned), so
+/// a study file a commit breaks fails here, not hours into a run.
+#[test]
+fn every_study_of_the_repository_passes_the_dry_run() {
+    let root = Root::new();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../studies");
+    let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
+    files.sort();
+    assert!(files.len() >= 10, "{} study files in {}", files.len(), dir.display());
+    for f in &files {
+        let (ok, text) = raed(root.path(), &["run", f.to_str().unwrap(), "--dry-run"]);
+        assert!(ok, "{}: {text}", f.display());
+        assert!(text.contains("seed"), "{}: no run planned: {text}", f.display());
+    }
+}
