@@ -803,11 +803,13 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
 
 /// Streams share the daemon's mappings of an archive: three streams
 /// replaying one archive map its files no more often than one stream does
-/// (before, every stream mapped every selected archive again).
+/// (before, every stream mapped every selected archive again). The
+/// daemon maps every file here (`--archive-resident-kib 0`): this small
+/// archive would be read into memory otherwise.
 #[test]
 fn streams_share_the_daemons_archive_mappings() {
     let root = Root::new();
-    let d = Daemon::start(root.path());
+    let d = Daemon::start_with(root.path(), &["--archive-resident-kib", "0"]);
     let c = d.control();
     c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
     result_of(child("actor", root.path(), &["prior".into(), "100".into(), "6".into()]));
