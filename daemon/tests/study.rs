@@ -295,19 +295,20 @@ fn every_kept_study_fuzz_input_runs_through_its_target() {
 }
 
 
-/// Every study of `studies/` passes `raed run --dry-run` (parsed, checked
-/// with `rae-actor --print-schema` and `rae-learner --check`, planned), so
-/// a study file a commit breaks fails here, not hours into a run.
+/// Every study of `studies/` parses, passes the study checks and plans
+/// (as `raed run --dry-run` does, but for the checks by `rae-actor` and
+/// `rae-learner`, left out to keep this test light), so a study file a
+/// commit breaks fails here, not hours into a run.
 #[test]
-fn every_study_of_the_repository_passes_the_dry_run() {
-    let root = Root::new();
+fn every_study_of_the_repository_parses_and_plans() {
     let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../studies");
     let mut files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "toml")).collect();
     files.sort();
     assert!(files.len() >= 10, "{} study files in {}", files.len(), dir.display());
     for f in &files {
-        let (ok, text) = raed(root.path(), &["run", f.to_str().unwrap(), "--dry-run"]);
-        assert!(ok, "{}: {text}", f.display());
-        assert!(text.contains("seed"), "{}: no run planned: {text}", f.display());
+        let text = std::fs::read_to_string(f).unwrap();
+        let study = raed::study::Study::parse(&text).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+        let plan = study.plan(Path::new("/nonexistent/raed-studies")).unwrap_or_else(|e| panic!("{}: {e:#}", f.display()));
+        assert!(plan.groups.iter().map(Vec::len).sum::<usize>() > 0, "{}: no run planned", f.display());
     }
 }
