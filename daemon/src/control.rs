@@ -74,7 +74,12 @@ struct Deferred {
     req: ControlReq,
     rx: Receiver<Result<SealInfo, String>>,
     then: Box<dyn FnOnce(Result<SealInfo, String>) -> Result<Value>>,
+    /// The experiment a close is of: its answer is kept in `closed`.
+    closing: Option<String>,
 }
+
+/// How many closes' answers the daemon keeps (see `Control::closed`).
+const CLOSES_KEPT: usize = 64;
 
 pub struct Control {
     pub root: PathBuf,
@@ -98,6 +103,10 @@ pub struct Control {
     /// status, until a `close` of the name seals them (or the daemon's
     /// stop or next start does).
     pub unsealed: Arc<Mutex<BTreeMap<String, (PathBuf, String)>>>,
+    /// The answers of the last CLOSES_KEPT successful closes, by name: a
+    /// close sent again (its client lost the first answer) gets the same
+    /// answer, marked `already_closed`, so closing is idempotent.
+    closed: VecDeque<(String, Value)>,
 }
 
 pub fn answer(req: ControlReq, v: Result<Value>) {
@@ -106,8 +115,13 @@ pub fn answer(req: ControlReq, v: Result<Value>) {
         Err(e) => json!({ "error": format!("{e:#}") }),
     }
     .to_string();
-    if let Ok(r) = req.loan_slice_uninit(body.len()) {
-        let _ = r.write_from_slice(body.as_bytes()).send();
+    // A client that has gone no longer wants the answer; any other failure
+    // leaves the client with a dropped answer channel, so it is logged.
+    let sent = req.loan_slice_uninit(body.len()).map_err(|e| format!("{e:?}")).and_then(|r| r.write_from_slice(body.as_bytes()).send().map_err(|e| format!("{e:?}")));
+    if let Err(e) = sent {
+        if req.is_connected() {
+            eprintln!("raed: the answer to a control request ({} bytes) could not be sent: {e}", body.len());
+        }
     }
 }
 
@@ -159,6 +173,7 @@ impl Control {
             barriers: Vec::new(),
             deferred: Vec::new(),
             unsealed: Arc::default(),
+            closed: VecDeque::new(),
         })
     }
 
@@ -271,7 +286,17 @@ impl Control {
                 r => {
                     let d = self.deferred.swap_remove(i);
                     let r = r.unwrap_or_else(|_| Err("the thread doing it stopped".into()));
-                    answer(d.req, (d.then)(r));
+                    let v = (d.then)(r);
+                    if let (Some(name), Ok(v)) = (d.closing, &v) {
+                        self.closed.retain(|(n, _)| *n != name);
+                        if self.closed.len() >= CLOSES_KEPT {
+                            self.closed.pop_front();
+                        }
+                        let mut again = v.clone();
+                        again["already_closed"] = json!(true);
+                        self.closed.push_back((name, again));
+                    }
+                    answer(d.req, v);
                     n += 1;
                 }
             }
@@ -284,7 +309,10 @@ impl Control {
             let known = lock(&self.unsealed).get(&name).cloned();
             match known {
                 Some((dir, _)) => self.reseal(req, name, dir),
-                None => answer(req, Err(anyhow!("no experiment `{name}`"))),
+                None => match self.closed.iter().find(|(n, _)| *n == name) {
+                    Some((_, v)) => answer(req, Ok(v.clone())),
+                    None => answer(req, Err(anyhow!("no experiment `{name}`"))),
+                },
             }
             return;
         };
@@ -299,6 +327,7 @@ impl Control {
         let dir = self.root.join("archives").join(&id);
         let unsealed = self.unsealed.clone();
         let root = self.root.clone();
+        let name_kept = name.clone();
         let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
             // Closed: whatever came of the seal, a later start does not
             // resume it (an archive left unsealed is sealed then). Removed
@@ -312,7 +341,7 @@ impl Control {
             eprintln!("raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps);
             Ok(json!({ "archive": id, "seal": seal }))
         });
-        self.deferred.push(Deferred { req, rx, then });
+        self.deferred.push(Deferred { req, rx, then, closing: Some(name_kept) });
     }
 
     /// Seals, on a thread of its own (recovery reads the archive), the
@@ -329,6 +358,7 @@ impl Control {
             return;
         }
         let unsealed = self.unsealed.clone();
+        let name_kept = name.clone();
         let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
             let mut u = lock(&unsealed);
             match r {
@@ -346,7 +376,7 @@ impl Control {
                 }
             }
         });
-        self.deferred.push(Deferred { req, rx, then });
+        self.deferred.push(Deferred { req, rx, then, closing: Some(name_kept) });
     }
 
     fn handle(&mut self, req: ControlRequest) -> Result<Value> {

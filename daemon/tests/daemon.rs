@@ -315,6 +315,11 @@ fn eight_actors_two_learners_mixed_batches() {
     let closed = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
     let prior_id = closed["archive"].as_str().unwrap().to_string();
     assert_eq!(check_archive(root.path(), &prior_id, &[(100, 8), (101, 8)]), 16);
+    // Closing is idempotent (a client whose answer was lost sends it
+    // again): a second close answers the first's archive and seal.
+    let again = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    assert_eq!((&again["archive"], &again["seal"], again["already_closed"].as_bool()), (&closed["archive"], &closed["seal"], Some(true)), "{again}");
+    assert!(closed.get("already_closed").is_none(), "{closed}");
     // The main experiment replays it 50/50; 8 actors and 2 learners at once.
     let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
     let created = c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();

@@ -203,7 +203,10 @@ class Client:
         return self.call("create_experiment", **spec)
 
     def close_experiment(self, name: str) -> Any:
-        """Closes an experiment: open episodes end truncated, its archive is sealed."""
+        """Closes an experiment: open episodes end truncated, its archive is sealed.
+
+        Closing again answers the same archive and seal, with
+        ``already_closed`` set (the daemon keeps its last 64 closes)."""
         return self.call("close_experiment", name=name)
 
     def experiments(self) -> Any:

@@ -230,16 +230,17 @@ impl Control {
 
     /// Sends a request; returns the daemon's JSON answer, or its refusal.
     /// A request that only reads (status, lists, a writer's info, a flush
-    /// barrier), or opens a stream, is sent again when its answer channel drops while the
-    /// daemon's service stands (seen under heavy load and while the daemon
-    /// cleans up a killed peer's resources), a few times within
-    /// CONTROL_TIMEOUT.
+    /// barrier), opens a stream or closes an experiment (the daemon answers
+    /// a repeated close as it did the first, with `already_closed`) is sent
+    /// again when its answer channel drops while the daemon's service
+    /// stands (seen under heavy load and while the daemon cleans up a
+    /// killed peer's resources), a few times within CONTROL_TIMEOUT.
     pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
         // (A stream opened twice because its first answer was lost has no
         // client, and the daemon closes it within seconds.)
         let idempotent = matches!(
             req,
-            ControlRequest::Status | ControlRequest::ListExperiments | ControlRequest::ListArchives | ControlRequest::OpenWriter { .. } | ControlRequest::Barrier { .. } | ControlRequest::OpenStream(_)
+            ControlRequest::Status | ControlRequest::ListExperiments | ControlRequest::ListArchives | ControlRequest::OpenWriter { .. } | ControlRequest::Barrier { .. } | ControlRequest::OpenStream(_) | ControlRequest::CloseExperiment { .. }
         );
         let start = Instant::now();
         let mut tries = 0;
