@@ -384,10 +384,11 @@ impl Study {
     /// `out` (nothing is written).
     pub fn plan(&self, out: &Path) -> Result<Plan> {
         let mut groups: Vec<Vec<RunPlan>> = Vec::new();
-        let agent_text = |t: &toml::Table| toml::to_string(t).expect("a TOML table serialises");
+        let agent_text = |t: &toml::Table| toml::to_string(t).map_err(|e| anyhow!("an agent table cannot be written back as TOML: {e}"));
         for c in &self.conditions {
             let seeds = c.seeds.clone().unwrap_or_else(|| self.seeds.clone());
             let budget = c.env_steps.unwrap_or(self.env_steps);
+            let agent_config = agent_text(c.agent.as_ref().unwrap_or(&self.agent)).with_context(|| format!("condition `{}`", c.name))?;
             let base = |label: String, phase: Phase, iteration: u32, seed: u64| RunPlan {
                 study: self.name.clone(),
                 experiment: format!("{}.{}.s{}", self.name, label, seed),
@@ -401,7 +402,7 @@ impl Study {
                 task: self.task.clone(),
                 model_set: c.model_set.clone().unwrap_or_else(|| self.model_set.clone()),
                 algorithm: c.algorithm.clone().unwrap_or_else(|| if c.kind == Kind::Awac { "crr".into() } else { self.algorithm.clone() }),
-                agent_config: agent_text(c.agent.as_ref().unwrap_or(&self.agent)),
+                agent_config: agent_config.clone(),
                 schedule: Schedule::OnlineOnly,
                 from: c.from.clone(),
                 same_seed: c.same_seed,
@@ -449,7 +450,7 @@ impl Study {
                 }
                 Kind::Finetune => {
                     let algo = c.offline_algorithm.clone().unwrap_or_else(|| "crr".into());
-                    let agent = agent_text(c.offline_agent.as_ref().or(c.agent.as_ref()).unwrap_or(&toml::Table::new()));
+                    let agent = agent_text(c.offline_agent.as_ref().or(c.agent.as_ref()).unwrap_or(&toml::Table::new())).with_context(|| format!("condition `{}`", c.name))?;
                     let offline = format!("{}.offline", c.name);
                     let updates = c.offline_updates.unwrap_or(20_000);
                     groups.push(
