@@ -8,9 +8,9 @@ cd "$(dirname "$0")/.."
 ./scripts/setup.sh --test
 cargo test --workspace --locked "$@"
 # The agents on burn's wgpu backend (Mesa's software Vulkan driver where
-# there is no GPU; learner/tests/devices.rs says SKIPPED where no adapter
-# opens).
-cargo test -p raed-learner --features wgpu --test devices --locked
+# there is no GPU, installed by the set-up above, so a device that does not
+# open fails these tests rather than skipping them).
+RAED_TEST_DEVICE_REQUIRED=1 cargo test -p raed-learner --features wgpu --test devices --locked
 # The Python package's tests (python/tests), against the daemon and actors
 # cargo just built.
 target="${CARGO_TARGET_DIR:-target}"

@@ -5,7 +5,9 @@
 //! software Vulkan driver (lavapipe, from `scripts/setup.sh --test`), where
 //! burn's WGSL kernels run (its direct SPIR-V path, `--features vulkan`,
 //! crashes lavapipe: docs/LEARNER.md, "Devices"). Each test says SKIPPED
-//! with the reason when the device does not open; the default build has
+//! with the reason when the device does not open, unless
+//! `RAED_TEST_DEVICE_REQUIRED=1` (as `scripts/test.sh` sets it, since its
+//! set-up installs lavapipe) makes that a failure; the default build has
 //! none of these tests.
 #![cfg(any(feature = "cuda", feature = "wgpu", feature = "vulkan"))]
 
@@ -27,10 +29,12 @@ fn choice() -> DeviceChoice {
     }
 }
 
-/// The test device, or None (SKIPPED, with the reason) when it does not open.
+/// The test device, or None (SKIPPED, with the reason) when it does not
+/// open and `RAED_TEST_DEVICE_REQUIRED` is not `1`.
 fn open() -> Option<burn::tensor::Device> {
     match device::open(choice(), 1, 7) {
         Ok(d) => Some(d),
+        Err(e) if std::env::var("RAED_TEST_DEVICE_REQUIRED").as_deref() == Ok("1") => panic!("the test device does not open: {e}"),
         Err(e) => {
             eprintln!("SKIPPED: {e}");
             None
