@@ -50,6 +50,8 @@ pub struct ActorOptions {
     pub time_limit: Option<f64>,
     /// Edits of the model's parameters (`dynamics`), in every environment.
     pub model_edits: Vec<crate::dynamics::ModelEdit>,
+    /// Control steps each action is held for (`EnvConfig::action_repeat`).
+    pub action_repeat: usize,
     pub policy: PolicyChoice,
     /// Gaussian exploration noise, per half-range of each action.
     pub noise: f64,
@@ -87,6 +89,7 @@ impl ActorOptions {
             steps: None,
             time_limit: None,
             model_edits: Vec::new(),
+            action_repeat: 1,
             policy: PolicyChoice::Random,
             noise: 0.0,
             eval_every: 0,
@@ -108,6 +111,7 @@ impl ActorOptions {
             pixels: self.pixels.clone(),
             state: self.state,
             model_edits: self.model_edits.clone(),
+            action_repeat: self.action_repeat,
         }
     }
 }
@@ -424,6 +428,7 @@ fn open_writer(control: &Control, opts: &ActorOptions, schema: &raed_client::sch
                 rate: RateLimits::default(),
                 chunk_steps: 32,
                 model_edits: opts.model_edits.iter().map(|e| e.to_string()).collect(),
+                action_repeat: u32::try_from(opts.action_repeat).unwrap_or(u32::MAX),
             };
             if let Err(ce) = control.call(&ControlRequest::CreateExperiment(spec)) {
                 // Another actor may have created it meanwhile.

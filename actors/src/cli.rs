@@ -6,7 +6,7 @@
 //!     [--pixels 64x64[:camera]] [--pixels-only] [--envs N] \
 //!     [--episodes E | --steps S] [--policy random|params|FILE] [--noise SIGMA] \
 //!     [--eval-every K --eval-episodes M [--publish-eval]] [--create] \
-//!     [--model-set body_mass:left_foot=+0.5 ...]
+//!     [--model-set body_mass:left_foot=+0.5 ...] [--action-repeat N]
 //! rae-actor --task walker.walk --pixels 64x64 --print-schema
 //! rae-actor --list-tasks
 //! ```
@@ -65,6 +65,11 @@ struct Args {
     /// experiment's metadata.
     #[arg(long = "model-set", value_name = "EDIT")]
     model_set: Vec<String>,
+    /// Hold each action for N control steps (rewards summed, one
+    /// observation per N steps; PlaNet's and DrQ's action repeat). With
+    /// --create, recorded in the experiment's metadata.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    action_repeat: u16,
     /// `random`, `params` (the newest parameters on the experiment's params
     /// channel, random until they arrive) or a policy file (portable MLP).
     #[arg(long, default_value = "random")]
@@ -156,7 +161,15 @@ where
     };
     if a.print_schema {
         // Edits are applied too, so that a study's dry run checks them.
-        let cfg = EnvConfig { task: a.task.clone(), seed: 0, time_limit: None, pixels, state: !a.pixels_only, model_edits };
+        let cfg = EnvConfig {
+            task: a.task.clone(),
+            seed: 0,
+            time_limit: None,
+            pixels,
+            state: !a.pixels_only,
+            model_edits,
+            action_repeat: usize::from(a.action_repeat),
+        };
         return match Env::new(&cfg) {
             Ok(env) => {
                 println!("{}", env.schema());
@@ -185,6 +198,7 @@ where
     opts.steps = a.steps;
     opts.time_limit = a.time_limit;
     opts.model_edits = model_edits;
+    opts.action_repeat = usize::from(a.action_repeat);
     opts.policy = match a.policy.as_str() {
         "random" => PolicyChoice::Random,
         "params" => PolicyChoice::Params,

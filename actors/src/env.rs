@@ -190,11 +190,17 @@ pub struct EnvConfig {
     /// Edits of the model's parameters, applied in order before the first
     /// episode (`dynamics`: changed dynamics).
     pub model_edits: Vec<crate::dynamics::ModelEdit>,
+    /// Control steps each action is held for (1: the task's own control
+    /// step). One `step` then runs this many control steps, sums their
+    /// rewards, multiplies their discounts, and observes (and renders) once,
+    /// as PlaNet and DrQ define action repeat; an episode has `1/N` as many
+    /// steps.
+    pub action_repeat: usize,
 }
 
 impl EnvConfig {
     pub fn new(task: &str, seed: u64) -> EnvConfig {
-        EnvConfig { task: task.to_string(), seed, time_limit: None, pixels: None, state: true, model_edits: Vec::new() }
+        EnvConfig { task: task.to_string(), seed, time_limit: None, pixels: None, state: true, model_edits: Vec::new(), action_repeat: 1 }
     }
     pub fn pixels(mut self, p: PixelConfig) -> EnvConfig {
         self.pixels = Some(p);
@@ -208,6 +214,7 @@ pub struct Env {
     task: Box<dyn Task>,
     random: Random,
     n_sub_steps: usize,
+    action_repeat: usize,
     step_limit: f64,
     step_count: u64,
     reset_next: bool,
@@ -248,6 +255,9 @@ impl Env {
             Some(c) => compute_n_steps(c, physics.timestep())?,
             None => 1,
         };
+        if config.action_repeat == 0 {
+            return Err(EnvError::Config("action repeat must be at least 1".into()));
+        }
         let time_limit = config.time_limit.unwrap_or(def.time_limit);
         if time_limit.is_nan() || time_limit <= 0.0 {
             return Err(EnvError::Config(format!("time limit {time_limit} must be positive")));
@@ -271,6 +281,7 @@ impl Env {
             task,
             random: Random::new(config.seed),
             n_sub_steps,
+            action_repeat: config.action_repeat,
             step_limit,
             step_count: 0,
             reset_next: true,
@@ -307,9 +318,11 @@ impl Env {
         Ok(TimeStep { step_type: StepType::First, reward: 0.0, discount: 1.0 })
     }
 
-    /// Applies `action` for `n_sub_steps` physics steps. After a `Last`
-    /// step, the next call starts a new episode (like dm_env) and ignores
-    /// the action.
+    /// Applies `action` for `action_repeat` control steps of `n_sub_steps`
+    /// physics steps each, stopping early at the episode's end. The reward
+    /// is the sum of the control steps' rewards, the discount their product.
+    /// After a `Last` step, the next call starts a new episode (like dm_env)
+    /// and ignores the action.
     pub fn step(&mut self, action: &[f64]) -> Result<TimeStep, EnvError> {
         if self.reset_next {
             return self.reset();
@@ -320,20 +333,27 @@ impl Env {
         if let Some((index, &value)) = action.iter().enumerate().find(|(_, a)| !a.is_finite()) {
             return Err(EnvError::ActionNotFinite { index, value });
         }
-        self.task.before_step(action, &mut self.physics);
-        if let Err(e) = self.physics.step(self.n_sub_steps) {
-            self.reset_next = true;
-            return Err(e.into());
+        let mut reward = 0.0;
+        let mut end = None;
+        for _ in 0..self.action_repeat {
+            self.task.before_step(action, &mut self.physics);
+            if let Err(e) = self.physics.step(self.n_sub_steps) {
+                self.reset_next = true;
+                return Err(e.into());
+            }
+            reward += self.task.reward(&self.physics);
+            self.step_count += 1;
+            end = if self.step_count as f64 >= self.step_limit {
+                Some(1.0)
+            } else {
+                self.task.termination(&self.physics)
+            };
+            if end.is_some() {
+                break;
+            }
         }
-        let reward = self.task.reward(&self.physics);
         self.observe()?;
-        self.step_count += 1;
-        let discount = if self.step_count as f64 >= self.step_limit {
-            Some(1.0)
-        } else {
-            self.task.termination(&self.physics)
-        };
-        Ok(match discount {
+        Ok(match end {
             Some(d) => {
                 self.reset_next = true;
                 TimeStep { step_type: StepType::Last, reward, discount: d }
@@ -420,9 +440,15 @@ impl Env {
         self.physics.timestep() * self.n_sub_steps as f64
     }
 
-    /// Steps per episode at the time limit.
+    /// Control steps per episode at the time limit (an episode has
+    /// `ceil(step_limit / action_repeat)` calls of `step`).
     pub fn step_limit(&self) -> f64 {
         self.step_limit
+    }
+
+    /// Control steps each action is held for.
+    pub fn action_repeat(&self) -> usize {
+        self.action_repeat
     }
 
     pub fn random(&mut self) -> &mut Random {

@@ -153,6 +153,9 @@ fn check_spec(spec: &ExperimentSpec) -> Result<(), String> {
     if spec.ring_capacity < u64::from(spec.chunk_steps) {
         return Err(format!("ring_capacity {} is smaller than one chunk ({} steps)", spec.ring_capacity, spec.chunk_steps));
     }
+    if spec.action_repeat == 0 {
+        return Err("action_repeat 0: must be at least 1".into());
+    }
     Ok(())
 }
 
@@ -200,6 +203,7 @@ pub fn create(root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<So
         tags: spec.tags.clone(),
         sources: sources.clone(),
         model_edits: spec.model_edits.clone(),
+        action_repeat: spec.action_repeat,
     };
     let writer = ArchiveWriter::create(root, info, spec.schema.clone(), WriterOptions { sync, fault: None }).map_err(|e| e.to_string())?;
     let rec = crate::live::LiveRecord { archive_id: writer.id().to_string(), spec: spec.clone(), sources };

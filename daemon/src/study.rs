@@ -47,6 +47,12 @@ pub struct Study {
     /// condition that gives none of its own.
     #[serde(default)]
     pub model_set: Vec<String>,
+    /// Control steps the actors (and the learners' evaluation) hold each
+    /// action for, rewards summed (`rae-actor --action-repeat`; PlaNet's
+    /// and DrQ's action repeat): 1, the task's own control step, by
+    /// default. `env_steps` and the step counts of a run count actions.
+    #[serde(default = "one_u32")]
+    pub action_repeat: u32,
     /// The agent (sac, d4pg, dmpo, crr, bc) and its settings (a table of
     /// its config keys; empty: its defaults).
     #[serde(default = "default_algorithm")]
@@ -307,6 +313,9 @@ impl Study {
         }
         if self.seeds.is_empty() || self.env_steps == 0 || self.actors == 0 || self.envs_per_actor == 0 || self.batch_size == 0 || self.parallel == 0 {
             bail!("seeds, env_steps, actors, envs_per_actor, batch_size and parallel must be non-empty / positive");
+        }
+        if !(1..=1000).contains(&self.action_repeat) {
+            bail!("action_repeat = {}: must be in 1..=1000", self.action_repeat);
         }
         if !(self.updates_per_step.is_finite() && self.updates_per_step > 0.0) {
             bail!("updates_per_step {} must be > 0", self.updates_per_step);
@@ -741,6 +750,7 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         rate,
         chunk_steps: 32,
         model_edits: plan.model_set.clone(),
+        action_repeat: study.action_repeat,
     };
     let ctl = Control::connect(root)?;
     if let Err(e) = ctl.call(&ControlRequest::CreateExperiment(spec.clone())) {
@@ -771,6 +781,9 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         .args(["--progress-secs", "60"]);
     for e in &plan.model_set {
         learner.args(["--model-set", e]);
+    }
+    if study.action_repeat != 1 {
+        learner.args(["--action-repeat", &study.action_repeat.to_string()]);
     }
     if online {
         learner.args(["--max-env-steps", &plan.budget.to_string(), "--eval-every-steps", &plan.eval_every_steps.to_string()]);
@@ -823,6 +836,7 @@ fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u6
         .arg(root)
         .args(["-x", &plan.experiment, "--task", &plan.task, "--policy", "params", "-q"])
         .args(plan.model_set.iter().flat_map(|e| ["--model-set", e.as_str()]))
+        .args(["--action-repeat", &study.action_repeat.to_string()])
         .args(["--seed", &(plan.seed * 1000 + k as u64 + 1 + 100 * attempt).to_string(), "--envs", &study.envs_per_actor.to_string()])
         .args(["--noise", &study.noise(&plan.algorithm).to_string(), "--steps", &per_actor.to_string()]);
     if let Some(p) = &study.pixels {

@@ -70,6 +70,7 @@ fn experiment(name: &str, schema: raed_client::schema::Schema) -> ExperimentSpec
         rate: RateLimits::default(),
         chunk_steps: 32,
         model_edits: Vec::new(),
+        action_repeat: 1,
     }
 }
 

@@ -52,6 +52,7 @@ fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec 
         rate: RateLimits { min_size_to_sample: 1, ..RateLimits::default() },
         chunk_steps: 16,
         model_edits: Vec::new(),
+        action_repeat: 1,
     }
 }
 

@@ -180,6 +180,7 @@ fn learns_online_with(algo: &str, per: bool) {
         rate: RateLimits { min_size_to_sample: 500, samples_per_insert: Some(128.0), error_buffer: 128.0 * 500.0, ..RateLimits::default() },
         chunk_steps: 32,
         model_edits: Vec::new(),
+        action_repeat: 1,
     };
     c.call(&ControlRequest::CreateExperiment(spec)).unwrap();
     std::fs::write(root.path().join(EXPERT), expert().encode()).unwrap();

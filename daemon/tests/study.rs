@@ -160,7 +160,7 @@ fn a_study_runs_reports_replays_and_resumes() {
     let study_b = work.path().join("b.toml");
     std::fs::write(
         &study_b,
-        format!("name = \"tinyb\"\n{COMMON}\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nmodel_set = [\"body_mass:pole_1=*1.5\"]\nratio = 0.25\nselect = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"),
+        format!("name = \"tinyb\"\naction_repeat = 2\n{COMMON}\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nmodel_set = [\"body_mass:pole_1=*1.5\"]\nratio = 0.25\nselect = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"),
     )
     .unwrap();
     let (ok, log) = raed(root.path(), &["run", study_b.to_str().unwrap(), "--out", out_b.to_str().unwrap()]);
@@ -171,15 +171,21 @@ fn a_study_runs_reports_replays_and_resumes() {
     let d = &rb["daemon_status"];
     let (off, on) = (d["offline_items"].as_u64().unwrap() as f64, d["online_items"].as_u64().unwrap() as f64);
     assert!(off > 0.0 && (off / (off + on) - 0.25).abs() < 0.01, "realised share {}", off / (off + on));
-    // Its changed dynamics are in its archive's metadata, and inspect
-    // shows them; the learner evaluated on them too.
+    // Its changed dynamics and its action repeat are in its archive's
+    // metadata, and inspect shows them; the learner evaluated with them too.
     let id = rb["archive"].as_str().unwrap();
     let (ok, text) = raed(root.path(), &["archives", "inspect", id]);
     assert!(ok && text.contains("dynamics   body_mass:pole_1=*1.5"), "{text}");
+    assert!(text.contains("repeat     2 control steps per action"), "{text}");
     let (ok, text) = raed(root.path(), &["archives", "inspect", &prior_id]);
-    assert!(ok && !text.contains("dynamics"), "{text}");
+    assert!(ok && !text.contains("dynamics") && !text.contains("repeat "), "{text}");
     let learner = std::fs::read_to_string(out_b.join("rae/seed0/learner.log")).unwrap();
     assert!(learner.contains("body_mass:pole_1"), "the learner does not say it evaluates on changed dynamics:\n{learner}");
+    assert!(learner.contains("evaluating with action repeat 2"), "{learner}");
+    // Some 1500 actions of 2 control steps each: balance's episodes (1000
+    // control steps) have 500 actions, so the run's archive holds at least
+    // 3 (at the task's own control step, 1000 actions each, at most 2).
+    assert!(rb["seal"]["episodes"].as_u64().unwrap() >= 3, "{rb}");
 
     // A rerun skips both complete runs and changes none of them.
     let before = std::fs::read(out_a.join("rae/seed0/run.json")).unwrap();
@@ -245,6 +251,7 @@ fn bad_study_values_are_refused_by_the_dry_run() {
         ("gamma = nan\n", scratch, "gamma = NaN"),
         ("gamma = 5.0\n", scratch, "gamma = 5"),
         ("nstep = 0\n", scratch, "nstep = 0"),
+        ("action_repeat = 0\n", scratch, "action_repeat = 0"),
         ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nenv_steps = 0\n", "env_steps must be > 0"),
         ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\n[[condition]]\nname = \"r\"\nkind = \"rae\"\nfrom = [\"s\"]\niterations = 100000\n", "at most 100"),
         ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nalgorithm = \"nosuch\"\n", "unknown algorithm"),

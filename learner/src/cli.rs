@@ -76,6 +76,10 @@ struct Args {
     /// --model-set` (repeatable; give the actors' edits).
     #[arg(long = "model-set", value_name = "EDIT")]
     model_set: Vec<String>,
+    /// Evaluate holding each action for N control steps, as `rae-actor
+    /// --action-repeat` (give the actors' value).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    action_repeat: u16,
     #[arg(long)]
     metrics: Option<PathBuf>,
     #[arg(long)]
@@ -148,6 +152,7 @@ where
     o.eval_seed = a.eval_seed;
     o.camera = a.camera;
     o.model_edits = a.model_set;
+    o.action_repeat = usize::from(a.action_repeat);
     o.metrics = a.metrics;
     o.checkpoint_dir = a.checkpoint_dir;
     o.checkpoint_every = a.checkpoint_every;

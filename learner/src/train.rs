@@ -71,6 +71,10 @@ pub struct TrainOptions {
     /// agent is evaluated on the dynamics it trains on.
     #[serde(default)]
     pub model_edits: Vec<String>,
+    /// Control steps each action is held for in the evaluation episodes
+    /// (`rae-actor --action-repeat`; give the actors' value).
+    #[serde(default = "one")]
+    pub action_repeat: usize,
     /// How the stream picks items on each side (uniform by default). With a
     /// prioritized side, batches carry IS weights that weight the critic
     /// loss, and the agent's per-item errors go back as priorities.
@@ -79,6 +83,10 @@ pub struct TrainOptions {
     /// Where the agent trains (`cpu` unless a GPU backend is built in and asked for).
     #[serde(default)]
     pub device: DeviceChoice,
+}
+
+fn one() -> usize {
+    1
 }
 
 impl TrainOptions {
@@ -108,6 +116,7 @@ impl TrainOptions {
             progress_secs: 10.0,
             camera: None,
             model_edits: Vec::new(),
+            action_repeat: 1,
             selectors: Selectors::default(),
             device: DeviceChoice::Cpu,
         }
@@ -345,6 +354,7 @@ fn eval_env(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Result
     let (task, camera, seed) = (opts.task.as_str(), opts.camera.clone(), opts.seed);
     let mut config = EnvConfig::new(task, seed);
     config.model_edits = raed_actors::dynamics::parse_all(&opts.model_edits)?;
+    config.action_repeat = opts.action_repeat;
     if let Some(f) = schema.observations.iter().find(|f| f.name == PIXELS && f.dtype == DType::U8 && f.shape.len() == 3) {
         config = config.pixels(PixelConfig { width: f.shape[1], height: f.shape[0], camera });
         config.state = schema.observations.iter().any(|f| f.dtype == DType::F32);
@@ -437,6 +447,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
     let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
     for c in env.model_changes() {
         let _ = writeln!(out, "evaluating on changed dynamics: {} {} -> {}", c.what, c.before, c.after);
+    }
+    if env.action_repeat() != 1 {
+        let _ = writeln!(out, "evaluating with action repeat {} (control steps per action)", env.action_repeat());
     }
     stream.start(features.clone(), device.clone());
     let mut agent: Box<dyn Agent> = factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;

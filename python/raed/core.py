@@ -154,6 +154,7 @@ class Client:
         algorithm: str = "",
         seed: int = 0,
         model_edits: Sequence[str] = (),
+        action_repeat: int = 1,
     ) -> Any:
         """Creates an experiment, with the options of ``raed experiment
         create``: ``offline`` (``all``, ``lineage:ID``, ``names:a,b``,
@@ -163,7 +164,8 @@ class Client:
         data) or a ``schedule`` (e.g. ``{"schedule": "offline_then_shared",
         "offline_batches": 1000}``); Reverb-style rate limits;
         ``model_edits`` (``rae-actor --model-set`` edits such as
-        ``"body_mass:left_foot=+0.5"``) are recorded in the archive's
+        ``"body_mass:left_foot=+0.5"``) and ``action_repeat`` (control
+        steps each action is held for) are recorded in the archive's
         metadata."""
         if not isinstance(schema, Schema):
             schema = Schema(schema)
@@ -200,6 +202,8 @@ class Client:
         }
         if model_edits:
             spec["model_edits"] = [str(e) for e in model_edits]
+        if int(action_repeat) != 1:
+            spec["action_repeat"] = int(action_repeat)
         return self.call("create_experiment", **spec)
 
     def close_experiment(self, name: str) -> Any:

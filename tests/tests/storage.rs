@@ -380,7 +380,7 @@ fn the_version_1_sample_archive_still_opens() {
     if std::env::var_os("RAED_WRITE_FIXTURES").is_some() {
         let _ = std::fs::remove_dir_all(&root);
         let schema = small_schema();
-        let info = ExperimentInfo { name: "fixture-v1".into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["fixture".into()], sources: vec![], model_edits: Vec::new() };
+        let info = ExperimentInfo { name: "fixture-v1".into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["fixture".into()], sources: vec![], ..ExperimentInfo::default() };
         let mut w = ArchiveWriter::create(&root, info, schema.clone(), WriterOptions::default()).unwrap();
         for i in 0..4 {
             w.append_episode(&episode(&schema, i, episode_len(i), episode_end(i)).as_steps(), 0).unwrap();

@@ -7,7 +7,7 @@ use proptest::prelude::{any, prop_assert, prop_assert_eq, proptest, ProptestConf
 use std::os::unix::fs::PermissionsExt;
 
 fn info(name: &str) -> ExperimentInfo {
-    ExperimentInfo { name: name.into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["t".into()], sources: vec![], model_edits: Vec::new() }
+    ExperimentInfo { name: name.into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["t".into()], sources: vec![], ..ExperimentInfo::default() }
 }
 
 fn end_of(i: u64) -> EpisodeEnd {

@@ -7,7 +7,7 @@ use crate::schema::{DType, Schema};
 use serde::{Deserialize, Serialize};
 
 /// What the creator of an archive says about its experiment.
-#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ExperimentInfo {
     pub name: String,
@@ -26,6 +26,25 @@ pub struct ExperimentInfo {
     /// dynamics), as `FIELD:NAME=VALUE`; absent when none.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub model_edits: Vec<String>,
+    /// Control steps the actors held each action for (1, the task's own
+    /// control step, is left out): a step of the archive spans this many.
+    #[serde(default = "crate::ipc::control::one", skip_serializing_if = "crate::ipc::control::is_one")]
+    pub action_repeat: u32,
+}
+
+impl Default for ExperimentInfo {
+    fn default() -> ExperimentInfo {
+        ExperimentInfo {
+            name: String::new(),
+            task: String::new(),
+            algorithm: String::new(),
+            seed: 0,
+            tags: Vec::new(),
+            sources: Vec::new(),
+            model_edits: Vec::new(),
+            action_repeat: 1,
+        }
+    }
 }
 
 /// One archive an experiment replayed, and how.

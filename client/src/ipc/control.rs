@@ -111,6 +111,21 @@ pub struct ExperimentSpec {
     /// nothing of them: the actors apply them.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub model_edits: Vec<String>,
+    /// Control steps its actors hold each action for (`rae-actor
+    /// --action-repeat`), recorded in the archive's metadata like
+    /// `model_edits`; 1 (the task's own control step) is left out.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub action_repeat: u32,
+}
+
+/// 1, the default of `action_repeat`.
+pub fn one() -> u32 {
+    1
+}
+
+/// Whether an `action_repeat` is the default (left out of the JSON).
+pub fn is_one(n: &u32) -> bool {
+    *n == 1
 }
 
 fn default_ring() -> u64 {

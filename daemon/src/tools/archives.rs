@@ -59,6 +59,7 @@ fn summary_json(a: &Archive) -> Result<serde_json::Value> {
         "seed": e.seed,
         "tags": e.tags,
         "model_edits": e.model_edits,
+        "action_repeat": e.action_repeat,
         "source": a.meta().source,
         "steps": a.steps(),
         "episodes": a.episodes(),
@@ -138,6 +139,9 @@ pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
     println!("tags       {}", if e.tags.is_empty() { "-".into() } else { e.tags.join(", ") });
     if !e.model_edits.is_empty() {
         println!("dynamics   {} (model edits the actors ran with)", e.model_edits.join(", "));
+    }
+    if e.action_repeat != 1 {
+        println!("repeat     {} control steps per action (each step of the archive spans them)", e.action_repeat);
     }
     println!("state      {} (format version {})", state(&a), m.format_version);
     println!("steps      {}   episodes {}", a.steps(), a.episodes());

@@ -145,6 +145,7 @@ fn spec(name: &str, schema: Schema, ring: u64, selection: Selection, schedule: S
         rate: RateLimits::default(),
         chunk_steps: 32,
         model_edits: Vec::new(),
+        action_repeat: 1,
     }
 }
 

@@ -264,6 +264,7 @@ fn exp_spec(name: &str, schema: Schema, ring: u64, offline_id: &str) -> Experime
         rate: RateLimits::default(),
         chunk_steps: 32,
         model_edits: Vec::new(),
+        action_repeat: 1,
     }
 }
 

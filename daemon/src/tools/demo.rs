@@ -192,7 +192,7 @@ impl Actor {
 }
 
 fn info(name: &str, algorithm: &str, seed: u64, sources: Vec<SourceRef>) -> ExperimentInfo {
-    ExperimentInfo { name: name.into(), task: "demo.point_mass".into(), algorithm: algorithm.into(), seed, tags: vec!["demo".into()], sources, model_edits: Vec::new() }
+    ExperimentInfo { name: name.into(), task: "demo.point_mass".into(), algorithm: algorithm.into(), seed, tags: vec!["demo".into()], sources, ..ExperimentInfo::default() }
 }
 
 pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {

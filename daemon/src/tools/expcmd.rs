@@ -52,6 +52,10 @@ pub struct CreateArgs {
     /// in the archive's metadata (repeatable; the actors apply them).
     #[arg(long = "model-set", value_name = "EDIT")]
     model_set: Vec<String>,
+    /// Control steps the actors hold each action for (`rae-actor
+    /// --action-repeat`), recorded in the archive's metadata.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    action_repeat: u32,
     /// Offline data: `all`, `lineage:ID_OR_NAME`, `names:a,b`, `tags:a,b`,
     /// `ids:a,b` (default: none, online only).
     #[arg(long)]
@@ -120,6 +124,7 @@ fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
         rate: RateLimits { min_size_to_sample: a.min_size, samples_per_insert: a.samples_per_insert, lockstep: a.lockstep, ..RateLimits::default() },
         chunk_steps: a.chunk_steps,
         model_edits: a.model_set.clone(),
+        action_repeat: a.action_repeat,
     })
 }
 

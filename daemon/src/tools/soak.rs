@@ -103,6 +103,7 @@ fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec 
         rate: RateLimits::default(),
         chunk_steps: 16,
         model_edits: Vec::new(),
+        action_repeat: 1,
     }
 }
 
