@@ -153,8 +153,8 @@ fn check_spec(spec: &ExperimentSpec) -> Result<(), String> {
     if spec.ring_capacity < u64::from(spec.chunk_steps) {
         return Err(format!("ring_capacity {} is smaller than one chunk ({} steps)", spec.ring_capacity, spec.chunk_steps));
     }
-    if spec.action_repeat == 0 {
-        return Err("action_repeat 0: must be at least 1".into());
+    if !(1..=1000).contains(&spec.action_repeat) {
+        return Err(format!("action_repeat {}: must be in 1..=1000", spec.action_repeat));
     }
     Ok(())
 }
