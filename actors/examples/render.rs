@@ -30,7 +30,9 @@ fn main() -> anyhow::Result<()> {
     save(&format!("{prefix}-first.png"), env.observation().pixels.as_ref().unwrap(), w, h)?;
     let spec = env.action_spec().clone();
     for _ in 0..steps {
-        let a: Vec<f64> = (0..spec.len()).map(|i| env.random().uniform(spec.minimum[i], spec.maximum[i])).collect();
+        let a: Vec<f64> = (0..spec.len())
+            .map(|i| env.random().uniform(spec.minimum[i], spec.maximum[i]))
+            .collect();
         env.step(&a)?;
     }
     save(&format!("{prefix}-last.png"), env.observation().pixels.as_ref().unwrap(), w, h)?;

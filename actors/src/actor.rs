@@ -147,7 +147,8 @@ pub struct ActorSummary {
 }
 
 /// Set by SIGINT or SIGTERM once [`stop_on_signals`] registered them.
-static STOP: std::sync::LazyLock<std::sync::Arc<AtomicBool>> = std::sync::LazyLock::new(Default::default);
+static STOP: std::sync::LazyLock<std::sync::Arc<AtomicBool>> =
+    std::sync::LazyLock::new(Default::default);
 
 /// SIGINT and SIGTERM end the run cleanly: open episodes are truncated and
 /// every published step reaches the daemon.
@@ -173,7 +174,11 @@ struct Slot<'d> {
     active: bool,
 }
 
-fn write_observation(slot: &mut raed_client::ipc::actor::StepSlot<'_>, columns: &[Option<usize>], env: &Env) {
+fn write_observation(
+    slot: &mut raed_client::ipc::actor::StepSlot<'_>,
+    columns: &[Option<usize>],
+    env: &Env,
+) {
     let obs = env.observation();
     for (c, field) in columns.iter().enumerate() {
         let dst = slot.column(c);
@@ -191,7 +196,11 @@ fn write_observation(slot: &mut raed_client::ipc::actor::StepSlot<'_>, columns: 
 /// Runs the actor. `decode` turns published parameter blobs into policies
 /// (`policy::decode_builtin` knows the portable MLP; a learner crate passes
 /// its own).
-pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result<ActorSummary, ActorError> {
+pub fn run(
+    opts: &ActorOptions,
+    decode: &Decoder,
+    mut out: impl Write,
+) -> Result<ActorSummary, ActorError> {
     if opts.envs == 0 {
         return Err(ActorError::Other("--envs must be at least 1".into()));
     }
@@ -229,11 +238,22 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
             PolicyChoice::Random => Box::new(random()?),
             PolicyChoice::File(path) => {
                 let blob = read_policy_file(path)?;
-                Box::new(MlpPolicy::decode(&blob)?.bind(env.observation(), env.action_spec(), pseed)?)
+                Box::new(MlpPolicy::decode(&blob)?.bind(
+                    env.observation(),
+                    env.action_spec(),
+                    pseed,
+                )?)
             }
             PolicyChoice::Params => {
                 let reader = ParamsReader::open(&opts.root, &opts.experiment)?;
-                Box::new(ParamsPolicy::new(reader, decode, Box::new(random()?), env.observation(), env.action_spec(), pseed))
+                Box::new(ParamsPolicy::new(
+                    reader,
+                    decode,
+                    Box::new(random()?),
+                    env.observation(),
+                    env.action_spec(),
+                    pseed,
+                ))
             }
         };
         let policy: Box<dyn Policy> = if opts.noise > 0.0 {
@@ -258,7 +278,8 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
     }
     drop(control);
 
-    let mut summary = ActorSummary { task: opts.task.clone(), envs: opts.envs, ..Default::default() };
+    let mut summary =
+        ActorSummary { task: opts.task.clone(), envs: opts.envs, ..Default::default() };
     let (mut returns, mut eval_returns) = (Vec::new(), Vec::new());
     let mut started = 0u64;
     let mut since_refresh = 0u64;
@@ -271,7 +292,10 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
         for s in slots.iter_mut() {
             while s.policy.refresh()?.is_none() {
                 if Instant::now() > until {
-                    return Err(ActorError::Other(format!("no policy parameters on {:?} within {wait:?}", opts.experiment)));
+                    return Err(ActorError::Other(format!(
+                        "no policy parameters on {:?} within {wait:?}",
+                        opts.experiment
+                    )));
                 }
                 std::thread::sleep(Duration::from_millis(5));
             }
@@ -279,7 +303,8 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
         summary.policy_version = slots[0].policy.refresh()?.or(summary.policy_version);
     }
     loop {
-        let stopping = STOP.load(Ordering::SeqCst) || opts.steps.is_some_and(|n| summary.steps >= n);
+        let stopping =
+            STOP.load(Ordering::SeqCst) || opts.steps.is_some_and(|n| summary.steps >= n);
         let mut any = false;
         for (i, s) in slots.iter_mut().enumerate() {
             if !s.active {
@@ -333,7 +358,10 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
                     // last valid observation and ends the episode.
                     eprintln!("rae-actor: env {i}: {e}; episode truncated");
                     if publish {
-                        s.writer.as_mut().expect("publishing").end_episode(EpisodeEnd::Truncated)?;
+                        s.writer
+                            .as_mut()
+                            .expect("publishing")
+                            .end_episode(EpisodeEnd::Truncated)?;
                     }
                     s.active = false;
                     continue;
@@ -391,7 +419,8 @@ pub fn run(opts: &ActorOptions, decode: &Decoder, mut out: impl Write) -> Result
             w.close()?;
         }
     }
-    let mean = |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
+    let mean =
+        |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
     summary.mean_return = mean(&returns);
     summary.mean_eval_return = mean(&eval_returns);
     summary.seconds = start.elapsed().as_secs_f64();
@@ -411,7 +440,11 @@ fn finish(s: &mut Slot<'_>, end: EpisodeEnd) -> Result<(), ActorError> {
 
 /// Opens a writer on the experiment; with `create`, first creates it with
 /// the task's schema if it does not exist (several actors may race to).
-fn open_writer(control: &Control, opts: &ActorOptions, schema: &raed_client::schema::Schema) -> Result<ActorWriter, ActorError> {
+fn open_writer(
+    control: &Control,
+    opts: &ActorOptions,
+    schema: &raed_client::schema::Schema,
+) -> Result<ActorWriter, ActorError> {
     match ActorWriter::connect(control, &opts.experiment) {
         Ok(w) => Ok(w),
         Err(e) if opts.create => {
@@ -433,8 +466,12 @@ fn open_writer(control: &Control, opts: &ActorOptions, schema: &raed_client::sch
             if let Err(ce) = control.call(&ControlRequest::CreateExperiment(spec)) {
                 // Another actor may have created it meanwhile.
                 std::thread::sleep(Duration::from_millis(50));
-                return ActorWriter::connect(control, &opts.experiment)
-                    .map_err(|e2| ActorError::Other(format!("cannot open {:?} ({e}) nor create it ({ce}): {e2}", opts.experiment)));
+                return ActorWriter::connect(control, &opts.experiment).map_err(|e2| {
+                    ActorError::Other(format!(
+                        "cannot open {:?} ({e}) nor create it ({ce}): {e2}",
+                        opts.experiment
+                    ))
+                });
             }
             Ok(ActorWriter::connect(control, &opts.experiment)?)
         }
@@ -450,14 +487,18 @@ pub const MAX_POLICY_BYTES: u64 = 256 << 20;
 /// (not a device or a pipe that never ends).
 pub fn read_policy_file(path: &std::path::Path) -> Result<Vec<u8>, ActorError> {
     use std::io::Read;
-    let err = |what: String| ActorError::Other(format!("cannot read policy {}: {what}", path.display()));
+    let err =
+        |what: String| ActorError::Other(format!("cannot read policy {}: {what}", path.display()));
     let f = std::fs::File::open(path).map_err(|e| err(e.to_string()))?;
     let md = f.metadata().map_err(|e| err(e.to_string()))?;
     if !md.is_file() {
         return Err(err("not a regular file".into()));
     }
     if md.len() > MAX_POLICY_BYTES {
-        return Err(err(format!("{} bytes, more than the {MAX_POLICY_BYTES} a policy may have", md.len())));
+        return Err(err(format!(
+            "{} bytes, more than the {MAX_POLICY_BYTES} a policy may have",
+            md.len()
+        )));
     }
     let mut blob = Vec::with_capacity(md.len() as usize);
     f.take(MAX_POLICY_BYTES + 1).read_to_end(&mut blob).map_err(|e| err(e.to_string()))?;

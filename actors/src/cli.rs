@@ -13,15 +13,19 @@
 //! Prints a JSON line per episode and a summary line at the end; exit code
 //! 0 on success, 1 on a failure at run time, 2 on bad arguments.
 
-use clap::Parser;
 use crate::actor::{self, ActorOptions, PolicyChoice};
 use crate::policy::decode_builtin;
 use crate::{Env, EnvConfig, PixelConfig};
+use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(name = "rae-actor", version, about = "Run Control Suite environments and publish every step to a raed experiment")]
+#[command(
+    name = "rae-actor",
+    version,
+    about = "Run Control Suite environments and publish every step to a raed experiment"
+)]
 struct Args {
     /// The daemon's data root.
     #[arg(long, env = "RAED_ROOT", default_value_os_t = raed_client::default_root())]
@@ -126,16 +130,27 @@ where
         use std::io::Write;
         let mut out = std::io::stdout().lock();
         let mut say = |line: String| writeln!(out, "{line}").is_ok();
-        if !say(format!("{:<26} {:>7} {:>6} {:>7}  observations", "task", "actions", "repeat", "steps")) {
+        if !say(format!(
+            "{:<26} {:>7} {:>6} {:>7}  observations",
+            "task", "actions", "repeat", "steps"
+        )) {
             return ExitCode::SUCCESS;
         }
         for t in crate::tasks::names() {
             let line = match Env::new(&EnvConfig::new(t, 0)) {
                 Ok(env) => {
-                    let obs: Vec<String> =
-                        env.observation_spec().iter().map(|f| format!("{}{:?}", f.name, f.shape)).collect();
+                    let obs: Vec<String> = env
+                        .observation_spec()
+                        .iter()
+                        .map(|f| format!("{}{:?}", f.name, f.shape))
+                        .collect();
                     let steps = env.step_limit();
-                    format!("{t:<26} {:>7} {:>6} {steps:>7}  {}", env.action_spec().len(), env.n_sub_steps(), obs.join(" "))
+                    format!(
+                        "{t:<26} {:>7} {:>6} {steps:>7}  {}",
+                        env.action_spec().len(),
+                        env.n_sub_steps(),
+                        obs.join(" ")
+                    )
                 }
                 Err(e) => format!("{t:<26} cannot load: {e}"),
             };

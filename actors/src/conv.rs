@@ -56,7 +56,9 @@ pub enum EncoderError {
     Stages { channels: usize, blocks: usize },
     #[error("encoder: channels {channels:?} must be in 1..=1024, blocks {blocks:?} at most 64")]
     StageSize { channels: Vec<usize>, blocks: Vec<usize> },
-    #[error("encoder: the linear layer ({inputs} inputs, {features} features) is empty or too large")]
+    #[error(
+        "encoder: the linear layer ({inputs} inputs, {features} features) is empty or too large"
+    )]
     Linear { inputs: usize, features: usize },
     #[error("encoder parameters do not match its shape: sizes {given:?}, expected {expected:?}")]
     Params { expected: Vec<usize>, given: Vec<usize> },
@@ -78,10 +80,17 @@ impl EncoderHeader {
             return Err(EncoderError::Input(self.input));
         }
         if self.channels.is_empty() || self.channels.len() != self.blocks.len() {
-            return Err(EncoderError::Stages { channels: self.channels.len(), blocks: self.blocks.len() });
+            return Err(EncoderError::Stages {
+                channels: self.channels.len(),
+                blocks: self.blocks.len(),
+            });
         }
-        if self.channels.iter().any(|&c| c == 0 || c > 1024) || self.blocks.iter().any(|&b| b > 64) {
-            return Err(EncoderError::StageSize { channels: self.channels.clone(), blocks: self.blocks.clone() });
+        if self.channels.iter().any(|&c| c == 0 || c > 1024) || self.blocks.iter().any(|&b| b > 64)
+        {
+            return Err(EncoderError::StageSize {
+                channels: self.channels.clone(),
+                blocks: self.blocks.clone(),
+            });
         }
         if self.features == 0 || self.flat().saturating_mul(self.features) > 1 << 26 {
             return Err(EncoderError::Linear { inputs: self.flat(), features: self.features });
@@ -128,7 +137,10 @@ impl Encoder {
         header.check()?;
         let sizes = header.param_sizes();
         if params.len() != sizes.len() || params.iter().zip(&sizes).any(|(p, &n)| p.len() != n) {
-            return Err(EncoderError::Params { expected: sizes, given: params.iter().map(Vec::len).collect() });
+            return Err(EncoderError::Params {
+                expected: sizes,
+                given: params.iter().map(Vec::len).collect(),
+            });
         }
         Ok(Encoder { header, params, bufs: Default::default() })
     }
@@ -205,7 +217,8 @@ impl Encoder {
         let (lw, lb) = (&self.params[k], &self.params[k + 1]);
         let n = x.len();
         for (o, &b) in lb.iter().enumerate() {
-            let s: f32 = lw[o * n..(o + 1) * n].iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f32>() + b;
+            let s: f32 =
+                lw[o * n..(o + 1) * n].iter().zip(x.iter()).map(|(a, b)| a * b).sum::<f32>() + b;
             out.push(s.max(0.0));
         }
     }
@@ -219,7 +232,16 @@ fn relu(v: &mut [f32]) {
 
 /// `y[o] = b[o] + Σ_i w[o][i] ⋆ x[i]`, 3×3, padding 1, stride 1.
 #[allow(clippy::too_many_arguments)]
-fn conv3x3(x: &[f32], cin: usize, h: usize, w: usize, weights: &[f32], biases: &[f32], cout: usize, y: &mut Vec<f32>) {
+fn conv3x3(
+    x: &[f32],
+    cin: usize,
+    h: usize,
+    w: usize,
+    weights: &[f32],
+    biases: &[f32],
+    cout: usize,
+    y: &mut Vec<f32>,
+) {
     let plane = h * w;
     y.clear();
     y.resize(cout * plane, 0.0);
@@ -240,7 +262,9 @@ fn conv3x3(x: &[f32], cin: usize, h: usize, w: usize, weights: &[f32], biases: &
                         }
                         let row_in = &xi[(sy - 1) * w..sy * w];
                         let row_out = &mut yo[yy * w..(yy + 1) * w];
-                        for (d, s) in row_out[x0..x1].iter_mut().zip(&row_in[x0 + kx - 1..x1 + kx - 1]) {
+                        for (d, s) in
+                            row_out[x0..x1].iter_mut().zip(&row_in[x0 + kx - 1..x1 + kx - 1])
+                        {
                             *d += wv * s;
                         }
                     }
@@ -278,7 +302,15 @@ mod tests {
     use super::*;
 
     /// A direct (unoptimised) 3×3 convolution to check the row version.
-    fn conv_direct(x: &[f32], cin: usize, h: usize, w: usize, wt: &[f32], b: &[f32], cout: usize) -> Vec<f32> {
+    fn conv_direct(
+        x: &[f32],
+        cin: usize,
+        h: usize,
+        w: usize,
+        wt: &[f32],
+        b: &[f32],
+        cout: usize,
+    ) -> Vec<f32> {
         let mut y = vec![0.0; cout * h * w];
         for o in 0..cout {
             for yy in 0..h {
@@ -287,9 +319,11 @@ mod tests {
                     for i in 0..cin {
                         for ky in 0..3 {
                             for kx in 0..3 {
-                                let (sy, sx) = (yy as isize + ky as isize - 1, xx as isize + kx as isize - 1);
+                                let (sy, sx) =
+                                    (yy as isize + ky as isize - 1, xx as isize + kx as isize - 1);
                                 if sy >= 0 && sx >= 0 && (sy as usize) < h && (sx as usize) < w {
-                                    s += wt[((o * cin + i) * 3 + ky) * 3 + kx] * x[(i * h + sy as usize) * w + sx as usize];
+                                    s += wt[((o * cin + i) * 3 + ky) * 3 + kx]
+                                        * x[(i * h + sy as usize) * w + sx as usize];
                                 }
                             }
                         }
@@ -302,7 +336,13 @@ mod tests {
     }
 
     fn values(n: usize, seed: u32) -> Vec<f32> {
-        (0..n).map(|k| (((k as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 2001) as f32 / 1000.0 - 1.0).collect()
+        (0..n)
+            .map(|k| {
+                (((k as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) % 2001) as f32
+                    / 1000.0
+                    - 1.0
+            })
+            .collect()
     }
 
     #[test]
@@ -335,7 +375,13 @@ mod tests {
 
     #[test]
     fn shapes_and_refusals() {
-        let h = EncoderHeader { field: "pixels".into(), input: [3, 64, 64], channels: vec![16, 32, 32], blocks: vec![2, 2, 2], features: 256 };
+        let h = EncoderHeader {
+            field: "pixels".into(),
+            input: [3, 64, 64],
+            channels: vec![16, 32, 32],
+            blocks: vec![2, 2, 2],
+            features: 256,
+        };
         h.check().unwrap();
         assert_eq!(h.flat(), 32 * 8 * 8);
         let sizes = h.param_sizes();

@@ -30,8 +30,12 @@ pub enum EditField {
 }
 
 impl EditField {
-    const ALL: [(EditField, &'static str); 4] =
-        [(EditField::BodyMass, "body_mass"), (EditField::GeomFriction, "geom_friction"), (EditField::DofDamping, "dof_damping"), (EditField::ActuatorGear, "actuator_gear")];
+    const ALL: [(EditField, &'static str); 4] = [
+        (EditField::BodyMass, "body_mass"),
+        (EditField::GeomFriction, "geom_friction"),
+        (EditField::DofDamping, "dof_damping"),
+        (EditField::ActuatorGear, "actuator_gear"),
+    ];
 
     pub fn name(self) -> &'static str {
         EditField::ALL.iter().find(|f| f.0 == self).map(|f| f.1).unwrap_or_default()
@@ -74,7 +78,9 @@ pub enum EditError {
         #[source]
         source: PhysicsError,
     },
-    #[error("model edit {edit}: {what} would become {value}, which MuJoCo cannot simulate ({rule})")]
+    #[error(
+        "model edit {edit}: {what} would become {value}, which MuJoCo cannot simulate ({rule})"
+    )]
     Invalid { edit: String, what: String, value: f64, rule: &'static str },
 }
 
@@ -84,8 +90,13 @@ impl FromStr for ModelEdit {
     fn from_str(text: &str) -> Result<ModelEdit, EditError> {
         let bad = |why: &str| EditError::Syntax { text: text.to_string(), why: why.to_string() };
         let (lhs, rhs) = text.split_once('=').ok_or_else(|| bad("no `=`"))?;
-        let (field, name) = lhs.split_once(':').ok_or_else(|| bad("no `:` between the field and the name"))?;
-        let field = EditField::ALL.iter().find(|f| f.1 == field.trim()).map(|f| f.0).ok_or_else(|| bad(&format!("unknown field {:?}", field.trim())))?;
+        let (field, name) =
+            lhs.split_once(':').ok_or_else(|| bad("no `:` between the field and the name"))?;
+        let field = EditField::ALL
+            .iter()
+            .find(|f| f.1 == field.trim())
+            .map(|f| f.0)
+            .ok_or_else(|| bad(&format!("unknown field {:?}", field.trim())))?;
         let name = name.trim();
         if name.is_empty() {
             return Err(bad("no element name"));
@@ -97,7 +108,8 @@ impl FromStr for ModelEdit {
             Some('*') => (EditOp::Scale, &rhs[1..]),
             _ => (EditOp::Set, rhs),
         };
-        let value: f64 = number.trim().parse().map_err(|_| bad(&format!("{number:?} is not a number")))?;
+        let value: f64 =
+            number.trim().parse().map_err(|_| bad(&format!("{number:?} is not a number")))?;
         if !value.is_finite() {
             return Err(bad("the value is not finite"));
         }
@@ -165,23 +177,34 @@ pub fn apply(p: &mut Physics, edits: &[ModelEdit]) -> Result<Vec<Changed>, EditE
             };
             (if e.field == EditField::BodyMass { 1 } else { 0 }..n).collect()
         } else {
-            vec![p.id(kind, &e.name).map_err(|source| EditError::Name { edit: e.to_string(), source })?]
+            vec![p
+                .id(kind, &e.name)
+                .map_err(|source| EditError::Name { edit: e.to_string(), source })?]
         };
         for id in ids {
             let dofs: Vec<usize> = match e.field {
                 EditField::DofDamping => {
-                    let j = p.joint(&element_name(p, kind, id)).map_err(|source| EditError::Name { edit: e.to_string(), source })?;
+                    let j = p
+                        .joint(&element_name(p, kind, id))
+                        .map_err(|source| EditError::Name { edit: e.to_string(), source })?;
                     (j.dof..j.dof + j.nv).collect()
                 }
                 _ => vec![id],
             };
             for at in dofs {
                 // A value written by an earlier edit of this list counts.
-                let old = writes.iter().rev().find(|w| w.0 == e.field && w.1 == at).map(|w| w.3).unwrap_or_else(|| read(p, e.field, at));
+                let old = writes
+                    .iter()
+                    .rev()
+                    .find(|w| w.0 == e.field && w.1 == at)
+                    .map(|w| w.3)
+                    .unwrap_or_else(|| read(p, e.field, at));
                 let new = e.new_value(old);
                 let rule = match e.field {
                     EditField::BodyMass if new <= 0.0 => Some("a mass must be > 0"),
-                    EditField::GeomFriction | EditField::DofDamping if new < 0.0 => Some("it must be >= 0"),
+                    EditField::GeomFriction | EditField::DofDamping if new < 0.0 => {
+                        Some("it must be >= 0")
+                    }
                     _ if !new.is_finite() => Some("it must be finite"),
                     _ => None,
                 };
@@ -233,14 +256,25 @@ mod tests {
 
     #[test]
     fn edits_parse_and_print_back() {
-        for (text, op, value) in
-            [("body_mass:left_foot=+0.5", EditOp::Add, 0.5), ("body_mass:left_foot=-0.25", EditOp::Add, -0.25), ("geom_friction:*=*0.5", EditOp::Scale, 0.5), ("dof_damping:hinge=2", EditOp::Set, 2.0)]
-        {
+        for (text, op, value) in [
+            ("body_mass:left_foot=+0.5", EditOp::Add, 0.5),
+            ("body_mass:left_foot=-0.25", EditOp::Add, -0.25),
+            ("geom_friction:*=*0.5", EditOp::Scale, 0.5),
+            ("dof_damping:hinge=2", EditOp::Set, 2.0),
+        ] {
             let e: ModelEdit = text.parse().unwrap();
             assert_eq!((e.op, e.value), (op, value), "{text}");
             assert_eq!(e.to_string(), text);
         }
-        for bad in ["body_mass=1", "body_mass:x", "mass:x=1", "body_mass:=1", "body_mass:x=abc", "body_mass:x=*nan", "body_mass:x=inf"] {
+        for bad in [
+            "body_mass=1",
+            "body_mass:x",
+            "mass:x=1",
+            "body_mass:=1",
+            "body_mass:x=abc",
+            "body_mass:x=*nan",
+            "body_mass:x=inf",
+        ] {
             let e = bad.parse::<ModelEdit>().unwrap_err().to_string();
             assert!(e.contains(bad) && e.contains("FIELD:NAME=VALUE"), "{bad}: {e}");
         }

@@ -16,7 +16,11 @@ pub trait Task: Send {
     /// Sets the state of a new episode. Runs inside the reset context: the
     /// simulation was reset before and is forwarded (without actuation)
     /// after.
-    fn initialize_episode(&mut self, physics: &mut Physics, random: &mut Random) -> Result<(), PhysicsError>;
+    fn initialize_episode(
+        &mut self,
+        physics: &mut Physics,
+        random: &mut Random,
+    ) -> Result<(), PhysicsError>;
 
     /// Applies an action; by default each element drives one actuator.
     fn before_step(&mut self, action: &[f64], physics: &mut Physics) {
@@ -200,7 +204,15 @@ pub struct EnvConfig {
 
 impl EnvConfig {
     pub fn new(task: &str, seed: u64) -> EnvConfig {
-        EnvConfig { task: task.to_string(), seed, time_limit: None, pixels: None, state: true, model_edits: Vec::new(), action_repeat: 1 }
+        EnvConfig {
+            task: task.to_string(),
+            seed,
+            time_limit: None,
+            pixels: None,
+            state: true,
+            model_edits: Vec::new(),
+            action_repeat: 1,
+        }
     }
     pub fn pixels(mut self, p: PixelConfig) -> EnvConfig {
         self.pixels = Some(p);
@@ -268,7 +280,9 @@ impl Env {
             time_limit / (physics.timestep() * n_sub_steps as f64)
         };
         if !config.state && config.pixels.is_none() {
-            return Err(EnvError::Config("an environment without state observations needs pixels".into()));
+            return Err(EnvError::Config(
+                "an environment without state observations needs pixels".into(),
+            ));
         }
         let action_spec = action_spec_of(&physics);
         let renderer = match &config.pixels {
@@ -395,7 +409,10 @@ impl Env {
     /// The state fields as the task defines them (dm_control's spec).
     pub fn observation_spec(&self) -> Vec<FieldSpec> {
         (0..self.obs.len())
-            .map(|i| FieldSpec { name: self.obs.names()[i].to_string(), shape: self.obs.shape(i).to_vec() })
+            .map(|i| FieldSpec {
+                name: self.obs.names()[i].to_string(),
+                shape: self.obs.shape(i).to_vec(),
+            })
             .collect()
     }
 
@@ -416,7 +433,8 @@ impl Env {
         if let Some(r) = &self.renderer {
             fields.push(Field::new("pixels", DType::U8, &[r.height(), r.width(), 3]));
         }
-        Schema::new(fields, (DType::F32, &[self.action_spec.len()])).expect("an environment's schema is valid")
+        Schema::new(fields, (DType::F32, &[self.action_spec.len()]))
+            .expect("an environment's schema is valid")
     }
 
     /// Whether the state fields are part of the schema.

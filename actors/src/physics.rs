@@ -6,13 +6,22 @@
 //! access to joints, bodies, sites and sensors.
 
 use mujoco_rs::mujoco_c::{mjtDisableBit, mjtIntegrator};
-use mujoco_rs::wrappers::mj_model::MjtObjBase as mjtObj;
 use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_model::MjtObjBase as mjtObj;
 use std::path::{Path, PathBuf};
 
 /// MuJoCo's warning counters, in `mjtWarning` order.
-const WARNING_NAMES: [&str; 9] =
-    ["inertia", "contact full", "constraint full", "vgeom full", "bad qpos", "bad qvel", "bad qacc", "bad ctrl", "nan"];
+const WARNING_NAMES: [&str; 9] = [
+    "inertia",
+    "contact full",
+    "constraint full",
+    "vgeom full",
+    "bad qpos",
+    "bad qvel",
+    "bad qacc",
+    "bad ctrl",
+    "nan",
+];
 
 #[derive(Debug, thiserror::Error)]
 pub enum PhysicsError {
@@ -103,8 +112,10 @@ impl Physics {
     /// Loads an MJCF file (its includes resolve relative to it).
     pub fn from_xml(path: &Path) -> Result<Physics, PhysicsError> {
         route_mujoco_log();
-        let model = MjModel::from_xml(path)
-            .map_err(|e| PhysicsError::Load { path: path.display().to_string(), reason: e.to_string() })?;
+        let model = MjModel::from_xml(path).map_err(|e| PhysicsError::Load {
+            path: path.display().to_string(),
+            reason: e.to_string(),
+        })?;
         let name = path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
         Ok(Physics::from_model(model, name))
     }
@@ -116,12 +127,20 @@ impl Physics {
         route_mujoco_log();
         let dir_s = dir.to_string_lossy();
         let text = text.replace("file=\"./", &format!("file=\"{dir_s}/"));
-        let tmp = std::env::temp_dir().join(format!("raed-{}-{}-{}.xml", name, std::process::id(), unique()));
-        std::fs::write(&tmp, text.as_bytes())
-            .map_err(|e| PhysicsError::Load { path: tmp.display().to_string(), reason: e.to_string() })?;
+        let tmp = std::env::temp_dir().join(format!(
+            "raed-{}-{}-{}.xml",
+            name,
+            std::process::id(),
+            unique()
+        ));
+        std::fs::write(&tmp, text.as_bytes()).map_err(|e| PhysicsError::Load {
+            path: tmp.display().to_string(),
+            reason: e.to_string(),
+        })?;
         let model = MjModel::from_xml(&tmp);
         let _ = std::fs::remove_file(&tmp);
-        let model = model.map_err(|e| PhysicsError::Load { path: name.to_string(), reason: e.to_string() })?;
+        let model = model
+            .map_err(|e| PhysicsError::Load { path: name.to_string(), reason: e.to_string() })?;
         Ok(Physics::from_model(model, name.to_string()))
     }
 

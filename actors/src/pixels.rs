@@ -33,7 +33,8 @@ impl PixelConfig {
             Some((s, _)) => (s, None),
             None => (text, None),
         };
-        let (w, h) = size.split_once('x').ok_or_else(|| PixelsError::Syntax { text: text.into() })?;
+        let (w, h) =
+            size.split_once('x').ok_or_else(|| PixelsError::Syntax { text: text.into() })?;
         let parse = |v: &str| -> Result<usize, PixelsError> {
             match v.trim().parse::<usize>() {
                 Ok(n) if (1..=4096).contains(&n) => Ok(n),
@@ -76,10 +77,22 @@ impl Pixels {
             None => MjvCamera::new_free(physics.model()),
             Some(c) => match c.parse::<usize>() {
                 Ok(i) if i < ncam => MjvCamera::new_fixed(i),
-                Ok(i) => return Err(PixelsError::NoCameraIndex { index: i, model: physics.name().into(), cameras: ncam }),
+                Ok(i) => {
+                    return Err(PixelsError::NoCameraIndex {
+                        index: i,
+                        model: physics.name().into(),
+                        cameras: ncam,
+                    })
+                }
                 Err(_) => MjvCamera::new_fixed(physics.camera(c).map_err(|e| {
-                    let names: Vec<&str> =
-                        (0..ncam).filter_map(|i| physics.model().id_to_name(mujoco_rs::wrappers::mj_model::MjtObjBase::mjOBJ_CAMERA, i)).collect();
+                    let names: Vec<&str> = (0..ncam)
+                        .filter_map(|i| {
+                            physics.model().id_to_name(
+                                mujoco_rs::wrappers::mj_model::MjtObjBase::mjOBJ_CAMERA,
+                                i,
+                            )
+                        })
+                        .collect();
                     PixelsError::NoCamera { why: e.to_string(), cameras: names.join(", ") }
                 })?),
             },
@@ -115,9 +128,14 @@ impl Pixels {
 
     /// Renders the current state into `out` (`H·W·3` bytes).
     pub fn render(&mut self, physics: &mut Physics, out: &mut Vec<u8>) -> Result<(), PixelsError> {
-        self.renderer.sync_data(physics.data_mut()).map_err(|e| PixelsError::Render(format!("{e:?}")))?;
+        self.renderer
+            .sync_data(physics.data_mut())
+            .map_err(|e| PixelsError::Render(format!("{e:?}")))?;
         self.renderer.render().map_err(|e| PixelsError::Render(format!("{e:?}")))?;
-        let rgb = self.renderer.rgb_flat().ok_or_else(|| PixelsError::Render("the renderer returned no RGB image".into()))?;
+        let rgb = self
+            .renderer
+            .rgb_flat()
+            .ok_or_else(|| PixelsError::Render("the renderer returned no RGB image".into()))?;
         out.clear();
         out.extend_from_slice(rgb);
         Ok(())

@@ -164,7 +164,11 @@ impl MlpPolicy {
         let mut params = Vec::new();
         for (w, b, act) in layers {
             if b.is_empty() || w.len() % b.len() != 0 {
-                return Err(PolicyError::Format(format!("layer of {} weights and {} biases", w.len(), b.len())));
+                return Err(PolicyError::Format(format!(
+                    "layer of {} weights and {} biases",
+                    w.len(),
+                    b.len()
+                )));
             }
             shapes.push((w.len() / b.len(), b.len(), act));
             params.push(w);
@@ -178,7 +182,15 @@ impl MlpPolicy {
             head,
         };
         check_header(&header)?;
-        Ok(MlpPolicy { header, encoder, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
+        Ok(MlpPolicy {
+            header,
+            encoder,
+            params,
+            min: Vec::new(),
+            max: Vec::new(),
+            scratch: Default::default(),
+            random: Random::new(0),
+        })
     }
 
     /// The pixel encoder in front, if any.
@@ -194,7 +206,9 @@ impl MlpPolicy {
     pub fn encode(&self) -> Vec<u8> {
         let header = serde_json::to_vec(&self.header).expect("header serialises");
         let enc = self.encoder.as_ref().map_or(&[][..], |e| e.params());
-        let mut out = Vec::with_capacity(12 + header.len() + 4 * enc.iter().chain(&self.params).map(Vec::len).sum::<usize>());
+        let mut out = Vec::with_capacity(
+            12 + header.len() + 4 * enc.iter().chain(&self.params).map(Vec::len).sum::<usize>(),
+        );
         out.extend_from_slice(MLP_MAGIC);
         out.extend_from_slice(&(header.len() as u32).to_le_bytes());
         out.extend_from_slice(&header);
@@ -216,8 +230,8 @@ impl MlpPolicy {
         if hlen > body.len() {
             return Err(bad("header runs past the end"));
         }
-        let header: MlpHeader =
-            serde_json::from_slice(&body[..hlen]).map_err(|e| PolicyError::Format(format!("header: {e}")))?;
+        let header: MlpHeader = serde_json::from_slice(&body[..hlen])
+            .map_err(|e| PolicyError::Format(format!("header: {e}")))?;
         check_header(&header)?;
         let mut rest = &body[hlen..];
         let mut params = Vec::new();
@@ -227,8 +241,10 @@ impl MlpPolicy {
             if rest.len() < 4 * n {
                 return Err(bad("parameters are truncated"));
             }
-            let v: Vec<f32> =
-                rest[..4 * n].chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect();
+            let v: Vec<f32> = rest[..4 * n]
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect();
             if v.iter().any(|x| !x.is_finite()) {
                 return Err(bad("a parameter is not finite"));
             }
@@ -245,38 +261,71 @@ impl MlpPolicy {
             }
             None => None,
         };
-        Ok(MlpPolicy { header, encoder, params, min: Vec::new(), max: Vec::new(), scratch: Default::default(), random: Random::new(0) })
+        Ok(MlpPolicy {
+            header,
+            encoder,
+            params,
+            min: Vec::new(),
+            max: Vec::new(),
+            scratch: Default::default(),
+            random: Random::new(0),
+        })
     }
 
     /// Binds the policy to a task: its fields must exist with the input
     /// sizes, its outputs must match the actions; `seed` drives sampling.
-    pub fn bind(mut self, obs: &Observation, spec: &ActionSpec, seed: u64) -> Result<MlpPolicy, PolicyError> {
+    pub fn bind(
+        mut self,
+        obs: &Observation,
+        spec: &ActionSpec,
+        seed: u64,
+    ) -> Result<MlpPolicy, PolicyError> {
         let mut inputs = 0;
         if let Some(e) = &self.header.encoder {
             let [c, h, w] = e.input;
             if c != 3 {
-                return Err(PolicyError::Mismatch(format!("the encoder takes {c} channels; actors feed it one RGB frame (3)")));
+                return Err(PolicyError::Mismatch(format!(
+                    "the encoder takes {c} channels; actors feed it one RGB frame (3)"
+                )));
             }
             match obs.pixels.as_ref().map(Vec::len) {
                 Some(n) if n == h * w * 3 => {}
-                Some(n) => return Err(PolicyError::Mismatch(format!("frames of {n} bytes, the encoder takes {h}x{w}x3"))),
-                None => return Err(PolicyError::Mismatch("the policy reads pixels; the task renders none".into())),
+                Some(n) => {
+                    return Err(PolicyError::Mismatch(format!(
+                        "frames of {n} bytes, the encoder takes {h}x{w}x3"
+                    )))
+                }
+                None => {
+                    return Err(PolicyError::Mismatch(
+                        "the policy reads pixels; the task renders none".into(),
+                    ))
+                }
             }
             inputs += e.features;
         }
         for f in &self.header.fields {
-            inputs += obs.get(f).ok_or_else(|| PolicyError::Mismatch(format!("the task has no field {f:?}")))?.len();
+            inputs += obs
+                .get(f)
+                .ok_or_else(|| PolicyError::Mismatch(format!("the task has no field {f:?}")))?
+                .len();
         }
         let (first_in, _, _) = self.header.layers[0];
         if inputs != first_in {
-            return Err(PolicyError::Mismatch(format!("fields {:?} hold {inputs} values, the first layer takes {first_in}", self.header.fields)));
+            return Err(PolicyError::Mismatch(format!(
+                "fields {:?} hold {inputs} values, the first layer takes {first_in}",
+                self.header.fields
+            )));
         }
         let out = self.header.layers.last().expect("layers").1;
         let want = self.header.head.outputs(spec.len());
         if out != want {
-            return Err(PolicyError::Mismatch(format!("the last layer gives {out} outputs, the head needs {want}")));
+            return Err(PolicyError::Mismatch(format!(
+                "the last layer gives {out} outputs, the head needs {want}"
+            )));
         }
-        if self.header.head != Head::Clip && spec.minimum.iter().chain(&spec.maximum).any(|b| !b.is_finite()) {
+        if self.header.head != Head::Clip
+            && spec.minimum.iter().chain(&spec.maximum).any(|b| !b.is_finite())
+        {
             return Err(PolicyError::Mismatch("a tanh head needs finite action bounds".into()));
         }
         self.min = spec.minimum.iter().map(|&x| x as f32).collect();
@@ -320,14 +369,19 @@ impl MlpPolicy {
 
 fn check_header(h: &MlpHeader) -> Result<(), PolicyError> {
     if (h.fields.is_empty() && h.encoder.is_none()) || h.layers.is_empty() {
-        return Err(PolicyError::Format("an MLP needs input fields or an encoder, and at least one layer".into()));
+        return Err(PolicyError::Format(
+            "an MLP needs input fields or an encoder, and at least one layer".into(),
+        ));
     }
     if let Some(e) = &h.encoder {
         e.check()?;
     }
     for w in h.layers.windows(2) {
         if w[0].1 != w[1].0 {
-            return Err(PolicyError::Format(format!("a layer of {} outputs feeds one of {} inputs", w[0].1, w[1].0)));
+            return Err(PolicyError::Format(format!(
+                "a layer of {} outputs feeds one of {} inputs",
+                w[0].1, w[1].0
+            )));
         }
     }
     if h.layers.iter().any(|&(i, o, _)| i == 0 || o == 0 || i.saturating_mul(o) > 1 << 26) {
@@ -359,11 +413,12 @@ impl Policy for MlpPolicy {
             let c = if explore {
                 let w: Vec<f64> = logits.iter().map(|&l| f64::from(l - top).exp()).collect();
                 let mut u = self.random.rand() * w.iter().sum::<f64>();
-                w.iter().position(|&x| {
-                    u -= x;
-                    u < 0.0
-                })
-                .unwrap_or(k - 1)
+                w.iter()
+                    .position(|&x| {
+                        u -= x;
+                        u < 0.0
+                    })
+                    .unwrap_or(k - 1)
             } else {
                 logits.iter().position(|&l| l == top).unwrap_or(0)
             };
@@ -432,7 +487,8 @@ impl<P: Policy> Policy for Noisy<P> {
 }
 
 /// Turns a published parameter blob into a policy for this task.
-pub type Decoder = dyn Fn(&[u8], &Observation, &ActionSpec, u64) -> Result<Box<dyn Policy>, PolicyError>;
+pub type Decoder =
+    dyn Fn(&[u8], &Observation, &ActionSpec, u64) -> Result<Box<dyn Policy>, PolicyError>;
 
 /// The decoder of the formats this crate knows (the portable MLP).
 /// The fuzz target of the policy decoder (`fuzz/`, and the corpus replay
@@ -442,14 +498,20 @@ pub type Decoder = dyn Fn(&[u8], &Observation, &ActionSpec, u64) -> Result<Box<d
 #[doc(hidden)]
 pub fn fuzz_decode(data: &[u8]) {
     let Ok(mut p) = MlpPolicy::decode(data) else { return };
-    let again = MlpPolicy::decode(&p.encode()).expect("a decoded policy encodes to bytes that decode");
+    let again =
+        MlpPolicy::decode(&p.encode()).expect("a decoded policy encodes to bytes that decode");
     assert_eq!(again.encode(), p.encode(), "a policy changed on its way through bytes");
     if p.encoder().is_none() {
         let _ = p.forward(&[0.25; 64]);
     }
 }
 
-pub fn decode_builtin(blob: &[u8], obs: &Observation, spec: &ActionSpec, seed: u64) -> Result<Box<dyn Policy>, PolicyError> {
+pub fn decode_builtin(
+    blob: &[u8],
+    obs: &Observation,
+    spec: &ActionSpec,
+    seed: u64,
+) -> Result<Box<dyn Policy>, PolicyError> {
     Ok(Box::new(MlpPolicy::decode(blob)?.bind(obs, spec, seed)?))
 }
 
@@ -475,7 +537,15 @@ impl<'d> ParamsPolicy<'d> {
         spec: &ActionSpec,
         seed: u64,
     ) -> ParamsPolicy<'d> {
-        ParamsPolicy { reader, decode, current: fallback, version: None, obs: obs.clone(), spec: spec.clone(), seed }
+        ParamsPolicy {
+            reader,
+            decode,
+            current: fallback,
+            version: None,
+            obs: obs.clone(),
+            spec: spec.clone(),
+            seed,
+        }
     }
 }
 
@@ -530,15 +600,29 @@ mod tests {
         // tanh(raw), scales softplus(-6) + 1e-4 ≈ 0.0026 (normalised units).
         let logits = [0.0f32, 1.0, -0.5];
         let raw_means = [-1.0f32, -1.0, 0.0, 0.5, 1.0, 1.2];
-        let bias: Vec<f32> = logits.iter().chain(&raw_means).copied().chain(std::iter::repeat_n(-6.0, 6)).collect();
-        let p = MlpPolicy::new(&["position", "speed"], vec![(vec![0.0; 3 * bias.len()], bias, Activation::Linear)], Head::Mixture { components: 3 }).unwrap();
+        let bias: Vec<f32> =
+            logits.iter().chain(&raw_means).copied().chain(std::iter::repeat_n(-6.0, 6)).collect();
+        let p = MlpPolicy::new(
+            &["position", "speed"],
+            vec![(vec![0.0; 3 * bias.len()], bias, Activation::Linear)],
+            Head::Mixture { components: 3 },
+        )
+        .unwrap();
         let p = MlpPolicy::decode(&p.encode()).unwrap();
         let mut p = p.bind(&obs(), &spec(), 5).unwrap();
-        let scale = |i: usize, u: f32| (spec().minimum[i] + (f64::from(u) + 1.0) * 0.5 * (spec().maximum[i] - spec().minimum[i])) as f32;
-        let mean = |c: usize| [scale(0, raw_means[2 * c].tanh()), scale(1, raw_means[2 * c + 1].tanh())];
+        let scale = |i: usize, u: f32| {
+            (spec().minimum[i]
+                + (f64::from(u) + 1.0) * 0.5 * (spec().maximum[i] - spec().minimum[i]))
+                as f32
+        };
+        let mean =
+            |c: usize| [scale(0, raw_means[2 * c].tanh()), scale(1, raw_means[2 * c + 1].tanh())];
         let mut a = [0.0f32; 2];
         p.act(&obs(), false, &mut a);
-        assert!((a[0] - mean(1)[0]).abs() < 1e-6 && (a[1] - mean(1)[1]).abs() < 1e-6, "evaluation: the most likely component's mean, {a:?}");
+        assert!(
+            (a[0] - mean(1)[0]).abs() < 1e-6 && (a[1] - mean(1)[1]).abs() < 1e-6,
+            "evaluation: the most likely component's mean, {a:?}"
+        );
         let z: f32 = logits.iter().map(|l| l.exp()).sum();
         let n = 30_000;
         let mut counts = [0usize; 3];
@@ -549,16 +633,27 @@ mod tests {
                 d(i).total_cmp(&d(j))
             });
             let c = c.unwrap();
-            assert!((a[0] - mean(c)[0]).abs() < 0.05 && (a[1] - mean(c)[1]).abs() < 0.05, "a draw far from every component: {a:?}");
+            assert!(
+                (a[0] - mean(c)[0]).abs() < 0.05 && (a[1] - mean(c)[1]).abs() < 0.05,
+                "a draw far from every component: {a:?}"
+            );
             counts[c] += 1;
         }
         for c in 0..3 {
             let (share, w) = (counts[c] as f64 / n as f64, f64::from(logits[c].exp() / z));
             // 5 standard errors of a binomial share.
-            assert!((share - w).abs() < 5.0 * (w * (1.0 - w) / n as f64).sqrt(), "component {c}: weight {w:.4}, drawn {share:.4}");
+            assert!(
+                (share - w).abs() < 5.0 * (w * (1.0 - w) / n as f64).sqrt(),
+                "component {c}: weight {w:.4}, drawn {share:.4}"
+            );
         }
         // The last layer must give K + 2·K·A outputs.
-        let short = MlpPolicy::new(&["position", "speed"], vec![(vec![0.0; 3 * 14], vec![0.0; 14], Activation::Linear)], Head::Mixture { components: 3 }).unwrap();
+        let short = MlpPolicy::new(
+            &["position", "speed"],
+            vec![(vec![0.0; 3 * 14], vec![0.0; 14], Activation::Linear)],
+            Head::Mixture { components: 3 },
+        )
+        .unwrap();
         assert!(short.bind(&obs(), &spec(), 0).is_err());
     }
 
@@ -598,23 +693,43 @@ mod tests {
 
     #[test]
     fn pixel_blobs_round_trip_and_damaged_ones_are_refused() {
-        let h = EncoderHeader { field: "pixels".into(), input: [3, 6, 5], channels: vec![2], blocks: vec![1], features: 3 };
+        let h = EncoderHeader {
+            field: "pixels".into(),
+            input: [3, 6, 5],
+            channels: vec![2],
+            blocks: vec![1],
+            features: 3,
+        };
         let sizes = h.param_sizes();
         let mut k = 0;
         let mut next = |n: usize| -> Vec<f32> {
-            (0..n).map(|_| { k += 1; ((k * 37) % 19) as f32 / 19.0 - 0.5 }).collect()
+            (0..n)
+                .map(|_| {
+                    k += 1;
+                    ((k * 37) % 19) as f32 / 19.0 - 0.5
+                })
+                .collect()
         };
         let p: Vec<Vec<f32>> = sizes.iter().map(|&n| next(n)).collect();
-        let conv = |w: &Vec<f32>, b: &Vec<f32>, i: usize| ConvLayer { inputs: i, outputs: b.len(), weights: w.clone(), biases: b.clone() };
+        let conv = |w: &Vec<f32>, b: &Vec<f32>, i: usize| ConvLayer {
+            inputs: i,
+            outputs: b.len(),
+            weights: w.clone(),
+            biases: b.clone(),
+        };
         let params = EncoderParams {
             field: "pixels".into(),
             input: [3, 6, 5],
-            stages: vec![(conv(&p[0], &p[1], 3), vec![(conv(&p[2], &p[3], 2), conv(&p[4], &p[5], 2))])],
+            stages: vec![(
+                conv(&p[0], &p[1], 3),
+                vec![(conv(&p[2], &p[3], 2), conv(&p[4], &p[5], 2))],
+            )],
             linear: (p[6].clone(), p[7].clone()),
         };
         // Encoder features (3) then the 2 `position` values into 2 actions.
         let layers = vec![(next(10), next(2), Activation::Linear)];
-        let policy = MlpPolicy::with_encoder(Some(params), &["position"], layers, Head::Tanh).unwrap();
+        let policy =
+            MlpPolicy::with_encoder(Some(params), &["position"], layers, Head::Tanh).unwrap();
         let blob = policy.encode();
         let q = MlpPolicy::decode(&blob).unwrap();
         assert_eq!(q.encode(), blob);
@@ -635,7 +750,8 @@ mod tests {
         }
         // A header whose encoder shape does not match its parameters.
         let key = b"\"features\":3";
-        let at = blob.windows(key.len()).position(|w| w == key).expect("the header names the features");
+        let at =
+            blob.windows(key.len()).position(|w| w == key).expect("the header names the features");
         let mut bad = blob.clone();
         bad[at + key.len() - 1] = b'4';
         assert!(MlpPolicy::decode(&bad).is_err());
@@ -647,7 +763,10 @@ mod tests {
     #[test]
     fn noise_explores_within_bounds_and_not_in_evaluation() {
         let w = vec![0.0; 6];
-        let p = MlpPolicy::linear(&["position", "speed"], w, vec![0.9, 0.0]).unwrap().bind(&obs(), &spec(), 0).unwrap();
+        let p = MlpPolicy::linear(&["position", "speed"], w, vec![0.9, 0.0])
+            .unwrap()
+            .bind(&obs(), &spec(), 0)
+            .unwrap();
         let mut n = Noisy::new(p, 0.5, &spec(), 1);
         let mut a = [0.0f32; 2];
         n.act(&obs(), false, &mut a);

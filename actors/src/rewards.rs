@@ -83,7 +83,13 @@ pub struct Tolerance {
 impl Tolerance {
     /// `bounds = (lower, upper)`, no margin (an indicator), gaussian, 0.1.
     pub const fn bounds(lower: f64, upper: f64) -> Tolerance {
-        Tolerance { lower, upper, margin: 0.0, sigmoid: Sigmoid::Gaussian, value_at_margin: DEFAULT_VALUE_AT_MARGIN }
+        Tolerance {
+            lower,
+            upper,
+            margin: 0.0,
+            sigmoid: Sigmoid::Gaussian,
+            value_at_margin: DEFAULT_VALUE_AT_MARGIN,
+        }
     }
     pub const fn margin(mut self, margin: f64) -> Tolerance {
         self.margin = margin;
@@ -139,7 +145,10 @@ mod tests {
             assert!(t.of(2.2) > 0.3 && t.of(2.2) < 1.0, "{kind:?}");
         }
         assert_eq!(Tolerance::bounds(0.0, 1.0).of(1.1), 0.0);
-        let q = Tolerance::bounds(0.0, 0.0).margin(1.0).sigmoid(Sigmoid::Quadratic).value_at_margin(0.0);
+        let q = Tolerance::bounds(0.0, 0.0)
+            .margin(1.0)
+            .sigmoid(Sigmoid::Quadratic)
+            .value_at_margin(0.0);
         assert!((q.of(0.5) - 0.75).abs() < 1e-15);
         assert_eq!(q.of(1.0), 0.0);
     }

@@ -32,17 +32,24 @@ fn an_edited_mass_reaches_the_model_and_changes_the_motion() {
     let mut plain = walker(&[]).unwrap();
     let mut heavy = walker(&["body_mass:left_foot=+0.5", "body_mass:right_foot=*2"]).unwrap();
     let (p, h) = (plain.physics(), heavy.physics());
-    let (lf, rf, torso) = (p.body("left_foot").unwrap(), p.body("right_foot").unwrap(), p.body("torso").unwrap());
+    let (lf, rf, torso) =
+        (p.body("left_foot").unwrap(), p.body("right_foot").unwrap(), p.body("torso").unwrap());
     let (mp, mh) = (p.model().body_mass(), h.model().body_mass());
     assert!((mh[lf] - mp[lf] - 0.5).abs() < 1e-12 && (mh[rf] - 2.0 * mp[rf]).abs() < 1e-12);
     // The inertia follows the mass; MuJoCo's derived subtree mass is
     // recomputed (the torso's subtree holds both legs).
     let scale = mh[lf] / mp[lf];
     for k in 0..3 {
-        assert!((h.model().body_inertia()[lf][k] - scale * p.model().body_inertia()[lf][k]).abs() < 1e-12);
+        assert!(
+            (h.model().body_inertia()[lf][k] - scale * p.model().body_inertia()[lf][k]).abs()
+                < 1e-12
+        );
     }
     let added = 0.5 + mp[rf];
-    assert!((h.model().body_subtreemass()[torso] - p.model().body_subtreemass()[torso] - added).abs() < 1e-9);
+    assert!(
+        (h.model().body_subtreemass()[torso] - p.model().body_subtreemass()[torso] - added).abs()
+            < 1e-9
+    );
     assert_eq!(heavy.model_changes().len(), 2);
     assert_eq!(heavy.model_changes()[0].what, "body_mass:left_foot");
 
@@ -58,13 +65,31 @@ fn an_edited_mass_reaches_the_model_and_changes_the_motion() {
 #[test]
 fn every_element_and_the_other_fields() {
     let p = walker(&[]).unwrap();
-    let e = walker(&["geom_friction:*=*0.5", "dof_damping:left_hip=+1", "actuator_gear:left_hip=*0.5"]).unwrap();
+    let e =
+        walker(&["geom_friction:*=*0.5", "dof_damping:left_hip=+1", "actuator_gear:left_hip=*0.5"])
+            .unwrap();
     let (fp, fe) = (p.physics().model().geom_friction(), e.physics().model().geom_friction());
-    assert!(fp.len() > 3 && fp.iter().zip(fe).all(|(a, b)| (b[0] - 0.5 * a[0]).abs() < 1e-12 && a[1] == b[1]));
+    assert!(
+        fp.len() > 3
+            && fp.iter().zip(fe).all(|(a, b)| (b[0] - 0.5 * a[0]).abs() < 1e-12 && a[1] == b[1])
+    );
     let dof = p.physics().joint("left_hip").unwrap().dof;
-    assert!((e.physics().model().dof_damping()[dof] - p.physics().model().dof_damping()[dof] - 1.0).abs() < 1e-12);
-    let act = e.physics().model().name_to_id(mujoco_rs::wrappers::mj_model::MjtObjBase::mjOBJ_ACTUATOR, "left_hip").unwrap();
-    assert!((e.physics().model().actuator_gear()[act][0] - 0.5 * p.physics().model().actuator_gear()[act][0]).abs() < 1e-12);
+    assert!(
+        (e.physics().model().dof_damping()[dof] - p.physics().model().dof_damping()[dof] - 1.0)
+            .abs()
+            < 1e-12
+    );
+    let act = e
+        .physics()
+        .model()
+        .name_to_id(mujoco_rs::wrappers::mj_model::MjtObjBase::mjOBJ_ACTUATOR, "left_hip")
+        .unwrap();
+    assert!(
+        (e.physics().model().actuator_gear()[act][0]
+            - 0.5 * p.physics().model().actuator_gear()[act][0])
+            .abs()
+            < 1e-12
+    );
 }
 
 #[test]
@@ -78,7 +103,10 @@ fn bad_edits_are_refused_with_the_edit_named() {
     ] {
         let e = walker(&[edit]).err().unwrap_or_else(|| panic!("{edit} was taken"));
         let text = e.to_string();
-        assert!(matches!(e, EnvError::Edit(EditError::Invalid { .. } | EditError::Name { .. })), "{edit}: {e:?}");
+        assert!(
+            matches!(e, EnvError::Edit(EditError::Invalid { .. } | EditError::Name { .. })),
+            "{edit}: {e:?}"
+        );
         assert!(text.contains(edit) && text.contains(says), "{edit}: {text}");
     }
 }

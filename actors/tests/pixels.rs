@@ -22,7 +22,8 @@ fn frames_have_the_schema_shape_and_follow_the_state() {
     e.reset().unwrap();
     let first = frame(&e);
     assert_eq!(first.len(), 64 * 64 * 3);
-    let distinct: std::collections::HashSet<[u8; 3]> = first.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+    let distinct: std::collections::HashSet<[u8; 3]> =
+        first.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
     assert!(distinct.len() > 8, "a real image has many colours, got {}", distinct.len());
 
     // The same state renders the same frame.
@@ -59,12 +60,16 @@ fn sizes_cameras_and_pixels_only() {
     other.refresh_observation().unwrap();
     assert_ne!(frame(&e), frame(&other));
     // By name.
-    let named = Env::new(&EnvConfig::new("cartpole.balance", 1).pixels(PixelConfig::parse("16x16:fixed").unwrap()));
+    let named = Env::new(
+        &EnvConfig::new("cartpole.balance", 1).pixels(PixelConfig::parse("16x16:fixed").unwrap()),
+    );
     assert!(named.is_ok(), "{:?}", named.err().map(|e| e.to_string()));
     // Unknown cameras are refused with the list of cameras.
-    let err = Env::new(&EnvConfig::new("cartpole.balance", 1).pixels(PixelConfig::parse("16x16:nope").unwrap()))
-        .err()
-        .expect("unknown camera");
+    let err = Env::new(
+        &EnvConfig::new("cartpole.balance", 1).pixels(PixelConfig::parse("16x16:nope").unwrap()),
+    )
+    .err()
+    .expect("unknown camera");
     assert!(err.to_string().contains("fixed"), "{err}");
     // Pixels only.
     let mut cfg = EnvConfig::new("cartpole.balance", 1).pixels(PixelConfig::default());
@@ -77,8 +82,14 @@ fn sizes_cameras_and_pixels_only() {
 
 #[test]
 fn pixel_configs_parse_and_refuse() {
-    assert_eq!(PixelConfig::parse("84x84").unwrap(), PixelConfig { width: 84, height: 84, camera: None });
-    assert_eq!(PixelConfig::parse("40x30:egocentric").unwrap().camera.as_deref(), Some("egocentric"));
+    assert_eq!(
+        PixelConfig::parse("84x84").unwrap(),
+        PixelConfig { width: 84, height: 84, camera: None }
+    );
+    assert_eq!(
+        PixelConfig::parse("40x30:egocentric").unwrap().camera.as_deref(),
+        Some("egocentric")
+    );
     for bad in ["", "64", "0x64", "64x", "axb", "99999x2"] {
         assert!(PixelConfig::parse(bad).is_err(), "{bad:?}");
     }

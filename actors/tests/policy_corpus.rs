@@ -11,7 +11,9 @@ fn inputs() -> Vec<PathBuf> {
         .iter()
         .filter_map(|k| std::fs::read_dir(base.join(k).join("policy")).ok())
         .flat_map(|rd| rd.flatten().map(|e| e.path()))
-        .filter(|p| p.is_file() && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.')))
+        .filter(|p| {
+            p.is_file() && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
+        })
         .collect();
     out.sort();
     out
@@ -23,7 +25,11 @@ fn every_kept_policy_input_runs_through_the_decoder() {
     assert!(!files.is_empty(), "no corpus for the policy fuzz target");
     for f in &files {
         let data = std::fs::read(f).unwrap();
-        assert!(std::panic::catch_unwind(|| fuzz_decode(&data)).is_ok(), "the policy decoder panicked on {}", f.display());
+        assert!(
+            std::panic::catch_unwind(|| fuzz_decode(&data)).is_ok(),
+            "the policy decoder panicked on {}",
+            f.display()
+        );
     }
 }
 
@@ -35,6 +41,14 @@ fn write_the_seed_corpus() {
     std::fs::create_dir_all(&dir).unwrap();
     let linear = MlpPolicy::linear(&["position", "velocity"], vec![0.5; 10], vec![0.1; 2]).unwrap();
     std::fs::write(dir.join("seed-linear"), linear.encode()).unwrap();
-    let deep = MlpPolicy::new(&["obs"], vec![(vec![0.1; 12], vec![0.0; 4], Activation::Tanh), (vec![-0.2; 8], vec![0.3; 2], Activation::Linear)], Head::Tanh).unwrap();
+    let deep = MlpPolicy::new(
+        &["obs"],
+        vec![
+            (vec![0.1; 12], vec![0.0; 4], Activation::Tanh),
+            (vec![-0.2; 8], vec![0.3; 2], Activation::Linear),
+        ],
+        Head::Tanh,
+    )
+    .unwrap();
     std::fs::write(dir.join("seed-tanh"), deep.encode()).unwrap();
 }

@@ -46,7 +46,11 @@ fn reference(task: &str, seed: u64, episodes: u64, steps: u64, resets: u64, set:
         .env("MUJOCO_GL", "disable")
         .output()
         .expect("run python3");
-    assert!(out.status.success(), "reference.py {task} failed:\n{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "reference.py {task} failed:\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("reference.py output is JSON")
 }
 
@@ -113,23 +117,35 @@ fn check_resets(task: &str, env: &mut Env, want: &Value, k: usize) {
     }
     for (which, xs) in ["qpos", "qvel"].iter().zip(&samples) {
         let w = &want[*which];
-        let (pm, ps, pmin, pmax) = (floats(&w["mean"]), floats(&w["std"]), floats(&w["min"]), floats(&w["max"]));
+        let (pm, ps, pmin, pmax) =
+            (floats(&w["mean"]), floats(&w["std"]), floats(&w["min"]), floats(&w["max"]));
         for j in 0..pm.len() {
             let col: Vec<f64> = xs.iter().map(|x| x[j]).collect();
             let n = col.len() as f64;
             let mean = col.iter().sum::<f64>() / n;
             let std = (col.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n).sqrt();
-            let (lo, hi) = col.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+            let (lo, hi) = col
+                .iter()
+                .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
             let se = ((ps[j].powi(2) + std.powi(2)) / n).sqrt();
             let at = format!("{task}: {which}[{j}] over {k} resets");
-            assert!((mean - pm[j]).abs() <= 5.0 * se + 1e-6, "{at}: mean {mean}, dm_control {}", pm[j]);
+            assert!(
+                (mean - pm[j]).abs() <= 5.0 * se + 1e-6,
+                "{at}: mean {mean}, dm_control {}",
+                pm[j]
+            );
             assert!(
                 (std - ps[j]).abs() <= 0.25 * ps[j].max(std) + 1e-6,
                 "{at}: standard deviation {std}, dm_control {}",
                 ps[j]
             );
             let slack = 0.25 * (pmax[j] - pmin[j]) + 1e-6;
-            assert!(lo >= pmin[j] - slack && hi <= pmax[j] + slack, "{at}: range [{lo}, {hi}], dm_control [{}, {}]", pmin[j], pmax[j]);
+            assert!(
+                lo >= pmin[j] - slack && hi <= pmax[j] + slack,
+                "{at}: range [{lo}, {hi}], dm_control [{}, {}]",
+                pmin[j],
+                pmax[j]
+            );
         }
     }
 }
@@ -163,7 +179,10 @@ fn check_from(task: &str, resets: u64, set: &str) -> (f64, f64) {
     }
     assert_eq!(env.action_spec().minimum, floats(&r["action_minimum"]), "{task}: action minimum");
     assert_eq!(env.action_spec().maximum, floats(&r["action_maximum"]), "{task}: action maximum");
-    assert!((env.control_timestep() - r["control_timestep"].as_f64().unwrap()).abs() < 1e-12, "{task}: control timestep");
+    assert!(
+        (env.control_timestep() - r["control_timestep"].as_f64().unwrap()).abs() < 1e-12,
+        "{task}: control timestep"
+    );
     assert_eq!(env.step_limit(), r["step_limit"].as_f64().unwrap(), "{task}: steps per episode");
     let schema = env.schema();
     for s in &spec {
@@ -181,13 +200,26 @@ fn check_from(task: &str, resets: u64, set: &str) -> (f64, f64) {
         env.physics_mut().set_integration_state(&floats(&ep["state"])).unwrap();
         env.physics_mut().after_reset();
         env.refresh_observation().unwrap();
-        dev = dev.max(observation_deviation(&env, &ep["observation"], &format!("{task} episode {e} reset")));
+        dev = dev.max(observation_deviation(
+            &env,
+            &ep["observation"],
+            &format!("{task} episode {e} reset"),
+        ));
         for (t, st) in ep["steps"].as_array().unwrap().iter().enumerate() {
             let at = format!("{task} episode {e} step {}", t + 1);
             let ts = env.step(&floats(&st["action"])).unwrap_or_else(|err| panic!("{at}: {err}"));
-            let (reward, discount) = (st["reward"].as_f64().unwrap(), st["discount"].as_f64().unwrap());
-            assert!((ts.reward - reward).abs() <= TOL, "{at}: reward {} vs dm_control {reward}", ts.reward);
-            assert!((ts.discount - discount).abs() <= TOL, "{at}: discount {} vs dm_control {discount}", ts.discount);
+            let (reward, discount) =
+                (st["reward"].as_f64().unwrap(), st["discount"].as_f64().unwrap());
+            assert!(
+                (ts.reward - reward).abs() <= TOL,
+                "{at}: reward {} vs dm_control {reward}",
+                ts.reward
+            );
+            assert!(
+                (ts.discount - discount).abs() <= TOL,
+                "{at}: discount {} vs dm_control {discount}",
+                ts.discount
+            );
             assert_eq!(ts.last(), st["last"].as_bool().unwrap(), "{at}: episode end");
             dev = dev.max((ts.reward - reward).abs());
             rewards += reward;

@@ -34,7 +34,11 @@ fn a_repeated_step_is_n_plain_steps_with_their_rewards_summed() {
                 sum += plain.step(&a).unwrap().reward;
             }
             assert_eq!(r.step_type, StepType::Mid);
-            assert!((r.reward - sum).abs() < 1e-9, "{task} step {t}: reward {} against the plain steps' {sum}", r.reward);
+            assert!(
+                (r.reward - sum).abs() < 1e-9,
+                "{task} step {t}: reward {} against the plain steps' {sum}",
+                r.reward
+            );
             assert_eq!(repeated.physics().qpos(), plain.physics().qpos(), "{task} step {t}");
             assert_eq!(repeated.physics().qvel(), plain.physics().qvel(), "{task} step {t}");
             assert_eq!(observation(&repeated), observation(&plain), "{task} step {t}");
@@ -62,7 +66,11 @@ fn an_episode_has_one_nth_of_the_steps_and_ends_at_the_time_limit() {
             assert!(steps < 2000, "no episode end with repeat {n}");
         }
         assert_eq!(steps, want, "repeat {n}");
-        assert_eq!(e.step(&[0.3]).unwrap().step_type, StepType::First, "repeat {n}: the next step starts an episode");
+        assert_eq!(
+            e.step(&[0.3]).unwrap().step_type,
+            StepType::First,
+            "repeat {n}: the next step starts an episode"
+        );
     }
 }
 

@@ -12,20 +12,40 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 fn arg(args: &[String], name: &str, default: u64) -> u64 {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 3 {
-        eprintln!("usage: minimal_learner ROOT EXPERIMENT [--batches N] [--batch-size B] [--seed S]");
+        eprintln!(
+            "usage: minimal_learner ROOT EXPERIMENT [--batches N] [--batch-size B] [--seed S]"
+        );
         std::process::exit(2);
     }
     let root = PathBuf::from(&args[1]);
-    let (batches, b, seed) = (arg(&args, "--batches", 20), arg(&args, "--batch-size", 256) as usize, arg(&args, "--seed", 0));
+    let (batches, b, seed) = (
+        arg(&args, "--batches", 20),
+        arg(&args, "--batch-size", 256) as usize,
+        arg(&args, "--seed", 0),
+    );
     let run = || -> Result<(u64, u64, f64), raed_client::ipc::IpcError> {
         let control = Control::connect(&root)?;
-        let spec = StreamSpec { experiment: args[2].clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed, ..SamplerConfig::default() }, prefetch: 2, priorities: None };
+        let spec = StreamSpec {
+            experiment: args[2].clone(),
+            sampler: SamplerConfig {
+                batch_size: b,
+                item: ItemSpec::nstep(5, 0.99),
+                seed,
+                ..SamplerConfig::default()
+            },
+            prefetch: 2,
+            priorities: None,
+        };
         let mut stream = BatchStream::open(&control, spec, Duration::from_secs(30))?;
         let (mut off, mut on) = (0u64, 0u64);
         let t0 = Instant::now();
@@ -36,7 +56,10 @@ fn main() {
             let mean = reward.iter().sum::<f32>() / reward.len().max(1) as f32;
             off += u64::from(got.offline);
             on += u64::from(got.online);
-            eprintln!("batch {:>4}: {} offline + {} online items, mean 5-step return {mean:.3}", got.index, got.offline, got.online);
+            eprintln!(
+                "batch {:>4}: {} offline + {} online items, mean 5-step return {mean:.3}",
+                got.index, got.offline, got.online
+            );
         }
         Ok((off, on, t0.elapsed().as_secs_f64()))
     };

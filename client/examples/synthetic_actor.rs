@@ -13,7 +13,11 @@ use raed_client::EpisodeEnd;
 use std::path::PathBuf;
 
 fn arg(args: &[String], name: &str, default: u64) -> u64 {
-    args.iter().position(|a| a == name).and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(default)
+    args.iter()
+        .position(|a| a == name)
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
 }
 
 fn main() {
@@ -23,8 +27,10 @@ fn main() {
         std::process::exit(2);
     }
     let root = PathBuf::from(&args[1]);
-    let (episodes, len, actor) = (arg(&args, "--episodes", 10), arg(&args, "--len", 50).max(1), arg(&args, "--actor", 0));
-    let (terminal_every, flush_every) = (arg(&args, "--terminal-every", 3).max(1), arg(&args, "--flush-every", 0));
+    let (episodes, len, actor) =
+        (arg(&args, "--episodes", 10), arg(&args, "--len", 50).max(1), arg(&args, "--actor", 0));
+    let (terminal_every, flush_every) =
+        (arg(&args, "--terminal-every", 3).max(1), arg(&args, "--flush-every", 0));
     let run = || -> Result<u64, raed_client::ipc::IpcError> {
         let control = Control::connect(&root)?;
         let mut w = ActorWriter::connect(&control, &args[2])?;
@@ -43,14 +49,20 @@ fn main() {
                     w.flush()?;
                 }
             }
-            let end = if (e + 1) % terminal_every == 0 { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
+            let end = if (e + 1) % terminal_every == 0 {
+                EpisodeEnd::Terminal
+            } else {
+                EpisodeEnd::Truncated
+            };
             w.end_episode(end)?;
         }
         w.close()?;
         Ok(steps)
     };
     match run() {
-        Ok(steps) => println!("{{\"actor\": {actor}, \"episodes\": {episodes}, \"steps\": {steps}}}"),
+        Ok(steps) => {
+            println!("{{\"actor\": {actor}, \"episodes\": {episodes}, \"steps\": {steps}}}")
+        }
         Err(e) => {
             eprintln!("synthetic_actor: {e}");
             std::process::exit(1);

@@ -87,16 +87,22 @@ impl ItemSpec {
             }
             ItemKind::Sequence { len } => {
                 if len == 0 || len > 100_000 {
-                    return Err(BatchError::Spec(format!("sequence length {len}: must be in 1..=100000")));
+                    return Err(BatchError::Spec(format!(
+                        "sequence length {len}: must be in 1..=100000"
+                    )));
                 }
             }
         }
         for (f, k) in &self.frame_stack {
             if schema.observation(f).is_none() {
-                return Err(BatchError::Spec(format!("frame stacking names `{f}`, which is not an observation field")));
+                return Err(BatchError::Spec(format!(
+                    "frame stacking names `{f}`, which is not an observation field"
+                )));
             }
             if *k == 0 || *k > MAX_FRAMES {
-                return Err(BatchError::Spec(format!("field `{f}`: {k} frames; must be in 1..={MAX_FRAMES}")));
+                return Err(BatchError::Spec(format!(
+                    "field `{f}`: {k} frames; must be in 1..={MAX_FRAMES}"
+                )));
             }
         }
         Ok(())
@@ -140,7 +146,11 @@ pub struct BatchLayout {
 }
 
 impl BatchLayout {
-    pub fn new(schema: &Schema, spec: &ItemSpec, batch_size: usize) -> Result<BatchLayout, BatchError> {
+    pub fn new(
+        schema: &Schema,
+        spec: &ItemSpec,
+        batch_size: usize,
+    ) -> Result<BatchLayout, BatchError> {
         spec.validate(schema)?;
         if batch_size == 0 || batch_size > 1 << 20 {
             return Err(BatchError::Spec(format!("batch size {batch_size}: must be in 1..=2^20")));
@@ -219,7 +229,13 @@ impl BatchLayout {
         for name in ["weight", "prob"] {
             let offset = self.total_len;
             let len = 4 * self.batch_size;
-            self.arrays.push(ArrayDesc { name: name.into(), dtype: DType::F32, shape: vec![self.batch_size], offset, len });
+            self.arrays.push(ArrayDesc {
+                name: name.into(),
+                dtype: DType::F32,
+                shape: vec![self.batch_size],
+                offset,
+                len,
+            });
             self.total_len = (offset + len).div_ceil(BATCH_ALIGN) * BATCH_ALIGN;
         }
         self
@@ -291,7 +307,11 @@ impl<'a> Batch<'a> {
     pub fn array<T: Element>(&self, name: &str) -> Result<(&'a [T], &'a [usize]), BatchError> {
         let a = self.layout.array(name).ok_or_else(|| BatchError::NoArray(name.into()))?;
         if a.dtype != T::DTYPE {
-            return Err(BatchError::WrongType { name: name.into(), actual: a.dtype, requested: T::DTYPE });
+            return Err(BatchError::WrongType {
+                name: name.into(),
+                actual: a.dtype,
+                requested: T::DTYPE,
+            });
         }
         let b = &self.bytes[a.offset..a.offset + a.len];
         Ok((bytemuck::cast_slice(b), &a.shape))
@@ -304,7 +324,11 @@ impl<'a> Batch<'a> {
     }
 }
 
-pub(crate) fn check_buffer(layout: &BatchLayout, ptr: *const u8, len: usize) -> Result<(), BatchError> {
+pub(crate) fn check_buffer(
+    layout: &BatchLayout,
+    ptr: *const u8,
+    len: usize,
+) -> Result<(), BatchError> {
     let align = 1usize << (ptr as usize).trailing_zeros().min(12);
     if len < layout.total_len || (ptr as usize) % BATCH_ALIGN != 0 {
         return Err(BatchError::Buffer { len, align, need: layout.total_len });
@@ -320,7 +344,10 @@ mod tests {
     #[test]
     fn layout_is_aligned_and_shaped() {
         let s = Schema::new(
-            vec![Field::new("proprio", DType::F32, &[24]), Field::new("camera", DType::U8, &[84, 84, 3])],
+            vec![
+                Field::new("proprio", DType::F32, &[24]),
+                Field::new("camera", DType::U8, &[84, 84, 3]),
+            ],
             (DType::F32, &[6]),
         )
         .unwrap();

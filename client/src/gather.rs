@@ -12,9 +12,9 @@
 
 use crate::batch::{BatchLayout, ItemKind, ItemSpec};
 use crate::picks::Picks;
-use crate::priority::SumTree;
 use crate::prefetch::prefetch;
-use crate::ring::{resolve_ring, RingReader, Resolved};
+use crate::priority::SumTree;
+use crate::ring::{resolve_ring, Resolved, RingReader};
 use crate::rng::Rng;
 use crate::sampler::{SampleError, SamplerConfig};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
@@ -89,7 +89,10 @@ impl<'a> BatchOut<'a> {
 
     #[inline]
     fn copy(&self, dst: usize, src: *const u8, n: usize) {
-        assert!(dst.checked_add(n).is_some_and(|end| end <= self.len), "write past the batch buffer");
+        assert!(
+            dst.checked_add(n).is_some_and(|end| end <= self.len),
+            "write past the batch buffer"
+        );
         // SAFETY: in bounds (checked); `src` points at `n` readable bytes of
         // a mapped column (Columns::ptr) or of a local; the fill contract
         // keeps other writers off these bytes.
@@ -241,7 +244,13 @@ fn item_rng(seed: u64, k: u64) -> Rng {
 }
 
 impl SamplerCore {
-    pub(crate) fn new(cfg: SamplerConfig, schema: &Schema, offline: Option<OfflineSet>, online: Option<RingReader>, seeds: (u64, u64)) -> Result<SamplerCore, SampleError> {
+    pub(crate) fn new(
+        cfg: SamplerConfig,
+        schema: &Schema,
+        offline: Option<OfflineSet>,
+        online: Option<RingReader>,
+        seeds: (u64, u64),
+    ) -> Result<SamplerCore, SampleError> {
         cfg.selectors.validate()?;
         let mut layout = BatchLayout::new(schema, &cfg.item, cfg.batch_size)?;
         if cfg.selectors.weighted() {
@@ -263,9 +272,10 @@ impl SamplerCore {
         let mut item_index: Vec<SourceItems> = Vec::new();
         if let Some(o) = &offline {
             for a in &o.archives {
-                schema
-                    .check_compatible(a.schema())
-                    .map_err(|source| SampleError::Schema { archive: a.id().to_string(), source })?;
+                schema.check_compatible(a.schema()).map_err(|source| SampleError::Schema {
+                    archive: a.id().to_string(),
+                    source,
+                })?;
                 let m = map_columns(schema, a.schema());
                 let strides = a.strides();
                 let mut cols = Columns { base: Vec::new(), stride: Vec::new(), wrap: None };
@@ -310,7 +320,8 @@ impl SamplerCore {
             Some(r) => {
                 schema.check_compatible(r.schema()).map_err(SampleError::RingSchema)?;
                 let m = map_columns(schema, r.schema());
-                let mut cols = Columns { base: Vec::new(), stride: Vec::new(), wrap: Some(r.capacity()) };
+                let mut cols =
+                    Columns { base: Vec::new(), stride: Vec::new(), wrap: Some(r.capacity()) };
                 for &c in &m {
                     cols.base.push(r.data_ptr(c, 0));
                     cols.stride.push(r.strides()[c]);
@@ -388,7 +399,12 @@ impl SamplerCore {
     /// Item `v` of source `k`'s tree as (archive, step, episode, probability
     /// of its draw, items of the source × its share of the source's
     /// priority).
-    pub(crate) fn resolve_pick(&self, trees: &[SumTree], k: usize, v: usize) -> (usize, u64, EpisodeSpan, f64, f64) {
+    pub(crate) fn resolve_pick(
+        &self,
+        trees: &[SumTree],
+        k: usize,
+        v: usize,
+    ) -> (usize, u64, EpisodeSpan, f64, f64) {
         let o = self.offline.as_ref().expect("checked by the caller");
         let si = &self.item_index[k];
         let tree = &trees[k];
@@ -406,12 +422,19 @@ impl SamplerCore {
     /// moves; each probe draws differently, so a ring that does not change
     /// is not judged on the same draws twice).
     pub fn online_ready(&self, tries: u32) -> bool {
-        let (Some(ring), Some(_)) = (self.online.as_ref(), self.online_cols.as_ref()) else { return false };
-        let mut rng = item_rng(self.seed_online ^ 0x5052_4f42_4553, self.probes.fetch_add(1, Ordering::Relaxed));
+        let (Some(ring), Some(_)) = (self.online.as_ref(), self.online_cols.as_ref()) else {
+            return false;
+        };
+        let mut rng = item_rng(
+            self.seed_online ^ 0x5052_4f42_4553,
+            self.probes.fetch_add(1, Ordering::Relaxed),
+        );
         let mut chain = Vec::with_capacity(64);
         for _ in 0..tries {
             let Ok(Some((lo, t))) = draw_online(ring, &mut rng) else { return false };
-            if resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, &mut chain).is_some() {
+            if resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, &mut chain)
+                .is_some()
+            {
                 return true;
             }
         }
@@ -427,10 +450,19 @@ impl SamplerCore {
     /// # Safety
     /// No other thread may fill an overlapping item range of the same
     /// buffer at the same time (disjoint ranges may run concurrently).
-    pub unsafe fn fill(&self, ticket: &Ticket, items: Range<usize>, out: &BatchOut<'_>) -> Result<(), SampleError> {
+    pub unsafe fn fill(
+        &self,
+        ticket: &Ticket,
+        items: Range<usize>,
+        out: &BatchOut<'_>,
+    ) -> Result<(), SampleError> {
         crate::batch::check_buffer(&self.layout, out.as_ptr(), out.len())?;
         if items.end > ticket.items() || ticket.items() != self.cfg.batch_size {
-            return Err(SampleError::Config(format!("items {items:?} of a ticket of {} (batch {})", ticket.items(), self.cfg.batch_size)));
+            return Err(SampleError::Config(format!(
+                "items {items:?} of a ticket of {} (batch {})",
+                ticket.items(),
+                self.cfg.batch_size
+            )));
         }
         let q = ticket.offline;
         let off = items.start.min(q)..items.end.min(q);
@@ -469,7 +501,13 @@ impl SamplerCore {
 
     /// Offline items `range` (< the ticket's quota): all draws first, with
     /// their cache lines prefetched, then each resolved and copied.
-    fn offline_into(&self, ticket: &Ticket, range: Range<usize>, out: &BatchOut<'_>, chain: &mut Vec<u64>) -> Result<(), SampleError> {
+    fn offline_into(
+        &self,
+        ticket: &Ticket,
+        range: Range<usize>,
+        out: &BatchOut<'_>,
+        chain: &mut Vec<u64>,
+    ) -> Result<(), SampleError> {
         if self.offline.is_none() || self.item_index.is_empty() {
             return Err(SampleError::NoOfflineItems);
         }
@@ -480,7 +518,9 @@ impl SamplerCore {
         for i in range.clone() {
             match picked {
                 Some(p) => {
-                    let (a, t, span) = *p.offline.get(i).ok_or_else(|| SampleError::Config("picks shorter than the quota".into()))?;
+                    let (a, t, span) = *p.offline.get(i).ok_or_else(|| {
+                        SampleError::Config("picks shorter than the quota".into())
+                    })?;
                     draws.push((a, t, span, p.prob[i]));
                 }
                 None => {
@@ -513,7 +553,18 @@ impl SamplerCore {
                 f
             };
             let r = resolve_archive(&self.cfg.item.kind, self.plan.history, span, t, chain);
-            write_item(&self.plan, &self.cfg.item.kind, out, i, cols, chain, &r, &flags, archive as i32 + 1, t);
+            write_item(
+                &self.plan,
+                &self.cfg.item.kind,
+                out,
+                i,
+                cols,
+                chain,
+                &r,
+                &flags,
+                archive as i32 + 1,
+                t,
+            );
             if let (Some((wo, po)), Some(p)) = (self.plan.weights, picks) {
                 let w = if picked.is_some() { p.weight[i] } else { p.uniform_weight };
                 out.put(wo + 4 * i, &w.to_le_bytes());
@@ -528,7 +579,13 @@ impl SamplerCore {
     /// Online items `range` (>= the ticket's quota), drawn and prefetched
     /// first like the offline ones, each validated after its copy and
     /// redrawn if the writer overwrote any step it read.
-    fn online_into(&self, ticket: &Ticket, range: Range<usize>, out: &BatchOut<'_>, chain: &mut Vec<u64>) -> Result<(), SampleError> {
+    fn online_into(
+        &self,
+        ticket: &Ticket,
+        range: Range<usize>,
+        out: &BatchOut<'_>,
+        chain: &mut Vec<u64>,
+    ) -> Result<(), SampleError> {
         let ring = self.online.as_ref().ok_or(SampleError::NoOnline)?;
         let cols = self.online_cols.as_ref().ok_or(SampleError::NoOnline)?;
         let horizon = self.plan.horizon;
@@ -540,7 +597,9 @@ impl SamplerCore {
             let mut rng = item_rng(self.seed_online, ticket.online_base + (i - q) as u64);
             let d = match picked {
                 Some(p) => {
-                    let t = *p.online.get(i - q).ok_or_else(|| SampleError::Config("picks shorter than the online share".into()))?;
+                    let t = *p.online.get(i - q).ok_or_else(|| {
+                        SampleError::Config("picks shorter than the online share".into())
+                    })?;
                     let (reserved, _) = ring.cursors().map_err(SampleError::Ring)?;
                     Some((reserved.saturating_sub(ring.capacity()), t))
                 }
@@ -568,16 +627,38 @@ impl SamplerCore {
             loop {
                 if let Some((lo, t)) = d {
                     let flags = |step: u64| -> u8 { ring.flags_at(step) };
-                    if let Some(r) = resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, chain) {
-                        write_item(&self.plan, &self.cfg.item.kind, out, i, cols, chain, &r, &flags, 0, t);
+                    if let Some(r) =
+                        resolve_ring(ring, &self.cfg.item.kind, self.plan.history, lo, t, chain)
+                    {
+                        write_item(
+                            &self.plan,
+                            &self.cfg.item.kind,
+                            out,
+                            i,
+                            cols,
+                            chain,
+                            &r,
+                            &flags,
+                            0,
+                            t,
+                        );
                         let min = chain.iter().copied().min().unwrap_or(t);
                         if ring.intact_from(min) && chain.iter().all(|&s| ring.holds(s)) {
                             if let (Some((wo, po)), Some(p)) = (self.plan.weights, picks) {
                                 let (w, prob) = if is_pick && !p.prob[i].is_nan() {
                                     (p.weight[i], p.prob[i])
                                 } else {
-                                    let (reserved, committed) = ring.cursors().map_err(SampleError::Ring)?;
-                                    (p.uniform_weight, 1.0 / committed.saturating_sub(reserved.saturating_sub(ring.capacity())).max(1) as f32)
+                                    let (reserved, committed) =
+                                        ring.cursors().map_err(SampleError::Ring)?;
+                                    (
+                                        p.uniform_weight,
+                                        1.0 / committed
+                                            .saturating_sub(
+                                                reserved.saturating_sub(ring.capacity()),
+                                            )
+                                            .max(1)
+                                            as f32,
+                                    )
                                 };
                                 out.put(wo + 4 * i, &w.to_le_bytes());
                                 out.put(po + 4 * i, &prob.to_le_bytes());
@@ -591,7 +672,10 @@ impl SamplerCore {
                 tries += 1;
                 if tries >= MAX_DRAWS {
                     self.online_redraws.fetch_add(redraws, Ordering::Relaxed);
-                    return Err(SampleError::OnlineStarved { attempts: MAX_DRAWS, committed: ring.committed() });
+                    return Err(SampleError::OnlineStarved {
+                        attempts: MAX_DRAWS,
+                        committed: ring.committed(),
+                    });
                 }
                 d = draw_online(ring, &mut rng)?;
             }
@@ -665,7 +749,10 @@ fn make_plan(schema: &Schema, spec: &ItemSpec, layout: &BatchLayout) -> Plan {
         flags: layout.array("flags").map(|a| a.offset),
         source: at("source").0,
         key: at("key").0,
-        weights: layout.array("weight").zip(layout.array("prob")).map(|(w, p)| (w.offset, p.offset)),
+        weights: layout
+            .array("weight")
+            .zip(layout.array("prob"))
+            .map(|(w, p)| (w.offset, p.offset)),
         reward_elems: schema.reward.elements(),
         history: spec.max_frames() as usize - 1,
         horizon: match spec.kind {
@@ -677,7 +764,13 @@ fn make_plan(schema: &Schema, spec: &ItemSpec, layout: &BatchLayout) -> Plan {
 
 /// Resolves the item starting at archive step `t` of episode `span` (a
 /// valid item start by construction). Fills `chain`.
-fn resolve_archive(kind: &ItemKind, history: usize, span: EpisodeSpan, t: u64, chain: &mut Vec<u64>) -> Resolved {
+fn resolve_archive(
+    kind: &ItemKind,
+    history: usize,
+    span: EpisodeSpan,
+    t: u64,
+    chain: &mut Vec<u64>,
+) -> Resolved {
     chain.clear();
     for k in (1..=history as u64).rev() {
         chain.push(t.saturating_sub(k).max(span.first));
@@ -693,7 +786,18 @@ fn resolve_archive(kind: &ItemKind, history: usize, span: EpisodeSpan, t: u64, c
 
 /// Writes item `i` of the batch from its resolved chain.
 #[allow(clippy::too_many_arguments)]
-fn write_item(plan: &Plan, kind: &ItemKind, out: &BatchOut<'_>, i: usize, cols: &Columns, chain: &[u64], r: &Resolved, flags: &impl Fn(u64) -> u8, source: i32, key: u64) {
+fn write_item(
+    plan: &Plan,
+    kind: &ItemKind,
+    out: &BatchOut<'_>,
+    i: usize,
+    cols: &Columns,
+    chain: &[u64],
+    r: &Resolved,
+    flags: &impl Fn(u64) -> u8,
+    source: i32,
+    key: u64,
+) {
     let h = plan.history;
     let ncols = plan.obs.len();
     let (act_col, rew_col, disc_col) = (ncols, ncols + 1, ncols + 2);
@@ -751,8 +855,16 @@ fn write_item(plan: &Plan, kind: &ItemKind, out: &BatchOut<'_>, i: usize, cols: 
             let (astride, rstride) = (plan.action.1 / l, plan.reward.1 / l);
             for j in 0..l {
                 let s = chain[h + j];
-                out.copy(plan.action.0 + i * plan.action.1 + j * astride, cols.ptr(act_col, s), astride);
-                out.copy(plan.reward.0 + i * plan.reward.1 + j * rstride, cols.ptr(rew_col, s), rstride);
+                out.copy(
+                    plan.action.0 + i * plan.action.1 + j * astride,
+                    cols.ptr(act_col, s),
+                    astride,
+                );
+                out.copy(
+                    plan.reward.0 + i * plan.reward.1 + j * rstride,
+                    cols.ptr(rew_col, s),
+                    rstride,
+                );
                 out.copy(plan.discount + 4 * (i * l + j), cols.ptr(disc_col, s), 4);
                 if let Some(fo) = plan.flags {
                     out.put(fo + i * l + j, &[flags(s)]);

@@ -15,12 +15,12 @@
 
 pub mod archive;
 pub mod batch;
+pub mod gather;
 pub mod ipc;
 mod le;
-pub mod gather;
-mod prefetch;
 pub mod mix;
 pub mod picks;
+mod prefetch;
 pub mod priority;
 pub mod ring;
 pub mod rng;
@@ -28,15 +28,15 @@ pub mod sampler;
 pub mod schema;
 pub mod select;
 pub mod steps;
-pub mod wire;
 #[doc(hidden)]
 pub mod testing;
+pub mod wire;
 
 pub use archive::{Archive, ArchiveError, ArchiveWriter, EpisodeEnd, ExperimentInfo};
 pub use batch::{Batch, BatchBuf, BatchLayout, ItemKind, ItemSpec};
 pub use mix::{Ratio, Schedule};
-pub use ring::{RingReader, RingWriter};
 pub use priority::{Selector, Selectors};
+pub use ring::{RingReader, RingWriter};
 pub use sampler::{Sampler, SamplerConfig};
 pub use schema::{DType, Field, Schema};
 pub use select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};

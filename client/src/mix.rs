@@ -80,7 +80,10 @@ impl Ratio {
         for _ in 0..64 {
             let a = v.floor();
             let ai = a as u64;
-            let (p2, q2) = (ai.saturating_mul(p1).saturating_add(p0), ai.saturating_mul(q1).saturating_add(q0));
+            let (p2, q2) = (
+                ai.saturating_mul(p1).saturating_add(p0),
+                ai.saturating_mul(q1).saturating_add(q0),
+            );
             if q2 > MAX_DEN {
                 break;
             }
@@ -121,7 +124,10 @@ impl std::str::FromStr for Ratio {
     fn from_str(s: &str) -> Result<Ratio, MixError> {
         let bad = || MixError::BadRatio(s.to_string());
         match s.split_once('/') {
-            Some((a, b)) => Ratio::new(a.trim().parse().map_err(|_| bad())?, b.trim().parse().map_err(|_| bad())?),
+            Some((a, b)) => Ratio::new(
+                a.trim().parse().map_err(|_| bad())?,
+                b.trim().parse().map_err(|_| bad())?,
+            ),
             None => Ratio::from_f64(s.trim().parse().map_err(|_| bad())?),
         }
     }
@@ -152,10 +158,12 @@ impl Default for Schedule {
 impl Schedule {
     /// Whether the schedule ever needs offline / online data.
     pub fn uses_offline(&self) -> bool {
-        !matches!(self, Schedule::OnlineOnly) && !matches!(self, Schedule::Constant { ratio } if ratio.num == 0)
+        !matches!(self, Schedule::OnlineOnly)
+            && !matches!(self, Schedule::Constant { ratio } if ratio.num == 0)
     }
     pub fn uses_online(&self) -> bool {
-        !matches!(self, Schedule::OfflineOnly) && !matches!(self, Schedule::Constant { ratio } if ratio.num == ratio.den)
+        !matches!(self, Schedule::OfflineOnly)
+            && !matches!(self, Schedule::Constant { ratio } if ratio.num == ratio.den)
     }
 }
 

@@ -12,8 +12,8 @@
 //! before the writer overwrites them.
 
 use crate::gather::{SamplerCore, Ticket};
-use crate::ring::{ring_item, RingItem};
 use crate::priority::{leaf_value, PriorityStats, Selector, SumTree, MIN_PRIORITY};
+use crate::ring::{ring_item, RingItem};
 use crate::rng::{derive_seed, Rng};
 use crate::sampler::SampleError;
 use crate::select::EpisodeSpan;
@@ -119,10 +119,27 @@ impl Picker {
                 Selector::Lifo => OnlineKind::Lifo,
                 Selector::Uniform => return None,
             };
-            let tree = matches!(kind, OnlineKind::Prioritized { .. }).then(|| SumTree::new(ring.capacity() as usize, 0.0));
-            Some(OnlineSide { kind, sel: sel.online, max_p: 1.0, tree, live: 0, unserved: BTreeSet::new(), seen: 0, evict_to: 0, pending: Vec::new(), chain: Vec::with_capacity(64) })
+            let tree = matches!(kind, OnlineKind::Prioritized { .. })
+                .then(|| SumTree::new(ring.capacity() as usize, 0.0));
+            Some(OnlineSide {
+                kind,
+                sel: sel.online,
+                max_p: 1.0,
+                tree,
+                live: 0,
+                unserved: BTreeSet::new(),
+                seen: 0,
+                evict_to: 0,
+                pending: Vec::new(),
+                chain: Vec::with_capacity(64),
+            })
         });
-        let mut p = Picker { offline, online, seed: derive_seed(core.config().seed, "picks"), stats: PriorityStats::default() };
+        let mut p = Picker {
+            offline,
+            online,
+            seed: derive_seed(core.config().seed, "picks"),
+            stats: PriorityStats::default(),
+        };
         p.refresh_stats();
         p
     }
@@ -137,8 +154,13 @@ impl Picker {
     }
 
     fn refresh_stats(&mut self) {
-        let off = self.offline.as_ref().map_or(0, |o| o.trees.iter().map(SumTree::bytes).sum::<usize>() + o.by_archive.iter().map(|v| v.len() * 16).sum::<usize>());
-        let on = self.online.as_ref().map_or(0, |o| o.tree.as_ref().map_or(0, SumTree::bytes) + o.unserved.len() * 16 + o.pending.len() * 8);
+        let off = self.offline.as_ref().map_or(0, |o| {
+            o.trees.iter().map(SumTree::bytes).sum::<usize>()
+                + o.by_archive.iter().map(|v| v.len() * 16).sum::<usize>()
+        });
+        let on = self.online.as_ref().map_or(0, |o| {
+            o.tree.as_ref().map_or(0, SumTree::bytes) + o.unserved.len() * 16 + o.pending.len() * 8
+        });
         self.stats.bytes = (off + on) as u64;
         self.stats.max_offline = self.offline.as_ref().map_or(0.0, |o| o.max_p);
         self.stats.max_online = self.online.as_ref().map_or(0.0, |o| o.max_p);
@@ -148,7 +170,13 @@ impl Picker {
     /// batch's `source` and `key` arrays give them, `priorities[i]` the new
     /// priority (e.g. |TD error|). Dropped updates are counted in
     /// [`PriorityStats`]. Returns how many were applied.
-    pub fn update(&mut self, core: &SamplerCore, sources: &[i32], keys: &[i64], priorities: &[f32]) -> u64 {
+    pub fn update(
+        &mut self,
+        core: &SamplerCore,
+        sources: &[i32],
+        keys: &[i64],
+        priorities: &[f32],
+    ) -> u64 {
         let mut applied = 0;
         for ((&s, &k), &p) in sources.iter().zip(keys).zip(priorities) {
             if !(p.is_finite() && p >= 0.0) {
@@ -172,7 +200,13 @@ impl Picker {
     }
 
     /// Err(true): stale; Err(false): unknown.
-    fn update_offline(&mut self, core: &SamplerCore, archive: usize, key: i64, p: f32) -> Result<(), bool> {
+    fn update_offline(
+        &mut self,
+        core: &SamplerCore,
+        archive: usize,
+        key: i64,
+        p: f32,
+    ) -> Result<(), bool> {
         let o = self.offline.as_mut().ok_or(false)?;
         let t = u64::try_from(key).map_err(|_| false)?;
         let eps = o.by_archive.get(archive).ok_or(false)?;
@@ -286,13 +320,21 @@ impl Picker {
     /// Picks the non-uniform sides' items of the batch `t` (its quota and
     /// stream positions set). Takes nothing when it fails; a side that has
     /// too few items yet is [`SampleError::Waiting`].
-    pub(crate) fn pick(&mut self, core: &SamplerCore, t: &Ticket) -> Result<Option<Picks>, SampleError> {
+    pub(crate) fn pick(
+        &mut self,
+        core: &SamplerCore,
+        t: &Ticket,
+    ) -> Result<Option<Picks>, SampleError> {
         let weighted = core.config().selectors.weighted();
         if self.offline.is_none() && self.online.is_none() && !weighted {
             return Ok(None);
         }
         let b = t.items();
-        let mut picks = Picks { prob: if weighted { vec![f32::NAN; b] } else { Vec::new() }, weight: if weighted { vec![f32::NAN; b] } else { Vec::new() }, ..Picks::default() };
+        let mut picks = Picks {
+            prob: if weighted { vec![f32::NAN; b] } else { Vec::new() },
+            weight: if weighted { vec![f32::NAN; b] } else { Vec::new() },
+            ..Picks::default()
+        };
         // Raw IS weights of prioritized items; 1 for the others.
         let mut raw = vec![1.0f64; b];
         let mut plain = false;
@@ -302,7 +344,8 @@ impl Picker {
                     let beta = f64::from(o.sel.beta_at(t.index));
                     // Each item's source and point, then every source's
                     // descents at once (find_many), then the items.
-                    let (mut ks, mut us) = (Vec::with_capacity(t.offline), Vec::with_capacity(t.offline));
+                    let (mut ks, mut us) =
+                        (Vec::with_capacity(t.offline), Vec::with_capacity(t.offline));
                     for i in 0..t.offline {
                         let mut rng = pick_rng(self.seed, 2 * (t.offline_base + i as u64));
                         let k = core.pick_source(rng.unit());
@@ -322,7 +365,9 @@ impl Picker {
                             group.iter().zip(got).for_each(|(&i, v)| vs[i] = v);
                         }
                     }
-                    for (i, (r, p)) in raw.iter_mut().zip(picks.prob.iter_mut()).enumerate().take(t.offline) {
+                    for (i, (r, p)) in
+                        raw.iter_mut().zip(picks.prob.iter_mut()).enumerate().take(t.offline)
+                    {
                         let (a, step, span, prob, rel) = core.resolve_pick(&o.trees, ks[i], vs[i]);
                         picks.offline.push((a, step, span));
                         *p = prob as f32;
@@ -345,7 +390,12 @@ impl Picker {
                         let cap = tree.len() as u64;
                         let beta = f64::from(o.sel.beta_at(t.index));
                         let total = tree.total();
-                        let us: Vec<f64> = (0..t.online).map(|j| pick_rng(self.seed, 2 * (t.online_base + j as u64) + 1).unit() * total).collect();
+                        let us: Vec<f64> = (0..t.online)
+                            .map(|j| {
+                                pick_rng(self.seed, 2 * (t.online_base + j as u64) + 1).unit()
+                                    * total
+                            })
+                            .collect();
                         let mut slots = vec![0usize; t.online];
                         tree.find_many(&us, &mut slots);
                         for (j, &slot) in slots.iter().enumerate() {
@@ -364,7 +414,11 @@ impl Picker {
                             return Err(SampleError::Waiting(format!("{order}: {} complete online items not yet served; the batch needs {}", o.unserved.len(), t.online)));
                         }
                         for _ in 0..t.online {
-                            let s = if o.kind == OnlineKind::Fifo { o.unserved.pop_first() } else { o.unserved.pop_last() };
+                            let s = if o.kind == OnlineKind::Fifo {
+                                o.unserved.pop_first()
+                            } else {
+                                o.unserved.pop_last()
+                            };
                             picks.online.push(s.expect("counted above"));
                         }
                         plain = true;
@@ -374,7 +428,11 @@ impl Picker {
             }
         }
         if weighted {
-            let max = raw.iter().copied().fold(if plain { 1.0 } else { 0.0 }, f64::max).max(f64::MIN_POSITIVE);
+            let max = raw
+                .iter()
+                .copied()
+                .fold(if plain { 1.0 } else { 0.0 }, f64::max)
+                .max(f64::MIN_POSITIVE);
             picks.uniform_weight = (1.0 / max) as f32;
             for (i, w) in raw.iter().enumerate() {
                 if !picks.prob[i].is_nan() {
@@ -479,10 +537,19 @@ impl Picker {
     /// leaves, the pending and unserved ring steps (u64), a CRC32C of all
     /// of it.
     pub(crate) fn save(&self, core: &SamplerCore) -> Vec<u8> {
-        let ids: Vec<String> = core.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default();
+        let ids: Vec<String> = core
+            .offline()
+            .map(|o| o.archives.iter().map(|a| a.id().to_string()).collect())
+            .unwrap_or_default();
         let header = SavedHeader {
             offline: self.offline.as_ref().map(|o| {
-                let sources = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
+                let sources = core
+                    .item_sources()
+                    .zip(&o.trees)
+                    .map(|((a, _, eps), t)| {
+                        (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))
+                    })
+                    .collect();
                 (o.alpha, o.max_p, sources)
             }),
             online: self.online.as_ref().zip(core.online()).map(|(o, ring)| SavedRing {
@@ -504,7 +571,9 @@ impl Picker {
         out.extend_from_slice(&PRIORITY_MAGIC);
         out.extend_from_slice(&(json.len() as u32).to_le_bytes());
         out.extend_from_slice(&json);
-        let leaves = |out: &mut Vec<u8>, t: &SumTree| t.leaves().iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()));
+        let leaves = |out: &mut Vec<u8>, t: &SumTree| {
+            t.leaves().iter().for_each(|v| out.extend_from_slice(&v.to_le_bytes()))
+        };
         if let Some(o) = &self.offline {
             o.trees.iter().for_each(|t| leaves(&mut out, t));
         }
@@ -512,7 +581,10 @@ impl Picker {
             if let Some(t) = &o.tree {
                 leaves(&mut out, t);
             }
-            o.pending.iter().chain(o.unserved.iter()).for_each(|s| out.extend_from_slice(&s.to_le_bytes()));
+            o.pending
+                .iter()
+                .chain(o.unserved.iter())
+                .for_each(|s| out.extend_from_slice(&s.to_le_bytes()));
         }
         let crc = crc32c::crc32c(&out);
         out.extend_from_slice(&crc.to_le_bytes());
@@ -524,7 +596,11 @@ impl Picker {
     /// is restored only onto the same live ring (same file and capacity,
     /// not behind what was saved); otherwise it starts over, empty, new
     /// items entering at the initial priority (the report says why).
-    pub(crate) fn restore(&mut self, core: &SamplerCore, b: &[u8]) -> Result<RestoreReport, PriorityStateError> {
+    pub(crate) fn restore(
+        &mut self,
+        core: &SamplerCore,
+        b: &[u8],
+    ) -> Result<RestoreReport, PriorityStateError> {
         if b.len() < 16 || b[..8] != PRIORITY_MAGIC {
             return Err(PriorityStateError::NotPriorityState);
         }
@@ -533,7 +609,9 @@ impl Picker {
             return Err(PriorityStateError::Damaged("its checksum does not match"));
         }
         let hl = u32::from_le_bytes(body[8..12].try_into().expect("4 bytes")) as usize;
-        let json = body.get(12..12 + hl).ok_or(PriorityStateError::Damaged("the header runs past the end"))?;
+        let json = body
+            .get(12..12 + hl)
+            .ok_or(PriorityStateError::Damaged("the header runs past the end"))?;
         let h: SavedHeader = serde_json::from_slice(json).map_err(PriorityStateError::Header)?;
         let mut rest = &body[12 + hl..];
         let mut take = |n: usize| -> Result<&[u8], PriorityStateError> {
@@ -544,19 +622,35 @@ impl Picker {
             rest = r;
             Ok(a)
         };
-        let f32s = |x: &[u8]| -> Vec<f32> { x.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect() };
-        let u64s = |x: &[u8]| -> Vec<u64> { x.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes"))).collect() };
+        let f32s = |x: &[u8]| -> Vec<f32> {
+            x.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect()
+        };
+        let u64s = |x: &[u8]| -> Vec<u64> {
+            x.chunks_exact(8).map(|c| u64::from_le_bytes(c.try_into().expect("8 bytes"))).collect()
+        };
         // Offline: the same sources, or an error.
-        let ids: Vec<String> = core.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default();
+        let ids: Vec<String> = core
+            .offline()
+            .map(|o| o.archives.iter().map(|a| a.id().to_string()).collect())
+            .unwrap_or_default();
         let mut new_trees = Vec::new();
         let mut offline_items = 0;
         match (&self.offline, &h.offline) {
             (None, None) => {}
             (Some(o), Some((alpha, _, sources))) => {
                 if *alpha != o.alpha {
-                    return Err(PriorityStateError::OtherStream(format!("saved with offline alpha {alpha}; this stream's is {}", o.alpha)));
+                    return Err(PriorityStateError::OtherStream(format!(
+                        "saved with offline alpha {alpha}; this stream's is {}",
+                        o.alpha
+                    )));
                 }
-                let ours: Vec<SavedSource> = core.item_sources().zip(&o.trees).map(|((a, _, eps), t)| (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))).collect();
+                let ours: Vec<SavedSource> = core
+                    .item_sources()
+                    .zip(&o.trees)
+                    .map(|((a, _, eps), t)| {
+                        (ids[a].clone(), t.len() as u64, spans_digest(&ids[a], eps))
+                    })
+                    .collect();
                 if &ours != sources {
                     return Err(PriorityStateError::OtherStream(format!(
                         "saved for another offline selection ({} sources, first {:?}); this stream has {} (first {:?})",
@@ -569,7 +663,9 @@ impl Picker {
                 for (_, n, _) in sources {
                     let v = f32s(take(*n as usize * 4)?);
                     if v.iter().any(|x| !(x.is_finite() && *x > 0.0)) {
-                        return Err(PriorityStateError::Damaged("an offline priority is not a positive number"));
+                        return Err(PriorityStateError::Damaged(
+                            "an offline priority is not a positive number",
+                        ));
                     }
                     offline_items += v.len() as u64;
                     let mut t = SumTree::new(v.len(), 0.0);
@@ -577,8 +673,16 @@ impl Picker {
                     new_trees.push(t);
                 }
             }
-            (Some(_), None) => return Err(PriorityStateError::OtherStream("saved by a stream whose offline side was not prioritized".into())),
-            (None, Some(_)) => return Err(PriorityStateError::OtherStream("saved by a stream with a prioritized offline side; this one's is not".into())),
+            (Some(_), None) => {
+                return Err(PriorityStateError::OtherStream(
+                    "saved by a stream whose offline side was not prioritized".into(),
+                ))
+            }
+            (None, Some(_)) => {
+                return Err(PriorityStateError::OtherStream(
+                    "saved by a stream with a prioritized offline side; this one's is not".into(),
+                ))
+            }
         }
         // The ring side.
         let mut online = "none".to_string();
@@ -586,11 +690,18 @@ impl Picker {
         if let (Some(o), Some(r), Some(ring)) = (&self.online, &h.online, core.online()) {
             let committed = ring.committed();
             let why = if r.kind != kind_name(o.kind) {
-                Some(format!("saved as {}, this stream's ring side is {}", r.kind, kind_name(o.kind)))
+                Some(format!(
+                    "saved as {}, this stream's ring side is {}",
+                    r.kind,
+                    kind_name(o.kind)
+                ))
             } else if r.ring != ring.path() || r.capacity != ring.capacity() {
                 Some("saved for another ring".to_string())
             } else if r.seen > committed {
-                Some(format!("the ring holds {committed} steps, fewer than the {} saved (a new ring)", r.seen))
+                Some(format!(
+                    "the ring holds {committed} steps, fewer than the {} saved (a new ring)",
+                    r.seen
+                ))
             } else if matches!(o.kind, OnlineKind::Prioritized { alpha } if alpha != r.alpha) {
                 Some(format!("saved with online alpha {}", r.alpha))
             } else {
@@ -600,7 +711,9 @@ impl Picker {
                 (Some(_), true) => {
                     let v = f32s(take(r.capacity as usize * 4)?);
                     if v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
-                        return Err(PriorityStateError::Damaged("a ring priority is not a number >= 0"));
+                        return Err(PriorityStateError::Damaged(
+                            "a ring priority is not a number >= 0",
+                        ));
                     }
                     let mut t = SumTree::new(v.len(), 0.0);
                     t.set_all(&v);
@@ -613,7 +726,8 @@ impl Picker {
                 None => {
                     let pending = u64s(take(r.pending as usize * 8)?);
                     let unserved = u64s(take(r.unserved as usize * 8)?);
-                    new_online = Some((tree, r.max_p, r.seen, r.evict_to, r.live, pending, unserved));
+                    new_online =
+                        Some((tree, r.max_p, r.seen, r.evict_to, r.live, pending, unserved));
                     online = "restored".into();
                 }
             }
@@ -623,11 +737,14 @@ impl Picker {
             o.trees = new_trees;
             o.max_p = h.offline.as_ref().map_or(o.max_p, |x| x.1);
         }
-        if let (Some(o), Some((tree, max_p, seen, evict_to, live, pending, unserved))) = (self.online.as_mut(), new_online) {
+        if let (Some(o), Some((tree, max_p, seen, evict_to, live, pending, unserved))) =
+            (self.online.as_mut(), new_online)
+        {
             if tree.is_some() {
                 o.tree = tree;
             }
-            (o.max_p, o.seen, o.evict_to, o.live, o.pending) = (max_p, seen, evict_to, live, pending);
+            (o.max_p, o.seen, o.evict_to, o.live, o.pending) =
+                (max_p, seen, evict_to, live, pending);
             o.unserved = unserved.into_iter().collect();
         }
         self.stats = PriorityStats { bytes: 0, ..h.stats };

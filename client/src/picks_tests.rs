@@ -42,7 +42,13 @@ fn prioritized_frequencies_follow_p_to_the_alpha() {
     let a = make_archive(dir.path(), "a", 0, &[(41, EpisodeEnd::Terminal)]);
     let alpha = 0.7;
     let sel = Selectors { offline: per(alpha, 0.4), online: Selector::Uniform };
-    let mut s = Sampler::new(config(200, Schedule::OfflineOnly, sel, 5), &small_schema(), Some(offline_set(&[a])), None).unwrap();
+    let mut s = Sampler::new(
+        config(200, Schedule::OfflineOnly, sel, 5),
+        &small_schema(),
+        Some(offline_set(&[a])),
+        None,
+    )
+    .unwrap();
     let keys: Vec<i64> = (0..40).collect();
     let prios: Vec<f32> = keys.iter().map(|&t| prio(t)).collect();
     assert_eq!(s.update_priorities(&[1; 40], &keys, &prios), 40);
@@ -74,8 +80,22 @@ fn importance_weights_match_a_hand_computation() {
     let dir = tempfile::tempdir().unwrap();
     // Five steps: items t = 0..4 with priorities 1, 2, 3, 4.
     let a = make_archive(dir.path(), "a", 0, &[(5, EpisodeEnd::Truncated)]);
-    let sel = Selectors { offline: Selector::Prioritized { alpha: 1.0, beta: 0.5, beta_final: Some(1.0), beta_batches: 10 }, online: Selector::Uniform };
-    let mut s = Sampler::new(config(8, Schedule::OfflineOnly, sel, 1), &small_schema(), Some(offline_set(&[a])), None).unwrap();
+    let sel = Selectors {
+        offline: Selector::Prioritized {
+            alpha: 1.0,
+            beta: 0.5,
+            beta_final: Some(1.0),
+            beta_batches: 10,
+        },
+        online: Selector::Uniform,
+    };
+    let mut s = Sampler::new(
+        config(8, Schedule::OfflineOnly, sel, 1),
+        &small_schema(),
+        Some(offline_set(&[a])),
+        None,
+    )
+    .unwrap();
     s.update_priorities(&[1; 4], &[0, 1, 2, 3], &[1.0, 2.0, 3.0, 4.0]);
     let mut buf = BatchBuf::for_layout(s.layout());
     for index in 0..15u64 {
@@ -87,13 +107,29 @@ fn importance_weights_match_a_hand_computation() {
         let raw: Vec<f64> = k.iter().map(|&t| (4.0 * (t + 1) as f64 / 10.0).powf(-beta)).collect();
         let max = raw.iter().copied().fold(0.0, f64::max);
         for i in 0..8 {
-            assert!((f64::from(p[i]) - (k[i] + 1) as f64 / 10.0).abs() < 1e-6, "prob of key {}: {}", k[i], p[i]);
-            assert!((f64::from(w[i]) - raw[i] / max).abs() < 1e-5, "batch {index} item {i}: weight {} vs {}", w[i], raw[i] / max);
+            assert!(
+                (f64::from(p[i]) - (k[i] + 1) as f64 / 10.0).abs() < 1e-6,
+                "prob of key {}: {}",
+                k[i],
+                p[i]
+            );
+            assert!(
+                (f64::from(w[i]) - raw[i] / max).abs() < 1e-5,
+                "batch {index} item {i}: weight {} vs {}",
+                w[i],
+                raw[i] / max
+            );
         }
         assert!(w.contains(&1.0));
     }
     // Uniform streams carry no weights.
-    let plain = Sampler::new(config(8, Schedule::OfflineOnly, Selectors::uniform(), 1), &small_schema(), Some(offline_set(&[make_archive(dir.path(), "b", 9, &[(5, EpisodeEnd::Truncated)])])), None).unwrap();
+    let plain = Sampler::new(
+        config(8, Schedule::OfflineOnly, Selectors::uniform(), 1),
+        &small_schema(),
+        Some(offline_set(&[make_archive(dir.path(), "b", 9, &[(5, EpisodeEnd::Truncated)])])),
+        None,
+    )
+    .unwrap();
     assert!(plain.layout().array("weight").is_none());
 }
 
@@ -105,7 +141,13 @@ fn ring_updates_change_frequencies_and_stale_keys_are_dropped() {
     // Eleven steps: ten one-step items, keys 0..10.
     w.append(1, &episode(&schema, 1, 11, EpisodeEnd::Truncated).as_steps()).unwrap();
     let sel = Selectors { offline: Selector::Uniform, online: per(1.0, 0.4) };
-    let mut s = Sampler::new(config(100, Schedule::OnlineOnly, sel, 3), &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
+    let mut s = Sampler::new(
+        config(100, Schedule::OnlineOnly, sel, 3),
+        &schema,
+        None,
+        Some(RingReader::open(w.path()).unwrap()),
+    )
+    .unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     s.sample(&mut buf).unwrap();
     // Key 3 to priority 9: with alpha 1, P(3) = 9 / (9 + 9 * 1).
@@ -129,7 +171,8 @@ fn ring_updates_change_frequencies_and_stale_keys_are_dropped() {
     let b = s.sample(&mut buf).unwrap();
     let (_, k) = keys_of(&b);
     let (p, _) = b.array::<f32>("prob").unwrap();
-    let p12 = k.iter().zip(p).find(|(&t, _)| t == 12).map(|(_, &p)| p).expect("the new item is drawn");
+    let p12 =
+        k.iter().zip(p).find(|(&t, _)| t == 12).map(|(_, &p)| p).expect("the new item is drawn");
     assert!((p12 - 9.0 / 36.0).abs() < 1e-6, "{p12}");
     // The ring wraps: key 3 is gone.
     for e in 3..8 {
@@ -138,9 +181,19 @@ fn ring_updates_change_frequencies_and_stale_keys_are_dropped() {
     let b = s.sample(&mut buf).unwrap();
     assert!(keys_of(&b).1.iter().all(|&t| t >= 114 - 64));
     let before = s.priority_stats();
-    assert_eq!(s.update_priorities(&[0, 0, 0, 5, -1, 0], &[3, 110, 1000, 3, 3, 111], &[1.0, 2.0, 1.0, 1.0, 1.0, f32::NAN]), 1);
+    assert_eq!(
+        s.update_priorities(
+            &[0, 0, 0, 5, -1, 0],
+            &[3, 110, 1000, 3, 3, 111],
+            &[1.0, 2.0, 1.0, 1.0, 1.0, f32::NAN]
+        ),
+        1
+    );
     let st = s.priority_stats();
-    assert_eq!((st.stale - before.stale, st.unknown - before.unknown, st.invalid - before.invalid), (2, 2, 1));
+    assert_eq!(
+        (st.stale - before.stale, st.unknown - before.unknown, st.invalid - before.invalid),
+        (2, 2, 1)
+    );
     assert!(st.bytes >= 64 * 4);
 }
 
@@ -150,8 +203,14 @@ fn fifo_and_lifo_serve_each_item_once_in_order_across_the_wrap() {
     for sel in [Selector::Fifo, Selector::Lifo] {
         let shm = tempfile::tempdir_in("/dev/shm").unwrap();
         let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 32).unwrap();
-        let cfg = config(4, Schedule::OnlineOnly, Selectors { offline: Selector::Uniform, online: sel }, 0);
-        let mut s = Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
+        let cfg = config(
+            4,
+            Schedule::OnlineOnly,
+            Selectors { offline: Selector::Uniform, online: sel },
+            0,
+        );
+        let mut s =
+            Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         assert!(matches!(s.sample(&mut buf), Err(SampleError::Waiting(_))));
         let mut served: Vec<i64> = Vec::new();
@@ -164,13 +223,18 @@ fn fifo_and_lifo_serve_each_item_once_in_order_across_the_wrap() {
         // Episode 1: steps 0..20, items 0..19 (step 19 ends it).
         w.append(1, &episode(&schema, 1, 20, EpisodeEnd::Truncated).as_steps()).unwrap();
         take(&mut s, &mut served, 4);
-        let want: Vec<i64> = if sel == Selector::Fifo { (0..16).collect() } else { (3..19).rev().collect() };
+        let want: Vec<i64> =
+            if sel == Selector::Fifo { (0..16).collect() } else { (3..19).rev().collect() };
         assert_eq!(served, want, "{sel}");
         // Episode 2: steps 20..40; the ring (32 slots) wraps.
         w.append(2, &episode(&schema, 2, 20, EpisodeEnd::Truncated).as_steps()).unwrap();
         served.clear();
         take(&mut s, &mut served, 2);
-        let want: Vec<i64> = if sel == Selector::Fifo { vec![16, 17, 18, 20, 21, 22, 23, 24] } else { (31..39).rev().collect() };
+        let want: Vec<i64> = if sel == Selector::Fifo {
+            vec![16, 17, 18, 20, 21, 22, 23, 24]
+        } else {
+            (31..39).rev().collect()
+        };
         assert_eq!(served, want, "{sel} after the wrap");
         // Episode 3 overwrites what was not served.
         w.append(3, &episode(&schema, 3, 20, EpisodeEnd::Truncated).as_steps()).unwrap();
@@ -196,13 +260,21 @@ fn every_selector_pair_takes_the_exact_quota() {
     let shm = tempfile::tempdir_in("/dev/shm").unwrap();
     let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 2000).unwrap();
     for e in 0..50u64 {
-        w.append(5000 + e, &episode(&schema, 5000 + e, 20, EpisodeEnd::Truncated).as_steps()).unwrap();
+        w.append(5000 + e, &episode(&schema, 5000 + e, 20, EpisodeEnd::Truncated).as_steps())
+            .unwrap();
     }
     let ratio = "3/8".parse().unwrap();
     for off in [Selector::Uniform, per(0.6, 0.4)] {
         for on in [Selector::Uniform, per(0.6, 0.4), Selector::Fifo, Selector::Lifo] {
-            let cfg = config(64, Schedule::Constant { ratio }, Selectors { offline: off, online: on }, 2);
-            let mut s = Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), Some(RingReader::open(w.path()).unwrap())).unwrap();
+            let cfg =
+                config(64, Schedule::Constant { ratio }, Selectors { offline: off, online: on }, 2);
+            let mut s = Sampler::new(
+                cfg,
+                &schema,
+                Some(offline_set(std::slice::from_ref(&a))),
+                Some(RingReader::open(w.path()).unwrap()),
+            )
+            .unwrap();
             let mut buf = BatchBuf::for_layout(s.layout());
             for _ in 0..20 {
                 let b = s.sample(&mut buf).unwrap();
@@ -241,18 +313,32 @@ fn prioritized_streams_are_reproducible_with_updates() {
         let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 100).unwrap();
         w.append(900, &episode(&schema, 900, 12, EpisodeEnd::Truncated).as_steps()).unwrap();
         let sel = Selectors::both(per(0.6, 0.4));
-        let cfg = SamplerConfig { batch_size: 32, item: ItemSpec::nstep(3, 0.9), schedule: Schedule::Constant { ratio: crate::mix::Ratio::HALF }, seed: 7, selectors: sel };
-        let mut s = Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), Some(RingReader::open(w.path()).unwrap())).unwrap();
+        let cfg = SamplerConfig {
+            batch_size: 32,
+            item: ItemSpec::nstep(3, 0.9),
+            schedule: Schedule::Constant { ratio: crate::mix::Ratio::HALF },
+            seed: 7,
+            selectors: sel,
+        };
+        let mut s = Sampler::new(
+            cfg,
+            &schema,
+            Some(offline_set(std::slice::from_ref(&a))),
+            Some(RingReader::open(w.path()).unwrap()),
+        )
+        .unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut out = Vec::new();
         for k in 0..30u64 {
             let b = s.sample(&mut buf).unwrap();
             let (src, keys) = keys_of(&b);
-            let p: Vec<f32> = keys.iter().map(|&t| ((t as u64 * 31 + k * salt) % 17) as f32 + 0.5).collect();
+            let p: Vec<f32> =
+                keys.iter().map(|&t| ((t as u64 * 31 + k * salt) % 17) as f32 + 0.5).collect();
             out.push(buf.as_bytes().to_vec());
             s.update_priorities(&src, &keys, &p);
             if k % 5 == 4 {
-                w.append(901 + k, &episode(&schema, 901 + k, 15, EpisodeEnd::Truncated).as_steps()).unwrap();
+                w.append(901 + k, &episode(&schema, 901 + k, 15, EpisodeEnd::Truncated).as_steps())
+                    .unwrap();
             }
         }
         out
@@ -278,8 +364,20 @@ fn priority_state_saves_restores_and_refuses_damage() {
     w.append(900, &episode(&schema, 900, 30, EpisodeEnd::Truncated).as_steps()).unwrap();
     let sel = Selectors::both(per(0.6, 0.4));
     let make = |arc: &std::sync::Arc<crate::archive::Archive>, ring: &std::path::Path| {
-        let cfg = SamplerConfig { batch_size: 16, item: ItemSpec::nstep(2, 0.9), schedule: Schedule::Constant { ratio: crate::mix::Ratio::HALF }, seed: 4, selectors: sel };
-        Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(arc))), Some(RingReader::open(ring).unwrap())).unwrap()
+        let cfg = SamplerConfig {
+            batch_size: 16,
+            item: ItemSpec::nstep(2, 0.9),
+            schedule: Schedule::Constant { ratio: crate::mix::Ratio::HALF },
+            seed: 4,
+            selectors: sel,
+        };
+        Sampler::new(
+            cfg,
+            &schema,
+            Some(offline_set(std::slice::from_ref(arc))),
+            Some(RingReader::open(ring).unwrap()),
+        )
+        .unwrap()
     };
     let mut s = make(&a, w.path());
     let mut buf = BatchBuf::for_layout(s.layout());
@@ -306,7 +404,13 @@ fn priority_state_saves_restores_and_refuses_damage() {
     let (k1, p1) = (keys_of(&b1).1, b1.array::<f32>("prob").unwrap().0.to_vec());
     let b2 = r.sample(&mut buf2).unwrap();
     let (k2, p2) = (keys_of(&b2).1, b2.array::<f32>("prob").unwrap().0.to_vec());
-    let prob_of = |keys: &[i64], probs: &[f32], want: i64, offline: bool| keys.iter().zip(probs).enumerate().find(|(i, (k, _))| **k == want && ((*i < 8) == offline)).map(|(_, (_, p))| *p);
+    let prob_of = |keys: &[i64], probs: &[f32], want: i64, offline: bool| {
+        keys.iter()
+            .zip(probs)
+            .enumerate()
+            .find(|(i, (k, _))| **k == want && ((*i < 8) == offline))
+            .map(|(_, (_, p))| *p)
+    };
     for (i, &k) in k2.iter().enumerate() {
         if let Some(p) = prob_of(&k1, &p1, k, i < 8) {
             assert!((p - p2[i]).abs() < 1e-6, "key {k}: {p} vs {}", p2[i]);
@@ -316,7 +420,11 @@ fn priority_state_saves_restores_and_refuses_damage() {
     let good = std::fs::read(&path).unwrap();
     let mut flipped = good.clone();
     flipped[good.len() / 2] ^= 0x40;
-    let cases: Vec<(Vec<u8>, &str)> = vec![(flipped, "checksum"), (good[..good.len() - 9].to_vec(), "checksum"), (b"hello".to_vec(), "magic")];
+    let cases: Vec<(Vec<u8>, &str)> = vec![
+        (flipped, "checksum"),
+        (good[..good.len() - 9].to_vec(), "checksum"),
+        (b"hello".to_vec(), "magic"),
+    ];
     for (bytes, want) in cases {
         std::fs::write(dir.path().join("bad.bin"), &bytes).unwrap();
         let mut t = make(&a, w.path());
@@ -325,7 +433,11 @@ fn priority_state_saves_restores_and_refuses_damage() {
         assert!(e.contains(want) && e.contains("bad.bin"), "{e}");
         assert_eq!(t.priority_stats(), before, "a failed restore changes nothing");
     }
-    assert!(make(&a, w.path()).restore_priorities(&dir.path().join("none.bin")).unwrap_err().to_string().contains("none.bin"));
+    assert!(make(&a, w.path())
+        .restore_priorities(&dir.path().join("none.bin"))
+        .unwrap_err()
+        .to_string()
+        .contains("none.bin"));
     // Another offline selection: refused.
     let e = make(&other, w.path()).restore_priorities(&path).unwrap_err().to_string();
     assert!(e.contains("another offline selection"), "{e}");

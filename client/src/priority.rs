@@ -12,9 +12,9 @@
 //! Block sums are recomputed from their leaves on every update (no drift),
 //! so a tree's state depends only on the sequence of updates.
 
-use thiserror::Error;
 use serde::{Deserialize, Serialize};
 use std::fmt;
+use thiserror::Error;
 
 /// Priorities below this count as this, so every item stays reachable.
 pub const MIN_PRIORITY: f32 = 1e-6;
@@ -45,7 +45,8 @@ pub enum Selector {
 
 impl Selector {
     /// Schaul et al.'s proportional variant: α = 0.6, β = 0.4.
-    pub const PRIORITIZED: Selector = Selector::Prioritized { alpha: 0.6, beta: 0.4, beta_final: None, beta_batches: 0 };
+    pub const PRIORITIZED: Selector =
+        Selector::Prioritized { alpha: 0.6, beta: 0.4, beta_final: None, beta_batches: 0 };
 
     pub fn is_prioritized(&self) -> bool {
         matches!(self, Selector::Prioritized { .. })
@@ -68,12 +69,22 @@ impl Selector {
     pub fn validate(&self) -> Result<(), SelectorError> {
         if let Selector::Prioritized { alpha, beta, beta_final, .. } = *self {
             if !(alpha.is_finite() && (0.0..=10.0).contains(&alpha)) {
-                return Err(SelectorError::OutOfRange { name: "alpha", value: alpha, min: 0.0, max: 10.0 });
+                return Err(SelectorError::OutOfRange {
+                    name: "alpha",
+                    value: alpha,
+                    min: 0.0,
+                    max: 10.0,
+                });
             }
             for (name, b) in [("beta", Some(beta)), ("beta_final", beta_final)] {
                 if let Some(b) = b {
                     if !(b.is_finite() && (0.0..=1.0).contains(&b)) {
-                        return Err(SelectorError::OutOfRange { name, value: b, min: 0.0, max: 1.0 });
+                        return Err(SelectorError::OutOfRange {
+                            name,
+                            value: b,
+                            min: 0.0,
+                            max: 1.0,
+                        });
                     }
                 }
             }
@@ -92,7 +103,9 @@ pub enum SelectorError {
     NotKeyValue { text: String, pair: String },
     #[error("selector `{text}`: {key} = `{value}`: {reason}")]
     BadValue { text: String, key: String, value: String, reason: String },
-    #[error("selector `{text}`: unknown parameter `{key}` (alpha, beta, beta_final, beta_batches)")]
+    #[error(
+        "selector `{text}`: unknown parameter `{key}` (alpha, beta, beta_final, beta_batches)"
+    )]
     UnknownParameter { text: String, key: String },
     #[error("unknown selector `{name}` (uniform, prioritized[:alpha=..,beta=..], fifo, lifo)")]
     Unknown { name: String },
@@ -130,16 +143,33 @@ impl std::str::FromStr for Selector {
             "fifo" => Selector::Fifo,
             "lifo" => Selector::Lifo,
             "prioritized" | "per" => {
-                let Selector::Prioritized { mut alpha, mut beta, mut beta_final, mut beta_batches } = Selector::PRIORITIZED else { unreachable!() };
+                let Selector::Prioritized { mut alpha, mut beta, mut beta_final, mut beta_batches } =
+                    Selector::PRIORITIZED
+                else {
+                    unreachable!()
+                };
                 for kv in args.split(',').map(str::trim).filter(|x| !x.is_empty()) {
-                    let (k, v) = kv.split_once('=').ok_or_else(|| SelectorError::NotKeyValue { text: s.into(), pair: kv.into() })?;
-                    let bad = |e: &dyn fmt::Display| SelectorError::BadValue { text: s.into(), key: k.trim().into(), value: v.trim().into(), reason: e.to_string() };
+                    let (k, v) = kv.split_once('=').ok_or_else(|| SelectorError::NotKeyValue {
+                        text: s.into(),
+                        pair: kv.into(),
+                    })?;
+                    let bad = |e: &dyn fmt::Display| SelectorError::BadValue {
+                        text: s.into(),
+                        key: k.trim().into(),
+                        value: v.trim().into(),
+                        reason: e.to_string(),
+                    };
                     match k.trim() {
                         "alpha" => alpha = v.trim().parse().map_err(|e| bad(&e))?,
                         "beta" => beta = v.trim().parse().map_err(|e| bad(&e))?,
                         "beta_final" => beta_final = Some(v.trim().parse().map_err(|e| bad(&e))?),
                         "beta_batches" => beta_batches = v.trim().parse().map_err(|e| bad(&e))?,
-                        other => return Err(SelectorError::UnknownParameter { text: s.into(), key: other.into() }),
+                        other => {
+                            return Err(SelectorError::UnknownParameter {
+                                text: s.into(),
+                                key: other.into(),
+                            })
+                        }
                     }
                 }
                 Selector::Prioritized { alpha, beta, beta_final, beta_batches }
@@ -171,7 +201,8 @@ impl Selectors {
     /// The same selector on both sides (FIFO and LIFO apply to the ring
     /// only; the offline side then stays uniform).
     pub fn both(s: Selector) -> Selectors {
-        let offline = if matches!(s, Selector::Fifo | Selector::Lifo) { Selector::Uniform } else { s };
+        let offline =
+            if matches!(s, Selector::Fifo | Selector::Lifo) { Selector::Uniform } else { s };
         Selectors { offline, online: s }
     }
     /// Whether batches carry `weight` and `prob` arrays.
@@ -339,7 +370,11 @@ impl SumTree {
                 }
                 // The next level's pair, or the leaf block (wrapping_add:
                 // a hint, never dereferenced here).
-                let next = if *k < self.nb { self.nodes.as_ptr().wrapping_add(2 * *k) as *const u8 } else { self.leaves.as_ptr().wrapping_add((*k - self.nb) * BLOCK) as *const u8 };
+                let next = if *k < self.nb {
+                    self.nodes.as_ptr().wrapping_add(2 * *k) as *const u8
+                } else {
+                    self.leaves.as_ptr().wrapping_add((*k - self.nb) * BLOCK) as *const u8
+                };
                 crate::prefetch::prefetch(next);
             }
             k0 *= 2;
@@ -427,25 +462,45 @@ mod tests {
         for n in [1, 15, 16, 17, 1000, 123_457] {
             assert_eq!(SumTree::new(n, 1.0).bytes(), SumTree::bytes_for(n));
         }
-        assert!(SumTree::bytes_for(100_000_000) < 600 << 20, "1e8 items in {} bytes", SumTree::bytes_for(100_000_000));
+        assert!(
+            SumTree::bytes_for(100_000_000) < 600 << 20,
+            "1e8 items in {} bytes",
+            SumTree::bytes_for(100_000_000)
+        );
     }
 
     #[test]
     fn selectors_parse_and_validate() {
         assert_eq!("uniform".parse::<Selector>().unwrap(), Selector::Uniform);
         assert_eq!("per".parse::<Selector>().unwrap(), Selector::PRIORITIZED);
-        let s: Selector = "prioritized:alpha=0.7,beta=0.5,beta_final=1,beta_batches=10".parse().unwrap();
+        let s: Selector =
+            "prioritized:alpha=0.7,beta=0.5,beta_final=1,beta_batches=10".parse().unwrap();
         assert_eq!(s.beta_at(0), 0.5);
         assert_eq!(s.beta_at(5), 0.75);
         assert_eq!(s.beta_at(50), 1.0);
         assert_eq!(s.to_string().parse::<Selector>().unwrap(), s);
-        for bad in ["prioritized:alpha=nan", "prioritized:beta=2", "fifo:alpha=1", "median", "prioritized:gamma=1", "prioritized:alpha"] {
+        for bad in [
+            "prioritized:alpha=nan",
+            "prioritized:beta=2",
+            "fifo:alpha=1",
+            "median",
+            "prioritized:gamma=1",
+            "prioritized:alpha",
+        ] {
             assert!(bad.parse::<Selector>().is_err(), "{bad}");
         }
-        assert!(Selectors { offline: Selector::Fifo, online: Selector::Uniform }.validate().is_err());
+        assert!(Selectors { offline: Selector::Fifo, online: Selector::Uniform }
+            .validate()
+            .is_err());
         assert_eq!(Selectors::both(Selector::Lifo).offline, Selector::Uniform);
         let j = serde_json::to_string(&Selectors::both(Selector::PRIORITIZED)).unwrap();
-        assert_eq!(serde_json::from_str::<Selectors>(&j).unwrap(), Selectors::both(Selector::PRIORITIZED));
-        assert!(serde_json::from_str::<Selector>(r#"{"kind":"prioritized","alpha":1,"beta":1,"x":1}"#).is_err());
+        assert_eq!(
+            serde_json::from_str::<Selectors>(&j).unwrap(),
+            Selectors::both(Selector::PRIORITIZED)
+        );
+        assert!(serde_json::from_str::<Selector>(
+            r#"{"kind":"prioritized","alpha":1,"beta":1,"x":1}"#
+        )
+        .is_err());
     }
 }

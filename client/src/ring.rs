@@ -117,16 +117,31 @@ fn round_up(x: usize, a: usize) -> Option<usize> {
 }
 
 impl RingLayout {
-    pub fn new(schema: &Schema, capacity: u64, schema_json_len: usize) -> Result<RingLayout, LayoutError> {
+    pub fn new(
+        schema: &Schema,
+        capacity: u64,
+        schema_json_len: usize,
+    ) -> Result<RingLayout, LayoutError> {
         if capacity == 0 {
             return Err(LayoutError::ZeroCapacity);
         }
         let too_large = || LayoutError::TooLarge { capacity };
         let cap = usize::try_from(capacity).map_err(|_| too_large())?;
-        let header_len = round_up(H_SCHEMA.checked_add(schema_json_len).ok_or(LayoutError::SchemaTooLarge { bytes: schema_json_len })?, PAGE)
-            .ok_or(LayoutError::SchemaTooLarge { bytes: schema_json_len })?;
+        let header_len = round_up(
+            H_SCHEMA
+                .checked_add(schema_json_len)
+                .ok_or(LayoutError::SchemaTooLarge { bytes: schema_json_len })?,
+            PAGE,
+        )
+        .ok_or(LayoutError::SchemaTooLarge { bytes: schema_json_len })?;
         let meta_offset = header_len;
-        let mut off = round_up(meta_offset.checked_add(cap.checked_mul(META_LEN).ok_or_else(too_large)?).ok_or_else(too_large)?, PAGE).ok_or_else(too_large)?;
+        let mut off = round_up(
+            meta_offset
+                .checked_add(cap.checked_mul(META_LEN).ok_or_else(too_large)?)
+                .ok_or_else(too_large)?,
+            PAGE,
+        )
+        .ok_or_else(too_large)?;
         let cols = schema.columns();
         let mut column_offsets = Vec::new();
         let mut strides = Vec::new();
@@ -134,7 +149,8 @@ impl RingLayout {
             column_offsets.push(off);
             strides.push(f.stride());
             let bytes = cap.checked_mul(f.stride()).ok_or_else(too_large)?;
-            off = round_up(off.checked_add(bytes).ok_or_else(too_large)?, PAGE).ok_or_else(too_large)?;
+            off = round_up(off.checked_add(bytes).ok_or_else(too_large)?, PAGE)
+                .ok_or_else(too_large)?;
         }
         Ok(RingLayout {
             capacity,
@@ -146,7 +162,6 @@ impl RingLayout {
         })
     }
 }
-
 
 /// Shared read access to a mapped ring: the cursors, slot metadata and
 /// column data. Both the writer and readers use it.
@@ -223,25 +238,44 @@ impl RingWriter {
     /// full /dev/shm is an error now rather than a SIGBUS later.
     pub fn create(path: &Path, schema: &Schema, capacity: u64) -> Result<RingWriter, RingError> {
         schema.validate()?;
-        let json = serde_json::to_vec(schema).map_err(|e| RingError::Invalid { path: path.into(), what: e.to_string() })?;
-        let layout = RingLayout::new(schema, capacity, json.len()).map_err(|e| RingError::Invalid { path: path.into(), what: e.to_string() })?;
+        let json = serde_json::to_vec(schema)
+            .map_err(|e| RingError::Invalid { path: path.into(), what: e.to_string() })?;
+        let layout = RingLayout::new(schema, capacity, json.len())
+            .map_err(|e| RingError::Invalid { path: path.into(), what: e.to_string() })?;
         let io = |e| RingError::Io { path: path.into(), source: e };
         if let Some(avail) = path.parent().and_then(shm_available) {
             if avail < layout.total_len as u64 {
-                return Err(RingError::NoSpace { path: path.into(), needed: layout.total_len as u64, available: avail });
+                return Err(RingError::NoSpace {
+                    path: path.into(),
+                    needed: layout.total_len as u64,
+                    available: avail,
+                });
             }
         }
-        let file = OpenOptions::new().read(true).write(true).create_new(true).mode(0o600).open(path).map_err(io)?;
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create_new(true)
+            .mode(0o600)
+            .open(path)
+            .map_err(io)?;
         let cleanup = |e: RingError| {
             let _ = std::fs::remove_file(path);
             e
         };
-        file.set_permissions(std::fs::Permissions::from_mode(0o600)).map_err(io).map_err(cleanup)?;
+        file.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .map_err(io)
+            .map_err(cleanup)?;
         // SAFETY: valid fd; offsets in range.
-        let rc = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, layout.total_len as libc::off_t) };
+        let rc =
+            unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, layout.total_len as libc::off_t) };
         if rc != 0 {
             let e = if rc == libc::ENOSPC {
-                RingError::NoSpace { path: path.into(), needed: layout.total_len as u64, available: path.parent().and_then(shm_available).unwrap_or(0) }
+                RingError::NoSpace {
+                    path: path.into(),
+                    needed: layout.total_len as u64,
+                    available: path.parent().and_then(shm_available).unwrap_or(0),
+                }
             } else {
                 io(std::io::Error::from_raw_os_error(rc))
             };
@@ -273,7 +307,8 @@ impl RingWriter {
         // The ready word last: readers check it.
         fence(Ordering::Release);
         // SAFETY: H_READY is 4-aligned inside the header.
-        unsafe { &*(map.as_mut_ptr().add(H_READY) as *const AtomicU32) }.store(READY, Ordering::Release);
+        unsafe { &*(map.as_mut_ptr().add(H_READY) as *const AtomicU32) }
+            .store(READY, Ordering::Release);
         Ok(RingWriter {
             _map: map,
             view,
@@ -341,12 +376,17 @@ impl RingWriter {
                 return Err(bad(format!("step {i}: is_last before the end of the chunk")));
             }
         }
-        for (c, what, min) in [(ncols - 3, "reward", f32::NEG_INFINITY), (ncols - 2, "discount", 0.0)] {
+        for (c, what, min) in
+            [(ncols - 3, "reward", f32::NEG_INFINITY), (ncols - 2, "discount", 0.0)]
+        {
             if let Some(i) = steps.columns[c].chunks_exact(4).position(|b| {
                 let v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
                 !(v.is_finite() && v >= min)
             }) {
-                return Err(bad(format!("element {i} of the {what} is not finite{}", if min == 0.0 { " and >= 0" } else { "" })));
+                return Err(bad(format!(
+                    "element {i} of the {what} is not finite{}",
+                    if min == 0.0 { " and >= 0" } else { "" }
+                )));
             }
         }
         let data_cols = &steps.columns[..ncols - 1];
@@ -364,11 +404,21 @@ impl RingWriter {
                 let dst = self.view.layout.column_offsets[c] + slot * s;
                 // SAFETY: dst..dst+s lies inside the column of the mapping
                 // (slot < capacity); `data` holds n*s bytes (checked).
-                unsafe { std::ptr::copy_nonoverlapping(data.as_ptr().add(i * s), base.add(dst), s) };
+                unsafe {
+                    std::ptr::copy_nonoverlapping(data.as_ptr().add(i * s), base.add(dst), s)
+                };
             }
-            let prev = if f & FLAG_FIRST != 0 { NONE } else { self.open.get(&episode).copied().unwrap_or(NONE) };
+            let prev = if f & FLAG_FIRST != 0 {
+                NONE
+            } else {
+                self.open.get(&episode).copied().unwrap_or(NONE)
+            };
             let live = prev != NONE && prev + self.capacity() > g;
-            let pos = if live { self.view.meta(prev).pos.load(Ordering::Relaxed).wrapping_add(1) } else { 0 };
+            let pos = if live {
+                self.view.meta(prev).pos.load(Ordering::Relaxed).wrapping_add(1)
+            } else {
+                0
+            };
             let m = self.view.meta(g);
             m.step.store(g, Ordering::Relaxed);
             m.prev.store(prev, Ordering::Relaxed);
@@ -444,7 +494,11 @@ impl RingReader {
     pub fn open(path: &Path) -> Result<RingReader, RingError> {
         let inval = |what: String| RingError::Invalid { path: path.into(), what };
         let ioerr = |e| RingError::Io { path: path.into(), source: e };
-        let file = OpenOptions::new().read(true).custom_flags(libc::O_NONBLOCK).open(path).map_err(ioerr)?;
+        let file = OpenOptions::new()
+            .read(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(path)
+            .map_err(ioerr)?;
         let md = file.metadata().map_err(ioerr)?;
         if !md.is_file() {
             return Err(inval("not a regular file".into()));
@@ -453,7 +507,10 @@ impl RingReader {
         // SAFETY: geteuid has no preconditions.
         let me = unsafe { libc::geteuid() };
         if std::os::unix::fs::MetadataExt::uid(&md) != me || md.permissions().mode() & 0o077 != 0 {
-            return Err(inval(format!("must be owned by uid {me} and private to it (mode {:o})", md.permissions().mode() & 0o777)));
+            return Err(inval(format!(
+                "must be owned by uid {me} and private to it (mode {:o})",
+                md.permissions().mode() & 0o777
+            )));
         }
         let len = md.len();
         if len < PAGE as u64 {
@@ -490,11 +547,15 @@ impl RingReader {
             return Err(inval("schema length out of range".into()));
         }
         let json = copy(H_SCHEMA, slen);
-        let schema: Schema = serde_json::from_slice(&json).map_err(|e| inval(format!("schema does not parse: {e}")))?;
+        let schema: Schema = serde_json::from_slice(&json)
+            .map_err(|e| inval(format!("schema does not parse: {e}")))?;
         schema.validate()?;
         let layout = RingLayout::new(&schema, capacity, slen).map_err(|e| inval(e.to_string()))?;
         if layout.total_len as u64 != total || total > len {
-            return Err(inval(format!("ring is {len} bytes; its header says {total}, its layout needs {}", layout.total_len)));
+            return Err(inval(format!(
+                "ring is {len} bytes; its header says {total}, its layout needs {}",
+                layout.total_len
+            )));
         }
         let view = RingView { base, layout };
         Ok(RingReader { _map: map, view, path: path.to_path_buf(), schema })
@@ -538,7 +599,9 @@ impl RingReader {
     /// common case of a chunk written by one actor).
     pub(crate) fn prefetch_meta(&self, t: u64, h: u64) {
         for k in 0..=h {
-            crate::prefetch::prefetch(self.view.meta(t.wrapping_add(k)) as *const SlotMeta as *const u8);
+            crate::prefetch::prefetch(
+                self.view.meta(t.wrapping_add(k)) as *const SlotMeta as *const u8
+            );
         }
     }
 
@@ -550,7 +613,10 @@ impl RingReader {
         let r = self.reserved();
         let c = self.committed();
         if c.saturating_add(1) < r || c > 1 << 62 {
-            return Err(RingError::Invalid { path: self.path.clone(), what: format!("cursors reserved {r}, committed {c} are inconsistent") });
+            return Err(RingError::Invalid {
+                path: self.path.clone(),
+                what: format!("cursors reserved {r}, committed {c} are inconsistent"),
+            });
         }
         Ok((r, c))
     }
@@ -577,7 +643,14 @@ pub(crate) struct Resolved {
 
 /// Resolves an item starting at ring step `t`, following the episode links;
 /// None when `t` starts no complete item (yet), or its history is gone.
-pub(crate) fn resolve_ring(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> Option<Resolved> {
+pub(crate) fn resolve_ring(
+    ring: &RingReader,
+    kind: &ItemKind,
+    history: usize,
+    lo: u64,
+    t: u64,
+    chain: &mut Vec<u64>,
+) -> Option<Resolved> {
     match ring_item(ring, kind, history, lo, t, chain) {
         RingItem::Ready(r) => Some(r),
         RingItem::NotYet | RingItem::Never => None,
@@ -597,7 +670,14 @@ pub(crate) enum RingItem {
 
 /// Classifies the item starting at ring step `t` (see [`RingItem`]),
 /// filling `chain` when it is ready.
-pub(crate) fn ring_item(ring: &RingReader, kind: &ItemKind, history: usize, lo: u64, t: u64, chain: &mut Vec<u64>) -> RingItem {
+pub(crate) fn ring_item(
+    ring: &RingReader,
+    kind: &ItemKind,
+    history: usize,
+    lo: u64,
+    t: u64,
+    chain: &mut Vec<u64>,
+) -> RingItem {
     use RingItem::{Never, NotYet, Ready};
     chain.clear();
     let meta = |s: u64| ring.meta(s);
@@ -645,7 +725,9 @@ pub(crate) fn ring_item(ring: &RingReader, kind: &ItemKind, history: usize, lo: 
     // The window's final step must be known not to end its episode (a
     // later step exists); until then it might still turn out terminal,
     // which would change the discount (or the flags of a sequence).
-    if meta(s).next.load(Ordering::Acquire) == NONE && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST == 0 {
+    if meta(s).next.load(Ordering::Acquire) == NONE
+        && meta(s).flags.load(Ordering::Acquire) as u8 & FLAG_LAST == 0
+    {
         return NotYet;
     }
     Ready(Resolved { n_eff: steps.max(1), terminal: false })

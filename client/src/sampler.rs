@@ -86,7 +86,13 @@ pub struct SamplerConfig {
 
 impl Default for SamplerConfig {
     fn default() -> Self {
-        SamplerConfig { batch_size: 256, item: ItemSpec::default(), schedule: Schedule::default(), seed: 0, selectors: Selectors::default() }
+        SamplerConfig {
+            batch_size: 256,
+            item: ItemSpec::default(),
+            schedule: Schedule::default(),
+            seed: 0,
+            selectors: Selectors::default(),
+        }
     }
 }
 
@@ -136,7 +142,12 @@ impl Sampler {
     /// A stream of batches of `schema` items. `schema` is what the learner
     /// sees; every archive and the ring must be compatible with it
     /// ([`Schema::check_compatible`]).
-    pub fn new(cfg: SamplerConfig, schema: &Schema, offline: Option<OfflineSet>, online: Option<RingReader>) -> Result<Sampler, SampleError> {
+    pub fn new(
+        cfg: SamplerConfig,
+        schema: &Schema,
+        offline: Option<OfflineSet>,
+        online: Option<RingReader>,
+    ) -> Result<Sampler, SampleError> {
         let seeds = (derive_seed(cfg.seed, "offline"), derive_seed(cfg.seed, "online"));
         let rng_mix = Rng::new(derive_seed(cfg.seed, "mix"));
         let mixer = Mixer::new(cfg.schedule);
@@ -193,7 +204,13 @@ impl Sampler {
         {
             use std::io::Write;
             use std::os::unix::fs::OpenOptionsExt;
-            let mut f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&tmp).map_err(io)?;
+            let mut f = std::fs::OpenOptions::new()
+                .write(true)
+                .create(true)
+                .truncate(true)
+                .mode(0o600)
+                .open(&tmp)
+                .map_err(io)?;
             f.write_all(&bytes).map_err(io)?;
             f.sync_all().map_err(io)?;
         }
@@ -205,9 +222,15 @@ impl Sampler {
     /// the same offline selection; a damaged, foreign or missing file is a
     /// clear error and changes nothing (see [`Picker::restore`] for the
     /// ring side).
-    pub fn restore_priorities(&mut self, path: &std::path::Path) -> Result<RestoreReport, SampleError> {
-        let bytes = std::fs::read(path).map_err(|source| SampleError::PriorityIo { path: path.into(), source })?;
-        self.picker.restore(&self.core, &bytes).map_err(|source| SampleError::PriorityState { path: path.into(), source })
+    pub fn restore_priorities(
+        &mut self,
+        path: &std::path::Path,
+    ) -> Result<RestoreReport, SampleError> {
+        let bytes = std::fs::read(path)
+            .map_err(|source| SampleError::PriorityIo { path: path.into(), source })?;
+        self.picker
+            .restore(&self.core, &bytes)
+            .map_err(|source| SampleError::PriorityState { path: path.into(), source })
     }
 
     /// Applies priority updates by item (`source` and `key` as a batch
@@ -241,7 +264,14 @@ impl Sampler {
             (self.mixer, self.rng_mix) = (mixer, rng_mix);
             return Err(e);
         }
-        let mut t = Ticket { index: self.counts.batches, offline: q, online: b - q, offline_base: self.counts.offline_items, online_base: self.counts.online_items, picks: None };
+        let mut t = Ticket {
+            index: self.counts.batches,
+            offline: q,
+            online: b - q,
+            offline_base: self.counts.offline_items,
+            online_base: self.counts.online_items,
+            picks: None,
+        };
         match self.picker.pick(&self.core, &t) {
             Ok(p) => t.picks = p.map(Arc::new),
             Err(e) => {
@@ -263,7 +293,8 @@ impl Sampler {
         if let Some(p) = &t.picks {
             self.picker.unpick(p);
         }
-        self.counts = Counts { batches: t.index, offline_items: t.offline_base, online_items: t.online_base };
+        self.counts =
+            Counts { batches: t.index, offline_items: t.offline_base, online_items: t.online_base };
         (self.mixer, self.rng_mix) = (mixer, rng_mix);
     }
 

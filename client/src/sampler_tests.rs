@@ -35,13 +35,26 @@ fn check_nstep(b: &Batch<'_>, truth: &Truth, n: u64, gamma: f32, frames: usize) 
         let (r, d, n_eff) = nstep_reference(ep, t, len, end, n, gamma, relems);
         assert_eq!(used[i] as u64, n_eff);
         for e in 0..relems {
-            assert!((rew[i * relems + e] - r[e]).abs() <= 1e-4 * (1.0 + r[e].abs()), "item {i}: reward {} vs {}", rew[i * relems + e], r[e]);
+            assert!(
+                (rew[i * relems + e] - r[e]).abs() <= 1e-4 * (1.0 + r[e].abs()),
+                "item {i}: reward {} vs {}",
+                rew[i * relems + e],
+                r[e]
+            );
         }
         assert!((disc[i] - d).abs() <= 1e-6, "item {i}: discount {} vs {d}", disc[i]);
         for f in 0..frames {
             let back = (frames - 1 - f) as u64;
-            assert_eq!(id_at(b, "obs/id", i, frames, f), (ep, t.saturating_sub(back)), "obs frame {f}");
-            assert_eq!(id_at(b, "next_obs/id", i, frames, f), (ep, (t + n_eff).saturating_sub(back)), "next frame {f}");
+            assert_eq!(
+                id_at(b, "obs/id", i, frames, f),
+                (ep, t.saturating_sub(back)),
+                "obs frame {f}"
+            );
+            assert_eq!(
+                id_at(b, "next_obs/id", i, frames, f),
+                (ep, (t + n_eff).saturating_sub(back)),
+                "next frame {f}"
+            );
         }
         // Other fields carry the synthetic pattern of their step.
         let (img, _) = b.array::<u8>("obs/img").unwrap();
@@ -55,7 +68,14 @@ fn check_nstep(b: &Batch<'_>, truth: &Truth, n: u64, gamma: f32, frames: usize) 
 #[test]
 fn nstep_items_from_archives_match_the_reference() {
     let dir = tempfile::tempdir().unwrap();
-    let eps: Vec<(u64, EpisodeEnd)> = (0..40).map(|i| (1 + (i * 5) % 17, if i % 2 == 0 { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated })).collect();
+    let eps: Vec<(u64, EpisodeEnd)> = (0..40)
+        .map(|i| {
+            (
+                1 + (i * 5) % 17,
+                if i % 2 == 0 { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated },
+            )
+        })
+        .collect();
     let a = make_archive(dir.path(), "a", 0, &eps);
     let truth: Truth = eps.iter().enumerate().map(|(i, &e)| (i as u64, e)).collect();
     let schema = small_schema();
@@ -64,8 +84,15 @@ fn nstep_items_from_archives_match_the_reference() {
         if frames > 1 {
             spec = spec.with_frames("id", frames as u32);
         }
-        let cfg = SamplerConfig { batch_size: 64, item: spec, schedule: Schedule::OfflineOnly, seed: 3, selectors: Default::default() };
-        let mut s = Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), None).unwrap();
+        let cfg = SamplerConfig {
+            batch_size: 64,
+            item: spec,
+            schedule: Schedule::OfflineOnly,
+            seed: 3,
+            selectors: Default::default(),
+        };
+        let mut s =
+            Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         for _ in 0..20 {
             let b = s.sample(&mut buf).unwrap();
@@ -80,7 +107,13 @@ fn sequences_stay_inside_episodes() {
     let eps: Vec<(u64, EpisodeEnd)> = (0..20).map(|i| (2 + i % 9, EpisodeEnd::Terminal)).collect();
     let a = make_archive(dir.path(), "seq", 0, &eps);
     let schema = small_schema();
-    let cfg = SamplerConfig { batch_size: 32, item: ItemSpec::sequence(4).with_frames("id", 2), schedule: Schedule::OfflineOnly, seed: 9, selectors: Default::default() };
+    let cfg = SamplerConfig {
+        batch_size: 32,
+        item: ItemSpec::sequence(4).with_frames("id", 2),
+        schedule: Schedule::OfflineOnly,
+        seed: 9,
+        selectors: Default::default(),
+    };
     let mut s = Sampler::new(cfg, &schema, Some(offline_set(&[a])), None).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let b = s.sample(&mut buf).unwrap();
@@ -104,26 +137,50 @@ fn sequences_stay_inside_episodes() {
     // Episodes all shorter than the sequence: a clear error, no hang.
     let dir2 = tempfile::tempdir().unwrap();
     let short = make_archive(dir2.path(), "short", 0, &[(3, EpisodeEnd::Terminal)]);
-    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::sequence(8), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() };
-    assert!(matches!(Sampler::new(cfg, &schema, Some(offline_set(&[short])), None), Err(SampleError::NoOfflineItems)));
+    let cfg = SamplerConfig {
+        batch_size: 4,
+        item: ItemSpec::sequence(8),
+        schedule: Schedule::OfflineOnly,
+        seed: 0,
+        selectors: Default::default(),
+    };
+    assert!(matches!(
+        Sampler::new(cfg, &schema, Some(offline_set(&[short])), None),
+        Err(SampleError::NoOfflineItems)
+    ));
 }
 
 #[test]
 fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     let dir = tempfile::tempdir().unwrap();
-    let eps: Vec<(u64, EpisodeEnd)> = (0..30).map(|i| (3 + i % 11, EpisodeEnd::Truncated)).collect();
+    let eps: Vec<(u64, EpisodeEnd)> =
+        (0..30).map(|i| (3 + i % 11, EpisodeEnd::Truncated)).collect();
     let a = make_archive(dir.path(), "a", 0, &eps);
     let b = make_archive(dir.path(), "b", 1000, &eps);
     let schema = small_schema();
     let sel = Selection {
         sources: vec![
-            SourceSpec { archives: ArchiveSelector::Names(vec!["a".into()]), episodes: EpisodeFilter::Last(crate::select::Amount::Fraction(0.5)), weight: Some(1.0) },
-            SourceSpec { archives: ArchiveSelector::Names(vec!["b".into()]), episodes: EpisodeFilter::Uniform { count: 10, seed: 4 }, weight: Some(3.0) },
+            SourceSpec {
+                archives: ArchiveSelector::Names(vec!["a".into()]),
+                episodes: EpisodeFilter::Last(crate::select::Amount::Fraction(0.5)),
+                weight: Some(1.0),
+            },
+            SourceSpec {
+                archives: ArchiveSelector::Names(vec!["b".into()]),
+                episodes: EpisodeFilter::Uniform { count: 10, seed: 4 },
+                weight: Some(3.0),
+            },
         ],
     };
     let run = |seed: u64, archives: &[Arc<Archive>]| -> Vec<u8> {
         let set = OfflineSet::resolve(&sel, archives).unwrap();
-        let cfg = SamplerConfig { batch_size: 50, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed, selectors: Default::default() };
+        let cfg = SamplerConfig {
+            batch_size: 50,
+            item: ItemSpec::nstep(5, 0.99),
+            schedule: Schedule::OfflineOnly,
+            seed,
+            selectors: Default::default(),
+        };
         let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut all = Vec::new();
@@ -140,8 +197,15 @@ fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     assert_ne!(run(7, &[a.clone(), b.clone()]), run(8, &[a.clone(), b.clone()]));
     // The same for a selector that takes every candidate.
     let all = |archives: &[Arc<Archive>]| -> Vec<u8> {
-        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, archives).unwrap();
-        let cfg = SamplerConfig { batch_size: 64, item: ItemSpec::nstep(3, 0.9), schedule: Schedule::OfflineOnly, seed: 5, selectors: Default::default() };
+        let set =
+            OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, archives).unwrap();
+        let cfg = SamplerConfig {
+            batch_size: 64,
+            item: ItemSpec::nstep(3, 0.9),
+            schedule: Schedule::OfflineOnly,
+            seed: 5,
+            selectors: Default::default(),
+        };
         let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
         let mut buf = BatchBuf::for_layout(s.layout());
         s.sample(&mut buf).unwrap();
@@ -150,7 +214,13 @@ fn offline_stream_is_a_function_of_seed_selection_and_archives() {
     assert_eq!(all(&[a.clone(), b.clone()]), all(&[b.clone(), a.clone(), b.clone()]));
     // Weights are honoured: about 1/4 from a, 3/4 from b.
     let set = OfflineSet::resolve(&sel, &[a.clone(), b.clone()]).unwrap();
-    let cfg = SamplerConfig { batch_size: 200, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 1, selectors: Default::default() };
+    let cfg = SamplerConfig {
+        batch_size: 200,
+        item: ItemSpec::nstep(5, 0.99),
+        schedule: Schedule::OfflineOnly,
+        seed: 1,
+        selectors: Default::default(),
+    };
     let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let mut from_a = 0;
@@ -178,11 +248,18 @@ fn mixed_batches_take_the_exact_quota() {
     let shm = tempfile::tempdir_in("/dev/shm").unwrap();
     let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 500).unwrap();
     for e in 0..10u64 {
-        w.append(5000 + e, &episode(&schema, 5000 + e, 20, EpisodeEnd::Truncated).as_steps()).unwrap();
+        w.append(5000 + e, &episode(&schema, 5000 + e, 20, EpisodeEnd::Truncated).as_steps())
+            .unwrap();
     }
     let reader = RingReader::open(w.path()).unwrap();
     let ratio: Ratio = "1/3".parse().unwrap();
-    let cfg = SamplerConfig { batch_size: 100, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio }, seed: 2, selectors: Default::default() };
+    let cfg = SamplerConfig {
+        batch_size: 100,
+        item: ItemSpec::nstep(5, 0.99),
+        schedule: Schedule::Constant { ratio },
+        seed: 2,
+        selectors: Default::default(),
+    };
     let mut s = Sampler::new(cfg, &schema, Some(offline_set(&[a])), Some(reader)).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let mut offline = 0;
@@ -266,9 +343,20 @@ proptest! {
 /// Ring wrap-around with a writer and two concurrent readers: no item is
 /// ever torn or mixes steps overwritten while it was read. Every byte of
 /// every frame is checked against the step its `id` names.
-fn ring_wraps_without_torn_items(cap: u64, max_chunk: u64, eps_len: u64, frames: u32, n: u32, writes: usize) {
+fn ring_wraps_without_torn_items(
+    cap: u64,
+    max_chunk: u64,
+    eps_len: u64,
+    frames: u32,
+    n: u32,
+    writes: usize,
+) {
     use crate::schema::{DType, Field, Schema};
-    let schema = Schema::new(vec![Field::new("id", DType::I64, &[2]), Field::new("blob", DType::U8, &[4096])], (DType::F32, &[1])).unwrap();
+    let schema = Schema::new(
+        vec![Field::new("id", DType::I64, &[2]), Field::new("blob", DType::U8, &[4096])],
+        (DType::F32, &[1]),
+    )
+    .unwrap();
     let shm = tempfile::tempdir_in("/dev/shm").unwrap();
     let path = shm.path().join("wrap");
     let mut w = RingWriter::create(&path, &schema, cap).unwrap();
@@ -286,7 +374,13 @@ fn ring_wraps_without_torn_items(cap: u64, max_chunk: u64, eps_len: u64, frames:
             let path = path.clone();
             std::thread::spawn(move || {
                 let ring = RingReader::open(&path).unwrap();
-                let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(n, 0.9).with_frames("blob", frames), schedule: Schedule::OnlineOnly, seed: r, selectors: Default::default() };
+                let cfg = SamplerConfig {
+                    batch_size: 8,
+                    item: ItemSpec::nstep(n, 0.9).with_frames("blob", frames),
+                    schedule: Schedule::OnlineOnly,
+                    seed: r,
+                    selectors: Default::default(),
+                };
                 let mut s = Sampler::new(cfg, &schema, None, Some(ring)).unwrap();
                 let mut buf = BatchBuf::for_layout(s.layout());
                 let mut checked = 0u64;
@@ -302,12 +396,19 @@ fn ring_wraps_without_torn_items(cap: u64, max_chunk: u64, eps_len: u64, frames:
                     let (steps_used, _) = b.array::<i32>("steps").unwrap();
                     for i in 0..8 {
                         let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
-                        assert_eq!((nids[2 * i] as u64, nids[2 * i + 1] as u64), (ep, t + steps_used[i] as u64));
+                        assert_eq!(
+                            (nids[2 * i] as u64, nids[2 * i + 1] as u64),
+                            (ep, t + steps_used[i] as u64)
+                        );
                         for f in 0..fb {
                             let st = t.saturating_sub((fb - 1 - f) as u64);
                             let frame = &blob[(i * fb + f) * 4096..(i * fb + f + 1) * 4096];
                             for (k, &v) in frame.iter().enumerate() {
-                                assert_eq!(v, crate::testing::byte(ep, st, 1, k), "torn frame: item {i} ep {ep} step {st} byte {k}");
+                                assert_eq!(
+                                    v,
+                                    crate::testing::byte(ep, st, 1, k),
+                                    "torn frame: item {i} ep {ep} step {st} byte {k}"
+                                );
                             }
                         }
                     }
@@ -325,7 +426,8 @@ fn ring_wraps_without_torn_items(cap: u64, max_chunk: u64, eps_len: u64, frames:
         let k = rng.below(3) as usize;
         let (ep, pos) = open[k];
         let len = (1 + rng.below(max_chunk)).min(eps_len - pos);
-        let chunk = crate::testing::steps(&schema, ep, pos, pos + len, eps_len, EpisodeEnd::Truncated);
+        let chunk =
+            crate::testing::steps(&schema, ep, pos, pos + len, eps_len, EpisodeEnd::Truncated);
         w.append(ep, &chunk.as_steps()).unwrap();
         open[k] = if pos + len == eps_len {
             next_ep += 1;
@@ -358,7 +460,8 @@ fn ring_rejects_bad_chunks_whole_and_truncates_dead_episodes() {
     let tail = steps(&schema, 1, 2, 6, 6, EpisodeEnd::Terminal);
     assert!(w.append(1, &tail.as_steps()).is_err());
     // Non-finite reward.
-    let mut cols: Vec<Vec<u8>> = (0..schema.columns().len()).map(|c| ep.column(c).to_vec()).collect();
+    let mut cols: Vec<Vec<u8>> =
+        (0..schema.columns().len()).map(|c| ep.column(c).to_vec()).collect();
     let rc = schema.column_index("reward").unwrap();
     cols[rc][4..8].copy_from_slice(&f32::INFINITY.to_le_bytes());
     let bad = crate::steps::Steps { len: 6, columns: cols.iter().map(Vec::as_slice).collect() };
@@ -370,7 +473,13 @@ fn ring_rejects_bad_chunks_whole_and_truncates_dead_episodes() {
     assert!(w.truncate_episode(2));
     assert!(!w.truncate_episode(2));
     let r = RingReader::open(w.path()).unwrap();
-    let cfg = SamplerConfig { batch_size: 8, item: ItemSpec::nstep(5, 1.0), schedule: Schedule::OnlineOnly, seed: 0, selectors: Default::default() };
+    let cfg = SamplerConfig {
+        batch_size: 8,
+        item: ItemSpec::nstep(5, 1.0),
+        schedule: Schedule::OnlineOnly,
+        seed: 0,
+        selectors: Default::default(),
+    };
     let mut s = Sampler::new(cfg, &schema, None, Some(r)).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     let b = s.sample(&mut buf).unwrap();
@@ -400,8 +509,15 @@ fn ring_items_wait_for_the_end_of_their_window() {
     // Six steps of an episode whose end has not arrived (no is_last yet).
     let open = steps(&schema, 1, 0, 6, 100, EpisodeEnd::Terminal);
     w.append(1, &open.as_steps()).unwrap();
-    let cfg = SamplerConfig { batch_size: 4, item: ItemSpec::nstep(5, 0.9), schedule: Schedule::OnlineOnly, seed: 0, selectors: Default::default() };
-    let mut s = Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
+    let cfg = SamplerConfig {
+        batch_size: 4,
+        item: ItemSpec::nstep(5, 0.9),
+        schedule: Schedule::OnlineOnly,
+        seed: 0,
+        selectors: Default::default(),
+    };
+    let mut s =
+        Sampler::new(cfg, &schema, None, Some(RingReader::open(w.path()).unwrap())).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     assert!(matches!(s.sample(&mut buf), Err(SampleError::OnlineStarved { .. })));
     assert!(w.end_episode(1, true));
@@ -417,17 +533,32 @@ fn ring_items_wait_for_the_end_of_their_window() {
 fn parts_filled_on_many_threads_equal_one_fill() {
     use crate::sampler::BatchOut;
     let dir = tempfile::tempdir().unwrap();
-    let eps: Vec<(u64, EpisodeEnd)> = (0..12).map(|i| (8 + i % 7, if i % 2 == 0 { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated })).collect();
+    let eps: Vec<(u64, EpisodeEnd)> = (0..12)
+        .map(|i| (8 + i % 7, if i % 2 == 0 { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated }))
+        .collect();
     let a = make_archive(dir.path(), "a", 0, &eps);
     let schema = small_schema();
     let shm = tempfile::tempdir_in("/dev/shm").unwrap();
     let mut w = RingWriter::create(&shm.path().join("ring"), &schema, 400).unwrap();
     for e in 0..12u64 {
-        w.append(7000 + e, &episode(&schema, 7000 + e, 15, EpisodeEnd::Truncated).as_steps()).unwrap();
+        w.append(7000 + e, &episode(&schema, 7000 + e, 15, EpisodeEnd::Truncated).as_steps())
+            .unwrap();
     }
     let make = || {
-        let cfg = SamplerConfig { batch_size: 96, item: ItemSpec::nstep(3, 0.9).with_frames("x", 2), schedule: Schedule::Constant { ratio: "3/8".parse().unwrap() }, seed: 11, selectors: Default::default() };
-        Sampler::new(cfg, &schema, Some(offline_set(std::slice::from_ref(&a))), Some(RingReader::open(w.path()).unwrap())).unwrap()
+        let cfg = SamplerConfig {
+            batch_size: 96,
+            item: ItemSpec::nstep(3, 0.9).with_frames("x", 2),
+            schedule: Schedule::Constant { ratio: "3/8".parse().unwrap() },
+            seed: 11,
+            selectors: Default::default(),
+        };
+        Sampler::new(
+            cfg,
+            &schema,
+            Some(offline_set(std::slice::from_ref(&a))),
+            Some(RingReader::open(w.path()).unwrap()),
+        )
+        .unwrap()
     };
     let mut one = make();
     let mut many = make();

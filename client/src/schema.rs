@@ -29,11 +29,7 @@ pub enum SchemaError {
     #[error("field `{field}`: {what}")]
     InvalidField { field: String, what: String },
     #[error("schema mismatch in field `{field}`: expected {expected}, found {found}")]
-    Mismatch {
-        field: String,
-        expected: String,
-        found: String,
-    },
+    Mismatch { field: String, expected: String, found: String },
     #[error("cannot parse `{text}`: {what}")]
     Parse { text: String, what: String },
 }
@@ -142,11 +138,7 @@ pub struct Field {
 
 impl Field {
     pub fn new(name: impl Into<String>, dtype: DType, shape: &[usize]) -> Field {
-        Field {
-            name: name.into(),
-            dtype,
-            shape: shape.to_vec(),
-        }
+        Field { name: name.into(), dtype, shape: shape.to_vec() }
     }
 
     /// Elements per step (saturating: a validated schema never gets near).
@@ -171,19 +163,13 @@ impl Field {
 
     /// Parses `name:dtype[d0,d1,..]` (the shape may be omitted for a scalar).
     pub fn parse(text: &str) -> Result<Field, SchemaError> {
-        let err = |what: &str| SchemaError::Parse {
-            text: text.to_string(),
-            what: what.to_string(),
-        };
-        let (name, ty) = text
-            .split_once(':')
-            .ok_or_else(|| err("expected name:dtype[shape]"))?;
+        let err =
+            |what: &str| SchemaError::Parse { text: text.to_string(), what: what.to_string() };
+        let (name, ty) = text.split_once(':').ok_or_else(|| err("expected name:dtype[shape]"))?;
         let ty = ty.trim();
         let (dt, shape) = match ty.find('[') {
             Some(i) => {
-                let dims = ty[i + 1..]
-                    .strip_suffix(']')
-                    .ok_or_else(|| err("missing `]`"))?;
+                let dims = ty[i + 1..].strip_suffix(']').ok_or_else(|| err("missing `]`"))?;
                 let shape = dims
                     .split(',')
                     .map(str::trim)
@@ -252,7 +238,10 @@ impl Schema {
             return Err(bad(&self.action.name, "the action field must be named `action`".into()));
         }
         if self.reward.name != "reward" || self.reward.dtype != DType::F32 {
-            return Err(bad(&self.reward.name, "the reward must be an f32 field named `reward`".into()));
+            return Err(bad(
+                &self.reward.name,
+                "the reward must be an f32 field named `reward`".into(),
+            ));
         }
         let mut seen = std::collections::HashSet::new();
         for f in &self.observations {
@@ -351,10 +340,8 @@ impl Schema {
     /// with an optional `;reward:f32[k]`. Observations come before the first
     /// `;`, comma separated.
     pub fn parse(text: &str) -> Result<Schema, SchemaError> {
-        let err = |what: &str| SchemaError::Parse {
-            text: text.to_string(),
-            what: what.to_string(),
-        };
+        let err =
+            |what: &str| SchemaError::Parse { text: text.to_string(), what: what.to_string() };
         let mut parts = text.split(';');
         let obs_text = parts.next().unwrap_or("");
         let mut observations = Vec::new();
@@ -391,11 +378,7 @@ impl Schema {
         if parts.next().is_some() {
             return Err(err("too many `;` parts"));
         }
-        let s = Schema {
-            observations,
-            action,
-            reward,
-        };
+        let s = Schema { observations, action, reward };
         s.validate()?;
         Ok(s)
     }
@@ -403,11 +386,8 @@ impl Schema {
 
 impl fmt::Display for Schema {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        let obs: Vec<String> = self
-            .observations
-            .iter()
-            .map(|o| format!("{}:{}", o.name, o.type_text()))
-            .collect();
+        let obs: Vec<String> =
+            self.observations.iter().map(|o| format!("{}:{}", o.name, o.type_text())).collect();
         write!(f, "{};action:{}", obs.join(","), self.action.type_text())?;
         if !self.reward.shape.is_empty() {
             write!(f, ";reward:{}", self.reward.type_text())?;
@@ -491,7 +471,9 @@ mod tests {
         assert!(more.check_compatible(&s).is_err());
         let mut act = s.clone();
         act.action.dtype = DType::I32;
-        assert!(matches!(s.check_compatible(&act), Err(SchemaError::Mismatch { field, .. }) if field == "action"));
+        assert!(
+            matches!(s.check_compatible(&act), Err(SchemaError::Mismatch { field, .. }) if field == "action")
+        );
     }
 
     #[test]

@@ -220,7 +220,8 @@ impl Listed for Listing {
 /// to resolve the selection ([`OfflineSet::resolve`] over these gives what
 /// it gives over every candidate).
 pub fn chosen<A: Listed>(selection: &Selection, candidates: &[A]) -> Vec<A> {
-    let mut out: Vec<A> = selection.sources.iter().flat_map(|s| select_archives(&s.archives, candidates)).collect();
+    let mut out: Vec<A> =
+        selection.sources.iter().flat_map(|s| select_archives(&s.archives, candidates)).collect();
     out.sort_by(|a, b| a.id().cmp(b.id()));
     out.dedup_by(|a, b| a.id() == b.id());
     out
@@ -243,7 +244,10 @@ fn by_id<A: Listed>(candidates: &[A], id: &str) -> Vec<A> {
 impl OfflineSet {
     /// Resolves a selection against candidate archives (typically every
     /// archive under a data root).
-    pub fn resolve(selection: &Selection, candidates: &[Arc<Archive>]) -> Result<OfflineSet, SelectError> {
+    pub fn resolve(
+        selection: &Selection,
+        candidates: &[Arc<Archive>],
+    ) -> Result<OfflineSet, SelectError> {
         let weighted = selection.sources.iter().filter(|s| s.weight.is_some()).count();
         if weighted != 0 && weighted != selection.sources.len() {
             return Err(SelectError::MixedWeights);
@@ -265,7 +269,10 @@ impl OfflineSet {
             }
             let chosen = select_archives(&spec.archives, candidates);
             if chosen.is_empty() {
-                return Err(SelectError::NoArchive { source_index: si, selector: spec.archives.to_string() });
+                return Err(SelectError::NoArchive {
+                    source_index: si,
+                    selector: spec.archives.to_string(),
+                });
             }
             let first_new = sources.len();
             for a in chosen {
@@ -283,7 +290,11 @@ impl OfflineSet {
                 }
                 let episodes: Vec<EpisodeSpan> = picked
                     .iter()
-                    .map(|r| EpisodeSpan { first: r.first_step, len: r.length, terminal: r.end == crate::archive::EpisodeEnd::Terminal })
+                    .map(|r| EpisodeSpan {
+                        first: r.first_step,
+                        len: r.length,
+                        terminal: r.end == crate::archive::EpisodeEnd::Terminal,
+                    })
                     .collect();
                 let steps = episodes.iter().map(|e| e.len).sum();
                 sources.push(OfflineSource { archive: ai, spec: si, episodes, steps, weight: 0.0 });
@@ -328,7 +339,11 @@ fn select_archives<A: Listed>(sel: &ArchiveSelector, candidates: &[A]) -> Vec<A>
             v.dedup_by(|a, b| a.id() == b.id());
             v
         }
-        ArchiveSelector::Names(names) => candidates.iter().filter(|a| names.contains(&a.meta().experiment.name)).cloned().collect(),
+        ArchiveSelector::Names(names) => candidates
+            .iter()
+            .filter(|a| names.contains(&a.meta().experiment.name))
+            .cloned()
+            .collect(),
         ArchiveSelector::Tags(tags) => candidates
             .iter()
             .filter(|a| a.meta().experiment.tags.iter().any(|t| tags.contains(t)))
@@ -339,7 +354,11 @@ fn select_archives<A: Listed>(sel: &ArchiveSelector, candidates: &[A]) -> Vec<A>
             let mut seen = HashSet::new();
             let mut todo = by_id(candidates, root);
             if todo.is_empty() {
-                todo = candidates.iter().filter(|a| a.meta().experiment.name == *root).cloned().collect();
+                todo = candidates
+                    .iter()
+                    .filter(|a| a.meta().experiment.name == *root)
+                    .cloned()
+                    .collect();
             }
             while let Some(a) = todo.pop() {
                 if !seen.insert(a.id().to_string()) {
@@ -359,10 +378,15 @@ fn select_archives<A: Listed>(sel: &ArchiveSelector, candidates: &[A]) -> Vec<A>
 }
 
 /// The chosen episodes, in position order.
-fn filter_episodes(f: &EpisodeFilter, records: &[EpisodeRecord]) -> Result<Vec<EpisodeRecord>, String> {
+fn filter_episodes(
+    f: &EpisodeFilter,
+    records: &[EpisodeRecord],
+) -> Result<Vec<EpisodeRecord>, String> {
     let n = records.len();
     let check_fraction = |a: &Amount| match a {
-        Amount::Fraction(x) if !(x.is_finite() && (0.0..=1.0).contains(x)) => Err(format!("fraction {x} is not in [0, 1]")),
+        Amount::Fraction(x) if !(x.is_finite() && (0.0..=1.0).contains(x)) => {
+            Err(format!("fraction {x} is not in [0, 1]"))
+        }
         _ => Ok(()),
     };
     Ok(match f {
@@ -392,7 +416,9 @@ fn filter_episodes(f: &EpisodeFilter, records: &[EpisodeRecord]) -> Result<Vec<E
                 return Err(format!("quantile range [{lo}, {hi}) must satisfy 0 <= lo <= hi <= 1"));
             }
             let mut by_return: Vec<usize> = (0..n).collect();
-            by_return.sort_by(|&a, &b| records[a].episode_return.total_cmp(&records[b].episode_return).then(a.cmp(&b)));
+            by_return.sort_by(|&a, &b| {
+                records[a].episode_return.total_cmp(&records[b].episode_return).then(a.cmp(&b))
+            });
             let from = ((lo * n as f64).ceil() as usize).min(n);
             let to = ((hi * n as f64).ceil() as usize).min(n);
             let mut chosen = by_return[from.min(to)..to].to_vec();
@@ -413,7 +439,17 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(i, &r)| {
-                let rec = EpisodeRecord { first_step: first, length: 3, position: i as u64, episode_return: r, commit_us: 0, actor: 0, end: EpisodeEnd::Truncated, data_crc: 0, origin: 0 };
+                let rec = EpisodeRecord {
+                    first_step: first,
+                    length: 3,
+                    position: i as u64,
+                    episode_return: r,
+                    commit_us: 0,
+                    actor: 0,
+                    end: EpisodeEnd::Truncated,
+                    data_crc: 0,
+                    origin: 0,
+                };
                 first += 3;
                 rec
             })
@@ -427,17 +463,38 @@ mod tests {
     #[test]
     fn episode_filters() {
         let r = recs(&[5.0, 1.0, 4.0, 2.0, 3.0, 0.0, 9.0, 8.0, 7.0, 6.0]);
-        assert_eq!(positions(&filter_episodes(&EpisodeFilter::First(Amount::Fraction(0.3)), &r).unwrap()), [0, 1, 2]);
-        assert_eq!(positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(2)), &r).unwrap()), [8, 9]);
-        assert_eq!(positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(20)), &r).unwrap()).len(), 10);
-        assert_eq!(positions(&filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.8, hi: 1.0 }, &r).unwrap()), [6, 7]);
-        assert_eq!(positions(&filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.0, hi: 0.2 }, &r).unwrap()), [1, 5]);
+        assert_eq!(
+            positions(&filter_episodes(&EpisodeFilter::First(Amount::Fraction(0.3)), &r).unwrap()),
+            [0, 1, 2]
+        );
+        assert_eq!(
+            positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(2)), &r).unwrap()),
+            [8, 9]
+        );
+        assert_eq!(
+            positions(&filter_episodes(&EpisodeFilter::Last(Amount::Count(20)), &r).unwrap()).len(),
+            10
+        );
+        assert_eq!(
+            positions(
+                &filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.8, hi: 1.0 }, &r).unwrap()
+            ),
+            [6, 7]
+        );
+        assert_eq!(
+            positions(
+                &filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.0, hi: 0.2 }, &r).unwrap()
+            ),
+            [1, 5]
+        );
         // Adjacent ranges partition the episodes; an empty range is empty.
         let r3 = recs(&[3.0, 1.0, 2.0]);
         let a = filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.0, hi: 0.5 }, &r3).unwrap();
         let b = filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.5, hi: 1.0 }, &r3).unwrap();
         assert_eq!(a.len() + b.len(), 3);
-        assert!(filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.4, hi: 0.4 }, &r3).unwrap().is_empty());
+        assert!(filter_episodes(&EpisodeFilter::ReturnQuantile { lo: 0.4, hi: 0.4 }, &r3)
+            .unwrap()
+            .is_empty());
         let u1 = filter_episodes(&EpisodeFilter::Uniform { count: 4, seed: 3 }, &r).unwrap();
         let u2 = filter_episodes(&EpisodeFilter::Uniform { count: 4, seed: 3 }, &r).unwrap();
         assert_eq!(positions(&u1), positions(&u2));

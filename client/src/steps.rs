@@ -14,7 +14,9 @@ pub enum StepsError {
     NotFinite { field: String, element: usize },
     #[error("{given} columns given, the schema has {expected}")]
     ColumnCount { given: usize, expected: usize },
-    #[error("field `{field}`: {bytes} bytes for {steps} steps, expected {expected} ({stride} per step)")]
+    #[error(
+        "field `{field}`: {bytes} bytes for {steps} steps, expected {expected} ({stride} per step)"
+    )]
     ColumnSize { field: String, bytes: usize, steps: usize, expected: usize, stride: usize },
     #[error("{steps} steps of field `{field}` do not fit in memory")]
     TooManySteps { field: String, steps: usize },
@@ -40,8 +42,13 @@ impl Steps<'_> {
         use crate::schema::DType;
         for (f, c) in schema.columns().iter().zip(&self.columns) {
             let bad = match f.dtype {
-                DType::F32 => c.chunks_exact(4).position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
-                DType::F64 => c.chunks_exact(8).position(|b| !f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]).is_finite()),
+                DType::F32 => c
+                    .chunks_exact(4)
+                    .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
+                DType::F64 => c.chunks_exact(8).position(|b| {
+                    !f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]])
+                        .is_finite()
+                }),
                 _ => None,
             };
             if let Some(i) = bad {
@@ -55,12 +62,23 @@ impl Steps<'_> {
     pub fn check(&self, schema: &Schema) -> Result<(), StepsError> {
         let fields = schema.columns();
         if self.columns.len() != fields.len() {
-            return Err(StepsError::ColumnCount { given: self.columns.len(), expected: fields.len() });
+            return Err(StepsError::ColumnCount {
+                given: self.columns.len(),
+                expected: fields.len(),
+            });
         }
         for (f, c) in fields.iter().zip(&self.columns) {
-            let want = self.len.checked_mul(f.stride()).ok_or_else(|| StepsError::TooManySteps { field: f.name.clone(), steps: self.len })?;
+            let want = self.len.checked_mul(f.stride()).ok_or_else(|| {
+                StepsError::TooManySteps { field: f.name.clone(), steps: self.len }
+            })?;
             if c.len() != want {
-                return Err(StepsError::ColumnSize { field: f.name.clone(), bytes: c.len(), steps: self.len, expected: want, stride: f.stride() });
+                return Err(StepsError::ColumnSize {
+                    field: f.name.clone(),
+                    bytes: c.len(),
+                    steps: self.len,
+                    expected: want,
+                    stride: f.stride(),
+                });
             }
         }
         Ok(())
@@ -92,11 +110,7 @@ pub struct StepBuf {
 impl StepBuf {
     pub fn new(schema: &Schema) -> StepBuf {
         let strides: Vec<usize> = schema.columns().iter().map(|f| f.stride()).collect();
-        StepBuf {
-            columns: vec![Vec::new(); strides.len()],
-            strides,
-            len: 0,
-        }
+        StepBuf { columns: vec![Vec::new(); strides.len()], strides, len: 0 }
     }
 
     pub fn len(&self) -> usize {
@@ -121,7 +135,11 @@ impl StepBuf {
         }
         for (i, v) in values.iter().enumerate() {
             if v.len() != self.strides[i] {
-                return Err(StepsError::ValueSize { column: i, bytes: v.len(), expected: self.strides[i] });
+                return Err(StepsError::ValueSize {
+                    column: i,
+                    bytes: v.len(),
+                    expected: self.strides[i],
+                });
             }
         }
         for (c, v) in self.columns.iter_mut().zip(values) {
@@ -163,9 +181,6 @@ impl StepBuf {
     }
 
     pub fn as_steps(&self) -> Steps<'_> {
-        Steps {
-            len: self.len,
-            columns: self.columns.iter().map(Vec::as_slice).collect(),
-        }
+        Steps { len: self.len, columns: self.columns.iter().map(Vec::as_slice).collect() }
     }
 }

@@ -4,11 +4,11 @@
 //! schema has it, holds (episode, step) exactly.
 
 use crate::archive::{Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, WriterOptions};
+use crate::schema::{DType, Field, Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::select::{OfflineSet, Selection, SourceSpec};
+use crate::steps::StepBuf;
 use std::path::Path;
 use std::sync::Arc;
-use crate::schema::{DType, Field, Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
-use crate::steps::StepBuf;
 
 /// A small schema with an `id` field, a float vector and a byte image.
 pub fn small_schema() -> Schema {
@@ -112,7 +112,15 @@ pub fn episode(schema: &Schema, ep: u64, len: u64, end: EpisodeEnd) -> StepBuf {
 
 /// Reference N-step return (per reward element), discount and steps used
 /// for step `t` of an episode of `len` steps.
-pub fn nstep_reference(ep: u64, t: u64, len: u64, end: EpisodeEnd, n: u64, gamma: f32, reward_elems: usize) -> (Vec<f32>, f32, u64) {
+pub fn nstep_reference(
+    ep: u64,
+    t: u64,
+    len: u64,
+    end: EpisodeEnd,
+    n: u64,
+    gamma: f32,
+    reward_elems: usize,
+) -> (Vec<f32>, f32, u64) {
     let n_eff = n.min(len - 1 - t);
     let mut ret = vec![0f32; reward_elems];
     let mut scale = 1f32;
@@ -131,7 +139,13 @@ pub fn nstep_reference(ep: u64, t: u64, len: u64, end: EpisodeEnd, n: u64, gamma
 pub fn make_archive(root: &Path, name: &str, base: u64, eps: &[(u64, EpisodeEnd)]) -> Arc<Archive> {
     let schema = small_schema();
     let info = ExperimentInfo { name: name.into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(root, info, schema.clone(), WriterOptions { sync: false, fault: None }).unwrap();
+    let mut w = ArchiveWriter::create(
+        root,
+        info,
+        schema.clone(),
+        WriterOptions { sync: false, fault: None },
+    )
+    .unwrap();
     for (i, &(len, end)) in eps.iter().enumerate() {
         w.append_episode(&episode(&schema, base + i as u64, len, end).as_steps(), 0).unwrap();
     }

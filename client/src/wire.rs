@@ -97,7 +97,6 @@ pub struct ChunkHeader {
     pub pid: u32,
 }
 
-
 impl ChunkHeader {
     pub fn encode(&self, b: &mut [u8]) {
         let b = &mut b[..CHUNK_HEADER_LEN];
@@ -199,7 +198,8 @@ impl ChunkLayout {
         let mut off = CHUNK_HEADER_LEN;
         for &s in &strides {
             offsets.push(off);
-            off = off.checked_add(s.checked_mul(capacity as usize)?)?.div_ceil(64).checked_mul(64)?;
+            off =
+                off.checked_add(s.checked_mul(capacity as usize)?)?.div_ceil(64).checked_mul(64)?;
         }
         Some(ChunkLayout { capacity, strides, offsets, total_len: off })
     }
@@ -210,10 +210,15 @@ impl ChunkLayout {
             return Err(WireError::Steps { steps, capacity: self.capacity });
         }
         if chunk.len() < self.total_len {
-            return Err(WireError::Size { len: chunk.len(), capacity: self.capacity, need: self.total_len });
+            return Err(WireError::Size {
+                len: chunk.len(),
+                capacity: self.capacity,
+                need: self.total_len,
+            });
         }
         let n = steps as usize;
-        let columns = self.offsets.iter().zip(&self.strides).map(|(&o, &s)| &chunk[o..o + n * s]).collect();
+        let columns =
+            self.offsets.iter().zip(&self.strides).map(|(&o, &s)| &chunk[o..o + n * s]).collect();
         Ok(Steps { len: n, columns })
     }
 }
@@ -297,7 +302,16 @@ pub struct ResponseHeader {
 impl ResponseHeader {
     /// The header of a response that carries `reason` instead of a batch.
     pub fn refusal(status: BatchStatus, reason: &str) -> ResponseHeader {
-        ResponseHeader { status, index: 0, offline: 0, online: 0, pad: 0, len: 0, msg_len: reason.len() as u32, env_steps: 0 }
+        ResponseHeader {
+            status,
+            index: 0,
+            offline: 0,
+            online: 0,
+            pad: 0,
+            len: 0,
+            msg_len: reason.len() as u32,
+            env_steps: 0,
+        }
     }
 
     /// Writes the header into `b[..RESPONSE_HEADER_LEN]` (unused bytes zero).
@@ -339,7 +353,9 @@ impl ResponseHeader {
 
     /// The reason that follows a refusal's header in `b`.
     pub fn reason(&self, b: &[u8]) -> String {
-        b.get(RESPONSE_HEADER_LEN..RESPONSE_HEADER_LEN + self.msg_len as usize).map(|m| String::from_utf8_lossy(m).into_owned()).unwrap_or_default()
+        b.get(RESPONSE_HEADER_LEN..RESPONSE_HEADER_LEN + self.msg_len as usize)
+            .map(|m| String::from_utf8_lossy(m).into_owned())
+            .unwrap_or_default()
     }
 }
 
@@ -406,18 +422,33 @@ impl PriorityUpdates {
             return Ok(PriorityUpdates::default());
         }
         if b.len() < REQUEST_HEADER_LEN || u32_at(b, Q_MAGIC) != REQUEST_MAGIC {
-            return Err(bad(format!("a request of {} bytes is neither plain nor a priority update", b.len())));
+            return Err(bad(format!(
+                "a request of {} bytes is neither plain nor a priority update",
+                b.len()
+            )));
         }
         let n = u32_at(b, Q_COUNT) as usize;
         if n > MAX_REQUEST_UPDATES || b.len() != REQUEST_HEADER_LEN + 16 * n {
-            return Err(bad(format!("a request of {} bytes cannot hold {n} priority updates", b.len())));
+            return Err(bad(format!(
+                "a request of {} bytes cannot hold {n} priority updates",
+                b.len()
+            )));
         }
         let (keys, rest) = b[REQUEST_HEADER_LEN..].split_at(8 * n);
         let (sources, prios) = rest.split_at(4 * n);
         Ok(PriorityUpdates {
-            keys: keys.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes"))).collect(),
-            sources: sources.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
-            priorities: prios.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes"))).collect(),
+            keys: keys
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes(c.try_into().expect("8 bytes")))
+                .collect(),
+            sources: sources
+                .chunks_exact(4)
+                .map(|c| i32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect(),
+            priorities: prios
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
+                .collect(),
         })
     }
 }
@@ -429,7 +460,18 @@ mod tests {
 
     #[test]
     fn header_round_trip_and_rejects() {
-        let h = ChunkHeader { kind: ChunkKind::Steps, schema_hash: 9, actor: 3, episode: 4, first_pos: 5, steps: 6, capacity: 8, end: ChunkEnd::Terminal, seq: 11, pid: 77 };
+        let h = ChunkHeader {
+            kind: ChunkKind::Steps,
+            schema_hash: 9,
+            actor: 3,
+            episode: 4,
+            first_pos: 5,
+            steps: 6,
+            capacity: 8,
+            end: ChunkEnd::Terminal,
+            seq: 11,
+            pid: 77,
+        };
         let mut b = vec![0u8; 64];
         h.encode(&mut b);
         assert_eq!(ChunkHeader::decode(&b).unwrap(), h);
@@ -449,7 +491,10 @@ mod tests {
     fn layout_is_aligned() {
         let s = small_schema();
         let l = ChunkLayout::new(&s, 10).unwrap();
-        assert!(ChunkLayout::new(&s, u32::MAX).is_some_and(|l| l.total_len > 0) || cfg!(target_pointer_width = "32"));
+        assert!(
+            ChunkLayout::new(&s, u32::MAX).is_some_and(|l| l.total_len > 0)
+                || cfg!(target_pointer_width = "32")
+        );
         assert!(l.offsets.iter().all(|o| o % 64 == 0));
         assert_eq!(l.offsets[0], 64);
         assert!(l.steps(&vec![0u8; l.total_len - 1], 1).is_err());
@@ -457,13 +502,25 @@ mod tests {
         let st = l.steps(&buf, 3).unwrap();
         st.check(&s).unwrap();
         assert!(matches!(l.steps(&buf, 11), Err(WireError::Steps { .. })));
-        assert_ne!(schema_hash(&s), schema_hash(&crate::Schema::parse("a:u8[1];action:f32[1]").unwrap()));
+        assert_ne!(
+            schema_hash(&s),
+            schema_hash(&crate::Schema::parse("a:u8[1];action:f32[1]").unwrap())
+        );
     }
 
     #[test]
     fn response_headers_round_trip_and_refuse_garbage() {
         use super::{BatchStatus, ResponseHeader, WireError, RESPONSE_HEADER_LEN};
-        let h = ResponseHeader { status: BatchStatus::Ok, index: 7, offline: 3, online: 5, pad: 16, len: 1 << 33, msg_len: 0, env_steps: 99 };
+        let h = ResponseHeader {
+            status: BatchStatus::Ok,
+            index: 7,
+            offline: 3,
+            online: 5,
+            pad: 16,
+            len: 1 << 33,
+            msg_len: 0,
+            env_steps: 99,
+        };
         let mut b = [0xffu8; RESPONSE_HEADER_LEN];
         h.encode(&mut b);
         assert_eq!(ResponseHeader::decode(&b), Ok(h));
@@ -471,7 +528,19 @@ mod tests {
         let u32_at = |o: usize| u32::from_le_bytes(b[o..o + 4].try_into().unwrap());
         let u64_at = |o: usize| u64::from_le_bytes(b[o..o + 8].try_into().unwrap());
         assert_eq!(&b[0..4], b"RBAT");
-        assert_eq!((u32_at(4), u64_at(8), u32_at(16), u32_at(20), u32_at(24), u64_at(28), u32_at(36), u64_at(40)), (0, 7, 3, 5, 16, 1 << 33, 0, 99));
+        assert_eq!(
+            (
+                u32_at(4),
+                u64_at(8),
+                u32_at(16),
+                u32_at(20),
+                u32_at(24),
+                u64_at(28),
+                u32_at(36),
+                u64_at(40)
+            ),
+            (0, 7, 3, 5, 16, 1 << 33, 0, 99)
+        );
         assert!(b[48..].iter().all(|&x| x == 0));
         let r = ResponseHeader::refusal(BatchStatus::Closed, "gone");
         r.encode(&mut b);
@@ -481,7 +550,10 @@ mod tests {
         assert_eq!(ResponseHeader::decode(&b), Err(WireError::Status(77)));
         b[0] ^= 1;
         assert!(matches!(ResponseHeader::decode(&b), Err(WireError::ResponseMagic(_))));
-        assert!(matches!(ResponseHeader::decode(&b[..10]), Err(WireError::ResponseShort { len: 10 })));
+        assert!(matches!(
+            ResponseHeader::decode(&b[..10]),
+            Err(WireError::ResponseShort { len: 10 })
+        ));
     }
 
     #[test]
@@ -491,12 +563,19 @@ mod tests {
         none.encode_request(&mut b);
         assert_eq!(b, [0u8; 8]);
         assert_eq!(PriorityUpdates::decode_request(&b).unwrap(), none);
-        let u = PriorityUpdates { sources: vec![0, 3], keys: vec![-1, 1 << 40], priorities: vec![0.5, f32::NAN] };
+        let u = PriorityUpdates {
+            sources: vec![0, 3],
+            keys: vec![-1, 1 << 40],
+            priorities: vec![0.5, f32::NAN],
+        };
         u.encode_request(&mut b);
         assert_eq!(b.len(), REQUEST_HEADER_LEN + 32);
         assert_eq!(&b[0..4], b"RPRI");
         let d = PriorityUpdates::decode_request(&b).unwrap();
-        assert_eq!((d.sources.clone(), d.keys.clone(), d.priorities[0]), (u.sources.clone(), u.keys.clone(), 0.5));
+        assert_eq!(
+            (d.sources.clone(), d.keys.clone(), d.priorities[0]),
+            (u.sources.clone(), u.keys.clone(), 0.5)
+        );
         assert!(d.priorities[1].is_nan());
         assert!(PriorityUpdates::decode_request(&b[..b.len() - 1]).is_err());
         assert!(PriorityUpdates::decode_request(&[1u8; 8]).is_err());

@@ -40,11 +40,17 @@ const POOL: usize = 8;
 
 impl Archiver {
     /// Starts the archive thread of `writer`.
-    pub fn spawn(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>) -> std::io::Result<Archiver> {
+    pub fn spawn(
+        writer: ArchiveWriter,
+        sync: bool,
+        shared: Arc<ExpShared>,
+    ) -> std::io::Result<Archiver> {
         let (tx, rx) = crossbeam_channel::unbounded();
         let (back, recycled) = crossbeam_channel::bounded(POOL);
         let s = shared.clone();
-        let thread = std::thread::Builder::new().name(format!("raed-archive-{}", shared.spec.name)).spawn(move || run(writer, sync, s, rx, back))?;
+        let thread = std::thread::Builder::new()
+            .name(format!("raed-archive-{}", shared.spec.name))
+            .spawn(move || run(writer, sync, s, rx, back))?;
         Ok(Archiver { tx, thread: Some(thread), shared, recycled })
     }
 
@@ -100,8 +106,15 @@ impl LossLog {
             Some(t) if t.elapsed() < LOSS_LOG_EVERY => self.unlogged += 1,
             _ => {
                 let more = std::mem::take(&mut self.unlogged);
-                let since = if more > 0 { format!(" ({more} more lost since the last line)") } else { String::new() };
-                eprintln!("raed: experiment {}: an episode could not be archived{since}: {why}", self.name);
+                let since = if more > 0 {
+                    format!(" ({more} more lost since the last line)")
+                } else {
+                    String::new()
+                };
+                eprintln!(
+                    "raed: experiment {}: an episode could not be archived{since}: {why}",
+                    self.name
+                );
                 self.logged_at = Some(std::time::Instant::now());
             }
         }
@@ -111,12 +124,21 @@ impl LossLog {
         if self.spell == 0 {
             return;
         }
-        eprintln!("raed: experiment {}: the archive takes episodes again, after {} lost", self.name, self.spell);
+        eprintln!(
+            "raed: experiment {}: the archive takes episodes again, after {} lost",
+            self.name, self.spell
+        );
         (self.spell, self.unlogged, self.logged_at) = (0, 0, None);
     }
 }
 
-fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<ArchiveCmd>, back: Sender<StepBuf>) {
+fn run(
+    writer: ArchiveWriter,
+    sync: bool,
+    shared: Arc<ExpShared>,
+    rx: Receiver<ArchiveCmd>,
+    back: Sender<StepBuf>,
+) {
     let name = shared.spec.name.clone();
     let dir = writer.dir().to_path_buf();
     let mut writer = Some(writer);
@@ -147,7 +169,9 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
             ArchiveCmd::Seal { reply } => {
                 let w = match writer.take() {
                     Some(w) => Ok(w),
-                    None => ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }).map(|(w, _)| w).map_err(|e| format!("cannot reopen the archive: {e}")),
+                    None => ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None })
+                        .map(|(w, _)| w)
+                        .map_err(|e| format!("cannot reopen the archive: {e}")),
                 };
                 let r = w.and_then(|w| w.seal().map_err(|e| e.to_string()));
                 let _ = reply.send(r);
@@ -164,7 +188,14 @@ fn run(writer: ArchiveWriter, sync: bool, shared: Arc<ExpShared>, rx: Receiver<A
 /// episode was committed) and the append tried once more; a writer that
 /// could not be reopened is reopened at the next episode, so that the
 /// archive takes episodes again once the disk has room.
-fn append(writer: &mut Option<ArchiveWriter>, dir: &std::path::Path, steps: &StepBuf, pid: u32, origin: u64, sync: bool) -> Result<(u64, u64), String> {
+fn append(
+    writer: &mut Option<ArchiveWriter>,
+    dir: &std::path::Path,
+    steps: &StepBuf,
+    pid: u32,
+    origin: u64,
+    sync: bool,
+) -> Result<(u64, u64), String> {
     let before = match writer.as_mut() {
         Some(archive) => match archive.append_episode_from(&steps.as_steps(), pid, origin) {
             Ok(_) => return Ok((archive.episodes(), archive.steps())),
@@ -173,8 +204,13 @@ fn append(writer: &mut Option<ArchiveWriter>, dir: &std::path::Path, steps: &Ste
         None => None,
     };
     *writer = None;
-    let (mut w, _) = ArchiveWriter::reopen(dir, WriterOptions { sync, fault: None }).map_err(|e| format!("cannot reopen the archive: {e}"))?;
-    let r = if before.is_some_and(|b| w.episodes() > b) { Ok(()) } else { w.append_episode_from(&steps.as_steps(), pid, origin).map(|_| ()) };
+    let (mut w, _) = ArchiveWriter::reopen(dir, WriterOptions { sync, fault: None })
+        .map_err(|e| format!("cannot reopen the archive: {e}"))?;
+    let r = if before.is_some_and(|b| w.episodes() > b) {
+        Ok(())
+    } else {
+        w.append_episode_from(&steps.as_steps(), pid, origin).map(|_| ())
+    };
     let counts = (w.episodes(), w.steps());
     *writer = Some(w);
     r.map(|_| counts).map_err(|e| e.to_string())

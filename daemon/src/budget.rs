@@ -28,7 +28,10 @@ impl Budget {
     /// limits; `max_mappings` lowers the mapping budget (tests, or a
     /// workstation shared with other mapping-hungry processes).
     pub fn at_start(max_mappings: Option<usize>) -> Budget {
-        let kernel_maps = std::fs::read_to_string("/proc/sys/vm/max_map_count").ok().and_then(|s| s.trim().parse::<usize>().ok()).unwrap_or(65_530);
+        let kernel_maps = std::fs::read_to_string("/proc/sys/vm/max_map_count")
+            .ok()
+            .and_then(|s| s.trim().parse::<usize>().ok())
+            .unwrap_or(65_530);
         let mut r = libc::rlimit { rlim_cur: 0, rlim_max: 0 };
         // SAFETY: getrlimit/setrlimit with a valid struct.
         let max_fds = unsafe {
@@ -49,7 +52,9 @@ impl Budget {
 
     /// Mappings and descriptors the process holds now.
     pub fn in_use() -> (usize, usize) {
-        let maps = std::fs::read("/proc/self/maps").map(|b| b.iter().filter(|&&c| c == b'\n').count()).unwrap_or(0);
+        let maps = std::fs::read("/proc/self/maps")
+            .map(|b| b.iter().filter(|&&c| c == b'\n').count())
+            .unwrap_or(0);
         let fds = std::fs::read_dir(Path::new("/proc/self/fd")).map(|d| d.count()).unwrap_or(0);
         (maps, fds)
     }
@@ -84,5 +89,8 @@ impl Budget {
 }
 
 fn kernel_max_maps() -> usize {
-    std::fs::read_to_string("/proc/sys/vm/max_map_count").ok().and_then(|s| s.trim().parse().ok()).unwrap_or(65_530)
+    std::fs::read_to_string("/proc/sys/vm/max_map_count")
+        .ok()
+        .and_then(|s| s.trim().parse().ok())
+        .unwrap_or(65_530)
 }

@@ -39,9 +39,17 @@ pub struct Catalog {
 impl Catalog {
     pub fn new(root: PathBuf, resident_per_archive: u64) -> Catalog {
         // SAFETY: sysconf has no memory effects.
-        let (pages, page) = unsafe { (libc::sysconf(libc::_SC_PHYS_PAGES), libc::sysconf(libc::_SC_PAGESIZE)) };
-        let memory = u64::try_from(pages).unwrap_or(0).saturating_mul(u64::try_from(page).unwrap_or(0));
-        Catalog { root, resident_per_archive, resident_total: memory / 8, listed: BTreeMap::new(), sealed: BTreeMap::new() }
+        let (pages, page) =
+            unsafe { (libc::sysconf(libc::_SC_PHYS_PAGES), libc::sysconf(libc::_SC_PAGESIZE)) };
+        let memory =
+            u64::try_from(pages).unwrap_or(0).saturating_mul(u64::try_from(page).unwrap_or(0));
+        Catalog {
+            root,
+            resident_per_archive,
+            resident_total: memory / 8,
+            listed: BTreeMap::new(),
+            sealed: BTreeMap::new(),
+        }
     }
 
     /// Every archive of the root as a listing (nothing mapped), and the
@@ -76,9 +84,15 @@ impl Catalog {
     /// Refused, naming the limit, where the mappings the daemon would hold
     /// leave less than the reserve of `budget`, or where the kernel refuses
     /// a mapping or a descriptor.
-    pub fn open_chosen(&mut self, selection: &Selection, exclude: Option<&str>, budget: &Budget) -> Result<Vec<Arc<Archive>>> {
+    pub fn open_chosen(
+        &mut self,
+        selection: &Selection,
+        exclude: Option<&str>,
+        budget: &Budget,
+    ) -> Result<Vec<Arc<Archive>>> {
         let (list, _bad) = self.listings()?;
-        let list: Vec<Listing> = list.into_iter().filter(|l| Some(l.meta.id.as_str()) != exclude).collect();
+        let list: Vec<Listing> =
+            list.into_iter().filter(|l| Some(l.meta.id.as_str()) != exclude).collect();
         self.sealed.retain(|_, a| Arc::strong_count(a) > 1);
         let mut resident = self.resident_bytes();
         let (mut maps, _) = Budget::in_use();
@@ -89,7 +103,8 @@ impl Catalog {
                 out.push(a.clone());
                 continue;
             }
-            let allowance = self.resident_per_archive.min(self.resident_total.saturating_sub(resident));
+            let allowance =
+                self.resident_per_archive.min(self.resident_total.saturating_sub(resident));
             let a = match Archive::open_resident(&l.dir, allowance) {
                 Ok(a) => Arc::new(a),
                 Err(e) if out_of_resources(&e) => {
@@ -101,7 +116,10 @@ impl Catalog {
             };
             maps += a.mappings();
             if maps + RESERVE_MAPS > budget.max_maps {
-                return Err(anyhow!(budget.refusal_maps(&format!("a selection of {} archives (at archive {})", picked.len(), k + 1), maps)));
+                return Err(anyhow!(budget.refusal_maps(
+                    &format!("a selection of {} archives (at archive {})", picked.len(), k + 1),
+                    maps
+                )));
             }
             resident += a.resident_bytes() as u64;
             if a.is_sealed() {
@@ -129,7 +147,9 @@ impl Catalog {
 /// descriptors (the daemon's limits), not for damage.
 fn out_of_resources(e: &ArchiveError) -> bool {
     match e {
-        ArchiveError::Io { source, .. } => matches!(source.raw_os_error(), Some(libc::ENOMEM | libc::EMFILE | libc::ENFILE)),
+        ArchiveError::Io { source, .. } => {
+            matches!(source.raw_os_error(), Some(libc::ENOMEM | libc::EMFILE | libc::ENFILE))
+        }
         _ => false,
     }
 }

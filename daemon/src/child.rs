@@ -71,7 +71,8 @@ mod tests {
     /// Whether process `pid` ignores SIGTERM (its `SigIgn` mask in /proc).
     fn ignores_sigterm(pid: u32) -> bool {
         let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-        let mask = status.lines().find_map(|l| l.strip_prefix("SigIgn:")).map(str::trim).unwrap_or("0");
+        let mask =
+            status.lines().find_map(|l| l.strip_prefix("SigIgn:")).map(str::trim).unwrap_or("0");
         u64::from_str_radix(mask, 16).unwrap_or(0) & (1 << (libc::SIGTERM - 1)) != 0
     }
 
@@ -94,6 +95,9 @@ mod tests {
         let g = ChildGuard::new(Command::new("sleep").arg("30").spawn().unwrap(), Duration::ZERO);
         let pid = g.child.id();
         drop(g);
-        assert!(!std::path::Path::new(&format!("/proc/{pid}")).exists(), "the child was not reaped");
+        assert!(
+            !std::path::Path::new(&format!("/proc/{pid}")).exists(),
+            "the child was not reaped"
+        );
     }
 }

@@ -18,7 +18,9 @@ use crossbeam_channel::{Receiver, Sender, TryRecvError};
 use iceoryx2::port::server::Server;
 use iceoryx2::prelude::*;
 use raed_client::archive::{ArchiveWriter, SealInfo, SourceRef, WriterOptions};
-use raed_client::ipc::control::{ControlRequest, ExperimentSpec, StreamInfo, StreamSpec, WriterInfo};
+use raed_client::ipc::control::{
+    ControlRequest, ExperimentSpec, StreamInfo, StreamSpec, WriterInfo,
+};
 use raed_client::ipc::{names, valid_experiment_name, Svc};
 use raed_client::ring::RingReader;
 use raed_client::sampler::{Sampler, SamplerConfig};
@@ -117,10 +119,16 @@ pub fn answer(req: ControlReq, v: Result<Value>) {
     .to_string();
     // A client that has gone no longer wants the answer; any other failure
     // leaves the client with a dropped answer channel, so it is logged.
-    let sent = req.loan_slice_uninit(body.len()).map_err(|e| format!("{e:?}")).and_then(|r| r.write_from_slice(body.as_bytes()).send().map_err(|e| format!("{e:?}")));
+    let sent = req
+        .loan_slice_uninit(body.len())
+        .map_err(|e| format!("{e:?}"))
+        .and_then(|r| r.write_from_slice(body.as_bytes()).send().map_err(|e| format!("{e:?}")));
     if let Err(e) = sent {
         if req.is_connected() {
-            eprintln!("raed: the answer to a control request ({} bytes) could not be sent: {e}", body.len());
+            eprintln!(
+                "raed: the answer to a control request ({} bytes) could not be sent: {e}",
+                body.len()
+            );
         }
     }
 }
@@ -134,7 +142,12 @@ fn wait_reply<T>(rx: &Receiver<Result<T, String>>, who: &str) -> Result<T> {
 
 impl Control {
     /// Creates the control service on this thread's node.
-    pub fn new(root: &Path, settings: Settings, ingest: Sender<IngestCmd>, dispatch: Sender<DispatchCmd>) -> Result<Control> {
+    pub fn new(
+        root: &Path,
+        settings: Settings,
+        ingest: Sender<IngestCmd>,
+        dispatch: Sender<DispatchCmd>,
+    ) -> Result<Control> {
         let node = raed_client::ipc::node(root, "raed-daemon").map_err(|e| anyhow!("{e}"))?;
         let control_name = ServiceName::new(names::CONTROL).map_err(|e| anyhow!("{e:?}"))?;
         let svc = create_cleaning_stale(&node, || {
@@ -151,8 +164,13 @@ impl Control {
         .map_err(|e| anyhow!("cannot create the control service: {e:?}"))?;
         // A killed daemon's server stays registered until its node is
         // cleaned up, which create_cleaning_stale does between tries.
-        let server = create_cleaning_stale(&node, || svc.server_builder().initial_max_slice_len(4096).allocation_strategy(AllocationStrategy::PowerOfTwo).create())
-            .map_err(|e| anyhow!("control server: {e:?}"))?;
+        let server = create_cleaning_stale(&node, || {
+            svc.server_builder()
+                .initial_max_slice_len(4096)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+        })
+        .map_err(|e| anyhow!("control server: {e:?}"))?;
         let catalog = crate::catalog::Catalog::new(root.to_path_buf(), settings.archive_resident);
         Ok(Control {
             root: root.to_path_buf(),
@@ -223,8 +241,19 @@ impl Control {
             n += 1;
             match serde_json::from_slice::<ControlRequest>(req.payload()) {
                 Ok(ControlRequest::Barrier { experiment, actor, seq }) => {
-                    let lost_before = self.experiments.get(&experiment).map(|e| e.shared.archive.lost.load(Ordering::Acquire));
-                    self.barriers.push(Barrier { req, experiment, actor, seq, since: Instant::now(), need: None, lost_before })
+                    let lost_before = self
+                        .experiments
+                        .get(&experiment)
+                        .map(|e| e.shared.archive.lost.load(Ordering::Acquire));
+                    self.barriers.push(Barrier {
+                        req,
+                        experiment,
+                        actor,
+                        seq,
+                        since: Instant::now(),
+                        need: None,
+                        lost_before,
+                    })
                 }
                 Ok(ControlRequest::CloseExperiment { name }) => self.close_experiment(req, name),
                 Ok(r) => {
@@ -254,8 +283,10 @@ impl Control {
                         b.need = Some(submitted);
                     }
                     let archived = e.shared.archive.done.load(Ordering::Acquire);
-                    let lost = e.shared.archive.lost.load(Ordering::Acquire) - b.lost_before.unwrap_or(0);
-                    let failed = (lost > 0).then(|| (lost, e.shared.archive.last_loss().unwrap_or_default()));
+                    let lost =
+                        e.shared.archive.lost.load(Ordering::Acquire) - b.lost_before.unwrap_or(0);
+                    let failed = (lost > 0)
+                        .then(|| (lost, e.shared.archive.last_loss().unwrap_or_default()));
                     match (b.need, failed) {
                         (_, Some((lost, why))) => Some(Err(anyhow!("the archive cannot take episodes: {lost} lost since this flush began: {why}"))),
                         (Some(need), None) if archived >= need => Some(Ok(json!({ "taken": taken }))),
@@ -338,7 +369,10 @@ impl Control {
                 lock(&unsealed).insert(name.clone(), (dir, why.clone()));
                 anyhow!("the archive {id} could not be sealed: {why}; the daemon keeps it, and `close {name}` again seals it")
             })?;
-            eprintln!("raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps);
+            eprintln!(
+                "raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps)",
+                seal.episodes, seal.steps
+            );
             Ok(json!({ "archive": id, "seal": seal }))
         });
         self.deferred.push(Deferred { req, rx, then, closing: Some(name_kept) });
@@ -350,7 +384,9 @@ impl Control {
         let (tx, rx) = crossbeam_channel::bounded(1);
         let sync = self.settings.sync;
         let spawned = std::thread::Builder::new().name("raed-reseal".into()).spawn(move || {
-            let r = ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }).and_then(|(w, _)| w.seal()).map_err(|e| e.to_string());
+            let r = ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None })
+                .and_then(|(w, _)| w.seal())
+                .map_err(|e| e.to_string());
             let _ = tx.send(r);
         });
         if let Err(e) = spawned {
@@ -364,7 +400,10 @@ impl Control {
             match r {
                 Ok(seal) => {
                     let (dir, _) = u.remove(&name).unwrap_or_default();
-                    let id = dir.file_name().map(|f| f.to_string_lossy().into_owned()).unwrap_or_default();
+                    let id = dir
+                        .file_name()
+                        .map(|f| f.to_string_lossy().into_owned())
+                        .unwrap_or_default();
                     eprintln!("raed: experiment {name}: archive {id} sealed on a second close ({} episodes, {} steps)", seal.episodes, seal.steps);
                     Ok(json!({ "archive": id, "seal": seal }))
                 }
@@ -383,15 +422,25 @@ impl Control {
         match req {
             ControlRequest::CreateExperiment(spec) => self.create(spec),
             ControlRequest::OpenWriter { experiment } => {
-                let e = self.experiments.get(&experiment).ok_or_else(|| anyhow!("no experiment `{experiment}`"))?;
+                let e = self
+                    .experiments
+                    .get(&experiment)
+                    .ok_or_else(|| anyhow!("no experiment `{experiment}`"))?;
                 let s = &e.shared.spec;
-                let info = WriterInfo { schema: s.schema.clone(), chunk_steps: s.chunk_steps, service: names::steps(&experiment), rejects: names::rejects(&experiment) };
+                let info = WriterInfo {
+                    schema: s.schema.clone(),
+                    chunk_steps: s.chunk_steps,
+                    service: names::steps(&experiment),
+                    rejects: names::rejects(&experiment),
+                };
                 Ok(serde_json::to_value(info)?)
             }
             ControlRequest::OpenStream(spec) => self.open_stream(spec),
             ControlRequest::CloseStream { id } => {
                 let (tx, rx) = crossbeam_channel::bounded(1);
-                self.dispatch.send(DispatchCmd::Close { id, reply: tx }).map_err(|_| anyhow!("the streams thread has stopped"))?;
+                self.dispatch
+                    .send(DispatchCmd::Close { id, reply: tx })
+                    .map_err(|_| anyhow!("the streams thread has stopped"))?;
                 let found = rx.recv_timeout(HANDOFF).unwrap_or(false);
                 self.streams.remove(&id);
                 if !found {
@@ -404,11 +453,18 @@ impl Control {
                     bail!("{} is not an absolute path", path.display());
                 }
                 let (tx, rx) = crossbeam_channel::bounded(1);
-                self.dispatch.send(DispatchCmd::SavePriorities { id: stream, path, reply: tx }).map_err(|_| anyhow!("the streams thread has stopped"))?;
+                self.dispatch
+                    .send(DispatchCmd::SavePriorities { id: stream, path, reply: tx })
+                    .map_err(|_| anyhow!("the streams thread has stopped"))?;
                 let bytes = wait_reply(&rx, "streams")?;
                 Ok(json!({ "bytes": bytes }))
             }
-            ControlRequest::ListExperiments => Ok(Value::Array(self.experiments.values().map(|e| crate::status::experiment(e, &self.streams)).collect())),
+            ControlRequest::ListExperiments => Ok(Value::Array(
+                self.experiments
+                    .values()
+                    .map(|e| crate::status::experiment(e, &self.streams))
+                    .collect(),
+            )),
             ControlRequest::ListArchives => {
                 let (ok, mut bad) = self.catalog.listings()?;
                 let mut archives = Vec::with_capacity(ok.len());
@@ -417,17 +473,22 @@ impl Control {
                     // is opened for its committed prefix (and closed again).
                     let counts = match &l.seal {
                         Some(s) => Ok((s.steps, s.episodes)),
-                        None => raed_client::archive::Archive::open(&l.dir).map(|a| (a.steps(), a.episodes())),
+                        None => raed_client::archive::Archive::open(&l.dir)
+                            .map(|a| (a.steps(), a.episodes())),
                     };
                     match counts {
                         Ok((steps, episodes)) => archives.push(json!({"id": l.meta.id, "name": l.meta.experiment.name, "steps": steps, "episodes": episodes, "sealed": l.seal.is_some()})),
                         Err(e) => bad.push(e),
                     }
                 }
-                Ok(json!({ "archives": archives, "damaged": bad.iter().map(|e| e.to_string()).collect::<Vec<_>>() }))
+                Ok(
+                    json!({ "archives": archives, "damaged": bad.iter().map(|e| e.to_string()).collect::<Vec<_>>() }),
+                )
             }
             ControlRequest::Status => Ok(crate::status::daemon(self)),
-            ControlRequest::Barrier { .. } | ControlRequest::CloseExperiment { .. } => Err(anyhow!("answered by the loop")),
+            ControlRequest::Barrier { .. } | ControlRequest::CloseExperiment { .. } => {
+                Err(anyhow!("answered by the loop"))
+            }
             ControlRequest::Shutdown => {
                 self.stop = true;
                 Ok(json!({ "stopping": true }))
@@ -442,7 +503,10 @@ impl Control {
         if self.experiments.contains_key(&spec.name) {
             bail!("experiment `{}` exists", spec.name);
         }
-        self.settings.budget.check(&format!("experiment `{}`", spec.name)).map_err(|e| anyhow!(e))?;
+        self.settings
+            .budget
+            .check(&format!("experiment `{}`", spec.name))
+            .map_err(|e| anyhow!(e))?;
         // Offline data is resolved now, to check it and record the lineage.
         let mut sources = Vec::new();
         if !spec.selection.sources.is_empty() {
@@ -450,9 +514,16 @@ impl Control {
             let set = OfflineSet::resolve(&spec.selection, &chosen)?;
             for s in &set.sources {
                 let a = &set.archives[s.archive];
-                spec.schema.check_compatible(a.schema()).with_context(|| format!("archive {}", a.id()))?;
+                spec.schema
+                    .check_compatible(a.schema())
+                    .with_context(|| format!("archive {}", a.id()))?;
                 let f = &spec.selection.sources[s.spec];
-                sources.push(SourceRef { archive_id: a.id().to_string(), name: a.meta().experiment.name.clone(), episodes: f.episodes.to_string(), weight: s.weight });
+                sources.push(SourceRef {
+                    archive_id: a.id().to_string(),
+                    name: a.meta().experiment.name.clone(),
+                    episodes: f.episodes.to_string(),
+                    weight: s.weight,
+                });
             }
         }
         if spec.schedule.uses_offline() && sources.is_empty() {
@@ -460,19 +531,34 @@ impl Control {
         }
         crate::limiter::validate(&spec.rate).map_err(|e| anyhow!("rate limits: {e}"))?;
         let limiter = Limiter::new(spec.rate.clone(), spec.schedule.uses_online());
-        let exp = experiment::create(&self.root, &self.settings.shm_dir, spec, sources, self.settings.sync, limiter).map_err(|e| anyhow!(e))?;
+        let exp = experiment::create(
+            &self.root,
+            &self.settings.shm_dir,
+            spec,
+            sources,
+            self.settings.sync,
+            limiter,
+        )
+        .map_err(|e| anyhow!(e))?;
         let shared = self.adopt(exp)?;
         eprintln!("raed: experiment {} created (archive {})", shared.name(), shared.archive_id);
-        Ok(json!({ "name": shared.name(), "archive": shared.archive_id, "ring": shared.ring_path.display().to_string() }))
+        Ok(
+            json!({ "name": shared.name(), "archive": shared.archive_id, "ring": shared.ring_path.display().to_string() }),
+        )
     }
 
     /// Hands a new or resumed experiment to the ingest thread and serves it.
     fn adopt(&mut self, exp: experiment::NewExperiment) -> Result<Arc<ExpShared>> {
         let shared = exp.shared.clone();
         let (tx, rx) = crossbeam_channel::bounded(1);
-        self.ingest.send(IngestCmd::Add { exp: Box::new(exp), reply: tx }).map_err(|_| anyhow!("the ingest thread has stopped"))?;
+        self.ingest
+            .send(IngestCmd::Add { exp: Box::new(exp), reply: tx })
+            .map_err(|_| anyhow!("the ingest thread has stopped"))?;
         wait_reply(&rx, "ingest")?;
-        self.experiments.insert(shared.name().to_string(), Entry { shared: shared.clone(), history: VecDeque::new() });
+        self.experiments.insert(
+            shared.name().to_string(),
+            Entry { shared: shared.clone(), history: VecDeque::new() },
+        );
         Ok(shared)
     }
 
@@ -483,10 +569,20 @@ impl Control {
         if self.experiments.contains_key(&spec.name) {
             bail!("another open archive of experiment `{}` was resumed first", spec.name);
         }
-        self.settings.budget.check(&format!("experiment `{}`", spec.name)).map_err(|e| anyhow!(e))?;
+        self.settings
+            .budget
+            .check(&format!("experiment `{}`", spec.name))
+            .map_err(|e| anyhow!(e))?;
         crate::limiter::validate(&spec.rate).map_err(|e| anyhow!("rate limits: {e}"))?;
         let limiter = Limiter::new(spec.rate.clone(), spec.schedule.uses_online());
-        let (exp, recovery) = experiment::resume(&self.root, &self.settings.shm_dir, rec, self.settings.sync, limiter).map_err(|e| anyhow!(e))?;
+        let (exp, recovery) = experiment::resume(
+            &self.root,
+            &self.settings.shm_dir,
+            rec,
+            self.settings.sync,
+            limiter,
+        )
+        .map_err(|e| anyhow!(e))?;
         let ring = exp.resumed.as_ref().map_or(0, |_| exp.ring.committed());
         let shared = self.adopt(exp)?;
         eprintln!(
@@ -504,24 +600,38 @@ impl Control {
         if self.streams.len() >= raed_client::ipc::MAX_STREAMS {
             bail!("{} streams are open; close one first", self.streams.len());
         }
-        let e = self.experiments.get(&spec.experiment).ok_or_else(|| anyhow!("no experiment `{}`", spec.experiment))?;
+        let e = self
+            .experiments
+            .get(&spec.experiment)
+            .ok_or_else(|| anyhow!("no experiment `{}`", spec.experiment))?;
         let x = &e.shared.spec;
-        crate::limiter::validate_stream(&x.rate, spec.sampler.batch_size as u64, u64::from(x.chunk_steps)).map_err(|e| anyhow!("rate limits: {e}"))?;
+        crate::limiter::validate_stream(
+            &x.rate,
+            spec.sampler.batch_size as u64,
+            u64::from(x.chunk_steps),
+        )
+        .map_err(|e| anyhow!("rate limits: {e}"))?;
         let offline = if x.selection.sources.is_empty() {
             None
         } else {
             let own = e.shared.archive_id.clone();
-            let chosen = self.catalog.open_chosen(&x.selection, Some(&own), &self.settings.budget)?;
+            let chosen =
+                self.catalog.open_chosen(&x.selection, Some(&own), &self.settings.budget)?;
             Some(OfflineSet::resolve(&x.selection, &chosen)?)
         };
         // (Checked after the archives are mapped, right before the
         // stream's iceoryx2 service is made.)
-        self.settings.budget.check(&format!("a stream of `{}`", spec.experiment)).map_err(|e| anyhow!(e))?;
+        self.settings
+            .budget
+            .check(&format!("a stream of `{}`", spec.experiment))
+            .map_err(|e| anyhow!(e))?;
         let ring = RingReader::open(&e.shared.ring_path)?;
         let cfg = SamplerConfig { schedule: x.schedule, ..spec.sampler.clone() };
         let mut sampler = Sampler::new(cfg, &x.schema, offline, Some(ring))?;
         let restored = match &spec.priorities {
-            Some(p) if !p.is_absolute() => bail!("priorities: {} is not an absolute path", p.display()),
+            Some(p) if !p.is_absolute() => {
+                bail!("priorities: {} is not an absolute path", p.display())
+            }
             Some(p) => Some(sampler.restore_priorities(p)?),
             None => None,
         };
@@ -537,10 +647,23 @@ impl Control {
         self.next_stream += 1;
         let (tx, rx) = crossbeam_channel::bounded(1);
         self.dispatch
-            .send(DispatchCmd::Open { id, exp: e.shared.clone(), sampler: Box::new(sampler), prefetch: spec.prefetch, reply: tx })
+            .send(DispatchCmd::Open {
+                id,
+                exp: e.shared.clone(),
+                sampler: Box::new(sampler),
+                prefetch: spec.prefetch,
+                reply: tx,
+            })
             .map_err(|_| anyhow!("the streams thread has stopped"))?;
         let shared = wait_reply(&rx, "streams")?;
-        let info = StreamInfo { id, service: names::stream(id), layout, schema, archives: shared.archives(), priorities_restored: restored };
+        let info = StreamInfo {
+            id,
+            service: names::stream(id),
+            layout,
+            schema,
+            archives: shared.archives(),
+            priorities_restored: restored,
+        };
         self.streams.insert(id, shared);
         Ok(serde_json::to_value(info)?)
     }

@@ -20,7 +20,9 @@ use iceoryx2::response_mut_uninit::ResponseMutUninit;
 use iceoryx2::service::port_factory::request_response::PortFactory;
 use iceoryx2::service::port_factory::PortFactory as _;
 use raed_client::ipc::{names, Svc};
-use raed_client::sampler::{PriorityStats, SampleError, Sampler, SamplerCore, SamplerStats, Selectors, Ticket};
+use raed_client::sampler::{
+    PriorityStats, SampleError, Sampler, SamplerCore, SamplerStats, Selectors, Ticket,
+};
 use raed_client::wire::{BatchStatus, PriorityUpdates, ResponseHeader, RESPONSE_HEADER_LEN};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::mem::MaybeUninit;
@@ -70,7 +72,10 @@ impl StreamShared {
         lock(&self.priorities).clone()
     }
     pub fn archives(&self) -> Vec<String> {
-        self.core.offline().map(|o| o.archives.iter().map(|a| a.id().to_string()).collect()).unwrap_or_default()
+        self.core
+            .offline()
+            .map(|o| o.archives.iter().map(|a| a.id().to_string()).collect())
+            .unwrap_or_default()
     }
     fn set_waiting(&self, why: Option<String>) {
         let mut w = lock(&self.waiting);
@@ -83,7 +88,13 @@ impl StreamShared {
 /// What the streams thread is asked to do.
 pub enum DispatchCmd {
     /// Serve a new stream; the answer is its shared state (or why not).
-    Open { id: u64, exp: Arc<ExpShared>, sampler: Box<Sampler>, prefetch: u32, reply: Sender<Result<Arc<StreamShared>, String>> },
+    Open {
+        id: u64,
+        exp: Arc<ExpShared>,
+        sampler: Box<Sampler>,
+        prefetch: u32,
+        reply: Sender<Result<Arc<StreamShared>, String>>,
+    },
     /// Close a stream (the answer: whether it existed).
     Close { id: u64, reply: Sender<bool> },
     /// Close every stream of an experiment.
@@ -125,7 +136,13 @@ struct Stream {
 const READY_TRIES: u32 = 256;
 
 impl Stream {
-    fn create(node: &Node<Svc>, id: u64, exp: Arc<ExpShared>, sampler: Box<Sampler>, prefetch: u32) -> Result<Stream, String> {
+    fn create(
+        node: &Node<Svc>,
+        id: u64,
+        exp: Arc<ExpShared>,
+        sampler: Box<Sampler>,
+        prefetch: u32,
+    ) -> Result<Stream, String> {
         let name = names::stream(id);
         let sn = ServiceName::new(&name).map_err(|e| format!("{e:?}"))?;
         let svc = create_cleaning_stale(node, || {
@@ -163,7 +180,18 @@ impl Stream {
             selectors: sampler.config().selectors,
             priorities: Mutex::new(sampler.priority_stats()),
         });
-        Ok(Stream { shared, exp, svc, server, sampler, queue: VecDeque::new(), in_flight: HashMap::new(), next_job: 0, last_client: Instant::now(), closing: false })
+        Ok(Stream {
+            shared,
+            exp,
+            svc,
+            server,
+            sampler,
+            queue: VecDeque::new(),
+            in_flight: HashMap::new(),
+            next_job: 0,
+            last_client: Instant::now(),
+            closing: false,
+        })
     }
 
     fn clients(&self) -> usize {
@@ -215,7 +243,13 @@ impl Stream {
             let offline_only = self.sampler.next_is_offline_only();
             let limited = lock(&self.exp.limiter).may_sample(b, offline_only).err();
             if let Some(why) = limited {
-                if self.hold(since, max_wait, BatchStatus::RateLimited, format!("rate limiter: waited {} ms: {why}", max_wait.as_millis()), why) {
+                if self.hold(
+                    since,
+                    max_wait,
+                    BatchStatus::RateLimited,
+                    format!("rate limiter: waited {} ms: {why}", max_wait.as_millis()),
+                    why,
+                ) {
                     break;
                 }
                 continue;
@@ -235,7 +269,10 @@ impl Stream {
                     continue;
                 }
             };
-            if t.online > 0 && !self.sampler.picks_online() && !self.sampler.core().online_ready(READY_TRIES) {
+            if t.online > 0
+                && !self.sampler.picks_online()
+                && !self.sampler.core().online_ready(READY_TRIES)
+            {
                 self.sampler.unplan(&t, mixer, rng);
                 let committed = self.sampler.online().map_or(0, |r| r.committed());
                 let why = format!("no complete online item yet ({committed} steps in the ring)");
@@ -267,12 +304,32 @@ impl Stream {
             // SAFETY: the response stays loaned (held in `in_flight`, its
             // segment mapped by this stream's server) until the workers
             // report this job done; nothing else writes its batch bytes.
-            unsafe { workers.submit(self.shared.id, job, self.sampler.core().clone(), t.clone(), base.add(RESPONSE_HEADER_LEN + pad), total, done.clone()) };
+            unsafe {
+                workers.submit(
+                    self.shared.id,
+                    job,
+                    self.sampler.core().clone(),
+                    t.clone(),
+                    base.add(RESPONSE_HEADER_LEN + pad),
+                    total,
+                    done.clone(),
+                )
+            };
             if t.picks.is_some() {
                 *lock(&self.shared.priorities) = self.sampler.priority_stats();
             }
             let (req, _, _) = self.queue.pop_front().expect("front exists");
-            self.in_flight.insert(job, InFlight { req, resp, ticket: t, offline_only, pad, env_steps: self.exp.env_steps() });
+            self.in_flight.insert(
+                job,
+                InFlight {
+                    req,
+                    resp,
+                    ticket: t,
+                    offline_only,
+                    pad,
+                    env_steps: self.exp.env_steps(),
+                },
+            );
             self.shared.set_waiting(None);
             n += 1;
         }
@@ -281,7 +338,14 @@ impl Stream {
 
     /// The front request cannot be served yet: true to keep it waiting
     /// (`why`), false when it has waited `max_wait` and was failed.
-    fn hold(&mut self, since: Instant, max_wait: Duration, status: BatchStatus, failure: String, why: String) -> bool {
+    fn hold(
+        &mut self,
+        since: Instant,
+        max_wait: Duration,
+        status: BatchStatus,
+        failure: String,
+        why: String,
+    ) -> bool {
         if since.elapsed() > max_wait {
             let (req, _, _) = self.queue.pop_front().expect("front exists");
             self.fail(req, status, &failure);
@@ -296,7 +360,11 @@ impl Stream {
         let Some(mut f) = self.in_flight.remove(&d.job) else { return };
         lock(&self.exp.limiter).gathered(f.offline_only);
         if let Err(e) = d.result {
-            let status = if matches!(e, SampleError::OnlineStarved { .. }) { BatchStatus::NoData } else { BatchStatus::Error };
+            let status = if matches!(e, SampleError::OnlineStarved { .. }) {
+                BatchStatus::NoData
+            } else {
+                BatchStatus::Error
+            };
             drop(f.resp);
             self.fail(f.req, status, &e.to_string());
             return;
@@ -344,15 +412,27 @@ impl Stream {
 }
 
 /// Starts the streams thread and its sampler workers.
-pub fn spawn(root: &Path, settings: Settings, stop: Arc<AtomicBool>) -> std::io::Result<(Sender<DispatchCmd>, JoinHandle<()>)> {
+pub fn spawn(
+    root: &Path,
+    settings: Settings,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<(Sender<DispatchCmd>, JoinHandle<()>)> {
     let (tx, rx) = crossbeam_channel::unbounded();
     let root = root.to_path_buf();
     let workers = Workers::spawn(settings.workers)?;
-    let h = std::thread::Builder::new().name("raed-streams".into()).spawn(move || run(&root, settings, workers, stop, rx))?;
+    let h = std::thread::Builder::new()
+        .name("raed-streams".into())
+        .spawn(move || run(&root, settings, workers, stop, rx))?;
     Ok((tx, h))
 }
 
-fn run(root: &Path, settings: Settings, workers: Workers, stop: Arc<AtomicBool>, rx: Receiver<DispatchCmd>) {
+fn run(
+    root: &Path,
+    settings: Settings,
+    workers: Workers,
+    stop: Arc<AtomicBool>,
+    rx: Receiver<DispatchCmd>,
+) {
     let node = match raed_client::ipc::node(root, "raed-streams") {
         Ok(n) => Some(n),
         Err(e) => {
@@ -385,9 +465,11 @@ fn run(root: &Path, settings: Settings, workers: Workers, stop: Arc<AtomicBool>,
                     let found = streams.get_mut(&id).is_some_and(Stream::close);
                     let _ = reply.send(found);
                 }
-                DispatchCmd::CloseOf { experiment } => streams.values_mut().filter(|s| s.exp.name() == experiment).for_each(|s| {
-                    s.close();
-                }),
+                DispatchCmd::CloseOf { experiment } => {
+                    streams.values_mut().filter(|s| s.exp.name() == experiment).for_each(|s| {
+                        s.close();
+                    })
+                }
                 DispatchCmd::SavePriorities { id, path, reply } => {
                     let r = match streams.get(&id) {
                         Some(s) => s.sampler.save_priorities(&path).map_err(|e| e.to_string()),

@@ -151,7 +151,10 @@ fn check_spec(spec: &ExperimentSpec) -> Result<(), String> {
         return Err(format!("chunk_steps {}: must be in 1..=65536", spec.chunk_steps));
     }
     if spec.ring_capacity < u64::from(spec.chunk_steps) {
-        return Err(format!("ring_capacity {} is smaller than one chunk ({} steps)", spec.ring_capacity, spec.chunk_steps));
+        return Err(format!(
+            "ring_capacity {} is smaller than one chunk ({} steps)",
+            spec.ring_capacity, spec.chunk_steps
+        ));
     }
     if !(1..=1000).contains(&spec.action_repeat) {
         return Err(format!("action_repeat {}: must be in 1..=1000", spec.action_repeat));
@@ -164,13 +167,27 @@ fn new_ring(shm_dir: &Path, spec: &ExperimentSpec) -> Result<(PathBuf, RingWrite
     // removed by the ingest thread, perhaps after a new one of the same
     // name was created.
     static RINGS: AtomicU64 = AtomicU64::new(0);
-    let ring_path: PathBuf = shm_dir.join(format!("raed-{}-{}-{}", std::process::id(), RINGS.fetch_add(1, Ordering::Relaxed), spec.name));
+    let ring_path: PathBuf = shm_dir.join(format!(
+        "raed-{}-{}-{}",
+        std::process::id(),
+        RINGS.fetch_add(1, Ordering::Relaxed),
+        spec.name
+    ));
     let _ = std::fs::remove_file(&ring_path);
-    let ring = RingWriter::create(&ring_path, &spec.schema, spec.ring_capacity).map_err(|e| e.to_string())?;
+    let ring = RingWriter::create(&ring_path, &spec.schema, spec.ring_capacity)
+        .map_err(|e| e.to_string())?;
     Ok((ring_path, ring))
 }
 
-fn start(spec: ExperimentSpec, writer: ArchiveWriter, ring_path: PathBuf, ring: RingWriter, sync: bool, limiter: Limiter, resumed: Option<Resumed>) -> Result<NewExperiment, String> {
+fn start(
+    spec: ExperimentSpec,
+    writer: ArchiveWriter,
+    ring_path: PathBuf,
+    ring: RingWriter,
+    sync: bool,
+    limiter: Limiter,
+    resumed: Option<Resumed>,
+) -> Result<NewExperiment, String> {
     let shared = Arc::new(ExpShared {
         archive_id: writer.id().to_string(),
         ring_path,
@@ -180,19 +197,29 @@ fn start(spec: ExperimentSpec, writer: ArchiveWriter, ring_path: PathBuf, ring: 
         ingest: Mutex::new(IngestView::default()),
         archive: ArchiveView::default(),
         limiter: Mutex::new(limiter),
-        env_steps: AtomicU64::new(resumed.as_ref().map_or(0, |r| r.steps.saturating_sub(r.episodes))),
+        env_steps: AtomicU64::new(
+            resumed.as_ref().map_or(0, |r| r.steps.saturating_sub(r.episodes)),
+        ),
         spec,
     });
     shared.archive.episodes.store(writer.episodes(), Ordering::Release);
     shared.archive.steps.store(writer.steps(), Ordering::Release);
-    let archiver = Archiver::spawn(writer, sync, shared.clone()).map_err(|e| format!("cannot start the archive writer: {e}"))?;
+    let archiver = Archiver::spawn(writer, sync, shared.clone())
+        .map_err(|e| format!("cannot start the archive writer: {e}"))?;
     Ok(NewExperiment { shared, ring, archiver, resumed })
 }
 
 /// Creates the ring and the archive of an experiment (its iceoryx2
 /// services are the ingest thread's to create) and starts its archive
 /// writer.
-pub fn create(root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<SourceRef>, sync: bool, limiter: Limiter) -> Result<NewExperiment, String> {
+pub fn create(
+    root: &Path,
+    shm_dir: &Path,
+    spec: ExperimentSpec,
+    sources: Vec<SourceRef>,
+    sync: bool,
+    limiter: Limiter,
+) -> Result<NewExperiment, String> {
     check_spec(&spec)?;
     let (ring_path, ring) = new_ring(shm_dir, &spec)?;
     let info = ExperimentInfo {
@@ -205,9 +232,20 @@ pub fn create(root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<So
         model_edits: spec.model_edits.clone(),
         action_repeat: spec.action_repeat,
     };
-    let writer = ArchiveWriter::create(root, info, spec.schema.clone(), WriterOptions { sync, fault: None }).map_err(|e| e.to_string())?;
-    let rec = crate::live::LiveRecord { archive_id: writer.id().to_string(), spec: spec.clone(), sources };
-    crate::live::save(root, &rec).map_err(|e| format!("cannot write the experiment's live record under {}: {e}", root.join(crate::live::LIVE_DIR).display()))?;
+    let writer =
+        ArchiveWriter::create(root, info, spec.schema.clone(), WriterOptions { sync, fault: None })
+            .map_err(|e| e.to_string())?;
+    let rec = crate::live::LiveRecord {
+        archive_id: writer.id().to_string(),
+        spec: spec.clone(),
+        sources,
+    };
+    crate::live::save(root, &rec).map_err(|e| {
+        format!(
+            "cannot write the experiment's live record under {}: {e}",
+            root.join(crate::live::LIVE_DIR).display()
+        )
+    })?;
     start(spec, writer, ring_path, ring, sync, limiter, None)
 }
 
@@ -215,18 +253,30 @@ pub fn create(root: &Path, shm_dir: &Path, spec: ExperimentSpec, sources: Vec<So
 /// (recovery cuts what was not committed), makes a new ring and copies
 /// into it the archive's latest whole episodes that fit, and carries the
 /// counters on from the archive's.
-pub fn resume(root: &Path, shm_dir: &Path, rec: &crate::live::LiveRecord, sync: bool, limiter: Limiter) -> Result<(NewExperiment, raed_client::archive::Recovery), String> {
+pub fn resume(
+    root: &Path,
+    shm_dir: &Path,
+    rec: &crate::live::LiveRecord,
+    sync: bool,
+    limiter: Limiter,
+) -> Result<(NewExperiment, raed_client::archive::Recovery), String> {
     let spec = rec.spec.clone();
     check_spec(&spec)?;
     let dir = raed_client::archive::archive_dir(root, &rec.archive_id);
-    let (writer, recovery) = ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None }).map_err(|e| e.to_string())?;
+    let (writer, recovery) = ArchiveWriter::reopen(&dir, WriterOptions { sync, fault: None })
+        .map_err(|e| e.to_string())?;
     if writer.schema() != &spec.schema {
         return Err(format!("archive {} has another schema than its live record", rec.archive_id));
     }
     let (ring_path, mut ring) = new_ring(shm_dir, &spec)?;
     let archive = raed_client::archive::Archive::open(&dir).map_err(|e| e.to_string())?;
     let records = archive.records().map_err(|e| e.to_string())?;
-    let mut resumed = Resumed { origins: records.iter().map(|r| r.origin).filter(|&o| o != 0).collect(), episodes: writer.episodes(), steps: writer.steps(), ring_keys: 0 };
+    let mut resumed = Resumed {
+        origins: records.iter().map(|r| r.origin).filter(|&o| o != 0).collect(),
+        episodes: writer.episodes(),
+        steps: writer.steps(),
+        ring_keys: 0,
+    };
     // The newest whole episodes that fit, oldest of them first.
     let (mut from, mut held) = (records.len(), 0u64);
     while from > 0 && held + records[from - 1].length <= ring.capacity() {
@@ -236,9 +286,15 @@ pub fn resume(root: &Path, shm_dir: &Path, rec: &crate::live::LiveRecord, sync: 
     let strides: Vec<usize> = spec.schema.columns().iter().map(|f| f.stride()).collect();
     for r in &records[from..] {
         let (a, b) = (r.first_step as usize, (r.first_step + r.length) as usize);
-        let columns = (0..strides.len()).map(|c| &archive.column(c)[a * strides[c]..b * strides[c]]).collect();
+        let columns = (0..strides.len())
+            .map(|c| &archive.column(c)[a * strides[c]..b * strides[c]])
+            .collect();
         resumed.ring_keys += 1;
-        ring.append(resumed.ring_keys, &raed_client::steps::Steps { len: r.length as usize, columns }).map_err(|e| format!("cannot copy episode {} back into the ring: {e}", r.position))?;
+        ring.append(
+            resumed.ring_keys,
+            &raed_client::steps::Steps { len: r.length as usize, columns },
+        )
+        .map_err(|e| format!("cannot copy episode {} back into the ring: {e}", r.position))?;
     }
     drop(archive);
     Ok((start(spec, writer, ring_path, ring, sync, limiter, Some(resumed))?, recovery))

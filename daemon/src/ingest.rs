@@ -92,7 +92,14 @@ pub struct Ingest {
     archived: HashMap<u64, u64>,
 }
 
-fn pub_sub(node: &Node<Svc>, name: &str, publishers: usize, subscribers: usize, lossless: bool, history: usize) -> Result<PortFactory<Svc, [u8], ()>, String> {
+fn pub_sub(
+    node: &Node<Svc>,
+    name: &str,
+    publishers: usize,
+    subscribers: usize,
+    lossless: bool,
+    history: usize,
+) -> Result<PortFactory<Svc, [u8], ()>, String> {
     let sn = ServiceName::new(name).map_err(|e| format!("service name {name}: {e:?}"))?;
     create_cleaning_stale(node, || {
         node.service_builder(&sn)
@@ -114,14 +121,29 @@ impl Ingest {
     fn new(node: &Node<Svc>, exp: NewExperiment) -> Result<Ingest, String> {
         let NewExperiment { shared, ring, archiver, resumed } = exp;
         let resumed = resumed.unwrap_or_default();
-        let stats = IngestStats { steps: resumed.steps, episodes: resumed.episodes, ..IngestStats::default() };
+        let stats = IngestStats {
+            steps: resumed.steps,
+            episodes: resumed.episodes,
+            ..IngestStats::default()
+        };
         let name = shared.spec.name.clone();
-        let steps_svc = pub_sub(node, &names::steps(&name), raed_client::ipc::MAX_ACTORS, 1, true, 0)?;
-        let subscriber = create_cleaning_stale(node, || steps_svc.subscriber_builder().buffer_size(64).create()).map_err(|e| format!("steps subscriber: {e:?}"))?;
-        let rejects_svc = pub_sub(node, &names::rejects(&name), 1, raed_client::ipc::MAX_ACTORS, false, 0)?;
-        let rejects = create_cleaning_stale(node, || rejects_svc.publisher_builder().initial_max_slice_len(256).allocation_strategy(AllocationStrategy::PowerOfTwo).create())
-            .map_err(|e| format!("rejects publisher: {e:?}"))?;
-        let params_svc = pub_sub(node, &names::params(&name), 4, raed_client::ipc::MAX_ACTORS + 4, false, 1)?;
+        let steps_svc =
+            pub_sub(node, &names::steps(&name), raed_client::ipc::MAX_ACTORS, 1, true, 0)?;
+        let subscriber =
+            create_cleaning_stale(node, || steps_svc.subscriber_builder().buffer_size(64).create())
+                .map_err(|e| format!("steps subscriber: {e:?}"))?;
+        let rejects_svc =
+            pub_sub(node, &names::rejects(&name), 1, raed_client::ipc::MAX_ACTORS, false, 0)?;
+        let rejects = create_cleaning_stale(node, || {
+            rejects_svc
+                .publisher_builder()
+                .initial_max_slice_len(256)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+        })
+        .map_err(|e| format!("rejects publisher: {e:?}"))?;
+        let params_svc =
+            pub_sub(node, &names::params(&name), 4, raed_client::ipc::MAX_ACTORS + 4, false, 1)?;
         Ok(Ingest {
             hash: schema_hash(&shared.spec.schema),
             schema: shared.spec.schema.clone(),
@@ -151,7 +173,8 @@ impl Ingest {
 
     fn reject(&mut self, actor: u64, seq: u64, kind: &str, reason: String) {
         *self.stats.rejected.entry(kind.to_string()).or_default() += 1;
-        let msg = serde_json::json!({ "actor": actor, "seq": seq, "kind": kind, "reason": reason }).to_string();
+        let msg = serde_json::json!({ "actor": actor, "seq": seq, "kind": kind, "reason": reason })
+            .to_string();
         if let Ok(s) = self.rejects.loan_slice_uninit(msg.len()) {
             let _ = s.write_from_slice(msg.as_bytes()).send();
         }
@@ -183,7 +206,10 @@ impl Ingest {
                 Ok(None) | Err(ReceiveError::ExceedsMaxBorrows) => return,
                 Err(e) => {
                     if !self.receive_error_logged {
-                        eprintln!("raed: experiment {}: receiving chunks failed: {e:?}", self.shared.name());
+                        eprintln!(
+                            "raed: experiment {}: receiving chunks failed: {e:?}",
+                            self.shared.name()
+                        );
                         self.receive_error_logged = true;
                     }
                     return;
@@ -278,7 +304,9 @@ impl Ingest {
     fn publish(&mut self) {
         // Never back: an end marker finishes an episode whose last step
         // was counted as a transition when it came.
-        self.shared.env_steps.fetch_max(self.stats.steps.saturating_sub(self.stats.episodes), Ordering::AcqRel);
+        self.shared
+            .env_steps
+            .fetch_max(self.stats.steps.saturating_sub(self.stats.episodes), Ordering::AcqRel);
         let mut v = lock(&self.shared.ingest);
         v.stats.clone_from(&self.stats);
         v.last_seq.clone_from(&self.last_seq);
@@ -300,7 +328,15 @@ impl Ingest {
             }
         };
         if h.schema_hash != self.hash {
-            self.reject(h.actor, h.seq, "wrong schema", format!("schema hash {:#018x}, the experiment's is {:#018x}", h.schema_hash, self.hash));
+            self.reject(
+                h.actor,
+                h.seq,
+                "wrong schema",
+                format!(
+                    "schema hash {:#018x}, the experiment's is {:#018x}",
+                    h.schema_hash, self.hash
+                ),
+            );
             return 0;
         }
         self.actors.insert(h.actor, Instant::now());
@@ -310,20 +346,39 @@ impl Ingest {
             // Capacities come from headers: keep the cache small.
             self.layouts.clear();
         }
-        let layout = self.layouts.entry(h.capacity).or_insert_with(|| ChunkLayout::new(schema, h.capacity)).clone();
+        let layout = self
+            .layouts
+            .entry(h.capacity)
+            .or_insert_with(|| ChunkLayout::new(schema, h.capacity))
+            .clone();
         let Some(layout) = layout else {
-            self.reject(h.actor, h.seq, "wrong sizes", format!("capacity {} is too large", h.capacity));
+            self.reject(
+                h.actor,
+                h.seq,
+                "wrong sizes",
+                format!("capacity {} is too large", h.capacity),
+            );
             return 0;
         };
         let id = (h.actor, h.episode);
         if h.kind == ChunkKind::End {
             if h.end == ChunkEnd::Open {
-                self.reject(h.actor, h.seq, "malformed header", "an end marker that ends nothing".into());
+                self.reject(
+                    h.actor,
+                    h.seq,
+                    "malformed header",
+                    "an end marker that ends nothing".into(),
+                );
                 return 0;
             }
             match self.open.remove(&id) {
                 Some(ep) => self.finish(ep, h.end == ChunkEnd::Terminal, false),
-                None => self.reject(h.actor, h.seq, "unknown episode", format!("episode {} of actor {} is not open", h.episode, h.actor)),
+                None => self.reject(
+                    h.actor,
+                    h.seq,
+                    "unknown episode",
+                    format!("episode {} of actor {} is not open", h.episode, h.actor),
+                ),
             }
             return 0;
         }
@@ -344,7 +399,10 @@ impl Ingest {
         }
         let staged = self.open.get(&id).map_or(0, |e| e.steps.len() as u64);
         if u64::from(h.first_pos) != staged {
-            let why = format!("chunk starts at step {} of episode {}, {staged} received", h.first_pos, h.episode);
+            let why = format!(
+                "chunk starts at step {} of episode {}, {staged} received",
+                h.first_pos, h.episode
+            );
             self.reject_in_episode(id, h.seq, "out of order", why);
             return 0;
         }
@@ -360,14 +418,25 @@ impl Ingest {
         // The ring validates flags, sizes and rewards whole; a rejected
         // chunk leaves ring and archive untouched. An episode the archive
         // already holds is only checked.
-        let checked = if duplicate { steps.check(&self.schema).map_err(|e| e.to_string()) } else { self.ring.append(key, &steps).map_err(|e| e.to_string()) };
+        let checked = if duplicate {
+            steps.check(&self.schema).map_err(|e| e.to_string())
+        } else {
+            self.ring.append(key, &steps).map_err(|e| e.to_string())
+        };
         if let Err(e) = checked {
             self.reject_in_episode(id, h.seq, "invalid steps", e);
             return 0;
         }
         let n = steps.len as u64;
         if duplicate {
-            let ep = self.open.entry(id).or_insert_with(|| OpenEpisode { id, key, pid: h.pid, steps: StepBuf::new(&self.schema), origin, duplicate });
+            let ep = self.open.entry(id).or_insert_with(|| OpenEpisode {
+                id,
+                key,
+                pid: h.pid,
+                steps: StepBuf::new(&self.schema),
+                origin,
+                duplicate,
+            });
             ep.steps.extend_from(&steps);
             if ep.steps.last_flags().is_some_and(|f| f & FLAG_LAST != 0) {
                 if let Some(ep) = self.open.remove(&id) {
@@ -381,7 +450,14 @@ impl Ingest {
         self.stats.bytes += steps.columns.iter().map(|c| c.len() as u64).sum::<u64>();
         let ep = match self.open.entry(id) {
             std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
-            std::collections::hash_map::Entry::Vacant(e) => e.insert(OpenEpisode { id, key, pid: h.pid, steps: self.archiver.staging(&self.schema), origin, duplicate }),
+            std::collections::hash_map::Entry::Vacant(e) => e.insert(OpenEpisode {
+                id,
+                key,
+                pid: h.pid,
+                steps: self.archiver.staging(&self.schema),
+                origin,
+                duplicate,
+            }),
         };
         ep.steps.extend_from(&steps);
         if ep.steps.last_flags().is_some_and(|f| f & FLAG_LAST != 0) {
@@ -406,7 +482,9 @@ impl Ingest {
         }
         if !flagged {
             self.ring.end_episode(ep.key, terminal);
-            let f = ep.steps.last_flags().unwrap_or(0) | FLAG_LAST | if terminal { FLAG_TERMINAL } else { 0 };
+            let f = ep.steps.last_flags().unwrap_or(0)
+                | FLAG_LAST
+                | if terminal { FLAG_TERMINAL } else { 0 };
             ep.steps.set_last_flags(f);
         }
         self.stats.episodes += 1;
@@ -466,7 +544,10 @@ impl Ingest {
         self.reacknowledge();
         let n = self.reap_dead_actors();
         if n > 0 {
-            eprintln!("raed: experiment {}: {n} episode(s) of dead actors closed as truncated", self.shared.name());
+            eprintln!(
+                "raed: experiment {}: {n} episode(s) of dead actors closed as truncated",
+                self.shared.name()
+            );
         }
         self.actors.retain(|_, t| t.elapsed() < Duration::from_secs(60));
         let actors = &self.actors;
@@ -481,7 +562,6 @@ impl Ingest {
         self.open.len()
     }
 }
-
 
 /// What the ingest thread is asked to do.
 pub enum IngestCmd {
@@ -498,10 +578,16 @@ pub enum IngestCmd {
 /// Each experiment's seal (or why not) when the ingest thread stops.
 pub type Seals = Vec<(String, Result<SealInfo, String>)>;
 
-pub fn spawn(root: &Path, settings: Settings, stop: Arc<AtomicBool>) -> std::io::Result<(Sender<IngestCmd>, JoinHandle<Seals>)> {
+pub fn spawn(
+    root: &Path,
+    settings: Settings,
+    stop: Arc<AtomicBool>,
+) -> std::io::Result<(Sender<IngestCmd>, JoinHandle<Seals>)> {
     let (tx, rx) = crossbeam_channel::unbounded();
     let root = root.to_path_buf();
-    let h = std::thread::Builder::new().name("raed-ingest".into()).spawn(move || run(&root, settings, stop, rx))?;
+    let h = std::thread::Builder::new()
+        .name("raed-ingest".into())
+        .spawn(move || run(&root, settings, stop, rx))?;
     Ok((tx, h))
 }
 

@@ -54,7 +54,8 @@ use std::sync::Arc;
 pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     let mut settings = Settings::from_args(args)?;
     let _lock = root::lock_root(root)?;
-    let runtime = raed_client::ipc::create_runtime(root).map_err(|e| anyhow!("cannot set up the root's runtime directory: {e}"))?;
+    let runtime = raed_client::ipc::create_runtime(root)
+        .map_err(|e| anyhow!("cannot set up the root's runtime directory: {e}"))?;
     if settings.shm_dir.as_os_str().is_empty() {
         settings.shm_dir = runtime.dir.clone();
     }
@@ -70,8 +71,10 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     root::recover_archives(root, &keep)?;
     root::remove_dead_rings(&settings.shm_dir);
     let stop = Arc::new(AtomicBool::new(false));
-    let (ingest, ingest_thread) = ingest::spawn(root, settings.clone(), stop.clone()).map_err(|e| anyhow!("cannot start the ingest thread: {e}"))?;
-    let (dispatch, dispatch_thread) = dispatch::spawn(root, settings.clone(), stop.clone()).map_err(|e| anyhow!("cannot start the streams thread: {e}"))?;
+    let (ingest, ingest_thread) = ingest::spawn(root, settings.clone(), stop.clone())
+        .map_err(|e| anyhow!("cannot start the ingest thread: {e}"))?;
+    let (dispatch, dispatch_thread) = dispatch::spawn(root, settings.clone(), stop.clone())
+        .map_err(|e| anyhow!("cannot start the streams thread: {e}"))?;
     let control = control::Control::new(root, settings.clone(), ingest, dispatch);
     let mut control = match control {
         Ok(c) => c,
@@ -84,7 +87,10 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     };
     for rec in &resumable {
         if let Err(e) = control.resume(rec) {
-            eprintln!("raed: cannot resume experiment {} (archive {}): {e:#}; sealing its archive", rec.spec.name, rec.archive_id);
+            eprintln!(
+                "raed: cannot resume experiment {} (archive {}): {e:#}; sealing its archive",
+                rec.spec.name, rec.archive_id
+            );
             root::recover_one(&raed_client::archive::archive_dir(root, &rec.archive_id));
             live::remove(root, &rec.archive_id);
         }
@@ -102,7 +108,11 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
     match ingest_thread.join() {
         Ok(seals) => {
             for (name, r) in seals {
-                let id = control.experiments.get(&name).map(|e| e.shared.archive_id.clone()).unwrap_or_default();
+                let id = control
+                    .experiments
+                    .get(&name)
+                    .map(|e| e.shared.archive_id.clone())
+                    .unwrap_or_default();
                 // A clean stop closes: nothing is resumed after it.
                 live::remove(root, &id);
                 match r {
@@ -111,7 +121,9 @@ pub fn start(root: &Path, args: &StartArgs) -> Result<ExitCode> {
                 }
             }
         }
-        Err(_) => eprintln!("raed: the ingest thread failed; open archives are recovered at the next start"),
+        Err(_) => eprintln!(
+            "raed: the ingest thread failed; open archives are recovered at the next start"
+        ),
     }
     let config = control.node.config().clone();
     drop(control);

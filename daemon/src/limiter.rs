@@ -70,7 +70,18 @@ pub fn validate_stream(l: &RateLimits, batch: u64, chunk_steps: u64) -> Result<(
 
 impl Limiter {
     pub fn new(limits: RateLimits, needs_online: bool) -> Limiter {
-        Limiter { limits, needs_online, inserted: 0, sampled: 0, offline_items: 0, online_items: 0, batches: 0, paced_batches: 0, paced_done: 0, batch: 0 }
+        Limiter {
+            limits,
+            needs_online,
+            inserted: 0,
+            sampled: 0,
+            offline_items: 0,
+            online_items: 0,
+            batches: 0,
+            paced_batches: 0,
+            paced_done: 0,
+            batch: 0,
+        }
     }
 
     fn spi(&self) -> Option<f64> {
@@ -94,11 +105,17 @@ impl Limiter {
         }
         let min = self.limits.min_size_to_sample;
         if self.needs_online && self.inserted < min {
-            return Err(format!("the ring holds {} steps; min_size_to_sample is {min}", self.inserted));
+            return Err(format!(
+                "the ring holds {} steps; min_size_to_sample is {min}",
+                self.inserted
+            ));
         }
         if let Some(target) = self.lockstep_target(self.paced_batches, b) {
             if self.inserted < target {
-                return Err(format!("lockstep: batch {} is served at {target} inserted steps, {} are in", self.paced_batches, self.inserted));
+                return Err(format!(
+                    "lockstep: batch {} is served at {target} inserted steps, {} are in",
+                    self.paced_batches, self.inserted
+                ));
             }
             return Ok(());
         }
@@ -122,7 +139,8 @@ impl Limiter {
             return Some(target.saturating_sub(self.inserted));
         }
         let spi = self.spi()?;
-        let cap = (((self.sampled as f64 + self.limits.error_buffer) / spi).floor() as u64).saturating_add(self.limits.min_size_to_sample);
+        let cap = (((self.sampled as f64 + self.limits.error_buffer) / spi).floor() as u64)
+            .saturating_add(self.limits.min_size_to_sample);
         Some(cap.saturating_sub(self.inserted))
     }
 
@@ -153,7 +171,15 @@ mod tests {
 
     #[test]
     fn minimum_size_and_ratio() {
-        let mut l = Limiter::new(RateLimits { min_size_to_sample: 100, samples_per_insert: Some(2.0), error_buffer: 64.0, ..RateLimits::default() }, true);
+        let mut l = Limiter::new(
+            RateLimits {
+                min_size_to_sample: 100,
+                samples_per_insert: Some(2.0),
+                error_buffer: 64.0,
+                ..RateLimits::default()
+            },
+            true,
+        );
         l.inserted = 50;
         assert!(l.may_sample(32, false).unwrap_err().contains("min_size_to_sample"));
         l.inserted = 100;
@@ -181,14 +207,29 @@ mod tests {
         assert!(validate_stream(&l, 32, 16).is_ok());
         assert!(validate(&RateLimits { lockstep: true, ..RateLimits::default() }).is_err());
         // Even unvalidated extremes saturate instead of panicking.
-        let x = Limiter::new(RateLimits { samples_per_insert: Some(1e-300), min_size_to_sample: u64::MAX, ..RateLimits::default() }, true);
+        let x = Limiter::new(
+            RateLimits {
+                samples_per_insert: Some(1e-300),
+                min_size_to_sample: u64::MAX,
+                ..RateLimits::default()
+            },
+            true,
+        );
         let _ = x.insert_allowance();
         let _ = x.may_sample(8, false);
     }
 
     #[test]
     fn lockstep_targets() {
-        let mut l = Limiter::new(RateLimits { min_size_to_sample: 10, samples_per_insert: Some(4.0), lockstep: true, ..RateLimits::default() }, true);
+        let mut l = Limiter::new(
+            RateLimits {
+                min_size_to_sample: 10,
+                samples_per_insert: Some(4.0),
+                lockstep: true,
+                ..RateLimits::default()
+            },
+            true,
+        );
         l.batch = 8;
         assert_eq!(l.insert_allowance(), Some(10));
         l.inserted = 10;

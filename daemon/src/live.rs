@@ -36,7 +36,12 @@ pub fn save(root: &Path, rec: &LiveRecord) -> std::io::Result<()> {
     std::fs::DirBuilder::new().recursive(true).mode(0o700).create(&dir)?;
     let body = serde_json::to_vec_pretty(rec).map_err(std::io::Error::other)?;
     let tmp = dir.join(format!(".{}.tmp", rec.archive_id));
-    let mut f = std::fs::OpenOptions::new().write(true).create(true).truncate(true).mode(0o600).open(&tmp)?;
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .mode(0o600)
+        .open(&tmp)?;
     f.write_all(&body)?;
     f.sync_all()?;
     std::fs::rename(&tmp, path_of(root, &rec.archive_id))?;
@@ -61,15 +66,24 @@ pub fn open_records(root: &Path) -> Vec<LiveRecord> {
         if name.starts_with('.') || !name.ends_with(".json") {
             continue;
         }
-        let rec: LiveRecord = match std::fs::read(&p).map_err(|e| e.to_string()).and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string())) {
+        let rec: LiveRecord = match std::fs::read(&p)
+            .map_err(|e| e.to_string())
+            .and_then(|b| serde_json::from_slice(&b).map_err(|e| e.to_string()))
+        {
             Ok(r) => r,
             Err(e) => {
-                eprintln!("raed: cannot read the live record {}: {e}; its experiment is not resumed", p.display());
+                eprintln!(
+                    "raed: cannot read the live record {}: {e}; its experiment is not resumed",
+                    p.display()
+                );
                 continue;
             }
         };
         let archive = raed_client::archive::archive_dir(root, &rec.archive_id);
-        if !archive.is_dir() || archive.join(raed_client::archive::SEAL_FILE).exists() || format!("{}.json", rec.archive_id) != name {
+        if !archive.is_dir()
+            || archive.join(raed_client::archive::SEAL_FILE).exists()
+            || format!("{}.json", rec.archive_id) != name
+        {
             let _ = std::fs::remove_file(&p);
             continue;
         }
@@ -93,17 +107,25 @@ mod tests {
         }))
         .unwrap();
         for id in ["open-1", "sealed-2", "gone-3"] {
-            save(root, &LiveRecord { archive_id: id.into(), spec: spec.clone(), sources: Vec::new() }).unwrap();
+            save(
+                root,
+                &LiveRecord { archive_id: id.into(), spec: spec.clone(), sources: Vec::new() },
+            )
+            .unwrap();
         }
         std::fs::create_dir_all(root.join("archives/open-1")).unwrap();
         std::fs::create_dir_all(root.join("archives/sealed-2")).unwrap();
-        std::fs::write(root.join("archives/sealed-2").join(raed_client::archive::SEAL_FILE), "{}").unwrap();
+        std::fs::write(root.join("archives/sealed-2").join(raed_client::archive::SEAL_FILE), "{}")
+            .unwrap();
         let recs = open_records(root);
         assert_eq!(recs.len(), 1);
         assert_eq!((recs[0].archive_id.as_str(), &recs[0].spec), ("open-1", &spec));
         assert!(path_of(root, "open-1").exists());
         assert!(!path_of(root, "sealed-2").exists() && !path_of(root, "gone-3").exists());
         use std::os::unix::fs::PermissionsExt;
-        assert_eq!(std::fs::metadata(path_of(root, "open-1")).unwrap().permissions().mode() & 0o777, 0o600);
+        assert_eq!(
+            std::fs::metadata(path_of(root, "open-1")).unwrap().permissions().mode() & 0o777,
+            0o600
+        );
     }
 }

@@ -9,7 +9,9 @@
 
 mod tools;
 
-use tools::{archives, bench, benchipc, benchpeers, datasets, demo, expcmd, report, soak, stats, study};
+use tools::{
+    archives, bench, benchipc, benchpeers, datasets, demo, expcmd, report, soak, stats, study,
+};
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
@@ -168,30 +170,39 @@ fn main() -> ExitCode {
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
         Command::Run { study, out, dry_run } => {
-            study::run(&study::RunOptions { study, root, root_given, out, dry_run }).and_then(|(out, failures)| {
-                if dry_run {
-                    return Ok(ExitCode::SUCCESS);
-                }
-                // The report of what is complete, failures or not.
-                let reported = report::run(&[out], None, &report::Options::default());
-                if !failures.is_empty() {
-                    if let Err(e) = reported {
-                        eprintln!("raed: report: {e:#}");
+            study::run(&study::RunOptions { study, root, root_given, out, dry_run }).and_then(
+                |(out, failures)| {
+                    if dry_run {
+                        return Ok(ExitCode::SUCCESS);
                     }
-                    return Ok(ExitCode::from(1));
-                }
-                reported.map(|_| ExitCode::SUCCESS)
-            })
+                    // The report of what is complete, failures or not.
+                    let reported = report::run(&[out], None, &report::Options::default());
+                    if !failures.is_empty() {
+                        if let Err(e) = reported {
+                            eprintln!("raed: report: {e:#}");
+                        }
+                        return Ok(ExitCode::from(1));
+                    }
+                    reported.map(|_| ExitCode::SUCCESS)
+                },
+            )
         }
         Command::Report { dirs, out, normalize, bootstrap_reps, bootstrap_seed } => {
-            let opts = report::Options { normalize, bootstrap: stats::Bootstrap { reps: bootstrap_reps as usize, seed: bootstrap_seed } };
+            let opts = report::Options {
+                normalize,
+                bootstrap: stats::Bootstrap { reps: bootstrap_reps as usize, seed: bootstrap_seed },
+            };
             report::run(&dirs, out.as_deref(), &opts).map(|_| ExitCode::SUCCESS)
         }
         Command::Soak(args) => soak::run(&args),
         Command::Import { args } => datasets::run(&root, "import", &args),
         Command::Export { args } => datasets::run(&root, "export", &args),
-        Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => benchpeers::role(&args),
-        Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("soak-")) => soak::role(&args),
+        Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("peer-")) => {
+            benchpeers::role(&args)
+        }
+        Command::BenchRole { args } if args.first().is_some_and(|a| a.starts_with("soak-")) => {
+            soak::role(&args)
+        }
         Command::BenchRole { args } => benchipc::role(&args),
     };
     match result {

@@ -32,7 +32,8 @@ pub fn lock_root(root: &Path) -> Result<std::fs::File> {
         .open(&path)
         .with_context(|| format!("cannot open {}", path.display()))?;
     if f.metadata()?.permissions().mode() & 0o077 != 0 {
-        f.set_permissions(std::fs::Permissions::from_mode(0o600)).with_context(|| format!("cannot make {} owner-only", path.display()))?;
+        f.set_permissions(std::fs::Permissions::from_mode(0o600))
+            .with_context(|| format!("cannot make {} owner-only", path.display()))?;
     }
     // SAFETY: a valid fd.
     if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
@@ -62,7 +63,13 @@ pub fn recover_archives(root: &Path, keep: &[&str]) -> Result<()> {
 /// Recovers and seals one archive a crashed writer left open.
 pub fn recover_one(dir: &Path) {
     match ArchiveWriter::recover_and_seal(dir) {
-        Ok((rec, seal)) => eprintln!("raed: recovered {}: {} episodes, {} steps kept, {} uncommitted bytes cut", dir.display(), seal.episodes, seal.steps, rec.bytes_cut),
+        Ok((rec, seal)) => eprintln!(
+            "raed: recovered {}: {} episodes, {} steps kept, {} uncommitted bytes cut",
+            dir.display(),
+            seal.episodes,
+            seal.steps,
+            rec.bytes_cut
+        ),
         Err(e) => eprintln!("raed: cannot recover {}: {e}", dir.display()),
     }
 }
@@ -73,7 +80,10 @@ pub fn remove_dead_rings(shm_dir: &Path) {
     let Ok(rd) = std::fs::read_dir(shm_dir) else { return };
     for e in rd.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
-        let pid = name.strip_prefix("raed-").and_then(|r| r.split('-').next()).and_then(|p| p.parse::<u32>().ok());
+        let pid = name
+            .strip_prefix("raed-")
+            .and_then(|r| r.split('-').next())
+            .and_then(|p| p.parse::<u32>().ok());
         if let Some(pid) = pid.filter(|&p| p != std::process::id() && !pid_alive(p)) {
             let _ = std::fs::remove_file(e.path());
             eprintln!("raed: removed the ring {name} of dead daemon {pid}");
@@ -95,7 +105,10 @@ pub fn pid_alive(pid: u32) -> bool {
 /// processes between tries (a daemon killed earlier leaves its services
 /// behind; this daemon holds the root's lock, so whatever it finds is
 /// stale; a live holder is not waited for). Gives up after about 0.5 s.
-pub fn create_cleaning_stale<T, E: std::fmt::Debug>(node: &Node<Svc>, mut create: impl FnMut() -> Result<T, E>) -> Result<T, E> {
+pub fn create_cleaning_stale<T, E: std::fmt::Debug>(
+    node: &Node<Svc>,
+    mut create: impl FnMut() -> Result<T, E>,
+) -> Result<T, E> {
     let mut tries = 0;
     loop {
         match create() {

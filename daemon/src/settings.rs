@@ -99,8 +99,10 @@ impl Settings {
     pub fn from_args(args: &StartArgs) -> Result<Settings> {
         let file = match &args.config {
             Some(p) => {
-                let text = std::fs::read_to_string(p).with_context(|| format!("cannot read config {}", p.display()))?;
-                toml::from_str::<FileConfig>(&text).with_context(|| format!("config {}", p.display()))?
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("cannot read config {}", p.display()))?;
+                toml::from_str::<FileConfig>(&text)
+                    .with_context(|| format!("config {}", p.display()))?
             }
             None => FileConfig::default(),
         };
@@ -178,20 +180,47 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let p = dir.path().join("raed.toml");
         std::fs::write(&p, "sampler_workers = 3\nsync = false\n").unwrap();
-        let s = Settings::from_args(&StartArgs { config: Some(p.clone()), ..StartArgs::default() }).unwrap();
+        let s = Settings::from_args(&StartArgs { config: Some(p.clone()), ..StartArgs::default() })
+            .unwrap();
         assert_eq!((s.workers, s.sync), (3, false));
-        let s = Settings::from_args(&StartArgs { config: Some(p.clone()), sampler_workers: Some(5), ..StartArgs::default() }).unwrap();
+        let s = Settings::from_args(&StartArgs {
+            config: Some(p.clone()),
+            sampler_workers: Some(5),
+            ..StartArgs::default()
+        })
+        .unwrap();
         assert_eq!(s.workers, 5);
-        assert!(Settings::from_args(&StartArgs { sampler_workers: Some(0), ..StartArgs::default() }).is_err());
+        assert!(Settings::from_args(&StartArgs {
+            sampler_workers: Some(0),
+            ..StartArgs::default()
+        })
+        .is_err());
         // A daemon that would never answer is refused at start.
-        assert!(Settings::from_args(&StartArgs { max_mappings: Some(0), ..StartArgs::default() }).is_err());
-        assert!(Settings::from_args(&StartArgs { archive_resident_kib: Some(1 << 21), ..StartArgs::default() }).is_err());
-        assert_eq!(Settings::from_args(&StartArgs { archive_resident_kib: Some(0), ..StartArgs::default() }).unwrap().archive_resident, 0);
-        let e = Settings::from_args(&StartArgs { poll_us: Some(60_000_000), ..StartArgs::default() }).unwrap_err();
+        assert!(Settings::from_args(&StartArgs { max_mappings: Some(0), ..StartArgs::default() })
+            .is_err());
+        assert!(Settings::from_args(&StartArgs {
+            archive_resident_kib: Some(1 << 21),
+            ..StartArgs::default()
+        })
+        .is_err());
+        assert_eq!(
+            Settings::from_args(&StartArgs {
+                archive_resident_kib: Some(0),
+                ..StartArgs::default()
+            })
+            .unwrap()
+            .archive_resident,
+            0
+        );
+        let e =
+            Settings::from_args(&StartArgs { poll_us: Some(60_000_000), ..StartArgs::default() })
+                .unwrap_err();
         assert!(format!("{e}").contains("poll_us"), "{e}");
-        assert!(Settings::from_args(&StartArgs { liveness_ms: Some(0), ..StartArgs::default() }).is_err());
+        assert!(Settings::from_args(&StartArgs { liveness_ms: Some(0), ..StartArgs::default() })
+            .is_err());
         std::fs::write(&p, "workers = 3\n").unwrap();
-        let e = Settings::from_args(&StartArgs { config: Some(p), ..StartArgs::default() }).unwrap_err();
+        let e = Settings::from_args(&StartArgs { config: Some(p), ..StartArgs::default() })
+            .unwrap_err();
         assert!(format!("{e:#}").contains("unknown field"), "{e:#}");
     }
 }

@@ -123,16 +123,35 @@ pub fn status(root: &Path, as_json: bool) -> Result<ExitCode> {
             e["sample_rate_items_per_s"].as_f64().unwrap_or(0.0)
         );
         if let Some(err) = e["archive_error"].as_str() {
-            println!("  ARCHIVE FAILING: {err} ({} episode(s) lost so far)", e["archive_lost_episodes"]);
+            println!(
+                "  ARCHIVE FAILING: {err} ({} episode(s) lost so far)",
+                e["archive_lost_episodes"]
+            );
         } else if e["archive_lost_episodes"].as_u64().unwrap_or(0) > 0 {
-            println!("  archive: {} episode(s) lost earlier ({}); it takes episodes again", e["archive_lost_episodes"], e["archive_last_loss"].as_str().unwrap_or(""));
+            println!(
+                "  archive: {} episode(s) lost earlier ({}); it takes episodes again",
+                e["archive_lost_episodes"],
+                e["archive_last_loss"].as_str().unwrap_or("")
+            );
         }
         if let Some(r) = e["rejected_chunks"].as_object().filter(|r| !r.is_empty()) {
-            println!("  rejected chunks: {}", r.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", "));
+            println!(
+                "  rejected chunks: {}",
+                r.iter().map(|(k, v)| format!("{k} {v}")).collect::<Vec<_>>().join(", ")
+            );
         }
         for s in e["streams"].as_array().into_iter().flatten() {
-            println!("  stream {}: {} batches, {} learner(s){}", s["id"], s["batches"], s["learners"], s["waiting"].as_str().map_or(String::new(), |w| format!(", waiting: {w}")));
-            let (off, on) = (s["selectors"]["offline"].as_str().unwrap_or("uniform"), s["selectors"]["online"].as_str().unwrap_or("uniform"));
+            println!(
+                "  stream {}: {} batches, {} learner(s){}",
+                s["id"],
+                s["batches"],
+                s["learners"],
+                s["waiting"].as_str().map_or(String::new(), |w| format!(", waiting: {w}"))
+            );
+            let (off, on) = (
+                s["selectors"]["offline"].as_str().unwrap_or("uniform"),
+                s["selectors"]["online"].as_str().unwrap_or("uniform"),
+            );
             if off != "uniform" || on != "uniform" {
                 let p = &s["priorities"];
                 println!(
@@ -148,7 +167,13 @@ pub fn status(root: &Path, as_json: bool) -> Result<ExitCode> {
         }
     }
     for u in v["unsealed"].as_array().into_iter().flatten() {
-        println!("closed, NOT SEALED: {} ({}): {}; `raed experiment close {}` again seals it", u["name"].as_str().unwrap_or(""), u["dir"].as_str().unwrap_or(""), u["error"].as_str().unwrap_or(""), u["name"].as_str().unwrap_or(""));
+        println!(
+            "closed, NOT SEALED: {} ({}): {}; `raed experiment close {}` again seals it",
+            u["name"].as_str().unwrap_or(""),
+            u["dir"].as_str().unwrap_or(""),
+            u["error"].as_str().unwrap_or(""),
+            u["name"].as_str().unwrap_or("")
+        );
     }
     Ok(ExitCode::SUCCESS)
 }

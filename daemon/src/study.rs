@@ -12,6 +12,7 @@
 //! runs (and retries the rest); Ctrl-C stops cleanly (runs in flight end
 //! `interrupted` and rerun from the start next time).
 
+use crate::child::{sigterm, terminate, wait_for};
 use anyhow::{anyhow, bail, Context, Result};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits};
@@ -25,7 +26,6 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
-use crate::child::{sigterm, terminate, wait_for};
 
 /// A study file.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -294,7 +294,8 @@ pub const MAX_ITERATIONS: u32 = 100;
 
 impl Study {
     pub fn load(path: &Path) -> Result<Study> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
         Study::parse(&text).with_context(|| format!("{}", path.display()))
     }
 
@@ -307,11 +308,21 @@ impl Study {
     }
 
     fn validate(&self) -> Result<()> {
-        let ok = |n: &str| !n.is_empty() && n.len() <= 24 && n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+        let ok = |n: &str| {
+            !n.is_empty()
+                && n.len() <= 24
+                && n.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        };
         if !ok(&self.name) {
             bail!("study name `{}`: 1-24 characters of [A-Za-z0-9_-]", self.name);
         }
-        if self.seeds.is_empty() || self.env_steps == 0 || self.actors == 0 || self.envs_per_actor == 0 || self.batch_size == 0 || self.parallel == 0 {
+        if self.seeds.is_empty()
+            || self.env_steps == 0
+            || self.actors == 0
+            || self.envs_per_actor == 0
+            || self.batch_size == 0
+            || self.parallel == 0
+        {
             bail!("seeds, env_steps, actors, envs_per_actor, batch_size and parallel must be non-empty / positive");
         }
         if !(1..=1000).contains(&self.action_repeat) {
@@ -329,7 +340,11 @@ impl Study {
             bail!("gamma = {}: must be a number in [0, 1]", self.gamma);
         }
         if self.seeds.len() > MAX_SEEDS || self.conditions.len() > MAX_CONDITIONS {
-            bail!("{} seeds and {} conditions: at most {MAX_SEEDS} and {MAX_CONDITIONS}", self.seeds.len(), self.conditions.len());
+            bail!(
+                "{} seeds and {} conditions: at most {MAX_SEEDS} and {MAX_CONDITIONS}",
+                self.seeds.len(),
+                self.conditions.len()
+            );
         }
         if self.conditions.is_empty() {
             bail!("no [[condition]]");
@@ -344,21 +359,36 @@ impl Study {
             }
             for f in &c.from {
                 if !seen.contains(&f.as_str()) {
-                    bail!("condition `{}`: `from` names `{f}`, which is not an earlier condition", c.name);
+                    bail!(
+                        "condition `{}`: `from` names `{f}`, which is not an earlier condition",
+                        c.name
+                    );
                 }
             }
             let replays = !c.from.is_empty() || !c.select.is_empty();
             match c.kind {
-                Kind::Rae | Kind::Finetune | Kind::Awac if !replays => bail!("condition `{}` ({:?}) needs data: `from` or `select`", c.name, c.kind),
-                Kind::Scratch | Kind::Reset if replays => bail!("condition `{}` ({:?}) replays no data; drop `from`/`select`", c.name, c.kind),
-                Kind::Reset if c.reset_every.unwrap_or(0) == 0 => bail!("condition `{}`: reset needs reset_every > 0", c.name),
+                Kind::Rae | Kind::Finetune | Kind::Awac if !replays => {
+                    bail!("condition `{}` ({:?}) needs data: `from` or `select`", c.name, c.kind)
+                }
+                Kind::Scratch | Kind::Reset if replays => bail!(
+                    "condition `{}` ({:?}) replays no data; drop `from`/`select`",
+                    c.name,
+                    c.kind
+                ),
+                Kind::Reset if c.reset_every.unwrap_or(0) == 0 => {
+                    bail!("condition `{}`: reset needs reset_every > 0", c.name)
+                }
                 _ => {}
             }
             if c.iterations == 0 || (c.iterations > 1 && c.kind != Kind::Rae) {
                 bail!("condition `{}`: iterations must be 1 (or more for rae)", c.name);
             }
             if c.iterations > MAX_ITERATIONS {
-                bail!("condition `{}`: {} iterations; at most {MAX_ITERATIONS}", c.name, c.iterations);
+                bail!(
+                    "condition `{}`: {} iterations; at most {MAX_ITERATIONS}",
+                    c.name,
+                    c.iterations
+                );
             }
             if c.env_steps == Some(0) {
                 bail!("condition `{}`: env_steps must be > 0", c.name);
@@ -368,7 +398,8 @@ impl Study {
             }
             // (Whether the agent can use it, `rae-learner --check` says.)
             if let Some(s) = &c.selector {
-                s.parse::<raed_client::Selector>().map_err(|e| anyhow!("condition `{}`: {e}", c.name))?;
+                s.parse::<raed_client::Selector>()
+                    .map_err(|e| anyhow!("condition `{}`: {e}", c.name))?;
             }
             if c.kind == Kind::Rae {
                 self.ratio_of(c)?;
@@ -383,8 +414,12 @@ impl Study {
     fn ratio_of(&self, c: &Condition) -> Result<Ratio> {
         Ok(match &c.ratio {
             None => Ratio::HALF,
-            Some(RatioValue::Number(x)) => Ratio::from_f64(*x).map_err(|e| anyhow!("condition `{}`: {e}", c.name))?,
-            Some(RatioValue::Text(t)) => t.parse().map_err(|e| anyhow!("condition `{}`: {e}", c.name))?,
+            Some(RatioValue::Number(x)) => {
+                Ratio::from_f64(*x).map_err(|e| anyhow!("condition `{}`: {e}", c.name))?
+            }
+            Some(RatioValue::Text(t)) => {
+                t.parse().map_err(|e| anyhow!("condition `{}`: {e}", c.name))?
+            }
         })
     }
 
@@ -393,11 +428,15 @@ impl Study {
     /// `out` (nothing is written).
     pub fn plan(&self, out: &Path) -> Result<Plan> {
         let mut groups: Vec<Vec<RunPlan>> = Vec::new();
-        let agent_text = |t: &toml::Table| toml::to_string(t).map_err(|e| anyhow!("an agent table cannot be written back as TOML: {e}"));
+        let agent_text = |t: &toml::Table| {
+            toml::to_string(t)
+                .map_err(|e| anyhow!("an agent table cannot be written back as TOML: {e}"))
+        };
         for c in &self.conditions {
             let seeds = c.seeds.clone().unwrap_or_else(|| self.seeds.clone());
             let budget = c.env_steps.unwrap_or(self.env_steps);
-            let agent_config = agent_text(c.agent.as_ref().unwrap_or(&self.agent)).with_context(|| format!("condition `{}`", c.name))?;
+            let agent_config = agent_text(c.agent.as_ref().unwrap_or(&self.agent))
+                .with_context(|| format!("condition `{}`", c.name))?;
             let base = |label: String, phase: Phase, iteration: u32, seed: u64| RunPlan {
                 study: self.name.clone(),
                 experiment: format!("{}.{}.s{}", self.name, label, seed),
@@ -410,7 +449,13 @@ impl Study {
                 seed,
                 task: self.task.clone(),
                 model_set: c.model_set.clone().unwrap_or_else(|| self.model_set.clone()),
-                algorithm: c.algorithm.clone().unwrap_or_else(|| if c.kind == Kind::Awac { "crr".into() } else { self.algorithm.clone() }),
+                algorithm: c.algorithm.clone().unwrap_or_else(|| {
+                    if c.kind == Kind::Awac {
+                        "crr".into()
+                    } else {
+                        self.algorithm.clone()
+                    }
+                }),
                 agent_config: agent_config.clone(),
                 schedule: Schedule::OnlineOnly,
                 from: c.from.clone(),
@@ -425,24 +470,34 @@ impl Study {
                 eval_episodes: self.eval_episodes,
             };
             match c.kind {
-                Kind::Scratch => groups.push(seeds.iter().map(|&s| base(c.name.clone(), Phase::Online, 1, s)).collect()),
+                Kind::Scratch => groups.push(
+                    seeds.iter().map(|&s| base(c.name.clone(), Phase::Online, 1, s)).collect(),
+                ),
                 Kind::Reset => groups.push(
                     seeds
                         .iter()
-                        .map(|&s| RunPlan { reset_every: c.reset_every.unwrap_or(0), ..base(c.name.clone(), Phase::Online, 1, s) })
+                        .map(|&s| RunPlan {
+                            reset_every: c.reset_every.unwrap_or(0),
+                            ..base(c.name.clone(), Phase::Online, 1, s)
+                        })
                         .collect(),
                 ),
                 Kind::Rae => {
                     let ratio = self.ratio_of(c)?;
                     let mut earlier: Vec<String> = Vec::new();
                     for i in 1..=c.iterations {
-                        let label = if i == 1 { c.name.clone() } else { format!("{}.i{i}", c.name) };
+                        let label =
+                            if i == 1 { c.name.clone() } else { format!("{}.i{i}", c.name) };
                         let mut from = c.from.clone();
                         from.extend(earlier.iter().cloned());
                         groups.push(
                             seeds
                                 .iter()
-                                .map(|&s| RunPlan { schedule: Schedule::Constant { ratio }, from: from.clone(), ..base(label.clone(), Phase::Online, i, s) })
+                                .map(|&s| RunPlan {
+                                    schedule: Schedule::Constant { ratio },
+                                    from: from.clone(),
+                                    ..base(label.clone(), Phase::Online, i, s)
+                                })
                                 .collect(),
                         );
                         earlier.push(label);
@@ -453,13 +508,22 @@ impl Study {
                     groups.push(
                         seeds
                             .iter()
-                            .map(|&s| RunPlan { schedule: Schedule::OfflineThenShared { offline_batches: k }, ..base(c.name.clone(), Phase::Online, 1, s) })
+                            .map(|&s| RunPlan {
+                                schedule: Schedule::OfflineThenShared { offline_batches: k },
+                                ..base(c.name.clone(), Phase::Online, 1, s)
+                            })
                             .collect(),
                     );
                 }
                 Kind::Finetune => {
                     let algo = c.offline_algorithm.clone().unwrap_or_else(|| "crr".into());
-                    let agent = agent_text(c.offline_agent.as_ref().or(c.agent.as_ref()).unwrap_or(&toml::Table::new())).with_context(|| format!("condition `{}`", c.name))?;
+                    let agent = agent_text(
+                        c.offline_agent
+                            .as_ref()
+                            .or(c.agent.as_ref())
+                            .unwrap_or(&toml::Table::new()),
+                    )
+                    .with_context(|| format!("condition `{}`", c.name))?;
                     let offline = format!("{}.offline", c.name);
                     let updates = c.offline_updates.unwrap_or(20_000);
                     groups.push(
@@ -544,7 +608,8 @@ fn write_record(r: &RunRecord) -> Result<()> {
 }
 
 /// Set by SIGINT or SIGTERM while a study runs.
-static STOP: std::sync::LazyLock<std::sync::Arc<AtomicBool>> = std::sync::LazyLock::new(Default::default);
+static STOP: std::sync::LazyLock<std::sync::Arc<AtomicBool>> =
+    std::sync::LazyLock::new(Default::default);
 
 /// Options of `raed run`.
 pub struct RunOptions {
@@ -681,9 +746,16 @@ fn exe() -> Result<PathBuf> {
 fn sources_of(plan: &RunPlan, groups: &[Vec<RunPlan>]) -> Result<(Selection, Vec<String>)> {
     let mut ids = Vec::new();
     for label in &plan.from {
-        for r in groups.iter().flatten().filter(|r| &r.label == label && (!plan.same_seed || r.seed == plan.seed)) {
-            let rec = read_record(&r.dir).filter(|x| x.status == "complete").ok_or_else(|| anyhow!("run {} is not complete", r.dir.display()))?;
-            let id = rec.archive.ok_or_else(|| anyhow!("run {} has no archive", r.dir.display()))?;
+        for r in groups
+            .iter()
+            .flatten()
+            .filter(|r| &r.label == label && (!plan.same_seed || r.seed == plan.seed))
+        {
+            let rec = read_record(&r.dir)
+                .filter(|x| x.status == "complete")
+                .ok_or_else(|| anyhow!("run {} is not complete", r.dir.display()))?;
+            let id =
+                rec.archive.ok_or_else(|| anyhow!("run {} has no archive", r.dir.display()))?;
             if rec.seal.as_ref().and_then(|s| s["episodes"].as_u64()).unwrap_or(0) > 0 {
                 ids.push(id);
             }
@@ -691,7 +763,11 @@ fn sources_of(plan: &RunPlan, groups: &[Vec<RunPlan>]) -> Result<(Selection, Vec
     }
     let mut sources = Vec::new();
     if !ids.is_empty() {
-        sources.push(SourceSpec { archives: ArchiveSelector::Ids(ids.clone()), episodes: plan.episodes, weight: None });
+        sources.push(SourceSpec {
+            archives: ArchiveSelector::Ids(ids.clone()),
+            episodes: plan.episodes,
+            weight: None,
+        });
     }
     sources.extend(plan.select.iter().cloned());
     if plan.schedule.uses_offline() && sources.is_empty() {
@@ -705,8 +781,14 @@ fn sources_of(plan: &RunPlan, groups: &[Vec<RunPlan>]) -> Result<(Selection, Vec
 fn best_checkpoint(label: &str, groups: &[Vec<RunPlan>]) -> Result<PathBuf> {
     let mut best: Option<(f64, PathBuf)> = None;
     for r in groups.iter().flatten().filter(|r| r.label == label) {
-        let rec = read_record(&r.dir).filter(|x| x.status == "complete").ok_or_else(|| anyhow!("run {} is not complete", r.dir.display()))?;
-        let ret = rec.summary.as_ref().and_then(|s| s["last_eval_return"].as_f64()).unwrap_or(f64::NEG_INFINITY);
+        let rec = read_record(&r.dir)
+            .filter(|x| x.status == "complete")
+            .ok_or_else(|| anyhow!("run {} is not complete", r.dir.display()))?;
+        let ret = rec
+            .summary
+            .as_ref()
+            .and_then(|s| s["last_eval_return"].as_f64())
+            .unwrap_or(f64::NEG_INFINITY);
         if best.as_ref().is_none_or(|(b, _)| ret > *b) {
             best = Some((ret, r.dir.join("checkpoint")));
         }
@@ -714,20 +796,34 @@ fn best_checkpoint(label: &str, groups: &[Vec<RunPlan>]) -> Result<PathBuf> {
     best.map(|b| b.1).ok_or_else(|| anyhow!("no run of `{label}`"))
 }
 
-fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path, mp: &MultiProgress) -> Result<Active> {
+fn start_run(
+    study: &Study,
+    plan: &RunPlan,
+    groups: &[Vec<RunPlan>],
+    root: &Path,
+    mp: &MultiProgress,
+) -> Result<Active> {
     if plan.dir.exists() {
-        std::fs::remove_dir_all(&plan.dir).with_context(|| format!("cannot clear {}", plan.dir.display()))?;
+        std::fs::remove_dir_all(&plan.dir)
+            .with_context(|| format!("cannot clear {}", plan.dir.display()))?;
     }
     std::fs::create_dir_all(&plan.dir)?;
     let (selection, sources) = sources_of(plan, groups)?;
-    let init_from = plan.init_from_best_of.as_deref().map(|l| best_checkpoint(l, groups)).transpose()?;
+    let init_from =
+        plan.init_from_best_of.as_deref().map(|l| best_checkpoint(l, groups)).transpose()?;
     let schema = task_schema(study, &plan.task, &plan.model_set)?;
     let online = plan.phase == Phase::Online;
     let spi = study.batch_size as f64 * study.updates_per_step;
     // Paced: the learner samples `updates_per_step` batches per inserted
     // step; either side may run 200 steps (plus a chunk) ahead.
     let rate = if online {
-        RateLimits { min_size_to_sample: study.min_size, samples_per_insert: Some(spi), error_buffer: spi * 232.0 + study.batch_size as f64, max_wait_ms: 60_000, ..RateLimits::default() }
+        RateLimits {
+            min_size_to_sample: study.min_size,
+            samples_per_insert: Some(spi),
+            error_buffer: spi * 232.0 + study.batch_size as f64,
+            max_wait_ms: 60_000,
+            ..RateLimits::default()
+        }
     } else {
         RateLimits::default()
     };
@@ -744,7 +840,11 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
             format!("iteration={}", plan.iteration),
         ],
         schema,
-        ring_capacity: if online { study.ring_capacity.unwrap_or(plan.budget + 10_000) } else { 1024 },
+        ring_capacity: if online {
+            study.ring_capacity.unwrap_or(plan.budget + 10_000)
+        } else {
+            1024
+        },
         selection,
         schedule: plan.schedule,
         rate,
@@ -759,10 +859,16 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         }
         // Left open by an earlier, interrupted runner: seal it, start anew.
         ctl.call(&ControlRequest::CloseExperiment { name: plan.experiment.clone() })?;
-        ctl.call(&ControlRequest::CreateExperiment(spec.clone())).with_context(|| format!("creating experiment {}", plan.experiment))?;
+        ctl.call(&ControlRequest::CreateExperiment(spec.clone()))
+            .with_context(|| format!("creating experiment {}", plan.experiment))?;
     }
     std::fs::write(plan.dir.join("agent.toml"), &plan.agent_config)?;
-    std::fs::write(plan.dir.join("config.json"), serde_json::to_vec_pretty(&json!({ "plan": plan, "experiment": spec, "sources": sources, "init_from": init_from }))?)?;
+    std::fs::write(
+        plan.dir.join("config.json"),
+        serde_json::to_vec_pretty(
+            &json!({ "plan": plan, "experiment": spec, "sources": sources, "init_from": init_from }),
+        )?,
+    )?;
     let mut learner = Command::new(program("rae-learner")?);
     learner
         .arg("--root")
@@ -772,8 +878,20 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         .arg(plan.dir.join("agent.toml"))
         .args(["--seed", &plan.seed.to_string(), "--threads", &study.threads.to_string()])
         .args(study.device.as_deref().map(|d| ["--device", d]).into_iter().flatten())
-        .args(["--batch-size", &study.batch_size.to_string(), "--nstep", &study.nstep.to_string(), "--gamma", &study.gamma.to_string()])
-        .args(["--eval-episodes", &plan.eval_episodes.to_string(), "--eval-seed", &(1_000_000 + plan.seed).to_string()])
+        .args([
+            "--batch-size",
+            &study.batch_size.to_string(),
+            "--nstep",
+            &study.nstep.to_string(),
+            "--gamma",
+            &study.gamma.to_string(),
+        ])
+        .args([
+            "--eval-episodes",
+            &plan.eval_episodes.to_string(),
+            "--eval-seed",
+            &(1_000_000 + plan.seed).to_string(),
+        ])
         .arg("--metrics")
         .arg(plan.dir.join("metrics.jsonl"))
         .arg("--checkpoint-dir")
@@ -786,10 +904,20 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
         learner.args(["--action-repeat", &study.action_repeat.to_string()]);
     }
     if online {
-        learner.args(["--max-env-steps", &plan.budget.to_string(), "--eval-every-steps", &plan.eval_every_steps.to_string()]);
+        learner.args([
+            "--max-env-steps",
+            &plan.budget.to_string(),
+            "--eval-every-steps",
+            &plan.eval_every_steps.to_string(),
+        ]);
     } else {
         // Offline: no environment steps; one evaluation, at the end.
-        learner.args(["--max-updates", &plan.budget.to_string(), "--eval-every-steps", &u64::MAX.to_string()]);
+        learner.args([
+            "--max-updates",
+            &plan.budget.to_string(),
+            "--eval-every-steps",
+            &u64::MAX.to_string(),
+        ]);
     }
     if plan.reset_every > 0 {
         learner.args(["--reset-every", &plan.reset_every.to_string()]);
@@ -800,7 +928,13 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     if let Some(c) = &init_from {
         learner.arg("--init-from").arg(c);
     }
-    if let Some(camera) = study.pixels.as_deref().and_then(|p| p.split_once(':')).map(|(_, c)| c).filter(|c| !c.is_empty()) {
+    if let Some(camera) = study
+        .pixels
+        .as_deref()
+        .and_then(|p| p.split_once(':'))
+        .map(|(_, c)| c)
+        .filter(|c| !c.is_empty())
+    {
         learner.args(["--camera", camera]); // evaluation renders what the actors see
     }
     let learner = learner
@@ -824,12 +958,29 @@ fn start_run(study: &Study, plan: &RunPlan, groups: &[Vec<RunPlan>], root: &Path
     );
     bar.set_prefix(format!("{}/seed{}", plan.label, plan.seed));
     bar.set_message(if online { "starting" } else { "offline updates" });
-    Ok(Active { plan: plan.clone(), learner, actors, started: Instant::now(), actors_done_at: None, tail: Tail::default(), bar, sources, init_from, actor_restarts: 0 })
+    Ok(Active {
+        plan: plan.clone(),
+        learner,
+        actors,
+        started: Instant::now(),
+        actors_done_at: None,
+        tail: Tail::default(),
+        bar,
+        sources,
+        init_from,
+        actor_restarts: 0,
+    })
 }
 
 /// Actor process `k` of a run; a replacement (`attempt` > 0) gets its own
 /// seed and appends to the same log.
-fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u64) -> Result<Child> {
+fn spawn_actor(
+    study: &Study,
+    plan: &RunPlan,
+    root: &Path,
+    k: usize,
+    attempt: u64,
+) -> Result<Child> {
     let per_actor = plan.budget.div_ceil(study.actors as u64) + 2000;
     let mut a = Command::new(program("rae-actor")?);
     a.arg("--root")
@@ -837,17 +988,38 @@ fn spawn_actor(study: &Study, plan: &RunPlan, root: &Path, k: usize, attempt: u6
         .args(["-x", &plan.experiment, "--task", &plan.task, "--policy", "params", "-q"])
         .args(plan.model_set.iter().flat_map(|e| ["--model-set", e.as_str()]))
         .args(["--action-repeat", &study.action_repeat.to_string()])
-        .args(["--seed", &(plan.seed * 1000 + k as u64 + 1 + 100 * attempt).to_string(), "--envs", &study.envs_per_actor.to_string()])
-        .args(["--noise", &study.noise(&plan.algorithm).to_string(), "--steps", &per_actor.to_string()]);
+        .args([
+            "--seed",
+            &(plan.seed * 1000 + k as u64 + 1 + 100 * attempt).to_string(),
+            "--envs",
+            &study.envs_per_actor.to_string(),
+        ])
+        .args([
+            "--noise",
+            &study.noise(&plan.algorithm).to_string(),
+            "--steps",
+            &per_actor.to_string(),
+        ]);
     if let Some(p) = &study.pixels {
         a.args(["--pixels", p]);
         if study.pixels_only {
             a.arg("--pixels-only");
         }
     }
-    let log = std::fs::OpenOptions::new().create(true).append(true).open(plan.dir.join(format!("actor-{k}.log")))?;
-    let out = std::fs::OpenOptions::new().create(true).append(true).open(plan.dir.join(format!("actor-{k}.jsonl")))?;
-    a.stdin(Stdio::null()).stdout(out).stderr(log).process_group(0).spawn().context("cannot start an actor")
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(plan.dir.join(format!("actor-{k}.log")))?;
+    let out = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(plan.dir.join(format!("actor-{k}.jsonl")))?;
+    a.stdin(Stdio::null())
+        .stdout(out)
+        .stderr(log)
+        .process_group(0)
+        .spawn()
+        .context("cannot start an actor")
 }
 
 /// Replacements of failed actors a run may make.
@@ -856,7 +1028,11 @@ const ACTOR_RESTARTS: u64 = 5;
 /// The schema of `task`'s steps as the study's actors publish them (with
 /// its pixels), from `rae-actor --print-schema` (which also checks the
 /// task name, the pixel size and the model edits).
-fn task_schema(study: &Study, task: &str, model_set: &[String]) -> Result<raed_client::schema::Schema> {
+fn task_schema(
+    study: &Study,
+    task: &str,
+    model_set: &[String],
+) -> Result<raed_client::schema::Schema> {
     let mut c = Command::new(program("rae-actor")?);
     c.args(["--task", task, "--print-schema"]);
     for e in model_set {
@@ -873,7 +1049,9 @@ fn task_schema(study: &Study, task: &str, model_set: &[String]) -> Result<raed_c
         bail!("task {task}: {}", String::from_utf8_lossy(&out.stderr).trim());
     }
     let text = String::from_utf8_lossy(&out.stdout);
-    raed_client::schema::Schema::parse(text.trim()).map_err(|e| anyhow!("task {task}: rae-actor printed a schema that does not parse ({e}): {text}"))
+    raed_client::schema::Schema::parse(text.trim()).map_err(|e| {
+        anyhow!("task {task}: rae-actor printed a schema that does not parse ({e}): {text}")
+    })
 }
 
 /// Asks `rae-learner --check` whether a run's agent, settings, task and
@@ -886,7 +1064,14 @@ fn check_agent(study: &Study, r: &RunPlan, schema: &raed_client::schema::Schema)
         .args(["--check", &schema.to_string(), "--task", &r.task, "--algo", &r.algorithm])
         .arg("--config")
         .arg(&config)
-        .args(["--batch-size", &study.batch_size.to_string(), "--nstep", &study.nstep.to_string(), "--gamma", &study.gamma.to_string()])
+        .args([
+            "--batch-size",
+            &study.batch_size.to_string(),
+            "--nstep",
+            &study.nstep.to_string(),
+            "--gamma",
+            &study.gamma.to_string(),
+        ])
         .args(r.selector.as_deref().map(|s| ["--selector", s]).into_iter().flatten())
         .args(study.device.as_deref().map(|d| ["--device", d]).into_iter().flatten())
         .stdin(Stdio::null())
@@ -895,7 +1080,13 @@ fn check_agent(study: &Study, r: &RunPlan, schema: &raed_client::schema::Schema)
     let _ = std::fs::remove_dir_all(&dir);
     let out = out?;
     if !out.status.success() {
-        bail!("condition `{}` ({} on {}): {}", r.condition, r.algorithm, r.task, String::from_utf8_lossy(&out.stderr).trim());
+        bail!(
+            "condition `{}` ({} on {}): {}",
+            r.condition,
+            r.algorithm,
+            r.task,
+            String::from_utf8_lossy(&out.stderr).trim()
+        );
     }
     Ok(())
 }
@@ -904,9 +1095,16 @@ fn check_agent(study: &Study, r: &RunPlan, schema: &raed_client::schema::Schema)
 fn tempfile_dir() -> Result<PathBuf> {
     use std::os::unix::fs::DirBuilderExt;
     static N: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
-    let dir = std::env::temp_dir().join(format!("raed-check-{}-{}", std::process::id(), N.fetch_add(1, Ordering::Relaxed)));
+    let dir = std::env::temp_dir().join(format!(
+        "raed-check-{}-{}",
+        std::process::id(),
+        N.fetch_add(1, Ordering::Relaxed)
+    ));
     let _ = std::fs::remove_dir_all(&dir);
-    std::fs::DirBuilder::new().mode(0o700).create(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    std::fs::DirBuilder::new()
+        .mode(0o700)
+        .create(&dir)
+        .with_context(|| format!("cannot create {}", dir.display()))?;
     Ok(dir)
 }
 
@@ -924,14 +1122,27 @@ pub fn program(name: &str) -> Result<PathBuf> {
 }
 
 /// Polls a run; `Some` once it has ended.
-fn poll_run(study: &Study, a: &mut Active, root: &Path, mp: &MultiProgress, hidden: bool) -> Result<Option<RunRecord>> {
+fn poll_run(
+    study: &Study,
+    a: &mut Active,
+    root: &Path,
+    mp: &MultiProgress,
+    hidden: bool,
+) -> Result<Option<RunRecord>> {
     a.tail.poll(&a.plan.dir.join("metrics.jsonl"));
     let online = a.plan.phase == Phase::Online;
-    a.bar.set_position(if online { a.tail.env_steps.min(a.plan.budget) } else { a.tail.update.min(a.plan.budget) });
+    a.bar.set_position(if online {
+        a.tail.env_steps.min(a.plan.budget)
+    } else {
+        a.tail.update.min(a.plan.budget)
+    });
     let ups = if a.tail.seconds > 0.0 { a.tail.update as f64 / a.tail.seconds } else { 0.0 };
     let eval = a.tail.eval.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
     let share = a.tail.share.map(|s| format!("{s:.3}")).unwrap_or_else(|| "-".into());
-    a.bar.set_message(format!("updates {} ({ups:.0}/s) | eval {eval} | offline share {share}", a.tail.update));
+    a.bar.set_message(format!(
+        "updates {} ({ups:.0}/s) | eval {eval} | offline share {share}",
+        a.tail.update
+    ));
     if a.tail.new_eval {
         a.tail.new_eval = false;
         if hidden {
@@ -951,9 +1162,15 @@ fn poll_run(study: &Study, a: &mut Active, root: &Path, mp: &MultiProgress, hidd
             // ended its step budget is not.
             for k in 0..a.actors.len() {
                 if let Ok(Some(st)) = a.actors[k].try_wait() {
-                    if !st.success() && a.actor_restarts < ACTOR_RESTARTS && a.tail.env_steps < a.plan.budget {
+                    if !st.success()
+                        && a.actor_restarts < ACTOR_RESTARTS
+                        && a.tail.env_steps < a.plan.budget
+                    {
                         a.actor_restarts += 1;
-                        let line = format!("raed run: {}/seed{}: actor {k} exited ({st}); starting a replacement", a.plan.label, a.plan.seed);
+                        let line = format!(
+                            "raed run: {}/seed{}: actor {k} exited ({st}); starting a replacement",
+                            a.plan.label, a.plan.seed
+                        );
                         if mp.println(&line).is_err() || hidden {
                             eprintln!("{line}");
                         }
@@ -965,7 +1182,17 @@ fn poll_run(study: &Study, a: &mut Active, root: &Path, mp: &MultiProgress, hidd
                 let since = *a.actors_done_at.get_or_insert_with(Instant::now);
                 if since.elapsed() > Duration::from_secs(120) {
                     terminate(&mut a.learner, Duration::from_secs(5));
-                    return finish(a, root, mp, "failed", Some("every actor exited before the budget was reached; see actor-*.log".into())).map(Some);
+                    return finish(
+                        a,
+                        root,
+                        mp,
+                        "failed",
+                        Some(
+                            "every actor exited before the budget was reached; see actor-*.log"
+                                .into(),
+                        ),
+                    )
+                    .map(Some);
                 }
             }
             return Ok(None);
@@ -974,7 +1201,13 @@ fn poll_run(study: &Study, a: &mut Active, root: &Path, mp: &MultiProgress, hidd
     let (state, err) = match status {
         _ if stopping => ("interrupted", Some("stopped by a signal".to_string())),
         Some(s) if s.success() => ("complete", None),
-        Some(s) => ("failed", Some(format!("the learner exited with {s}: {}", log_tail(&a.plan.dir.join("learner.log"))))),
+        Some(s) => (
+            "failed",
+            Some(format!(
+                "the learner exited with {s}: {}",
+                log_tail(&a.plan.dir.join("learner.log"))
+            )),
+        ),
         None => ("interrupted", None),
     };
     finish(a, root, mp, state, err).map(Some)
@@ -986,21 +1219,29 @@ fn log_tail(p: &Path) -> String {
     lines[lines.len().saturating_sub(5)..].join(" / ")
 }
 
-fn finish(a: &mut Active, root: &Path, mp: &MultiProgress, status: &str, error: Option<String>) -> Result<RunRecord> {
+fn finish(
+    a: &mut Active,
+    root: &Path,
+    mp: &MultiProgress,
+    status: &str,
+    error: Option<String>,
+) -> Result<RunRecord> {
     // Actors stop on SIGTERM and flush; the limiter may hold their last
     // chunks (the learner has stopped sampling), so after a moment the
     // experiment is closed (its open episodes end truncated and are
     // archived), which ends any wait of theirs, and stragglers are killed.
     a.actors.iter_mut().for_each(sigterm);
     let deadline = Instant::now() + Duration::from_secs(3);
-    while Instant::now() < deadline && !a.actors.iter_mut().all(|c| matches!(c.try_wait(), Ok(Some(_)))) {
+    while Instant::now() < deadline
+        && !a.actors.iter_mut().all(|c| matches!(c.try_wait(), Ok(Some(_))))
+    {
         std::thread::sleep(Duration::from_millis(20));
     }
     let ctl = Control::connect(root)?;
-    let daemon_status = ctl
-        .call(&ControlRequest::ListExperiments)
-        .ok()
-        .and_then(|v| v.as_array().and_then(|list| list.iter().find(|e| e["name"] == a.plan.experiment.as_str()).cloned()));
+    let daemon_status = ctl.call(&ControlRequest::ListExperiments).ok().and_then(|v| {
+        v.as_array()
+            .and_then(|list| list.iter().find(|e| e["name"] == a.plan.experiment.as_str()).cloned())
+    });
     let closed = ctl.call(&ControlRequest::CloseExperiment { name: a.plan.experiment.clone() });
     let (archive, seal) = match &closed {
         Ok(v) => (v["archive"].as_str().map(str::to_string), Some(v["seal"].clone())),
@@ -1035,10 +1276,18 @@ fn finish(a: &mut Active, root: &Path, mp: &MultiProgress, status: &str, error: 
         error,
     };
     write_record(&rec)?;
-    let ret = rec.summary.as_ref().and_then(|s| s["last_eval_return"].as_f64()).map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+    let ret = rec
+        .summary
+        .as_ref()
+        .and_then(|s| s["last_eval_return"].as_f64())
+        .map(|r| format!("{r:.1}"))
+        .unwrap_or_else(|| "-".into());
     a.bar.finish_and_clear();
     mp.remove(&a.bar);
-    let line = format!("raed run: {}/seed{} {status} in {:.0} s | final eval return {ret}", a.plan.label, a.plan.seed, rec.wall_seconds);
+    let line = format!(
+        "raed run: {}/seed{} {status} in {:.0} s | final eval return {ret}",
+        a.plan.label, a.plan.seed, rec.wall_seconds
+    );
     if mp.println(&line).is_err() || a.bar.is_hidden() {
         eprintln!("{line}");
     }
@@ -1049,14 +1298,28 @@ fn finish(a: &mut Active, root: &Path, mp: &MultiProgress, status: &str, error: 
 /// the runs that failed (a failed run does not stop the others).
 pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     let study = Study::load(&o.study)?;
-    let out = o.out.clone().or_else(|| study.out.clone()).unwrap_or_else(|| PathBuf::from("runs").join(&study.name));
-    let root = if o.root_given { o.root.clone() } else { study.root.clone().unwrap_or_else(|| o.root.clone()) };
+    let out = o
+        .out
+        .clone()
+        .or_else(|| study.out.clone())
+        .unwrap_or_else(|| PathBuf::from("runs").join(&study.name));
+    let root = if o.root_given {
+        o.root.clone()
+    } else {
+        study.root.clone().unwrap_or_else(|| o.root.clone())
+    };
     let plan = study.plan(&out)?;
     // What the runs' programs would refuse is told now, with the dry run
     // too: each task's schema from rae-actor, and each agent with its
     // settings, n-step item and task checked by rae-learner.
     let mut schemas = std::collections::BTreeMap::new();
-    for (task, edits) in plan.groups.iter().flatten().map(|r| (r.task.clone(), r.model_set.clone())).collect::<std::collections::BTreeSet<_>>() {
+    for (task, edits) in plan
+        .groups
+        .iter()
+        .flatten()
+        .map(|r| (r.task.clone(), r.model_set.clone()))
+        .collect::<std::collections::BTreeSet<_>>()
+    {
         let schema = task_schema(&study, &task, &edits)?;
         schemas.insert(task, schema);
     }
@@ -1069,14 +1332,26 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     if o.dry_run {
         for g in &plan.groups {
             for r in g {
-                println!("{:<28} {:?} {:?} algo {} budget {} from {:?} -> {}", format!("{}/seed{}", r.label, r.seed), r.phase, r.schedule, r.algorithm, r.budget, r.from, r.dir.display());
+                println!(
+                    "{:<28} {:?} {:?} algo {} budget {} from {:?} -> {}",
+                    format!("{}/seed{}", r.label, r.seed),
+                    r.phase,
+                    r.schedule,
+                    r.algorithm,
+                    r.budget,
+                    r.from,
+                    r.dir.display()
+                );
             }
         }
         return Ok((out, Vec::new()));
     }
     std::fs::create_dir_all(&out)?;
     std::fs::write(out.join("study.toml"), std::fs::read(&o.study)?)?;
-    std::fs::write(out.join("study.json"), serde_json::to_vec_pretty(&json!({ "study": study, "root": root, "runs": plan.groups }))?)?;
+    std::fs::write(
+        out.join("study.json"),
+        serde_json::to_vec_pretty(&json!({ "study": study, "root": root, "runs": plan.groups }))?,
+    )?;
     STOP.store(false, Ordering::SeqCst);
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, std::sync::Arc::clone(&STOP))?;
@@ -1123,7 +1398,12 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
                             active.remove(k);
                             done += usize::from(rec.status == "complete");
                             if rec.status == "failed" {
-                                failures.push(format!("{}/seed{}: {}", rec.plan.label, rec.plan.seed, rec.error.unwrap_or_default()));
+                                failures.push(format!(
+                                    "{}/seed{}: {}",
+                                    rec.plan.label,
+                                    rec.plan.seed,
+                                    rec.error.unwrap_or_default()
+                                ));
                             }
                         }
                         Err(e) => {
@@ -1145,7 +1425,12 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     if !failures.is_empty() {
         // Later runs went on (those needing a failed run's data could not
         // start); a rerun retries every run that is not complete.
-        eprintln!("raed run: {} of {total} runs complete; {} failed:\n  {}", done, failures.len(), failures.join("\n  "));
+        eprintln!(
+            "raed run: {} of {total} runs complete; {} failed:\n  {}",
+            done,
+            failures.len(),
+            failures.join("\n  ")
+        );
         return Ok((out, failures));
     }
     eprintln!("raed run: {total} runs complete in {}", out.display());
@@ -1160,6 +1445,9 @@ pub fn fuzz_parse(data: &[u8]) {
     let Ok(study) = Study::parse(text) else { return };
     if let Ok(plan) = study.plan(Path::new("/nonexistent/raed-fuzz")) {
         let runs: usize = plan.groups.iter().map(Vec::len).sum();
-        assert!(runs <= MAX_CONDITIONS * MAX_SEEDS * MAX_ITERATIONS as usize * 2, "{runs} runs planned");
+        assert!(
+            runs <= MAX_CONDITIONS * MAX_SEEDS * MAX_ITERATIONS as usize * 2,
+            "{runs} runs planned"
+        );
     }
 }

@@ -68,7 +68,11 @@ impl Workers {
         let mut threads = Vec::with_capacity(n);
         for k in 0..n {
             let rx: Receiver<Part> = rx.clone();
-            threads.push(std::thread::Builder::new().name(format!("raed-sampler-{k}")).spawn(move || work(rx))?);
+            threads.push(
+                std::thread::Builder::new()
+                    .name(format!("raed-sampler-{k}"))
+                    .spawn(move || work(rx))?,
+            );
         }
         Ok(Workers { tx: Some(tx), threads, n })
     }
@@ -84,13 +88,31 @@ impl Workers {
     /// `out..out + len` must stay writable, mapped and touched by nothing
     /// else until `done` has received this job's [`Done`].
     #[allow(clippy::too_many_arguments)]
-    pub unsafe fn submit(&self, stream: u64, job: u64, core: Arc<SamplerCore>, ticket: Ticket, out: *mut u8, len: usize, done: Sender<Done>) {
+    pub unsafe fn submit(
+        &self,
+        stream: u64,
+        job: u64,
+        core: Arc<SamplerCore>,
+        ticket: Ticket,
+        out: *mut u8,
+        len: usize,
+        done: Sender<Done>,
+    ) {
         let b = ticket.items();
         let parts = self.n.min(b.div_ceil(MIN_PART)).max(1);
         // Part boundaries on multiples of 8 items.
         let per = b.div_ceil(parts).next_multiple_of(8).max(1);
         let ranges: Vec<Range<usize>> = (0..b).step_by(per).map(|a| a..(a + per).min(b)).collect();
-        let job = Arc::new(Job { stream, job, core, ticket, out: OutPtr { ptr: out, len }, remaining: AtomicUsize::new(ranges.len().max(1)), error: Mutex::new(None), done });
+        let job = Arc::new(Job {
+            stream,
+            job,
+            core,
+            ticket,
+            out: OutPtr { ptr: out, len },
+            remaining: AtomicUsize::new(ranges.len().max(1)),
+            error: Mutex::new(None),
+            done,
+        });
         if ranges.is_empty() {
             finish(&job);
             return;
@@ -132,10 +154,14 @@ fn gather(part: Part) {
         // the job is done, which is after this part; parts are disjoint.
         let out = unsafe { BatchOut::from_raw(job.out.ptr, job.out.len) };
         // SAFETY: the parts of a job are disjoint item ranges.
-        let filled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe { job.core.fill(&job.ticket, part.items.clone(), &out) }));
+        let filled = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| unsafe {
+            job.core.fill(&job.ticket, part.items.clone(), &out)
+        }));
         // A panic (a bug) fails this batch instead of leaving it in flight
         // forever (its stream would wait for it, and so would a shutdown).
-        let r = filled.unwrap_or_else(|_| Err(SampleError::Config("a sampler worker panicked while gathering this batch".into())));
+        let r = filled.unwrap_or_else(|_| {
+            Err(SampleError::Config("a sampler worker panicked while gathering this batch".into()))
+        });
         if let Err(e) = r {
             let mut slot = job.error.lock().unwrap_or_else(|p| p.into_inner());
             slot.get_or_insert(e);
@@ -148,5 +174,6 @@ fn gather(part: Part) {
 
 fn finish(job: &Job) {
     let err = job.error.lock().unwrap_or_else(|p| p.into_inner()).take();
-    let _ = job.done.send(Done { stream: job.stream, job: job.job, result: err.map_or(Ok(()), Err) });
+    let _ =
+        job.done.send(Done { stream: job.stream, job: job.job, result: err.map_or(Ok(()), Err) });
 }

@@ -10,9 +10,9 @@
 use raed_actors::actor::{self, ActorOptions, PolicyChoice};
 use raed_actors::policy::{decode_builtin, MlpPolicy, Policy};
 use raed_actors::{Env, EnvConfig, Observation, PixelConfig};
-use raed_client::ipc::params::ParamsPublisher;
 use raed_client::archive::{self, Archive, EpisodeEnd};
 use raed_client::ipc::control::{ControlRequest, ExperimentSpec, RateLimits};
+use raed_client::ipc::params::ParamsPublisher;
 use raed_client::mix::Schedule;
 use raed_client::schema::{FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use raed_client::select::Selection;
@@ -34,7 +34,8 @@ fn child_role() {
     let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
     assert_eq!(role, "actor");
     let root = PathBuf::from(std::env::var("RAED_TEST_ROOT").unwrap());
-    let args: Vec<String> = std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
+    let args: Vec<String> =
+        std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
     let mut opts = ActorOptions::new(root, &args[0], TASK);
     opts.seed = args[1].parse().unwrap();
     opts.episodes = Some(args[2].parse().unwrap());
@@ -51,8 +52,11 @@ fn child_role() {
     }
     let mut lines = Vec::new();
     let summary = actor::run(&opts, &decode_builtin, &mut lines).unwrap();
-    let episodes: Vec<serde_json::Value> =
-        String::from_utf8(lines).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+    let episodes: Vec<serde_json::Value> = String::from_utf8(lines)
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
     println!("RESULT {}", serde_json::json!({ "summary": summary, "episodes": episodes }));
 }
 
@@ -88,8 +92,15 @@ fn three_pixel_actors_fill_an_archive_with_complete_episodes() {
     c.call(&ControlRequest::CreateExperiment(experiment("pixels", schema.clone()))).unwrap();
 
     let per_actor = 3u64;
-    let kids: Vec<_> =
-        (0..3u64).map(|i| child("actor", root.path(), &["pixels".into(), (10 + i).to_string(), per_actor.to_string(), "pixels".into()])).collect();
+    let kids: Vec<_> = (0..3u64)
+        .map(|i| {
+            child(
+                "actor",
+                root.path(),
+                &["pixels".into(), (10 + i).to_string(), per_actor.to_string(), "pixels".into()],
+            )
+        })
+        .collect();
     let results: Vec<serde_json::Value> = kids.into_iter().map(result_of).collect();
     let closed = c.call(&ControlRequest::CloseExperiment { name: "pixels".into() }).unwrap();
     let id = closed["archive"].as_str().unwrap().to_string();
@@ -117,7 +128,11 @@ fn three_pixel_actors_fill_an_archive_with_complete_episodes() {
     assert!(a.is_sealed());
     a.schema().check_compatible(&schema).unwrap();
     let records = a.records().unwrap();
-    assert_eq!(records.len() as u64, 3 * per_actor, "every training episode, and no evaluation episode, is archived");
+    assert_eq!(
+        records.len() as u64,
+        3 * per_actor,
+        "every training episode, and no evaluation episode, is archived"
+    );
     let flags = a.column_by_name("flags").unwrap();
     let pixels = a.column_by_name("pixels").unwrap();
     let frame = 64 * 64 * 3;
@@ -159,7 +174,8 @@ fn an_actor_acts_with_the_published_policy() {
     let blob = policy.encode();
     let publisher = ParamsPublisher::open(root.path(), "lin").unwrap();
     publisher.publish(7, &blob).unwrap();
-    let mut kid = child("actor", root.path(), &["lin".into(), "5".into(), "2".into(), "params".into()]);
+    let mut kid =
+        child("actor", root.path(), &["lin".into(), "5".into(), "2".into(), "params".into()]);
     // Late readers get the newest parameters when the publisher refreshes.
     let until = std::time::Instant::now() + WATCHDOG;
     while kid.try_wait().unwrap().is_none() {
@@ -177,20 +193,34 @@ fn an_actor_acts_with_the_published_policy() {
     let records = a.records().unwrap();
     assert_eq!(records.len(), 2);
     let f32s = |name: &str| -> Vec<f32> {
-        a.column_by_name(name).unwrap().chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()
+        a.column_by_name(name)
+            .unwrap()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+            .collect()
     };
     let (pos, vel, act) = (f32s("position"), f32s("velocity"), f32s("action"));
-    let mut reference = MlpPolicy::decode(&blob).unwrap().bind(env.observation(), env.action_spec(), 0).unwrap();
+    let mut reference =
+        MlpPolicy::decode(&blob).unwrap().bind(env.observation(), env.action_spec(), 0).unwrap();
     let mut checked = 0;
     for r in &records {
         for t in r.first_step..r.first_step + r.length - 1 {
             let t = t as usize;
             let mut obs = Observation::default();
-            obs.vector("position", &pos[3 * t..3 * t + 3].iter().map(|&x| x as f64).collect::<Vec<_>>());
-            obs.vector("velocity", &vel[2 * t..2 * t + 2].iter().map(|&x| x as f64).collect::<Vec<_>>());
+            obs.vector(
+                "position",
+                &pos[3 * t..3 * t + 3].iter().map(|&x| x as f64).collect::<Vec<_>>(),
+            );
+            obs.vector(
+                "velocity",
+                &vel[2 * t..2 * t + 2].iter().map(|&x| x as f64).collect::<Vec<_>>(),
+            );
             let mut want = [0.0f32];
             reference.act(&obs, true, &mut want);
-            assert_eq!(act[t], want[0], "step {t}: the archived action is not the published policy's");
+            assert_eq!(
+                act[t], want[0],
+                "step {t}: the archived action is not the published policy's"
+            );
             checked += 1;
         }
     }
@@ -206,7 +236,13 @@ fn rae_actor_refuses_bad_values() {
     let bin = Path::new(env!("CARGO_BIN_EXE_raed")).parent().unwrap().join("rae-actor");
     let root = Root::new();
     let run = |args: &[&str]| {
-        let out = std::process::Command::new(&bin).arg("--root").arg(root.path()).args(["--task", TASK, "--no-publish", "--episodes", "1"]).args(args).output().unwrap();
+        let out = std::process::Command::new(&bin)
+            .arg("--root")
+            .arg(root.path())
+            .args(["--task", TASK, "--no-publish", "--episodes", "1"])
+            .args(args)
+            .output()
+            .unwrap();
         (out.status.code(), String::from_utf8_lossy(&out.stderr).into_owned())
     };
     for n in ["4294967295", "65", "0"] {
@@ -244,12 +280,32 @@ fn rae_actor_and_rae_learner_notice_a_killed_daemon() {
     };
     let actor = spawn("rae-actor", &["--create", "--steps", "1000000000", "--quiet"]);
     let until = std::time::Instant::now() + WATCHDOG;
-    while d.control().call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64().unwrap_or(0) < 2000 {
+    while d.control().call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"]
+        .as_u64()
+        .unwrap_or(0)
+        < 2000
+    {
         assert!(std::time::Instant::now() < until, "the actor does not publish");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    let learner = spawn("rae-learner", &["--batch-size", "16", "--max-updates", "1000000000", "--eval-every-steps", "1000000000", "--progress-secs", "1000"]);
-    while d.control().call(&ControlRequest::Status).unwrap()["experiments"][0]["batches_served"].as_u64().unwrap_or(0) < 5 {
+    let learner = spawn(
+        "rae-learner",
+        &[
+            "--batch-size",
+            "16",
+            "--max-updates",
+            "1000000000",
+            "--eval-every-steps",
+            "1000000000",
+            "--progress-secs",
+            "1000",
+        ],
+    );
+    while d.control().call(&ControlRequest::Status).unwrap()["experiments"][0]["batches_served"]
+        .as_u64()
+        .unwrap_or(0)
+        < 5
+    {
         assert!(std::time::Instant::now() < until, "the learner does not sample");
         std::thread::sleep(std::time::Duration::from_millis(50));
     }

@@ -7,7 +7,12 @@ use std::path::Path;
 use std::process::{Command, Output};
 
 fn raed(root: &Path, args: &[&str]) -> Output {
-    let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(root).args(args).output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_raed"))
+        .arg("--root")
+        .arg(root)
+        .args(args)
+        .output()
+        .unwrap();
     assert!(out.status.code().is_some(), "raed {args:?} died of a signal: {out:?}");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(!stderr.contains("panicked"), "raed {args:?} panicked: {stderr}");
@@ -66,7 +71,10 @@ fn demo_then_archive_commands() {
     let out = raed(root.path(), &["archives", "verify"]);
     assert_eq!(out.status.code(), Some(1));
     let t = text(&out);
-    assert!(t.contains("DAMAGED") && t.contains("col-02-camera.bin") && t.contains("byte offset"), "{t}");
+    assert!(
+        t.contains("DAMAGED") && t.contains("col-02-camera.bin") && t.contains("byte offset"),
+        "{t}"
+    );
     let out = raed(root.path(), &["archives", "verify", "demo-b"]);
     assert_eq!(out.status.code(), Some(0), "{}", text(&out));
 
@@ -90,7 +98,8 @@ fn a_broken_root_is_an_error_not_a_crash() {
     assert!(text(&out).contains("no archives"));
     // `archives` is a file, not a directory.
     std::fs::write(root.path().join("archives"), b"junk").unwrap();
-    for args in [&["archives", "list"][..], &["archives", "verify"], &["archives", "inspect", "x"]] {
+    for args in [&["archives", "list"][..], &["archives", "verify"], &["archives", "inspect", "x"]]
+    {
         let out = raed(root.path(), args);
         assert_eq!(out.status.code(), Some(2), "{args:?}: {}", text(&out));
         assert!(text(&out).contains("raed: error"), "{}", text(&out));
@@ -111,7 +120,20 @@ fn a_broken_root_is_an_error_not_a_crash() {
 fn bench_runs_on_small_shapes() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_raed"))
-        .args(["bench", "--pixel-steps", "3000", "--state-steps", "5000", "--batches", "3", "--repeats", "1", "--batch-size", "32", "--dir"])
+        .args([
+            "bench",
+            "--pixel-steps",
+            "3000",
+            "--state-steps",
+            "5000",
+            "--batches",
+            "3",
+            "--repeats",
+            "1",
+            "--batch-size",
+            "32",
+            "--dir",
+        ])
         .arg(dir.path())
         .output()
         .unwrap();
@@ -131,25 +153,65 @@ fn bench_runs_on_small_shapes() {
 fn ipc_bench_prints_every_figure_as_json() {
     let dir = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_raed"))
-        .args(["bench", "--ipc", "--json", "--workers", "1,2", "--ipc-vision-steps", "4000", "--ipc-state-steps", "20000", "--sizes", "20000", "--repeats", "1", "--dir"])
+        .args([
+            "bench",
+            "--ipc",
+            "--json",
+            "--workers",
+            "1,2",
+            "--ipc-vision-steps",
+            "4000",
+            "--ipc-state-steps",
+            "20000",
+            "--sizes",
+            "20000",
+            "--repeats",
+            "1",
+            "--dir",
+        ])
         .arg(dir.path())
         .output()
         .unwrap();
     let t = text(&out);
     assert_eq!(out.status.code(), Some(0), "{t}");
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout).lines().map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}"))).collect();
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{e}: {l}")))
+        .collect();
     let count = |w: &str| lines.iter().filter(|v| v["workload"] == w).count();
-    assert_eq!((count("ingest_vision"), count("vision_mixed"), count("state_mixed"), count("state_latency"), count("sampling_by_size")), (2, 2, 2, 4, 1), "{t}");
+    assert_eq!(
+        (
+            count("ingest_vision"),
+            count("vision_mixed"),
+            count("state_mixed"),
+            count("state_latency"),
+            count("sampling_by_size")
+        ),
+        (2, 2, 2, 4, 1),
+        "{t}"
+    );
     for v in &lines {
         for k in ["threads", "gbps", "memcpy_gbps", "ratio_to_memcpy"] {
             assert!(v[k].is_number(), "{k} missing: {v}");
         }
-        assert!(v["batches_per_s"].as_f64().or(v["steps_per_s"].as_f64()).is_some_and(|x| x > 0.0), "{v}");
+        assert!(
+            v["batches_per_s"].as_f64().or(v["steps_per_s"].as_f64()).is_some_and(|x| x > 0.0),
+            "{v}"
+        );
         if v["workload"] == "state_latency" {
-            assert!(v["p50_us"].is_number() && v["p99_us"].is_number() && v["concurrent_ingest"].is_boolean(), "{v}");
+            assert!(
+                v["p50_us"].is_number()
+                    && v["p99_us"].is_number()
+                    && v["concurrent_ingest"].is_boolean(),
+                "{v}"
+            );
         }
     }
-    let threads: Vec<u64> = lines.iter().filter(|v| v["workload"] == "vision_mixed").map(|v| v["threads"].as_u64().unwrap()).collect();
+    let threads: Vec<u64> = lines
+        .iter()
+        .filter(|v| v["workload"] == "vision_mixed")
+        .map(|v| v["threads"].as_u64().unwrap())
+        .collect();
     assert_eq!(threads, [1, 2]);
     assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 0, "the temporary root is gone");
 }
@@ -163,11 +225,20 @@ fn bad_values_are_refused_and_a_mistyped_root_stays_untouched() {
     let root = base.path().join("no-such-root");
     for v in ["nan", "inf", "-inf", "-1", "0"] {
         let flag = format!("--samples-per-insert={v}");
-        let out = raed(&root, &["experiment", "create", "x", "--schema", "obs:f32[2];action:f32[1]", &flag]);
+        let out = raed(
+            &root,
+            &["experiment", "create", "x", "--schema", "obs:f32[2];action:f32[1]", &flag],
+        );
         assert_eq!(out.status.code(), Some(2), "{v}: {}", text(&out));
-        assert!(text(&out).contains("finite number above 0") || text(&out).contains("invalid"), "{v}: {}", text(&out));
+        assert!(
+            text(&out).contains("finite number above 0") || text(&out).contains("invalid"),
+            "{v}: {}",
+            text(&out)
+        );
     }
-    for args in [&["status"][..], &["experiment", "create", "x", "--schema", "obs:f32[2];action:f32[1]"]] {
+    for args in
+        [&["status"][..], &["experiment", "create", "x", "--schema", "obs:f32[2];action:f32[1]"]]
+    {
         let out = raed(&root, args);
         assert_ne!(out.status.code(), Some(0), "{args:?}: {}", text(&out));
         assert!(text(&out).contains("no raed daemon"), "{args:?}: {}", text(&out));

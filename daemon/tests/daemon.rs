@@ -14,14 +14,13 @@ use raed_client::sampler::{SamplerConfig, Selector, Selectors};
 use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
 use raed_client::testing::{self, small_schema};
 use raed_client::wire::{ChunkEnd, ChunkHeader, ChunkKind};
-use std::path::{Path, PathBuf};
 use std::io::{BufRead, BufReader};
+use std::path::{Path, PathBuf};
 use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 mod common;
 use common::{child, child_with_env, result_of, Daemon, Root, WATCHDOG};
-
 
 /// Steps of synthetic episode `ep` (1 to 45).
 fn len_of(ep: u64) -> u64 {
@@ -63,7 +62,8 @@ fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec 
 fn child_role() {
     let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
     let root = PathBuf::from(std::env::var("RAED_TEST_ROOT").unwrap());
-    let args: Vec<String> = std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
+    let args: Vec<String> =
+        std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
     let v = match role.as_str() {
         "actor" => actor_role(&root, &args),
         "learner" => learner_role(&root, &args),
@@ -76,19 +76,31 @@ fn child_role() {
 /// args: experiment, actor index, episodes, [stall]: publish episodes;
 /// with `stall`, leave the last one open and wait to be killed.
 fn actor_role(root: &Path, args: &[String]) -> serde_json::Value {
-    let (exp, actor, episodes) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<u64>().unwrap());
+    let (exp, actor, episodes) =
+        (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<u64>().unwrap());
     let stall = args.get(3).is_some_and(|a| a == "stall");
     // `pace=MS`: a pause after each episode, so that the actor keeps
     // publishing for a while.
-    let pace = args.iter().find_map(|a| a.strip_prefix("pace=")).map(|ms| Duration::from_millis(ms.parse().unwrap()));
+    let pace = args
+        .iter()
+        .find_map(|a| a.strip_prefix("pace="))
+        .map(|ms| Duration::from_millis(ms.parse().unwrap()));
     let control = Control::connect(root).unwrap();
     let mut w = ActorWriter::connect(&control, exp).unwrap();
     // `wait=N`: start once N writers are connected (no head start).
-    if let Some(n) = args.iter().find_map(|a| a.strip_prefix("wait=")).map(|n| n.parse::<u64>().unwrap()) {
+    if let Some(n) =
+        args.iter().find_map(|a| a.strip_prefix("wait=")).map(|n| n.parse::<u64>().unwrap())
+    {
         let until = Instant::now() + WATCHDOG;
         loop {
             let s = control.call(&ControlRequest::Status).unwrap();
-            let e = s["experiments"].as_array().unwrap().iter().find(|e| e["name"] == exp.as_str()).cloned().unwrap();
+            let e = s["experiments"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|e| e["name"] == exp.as_str())
+                .cloned()
+                .unwrap();
             if e["connected_actors"].as_u64().unwrap() >= n {
                 break;
             }
@@ -176,9 +188,26 @@ fn open_stream(root: &Path, exp: &str, b: usize, seed: u64) -> BatchStream {
     open_stream_with(root, exp, b, seed, Selectors::default())
 }
 
-fn open_stream_with(root: &Path, exp: &str, b: usize, seed: u64, selectors: Selectors) -> BatchStream {
+fn open_stream_with(
+    root: &Path,
+    exp: &str,
+    b: usize,
+    seed: u64,
+    selectors: Selectors,
+) -> BatchStream {
     let control = Control::connect(root).unwrap();
-    let spec = StreamSpec { experiment: exp.into(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.9), seed, selectors, ..SamplerConfig::default() }, prefetch: 2, priorities: None };
+    let spec = StreamSpec {
+        experiment: exp.into(),
+        sampler: SamplerConfig {
+            batch_size: b,
+            item: ItemSpec::nstep(5, 0.9),
+            seed,
+            selectors,
+            ..SamplerConfig::default()
+        },
+        prefetch: 2,
+        priorities: None,
+    };
     BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap()
 }
 
@@ -193,7 +222,12 @@ fn open_stream_with(root: &Path, exp: &str, b: usize, seed: u64, selectors: Sele
 /// With `reconnect`, it goes on past `batches` until its stream has been
 /// opened again on a new daemon, and then for `batches` more.
 fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
-    let (exp, batches, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
+    let (exp, batches, b, seed) = (
+        &args[0],
+        args[1].parse::<u64>().unwrap(),
+        args[2].parse::<usize>().unwrap(),
+        args[3].parse::<u64>().unwrap(),
+    );
     let want_offline: i64 = args[4].parse().unwrap();
     let per = args.get(5).is_some_and(|a| a == "per");
     let reconnect = args.iter().any(|a| a == "reconnect");
@@ -208,7 +242,11 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
         let got = stream.next().unwrap();
         // A resumed experiment counts what its archive holds: the steps of
         // episodes in flight at the crash are no longer counted.
-        assert!(got.env_steps >= env_steps || stream.reconnects > before, "the experiment's env steps went back: {} after {env_steps}", got.env_steps);
+        assert!(
+            got.env_steps >= env_steps || stream.reconnects > before,
+            "the experiment's env steps went back: {} after {env_steps}",
+            got.env_steps
+        );
         env_steps = got.env_steps;
         after += u64::from(stream.reconnects > 0);
         k += 1;
@@ -221,7 +259,8 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             assert!(w.iter().all(|&x| x > 0.0 && x <= 1.0) && w.contains(&1.0), "weights {w:?}");
             let (src, _) = batch.array::<i32>("source").unwrap();
             let (keys, _) = batch.array::<i64>("key").unwrap();
-            let p: Vec<f32> = keys.iter().map(|&t| ((t as u64 * 31 + k) % 17) as f32 + 0.5).collect();
+            let p: Vec<f32> =
+                keys.iter().map(|&t| ((t as u64 * 31 + k) % 17) as f32 + 0.5).collect();
             let (src, keys) = (src.to_vec(), keys.to_vec());
             drop(got);
             stream.update_priorities(&src, &keys, &p).unwrap();
@@ -236,16 +275,34 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
         let until = Instant::now() + WATCHDOG;
         loop {
             let st = control.call(&ControlRequest::Status).unwrap();
-            let e = st["experiments"].as_array().unwrap().iter().find(|e| e["name"] == exp.as_str()).cloned().unwrap();
-            let s = e["streams"].as_array().unwrap().iter().find(|s| s["id"] == stream.info().id).cloned().unwrap();
+            let e = st["experiments"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|e| e["name"] == exp.as_str())
+                .cloned()
+                .unwrap();
+            let s = e["streams"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|s| s["id"] == stream.info().id)
+                .cloned()
+                .unwrap();
             let p = &s["priorities"];
-            accounted = ["updates", "stale", "unknown", "invalid"].iter().map(|k| p[k].as_u64().unwrap()).sum::<u64>();
+            accounted = ["updates", "stale", "unknown", "invalid"]
+                .iter()
+                .map(|k| p[k].as_u64().unwrap())
+                .sum::<u64>();
             if accounted >= sent {
                 assert_eq!(p["unknown"].as_u64(), Some(0), "{p}");
                 assert!(p["bytes"].as_u64().unwrap() > 0);
                 break;
             }
-            assert!(Instant::now() < until, "the daemon accounted for {accounted} of {sent} priority updates");
+            assert!(
+                Instant::now() < until,
+                "the daemon accounted for {accounted} of {sent} priority updates"
+            );
             std::thread::sleep(Duration::from_millis(5));
         }
     }
@@ -259,7 +316,12 @@ fn unix_ms() -> u64 {
 /// args: experiment, run time in ms, batch size, seed, expected offline
 /// count: receive and check batches for that long; print when each came.
 fn timed_learner_role(root: &Path, args: &[String]) -> serde_json::Value {
-    let (exp, ms, b, seed) = (&args[0], args[1].parse::<u64>().unwrap(), args[2].parse::<usize>().unwrap(), args[3].parse::<u64>().unwrap());
+    let (exp, ms, b, seed) = (
+        &args[0],
+        args[1].parse::<u64>().unwrap(),
+        args[2].parse::<usize>().unwrap(),
+        args[3].parse::<u64>().unwrap(),
+    );
     let want_offline: i64 = args[4].parse().unwrap();
     let mut stream = open_stream(root, exp, b, seed);
     let start = unix_ms();
@@ -292,7 +354,12 @@ fn check_archive(root: &Path, id: &str, actors: &[(u64, u64)]) -> u64 {
         let want = testing::episode(&schema, ep, r.length, r.end);
         for (c, f) in schema.columns().iter().enumerate() {
             let s = f.stride() as u64;
-            assert_eq!(&a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize], want.column(c), "episode {ep}, {}", f.name);
+            assert_eq!(
+                &a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize],
+                want.column(c),
+                "episode {ep}, {}",
+                f.name
+            );
         }
     }
     for &(actor, episodes) in actors {
@@ -309,8 +376,16 @@ fn eight_actors_two_learners_mixed_batches() {
     let d = Daemon::start(root.path());
     let c = d.control();
     // A prior experiment, archived by two actors.
-    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
-    for a in [result_of(child("actor", root.path(), &["prior".into(), "100".into(), "8".into()])), result_of(child("actor", root.path(), &["prior".into(), "101".into(), "8".into()]))] {
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    for a in [
+        result_of(child("actor", root.path(), &["prior".into(), "100".into(), "8".into()])),
+        result_of(child("actor", root.path(), &["prior".into(), "101".into(), "8".into()])),
+    ] {
         assert!(a["steps"].as_u64().unwrap() > 0);
     }
     let closed = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
@@ -319,14 +394,40 @@ fn eight_actors_two_learners_mixed_batches() {
     // Closing is idempotent (a client whose answer was lost sends it
     // again): a second close answers the first's archive and seal.
     let again = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
-    assert_eq!((&again["archive"], &again["seal"], again["already_closed"].as_bool()), (&closed["archive"], &closed["seal"], Some(true)), "{again}");
+    assert_eq!(
+        (&again["archive"], &again["seal"], again["already_closed"].as_bool()),
+        (&closed["archive"], &closed["seal"], Some(true)),
+        "{again}"
+    );
     assert!(closed.get("already_closed").is_none(), "{closed}");
     // The main experiment replays it 50/50; 8 actors and 2 learners at once.
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
-    let created = c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "main",
+            sel,
+            Schedule::Constant { ratio: Ratio::HALF },
+        )))
+        .unwrap();
     let main_id = created["archive"].as_str().unwrap().to_string();
-    let actors: Vec<Child> = (0..8u64).map(|k| child("actor", root.path(), &["main".into(), k.to_string(), "10".into()])).collect();
-    let learners: Vec<Child> = (0..2u64).map(|k| child("learner", root.path(), &["main".into(), "40".into(), "64".into(), k.to_string(), "32".into()])).collect();
+    let actors: Vec<Child> = (0..8u64)
+        .map(|k| child("actor", root.path(), &["main".into(), k.to_string(), "10".into()]))
+        .collect();
+    let learners: Vec<Child> = (0..2u64)
+        .map(|k| {
+            child(
+                "learner",
+                root.path(),
+                &["main".into(), "40".into(), "64".into(), k.to_string(), "32".into()],
+            )
+        })
+        .collect();
     let mut steps = 0;
     for a in actors {
         steps += result_of(a)["steps"].as_u64().unwrap();
@@ -363,17 +464,31 @@ fn killed_actor_learner_and_daemon() {
     let root = Root::new();
     let d = Daemon::start(root.path());
     // A second daemon on the same root refuses, with the reason.
-    let second = Command::new(env!("CARGO_BIN_EXE_raed")).args(["start", "--root"]).arg(root.path()).output().unwrap();
+    let second = Command::new(env!("CARGO_BIN_EXE_raed"))
+        .args(["start", "--root"])
+        .arg(root.path())
+        .output()
+        .unwrap();
     assert_eq!(second.status.code(), Some(2));
-    assert!(String::from_utf8_lossy(&second.stderr).contains("another raed daemon runs"), "{second:?}");
+    assert!(
+        String::from_utf8_lossy(&second.stderr).contains("another raed daemon runs"),
+        "{second:?}"
+    );
     let c = d.control();
-    let created = c.call(&ControlRequest::CreateExperiment(spec("run", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "run",
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
     let id = created["archive"].as_str().unwrap().to_string();
     // An actor killed with an episode open: the episode ends truncated.
     // (Its second episode, left open, would have ended truncated anyway,
     // so items from it match the reference.)
     assert_eq!(end_of(ep_id(7, 1)), EpisodeEnd::Truncated);
-    let mut stalled = child("actor", root.path(), &["run".into(), "7".into(), "2".into(), "stall".into()]);
+    let mut stalled =
+        child("actor", root.path(), &["run".into(), "7".into(), "2".into(), "stall".into()]);
     let mut out = BufReader::new(stalled.stdout.take().unwrap());
     let mut line = String::new();
     while !line.contains("RESULT") {
@@ -384,7 +499,11 @@ fn killed_actor_learner_and_daemon() {
     stalled.wait().unwrap();
     // Others go on meanwhile; a learner is killed mid-stream.
     let other = child("actor", root.path(), &["run".into(), "8".into(), "4".into()]);
-    let mut learner = child("learner", root.path(), &["run".into(), "1000000".into(), "16".into(), "1".into(), "-1".into()]);
+    let mut learner = child(
+        "learner",
+        root.path(),
+        &["run".into(), "1000000".into(), "16".into(), "1".into(), "-1".into()],
+    );
     assert_eq!(result_of(other)["steps"].as_u64().map(|s| s > 0), Some(true));
     learner.kill().unwrap();
     learner.wait().unwrap();
@@ -395,18 +514,27 @@ fn killed_actor_learner_and_daemon() {
             Err(e) => {
                 let mut d = d;
                 let alive = d.child.try_wait().unwrap().is_none();
-                panic!("status failed ({e}); daemon alive: {alive}; log: {}", if alive { String::new() } else { d.stop() });
+                panic!(
+                    "status failed ({e}); daemon alive: {alive}; log: {}",
+                    if alive { String::new() } else { d.stop() }
+                );
             }
         };
         let e = &s["experiments"][0];
-        if e["episodes_truncated_by_dead_actors"].as_u64() == Some(1) && e["streams"].as_array().unwrap().is_empty() {
+        if e["episodes_truncated_by_dead_actors"].as_u64() == Some(1)
+            && e["streams"].as_array().unwrap().is_empty()
+        {
             break;
         }
         assert!(Instant::now() < until, "dead actor or learner not noticed: {e}");
         std::thread::sleep(Duration::from_millis(50));
     }
     // A fresh learner is served.
-    let v = result_of(child("learner", root.path(), &["run".into(), "5".into(), "16".into(), "2".into(), "0".into()]));
+    let v = result_of(child(
+        "learner",
+        root.path(),
+        &["run".into(), "5".into(), "16".into(), "2".into(), "0".into()],
+    ));
     assert_eq!(v["online"].as_u64(), Some(80));
     // The daemon is killed: no committed data lost; a restart that does
     // not resume the experiment recovers and seals its archive.
@@ -423,9 +551,19 @@ fn killed_actor_learner_and_daemon() {
     assert!(truncated >= 1);
     // The crashed experiment's archive serves as offline data.
     let c = d.control();
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Ids(vec![id.clone()]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     c.call(&ControlRequest::CreateExperiment(spec("next", sel, Schedule::OfflineOnly))).unwrap();
-    let v = result_of(child("learner", root.path(), &["next".into(), "3".into(), "16".into(), "0".into(), "16".into()]));
+    let v = result_of(child(
+        "learner",
+        root.path(),
+        &["next".into(), "3".into(), "16".into(), "0".into(), "16".into()],
+    ));
     assert_eq!(v["offline"].as_u64(), Some(48));
     drop(c);
     d.stop();
@@ -436,15 +574,38 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
     let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("bad", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "bad",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     let mut w = ActorWriter::connect(&c, "bad").unwrap();
     let (layout, hash, actor, pid) = w.raw_parts();
     let schema = small_schema();
     let good = |steps: u32, first_pos: u32, ep: u64| -> Vec<u8> {
         let mut buf = vec![0u8; layout.total_len];
-        let h = ChunkHeader { kind: ChunkKind::Steps, schema_hash: hash, actor, episode: ep, first_pos, steps, capacity: layout.capacity, end: ChunkEnd::Open, seq: 0, pid };
+        let h = ChunkHeader {
+            kind: ChunkKind::Steps,
+            schema_hash: hash,
+            actor,
+            episode: ep,
+            first_pos,
+            steps,
+            capacity: layout.capacity,
+            end: ChunkEnd::Open,
+            seq: 0,
+            pid,
+        };
         h.encode(&mut buf);
-        let st = testing::steps(&schema, 5, u64::from(first_pos), u64::from(first_pos + steps), 100, EpisodeEnd::Truncated);
+        let st = testing::steps(
+            &schema,
+            5,
+            u64::from(first_pos),
+            u64::from(first_pos + steps),
+            100,
+            EpisodeEnd::Truncated,
+        );
         for (c, (&off, &s)) in layout.offsets.iter().zip(&layout.strides).enumerate() {
             buf[off..off + steps as usize * s].copy_from_slice(st.column(c));
         }
@@ -469,7 +630,19 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
     b[layout.offsets[layout.offsets.len() - 1]] = 0; // first step without is_first
     cases.push(("invalid steps", b));
     let mut end = vec![0u8; layout.total_len];
-    ChunkHeader { kind: ChunkKind::End, schema_hash: hash, actor, episode: 99, first_pos: 0, steps: 0, capacity: layout.capacity, end: ChunkEnd::Terminal, seq: 0, pid }.encode(&mut end);
+    ChunkHeader {
+        kind: ChunkKind::End,
+        schema_hash: hash,
+        actor,
+        episode: 99,
+        first_pos: 0,
+        steps: 0,
+        capacity: layout.capacity,
+        end: ChunkEnd::Terminal,
+        seq: 0,
+        pid,
+    }
+    .encode(&mut end);
     cases.push(("unknown episode", end));
     for (_, bytes) in &cases {
         w.send_raw(bytes).unwrap();
@@ -479,7 +652,8 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
     let e = loop {
         let s = c.call(&ControlRequest::Status).unwrap();
         let e = s["experiments"][0].clone();
-        let total: u64 = e["rejected_chunks"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
+        let total: u64 =
+            e["rejected_chunks"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).sum();
         if total == cases.len() as u64 {
             break e;
         }
@@ -496,7 +670,9 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
     // A good chunk after all that is taken.
     w.send_raw(&good(4, 0, 1)).unwrap();
     let until = Instant::now() + WATCHDOG;
-    while c.call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64() != Some(4) {
+    while c.call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64()
+        != Some(4)
+    {
         assert!(Instant::now() < until);
         std::thread::sleep(Duration::from_millis(20));
     }
@@ -535,13 +711,41 @@ fn a_prioritized_learner_updates_priorities_while_four_actors_ingest() {
     let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     result_of(child("actor", root.path(), &["prior".into(), "100".into(), "8".into()]));
     c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
-    c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();
-    let actors: Vec<Child> = (0..4u64).map(|k| child("actor", root.path(), &["main".into(), k.to_string(), "12".into(), "pace=5".into()])).collect();
-    let learner = child("learner", root.path(), &["main".into(), "60".into(), "64".into(), "3".into(), "32".into(), "per".into()]);
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "main",
+        sel,
+        Schedule::Constant { ratio: Ratio::HALF },
+    )))
+    .unwrap();
+    let actors: Vec<Child> = (0..4u64)
+        .map(|k| {
+            child(
+                "actor",
+                root.path(),
+                &["main".into(), k.to_string(), "12".into(), "pace=5".into()],
+            )
+        })
+        .collect();
+    let learner = child(
+        "learner",
+        root.path(),
+        &["main".into(), "60".into(), "64".into(), "3".into(), "32".into(), "per".into()],
+    );
     let v = result_of(learner);
     assert_eq!((v["offline"].as_u64(), v["online"].as_u64()), (Some(60 * 32), Some(60 * 32)));
     assert!(v["updates_sent"].as_u64().unwrap() >= 55 * 64, "{v}");
@@ -559,29 +763,59 @@ fn stream_priorities_save_and_restore_through_the_daemon() {
     let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     result_of(child("actor", root.path(), &["prior".into(), "100".into(), "6".into()]));
     c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
-    c.call(&ControlRequest::CreateExperiment(spec("main", sel, Schedule::Constant { ratio: Ratio::HALF }))).unwrap();
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "main",
+        sel,
+        Schedule::Constant { ratio: Ratio::HALF },
+    )))
+    .unwrap();
     result_of(child("actor", root.path(), &["main".into(), "1".into(), "6".into()]));
-    let mut s = open_stream_with(root.path(), "main", 32, 1, Selectors::both(Selector::PRIORITIZED));
+    let mut s =
+        open_stream_with(root.path(), "main", 32, 1, Selectors::both(Selector::PRIORITIZED));
     for k in 0..6u64 {
         let got = s.next().unwrap();
         let b = got.batch().unwrap();
-        let (src, keys) = (b.array::<i32>("source").unwrap().0.to_vec(), b.array::<i64>("key").unwrap().0.to_vec());
+        let (src, keys) = (
+            b.array::<i32>("source").unwrap().0.to_vec(),
+            b.array::<i64>("key").unwrap().0.to_vec(),
+        );
         drop(got);
         let p: Vec<f32> = keys.iter().map(|&t| (t as u64 % 7 + k) as f32 + 0.5).collect();
         s.update_priorities(&src, &keys, &p).unwrap();
     }
     let path = root.path().join("prio.bin");
-    let saved = c.call(&ControlRequest::SavePriorities { stream: s.info().id, path: path.clone() }).unwrap();
+    let saved = c
+        .call(&ControlRequest::SavePriorities { stream: s.info().id, path: path.clone() })
+        .unwrap();
     assert!(saved["bytes"].as_u64().unwrap() > 0 && path.exists(), "{saved}");
-    assert!(c.call(&ControlRequest::SavePriorities { stream: s.info().id, path: "relative.bin".into() }).is_err());
+    assert!(c
+        .call(&ControlRequest::SavePriorities { stream: s.info().id, path: "relative.bin".into() })
+        .is_err());
     let open = |p: &Path| {
         let spec = StreamSpec {
             experiment: "main".into(),
-            sampler: SamplerConfig { batch_size: 32, item: ItemSpec::nstep(5, 0.9), seed: 1, selectors: Selectors::both(Selector::PRIORITIZED), ..SamplerConfig::default() },
+            sampler: SamplerConfig {
+                batch_size: 32,
+                item: ItemSpec::nstep(5, 0.9),
+                seed: 1,
+                selectors: Selectors::both(Selector::PRIORITIZED),
+                ..SamplerConfig::default()
+            },
             prefetch: 2,
             priorities: Some(p.to_path_buf()),
         };
@@ -608,7 +842,12 @@ fn lockstep_streams_are_reproducible_with_any_number_of_workers() {
         let d = Daemon::start_with(root.path(), &["--sampler-workers", workers]);
         let c = d.control();
         let mut s = spec("ls", Selection::default(), Schedule::OnlineOnly);
-        s.rate = RateLimits { min_size_to_sample: 64, samples_per_insert: Some(8.0), lockstep: true, ..RateLimits::default() };
+        s.rate = RateLimits {
+            min_size_to_sample: 64,
+            samples_per_insert: Some(8.0),
+            lockstep: true,
+            ..RateLimits::default()
+        };
         c.call(&ControlRequest::CreateExperiment(s)).unwrap();
         let mut args: Vec<String> = ["ls", "20", "64", "7", "0"].map(String::from).to_vec();
         if per {
@@ -639,7 +878,12 @@ fn params_channel_hands_actors_the_newest() {
     let root = Root::new();
     let d = Daemon::start(root.path());
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("p", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "p",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     let publisher = ParamsPublisher::open(root.path(), "p").unwrap();
     let mut early = ParamsReader::open(root.path(), "p").unwrap();
     assert_eq!(early.latest().unwrap(), None, "nothing published yet: no wait, no value");
@@ -663,16 +907,43 @@ fn command_line_drives_the_daemon() {
     let root = Root::new();
     let d = Daemon::start(root.path());
     let raed = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(root.path()).args(args).output().unwrap();
-        (out.status.code(), String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr))
+        let out = Command::new(env!("CARGO_BIN_EXE_raed"))
+            .arg("--root")
+            .arg(root.path())
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stdout).into_owned()
+                + &String::from_utf8_lossy(&out.stderr),
+        )
     };
-    let (code, out) = raed(&["experiment", "create", "cli", "--schema", "id:i64[2],x:f32[3],img:u8[4,4,3];action:f32[2]", "--ring-capacity", "1000", "--tag", "t1"]);
+    let (code, out) = raed(&[
+        "experiment",
+        "create",
+        "cli",
+        "--schema",
+        "id:i64[2],x:f32[3],img:u8[4,4,3];action:f32[2]",
+        "--ring-capacity",
+        "1000",
+        "--tag",
+        "t1",
+    ]);
     assert_eq!(code, Some(0), "{out}");
     assert!(out.contains("\"archive\""), "{out}");
     let (code, out) = raed(&["experiment", "create", "cli", "--schema", "x:f32[1];action:f32[1]"]);
     assert_eq!(code, Some(2), "a second experiment of that name is refused: {out}");
     assert!(out.contains("exists"), "{out}");
-    let (code, out) = raed(&["experiment", "create", "bad", "--schema", "x:f32[1];action:f32[1]", "--samples-per-insert", "1e-9"]);
+    let (code, out) = raed(&[
+        "experiment",
+        "create",
+        "bad",
+        "--schema",
+        "x:f32[1];action:f32[1]",
+        "--samples-per-insert",
+        "1e-9",
+    ]);
     assert_eq!(code, Some(2), "{out}");
     assert!(out.contains("samples_per_insert"), "{out}");
     result_of(child("actor", root.path(), &["cli".into(), "1".into(), "3".into()]));
@@ -708,10 +979,34 @@ fn a_rate_limit_shares_ingest_among_writers() {
     let c = d.control();
     let mut s = spec("fair", Selection::default(), Schedule::OnlineOnly);
     // Each batch of 8 lets 2 steps in, past a slack of 32 steps.
-    s.rate = RateLimits { min_size_to_sample: 16, samples_per_insert: Some(4.0), error_buffer: 128.0, max_wait_ms: 500, ..RateLimits::default() };
+    s.rate = RateLimits {
+        min_size_to_sample: 16,
+        samples_per_insert: Some(4.0),
+        error_buffer: 128.0,
+        max_wait_ms: 500,
+        ..RateLimits::default()
+    };
     c.call(&ControlRequest::CreateExperiment(s)).unwrap();
-    let mut actors: Vec<Child> = (1..=2).map(|a| child("actor", root.path(), &["fair".into(), a.to_string(), "60".into(), "wait=2".into()])).collect();
-    let spec = StreamSpec { experiment: "fair".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 1, ..SamplerConfig::default() }, prefetch: 1, priorities: None };
+    let mut actors: Vec<Child> = (1..=2)
+        .map(|a| {
+            child(
+                "actor",
+                root.path(),
+                &["fair".into(), a.to_string(), "60".into(), "wait=2".into()],
+            )
+        })
+        .collect();
+    let spec = StreamSpec {
+        experiment: "fair".into(),
+        sampler: SamplerConfig {
+            batch_size: 8,
+            item: ItemSpec::nstep(1, 0.9),
+            seed: 1,
+            ..SamplerConfig::default()
+        },
+        prefetch: 1,
+        priorities: None,
+    };
     let mut stream = BatchStream::open(&c, spec, WATCHDOG).unwrap();
     let until = Instant::now() + WATCHDOG;
     let mut shares = None;
@@ -728,7 +1023,12 @@ fn a_rate_limit_shares_ingest_among_writers() {
         if finished > 0 && shares.is_none() {
             // The moment the first is done: how far the other got.
             let status = c.call(&ControlRequest::Status).unwrap();
-            let chunks: Vec<u64> = status["experiments"][0]["last_chunk_by_actor"].as_object().unwrap().values().map(|v| v.as_u64().unwrap()).collect();
+            let chunks: Vec<u64> = status["experiments"][0]["last_chunk_by_actor"]
+                .as_object()
+                .unwrap()
+                .values()
+                .map(|v| v.as_u64().unwrap())
+                .collect();
             shares = Some(chunks);
         }
     }
@@ -756,21 +1056,55 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
     let root = Root::new();
     let d = Daemon::start_with(root.path(), &["--sampler-workers", "4"]);
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     result_of(child("actor", root.path(), &["prior".into(), "100".into(), "12".into()]));
     c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     let mut s = spec("stress", sel, Schedule::Constant { ratio: Ratio::HALF });
     s.ring_capacity = 4000;
-    let id = c.call(&ControlRequest::CreateExperiment(s)).unwrap()["archive"].as_str().unwrap().to_string();
-    let actors: Vec<Child> = (0..8u64).map(|k| child("actor", root.path(), &["stress".into(), k.to_string(), "150".into(), "pace=10".into()])).collect();
+    let id = c.call(&ControlRequest::CreateExperiment(s)).unwrap()["archive"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let actors: Vec<Child> = (0..8u64)
+        .map(|k| {
+            child(
+                "actor",
+                root.path(),
+                &["stress".into(), k.to_string(), "150".into(), "pace=10".into()],
+            )
+        })
+        .collect();
     // Learners start once there is online data.
     let until = Instant::now() + WATCHDOG;
-    while c.call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"].as_u64().unwrap_or(0) < 500 {
+    while c.call(&ControlRequest::Status).unwrap()["experiments"][0]["steps_ingested"]
+        .as_u64()
+        .unwrap_or(0)
+        < 500
+    {
         assert!(Instant::now() < until, "no data arrived");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let learners: Vec<Child> = (0..4u64).map(|k| child("timed", root.path(), &["stress".into(), "9000".into(), "64".into(), k.to_string(), "32".into()])).collect();
+    let learners: Vec<Child> = (0..4u64)
+        .map(|k| {
+            child(
+                "timed",
+                root.path(),
+                &["stress".into(), "9000".into(), "64".into(), k.to_string(), "32".into()],
+            )
+        })
+        .collect();
     std::thread::sleep(Duration::from_secs(3));
     let stopped_at = unix_ms();
     // SAFETY: signalling our own child.
@@ -784,9 +1118,19 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
     for (k, l) in learners.into_iter().enumerate() {
         let v = result_of(l);
         let start = v["start"].as_u64().unwrap();
-        let bins: Vec<u64> = v["bins"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
+        let bins: Vec<u64> =
+            v["bins"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
         // Whole bins inside each window.
-        let count = |from: u64, to: u64| -> u64 { bins.iter().enumerate().filter(|(i, _)| { let t = start + 100 * *i as u64; t >= from && t + 100 <= to }).map(|(_, n)| n).sum() };
+        let count = |from: u64, to: u64| -> u64 {
+            bins.iter()
+                .enumerate()
+                .filter(|(i, _)| {
+                    let t = start + 100 * *i as u64;
+                    t >= from && t + 100 <= to
+                })
+                .map(|(_, n)| n)
+                .sum()
+        };
         rates.push((k, count(stopped_at - window, stopped_at), count(stopped_at, resumed_at)));
     }
     for &(k, before, during) in &rates[1..] {
@@ -817,12 +1161,32 @@ fn streams_share_the_daemons_archive_mappings() {
     let root = Root::new();
     let d = Daemon::start_with(root.path(), &["--archive-resident-kib", "0"]);
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     result_of(child("actor", root.path(), &["prior".into(), "100".into(), "6".into()]));
-    let id = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap()["archive"].as_str().unwrap().to_string();
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
+    let id = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap()["archive"]
+        .as_str()
+        .unwrap()
+        .to_string();
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Ids(vec![id.clone()]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     c.call(&ControlRequest::CreateExperiment(spec("replay", sel, Schedule::OfflineOnly))).unwrap();
-    let maps = || std::fs::read_to_string(format!("/proc/{}/maps", d.child.id())).unwrap().lines().filter(|l| l.contains(&id)).count();
+    let maps = || {
+        std::fs::read_to_string(format!("/proc/{}/maps", d.child.id()))
+            .unwrap()
+            .lines()
+            .filter(|l| l.contains(&id))
+            .count()
+    };
     let open = || open_stream(root.path(), "replay", 16, 1);
     let mut one = open();
     one.next().unwrap();
@@ -833,7 +1197,10 @@ fn streams_share_the_daemons_archive_mappings() {
         s.next().unwrap();
     }
     assert_eq!(maps(), with_one, "three streams map the archive as often as one");
-    assert_eq!(c.call(&ControlRequest::Status).unwrap()["daemon"]["archives_mapped"].as_u64(), Some(1));
+    assert_eq!(
+        c.call(&ControlRequest::Status).unwrap()["daemon"]["archives_mapped"].as_u64(),
+        Some(1)
+    );
     drop((one, more));
     drop(c);
     d.stop();
@@ -847,12 +1214,27 @@ fn a_killed_daemon_is_noticed_by_its_actors_and_learners() {
     let root = Root::new();
     let mut d = Daemon::start(root.path());
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("dead", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "dead",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     drop(c);
     // They wait a second for a new daemon, then give up.
     let env = [("RAED_RECONNECT_S", "1")];
-    let actor = child_with_env("actor", root.path(), &["dead".into(), "3".into(), "100000".into(), "pace=20".into()], &env);
-    let learner = child_with_env("learner", root.path(), &["dead".into(), "100000000".into(), "8".into(), "1".into(), "-1".into()], &env);
+    let actor = child_with_env(
+        "actor",
+        root.path(),
+        &["dead".into(), "3".into(), "100000".into(), "pace=20".into()],
+        &env,
+    );
+    let learner = child_with_env(
+        "learner",
+        root.path(),
+        &["dead".into(), "100000000".into(), "8".into(), "1".into(), "-1".into()],
+        &env,
+    );
     // Both under way: data in, a batch out.
     let until = Instant::now() + WATCHDOG;
     loop {
@@ -886,16 +1268,39 @@ fn a_restarted_daemon_resumes_the_experiment_and_its_clients_reconnect() {
     let root = Root::new();
     let mut d = Daemon::start(root.path());
     let c = d.control();
-    let created = c.call(&ControlRequest::CreateExperiment(spec("re", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "re",
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
     let id = created["archive"].as_str().unwrap().to_string();
     drop(c);
-    let actors: Vec<(u64, Child)> = (0..3u64).map(|a| (a, child("actor", root.path(), &["re".into(), a.to_string(), "120".into(), "pace=15".into()]))).collect();
-    let learner = child("learner", root.path(), &["re".into(), "40".into(), "16".into(), "5".into(), "-1".into(), "reconnect".into()]);
+    let actors: Vec<(u64, Child)> = (0..3u64)
+        .map(|a| {
+            (
+                a,
+                child(
+                    "actor",
+                    root.path(),
+                    &["re".into(), a.to_string(), "120".into(), "pace=15".into()],
+                ),
+            )
+        })
+        .collect();
+    let learner = child(
+        "learner",
+        root.path(),
+        &["re".into(), "40".into(), "16".into(), "5".into(), "-1".into(), "reconnect".into()],
+    );
     let until = Instant::now() + WATCHDOG;
     loop {
         let s = d.control().call(&ControlRequest::Status).unwrap();
         let e = &s["experiments"][0];
-        if e["episodes"].as_u64().unwrap_or(0) >= 30 && e["batches_served"].as_u64().unwrap_or(0) > 0 {
+        if e["episodes"].as_u64().unwrap_or(0) >= 30
+            && e["batches_served"].as_u64().unwrap_or(0) > 0
+        {
             break;
         }
         assert!(Instant::now() < until, "nothing happened: {s}");
@@ -913,13 +1318,20 @@ fn a_restarted_daemon_resumes_the_experiment_and_its_clients_reconnect() {
     let c = d.control();
     let s = c.call(&ControlRequest::Status).unwrap();
     let closed = c.call(&ControlRequest::CloseExperiment { name: "re".into() }).unwrap();
-    assert_eq!(closed["archive"].as_str(), Some(id.as_str()), "the experiment went on in its archive");
+    assert_eq!(
+        closed["archive"].as_str(),
+        Some(id.as_str()),
+        "the experiment went on in its archive"
+    );
     let n = check_archive(root.path(), &id, &[(0, 120), (1, 120), (2, 120)]);
     assert_eq!(n, 360, "{s}");
     let a = Archive::open(&archive::archive_dir(root.path(), &id)).unwrap();
     assert!(a.is_sealed() && !a.seal().unwrap().recovered);
     assert!(a.records().unwrap().iter().all(|r| r.origin != 0));
-    assert!(!root.path().join("live").join(format!("{id}.json")).exists(), "the live record outlived the seal");
+    assert!(
+        !root.path().join("live").join(format!("{id}.json")).exists(),
+        "the live record outlived the seal"
+    );
     drop(c);
     d.stop();
 }
@@ -930,7 +1342,13 @@ const OTHER_UID: u32 = 61_234;
 /// Runs `program args` as [`OTHER_UID`].
 fn as_other_user(program: &str, args: &[&std::ffi::OsStr]) -> std::process::Output {
     use std::os::unix::process::CommandExt;
-    Command::new(program).args(args).uid(OTHER_UID).gid(OTHER_UID).env("HOME", "/tmp").output().unwrap()
+    Command::new(program)
+        .args(args)
+        .uid(OTHER_UID)
+        .gid(OTHER_UID)
+        .env("HOME", "/tmp")
+        .output()
+        .unwrap()
 }
 
 /// Every path under `dir` (itself included), not following links.
@@ -964,16 +1382,26 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     let root = base.path().join("root");
     std::fs::DirBuilder::new().mode(0o755).create(&root).unwrap();
     let raed = env!("CARGO_BIN_EXE_raed");
-    let shm_before: std::collections::HashSet<_> = std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).collect();
+    let shm_before: std::collections::HashSet<_> =
+        std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).collect();
 
     // Before the owner's first daemon: the other user tries to take the root.
     let out = as_other_user(raed, &["--root".as_ref(), root.as_os_str(), "start".as_ref()]);
     assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("Permission denied"), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("Permission denied"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
 
     let d = Daemon::start(&root);
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("mine", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "mine",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     let mut w = ActorWriter::connect(&c, "mine").unwrap();
     let schema = w.schema().clone();
     let mut vals = Vec::new();
@@ -991,10 +1419,19 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
         let mut args: Vec<&std::ffi::OsStr> = vec!["--root".as_ref(), root.as_os_str()];
         args.extend(cmd.iter().map(std::ffi::OsStr::new));
         let out = as_other_user(raed, &args);
-        let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
         assert!(!out.status.success(), "{cmd:?} as another user succeeded: {text}");
         assert!(text.to_lowercase().contains("permission denied"), "{cmd:?}: {text}");
-        assert!(!text.contains("damaged:") && !text.contains("DAMAGED") && !text.contains("InternalError"), "{cmd:?}: {text}");
+        assert!(
+            !text.contains("damaged:")
+                && !text.contains("DAMAGED")
+                && !text.contains("InternalError"),
+            "{cmd:?}: {text}"
+        );
     }
     // Every file of the root, of its runtime directory and new in /dev/shm:
     // the other user can open none for reading or writing, nor make a file
@@ -1005,7 +1442,13 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     walk(&root, &mut paths);
     // (The daemon's log is this test's file, made by its harness.)
     paths.retain(|p| p.file_name() != Some("daemon.log".as_ref()));
-    paths.extend(std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).filter(|p| !shm_before.contains(p)));
+    paths.extend(
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| !shm_before.contains(p)),
+    );
     assert!(paths.len() > 20, "too few files to mean anything: {paths:?}");
     // (Files of tests running beside this one may vanish meanwhile: the
     // writes never create.)
@@ -1021,7 +1464,13 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     let mut args: Vec<&std::ffi::OsStr> = vec!["-c".as_ref(), script.as_ref(), "sh".as_ref()];
     args.extend(paths.iter().map(|p| p.as_os_str()));
     use std::os::unix::process::CommandExt;
-    let out = Command::new("sh").args(&args).env("RAED_ROOT", &root).uid(OTHER_UID).gid(OTHER_UID).output().unwrap();
+    let out = Command::new("sh")
+        .args(&args)
+        .env("RAED_ROOT", &root)
+        .uid(OTHER_UID)
+        .gid(OTHER_UID)
+        .output()
+        .unwrap();
     let found = String::from_utf8_lossy(&out.stdout);
     assert!(found.trim().is_empty(), "another user reached the owner's files:\n{found}");
 
@@ -1033,8 +1482,16 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     d.stop();
     let d = Daemon::start(&root);
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("again", Selection::default(), Schedule::OnlineOnly))).unwrap();
-    assert_eq!(c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(), 1);
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "again",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    assert_eq!(
+        c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(),
+        1
+    );
     drop(c);
     d.stop();
     raed_client::ipc::remove_runtime_of(&root).unwrap();
@@ -1047,7 +1504,11 @@ impl Mounted {
     /// None where mounting is not permitted (not root, no CAP_SYS_ADMIN).
     fn tmpfs(at: &Path, size: &str) -> Option<Mounted> {
         std::fs::create_dir_all(at).unwrap();
-        let st = Command::new("mount").args(["-t", "tmpfs", "-o", &format!("size={size},mode=0700"), "tmpfs"]).arg(at).status().ok()?;
+        let st = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size},mode=0700"), "tmpfs"])
+            .arg(at)
+            .status()
+            .ok()?;
         st.success().then(|| Mounted(at.to_path_buf()))
     }
 }
@@ -1102,7 +1563,12 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
     let log = base.path().join("daemon.log");
     let d = Daemon::start_logging_to(&root, &log, &[]);
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("full", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "full",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     let mut w = ActorWriter::connect(&c, "full").unwrap();
     let exp = |c: &Control| c.call(&ControlRequest::Status).unwrap()["experiments"][0].clone();
     publish(&mut w, 0, 5).unwrap();
@@ -1122,14 +1588,28 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
         assert!(Instant::now() < until, "the archive writer does not drain: {s}");
         std::thread::sleep(Duration::from_millis(20));
     };
-    let (archived, lost) = (s["archived_episodes"].as_u64().unwrap(), s["archive_lost_episodes"].as_u64().unwrap());
+    let (archived, lost) =
+        (s["archived_episodes"].as_u64().unwrap(), s["archive_lost_episodes"].as_u64().unwrap());
     assert!(archived >= 5 && lost > 20 && archived + lost == 45, "{s}");
     assert!(s["archive_error"].as_str().is_some_and(|e| e.contains("space")), "{s}");
     // Clients on the full disk: a new control client, the command line.
-    let out = Command::new(env!("CARGO_BIN_EXE_raed")).arg("--root").arg(&root).arg("status").output().unwrap();
+    let out = Command::new(env!("CARGO_BIN_EXE_raed"))
+        .arg("--root")
+        .arg(&root)
+        .arg("status")
+        .output()
+        .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success() && text.contains("ARCHIVE FAILING"), "{text}{}", String::from_utf8_lossy(&out.stderr));
-    let lines = std::fs::read_to_string(&log).unwrap().lines().filter(|l| l.contains("could not be archived")).count();
+    assert!(
+        out.status.success() && text.contains("ARCHIVE FAILING"),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines = std::fs::read_to_string(&log)
+        .unwrap()
+        .lines()
+        .filter(|l| l.contains("could not be archived"))
+        .count();
     assert!((1..=3).contains(&lines), "{lines} log lines for {lost} lost episodes");
 
     // Room again: the archive takes episodes, its error clears.
@@ -1143,7 +1623,8 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
 
     // A close on a full disk: the seal fails, the daemon keeps the archive.
     fill(&root);
-    let e = c.call(&ControlRequest::CloseExperiment { name: "full".into() }).unwrap_err().to_string();
+    let e =
+        c.call(&ControlRequest::CloseExperiment { name: "full".into() }).unwrap_err().to_string();
     assert!(e.contains("could not be sealed"), "{e}");
     let st = c.call(&ControlRequest::Status).unwrap();
     assert_eq!(st["unsealed"][0]["name"], "full", "{st}");
@@ -1167,9 +1648,19 @@ fn sealed_archives(root: &Path, n: u64) {
     let schema = small_schema();
     for a in 0..n {
         let info = ExperimentInfo { name: format!("old{a}"), ..ExperimentInfo::default() };
-        let mut w = ArchiveWriter::create(root, info, schema.clone(), WriterOptions { sync: false, fault: None }).unwrap();
+        let mut w = ArchiveWriter::create(
+            root,
+            info,
+            schema.clone(),
+            WriterOptions { sync: false, fault: None },
+        )
+        .unwrap();
         for e in 0..3 {
-            w.append_episode(&testing::episode(&schema, a * 10 + e, len_of(e), end_of(e)).as_steps(), 0).unwrap();
+            w.append_episode(
+                &testing::episode(&schema, a * 10 + e, len_of(e), end_of(e)).as_steps(),
+                0,
+            )
+            .unwrap();
         }
         w.seal().unwrap();
     }
@@ -1188,14 +1679,23 @@ fn only_the_selected_archives_of_a_large_root_are_mapped() {
     let c = d.control();
     let mut streams = Vec::new();
     for k in 0..16u64 {
-        let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Names(vec![format!("old{}", k * 25)]), episodes: EpisodeFilter::All, weight: None }] };
+        let sel = Selection {
+            sources: vec![SourceSpec {
+                archives: ArchiveSelector::Names(vec![format!("old{}", k * 25)]),
+                episodes: EpisodeFilter::All,
+                weight: None,
+            }],
+        };
         let name = format!("few{k}");
         c.call(&ControlRequest::CreateExperiment(spec(&name, sel, Schedule::OfflineOnly))).unwrap();
         let mut s = open_stream(root.path(), &name, 8, k);
         let got = s.next().unwrap();
         let b = got.batch().unwrap();
         let (ids, _) = b.array::<i64>("obs/id").unwrap();
-        assert!(ids.chunks(2).all(|p| p[0] as u64 / 10 == k * 25), "stream {k} sampled another archive: {ids:?}");
+        assert!(
+            ids.chunks(2).all(|p| p[0] as u64 / 10 == k * 25),
+            "stream {k} sampled another archive: {ids:?}"
+        );
         drop(got);
         streams.push(s);
     }
@@ -1217,11 +1717,18 @@ fn only_the_selected_archives_of_a_large_root_are_mapped() {
 fn a_selection_of_more_small_archives_than_mappings_is_served() {
     let root = Root::new();
     sealed_archives(root.path(), 400);
-    let all = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }] };
+    let all = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::All,
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     {
         let d = Daemon::start_with(root.path(), &["--max-mappings", "2000"]);
         let c = d.control();
-        c.call(&ControlRequest::CreateExperiment(spec("all", all.clone(), Schedule::OfflineOnly))).unwrap();
+        c.call(&ControlRequest::CreateExperiment(spec("all", all.clone(), Schedule::OfflineOnly)))
+            .unwrap();
         let mut s = open_stream(root.path(), "all", 256, 1);
         let mut seen = std::collections::BTreeSet::new();
         for _ in 0..40 {
@@ -1229,7 +1736,11 @@ fn a_selection_of_more_small_archives_than_mappings_is_served() {
             let (ids, _) = got.batch().unwrap().array::<i64>("obs/id").unwrap();
             seen.extend(ids.iter().map(|&i| i as u64 / 10));
         }
-        assert!(seen.len() > 350 && seen.iter().all(|&a| a < 400), "sampled {} archives", seen.len());
+        assert!(
+            seen.len() > 350 && seen.iter().all(|&a| a < 400),
+            "sampled {} archives",
+            seen.len()
+        );
         let st = c.call(&ControlRequest::Status).unwrap();
         let daemon = &st["daemon"];
         assert_eq!(daemon["archives_mapped"].as_u64(), Some(400), "{daemon}");
@@ -1238,13 +1749,28 @@ fn a_selection_of_more_small_archives_than_mappings_is_served() {
         drop((s, c));
         d.stop();
     }
-    let d = Daemon::start_with(root.path(), &["--max-mappings", "2000", "--archive-resident-kib", "0"]);
+    let d =
+        Daemon::start_with(root.path(), &["--max-mappings", "2000", "--archive-resident-kib", "0"]);
     let c = d.control();
-    let e = c.call(&ControlRequest::CreateExperiment(spec("all", all, Schedule::OfflineOnly))).unwrap_err().to_string();
-    assert!(e.contains("memory mappings") && e.contains("vm.max_map_count") && e.contains("--max-mappings"), "{e}");
+    let e = c
+        .call(&ControlRequest::CreateExperiment(spec("all", all, Schedule::OfflineOnly)))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("memory mappings")
+            && e.contains("vm.max_map_count")
+            && e.contains("--max-mappings"),
+        "{e}"
+    );
     assert!(c.call(&ControlRequest::Status).is_ok());
     let names = (0..20).map(|j| format!("old{j}")).collect();
-    let few = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Names(names), episodes: EpisodeFilter::All, weight: None }] };
+    let few = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Names(names),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     c.call(&ControlRequest::CreateExperiment(spec("few", few, Schedule::OfflineOnly))).unwrap();
     open_stream(root.path(), "few", 8, 2).next().unwrap();
     drop(c);
@@ -1268,7 +1794,13 @@ fn ten_thousand_archives_and_sixteen_streams() {
     let mut streams = Vec::new();
     for k in 0..16u64 {
         let names = (0..10).map(|j| format!("old{}", k * 600 + j * 7)).collect();
-        let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Names(names), episodes: EpisodeFilter::All, weight: None }] };
+        let sel = Selection {
+            sources: vec![SourceSpec {
+                archives: ArchiveSelector::Names(names),
+                episodes: EpisodeFilter::All,
+                weight: None,
+            }],
+        };
         let name = format!("few{k}");
         let t = Instant::now();
         c.call(&ControlRequest::CreateExperiment(spec(&name, sel, Schedule::OfflineOnly))).unwrap();
@@ -1283,7 +1815,13 @@ fn ten_thousand_archives_and_sixteen_streams() {
     let st = c.call(&ControlRequest::Status).unwrap();
     eprintln!("daemon: {}", st["daemon"]);
     assert_eq!(st["daemon"]["archives_mapped"].as_u64(), Some(160));
-    let all = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }] };
+    let all = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::All,
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     let t = Instant::now();
     c.call(&ControlRequest::CreateExperiment(spec("every", all, Schedule::OfflineOnly))).unwrap();
     eprintln!("experiment of all 10 000 archives: {:.0} ms", t.elapsed().as_secs_f64() * 1e3);
@@ -1324,13 +1862,26 @@ fn ten_thousand_archives_and_sixteen_streams() {
 fn streams_past_the_mapping_budget_are_refused_naming_it() {
     let root = Root::new();
     sealed_archives(root.path(), 40);
-    let all = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::All, episodes: EpisodeFilter::All, weight: None }] };
+    let all = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::All,
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     // The cost of a stream, measured on this machine first.
     let (base, per_stream) = {
         let d = Daemon::start(root.path());
         let c = d.control();
-        c.call(&ControlRequest::CreateExperiment(spec("probe", all.clone(), Schedule::OfflineOnly))).unwrap();
-        let maps = |c: &Control| c.call(&ControlRequest::Status).unwrap()["daemon"]["mappings"].as_u64().unwrap();
+        c.call(&ControlRequest::CreateExperiment(spec(
+            "probe",
+            all.clone(),
+            Schedule::OfflineOnly,
+        )))
+        .unwrap();
+        let maps = |c: &Control| {
+            c.call(&ControlRequest::Status).unwrap()["daemon"]["mappings"].as_u64().unwrap()
+        };
         let mut s1 = open_stream(root.path(), "probe", 8, 1);
         s1.next().unwrap();
         let m1 = maps(&c);
@@ -1347,7 +1898,17 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
     c.call(&ControlRequest::CreateExperiment(spec("replay", all, Schedule::OfflineOnly))).unwrap();
     let mut open = Vec::new();
     let refusal = loop {
-        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: open.len() as u64, ..SamplerConfig::default() }, prefetch: 1, priorities: None };
+        let spec = StreamSpec {
+            experiment: "replay".into(),
+            sampler: SamplerConfig {
+                batch_size: 8,
+                item: ItemSpec::nstep(1, 0.9),
+                seed: open.len() as u64,
+                ..SamplerConfig::default()
+            },
+            prefetch: 1,
+            priorities: None,
+        };
         match BatchStream::open(&c, spec, Duration::from_secs(60)) {
             Ok(mut s) => {
                 s.next().unwrap();
@@ -1355,10 +1916,16 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
             }
             Err(e) => break e.to_string(),
         }
-        assert!(open.len() < raed_client::ipc::MAX_STREAMS, "no refusal under a budget of {budget} mappings (base {base}, {per_stream} per stream)");
+        assert!(
+            open.len() < raed_client::ipc::MAX_STREAMS,
+            "no refusal under a budget of {budget} mappings (base {base}, {per_stream} per stream)"
+        );
     };
     assert!(!open.is_empty(), "not even one stream: {refusal}");
-    assert!(refusal.contains("vm.max_map_count") && refusal.contains("--max-mappings"), "{refusal}");
+    assert!(
+        refusal.contains("vm.max_map_count") && refusal.contains("--max-mappings"),
+        "{refusal}"
+    );
     // The daemon goes on: status, and batches from every open stream.
     assert!(c.call(&ControlRequest::Status).is_ok());
     for s in &mut open {
@@ -1369,7 +1936,17 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
     drop(open);
     let until = Instant::now() + WATCHDOG;
     loop {
-        let spec = StreamSpec { experiment: "replay".into(), sampler: SamplerConfig { batch_size: 8, item: ItemSpec::nstep(1, 0.9), seed: 99, ..SamplerConfig::default() }, prefetch: 1, priorities: None };
+        let spec = StreamSpec {
+            experiment: "replay".into(),
+            sampler: SamplerConfig {
+                batch_size: 8,
+                item: ItemSpec::nstep(1, 0.9),
+                seed: 99,
+                ..SamplerConfig::default()
+            },
+            prefetch: 1,
+            priorities: None,
+        };
         if let Ok(mut s) = BatchStream::open(&c, spec, Duration::from_secs(60)) {
             s.next().unwrap();
             break;
@@ -1389,14 +1966,23 @@ fn experiments_past_the_descriptor_limit_are_refused_naming_it() {
     let root = Root::new();
     let d = Daemon::start_with_nofile(root.path(), 256);
     let c = d.control();
-    c.call(&ControlRequest::CreateExperiment(spec("first", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "first",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     let mut w = ActorWriter::connect(&c, "first").unwrap();
     publish(&mut w, 0, 3).unwrap();
     let mut s = open_stream(root.path(), "first", 4, 1);
     s.next().unwrap();
     let mut made = 0;
     let refusal = loop {
-        match c.call(&ControlRequest::CreateExperiment(spec(&format!("e{made}"), Selection::default(), Schedule::OnlineOnly))) {
+        match c.call(&ControlRequest::CreateExperiment(spec(
+            &format!("e{made}"),
+            Selection::default(),
+            Schedule::OnlineOnly,
+        ))) {
             Ok(_) => made += 1,
             Err(e) => break e.to_string(),
         }
@@ -1404,7 +1990,10 @@ fn experiments_past_the_descriptor_limit_are_refused_naming_it() {
     };
     assert!(made > 0, "not even a second experiment: {refusal}");
     assert!(refusal.contains("RLIMIT_NOFILE"), "{refusal}");
-    assert_eq!(c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(), made + 1);
+    assert_eq!(
+        c.call(&ControlRequest::Status).unwrap()["experiments"].as_array().unwrap().len(),
+        made + 1
+    );
     // What the daemon has goes on: steps in, batches out.
     publish(&mut w, 10, 3).unwrap();
     s.next().unwrap();
@@ -1412,7 +2001,12 @@ fn experiments_past_the_descriptor_limit_are_refused_naming_it() {
     for i in 0..made {
         c.call(&ControlRequest::CloseExperiment { name: format!("e{i}") }).unwrap();
     }
-    c.call(&ControlRequest::CreateExperiment(spec("later", Selection::default(), Schedule::OnlineOnly))).unwrap();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "later",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
     drop((s, w, c));
     d.stop();
 }
@@ -1427,7 +2021,12 @@ fn a_daemon_starts_after_a_kill_while_old_clients_live() {
         let mut d = Daemon::start(root.path());
         let c = d.control();
         let name = format!("r{round}");
-        c.call(&ControlRequest::CreateExperiment(spec(&name, Selection::default(), Schedule::OnlineOnly))).unwrap();
+        c.call(&ControlRequest::CreateExperiment(spec(
+            &name,
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
         let mut w = ActorWriter::connect(&c, &name).unwrap();
         publish(&mut w, 0, 2).unwrap();
         d.child.kill().unwrap();
@@ -1436,13 +2035,18 @@ fn a_daemon_starts_after_a_kill_while_old_clients_live() {
         let next = Daemon::start(root.path());
         let c2 = next.control();
         if let Err(e) = c2.call(&ControlRequest::Status) {
-            panic!("round {round}: {e}: {}", std::fs::read_to_string(&next.log).unwrap_or_default());
+            panic!(
+                "round {round}: {e}: {}",
+                std::fs::read_to_string(&next.log).unwrap_or_default()
+            );
         }
         drop((w, c, c2));
         next.stop();
         // A clean stop with no client left takes the root's files out of
         // /dev/shm, the killed daemon's with them.
-        let dir = std::fs::read_to_string(root.path().join("ipc.key")).map(|k| PathBuf::from(format!("/dev/shm/raed-{}", k.trim()))).unwrap();
+        let dir = std::fs::read_to_string(root.path().join("ipc.key"))
+            .map(|k| PathBuf::from(format!("/dev/shm/raed-{}", k.trim())))
+            .unwrap();
         assert!(!dir.exists(), "round {round}: {} outlived the daemon", dir.display());
     }
 }

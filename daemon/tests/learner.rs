@@ -34,7 +34,8 @@ const EVAL_SEED: u64 = 77;
 fn child_role() {
     let Ok(role) = std::env::var("RAED_TEST_ROLE") else { return };
     let root = PathBuf::from(std::env::var("RAED_TEST_ROOT").unwrap());
-    let args: Vec<String> = std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
+    let args: Vec<String> =
+        std::env::var("RAED_TEST_ARGS").unwrap().split(' ').map(str::to_string).collect();
     match role.as_str() {
         "actor" => {
             let expert = root.join(EXPERT);
@@ -42,11 +43,13 @@ fn child_role() {
             o.seed = args[1].parse().unwrap();
             o.steps = Some(steps_per_actor(&args[2]));
             // BC's actors act with the expert; the others with what the learner publishes.
-            o.policy = if args[2] == "bc" { PolicyChoice::File(expert) } else { PolicyChoice::Params };
+            o.policy =
+                if args[2] == "bc" { PolicyChoice::File(expert) } else { PolicyChoice::Params };
             o.noise = noise(&args[2]);
             o.refresh_steps = 50;
             o.episode_lines = false;
-            let s = actor::run(&o, &decode_builtin, std::io::sink()).unwrap_or_else(|e| panic!("actor: {e}"));
+            let s = actor::run(&o, &decode_builtin, std::io::sink())
+                .unwrap_or_else(|e| panic!("actor: {e}"));
             println!("RESULT {}", serde_json::to_string(&s).unwrap());
         }
         "learner" => {
@@ -177,7 +180,12 @@ fn learns_online_with(algo: &str, per: bool) {
         schedule: Schedule::OnlineOnly,
         // One 128-item batch per inserted step, with room for 500 steps of
         // slack either way.
-        rate: RateLimits { min_size_to_sample: 500, samples_per_insert: Some(128.0), error_buffer: 128.0 * 500.0, ..RateLimits::default() },
+        rate: RateLimits {
+            min_size_to_sample: 500,
+            samples_per_insert: Some(128.0),
+            error_buffer: 128.0 * 500.0,
+            ..RateLimits::default()
+        },
         chunk_steps: 32,
         model_edits: Vec::new(),
         action_repeat: 1,
@@ -189,9 +197,12 @@ fn learns_online_with(algo: &str, per: bool) {
         args.push("per".into());
     }
     let learner = child("learner", root.path(), &args);
-    let actors: Vec<_> = (0..2).map(|i| child("actor", root.path(), &["learn".into(), (40 + i).to_string(), algo.into()])).collect();
+    let actors: Vec<_> = (0..2)
+        .map(|i| child("actor", root.path(), &["learn".into(), (40 + i).to_string(), algo.into()]))
+        .collect();
     let learned = result_within(learner, LEARNING_WATCHDOG);
-    let actor_results: Vec<_> = actors.into_iter().map(|a| result_within(a, LEARNING_WATCHDOG)).collect();
+    let actor_results: Vec<_> =
+        actors.into_iter().map(|a| result_within(a, LEARNING_WATCHDOG)).collect();
     c.call(&ControlRequest::CloseExperiment { name: "learn".into() }).unwrap();
     drop(c);
     d.stop();
@@ -199,15 +210,26 @@ fn learns_online_with(algo: &str, per: bool) {
     for a in &actor_results {
         assert_eq!(a["steps"], steps_per_actor(algo));
         if algo != "bc" {
-            assert!(a["policy_version"].as_u64().unwrap() > 1, "the actors picked up published policies: {a}");
+            assert!(
+                a["policy_version"].as_u64().unwrap() > 1,
+                "the actors picked up published policies: {a}"
+            );
         }
     }
     assert!(learned["updates"].as_u64().unwrap() > 1000, "{learned}");
     let sent = learned["priority_updates"].as_u64().unwrap();
     if per {
-        assert_eq!(sent, 128 * learned["updates"].as_u64().unwrap(), "a priority per item of every update: {learned}");
+        assert_eq!(
+            sent,
+            128 * learned["updates"].as_u64().unwrap(),
+            "a priority per item of every update: {learned}"
+        );
         let saved = root.path().join("per-checkpoint").join(train::PRIORITIES_FILE);
-        assert!(std::fs::metadata(&saved).is_ok_and(|m| m.len() > 0), "{} was written with the checkpoint", saved.display());
+        assert!(
+            std::fs::metadata(&saved).is_ok_and(|m| m.len() > 0),
+            "{} was written with the checkpoint",
+            saved.display()
+        );
     } else {
         assert_eq!(sent, 0);
     }
@@ -218,6 +240,9 @@ fn learns_online_with(algo: &str, per: bool) {
     let random_return = r.iter().sum::<f64>() / r.len() as f64;
     // Seen over repeated runs (SAC): 435-971 against 355 (the interleaving
     // of the two actors with the learner's updates varies from run to run).
-    assert!(learned_return > random_return, "{algo}: learned {learned_return} vs random {random_return}");
+    assert!(
+        learned_return > random_return,
+        "{algo}: learned {learned_return} vs random {random_return}"
+    );
     println!("{algo} on cartpole.balance after {} env steps: learned {learned_return:.1}, random {random_return:.1}", learned["env_steps"]);
 }

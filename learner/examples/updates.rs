@@ -15,13 +15,16 @@
 //! Prints one JSON line: updates/s per repetition and the median.
 
 use raed_client::schema::{DType, Field, Schema};
-use raed_learner::factory;
 use raed_learner::data::{Features, HostBatch};
+use raed_learner::factory;
 use std::time::Instant;
 
 fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
     match args.iter().position(|a| a == name) {
-        Some(i) => args.get(i + 1).and_then(|v| v.parse().ok()).unwrap_or_else(|| panic!("{name} takes a value")),
+        Some(i) => args
+            .get(i + 1)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or_else(|| panic!("{name} takes a value")),
         None => default,
     }
 }
@@ -29,10 +32,12 @@ fn arg<T: std::str::FromStr>(args: &[String], name: &str, default: T) -> T {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let algo: String = arg(&args, "--algo", "sac".to_string());
-    let (d, a, b): (usize, usize, usize) = (arg(&args, "--obs", 5), arg(&args, "--act", 1), arg(&args, "--batch", 256));
+    let (d, a, b): (usize, usize, usize) =
+        (arg(&args, "--obs", 5), arg(&args, "--act", 1), arg(&args, "--batch", 256));
     let hidden: String = arg(&args, "--hidden", "256,256".to_string());
     let threads: usize = arg(&args, "--threads", 1);
-    let (updates, warmup, reps): (usize, usize, usize) = (arg(&args, "--updates", 300), arg(&args, "--warmup", 20), arg(&args, "--reps", 3));
+    let (updates, warmup, reps): (usize, usize, usize) =
+        (arg(&args, "--updates", 300), arg(&args, "--warmup", 20), arg(&args, "--reps", 3));
     let pixels: String = arg(&args, "--pixels", String::new());
     let frame: Option<(usize, usize)> = (!pixels.is_empty()).then(|| {
         let (w, h) = pixels.split_once('x').expect("--pixels WxH");
@@ -43,16 +48,26 @@ fn main() {
         fields.push(Field::new("pixels", DType::U8, &[h, w, 3]));
     }
     let schema = Schema::new(fields, (DType::F32, &[a])).expect("a valid schema");
-    let features = Features::new(&schema, frame.map(|_| ("pixels", 1)), &vec![-1.0; a], &vec![1.0; a]).expect("features");
+    let features =
+        Features::new(&schema, frame.map(|_| ("pixels", 1)), &vec![-1.0; a], &vec![1.0; a])
+            .expect("features");
     let plane = frame.map_or(0, |(h, w)| 3 * h * w);
-    let choice: raed_learner::device::DeviceChoice = arg(&args, "--device", raed_learner::device::DeviceChoice::Cpu);
+    let choice: raed_learner::device::DeviceChoice =
+        arg(&args, "--device", raed_learner::device::DeviceChoice::Cpu);
     let device = raed_learner::device::open(choice, threads, 0).unwrap_or_else(|e| panic!("{e}"));
     // BC has no critic.
-    let config = if algo == "bc" { format!("policy_hidden = [{hidden}]\n") } else { format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n") };
+    let config = if algo == "bc" {
+        format!("policy_hidden = [{hidden}]\n")
+    } else {
+        format!("policy_hidden = [{hidden}]\ncritic_hidden = [{hidden}]\n")
+    };
     let config = format!("{config}{}\n", arg(&args, "--set", String::new()));
-    let mut agent = factory::make(&algo, &config, features.clone(), &device).unwrap_or_else(|e| panic!("{algo}: {e:#}"));
+    let mut agent = factory::make(&algo, &config, features.clone(), &device)
+        .unwrap_or_else(|e| panic!("{algo}: {e:#}"));
     let mut rng = raed_client::rng::Rng::new(1);
-    let mut u = |n: usize, lo: f32, hi: f32| -> Vec<f32> { (0..n).map(|_| lo + (hi - lo) * rng.unit() as f32).collect() };
+    let mut u = |n: usize, lo: f32, hi: f32| -> Vec<f32> {
+        (0..n).map(|_| lo + (hi - lo) * rng.unit() as f32).collect()
+    };
     let batches: Vec<_> = (0..8)
         .map(|_| {
             let h = HostBatch {

@@ -58,8 +58,8 @@ macro_rules! agent_common {
         }
 
         fn reset_weights(&mut self) {
-            let fresh =
-                $ty::new(self.config.clone(), self.features.clone(), &self.device).expect("the same config built before");
+            let fresh = $ty::new(self.config.clone(), self.features.clone(), &self.device)
+                .expect("the same config built before");
             let updates = self.updates;
             *self = fresh;
             self.updates = updates;

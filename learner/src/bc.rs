@@ -8,10 +8,13 @@
 //!
 //! Export as CRR's (mixture.rs): the mixture with the actors' mixture head.
 
-use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
+use crate::checkpoint::{
+    create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta,
+    CheckpointError,
+};
 use crate::data::{Features, TrainBatch};
-use crate::error::ConfigError;
 use crate::encoder::{EncoderConfig, Torso};
+use crate::error::ConfigError;
 use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, sizes, Mlp};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -72,7 +75,11 @@ impl Bc {
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
-        let policy = Mlp::new(&sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)), act, device);
+        let policy = Mlp::new(
+            &sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)),
+            act,
+            device,
+        );
         Ok(Bc {
             torso,
             policy,
@@ -87,7 +94,11 @@ impl Bc {
 
     /// The policy at `obs`.
     pub fn distribution(&self, obs: Tensor<2>) -> Mixture {
-        Mixture::from_output(self.policy.forward(obs), self.config.mixture_components, self.features.action_dim)
+        Mixture::from_output(
+            self.policy.forward(obs),
+            self.config.mixture_components,
+            self.features.action_dim,
+        )
     }
 
     /// What the exported policy does in evaluation: the mean of the most
@@ -106,9 +117,11 @@ impl Bc {
         let policy_grads = GradientsParams::from_module(&mut grads, &self.policy);
         if self.torso.encoder.is_some() {
             let torso_grads = GradientsParams::from_module(&mut grads, &self.torso);
-            self.torso = self.opt_torso.step(self.config.policy_lr, self.torso.clone(), torso_grads);
+            self.torso =
+                self.opt_torso.step(self.config.policy_lr, self.torso.clone(), torso_grads);
         }
-        self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), policy_grads);
+        self.policy =
+            self.opt_policy.step(self.config.policy_lr, self.policy.clone(), policy_grads);
         self.updates += 1;
         BcMetrics { policy_loss }
     }
@@ -116,7 +129,13 @@ impl Bc {
     /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
         let pixel_field = self.features.pixel_field();
-        export_mixture(&self.torso, &self.policy, self.config.mixture_components, pixel_field, &self.features.state_names())
+        export_mixture(
+            &self.torso,
+            &self.policy,
+            self.config.mixture_components,
+            pixel_field,
+            &self.features.state_names(),
+        )
     }
 }
 
@@ -145,5 +164,4 @@ impl crate::agent::Agent for Bc {
         self.updates = updates;
         Ok(())
     }
-
 }

@@ -55,12 +55,16 @@ pub fn save_module<M: Module>(m: &M, dir: &Path, name: &str) -> Result<(), Check
 
 pub fn load_module<M: Module>(m: &M, dir: &Path, name: &str) -> Result<M, CheckpointError> {
     let path = dir.join(format!("{name}.bpk"));
-    m.clone().try_load_file(&path).map_err(|e| CheckpointError::Module { what: format!("{e:?}"), path })
+    m.clone()
+        .try_load_file(&path)
+        .map_err(|e| CheckpointError::Module { what: format!("{e:?}"), path })
 }
 
 pub fn save_optim(opt: &ModuleOptimizer, dir: &Path, name: &str) -> Result<(), CheckpointError> {
     let path = dir.join(format!("optim-{name}.bpk"));
-    let bytes = opt.into_bytes().map_err(|e| CheckpointError::Optimizer { path: path.clone(), what: format!("{e:?}") })?;
+    let bytes = opt
+        .into_bytes()
+        .map_err(|e| CheckpointError::Optimizer { path: path.clone(), what: format!("{e:?}") })?;
     write(&path, &bytes)
 }
 
@@ -74,19 +78,30 @@ pub fn load_optim(dir: &Path, name: &str) -> Result<ModuleOptimizer, CheckpointE
 }
 
 /// Writes `agent.json`: the algorithm, its update count and its config.
-pub fn write_meta(dir: &Path, algorithm: &str, updates: u64, config: &impl serde::Serialize) -> Result<(), CheckpointError> {
+pub fn write_meta(
+    dir: &Path,
+    algorithm: &str,
+    updates: u64,
+    config: &impl serde::Serialize,
+) -> Result<(), CheckpointError> {
     let path = dir.join("agent.json");
     let meta = serde_json::json!({ "algorithm": algorithm, "updates": updates, "config": config });
-    let text = serde_json::to_string_pretty(&meta).map_err(|source| CheckpointError::Meta { path: path.clone(), source })?;
+    let text = serde_json::to_string_pretty(&meta)
+        .map_err(|source| CheckpointError::Meta { path: path.clone(), source })?;
     write(&path, text.as_bytes())
 }
 
 /// Reads `agent.json` and checks it is `algorithm`'s; returns the updates.
 pub fn read_meta(dir: &Path, algorithm: &str) -> Result<u64, CheckpointError> {
     let path = dir.join("agent.json");
-    let meta: serde_json::Value = serde_json::from_slice(&read(&path)?).map_err(|source| CheckpointError::Meta { path, source })?;
+    let meta: serde_json::Value = serde_json::from_slice(&read(&path)?)
+        .map_err(|source| CheckpointError::Meta { path, source })?;
     if meta["algorithm"] != algorithm {
-        return Err(CheckpointError::OtherAlgorithm { dir: dir.into(), found: meta["algorithm"].to_string(), algorithm: algorithm.into() });
+        return Err(CheckpointError::OtherAlgorithm {
+            dir: dir.into(),
+            found: meta["algorithm"].to_string(),
+            algorithm: algorithm.into(),
+        });
     }
     Ok(meta["updates"].as_u64().unwrap_or(0))
 }

@@ -9,13 +9,17 @@
 //!     [--init-from DIR] [--reset-every K] [--threads T] [--device cpu|cuda:N|wgpu|vulkan]
 //! ```
 
-use clap::Parser;
 use crate::train::{self, TrainOptions};
+use clap::Parser;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
-#[command(name = "rae-learner", version, about = "Train an off-policy agent from a raed experiment's mixed batches")]
+#[command(
+    name = "rae-learner",
+    version,
+    about = "Train an off-policy agent from a raed experiment's mixed batches"
+)]
 struct Args {
     #[arg(long, env = "RAED_ROOT", required_unless_present = "check")]
     root: Option<PathBuf>,
@@ -136,7 +140,12 @@ where
         },
         None => agent_config,
     };
-    let mut o = TrainOptions::new(a.root.clone().unwrap_or_default(), a.experiment.as_deref().unwrap_or_default(), &a.task, &a.algo);
+    let mut o = TrainOptions::new(
+        a.root.clone().unwrap_or_default(),
+        a.experiment.as_deref().unwrap_or_default(),
+        &a.task,
+        &a.algo,
+    );
     o.agent_config = agent_config;
     o.seed = a.seed;
     o.threads = a.threads;
@@ -168,7 +177,9 @@ where
     }
     o.selectors = sel;
     if let Some(text) = &a.check {
-        let checked = raed_client::schema::Schema::parse(text).map_err(anyhow::Error::from).and_then(|schema| Ok(train::check(&o, &schema)?));
+        let checked = raed_client::schema::Schema::parse(text)
+            .map_err(anyhow::Error::from)
+            .and_then(|schema| Ok(train::check(&o, &schema)?));
         return match checked {
             Ok(()) => {
                 println!("ok");

@@ -30,11 +30,14 @@
 //! (exploration samples it; evaluation takes the most likely component's
 //! mean).
 
-use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
+use crate::checkpoint::{
+    create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta,
+    CheckpointError,
+};
 use crate::data::{Features, TrainBatch};
-use crate::error::ConfigError;
 use crate::dist::{check_common, cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{detached, encode_batch, EncoderConfig, Torso};
+use crate::error::ConfigError;
 use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, next_target, sizes, Mlp};
 use burn::module::Module;
@@ -107,13 +110,22 @@ impl CrrConfig {
     /// The paper's RL Unplugged network sizes: policy 256-256-128, critic
     /// 512-512-256.
     pub fn rl_unplugged() -> Self {
-        CrrConfig { policy_hidden: vec![256, 256, 128], critic_hidden: vec![512, 512, 256], ..CrrConfig::default() }
+        CrrConfig {
+            policy_hidden: vec![256, 256, 128],
+            critic_hidden: vec![512, 512, 256],
+            ..CrrConfig::default()
+        }
     }
 }
 
 /// CRR's weights `f(A)` `[B]` from the batch actions' `q` `[B]` and the
 /// sampled actions' `q_samples` `[B, M]` (no graph).
-pub fn weights_tensor(q: Tensor<1>, q_samples: Tensor<2>, variant: CrrVariant, beta: f32) -> Tensor<1> {
+pub fn weights_tensor(
+    q: Tensor<1>,
+    q_samples: Tensor<2>,
+    variant: CrrVariant,
+    beta: f32,
+) -> Tensor<1> {
     let adv = q - q_samples.mean_dim(1).squeeze_dim(1);
     match variant {
         CrrVariant::Binary => adv.greater_elem(0.0).float(),
@@ -126,7 +138,10 @@ pub fn weights_tensor(q: Tensor<1>, q_samples: Tensor<2>, variant: CrrVariant, b
 pub fn weights(q: &[f32], q_samples: &[Vec<f32>], variant: CrrVariant, beta: f32) -> Vec<f32> {
     let device = Device::flex();
     let m = q_samples.first().map_or(0, |r| r.len());
-    assert!(q_samples.iter().all(|r| r.len() == m) && q_samples.len() == q.len(), "q_samples: one row of m per state");
+    assert!(
+        q_samples.iter().all(|r| r.len() == m) && q_samples.len() == q.len(),
+        "q_samples: one row of m per state"
+    );
     let flat: Vec<f32> = q_samples.iter().flatten().copied().collect();
     let qs = Tensor::<2>::from_data(TensorData::new(flat, [q.len(), m]), &device);
     let q = Tensor::<1>::from_floats(q, &device);
@@ -171,16 +186,36 @@ impl Crr {
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         check_mixture(config.mixture_components)?;
         if config.advantage_samples < 1 {
-            return Err(ConfigError::TooSmall { name: "advantage_samples", min: 1, value: config.advantage_samples as u64 });
+            return Err(ConfigError::TooSmall {
+                name: "advantage_samples",
+                min: 1,
+                value: config.advantage_samples as u64,
+            });
         }
         if !(config.beta > 0.0 && config.beta.is_finite()) {
-            return Err(ConfigError::OutOfRange { name: "beta", value: config.beta.into(), range: "positive" });
+            return Err(ConfigError::OutOfRange {
+                name: "beta",
+                value: config.beta.into(),
+                range: "positive",
+            });
         }
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
-        let policy = Mlp::new(&sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)), act, device);
-        let critic = CategoricalCritic::new(torso, d, a, &config.critic_hidden, act, config.atoms.count, device);
+        let policy = Mlp::new(
+            &sizes(d, &config.policy_hidden, output_size(config.mixture_components, a)),
+            act,
+            device,
+        );
+        let critic = CategoricalCritic::new(
+            torso,
+            d,
+            a,
+            &config.critic_hidden,
+            act,
+            config.atoms.count,
+            device,
+        );
         Ok(Crr {
             target_policy: policy.valid(),
             target_critic: critic.valid(),
@@ -197,7 +232,11 @@ impl Crr {
 
     /// The online policy at `obs`.
     pub fn distribution(&self, obs: Tensor<2>) -> Mixture {
-        Mixture::from_output(self.policy.forward(obs), self.config.mixture_components, self.features.action_dim)
+        Mixture::from_output(
+            self.policy.forward(obs),
+            self.config.mixture_components,
+            self.features.action_dim,
+        )
     }
 
     /// What the exported policy does in evaluation: the mean of the most
@@ -212,10 +251,19 @@ impl Crr {
         let plain = self.device.clone().without_autodiff();
         let atoms = &self.config.atoms;
         let next_obs = b.next_obs.clone().without_autodiff();
-        let next = Mixture::from_output(self.target_policy.forward(next_obs.clone()), self.config.mixture_components, self.features.action_dim);
+        let next = Mixture::from_output(
+            self.target_policy.forward(next_obs.clone()),
+            self.config.mixture_components,
+            self.features.action_dim,
+        );
         let a_next = next.sample(&plain).clamp(-1.0, 1.0);
         let probs = softmax(self.target_critic.logits(next_obs, a_next), 1);
-        let target = project(probs, b.reward.clone().without_autodiff(), b.discount.clone().without_autodiff(), atoms);
+        let target = project(
+            probs,
+            b.reward.clone().without_autodiff(),
+            b.discount.clone().without_autodiff(),
+            atoms,
+        );
         let logits = self.critic.logits(b.obs.clone(), b.action.clone());
         let q = scalar(mean_q(logits.clone().detach(), atoms));
         let loss = cross_entropy(logits, target.detach()).mean();
@@ -235,9 +283,14 @@ impl Crr {
         let obs = b.obs.clone().without_autodiff();
         let q = mean_q(critic.logits(obs.clone(), b.action.clone().without_autodiff()), &cfg.atoms); // [B]
         let tiled = obs.reshape([1, n, -1]).repeat_dim(0, m as usize).reshape([m * n, -1]);
-        let mix = Mixture::from_output(self.policy.valid().forward(tiled.clone()), cfg.mixture_components, self.features.action_dim);
+        let mix = Mixture::from_output(
+            self.policy.valid().forward(tiled.clone()),
+            cfg.mixture_components,
+            self.features.action_dim,
+        );
         let samples = mix.sample(&plain).clamp(-1.0, 1.0);
-        let q_samples = mean_q(critic.logits(tiled, samples), &cfg.atoms).reshape([m, n]).transpose(); // [B, M]
+        let q_samples =
+            mean_q(critic.logits(tiled, samples), &cfg.atoms).reshape([m, n]).transpose(); // [B, M]
         let adv = q.clone() - q_samples.clone().mean_dim(1).squeeze_dim(1);
         (adv, weights_tensor(q, q_samples, cfg.variant, cfg.beta))
     }
@@ -273,7 +326,13 @@ impl Crr {
     /// The mixture MLP with the actors' mixture head.
     pub fn export_policy(&self) -> MlpPolicy {
         let pixel_field = self.features.pixel_field();
-        export_mixture(&self.critic.torso, &self.policy, self.config.mixture_components, pixel_field, &self.features.state_names())
+        export_mixture(
+            &self.critic.torso,
+            &self.policy,
+            self.config.mixture_components,
+            pixel_field,
+            &self.features.state_names(),
+        )
     }
 }
 
@@ -285,5 +344,4 @@ impl crate::agent::Agent for Crr {
     }
 
     crate::actor_critic_checkpoint!("crr");
-
 }

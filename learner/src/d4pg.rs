@@ -42,10 +42,14 @@
 //! with it the pre-activations stop where the critic's pull through tanh
 //! equals the penalty's (docs/LEARNER.md, Learning).
 
+use crate::checkpoint::{
+    create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta,
+    CheckpointError,
+};
 use crate::data::{Features, TrainBatch};
-use crate::error::ConfigError;
 use crate::dist::{check_common, cross_entropy, mean_q, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
+use crate::error::ConfigError;
 use crate::nets::{activation_code, check_pre_tanh_penalty, clipped, next_target, sizes, Mlp};
 use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -53,7 +57,6 @@ use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
 use raed_actors::policy::{Head, MlpPolicy};
 use serde::{Deserialize, Serialize};
-use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
 use std::path::Path;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -133,7 +136,11 @@ pub struct D4pg {
 
 impl D4pg {
     /// Fresh networks; `device` must have autodiff.
-    pub fn new(config: D4pgConfig, features: Features, device: &Device) -> Result<D4pg, ConfigError> {
+    pub fn new(
+        config: D4pgConfig,
+        features: Features,
+        device: &Device,
+    ) -> Result<D4pg, ConfigError> {
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         config.encoder.check()?;
         check_pre_tanh_penalty(config.pre_tanh_penalty)?;
@@ -141,7 +148,15 @@ impl D4pg {
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, a), act, device);
-        let critic = CategoricalCritic::new(torso, d, a, &config.critic_hidden, act, config.atoms.count, device);
+        let critic = CategoricalCritic::new(
+            torso,
+            d,
+            a,
+            &config.critic_hidden,
+            act,
+            config.atoms.count,
+            device,
+        );
         Ok(D4pg {
             target_policy: policy.valid(),
             target_critic: critic.valid(),
@@ -169,7 +184,12 @@ impl D4pg {
         let next_obs = b.next_obs.clone().without_autodiff();
         let a_next = self.target_policy.forward(next_obs.clone()).tanh();
         let probs = softmax(self.target_critic.logits(next_obs, a_next), 1);
-        let target = project(probs, b.reward.clone().without_autodiff(), b.discount.clone().without_autodiff(), atoms);
+        let target = project(
+            probs,
+            b.reward.clone().without_autodiff(),
+            b.discount.clone().without_autodiff(),
+            atoms,
+        );
         let logits = self.critic.logits(b.obs.clone(), b.action.clone());
         let q = mean_q(logits.clone().detach(), atoms).mean().into_scalar::<f32>();
         let per_item = cross_entropy(logits, target.detach());
@@ -177,13 +197,18 @@ impl D4pg {
         // item's new priority its own distributional loss.
         let loss = match &b.weight {
             Some(w) => {
-                self.last_priorities = Some(crate::agent::values(per_item.clone().detach().without_autodiff()));
+                self.last_priorities =
+                    Some(crate::agent::values(per_item.clone().detach().without_autodiff()));
                 (per_item * w.clone()).mean()
             }
             None => per_item.mean(),
         };
         let loss_v = loss.clone().into_scalar::<f32>();
-        let grads = clipped(GradientsParams::from_grads(loss.backward(), &self.critic), &self.critic, self.config.clip_grad_norm);
+        let grads = clipped(
+            GradientsParams::from_grads(loss.backward(), &self.critic),
+            &self.critic,
+            self.config.clip_grad_norm,
+        );
         self.critic = self.opt_critic.step(self.config.critic_lr, self.critic.clone(), grads);
         (loss_v, q)
     }
@@ -194,15 +219,27 @@ impl D4pg {
     pub fn policy_step(&mut self, obs: &Tensor<2>) -> (f32, f32) {
         let pre = self.policy.forward(obs.clone());
         // |x| > atanh(0.99)
-        let saturation = pre.clone().detach().abs().greater_elem(2.646_652_4).float().mean().into_scalar::<f32>();
-        let q = mean_q(self.critic.valid().logits(obs.clone(), pre.clone().tanh()), &self.config.atoms);
+        let saturation = pre
+            .clone()
+            .detach()
+            .abs()
+            .greater_elem(2.646_652_4)
+            .float()
+            .mean()
+            .into_scalar::<f32>();
+        let q =
+            mean_q(self.critic.valid().logits(obs.clone(), pre.clone().tanh()), &self.config.atoms);
         let loss = q.mean().neg();
         let loss_v = loss.clone().into_scalar::<f32>();
         let loss = match self.config.pre_tanh_penalty {
             Some(beta) => loss + pre.powf_scalar(2.0).mean().mul_scalar(beta),
             None => loss,
         };
-        let grads = clipped(GradientsParams::from_grads(loss.backward(), &self.policy), &self.policy, self.config.clip_grad_norm);
+        let grads = clipped(
+            GradientsParams::from_grads(loss.backward(), &self.policy),
+            &self.policy,
+            self.config.clip_grad_norm,
+        );
         self.policy = self.opt_policy.step(self.config.policy_lr, self.policy.clone(), grads);
         (loss_v, saturation)
     }
@@ -227,7 +264,10 @@ impl D4pg {
     /// of data.rs's normalisation) and explore with `--noise`.
     pub fn export_policy(&self) -> MlpPolicy {
         let pixel_field = self.features.pixel_field();
-        self.critic.torso.to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::Tanh).expect("a valid policy")
+        self.critic
+            .torso
+            .to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::Tanh)
+            .expect("a valid policy")
     }
 }
 
@@ -243,5 +283,4 @@ impl crate::agent::Agent for D4pg {
     }
 
     crate::actor_critic_checkpoint!("d4pg");
-
 }

@@ -49,9 +49,15 @@ impl Features {
         for f in &schema.observations {
             if Some(f.name.as_str()) == pixels.map(|p| p.0) {
                 if f.dtype != DType::U8 || f.shape.len() != 3 || f.shape[2] != 3 {
-                    return Err(DataError::Schema(format!("pixel field {} must be u8[H,W,3], is {f}", f.name)));
+                    return Err(DataError::Schema(format!(
+                        "pixel field {} must be u8[H,W,3], is {f}",
+                        f.name
+                    )));
                 }
-                pix = Some((f.name.clone(), [pixels.expect("named").1.max(1), f.shape[0], f.shape[1]]));
+                pix = Some((
+                    f.name.clone(),
+                    [pixels.expect("named").1.max(1), f.shape[0], f.shape[1]],
+                ));
             } else if f.dtype == DType::F32 {
                 state.push((f.name.clone(), f.elements()));
             } else {
@@ -68,9 +74,16 @@ impl Features {
             return Err(DataError::Schema("actions must be f32".into()));
         }
         if action_min.len() != action_dim || action_max.len() != action_dim {
-            return Err(DataError::Schema(format!("{} action bounds for {action_dim} actions", action_min.len())));
+            return Err(DataError::Schema(format!(
+                "{} action bounds for {action_dim} actions",
+                action_min.len()
+            )));
         }
-        if action_min.iter().zip(action_max).any(|(lo, hi)| !(lo.is_finite() && hi.is_finite() && lo < hi)) {
+        if action_min
+            .iter()
+            .zip(action_max)
+            .any(|(lo, hi)| !(lo.is_finite() && hi.is_finite() && lo < hi))
+        {
             return Err(DataError::Schema("action bounds must be finite with min < max".into()));
         }
         Ok(Features {
@@ -198,16 +211,24 @@ impl HostBatch {
         }
         if let Some((name, shape)) = &f.pixels {
             for (prefix, out) in [("obs", &mut h.pixels), ("next_obs", &mut h.next_pixels)] {
-                let bytes = batch.bytes(&format!("{prefix}/{name}")).map_err(|e| DataError::Batch(e.to_string()))?;
+                let bytes = batch
+                    .bytes(&format!("{prefix}/{name}"))
+                    .map_err(|e| DataError::Batch(e.to_string()))?;
                 if bytes.len() != b * shape.iter().product::<usize>() * 3 {
-                    return Err(DataError::Batch(format!("{prefix}/{name}: {} bytes, expected frames {shape:?}", bytes.len())));
+                    return Err(DataError::Batch(format!(
+                        "{prefix}/{name}: {} bytes, expected frames {shape:?}",
+                        bytes.len()
+                    )));
                 }
                 frames_chw(bytes, b, *shape, out);
             }
         }
         let a = f32s(batch, "action", b * f.action_dim)?;
-        h.action = a.iter().enumerate().map(|(k, &x)| f.normalize_action(k % f.action_dim, x)).collect();
-        h.reward = f32s(batch, "reward", b).map_err(|_| DataError::Batch("rewards must be scalars".into()))?.to_vec();
+        h.action =
+            a.iter().enumerate().map(|(k, &x)| f.normalize_action(k % f.action_dim, x)).collect();
+        h.reward = f32s(batch, "reward", b)
+            .map_err(|_| DataError::Batch("rewards must be scalars".into()))?
+            .to_vec();
         h.discount = f32s(batch, "discount", b)?.to_vec();
         let (src, _) = batch.array::<i32>("source").map_err(|e| DataError::Batch(e.to_string()))?;
         h.offline_items = src.iter().filter(|&&s| s > 0).count();
@@ -224,7 +245,9 @@ impl HostBatch {
         let d = f.state_dim();
         let t2 = |v: Vec<f32>, n: usize| Tensor::<2>::from_data(TensorData::new(v, [b, n]), device);
         let t1 = |v: Vec<f32>| Tensor::<1>::from_data(TensorData::new(v, [b]), device);
-        let t4 = |v: Vec<f32>, [k, h, w]: [usize; 3]| Tensor::<4>::from_data(TensorData::new(v, [b, 3 * k, h, w]), device);
+        let t4 = |v: Vec<f32>, [k, h, w]: [usize; 3]| {
+            Tensor::<4>::from_data(TensorData::new(v, [b, 3 * k, h, w]), device)
+        };
         let (pixels, next_pixels) = match &f.pixels {
             Some((_, s)) => (Some(t4(self.pixels, *s)), Some(t4(self.next_pixels, *s))),
             None => (None, None),
@@ -248,7 +271,9 @@ impl HostBatch {
     pub fn to_device(&self, f: &Features, device: &Device) -> TrainBatch {
         let b = self.size;
         let d = f.state_dim();
-        let t2 = |v: &Vec<f32>, n: usize| Tensor::<2>::from_data(TensorData::new(v.clone(), [b, n]), device);
+        let t2 = |v: &Vec<f32>, n: usize| {
+            Tensor::<2>::from_data(TensorData::new(v.clone(), [b, n]), device)
+        };
         let t1 = |v: &Vec<f32>| Tensor::<1>::from_data(TensorData::new(v.clone(), [b]), device);
         let t4 = |v: &Vec<f32>, [k, h, w]: [usize; 3]| {
             Tensor::<4>::from_data(TensorData::new(v.clone(), [b, 3 * k, h, w]), device)
@@ -285,7 +310,11 @@ mod tests {
     #[test]
     fn batches_read_in_place_into_the_arrays_tensors_take() {
         let schema = Schema::new(
-            vec![Field::new("a", DType::F32, &[2]), Field::new("pixels", DType::U8, &[2, 3, 3]), Field::new("b", DType::F32, &[3])],
+            vec![
+                Field::new("a", DType::F32, &[2]),
+                Field::new("pixels", DType::U8, &[2, 3, 3]),
+                Field::new("b", DType::F32, &[3]),
+            ],
             (DType::F32, &[1]),
         )
         .unwrap();
@@ -298,7 +327,8 @@ mod tests {
             match a.dtype {
                 DType::F32 => {
                     for (k, c) in dst.chunks_exact_mut(4).enumerate() {
-                        let v = if a.name == "source" { 0.0 } else { (a.name.len() * 100 + k) as f32 };
+                        let v =
+                            if a.name == "source" { 0.0 } else { (a.name.len() * 100 + k) as f32 };
                         c.copy_from_slice(&v.to_le_bytes());
                     }
                 }
@@ -309,7 +339,8 @@ mod tests {
         // Two offline items (source > 0).
         let src = layout.array("source").unwrap();
         for i in 0..2 {
-            bytes[src.offset + 4 * i..src.offset + 4 * i + 4].copy_from_slice(&(1i32).to_le_bytes());
+            bytes[src.offset + 4 * i..src.offset + 4 * i + 4]
+                .copy_from_slice(&(1i32).to_le_bytes());
         }
         let batch = Batch::new(&layout, buf.as_bytes()).unwrap();
         let f = Features::new(&schema, Some(("pixels", 1)), &[-2.0], &[2.0]).unwrap();
@@ -318,7 +349,10 @@ mod tests {
         for (prefix, got) in [("obs", &h.obs), ("next_obs", &h.next_obs)] {
             assert_eq!(got.len(), b * 5);
             for i in 0..b {
-                let want: Vec<f32> = (0..2).map(|j| val(&format!("{prefix}/a"), i * 2 + j)).chain((0..3).map(|j| val(&format!("{prefix}/b"), i * 3 + j))).collect();
+                let want: Vec<f32> = (0..2)
+                    .map(|j| val(&format!("{prefix}/a"), i * 2 + j))
+                    .chain((0..3).map(|j| val(&format!("{prefix}/b"), i * 3 + j)))
+                    .collect();
                 assert_eq!(&got[i * 5..i * 5 + 5], &want[..], "{prefix} item {i}");
             }
         }
@@ -327,7 +361,11 @@ mod tests {
         for i in 0..b {
             for c in 0..3 {
                 for p in 0..6 {
-                    assert_eq!(h.pixels[i * 18 + c * 6 + p], raw[i * 18 + p * 3 + c] as f32 * (1.0 / 255.0), "item {i} channel {c} pixel {p}");
+                    assert_eq!(
+                        h.pixels[i * 18 + c * 6 + p],
+                        raw[i * 18 + p * 3 + c] as f32 * (1.0 / 255.0),
+                        "item {i} channel {c} pixel {p}"
+                    );
                 }
             }
         }

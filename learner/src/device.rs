@@ -171,9 +171,14 @@ mod tests {
         for bad in ["", "tpu", "cuda:", "cuda:x", "cuda:-1"] {
             assert!(matches!(bad.parse::<DeviceChoice>(), Err(DeviceError::Unknown(_))), "{bad:?}");
         }
-        for d in [DeviceChoice::Cpu, DeviceChoice::Cuda(2), DeviceChoice::Wgpu, DeviceChoice::Vulkan] {
+        for d in
+            [DeviceChoice::Cpu, DeviceChoice::Cuda(2), DeviceChoice::Wgpu, DeviceChoice::Vulkan]
+        {
             assert_eq!(d.to_string().parse::<DeviceChoice>(), Ok(d));
-            assert_eq!(serde_json::from_value::<DeviceChoice>(serde_json::to_value(d).unwrap()).unwrap(), d);
+            assert_eq!(
+                serde_json::from_value::<DeviceChoice>(serde_json::to_value(d).unwrap()).unwrap(),
+                d
+            );
         }
     }
 

@@ -4,8 +4,8 @@
 //! `R + Γ·z` of the target network's distribution is projected back onto
 //! the atoms, and the critic minimises the cross-entropy to it.
 
-use crate::error::ConfigError;
 use crate::encoder::Torso;
+use crate::error::ConfigError;
 use crate::nets::Mlp;
 use burn::module::Module;
 use burn::tensor::activation::{log_softmax, relu, softmax};
@@ -51,7 +51,15 @@ pub struct CategoricalCritic {
 
 impl CategoricalCritic {
     /// `obs_dim`: the size of the torso's features.
-    pub fn new(torso: Torso, obs_dim: usize, act_dim: usize, hidden: &[usize], activation: u8, atoms: usize, device: &Device) -> Self {
+    pub fn new(
+        torso: Torso,
+        obs_dim: usize,
+        act_dim: usize,
+        hidden: &[usize],
+        activation: u8,
+        atoms: usize,
+        device: &Device,
+    ) -> Self {
         let mut sizes = vec![obs_dim + act_dim];
         sizes.extend_from_slice(hidden);
         sizes.push(atoms);
@@ -73,11 +81,17 @@ pub fn mean_q(logits: Tensor<2>, atoms: &Atoms) -> Tensor<1> {
 /// Projects the distribution `probs` `[B, K]` shifted to `reward + discount·z`
 /// onto the atoms: `[B, K]`, each row summing to 1. Values outside
 /// `[v_min, v_max]` land on the end atoms.
-pub fn project(probs: Tensor<2>, reward: Tensor<1>, discount: Tensor<1>, atoms: &Atoms) -> Tensor<2> {
+pub fn project(
+    probs: Tensor<2>,
+    reward: Tensor<1>,
+    discount: Tensor<1>,
+    atoms: &Atoms,
+) -> Tensor<2> {
     let device = probs.device();
     let [b, k] = probs.dims();
     let z = atoms.support(&device); // [1, K]
-    let tz = (reward.reshape([b as i32, 1]) + discount.reshape([b as i32, 1]) * z).clamp(atoms.v_min, atoms.v_max);
+    let tz = (reward.reshape([b as i32, 1]) + discount.reshape([b as i32, 1]) * z)
+        .clamp(atoms.v_min, atoms.v_max);
     // Position of each shifted atom on the grid, and the hat weights
     // w[b, j, i] = max(0, 1 − |pos_j − i|) that split it between neighbours.
     let pos = (tz - atoms.v_min) / atoms.delta(); // [B, K]
@@ -93,8 +107,15 @@ pub fn cross_entropy(logits: Tensor<2>, target: Tensor<2>) -> Tensor<1> {
 }
 
 /// Checks the target-update settings and the support.
-pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Result<(), ConfigError> {
-    if atoms.count < 2 || !(atoms.v_min.is_finite() && atoms.v_max.is_finite()) || atoms.v_min >= atoms.v_max {
+pub(crate) fn check_common(
+    atoms: &Atoms,
+    period: u64,
+    tau: Option<f32>,
+) -> Result<(), ConfigError> {
+    if atoms.count < 2
+        || !(atoms.v_min.is_finite() && atoms.v_max.is_finite())
+        || atoms.v_min >= atoms.v_max
+    {
         return Err(ConfigError::Atoms(atoms.clone()));
     }
     if period == 0 {
@@ -102,7 +123,11 @@ pub(crate) fn check_common(atoms: &Atoms, period: u64, tau: Option<f32>) -> Resu
     }
     if let Some(t) = tau {
         if !(t > 0.0 && t <= 1.0) {
-            return Err(ConfigError::OutOfRange { name: "tau", value: t.into(), range: "in (0, 1]" });
+            return Err(ConfigError::OutOfRange {
+                name: "tau",
+                value: t.into(),
+                range: "in (0, 1]",
+            });
         }
     }
     Ok(())
@@ -120,7 +145,10 @@ mod tests {
     fn projection_matches_a_hand_computation() {
         let device = Device::flex();
         let atoms = Atoms { v_min: 0.0, v_max: 4.0, count: 5 }; // z = 0,1,2,3,4
-        let p = Tensor::<2>::from_floats([[0.1, 0.2, 0.3, 0.2, 0.2], [0.0, 1.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0, 0.5]], &device);
+        let p = Tensor::<2>::from_floats(
+            [[0.1, 0.2, 0.3, 0.2, 0.2], [0.0, 1.0, 0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0, 0.5]],
+            &device,
+        );
         // Row 0: r = 0, Γ = 1: unchanged. Row 1: r = 0.5, Γ = 1: z=1 → 1.5,
         // half on atom 1, half on atom 2. Row 2: r = 1, Γ = 0.5: z=0 → 1,
         // z=4 → 3.
@@ -133,7 +161,12 @@ mod tests {
         }
         // Beyond the support: clamped to the end atoms, mass kept.
         let p = Tensor::<2>::from_floats([[0.5, 0.0, 0.0, 0.0, 0.5]], &device);
-        let m = rows(project(p, Tensor::from_floats([10.0], &device), Tensor::from_floats([1.0], &device), &atoms));
+        let m = rows(project(
+            p,
+            Tensor::from_floats([10.0], &device),
+            Tensor::from_floats([1.0], &device),
+            &atoms,
+        ));
         assert!((m[4] - 1.0).abs() < 1e-6, "{m:?}");
     }
 

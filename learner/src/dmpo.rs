@@ -71,11 +71,14 @@
 //! of the half-range, i.e. the policy's own scale: the `std` metric is a
 //! guide), not by sampling π.
 
-use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
+use crate::checkpoint::{
+    create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta,
+    CheckpointError,
+};
 use crate::data::{Features, TrainBatch};
-use crate::error::ConfigError;
 use crate::dist::{check_common, cross_entropy, project, Atoms, CategoricalCritic};
 use crate::encoder::{encode_batch, EncoderConfig, Torso};
+use crate::error::ConfigError;
 use crate::nets::{activation_code, check_pre_tanh_penalty, clipped, next_target, sizes, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -176,8 +179,16 @@ pub struct Duals {
 }
 
 impl Duals {
-    pub fn new(temperature: f32, alpha_mean: f32, alpha_stddev: f32, act_dim: usize, device: &Device) -> Duals {
-        let p = |v: f32, n: usize| Param::from_tensor(Tensor::<1>::from_floats(vec![v; n].as_slice(), device));
+    pub fn new(
+        temperature: f32,
+        alpha_mean: f32,
+        alpha_stddev: f32,
+        act_dim: usize,
+        device: &Device,
+    ) -> Duals {
+        let p = |v: f32, n: usize| {
+            Param::from_tensor(Tensor::<1>::from_floats(vec![v; n].as_slice(), device))
+        };
         Duals {
             raw_temperature: p(temperature, 1),
             raw_alpha_mean: p(alpha_mean, act_dim),
@@ -210,9 +221,16 @@ pub fn temperature_dual(q: Tensor<2>, temperature: Tensor<1>, epsilon: f32) -> T
 
 /// The policy's mean and standard deviation `[B, A]` from the MLP's
 /// outputs `[B, 2A]`.
-pub fn gaussian(out: Tensor<2>, act_dim: usize, init_scale: f32, min_scale: f32) -> (Tensor<2>, Tensor<2>) {
+pub fn gaussian(
+    out: Tensor<2>,
+    act_dim: usize,
+    init_scale: f32,
+    min_scale: f32,
+) -> (Tensor<2>, Tensor<2>) {
     let mean = out.clone().narrow(1, 0, act_dim).tanh();
-    let std = softplus(out.narrow(1, act_dim, act_dim), 1.0).mul_scalar(init_scale / std::f32::consts::LN_2).add_scalar(min_scale);
+    let std = softplus(out.narrow(1, act_dim, act_dim), 1.0)
+        .mul_scalar(init_scale / std::f32::consts::LN_2)
+        .add_scalar(min_scale);
     (mean, std)
 }
 
@@ -220,7 +238,9 @@ pub fn gaussian(out: Tensor<2>, act_dim: usize, init_scale: f32, min_scale: f32)
 /// (mean and std `[1, B, A]` broadcast): `[M, B, 1]`.
 fn log_density(a: Tensor<3>, mean: Tensor<3>, std: Tensor<3>) -> Tensor<3> {
     let z = (a - mean) / std.clone();
-    (z.powf_scalar(2.0).mul_scalar(-0.5) - std.log()).sub_scalar(0.5 * (2.0 * std::f32::consts::PI).ln()).sum_dim(2)
+    (z.powf_scalar(2.0).mul_scalar(-0.5) - std.log())
+        .sub_scalar(0.5 * (2.0 * std::f32::consts::PI).ln())
+        .sum_dim(2)
 }
 
 /// What one update measured.
@@ -262,27 +282,58 @@ pub struct Dmpo {
 
 impl Dmpo {
     /// Fresh networks; `device` must have autodiff.
-    pub fn new(config: DmpoConfig, features: Features, device: &Device) -> Result<Dmpo, ConfigError> {
+    pub fn new(
+        config: DmpoConfig,
+        features: Features,
+        device: &Device,
+    ) -> Result<Dmpo, ConfigError> {
         config.encoder.check()?;
         check_common(&config.atoms, config.target_update_period, config.tau)?;
         if config.num_samples < 1 {
-            return Err(ConfigError::TooSmall { name: "num_samples", min: 1, value: config.num_samples as u64 });
+            return Err(ConfigError::TooSmall {
+                name: "num_samples",
+                min: 1,
+                value: config.num_samples as u64,
+            });
         }
         // The KL bounds and the initial scale are positive, the scale's floor non-negative.
-        let positive = [("epsilon", config.epsilon), ("epsilon_mean", config.epsilon_mean), ("epsilon_stddev", config.epsilon_stddev), ("init_scale", config.init_scale)];
+        let positive = [
+            ("epsilon", config.epsilon),
+            ("epsilon_mean", config.epsilon_mean),
+            ("epsilon_stddev", config.epsilon_stddev),
+            ("init_scale", config.init_scale),
+        ];
         if let Some(&(name, v)) = positive.iter().find(|(_, v)| v.is_nan() || *v <= 0.0) {
             return Err(ConfigError::OutOfRange { name, value: v.into(), range: "positive" });
         }
         if config.min_scale.is_nan() || config.min_scale < 0.0 {
-            return Err(ConfigError::OutOfRange { name: "min_scale", value: config.min_scale.into(), range: "at least 0" });
+            return Err(ConfigError::OutOfRange {
+                name: "min_scale",
+                value: config.min_scale.into(),
+                range: "at least 0",
+            });
         }
         check_pre_tanh_penalty(config.pre_tanh_penalty)?;
         let act = activation_code(&config.activation)?;
         let torso = Torso::new(&config.encoder, features.pixel_input(), device);
         let (d, a) = (torso.output_size(features.state_dim()), features.action_dim);
         let policy = Mlp::new(&sizes(d, &config.policy_hidden, 2 * a), act, device);
-        let critic = CategoricalCritic::new(torso, d, a, &config.critic_hidden, act, config.atoms.count, device);
-        let duals = Duals::new(config.init_log_temperature, config.init_log_alpha_mean, config.init_log_alpha_stddev, a, device);
+        let critic = CategoricalCritic::new(
+            torso,
+            d,
+            a,
+            &config.critic_hidden,
+            act,
+            config.atoms.count,
+            device,
+        );
+        let duals = Duals::new(
+            config.init_log_temperature,
+            config.init_log_alpha_mean,
+            config.init_log_alpha_stddev,
+            a,
+            device,
+        );
         Ok(Dmpo {
             target_policy: policy.valid(),
             target_critic: critic.valid(),
@@ -301,7 +352,12 @@ impl Dmpo {
 
     /// The online policy's mean and standard deviation at `obs`.
     pub fn distribution(&self, obs: Tensor<2>) -> (Tensor<2>, Tensor<2>) {
-        gaussian(self.policy.forward(obs), self.features.action_dim, self.config.init_scale, self.config.min_scale)
+        gaussian(
+            self.policy.forward(obs),
+            self.features.action_dim,
+            self.config.init_scale,
+            self.config.min_scale,
+        )
     }
 
     /// One update: critic, policy (E- and M-step), duals, targets. With
@@ -318,22 +374,41 @@ impl Dmpo {
         // Samples from the target policy at s', and the target critic's
         // distributions of them (no graph).
         let next_obs = b.next_obs.clone().without_autodiff();
-        let (mean_t, std_t) = gaussian(self.target_policy.forward(next_obs.clone()), a_dim, cfg.init_scale, cfg.min_scale);
+        let (mean_t, std_t) = gaussian(
+            self.target_policy.forward(next_obs.clone()),
+            a_dim,
+            cfg.init_scale,
+            cfg.min_scale,
+        );
         let (mean_t, std_t) = (mean_t.reshape([1, ni, ai]), std_t.reshape([1, ni, ai]));
         let eps = Tensor::<3>::random([m, n, a_dim], Distribution::Normal(0.0, 1.0), &plain);
         let samples = mean_t.clone() + std_t.clone() * eps; // [M, B, A]
         let tiled = next_obs.reshape([1, ni, -1]).repeat_dim(0, m).reshape([mi * ni, -1]);
-        let logits = self.target_critic.logits(tiled, samples.clone().clamp(-1.0, 1.0).reshape([mi * ni, ai]));
+        let logits = self
+            .target_critic
+            .logits(tiled, samples.clone().clamp(-1.0, 1.0).reshape([mi * ni, ai]));
         let probs = softmax(logits, 1); // [M·B, K]
         let q = (probs.clone() * atoms.support(&plain)).sum_dim(1).reshape([mi, ni]); // [M, B]
 
         // Critic.
-        let mixture = probs.reshape([mi, ni, atoms.count as i32]).mean_dim(0).reshape([ni, atoms.count as i32]);
-        let target = project(mixture, b.reward.clone().without_autodiff(), b.discount.clone().without_autodiff(), atoms);
+        let mixture = probs
+            .reshape([mi, ni, atoms.count as i32])
+            .mean_dim(0)
+            .reshape([ni, atoms.count as i32]);
+        let target = project(
+            mixture,
+            b.reward.clone().without_autodiff(),
+            b.discount.clone().without_autodiff(),
+            atoms,
+        );
         let online = self.critic.logits(b.obs.clone(), b.action.clone());
         let critic_loss = cross_entropy(online, target.detach()).mean();
         let critic_loss_v = scalar(critic_loss.clone());
-        let grads = clipped(GradientsParams::from_grads(critic_loss.backward(), &self.critic), &self.critic, cfg.clip_grad_norm);
+        let grads = clipped(
+            GradientsParams::from_grads(critic_loss.backward(), &self.critic),
+            &self.critic,
+            cfg.clip_grad_norm,
+        );
         self.critic = self.opt_critic.step(cfg.critic_lr, self.critic.clone(), grads);
 
         // E-step weights at the current temperature.
@@ -345,36 +420,64 @@ impl Dmpo {
         let out = self.policy.forward(b.next_obs.clone());
         let pre_mean = out.clone().narrow(1, 0, a_dim);
         let (mean_o, std_o) = gaussian(out, a_dim, cfg.init_scale, cfg.min_scale);
-        let saturation = mean_o.clone().without_autodiff().abs().greater_elem(0.99).float().mean().into_scalar::<f32>();
+        let saturation = mean_o
+            .clone()
+            .without_autodiff()
+            .abs()
+            .greater_elem(0.99)
+            .float()
+            .mean()
+            .into_scalar::<f32>();
         let (mean_o, std_o) = (mean_o.reshape([1, ni, ai]), std_o.reshape([1, ni, ai]));
         let samples = samples.detach();
-        let nll_mean = (weights.clone() * log_density(samples.clone(), mean_o.clone(), std_t.clone())).sum_dim(0).mean().neg();
-        let nll_std = (weights * log_density(samples, mean_t.clone(), std_o.clone())).sum_dim(0).mean().neg();
+        let nll_mean = (weights.clone()
+            * log_density(samples.clone(), mean_o.clone(), std_t.clone()))
+        .sum_dim(0)
+        .mean()
+        .neg();
+        let nll_std =
+            (weights * log_density(samples, mean_t.clone(), std_o.clone())).sum_dim(0).mean().neg();
         // Per-dimension KL(π_target ‖ ·), averaged over states: [A].
-        let kl_mean = ((mean_t.clone() - mean_o).powf_scalar(2.0) / std_t.clone().powf_scalar(2.0).mul_scalar(2.0))
-            .mean_dim(1)
-            .reshape([ai]);
-        let kl_std = (std_o.clone().log() - std_t.clone().log() + std_t.powf_scalar(2.0) / std_o.clone().powf_scalar(2.0).mul_scalar(2.0))
-            .sub_scalar(0.5)
-            .mean_dim(1)
-            .reshape([ai]);
+        let kl_mean = ((mean_t.clone() - mean_o).powf_scalar(2.0)
+            / std_t.clone().powf_scalar(2.0).mul_scalar(2.0))
+        .mean_dim(1)
+        .reshape([ai]);
+        let kl_std = (std_o.clone().log() - std_t.clone().log()
+            + std_t.powf_scalar(2.0) / std_o.clone().powf_scalar(2.0).mul_scalar(2.0))
+        .sub_scalar(0.5)
+        .mean_dim(1)
+        .reshape([ai]);
         let alpha_mean = positive(self.duals.raw_alpha_mean.val()).without_autodiff().detach();
         let alpha_std = positive(self.duals.raw_alpha_stddev.val()).without_autodiff().detach();
-        let policy_loss = nll_mean + nll_std + (alpha_mean.clone() * kl_mean.clone()).sum() + (alpha_std.clone() * kl_std.clone()).sum();
+        let policy_loss = nll_mean
+            + nll_std
+            + (alpha_mean.clone() * kl_mean.clone()).sum()
+            + (alpha_std.clone() * kl_std.clone()).sum();
         let policy_loss_v = scalar(policy_loss.clone());
         let policy_loss = match cfg.pre_tanh_penalty {
-            Some(beta) => policy_loss + pre_mean.powf_scalar(2.0).mean().mul_scalar(beta).reshape([1]),
+            Some(beta) => {
+                policy_loss + pre_mean.powf_scalar(2.0).mean().mul_scalar(beta).reshape([1])
+            }
             None => policy_loss,
         };
-        let grads = clipped(GradientsParams::from_grads(policy_loss.backward(), &self.policy), &self.policy, cfg.clip_grad_norm);
+        let grads = clipped(
+            GradientsParams::from_grads(policy_loss.backward(), &self.policy),
+            &self.policy,
+            cfg.clip_grad_norm,
+        );
         self.policy = self.opt_policy.step(cfg.policy_lr, self.policy.clone(), grads);
 
         // Duals: the temperature's dual and the multipliers' (KLs fixed).
         let kl_mean = kl_mean.without_autodiff().detach();
         let kl_std = kl_std.without_autodiff().detach();
-        let dual_loss = temperature_dual(q.clone().detach().autodiff(), self.duals.temperature(), cfg.epsilon)
-            + (positive(self.duals.raw_alpha_mean.val()) * kl_mean.clone().neg().add_scalar(cfg.epsilon_mean).autodiff()).sum()
-            + (positive(self.duals.raw_alpha_stddev.val()) * kl_std.clone().neg().add_scalar(cfg.epsilon_stddev).autodiff()).sum();
+        let dual_loss =
+            temperature_dual(q.clone().detach().autodiff(), self.duals.temperature(), cfg.epsilon)
+                + (positive(self.duals.raw_alpha_mean.val())
+                    * kl_mean.clone().neg().add_scalar(cfg.epsilon_mean).autodiff())
+                .sum()
+                + (positive(self.duals.raw_alpha_stddev.val())
+                    * kl_std.clone().neg().add_scalar(cfg.epsilon_stddev).autodiff())
+                .sum();
         let grads = GradientsParams::from_grads(dual_loss.backward(), &self.duals);
         self.duals = self.opt_duals.step(cfg.dual_lr, self.duals.clone(), grads);
 
@@ -405,7 +508,13 @@ impl Dmpo {
         let inputs = w.len() / bias.len();
         layers.push((w[..a * inputs].to_vec(), bias[..a].to_vec(), act));
         let pixel_field = self.features.pixel_field();
-        MlpPolicy::with_encoder(self.critic.torso.export(pixel_field), &self.features.state_names(), layers, Head::Tanh).expect("a valid policy")
+        MlpPolicy::with_encoder(
+            self.critic.torso.export(pixel_field),
+            &self.features.state_names(),
+            layers,
+            Head::Tanh,
+        )
+        .expect("a valid policy")
     }
 }
 
@@ -442,5 +551,4 @@ impl crate::agent::Agent for Dmpo {
         self.updates = updates;
         Ok(())
     }
-
 }

@@ -13,8 +13,8 @@
 //! [`Torso`] is what the agents hold: the encoder (when the task has
 //! pixels) and the state fields beside it, `[encoder features, state]`.
 
-use crate::error::ConfigError;
 use crate::data::TrainBatch;
+use crate::error::ConfigError;
 use crate::nets::Mlp;
 use burn::module::Module;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
@@ -46,10 +46,16 @@ impl Default for EncoderConfig {
 impl EncoderConfig {
     pub fn check(&self) -> Result<(), ConfigError> {
         if self.channels.is_empty() || self.channels.len() != self.blocks.len() {
-            return Err(ConfigError::EncoderStages { channels: self.channels.len(), blocks: self.blocks.len() });
+            return Err(ConfigError::EncoderStages {
+                channels: self.channels.len(),
+                blocks: self.blocks.len(),
+            });
         }
         if self.channels.contains(&0) || self.features == 0 {
-            return Err(ConfigError::EncoderSize { channels: self.channels.clone(), features: self.features });
+            return Err(ConfigError::EncoderSize {
+                channels: self.channels.clone(),
+                features: self.features,
+            });
         }
         Ok(())
     }
@@ -61,7 +67,9 @@ fn pooled(n: usize) -> usize {
 }
 
 fn conv3x3(cin: usize, cout: usize, device: &Device) -> Conv2d {
-    Conv2dConfig::new([cin, cout], [3, 3]).with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1)).init(device)
+    Conv2dConfig::new([cin, cout], [3, 3])
+        .with_padding(PaddingConfig2d::Explicit(1, 1, 1, 1))
+        .init(device)
 }
 
 #[derive(Module, Debug)]
@@ -89,7 +97,12 @@ impl Impala {
         let mut stages = Vec::new();
         let (mut cin, mut hh, mut ww) = (c, h, w);
         for (&cout, &nb) in config.channels.iter().zip(&config.blocks) {
-            let blocks = (0..nb).map(|_| ResBlock { conv1: conv3x3(cout, cout, device), conv2: conv3x3(cout, cout, device) }).collect();
+            let blocks = (0..nb)
+                .map(|_| ResBlock {
+                    conv1: conv3x3(cout, cout, device),
+                    conv2: conv3x3(cout, cout, device),
+                })
+                .collect();
             stages.push(Stage { conv: conv3x3(cin, cout, device), blocks });
             (cin, hh, ww) = (cout, pooled(hh), pooled(ww));
         }
@@ -123,17 +136,44 @@ impl Impala {
             ConvLayer {
                 inputs: cin,
                 outputs: cout,
-                weights: c.weight.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights"),
+                weights: c
+                    .weight
+                    .val()
+                    .into_data()
+                    .convert::<f32>()
+                    .try_to_vec::<f32>()
+                    .expect("f32 weights"),
                 biases: match &c.bias {
-                    Some(b) => b.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 biases"),
+                    Some(b) => b
+                        .val()
+                        .into_data()
+                        .convert::<f32>()
+                        .try_to_vec::<f32>()
+                        .expect("f32 biases"),
                     None => vec![0.0; cout],
                 },
             }
         };
-        let stages = self.stages.iter().map(|s| (conv(&s.conv), s.blocks.iter().map(|b| (conv(&b.conv1), conv(&b.conv2))).collect())).collect();
-        let w = self.linear.weight.val().transpose().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights");
+        let stages = self
+            .stages
+            .iter()
+            .map(|s| {
+                (conv(&s.conv), s.blocks.iter().map(|b| (conv(&b.conv1), conv(&b.conv2))).collect())
+            })
+            .collect();
+        let w = self
+            .linear
+            .weight
+            .val()
+            .transpose()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .expect("f32 weights");
         let b = match &self.linear.bias {
-            Some(b) => b.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 biases"),
+            Some(b) => {
+                b.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 biases")
+            }
             None => vec![0.0; self.features()],
         };
         EncoderParams { field: field.to_string(), input: self.input, stages, linear: (w, b) }
@@ -174,7 +214,13 @@ impl Torso {
 
     /// `head_net` over this torso as an actor policy: the encoder (of the
     /// field `pixel_field`) and the state fields into the MLP.
-    pub fn to_policy(&self, head_net: &Mlp, pixel_field: Option<&str>, fields: &[&str], head: Head) -> Result<MlpPolicy, PolicyError> {
+    pub fn to_policy(
+        &self,
+        head_net: &Mlp,
+        pixel_field: Option<&str>,
+        fields: &[&str],
+        head: Head,
+    ) -> Result<MlpPolicy, PolicyError> {
         MlpPolicy::with_encoder(self.export(pixel_field), fields, head_net.export_layers(), head)
     }
 

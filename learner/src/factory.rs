@@ -23,10 +23,13 @@ pub const PRESETS: &[&str] = &["rl-unplugged"];
 /// critic 512-512-256 (BC has no critic).
 pub fn with_preset(algorithm: &str, preset: &str, config: &str) -> Result<String, AgentError> {
     let sizes: &[(&str, &[i64])] = match preset {
-        "rl-unplugged" => &[("policy_hidden", &[256, 256, 128]), ("critic_hidden", &[512, 512, 256])],
+        "rl-unplugged" => {
+            &[("policy_hidden", &[256, 256, 128]), ("critic_hidden", &[512, 512, 256])]
+        }
         other => return Err(AgentError::UnknownPreset(other.into())),
     };
-    let mut table: toml::Table = toml::from_str(config).map_err(|source| AgentError::Toml { algorithm: algorithm.into(), source })?;
+    let mut table: toml::Table = toml::from_str(config)
+        .map_err(|source| AgentError::Toml { algorithm: algorithm.into(), source })?;
     for (key, value) in sizes {
         if algorithm == "bc" && *key == "critic_hidden" {
             continue;
@@ -34,7 +37,8 @@ pub fn with_preset(algorithm: &str, preset: &str, config: &str) -> Result<String
         let value = toml::Value::Array(value.iter().map(|&v| toml::Value::Integer(v)).collect());
         table.entry(key.to_string()).or_insert(value);
     }
-    toml::to_string(&table).map_err(|source| AgentError::TomlWrite { algorithm: algorithm.into(), source })
+    toml::to_string(&table)
+        .map_err(|source| AgentError::TomlWrite { algorithm: algorithm.into(), source })
 }
 
 /// Why an agent cannot be built.
@@ -66,7 +70,10 @@ pub enum AgentError {
 }
 
 /// An agent's config from TOML (empty: its defaults).
-fn config<C: Default + serde::de::DeserializeOwned>(algorithm: &str, text: &str) -> Result<C, AgentError> {
+fn config<C: Default + serde::de::DeserializeOwned>(
+    algorithm: &str,
+    text: &str,
+) -> Result<C, AgentError> {
     if text.trim().is_empty() {
         return Ok(C::default());
     }
@@ -74,9 +81,18 @@ fn config<C: Default + serde::de::DeserializeOwned>(algorithm: &str, text: &str)
 }
 
 /// Builds an agent by name from its TOML config (empty: defaults).
-pub fn make(name: &str, text: &str, features: Features, device: &Device) -> Result<Box<dyn Agent>, AgentError> {
-    fn boxed<A: Agent + 'static>(name: &str, a: Result<A, ConfigError>) -> Result<Box<dyn Agent>, AgentError> {
-        a.map(|a| Box::new(a) as Box<dyn Agent>).map_err(|source| AgentError::Config { algorithm: name.into(), source })
+pub fn make(
+    name: &str,
+    text: &str,
+    features: Features,
+    device: &Device,
+) -> Result<Box<dyn Agent>, AgentError> {
+    fn boxed<A: Agent + 'static>(
+        name: &str,
+        a: Result<A, ConfigError>,
+    ) -> Result<Box<dyn Agent>, AgentError> {
+        a.map(|a| Box::new(a) as Box<dyn Agent>)
+            .map_err(|source| AgentError::Config { algorithm: name.into(), source })
     }
     match name {
         "sac" => boxed(name, Sac::new(config::<SacConfig>(name, text)?, features, device)),

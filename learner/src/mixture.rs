@@ -13,8 +13,8 @@
 //! clipped to [-1, 1]); evaluation acts with the mean of the most likely
 //! component ([`Mixture::mode_mean`]).
 
-use crate::error::ConfigError;
 use crate::encoder::Torso;
+use crate::error::ConfigError;
 use crate::nets::Mlp;
 use burn::tensor::activation::{log_softmax, softplus};
 use burn::tensor::{Device, Distribution, Tensor};
@@ -53,7 +53,9 @@ impl Mixture {
         let (bi, ki, ai) = (b as i32, k as i32, a as i32);
         let logits = out.clone().narrow(1, 0, k);
         let means = out.clone().narrow(1, k, k * a).tanh().reshape([bi, ki, ai]);
-        let scales = softplus(out.narrow(1, k + k * a, k * a), 1.0).add_scalar(MIN_SCALE).reshape([bi, ki, ai]);
+        let scales = softplus(out.narrow(1, k + k * a, k * a), 1.0)
+            .add_scalar(MIN_SCALE)
+            .reshape([bi, ki, ai]);
         Mixture { logits, means, scales }
     }
 
@@ -64,7 +66,10 @@ impl Mixture {
         let x = action.reshape([b as i32, 1, a as i32]);
         let z = (x - self.means.clone()) / self.scales.clone();
         let per_dim = z.powf_scalar(2.0).mul_scalar(-0.5) - self.scales.clone().log();
-        let comp = per_dim.sum_dim(2).reshape([b as i32, k as i32]).sub_scalar(0.5 * a as f32 * (2.0 * std::f32::consts::PI).ln());
+        let comp = per_dim
+            .sum_dim(2)
+            .reshape([b as i32, k as i32])
+            .sub_scalar(0.5 * a as f32 * (2.0 * std::f32::consts::PI).ln());
         logsumexp(comp + log_softmax(self.logits.clone(), 1))
     }
 
@@ -81,7 +86,10 @@ impl Mixture {
         let [b, k, a] = self.means.dims();
         let (bi, ki, ai) = (b as i32, k as i32, a as i32);
         let logits = self.logits.clone().without_autodiff();
-        let onehot = (logits.clone() - logits.max_dim(1)).greater_equal_elem(0.0).float().reshape([bi, ki, 1]);
+        let onehot = (logits.clone() - logits.max_dim(1))
+            .greater_equal_elem(0.0)
+            .float()
+            .reshape([bi, ki, 1]);
         (self.means.clone().without_autodiff() * onehot).sum_dim(1).reshape([bi, ai])
     }
 
@@ -92,10 +100,13 @@ impl Mixture {
         let [b, k, a] = self.means.dims();
         let (bi, ki, ai) = (b as i32, k as i32, a as i32);
         let logits = self.logits.clone().without_autodiff();
-        let u = Tensor::<2>::random([b, k], Distribution::Uniform(0.0, 1.0), device).clamp(1e-7, 1.0 - 1e-7);
+        let u = Tensor::<2>::random([b, k], Distribution::Uniform(0.0, 1.0), device)
+            .clamp(1e-7, 1.0 - 1e-7);
         let g = logits - u.log().neg().log();
-        let onehot = (g.clone() - g.max_dim(1)).greater_equal_elem(0.0).float().reshape([bi, ki, 1]);
-        let pick = |t: Tensor<3>| (t.without_autodiff() * onehot.clone()).sum_dim(1).reshape([bi, ai]);
+        let onehot =
+            (g.clone() - g.max_dim(1)).greater_equal_elem(0.0).float().reshape([bi, ki, 1]);
+        let pick =
+            |t: Tensor<3>| (t.without_autodiff() * onehot.clone()).sum_dim(1).reshape([bi, ai]);
         let (mean, scale) = (pick(self.means.clone()), pick(self.scales.clone()));
         let eps = Tensor::<2>::random([b, a], Distribution::Normal(0.0, 1.0), device);
         mean + scale * eps
@@ -104,15 +115,26 @@ impl Mixture {
 
 /// The actors' policy: the mixture MLP `net` (`k` components) with
 /// `Head::Mixture` over `fields`.
-pub fn export_mixture(torso: &Torso, net: &Mlp, k: usize, pixel_field: Option<&str>, fields: &[&str]) -> MlpPolicy {
-    torso.to_policy(net, pixel_field, fields, Head::Mixture { components: k }).expect("a valid policy")
+pub fn export_mixture(
+    torso: &Torso,
+    net: &Mlp,
+    k: usize,
+    pixel_field: Option<&str>,
+    fields: &[&str],
+) -> MlpPolicy {
+    torso
+        .to_policy(net, pixel_field, fields, Head::Mixture { components: k })
+        .expect("a valid policy")
 }
 
 /// Checks the policy family's settings.
 pub(crate) fn check_mixture(components: usize) -> Result<(), ConfigError> {
     if components < 1 {
-        return Err(ConfigError::TooSmall { name: "mixture_components", min: 1, value: components as u64 });
+        return Err(ConfigError::TooSmall {
+            name: "mixture_components",
+            min: 1,
+            value: components as u64,
+        });
     }
     Ok(())
 }
-

@@ -88,9 +88,15 @@ impl Mlp {
             .map(|(i, l)| {
                 // burn stores [in, out]; the format wants [out][in].
                 let w = l.weight.val().transpose();
-                let w: Vec<f32> = w.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights");
+                let w: Vec<f32> =
+                    w.into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 weights");
                 let b: Vec<f32> = match &l.bias {
-                    Some(b) => b.val().into_data().convert::<f32>().try_to_vec::<f32>().expect("f32 biases"),
+                    Some(b) => b
+                        .val()
+                        .into_data()
+                        .convert::<f32>()
+                        .try_to_vec::<f32>()
+                        .expect("f32 biases"),
                     None => vec![0.0; l.weight.val().dims()[1]],
                 };
                 (w, b, if i + 1 < n { act } else { Activation::Linear })
@@ -179,7 +185,11 @@ impl ModuleVisitor for ScaleGrads<'_> {
 /// norm `‖g‖ = sqrt(Σ over every parameter of module of Σ g²)` exceeds
 /// `max_norm`, every gradient is scaled by `max_norm / ‖g‖` (directions
 /// kept). Returns the gradients and the norm before clipping.
-pub fn clip_global_norm<M: Module>(mut grads: GradientsParams, module: &M, max_norm: f32) -> (GradientsParams, f32) {
+pub fn clip_global_norm<M: Module>(
+    mut grads: GradientsParams,
+    module: &M,
+    max_norm: f32,
+) -> (GradientsParams, f32) {
     let mut n = SquaredNorm { grads: &grads, sum: 0.0 };
     module.visit(&mut n);
     let norm = n.sum.sqrt();
@@ -190,7 +200,11 @@ pub fn clip_global_norm<M: Module>(mut grads: GradientsParams, module: &M, max_n
 }
 
 /// `grads` clipped to `max_norm` when it is set.
-pub(crate) fn clipped<M: Module>(grads: GradientsParams, module: &M, max_norm: Option<f32>) -> GradientsParams {
+pub(crate) fn clipped<M: Module>(
+    grads: GradientsParams,
+    module: &M,
+    max_norm: Option<f32>,
+) -> GradientsParams {
     match max_norm {
         Some(c) => clip_global_norm(grads, module, c).0,
         None => grads,
@@ -207,7 +221,13 @@ pub(crate) fn sizes(input: usize, hidden: &[usize], output: usize) -> Vec<usize>
 
 /// A target network after `updates` updates: a fresh copy every `period`
 /// updates, or Polyak-averaged with `tau`.
-pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period: u64, tau: Option<f32>) -> M {
+pub(crate) fn next_target<M: Module>(
+    target: M,
+    online: &M,
+    updates: u64,
+    period: u64,
+    tau: Option<f32>,
+) -> M {
     match tau {
         Some(tau) => soft_update(target, online, tau),
         None if updates % period == 0 => online.valid(),
@@ -218,7 +238,11 @@ pub(crate) fn next_target<M: Module>(target: M, online: &M, updates: u64, period
 /// A pre-tanh penalty, if set, must be finite and non-negative.
 pub(crate) fn check_pre_tanh_penalty(beta: Option<f32>) -> Result<(), ConfigError> {
     match beta {
-        Some(b) if !(b.is_finite() && b >= 0.0) => Err(ConfigError::OutOfRange { name: "pre_tanh_penalty", value: b.into(), range: "finite and at least 0" }),
+        Some(b) if !(b.is_finite() && b >= 0.0) => Err(ConfigError::OutOfRange {
+            name: "pre_tanh_penalty",
+            value: b.into(),
+            range: "finite and at least 0",
+        }),
         _ => Ok(()),
     }
 }
@@ -236,7 +260,8 @@ mod tests {
     #[test]
     fn elu_and_its_gradient_stay_finite_for_large_inputs() {
         let device = crate::cpu_device(1, 5);
-        let x = Tensor::<1>::from_floats([-100.0, -1.0, 0.0, 0.5, 100.0, 1000.0], &device).require_grad();
+        let x = Tensor::<1>::from_floats([-100.0, -1.0, 0.0, 0.5, 100.0, 1000.0], &device)
+            .require_grad();
         let y = elu(x.clone());
         let values = y.clone().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
         let want = [(-100f32).exp() - 1.0, (-1f32).exp() - 1.0, 0.0, 0.5, 100.0, 1000.0];
@@ -265,11 +290,27 @@ mod tests {
         // Large gradients: clipped to norm 1, each one scaled by the same factor.
         let big = GradientsParams::from_grads(loss(1000.0).backward(), &m);
         let before = norm_of(&big, &m);
-        let w0 = big.get::<2>(m.layers[0].weight.id).unwrap().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        let w0 = big
+            .get::<2>(m.layers[0].weight.id)
+            .unwrap()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap();
         let (clipped, reported) = clip_global_norm(big, &m, 1.0);
         assert!((reported - before).abs() <= 1e-3 * before && before > 1.0);
-        assert!((norm_of(&clipped, &m) - 1.0).abs() < 1e-4, "norm after clipping {}", norm_of(&clipped, &m));
-        let w1 = clipped.get::<2>(m.layers[0].weight.id).unwrap().into_data().convert::<f32>().try_to_vec::<f32>().unwrap();
+        assert!(
+            (norm_of(&clipped, &m) - 1.0).abs() < 1e-4,
+            "norm after clipping {}",
+            norm_of(&clipped, &m)
+        );
+        let w1 = clipped
+            .get::<2>(m.layers[0].weight.id)
+            .unwrap()
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec::<f32>()
+            .unwrap();
         for (a, b) in w0.iter().zip(&w1) {
             assert!((a / before - b).abs() < 1e-5, "{a} / {before} vs {b}");
         }

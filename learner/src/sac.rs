@@ -11,10 +11,13 @@
 //! gradient stopped (as in SAC-AE and DrQ), and the exported policy carries
 //! the encoder.
 
-use crate::checkpoint::{create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta, CheckpointError};
+use crate::checkpoint::{
+    create_dir, load_module, load_optim, read_meta, save_module, save_optim, write_meta,
+    CheckpointError,
+};
 use crate::data::{Features, TrainBatch};
-use crate::error::ConfigError;
 use crate::encoder::{EncoderConfig, Torso};
+use crate::error::ConfigError;
 use crate::nets::{activation_code, sizes, soft_update, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
@@ -88,11 +91,19 @@ const LOG_STD_MIN: f32 = -20.0;
 const LOG_STD_MAX: f32 = 2.0;
 
 /// A tanh-squashed Gaussian sample and its log-density (per item).
-pub fn sample_tanh_gaussian(out: Tensor<2>, act_dim: usize, device: &Device) -> (Tensor<2>, Tensor<1>) {
+pub fn sample_tanh_gaussian(
+    out: Tensor<2>,
+    act_dim: usize,
+    device: &Device,
+) -> (Tensor<2>, Tensor<1>) {
     let b = out.dims()[0];
     let mean = out.clone().narrow(1, 0, act_dim);
     let log_std = out.narrow(1, act_dim, act_dim).clamp(LOG_STD_MIN, LOG_STD_MAX);
-    let eps = Tensor::<2>::random([b, act_dim], Distribution::Normal(0.0, 1.0), &device.clone().without_autodiff());
+    let eps = Tensor::<2>::random(
+        [b, act_dim],
+        Distribution::Normal(0.0, 1.0),
+        &device.clone().without_autodiff(),
+    );
     let u = mean + log_std.clone().exp() * eps.clone();
     let a = u.clone().tanh();
     // log N(u; mean, std) − Σ log(1 − tanh(u)²), the latter as
@@ -100,7 +111,11 @@ pub fn sample_tanh_gaussian(out: Tensor<2>, act_dim: usize, device: &Device) -> 
     let gauss = (eps.powf_scalar(2.0).mul_scalar(-0.5) - log_std).sum_dim(1).squeeze_dim(1)
         - (act_dim as f32) * 0.5 * (2.0 * std::f32::consts::PI).ln();
     let softplus = burn::tensor::activation::softplus(u.clone().mul_scalar(-2.0), 1.0);
-    let correction = (u.neg() - softplus).add_scalar(std::f32::consts::LN_2).mul_scalar(2.0).sum_dim(1).squeeze_dim(1);
+    let correction = (u.neg() - softplus)
+        .add_scalar(std::f32::consts::LN_2)
+        .mul_scalar(2.0)
+        .sum_dim(1)
+        .squeeze_dim(1);
     (a, gauss - correction)
 }
 
@@ -144,7 +159,10 @@ impl Sac {
         let critics = Twin { torso, q1: critic(device), q2: critic(device) };
         let target = critics.valid();
         let temperature = Temperature {
-            log_alpha: Param::from_tensor(Tensor::<1>::from_floats([config.init_alpha.ln()], device)),
+            log_alpha: Param::from_tensor(Tensor::<1>::from_floats(
+                [config.init_alpha.ln()],
+                device,
+            )),
         };
         let target_entropy = config.target_entropy.unwrap_or(-(a as f32));
         Ok(Sac {
@@ -183,10 +201,12 @@ impl Sac {
             Some(_) => self.critics.valid().features(next_obs.clone(), next_pix.clone()),
             None => next_obs.clone(),
         };
-        let (a_next, logp_next) = sample_tanh_gaussian(self.policy.valid().forward(next_feats), a_dim, &plain);
+        let (a_next, logp_next) =
+            sample_tanh_gaussian(self.policy.valid().forward(next_feats), a_dim, &plain);
         let (t1, t2) = self.target.forward(self.target.features(next_obs, next_pix), a_next);
         let v_next = t1.min_pair(t2) - logp_next.mul_scalar(alpha);
-        let y = b.reward.clone().without_autodiff() + b.discount.clone().without_autodiff() * v_next;
+        let y =
+            b.reward.clone().without_autodiff() + b.discount.clone().without_autodiff() * v_next;
 
         let feats = self.critics.features(b.obs.clone(), b.pixels.clone());
         // The policy's input: the same features with the gradient stopped
@@ -199,7 +219,12 @@ impl Sac {
         // weight; its new priority the twins' mean |TD error|.
         let critic_loss = match &b.weight {
             Some(w) => {
-                self.last_priorities = Some(crate::agent::values((e1.clone().abs() + e2.clone().abs()).mul_scalar(0.5).detach().without_autodiff()));
+                self.last_priorities = Some(crate::agent::values(
+                    (e1.clone().abs() + e2.clone().abs())
+                        .mul_scalar(0.5)
+                        .detach()
+                        .without_autodiff(),
+                ));
                 (e1.powf_scalar(2.0) * w.clone()).mean() + (e2.powf_scalar(2.0) * w.clone()).mean()
             }
             None => e1.powf_scalar(2.0).mean() + e2.powf_scalar(2.0).mean(),
@@ -209,7 +234,8 @@ impl Sac {
         self.critics = self.opt_critics.step(self.config.critic_lr, self.critics.clone(), grads);
 
         // Policy, through the (frozen) critics.
-        let (a_new, logp) = sample_tanh_gaussian(self.policy.forward(policy_in.clone()), a_dim, &self.device);
+        let (a_new, logp) =
+            sample_tanh_gaussian(self.policy.forward(policy_in.clone()), a_dim, &self.device);
         let (p1, p2) = self.critics.valid().forward(policy_in, a_new);
         let actor_loss = (logp.clone().mul_scalar(alpha) - p1.min_pair(p2)).mean();
         let actor_loss_v = actor_loss.clone().into_scalar::<f32>();
@@ -222,11 +248,18 @@ impl Sac {
         let gap = logp_const.add_scalar(self.target_entropy).mean().autodiff();
         let alpha_loss = (self.temperature.log_alpha.val() * gap).neg().mean();
         let grads = GradientsParams::from_grads(alpha_loss.backward(), &self.temperature);
-        self.temperature = self.opt_alpha.step(self.config.alpha_lr, self.temperature.clone(), grads);
+        self.temperature =
+            self.opt_alpha.step(self.config.alpha_lr, self.temperature.clone(), grads);
 
         self.target = soft_update(self.target.clone(), &self.critics, self.config.tau);
         self.updates += 1;
-        SacMetrics { critic_loss: critic_loss_v, actor_loss: actor_loss_v, alpha, entropy, q: q_mean }
+        SacMetrics {
+            critic_loss: critic_loss_v,
+            actor_loss: actor_loss_v,
+            alpha,
+            entropy,
+            q: q_mean,
+        }
     }
 
     /// The policy in the actors' portable format: a tanh-Gaussian head over
@@ -234,7 +267,10 @@ impl Sac {
     /// evaluation, and scale to the action bounds as this side normalises).
     pub fn export_policy(&self) -> MlpPolicy {
         let pixel_field = self.features.pixel_field();
-        self.critics.torso.to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::TanhGaussian).expect("a valid policy")
+        self.critics
+            .torso
+            .to_policy(&self.policy, pixel_field, &self.features.state_names(), Head::TanhGaussian)
+            .expect("a valid policy")
     }
 }
 
@@ -274,5 +310,4 @@ impl crate::agent::Agent for Sac {
         self.updates = updates;
         Ok(())
     }
-
 }

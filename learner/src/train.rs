@@ -7,9 +7,9 @@
 use crate::agent::Agent;
 use crate::checkpoint::CheckpointError;
 use crate::data::DataError;
-use crate::factory::{self, AgentError};
 use crate::data::{Features, HostBatch, TrainBatch};
 use crate::device::{DeviceChoice, DeviceError};
+use crate::factory::{self, AgentError};
 use burn::tensor::Device;
 use raed_actors::pixels::PixelConfig;
 use raed_actors::policy::Policy;
@@ -233,46 +233,56 @@ impl Prefetcher {
         let (tx, rx) = crossbeam_channel::bounded::<Fetched>(1);
         let (prio_tx, prio_rx) = crossbeam_channel::unbounded::<(Vec<i32>, Vec<i64>, Vec<f32>)>();
         let root = root.to_path_buf();
-        let thread = std::thread::Builder::new().name("raed-prefetch".into()).spawn(move || {
-            let opened = Control::connect(&root).and_then(|c| BatchStream::open(&c, spec, Duration::from_secs(5)));
-            let mut stream = match opened {
-                Ok(s) => {
-                    let _ = info_tx.send(Ok(s.info().clone()));
-                    s
-                }
-                Err(e) => {
-                    let _ = info_tx.send(Err(e));
-                    return;
-                }
-            };
-            let Ok((features, device)) = features_rx.recv() else { return };
-            loop {
-                // Priority updates of earlier batches ride on the next request.
-                for (s, k, p) in prio_rx.try_iter() {
-                    if let Err(e) = stream.update_priorities(&s, &k, &p) {
-                        let _ = tx.send(Fetched::Failed(e.into()));
+        let thread = std::thread::Builder::new()
+            .name("raed-prefetch".into())
+            .spawn(move || {
+                let opened = Control::connect(&root)
+                    .and_then(|c| BatchStream::open(&c, spec, Duration::from_secs(5)));
+                let mut stream = match opened {
+                    Ok(s) => {
+                        let _ = info_tx.send(Ok(s.info().clone()));
+                        s
+                    }
+                    Err(e) => {
+                        let _ = info_tx.send(Err(e));
+                        return;
+                    }
+                };
+                let Ok((features, device)) = features_rx.recv() else { return };
+                loop {
+                    // Priority updates of earlier batches ride on the next request.
+                    for (s, k, p) in prio_rx.try_iter() {
+                        if let Err(e) = stream.update_priorities(&s, &k, &p) {
+                            let _ = tx.send(Fetched::Failed(e.into()));
+                            return;
+                        }
+                    }
+                    let fetched = match stream.next() {
+                        Ok(got) => match read(&got, &features, &device) {
+                            Ok(p) => Fetched::Batch(Box::new(p)),
+                            Err(e) => Fetched::Failed(e),
+                        },
+                        Err(IpcError::StreamClosed(why)) => Fetched::Closed(why),
+                        // Waiting for data or for the rate limiter.
+                        Err(IpcError::NoBatch { status, .. }) if status.is_transient() => continue,
+                        Err(IpcError::Timeout { .. }) => continue,
+                        Err(e) => Fetched::Failed(e.into()),
+                    };
+                    let last = !matches!(fetched, Fetched::Batch(_));
+                    if tx.send(fetched).is_err() || last {
                         return;
                     }
                 }
-                let fetched = match stream.next() {
-                    Ok(got) => match read(&got, &features, &device) {
-                        Ok(p) => Fetched::Batch(Box::new(p)),
-                        Err(e) => Fetched::Failed(e),
-                    },
-                    Err(IpcError::StreamClosed(why)) => Fetched::Closed(why),
-                    // Waiting for data or for the rate limiter.
-                    Err(IpcError::NoBatch { status, .. }) if status.is_transient() => continue,
-                    Err(IpcError::Timeout { .. }) => continue,
-                    Err(e) => Fetched::Failed(e.into()),
-                };
-                let last = !matches!(fetched, Fetched::Batch(_));
-                if tx.send(fetched).is_err() || last {
-                    return;
-                }
-            }
-        }).map_err(TrainError::Thread)?;
+            })
+            .map_err(TrainError::Thread)?;
         let info = info_rx.recv().map_err(|_| TrainError::PrefetchStopped)??;
-        Ok(Prefetcher { info, features: Some(features_tx), priorities: prio_tx, rx, _thread: thread })
+        Ok(Prefetcher {
+            info,
+            features: Some(features_tx),
+            priorities: prio_tx,
+            rx,
+            _thread: thread,
+        })
     }
 
     /// Starts receiving, reading batches for `features` onto `device`.
@@ -295,7 +305,11 @@ impl Prefetcher {
 }
 
 /// Reads a received batch out of shared memory.
-fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features, device: &Device) -> Result<Prefetched, TrainError> {
+fn read(
+    got: &raed_client::ipc::learner::ReceivedBatch,
+    features: &Features,
+    device: &Device,
+) -> Result<Prefetched, TrainError> {
     let batch = got.batch()?;
     let mut sources: Vec<(i32, u64)> = Vec::new();
     if got.offline > 0 {
@@ -313,13 +327,24 @@ fn read(got: &raed_client::ipc::learner::ReceivedBatch, features: &Features, dev
     } else {
         Some((batch.array::<i32>("source")?.0.to_vec(), batch.array::<i64>("key")?.0.to_vec()))
     };
-    Ok(Prefetched { batch: host.into_device(features, device), offline: got.offline, online: got.online, env_steps: got.env_steps, sources, keys })
+    Ok(Prefetched {
+        batch: host.into_device(features, device),
+        offline: got.offline,
+        online: got.online,
+        env_steps: got.env_steps,
+        sources,
+        keys,
+    })
 }
 
 /// Runs evaluation episodes of `policy` on a fresh environment made from
 /// `config` (its seed seeds the episodes): the deterministic policy,
 /// nothing published.
-pub fn evaluate(config: &EnvConfig, policy: &mut dyn Policy, episodes: u64) -> Result<Vec<f64>, raed_actors::env::EnvError> {
+pub fn evaluate(
+    config: &EnvConfig,
+    policy: &mut dyn Policy,
+    episodes: u64,
+) -> Result<Vec<f64>, raed_actors::env::EnvError> {
     let mut env = Env::new(config)?;
     let mut returns = Vec::new();
     let mut action = vec![0.0f32; env.action_spec().len()];
@@ -350,12 +375,19 @@ fn env_steps(control: &Control, experiment: &str) -> Option<u64> {
 /// The environment the learner evaluates on: the task, rendering `pixels`
 /// at the size the experiment's schema has (with the state fields when the
 /// schema has them), with the model edits of `opts`.
-fn eval_env(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Result<EnvConfig, raed_actors::env::EnvError> {
+fn eval_env(
+    opts: &TrainOptions,
+    schema: &raed_client::schema::Schema,
+) -> Result<EnvConfig, raed_actors::env::EnvError> {
     let (task, camera, seed) = (opts.task.as_str(), opts.camera.clone(), opts.seed);
     let mut config = EnvConfig::new(task, seed);
     config.model_edits = raed_actors::dynamics::parse_all(&opts.model_edits)?;
     config.action_repeat = opts.action_repeat;
-    if let Some(f) = schema.observations.iter().find(|f| f.name == PIXELS && f.dtype == DType::U8 && f.shape.len() == 3) {
+    if let Some(f) = schema
+        .observations
+        .iter()
+        .find(|f| f.name == PIXELS && f.dtype == DType::U8 && f.shape.len() == 3)
+    {
         config = config.pixels(PixelConfig { width: f.shape[1], height: f.shape[0], camera });
         config.state = schema.observations.iter().any(|f| f.dtype == DType::F32);
     }
@@ -379,7 +411,8 @@ pub fn check(opts: &TrainOptions, schema: &raed_client::schema::Schema) -> Resul
     let env_config = eval_env(opts, schema)?;
     let env = Env::new(&env_config)?;
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
-    let features = Features::new(schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    let features =
+        Features::new(schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
     factory::make(&opts.algorithm, &opts.agent_config, features, &crate::cpu_device(1, opts.seed))?;
     Ok(())
 }
@@ -389,7 +422,12 @@ pub const PRIORITIES_FILE: &str = "priorities.bin";
 
 /// A prioritized run's checkpoint holds its stream's priorities (the
 /// daemon writes them; `--init-from` restores them).
-fn save_priorities(opts: &TrainOptions, control: &Control, stream: u64, dir: &std::path::Path) -> Result<(), TrainError> {
+fn save_priorities(
+    opts: &TrainOptions,
+    control: &Control,
+    stream: u64,
+    dir: &std::path::Path,
+) -> Result<(), TrainError> {
     if opts.selectors.weighted() {
         let path = dir.join(PRIORITIES_FILE);
         let path = std::path::absolute(&path).map_err(io(&path))?;
@@ -441,18 +479,39 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
     let env_config = eval_env(opts, &schema)?;
     let env = Env::new(&env_config)?;
     let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
-    let features = Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
-    let eval_config = EnvConfig { seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)), ..env_config.clone() };
-    let frames = features.pixels.as_ref().map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder")).unwrap_or_default();
-    let _ = writeln!(out, "{} on {}: state {} values{frames}, {} actions", opts.algorithm, opts.experiment, features.state_dim(), features.action_dim);
+    let features =
+        Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    let eval_config = EnvConfig {
+        seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)),
+        ..env_config.clone()
+    };
+    let frames = features
+        .pixels
+        .as_ref()
+        .map(|(name, [k, h, w])| format!(" + {name} {k}x{h}x{w}x3 through the encoder"))
+        .unwrap_or_default();
+    let _ = writeln!(
+        out,
+        "{} on {}: state {} values{frames}, {} actions",
+        opts.algorithm,
+        opts.experiment,
+        features.state_dim(),
+        features.action_dim
+    );
     for c in env.model_changes() {
-        let _ = writeln!(out, "evaluating on changed dynamics: {} {} -> {}", c.what, c.before, c.after);
+        let _ =
+            writeln!(out, "evaluating on changed dynamics: {} {} -> {}", c.what, c.before, c.after);
     }
     if env.action_repeat() != 1 {
-        let _ = writeln!(out, "evaluating with action repeat {} (control steps per action)", env.action_repeat());
+        let _ = writeln!(
+            out,
+            "evaluating with action repeat {} (control steps per action)",
+            env.action_repeat()
+        );
     }
     stream.start(features.clone(), device.clone());
-    let mut agent: Box<dyn Agent> = factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
+    let mut agent: Box<dyn Agent> =
+        factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
     if let Some(dir) = &opts.init_from {
         agent.load(dir)?;
     }
@@ -462,7 +521,12 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             if let Some(d) = p.parent() {
                 std::fs::create_dir_all(d).map_err(io(d))?;
             }
-            Some((std::io::BufWriter::new(std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(io(p))?), p.as_path()))
+            Some((
+                std::io::BufWriter::new(
+                    std::fs::OpenOptions::new().create(true).append(true).open(p).map_err(io(p))?,
+                ),
+                p.as_path(),
+            ))
         }
         None => None,
     };
@@ -476,7 +540,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
     let mut steps_checked = Instant::now();
     let mut next_eval = opts.eval_every_steps;
     let mut version = 0u64;
-    let publish = |agent: &dyn Agent, version: u64| publisher.publish(version, &agent.export_policy().encode());
+    let publish = |agent: &dyn Agent, version: u64| {
+        publisher.publish(version, &agent.export_policy().encode())
+    };
     publish(agent.as_ref(), version)?;
     loop {
         publisher.refresh()?;
@@ -532,7 +598,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             version += 1;
             publish(agent.as_ref(), version)?;
         }
-        if let (Some(dir), true) = (&opts.checkpoint_dir, opts.checkpoint_every > 0 && u % opts.checkpoint_every == 0) {
+        if let (Some(dir), true) =
+            (&opts.checkpoint_dir, opts.checkpoint_every > 0 && u % opts.checkpoint_every == 0)
+        {
             agent.save(dir)?;
             save_priorities(opts, &control, stream.info.id, dir)?;
         }
@@ -540,7 +608,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         let at_budget = opts.max_env_steps.is_some_and(|n| steps >= n);
         let eval = if opts.eval_every_steps > 0 && steps >= next_eval && !at_budget {
             next_eval = (steps / opts.eval_every_steps + 1) * opts.eval_every_steps;
-            let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
+            let mut policy =
+                agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
             let r = evaluate(&eval_config, &mut policy, opts.eval_episodes)?;
             let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
             summary.last_eval_return = Some(mean);
@@ -549,7 +618,8 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             None
         };
         if eval.is_some() || u % 1000 == 0 {
-            let share = summary.offline_items as f64 / (summary.offline_items + summary.online_items).max(1) as f64;
+            let share = summary.offline_items as f64
+                / (summary.offline_items + summary.online_items).max(1) as f64;
             let line = serde_json::json!({
                 "update": u, "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
                 "offline_share": share, "stall_share": stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9), "losses": last_metrics,
@@ -562,15 +632,18 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         if opts.progress_secs > 0.0 && last_progress.elapsed().as_secs_f64() >= opts.progress_secs {
             last_progress = Instant::now();
             let ups = (u - start_updates) as f64 / start.elapsed().as_secs_f64();
-            let share = summary.offline_items as f64 / (summary.offline_items + summary.online_items).max(1) as f64;
-            let eval = summary.last_eval_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+            let share = summary.offline_items as f64
+                / (summary.offline_items + summary.online_items).max(1) as f64;
+            let eval =
+                summary.last_eval_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
             let stalled = stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9);
             let _ = writeln!(out, "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline share {share:.3} | stall {:.1}%", 100.0 * stalled);
         }
     }
     // A last evaluation of the final policy.
     if opts.eval_every_steps > 0 && opts.eval_episodes > 0 {
-        let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
+        let mut policy =
+            agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
         let r = evaluate(&eval_config, &mut policy, opts.eval_episodes)?;
         let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
         summary.last_eval_return = Some(mean);
@@ -601,7 +674,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
 /// writes NaN and ±∞ as null), by name.
 fn non_finite(metrics: &serde_json::Value) -> Option<String> {
     let map = metrics.as_object()?;
-    map.iter().find(|(_, v)| v.is_null() || v.as_f64().is_some_and(|x| !x.is_finite())).map(|(k, _)| k.clone())
+    map.iter()
+        .find(|(_, v)| v.is_null() || v.as_f64().is_some_and(|x| !x.is_finite()))
+        .map(|(k, _)| k.clone())
 }
 
 #[cfg(test)]
@@ -615,7 +690,10 @@ mod tests {
         assert!(check_selectors(&o).unwrap_err().to_string().contains("sac, d4pg"));
         o.algorithm = "d4pg".into();
         check_selectors(&o).unwrap();
-        o.selectors = Selectors { offline: raed_client::Selector::Fifo, online: raed_client::Selector::Uniform };
+        o.selectors = Selectors {
+            offline: raed_client::Selector::Fifo,
+            online: raed_client::Selector::Uniform,
+        };
         assert!(check_selectors(&o).is_err());
     }
 
@@ -624,9 +702,17 @@ mod tests {
         let ok = serde_json::json!({ "critic_loss": 1.5, "q": -3.0 });
         assert_eq!(non_finite(&ok), None);
         // serde_json turns NaN into null, as the agents' metrics become.
-        let nan = serde_json::to_value(crate::d4pg::D4pgMetrics { critic_loss: f32::NAN, ..Default::default() }).unwrap();
+        let nan = serde_json::to_value(crate::d4pg::D4pgMetrics {
+            critic_loss: f32::NAN,
+            ..Default::default()
+        })
+        .unwrap();
         assert_eq!(non_finite(&nan), Some("critic_loss".to_string()));
-        let inf = serde_json::to_value(crate::d4pg::D4pgMetrics { q: f32::INFINITY, ..Default::default() }).unwrap();
+        let inf = serde_json::to_value(crate::d4pg::D4pgMetrics {
+            q: f32::INFINITY,
+            ..Default::default()
+        })
+        .unwrap();
         assert_eq!(non_finite(&inf), Some("q".to_string()));
     }
 }

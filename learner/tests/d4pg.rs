@@ -2,9 +2,9 @@
 //! targets, the deterministic policy gradient climbs a fixed critic to its
 //! argmax, the exported policy is the learner's, checkpoints round-trip.
 
+use burn::module::Module;
 use raed_actors::env::{ActionSpec, Observation};
 use raed_actors::policy::Policy;
-use burn::module::Module;
 use raed_learner::agent::Agent;
 use raed_learner::d4pg::{D4pg, D4pgConfig};
 use raed_learner::data::HostBatch;
@@ -43,7 +43,10 @@ fn categorical_critic_regresses_to_n_step_targets() {
     let (last, _) = agent.critic_step(&b);
     // The cross-entropy's floor is the target's entropy (≤ ln 2 for a
     // reward split between two atoms).
-    assert!(last < 0.25 * first && last < std::f32::consts::LN_2 + 0.05, "critic loss {first} -> {last}");
+    assert!(
+        last < 0.25 * first && last < std::f32::consts::LN_2 + 0.05,
+        "critic loss {first} -> {last}"
+    );
     let q = vec(mean_q(agent.critic.logits(b.obs.clone(), b.action.clone()), &atoms));
     for (i, (q, r)) in q.iter().zip(&h.reward).enumerate() {
         assert!((q - r).abs() < 0.05, "item {i}: Q {q} vs reward {r}");
@@ -83,7 +86,8 @@ fn policy_gradient_climbs_a_fixed_critic() {
     // Q(s, a) = 1 − |a − a*|² for every state (terminal windows), on a
     // grid of actions over 8 states.
     let best = [0.4f32, -0.3];
-    let b = grid_batch(|a| 1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2)).to_device(&f, &device);
+    let b = grid_batch(|a| 1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2))
+        .to_device(&f, &device);
     for _ in 0..500 {
         agent.critic_step(&b);
     }
@@ -96,24 +100,44 @@ fn policy_gradient_climbs_a_fixed_critic() {
     for s in 0..8 {
         for i in 0..g * g {
             grid_obs.extend_from_slice(&states[s * 5..s * 5 + 5]);
-            grid_act.extend([-1.0 + 2.0 * (i / g) as f32 / (g - 1) as f32, -1.0 + 2.0 * (i % g) as f32 / (g - 1) as f32]);
+            grid_act.extend([
+                -1.0 + 2.0 * (i / g) as f32 / (g - 1) as f32,
+                -1.0 + 2.0 * (i % g) as f32 / (g - 1) as f32,
+            ]);
         }
     }
-    let t2 = |v: Vec<f32>, w: usize| burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(v.clone(), [v.len() / w, w]), &device);
-    let q = vec(mean_q(agent.critic.valid().logits(t2(grid_obs, 5), t2(grid_act.clone(), 2)), &agent.config.atoms));
+    let t2 = |v: Vec<f32>, w: usize| {
+        burn::tensor::Tensor::<2>::from_data(
+            burn::tensor::TensorData::new(v.clone(), [v.len() / w, w]),
+            &device,
+        )
+    };
+    let q = vec(mean_q(
+        agent.critic.valid().logits(t2(grid_obs, 5), t2(grid_act.clone(), 2)),
+        &agent.config.atoms,
+    ));
     let argmax: Vec<[f32; 2]> = (0..8)
         .map(|s| {
-            let k = (0..g * g).max_by(|&x, &y| q[s * g * g + x].total_cmp(&q[s * g * g + y])).unwrap();
+            let k =
+                (0..g * g).max_by(|&x, &y| q[s * g * g + x].total_cmp(&q[s * g * g + y])).unwrap();
             [grid_act[2 * (s * g * g + k)], grid_act[2 * (s * g * g + k) + 1]]
         })
         .collect();
     for a in &argmax {
-        assert!((a[0] - best[0]).abs() < 0.2 && (a[1] - best[1]).abs() < 0.2, "the critic's argmax {a:?} is not near a* {best:?}");
+        assert!(
+            (a[0] - best[0]).abs() < 0.2 && (a[1] - best[1]).abs() < 0.2,
+            "the critic's argmax {a:?} is not near a* {best:?}"
+        );
     }
     let states = t2(states, 5);
     let distance = |agent: &D4pg| {
-        let a: Vec<f32> = agent.act(states.clone()).into_data().convert::<f32>().try_to_vec().unwrap();
-        let d: f32 = a.chunks(2).zip(&argmax).map(|(a, m)| ((a[0] - m[0]).powi(2) + (a[1] - m[1]).powi(2)).sqrt()).sum();
+        let a: Vec<f32> =
+            agent.act(states.clone()).into_data().convert::<f32>().try_to_vec().unwrap();
+        let d: f32 = a
+            .chunks(2)
+            .zip(&argmax)
+            .map(|(a, m)| ((a[0] - m[0]).powi(2) + (a[1] - m[1]).powi(2)).sqrt())
+            .sum();
         d / 8.0
     };
     let before = distance(&agent);
@@ -125,8 +149,16 @@ fn policy_gradient_climbs_a_fixed_critic() {
     eprintln!("distance to the critic's argmax {argmax:?}: {before} -> {after}");
     // Within the grid's resolution (0.05) and the critic's flatness near
     // its peak.
-    assert!(after < 0.1 && after < 0.25 * before, "distance to the critic's argmax: {before} -> {after}");
-    assert!(losses.last().unwrap() < losses.first().unwrap(), "policy loss {} -> {}", losses[0], losses.last().unwrap());
+    assert!(
+        after < 0.1 && after < 0.25 * before,
+        "distance to the critic's argmax: {before} -> {after}"
+    );
+    assert!(
+        losses.last().unwrap() < losses.first().unwrap(),
+        "policy loss {} -> {}",
+        losses[0],
+        losses.last().unwrap()
+    );
 }
 
 /// A critic that rises towards the action bounds, `Q(s, a) = (a₀ + a₁)/2`
@@ -137,18 +169,24 @@ fn pushed_to_the_bounds(penalty: Option<f32>, steps: usize) -> (f32, f32) {
     let (_rng, device) = seeded(4);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -1.5, v_max: 1.5, count: 51 };
-    let mut agent = D4pg::new(D4pgConfig { pre_tanh_penalty: penalty, ..small(atoms) }, f.clone(), &device).unwrap();
+    let mut agent =
+        D4pg::new(D4pgConfig { pre_tanh_penalty: penalty, ..small(atoms) }, f.clone(), &device)
+            .unwrap();
     let b = grid_batch(|a| 0.5 * (a[0] + a[1])).to_device(&f, &device);
     for _ in 0..300 {
         agent.critic_step(&b);
     }
     let states: Vec<f32> = (0..8).flat_map(grid_state).collect();
-    let states = burn::tensor::Tensor::<2>::from_data(burn::tensor::TensorData::new(states, [8, 5]), &device);
+    let states = burn::tensor::Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(states, [8, 5]),
+        &device,
+    );
     let mut saturation = 0.0;
     for _ in 0..steps {
         saturation = agent.policy_step(&states).1;
     }
-    let x: Vec<f32> = agent.policy.forward(states).into_data().convert::<f32>().try_to_vec().unwrap();
+    let x: Vec<f32> =
+        agent.policy.forward(states).into_data().convert::<f32>().try_to_vec().unwrap();
     (x.iter().map(|x| x.abs()).sum::<f32>() / x.len() as f32, saturation)
 }
 
@@ -162,9 +200,15 @@ fn the_pre_tanh_penalty_keeps_the_policy_out_of_saturation() {
     let (free, free_saturation) = pushed_to_the_bounds(None, 3000);
     let (held, held_saturation) = pushed_to_the_bounds(Some(0.01), 3000);
     eprintln!("mean |x|: {free} without the penalty ({free_saturation} saturated), {held} with it ({held_saturation})");
-    assert!(free > 5.0 && free_saturation > 0.9, "without the penalty: mean |x| {free}, saturated {free_saturation}");
+    assert!(
+        free > 5.0 && free_saturation > 0.9,
+        "without the penalty: mean |x| {free}, saturated {free_saturation}"
+    );
     assert!(held < 3.5 && held > 1.0, "with the penalty: mean |x| {held}");
-    assert!(held_saturation < free_saturation, "saturated fraction {held_saturation} vs {free_saturation}");
+    assert!(
+        held_saturation < free_saturation,
+        "saturated fraction {held_saturation} vs {free_saturation}"
+    );
 }
 
 #[test]
@@ -178,7 +222,10 @@ fn exported_policy_acts_like_the_learner() {
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
     let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
-    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode()).unwrap().bind(&obs, &spec, 0).unwrap();
+    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode())
+        .unwrap()
+        .bind(&obs, &spec, 0)
+        .unwrap();
     let mut a = [0.0f32; 2];
     actor.act(&obs, true, &mut a);
     let x = burn::tensor::Tensor::<2>::from_floats([[0.3, -0.2, 0.9, 1.5, -0.7]], &device);
@@ -195,7 +242,10 @@ fn checkpoints_round_trip() {
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     // A short target period, so the saved targets differ from the online
     // networks and from a fresh agent's.
-    let cfg = D4pgConfig { target_update_period: 3, ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }) };
+    let cfg = D4pgConfig {
+        target_update_period: 3,
+        ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 })
+    };
     let mut agent = D4pg::new(cfg.clone(), f.clone(), &device).unwrap();
     let mut h = terminal_batch();
     h.discount = vec![0.9; 8];
@@ -214,7 +264,13 @@ fn checkpoints_round_trip() {
     // Training continues identically (targets, optimiser state).
     for _ in 0..3 {
         let (m1, m2) = (agent.update(&b), other.update(&b));
-        assert_eq!(m1.critic_loss.to_bits(), m2.critic_loss.to_bits(), "{} vs {}", m1.critic_loss, m2.critic_loss);
+        assert_eq!(
+            m1.critic_loss.to_bits(),
+            m2.critic_loss.to_bits(),
+            "{} vs {}",
+            m1.critic_loss,
+            m2.critic_loss
+        );
         assert_eq!(m1.policy_loss.to_bits(), m2.policy_loss.to_bits());
     }
     assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
@@ -231,7 +287,8 @@ fn checkpoints_round_trip() {
 fn prioritized_batches_weight_the_loss_and_give_the_items_losses_as_priorities() {
     let (_rng, device) = seeded(3);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
-    let mut agent = D4pg::new(small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }), f.clone(), &device).unwrap();
+    let mut agent =
+        D4pg::new(small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }), f.clone(), &device).unwrap();
     let mut h = terminal_batch();
     assert!(Agent::take_priorities(&mut agent).is_none());
     agent.critic_step(&h.to_device(&f, &device));
@@ -242,5 +299,8 @@ fn prioritized_batches_weight_the_loss_and_give_the_items_losses_as_priorities()
     assert_eq!(p.len(), 8);
     assert!(p.iter().all(|x| x.is_finite() && *x >= 0.0), "{p:?}");
     let weighted: f32 = p.iter().zip(&h.weight).map(|(p, w)| p * w).sum::<f32>() / 8.0;
-    assert!((loss - weighted).abs() < 1e-4 * (1.0 + loss.abs()), "loss {loss} vs the weighted mean of the priorities {weighted}");
+    assert!(
+        (loss - weighted).abs() < 1e-4 * (1.0 + loss.abs()),
+        "loss {loss} vs the weighted mean of the priorities {weighted}"
+    );
 }

@@ -34,7 +34,9 @@ fn choice() -> DeviceChoice {
 fn open() -> Option<burn::tensor::Device> {
     match device::open(choice(), 1, 7) {
         Ok(d) => Some(d),
-        Err(e) if std::env::var("RAED_TEST_DEVICE_REQUIRED").as_deref() == Ok("1") => panic!("the test device does not open: {e}"),
+        Err(e) if std::env::var("RAED_TEST_DEVICE_REQUIRED").as_deref() == Ok("1") => {
+            panic!("the test device does not open: {e}")
+        }
         Err(e) => {
             eprintln!("SKIPPED: {e}");
             None
@@ -45,7 +47,8 @@ fn open() -> Option<burn::tensor::Device> {
 const SMALL: &str = "policy_hidden = [32, 32]\ncritic_hidden = [32, 32]\n";
 
 fn config(algo: &str) -> String {
-    let mut c = if algo == "bc" { "policy_hidden = [32, 32]\n".to_string() } else { SMALL.to_string() };
+    let mut c =
+        if algo == "bc" { "policy_hidden = [32, 32]\n".to_string() } else { SMALL.to_string() };
     if matches!(algo, "d4pg" | "dmpo" | "crr") {
         c.push_str("[atoms]\nv_min = -5.0\nv_max = 5.0\ncount = 11\n");
     }
@@ -58,12 +61,17 @@ fn every_agent_updates_on_the_device() {
     let Some(dev) = open() else { return };
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     for algo in factory::ALGORITHMS {
-        let mut agent = factory::make(algo, &config(algo), f.clone(), &dev).unwrap_or_else(|e| panic!("{algo}: {e}"));
+        let mut agent = factory::make(algo, &config(algo), f.clone(), &dev)
+            .unwrap_or_else(|e| panic!("{algo}: {e}"));
         let b = terminal_batch().to_device(&f, &dev);
         for _ in 0..3 {
             let m = agent.update(&b);
             for (k, v) in m.as_object().unwrap() {
-                assert!(v.as_f64().is_some_and(f64::is_finite), "{algo} on {}: metric {k} = {v}", choice());
+                assert!(
+                    v.as_f64().is_some_and(f64::is_finite),
+                    "{algo} on {}: metric {k} = {v}",
+                    choice()
+                );
             }
         }
         assert_eq!(agent.updates(), 3, "{algo}");
@@ -82,7 +90,10 @@ fn actor_action(agent: &dyn Agent) -> Vec<f32> {
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
     let spec = raed_actors::env::ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
-    let mut p = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode()).unwrap().bind(&obs, &spec, 0).unwrap();
+    let mut p = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode())
+        .unwrap()
+        .bind(&obs, &spec, 0)
+        .unwrap();
     let mut a = vec![0.0f32; 2];
     p.act(&obs, false, &mut a);
     a
@@ -105,8 +116,14 @@ fn checkpoints_move_between_the_cpu_and_the_device_and_the_export_acts_alike() {
         let dir = tempfile::tempdir().unwrap();
         on_cpu.save(dir.path()).unwrap();
         let mut on_dev = factory::make(algo, &config(algo), f.clone(), &dev).unwrap();
-        on_dev.load(dir.path()).unwrap_or_else(|e| panic!("{algo}: a CPU checkpoint on {}: {e}", choice()));
-        assert_eq!(on_dev.export_policy().encode(), on_cpu.export_policy().encode(), "{algo}: weights differ after the move");
+        on_dev
+            .load(dir.path())
+            .unwrap_or_else(|e| panic!("{algo}: a CPU checkpoint on {}: {e}", choice()));
+        assert_eq!(
+            on_dev.export_policy().encode(),
+            on_cpu.export_policy().encode(),
+            "{algo}: weights differ after the move"
+        );
         assert_eq!(on_dev.updates(), 5);
         // Train on the device, then back to the CPU.
         let bd = terminal_batch().to_device(&f, &dev);
@@ -115,11 +132,20 @@ fn checkpoints_move_between_the_cpu_and_the_device_and_the_export_acts_alike() {
         on_dev.save(back.path()).unwrap();
         let mut again = factory::make(algo, &config(algo), f.clone(), &cpu).unwrap();
         again.load(back.path()).unwrap();
-        assert_eq!(again.export_policy().encode(), on_dev.export_policy().encode(), "{algo}: a device checkpoint on the CPU");
+        assert_eq!(
+            again.export_policy().encode(),
+            on_dev.export_policy().encode(),
+            "{algo}: a device checkpoint on the CPU"
+        );
         // The actors' computation of the exported policy and the device's.
         let (l, a) = (learner_action(on_dev.as_ref(), &dev), actor_action(on_dev.as_ref()));
         for i in 0..2 {
-            assert!((l[i] - a[i]).abs() < 1e-5, "{algo}: action {i}: device {} actor {}", l[i], a[i]);
+            assert!(
+                (l[i] - a[i]).abs() < 1e-5,
+                "{algo}: action {i}: device {} actor {}",
+                l[i],
+                a[i]
+            );
         }
     }
 }

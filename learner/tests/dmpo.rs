@@ -51,11 +51,23 @@ fn dual_derivative(q: &[Vec<f64>], eta: f64, epsilon: f64) -> f64 {
 fn temperature_dual_reaches_the_known_minimiser() {
     let (_rng, device) = seeded(11);
     let (m, b, epsilon) = (20usize, 6usize, 0.1f32);
-    let q: Vec<Vec<f64>> = (0..m).map(|i| (0..b).map(|j| (1.3 * i as f64 + 0.7 * j as f64).sin() * (1.0 + 0.3 * j as f64) + 0.1 * j as f64).collect()).collect();
+    let q: Vec<Vec<f64>> = (0..m)
+        .map(|i| {
+            (0..b)
+                .map(|j| {
+                    (1.3 * i as f64 + 0.7 * j as f64).sin() * (1.0 + 0.3 * j as f64)
+                        + 0.1 * j as f64
+                })
+                .collect()
+        })
+        .collect();
     // η* by bisection on g' (g is convex in η: g' increases from
     // ε − KL(argmax ‖ uniform) < 0 to ε > 0).
     let (mut lo, mut hi) = (1e-3f64, 1e3f64);
-    assert!(dual_derivative(&q, lo, epsilon as f64) < 0.0 && dual_derivative(&q, hi, epsilon as f64) > 0.0);
+    assert!(
+        dual_derivative(&q, lo, epsilon as f64) < 0.0
+            && dual_derivative(&q, hi, epsilon as f64) > 0.0
+    );
     for _ in 0..200 {
         let mid = (lo * hi).sqrt();
         if dual_derivative(&q, mid, epsilon as f64) < 0.0 {
@@ -73,7 +85,13 @@ fn temperature_dual_reaches_the_known_minimiser() {
     let mut duals = Duals::new(1.0, 1.0, 1.0, 2, &device);
     let mut opt = AdamConfig::new().init();
     for step in 0..1500 {
-        let lr = if step < 800 { 2e-2 } else if step < 1200 { 2e-3 } else { 2e-4 };
+        let lr = if step < 800 {
+            2e-2
+        } else if step < 1200 {
+            2e-3
+        } else {
+            2e-4
+        };
         let loss = temperature_dual(qt.clone(), duals.temperature(), epsilon);
         let grads = GradientsParams::from_grads(loss.backward(), &duals);
         duals = opt.step(lr, duals, grads);
@@ -104,8 +122,18 @@ fn categorical_critic_regresses_to_n_step_targets() {
         agent.update(&b);
     }
     let last = agent.update(&b);
-    assert!(last.critic_loss < 0.25 * first && last.critic_loss < std::f32::consts::LN_2 + 0.05, "critic loss {first} -> {}", last.critic_loss);
-    assert!(last.temperature.is_finite() && last.policy_loss.is_finite() && last.kl_mean >= 0.0 && last.kl_stddev >= 0.0, "{last:?}");
+    assert!(
+        last.critic_loss < 0.25 * first && last.critic_loss < std::f32::consts::LN_2 + 0.05,
+        "critic loss {first} -> {}",
+        last.critic_loss
+    );
+    assert!(
+        last.temperature.is_finite()
+            && last.policy_loss.is_finite()
+            && last.kl_mean >= 0.0
+            && last.kl_stddev >= 0.0,
+        "{last:?}"
+    );
     let q = vec1(mean_q(agent.critic.logits(b.obs.clone(), b.action.clone()), &atoms));
     for (i, (q, r)) in q.iter().zip(&h.reward).enumerate() {
         assert!((q - r).abs() < 0.05, "item {i}: Q {q} vs reward {r}");
@@ -124,7 +152,10 @@ fn grid_batch(states: &[[f32; 5]], q: impl Fn([f32; 2]) -> f32) -> HostBatch {
     let mut h = HostBatch::default();
     for st in states {
         for k in 0..n * n {
-            let a = [-1.0 + 2.0 * (k / n) as f32 / (n - 1) as f32, -1.0 + 2.0 * (k % n) as f32 / (n - 1) as f32];
+            let a = [
+                -1.0 + 2.0 * (k / n) as f32 / (n - 1) as f32,
+                -1.0 + 2.0 * (k % n) as f32 / (n - 1) as f32,
+            ];
             h.obs.extend(st);
             h.next_obs.extend(st);
             h.action.extend(a);
@@ -142,7 +173,13 @@ fn saturation_at_the_bounds(pre_tanh_penalty: Option<f32>, updates: usize) -> f3
     let (_rng, device) = seeded(15);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let atoms = Atoms { v_min: -1.5, v_max: 1.5, count: 51 };
-    let cfg = DmpoConfig { init_log_temperature: 0.0, epsilon_mean: 0.05, target_update_period: 10, pre_tanh_penalty, ..small(atoms) };
+    let cfg = DmpoConfig {
+        init_log_temperature: 0.0,
+        epsilon_mean: 0.05,
+        target_update_period: 10,
+        pre_tanh_penalty,
+        ..small(atoms)
+    };
     let mut agent = Dmpo::new(cfg, f.clone(), &device).unwrap();
     let b = grid_batch(&two_states(), |a| 0.5 * (a[0] + a[1])).to_device(&f, &device);
     let mut last = 0.0;
@@ -162,8 +199,15 @@ fn the_pre_tanh_penalty_keeps_the_means_out_of_saturation() {
     eprintln!("saturated means: {free} without the penalty, {held} with it");
     assert!(free > 0.9, "without the penalty: {free} saturated");
     assert!(held < 0.1, "with the penalty: {held} saturated");
-    let refused = Dmpo::new(DmpoConfig { pre_tanh_penalty: Some(-1.0), ..DmpoConfig::default() }, features(&[-1.0, -1.0], &[1.0, 1.0]), &seeded(16).1);
-    assert!(matches!(refused, Err(raed_learner::error::ConfigError::OutOfRange { name: "pre_tanh_penalty", .. })));
+    let refused = Dmpo::new(
+        DmpoConfig { pre_tanh_penalty: Some(-1.0), ..DmpoConfig::default() },
+        features(&[-1.0, -1.0], &[1.0, 1.0]),
+        &seeded(16).1,
+    );
+    assert!(matches!(
+        refused,
+        Err(raed_learner::error::ConfigError::OutOfRange { name: "pre_tanh_penalty", .. })
+    ));
 }
 
 #[test]
@@ -174,16 +218,25 @@ fn policy_mean_moves_to_the_optimum_of_a_learned_critic() {
     // A temperature near this Q's scale (Acme's initial η = 10 suits
     // returns of tens), a looser mean constraint and a short target
     // period, so that a few hundred updates can move the mean far.
-    let cfg = DmpoConfig { init_log_temperature: 0.0, epsilon_mean: 0.01, target_update_period: 10, ..small(atoms) };
+    let cfg = DmpoConfig {
+        init_log_temperature: 0.0,
+        epsilon_mean: 0.01,
+        target_update_period: 10,
+        ..small(atoms)
+    };
     let mut agent = Dmpo::new(cfg, f.clone(), &device).unwrap();
     // Q(s, a) = 1 − |a − a*|² everywhere (terminal windows) on a grid of
     // actions; the policy improves at the batch's next states.
     let best = [0.4f32, -0.3];
     let states = two_states();
-    let b = grid_batch(&states, |a| 1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2)).to_device(&f, &device);
+    let b = grid_batch(&states, |a| 1.0 - (a[0] - best[0]).powi(2) - (a[1] - best[1]).powi(2))
+        .to_device(&f, &device);
     let means = |agent: &Dmpo| -> Vec<f32> {
         let obs: Vec<f32> = states.iter().flatten().copied().collect();
-        let (mean, _) = agent.distribution(Tensor::<2>::from_data(burn::tensor::TensorData::new(obs, [2, 5]), &device));
+        let (mean, _) = agent.distribution(Tensor::<2>::from_data(
+            burn::tensor::TensorData::new(obs, [2, 5]),
+            &device,
+        ));
         mean.into_data().convert::<f32>().try_to_vec().unwrap()
     };
     let start = means(&agent);
@@ -196,10 +249,18 @@ fn policy_mean_moves_to_the_optimum_of_a_learned_critic() {
     // The critic fits 1 − |a − a*|² from a grid of actions; the mean of
     // π maximises the critic's Gaussian-smoothed Q, whose optimum is a*
     // for a quadratic, so the mean should be near a*.
-    let distance = |m: &[f32]| m.chunks(2).map(|a| ((a[0] - best[0]).powi(2) + (a[1] - best[1]).powi(2)).sqrt()).sum::<f32>() / 2.0;
+    let distance = |m: &[f32]| {
+        m.chunks(2)
+            .map(|a| ((a[0] - best[0]).powi(2) + (a[1] - best[1]).powi(2)).sqrt())
+            .sum::<f32>()
+            / 2.0
+    };
     let (before, after) = (distance(&start), distance(&end));
     eprintln!("distance of the mean to a*: {before} -> {after} ({end:?})");
-    assert!(after < 0.05 && after < 0.2 * before, "distance of the mean to a*: {before} -> {after}");
+    assert!(
+        after < 0.05 && after < 0.2 * before,
+        "distance of the mean to a*: {before} -> {after}"
+    );
     // Between target copies the online policy moves away from the target:
     // the decoupled mean KL is measured.
     assert!(kl_seen, "the mean KL was never positive");
@@ -214,7 +275,10 @@ fn exported_policy_acts_like_the_learner() {
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
     let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
-    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode()).unwrap().bind(&obs, &spec, 0).unwrap();
+    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode())
+        .unwrap()
+        .bind(&obs, &spec, 0)
+        .unwrap();
     let x = Tensor::<2>::from_floats([[0.3, -0.2, 0.9, 1.5, -0.7]], &device);
     let (mean, _) = agent.distribution(x);
     let u: Vec<f32> = mean.into_data().convert::<f32>().try_to_vec().unwrap();
@@ -232,7 +296,10 @@ fn exported_policy_acts_like_the_learner() {
 fn checkpoints_round_trip() {
     let (_rng, device) = seeded(15);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
-    let cfg = DmpoConfig { target_update_period: 3, ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 }) };
+    let cfg = DmpoConfig {
+        target_update_period: 3,
+        ..small(Atoms { v_min: -1.0, v_max: 2.0, count: 51 })
+    };
     let mut agent = Dmpo::new(cfg.clone(), f.clone(), &device).unwrap();
     let mut h = terminal_batch();
     h.discount = vec![0.9; 8];
@@ -254,17 +321,44 @@ fn checkpoints_round_trip() {
         let m1 = agent.update(&b);
         device.seed(100 + k);
         let m2 = other.update(&b);
-        assert_eq!(m1.critic_loss.to_bits(), m2.critic_loss.to_bits(), "{} vs {}", m1.critic_loss, m2.critic_loss);
-        assert_eq!(m1.policy_loss.to_bits(), m2.policy_loss.to_bits(), "{} vs {}", m1.policy_loss, m2.policy_loss);
+        assert_eq!(
+            m1.critic_loss.to_bits(),
+            m2.critic_loss.to_bits(),
+            "{} vs {}",
+            m1.critic_loss,
+            m2.critic_loss
+        );
+        assert_eq!(
+            m1.policy_loss.to_bits(),
+            m2.policy_loss.to_bits(),
+            "{} vs {}",
+            m1.policy_loss,
+            m2.policy_loss
+        );
         assert_eq!(m1.temperature.to_bits(), m2.temperature.to_bits());
     }
     assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
     // A D4PG checkpoint is refused; `make` builds DMPO from TOML.
-    let d4pg = raed_learner::d4pg::D4pg::new(raed_learner::d4pg::D4pgConfig { policy_hidden: vec![8], critic_hidden: vec![8], ..Default::default() }, f.clone(), &device).unwrap();
+    let d4pg = raed_learner::d4pg::D4pg::new(
+        raed_learner::d4pg::D4pgConfig {
+            policy_hidden: vec![8],
+            critic_hidden: vec![8],
+            ..Default::default()
+        },
+        f.clone(),
+        &device,
+    )
+    .unwrap();
     let dir2 = tempfile::tempdir().unwrap();
     Agent::save(&d4pg, dir2.path()).unwrap();
     assert!(Agent::load(&mut other, dir2.path()).is_err());
-    let made = raed_learner::factory::make("dmpo", "num_samples = 4\nepsilon_mean = 0.01\n", f.clone(), &device).unwrap();
+    let made = raed_learner::factory::make(
+        "dmpo",
+        "num_samples = 4\nepsilon_mean = 0.01\n",
+        f.clone(),
+        &device,
+    )
+    .unwrap();
     assert_eq!(made.updates(), 0);
     assert!(raed_learner::factory::make("dmpo", "epsilon = -1.0", f, &device).is_err());
 }

@@ -29,7 +29,11 @@ fn pixel_features(h: usize, w: usize, pixels_only: bool) -> Features {
 
 /// A frame `u8[H,W,3]` and its learner-side tensor `[1, 3, H, W] / 255`.
 fn frame(h: usize, w: usize, seed: u32) -> Vec<u8> {
-    (0..h * w * 3).map(|k| ((k as u32).wrapping_mul(2654435761).wrapping_add(seed.wrapping_mul(40503)) >> 13) as u8).collect()
+    (0..h * w * 3)
+        .map(|k| {
+            ((k as u32).wrapping_mul(2654435761).wrapping_add(seed.wrapping_mul(40503)) >> 13) as u8
+        })
+        .collect()
 }
 
 fn chw(frame: &[u8], h: usize, w: usize) -> Vec<f32> {
@@ -52,7 +56,10 @@ fn impala_encoder_shapes() {
     let e = Impala::new(&EncoderConfig::default(), [3, 64, 64], &device);
     assert_eq!(e.stages.len(), 3);
     assert_eq!(e.stages.iter().map(|s| s.blocks.len()).collect::<Vec<_>>(), [2, 2, 2]);
-    assert_eq!(e.stages.iter().map(|s| s.conv.weight.val().dims()[0]).collect::<Vec<_>>(), [16, 32, 32]);
+    assert_eq!(
+        e.stages.iter().map(|s| s.conv.weight.val().dims()[0]).collect::<Vec<_>>(),
+        [16, 32, 32]
+    );
     // 64 → 32 → 16 → 8: 32·8·8 values into the linear layer.
     assert_eq!(e.linear.weight.val().dims(), [2048, 256]);
     let x = Tensor::<4>::zeros([2, 3, 64, 64], &device);
@@ -68,7 +75,12 @@ fn exported_pixel_policy_acts_like_the_learner() {
     let (h, w) = (21, 30);
     for pixels_only in [false, true] {
         let f = pixel_features(h, w, pixels_only);
-        let cfg = SacConfig { policy_hidden: vec![32], critic_hidden: vec![32], encoder: small_encoder(), ..SacConfig::default() };
+        let cfg = SacConfig {
+            policy_hidden: vec![32],
+            critic_hidden: vec![32],
+            encoder: small_encoder(),
+            ..SacConfig::default()
+        };
         let sac = Sac::new(cfg, f.clone(), &device).unwrap();
         let blob = sac.export_policy().encode();
         let spec = ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
@@ -84,14 +96,22 @@ fn exported_pixel_policy_acts_like_the_learner() {
             actor.act(&obs, false, &mut a);
             // The learner: torso (encoder features, then the state), the
             // policy network, tanh of the mean head.
-            let px = Tensor::<4>::from_data(TensorData::new(chw(&img, h, w), [1, 3, h, w]), &device);
-            let state: Vec<f32> = if pixels_only { vec![] } else { vec![0.4 * k as f32 - 0.3, 1.2] };
+            let px =
+                Tensor::<4>::from_data(TensorData::new(chw(&img, h, w), [1, 3, h, w]), &device);
+            let state: Vec<f32> =
+                if pixels_only { vec![] } else { vec![0.4 * k as f32 - 0.3, 1.2] };
             let n = state.len();
             let st = Tensor::<2>::from_data(TensorData::new(state, [1, n]), &device);
             let feats = sac.critics.features(st, Some(px));
-            let out: Vec<f32> = sac.policy.forward(feats).into_data().convert::<f32>().try_to_vec().unwrap();
+            let out: Vec<f32> =
+                sac.policy.forward(feats).into_data().convert::<f32>().try_to_vec().unwrap();
             for i in 0..2 {
-                assert!((a[i] - out[i].tanh()).abs() < 1e-4, "frame {k} action {i}: actor {} learner {}", a[i], out[i].tanh());
+                assert!(
+                    (a[i] - out[i].tanh()).abs() < 1e-4,
+                    "frame {k} action {i}: actor {} learner {}",
+                    a[i],
+                    out[i].tanh()
+                );
             }
         }
         // Without frames, or with frames of another size, the policy refuses.
@@ -129,11 +149,24 @@ fn pixel_critics_regress_through_the_encoder() {
     let (_g, device) = seeded(3);
     let (h, w) = (12, 12);
     let f = pixel_features(h, w, true);
-    let cfg = SacConfig { policy_hidden: vec![32], critic_hidden: vec![32], critic_lr: 1e-3, encoder: small_encoder(), ..SacConfig::default() };
+    let cfg = SacConfig {
+        policy_hidden: vec![32],
+        critic_hidden: vec![32],
+        critic_lr: 1e-3,
+        encoder: small_encoder(),
+        ..SacConfig::default()
+    };
     let mut sac = Sac::new(cfg, f.clone(), &device).unwrap();
     let hb = colour_batch(h, w);
     let b = hb.to_device(&f, &device);
-    let conv_before: Vec<f32> = sac.critics.torso.encoder.as_ref().unwrap().stages[0].conv.weight.val().into_data().convert::<f32>().try_to_vec().unwrap();
+    let conv_before: Vec<f32> = sac.critics.torso.encoder.as_ref().unwrap().stages[0]
+        .conv
+        .weight
+        .val()
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec()
+        .unwrap();
     let first = sac.update(&b).critic_loss;
     for _ in 0..300 {
         sac.update(&b);
@@ -146,13 +179,29 @@ fn pixel_critics_regress_through_the_encoder() {
     for (i, (q, r)) in q1.iter().zip(&hb.reward).take(8).enumerate() {
         assert!((q - r).abs() < 0.1, "item {i}: {q} vs {r}");
     }
-    let conv_after: Vec<f32> = sac.critics.torso.encoder.as_ref().unwrap().stages[0].conv.weight.val().into_data().convert::<f32>().try_to_vec().unwrap();
-    assert!(conv_before.iter().zip(&conv_after).any(|(a, b)| a != b), "the first convolution never moved");
+    let conv_after: Vec<f32> = sac.critics.torso.encoder.as_ref().unwrap().stages[0]
+        .conv
+        .weight
+        .val()
+        .into_data()
+        .convert::<f32>()
+        .try_to_vec()
+        .unwrap();
+    assert!(
+        conv_before.iter().zip(&conv_after).any(|(a, b)| a != b),
+        "the first convolution never moved"
+    );
 
     // Checkpoints carry the encoder.
     let dir = tempfile::tempdir().unwrap();
     Agent::save(&sac, dir.path()).unwrap();
-    let cfg = SacConfig { policy_hidden: vec![32], critic_hidden: vec![32], critic_lr: 1e-3, encoder: small_encoder(), ..SacConfig::default() };
+    let cfg = SacConfig {
+        policy_hidden: vec![32],
+        critic_hidden: vec![32],
+        critic_lr: 1e-3,
+        encoder: small_encoder(),
+        ..SacConfig::default()
+    };
     let mut other = Sac::new(cfg, f, &device).unwrap();
     assert_ne!(other.export_policy().encode(), sac.export_policy().encode());
     Agent::load(&mut other, dir.path()).unwrap();
@@ -176,12 +225,19 @@ fn every_agent_trains_and_exports_a_pixel_policy() {
     let b = hb.to_device(&f, &device);
     let spec = ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
     for algo in raed_learner::factory::ALGORITHMS {
-        let config = if *algo == "bc" { format!("policy_hidden = [32]\n{enc}") } else { format!("{critic}{enc}") };
+        let config = if *algo == "bc" {
+            format!("policy_hidden = [32]\n{enc}")
+        } else {
+            format!("{critic}{enc}")
+        };
         let mut agent = raed_learner::factory::make(algo, &config, f.clone(), &device).unwrap();
         let before = agent.export_policy();
         for _ in 0..3 {
             let m = agent.update(&b);
-            assert!(m.as_object().unwrap().values().all(|v| v.as_f64().is_some_and(f64::is_finite)), "{algo}: {m}");
+            assert!(
+                m.as_object().unwrap().values().all(|v| v.as_f64().is_some_and(f64::is_finite)),
+                "{algo}: {m}"
+            );
         }
         let after = agent.export_policy();
         let (e0, e1) = (before.encoder().unwrap().params(), after.encoder().unwrap().params());
@@ -197,9 +253,19 @@ fn every_agent_trains_and_exports_a_pixel_policy() {
         actor.act(&obs, false, &mut a);
         let px = Tensor::<4>::from_data(TensorData::new(chw(&img, h, w), [1, 3, h, w]), &device);
         let st = Tensor::<2>::from_data(TensorData::new(vec![0.25f32, -0.5], [1, 2]), &device);
-        let want: Vec<f32> = agent.deterministic_action(st, Some(px)).into_data().convert::<f32>().try_to_vec().unwrap();
+        let want: Vec<f32> = agent
+            .deterministic_action(st, Some(px))
+            .into_data()
+            .convert::<f32>()
+            .try_to_vec()
+            .unwrap();
         for i in 0..2 {
-            assert!((a[i] - want[i]).abs() < 1e-4, "{algo} action {i}: actor {} learner {}", a[i], want[i]);
+            assert!(
+                (a[i] - want[i]).abs() < 1e-4,
+                "{algo} action {i}: actor {} learner {}",
+                a[i],
+                want[i]
+            );
         }
 
         let dir = tempfile::tempdir().unwrap();

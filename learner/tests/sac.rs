@@ -11,7 +11,12 @@ mod common;
 use common::{features, seeded, terminal_batch};
 
 fn small() -> SacConfig {
-    SacConfig { policy_hidden: vec![32, 32], critic_hidden: vec![32, 32], critic_lr: 1e-3, ..SacConfig::default() }
+    SacConfig {
+        policy_hidden: vec![32, 32],
+        critic_hidden: vec![32, 32],
+        critic_lr: 1e-3,
+        ..SacConfig::default()
+    }
 }
 
 #[test]
@@ -31,7 +36,13 @@ fn critics_regress_to_n_step_targets() {
     let q1: Vec<f32> = q1.into_data().convert::<f32>().try_to_vec().unwrap();
     let q2: Vec<f32> = q2.into_data().convert::<f32>().try_to_vec().unwrap();
     for i in 0..8 {
-        assert!((q1[i] - h.reward[i]).abs() < 0.03 && (q2[i] - h.reward[i]).abs() < 0.03, "item {i}: {} {} vs {}", q1[i], q2[i], h.reward[i]);
+        assert!(
+            (q1[i] - h.reward[i]).abs() < 0.03 && (q2[i] - h.reward[i]).abs() < 0.03,
+            "item {i}: {} {} vs {}",
+            q1[i],
+            q2[i],
+            h.reward[i]
+        );
     }
 }
 
@@ -52,7 +63,12 @@ fn exported_policy_acts_like_the_learner() {
     let x = burn::tensor::Tensor::<2>::from_floats([[0.3, -0.2, 0.9, 1.5, -0.7]], &device);
     let out: Vec<f32> = sac.policy.forward(x).into_data().convert::<f32>().try_to_vec().unwrap();
     for i in 0..2 {
-        assert!((a[i] - out[i].tanh()).abs() < 1e-5, "action {i}: actor {} learner {}", a[i], out[i].tanh());
+        assert!(
+            (a[i] - out[i].tanh()).abs() < 1e-5,
+            "action {i}: actor {} learner {}",
+            a[i],
+            out[i].tanh()
+        );
     }
 }
 
@@ -104,5 +120,9 @@ fn prioritized_batches_weight_the_critic_loss_and_give_priorities() {
     // the mean of |Q1 - r| and |Q2 - r|, and with unit weights the loss is
     // at least twice the square of the mean priority (Jensen).
     let mean = p.iter().sum::<f32>() / 8.0;
-    assert!(m.critic_loss + 1e-5 >= 2.0 * mean * mean, "critic loss {} vs mean priority {mean}", m.critic_loss);
+    assert!(
+        m.critic_loss + 1e-5 >= 2.0 * mean * mean,
+        "critic loss {} vs mean priority {mean}",
+        m.critic_loss
+    );
 }

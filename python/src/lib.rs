@@ -15,7 +15,9 @@
 //! `unsendable`: an object belongs to the Python thread that made it.
 
 use numpy::npyffi::{self, npy_intp, NpyTypes, PY_ARRAY_API};
-use numpy::{PyArrayDescr, PyArrayDescrMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{
+    PyArrayDescr, PyArrayDescrMethods, PyReadonlyArray1, PyUntypedArray, PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
@@ -31,21 +33,48 @@ use std::os::raw::{c_int, c_void};
 use std::path::PathBuf;
 use std::time::Duration;
 
-create_exception!(raed, RaedError, PyException, "Any error of raed; the message carries the daemon's or the client's reason.");
+create_exception!(
+    raed,
+    RaedError,
+    PyException,
+    "Any error of raed; the message carries the daemon's or the client's reason."
+);
 create_exception!(raed, NoDaemonError, RaedError, "No raed daemon answers on the data root.");
-create_exception!(raed, DaemonGoneError, RaedError, "The daemon this client talked to was killed or crashed.");
+create_exception!(
+    raed,
+    DaemonGoneError,
+    RaedError,
+    "The daemon this client talked to was killed or crashed."
+);
 create_exception!(raed, RefusedError, RaedError, "The daemon refused the request (unknown experiment, schema mismatch, bad value, ...): the message is its reason.");
-create_exception!(raed, StreamClosedError, RaedError, "The batch stream was closed (the experiment closed, or the daemon stopped).");
-create_exception!(raed, NoBatchError, RaedError, "The daemon could not serve this batch (rate limiter, no data yet); the stream stays usable.");
+create_exception!(
+    raed,
+    StreamClosedError,
+    RaedError,
+    "The batch stream was closed (the experiment closed, or the daemon stopped)."
+);
+create_exception!(
+    raed,
+    NoBatchError,
+    RaedError,
+    "The daemon could not serve this batch (rate limiter, no data yet); the stream stays usable."
+);
 create_exception!(raed, RaedTimeoutError, RaedError, "A wait for the daemon ran past its timeout.");
-create_exception!(raed, RaedPermissionError, RaedError, "The data root or its runtime directory belongs to someone else.");
+create_exception!(
+    raed,
+    RaedPermissionError,
+    RaedError,
+    "The data root or its runtime directory belongs to someone else."
+);
 create_exception!(raed, ArchiveError, RaedError, "An archive could not be opened or read.");
 
 fn err(e: IpcError) -> PyErr {
     let msg = e.to_string();
     match e {
         IpcError::NoDaemon { .. } => NoDaemonError::new_err(msg),
-        IpcError::DaemonGone { .. } | IpcError::DaemonNotBack { .. } => DaemonGoneError::new_err(msg),
+        IpcError::DaemonGone { .. } | IpcError::DaemonNotBack { .. } => {
+            DaemonGoneError::new_err(msg)
+        }
         IpcError::Refused(_) => RefusedError::new_err(msg),
         IpcError::StreamClosed(_) => StreamClosedError::new_err(msg),
         IpcError::NoBatch { .. } => NoBatchError::new_err(msg),
@@ -93,7 +122,14 @@ fn descr<'py>(py: Python<'py>, d: DType) -> Bound<'py, PyArrayDescr> {
 /// # Safety
 /// `data` must hold `shape.iter().product() * d.size()` bytes aligned for
 /// `d`, valid for as long as `owner` lives (and writable if `writable`).
-unsafe fn view<'py>(py: Python<'py>, d: DType, shape: &[usize], data: *const u8, writable: bool, owner: &Bound<'py, PyAny>) -> PyResult<Bound<'py, PyAny>> {
+unsafe fn view<'py>(
+    py: Python<'py>,
+    d: DType,
+    shape: &[usize],
+    data: *const u8,
+    writable: bool,
+    owner: &Bound<'py, PyAny>,
+) -> PyResult<Bound<'py, PyAny>> {
     let mut dims: Vec<npy_intp> = shape.iter().map(|&x| x as npy_intp).collect();
     let mut flags = npyffi::NPY_ARRAY_C_CONTIGUOUS | npyffi::NPY_ARRAY_ALIGNED;
     if writable {
@@ -118,7 +154,12 @@ unsafe fn view<'py>(py: Python<'py>, d: DType, shape: &[usize], data: *const u8,
             return Err(PyErr::fetch(py));
         }
         let arr = Bound::from_owned_ptr(py, arr);
-        if PY_ARRAY_API.PyArray_SetBaseObject(py, arr.as_ptr() as *mut npyffi::PyArrayObject, owner.clone().into_ptr()) < 0 {
+        if PY_ARRAY_API.PyArray_SetBaseObject(
+            py,
+            arr.as_ptr() as *mut npyffi::PyArrayObject,
+            owner.clone().into_ptr(),
+        ) < 0
+        {
             return Err(PyErr::fetch(py));
         }
         Ok(arr)
@@ -147,7 +188,8 @@ fn parse_schema(text: &str) -> PyResult<String> {
 /// `fifo`, `lifo`) into its JSON, with the client's own validation.
 #[pyfunction]
 fn parse_selector(text: &str) -> PyResult<String> {
-    let s: raed_client::Selector = text.parse().map_err(|e| PyValueError::new_err(format!("selector `{text}`: {e}")))?;
+    let s: raed_client::Selector =
+        text.parse().map_err(|e| PyValueError::new_err(format!("selector `{text}`: {e}")))?;
     Ok(serde_json::to_string(&s).expect("a selector serialises"))
 }
 
@@ -174,7 +216,8 @@ impl Client {
     /// Sends one control request (JSON of `ControlRequest`); returns the
     /// daemon's answer as JSON, or raises its refusal.
     fn call(&self, py: Python<'_>, request: &str) -> PyResult<String> {
-        let req: ControlRequest = serde_json::from_str(request).map_err(|e| PyValueError::new_err(format!("bad request: {e}")))?;
+        let req: ControlRequest = serde_json::from_str(request)
+            .map_err(|e| PyValueError::new_err(format!("bad request: {e}")))?;
         let v = without_gil(py, || self.control.call(&req)).map_err(err)?;
         Ok(v.to_string())
     }
@@ -215,9 +258,15 @@ impl Writer {
 impl Writer {
     #[new]
     fn new(py: Python<'_>, client: &Client, experiment: &str) -> PyResult<Writer> {
-        let w = without_gil(py, || ActorWriter::connect(&client.control, experiment)).map_err(err)?;
+        let w =
+            without_gil(py, || ActorWriter::connect(&client.control, experiment)).map_err(err)?;
         let s = w.schema();
-        let cols = s.columns().into_iter().filter(|f| f.name != "flags").map(|f| (f.name.clone(), f.dtype, f.shape.clone(), f.stride())).collect();
+        let cols = s
+            .columns()
+            .into_iter()
+            .filter(|f| f.name != "flags")
+            .map(|f| (f.name.clone(), f.dtype, f.shape.clone(), f.stride()))
+            .collect();
         Ok(Writer { w: Some(w), cols, views: Vec::new() })
     }
 
@@ -241,23 +290,41 @@ impl Writer {
     fn append(&mut self, py: Python<'_>, values: Vec<Bound<'_, PyUntypedArray>>) -> PyResult<()> {
         self.retire_views(py)?;
         if values.len() != self.cols.len() {
-            return Err(PyValueError::new_err(format!("{} values given; the schema has {} columns ({})", values.len(), self.cols.len(), self.cols.iter().map(|c| c.0.as_str()).collect::<Vec<_>>().join(", "))));
+            return Err(PyValueError::new_err(format!(
+                "{} values given; the schema has {} columns ({})",
+                values.len(),
+                self.cols.len(),
+                self.cols.iter().map(|c| c.0.as_str()).collect::<Vec<_>>().join(", ")
+            )));
         }
         let mut parts: Vec<&[u8]> = Vec::with_capacity(values.len());
         for (v, (name, d, shape, stride)) in values.iter().zip(&self.cols) {
             if !v.dtype().is_equiv_to(&descr(py, *d)) {
-                return Err(PyValueError::new_err(format!("column {name}: dtype {} given, the schema has {}", v.dtype(), d.numpy())));
+                return Err(PyValueError::new_err(format!(
+                    "column {name}: dtype {} given, the schema has {}",
+                    v.dtype(),
+                    d.numpy()
+                )));
             }
-            if v.shape() != shape.as_slice() && !(v.len() == 1 && shape.is_empty() && v.ndim() <= 1) {
-                return Err(PyValueError::new_err(format!("column {name}: shape {:?} given, the schema has {:?}", v.shape(), shape)));
+            if v.shape() != shape.as_slice() && !(v.len() == 1 && shape.is_empty() && v.ndim() <= 1)
+            {
+                return Err(PyValueError::new_err(format!(
+                    "column {name}: shape {:?} given, the schema has {:?}",
+                    v.shape(),
+                    shape
+                )));
             }
             if !v.is_c_contiguous() {
-                return Err(PyValueError::new_err(format!("column {name}: the array is not C-contiguous")));
+                return Err(PyValueError::new_err(format!(
+                    "column {name}: the array is not C-contiguous"
+                )));
             }
             // SAFETY: a C-contiguous array of this dtype and shape holds
             // exactly `stride` bytes at its data pointer; `values` keeps it
             // alive for this call.
-            parts.push(unsafe { std::slice::from_raw_parts((*v.as_array_ptr()).fields.data as *const u8, *stride) });
+            parts.push(unsafe {
+                std::slice::from_raw_parts((*v.as_array_ptr()).fields.data as *const u8, *stride)
+            });
         }
         // A full chunk is sent here, which may wait for the daemon (flow
         // control, a rate limiter): without the GIL, so that a learner
@@ -363,14 +430,22 @@ impl Stream {
     /// wait for a batch may take.
     #[new]
     fn new(py: Python<'_>, client: &Client, spec: &str, timeout: f64) -> PyResult<Stream> {
-        let spec: StreamSpec = serde_json::from_str(spec).map_err(|e| PyValueError::new_err(format!("bad stream spec: {e}")))?;
+        let spec: StreamSpec = serde_json::from_str(spec)
+            .map_err(|e| PyValueError::new_err(format!("bad stream spec: {e}")))?;
         if !(timeout.is_finite() && timeout > 0.0) {
-            return Err(PyValueError::new_err(format!("timeout {timeout}: must be a positive number of seconds")));
+            return Err(PyValueError::new_err(format!(
+                "timeout {timeout}: must be a positive number of seconds"
+            )));
         }
-        let s = without_gil(py, || BatchStream::open(&client.control, spec, Duration::from_secs_f64(timeout))).map_err(err)?;
+        let s = without_gil(py, || {
+            BatchStream::open(&client.control, spec, Duration::from_secs_f64(timeout))
+        })
+        .map_err(err)?;
         let info = serde_json::to_string(s.info()).expect("stream info serialises");
         let l = s.layout();
-        let arrays = std::sync::Arc::new(l.arrays.iter().map(|a| (a.name.clone(), a.dtype, a.shape.clone(), a.offset)).collect());
+        let arrays = std::sync::Arc::new(
+            l.arrays.iter().map(|a| (a.name.clone(), a.dtype, a.shape.clone(), a.offset)).collect(),
+        );
         let batch_size = l.batch_size;
         Ok(Stream { s: Some(s), info, arrays, batch_size })
     }
@@ -382,7 +457,8 @@ impl Stream {
 
     /// The next batch (waits at most the stream's timeout, without the GIL).
     fn next(&mut self, py: Python<'_>) -> PyResult<Batch> {
-        let s = self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
+        let s =
+            self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
         let got = without_gil(py, || s.next()).map_err(err)?;
         Ok(Batch { got, arrays: self.arrays.clone(), batch_size: self.batch_size })
     }
@@ -390,9 +466,16 @@ impl Stream {
     /// Queues priority updates (sent with the next batch request; never
     /// blocks): `source` int32, `key` int64, `priority` float32, as long
     /// as each other.
-    fn update_priorities(&mut self, source: PyReadonlyArray1<'_, i32>, key: PyReadonlyArray1<'_, i64>, priority: PyReadonlyArray1<'_, f32>) -> PyResult<()> {
-        let s = self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
-        let bad = |what: &str| PyValueError::new_err(format!("{what} must be a contiguous 1-D array"));
+    fn update_priorities(
+        &mut self,
+        source: PyReadonlyArray1<'_, i32>,
+        key: PyReadonlyArray1<'_, i64>,
+        priority: PyReadonlyArray1<'_, f32>,
+    ) -> PyResult<()> {
+        let s =
+            self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
+        let bad =
+            |what: &str| PyValueError::new_err(format!("{what} must be a contiguous 1-D array"));
         let src = source.as_slice().map_err(|_| bad("source"))?;
         let k = key.as_slice().map_err(|_| bad("key"))?;
         let p = priority.as_slice().map_err(|_| bad("priority"))?;
@@ -482,7 +565,11 @@ impl Batch {
         let py = slf.py();
         let me = slf.borrow();
         let (base, _) = me.base()?;
-        let (_, dt, shape, off) = me.arrays.iter().find(|a| a.0 == name).ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
+        let (_, dt, shape, off) = me
+            .arrays
+            .iter()
+            .find(|a| a.0 == name)
+            .ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
         // SAFETY: as in `arrays`.
         unsafe { view(py, *dt, shape, base.add(*off), false, slf.as_any()) }
     }
@@ -543,7 +630,9 @@ struct ArchiveReader {
 impl ArchiveReader {
     #[new]
     fn new(dir: PathBuf) -> PyResult<ArchiveReader> {
-        Ok(ArchiveReader { a: Archive::open(&dir).map_err(|e| ArchiveError::new_err(e.to_string()))? })
+        Ok(ArchiveReader {
+            a: Archive::open(&dir).map_err(|e| ArchiveError::new_err(e.to_string()))?,
+        })
     }
     #[getter]
     fn id(&self) -> String {
@@ -567,26 +656,48 @@ impl ArchiveReader {
     /// Committed episodes: (position, first_step, length, terminal, return).
     fn episodes(&self) -> PyResult<Vec<EpisodeRow>> {
         let r = self.a.records().map_err(|e| ArchiveError::new_err(e.to_string()))?;
-        Ok(r.iter().map(|e| (e.position, e.first_step, e.length, e.end == EpisodeEnd::Terminal, e.episode_return)).collect())
+        Ok(r.iter()
+            .map(|e| {
+                (
+                    e.position,
+                    e.first_step,
+                    e.length,
+                    e.end == EpisodeEnd::Terminal,
+                    e.episode_return,
+                )
+            })
+            .collect())
     }
     /// One column of every committed step, `[steps, *shape]`, a read-only
     /// view of the mapped file.
     fn column<'py>(slf: &Bound<'py, Self>, name: &str) -> PyResult<Bound<'py, PyAny>> {
         let py = slf.py();
         let me = slf.borrow();
-        let f = me.a.schema().columns().into_iter().find(|f| f.name == name).ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
-        let bytes = me.a.column_by_name(name).ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
+        let f =
+            me.a.schema()
+                .columns()
+                .into_iter()
+                .find(|f| f.name == name)
+                .ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
+        let bytes =
+            me.a.column_by_name(name)
+                .ok_or_else(|| pyo3::exceptions::PyKeyError::new_err(name.to_string()))?;
         let steps = me.a.steps() as usize;
         let n = steps * f.stride();
         if bytes.len() < n {
-            return Err(ArchiveError::new_err(format!("column {name}: {} bytes mapped, {n} committed", bytes.len())));
+            return Err(ArchiveError::new_err(format!(
+                "column {name}: {} bytes mapped, {n} committed",
+                bytes.len()
+            )));
         }
         let mut shape = vec![steps];
         shape.extend(&f.shape);
         if steps == 0 || (bytes.as_ptr() as usize) % f.dtype.size() != 0 {
             // Nothing mapped (or, never in practice, misaligned): a copy.
             let out = numpy::PyArray1::<u8>::from_slice(py, &bytes[..n]);
-            return out.call_method1("view", (descr(py, f.dtype),))?.call_method1("reshape", (shape,));
+            return out
+                .call_method1("view", (descr(py, f.dtype),))?
+                .call_method1("reshape", (shape,));
         }
         // SAFETY: `n` bytes of committed steps lie at the mapping, which the
         // archive (owned by `slf`, the view's base) keeps mapped; committed
@@ -609,7 +720,9 @@ struct ArchiveWriter {
 
 impl ArchiveWriter {
     fn writer(&mut self) -> PyResult<&mut raed_client::ArchiveWriter> {
-        self.w.as_mut().ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))
+        self.w
+            .as_mut()
+            .ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))
     }
 }
 
@@ -619,10 +732,22 @@ impl ArchiveWriter {
     /// tags); `schema`: its text form; `source`: JSON of the data source.
     #[new]
     fn new(root: PathBuf, info: &str, schema: &str, source: &str) -> PyResult<ArchiveWriter> {
-        let info: raed_client::archive::ExperimentInfo = serde_json::from_str(info).map_err(|e| PyValueError::new_err(format!("bad experiment info: {e}")))?;
-        let source: raed_client::archive::DataSource = serde_json::from_str(source).map_err(|e| PyValueError::new_err(format!("bad data source: {e}")))?;
-        let schema = Schema::parse(schema).map_err(|e| PyValueError::new_err(format!("bad schema: {e}")))?;
-        let staging = root.join(format!(".import-{}-{:08x}", std::process::id(), raed_client::rng::Rng::new(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)).next_u64() as u32));
+        let info: raed_client::archive::ExperimentInfo = serde_json::from_str(info)
+            .map_err(|e| PyValueError::new_err(format!("bad experiment info: {e}")))?;
+        let source: raed_client::archive::DataSource = serde_json::from_str(source)
+            .map_err(|e| PyValueError::new_err(format!("bad data source: {e}")))?;
+        let schema =
+            Schema::parse(schema).map_err(|e| PyValueError::new_err(format!("bad schema: {e}")))?;
+        let staging = root.join(format!(
+            ".import-{}-{:08x}",
+            std::process::id(),
+            raed_client::rng::Rng::new(
+                std::time::SystemTime::now()
+                    .duration_since(std::time::UNIX_EPOCH)
+                    .map_or(0, |d| d.as_nanos() as u64)
+            )
+            .next_u64() as u32
+        ));
         let opts = raed_client::archive::WriterOptions { sync: false, fault: None };
         match raed_client::ArchiveWriter::create_from(&staging, info, schema, opts, Some(source)) {
             Ok(w) => Ok(ArchiveWriter { w: Some(w), staging, root }),
@@ -642,35 +767,62 @@ impl ArchiveWriter {
     /// but `flags`, in order, each the raw bytes (1-D uint8) of its
     /// `length` steps; `terminal` says how it ended. The archive checks
     /// it whole (sizes, finite values, discounts) and names what misfits.
-    fn append_episode(&mut self, columns: Vec<PyReadonlyArray1<'_, u8>>, length: usize, terminal: bool) -> PyResult<u64> {
+    fn append_episode(
+        &mut self,
+        columns: Vec<PyReadonlyArray1<'_, u8>>,
+        length: usize,
+        terminal: bool,
+    ) -> PyResult<u64> {
         let w = self.writer()?;
-        let cols: Vec<&[u8]> = columns.iter().map(|c| c.as_slice()).collect::<Result<_, _>>().map_err(|_| PyValueError::new_err("columns must be contiguous 1-D uint8 arrays"))?;
+        let cols: Vec<&[u8]> =
+            columns.iter().map(|c| c.as_slice()).collect::<Result<_, _>>().map_err(|_| {
+                PyValueError::new_err("columns must be contiguous 1-D uint8 arrays")
+            })?;
         let want = w.schema().columns().len() - 1;
         if cols.len() != want {
-            return Err(PyValueError::new_err(format!("{} columns given, the schema has {want} besides flags", cols.len())));
+            return Err(PyValueError::new_err(format!(
+                "{} columns given, the schema has {want} besides flags",
+                cols.len()
+            )));
         }
         for (c, f) in cols.iter().zip(w.schema().columns()) {
             if c.len() != length * f.stride() {
-                return Err(PyValueError::new_err(format!("column {}: {} bytes for {length} steps of {} bytes", f.name, c.len(), f.stride())));
+                return Err(PyValueError::new_err(format!(
+                    "column {}: {} bytes for {length} steps of {} bytes",
+                    f.name,
+                    c.len(),
+                    f.stride()
+                )));
             }
         }
         let end = if terminal { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
-        let rec = w.append_episode_with_end(&cols, length, end, 0).map_err(|e| PyValueError::new_err(e.to_string()))?;
+        let rec = w
+            .append_episode_with_end(&cols, length, end, 0)
+            .map_err(|e| PyValueError::new_err(e.to_string()))?;
         Ok(rec.position)
     }
 
     /// Seals the archive (synced to disk), moves it into the root's
     /// `archives/` and returns its id.
     fn seal(&mut self) -> PyResult<String> {
-        let w = self.w.take().ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))?;
+        let w = self
+            .w
+            .take()
+            .ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))?;
         let (id, dir) = (w.id().to_string(), w.dir().to_path_buf());
         let result = (|| -> Result<(), String> {
             // Sealing syncs every file.
             w.seal().map_err(|e| e.to_string())?;
             let archives = self.root.join("archives");
-            std::os::unix::fs::DirBuilderExt::mode(std::fs::DirBuilder::new().recursive(true), 0o700).create(&archives).map_err(|e| format!("{}: {e}", archives.display()))?;
+            std::os::unix::fs::DirBuilderExt::mode(
+                std::fs::DirBuilder::new().recursive(true),
+                0o700,
+            )
+            .create(&archives)
+            .map_err(|e| format!("{}: {e}", archives.display()))?;
             let to = archives.join(&id);
-            std::fs::rename(&dir, &to).map_err(|e| format!("cannot move {} to {}: {e}", dir.display(), to.display()))?;
+            std::fs::rename(&dir, &to)
+                .map_err(|e| format!("cannot move {} to {}: {e}", dir.display(), to.display()))?;
             std::fs::File::open(&archives).and_then(|d| d.sync_all()).map_err(|e| e.to_string())
         })();
         let _ = std::fs::remove_dir_all(&self.staging);

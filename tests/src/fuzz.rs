@@ -5,7 +5,9 @@
 //! does; any panic (or a signal) is a finding. Errors are the expected
 //! answer to bad input.
 
-use raed_client::archive::{self, Archive, ArchiveWriter, EpisodeEnd, EpisodeRecord, WriterOptions};
+use raed_client::archive::{
+    self, Archive, ArchiveWriter, EpisodeEnd, EpisodeRecord, WriterOptions,
+};
 use raed_client::ring::RingWriter;
 use raed_client::schema::Schema;
 use raed_client::testing::{self, small_schema};
@@ -43,8 +45,18 @@ fn templates() -> &'static [PathBuf; 2] {
         let _ = std::fs::remove_dir_all(root.join("archives"));
         let make = |name: &str, seal: bool| {
             let info = archive::ExperimentInfo { name: name.into(), ..Default::default() };
-            let mut w = ArchiveWriter::create(&root, info, small_schema(), WriterOptions { sync: false, fault: None }).expect("a template archive");
-            for (ep, len, end) in [(1u64, 4u64, EpisodeEnd::Terminal), (2, 1, EpisodeEnd::Truncated), (3, 7, EpisodeEnd::Truncated)] {
+            let mut w = ArchiveWriter::create(
+                &root,
+                info,
+                small_schema(),
+                WriterOptions { sync: false, fault: None },
+            )
+            .expect("a template archive");
+            for (ep, len, end) in [
+                (1u64, 4u64, EpisodeEnd::Terminal),
+                (2, 1, EpisodeEnd::Truncated),
+                (3, 7, EpisodeEnd::Truncated),
+            ] {
                 let steps = testing::episode(&small_schema(), ep, len, end);
                 w.append_episode_from(&steps.as_steps(), 7, ep).expect("an episode");
             }
@@ -84,7 +96,8 @@ pub fn archive(data: &[u8]) {
     let t = &templates()[usize::from(data[0] & 1)];
     let dir = scratch("archive").join("archives").join(t.file_name().expect("an id"));
     copy_dir(t, &dir);
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir).expect("the copy").flatten().map(|e| e.path()).collect();
+    let mut files: Vec<PathBuf> =
+        std::fs::read_dir(&dir).expect("the copy").flatten().map(|e| e.path()).collect();
     files.sort();
     let file = &files[usize::from(data[0] >> 1) % files.len()];
     let rest = &data[4..];
@@ -114,14 +127,20 @@ pub fn archive(data: &[u8]) {
     for w in &ways[1..] {
         match (&ways[0], w) {
             (Ok(a), Ok(b)) => {
-                assert_eq!(a.records().map_err(|e| e.to_string()), b.records().map_err(|e| e.to_string()), "records differ mapped and read");
+                assert_eq!(
+                    a.records().map_err(|e| e.to_string()),
+                    b.records().map_err(|e| e.to_string()),
+                    "records differ mapped and read"
+                );
                 assert_eq!((a.steps(), a.episodes()), (b.steps(), b.episodes()));
                 for c in 0..a.schema().columns().len() {
                     assert!(a.column(c) == b.column(c), "column {c} differs mapped and read");
                 }
             }
             (Err(a), Err(b)) => assert_eq!(a.to_string(), b.to_string()),
-            (a, b) => panic!("mapped: {:?}; read: {:?}", a.as_ref().map(|_| ()), b.as_ref().map(|_| ())),
+            (a, b) => {
+                panic!("mapped: {:?}; read: {:?}", a.as_ref().map(|_| ()), b.as_ref().map(|_| ()))
+            }
         }
     }
     if let Ok(a) = Archive::open(&dir) {
@@ -130,7 +149,10 @@ pub fn archive(data: &[u8]) {
                 for c in 0..a.schema().columns().len() {
                     let stride = a.schema().columns()[c].stride() as u64;
                     let col = a.column(c);
-                    let _ = col.get((r.first_step * stride) as usize..((r.first_step + r.length) * stride) as usize);
+                    let _ = col.get(
+                        (r.first_step * stride) as usize
+                            ..((r.first_step + r.length) * stride) as usize,
+                    );
                 }
             }
         }
@@ -142,7 +164,10 @@ pub fn archive(data: &[u8]) {
     }
     // Records decode on their own too (any 64 bytes, any tag).
     if rest.len() >= 64 {
-        let _ = EpisodeRecord::decode(&rest[..64], u64::from_le_bytes(rest[..8].try_into().expect("8 bytes")));
+        let _ = EpisodeRecord::decode(
+            &rest[..64],
+            u64::from_le_bytes(rest[..8].try_into().expect("8 bytes")),
+        );
     }
 }
 
@@ -185,7 +210,8 @@ pub fn chunk(data: &[u8]) {
 pub fn schema(data: &[u8]) {
     let text = String::from_utf8_lossy(data);
     if let Ok(s) = Schema::parse(&text) {
-        let again = Schema::parse(&s.to_string()).unwrap_or_else(|e| panic!("{s} does not parse back: {e}"));
+        let again = Schema::parse(&s.to_string())
+            .unwrap_or_else(|e| panic!("{s} does not parse back: {e}"));
         assert_eq!(again, s, "a schema changed on its way through text");
         let _ = s.validate();
     }

@@ -35,7 +35,8 @@ pub fn check_synthetic(a: &Archive) -> Result<u64, String> {
         let want = episode(&schema, i, r.length, r.end);
         for (c, f) in cols.iter().enumerate() {
             let s = f.stride() as u64;
-            let got = &a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize];
+            let got =
+                &a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize];
             if got != want.column(c) {
                 return Err(format!("episode {i}, column {}: bytes differ", f.name));
             }

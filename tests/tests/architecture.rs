@@ -21,7 +21,9 @@ fn sources(dir: &Path, out: &mut Vec<PathBuf>) {
 /// The crate's section: from its `## \`crate/\`` heading to the next `## `.
 fn section<'a>(doc: &'a str, krate: &str) -> &'a str {
     let head = format!("\n## `{krate}/`");
-    let start = doc.find(&head).unwrap_or_else(|| panic!("docs/ARCHITECTURE.md has no section `## `{krate}/``"));
+    let start = doc
+        .find(&head)
+        .unwrap_or_else(|| panic!("docs/ARCHITECTURE.md has no section `## `{krate}/``"));
     let rest = &doc[start + head.len()..];
     &rest[..rest.find("\n## ").unwrap_or(rest.len())]
 }
@@ -54,7 +56,10 @@ fn every_source_file_is_in_the_architecture_walk() {
             }
         }
     }
-    assert!(missing.is_empty(), "docs/ARCHITECTURE.md does not name these files in their crate's section: {missing:?}");
+    assert!(
+        missing.is_empty(),
+        "docs/ARCHITECTURE.md does not name these files in their crate's section: {missing:?}"
+    );
 }
 
 #[test]

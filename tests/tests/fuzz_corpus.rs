@@ -11,7 +11,9 @@ fn inputs(target: &str) -> Vec<PathBuf> {
     let mut out = Vec::new();
     for kind in ["corpus", "regressions"] {
         if let Ok(rd) = std::fs::read_dir(base.join(kind).join(target)) {
-            out.extend(rd.flatten().map(|e| e.path()).filter(|p| p.is_file() && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))));
+            out.extend(rd.flatten().map(|e| e.path()).filter(|p| {
+                p.is_file() && !p.file_name().is_some_and(|n| n.to_string_lossy().starts_with('.'))
+            }));
         }
     }
     out.sort();
@@ -38,7 +40,9 @@ fn every_kept_fuzz_input_runs_through_its_target() {
 #[ignore]
 fn write_the_seed_corpus() {
     use raed_client::testing::{self, small_schema};
-    use raed_client::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, CHUNK_HEADER_LEN};
+    use raed_client::wire::{
+        schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, CHUNK_HEADER_LEN,
+    };
     let base = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fuzz/corpus");
     let put = |target: &str, name: &str, bytes: &[u8]| {
         std::fs::create_dir_all(base.join(target)).unwrap();
@@ -48,14 +52,20 @@ fn write_the_seed_corpus() {
     for file in 0..10u8 {
         for template in 0..2u8 {
             for mode in 0..4u8 {
-                put("archive", &format!("seed-{template}-{file}-{mode}"), &[file << 1 | template, mode, 40, 0, 0xff, 0, 0x13, 0x37]);
+                put(
+                    "archive",
+                    &format!("seed-{template}-{file}-{mode}"),
+                    &[file << 1 | template, mode, 40, 0, 0xff, 0, 0x13, 0x37],
+                );
             }
         }
     }
     // Chunks: real ones of 1, 3 and 16 steps, an end marker.
     let schema = small_schema();
     let mut vals = Vec::new();
-    for (i, (n, capacity, first)) in [(1u32, 1u32, 0u32), (3, 4, 0), (16, 16, 5)].into_iter().enumerate() {
+    for (i, (n, capacity, first)) in
+        [(1u32, 1u32, 0u32), (3, 4, 0), (16, 16, 5)].into_iter().enumerate()
+    {
         let layout = ChunkLayout::new(&schema, capacity).unwrap();
         let mut b = vec![0u8; layout.total_len];
         for s in 0..n as usize {
@@ -67,12 +77,35 @@ fn write_the_seed_corpus() {
             let flags = layout.offsets[layout.offsets.len() - 1] + s;
             b[flags] = if first == 0 && s == 0 { raed_client::schema::FLAG_FIRST } else { 0 };
         }
-        let h = ChunkHeader { kind: ChunkKind::Steps, schema_hash: schema_hash(&schema), actor: 9, episode: 1, first_pos: first, steps: n, capacity, end: ChunkEnd::Open, seq: 0, pid: 1 };
+        let h = ChunkHeader {
+            kind: ChunkKind::Steps,
+            schema_hash: schema_hash(&schema),
+            actor: 9,
+            episode: 1,
+            first_pos: first,
+            steps: n,
+            capacity,
+            end: ChunkEnd::Open,
+            seq: 0,
+            pid: 1,
+        };
         h.encode(&mut b[..CHUNK_HEADER_LEN]);
         put("chunk", &format!("seed-steps-{i}"), &b);
     }
     let mut b = vec![0u8; CHUNK_HEADER_LEN];
-    ChunkHeader { kind: ChunkKind::End, schema_hash: schema_hash(&schema), actor: 9, episode: 1, first_pos: 3, steps: 0, capacity: 4, end: ChunkEnd::Terminal, seq: 1, pid: 1 }.encode(&mut b);
+    ChunkHeader {
+        kind: ChunkKind::End,
+        schema_hash: schema_hash(&schema),
+        actor: 9,
+        episode: 1,
+        first_pos: 3,
+        steps: 0,
+        capacity: 4,
+        end: ChunkEnd::Terminal,
+        seq: 1,
+        pid: 1,
+    }
+    .encode(&mut b);
     put("chunk", "seed-end", &b);
     // Schemas and words of the command line.
     for (i, t) in [

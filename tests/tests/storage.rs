@@ -3,7 +3,10 @@
 //! column from the documented format alone, and sampling from a
 //! million-step archive without reading it whole.
 
-use raed_client::archive::{self, Archive, ArchiveError, ArchiveWriter, EpisodeEnd, EpisodeRecord, ExperimentInfo, WriterOptions, HEADER_LEN, RECORD_LEN};
+use raed_client::archive::{
+    self, Archive, ArchiveError, ArchiveWriter, EpisodeEnd, EpisodeRecord, ExperimentInfo,
+    WriterOptions, HEADER_LEN, RECORD_LEN,
+};
 use raed_client::batch::{BatchBuf, ItemSpec};
 use raed_client::mix::Schedule;
 use raed_client::sampler::{Sampler, SamplerConfig};
@@ -71,7 +74,10 @@ fn writer_killed_mid_append_loses_nothing_committed() {
         // Readable as it was left: every acknowledged episode, intact.
         let a = Archive::open(&dir).unwrap();
         let seen = check_synthetic(&a).unwrap();
-        assert!(seen == acked || seen == acked + 1, "round {round}: acked {acked}, archive holds {seen}");
+        assert!(
+            seen == acked || seen == acked + 1,
+            "round {round}: acked {acked}, archive holds {seen}"
+        );
         drop(a);
         // Recovery cuts the torn tail; the archive seals and verifies.
         let (rec, seal) = ArchiveWriter::recover_and_seal(&dir).unwrap();
@@ -88,9 +94,11 @@ fn writer_killed_mid_append_loses_nothing_committed() {
 fn sealed_archive(root: &Path) -> PathBuf {
     let schema = small_schema();
     let info = ExperimentInfo { name: "damage".into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(root, info, schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(root, info, schema.clone(), WriterOptions::default()).unwrap();
     for i in 0..10 {
-        w.append_episode(&episode(&schema, i, episode_len(i), episode_end(i)).as_steps(), 0).unwrap();
+        w.append_episode(&episode(&schema, i, episode_len(i), episode_end(i)).as_steps(), 0)
+            .unwrap();
     }
     let dir = w.dir().to_path_buf();
     w.seal().unwrap();
@@ -112,7 +120,8 @@ fn copy_of(src: &Path) -> (tempfile::TempDir, PathBuf) {
 }
 
 fn col_file(dir: &Path, field: &str) -> PathBuf {
-    let meta: serde_json::Value = serde_json::from_slice(&std::fs::read(dir.join("meta.json")).unwrap()).unwrap();
+    let meta: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("meta.json")).unwrap()).unwrap();
     let cols = meta["columns"].as_array().unwrap();
     let c = cols.iter().find(|c| c["field"] == field).unwrap();
     dir.join(c["file"].as_str().unwrap())
@@ -214,7 +223,11 @@ fn damaged_archives_yield_the_documented_errors() {
     assert!(what.contains("past the end"), "{what}");
     assert!(OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a]).is_err());
     let rep = archive::verify(&dir);
-    assert!(rep.damage.iter().any(|d| d.path == dir.join("index.bin") && d.offset == off), "{:?}", rep.damage);
+    assert!(
+        rep.damage.iter().any(|d| d.path == dir.join("index.bin") && d.offset == off),
+        "{:?}",
+        rep.damage
+    );
 
     // A flipped byte in an index record: its checksum fails.
     let (_r, dir) = copy_of(&good);
@@ -222,7 +235,10 @@ fn damaged_archives_yield_the_documented_errors() {
     patch(&dir.join("index.bin"), off, &[0x55]);
     let rep = archive::verify(&dir);
     assert_eq!(rep.damage.len(), 1, "{:?}", rep.damage);
-    assert_eq!((rep.damage[0].path.clone(), rep.damage[0].offset), (dir.join("index.bin"), (HEADER_LEN + 4 * RECORD_LEN + 60) as u64));
+    assert_eq!(
+        (rep.damage[0].path.clone(), rep.damage[0].offset),
+        (dir.join("index.bin"), (HEADER_LEN + 4 * RECORD_LEN + 60) as u64)
+    );
 
     // A garbled seal.
     let (_r, dir) = copy_of(&good);
@@ -246,9 +262,14 @@ fn numpy_reads_a_column_from_the_documented_format() {
     let root = tempfile::tempdir().unwrap();
     let schema = small_schema();
     let info = ExperimentInfo { name: "np".into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(root.path(), info, schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(root.path(), info, schema.clone(), WriterOptions::default()).unwrap();
     for i in 0..6 {
-        w.append_episode(&episode(&schema, i, episode_len(i) % 17 + 1, episode_end(i)).as_steps(), 0).unwrap();
+        w.append_episode(
+            &episode(&schema, i, episode_len(i) % 17 + 1, episode_end(i)).as_steps(),
+            0,
+        )
+        .unwrap();
     }
     let dir = w.dir().to_path_buf();
     // Unsealed first (steps from the index), then sealed (steps from the seal).
@@ -256,7 +277,10 @@ fn numpy_reads_a_column_from_the_documented_format() {
     for sealed in [false, true] {
         let out = Command::new(python).arg(&script).arg(&dir).output().unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert!(out.status.success(), "read_archive.py failed (numpy installed by scripts/setup.sh?): {stderr}");
+        assert!(
+            out.status.success(),
+            "read_archive.py failed (numpy installed by scripts/setup.sh?): {stderr}"
+        );
         let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
         let a = Archive::open(&dir).unwrap();
         assert_eq!(v["steps"].as_u64().unwrap(), a.steps());
@@ -265,15 +289,25 @@ fn numpy_reads_a_column_from_the_documented_format() {
         let mut k = 0;
         for r in a.records().unwrap() {
             for s in 0..r.length {
-                assert_eq!(ids[k], serde_json::json!([r.position, s]), "step {k} (sealed: {sealed})");
+                assert_eq!(
+                    ids[k],
+                    serde_json::json!([r.position, s]),
+                    "step {k} (sealed: {sealed})"
+                );
                 k += 1;
             }
         }
         // Byte and float columns: exact sums.
         let img: u64 = a.column_by_name("img").unwrap().iter().map(|&b| u64::from(b)).sum();
         assert_eq!(v["img_sum"].as_u64().unwrap(), img);
-        let xs: Vec<f32> = a.column_by_name("x").unwrap().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
-        let got: Vec<f32> = v["x_first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
+        let xs: Vec<f32> = a
+            .column_by_name("x")
+            .unwrap()
+            .chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect();
+        let got: Vec<f32> =
+            v["x_first"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap() as f32).collect();
         assert_eq!(got, xs[..3]);
         assert_eq!(v["flags"].as_array().unwrap().len() as u64, a.steps());
         if !sealed {
@@ -309,7 +343,9 @@ fn resident_fraction(path: &Path) -> f64 {
 unsafe fn memmap_for_test(f: &std::fs::File, len: usize) -> *mut u8 {
     use std::os::unix::io::AsRawFd;
     // SAFETY: the caller passes an open file and its length.
-    let p = unsafe { libc::mmap(std::ptr::null_mut(), len, libc::PROT_READ, libc::MAP_SHARED, f.as_raw_fd(), 0) };
+    let p = unsafe {
+        libc::mmap(std::ptr::null_mut(), len, libc::PROT_READ, libc::MAP_SHARED, f.as_raw_fd(), 0)
+    };
     assert_ne!(p, libc::MAP_FAILED);
     p as *mut u8
 }
@@ -331,16 +367,24 @@ fn rss_bytes() -> u64 {
 fn sampling_a_million_step_archive_does_not_read_it_whole() {
     // On disk (not tmpfs), so that pages can leave the page cache.
     let root = tempfile::tempdir_in(env!("CARGO_TARGET_TMPDIR")).unwrap();
-    let schema = Schema::new(vec![Field::new("proprio", DType::F32, &[24])], (DType::F32, &[6])).unwrap();
+    let schema =
+        Schema::new(vec![Field::new("proprio", DType::F32, &[24])], (DType::F32, &[6])).unwrap();
     let info = ExperimentInfo { name: "big".into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(root.path(), info, schema.clone(), WriterOptions { sync: false, fault: None }).unwrap();
+    let mut w = ArchiveWriter::create(
+        root.path(),
+        info,
+        schema.clone(),
+        WriterOptions { sync: false, fault: None },
+    )
+    .unwrap();
     let len = 1000usize;
     let obs: Vec<u8> = (0..len * 96).map(|i| (i % 251) as u8).collect();
     let act = vec![0u8; len * 24];
     let rew: Vec<u8> = (0..len).flat_map(|i| ((i % 3) as f32).to_le_bytes()).collect();
     let disc: Vec<u8> = (0..len).flat_map(|_| 1.0f32.to_le_bytes()).collect();
     for _ in 0..1000 {
-        w.append_episode_with_end(&[&obs, &act, &rew, &disc], len, EpisodeEnd::Truncated, 0).unwrap();
+        w.append_episode_with_end(&[&obs, &act, &rew, &disc], len, EpisodeEnd::Truncated, 0)
+            .unwrap();
     }
     let dir = w.dir().to_path_buf();
     w.seal().unwrap();
@@ -356,7 +400,13 @@ fn sampling_a_million_step_archive_does_not_read_it_whole() {
     let r1 = resident_fraction(&column);
     assert!(r1 - r0 < 0.01, "opening read {:.3} of the column", r1 - r0);
     let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a]).unwrap();
-    let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() };
+    let cfg = SamplerConfig {
+        batch_size: 256,
+        item: ItemSpec::nstep(5, 0.99),
+        schedule: Schedule::OfflineOnly,
+        seed: 0,
+        selectors: Default::default(),
+    };
     let mut s = Sampler::new(cfg, &schema, Some(set), None).unwrap();
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..4 {
@@ -380,10 +430,20 @@ fn the_version_1_sample_archive_still_opens() {
     if std::env::var_os("RAED_WRITE_FIXTURES").is_some() {
         let _ = std::fs::remove_dir_all(&root);
         let schema = small_schema();
-        let info = ExperimentInfo { name: "fixture-v1".into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["fixture".into()], sources: vec![], ..ExperimentInfo::default() };
-        let mut w = ArchiveWriter::create(&root, info, schema.clone(), WriterOptions::default()).unwrap();
+        let info = ExperimentInfo {
+            name: "fixture-v1".into(),
+            task: "synthetic".into(),
+            algorithm: "none".into(),
+            seed: 1,
+            tags: vec!["fixture".into()],
+            sources: vec![],
+            ..ExperimentInfo::default()
+        };
+        let mut w =
+            ArchiveWriter::create(&root, info, schema.clone(), WriterOptions::default()).unwrap();
         for i in 0..4 {
-            w.append_episode(&episode(&schema, i, episode_len(i), episode_end(i)).as_steps(), 0).unwrap();
+            w.append_episode(&episode(&schema, i, episode_len(i), episode_end(i)).as_steps(), 0)
+                .unwrap();
         }
         w.seal().unwrap();
     }
@@ -406,7 +466,8 @@ fn random_damage_never_panics() {
     let base = tempfile::tempdir().unwrap();
     let good = sealed_archive(base.path());
     let files: Vec<PathBuf> = {
-        let mut v: Vec<PathBuf> = std::fs::read_dir(&good).unwrap().map(|e| e.unwrap().path()).collect();
+        let mut v: Vec<PathBuf> =
+            std::fs::read_dir(&good).unwrap().map(|e| e.unwrap().path()).collect();
         v.sort();
         v
     };
@@ -427,11 +488,13 @@ fn random_damage_never_panics() {
                     std::fs::OpenOptions::new().write(true).open(&f).unwrap().set_len(to).unwrap();
                 }
                 2 => {
-                    let extra: Vec<u8> = (0..rng.below(200)).map(|_| rng.next_u64() as u8).collect();
+                    let extra: Vec<u8> =
+                        (0..rng.below(200)).map(|_| rng.next_u64() as u8).collect();
                     patch(&f, len, &extra);
                 }
                 _ => {
-                    let g = dir.join(files[rng.below(files.len() as u64) as usize].file_name().unwrap());
+                    let g = dir
+                        .join(files[rng.below(files.len() as u64) as usize].file_name().unwrap());
                     std::fs::copy(&g, &f).unwrap();
                 }
             }
@@ -444,10 +507,25 @@ fn random_damage_never_panics() {
         let a = std::sync::Arc::new(a);
         let _ = a.records();
         let _ = a.return_stats();
-        let Ok(set) = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&a)) else { continue };
+        let Ok(set) = OfflineSet::resolve(
+            &Selection { sources: vec![SourceSpec::all()] },
+            std::slice::from_ref(&a),
+        ) else {
+            continue;
+        };
         for spec in [ItemSpec::nstep(5, 0.9).with_frames("img", 3), ItemSpec::sequence(3)] {
-            let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&a)).unwrap();
-            let cfg = SamplerConfig { batch_size: 16, item: spec, schedule: Schedule::OfflineOnly, seed: round, selectors: Default::default() };
+            let set = OfflineSet::resolve(
+                &Selection { sources: vec![SourceSpec::all()] },
+                std::slice::from_ref(&a),
+            )
+            .unwrap();
+            let cfg = SamplerConfig {
+                batch_size: 16,
+                item: spec,
+                schedule: Schedule::OfflineOnly,
+                seed: round,
+                selectors: Default::default(),
+            };
             if let Ok(mut s) = Sampler::new(cfg, &schema, Some(set), None) {
                 let mut buf = BatchBuf::for_layout(s.layout());
                 for _ in 0..3 {

@@ -11,8 +11,12 @@ const TIME_LIMIT: f64 = 20.0;
 /// Seconds per action: 10 physics steps of 2 ms.
 const CONTROL_TIMESTEP: f64 = 0.02;
 
-pub static TASKS: [TaskDef; 1] =
-    [TaskDef { name: "ball_in_cup.catch", build, time_limit: TIME_LIMIT, control_timestep: Some(CONTROL_TIMESTEP) }];
+pub static TASKS: [TaskDef; 1] = [TaskDef {
+    name: "ball_in_cup.catch",
+    build,
+    time_limit: TIME_LIMIT,
+    control_timestep: Some(CONTROL_TIMESTEP),
+}];
 
 fn build(suite: &Path) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
     let physics = load(suite, "ball_in_cup.xml")?;
@@ -56,7 +60,8 @@ impl Task for BallInCup {
         let (target, ball) = (p.site_xpos(self.target), p.xpos(self.ball_body));
         let target_size = p.model().site_size()[self.target];
         let ball_size = p.model().geom_size()[self.ball_geom][0];
-        let inside = [0, 2].iter().all(|&i| (target[i] - ball[i]).abs() < target_size[i] - ball_size);
+        let inside =
+            [0, 2].iter().all(|&i| (target[i] - ball[i]).abs() < target_size[i] - ball_size);
         if inside {
             1.0
         } else {

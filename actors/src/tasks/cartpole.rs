@@ -12,13 +12,37 @@ use std::path::Path;
 const TIME_LIMIT: f64 = 10.0;
 
 pub static TASKS: [TaskDef; 4] = [
-    TaskDef { name: "cartpole.balance", build: |s| build(s, false, false), time_limit: TIME_LIMIT, control_timestep: None },
-    TaskDef { name: "cartpole.balance_sparse", build: |s| build(s, false, true), time_limit: TIME_LIMIT, control_timestep: None },
-    TaskDef { name: "cartpole.swingup", build: |s| build(s, true, false), time_limit: TIME_LIMIT, control_timestep: None },
-    TaskDef { name: "cartpole.swingup_sparse", build: |s| build(s, true, true), time_limit: TIME_LIMIT, control_timestep: None },
+    TaskDef {
+        name: "cartpole.balance",
+        build: |s| build(s, false, false),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
+    TaskDef {
+        name: "cartpole.balance_sparse",
+        build: |s| build(s, false, true),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
+    TaskDef {
+        name: "cartpole.swingup",
+        build: |s| build(s, true, false),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
+    TaskDef {
+        name: "cartpole.swingup_sparse",
+        build: |s| build(s, true, true),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
 ];
 
-fn build(suite: &Path, swing_up: bool, sparse: bool) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
+fn build(
+    suite: &Path,
+    swing_up: bool,
+    sparse: bool,
+) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
     let physics = load(suite, "cartpole.xml")?;
     let slider = physics.joint("slider")?.qpos;
     let hinge = physics.joint("hinge_1")?.qpos;

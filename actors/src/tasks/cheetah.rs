@@ -23,7 +23,9 @@ fn build(suite: &Path) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
     let m = physics.model();
     let (nq, njnt) = (m.ffi().nq as usize, m.ffi().njnt as usize);
     if nq != njnt {
-        return Err(PhysicsError::Other(format!("cheetah: {nq} qpos entries for {njnt} joints; expected one each")));
+        return Err(PhysicsError::Other(format!(
+            "cheetah: {nq} qpos entries for {njnt} joints; expected one each"
+        )));
     }
     // With one qpos entry per joint, joint j is qpos[j] (as dm_control assumes).
     let limited: Vec<(usize, [f64; 2])> =

@@ -19,9 +19,24 @@ const WALK_SPEED: f64 = 1.0;
 const RUN_SPEED: f64 = 10.0;
 
 pub static TASKS: [TaskDef; 3] = [
-    TaskDef { name: "humanoid.stand", build: |s| build(s, 0.0), time_limit: TIME_LIMIT, control_timestep: CONTROL_TIMESTEP },
-    TaskDef { name: "humanoid.walk", build: |s| build(s, WALK_SPEED), time_limit: TIME_LIMIT, control_timestep: CONTROL_TIMESTEP },
-    TaskDef { name: "humanoid.run", build: |s| build(s, RUN_SPEED), time_limit: TIME_LIMIT, control_timestep: CONTROL_TIMESTEP },
+    TaskDef {
+        name: "humanoid.stand",
+        build: |s| build(s, 0.0),
+        time_limit: TIME_LIMIT,
+        control_timestep: CONTROL_TIMESTEP,
+    },
+    TaskDef {
+        name: "humanoid.walk",
+        build: |s| build(s, WALK_SPEED),
+        time_limit: TIME_LIMIT,
+        control_timestep: CONTROL_TIMESTEP,
+    },
+    TaskDef {
+        name: "humanoid.run",
+        build: |s| build(s, RUN_SPEED),
+        time_limit: TIME_LIMIT,
+        control_timestep: CONTROL_TIMESTEP,
+    },
 ];
 
 fn build(suite: &Path, move_speed: f64) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
@@ -104,8 +119,9 @@ impl Task for Humanoid {
     }
 
     fn reward(&self, p: &Physics) -> f64 {
-        let standing =
-            Tolerance::bounds(STAND_HEIGHT, f64::INFINITY).margin(STAND_HEIGHT / 4.0).of(self.head_height(p));
+        let standing = Tolerance::bounds(STAND_HEIGHT, f64::INFINITY)
+            .margin(STAND_HEIGHT / 4.0)
+            .of(self.head_height(p));
         let upright = Tolerance::bounds(0.9, f64::INFINITY)
             .sigmoid(Sigmoid::Linear)
             .margin(1.9)
@@ -115,7 +131,13 @@ impl Task for Humanoid {
         let ctrl = p.ctrl();
         let small_control = ctrl
             .iter()
-            .map(|&u| Tolerance::bounds(0.0, 0.0).margin(1.0).value_at_margin(0.0).sigmoid(Sigmoid::Quadratic).of(u))
+            .map(|&u| {
+                Tolerance::bounds(0.0, 0.0)
+                    .margin(1.0)
+                    .value_at_margin(0.0)
+                    .sigmoid(Sigmoid::Quadratic)
+                    .of(u)
+            })
             .sum::<f64>()
             / ctrl.len() as f64;
         let small_control = (4.0 + small_control) / 5.0;

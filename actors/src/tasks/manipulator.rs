@@ -21,10 +21,19 @@ const TIME_LIMIT: f64 = 10.0;
 const P_IN_HAND: f64 = 0.1;
 /// Probability of an object-in-target initial state.
 const P_IN_TARGET: f64 = 0.1;
-const ARM_JOINTS: [&str; 8] =
-    ["arm_root", "arm_shoulder", "arm_elbow", "arm_wrist", "finger", "fingertip", "thumb", "thumbtip"];
+const ARM_JOINTS: [&str; 8] = [
+    "arm_root",
+    "arm_shoulder",
+    "arm_elbow",
+    "arm_wrist",
+    "finger",
+    "fingertip",
+    "thumb",
+    "thumbtip",
+];
 const ALL_PROPS: [&str; 6] = ["ball", "target_ball", "cup", "peg", "target_peg", "slot"];
-const TOUCH_SENSORS: [&str; 5] = ["palm_touch", "finger_touch", "thumb_touch", "fingertip_touch", "thumbtip_touch"];
+const TOUCH_SENSORS: [&str; 5] =
+    ["palm_touch", "finger_touch", "thumb_touch", "fingertip_touch", "thumbtip_touch"];
 
 pub static TASKS: [TaskDef; 4] = [
     TaskDef {
@@ -59,7 +68,10 @@ fn load_error(reason: String) -> PhysicsError {
 
 /// Byte offset of the end of the tag starting at `start` (one past `>`).
 fn tag_end(xml: &str, start: usize) -> Result<usize, PhysicsError> {
-    xml[start..].find('>').map(|i| start + i + 1).ok_or_else(|| load_error("unterminated tag".to_string()))
+    xml[start..]
+        .find('>')
+        .map(|i| start + i + 1)
+        .ok_or_else(|| load_error("unterminated tag".to_string()))
 }
 
 /// The value of attribute `name` in the tag text `tag` (`<body a="..">`).
@@ -95,12 +107,16 @@ fn remove_body(xml: &str, name: &str) -> Result<String, PhysicsError> {
         let at = i + off;
         let rest = &xml[at..];
         if rest.starts_with("<!--") {
-            i = rest.find("-->").map(|e| at + e + 3).ok_or_else(|| load_error("unterminated comment".to_string()))?;
+            i = rest
+                .find("-->")
+                .map(|e| at + e + 3)
+                .ok_or_else(|| load_error("unterminated comment".to_string()))?;
             continue;
         }
         let end = tag_end(xml, at)?;
         let tag = &xml[at..end];
-        let is_body_open = tag.starts_with("<body") && tag[5..].starts_with(|c: char| c.is_whitespace() || c == '>' || c == '/');
+        let is_body_open = tag.starts_with("<body")
+            && tag[5..].starts_with(|c: char| c.is_whitespace() || c == '>' || c == '/');
         let self_closing = tag.ends_with("/>");
         if is_body_open {
             match start {
@@ -127,11 +143,18 @@ fn remove_body(xml: &str, name: &str) -> Result<String, PhysicsError> {
     Err(load_error(format!("no complete body named {name:?}")))
 }
 
-fn build(suite: &Path, use_peg: bool, insert: bool) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
-    let (object, target, receptacle) = if use_peg { ("peg", "target_peg", "slot") } else { ("ball", "target_ball", "cup") };
+fn build(
+    suite: &Path,
+    use_peg: bool,
+    insert: bool,
+) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
+    let (object, target, receptacle) =
+        if use_peg { ("peg", "target_peg", "slot") } else { ("ball", "target_ball", "cup") };
     let path = suite.join("manipulator.xml");
-    let mut xml = std::fs::read_to_string(&path)
-        .map_err(|e| PhysicsError::Load { path: path.display().to_string(), reason: e.to_string() })?;
+    let mut xml = std::fs::read_to_string(&path).map_err(|e| PhysicsError::Load {
+        path: path.display().to_string(),
+        reason: e.to_string(),
+    })?;
     for prop in ALL_PROPS {
         let required = prop == object || prop == target || (insert && prop == receptacle);
         if !required {
@@ -154,7 +177,8 @@ fn build(suite: &Path, use_peg: bool, insert: bool) -> Result<(Physics, Box<dyn 
     for (t, name) in touch.iter_mut().zip(TOUCH_SENSORS) {
         *t = physics.sensor(name)?.0;
     }
-    let arm_ids: Vec<usize> = ARM_JOINTS.iter().map(|n| physics.joint(n).map(|j| j.id)).collect::<Result<_, _>>()?;
+    let arm_ids: Vec<usize> =
+        ARM_JOINTS.iter().map(|n| physics.joint(n).map(|j| j.id)).collect::<Result<_, _>>()?;
     let m = physics.model().ffi();
     let mut arm_range = [(0.0, 0.0); 8];
     for (r, &id) in arm_range.iter_mut().zip(&arm_ids) {
@@ -168,9 +192,20 @@ fn build(suite: &Path, use_peg: bool, insert: bool) -> Result<(Physics, Box<dyn 
             }
         };
     }
-    let sites = |names: &[&str]| -> Result<Vec<usize>, PhysicsError> { names.iter().map(|n| physics.site(n)).collect() };
+    let sites = |names: &[&str]| -> Result<Vec<usize>, PhysicsError> {
+        names.iter().map(|n| physics.site(n)).collect()
+    };
     let reward_sites = if use_peg {
-        sites(&["peg_grasp", "grasp", "peg_pinch", "pinch", "peg", "target_peg", "target_peg_tip", "peg_tip"])?
+        sites(&[
+            "peg_grasp",
+            "grasp",
+            "peg_pinch",
+            "pinch",
+            "peg",
+            "target_peg",
+            "target_peg_tip",
+            "peg_tip",
+        ])?
     } else {
         sites(&["ball", "target_ball"])?
     };
@@ -255,22 +290,23 @@ impl Task for Bring {
 
             // Random object location: in the hand, at the target, or
             // anywhere (with a random horizontal velocity).
-            let (object_x, object_z, object_angle) = match r.choice(&[P_IN_HAND, P_IN_TARGET, 1.0 - P_IN_HAND - P_IN_TARGET]) {
-                1 => (target_x, target_z, target_angle),
-                0 => {
-                    p.after_reset();
-                    let g = p.site_xpos(self.grasp);
-                    let m = p.site_xmat(self.grasp);
-                    (g[0], g[2], PI - m[6].atan2(m[0]))
-                }
-                _ => {
-                    let x = r.uniform(-0.5, 0.5);
-                    let z = r.uniform(0.0, 0.7);
-                    let angle = r.uniform(0.0, 2.0 * PI);
-                    p.qvel_mut()[self.object_joints[0].1] = r.uniform(-5.0, 5.0);
-                    (x, z, angle)
-                }
-            };
+            let (object_x, object_z, object_angle) =
+                match r.choice(&[P_IN_HAND, P_IN_TARGET, 1.0 - P_IN_HAND - P_IN_TARGET]) {
+                    1 => (target_x, target_z, target_angle),
+                    0 => {
+                        p.after_reset();
+                        let g = p.site_xpos(self.grasp);
+                        let m = p.site_xmat(self.grasp);
+                        (g[0], g[2], PI - m[6].atan2(m[0]))
+                    }
+                    _ => {
+                        let x = r.uniform(-0.5, 0.5);
+                        let z = r.uniform(0.0, 0.7);
+                        let angle = r.uniform(0.0, 2.0 * PI);
+                        p.qvel_mut()[self.object_joints[0].1] = r.uniform(-5.0, 5.0);
+                        (x, z, angle)
+                    }
+                };
             let q = p.qpos_mut();
             q[self.object_joints[0].0] = object_x;
             q[self.object_joints[1].0] = object_z;
@@ -305,7 +341,8 @@ impl Task for Bring {
     }
 
     fn reward(&self, p: &Physics) -> f64 {
-        let close = |i: usize| is_close(site_distance(p, self.reward_sites[i], self.reward_sites[i + 1]));
+        let close =
+            |i: usize| is_close(site_distance(p, self.reward_sites[i], self.reward_sites[i + 1]));
         if self.use_peg {
             let grasping = (close(0) + close(2)) / 2.0;
             let bringing = (close(4) + close(6)) / 2.0;
@@ -335,7 +372,10 @@ mod tests {
     #[test]
     fn removes_a_body_with_nested_and_self_closing_bodies() {
         let xml = r#"<w><!-- <body name="a"> --><body  name="a" pos="0"><body name="b"/><body name="c"><geom/></body></body><body name="d"/></w>"#;
-        assert_eq!(remove_body(xml, "a").unwrap(), r#"<w><!-- <body name="a"> --><body name="d"/></w>"#);
+        assert_eq!(
+            remove_body(xml, "a").unwrap(),
+            r#"<w><!-- <body name="a"> --><body name="d"/></w>"#
+        );
         assert_eq!(
             remove_body(xml, "d").unwrap(),
             r#"<w><!-- <body name="a"> --><body  name="a" pos="0"><body name="b"/><body name="c"><geom/></body></body></w>"#

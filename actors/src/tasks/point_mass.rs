@@ -14,8 +14,18 @@ use std::path::Path;
 const TIME_LIMIT: f64 = 20.0;
 
 pub static TASKS: [TaskDef; 2] = [
-    TaskDef { name: "point_mass.easy", build: |s| build(s, false), time_limit: TIME_LIMIT, control_timestep: None },
-    TaskDef { name: "point_mass.hard", build: |s| build(s, true), time_limit: TIME_LIMIT, control_timestep: None },
+    TaskDef {
+        name: "point_mass.easy",
+        build: |s| build(s, false),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
+    TaskDef {
+        name: "point_mass.hard",
+        build: |s| build(s, true),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
 ];
 
 fn build(suite: &Path, randomize_gains: bool) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
@@ -24,9 +34,12 @@ fn build(suite: &Path, randomize_gains: bool) -> Result<(Physics, Box<dyn Task>)
     let mass = physics.geom("pointmass")?;
     if randomize_gains {
         let m = physics.model();
-        let joint_wraps = m.wrap_type().iter().take(4).all(|&t| t == mujoco_rs::prelude::MjtWrap::mjWRAP_JOINT);
+        let joint_wraps =
+            m.wrap_type().iter().take(4).all(|&t| t == mujoco_rs::prelude::MjtWrap::mjWRAP_JOINT);
         if m.wrap_prm().len() != 4 || !joint_wraps {
-            return Err(PhysicsError::Other("point_mass.xml: expected two tendons of two joints each".into()));
+            return Err(PhysicsError::Other(
+                "point_mass.xml: expected two tendons of two joints each".into(),
+            ));
         }
     }
     Ok((physics, Box::new(PointMass { target, mass, randomize_gains })))
@@ -79,7 +92,10 @@ impl Task for PointMass {
         let (t, m) = (p.geom_xpos(self.target), p.geom_xpos(self.mass));
         let dist = (0..3).map(|i| (t[i] - m[i]).powi(2)).sum::<f64>().sqrt();
         let near_target = Tolerance::bounds(0.0, target_size).margin(target_size).of(dist);
-        let small = Tolerance::bounds(0.0, 0.0).margin(1.0).value_at_margin(0.0).sigmoid(Sigmoid::Quadratic);
+        let small = Tolerance::bounds(0.0, 0.0)
+            .margin(1.0)
+            .value_at_margin(0.0)
+            .sigmoid(Sigmoid::Quadratic);
         let ctrl = p.ctrl();
         let control_reward = ctrl.iter().map(|&u| small.of(u)).sum::<f64>() / ctrl.len() as f64;
         let small_control = (control_reward + 4.0) / 5.0;

@@ -46,7 +46,9 @@ pub(crate) fn randomize_limited_and_rotational_joints(physics: &mut Physics, ran
         };
         let qpos = physics.qpos_mut();
         match (ty, limited) {
-            (MjtJoint::mjJNT_HINGE | MjtJoint::mjJNT_SLIDE, true) => qpos[adr] = random.uniform(range[0], range[1]),
+            (MjtJoint::mjJNT_HINGE | MjtJoint::mjJNT_SLIDE, true) => {
+                qpos[adr] = random.uniform(range[0], range[1])
+            }
             (MjtJoint::mjJNT_BALL, true) => {
                 qpos[adr..adr + 4].copy_from_slice(&random_limited_quaternion(random, range[1]))
             }

@@ -15,8 +15,18 @@ const BIG_TARGET: f64 = 0.05;
 const SMALL_TARGET: f64 = 0.015;
 
 pub static TASKS: [TaskDef; 2] = [
-    TaskDef { name: "reacher.easy", build: |s| build(s, BIG_TARGET), time_limit: TIME_LIMIT, control_timestep: None },
-    TaskDef { name: "reacher.hard", build: |s| build(s, SMALL_TARGET), time_limit: TIME_LIMIT, control_timestep: None },
+    TaskDef {
+        name: "reacher.easy",
+        build: |s| build(s, BIG_TARGET),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
+    TaskDef {
+        name: "reacher.hard",
+        build: |s| build(s, SMALL_TARGET),
+        time_limit: TIME_LIMIT,
+        control_timestep: None,
+    },
 ];
 
 fn build(suite: &Path, target_size: f64) -> Result<(Physics, Box<dyn Task>), PhysicsError> {

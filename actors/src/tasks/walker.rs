@@ -19,9 +19,24 @@ const WALK_SPEED: f64 = 1.0;
 const RUN_SPEED: f64 = 8.0;
 
 pub static TASKS: [TaskDef; 3] = [
-    TaskDef { name: "walker.stand", build: |s| build(s, 0.0), time_limit: TIME_LIMIT, control_timestep: CONTROL_TIMESTEP },
-    TaskDef { name: "walker.walk", build: |s| build(s, WALK_SPEED), time_limit: TIME_LIMIT, control_timestep: CONTROL_TIMESTEP },
-    TaskDef { name: "walker.run", build: |s| build(s, RUN_SPEED), time_limit: TIME_LIMIT, control_timestep: CONTROL_TIMESTEP },
+    TaskDef {
+        name: "walker.stand",
+        build: |s| build(s, 0.0),
+        time_limit: TIME_LIMIT,
+        control_timestep: CONTROL_TIMESTEP,
+    },
+    TaskDef {
+        name: "walker.walk",
+        build: |s| build(s, WALK_SPEED),
+        time_limit: TIME_LIMIT,
+        control_timestep: CONTROL_TIMESTEP,
+    },
+    TaskDef {
+        name: "walker.run",
+        build: |s| build(s, RUN_SPEED),
+        time_limit: TIME_LIMIT,
+        control_timestep: CONTROL_TIMESTEP,
+    },
 ];
 
 fn build(suite: &Path, move_speed: f64) -> Result<(Physics, Box<dyn Task>), PhysicsError> {
@@ -74,8 +89,9 @@ impl Task for PlanarWalker {
     }
 
     fn reward(&self, p: &Physics) -> f64 {
-        let standing =
-            Tolerance::bounds(STAND_HEIGHT, f64::INFINITY).margin(STAND_HEIGHT / 2.0).of(self.torso_height(p));
+        let standing = Tolerance::bounds(STAND_HEIGHT, f64::INFINITY)
+            .margin(STAND_HEIGHT / 2.0)
+            .of(self.torso_height(p));
         let upright = (1.0 + self.torso_upright(p)) / 2.0;
         let stand_reward = (3.0 * standing + upright) / 4.0;
         if self.move_speed == 0.0 {
@@ -90,4 +106,3 @@ impl Task for PlanarWalker {
         }
     }
 }
-

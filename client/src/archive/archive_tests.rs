@@ -7,7 +7,15 @@ use proptest::prelude::{any, prop_assert, prop_assert_eq, proptest, ProptestConf
 use std::os::unix::fs::PermissionsExt;
 
 fn info(name: &str) -> ExperimentInfo {
-    ExperimentInfo { name: name.into(), task: "synthetic".into(), algorithm: "none".into(), seed: 1, tags: vec!["t".into()], sources: vec![], ..ExperimentInfo::default() }
+    ExperimentInfo {
+        name: name.into(),
+        task: "synthetic".into(),
+        algorithm: "none".into(),
+        seed: 1,
+        tags: vec!["t".into()],
+        sources: vec![],
+        ..ExperimentInfo::default()
+    }
 }
 
 fn end_of(i: u64) -> EpisodeEnd {
@@ -33,7 +41,11 @@ fn check_content(a: &Archive, schema: &Schema, n: u64) {
         let want = episode(schema, i, len_of(i), end_of(i));
         for c in 0..schema.columns().len() {
             let s = schema.columns()[c].stride() as u64;
-            assert_eq!(&a.column(c)[(first * s) as usize..((first + r.length) * s) as usize], want.column(c), "episode {i} column {c}");
+            assert_eq!(
+                &a.column(c)[(first * s) as usize..((first + r.length) * s) as usize],
+                want.column(c),
+                "episode {i} column {c}"
+            );
         }
         first += r.length;
     }
@@ -44,7 +56,9 @@ fn check_content(a: &Archive, schema: &Schema, n: u64) {
 fn write_reopen_seal_verify() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("exp"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(dir.path(), info("exp"), schema.clone(), WriterOptions::default())
+            .unwrap();
     for i in 0..10 {
         let ep = episode(&schema, i, len_of(i), end_of(i));
         let r = w.append_episode(&ep.as_steps(), 7).unwrap();
@@ -69,7 +83,10 @@ fn write_reopen_seal_verify() {
         let m = e.unwrap().metadata().unwrap();
         assert_eq!(m.permissions().mode() & 0o777, 0o400);
     }
-    assert!(matches!(ArchiveWriter::reopen(&path, WriterOptions::default()), Err(ArchiveError::Sealed { .. })));
+    assert!(matches!(
+        ArchiveWriter::reopen(&path, WriterOptions::default()),
+        Err(ArchiveError::Sealed { .. })
+    ));
     // Listing sees exactly this archive.
     let dirs = list_archive_dirs(dir.path()).unwrap();
     assert_eq!(dirs, vec![path]);
@@ -82,7 +99,9 @@ fn write_reopen_seal_verify() {
 fn small_files_are_read_large_ones_mapped_with_the_same_bytes() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("exp"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(dir.path(), info("exp"), schema.clone(), WriterOptions::default())
+            .unwrap();
     for i in 0..10 {
         w.append_episode(&episode(&schema, i, len_of(i), end_of(i)).as_steps(), 0).unwrap();
     }
@@ -90,7 +109,8 @@ fn small_files_are_read_large_ones_mapped_with_the_same_bytes() {
     let mut w = Some(w);
     let files = 2 + schema.columns().len();
     let sizes = |a: &Archive| {
-        let mut v: Vec<u64> = (0..schema.columns().len()).map(|c| 64 + a.column(c).len() as u64).collect();
+        let mut v: Vec<u64> =
+            (0..schema.columns().len()).map(|c| 64 + a.column(c).len() as u64).collect();
         v.push(64 + a.episodes() * 64);
         v.sort();
         v
@@ -108,7 +128,11 @@ fn small_files_are_read_large_ones_mapped_with_the_same_bytes() {
         // Room for the two smallest files only: the others are mapped.
         let s = sizes(&all_mapped);
         let two = Archive::open_resident(&path, s[0] + s[1]).unwrap();
-        assert!(two.mappings() >= files - 3 && two.mappings() <= files - 2, "{} mappings", two.mappings());
+        assert!(
+            two.mappings() >= files - 3 && two.mappings() <= files - 2,
+            "{} mappings",
+            two.mappings()
+        );
         assert!(two.resident_bytes() as u64 <= s[0] + s[1] && two.resident_bytes() > 0);
         check_content(&two, &schema, 10);
         assert_eq!(two.records().unwrap(), all_read.records().unwrap());
@@ -119,11 +143,14 @@ fn small_files_are_read_large_ones_mapped_with_the_same_bytes() {
 fn invalid_episodes_are_rejected_and_change_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("bad"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(dir.path(), info("bad"), schema.clone(), WriterOptions::default())
+            .unwrap();
     w.append_episode(&episode(&schema, 0, 4, EpisodeEnd::Terminal).as_steps(), 0).unwrap();
     // Flags: is_last in the middle.
     let mut ep = episode(&schema, 1, 4, EpisodeEnd::Truncated);
-    let mut cols: Vec<Vec<u8>> = (0..schema.columns().len()).map(|c| ep.column(c).to_vec()).collect();
+    let mut cols: Vec<Vec<u8>> =
+        (0..schema.columns().len()).map(|c| ep.column(c).to_vec()).collect();
     cols.last_mut().unwrap()[1] = crate::schema::FLAG_LAST;
     let steps = crate::steps::Steps { len: 4, columns: cols.iter().map(Vec::as_slice).collect() };
     assert!(matches!(w.append_episode(&steps, 0), Err(ArchiveError::InvalidEpisode { .. })));
@@ -151,7 +178,9 @@ fn invalid_episodes_are_rejected_and_change_nothing() {
 fn reopen_cuts_an_uncommitted_tail() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("tail"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(dir.path(), info("tail"), schema.clone(), WriterOptions::default())
+            .unwrap();
     for i in 0..3 {
         w.append_episode(&episode(&schema, i, len_of(i), end_of(i)).as_steps(), 0).unwrap();
     }
@@ -184,7 +213,9 @@ fn reopen_cuts_an_uncommitted_tail() {
 fn recover_and_seal_marks_recovered() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("r"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(dir.path(), info("r"), schema.clone(), WriterOptions::default())
+            .unwrap();
     w.append_episode(&episode(&schema, 0, 5, EpisodeEnd::Terminal).as_steps(), 0).unwrap();
     let path = w.dir().to_path_buf();
     drop(w);
@@ -196,7 +227,12 @@ fn recover_and_seal_marks_recovered() {
 
 /// Total bytes a writer puts through its files for `n` episodes, after
 /// creation.
-fn run_with_fault(root: &std::path::Path, budget: u64, sync: bool, n: u64) -> (std::path::PathBuf, u64, bool) {
+fn run_with_fault(
+    root: &std::path::Path,
+    budget: u64,
+    sync: bool,
+    n: u64,
+) -> (std::path::PathBuf, u64, bool) {
     let schema = small_schema();
     let fault = FaultPlan::after_bytes(budget);
     let opts = WriterOptions { sync, fault: Some(fault.clone()) };
@@ -266,7 +302,9 @@ proptest! {
 fn verify_finds_a_damaged_record_in_the_middle_of_an_unsealed_index() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("mid"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w =
+        ArchiveWriter::create(dir.path(), info("mid"), schema.clone(), WriterOptions::default())
+            .unwrap();
     for i in 0..5 {
         w.append_episode(&episode(&schema, i, len_of(i), end_of(i)).as_steps(), 0).unwrap();
     }
@@ -291,11 +329,20 @@ fn verify_finds_a_damaged_record_in_the_middle_of_an_unsealed_index() {
 fn hostile_files_are_errors_not_hangs_or_aborts() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("hostile"), schema.clone(), WriterOptions::default()).unwrap();
+    let mut w = ArchiveWriter::create(
+        dir.path(),
+        info("hostile"),
+        schema.clone(),
+        WriterOptions::default(),
+    )
+    .unwrap();
     w.append_episode(&episode(&schema, 0, 5, EpisodeEnd::Terminal).as_steps(), 0).unwrap();
     let path = w.dir().to_path_buf();
     // One writer per archive, across processes (flock).
-    assert!(matches!(ArchiveWriter::reopen(&path, WriterOptions::default()), Err(ArchiveError::Locked { .. })));
+    assert!(matches!(
+        ArchiveWriter::reopen(&path, WriterOptions::default()),
+        Err(ArchiveError::Locked { .. })
+    ));
     drop(w);
     // A sparse terabyte index: the scan reads what it needs, allocates nothing big.
     let idx = path.join("index.bin");
@@ -324,7 +371,13 @@ fn hostile_files_are_errors_not_hangs_or_aborts() {
 fn verify_during_appends_never_reports_damage() {
     let dir = tempfile::tempdir().unwrap();
     let schema = small_schema();
-    let mut w = ArchiveWriter::create(dir.path(), info("live"), schema.clone(), WriterOptions { sync: false, ..WriterOptions::default() }).unwrap();
+    let mut w = ArchiveWriter::create(
+        dir.path(),
+        info("live"),
+        schema.clone(),
+        WriterOptions { sync: false, ..WriterOptions::default() },
+    )
+    .unwrap();
     w.append_episode(&episode(&schema, 0, 3, EpisodeEnd::Terminal).as_steps(), 0).unwrap();
     let path = w.dir().to_path_buf();
     assert!(writer_holds_lock(&path.join("index.bin")), "the writer's lock is not seen");

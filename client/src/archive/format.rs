@@ -81,10 +81,6 @@ impl EpisodeEnd {
     }
 }
 
-
-
-
-
 /// Checksum of a header or record: CRC-32C of every byte before its last four.
 pub fn block_crc(block: &[u8]) -> u32 {
     crc32c::crc32c(&block[..block.len() - 4])
@@ -131,7 +127,10 @@ impl ColumnHeader {
     /// within the header.
     pub fn decode(b: &[u8]) -> Result<ColumnHeader, (usize, String)> {
         if b.len() < HEADER_LEN {
-            return Err((b.len(), format!("file is {} bytes, shorter than its {HEADER_LEN}-byte header", b.len())));
+            return Err((
+                b.len(),
+                format!("file is {} bytes, shorter than its {HEADER_LEN}-byte header", b.len()),
+            ));
         }
         let b = &b[..HEADER_LEN];
         if b[COL_MAGIC..COL_MAGIC + 8] != COLUMN_MAGIC {
@@ -139,14 +138,24 @@ impl ColumnHeader {
         }
         let crc = u32_at(b, COL_CRC);
         if crc != block_crc(b) {
-            return Err((COL_CRC, format!("header checksum {crc:#010x} does not match its bytes ({:#010x})", block_crc(b))));
+            return Err((
+                COL_CRC,
+                format!(
+                    "header checksum {crc:#010x} does not match its bytes ({:#010x})",
+                    block_crc(b)
+                ),
+            ));
         }
         let version = u32_at(b, COL_VERSION);
         if version != FORMAT_VERSION {
-            return Err((COL_VERSION, format!("format version {version}; this build reads version {FORMAT_VERSION}")));
+            return Err((
+                COL_VERSION,
+                format!("format version {version}; this build reads version {FORMAT_VERSION}"),
+            ));
         }
         let code = u32_at(b, COL_DTYPE);
-        let dtype = DType::from_code(code).ok_or((COL_DTYPE, format!("unknown dtype code {code}")))?;
+        let dtype =
+            DType::from_code(code).ok_or((COL_DTYPE, format!("unknown dtype code {code}")))?;
         let rank = u32_at(b, COL_RANK) as usize;
         if rank > MAX_RANK {
             return Err((COL_RANK, format!("rank {rank} exceeds {MAX_RANK}")));
@@ -176,10 +185,17 @@ pub fn encode_table_header(magic: [u8; 8], record_len: u32, tag: u64) -> [u8; HE
 }
 
 /// Decodes an index or checksum-file header, returning the archive tag.
-pub fn decode_table_header(b: &[u8], magic: [u8; 8], record_len: u32) -> Result<u64, (usize, String)> {
+pub fn decode_table_header(
+    b: &[u8],
+    magic: [u8; 8],
+    record_len: u32,
+) -> Result<u64, (usize, String)> {
     let kind = if magic == INDEX_MAGIC { "index" } else { "checksum" };
     if b.len() < HEADER_LEN {
-        return Err((b.len(), format!("file is {} bytes, shorter than its {HEADER_LEN}-byte header", b.len())));
+        return Err((
+            b.len(),
+            format!("file is {} bytes, shorter than its {HEADER_LEN}-byte header", b.len()),
+        ));
     }
     let b = &b[..HEADER_LEN];
     if b[IDX_MAGIC..IDX_MAGIC + 8] != magic {
@@ -187,11 +203,20 @@ pub fn decode_table_header(b: &[u8], magic: [u8; 8], record_len: u32) -> Result<
     }
     let crc = u32_at(b, IDX_CRC);
     if crc != block_crc(b) {
-        return Err((IDX_CRC, format!("header checksum {crc:#010x} does not match its bytes ({:#010x})", block_crc(b))));
+        return Err((
+            IDX_CRC,
+            format!(
+                "header checksum {crc:#010x} does not match its bytes ({:#010x})",
+                block_crc(b)
+            ),
+        ));
     }
     let version = u32_at(b, IDX_VERSION);
     if version != FORMAT_VERSION {
-        return Err((IDX_VERSION, format!("format version {version}; this build reads version {FORMAT_VERSION}")));
+        return Err((
+            IDX_VERSION,
+            format!("format version {version}; this build reads version {FORMAT_VERSION}"),
+        ));
     }
     let rl = u32_at(b, IDX_RECORD_LEN);
     if rl != record_len {
@@ -255,10 +280,14 @@ impl EpisodeRecord {
         let crc = u32_at(b, REC_CRC);
         let want = record_crc(b, tag);
         if crc != want {
-            return Err((REC_CRC, format!("record checksum {crc:#010x} does not match its bytes ({want:#010x})")));
+            return Err((
+                REC_CRC,
+                format!("record checksum {crc:#010x} does not match its bytes ({want:#010x})"),
+            ));
         }
         let code = u32_at(b, REC_END);
-        let end = EpisodeEnd::from_code(code).ok_or((REC_END, format!("unknown episode end {code}")))?;
+        let end =
+            EpisodeEnd::from_code(code).ok_or((REC_END, format!("unknown episode end {code}")))?;
         let mut r = [0u8; 8];
         r.copy_from_slice(&b[REC_RETURN..REC_RETURN + 8]);
         Ok(EpisodeRecord {
@@ -316,7 +345,17 @@ mod tests {
         assert_eq!(EpisodeRecord::decode(&b, 1).unwrap(), r);
         assert_eq!(b[REC_ORIGIN..REC_ORIGIN + 8], r.origin.to_le_bytes());
         assert_eq!(EpisodeRecord::decode(&b, 2).unwrap_err().0, REC_CRC);
-        assert_eq!(decode_table_header(&encode_table_header(INDEX_MAGIC, RECORD_LEN as u32, 5), INDEX_MAGIC, RECORD_LEN as u32).unwrap(), 5);
-        assert!(decode_table_header(&encode_table_header(SUMS_MAGIC, 8, 5), INDEX_MAGIC, 8).is_err());
+        assert_eq!(
+            decode_table_header(
+                &encode_table_header(INDEX_MAGIC, RECORD_LEN as u32, 5),
+                INDEX_MAGIC,
+                RECORD_LEN as u32
+            )
+            .unwrap(),
+            5
+        );
+        assert!(
+            decode_table_header(&encode_table_header(SUMS_MAGIC, 8, 5), INDEX_MAGIC, 8).is_err()
+        );
     }
 }

@@ -28,7 +28,10 @@ pub struct ExperimentInfo {
     pub model_edits: Vec<String>,
     /// Control steps the actors held each action for (1, the task's own
     /// control step, is left out): a step of the archive spans this many.
-    #[serde(default = "crate::ipc::control::one", skip_serializing_if = "crate::ipc::control::is_one")]
+    #[serde(
+        default = "crate::ipc::control::one",
+        skip_serializing_if = "crate::ipc::control::is_one"
+    )]
     pub action_repeat: u32,
 }
 
@@ -128,7 +131,13 @@ pub struct DataSource {
 }
 
 impl ArchiveMeta {
-    pub(crate) fn new(id: String, tag: u64, experiment: ExperimentInfo, schema: Schema, now_ms: u64) -> ArchiveMeta {
+    pub(crate) fn new(
+        id: String,
+        tag: u64,
+        experiment: ExperimentInfo,
+        schema: Schema,
+        now_ms: u64,
+    ) -> ArchiveMeta {
         let sums_record_len = 4 * schema.columns().len();
         let columns = schema
             .columns()
@@ -183,7 +192,11 @@ impl ArchiveMeta {
         self.schema.validate().map_err(|e| e.to_string())?;
         let cols = self.schema.columns();
         if cols.len() != self.columns.len() {
-            return Err(format!("{} columns listed, the schema has {}", self.columns.len(), cols.len()));
+            return Err(format!(
+                "{} columns listed, the schema has {}",
+                self.columns.len(),
+                cols.len()
+            ));
         }
         for (i, (f, c)) in cols.iter().zip(&self.columns).enumerate() {
             if c.field != f.name

@@ -16,7 +16,9 @@ mod writer;
 mod tests;
 
 pub use format::{EpisodeEnd, EpisodeRecord, FORMAT_VERSION, HEADER_LEN, RECORD_LEN};
-pub use meta::{ArchiveMeta, ColumnMeta, DataSource, ExperimentInfo, ReturnStats, SealInfo, SourceRef};
+pub use meta::{
+    ArchiveMeta, ColumnMeta, DataSource, ExperimentInfo, ReturnStats, SealInfo, SourceRef,
+};
 pub use reader::{Archive, RESIDENT_PER_ARCHIVE};
 pub use verify::{verify, Damage, VerifyReport};
 pub use writer::{writer_holds_lock, ArchiveWriter, FaultPlan, Recovery, WriterOptions};
@@ -65,19 +67,12 @@ impl ArchiveError {
         if source.kind() == std::io::ErrorKind::NotFound {
             ArchiveError::Missing { path: path.to_path_buf() }
         } else {
-            ArchiveError::Io {
-                path: path.to_path_buf(),
-                source,
-            }
+            ArchiveError::Io { path: path.to_path_buf(), source }
         }
     }
 
     pub(crate) fn corrupted(path: &Path, offset: u64, what: impl Into<String>) -> ArchiveError {
-        ArchiveError::Corrupted {
-            path: path.to_path_buf(),
-            offset,
-            what: what.into(),
-        }
+        ArchiveError::Corrupted { path: path.to_path_buf(), offset, what: what.into() }
     }
 }
 
@@ -91,12 +86,14 @@ pub(crate) fn read_meta(dir: &Path) -> Result<ArchiveMeta, ArchiveError> {
     let text = read_small(&path, 16 << 20)?;
     // The format name and version first, so that a newer archive gets a
     // clear version error rather than "unknown field".
-    let loose: serde_json::Value = serde_json::from_slice(&text).map_err(|e| ArchiveError::Foreign {
-        path: path.clone(),
-        what: format!("meta.json does not parse: {e}"),
+    let loose: serde_json::Value = serde_json::from_slice(&text).map_err(|e| {
+        ArchiveError::Foreign { path: path.clone(), what: format!("meta.json does not parse: {e}") }
     })?;
     if loose.get("format").and_then(|f| f.as_str()) != Some(format::FORMAT_NAME) {
-        return Err(ArchiveError::Foreign { path, what: "meta.json does not name the raed-archive format".into() });
+        return Err(ArchiveError::Foreign {
+            path,
+            what: "meta.json does not name the raed-archive format".into(),
+        });
     }
     let version = loose.get("format_version").and_then(|v| v.as_u64());
     if version != Some(u64::from(FORMAT_VERSION)) {
@@ -147,7 +144,11 @@ fn read_small(path: &Path, max: u64) -> Result<Vec<u8>, ArchiveError> {
     use std::io::Read;
     let (mut f, len) = open_regular(path)?;
     if len > max {
-        return Err(ArchiveError::corrupted(path, max, format!("{len} bytes: larger than any valid file of its kind ({max})")));
+        return Err(ArchiveError::corrupted(
+            path,
+            max,
+            format!("{len} bytes: larger than any valid file of its kind ({max})"),
+        ));
     }
     let mut text = Vec::with_capacity(len as usize);
     f.read_to_end(&mut text).map_err(|e| ArchiveError::io(path, e))?;
@@ -156,7 +157,12 @@ fn read_small(path: &Path, max: u64) -> Result<Vec<u8>, ArchiveError> {
 
 /// Per-column checksums of one episode: CRC-32C of its bytes in each
 /// column. `columns[i]` is column i's data (after the header).
-pub(crate) fn episode_sums(columns: &[&[u8]], strides: &[u64], first: u64, len: u64) -> Option<Vec<u32>> {
+pub(crate) fn episode_sums(
+    columns: &[&[u8]],
+    strides: &[u64],
+    first: u64,
+    len: u64,
+) -> Option<Vec<u32>> {
     columns
         .iter()
         .zip(strides)
@@ -175,10 +181,7 @@ pub(crate) fn sums_entry(sums: &[u32]) -> Vec<u8> {
 
 /// Decodes a `sums.bin` entry.
 pub(crate) fn decode_sums(entry: &[u8]) -> Vec<u32> {
-    entry
-        .chunks_exact(4)
-        .map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect()
+    entry.chunks_exact(4).map(|c| u32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
 }
 
 /// Outcome of scanning an index for its committed prefix.
@@ -198,24 +201,32 @@ const SCAN_BLOCK: usize = 1024;
 /// and whose `sums.bin` entry exists and matches the record. Reads both
 /// files with `pread` in blocks (never through a map, so a concurrent
 /// truncation of the tail is harmless, and never more than it needs).
-pub(crate) fn scan_files(index: &std::fs::File, ipath: &Path, sums: &std::fs::File, spath: &Path, tag: u64, sums_len: usize) -> Result<Scan, ArchiveError> {
+pub(crate) fn scan_files(
+    index: &std::fs::File,
+    ipath: &Path,
+    sums: &std::fs::File,
+    spath: &Path,
+    tag: u64,
+    sums_len: usize,
+) -> Result<Scan, ArchiveError> {
     use std::os::unix::fs::FileExt;
     let mut records = Vec::new();
     let mut steps = 0u64;
     let mut ibuf = vec![0u8; SCAN_BLOCK * RECORD_LEN];
     let mut sbuf = vec![0u8; SCAN_BLOCK * sums_len];
-    let read = |f: &std::fs::File, p: &Path, buf: &mut [u8], off: u64| -> Result<usize, ArchiveError> {
-        let mut n = 0;
-        while n < buf.len() {
-            match f.read_at(&mut buf[n..], off + n as u64) {
-                Ok(0) => break,
-                Ok(k) => n += k,
-                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-                Err(e) => return Err(ArchiveError::io(p, e)),
+    let read =
+        |f: &std::fs::File, p: &Path, buf: &mut [u8], off: u64| -> Result<usize, ArchiveError> {
+            let mut n = 0;
+            while n < buf.len() {
+                match f.read_at(&mut buf[n..], off + n as u64) {
+                    Ok(0) => break,
+                    Ok(k) => n += k,
+                    Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                    Err(e) => return Err(ArchiveError::io(p, e)),
+                }
             }
-        }
-        Ok(n)
-    };
+            Ok(n)
+        };
     loop {
         let i0 = records.len();
         let ioff = (HEADER_LEN + i0 * RECORD_LEN) as u64;
@@ -225,11 +236,15 @@ pub(crate) fn scan_files(index: &std::fs::File, ipath: &Path, sums: &std::fs::Fi
         for k in 0..whole {
             let i = i0 + k;
             let off = ioff + (k * RECORD_LEN) as u64;
-            let rec = match EpisodeRecord::decode(&ibuf[k * RECORD_LEN..(k + 1) * RECORD_LEN], tag) {
+            let rec = match EpisodeRecord::decode(&ibuf[k * RECORD_LEN..(k + 1) * RECORD_LEN], tag)
+            {
                 Ok(r) => r,
-                Err((o, what)) => return Ok(Scan { records, steps, stopped: Some((off + o as u64, what)) }),
+                Err((o, what)) => {
+                    return Ok(Scan { records, steps, stopped: Some((off + o as u64, what)) })
+                }
             };
-            let entry = sbuf.get(k * sums_len..(k + 1) * sums_len).filter(|_| (k + 1) * sums_len <= sgot);
+            let entry =
+                sbuf.get(k * sums_len..(k + 1) * sums_len).filter(|_| (k + 1) * sums_len <= sgot);
             let what = if rec.first_step != steps {
                 Some(format!("record starts at step {}, expected {steps}", rec.first_step))
             } else if rec.position != i as u64 {
@@ -248,7 +263,9 @@ pub(crate) fn scan_files(index: &std::fs::File, ipath: &Path, sums: &std::fs::Fi
             records.push(rec);
         }
         if whole < SCAN_BLOCK {
-            let stopped = (got % RECORD_LEN != 0).then(|| (ioff + (whole * RECORD_LEN) as u64, "a torn record ends the index".to_string()));
+            let stopped = (got % RECORD_LEN != 0).then(|| {
+                (ioff + (whole * RECORD_LEN) as u64, "a torn record ends the index".to_string())
+            });
             return Ok(Scan { records, steps, stopped });
         }
     }
@@ -263,7 +280,14 @@ impl Scan {
                 break;
             }
             let off = (HEADER_LEN + (self.records.len() - 1) * RECORD_LEN) as u64;
-            self.stopped = Some((off, format!("record covers steps {}..{} but the columns hold {col_steps} steps", last.first_step, last.first_step + last.length)));
+            self.stopped = Some((
+                off,
+                format!(
+                    "record covers steps {}..{} but the columns hold {col_steps} steps",
+                    last.first_step,
+                    last.first_step + last.length
+                ),
+            ));
             self.steps -= last.length;
             self.records.pop();
         }
@@ -340,7 +364,9 @@ pub fn list_archive_dirs(root: &Path) -> Result<Vec<PathBuf>, ArchiveError> {
 /// Opens every archive under a data root. Archives that fail to open are
 /// returned beside the others with their errors (a damaged archive never
 /// hides the healthy ones).
-pub fn open_all(root: &Path) -> Result<(Vec<std::sync::Arc<Archive>>, Vec<ArchiveError>), ArchiveError> {
+pub fn open_all(
+    root: &Path,
+) -> Result<(Vec<std::sync::Arc<Archive>>, Vec<ArchiveError>), ArchiveError> {
     let mut ok = Vec::new();
     let mut bad = Vec::new();
     for dir in list_archive_dirs(root)? {

@@ -11,7 +11,10 @@
 //! are mapped: an archive of a short run takes one mapping or none, and a
 //! large one a mapping per large column.
 
-use super::format::{decode_table_header, ColumnHeader, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC};
+use super::format::{
+    decode_table_header, ColumnHeader, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN,
+    SUMS_MAGIC,
+};
 use super::meta::{ArchiveMeta, ReturnStats, SealInfo};
 use super::{decode_sums, open_regular, read_meta, read_seal, scan_files, ArchiveError};
 use crate::schema::Schema;
@@ -28,9 +31,11 @@ use std::path::{Path, PathBuf};
 /// by mapping only sealed (read-only) files and the committed prefix of
 /// unsealed ones, which the writer never rewrites and recovery never cuts.
 unsafe fn map_file(file: &File, path: &Path, len: u64) -> Result<Mmap, ArchiveError> {
-    let len = usize::try_from(len).map_err(|_| ArchiveError::corrupted(path, 0, "file too large for this machine"))?;
+    let len = usize::try_from(len)
+        .map_err(|_| ArchiveError::corrupted(path, 0, "file too large for this machine"))?;
     // SAFETY: forwarded to the caller's promise above.
-    let map = unsafe { MmapOptions::new().len(len).map(file) }.map_err(|e| ArchiveError::io(path, e))?;
+    let map =
+        unsafe { MmapOptions::new().len(len).map(file) }.map_err(|e| ArchiveError::io(path, e))?;
     // Sampling reads are random: no readahead.
     let _ = map.advise(Advice::Random);
     Ok(map)
@@ -64,7 +69,11 @@ fn open_file(path: &Path) -> Result<(File, u64), ArchiveError> {
 
 fn read_header(f: &File, path: &Path, len: u64) -> Result<[u8; HEADER_LEN], ArchiveError> {
     if len < HEADER_LEN as u64 {
-        return Err(ArchiveError::corrupted(path, len, format!("file is {len} bytes, shorter than its {HEADER_LEN}-byte header")));
+        return Err(ArchiveError::corrupted(
+            path,
+            len,
+            format!("file is {len} bytes, shorter than its {HEADER_LEN}-byte header"),
+        ));
     }
     let mut b = [0u8; HEADER_LEN];
     f.read_exact_at(&mut b, 0).map_err(|e| ArchiveError::io(path, e))?;
@@ -123,25 +132,45 @@ impl Archive {
             let path = dir.join(&c.file);
             let (file, len) = open_file(&path)?;
             let b = read_header(&file, &path, len)?;
-            let got = ColumnHeader::decode(&b).map_err(|(o, what)| ArchiveError::corrupted(&path, o as u64, what))?;
+            let got = ColumnHeader::decode(&b)
+                .map_err(|(o, what)| ArchiveError::corrupted(&path, o as u64, what))?;
             let want = ColumnHeader::for_field(f, tag);
             if got.tag != tag {
-                return Err(ArchiveError::corrupted(&path, super::format::COL_TAG as u64, format!("file belongs to another archive (tag {:016x}, expected {tag:016x})", got.tag)));
+                return Err(ArchiveError::corrupted(
+                    &path,
+                    super::format::COL_TAG as u64,
+                    format!(
+                        "file belongs to another archive (tag {:016x}, expected {tag:016x})",
+                        got.tag
+                    ),
+                ));
             }
             if got != want {
-                return Err(ArchiveError::corrupted(&path, 0, format!("header {got:?} disagrees with meta.json ({want:?})")));
+                return Err(ArchiveError::corrupted(
+                    &path,
+                    0,
+                    format!("header {got:?} disagrees with meta.json ({want:?})"),
+                ));
             }
             files.push((file, path, len));
             strides.push(f.stride() as u64);
         }
         let sums_len = meta.index.sums_record_len;
-        let open_table = |name: &str, magic: [u8; 8], record_len: usize| -> Result<(File, PathBuf, u64), ArchiveError> {
+        let open_table = |name: &str,
+                          magic: [u8; 8],
+                          record_len: usize|
+         -> Result<(File, PathBuf, u64), ArchiveError> {
             let path = dir.join(name);
             let (file, len) = open_file(&path)?;
             let b = read_header(&file, &path, len)?;
-            let t = decode_table_header(&b, magic, record_len as u32).map_err(|(o, what)| ArchiveError::corrupted(&path, o as u64, what))?;
+            let t = decode_table_header(&b, magic, record_len as u32)
+                .map_err(|(o, what)| ArchiveError::corrupted(&path, o as u64, what))?;
             if t != tag {
-                return Err(ArchiveError::corrupted(&path, super::format::IDX_TAG as u64, format!("file belongs to another archive (tag {t:016x}, expected {tag:016x})")));
+                return Err(ArchiveError::corrupted(
+                    &path,
+                    super::format::IDX_TAG as u64,
+                    format!("file belongs to another archive (tag {t:016x}, expected {tag:016x})"),
+                ));
             }
             Ok((file, path, len))
         };
@@ -149,20 +178,36 @@ impl Archive {
         let (sfile, spath, slen) = open_table(&meta.index.sums_file, SUMS_MAGIC, sums_len)?;
 
         let bad_len = |path: &Path, len: u64, want: Option<u64>, what: String| {
-            ArchiveError::corrupted(path, len.min(want.unwrap_or(u64::MAX)), format!("{what} is {len} bytes; {}", want.map_or("the seal's counts overflow".into(), |w| format!("the seal needs {w}"))))
+            ArchiveError::corrupted(
+                path,
+                len.min(want.unwrap_or(u64::MAX)),
+                format!(
+                    "{what} is {len} bytes; {}",
+                    want.map_or("the seal's counts overflow".into(), |w| format!(
+                        "the seal needs {w}"
+                    ))
+                ),
+            )
         };
         let (steps, episodes) = match &seal {
             Some(s) => {
-                let want = s.episodes.checked_mul(RECORD_LEN as u64).and_then(|b| b.checked_add(HEADER_LEN as u64));
+                let want = s
+                    .episodes
+                    .checked_mul(RECORD_LEN as u64)
+                    .and_then(|b| b.checked_add(HEADER_LEN as u64));
                 if want != Some(ilen) {
                     return Err(bad_len(&ipath, ilen, want, "the index".into()));
                 }
-                let want = s.episodes.checked_mul(sums_len as u64).and_then(|b| b.checked_add(HEADER_LEN as u64));
+                let want = s
+                    .episodes
+                    .checked_mul(sums_len as u64)
+                    .and_then(|b| b.checked_add(HEADER_LEN as u64));
                 if want != Some(slen) {
                     return Err(bad_len(&spath, slen, want, "the checksum file".into()));
                 }
                 for ((_, path, len), &stride) in files.iter().zip(&strides) {
-                    let want = s.steps.checked_mul(stride).and_then(|b| b.checked_add(HEADER_LEN as u64));
+                    let want =
+                        s.steps.checked_mul(stride).and_then(|b| b.checked_add(HEADER_LEN as u64));
                     if want != Some(*len) {
                         return Err(bad_len(path, *len, want, "the column".into()));
                     }
@@ -186,8 +231,13 @@ impl Archive {
 
         // Exactly the committed bytes (the whole file when sealed): the
         // index, the checksums, then the columns.
-        let mut opened = vec![(ifile, ipath, ilen, HEADER_LEN as u64 + episodes * RECORD_LEN as u64), (sfile, spath, slen, HEADER_LEN as u64 + episodes * sums_len as u64)];
-        opened.extend(files.into_iter().zip(&strides).map(|((file, path, len), &stride)| (file, path, len, HEADER_LEN as u64 + steps * stride)));
+        let mut opened = vec![
+            (ifile, ipath, ilen, HEADER_LEN as u64 + episodes * RECORD_LEN as u64),
+            (sfile, spath, slen, HEADER_LEN as u64 + episodes * sums_len as u64),
+        ];
+        opened.extend(files.into_iter().zip(&strides).map(|((file, path, len), &stride)| {
+            (file, path, len, HEADER_LEN as u64 + steps * stride)
+        }));
         // The smallest files, while they fit in `resident` bytes, are read.
         let mut order: Vec<usize> = (0..opened.len()).collect();
         order.sort_by_key(|&i| opened[i].3);
@@ -206,7 +256,8 @@ impl Archive {
         for ((file, path, len, clen), read) in opened.into_iter().zip(reads) {
             let backing = match read {
                 Some(r) => {
-                    file.read_exact_at(&mut block[r.clone()], 0).map_err(|e| ArchiveError::io(&path, e))?;
+                    file.read_exact_at(&mut block[r.clone()], 0)
+                        .map_err(|e| ArchiveError::io(&path, e))?;
                     Backing::Resident(r)
                 }
                 // SAFETY: a sealed file is read-only and never changes; an
@@ -247,7 +298,8 @@ impl Archive {
     /// one for its resident block where the allocator maps it.
     pub fn mappings(&self) -> usize {
         let files = [&self.index, &self.sums].into_iter().chain(&self.columns);
-        files.filter(|m| matches!(m.backing, Backing::Mapped(_))).count() + usize::from(self.resident.len() >= MALLOC_MMAP_THRESHOLD)
+        files.filter(|m| matches!(m.backing, Backing::Mapped(_))).count()
+            + usize::from(self.resident.len() >= MALLOC_MMAP_THRESHOLD)
     }
 
     /// The bytes of its files this archive holds in memory (not mapped).
@@ -311,9 +363,13 @@ impl Archive {
     /// (which its record must carry).
     pub(crate) fn episode_sums(&self, i: u64) -> Result<(Vec<u32>, u32), ArchiveError> {
         let off = HEADER_LEN + i as usize * self.sums_len;
-        let entry = self.bytes(&self.sums)
-            .get(off..off + self.sums_len)
-            .ok_or_else(|| ArchiveError::corrupted(&self.sums.path, self.sums.len, format!("no checksum entry for episode {i}")))?;
+        let entry = self.bytes(&self.sums).get(off..off + self.sums_len).ok_or_else(|| {
+            ArchiveError::corrupted(
+                &self.sums.path,
+                self.sums.len,
+                format!("no checksum entry for episode {i}"),
+            )
+        })?;
         Ok((decode_sums(entry), crc32c::crc32c(entry)))
     }
 
@@ -335,14 +391,30 @@ impl Archive {
     pub fn record(&self, i: u64) -> Result<EpisodeRecord, ArchiveError> {
         if i >= self.episodes {
             let off = (HEADER_LEN as u64).saturating_add(i.saturating_mul(RECORD_LEN as u64));
-            return Err(ArchiveError::corrupted(&self.index.path, off, format!("episode {i} does not exist ({} episodes)", self.episodes)));
+            return Err(ArchiveError::corrupted(
+                &self.index.path,
+                off,
+                format!("episode {i} does not exist ({} episodes)", self.episodes),
+            ));
         }
         let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
         let b = self.bytes(&self.index);
-        let chunk = b.get(off as usize..off as usize + RECORD_LEN).ok_or_else(|| ArchiveError::corrupted(&self.index.path, b.len() as u64, "index ends inside a record"))?;
-        let r = EpisodeRecord::decode(chunk, self.tag).map_err(|(o, what)| ArchiveError::corrupted(&self.index.path, off + o as u64, what))?;
+        let chunk = b.get(off as usize..off as usize + RECORD_LEN).ok_or_else(|| {
+            ArchiveError::corrupted(&self.index.path, b.len() as u64, "index ends inside a record")
+        })?;
+        let r = EpisodeRecord::decode(chunk, self.tag)
+            .map_err(|(o, what)| ArchiveError::corrupted(&self.index.path, off + o as u64, what))?;
         if r.length == 0 || r.first_step.checked_add(r.length).is_none_or(|e| e > self.steps) {
-            return Err(ArchiveError::corrupted(&self.index.path, off, format!("record points at steps {}..{} past the end of the columns ({} steps)", r.first_step, r.first_step.saturating_add(r.length), self.steps)));
+            return Err(ArchiveError::corrupted(
+                &self.index.path,
+                off,
+                format!(
+                    "record points at steps {}..{} past the end of the columns ({} steps)",
+                    r.first_step,
+                    r.first_step.saturating_add(r.length),
+                    self.steps
+                ),
+            ));
         }
         Ok(r)
     }
@@ -355,13 +427,24 @@ impl Archive {
             let r = self.record(i)?;
             if r.first_step != next || r.position != i {
                 let off = HEADER_LEN as u64 + i * RECORD_LEN as u64;
-                return Err(ArchiveError::corrupted(&self.index.path, off, format!("record {i} starts at step {} (expected {next}) with position {}", r.first_step, r.position)));
+                return Err(ArchiveError::corrupted(
+                    &self.index.path,
+                    off,
+                    format!(
+                        "record {i} starts at step {} (expected {next}) with position {}",
+                        r.first_step, r.position
+                    ),
+                ));
             }
             next += r.length;
             out.push(r);
         }
         if next != self.steps {
-            return Err(ArchiveError::corrupted(&self.index.path, self.index.len, format!("records cover {next} steps, the archive holds {}", self.steps)));
+            return Err(ArchiveError::corrupted(
+                &self.index.path,
+                self.index.len,
+                format!("records cover {next} steps, the archive holds {}", self.steps),
+            ));
         }
         Ok(out)
     }

@@ -55,26 +55,16 @@ impl From<ArchiveError> for Damage {
     fn from(e: ArchiveError) -> Damage {
         match e {
             ArchiveError::Corrupted { path, offset, what } => Damage { path, offset, what },
-            ArchiveError::Missing { ref path } => Damage {
-                path: path.clone(),
-                offset: 0,
-                what: "file is missing".into(),
-            },
-            ArchiveError::Io { ref path, ref source } => Damage {
-                path: path.clone(),
-                offset: 0,
-                what: format!("cannot read: {source}"),
-            },
-            ArchiveError::Foreign { path, what } => Damage {
-                path,
-                offset: 0,
-                what: format!("not a raed archive: {what}"),
-            },
-            other => Damage {
-                path: PathBuf::new(),
-                offset: 0,
-                what: other.to_string(),
-            },
+            ArchiveError::Missing { ref path } => {
+                Damage { path: path.clone(), offset: 0, what: "file is missing".into() }
+            }
+            ArchiveError::Io { ref path, ref source } => {
+                Damage { path: path.clone(), offset: 0, what: format!("cannot read: {source}") }
+            }
+            ArchiveError::Foreign { path, what } => {
+                Damage { path, offset: 0, what: format!("not a raed archive: {what}") }
+            }
+            other => Damage { path: PathBuf::new(), offset: 0, what: other.to_string() },
         }
     }
 }
@@ -138,7 +128,10 @@ pub fn verify(dir: &Path) -> VerifyReport {
             report.damage.push(Damage {
                 path: ipath.clone(),
                 offset: off,
-                what: format!("record {i} starts at step {} (expected {next}), position {}", r.first_step, r.position),
+                what: format!(
+                    "record {i} starts at step {} (expected {next}), position {}",
+                    r.first_step, r.position
+                ),
             });
         }
         next = r.first_step + r.length;
@@ -157,7 +150,8 @@ pub fn verify(dir: &Path) -> VerifyReport {
             });
             continue;
         }
-        let got = episode_sums(&cols, archive.strides(), r.first_step, r.length).unwrap_or_default();
+        let got =
+            episode_sums(&cols, archive.strides(), r.first_step, r.length).unwrap_or_default();
         let mut clean = true;
         for (c, (&g, &w)) in got.iter().zip(&want).enumerate() {
             if g != w {
@@ -183,7 +177,9 @@ pub fn verify(dir: &Path) -> VerifyReport {
         let n = f.len();
         let terminal = r.end == EpisodeEnd::Terminal;
         let ok = f.iter().enumerate().all(|(k, &b)| {
-            (b & FLAG_FIRST != 0) == (k == 0) && (b & FLAG_LAST != 0) == (k == n - 1) && (b & FLAG_TERMINAL != 0) == (k == n - 1 && terminal)
+            (b & FLAG_FIRST != 0) == (k == 0)
+                && (b & FLAG_LAST != 0) == (k == n - 1)
+                && (b & FLAG_TERMINAL != 0) == (k == n - 1 && terminal)
         });
         if !ok {
             report.damage.push(Damage {
@@ -253,4 +249,3 @@ pub fn verify(dir: &Path) -> VerifyReport {
     }
     report
 }
-

@@ -2,9 +2,15 @@
 //! crash-safely (column data first, then the index record that commits it),
 //! recovers an archive whose writer died, and seals.
 
-use super::format::{decode_table_header, encode_table_header, ColumnHeader, EpisodeEnd, EpisodeRecord, HEADER_LEN, INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC};
+use super::format::{
+    decode_table_header, encode_table_header, ColumnHeader, EpisodeEnd, EpisodeRecord, HEADER_LEN,
+    INDEX_MAGIC, RECORD_LEN, SUMS_MAGIC,
+};
 use super::meta::{ArchiveMeta, ExperimentInfo, ReturnStats, SealInfo};
-use super::{decode_sums, now_unix_ms, read_meta, read_seal, scan_files, sums_entry, ArchiveError, META_FILE, SEAL_FILE};
+use super::{
+    decode_sums, now_unix_ms, read_meta, read_seal, scan_files, sums_entry, ArchiveError,
+    META_FILE, SEAL_FILE,
+};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::Steps;
 use std::fs::{File, OpenOptions};
@@ -26,10 +32,7 @@ pub struct FaultPlan {
 
 impl FaultPlan {
     pub fn after_bytes(budget: u64) -> Arc<FaultPlan> {
-        Arc::new(FaultPlan {
-            remaining: AtomicU64::new(budget),
-            tripped: AtomicBool::new(false),
-        })
+        Arc::new(FaultPlan { remaining: AtomicU64::new(budget), tripped: AtomicBool::new(false) })
     }
 
     pub fn tripped(&self) -> bool {
@@ -154,17 +157,11 @@ fn open_rw(path: &Path, fault: &Option<Arc<FaultPlan>>, create: bool) -> Result<
     if !file.metadata().map_err(|e| ArchiveError::io(path, e))?.is_file() {
         return Err(ArchiveError::corrupted(path, 0, "not a regular file"));
     }
-    Ok(Io {
-        file,
-        path: path.to_path_buf(),
-        fault: fault.clone(),
-    })
+    Ok(Io { file, path: path.to_path_buf(), fault: fault.clone() })
 }
 
 fn sync_dir(path: &Path) -> Result<(), ArchiveError> {
-    File::open(path)
-        .and_then(|d| d.sync_all())
-        .map_err(|e| ArchiveError::io(path, e))
+    File::open(path).and_then(|d| d.sync_all()).map_err(|e| ArchiveError::io(path, e))
 }
 
 /// Writes `bytes` to `dir/name` atomically: a temporary file, fsync, rename,
@@ -204,14 +201,27 @@ pub(crate) fn random_u64() -> u64 {
 /// `YYYYMMDD-HHMMSS` (UTC) of a Unix time in milliseconds.
 pub(super) fn utc_stamp(ms: u64) -> String {
     // Past year 9999 (`time`'s range) the stamp stays at its last second.
-    let t = i64::try_from(ms / 1000).ok().and_then(|s| time::OffsetDateTime::from_unix_timestamp(s).ok()).unwrap_or(time::PrimitiveDateTime::MAX.assume_utc());
-    format!("{:04}{:02}{:02}-{:02}{:02}{:02}", t.year(), u8::from(t.month()), t.day(), t.hour(), t.minute(), t.second())
+    let t = i64::try_from(ms / 1000)
+        .ok()
+        .and_then(|s| time::OffsetDateTime::from_unix_timestamp(s).ok())
+        .unwrap_or(time::PrimitiveDateTime::MAX.assume_utc());
+    format!(
+        "{:04}{:02}{:02}-{:02}{:02}{:02}",
+        t.year(),
+        u8::from(t.month()),
+        t.day(),
+        t.hour(),
+        t.minute(),
+        t.second()
+    )
 }
 
 fn sanitize(name: &str) -> String {
     let s: String = name
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' })
+        .map(
+            |c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '.' { c } else { '_' },
+        )
         .take(48)
         .collect();
     if s.is_empty() {
@@ -224,13 +234,24 @@ fn sanitize(name: &str) -> String {
 impl ArchiveWriter {
     /// Creates a new archive under `root/archives/`. The archive appears
     /// atomically: it is built in a hidden directory and renamed into place.
-    pub fn create(root: &Path, info: ExperimentInfo, schema: Schema, opts: WriterOptions) -> Result<ArchiveWriter, ArchiveError> {
+    pub fn create(
+        root: &Path,
+        info: ExperimentInfo,
+        schema: Schema,
+        opts: WriterOptions,
+    ) -> Result<ArchiveWriter, ArchiveError> {
         ArchiveWriter::create_from(root, info, schema, opts, None)
     }
 
     /// [`ArchiveWriter::create`] for data imported from another format,
     /// recording where it came from in `meta.json`.
-    pub fn create_from(root: &Path, info: ExperimentInfo, schema: Schema, opts: WriterOptions, source: Option<super::meta::DataSource>) -> Result<ArchiveWriter, ArchiveError> {
+    pub fn create_from(
+        root: &Path,
+        info: ExperimentInfo,
+        schema: Schema,
+        opts: WriterOptions,
+        source: Option<super::meta::DataSource>,
+    ) -> Result<ArchiveWriter, ArchiveError> {
         schema.validate()?;
         let archives = root.join("archives");
         // Owner-only: the names of experiments are nobody else's business.
@@ -259,7 +280,8 @@ impl ArchiveWriter {
         let sums = open_rw(&tmp.join(&meta.index.sums_file), &opts.fault, true)?;
         sums.write_at(&encode_table_header(SUMS_MAGIC, meta.index.sums_record_len as u32, tag), 0)?;
         sums.sync()?;
-        let text = serde_json::to_vec_pretty(&meta).map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })?;
+        let text = serde_json::to_vec_pretty(&meta)
+            .map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })?;
         write_atomic(&tmp, META_FILE, &text)?;
         let dir = archives.join(&id);
         std::fs::rename(&tmp, &dir).map_err(|e| ArchiveError::io(&dir, e))?;
@@ -269,7 +291,10 @@ impl ArchiveWriter {
 
     /// Reopens an unsealed archive for appending, after its writer died or
     /// was closed: everything past the last committed record is cut off.
-    pub fn reopen(dir: &Path, opts: WriterOptions) -> Result<(ArchiveWriter, Recovery), ArchiveError> {
+    pub fn reopen(
+        dir: &Path,
+        opts: WriterOptions,
+    ) -> Result<(ArchiveWriter, Recovery), ArchiveError> {
         let meta = read_meta(dir)?;
         if read_seal(dir)?.is_some() {
             return Err(ArchiveError::Sealed { path: dir.to_path_buf() });
@@ -277,7 +302,12 @@ impl ArchiveWriter {
         ArchiveWriter::open_files(dir.to_path_buf(), meta, opts, true)
     }
 
-    fn open_files(dir: PathBuf, meta: ArchiveMeta, opts: WriterOptions, recover: bool) -> Result<(ArchiveWriter, Recovery), ArchiveError> {
+    fn open_files(
+        dir: PathBuf,
+        meta: ArchiveMeta,
+        opts: WriterOptions,
+        recover: bool,
+    ) -> Result<(ArchiveWriter, Recovery), ArchiveError> {
         let tag = meta
             .tag_value()
             .ok_or_else(|| ArchiveError::corrupted(&dir.join(META_FILE), 0, "tag is not hex"))?;
@@ -312,12 +342,7 @@ impl ArchiveWriter {
         let rec = if recover {
             w.recover()?
         } else {
-            Recovery {
-                episodes: 0,
-                steps: 0,
-                bytes_cut: 0,
-                index_stopped: None,
-            }
+            Recovery { episodes: 0, steps: 0, bytes_cut: 0, index_stopped: None }
         };
         Ok((w, rec))
     }
@@ -325,12 +350,25 @@ impl ArchiveWriter {
     /// Finds the committed prefix and cuts everything after it.
     fn recover(&mut self) -> Result<Recovery, ArchiveError> {
         let mut hdr = [0u8; HEADER_LEN];
-        for (io, magic, rl) in [(&self.index, INDEX_MAGIC, RECORD_LEN as u32), (&self.sums, SUMS_MAGIC, self.sums_len as u32)] {
-            io.file.read_exact_at(&mut hdr, 0).map_err(|e| ArchiveError::corrupted(&io.path, 0, format!("cannot read the header: {e}")))?;
-            decode_table_header(&hdr, magic, rl).map_err(|(o, what)| ArchiveError::corrupted(&io.path, o as u64, what))?;
+        for (io, magic, rl) in [
+            (&self.index, INDEX_MAGIC, RECORD_LEN as u32),
+            (&self.sums, SUMS_MAGIC, self.sums_len as u32),
+        ] {
+            io.file.read_exact_at(&mut hdr, 0).map_err(|e| {
+                ArchiveError::corrupted(&io.path, 0, format!("cannot read the header: {e}"))
+            })?;
+            decode_table_header(&hdr, magic, rl)
+                .map_err(|(o, what)| ArchiveError::corrupted(&io.path, o as u64, what))?;
         }
         let (index_len, sums_len_bytes) = (self.index.len()?, self.sums.len()?);
-        let mut scan = scan_files(&self.index.file, &self.index.path, &self.sums.file, &self.sums.path, self.tag, self.sums_len)?;
+        let mut scan = scan_files(
+            &self.index.file,
+            &self.index.path,
+            &self.sums.file,
+            &self.sums.path,
+            self.tag,
+            self.sums_len,
+        )?;
         let mut col_steps = u64::MAX;
         let mut col_lens = Vec::new();
         for (io, &s) in self.columns.iter().zip(&self.strides) {
@@ -352,7 +390,8 @@ impl ArchiveWriter {
             let want = decode_sums(&entry);
             let mut ok = true;
             for ((io, &s), &w) in self.columns.iter().zip(&self.strides).zip(&want) {
-                ok &= crc_of_range(io, HEADER_LEN as u64 + last.first_step * s, last.length * s)? == w;
+                ok &= crc_of_range(io, HEADER_LEN as u64 + last.first_step * s, last.length * s)?
+                    == w;
             }
             if ok {
                 break;
@@ -423,13 +462,22 @@ impl ArchiveWriter {
     /// reach the disk before a failing sync); earlier episodes are untouched
     /// and the writer refuses further appends until reopened with
     /// [`ArchiveWriter::reopen`], which settles the question.
-    pub fn append_episode(&mut self, steps: &Steps<'_>, actor: u32) -> Result<EpisodeRecord, ArchiveError> {
+    pub fn append_episode(
+        &mut self,
+        steps: &Steps<'_>,
+        actor: u32,
+    ) -> Result<EpisodeRecord, ArchiveError> {
         self.append_episode_from(steps, actor, 0)
     }
 
     /// [`ArchiveWriter::append_episode`], recording the episode's `origin`
     /// key in its record (see [`EpisodeRecord::origin`]).
-    pub fn append_episode_from(&mut self, steps: &Steps<'_>, actor: u32, origin: u64) -> Result<EpisodeRecord, ArchiveError> {
+    pub fn append_episode_from(
+        &mut self,
+        steps: &Steps<'_>,
+        actor: u32,
+        origin: u64,
+    ) -> Result<EpisodeRecord, ArchiveError> {
         if self.poisoned {
             return Err(ArchiveError::Poisoned { path: self.dir.clone() });
         }
@@ -440,7 +488,14 @@ impl ArchiveWriter {
         Ok(rec)
     }
 
-    fn write_episode(&mut self, steps: &Steps<'_>, actor: u32, origin: u64, end: EpisodeEnd, ret: f64) -> Result<EpisodeRecord, ArchiveError> {
+    fn write_episode(
+        &mut self,
+        steps: &Steps<'_>,
+        actor: u32,
+        origin: u64,
+        end: EpisodeEnd,
+        ret: f64,
+    ) -> Result<EpisodeRecord, ArchiveError> {
         let first = self.steps;
         let n = steps.len as u64;
         let mut sums = Vec::with_capacity(self.columns.len());
@@ -449,8 +504,7 @@ impl ArchiveWriter {
             sums.push(crc32c::crc32c(data));
         }
         let entry = sums_entry(&sums);
-        self.sums
-            .write_at(&entry, HEADER_LEN as u64 + self.episodes * self.sums_len as u64)?;
+        self.sums.write_at(&entry, HEADER_LEN as u64 + self.episodes * self.sums_len as u64)?;
         if self.opts.sync {
             for io in self.columns.iter().chain([&self.sums]) {
                 io.sync()?;
@@ -467,8 +521,10 @@ impl ArchiveWriter {
             data_crc: crc32c::crc32c(&entry),
             origin,
         };
-        self.index
-            .write_at(&rec.encode(self.tag), (HEADER_LEN + self.episodes as usize * RECORD_LEN) as u64)?;
+        self.index.write_at(
+            &rec.encode(self.tag),
+            (HEADER_LEN + self.episodes as usize * RECORD_LEN) as u64,
+        )?;
         if self.opts.sync {
             self.index.sync()?;
         }
@@ -479,7 +535,13 @@ impl ArchiveWriter {
 
     /// Convenience for writers that know their episode's end separately:
     /// fills the flags column for `steps` (all columns but flags) and appends.
-    pub fn append_episode_with_end(&mut self, columns: &[&[u8]], len: usize, end: EpisodeEnd, actor: u32) -> Result<EpisodeRecord, ArchiveError> {
+    pub fn append_episode_with_end(
+        &mut self,
+        columns: &[&[u8]],
+        len: usize,
+        end: EpisodeEnd,
+        actor: u32,
+    ) -> Result<EpisodeRecord, ArchiveError> {
         let mut flags = std::mem::take(&mut self.flags_scratch);
         crate::steps::episode_flags(&mut flags, len, end);
         let mut cols: Vec<&[u8]> = columns.to_vec();
@@ -508,7 +570,14 @@ impl ArchiveWriter {
         for io in self.files() {
             io.sync()?;
         }
-        let mut scan = scan_files(&self.index.file, &self.index.path, &self.sums.file, &self.sums.path, self.tag, self.sums_len)?;
+        let mut scan = scan_files(
+            &self.index.file,
+            &self.index.path,
+            &self.sums.file,
+            &self.sums.path,
+            self.tag,
+            self.sums_len,
+        )?;
         scan.trim(self.steps);
         if scan.records.len() as u64 != self.episodes || scan.steps != self.steps {
             let (off, what) = scan.stopped.unwrap_or((0, "index disagrees with the writer".into()));
@@ -518,11 +587,13 @@ impl ArchiveWriter {
             sealed_unix_ms: now_unix_ms(),
             steps: self.steps,
             episodes: self.episodes,
-            terminal_episodes: scan.records.iter().filter(|r| r.end == EpisodeEnd::Terminal).count() as u64,
+            terminal_episodes: scan.records.iter().filter(|r| r.end == EpisodeEnd::Terminal).count()
+                as u64,
             returns: ReturnStats::from_records(&scan.records),
             recovered,
         };
-        let text = serde_json::to_vec_pretty(&info).map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })?;
+        let text = serde_json::to_vec_pretty(&info)
+            .map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })?;
         if let Some(f) = &self.opts.fault {
             if f.take(text.len() as u64) < text.len() as u64 {
                 return Err(ArchiveError::InjectedFault { path: self.dir.join(SEAL_FILE) });
@@ -531,7 +602,8 @@ impl ArchiveWriter {
         write_atomic(&self.dir, SEAL_FILE, &text)?;
         let ro = std::fs::Permissions::from_mode(0o400);
         for io in self.files() {
-            std::fs::set_permissions(&io.path, ro.clone()).map_err(|e| ArchiveError::io(&io.path, e))?;
+            std::fs::set_permissions(&io.path, ro.clone())
+                .map_err(|e| ArchiveError::io(&io.path, e))?;
         }
         for name in [META_FILE, SEAL_FILE] {
             let p = self.dir.join(name);
@@ -556,7 +628,9 @@ fn crc_of_range(io: &Io, off: u64, len: u64) -> Result<u32, ArchiveError> {
     let mut done = 0u64;
     while done < len {
         let n = (len - done).min(buf.len() as u64) as usize;
-        io.file.read_exact_at(&mut buf[..n], off + done).map_err(|e| ArchiveError::io(&io.path, e))?;
+        io.file
+            .read_exact_at(&mut buf[..n], off + done)
+            .map_err(|e| ArchiveError::io(&io.path, e))?;
         crc = crc32c::crc32c_append(crc, &buf[..n]);
         done += n as u64;
     }
@@ -576,7 +650,9 @@ pub fn writer_holds_lock(index: &Path) -> bool {
         // major:minor (hex) and inode of the locked file.
         let (major, minor) = (libc::major(md.dev()), libc::minor(md.dev()));
         let want = format!("{major:02x}:{minor:02x}:{}", md.ino());
-        return locks.lines().any(|l| l.contains("FLOCK") && l.split_whitespace().any(|w| w == want));
+        return locks
+            .lines()
+            .any(|l| l.contains("FLOCK") && l.split_whitespace().any(|w| w == want));
     }
     let Ok(f) = std::fs::File::open(index) else { return false };
     // SAFETY: a valid open fd; the lock goes with the file.
@@ -607,16 +683,24 @@ fn check_column_header(io: &Io, want: &ColumnHeader) -> Result<(), ArchiveError>
         return Err(ArchiveError::corrupted(&io.path, len, "file is shorter than its header"));
     }
     io.file.read_exact_at(&mut b, 0).map_err(|e| ArchiveError::io(&io.path, e))?;
-    let got = ColumnHeader::decode(&b).map_err(|(o, what)| ArchiveError::corrupted(&io.path, o as u64, what))?;
+    let got = ColumnHeader::decode(&b)
+        .map_err(|(o, what)| ArchiveError::corrupted(&io.path, o as u64, what))?;
     if &got != want {
-        return Err(ArchiveError::corrupted(&io.path, 0, format!("header {got:?} disagrees with meta.json ({want:?})")));
+        return Err(ArchiveError::corrupted(
+            &io.path,
+            0,
+            format!("header {got:?} disagrees with meta.json ({want:?})"),
+        ));
     }
     Ok(())
 }
 
 /// Checks an episode against the schema and the RLDS flag rules; returns
 /// how it ended and its undiscounted return.
-pub(crate) fn check_episode(schema: &Schema, steps: &Steps<'_>) -> Result<(EpisodeEnd, f64), ArchiveError> {
+pub(crate) fn check_episode(
+    schema: &Schema,
+    steps: &Steps<'_>,
+) -> Result<(EpisodeEnd, f64), ArchiveError> {
     let bad = |what: String| ArchiveError::InvalidEpisode { what };
     steps.check(schema).map_err(|e| bad(e.to_string()))?;
     let n = steps.len;
@@ -628,7 +712,9 @@ pub(crate) fn check_episode(schema: &Schema, steps: &Steps<'_>) -> Result<(Episo
         let want_first = i == 0;
         let want_last = i == n - 1;
         if (f & FLAG_FIRST != 0) != want_first || (f & FLAG_LAST != 0) != want_last {
-            return Err(bad(format!("step {i}: flags {f:#04b}: only step 0 is_first, only the last step is_last")));
+            return Err(bad(format!(
+                "step {i}: flags {f:#04b}: only step 0 is_first, only the last step is_last"
+            )));
         }
         if f & FLAG_TERMINAL != 0 && !want_last {
             return Err(bad(format!("step {i}: is_terminal on a step that is not the last")));

@@ -24,8 +24,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
 use iceoryx2::prelude::*;
 use iceoryx2::sample_mut_uninit::SampleMutUninit;
-use std::mem::MaybeUninit;
 use std::collections::VecDeque;
+use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
@@ -60,7 +60,12 @@ struct Ports {
     rejects: Subscriber<Svc, [u8], ()>,
 }
 
-fn ports(root: &std::path::Path, info: &WriterInfo, layout: &ChunkLayout, send_timeout: Duration) -> Result<Ports, IpcError> {
+fn ports(
+    root: &std::path::Path,
+    info: &WriterInfo,
+    layout: &ChunkLayout,
+    send_timeout: Duration,
+) -> Result<Ports, IpcError> {
     let node = super::node(root, "raed-actor")?;
     let svc = node
         .service_builder(&service_name(&info.service)?)
@@ -87,7 +92,11 @@ fn ports(root: &std::path::Path, info: &WriterInfo, layout: &ChunkLayout, send_t
         .publish_subscribe::<[u8]>()
         .open()
         .map_err(ipc_err("open the rejects service"))?;
-    let rejects = rsvc.subscriber_builder().buffer_size(64).create().map_err(ipc_err("feedback subscriber"))?;
+    let rejects = rsvc
+        .subscriber_builder()
+        .buffer_size(64)
+        .create()
+        .map_err(ipc_err("feedback subscriber"))?;
     Ok(Ports { node, publisher, rejects })
 }
 
@@ -95,8 +104,12 @@ fn ports(root: &std::path::Path, info: &WriterInfo, layout: &ChunkLayout, send_t
 /// whose ids the kernel reuses never share one, nor origin keys.
 fn new_actor_id() -> u64 {
     let mut raw = [0u8; 8];
-    let random = std::fs::File::open("/dev/urandom").and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw)).is_ok();
-    let fallback = (u64::from(std::process::id()) << 24) ^ NEXT_ACTOR.fetch_add(1, Ordering::Relaxed) ^ crate::archive::now_unix_us().rotate_left(40);
+    let random = std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))
+        .is_ok();
+    let fallback = (u64::from(std::process::id()) << 24)
+        ^ NEXT_ACTOR.fetch_add(1, Ordering::Relaxed)
+        ^ crate::archive::now_unix_us().rotate_left(40);
     let id = if random { u64::from_le_bytes(raw) } else { fallback };
     id.max(1)
 }
@@ -187,10 +200,17 @@ impl ActorWriter {
         ActorWriter::connect_with(control, experiment, DEFAULT_SEND_TIMEOUT)
     }
 
-    pub fn connect_with(control: &Control, experiment: &str, send_timeout: Duration) -> Result<ActorWriter, IpcError> {
-        let info: WriterInfo = control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
-        let layout = ChunkLayout::new(&info.schema, info.chunk_steps).ok_or_else(|| IpcError::Protocol("chunk too large".into()))?;
-        let Ports { node, publisher, rejects } = ports(control.root(), &info, &layout, send_timeout)?;
+    pub fn connect_with(
+        control: &Control,
+        experiment: &str,
+        send_timeout: Duration,
+    ) -> Result<ActorWriter, IpcError> {
+        let info: WriterInfo =
+            control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
+        let layout = ChunkLayout::new(&info.schema, info.chunk_steps)
+            .ok_or_else(|| IpcError::Protocol("chunk too large".into()))?;
+        let Ports { node, publisher, rejects } =
+            ports(control.root(), &info, &layout, send_timeout)?;
         let pid = std::process::id();
         Ok(ActorWriter {
             watch: control.watch(),
@@ -272,7 +292,10 @@ impl ActorWriter {
     }
 
     fn loan(&mut self) -> Result<(), IpcError> {
-        let mut c = self.publisher.loan_slice_uninit(self.layout.total_len).map_err(ipc_err("loan a chunk"))?;
+        let mut c = self
+            .publisher
+            .loan_slice_uninit(self.layout.total_len)
+            .map_err(ipc_err("loan a chunk"))?;
         for b in c.payload_mut().iter_mut() {
             b.write(0);
         }
@@ -329,11 +352,18 @@ impl ActorWriter {
     pub fn append_step(&mut self, values: &[&[u8]]) -> Result<(), IpcError> {
         let ncols = self.layout.strides.len() - 1;
         if values.len() != ncols {
-            return Err(IpcError::InvalidStep(format!("{} values given, the schema has {ncols} columns besides flags", values.len())));
+            return Err(IpcError::InvalidStep(format!(
+                "{} values given, the schema has {ncols} columns besides flags",
+                values.len()
+            )));
         }
         for (c, v) in values.iter().enumerate() {
             if v.len() != self.layout.strides[c] {
-                return Err(IpcError::InvalidStep(format!("column {c}: {} bytes, expected {}", v.len(), self.layout.strides[c])));
+                return Err(IpcError::InvalidStep(format!(
+                    "column {c}: {} bytes, expected {}",
+                    v.len(),
+                    self.layout.strides[c]
+                )));
             }
         }
         let mut slot = self.next_step()?;
@@ -354,7 +384,8 @@ impl ActorWriter {
             EpisodeEnd::Truncated => ChunkEnd::Truncated,
         };
         if self.chunk.is_some() && self.n > 0 {
-            let flags_off = self.layout.offsets[self.layout.offsets.len() - 1] + self.n as usize - 1;
+            let flags_off =
+                self.layout.offsets[self.layout.offsets.len() - 1] + self.n as usize - 1;
             let last = FLAG_LAST | if end == EpisodeEnd::Terminal { FLAG_TERMINAL } else { 0 };
             self.payload()[flags_off] |= last;
             self.send(code)?;
@@ -427,7 +458,10 @@ impl ActorWriter {
             self.watch.check()?;
             self.poll_feedback()?;
             if start.elapsed() > self.send_timeout {
-                return Err(IpcError::Timeout { what: "the daemon to take chunks (is it running? rate-limited?)".into(), waited_ms: start.elapsed().as_millis() as u64 });
+                return Err(IpcError::Timeout {
+                    what: "the daemon to take chunks (is it running? rate-limited?)".into(),
+                    waited_ms: start.elapsed().as_millis() as u64,
+                });
             }
             if start.elapsed() > Duration::from_millis(200) {
                 // Acknowledgements travel on a lossy broadcast; after a
@@ -461,7 +495,10 @@ impl ActorWriter {
                 self.count_sent(&h);
                 Ok(())
             }
-            Err(iceoryx2::port::SendError::UnableToDeliver) => Err(IpcError::Timeout { what: "the daemon to take a chunk (is it running? rate-limited?)".into(), waited_ms: 0 }),
+            Err(iceoryx2::port::SendError::UnableToDeliver) => Err(IpcError::Timeout {
+                what: "the daemon to take a chunk (is it running? rate-limited?)".into(),
+                waited_ms: 0,
+            }),
             Err(e) => Err(IpcError::Ipc(format!("send a chunk: {e:?}"))),
         }
     }
@@ -555,7 +592,10 @@ impl ActorWriter {
                 Err(e) => return Err(e),
             };
             if schema_hash(&info.schema) != self.hash || info.chunk_steps != self.layout.capacity {
-                return Err(IpcError::Protocol(format!("experiment `{}` came back with another schema or chunk size", self.experiment)));
+                return Err(IpcError::Protocol(format!(
+                    "experiment `{}` came back with another schema or chunk size",
+                    self.experiment
+                )));
             }
             let p = ports(&self.root, &info, &self.layout, self.send_timeout)?;
             (self.publisher, self.rejects, self._node) = (p.publisher, p.rejects, p.node);
@@ -580,7 +620,9 @@ impl ActorWriter {
             self.uncovered = None;
             self.episode += 1;
             match &mut in_hand {
-                Some(bytes) if ChunkHeader::decode(bytes).is_ok_and(|h| h.kind == ChunkKind::Steps) => {
+                Some(bytes)
+                    if ChunkHeader::decode(bytes).is_ok_and(|h| h.kind == ChunkKind::Steps) =>
+                {
                     let flags = self.layout.offsets[self.layout.offsets.len() - 1];
                     bytes[flags] |= crate::schema::FLAG_FIRST;
                     self.pos = n;
@@ -606,7 +648,8 @@ impl ActorWriter {
     /// order, with new sequence numbers; each is kept again as it goes.
     fn resend(&mut self, kept: &mut VecDeque<Kept>) -> Result<(), IpcError> {
         while let Some(k) = kept.front() {
-            let h = ChunkHeader::decode(&k.bytes).map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
+            let h = ChunkHeader::decode(&k.bytes)
+                .map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
             self.loan()?;
             self.payload().copy_from_slice(&k.bytes);
             self.transmit(h)?;
@@ -668,7 +711,11 @@ impl ActorWriter {
         // none for BARRIER_STALL.
         let (start, mut progress, mut last) = (Instant::now(), Instant::now(), None);
         loop {
-            let v = match c.call(&ControlRequest::Barrier { experiment: self.experiment.clone(), actor: self.actor, seq }) {
+            let v = match c.call(&ControlRequest::Barrier {
+                experiment: self.experiment.clone(),
+                actor: self.actor,
+                seq,
+            }) {
                 Ok(v) => v,
                 Err(e) => {
                     // A daemon that died mid-call is said as such.

@@ -74,7 +74,13 @@ fn default_wait_ms() -> u64 {
 
 impl Default for RateLimits {
     fn default() -> Self {
-        RateLimits { min_size_to_sample: 1, samples_per_insert: None, error_buffer: default_error_buffer(), lockstep: false, max_wait_ms: default_wait_ms() }
+        RateLimits {
+            min_size_to_sample: 1,
+            samples_per_insert: None,
+            error_buffer: default_error_buffer(),
+            lockstep: false,
+            max_wait_ms: default_wait_ms(),
+        }
     }
 }
 
@@ -164,20 +170,33 @@ fn default_prefetch() -> u32 {
 #[serde(tag = "op", rename_all = "snake_case")]
 pub enum ControlRequest {
     CreateExperiment(ExperimentSpec),
-    CloseExperiment { name: String },
+    CloseExperiment {
+        name: String,
+    },
     /// What an actor needs to publish: the schema and chunk size.
-    OpenWriter { experiment: String },
+    OpenWriter {
+        experiment: String,
+    },
     OpenStream(StreamSpec),
-    CloseStream { id: u64 },
+    CloseStream {
+        id: u64,
+    },
     /// Write a stream's priority state (sum trees, FIFO/LIFO queues) to
     /// `path` (absolute, written atomically, owner-only); answers its bytes.
-    SavePriorities { stream: u64, path: std::path::PathBuf },
+    SavePriorities {
+        stream: u64,
+        path: std::path::PathBuf,
+    },
     ListExperiments,
     ListArchives,
     Status,
     /// Answered once the daemon has taken every chunk of `actor` up to
     /// sequence number `seq` (a writer's flush barrier before it exits).
-    Barrier { experiment: String, actor: u64, seq: u64 },
+    Barrier {
+        experiment: String,
+        actor: u64,
+        seq: u64,
+    },
     /// Stop the daemon cleanly (as SIGTERM does).
     Shutdown,
 }
@@ -231,16 +250,28 @@ impl Control {
         // when all are taken, wait (up to 5 s) for one to be free.
         let mut tries = 0;
         let client = loop {
-            match svc.client_builder().initial_max_slice_len(4096).allocation_strategy(AllocationStrategy::PowerOfTwo).create() {
+            match svc
+                .client_builder()
+                .initial_max_slice_len(4096)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .create()
+            {
                 Ok(c) => break c,
-                Err(e) if tries >= 100 => return Err(IpcError::Ipc(format!("control client: {e:?}"))),
+                Err(e) if tries >= 100 => {
+                    return Err(IpcError::Ipc(format!("control client: {e:?}")))
+                }
                 Err(_) => {
                     tries += 1;
                     std::thread::sleep(Duration::from_millis(50));
                 }
             }
         };
-        Ok(Control { root: root.to_path_buf(), _node: node, client, watch: super::DaemonWatch::new(root) })
+        Ok(Control {
+            root: root.to_path_buf(),
+            _node: node,
+            client,
+            watch: super::DaemonWatch::new(root),
+        })
     }
 
     /// Sends a request; returns the daemon's JSON answer, or its refusal.
@@ -255,13 +286,21 @@ impl Control {
         // client, and the daemon closes it within seconds.)
         let idempotent = matches!(
             req,
-            ControlRequest::Status | ControlRequest::ListExperiments | ControlRequest::ListArchives | ControlRequest::OpenWriter { .. } | ControlRequest::Barrier { .. } | ControlRequest::OpenStream(_) | ControlRequest::CloseExperiment { .. }
+            ControlRequest::Status
+                | ControlRequest::ListExperiments
+                | ControlRequest::ListArchives
+                | ControlRequest::OpenWriter { .. }
+                | ControlRequest::Barrier { .. }
+                | ControlRequest::OpenStream(_)
+                | ControlRequest::CloseExperiment { .. }
         );
         let start = Instant::now();
         let mut tries = 0;
         loop {
             match self.call_once(req) {
-                Err(IpcError::NoDaemon { .. }) if idempotent && tries < 5 && start.elapsed() < CONTROL_TIMEOUT => {
+                Err(IpcError::NoDaemon { .. })
+                    if idempotent && tries < 5 && start.elapsed() < CONTROL_TIMEOUT =>
+                {
                     tries += 1;
                     std::thread::sleep(Duration::from_millis(100));
                 }
@@ -299,7 +338,8 @@ impl Control {
         let start = Instant::now();
         loop {
             if let Some(resp) = pending.receive().map_err(ipc_err("receive"))? {
-                let v: serde_json::Value = serde_json::from_slice(resp.payload()).map_err(|e| IpcError::Protocol(e.to_string()))?;
+                let v: serde_json::Value = serde_json::from_slice(resp.payload())
+                    .map_err(|e| IpcError::Protocol(e.to_string()))?;
                 return match v.get("error").and_then(|e| e.as_str()) {
                     Some(e) => Err(IpcError::Refused(e.to_string())),
                     None => Ok(v.get("ok").cloned().unwrap_or(serde_json::Value::Null)),
@@ -309,7 +349,10 @@ impl Control {
                 return Err(IpcError::NoDaemon { root: self.root.clone() });
             }
             if start.elapsed() > CONTROL_TIMEOUT {
-                return Err(IpcError::Timeout { what: "the daemon's answer".into(), waited_ms: start.elapsed().as_millis() as u64 });
+                return Err(IpcError::Timeout {
+                    what: "the daemon's answer".into(),
+                    waited_ms: start.elapsed().as_millis() as u64,
+                });
             }
             self.watch.check()?;
             std::thread::sleep(Duration::from_micros(50));
@@ -322,7 +365,10 @@ impl Control {
     }
 
     /// `call`, with the answer parsed into `T`.
-    pub fn call_as<T: serde::de::DeserializeOwned>(&self, req: &ControlRequest) -> Result<T, IpcError> {
+    pub fn call_as<T: serde::de::DeserializeOwned>(
+        &self,
+        req: &ControlRequest,
+    ) -> Result<T, IpcError> {
         serde_json::from_value(self.call(req)?).map_err(|e| IpcError::Protocol(e.to_string()))
     }
 

@@ -21,7 +21,9 @@ use iceoryx2::response::Response;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-pub use crate::wire::{BatchStatus, PriorityUpdates, ResponseHeader, MAX_REQUEST_UPDATES, RESPONSE_HEADER_LEN};
+pub use crate::wire::{
+    BatchStatus, PriorityUpdates, ResponseHeader, MAX_REQUEST_UPDATES, RESPONSE_HEADER_LEN,
+};
 
 type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
 type StreamClient = Client<Svc, [u8], (), [u8], ()>;
@@ -80,7 +82,11 @@ pub struct BatchStream {
 
 impl BatchStream {
     /// Opens a stream; `timeout` bounds every wait for a batch.
-    pub fn open(control: &Control, spec: StreamSpec, timeout: Duration) -> Result<BatchStream, IpcError> {
+    pub fn open(
+        control: &Control,
+        spec: StreamSpec,
+        timeout: Duration,
+    ) -> Result<BatchStream, IpcError> {
         let prefetch = spec.prefetch.clamp(1, 16) as usize;
         let info: StreamInfo = control.call_as(&ControlRequest::OpenStream(spec.clone()))?;
         let (node, client) = Self::client(control.root(), &info)?;
@@ -109,7 +115,10 @@ impl BatchStream {
         Ok(s)
     }
 
-    fn client(root: &std::path::Path, info: &StreamInfo) -> Result<(Node<Svc>, StreamClient), IpcError> {
+    fn client(
+        root: &std::path::Path,
+        info: &StreamInfo,
+    ) -> Result<(Node<Svc>, StreamClient), IpcError> {
         let node = super::node(root, "raed-learner")?;
         let svc = node
             .service_builder(&service_name(&info.service)?)
@@ -142,14 +151,18 @@ impl BatchStream {
         let spec = StreamSpec { priorities: None, ..self.spec.clone() };
         loop {
             let control = super::wait_for_daemon(&self.root, gone, deadline, self.reconnect_wait)?;
-            let info: StreamInfo = match control.call_as(&ControlRequest::OpenStream(spec.clone())) {
+            let info: StreamInfo = match control.call_as(&ControlRequest::OpenStream(spec.clone()))
+            {
                 Ok(i) => i,
                 Err(IpcError::DaemonGone { pid, .. }) => {
                     gone = pid;
                     continue;
                 }
                 Err(IpcError::Refused(why)) => {
-                    return Err(IpcError::StreamClosed(format!("the daemon of {} is back, but cannot open this stream again: {why}", self.root.display())));
+                    return Err(IpcError::StreamClosed(format!(
+                        "the daemon of {} is back, but cannot open this stream again: {why}",
+                        self.root.display()
+                    )));
                 }
                 Err(_) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(100));
@@ -158,7 +171,10 @@ impl BatchStream {
                 Err(e) => return Err(e),
             };
             if info.layout != *self.layout {
-                return Err(IpcError::Protocol(format!("the stream of `{}` came back with another batch layout", self.spec.experiment)));
+                return Err(IpcError::Protocol(format!(
+                    "the stream of `{}` came back with another batch layout",
+                    self.spec.experiment
+                )));
             }
             let (node, client) = Self::client(&self.root, &info)?;
             (self.client, self._node) = (client, node);
@@ -187,12 +203,24 @@ impl BatchStream {
     /// in flight, the batches already requested do not see them.) Updates
     /// of keys the stream no longer holds are dropped and counted (`raed
     /// status`, the stream's `priorities`).
-    pub fn update_priorities(&mut self, sources: &[i32], keys: &[i64], priorities: &[f32]) -> Result<(), IpcError> {
+    pub fn update_priorities(
+        &mut self,
+        sources: &[i32],
+        keys: &[i64],
+        priorities: &[f32],
+    ) -> Result<(), IpcError> {
         if sources.len() != keys.len() || keys.len() != priorities.len() {
-            return Err(IpcError::Protocol(format!("priority updates: {} sources, {} keys, {} priorities; they must be as many", sources.len(), keys.len(), priorities.len())));
+            return Err(IpcError::Protocol(format!(
+                "priority updates: {} sources, {} keys, {} priorities; they must be as many",
+                sources.len(),
+                keys.len(),
+                priorities.len()
+            )));
         }
         if self.updates.len() + keys.len() > MAX_REQUEST_UPDATES {
-            return Err(IpcError::Protocol(format!("more than {MAX_REQUEST_UPDATES} priority updates are waiting for the next request")));
+            return Err(IpcError::Protocol(format!(
+                "more than {MAX_REQUEST_UPDATES} priority updates are waiting for the next request"
+            )));
         }
         self.updates.sources.extend_from_slice(sources);
         self.updates.keys.extend_from_slice(keys);
@@ -272,7 +300,10 @@ impl BatchStream {
             }
             self.watch.check()?;
             if start.elapsed() > self.timeout {
-                return Err(IpcError::Timeout { what: "a batch".into(), waited_ms: start.elapsed().as_millis() as u64 });
+                return Err(IpcError::Timeout {
+                    what: "a batch".into(),
+                    waited_ms: start.elapsed().as_millis() as u64,
+                });
             }
             std::thread::sleep(Duration::from_micros(20));
         };
@@ -292,6 +323,14 @@ impl BatchStream {
             }
             status => return Err(IpcError::NoBatch { status, reason: h.reason(p) }),
         }
-        Ok(ReceivedBatch { response: resp, layout: self.layout.clone(), index: h.index, offline: h.offline, online: h.online, env_steps: h.env_steps, offset: RESPONSE_HEADER_LEN + h.pad as usize })
+        Ok(ReceivedBatch {
+            response: resp,
+            layout: self.layout.clone(),
+            index: h.index,
+            offline: h.offline,
+            online: h.online,
+            env_steps: h.env_steps,
+            offset: RESPONSE_HEADER_LEN + h.pad as usize,
+        })
     }
 }

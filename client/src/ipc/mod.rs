@@ -70,7 +70,9 @@ mod service_type {
     use iceoryx2_bb_elementary_traits::testing::abandonable::Abandonable;
     use iceoryx2_bb_elementary_traits::zero_copy_send::ZeroCopySend;
     use iceoryx2_bb_lock_free::mpmc::counting_bit_set::RelocatableCountingBitSet;
-    use iceoryx2_cal::event::trigger::{unix_datagram_socket::GenericUnixDatagramSocketTrigger, State};
+    use iceoryx2_cal::event::trigger::{
+        unix_datagram_socket::GenericUnixDatagramSocketTrigger, State,
+    };
     use iceoryx2_cal::shm_allocator::bump_allocator::BumpAllocator;
     use iceoryx2_cal::shm_allocator::pool_allocator::PoolAllocator;
     use iceoryx2_cal::*;
@@ -81,18 +83,26 @@ mod service_type {
     impl iceoryx2::service::Service for super::Svc {
         type StaticStorage = static_storage::recommended::Ipc;
         type ConfigSerializer = serialize::recommended::Recommended;
-        type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::file::Storage<T>;
+        type PersistentDynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+            dynamic_storage::file::Storage<T>;
         type Bag = bag::recommended::Recommended;
-        type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> = dynamic_storage::file::Storage<T>;
+        type DynamicStorage<T: Debug + Send + Sync + ZeroCopySend + 'static> =
+            dynamic_storage::file::Storage<T>;
         type ServiceNameHasher = hash::recommended::Recommended;
         type SharedMemory = Memory<PoolAllocator>;
-        type ResizableSharedMemory = resizable_shared_memory::dynamic::DynamicMemory<PoolAllocator, Memory<PoolAllocator>>;
+        type ResizableSharedMemory =
+            resizable_shared_memory::dynamic::DynamicMemory<PoolAllocator, Memory<PoolAllocator>>;
         type Connection = zero_copy_connection::file::Connection;
-        type Event = GenericUnixDatagramSocketTrigger<RelocatableCountingBitSet, dynamic_storage::file::Storage<State<RelocatableCountingBitSet, ()>>>;
+        type Event = GenericUnixDatagramSocketTrigger<
+            RelocatableCountingBitSet,
+            dynamic_storage::file::Storage<State<RelocatableCountingBitSet, ()>>,
+        >;
         type Monitoring = monitoring::recommended::Ipc;
         type Reactor = reactor::recommended::Ipc;
-        type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> = arc_sync_policy::single_threaded::SingleThreaded<T>;
-        type BlackboardMgmt<KeyType: Send + Sync + Debug + ZeroCopySend + 'static> = dynamic_storage::file::Storage<KeyType>;
+        type ArcThreadSafetyPolicy<T: Send + Debug + Abandonable> =
+            arc_sync_policy::single_threaded::SingleThreaded<T>;
+        type BlackboardMgmt<KeyType: Send + Sync + Debug + ZeroCopySend + 'static> =
+            dynamic_storage::file::Storage<KeyType>;
         type BlackboardPayload = Memory<BumpAllocator>;
         type UniqueId = iceoryx2::unique_id_generator::unique_system_id::UniqueSystemId;
     }
@@ -117,7 +127,11 @@ pub(crate) const WATCH_EVERY: std::time::Duration = std::time::Duration::from_mi
 impl DaemonWatch {
     pub(crate) fn new(root: &Path) -> DaemonWatch {
         let pid = daemon_pid(root);
-        DaemonWatch { root: root.to_path_buf(), pid, checked: std::cell::Cell::new(std::time::Instant::now()) }
+        DaemonWatch {
+            root: root.to_path_buf(),
+            pid,
+            checked: std::cell::Cell::new(std::time::Instant::now()),
+        }
     }
 
     /// `DaemonGone` once the daemon's process has ended (looked at no
@@ -134,7 +148,8 @@ impl DaemonWatch {
         let Some(pid) = self.pid else { return Ok(()) };
         self.checked.set(std::time::Instant::now());
         // SAFETY: signal 0 only checks that the process exists.
-        let gone = unsafe { libc::kill(pid as libc::pid_t, 0) } != 0 && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+        let gone = unsafe { libc::kill(pid as libc::pid_t, 0) } != 0
+            && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
         if gone {
             return Err(IpcError::DaemonGone { root: self.root.clone(), pid });
         }
@@ -147,7 +162,11 @@ impl DaemonWatch {
 /// `$RAED_RECONNECT_S` seconds (0: fail at once with
 /// [`IpcError::DaemonGone`]), else [`DEFAULT_RECONNECT_WAIT`].
 pub fn reconnect_wait() -> std::time::Duration {
-    std::env::var("RAED_RECONNECT_S").ok().and_then(|v| v.trim().parse::<f64>().ok()).filter(|s| s.is_finite() && *s >= 0.0).map_or(DEFAULT_RECONNECT_WAIT, |s| std::time::Duration::from_secs_f64(s.min(86_400.0)))
+    std::env::var("RAED_RECONNECT_S")
+        .ok()
+        .and_then(|v| v.trim().parse::<f64>().ok())
+        .filter(|s| s.is_finite() && *s >= 0.0)
+        .map_or(DEFAULT_RECONNECT_WAIT, |s| std::time::Duration::from_secs_f64(s.min(86_400.0)))
 }
 
 /// The default of [`reconnect_wait`].
@@ -155,13 +174,21 @@ pub const DEFAULT_RECONNECT_WAIT: std::time::Duration = std::time::Duration::fro
 
 /// The pid in `<root>/daemon.lock`, if any.
 fn daemon_pid(root: &Path) -> Option<u32> {
-    std::fs::read_to_string(root.join("daemon.lock")).ok().and_then(|s| s.trim().parse::<u32>().ok()).filter(|&p| p > 0)
+    std::fs::read_to_string(root.join("daemon.lock"))
+        .ok()
+        .and_then(|s| s.trim().parse::<u32>().ok())
+        .filter(|&p| p > 0)
 }
 
 /// Waits until a daemon other than `gone` (a pid) runs on `root` and its
 /// control service can be opened, until `deadline`; `wait` is how long
 /// that was (for the error). A zero wait fails at once with `DaemonGone`.
-pub(crate) fn wait_for_daemon(root: &Path, gone: u32, deadline: std::time::Instant, wait: std::time::Duration) -> Result<control::Control, IpcError> {
+pub(crate) fn wait_for_daemon(
+    root: &Path,
+    gone: u32,
+    deadline: std::time::Instant,
+    wait: std::time::Duration,
+) -> Result<control::Control, IpcError> {
     if wait.is_zero() {
         return Err(IpcError::DaemonGone { root: root.to_path_buf(), pid: gone });
     }
@@ -174,7 +201,11 @@ pub(crate) fn wait_for_daemon(root: &Path, gone: u32, deadline: std::time::Insta
             }
         }
         if std::time::Instant::now() >= deadline {
-            return Err(IpcError::DaemonNotBack { root: root.to_path_buf(), pid: gone, waited_s: wait.as_secs() });
+            return Err(IpcError::DaemonNotBack {
+                root: root.to_path_buf(),
+                pid: gone,
+                waited_s: wait.as_secs(),
+            });
         }
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
@@ -198,11 +229,16 @@ pub struct Runtime {
 }
 
 fn permission_denied(path: &Path, e: &std::io::Error) -> IpcError {
-    let owner = std::fs::metadata(path).or_else(|_| std::fs::metadata(path.parent().unwrap_or(path))).map(|m| std::os::unix::fs::MetadataExt::uid(&m)).ok();
+    let owner = std::fs::metadata(path)
+        .or_else(|_| std::fs::metadata(path.parent().unwrap_or(path)))
+        .map(|m| std::os::unix::fs::MetadataExt::uid(&m))
+        .ok();
     IpcError::PermissionDenied {
         path: path.to_path_buf(),
         detail: match owner {
-            Some(uid) => format!("{e}; it belongs to uid {uid}, and this process runs as uid {}", euid()),
+            Some(uid) => {
+                format!("{e}; it belongs to uid {uid}, and this process runs as uid {}", euid())
+            }
             None => e.to_string(),
         },
     }
@@ -248,12 +284,16 @@ pub fn runtime(root: &Path) -> Result<Runtime, IpcError> {
     let path = root.join(KEY_FILE);
     let key = match std::fs::read_to_string(&path) {
         Ok(k) => k,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(IpcError::NoDaemon { root: root.to_path_buf() }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(IpcError::NoDaemon { root: root.to_path_buf() })
+        }
         Err(e) => return Err(io_at(&path, e)),
     };
     let rt = runtime_of(key.trim())?;
     match std::fs::symlink_metadata(&rt.dir) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Err(IpcError::NoDaemon { root: root.to_path_buf() }),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            return Err(IpcError::NoDaemon { root: root.to_path_buf() })
+        }
         _ => check_private_dir(&rt.dir)?,
     }
     Ok(rt)
@@ -303,12 +343,21 @@ fn write_new_key(root: &Path) -> Result<(), IpcError> {
     use std::io::Write;
     use std::os::unix::fs::OpenOptionsExt;
     let mut raw = [0u8; 16];
-    std::fs::File::open("/dev/urandom").and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))?;
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))?;
     let key: String = raw.iter().map(|b| format!("{b:02x}")).collect();
     let tmp = root.join(format!(".{KEY_FILE}.{}", std::process::id()));
     let _ = std::fs::remove_file(&tmp);
-    let mut f = std::fs::OpenOptions::new().write(true).create_new(true).mode(0o600).open(&tmp).map_err(|e| io_at(&tmp, e))?;
-    let done = f.write_all(format!("{key}\n").as_bytes()).and_then(|_| f.sync_all()).and_then(|_| std::fs::rename(&tmp, root.join(KEY_FILE)));
+    let mut f = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&tmp)
+        .map_err(|e| io_at(&tmp, e))?;
+    let done = f
+        .write_all(format!("{key}\n").as_bytes())
+        .and_then(|_| f.sync_all())
+        .and_then(|_| std::fs::rename(&tmp, root.join(KEY_FILE)));
     if let Err(e) = done {
         let _ = std::fs::remove_file(&tmp);
         return Err(io_at(&root.join(KEY_FILE), e));
@@ -338,8 +387,9 @@ pub fn config(root: &Path) -> Result<Config, IpcError> {
 pub fn config_of(rt: &Runtime) -> Result<Config, IpcError> {
     let mut c = Config::default();
     let dir = format!("{}/", rt.dir.display());
-    c.global
-        .set_root_path(&iceoryx2::prelude::Path::new(dir.as_bytes()).map_err(ipc_err("root path"))?);
+    c.global.set_root_path(
+        &iceoryx2::prelude::Path::new(dir.as_bytes()).map_err(ipc_err("root path"))?,
+    );
     c.global.prefix = FileName::new(b"raed_").map_err(ipc_err("prefix"))?;
     c.global.node.cleanup_dead_nodes_on_creation = true;
     c.global.service.cleanup_dead_nodes_on_open = true;
@@ -386,5 +436,7 @@ pub(crate) fn service_name(s: &str) -> Result<ServiceName, IpcError> {
 
 /// Experiment names: 1-64 characters of [A-Za-z0-9_.-].
 pub fn valid_experiment_name(name: &str) -> bool {
-    !name.is_empty() && name.len() <= 64 && name.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c))
+    !name.is_empty()
+        && name.len() <= 64
+        && name.chars().all(|c| c.is_ascii_alphanumeric() || "_.-".contains(c))
 }

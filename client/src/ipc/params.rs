@@ -26,7 +26,11 @@ pub struct ParamsReader {
 type Service = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>;
 
 /// A node and the params service of `experiment` (created by the daemon).
-fn open_service(root: &Path, node_name: &str, experiment: &str) -> Result<(Node<Svc>, Service), IpcError> {
+fn open_service(
+    root: &Path,
+    node_name: &str,
+    experiment: &str,
+) -> Result<(Node<Svc>, Service), IpcError> {
     let node = super::node(root, node_name)?;
     let svc = node
         .service_builder(&service_name(&names::params(experiment))?)
@@ -73,7 +77,11 @@ impl ParamsPublisher {
 impl ParamsReader {
     pub fn open(root: &Path, experiment: &str) -> Result<ParamsReader, IpcError> {
         let (node, svc) = open_service(root, "raed-params-sub", experiment)?;
-        let subscriber = svc.subscriber_builder().buffer_size(1).create().map_err(ipc_err("params subscriber"))?;
+        let subscriber = svc
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(ipc_err("params subscriber"))?;
         Ok(ParamsReader { _node: node, subscriber, version: None })
     }
 

@@ -9,8 +9,10 @@ use std::process::ExitCode;
 
 /// Finds an archive directory by id, unique id prefix, or experiment name.
 pub fn resolve(root: &Path, id: &str) -> Result<PathBuf> {
-    let dirs = archive::list_archive_dirs(root).with_context(|| format!("cannot list archives under {}", root.display()))?;
-    let name_of = |d: &PathBuf| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let dirs = archive::list_archive_dirs(root)
+        .with_context(|| format!("cannot list archives under {}", root.display()))?;
+    let name_of =
+        |d: &PathBuf| d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
     if let Some(d) = dirs.iter().find(|d| name_of(d) == id) {
         return Ok(d.clone());
     }
@@ -24,7 +26,9 @@ pub fn resolve(root: &Path, id: &str) -> Result<PathBuf> {
             std::fs::read(d.join(archive::META_FILE))
                 .ok()
                 .and_then(|t| serde_json::from_slice::<serde_json::Value>(&t).ok())
-                .and_then(|v| v.pointer("/experiment/name").and_then(|n| n.as_str()).map(|n| n == id))
+                .and_then(|v| {
+                    v.pointer("/experiment/name").and_then(|n| n.as_str()).map(|n| n == id)
+                })
                 .unwrap_or(false)
         })
         .collect();
@@ -77,11 +81,14 @@ fn error_json(dir: &Path, e: &ArchiveError) -> serde_json::Value {
 }
 
 pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
-    let dirs = archive::list_archive_dirs(root).with_context(|| format!("cannot list archives under {}", root.display()))?;
+    let dirs = archive::list_archive_dirs(root)
+        .with_context(|| format!("cannot list archives under {}", root.display()))?;
     let mut rows = Vec::new();
     let mut damaged = false;
     for d in &dirs {
-        match Archive::open(d).and_then(|a| summary_json(&a).map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })) {
+        match Archive::open(d).and_then(|a| {
+            summary_json(&a).map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })
+        }) {
             Ok(v) => rows.push(v),
             Err(e) => {
                 damaged = true;
@@ -94,11 +101,22 @@ pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
     } else if rows.is_empty() {
         println!("no archives under {}", root.display());
     } else {
-        println!("{:<44} {:<16} {:>10} {:>8} {:>10} {:<9}", "ID", "EXPERIMENT", "STEPS", "EPISODES", "RETURN", "STATE");
+        println!(
+            "{:<44} {:<16} {:>10} {:>8} {:>10} {:<9}",
+            "ID", "EXPERIMENT", "STEPS", "EPISODES", "RETURN", "STATE"
+        );
         for r in &rows {
             if r["state"] == "damaged" || r["state"] == "unreadable" {
-                let why = if r["state"] == "damaged" { "damaged" } else { "unreadable (permission denied)" };
-                println!("{:<44} {why}: {}", r["dir"].as_str().unwrap_or(""), r["error"].as_str().unwrap_or(""));
+                let why = if r["state"] == "damaged" {
+                    "damaged"
+                } else {
+                    "unreadable (permission denied)"
+                };
+                println!(
+                    "{:<44} {why}: {}",
+                    r["dir"].as_str().unwrap_or(""),
+                    r["error"].as_str().unwrap_or("")
+                );
                 continue;
             }
             println!(
@@ -117,7 +135,8 @@ pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
 
 pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
     let dir = resolve(root, id)?;
-    let a = Archive::open(&dir).with_context(|| format!("cannot open archive {}", dir.display()))?;
+    let a =
+        Archive::open(&dir).with_context(|| format!("cannot open archive {}", dir.display()))?;
     let records = a.records()?;
     let summary = summary_json(&a)?;
     if as_json {
@@ -135,31 +154,58 @@ pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
     let e = &m.experiment;
     println!("archive    {}", m.id);
     println!("dir        {}", dir.display());
-    println!("experiment {} (task {:?}, algorithm {:?}, seed {})", e.name, e.task, e.algorithm, e.seed);
+    println!(
+        "experiment {} (task {:?}, algorithm {:?}, seed {})",
+        e.name, e.task, e.algorithm, e.seed
+    );
     println!("tags       {}", if e.tags.is_empty() { "-".into() } else { e.tags.join(", ") });
     if !e.model_edits.is_empty() {
         println!("dynamics   {} (model edits the actors ran with)", e.model_edits.join(", "));
     }
     if e.action_repeat != 1 {
-        println!("repeat     {} control steps per action (each step of the archive spans them)", e.action_repeat);
+        println!(
+            "repeat     {} control steps per action (each step of the archive spans them)",
+            e.action_repeat
+        );
     }
     println!("state      {} (format version {})", state(&a), m.format_version);
     println!("steps      {}   episodes {}", a.steps(), a.episodes());
     let r = a.return_stats()?;
     println!("returns    mean {:.3}  std {:.3}  min {:.3}  max {:.3}", r.mean, r.std, r.min, r.max);
     if let Some(src) = &m.source {
-        let said: Vec<String> = [("dataset", &src.dataset), ("version", &src.version), ("license", &src.license)].iter().filter_map(|(k, v)| v.as_ref().map(|v| format!("{k} {v}"))).collect();
-        println!("imported   {} {} ({}episodes {})", src.format, src.path, said.iter().map(|x| format!("{x}; ")).collect::<String>(), src.episodes);
+        let said: Vec<String> =
+            [("dataset", &src.dataset), ("version", &src.version), ("license", &src.license)]
+                .iter()
+                .filter_map(|(k, v)| v.as_ref().map(|v| format!("{k} {v}")))
+                .collect();
+        println!(
+            "imported   {} {} ({}episodes {})",
+            src.format,
+            src.path,
+            said.iter().map(|x| format!("{x}; ")).collect::<String>(),
+            src.episodes
+        );
     } else if e.sources.is_empty() {
         println!("replayed   nothing (trained from scratch)");
     }
     for s in &e.sources {
-        println!("replayed   {} ({}; episodes: {}; weight {:.3})", s.archive_id, s.name, s.episodes, s.weight);
+        println!(
+            "replayed   {} ({}; episodes: {}; weight {:.3})",
+            s.archive_id, s.name, s.episodes, s.weight
+        );
     }
     println!("schema     {}", m.schema);
     println!("columns");
     for c in &m.columns {
-        println!("  {:<22} {:<4} {:<14} stride {:>7}  offset {}  ({})", c.field, c.dtype.to_string(), format!("{:?}", c.shape), c.stride, c.offset, c.file);
+        println!(
+            "  {:<22} {:<4} {:<14} stride {:>7}  offset {}  ({})",
+            c.field,
+            c.dtype.to_string(),
+            format!("{:?}", c.shape),
+            c.stride,
+            c.offset,
+            c.file
+        );
     }
     let show = 5.min(records.len());
     println!("episodes (first and last {show})");
@@ -183,7 +229,8 @@ pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
 pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> {
     let dirs = match id {
         Some(id) => vec![resolve(root, id)?],
-        None => archive::list_archive_dirs(root).with_context(|| format!("cannot list archives under {}", root.display()))?,
+        None => archive::list_archive_dirs(root)
+            .with_context(|| format!("cannot list archives under {}", root.display()))?,
     };
     let mut damaged = 0usize;
     let mut reports = Vec::new();
@@ -200,7 +247,10 @@ pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> 
                     rep.episodes_checked, rep.steps
                 );
             } else if rep.ok() {
-                println!("ok       {name}: {} episodes, {} steps, every checksum holds", rep.episodes_checked, rep.steps);
+                println!(
+                    "ok       {name}: {} episodes, {} steps, every checksum holds",
+                    rep.episodes_checked, rep.steps
+                );
             } else if let Some(why) = &rep.unreadable {
                 println!("UNREADABLE {name}: {why}");
             } else {
@@ -219,7 +269,11 @@ pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> 
     } else {
         let unreadable = reports.iter().filter(|r| r.unreadable.is_some()).count();
         if unreadable > 0 {
-            println!("{} archive(s) checked, {} damaged, {unreadable} unreadable (permission denied)", dirs.len(), damaged - unreadable);
+            println!(
+                "{} archive(s) checked, {} damaged, {unreadable} unreadable (permission denied)",
+                dirs.len(),
+                damaged - unreadable
+            );
         } else {
             println!("{} archive(s) checked, {damaged} damaged", dirs.len());
         }

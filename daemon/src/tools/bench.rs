@@ -112,8 +112,16 @@ struct Shape {
 fn shapes(args: &BenchArgs) -> Result<Vec<Shape>> {
     let act = (DType::F32, &[6usize][..]);
     let all = vec![
-        Shape { name: "pixels u8[84,84,3]", schema: Schema::new(vec![Field::new("camera", DType::U8, &[84, 84, 3])], act)?, steps: args.pixel_steps },
-        Shape { name: "state f32[24]", schema: Schema::new(vec![Field::new("proprio", DType::F32, &[24])], act)?, steps: args.state_steps },
+        Shape {
+            name: "pixels u8[84,84,3]",
+            schema: Schema::new(vec![Field::new("camera", DType::U8, &[84, 84, 3])], act)?,
+            steps: args.pixel_steps,
+        },
+        Shape {
+            name: "state f32[24]",
+            schema: Schema::new(vec![Field::new("proprio", DType::F32, &[24])], act)?,
+            steps: args.state_steps,
+        },
     ];
     Ok(match args.shape.as_deref() {
         None => all,
@@ -132,7 +140,12 @@ fn build(dir: &Path, shm: &Path, s: &Shape) -> Result<(Arc<Archive>, RingWriter)
     let mut rng = Rng::new(1);
     let pattern: Vec<u8> = (0..(4 << 20)).map(|_| rng.next_u64() as u8).collect();
     let info = ExperimentInfo { name: "bench".into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(dir, info, s.schema.clone(), WriterOptions { sync: false, fault: None })?;
+    let mut w = ArchiveWriter::create(
+        dir,
+        info,
+        s.schema.clone(),
+        WriterOptions { sync: false, fault: None },
+    )?;
     let ring_path = shm.join(format!("raed-bench-{}", std::process::id()));
     let _ = std::fs::remove_file(&ring_path);
     let mut ring = RingWriter::create(&ring_path, &s.schema, s.steps.max(EPISODE))?;
@@ -146,9 +159,12 @@ fn build(dir: &Path, shm: &Path, s: &Shape) -> Result<(Arc<Archive>, RingWriter)
             let d = &mut data[c];
             d.clear();
             match f.name.as_str() {
-                "reward" => (0..len).for_each(|i| d.extend_from_slice(&((i % 7) as f32 * 0.1).to_le_bytes())),
+                "reward" => (0..len)
+                    .for_each(|i| d.extend_from_slice(&((i % 7) as f32 * 0.1).to_le_bytes())),
                 "discount" => (0..len).for_each(|_| d.extend_from_slice(&1.0f32.to_le_bytes())),
-                _ if f.dtype == DType::F32 => (0..len * f.elements()).for_each(|i| d.extend_from_slice(&(pattern[i % pattern.len()] as f32).to_le_bytes())),
+                _ if f.dtype == DType::F32 => (0..len * f.elements()).for_each(|i| {
+                    d.extend_from_slice(&(pattern[i % pattern.len()] as f32).to_le_bytes())
+                }),
                 _ => {
                     for i in 0..len {
                         let off = ((written as usize + i) * 4099) % (pattern.len() - f.stride());
@@ -201,7 +217,12 @@ fn time(args: &BenchArgs, bytes: usize, mut f: impl FnMut() -> Result<()>) -> Re
     }
     let bps = median(&mut rates);
     lat.sort_by(|a, b| a.total_cmp(b));
-    Ok(Figure { batches_per_s: bps, gbps: bps * bytes as f64 / 1e9, p50_us: lat[lat.len() / 2], p99_us: lat[(lat.len() * 99 / 100).min(lat.len() - 1)] })
+    Ok(Figure {
+        batches_per_s: bps,
+        gbps: bps * bytes as f64 / 1e9,
+        p50_us: lat[lat.len() / 2],
+        p99_us: lat[(lat.len() * 99 / 100).min(lat.len() - 1)],
+    })
 }
 
 pub fn run(args: &BenchArgs) -> Result<ExitCode> {
@@ -233,7 +254,11 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             workloads: args.ipc_workloads.clone(),
         });
     }
-    let shm = if Path::new("/dev/shm").is_dir() { PathBuf::from("/dev/shm") } else { std::env::temp_dir() };
+    let shm = if Path::new("/dev/shm").is_dir() {
+        PathBuf::from("/dev/shm")
+    } else {
+        std::env::temp_dir()
+    };
     let b = args.batch_size;
     if !args.json {
         println!(
@@ -242,13 +267,32 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             args.batches,
             std::thread::available_parallelism().map_or(0, |n| n.get())
         );
-        println!("{:<20} {:<16} {:>10} {:>9} {:>9} {:>8} {:>12} {:>9}", "shape", "source", "batches/s", "p50 us", "p99 us", "GB/s", "memcpy GB/s", "% memcpy");
+        println!(
+            "{:<20} {:<16} {:>10} {:>9} {:>9} {:>8} {:>12} {:>9}",
+            "shape", "source", "batches/s", "p50 us", "p99 us", "GB/s", "memcpy GB/s", "% memcpy"
+        );
     }
-    if args.pixel_steps < 2 || args.state_steps < 2 || args.batches == 0 || args.repeats == 0 || b == 0 {
+    if args.pixel_steps < 2
+        || args.state_steps < 2
+        || args.batches == 0
+        || args.repeats == 0
+        || b == 0
+    {
         bail!("--pixel-steps and --state-steps must be at least 2, --batches, --repeats and --batch-size at least 1");
     }
     for s in shapes(args)? {
-        let tmp = super::ScratchDir::new(base.join(format!("raed-bench-{}-{:016x}", std::process::id(), raed_client::rng::derive_seed(std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64), "tmp"))))?;
+        let tmp = super::ScratchDir::new(
+            base.join(format!(
+                "raed-bench-{}-{:016x}",
+                std::process::id(),
+                raed_client::rng::derive_seed(
+                    std::time::SystemTime::now()
+                        .duration_since(std::time::UNIX_EPOCH)
+                        .map_or(0, |d| d.as_nanos() as u64),
+                    "tmp"
+                )
+            )),
+        )?;
         let (archive, ring) = build(&tmp.0, &shm, &s)?;
         let obs = &s.schema.observations[0];
         let stride = obs.stride();
@@ -275,9 +319,19 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             ("ring", Schedule::OnlineOnly, false, true),
             ("mixed 1/2", Schedule::Constant { ratio: Ratio::HALF }, true, true),
         ] {
-            let off = if offline { Some(OfflineSet::resolve(&sel, std::slice::from_ref(&archive))?) } else { None };
+            let off = if offline {
+                Some(OfflineSet::resolve(&sel, std::slice::from_ref(&archive))?)
+            } else {
+                None
+            };
             let on = if online { Some(RingReader::open(ring.path())?) } else { None };
-            let cfg = SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), schedule, seed: 0, selectors: Default::default() };
+            let cfg = SamplerConfig {
+                batch_size: b,
+                item: ItemSpec::nstep(5, 0.99),
+                schedule,
+                seed: 0,
+                selectors: Default::default(),
+            };
             let mut sampler = Sampler::new(cfg, &s.schema, off, on)?;
             let mut buf = BatchBuf::for_layout(sampler.layout());
             let fig = time(args, obs_bytes, || {
@@ -293,7 +347,17 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
                         "memcpy_gbps": reference.gbps, "percent_of_memcpy": pct})
                 );
             } else {
-                println!("{:<20} {:<16} {:>10.0} {:>9.1} {:>9.1} {:>8.2} {:>12.2} {:>8.0}%", s.name, label, fig.batches_per_s, fig.p50_us, fig.p99_us, fig.gbps, reference.gbps, pct);
+                println!(
+                    "{:<20} {:<16} {:>10.0} {:>9.1} {:>9.1} {:>8.2} {:>12.2} {:>8.0}%",
+                    s.name,
+                    label,
+                    fig.batches_per_s,
+                    fig.p50_us,
+                    fig.p99_us,
+                    fig.gbps,
+                    reference.gbps,
+                    pct
+                );
             }
         }
         if !args.json {
@@ -302,4 +366,3 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-

@@ -25,6 +25,7 @@
 //! (`raed bench-role ...`).
 
 use anyhow::{anyhow, bail, Context, Result};
+use raed::child::ChildGuard;
 use raed_client::archive::{Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, WriterOptions};
 use raed_client::batch::{BatchBuf, ItemSpec};
 use raed_client::ipc::actor::ActorWriter;
@@ -40,10 +41,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-use raed::child::ChildGuard;
 
 fn pixels() -> Schema {
-    Schema::new(vec![Field::new("camera", DType::U8, &[84, 84, 3])], (DType::F32, &[6])).expect("valid")
+    Schema::new(vec![Field::new("camera", DType::U8, &[84, 84, 3])], (DType::F32, &[6]))
+        .expect("valid")
 }
 fn state() -> Schema {
     Schema::new(vec![Field::new("proprio", DType::F32, &[24])], (DType::F32, &[6])).expect("valid")
@@ -105,7 +106,8 @@ fn gather_gbps(col: &[u8], stride: usize, b: usize, threads: usize) -> f64 {
                     for _ in 0..20 {
                         for i in 0..per {
                             let s = rng.below(steps) as usize;
-                            out[i * stride..(i + 1) * stride].copy_from_slice(&col[s * stride..(s + 1) * stride]);
+                            out[i * stride..(i + 1) * stride]
+                                .copy_from_slice(&col[s * stride..(s + 1) * stride]);
                         }
                         std::hint::black_box(&out);
                     }
@@ -118,7 +120,12 @@ fn gather_gbps(col: &[u8], stride: usize, b: usize, threads: usize) -> f64 {
 }
 
 pub(crate) fn spawn_role(args: &[String]) -> Result<Child> {
-    Ok(Command::new(std::env::current_exe()?).arg("bench-role").args(args).stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn()?)
+    Ok(Command::new(std::env::current_exe()?)
+        .arg("bench-role")
+        .args(args)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()?)
 }
 
 pub(crate) fn role_result(c: Child) -> Result<Value> {
@@ -131,7 +138,13 @@ pub(crate) fn role_result(c: Child) -> Result<Value> {
     Ok(serde_json::from_str(line)?)
 }
 
-fn spec(name: &str, schema: Schema, ring: u64, selection: Selection, schedule: Schedule) -> ExperimentSpec {
+fn spec(
+    name: &str,
+    schema: Schema,
+    ring: u64,
+    selection: Selection,
+    schedule: Schedule,
+) -> ExperimentSpec {
     ExperimentSpec {
         name: name.into(),
         task: "bench".into(),
@@ -166,7 +179,9 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 .map(|f| match f.name.as_str() {
                     "reward" => 0.5f32.to_le_bytes().to_vec(),
                     "discount" => 1.0f32.to_le_bytes().to_vec(),
-                    _ if f.dtype == DType::F32 => (0..f.elements()).flat_map(|_| (rng.unit() as f32).to_le_bytes()).collect(),
+                    _ if f.dtype == DType::F32 => {
+                        (0..f.elements()).flat_map(|_| (rng.unit() as f32).to_le_bytes()).collect()
+                    }
                     _ => (0..f.stride()).map(|_| rng.next_u64() as u8).collect(),
                 })
                 .collect();
@@ -180,7 +195,10 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             }
             w.close().map_err(|e| anyhow!("{e}"))?;
             let secs = t.elapsed().as_secs_f64();
-            println!("{}", json!({ "steps": n, "bytes": n as usize * schema.step_bytes(), "seconds": secs }));
+            println!(
+                "{}",
+                json!({ "steps": n, "bytes": n as usize * schema.step_bytes(), "seconds": secs })
+            );
         }
         "learner" => {
             // n batches per repetition; `reps` repetitions (rates per
@@ -189,11 +207,26 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             let reps: usize = args.get(5).and_then(|a| a.parse().ok()).unwrap_or(1);
             // `per`: prioritized on both sides, 256 priority updates per batch.
             let per = args.get(6).is_some_and(|a| a == "per");
-            let selectors = if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
-            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: b, item: ItemSpec::nstep(5, 0.99), seed: 1, selectors, ..SamplerConfig::default() }, prefetch: 4, priorities: None };
-            let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
+            let selectors =
+                if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
+            let spec = StreamSpec {
+                experiment: exp.clone(),
+                sampler: SamplerConfig {
+                    batch_size: b,
+                    item: ItemSpec::nstep(5, 0.99),
+                    seed: 1,
+                    selectors,
+                    ..SamplerConfig::default()
+                },
+                prefetch: 4,
+                priorities: None,
+            };
+            let mut s = BatchStream::open(&control, spec, Duration::from_secs(60))
+                .map_err(|e| anyhow!("{e}"))?;
             let mut prng = Rng::new(11);
-            let mut update = |s: &mut BatchStream, got: &raed_client::ipc::learner::ReceivedBatch| -> Result<()> {
+            let mut update = |s: &mut BatchStream,
+                              got: &raed_client::ipc::learner::ReceivedBatch|
+             -> Result<()> {
                 if per {
                     let batch = got.batch().map_err(|e| anyhow!("{e}"))?;
                     let src = batch.array::<i32>("source").map_err(|e| anyhow!("{e}"))?.0.to_vec();
@@ -217,7 +250,12 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                     let got = s.next().map_err(|e| anyhow!("{e}"))?;
                     lat.push(t1.elapsed().as_secs_f64() * 1e6);
                     offline += u64::from(got.offline);
-                    std::hint::black_box(got.batch().map_err(|e| anyhow!("{e}"))?.bytes("reward").map_err(|e| anyhow!("{e}"))?[0]);
+                    std::hint::black_box(
+                        got.batch()
+                            .map_err(|e| anyhow!("{e}"))?
+                            .bytes("reward")
+                            .map_err(|e| anyhow!("{e}"))?[0],
+                    );
                     update(&mut s, &got)?;
                 }
                 rates.push(n as f64 / t.elapsed().as_secs_f64());
@@ -230,11 +268,27 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
         }
         "sampler" => {
             // Samples until killed (load beside another figure).
-            let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), seed: 2, ..SamplerConfig::default() }, prefetch: 4, priorities: None };
-            let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
+            let spec = StreamSpec {
+                experiment: exp.clone(),
+                sampler: SamplerConfig {
+                    batch_size: 256,
+                    item: ItemSpec::nstep(5, 0.99),
+                    seed: 2,
+                    ..SamplerConfig::default()
+                },
+                prefetch: 4,
+                priorities: None,
+            };
+            let mut s = BatchStream::open(&control, spec, Duration::from_secs(60))
+                .map_err(|e| anyhow!("{e}"))?;
             loop {
                 let got = s.next().map_err(|e| anyhow!("{e}"))?;
-                std::hint::black_box(got.batch().map_err(|e| anyhow!("{e}"))?.bytes("reward").map_err(|e| anyhow!("{e}"))?[0]);
+                std::hint::black_box(
+                    got.batch()
+                        .map_err(|e| anyhow!("{e}"))?
+                        .bytes("reward")
+                        .map_err(|e| anyhow!("{e}"))?[0],
+                );
             }
         }
         other => bail!("unknown role {other}"),
@@ -292,7 +346,11 @@ fn call(c: &Control, r: &ControlRequest) -> Result<Value> {
 /// returns (bytes, seconds of the slowest).
 fn publish(root: &Path, exp: &str, steps: u64, actors: u64) -> Result<(u64, f64)> {
     let per = steps.div_ceil(actors);
-    let kids: Vec<Child> = (0..actors).map(|_| spawn_role(&["actor".into(), root.display().to_string(), exp.into(), per.to_string()])).collect::<Result<_>>()?;
+    let kids: Vec<Child> = (0..actors)
+        .map(|_| {
+            spawn_role(&["actor".into(), root.display().to_string(), exp.into(), per.to_string()])
+        })
+        .collect::<Result<_>>()?;
     let (mut bytes, mut slowest) = (0u64, 0f64);
     for k in kids {
         let v = role_result(k)?;
@@ -304,8 +362,23 @@ fn publish(root: &Path, exp: &str, steps: u64, actors: u64) -> Result<(u64, f64)
 
 /// An archive of `steps` steps written through the daemon by 4 actors;
 /// returns its id and the ingest figure (bytes, seconds).
-fn prior(c: &Control, root: &Path, name: &str, schema: Schema, steps: u64) -> Result<(String, u64, f64)> {
-    call(c, &ControlRequest::CreateExperiment(spec(name, schema, 8192, Selection::default(), Schedule::OnlineOnly)))?;
+fn prior(
+    c: &Control,
+    root: &Path,
+    name: &str,
+    schema: Schema,
+    steps: u64,
+) -> Result<(String, u64, f64)> {
+    call(
+        c,
+        &ControlRequest::CreateExperiment(spec(
+            name,
+            schema,
+            8192,
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )),
+    )?;
     let (bytes, secs) = publish(root, name, steps, 4)?;
     let closed = call(c, &ControlRequest::CloseExperiment { name: name.into() })?;
     Ok((closed["archive"].as_str().unwrap_or_default().to_string(), bytes, secs))
@@ -313,30 +386,81 @@ fn prior(c: &Control, root: &Path, name: &str, schema: Schema, steps: u64) -> Re
 
 /// A 50/50 experiment replaying archive `id`, its ring filled with `steps`.
 fn mixed(c: &Control, root: &Path, name: &str, schema: Schema, id: &str, steps: u64) -> Result<()> {
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![id.into()]), episodes: EpisodeFilter::All, weight: None }] };
-    call(c, &ControlRequest::CreateExperiment(spec(name, schema, steps, sel, Schedule::Constant { ratio: Ratio::HALF })))?;
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Ids(vec![id.into()]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    call(
+        c,
+        &ControlRequest::CreateExperiment(spec(
+            name,
+            schema,
+            steps,
+            sel,
+            Schedule::Constant { ratio: Ratio::HALF },
+        )),
+    )?;
     publish(root, name, steps, 4)?;
     Ok(())
 }
 
 fn learner(root: &Path, exp: &str, batches: u64, reps: usize) -> Result<Value> {
-    role_result(spawn_role(&["learner".into(), root.display().to_string(), exp.into(), batches.to_string(), "256".into(), reps.to_string()])?)
+    role_result(spawn_role(&[
+        "learner".into(),
+        root.display().to_string(),
+        exp.into(),
+        batches.to_string(),
+        "256".into(),
+        reps.to_string(),
+    ])?)
 }
 
 fn per_learner(root: &Path, exp: &str, batches: u64, reps: usize) -> Result<Value> {
-    role_result(spawn_role(&["learner".into(), root.display().to_string(), exp.into(), batches.to_string(), "256".into(), reps.to_string(), "per".into()])?)
+    role_result(spawn_role(&[
+        "learner".into(),
+        root.display().to_string(),
+        exp.into(),
+        batches.to_string(),
+        "256".into(),
+        reps.to_string(),
+        "per".into(),
+    ])?)
 }
 
 /// Priority updates per second of a prioritized sampler over `arc` (one
 /// offline source of its steps), 256 random keys per call: the daemon's
 /// sum-tree cost, in process.
 fn update_rate(arc: &Arc<Archive>) -> Result<f64> {
-    let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(arc))?;
+    let set = OfflineSet::resolve(
+        &Selection { sources: vec![SourceSpec::all()] },
+        std::slice::from_ref(arc),
+    )?;
     let sel = Selectors { offline: Selector::PRIORITIZED, online: Selector::Uniform };
-    let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: sel }, arc.schema(), Some(set), None)?;
+    let mut s = Sampler::new(
+        SamplerConfig {
+            batch_size: 256,
+            item: ItemSpec::nstep(5, 0.99),
+            schedule: Schedule::OfflineOnly,
+            seed: 0,
+            selectors: sel,
+        },
+        arc.schema(),
+        Some(set),
+        None,
+    )?;
     let n = arc.steps();
     let mut rng = Rng::new(5);
-    let calls: Vec<(Vec<i64>, Vec<f32>)> = (0..64).map(|_| ((0..256).map(|_| rng.below(n) as i64).collect(), (0..256).map(|_| rng.unit() as f32 + 0.01).collect())).collect();
+    let calls: Vec<(Vec<i64>, Vec<f32>)> = (0..64)
+        .map(|_| {
+            (
+                (0..256).map(|_| rng.below(n) as i64).collect(),
+                (0..256).map(|_| rng.unit() as f32 + 0.01).collect(),
+            )
+        })
+        .collect();
     let src = vec![1i32; 256];
     let mut r = Vec::new();
     for _ in 0..5 {
@@ -354,11 +478,24 @@ fn update_rate(arc: &Arc<Archive>) -> Result<f64> {
 /// The peers' prioritized buffers on `shape` (bench/peers/peers.py, compiled
 /// in) with `$RAED_PEERS_PYTHON`; none when it is not set.
 fn per_peers(shape: &str, steps: u64, batches: u64) -> Result<Vec<Value>> {
-    let Some(py) = std::env::var_os("RAED_PEERS_PYTHON").filter(|p| !p.is_empty()) else { return Ok(Vec::new()) };
+    let Some(py) = std::env::var_os("RAED_PEERS_PYTHON").filter(|p| !p.is_empty()) else {
+        return Ok(Vec::new());
+    };
     let mut out = Vec::new();
     for sys in ["cpprb-per", "torchrl-per"] {
         let o = Command::new(&py)
-            .args(["-c", include_str!("../../../bench/peers/peers.py"), sys, shape, "--steps", &steps.to_string(), "--batches", &batches.to_string(), "--repeats", "1"])
+            .args([
+                "-c",
+                include_str!("../../../bench/peers/peers.py"),
+                sys,
+                shape,
+                "--steps",
+                &steps.to_string(),
+                "--batches",
+                &batches.to_string(),
+                "--repeats",
+                "1",
+            ])
             .stderr(Stdio::null())
             .output()
             .with_context(|| format!("cannot run {}", Path::new(&py).display()))?;
@@ -372,7 +509,10 @@ fn per_peers(shape: &str, steps: u64, batches: u64) -> Result<Vec<Value>> {
 }
 
 fn rates_median(v: &Value) -> f64 {
-    let mut r: Vec<f64> = v["rates"].as_array().map(|a| a.iter().filter_map(Value::as_f64).collect()).unwrap_or_default();
+    let mut r: Vec<f64> = v["rates"]
+        .as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default();
     if r.is_empty() {
         return 0.0;
     }
@@ -417,7 +557,10 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     let sarc = Arc::new(Archive::open(&raed_client::archive::archive_dir(&root, &state_id))?);
     for (k, &w) in workers.iter().enumerate() {
         let (_d, c) = start_daemon(&root, w)?;
-        for (tag, schema, id, arc, steps, batches) in [("vision", pixels(), &vision_id, &varc, a.vision_steps, 500u64), ("state", state(), &state_id, &sarc, a.state_steps, 5000)] {
+        for (tag, schema, id, arc, steps, batches) in [
+            ("vision", pixels(), &vision_id, &varc, a.vision_steps, 500u64),
+            ("state", state(), &state_id, &sarc, a.state_steps, 5000),
+        ] {
             let name = format!("{tag}-mixed-{w}");
             mixed(&c, &root, &name, schema.clone(), id, steps)?;
             let v = learner(&root, &name, batches, a.repeats)?;
@@ -444,7 +587,10 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
                        "how": "a learner process: raed BatchStream, prioritized (alpha 0.6, beta 0.4) on both sides, prefetch 4; after each batch 256 priority updates by the batch's keys (sent with the next request, applied by the daemon before it plans that batch)"});
                 if k + 1 == workers.len() {
                     let peers = per_peers(tag, steps, batches)?;
-                    let best = peers.iter().filter_map(|v| v["batches_per_s"].as_f64()).fold(0.0, f64::max);
+                    let best = peers
+                        .iter()
+                        .filter_map(|v| v["batches_per_s"].as_f64())
+                        .fold(0.0, f64::max);
                     if best > 0.0 {
                         line["ratio_to_best_peer"] = json!(pbps / best);
                     }
@@ -457,26 +603,48 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
                 }
             }
             if tag == "state" && want("latency") {
-                emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
+                emit(
+                    json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}),
+                    &mut out,
+                );
                 // The same while 4 actors ingest into the experiment at full speed.
                 let per = (4 * steps).max(400_000);
-                let actors: Vec<ChildGuard> = (0..4).map(|_| spawn_role(&["actor".into(), root.display().to_string(), name.clone(), per.to_string()]).map(|c| ChildGuard::new(c, Duration::ZERO))).collect::<Result<_>>()?;
+                let actors: Vec<ChildGuard> = (0..4)
+                    .map(|_| {
+                        spawn_role(&[
+                            "actor".into(),
+                            root.display().to_string(),
+                            name.clone(),
+                            per.to_string(),
+                        ])
+                        .map(|c| ChildGuard::new(c, Duration::ZERO))
+                    })
+                    .collect::<Result<_>>()?;
                 std::thread::sleep(Duration::from_millis(300));
                 let v = learner(&root, &name, batches, a.repeats)?;
                 drop(actors);
                 let bps = rates_median(&v);
                 let gbps = bps * (2 * stride * 256) as f64 / 1e9;
-                emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
+                emit(
+                    json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}),
+                    &mut out,
+                );
             }
             if tag == "vision" && k + 1 == workers.len() && want("ingest") {
                 // Ingest while a learner samples the same experiment.
-                let load = ChildGuard::new(spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?, Duration::ZERO);
+                let load = ChildGuard::new(
+                    spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?,
+                    Duration::ZERO,
+                );
                 std::thread::sleep(Duration::from_millis(300));
                 let (bytes, secs) = publish(&root, &name, a.vision_steps, 4)?;
                 drop(load);
                 let mc = memcpy_gbps((bytes as usize).min(1 << 30));
                 let gbps = bytes as f64 / secs / 1e9;
-                emit(json!({"workload": "ingest_vision", "threads": w, "actors": 4, "concurrent_sampling": true, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps, "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc}), &mut out);
+                emit(
+                    json!({"workload": "ingest_vision", "threads": w, "actors": 4, "concurrent_sampling": true, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps, "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc}),
+                    &mut out,
+                );
             }
             call(&c, &ControlRequest::CloseExperiment { name })?;
         }
@@ -486,7 +654,12 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     // Sampling speed against stored offline steps (in process).
     for &steps in a.sizes.iter().filter(|_| want("size")) {
         let dirp = root.join(format!("size-{steps}"));
-        let mut w = ArchiveWriter::create(&dirp, ExperimentInfo { name: "size".into(), ..ExperimentInfo::default() }, state(), WriterOptions { sync: false, fault: None })?;
+        let mut w = ArchiveWriter::create(
+            &dirp,
+            ExperimentInfo { name: "size".into(), ..ExperimentInfo::default() },
+            state(),
+            WriterOptions { sync: false, fault: None },
+        )?;
         let len = 1000usize;
         let obs: Vec<u8> = (0..len * 96).map(|i| (i % 251) as u8).collect();
         let act = vec![0u8; len * 24];
@@ -498,8 +671,22 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         let d = w.dir().to_path_buf();
         w.seal()?;
         let arc = Arc::new(Archive::open(&d)?);
-        let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, std::slice::from_ref(&arc))?;
-        let mut s = Sampler::new(SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() }, &state(), Some(set), None)?;
+        let set = OfflineSet::resolve(
+            &Selection { sources: vec![SourceSpec::all()] },
+            std::slice::from_ref(&arc),
+        )?;
+        let mut s = Sampler::new(
+            SamplerConfig {
+                batch_size: 256,
+                item: ItemSpec::nstep(5, 0.99),
+                schedule: Schedule::OfflineOnly,
+                seed: 0,
+                selectors: Default::default(),
+            },
+            &state(),
+            Some(set),
+            None,
+        )?;
         let mut buf = BatchBuf::for_layout(s.layout());
         let mut r = Vec::new();
         for _ in 0..a.repeats.max(3) {
@@ -512,12 +699,17 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
         let bps = median(&mut r);
         let gather = gather_gbps(arc.column(0), 96, 256, 1);
         let gbps = bps * (2 * 96 * 256) as f64 / 1e9;
-        emit(json!({"workload": "sampling_by_size", "threads": 1, "stored_steps": steps, "batches_per_s": bps, "ns_per_item": 1e9 / (bps * 256.0), "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}), &mut out);
+        emit(
+            json!({"workload": "sampling_by_size", "threads": 1, "stored_steps": steps, "batches_per_s": bps, "ns_per_item": 1e9 / (bps * 256.0), "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}),
+            &mut out,
+        );
         drop(s);
         let _ = std::fs::remove_dir_all(&dirp);
     }
     if !a.json {
-        println!("raed bench --ipc: the daemon with real actor and learner processes ({cores} cores)");
+        println!(
+            "raed bench --ipc: the daemon with real actor and learner processes ({cores} cores)"
+        );
         for v in &out {
             let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
             match v["workload"].as_str().unwrap_or("") {
@@ -549,4 +741,3 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-

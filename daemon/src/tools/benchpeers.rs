@@ -64,7 +64,11 @@ pub struct PeerArgs {
 }
 
 fn schema(shape: &str) -> Schema {
-    let obs = if shape == "vision" { Field::new("obs", DType::U8, &[84, 84, 3]) } else { Field::new("obs", DType::F32, &[24]) };
+    let obs = if shape == "vision" {
+        Field::new("obs", DType::U8, &[84, 84, 3])
+    } else {
+        Field::new("obs", DType::F32, &[24])
+    };
     Schema::new(vec![obs], (DType::F32, &[6])).expect("valid")
 }
 
@@ -122,7 +126,8 @@ fn median(v: &[f64]) -> f64 {
 /// Random-gather memcpy of a batch's bytes from the mapped archive: per item
 /// the observation at t and t+5, action, reward and discount at t (GB/s).
 pub fn gather_gbps(a: &Archive, b: usize) -> f64 {
-    let cols: Vec<(&[u8], usize)> = (0..4).map(|i| (a.column(i), a.schema().columns()[i].stride())).collect();
+    let cols: Vec<(&[u8], usize)> =
+        (0..4).map(|i| (a.column(i), a.schema().columns()[i].stride())).collect();
     let steps = a.steps() - 5;
     let per_item: usize = cols[0].1 * 2 + cols[1..].iter().map(|c| c.1).sum::<usize>();
     let mut out = vec![0u8; b * per_item];
@@ -156,7 +161,12 @@ pub fn gather_gbps(a: &Archive, b: usize) -> f64 {
 
 /// Writes a sealed archive of `steps` steps (1000-step episodes) under `root`.
 fn write_archive(root: &Path, name: &str, schema: &Schema, steps: u64) -> Result<String> {
-    let mut w = ArchiveWriter::create(root, ExperimentInfo { name: name.into(), ..ExperimentInfo::default() }, schema.clone(), WriterOptions { sync: false, fault: None })?;
+    let mut w = ArchiveWriter::create(
+        root,
+        ExperimentInfo { name: name.into(), ..ExperimentInfo::default() },
+        schema.clone(),
+        WriterOptions { sync: false, fault: None },
+    )?;
     let mut rng = Rng::new(11);
     let stride = schema.observations[0].stride();
     let obs: Vec<u8> = if schema.observations[0].dtype == DType::F32 {
@@ -170,7 +180,12 @@ fn write_archive(root: &Path, name: &str, schema: &Schema, steps: u64) -> Result
     let mut left = steps as usize;
     while left > 0 {
         let n = left.min(EPISODE);
-        w.append_episode_with_end(&[&obs[..n * stride], &act[..n * 24], &rew[..n * 4], &disc[..n * 4]], n, EpisodeEnd::Truncated, 0)?;
+        w.append_episode_with_end(
+            &[&obs[..n * stride], &act[..n * 24], &rew[..n * 4], &disc[..n * 4]],
+            n,
+            EpisodeEnd::Truncated,
+            0,
+        )?;
         left -= n;
     }
     let id = w.dir().file_name().and_then(|x| x.to_str()).unwrap_or_default().to_string();
@@ -206,16 +221,31 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 let t = Instant::now();
                 for s in 0..n as usize {
                     let k = s % EPISODE;
-                    w.append_step(&[&obs[k * stride..(k + 1) * stride], &act, &rew, &disc]).map_err(|e| anyhow!("{e}"))?;
+                    w.append_step(&[&obs[k * stride..(k + 1) * stride], &act, &rew, &disc])
+                        .map_err(|e| anyhow!("{e}"))?;
                     if (s + 1) % EPISODE == 0 || s + 1 == n as usize {
                         w.end_episode(EpisodeEnd::Truncated).map_err(|e| anyhow!("{e}"))?;
                     }
                 }
                 w.close().map_err(|e| anyhow!("{e}"))?;
-                println!("{}", json!({"steps": n, "seconds": t.elapsed().as_secs_f64(), "hwm": proc_kb(std::process::id(), "VmHWM")}));
+                println!(
+                    "{}",
+                    json!({"steps": n, "seconds": t.elapsed().as_secs_f64(), "hwm": proc_kb(std::process::id(), "VmHWM")})
+                );
             } else {
-                let spec = StreamSpec { experiment: exp.clone(), sampler: SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), seed: 1, ..SamplerConfig::default() }, prefetch: 4, priorities: None };
-                let mut s = BatchStream::open(&control, spec, Duration::from_secs(60)).map_err(|e| anyhow!("{e}"))?;
+                let spec = StreamSpec {
+                    experiment: exp.clone(),
+                    sampler: SamplerConfig {
+                        batch_size: B,
+                        item: ItemSpec::nstep(5, 0.99),
+                        seed: 1,
+                        ..SamplerConfig::default()
+                    },
+                    prefetch: 4,
+                    priorities: None,
+                };
+                let mut s = BatchStream::open(&control, spec, Duration::from_secs(60))
+                    .map_err(|e| anyhow!("{e}"))?;
                 for _ in 0..10 {
                     s.next().map_err(|e| anyhow!("{e}"))?;
                 }
@@ -226,11 +256,15 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                     offline += u64::from(got.offline);
                     // Touch what a learner reads: returns and discounts.
                     let b = got.batch().map_err(|e| anyhow!("{e}"))?;
-                    sum += b.array::<f32>("reward").map_err(|e| anyhow!("{e}"))?.0[0] as f64 + b.array::<f32>("discount").map_err(|e| anyhow!("{e}"))?.0[B - 1] as f64;
+                    sum += b.array::<f32>("reward").map_err(|e| anyhow!("{e}"))?.0[0] as f64
+                        + b.array::<f32>("discount").map_err(|e| anyhow!("{e}"))?.0[B - 1] as f64;
                 }
                 let secs = t.elapsed().as_secs_f64();
                 std::hint::black_box(sum);
-                println!("{}", json!({"batches": n, "seconds": secs, "offline_share": offline as f64 / (n * B as u64) as f64, "hwm": proc_kb(std::process::id(), "VmHWM")}));
+                println!(
+                    "{}",
+                    json!({"batches": n, "seconds": secs, "offline_share": offline as f64 / (n * B as u64) as f64, "hwm": proc_kb(std::process::id(), "VmHWM")})
+                );
             }
         }
         "peer-open" => {
@@ -238,12 +272,26 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             let (all, _bad) = raed_client::archive::open_all(&root)?;
             let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &all)?;
             let sch = all.first().ok_or_else(|| anyhow!("no archive"))?.schema().clone();
-            let mut s = Sampler::new(SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: 0, selectors: Default::default() }, &sch, Some(set), None)?;
+            let mut s = Sampler::new(
+                SamplerConfig {
+                    batch_size: B,
+                    item: ItemSpec::nstep(5, 0.99),
+                    schedule: Schedule::OfflineOnly,
+                    seed: 0,
+                    selectors: Default::default(),
+                },
+                &sch,
+                Some(set),
+                None,
+            )?;
             let mut buf = BatchBuf::for_layout(s.layout());
             let b = s.sample(&mut buf)?;
             std::hint::black_box(b.array::<f32>("reward")?.0[0]);
             let secs = t.elapsed().as_secs_f64();
-            println!("{}", json!({"seconds": secs, "steps": all.iter().map(|a| a.steps()).sum::<u64>(), "hwm": proc_kb(std::process::id(), "VmHWM")}));
+            println!(
+                "{}",
+                json!({"seconds": secs, "steps": all.iter().map(|a| a.steps()).sum::<u64>(), "hwm": proc_kb(std::process::id(), "VmHWM")})
+            );
         }
         other => bail!("unknown role {other}"),
     }
@@ -259,7 +307,13 @@ fn exp_spec(name: &str, schema: Schema, ring: u64, offline_id: &str) -> Experime
         tags: vec!["bench".into()],
         schema,
         ring_capacity: ring,
-        selection: Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![offline_id.into()]), episodes: EpisodeFilter::All, weight: None }] },
+        selection: Selection {
+            sources: vec![SourceSpec {
+                archives: ArchiveSelector::Ids(vec![offline_id.into()]),
+                episodes: EpisodeFilter::All,
+                weight: None,
+            }],
+        },
         schedule: Schedule::Constant { ratio: Ratio::HALF },
         rate: RateLimits::default(),
         chunk_steps: 32,
@@ -270,7 +324,11 @@ fn exp_spec(name: &str, schema: Schema, ring: u64, offline_id: &str) -> Experime
 
 fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
     let sch = schema(shape);
-    let (steps, batches) = if shape == "vision" { (a.vision_steps, a.vision_batches) } else { (a.state_steps, a.state_batches) };
+    let (steps, batches) = if shape == "vision" {
+        (a.vision_steps, a.vision_batches)
+    } else {
+        (a.state_steps, a.state_batches)
+    };
     let root = a.dir.join(format!("raed-peers-{shape}-{}", std::process::id()));
     let _g = super::ScratchDir::new(root.clone())?;
     let offline_id = write_archive(&root, "offline", &sch, steps)?;
@@ -282,17 +340,38 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         let shm0 = shm_used();
         let (daemon, c) = start_daemon(&root, a.workers)?;
         let name = format!("online-{rep}");
-        let created = c.call(&ControlRequest::CreateExperiment(exp_spec(&name, sch.clone(), steps.max(8192), &offline_id))).map_err(|e| anyhow!("{e}"))?;
+        let created = c
+            .call(&ControlRequest::CreateExperiment(exp_spec(
+                &name,
+                sch.clone(),
+                steps.max(8192),
+                &offline_id,
+            )))
+            .map_err(|e| anyhow!("{e}"))?;
         let per = steps / PRODUCERS as u64;
         let t = Instant::now();
-        let actors: Vec<Child> = (0..PRODUCERS).map(|_| spawn_role(&["peer-actor".into(), root.display().to_string(), name.clone(), per.to_string()])).collect::<Result<_>>()?;
+        let actors: Vec<Child> = (0..PRODUCERS)
+            .map(|_| {
+                spawn_role(&[
+                    "peer-actor".into(),
+                    root.display().to_string(),
+                    name.clone(),
+                    per.to_string(),
+                ])
+            })
+            .collect::<Result<_>>()?;
         let mut actor_hwm = 0;
         for ac in actors {
             actor_hwm += role_result(ac)?["hwm"].as_u64().unwrap_or(0);
         }
         let insert_s = t.elapsed().as_secs_f64();
         let daemon_after_insert = proc_kb(daemon.child.id(), "VmRSS");
-        let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
+        let v = role_result(spawn_role(&[
+            "peer-learner".into(),
+            root.display().to_string(),
+            name.clone(),
+            batches.to_string(),
+        ])?)?;
         let sample_s = v["seconds"].as_f64().unwrap_or(f64::INFINITY);
         // Rounds of the Python learner (holding each batch while it asks for
         // the next, as `for b in stream` does; then releasing it first, as
@@ -303,10 +382,25 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
         for _ in 0..a.python_rounds.max(1) {
             let Some(hold) = python_learner(&root, &name, batches, "hold")? else { break };
             let release = python_learner(&root, &name, batches, "release")?.unwrap_or(Value::Null);
-            let v = role_result(spawn_role(&["peer-learner".into(), root.display().to_string(), name.clone(), batches.to_string()])?)?;
-            rounds.push((hold, release, batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY)));
+            let v = role_result(spawn_role(&[
+                "peer-learner".into(),
+                root.display().to_string(),
+                name.clone(),
+                batches.to_string(),
+            ])?)?;
+            rounds.push((
+                hold,
+                release,
+                batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY),
+            ));
         }
-        let inproc = inprocess_bps(&root, &offline_id, created["ring"].as_str().unwrap_or_default(), &sch, batches)?;
+        let inproc = inprocess_bps(
+            &root,
+            &offline_id,
+            created["ring"].as_str().unwrap_or_default(),
+            &sch,
+            batches,
+        )?;
         let daemon_rss = proc_kb(daemon.child.id(), "VmRSS").max(daemon_after_insert);
         let shm = shm_used().saturating_sub(shm0);
         let disk = du(&root.join("archives"));
@@ -331,7 +425,8 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             "how": "raed_client's Sampler in the consumer's own process over the mapped offline archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 5-step batches",
         }));
         for (round, (p, r, rbps)) in rounds.into_iter().enumerate() {
-            let bps_of = |v: &Value| batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY);
+            let bps_of =
+                |v: &Value| batches as f64 / v["seconds"].as_f64().unwrap_or(f64::INFINITY);
             let (pbps, release_bps) = (bps_of(&p), bps_of(&r));
             out.push(json!({
                 "system": "raed-python", "shape": shape, "rep": rep, "round": round, "batches": batches, "batches_per_s": pbps,
@@ -341,7 +436,8 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
                 "how": "rounds of a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment after the Rust learner: holding each batch while it receives the next (`for b in stream`), then releasing each before the next (`del b`, as the Rust learner's loop does), then the Rust learner again (the comparison: same warm state); each batch a raed.Batch whose arrays are numpy views of the shared memory",
             }));
         }
-        c.call(&ControlRequest::CloseExperiment { name: name.clone() }).map_err(|e| anyhow!("{e}"))?;
+        c.call(&ControlRequest::CloseExperiment { name: name.clone() })
+            .map_err(|e| anyhow!("{e}"))?;
         drop(c);
         drop(daemon);
         let _ = raed_client::ipc::remove_runtime_of(&root);
@@ -357,7 +453,9 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
 /// interpreter `$RAED_PYTHON` (one that imports `raed`: .deps/venv/bin/python
 /// after scripts/setup.sh); None when it is not set.
 fn python_learner(root: &Path, exp: &str, batches: u64, mode: &str) -> Result<Option<Value>> {
-    let Some(python) = std::env::var_os("RAED_PYTHON").filter(|p| !p.is_empty()) else { return Ok(None) };
+    let Some(python) = std::env::var_os("RAED_PYTHON").filter(|p| !p.is_empty()) else {
+        return Ok(None);
+    };
     let child = std::process::Command::new(&python)
         .args(["-c", include_str!("../../../bench/peers/raed_python.py")])
         .arg(root)
@@ -372,11 +470,29 @@ fn python_learner(root: &Path, exp: &str, batches: u64, mode: &str) -> Result<Op
 
 /// The same mixed batches sampled in this process (the library path):
 /// offline archive mapped, the daemon's ring read in place; batches/s.
-fn inprocess_bps(root: &Path, offline_id: &str, ring: &str, sch: &Schema, batches: u64) -> Result<f64> {
-    let a = std::sync::Arc::new(Archive::open(&raed_client::archive::archive_dir(root, offline_id))?);
+fn inprocess_bps(
+    root: &Path,
+    offline_id: &str,
+    ring: &str,
+    sch: &Schema,
+    batches: u64,
+) -> Result<f64> {
+    let a =
+        std::sync::Arc::new(Archive::open(&raed_client::archive::archive_dir(root, offline_id))?);
     let set = OfflineSet::resolve(&Selection { sources: vec![SourceSpec::all()] }, &[a])?;
-    let cfg = SamplerConfig { batch_size: B, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: 2, selectors: Default::default() };
-    let mut s = Sampler::new(cfg, sch, Some(set), Some(raed_client::ring::RingReader::open(Path::new(ring))?))?;
+    let cfg = SamplerConfig {
+        batch_size: B,
+        item: ItemSpec::nstep(5, 0.99),
+        schedule: Schedule::Constant { ratio: Ratio::HALF },
+        seed: 2,
+        selectors: Default::default(),
+    };
+    let mut s = Sampler::new(
+        cfg,
+        sch,
+        Some(set),
+        Some(raed_client::ring::RingReader::open(Path::new(ring))?),
+    )?;
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..10 {
         s.sample(&mut buf)?;
@@ -425,4 +541,3 @@ pub fn run(a: &PeerArgs) -> Result<ExitCode> {
     }
     Ok(ExitCode::SUCCESS)
 }
-

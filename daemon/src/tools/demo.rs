@@ -9,7 +9,9 @@
 //! arrives with its own issue).
 
 use anyhow::{Context, Result};
-use raed_client::archive::{self, Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, SourceRef, WriterOptions};
+use raed_client::archive::{
+    self, Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, SourceRef, WriterOptions,
+};
 use raed_client::batch::{BatchBuf, ItemSpec};
 use raed_client::mix::{Ratio, Schedule};
 use raed_client::ring::{RingReader, RingWriter};
@@ -87,7 +89,8 @@ impl PointMass {
             *p += DT * *v;
         }
         self.t += 1;
-        let d = ((self.pos[0] - self.target[0]).powi(2) + (self.pos[1] - self.target[1]).powi(2)).sqrt();
+        let d = ((self.pos[0] - self.target[0]).powi(2) + (self.pos[1] - self.target[1]).powi(2))
+            .sqrt();
         let reward = if d < 0.15 { 1.0 } else { 0.0 };
         let out = self.pos.iter().any(|p| p.abs() > 1.0);
         (reward, out, !out && self.t >= MAX_STEPS)
@@ -96,7 +99,8 @@ impl PointMass {
     /// Renders the mass (white) and the target (red) into a 16x16 image.
     fn render(&self, img: &mut [u8]) {
         img.fill(20);
-        let px = |v: f32| (((v + 1.0) * 0.5 * IMG as f32) as isize).clamp(0, IMG as isize - 1) as usize;
+        let px =
+            |v: f32| (((v + 1.0) * 0.5 * IMG as f32) as isize).clamp(0, IMG as isize - 1) as usize;
         let (tx, ty) = (px(self.target[0]), px(self.target[1]));
         img[(ty * IMG + tx) * 3] = 255;
         let (x, y) = (px(self.pos[0]), px(self.pos[1]));
@@ -132,7 +136,14 @@ struct Actor {
 
 impl Actor {
     fn new(schema: &Schema, seed: u64, policy: Policy, key: u64) -> Actor {
-        Actor { env: PointMass::new(seed), policy, episode_key: key, episode: StepBuf::new(schema), vals: vec![Vec::new(); 6], fresh: true }
+        Actor {
+            env: PointMass::new(seed),
+            policy,
+            episode_key: key,
+            episode: StepBuf::new(schema),
+            vals: vec![Vec::new(); 6],
+            fresh: true,
+        }
     }
 
     fn action(&mut self) -> [f32; 2] {
@@ -192,7 +203,15 @@ impl Actor {
 }
 
 fn info(name: &str, algorithm: &str, seed: u64, sources: Vec<SourceRef>) -> ExperimentInfo {
-    ExperimentInfo { name: name.into(), task: "demo.point_mass".into(), algorithm: algorithm.into(), seed, tags: vec!["demo".into()], sources, ..ExperimentInfo::default() }
+    ExperimentInfo {
+        name: name.into(),
+        task: "demo.point_mass".into(),
+        algorithm: algorithm.into(),
+        seed,
+        tags: vec!["demo".into()],
+        sources,
+        ..ExperimentInfo::default()
+    }
 }
 
 pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
@@ -201,8 +220,13 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     println!("schema    {schema}");
 
     // [1] Experiment A: random policy, from scratch; every episode archived.
-    let mut wa = ArchiveWriter::create(root, info("demo-a", "random", args.seed, vec![]), schema.clone(), WriterOptions::default())
-        .with_context(|| format!("cannot create an archive under {}", root.display()))?;
+    let mut wa = ArchiveWriter::create(
+        root,
+        info("demo-a", "random", args.seed, vec![]),
+        schema.clone(),
+        WriterOptions::default(),
+    )
+    .with_context(|| format!("cannot create an archive under {}", root.display()))?;
     let mut actor = Actor::new(&schema, args.seed, Policy::Random, 0);
     let mut chunk = StepBuf::new(&schema);
     let mut done = 0;
@@ -223,20 +247,45 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     // [2] Experiment B: two actors stream steps into a ring and B's archive,
     // while a sampler mixes A's archive and the ring 50/50.
     let a = Arc::new(Archive::open(&a_dir)?);
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Ids(vec![a_id.clone()]), episodes: EpisodeFilter::All, weight: None }] };
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Ids(vec![a_id.clone()]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
     let offline = OfflineSet::resolve(&sel, std::slice::from_ref(&a))?;
-    let sources = vec![SourceRef { archive_id: a_id.clone(), name: "demo-a".into(), episodes: EpisodeFilter::All.to_string(), weight: 1.0 }];
-    let mut wb = ArchiveWriter::create(root, info("demo-b", "scripted-controller", args.seed.wrapping_add(1), sources), schema.clone(), WriterOptions::default())?;
+    let sources = vec![SourceRef {
+        archive_id: a_id.clone(),
+        name: "demo-a".into(),
+        episodes: EpisodeFilter::All.to_string(),
+        weight: 1.0,
+    }];
+    let mut wb = ArchiveWriter::create(
+        root,
+        info("demo-b", "scripted-controller", args.seed.wrapping_add(1), sources),
+        schema.clone(),
+        WriterOptions::default(),
+    )?;
     let shm = Path::new("/dev/shm");
     let ring_dir = if shm.is_dir() { shm.to_path_buf() } else { std::env::temp_dir() };
     let ring_path = ring_dir.join(format!("raed-demo-{}", std::process::id()));
     let _ = std::fs::remove_file(&ring_path);
     let mut ring = RingWriter::create(&ring_path, &schema, 2048)?;
     let spec = ItemSpec::nstep(5, 0.99).with_frames("camera", 2);
-    let cfg = SamplerConfig { batch_size: 256, item: spec, schedule: Schedule::Constant { ratio: Ratio::HALF }, seed: args.seed, selectors: Default::default() };
-    let mut sampler = Sampler::new(cfg, &schema, Some(offline), Some(RingReader::open(&ring_path)?))?;
+    let cfg = SamplerConfig {
+        batch_size: 256,
+        item: spec,
+        schedule: Schedule::Constant { ratio: Ratio::HALF },
+        seed: args.seed,
+        selectors: Default::default(),
+    };
+    let mut sampler =
+        Sampler::new(cfg, &schema, Some(offline), Some(RingReader::open(&ring_path)?))?;
     let mut buf = BatchBuf::for_layout(sampler.layout());
-    let mut actors: Vec<Actor> = (0..ACTORS).map(|k| Actor::new(&schema, args.seed.wrapping_add(100 + k), Policy::Controller, k)).collect();
+    let mut actors: Vec<Actor> = (0..ACTORS)
+        .map(|k| Actor::new(&schema, args.seed.wrapping_add(100 + k), Policy::Controller, k))
+        .collect();
     let (mut episodes_b, mut steps_since, mut example) = (0u64, 0usize, None);
     let mut turn = 0usize;
     while episodes_b < args.episodes_b {
@@ -275,7 +324,11 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         "[2/4] experiment demo-b (scripted controller, 2 actors, replays demo-a at 1/2): {} episodes, {} steps, mean return {:.2} -> archive {b_id}",
         seal_b.episodes, seal_b.steps, seal_b.returns.mean
     );
-    println!("      every step went through the online ring {} (capacity {}) and into the archive", ring_path.display(), ring.capacity());
+    println!(
+        "      every step went through the online ring {} (capacity {}) and into the archive",
+        ring_path.display(),
+        ring.capacity()
+    );
     println!(
         "      while it ran: {} batches of 256 5-step items (gamma 0.99, camera stacked 2 frames): {} offline + {} online = realised offline share {:.4}",
         st.batches,
@@ -286,7 +339,10 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     if let Some(e) = example {
         println!("      {e}");
     }
-    println!("      online redraws (item not complete yet, or overwritten while read): {}", st.online_redraws);
+    println!(
+        "      online redraws (item not complete yet, or overwritten while read): {}",
+        st.online_redraws
+    );
     drop(sampler);
     drop(ring);
 
@@ -301,7 +357,11 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
             a.steps(),
             a.episodes(),
             a.is_sealed(),
-            if rep.ok() { format!("ok ({} episodes checked)", rep.episodes_checked) } else { format!("{} problems", rep.damage.len()) }
+            if rep.ok() {
+                format!("ok ({} episodes checked)", rep.episodes_checked)
+            } else {
+                format!("{} problems", rep.damage.len())
+            }
         );
     }
 
@@ -309,25 +369,52 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     // episodes by return, offline only.
     let (all, _bad) = archive::open_all(root)?;
     let sel = Selection {
-        sources: vec![SourceSpec { archives: ArchiveSelector::Lineage(b_id.clone()), episodes: EpisodeFilter::ReturnQuantile { lo: 0.5, hi: 1.0 }, weight: None }],
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage(b_id.clone()),
+            episodes: EpisodeFilter::ReturnQuantile { lo: 0.5, hi: 1.0 },
+            weight: None,
+        }],
     };
     let set = OfflineSet::resolve(&sel, &all)?;
     let per: Vec<String> = set
         .sources
         .iter()
-        .map(|s| format!("{}: {} episodes, weight {:.3}", set.archives[s.archive].meta().experiment.name, s.episodes.len(), s.weight))
+        .map(|s| {
+            format!(
+                "{}: {} episodes, weight {:.3}",
+                set.archives[s.archive].meta().experiment.name,
+                s.episodes.len(),
+                s.weight
+            )
+        })
         .collect();
-    let cfg = SamplerConfig { batch_size: 256, item: ItemSpec::nstep(5, 0.99), schedule: Schedule::OfflineOnly, seed: args.seed, selectors: Default::default() };
+    let cfg = SamplerConfig {
+        batch_size: 256,
+        item: ItemSpec::nstep(5, 0.99),
+        schedule: Schedule::OfflineOnly,
+        seed: args.seed,
+        selectors: Default::default(),
+    };
     let mut s = Sampler::new(cfg, &schema, Some(set), None)?;
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..20 {
         s.sample(&mut buf)?;
     }
     let st = s.stats();
-    println!("[4/4] next iteration: lineage of demo-b, top half of episodes by return ({})", per.join("; "));
-    let names: Vec<String> = s.offline().map(|o| o.archives.iter().map(|a| a.meta().experiment.name.clone()).collect()).unwrap_or_default();
-    let counts: Vec<String> = names.iter().zip(&st.per_archive).map(|(n, c)| format!("{n} {c}")).collect();
+    println!(
+        "[4/4] next iteration: lineage of demo-b, top half of episodes by return ({})",
+        per.join("; ")
+    );
+    let names: Vec<String> = s
+        .offline()
+        .map(|o| o.archives.iter().map(|a| a.meta().experiment.name.clone()).collect())
+        .unwrap_or_default();
+    let counts: Vec<String> =
+        names.iter().zip(&st.per_archive).map(|(n, c)| format!("{n} {c}")).collect();
     println!("      20 offline batches: items per archive: {}", counts.join(", "));
-    println!("done. `raed archives list --root {}` shows every archive kept so far.", root.display());
+    println!(
+        "done. `raed archives list --root {}` shows every archive kept so far.",
+        root.display()
+    );
     Ok(ExitCode::SUCCESS)
 }

@@ -98,13 +98,25 @@ fn selector(text: &str) -> Result<ArchiveSelector> {
 fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
     if let Some(p) = &a.spec {
         let text = std::fs::read_to_string(p)?;
-        let mut spec: ExperimentSpec = if p.extension().is_some_and(|e| e == "toml") { toml::from_str(&text)? } else { serde_json::from_str(&text)? };
+        let mut spec: ExperimentSpec = if p.extension().is_some_and(|e| e == "toml") {
+            toml::from_str(&text)?
+        } else {
+            serde_json::from_str(&text)?
+        };
         spec.name = a.name.clone();
         return Ok(spec);
     }
-    let schema = Schema::parse(a.schema.as_deref().ok_or_else(|| anyhow!("--schema (or --spec) is required"))?)?;
+    let schema = Schema::parse(
+        a.schema.as_deref().ok_or_else(|| anyhow!("--schema (or --spec) is required"))?,
+    )?;
     let selection = match &a.offline {
-        Some(t) => Selection { sources: vec![SourceSpec { archives: selector(t)?, episodes: EpisodeFilter::All, weight: None }] },
+        Some(t) => Selection {
+            sources: vec![SourceSpec {
+                archives: selector(t)?,
+                episodes: EpisodeFilter::All,
+                weight: None,
+            }],
+        },
         None => Selection::default(),
     };
     let schedule = match (&a.offline, a.ratio) {
@@ -121,7 +133,12 @@ fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
         ring_capacity: a.ring_capacity,
         selection,
         schedule,
-        rate: RateLimits { min_size_to_sample: a.min_size, samples_per_insert: a.samples_per_insert, lockstep: a.lockstep, ..RateLimits::default() },
+        rate: RateLimits {
+            min_size_to_sample: a.min_size,
+            samples_per_insert: a.samples_per_insert,
+            lockstep: a.lockstep,
+            ..RateLimits::default()
+        },
         chunk_steps: a.chunk_steps,
         model_edits: a.model_set.clone(),
         action_repeat: a.action_repeat,

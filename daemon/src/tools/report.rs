@@ -98,8 +98,10 @@ pub fn scratch_baseline(conditions: &[ConditionResult], i: usize) -> Option<usiz
         s.study == c.study && s.kind == Kind::Scratch && s.phase == Phase::Online
     };
     let pick = |same_agent: bool| {
-        let found: Vec<usize> =
-            (0..conditions.len()).filter(scratch).filter(|&j| !same_agent || conditions[j].algorithm == c.algorithm).collect();
+        let found: Vec<usize> = (0..conditions.len())
+            .filter(scratch)
+            .filter(|&j| !same_agent || conditions[j].algorithm == c.algorithm)
+            .collect();
         found.iter().copied().find(|&j| conditions[j].label == "scratch").or(found.first().copied())
     };
     pick(true).or_else(|| pick(false))
@@ -115,8 +117,15 @@ pub struct Aggregates {
 
 impl Aggregates {
     fn of(tasks: &[Vec<f64>], b: Bootstrap, what: &str) -> Aggregates {
-        let b = |stat: &str| Bootstrap { seed: raed_client::rng::derive_seed(b.seed, &format!("{what}/{stat}")), ..b };
-        Aggregates { mean: stats::aggregate(tasks, Stat::Mean, b("mean")), median: stats::aggregate(tasks, Stat::Median, b("median")), iqm: stats::aggregate(tasks, Stat::Iqm, b("iqm")) }
+        let b = |stat: &str| Bootstrap {
+            seed: raed_client::rng::derive_seed(b.seed, &format!("{what}/{stat}")),
+            ..b
+        };
+        Aggregates {
+            mean: stats::aggregate(tasks, Stat::Mean, b("mean")),
+            median: stats::aggregate(tasks, Stat::Median, b("median")),
+            iqm: stats::aggregate(tasks, Stat::Iqm, b("iqm")),
+        }
     }
 }
 
@@ -129,8 +138,17 @@ pub struct Improvement {
 }
 
 impl Improvement {
-    fn of(over: &str, x: [&[Vec<f64>]; 2], y: [&[Vec<f64>]; 2], b: Bootstrap, what: &str) -> Improvement {
-        let b = |score: &str| Bootstrap { seed: raed_client::rng::derive_seed(b.seed, &format!("{what}/poi/{score}")), ..b };
+    fn of(
+        over: &str,
+        x: [&[Vec<f64>]; 2],
+        y: [&[Vec<f64>]; 2],
+        b: Bootstrap,
+        what: &str,
+    ) -> Improvement {
+        let b = |score: &str| Bootstrap {
+            seed: raed_client::rng::derive_seed(b.seed, &format!("{what}/poi/{score}")),
+            ..b
+        };
         Improvement {
             over: over.to_string(),
             final_return: stats::improvement_interval(x[0], y[0], b("final")),
@@ -163,7 +181,9 @@ impl Normalize {
     pub fn describe(self) -> &'static str {
         match self {
             Normalize::Max => "return / 1000 (the Control Suite's maximum episode return)",
-            Normalize::ScratchBest => "return / the best final return of the task's scratch condition",
+            Normalize::ScratchBest => {
+                "return / the best final return of the task's scratch condition"
+            }
         }
     }
 }
@@ -219,8 +239,9 @@ pub struct Report {
 /// Student's t quantile t(0.975, df).
 fn t975(df: usize) -> f64 {
     const T: [f64; 30] = [
-        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160, 2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060,
-        2.056, 2.052, 2.048, 2.045, 2.042,
+        12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+        2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+        2.052, 2.048, 2.045, 2.042,
     ];
     if df == 0 {
         f64::NAN
@@ -249,7 +270,8 @@ pub fn mean_ci(v: &[f64]) -> (Option<f64>, Option<f64>) {
 /// return.
 pub fn read_run(rec: &RunRecord, dir: &Path) -> Result<RunResult> {
     let path = dir.join("metrics.jsonl");
-    let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("cannot read {}", path.display()))?;
     let grid = rec.plan.eval_every_steps.max(1);
     let mut curve: BTreeMap<u64, f64> = BTreeMap::new();
     let mut final_return = None;
@@ -257,7 +279,8 @@ pub fn read_run(rec: &RunRecord, dir: &Path) -> Result<RunResult> {
         if line.trim().is_empty() {
             continue;
         }
-        let v: Value = serde_json::from_str(line).with_context(|| format!("{}:{}", path.display(), i + 1))?;
+        let v: Value =
+            serde_json::from_str(line).with_context(|| format!("{}:{}", path.display(), i + 1))?;
         let Some(r) = v["eval_return"].as_f64() else { continue };
         let steps = v["env_steps"].as_u64().unwrap_or(0);
         let fin = v["final"].as_bool().unwrap_or(false);
@@ -272,7 +295,8 @@ pub fn read_run(rec: &RunRecord, dir: &Path) -> Result<RunResult> {
         }
     }
     let s = rec.summary.as_ref();
-    let average_return = (!curve.is_empty()).then(|| curve.values().sum::<f64>() / curve.len() as f64);
+    let average_return =
+        (!curve.is_empty()).then(|| curve.values().sum::<f64>() / curve.len() as f64);
     Ok(RunResult {
         dir: dir.to_path_buf(),
         seed: rec.plan.seed,
@@ -285,7 +309,12 @@ pub fn read_run(rec: &RunRecord, dir: &Path) -> Result<RunResult> {
     })
 }
 
-fn find_records(dir: &Path, depth: usize, out: &mut Vec<(PathBuf, RunRecord)>, bad: &mut Vec<String>) {
+fn find_records(
+    dir: &Path,
+    depth: usize,
+    out: &mut Vec<(PathBuf, RunRecord)>,
+    bad: &mut Vec<String>,
+) {
     if dir.join("run.json").is_file() {
         match read_record(dir) {
             Some(r) => out.push((dir.to_path_buf(), r)),
@@ -297,7 +326,8 @@ fn find_records(dir: &Path, depth: usize, out: &mut Vec<(PathBuf, RunRecord)>, b
         return;
     }
     let Ok(rd) = std::fs::read_dir(dir) else { return };
-    let mut entries: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+    let mut entries: Vec<PathBuf> =
+        rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
     entries.sort();
     for e in entries {
         find_records(&e, depth - 1, out, bad);
@@ -323,7 +353,12 @@ pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
             if let Ok(v) = serde_json::from_slice::<Value>(&bytes) {
                 let study = v["study"]["name"].as_str().unwrap_or_default().to_string();
                 let labels = plan_order.entry(study).or_default();
-                for r in v["runs"].as_array().into_iter().flatten().flat_map(|g| g.as_array().into_iter().flatten()) {
+                for r in v["runs"]
+                    .as_array()
+                    .into_iter()
+                    .flatten()
+                    .flat_map(|g| g.as_array().into_iter().flatten())
+                {
                     if let Some(l) = r["label"].as_str() {
                         if !labels.iter().any(|x| x == l) {
                             labels.push(l.to_string());
@@ -353,7 +388,10 @@ pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
         v
     });
     order.sort_by_key(|(study, label)| {
-        let rank = plan_order.get(study).and_then(|l| l.iter().position(|x| x == label)).unwrap_or(usize::MAX);
+        let rank = plan_order
+            .get(study)
+            .and_then(|l| l.iter().position(|x| x == label))
+            .unwrap_or(usize::MAX);
         (studies.iter().position(|s| s == study), rank, label.clone())
     });
     let mut conditions = Vec::new();
@@ -373,7 +411,10 @@ pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
         let curve = xs
             .into_iter()
             .filter_map(|x| {
-                let v: Vec<f64> = results.iter().filter_map(|r| r.curve.iter().find(|p| p.0 == x).map(|p| p.1)).collect();
+                let v: Vec<f64> = results
+                    .iter()
+                    .filter_map(|r| r.curve.iter().find(|p| p.0 == x).map(|p| p.1))
+                    .collect();
                 let (m, ci) = mean_ci(&v);
                 let m = m?;
                 let h = ci.unwrap_or(0.0);
@@ -392,13 +433,23 @@ pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
             algorithm: first.plan.algorithm.clone(),
             budget: first.plan.budget,
             offline_share: match first.plan.schedule {
-                raed_client::Schedule::Constant { ratio } if first.plan.kind == Kind::Rae => Some(ratio.as_f64()),
+                raed_client::Schedule::Constant { ratio } if first.plan.kind == Kind::Rae => {
+                    Some(ratio.as_f64())
+                }
                 _ => None,
             },
-            regime: if first.plan.select.is_empty() || first.plan.episodes != raed_client::EpisodeFilter::All {
+            regime: if first.plan.select.is_empty()
+                || first.plan.episodes != raed_client::EpisodeFilter::All
+            {
                 first.plan.episodes.to_string()
             } else {
-                first.plan.select.iter().map(|x| x.episodes.to_string()).collect::<Vec<_>>().join(" + ")
+                first
+                    .plan
+                    .select
+                    .iter()
+                    .map(|x| x.episodes.to_string())
+                    .collect::<Vec<_>>()
+                    .join(" + ")
             },
             seeds: results.iter().map(|r| r.seed).collect(),
             final_returns: finals,
@@ -407,25 +458,39 @@ pub fn build(dirs: &[PathBuf], opts: &Options) -> Result<Report> {
             percent_of_scratch: None,
             average_returns: results.iter().filter_map(|r| r.average_return).collect(),
             robust: None,
-            mean_wall_seconds: results.iter().map(|r| r.wall_seconds).sum::<f64>() / results.len() as f64,
-            mean_updates_per_s: (!ups.is_empty()).then(|| ups.iter().sum::<f64>() / ups.len() as f64),
+            mean_wall_seconds: results.iter().map(|r| r.wall_seconds).sum::<f64>()
+                / results.len() as f64,
+            mean_updates_per_s: (!ups.is_empty())
+                .then(|| ups.iter().sum::<f64>() / ups.len() as f64),
             curve,
             runs: results,
         });
     }
     for i in 0..conditions.len() {
         let scratch = scratch_baseline(&conditions, i).and_then(|j| conditions[j].mean);
-        if let (Some(s), Some(m), Phase::Online) = (scratch, conditions[i].mean, conditions[i].phase) {
+        if let (Some(s), Some(m), Phase::Online) =
+            (scratch, conditions[i].mean, conditions[i].phase)
+        {
             if s.abs() > 1e-12 {
                 conditions[i].percent_of_scratch = Some(100.0 * m / s);
             }
         }
     }
     if conditions.is_empty() {
-        bail!("no complete runs under {}", dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "));
+        bail!(
+            "no complete runs under {}",
+            dirs.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ")
+        );
     }
     let (across_tasks, profiles) = robust(&mut conditions, opts);
-    Ok(Report { conditions, incomplete, normalization: opts.normalize.describe().to_string(), bootstrap: opts.bootstrap, across_tasks, profiles })
+    Ok(Report {
+        conditions,
+        incomplete,
+        normalization: opts.normalize.describe().to_string(),
+        bootstrap: opts.bootstrap,
+        across_tasks,
+        profiles,
+    })
 }
 
 /// The profiles' thresholds: 0 to the largest normalised score (at least
@@ -439,27 +504,51 @@ fn taus(top: f64) -> Vec<f64> {
 /// across-task aggregates and the performance profiles.
 fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTasks>, Vec<Profile>) {
     let b = opts.bootstrap;
-    let online: Vec<usize> = (0..conditions.len()).filter(|&i| conditions[i].phase == Phase::Online && !conditions[i].final_returns.is_empty()).collect();
-    let base: Vec<Option<usize>> = (0..conditions.len()).map(|i| scratch_baseline(conditions, i)).collect();
-    let scores = |c: &ConditionResult| [vec![c.final_returns.clone()], vec![c.average_returns.clone()]];
+    let online: Vec<usize> = (0..conditions.len())
+        .filter(|&i| {
+            conditions[i].phase == Phase::Online && !conditions[i].final_returns.is_empty()
+        })
+        .collect();
+    let base: Vec<Option<usize>> =
+        (0..conditions.len()).map(|i| scratch_baseline(conditions, i)).collect();
+    let scores =
+        |c: &ConditionResult| [vec![c.final_returns.clone()], vec![c.average_returns.clone()]];
     // Per task, in return units.
     for &i in &online {
         let c = &conditions[i];
         let what = format!("{}/{}", c.study, c.label);
         let [fin, avg] = scores(c);
         // Runs of another budget (the prior) are not compared with scratch.
-        let improvement = base[i].filter(|&j| j != i && !conditions[j].final_returns.is_empty() && conditions[j].budget == c.budget).map(|j| {
-            let [bf, ba] = scores(&conditions[j]);
-            Improvement::of(&conditions[j].label, [&fin, &avg], [&bf, &ba], b, &what)
+        let improvement = base[i]
+            .filter(|&j| {
+                j != i
+                    && !conditions[j].final_returns.is_empty()
+                    && conditions[j].budget == c.budget
+            })
+            .map(|j| {
+                let [bf, ba] = scores(&conditions[j]);
+                Improvement::of(&conditions[j].label, [&fin, &avg], [&bf, &ba], b, &what)
+            });
+        conditions[i].robust = Some(Robust {
+            final_return: Aggregates::of(&fin, b, &format!("{what}/final")),
+            average_return: Aggregates::of(&avg, b, &format!("{what}/average")),
+            improvement,
         });
-        conditions[i].robust = Some(Robust { final_return: Aggregates::of(&fin, b, &format!("{what}/final")), average_return: Aggregates::of(&avg, b, &format!("{what}/average")), improvement });
     }
     // Normalised scores.
     let scale: Vec<f64> = (0..conditions.len())
         .map(|i| match opts.normalize {
             Normalize::Max => 1.0 / 1000.0,
             Normalize::ScratchBest => {
-                let best = base[i].map(|j| conditions[j].final_returns.iter().copied().fold(f64::NEG_INFINITY, f64::max)).unwrap_or(f64::NAN);
+                let best = base[i]
+                    .map(|j| {
+                        conditions[j]
+                            .final_returns
+                            .iter()
+                            .copied()
+                            .fold(f64::NEG_INFINITY, f64::max)
+                    })
+                    .unwrap_or(f64::NAN);
                 if best.is_finite() && best.abs() > 1e-12 {
                     1.0 / best
                 } else {
@@ -473,13 +562,30 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
     let mut studies: Vec<&str> = online.iter().map(|&i| conditions[i].study.as_str()).collect();
     studies.dedup();
     for study in &studies {
-        let rows: Vec<usize> = online.iter().copied().filter(|&i| conditions[i].study == *study && scale[i].is_finite()).collect();
-        let top = rows.iter().flat_map(|&i| norm(i, &conditions[i].final_returns)).fold(0.0, f64::max);
+        let rows: Vec<usize> = online
+            .iter()
+            .copied()
+            .filter(|&i| conditions[i].study == *study && scale[i].is_finite())
+            .collect();
+        let top =
+            rows.iter().flat_map(|&i| norm(i, &conditions[i].final_returns)).fold(0.0, f64::max);
         let t = taus(top);
         for &i in &rows {
-            let seed = raed_client::rng::derive_seed(b.seed, &format!("{study}/{}/profile", conditions[i].label));
-            let share = stats::profile_intervals(&[norm(i, &conditions[i].final_returns)], &t, Bootstrap { seed, ..b });
-            profiles.push(Profile { scope: study.to_string(), label: conditions[i].label.clone(), taus: t.clone(), share });
+            let seed = raed_client::rng::derive_seed(
+                b.seed,
+                &format!("{study}/{}/profile", conditions[i].label),
+            );
+            let share = stats::profile_intervals(
+                &[norm(i, &conditions[i].final_returns)],
+                &t,
+                Bootstrap { seed, ..b },
+            );
+            profiles.push(Profile {
+                scope: study.to_string(),
+                label: conditions[i].label.clone(),
+                taus: t.clone(),
+                share,
+            });
         }
     }
     // Across tasks: conditions of the same label in studies of different
@@ -490,7 +596,13 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
             labels.push(&conditions[i].label);
         }
     }
-    let members = |label: &str| -> Vec<usize> { online.iter().copied().filter(|&i| conditions[i].label == label && scale[i].is_finite()).collect() };
+    let members = |label: &str| -> Vec<usize> {
+        online
+            .iter()
+            .copied()
+            .filter(|&i| conditions[i].label == label && scale[i].is_finite())
+            .collect()
+    };
     let tasks_of = |m: &[usize]| -> Vec<String> {
         let mut t: Vec<String> = m.iter().map(|&i| conditions[i].task.clone()).collect();
         t.sort();
@@ -498,7 +610,24 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
         t
     };
     let strata = |m: &[usize], tasks: &[String], avg: bool| -> Vec<Vec<f64>> {
-        tasks.iter().map(|t| m.iter().filter(|&&i| &conditions[i].task == t).flat_map(|&i| norm(i, if avg { &conditions[i].average_returns } else { &conditions[i].final_returns })).collect()).collect()
+        tasks
+            .iter()
+            .map(|t| {
+                m.iter()
+                    .filter(|&&i| &conditions[i].task == t)
+                    .flat_map(|&i| {
+                        norm(
+                            i,
+                            if avg {
+                                &conditions[i].average_returns
+                            } else {
+                                &conditions[i].final_returns
+                            },
+                        )
+                    })
+                    .collect()
+            })
+            .collect()
     };
     let mut across = Vec::new();
     let mut across_profiles = Vec::new();
@@ -511,7 +640,14 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
         let (fin, avg) = (strata(&m, &tasks, false), strata(&m, &tasks, true));
         let what = format!("across/{label}");
         // The baseline: the label the members' scratch baselines share.
-        let mut over: Vec<&str> = m.iter().filter_map(|&i| base[i].filter(|&j| conditions[j].budget == conditions[i].budget).map(|j| conditions[j].label.as_str())).collect();
+        let mut over: Vec<&str> = m
+            .iter()
+            .filter_map(|&i| {
+                base[i]
+                    .filter(|&j| conditions[j].budget == conditions[i].budget)
+                    .map(|j| conditions[j].label.as_str())
+            })
+            .collect();
         if over.len() < m.len() {
             over.push(""); // a member without a comparable baseline: no comparison
         }
@@ -520,7 +656,15 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
         let improvement = match over.as_slice() {
             [o] if o != label => {
                 let bm = members(o);
-                (tasks_of(&bm) == tasks).then(|| Improvement::of(o, [&fin, &avg], [&strata(&bm, &tasks, false), &strata(&bm, &tasks, true)], b, &what))
+                (tasks_of(&bm) == tasks).then(|| {
+                    Improvement::of(
+                        o,
+                        [&fin, &avg],
+                        [&strata(&bm, &tasks, false), &strata(&bm, &tasks, true)],
+                        b,
+                        &what,
+                    )
+                })
             }
             _ => None,
         };
@@ -534,11 +678,17 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
             improvement,
         });
     }
-    let top = across_profiles.iter().flat_map(|(_, f)| f.iter().flatten().copied()).fold(0.0, f64::max);
+    let top =
+        across_profiles.iter().flat_map(|(_, f)| f.iter().flatten().copied()).fold(0.0, f64::max);
     let t = taus(top);
     for (label, fin) in across_profiles {
         let seed = raed_client::rng::derive_seed(b.seed, &format!("across/{label}/profile"));
-        profiles.push(Profile { scope: ACROSS.to_string(), label, taus: t.clone(), share: stats::profile_intervals(&fin, &t, Bootstrap { seed, ..b }) });
+        profiles.push(Profile {
+            scope: ACROSS.to_string(),
+            label,
+            taus: t.clone(),
+            share: stats::profile_intervals(&fin, &t, Bootstrap { seed, ..b }),
+        });
     }
     (across, profiles)
 }
@@ -551,7 +701,10 @@ pub const ACROSS: &str = "across tasks";
 /// percentage of scratch, with the IQM and its interval beside it; empty
 /// unless the study varies both.
 fn share_by_regime(rows: &[&ConditionResult]) -> String {
-    let rae: Vec<&&ConditionResult> = rows.iter().filter(|c| c.offline_share.is_some() && c.phase == Phase::Online && c.iteration <= 1).collect();
+    let rae: Vec<&&ConditionResult> = rows
+        .iter()
+        .filter(|c| c.offline_share.is_some() && c.phase == Phase::Online && c.iteration <= 1)
+        .collect();
     let mut shares: Vec<f64> = rae.iter().filter_map(|c| c.offline_share).collect();
     shares.sort_by(|a, b| b.total_cmp(a));
     shares.dedup();
@@ -574,13 +727,17 @@ fn share_by_regime(rows: &[&ConditionResult]) -> String {
     for reg in &regimes {
         s += &format!("| {reg} |");
         for sh in &shares {
-            let cell = rae.iter().find(|c| c.regime == *reg && c.offline_share == Some(*sh)).map(|c| {
-                let pct = c.percent_of_scratch.map(|p| format!("{p:.0}%")).unwrap_or_else(|| "-".into());
-                match &c.robust {
-                    Some(x) => format!("{pct} · {}", fmt_i(x.final_return.iqm, 0)),
-                    None => pct,
-                }
-            });
+            let cell =
+                rae.iter().find(|c| c.regime == *reg && c.offline_share == Some(*sh)).map(|c| {
+                    let pct = c
+                        .percent_of_scratch
+                        .map(|p| format!("{p:.0}%"))
+                        .unwrap_or_else(|| "-".into());
+                    match &c.robust {
+                        Some(x) => format!("{pct} · {}", fmt_i(x.final_return.iqm, 0)),
+                        None => pct,
+                    }
+                });
             s += &format!(" {} |", cell.unwrap_or_else(|| "-".into()));
         }
         s += "\n";
@@ -612,7 +769,8 @@ pub fn markdown(r: &Report) -> String {
     let mut studies: Vec<&str> = r.conditions.iter().map(|c| c.study.as_str()).collect();
     studies.dedup();
     for study in studies {
-        let rows: Vec<&ConditionResult> = r.conditions.iter().filter(|c| c.study == study).collect();
+        let rows: Vec<&ConditionResult> =
+            r.conditions.iter().filter(|c| c.study == study).collect();
         s += &format!("### {study}: {}\n\n", rows[0].task);
         s += "| condition | kind | agent | seeds | final return | 95% CI | % of scratch | updates/s | wall-clock (min) |\n";
         s += "|---|---|---|---|---|---|---|---|---|\n";
@@ -635,7 +793,8 @@ pub fn markdown(r: &Report) -> String {
             );
         }
         s += "\nFinal return: the last evaluation of each run (mean over its evaluation episodes), averaged over seeds; 95% CI: Student's t over seeds.\n\n";
-        let robust: Vec<(&ConditionResult, &Robust)> = rows.iter().filter_map(|c| c.robust.as_ref().map(|x| (*c, x))).collect();
+        let robust: Vec<(&ConditionResult, &Robust)> =
+            rows.iter().filter_map(|c| c.robust.as_ref().map(|x| (*c, x))).collect();
         if !robust.is_empty() {
             s += "| condition | seeds | IQM final [95% CI] | median final | mean final | IQM run-average | P(final > base) | P(run-average > base) | base |\n";
             s += "|---|---|---|---|---|---|---|---|---|\n";
@@ -678,7 +837,10 @@ pub fn markdown(r: &Report) -> String {
                 fmt_i(a.average_score.iqm, 3)
             );
         }
-        s += &format!("\n{} Each task is one stratum of the bootstrap; the mean is of the task means.\n\n", robust_legend(r));
+        s += &format!(
+            "\n{} Each task is one stratum of the bootstrap; the mean is of the task means.\n\n",
+            robust_legend(r)
+        );
     }
     if !r.incomplete.is_empty() {
         s += &format!("Left out (not complete): {}\n", r.incomplete.join(", "));
@@ -750,7 +912,13 @@ where
         .configure_mesh()
         .x_desc("online environment steps")
         .y_desc("evaluation return")
-        .x_label_formatter(&|x| if xmax >= 20_000.0 { format!("{:.0}k", x / 1000.0) } else { format!("{:.1}k", x / 1000.0) })
+        .x_label_formatter(&|x| {
+            if xmax >= 20_000.0 {
+                format!("{:.0}k", x / 1000.0)
+            } else {
+                format!("{:.1}k", x / 1000.0)
+            }
+        })
         .y_label_formatter(&|y| format!("{y:.0}"))
         .light_line_style(WHITE)
         .label_style(("sans-serif", 15))
@@ -760,15 +928,26 @@ where
         let color = COLORS[i % COLORS.len()];
         if c.curve.iter().any(|p| p.n >= 2) {
             let upper = c.curve.iter().map(|p| (p.env_steps as f64, p.hi));
-            let lower: Vec<(f64, f64)> = c.curve.iter().rev().map(|p| (p.env_steps as f64, p.lo)).collect();
-            chart.draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), color.mix(0.18).filled()))).map_err(e)?;
+            let lower: Vec<(f64, f64)> =
+                c.curve.iter().rev().map(|p| (p.env_steps as f64, p.lo)).collect();
+            chart
+                .draw_series(std::iter::once(Polygon::new(
+                    upper.chain(lower).collect::<Vec<_>>(),
+                    color.mix(0.18).filled(),
+                )))
+                .map_err(e)?;
         }
         let n = c.seeds.len();
         chart
-            .draw_series(LineSeries::new(c.curve.iter().map(|p| (p.env_steps as f64, p.mean)), color.stroke_width(2)))
+            .draw_series(LineSeries::new(
+                c.curve.iter().map(|p| (p.env_steps as f64, p.mean)),
+                color.stroke_width(2),
+            ))
             .map_err(e)?
             .label(format!("{} ({n} seed{})", c.label, if n == 1 { "" } else { "s" }))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -782,7 +961,12 @@ where
     Ok(())
 }
 
-fn draw_profiles<DB: DrawingBackend>(area: DrawingArea<DB, Shift>, scope: &str, rows: &[&Profile], normalization: &str) -> Result<()>
+fn draw_profiles<DB: DrawingBackend>(
+    area: DrawingArea<DB, Shift>,
+    scope: &str,
+    rows: &[&Profile],
+    normalization: &str,
+) -> Result<()>
 where
     DB::ErrorType: 'static,
 {
@@ -808,13 +992,24 @@ where
     for (i, p) in rows.iter().enumerate() {
         let color = COLORS[i % COLORS.len()];
         let upper = p.taus.iter().zip(&p.share).map(|(t, s)| (*t, s.hi));
-        let lower: Vec<(f64, f64)> = p.taus.iter().zip(&p.share).rev().map(|(t, s)| (*t, s.lo)).collect();
-        chart.draw_series(std::iter::once(Polygon::new(upper.chain(lower).collect::<Vec<_>>(), color.mix(0.15).filled()))).map_err(e)?;
+        let lower: Vec<(f64, f64)> =
+            p.taus.iter().zip(&p.share).rev().map(|(t, s)| (*t, s.lo)).collect();
         chart
-            .draw_series(LineSeries::new(p.taus.iter().zip(&p.share).map(|(t, s)| (*t, s.point)), color.stroke_width(2)))
+            .draw_series(std::iter::once(Polygon::new(
+                upper.chain(lower).collect::<Vec<_>>(),
+                color.mix(0.15).filled(),
+            )))
+            .map_err(e)?;
+        chart
+            .draw_series(LineSeries::new(
+                p.taus.iter().zip(&p.share).map(|(t, s)| (*t, s.point)),
+                color.stroke_width(2),
+            ))
             .map_err(e)?
             .label(p.label.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+            .legend(move |(x, y)| {
+                PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+            });
     }
     chart
         .configure_series_labels()
@@ -842,7 +1037,11 @@ pub fn write(r: &Report, out: &Path) -> Result<Vec<PathBuf>> {
     studies.dedup();
     let several = studies.len() > 1;
     for study in &studies {
-        let rows: Vec<&ConditionResult> = r.conditions.iter().filter(|c| &c.study == study && c.phase == Phase::Online && !c.curve.is_empty()).collect();
+        let rows: Vec<&ConditionResult> = r
+            .conditions
+            .iter()
+            .filter(|c| &c.study == study && c.phase == Phase::Online && !c.curve.is_empty())
+            .collect();
         if rows.is_empty() {
             continue;
         }
@@ -869,7 +1068,12 @@ pub fn write(r: &Report, out: &Path) -> Result<Vec<PathBuf>> {
         };
         let png = out.join(format!("{stem}.png"));
         let svg = out.join(format!("{stem}.svg"));
-        draw_profiles(BitMapBackend::new(&png, (1000, 620)).into_drawing_area(), scope, &rows, short)?;
+        draw_profiles(
+            BitMapBackend::new(&png, (1000, 620)).into_drawing_area(),
+            scope,
+            &rows,
+            short,
+        )?;
         draw_profiles(SVGBackend::new(&svg, (1000, 620)).into_drawing_area(), scope, &rows, short)?;
         files.push(png);
         files.push(svg);
@@ -924,7 +1128,12 @@ mod tests {
     #[test]
     fn rae_conditions_are_tabled_by_online_share_and_data_regime() {
         let mut rows = vec![condition("scratch", Kind::Scratch, "sac")];
-        for (share, regime, pct) in [(0.5, "all", 120.0), (0.1, "all", 90.0), (0.5, "last 10", 130.0), (0.1, "first 10", 70.0)] {
+        for (share, regime, pct) in [
+            (0.5, "all", 120.0),
+            (0.1, "all", 90.0),
+            (0.5, "last 10", 130.0),
+            (0.1, "first 10", 70.0),
+        ] {
             let mut c = condition(&format!("r{share}-{regime}"), Kind::Rae, "sac");
             c.offline_share = Some(share);
             c.regime = regime.into();
@@ -934,7 +1143,12 @@ mod tests {
         let refs: Vec<&ConditionResult> = rows.iter().collect();
         let t = share_by_regime(&refs);
         assert!(t.contains("| data regime | 50% online | 90% online |"), "{t}");
-        assert!(t.contains("| all | 120% | 90% |") && t.contains("| last 10 | 130% | - |") && t.contains("| first 10 | - | 70% |"), "{t}");
+        assert!(
+            t.contains("| all | 120% | 90% |")
+                && t.contains("| last 10 | 130% | - |")
+                && t.contains("| first 10 | - | 70% |"),
+            "{t}"
+        );
         // One share only: no table.
         assert_eq!(share_by_regime(&refs[..2]), "");
     }
@@ -954,7 +1168,12 @@ mod tests {
         let base: Vec<Option<usize>> = (0..c.len()).map(|i| scratch_baseline(&c, i)).collect();
         assert_eq!(base, [Some(0), Some(1), Some(1), Some(3), Some(3), Some(0)]);
         // One agent: the condition named `scratch`, not the prior before it.
-        let c = vec![condition("prior", Kind::Scratch, "sac"), condition("scratch", Kind::Scratch, "sac"), condition("rae", Kind::Rae, "sac"), condition("awac", Kind::Awac, "crr")];
+        let c = vec![
+            condition("prior", Kind::Scratch, "sac"),
+            condition("scratch", Kind::Scratch, "sac"),
+            condition("rae", Kind::Rae, "sac"),
+            condition("awac", Kind::Awac, "crr"),
+        ];
         let base: Vec<Option<usize>> = (0..c.len()).map(|i| scratch_baseline(&c, i)).collect();
         assert_eq!(base, [Some(1), Some(1), Some(1), Some(1)]);
     }

@@ -128,7 +128,9 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
     let arg = |i: usize| args.get(i).ok_or_else(|| anyhow!("soak role: argument {i} missing"));
     let root = PathBuf::from(arg(1)?);
     match args[0].as_str() {
-        "soak-actor" => actor(&root, arg(2)?.parse()?, arg(3)?.parse()?, Path::new(arg(4)?), Path::new(arg(5)?)),
+        "soak-actor" => {
+            actor(&root, arg(2)?.parse()?, arg(3)?.parse()?, Path::new(arg(4)?), Path::new(arg(5)?))
+        }
         "soak-learner" => learner(&root, arg(2)?.parse()?, arg(3)?.parse()?, Path::new(arg(4)?)),
         r => bail!("unknown soak role {r}"),
     }
@@ -188,7 +190,17 @@ fn actor(root: &Path, k: u64, g: u64, log: &Path, stop: &Path) -> Result<ExitCod
 fn learner(root: &Path, j: u64, g: u64, stop: &Path) -> Result<ExitCode> {
     let mut stream = {
         let c = connect(root)?;
-        let spec = StreamSpec { experiment: EXP.into(), sampler: SamplerConfig { batch_size: 32, item: ItemSpec::nstep(3, 0.9), seed: 1000 * j + g, ..SamplerConfig::default() }, prefetch: 2, priorities: None };
+        let spec = StreamSpec {
+            experiment: EXP.into(),
+            sampler: SamplerConfig {
+                batch_size: 32,
+                item: ItemSpec::nstep(3, 0.9),
+                seed: 1000 * j + g,
+                ..SamplerConfig::default()
+            },
+            prefetch: 2,
+            priorities: None,
+        };
         BatchStream::open(&c, spec, Duration::from_secs(60)).map_err(ipc)?
     };
     let (mut batches, mut items) = (0u64, 0u64);
@@ -209,7 +221,10 @@ fn learner(root: &Path, j: u64, g: u64, stop: &Path) -> Result<ExitCode> {
         for i in 0..used.len() {
             let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
             let (r, _, n) = testing::nstep_reference(ep, t, len_of(ep), end_of(ep), 3, 0.9, 1);
-            if used[i] as u64 != n || (rew[i] - r[0]).abs() > 1e-4 || (nids[2 * i] as u64, nids[2 * i + 1] as u64) != (ep, t + n) {
+            if used[i] as u64 != n
+                || (rew[i] - r[0]).abs() > 1e-4
+                || (nids[2 * i] as u64, nids[2 * i + 1] as u64) != (ep, t + n)
+            {
                 bail!("batch {batches}, item {i}: episode {ep} step {t} does not match the data the actors wrote");
             }
         }
@@ -259,11 +274,19 @@ impl Soak {
     fn start(&self, kind: &'static str, index: u64, generation: u64) -> Result<Proc> {
         let name = format!("{kind}-{index}-{generation}");
         let mut cmd = Command::new(&self.exe);
-        cmd.arg("bench-role").arg(format!("soak-{kind}")).arg(&self.root).arg(index.to_string()).arg(generation.to_string());
+        cmd.arg("bench-role")
+            .arg(format!("soak-{kind}"))
+            .arg(&self.root)
+            .arg(index.to_string())
+            .arg(generation.to_string());
         if kind == "actor" {
             cmd.arg(self.dir.join("acked").join(&name));
         }
-        let child = cmd.arg(&self.stop).stdout(self.log(&format!("{name}.out"))?).stderr(self.log(&format!("{name}.log"))?).spawn()?;
+        let child = cmd
+            .arg(&self.stop)
+            .stdout(self.log(&format!("{name}.out"))?)
+            .stderr(self.log(&format!("{name}.log"))?)
+            .spawn()?;
         Ok(Proc { kind, index, generation, child })
     }
 }
@@ -275,7 +298,10 @@ type Sample = (f64, u64, usize, usize);
 /// The daemon's footprint now: RSS in kB, open descriptors, mappings.
 fn footprint(pid: u32) -> Option<(u64, usize, usize)> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let rss = status.lines().find_map(|l| l.strip_prefix("VmRSS:")).and_then(|v| v.split_whitespace().next()?.parse::<u64>().ok())?;
+    let rss = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<u64>().ok())?;
     let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count();
     let maps = std::fs::read_to_string(format!("/proc/{pid}/maps")).ok()?.lines().count();
     Some((rss, fds, maps))
@@ -289,19 +315,35 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     if !(args.minutes.is_finite() && args.minutes > 0.0 && args.minutes <= 7.0 * 24.0 * 60.0) {
         bail!("--minutes {}: must be a number in (0, 10080]", args.minutes);
     }
-    if !(args.kill_every_s.is_finite() && args.kill_every_s >= 1.0 && args.kill_every_s <= 86_400.0) {
+    if !(args.kill_every_s.is_finite() && args.kill_every_s >= 1.0 && args.kill_every_s <= 86_400.0)
+    {
         bail!("--kill-every-s {}: must be a number in [1, 86400]", args.kill_every_s);
     }
-    let dir = args.dir.clone().unwrap_or_else(|| PathBuf::from(format!("/var/tmp/raed-soak-{}", std::process::id())));
-    let scratch = ScratchDir::new(dir.clone()).with_context(|| format!("cannot make {}", dir.display()))?;
+    let dir = args
+        .dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("/var/tmp/raed-soak-{}", std::process::id())));
+    let scratch =
+        ScratchDir::new(dir.clone()).with_context(|| format!("cannot make {}", dir.display()))?;
     for sub in ["logs", "acked"] {
         std::fs::create_dir_all(dir.join(sub))?;
     }
-    let mut soak = Soak { root: dir.join("root"), stop: dir.join("stop"), exe: std::env::current_exe()?, dir: dir.clone(), daemons: 0 };
+    let mut soak = Soak {
+        root: dir.join("root"),
+        stop: dir.join("stop"),
+        exe: std::env::current_exe()?,
+        dir: dir.clone(),
+        daemons: 0,
+    };
     let mut daemon = soak.start_daemon()?;
     // A prior experiment, replayed by the soak's at 1/2.
     let c = connect(&soak.root)?;
-    c.call(&ControlRequest::CreateExperiment(spec("prior", Selection::default(), Schedule::OnlineOnly))).map_err(ipc)?;
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .map_err(ipc)?;
     {
         let mut w = ActorWriter::connect(&c, "prior").map_err(ipc)?;
         let schema = w.schema().clone();
@@ -318,8 +360,20 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         w.close().map_err(ipc)?;
     }
     c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).map_err(ipc)?;
-    let sel = Selection { sources: vec![SourceSpec { archives: ArchiveSelector::Lineage("prior".into()), episodes: EpisodeFilter::All, weight: None }] };
-    let created = c.call(&ControlRequest::CreateExperiment(spec(EXP, sel, Schedule::Constant { ratio: Ratio::HALF }))).map_err(ipc)?;
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            EXP,
+            sel,
+            Schedule::Constant { ratio: Ratio::HALF },
+        )))
+        .map_err(ipc)?;
     let archive_id = created["archive"].as_str().unwrap_or_default().to_string();
     drop(c);
 
@@ -340,25 +394,43 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     let mut lives: Vec<(u64, Vec<Sample>)> = vec![(daemon.generation, Vec::new())];
     let mut life_start = Instant::now();
     let mut last_sample = Instant::now() - Duration::from_secs(10);
-    eprintln!("raed soak: {} actors, {} learners, {:.1} min, a kill every ~{} s, in {}", args.actors, args.learners, args.minutes, args.kill_every_s, dir.display());
+    eprintln!(
+        "raed soak: {} actors, {} learners, {:.1} min, a kill every ~{} s, in {}",
+        args.actors,
+        args.learners,
+        args.minutes,
+        args.kill_every_s,
+        dir.display()
+    );
     while Instant::now() < end {
         std::thread::sleep(Duration::from_millis(100));
         if last_sample.elapsed() >= Duration::from_secs(5) {
             last_sample = Instant::now();
             if let Some((rss, fds, maps)) = footprint(daemon.child.id()) {
-                lives.last_mut().expect("a life").1.push((life_start.elapsed().as_secs_f64(), rss, fds, maps));
+                lives.last_mut().expect("a life").1.push((
+                    life_start.elapsed().as_secs_f64(),
+                    rss,
+                    fds,
+                    maps,
+                ));
             }
         }
         // A process that ended by itself is a failure of the soak: noted,
         // and started again.
         for p in procs.iter_mut() {
             if let Some(st) = p.child.try_wait()? {
-                unexpected.push(format!("{}-{}-{} exited {st} (see logs/{}-{}-{}.log)", p.kind, p.index, p.generation, p.kind, p.index, p.generation));
+                unexpected.push(format!(
+                    "{}-{}-{} exited {st} (see logs/{}-{}-{}.log)",
+                    p.kind, p.index, p.generation, p.kind, p.index, p.generation
+                ));
                 *p = soak.start(p.kind, p.index, p.generation + 1)?;
             }
         }
         if let Some(st) = daemon.child.try_wait()? {
-            unexpected.push(format!("daemon {} exited {st} (see logs/daemon-{}.log)", daemon.generation, daemon.generation));
+            unexpected.push(format!(
+                "daemon {} exited {st} (see logs/daemon-{}.log)",
+                daemon.generation, daemon.generation
+            ));
             daemon = soak.start_daemon()?;
             lives.push((daemon.generation, Vec::new()));
             life_start = Instant::now();
@@ -366,7 +438,8 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         if Instant::now() < next_kill {
             continue;
         }
-        next_kill = Instant::now() + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
+        next_kill =
+            Instant::now() + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
         let victim = rng.below(procs.len() as u64 + u64::from(!args.spare_daemon)) as usize;
         if victim == procs.len() {
             daemon.child.kill()?;
@@ -391,9 +464,17 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     for mut p in procs {
         let st = raed::child::wait_for(&mut p.child, Duration::from_secs(120));
         match st {
-            Some(s) if s.success() => finals.push(std::fs::read_to_string(dir.join("logs").join(format!("{}-{}-{}.out", p.kind, p.index, p.generation))).unwrap_or_default()),
+            Some(s) if s.success() => finals.push(
+                std::fs::read_to_string(
+                    dir.join("logs").join(format!("{}-{}-{}.out", p.kind, p.index, p.generation)),
+                )
+                .unwrap_or_default(),
+            ),
             other => {
-                unexpected.push(format!("{}-{}-{} did not stop cleanly: {other:?}", p.kind, p.index, p.generation));
+                unexpected.push(format!(
+                    "{}-{}-{} did not stop cleanly: {other:?}",
+                    p.kind, p.index, p.generation
+                ));
                 raed::child::terminate(&mut p.child, Duration::ZERO);
             }
         }
@@ -405,7 +486,10 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     raed::child::sigterm(&mut daemon.child);
     let daemon_exit = raed::child::wait_for(&mut daemon.child, Duration::from_secs(60));
     if closed["archive"].as_str() != Some(archive_id.as_str()) {
-        unexpected.push(format!("the experiment's archive changed: {} became {}", archive_id, closed["archive"]));
+        unexpected.push(format!(
+            "the experiment's archive changed: {} became {}",
+            archive_id, closed["archive"]
+        ));
     }
 
     // The check: every acknowledged episode once, every episode's bytes.
@@ -422,7 +506,9 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         let want = testing::episode(&schema, ep, r.length, r.end);
         for (c, f) in schema.columns().iter().enumerate() {
             let s = f.stride() as u64;
-            if a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize] != *want.column(c) {
+            if a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize]
+                != *want.column(c)
+            {
                 wrong += 1;
                 break;
             }
@@ -443,10 +529,21 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     }
     // Every file of the root in /dev/shm lives in its runtime directory
     // (other roots' directories, of other processes, are not the soak's).
-    let key = std::fs::read_to_string(soak.root.join(raed_client::ipc::KEY_FILE)).unwrap_or_default();
+    let key =
+        std::fs::read_to_string(soak.root.join(raed_client::ipc::KEY_FILE)).unwrap_or_default();
     let runtime = PathBuf::from(format!("/dev/shm/raed-{}", key.trim()));
-    let leaked: Vec<String> = if runtime.exists() { std::fs::read_dir(&runtime).map(|rd| rd.flatten().map(|e| e.path().display().to_string()).collect()).unwrap_or_default() } else { Vec::new() };
-    let leaked = if runtime.exists() && leaked.is_empty() { vec![runtime.display().to_string()] } else { leaked };
+    let leaked: Vec<String> = if runtime.exists() {
+        std::fs::read_dir(&runtime)
+            .map(|rd| rd.flatten().map(|e| e.path().display().to_string()).collect())
+            .unwrap_or_default()
+    } else {
+        Vec::new()
+    };
+    let leaked = if runtime.exists() && leaked.is_empty() {
+        vec![runtime.display().to_string()]
+    } else {
+        leaked
+    };
     let rss: Vec<Value> = lives
         .iter()
         .filter(|(_, s)| !s.is_empty())
@@ -459,7 +556,12 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
                     "fds_first": first.2, "fds_last": last.2, "maps_first": first.3, "maps_last": last.3 })
         })
         .collect();
-    let ok = missing.is_empty() && twice == 0 && wrong == 0 && leaked.is_empty() && unexpected.is_empty() && daemon_exit.is_some_and(|s| s.success());
+    let ok = missing.is_empty()
+        && twice == 0
+        && wrong == 0
+        && leaked.is_empty()
+        && unexpected.is_empty()
+        && daemon_exit.is_some_and(|s| s.success());
     let report = json!({
         "ok": ok,
         "minutes": started.elapsed().as_secs_f64() / 60.0,

@@ -72,7 +72,9 @@ impl Stat {
     /// The statistic of per-task scores.
     pub fn of(self, tasks: &[Vec<f64>]) -> f64 {
         match self {
-            Stat::Mean => mean(&tasks.iter().filter(|t| !t.is_empty()).map(|t| mean(t)).collect::<Vec<f64>>()),
+            Stat::Mean => {
+                mean(&tasks.iter().filter(|t| !t.is_empty()).map(|t| mean(t)).collect::<Vec<f64>>())
+            }
             Stat::Median => median(&pooled(tasks)),
             Stat::Iqm => iqm(&pooled(tasks)),
         }
@@ -99,7 +101,12 @@ fn improvement(x: &[f64], y: &[f64]) -> f64 {
 /// The probability of improvement of X over Y, averaged over the tasks both
 /// have runs of (tasks are matched by position).
 pub fn probability_of_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
-    let p: Vec<f64> = x.iter().zip(y).filter(|(a, b)| !a.is_empty() && !b.is_empty()).map(|(a, b)| improvement(a, b)).collect();
+    let p: Vec<f64> = x
+        .iter()
+        .zip(y)
+        .filter(|(a, b)| !a.is_empty() && !b.is_empty())
+        .map(|(a, b)| improvement(a, b))
+        .collect();
     mean(&p)
 }
 
@@ -108,7 +115,15 @@ pub fn probability_of_improvement(x: &[Vec<f64>], y: &[Vec<f64>]) -> f64 {
 /// of all runs: rliable's score distribution).
 pub fn profile(tasks: &[Vec<f64>], taus: &[f64]) -> Vec<f64> {
     let tasks: Vec<&Vec<f64>> = tasks.iter().filter(|t| !t.is_empty()).collect();
-    taus.iter().map(|&tau| tasks.iter().map(|t| t.iter().filter(|&&s| s > tau).count() as f64 / t.len() as f64).sum::<f64>() / tasks.len() as f64).collect()
+    taus.iter()
+        .map(|&tau| {
+            tasks
+                .iter()
+                .map(|t| t.iter().filter(|&&s| s > tau).count() as f64 / t.len() as f64)
+                .sum::<f64>()
+                / tasks.len() as f64
+        })
+        .collect()
 }
 
 fn pooled(tasks: &[Vec<f64>]) -> Vec<f64> {
@@ -143,7 +158,11 @@ fn percentile_interval(point: f64, mut values: Vec<f64>) -> Interval {
 
 /// A vector-valued statistic of per-task scores, with a percentile interval
 /// per component.
-pub fn intervals(tasks: &[Vec<f64>], b: Bootstrap, stat: impl Fn(&[Vec<f64>]) -> Vec<f64>) -> Vec<Interval> {
+pub fn intervals(
+    tasks: &[Vec<f64>],
+    b: Bootstrap,
+    stat: impl Fn(&[Vec<f64>]) -> Vec<f64>,
+) -> Vec<Interval> {
     let point = stat(tasks);
     let mut rng = Rng::new(b.seed);
     let mut sample: Vec<Vec<f64>> = tasks.iter().map(|t| Vec::with_capacity(t.len())).collect();

@@ -36,7 +36,13 @@ fn the_bootstrap_is_seeded_and_its_interval_holds_the_point() {
 fn scores() -> Vec<(&'static str, Vec<Vec<f64>>)> {
     let mut rng = Rng::new(2021);
     let mut cond = |shift: f64| -> Vec<Vec<f64>> {
-        (0..3).map(|t| (0..10).map(|_| ((rng.unit() * 0.6 + shift + 0.1 * t as f64) * 100.0).round() / 100.0).collect()).collect()
+        (0..3)
+            .map(|t| {
+                (0..10)
+                    .map(|_| ((rng.unit() * 0.6 + shift + 0.1 * t as f64) * 100.0).round() / 100.0)
+                    .collect()
+            })
+            .collect()
     };
     vec![("scratch", cond(0.1)), ("rae", cond(0.3)), ("finetune", cond(0.2))]
 }
@@ -89,18 +95,36 @@ fn every_figure_agrees_with_rliable() {
         "taus": taus,
         "scores": scores.iter().map(|(k, v)| (k.to_string(), serde_json::json!(v))).collect::<serde_json::Map<_, _>>(),
     });
-    let mut child = python.args(["-c", RLIABLE]).stdin(Stdio::piped()).stdout(Stdio::piped()).spawn().expect("python3 starts");
+    let mut child = python
+        .args(["-c", RLIABLE])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .expect("python3 starts");
     child.stdin.take().unwrap().write_all(query.to_string().as_bytes()).unwrap();
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "rliable failed (its error is above)");
-    let r: serde_json::Value = serde_json::from_slice(&out.stdout).expect("rliable's answer is JSON");
+    let r: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("rliable's answer is JSON");
     let b = Bootstrap { reps, seed: 1 };
     // Points agree exactly; interval bounds within bootstrap noise (each
     // side draws its own 10 000 resamples).
     let close = |what: &str, ours: Interval, theirs: &serde_json::Value, noise: f64| {
         let t: Vec<f64> = theirs.as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect();
-        assert!((ours.point - t[0]).abs() < 1e-9, "{what}: point {} vs rliable {}", ours.point, t[0]);
-        assert!((ours.lo - t[1]).abs() < noise && (ours.hi - t[2]).abs() < noise, "{what}: [{}, {}] vs rliable [{}, {}]", ours.lo, ours.hi, t[1], t[2]);
+        assert!(
+            (ours.point - t[0]).abs() < 1e-9,
+            "{what}: point {} vs rliable {}",
+            ours.point,
+            t[0]
+        );
+        assert!(
+            (ours.lo - t[1]).abs() < noise && (ours.hi - t[2]).abs() < noise,
+            "{what}: [{}, {}] vs rliable [{}, {}]",
+            ours.lo,
+            ours.hi,
+            t[1],
+            t[2]
+        );
     };
     for (k, tasks) in &scores {
         for (name, stat) in [("mean", Stat::Mean), ("median", Stat::Median), ("iqm", Stat::Iqm)] {
@@ -110,11 +134,21 @@ fn every_figure_agrees_with_rliable() {
         for (i, p) in prof.iter().enumerate() {
             let at = |j: usize| r["profile"][k][j][i].clone();
             // A share of 30 runs: its quantiles move in steps of 1/30.
-            close(&format!("profile of {k} at τ = {}", taus[i]), *p, &serde_json::json!([at(0), at(1), at(2)]), 1.0 / 30.0 + 0.005);
+            close(
+                &format!("profile of {k} at τ = {}", taus[i]),
+                *p,
+                &serde_json::json!([at(0), at(1), at(2)]),
+                1.0 / 30.0 + 0.005,
+            );
         }
     }
     for k in ["rae", "finetune"] {
         let x = &scores.iter().find(|s| s.0 == k).unwrap().1;
-        close(&format!("P({k} > scratch)"), improvement_interval(x, &scores[0].1, b), &r["poi"][k], 0.015);
+        close(
+            &format!("P({k} > scratch)"),
+            improvement_interval(x, &scores[0].1, b),
+            &r["poi"][k],
+            0.015,
+        );
     }
 }

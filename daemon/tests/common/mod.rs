@@ -44,7 +44,11 @@ impl Daemon {
         // The log goes to a file: a pipe nobody drains could fill and block it.
         let log = std::fs::OpenOptions::new().create(true).append(true).open(log_path).unwrap();
         let mut cmd = Command::new(env!("CARGO_BIN_EXE_raed"));
-        cmd.args(["start", "--root"]).arg(root).args(["--sync", "false", "--liveness-ms", "50"]).args(flags).stderr(Stdio::from(log));
+        cmd.args(["start", "--root"])
+            .arg(root)
+            .args(["--sync", "false", "--liveness-ms", "50"])
+            .args(flags)
+            .stderr(Stdio::from(log));
         if let Some(n) = nofile {
             // SAFETY: setrlimit is async-signal-safe; nothing else runs in
             // the child before exec.
@@ -63,10 +67,18 @@ impl Daemon {
         let until = Instant::now() + WATCHDOG;
         // Up once this daemon answers (a killed one's service may linger).
         let me = u64::from(child.id());
-        let answers = || Control::connect(root).ok().and_then(|c| c.call(&raed_client::ipc::control::ControlRequest::Status).ok()).is_some_and(|s| s["daemon"]["pid"].as_u64() == Some(me));
+        let answers = || {
+            Control::connect(root)
+                .ok()
+                .and_then(|c| c.call(&raed_client::ipc::control::ControlRequest::Status).ok())
+                .is_some_and(|s| s["daemon"]["pid"].as_u64() == Some(me))
+        };
         while !answers() {
             if let Some(status) = child.try_wait().unwrap() {
-                panic!("the daemon exited with {status}: {}", std::fs::read_to_string(log_path).unwrap_or_default());
+                panic!(
+                    "the daemon exited with {status}: {}",
+                    std::fs::read_to_string(log_path).unwrap_or_default()
+                );
             }
             assert!(Instant::now() < until, "the daemon did not come up");
             std::thread::sleep(Duration::from_millis(20));
@@ -168,7 +180,10 @@ pub fn result_within(mut c: Child, limit: Duration) -> serde_json::Value {
         out.push('\n');
     }
     assert!(status.success(), "child failed: {out}");
-    let line = out.lines().find_map(|l| l.split_once("RESULT ").map(|x| x.1)).unwrap_or_else(|| panic!("no RESULT in {out}"));
+    let line = out
+        .lines()
+        .find_map(|l| l.split_once("RESULT ").map(|x| x.1))
+        .unwrap_or_else(|| panic!("no RESULT in {out}"));
     serde_json::from_str(line).unwrap()
 }
 

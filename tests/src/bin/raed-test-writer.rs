@@ -15,8 +15,13 @@ fn main() {
     let sync = args.next().is_none_or(|a| a != "nosync");
     let schema = small_schema();
     let info = ExperimentInfo { name: "crash".into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(std::path::Path::new(&root), info, schema.clone(), WriterOptions { sync, fault: None })
-        .expect("create archive");
+    let mut w = ArchiveWriter::create(
+        std::path::Path::new(&root),
+        info,
+        schema.clone(),
+        WriterOptions { sync, fault: None },
+    )
+    .expect("create archive");
     let out = std::io::stdout();
     let mut out = out.lock();
     writeln!(out, "dir {}", w.dir().display()).expect("stdout");
