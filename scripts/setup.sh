@@ -148,7 +148,7 @@ fi
 RLDS_PINS="tensorflow-cpu==2.22.0 tensorflow-datasets==4.9.10"
 [ "$want_rlds" = 1 ] && pip_stamped rlds "$RLDS_PINS" "about 1.8 GB, once"
 
-# The reference for `raed report`'s statistics (daemon/src/tools/stats_tests.rs):
+# The reference for `raed report`'s statistics (study/src/stats_tests.rs):
 # rliable, the library of Agarwal et al. (NeurIPS 2021), on arch 7.2.0 and
 # pandas 2.3.3 (arch 7.2.0 does not import under pandas 3).
 RLIABLE_PINS="rliable==1.2.0 arch==7.2.0 pandas==2.3.3"

@@ -9,13 +9,14 @@
 //! an episode as truncated, a task termination as terminal.
 
 use crate::env::{Env, EnvConfig, EnvError, TimeStep};
+use crate::params::ParamsPolicy;
 use crate::pixels::PixelConfig;
-use crate::policy::{Decoder, MlpPolicy, Noisy, ParamsPolicy, Policy, PolicyError, RandomPolicy};
+use raed_client::archive::EpisodeEnd;
 use raed_client::ipc::actor::ActorWriter;
 use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits};
 use raed_client::ipc::params::ParamsReader;
 use raed_client::rng::derive_seed;
-use raed_client::EpisodeEnd;
+use raed_policy::{Decoder, MlpPolicy, Noisy, Policy, PolicyError, RandomPolicy};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};

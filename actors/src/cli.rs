@@ -14,9 +14,10 @@
 //! 0 on success, 1 on a failure at run time, 2 on bad arguments.
 
 use crate::actor::{self, ActorOptions, PolicyChoice};
-use crate::policy::decode_builtin;
 use crate::{Env, EnvConfig, PixelConfig};
 use clap::Parser;
+use raed_client::archive::MAX_ACTION_REPEAT;
+use raed_policy::decode_builtin;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -72,7 +73,7 @@ struct Args {
     /// Hold each action for N control steps (rewards summed, one
     /// observation per N steps; PlaNet's and DrQ's action repeat). With
     /// --create, recorded in the experiment's metadata.
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=i64::from(MAX_ACTION_REPEAT)))]
     action_repeat: u16,
     /// `random`, `params` (the newest parameters on the experiment's params
     /// channel, random until they arrive) or a policy file (portable MLP).

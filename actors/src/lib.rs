@@ -8,20 +8,19 @@
 //!   have.
 //! - [`tasks`]: the task table (`cartpole.swingup`, ...).
 //! - [`pixels`]: headless CPU rendering of `u8[H,W,3]` frames.
-//! - [`policy`]: the `Policy` interface actors act through.
+//! - [`params`]: the policy that follows a learner's published parameters
+//!   (the policies themselves are `raed-policy`'s).
 //! - [`dynamics`]: edits of a task's model parameters (changed dynamics).
 
 pub mod actor;
 pub mod cli;
-pub mod conv;
 pub mod dynamics;
 pub mod env;
+pub mod params;
 pub mod physics;
 pub mod pixels;
-pub mod policy;
-pub mod random;
 pub mod rewards;
 pub mod tasks;
 
-pub use env::{Env, EnvConfig, EnvError, Observation, StepType, Task, TimeStep};
+pub use env::{Env, EnvConfig, EnvError, StepType, Task, TimeStep};
 pub use pixels::PixelConfig;

@@ -1,8 +1,8 @@
 //! Every input the policy fuzzer kept (`fuzz/corpus/policy/`) and every
 //! crash it found (`fuzz/regressions/policy/`) runs through the decoder
-//! in CI (`raed_actors::policy::fuzz_decode`); see `fuzz/README.md`.
+//! in CI (`raed_policy::fuzz_decode`); see `fuzz/README.md`.
 
-use raed_actors::policy::{fuzz_decode, Activation, Head, MlpPolicy};
+use raed_policy::{fuzz_decode, Activation, Head, MlpPolicy};
 use std::path::{Path, PathBuf};
 
 fn inputs() -> Vec<PathBuf> {

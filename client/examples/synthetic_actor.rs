@@ -6,10 +6,10 @@
 //! Episode e of actor K has id K·1_000_000 + e and L steps (the last is the
 //! final observation). Prints one JSON line when done.
 
+use raed_client::archive::EpisodeEnd;
 use raed_client::ipc::actor::ActorWriter;
 use raed_client::ipc::control::Control;
-use raed_client::testing;
-use raed_client::EpisodeEnd;
+use raed_core::testing;
 use std::path::PathBuf;
 
 fn arg(args: &[String], name: &str, default: u64) -> u64 {

@@ -7,9 +7,9 @@
 //!
 //! All multi-byte integers are little-endian.
 
-use crate::le::{put_u32, put_u64, u16_at, u32_at, u64_at};
 use crate::schema::Schema;
 use crate::steps::Steps;
+use raed_core::le::{put_u32, put_u64, u16_at, u32_at, u64_at};
 use thiserror::Error;
 
 pub const CHUNK_MAGIC: u32 = u32::from_le_bytes(*b"RCHK");
@@ -456,7 +456,7 @@ impl PriorityUpdates {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::testing::small_schema;
+    use raed_core::testing::small_schema;
 
     #[test]
     fn header_round_trip_and_rejects() {
@@ -504,7 +504,7 @@ mod tests {
         assert!(matches!(l.steps(&buf, 11), Err(WireError::Steps { .. })));
         assert_ne!(
             schema_hash(&s),
-            schema_hash(&crate::Schema::parse("a:u8[1];action:f32[1]").unwrap())
+            schema_hash(&crate::schema::Schema::parse("a:u8[1];action:f32[1]").unwrap())
         );
     }
 

@@ -3,7 +3,7 @@
 use crate::checkpoint::CheckpointError;
 use crate::data::TrainBatch;
 use burn::tensor::Tensor;
-use raed_actors::policy::MlpPolicy;
+use raed_policy::MlpPolicy;
 use std::path::Path;
 
 pub trait Agent {
@@ -49,7 +49,7 @@ macro_rules! agent_common {
             serde_json::to_value($ty::update(self, batch)).expect("metrics serialise")
         }
 
-        fn export_policy(&self) -> raed_actors::policy::MlpPolicy {
+        fn export_policy(&self) -> raed_policy::MlpPolicy {
             $ty::export_policy(self)
         }
 

@@ -19,7 +19,7 @@ use crate::mixture::{check_mixture, export_mixture, output_size, Mixture};
 use crate::nets::{activation_code, sizes, Mlp};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor};
-use raed_actors::policy::MlpPolicy;
+use raed_policy::MlpPolicy;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

@@ -11,6 +11,7 @@
 
 use crate::train::{self, TrainOptions};
 use clap::Parser;
+use raed_client::archive::MAX_ACTION_REPEAT;
 use std::path::PathBuf;
 use std::process::ExitCode;
 
@@ -82,7 +83,7 @@ struct Args {
     model_set: Vec<String>,
     /// Evaluate holding each action for N control steps, as `rae-actor
     /// --action-repeat` (give the actors' value).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=1000))]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=i64::from(MAX_ACTION_REPEAT)))]
     action_repeat: u16,
     #[arg(long)]
     metrics: Option<PathBuf>,
@@ -103,13 +104,13 @@ struct Args {
     /// or fifo / lifo (the online ring; the offline side stays uniform).
     /// Prioritized needs sac or d4pg.
     #[arg(long, value_name = "SELECTOR")]
-    selector: Option<raed_client::Selector>,
+    selector: Option<raed_client::priority::Selector>,
     /// The offline side's selector (overrides --selector there).
     #[arg(long, value_name = "SELECTOR")]
-    offline_selector: Option<raed_client::Selector>,
+    offline_selector: Option<raed_client::priority::Selector>,
     /// The online side's selector (overrides --selector there).
     #[arg(long, value_name = "SELECTOR")]
-    online_selector: Option<raed_client::Selector>,
+    online_selector: Option<raed_client::priority::Selector>,
 }
 
 /// Runs the command line `args` (the first is the program name), as
@@ -168,7 +169,7 @@ where
     o.init_from = a.init_from;
     o.reset_every = a.reset_every;
     o.progress_secs = a.progress_secs;
-    let mut sel = a.selector.map(raed_client::Selectors::both).unwrap_or_default();
+    let mut sel = a.selector.map(raed_client::priority::Selectors::both).unwrap_or_default();
     if let Some(s) = a.offline_selector {
         sel.offline = s;
     }

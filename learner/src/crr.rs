@@ -44,7 +44,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor, TensorData};
-use raed_actors::policy::MlpPolicy;
+use raed_policy::MlpPolicy;
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

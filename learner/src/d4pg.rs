@@ -55,7 +55,7 @@ use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::softmax;
 use burn::tensor::{Device, Tensor};
-use raed_actors::policy::{Head, MlpPolicy};
+use raed_policy::{Head, MlpPolicy};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

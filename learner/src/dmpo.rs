@@ -84,7 +84,7 @@ use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::activation::{softmax, softplus};
 use burn::tensor::{Device, Distribution, Tensor};
-use raed_actors::policy::{Head, MlpPolicy};
+use raed_policy::{Head, MlpPolicy};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 

@@ -23,7 +23,7 @@ use burn::tensor::activation::relu;
 use burn::tensor::module::max_pool2d;
 use burn::tensor::ops::MaxPoolOptions;
 use burn::tensor::{Device, Tensor};
-use raed_actors::policy::{ConvLayer, EncoderParams, Head, MlpPolicy, PolicyError};
+use raed_policy::{ConvLayer, EncoderParams, Head, MlpPolicy, PolicyError};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -18,7 +18,7 @@ use crate::error::ConfigError;
 use crate::nets::Mlp;
 use burn::tensor::activation::{log_softmax, softplus};
 use burn::tensor::{Device, Distribution, Tensor};
-use raed_actors::policy::{Head, MlpPolicy};
+use raed_policy::{Head, MlpPolicy};
 
 /// Added to every component's scale (normalised action units).
 pub const MIN_SCALE: f32 = 1e-4;

@@ -7,7 +7,7 @@ use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Tensor};
-use raed_actors::policy::{Activation, Head, MlpPolicy, PolicyError};
+use raed_policy::{Activation, Head, MlpPolicy, PolicyError};
 
 /// Activation codes stored in modules (burn modules hold primitives).
 pub const RELU: u8 = 0;

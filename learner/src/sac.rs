@@ -22,7 +22,7 @@ use crate::nets::{activation_code, sizes, soft_update, Mlp};
 use burn::module::{Module, Param};
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Distribution, Tensor};
-use raed_actors::policy::{Head, MlpPolicy};
+use raed_policy::{Head, MlpPolicy};
 use serde::{Deserialize, Serialize};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

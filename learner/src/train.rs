@@ -12,15 +12,16 @@ use crate::device::{DeviceChoice, DeviceError};
 use crate::factory::{self, AgentError};
 use burn::tensor::Device;
 use raed_actors::pixels::PixelConfig;
-use raed_actors::policy::Policy;
 use raed_actors::{Env, EnvConfig};
 use raed_client::batch::ItemSpec;
 use raed_client::ipc::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use raed_client::ipc::learner::BatchStream;
 use raed_client::ipc::params::ParamsPublisher;
 use raed_client::ipc::IpcError;
-use raed_client::sampler::{SamplerConfig, Selectors};
+use raed_client::priority::Selectors;
+use raed_client::sampler::SamplerConfig;
 use raed_client::schema::DType;
+use raed_policy::Policy;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::PathBuf;
@@ -180,7 +181,7 @@ pub enum TrainError {
     #[error("the evaluation environment: {0}")]
     Env(#[from] raed_actors::env::EnvError),
     #[error("the evaluation policy: {0}")]
-    Policy(#[from] raed_actors::policy::PolicyError),
+    Policy(#[from] raed_policy::PolicyError),
     #[error("selectors: {0}")]
     Selectors(#[from] raed_client::priority::SelectorError),
     #[error("prioritized replay needs an agent that sends priorities back ({known}); {algorithm} does not", known = PRIORITIZED_AGENTS.join(", "))]
@@ -686,13 +687,13 @@ mod tests {
     #[test]
     fn prioritized_replay_needs_an_agent_that_sends_priorities() {
         let mut o = TrainOptions::new("/nonexistent".into(), "x", "cartpole.balance", "dmpo");
-        o.selectors = Selectors::both(raed_client::Selector::PRIORITIZED);
+        o.selectors = Selectors::both(raed_client::priority::Selector::PRIORITIZED);
         assert!(check_selectors(&o).unwrap_err().to_string().contains("sac, d4pg"));
         o.algorithm = "d4pg".into();
         check_selectors(&o).unwrap();
         o.selectors = Selectors {
-            offline: raed_client::Selector::Fifo,
-            online: raed_client::Selector::Uniform,
+            offline: raed_client::priority::Selector::Fifo,
+            online: raed_client::priority::Selector::Uniform,
         };
         assert!(check_selectors(&o).is_err());
     }

@@ -4,14 +4,14 @@
 //! exported policy is the learner's, checkpoints round-trip.
 
 use burn::tensor::{Device, Tensor, TensorData};
-use raed_actors::env::{ActionSpec, Observation};
-use raed_actors::policy::Policy;
 use raed_learner::agent::Agent;
 use raed_learner::bc::{Bc, BcConfig};
 use raed_learner::crr::{weights, Crr, CrrConfig, CrrVariant};
 use raed_learner::data::HostBatch;
 use raed_learner::dist::{mean_q, Atoms};
 use raed_learner::mixture::{Mixture, MIN_SCALE};
+use raed_policy::Policy;
+use raed_policy::{ActionSpec, Observation};
 
 mod common;
 use common::{features, seeded, terminal_batch};
@@ -203,11 +203,9 @@ fn exported_policy_acts_like_the_learner() {
     obs.vector("velocity", &[1.5, -0.7]);
     let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
     let x = Tensor::<2>::from_floats([[0.3, -0.2, 0.9, 1.5, -0.7]], &device);
-    let check = |policy: raed_actors::policy::MlpPolicy, u: Vec<f32>, what: &str| {
-        let mut actor = raed_actors::policy::MlpPolicy::decode(&policy.encode())
-            .unwrap()
-            .bind(&obs, &spec, 0)
-            .unwrap();
+    let check = |policy: raed_policy::MlpPolicy, u: Vec<f32>, what: &str| {
+        let mut actor =
+            raed_policy::MlpPolicy::decode(&policy.encode()).unwrap().bind(&obs, &spec, 0).unwrap();
         let mut a = [0.0f32; 2];
         actor.act(&obs, false, &mut a);
         for i in 0..2 {
@@ -238,7 +236,7 @@ fn exported_policy_acts_like_the_learner() {
 
     // Exploration samples the mixture (its distribution is tested in the
     // actors' policy tests): actions in bounds that vary.
-    let mut actor = raed_actors::policy::MlpPolicy::decode(&crr.export_policy().encode())
+    let mut actor = raed_policy::MlpPolicy::decode(&crr.export_policy().encode())
         .unwrap()
         .bind(&obs, &spec, 7)
         .unwrap();

@@ -3,12 +3,12 @@
 //! argmax, the exported policy is the learner's, checkpoints round-trip.
 
 use burn::module::Module;
-use raed_actors::env::{ActionSpec, Observation};
-use raed_actors::policy::Policy;
 use raed_learner::agent::Agent;
 use raed_learner::d4pg::{D4pg, D4pgConfig};
 use raed_learner::data::HostBatch;
 use raed_learner::dist::{mean_q, Atoms};
+use raed_policy::Policy;
+use raed_policy::{ActionSpec, Observation};
 
 mod common;
 use common::{features, seeded, terminal_batch};
@@ -222,7 +222,7 @@ fn exported_policy_acts_like_the_learner() {
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
     let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
-    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode())
+    let mut actor = raed_policy::MlpPolicy::decode(&agent.export_policy().encode())
         .unwrap()
         .bind(&obs, &spec, 0)
         .unwrap();

@@ -11,11 +11,11 @@
 //! none of these tests.
 #![cfg(any(feature = "cuda", feature = "wgpu", feature = "vulkan"))]
 
-use raed_actors::env::Observation;
-use raed_actors::policy::Policy;
 use raed_learner::agent::Agent;
 use raed_learner::device::{self, DeviceChoice};
 use raed_learner::factory;
+use raed_policy::Observation;
+use raed_policy::Policy;
 
 mod common;
 use common::{features, terminal_batch};
@@ -89,8 +89,8 @@ fn actor_action(agent: &dyn Agent) -> Vec<f32> {
     let mut obs = Observation::default();
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
-    let spec = raed_actors::env::ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
-    let mut p = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode())
+    let spec = raed_policy::ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
+    let mut p = raed_policy::MlpPolicy::decode(&agent.export_policy().encode())
         .unwrap()
         .bind(&obs, &spec, 0)
         .unwrap();

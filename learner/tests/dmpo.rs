@@ -6,12 +6,12 @@
 
 use burn::optim::{AdamConfig, GradientsParams};
 use burn::tensor::Tensor;
-use raed_actors::env::{ActionSpec, Observation};
-use raed_actors::policy::Policy;
 use raed_learner::agent::Agent;
 use raed_learner::data::HostBatch;
 use raed_learner::dist::{mean_q, Atoms};
 use raed_learner::dmpo::{temperature_dual, Dmpo, DmpoConfig, Duals};
+use raed_policy::Policy;
+use raed_policy::{ActionSpec, Observation};
 
 mod common;
 use common::{features, seeded, terminal_batch};
@@ -275,7 +275,7 @@ fn exported_policy_acts_like_the_learner() {
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
     let spec = ActionSpec { minimum: vec![-2.0, 0.0], maximum: vec![0.0, 3.0] };
-    let mut actor = raed_actors::policy::MlpPolicy::decode(&agent.export_policy().encode())
+    let mut actor = raed_policy::MlpPolicy::decode(&agent.export_policy().encode())
         .unwrap()
         .bind(&obs, &spec, 0)
         .unwrap();

@@ -5,13 +5,13 @@
 //! apart (the gradient reaches the convolutions); checkpoints round-trip.
 
 use burn::tensor::{Tensor, TensorData};
-use raed_actors::env::{ActionSpec, Observation};
-use raed_actors::policy::{MlpPolicy, Policy};
 use raed_client::schema::{DType, Field, Schema};
 use raed_learner::agent::Agent;
 use raed_learner::data::{Features, HostBatch};
 use raed_learner::encoder::{EncoderConfig, Impala};
 use raed_learner::sac::{Sac, SacConfig};
+use raed_policy::{ActionSpec, Observation};
+use raed_policy::{MlpPolicy, Policy};
 
 mod common;
 use common::seeded;

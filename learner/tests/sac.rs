@@ -2,10 +2,10 @@
 //! temperature moves towards the target entropy, the exported policy is the
 //! learner's (actors compute the same actions), checkpoints round-trip.
 
-use raed_actors::env::Observation;
-use raed_actors::policy::Policy;
 use raed_learner::agent::Agent;
 use raed_learner::sac::{Sac, SacConfig};
+use raed_policy::Observation;
+use raed_policy::Policy;
 
 mod common;
 use common::{features, seeded, terminal_batch};
@@ -51,11 +51,11 @@ fn exported_policy_acts_like_the_learner() {
     let (_g, device) = seeded(2);
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let sac = Sac::new(small(), f.clone(), &device).unwrap();
-    let mut actor = raed_actors::policy::MlpPolicy::decode(&sac.export_policy().encode()).unwrap();
+    let mut actor = raed_policy::MlpPolicy::decode(&sac.export_policy().encode()).unwrap();
     let mut obs = Observation::default();
     obs.vector("position", &[0.3, -0.2, 0.9]);
     obs.vector("velocity", &[1.5, -0.7]);
-    let spec = raed_actors::env::ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
+    let spec = raed_policy::ActionSpec { minimum: vec![-1.0; 2], maximum: vec![1.0; 2] };
     actor = actor.bind(&obs, &spec, 0).unwrap();
     let mut a = [0.0f32; 2];
     actor.act(&obs, false, &mut a);

@@ -22,13 +22,14 @@ use pyo3::create_exception;
 use pyo3::exceptions::{PyException, PyValueError};
 use pyo3::prelude::*;
 use pyo3::types::{PyBytes, PyDict, PyList};
+use raed_client::archive::{Archive, EpisodeEnd};
 use raed_client::ipc::actor::ActorWriter;
 use raed_client::ipc::control::{Control, ControlRequest, StreamSpec};
 use raed_client::ipc::learner::{BatchStream, ReceivedBatch};
 use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
 use raed_client::ipc::IpcError;
 use raed_client::schema::DType;
-use raed_client::{Archive, EpisodeEnd, Schema};
+use raed_client::schema::Schema;
 use std::os::raw::{c_int, c_void};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -188,7 +189,7 @@ fn parse_schema(text: &str) -> PyResult<String> {
 /// `fifo`, `lifo`) into its JSON, with the client's own validation.
 #[pyfunction]
 fn parse_selector(text: &str) -> PyResult<String> {
-    let s: raed_client::Selector =
+    let s: raed_client::priority::Selector =
         text.parse().map_err(|e| PyValueError::new_err(format!("selector `{text}`: {e}")))?;
     Ok(serde_json::to_string(&s).expect("a selector serialises"))
 }
@@ -713,13 +714,13 @@ impl ArchiveReader {
 /// leaves no half-written archive.
 #[pyclass(unsendable, module = "raed._raed")]
 struct ArchiveWriter {
-    w: Option<raed_client::ArchiveWriter>,
+    w: Option<raed_client::archive::ArchiveWriter>,
     staging: PathBuf,
     root: PathBuf,
 }
 
 impl ArchiveWriter {
-    fn writer(&mut self) -> PyResult<&mut raed_client::ArchiveWriter> {
+    fn writer(&mut self) -> PyResult<&mut raed_client::archive::ArchiveWriter> {
         self.w
             .as_mut()
             .ok_or_else(|| ArchiveError::new_err("the archive writer is sealed or aborted"))
@@ -748,8 +749,14 @@ impl ArchiveWriter {
             )
             .next_u64() as u32
         ));
-        let opts = raed_client::archive::WriterOptions { sync: false, fault: None };
-        match raed_client::ArchiveWriter::create_from(&staging, info, schema, opts, Some(source)) {
+        let opts = raed_client::archive::WriterOptions::new(false);
+        match raed_client::archive::ArchiveWriter::create_from(
+            &staging,
+            info,
+            schema,
+            opts,
+            Some(source),
+        ) {
             Ok(w) => Ok(ArchiveWriter { w: Some(w), staging, root }),
             Err(e) => {
                 let _ = std::fs::remove_dir_all(&staging);

@@ -8,6 +8,7 @@ error naming the file and the record and leaves no archive."""
 import json
 import os
 import subprocess
+import sys
 from pathlib import Path
 
 import gymnasium as gym
@@ -22,7 +23,9 @@ from conftest import Daemon, binary
 
 
 def raed_cli(root, *args):
-    return subprocess.run([binary("raed"), "--root", str(root), *args], capture_output=True, text=True)
+    # `raed import`/`export` run their module with $RAED_PYTHON: this one.
+    env = dict(os.environ, RAED_PYTHON=sys.executable)
+    return subprocess.run([binary("raed"), "--root", str(root), *args], capture_output=True, text=True, env=env)
 
 
 def nothing_left(root: Path) -> None:

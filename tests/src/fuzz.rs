@@ -11,7 +11,8 @@ use raed_client::archive::{
 use raed_client::ring::RingWriter;
 use raed_client::schema::Schema;
 use raed_client::testing::{self, small_schema};
-use raed_client::wire::{schema_hash, ChunkHeader, ChunkLayout, CHUNK_HEADER_LEN};
+use raed_client::wire::{schema_hash, ChunkHeader, CHUNK_HEADER_LEN};
+use raed_server::validate::{validate, Layouts, Valid};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -45,13 +46,9 @@ fn templates() -> &'static [PathBuf; 2] {
         let _ = std::fs::remove_dir_all(root.join("archives"));
         let make = |name: &str, seal: bool| {
             let info = archive::ExperimentInfo { name: name.into(), ..Default::default() };
-            let mut w = ArchiveWriter::create(
-                &root,
-                info,
-                small_schema(),
-                WriterOptions { sync: false, fault: None },
-            )
-            .expect("a template archive");
+            let mut w =
+                ArchiveWriter::create(&root, info, small_schema(), WriterOptions::new(false))
+                    .expect("a template archive");
             for (ep, len, end) in [
                 (1u64, 4u64, EpisodeEnd::Terminal),
                 (2, 1, EpisodeEnd::Truncated),
@@ -159,7 +156,7 @@ pub fn archive(data: &[u8]) {
         let _ = a.return_stats();
     }
     let _ = archive::verify(&dir);
-    if ArchiveWriter::reopen(&dir, WriterOptions { sync: false, fault: None }).is_ok() {
+    if ArchiveWriter::reopen(&dir, WriterOptions::new(false)).is_ok() {
         let _ = Archive::open(&dir).map(|a| a.records());
     }
     // Records decode on their own too (any 64 bytes, any tag).
@@ -171,11 +168,11 @@ pub fn archive(data: &[u8]) {
     }
 }
 
-/// The daemon's validation of an actor's chunk, in its order: the header,
-/// the schema hash (the harness writes the right one when the first byte
-/// is even, so that the fuzzer gets past it), the column layout the header
-/// asks for, the steps' sizes, finite values, and the ring's flag and
-/// position rules (`RingWriter::append`).
+/// The daemon's validation of an actor's chunk: `raed_server::validate`
+/// (the header, the schema hash, which the harness writes right when the
+/// first byte is even so that the fuzzer gets past it, the column layout,
+/// the steps' sizes, finite values), then the ring's flag and position
+/// rules (`RingWriter::append`), the same code the ingest thread runs.
 pub fn chunk(data: &[u8]) {
     static RING: OnceLock<std::sync::Mutex<RingWriter>> = OnceLock::new();
     let schema = small_schema();
@@ -185,15 +182,11 @@ pub fn chunk(data: &[u8]) {
         bytes[4..6].copy_from_slice(&raed_client::wire::CHUNK_VERSION.to_le_bytes());
         bytes[8..16].copy_from_slice(&schema_hash(&schema).to_le_bytes());
     }
-    let Ok(h) = ChunkHeader::decode(&bytes) else { return };
-    if h.schema_hash != schema_hash(&schema) {
-        return;
-    }
-    let Some(layout) = ChunkLayout::new(&schema, h.capacity) else { return };
-    let Ok(steps) = layout.steps(&bytes, h.steps) else { return };
-    if steps.check_finite(&schema).is_err() {
-        return;
-    }
+    // The daemon's own check, as its ingest thread calls it.
+    let hash = schema_hash(&schema);
+    let mut layouts = Layouts::default();
+    let valid = validate(&schema, hash, &mut layouts, ChunkHeader::decode(&bytes), &bytes);
+    let Ok(Valid::Steps { header: h, steps }) = valid else { return };
     let ring = RING.get_or_init(|| {
         let path = scratch("chunk").join("ring");
         let _ = std::fs::remove_file(&path);

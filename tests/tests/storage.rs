@@ -370,13 +370,8 @@ fn sampling_a_million_step_archive_does_not_read_it_whole() {
     let schema =
         Schema::new(vec![Field::new("proprio", DType::F32, &[24])], (DType::F32, &[6])).unwrap();
     let info = ExperimentInfo { name: "big".into(), ..ExperimentInfo::default() };
-    let mut w = ArchiveWriter::create(
-        root.path(),
-        info,
-        schema.clone(),
-        WriterOptions { sync: false, fault: None },
-    )
-    .unwrap();
+    let mut w = ArchiveWriter::create(root.path(), info, schema.clone(), WriterOptions::new(false))
+        .unwrap();
     let len = 1000usize;
     let obs: Vec<u8> = (0..len * 96).map(|i| (i % 251) as u8).collect();
     let act = vec![0u8; len * 24];

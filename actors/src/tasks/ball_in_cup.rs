@@ -4,7 +4,7 @@
 use super::{load, TaskDef};
 use crate::env::{Observation, Task};
 use crate::physics::{Physics, PhysicsError};
-use crate::random::Random;
+use raed_policy::random::Random;
 use std::path::Path;
 
 const TIME_LIMIT: f64 = 20.0;

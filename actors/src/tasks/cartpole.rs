@@ -4,8 +4,8 @@
 use super::{load, TaskDef};
 use crate::env::{Observation, Task};
 use crate::physics::{Physics, PhysicsError};
-use crate::random::Random;
 use crate::rewards::{Sigmoid, Tolerance};
+use raed_policy::random::Random;
 use std::f64::consts::PI;
 use std::path::Path;
 

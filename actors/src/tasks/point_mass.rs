@@ -7,8 +7,8 @@ use super::randomizers::randomize_limited_and_rotational_joints;
 use super::{load, TaskDef};
 use crate::env::{Observation, Task};
 use crate::physics::{Physics, PhysicsError};
-use crate::random::Random;
 use crate::rewards::{Sigmoid, Tolerance};
+use raed_policy::random::Random;
 use std::path::Path;
 
 const TIME_LIMIT: f64 = 20.0;

@@ -2,9 +2,9 @@
 //! `suite/utils/randomizers.py`).
 
 use crate::physics::Physics;
-use crate::random::Random;
 use mujoco_rs::prelude::MjtJoint;
 use mujoco_rs::wrappers::fun::mju_axis_angle_2_quat;
+use raed_policy::random::Random;
 use std::f64::consts::PI;
 
 /// A random rotation about a uniformly random axis by an angle uniform in

@@ -5,8 +5,8 @@ use super::randomizers::randomize_limited_and_rotational_joints;
 use super::{load, TaskDef};
 use crate::env::{Observation, Task};
 use crate::physics::{Physics, PhysicsError};
-use crate::random::Random;
 use crate::rewards::Tolerance;
+use raed_policy::random::Random;
 use std::f64::consts::PI;
 use std::path::Path;
 

@@ -14,11 +14,11 @@
 //! limit cannot be sent whole: it is truncated there, and its remaining
 //! steps go on as a new episode.
 
-use super::control::{Control, ControlRequest, WriterInfo};
+use super::control::{BarrierPassed, Control, ControlRequest, WriterInfo};
 use super::{ipc_err, service_name, IpcError, Svc};
+use crate::archive::EpisodeEnd;
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, CHUNK_HEADER_LEN};
-use crate::EpisodeEnd;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::port::{BackpressureAction, BackpressureInfo};
@@ -112,6 +112,37 @@ fn new_actor_id() -> u64 {
         ^ crate::archive::now_unix_us().rotate_left(40);
     let id = if random { u64::from_le_bytes(raw) } else { fallback };
     id.max(1)
+}
+
+/// What the daemon tells a writer about its chunks, on the experiment's
+/// feedback service (each writer keeps the messages of its own `actor`).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum Feedback {
+    /// Chunk `seq` was refused whole: nothing of it reached the ring or the
+    /// archive.
+    Rejected { actor: u64, seq: u64, kind: String, reason: String },
+    /// Every chunk up to `taken` is in; episodes up to `archived` are in
+    /// the archive.
+    Taken {
+        actor: u64,
+        taken: u64,
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        archived: Option<u64>,
+    },
+}
+
+impl Feedback {
+    /// The message as it travels: JSON, its keys sorted.
+    pub fn encode(&self) -> String {
+        serde_json::to_value(self).map(|v| v.to_string()).unwrap_or_default()
+    }
+
+    pub fn actor(&self) -> u64 {
+        match self {
+            Feedback::Rejected { actor, .. } | Feedback::Taken { actor, .. } => *actor,
+        }
+    }
 }
 
 /// Publishes steps of one experiment.
@@ -723,8 +754,10 @@ impl ActorWriter {
                     return Err(e);
                 }
             };
-            let taken = v.get("taken").and_then(|t| t.as_u64());
-            if v.get("pending").and_then(|p| p.as_bool()) != Some(true) {
+            let passed: BarrierPassed =
+                serde_json::from_value(v).map_err(|e| IpcError::Protocol(e.to_string()))?;
+            let taken = passed.taken;
+            if !passed.pending {
                 return Ok(taken.unwrap_or(seq));
             }
             if taken > last {
@@ -759,19 +792,22 @@ impl ActorWriter {
     /// Reads the daemon's feedback: acknowledgements and rejections.
     fn poll_feedback(&mut self) -> Result<(), IpcError> {
         while let Some(s) = self.rejects.receive().map_err(ipc_err("feedback"))? {
-            let v: serde_json::Value = serde_json::from_slice(s.payload()).unwrap_or_default();
-            if v.get("actor").and_then(|a| a.as_u64()) != Some(self.actor) {
+            // A message this client cannot read is another version's: the
+            // writer goes on without it (its close still waits on the
+            // barrier, which is typed and checked).
+            let Ok(f) = serde_json::from_slice::<Feedback>(s.payload()) else { continue };
+            if f.actor() != self.actor {
                 continue;
             }
-            if let Some(t) = v.get("taken").and_then(|t| t.as_u64()) {
-                self.acked = Some(self.acked.map_or(t, |a| a.max(t)));
-            }
-            if let Some(a) = v.get("archived").and_then(|a| a.as_u64()) {
-                self.forget(|e| e <= a);
-                self.archived = Some(self.archived.map_or(a, |x| x.max(a)));
-            }
-            if let Some(r) = v.get("reason").and_then(|r| r.as_str()) {
-                self.rejected.push(r.to_string());
+            match f {
+                Feedback::Taken { taken, archived, .. } => {
+                    self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
+                    if let Some(a) = archived {
+                        self.forget(|e| e <= a);
+                        self.archived = Some(self.archived.map_or(a, |x| x.max(a)));
+                    }
+                }
+                Feedback::Rejected { reason, .. } => self.rejected.push(reason),
             }
         }
         Ok(())

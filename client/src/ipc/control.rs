@@ -8,8 +8,10 @@ use crate::mix::Schedule;
 use crate::sampler::SamplerConfig;
 use crate::schema::Schema;
 use crate::select::Selection;
+use crate::status::DaemonStatus;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
+use raed_core::archive::SealInfo;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -120,18 +122,11 @@ pub struct ExperimentSpec {
     /// Control steps its actors hold each action for (`rae-actor
     /// --action-repeat`), recorded in the archive's metadata like
     /// `model_edits`; 1 (the task's own control step) is left out.
-    #[serde(default = "one", skip_serializing_if = "is_one")]
+    #[serde(
+        default = "raed_core::archive::default_action_repeat",
+        skip_serializing_if = "raed_core::archive::is_default_action_repeat"
+    )]
     pub action_repeat: u32,
-}
-
-/// 1, the default of `action_repeat`.
-pub fn one() -> u32 {
-    1
-}
-
-/// Whether an `action_repeat` is the default (left out of the JSON).
-pub fn is_one(n: &u32) -> bool {
-    *n == 1
 }
 
 fn default_ring() -> u64 {
@@ -223,7 +218,83 @@ pub struct StreamInfo {
     pub archives: Vec<String>,
     /// What restoring `StreamSpec::priorities` did, when asked.
     #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub priorities_restored: Option<crate::picks::RestoreReport>,
+    pub priorities_restored: Option<raed_core::sampler::RestoreReport>,
+}
+
+/// How every answer travels: `{"ok": ANSWER}` or `{"error": MESSAGE}`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Envelope {
+    Ok(serde_json::Value),
+    Error(String),
+}
+
+/// The answer to `CreateExperiment`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Created {
+    pub name: String,
+    /// The new archive's id.
+    pub archive: String,
+    /// The online ring's file.
+    pub ring: String,
+}
+
+/// The answer to `CloseExperiment`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Closed {
+    pub archive: String,
+    pub seal: SealInfo,
+    /// This name was closed before: the answer is that close's.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub already_closed: bool,
+}
+
+/// The answer to `CloseStream`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StreamClosed {
+    pub closed: u64,
+}
+
+/// The answer to `SavePriorities`: the bytes written.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PrioritiesSaved {
+    pub bytes: u64,
+}
+
+/// The answer to `Barrier`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct BarrierPassed {
+    /// The last sequence number taken from the actor, if any.
+    pub taken: Option<u64>,
+    /// The chunks are taken but their episodes are not all archived yet
+    /// (the barrier gave up waiting for the archive).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub pending: bool,
+}
+
+/// The answer to `ListArchives`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArchiveList {
+    pub archives: Vec<ArchiveSummary>,
+    /// Archives that could not be read, each as its error.
+    pub damaged: Vec<String>,
+}
+
+/// One archive of `ArchiveList`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ArchiveSummary {
+    pub id: String,
+    /// Its experiment's name.
+    pub name: String,
+    pub steps: u64,
+    pub episodes: u64,
+    pub sealed: bool,
+}
+
+/// The answer to `Shutdown`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Stopping {
+    pub stopping: bool,
 }
 
 /// A control client of a data root's daemon.
@@ -338,11 +409,11 @@ impl Control {
         let start = Instant::now();
         loop {
             if let Some(resp) = pending.receive().map_err(ipc_err("receive"))? {
-                let v: serde_json::Value = serde_json::from_slice(resp.payload())
+                let v: Envelope = serde_json::from_slice(resp.payload())
                     .map_err(|e| IpcError::Protocol(e.to_string()))?;
-                return match v.get("error").and_then(|e| e.as_str()) {
-                    Some(e) => Err(IpcError::Refused(e.to_string())),
-                    None => Ok(v.get("ok").cloned().unwrap_or(serde_json::Value::Null)),
+                return match v {
+                    Envelope::Error(e) => Err(IpcError::Refused(e)),
+                    Envelope::Ok(v) => Ok(v),
                 };
             }
             if !pending.is_connected() {
@@ -370,6 +441,11 @@ impl Control {
         req: &ControlRequest,
     ) -> Result<T, IpcError> {
         serde_json::from_value(self.call(req)?).map_err(|e| IpcError::Protocol(e.to_string()))
+    }
+
+    /// The daemon's status.
+    pub fn status(&self) -> Result<DaemonStatus, IpcError> {
+        self.call_as(&ControlRequest::Status)
     }
 
     pub fn root(&self) -> &Path {

@@ -2,5 +2,5 @@
 //! decoder (`rae-actor --policy FILE` and the params channel); a policy
 //! that decodes encodes back to itself and runs forward.
 fn main() {
-    afl::fuzz!(|data: &[u8]| raed_actors::policy::fuzz_decode(data));
+    afl::fuzz!(|data: &[u8]| raed_policy::fuzz_decode(data));
 }

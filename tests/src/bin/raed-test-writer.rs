@@ -19,7 +19,7 @@ fn main() {
         std::path::Path::new(&root),
         info,
         schema.clone(),
-        WriterOptions { sync, fault: None },
+        WriterOptions::new(sync),
     )
     .expect("create archive");
     let out = std::io::stdout();

@@ -1,0 +1,591 @@
+//! `raed soak`: the reliability soak (not in CI). Actors and learners run
+//! against a daemon on a scratch root for a while, and every so often one
+//! process (the daemon included) is killed with SIGKILL and started again.
+//! At the end the actors stop cleanly, the experiment is closed, and the
+//! soak checks what raed promises:
+//!
+//! - every episode an actor was told is archived is in the archive, once,
+//!   with the values the actor wrote (so is every other episode there: a
+//!   killed actor's open episode is archived truncated, never garbled);
+//! - no file of the root is left in /dev/shm once the daemon stops
+//!   cleanly (its runtime directory, where every one of them lives, is
+//!   gone),
+//!
+//! and it reports the daemon's footprint in each of its lives (RSS, open
+//! descriptors and mappings, sampled every 5 s).
+//!
+//! Actors write synthetic episodes whose every byte is a function of the
+//! episode's id and the step (`raed_client::testing`), so the archive can
+//! be checked byte for byte; learners check the ids and n-step returns of
+//! every item they receive.
+
+use crate::ScratchDir;
+use anyhow::{anyhow, bail, Context, Result};
+use raed_client::archive::{self, Archive, EpisodeEnd};
+use raed_client::batch::ItemSpec;
+use raed_client::ipc::actor::ActorWriter;
+use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits, StreamSpec};
+use raed_client::ipc::learner::BatchStream;
+use raed_client::ipc::IpcError;
+use raed_client::mix::{Ratio, Schedule};
+use raed_client::rng::Rng;
+use raed_client::sampler::SamplerConfig;
+use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
+use raed_client::testing::{self, small_schema};
+use serde_json::{json, Value};
+use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitCode, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(clap::Args, Debug)]
+pub struct SoakArgs {
+    /// How long the processes run under kills, in minutes.
+    #[arg(long, default_value_t = 30.0)]
+    pub minutes: f64,
+    #[arg(long, default_value_t = 8)]
+    pub actors: usize,
+    #[arg(long, default_value_t = 4)]
+    pub learners: usize,
+    /// Mean time between two kills, in seconds (each wait is drawn
+    /// uniformly from half to one and a half times it).
+    #[arg(long, default_value_t = 20.0)]
+    pub kill_every_s: f64,
+    /// Never kill the daemon (kill only actors and learners): one daemon
+    /// life, to see its footprint over the whole run.
+    #[arg(long)]
+    pub spare_daemon: bool,
+    /// Seed of the kill schedule.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Scratch directory (the root and the logs); removed at the end
+    /// unless `--keep`. Default: /var/tmp/raed-soak-PID.
+    #[arg(long)]
+    pub dir: Option<PathBuf>,
+    #[arg(long)]
+    pub keep: bool,
+    /// Write the report (JSON) here too.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+const EXP: &str = "soak";
+/// An actor's pause between episodes.
+const PACE: Duration = Duration::from_millis(40);
+
+/// The id of episode `e` of generation `g` (restart count) of actor `k`.
+fn ep_id(k: u64, g: u64, e: u64) -> u64 {
+    k * 1_000_000_000 + g * 1_000_000 + e
+}
+fn len_of(ep: u64) -> u64 {
+    2 + (ep.wrapping_mul(2_654_435_761) >> 7) % 60
+}
+fn end_of(ep: u64) -> EpisodeEnd {
+    if ep % 3 == 0 {
+        EpisodeEnd::Terminal
+    } else {
+        EpisodeEnd::Truncated
+    }
+}
+
+fn spec(name: &str, selection: Selection, schedule: Schedule) -> ExperimentSpec {
+    ExperimentSpec {
+        name: name.into(),
+        task: "soak".into(),
+        algorithm: "none".into(),
+        seed: 0,
+        tags: vec!["soak".into()],
+        schema: small_schema(),
+        ring_capacity: 20_000,
+        selection,
+        schedule,
+        rate: RateLimits::default(),
+        chunk_steps: 16,
+        model_edits: Vec::new(),
+        action_repeat: 1,
+    }
+}
+
+fn ipc(e: IpcError) -> anyhow::Error {
+    anyhow!("{e}")
+}
+
+/// Waits (up to a minute) for a daemon on `root` that answers.
+fn connect(root: &Path) -> Result<Control> {
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        match Control::connect(root).and_then(|c| c.call(&ControlRequest::Status).map(|_| c)) {
+            Ok(c) => return Ok(c),
+            Err(e) if Instant::now() > until => return Err(ipc(e)),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+}
+
+/// The worker roles of [`role`].
+pub(crate) const ROLES: &[&str] = &["soak-actor", "soak-learner"];
+
+/// The hidden roles: `soak-actor ROOT K G LOG STOP` and `soak-learner ROOT J G STOP`.
+pub fn role(args: &[String]) -> Result<ExitCode> {
+    let arg = |i: usize| args.get(i).ok_or_else(|| anyhow!("soak role: argument {i} missing"));
+    let root = PathBuf::from(arg(1)?);
+    match args[0].as_str() {
+        "soak-actor" => {
+            actor(&root, arg(2)?.parse()?, arg(3)?.parse()?, Path::new(arg(4)?), Path::new(arg(5)?))
+        }
+        "soak-learner" => learner(&root, arg(2)?.parse()?, arg(3)?.parse()?, Path::new(arg(4)?)),
+        r => bail!("unknown soak role {r}"),
+    }
+}
+
+/// Writes episodes until the stop file appears, then closes (all its
+/// episodes archived); appends to `log` each episode the daemon has said
+/// is archived.
+fn actor(root: &Path, k: u64, g: u64, log: &Path, stop: &Path) -> Result<ExitCode> {
+    let mut w = {
+        let c = connect(root)?;
+        ActorWriter::connect(&c, EXP).map_err(ipc)?
+    };
+    let mut log = std::fs::OpenOptions::new().create(true).append(true).open(log)?;
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    // (writer episode, e) of ended episodes not yet said archived.
+    let mut ended: VecDeque<(u64, u64)> = VecDeque::new();
+    let mut note = |ended: &mut VecDeque<(u64, u64)>, through: Option<u64>| -> Result<()> {
+        let Some(a) = through else { return Ok(()) };
+        let mut text = String::new();
+        while let Some(&(we, e)) = ended.front().filter(|(we, _)| *we <= a) {
+            let _ = we;
+            text.push_str(&format!("{e}\n"));
+            ended.pop_front();
+        }
+        log.write_all(text.as_bytes())?;
+        Ok(())
+    };
+    for e in 0.. {
+        let ep = ep_id(k, g, e);
+        let len = len_of(ep);
+        for s in 0..len {
+            testing::step_values(&schema, ep, s, &mut vals);
+            let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+            w.append_step(&refs).map_err(ipc)?;
+        }
+        let we = w.episode();
+        w.end_episode(end_of(ep)).map_err(ipc)?;
+        ended.push_back((we, e));
+        note(&mut ended, w.archived_through())?;
+        if stop.exists() {
+            break;
+        }
+        std::thread::sleep(PACE);
+    }
+    let reconnects = w.reconnects;
+    w.sync().map_err(ipc)?;
+    note(&mut ended, w.archived_through())?;
+    w.close().map_err(ipc)?;
+    println!("{}", json!({ "reconnects": reconnects }));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// Receives batches until the stop file appears, checking every item's
+/// ids and n-step return against the episodes the actors write.
+fn learner(root: &Path, j: u64, g: u64, stop: &Path) -> Result<ExitCode> {
+    let mut stream = {
+        let c = connect(root)?;
+        let spec = StreamSpec {
+            experiment: EXP.into(),
+            sampler: SamplerConfig {
+                batch_size: 32,
+                item: ItemSpec::nstep(3, 0.9),
+                seed: 1000 * j + g,
+                ..SamplerConfig::default()
+            },
+            prefetch: 2,
+            priorities: None,
+        };
+        BatchStream::open(&c, spec, Duration::from_secs(60)).map_err(ipc)?
+    };
+    let (mut batches, mut items) = (0u64, 0u64);
+    while !stop.exists() {
+        let got = match stream.next() {
+            Ok(b) => b,
+            Err(IpcError::NoBatch { status, .. }) if status.is_transient() => {
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            Err(e) => return Err(ipc(e)),
+        };
+        let batch = got.batch().map_err(ipc)?;
+        let (ids, _) = batch.array::<i64>("obs/id").map_err(|e| anyhow!("{e}"))?;
+        let (nids, _) = batch.array::<i64>("next_obs/id").map_err(|e| anyhow!("{e}"))?;
+        let (rew, _) = batch.array::<f32>("reward").map_err(|e| anyhow!("{e}"))?;
+        let (used, _) = batch.array::<i32>("steps").map_err(|e| anyhow!("{e}"))?;
+        for i in 0..used.len() {
+            let (ep, t) = (ids[2 * i] as u64, ids[2 * i + 1] as u64);
+            let (r, _, n) = testing::nstep_reference(ep, t, len_of(ep), end_of(ep), 3, 0.9, 1);
+            if used[i] as u64 != n
+                || (rew[i] - r[0]).abs() > 1e-4
+                || (nids[2 * i] as u64, nids[2 * i + 1] as u64) != (ep, t + n)
+            {
+                bail!("batch {batches}, item {i}: episode {ep} step {t} does not match the data the actors wrote");
+            }
+        }
+        items += used.len() as u64;
+        batches += 1;
+        drop(got);
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    println!("{}", json!({ "batches": batches, "items": items, "reconnects": stream.reconnects }));
+    Ok(ExitCode::SUCCESS)
+}
+
+/// A process of the soak and how to start it again.
+struct Proc {
+    kind: &'static str,
+    index: u64,
+    generation: u64,
+    child: Child,
+}
+
+struct Soak {
+    dir: PathBuf,
+    root: PathBuf,
+    exe: PathBuf,
+    stop: PathBuf,
+    daemons: u64,
+}
+
+impl Soak {
+    fn log(&self, name: &str) -> Result<std::fs::File> {
+        Ok(std::fs::File::create(self.dir.join("logs").join(name))?)
+    }
+
+    fn start_daemon(&mut self) -> Result<Proc> {
+        let n = self.daemons;
+        self.daemons += 1;
+        let child = Command::new(&self.exe)
+            .args(["start", "--root"])
+            .arg(&self.root)
+            .stdout(Stdio::null())
+            .stderr(self.log(&format!("daemon-{n}.log"))?)
+            .spawn()?;
+        connect(&self.root)?;
+        Ok(Proc { kind: "daemon", index: 0, generation: n, child })
+    }
+
+    fn start(&self, kind: &'static str, index: u64, generation: u64) -> Result<Proc> {
+        let name = format!("{kind}-{index}-{generation}");
+        let mut cmd = Command::new(&self.exe);
+        cmd.arg("bench-role")
+            .arg(format!("soak-{kind}"))
+            .arg(&self.root)
+            .arg(index.to_string())
+            .arg(generation.to_string());
+        if kind == "actor" {
+            cmd.arg(self.dir.join("acked").join(&name));
+        }
+        let child = cmd
+            .arg(&self.stop)
+            .stdout(self.log(&format!("{name}.out"))?)
+            .stderr(self.log(&format!("{name}.log"))?)
+            .spawn()?;
+        Ok(Proc { kind, index, generation, child })
+    }
+}
+
+/// A sample of the daemon's footprint: seconds into its life, RSS in kB,
+/// open descriptors, mappings.
+type Sample = (f64, u64, usize, usize);
+
+/// The daemon's footprint now: RSS in kB, open descriptors, mappings.
+fn footprint(pid: u32) -> Option<(u64, usize, usize)> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let rss = status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next()?.parse::<u64>().ok())?;
+    let fds = std::fs::read_dir(format!("/proc/{pid}/fd")).ok()?.count();
+    let maps = std::fs::read_to_string(format!("/proc/{pid}/maps")).ok()?.lines().count();
+    Some((rss, fds, maps))
+}
+
+pub fn run(args: &SoakArgs) -> Result<ExitCode> {
+    if args.actors == 0 || args.actors > 32 || args.learners > 16 {
+        bail!("--actors must be in 1..=32 and --learners at most 16");
+    }
+    // (Durations from NaN, negative or huge seconds would panic.)
+    if !(args.minutes.is_finite() && args.minutes > 0.0 && args.minutes <= 7.0 * 24.0 * 60.0) {
+        bail!("--minutes {}: must be a number in (0, 10080]", args.minutes);
+    }
+    if !(args.kill_every_s.is_finite() && args.kill_every_s >= 1.0 && args.kill_every_s <= 86_400.0)
+    {
+        bail!("--kill-every-s {}: must be a number in [1, 86400]", args.kill_every_s);
+    }
+    let dir = args
+        .dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("/var/tmp/raed-soak-{}", std::process::id())));
+    let scratch =
+        ScratchDir::new(dir.clone()).with_context(|| format!("cannot make {}", dir.display()))?;
+    for sub in ["logs", "acked"] {
+        std::fs::create_dir_all(dir.join(sub))?;
+    }
+    let mut soak = Soak {
+        root: dir.join("root"),
+        stop: dir.join("stop"),
+        exe: std::env::current_exe()?,
+        dir: dir.clone(),
+        daemons: 0,
+    };
+    let mut daemon = soak.start_daemon()?;
+    // A prior experiment, replayed by the soak's at 1/2.
+    let c = connect(&soak.root)?;
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .map_err(ipc)?;
+    {
+        let mut w = ActorWriter::connect(&c, "prior").map_err(ipc)?;
+        let schema = w.schema().clone();
+        let mut vals = Vec::new();
+        for e in 0..200 {
+            let ep = ep_id(99, 0, e);
+            for s in 0..len_of(ep) {
+                testing::step_values(&schema, ep, s, &mut vals);
+                let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+                w.append_step(&refs).map_err(ipc)?;
+            }
+            w.end_episode(end_of(ep)).map_err(ipc)?;
+        }
+        w.close().map_err(ipc)?;
+    }
+    c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).map_err(ipc)?;
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            EXP,
+            sel,
+            Schedule::Constant { ratio: Ratio::HALF },
+        )))
+        .map_err(ipc)?;
+    let archive_id = created["archive"].as_str().unwrap_or_default().to_string();
+    drop(c);
+
+    let mut procs: Vec<Proc> = Vec::new();
+    for k in 0..args.actors as u64 {
+        procs.push(soak.start("actor", k, 0)?);
+    }
+    for j in 0..args.learners as u64 {
+        procs.push(soak.start("learner", j, 0)?);
+    }
+    let mut rng = Rng::new(args.seed);
+    let started = Instant::now();
+    let end = started + Duration::from_secs_f64(args.minutes * 60.0);
+    let mut next_kill = started + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
+    let mut kills: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut unexpected: Vec<String> = Vec::new();
+    // Per daemon life: its generation and samples.
+    let mut lives: Vec<(u64, Vec<Sample>)> = vec![(daemon.generation, Vec::new())];
+    let mut life_start = Instant::now();
+    let mut last_sample = Instant::now() - Duration::from_secs(10);
+    eprintln!(
+        "raed soak: {} actors, {} learners, {:.1} min, a kill every ~{} s, in {}",
+        args.actors,
+        args.learners,
+        args.minutes,
+        args.kill_every_s,
+        dir.display()
+    );
+    while Instant::now() < end {
+        std::thread::sleep(Duration::from_millis(100));
+        if last_sample.elapsed() >= Duration::from_secs(5) {
+            last_sample = Instant::now();
+            if let Some((rss, fds, maps)) = footprint(daemon.child.id()) {
+                lives.last_mut().expect("a life").1.push((
+                    life_start.elapsed().as_secs_f64(),
+                    rss,
+                    fds,
+                    maps,
+                ));
+            }
+        }
+        // A process that ended by itself is a failure of the soak: noted,
+        // and started again.
+        for p in procs.iter_mut() {
+            if let Some(st) = p.child.try_wait()? {
+                unexpected.push(format!(
+                    "{}-{}-{} exited {st} (see logs/{}-{}-{}.log)",
+                    p.kind, p.index, p.generation, p.kind, p.index, p.generation
+                ));
+                *p = soak.start(p.kind, p.index, p.generation + 1)?;
+            }
+        }
+        if let Some(st) = daemon.child.try_wait()? {
+            unexpected.push(format!(
+                "daemon {} exited {st} (see logs/daemon-{}.log)",
+                daemon.generation, daemon.generation
+            ));
+            daemon = soak.start_daemon()?;
+            lives.push((daemon.generation, Vec::new()));
+            life_start = Instant::now();
+        }
+        if Instant::now() < next_kill {
+            continue;
+        }
+        next_kill =
+            Instant::now() + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
+        let victim = rng.below(procs.len() as u64 + u64::from(!args.spare_daemon)) as usize;
+        if victim == procs.len() {
+            daemon.child.kill()?;
+            daemon.child.wait()?;
+            *kills.entry("daemon").or_default() += 1;
+            std::thread::sleep(Duration::from_millis(500));
+            daemon = soak.start_daemon()?;
+            lives.push((daemon.generation, Vec::new()));
+            life_start = Instant::now();
+        } else {
+            let p = &mut procs[victim];
+            p.child.kill()?;
+            p.child.wait()?;
+            *kills.entry(p.kind).or_default() += 1;
+            *p = soak.start(p.kind, p.index, p.generation + 1)?;
+        }
+    }
+
+    // The end: actors and learners stop cleanly, the experiment closes.
+    std::fs::write(&soak.stop, b"")?;
+    let mut finals = Vec::new();
+    for mut p in procs {
+        let st = raed_study::child::wait_for(&mut p.child, Duration::from_secs(120));
+        match st {
+            Some(s) if s.success() => finals.push(
+                std::fs::read_to_string(
+                    dir.join("logs").join(format!("{}-{}-{}.out", p.kind, p.index, p.generation)),
+                )
+                .unwrap_or_default(),
+            ),
+            other => {
+                unexpected.push(format!(
+                    "{}-{}-{} did not stop cleanly: {other:?}",
+                    p.kind, p.index, p.generation
+                ));
+                raed_study::child::terminate(&mut p.child, Duration::ZERO);
+            }
+        }
+    }
+    let c = connect(&soak.root)?;
+    let last_status = c.call(&ControlRequest::Status).map_err(ipc)?;
+    let closed = c.call(&ControlRequest::CloseExperiment { name: EXP.into() }).map_err(ipc)?;
+    drop(c);
+    raed_study::child::sigterm(&mut daemon.child);
+    let daemon_exit = raed_study::child::wait_for(&mut daemon.child, Duration::from_secs(60));
+    if closed["archive"].as_str() != Some(archive_id.as_str()) {
+        unexpected.push(format!(
+            "the experiment's archive changed: {} became {}",
+            archive_id, closed["archive"]
+        ));
+    }
+
+    // The check: every acknowledged episode once, every episode's bytes.
+    let a = Archive::open(&archive::archive_dir(&soak.root, &archive_id))?;
+    let schema = small_schema();
+    let ids = a.column_by_name("id").ok_or_else(|| anyhow!("no id column"))?;
+    let (mut seen, mut twice, mut wrong) = (HashSet::new(), 0u64, 0u64);
+    for r in a.records()? {
+        let first = &ids[(r.first_step * 16) as usize..(r.first_step * 16 + 8) as usize];
+        let ep = i64::from_le_bytes(first.try_into()?) as u64;
+        if !seen.insert(ep) {
+            twice += 1;
+        }
+        let want = testing::episode(&schema, ep, r.length, r.end);
+        for (c, f) in schema.columns().iter().enumerate() {
+            let s = f.stride() as u64;
+            if a.column(c)[(r.first_step * s) as usize..((r.first_step + r.length) * s) as usize]
+                != *want.column(c)
+            {
+                wrong += 1;
+                break;
+            }
+        }
+    }
+    let (mut acked, mut missing) = (0u64, Vec::new());
+    for e in std::fs::read_dir(dir.join("acked"))?.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let parts: Vec<u64> = name.split('-').skip(1).filter_map(|x| x.parse().ok()).collect();
+        let [k, g] = parts[..] else { continue };
+        for line in std::fs::read_to_string(e.path())?.lines() {
+            let Ok(ep) = line.trim().parse::<u64>() else { continue };
+            acked += 1;
+            if !seen.contains(&ep_id(k, g, ep)) {
+                missing.push(format!("episode {ep} of actor {k} generation {g}"));
+            }
+        }
+    }
+    // Every file of the root in /dev/shm lives in its runtime directory
+    // (other roots' directories, of other processes, are not the soak's).
+    let key =
+        std::fs::read_to_string(soak.root.join(raed_client::ipc::KEY_FILE)).unwrap_or_default();
+    let runtime = PathBuf::from(format!("/dev/shm/raed-{}", key.trim()));
+    let leaked: Vec<String> = if runtime.exists() {
+        std::fs::read_dir(&runtime)
+            .map(|rd| rd.flatten().map(|e| e.path().display().to_string()).collect())
+            .unwrap_or_default()
+    } else {
+        Vec::new()
+    };
+    let leaked = if runtime.exists() && leaked.is_empty() {
+        vec![runtime.display().to_string()]
+    } else {
+        leaked
+    };
+    let rss: Vec<Value> = lives
+        .iter()
+        .filter(|(_, s)| !s.is_empty())
+        .map(|(g, s)| {
+            let (first, last) = (s[0], s[s.len() - 1]);
+            let peak = s.iter().map(|x| x.1).max().unwrap_or(0);
+            json!({ "daemon": g, "samples": s.len(), "seconds": last.0,
+                    "rss_kb_every_minute": s.iter().step_by(12).map(|x| x.1).collect::<Vec<_>>(),
+                    "rss_kb_first": first.1, "rss_kb_last": last.1, "rss_kb_peak": peak,
+                    "fds_first": first.2, "fds_last": last.2, "maps_first": first.3, "maps_last": last.3 })
+        })
+        .collect();
+    let ok = missing.is_empty()
+        && twice == 0
+        && wrong == 0
+        && leaked.is_empty()
+        && unexpected.is_empty()
+        && daemon_exit.is_some_and(|s| s.success());
+    let report = json!({
+        "ok": ok,
+        "minutes": started.elapsed().as_secs_f64() / 60.0,
+        "actors": args.actors, "learners": args.learners, "kill_every_s": args.kill_every_s, "seed": args.seed, "spare_daemon": args.spare_daemon,
+        "kills": kills, "daemon_starts": soak.daemons,
+        "archive": archive_id, "episodes_archived": seen.len(), "steps_archived": a.steps(),
+        "episodes_acknowledged": acked, "acknowledged_missing": missing.len(), "missing_examples": missing.iter().take(5).collect::<Vec<_>>(),
+        "episodes_twice": twice, "episodes_with_wrong_bytes": wrong,
+        // The last daemon's count (each daemon counts from its start).
+        "duplicates_skipped_by_the_last_daemon": last_status["experiments"].as_array().and_then(|x| x.iter().find(|e| e["name"] == EXP)).map(|e| e["duplicates_skipped"].clone()),
+        "shm_leaked": leaked, "unexpected": unexpected, "daemon_lives": rss,
+        "final_processes": finals.iter().map(|s| s.trim().to_string()).collect::<Vec<_>>(),
+    });
+    let text = serde_json::to_string_pretty(&report)?;
+    println!("{text}");
+    if let Some(out) = &args.out {
+        std::fs::write(out, &text)?;
+    }
+    if args.keep || !ok {
+        eprintln!("raed soak: kept {}", dir.display());
+        std::mem::forget(scratch);
+    }
+    Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })
+}

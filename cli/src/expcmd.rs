@@ -1,0 +1,159 @@
+//! `raed experiment create|close|list`: the control service from the
+//! command line.
+
+use anyhow::{anyhow, bail, Result};
+use raed_client::archive::MAX_ACTION_REPEAT;
+use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits};
+use raed_client::mix::{Ratio, Schedule};
+use raed_client::schema::Schema;
+use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+// Parsed once from the command line.
+#[allow(clippy::large_enum_variant)]
+#[derive(clap::Subcommand, Debug)]
+pub enum ExperimentCommand {
+    /// Create an experiment on the running daemon.
+    Create(CreateArgs),
+    /// Close an experiment: its open episodes end truncated, its archive is sealed.
+    Close { name: String },
+    /// The running experiments (JSON).
+    List,
+}
+
+#[derive(clap::Args, Debug)]
+pub struct CreateArgs {
+    /// Experiment name (1-64 of [A-Za-z0-9_.-]).
+    name: String,
+    /// A JSON or TOML file with the whole experiment spec (other flags are
+    /// then ignored but the name).
+    #[arg(long)]
+    spec: Option<PathBuf>,
+    /// Schema text: `obs:f32[24],camera:u8[64,64,3];action:f32[6]`.
+    #[arg(long)]
+    schema: Option<String>,
+    #[arg(long, default_value = "")]
+    task: String,
+    #[arg(long, default_value = "")]
+    algorithm: String,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Free-form tags (repeatable).
+    #[arg(long)]
+    tag: Vec<String>,
+    /// Steps the online ring holds.
+    #[arg(long, default_value_t = 100_000)]
+    ring_capacity: u64,
+    /// Steps per ingest chunk.
+    #[arg(long, default_value_t = 32)]
+    chunk_steps: u32,
+    /// Edits of the task's model parameters the actors run with
+    /// (`rae-actor --model-set`, e.g. `body_mass:left_foot=+0.5`), recorded
+    /// in the archive's metadata (repeatable; the actors apply them).
+    #[arg(long = "model-set", value_name = "EDIT")]
+    model_set: Vec<String>,
+    /// Control steps the actors hold each action for (`rae-actor
+    /// --action-repeat`), recorded in the archive's metadata.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=i64::from(MAX_ACTION_REPEAT)))]
+    action_repeat: u32,
+    /// Offline data: `all`, `lineage:ID_OR_NAME`, `names:a,b`, `tags:a,b`,
+    /// `ids:a,b` (default: none, online only).
+    #[arg(long)]
+    offline: Option<String>,
+    /// Offline share of each batch (default 1/2 with offline data).
+    #[arg(long)]
+    ratio: Option<Ratio>,
+    /// Steps in the ring before batches with online items are served.
+    #[arg(long, default_value_t = 1)]
+    min_size: u64,
+    /// Items sampled per step inserted (Reverb's samples-per-insert).
+    #[arg(long, value_parser = finite_positive)]
+    samples_per_insert: Option<f64>,
+    /// Lockstep rate limiting (reproducible streams; needs --samples-per-insert).
+    #[arg(long)]
+    lockstep: bool,
+}
+
+/// A finite number above 0 (clap's own f64 parser takes "nan" and "inf").
+fn finite_positive(text: &str) -> Result<f64, String> {
+    match text.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        Ok(v) => Err(format!("{v} is not a finite number above 0")),
+        Err(e) => Err(e.to_string()),
+    }
+}
+
+fn selector(text: &str) -> Result<ArchiveSelector> {
+    let list = |s: &str| s.split(',').map(str::to_string).collect::<Vec<_>>();
+    Ok(match text.split_once(':') {
+        None if text == "all" => ArchiveSelector::All,
+        Some(("lineage", v)) => ArchiveSelector::Lineage(v.to_string()),
+        Some(("names", v)) => ArchiveSelector::Names(list(v)),
+        Some(("tags", v)) => ArchiveSelector::Tags(list(v)),
+        Some(("ids", v)) => ArchiveSelector::Ids(list(v)),
+        _ => bail!("--offline {text}: use all, lineage:X, names:a,b, tags:a,b or ids:a,b"),
+    })
+}
+
+fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
+    if let Some(p) = &a.spec {
+        let text = std::fs::read_to_string(p)?;
+        let mut spec: ExperimentSpec = if p.extension().is_some_and(|e| e == "toml") {
+            toml::from_str(&text)?
+        } else {
+            serde_json::from_str(&text)?
+        };
+        spec.name = a.name.clone();
+        return Ok(spec);
+    }
+    let schema = Schema::parse(
+        a.schema.as_deref().ok_or_else(|| anyhow!("--schema (or --spec) is required"))?,
+    )?;
+    let selection = match &a.offline {
+        Some(t) => Selection {
+            sources: vec![SourceSpec {
+                archives: selector(t)?,
+                episodes: EpisodeFilter::All,
+                weight: None,
+            }],
+        },
+        None => Selection::default(),
+    };
+    let schedule = match (&a.offline, a.ratio) {
+        (None, _) => Schedule::OnlineOnly,
+        (Some(_), r) => Schedule::Constant { ratio: r.unwrap_or(Ratio::HALF) },
+    };
+    Ok(ExperimentSpec {
+        name: a.name.clone(),
+        task: a.task.clone(),
+        algorithm: a.algorithm.clone(),
+        seed: a.seed,
+        tags: a.tag.clone(),
+        schema,
+        ring_capacity: a.ring_capacity,
+        selection,
+        schedule,
+        rate: RateLimits {
+            min_size_to_sample: a.min_size,
+            samples_per_insert: a.samples_per_insert,
+            lockstep: a.lockstep,
+            ..RateLimits::default()
+        },
+        chunk_steps: a.chunk_steps,
+        model_edits: a.model_set.clone(),
+        action_repeat: a.action_repeat,
+    })
+}
+
+pub fn run(root: &Path, cmd: &ExperimentCommand) -> Result<ExitCode> {
+    let c = Control::connect(root).map_err(|e| anyhow!("{e}"))?;
+    let req = match cmd {
+        ExperimentCommand::Create(a) => ControlRequest::CreateExperiment(spec_of(a)?),
+        ExperimentCommand::Close { name } => ControlRequest::CloseExperiment { name: name.clone() },
+        ExperimentCommand::List => ControlRequest::ListExperiments,
+    };
+    let v = c.call(&req).map_err(|e| anyhow!("{e}"))?;
+    println!("{}", serde_json::to_string_pretty(&v)?);
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,118 @@
+//! The daemon's status, as the control service's `Status` request answers
+//! it: one serde type per level, shared by the daemon that fills it, `raed
+//! status` that prints it and the Python package that hands it on. A key
+//! renamed on one side fails to parse on the other, loudly, rather than
+//! reading as a blank.
+
+use raed_core::priority::PriorityStats;
+use raed_core::sampler::SamplerStats;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+
+/// The answer to `ControlRequest::Status`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonStatus {
+    pub daemon: DaemonInfo,
+    pub experiments: Vec<ExperimentStatus>,
+    /// Experiments closed whose archive could not be sealed.
+    pub unsealed: Vec<Unsealed>,
+}
+
+/// The daemon process itself.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DaemonInfo {
+    pub pid: u32,
+    pub root: String,
+    pub uptime_s: f64,
+    pub rss_bytes: u64,
+    /// Shared memory of every experiment's online ring.
+    pub ring_shm_bytes: u64,
+    pub sampler_workers: usize,
+    /// Sealed archives in the catalog (mapped once, shared by streams).
+    pub archives_mapped: usize,
+    /// Bytes of the catalog's archives read into memory rather than mapped.
+    pub archives_resident_bytes: u64,
+    pub mappings: usize,
+    pub max_mappings: usize,
+    pub fds: usize,
+    pub max_fds: usize,
+}
+
+/// One open experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentStatus {
+    pub name: String,
+    /// Its archive's id.
+    pub archive: String,
+    pub age_s: f64,
+    pub steps_ingested: u64,
+    pub chunks: u64,
+    pub episodes: u64,
+    pub episodes_truncated_by_dead_actors: u64,
+    /// Chunks an actor sent again (after a reconnect) that were skipped.
+    pub duplicates_skipped: u64,
+    pub archived_episodes: u64,
+    pub archived_steps: u64,
+    /// Bytes of finished episodes waiting for the archive writer.
+    pub archive_backlog_bytes: u64,
+    /// Why the archive writer is failing now, if it is.
+    pub archive_error: Option<String>,
+    pub archive_lost_episodes: u64,
+    /// Why the last episode was lost, if one was.
+    pub archive_last_loss: Option<String>,
+    pub ring_capacity: u64,
+    /// Committed steps over capacity, at most 1.
+    pub ring_fill: f64,
+    pub batches_served: u64,
+    pub offline_items: u64,
+    pub online_items: u64,
+    /// Offline items over all items served; None before the first batch.
+    pub realised_offline_share: Option<f64>,
+    pub insert_rate_steps_per_s: f64,
+    pub sample_rate_items_per_s: f64,
+    /// Rejected chunks by reason.
+    pub rejected_chunks: BTreeMap<String, u64>,
+    pub connected_actors: usize,
+    pub active_actors: usize,
+    pub open_episodes: usize,
+    /// The last chunk sequence number taken from each actor (by its id).
+    pub last_chunk_by_actor: BTreeMap<String, u64>,
+    pub streams: Vec<StreamStatus>,
+}
+
+/// One open batch stream of an experiment.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StreamStatus {
+    pub id: u64,
+    pub batches: u64,
+    pub errors: u64,
+    /// Learner clients connected to it.
+    pub learners: u64,
+    /// What the stream waits for (the rate limiter, more data), if it does.
+    pub waiting: Option<String>,
+    pub stats: SamplerStats,
+    pub selectors: SelectorNames,
+    pub priorities: PriorityStats,
+}
+
+/// The selectors of a stream's two sides, by name (`uniform`,
+/// `prioritized`, ...).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SelectorNames {
+    pub offline: String,
+    pub online: String,
+}
+
+/// A closed experiment whose archive is not sealed yet.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Unsealed {
+    pub name: String,
+    pub dir: String,
+    pub error: String,
+}

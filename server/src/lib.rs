@@ -1,0 +1,135 @@
+//! The raed server (`raed start`): a daemon that archives every
+//! experiment's steps as they arrive, keeps the current experiment's online
+//! ring in shared memory, and serves learners batches mixed at an exact
+//! ratio from the ring and the memory-mapped archives of earlier
+//! experiments. One thread per role, each in its own module:
+//!
+//! - [`control`]: the control service (experiments, streams, barriers,
+//!   status), on the main thread; it never waits behind data work;
+//! - [`ingest`]: one thread validating actors' chunks ([`validate`], a pure
+//!   function the fuzz target calls too) and copying them into the rings,
+//!   staging episodes;
+//! - [`archiver`]: one thread per experiment appending its finished
+//!   episodes to its archive, off the ingest path;
+//! - [`dispatch`]: one thread taking learners' batch requests, asking the
+//!   [`limiter`], planning each batch (its draw decisions, in a
+//!   deterministic order) and sending it once gathered;
+//! - [`workers`]: the sampler workers that gather every stream's batches in
+//!   parallel;
+//!
+//! with [`settings`] (a plain [`Config`] the CLI or an embedding program
+//! fills, checked into [`settings::Settings`]), [`budget`] (the kernel's
+//! mapping and descriptor limits), [`root`] (the lock, recovery, stale
+//! resources), [`catalog`] (sealed archives mapped once, shared by every
+//! stream), [`experiment`] (what the threads share about an experiment),
+//! [`live`] (the records that let a restarted daemon resume) and
+//! [`status`]. It links neither burn nor MuJoCo, nor any command-line,
+//! plotting or progress-bar crate.
+#![deny(unsafe_op_in_unsafe_fn)]
+
+pub mod archiver;
+pub mod budget;
+pub mod catalog;
+pub mod control;
+pub mod dispatch;
+pub mod experiment;
+pub mod ingest;
+pub mod limiter;
+pub mod live;
+pub mod root;
+pub mod settings;
+pub mod status;
+pub mod validate;
+pub mod workers;
+
+use anyhow::{anyhow, Result};
+pub use settings::Config;
+use settings::Settings;
+use std::path::Path;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+/// `raed start`: runs the daemon of `root` in the foreground until a
+/// shutdown request or SIGINT/SIGTERM; then open episodes end truncated
+/// and every experiment's archive is sealed.
+pub fn start(root: &Path, config: &Config) -> Result<ExitCode> {
+    let mut settings = Settings::from_config(config)?;
+    let _lock = root::lock_root(root)?;
+    let runtime = raed_client::ipc::create_runtime(root)
+        .map_err(|e| anyhow!("cannot set up the root's runtime directory: {e}"))?;
+    if settings.shm_dir.as_os_str().is_empty() {
+        settings.shm_dir = runtime.dir.clone();
+    }
+    // Experiments a crashed daemon left open are resumed (their archives
+    // reopened, not sealed) unless `--no-resume`; every other open archive
+    // is recovered and sealed.
+    let mut resumable = live::open_records(root);
+    if !settings.resume {
+        resumable.iter().for_each(|r| live::remove(root, &r.archive_id));
+        resumable.clear();
+    }
+    let keep: Vec<&str> = resumable.iter().map(|r| r.archive_id.as_str()).collect();
+    root::recover_archives(root, &keep)?;
+    root::remove_dead_rings(&settings.shm_dir);
+    let stop = Arc::new(AtomicBool::new(false));
+    let (ingest, ingest_thread) = ingest::spawn(root, settings.clone(), stop.clone())
+        .map_err(|e| anyhow!("cannot start the ingest thread: {e}"))?;
+    let (dispatch, dispatch_thread) = dispatch::spawn(root, settings.clone(), stop.clone())
+        .map_err(|e| anyhow!("cannot start the streams thread: {e}"))?;
+    let control = control::Control::new(root, settings.clone(), ingest, dispatch);
+    let mut control = match control {
+        Ok(c) => c,
+        Err(e) => {
+            stop.store(true, Ordering::Release);
+            let _ = ingest_thread.join();
+            let _ = dispatch_thread.join();
+            return Err(e);
+        }
+    };
+    for rec in &resumable {
+        if let Err(e) = control.resume(rec) {
+            eprintln!(
+                "raed: cannot resume experiment {} (archive {}): {e:#}; sealing its archive",
+                rec.spec.name, rec.archive_id
+            );
+            root::recover_one(&raed_client::archive::archive_dir(root, &rec.archive_id));
+            live::remove(root, &rec.archive_id);
+        }
+    }
+    eprintln!(
+        "raed: daemon {} on {} (control service {}, {} sampler workers)",
+        std::process::id(),
+        root.display(),
+        raed_client::ipc::names::CONTROL,
+        settings.workers
+    );
+    control.run();
+    stop.store(true, Ordering::Release);
+    let _ = dispatch_thread.join();
+    match ingest_thread.join() {
+        Ok(seals) => {
+            for (name, r) in seals {
+                let id = control
+                    .experiments
+                    .get(&name)
+                    .map(|e| e.shared.archive_id.clone())
+                    .unwrap_or_default();
+                // A clean stop closes: nothing is resumed after it.
+                live::remove(root, &id);
+                match r {
+                    Ok(seal) => eprintln!("raed: {name}: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps),
+                    Err(err) => eprintln!("raed: {name}: archive {id} not sealed: {err} (recovered at the next start)"),
+                }
+            }
+        }
+        Err(_) => eprintln!(
+            "raed: the ingest thread failed; open archives are recovered at the next start"
+        ),
+    }
+    let config = control.node.config().clone();
+    drop(control);
+    root::remove_runtime_if_unused(&runtime, &config);
+    eprintln!("raed: stopped");
+    Ok(ExitCode::SUCCESS)
+}

@@ -1,0 +1,186 @@
+//! The daemon's settings: a plain [`Config`] (what `raed start`'s flags and
+//! TOML file say, every key optional) checked into [`Settings`].
+
+use anyhow::{bail, Result};
+use serde::Deserialize;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// The daemon's configuration, as `raed start`'s flags and its TOML file
+/// (`raed start --config`) give it: every key optional, its default and
+/// range in [`Settings::from_config`]; unknown keys are refused.
+#[derive(Debug, Default, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// Sleep of an idle loop turn, in microseconds (default 100; 1..=100000).
+    pub poll_us: Option<u64>,
+    /// Interval of dead-actor and dead-learner checks, in ms (default 200;
+    /// 10..=60000).
+    pub liveness_ms: Option<u64>,
+    /// Directory of the online rings (default: the root's owner-only
+    /// runtime directory under /dev/shm).
+    pub shm_dir: Option<PathBuf>,
+    /// fdatasync every archive append (default true).
+    pub sync: Option<bool>,
+    /// Most chunks taken from one experiment per ingest turn (default 16).
+    pub ingest_burst: Option<usize>,
+    /// Sampler worker threads that gather batches for every stream
+    /// (default: the cores left after ingest, at least 1).
+    pub sampler_workers: Option<usize>,
+    /// Most MiB of finished episodes waiting for one experiment's archive
+    /// writer before ingest waits for the disk (default 1024).
+    pub archive_backlog_mib: Option<u64>,
+    /// Most memory mappings the daemon holds before it refuses new
+    /// experiments and streams (default: the kernel's vm.max_map_count).
+    pub max_mappings: Option<usize>,
+    /// Most KiB of an archive's smallest files read into memory rather
+    /// than mapped (default 1024; 0 maps every file; at most 1048576).
+    pub archive_resident_kib: Option<u64>,
+    /// Resume the experiments a crashed daemon left open (default true).
+    pub resume: Option<bool>,
+}
+
+impl Config {
+    /// `self` with every key that `over` sets taken from `over`.
+    pub fn overlay(self, over: Config) -> Config {
+        Config {
+            poll_us: over.poll_us.or(self.poll_us),
+            liveness_ms: over.liveness_ms.or(self.liveness_ms),
+            shm_dir: over.shm_dir.or(self.shm_dir),
+            sync: over.sync.or(self.sync),
+            ingest_burst: over.ingest_burst.or(self.ingest_burst),
+            sampler_workers: over.sampler_workers.or(self.sampler_workers),
+            archive_backlog_mib: over.archive_backlog_mib.or(self.archive_backlog_mib),
+            max_mappings: over.max_mappings.or(self.max_mappings),
+            archive_resident_kib: over.archive_resident_kib.or(self.archive_resident_kib),
+            resume: over.resume.or(self.resume),
+        }
+    }
+}
+
+#[derive(Debug, Clone)]
+pub struct Settings {
+    pub poll: Duration,
+    pub liveness: Duration,
+    /// Where the online rings live; empty until `start` resolves the
+    /// default, the root's runtime directory.
+    pub shm_dir: PathBuf,
+    pub sync: bool,
+    pub burst: usize,
+    pub workers: usize,
+    pub archive_backlog: u64,
+    pub budget: crate::budget::Budget,
+    /// Bytes of each archive read into memory rather than mapped.
+    pub archive_resident: u64,
+    /// Resume the experiments a crashed daemon left open (`--no-resume`:
+    /// seal them).
+    pub resume: bool,
+}
+
+/// Most sampler workers (more gain nothing on any machine this runs on).
+pub const MAX_WORKERS: usize = 256;
+
+/// The default worker count: the cores left after the ingest thread.
+pub fn default_workers() -> usize {
+    std::thread::available_parallelism().map_or(1, |n| n.get()).saturating_sub(1).max(1)
+}
+
+impl Settings {
+    /// The settings of `config`, each key checked against its range.
+    pub fn from_config(config: &Config) -> Result<Settings> {
+        let workers = config.sampler_workers.unwrap_or_else(default_workers);
+        if workers == 0 || workers > MAX_WORKERS {
+            bail!("sampler_workers {workers}: must be in 1..={MAX_WORKERS}");
+        }
+        // A poll or liveness interval this long would leave requests or dead
+        // peers unanswered for good: refused, with the range.
+        let poll_us = config.poll_us.unwrap_or(100);
+        if !(1..=100_000).contains(&poll_us) {
+            bail!("poll_us {poll_us}: must be in 1..=100000 (at most 0.1 s)");
+        }
+        let liveness_ms = config.liveness_ms.unwrap_or(200);
+        if !(10..=60_000).contains(&liveness_ms) {
+            bail!("liveness_ms {liveness_ms}: must be in 10..=60000");
+        }
+        let backlog = config.archive_backlog_mib.unwrap_or(1024);
+        if backlog == 0 || backlog > 1 << 20 {
+            bail!("archive_backlog_mib {backlog}: must be in 1..=1048576");
+        }
+        let max_mappings = config.max_mappings;
+        if let Some(m) = max_mappings.filter(|&m| m <= crate::budget::RESERVE_MAPS) {
+            bail!("max_mappings {m}: must be above {}, the reserve kept free for one experiment or stream", crate::budget::RESERVE_MAPS);
+        }
+        let resident_kib = config.archive_resident_kib.unwrap_or(1024);
+        if resident_kib > 1 << 20 {
+            bail!("archive_resident_kib {resident_kib}: must be in 0..=1048576 (1 GiB)");
+        }
+        Ok(Settings {
+            poll: Duration::from_micros(poll_us),
+            liveness: Duration::from_millis(liveness_ms),
+            shm_dir: config.shm_dir.clone().unwrap_or_default(),
+            sync: config.sync.unwrap_or(true),
+            burst: config.ingest_burst.unwrap_or(16).max(1),
+            workers,
+            archive_backlog: backlog << 20,
+            budget: crate::budget::Budget::at_start(max_mappings),
+            archive_resident: resident_kib << 10,
+            resume: config.resume.unwrap_or(true),
+        })
+    }
+}
+
+/// An adaptive idle wait: no pause while there is work, the short poll for
+/// a while after it, then ten times less often (at most 2 ms), so an idle
+/// daemon costs next to no CPU and any work brings the short poll back.
+pub struct Idle {
+    turns: u32,
+    poll: Duration,
+}
+
+impl Idle {
+    pub fn new(poll: Duration) -> Idle {
+        Idle { turns: 0, poll }
+    }
+
+    /// The pause after a turn that did `work` units.
+    pub fn pause(&mut self, work: usize) -> Duration {
+        self.turns = if work == 0 { self.turns.saturating_add(1) } else { 0 };
+        match self.turns {
+            0 => Duration::ZERO,
+            1..=1000 => self.poll,
+            _ => (self.poll * 10).min(Duration::from_millis(2)).max(self.poll),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn settings(c: Config) -> Result<Settings> {
+        Settings::from_config(&c)
+    }
+
+    #[test]
+    fn overlays_win_and_bad_values_are_refused() {
+        let file: Config = toml::from_str("sampler_workers = 3\nsync = false\n").unwrap();
+        let s = settings(file.clone()).unwrap();
+        assert_eq!((s.workers, s.sync), (3, false));
+        let s = settings(file.overlay(Config { sampler_workers: Some(5), ..Config::default() }))
+            .unwrap();
+        assert_eq!((s.workers, s.sync), (5, false));
+        assert!(settings(Config { sampler_workers: Some(0), ..Config::default() }).is_err());
+        // A daemon that would never answer is refused at start.
+        assert!(settings(Config { max_mappings: Some(0), ..Config::default() }).is_err());
+        assert!(
+            settings(Config { archive_resident_kib: Some(1 << 21), ..Config::default() }).is_err()
+        );
+        let s = settings(Config { archive_resident_kib: Some(0), ..Config::default() }).unwrap();
+        assert_eq!(s.archive_resident, 0);
+        let e = settings(Config { poll_us: Some(60_000_000), ..Config::default() }).unwrap_err();
+        assert!(format!("{e}").contains("poll_us"), "{e}");
+        assert!(settings(Config { liveness_ms: Some(0), ..Config::default() }).is_err());
+        let e = toml::from_str::<Config>("workers = 3\n").unwrap_err();
+        assert!(format!("{e}").contains("unknown field"), "{e}");
+    }
+}
