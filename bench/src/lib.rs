@@ -5,7 +5,7 @@
 //! started again, every acknowledged episode checked). Their worker
 //! processes are `raed bench-role ROLE ...`, dispatched by [`role`].
 //!
-//! - [`bench`]: in-process sampling and its command line;
+//! - [`bench`](mod@bench): in-process sampling and its command line;
 //! - [`benchipc`]: through the daemon, with worker processes;
 //! - [`benchpeers`]: the same workloads as the peers' harness;
 //! - [`soak`]: the soak and its checks.

@@ -404,6 +404,10 @@ impl RingWriter {
                 let dst = self.view.layout.column_offsets[c] + slot * s;
                 // SAFETY: dst..dst+s lies inside the column of the mapping
                 // (slot < capacity); `data` holds n*s bytes (checked).
+                // Readers may be copying this slot now: `reserved` was
+                // stored (and fenced) first, so each of them finds its copy
+                // torn and redraws (the race is discussed at the readers'
+                // copy, `sampler::gather`'s `BatchOut::copy`).
                 unsafe {
                     std::ptr::copy_nonoverlapping(data.as_ptr().add(i * s), base.add(dst), s)
                 };

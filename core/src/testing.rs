@@ -1,6 +1,6 @@
 //! Deterministic synthetic episodes for tests and benchmarks. Every value
 //! is a function of (episode, step, column), so a test can check any item
-//! it is handed against the data it came from. Field `id` (i64[2]), where a
+//! it is handed against the data it came from. Field `id` (`i64[2]`), where a
 //! schema has it, holds (episode, step) exactly.
 
 use crate::archive::{Archive, ArchiveWriter, EpisodeEnd, ExperimentInfo, WriterOptions};

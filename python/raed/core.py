@@ -220,8 +220,9 @@ class Client:
         return self.call("list_archives")
 
     def status(self) -> dict:
-        """What the daemon is doing, as ``raed status --json`` prints it."""
-        return self.call("status")
+        """What the daemon is doing, as ``raed status --json`` prints it
+        (parsed by the same typed status the daemon and the CLI share)."""
+        return json.loads(self._c.status())
 
     def shutdown(self) -> Any:
         """Stops the daemon cleanly (as SIGTERM does)."""

@@ -86,10 +86,23 @@ fn err(e: IpcError) -> PyErr {
     }
 }
 
-/// Runs `f` with the GIL released. The client's objects are not `Send`
-/// (iceoryx2's single-threaded ports), but `detach` runs `f` on this very
-/// thread, so handing them in is sound.
-fn without_gil<T, F: FnOnce() -> T>(py: Python<'_>, f: F) -> T {
+/// Runs `f` with the GIL released, on this very thread.
+///
+/// pyo3's `Python::detach` bounds its closure by `Ungil`, because other
+/// Python threads run while it does; this function lifts that bound (the
+/// client's objects are not `Send`: iceoryx2's ports are single-threaded,
+/// and `detach` runs `f` on the calling thread, so capturing them is
+/// sound).
+///
+/// # Safety
+///
+/// The caller promises what the bound would have: `f` touches no Python
+/// object, calls no Python API, and reads or writes no memory that Python
+/// code can reach (numpy buffers, `bytes`, ...), since other Python threads
+/// may write it while `f` runs. Data from Python is copied, with the GIL
+/// held, before a call; `f` may use only Rust-owned data and the client's
+/// own shared memory.
+unsafe fn without_gil<T, F: FnOnce() -> T>(py: Python<'_>, f: F) -> T {
     struct SameThread<F>(F);
     // SAFETY: `Python::detach` calls the closure synchronously on the
     // calling thread; nothing crosses to another thread.
@@ -210,7 +223,8 @@ struct Client {
 impl Client {
     #[new]
     fn new(py: Python<'_>, root: PathBuf) -> PyResult<Client> {
-        let control = without_gil(py, || Control::connect(&root)).map_err(err)?;
+        // SAFETY: the closure uses the Rust-owned path alone.
+        let control = unsafe { without_gil(py, || Control::connect(&root)) }.map_err(err)?;
         Ok(Client { control })
     }
 
@@ -219,8 +233,20 @@ impl Client {
     fn call(&self, py: Python<'_>, request: &str) -> PyResult<String> {
         let req: ControlRequest = serde_json::from_str(request)
             .map_err(|e| PyValueError::new_err(format!("bad request: {e}")))?;
-        let v = without_gil(py, || self.control.call(&req)).map_err(err)?;
+        // SAFETY: the request was parsed from the Python string already.
+        let v = unsafe { without_gil(py, || self.control.call(&req)) }.map_err(err)?;
         Ok(v.to_string())
+    }
+
+    /// The daemon's status, checked against the typed
+    /// `raed_client::status::DaemonStatus` (a key the two sides disagree on
+    /// raises), as JSON.
+    fn status(&self, py: Python<'_>) -> PyResult<String> {
+        // SAFETY: the closure uses the client alone.
+        let s = unsafe { without_gil(py, || self.control.status()) }.map_err(err)?;
+        serde_json::to_value(&s)
+            .map(|v| v.to_string())
+            .map_err(|e| RaedError::new_err(format!("the status does not encode: {e}")))
     }
 
     #[getter]
@@ -259,8 +285,9 @@ impl Writer {
 impl Writer {
     #[new]
     fn new(py: Python<'_>, client: &Client, experiment: &str) -> PyResult<Writer> {
-        let w =
-            without_gil(py, || ActorWriter::connect(&client.control, experiment)).map_err(err)?;
+        // SAFETY: the closure uses the client and a Rust string alone.
+        let w = unsafe { without_gil(py, || ActorWriter::connect(&client.control, experiment)) }
+            .map_err(err)?;
         let s = w.schema();
         let cols = s
             .columns()
@@ -298,7 +325,7 @@ impl Writer {
                 self.cols.iter().map(|c| c.0.as_str()).collect::<Vec<_>>().join(", ")
             )));
         }
-        let mut parts: Vec<&[u8]> = Vec::with_capacity(values.len());
+        let mut parts: Vec<(*const u8, usize)> = Vec::with_capacity(values.len());
         for (v, (name, d, shape, stride)) in values.iter().zip(&self.cols) {
             if !v.dtype().is_equiv_to(&descr(py, *d)) {
                 return Err(PyValueError::new_err(format!(
@@ -320,18 +347,45 @@ impl Writer {
                     "column {name}: the array is not C-contiguous"
                 )));
             }
-            // SAFETY: a C-contiguous array of this dtype and shape holds
-            // exactly `stride` bytes at its data pointer; `values` keeps it
-            // alive for this call.
-            parts.push(unsafe {
-                std::slice::from_raw_parts((*v.as_array_ptr()).fields.data as *const u8, *stride)
-            });
+            // SAFETY: reading the array's data pointer field; `values`
+            // keeps the array alive for this call.
+            parts.push((unsafe { (*v.as_array_ptr()).fields.data } as *const u8, *stride));
         }
-        // A full chunk is sent here, which may wait for the daemon (flow
-        // control, a rate limiter): without the GIL, so that a learner
-        // thread of this process keeps running.
+        // Making room for the step may send a full chunk and wait for the
+        // daemon (flow control, a rate limiter): without the GIL, so that
+        // a learner thread of this process keeps running. The arrays are
+        // copied after, with the GIL held, so that no other Python thread
+        // writes them during the copy.
         let w = self.live()?;
-        without_gil(py, || w.append_step(&parts)).map_err(err)
+        // SAFETY: `next_step` touches the writer's own chunk alone, none of
+        // the arrays.
+        let slots: Vec<(usize, usize)> = unsafe {
+            without_gil(py, || -> Result<Vec<(usize, usize)>, IpcError> {
+                let mut slot = w.next_step()?;
+                Ok((0..slot.len())
+                    .map(|i| {
+                        let c = slot.column(i);
+                        (c.as_mut_ptr() as usize, c.len())
+                    })
+                    .collect())
+            })
+        }
+        .map_err(err)?;
+        for ((src, len), (dst, room)) in parts.into_iter().zip(slots) {
+            if len != room {
+                return Err(RaedError::new_err(format!(
+                    "a column of {len} bytes for a slot of {room}: the schema and the chunk disagree"
+                )));
+            }
+            // SAFETY: `src` holds `len` bytes (a C-contiguous array of the
+            // column's dtype and shape, alive in `values`); `dst` is the
+            // step's column in the chunk the writer holds on loan, `room`
+            // bytes, until its next call. They do not overlap (Python
+            // memory and the loaned chunk), and the GIL is held, so no
+            // Python thread writes `src` meanwhile.
+            unsafe { std::ptr::copy_nonoverlapping(src, dst as *mut u8, len) };
+        }
+        Ok(())
     }
 
     /// Begins the next step and returns writable numpy views of its
@@ -342,10 +396,13 @@ impl Writer {
         let mut me = slf.borrow_mut();
         me.retire_views(py)?;
         let w = me.live()?;
-        let ptrs: Vec<usize> = without_gil(py, || -> Result<Vec<usize>, IpcError> {
-            let mut slot = w.next_step()?;
-            Ok((0..slot.len()).map(|i| slot.column(i).as_mut_ptr() as usize).collect())
-        })
+        // SAFETY: `next_step` touches the writer's own chunk alone.
+        let ptrs: Vec<usize> = unsafe {
+            without_gil(py, || -> Result<Vec<usize>, IpcError> {
+                let mut slot = w.next_step()?;
+                Ok((0..slot.len()).map(|i| slot.column(i).as_mut_ptr() as usize).collect())
+            })
+        }
         .map_err(err)?;
         let cols = me.cols.clone();
         drop(me);
@@ -370,21 +427,25 @@ impl Writer {
         self.retire_views(py)?;
         let end = if terminal { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
         let w = self.live()?;
-        without_gil(py, || w.end_episode(end)).map_err(err)
+        // SAFETY: the writer sends its own chunks; the step views handed
+        // to Python were made read-only above.
+        unsafe { without_gil(py, || w.end_episode(end)) }.map_err(err)
     }
 
     /// Sends the steps gathered so far (the episode stays open).
     fn flush(&mut self, py: Python<'_>) -> PyResult<()> {
         self.retire_views(py)?;
         let w = self.live()?;
-        without_gil(py, || w.flush()).map_err(err)
+        // SAFETY: as in `end_episode`.
+        unsafe { without_gil(py, || w.flush()) }.map_err(err)
     }
 
     /// Waits until the daemon has every chunk sent so far.
     fn sync(&mut self, py: Python<'_>) -> PyResult<()> {
         self.retire_views(py)?;
         let w = self.live()?;
-        without_gil(py, || w.sync()).map_err(err)
+        // SAFETY: as in `end_episode`.
+        unsafe { without_gil(py, || w.sync()) }.map_err(err)
     }
 
     /// Sends what is pending and waits until the daemon has it all; an
@@ -393,7 +454,8 @@ impl Writer {
     fn close(&mut self, py: Python<'_>) -> PyResult<()> {
         self.retire_views(py)?;
         match self.w.take() {
-            Some(w) => without_gil(py, || w.close()).map_err(err),
+            // SAFETY: as in `end_episode`.
+            Some(w) => unsafe { without_gil(py, || w.close()) }.map_err(err),
             None => Ok(()),
         }
     }
@@ -438,9 +500,12 @@ impl Stream {
                 "timeout {timeout}: must be a positive number of seconds"
             )));
         }
-        let s = without_gil(py, || {
-            BatchStream::open(&client.control, spec, Duration::from_secs_f64(timeout))
-        })
+        // SAFETY: the spec was parsed from the Python string already.
+        let s = unsafe {
+            without_gil(py, || {
+                BatchStream::open(&client.control, spec, Duration::from_secs_f64(timeout))
+            })
+        }
         .map_err(err)?;
         let info = serde_json::to_string(s.info()).expect("stream info serialises");
         let l = s.layout();
@@ -460,7 +525,9 @@ impl Stream {
     fn next(&mut self, py: Python<'_>) -> PyResult<Batch> {
         let s =
             self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
-        let got = without_gil(py, || s.next()).map_err(err)?;
+        // SAFETY: the stream receives into its own shared memory; batches
+        // Python holds stay as they are (each keeps its sample).
+        let got = unsafe { without_gil(py, || s.next()) }.map_err(err)?;
         Ok(Batch { got, arrays: self.arrays.clone(), batch_size: self.batch_size })
     }
 

@@ -220,3 +220,38 @@ def test_sequences_and_frame_stacks(daemon):
     assert b["obs/a_u8"].shape == (8, 3, 2, 3, 3) and b["obs/g_f32"].shape == (8, 4)
     for i, k in enumerate(b.key):
         np.testing.assert_array_equal(b["obs/a_u8"][i, 2], value("a_u8", np.uint8, (2, 3, 3), int(k)))
+
+
+def test_append_copies_an_array_another_thread_rewrites_whole(daemon):
+    """A thread rewriting the very array a writer appends never tears an
+    archived step: the writer copies the array with the GIL held (only its
+    wait for room in the chunk runs without it), and numpy's fill of 256
+    elements holds the GIL too, so each step is one fill's values."""
+    c = daemon.client()
+    c.create_experiment("scribbled", {"x": ("f32", (256,)), "action": ("f32", (1,)), "reward": ()}, ring_capacity=50_000)
+    x = np.zeros(256, np.float32)
+    stop = threading.Event()
+
+    def scribble():
+        k = 0
+        while not stop.is_set():
+            x.fill(k)
+            k = (k + 1) % 1000
+
+    t = threading.Thread(target=scribble)
+    t.start()
+    try:
+        with c.writer("scribbled") as w:
+            for _ in range(40):
+                for _ in range(250):
+                    w.append(x=x)
+                w.end_episode(terminal=False)
+    finally:
+        stop.set()
+        t.join()
+    c.close_experiment("scribbled")
+    col = c.archive("scribbled").column("x")
+    assert len(col) == 40 * 250
+    torn = np.flatnonzero(col.min(axis=1) != col.max(axis=1))
+    assert torn.size == 0, f"{torn.size} steps mix two fills, the first at step {torn[:1]}"
+    assert len(np.unique(col[:, 0])) > 1, "the other thread never ran while the writer appended"

@@ -3,7 +3,7 @@
 //! `rae-actor`/`rae-learner` processes through them, the run records, and
 //! the report with its statistics. It links neither burn nor MuJoCo.
 //!
-//! - [`file`]: the study file and its checks;
+//! - [`file`](mod@file): the study file and its checks;
 //! - [`plan`]: every run of a study, in the groups it runs in;
 //! - [`runner`]: `raed run`, with [`daemon`] (the root's daemon, started if
 //!   none runs) and [`spawn`] (the actor and learner processes);

@@ -37,7 +37,7 @@ pub struct Ticket {
     /// Online items drawn by earlier batches.
     pub online_base: u64,
     /// The items of non-uniform sides, and the IS weights (see
-    /// [`crate::sampler::picks`]); None when both sides are uniform.
+    /// [`Picks`]); None when both sides are uniform.
     pub picks: Option<Arc<Picks>>,
 }
 
@@ -93,9 +93,25 @@ impl<'a> BatchOut<'a> {
             dst.checked_add(n).is_some_and(|end| end <= self.len),
             "write past the batch buffer"
         );
-        // SAFETY: in bounds (checked); `src` points at `n` readable bytes of
-        // a mapped column (Columns::ptr) or of a local; the fill contract
-        // keeps other writers off these bytes.
+        // SAFETY: bounds: `dst..dst + n` is inside the batch buffer
+        // (checked), and the fill contract keeps other writers off those
+        // bytes; `src` points at `n` readable bytes of a mapped column
+        // (`Columns::ptr`) or of a local, never overlapping the buffer.
+        //
+        // The race: for an online item `src` lies in the ring, whose
+        // writer (the ingest thread) may overwrite those very bytes while
+        // they are copied (the seqlock pattern). A torn copy is caught
+        // after the fact (`RingReader::intact_from`, behind an acquire
+        // fence, and each slot's atomic step stamp, `RingReader::holds`)
+        // and the item redrawn, so a torn item is never served, and the
+        // bytes are copied through raw pointers into the caller's buffer,
+        // never read as a typed value or a reference before that check.
+        // Rust's memory model (C++20's) still calls a racing non-atomic
+        // read a data race, undefined even when its value is discarded:
+        // the remedy it offers is relaxed atomic copies on both sides
+        // (C++'s proposed `atomic_load_per_byte_memcpy`), which the ring's
+        // writer and readers do not use yet; this plain copy is what the
+        // seqlocks of crossbeam and of the Linux kernel rely on.
         unsafe { std::ptr::copy_nonoverlapping(src, self.ptr.add(dst), n) };
     }
 
@@ -149,7 +165,9 @@ impl Columns {
 
     #[inline]
     fn f32_at(&self, col: usize, step: u64, k: usize) -> f32 {
-        // SAFETY: as for `ptr`; element k < the field's element count.
+        // SAFETY: as for `ptr`; element k < the field's element count. On
+        // the ring the writer may be overwriting it: the value is used only
+        // once the item is validated (see `BatchOut::copy` on the race).
         unsafe { std::ptr::read_unaligned((self.ptr(col, step) as *const f32).add(k)) }
     }
 }

@@ -198,7 +198,7 @@ impl Sampler {
 
     /// Restores a priority state [`Sampler::save_priorities`] wrote, for
     /// the same offline selection; a damaged, foreign or missing file is a
-    /// clear error and changes nothing (see [`Picker::restore`] for the
+    /// clear error and changes nothing (see `Picker::restore` for the
     /// ring side).
     pub fn restore_priorities(
         &mut self,
