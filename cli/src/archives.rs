@@ -3,6 +3,7 @@
 
 use anyhow::{bail, Context, Result};
 use raed_client::archive::{self, verify as verify_dir, Archive, ArchiveError};
+use serde::Serialize;
 use serde_json::json;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -52,52 +53,89 @@ fn state(a: &Archive) -> &'static str {
     }
 }
 
-fn summary_json(a: &Archive) -> Result<serde_json::Value> {
-    let r = a.return_stats()?;
-    let e = &a.meta().experiment;
-    Ok(json!({
-        "id": a.id(),
-        "name": e.name,
-        "task": e.task,
-        "algorithm": e.algorithm,
-        "seed": e.seed,
-        "tags": e.tags,
-        "model_edits": e.model_edits,
-        "action_repeat": e.action_repeat,
-        "source": a.meta().source,
-        "steps": a.steps(),
-        "episodes": a.episodes(),
-        "return_mean": r.mean,
-        "return_min": r.min,
-        "return_max": r.max,
-        "state": state(a),
-        "sources": e.sources.iter().map(|s| s.archive_id.clone()).collect::<Vec<_>>(),
-    }))
+/// One archive of `raed archives list` (and `inspect`'s `summary`).
+#[derive(Serialize)]
+struct Summary<'a> {
+    id: &'a str,
+    name: &'a str,
+    task: &'a str,
+    algorithm: &'a str,
+    seed: u64,
+    tags: &'a [String],
+    model_edits: &'a [String],
+    action_repeat: u32,
+    source: &'a Option<archive::DataSource>,
+    steps: u64,
+    episodes: u64,
+    return_mean: f64,
+    return_min: f64,
+    return_max: f64,
+    state: &'static str,
+    sources: Vec<&'a str>,
 }
 
-fn error_json(dir: &Path, e: &ArchiveError) -> serde_json::Value {
+fn summary(a: &Archive) -> Result<Summary<'_>> {
+    let r = a.return_stats()?;
+    let e = &a.meta().experiment;
+    Ok(Summary {
+        id: a.id(),
+        name: &e.name,
+        task: &e.task,
+        algorithm: &e.algorithm,
+        seed: e.seed,
+        tags: &e.tags,
+        model_edits: &e.model_edits,
+        action_repeat: e.action_repeat,
+        source: &a.meta().source,
+        steps: a.steps(),
+        episodes: a.episodes(),
+        return_mean: r.mean,
+        return_min: r.min,
+        return_max: r.max,
+        state: state(a),
+        sources: e.sources.iter().map(|s| s.archive_id.as_str()).collect(),
+    })
+}
+
+/// An archive the listing could not open.
+#[derive(Serialize)]
+struct Unopened {
+    dir: String,
+    /// `damaged` or `unreadable`.
+    state: &'static str,
+    error: String,
+}
+
+fn unopened(dir: &Path, e: &ArchiveError) -> Unopened {
     let state = if e.is_permission_denied() { "unreadable" } else { "damaged" };
-    json!({ "dir": dir.display().to_string(), "state": state, "error": e.to_string() })
+    Unopened { dir: dir.display().to_string(), state, error: e.to_string() }
 }
 
 pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
     let dirs = archive::list_archive_dirs(root)
         .with_context(|| format!("cannot list archives under {}", root.display()))?;
-    let mut rows = Vec::new();
-    let mut damaged = false;
-    for d in &dirs {
-        match Archive::open(d).and_then(|a| {
-            summary_json(&a).map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })
-        }) {
-            Ok(v) => rows.push(v),
-            Err(e) => {
-                damaged = true;
-                rows.push(error_json(d, &e));
-            }
-        }
-    }
+    // Opened first, all of them: the rows borrow from the archives.
+    let opened: Vec<(&PathBuf, Result<Archive, ArchiveError>)> =
+        dirs.iter().map(|d| (d, Archive::open(d))).collect();
+    let rows: Vec<Result<Summary<'_>, Unopened>> = opened
+        .iter()
+        .map(|(d, a)| match a {
+            Ok(a) => summary(a)
+                .map_err(|e| unopened(d, &ArchiveError::InvalidEpisode { what: e.to_string() })),
+            Err(e) => Err(unopened(d, e)),
+        })
+        .collect();
+    let damaged = rows.iter().any(|r| r.is_err());
     if as_json {
-        println!("{}", serde_json::to_string_pretty(&rows)?);
+        // Through JSON values, whose maps keep their keys sorted.
+        let values = rows
+            .iter()
+            .map(|r| match r {
+                Ok(s) => serde_json::to_value(s),
+                Err(u) => serde_json::to_value(u),
+            })
+            .collect::<Result<Vec<_>, _>>()?;
+        println!("{}", serde_json::to_string_pretty(&values)?);
     } else if rows.is_empty() {
         println!("no archives under {}", root.display());
     } else {
@@ -106,28 +144,19 @@ pub fn list(root: &Path, as_json: bool) -> Result<ExitCode> {
             "ID", "EXPERIMENT", "STEPS", "EPISODES", "RETURN", "STATE"
         );
         for r in &rows {
-            if r["state"] == "damaged" || r["state"] == "unreadable" {
-                let why = if r["state"] == "damaged" {
-                    "damaged"
-                } else {
-                    "unreadable (permission denied)"
-                };
-                println!(
-                    "{:<44} {why}: {}",
-                    r["dir"].as_str().unwrap_or(""),
-                    r["error"].as_str().unwrap_or("")
-                );
-                continue;
+            match r {
+                Err(u) => {
+                    let why = match u.state {
+                        "damaged" => "damaged",
+                        _ => "unreadable (permission denied)",
+                    };
+                    println!("{:<44} {why}: {}", u.dir, u.error);
+                }
+                Ok(s) => println!(
+                    "{:<44} {:<16} {:>10} {:>8} {:>10.2} {:<9}",
+                    s.id, s.name, s.steps, s.episodes, s.return_mean, s.state
+                ),
             }
-            println!(
-                "{:<44} {:<16} {:>10} {:>8} {:>10.2} {:<9}",
-                r["id"].as_str().unwrap_or(""),
-                r["name"].as_str().unwrap_or(""),
-                r["steps"].as_u64().unwrap_or(0),
-                r["episodes"].as_u64().unwrap_or(0),
-                r["return_mean"].as_f64().unwrap_or(f64::NAN),
-                r["state"].as_str().unwrap_or("")
-            );
         }
     }
     Ok(if damaged { ExitCode::from(1) } else { ExitCode::SUCCESS })
@@ -138,7 +167,7 @@ pub fn inspect(root: &Path, id: &str, as_json: bool) -> Result<ExitCode> {
     let a =
         Archive::open(&dir).with_context(|| format!("cannot open archive {}", dir.display()))?;
     let records = a.records()?;
-    let summary = summary_json(&a)?;
+    let summary = summary(&a)?;
     if as_json {
         let v = json!({
             "summary": summary,

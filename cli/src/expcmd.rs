@@ -3,10 +3,13 @@
 
 use anyhow::{anyhow, bail, Result};
 use raed_client::archive::MAX_ACTION_REPEAT;
-use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits};
+use raed_client::ipc::control::{
+    Closed, Control, ControlRequest, Created, ExperimentSpec, RateLimits,
+};
 use raed_client::mix::{Ratio, Schedule};
 use raed_client::schema::Schema;
 use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
+use raed_client::status::ExperimentStatus;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -148,12 +151,21 @@ fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
 
 pub fn run(root: &Path, cmd: &ExperimentCommand) -> Result<ExitCode> {
     let c = Control::connect(root).map_err(|e| anyhow!("{e}"))?;
-    let req = match cmd {
-        ExperimentCommand::Create(a) => ControlRequest::CreateExperiment(spec_of(a)?),
-        ExperimentCommand::Close { name } => ControlRequest::CloseExperiment { name: name.clone() },
-        ExperimentCommand::List => ControlRequest::ListExperiments,
+    // Each answer parsed as its type (a key the daemon and the CLI disagree
+    // on is an error), then printed through a JSON value (keys sorted).
+    let e = |e: raed_client::ipc::IpcError| anyhow!("{e}");
+    let v = match cmd {
+        ExperimentCommand::Create(a) => serde_json::to_value(
+            c.call_as::<Created>(&ControlRequest::CreateExperiment(spec_of(a)?)).map_err(e)?,
+        )?,
+        ExperimentCommand::Close { name } => serde_json::to_value(
+            c.call_as::<Closed>(&ControlRequest::CloseExperiment { name: name.clone() })
+                .map_err(e)?,
+        )?,
+        ExperimentCommand::List => serde_json::to_value(
+            c.call_as::<Vec<ExperimentStatus>>(&ControlRequest::ListExperiments).map_err(e)?,
+        )?,
     };
-    let v = c.call(&req).map_err(|e| anyhow!("{e}"))?;
     println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(ExitCode::SUCCESS)
 }

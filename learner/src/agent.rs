@@ -42,7 +42,6 @@ pub(crate) fn values(t: Tensor<1>) -> Vec<f32> {
 /// resets by rebuilding from the same config (the count continues). Each
 /// agent has `config`, `features`, `device` and `updates` fields and a
 /// `new(config, features, &device)`.
-#[macro_export]
 macro_rules! agent_common {
     ($ty:ident) => {
         fn update(&mut self, batch: &$crate::data::TrainBatch) -> serde_json::Value {
@@ -66,11 +65,11 @@ macro_rules! agent_common {
         }
     };
 }
+pub(crate) use agent_common;
 
 /// `save` and `load` of an actor-critic agent with target networks: its
 /// `policy`, `critic`, their targets and their two optimisers, under the
 /// checkpoint kind `$kind`.
-#[macro_export]
 macro_rules! actor_critic_checkpoint {
     ($kind:literal) => {
         fn save(&self, dir: &Path) -> Result<(), CheckpointError> {
@@ -97,3 +96,4 @@ macro_rules! actor_critic_checkpoint {
         }
     };
 }
+pub(crate) use actor_critic_checkpoint;

@@ -140,7 +140,7 @@ impl Bc {
 }
 
 impl crate::agent::Agent for Bc {
-    crate::agent_common!(Bc);
+    crate::agent::agent_common!(Bc);
 
     fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
         self.act(self.torso.forward(state, pixels))

@@ -337,11 +337,11 @@ impl Crr {
 }
 
 impl crate::agent::Agent for Crr {
-    crate::agent_common!(Crr);
+    crate::agent::agent_common!(Crr);
 
     fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
         self.act(self.critic.torso.forward(state, pixels))
     }
 
-    crate::actor_critic_checkpoint!("crr");
+    crate::agent::actor_critic_checkpoint!("crr");
 }

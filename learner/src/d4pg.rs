@@ -272,7 +272,7 @@ impl D4pg {
 }
 
 impl crate::agent::Agent for D4pg {
-    crate::agent_common!(D4pg);
+    crate::agent::agent_common!(D4pg);
 
     fn take_priorities(&mut self) -> Option<Vec<f32>> {
         self.last_priorities.take()
@@ -282,5 +282,5 @@ impl crate::agent::Agent for D4pg {
         self.act(self.critic.torso.forward(state, pixels))
     }
 
-    crate::actor_critic_checkpoint!("d4pg");
+    crate::agent::actor_critic_checkpoint!("d4pg");
 }

@@ -519,7 +519,7 @@ impl Dmpo {
 }
 
 impl crate::agent::Agent for Dmpo {
-    crate::agent_common!(Dmpo);
+    crate::agent::agent_common!(Dmpo);
 
     fn deterministic_action(&self, state: Tensor<2>, pixels: Option<Tensor<4>>) -> Tensor<2> {
         self.distribution(self.critic.torso.forward(state, pixels)).0

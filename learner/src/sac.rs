@@ -275,7 +275,7 @@ impl Sac {
 }
 
 impl crate::agent::Agent for Sac {
-    crate::agent_common!(Sac);
+    crate::agent::agent_common!(Sac);
 
     fn take_priorities(&mut self) -> Option<Vec<f32>> {
         self.last_priorities.take()

@@ -9,49 +9,49 @@ use crate::schema::{DType, Field, MAX_RANK};
 /// Version of the archive format this code writes and reads.
 pub const FORMAT_VERSION: u32 = 1;
 /// Name of the format, as stored in `meta.json`.
-pub const FORMAT_NAME: &str = "raed-archive";
+pub(crate) const FORMAT_NAME: &str = "raed-archive";
 
 /// Length of every file header; column data starts here, 64-byte aligned.
 pub const HEADER_LEN: usize = 64;
 /// Length of one index record.
 pub const RECORD_LEN: usize = 64;
 
-pub const COLUMN_MAGIC: [u8; 8] = *b"RAEDCOL\0";
-pub const INDEX_MAGIC: [u8; 8] = *b"RAEDIDX\0";
-pub const SUMS_MAGIC: [u8; 8] = *b"RAEDSUM\0";
+pub(crate) const COLUMN_MAGIC: [u8; 8] = *b"RAEDCOL\0";
+pub(crate) const INDEX_MAGIC: [u8; 8] = *b"RAEDIDX\0";
+pub(crate) const SUMS_MAGIC: [u8; 8] = *b"RAEDSUM\0";
 
 // Column header.
-pub const COL_MAGIC: usize = 0;
-pub const COL_VERSION: usize = COL_MAGIC + 8;
-pub const COL_DTYPE: usize = COL_VERSION + 4;
-pub const COL_STRIDE: usize = COL_DTYPE + 4;
-pub const COL_RANK: usize = COL_STRIDE + 8;
-pub const COL_SHAPE: usize = COL_RANK + 4;
-pub const COL_TAG: usize = COL_SHAPE + 4 * MAX_RANK;
-pub const COL_CRC: usize = COL_TAG + 8;
+pub(crate) const COL_MAGIC: usize = 0;
+pub(crate) const COL_VERSION: usize = COL_MAGIC + 8;
+pub(crate) const COL_DTYPE: usize = COL_VERSION + 4;
+pub(crate) const COL_STRIDE: usize = COL_DTYPE + 4;
+pub(crate) const COL_RANK: usize = COL_STRIDE + 8;
+pub(crate) const COL_SHAPE: usize = COL_RANK + 4;
+pub(crate) const COL_TAG: usize = COL_SHAPE + 4 * MAX_RANK;
+pub(crate) const COL_CRC: usize = COL_TAG + 8;
 const _: () = assert!(COL_CRC + 4 == HEADER_LEN);
 
 // Index header; the checksum file (`sums.bin`) has the same header with
 // its own magic and record length (4 bytes per column).
-pub const IDX_MAGIC: usize = 0;
-pub const IDX_VERSION: usize = IDX_MAGIC + 8;
-pub const IDX_RECORD_LEN: usize = IDX_VERSION + 4;
-pub const IDX_TAG: usize = IDX_RECORD_LEN + 4;
-pub const IDX_RESERVED: usize = IDX_TAG + 8;
-pub const IDX_CRC: usize = HEADER_LEN - 4;
+pub(crate) const IDX_MAGIC: usize = 0;
+pub(crate) const IDX_VERSION: usize = IDX_MAGIC + 8;
+pub(crate) const IDX_RECORD_LEN: usize = IDX_VERSION + 4;
+pub(crate) const IDX_TAG: usize = IDX_RECORD_LEN + 4;
+pub(crate) const IDX_RESERVED: usize = IDX_TAG + 8;
+pub(crate) const IDX_CRC: usize = HEADER_LEN - 4;
 const _: () = assert!(IDX_RESERVED <= IDX_CRC);
 
 // Index record.
-pub const REC_FIRST_STEP: usize = 0;
-pub const REC_LENGTH: usize = REC_FIRST_STEP + 8;
-pub const REC_POSITION: usize = REC_LENGTH + 8;
-pub const REC_RETURN: usize = REC_POSITION + 8;
-pub const REC_COMMIT_US: usize = REC_RETURN + 8;
-pub const REC_ACTOR: usize = REC_COMMIT_US + 8;
-pub const REC_END: usize = REC_ACTOR + 4;
-pub const REC_DATA_CRC: usize = REC_END + 4;
-pub const REC_ORIGIN: usize = REC_DATA_CRC + 4;
-pub const REC_CRC: usize = RECORD_LEN - 4;
+pub(crate) const REC_FIRST_STEP: usize = 0;
+pub(crate) const REC_LENGTH: usize = REC_FIRST_STEP + 8;
+pub(crate) const REC_POSITION: usize = REC_LENGTH + 8;
+pub(crate) const REC_RETURN: usize = REC_POSITION + 8;
+pub(crate) const REC_COMMIT_US: usize = REC_RETURN + 8;
+pub(crate) const REC_ACTOR: usize = REC_COMMIT_US + 8;
+pub(crate) const REC_END: usize = REC_ACTOR + 4;
+pub(crate) const REC_DATA_CRC: usize = REC_END + 4;
+pub(crate) const REC_ORIGIN: usize = REC_DATA_CRC + 4;
+pub(crate) const REC_CRC: usize = RECORD_LEN - 4;
 const _: () = assert!(REC_ORIGIN + 8 <= REC_CRC);
 
 /// How an episode ended, as stored in a record's `end` word.
@@ -82,13 +82,13 @@ impl EpisodeEnd {
 }
 
 /// Checksum of a header or record: CRC-32C of every byte before its last four.
-pub fn block_crc(block: &[u8]) -> u32 {
+pub(crate) fn block_crc(block: &[u8]) -> u32 {
     crc32c::crc32c(&block[..block.len() - 4])
 }
 
 /// Decoded column header.
 #[derive(Clone, Debug, PartialEq, Eq)]
-pub struct ColumnHeader {
+pub(crate) struct ColumnHeader {
     pub version: u32,
     pub dtype: DType,
     pub stride: u64,
@@ -173,7 +173,7 @@ impl ColumnHeader {
 
 /// Encodes the header of the index (`INDEX_MAGIC`, `RECORD_LEN`) or of the
 /// checksum file (`SUMS_MAGIC`, 4 bytes per column).
-pub fn encode_table_header(magic: [u8; 8], record_len: u32, tag: u64) -> [u8; HEADER_LEN] {
+pub(crate) fn encode_table_header(magic: [u8; 8], record_len: u32, tag: u64) -> [u8; HEADER_LEN] {
     let mut b = [0u8; HEADER_LEN];
     b[IDX_MAGIC..IDX_MAGIC + 8].copy_from_slice(&magic);
     put_u32(&mut b, IDX_VERSION, FORMAT_VERSION);
@@ -185,7 +185,7 @@ pub fn encode_table_header(magic: [u8; 8], record_len: u32, tag: u64) -> [u8; HE
 }
 
 /// Decodes an index or checksum-file header, returning the archive tag.
-pub fn decode_table_header(
+pub(crate) fn decode_table_header(
     b: &[u8],
     magic: [u8; 8],
     record_len: u32,
