@@ -21,7 +21,7 @@ use iceoryx2::response::Response;
 use std::collections::VecDeque;
 use std::time::{Duration, Instant};
 
-pub use crate::wire::{
+use crate::wire::{
     BatchStatus, PriorityUpdates, ResponseHeader, MAX_REQUEST_UPDATES, RESPONSE_HEADER_LEN,
 };
 
