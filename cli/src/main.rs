@@ -30,6 +30,11 @@ struct Cli {
     /// $XDG_DATA_HOME/raed, else $HOME/.local/share/raed, else ./raed-data.
     #[arg(long, global = true, env = "RAED_ROOT")]
     root: Option<PathBuf>,
+    /// Talk to the daemon at this Zenoh endpoint (tcp/HOST:PORT, a daemon
+    /// started with `--listen`) instead of the local daemon of the root:
+    /// for `status`, `experiment` and the processes of `run`.
+    #[arg(long, global = true, env = "RAED_CONNECT", value_name = "tcp/HOST:PORT")]
+    connect: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -160,6 +165,15 @@ enum ArchivesCommand {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Some(at) = cli.connect.as_deref().filter(|s| !s.trim().is_empty()) {
+        if let Err(e) = raed_client::remote::Locator::parse(at.trim()) {
+            eprintln!("raed: --connect: {e}");
+            return ExitCode::from(2);
+        }
+        // Every client of this process, and every process it starts
+        // (`raed run`'s actors and learners), reads it from there.
+        std::env::set_var(raed_client::remote::CONNECT_ENV, at.trim());
+    }
     let root_given = cli.root.is_some();
     let root = cli.root.unwrap_or_else(raed_client::default_root);
     let result = match cli.command {

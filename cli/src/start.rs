@@ -50,6 +50,14 @@ pub struct StartArgs {
     /// resumes them, so their actors and learners reconnect).
     #[arg(long)]
     pub no_resume: bool,
+    /// Open the daemon to clients on other hosts at this Zenoh endpoint
+    /// (tcp/HOST:PORT; repeatable). Without it nothing listens on the
+    /// network. Clients reach it with RAED_CONNECT=tcp/HOST:PORT.
+    #[arg(long, value_name = "tcp/HOST:PORT")]
+    pub listen: Vec<String>,
+    /// Serve remote clients without TLS: allowed on loopback only.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 impl StartArgs {
@@ -75,6 +83,8 @@ impl StartArgs {
             max_mappings: self.max_mappings,
             archive_resident_kib: self.archive_resident_kib,
             resume: self.no_resume.then_some(false),
+            listen: (!self.listen.is_empty()).then(|| self.listen.clone()),
+            insecure: self.insecure.then_some(true),
         }))
     }
 }

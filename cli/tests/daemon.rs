@@ -307,7 +307,7 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted, "reconnects": stream.reconnects, "batches": k })
+    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted, "reconnects": stream.reconnects, "batches": k, "remote_copies": stream.remote_copies })
 }
 
 fn unix_ms() -> u64 {
@@ -2045,4 +2045,149 @@ fn a_daemon_starts_after_a_kill_while_old_clients_live() {
             .unwrap();
         assert!(!dir.exists(), "round {round}: {} outlived the daemon", dir.display());
     }
+}
+
+/// A free TCP port on loopback (bound and let go: nobody else takes it in
+/// the instant before the daemon does, on a test machine).
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port()
+}
+
+/// The daemon's remote side: actors and learners in other processes that
+/// reach it only through `RAED_CONNECT` (Zenoh over TCP, a real session),
+/// next to local ones. Every episode is archived once with its values;
+/// remote batches mix at the ratio and are checked item by item; a remote
+/// writer killed mid-episode has that episode end truncated; requests not
+/// served remotely are refused and counted; garbage on the port changes
+/// nothing.
+#[test]
+fn remote_actors_and_learners_through_the_gateway() {
+    let root = Root::new();
+    let at = format!("tcp/127.0.0.1:{}", free_port());
+    let d = Daemon::start_with(root.path(), &["--listen", &at, "--insecure"]);
+    let remote = [("RAED_CONNECT", at.as_str())];
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let actors: Vec<Child> = (100..102u64)
+        .map(|k| {
+            child_with_env(
+                "actor",
+                root.path(),
+                &["prior".into(), k.to_string(), "8".into()],
+                &remote,
+            )
+        })
+        .collect();
+    for a in actors {
+        assert!(result_of(a)["steps"].as_u64().unwrap() > 0);
+    }
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    let prior_id = closed["archive"].as_str().unwrap().to_string();
+    assert_eq!(check_archive(root.path(), &prior_id, &[(100, 8), (101, 8)]), 16);
+    // 50/50 replay of it; two remote actors and a local one, a remote and
+    // a local learner.
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Lineage("prior".into()),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "main",
+            sel,
+            Schedule::Constant { ratio: Ratio::HALF },
+        )))
+        .unwrap();
+    let main_id = created["archive"].as_str().unwrap().to_string();
+    let mut actors: Vec<Child> = (0..2u64)
+        .map(|k| {
+            child_with_env(
+                "actor",
+                root.path(),
+                &["main".into(), k.to_string(), "10".into()],
+                &remote,
+            )
+        })
+        .collect();
+    actors.push(child("actor", root.path(), &["main".into(), "2".into(), "10".into()]));
+    let learner_args: Vec<String> =
+        ["main", "30", "64", "5", "32", "per"].map(String::from).to_vec();
+    let far = child_with_env("learner", root.path(), &learner_args, &remote);
+    let near = child("learner", root.path(), &learner_args);
+    for a in actors {
+        assert!(result_of(a)["steps"].as_u64().unwrap() > 0);
+    }
+    for l in [far, near] {
+        let v = result_of(l);
+        eprintln!("learner: {v}");
+        assert_eq!(
+            (v["offline"].as_u64(), v["online"].as_u64()),
+            (Some(30 * 32), Some(30 * 32)),
+            "{v}"
+        );
+        assert!(v["updates_accounted"].as_u64() >= v["updates_sent"].as_u64(), "{v}");
+    }
+    // A remote writer killed with an episode open: the gateway sees its
+    // token go and ends the episode, truncated.
+    let mut stalled = child_with_env(
+        "actor",
+        root.path(),
+        &["main".into(), "7".into(), "2".into(), "stall".into()],
+        &remote,
+    );
+    let mut out = BufReader::new(stalled.stdout.take().unwrap());
+    let mut line = String::new();
+    while !line.contains("RESULT") {
+        line.clear();
+        assert!(out.read_line(&mut line).unwrap() > 0, "the stalling actor ended early");
+    }
+    stalled.kill().unwrap();
+    stalled.wait().unwrap();
+    // Garbage on the listening port: Zenoh drops the connection.
+    {
+        use std::io::Write;
+        let mut tcp = std::net::TcpStream::connect(at.trim_start_matches("tcp/")).unwrap();
+        let _ = tcp.write_all(&[0xff; 4096]);
+        let _ = tcp.write_all(b"GET / HTTP/1.1\r\n\r\n");
+    }
+    // A remote control client: the daemon's status, with the gateway's
+    // counters; what only local clients may ask is refused.
+    let rc = Control::connect_to(&raed_client::remote::Endpoint::Remote(
+        raed_client::remote::Locator::parse(&at).unwrap(),
+    ))
+    .unwrap();
+    let refused = rc.call(&ControlRequest::Shutdown).unwrap_err().to_string();
+    assert!(refused.contains("local clients only"), "{refused}");
+    let until = Instant::now() + WATCHDOG;
+    let st = loop {
+        let st = rc.status().unwrap();
+        let e = st.experiments.iter().find(|e| e.name == "main").unwrap();
+        if e.open_episodes == 0 && st.remote.as_ref().is_some_and(|r| r.writers_gone >= 5) {
+            break st;
+        }
+        assert!(Instant::now() < until, "the killed remote writer was not noticed: {st:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let r = st.remote.unwrap();
+    eprintln!("gateway: {r:?}");
+    assert_eq!(r.listen, vec![at.clone()]);
+    assert!(r.chunks > 0 && r.batches >= 30 && r.streams_opened >= 1, "{r:?}");
+    assert!(r.refused >= 1, "{r:?}");
+    assert_eq!((r.chunks_duplicate, r.chunks_after_gap), (0, 0), "{r:?}");
+    let e = st.experiments.iter().find(|e| e.name == "main").unwrap();
+    assert!(e.rejected_chunks.is_empty(), "{:?}", e.rejected_chunks);
+    drop(rc);
+    c.call(&ControlRequest::CloseExperiment { name: "main".into() }).unwrap();
+    // Every actor's episodes once, and the killed one's two (its second
+    // ended truncated at the cut).
+    assert_eq!(check_archive(root.path(), &main_id, &[(0, 10), (1, 10), (2, 10), (7, 2)]), 32);
+    let log = d.stop();
+    assert!(log.contains("remote clients on"), "{log}");
 }

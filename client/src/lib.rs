@@ -7,6 +7,7 @@
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod ipc;
+pub mod remote;
 pub mod status;
 pub mod wire;
 

@@ -17,6 +17,34 @@ pub struct DaemonStatus {
     pub experiments: Vec<ExperimentStatus>,
     /// Experiments closed whose archive could not be sealed.
     pub unsealed: Vec<Unsealed>,
+    /// The gateway to remote clients, when the daemon listens (`--listen`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub remote: Option<RemoteStatus>,
+}
+
+/// What the gateway to remote clients has relayed and refused.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RemoteStatus {
+    /// The endpoints it listens on.
+    pub listen: Vec<String>,
+    /// Control requests answered.
+    pub control_calls: u64,
+    /// Remote writers' chunks relayed to ingest.
+    pub chunks: u64,
+    /// Chunks dropped as already relayed (a writer's resend after a cut).
+    pub chunks_duplicate: u64,
+    /// Chunks dropped because an earlier one was missing (sent again by
+    /// their writer).
+    pub chunks_after_gap: u64,
+    /// Remote writers whose liveliness ended (their open episode ends
+    /// truncated).
+    pub writers_gone: u64,
+    /// Remote streams opened, and batches sent to them.
+    pub streams_opened: u64,
+    pub batches: u64,
+    /// Messages refused: unreadable, or not served to remote clients.
+    pub refused: u64,
 }
 
 /// The daemon process itself.

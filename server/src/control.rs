@@ -110,6 +110,8 @@ pub struct Control {
     /// close sent again (its client lost the first answer) gets the same
     /// answer, marked `already_closed`, so closing is idempotent.
     closed: VecDeque<(String, Value)>,
+    /// The gateway's counters, when remote clients are served.
+    pub remote: Option<Arc<crate::gateway::Counters>>,
 }
 
 /// A typed answer as the JSON the envelope carries.
@@ -200,6 +202,7 @@ impl Control {
             deferred: Vec::new(),
             unsealed: Arc::default(),
             closed: VecDeque::new(),
+            remote: None,
         })
     }
 

@@ -23,7 +23,9 @@
 //! resources), [`catalog`] (sealed archives mapped once, shared by every
 //! stream), [`experiment`] (what the threads share about an experiment),
 //! [`live`] (the records that let a restarted daemon resume) and
-//! [`status`]. It links neither burn nor MuJoCo, nor any command-line,
+//! [`status`]; and, with `--listen`, the [`gateway`] that relays clients on
+//! other hosts (over Zenoh) into the same services, a local client of its
+//! own daemon. It links neither burn nor MuJoCo, nor any command-line,
 //! plotting or progress-bar crate.
 #![deny(unsafe_op_in_unsafe_fn)]
 
@@ -33,6 +35,7 @@ pub mod catalog;
 pub mod control;
 pub mod dispatch;
 pub mod experiment;
+pub mod gateway;
 pub mod ingest;
 pub mod limiter;
 pub mod live;
@@ -97,15 +100,40 @@ pub fn start(root: &Path, config: &Config) -> Result<ExitCode> {
             live::remove(root, &rec.archive_id);
         }
     }
+    let gateway = match settings.listen.is_empty() {
+        true => None,
+        false => match gateway::spawn(root, &settings.listen, stop.clone()) {
+            Ok(g) => Some(g),
+            Err(e) => {
+                stop.store(true, Ordering::Release);
+                let _ = ingest_thread.join();
+                let _ = dispatch_thread.join();
+                return Err(e);
+            }
+        },
+    };
+    if let Some(g) = &gateway {
+        control.remote = Some(g.counters.clone());
+    }
     eprintln!(
-        "raed: daemon {} on {} (control service {}, {} sampler workers)",
+        "raed: daemon {} on {} (control service {}, {} sampler workers{})",
         std::process::id(),
         root.display(),
         raed_client::ipc::names::CONTROL,
-        settings.workers
+        settings.workers,
+        match &gateway {
+            Some(g) => format!(
+                ", remote clients on {}",
+                g.listen.iter().map(|l| l.as_str()).collect::<Vec<_>>().join(", ")
+            ),
+            None => String::new(),
+        }
     );
     control.run();
     stop.store(true, Ordering::Release);
+    if let Some(g) = gateway {
+        g.join();
+    }
     let _ = dispatch_thread.join();
     match ingest_thread.join() {
         Ok(seals) => {

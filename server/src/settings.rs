@@ -2,6 +2,7 @@
 //! TOML file say, every key optional) checked into [`Settings`].
 
 use anyhow::{bail, Result};
+use raed_client::remote::Locator;
 use serde::Deserialize;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -38,6 +39,11 @@ pub struct Config {
     pub archive_resident_kib: Option<u64>,
     /// Resume the experiments a crashed daemon left open (default true).
     pub resume: Option<bool>,
+    /// Zenoh endpoints (`tcp/HOST:PORT`) where remote clients reach the
+    /// daemon (default: none; nothing listens on the network).
+    pub listen: Option<Vec<String>>,
+    /// Serve remote clients without TLS (only on loopback; default false).
+    pub insecure: Option<bool>,
 }
 
 impl Config {
@@ -54,6 +60,8 @@ impl Config {
             max_mappings: over.max_mappings.or(self.max_mappings),
             archive_resident_kib: over.archive_resident_kib.or(self.archive_resident_kib),
             resume: over.resume.or(self.resume),
+            listen: over.listen.or(self.listen),
+            insecure: over.insecure.or(self.insecure),
         }
     }
 }
@@ -75,6 +83,8 @@ pub struct Settings {
     /// Resume the experiments a crashed daemon left open (`--no-resume`:
     /// seal them).
     pub resume: bool,
+    /// Where remote clients reach the gateway (empty: no gateway).
+    pub listen: Vec<Locator>,
 }
 
 /// Most sampler workers (more gain nothing on any machine this runs on).
@@ -114,7 +124,9 @@ impl Settings {
         if resident_kib > 1 << 20 {
             bail!("archive_resident_kib {resident_kib}: must be in 0..=1048576 (1 GiB)");
         }
+        let listen = listen_endpoints(config)?;
         Ok(Settings {
+            listen,
             poll: Duration::from_micros(poll_us),
             liveness: Duration::from_millis(liveness_ms),
             shm_dir: config.shm_dir.clone().unwrap_or_default(),
@@ -127,6 +139,27 @@ impl Settings {
             resume: config.resume.unwrap_or(true),
         })
     }
+}
+
+/// The endpoints of `listen`, checked: each a `tcp/HOST:PORT`, and none
+/// served without TLS unless it is loopback and `insecure` says so. This
+/// raed has no TLS yet, so past loopback nothing is served at all.
+fn listen_endpoints(config: &Config) -> Result<Vec<Locator>> {
+    let mut out = Vec::new();
+    for l in config.listen.iter().flatten() {
+        let at = Locator::parse(l).map_err(|e| anyhow::anyhow!("listen: {e}"))?;
+        if !at.is_loopback() {
+            bail!("listen {l}: a daemon open past loopback must use TLS with client certificates, which this raed does not have yet; listen on loopback (tcp/127.0.0.1:PORT) with --insecure, and reach it from other hosts through an SSH tunnel");
+        }
+        if config.insecure != Some(true) {
+            bail!("listen {l}: serving remote clients without TLS needs --insecure (on loopback only: every local user can connect)");
+        }
+        out.push(at);
+    }
+    if config.insecure == Some(true) && out.is_empty() {
+        bail!("--insecure without --listen: there is nothing to serve insecurely");
+    }
+    Ok(out)
 }
 
 /// An adaptive idle wait: no pause while there is work, the short poll for

@@ -6,7 +6,7 @@ use crate::control::{Control, Entry};
 use crate::dispatch::StreamShared;
 use crate::experiment::lock;
 use raed_client::status::{
-    DaemonInfo, DaemonStatus, ExperimentStatus, SelectorNames, StreamStatus, Unsealed,
+    DaemonInfo, DaemonStatus, ExperimentStatus, RemoteStatus, SelectorNames, StreamStatus, Unsealed,
 };
 use std::collections::BTreeMap;
 use std::sync::atomic::Ordering;
@@ -106,5 +106,19 @@ pub fn daemon(c: &Control) -> DaemonStatus {
                 error: why.clone(),
             })
             .collect(),
+        remote: c.remote.as_ref().map(|g| {
+            let n = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
+            RemoteStatus {
+                listen: c.settings.listen.iter().map(|l| l.as_str().to_string()).collect(),
+                control_calls: n(&g.control_calls),
+                chunks: n(&g.chunks),
+                chunks_duplicate: n(&g.chunks_duplicate),
+                chunks_after_gap: n(&g.chunks_after_gap),
+                writers_gone: n(&g.writers_gone),
+                streams_opened: n(&g.streams_opened),
+                batches: n(&g.batches),
+                refused: n(&g.refused),
+            }
+        }),
     }
 }

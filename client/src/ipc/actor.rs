@@ -17,6 +17,8 @@
 use super::control::{BarrierPassed, Control, ControlRequest, WriterInfo};
 use super::{ipc_err, service_name, IpcError, Svc};
 use crate::archive::EpisodeEnd;
+use crate::remote::Endpoint;
+use crate::remote::{keys, zerr, Link};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, CHUNK_HEADER_LEN};
 use iceoryx2::port::publisher::Publisher;
@@ -27,11 +29,20 @@ use iceoryx2::sample_mut_uninit::SampleMutUninit;
 use std::collections::VecDeque;
 use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+use zenoh::handlers::{RingChannel, RingChannelHandler};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
+use zenoh::Wait;
 
 /// How long a flush barrier waits without the daemon taking any of the
 /// writer's chunks before it fails.
 const BARRIER_STALL: Duration = Duration::from_secs(60);
+
+/// How long a remote writer's barrier waits without the daemon taking any
+/// chunk before it sends the untaken ones again.
+const RESEND_AFTER: Duration = Duration::from_secs(1);
 
 /// Chunks a writer keeps in flight before it waits for the daemon's
 /// acknowledgement (below the daemon's queue of 64).
@@ -45,7 +56,12 @@ pub const DEFAULT_SEND_TIMEOUT: Duration = Duration::from_secs(30);
 /// flight).
 pub const DEFAULT_RESEND_LIMIT: usize = 256 << 20;
 
-type Chunk = SampleMutUninit<Svc, [MaybeUninit<u8>], ()>;
+/// The chunk being filled: loaned from the daemon's shared memory, or a
+/// buffer for a remote daemon.
+enum Chunk {
+    Local(SampleMutUninit<Svc, [MaybeUninit<u8>], ()>),
+    Remote(Vec<u8>),
+}
 
 /// A sent chunk kept for a resend: its episode and its bytes.
 struct Kept {
@@ -53,20 +69,60 @@ struct Kept {
     bytes: Vec<u8>,
 }
 
-/// The iceoryx2 side of a writer, made again on reconnection.
-struct Ports {
-    node: Node<Svc>,
-    publisher: Publisher<Svc, [u8], ()>,
-    rejects: Subscriber<Svc, [u8], ()>,
+/// The transport side of a writer, made again on reconnection: the
+/// daemon's steps and feedback services (iceoryx2), or, for a remote
+/// daemon, the writer's Zenoh publisher of its chunks, its subscriber of
+/// the experiment's feedback and its liveliness token (which tells the
+/// daemon's gateway when the writer is gone).
+enum Ports {
+    // Dropped before the node (fields drop in order).
+    Local {
+        publisher: Publisher<Svc, [u8], ()>,
+        rejects: Subscriber<Svc, [u8], ()>,
+        _node: Node<Svc>,
+    },
+    Remote {
+        link: Arc<Link>,
+        publisher: zenoh::pubsub::Publisher<'static>,
+        feedback: zenoh::pubsub::Subscriber<RingChannelHandler<Sample>>,
+        _token: zenoh::liveliness::LivelinessToken,
+    },
 }
 
 fn ports(
-    root: &std::path::Path,
+    control: &Control,
+    experiment: &str,
+    actor: u64,
     info: &WriterInfo,
     layout: &ChunkLayout,
     send_timeout: Duration,
 ) -> Result<Ports, IpcError> {
-    let node = super::node(root, "raed-actor")?;
+    if let Some(link) = control.link() {
+        let at = link.locator();
+        let session = link.session();
+        // Reliable (Zenoh's default) and blocking: a chunk is never dropped
+        // by Zenoh; a full link holds the writer back (with the ack window
+        // above it).
+        let publisher = session
+            .declare_publisher(keys::steps(experiment, actor))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zerr(at, "steps publisher"))?;
+        // Feedback is a broadcast of the latest: a ring that keeps the
+        // newest messages never blocks the session.
+        let feedback = session
+            .declare_subscriber(keys::feedback(experiment))
+            .with(RingChannel::new(256))
+            .wait()
+            .map_err(zerr(at, "feedback subscriber"))?;
+        let token = session
+            .liveliness()
+            .declare_token(keys::writer(experiment, actor))
+            .wait()
+            .map_err(zerr(at, "writer token"))?;
+        return Ok(Ports::Remote { link: link.clone(), publisher, feedback, _token: token });
+    }
+    let node = super::node(control.root(), "raed-actor")?;
     let svc = node
         .service_builder(&service_name(&info.service)?)
         .publish_subscribe::<[u8]>()
@@ -97,7 +153,7 @@ fn ports(
         .buffer_size(64)
         .create()
         .map_err(ipc_err("feedback subscriber"))?;
-    Ok(Ports { node, publisher, rejects })
+    Ok(Ports::Local { publisher, rejects, _node: node })
 }
 
 /// A writer id: 64 random bits (never 0), so that writers of processes
@@ -150,13 +206,11 @@ pub struct ActorWriter {
     /// A control connection, opened only when needed (flush barriers), so
     /// that idle writers hold none of the daemon's control slots.
     control: Option<Control>,
-    root: std::path::PathBuf,
+    endpoint: Endpoint,
     experiment: String,
     closed: bool,
-    // Dropped before the node (fields drop in order).
-    publisher: Publisher<Svc, [u8], ()>,
-    rejects: Subscriber<Svc, [u8], ()>,
-    _node: Node<Svc>,
+    // Dropped before the control connection.
+    ports: Ports,
     schema: Schema,
     layout: ChunkLayout,
     hash: u64,
@@ -240,22 +294,20 @@ impl ActorWriter {
             control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
         let layout = ChunkLayout::new(&info.schema, info.chunk_steps)
             .ok_or_else(|| IpcError::Protocol("chunk too large".into()))?;
-        let Ports { node, publisher, rejects } =
-            ports(control.root(), &info, &layout, send_timeout)?;
+        let actor = new_actor_id();
+        let ports = ports(control, experiment, actor, &info, &layout, send_timeout)?;
         let pid = std::process::id();
         Ok(ActorWriter {
             watch: control.watch(),
             control: None,
-            root: control.root().to_path_buf(),
+            endpoint: control.endpoint().clone(),
             experiment: experiment.to_string(),
             closed: false,
-            _node: node,
-            publisher,
-            rejects,
+            ports,
             hash: schema_hash(&info.schema),
             schema: info.schema,
             layout,
-            actor: new_actor_id(),
+            actor,
             pid,
             chunk: None,
             n: 0,
@@ -323,24 +375,33 @@ impl ActorWriter {
     }
 
     fn loan(&mut self) -> Result<(), IpcError> {
-        let mut c = self
-            .publisher
-            .loan_slice_uninit(self.layout.total_len)
-            .map_err(ipc_err("loan a chunk"))?;
-        for b in c.payload_mut().iter_mut() {
-            b.write(0);
-        }
+        let c = match &self.ports {
+            Ports::Local { publisher, .. } => {
+                let mut c = publisher
+                    .loan_slice_uninit(self.layout.total_len)
+                    .map_err(ipc_err("loan a chunk"))?;
+                for b in c.payload_mut().iter_mut() {
+                    b.write(0);
+                }
+                Chunk::Local(c)
+            }
+            Ports::Remote { .. } => Chunk::Remote(vec![0; self.layout.total_len]),
+        };
         self.chunk = Some(c);
         self.n = 0;
         Ok(())
     }
 
     fn payload(&mut self) -> &mut [u8] {
-        let c = self.chunk.as_mut().expect("a chunk is loaned");
-        let p = c.payload_mut();
-        // SAFETY: every byte was initialised (zeroed) when the chunk was
-        // loaned; MaybeUninit<u8> and u8 have the same layout.
-        unsafe { std::slice::from_raw_parts_mut(p.as_mut_ptr() as *mut u8, p.len()) }
+        match self.chunk.as_mut().expect("a chunk is loaned") {
+            Chunk::Local(c) => {
+                let p = c.payload_mut();
+                // SAFETY: every byte was initialised (zeroed) when the chunk
+                // was loaned; MaybeUninit<u8> and u8 have the same layout.
+                unsafe { std::slice::from_raw_parts_mut(p.as_mut_ptr() as *mut u8, p.len()) }
+            }
+            Chunk::Remote(v) => v,
+        }
     }
 
     /// Begins the next step and hands out its columns to fill in place
@@ -508,10 +569,22 @@ impl ActorWriter {
         h.seq = self.seq;
         h.encode(&mut self.payload()[..CHUNK_HEADER_LEN]);
         self.keep(h.episode);
-        let c = self.chunk.take().expect("a chunk is loaned");
-        // SAFETY: every byte was initialised when the chunk was loaned.
-        let c = unsafe { c.assume_init() };
-        let sent = c.send();
+        let sent = match (self.chunk.take().expect("a chunk is loaned"), &self.ports) {
+            (Chunk::Local(c), _) => {
+                // SAFETY: every byte was initialised when the chunk was loaned.
+                unsafe { c.assume_init() }.send()
+            }
+            (Chunk::Remote(v), Ports::Remote { publisher, link, .. }) => {
+                // Zenoh takes the buffer as it is (no copy here); whether it
+                // arrived is the acknowledgements' and barriers' business.
+                publisher.put(v).wait().map_err(zerr(link.locator(), "send a chunk"))?;
+                self.count_sent(&h);
+                return Ok(());
+            }
+            (Chunk::Remote(_), Ports::Local { .. }) => {
+                unreachable!("a remote chunk is loaned only with remote ports")
+            }
+        };
         if !matches!(sent, Ok(d) if d > 0) {
             if let Err(gone) = self.watch.check_now() {
                 // Sent as far as this writer can tell: its copy goes to the
@@ -606,7 +679,8 @@ impl ActorWriter {
             again.append(&mut kept);
             kept = again;
             self.kept_bytes = 0;
-            let control = super::wait_for_daemon(&self.root, gone, deadline, self.reconnect_wait)?;
+            let control =
+                super::wait_for_daemon(&self.endpoint, gone, deadline, self.reconnect_wait)?;
             let info: WriterInfo = match control.call_as(&ControlRequest::OpenWriter { experiment: self.experiment.clone() }) {
                 Ok(i) => i,
                 Err(IpcError::DaemonGone { pid, .. }) => {
@@ -614,7 +688,7 @@ impl ActorWriter {
                     continue;
                 }
                 Err(IpcError::Refused(why)) => {
-                    return Err(IpcError::Refused(format!("the daemon of {} is back, without experiment `{}` (it was closed, or not resumed): {why}", self.root.display(), self.experiment)))
+                    return Err(IpcError::Refused(format!("the daemon of {} is back, without experiment `{}` (it was closed, or not resumed): {why}", self.endpoint, self.experiment)))
                 }
                 Err(_) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(100));
@@ -628,8 +702,17 @@ impl ActorWriter {
                     self.experiment
                 )));
             }
-            let p = ports(&self.root, &info, &self.layout, self.send_timeout)?;
-            (self.publisher, self.rejects, self._node) = (p.publisher, p.rejects, p.node);
+            let p = ports(
+                &control,
+                &self.experiment,
+                self.actor,
+                &info,
+                &self.layout,
+                self.send_timeout,
+            )?;
+            // The old ports go first (a remote writer's token is declared
+            // again, by the new ones).
+            self.ports = p;
             self.watch = control.watch();
             self.control = Some(control);
             // The new daemon has taken nothing of this writer.
@@ -727,7 +810,7 @@ impl ActorWriter {
     fn barrier(&mut self, seq: u64) -> Result<u64, IpcError> {
         self.watch.check_now()?;
         if self.control.is_none() {
-            match Control::connect(&self.root) {
+            match Control::connect_to(&self.endpoint) {
                 Ok(c) => self.control = Some(c),
                 Err(e) => {
                     self.watch.check_now()?;
@@ -735,13 +818,17 @@ impl ActorWriter {
                 }
             }
         }
-        let c = self.control.as_ref().expect("just connected");
         // The daemon answers `pending` after a few seconds; ask again while
         // it keeps taking this writer's chunks (a paced experiment takes
         // them as fast as its learners sample), give up once it has taken
-        // none for BARRIER_STALL.
+        // none for BARRIER_STALL. A remote writer whose chunks stop being
+        // taken for RESEND_AFTER sends those after the last taken again
+        // (chunks put while a link was down reached nobody; the gateway
+        // drops the ones it already has).
         let (start, mut progress, mut last) = (Instant::now(), Instant::now(), None);
+        let mut resent = Instant::now();
         loop {
+            let c = self.control.as_ref().expect("just connected");
             let v = match c.call(&ControlRequest::Barrier {
                 experiment: self.experiment.clone(),
                 actor: self.actor,
@@ -768,7 +855,33 @@ impl ActorWriter {
                     waited_ms: start.elapsed().as_millis() as u64,
                 });
             }
+            if matches!(self.ports, Ports::Remote { .. })
+                && progress.elapsed() > RESEND_AFTER
+                && resent.elapsed() > RESEND_AFTER
+            {
+                self.resend_untaken(taken)?;
+                resent = Instant::now();
+            }
         }
+    }
+
+    /// A remote writer's resend to the same daemon: every kept chunk after
+    /// `taken` goes again as it was (same sequence number), in order.
+    fn resend_untaken(&mut self, taken: Option<u64>) -> Result<(), IpcError> {
+        let Ports::Remote { publisher, link, .. } = &self.ports else { return Ok(()) };
+        for k in &self.kept {
+            let h = ChunkHeader::decode(&k.bytes)
+                .map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
+            if taken.is_some_and(|t| h.seq <= t) || h.seq < self.first_seq {
+                continue;
+            }
+            publisher
+                .put(k.bytes.clone())
+                .wait()
+                .map_err(zerr(link.locator(), "send a chunk again"))?;
+            self.chunks_resent += 1;
+        }
+        Ok(())
     }
 
     /// Ends an open episode as truncated, sends everything and waits until
@@ -791,11 +904,23 @@ impl ActorWriter {
 
     /// Reads the daemon's feedback: acknowledgements and rejections.
     fn poll_feedback(&mut self) -> Result<(), IpcError> {
-        while let Some(s) = self.rejects.receive().map_err(ipc_err("feedback"))? {
+        loop {
+            let f = match &self.ports {
+                Ports::Local { rejects, .. } => {
+                    match rejects.receive().map_err(ipc_err("feedback"))? {
+                        Some(s) => serde_json::from_slice::<Feedback>(s.payload()),
+                        None => break,
+                    }
+                }
+                Ports::Remote { feedback, .. } => match feedback.try_recv() {
+                    Ok(Some(s)) => serde_json::from_slice::<Feedback>(&s.payload().to_bytes()),
+                    _ => break,
+                },
+            };
             // A message this client cannot read is another version's: the
             // writer goes on without it (its close still waits on the
             // barrier, which is typed and checked).
-            let Ok(f) = serde_json::from_slice::<Feedback>(s.payload()) else { continue };
+            let Ok(f) = f else { continue };
             if f.actor() != self.actor {
                 continue;
             }
@@ -839,8 +964,15 @@ impl ActorWriter {
     /// Sends raw bytes as a chunk, for tests of the daemon's validation.
     #[doc(hidden)]
     pub fn send_raw(&mut self, bytes: &[u8]) -> Result<(), IpcError> {
-        let c = self.publisher.loan_slice_uninit(bytes.len()).map_err(ipc_err("loan"))?;
-        c.write_from_slice(bytes).send().map_err(ipc_err("send"))?;
+        match &self.ports {
+            Ports::Local { publisher, .. } => {
+                let c = publisher.loan_slice_uninit(bytes.len()).map_err(ipc_err("loan"))?;
+                c.write_from_slice(bytes).send().map_err(ipc_err("send"))?;
+            }
+            Ports::Remote { publisher, link, .. } => {
+                publisher.put(bytes.to_vec()).wait().map_err(zerr(link.locator(), "send"))?;
+            }
+        }
         Ok(())
     }
 

@@ -5,6 +5,7 @@
 use super::{ipc_err, names, service_name, IpcError, Svc};
 use crate::batch::BatchLayout;
 use crate::mix::Schedule;
+use crate::remote::{keys, zerr, Endpoint, Link};
 use crate::sampler::SamplerConfig;
 use crate::schema::Schema;
 use crate::select::Selection;
@@ -14,7 +15,9 @@ use iceoryx2::prelude::*;
 use raed_core::archive::SealInfo;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 /// Reverb-style rate limits of an experiment's streams.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -297,20 +300,50 @@ pub struct Stopping {
     pub stopping: bool,
 }
 
-/// A control client of a data root's daemon.
+/// A control client of a daemon: the local daemon of a data root
+/// (iceoryx2), or a remote one (Zenoh queries on [`keys::CONTROL`]; see
+/// [`crate::remote`]). The requests and answers are the same JSON either
+/// way.
 pub struct Control {
-    root: PathBuf,
-    _node: Node<Svc>,
-    client: Client<Svc, [u8], (), [u8], ()>,
+    endpoint: Endpoint,
+    /// The endpoint as a path, for [`Control::root`] and the errors.
+    path: PathBuf,
+    link: ControlLink,
     watch: super::DaemonWatch,
+}
+
+enum ControlLink {
+    // Dropped before the node (fields drop in order).
+    Local { client: Client<Svc, [u8], (), [u8], ()>, _node: Node<Svc> },
+    Remote { link: Arc<Link> },
 }
 
 /// How long a control call waits for the daemon.
 pub const CONTROL_TIMEOUT: Duration = Duration::from_secs(20);
 
 impl Control {
-    /// Connects to the daemon of `root` (fails at once if none runs).
+    /// Connects to the daemon of `root`, or to the remote daemon that
+    /// `RAED_CONNECT` names when it is set ([`Endpoint::from_env`]); fails
+    /// at once if none runs.
     pub fn connect(root: &Path) -> Result<Control, IpcError> {
+        Control::connect_to(&Endpoint::from_env(root)?)
+    }
+
+    /// Connects to the daemon at `endpoint` (fails at once if none runs).
+    pub fn connect_to(endpoint: &Endpoint) -> Result<Control, IpcError> {
+        let link = match endpoint {
+            Endpoint::Local(root) => Control::local(root)?,
+            Endpoint::Remote(at) => ControlLink::Remote { link: Link::to(at)? },
+        };
+        Ok(Control {
+            endpoint: endpoint.clone(),
+            path: endpoint.path(),
+            link,
+            watch: super::DaemonWatch::new(endpoint)?,
+        })
+    }
+
+    fn local(root: &Path) -> Result<ControlLink, IpcError> {
         let node = super::node(root, "raed-control-client")?;
         let svc = node
             .service_builder(&service_name(names::CONTROL)?)
@@ -337,12 +370,7 @@ impl Control {
                 }
             }
         };
-        Ok(Control {
-            root: root.to_path_buf(),
-            _node: node,
-            client,
-            watch: super::DaemonWatch::new(root),
-        })
+        Ok(ControlLink::Local { client, _node: node })
     }
 
     /// Sends a request; returns the daemon's JSON answer, or its refusal.
@@ -351,7 +379,9 @@ impl Control {
     /// a repeated close as it did the first, with `already_closed`) is sent
     /// again when its answer channel drops while the daemon's service
     /// stands (seen under heavy load and while the daemon cleans up a
-    /// killed peer's resources), a few times within CONTROL_TIMEOUT.
+    /// killed peer's resources), a few times within CONTROL_TIMEOUT. A
+    /// remote one is also sent again once a daemon that was out of sight
+    /// (a cut link) is back, within [`super::reconnect_wait`].
     pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
         // (A stream opened twice because its first answer was lost has no
         // client, and the daemon closes it within seconds.)
@@ -368,19 +398,32 @@ impl Control {
         let start = Instant::now();
         let mut tries = 0;
         loop {
-            match self.call_once(req) {
+            let r = match &self.link {
+                ControlLink::Local { client, .. } => self.call_local(client, req),
+                ControlLink::Remote { link } => self.call_remote(link, req),
+            };
+            match r {
                 Err(IpcError::NoDaemon { .. })
                     if idempotent && tries < 5 && start.elapsed() < CONTROL_TIMEOUT =>
                 {
                     tries += 1;
                     std::thread::sleep(Duration::from_millis(100));
                 }
+                Err(IpcError::Unreachable { .. }) if idempotent && self.watch.out_of_sight() => {
+                    // Either the same daemon comes back (the call goes
+                    // again), another does (DaemonGone), or none in time.
+                    self.watch.wait_in_sight(start + super::reconnect_wait())?;
+                }
                 r => return r,
             }
         }
     }
 
-    fn call_once(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
+    fn call_local(
+        &self,
+        client: &Client<Svc, [u8], (), [u8], ()>,
+        req: &ControlRequest,
+    ) -> Result<serde_json::Value, IpcError> {
         let body = serde_json::to_vec(req).map_err(|e| IpcError::Protocol(e.to_string()))?;
         // A client just created may not be connected to the server yet (a
         // busy daemon connects it on its next turn, and on a saturated
@@ -388,8 +431,7 @@ impl Control {
         // CONTROL_TIMEOUT before concluding that no daemon runs.
         let mut tries = 0;
         let pending = loop {
-            let p = self
-                .client
+            let p = client
                 .loan_slice_uninit(body.len())
                 .map_err(ipc_err("loan"))?
                 .write_from_slice(&body)
@@ -400,7 +442,7 @@ impl Control {
             }
             tries += 1;
             if tries > CONTROL_TIMEOUT.as_millis() / 10 {
-                return Err(IpcError::NoDaemon { root: self.root.clone() });
+                return Err(IpcError::NoDaemon { root: self.path.clone() });
             }
             self.watch.check()?;
             drop(p);
@@ -409,15 +451,10 @@ impl Control {
         let start = Instant::now();
         loop {
             if let Some(resp) = pending.receive().map_err(ipc_err("receive"))? {
-                let v: Envelope = serde_json::from_slice(resp.payload())
-                    .map_err(|e| IpcError::Protocol(e.to_string()))?;
-                return match v {
-                    Envelope::Error(e) => Err(IpcError::Refused(e)),
-                    Envelope::Ok(v) => Ok(v),
-                };
+                return open_envelope(resp.payload());
             }
             if !pending.is_connected() {
-                return Err(IpcError::NoDaemon { root: self.root.clone() });
+                return Err(IpcError::NoDaemon { root: self.path.clone() });
             }
             if start.elapsed() > CONTROL_TIMEOUT {
                 return Err(IpcError::Timeout {
@@ -430,9 +467,55 @@ impl Control {
         }
     }
 
+    /// One remote call: a query on the daemon's control key, answered by
+    /// its gateway with the envelope the daemon gave.
+    fn call_remote(
+        &self,
+        link: &Link,
+        req: &ControlRequest,
+    ) -> Result<serde_json::Value, IpcError> {
+        let body = serde_json::to_vec(req).map_err(|e| IpcError::Protocol(e.to_string()))?;
+        self.watch.check_now()?;
+        let start = Instant::now();
+        let replies = link
+            .session()
+            .get(keys::CONTROL)
+            .payload(body)
+            // One answerer: its reply is handed over as it comes.
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(CONTROL_TIMEOUT)
+            .wait()
+            .map_err(zerr(link.locator(), "control query"))?;
+        match replies.recv() {
+            Ok(reply) => match reply.into_result() {
+                Ok(sample) => open_envelope(&sample.payload().to_bytes()),
+                Err(e) => Err(IpcError::Refused(
+                    e.payload()
+                        .try_to_string()
+                        .map_or_else(|_| "an unreadable refusal".to_string(), |s| s.into_owned()),
+                )),
+            },
+            // The query ended without an answer: the daemon is gone, or
+            // out of sight, or slower than CONTROL_TIMEOUT.
+            Err(_) => {
+                self.watch.check_now()?;
+                if start.elapsed() >= CONTROL_TIMEOUT {
+                    return Err(IpcError::Timeout {
+                        what: format!("the answer of the daemon at {}", link.locator().as_str()),
+                        waited_ms: start.elapsed().as_millis() as u64,
+                    });
+                }
+                Err(IpcError::Unreachable {
+                    endpoint: link.locator().as_str().to_string(),
+                    detail: "the control request reached no daemon".into(),
+                })
+            }
+        }
+    }
+
     /// A watch on the daemon this client connected to.
     pub(crate) fn watch(&self) -> super::DaemonWatch {
-        super::DaemonWatch::new(&self.root)
+        self.watch.duplicate()
     }
 
     /// `call`, with the answer parsed into `T`.
@@ -448,8 +531,32 @@ impl Control {
         self.call_as(&ControlRequest::Status)
     }
 
+    /// The data root, or a remote daemon's locator as a path.
     pub fn root(&self) -> &Path {
-        &self.root
+        &self.path
+    }
+
+    /// Where this client's daemon is.
+    pub fn endpoint(&self) -> &Endpoint {
+        &self.endpoint
+    }
+
+    /// The remote link, for a remote daemon.
+    pub(crate) fn link(&self) -> Option<&Arc<Link>> {
+        match &self.link {
+            ControlLink::Remote { link } => Some(link),
+            ControlLink::Local { .. } => None,
+        }
+    }
+}
+
+/// Reads an answer's envelope.
+pub(crate) fn open_envelope(bytes: &[u8]) -> Result<serde_json::Value, IpcError> {
+    let v: Envelope =
+        serde_json::from_slice(bytes).map_err(|e| IpcError::Protocol(e.to_string()))?;
+    match v {
+        Envelope::Error(e) => Err(IpcError::Refused(e)),
+        Envelope::Ok(v) => Ok(v),
     }
 }
 

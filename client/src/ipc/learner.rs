@@ -13,24 +13,49 @@
 
 use super::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use super::{ipc_err, service_name, IpcError, Svc};
-use crate::batch::{Batch, BatchLayout};
+use crate::batch::{Batch, BatchBuf, BatchLayout, BATCH_ALIGN};
+use crate::remote::{keys, zerr, Endpoint, Link};
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
 use iceoryx2::response::Response;
 use std::collections::VecDeque;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
+use zenoh::bytes::ZBytes;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::query::Reply;
+use zenoh::Wait;
 
 use crate::wire::{
     BatchStatus, PriorityUpdates, ResponseHeader, MAX_REQUEST_UPDATES, RESPONSE_HEADER_LEN,
 };
 
-type Pending = PendingResponse<Svc, [u8], (), [u8], ()>;
 type StreamClient = Client<Svc, [u8], (), [u8], ()>;
 
-/// One received batch, held in shared memory until dropped.
+/// A batch request in flight.
+enum Pending {
+    Local(PendingResponse<Svc, [u8], (), [u8], ()>),
+    /// A query to the gateway; its reply is the daemon's response bytes.
+    Remote(FifoChannelHandler<Reply>),
+}
+
+/// Where a received batch's bytes are held.
+enum Held {
+    /// The daemon's response in shared memory.
+    Local(Response<Svc, [u8], ()>),
+    /// A remote daemon's response as Zenoh received it (one contiguous
+    /// buffer, the batch 64-byte aligned in it: read in place).
+    Remote(ZBytes),
+    /// A remote response copied into an aligned buffer (it came in pieces,
+    /// or misaligned).
+    Copied(BatchBuf),
+}
+
+/// One received batch, held until dropped (in shared memory, or in the
+/// buffer a remote one arrived in).
 pub struct ReceivedBatch {
-    response: Response<Svc, [u8], ()>,
+    held: Held,
     layout: std::sync::Arc<BatchLayout>,
     /// Index of the batch in the stream.
     pub index: u64,
@@ -44,9 +69,20 @@ pub struct ReceivedBatch {
 }
 
 impl ReceivedBatch {
+    /// The whole response the batch came in (header, padding, batch), for
+    /// the daemon's gateway, which sends it on.
+    #[doc(hidden)]
+    pub fn raw_response(&self) -> &[u8] {
+        match &self.held {
+            Held::Local(r) => r.payload(),
+            Held::Remote(z) => z.slices().next().unwrap_or(&[]),
+            Held::Copied(b) => b.as_bytes(),
+        }
+    }
+
     /// The batch, read in place.
     pub fn batch(&self) -> Result<Batch<'_>, IpcError> {
-        let p = self.response.payload();
+        let p = self.raw_response();
         let bytes = p
             .get(self.offset..self.offset + self.layout.total_len)
             .ok_or_else(|| IpcError::Protocol("response shorter than its batch".into()))?;
@@ -54,12 +90,19 @@ impl ReceivedBatch {
     }
 }
 
+/// The transport side of a stream: the daemon's stream service
+/// (iceoryx2), or a remote daemon's stream key, with the liveliness token
+/// that tells its gateway when the learner is gone.
+enum StreamPorts {
+    // Dropped before the node (fields drop in order).
+    Local { client: StreamClient, _node: Node<Svc> },
+    Remote { link: Arc<Link>, key: String, _token: zenoh::liveliness::LivelinessToken },
+}
+
 /// A stream of batches from the daemon.
 pub struct BatchStream {
-    // Dropped before the node (fields drop in order).
-    client: StreamClient,
-    _node: Node<Svc>,
-    root: std::path::PathBuf,
+    ports: StreamPorts,
+    endpoint: Endpoint,
     spec: StreamSpec,
     reconnect_wait: Duration,
     /// Times this stream was opened again on a new daemon.
@@ -78,6 +121,13 @@ pub struct BatchStream {
     /// Priority updates not sent yet: they go with the next request.
     updates: PriorityUpdates,
     request_buf: Vec<u8>,
+    /// Remote: where in a 64-byte line the last response's buffer began,
+    /// told to the gateway with each request so that it pads the batch
+    /// onto a line boundary of the buffer the next response arrives in.
+    residue: usize,
+    /// Remote responses that had to be copied to align them (or to join
+    /// their pieces): zero once the gateway's padding meets the buffers.
+    pub remote_copies: u64,
 }
 
 impl BatchStream {
@@ -89,12 +139,11 @@ impl BatchStream {
     ) -> Result<BatchStream, IpcError> {
         let prefetch = spec.prefetch.clamp(1, 16) as usize;
         let info: StreamInfo = control.call_as(&ControlRequest::OpenStream(spec.clone()))?;
-        let (node, client) = Self::client(control.root(), &info)?;
+        let ports = Self::ports(control, &info)?;
         let layout = std::sync::Arc::new(info.layout.clone());
         let mut s = BatchStream {
-            _node: node,
-            client,
-            root: control.root().to_path_buf(),
+            ports,
+            endpoint: control.endpoint().clone(),
             spec,
             reconnect_wait: super::reconnect_wait(),
             reconnects: 0,
@@ -108,11 +157,31 @@ impl BatchStream {
             watch: control.watch(),
             updates: PriorityUpdates::default(),
             request_buf: Vec::new(),
+            residue: 0,
+            remote_copies: 0,
         };
         while s.pending.len() < s.prefetch && s.closed.is_none() {
             s.request()?;
         }
         Ok(s)
+    }
+
+    fn ports(control: &Control, info: &StreamInfo) -> Result<StreamPorts, IpcError> {
+        if let Some(link) = control.link() {
+            let token = link
+                .session()
+                .liveliness()
+                .declare_token(keys::learner(info.id))
+                .wait()
+                .map_err(zerr(link.locator(), "stream token"))?;
+            return Ok(StreamPorts::Remote {
+                link: link.clone(),
+                key: keys::stream(info.id),
+                _token: token,
+            });
+        }
+        let (node, client) = Self::client(control.root(), info)?;
+        Ok(StreamPorts::Local { client, _node: node })
     }
 
     fn client(
@@ -150,7 +219,8 @@ impl BatchStream {
         // the first open is older than what the learner has learnt since.
         let spec = StreamSpec { priorities: None, ..self.spec.clone() };
         loop {
-            let control = super::wait_for_daemon(&self.root, gone, deadline, self.reconnect_wait)?;
+            let control =
+                super::wait_for_daemon(&self.endpoint, gone, deadline, self.reconnect_wait)?;
             let info: StreamInfo = match control.call_as(&ControlRequest::OpenStream(spec.clone()))
             {
                 Ok(i) => i,
@@ -161,7 +231,7 @@ impl BatchStream {
                 Err(IpcError::Refused(why)) => {
                     return Err(IpcError::StreamClosed(format!(
                         "the daemon of {} is back, but cannot open this stream again: {why}",
-                        self.root.display()
+                        self.endpoint
                     )));
                 }
                 Err(_) if Instant::now() < deadline => {
@@ -176,8 +246,7 @@ impl BatchStream {
                     self.spec.experiment
                 )));
             }
-            let (node, client) = Self::client(&self.root, &info)?;
-            (self.client, self._node) = (client, node);
+            self.ports = Self::ports(&control, &info)?;
             self.info = info;
             self.watch = control.watch();
             self.served = false;
@@ -235,26 +304,48 @@ impl BatchStream {
 
     fn request(&mut self) -> Result<(), IpcError> {
         self.updates.encode_request(&mut self.request_buf);
-        let p = self
-            .client
-            .loan_slice_uninit(self.request_buf.len())
-            .map_err(ipc_err("loan a request"))?
-            .write_from_slice(&self.request_buf)
-            .send()
-            .map_err(ipc_err("request a batch"))?;
+        let (link, key) = match &self.ports {
+            StreamPorts::Local { client, .. } => {
+                let p = client
+                    .loan_slice_uninit(self.request_buf.len())
+                    .map_err(ipc_err("loan a request"))?
+                    .write_from_slice(&self.request_buf)
+                    .send()
+                    .map_err(ipc_err("request a batch"))?;
+                self.updates.clear();
+                // A request sent once the daemon has dropped the stream's
+                // server reaches nobody and would never be answered (nor look
+                // disconnected): the stream is closed, and the next call says
+                // so.
+                if p.number_of_server_connections() > 0 {
+                    self.served = true;
+                } else if self.served {
+                    // Not when the daemon is gone: then the stream is opened
+                    // again.
+                    self.watch.check_now()?;
+                    self.closed.get_or_insert_with(|| "the daemon closed the stream".into());
+                    return Ok(());
+                }
+                self.pending.push_back(Pending::Local(p));
+                return Ok(());
+            }
+            StreamPorts::Remote { link, key, .. } => (link, key),
+        };
+        // The same request bytes, as a query; the alignment hint rides in
+        // the selector's parameters. Blocking congestion control holds the
+        // response back on a full link instead of dropping it.
+        let replies = link
+            .session()
+            .get(format!("{key}?{}={}", REMOTE_RESIDUE, self.residue))
+            .payload(self.request_buf.clone())
+            .congestion_control(zenoh::qos::CongestionControl::Block)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(self.timeout.max(Duration::from_secs(1)))
+            .wait()
+            .map_err(zerr(link.locator(), "request a batch"))?;
         self.updates.clear();
-        // A request sent once the daemon has dropped the stream's server
-        // reaches nobody and would never be answered (nor look
-        // disconnected): the stream is closed, and the next call says so.
-        if p.number_of_server_connections() > 0 {
-            self.served = true;
-        } else if self.served {
-            // Not when the daemon is gone: then the stream is opened again.
-            self.watch.check_now()?;
-            self.closed.get_or_insert_with(|| "the daemon closed the stream".into());
-            return Ok(());
-        }
-        self.pending.push_back(p);
+        self.served = true;
+        self.pending.push_back(Pending::Remote(replies));
         Ok(())
     }
 
@@ -286,17 +377,57 @@ impl BatchStream {
             }
         }
         let start = Instant::now();
-        let resp = loop {
+        let held = loop {
             let front = self.pending.front().expect("a request is pending");
-            if let Some(r) = front.receive().map_err(ipc_err("receive a batch"))? {
-                break r;
-            }
-            if !front.is_connected() && !front.has_response() {
-                // Closed by the daemon, or the daemon is gone.
-                self.watch.check_now()?;
-                let why = "the daemon closed the stream".to_string();
-                self.closed = Some(why.clone());
-                return Err(IpcError::StreamClosed(why));
+            match front {
+                Pending::Local(front) => {
+                    if let Some(r) = front.receive().map_err(ipc_err("receive a batch"))? {
+                        break Held::Local(r);
+                    }
+                    if !front.is_connected() && !front.has_response() {
+                        // Closed by the daemon, or the daemon is gone.
+                        self.watch.check_now()?;
+                        let why = "the daemon closed the stream".to_string();
+                        self.closed = Some(why.clone());
+                        return Err(IpcError::StreamClosed(why));
+                    }
+                }
+                Pending::Remote(replies) => match replies.recv_timeout(Duration::from_millis(20)) {
+                    Ok(Some(reply)) => match reply.into_result() {
+                        Ok(sample) => break self.hold_remote(sample.payload().clone())?,
+                        Err(e) => {
+                            let why = e.payload().try_to_string().map_or_else(
+                                |_| "the daemon closed the stream".to_string(),
+                                |s| s.into_owned(),
+                            );
+                            self.closed = Some(why.clone());
+                            self.pending.clear();
+                            return Err(IpcError::StreamClosed(why));
+                        }
+                    },
+                    Ok(None) => {}
+                    // The query ended unanswered: the link was cut, the
+                    // daemon is gone, or its gateway no longer has the
+                    // stream.
+                    Err(_) => {
+                        self.watch.check_now()?;
+                        if self.watch.out_of_sight() {
+                            self.watch.wait_in_sight(Instant::now() + self.reconnect_wait)?;
+                            // The same daemon, back in sight: ask again.
+                            self.pending.clear();
+                            while self.pending.len() < self.prefetch {
+                                self.request()?;
+                            }
+                            continue;
+                        }
+                        if start.elapsed() <= self.timeout {
+                            let why =
+                                "the daemon's gateway no longer serves the stream".to_string();
+                            self.closed = Some(why.clone());
+                            return Err(IpcError::StreamClosed(why));
+                        }
+                    }
+                },
             }
             self.watch.check()?;
             if start.elapsed() > self.timeout {
@@ -305,13 +436,19 @@ impl BatchStream {
                     waited_ms: start.elapsed().as_millis() as u64,
                 });
             }
-            std::thread::sleep(Duration::from_micros(20));
+            if matches!(self.ports, StreamPorts::Local { .. }) {
+                std::thread::sleep(Duration::from_micros(20));
+            }
         };
         self.pending.pop_front();
         while self.pending.len() < self.prefetch && self.closed.is_none() {
             self.request()?;
         }
-        let p = resp.payload();
+        let p: &[u8] = match &held {
+            Held::Local(r) => r.payload(),
+            Held::Remote(z) => z.slices().next().unwrap_or(&[]),
+            Held::Copied(b) => b.as_bytes(),
+        };
         let h = ResponseHeader::decode(p).map_err(|e| IpcError::Protocol(e.to_string()))?;
         match h.status {
             BatchStatus::Ok => {}
@@ -323,14 +460,55 @@ impl BatchStream {
             }
             status => return Err(IpcError::NoBatch { status, reason: h.reason(p) }),
         }
+        let offset = match held {
+            Held::Copied(_) => RESPONSE_HEADER_LEN,
+            _ => RESPONSE_HEADER_LEN + h.pad as usize,
+        };
         Ok(ReceivedBatch {
-            response: resp,
+            held,
+
             layout: self.layout.clone(),
             index: h.index,
             offline: h.offline,
             online: h.online,
             env_steps: h.env_steps,
-            offset: RESPONSE_HEADER_LEN + h.pad as usize,
+            offset,
         })
     }
+
+    /// Holds a remote response: in place when it is one buffer with its
+    /// batch on a 64-byte boundary, else copied to one (the batch alone,
+    /// right after the header, which it keeps for `next_here`).
+    fn hold_remote(&mut self, z: ZBytes) -> Result<Held, IpcError> {
+        let mut slices = z.slices();
+        let first = slices.next().unwrap_or(&[]);
+        let whole = slices.next().is_none();
+        if whole {
+            self.residue = first.as_ptr() as usize % BATCH_ALIGN;
+        }
+        let bytes = z.to_bytes();
+        let h = ResponseHeader::decode(&bytes).map_err(|e| IpcError::Protocol(e.to_string()))?;
+        let at = RESPONSE_HEADER_LEN + h.pad as usize;
+        if h.status != BatchStatus::Ok
+            || (whole && (first.as_ptr() as usize + at) % BATCH_ALIGN == 0)
+        {
+            drop(bytes);
+            return Ok(Held::Remote(z));
+        }
+        // The header goes first (read by `next_here`), the batch at the
+        // next 64-byte line, which the header (64 bytes) ends on.
+        let body = bytes
+            .get(at..at + self.layout.total_len)
+            .ok_or_else(|| IpcError::Protocol("response shorter than its batch".into()))?;
+        let mut buf = BatchBuf::new(RESPONSE_HEADER_LEN + body.len());
+        let out = buf.as_bytes_mut();
+        out[..RESPONSE_HEADER_LEN].copy_from_slice(&bytes[..RESPONSE_HEADER_LEN]);
+        out[RESPONSE_HEADER_LEN..].copy_from_slice(body);
+        self.remote_copies += 1;
+        Ok(Held::Copied(buf))
+    }
 }
+
+/// The selector parameter of a remote batch request that carries the
+/// client's alignment residue.
+pub const REMOTE_RESIDUE: &str = "a";

@@ -15,6 +15,7 @@ pub mod control;
 pub mod learner;
 pub mod params;
 
+use crate::remote::{DaemonId, Endpoint, Link};
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -40,6 +41,8 @@ pub enum IpcError {
     DaemonGone { root: PathBuf, pid: u32 },
     #[error("the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed, and no daemon came back within {waited_s} s (set RAED_RECONNECT_S to wait longer)")]
     DaemonNotBack { root: PathBuf, pid: u32, waited_s: u64 },
+    #[error("the daemon at {endpoint} is unreachable: {detail}")]
+    Unreachable { endpoint: String, detail: String },
     #[error("protocol: {0}")]
     Protocol(String),
     #[error("invalid step: {0}")]
@@ -110,50 +113,106 @@ mod service_type {
     impl iceoryx2::service::internal::ServiceInternal<super::Svc> for super::Svc {}
 }
 
-/// A root's daemon as a process: its pid, read from `<root>/daemon.lock`
-/// when a client connects, is checked (signal 0) at most every
-/// [`WATCH_EVERY`] by the waits of actors, learners and control calls, so
-/// that a killed daemon is noticed within about a second whatever the
-/// client is doing, instead of after its timeouts.
+/// A client's daemon as a process. A local one: its pid, read from
+/// `<root>/daemon.lock` when a client connects, is checked (signal 0) at
+/// most every [`WATCH_EVERY`] by the waits of actors, learners and control
+/// calls, so that a killed daemon is noticed within about a second
+/// whatever the client is doing, instead of after its timeouts. A remote
+/// one: the daemon's liveliness token that the link sees ([`Link`]); it is
+/// gone once another daemon's token is seen (a restart). While no token is
+/// seen (a cut link, or a daemon not back yet) nothing is concluded: the
+/// remote waits ride it out up to [`reconnect_wait`].
 #[derive(Debug)]
-pub(crate) struct DaemonWatch {
-    root: PathBuf,
-    pid: Option<u32>,
-    checked: std::cell::Cell<std::time::Instant>,
+pub(crate) enum DaemonWatch {
+    Local { root: PathBuf, pid: Option<u32>, checked: std::cell::Cell<std::time::Instant> },
+    Remote { link: std::sync::Arc<Link>, daemon: Option<DaemonId> },
 }
 
 pub(crate) const WATCH_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
 
 impl DaemonWatch {
-    pub(crate) fn new(root: &Path) -> DaemonWatch {
-        let pid = daemon_pid(root);
-        DaemonWatch {
-            root: root.to_path_buf(),
-            pid,
-            checked: std::cell::Cell::new(std::time::Instant::now()),
+    pub(crate) fn new(endpoint: &Endpoint) -> Result<DaemonWatch, IpcError> {
+        Ok(match endpoint {
+            Endpoint::Local(root) => DaemonWatch::Local {
+                root: root.to_path_buf(),
+                pid: daemon_pid(root),
+                checked: std::cell::Cell::new(std::time::Instant::now()),
+            },
+            Endpoint::Remote(at) => {
+                let link = Link::to(at)?;
+                let daemon = link.daemon();
+                DaemonWatch::Remote { link, daemon }
+            }
+        })
+    }
+
+    /// A watch on the same daemon.
+    pub(crate) fn duplicate(&self) -> DaemonWatch {
+        match self {
+            DaemonWatch::Local { root, pid, .. } => DaemonWatch::Local {
+                root: root.clone(),
+                pid: *pid,
+                checked: std::cell::Cell::new(std::time::Instant::now()),
+            },
+            DaemonWatch::Remote { link, daemon } => {
+                DaemonWatch::Remote { link: link.clone(), daemon: *daemon }
+            }
         }
     }
 
     /// `DaemonGone` once the daemon's process has ended (looked at no
     /// more often than every WATCH_EVERY).
     pub(crate) fn check(&self) -> Result<(), IpcError> {
-        if self.checked.get().elapsed() < WATCH_EVERY {
-            return Ok(());
+        if let DaemonWatch::Local { checked, .. } = self {
+            if checked.get().elapsed() < WATCH_EVERY {
+                return Ok(());
+            }
         }
         self.check_now()
     }
 
     /// `check`, looking now.
     pub(crate) fn check_now(&self) -> Result<(), IpcError> {
-        let Some(pid) = self.pid else { return Ok(()) };
-        self.checked.set(std::time::Instant::now());
-        // SAFETY: signal 0 only checks that the process exists.
-        let gone = unsafe { libc::kill(pid as libc::pid_t, 0) } != 0
-            && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
-        if gone {
-            return Err(IpcError::DaemonGone { root: self.root.clone(), pid });
+        match self {
+            DaemonWatch::Local { root, pid, checked } => {
+                let Some(pid) = *pid else { return Ok(()) };
+                checked.set(std::time::Instant::now());
+                // SAFETY: signal 0 only checks that the process exists.
+                let gone = unsafe { libc::kill(pid as libc::pid_t, 0) } != 0
+                    && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
+                if gone {
+                    return Err(IpcError::DaemonGone { root: root.clone(), pid });
+                }
+                Ok(())
+            }
+            DaemonWatch::Remote { link, daemon } => match (link.daemon(), daemon) {
+                (Some(now), Some(was)) if now != *was => Err(IpcError::DaemonGone {
+                    root: PathBuf::from(link.locator().as_str()),
+                    pid: was.pid,
+                }),
+                _ => Ok(()),
+            },
         }
-        Ok(())
+    }
+
+    /// Whether the daemon is out of sight now (remote: no token seen).
+    pub(crate) fn out_of_sight(&self) -> bool {
+        matches!(self, DaemonWatch::Remote { link, .. } if link.daemon().is_none())
+    }
+
+    /// Remote: waits until a daemon is in sight again, until `deadline`;
+    /// `Ok` when it is the same one, `DaemonGone` when another, and
+    /// `Unreachable` when none came. Local: `check_now`.
+    pub(crate) fn wait_in_sight(&self, deadline: std::time::Instant) -> Result<(), IpcError> {
+        if let DaemonWatch::Remote { link, .. } = self {
+            if link.wait_daemon(None, deadline).is_none() {
+                return Err(IpcError::Unreachable {
+                    endpoint: link.locator().as_str().to_string(),
+                    detail: "no answer and no sign of the daemon (a cut link, or a daemon that is down); set RAED_RECONNECT_S to wait longer".into(),
+                });
+            }
+        }
+        self.check_now()
     }
 }
 
@@ -180,29 +239,39 @@ fn daemon_pid(root: &Path) -> Option<u32> {
         .filter(|&p| p > 0)
 }
 
-/// Waits until a daemon other than `gone` (a pid) runs on `root` and its
-/// control service can be opened, until `deadline`; `wait` is how long
-/// that was (for the error). A zero wait fails at once with `DaemonGone`.
+/// Waits until a daemon other than `gone` (a pid) runs at `endpoint` and
+/// its control service can be opened, until `deadline`; `wait` is how
+/// long that was (for the error). A zero wait fails at once with
+/// `DaemonGone`.
 pub(crate) fn wait_for_daemon(
-    root: &Path,
+    endpoint: &Endpoint,
     gone: u32,
     deadline: std::time::Instant,
     wait: std::time::Duration,
 ) -> Result<control::Control, IpcError> {
+    let path = endpoint.path();
     if wait.is_zero() {
-        return Err(IpcError::DaemonGone { root: root.to_path_buf(), pid: gone });
+        return Err(IpcError::DaemonGone { root: path, pid: gone });
     }
     loop {
-        // SAFETY: signal 0 only checks that the process exists.
-        let alive = |p: u32| unsafe { libc::kill(p as libc::pid_t, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
-        if daemon_pid(root).is_some_and(|p| p != gone && alive(p)) {
-            if let Ok(c) = control::Control::connect(root) {
+        let back = match endpoint {
+            Endpoint::Local(root) => {
+                // SAFETY: signal 0 only checks that the process exists.
+                let alive = |p: u32| unsafe { libc::kill(p as libc::pid_t, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
+                daemon_pid(root).is_some_and(|p| p != gone && alive(p))
+            }
+            Endpoint::Remote(at) => {
+                Link::to(at).ok().and_then(|l| l.daemon()).is_some_and(|d| d.pid != gone)
+            }
+        };
+        if back {
+            if let Ok(c) = control::Control::connect_to(endpoint) {
                 return Ok(c);
             }
         }
         if std::time::Instant::now() >= deadline {
             return Err(IpcError::DaemonNotBack {
-                root: root.to_path_buf(),
+                root: path,
                 pid: gone,
                 waited_s: wait.as_secs(),
             });

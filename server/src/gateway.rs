@@ -1,0 +1,780 @@
+//! The gateway: the daemon's face to clients on other hosts, over Zenoh
+//! (`raed start --listen tcp/HOST:PORT`). It runs inside the daemon's
+//! process and is a local client of the daemon like any other: each
+//! message it relays goes through the same control service, steps
+//! service, stream services and params services, so validation, status
+//! codes and errors are the daemon's own, and the daemon's threads know
+//! nothing of the network. Keys and what travels on them: the table in
+//! [`raed_client::remote`].
+//!
+//! Threads, each owning its iceoryx2 ports (which stay on their thread):
+//!
+//! - control workers, answering `raed/ctl` queries through a local
+//!   control client each (a slow barrier holds one worker, not all);
+//! - the steps relay: remote writers' chunks, in arrival order, into one
+//!   publisher per experiment, and the experiment's feedback back out. It
+//!   drops a chunk it already relayed (a writer's resend after a cut) or
+//!   one past a gap (the writer sends the missing ones again), so the
+//!   daemon sees each writer's chunks once and in order. A remote writer's
+//!   pid means nothing here: the relay stamps its own, and ends a writer's
+//!   open episode as truncated when the writer's liveliness token goes
+//!   (its process died, or its host was silent for the Zenoh lease);
+//! - one thread per remote stream, holding a local stream and answering
+//!   the learner's batch queries in order, with the batch placed on a
+//!   64-byte line of the learner's receive buffer;
+//! - the params relay: remote learners' parameters into the local params
+//!   service, and the local ones out to remote actors (newest wins).
+
+use anyhow::{anyhow, Result};
+use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
+use raed_client::ipc::control::{Control, ControlRequest, Envelope, StreamInfo, StreamSpec};
+use raed_client::ipc::learner::{BatchStream, REMOTE_RESIDUE};
+use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
+use raed_client::ipc::{names, IpcError};
+use raed_client::remote::{daemon_config, keys, Endpoint, Locator};
+use raed_client::wire::{
+    BatchStatus, ChunkEnd, ChunkHeader, ChunkKind, PriorityUpdates, ResponseHeader,
+    CHUNK_HEADER_LEN, RESPONSE_HEADER_LEN,
+};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+use zenoh::query::Query;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::Wait;
+
+/// Control queries answered at once (each worker holds a control client).
+const CONTROL_WORKERS: usize = 4;
+
+/// How long a relayed stream waits for a batch of the daemon: long, since
+/// the learner's own query has its own timeout.
+const STREAM_WAIT: Duration = Duration::from_secs(60);
+
+/// What the gateway counts (shown by `raed status`).
+#[derive(Debug, Default)]
+pub struct Counters {
+    pub chunks: AtomicU64,
+    pub chunks_duplicate: AtomicU64,
+    pub chunks_after_gap: AtomicU64,
+    pub refused: AtomicU64,
+    pub writers_gone: AtomicU64,
+    pub streams_opened: AtomicU64,
+    pub batches: AtomicU64,
+    pub control_calls: AtomicU64,
+}
+
+/// A running gateway; `stop` ends it.
+pub struct Gateway {
+    pub listen: Vec<Locator>,
+    pub counters: Arc<Counters>,
+    threads: Vec<JoinHandle<()>>,
+    // Dropped after the threads end: their declarations go with it.
+    _token: zenoh::liveliness::LivelinessToken,
+    session: zenoh::Session,
+}
+
+impl Gateway {
+    /// Waits for every thread (after `stop` was set) and closes the session.
+    pub fn join(self) {
+        for t in self.threads {
+            let _ = t.join();
+        }
+        let _ = self.session.close().wait();
+    }
+}
+
+fn envelope_ok(v: serde_json::Value) -> Vec<u8> {
+    serde_json::to_vec(&Envelope::Ok(v)).unwrap_or_default()
+}
+
+fn envelope_err(why: String) -> Vec<u8> {
+    serde_json::to_vec(&Envelope::Error(why)).unwrap_or_default()
+}
+
+/// The envelope a local call's result travels in: the daemon's answer or
+/// refusal as it gave them; any other failure as a refusal that says so.
+fn envelope(r: Result<serde_json::Value, IpcError>) -> Vec<u8> {
+    match r {
+        Ok(v) => envelope_ok(v),
+        Err(IpcError::Refused(why)) => envelope_err(why),
+        Err(e) => envelope_err(format!("the daemon's gateway could not relay the request: {e}")),
+    }
+}
+
+fn reply(q: &Query, bytes: Vec<u8>) {
+    let _ = q.reply(q.key_expr().clone(), bytes).wait();
+}
+
+/// Starts the gateway of the daemon of `root` on `listen`; it runs until
+/// `stop` is set.
+pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<Gateway> {
+    let config = daemon_config(listen).map_err(|e| anyhow!("{e}"))?;
+    let session = zenoh::open(config).wait().map_err(|e| {
+        anyhow!(
+            "cannot listen on {}: {e}",
+            listen.iter().map(|l| l.as_str()).collect::<Vec<_>>().join(", ")
+        )
+    })?;
+    let mut instance = [0u8; 8];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut instance))?;
+    let counters = Arc::new(Counters::default());
+    let streams: Streams = Arc::default();
+    let mut threads = Vec::new();
+    let err = |what: &'static str| move |e: zenoh::Error| anyhow!("gateway {what}: {e}");
+
+    // Control.
+    let (ctl_tx, ctl_rx) = bounded::<Query>(64);
+    let ctl = session
+        .declare_queryable(keys::CONTROL)
+        .callback(move |q| {
+            // A full queue (every worker busy, 64 waiting) is told so.
+            if let Err(e) = ctl_tx.try_send(q) {
+                let q = e.into_inner();
+                reply(&q, envelope_err("the daemon's gateway is busy; try again".into()));
+            }
+        })
+        .wait()
+        .map_err(err("control queryable"))?;
+    let ctl = Arc::new(Mutex::new(Some(ctl)));
+    for i in 0..CONTROL_WORKERS {
+        let w = ControlWorker {
+            root: root.to_path_buf(),
+            rx: ctl_rx.clone(),
+            stop: stop.clone(),
+            session: session.clone(),
+            counters: counters.clone(),
+            streams: streams.clone(),
+            _queryable: (i == 0).then(|| ctl.clone()),
+        };
+        threads.push(thread(&format!("raed-gw-ctl{i}"), move || w.run())?);
+    }
+
+    // Steps and writers.
+    let (steps_tx, steps_rx) = bounded::<StepsMsg>(64);
+    let tx = steps_tx.clone();
+    let steps_sub = session
+        .declare_subscriber(keys::ALL_STEPS)
+        .callback(move |s: Sample| {
+            // Blocking when the relay is behind: Zenoh then holds the
+            // writers back (their publishers block), nothing is dropped.
+            let _ = tx.send(StepsMsg::Chunk(s));
+        })
+        .wait()
+        .map_err(err("steps subscriber"))?;
+    let tx = steps_tx;
+    let writers_sub = session
+        .liveliness()
+        .declare_subscriber(keys::ALL_WRITERS)
+        .callback(move |s: Sample| {
+            if s.kind() == SampleKind::Delete {
+                let _ = tx.send(StepsMsg::WriterGone(s.key_expr().as_str().to_string()));
+            }
+        })
+        .wait()
+        .map_err(err("writers subscriber"))?;
+    let (r, st, se, c) = (root.to_path_buf(), stop.clone(), session.clone(), counters.clone());
+    let relay = move || {
+        // Made on its thread: its iceoryx2 ports stay there.
+        StepsRelay {
+            root: r,
+            rx: steps_rx,
+            stop: st,
+            session: se,
+            counters: c,
+            experiments: HashMap::new(),
+            writers: HashMap::new(),
+            _subs: (steps_sub, writers_sub),
+        }
+        .run()
+    };
+    threads.push(thread("raed-gw-steps", relay)?);
+
+    // Params.
+    let (params_tx, params_rx) = bounded::<ParamsMsg>(16);
+    let tx = params_tx.clone();
+    let params_sub = session
+        .declare_subscriber(keys::ALL_PARAMS)
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .callback(move |s: Sample| {
+            let _ = tx.send(ParamsMsg::Put(s));
+        })
+        .wait()
+        .map_err(err("params subscriber"))?;
+    let tx = params_tx;
+    let params_q = session
+        .declare_queryable(keys::ALL_PARAMS)
+        .callback(move |q| {
+            let _ = tx.try_send(ParamsMsg::Latest(q));
+        })
+        .wait()
+        .map_err(err("params queryable"))?;
+    let (r, st, se) = (root.to_path_buf(), stop.clone(), session.clone());
+    let params = move || {
+        ParamsRelay {
+            root: r,
+            rx: params_rx,
+            stop: st,
+            session: se,
+            experiments: HashMap::new(),
+            _decl: (params_sub, params_q),
+        }
+        .run()
+    };
+    threads.push(thread("raed-gw-params", params)?);
+
+    let token = session
+        .liveliness()
+        .declare_token(keys::daemon(std::process::id(), u64::from_le_bytes(instance)))
+        .wait()
+        .map_err(err("daemon token"))?;
+    Ok(Gateway { listen: listen.to_vec(), counters, threads, _token: token, session })
+}
+
+fn thread(name: &str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>> {
+    std::thread::Builder::new()
+        .name(name.into())
+        .spawn(f)
+        .map_err(|e| anyhow!("cannot start the gateway thread {name}: {e}"))
+}
+
+/// A local control client of the daemon, connected on first use (the
+/// daemon's control service answers once the daemon has started).
+fn local_control(root: &Path, stop: &AtomicBool) -> Option<Control> {
+    while !stop.load(Ordering::Acquire) {
+        if let Ok(c) = Control::connect_to(&Endpoint::Local(root.to_path_buf())) {
+            return Some(c);
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    None
+}
+
+/// The open remote streams: each one's stop flag, by stream id.
+type Streams = Arc<Mutex<HashMap<u64, Arc<AtomicBool>>>>;
+
+type ControlQueryable = Arc<Mutex<Option<zenoh::query::Queryable<()>>>>;
+
+struct ControlWorker {
+    root: PathBuf,
+    rx: Receiver<Query>,
+    stop: Arc<AtomicBool>,
+    session: zenoh::Session,
+    counters: Arc<Counters>,
+    streams: Streams,
+    /// The first worker keeps the queryable declared for the gateway's life.
+    _queryable: Option<ControlQueryable>,
+}
+
+impl ControlWorker {
+    fn run(self) {
+        let Some(control) = local_control(&self.root, &self.stop) else { return };
+        while !self.stop.load(Ordering::Acquire) {
+            let q = match self.rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(q) => q,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => return,
+            };
+            self.counters.control_calls.fetch_add(1, Ordering::Relaxed);
+            let req =
+                q.payload().ok_or_else(|| "an empty control request".to_string()).and_then(|p| {
+                    serde_json::from_slice::<ControlRequest>(&p.to_bytes())
+                        .map_err(|e| format!("not a control request: {e}"))
+                });
+            let req = match req {
+                Ok(r) => r,
+                Err(why) => {
+                    self.counters.refused.fetch_add(1, Ordering::Relaxed);
+                    reply(&q, envelope_err(format!("refused: {why}")));
+                    continue;
+                }
+            };
+            match req {
+                // A path names a file on the daemon's host: not for remote
+                // clients to choose.
+                ControlRequest::SavePriorities { .. } | ControlRequest::Shutdown => {
+                    self.counters.refused.fetch_add(1, Ordering::Relaxed);
+                    reply(
+                        &q,
+                        envelope_err(
+                            "refused: this request is served to local clients only".into(),
+                        ),
+                    );
+                }
+                ControlRequest::OpenStream(spec) => self.open_stream(q, spec),
+                ControlRequest::CloseStream { id } => {
+                    if let Some(stop) = lock(&self.streams).remove(&id) {
+                        stop.store(true, Ordering::Release);
+                    }
+                    reply(&q, envelope(control.call(&ControlRequest::CloseStream { id })));
+                }
+                req => reply(&q, envelope(control.call(&req))),
+            }
+        }
+    }
+
+    /// Opens the stream on a thread of its own, which answers `q` once the
+    /// local stream is open (or refused).
+    fn open_stream(&self, q: Query, spec: StreamSpec) {
+        let relay = StreamRelay {
+            root: self.root.clone(),
+            stop: self.stop.clone(),
+            session: self.session.clone(),
+            counters: self.counters.clone(),
+            streams: self.streams.clone(),
+        };
+        if let Err(e) = thread("raed-gw-stream", move || relay.run(q, spec)) {
+            eprintln!("raed: {e}");
+        }
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+struct StreamRelay {
+    root: PathBuf,
+    stop: Arc<AtomicBool>,
+    session: zenoh::Session,
+    counters: Arc<Counters>,
+    streams: Streams,
+}
+
+impl StreamRelay {
+    fn run(self, open: Query, spec: StreamSpec) {
+        let Some(control) = local_control(&self.root, &self.stop) else { return };
+        let mut stream = match BatchStream::open(&control, spec, STREAM_WAIT) {
+            Ok(s) => s,
+            Err(e) => {
+                reply(&open, envelope(Err(e)));
+                return;
+            }
+        };
+        // Its own reconnection is not for the gateway: a dead daemon takes
+        // the gateway with it.
+        stream.set_reconnect_wait(Duration::ZERO);
+        let info: StreamInfo = stream.info().clone();
+        let id = info.id;
+        let mine = Arc::new(AtomicBool::new(false));
+        lock(&self.streams).insert(id, mine.clone());
+        let gone = Arc::new(AtomicBool::new(false));
+        let g = gone.clone();
+        let token = self
+            .session
+            .liveliness()
+            .declare_subscriber(keys::learner(id))
+            .callback(move |s: Sample| {
+                if s.kind() == SampleKind::Delete {
+                    g.store(true, Ordering::Release);
+                }
+            })
+            .wait();
+        let (tx, rx) = bounded::<Query>(32);
+        let queryable = self
+            .session
+            .declare_queryable(keys::stream(id))
+            .callback(move |q| {
+                let _ = tx.try_send(q);
+            })
+            .wait();
+        let (Ok(_token), Ok(_queryable)) = (token, queryable) else {
+            reply(&open, envelope_err("the daemon's gateway cannot serve the stream".into()));
+            let _ = control.call(&ControlRequest::CloseStream { id });
+            return;
+        };
+        self.counters.streams_opened.fetch_add(1, Ordering::Relaxed);
+        reply(
+            &open,
+            envelope(serde_json::to_value(&info).map_err(|e| IpcError::Protocol(e.to_string()))),
+        );
+        // Dropped, the query is final: its answer is not held back.
+        drop(open);
+        let mut out = Vec::new();
+        let since = Instant::now();
+        while !self.stop.load(Ordering::Acquire) && !mine.load(Ordering::Acquire) {
+            // A learner whose token never came (or went) is gone.
+            if gone.load(Ordering::Acquire) && since.elapsed() > Duration::from_secs(1) {
+                break;
+            }
+            let q = match rx.recv_timeout(Duration::from_millis(100)) {
+                Ok(q) => q,
+                Err(RecvTimeoutError::Timeout) => continue,
+                Err(RecvTimeoutError::Disconnected) => break,
+            };
+            let residue: usize = q
+                .parameters()
+                .get(REMOTE_RESIDUE)
+                .and_then(|r| r.parse().ok())
+                .filter(|r| *r < 64)
+                .unwrap_or(0);
+            if let Some(p) = q.payload() {
+                match PriorityUpdates::decode_request(&p.to_bytes()) {
+                    Ok(u) if !u.is_empty() => {
+                        if let Err(e) = stream.update_priorities(&u.sources, &u.keys, &u.priorities)
+                        {
+                            self.counters.refused.fetch_add(1, Ordering::Relaxed);
+                            refusal(&mut out, BatchStatus::Error, &e.to_string());
+                            reply(&q, std::mem::take(&mut out));
+                            continue;
+                        }
+                    }
+                    Ok(_) => {}
+                    Err(e) => {
+                        self.counters.refused.fetch_add(1, Ordering::Relaxed);
+                        refusal(&mut out, BatchStatus::Error, &e.to_string());
+                        reply(&q, std::mem::take(&mut out));
+                        continue;
+                    }
+                }
+            }
+            let closed = match stream.next() {
+                Ok(b) => {
+                    aligned_response(&mut out, b.raw_response(), residue);
+                    self.counters.batches.fetch_add(1, Ordering::Relaxed);
+                    false
+                }
+                Err(IpcError::NoBatch { status, reason }) => {
+                    refusal(&mut out, status, &reason);
+                    false
+                }
+                Err(IpcError::StreamClosed(why)) => {
+                    refusal(&mut out, BatchStatus::Closed, &why);
+                    true
+                }
+                Err(e) => {
+                    refusal(&mut out, BatchStatus::Error, &format!("the daemon's gateway: {e}"));
+                    false
+                }
+            };
+            reply(&q, std::mem::take(&mut out));
+            if closed {
+                break;
+            }
+        }
+        lock(&self.streams).remove(&id);
+        drop(stream);
+        let _ = control.call(&ControlRequest::CloseStream { id });
+    }
+}
+
+/// A refusal response (header, then the reason), as the daemon writes them.
+fn refusal(out: &mut Vec<u8>, status: BatchStatus, reason: &str) {
+    out.clear();
+    out.resize(RESPONSE_HEADER_LEN, 0);
+    ResponseHeader::refusal(status, reason).encode(out);
+    out.extend_from_slice(reason.as_bytes());
+}
+
+/// The daemon's response `raw` again, its batch padded so that it starts
+/// on a 64-byte line of a receive buffer whose first byte sits at
+/// `residue` in its line.
+fn aligned_response(out: &mut Vec<u8>, raw: &[u8], residue: usize) {
+    out.clear();
+    let Ok(mut h) = ResponseHeader::decode(raw) else {
+        return refusal(out, BatchStatus::Busy, "the daemon's gateway: a damaged response");
+    };
+    let from = RESPONSE_HEADER_LEN + h.pad as usize;
+    let Some(batch) = raw.get(from..from + h.len as usize) else {
+        return refusal(out, BatchStatus::Busy, "the daemon's gateway: a short response");
+    };
+    h.pad = ((64 - (residue + RESPONSE_HEADER_LEN) % 64) % 64) as u32;
+    out.resize(RESPONSE_HEADER_LEN + h.pad as usize, 0);
+    h.encode(out);
+    out.extend_from_slice(batch);
+}
+
+enum StepsMsg {
+    Chunk(Sample),
+    /// A writer's liveliness key, deleted.
+    WriterGone(String),
+}
+
+/// What the relay knows of one remote writer.
+struct WriterState {
+    experiment: String,
+    last_seq: u64,
+    /// The last header relayed (the one an end marker is made from).
+    last: ChunkHeader,
+    /// Bytes of its chunks (an end marker has the same size).
+    len: usize,
+    /// Whether its episode `last.episode` is open.
+    open: bool,
+}
+
+/// The local ports of one experiment with remote writers.
+struct ExperimentPorts {
+    publisher: iceoryx2::port::publisher::Publisher<raed_client::ipc::Svc, [u8], ()>,
+    feedback: iceoryx2::port::subscriber::Subscriber<raed_client::ipc::Svc, [u8], ()>,
+    _node: iceoryx2::node::Node<raed_client::ipc::Svc>,
+}
+
+struct StepsRelay {
+    root: PathBuf,
+    rx: Receiver<StepsMsg>,
+    stop: Arc<AtomicBool>,
+    session: zenoh::Session,
+    counters: Arc<Counters>,
+    experiments: HashMap<String, ExperimentPorts>,
+    writers: HashMap<u64, WriterState>,
+    _subs: (zenoh::pubsub::Subscriber<()>, zenoh::pubsub::Subscriber<()>),
+}
+
+impl StepsRelay {
+    fn run(mut self) {
+        let mut last_feedback = Instant::now();
+        while !self.stop.load(Ordering::Acquire) {
+            match self.rx.recv_timeout(Duration::from_millis(2)) {
+                Ok(StepsMsg::Chunk(s)) => self.chunk(&s),
+                Ok(StepsMsg::WriterGone(key)) => self.writer_gone(&key),
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return,
+            }
+            if last_feedback.elapsed() > Duration::from_millis(1) {
+                self.relay_feedback();
+                last_feedback = Instant::now();
+            }
+        }
+    }
+
+    fn refuse(&self, why: impl std::fmt::Display) {
+        self.counters.refused.fetch_add(1, Ordering::Relaxed);
+        eprintln!("raed: gateway: {why}");
+    }
+
+    fn chunk(&mut self, s: &Sample) {
+        let key = s.key_expr().as_str();
+        let experiment = keys::second_last(key).to_string();
+        let Ok(actor) = u64::from_str_radix(keys::last(key), 16) else {
+            return self.refuse(format_args!("a chunk on {key}: not an actor's key"));
+        };
+        let bytes = s.payload().to_bytes();
+        let header = ChunkHeader::decode(&bytes);
+        if let Ok(h) = &header {
+            if h.actor != actor {
+                return self
+                    .refuse(format_args!("a chunk on {key} says it is of actor {:016x}", h.actor));
+            }
+            if let Some(w) = self.writers.get(&actor) {
+                if h.seq <= w.last_seq {
+                    self.counters.chunks_duplicate.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+                if h.seq > w.last_seq + 1 {
+                    self.counters.chunks_after_gap.fetch_add(1, Ordering::Relaxed);
+                    return;
+                }
+            }
+        }
+        // A chunk whose header does not decode goes to the daemon as it
+        // is: its validation refuses it and counts it, as a local one.
+        let pid = std::process::id();
+        if let Err(e) = self.send(&experiment, &bytes, header.as_ref().ok().map(|_| pid)) {
+            return self.refuse(format_args!("a chunk of experiment {experiment}: {e}"));
+        }
+        self.counters.chunks.fetch_add(1, Ordering::Relaxed);
+        if let Ok(h) = header {
+            let open = h.kind == ChunkKind::Steps && h.end == ChunkEnd::Open;
+            self.writers.insert(
+                actor,
+                WriterState { experiment, last_seq: h.seq, last: h, len: bytes.len(), open },
+            );
+        }
+    }
+
+    /// Sends `bytes` on the experiment's steps service, with the header's
+    /// pid set to `pid` when given.
+    fn send(&mut self, experiment: &str, bytes: &[u8], pid: Option<u32>) -> Result<(), String> {
+        if !self.experiments.contains_key(experiment) {
+            let ports = experiment_ports(&self.root, experiment).map_err(|e| e.to_string())?;
+            self.experiments.insert(experiment.to_string(), ports);
+        }
+        let ports = &self.experiments[experiment];
+        let mut c =
+            ports.publisher.loan_slice_uninit(bytes.len()).map_err(|e| format!("loan: {e:?}"))?;
+        for (d, b) in c.payload_mut().iter_mut().zip(bytes) {
+            d.write(*b);
+        }
+        // SAFETY: every byte was written above.
+        let mut c = unsafe { c.assume_init() };
+        if let Some(pid) = pid {
+            if let Ok(mut h) = ChunkHeader::decode(c.payload()) {
+                h.pid = pid;
+                h.encode(&mut c.payload_mut()[..CHUNK_HEADER_LEN]);
+            }
+        }
+        match c.send() {
+            Ok(_) => Ok(()),
+            Err(e) => {
+                // The experiment may be gone: its ports are made again next time.
+                self.experiments.remove(experiment);
+                Err(format!("send: {e:?}"))
+            }
+        }
+    }
+
+    /// A writer's token went: its open episode ends truncated, as a local
+    /// writer's does when its process dies.
+    fn writer_gone(&mut self, key: &str) {
+        let Ok(actor) = u64::from_str_radix(keys::last(key), 16) else { return };
+        let Some(w) = self.writers.remove(&actor) else { return };
+        self.counters.writers_gone.fetch_add(1, Ordering::Relaxed);
+        if !w.open {
+            return;
+        }
+        let end = ChunkHeader {
+            kind: ChunkKind::End,
+            first_pos: w.last.first_pos + w.last.steps,
+            steps: 0,
+            end: ChunkEnd::Truncated,
+            ..w.last
+        };
+        let mut bytes = vec![0u8; w.len];
+        end.encode(&mut bytes[..CHUNK_HEADER_LEN]);
+        if let Err(e) = self.send(&w.experiment, &bytes, Some(std::process::id())) {
+            self.refuse(format_args!("cannot end the episode of a gone writer: {e}"));
+        }
+    }
+
+    /// The experiments' feedback (acknowledgements, rejections) out to
+    /// their remote writers.
+    fn relay_feedback(&mut self) {
+        for (name, ports) in &self.experiments {
+            while let Ok(Some(s)) = ports.feedback.receive() {
+                let _ = self
+                    .session
+                    .put(keys::feedback(name), s.payload().to_vec())
+                    .congestion_control(zenoh::qos::CongestionControl::Drop)
+                    .wait();
+            }
+        }
+    }
+}
+
+fn experiment_ports(root: &Path, experiment: &str) -> Result<ExperimentPorts, IpcError> {
+    use iceoryx2::prelude::*;
+    let node = raed_client::ipc::node(root, "raed-gateway")?;
+    let name =
+        |s: String| ServiceName::new(&s).map_err(|e| IpcError::Ipc(format!("service name: {e:?}")));
+    let svc = node
+        .service_builder(&name(names::steps(experiment))?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(|_| IpcError::Refused(format!("no experiment `{experiment}`")))?;
+    let publisher = svc
+        .publisher_builder()
+        .initial_max_slice_len(4096)
+        .allocation_strategy(AllocationStrategy::PowerOfTwo)
+        .max_loaned_samples(2)
+        .backpressure_strategy(BackpressureStrategy::RetryUntilDelivered)
+        .create()
+        .map_err(|e| IpcError::Ipc(format!("steps publisher: {e:?}")))?;
+    let fsvc = node
+        .service_builder(&name(names::rejects(experiment))?)
+        .publish_subscribe::<[u8]>()
+        .open()
+        .map_err(|e| IpcError::Ipc(format!("open the rejects service: {e:?}")))?;
+    let feedback = fsvc
+        .subscriber_builder()
+        .buffer_size(64)
+        .create()
+        .map_err(|e| IpcError::Ipc(format!("feedback subscriber: {e:?}")))?;
+    Ok(ExperimentPorts { publisher, feedback, _node: node })
+}
+
+enum ParamsMsg {
+    Put(Sample),
+    Latest(Query),
+}
+
+/// The params of one experiment, both ways.
+struct ParamsPorts {
+    publisher: Option<ParamsPublisher>,
+    reader: Option<ParamsReader>,
+    latest: Option<(u64, Vec<u8>)>,
+}
+
+struct ParamsRelay {
+    root: PathBuf,
+    rx: Receiver<ParamsMsg>,
+    stop: Arc<AtomicBool>,
+    session: zenoh::Session,
+    experiments: HashMap<String, ParamsPorts>,
+    _decl: (zenoh::pubsub::Subscriber<()>, zenoh::query::Queryable<()>),
+}
+
+impl ParamsRelay {
+    fn run(mut self) {
+        let local = |root: &Path| Endpoint::Local(root.to_path_buf());
+        while !self.stop.load(Ordering::Acquire) {
+            match self.rx.recv_timeout(Duration::from_millis(20)) {
+                Ok(ParamsMsg::Put(s)) => {
+                    let exp = keys::last(s.key_expr().as_str()).to_string();
+                    let b = s.payload().to_bytes();
+                    if b.len() < 8 {
+                        continue;
+                    }
+                    let version = u64::from_le_bytes(b[..8].try_into().expect("8 bytes"));
+                    let root = self.root.clone();
+                    let e = self.ports(&exp);
+                    if e.publisher.is_none() {
+                        e.publisher = ParamsPublisher::open_at(&local(&root), &exp).ok();
+                    }
+                    if let Some(p) = &e.publisher {
+                        let _ = p.publish(version, &b[8..]);
+                    }
+                    if e.latest.as_ref().is_none_or(|(v, _)| version >= *v) {
+                        e.latest = Some((version, b.into_owned()));
+                    }
+                }
+                Ok(ParamsMsg::Latest(q)) => {
+                    let exp = keys::last(q.key_expr().as_str()).to_string();
+                    let root = self.root.clone();
+                    let e = self.ports(&exp);
+                    if e.reader.is_none() {
+                        e.reader = ParamsReader::open_at(&local(&root), &exp).ok();
+                    }
+                    poll_local(e);
+                    if let Some((_, b)) = &e.latest {
+                        reply(&q, b.clone());
+                    }
+                }
+                Err(RecvTimeoutError::Timeout) => {}
+                Err(RecvTimeoutError::Disconnected) => return,
+            }
+            for (exp, e) in &mut self.experiments {
+                if let Some(new) = poll_local(e) {
+                    let _ = self.session.put(keys::params(exp), new).wait();
+                }
+            }
+            if let Some(p) = self.experiments.values().find_map(|e| e.publisher.as_ref()) {
+                let _ = p.refresh();
+            }
+        }
+    }
+
+    fn ports(&mut self, exp: &str) -> &mut ParamsPorts {
+        self.experiments.entry(exp.to_string()).or_insert(ParamsPorts {
+            publisher: None,
+            reader: None,
+            latest: None,
+        })
+    }
+}
+
+/// Reads the local params of `e`; returns the bytes of a version newer
+/// than any seen (to go out to remote readers).
+fn poll_local(e: &mut ParamsPorts) -> Option<Vec<u8>> {
+    let (version, blob) = e.reader.as_mut()?.latest().ok()??;
+    if e.latest.as_ref().is_some_and(|(v, _)| version <= *v) {
+        return None;
+    }
+    let mut b = Vec::with_capacity(8 + blob.len());
+    b.extend_from_slice(&version.to_le_bytes());
+    b.extend_from_slice(&blob);
+    e.latest = Some((version, b.clone()));
+    Some(b)
+}
