@@ -30,6 +30,20 @@ fn text(v: &DaemonStatus) -> String {
         d.rss_bytes as f64 / 1e6,
         d.ring_shm_bytes as f64 / 1e6
     );
+    if let Some(r) = &v.remote {
+        out += &format!(
+            "remote clients on {}: {} control calls, {} chunks relayed ({} duplicates and {} after a gap dropped), {} writers gone, {} streams, {} batches, {} refused\n",
+            r.listen.join(", "),
+            r.control_calls,
+            r.chunks,
+            r.chunks_duplicate,
+            r.chunks_after_gap,
+            r.writers_gone,
+            r.streams_opened,
+            r.batches,
+            r.refused
+        );
+    }
     for e in &v.experiments {
         experiment(&mut out, e);
     }

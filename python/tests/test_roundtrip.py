@@ -2,6 +2,7 @@
 every dtype and shape intact, without a copy on the learner's side."""
 
 import json
+import socket
 import subprocess
 import sys
 import threading
@@ -10,6 +11,7 @@ import numpy as np
 import pytest
 
 import raed
+from conftest import Daemon
 
 # One observation field per dtype, of several ranks; an f64 action and a
 # vector reward so those columns are not only f32 either.
@@ -255,3 +257,32 @@ def test_append_copies_an_array_another_thread_rewrites_whole(daemon):
     torn = np.flatnonzero(col.min(axis=1) != col.max(axis=1))
     assert torn.size == 0, f"{torn.size} steps mix two fills, the first at step {torn[:1]}"
     assert len(np.unique(col[:, 0])) > 1, "the other thread never ran while the writer appended"
+
+
+def test_every_dtype_round_trips_through_a_remote_daemon(root):
+    """`raed.connect("tcp/HOST:PORT")`: the same client, writer, stream and
+    params over the daemon's gateway (a real Zenoh session on loopback)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    at = f"tcp/127.0.0.1:{port}"
+    d = Daemon(root, "--listen", at, "--insecure")
+    try:
+        c = raed.connect(at)
+        c.create_experiment("far", SCHEMA, ring_capacity=10_000)
+        with c.writer("far") as w:
+            steps = write_episodes(w, episodes=4, length=25, in_place_every=3)
+        s = c.stream("far", batch_size=64, n=1, gamma=1.0)
+        for _ in range(4):
+            b = s.next()
+            assert b.online == 64 and b.offline == 0
+            for i, k in enumerate(b.key):
+                k = int(k)
+                assert k < steps
+                for name, (dtype, shape) in FIELDS.items():
+                    np.testing.assert_array_equal(b[f"obs/{name}"][i], value(name, raed.core._DTYPES[dtype], shape, k))
+        assert c.status()["remote"]["batches"] >= 4
+        with pytest.raises(raed.RaedError, match="local clients only"):
+            c.call("shutdown")
+    finally:
+        d.stop()

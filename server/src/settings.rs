@@ -216,4 +216,27 @@ mod tests {
         let e = toml::from_str::<Config>("workers = 3\n").unwrap_err();
         assert!(format!("{e}").contains("unknown field"), "{e}");
     }
+
+    #[test]
+    fn remote_clients_are_served_on_loopback_with_insecure_only() {
+        let listen = |l: &str, insecure: Option<bool>| Config {
+            listen: Some(vec![l.to_string()]),
+            insecure,
+            ..Config::default()
+        };
+        let s = settings(listen("tcp/127.0.0.1:7447", Some(true))).unwrap();
+        assert_eq!(s.listen.len(), 1);
+        assert!(settings(Config::default()).unwrap().listen.is_empty());
+        for (l, insecure, says) in [
+            ("tcp/10.0.0.2:7447", Some(true), "TLS"),
+            ("tcp/0.0.0.0:7447", Some(true), "TLS"),
+            ("tcp/127.0.0.1:7447", None, "--insecure"),
+            ("udp/127.0.0.1:7447", Some(true), "tcp/HOST:PORT"),
+        ] {
+            let e = settings(listen(l, insecure)).unwrap_err().to_string();
+            assert!(e.contains(says), "{l}: {e}");
+        }
+        let e = settings(Config { insecure: Some(true), ..Config::default() }).unwrap_err();
+        assert!(e.to_string().contains("without --listen"), "{e}");
+    }
 }
