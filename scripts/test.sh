@@ -12,6 +12,9 @@ cd "$(dirname "$0")/.."
 # the set-up above installs) build with the rest rather than as a second
 # dependency tree. A device that does not open fails them rather than
 # skipping them.
+# The tests across network namespaces (two hosts on one machine) need
+# root, which CI has: there they fail rather than skip.
+RAED_TEST_NETNS_REQUIRED="${RAED_TEST_NETNS_REQUIRED:-$([ "$(id -u)" = 0 ] && echo 1 || echo 0)}" \
 RAED_TEST_DEVICE_REQUIRED=1 cargo test --workspace --locked --features raed-learner/wgpu "$@"
 # The Python package's tests (python/tests), against the daemon and actors
 # cargo just built.

@@ -11,6 +11,7 @@ mod archives;
 mod datasets;
 mod demo;
 mod expcmd;
+mod remotecmd;
 mod start;
 mod status;
 
@@ -30,7 +31,8 @@ struct Cli {
     /// $XDG_DATA_HOME/raed, else $HOME/.local/share/raed, else ./raed-data.
     #[arg(long, global = true, env = "RAED_ROOT")]
     root: Option<PathBuf>,
-    /// Talk to the daemon at this Zenoh endpoint (tcp/HOST:PORT, a daemon
+    /// Talk to the daemon at this Zenoh endpoint (tls/HOST:PORT with
+    /// $RAED_CREDENTIALS, or tcp/HOST:PORT on loopback; a daemon
     /// started with `--listen`) instead of the local daemon of the root:
     /// for `status`, `experiment` and the processes of `run`.
     #[arg(long, global = true, env = "RAED_CONNECT", value_name = "tcp/HOST:PORT")]
@@ -53,6 +55,12 @@ enum Command {
     /// Run the daemon in the foreground: ingest from actors, archive every
     /// step, serve mixed batches to learners. Works with no arguments.
     Start(start::StartArgs),
+    /// TLS credentials for remote clients: the daemon's (`init`) and each
+    /// client's (`client`).
+    Remote {
+        #[command(subcommand)]
+        command: remotecmd::RemoteCommand,
+    },
     /// Create, close and list experiments on the running daemon.
     Experiment {
         #[command(subcommand)]
@@ -186,6 +194,7 @@ fn main() -> ExitCode {
         Command::Start(args) => start::run(&root, &args),
         Command::Status { json } => status::run(&root, json),
         Command::Experiment { command } => expcmd::run(&root, &command),
+        Command::Remote { command } => remotecmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
         Command::Run { study, out, dry_run } => {
             runner::run(&runner::RunOptions { study, root, root_given, out, dry_run }).and_then(

@@ -51,9 +51,11 @@ pub struct StartArgs {
     #[arg(long)]
     pub no_resume: bool,
     /// Open the daemon to clients on other hosts at this Zenoh endpoint
-    /// (tcp/HOST:PORT; repeatable). Without it nothing listens on the
-    /// network. Clients reach it with RAED_CONNECT=tcp/HOST:PORT.
-    #[arg(long, value_name = "tcp/HOST:PORT")]
+    /// (repeatable): tls/HOST:PORT (TLS with client certificates, after
+    /// `raed remote init`), or tcp/HOST:PORT on loopback with --insecure.
+    /// Without it nothing listens on the network. Clients reach it with
+    /// RAED_CONNECT=tls/HOST:PORT and RAED_CREDENTIALS.
+    #[arg(long, value_name = "tls/HOST:PORT")]
     pub listen: Vec<String>,
     /// Serve remote clients without TLS: allowed on loopback only.
     #[arg(long)]

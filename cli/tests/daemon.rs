@@ -21,7 +21,7 @@ use std::process::{Child, Command};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{child, child_with_env, result_of, Daemon, Root, WATCHDOG};
+use common::{child, child_in, child_with_env, result_of, Daemon, Netns, Root, WATCHDOG};
 
 /// Steps of synthetic episode `ep` (1 to 45).
 fn len_of(ep: u64) -> u64 {
@@ -69,6 +69,7 @@ fn child_role() {
         "actor" => actor_role(&root, &args),
         "learner" => learner_role(&root, &args),
         "timed" => timed_learner_role(&root, &args),
+        "probe" => probe_role(&root, &args),
         other => panic!("unknown role {other}"),
     };
     println!("RESULT {v}");
@@ -232,6 +233,11 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
     let want_offline: i64 = args[4].parse().unwrap();
     let per = args.get(5).is_some_and(|a| a == "per");
     let reconnect = args.iter().any(|a| a == "reconnect");
+    // `pace=MS`: a pause after each batch, so that the stream lasts.
+    let pace = args
+        .iter()
+        .find_map(|a| a.strip_prefix("pace="))
+        .map(|ms| Duration::from_millis(ms.parse().unwrap()));
     let selectors = if per { Selectors::both(Selector::PRIORITIZED) } else { Selectors::default() };
     let mut stream = open_stream_with(root, exp, b, seed, selectors);
     let (mut off, mut on, mut digest, mut env_steps, mut sent) = (0u64, 0u64, 0u64, 0u64, 0u64);
@@ -249,6 +255,9 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             got.env_steps
         );
         env_steps = got.env_steps;
+        if let Some(p) = pace {
+            std::thread::sleep(p);
+        }
         after += u64::from(stream.reconnects > 0);
         k += 1;
         off += u64::from(got.offline);
@@ -2190,4 +2199,126 @@ fn remote_actors_and_learners_through_the_gateway() {
     assert_eq!(check_archive(root.path(), &main_id, &[(0, 10), (1, 10), (2, 10), (7, 2)]), 32);
     let log = d.stop();
     assert!(log.contains("remote clients on"), "{log}");
+}
+
+/// args: experiment: what a remote client may and may not do with the
+/// credentials it was given (`RAED_CREDENTIALS`): each outcome, as text.
+fn probe_role(root: &Path, args: &[String]) -> serde_json::Value {
+    let outcome = |r: Result<serde_json::Value, raed_client::ipc::IpcError>| match r {
+        Ok(_) => "ok".to_string(),
+        Err(e) => e.to_string(),
+    };
+    let c = match Control::connect(root) {
+        Ok(c) => c,
+        Err(e) => return serde_json::json!({ "connect": e.to_string() }),
+    };
+    let status = outcome(c.call(&ControlRequest::Status));
+    let create = outcome(c.call(&ControlRequest::CreateExperiment(spec(
+        "intruder",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    ))));
+    let close = outcome(c.call(&ControlRequest::CloseExperiment { name: args[0].clone() }));
+    serde_json::json!({ "connect": "ok", "status": status, "create": create, "close": close })
+}
+
+fn raed_cli(args: &[&str]) -> std::process::Output {
+    let out = Command::new(env!("CARGO_BIN_EXE_raed")).args(args).output().unwrap();
+    assert!(out.status.success(), "raed {args:?}: {}", String::from_utf8_lossy(&out.stderr));
+    out
+}
+
+/// Two hosts (network namespaces joined by a veth pair): the daemon on
+/// one, listening on TLS; an actor and a learner on the other with their
+/// own credentials and roles. The link is cut for 10 s mid-ingest and
+/// mid-stream: every episode is archived once with its values, the stream
+/// goes on. Clients outside their role, without credentials, or with a
+/// certificate of another CA are refused.
+#[test]
+fn tls_roles_and_a_cut_link_across_network_namespaces() {
+    let Some(net) = Netns::new("tls") else { return };
+    let root = Root::new();
+    let r = root.path().to_str().unwrap();
+    raed_cli(&["remote", "init", "--root", r, "--host", &net.ip_a]);
+    let creds = |name: &str, role: &str| {
+        let dir = root.path().join(format!("creds-{name}"));
+        raed_cli(&[
+            "remote",
+            "client",
+            name,
+            "--role",
+            role,
+            "--out",
+            dir.to_str().unwrap(),
+            "--root",
+            r,
+        ]);
+        dir.to_str().unwrap().to_string()
+    };
+    let (actor, learner) = (creds("a1", "actor"), creds("l1", "learner"));
+    // A certificate of another root's CA.
+    let other = Root::new();
+    let o = other.path().to_str().unwrap();
+    raed_cli(&["remote", "init", "--root", o, "--host", &net.ip_a]);
+    let foreign = other.path().join("creds-x");
+    raed_cli(&[
+        "remote",
+        "client",
+        "x",
+        "--role",
+        "admin",
+        "--out",
+        foreign.to_str().unwrap(),
+        "--root",
+        o,
+    ]);
+    let at = format!("tls/{}:7447", net.ip_a);
+    let d = Daemon::start_in(&net.a, root.path(), &["--listen", &at]);
+    let c = d.control();
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "far",
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
+    let id = created["archive"].as_str().unwrap().to_string();
+    let env =
+        |creds: &str| vec![("RAED_CONNECT", at.clone()), ("RAED_CREDENTIALS", creds.to_string())];
+    let with = |v: &Vec<(&'static str, String)>| -> Vec<(&str, String)> { v.clone() };
+    let run = |role: &str, args: &[&str], e: Vec<(&str, String)>| {
+        let e: Vec<(&str, &str)> = e.iter().map(|(k, v)| (*k, v.as_str())).collect();
+        let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        child_in(Some(&net.b), role, root.path(), &args, &e)
+    };
+    let a = run("actor", &["far", "0", "30", "pace=100"], with(&env(&actor)));
+    let l = run("learner", &["far", "40", "32", "5", "-1", "pace=100"], with(&env(&learner)));
+    std::thread::sleep(Duration::from_secs(1));
+    net.link(false);
+    std::thread::sleep(Duration::from_secs(10));
+    net.link(true);
+    let av = result_of(a);
+    let lv = result_of(l);
+    eprintln!("actor: {av}\nlearner: {lv}");
+    assert_eq!(lv["online"].as_u64(), Some(40 * 32), "{lv}");
+    // The stream spanned the cut: its last batch saw steps sent after it.
+    assert!(lv["env_steps"].as_u64() > Some(100), "{lv}");
+    // Roles: an actor may not create or close experiments; no credentials,
+    // or another CA's, reach nothing.
+    let p = result_of(run("probe", &["far"], with(&env(&actor))));
+    assert_eq!(p["status"], "ok", "{p}");
+    for k in ["create", "close"] {
+        assert!(p[k].as_str().unwrap().contains("role `actor` may not"), "{p}");
+    }
+    let p = result_of(run("probe", &["far"], vec![("RAED_CONNECT", at.clone())]));
+    assert!(p["connect"].as_str().unwrap().contains("RAED_CREDENTIALS"), "{p}");
+    let p = result_of(run("probe", &["far"], with(&env(foreign.to_str().unwrap()))));
+    assert!(p["connect"].as_str().unwrap().contains("unreachable"), "{p}");
+    let st = c.status().unwrap();
+    let rs = st.remote.clone().unwrap();
+    eprintln!("gateway: {rs:?}");
+    assert!(rs.refused >= 2, "{rs:?}");
+    c.call(&ControlRequest::CloseExperiment { name: "far".into() }).unwrap();
+    assert_eq!(check_archive(root.path(), &id, &[(0, 30)]), 30);
+    d.stop();
 }

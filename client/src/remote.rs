@@ -15,7 +15,7 @@
 //! | key | what | who |
 //! |---|---|---|
 //! | `raed/daemon/<pid>/<instance>` | liveliness token of the daemon | gateway |
-//! | `raed/ctl` | control requests and their answers (queries) | gateway answers |
+//! | `raed/ctl/<role>` | control requests and their answers (queries), by the client's role | gateway answers |
 //! | `raed/steps/<exp>/<actor>` | an actor's chunks, in order (puts) | remote writers |
 //! | `raed/writer/<exp>/<actor>` | liveliness token of a remote writer | remote writers |
 //! | `raed/fb/<exp>` | acknowledgements and rejections (puts) | gateway |
@@ -60,7 +60,7 @@ impl Endpoint {
     pub fn from_env(root: &Path) -> Result<Endpoint, IpcError> {
         match std::env::var(CONNECT_ENV) {
             Ok(s) if !s.trim().is_empty() => Ok(Endpoint::Remote(Locator::parse(s.trim())?)),
-            _ => match root.to_str().filter(|r| r.starts_with("tcp/")) {
+            _ => match root.to_str().filter(|r| r.starts_with("tcp/") || r.starts_with("tls/")) {
                 Some(r) => Ok(Endpoint::Remote(Locator::parse(r)?)),
                 None => Ok(Endpoint::Local(root.to_path_buf())),
             },
@@ -85,20 +85,24 @@ impl std::fmt::Display for Endpoint {
     }
 }
 
-/// A Zenoh locator raed accepts: `tcp/HOST:PORT`.
+/// A Zenoh locator raed accepts: `tcp/HOST:PORT`, or `tls/HOST:PORT`
+/// (TLS with client certificates, see [`Credentials`]).
 #[derive(Clone, Debug, PartialEq, Eq, Hash)]
 pub struct Locator(String);
 
 impl Locator {
-    /// Checks the form `tcp/HOST:PORT` (HOST a name, an IPv4 address or
-    /// a bracketed IPv6 address; PORT 1-65535).
+    /// Checks the form `tcp/HOST:PORT` or `tls/HOST:PORT` (HOST a name,
+    /// an IPv4 address or a bracketed IPv6 address; PORT 1-65535).
     pub fn parse(s: &str) -> Result<Locator, IpcError> {
         let bad = |why: &str| {
             IpcError::Protocol(format!(
-                "`{s}` is not an endpoint raed accepts ({why}); write tcp/HOST:PORT, e.g. tcp/10.0.0.2:7447"
+                "`{s}` is not an endpoint raed accepts ({why}); write tcp/HOST:PORT or tls/HOST:PORT, e.g. tls/10.0.0.2:7447"
             ))
         };
-        let rest = s.strip_prefix("tcp/").ok_or_else(|| bad("it must begin with tcp/"))?;
+        let rest = s
+            .strip_prefix("tcp/")
+            .or_else(|| s.strip_prefix("tls/"))
+            .ok_or_else(|| bad("it must begin with tcp/ or tls/"))?;
         let (host, port) = rest.rsplit_once(':').ok_or_else(|| bad("it has no :PORT"))?;
         let port: u16 = port.parse().map_err(|_| bad("the port is not a number of 1-65535"))?;
         if port == 0 {
@@ -122,6 +126,11 @@ impl Locator {
         &self.0
     }
 
+    /// Whether it is a TLS endpoint.
+    pub fn is_tls(&self) -> bool {
+        self.0.starts_with("tls/")
+    }
+
     /// The host part, without brackets.
     pub fn host(&self) -> &str {
         let rest = &self.0["tcp/".len()..];
@@ -136,9 +145,97 @@ impl Locator {
     }
 }
 
+/// The environment variable that names a client's credentials directory.
+pub const CREDENTIALS_ENV: &str = "RAED_CREDENTIALS";
+
+/// What a remote client may do, as its credentials say (the daemon
+/// enforces it: Zenoh's access control on the keys, and the gateway on
+/// the control requests).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Publish steps, read params.
+    Actor,
+    /// Open streams, publish params.
+    Learner,
+    /// Control: create, close, status, and everything the others may.
+    Admin,
+}
+
+impl Role {
+    pub const ALL: [Role; 3] = [Role::Actor, Role::Learner, Role::Admin];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Role::Actor => "actor",
+            Role::Learner => "learner",
+            Role::Admin => "admin",
+        }
+    }
+
+    pub fn parse(s: &str) -> Option<Role> {
+        Role::ALL.into_iter().find(|r| r.name() == s)
+    }
+}
+
+/// A client's credentials: a directory `raed remote client` wrote, with
+/// the CA's certificate (`ca.pem`), the client's certificate and key
+/// (`cert.pem`, `key.pem`, owner-only) and `client.json` (its name and
+/// role).
+#[derive(Clone, Debug)]
+pub struct Credentials {
+    pub dir: PathBuf,
+    pub name: String,
+    pub role: Role,
+}
+
+/// The `client.json` of a credentials directory.
+#[derive(serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ClientFile {
+    pub name: String,
+    pub role: Role,
+}
+
+impl Credentials {
+    /// The credentials `RAED_CREDENTIALS` names, if set.
+    pub fn from_env() -> Result<Option<Credentials>, IpcError> {
+        match std::env::var_os(CREDENTIALS_ENV) {
+            Some(d) if !d.is_empty() => Credentials::load(Path::new(&d)).map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// Reads a credentials directory, checking that its files are there.
+    pub fn load(dir: &Path) -> Result<Credentials, IpcError> {
+        let bad = |why: String| {
+            IpcError::Protocol(format!(
+                "credentials {}: {why} (write them with `raed remote client NAME --role ROLE --out DIR` on the daemon's host)",
+                dir.display()
+            ))
+        };
+        let text = std::fs::read_to_string(dir.join("client.json"))
+            .map_err(|e| bad(format!("client.json: {e}")))?;
+        let f: ClientFile =
+            serde_json::from_str(&text).map_err(|e| bad(format!("client.json: {e}")))?;
+        for file in ["ca.pem", "cert.pem", "key.pem"] {
+            if !dir.join(file).is_file() {
+                return Err(bad(format!("{file} is missing")));
+            }
+        }
+        Ok(Credentials { dir: dir.to_path_buf(), name: f.name, role: f.role })
+    }
+}
+
 /// The keys of the remote protocol (see the module's table).
 pub mod keys {
-    pub const CONTROL: &str = "raed/ctl";
+    use super::Role;
+    /// The control key of clients of `role` (each role its own, so that
+    /// Zenoh's access control can tell them apart).
+    pub fn control(role: Role) -> String {
+        format!("raed/ctl/{}", role.name())
+    }
+    pub const ALL_CONTROL: &str = "raed/ctl/*";
     pub const DAEMONS: &str = "raed/daemon/*/*";
     pub fn daemon(pid: u32, instance: u64) -> String {
         format!("raed/daemon/{pid}/{instance:016x}")
@@ -191,38 +288,162 @@ fn base_config() -> Result<zenoh::Config, IpcError> {
     Ok(c)
 }
 
+fn set(c: &mut zenoh::Config, k: &str, v: &str) -> Result<(), IpcError> {
+    c.insert_json5(k, v).map_err(|e| IpcError::Protocol(format!("zenoh config {k}: {e}")))
+}
+
+fn json<T: serde::Serialize>(v: &T) -> Result<String, IpcError> {
+    serde_json::to_string(v).map_err(|e| IpcError::Protocol(e.to_string()))
+}
+
+fn path_str(p: &Path) -> Result<String, IpcError> {
+    p.to_str()
+        .map(str::to_string)
+        .ok_or_else(|| IpcError::Protocol(format!("{} is not UTF-8", p.display())))
+}
+
+/// A daemon's TLS: its CA, certificate and key, and the common names of
+/// the client certificates it issued, by role.
+#[derive(Clone, Debug)]
+pub struct ServerTls {
+    pub ca: PathBuf,
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    pub clients: Vec<(String, Role)>,
+}
+
+/// What each role may send in (ingress), by key; everything may go out to
+/// every client (what it asked for; Zenoh routes nothing else to it).
+fn acl_rules(role: Role) -> Vec<(Vec<&'static str>, Vec<String>)> {
+    let daemon = vec!["raed/daemon/**".to_string()];
+    let watch = (vec!["declare_liveliness_subscriber", "liveliness_query"], daemon);
+    let ctl = (vec!["query"], vec![keys::control(role)]);
+    match role {
+        Role::Actor => vec![
+            watch,
+            ctl,
+            (vec!["put"], vec!["raed/steps/**".into()]),
+            (vec!["liveliness_token"], vec!["raed/writer/**".into()]),
+            (vec!["declare_subscriber"], vec!["raed/fb/**".into(), "raed/params/**".into()]),
+            (vec!["query"], vec!["raed/params/**".into()]),
+        ],
+        Role::Learner => vec![
+            watch,
+            ctl,
+            (vec!["query"], vec!["raed/stream/**".into(), "raed/params/**".into()]),
+            (vec!["liveliness_token"], vec!["raed/learner/**".into()]),
+            (vec!["put"], vec!["raed/params/**".into()]),
+            (vec!["declare_subscriber"], vec!["raed/params/**".into()]),
+        ],
+        // Everything: the host that runs studies runs their actors and
+        // learners under its credentials too.
+        Role::Admin => vec![(
+            vec![
+                "put",
+                "delete",
+                "declare_subscriber",
+                "query",
+                "declare_queryable",
+                "liveliness_token",
+                "declare_liveliness_subscriber",
+                "liveliness_query",
+            ],
+            vec!["raed/**".into()],
+        )],
+    }
+}
+
+/// Zenoh's access control for `tls`: deny by default; each issued
+/// certificate's common name is a subject of its role.
+fn access_control(tls: &ServerTls) -> Result<String, IpcError> {
+    use serde_json::json;
+    let all = [
+        "put",
+        "delete",
+        "declare_subscriber",
+        "query",
+        "declare_queryable",
+        "reply",
+        "liveliness_token",
+        "declare_liveliness_subscriber",
+        "liveliness_query",
+    ];
+    let mut rules = vec![
+        json!({"id": "out", "messages": all, "flows": ["egress"], "permission": "allow", "key_exprs": ["raed/**"]}),
+    ];
+    let (mut subjects, mut policies) = (Vec::new(), Vec::new());
+    for role in Role::ALL {
+        let names: Vec<&str> =
+            tls.clients.iter().filter(|(_, r)| *r == role).map(|(n, _)| n.as_str()).collect();
+        if names.is_empty() {
+            continue;
+        }
+        let mut ids = vec!["out".to_string()];
+        for (i, (messages, key_exprs)) in acl_rules(role).into_iter().enumerate() {
+            let id = format!("{}-{i}", role.name());
+            rules.push(json!({"id": id, "messages": messages, "flows": ["ingress"], "permission": "allow", "key_exprs": key_exprs}));
+            ids.push(id);
+        }
+        subjects.push(json!({"id": role.name(), "cert_common_names": names}));
+        policies.push(json!({"rules": ids, "subjects": [role.name()]}));
+    }
+    json(&json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    }))
+}
+
 /// The configuration of a daemon's gateway session: a router listening
-/// on `listen`.
-pub fn daemon_config(listen: &[Locator]) -> Result<zenoh::Config, IpcError> {
+/// on `listen`; with `tls`, TLS endpoints demand a client certificate of
+/// the daemon's CA, and the access control follows the certificates'
+/// roles.
+pub fn daemon_config(
+    listen: &[Locator],
+    tls: Option<&ServerTls>,
+) -> Result<zenoh::Config, IpcError> {
     let mut c = base_config()?;
     let eps: Vec<&str> = listen.iter().map(|l| l.as_str()).collect();
-    let eps = serde_json::to_string(&eps).map_err(|e| IpcError::Protocol(e.to_string()))?;
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-        c.insert_json5(k, v).map_err(|e| IpcError::Protocol(format!("zenoh config {k}: {e}")))
-    };
     set(&mut c, "mode", "\"router\"")?;
-    set(&mut c, "listen/endpoints", &eps)?;
+    set(&mut c, "listen/endpoints", &json(&eps)?)?;
     set(&mut c, "connect/endpoints", "[]")?;
     // A port another process holds is an error at start, not a retry.
     set(&mut c, "listen/exit_on_failure", "true")?;
+    if let Some(t) = tls {
+        set(&mut c, "transport/link/tls/root_ca_certificate", &json(&path_str(&t.ca)?)?)?;
+        set(&mut c, "transport/link/tls/listen_certificate", &json(&path_str(&t.cert)?)?)?;
+        set(&mut c, "transport/link/tls/listen_private_key", &json(&path_str(&t.key)?)?)?;
+        set(&mut c, "transport/link/tls/enable_mtls", "true")?;
+        set(&mut c, "access_control", &access_control(t)?)?;
+    }
     Ok(c)
 }
 
 /// The configuration of a client session connected to `at`: it fails at
 /// once when nothing answers there, and once open reconnects on its own
-/// after a cut.
-fn client_config(at: &Locator) -> Result<zenoh::Config, IpcError> {
+/// after a cut. A TLS endpoint needs `creds`.
+fn client_config(at: &Locator, creds: Option<&Credentials>) -> Result<zenoh::Config, IpcError> {
     let mut c = base_config()?;
-    let eps =
-        serde_json::to_string(&[at.as_str()]).map_err(|e| IpcError::Protocol(e.to_string()))?;
-    let set = |c: &mut zenoh::Config, k: &str, v: &str| {
-        c.insert_json5(k, v).map_err(|e| IpcError::Protocol(format!("zenoh config {k}: {e}")))
-    };
     set(&mut c, "mode", "\"client\"")?;
-    set(&mut c, "connect/endpoints", &eps)?;
+    set(&mut c, "connect/endpoints", &json(&[at.as_str()])?)?;
     set(&mut c, "listen/endpoints", "[]")?;
     set(&mut c, "connect/timeout_ms", "5000")?;
     set(&mut c, "connect/exit_on_failure", "true")?;
+    if at.is_tls() {
+        let Some(cr) = creds else {
+            return Err(IpcError::Protocol(format!(
+                "{} is a TLS endpoint: set {CREDENTIALS_ENV} to a credentials directory (`raed remote client` writes one)",
+                at.as_str()
+            )));
+        };
+        let f = |n: &str| json(&path_str(&cr.dir.join(n))?);
+        set(&mut c, "transport/link/tls/root_ca_certificate", &f("ca.pem")?)?;
+        set(&mut c, "transport/link/tls/connect_certificate", &f("cert.pem")?)?;
+        set(&mut c, "transport/link/tls/connect_private_key", &f("key.pem")?)?;
+        set(&mut c, "transport/link/tls/enable_mtls", "true")?;
+    }
     Ok(c)
 }
 
@@ -248,6 +469,9 @@ impl DaemonId {
 pub struct Link {
     pub(crate) session: zenoh::Session,
     pub(crate) at: Locator,
+    /// The role its credentials give (admin without credentials, on an
+    /// insecure loopback daemon).
+    role: Role,
     daemons: Arc<Mutex<Vec<DaemonId>>>,
     _watch: zenoh::pubsub::Subscriber<()>,
 }
@@ -281,7 +505,14 @@ impl Link {
     }
 
     fn open(at: &Locator) -> Result<Link, IpcError> {
-        let session = zenoh::open(client_config(at)?).wait().map_err(|e| unreachable(at, e))?;
+        let creds = Credentials::from_env()?;
+        let role = match (&creds, at.is_tls()) {
+            (Some(c), true) => c.role,
+            _ => Role::Admin,
+        };
+        let session = zenoh::open(client_config(at, creds.as_ref())?)
+            .wait()
+            .map_err(|e| unreachable(at, e))?;
         let daemons: Arc<Mutex<Vec<DaemonId>>> = Arc::default();
         let seen = daemons.clone();
         let watch = session
@@ -298,14 +529,17 @@ impl Link {
             })
             .wait()
             .map_err(|e| unreachable(at, e))?;
-        let link = Link { session, at: at.clone(), daemons, _watch: watch };
+        let link = Link { session, at: at.clone(), role, daemons, _watch: watch };
         // The token's history arrives shortly after the subscription.
         let deadline = Instant::now() + Duration::from_secs(5);
         while link.daemon().is_none() && Instant::now() < deadline {
             std::thread::sleep(Duration::from_millis(5));
         }
         if link.daemon().is_none() {
-            return Err(unreachable(at, "a Zenoh router answers there, but no raed daemon"));
+            return Err(unreachable(
+                at,
+                "a Zenoh router answers there, but no raed daemon is seen (or these credentials may not see it)",
+            ));
         }
         Ok(link)
     }
@@ -332,6 +566,11 @@ impl Link {
         &self.at
     }
 
+    /// The role this link's requests go as.
+    pub fn role(&self) -> Role {
+        self.role
+    }
+
     /// The Zenoh session (for the client faces).
     pub fn session(&self) -> &zenoh::Session {
         &self.session
@@ -350,7 +589,9 @@ mod tests {
 
     #[test]
     fn locators_are_checked() {
-        for ok in ["tcp/127.0.0.1:7447", "tcp/gpu-box.lab:1", "tcp/[::1]:65535"] {
+        for ok in
+            ["tcp/127.0.0.1:7447", "tcp/gpu-box.lab:1", "tcp/[::1]:65535", "tls/10.0.0.2:7447"]
+        {
             assert!(Locator::parse(ok).is_ok(), "{ok}");
         }
         for bad in [
@@ -364,7 +605,7 @@ mod tests {
             "tcp/[zz]:1",
         ] {
             let e = Locator::parse(bad).unwrap_err().to_string();
-            assert!(e.contains("tcp/HOST:PORT"), "{bad}: {e}");
+            assert!(e.contains("tcp/HOST:PORT or tls/HOST:PORT"), "{bad}: {e}");
         }
         assert!(Locator::parse("tcp/127.0.0.5:1").unwrap().is_loopback());
         assert!(Locator::parse("tcp/localhost:1").unwrap().is_loopback());

@@ -31,7 +31,7 @@ use raed_client::ipc::control::{Control, ControlRequest, Envelope, StreamInfo, S
 use raed_client::ipc::learner::{BatchStream, REMOTE_RESIDUE};
 use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
 use raed_client::ipc::{names, IpcError};
-use raed_client::remote::{daemon_config, keys, Endpoint, Locator};
+use raed_client::remote::{daemon_config, keys, Endpoint, Locator, Role};
 use raed_client::wire::{
     BatchStatus, ChunkEnd, ChunkHeader, ChunkKind, PriorityUpdates, ResponseHeader,
     CHUNK_HEADER_LEN, RESPONSE_HEADER_LEN,
@@ -45,6 +45,11 @@ use std::time::{Duration, Instant};
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
+
+/// How long a remote client's liveliness token may be gone before the
+/// gateway takes the client for dead: a link that Zenoh closed and
+/// opened again (a cut past the lease) declares the token again within it.
+const GONE_GRACE: Duration = Duration::from_secs(5);
 
 /// Control queries answered at once (each worker holds a control client).
 const CONTROL_WORKERS: usize = 4;
@@ -108,10 +113,29 @@ fn reply(q: &Query, bytes: Vec<u8>) {
     let _ = q.reply(q.key_expr().clone(), bytes).wait();
 }
 
+/// Whether a client of `role` may send `req` (the daemon refuses the rest,
+/// saying why, and counts it).
+fn allowed(role: Role, req: &ControlRequest) -> bool {
+    use ControlRequest as R;
+    let reading = matches!(req, R::Status | R::ListExperiments);
+    match role {
+        Role::Admin => true,
+        Role::Actor => reading || matches!(req, R::OpenWriter { .. } | R::Barrier { .. }),
+        Role::Learner => {
+            reading || matches!(req, R::OpenStream(_) | R::CloseStream { .. } | R::ListArchives)
+        }
+    }
+}
+
 /// Starts the gateway of the daemon of `root` on `listen`; it runs until
-/// `stop` is set.
+/// `stop` is set. TLS endpoints use the root's credentials
+/// ([`crate::credentials`]).
 pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<Gateway> {
-    let config = daemon_config(listen).map_err(|e| anyhow!("{e}"))?;
+    let tls = match listen.iter().any(Locator::is_tls) {
+        true => Some(crate::credentials::server_tls(root)?),
+        false => None,
+    };
+    let config = daemon_config(listen, tls.as_ref()).map_err(|e| anyhow!("{e}"))?;
     let session = zenoh::open(config).wait().map_err(|e| {
         anyhow!(
             "cannot listen on {}: {e}",
@@ -126,20 +150,27 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
     let mut threads = Vec::new();
     let err = |what: &'static str| move |e: zenoh::Error| anyhow!("gateway {what}: {e}");
 
-    // Control.
-    let (ctl_tx, ctl_rx) = bounded::<Query>(64);
-    let ctl = session
-        .declare_queryable(keys::CONTROL)
-        .callback(move |q| {
-            // A full queue (every worker busy, 64 waiting) is told so.
-            if let Err(e) = ctl_tx.try_send(q) {
-                let q = e.into_inner();
-                reply(&q, envelope_err("the daemon's gateway is busy; try again".into()));
-            }
-        })
-        .wait()
-        .map_err(err("control queryable"))?;
-    let ctl = Arc::new(Mutex::new(Some(ctl)));
+    // Control: a key per role, which Zenoh's access control lets only
+    // that role's certificates query.
+    let (ctl_tx, ctl_rx) = bounded::<(Role, Query)>(64);
+    let mut ctl = Vec::new();
+    for role in Role::ALL {
+        let tx = ctl_tx.clone();
+        let q = session
+            .declare_queryable(keys::control(role))
+            .callback(move |q| {
+                // A full queue (every worker busy, 64 waiting) is told so.
+                if let Err(e) = tx.try_send((role, q)) {
+                    let (_, q) = e.into_inner();
+                    reply(&q, envelope_err("the daemon's gateway is busy; try again".into()));
+                }
+            })
+            .wait()
+            .map_err(err("control queryable"))?;
+        ctl.push(q);
+    }
+    drop(ctl_tx);
+    let ctl = Arc::new(Mutex::new(ctl));
     for i in 0..CONTROL_WORKERS {
         let w = ControlWorker {
             root: root.to_path_buf(),
@@ -170,9 +201,11 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
         .liveliness()
         .declare_subscriber(keys::ALL_WRITERS)
         .callback(move |s: Sample| {
-            if s.kind() == SampleKind::Delete {
-                let _ = tx.send(StepsMsg::WriterGone(s.key_expr().as_str().to_string()));
-            }
+            let key = s.key_expr().as_str().to_string();
+            let _ = tx.send(match s.kind() {
+                SampleKind::Delete => StepsMsg::WriterGone(key),
+                SampleKind::Put => StepsMsg::WriterBack(key),
+            });
         })
         .wait()
         .map_err(err("writers subscriber"))?;
@@ -187,6 +220,7 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
             counters: c,
             experiments: HashMap::new(),
             writers: HashMap::new(),
+            gone: HashMap::new(),
             _subs: (steps_sub, writers_sub),
         }
         .run()
@@ -256,11 +290,11 @@ fn local_control(root: &Path, stop: &AtomicBool) -> Option<Control> {
 /// The open remote streams: each one's stop flag, by stream id.
 type Streams = Arc<Mutex<HashMap<u64, Arc<AtomicBool>>>>;
 
-type ControlQueryable = Arc<Mutex<Option<zenoh::query::Queryable<()>>>>;
+type ControlQueryable = Arc<Mutex<Vec<zenoh::query::Queryable<()>>>>;
 
 struct ControlWorker {
     root: PathBuf,
-    rx: Receiver<Query>,
+    rx: Receiver<(Role, Query)>,
     stop: Arc<AtomicBool>,
     session: zenoh::Session,
     counters: Arc<Counters>,
@@ -273,7 +307,7 @@ impl ControlWorker {
     fn run(self) {
         let Some(control) = local_control(&self.root, &self.stop) else { return };
         while !self.stop.load(Ordering::Acquire) {
-            let q = match self.rx.recv_timeout(Duration::from_millis(100)) {
+            let (role, q) = match self.rx.recv_timeout(Duration::from_millis(100)) {
                 Ok(q) => q,
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => return,
@@ -292,6 +326,21 @@ impl ControlWorker {
                     continue;
                 }
             };
+            if !allowed(role, &req) {
+                self.counters.refused.fetch_add(1, Ordering::Relaxed);
+                let op = serde_json::to_value(&req)
+                    .ok()
+                    .and_then(|v| v["op"].as_str().map(str::to_string))
+                    .unwrap_or_default();
+                reply(
+                    &q,
+                    envelope_err(format!(
+                        "refused: a client of role `{}` may not {op}",
+                        role.name()
+                    )),
+                );
+                continue;
+            }
             match req {
                 // A path names a file on the daemon's host: not for remote
                 // clients to choose.
@@ -361,16 +410,15 @@ impl StreamRelay {
         let id = info.id;
         let mine = Arc::new(AtomicBool::new(false));
         lock(&self.streams).insert(id, mine.clone());
-        let gone = Arc::new(AtomicBool::new(false));
+        // Since when the learner's token is gone (None: present).
+        let gone: Arc<Mutex<Option<Instant>>> = Arc::default();
         let g = gone.clone();
         let token = self
             .session
             .liveliness()
             .declare_subscriber(keys::learner(id))
             .callback(move |s: Sample| {
-                if s.kind() == SampleKind::Delete {
-                    g.store(true, Ordering::Release);
-                }
+                *lock(&g) = (s.kind() == SampleKind::Delete).then(Instant::now);
             })
             .wait();
         let (tx, rx) = bounded::<Query>(32);
@@ -394,10 +442,9 @@ impl StreamRelay {
         // Dropped, the query is final: its answer is not held back.
         drop(open);
         let mut out = Vec::new();
-        let since = Instant::now();
         while !self.stop.load(Ordering::Acquire) && !mine.load(Ordering::Acquire) {
-            // A learner whose token never came (or went) is gone.
-            if gone.load(Ordering::Acquire) && since.elapsed() > Duration::from_secs(1) {
+            // A learner whose token went and stayed gone is dead.
+            if lock(&gone).is_some_and(|t| t.elapsed() > GONE_GRACE) {
                 break;
             }
             let q = match rx.recv_timeout(Duration::from_millis(100)) {
@@ -491,6 +538,8 @@ enum StepsMsg {
     Chunk(Sample),
     /// A writer's liveliness key, deleted.
     WriterGone(String),
+    /// A writer's liveliness key, declared (again).
+    WriterBack(String),
 }
 
 /// What the relay knows of one remote writer.
@@ -520,6 +569,8 @@ struct StepsRelay {
     counters: Arc<Counters>,
     experiments: HashMap<String, ExperimentPorts>,
     writers: HashMap<u64, WriterState>,
+    /// Writers whose token went, and when: taken for dead after GONE_GRACE.
+    gone: HashMap<u64, Instant>,
     _subs: (zenoh::pubsub::Subscriber<()>, zenoh::pubsub::Subscriber<()>),
 }
 
@@ -529,9 +580,28 @@ impl StepsRelay {
         while !self.stop.load(Ordering::Acquire) {
             match self.rx.recv_timeout(Duration::from_millis(2)) {
                 Ok(StepsMsg::Chunk(s)) => self.chunk(&s),
-                Ok(StepsMsg::WriterGone(key)) => self.writer_gone(&key),
+                Ok(StepsMsg::WriterGone(key)) => {
+                    if let Ok(actor) = u64::from_str_radix(keys::last(&key), 16) {
+                        self.gone.insert(actor, Instant::now());
+                    }
+                }
+                Ok(StepsMsg::WriterBack(key)) => {
+                    if let Ok(actor) = u64::from_str_radix(keys::last(&key), 16) {
+                        self.gone.remove(&actor);
+                    }
+                }
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return,
+            }
+            let dead: Vec<u64> = self
+                .gone
+                .iter()
+                .filter(|(_, t)| t.elapsed() > GONE_GRACE)
+                .map(|(a, _)| *a)
+                .collect();
+            for actor in dead {
+                self.gone.remove(&actor);
+                self.writer_gone(actor);
             }
             if last_feedback.elapsed() > Duration::from_millis(1) {
                 self.relay_feedback();
@@ -616,10 +686,9 @@ impl StepsRelay {
         }
     }
 
-    /// A writer's token went: its open episode ends truncated, as a local
-    /// writer's does when its process dies.
-    fn writer_gone(&mut self, key: &str) {
-        let Ok(actor) = u64::from_str_radix(keys::last(key), 16) else { return };
+    /// A writer's token went and stayed gone: its open episode ends
+    /// truncated, as a local writer's does when its process dies.
+    fn writer_gone(&mut self, actor: u64) {
         let Some(w) = self.writers.remove(&actor) else { return };
         self.counters.writers_gone.fetch_add(1, Ordering::Relaxed);
         if !w.open {

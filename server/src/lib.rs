@@ -33,6 +33,7 @@ pub mod archiver;
 pub mod budget;
 pub mod catalog;
 pub mod control;
+pub mod credentials;
 pub mod dispatch;
 pub mod experiment;
 pub mod gateway;

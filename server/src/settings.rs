@@ -141,22 +141,26 @@ impl Settings {
     }
 }
 
-/// The endpoints of `listen`, checked: each a `tcp/HOST:PORT`, and none
-/// served without TLS unless it is loopback and `insecure` says so. This
-/// raed has no TLS yet, so past loopback nothing is served at all.
+/// The endpoints of `listen`, checked: each a `tls/HOST:PORT` (TLS with
+/// client certificates), or a `tcp/HOST:PORT` on loopback when
+/// `insecure` says so.
 fn listen_endpoints(config: &Config) -> Result<Vec<Locator>> {
     let mut out = Vec::new();
     for l in config.listen.iter().flatten() {
         let at = Locator::parse(l).map_err(|e| anyhow::anyhow!("listen: {e}"))?;
+        if at.is_tls() {
+            out.push(at);
+            continue;
+        }
         if !at.is_loopback() {
-            bail!("listen {l}: a daemon open past loopback must use TLS with client certificates, which this raed does not have yet; listen on loopback (tcp/127.0.0.1:PORT) with --insecure, and reach it from other hosts through an SSH tunnel");
+            bail!("listen {l}: a daemon open past loopback must use TLS with client certificates: listen on tls/{} (after `raed remote init`)", l.trim_start_matches("tcp/"));
         }
         if config.insecure != Some(true) {
             bail!("listen {l}: serving remote clients without TLS needs --insecure (on loopback only: every local user can connect)");
         }
         out.push(at);
     }
-    if config.insecure == Some(true) && out.is_empty() {
+    if config.insecure == Some(true) && !out.iter().any(|l| !l.is_tls()) {
         bail!("--insecure without --listen: there is nothing to serve insecurely");
     }
     Ok(out)
@@ -226,9 +230,10 @@ mod tests {
         };
         let s = settings(listen("tcp/127.0.0.1:7447", Some(true))).unwrap();
         assert_eq!(s.listen.len(), 1);
+        assert_eq!(settings(listen("tls/0.0.0.0:7447", None)).unwrap().listen.len(), 1);
         assert!(settings(Config::default()).unwrap().listen.is_empty());
         for (l, insecure, says) in [
-            ("tcp/10.0.0.2:7447", Some(true), "TLS"),
+            ("tcp/10.0.0.2:7447", Some(true), "tls/10.0.0.2:7447"),
             ("tcp/0.0.0.0:7447", Some(true), "TLS"),
             ("tcp/127.0.0.1:7447", None, "--insecure"),
             ("udp/127.0.0.1:7447", Some(true), "tcp/HOST:PORT"),

@@ -39,11 +39,33 @@ impl Daemon {
         Daemon::spawn(root, &root.join("daemon.log"), &[], Some(nofile))
     }
 
+    /// A daemon in network namespace `ns`.
+    pub fn start_in(ns: &str, root: &Path, flags: &[&str]) -> Daemon {
+        Daemon::spawn_in(Some(ns), root, &root.join("daemon.log"), flags, None)
+    }
+
     fn spawn(root: &Path, log_path: &Path, flags: &[&str], nofile: Option<u64>) -> Daemon {
+        Daemon::spawn_in(None, root, log_path, flags, nofile)
+    }
+
+    fn spawn_in(
+        ns: Option<&str>,
+        root: &Path,
+        log_path: &Path,
+        flags: &[&str],
+        nofile: Option<u64>,
+    ) -> Daemon {
         use std::os::unix::process::CommandExt;
         // The log goes to a file: a pipe nobody drains could fill and block it.
         let log = std::fs::OpenOptions::new().create(true).append(true).open(log_path).unwrap();
-        let mut cmd = Command::new(env!("CARGO_BIN_EXE_raed"));
+        let mut cmd = match ns {
+            Some(ns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", ns, env!("CARGO_BIN_EXE_raed")]);
+                c
+            }
+            None => Command::new(env!("CARGO_BIN_EXE_raed")),
+        };
         cmd.args(["start", "--root"])
             .arg(root)
             .args(["--sync", "false", "--liveness-ms", "50"])
@@ -155,8 +177,27 @@ pub fn child(role: &str, root: &Path, args: &[String]) -> Child {
 
 /// `child`, with environment variables set for it.
 pub fn child_with_env(role: &str, root: &Path, args: &[String], env: &[(&str, &str)]) -> Child {
-    Command::new(std::env::current_exe().unwrap())
-        .args(["--ignored", "--exact", "child_role", "--nocapture", "--test-threads", "1"])
+    child_in(None, role, root, args, env)
+}
+
+/// `child_with_env`, in network namespace `ns` when given.
+pub fn child_in(
+    ns: Option<&str>,
+    role: &str,
+    root: &Path,
+    args: &[String],
+    env: &[(&str, &str)],
+) -> Child {
+    let exe = std::env::current_exe().unwrap();
+    let mut cmd = match ns {
+        Some(ns) => {
+            let mut c = Command::new("ip");
+            c.args(["netns", "exec", ns]).arg(exe);
+            c
+        }
+        None => Command::new(exe),
+    };
+    cmd.args(["--ignored", "--exact", "child_role", "--nocapture", "--test-threads", "1"])
         .envs(env.iter().copied())
         .env("RAED_TEST_ROLE", role)
         .env("RAED_TEST_ROOT", root)
@@ -201,4 +242,65 @@ pub fn ensure_programs() {
         .status()
         .unwrap();
     assert!(st.success(), "cannot build rae-actor and rae-learner");
+}
+
+/// Two network namespaces joined by a veth pair, as two hosts: `a` at
+/// `10.77.N.1`, `b` at `10.77.N.2` (N from the test's pid); removed on
+/// drop. Needs root and iproute2: `None` without them, unless
+/// `RAED_TEST_NETNS_REQUIRED=1` (CI), where their absence fails.
+pub struct Netns {
+    pub a: String,
+    pub b: String,
+    pub ip_a: String,
+    veth_a: String,
+}
+
+fn ip(args: &[&str]) -> bool {
+    Command::new("ip").args(args).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+}
+
+impl Netns {
+    pub fn new(tag: &str) -> Option<Netns> {
+        let n = (std::process::id() % 200) + 20;
+        let (a, b) = (format!("raed-{tag}-a{n}"), format!("raed-{tag}-b{n}"));
+        let (veth_a, veth_b) = (format!("rv{n}{}a", &tag[..1]), format!("rv{n}{}b", &tag[..1]));
+        let ip_a = format!("10.77.{n}.1");
+        let _ = (ip(&["netns", "del", &a]), ip(&["netns", "del", &b]));
+        let ok = ip(&["netns", "add", &a])
+            && ip(&["netns", "add", &b])
+            && ip(&["link", "add", &veth_a, "type", "veth", "peer", "name", &veth_b])
+            && ip(&["link", "set", &veth_a, "netns", &a])
+            && ip(&["link", "set", &veth_b, "netns", &b])
+            && ip(&["-n", &a, "addr", "add", &format!("{ip_a}/24"), "dev", &veth_a])
+            && ip(&["-n", &b, "addr", "add", &format!("10.77.{n}.2/24"), "dev", &veth_b])
+            && ip(&["-n", &a, "link", "set", &veth_a, "up"])
+            && ip(&["-n", &b, "link", "set", &veth_b, "up"])
+            && ip(&["-n", &a, "link", "set", "lo", "up"])
+            && ip(&["-n", &b, "link", "set", "lo", "up"]);
+        let ns = Netns { a, b, ip_a, veth_a };
+        if !ok {
+            drop(ns);
+            assert!(
+                std::env::var("RAED_TEST_NETNS_REQUIRED").as_deref() != Ok("1"),
+                "network namespaces cannot be made here (root and iproute2 are needed), and RAED_TEST_NETNS_REQUIRED=1"
+            );
+            eprintln!(
+                "skipped: network namespaces cannot be made here (root and iproute2 are needed)"
+            );
+            return None;
+        }
+        Some(ns)
+    }
+
+    /// Takes the link down (a cut cable) or up again.
+    pub fn link(&self, up: bool) {
+        assert!(ip(&["-n", &self.a, "link", "set", &self.veth_a, if up { "up" } else { "down" }]));
+    }
+}
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = ip(&["netns", "del", &self.a]);
+        let _ = ip(&["netns", "del", &self.b]);
+    }
 }

@@ -301,7 +301,7 @@ pub struct Stopping {
 }
 
 /// A control client of a daemon: the local daemon of a data root
-/// (iceoryx2), or a remote one (Zenoh queries on [`keys::CONTROL`]; see
+/// (iceoryx2), or a remote one (Zenoh queries on [`keys::control`]; see
 /// [`crate::remote`]). The requests and answers are the same JSON either
 /// way.
 pub struct Control {
@@ -479,7 +479,7 @@ impl Control {
         let start = Instant::now();
         let replies = link
             .session()
-            .get(keys::CONTROL)
+            .get(keys::control(link.role()))
             .payload(body)
             // One answerer: its reply is handed over as it comes.
             .consolidation(zenoh::query::ConsolidationMode::None)
