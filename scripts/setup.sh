@@ -14,7 +14,9 @@
 #                             the torch helpers and the TorchRL path), and
 #                             rliable 1.2.0 in .deps/stats (the reference of
 #                             raed report's statistics), and TensorFlow
-#                             Datasets in .deps/rlds (RLDS import/export)
+#                             Datasets in .deps/rlds (RLDS import/export),
+#                             and iproute2 (the tests across network
+#                             namespaces) where `ip` is missing
 #   scripts/setup.sh --rlds   TensorFlow Datasets for RLDS without the rest
 #   scripts/setup.sh --torch  those without the test reference
 #
@@ -130,6 +132,16 @@ if [ "$want_test" = 1 ] && ! ls /usr/share/vulkan/icd.d/lvp_icd.*.json >/dev/nul
     [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
     if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq mesa-vulkan-drivers libvulkan1 >/dev/null; }; then
         echo "setup: could not install lavapipe: the learner's device tests will say SKIPPED" >&2
+    fi
+fi
+
+# The remote tests across network namespaces (`ip netns`, veth pairs).
+if [ "$want_test" = 1 ] && ! command -v ip >/dev/null 2>&1; then
+    echo "setup: installing iproute2 for the remote tests across network namespaces"
+    sudo_cmd=""
+    [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq iproute2 >/dev/null; }; then
+        echo "setup: could not install iproute2: the tests across network namespaces will fail as root" >&2
     fi
 fi
 
