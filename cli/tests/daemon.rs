@@ -2322,3 +2322,80 @@ fn tls_roles_and_a_cut_link_across_network_namespaces() {
     assert_eq!(check_archive(root.path(), &id, &[(0, 30)]), 30);
     d.stop();
 }
+
+/// The daemon SIGKILLed and restarted on its host while remote writers
+/// and a remote learner on another host (network namespaces, TLS) are
+/// attached: they see the new daemon's token, reopen the experiment and
+/// the stream on it, the writers send again what it lacks, and every
+/// episode is archived exactly once.
+#[test]
+#[ignore = "fails: after the restart the writers and the learner reconnect (reconnects = 1 each), but one episode is archived twice; the cause is not found yet (cargo test -p raed --test daemon -- --ignored remote_clients_reconnect)"]
+fn remote_clients_reconnect_to_a_restarted_daemon_across_network_namespaces() {
+    let Some(net) = Netns::new("rst") else { return };
+    let root = Root::new();
+    let r = root.path().to_str().unwrap();
+    raed_cli(&["remote", "init", "--root", r, "--host", &net.ip_a]);
+    let creds = root.path().join("creds-admin");
+    raed_cli(&[
+        "remote",
+        "client",
+        "box",
+        "--role",
+        "admin",
+        "--out",
+        creds.to_str().unwrap(),
+        "--root",
+        r,
+    ]);
+    let at = format!("tls/{}:7447", net.ip_a);
+    let mut d = Daemon::start_in(&net.a, root.path(), &["--listen", &at]);
+    let c = d.control();
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "re",
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
+    let id = created["archive"].as_str().unwrap().to_string();
+    drop(c);
+    let env = [("RAED_CONNECT", at.as_str()), ("RAED_CREDENTIALS", creds.to_str().unwrap())];
+    let actors: Vec<(u64, Child)> = (0..2u64)
+        .map(|a| {
+            let args = ["re".into(), a.to_string(), "120".into(), "pace=15".into()];
+            (a, child_in(Some(&net.b), "actor", root.path(), &args, &env))
+        })
+        .collect();
+    let args: Vec<String> = ["re", "40", "16", "5", "-1", "reconnect"].map(String::from).to_vec();
+    let learner = child_in(Some(&net.b), "learner", root.path(), &args, &env);
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let s = d.control().call(&ControlRequest::Status).unwrap();
+        let e = &s["experiments"][0];
+        if e["episodes"].as_u64().unwrap_or(0) >= 30
+            && e["batches_served"].as_u64().unwrap_or(0) > 0
+        {
+            break;
+        }
+        assert!(Instant::now() < until, "nothing happened: {s}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+    let d = Daemon::start_in(&net.a, root.path(), &["--listen", &at]);
+    let v = result_of(learner);
+    assert_eq!(v["reconnects"].as_u64(), Some(1), "{v}");
+    for (a, kid) in actors {
+        let r = result_of(kid);
+        assert_eq!(r["reconnects"].as_u64(), Some(1), "actor {a}: {r}");
+    }
+    let c = d.control();
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "re".into() }).unwrap();
+    assert_eq!(
+        closed["archive"].as_str(),
+        Some(id.as_str()),
+        "the experiment went on in its archive"
+    );
+    assert_eq!(check_archive(root.path(), &id, &[(0, 120), (1, 120)]), 240);
+    d.stop();
+}

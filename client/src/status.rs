@@ -37,6 +37,11 @@ pub struct RemoteStatus {
     /// Chunks dropped because an earlier one was missing (sent again by
     /// their writer).
     pub chunks_after_gap: u64,
+    /// Chunks dropped because their writer had not opened the experiment
+    /// through this daemon (it had not yet seen the daemon's restart; it
+    /// sends them again once it has).
+    #[serde(default)]
+    pub chunks_unopened: u64,
     /// Remote writers whose liveliness ended (their open episode ends
     /// truncated).
     pub writers_gone: u64,

@@ -432,7 +432,7 @@ impl Control {
     fn handle(&mut self, req: ControlRequest) -> Result<Value> {
         match req {
             ControlRequest::CreateExperiment(spec) => self.create(spec),
-            ControlRequest::OpenWriter { experiment } => {
+            ControlRequest::OpenWriter { experiment, .. } => {
                 let e = self
                     .experiments
                     .get(&experiment)

@@ -64,6 +64,7 @@ pub struct Counters {
     pub chunks: AtomicU64,
     pub chunks_duplicate: AtomicU64,
     pub chunks_after_gap: AtomicU64,
+    pub chunks_unopened: AtomicU64,
     pub refused: AtomicU64,
     pub writers_gone: AtomicU64,
     pub streams_opened: AtomicU64,
@@ -147,6 +148,7 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
         .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut instance))?;
     let counters = Arc::new(Counters::default());
     let streams: Streams = Arc::default();
+    let opened: Opened = Arc::default();
     let mut threads = Vec::new();
     let err = |what: &'static str| move |e: zenoh::Error| anyhow!("gateway {what}: {e}");
 
@@ -179,6 +181,7 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
             session: session.clone(),
             counters: counters.clone(),
             streams: streams.clone(),
+            opened: opened.clone(),
             _queryable: (i == 0).then(|| ctl.clone()),
         };
         threads.push(thread(&format!("raed-gw-ctl{i}"), move || w.run())?);
@@ -209,7 +212,8 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
         })
         .wait()
         .map_err(err("writers subscriber"))?;
-    let (r, st, se, c) = (root.to_path_buf(), stop.clone(), session.clone(), counters.clone());
+    let (r, st, se, c, op) =
+        (root.to_path_buf(), stop.clone(), session.clone(), counters.clone(), opened.clone());
     let relay = move || {
         // Made on its thread: its iceoryx2 ports stay there.
         StepsRelay {
@@ -218,6 +222,7 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
             stop: st,
             session: se,
             counters: c,
+            opened: op,
             experiments: HashMap::new(),
             writers: HashMap::new(),
             gone: HashMap::new(),
@@ -287,6 +292,10 @@ fn local_control(root: &Path, stop: &AtomicBool) -> Option<Control> {
     None
 }
 
+/// The remote writers that opened through this gateway (their actor ids):
+/// only their chunks are relayed.
+type Opened = Arc<Mutex<std::collections::HashSet<u64>>>;
+
 /// The open remote streams: each one's stop flag, by stream id.
 type Streams = Arc<Mutex<HashMap<u64, Arc<AtomicBool>>>>;
 
@@ -299,6 +308,7 @@ struct ControlWorker {
     session: zenoh::Session,
     counters: Arc<Counters>,
     streams: Streams,
+    opened: Opened,
     /// The first worker keeps the queryable declared for the gateway's life.
     _queryable: Option<ControlQueryable>,
 }
@@ -354,6 +364,13 @@ impl ControlWorker {
                     );
                 }
                 ControlRequest::OpenStream(spec) => self.open_stream(q, spec),
+                ControlRequest::OpenWriter { experiment, actor } => {
+                    let r = control.call(&ControlRequest::OpenWriter { experiment, actor: None });
+                    if let (Ok(_), Some(a)) = (&r, actor) {
+                        lock(&self.opened).insert(a);
+                    }
+                    reply(&q, envelope(r));
+                }
                 ControlRequest::CloseStream { id } => {
                     if let Some(stop) = lock(&self.streams).remove(&id) {
                         stop.store(true, Ordering::Release);
@@ -567,6 +584,7 @@ struct StepsRelay {
     stop: Arc<AtomicBool>,
     session: zenoh::Session,
     counters: Arc<Counters>,
+    opened: Opened,
     experiments: HashMap<String, ExperimentPorts>,
     writers: HashMap<u64, WriterState>,
     /// Writers whose token went, and when: taken for dead after GONE_GRACE.
@@ -621,6 +639,13 @@ impl StepsRelay {
         let Ok(actor) = u64::from_str_radix(keys::last(key), 16) else {
             return self.refuse(format_args!("a chunk on {key}: not an actor's key"));
         };
+        // A writer that has not opened through this gateway (one that has
+        // not yet seen that its daemon was restarted) is not relayed: it
+        // opens the experiment again and resends what it must.
+        if !lock(&self.opened).contains(&actor) {
+            self.counters.chunks_unopened.fetch_add(1, Ordering::Relaxed);
+            return;
+        }
         let bytes = s.payload().to_bytes();
         let header = ChunkHeader::decode(&bytes);
         if let Ok(h) = &header {
@@ -689,6 +714,7 @@ impl StepsRelay {
     /// A writer's token went and stayed gone: its open episode ends
     /// truncated, as a local writer's does when its process dies.
     fn writer_gone(&mut self, actor: u64) {
+        lock(&self.opened).remove(&actor);
         let Some(w) = self.writers.remove(&actor) else { return };
         self.counters.writers_gone.fetch_add(1, Ordering::Relaxed);
         if !w.open {

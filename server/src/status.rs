@@ -114,6 +114,7 @@ pub fn daemon(c: &Control) -> DaemonStatus {
                 chunks: n(&g.chunks),
                 chunks_duplicate: n(&g.chunks_duplicate),
                 chunks_after_gap: n(&g.chunks_after_gap),
+                chunks_unopened: n(&g.chunks_unopened),
                 writers_gone: n(&g.writers_gone),
                 streams_opened: n(&g.streams_opened),
                 batches: n(&g.batches),

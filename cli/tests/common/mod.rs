@@ -265,7 +265,9 @@ impl Netns {
         let (a, b) = (format!("raed-{tag}-a{n}"), format!("raed-{tag}-b{n}"));
         let (veth_a, veth_b) = (format!("rv{n}{}a", &tag[..1]), format!("rv{n}{}b", &tag[..1]));
         let ip_a = format!("10.77.{n}.1");
-        let _ = (ip(&["netns", "del", &a]), ip(&["netns", "del", &b]));
+        // What a run killed midway left.
+        let _ =
+            (ip(&["netns", "del", &a]), ip(&["netns", "del", &b]), ip(&["link", "del", &veth_a]));
         let ok = ip(&["netns", "add", &a])
             && ip(&["netns", "add", &b])
             && ip(&["link", "add", &veth_a, "type", "veth", "peer", "name", &veth_b])

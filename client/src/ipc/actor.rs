@@ -290,11 +290,13 @@ impl ActorWriter {
         experiment: &str,
         send_timeout: Duration,
     ) -> Result<ActorWriter, IpcError> {
-        let info: WriterInfo =
-            control.call_as(&ControlRequest::OpenWriter { experiment: experiment.to_string() })?;
+        let actor = new_actor_id();
+        let info: WriterInfo = control.call_as(&ControlRequest::OpenWriter {
+            experiment: experiment.to_string(),
+            actor: control.link().map(|_| actor),
+        })?;
         let layout = ChunkLayout::new(&info.schema, info.chunk_steps)
             .ok_or_else(|| IpcError::Protocol("chunk too large".into()))?;
-        let actor = new_actor_id();
         let ports = ports(control, experiment, actor, &info, &layout, send_timeout)?;
         let pid = std::process::id();
         Ok(ActorWriter {
@@ -681,7 +683,7 @@ impl ActorWriter {
             self.kept_bytes = 0;
             let control =
                 super::wait_for_daemon(&self.endpoint, gone, deadline, self.reconnect_wait)?;
-            let info: WriterInfo = match control.call_as(&ControlRequest::OpenWriter { experiment: self.experiment.clone() }) {
+            let info: WriterInfo = match control.call_as(&ControlRequest::OpenWriter { experiment: self.experiment.clone(), actor: control.link().map(|_| self.actor) }) {
                 Ok(i) => i,
                 Err(IpcError::DaemonGone { pid, .. }) => {
                     gone = pid;
@@ -828,6 +830,9 @@ impl ActorWriter {
         let (start, mut progress, mut last) = (Instant::now(), Instant::now(), None);
         let mut resent = Instant::now();
         loop {
+            // The writer's own watch: its control connection may have been
+            // made after the daemon it wrote to was gone.
+            self.watch.check_now()?;
             let c = self.control.as_ref().expect("just connected");
             let v = match c.call(&ControlRequest::Barrier {
                 experiment: self.experiment.clone(),

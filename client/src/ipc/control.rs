@@ -174,6 +174,13 @@ pub enum ControlRequest {
     /// What an actor needs to publish: the schema and chunk size.
     OpenWriter {
         experiment: String,
+        /// The writer's id, sent by remote writers only (absent from a
+        /// local writer's request, whose bytes stay as they were): the
+        /// daemon's gateway relays chunks only of writers that opened
+        /// through it, so that a writer that has not yet seen a restarted
+        /// daemon cannot hand it the middle of an episode.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        actor: Option<u64>,
     },
     OpenStream(StreamSpec),
     CloseStream {
@@ -414,6 +421,13 @@ impl Control {
                     // again), another does (DaemonGone), or none in time.
                     self.watch.wait_in_sight(start + super::reconnect_wait())?;
                 }
+                // Cut short while a daemon is in sight (its predecessor's
+                // session closing): a few more tries, then the caller's.
+                Err(IpcError::Unreachable { .. }) if idempotent && tries < 5 => {
+                    tries += 1;
+                    self.watch.check_now()?;
+                    std::thread::sleep(Duration::from_millis(100));
+                }
                 r => return r,
             }
         }
@@ -489,11 +503,16 @@ impl Control {
         match replies.recv() {
             Ok(reply) => match reply.into_result() {
                 Ok(sample) => open_envelope(&sample.payload().to_bytes()),
-                Err(e) => Err(IpcError::Refused(
-                    e.payload()
-                        .try_to_string()
-                        .map_or_else(|_| "an unreadable refusal".to_string(), |s| s.into_owned()),
-                )),
+                // The gateway answers refusals in the envelope: an error
+                // reply is Zenoh's own (a query cut short when the link
+                // or the daemon went), not the daemon's answer.
+                Err(e) => Err(IpcError::Unreachable {
+                    endpoint: link.locator().as_str().to_string(),
+                    detail: format!(
+                        "the control request was cut short ({})",
+                        e.payload().try_to_string().unwrap_or_default()
+                    ),
+                }),
             },
             // The query ended without an answer: the daemon is gone, or
             // out of sight, or slower than CONTROL_TIMEOUT.

@@ -410,6 +410,13 @@ impl BatchStream {
                     // daemon is gone, or its gateway no longer has the
                     // stream.
                     Err(_) => {
+                        // The daemon's token may go (or change) a moment
+                        // after its queries ended: look for up to SETTLE.
+                        let settle = Instant::now();
+                        while !self.watch.out_of_sight() && settle.elapsed() < SETTLE {
+                            self.watch.check_now()?;
+                            std::thread::sleep(Duration::from_millis(20));
+                        }
                         self.watch.check_now()?;
                         if self.watch.out_of_sight() {
                             self.watch.wait_in_sight(Instant::now() + self.reconnect_wait)?;
@@ -508,6 +515,11 @@ impl BatchStream {
         Ok(Held::Copied(buf))
     }
 }
+
+/// How long a remote stream whose query ended unanswered watches the
+/// daemon's token before it concludes that the gateway closed the stream
+/// (rather than that the daemon or the link went).
+const SETTLE: Duration = Duration::from_secs(2);
 
 /// The selector parameter of a remote batch request that carries the
 /// client's alignment residue.

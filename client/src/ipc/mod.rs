@@ -124,8 +124,17 @@ mod service_type {
 /// remote waits ride it out up to [`reconnect_wait`].
 #[derive(Debug)]
 pub(crate) enum DaemonWatch {
-    Local { root: PathBuf, pid: Option<u32>, checked: std::cell::Cell<std::time::Instant> },
-    Remote { link: std::sync::Arc<Link>, daemon: Option<DaemonId> },
+    Local {
+        root: PathBuf,
+        pid: Option<u32>,
+        checked: std::cell::Cell<std::time::Instant>,
+    },
+    /// `daemon`: the one it watches; a watch made while none was in sight
+    /// adopts the first it sees.
+    Remote {
+        link: std::sync::Arc<Link>,
+        daemon: std::cell::Cell<Option<DaemonId>>,
+    },
 }
 
 pub(crate) const WATCH_EVERY: std::time::Duration = std::time::Duration::from_millis(250);
@@ -140,7 +149,7 @@ impl DaemonWatch {
             },
             Endpoint::Remote(at) => {
                 let link = Link::to(at)?;
-                let daemon = link.daemon();
+                let daemon = std::cell::Cell::new(link.daemon());
                 DaemonWatch::Remote { link, daemon }
             }
         })
@@ -155,7 +164,7 @@ impl DaemonWatch {
                 checked: std::cell::Cell::new(std::time::Instant::now()),
             },
             DaemonWatch::Remote { link, daemon } => {
-                DaemonWatch::Remote { link: link.clone(), daemon: *daemon }
+                DaemonWatch::Remote { link: link.clone(), daemon: daemon.clone() }
             }
         }
     }
@@ -185,11 +194,15 @@ impl DaemonWatch {
                 }
                 Ok(())
             }
-            DaemonWatch::Remote { link, daemon } => match (link.daemon(), daemon) {
-                (Some(now), Some(was)) if now != *was => Err(IpcError::DaemonGone {
+            DaemonWatch::Remote { link, daemon } => match (link.daemon(), daemon.get()) {
+                (Some(now), Some(was)) if now != was => Err(IpcError::DaemonGone {
                     root: PathBuf::from(link.locator().as_str()),
                     pid: was.pid,
                 }),
+                (Some(now), None) => {
+                    daemon.set(Some(now));
+                    Ok(())
+                }
                 _ => Ok(()),
             },
         }
