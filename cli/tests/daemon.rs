@@ -2293,8 +2293,19 @@ fn tls_roles_and_a_cut_link_across_network_namespaces() {
     };
     let a = run("actor", &["far", "0", "30", "pace=100"], with(&env(&actor)));
     let l = run("learner", &["far", "40", "32", "5", "-1", "pace=100"], with(&env(&learner)));
-    std::thread::sleep(Duration::from_secs(1));
+    // The cut comes once both are under way: steps ingested, batches served.
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let st = c.status().unwrap();
+        let e = &st.experiments[0];
+        if e.steps_ingested > 0 && e.batches_served > 0 {
+            break;
+        }
+        assert!(Instant::now() < until, "the remote actor and learner did not start: {e:?}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     net.link(false);
+    // The cut itself lasts 10 s: the case under test.
     std::thread::sleep(Duration::from_secs(10));
     net.link(true);
     let av = result_of(a);

@@ -845,7 +845,7 @@ impl ParamsRelay {
                     let _ = self.session.put(keys::params(exp), new).wait();
                 }
             }
-            if let Some(p) = self.experiments.values().find_map(|e| e.publisher.as_ref()) {
+            for p in self.experiments.values().filter_map(|e| e.publisher.as_ref()) {
                 let _ = p.refresh();
             }
         }
