@@ -283,6 +283,9 @@ fn base_config() -> Result<zenoh::Config, IpcError> {
     set(&mut c, "scouting/multicast/enabled", "false")?;
     set(&mut c, "scouting/gossip/enabled", "false")?;
     set(&mut c, "transport/link/tx/lease", &LEASE.as_millis().to_string())?;
+    // Zenoh's default (10 s) would end a query a cut link holds up for
+    // longer, its answer lost: raed's calls bound their own waits.
+    set(&mut c, "queries_default_timeout", "120000")?;
     // Adminspace and timestamps are not used.
     set(&mut c, "adminspace/enabled", "false")?;
     Ok(c)
