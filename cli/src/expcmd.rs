@@ -158,10 +158,22 @@ pub fn run(root: &Path, cmd: &ExperimentCommand) -> Result<ExitCode> {
         ExperimentCommand::Create(a) => serde_json::to_value(
             c.call_as::<Created>(&ControlRequest::CreateExperiment(spec_of(a)?)).map_err(e)?,
         )?,
-        ExperimentCommand::Close { name } => serde_json::to_value(
-            c.call_as::<Closed>(&ControlRequest::CloseExperiment { name: name.clone() })
-                .map_err(e)?,
-        )?,
+        ExperimentCommand::Close { name } => {
+            let closed = c
+                .call_as::<Closed>(&ControlRequest::CloseExperiment { name: name.clone() })
+                .map_err(e)?;
+            if closed.episodes_lost > 0 {
+                // Closed and sealed, but not whole: a script must not
+                // take it for a clean close.
+                println!("{}", serde_json::to_string_pretty(&closed)?);
+                eprintln!(
+                    "raed: experiment {name} is closed, but its archive lost {} episode(s) (a full disk; the daemon's log says why)",
+                    closed.episodes_lost
+                );
+                return Ok(ExitCode::FAILURE);
+            }
+            serde_json::to_value(closed)?
+        }
         ExperimentCommand::List => serde_json::to_value(
             c.call_as::<Vec<ExperimentStatus>>(&ControlRequest::ListExperiments).map_err(e)?,
         )?,

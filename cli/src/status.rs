@@ -47,6 +47,11 @@ fn text(v: &DaemonStatus) -> String {
     for e in &v.experiments {
         experiment(&mut out, e);
     }
+    for a in &v.damaged_archives {
+        out += &format!(
+            "DAMAGED ARCHIVE: {a}: a file was cut short while mapped; streams selecting it fail (`raed archives verify` says where)\n"
+        );
+    }
     for u in &v.unsealed {
         out += &format!(
             "closed, NOT SEALED: {} ({}): {}; `raed experiment close {}` again seals it\n",

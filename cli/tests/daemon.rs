@@ -1652,6 +1652,280 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
     raed_client::ipc::remove_runtime_of(&root).unwrap();
 }
 
+/// The episode ids (step 0's `id`) an archive holds.
+fn archived_ids(dir: &Path) -> std::collections::HashSet<u64> {
+    let a = Archive::open(dir).unwrap();
+    let ids = a.column_by_name("id").unwrap();
+    ids.chunks_exact(16)
+        .filter(|b| i64::from_le_bytes(b[8..16].try_into().unwrap()) == 0)
+        .map(|b| i64::from_le_bytes(b[..8].try_into().unwrap()) as u64)
+        .collect()
+}
+
+/// Every episode whose flush barrier passed is in the sealed archive, with
+/// many writers each syncing after every episode while the disk fills and
+/// empties again: a barrier spanning a lost episode of its writer fails,
+/// however close the loss came before the barrier (issue 36, item 1).
+/// Needs root to mount a small filesystem, as the test above.
+#[test]
+fn every_episode_a_barrier_acknowledged_on_a_filling_disk_is_archived() {
+    let base = Root::new();
+    let root = base.path().join("small");
+    let Some(_mount) = Mounted::tmpfs(&root, "4m") else {
+        eprintln!("skipped: mounting a small filesystem needs root (CI runs as root)");
+        return;
+    };
+    let d = Daemon::start_logging_to(&root, &base.path().join("daemon.log"), &[]);
+    let c = d.control();
+    let name = "filling";
+    c.call(&ControlRequest::CreateExperiment(spec(
+        name,
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    const WRITERS: u64 = 4;
+    // Phases: room, a full disk, room again; the main thread turns them.
+    let phases = std::sync::Arc::new(std::sync::Barrier::new(WRITERS as usize + 1));
+    let per_phase = [10u64, 40, 10];
+    let writers: Vec<_> = (0..WRITERS)
+        .map(|k| {
+            let (root, phases) = (root.clone(), phases.clone());
+            std::thread::spawn(move || {
+                let c = Control::connect(&root).unwrap();
+                let mut w = ActorWriter::connect(&c, name).unwrap();
+                let (mut acked, mut failed) = (Vec::new(), 0u64);
+                let mut ep = ep_id(k + 1, 0);
+                for n in per_phase {
+                    phases.wait();
+                    for _ in 0..n {
+                        match publish(&mut w, ep, 1) {
+                            Ok(()) => acked.push(ep),
+                            Err(_) => failed += 1,
+                        }
+                        ep += 1;
+                    }
+                    phases.wait();
+                }
+                w.close().unwrap();
+                (acked, failed)
+            })
+        })
+        .collect();
+    for phase in 0..per_phase.len() {
+        match phase {
+            1 => fill(&root),
+            2 => std::fs::remove_file(root.join("filler")).unwrap(),
+            _ => {}
+        }
+        phases.wait();
+        phases.wait();
+    }
+    let (mut acked, mut failed) = (Vec::new(), 0);
+    for t in writers {
+        let (a, f) = t.join().unwrap();
+        acked.extend(a);
+        failed += f;
+    }
+    let v = c.call(&ControlRequest::CloseExperiment { name: name.into() }).unwrap();
+    let sealed = v["seal"]["episodes"].as_u64().unwrap();
+    let dir = archive::list_archive_dirs(&root).unwrap().pop().unwrap();
+    let ids = archived_ids(&dir);
+    let missing: Vec<u64> = acked.iter().copied().filter(|e| !ids.contains(e)).collect();
+    assert!(failed > 0, "the full disk failed no barrier ({sealed} archived)");
+    assert!(
+        missing.is_empty(),
+        "{} of {} acknowledged episodes are not in the archive ({failed} barriers failed): {missing:?}",
+        missing.len(),
+        acked.len()
+    );
+    drop(c);
+    d.stop();
+    raed_client::ipc::remove_runtime_of(&root).unwrap();
+}
+
+/// A hostile writer that keeps writing NaN over the chunks it has already
+/// sent (shared memory it still maps) gets no NaN to a learner nor into the
+/// archive: the daemon checks and serves its own copy of the checked
+/// columns (issue 36, item 3). Every sampled item is checked.
+#[test]
+fn a_writer_scribbling_over_sent_chunks_gets_no_nan_past_validation() {
+    use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+    use std::sync::Arc;
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let name = "scribbled";
+    c.call(&ControlRequest::CreateExperiment(spec(
+        name,
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    // The reward slots of the last steps written, as addresses in the
+    // chunks' shared memory; a second thread writes NaN into them.
+    const SLOTS: usize = 512;
+    let slots: Arc<Vec<AtomicUsize>> = Arc::new((0..SLOTS).map(|_| AtomicUsize::new(0)).collect());
+    let done = Arc::new(AtomicBool::new(false));
+    let scribbler = {
+        let (slots, done) = (slots.clone(), done.clone());
+        std::thread::spawn(move || {
+            let mut writes = 0u64;
+            while !done.load(Ordering::Acquire) {
+                for s in slots.iter() {
+                    let p = s.load(Ordering::Acquire);
+                    if p != 0 {
+                        // SAFETY: a deliberate race, as a hostile actor
+                        // writes: `p` is a 4-byte-aligned reward slot of a
+                        // chunk in the writer's publisher segment, which
+                        // stays mapped (and writable) while the writer
+                        // lives; the writer thread may be filling it.
+                        unsafe { std::ptr::write_volatile(p as *mut f32, f32::NAN) };
+                        writes += 1;
+                    }
+                }
+                std::thread::yield_now();
+            }
+            writes
+        })
+    };
+    let writer = {
+        let (root, slots, done) = (root.path().to_path_buf(), slots.clone(), done.clone());
+        std::thread::spawn(move || {
+            let c = Control::connect(&root).unwrap();
+            let mut w = ActorWriter::connect(&c, name).unwrap();
+            let schema = w.schema().clone();
+            let reward = schema.column_index("reward").unwrap();
+            let mut vals = Vec::new();
+            let (mut k, mut refused) = (0usize, 0u64);
+            let until = Instant::now() + Duration::from_secs(4);
+            let mut ep = 0;
+            while Instant::now() < until {
+                for s in 0..len_of(ep) {
+                    testing::step_values(&schema, ep, s, &mut vals);
+                    let slot = w.next_step();
+                    let Ok(mut slot) = slot else {
+                        refused += 1;
+                        continue;
+                    };
+                    for (i, v) in vals.iter().enumerate() {
+                        slot.column(i).copy_from_slice(v);
+                    }
+                    slots[k % SLOTS]
+                        .store(slot.column(reward).as_mut_ptr() as usize, Ordering::Release);
+                    k += 1;
+                }
+                // A refusal of the writer's own check (its step was
+                // scribbled on before it went) takes that step back.
+                if w.end_episode(end_of(ep)).is_err() {
+                    refused += 1;
+                }
+                ep += 1;
+            }
+            done.store(true, Ordering::Release);
+            let _ = w.sync();
+            (ep, refused)
+        })
+    };
+    let mut s = open_stream(root.path(), name, 64, 3);
+    let (mut items, mut bad) = (0usize, 0usize);
+    while !done.load(Ordering::Acquire) {
+        let got = s.next().unwrap();
+        let Ok(b) = got.batch() else { continue };
+        for field in ["reward", "discount"] {
+            let (v, _) = b.array::<f32>(field).unwrap();
+            bad += v.iter().filter(|x| !x.is_finite()).count();
+        }
+        items += b.array::<f32>("reward").unwrap().0.len();
+    }
+    let (episodes, refused) = writer.join().unwrap();
+    let writes = scribbler.join().unwrap();
+    drop(s);
+    assert!(writes > 0 && items > 1000, "{writes} scribbles, {items} items");
+    assert_eq!(
+        bad, 0,
+        "{bad} non-finite values in {items} items ({episodes} episodes, {refused} refused)"
+    );
+    let st = c.call(&ControlRequest::Status).unwrap();
+    let e = &st["experiments"][0];
+    assert_eq!(e["archive_lost_episodes"], 0, "{e}");
+    let v = c.call(&ControlRequest::CloseExperiment { name: name.into() }).unwrap();
+    assert!(v.get("episodes_lost").is_none(), "{v}");
+    let dir = archive::list_archive_dirs(root.path()).unwrap().pop().unwrap();
+    let a = Archive::open(&dir).unwrap();
+    let rewards = a.column_by_name("reward").unwrap();
+    assert!(rewards.chunks_exact(4).all(|b| f32::from_le_bytes(b.try_into().unwrap()).is_finite()));
+    drop(c);
+    d.stop();
+}
+
+/// The writer checks every step by the daemon's rule (finite floats, a
+/// discount in [0, 1]) at the call: `append_step` refuses a bad step at
+/// once, a step filled in place is refused at the next call; neither is
+/// sent, and the episode around them arrives whole, with no chunk
+/// rejected (issue 36, item 3a).
+#[test]
+fn a_bad_step_is_refused_at_the_call_and_nothing_else_is_lost() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "bad",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let mut w = ActorWriter::connect(&c, "bad").unwrap();
+    let schema = w.schema().clone();
+    let (reward, discount) =
+        (schema.column_index("reward").unwrap(), schema.column_index("discount").unwrap());
+    let mut vals = Vec::new();
+    let step = |vals: &mut Vec<Vec<u8>>, s: u64| testing::step_values(&schema, 7, s, vals);
+    for s in 0..4 {
+        step(&mut vals, s);
+        let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+        w.append_step(&refs).unwrap();
+    }
+    step(&mut vals, 4);
+    vals[reward] = f32::NAN.to_le_bytes().to_vec();
+    let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+    let e = w.append_step(&refs).unwrap_err().to_string();
+    assert!(e.contains("`reward`") && e.contains("not finite") && e.contains("not sent"), "{e}");
+    // In place: refused by the next call, which does not happen.
+    step(&mut vals, 4);
+    let mut slot = w.next_step().unwrap();
+    for (i, v) in vals.iter().enumerate() {
+        slot.column(i).copy_from_slice(v);
+    }
+    slot.column(discount).copy_from_slice(&5.0f32.to_le_bytes());
+    let e = w.end_episode(EpisodeEnd::Terminal).unwrap_err().to_string();
+    assert!(e.contains("discount") && e.contains("outside [0, 1]"), "{e}");
+    for s in 4..9 {
+        step(&mut vals, s);
+        let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+        w.append_step(&refs).unwrap();
+    }
+    w.end_episode(EpisodeEnd::Terminal).unwrap();
+    w.close().unwrap();
+    let st = c.call(&ControlRequest::Status).unwrap();
+    assert_eq!(st["experiments"][0]["rejected_chunks"], serde_json::json!({}), "{st}");
+    let v = c.call(&ControlRequest::CloseExperiment { name: "bad".into() }).unwrap();
+    assert_eq!((&v["seal"]["episodes"], &v["seal"]["steps"]), (&1.into(), &9.into()), "{v}");
+    let dir = archive::list_archive_dirs(root.path()).unwrap().pop().unwrap();
+    let a = Archive::open(&dir).unwrap();
+    let ids: Vec<i64> = a
+        .column_by_name("id")
+        .unwrap()
+        .chunks_exact(8)
+        .skip(1)
+        .step_by(2)
+        .map(|b| i64::from_le_bytes(b.try_into().unwrap()))
+        .collect();
+    assert_eq!(ids, (0..9).collect::<Vec<_>>());
+    drop(c);
+    d.stop();
+}
+
 /// Seals `n` small archives of 3 episodes each on `root`.
 fn sealed_archives(root: &Path, n: u64) {
     use raed_client::archive::{ArchiveWriter, ExperimentInfo, WriterOptions};
@@ -1669,6 +1943,78 @@ fn sealed_archives(root: &Path, n: u64) {
         }
         w.seal().unwrap();
     }
+}
+
+/// A sealed archive's mapped column cut short (truncated) under 4 streams:
+/// the reads that fault (SIGBUS) are caught, the daemon lives, the streams
+/// of that archive fail naming it as damaged, the streams of another
+/// archive go on, and status reports it (issue 36, item 4). Before, the
+/// daemon died of the SIGBUS with rc 135 and every experiment with it.
+#[test]
+fn a_column_truncated_under_its_streams_is_reported_damaged_and_the_daemon_lives() {
+    let root = Root::new();
+    sealed_archives(root.path(), 2);
+    // Every file mapped (none read into memory), so that the cut faults.
+    let d = Daemon::start_with(root.path(), &["--archive-resident-kib", "0"]);
+    let c = d.control();
+    let dirs = archive::list_archive_dirs(root.path()).unwrap();
+    for (name, old) in [("hurt", "old0"), ("whole", "old1")] {
+        let sel = Selection {
+            sources: vec![SourceSpec {
+                archives: ArchiveSelector::Names(vec![old.into()]),
+                episodes: EpisodeFilter::All,
+                weight: None,
+            }],
+        };
+        c.call(&ControlRequest::CreateExperiment(spec(name, sel, Schedule::OfflineOnly))).unwrap();
+    }
+    let mut streams: Vec<(&str, BatchStream)> = Vec::new();
+    for (k, name) in ["hurt", "hurt", "whole", "whole"].into_iter().enumerate() {
+        let mut s = open_stream(root.path(), name, 16, k as u64);
+        s.next().unwrap();
+        streams.push((name, s));
+    }
+    let hurt = dirs
+        .iter()
+        .find(|d| Archive::open(d).unwrap().meta().experiment.name == "old0")
+        .unwrap()
+        .clone();
+    let hurt_id = hurt.file_name().unwrap().to_string_lossy().into_owned();
+    let col = std::fs::read_dir(&hurt)
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.file_name().unwrap().to_string_lossy().contains("img"))
+        .unwrap();
+    std::fs::OpenOptions::new().write(true).open(&col).unwrap().set_len(0).unwrap();
+    for (name, s) in &mut streams {
+        let mut refused = None;
+        for _ in 0..50 {
+            match s.next() {
+                Ok(got) => {
+                    let b = got.batch().unwrap();
+                    let (ids, _) = b.array::<i64>("obs/id").unwrap();
+                    assert!(ids.chunks(2).all(|p| p[0] < 100), "{name}: a batch of wrong data");
+                }
+                Err(e) => {
+                    refused = Some(e.to_string());
+                    break;
+                }
+            }
+        }
+        match *name {
+            "hurt" => {
+                let e = refused.expect("a stream of the cut archive keeps serving batches");
+                assert!(e.contains("damaged") && e.contains(&hurt_id), "{e}");
+            }
+            _ => assert_eq!(refused, None, "a stream of another archive failed"),
+        }
+    }
+    let st = c.call(&ControlRequest::Status).unwrap();
+    assert_eq!(st["damaged_archives"], serde_json::json!([hurt_id]), "{st}");
+    drop(streams);
+    drop(c);
+    let log = d.stop();
+    assert!(log.contains("damaged"), "{log}");
 }
 
 /// A root of more archives than the mapping budget could hold mapped:

@@ -17,6 +17,11 @@ pub struct DaemonStatus {
     pub experiments: Vec<ExperimentStatus>,
     /// Experiments closed whose archive could not be sealed.
     pub unsealed: Vec<Unsealed>,
+    /// Archives found damaged while in use: a mapped file was cut short
+    /// under the daemon (its reads faulted). Streams selecting one fail
+    /// their batches, naming it.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub damaged_archives: Vec<String>,
     /// The gateway to remote clients, when the daemon listens (`--listen`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub remote: Option<RemoteStatus>,

@@ -346,7 +346,7 @@ impl RingWriter {
     /// to it, e.g. actor and episode number). The chunk is checked whole
     /// before anything is written: sizes, flags (a new episode starts with
     /// `is_first`; only its final step may be `is_last`) and finite rewards
-    /// and discounts. A rejected chunk leaves the ring untouched.
+    /// and discounts in [0, 1]. A rejected chunk leaves the ring untouched.
     pub fn append(&mut self, episode: u64, steps: &Steps<'_>) -> Result<(), RingError> {
         let bad = |what: String| RingError::BadChunk { what };
         steps.check(&self.schema)?;
@@ -376,16 +376,16 @@ impl RingWriter {
                 return Err(bad(format!("step {i}: is_last before the end of the chunk")));
             }
         }
-        for (c, what, min) in
-            [(ncols - 3, "reward", f32::NEG_INFINITY), (ncols - 2, "discount", 0.0)]
+        for (c, what, range) in
+            [(ncols - 3, "reward", f32::MIN..=f32::MAX), (ncols - 2, "discount", 0.0..=1.0)]
         {
-            if let Some(i) = steps.columns[c].chunks_exact(4).position(|b| {
-                let v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
-                !(v.is_finite() && v >= min)
-            }) {
+            if let Some(i) = steps.columns[c]
+                .chunks_exact(4)
+                .position(|b| !range.contains(&f32::from_le_bytes([b[0], b[1], b[2], b[3]])))
+            {
                 return Err(bad(format!(
-                    "element {i} of the {what} is not finite{}",
-                    if min == 0.0 { " and >= 0" } else { "" }
+                    "element {i} of the {what} is not {}",
+                    if what == "discount" { "in [0, 1]" } else { "finite" }
                 )));
             }
         }

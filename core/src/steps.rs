@@ -12,6 +12,8 @@ use thiserror::Error;
 pub enum StepsError {
     #[error("field `{field}`: element {element} is not finite")]
     NotFinite { field: String, element: usize },
+    #[error("field `{field}`: element {element} is {value}, outside [0, 1]")]
+    OutOfRange { field: String, element: usize, value: String },
     #[error("{given} columns given, the schema has {expected}")]
     ColumnCount { given: usize, expected: usize },
     #[error(
@@ -56,6 +58,30 @@ impl Steps<'_> {
             }
         }
         Ok(())
+    }
+
+    /// Checks the values every step must have, by the one rule the daemon
+    /// applies to actors' chunks and clients apply at each step: every
+    /// f32 and f64 value finite (observations, actions, rewards,
+    /// discounts), and the discount in [0, 1]. Columns as [`Steps::check`]
+    /// checks them.
+    pub fn check_values(&self, schema: &Schema) -> Result<(), StepsError> {
+        self.check_finite(schema)?;
+        let Some(discount) = self.columns.len().checked_sub(2).map(|c| self.columns[c]) else {
+            return Ok(());
+        };
+        let bad = discount.chunks_exact(4).enumerate().find_map(|(i, b)| {
+            let v = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+            (!(0.0..=1.0).contains(&v)).then_some((i, v))
+        });
+        match bad {
+            Some((element, value)) => Err(StepsError::OutOfRange {
+                field: "discount".into(),
+                element,
+                value: value.to_string(),
+            }),
+            None => Ok(()),
+        }
     }
 
     /// Checks the column count and sizes against a schema.

@@ -385,7 +385,9 @@ impl Writer {
             // Python thread writes `src` meanwhile.
             unsafe { std::ptr::copy_nonoverlapping(src, dst as *mut u8, len) };
         }
-        Ok(())
+        // Checked as the daemon checks it (finite floats, a discount in
+        // [0, 1]): a step that is not is taken back, and this call raises.
+        w.commit_step().map_err(err)
     }
 
     /// Begins the next step and returns writable numpy views of its

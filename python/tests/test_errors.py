@@ -185,3 +185,80 @@ def test_non_finite_rates_are_refused_before_sending(daemon):
         c.create_experiment("n", SCHEMA, samples_per_insert=float("nan"))
     with pytest.raises(ValueError, match="timeout"):
         raed.Stream(c, "n", timeout=float("inf"))
+
+
+def test_a_bad_value_is_refused_at_the_call_and_loses_nothing(daemon):
+    # The writer checks each step by the daemon's rule (finite floats, a
+    # discount in [0, 1]): the bad call raises, its step is not sent, and
+    # the steps around it arrive whole.
+    c = daemon.client()
+    c.create_experiment("nan", SCHEMA)
+    with c.writer("nan") as w:
+        for t in range(5):
+            w.append(x=np.full(3, t, np.float32), action=[0.0], reward=1.0)
+        with pytest.raises(ValueError, match="reward.*not finite"):
+            w.append(x=np.zeros(3, np.float32), action=[0.0], reward=float("nan"))
+        with pytest.raises(ValueError, match="discount.*outside"):
+            w.append(x=np.zeros(3, np.float32), action=[0.0], discount=5.0)
+        with pytest.raises(ValueError, match="`x`.*not finite"):
+            w.append(x=np.array([0, np.inf, 0], np.float32), action=[0.0])
+        for t in range(5, 10):
+            w.append(x=np.full(3, t, np.float32), action=[0.0], reward=1.0)
+        w.append(x=np.zeros(3, np.float32))
+        w.end_episode(terminal=True)
+    seal = c.close_experiment("nan")["seal"]
+    assert (seal["episodes"], seal["steps"]) == (1, 11), seal
+    assert daemon_rejections(c) == {}
+
+
+def daemon_rejections(c):
+    exps = c.status()["experiments"]
+    return {k: v for e in exps for k, v in e.get("rejected_chunks", {}).items() if v}
+
+
+FORKED = """
+import os, sys
+import numpy as np
+import raed
+c = raed.connect(sys.argv[1])
+w = c.writer("forked")
+s = c.stream("forked", batch_size=4, n=1)
+for t in range(5):
+    w.append(x=np.full(3, t, np.float32), action=[0.0], reward=1.0)
+w.flush()
+pid = os.fork()
+if pid == 0:
+    # The child: the parent's handles refuse it, and its normal exit
+    # (finalizers, garbage collection) touches none of them.
+    for use in (lambda: w.append(x=np.zeros(3, np.float32), action=[0.0]),
+                lambda: w.flush(), lambda: s.next(), lambda: c.status()):
+        try:
+            use()
+            print("child: a parent's handle served the child", flush=True)
+            sys.exit(3)
+        except raed.RaedError as e:
+            assert "fork" in str(e), e
+    del w, s, c
+    sys.exit(0)
+_, st = os.waitpid(pid, 0)
+assert os.waitstatus_to_exitcode(st) == 0, st
+for t in range(5, 10):
+    w.append(x=np.full(3, t, np.float32), action=[0.0], reward=1.0)
+w.append(x=np.zeros(3, np.float32))
+w.end_episode(terminal=True)
+w.close()
+s.next()
+s.close()
+print("parent: done", flush=True)
+"""
+
+
+def test_a_forked_child_cannot_act_for_the_parents_handles(daemon):
+    c = daemon.client()
+    c.create_experiment("forked", SCHEMA)
+    r = subprocess.run([sys.executable, "-c", FORKED, str(daemon.root)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "parent: done" in r.stdout, r.stdout + r.stderr
+    assert "HandleNotOwnedByInstance" not in r.stderr, r.stderr
+    seal = c.close_experiment("forked")["seal"]
+    # The parent's episode, whole: 11 steps, not cut by the child's exit.
+    assert (seal["episodes"], seal["steps"]) == (1, 11), seal

@@ -3,8 +3,8 @@
 //! copy into the page cache, the checksums and the syncs happen here), and
 //! seals it at the end. An append that fails (a full disk) reopens the
 //! archive (recovery settles whether the episode was committed) and tries
-//! once more; if that fails too, the episode is counted lost, flush
-//! barriers spanning it fail with the reason, and the archive's error
+//! once more; if that fails too, the episode is counted lost, its
+//! writer's next flush barrier fails with the reason, and the archive's error
 //! stands until an episode is archived again (the disk has room). Losses
 //! are logged at a bounded rate.
 
@@ -19,7 +19,7 @@ use std::thread::JoinHandle;
 /// What the archive thread is asked to do.
 pub enum ArchiveCmd {
     /// Append one finished episode (its flags already end it).
-    Episode { steps: StepBuf, pid: u32, origin: u64 },
+    Episode { steps: StepBuf, actor: u64, pid: u32, origin: u64 },
     /// Seal the archive, answer, and stop.
     Seal { reply: Sender<Result<SealInfo, String>> },
 }
@@ -62,11 +62,15 @@ impl Archiver {
 
     /// Queues a finished episode; its bytes count toward the backlog until
     /// it is written.
-    pub fn append(&self, steps: StepBuf, pid: u32, origin: u64) {
+    /// `actor`: the writer whose episode it is (a loss is reported to
+    /// its next flush barrier).
+    pub fn append(&self, steps: StepBuf, actor: u64, pid: u32, origin: u64) {
         self.shared.archive.backlog.fetch_add(steps.bytes() as u64, Ordering::AcqRel);
-        if self.tx.send(ArchiveCmd::Episode { steps, pid, origin }).is_err() {
+        if self.tx.send(ArchiveCmd::Episode { steps, actor, pid, origin }).is_err() {
             // The thread is gone (it only stops after sealing): say so.
-            self.shared.archive.fail("the archive writer has stopped".into());
+            let a = &self.shared.archive;
+            a.fail(actor, "the archive writer has stopped".into());
+            a.done.fetch_add(1, Ordering::AcqRel);
         }
     }
 
@@ -145,7 +149,7 @@ fn run(
     let mut log = LossLog { name: name.clone(), spell: 0, unlogged: 0, logged_at: None };
     while let Ok(cmd) = rx.recv() {
         match cmd {
-            ArchiveCmd::Episode { mut steps, pid, origin } => {
+            ArchiveCmd::Episode { mut steps, actor, pid, origin } => {
                 let bytes = steps.bytes() as u64;
                 let r = append(&mut writer, &dir, &steps, pid, origin, sync);
                 let a = &shared.archive;
@@ -158,7 +162,7 @@ fn run(
                     }
                     Err(e) => {
                         log.lost(&e);
-                        a.fail(e);
+                        a.fail(actor, e);
                     }
                 }
                 a.backlog.fetch_sub(bytes, Ordering::AcqRel);

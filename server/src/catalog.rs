@@ -138,6 +138,12 @@ impl Catalog {
     pub fn resident_bytes(&self) -> u64 {
         self.sealed.values().map(|a| a.resident_bytes() as u64).sum()
     }
+    /// The open archives whose mapped files were cut short under them
+    /// (`Archive::faulted`), by id.
+    pub fn faulted(&self) -> Vec<String> {
+        self.sealed.values().filter(|a| a.faulted()).map(|a| a.id().to_string()).collect()
+    }
+
     pub fn is_empty(&self) -> bool {
         self.sealed.is_empty()
     }

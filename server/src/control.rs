@@ -68,8 +68,6 @@ struct Barrier {
     since: Instant,
     /// Episodes handed to the archive writer when `seq` was seen taken.
     need: Option<u64>,
-    /// Episodes the archive had lost when the barrier was asked for.
-    lost_before: Option<u64>,
 }
 
 /// A request answered when another thread is done with it.
@@ -105,13 +103,23 @@ pub struct Control {
     /// by name: their archive directory and why. They stay here, shown by
     /// status, until a `close` of the name seals them (or the daemon's
     /// stop or next start does).
-    pub unsealed: Arc<Mutex<BTreeMap<String, (PathBuf, String)>>>,
+    pub unsealed: Arc<Mutex<BTreeMap<String, Unsealed>>>,
     /// The answers of the last CLOSES_KEPT successful closes, by name: a
     /// close sent again (its client lost the first answer) gets the same
     /// answer, marked `already_closed`, so closing is idempotent.
     closed: VecDeque<(String, Value)>,
     /// The gateway's counters, when remote clients are served.
     pub remote: Option<Arc<crate::gateway::Counters>>,
+}
+
+/// A closed experiment whose archive could not be sealed.
+#[derive(Clone, Debug, Default)]
+pub struct Unsealed {
+    pub dir: PathBuf,
+    /// Why the seal failed, the last time it was tried.
+    pub why: String,
+    /// Episodes the archive could not take while the experiment ran.
+    pub episodes_lost: u64,
 }
 
 /// A typed answer as the JSON the envelope carries.
@@ -252,10 +260,6 @@ impl Control {
             n += 1;
             match serde_json::from_slice::<ControlRequest>(req.payload()) {
                 Ok(ControlRequest::Barrier { experiment, actor, seq }) => {
-                    let lost_before = self
-                        .experiments
-                        .get(&experiment)
-                        .map(|e| e.shared.archive.lost.load(Ordering::Acquire));
                     self.barriers.push(Barrier {
                         req,
                         experiment,
@@ -263,7 +267,6 @@ impl Control {
                         seq,
                         since: Instant::now(),
                         need: None,
-                        lost_before,
                     })
                 }
                 Ok(ControlRequest::CloseExperiment { name }) => self.close_experiment(req, name),
@@ -294,14 +297,23 @@ impl Control {
                         b.need = Some(submitted);
                     }
                     let archived = e.shared.archive.done.load(Ordering::Acquire);
-                    let lost =
-                        e.shared.archive.lost.load(Ordering::Acquire) - b.lost_before.unwrap_or(0);
-                    let failed = (lost > 0)
-                        .then(|| (lost, e.shared.archive.last_loss().unwrap_or_default()));
-                    match (b.need, failed) {
-                        (_, Some((lost, why))) => Some(Err(anyhow!("the archive cannot take episodes: {lost} lost since this flush began: {why}"))),
-                        (Some(need), None) if archived >= need => Some(to_answer(BarrierPassed { taken, pending: false })),
-                        _ if b.since.elapsed() > BARRIER_PARTIAL => Some(to_answer(BarrierPassed { taken, pending: true })),
+                    // Once the writer's episodes are handled, its losses
+                    // among them (or earlier, unreported) are counted.
+                    let lost = match b.need {
+                        Some(need) if archived >= need => e.shared.archive.take_unreported(b.actor),
+                        _ => 0,
+                    };
+                    match b.need {
+                        Some(need) if archived >= need && lost > 0 => {
+                            let why = e.shared.archive.last_loss().unwrap_or_default();
+                            Some(Err(anyhow!("the archive lost {lost} episode(s) of this writer since its last flush: {why}")))
+                        }
+                        Some(need) if archived >= need => {
+                            Some(to_answer(BarrierPassed { taken, pending: false }))
+                        }
+                        _ if b.since.elapsed() > BARRIER_PARTIAL => {
+                            Some(to_answer(BarrierPassed { taken, pending: true }))
+                        }
                         _ => None,
                     }
                 }
@@ -350,7 +362,7 @@ impl Control {
         let Some(e) = self.experiments.remove(&name) else {
             let known = lock(&self.unsealed).get(&name).cloned();
             match known {
-                Some((dir, _)) => self.reseal(req, name, dir),
+                Some(u) => self.reseal(req, name, u.dir),
                 None => match self.closed.iter().find(|(n, _)| *n == name) {
                     Some((_, v)) => answer(req, Ok(v.clone())),
                     None => answer(req, Err(anyhow!("no experiment `{name}`"))),
@@ -368,6 +380,7 @@ impl Control {
         let id = e.shared.archive_id.clone();
         let dir = self.root.join("archives").join(&id);
         let unsealed = self.unsealed.clone();
+        let shared = e.shared.clone();
         let root = self.root.clone();
         let name_kept = name.clone();
         let then = Box::new(move |r: Result<SealInfo, String>| -> Result<Value> {
@@ -377,14 +390,22 @@ impl Control {
             crate::live::remove(&root, &id);
             let seal = r.map_err(|why| {
                 eprintln!("raed: experiment {name} closed, but its archive {id} could not be sealed: {why} (close it again once the disk has room)");
-                lock(&unsealed).insert(name.clone(), (dir, why.clone()));
+                let episodes_lost = shared.archive.lost.load(Ordering::Acquire);
+                let u = Unsealed { dir, why: why.clone(), episodes_lost };
+                lock(&unsealed).insert(name.clone(), u);
                 anyhow!("the archive {id} could not be sealed: {why}; the daemon keeps it, and `close {name}` again seals it")
             })?;
+            // Read after the seal: every queued episode is handled by then.
+            let episodes_lost = shared.archive.lost.load(Ordering::Acquire);
+            let lost = match episodes_lost {
+                0 => String::new(),
+                n => format!("; {n} episode(s) were lost (the archive could not take them)"),
+            };
             eprintln!(
-                "raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps)",
+                "raed: experiment {name} closed: archive {id} sealed ({} episodes, {} steps){lost}",
                 seal.episodes, seal.steps
             );
-            to_answer(Closed { archive: id, seal, already_closed: false })
+            to_answer(Closed { archive: id, seal, episodes_lost, already_closed: false })
         });
         self.deferred.push(Deferred { req, rx, then, closing: Some(name_kept) });
     }
@@ -410,17 +431,17 @@ impl Control {
             let mut u = lock(&unsealed);
             match r {
                 Ok(seal) => {
-                    let (dir, _) = u.remove(&name).unwrap_or_default();
+                    let Unsealed { dir, episodes_lost, .. } = u.remove(&name).unwrap_or_default();
                     let id = dir
                         .file_name()
                         .map(|f| f.to_string_lossy().into_owned())
                         .unwrap_or_default();
                     eprintln!("raed: experiment {name}: archive {id} sealed on a second close ({} episodes, {} steps)", seal.episodes, seal.steps);
-                    to_answer(Closed { archive: id, seal, already_closed: false })
+                    to_answer(Closed { archive: id, seal, episodes_lost, already_closed: false })
                 }
                 Err(why) => {
                     if let Some(entry) = u.get_mut(&name) {
-                        entry.1 = why.clone();
+                        entry.why = why.clone();
                     }
                     Err(anyhow!("the archive still cannot be sealed: {why}"))
                 }

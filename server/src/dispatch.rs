@@ -128,6 +128,11 @@ struct Stream {
     /// Closing: answers what comes with `Closed`, goes once nothing is in
     /// flight.
     closing: bool,
+    /// The archive fault epoch last looked at (`archive::guard`), and why
+    /// the stream serves no batch since (an archive it selects was found
+    /// damaged under it).
+    faults_seen: u64,
+    damaged: Option<String>,
 }
 
 /// Draws the readiness probe of a stream makes before planning a batch
@@ -190,6 +195,8 @@ impl Stream {
             next_job: 0,
             last_client: Instant::now(),
             closing: false,
+            faults_seen: u64::MAX,
+            damaged: None,
         })
     }
 
@@ -205,9 +212,36 @@ impl Stream {
 
     /// Takes new requests and plans and hands out what it can; returns the
     /// batches handed to the workers.
+    /// Why this stream may serve no batch: an archive it selects faulted
+    /// (its file was cut short while mapped; the reads there gave zeros).
+    /// Looked for only when the process's fault epoch moved.
+    fn damage(&mut self) -> Option<String> {
+        let now = raed_client::archive::guard::epoch();
+        if now != self.faults_seen && self.damaged.is_none() {
+            self.faults_seen = now;
+            let hit = self.sampler.offline().and_then(|o| o.archives.iter().find(|a| a.faulted()));
+            self.damaged = hit.map(|a| {
+                format!(
+                    "archive {} is damaged: one of its files was cut short while mapped, so this stream, which selects it, serves no more batches (an experiment without it can)",
+                    a.id()
+                )
+            });
+            if let Some(why) = &self.damaged {
+                eprintln!("raed: stream {}: {why}", self.shared.id);
+            }
+        }
+        self.damaged.clone()
+    }
+
     fn serve(&mut self, workers: &Workers, done: &Sender<Done>) -> usize {
         while let Ok(Some(r)) = self.server.receive() {
             self.queue.push_back((r, Instant::now(), false));
+        }
+        if let Some(why) = self.damage() {
+            while let Some((req, _, _)) = self.queue.pop_front() {
+                self.fail(req, BatchStatus::Error, &why);
+            }
+            return 0;
         }
         if self.closing {
             while let Some((req, _, _)) = self.queue.pop_front() {
@@ -358,6 +392,13 @@ impl Stream {
     fn complete(&mut self, d: Done) {
         let Some(mut f) = self.in_flight.remove(&d.job) else { return };
         lock(&self.exp.limiter).gathered(f.offline_only);
+        // A fault during the gather (the workers' handler ran before they
+        // reported) shows in the epoch now: zeros are not sent as data.
+        if let Some(why) = self.damage() {
+            drop(f.resp);
+            self.fail(f.req, BatchStatus::Error, &why);
+            return;
+        }
         if let Err(e) = d.result {
             let status = if matches!(e, SampleError::OnlineStarved { .. }) {
                 BatchStatus::NoData

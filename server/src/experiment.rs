@@ -62,14 +62,25 @@ pub struct ArchiveView {
     failing: std::sync::atomic::AtomicBool,
     /// Why the last lost episode was lost.
     last_loss: Mutex<Option<String>>,
+    /// Per writer (actor id), its lost episodes no flush barrier of it
+    /// has reported yet (`take_unreported`). Counted before `done`, so a
+    /// barrier that sees its episodes done sees their losses too.
+    unreported: Mutex<HashMap<u64, u64>>,
 }
 
 impl ArchiveView {
-    /// An episode could not be archived.
-    pub fn fail(&self, why: String) {
+    /// An episode of writer `actor` could not be archived.
+    pub fn fail(&self, actor: u64, why: String) {
         *lock(&self.last_loss) = Some(why);
+        *lock(&self.unreported).entry(actor).or_default() += 1;
         self.lost.fetch_add(1, Ordering::AcqRel);
         self.failing.store(true, Ordering::Release);
+    }
+    /// The lost episodes of writer `actor` not yet reported to it, now
+    /// reported: a flush barrier that spans one fails, and the next
+    /// barrier answers for the episodes after it.
+    pub fn take_unreported(&self, actor: u64) -> u64 {
+        lock(&self.unreported).remove(&actor).unwrap_or(0)
     }
     /// An episode was archived: the archive takes episodes again.
     pub fn recovered(&self) {

@@ -11,7 +11,7 @@ use crate::archiver::Archiver;
 use crate::experiment::{lock, ExpShared, IngestStats, NewExperiment};
 use crate::root::create_cleaning_stale;
 use crate::settings::{Idle, Settings};
-use crate::validate::{validate, Layouts, Valid};
+use crate::validate::{validate, Layouts, Stable, Valid};
 use crossbeam_channel::{Receiver, Sender};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -59,6 +59,8 @@ pub struct Ingest {
     schema: Schema,
     hash: u64,
     layouts: Layouts,
+    /// The copies of the chunk's checked columns (`validate.rs`).
+    stable: Stable,
     steps_svc: PortFactory<Svc, [u8], ()>,
     subscriber: Subscriber<Svc, [u8], ()>,
     /// Chunks received but not yet taken, per writer (actor id; malformed
@@ -151,6 +153,7 @@ impl Ingest {
             schema: shared.spec.schema.clone(),
             shared,
             layouts: Layouts::default(),
+            stable: Stable::default(),
             steps_svc,
             subscriber,
             held: BTreeMap::new(),
@@ -318,7 +321,19 @@ impl Ingest {
     /// Validates and applies one chunk (`header`: its header, decoded on
     /// receipt); returns the steps it added.
     fn handle_chunk(&mut self, header: Result<ChunkHeader, WireError>, p: &[u8]) -> u64 {
-        let valid = validate(&self.schema, self.hash, &mut self.layouts, header, p);
+        let mut stable = std::mem::take(&mut self.stable);
+        let n = self.apply_chunk(header, p, &mut stable);
+        self.stable = stable;
+        n
+    }
+
+    fn apply_chunk(
+        &mut self,
+        header: Result<ChunkHeader, WireError>,
+        p: &[u8],
+        stable: &mut Stable,
+    ) -> u64 {
+        let valid = validate(&self.schema, self.hash, &mut self.layouts, header, p, stable);
         let (h, steps) = match valid {
             Err(r) => {
                 if r.from_writer {
@@ -443,7 +458,7 @@ impl Ingest {
         self.stats.episodes += 1;
         self.submitted += 1;
         self.finished.entry(actor).or_default().push_back((episode, self.submitted));
-        self.archiver.append(ep.steps, ep.pid, ep.origin);
+        self.archiver.append(ep.steps, actor, ep.pid, ep.origin);
     }
 
     /// Repeats the latest acknowledgement of every actor seen in the last

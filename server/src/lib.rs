@@ -60,6 +60,10 @@ use std::sync::Arc;
 pub fn start(root: &Path, config: &Config) -> Result<ExitCode> {
     let mut settings = Settings::from_config(config)?;
     let _lock = root::lock_root(root)?;
+    // A mapped archive file cut short under a stream faults its reads
+    // (SIGBUS): caught, the archive found damaged, the daemon unharmed.
+    raed_client::archive::guard::install()
+        .map_err(|e| anyhow!("cannot install the SIGBUS handler: {e}"))?;
     let runtime = raed_client::ipc::create_runtime(root)
         .map_err(|e| anyhow!("cannot set up the root's runtime directory: {e}"))?;
     if settings.shm_dir.as_os_str().is_empty() {

@@ -100,12 +100,13 @@ pub fn daemon(c: &Control) -> DaemonStatus {
         experiments: c.experiments.values().map(|e| experiment(e, &c.streams)).collect(),
         unsealed: crate::experiment::lock(&c.unsealed)
             .iter()
-            .map(|(name, (dir, why))| Unsealed {
+            .map(|(name, u)| Unsealed {
                 name: name.clone(),
-                dir: dir.display().to_string(),
-                error: why.clone(),
+                dir: u.dir.display().to_string(),
+                error: u.why.clone(),
             })
             .collect(),
+        damaged_archives: c.catalog.faulted(),
         remote: c.remote.as_ref().map(|g| {
             let n = |a: &std::sync::atomic::AtomicU64| a.load(Ordering::Relaxed);
             RemoteStatus {

@@ -4,6 +4,17 @@
 //! target (`raed_tests::fuzz::chunk`) calls the same function. What needs
 //! the ingest thread's state (the open episodes, positions, duplicates)
 //! and the ring's own checks (`RingWriter::append`) come after it.
+//!
+//! The chunk lies in shared memory its writer can still write. So every
+//! column whose values are checked (the flags, and every f32 and f64
+//! column) is first copied into the daemon's own memory ([`Stable`]), and
+//! the checks, the ring and the archive all read that copy: what was
+//! checked is what is served and archived. The other columns (bytes and
+//! integers: images, discrete actions) have no invalid values; they are
+//! read from the chunk, once into the ring and once into the episode's
+//! staging, so a writer that overwrites a sent chunk changes only its own
+//! data, never its validity. For an image task that copies a few bytes per
+//! step; for a state task, the whole chunk (a few hundred bytes per step).
 
 use raed_client::schema::Schema;
 use raed_client::steps::Steps;
@@ -64,16 +75,48 @@ impl Layouts {
     }
 }
 
+/// The daemon's own copies of a chunk's checked columns (see the module's
+/// documentation), reused from chunk to chunk.
+#[derive(Debug, Default)]
+pub struct Stable(Vec<Vec<u8>>);
+
+impl Stable {
+    /// `steps` with its checked columns (flags, f32, f64) read from copies
+    /// made now; the other columns still borrow the chunk.
+    fn copy<'p>(&'p mut self, schema: &Schema, steps: Steps<'p>) -> Steps<'p> {
+        use raed_client::schema::DType;
+        let fields = schema.columns();
+        let checked =
+            |c: usize| c + 1 == fields.len() || matches!(fields[c].dtype, DType::F32 | DType::F64);
+        self.0.resize(fields.len(), Vec::new());
+        for (c, col) in steps.columns.iter().enumerate() {
+            if checked(c) {
+                self.0[c].clear();
+                self.0[c].extend_from_slice(col);
+            }
+        }
+        let columns = steps
+            .columns
+            .into_iter()
+            .enumerate()
+            .map(|(c, col)| if checked(c) { self.0[c].as_slice() } else { col })
+            .collect();
+        Steps { len: steps.len, columns }
+    }
+}
+
 /// Checks one chunk: its header, the schema hash (`hash`, the experiment's
 /// [`raed_client::wire::schema_hash`]), the layout its capacity asks for,
 /// the steps' sizes, that a steps chunk holds steps, and that every value
-/// is finite.
+/// is as [`Steps::check_values`] demands, on the copies in `stable` that
+/// the returned steps read.
 pub fn validate<'p>(
     schema: &Schema,
     hash: u64,
     layouts: &mut Layouts,
     header: Result<ChunkHeader, WireError>,
     payload: &'p [u8],
+    stable: &'p mut Stable,
 ) -> Result<Valid<'p>, Refusal> {
     let h = header.map_err(|e| Refusal {
         actor: 0,
@@ -116,8 +159,13 @@ pub fn validate<'p>(
         let why = "a steps chunk with no steps".to_string();
         return Err(refuse("wrong sizes", why, true, true));
     }
-    if let Err(e) = steps.check_finite(schema) {
-        return Err(refuse("non-finite value", e.to_string(), true, true));
+    let steps = stable.copy(schema, steps);
+    if let Err(e) = steps.check_values(schema) {
+        let kind = match e {
+            raed_client::steps::StepsError::OutOfRange { .. } => "value out of range",
+            _ => "non-finite value",
+        };
+        return Err(refuse(kind, e.to_string(), true, true));
     }
     Ok(Valid::Steps { header: h, steps })
 }
@@ -139,6 +187,7 @@ mod tests {
             &mut layouts,
             ChunkHeader::decode(&junk),
             &junk,
+            &mut Stable::default(),
         )
         .unwrap_err();
         assert_eq!((r.kind, r.from_writer, r.in_episode), ("malformed header", false, false));

@@ -12,7 +12,7 @@ use raed_client::ring::RingWriter;
 use raed_client::schema::Schema;
 use raed_client::testing::{self, small_schema};
 use raed_client::wire::{schema_hash, ChunkHeader, CHUNK_HEADER_LEN};
-use raed_server::validate::{validate, Layouts, Valid};
+use raed_server::validate::{validate, Layouts, Stable, Valid};
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
@@ -185,7 +185,9 @@ pub fn chunk(data: &[u8]) {
     // The daemon's own check, as its ingest thread calls it.
     let hash = schema_hash(&schema);
     let mut layouts = Layouts::default();
-    let valid = validate(&schema, hash, &mut layouts, ChunkHeader::decode(&bytes), &bytes);
+    let mut stable = Stable::default();
+    let header = ChunkHeader::decode(&bytes);
+    let valid = validate(&schema, hash, &mut layouts, header, &bytes, &mut stable);
     let Ok(Valid::Steps { header: h, steps }) = valid else { return };
     let ring = RING.get_or_init(|| {
         let path = scratch("chunk").join("ring");

@@ -15,11 +15,12 @@
 //! steps go on as a new episode.
 
 use super::control::{BarrierPassed, Control, ControlRequest, WriterInfo};
-use super::{ipc_err, service_name, IpcError, Svc};
+use super::{ipc_err, service_name, IpcError, Owned, Svc};
 use crate::archive::EpisodeEnd;
 use crate::remote::Endpoint;
 use crate::remote::{keys, zerr, Link};
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
+use crate::steps::Steps;
 use crate::wire::{schema_hash, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, CHUNK_HEADER_LEN};
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -210,7 +211,7 @@ pub struct ActorWriter {
     experiment: String,
     closed: bool,
     // Dropped before the control connection.
-    ports: Ports,
+    ports: Owned<Ports>,
     schema: Schema,
     layout: ChunkLayout,
     hash: u64,
@@ -219,6 +220,9 @@ pub struct ActorWriter {
     chunk: Option<Chunk>,
     /// Steps in the chunk being filled.
     n: u32,
+    /// The chunk's last step was handed out by `next_step` and is not
+    /// checked yet (`commit_step`).
+    unchecked: bool,
     episode: u64,
     /// Steps of the current episode so far (0: none begun).
     pos: u32,
@@ -305,7 +309,7 @@ impl ActorWriter {
             endpoint: control.endpoint().clone(),
             experiment: experiment.to_string(),
             closed: false,
-            ports,
+            ports: Owned::new(ports),
             hash: schema_hash(&info.schema),
             schema: info.schema,
             layout,
@@ -313,6 +317,7 @@ impl ActorWriter {
             pid,
             chunk: None,
             n: 0,
+            unchecked: false,
             episode: 0,
             pos: 0,
             seq: 0,
@@ -377,7 +382,7 @@ impl ActorWriter {
     }
 
     fn loan(&mut self) -> Result<(), IpcError> {
-        let c = match &self.ports {
+        let c = match &*self.ports {
             Ports::Local { publisher, .. } => {
                 let mut c = publisher
                     .loan_slice_uninit(self.layout.total_len)
@@ -395,21 +400,50 @@ impl ActorWriter {
     }
 
     fn payload(&mut self) -> &mut [u8] {
-        match self.chunk.as_mut().expect("a chunk is loaned") {
-            Chunk::Local(c) => {
-                let p = c.payload_mut();
-                // SAFETY: every byte was initialised (zeroed) when the chunk
-                // was loaned; MaybeUninit<u8> and u8 have the same layout.
-                unsafe { std::slice::from_raw_parts_mut(p.as_mut_ptr() as *mut u8, p.len()) }
-            }
-            Chunk::Remote(v) => v,
+        payload_of(self.chunk.as_mut().expect("a chunk is loaned"))
+    }
+
+    /// Checks the step [`ActorWriter::next_step`] handed out last, once its
+    /// columns are filled, by the rule the daemon applies to every chunk
+    /// ([`Steps::check_values`]: finite floats, a discount in [0, 1]). A
+    /// step that breaks it is taken back, never sent (the episode goes on
+    /// from the step before it), and the call fails naming the value.
+    /// Every later call of the writer checks it first, so a step filled in
+    /// place is refused at the next call at the latest; `append_step`
+    /// checks at once.
+    pub fn commit_step(&mut self) -> Result<(), IpcError> {
+        if !std::mem::take(&mut self.unchecked) || self.n == 0 {
+            return Ok(());
         }
+        let Some(chunk) = self.chunk.as_mut() else { return Ok(()) };
+        let i = self.n as usize - 1;
+        let p = payload_of(chunk);
+        let layout = &self.layout;
+        let col = |c: usize| {
+            layout.offsets[c] + i * layout.strides[c]
+                ..layout.offsets[c] + (i + 1) * layout.strides[c]
+        };
+        let step =
+            Steps { len: 1, columns: (0..layout.offsets.len()).map(|c| &p[col(c)]).collect() };
+        let Err(e) = step.check_values(&self.schema) else { return Ok(()) };
+        // Taken back: its bytes zeroed again, as a fresh slot's are.
+        for c in 0..layout.offsets.len() {
+            p[col(c)].fill(0);
+        }
+        self.n -= 1;
+        self.pos -= 1;
+        Err(IpcError::InvalidStep(format!(
+            "step {} of episode {} was not sent: {e}",
+            self.pos, self.episode
+        )))
     }
 
     /// Begins the next step and hands out its columns to fill in place
     /// (every column but flags; unset bytes are zero). The step belongs to
     /// the current episode (a new one after `end_episode`).
     pub fn next_step(&mut self) -> Result<StepSlot<'_>, IpcError> {
+        self.ports.check("writer")?;
+        self.commit_step()?;
         if self.pos == u32::MAX {
             return Err(IpcError::InvalidStep("an episode holds at most 2^32 - 1 steps".into()));
         }
@@ -425,6 +459,7 @@ impl ActorWriter {
         let (offsets, strides) = (self.layout.offsets.clone(), self.layout.strides.clone());
         self.n += 1;
         self.pos += 1;
+        self.unchecked = true;
         let p = self.payload();
         p[offsets[ncols - 1] + i] = flags;
         let mut cols = Vec::with_capacity(ncols - 1);
@@ -464,12 +499,14 @@ impl ActorWriter {
         for (c, v) in values.iter().enumerate() {
             slot.column(c).copy_from_slice(v);
         }
-        Ok(())
+        self.commit_step()
     }
 
     /// Ends the current episode at its last appended step (which holds the
     /// final observation) and sends what is pending.
     pub fn end_episode(&mut self, end: EpisodeEnd) -> Result<(), IpcError> {
+        self.ports.check("writer")?;
+        self.commit_step()?;
         if self.pos == 0 {
             return Err(IpcError::InvalidStep("no episode in progress".into()));
         }
@@ -497,6 +534,8 @@ impl ActorWriter {
 
     /// Sends the steps gathered so far (the episode stays open).
     pub fn flush(&mut self) -> Result<(), IpcError> {
+        self.ports.check("writer")?;
+        self.commit_step()?;
         if self.chunk.is_some() && self.n > 0 {
             self.send(ChunkEnd::Open)?;
         }
@@ -546,6 +585,7 @@ impl ActorWriter {
         // Flow control: at most WINDOW chunks in flight (sent, not yet
         // acknowledged), fewer than the daemon's queue holds, so a send
         // never meets a full queue.
+        self.ports.check("writer")?;
         let start = Instant::now();
         self.watch.check()?;
         while self.seq >= self.acked.map_or(0, |a| a + 1) + WINDOW {
@@ -571,7 +611,7 @@ impl ActorWriter {
         h.seq = self.seq;
         h.encode(&mut self.payload()[..CHUNK_HEADER_LEN]);
         self.keep(h.episode);
-        let sent = match (self.chunk.take().expect("a chunk is loaned"), &self.ports) {
+        let sent = match (self.chunk.take().expect("a chunk is loaned"), &*self.ports) {
             (Chunk::Local(c), _) => {
                 // SAFETY: every byte was initialised when the chunk was loaned.
                 unsafe { c.assume_init() }.send()
@@ -714,7 +754,7 @@ impl ActorWriter {
             )?;
             // The old ports go first (a remote writer's token is declared
             // again, by the new ones).
-            self.ports = p;
+            self.ports = Owned::new(p);
             self.watch = control.watch();
             self.control = Some(control);
             // The new daemon has taken nothing of this writer.
@@ -783,6 +823,8 @@ impl ActorWriter {
     /// publisher whose process ends before they are read: an actor must
     /// close before it exits). An open episode stays open.
     pub fn sync(&mut self) -> Result<(), IpcError> {
+        self.ports.check("writer")?;
+        self.commit_step()?;
         if self.chunk.is_some() && self.n > 0 {
             self.send(ChunkEnd::Open)?;
         }
@@ -860,7 +902,7 @@ impl ActorWriter {
                     waited_ms: start.elapsed().as_millis() as u64,
                 });
             }
-            if matches!(self.ports, Ports::Remote { .. })
+            if matches!(*self.ports, Ports::Remote { .. })
                 && progress.elapsed() > RESEND_AFTER
                 && resent.elapsed() > RESEND_AFTER
             {
@@ -873,7 +915,7 @@ impl ActorWriter {
     /// A remote writer's resend to the same daemon: every kept chunk after
     /// `taken` goes again as it was (same sequence number), in order.
     fn resend_untaken(&mut self, taken: Option<u64>) -> Result<(), IpcError> {
-        let Ports::Remote { publisher, link, .. } = &self.ports else { return Ok(()) };
+        let Ports::Remote { publisher, link, .. } = &*self.ports else { return Ok(()) };
         for k in &self.kept {
             let h = ChunkHeader::decode(&k.bytes)
                 .map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
@@ -901,16 +943,19 @@ impl ActorWriter {
         }
         self.closed = true;
         // The barrier always runs, whatever went wrong before it: chunks
-        // still queued would be lost when the process exits.
+        // still queued would be lost when the process exits. A last step
+        // that breaks the rules is taken back, and the episode ends at the
+        // step before it.
+        let committed = self.commit_step();
         let ended = if self.pos > 0 { self.end_episode(EpisodeEnd::Truncated) } else { Ok(()) };
         let synced = self.sync();
-        ended.and(synced)
+        committed.and(ended).and(synced)
     }
 
     /// Reads the daemon's feedback: acknowledgements and rejections.
     fn poll_feedback(&mut self) -> Result<(), IpcError> {
         loop {
-            let f = match &self.ports {
+            let f = match &*self.ports {
                 Ports::Local { rejects, .. } => {
                     match rejects.receive().map_err(ipc_err("feedback"))? {
                         Some(s) => serde_json::from_slice::<Feedback>(s.payload()),
@@ -969,7 +1014,7 @@ impl ActorWriter {
     /// Sends raw bytes as a chunk, for tests of the daemon's validation.
     #[doc(hidden)]
     pub fn send_raw(&mut self, bytes: &[u8]) -> Result<(), IpcError> {
-        match &self.ports {
+        match &*self.ports {
             Ports::Local { publisher, .. } => {
                 let c = publisher.loan_slice_uninit(bytes.len()).map_err(ipc_err("loan"))?;
                 c.write_from_slice(bytes).send().map_err(ipc_err("send"))?;
@@ -988,8 +1033,27 @@ impl ActorWriter {
     }
 }
 
+/// The bytes of a loaned chunk.
+fn payload_of(chunk: &mut Chunk) -> &mut [u8] {
+    match chunk {
+        Chunk::Local(c) => {
+            let p = c.payload_mut();
+            // SAFETY: every byte was initialised (zeroed) when the chunk
+            // was loaned; MaybeUninit<u8> and u8 have the same layout.
+            unsafe { std::slice::from_raw_parts_mut(p.as_mut_ptr() as *mut u8, p.len()) }
+        }
+        Chunk::Remote(v) => v,
+    }
+}
+
 impl Drop for ActorWriter {
     fn drop(&mut self) {
+        if !self.ports.here() {
+            // A forked child's copy: nothing of it is the child's to end,
+            // send or return (see `Owned`).
+            std::mem::forget(self.chunk.take());
+            return;
+        }
         // As `close`; errors cannot be reported here (call `close` to see them).
         let _ = self.close_inner();
     }

@@ -254,9 +254,17 @@ pub struct Created {
 pub struct Closed {
     pub archive: String,
     pub seal: SealInfo,
+    /// Episodes the archive could not take during the experiment (a full
+    /// disk): every one of them failed its writer's flush barrier.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub episodes_lost: u64,
     /// This name was closed before: the answer is that close's.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub already_closed: bool,
+}
+
+fn is_zero(n: &u64) -> bool {
+    *n == 0
 }
 
 /// The answer to `CloseStream`.
@@ -315,7 +323,7 @@ pub struct Control {
     endpoint: Endpoint,
     /// The endpoint as a path, for [`Control::root`] and the errors.
     path: PathBuf,
-    link: ControlLink,
+    link: super::Owned<ControlLink>,
     watch: super::DaemonWatch,
 }
 
@@ -345,7 +353,7 @@ impl Control {
         Ok(Control {
             endpoint: endpoint.clone(),
             path: endpoint.path(),
-            link,
+            link: super::Owned::new(link),
             watch: super::DaemonWatch::new(endpoint)?,
         })
     }
@@ -390,6 +398,7 @@ impl Control {
     /// remote one is also sent again once a daemon that was out of sight
     /// (a cut link) is back, within [`super::reconnect_wait`].
     pub fn call(&self, req: &ControlRequest) -> Result<serde_json::Value, IpcError> {
+        self.link.check("client")?;
         // (A stream opened twice because its first answer was lost has no
         // client, and the daemon closes it within seconds.)
         let idempotent = matches!(
@@ -405,7 +414,7 @@ impl Control {
         let start = Instant::now();
         let mut tries = 0;
         loop {
-            let r = match &self.link {
+            let r = match &*self.link {
                 ControlLink::Local { client, .. } => self.call_local(client, req),
                 ControlLink::Remote { link } => self.call_remote(link, req),
             };
@@ -562,7 +571,7 @@ impl Control {
 
     /// The remote link, for a remote daemon.
     pub(crate) fn link(&self) -> Option<&Arc<Link>> {
-        match &self.link {
+        match &*self.link {
             ControlLink::Remote { link } => Some(link),
             ControlLink::Local { .. } => None,
         }

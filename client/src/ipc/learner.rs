@@ -55,7 +55,7 @@ enum Held {
 /// One received batch, held until dropped (in shared memory, or in the
 /// buffer a remote one arrived in).
 pub struct ReceivedBatch {
-    held: Held,
+    held: super::Owned<Held>,
     layout: std::sync::Arc<BatchLayout>,
     /// Index of the batch in the stream.
     pub index: u64,
@@ -73,7 +73,7 @@ impl ReceivedBatch {
     /// the daemon's gateway, which sends it on.
     #[doc(hidden)]
     pub fn raw_response(&self) -> &[u8] {
-        match &self.held {
+        match &*self.held {
             Held::Local(r) => r.payload(),
             Held::Remote(z) => z.slices().next().unwrap_or(&[]),
             Held::Copied(b) => b.as_bytes(),
@@ -101,7 +101,7 @@ enum StreamPorts {
 
 /// A stream of batches from the daemon.
 pub struct BatchStream {
-    ports: StreamPorts,
+    ports: super::Owned<StreamPorts>,
     endpoint: Endpoint,
     spec: StreamSpec,
     reconnect_wait: Duration,
@@ -114,7 +114,7 @@ pub struct BatchStream {
     served: bool,
     info: StreamInfo,
     layout: std::sync::Arc<BatchLayout>,
-    pending: VecDeque<Pending>,
+    pending: super::Owned<VecDeque<Pending>>,
     prefetch: usize,
     timeout: Duration,
     watch: super::DaemonWatch,
@@ -142,7 +142,7 @@ impl BatchStream {
         let ports = Self::ports(control, &info)?;
         let layout = std::sync::Arc::new(info.layout.clone());
         let mut s = BatchStream {
-            ports,
+            ports: super::Owned::new(ports),
             endpoint: control.endpoint().clone(),
             spec,
             reconnect_wait: super::reconnect_wait(),
@@ -151,7 +151,7 @@ impl BatchStream {
             served: false,
             info,
             layout,
-            pending: VecDeque::new(),
+            pending: super::Owned::new(VecDeque::new()),
             prefetch,
             timeout,
             watch: control.watch(),
@@ -246,7 +246,7 @@ impl BatchStream {
                     self.spec.experiment
                 )));
             }
-            self.ports = Self::ports(&control, &info)?;
+            self.ports = super::Owned::new(Self::ports(&control, &info)?);
             self.info = info;
             self.watch = control.watch();
             self.served = false;
@@ -304,7 +304,7 @@ impl BatchStream {
 
     fn request(&mut self) -> Result<(), IpcError> {
         self.updates.encode_request(&mut self.request_buf);
-        let (link, key) = match &self.ports {
+        let (link, key) = match &*self.ports {
             StreamPorts::Local { client, .. } => {
                 let p = client
                     .loan_slice_uninit(self.request_buf.len())
@@ -357,6 +357,7 @@ impl BatchStream {
     // a gone daemon) are answers the caller acts on, not an end.
     #[allow(clippy::should_implement_trait)]
     pub fn next(&mut self) -> Result<ReceivedBatch, IpcError> {
+        self.ports.check("stream")?;
         loop {
             match self.next_here() {
                 Err(IpcError::DaemonGone { pid, .. }) => self.reconnect(pid)?,
@@ -443,7 +444,7 @@ impl BatchStream {
                     waited_ms: start.elapsed().as_millis() as u64,
                 });
             }
-            if matches!(self.ports, StreamPorts::Local { .. }) {
+            if matches!(*self.ports, StreamPorts::Local { .. }) {
                 std::thread::sleep(Duration::from_micros(20));
             }
         };
@@ -472,7 +473,7 @@ impl BatchStream {
             _ => RESPONSE_HEADER_LEN + h.pad as usize,
         };
         Ok(ReceivedBatch {
-            held,
+            held: super::Owned::new(held),
 
             layout: self.layout.clone(),
             index: h.index,

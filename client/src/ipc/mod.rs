@@ -47,10 +47,95 @@ pub enum IpcError {
     Protocol(String),
     #[error("invalid step: {0}")]
     InvalidStep(String),
+    #[error("this {what} belongs to process {owner}, which forked this one ({pid}): a forked child cannot use its parent's raed handles; connect again in the child (raed.connect, Control::connect)")]
+    Forked { what: &'static str, owner: u32, pid: u32 },
     #[error("{0}")]
     Io(#[from] std::io::Error),
     #[error(transparent)]
     Batch(#[from] crate::batch::BatchError),
+}
+
+/// A value that holds resources of the process that made it (iceoryx2
+/// nodes, ports and loaned samples; Zenoh sessions). After `fork`, the
+/// child has a copy of it that it must neither use nor drop: dropping it
+/// would deregister the parent's ports, return its loans and end its
+/// episodes. So it is dropped only in the process that made it, and leaked
+/// in any other (the child's copy of the memory; the parent's is
+/// untouched), and [`Owned::check`] refuses a use from another process.
+pub(crate) struct Owned<T> {
+    pid: u32,
+    value: std::mem::ManuallyDrop<T>,
+}
+
+/// This process's id, cached (a writer asks at every step): forgotten in
+/// a child `fork` makes (a `pthread_atfork` handler), so read anew there.
+fn current_pid() -> u32 {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static PID: AtomicU32 = AtomicU32::new(0);
+    static HANDLER: std::sync::Once = std::sync::Once::new();
+    extern "C" fn forked() {
+        PID.store(0, Ordering::Relaxed);
+    }
+    HANDLER.call_once(|| {
+        // SAFETY: registers a handler that only stores to an atomic
+        // (async-signal-safe, as a handler run in a fork child must be).
+        unsafe { libc::pthread_atfork(None, None, Some(forked)) };
+    });
+    match PID.load(Ordering::Relaxed) {
+        0 => {
+            let pid = std::process::id();
+            PID.store(pid, Ordering::Relaxed);
+            pid
+        }
+        pid => pid,
+    }
+}
+
+impl<T> Owned<T> {
+    pub(crate) fn new(value: T) -> Owned<T> {
+        Owned { pid: current_pid(), value: std::mem::ManuallyDrop::new(value) }
+    }
+
+    /// Whether this process made it (not a child forked since).
+    pub(crate) fn here(&self) -> bool {
+        current_pid() == self.pid
+    }
+
+    /// Refuses the use of `what` in a process forked from its owner.
+    pub(crate) fn check(&self, what: &'static str) -> Result<(), IpcError> {
+        match current_pid() {
+            pid if pid == self.pid => Ok(()),
+            pid => Err(IpcError::Forked { what, owner: self.pid, pid }),
+        }
+    }
+}
+
+impl<T: std::fmt::Debug> std::fmt::Debug for Owned<T> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        (*self.value).fmt(f)
+    }
+}
+
+impl<T> std::ops::Deref for Owned<T> {
+    type Target = T;
+    fn deref(&self) -> &T {
+        &self.value
+    }
+}
+
+impl<T> std::ops::DerefMut for Owned<T> {
+    fn deref_mut(&mut self) -> &mut T {
+        &mut self.value
+    }
+}
+
+impl<T> Drop for Owned<T> {
+    fn drop(&mut self) {
+        if self.here() {
+            // SAFETY: dropped once, here; `value` is not used after.
+            unsafe { std::mem::ManuallyDrop::drop(&mut self.value) }
+        }
+    }
 }
 
 /// Converts any iceoryx2 error.
@@ -132,7 +217,7 @@ pub(crate) enum DaemonWatch {
     /// `daemon`: the one it watches; a watch made while none was in sight
     /// adopts the first it sees.
     Remote {
-        link: std::sync::Arc<Link>,
+        link: Owned<std::sync::Arc<Link>>,
         daemon: std::cell::Cell<Option<DaemonId>>,
     },
 }
@@ -150,7 +235,7 @@ impl DaemonWatch {
             Endpoint::Remote(at) => {
                 let link = Link::to(at)?;
                 let daemon = std::cell::Cell::new(link.daemon());
-                DaemonWatch::Remote { link, daemon }
+                DaemonWatch::Remote { link: Owned::new(link), daemon }
             }
         })
     }
@@ -164,7 +249,7 @@ impl DaemonWatch {
                 checked: std::cell::Cell::new(std::time::Instant::now()),
             },
             DaemonWatch::Remote { link, daemon } => {
-                DaemonWatch::Remote { link: link.clone(), daemon: daemon.clone() }
+                DaemonWatch::Remote { link: Owned::new((**link).clone()), daemon: daemon.clone() }
             }
         }
     }

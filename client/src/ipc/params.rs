@@ -20,7 +20,7 @@ use zenoh::Wait;
 
 /// Publishes parameters of one experiment.
 pub struct ParamsPublisher {
-    ports: PubPorts,
+    ports: super::Owned<PubPorts>,
 }
 
 enum PubPorts {
@@ -31,7 +31,7 @@ enum PubPorts {
 
 /// Reads the newest parameters of one experiment.
 pub struct ParamsReader {
-    ports: ReadPorts,
+    ports: super::Owned<ReadPorts>,
     version: Option<u64>,
 }
 
@@ -80,7 +80,8 @@ impl ParamsPublisher {
                     .declare_publisher(keys::params(experiment))
                     .wait()
                     .map_err(zerr(at, "params publisher"))?;
-                return Ok(ParamsPublisher { ports: PubPorts::Remote { link, publisher } });
+                let ports = super::Owned::new(PubPorts::Remote { link, publisher });
+                return Ok(ParamsPublisher { ports });
             }
         };
         let (node, svc) = open_service(root, "raed-params-pub", experiment)?;
@@ -91,7 +92,7 @@ impl ParamsPublisher {
             .max_loaned_samples(2)
             .create()
             .map_err(ipc_err("params publisher"))?;
-        Ok(ParamsPublisher { ports: PubPorts::Local { publisher, _node: node } })
+        Ok(ParamsPublisher { ports: super::Owned::new(PubPorts::Local { publisher, _node: node }) })
     }
 
     /// Connects readers that joined since the last call and hands them the
@@ -99,7 +100,7 @@ impl ParamsPublisher {
     /// call it in the training loop between publishes.
     pub fn refresh(&self) -> Result<(), IpcError> {
         use iceoryx2::port::update_connections::UpdateConnections;
-        match &self.ports {
+        match &*self.ports {
             PubPorts::Local { publisher, .. } => {
                 publisher.update_connections().map_err(ipc_err("update connections"))
             }
@@ -110,7 +111,8 @@ impl ParamsPublisher {
 
     /// Publishes `blob` as version `version` (8 bytes of version, then the blob).
     pub fn publish(&self, version: u64, blob: &[u8]) -> Result<(), IpcError> {
-        let publisher = match &self.ports {
+        self.ports.check("params publisher")?;
+        let publisher = match &*self.ports {
             PubPorts::Local { publisher, .. } => publisher,
             PubPorts::Remote { link, publisher } => {
                 let mut bytes = Vec::with_capacity(8 + blob.len());
@@ -169,7 +171,7 @@ impl ParamsReader {
                     Err(_) => None,
                 };
                 let ports = ReadPorts::Remote { subscriber, first: first.filter(|b| b.len() >= 8) };
-                return Ok(ParamsReader { ports, version: None });
+                return Ok(ParamsReader { ports: super::Owned::new(ports), version: None });
             }
         };
         let (node, svc) = open_service(root, "raed-params-sub", experiment)?;
@@ -178,12 +180,14 @@ impl ParamsReader {
             .buffer_size(1)
             .create()
             .map_err(ipc_err("params subscriber"))?;
-        Ok(ParamsReader { ports: ReadPorts::Local { subscriber, _node: node }, version: None })
+        let ports = super::Owned::new(ReadPorts::Local { subscriber, _node: node });
+        Ok(ParamsReader { ports, version: None })
     }
 
     /// The newest parameters published since the last call, if any: their
     /// version and bytes. Never blocks.
     pub fn latest(&mut self) -> Result<Option<(u64, Vec<u8>)>, IpcError> {
+        self.ports.check("params reader")?;
         let mut newest = None;
         let split = |p: &[u8]| {
             (p.len() >= 8).then(|| {
@@ -192,7 +196,7 @@ impl ParamsReader {
                 (u64::from_le_bytes(v), p[8..].to_vec())
             })
         };
-        match &mut self.ports {
+        match &mut *self.ports {
             ReadPorts::Local { subscriber, .. } => {
                 while let Some(s) = subscriber.receive().map_err(ipc_err("receive params"))? {
                     newest = split(s.payload()).or(newest);

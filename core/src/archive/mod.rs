@@ -6,6 +6,7 @@
 //! checks every checksum and reports the file and byte offset of damage.
 
 mod format;
+pub mod guard;
 mod meta;
 mod reader;
 mod verify;

@@ -51,7 +51,8 @@ const MALLOC_MMAP_THRESHOLD: usize = 128 << 10;
 
 /// Where a file's committed bytes are.
 enum Backing {
-    Mapped(Mmap),
+    /// The guard first: it unregisters before the mapping goes.
+    Mapped(super::guard::Guard, Mmap),
     /// A range of the archive's resident block.
     Resident(std::ops::Range<usize>),
 }
@@ -263,7 +264,10 @@ impl Archive {
                 // SAFETY: a sealed file is read-only and never changes; an
                 // unsealed one is only appended to past its committed
                 // prefix, which is all we map (`clen <= len`, checked above).
-                None => Backing::Mapped(unsafe { map_file(&file, &path, clen) }?),
+                None => {
+                    let map = unsafe { map_file(&file, &path, clen) }?;
+                    Backing::Mapped(super::guard::Guard::register(map.as_ptr(), map.len()), map)
+                }
             };
             out.push(Mapped { path, len, backing });
         }
@@ -289,7 +293,7 @@ impl Archive {
     /// The committed bytes of one of this archive's files.
     fn bytes<'a>(&'a self, m: &'a Mapped) -> &'a [u8] {
         match &m.backing {
-            Backing::Mapped(map) => map,
+            Backing::Mapped(_, map) => map,
             Backing::Resident(r) => &self.resident[r.clone()],
         }
     }
@@ -298,8 +302,23 @@ impl Archive {
     /// one for its resident block where the allocator maps it.
     pub fn mappings(&self) -> usize {
         let files = [&self.index, &self.sums].into_iter().chain(&self.columns);
-        files.filter(|m| matches!(m.backing, Backing::Mapped(_))).count()
+        files.filter(|m| matches!(m.backing, Backing::Mapped(..))).count()
             + usize::from(self.resident.len() >= MALLOC_MMAP_THRESHOLD)
+    }
+
+    /// Whether a read of one of its mapped files faulted since it was
+    /// opened: the file was cut short under the mapping (see
+    /// [`crate::archive::guard`]), the bytes read there were zeros, and
+    /// the archive is damaged. Cheap; ask when [`crate::archive::guard::epoch`]
+    /// moved.
+    pub fn faulted(&self) -> bool {
+        let files = [&self.index, &self.sums].into_iter().chain(&self.columns);
+        files
+            .filter_map(|m| match &m.backing {
+                Backing::Mapped(g, _) => Some(g.faults()),
+                Backing::Resident(_) => None,
+            })
+            .any(|n| n > 0)
     }
 
     /// The bytes of its files this archive holds in memory (not mapped).

@@ -761,8 +761,8 @@ pub(crate) fn check_episode(
     }
     for (i, chunk) in discount.chunks_exact(4).enumerate() {
         let d = f32::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3]]);
-        if !d.is_finite() || d < 0.0 {
-            return Err(bad(format!("step {i}: discount {d} is not a finite value >= 0")));
+        if !(0.0..=1.0).contains(&d) {
+            return Err(bad(format!("step {i}: discount {d} is not in [0, 1]")));
         }
     }
     Ok((end, ret))
