@@ -60,7 +60,7 @@ struct Args {
     #[arg(long)]
     steps: Option<u64>,
     /// Seconds of simulated time per episode (default: the task's).
-    #[arg(long)]
+    #[arg(long, value_parser = raed_client::bounds::positive_seconds)]
     time_limit: Option<f64>,
     /// Edit a model parameter before the first episode: `FIELD:NAME=VALUE`
     /// with FIELD `body_mass` (inertia scaled with it), `geom_friction`,
@@ -92,11 +92,11 @@ struct Args {
     #[arg(long)]
     publish_eval: bool,
     /// Check for new policy parameters every this many steps.
-    #[arg(long, default_value_t = 100)]
+    #[arg(long, default_value_t = 100, value_parser = clap::value_parser!(u64).range(1..))]
     refresh_steps: u64,
     /// With `--policy params`: wait up to this many seconds for the first
     /// parameters instead of acting randomly until they arrive.
-    #[arg(long)]
+    #[arg(long, value_parser = raed_client::bounds::seconds)]
     wait_params: Option<f64>,
     /// Create the experiment with this task's schema if it does not exist.
     #[arg(long)]
@@ -225,14 +225,8 @@ where
     opts.eval_episodes = a.eval_episodes;
     opts.publish_eval = a.publish_eval;
     opts.refresh_steps = a.refresh_steps;
-    opts.wait_params = match a.wait_params {
-        Some(s) if s.is_finite() && s >= 0.0 => Some(std::time::Duration::from_secs_f64(s)),
-        Some(_) => {
-            eprintln!("rae-actor: --wait-params must be a number of seconds >= 0");
-            return ExitCode::from(2);
-        }
-        None => None,
-    };
+    // Bounded when parsed (`raed_client::bounds::seconds`).
+    opts.wait_params = a.wait_params.map(std::time::Duration::from_secs_f64);
     opts.create = a.create;
     opts.no_publish = a.no_publish;
     opts.episode_lines = !a.quiet;

@@ -184,6 +184,22 @@ fn main() -> ExitCode {
     }
     let root_given = cli.root.is_some();
     let root = cli.root.unwrap_or_else(raed_client::default_root);
+    if matches!(
+        cli.command,
+        Command::Status { .. }
+            | Command::Archives { .. }
+            | Command::Experiment { .. }
+            | Command::Remote { .. }
+            | Command::Report { .. }
+    ) {
+        // Commands that only print: a reader that stops early (`raed
+        // status | head -1`) ends them as it ends `cat`, by SIGPIPE, not
+        // with a panic on the closed pipe (Rust ignores SIGPIPE). The
+        // commands that run or supervise processes keep ignoring it.
+        // SAFETY: restores the default action of one signal, before any
+        // thread is started.
+        unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
+    }
     let result = match cli.command {
         Command::Archives { command } => match command {
             ArchivesCommand::List { json } => archives::list(&root, json),

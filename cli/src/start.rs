@@ -60,6 +60,11 @@ pub struct StartArgs {
     /// Serve remote clients without TLS: allowed on loopback only.
     #[arg(long)]
     pub insecure: bool,
+    /// Most streams (learners) open at once on the root (default 32;
+    /// 1..=1024). A stream closes when its client closes or drops it, or
+    /// within the liveness interval of its process's death.
+    #[arg(long)]
+    pub max_streams: Option<usize>,
 }
 
 impl StartArgs {
@@ -87,6 +92,7 @@ impl StartArgs {
             resume: self.no_resume.then_some(false),
             listen: (!self.listen.is_empty()).then(|| self.listen.clone()),
             insecure: self.insecure.then_some(true),
+            max_streams: self.max_streams,
         }))
     }
 }

@@ -254,6 +254,44 @@ fn rae_actor_refuses_bad_values() {
     let (code, err) = run(&["--policy", "/dev/zero"]);
     assert_eq!(code, Some(1), "{err}");
     assert!(err.contains("not a regular file"), "{err}");
+    // Numbers past their bounds are refused as the command line is read
+    // (before, `--wait-params 1e20` panicked converting it to a Duration).
+    for (flag, v) in [
+        ("--wait-params", "1e20"),
+        ("--wait-params", "-1"),
+        ("--wait-params", "nan"),
+        ("--time-limit", "inf"),
+        ("--time-limit", "0"),
+        ("--refresh-steps", "0"),
+    ] {
+        let (code, err) = run(&[flag, v]);
+        assert_eq!(code, Some(2), "{flag} {v}: {err}");
+        assert!(err.contains(flag) && !err.contains("panicked"), "{flag} {v}: {err}");
+    }
+}
+
+/// `rae-learner`'s numbers past their bounds are refused as the command
+/// line is read, `--check` included (before, `--threads 4294967296` passed
+/// `--check` and then panicked in rayon).
+#[test]
+fn rae_learner_refuses_numbers_past_their_bounds() {
+    common::ensure_programs();
+    let bin = Path::new(env!("CARGO_BIN_EXE_raed")).parent().unwrap().join("rae-learner");
+    for (flag, v) in [
+        ("--threads", "4294967296"),
+        ("--threads", "0"),
+        ("--threads", "5000"),
+        ("--progress-secs", "1e20"),
+        ("--progress-secs", "0"),
+    ] {
+        let out = std::process::Command::new(&bin)
+            .args(["--task", TASK, "--check", "pixels:u8[64,64,3];action:f32[1]", flag, v])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{flag} {v}: {err}");
+        assert!(err.contains(flag) && !err.contains("panicked"), "{flag} {v}: {err}");
+    }
 }
 
 /// `rae-actor` and `rae-learner` of a daemon killed with SIGKILL exit

@@ -245,3 +245,30 @@ fn bad_values_are_refused_and_a_mistyped_root_stays_untouched() {
     }
     assert!(!root.exists(), "a client made {}", root.display());
 }
+
+/// A reader that stops early (`raed status | head -1`) ends a printing
+/// command by SIGPIPE, as it ends `cat`, not by a panic (before: rc 101,
+/// "failed printing to stdout: Broken pipe").
+#[test]
+fn a_closed_pipe_ends_a_printing_command_without_a_panic() {
+    use std::os::unix::process::ExitStatusExt;
+    let root = tempfile::tempdir().unwrap();
+    let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
+        .arg("--root")
+        .arg(root.path())
+        .args(["archives", "list"])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    // Closed before the command writes its line.
+    drop(child.stdout.take());
+    let out = child.wait_with_output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!err.contains("panicked"), "{:?}: {err}", out.status);
+    assert!(
+        out.status.signal() == Some(libc::SIGPIPE) || out.status.success(),
+        "{:?}: {err}",
+        out.status
+    );
+}

@@ -1361,6 +1361,59 @@ fn as_other_user(program: &str, args: &[&std::ffi::OsStr]) -> std::process::Outp
         .unwrap()
 }
 
+/// `raed start` refuses a root another user could change under it: one of
+/// another user's, one writable by others, one under a directory writable
+/// by others; each refusal names the fix (issue 36, item 8: before, a root
+/// of another user's with mode 0777 was taken without a word).
+#[test]
+fn a_root_others_can_change_is_refused_naming_the_fix() {
+    use std::os::unix::fs::PermissionsExt;
+    let base = Root::new();
+    let start = |root: &Path| {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_raed"))
+            .args(["start", "--root"])
+            .arg(root)
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap();
+        let status = common::wait_within(&mut child, WATCHDOG);
+        let mut err = String::new();
+        std::io::Read::read_to_string(&mut child.stderr.take().unwrap(), &mut err).unwrap();
+        (status.code(), err)
+    };
+    let mode = |p: &Path, m: u32| std::fs::set_permissions(p, std::fs::Permissions::from_mode(m));
+    let open = base.path().join("open");
+    std::fs::create_dir(&open).unwrap();
+    mode(&open, 0o777).unwrap();
+    let (code, err) = start(&open);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("writable by others") && err.contains("chmod go-w"), "{err}");
+    // Under a directory others can write (not the superuser's sticky /tmp).
+    let inner = open.join("root");
+    std::fs::create_dir(&inner).unwrap();
+    mode(&inner, 0o700).unwrap();
+    let (code, err) = start(&inner);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains(&format!("{} is writable by others", open.display())), "{err}");
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } == 0 {
+        let theirs = base.path().join("theirs");
+        std::fs::create_dir(&theirs).unwrap();
+        mode(&theirs, 0o700).unwrap();
+        std::os::unix::fs::chown(&theirs, Some(OTHER_UID), Some(OTHER_UID)).unwrap();
+        let (code, err) = start(&theirs);
+        assert_eq!(code, Some(2), "{err}");
+        assert!(
+            err.contains(&format!("belongs to uid {OTHER_UID}")) && err.contains("chown"),
+            "{err}"
+        );
+    } else {
+        eprintln!("(a root of another user's: skipped, chown needs root; CI runs as root)");
+    }
+    // Nothing was made in the refused roots.
+    assert!(!open.join("daemon.lock").exists() && !inner.join("daemon.lock").exists());
+}
+
 /// Every path under `dir` (itself included), not following links.
 fn walk(dir: &Path, out: &mut Vec<PathBuf>) {
     out.push(dir.to_path_buf());
@@ -1395,11 +1448,12 @@ fn another_local_user_can_neither_read_write_nor_deny_service() {
     let shm_before: std::collections::HashSet<_> =
         std::fs::read_dir("/dev/shm").unwrap().flatten().map(|e| e.path()).collect();
 
-    // Before the owner's first daemon: the other user tries to take the root.
+    // Before the owner's first daemon: the other user tries to take the root
+    // (refused as not theirs, before any file is opened).
     let out = as_other_user(raed, &["--root".as_ref(), root.as_os_str(), "start".as_ref()]);
     assert!(!out.status.success());
     assert!(
-        String::from_utf8_lossy(&out.stderr).contains("Permission denied"),
+        String::from_utf8_lossy(&out.stderr).contains("belongs to uid 0, not to you"),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
@@ -2400,6 +2454,65 @@ fn a_daemon_starts_after_a_kill_while_old_clients_live() {
             .unwrap();
         assert!(!dir.exists(), "round {round}: {} outlived the daemon", dir.display());
     }
+}
+
+/// `kill -9 $D; raed start`: the new daemon waits for the killed one's
+/// lock to go rather than take it for a daemon that runs (issue 36, item
+/// 6: before, "another raed daemon runs" in 11 of 20 tries).
+#[test]
+fn a_daemon_started_at_once_after_a_kill_takes_the_root() {
+    let root = Root::new();
+    let mut d = Daemon::start(root.path());
+    for _ in 0..8 {
+        // SIGKILL, not waited for: the next start races the exit.
+        d.child.kill().unwrap();
+        let next = Daemon::start(root.path());
+        d.child.wait().unwrap();
+        next.control().call(&ControlRequest::Status).unwrap();
+        d = next;
+    }
+    d.stop();
+}
+
+/// A stream its client drops frees its slot at once (the client tells
+/// the daemon), and past `--max-streams` the refusal names the flag
+/// (issue 36, item 7: before, a dropped stream held one of the 32 slots
+/// for seconds).
+#[test]
+fn streams_closed_by_their_clients_free_their_slots_at_once() {
+    let root = Root::new();
+    let d = Daemon::start_with(root.path(), &["--max-streams", "2"]);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "few",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let mut w = ActorWriter::connect(&c, "few").unwrap();
+    publish(&mut w, 0, 4).unwrap();
+    let spec_of = |seed| StreamSpec {
+        experiment: "few".into(),
+        sampler: SamplerConfig {
+            batch_size: 4,
+            item: ItemSpec::nstep(1, 0.9),
+            seed,
+            ..SamplerConfig::default()
+        },
+        prefetch: 2,
+        priorities: None,
+    };
+    let keep = BatchStream::open(&c, spec_of(0), Duration::from_secs(60)).unwrap();
+    for round in 0..20 {
+        let mut s = BatchStream::open(&c, spec_of(round + 1), Duration::from_secs(60))
+            .unwrap_or_else(|e| panic!("round {round}: {e}"));
+        s.next().unwrap();
+        let e = BatchStream::open(&c, spec_of(99), Duration::from_secs(60)).err().unwrap();
+        assert!(e.to_string().contains("--max-streams 2"), "{e}");
+        drop(s);
+    }
+    drop((keep, w, c));
+    d.stop();
 }
 
 /// A free TCP port on loopback (bound and let go: nobody else takes it in

@@ -19,6 +19,7 @@
 
 pub mod archive;
 pub mod batch;
+pub mod bounds;
 pub mod le;
 pub mod mix;
 mod prefetch;

@@ -13,6 +13,15 @@ pub fn splitmix64(state: &mut u64) -> u64 {
 }
 
 /// Derives an independent seed for a named purpose from a seed.
+/// `N` bytes from the kernel's random source: for names and keys others
+/// must not predict (never for sampling, which is seeded).
+pub fn os_random<const N: usize>() -> std::io::Result<[u8; N]> {
+    let mut raw = [0u8; N];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))?;
+    Ok(raw)
+}
+
 pub fn derive_seed(seed: u64, purpose: &str) -> u64 {
     let mut s = seed ^ 0x5241_4544_5345_4544; // "RAEDSEED"
     for b in purpose.bytes() {

@@ -47,8 +47,8 @@ struct Args {
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// burn's CPU threads (one leaves the other core to actors and the daemon).
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=i64::from(raed_client::bounds::MAX_THREADS)))]
+    threads: u16,
     /// Where the agent trains: cpu, or (when built with the feature of the
     /// same name) cuda[:N], wgpu, vulkan.
     #[arg(long, default_value = "cpu")]
@@ -97,7 +97,7 @@ struct Args {
     /// Random weight reset every K updates (0: never).
     #[arg(long, default_value_t = 0)]
     reset_every: u64,
-    #[arg(long, default_value_t = 10.0)]
+    #[arg(long, default_value_t = 10.0, value_parser = raed_client::bounds::positive_seconds)]
     progress_secs: f64,
     /// How the stream picks items, both sides: uniform, prioritized (PER:
     /// α 0.6, β 0.4), prioritized:alpha=A,beta=B[,beta_final=C,beta_batches=N],
@@ -149,7 +149,7 @@ where
     );
     o.agent_config = agent_config;
     o.seed = a.seed;
-    o.threads = a.threads;
+    o.threads = usize::from(a.threads);
     o.device = a.device;
     o.batch_size = a.batch_size;
     o.nstep = a.nstep;

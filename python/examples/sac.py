@@ -1,11 +1,11 @@
 """A PyTorch SAC learner fed by Rust `rae-actor` processes through the raed
 daemon, publishing its policy back to them.
 
-    python examples/sac.py --root /tmp/rae --bin target/release \
+    python examples/sac.py --root ~/rae --bin target/release \
         --task cartpole.swingup --steps 100000 --seed 0 --out runs/sac-0
     python examples/sac.py ... --offline names:sac-0 --ratio 1/2     # RaE
 
-The daemon must run on --root (`raed start --root /tmp/rae`). The script
+The daemon must run on --root (`raed start --root ~/rae`). The script
 creates the experiment (the task's schema from `rae-actor --print-schema`,
 one update per environment step: samples per insert = the batch size,
 within 64 batches),

@@ -15,8 +15,8 @@ Pendulum published by raed.gym.Publish in this process):
     stream = client.stream("pendulum", batch_size=256, n=1, gamma=1.0)
     batch = raed.torchrl.sample(stream)
 
-    python examples/torchrl_swap.py --root /tmp/rae --updates 2000
-(needs a running `raed start --root /tmp/rae`; --ratio with --offline
+    python examples/torchrl_swap.py --root ~/rae --updates 2000
+(needs a running `raed start --root ~/rae`; --ratio with --offline
 replays earlier experiments' archives, RaE.)
 """
 

@@ -636,8 +636,12 @@ impl Control {
     }
 
     fn open_stream(&mut self, spec: StreamSpec) -> Result<Value> {
-        if self.streams.len() >= raed_client::ipc::MAX_STREAMS {
-            bail!("{} streams are open; close one first", self.streams.len());
+        if self.streams.len() >= self.settings.max_streams {
+            bail!(
+                "{} streams are open, the most this daemon serves (--max-streams {}): close one first, or start the daemon with a higher --max-streams",
+                self.streams.len(),
+                self.settings.max_streams
+            );
         }
         let e = self
             .experiments

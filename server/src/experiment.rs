@@ -174,12 +174,18 @@ fn check_spec(spec: &ExperimentSpec) -> Result<(), String> {
 fn new_ring(shm_dir: &Path, spec: &ExperimentSpec) -> Result<(PathBuf, RingWriter), String> {
     // Unique per experiment of this daemon: a closing experiment's ring is
     // removed by the ingest thread, perhaps after a new one of the same
-    // name was created.
+    // name was created. And unpredictable: in a directory others can
+    // write (`--shm-dir /dev/shm`), another user who pre-created the name
+    // would block the create. (The daemon's pid comes first, for
+    // `remove_dead_rings`.)
     static RINGS: AtomicU64 = AtomicU64::new(0);
+    let random = raed_client::rng::os_random::<8>()
+        .map_err(|e| format!("cannot read /dev/urandom for the ring's name: {e}"))?;
     let ring_path: PathBuf = shm_dir.join(format!(
-        "raed-{}-{}-{}",
+        "raed-{}-{}-{:016x}-{}",
         std::process::id(),
         RINGS.fetch_add(1, Ordering::Relaxed),
+        u64::from_le_bytes(random),
         spec.name
     ));
     let _ = std::fs::remove_file(&ring_path);

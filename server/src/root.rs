@@ -10,6 +10,58 @@ use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt, PermissionsExt};
 use std::os::unix::io::AsRawFd;
 use std::path::Path;
 
+/// Refuses a root another user could change under the daemon, as ssh
+/// refuses such key files: the root, every directory above it and every
+/// directory right inside it must belong to this user (or, above it, to
+/// the superuser) and be writable by nobody else; above the root, a
+/// directory writable by all but sticky and the superuser's (`/tmp`) is
+/// fine, since nobody else can rename or remove what is in it. Otherwise
+/// another user could hide archives, swap `ipc.key` or move
+/// `daemon.lock` aside so that a second daemon runs on the same root.
+pub fn check_ownership(root: &Path) -> Result<()> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    let root = std::fs::canonicalize(root)
+        .with_context(|| format!("cannot resolve the data root {}", root.display()))?;
+    let check = |dir: &Path, inside: bool| -> Result<()> {
+        let m = std::fs::symlink_metadata(dir)
+            .with_context(|| format!("cannot read {}", dir.display()))?;
+        let mode = m.mode() & 0o7777;
+        let owner_ok = m.uid() == me || (!inside && m.uid() == 0);
+        let sticky_tmp = !inside && m.uid() == 0 && mode & 0o1000 != 0;
+        let what = if dir == root { "the data root" } else { "a directory" };
+        if !owner_ok {
+            bail!(
+                "{what} {} belongs to uid {}, not to you (uid {me}): another user could change the root under the daemon. Use a root of your own (the default is ~/.local/share/raed), or `chown` it",
+                dir.display(),
+                m.uid()
+            );
+        }
+        if mode & 0o022 != 0 && !sticky_tmp {
+            bail!(
+                "{what} {} is writable by others (mode {mode:04o}): another user could change the root under the daemon. `chmod go-w {}` (or use a root of your own)",
+                dir.display(),
+                dir.display()
+            );
+        }
+        Ok(())
+    };
+    for dir in root.ancestors() {
+        check(dir, dir.starts_with(&root))?;
+    }
+    for e in std::fs::read_dir(&root).with_context(|| format!("cannot list {}", root.display()))? {
+        let e = e?;
+        if e.file_type()?.is_dir() {
+            check(&e.path(), true)?;
+        }
+    }
+    Ok(())
+}
+
+/// How long `raed start` waits for the root's lock to be let go.
+const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(5);
+
 /// Takes `<root>/daemon.lock` (flock): one daemon per root. The lock lives
 /// as long as the returned file.
 pub fn lock_root(root: &Path) -> Result<std::fs::File> {
@@ -20,6 +72,7 @@ pub fn lock_root(root: &Path) -> Result<std::fs::File> {
         .mode(0o700)
         .create(root)
         .with_context(|| format!("cannot create the data root {}", root.display()))?;
+    check_ownership(root)?;
     let path = root.join("daemon.lock");
     // Owner-only: anyone who can open the lock can hold it (flock needs
     // only a descriptor) and keep every daemon off the root.
@@ -35,10 +88,23 @@ pub fn lock_root(root: &Path) -> Result<std::fs::File> {
         f.set_permissions(std::fs::Permissions::from_mode(0o600))
             .with_context(|| format!("cannot make {} owner-only", path.display()))?;
     }
+    // A daemon killed a moment ago still holds the lock until the kernel
+    // has closed its files: wait for that, within a bound, rather than
+    // take it for a daemon that runs (`kill -9 $D; raed start` failed so
+    // in 11 of 20 tries).
+    let since = std::time::Instant::now();
     // SAFETY: a valid fd.
-    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-        let pid = std::fs::read_to_string(&path).unwrap_or_default();
-        bail!("another raed daemon runs on {} (pid {})", root.display(), pid.trim());
+    while unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        if since.elapsed() >= LOCK_WAIT {
+            let pid = std::fs::read_to_string(&path).unwrap_or_default();
+            bail!(
+                "another raed daemon runs on {} (pid {}; waited {} s for it to end)",
+                root.display(),
+                pid.trim(),
+                LOCK_WAIT.as_secs()
+            );
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
     }
     f.set_len(0)?;
     use std::io::Write;

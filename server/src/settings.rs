@@ -44,6 +44,8 @@ pub struct Config {
     pub listen: Option<Vec<String>>,
     /// Serve remote clients without TLS (only on loopback; default false).
     pub insecure: Option<bool>,
+    /// Most streams open at once on the root (default 32; 1..=1024).
+    pub max_streams: Option<usize>,
 }
 
 impl Config {
@@ -62,6 +64,7 @@ impl Config {
             resume: over.resume.or(self.resume),
             listen: over.listen.or(self.listen),
             insecure: over.insecure.or(self.insecure),
+            max_streams: over.max_streams.or(self.max_streams),
         }
     }
 }
@@ -85,7 +88,12 @@ pub struct Settings {
     pub resume: bool,
     /// Where remote clients reach the gateway (empty: no gateway).
     pub listen: Vec<Locator>,
+    /// Most streams open at once.
+    pub max_streams: usize,
 }
+
+/// Most streams a daemon may be told to serve at once.
+pub const MAX_STREAMS: usize = 1024;
 
 /// Most sampler workers (more gain nothing on any machine this runs on).
 pub const MAX_WORKERS: usize = 256;
@@ -124,6 +132,14 @@ impl Settings {
         if resident_kib > 1 << 20 {
             bail!("archive_resident_kib {resident_kib}: must be in 0..=1048576 (1 GiB)");
         }
+        let burst = config.ingest_burst.unwrap_or(16);
+        if !(1..=4096).contains(&burst) {
+            bail!("ingest_burst {burst}: must be in 1..=4096");
+        }
+        let max_streams = config.max_streams.unwrap_or(raed_client::ipc::MAX_STREAMS);
+        if !(1..=MAX_STREAMS).contains(&max_streams) {
+            bail!("max_streams {max_streams}: must be in 1..={MAX_STREAMS}");
+        }
         let listen = listen_endpoints(config)?;
         Ok(Settings {
             listen,
@@ -131,7 +147,8 @@ impl Settings {
             liveness: Duration::from_millis(liveness_ms),
             shm_dir: config.shm_dir.clone().unwrap_or_default(),
             sync: config.sync.unwrap_or(true),
-            burst: config.ingest_burst.unwrap_or(16).max(1),
+            burst,
+            max_streams,
             workers,
             archive_backlog: backlog << 20,
             budget: crate::budget::Budget::at_start(max_mappings),
@@ -217,6 +234,14 @@ mod tests {
         let e = settings(Config { poll_us: Some(60_000_000), ..Config::default() }).unwrap_err();
         assert!(format!("{e}").contains("poll_us"), "{e}");
         assert!(settings(Config { liveness_ms: Some(0), ..Config::default() }).is_err());
+        // Before, `--ingest-burst 0` was taken silently (as 1).
+        let e = settings(Config { ingest_burst: Some(0), ..Config::default() }).unwrap_err();
+        assert!(e.to_string().contains("1..=4096"), "{e}");
+        for bad in [0, 2000] {
+            assert!(settings(Config { max_streams: Some(bad), ..Config::default() }).is_err());
+        }
+        let s = settings(Config { max_streams: Some(64), ..Config::default() }).unwrap();
+        assert_eq!(s.max_streams, 64);
         let e = toml::from_str::<Config>("workers = 3\n").unwrap_err();
         assert!(format!("{e}").contains("unknown field"), "{e}");
     }

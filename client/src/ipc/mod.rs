@@ -571,7 +571,25 @@ pub fn node(root: &Path, name: &str) -> Result<Node<Svc>, IpcError> {
         .name(&NodeName::new(name).map_err(ipc_err("node name"))?)
         .config(&cfg)
         .create::<Svc>()
-        .map_err(ipc_err("node"))
+        .map_err(|e| match shm_free() {
+            // iceoryx2 says only "InternalError" when the tmpfs is full.
+            Some(free) if free < SHM_LOW => IpcError::Ipc(format!(
+                "no space in /dev/shm ({free} bytes free), where every raed process meets: free some (another user's files?) and try again ({e:?})"
+            )),
+            _ => IpcError::Ipc(format!("node: {e:?}")),
+        })
+}
+
+/// Below this many free bytes in /dev/shm, a failed node is blamed on it.
+const SHM_LOW: u64 = 1 << 20;
+
+/// Bytes free in /dev/shm for this user (None if it cannot be read).
+fn shm_free() -> Option<u64> {
+    let mut st = std::mem::MaybeUninit::<libc::statvfs>::uninit();
+    // SAFETY: a NUL-terminated path and a buffer statvfs fills on success.
+    let r = unsafe { libc::statvfs(c"/dev/shm".as_ptr(), st.as_mut_ptr()) };
+    // SAFETY: statvfs returned 0, so it filled the buffer.
+    (r == 0).then(|| unsafe { st.assume_init() }).map(|st| st.f_bavail * st.f_frsize)
 }
 
 /// Names of the services of a root.
@@ -593,7 +611,8 @@ pub mod names {
 
 /// Most actor processes (publishers) one experiment accepts.
 pub const MAX_ACTORS: usize = 64;
-/// Most streams (learners) one root serves at once.
+/// Most streams (learners) one root serves at once, by default (`raed
+/// start --max-streams`).
 pub const MAX_STREAMS: usize = 32;
 
 /// A service name from text.

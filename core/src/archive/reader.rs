@@ -261,10 +261,12 @@ impl Archive {
                         .map_err(|e| ArchiveError::io(&path, e))?;
                     Backing::Resident(r)
                 }
-                // SAFETY: a sealed file is read-only and never changes; an
-                // unsealed one is only appended to past its committed
-                // prefix, which is all we map (`clen <= len`, checked above).
                 None => {
+                    // SAFETY: a sealed file is read-only and never changes;
+                    // an unsealed one is only appended to past its committed
+                    // prefix, which is all we map (`clen <= len`, checked
+                    // above). One cut short under the map faults its reads,
+                    // which the daemon's guard catches (`guard.rs`).
                     let map = unsafe { map_file(&file, &path, clen) }?;
                     Backing::Mapped(super::guard::Guard::register(map.as_ptr(), map.len()), map)
                 }
