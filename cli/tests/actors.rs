@@ -264,7 +264,7 @@ fn rae_actor_refuses_bad_values() {
         ("--time-limit", "0"),
         ("--refresh-steps", "0"),
     ] {
-        let (code, err) = run(&[flag, v]);
+        let (code, err) = run(&[&format!("{flag}={v}")]);
         assert_eq!(code, Some(2), "{flag} {v}: {err}");
         assert!(err.contains(flag) && !err.contains("panicked"), "{flag} {v}: {err}");
     }
@@ -285,7 +285,8 @@ fn rae_learner_refuses_numbers_past_their_bounds() {
         ("--progress-secs", "0"),
     ] {
         let out = std::process::Command::new(&bin)
-            .args(["--task", TASK, "--check", "pixels:u8[64,64,3];action:f32[1]", flag, v])
+            .args(["--task", TASK, "--check", "pixels:u8[64,64,3];action:f32[1]"])
+            .arg(format!("{flag}={v}"))
             .output()
             .unwrap();
         let err = String::from_utf8_lossy(&out.stderr);

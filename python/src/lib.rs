@@ -557,9 +557,14 @@ impl Stream {
         self.s.as_ref().map_or(0, BatchStream::pending_updates)
     }
 
-    /// Closes the stream (batches already received stay readable).
-    fn close(&mut self) {
-        self.s = None;
+    /// Closes the stream, telling the daemon, so that its slot is free at
+    /// once (batches already received stay readable).
+    fn close(&mut self, py: Python<'_>) -> PyResult<()> {
+        match self.s.take() {
+            // SAFETY: the closure uses the stream alone.
+            Some(s) => unsafe { without_gil(py, || s.close()) }.map_err(err),
+            None => Ok(()),
+        }
     }
 }
 

@@ -68,6 +68,9 @@ struct Barrier {
     since: Instant,
     /// Episodes handed to the archive writer when `seq` was seen taken.
     need: Option<u64>,
+    /// Fail if episodes of the writer were lost (a `sync`, not a
+    /// flow-control probe).
+    losses: bool,
 }
 
 /// A request answered when another thread is done with it.
@@ -259,12 +262,13 @@ impl Control {
             };
             n += 1;
             match serde_json::from_slice::<ControlRequest>(req.payload()) {
-                Ok(ControlRequest::Barrier { experiment, actor, seq }) => {
+                Ok(ControlRequest::Barrier { experiment, actor, seq, losses }) => {
                     self.barriers.push(Barrier {
                         req,
                         experiment,
                         actor,
                         seq,
+                        losses,
                         since: Instant::now(),
                         need: None,
                     })
@@ -300,7 +304,9 @@ impl Control {
                     // Once the writer's episodes are handled, its losses
                     // among them (or earlier, unreported) are counted.
                     let lost = match b.need {
-                        Some(need) if archived >= need => e.shared.archive.take_unreported(b.actor),
+                        Some(need) if archived >= need && b.losses => {
+                            e.shared.archive.take_unreported(b.actor, b.seq)
+                        }
                         _ => 0,
                     };
                     match b.need {

@@ -66,6 +66,10 @@ pub struct ArchiveView {
     /// has reported yet (`take_unreported`). Counted before `done`, so a
     /// barrier that sees its episodes done sees their losses too.
     unreported: Mutex<HashMap<u64, u64>>,
+    /// Per writer, the last barrier (its seq) that reported losses, and
+    /// how many: the same barrier asked again (its answer was lost on
+    /// the way) gets the same answer.
+    reported: Mutex<HashMap<u64, (u64, u64)>>,
 }
 
 impl ArchiveView {
@@ -79,8 +83,18 @@ impl ArchiveView {
     /// The lost episodes of writer `actor` not yet reported to it, now
     /// reported: a flush barrier that spans one fails, and the next
     /// barrier answers for the episodes after it.
-    pub fn take_unreported(&self, actor: u64) -> u64 {
-        lock(&self.unreported).remove(&actor).unwrap_or(0)
+    /// `seq`: the barrier's; asked again, it is answered alike.
+    pub fn take_unreported(&self, actor: u64, seq: u64) -> u64 {
+        let n = lock(&self.unreported).remove(&actor).unwrap_or(0);
+        let mut reported = lock(&self.reported);
+        if n > 0 {
+            reported.insert(actor, (seq, n));
+            return n;
+        }
+        match reported.get(&actor) {
+            Some(&(s, n)) if s == seq => n,
+            _ => 0,
+        }
     }
     /// An episode was archived: the archive takes episodes again.
     pub fn recovered(&self) {

@@ -12,8 +12,8 @@ use std::path::Path;
 
 /// Refuses a root another user could change under the daemon, as ssh
 /// refuses such key files: the root, every directory above it and every
-/// directory right inside it must belong to this user (or, above it, to
-/// the superuser) and be writable by nobody else; above the root, a
+/// directory right inside it must belong to this user or the superuser
+/// and be writable by nobody else; above the root, a
 /// directory writable by all but sticky and the superuser's (`/tmp`) is
 /// fine, since nobody else can rename or remove what is in it. Otherwise
 /// another user could hide archives, swap `ipc.key` or move
@@ -28,7 +28,8 @@ pub fn check_ownership(root: &Path) -> Result<()> {
         let m = std::fs::symlink_metadata(dir)
             .with_context(|| format!("cannot read {}", dir.display()))?;
         let mode = m.mode() & 0o7777;
-        let owner_ok = m.uid() == me || (!inside && m.uid() == 0);
+        // The superuser's (a mount point's `lost+found`) is trusted too.
+        let owner_ok = m.uid() == me || m.uid() == 0;
         let sticky_tmp = !inside && m.uid() == 0 && mode & 0o1000 != 0;
         let what = if dir == root { "the data root" } else { "a directory" };
         if !owner_ok {

@@ -407,7 +407,9 @@ impl ActorWriter {
     /// columns are filled, by the rule the daemon applies to every chunk
     /// ([`Steps::check_values`]: finite floats, a discount in [0, 1]). A
     /// step that breaks it is taken back, never sent (the episode goes on
-    /// from the step before it), and the call fails naming the value.
+    /// from the step before it; an `end_episode`, `flush` or `sync` that
+    /// finds it still does its work up to that step), and the call fails
+    /// naming the value.
     /// Every later call of the writer checks it first, so a step filled in
     /// place is refused at the next call at the latest; `append_step`
     /// checks at once.
@@ -506,8 +508,11 @@ impl ActorWriter {
     /// final observation) and sends what is pending.
     pub fn end_episode(&mut self, end: EpisodeEnd) -> Result<(), IpcError> {
         self.ports.check("writer")?;
-        self.commit_step()?;
+        // A last step that breaks the rule is taken back, and the episode
+        // ends at the step before it; the call still fails, naming it.
+        let committed = self.commit_step();
         if self.pos == 0 {
+            committed?;
             return Err(IpcError::InvalidStep("no episode in progress".into()));
         }
         let code = match end {
@@ -529,17 +534,18 @@ impl ActorWriter {
         self.pos = 0;
         // Rejections of earlier chunks are reported once the episode has
         // ended here too, so the writer's state stays true.
-        self.check_rejected()
+        committed.and(self.check_rejected())
     }
 
     /// Sends the steps gathered so far (the episode stays open).
     pub fn flush(&mut self) -> Result<(), IpcError> {
         self.ports.check("writer")?;
-        self.commit_step()?;
+        // A bad last step is taken back; the steps before it still go.
+        let committed = self.commit_step();
         if self.chunk.is_some() && self.n > 0 {
             self.send(ChunkEnd::Open)?;
         }
-        self.check_rejected()
+        committed.and(self.check_rejected())
     }
 
     fn send(&mut self, end: ChunkEnd) -> Result<(), IpcError> {
@@ -602,7 +608,7 @@ impl ActorWriter {
                 // while ask the daemon directly (a barrier on the chunk
                 // this send needs taken).
                 let need = self.seq + 1 - WINDOW;
-                let taken = self.barrier(need)?;
+                let taken = self.barrier(need, false)?;
                 self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
                 break;
             }
@@ -824,12 +830,18 @@ impl ActorWriter {
     /// close before it exits). An open episode stays open.
     pub fn sync(&mut self) -> Result<(), IpcError> {
         self.ports.check("writer")?;
-        self.commit_step()?;
+        // A bad last step is taken back; the steps before it still go.
+        let committed = self.commit_step();
+        let synced = self.sync_sent();
+        committed.and(synced)
+    }
+
+    fn sync_sent(&mut self) -> Result<(), IpcError> {
         if self.chunk.is_some() && self.n > 0 {
             self.send(ChunkEnd::Open)?;
         }
         while self.seq > self.first_seq {
-            match self.barrier(self.seq - 1) {
+            match self.barrier(self.seq - 1, true) {
                 Ok(taken) => {
                     self.acked = Some(self.acked.map_or(taken, |a| a.max(taken)));
                     // Every episode ended before is archived now.
@@ -851,7 +863,9 @@ impl ActorWriter {
 
     /// Waits until the daemon has taken chunk `seq`; returns the last chunk
     /// it has taken from this writer.
-    fn barrier(&mut self, seq: u64) -> Result<u64, IpcError> {
+    /// `losses`: fail if episodes of this writer were lost (see
+    /// `ControlRequest::Barrier`).
+    fn barrier(&mut self, seq: u64, losses: bool) -> Result<u64, IpcError> {
         self.watch.check_now()?;
         if self.control.is_none() {
             match Control::connect_to(&self.endpoint) {
@@ -880,6 +894,7 @@ impl ActorWriter {
                 experiment: self.experiment.clone(),
                 actor: self.actor,
                 seq,
+                losses,
             }) {
                 Ok(v) => v,
                 Err(e) => {
@@ -941,6 +956,7 @@ impl ActorWriter {
         if self.closed {
             return Ok(());
         }
+        self.ports.check("writer")?;
         self.closed = true;
         // The barrier always runs, whatever went wrong before it: chunks
         // still queued would be lost when the process exits. A last step
@@ -954,6 +970,8 @@ impl ActorWriter {
 
     /// Reads the daemon's feedback: acknowledgements and rejections.
     fn poll_feedback(&mut self) -> Result<(), IpcError> {
+        // A forked child must not take the parent's feedback.
+        self.ports.check("writer")?;
         loop {
             let f = match &*self.ports {
                 Ports::Local { rejects, .. } => {

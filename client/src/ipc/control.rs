@@ -201,6 +201,11 @@ pub enum ControlRequest {
         experiment: String,
         actor: u64,
         seq: u64,
+        /// Fail if episodes of this writer were lost (a `sync` or `close`);
+        /// false for the writer's flow-control probes, which must not take
+        /// the report from the `sync` it is owed to.
+        #[serde(default = "yes", skip_serializing_if = "is_true")]
+        losses: bool,
     },
     /// Stop the daemon cleanly (as SIGTERM does).
     Shutdown,
@@ -261,6 +266,14 @@ pub struct Closed {
     /// This name was closed before: the answer is that close's.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub already_closed: bool,
+}
+
+fn yes() -> bool {
+    true
+}
+
+fn is_true(b: &bool) -> bool {
+    *b
 }
 
 fn is_zero(n: &u64) -> bool {

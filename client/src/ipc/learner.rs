@@ -526,27 +526,28 @@ const SETTLE: Duration = Duration::from_secs(2);
 /// client's alignment residue.
 pub const REMOTE_RESIDUE: &str = "a";
 
-impl Drop for BatchStream {
-    /// Tells a local daemon the stream is closed, so that its slot (one of
+impl BatchStream {
+    /// Closes the stream: a local daemon is told, so that its slot (one of
     /// `--max-streams`) is free at once, not after the liveness interval
     /// that finds dead clients (before, 16 learners opening and closing
-    /// streams met 30 494 refusals in 60 s). Best effort: a daemon that is
-    /// gone or does not answer closes it when it notices the client gone.
-    /// A remote stream's token going tells the gateway. Nothing is sent
-    /// from a forked child (see `Owned`).
-    fn drop(&mut self) {
-        if !self.ports.here() || self.closed.is_some() {
-            return;
-        }
-        // Only to the daemon that opened it (stream ids are a daemon's
-        // own: a successor may have given this id to another stream).
-        if self.watch.check_now().is_err() {
-            return;
+    /// streams met 30 494 refusals in 60 s). A stream only dropped is
+    /// closed by the daemon once it finds the client gone; a remote
+    /// stream's token going tells the gateway. Told only to the daemon
+    /// that opened it (stream ids are a daemon's own), never from a
+    /// forked child (see `Owned`).
+    pub fn close(self) -> Result<(), IpcError> {
+        self.ports.check("stream")?;
+        if self.closed.is_some() || self.watch.check_now().is_err() {
+            return Ok(());
         }
         if let (Endpoint::Local(_), StreamPorts::Local { .. }) = (&self.endpoint, &*self.ports) {
-            if let Ok(c) = Control::connect_to(&self.endpoint) {
-                let _ = c.call(&ControlRequest::CloseStream { id: self.info.id });
+            let c = Control::connect_to(&self.endpoint)?;
+            match c.call(&ControlRequest::CloseStream { id: self.info.id }) {
+                // Closed meanwhile (its experiment, the daemon's sweep).
+                Ok(_) | Err(IpcError::Refused(_)) => {}
+                Err(e) => return Err(e),
             }
         }
+        Ok(())
     }
 }

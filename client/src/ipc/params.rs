@@ -99,6 +99,7 @@ impl ParamsPublisher {
     /// newest parameters (iceoryx2 delivers history on connection). Cheap;
     /// call it in the training loop between publishes.
     pub fn refresh(&self) -> Result<(), IpcError> {
+        self.ports.check("params publisher")?;
         use iceoryx2::port::update_connections::UpdateConnections;
         match &*self.ports {
             PubPorts::Local { publisher, .. } => {

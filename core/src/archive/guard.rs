@@ -102,36 +102,59 @@ static PREVIOUS: std::sync::OnceLock<libc::sigaction> = std::sync::OnceLock::new
 /// The daemon calls it at start.
 pub fn install() -> std::io::Result<()> {
     let mut result = Ok(());
+    let mut fresh = false;
     PREVIOUS.get_or_init(|| {
+        fresh = true;
         // SAFETY: sysconf has no preconditions.
         let page = unsafe { libc::sysconf(libc::_SC_PAGESIZE) };
         if page > 0 {
             PAGE.store(page as usize, Ordering::Relaxed);
         }
-        // SAFETY: zeroed is a valid sigaction (no handler, empty mask);
-        // the handler is async-signal-safe (atomics and mmap alone).
+        // The action now, read (not replaced) first, so that the handler
+        // can fall back on it from its first signal on.
+        // SAFETY: zeroed is a valid sigaction; a null new action only reads.
         unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_sigbus as *const () as usize;
-            action.sa_flags = libc::SA_SIGINFO | libc::SA_NODEFER;
-            libc::sigemptyset(&mut action.sa_mask);
             let mut previous: libc::sigaction = std::mem::zeroed();
-            if libc::sigaction(libc::SIGBUS, &action, &mut previous) != 0 {
+            if libc::sigaction(libc::SIGBUS, std::ptr::null(), &mut previous) != 0 {
                 result = Err(std::io::Error::last_os_error());
             }
             previous
         }
     });
+    if fresh && result.is_ok() {
+        // SAFETY: zeroed is a valid sigaction (no handler, empty mask);
+        // the handler is async-signal-safe (atomics, mmap, sigaction and
+        // raise alone).
+        unsafe {
+            let mut action: libc::sigaction = std::mem::zeroed();
+            action.sa_sigaction = on_sigbus as *const () as usize;
+            action.sa_flags = libc::SA_SIGINFO | libc::SA_NODEFER;
+            libc::sigemptyset(&mut action.sa_mask);
+            if libc::sigaction(libc::SIGBUS, &action, std::ptr::null_mut()) != 0 {
+                result = Err(std::io::Error::last_os_error());
+            }
+        }
+    }
     result
 }
 
 extern "C" fn on_sigbus(sig: libc::c_int, info: *mut libc::siginfo_t, _ctx: *mut libc::c_void) {
     // SAFETY: the kernel hands a valid siginfo to an SA_SIGINFO handler.
-    let addr = unsafe { (*info).si_addr() } as usize;
+    let (code, addr) = unsafe { ((*info).si_code, (*info).si_addr() as usize) };
     let page = PAGE.load(Ordering::Relaxed);
-    for s in TABLE.iter() {
+    // A fault the kernel raised (a mapped page past the file's end), not
+    // a signal someone sent (`kill -BUS`, si_code <= 0: no address).
+    let fault = code > 0;
+    for s in TABLE.iter().filter(|_| fault) {
         let start = s.start.load(Ordering::Acquire);
-        if start > FILLING && addr >= start && addr < s.end.load(Ordering::Acquire) {
+        let end = s.end.load(Ordering::Acquire);
+        // Read again: a slot freed and taken between the two loads would
+        // pair one mapping's start with another's end.
+        if start > FILLING
+            && addr >= start
+            && addr < end
+            && s.start.load(Ordering::Acquire) == start
+        {
             let at = addr & !(page - 1);
             // SAFETY: replaces one page of a read-only file mapping of
             // this process (registered, so still mapped) with a private
@@ -154,10 +177,17 @@ extern "C" fn on_sigbus(sig: libc::c_int, info: *mut libc::siginfo_t, _ctx: *mut
             break;
         }
     }
-    // Not an archive's: the action before ours, which the return re-runs
-    // the faulting access into (the default ends the process, as before).
+    // Not an archive's: the action before ours. A fault re-runs the
+    // faulting access into it on return (the default ends the process, as
+    // before); a sent signal is raised again.
     if let Some(previous) = PREVIOUS.get() {
-        // SAFETY: restores an action the kernel gave us.
-        unsafe { libc::sigaction(sig, previous, std::ptr::null_mut()) };
+        // SAFETY: restores an action the kernel gave us; raise is
+        // async-signal-safe.
+        unsafe {
+            libc::sigaction(sig, previous, std::ptr::null_mut());
+            if !fault {
+                libc::raise(sig);
+            }
+        }
     }
 }
