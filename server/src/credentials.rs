@@ -80,9 +80,7 @@ fn ca_params(cn: &str) -> CertificateParams {
 }
 
 fn random_hex() -> Result<String> {
-    let mut raw = [0u8; 8];
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))?;
+    let raw = raed_client::rng::os_random::<8>()?;
     Ok(raw.iter().map(|b| format!("{b:02x}")).collect())
 }
 

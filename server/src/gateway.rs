@@ -143,9 +143,7 @@ pub fn spawn(root: &Path, listen: &[Locator], stop: Arc<AtomicBool>) -> Result<G
             listen.iter().map(|l| l.as_str()).collect::<Vec<_>>().join(", ")
         )
     })?;
-    let mut instance = [0u8; 8];
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut instance))?;
+    let instance = raed_client::rng::os_random::<8>()?;
     let counters = Arc::new(Counters::default());
     let streams: Streams = Arc::default();
     let opened: Opened = Arc::default();

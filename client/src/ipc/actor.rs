@@ -160,14 +160,10 @@ fn ports(
 /// A writer id: 64 random bits (never 0), so that writers of processes
 /// whose ids the kernel reuses never share one, nor origin keys.
 fn new_actor_id() -> u64 {
-    let mut raw = [0u8; 8];
-    let random = std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))
-        .is_ok();
     let fallback = (u64::from(std::process::id()) << 24)
         ^ NEXT_ACTOR.fetch_add(1, Ordering::Relaxed)
         ^ crate::archive::now_unix_us().rotate_left(40);
-    let id = if random { u64::from_le_bytes(raw) } else { fallback };
+    let id = crate::rng::os_random::<8>().map_or(fallback, u64::from_le_bytes);
     id.max(1)
 }
 

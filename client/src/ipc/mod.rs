@@ -509,9 +509,7 @@ fn io_at(path: &Path, e: std::io::Error) -> IpcError {
 fn write_new_key(root: &Path) -> Result<(), IpcError> {
     use std::io::Write;
     use std::os::unix::fs::OpenOptionsExt;
-    let mut raw = [0u8; 16];
-    std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut raw))?;
+    let raw = crate::rng::os_random::<16>()?;
     let key: String = raw.iter().map(|b| format!("{b:02x}")).collect();
     let tmp = root.join(format!(".{KEY_FILE}.{}", std::process::id()));
     let _ = std::fs::remove_file(&tmp);
