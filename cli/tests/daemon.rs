@@ -70,6 +70,7 @@ fn child_role() {
         "learner" => learner_role(&root, &args),
         "timed" => timed_learner_role(&root, &args),
         "probe" => probe_role(&root, &args),
+        "garbage" => garbage_role(&root, &args),
         other => panic!("unknown role {other}"),
     };
     println!("RESULT {v}");
@@ -316,7 +317,7 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted, "reconnects": stream.reconnects, "batches": k, "remote_copies": stream.remote_copies })
+    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted, "reconnects": stream.reconnects, "batches": k, "remote_copies": stream.remote_copies, "lost_queries": stream.lost_queries })
 }
 
 fn unix_ms() -> u64 {
@@ -347,7 +348,24 @@ fn timed_learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             None => break,
         }
     }
-    serde_json::json!({ "start": start, "bins": bins })
+    serde_json::json!({ "start": start, "bins": bins, "reconnects": stream.reconnects })
+}
+
+/// Batches a `timed` learner (its result `v`) received in whole 100 ms
+/// bins inside [from, to) (unix ms).
+fn batches_within(v: &serde_json::Value, from: u64, to: u64) -> u64 {
+    let start = v["start"].as_u64().unwrap();
+    v["bins"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .enumerate()
+        .filter(|(i, _)| {
+            let t = start + 100 * *i as u64;
+            t >= from && t + 100 <= to
+        })
+        .map(|(_, n)| n.as_u64().unwrap())
+        .sum()
 }
 
 /// Every episode each actor sent is in the archive exactly once, byte for byte.
@@ -1127,21 +1145,11 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
     let mut rates = Vec::new();
     for (k, l) in learners.into_iter().enumerate() {
         let v = result_of(l);
-        let start = v["start"].as_u64().unwrap();
-        let bins: Vec<u64> =
-            v["bins"].as_array().unwrap().iter().map(|t| t.as_u64().unwrap()).collect();
-        // Whole bins inside each window.
-        let count = |from: u64, to: u64| -> u64 {
-            bins.iter()
-                .enumerate()
-                .filter(|(i, _)| {
-                    let t = start + 100 * *i as u64;
-                    t >= from && t + 100 <= to
-                })
-                .map(|(_, n)| n)
-                .sum()
-        };
-        rates.push((k, count(stopped_at - window, stopped_at), count(stopped_at, resumed_at)));
+        rates.push((
+            k,
+            batches_within(&v, stopped_at - window, stopped_at),
+            batches_within(&v, stopped_at, resumed_at),
+        ));
     }
     for &(k, before, during) in &rates[1..] {
         assert!(before > 0, "learner {k} received nothing before the stop: {rates:?}");
@@ -2681,6 +2689,70 @@ fn probe_role(root: &Path, args: &[String]) -> serde_json::Value {
     serde_json::json!({ "connect": "ok", "status": status, "create": create, "close": close })
 }
 
+/// args: experiment, the daemon's TLS address (HOST:PORT): what a hostile
+/// client holding an actor's credentials sends. Bytes that are not TLS on
+/// the port; then, through its Zenoh session, chunks that are garbage, cut
+/// short, of a foreign schema and oversized (16 MiB), and a control
+/// request that is not JSON. Prints the control answer.
+fn garbage_role(root: &Path, args: &[String]) -> serde_json::Value {
+    use raed_client::ipc::control::WriterInfo;
+    use raed_client::remote::{keys, Link, Locator};
+    use raed_client::wire::{schema_hash, ChunkLayout};
+    use std::io::Write;
+    use zenoh::Wait;
+    const ACTOR: u64 = 0xbad;
+    let (exp, addr) = (&args[0], &args[1]);
+    for bytes in
+        [vec![0xffu8; 4096], vec![0x16, 0x03, 0x01, 0xff, 0xff], b"GET / HTTP/1.1\r\n\r\n".to_vec()]
+    {
+        if let Ok(mut t) = std::net::TcpStream::connect(addr) {
+            let _ = t.write_all(&bytes);
+        }
+    }
+    let control = Control::connect(root).unwrap();
+    let open =
+        ControlRequest::OpenWriter { experiment: exp.clone(), actor: Some(ACTOR), seq: Some(0) };
+    let info: WriterInfo = control.call_as(&open).unwrap();
+    let layout = ChunkLayout::new(&info.schema, info.chunk_steps).unwrap();
+    let header = |seq: u64, hash: u64| ChunkHeader {
+        kind: ChunkKind::Steps,
+        schema_hash: hash,
+        actor: ACTOR,
+        episode: 0,
+        first_pos: 0,
+        steps: 1,
+        capacity: layout.capacity,
+        end: ChunkEnd::Open,
+        seq,
+        pid: std::process::id(),
+    };
+    let hash = schema_hash(&info.schema);
+    let chunk = |len: usize, seq: u64, hash: u64| {
+        let mut v = vec![0u8; len];
+        header(seq, hash).encode(&mut v);
+        v
+    };
+    let link = Link::to(&Locator::parse(&std::env::var("RAED_CONNECT").unwrap()).unwrap()).unwrap();
+    let key = keys::steps(exp, ACTOR);
+    for bytes in [
+        vec![0xab; 1000],
+        chunk(layout.total_len / 2, 0, hash),
+        chunk(layout.total_len, 1, hash ^ 1),
+        chunk(16 << 20, 2, hash),
+    ] {
+        link.session().put(&key, bytes).wait().unwrap();
+    }
+    let replies = link
+        .session()
+        .get(keys::control(link.role()))
+        .payload(b"{not json".to_vec())
+        .wait()
+        .unwrap();
+    let reply = replies.recv().unwrap().into_result().unwrap();
+    let answer = String::from_utf8_lossy(&reply.payload().to_bytes()).into_owned();
+    serde_json::json!({ "control": answer })
+}
+
 fn raed_cli(args: &[&str]) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_raed")).args(args).output().unwrap();
     assert!(out.status.success(), "raed {args:?}: {}", String::from_utf8_lossy(&out.stderr));
@@ -2793,13 +2865,193 @@ fn tls_roles_and_a_cut_link_across_network_namespaces() {
     d.stop();
 }
 
+/// A hostile client across hosts (network namespaces, TLS): bytes that are
+/// not TLS on the port, a certificate that has expired, and, from a client
+/// with an actor's credentials, chunks that are garbage, cut short, of a
+/// foreign schema and oversized, and a control request that is not JSON.
+/// Each is refused and counted, and the daemon serves the next actor as
+/// before: its episodes are archived once, with their values.
+#[test]
+fn garbage_and_expired_credentials_on_a_tls_port_are_refused_and_counted() {
+    let Some(net) = Netns::new("gbg") else { return };
+    let root = Root::new();
+    let r = root.path().to_str().unwrap();
+    raed_cli(&["remote", "init", "--root", r, "--host", &net.ip_a]);
+    let creds = root.path().join("creds-a1");
+    let actor = creds.to_str().unwrap();
+    raed_cli(&["remote", "client", "a1", "--role", "actor", "--out", actor, "--root", r]);
+    // An admin's certificate that expired yesterday.
+    let expired = root.path().join("creds-old");
+    let now = unix_ms() as i64 / 1000;
+    let role = raed_client::remote::Role::Admin;
+    raed_server::credentials::issue_valid(
+        root.path(),
+        "old",
+        role,
+        &expired,
+        now - 2 * 86_400,
+        now - 86_400,
+    )
+    .unwrap();
+    let addr = format!("{}:7447", net.ip_a);
+    let at = format!("tls/{addr}");
+    let d = Daemon::start_in(&net.a, root.path(), &["--listen", &at]);
+    let c = d.control();
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "gbg",
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
+    let id = created["archive"].as_str().unwrap().to_string();
+    let run = |role: &str, args: &[&str], creds: &str| {
+        let env = [("RAED_CONNECT", at.as_str()), ("RAED_CREDENTIALS", creds)];
+        let args: Vec<String> = args.iter().map(|a| a.to_string()).collect();
+        child_in(Some(&net.b), role, root.path(), &args, &env)
+    };
+    let g = result_of(run("garbage", &["gbg", &addr], actor));
+    eprintln!("garbage: {g}");
+    assert!(g["control"].as_str().unwrap().contains("refused"), "{g}");
+    let p = result_of(run("probe", &["gbg"], expired.to_str().unwrap()));
+    assert!(p["connect"].as_str().unwrap().contains("unreachable"), "an expired certificate: {p}");
+    // Refused and counted: the chunks by the daemon's validation, the
+    // control request by the gateway.
+    let until = Instant::now() + WATCHDOG;
+    let st = loop {
+        let st = c.status().unwrap();
+        let rejected: u64 = st.experiments[0].rejected_chunks.values().sum();
+        let refused = st.remote.as_ref().unwrap().refused;
+        // The garbage, the cut and the foreign chunk by validation; the
+        // oversized one and the request that is not JSON by the gateway.
+        if rejected >= 3 && refused >= 2 {
+            break st;
+        }
+        assert!(Instant::now() < until, "the garbage was not all counted: {st:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    eprintln!("rejected: {:?}, gateway: {:?}", st.experiments[0].rejected_chunks, st.remote);
+    let reasons: Vec<&str> = st.experiments[0].rejected_chunks.keys().map(|k| k.as_str()).collect();
+    assert_eq!(reasons, ["malformed header", "wrong schema", "wrong sizes"], "{st:?}");
+    // The daemon as before: a real actor's episodes archived once.
+    assert!(result_of(run("actor", &["gbg", "1", "12"], actor))["steps"].as_u64() > Some(0));
+    c.call(&ControlRequest::CloseExperiment { name: "gbg".into() }).unwrap();
+    assert_eq!(check_archive(root.path(), &id, &[(1, 12)]), 12);
+    d.stop();
+}
+
+/// Remote learners on another host (network namespaces, TLS), one of them
+/// SIGSTOPped for 20 s, past Zenoh's lease: the other two keep at least
+/// half their rate, ingest from two paced remote actors does not slow
+/// below half its rate, and the stopped learner, which the gateway took
+/// for gone, opens its stream again when it resumes and goes on; every
+/// episode is archived once.
+#[test]
+fn a_stopped_remote_learner_slows_neither_ingest_nor_the_other_learners() {
+    let Some(net) = Netns::new("stp") else { return };
+    let root = Root::new();
+    let r = root.path().to_str().unwrap();
+    raed_cli(&["remote", "init", "--root", r, "--host", &net.ip_a]);
+    let creds = |name: &str, role: &str| {
+        let dir = root.path().join(format!("creds-{name}"));
+        let out = dir.to_str().unwrap();
+        raed_cli(&["remote", "client", name, "--role", role, "--out", out, "--root", r]);
+        out.to_string()
+    };
+    let (actor, learner) = (creds("a1", "actor"), creds("l1", "learner"));
+    let at = format!("tls/{}:7447", net.ip_a);
+    let d = Daemon::start_in(&net.a, root.path(), &["--listen", &at]);
+    let c = d.control();
+    let created = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "stp",
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .unwrap();
+    let id = created["archive"].as_str().unwrap().to_string();
+    let run = |role: &str, args: &[String], creds: &str| {
+        let env = [("RAED_CONNECT", at.as_str()), ("RAED_CREDENTIALS", creds)];
+        child_in(Some(&net.b), role, root.path(), args, &env)
+    };
+    let episodes = 1000;
+    let actors: Vec<Child> = (0..2u64)
+        .map(|k| {
+            let args = ["stp".into(), k.to_string(), episodes.to_string(), "pace=50".into()];
+            run("actor", &args, &actor)
+        })
+        .collect();
+    let ingested = || c.status().unwrap().experiments[0].steps_ingested;
+    let until = Instant::now() + WATCHDOG;
+    while ingested() < 500 {
+        assert!(Instant::now() < until, "no data arrived");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let learners: Vec<Child> = (0..3u64)
+        .map(|k| {
+            let args: Vec<String> =
+                ["stp", "40000", "32", &k.to_string(), "-1"].map(String::from).to_vec();
+            run("timed", &args, &learner)
+        })
+        .collect();
+    let (t0, steps0) = (unix_ms(), ingested());
+    std::thread::sleep(Duration::from_secs(10));
+    let (stopped_at, steps_at_stop) = (unix_ms(), ingested());
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(learners[0].id() as i32, libc::SIGSTOP) };
+    // Past the lease (15 s) and the gateway's grace after it (5 s): the
+    // case under test.
+    std::thread::sleep(Duration::from_secs(20));
+    let (resumed_at, steps_at_resume) = (unix_ms(), ingested());
+    // SAFETY: as above.
+    unsafe { libc::kill(learners[0].id() as i32, libc::SIGCONT) };
+    let mut results: Vec<serde_json::Value> = learners.into_iter().map(result_of).collect();
+    let before = |v: &serde_json::Value| batches_within(v, stopped_at - 10_000, stopped_at);
+    let during = |v: &serde_json::Value| batches_within(v, stopped_at, resumed_at);
+    let rates: Vec<(u64, u64)> = results.iter().map(|v| (before(v), during(v))).collect();
+    eprintln!("learners (batches in the 10 s before, the 20 s during): {rates:?}");
+    for (k, &(b, d)) in rates.iter().enumerate().skip(1) {
+        assert!(b > 0, "learner {k} received nothing before the stop: {rates:?}");
+        // Half the rate: during (20 s) >= 0.5 * 2 * before (10 s).
+        assert!(
+            d >= b,
+            "learner {k} slowed below half its rate while learner 0 was stopped: {rates:?}"
+        );
+    }
+    // The stopped learner goes on once resumed (on its stream, or on one
+    // opened again if the gateway took it for gone).
+    let stopped = results.remove(0);
+    let after = batches_within(&stopped, resumed_at, resumed_at + 5_000);
+    eprintln!(
+        "the stopped learner: {after} batches in the 5 s after it resumed, {} reconnects",
+        stopped["reconnects"]
+    );
+    assert!(after > 0, "the stopped learner received nothing after it resumed: {stopped}");
+    // Ingest, at the actors' pace: steps per ms before and during the
+    // stop, at least half as many during.
+    let (ingest_before, ingest_during) = (steps_at_stop - steps0, steps_at_resume - steps_at_stop);
+    let (ms_before, ms_during) = (stopped_at - t0, resumed_at - stopped_at);
+    eprintln!("ingest: {ingest_before} steps in {ms_before} ms before the stop, {ingest_during} in the {ms_during} ms of it");
+    assert!(
+        2 * ingest_during * ms_before >= ingest_before * ms_during,
+        "ingest slowed below half its rate while a remote learner was stopped"
+    );
+    for a in actors {
+        assert_eq!(result_of(a)["steps"].as_u64().map(|s| s > 0), Some(true));
+    }
+    let st = c.status().unwrap();
+    eprintln!("gateway: {:?}", st.remote);
+    c.call(&ControlRequest::CloseExperiment { name: "stp".into() }).unwrap();
+    assert_eq!(check_archive(root.path(), &id, &[(0, episodes), (1, episodes)]), 2 * episodes);
+    d.stop();
+}
+
 /// The daemon SIGKILLed and restarted on its host while remote writers
 /// and a remote learner on another host (network namespaces, TLS) are
 /// attached: they see the new daemon's token, reopen the experiment and
 /// the stream on it, the writers send again what it lacks, and every
 /// episode is archived exactly once.
 #[test]
-#[ignore = "fails: after the restart the writers and the learner reconnect (reconnects = 1 each), but one episode is archived twice; the cause is not found yet (cargo test -p raed --test daemon -- --ignored remote_clients_reconnect)"]
 fn remote_clients_reconnect_to_a_restarted_daemon_across_network_namespaces() {
     let Some(net) = Netns::new("rst") else { return };
     let root = Root::new();

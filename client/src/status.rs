@@ -43,8 +43,9 @@ pub struct RemoteStatus {
     /// their writer).
     pub chunks_after_gap: u64,
     /// Chunks dropped because their writer had not opened the experiment
-    /// through this daemon (it had not yet seen the daemon's restart; it
-    /// sends them again once it has).
+    /// through this daemon, or because they were sent before it did (to a
+    /// daemon now gone, delivered late): it had not yet seen the daemon's
+    /// restart, and sends what this daemon lacks once it has.
     #[serde(default)]
     pub chunks_unopened: u64,
     /// Remote writers whose liveliness ended (their open episode ends

@@ -63,7 +63,7 @@ pub enum WireError {
     Schema { got: u64, want: u64 },
     #[error("chunk says {steps} steps with room for {capacity}")]
     Steps { steps: u32, capacity: u32 },
-    #[error("chunk of {len} bytes cannot hold {capacity} steps ({need} bytes needed)")]
+    #[error("chunk of {len} bytes is not one of {capacity} steps ({need} bytes)")]
     Size { len: usize, capacity: u32, need: usize },
     #[error("unknown episode end code {0}")]
     End(u32),
@@ -209,7 +209,9 @@ impl ChunkLayout {
         if steps > self.capacity {
             return Err(WireError::Steps { steps, capacity: self.capacity });
         }
-        if chunk.len() < self.total_len {
+        // Exactly: a longer one would have the gateway (or a shared-memory
+        // loan) carry bytes nothing reads.
+        if chunk.len() != self.total_len {
             return Err(WireError::Size {
                 len: chunk.len(),
                 capacity: self.capacity,
@@ -498,6 +500,7 @@ mod tests {
         assert!(l.offsets.iter().all(|o| o % 64 == 0));
         assert_eq!(l.offsets[0], 64);
         assert!(l.steps(&vec![0u8; l.total_len - 1], 1).is_err());
+        assert!(l.steps(&vec![0u8; l.total_len + 1], 1).is_err());
         let buf = vec![0u8; l.total_len];
         let st = l.steps(&buf, 3).unwrap();
         st.check(&s).unwrap();

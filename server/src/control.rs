@@ -89,8 +89,11 @@ pub struct Control {
     pub root: PathBuf,
     pub settings: Settings,
     pub node: Node<Svc>,
-    server: Server<Svc, [u8], (), [u8], ()>,
-    _svc: iceoryx2::service::port_factory::request_response::PortFactory<Svc, [u8], (), [u8], ()>,
+    /// The control service's server and the service (None only while
+    /// they are made again, see `tick`).
+    ports: Option<(ControlServer, ControlService)>,
+    /// Ticks in a row that found the control service's files gone.
+    service_missing: u32,
     ingest: Sender<IngestCmd>,
     dispatch: Sender<DispatchCmd>,
     pub experiments: BTreeMap<String, Entry>,
@@ -124,6 +127,52 @@ pub struct Unsealed {
     /// Episodes the archive could not take while the experiment ran.
     pub episodes_lost: u64,
 }
+
+/// The control service and its server, on the daemon's node.
+fn control_service(node: &Node<Svc>) -> Result<(ControlService, ControlServer)> {
+    let control_name = ServiceName::new(names::CONTROL).map_err(|e| anyhow!("{e:?}"))?;
+    let svc = create_cleaning_stale(node, || {
+        node.service_builder(&control_name)
+            .request_response::<[u8], [u8]>()
+            .max_clients(CONTROL_CLIENTS)
+            .max_nodes(2 * CONTROL_CLIENTS)
+            .max_active_requests_per_client(2)
+            .max_response_buffer_size(2)
+            // Opened when clients of a killed daemon still hold it
+            // (this daemon holds the root's lock: the service is its).
+            .open_or_create()
+    })
+    .map_err(|e| anyhow!("cannot create the control service: {e:?}"))?;
+    // A killed daemon's server stays registered until its node is
+    // cleaned up, which create_cleaning_stale does between tries.
+    let server = create_cleaning_stale(node, || {
+        svc.server_builder()
+            .initial_max_slice_len(4096)
+            .allocation_strategy(AllocationStrategy::PowerOfTwo)
+            .create()
+    })
+    .map_err(|e| anyhow!("control server: {e:?}"))?;
+    Ok((svc, server))
+}
+
+/// Whether the control service can still be opened by name (its files
+/// are there): a client's cleanup of a killed daemon's nodes, racing with
+/// this daemon's open of the service they held, can remove it under the
+/// daemon, which would then serve nobody.
+fn control_service_exists(node: &Node<Svc>) -> bool {
+    let Ok(name) = ServiceName::new(names::CONTROL) else { return true };
+    // An error reading the files is not taken for their absence.
+    <Svc as iceoryx2::service::Service>::does_exist(
+        &name,
+        node.config(),
+        MessagingPattern::RequestResponse,
+    )
+    .unwrap_or(true)
+}
+
+type ControlService =
+    iceoryx2::service::port_factory::request_response::PortFactory<Svc, [u8], (), [u8], ()>;
+type ControlServer = Server<Svc, [u8], (), [u8], ()>;
 
 /// A typed answer as the JSON the envelope carries.
 fn to_answer<T: serde::Serialize>(answer: T) -> Result<Value> {
@@ -170,35 +219,14 @@ impl Control {
         dispatch: Sender<DispatchCmd>,
     ) -> Result<Control> {
         let node = raed_client::ipc::node(root, "raed-daemon").map_err(|e| anyhow!("{e}"))?;
-        let control_name = ServiceName::new(names::CONTROL).map_err(|e| anyhow!("{e:?}"))?;
-        let svc = create_cleaning_stale(&node, || {
-            node.service_builder(&control_name)
-                .request_response::<[u8], [u8]>()
-                .max_clients(CONTROL_CLIENTS)
-                .max_nodes(2 * CONTROL_CLIENTS)
-                .max_active_requests_per_client(2)
-                .max_response_buffer_size(2)
-                // Opened when clients of a killed daemon still hold it
-                // (this daemon holds the root's lock: the service is its).
-                .open_or_create()
-        })
-        .map_err(|e| anyhow!("cannot create the control service: {e:?}"))?;
-        // A killed daemon's server stays registered until its node is
-        // cleaned up, which create_cleaning_stale does between tries.
-        let server = create_cleaning_stale(&node, || {
-            svc.server_builder()
-                .initial_max_slice_len(4096)
-                .allocation_strategy(AllocationStrategy::PowerOfTwo)
-                .create()
-        })
-        .map_err(|e| anyhow!("control server: {e:?}"))?;
+        let (svc, server) = control_service(&node)?;
         let catalog = crate::catalog::Catalog::new(root.to_path_buf(), settings.archive_resident);
         Ok(Control {
             root: root.to_path_buf(),
             settings,
             node,
-            server,
-            _svc: svc,
+            ports: Some((server, svc)),
+            service_missing: 0,
             ingest,
             dispatch,
             experiments: BTreeMap::new(),
@@ -251,12 +279,31 @@ impl Control {
         }
         self.streams.retain(|_, s| !s.closed.load(Ordering::Acquire));
         let _ = self.node.try_cleanup_dead_nodes();
+        self.service_missing =
+            if control_service_exists(&self.node) { 0 } else { self.service_missing + 1 };
+        // Twice in a row: not a glimpse of files being rewritten.
+        if self.service_missing >= 2 || self.ports.is_none() {
+            // The node holds the service until its port factory goes:
+            // dropped first, or the node refuses to register it again.
+            // Requests on the old server are lost with it; their clients
+            // ask again (or time out).
+            self.ports = None;
+            match control_service(&self.node) {
+                Ok((svc, server)) => {
+                    eprintln!("raed: the control service was removed under the daemon (a cleanup of a killed daemon's nodes); made again");
+                    self.ports = Some((server, svc));
+                    self.service_missing = 0;
+                }
+                Err(e) => eprintln!("raed: the control service was removed under the daemon and cannot be made again yet: {e:#}"),
+            }
+        }
     }
 
     fn control_turn(&mut self) -> usize {
         let mut n = 0;
         loop {
-            let req = match self.server.receive() {
+            let Some((server, _)) = &self.ports else { break };
+            let req = match server.receive() {
                 Ok(Some(r)) => r,
                 _ => break,
             };

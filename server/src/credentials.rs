@@ -180,11 +180,31 @@ fn valid_name(name: &str) -> bool {
 /// owner-only); recorded in the register. Issuing a name again replaces
 /// its certificate and role.
 pub fn issue(root: &Path, name: &str, role: Role, out: &Path, days: u32) -> Result<Client> {
-    if !valid_name(name) {
-        bail!("client name `{name}`: 1-64 characters of A-Z a-z 0-9 _ . -");
-    }
     if days == 0 || days > 36_500 {
         bail!("--days {days}: must be in 1..=36500");
+    }
+    let now = time::OffsetDateTime::now_utc().unix_timestamp();
+    issue_valid(root, name, role, out, now - 5 * 60, now + i64::from(days) * 86_400)
+}
+
+/// `issue`, valid from `not_before` to `not_after` (unix seconds; a
+/// certificate that has expired, or is not valid yet, is what a test of
+/// the refusals needs).
+pub fn issue_valid(
+    root: &Path,
+    name: &str,
+    role: Role,
+    out: &Path,
+    not_before: i64,
+    not_after: i64,
+) -> Result<Client> {
+    let at = |t: i64| {
+        time::OffsetDateTime::from_unix_timestamp(t)
+            .with_context(|| format!("{t} is no time a certificate can hold"))
+    };
+    let (not_before, not_after) = (at(not_before)?, at(not_after)?);
+    if !valid_name(name) {
+        bail!("client name `{name}`: 1-64 characters of A-Z a-z 0-9 _ . -");
     }
     let d = dir(root);
     let (key, ca, meta) = (d.join("ca.key"), d.join("ca.pem"), d.join("ca.json"));
@@ -199,9 +219,8 @@ pub fn issue(root: &Path, name: &str, role: Role, out: &Path, days: u32) -> Resu
     let mut p = CertificateParams::default();
     p.distinguished_name.push(DnType::CommonName, cn.as_str());
     p.extended_key_usages = vec![ExtendedKeyUsagePurpose::ClientAuth];
-    let now = time::OffsetDateTime::now_utc();
-    p.not_before = now - time::Duration::minutes(5);
-    p.not_after = now + time::Duration::days(i64::from(days));
+    p.not_before = not_before;
+    p.not_after = not_after;
     let client_key = KeyPair::generate()?;
     let cert = p.signed_by(&client_key, &Issuer::new(ca_params(&ca_meta.cn), &ca_key))?;
     private_dir(out)?;

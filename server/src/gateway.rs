@@ -27,13 +27,15 @@
 
 use anyhow::{anyhow, Result};
 use crossbeam_channel::{bounded, Receiver, RecvTimeoutError};
-use raed_client::ipc::control::{Control, ControlRequest, Envelope, StreamInfo, StreamSpec};
+use raed_client::ipc::control::{
+    Control, ControlRequest, Envelope, StreamInfo, StreamSpec, WriterInfo,
+};
 use raed_client::ipc::learner::{BatchStream, REMOTE_RESIDUE};
 use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
 use raed_client::ipc::{names, IpcError};
 use raed_client::remote::{daemon_config, keys, Endpoint, Locator, Role};
 use raed_client::wire::{
-    BatchStatus, ChunkEnd, ChunkHeader, ChunkKind, PriorityUpdates, ResponseHeader,
+    BatchStatus, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, PriorityUpdates, ResponseHeader,
     CHUNK_HEADER_LEN, RESPONSE_HEADER_LEN,
 };
 use std::collections::HashMap;
@@ -126,6 +128,97 @@ fn allowed(role: Role, req: &ControlRequest) -> bool {
             reading || matches!(req, R::OpenStream(_) | R::CloseStream { .. } | R::ListArchives)
         }
     }
+}
+
+/// A remote control request as the gateway reads it: `payload` parsed and
+/// checked against the sender's role. `Err`: why it is refused (told to
+/// the client and counted).
+pub fn control_request(role: Role, payload: Option<&[u8]>) -> Result<ControlRequest, String> {
+    let p = payload.ok_or_else(|| "an empty control request".to_string())?;
+    let req = serde_json::from_slice::<ControlRequest>(p)
+        .map_err(|e| format!("not a control request: {e}"))?;
+    if !allowed(role, &req) {
+        let op = serde_json::to_value(&req)
+            .ok()
+            .and_then(|v| v["op"].as_str().map(str::to_string))
+            .unwrap_or_default();
+        return Err(format!("a client of role `{}` may not {op}", role.name()));
+    }
+    match req {
+        // A path names a file on the daemon's host: not for remote clients
+        // to choose; nor is stopping the daemon.
+        ControlRequest::SavePriorities { .. } | ControlRequest::Shutdown => {
+            Err("this request is served to local clients only".into())
+        }
+        req => Ok(req),
+    }
+}
+
+/// What the relay does with a remote writer's chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Verdict {
+    /// Relayed to the daemon (whose validation checks the rest; a header
+    /// that does not decode goes too, to be refused and counted there).
+    Relay,
+    /// Its writer has not opened through this gateway, or it was sent
+    /// before its writer's opening (to a daemon now gone).
+    Unopened,
+    /// Already relayed.
+    Duplicate,
+    /// An earlier chunk is missing (its writer sends both again).
+    AfterGap,
+    /// Its header names another actor than its key.
+    ForeignActor,
+    /// Larger than its experiment's chunks (refused before it takes any
+    /// shared memory).
+    Oversized,
+}
+
+/// The relay's rule for a chunk of `len` bytes on the key of `actor`:
+/// `opening`, its writer's opening here (None: not opened here); `last`,
+/// the last seq relayed of it since.
+pub fn chunk_verdict(
+    actor: u64,
+    opening: Option<Opening>,
+    last: Option<u64>,
+    len: usize,
+    header: Result<&ChunkHeader, &raed_client::wire::WireError>,
+) -> Verdict {
+    let Some(Opening { first, len: max }) = opening else { return Verdict::Unopened };
+    if len > max {
+        return Verdict::Oversized;
+    }
+    let Ok(h) = header else { return Verdict::Relay };
+    if h.actor != actor {
+        return Verdict::ForeignActor;
+    }
+    if h.seq < first {
+        return Verdict::Unopened;
+    }
+    // (A writer that opened again goes on from its new first.)
+    let next = match last {
+        Some(l) if l + 1 >= first => l + 1,
+        _ => first,
+    };
+    match h.seq.cmp(&next) {
+        std::cmp::Ordering::Less => Verdict::Duplicate,
+        std::cmp::Ordering::Greater => Verdict::AfterGap,
+        std::cmp::Ordering::Equal => Verdict::Relay,
+    }
+}
+
+/// A remote params message: the version (u64, little-endian), then the
+/// bytes. None when it is shorter than the version.
+pub fn params_message(b: &[u8]) -> Option<(u64, &[u8])> {
+    let (v, rest) = b.split_first_chunk::<8>()?;
+    Some((u64::from_le_bytes(*v), rest))
+}
+
+/// A batch request's alignment hint (its selector parameter): where in a
+/// 64-byte line the learner's last response buffer began; 0 unless it is
+/// a number below 64.
+pub fn residue_param(v: Option<&str>) -> usize {
+    v.and_then(|r| r.parse().ok()).filter(|r| *r < 64).unwrap_or(0)
 }
 
 /// Starts the gateway of the daemon of `root` on `listen`; it runs until
@@ -290,9 +383,20 @@ fn local_control(root: &Path, stop: &AtomicBool) -> Option<Control> {
     None
 }
 
-/// The remote writers that opened through this gateway (their actor ids):
-/// only their chunks are relayed.
-type Opened = Arc<Mutex<std::collections::HashSet<u64>>>;
+/// The remote writers that opened through this gateway (their actor ids),
+/// each with the sequence number its first chunk through this opening
+/// carries (only those chunks and the ones after them are relayed) and
+/// the size of its experiment's chunks (no larger one is relayed).
+type Opened = Arc<Mutex<HashMap<u64, Opening>>>;
+
+/// A remote writer's opening through this gateway.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Opening {
+    /// The seq of its first chunk through this opening.
+    pub first: u64,
+    /// Bytes of its experiment's chunks.
+    pub len: usize,
+}
 
 /// The open remote streams: each one's stop flag, by stream id.
 type Streams = Arc<Mutex<HashMap<u64, Arc<AtomicBool>>>>;
@@ -321,12 +425,8 @@ impl ControlWorker {
                 Err(RecvTimeoutError::Disconnected) => return,
             };
             self.counters.control_calls.fetch_add(1, Ordering::Relaxed);
-            let req =
-                q.payload().ok_or_else(|| "an empty control request".to_string()).and_then(|p| {
-                    serde_json::from_slice::<ControlRequest>(&p.to_bytes())
-                        .map_err(|e| format!("not a control request: {e}"))
-                });
-            let req = match req {
+            let payload = q.payload().map(|p| p.to_bytes().into_owned());
+            let req = match control_request(role, payload.as_deref()) {
                 Ok(r) => r,
                 Err(why) => {
                     self.counters.refused.fetch_add(1, Ordering::Relaxed);
@@ -334,38 +434,22 @@ impl ControlWorker {
                     continue;
                 }
             };
-            if !allowed(role, &req) {
-                self.counters.refused.fetch_add(1, Ordering::Relaxed);
-                let op = serde_json::to_value(&req)
-                    .ok()
-                    .and_then(|v| v["op"].as_str().map(str::to_string))
-                    .unwrap_or_default();
-                reply(
-                    &q,
-                    envelope_err(format!(
-                        "refused: a client of role `{}` may not {op}",
-                        role.name()
-                    )),
-                );
-                continue;
-            }
             match req {
-                // A path names a file on the daemon's host: not for remote
-                // clients to choose.
-                ControlRequest::SavePriorities { .. } | ControlRequest::Shutdown => {
-                    self.counters.refused.fetch_add(1, Ordering::Relaxed);
-                    reply(
-                        &q,
-                        envelope_err(
-                            "refused: this request is served to local clients only".into(),
-                        ),
-                    );
-                }
                 ControlRequest::OpenStream(spec) => self.open_stream(q, spec),
-                ControlRequest::OpenWriter { experiment, actor } => {
-                    let r = control.call(&ControlRequest::OpenWriter { experiment, actor: None });
-                    if let (Ok(_), Some(a)) = (&r, actor) {
-                        lock(&self.opened).insert(a);
+                ControlRequest::OpenWriter { experiment, actor, seq } => {
+                    let r = control.call(&ControlRequest::OpenWriter {
+                        experiment,
+                        actor: None,
+                        seq: None,
+                    });
+                    let len = r
+                        .as_ref()
+                        .ok()
+                        .and_then(|v| serde_json::from_value::<WriterInfo>(v.clone()).ok())
+                        .and_then(|i| ChunkLayout::new(&i.schema, i.chunk_steps))
+                        .map(|l| l.total_len);
+                    if let (Some(len), Some(a)) = (len, actor) {
+                        lock(&self.opened).insert(a, Opening { first: seq.unwrap_or(0), len });
                     }
                     reply(&q, envelope(r));
                 }
@@ -467,12 +551,7 @@ impl StreamRelay {
                 Err(RecvTimeoutError::Timeout) => continue,
                 Err(RecvTimeoutError::Disconnected) => break,
             };
-            let residue: usize = q
-                .parameters()
-                .get(REMOTE_RESIDUE)
-                .and_then(|r| r.parse().ok())
-                .filter(|r| *r < 64)
-                .unwrap_or(0);
+            let residue = residue_param(q.parameters().get(REMOTE_RESIDUE));
             if let Some(p) = q.payload() {
                 match PriorityUpdates::decode_request(&p.to_bytes()) {
                     Ok(u) if !u.is_empty() => {
@@ -640,27 +719,34 @@ impl StepsRelay {
         // A writer that has not opened through this gateway (one that has
         // not yet seen that its daemon was restarted) is not relayed: it
         // opens the experiment again and resends what it must.
-        if !lock(&self.opened).contains(&actor) {
-            self.counters.chunks_unopened.fetch_add(1, Ordering::Relaxed);
-            return;
-        }
+        let first = lock(&self.opened).get(&actor).copied();
         let bytes = s.payload().to_bytes();
         let header = ChunkHeader::decode(&bytes);
-        if let Ok(h) = &header {
-            if h.actor != actor {
+        let last = self.writers.get(&actor).map(|w| w.last_seq);
+        // A chunk of an earlier opening (sent to a daemon now gone,
+        // delivered late) is not this opening's: the writer sends again
+        // what this daemon lacks, from its opening's first seq on.
+        let c = &self.counters;
+        let dropped = match chunk_verdict(actor, first, last, bytes.len(), header.as_ref()) {
+            Verdict::Relay => None,
+            Verdict::Unopened => Some(&c.chunks_unopened),
+            Verdict::Duplicate => Some(&c.chunks_duplicate),
+            Verdict::AfterGap => Some(&c.chunks_after_gap),
+            Verdict::ForeignActor => {
+                let said = header.as_ref().map_or(0, |h| h.actor);
                 return self
-                    .refuse(format_args!("a chunk on {key} says it is of actor {:016x}", h.actor));
+                    .refuse(format_args!("a chunk on {key} says it is of actor {said:016x}"));
             }
-            if let Some(w) = self.writers.get(&actor) {
-                if h.seq <= w.last_seq {
-                    self.counters.chunks_duplicate.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
-                if h.seq > w.last_seq + 1 {
-                    self.counters.chunks_after_gap.fetch_add(1, Ordering::Relaxed);
-                    return;
-                }
+            Verdict::Oversized => {
+                let n = bytes.len();
+                return self.refuse(format_args!(
+                    "a chunk on {key} of {n} bytes, larger than its experiment's chunks"
+                ));
             }
+        };
+        if let Some(counter) = dropped {
+            counter.fetch_add(1, Ordering::Relaxed);
+            return;
         }
         // A chunk whose header does not decode goes to the daemon as it
         // is: its validation refuses it and counts it, as a local one.
@@ -807,10 +893,7 @@ impl ParamsRelay {
                 Ok(ParamsMsg::Put(s)) => {
                     let exp = keys::last(s.key_expr().as_str()).to_string();
                     let b = s.payload().to_bytes();
-                    if b.len() < 8 {
-                        continue;
-                    }
-                    let version = u64::from_le_bytes(b[..8].try_into().expect("8 bytes"));
+                    let Some((version, _)) = params_message(&b) else { continue };
                     let root = self.root.clone();
                     let e = self.ports(&exp);
                     if e.publisher.is_none() {

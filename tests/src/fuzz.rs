@@ -17,7 +17,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 /// The targets, by name (the harness binaries and corpus folders).
-pub const TARGETS: &[&str] = &["archive", "chunk", "schema"];
+pub const TARGETS: &[&str] = &["archive", "chunk", "schema", "remote"];
 
 /// Runs target `name` on `data`.
 pub fn run(name: &str, data: &[u8]) {
@@ -25,6 +25,7 @@ pub fn run(name: &str, data: &[u8]) {
         "archive" => archive(data),
         "chunk" => chunk(data),
         "schema" => schema(data),
+        "remote" => remote(data),
         other => panic!("no fuzz target {other}"),
     }
 }
@@ -213,4 +214,80 @@ pub fn schema(data: &[u8]) {
     let _ = text.parse::<raed_client::priority::Selector>();
     let _ = text.parse::<raed_client::mix::Ratio>();
     let _ = raed_client::schema::Field::parse(&text);
+}
+
+/// What the daemon's gateway reads from remote clients, and what a remote
+/// client reads back, by the gateway's and the client's own functions.
+/// The first byte picks the message: a control request (parsed and
+/// checked against each role: nothing outside a role, and no request
+/// served to local clients only, gets through), a chunk's relay verdict
+/// (then the daemon's validation of what is relayed, as `chunk`), a batch
+/// request's priority updates and alignment hint, a params message, or a
+/// batch response's header.
+pub fn remote(data: &[u8]) {
+    use raed_client::ipc::control::ControlRequest;
+    use raed_client::remote::Role;
+    use raed_server::gateway::{self, Opening, Verdict};
+    let Some((&pick, rest)) = data.split_first() else { return };
+    match pick % 5 {
+        0 => {
+            for role in Role::ALL {
+                let Ok(req) = gateway::control_request(role, Some(rest)) else { continue };
+                assert!(
+                    !matches!(
+                        req,
+                        ControlRequest::Shutdown | ControlRequest::SavePriorities { .. }
+                    ),
+                    "a remote client may not stop the daemon or name its files"
+                );
+                if role != Role::Admin {
+                    assert!(
+                        !matches!(
+                            req,
+                            ControlRequest::CreateExperiment(_)
+                                | ControlRequest::CloseExperiment { .. }
+                        ),
+                        "{role:?} got {req:?} through"
+                    );
+                }
+                // What passes is what the client meant: it reads back.
+                let again = serde_json::to_vec(&req).expect("a request serialises");
+                assert_eq!(gateway::control_request(role, Some(&again)), Ok(req));
+            }
+        }
+        1 => {
+            // The opening and the last seq relayed come from the input too.
+            let Some((state, bytes)) = rest.split_first_chunk::<9>() else { return };
+            let first = u64::from(state[0] % 4);
+            let opening = (state[1] % 5 != 0).then_some(Opening { first, len: 4096 });
+            let last = (state[2] % 3 != 0).then(|| u64::from(state[3] % 8));
+            let header = ChunkHeader::decode(bytes);
+            let actor = header.as_ref().map_or(9, |h| h.actor ^ u64::from(state[4] % 2));
+            let v = gateway::chunk_verdict(actor, opening, last, bytes.len(), header.as_ref());
+            if v == Verdict::Relay {
+                assert!(opening.is_some() && bytes.len() <= 4096);
+                if let Ok(h) = &header {
+                    assert!(h.seq >= first && h.actor == actor);
+                }
+                chunk(bytes);
+            }
+        }
+        2 => {
+            if let Ok(u) = raed_client::wire::PriorityUpdates::decode_request(rest) {
+                assert!(u.sources.len() == u.keys.len() && u.keys.len() == u.priorities.len());
+            }
+            let text = String::from_utf8_lossy(rest);
+            assert!(gateway::residue_param(Some(&text)) < 64);
+        }
+        3 => {
+            if let Some((_, bytes)) = gateway::params_message(rest) {
+                assert_eq!(bytes.len() + 8, rest.len());
+            }
+        }
+        _ => {
+            if let Ok(h) = raed_client::wire::ResponseHeader::decode(rest) {
+                let _ = h.reason(rest);
+            }
+        }
+    }
 }

@@ -123,4 +123,36 @@ fn write_the_seed_corpus() {
     {
         put("schema", &format!("seed-{i}"), t.as_bytes());
     }
+    // Remote messages, behind the byte that picks their kind: control
+    // requests, a chunk's relay (its opening and last seq in 9 bytes, then
+    // the chunk), a batch request, a params message, a batch response.
+    for (i, t) in [
+        r#"{"op":"status"}"#,
+        r#"{"op":"shutdown"}"#,
+        r#"{"op":"open_writer","experiment":"e1","actor":7,"seq":3}"#,
+        r#"{"op":"barrier","experiment":"e1","actor":7,"seq":9,"losses":false}"#,
+        r#"{"op":"close_experiment","name":"e1"}"#,
+        r#"{"op":"save_priorities","stream":1,"path":"/etc/passwd"}"#,
+    ]
+    .iter()
+    .enumerate()
+    {
+        put("remote", &format!("seed-control-{i}"), &[&[0u8][..], t.as_bytes()].concat());
+    }
+    let relay = std::fs::read(base.join("chunk").join("seed-steps-1")).unwrap();
+    put("remote", "seed-relay", &[&[1u8, 0, 1, 1, 0, 0, 0, 0, 0, 0][..], &relay].concat());
+    let mut updates = raed_client::wire::PriorityUpdates::default();
+    updates.sources.extend([0, 1]);
+    updates.keys.extend([5, 6]);
+    updates.priorities.extend([0.5, 2.0]);
+    let mut request = Vec::new();
+    updates.encode_request(&mut request);
+    put("remote", "seed-request", &[&[2u8][..], &request].concat());
+    put("remote", "seed-params", &[&[3u8][..], &7u64.to_le_bytes(), b"weights"].concat());
+    let mut response = vec![0u8; raed_client::wire::RESPONSE_HEADER_LEN];
+    let why = "no data yet";
+    raed_client::wire::ResponseHeader::refusal(raed_client::wire::BatchStatus::Busy, why)
+        .encode(&mut response);
+    response.extend_from_slice(why.as_bytes());
+    put("remote", "seed-response", &[&[4u8][..], &response].concat());
 }

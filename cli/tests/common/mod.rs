@@ -220,7 +220,7 @@ pub fn result_within(mut c: Child, limit: Duration) -> serde_json::Value {
         out.push_str(&l.unwrap_or_default());
         out.push('\n');
     }
-    assert!(status.success(), "child failed: {out}");
+    assert!(status.success(), "child failed ({status}): {out}");
     let line = out
         .lines()
         .find_map(|l| l.split_once("RESULT ").map(|x| x.1))

@@ -294,6 +294,7 @@ impl ActorWriter {
         let info: WriterInfo = control.call_as(&ControlRequest::OpenWriter {
             experiment: experiment.to_string(),
             actor: control.link().map(|_| actor),
+            seq: control.link().map(|_| 0),
         })?;
         let layout = ChunkLayout::new(&info.schema, info.chunk_steps)
             .ok_or_else(|| IpcError::Protocol("chunk too large".into()))?;
@@ -725,7 +726,13 @@ impl ActorWriter {
             self.kept_bytes = 0;
             let control =
                 super::wait_for_daemon(&self.endpoint, gone, deadline, self.reconnect_wait)?;
-            let info: WriterInfo = match control.call_as(&ControlRequest::OpenWriter { experiment: self.experiment.clone(), actor: control.link().map(|_| self.actor) }) {
+            // The resend below begins at this writer's next seq.
+            let open = ControlRequest::OpenWriter {
+                experiment: self.experiment.clone(),
+                actor: control.link().map(|_| self.actor),
+                seq: control.link().map(|_| self.seq),
+            };
+            let info: WriterInfo = match control.call_as(&open) {
                 Ok(i) => i,
                 Err(IpcError::DaemonGone { pid, .. }) => {
                     gone = pid;

@@ -181,6 +181,13 @@ pub enum ControlRequest {
         /// daemon cannot hand it the middle of an episode.
         #[serde(default, skip_serializing_if = "Option::is_none")]
         actor: Option<u64>,
+        /// The sequence number of the first chunk the writer sends through
+        /// this opening (remote writers only): the gateway drops chunks of
+        /// the writer's earlier openings that Zenoh delivers after it (put
+        /// to a daemon that died, still queued), which would otherwise
+        /// hand the new daemon an episode twice, or its middle.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        seq: Option<u64>,
     },
     OpenStream(StreamSpec),
     CloseStream {
@@ -373,11 +380,30 @@ impl Control {
 
     fn local(root: &Path) -> Result<ControlLink, IpcError> {
         let node = super::node(root, "raed-control-client")?;
-        let svc = node
-            .service_builder(&service_name(names::CONTROL)?)
-            .request_response::<[u8], [u8]>()
-            .open()
-            .map_err(|_| IpcError::NoDaemon { root: root.to_path_buf() })?;
+        // A daemon that runs may be making its service again (see the
+        // daemon's control tick), or the service may be full of nodes for
+        // a moment: those are waited out, briefly.
+        let until = Instant::now() + Duration::from_secs(2);
+        let svc = loop {
+            let e = match node
+                .service_builder(&service_name(names::CONTROL)?)
+                .request_response::<[u8], [u8]>()
+                .open()
+            {
+                Ok(svc) => break svc,
+                Err(e) => e,
+            };
+            use iceoryx2::service::builder::request_response::RequestResponseOpenError as E;
+            let daemon_runs = super::daemon_pid(root).is_some_and(super::process_alive);
+            if Instant::now() < until && (daemon_runs || !matches!(e, E::DoesNotExist)) {
+                std::thread::sleep(Duration::from_millis(20));
+                continue;
+            }
+            return Err(match e {
+                E::DoesNotExist => IpcError::NoDaemon { root: root.to_path_buf() },
+                e => IpcError::Ipc(format!("cannot open the daemon's control service: {e:?}")),
+            });
+        };
         // The daemon serves a bounded number of control clients at once;
         // when all are taken, wait (up to 5 s) for one to be free.
         let mut tries = 0;

@@ -128,6 +128,9 @@ pub struct BatchStream {
     /// Remote responses that had to be copied to align them (or to join
     /// their pieces): zero once the gateway's padding meets the buffers.
     pub remote_copies: u64,
+    /// Remote requests that ended unanswered while the daemon was in
+    /// sight, and were sent again.
+    pub lost_queries: u64,
 }
 
 impl BatchStream {
@@ -159,6 +162,7 @@ impl BatchStream {
             request_buf: Vec::new(),
             residue: 0,
             remote_copies: 0,
+            lost_queries: 0,
         };
         while s.pending.len() < s.prefetch && s.closed.is_none() {
             s.request()?;
@@ -240,20 +244,43 @@ impl BatchStream {
                 }
                 Err(e) => return Err(e),
             };
-            if info.layout != *self.layout {
-                return Err(IpcError::Protocol(format!(
-                    "the stream of `{}` came back with another batch layout",
-                    self.spec.experiment
-                )));
-            }
-            self.ports = super::Owned::new(Self::ports(&control, &info)?);
-            self.info = info;
-            self.watch = control.watch();
-            self.served = false;
-            self.closed = None;
-            self.updates.clear();
-            self.reconnects += 1;
-            return Ok(());
+            return self.adopt(&control, info);
+        }
+    }
+
+    /// Takes over stream `info`, just opened through `control`, in place
+    /// of the one this stream had.
+    fn adopt(&mut self, control: &Control, info: StreamInfo) -> Result<(), IpcError> {
+        if info.layout != *self.layout {
+            return Err(IpcError::Protocol(format!(
+                "the stream of `{}` came back with another batch layout",
+                self.spec.experiment
+            )));
+        }
+        self.ports = super::Owned::new(Self::ports(control, &info)?);
+        self.info = info;
+        self.watch = control.watch();
+        self.served = false;
+        self.closed = None;
+        self.updates.clear();
+        self.reconnects += 1;
+        Ok(())
+    }
+
+    /// A remote stream the daemon's gateway dropped while the daemon
+    /// stayed: it took this learner for gone (its session was silent past
+    /// Zenoh's lease: a stopped process, a long cut). Opened again on the
+    /// same daemon, as after a restart (the priorities start afresh).
+    fn reopen(&mut self) -> Result<(), IpcError> {
+        self.pending.clear();
+        let spec = StreamSpec { priorities: None, ..self.spec.clone() };
+        let control = Control::connect_to(&self.endpoint)?;
+        match control.call_as::<StreamInfo>(&ControlRequest::OpenStream(spec)) {
+            Ok(info) => self.adopt(&control, info),
+            Err(IpcError::Refused(why)) => Err(IpcError::StreamClosed(format!(
+                "the daemon's gateway no longer serves the stream, and it cannot be opened again: {why}"
+            ))),
+            Err(e) => Err(e),
         }
     }
 
@@ -378,6 +405,9 @@ impl BatchStream {
             }
         }
         let start = Instant::now();
+        // Opened again once in this call, after the gateway dropped it;
+        // queries lost and sent again in this call.
+        let (mut reopened, mut lost) = (false, 0);
         let held = loop {
             let front = self.pending.front().expect("a request is pending");
             match front {
@@ -411,6 +441,24 @@ impl BatchStream {
                     // daemon is gone, or its gateway no longer has the
                     // stream.
                     Err(_) => {
+                        // The daemon in sight: the query was lost on the
+                        // way (right after the open, a hop may not know the
+                        // stream's queryable yet: its declaration can come
+                        // after the open's answer), or the gateway no
+                        // longer serves the stream. Asked again a few
+                        // times, then the stream is opened again.
+                        if !self.watch.out_of_sight()
+                            && lost < LOST_RETRIES
+                            && start.elapsed() <= self.timeout
+                        {
+                            self.watch.check_now()?;
+                            lost += 1;
+                            self.lost_queries += 1;
+                            std::thread::sleep(Duration::from_millis(50) * lost);
+                            self.pending.pop_front();
+                            self.request()?;
+                            continue;
+                        }
                         // The daemon's token may go (or change) a moment
                         // after its queries ended: look for up to SETTLE.
                         let settle = Instant::now();
@@ -423,6 +471,14 @@ impl BatchStream {
                             self.watch.wait_in_sight(Instant::now() + self.reconnect_wait)?;
                             // The same daemon, back in sight: ask again.
                             self.pending.clear();
+                            while self.pending.len() < self.prefetch {
+                                self.request()?;
+                            }
+                            continue;
+                        }
+                        if start.elapsed() <= self.timeout && !reopened {
+                            reopened = true;
+                            self.reopen()?;
                             while self.pending.len() < self.prefetch {
                                 self.request()?;
                             }
@@ -521,6 +577,11 @@ impl BatchStream {
 /// daemon's token before it concludes that the gateway closed the stream
 /// (rather than that the daemon or the link went).
 const SETTLE: Duration = Duration::from_secs(2);
+
+/// Remote queries that end unanswered while the daemon is in sight are
+/// sent again this many times in one `next` (after 50, 100, ... ms) before
+/// the stream is taken for dropped by the gateway.
+const LOST_RETRIES: u32 = 5;
 
 /// The selector parameter of a remote batch request that carries the
 /// client's alignment residue.

@@ -329,8 +329,15 @@ pub fn reconnect_wait() -> std::time::Duration {
 /// The default of [`reconnect_wait`].
 pub const DEFAULT_RECONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
 
+/// Whether process `pid` exists (one of another user counts).
+pub(crate) fn process_alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    let r = unsafe { libc::kill(pid as libc::pid_t, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+}
+
 /// The pid in `<root>/daemon.lock`, if any.
-fn daemon_pid(root: &Path) -> Option<u32> {
+pub(crate) fn daemon_pid(root: &Path) -> Option<u32> {
     std::fs::read_to_string(root.join("daemon.lock"))
         .ok()
         .and_then(|s| s.trim().parse::<u32>().ok())
@@ -354,9 +361,7 @@ pub(crate) fn wait_for_daemon(
     loop {
         let back = match endpoint {
             Endpoint::Local(root) => {
-                // SAFETY: signal 0 only checks that the process exists.
-                let alive = |p: u32| unsafe { libc::kill(p as libc::pid_t, 0) } == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
-                daemon_pid(root).is_some_and(|p| p != gone && alive(p))
+                daemon_pid(root).is_some_and(|p| p != gone && process_alive(p))
             }
             Endpoint::Remote(at) => {
                 Link::to(at).ok().and_then(|l| l.daemon()).is_some_and(|d| d.pid != gone)
