@@ -302,9 +302,8 @@ impl Control {
     fn control_turn(&mut self) -> usize {
         let mut n = 0;
         loop {
-            let Some((server, _)) = &self.ports else { break };
-            let req = match server.receive() {
-                Ok(Some(r)) => r,
+            let req = match self.ports.as_ref().map(|(server, _)| server.receive()) {
+                Some(Ok(Some(r))) => r,
                 _ => break,
             };
             n += 1;
