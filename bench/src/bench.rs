@@ -67,6 +67,18 @@ pub struct BenchArgs {
     /// when RAED_PEERS_PYTHON names bench/peers' interpreter.
     #[arg(long, value_delimiter = ',', default_value = "all")]
     ipc_workloads: Vec<String>,
+    /// Measure clients on another host instead: the daemon in one network
+    /// namespace, a learner and 4 actors in another, over a veth pair and
+    /// TLS, beside a plain TCP stream on the same link (needs root).
+    #[arg(long)]
+    remote: bool,
+    /// With --remote: `u8[84,84,3]` steps of the offline archive and the
+    /// ring each, and the steps the remote actors publish.
+    #[arg(long, default_value_t = 20_000)]
+    remote_vision_steps: u64,
+    /// With --remote: `f32[24]` steps of the offline archive and the ring each.
+    #[arg(long, default_value_t = 200_000)]
+    remote_state_steps: u64,
     /// raed's side of the peer benchmark (`bench/peers/run.sh`): insert from
     /// 4 actor processes, mixed batches to a learner process, memory, and
     /// the open time of a large archive; JSON lines, `--repeats` times.
@@ -235,6 +247,15 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             workers: args.peer_workers.max(1),
             first_rep: args.peer_first_rep,
             python_rounds: args.peer_python_rounds,
+        });
+    }
+    if args.remote {
+        return crate::benchremote::run(&crate::benchremote::RemoteArgs {
+            dir: base,
+            vision_steps: args.remote_vision_steps.max(4000),
+            state_steps: args.remote_state_steps.max(4000),
+            repeats: args.repeats.max(1),
+            json: args.json,
         });
     }
     if args.ipc {

@@ -43,11 +43,11 @@ use std::process::{Child, Command, ExitCode, Stdio};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
-fn pixels() -> Schema {
+pub(crate) fn pixels() -> Schema {
     Schema::new(vec![Field::new("camera", DType::U8, &[84, 84, 3])], (DType::F32, &[6]))
         .expect("valid")
 }
-fn state() -> Schema {
+pub(crate) fn state() -> Schema {
     Schema::new(vec![Field::new("proprio", DType::F32, &[24])], (DType::F32, &[6])).expect("valid")
 }
 
@@ -139,7 +139,7 @@ pub(crate) fn role_result(c: Child) -> Result<Value> {
     Ok(serde_json::from_str(line)?)
 }
 
-fn spec(
+pub(crate) fn spec(
     name: &str,
     schema: Schema,
     ring: u64,
@@ -267,7 +267,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             lat.sort_by(|a, b| a.total_cmp(b));
             println!(
                 "{}",
-                json!({ "batches": n * reps as u64, "rates": rates, "p50_us": lat[lat.len() / 2], "p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)], "offline_share": offline as f64 / (n as f64 * reps as f64 * b as f64) })
+                json!({ "batches": n * reps as u64, "rates": rates, "p50_us": lat[lat.len() / 2], "p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)], "offline_share": offline as f64 / (n as f64 * reps as f64 * b as f64), "remote_copies": s.remote_copies })
             );
         }
         "sampler" => {
@@ -366,7 +366,7 @@ fn publish(root: &Path, exp: &str, steps: u64, actors: u64) -> Result<(u64, f64)
 
 /// An archive of `steps` steps written through the daemon by 4 actors;
 /// returns its id and the ingest figure (bytes, seconds).
-fn prior(
+pub(crate) fn prior(
     c: &Control,
     root: &Path,
     name: &str,
@@ -389,7 +389,14 @@ fn prior(
 }
 
 /// A 50/50 experiment replaying archive `id`, its ring filled with `steps`.
-fn mixed(c: &Control, root: &Path, name: &str, schema: Schema, id: &str, steps: u64) -> Result<()> {
+pub(crate) fn mixed(
+    c: &Control,
+    root: &Path,
+    name: &str,
+    schema: Schema,
+    id: &str,
+    steps: u64,
+) -> Result<()> {
     let sel = Selection {
         sources: vec![SourceSpec {
             archives: ArchiveSelector::Ids(vec![id.into()]),
@@ -512,7 +519,7 @@ fn per_peers(shape: &str, steps: u64, batches: u64) -> Result<Vec<Value>> {
     Ok(out)
 }
 
-fn rates_median(v: &Value) -> f64 {
+pub(crate) fn rates_median(v: &Value) -> f64 {
     let mut r: Vec<f64> = v["rates"]
         .as_array()
         .map(|a| a.iter().filter_map(Value::as_f64).collect())

@@ -1,19 +1,25 @@
 //! raed-bench: raed's measurements. `raed bench` (sampling beside a
 //! random-gather memcpy of the same bytes; with `--ipc`, the daemon with
-//! real actor and learner processes; with `--peers`, beside cpprb and
-//! TorchRL), and `raed soak` (the reliability soak: processes killed and
+//! real actor and learner processes; with `--remote`, its clients on
+//! another host; with `--peers`, beside cpprb and TorchRL), and `raed soak` (the reliability soak: processes killed and
 //! started again, every acknowledged episode checked). Their worker
 //! processes are `raed bench-role ROLE ...`, dispatched by [`role`].
 //!
 //! - [`bench`](mod@bench): in-process sampling and its command line;
 //! - [`benchipc`]: through the daemon, with worker processes;
 //! - [`benchpeers`]: the same workloads as the peers' harness;
+//! - [`benchremote`]: clients on another host (network namespaces), beside
+//!   a plain TCP stream on the same link;
+//! - [`netns`]: two hosts on one machine (the remote benchmark's and the
+//!   fault tests');
 //! - [`soak`]: the soak and its checks.
 #![deny(unsafe_op_in_unsafe_fn)]
 
 pub mod bench;
 pub mod benchipc;
 pub mod benchpeers;
+pub mod benchremote;
+pub mod netns;
 pub mod soak;
 
 use anyhow::{anyhow, bail, Result};
@@ -28,6 +34,8 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
         benchipc::role(args)
     } else if benchpeers::ROLES.contains(&name) {
         benchpeers::role(args)
+    } else if benchremote::ROLES.contains(&name) {
+        benchremote::role(args)
     } else if soak::ROLES.contains(&name) {
         soak::role(args)
     } else {

@@ -6,12 +6,17 @@ use raed_client::archive::MAX_ACTION_REPEAT;
 use raed_client::ipc::control::{
     Closed, Control, ControlRequest, Created, ExperimentSpec, RateLimits,
 };
+use raed_client::ipc::IpcError;
 use raed_client::mix::{Ratio, Schedule};
 use raed_client::schema::Schema;
 use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
 use raed_client::status::ExperimentStatus;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+
+/// How long `raed experiment close` waits for a close to finish (asking
+/// again after each control call's wait).
+const CLOSE_WAIT: std::time::Duration = std::time::Duration::from_secs(3600);
 
 // Parsed once from the command line.
 #[allow(clippy::large_enum_variant)]
@@ -124,6 +129,11 @@ fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
         None => Selection::default(),
     };
     let schedule = match (&a.offline, a.ratio) {
+        // Without offline data every batch is online: a ratio there would
+        // be silently ignored.
+        (None, Some(r)) if r != Ratio::ZERO => bail!(
+            "--ratio {r} needs offline data to mix in: add --offline (all, lineage:X, names:..., tags:..., ids:...)"
+        ),
         (None, _) => Schedule::OnlineOnly,
         (Some(_), r) => Schedule::Constant { ratio: r.unwrap_or(Ratio::HALF) },
     };
@@ -153,15 +163,27 @@ pub fn run(root: &Path, cmd: &ExperimentCommand) -> Result<ExitCode> {
     let c = Control::connect(root).map_err(|e| anyhow!("{e}"))?;
     // Each answer parsed as its type (a key the daemon and the CLI disagree
     // on is an error), then printed through a JSON value (keys sorted).
-    let e = |e: raed_client::ipc::IpcError| anyhow!("{e}");
+    let e = |e: IpcError| anyhow!("{e}");
     let v = match cmd {
         ExperimentCommand::Create(a) => serde_json::to_value(
             c.call_as::<Created>(&ControlRequest::CreateExperiment(spec_of(a)?)).map_err(e)?,
         )?,
         ExperimentCommand::Close { name } => {
-            let closed = c
-                .call_as::<Closed>(&ControlRequest::CloseExperiment { name: name.clone() })
-                .map_err(e)?;
+            // A close waits for the archive to take every episode queued:
+            // behind a writer that syncs each one, that can outlast a
+            // control call's wait. Asked again, the daemon answers it with
+            // the close that runs.
+            let req = ControlRequest::CloseExperiment { name: name.clone() };
+            let start = std::time::Instant::now();
+            let closed = loop {
+                match c.call_as::<Closed>(&req) {
+                    Err(IpcError::Timeout { .. }) if start.elapsed() < CLOSE_WAIT => eprintln!(
+                        "raed: closing {name}: the archive is still taking its episodes ({:.0} s so far)",
+                        start.elapsed().as_secs_f64()
+                    ),
+                    r => break r.map_err(e)?,
+                }
+            };
             if closed.episodes_lost > 0 {
                 // Closed and sealed, but not whole: a script must not
                 // take it for a clean close.

@@ -974,6 +974,18 @@ fn command_line_drives_the_daemon() {
     ]);
     assert_eq!(code, Some(2), "{out}");
     assert!(out.contains("samples_per_insert"), "{out}");
+    // A ratio with nothing to mix in is refused, not ignored.
+    let (code, out) = raed(&[
+        "experiment",
+        "create",
+        "bad",
+        "--schema",
+        "x:f32[1];action:f32[1]",
+        "--ratio",
+        "1/2",
+    ]);
+    assert_eq!(code, Some(2), "{out}");
+    assert!(out.contains("--offline"), "{out}");
     result_of(child("actor", root.path(), &["cli".into(), "1".into(), "3".into()]));
     let (code, out) = raed(&["status"]);
     assert_eq!(code, Some(0), "{out}");
@@ -993,6 +1005,38 @@ fn command_line_drives_the_daemon() {
     let (code, out) = raed(&["status"]);
     assert_eq!(code, Some(2));
     assert!(out.contains("no raed daemon"), "{out}");
+}
+
+/// A writer that syncs or closes after its experiment was closed, every
+/// episode of it archived, is answered from what the experiment took and
+/// archived: its close passes (before, it failed with "no experiment").
+#[test]
+fn a_writer_closing_after_its_experiment_closed_is_told_its_episodes_are_archived() {
+    let root = Root::new();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "late",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let mut w = ActorWriter::connect(&c, "late").unwrap();
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    let ep = ep_id(3, 0);
+    for s in 0..len_of(ep) {
+        testing::step_values(&schema, ep, s, &mut vals);
+        let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+        w.append_step(&refs).unwrap();
+    }
+    w.end_episode(EpisodeEnd::Terminal).unwrap();
+    w.sync().unwrap();
+    let closed = c.call(&ControlRequest::CloseExperiment { name: "late".into() }).unwrap();
+    w.close().unwrap();
+    let id = closed["archive"].as_str().unwrap();
+    assert_eq!(check_archive(root.path(), id, &[(3, 1)]), 1);
+    d.stop();
 }
 
 /// A rate limit that admits fewer steps than the writers send shares them

@@ -80,6 +80,8 @@ struct Deferred {
     then: Box<dyn FnOnce(Result<SealInfo, String>) -> Result<Value>>,
     /// The experiment a close is of: its answer is kept in `closed`.
     closing: Option<String>,
+    /// The same close asked again while this one runs: answered with it.
+    waiters: Vec<ControlReq>,
 }
 
 /// How many closes' answers the daemon keeps (see `Control::closed`).
@@ -114,6 +116,12 @@ pub struct Control {
     /// close sent again (its client lost the first answer) gets the same
     /// answer, marked `already_closed`, so closing is idempotent.
     closed: VecDeque<(String, Value)>,
+    /// The shared state of the last CLOSES_KEPT experiments closed (or
+    /// closing), by name: a writer's flush barrier that arrives during
+    /// the close, or after it, is answered from what the experiment took
+    /// and archived (before, it was told "no experiment", although its
+    /// episodes were archived).
+    recent: VecDeque<(String, Arc<ExpShared>)>,
     /// The gateway's counters, when remote clients are served.
     pub remote: Option<Arc<crate::gateway::Counters>>,
 }
@@ -241,6 +249,7 @@ impl Control {
             deferred: Vec::new(),
             unsealed: Arc::default(),
             closed: VecDeque::new(),
+            recent: VecDeque::new(),
             remote: None,
         })
     }
@@ -336,28 +345,40 @@ impl Control {
         let mut i = 0;
         while i < self.barriers.len() {
             let b = &mut self.barriers[i];
-            let verdict = match self.experiments.get(&b.experiment) {
+            let closing = self.deferred.iter().any(|d| d.closing.as_ref() == Some(&b.experiment));
+            let shared = match self.experiments.get(&b.experiment) {
+                Some(e) => Some(&e.shared),
+                None => self.recent.iter().rev().find(|(n, _)| *n == b.experiment).map(|(_, s)| s),
+            };
+            let open = self.experiments.contains_key(&b.experiment);
+            let verdict = match shared {
                 None => Some(Err(anyhow!("no experiment `{}`", b.experiment))),
-                Some(e) => {
+                Some(shared) => {
                     let (taken, submitted) = {
-                        let v = lock(&e.shared.ingest);
+                        let v = lock(&shared.ingest);
                         (v.last_seq.get(&b.actor).copied(), v.episodes_submitted)
                     };
                     if b.need.is_none() && taken.is_some_and(|s| s >= b.seq) {
                         b.need = Some(submitted);
                     }
-                    let archived = e.shared.archive.done.load(Ordering::Acquire);
+                    let archived = shared.archive.done.load(Ordering::Acquire);
                     // Once the writer's episodes are handled, its losses
                     // among them (or earlier, unreported) are counted.
                     let lost = match b.need {
                         Some(need) if archived >= need && b.losses => {
-                            e.shared.archive.take_unreported(b.actor, b.seq)
+                            shared.archive.take_unreported(b.actor, b.seq)
                         }
                         _ => 0,
                     };
                     match b.need {
+                        // Closed, and the chunk never taken: it never will be.
+                        None if !open && !closing => Some(Err(anyhow!(
+                            "experiment `{}` was closed before it took chunk {} of this writer",
+                            b.experiment,
+                            b.seq
+                        ))),
                         Some(need) if archived >= need && lost > 0 => {
-                            let why = e.shared.archive.last_loss().unwrap_or_default();
+                            let why = shared.archive.last_loss().unwrap_or_default();
                             Some(Err(anyhow!("the archive lost {lost} episode(s) of this writer since its last flush: {why}")))
                         }
                         Some(need) if archived >= need => {
@@ -393,14 +414,24 @@ impl Control {
                     let d = self.deferred.swap_remove(i);
                     let r = r.unwrap_or_else(|_| Err("the thread doing it stopped".into()));
                     let v = (d.then)(r);
-                    if let (Some(name), Ok(v)) = (d.closing, &v) {
+                    let again = v.as_ref().map(|v| {
+                        let mut again = v.clone();
+                        again["already_closed"] = true.into();
+                        again
+                    });
+                    if let (Some(name), Ok(again)) = (d.closing, &again) {
                         self.closed.retain(|(n, _)| *n != name);
                         if self.closed.len() >= CLOSES_KEPT {
                             self.closed.pop_front();
                         }
-                        let mut again = v.clone();
-                        again["already_closed"] = true.into();
-                        self.closed.push_back((name, again));
+                        self.closed.push_back((name, again.clone()));
+                    }
+                    for w in d.waiters {
+                        let v = match &again {
+                            Ok(a) => Ok(a.clone()),
+                            Err(e) => Err(anyhow!("{e:#}")),
+                        };
+                        answer(w, v);
                     }
                     answer(d.req, v);
                     n += 1;
@@ -411,6 +442,12 @@ impl Control {
     }
 
     fn close_experiment(&mut self, req: ControlReq, name: String) {
+        // Asked again while it runs (its client gave up waiting, or lost
+        // the answer): answered with it.
+        if let Some(d) = self.deferred.iter_mut().find(|d| d.closing.as_ref() == Some(&name)) {
+            d.waiters.push(req);
+            return;
+        }
         let Some(e) = self.experiments.remove(&name) else {
             let known = lock(&self.unsealed).get(&name).cloned();
             match known {
@@ -429,6 +466,11 @@ impl Control {
             answer(req, Err(anyhow!("the ingest thread has stopped")));
             return;
         }
+        self.recent.retain(|(n, _)| *n != name);
+        if self.recent.len() >= CLOSES_KEPT {
+            self.recent.pop_front();
+        }
+        self.recent.push_back((name.clone(), e.shared.clone()));
         let id = e.shared.archive_id.clone();
         let dir = self.root.join("archives").join(&id);
         let unsealed = self.unsealed.clone();
@@ -459,7 +501,13 @@ impl Control {
             );
             to_answer(Closed { archive: id, seal, episodes_lost, already_closed: false })
         });
-        self.deferred.push(Deferred { req, rx, then, closing: Some(name_kept) });
+        self.deferred.push(Deferred {
+            req,
+            rx,
+            then,
+            closing: Some(name_kept),
+            waiters: Vec::new(),
+        });
     }
 
     /// Seals, on a thread of its own (recovery reads the archive), the
@@ -499,7 +547,13 @@ impl Control {
                 }
             }
         });
-        self.deferred.push(Deferred { req, rx, then, closing: Some(name_kept) });
+        self.deferred.push(Deferred {
+            req,
+            rx,
+            then,
+            closing: Some(name_kept),
+            waiters: Vec::new(),
+        });
     }
 
     fn handle(&mut self, req: ControlRequest) -> Result<Value> {

@@ -246,63 +246,35 @@ pub fn ensure_programs() {
 
 /// Two network namespaces joined by a veth pair, as two hosts: `a` at
 /// `10.77.N.1`, `b` at `10.77.N.2` (N from the test's pid); removed on
-/// drop. Needs root and iproute2: `None` without them, unless
-/// `RAED_TEST_NETNS_REQUIRED=1` (CI), where their absence fails.
-pub struct Netns {
-    pub a: String,
-    pub b: String,
-    pub ip_a: String,
-    veth_a: String,
-}
+/// drop (`raed_bench::netns::Netns`). Needs root and iproute2: `None`
+/// without them, unless `RAED_TEST_NETNS_REQUIRED=1` (CI), where their
+/// absence fails.
+pub struct Netns(raed_bench::netns::Netns);
 
-fn ip(args: &[&str]) -> bool {
-    Command::new("ip").args(args).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
+impl std::ops::Deref for Netns {
+    type Target = raed_bench::netns::Netns;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
 }
 
 impl Netns {
     pub fn new(tag: &str) -> Option<Netns> {
-        let n = (std::process::id() % 200) + 20;
-        let (a, b) = (format!("raed-{tag}-a{n}"), format!("raed-{tag}-b{n}"));
-        let (veth_a, veth_b) = (format!("rv{n}{}a", &tag[..1]), format!("rv{n}{}b", &tag[..1]));
-        let ip_a = format!("10.77.{n}.1");
-        // What a run killed midway left.
-        let _ =
-            (ip(&["netns", "del", &a]), ip(&["netns", "del", &b]), ip(&["link", "del", &veth_a]));
-        let ok = ip(&["netns", "add", &a])
-            && ip(&["netns", "add", &b])
-            && ip(&["link", "add", &veth_a, "type", "veth", "peer", "name", &veth_b])
-            && ip(&["link", "set", &veth_a, "netns", &a])
-            && ip(&["link", "set", &veth_b, "netns", &b])
-            && ip(&["-n", &a, "addr", "add", &format!("{ip_a}/24"), "dev", &veth_a])
-            && ip(&["-n", &b, "addr", "add", &format!("10.77.{n}.2/24"), "dev", &veth_b])
-            && ip(&["-n", &a, "link", "set", &veth_a, "up"])
-            && ip(&["-n", &b, "link", "set", &veth_b, "up"])
-            && ip(&["-n", &a, "link", "set", "lo", "up"])
-            && ip(&["-n", &b, "link", "set", "lo", "up"]);
-        let ns = Netns { a, b, ip_a, veth_a };
-        if !ok {
-            drop(ns);
-            assert!(
-                std::env::var("RAED_TEST_NETNS_REQUIRED").as_deref() != Ok("1"),
-                "network namespaces cannot be made here (root and iproute2 are needed), and RAED_TEST_NETNS_REQUIRED=1"
-            );
-            eprintln!(
-                "skipped: network namespaces cannot be made here (root and iproute2 are needed)"
-            );
-            return None;
+        match raed_bench::netns::Netns::new(tag) {
+            Ok(n) => Some(Netns(n)),
+            Err(why) => {
+                assert!(
+                    std::env::var("RAED_TEST_NETNS_REQUIRED").as_deref() != Ok("1"),
+                    "{why}, and RAED_TEST_NETNS_REQUIRED=1"
+                );
+                eprintln!("skipped: {why}");
+                None
+            }
         }
-        Some(ns)
     }
 
     /// Takes the link down (a cut cable) or up again.
     pub fn link(&self, up: bool) {
-        assert!(ip(&["-n", &self.a, "link", "set", &self.veth_a, if up { "up" } else { "down" }]));
-    }
-}
-
-impl Drop for Netns {
-    fn drop(&mut self) {
-        let _ = ip(&["netns", "del", &self.a]);
-        let _ = ip(&["netns", "del", &self.b]);
+        assert!(self.0.link(up));
     }
 }
