@@ -2786,6 +2786,17 @@ fn garbage_role(root: &Path, args: &[String]) -> serde_json::Value {
     ] {
         link.session().put(&key, bytes).wait().unwrap();
     }
+    // A put is queued, not yet sent, when it returns: this session stays
+    // until the gateway has seen all four (relayed or refused).
+    let until = Instant::now() + WATCHDOG;
+    loop {
+        let r = control.status().unwrap().remote.unwrap();
+        if r.chunks + r.refused >= 4 {
+            break;
+        }
+        assert!(Instant::now() < until, "the gateway did not see the four chunks: {r:?}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
     let replies = link
         .session()
         .get(keys::control(link.role()))
