@@ -4,6 +4,7 @@
     python peers.py SYSTEM open --steps N --repeats R --cap S --dir D
 
     python peers.py cpprb-per|torchrl-per SHAPE --steps N --batches K  (prioritized; run by `raed bench --ipc`)
+    python peers.py reverb-remote serve|sample|insert ...              (across a link; run by `raed bench --remote`)
 
 SYSTEM: torchrl | cpprb | sb3 | reverb.  SHAPE: state (obs f32[24]) or
 vision (obs u8[84,84,3]); action f32[6], reward f32, discount/done.
@@ -473,13 +474,8 @@ def reverb_consumer(addr, shape, batches, q):
 
 def reverb_shape_rep(shape, steps, batches):
     import reverb
-    import tensorflow as tf
 
-    sig = {"obs": tf.TensorSpec(obs_shape(shape), tf.uint8 if shape == "vision" else tf.float32),
-           "action": tf.TensorSpec((6,), tf.float32), "reward": tf.TensorSpec((N_STEP,), tf.float32),
-           "discount": tf.TensorSpec((N_STEP,), tf.float32), "next_obs": tf.TensorSpec(obs_shape(shape), tf.uint8 if shape == "vision" else tf.float32)}
-    tables = [reverb.Table(name=t, sampler=reverb.selectors.Uniform(), remover=reverb.selectors.Fifo(), max_size=steps,
-                           rate_limiter=reverb.rate_limiters.MinSize(1), signature=sig) for t in ("offline", "online")]
+    tables = reverb_tables(shape, steps)
     server = reverb.Server(tables=tables)
     addr = f"localhost:{server.port}"
     ctx = mp.get_context("spawn")
@@ -512,6 +508,80 @@ def reverb_shape_rep(shape, steps, batches):
     return {"insert_steps": (steps // PRODUCERS) * PRODUCERS, "insert_s": secs, "sample_s": sample_s,
             "rss_bytes": owner + peaks + cpeak, "rss_detail": {"server": owner, "producers_peak": peaks, "consumer_peak": cpeak},
             "items": {k: v.current_size for k, v in info.items()}}
+
+
+# ------------------------------------------- Reverb across a link (raed bench --remote)
+
+
+def reverb_tables(shape, steps):
+    import reverb
+    import tensorflow as tf
+
+    dt = tf.uint8 if shape == "vision" else tf.float32
+    sig = {"obs": tf.TensorSpec(obs_shape(shape), dt), "action": tf.TensorSpec((6,), tf.float32),
+           "reward": tf.TensorSpec((N_STEP,), tf.float32), "discount": tf.TensorSpec((N_STEP,), tf.float32),
+           "next_obs": tf.TensorSpec(obs_shape(shape), dt)}
+    return [reverb.Table(name=t, sampler=reverb.selectors.Uniform(), remover=reverb.selectors.Fifo(), max_size=steps,
+                         rate_limiter=reverb.rate_limiters.MinSize(1), signature=sig) for t in ("offline", "online")]
+
+
+def reverb_insert(addr, shape, steps, table):
+    """4 producer processes write `steps` in all into `table` at `addr`: their seconds, from go to the last flush."""
+    ctx = mp.get_context("spawn")
+    q = ctx.Queue()
+    go = ctx.Event()
+    ps = [ctx.Process(target=reverb_producer, args=(addr, shape, steps // PRODUCERS, 300 + i, q, go, table)) for i in range(PRODUCERS)]
+    for p in ps:
+        p.start()
+    for _ in ps:
+        assert q.get() == "ready"
+    t = time.perf_counter()
+    go.set()
+    for _ in ps:
+        q.get()
+    secs = time.perf_counter() - t
+    for p in ps:
+        p.join()
+    return secs
+
+
+class Reply:
+    """A queue's put for a function that reports through one."""
+
+    def put(self, v):
+        self.v = v
+
+
+def reverb_remote(argv):
+    """The Reverb side of `raed bench --remote`, one host's part per call:
+
+        reverb-remote serve SHAPE STEPS PORT   the server, both tables filled with STEPS
+                                               each by local producers; prints "ready",
+                                               serves until stdin closes
+        reverb-remote sample SHAPE BATCHES ADDR  a consumer on another host: BATCHES mixed batches
+        reverb-remote insert SHAPE STEPS ADDR    4 producers on another host: STEPS into "online"
+    """
+    import reverb
+
+    what, shape, n, where = argv[0], argv[1], int(argv[2]), argv[3]
+    if what == "serve":
+        server = reverb.Server(tables=reverb_tables(shape, n), port=int(where))
+        for t in ("offline", "online"):
+            reverb_insert(f"localhost:{where}", shape, n, t)
+        print("ready", flush=True)
+        sys.stdin.read()
+        server.stop()
+    elif what == "sample":
+        r = Reply()
+        reverb_consumer(where, shape, n, r)
+        secs = r.v[0]
+        print(json.dumps({"batches": n, "batches_per_s": n / secs, "seconds": secs}), flush=True)
+    elif what == "insert":
+        secs = reverb_insert(where, shape, n, "online")
+        steps = (n // PRODUCERS) * PRODUCERS
+        print(json.dumps({"steps": steps, "bytes": steps * step_bytes(shape), "seconds": secs}), flush=True)
+    else:
+        raise SystemExit(f"reverb-remote: unknown part {what}")
 
 
 # ---------------------------------------------------------------- driver
@@ -615,6 +685,8 @@ def open_load(system, steps, d):
 
 
 def main():
+    if sys.argv[1:2] == ["reverb-remote"]:
+        return reverb_remote(sys.argv[2:])
     ap = argparse.ArgumentParser()
     ap.add_argument("system")
     ap.add_argument("shape")

@@ -51,7 +51,7 @@ pub(crate) fn state() -> Schema {
     Schema::new(vec![Field::new("proprio", DType::F32, &[24])], (DType::F32, &[6])).expect("valid")
 }
 
-fn median(v: &mut [f64]) -> f64 {
+pub(crate) fn median(v: &mut [f64]) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }

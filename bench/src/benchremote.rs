@@ -10,10 +10,12 @@
 //!   publishing `u8[84,84,3]` steps into ring and archive.
 //!
 //! The archives and rings are filled by local actors (shared memory), so
-//! only the figure under test crosses the link. Reverb across the same
-//! link is not measured yet (docs/REMOTE.md).
+//! only the figure under test crosses the link. With `$RAED_REVERB_PYTHON`
+//! (bench/peers/.venv-reverb/bin/python), Reverb's own server and client
+//! run the same workloads across the same link, alternately with raed in
+//! each repetition (bench/peers/peers.py, `reverb-remote`).
 
-use crate::benchipc::{mixed, pixels, prior, role_result, spec, state};
+use crate::benchipc::{median, mixed, pixels, prior, role_result, spec, state};
 use crate::netns::Netns;
 use anyhow::{anyhow, bail, Context, Result};
 use raed_client::ipc::control::{Control, ControlRequest};
@@ -38,6 +40,73 @@ pub struct RemoteArgs {
     pub repeats: usize,
     pub json: bool,
 }
+
+/// Reverb's server and clients (bench/peers/peers.py, compiled in and
+/// written beside the scratch root: its producers are `spawn`ed processes,
+/// which need a script file) under `$RAED_REVERB_PYTHON`.
+struct Reverb {
+    python: std::ffi::OsString,
+    script: PathBuf,
+}
+
+/// Reverb's table sizes: its insert path (a gRPC message per step and
+/// item, about 2 700 vision and 7 000 state steps/s on this machine) makes
+/// the raed figure's sizes too slow to fill; its sampling rate does not
+/// depend on them.
+const REVERB_FILL: [u64; 2] = [10_000, 20_000];
+/// The port of Reverb's server.
+const REVERB_PORT: &str = "7449";
+
+impl Reverb {
+    fn from_env(root: &Path) -> Result<Option<Reverb>> {
+        let Some(python) = std::env::var_os("RAED_REVERB_PYTHON").filter(|p| !p.is_empty()) else {
+            return Ok(None);
+        };
+        let script = root.join("peers.py");
+        std::fs::write(&script, include_str!("../peers/peers.py"))?;
+        Ok(Some(Reverb { python, script }))
+    }
+
+    fn part(&self, ns: &str, args: &[&str]) -> Command {
+        let mut c = Netns::command(ns, &self.python);
+        c.arg(&self.script).arg("reverb-remote").args(args).stderr(Stdio::null());
+        c
+    }
+
+    /// The server in `ns`, its two tables filled with `steps` each, once it
+    /// says it is ready; it stops when the returned child's stdin closes.
+    fn serve(&self, ns: &str, shape: &str, steps: u64) -> Result<Child> {
+        let mut c = self
+            .part(ns, &["serve", shape, &steps.to_string(), REVERB_PORT])
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .context("cannot start Reverb's server")?;
+        let mut line = String::new();
+        let out = c.stdout.as_mut().context("the server's stdout")?;
+        let mut byte = [0u8; 1];
+        while out.read(&mut byte)? == 1 && byte[0] != b'\n' {
+            line.push(byte[0] as char);
+        }
+        if line != "ready" {
+            let _ = c.kill();
+            bail!("Reverb's server did not start: {:?}", c.wait()?);
+        }
+        Ok(c)
+    }
+
+    /// One client part in `ns` against the server at `addr`: its JSON.
+    fn client(&self, ns: &str, what: &str, shape: &str, n: u64, addr: &str) -> Result<Value> {
+        let o = self.part(ns, &[what, shape, &n.to_string(), addr]).output()?;
+        let text = String::from_utf8_lossy(&o.stdout);
+        match text.lines().last().and_then(|l| serde_json::from_str::<Value>(l).ok()) {
+            Some(v) if o.status.success() => Ok(v),
+            _ => bail!("Reverb's {what} failed ({:?})", o.status),
+        }
+    }
+}
+
+
 
 /// The worker roles of [`role`]: the plain TCP stream's two ends.
 pub(crate) const ROLES: &[&str] = &["tcp-sink", "tcp-source"];
@@ -161,62 +230,126 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         }
     };
     let link = format!("veth between two network namespaces, TLS with client certificates ({at})");
-    for (tag, schema, steps, batches) in
+    let reverb = Reverb::from_env(&root)?;
+    let reverb_at = format!("{}:{REVERB_PORT}", net.ip_a);
+    let reps = a.repeats.max(1);
+    // Reverb's vision server serves the ingest figure too.
+    let mut reverb_vision: Option<Child> = None;
+    for (k, (tag, schema, steps, batches)) in
         [("vision", pixels(), a.vision_steps, 200u64), ("state", state(), a.state_steps, 2000)]
+            .into_iter()
+            .enumerate()
     {
         let (id, _, _) = prior(&c, &root, &format!("{tag}-prior"), schema.clone(), steps)?;
         let name = format!("{tag}-remote");
         mixed(&c, &root, &name, schema.clone(), &id, steps)?;
-        let args: Vec<String> = ["learner", r, &name, &batches.to_string(), "256"]
-            .iter()
-            .map(|s| s.to_string())
-            .chain([a.repeats.max(1).to_string()])
-            .collect();
-        let v = role_result(spawn_in(&net.b, &args, &env)?)?;
-        let bps = crate::benchipc::rates_median(&v);
+        let server = match &reverb {
+            Some(r) => Some(r.serve(&net.a, tag, REVERB_FILL[k].min(steps))?),
+            None => None,
+        };
         let stride = schema.observations[0].stride();
         let batch_bytes = (2 * stride * 256) as u64;
+        let (mut ours, mut p50, mut p99, mut theirs) = (vec![], vec![], vec![], vec![]);
+        let mut last = Value::Null;
+        for _ in 0..reps {
+            let args: Vec<String> = ["learner", r, &name, &batches.to_string(), "256", "1"]
+                .iter()
+                .map(|s| s.to_string())
+                .collect();
+            let v = role_result(spawn_in(&net.b, &args, &env)?)?;
+            ours.push(crate::benchipc::rates_median(&v));
+            p50.push(v["p50_us"].as_f64().unwrap_or(0.0));
+            p99.push(v["p99_us"].as_f64().unwrap_or(0.0));
+            last = v;
+            if let Some(r) = &reverb {
+                let v = r.client(&net.b, "sample", tag, (batches / 4).max(20), &reverb_at)?;
+                theirs.push(v["batches_per_s"].as_f64().unwrap_or(0.0));
+            }
+        }
+        let bps = median(&mut ours);
         let gbps = bps * batch_bytes as f64 / 1e9;
         // The reference carries the same bytes, the way batches go.
         let tcp = tcp_gbps(&net.a, &net.b, &net.ip_b, batches * batch_bytes)?;
-        emit(
-            json!({"workload": format!("remote_{tag}"), "batches_per_s": bps, "gbps": gbps, "p50_us": v["p50_us"], "p99_us": v["p99_us"],
-                    "tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "offline_share": v["offline_share"], "remote_copies": v["remote_copies"],
-                    "batches": v["batches"], "link": link, "cores": cores,
-                    "how": "a learner process on the other host: raed BatchStream over Zenoh, 5-step items, prefetch 4; GB/s counts the observation and next observation of each item, as raed bench --ipc does"}),
-        );
+        let mut line = json!({"workload": format!("remote_{tag}"), "system": "raed", "batches_per_s": bps, "gbps": gbps,
+                "p50_us": median(&mut p50), "p99_us": median(&mut p99),
+                "tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "offline_share": last["offline_share"], "remote_copies": last["remote_copies"],
+                "batches": batches, "repeats": reps, "link": link, "cores": cores,
+                "how": "a learner process on the other host per repetition: raed BatchStream over Zenoh, 5-step items, prefetch 4; GB/s counts the observation and next observation of each item, as raed bench --ipc does; the medians of the repetitions"});
+        if !theirs.is_empty() {
+            let rb = median(&mut theirs);
+            line["raed_over_reverb"] = json!(bps / rb);
+            emit(line);
+            emit(json!({"workload": format!("remote_{tag}"), "system": "reverb", "batches_per_s": rb, "gbps": rb * batch_bytes as f64 / 1e9,
+                        "tcp_gbps": tcp, "ratio_to_tcp": rb * batch_bytes as f64 / 1e9 / tcp, "table_steps": REVERB_FILL[k].min(steps), "repeats": reps, "link": link,
+                        "how": "dm-reverb's server on the daemon's host (two uniform tables, offline and online), a consumer on the other host sampling 128 from each with reverb.TrajectoryDataset, as bench/peers does; its gRPC over the same veth, without TLS"}));
+        } else {
+            emit(line);
+        }
+        match (tag, server) {
+            ("vision", s) => reverb_vision = s,
+            (_, Some(mut s)) => {
+                drop(s.stdin.take());
+                s.wait()?;
+            }
+            _ => {}
+        }
     }
-    // Ingest: 4 actor processes on the other host into a fresh experiment.
-    let exp = "ingest-remote";
-    c.call(&ControlRequest::CreateExperiment(spec(
-        exp,
-        pixels(),
-        8192,
-        Selection::default(),
-        Schedule::OnlineOnly,
-    )))
-    .map_err(|e| anyhow!("{e}"))?;
+    // Ingest: 4 actor processes on the other host into a fresh experiment
+    // per repetition, and as many of Reverb's producers into its server.
     let per = a.vision_steps.div_ceil(4);
-    let kids: Vec<Child> = (0..4)
-        .map(|_| {
-            let args: Vec<String> =
-                ["actor", r, exp, &per.to_string()].iter().map(|s| s.to_string()).collect();
-            spawn_in(&net.b, &args, &env)
-        })
-        .collect::<Result<_>>()?;
-    let (mut bytes, mut slowest) = (0u64, 0f64);
-    for k in kids {
-        let v = role_result(k)?;
-        bytes += v["bytes"].as_u64().unwrap_or(0);
-        slowest = slowest.max(v["seconds"].as_f64().unwrap_or(0.0));
+    let (mut ours, mut theirs, mut bytes_all) = (vec![], vec![], 0u64);
+    for rep in 0..reps {
+        let exp = format!("ingest-remote-{rep}");
+        c.call(&ControlRequest::CreateExperiment(spec(
+            &exp,
+            pixels(),
+            8192,
+            Selection::default(),
+            Schedule::OnlineOnly,
+        )))
+        .map_err(|e| anyhow!("{e}"))?;
+        let kids: Vec<Child> = (0..4)
+            .map(|_| {
+                let args: Vec<String> =
+                    ["actor", r, &exp, &per.to_string()].iter().map(|s| s.to_string()).collect();
+                spawn_in(&net.b, &args, &env)
+            })
+            .collect::<Result<_>>()?;
+        let (mut bytes, mut slowest) = (0u64, 0f64);
+        for k in kids {
+            let v = role_result(k)?;
+            bytes += v["bytes"].as_u64().unwrap_or(0);
+            slowest = slowest.max(v["seconds"].as_f64().unwrap_or(0.0));
+        }
+        c.call(&ControlRequest::CloseExperiment { name: exp }).map_err(|e| anyhow!("{e}"))?;
+        ours.push(bytes as f64 / slowest.max(1e-9) / 1e9);
+        bytes_all = bytes;
+        if let Some(r) = &reverb {
+            let v = r.client(&net.b, "insert", "vision", per * 4, &reverb_at)?;
+            let secs = v["seconds"].as_f64().unwrap_or(0.0).max(1e-9);
+            theirs.push(v["bytes"].as_u64().unwrap_or(0) as f64 / secs / 1e9);
+        }
     }
-    let gbps = bytes as f64 / slowest.max(1e-9) / 1e9;
-    let tcp = tcp_gbps(&net.b, &net.a, &net.ip_a, bytes)?;
-    emit(
-        json!({"workload": "remote_ingest_vision", "actors": 4, "steps_per_s": (per * 4) as f64 / slowest.max(1e-9), "bytes": bytes, "gbps": gbps,
-                "tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "link": link, "cores": cores,
-                "how": "4 actor processes on the other host: ActorWriter over Zenoh (chunks of 32 steps, reliable puts, blocking congestion control) until the daemon has every step (close)"}),
-    );
+    let gbps = median(&mut ours);
+    let tcp = tcp_gbps(&net.b, &net.a, &net.ip_a, bytes_all)?;
+    let step_bytes = pixels().step_bytes() as f64;
+    let mut line = json!({"workload": "remote_ingest_vision", "system": "raed", "actors": 4, "steps_per_s": gbps * 1e9 / step_bytes, "bytes": bytes_all, "gbps": gbps,
+            "tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "repeats": reps, "link": link, "cores": cores,
+            "how": "4 actor processes on the other host: ActorWriter over Zenoh (chunks of 32 steps, reliable puts, blocking congestion control) until the daemon has every step (close); the median of the repetitions"});
+    if !theirs.is_empty() {
+        let rg = median(&mut theirs);
+        line["raed_over_reverb"] = json!(gbps / rg);
+        emit(line);
+        emit(json!({"workload": "remote_ingest_vision", "system": "reverb", "actors": 4, "steps_per_s": rg * 1e9 / step_bytes, "gbps": rg,
+                    "tcp_gbps": tcp, "ratio_to_tcp": rg / tcp, "repeats": reps, "link": link,
+                    "how": "4 producer processes on the other host, each a TrajectoryWriter writing one 5-step item per step into Reverb's online table, as bench/peers does; GB/s counts each step's bytes once"}));
+    } else {
+        emit(line);
+    }
+    if let Some(mut s) = reverb_vision {
+        drop(s.stdin.take());
+        s.wait()?;
+    }
     Ok(ExitCode::SUCCESS)
 }
 

@@ -2164,6 +2164,48 @@ fn only_the_selected_archives_of_a_large_root_are_mapped() {
     d.stop();
 }
 
+/// Offline data across daemons (docs/SCALE.md): a sealed archive copied,
+/// as plain files, from one root into another is selected, verified and
+/// sampled by the daemon of the second root.
+#[test]
+fn a_sealed_archive_copied_into_another_root_is_replayed_there() {
+    let (from, to) = (Root::new(), Root::new());
+    sealed_archives(from.path(), 2);
+    let listed = std::fs::read_dir(from.path().join("archives")).unwrap();
+    let ids: Vec<PathBuf> = listed.map(|e| e.unwrap().path()).collect();
+    assert_eq!(ids.len(), 2, "{ids:?}");
+    let dest = to.path().join("archives");
+    std::fs::create_dir(&dest).unwrap();
+    std::fs::set_permissions(&dest, std::os::unix::fs::PermissionsExt::from_mode(0o700)).unwrap();
+    for dir in &ids {
+        let out = Command::new("cp").arg("-a").arg(dir).arg(&dest).output().unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    }
+    let verify = raed_cli(&["archives", "verify", "--root", to.path().to_str().unwrap()]);
+    eprintln!("{}", String::from_utf8_lossy(&verify.stdout));
+    let d = Daemon::start(to.path());
+    let c = d.control();
+    let listed = c.call(&ControlRequest::ListArchives).unwrap();
+    assert_eq!(listed["archives"].as_array().unwrap().len(), 2, "{listed}");
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Names(vec!["old1".into()]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    c.call(&ControlRequest::CreateExperiment(spec("copied", sel, Schedule::OfflineOnly))).unwrap();
+    let mut s = open_stream(to.path(), "copied", 8, 1);
+    for _ in 0..10 {
+        let got = s.next().unwrap();
+        let b = got.batch().unwrap();
+        let (ids, _) = b.array::<i64>("obs/id").unwrap();
+        assert!(ids.chunks(2).all(|p| p[0] as u64 / 10 == 1), "not the copied old1: {ids:?}");
+    }
+    drop((s, c));
+    d.stop();
+}
+
 /// Small archives are read into memory, not mapped: a stream selects all
 /// 400 archives of a root (some 3 200 files) under a budget of 2 000
 /// mappings, and samples from all of them. With every file mapped
@@ -2784,7 +2826,10 @@ fn garbage_role(root: &Path, args: &[String]) -> serde_json::Value {
         chunk(layout.total_len, 1, hash ^ 1),
         chunk(16 << 20, 2, hash),
     ] {
-        link.session().put(&key, bytes).wait().unwrap();
+        // Blocking, as the real writer's puts: Zenoh's default (drop when
+        // the queue is full) lost the 16 MiB one now and then.
+        let put = link.session().put(&key, bytes);
+        put.congestion_control(zenoh::qos::CongestionControl::Block).wait().unwrap();
     }
     // A put is queued, not yet sent, when it returns: this session stays
     // until the gateway has seen all four (relayed or refused).

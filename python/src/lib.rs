@@ -97,7 +97,8 @@ fn err(e: IpcError) -> PyErr {
 /// # Safety
 ///
 /// The caller promises what the bound would have: `f` touches no Python
-/// object, calls no Python API, and reads or writes no memory that Python
+/// object, calls no Python API except after taking the GIL back with
+/// `Python::attach` (the stream's interrupt check does), and reads or writes no memory that Python
 /// code can reach (numpy buffers, `bytes`, ...), since other Python threads
 /// may write it while `f` runs. Data from Python is copied, with the GIL
 /// held, before a call; `f` may use only Rust-owned data and the client's
@@ -487,7 +488,12 @@ struct Stream {
     info: String,
     arrays: Arrays,
     batch_size: usize,
+    /// The error of a signal handler (KeyboardInterrupt on Ctrl-C) that
+    /// ended a wait in `next`, to raise in its place.
+    signalled: Signalled,
 }
+
+type Signalled = std::sync::Arc<std::sync::Mutex<Option<PyErr>>>;
 
 #[pymethods]
 impl Stream {
@@ -509,13 +515,28 @@ impl Stream {
             })
         }
         .map_err(err)?;
+        let mut s = s;
+        // Ctrl-C while `next` waits: Python's handlers run (with the GIL
+        // taken back for the check) about every 50 ms of the wait, and the
+        // error one raises ends it.
+        let signalled = Signalled::default();
+        let slot = signalled.clone();
+        s.set_interrupt(Box::new(move || {
+            Python::attach(|py| match py.check_signals() {
+                Ok(()) => false,
+                Err(e) => {
+                    *slot.lock().unwrap_or_else(|p| p.into_inner()) = Some(e);
+                    true
+                }
+            })
+        }));
         let info = serde_json::to_string(s.info()).expect("stream info serialises");
         let l = s.layout();
         let arrays = std::sync::Arc::new(
             l.arrays.iter().map(|a| (a.name.clone(), a.dtype, a.shape.clone(), a.offset)).collect(),
         );
         let batch_size = l.batch_size;
-        Ok(Stream { s: Some(s), info, arrays, batch_size })
+        Ok(Stream { s: Some(s), info, arrays, batch_size, signalled })
     }
 
     /// The daemon's answer to the open: id, layout, schema, archives (JSON).
@@ -528,8 +549,15 @@ impl Stream {
         let s =
             self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
         // SAFETY: the stream receives into its own shared memory; batches
-        // Python holds stay as they are (each keeps its sample).
-        let got = unsafe { without_gil(py, || s.next()) }.map_err(err)?;
+        // Python holds stay as they are (each keeps its sample); its
+        // interrupt check takes the GIL back before it calls Python.
+        let got = unsafe { without_gil(py, || s.next()) }.map_err(|e| match e {
+            IpcError::Interrupted => {
+                let caught = self.signalled.lock().unwrap_or_else(|p| p.into_inner()).take();
+                caught.unwrap_or_else(|| err(IpcError::Interrupted))
+            }
+            e => err(e),
+        })?;
         Ok(Batch { got, arrays: self.arrays.clone(), batch_size: self.batch_size })
     }
 

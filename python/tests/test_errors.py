@@ -6,6 +6,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 
 import numpy as np
@@ -103,6 +104,29 @@ def test_closed_stream_ends_iteration(daemon):
     s.close()
     with pytest.raises(raed.StreamClosedError, match="closed"):
         s.next()
+
+
+def test_ctrl_c_ends_a_wait_for_a_batch(daemon):
+    # SIGINT while next() waits for data that is not there: KeyboardInterrupt
+    # then, not a NoBatchError when the daemon's 10 s wait ends (before).
+    # The stream goes on afterwards.
+    c = daemon.client()
+    c.create_experiment("sig", SCHEMA)
+    s = c.stream("sig", batch_size=8, n=1, timeout=60)
+    threading.Timer(0.3, os.kill, (os.getpid(), signal.SIGINT)).start()
+    start = time.monotonic()
+    with pytest.raises(KeyboardInterrupt):
+        s.next()
+    print(f"interrupted after {time.monotonic() - start:.2f} s")
+    fill(c, "sig")
+    for _ in range(20):
+        try:
+            b = s.next()
+            break
+        except raed.NoBatchError:
+            continue
+    assert b.size == 8
+    s.close()
 
 
 def test_writer_after_close(daemon):

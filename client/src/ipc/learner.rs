@@ -131,7 +131,13 @@ pub struct BatchStream {
     /// Remote requests that ended unanswered while the daemon was in
     /// sight, and were sent again.
     pub lost_queries: u64,
+    /// Asked every [`INTERRUPT_EVERY`] while `next` waits: true ends the
+    /// wait ([`BatchStream::set_interrupt`]).
+    interrupt: Option<Box<dyn FnMut() -> bool + Send>>,
 }
+
+/// How often a waiting `next` asks its interrupt check.
+const INTERRUPT_EVERY: Duration = Duration::from_millis(50);
 
 impl BatchStream {
     /// Opens a stream; `timeout` bounds every wait for a batch.
@@ -163,6 +169,7 @@ impl BatchStream {
             residue: 0,
             remote_copies: 0,
             lost_queries: 0,
+            interrupt: None,
         };
         while s.pending.len() < s.prefetch && s.closed.is_none() {
             s.request()?;
@@ -205,6 +212,14 @@ impl BatchStream {
             .create()
             .map_err(ipc_err("stream client"))?;
         Ok((node, client))
+    }
+
+    /// A check that `next` calls about every 50 ms while it waits for a
+    /// batch (Python's binding checks for Ctrl-C with it). When it returns
+    /// true, `next` returns [`IpcError::Interrupted`] at once; the stream
+    /// stays usable, and the batch asked for is the next one it returns.
+    pub fn set_interrupt(&mut self, check: Box<dyn FnMut() -> bool + Send>) {
+        self.interrupt = Some(check);
     }
 
     /// How long to wait for a new daemon once this one is gone (default
@@ -405,6 +420,8 @@ impl BatchStream {
             }
         }
         let start = Instant::now();
+        // When the interrupt check was last asked.
+        let mut asked = start;
         // Opened again once in this call, after the gateway dropped it;
         // queries lost and sent again in this call.
         let (mut reopened, mut lost) = (false, 0);
@@ -494,6 +511,12 @@ impl BatchStream {
                 },
             }
             self.watch.check()?;
+            if asked.elapsed() >= INTERRUPT_EVERY {
+                asked = Instant::now();
+                if self.interrupt.as_mut().is_some_and(|check| check()) {
+                    return Err(IpcError::Interrupted);
+                }
+            }
             if start.elapsed() > self.timeout {
                 return Err(IpcError::Timeout {
                     what: "a batch".into(),

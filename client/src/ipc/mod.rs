@@ -47,6 +47,10 @@ pub enum IpcError {
     Protocol(String),
     #[error("invalid step: {0}")]
     InvalidStep(String),
+    /// A wait ended by the stream's interrupt check
+    /// ([`learner::BatchStream::set_interrupt`]).
+    #[error("interrupted while waiting for a batch")]
+    Interrupted,
     #[error("this {what} belongs to process {owner}, which forked this one ({pid}): a forked child cannot use its parent's raed handles; connect again in the child (raed.connect, Control::connect)")]
     Forked { what: &'static str, owner: u32, pid: u32 },
     #[error("{0}")]
