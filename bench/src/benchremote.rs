@@ -106,8 +106,6 @@ impl Reverb {
     }
 }
 
-
-
 /// The worker roles of [`role`]: the plain TCP stream's two ends.
 pub(crate) const ROLES: &[&str] = &["tcp-sink", "tcp-source"];
 
@@ -279,9 +277,11 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
             let rb = median(&mut theirs);
             line["raed_over_reverb"] = json!(bps / rb);
             emit(line);
-            emit(json!({"workload": format!("remote_{tag}"), "system": "reverb", "batches_per_s": rb, "gbps": rb * batch_bytes as f64 / 1e9,
+            emit(
+                json!({"workload": format!("remote_{tag}"), "system": "reverb", "batches_per_s": rb, "gbps": rb * batch_bytes as f64 / 1e9,
                         "tcp_gbps": tcp, "ratio_to_tcp": rb * batch_bytes as f64 / 1e9 / tcp, "table_steps": REVERB_FILL[k].min(steps), "repeats": reps, "link": link,
-                        "how": "dm-reverb's server on the daemon's host (two uniform tables, offline and online), a consumer on the other host sampling 128 from each with reverb.TrajectoryDataset, as bench/peers does; its gRPC over the same veth, without TLS"}));
+                        "how": "dm-reverb's server on the daemon's host (two uniform tables, offline and online), a consumer on the other host sampling 128 from each with reverb.TrajectoryDataset, as bench/peers does; its gRPC over the same veth, without TLS"}),
+            );
         } else {
             emit(line);
         }
@@ -340,9 +340,11 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         let rg = median(&mut theirs);
         line["raed_over_reverb"] = json!(gbps / rg);
         emit(line);
-        emit(json!({"workload": "remote_ingest_vision", "system": "reverb", "actors": 4, "steps_per_s": rg * 1e9 / step_bytes, "gbps": rg,
+        emit(
+            json!({"workload": "remote_ingest_vision", "system": "reverb", "actors": 4, "steps_per_s": rg * 1e9 / step_bytes, "gbps": rg,
                     "tcp_gbps": tcp, "ratio_to_tcp": rg / tcp, "repeats": reps, "link": link,
-                    "how": "4 producer processes on the other host, each a TrajectoryWriter writing one 5-step item per step into Reverb's online table, as bench/peers does; GB/s counts each step's bytes once"}));
+                    "how": "4 producer processes on the other host, each a TrajectoryWriter writing one 5-step item per step into Reverb's online table, as bench/peers does; GB/s counts each step's bytes once"}),
+        );
     } else {
         emit(line);
     }
