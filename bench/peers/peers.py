@@ -533,12 +533,14 @@ def reverb_insert(addr, shape, steps, table):
     ps = [ctx.Process(target=reverb_producer, args=(addr, shape, steps // PRODUCERS, 300 + i, q, go, table)) for i in range(PRODUCERS)]
     for p in ps:
         p.start()
+    # Bounded waits: a producer that dies (a server it cannot write to)
+    # fails the run rather than hanging it.
     for _ in ps:
-        assert q.get() == "ready"
+        assert q.get(timeout=300) == "ready"
     t = time.perf_counter()
     go.set()
     for _ in ps:
-        q.get()
+        q.get(timeout=1800)
     secs = time.perf_counter() - t
     for p in ps:
         p.join()

@@ -54,8 +54,10 @@ struct Reverb {
 /// the raed figure's sizes too slow to fill; its sampling rate does not
 /// depend on them.
 const REVERB_FILL: [u64; 2] = [10_000, 20_000];
-/// The port of Reverb's server.
-const REVERB_PORT: &str = "7449";
+/// The ports of Reverb's servers (vision, state: the vision one stays up
+/// for the ingest figure; gRPC binds with SO_REUSEPORT, so a second server
+/// on one port would share its clients).
+const REVERB_PORTS: [&str; 2] = ["7449", "7450"];
 
 impl Reverb {
     fn from_env(root: &Path) -> Result<Option<Reverb>> {
@@ -75,9 +77,9 @@ impl Reverb {
 
     /// The server in `ns`, its two tables filled with `steps` each, once it
     /// says it is ready; it stops when the returned child's stdin closes.
-    fn serve(&self, ns: &str, shape: &str, steps: u64) -> Result<Child> {
+    fn serve(&self, ns: &str, shape: &str, steps: u64, port: &str) -> Result<Child> {
         let mut c = self
-            .part(ns, &["serve", shape, &steps.to_string(), REVERB_PORT])
+            .part(ns, &["serve", shape, &steps.to_string(), port])
             .stdin(Stdio::piped())
             .stdout(Stdio::piped())
             .spawn()
@@ -229,7 +231,6 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
     };
     let link = format!("veth between two network namespaces, TLS with client certificates ({at})");
     let reverb = Reverb::from_env(&root)?;
-    let reverb_at = format!("{}:{REVERB_PORT}", net.ip_a);
     let reps = a.repeats.max(1);
     // Reverb's vision server serves the ingest figure too.
     let mut reverb_vision: Option<Child> = None;
@@ -242,11 +243,12 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         let name = format!("{tag}-remote");
         mixed(&c, &root, &name, schema.clone(), &id, steps)?;
         let server = match &reverb {
-            Some(r) => Some(r.serve(&net.a, tag, REVERB_FILL[k].min(steps))?),
+            Some(r) => Some(r.serve(&net.a, tag, REVERB_FILL[k].min(steps), REVERB_PORTS[k])?),
             None => None,
         };
         let stride = schema.observations[0].stride();
         let batch_bytes = (2 * stride * 256) as u64;
+        let reverb_at = format!("{}:{}", net.ip_a, REVERB_PORTS[k]);
         let (mut ours, mut p50, mut p99, mut theirs) = (vec![], vec![], vec![], vec![]);
         let mut last = Value::Null;
         for _ in 0..reps {
@@ -325,7 +327,8 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         ours.push(bytes as f64 / slowest.max(1e-9) / 1e9);
         bytes_all = bytes;
         if let Some(r) = &reverb {
-            let v = r.client(&net.b, "insert", "vision", per * 4, &reverb_at)?;
+            let at = format!("{}:{}", net.ip_a, REVERB_PORTS[0]);
+            let v = r.client(&net.b, "insert", "vision", per * 4, &at)?;
             let secs = v["seconds"].as_f64().unwrap_or(0.0).max(1e-9);
             theirs.push(v["bytes"].as_u64().unwrap_or(0) as f64 / secs / 1e9);
         }

@@ -573,27 +573,53 @@ impl BatchStream {
         if whole {
             self.residue = first.as_ptr() as usize % BATCH_ALIGN;
         }
-        let bytes = z.to_bytes();
-        let h = ResponseHeader::decode(&bytes).map_err(|e| IpcError::Protocol(e.to_string()))?;
+        let short = |what: &str| IpcError::Protocol(format!("response shorter than its {what}"));
+        let mut head = [0u8; RESPONSE_HEADER_LEN];
+        if !copy_range(z.slices(), 0, &mut head) {
+            return Err(short("header"));
+        }
+        let h = ResponseHeader::decode(&head).map_err(|e| IpcError::Protocol(e.to_string()))?;
         let at = RESPONSE_HEADER_LEN + h.pad as usize;
         if h.status != BatchStatus::Ok
             || (whole && (first.as_ptr() as usize + at) % BATCH_ALIGN == 0)
         {
-            drop(bytes);
             return Ok(Held::Remote(z));
         }
         // The header goes first (read by `next_here`), the batch at the
-        // next 64-byte line, which the header (64 bytes) ends on.
-        let body = bytes
-            .get(at..at + self.layout.total_len)
-            .ok_or_else(|| IpcError::Protocol("response shorter than its batch".into()))?;
-        let mut buf = BatchBuf::new(RESPONSE_HEADER_LEN + body.len());
+        // next 64-byte line, which the header (64 bytes) ends on: one copy
+        // from the pieces Zenoh received (a multi-MB batch arrives as its
+        // fragments), not joined first.
+        let mut buf = BatchBuf::new(RESPONSE_HEADER_LEN + self.layout.total_len);
         let out = buf.as_bytes_mut();
-        out[..RESPONSE_HEADER_LEN].copy_from_slice(&bytes[..RESPONSE_HEADER_LEN]);
-        out[RESPONSE_HEADER_LEN..].copy_from_slice(body);
+        out[..RESPONSE_HEADER_LEN].copy_from_slice(&head);
+        if !copy_range(z.slices(), at, &mut out[RESPONSE_HEADER_LEN..]) {
+            return Err(short("batch"));
+        }
         self.remote_copies += 1;
         Ok(Held::Copied(buf))
     }
+}
+
+/// Copies the bytes `from..from + out.len()` of the concatenation of
+/// `slices` into `out`; false when the slices end first.
+fn copy_range<'a>(slices: impl Iterator<Item = &'a [u8]>, from: usize, out: &mut [u8]) -> bool {
+    // `pos`: where the slice at hand begins in the concatenation; `done`:
+    // the bytes of `out` written, which end at `from + done`.
+    let (mut pos, mut done) = (0usize, 0usize);
+    for s in slices {
+        if done == out.len() {
+            break;
+        }
+        let end = pos + s.len();
+        if end > from + done {
+            let start = from + done - pos;
+            let k = (s.len() - start).min(out.len() - done);
+            out[done..done + k].copy_from_slice(&s[start..start + k]);
+            done += k;
+        }
+        pos = end;
+    }
+    done == out.len()
 }
 
 /// How long a remote stream whose query ended unanswered watches the
@@ -633,5 +659,32 @@ impl BatchStream {
             }
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::copy_range;
+
+    /// Every range of a buffer, copied from every cut of it into pieces,
+    /// is the range itself; a range past the end is refused.
+    #[test]
+    fn a_range_is_copied_from_pieces_as_from_the_whole() {
+        let whole: Vec<u8> = (0..200u8).collect();
+        for cuts in [vec![], vec![1], vec![64], vec![3, 70, 71, 199], vec![100, 150]] {
+            let mut pieces = Vec::new();
+            let mut at = 0;
+            for &c in cuts.iter().chain([whole.len()].iter()) {
+                pieces.push(&whole[at..c]);
+                at = c;
+            }
+            for (from, len) in [(0, 64), (64, 136), (5, 1), (63, 100), (0, 200), (199, 1), (7, 0)] {
+                let mut out = vec![0u8; len];
+                assert!(copy_range(pieces.iter().copied(), from, &mut out), "{cuts:?} {from}");
+                assert_eq!(out, &whole[from..from + len], "{cuts:?} {from} {len}");
+            }
+            let mut out = vec![0u8; 10];
+            assert!(!copy_range(pieces.iter().copied(), 195, &mut out), "{cuts:?}");
+        }
     }
 }
