@@ -568,8 +568,8 @@ impl Control {
                 let info = WriterInfo {
                     schema: s.schema.clone(),
                     chunk_steps: s.chunk_steps,
-                    service: names::steps(&experiment),
-                    rejects: names::rejects(&experiment),
+                    service: names::steps(&experiment, crate::life()),
+                    rejects: names::rejects(&experiment, crate::life()),
                 };
                 Ok(serde_json::to_value(info)?)
             }

@@ -839,7 +839,7 @@ fn experiment_ports(root: &Path, experiment: &str) -> Result<ExperimentPorts, Ip
     let name =
         |s: String| ServiceName::new(&s).map_err(|e| IpcError::Ipc(format!("service name: {e:?}")));
     let svc = node
-        .service_builder(&name(names::steps(experiment))?)
+        .service_builder(&name(names::steps(experiment, crate::life()))?)
         .publish_subscribe::<[u8]>()
         .open()
         .map_err(|_| IpcError::Refused(format!("no experiment `{experiment}`")))?;
@@ -852,7 +852,7 @@ fn experiment_ports(root: &Path, experiment: &str) -> Result<ExperimentPorts, Ip
         .create()
         .map_err(|e| IpcError::Ipc(format!("steps publisher: {e:?}")))?;
     let fsvc = node
-        .service_builder(&name(names::rejects(experiment))?)
+        .service_builder(&name(names::rejects(experiment, crate::life()))?)
         .publish_subscribe::<[u8]>()
         .open()
         .map_err(|e| IpcError::Ipc(format!("open the rejects service: {e:?}")))?;

@@ -131,13 +131,25 @@ impl Ingest {
             ..IngestStats::default()
         };
         let name = shared.spec.name.clone();
-        let steps_svc =
-            pub_sub(node, &names::steps(&name), raed_client::ipc::MAX_ACTORS, 1, true, 0)?;
+        let steps_svc = pub_sub(
+            node,
+            &names::steps(&name, crate::life()),
+            raed_client::ipc::MAX_ACTORS,
+            1,
+            true,
+            0,
+        )?;
         let subscriber =
             create_cleaning_stale(node, || steps_svc.subscriber_builder().buffer_size(64).create())
                 .map_err(|e| format!("steps subscriber: {e:?}"))?;
-        let rejects_svc =
-            pub_sub(node, &names::rejects(&name), 1, raed_client::ipc::MAX_ACTORS, false, 0)?;
+        let rejects_svc = pub_sub(
+            node,
+            &names::rejects(&name, crate::life()),
+            1,
+            raed_client::ipc::MAX_ACTORS,
+            false,
+            0,
+        )?;
         let rejects = create_cleaning_stale(node, || {
             rejects_svc
                 .publisher_builder()

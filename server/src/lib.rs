@@ -48,6 +48,28 @@ pub mod workers;
 
 use anyhow::{anyhow, Result};
 pub use settings::Config;
+
+/// This daemon's life: a random nonce of its start, in the names of the
+/// experiments' steps and rejects services (`names::steps`). Before, the
+/// names were the same in every life, and a daemon started after a kill
+/// opened the killed one's steps service, which its writers' publishers
+/// still held: chunks they sent before they noticed the kill reached the
+/// new daemon, which archived them, and then came again in the writers'
+/// resend (an episode archived twice, about 1 restart in 10).
+pub(crate) fn life() -> u64 {
+    static LIFE: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+    *LIFE.get_or_init(|| match raed_client::rng::os_random::<8>() {
+        Ok(b) => u64::from_le_bytes(b),
+        // No random source: the pid and the clock still differ between
+        // lives.
+        Err(_) => {
+            let t = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64);
+            t ^ (u64::from(std::process::id()) << 32)
+        }
+    })
+}
 use settings::Settings;
 use std::path::Path;
 use std::process::ExitCode;

@@ -602,11 +602,17 @@ fn shm_free() -> Option<u64> {
 /// Names of the services of a root.
 pub mod names {
     pub const CONTROL: &str = "raed/control";
-    pub fn steps(experiment: &str) -> String {
-        format!("raed/exp/{experiment}/steps")
+    /// An experiment's steps service in the daemon life `life` (a nonce of
+    /// each daemon start, which `OpenWriter` hands the writer with the
+    /// name): the publishers of a killed daemon's writers hold its service
+    /// open until they notice, and would reach the next daemon's
+    /// subscriber under one name for all lives.
+    pub fn steps(experiment: &str, life: u64) -> String {
+        format!("raed/exp/{experiment}/steps/{life:016x}")
     }
-    pub fn rejects(experiment: &str) -> String {
-        format!("raed/exp/{experiment}/rejects")
+    /// The acknowledgements and rejections of `steps(experiment, life)`.
+    pub fn rejects(experiment: &str, life: u64) -> String {
+        format!("raed/exp/{experiment}/rejects/{life:016x}")
     }
     pub fn params(experiment: &str) -> String {
         format!("raed/exp/{experiment}/params")
