@@ -355,6 +355,12 @@ fn publish(root: &Path, exp: &str, steps: u64, actors: u64) -> Result<(u64, f64)
             spawn_role(&["actor".into(), root.display().to_string(), exp.into(), per.to_string()])
         })
         .collect::<Result<_>>()?;
+    actors_result(kids)
+}
+
+/// Actor processes' results: the bytes they sent in all, and the seconds
+/// of the slowest.
+pub(crate) fn actors_result(kids: Vec<Child>) -> Result<(u64, f64)> {
     let (mut bytes, mut slowest) = (0u64, 0f64);
     for k in kids {
         let v = role_result(k)?;

@@ -317,12 +317,7 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
                 spawn_in(&net.b, &args, &env)
             })
             .collect::<Result<_>>()?;
-        let (mut bytes, mut slowest) = (0u64, 0f64);
-        for k in kids {
-            let v = role_result(k)?;
-            bytes += v["bytes"].as_u64().unwrap_or(0);
-            slowest = slowest.max(v["seconds"].as_f64().unwrap_or(0.0));
-        }
+        let (bytes, slowest) = crate::benchipc::actors_result(kids)?;
         c.call(&ControlRequest::CloseExperiment { name: exp }).map_err(|e| anyhow!("{e}"))?;
         ours.push(bytes as f64 / slowest.max(1e-9) / 1e9);
         bytes_all = bytes;
