@@ -145,6 +145,17 @@ if [ "$want_test" = 1 ] && ! command -v ip >/dev/null 2>&1; then
     fi
 fi
 
+# The live page's test (python/tests/test_observe.py) loads it in a real
+# browser: headless Chromium from Debian.
+if [ "$want_test" = 1 ] && ! command -v chromium >/dev/null 2>&1; then
+    echo "setup: installing chromium (headless) for the live page's test"
+    sudo_cmd=""
+    [ "$(id -u)" -ne 0 ] && sudo_cmd="sudo"
+    if ! { $sudo_cmd apt-get update -qq && $sudo_cmd apt-get install -y -qq chromium >/dev/null; }; then
+        echo "setup: could not install chromium: the live page's test will fail" >&2
+    fi
+fi
+
 # The reference for the task tests: Python dm_control on the same MuJoCo.
 if [ "$want_test" = 1 ]; then
     if [ ! -e "$deps/ref/py/dm_control/suite/__init__.py" ] || [ "$(cat "$deps/ref/VERSION" 2>/dev/null)" != "$DM_CONTROL_VERSION+$MUJOCO_VERSION" ]; then
@@ -170,7 +181,7 @@ RLIABLE_PINS="rliable==1.2.0 arch==7.2.0 pandas==2.3.3"
 # tests and examples import. Pins are checked (a stamp per set), so a second
 # run only rebuilds the package (incremental, seconds).
 VENV="$deps/venv"
-PY_PINS=(numpy==2.4.6 maturin==1.16.0 pytest==9.2.0 gymnasium==1.4.0 dm-env==2.0 h5py==3.16.0 pillow==12.1.0 "minari[create]==0.5.4" jax==0.10.2 jaxlib==0.10.2)
+PY_PINS=(numpy==2.4.6 maturin==1.16.0 pytest==9.2.0 gymnasium==1.4.0 dm-env==2.0 h5py==3.16.0 pillow==12.1.0 "minari[create]==0.5.4" jax==0.10.2 jaxlib==0.10.2 tensorboard==2.22.0 prometheus-client==0.27.0)
 TORCH_PINS=(torch==2.15.0 torchrl==0.15.0 tensordict==0.15.7)
 if [ ! -x "$VENV/bin/python" ]; then
     echo "setup: Python virtual environment in .deps/venv"

@@ -318,13 +318,18 @@ pub struct IpcArgs {
     pub workloads: Vec<String>,
 }
 
-/// Starts a daemon on `root` with `workers` sampler workers.
+/// Starts a daemon on `root` with `workers` sampler workers, and the flags
+/// `$RAED_BENCH_DAEMON_ARGS` adds (split at spaces: e.g. `--no-tb`, or
+/// `--metrics 127.0.0.1:9464 --http 127.0.0.1:8080`, to measure what the
+/// daemon's faces cost).
 pub(crate) fn start_daemon(root: &Path, workers: usize) -> Result<(DaemonChild, Control)> {
+    let extra = std::env::var("RAED_BENCH_DAEMON_ARGS").unwrap_or_default();
     let daemon = ChildGuard::new(
         Command::new(std::env::current_exe()?)
             .args(["start", "--root"])
             .arg(root)
             .args(["--sync", "false", "--poll-us", "20", "--sampler-workers", &workers.to_string()])
+            .args(extra.split_whitespace())
             .stderr(Stdio::null())
             .spawn()
             .context("cannot start the daemon")?,

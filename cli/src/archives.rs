@@ -1,4 +1,4 @@
-//! `raed archives list|inspect|verify`: read-only views of the archives
+//! `raed archives list|inspect|verify|graph`: read-only views of the archives
 //! under a data root. Damage is reported, never fatal to the listing.
 
 use anyhow::{bail, Context, Result};
@@ -308,4 +308,28 @@ pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> 
         }
     }
     Ok(if damaged > 0 { ExitCode::from(1) } else { ExitCode::SUCCESS })
+}
+
+/// How `raed archives graph` draws the lineage.
+#[derive(clap::ValueEnum, Clone, Copy, Debug)]
+pub enum GraphFormat {
+    Dot,
+    Svg,
+    Json,
+}
+
+/// Prints the root's lineage; exit code 1 if an archive's metadata could
+/// not be read (named on standard error; the rest is drawn).
+pub fn graph(root: &Path, format: GraphFormat) -> Result<ExitCode> {
+    let l = raed_client::lineage::Lineage::read(root)
+        .with_context(|| format!("cannot list archives under {}", root.display()))?;
+    match format {
+        GraphFormat::Dot => print!("{}", l.dot()),
+        GraphFormat::Svg => print!("{}", l.svg(None)),
+        GraphFormat::Json => println!("{}", serde_json::to_string_pretty(&l)?),
+    }
+    for u in &l.unreadable {
+        eprintln!("raed archives graph: unreadable: {u}");
+    }
+    Ok(if l.unreadable.is_empty() { ExitCode::SUCCESS } else { ExitCode::from(1) })
 }

@@ -160,6 +160,13 @@ enum ArchivesCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The lineage: which experiments replayed which archives, with the
+    /// episodes selected and their weight, as Graphviz dot, SVG or JSON
+    /// (on standard output).
+    Graph {
+        #[arg(long, value_enum, default_value_t = archives::GraphFormat::Dot)]
+        format: archives::GraphFormat,
+    },
     /// Check structure and every checksum; exit code 1 if anything is
     /// damaged, naming the file and byte offset.
     Verify {
@@ -205,6 +212,7 @@ fn main() -> ExitCode {
             ArchivesCommand::List { json } => archives::list(&root, json),
             ArchivesCommand::Inspect { id, json } => archives::inspect(&root, &id, json),
             ArchivesCommand::Verify { id, json } => archives::verify(&root, id.as_deref(), json),
+            ArchivesCommand::Graph { format } => archives::graph(&root, format),
         },
         Command::Demo(args) => demo::run(&root, &args),
         Command::Start(args) => start::run(&root, &args),

@@ -65,6 +65,25 @@ pub struct StartArgs {
     /// within the liveness interval of its process's death.
     #[arg(long)]
     pub max_streams: Option<usize>,
+    /// Serve the daemon's gauges and counters for Prometheus, in the
+    /// OpenMetrics text format, at http://ADDR:PORT/metrics (a bare PORT
+    /// binds loopback; port 0 picks one, shown by `raed status`).
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub metrics: Option<String>,
+    /// Serve the live page (experiments, rates, archives, lineage) at
+    /// http://ADDR:PORT/, on loopback only (a bare PORT binds loopback).
+    #[arg(long, value_name = "ADDR:PORT")]
+    pub http: Option<String>,
+    /// Write the experiments' replay scalars as TensorBoard event files
+    /// here, one run per experiment (default: ROOT/tensorboard).
+    #[arg(long, value_name = "DIR")]
+    pub tb: Option<PathBuf>,
+    /// Write no TensorBoard event files.
+    #[arg(long, conflicts_with = "tb")]
+    pub no_tb: bool,
+    /// Interval of the TensorBoard scalars, in ms (default 10000).
+    #[arg(long, value_name = "MS")]
+    pub tb_every_ms: Option<u64>,
 }
 
 impl StartArgs {
@@ -93,6 +112,11 @@ impl StartArgs {
             listen: (!self.listen.is_empty()).then(|| self.listen.clone()),
             insecure: self.insecure.then_some(true),
             max_streams: self.max_streams,
+            metrics: self.metrics.clone(),
+            http: self.http.clone(),
+            tensorboard: self.no_tb.then_some(false),
+            tensorboard_dir: self.tb.clone(),
+            tensorboard_every_ms: self.tb_every_ms,
         }))
     }
 }

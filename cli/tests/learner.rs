@@ -65,6 +65,8 @@ fn child_role() {
             o.eval_episodes = 3;
             o.eval_seed = Some(EVAL_SEED);
             o.progress_secs = 0.0;
+            o.metrics = Some(o.root.join("metrics.jsonl"));
+            o.tensorboard = Some(o.root.join("tb"));
             if args.get(2).is_some_and(|a| a == "per") {
                 o.selectors = raed_client::priority::Selectors::both(
                     raed_client::priority::Selector::PRIORITIZED,
@@ -219,6 +221,7 @@ fn learns_online_with(algo: &str, per: bool) {
         }
     }
     assert!(learned["updates"].as_u64().unwrap() > 1000, "{learned}");
+    tensorboard_tells_what_the_metrics_file_does(root.path());
     let sent = learned["priority_updates"].as_u64().unwrap();
     if per {
         assert_eq!(
@@ -247,4 +250,65 @@ fn learns_online_with(algo: &str, per: bool) {
         "{algo}: learned {learned_return} vs random {random_return}"
     );
     println!("{algo} on cartpole.balance after {} env steps: learned {learned_return:.1}, random {random_return:.1}", learned["env_steps"]);
+}
+
+/// The learner's TensorBoard run, read by TensorBoard's own reader
+/// (python/tests/tb_scalars.py, in the project's venv or `$RAED_PYTHON`),
+/// holds every figure of its metrics.jsonl, at the line's env steps, in
+/// order: `train/update`, `train/updates_per_s`, `train/stall_share`,
+/// `replay/offline_share`, `loss/*`, `eval/return`, and the evaluation
+/// returns as a histogram.
+fn tensorboard_tells_what_the_metrics_file_does(root: &std::path::Path) {
+    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = std::env::var_os("RAED_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo.join(".deps/venv/bin/python"));
+    let out = std::process::Command::new(&python)
+        .arg(repo.join("python/tests/tb_scalars.py"))
+        .arg(root.join("tb"))
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("{}: {e} (./scripts/setup.sh --test makes the venv)", python.display())
+        });
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let tb: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let lines: Vec<serde_json::Value> = std::fs::read_to_string(root.join("metrics.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(lines.len() >= 2, "{lines:?}");
+    let mut want: std::collections::BTreeMap<String, Vec<(i64, f32)>> = Default::default();
+    for l in &lines {
+        let step = l["env_steps"].as_i64().unwrap();
+        let mut put = |tag: String, v: &serde_json::Value| {
+            if let Some(x) = v.as_f64() {
+                want.entry(tag).or_default().push((step, x as f32));
+            }
+        };
+        for (key, tag) in [
+            ("update", "train/update"),
+            ("updates_per_s", "train/updates_per_s"),
+            ("stall_share", "train/stall_share"),
+            ("offline_share", "replay/offline_share"),
+            ("eval_return", "eval/return"),
+        ] {
+            put(tag.to_string(), &l[key]);
+        }
+        for (k, v) in l["losses"].as_object().into_iter().flatten() {
+            put(format!("loss/{k}"), v);
+        }
+    }
+    assert!(want.keys().any(|k| k.starts_with("loss/")), "{want:?}");
+    for (tag, points) in &want {
+        let got: Vec<(i64, f32)> = tb["scalars"][tag]
+            .as_array()
+            .unwrap_or_else(|| panic!("no scalar {tag} in the TensorBoard run: {tb}"))
+            .iter()
+            .map(|p| (p[0].as_i64().unwrap(), p[1].as_f64().unwrap() as f32))
+            .collect();
+        assert_eq!(&got, points, "{tag}");
+    }
+    let evals = lines.iter().filter(|l| l["eval_returns"].is_array()).count();
+    assert_eq!(tb["histograms"]["eval/returns"].as_array().map(Vec::len), Some(evals), "{tb}");
 }

@@ -14,5 +14,6 @@ pub mod wire;
 #[cfg(feature = "testing")]
 pub use raed_core::testing;
 pub use raed_core::{
-    archive, batch, bounds, default_root, mix, priority, ring, rng, sampler, schema, select, steps,
+    archive, batch, bounds, default_root, lineage, mix, priority, ring, rng, sampler, schema,
+    select, steps,
 };

@@ -63,6 +63,14 @@ pub struct RemoteStatus {
 #[serde(deny_unknown_fields)]
 pub struct DaemonInfo {
     pub pid: u32,
+    /// Where the Prometheus endpoint and the live page listen
+    /// (`http://ADDR:PORT`), and where TensorBoard files go, if anywhere.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub metrics: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub http: Option<String>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub tensorboard: Option<String>,
     pub root: String,
     pub uptime_s: f64,
     pub rss_bytes: u64,
@@ -103,6 +111,9 @@ pub struct ExperimentStatus {
     /// Why the last episode was lost, if one was.
     pub archive_last_loss: Option<String>,
     pub ring_capacity: u64,
+    /// Bytes of one step (every column), so that steps/s read as bytes/s.
+    #[serde(default)]
+    pub step_bytes: u64,
     /// Committed steps over capacity, at most 1.
     pub ring_fill: f64,
     pub batches_served: u64,

@@ -21,6 +21,7 @@ pub mod archive;
 pub mod batch;
 pub mod bounds;
 pub mod le;
+pub mod lineage;
 pub mod mix;
 mod prefetch;
 pub mod priority;

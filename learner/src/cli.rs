@@ -5,14 +5,14 @@
 //! rae-learner --root R -x run-1 --task cartpole.swingup --algo sac --seed 1 \
 //!     [--config agent.toml] [--preset rl-unplugged] [--max-env-steps N | --max-updates U] \
 //!     [--publish-every K] [--eval-every-steps E --eval-episodes M] \
-//!     [--metrics run/metrics.jsonl] [--checkpoint-dir run/ckpt] \
+//!     [--metrics run/metrics.jsonl] [--tensorboard DIR|none] [--checkpoint-dir run/ckpt] \
 //!     [--init-from DIR] [--reset-every K] [--threads T] [--device cpu|cuda:N|wgpu|vulkan]
 //! ```
 
 use crate::train::{self, TrainOptions};
 use clap::Parser;
 use raed_client::archive::MAX_ACTION_REPEAT;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 #[derive(Parser, Debug)]
@@ -87,6 +87,10 @@ struct Args {
     action_repeat: u16,
     #[arg(long)]
     metrics: Option<PathBuf>,
+    /// Write the metrics as TensorBoard event files in DIR too (default:
+    /// the directory of `--metrics`; `none`: no event files).
+    #[arg(long, value_name = "DIR")]
+    tensorboard: Option<PathBuf>,
     #[arg(long)]
     checkpoint_dir: Option<PathBuf>,
     #[arg(long, default_value_t = 10_000)]
@@ -163,6 +167,13 @@ where
     o.camera = a.camera;
     o.model_edits = a.model_set;
     o.action_repeat = usize::from(a.action_repeat);
+    o.tensorboard = match a.tensorboard {
+        Some(d) if d.as_os_str() == "none" => None,
+        Some(d) => Some(d),
+        None => a.metrics.as_ref().map(|m| {
+            m.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new(".")).to_path_buf()
+        }),
+    };
     o.metrics = a.metrics;
     o.checkpoint_dir = a.checkpoint_dir;
     o.checkpoint_every = a.checkpoint_every;

@@ -54,6 +54,10 @@ pub struct TrainOptions {
     pub eval_seed: Option<u64>,
     /// JSON-lines metrics file.
     pub metrics: Option<PathBuf>,
+    /// TensorBoard event files of the same metrics go in this directory
+    /// (`rae-learner --tensorboard`; by default the metrics file's).
+    #[serde(default)]
+    pub tensorboard: Option<PathBuf>,
     /// Save a checkpoint here every `checkpoint_every` updates and at the end.
     pub checkpoint_dir: Option<PathBuf>,
     pub checkpoint_every: u64,
@@ -110,6 +114,7 @@ impl TrainOptions {
             eval_episodes: 2,
             eval_seed: None,
             metrics: None,
+            tensorboard: None,
             checkpoint_dir: None,
             checkpoint_every: 10_000,
             init_from: None,
@@ -531,6 +536,10 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         }
         None => None,
     };
+    let mut tb = match &opts.tensorboard {
+        Some(d) => Some(raed_tb::EventWriter::create(d).map_err(io(d))?),
+        None => None,
+    };
     let start = Instant::now();
     let start_updates = agent.updates();
     // Time the loop waited for a batch or turned one into tensors.
@@ -621,13 +630,18 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         if eval.is_some() || u % 1000 == 0 {
             let share = summary.offline_items as f64
                 / (summary.offline_items + summary.online_items).max(1) as f64;
+            let seconds = start.elapsed().as_secs_f64().max(1e-9);
             let line = serde_json::json!({
                 "update": u, "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
-                "offline_share": share, "stall_share": stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9), "losses": last_metrics,
+                "updates_per_s": (u - start_updates) as f64 / seconds,
+                "offline_share": share, "stall_share": stall.as_secs_f64() / seconds, "losses": last_metrics,
                 "eval_return": eval.as_ref().map(|e| e.0), "eval_returns": eval.as_ref().map(|e| e.1.clone()),
             });
             if let Some((m, path)) = metrics.as_mut() {
                 writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
+            }
+            if let (Some(w), Some(dir)) = (tb.as_mut(), &opts.tensorboard) {
+                tb_line(w, &line).map_err(io(dir))?;
             }
         }
         if opts.progress_secs > 0.0 && last_progress.elapsed().as_secs_f64() >= opts.progress_secs {
@@ -655,6 +669,9 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         if let Some((m, path)) = metrics.as_mut() {
             writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
         }
+        if let (Some(w), Some(dir)) = (tb.as_mut(), &opts.tensorboard) {
+            tb_line(w, &line).map_err(io(dir))?;
+        }
     }
     if let Some(dir) = &opts.checkpoint_dir {
         agent.save(dir)?;
@@ -669,6 +686,43 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
     summary.updates_per_s = (summary.updates - start_updates) as f64 / summary.seconds.max(1e-9);
     summary.stall_share = stall.as_secs_f64() / summary.seconds.max(1e-9);
     Ok(summary)
+}
+
+/// One metrics line as TensorBoard scalars at its env steps (the x-axis of
+/// every curve): `train/update`, `train/updates_per_s`,
+/// `train/stall_share`, `replay/offline_share`, `loss/<name>` for each of the
+/// agent's metrics, `eval/return`, and the evaluation returns as the
+/// histogram `eval/returns`. The names and values are the line's, so the
+/// two files tell the same story.
+fn tb_line(w: &mut raed_tb::EventWriter, line: &serde_json::Value) -> std::io::Result<()> {
+    let step = line["env_steps"].as_i64().unwrap_or(0);
+    let mut scalars: Vec<(String, f64)> = Vec::new();
+    for (key, tag) in [
+        ("update", "train/update"),
+        ("updates_per_s", "train/updates_per_s"),
+        ("stall_share", "train/stall_share"),
+        ("offline_share", "replay/offline_share"),
+        ("eval_return", "eval/return"),
+    ] {
+        if let Some(x) = line[key].as_f64() {
+            scalars.push((tag.to_string(), x));
+        }
+    }
+    if let Some(losses) = line["losses"].as_object() {
+        for (k, v) in losses {
+            if let Some(x) = v.as_f64() {
+                scalars.push((format!("loss/{k}"), x));
+            }
+        }
+    }
+    let named: Vec<(&str, f64)> = scalars.iter().map(|(t, x)| (t.as_str(), *x)).collect();
+    w.scalars(step, &named)?;
+    if let Some(r) = line["eval_returns"].as_array() {
+        let mut h = raed_tb::Histogram::default();
+        r.iter().filter_map(serde_json::Value::as_f64).for_each(|x| h.add(x));
+        w.histogram("eval/returns", step, &h)?;
+    }
+    w.flush()
 }
 
 /// The first metric of an update that is a non-finite number (serde_json

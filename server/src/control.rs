@@ -124,6 +124,11 @@ pub struct Control {
     recent: VecDeque<(String, Arc<ExpShared>)>,
     /// The gateway's counters, when remote clients are served.
     pub remote: Option<Arc<crate::gateway::Counters>>,
+    /// Status snapshots for the Prometheus endpoint, the live page and the
+    /// TensorBoard writer, built on this thread when one asks.
+    pub snapshots: Arc<crate::observe::Snapshots>,
+    /// Where those faces listen or write.
+    pub faces: crate::observe::Where,
 }
 
 /// A closed experiment whose archive could not be sealed.
@@ -251,6 +256,8 @@ impl Control {
             closed: VecDeque::new(),
             recent: VecDeque::new(),
             remote: None,
+            snapshots: Arc::default(),
+            faces: crate::observe::Where::default(),
         })
     }
 
@@ -259,6 +266,10 @@ impl Control {
         let mut last_tick = Instant::now();
         while !self.stop {
             let work = self.control_turn() + self.barrier_turn() + self.deferred_turn();
+            if self.snapshots.wanted() {
+                let began = Instant::now();
+                self.snapshots.publish(began, crate::status::daemon(self));
+            }
             if last_tick.elapsed() >= self.settings.liveness {
                 last_tick = Instant::now();
                 self.tick();

@@ -40,6 +40,7 @@ pub mod gateway;
 pub mod ingest;
 pub mod limiter;
 pub mod live;
+pub mod observe;
 pub mod root;
 pub mod settings;
 pub mod status;
@@ -142,6 +143,19 @@ pub fn start(root: &Path, config: &Config) -> Result<ExitCode> {
     if let Some(g) = &gateway {
         control.remote = Some(g.counters.clone());
     }
+    let faces = match observe::spawn(root, &settings, &control.snapshots, &stop) {
+        Ok(f) => f,
+        Err(e) => {
+            stop.store(true, Ordering::Release);
+            if let Some(g) = gateway {
+                g.join();
+            }
+            let _ = ingest_thread.join();
+            let _ = dispatch_thread.join();
+            return Err(e);
+        }
+    };
+    control.faces = faces.at.clone();
     eprintln!(
         "raed: daemon {} on {} (control service {}, {} sampler workers{})",
         std::process::id(),
@@ -158,6 +172,7 @@ pub fn start(root: &Path, config: &Config) -> Result<ExitCode> {
     );
     control.run();
     stop.store(true, Ordering::Release);
+    faces.join();
     if let Some(g) = gateway {
         g.join();
     }

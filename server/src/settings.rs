@@ -4,6 +4,7 @@
 use anyhow::{bail, Result};
 use raed_client::remote::Locator;
 use serde::Deserialize;
+use std::net::SocketAddr;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -46,6 +47,21 @@ pub struct Config {
     pub insecure: Option<bool>,
     /// Most streams open at once on the root (default 32; 1..=1024).
     pub max_streams: Option<usize>,
+    /// Serve the daemon's gauges and counters in the OpenMetrics text
+    /// format (Prometheus) at `http://ADDR:PORT/metrics` (default: not
+    /// served; a bare PORT binds loopback).
+    pub metrics: Option<String>,
+    /// Serve the live page at `http://ADDR:PORT/` (loopback only; default:
+    /// not served; a bare PORT binds loopback).
+    pub http: Option<String>,
+    /// Write per-experiment replay scalars as TensorBoard event files
+    /// (default true).
+    pub tensorboard: Option<bool>,
+    /// Where (default: `<root>/tensorboard`), one run per experiment.
+    pub tensorboard_dir: Option<PathBuf>,
+    /// Interval of the TensorBoard scalars, in ms (default 10000;
+    /// 100..=3600000).
+    pub tensorboard_every_ms: Option<u64>,
 }
 
 impl Config {
@@ -65,6 +81,11 @@ impl Config {
             listen: over.listen.or(self.listen),
             insecure: over.insecure.or(self.insecure),
             max_streams: over.max_streams.or(self.max_streams),
+            metrics: over.metrics.or(self.metrics),
+            http: over.http.or(self.http),
+            tensorboard: over.tensorboard.or(self.tensorboard),
+            tensorboard_dir: over.tensorboard_dir.or(self.tensorboard_dir),
+            tensorboard_every_ms: over.tensorboard_every_ms.or(self.tensorboard_every_ms),
         }
     }
 }
@@ -90,6 +111,22 @@ pub struct Settings {
     pub listen: Vec<Locator>,
     /// Most streams open at once.
     pub max_streams: usize,
+    /// Where the Prometheus endpoint and the live page bind, if anywhere.
+    pub metrics: Option<SocketAddr>,
+    pub http: Option<SocketAddr>,
+    /// TensorBoard event files: their directory (empty: `<root>/tensorboard`,
+    /// resolved by `start`) and interval; None: not written.
+    pub tensorboard: Option<(PathBuf, Duration)>,
+}
+
+/// An HTTP face's address: `ADDR:PORT`, or a bare `PORT` on loopback.
+pub fn http_addr(key: &str, text: &str) -> Result<SocketAddr> {
+    if let Ok(port) = text.parse::<u16>() {
+        return Ok(SocketAddr::from(([127, 0, 0, 1], port)));
+    }
+    text.parse::<SocketAddr>().map_err(|_| {
+        anyhow::anyhow!("{key} {text:?}: not ADDR:PORT (e.g. 127.0.0.1:9464) or a PORT")
+    })
 }
 
 /// Most streams a daemon may be told to serve at once.
@@ -141,7 +178,22 @@ impl Settings {
             bail!("max_streams {max_streams}: must be in 1..={MAX_STREAMS}");
         }
         let listen = listen_endpoints(config)?;
+        let metrics = config.metrics.as_deref().map(|m| http_addr("metrics", m)).transpose()?;
+        let http = config.http.as_deref().map(|m| http_addr("http", m)).transpose()?;
+        if let Some(a) = http.filter(|a| !a.ip().is_loopback()) {
+            bail!("http {a}: the live page binds loopback only (it has no credentials yet); reach it from another host through an SSH tunnel");
+        }
+        let every = config.tensorboard_every_ms.unwrap_or(10_000);
+        if !(100..=3_600_000).contains(&every) {
+            bail!("tensorboard_every_ms {every}: must be in 100..=3600000");
+        }
+        let tensorboard = config.tensorboard.unwrap_or(true).then(|| {
+            (config.tensorboard_dir.clone().unwrap_or_default(), Duration::from_millis(every))
+        });
         Ok(Settings {
+            metrics,
+            http,
+            tensorboard,
             listen,
             poll: Duration::from_micros(poll_us),
             liveness: Duration::from_millis(liveness_ms),

@@ -58,6 +58,7 @@ pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Expe
         archive_lost_episodes: x.archive.lost.load(Ordering::Acquire),
         archive_last_loss: x.archive.last_loss(),
         ring_capacity: x.ring_capacity,
+        step_bytes: x.spec.schema.step_bytes() as u64,
         ring_fill: v.ring_committed.min(x.ring_capacity) as f64 / x.ring_capacity as f64,
         batches_served: l.batches,
         offline_items: l.offline_items,
@@ -85,6 +86,9 @@ pub fn daemon(c: &Control) -> DaemonStatus {
     DaemonStatus {
         daemon: DaemonInfo {
             pid: std::process::id(),
+            metrics: c.faces.metrics.map(|a| format!("http://{a}/metrics")),
+            http: c.faces.http.map(|a| format!("http://{a}/")),
+            tensorboard: c.faces.tensorboard.as_ref().map(|d| d.display().to_string()),
             root: c.root.display().to_string(),
             uptime_s: c.started.elapsed().as_secs_f64(),
             rss_bytes: rss,

@@ -8,8 +8,8 @@
 use std::path::{Path, PathBuf};
 
 const CRATES: &[&str] = &[
-    "core", "client", "policy", "server", "study", "bench", "cli", "actors", "learner", "python",
-    "tests", "fuzz",
+    "core", "client", "policy", "tb", "server", "study", "bench", "cli", "actors", "learner",
+    "python", "tests", "fuzz",
 ];
 
 fn sources(dir: &Path, out: &mut Vec<PathBuf>) {

@@ -1,0 +1,172 @@
+//! The HTTP faces: `/metrics` (OpenMetrics) on `--metrics`, and the live
+//! page on `--http` (`/`, with what it polls: `/api/status`, the daemon's
+//! status as `raed status --json` prints it; `/api/lineage`, the root's
+//! archives and replays; `/api/lineage.svg`, the same drawn; and
+//! `/metrics`). Read-only: only GET and HEAD are served, request bodies
+//! are never read, and a request whose `Host` is not the address served
+//! (a page of another site rebinding a name to loopback) is refused.
+//! One thread per face serves its requests in turn (tiny_http parses
+//! them).
+
+use super::Snapshots;
+use std::net::SocketAddr;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+use tiny_http::{Header, Method, Request, Response};
+
+/// The live page, built into the binary: no CDN, no assets elsewhere.
+pub const PAGE: &str = include_str!("page.html");
+
+/// Which routes a face serves.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Routes {
+    Metrics,
+    Page,
+}
+
+pub struct Server {
+    /// Where it listens (the port resolved when 0 was asked).
+    pub addr: SocketAddr,
+    pub thread: std::thread::JoinHandle<()>,
+}
+
+impl Server {
+    pub fn bind(
+        addr: SocketAddr,
+        routes: Routes,
+        root: &Path,
+        snapshots: Arc<Snapshots>,
+        stop: &Arc<AtomicBool>,
+    ) -> anyhow::Result<Server> {
+        let what = match routes {
+            Routes::Metrics => "metrics",
+            Routes::Page => "http",
+        };
+        let server = tiny_http::Server::http(addr)
+            .map_err(|e| anyhow::anyhow!("{what} {addr}: cannot listen: {e}"))?;
+        let bound = server
+            .server_addr()
+            .to_ip()
+            .ok_or_else(|| anyhow::anyhow!("{what} {addr}: not an IP address"))?;
+        let (root, stop) = (root.to_path_buf(), stop.clone());
+        let thread = std::thread::Builder::new()
+            .name(format!("raed-obs-{what}"))
+            .spawn(move || {
+                while !stop.load(Ordering::Acquire) {
+                    match server.recv_timeout(Duration::from_millis(200)) {
+                        Ok(Some(req)) => serve(req, routes, bound, &root, &snapshots),
+                        Ok(None) => {}
+                        Err(e) => {
+                            eprintln!("raed: {what} {bound}: {e}");
+                            std::thread::sleep(Duration::from_millis(200));
+                        }
+                    }
+                }
+            })
+            .map_err(|e| anyhow::anyhow!("cannot start the {what} thread: {e}"))?;
+        eprintln!(
+            "raed: {what} on http://{bound}/{}",
+            if routes == Routes::Metrics { "metrics" } else { "" }
+        );
+        Ok(Server { addr: bound, thread })
+    }
+}
+
+fn header(k: &str, v: &str) -> Header {
+    Header::from_bytes(k.as_bytes(), v.as_bytes()).expect("a valid header")
+}
+
+/// Whether a `Host` header names the address served (or loopback by name).
+fn host_allowed(host: &str, bound: SocketAddr) -> bool {
+    let name = match host.rsplit_once(':') {
+        Some((h, p)) if p.chars().all(|c| c.is_ascii_digit()) => h,
+        _ => host,
+    };
+    let name = name.trim_start_matches('[').trim_end_matches(']');
+    if name.eq_ignore_ascii_case("localhost") {
+        return bound.ip().is_loopback();
+    }
+    match name.parse::<std::net::IpAddr>() {
+        Ok(ip) => {
+            ip == bound.ip()
+                || (bound.ip().is_unspecified())
+                || (ip.is_loopback() && bound.ip().is_loopback())
+        }
+        // A name other than localhost is a name someone else controls;
+        // allowed only where the face listens past loopback on purpose.
+        Err(_) => !bound.ip().is_loopback(),
+    }
+}
+
+fn serve(req: Request, routes: Routes, bound: SocketAddr, root: &Path, snapshots: &Snapshots) {
+    let text = |code: u16, body: String| {
+        Response::from_string(body)
+            .with_status_code(code)
+            .with_header(header("Content-Type", "text/plain; charset=utf-8"))
+    };
+    if !matches!(req.method(), Method::Get | Method::Head) {
+        let _ = req.respond(
+            text(405, "read-only: GET only\n".into()).with_header(header("Allow", "GET, HEAD")),
+        );
+        return;
+    }
+    let host =
+        req.headers().iter().find(|h| h.field.equiv("Host")).map(|h| h.value.as_str().to_string());
+    if let Some(h) = host.filter(|h| !host_allowed(h, bound)) {
+        let _ = req.respond(text(403, format!("Host {h} is not this daemon's address\n")));
+        return;
+    }
+    let path = req.url().split('?').next().unwrap_or("").to_string();
+    let response = match (routes, path.as_str()) {
+        (_, "/metrics") => match snapshots.fresh() {
+            Some(st) => Response::from_string(super::metrics::render(&st, &super::thread_cpu()))
+                .with_header(header("Content-Type", super::metrics::CONTENT_TYPE)),
+            None => text(503, "the daemon's control thread did not answer\n".into()),
+        },
+        (Routes::Page, "/") => Response::from_string(PAGE)
+            .with_header(header("Content-Type", "text/html; charset=utf-8"))
+            .with_header(header("Content-Security-Policy", "default-src 'self'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; img-src 'self' data:")),
+        (Routes::Page, "/api/status") => match snapshots.fresh() {
+            Some(st) => json(&*st),
+            None => text(503, "the daemon's control thread did not answer\n".into()),
+        },
+        (Routes::Page, "/api/lineage") => match raed_client::lineage::Lineage::read(root) {
+            Ok(l) => json(&l),
+            Err(e) => text(500, format!("{e}\n")),
+        },
+        (Routes::Page, "/api/lineage.svg") => match raed_client::lineage::Lineage::read(root) {
+            Ok(l) => {
+                let link = |n: &raed_client::lineage::Node| format!("#archive-row-{}", n.id);
+                Response::from_string(l.svg(Some(&link)))
+                    .with_header(header("Content-Type", "image/svg+xml"))
+            }
+            Err(e) => text(500, format!("{e}\n")),
+        },
+        _ => text(404, format!("no {path} here\n")),
+    };
+    let _ = req.respond(response.with_header(header("Cache-Control", "no-store")));
+}
+
+fn json<T: serde::Serialize>(v: &T) -> Response<std::io::Cursor<Vec<u8>>> {
+    let body = serde_json::to_vec(v).unwrap_or_default();
+    Response::from_data(body).with_header(header("Content-Type", "application/json"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::host_allowed;
+
+    #[test]
+    fn a_rebound_name_is_refused_on_loopback() {
+        let lo = "127.0.0.1:9464".parse().unwrap();
+        assert!(host_allowed("127.0.0.1:9464", lo));
+        assert!(host_allowed("localhost:9464", lo));
+        assert!(host_allowed("[::1]:9464", lo));
+        assert!(!host_allowed("evil.example:9464", lo));
+        assert!(!host_allowed("10.0.0.1", lo));
+        let any = "0.0.0.0:9464".parse().unwrap();
+        assert!(host_allowed("monitoring.lab:9464", any));
+    }
+}

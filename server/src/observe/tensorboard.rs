@@ -1,0 +1,180 @@
+//! The daemon's TensorBoard scalars: every interval, each open
+//! experiment's replay figures from the status snapshot, written to its
+//! own run (`<dir>/<experiment>`, so `tensorboard --logdir <dir>` shows one
+//! run per experiment) at the experiment's env steps. Rates and shares are
+//! given twice: over the last interval (what the replay does now) and
+//! since the experiment began.
+
+use super::Snapshots;
+use raed_client::status::ExperimentStatus;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// A run's directory name for an experiment: its name with anything but
+/// letters, digits, `-`, `_`, `.` and `=` replaced by `_` (and never `.`
+/// or `..`).
+pub fn run_name(experiment: &str) -> String {
+    let s: String = experiment
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || "-_.=".contains(c) { c } else { '_' })
+        .collect();
+    match s.as_str() {
+        "" | "." | ".." => format!("_{s}"),
+        _ => s,
+    }
+}
+
+/// What the last interval's figures are measured against.
+pub struct Last {
+    at: Instant,
+    steps: u64,
+    items: u64,
+    offline: u64,
+}
+
+struct Run {
+    archive: String,
+    writer: raed_tb::EventWriter,
+    last: Last,
+}
+
+/// The scalars of one experiment at one interval.
+pub fn scalars(e: &ExperimentStatus, last: Option<(&Last, Instant)>) -> Vec<(String, f64)> {
+    let items = e.offline_items + e.online_items;
+    let mut v: Vec<(String, f64)> = vec![
+        ("ingest/steps".into(), e.steps_ingested as f64),
+        ("ingest/episodes".into(), e.episodes as f64),
+        ("archive/steps".into(), e.archived_steps as f64),
+        ("archive/episodes".into(), e.archived_episodes as f64),
+        ("archive/backlog_bytes".into(), e.archive_backlog_bytes as f64),
+        ("archive/lost_episodes".into(), e.archive_lost_episodes as f64),
+        ("ring/fill".into(), e.ring_fill),
+        ("replay/batches".into(), e.batches_served as f64),
+        ("replay/items".into(), items as f64),
+        ("actors/connected".into(), e.connected_actors as f64),
+    ];
+    if let Some(s) = e.realised_offline_share {
+        v.push(("replay/offline_share".into(), s));
+    }
+    if e.steps_ingested > 0 {
+        v.push(("replay/samples_per_insert".into(), items as f64 / e.steps_ingested as f64));
+    }
+    for (reason, n) in &e.rejected_chunks {
+        v.push((format!("ingest/rejected_chunks/{reason}"), *n as f64));
+    }
+    if let Some((l, now)) = last {
+        let dt = now.duration_since(l.at).as_secs_f64();
+        let steps = e.steps_ingested.saturating_sub(l.steps);
+        let got = items.saturating_sub(l.items);
+        if dt > 0.0 {
+            v.push(("ingest/steps_per_s".into(), steps as f64 / dt));
+            v.push(("ingest/bytes_per_s".into(), (steps * e.step_bytes) as f64 / dt));
+            v.push(("replay/items_per_s".into(), got as f64 / dt));
+        }
+        if steps > 0 {
+            v.push(("replay/samples_per_insert_interval".into(), got as f64 / steps as f64));
+        }
+        if got > 0 {
+            let off = e.offline_items.saturating_sub(l.offline);
+            v.push(("replay/offline_share_interval".into(), off as f64 / got as f64));
+        }
+    }
+    v
+}
+
+fn write(
+    runs: &mut BTreeMap<String, Run>,
+    dir: &Path,
+    e: &ExperimentStatus,
+    now: Instant,
+) -> std::io::Result<()> {
+    let fresh = runs.get(&e.name).is_none_or(|r| r.archive != e.archive);
+    if fresh {
+        // A new experiment of an old name gets its own run.
+        let mut name = run_name(&e.name);
+        if runs.contains_key(&e.name) || dir.join(&name).exists() {
+            name = format!("{name}.{}", e.archive.get(..8).unwrap_or(&e.archive));
+        }
+        let writer = raed_tb::EventWriter::create(&dir.join(name))?;
+        let last = Last { at: now, steps: 0, items: 0, offline: 0 };
+        runs.insert(e.name.clone(), Run { archive: e.archive.clone(), writer, last });
+    }
+    let run = runs.get_mut(&e.name).expect("inserted above");
+    let v = scalars(e, (!fresh).then_some((&run.last, now)));
+    let named: Vec<(&str, f64)> = v.iter().map(|(t, x)| (t.as_str(), *x)).collect();
+    run.writer.scalars(e.steps_ingested as i64, &named)?;
+    run.writer.flush()?;
+    run.last = Last {
+        at: now,
+        steps: e.steps_ingested,
+        items: e.offline_items + e.online_items,
+        offline: e.offline_items,
+    };
+    Ok(())
+}
+
+/// The writer thread: a snapshot every `every` until `stop`.
+pub fn spawn(
+    dir: PathBuf,
+    every: Duration,
+    snapshots: Arc<Snapshots>,
+    stop: Arc<AtomicBool>,
+) -> anyhow::Result<std::thread::JoinHandle<()>> {
+    std::fs::create_dir_all(&dir)
+        .map_err(|e| anyhow::anyhow!("tensorboard {}: {e}", dir.display()))?;
+    let h = std::thread::Builder::new().name("raed-obs-tb".into()).spawn(move || {
+        let mut runs: BTreeMap<String, Run> = BTreeMap::new();
+        let mut failing = false;
+        let mut next = Instant::now() + every;
+        while !stop.load(Ordering::Acquire) {
+            if Instant::now() < next {
+                std::thread::sleep((next - Instant::now()).min(Duration::from_millis(100)));
+                continue;
+            }
+            next += every;
+            let Some(st) = snapshots.fresh() else { continue };
+            let now = Instant::now();
+            let mut err = None;
+            for e in &st.experiments {
+                if let Err(x) = write(&mut runs, &dir, e, now) {
+                    err = Some(format!("{}: {x}", e.name));
+                }
+            }
+            // Closed experiments' runs are done with.
+            runs.retain(|name, _| st.experiments.iter().any(|e| &e.name == name));
+            // Said once when it starts failing (a full disk), once when it
+            // recovers: the data path never waits on it.
+            match (err, failing) {
+                (Some(e), false) => {
+                    eprintln!(
+                        "raed: tensorboard {}: {e}; scalars are skipped until it can be written",
+                        dir.display()
+                    );
+                    failing = true;
+                }
+                (None, true) => {
+                    eprintln!("raed: tensorboard {}: written again", dir.display());
+                    failing = false;
+                }
+                _ => {}
+            }
+        }
+    });
+    h.map_err(|e| anyhow::anyhow!("cannot start the tensorboard thread: {e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn run_names_stay_inside_the_directory() {
+        assert_eq!(run_name("rae-seed1"), "rae-seed1");
+        assert_eq!(run_name("a/b c"), "a_b_c");
+        assert_eq!(run_name(".."), "_..");
+        assert_eq!(run_name(""), "_");
+    }
+}
