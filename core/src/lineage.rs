@@ -167,7 +167,7 @@ impl Lineage {
                 "  \"{}\" [label=\"{}\\n{}\\n{}\"{}];",
                 dot_escape(&n.id),
                 dot_escape(&n.name),
-                dot_escape(short(&n.id)),
+                dot_escape(&short(&n.id)),
                 dot_escape(&counts(n)),
                 if n.state == "missing" { ", style=dashed" } else { "" }
             );
@@ -250,7 +250,7 @@ impl Lineage {
                 t2 = y + 33.0,
                 t3 = y + 49.0,
                 name = xml_escape(&clip(&n.name, 28)),
-                short = xml_escape(short(&n.id)),
+                short = xml_escape(&short(&n.id)),
                 counts = xml_escape(&counts(n)),
             );
             match link {
@@ -267,8 +267,14 @@ impl Lineage {
     }
 }
 
-fn short(id: &str) -> &str {
-    id.get(..8).unwrap_or(id)
+/// An archive id's distinctive part: ids are `DATE-TIME-NAME-TAG`, and the
+/// name is drawn beside it, so the time and the tag (`170247-5efd`).
+fn short(id: &str) -> String {
+    let parts: Vec<&str> = id.split('-').collect();
+    match parts.as_slice() {
+        [_, time, .., tag] if parts.len() >= 4 => format!("{time}-{tag}"),
+        _ => id.to_string(),
+    }
 }
 
 fn clip(s: &str, n: usize) -> String {
