@@ -361,6 +361,8 @@ mod tests {
     use super::*;
 
     #[test]
+    // TensorFlow's formula, written as crc32c.h writes it.
+    #[allow(clippy::manual_rotate)]
     fn the_masked_crc_is_tensorflows() {
         // TensorFlow's crc32c_test: Mask(Value("foo")) and the masking
         // constant; CRC32C("123456789") is 0xe3069283.
