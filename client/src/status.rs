@@ -147,6 +147,67 @@ pub struct StreamStatus {
     pub stats: SamplerStats,
     pub selectors: SelectorNames,
     pub priorities: PriorityStats,
+    /// The priorities the stream's learners set (every update applied or
+    /// not), and the IS weights of its prioritized batches' items.
+    #[serde(default)]
+    pub priorities_set: Log2Histogram,
+    #[serde(default)]
+    pub is_weights: Log2Histogram,
+}
+
+/// Non-negative values counted in power-of-two buckets: `buckets[e]`
+/// counts the values in `[2^e, 2^(e+1))`, `zero` the zeros; with their
+/// count and sum. NaN, infinite and negative values are not counted.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Log2Histogram {
+    pub zero: u64,
+    pub buckets: BTreeMap<i32, u64>,
+    pub count: u64,
+    pub sum: f64,
+}
+
+impl Log2Histogram {
+    pub fn add(&mut self, x: f32) {
+        if !x.is_finite() || x < 0.0 {
+            return;
+        }
+        self.count += 1;
+        self.sum += f64::from(x);
+        if x == 0.0 {
+            self.zero += 1;
+        } else {
+            *self.buckets.entry(f64::from(x).log2().floor() as i32).or_default() += 1;
+        }
+    }
+
+    /// What was counted since `before` (an earlier reading of the same
+    /// histogram).
+    pub fn since(&self, before: &Log2Histogram) -> Log2Histogram {
+        let mut d = Log2Histogram {
+            zero: self.zero.saturating_sub(before.zero),
+            buckets: BTreeMap::new(),
+            count: self.count.saturating_sub(before.count),
+            sum: (self.sum - before.sum).max(0.0),
+        };
+        for (e, n) in &self.buckets {
+            let m = n.saturating_sub(before.buckets.get(e).copied().unwrap_or(0));
+            if m > 0 {
+                d.buckets.insert(*e, m);
+            }
+        }
+        d
+    }
+
+    /// Adds another histogram's counts.
+    pub fn merge(&mut self, other: &Log2Histogram) {
+        self.zero += other.zero;
+        self.count += other.count;
+        self.sum += other.sum;
+        for (e, n) in &other.buckets {
+            *self.buckets.entry(*e).or_default() += n;
+        }
+    }
 }
 
 /// The selectors of a stream's two sides, by name (`uniform`,

@@ -13,6 +13,7 @@ import urllib.error
 import urllib.request
 import xml.etree.ElementTree as ET
 
+import numpy as np
 import pytest
 
 import raed
@@ -107,6 +108,15 @@ def test_the_metrics_endpoint_parses_rises_and_agrees_with_status(root):
         assert after[("raed_ring_fill_ratio", x)] == pytest.approx(e["ring_fill"])
         assert after[("raed_mappings_budget", ())] == st["daemon"]["max_mappings"]
         assert after[("raed_open_fds_budget", ())] == st["daemon"]["max_fds"]
+        # The ages of the items the stream gathered (the 80 read and those of
+        # the batches prefetched), from a ring of 120 steps: every age is
+        # below 120 (the bucket up to 127 holds them all).
+        sid = str(s.info["id"])
+        age = lambda suffix, **more: after[(f"raed_stream_item_age_steps{suffix}", tuple(sorted({"experiment": "m", "stream": sid, "side": "online", **more}.items())))]
+        n = age("_count")
+        assert n >= 80 and n % 16 == 0 and n == age("_bucket", le="+Inf")
+        assert age("_bucket", le="127") == n
+        assert 0 < age("_sum") < n * 120
         roles = {dict(k[1])["role"] for k in after if k[0] == "raed_thread_cpu_seconds_total"}
         assert {"control", "ingest", "streams", "sampler"} <= roles, roles
         # Read-only, and a page of another site that rebinds a name to
@@ -153,6 +163,18 @@ def test_tensorboard_reads_the_daemons_replay_scalars(root):
     items = e["offline_items"] + e["online_items"]
     assert acc.Scalars("replay/samples_per_insert")[-1].value == pytest.approx(items / e["steps_ingested"])
     assert acc.Scalars("ring/fill")[-1].value == pytest.approx(e["ring_fill"])
+    # The ages of the items sampled: the offline ones within the prior's 120
+    # steps, the online ones within the 60 steps of the ring.
+    for side, most in [("offline", 120), ("online", 60)]:
+        mean = acc.Scalars(f"age/{side}_mean")
+        assert mean and all(0 <= ev.value < most for ev in mean), (side, mean)
+        hist = acc.Histograms(f"age/{side}")
+        assert hist and all(h.histogram_value.max < 2 * most for h in hist)
+    # Every item gathered is in one interval's histogram: the 10 batches
+    # read and those prefetched, each 10 offline and 30 online items.
+    offline = sum(h.histogram_value.num for h in acc.Histograms("age/offline"))
+    online = sum(h.histogram_value.num for h in acc.Histograms("age/online"))
+    assert offline >= 100 and offline % 10 == 0 and online == 3 * offline
 
 
 def chromium():
@@ -241,3 +263,42 @@ def test_archives_graph_draws_the_lineage_as_dot_and_svg(daemon):
     assert nodes == {ids["prior"]: "sealed", ids["rae"]: "open"}
     lineage = json.loads(graph("json"))
     assert [n["depth"] for n in lineage["nodes"]] == [0, 1]
+
+
+def test_priorities_set_and_is_weights_reach_tensorboard_and_prometheus(root):
+    d = Daemon(root, "--tb-every-ms", "200", "--metrics", "127.0.0.1:0")
+    try:
+        c = d.client()
+        url = c.status()["daemon"]["metrics"]
+        c.create_experiment("per", SCHEMA, ring_capacity=10_000)
+        with c.writer("per") as w:
+            write_episodes(w, episodes=4, length=30)
+        s = c.stream("per", batch_size=32, n=1, selector="prioritized:alpha=1,beta=0.5", prefetch=1)
+        for _ in range(6):
+            b = s.next()
+            # Every item's priority set to 5: the bucket [4, 8).
+            s.update_priorities(b["source"], b["key"], np.full(32, 5.0, np.float32))
+        s.next()  # carries the last update
+        time.sleep(0.2)
+        sid = str(s.info["id"])
+        got, _ = samples(get(url)[1])
+        x = lambda name, **more: got[(name, tuple(sorted({"experiment": "per", "stream": sid, **more}.items())))]
+        assert x("raed_stream_priorities_set_count") == 6 * 32
+        assert x("raed_stream_priorities_set_bucket", le="0") == 0
+        assert x("raed_stream_priorities_set_bucket", le="8") == 6 * 32
+        assert x("raed_stream_priorities_set_sum") == 6 * 32 * 5.0
+        # The normalised IS weights of every planned item: at most 1.
+        n = x("raed_stream_is_weights_count")
+        assert n >= 7 * 32 and x("raed_stream_is_weights_bucket", le="2") == n
+        time.sleep(0.6)
+        s.close()
+    finally:
+        d.stop()
+    acc = EventAccumulator(str(root / "tensorboard" / "per"), size_guidance={"histograms": 0})
+    acc.Reload()
+    set_ = acc.Histograms("priorities/set")
+    assert sum(h.histogram_value.num for h in set_) == 6 * 32
+    assert all(h.histogram_value.min == h.histogram_value.max == 6.0 for h in set_ if h.histogram_value.num)
+    weights = acc.Histograms("priorities/is_weights")
+    assert sum(h.histogram_value.num for h in weights) >= 7 * 32
+    assert all(0 < h.histogram_value.min and h.histogram_value.max <= 1.5 for h in weights if h.histogram_value.num)

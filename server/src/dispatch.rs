@@ -22,6 +22,7 @@ use iceoryx2::service::port_factory::PortFactory as _;
 use raed_client::ipc::{names, Svc};
 use raed_client::priority::{PriorityStats, Selectors};
 use raed_client::sampler::{SampleError, Sampler, SamplerCore, SamplerStats, Ticket};
+use raed_client::status::Log2Histogram;
 use raed_client::wire::{BatchStatus, PriorityUpdates, ResponseHeader, RESPONSE_HEADER_LEN};
 use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::mem::MaybeUninit;
@@ -50,6 +51,9 @@ pub struct StreamShared {
     waiting: Mutex<Option<String>>,
     pub selectors: Selectors,
     priorities: Mutex<PriorityStats>,
+    /// The priorities set and the IS weights planned (the status's
+    /// `priorities_set` and `is_weights`); written by this thread only.
+    hists: Mutex<(Log2Histogram, Log2Histogram)>,
 }
 
 impl StreamShared {
@@ -64,11 +68,17 @@ impl StreamShared {
             online_items: self.planned[2].load(Ordering::Relaxed),
             per_archive: self.core.per_archive(),
             online_redraws: self.core.online_redraws(),
+            online_age: self.core.ages().0,
+            offline_age: self.core.ages().1,
         }
     }
     /// What the stream's selectors hold and what its priority updates did.
     pub fn priorities(&self) -> PriorityStats {
         lock(&self.priorities).clone()
+    }
+    /// The priorities set and the IS weights planned so far.
+    pub fn histograms(&self) -> (Log2Histogram, Log2Histogram) {
+        lock(&self.hists).clone()
     }
     pub fn archives(&self) -> Vec<String> {
         self.core
@@ -183,6 +193,7 @@ impl Stream {
             waiting: Mutex::new(None),
             selectors: sampler.config().selectors,
             priorities: Mutex::new(sampler.priority_stats()),
+            hists: Mutex::default(),
         });
         Ok(Stream {
             shared,
@@ -265,6 +276,8 @@ impl Stream {
                     Ok(u) => {
                         self.sampler.update_priorities(&u.sources, &u.keys, &u.priorities);
                         *lock(&self.shared.priorities) = self.sampler.priority_stats();
+                        let mut h = lock(&self.shared.hists);
+                        u.priorities.iter().for_each(|&p| h.0.add(p));
                     }
                     Err(e) => {
                         let (req, _, _) = self.queue.pop_front().expect("front exists");
@@ -348,8 +361,14 @@ impl Stream {
                     done.clone(),
                 )
             };
-            if t.picks.is_some() {
+            if let Some(p) = &t.picks {
                 *lock(&self.shared.priorities) = self.sampler.priority_stats();
+                // The weights as the gatherers write them: an item of a
+                // side that is not prioritized has the uniform weight.
+                let mut h = lock(&self.shared.hists);
+                p.weight
+                    .iter()
+                    .for_each(|&w| h.1.add(if w.is_nan() { p.uniform_weight } else { w }));
             }
             let (req, _, _) = self.queue.pop_front().expect("front exists");
             self.in_flight.insert(

@@ -39,6 +39,8 @@ pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Expe
                 online: s.selectors.online.to_string(),
             },
             priorities: s.priorities(),
+            priorities_set: s.histograms().0,
+            is_weights: s.histograms().1,
         })
         .collect();
     let items = l.offline_items + l.online_items;

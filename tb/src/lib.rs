@@ -13,6 +13,7 @@
 use prost::Message;
 use std::fs::File;
 use std::io::{self, BufWriter, Read, Write};
+use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{SystemTime, UNIX_EPOCH};
@@ -103,6 +104,13 @@ fn now() -> f64 {
     SystemTime::now().duration_since(UNIX_EPOCH).map_or(0.0, |d| d.as_secs_f64())
 }
 
+/// Makes `dir` and any missing parent owner-only (0700; folders that exist
+/// keep their mode): event files name experiments and hold their figures,
+/// which a data root keeps from other users. The files are 0600.
+pub fn create_private_dir(dir: &Path) -> io::Result<()> {
+    std::fs::DirBuilder::new().recursive(true).mode(0o700).create(dir)
+}
+
 /// Files made by this process so far: the last part of their names, so two
 /// writers in one directory within a second never share a file.
 static FILES: AtomicU64 = AtomicU64::new(0);
@@ -120,7 +128,7 @@ impl EventWriter {
     /// names its own (`events.out.tfevents.<seconds>.<host>.<pid>.<n>`), so
     /// that `tensorboard --logdir` above it shows `dir` as one run.
     pub fn create(dir: &Path) -> io::Result<EventWriter> {
-        std::fs::create_dir_all(dir)?;
+        create_private_dir(dir)?;
         let host = std::fs::read_to_string("/proc/sys/kernel/hostname")
             .map(|h| h.trim().replace(['/', '.'], "_"))
             .unwrap_or_else(|_| "localhost".into());
@@ -131,7 +139,8 @@ impl EventWriter {
             FILES.fetch_add(1, Ordering::Relaxed)
         );
         let path = dir.join(name);
-        let file = std::fs::OpenOptions::new().create_new(true).append(true).open(&path)?;
+        let file =
+            std::fs::OpenOptions::new().create_new(true).append(true).mode(0o600).open(&path)?;
         let mut w = EventWriter { out: BufWriter::new(file), path, buf: Vec::new() };
         w.write(Event {
             wall_time: now(),
@@ -246,18 +255,24 @@ impl Default for Histogram {
 impl Histogram {
     /// Counts one value.
     pub fn add(&mut self, x: f64) {
-        if !x.is_finite() {
+        // The first bucket whose limit is above x (TensorFlow's upper_bound).
+        self.add_n(x, 1)
+    }
+
+    /// Counts a value `n` times (a histogram kept elsewhere in buckets,
+    /// each given by a value that stands for it).
+    pub fn add_n(&mut self, x: f64, n: u64) {
+        if !x.is_finite() || n == 0 {
             return;
         }
-        // The first bucket whose limit is above x (TensorFlow's upper_bound).
         let i = default_limits().partition_point(|&l| l <= x);
         let last = self.counts.len() - 1;
-        self.counts[i.min(last)] += 1;
-        self.num += 1;
+        self.counts[i.min(last)] += n;
+        self.num += n;
         self.min = self.min.min(x);
         self.max = self.max.max(x);
-        self.sum += x;
-        self.sum_squares += x * x;
+        self.sum += x * n as f64;
+        self.sum_squares += x * x * n as f64;
     }
 
     /// Values counted.

@@ -233,6 +233,117 @@ pub struct SamplerCore {
     online_redraws: AtomicU64,
     /// Readiness probes made (each draws from a generator of its own).
     probes: AtomicU64,
+    /// Ages of the items gathered, per side (see [`AgeStats`]).
+    online_ages: AgeCounters,
+    offline_ages: AgeCounters,
+}
+
+/// Buckets of item ages: bucket 0 counts age 0, bucket k ≥ 1 the ages in
+/// `[2^(k-1), 2^k)` env steps; the last takes everything older.
+pub const AGE_BUCKETS: usize = 48;
+
+/// The ages of the items a stream gathered, in env steps: for an online
+/// item, how many steps the ring committed after the item's first step
+/// when it was gathered; for an offline item, how many steps its archive
+/// holds after it (its age within the experiment that made it). Counts in
+/// log2 buckets ([`AGE_BUCKETS`]; only up to the last non-empty one) and the
+/// exact sum, so that an interval's mean is exact and its quantiles are
+/// known to a factor of 2.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct AgeStats {
+    pub buckets: Vec<u64>,
+    pub sum: u64,
+}
+
+impl AgeStats {
+    /// The bucket an age falls in.
+    pub fn bucket(age: u64) -> usize {
+        ((64 - age.leading_zeros()) as usize).min(AGE_BUCKETS - 1)
+    }
+    /// The largest age of bucket `k` (`u64::MAX` for the last).
+    pub fn upper(k: usize) -> u64 {
+        match k {
+            0 => 0,
+            k if k >= AGE_BUCKETS - 1 => u64::MAX,
+            k => (1u64 << k) - 1,
+        }
+    }
+    pub fn count(&self) -> u64 {
+        self.buckets.iter().sum()
+    }
+    /// What was gathered since `before` (an earlier reading of the same
+    /// stream).
+    pub fn since(&self, before: &AgeStats) -> AgeStats {
+        let b = |k: usize| before.buckets.get(k).copied().unwrap_or(0);
+        AgeStats {
+            buckets: self.buckets.iter().enumerate().map(|(k, n)| n.saturating_sub(b(k))).collect(),
+            sum: self.sum.saturating_sub(before.sum),
+        }
+    }
+    /// The upper bound of the bucket holding quantile `q` (None if empty).
+    pub fn quantile_upper(&self, q: f64) -> Option<u64> {
+        let n = self.count();
+        if n == 0 {
+            return None;
+        }
+        let rank = ((q * n as f64).ceil() as u64).clamp(1, n);
+        let mut seen = 0;
+        for (k, c) in self.buckets.iter().enumerate() {
+            seen += c;
+            if seen >= rank {
+                return Some(Self::upper(k));
+            }
+        }
+        None
+    }
+}
+
+/// A side's age counters, shared by every thread gathering for a stream.
+struct AgeCounters {
+    buckets: [AtomicU64; AGE_BUCKETS],
+    sum: AtomicU64,
+}
+
+impl Default for AgeCounters {
+    fn default() -> AgeCounters {
+        AgeCounters { buckets: std::array::from_fn(|_| AtomicU64::new(0)), sum: AtomicU64::new(0) }
+    }
+}
+
+impl AgeCounters {
+    fn read(&self) -> AgeStats {
+        let mut buckets: Vec<u64> =
+            self.buckets.iter().map(|b| b.load(Ordering::Relaxed)).collect();
+        while buckets.last() == Some(&0) {
+            buckets.pop();
+        }
+        AgeStats { buckets, sum: self.sum.load(Ordering::Relaxed) }
+    }
+}
+
+/// The ages of one fill's items, counted on the gathering thread's stack
+/// and added to the shared counters once, at its end: no lock, no copy and
+/// no shared write per item.
+struct LocalAges {
+    buckets: [u64; AGE_BUCKETS],
+    sum: u64,
+}
+
+impl LocalAges {
+    fn new() -> LocalAges {
+        LocalAges { buckets: [0; AGE_BUCKETS], sum: 0 }
+    }
+    #[inline]
+    fn add(&mut self, age: u64) {
+        self.buckets[AgeStats::bucket(age)] += 1;
+        self.sum = self.sum.wrapping_add(age);
+    }
+    fn flush(&self, shared: &AgeCounters) {
+        for (k, &n) in self.buckets.iter().enumerate().filter(|(_, n)| **n > 0) {
+            shared.buckets[k].fetch_add(n, Ordering::Relaxed);
+        }
+        shared.sum.fetch_add(self.sum, Ordering::Relaxed);
+    }
 }
 
 // SAFETY: the raw pointers point into maps owned by the Arc<Archive>s and
@@ -364,6 +475,8 @@ impl SamplerCore {
             per_archive: (0..n_archives).map(|_| AtomicU64::new(0)).collect(),
             online_redraws: AtomicU64::new(0),
             probes: AtomicU64::new(0),
+            online_ages: AgeCounters::default(),
+            offline_ages: AgeCounters::default(),
         })
     }
 
@@ -390,6 +503,10 @@ impl SamplerCore {
     /// Online draws rejected so far.
     pub fn online_redraws(&self) -> u64 {
         self.online_redraws.load(Ordering::Relaxed)
+    }
+    /// The ages of the items gathered so far: (online, offline).
+    pub fn ages(&self) -> (AgeStats, AgeStats) {
+        (self.online_ages.read(), self.offline_ages.read())
     }
 
     /// Per offline source holding items: (archive, item prefix sums per
@@ -557,6 +674,8 @@ impl SamplerCore {
         };
         (0..AHEAD).for_each(prefetch);
         let mut counts = LocalCounts::default();
+        let mut ages = LocalAges::new();
+        let archives = &self.offline.as_ref().expect("checked above").archives;
         for (k, (i, &(archive, t, span, prob))) in range.zip(&draws).enumerate() {
             prefetch(k + AHEAD);
             let cols = &self.offline_cols[archive];
@@ -589,8 +708,10 @@ impl SamplerCore {
                 out.put(po + 4 * i, &prob.to_le_bytes());
             }
             counts.add(archive, &self.per_archive);
+            ages.add(archives[archive].steps().saturating_sub(t + 1));
         }
         counts.flush(&self.per_archive);
+        ages.flush(&self.offline_ages);
         Ok(())
     }
 
@@ -633,6 +754,7 @@ impl SamplerCore {
         };
         (0..AHEAD).for_each(prefetch);
         let mut redraws = 0;
+        let mut ages = LocalAges::new();
         for (k, (d, rng)) in draws.iter().enumerate() {
             prefetch(k + AHEAD);
             let i = range.start + k;
@@ -662,6 +784,7 @@ impl SamplerCore {
                         );
                         let min = chain.iter().copied().min().unwrap_or(t);
                         if ring.intact_from(min) && chain.iter().all(|&s| ring.holds(s)) {
+                            ages.add(ring.committed().saturating_sub(t + 1));
                             if let (Some((wo, po)), Some(p)) = (self.plan.weights, picks) {
                                 let (w, prob) = if is_pick && !p.prob[i].is_nan() {
                                     (p.weight[i], p.prob[i])
@@ -701,6 +824,7 @@ impl SamplerCore {
         if redraws > 0 {
             self.online_redraws.fetch_add(redraws, Ordering::Relaxed);
         }
+        ages.flush(&self.online_ages);
         Ok(())
     }
 }
@@ -892,4 +1016,36 @@ fn write_item(
     }
     out.put(plan.source + 4 * i, &source.to_le_bytes());
     out.put(plan.key + 8 * i, &(key as i64).to_le_bytes());
+}
+
+#[cfg(test)]
+mod age_tests {
+    use super::{AgeCounters, AgeStats, LocalAges, AGE_BUCKETS};
+
+    #[test]
+    fn ages_fall_in_log2_buckets_and_quantiles_bound_them() {
+        assert_eq!(
+            [0, 1, 2, 3, 4, 7, 8, u64::MAX].map(AgeStats::bucket),
+            [0, 1, 2, 2, 3, 3, 4, AGE_BUCKETS - 1]
+        );
+        for age in [0u64, 1, 5, 1000, 1 << 40] {
+            let k = AgeStats::bucket(age);
+            assert!(age <= AgeStats::upper(k) && (k == 0 || age > AgeStats::upper(k - 1)));
+        }
+        let shared = AgeCounters::default();
+        let mut local = LocalAges::new();
+        (0..100u64).for_each(|a| local.add(a));
+        local.flush(&shared);
+        let a = shared.read();
+        assert_eq!((a.count(), a.sum), (100, 4950));
+        assert_eq!(a.buckets.len(), 8, "trimmed after the last non-empty bucket (64..=127)");
+        // The median, 49.5, lies in 32..=63; the 99th percentile in 64..=127.
+        assert_eq!((a.quantile_upper(0.5), a.quantile_upper(0.99)), (Some(63), Some(127)));
+        let mut more = LocalAges::new();
+        more.add(3);
+        more.flush(&shared);
+        let d = shared.read().since(&a);
+        assert_eq!((d.count(), d.sum, d.quantile_upper(0.5)), (1, 3, Some(3)));
+        assert_eq!(AgeStats::default().quantile_upper(0.5), None);
+    }
 }

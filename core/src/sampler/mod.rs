@@ -27,7 +27,7 @@ mod gather;
 mod picks;
 
 pub use config::SamplerConfig;
-pub use gather::{BatchOut, SamplerCore, Ticket};
+pub use gather::{AgeStats, BatchOut, SamplerCore, Ticket, AGE_BUCKETS};
 pub use picks::{Picker, Picks, PriorityStateError, RestoreReport};
 
 #[derive(Debug, Error)]
@@ -93,6 +93,11 @@ pub struct SamplerStats {
     pub per_archive: Vec<u64>,
     /// Online draws rejected (not yet complete, or overwritten while read).
     pub online_redraws: u64,
+    /// The ages of the items gathered, per side (env steps).
+    #[serde(default)]
+    pub online_age: AgeStats,
+    #[serde(default)]
+    pub offline_age: AgeStats,
 }
 
 /// A batch stream over an offline set and an online ring: the draw
@@ -158,6 +163,8 @@ impl Sampler {
             online_items: self.counts.online_items,
             per_archive: self.core.per_archive(),
             online_redraws: self.core.online_redraws(),
+            online_age: self.core.ages().0,
+            offline_age: self.core.ages().1,
         }
     }
     pub fn offline(&self) -> Option<&OfflineSet> {

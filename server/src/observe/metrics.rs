@@ -6,7 +6,8 @@
 //! rates. Every family is named `raed_...`; a counter's sample ends in
 //! `_total`, as the format requires.
 
-use raed_client::status::DaemonStatus;
+use raed_client::sampler::{AgeStats, AGE_BUCKETS};
+use raed_client::status::{DaemonStatus, Log2Histogram};
 use std::collections::BTreeMap;
 use std::fmt::Write;
 
@@ -17,6 +18,7 @@ pub const CONTENT_TYPE: &str = "application/openmetrics-text; version=1.0.0; cha
 enum Kind {
     Counter,
     Gauge,
+    Histogram,
 }
 
 /// One metric family: its samples by label set, in the order added.
@@ -55,19 +57,91 @@ impl Families {
         self.add(name, Kind::Gauge, help, labels, v)
     }
 
+    /// A histogram of item ages: cumulative buckets (`le` their largest
+    /// age, `+Inf` last), then `_count` and `_sum`. A sample's own suffix
+    /// is kept before a `|` in its label text.
+    fn ages(
+        &mut self,
+        name: &'static str,
+        help: &'static str,
+        labels: &[(&str, &str)],
+        a: &AgeStats,
+    ) {
+        let upper: Vec<(String, u64)> = a
+            .buckets
+            .iter()
+            .enumerate()
+            .take(AGE_BUCKETS - 1)
+            .map(|(k, n)| (AgeStats::upper(k).to_string(), *n))
+            .collect();
+        self.histogram(name, help, labels, &upper, a.count(), a.sum as f64)
+    }
+
+    /// A power-of-two histogram: `le` 0 for the zeros, then 2^(e+1) for
+    /// each bucket `e`.
+    fn log2(
+        &mut self,
+        name: &'static str,
+        help: &'static str,
+        labels: &[(&str, &str)],
+        h: &Log2Histogram,
+    ) {
+        let mut upper = vec![("0".to_string(), h.zero)];
+        upper.extend(h.buckets.iter().map(|(e, n)| (number(2f64.powi(e + 1)), *n)));
+        self.histogram(name, help, labels, &upper, h.count, h.sum)
+    }
+
+    /// A histogram family's samples: cumulative buckets with their `le`
+    /// (increasing), `+Inf`, `_count` and `_sum`. A sample's own suffix is
+    /// kept before a `|` in its label text.
+    fn histogram(
+        &mut self,
+        name: &'static str,
+        help: &'static str,
+        labels: &[(&str, &str)],
+        buckets: &[(String, u64)],
+        count: u64,
+        sum: f64,
+    ) {
+        let f = self.0.entry(name).or_insert(Family {
+            kind: Kind::Histogram,
+            help,
+            samples: Vec::new(),
+        });
+        let mut l = String::new();
+        for (k, v) in labels {
+            let _ = write!(l, "{k}=\"{}\",", escape(v));
+        }
+        let mut seen = 0u64;
+        for (le, n) in buckets {
+            seen += n;
+            f.samples.push((format!("_bucket|{l}le=\"{le}\""), seen as f64));
+        }
+        f.samples.push((format!("_bucket|{l}le=\"+Inf\""), count as f64));
+        let bare = l.trim_end_matches(',');
+        f.samples.push((format!("_count|{bare}"), count as f64));
+        f.samples.push((format!("_sum|{bare}"), sum));
+    }
+
     fn render(&self) -> String {
         let mut s = String::new();
         for (name, f) in &self.0 {
             let (kind, suffix) = match f.kind {
                 Kind::Counter => ("counter", "_total"),
                 Kind::Gauge => ("gauge", ""),
+                // Its samples carry their own suffix (`_bucket`, ...).
+                Kind::Histogram => ("histogram", ""),
             };
             let _ = writeln!(s, "# TYPE {name} {kind}");
             let _ = writeln!(s, "# HELP {name} {}", escape(f.help));
             for (labels, v) in &f.samples {
+                let (own, labels) = match labels.split_once('|') {
+                    Some((own, l)) => (own, l),
+                    None => ("", labels.as_str()),
+                };
                 let braces =
                     if labels.is_empty() { String::new() } else { format!("{{{labels}}}") };
-                let _ = writeln!(s, "{name}{suffix}{braces} {}", number(*v));
+                let _ = writeln!(s, "{name}{suffix}{own}{braces} {}", number(*v));
             }
         }
         s.push_str("# EOF\n");
@@ -316,6 +390,26 @@ pub fn render(st: &DaemonStatus, cpu: &BTreeMap<&'static str, f64>) -> String {
                 "Bytes of priority state (sum trees, queues).",
                 s.priorities.bytes as f64,
             );
+            let sl: &[(&str, &str)] = &[("experiment", &e.name), ("stream", &id)];
+            if s.priorities_set.count > 0 {
+                f.log2(
+                    "raed_stream_priorities_set",
+                    "Priorities the stream's learners set, in power-of-two buckets.",
+                    sl,
+                    &s.priorities_set,
+                );
+            }
+            if s.is_weights.count > 0 {
+                f.log2(
+                    "raed_stream_is_weights",
+                    "Normalised IS weights of the items of the stream's prioritized batches.",
+                    sl,
+                    &s.is_weights,
+                );
+            }
+            for (side, a) in [("offline", &s.stats.offline_age), ("online", &s.stats.online_age)] {
+                f.ages("raed_stream_item_age_steps", "Ages of the items gathered, in env steps: online, steps the ring committed after the item; offline, steps its archive holds after it.", &[("experiment", &e.name), ("stream", &id), ("side", side)], a);
+            }
             for (side, m) in
                 [("offline", s.priorities.max_offline), ("online", s.priorities.max_online)]
             {

@@ -6,7 +6,8 @@
 //! since the experiment began.
 
 use super::Snapshots;
-use raed_client::status::ExperimentStatus;
+use raed_client::sampler::AgeStats;
+use raed_client::status::{ExperimentStatus, Log2Histogram};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -33,6 +34,67 @@ pub struct Last {
     steps: u64,
     items: u64,
     offline: u64,
+    /// Each stream's item ages (online, offline) at the last interval.
+    ages: BTreeMap<u64, (AgeStats, AgeStats)>,
+    /// Each stream's priorities set and IS weights at the last interval.
+    hists: BTreeMap<u64, (Log2Histogram, Log2Histogram)>,
+}
+
+/// The priorities an experiment's learners set and the IS weights its
+/// streams planned since `last`.
+fn interval_hists(e: &ExperimentStatus, last: &Last) -> (Log2Histogram, Log2Histogram) {
+    let (mut set, mut weights) = (Log2Histogram::default(), Log2Histogram::default());
+    let none = (Log2Histogram::default(), Log2Histogram::default());
+    for s in &e.streams {
+        let prev = last.hists.get(&s.id).unwrap_or(&none);
+        set.merge(&s.priorities_set.since(&prev.0));
+        weights.merge(&s.is_weights.since(&prev.1));
+    }
+    (set, weights)
+}
+
+/// A power-of-two histogram as TensorBoard's: each bucket's count at 1.5
+/// times its lower bound (the zeros at 0).
+fn log2_histogram(h: &Log2Histogram) -> raed_tb::Histogram {
+    let mut t = raed_tb::Histogram::default();
+    t.add_n(0.0, h.zero);
+    for (e, n) in &h.buckets {
+        t.add_n(1.5 * 2f64.powi(*e), *n);
+    }
+    t
+}
+
+fn add(into: &mut AgeStats, a: &AgeStats) {
+    if into.buckets.len() < a.buckets.len() {
+        into.buckets.resize(a.buckets.len(), 0);
+    }
+    into.buckets.iter_mut().zip(&a.buckets).for_each(|(x, y)| *x += y);
+    into.sum += a.sum;
+}
+
+/// The ages of the items an experiment's streams gathered since `last`
+/// (every item of a stream that was not there then): (online, offline).
+pub fn interval_ages(e: &ExperimentStatus, last: &Last) -> (AgeStats, AgeStats) {
+    let (mut on, mut off) = (AgeStats::default(), AgeStats::default());
+    let none = (AgeStats::default(), AgeStats::default());
+    for s in &e.streams {
+        let prev = last.ages.get(&s.id).unwrap_or(&none);
+        add(&mut on, &s.stats.online_age.since(&prev.0));
+        add(&mut off, &s.stats.offline_age.since(&prev.1));
+    }
+    (on, off)
+}
+
+/// An age histogram as TensorBoard's: each bucket's count at the middle of
+/// its range.
+fn age_histogram(a: &AgeStats) -> raed_tb::Histogram {
+    let mut h = raed_tb::Histogram::default();
+    for (k, &n) in a.buckets.iter().enumerate() {
+        let lo = if k == 0 { 0 } else { AgeStats::upper(k - 1) + 1 };
+        let hi = AgeStats::upper(k).min(lo.saturating_mul(2));
+        h.add_n((lo as f64 + hi as f64) / 2.0, n);
+    }
+    h
 }
 
 struct Run {
@@ -85,6 +147,19 @@ pub fn scalars(e: &ExperimentStatus, last: Option<(&Last, Instant)>) -> Vec<(Str
     v
 }
 
+/// The interval's age scalars: the exact mean, and the largest age of the
+/// bucket holding the median and the 99th percentile.
+fn age_scalars(v: &mut Vec<(String, f64)>, side: &str, a: &AgeStats) {
+    if a.count() > 0 {
+        v.push((format!("age/{side}_mean"), a.sum as f64 / a.count() as f64));
+        for (q, name) in [(0.5, "p50"), (0.99, "p99")] {
+            if let Some(u) = a.quantile_upper(q) {
+                v.push((format!("age/{side}_{name}_at_most"), u as f64));
+            }
+        }
+    }
+}
+
 fn write(
     runs: &mut BTreeMap<String, Run>,
     dir: &Path,
@@ -99,19 +174,46 @@ fn write(
             name = format!("{name}.{}", e.archive.get(..8).unwrap_or(&e.archive));
         }
         let writer = raed_tb::EventWriter::create(&dir.join(name))?;
-        let last = Last { at: now, steps: 0, items: 0, offline: 0 };
+        let last = Last {
+            at: now,
+            steps: 0,
+            items: 0,
+            offline: 0,
+            ages: BTreeMap::new(),
+            hists: BTreeMap::new(),
+        };
         runs.insert(e.name.clone(), Run { archive: e.archive.clone(), writer, last });
     }
     let run = runs.get_mut(&e.name).expect("inserted above");
-    let v = scalars(e, (!fresh).then_some((&run.last, now)));
+    let mut v = scalars(e, (!fresh).then_some((&run.last, now)));
+    // A new run's first interval holds every item gathered so far.
+    let (on, off) = interval_ages(e, &run.last);
+    age_scalars(&mut v, "online", &on);
+    age_scalars(&mut v, "offline", &off);
     let named: Vec<(&str, f64)> = v.iter().map(|(t, x)| (t.as_str(), *x)).collect();
-    run.writer.scalars(e.steps_ingested as i64, &named)?;
+    let step = e.steps_ingested as i64;
+    run.writer.scalars(step, &named)?;
+    run.writer.histogram("age/online", step, &age_histogram(&on))?;
+    run.writer.histogram("age/offline", step, &age_histogram(&off))?;
+    let (set, weights) = interval_hists(e, &run.last);
+    run.writer.histogram("priorities/set", step, &log2_histogram(&set))?;
+    run.writer.histogram("priorities/is_weights", step, &log2_histogram(&weights))?;
     run.writer.flush()?;
     run.last = Last {
         at: now,
         steps: e.steps_ingested,
         items: e.offline_items + e.online_items,
         offline: e.offline_items,
+        ages: e
+            .streams
+            .iter()
+            .map(|s| (s.id, (s.stats.online_age.clone(), s.stats.offline_age.clone())))
+            .collect(),
+        hists: e
+            .streams
+            .iter()
+            .map(|s| (s.id, (s.priorities_set.clone(), s.is_weights.clone())))
+            .collect(),
     };
     Ok(())
 }
@@ -123,7 +225,7 @@ pub fn spawn(
     snapshots: Arc<Snapshots>,
     stop: Arc<AtomicBool>,
 ) -> anyhow::Result<std::thread::JoinHandle<()>> {
-    std::fs::create_dir_all(&dir)
+    raed_tb::create_private_dir(&dir)
         .map_err(|e| anyhow::anyhow!("tensorboard {}: {e}", dir.display()))?;
     let h = std::thread::Builder::new().name("raed-obs-tb".into()).spawn(move || {
         let mut runs: BTreeMap<String, Run> = BTreeMap::new();
