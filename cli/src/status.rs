@@ -30,6 +30,17 @@ fn text(v: &DaemonStatus) -> String {
         d.rss_bytes as f64 / 1e6,
         d.ring_shm_bytes as f64 / 1e6
     );
+    let faces: Vec<String> = [
+        d.metrics.as_ref().map(|m| format!("metrics {m}")),
+        d.http.as_ref().map(|h| format!("live page {h}")),
+        d.tensorboard.as_ref().map(|t| format!("TensorBoard files in {t}")),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    if !faces.is_empty() {
+        out += &format!("{}\n", faces.join(", "));
+    }
     if let Some(r) = &v.remote {
         out += &format!(
             "remote clients on {}: {} control calls, {} chunks relayed ({} duplicates and {} after a gap dropped), {} writers gone, {} streams, {} batches, {} refused\n",

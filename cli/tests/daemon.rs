@@ -990,6 +990,9 @@ fn command_line_drives_the_daemon() {
     let (code, out) = raed(&["status"]);
     assert_eq!(code, Some(0), "{out}");
     assert!(out.contains("experiment cli") && out.contains("steps"), "{out}");
+    // Where the daemon's faces write: TensorBoard files by default.
+    let tb = root.path().join("tensorboard");
+    assert!(out.contains(&format!("TensorBoard files in {}", tb.display())), "{out}");
     let (code, out) = raed(&["status", "--json"]);
     assert_eq!(code, Some(0));
     let v: serde_json::Value = serde_json::from_str(&out).unwrap();
