@@ -259,19 +259,7 @@ fn learns_online_with(algo: &str, per: bool) {
 /// `replay/offline_share`, `loss/*`, `eval/return`, and the evaluation
 /// returns as a histogram.
 fn tensorboard_tells_what_the_metrics_file_does(root: &std::path::Path) {
-    let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let python = std::env::var_os("RAED_PYTHON")
-        .map(PathBuf::from)
-        .unwrap_or_else(|| repo.join(".deps/venv/bin/python"));
-    let out = std::process::Command::new(&python)
-        .arg(repo.join("python/tests/tb_scalars.py"))
-        .arg(root.join("tb"))
-        .output()
-        .unwrap_or_else(|e| {
-            panic!("{}: {e} (./scripts/setup.sh --test makes the venv)", python.display())
-        });
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    let tb: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let tb = common::tensorboard_run(&root.join("tb"));
     let lines: Vec<serde_json::Value> = std::fs::read_to_string(root.join("metrics.jsonl"))
         .unwrap()
         .lines()

@@ -41,25 +41,6 @@ fn raed(root: &Path, args: &[&str]) -> (bool, String) {
     (out.status.success(), text)
 }
 
-/// A TensorBoard run's scalars ({tag: [[step, value], ...]}), read by
-/// TensorBoard's `EventAccumulator` (python/tests/tb_scalars.py, in the
-/// project's venv or `$RAED_PYTHON`).
-fn tensorboard_scalars(run: &Path) -> Value {
-    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let python = std::env::var_os("RAED_PYTHON")
-        .map(std::path::PathBuf::from)
-        .unwrap_or_else(|| repo.join(".deps/venv/bin/python"));
-    let out = Command::new(&python)
-        .arg(repo.join("python/tests/tb_scalars.py"))
-        .arg(run)
-        .output()
-        .unwrap_or_else(|e| {
-            panic!("{}: {e} (./scripts/setup.sh --test makes the venv)", python.display())
-        });
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
-    serde_json::from_slice::<Value>(&out.stdout).unwrap()["scalars"].clone()
-}
-
 fn json(p: &Path) -> Value {
     serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
         .unwrap()
@@ -135,7 +116,7 @@ fn a_study_runs_reports_replays_and_resumes() {
         // last `eval/return` is the seed's final evaluation.
         for (s, fin) in fins.iter().enumerate() {
             let run = out_a.join(label).join(format!("seed{s}"));
-            let tb = tensorboard_scalars(&run);
+            let tb = common::tensorboard_run(&run)["scalars"].clone();
             let last = tb["eval/return"].as_array().and_then(|v| v.last()).cloned();
             let last = last.unwrap_or_else(|| panic!("{}: no eval/return: {tb}", run.display()));
             assert_eq!(last[1].as_f64().map(|x| x as f32), Some(*fin as f32), "{}", run.display());

@@ -61,6 +61,21 @@ def prior_and_replay(c):
     return s
 
 
+def until(what, check, seconds=20):
+    """Waits for check() to hold, up to a deadline."""
+    deadline = time.monotonic() + seconds
+    while not check():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {seconds} s")
+        time.sleep(0.05)
+
+
+def scalars_of(run):
+    acc = EventAccumulator(str(run), size_guidance={"scalars": 0, "histograms": 0})
+    acc.Reload()
+    return acc
+
+
 def settle(c, name):
     """Waits until the experiment's archive holds every step ingested."""
     for _ in range(500):
@@ -139,7 +154,14 @@ def test_tensorboard_reads_the_daemons_replay_scalars(root):
         assert c.status()["daemon"]["tensorboard"] == str(root / "tensorboard")
         s = prior_and_replay(c)
         settle(c, "rae")
-        time.sleep(1.0)
+        e = next(e for e in c.status()["experiments"] if e["name"] == "rae")
+        run = root / "tensorboard" / "rae"
+
+        def written():
+            acc = scalars_of(run) if run.exists() else None
+            tags = acc.Tags()["scalars"] if acc else []
+            return "ingest/steps_per_s" in tags and acc.Scalars("replay/offline_share")[-1].value == 0.25
+        until("the interval scalars of rae", written)
         e = next(e for e in c.status()["experiments"] if e["name"] == "rae")
         s.close()
     finally:
@@ -230,14 +252,8 @@ def test_the_live_page_shows_experiments_counts_and_lineage_in_chromium(root):
         t = threading.Thread(target=actor)
         t.start()
         try:
-            rose = False
-            for _ in range(5):
-                time.sleep(0.5)
-                now = int(cell(dom(page, 2500), "rae", "steps").replace(",", ""))
-                if now > e["steps_ingested"]:
-                    rose = True
-                    break
-            assert rose, f"the page's step count stayed at {e['steps_ingested']}"
+            steps = lambda: int(cell(dom(page, 2500), "rae", "steps").replace(",", ""))
+            until("the page's step count to rise", lambda: steps() > e["steps_ingested"], seconds=60)
         finally:
             stop.set()
             t.join()
@@ -279,8 +295,9 @@ def test_priorities_set_and_is_weights_reach_tensorboard_and_prometheus(root):
             # Every item's priority set to 5: the bucket [4, 8).
             s.update_priorities(b["source"], b["key"], np.full(32, 5.0, np.float32))
         s.next()  # carries the last update
-        time.sleep(0.2)
         sid = str(s.info["id"])
+        key = ("raed_stream_priorities_set_count", (("experiment", "per"), ("stream", sid)))
+        until("the priorities applied", lambda: samples(get(url)[1])[0].get(key) == 6 * 32)
         got, _ = samples(get(url)[1])
         x = lambda name, **more: got[(name, tuple(sorted({"experiment": "per", "stream": sid, **more}.items())))]
         assert x("raed_stream_priorities_set_count") == 6 * 32
@@ -290,12 +307,19 @@ def test_priorities_set_and_is_weights_reach_tensorboard_and_prometheus(root):
         # The normalised IS weights of every planned item: at most 1.
         n = x("raed_stream_is_weights_count")
         assert n >= 7 * 32 and x("raed_stream_is_weights_bucket", le="2") == n
-        time.sleep(0.6)
+        run = root / "tensorboard" / "per"
+
+        def all_set():
+            if not run.exists():
+                return False
+            acc = scalars_of(run)
+            hs = acc.Histograms("priorities/set") if "priorities/set" in acc.Tags()["histograms"] else []
+            return sum(h.histogram_value.num for h in hs) == 6 * 32
+        until("the priorities set in TensorBoard", all_set)
         s.close()
     finally:
         d.stop()
-    acc = EventAccumulator(str(root / "tensorboard" / "per"), size_guidance={"histograms": 0})
-    acc.Reload()
+    acc = scalars_of(run)
     set_ = acc.Histograms("priorities/set")
     assert sum(h.histogram_value.num for h in set_) == 6 * 32
     assert all(h.histogram_value.min == h.histogram_value.max == 6.0 for h in set_ if h.histogram_value.num)

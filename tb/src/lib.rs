@@ -344,7 +344,7 @@ pub fn read_scalars(path: &Path) -> io::Result<Vec<ScalarEvent>> {
         let Some(end) = usize::try_from(len).ok().and_then(|l| (at + 12).checked_add(l)) else {
             return Err(bad("a record's length is past the file"));
         };
-        if end + 4 > bytes.len() {
+        if end.checked_add(4).is_none_or(|e| e > bytes.len()) {
             break;
         }
         let payload = &bytes[at + 12..end];

@@ -278,3 +278,23 @@ impl Netns {
         assert!(self.0.link(up));
     }
 }
+
+/// A TensorBoard run's scalars and histograms (`{"scalars": {tag: [[step,
+/// value], ...]}, "histograms": {tag: [[step, count], ...]}}`), read by
+/// TensorBoard's own `EventAccumulator` (python/tests/tb_scalars.py, in the
+/// project's venv or `$RAED_PYTHON`).
+pub fn tensorboard_run(run: &Path) -> serde_json::Value {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let python = std::env::var_os("RAED_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| repo.join(".deps/venv/bin/python"));
+    let out = Command::new(&python)
+        .arg(repo.join("python/tests/tb_scalars.py"))
+        .arg(run)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!("{}: {e} (./scripts/setup.sh --test makes the venv)", python.display())
+        });
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    serde_json::from_slice(&out.stdout).unwrap()
+}
