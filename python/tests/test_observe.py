@@ -154,15 +154,25 @@ def test_tensorboard_reads_the_daemons_replay_scalars(root):
         assert c.status()["daemon"]["tensorboard"] == str(root / "tensorboard")
         s = prior_and_replay(c)
         settle(c, "rae")
-        e = next(e for e in c.status()["experiments"] if e["name"] == "rae")
         run = root / "tensorboard" / "rae"
+        seen = {}
 
         def written():
+            # An interval written after the stream's prefetch was gathered:
+            # its item count is the one status gives now.
+            e = next(e for e in c.status()["experiments"] if e["name"] == "rae")
             acc = scalars_of(run) if run.exists() else None
             tags = acc.Tags()["scalars"] if acc else []
-            return "ingest/steps_per_s" in tags and acc.Scalars("replay/offline_share")[-1].value == 0.25
+            items = e["offline_items"] + e["online_items"]
+            if seen.get("items") != items:
+                seen.update(items=items, since=time.monotonic())
+            seen["e"] = e
+            # The prefetch is done when the count held for a second (five
+            # intervals).
+            return ("ingest/steps_per_s" in tags and items >= 400 and time.monotonic() - seen["since"] > 1
+                    and acc.Scalars("replay/items")[-1].value == items)
         until("the interval scalars of rae", written)
-        e = next(e for e in c.status()["experiments"] if e["name"] == "rae")
+        e = seen["e"]
         s.close()
     finally:
         d.stop()
@@ -196,6 +206,7 @@ def test_tensorboard_reads_the_daemons_replay_scalars(root):
     # read and those prefetched, each 10 offline and 30 online items.
     offline = sum(h.histogram_value.num for h in acc.Histograms("age/offline"))
     online = sum(h.histogram_value.num for h in acc.Histograms("age/online"))
+    assert offline == e["offline_items"] and online == e["online_items"], (offline, online, e)
     assert offline >= 100 and offline % 10 == 0 and online == 3 * offline
 
 
