@@ -175,6 +175,18 @@ struct Slot<'d> {
     active: bool,
 }
 
+impl Slot<'_> {
+    /// Takes the newest params (for a policy of the learner's) and tells
+    /// the writer which version acts from now on: the daemon's policy lag.
+    fn refresh(&mut self) -> Result<Option<u64>, ActorError> {
+        let v = self.policy.refresh()?;
+        if let Some(w) = self.writer.as_mut() {
+            w.set_policy_version(v);
+        }
+        Ok(v)
+    }
+}
+
 fn write_observation(
     slot: &mut raed_client::ipc::actor::StepSlot<'_>,
     columns: &[Option<usize>],
@@ -286,12 +298,12 @@ pub fn run(
     let mut since_refresh = 0u64;
     let start = Instant::now();
     for s in slots.iter_mut() {
-        summary.policy_version = s.policy.refresh()?.or(summary.policy_version);
+        summary.policy_version = s.refresh()?.or(summary.policy_version);
     }
     if let (PolicyChoice::Params, Some(wait)) = (&opts.policy, opts.wait_params) {
         let until = Instant::now() + wait;
         for s in slots.iter_mut() {
-            while s.policy.refresh()?.is_none() {
+            while s.refresh()?.is_none() {
                 if Instant::now() > until {
                     return Err(ActorError::Other(format!(
                         "no policy parameters on {:?} within {wait:?}",
@@ -301,7 +313,7 @@ pub fn run(
                 std::thread::sleep(Duration::from_millis(5));
             }
         }
-        summary.policy_version = slots[0].policy.refresh()?.or(summary.policy_version);
+        summary.policy_version = slots[0].refresh()?.or(summary.policy_version);
     }
     loop {
         let stopping =
@@ -411,7 +423,7 @@ pub fn run(
         if opts.refresh_steps > 0 && since_refresh >= opts.refresh_steps {
             since_refresh = 0;
             for s in slots.iter_mut() {
-                summary.policy_version = s.policy.refresh()?.or(summary.policy_version);
+                summary.policy_version = s.refresh()?.or(summary.policy_version);
             }
         }
     }

@@ -93,6 +93,12 @@ fn experiment(out: &mut String, e: &ExperimentStatus) {
         e.insert_rate_steps_per_s,
         e.sample_rate_items_per_s
     );
+    if let Some(newest) = e.policy.newest {
+        *out += &format!(
+            "  policy: newest params version {newest}; {} actor(s) naming theirs lag {} at most, {:.1} on average\n",
+            e.policy.actors, e.policy.lag_max, e.policy.lag_mean
+        );
+    }
     if let Some(err) = &e.archive_error {
         *out += &format!(
             "  ARCHIVE FAILING: {err} ({} episode(s) lost so far)\n",

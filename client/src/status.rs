@@ -130,7 +130,49 @@ pub struct ExperimentStatus {
     pub open_episodes: usize,
     /// The last chunk sequence number taken from each actor (by its id).
     pub last_chunk_by_actor: BTreeMap<String, u64>,
+    /// How far the actors' policies lag the newest a learner published.
+    #[serde(default)]
+    pub policy: PolicyLag,
     pub streams: Vec<StreamStatus>,
+}
+
+/// The policy lag of an experiment's actors: how many params versions the
+/// policy each acts with is behind the newest a learner published (the
+/// daemon reads the params channel; actors name their version in every
+/// chunk, `ActorWriter::set_policy_version`). Sample Factory calls it
+/// `version_diff`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyLag {
+    /// The newest params version published (None: none yet).
+    pub newest: Option<u64>,
+    /// Actors of the last minute whose chunks name their version.
+    pub actors: u64,
+    /// Their lag in versions: the most and the mean (0 without actors).
+    pub lag_max: u64,
+    pub lag_mean: f64,
+}
+
+impl PolicyLag {
+    /// The lag of actors acting with `versions` (low 32 bits, as chunks
+    /// carry them) behind `newest`; an actor ahead of what the daemon has
+    /// read (a publish in between) lags 0.
+    pub fn of(newest: Option<u64>, versions: impl IntoIterator<Item = u32>) -> PolicyLag {
+        let mut l = PolicyLag { newest, ..PolicyLag::default() };
+        let Some(n) = newest else { return l };
+        let mut sum = 0u64;
+        for v in versions {
+            let d = (n as u32).wrapping_sub(v);
+            let lag = if d > u32::MAX / 2 { 0 } else { u64::from(d) };
+            l.actors += 1;
+            l.lag_max = l.lag_max.max(lag);
+            sum += lag;
+        }
+        if l.actors > 0 {
+            l.lag_mean = sum as f64 / l.actors as f64;
+        }
+        l
+    }
 }
 
 /// One open batch stream of an experiment.
@@ -226,4 +268,21 @@ pub struct Unsealed {
     pub name: String,
     pub dir: String,
     pub error: String,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::PolicyLag;
+
+    #[test]
+    fn policy_lag_counts_versions_behind_the_newest() {
+        let l = PolicyLag::of(Some(10), [10, 7, 9]);
+        assert_eq!((l.actors, l.lag_max), (3, 3));
+        assert!((l.lag_mean - 4.0 / 3.0).abs() < 1e-12);
+        // Ahead of what the daemon read: 0, not 2^32 - 1.
+        assert_eq!(PolicyLag::of(Some(10), [11]).lag_max, 0);
+        // Across the 32 bits chunks carry.
+        assert_eq!(PolicyLag::of(Some(1 << 32 | 2), [u32::MAX]).lag_max, 3);
+        assert_eq!(PolicyLag::of(None, [1]), PolicyLag::default());
+    }
 }

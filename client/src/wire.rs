@@ -29,7 +29,8 @@ const C_CAPACITY: usize = C_STEPS + 4;
 const C_END: usize = C_CAPACITY + 4;
 const C_SEQ: usize = C_END + 4;
 const C_PID: usize = C_SEQ + 8;
-const _: () = assert!(C_PID + 4 <= CHUNK_HEADER_LEN);
+const C_POLICY: usize = C_PID + 4;
+const _: () = assert!(C_POLICY + 4 <= CHUNK_HEADER_LEN);
 
 /// What a chunk carries.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -95,6 +96,11 @@ pub struct ChunkHeader {
     pub seq: u64,
     /// The actor's process id (for liveness checks).
     pub pid: u32,
+    /// The params version the actor's policy acted with, low 32 bits
+    /// (None: not given, as by writers before this field and actors with
+    /// no learner's policy). On the wire, that plus one, wrapping; 0 for
+    /// none, the bytes every earlier writer left zero.
+    pub policy: Option<u32>,
 }
 
 impl ChunkHeader {
@@ -113,6 +119,8 @@ impl ChunkHeader {
         b[C_END..C_END + 4].copy_from_slice(&(self.end as u32).to_le_bytes());
         b[C_SEQ..C_SEQ + 8].copy_from_slice(&self.seq.to_le_bytes());
         b[C_PID..C_PID + 4].copy_from_slice(&self.pid.to_le_bytes());
+        let policy = self.policy.map_or(0, |v| v.wrapping_add(1));
+        b[C_POLICY..C_POLICY + 4].copy_from_slice(&policy.to_le_bytes());
     }
 
     pub fn decode(b: &[u8]) -> Result<ChunkHeader, WireError> {
@@ -149,6 +157,7 @@ impl ChunkHeader {
             end,
             seq: u64_at(b, C_SEQ),
             pid: u32_at(b, C_PID),
+            policy: u32_at(b, C_POLICY).checked_sub(1),
         };
         if h.steps > h.capacity {
             return Err(WireError::Steps { steps: h.steps, capacity: h.capacity });
@@ -473,10 +482,18 @@ mod tests {
             end: ChunkEnd::Terminal,
             seq: 11,
             pid: 77,
+            policy: Some(0),
         };
         let mut b = vec![0u8; 64];
         h.encode(&mut b);
         assert_eq!(ChunkHeader::decode(&b).unwrap(), h);
+        // Version 0 is given (a one on the wire); none is the zero earlier
+        // writers left.
+        assert_eq!(b[C_POLICY], 1);
+        let none = ChunkHeader { policy: None, ..h };
+        none.encode(&mut b);
+        assert_eq!(&b[C_POLICY..], &[0; 4]);
+        assert_eq!(ChunkHeader::decode(&b).unwrap(), none);
         assert_eq!(ChunkHeader::decode(&b[..10]), Err(WireError::Short { len: 10 }));
         let mut bad = b.clone();
         bad[C_STEPS] = 9;

@@ -44,6 +44,8 @@ pub struct IngestView {
     pub open_episodes: usize,
     /// Steps ever appended to the ring.
     pub ring_committed: u64,
+    /// The actors' policy lag (updated at each tick).
+    pub policy: raed_client::status::PolicyLag,
 }
 
 /// What the archive writer has done (written by the archive thread only).

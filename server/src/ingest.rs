@@ -25,6 +25,7 @@ use raed_client::ipc::actor::Feedback;
 use raed_client::ipc::{names, Svc};
 use raed_client::ring::RingWriter;
 use raed_client::schema::{Schema, FLAG_LAST, FLAG_TERMINAL};
+use raed_client::status::PolicyLag;
 use raed_client::steps::StepBuf;
 use raed_client::wire::{schema_hash, ChunkHeader, WireError};
 use std::collections::{BTreeMap, HashMap, VecDeque};
@@ -72,6 +73,13 @@ pub struct Ingest {
     served: Option<u64>,
     rejects: Publisher<Svc, [u8], ()>,
     _params_svc: PortFactory<Svc, [u8], ()>,
+    /// The daemon's own reader of the params channel: only the version
+    /// of the newest publish is read, for the policy lag.
+    params: Subscriber<Svc, [u8], ()>,
+    /// The newest params version published, and the version each actor's
+    /// chunks say it acts with (low 32 bits).
+    params_newest: Option<u64>,
+    acting: HashMap<u64, u32>,
     _rejects_svc: PortFactory<Svc, [u8], ()>,
     ring: RingWriter,
     archiver: Archiver,
@@ -160,6 +168,9 @@ impl Ingest {
         .map_err(|e| format!("rejects publisher: {e:?}"))?;
         let params_svc =
             pub_sub(node, &names::params(&name), 4, raed_client::ipc::MAX_ACTORS + 4, false, 1)?;
+        let params =
+            create_cleaning_stale(node, || params_svc.subscriber_builder().buffer_size(1).create())
+                .map_err(|e| format!("params subscriber: {e:?}"))?;
         Ok(Ingest {
             hash: schema_hash(&shared.spec.schema),
             schema: shared.spec.schema.clone(),
@@ -172,6 +183,9 @@ impl Ingest {
             served: None,
             rejects,
             _params_svc: params_svc,
+            params,
+            params_newest: None,
+            acting: HashMap::new(),
             _rejects_svc: rejects_svc,
             ring,
             archiver,
@@ -376,6 +390,9 @@ impl Ingest {
         };
         self.actors.insert(h.actor, Instant::now());
         self.last_seq.insert(h.actor, h.seq);
+        if let Some(v) = h.policy {
+            self.acting.insert(h.actor, v);
+        }
         let id = (h.actor, h.episode);
         let staged = self.open.get(&id).map_or(0, |e| e.steps.len() as u64);
         if u64::from(h.first_pos) != staged {
@@ -532,6 +549,17 @@ impl Ingest {
         self.actors.retain(|_, t| t.elapsed() < Duration::from_secs(60));
         let actors = &self.actors;
         self.last_seq.retain(|a, _| actors.contains_key(a));
+        self.acting.retain(|a, _| actors.contains_key(a));
+        // The newest params published: the last sample's first 8 bytes.
+        while let Ok(Some(p)) = self.params.receive() {
+            if let Some(v) = p.payload().get(..8) {
+                let mut b = [0u8; 8];
+                b.copy_from_slice(v);
+                self.params_newest = Some(u64::from_le_bytes(b));
+            }
+        }
+        lock(&self.shared.ingest).policy =
+            PolicyLag::of(self.params_newest, self.acting.values().copied());
         self.finished.retain(|a, _| actors.contains_key(a));
         self.archived.retain(|a, _| actors.contains_key(a));
         self.publish();

@@ -73,6 +73,7 @@ pub fn experiment(e: &Entry, streams: &BTreeMap<u64, Arc<StreamShared>>) -> Expe
         active_actors: v.active_actors,
         open_episodes: v.open_episodes,
         last_chunk_by_actor: v.last_seq.iter().map(|(a, s)| (a.to_string(), *s)).collect(),
+        policy: v.policy,
         streams,
     }
 }

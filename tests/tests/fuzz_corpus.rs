@@ -88,6 +88,7 @@ fn write_the_seed_corpus() {
             end: ChunkEnd::Open,
             seq: 0,
             pid: 1,
+            policy: None,
         };
         h.encode(&mut b[..CHUNK_HEADER_LEN]);
         put("chunk", &format!("seed-steps-{i}"), &b);
@@ -104,6 +105,7 @@ fn write_the_seed_corpus() {
         end: ChunkEnd::Terminal,
         seq: 1,
         pid: 1,
+        policy: None,
     }
     .encode(&mut b);
     put("chunk", "seed-end", &b);

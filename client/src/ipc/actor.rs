@@ -213,6 +213,8 @@ pub struct ActorWriter {
     hash: u64,
     actor: u64,
     pid: u32,
+    /// The params version the policy acts with, as chunks carry it.
+    policy: Option<u32>,
     chunk: Option<Chunk>,
     /// Steps in the chunk being filled.
     n: u32,
@@ -312,6 +314,7 @@ impl ActorWriter {
             layout,
             actor,
             pid,
+            policy: None,
             chunk: None,
             n: 0,
             unchecked: false,
@@ -364,6 +367,15 @@ impl ActorWriter {
     /// Bytes of chunk copies kept for a resend now.
     pub fn kept_bytes(&self) -> usize {
         self.kept_bytes
+    }
+
+    /// Says which params version (`ParamsReader`'s) the policy acting
+    /// from now on was built from; every chunk sent after this carries it
+    /// (its low 32 bits), so the daemon can say how far the actors lag
+    /// the newest policy (`raed status`, the metrics, TensorBoard's
+    /// `policy/lag_*`). None: a policy of no learner (random, a file).
+    pub fn set_policy_version(&mut self, version: Option<u64>) {
+        self.policy = version.map(|v| v as u32);
     }
 
     pub fn schema(&self) -> &Schema {
@@ -563,6 +575,7 @@ impl ActorWriter {
                 end,
                 seq: self.seq,
                 pid: self.pid,
+                policy: self.policy,
             };
             match self.transmit(h) {
                 Err(IpcError::DaemonGone { pid, .. }) => {

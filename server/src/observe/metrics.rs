@@ -346,6 +346,32 @@ pub fn render(st: &DaemonStatus, cpu: &BTreeMap<&'static str, f64>) -> String {
             e.active_actors as f64,
         );
         g(&mut f, "raed_open_episodes", "Episodes begun and not ended.", e.open_episodes as f64);
+        if let Some(newest) = e.policy.newest {
+            g(
+                &mut f,
+                "raed_policy_newest_version",
+                "The newest params version a learner published.",
+                newest as f64,
+            );
+            g(
+                &mut f,
+                "raed_policy_actors",
+                "Actors of the last minute whose chunks name the params version they act with.",
+                e.policy.actors as f64,
+            );
+            g(
+                &mut f,
+                "raed_policy_lag_max_versions",
+                "The most params versions an actor's policy is behind the newest.",
+                e.policy.lag_max as f64,
+            );
+            g(
+                &mut f,
+                "raed_policy_lag_mean_versions",
+                "The mean params versions the actors' policies are behind the newest.",
+                e.policy.lag_mean,
+            );
+        }
         g(&mut f, "raed_streams_open", "Batch streams open.", e.streams.len() as f64);
         for s in &e.streams {
             let id = s.id.to_string();

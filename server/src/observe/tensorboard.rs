@@ -124,6 +124,13 @@ pub fn scalars(e: &ExperimentStatus, last: Option<(&Last, Instant)>) -> Vec<(Str
     if e.steps_ingested > 0 {
         v.push(("replay/samples_per_insert".into(), items as f64 / e.steps_ingested as f64));
     }
+    if let Some(newest) = e.policy.newest {
+        v.push(("policy/newest_version".into(), newest as f64));
+        if e.policy.actors > 0 {
+            v.push(("policy/lag_max".into(), e.policy.lag_max as f64));
+            v.push(("policy/lag_mean".into(), e.policy.lag_mean));
+        }
+    }
     for (reason, n) in &e.rejected_chunks {
         v.push((format!("ingest/rejected_chunks/{reason}"), *n as f64));
     }
