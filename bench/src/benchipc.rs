@@ -224,6 +224,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 },
                 prefetch: 4,
                 priorities: None,
+                held: None,
             };
             let mut s = BatchStream::open(&control, spec, Duration::from_secs(60))
                 .map_err(|e| anyhow!("{e}"))?;
@@ -282,6 +283,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 },
                 prefetch: 4,
                 priorities: None,
+                held: None,
             };
             let mut s = BatchStream::open(&control, spec, Duration::from_secs(60))
                 .map_err(|e| anyhow!("{e}"))?;

@@ -246,6 +246,7 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                     },
                     prefetch: 4,
                     priorities: None,
+                    held: None,
                 };
                 let mut s = BatchStream::open(&control, spec, Duration::from_secs(60))
                     .map_err(|e| anyhow!("{e}"))?;

@@ -203,6 +203,7 @@ fn learner(root: &Path, j: u64, g: u64, stop: &Path) -> Result<ExitCode> {
             },
             prefetch: 2,
             priorities: None,
+            held: None,
         };
         BatchStream::open(&c, spec, Duration::from_secs(60)).map_err(ipc)?
     };

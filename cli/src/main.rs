@@ -61,6 +61,11 @@ enum Command {
         #[command(subcommand)]
         command: remotecmd::RemoteCommand,
     },
+    /// Remove what dead processes of the root left in /dev/shm: a daemon
+    /// killed by a signal leaves its rings and iceoryx2 files until the
+    /// next daemon of the root starts; this frees them when none will.
+    /// Refused while a daemon runs; live clients keep their own files.
+    Clean,
     /// Create, close and list experiments on the running daemon.
     Experiment {
         #[command(subcommand)]
@@ -178,6 +183,26 @@ enum ArchivesCommand {
     },
 }
 
+/// `raed clean`: says what it freed.
+fn clean(root: &std::path::Path) -> anyhow::Result<ExitCode> {
+    let c = raed_server::root::clean(root)?;
+    let mib = |b: u64| b as f64 / (1 << 20) as f64;
+    match (&c.dir, c.removed) {
+        (None, _) => println!("{}: nothing in /dev/shm to clean", root.display()),
+        (Some(d), true) => {
+            println!("removed {} ({:.1} MiB): no process of the root was left", d.display(), mib(c.bytes_before))
+        }
+        (Some(d), false) => println!(
+            "{}: freed {:.1} MiB of dead processes; {} node(s) of live processes of the root keep {:.1} MiB there",
+            d.display(),
+            mib(c.bytes_before.saturating_sub(c.bytes_after)),
+            c.live,
+            mib(c.bytes_after)
+        ),
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Some(at) = cli.connect.as_deref().filter(|s| !s.trim().is_empty()) {
@@ -194,6 +219,7 @@ fn main() -> ExitCode {
     if matches!(
         cli.command,
         Command::Status { .. }
+            | Command::Clean
             | Command::Archives { .. }
             | Command::Experiment { .. }
             | Command::Remote { .. }
@@ -217,6 +243,7 @@ fn main() -> ExitCode {
         Command::Demo(args) => demo::run(&root, &args),
         Command::Start(args) => start::run(&root, &args),
         Command::Status { json } => status::run(&root, json),
+        Command::Clean => clean(&root),
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Remote { command } => remotecmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),

@@ -283,6 +283,10 @@ fn rae_learner_refuses_numbers_past_their_bounds() {
         ("--threads", "5000"),
         ("--progress-secs", "1e20"),
         ("--progress-secs", "0"),
+        // Passed `--check`, then refused by the daemon at the stream's open.
+        ("--batch-size", "18446744073709551615"),
+        ("--batch-size", "1048577"),
+        ("--batch-size", "0"),
     ] {
         let out = std::process::Command::new(&bin)
             .args(["--task", TASK, "--check", "pixels:u8[64,64,3];action:f32[1]"])

@@ -210,6 +210,7 @@ fn open_stream_with(
         },
         prefetch: 2,
         priorities: None,
+        held: None,
     };
     BatchStream::open(&control, spec, Duration::from_secs(60)).unwrap()
 }
@@ -624,6 +625,7 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
             end: ChunkEnd::Open,
             seq: 0,
             pid,
+            policy: None,
         };
         h.encode(&mut buf);
         let st = testing::steps(
@@ -669,6 +671,7 @@ fn malformed_chunks_are_rejected_whole_with_a_reason() {
         end: ChunkEnd::Terminal,
         seq: 0,
         pid,
+        policy: None,
     }
     .encode(&mut end);
     cases.push(("unknown episode", end));
@@ -846,6 +849,7 @@ fn stream_priorities_save_and_restore_through_the_daemon() {
             },
             prefetch: 2,
             priorities: Some(p.to_path_buf()),
+            held: None,
         };
         BatchStream::open(&c, spec, Duration::from_secs(60))
     };
@@ -1081,6 +1085,7 @@ fn a_rate_limit_shares_ingest_among_writers() {
         },
         prefetch: 1,
         priorities: None,
+        held: None,
     };
     let mut stream = BatchStream::open(&c, spec, WATCHDOG).unwrap();
     let until = Instant::now() + WATCHDOG;
@@ -2054,6 +2059,51 @@ fn sealed_archives(root: &Path, n: u64) {
     }
 }
 
+/// A selection of every archive where one archive's index is damaged and
+/// another's metadata is unreadable: both are left out alike, the answer
+/// names each with why, and the stream serves from the rest (issue 36,
+/// item 14: the damaged index refused the whole selection, the
+/// unreadable metadata was dropped without a word).
+#[test]
+fn damaged_archives_are_left_out_of_a_selection_and_named() {
+    let root = Root::new();
+    sealed_archives(root.path(), 3);
+    let dirs = archive::list_archive_dirs(root.path()).unwrap();
+    let named = |n: &str| {
+        dirs.iter().find(|d| Archive::open(d).unwrap().meta().experiment.name == n).unwrap().clone()
+    };
+    let (bad_index, bad_meta) = (named("old0"), named("old1"));
+    let index = bad_index.join("index.bin");
+    let len = std::fs::metadata(&index).unwrap().len();
+    std::fs::OpenOptions::new().write(true).open(&index).unwrap().set_len(len - 7).unwrap();
+    std::fs::write(bad_meta.join("meta.json"), b"{ not json").unwrap();
+    let d = Daemon::start(root.path());
+    let c = d.control();
+    let all = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::All,
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    let created: raed_client::ipc::control::Created = c
+        .call_as(&ControlRequest::CreateExperiment(spec("rest", all, Schedule::OfflineOnly)))
+        .unwrap();
+    let id = |p: &PathBuf| p.file_name().unwrap().to_string_lossy().into_owned();
+    assert_eq!(created.skipped.len(), 2, "{:?}", created.skipped);
+    assert!(created.skipped.iter().any(|w| w.contains(&id(&bad_index)) && w.contains("left out")));
+    assert!(created.skipped.iter().any(|w| w.contains(&id(&bad_meta)) && w.contains("unreadable")));
+    let mut s = open_stream(root.path(), "rest", 16, 1);
+    for _ in 0..5 {
+        let got = s.next().unwrap();
+        let (ids, _) = got.batch().unwrap().array::<i64>("obs/id").unwrap();
+        // Only old2's episodes (20, 21, 22).
+        assert!(ids.chunks(2).all(|p| (20..23).contains(&p[0])), "{ids:?}");
+    }
+    drop((s, c));
+    d.stop();
+}
+
 /// A sealed archive's mapped column cut short (truncated) under 4 streams:
 /// the reads that fault (SIGBUS) are caught, the daemon lives, the streams
 /// of that archive fail naming it as damaged, the streams of another
@@ -2264,7 +2314,11 @@ fn a_selection_of_more_small_archives_than_mappings_is_served() {
             && e.contains("--max-mappings"),
         "{e}"
     );
-    assert!(c.call(&ControlRequest::Status).is_ok());
+    // The refused selection keeps none of the archives it opened mapped
+    // (issue 36, item 14: they stayed until the next selection that
+    // succeeded).
+    let st = c.call(&ControlRequest::Status).unwrap();
+    assert_eq!(st["daemon"]["archives_mapped"].as_u64(), Some(0), "{}", st["daemon"]);
     let names = (0..20).map(|j| format!("old{j}")).collect();
     let few = Selection {
         sources: vec![SourceSpec {
@@ -2410,6 +2464,7 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
             },
             prefetch: 1,
             priorities: None,
+            held: None,
         };
         match BatchStream::open(&c, spec, Duration::from_secs(60)) {
             Ok(mut s) => {
@@ -2448,6 +2503,7 @@ fn streams_past_the_mapping_budget_are_refused_naming_it() {
             },
             prefetch: 1,
             priorities: None,
+            held: None,
         };
         if let Ok(mut s) = BatchStream::open(&c, spec, Duration::from_secs(60)) {
             s.next().unwrap();
@@ -2571,6 +2627,63 @@ fn a_daemon_started_at_once_after_a_kill_takes_the_root() {
     d.stop();
 }
 
+/// A daemon killed by SIGKILL that no daemon follows: `raed clean` frees
+/// what it left in /dev/shm. With a client of the root still alive, the
+/// dead daemon's ring goes and the client's files stay; once no process of
+/// the root is left, the whole runtime directory goes. It refuses while a
+/// daemon runs (issue 36, item 4: a killed daemon left 812 MB there).
+#[test]
+fn raed_clean_frees_what_a_killed_daemon_left_in_dev_shm() {
+    let root = Root::new();
+    let clean = || {
+        let out = Command::new(env!("CARGO_BIN_EXE_raed"))
+            .arg("--root")
+            .arg(root.path())
+            .arg("clean")
+            .output()
+            .unwrap();
+        let text = String::from_utf8_lossy(&out.stdout).into_owned()
+            + &String::from_utf8_lossy(&out.stderr);
+        (out.status.success(), text)
+    };
+    let mut d = Daemon::start(root.path());
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "k",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let (ok, said) = clean();
+    assert!(!ok && said.contains("another raed daemon runs"), "{said}");
+    let dir = raed_client::ipc::runtime(root.path()).unwrap().dir;
+    let rings = |pid: u32| -> Vec<PathBuf> {
+        std::fs::read_dir(&dir)
+            .map(|rd| rd.flatten().map(|e| e.path()).collect::<Vec<_>>())
+            .unwrap_or_default()
+            .into_iter()
+            .filter(|p: &PathBuf| {
+                p.file_name().unwrap().to_string_lossy().starts_with(&format!("raed-{pid}-"))
+            })
+            .collect()
+    };
+    let pid = d.child.id();
+    assert_eq!(rings(pid).len(), 1, "the daemon's ring of `k`");
+    d.child.kill().unwrap();
+    d.child.wait().unwrap();
+    // This process, a client of the root, lives on.
+    let (ok, said) = clean();
+    assert!(ok && said.contains("of live processes"), "{said}");
+    assert!(rings(pid).is_empty(), "the dead daemon's ring outlived `raed clean`");
+    assert!(dir.exists());
+    drop(c);
+    let (ok, said) = clean();
+    assert!(ok && said.contains("no process of the root was left"), "{said}");
+    assert!(!dir.exists(), "{} outlived `raed clean`", dir.display());
+    let (ok, said) = clean();
+    assert!(ok && said.contains("nothing in /dev/shm"), "{said}");
+}
+
 /// A stream its client closes frees its slot at once (the client tells
 /// the daemon), and past `--max-streams` the refusal names the flag
 /// (issue 36, item 7: before, a dropped stream held one of the 32 slots
@@ -2598,6 +2711,7 @@ fn streams_closed_by_their_clients_free_their_slots_at_once() {
         },
         prefetch: 2,
         priorities: None,
+        held: None,
     };
     let keep = BatchStream::open(&c, spec_of(0), Duration::from_secs(60)).unwrap();
     for round in 0..20 {
@@ -2814,6 +2928,7 @@ fn garbage_role(root: &Path, args: &[String]) -> serde_json::Value {
         end: ChunkEnd::Open,
         seq,
         pid: std::process::id(),
+        policy: None,
     };
     let hash = schema_hash(&info.schema);
     let chunk = |len: usize, seq: u64, hash: u64| {

@@ -45,6 +45,7 @@ fn main() {
             },
             prefetch: 2,
             priorities: None,
+            held: None,
         };
         let mut stream = BatchStream::open(&control, spec, Duration::from_secs(30))?;
         let (mut off, mut on) = (0u64, 0u64);

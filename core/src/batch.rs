@@ -150,6 +150,9 @@ pub struct BatchLayout {
     pub total_len: usize,
 }
 
+/// The largest batch a stream serves (2^20 items).
+pub const MAX_BATCH: usize = 1 << 20;
+
 impl BatchLayout {
     pub fn new(
         schema: &Schema,
@@ -157,7 +160,7 @@ impl BatchLayout {
         batch_size: usize,
     ) -> Result<BatchLayout, BatchError> {
         spec.validate(schema)?;
-        if batch_size == 0 || batch_size > 1 << 20 {
+        if batch_size == 0 || batch_size > MAX_BATCH {
             return Err(BatchError::Spec(format!("batch size {batch_size}: must be in 1..=2^20")));
         }
         let b = batch_size;

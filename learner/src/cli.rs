@@ -53,8 +53,9 @@ struct Args {
     /// same name) cuda[:N], wgpu, vulkan.
     #[arg(long, default_value = "cpu")]
     device: crate::device::DeviceChoice,
-    #[arg(long, default_value_t = 256)]
-    batch_size: usize,
+    /// Items per batch, 1 to 2^20 (what a stream serves).
+    #[arg(long, default_value_t = 256, value_parser = clap::value_parser!(u64).range(1..=raed_client::batch::MAX_BATCH as u64))]
+    batch_size: u64,
     #[arg(long, default_value_t = 5)]
     nstep: u32,
     #[arg(long, default_value_t = 0.99)]
@@ -155,7 +156,7 @@ where
     o.seed = a.seed;
     o.threads = usize::from(a.threads);
     o.device = a.device;
-    o.batch_size = a.batch_size;
+    o.batch_size = a.batch_size as usize;
     o.nstep = a.nstep;
     o.gamma = a.gamma;
     o.max_updates = a.max_updates;

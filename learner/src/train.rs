@@ -478,6 +478,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             .filter(|p| opts.selectors.weighted() && p.exists())
             .map(|p| std::path::absolute(&p).map_err(io(&p)))
             .transpose()?,
+        held: None,
     };
     let mut stream = Prefetcher::open(&opts.root, spec)?;
     let schema = stream.info.schema.clone();

@@ -6,8 +6,10 @@ keyword arguments into its requests and its answers into Python values.
 
 from __future__ import annotations
 
+import functools
 import json
 import os
+import threading
 from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -120,6 +122,46 @@ def _ratio(r: Any) -> Any:
     return float(r)
 
 
+def _one_thread(cls: type) -> type:
+    """Binds every object of ``cls`` to the thread that made it: its
+    methods and properties called on another thread raise ``RaedError``
+    saying so (iceoryx2's ports are single-threaded; pyo3 would panic).
+    Batches, and their arrays, are not bound: they may go to any thread."""
+
+    def guard(f: Any) -> Any:
+        @functools.wraps(f)
+        def checked(self: Any, *a: Any, **k: Any) -> Any:
+            if threading.get_ident() != self._thread:
+                raise _raed.RaedError(f"this raed.{cls.__name__} belongs to thread {self._thread_name!r}, which made it, and is used on thread {threading.current_thread().name!r}: raed's connections are single-threaded, so make one {cls.__name__} in each thread that needs one (batches and their arrays may go to any thread)")
+            return f(self, *a, **k)
+
+        return checked
+
+    for name, v in list(vars(cls).items()):
+        if isinstance(v, property):
+            setattr(cls, name, property(guard(v.fget), v.fset and guard(v.fset), doc=v.__doc__))
+        elif callable(v) and (not name.startswith("_") or name in ("__next__", "__enter__", "__exit__")):
+            setattr(cls, name, guard(v))
+    init = cls.__init__
+
+    @functools.wraps(init)
+    def bound_init(self: Any, *a: Any, **k: Any) -> None:
+        self._thread = threading.get_ident()
+        self._thread_name = threading.current_thread().name
+        init(self, *a, **k)
+
+    cls.__init__ = bound_init
+    return cls
+
+
+def _mine(obj: Any) -> None:
+    """Raises the error of `_one_thread` when ``obj`` (a Client) is used
+    to make something on a thread not its own."""
+    if threading.get_ident() != obj._thread:
+        raise _raed.RaedError(f"this raed.{type(obj).__name__} belongs to thread {obj._thread_name!r}, which made it, and is used on thread {threading.current_thread().name!r}: raed's connections are single-threaded, so make one {type(obj).__name__} in each thread that needs one")
+
+
+@_one_thread
 class Client:
     """A control connection to the daemon of a data root (default: the
     CLI's, ``$RAED_ROOT`` or ``~/.local/share/raed``)."""
@@ -273,6 +315,7 @@ class Step(Mapping):
         return len(self._views)
 
 
+@_one_thread
 class Writer:
     """Publishes steps of one experiment (RLDS: step t holds the
     observation, the action taken there and the reward and discount that
@@ -283,6 +326,7 @@ class Writer:
     """
 
     def __init__(self, client: Client, experiment: str):
+        _mine(client)
         self.experiment = experiment
         self._w = _raed.Writer(client._c, experiment)
         self.schema = Schema(json.loads(self._w.schema()))
@@ -355,6 +399,14 @@ class Writer:
     def steps_sent(self) -> int:
         return self._w.steps_sent
 
+    def set_policy_version(self, version: int | None) -> None:
+        """Says which params version (``ParamsReader.version``) the policy
+        acting from now on was built from, or None for a policy of no
+        learner: the daemon reports how far the actors lag the newest
+        (``status()["experiments"][i]["policy"]``, TensorBoard's
+        ``policy/lag_*``, the metrics' ``raed_policy_lag_*``)."""
+        self._w.set_policy_version(None if version is None else int(version))
+
     def __enter__(self) -> Writer:
         return self
 
@@ -372,11 +424,17 @@ class Batch(Mapping):
     IS weight, normalised by the batch's largest) and ``prob`` (the
     probability of the item's draw within its side)."""
 
-    __slots__ = ("_b", "_arrays")
+    __slots__ = ("_b", "_arrays", "size", "index", "offline", "online", "env_steps")
 
     def __init__(self, b: Any):
         self._b = b
         self._arrays = b.arrays()
+        # Read once, on the stream's thread: the batch may go to any other.
+        self.size: int = len(b)
+        self.index: int = b.index
+        self.offline: int = b.offline
+        self.online: int = b.online
+        self.env_steps: int = b.env_steps
 
     def __getitem__(self, k: str) -> np.ndarray:
         return self._arrays[k]
@@ -386,26 +444,6 @@ class Batch(Mapping):
 
     def __len__(self) -> int:
         return len(self._arrays)
-
-    @property
-    def size(self) -> int:
-        return len(self._b)
-
-    @property
-    def index(self) -> int:
-        return self._b.index
-
-    @property
-    def offline(self) -> int:
-        return self._b.offline
-
-    @property
-    def online(self) -> int:
-        return self._b.online
-
-    @property
-    def env_steps(self) -> int:
-        return self._b.env_steps
 
     @property
     def source(self) -> np.ndarray:
@@ -439,6 +477,7 @@ class Batch(Mapping):
         return {k: v.copy() for k, v in self._arrays.items()}
 
 
+@_one_thread
 class Stream(Iterator):
     """Mixed batches of one experiment, sampled by the daemon ahead of use
     (``prefetch`` in flight). Items are N-step transitions (``n``,
@@ -451,7 +490,15 @@ class Stream(Iterator):
     ``online_selector`` set one side. With a prioritized side, batches carry
     ``weight`` and ``prob``, and ``update_priorities`` sends new priorities;
     ``save_priorities(path)`` writes them and ``priorities=path`` restores
-    them (a damaged or foreign file refuses the stream)."""
+    them (a damaged or foreign file refuses the stream).
+
+    Held batches stay in the daemon's shared memory: a stream lends
+    ``2 * (prefetch + 1) * held`` at once (``held`` 2 by default, at most
+    64; with ``prefetch=2``, 12) to a learner that holds them in the order
+    received, fewer when those it keeps came through the same one of its
+    ``2 * (prefetch + 1)`` request slots; past that, ``next()`` raises
+    ``RaedError`` saying so. Keep copies (``batch.copy()``) of batches kept
+    for long."""
 
     def __init__(
         self,
@@ -465,6 +512,7 @@ class Stream(Iterator):
         frame_stack: Mapping[str, int] | None = None,
         seed: int = 0,
         prefetch: int = 2,
+        held: int | None = None,
         timeout: float = 30.0,
         selector: str | None = None,
         offline_selector: str | None = None,
@@ -485,8 +533,11 @@ class Stream(Iterator):
         if selectors:
             sampler["selectors"] = selectors
         spec = {"experiment": experiment, "sampler": sampler, "prefetch": int(prefetch)}
+        if held is not None:
+            spec["held"] = int(held)
         if priorities is not None:
             spec["priorities"] = os.path.abspath(priorities)
+        _mine(client)
         self._client = client
         self.experiment = experiment
         self._s = _raed.Stream(client._c, json.dumps(spec), float(timeout))
@@ -543,6 +594,7 @@ class Stream(Iterator):
         self.close()
 
 
+@_one_thread
 class ParamsPublisher:
     """Publishes policy parameters (bytes, with a version) to an
     experiment's actors; they read the newest."""
@@ -558,6 +610,7 @@ class ParamsPublisher:
         self._p.refresh()
 
 
+@_one_thread
 class ParamsReader:
     """Reads the newest parameters of an experiment without blocking."""
 

@@ -194,6 +194,25 @@ def _pick(available: dict[str, str], fields: list[tuple[str, str]] | None, where
 # -- D4RL ---------------------------------------------------------------
 
 
+def _memory() -> int:
+    """This machine's memory in bytes (0 when it cannot be read)."""
+    try:
+        return os.sysconf("SC_PHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError):
+        return 0
+
+
+def _check_fits(where: str, rows: int, datasets: Iterable[Any]) -> None:
+    """Refuses an episode whose rows would take more than a quarter of the
+    machine's memory, before any of it is read (a file may claim an
+    episode of any size)."""
+    need = sum(rows * int(np.prod(d.shape[1:], dtype=np.int64)) * d.dtype.itemsize for d in datasets)
+    # Read once, converted to float32 and padded once more: about twice.
+    budget = _memory() // 4
+    if budget and 2 * need > budget:
+        raise ImportError_(f"{where}: its {rows} steps take {need / 2**30:.1f} GiB, and raed imports an episode of at most {budget / 2**31:.1f} GiB on this machine (with its copies, a quarter of the memory); nothing was imported")
+
+
 def _d4rl_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range | None) -> tuple[Iterator[tuple[str, _Episode]], dict[str, Any]]:
     import h5py
 
@@ -247,6 +266,7 @@ def _d4rl_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range
                         break
                     continue
                 w = f"{where}: episode {e} (rows {i}..{j - 1})"
+                _check_fits(w, j - i, [f[k] for k in keys if k not in ("terminals", "timeouts")])
                 terminal = bool(term[j - 1])
                 obs = {}
                 for name, key in picked:
@@ -667,6 +687,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     e.add_argument("dest")
     e.add_argument("--dataset-id", help="minari: namespace/name-v0; rlds: the dataset's name")
     e.add_argument("-q", "--quiet", action="store_true")
+    for sp in (i, e):
+        # `raed import d4rl FILE --root X`: the root after the command too,
+        # as every other raed command takes it.
+        sp.add_argument("--root", default=argparse.SUPPRESS, help="data root (default: the CLI's)")
     a = p.parse_args(argv)
     try:
         if a.command == "import":

@@ -479,6 +479,13 @@ impl Writer {
     fn closed(&self) -> bool {
         self.w.is_none()
     }
+    /// The params version the acting policy was built from (None: no
+    /// learner's policy): every chunk sent after this names it, for the
+    /// daemon's policy lag.
+    fn set_policy_version(&mut self, version: Option<u64>) -> PyResult<()> {
+        self.live()?.set_policy_version(version);
+        Ok(())
+    }
 }
 
 /// A stream of mixed batches of one experiment (see `raed.Stream`).
@@ -491,6 +498,27 @@ struct Stream {
     /// The error of a signal handler (KeyboardInterrupt on Ctrl-C) that
     /// ended a wait in `next`, to raise in its place.
     signalled: Signalled,
+    /// Its batches let go on other threads, dropped here at each call.
+    returns: Returns,
+}
+
+impl Stream {
+    /// Drops the batches let go on other threads (on this, the stream's).
+    fn take_back(&self) {
+        let returned = std::mem::take(&mut back(&self.returns).batches);
+        drop(returned);
+    }
+}
+
+impl Drop for Stream {
+    fn drop(&mut self) {
+        let returned = {
+            let mut b = back(&self.returns);
+            b.closed = true;
+            std::mem::take(&mut b.batches)
+        };
+        drop(returned);
+    }
 }
 
 type Signalled = std::sync::Arc<std::sync::Mutex<Option<PyErr>>>;
@@ -536,7 +564,7 @@ impl Stream {
             l.arrays.iter().map(|a| (a.name.clone(), a.dtype, a.shape.clone(), a.offset)).collect(),
         );
         let batch_size = l.batch_size;
-        Ok(Stream { s: Some(s), info, arrays, batch_size, signalled })
+        Ok(Stream { s: Some(s), info, arrays, batch_size, signalled, returns: Returns::default() })
     }
 
     /// The daemon's answer to the open: id, layout, schema, archives (JSON).
@@ -546,6 +574,7 @@ impl Stream {
 
     /// The next batch (waits at most the stream's timeout, without the GIL).
     fn next(&mut self, py: Python<'_>) -> PyResult<Batch> {
+        self.take_back();
         let s =
             self.s.as_mut().ok_or_else(|| StreamClosedError::new_err("the stream is closed"))?;
         // SAFETY: the stream receives into its own shared memory; batches
@@ -558,7 +587,7 @@ impl Stream {
             }
             e => err(e),
         })?;
-        Ok(Batch { got, arrays: self.arrays.clone(), batch_size: self.batch_size })
+        Batch::new(got, self.arrays.clone(), self.batch_size, self.returns.clone())
     }
 
     /// Queues priority updates (sent with the next batch request; never
@@ -588,6 +617,7 @@ impl Stream {
     /// Closes the stream, telling the daemon, so that its slot is free at
     /// once (batches already received stay readable).
     fn close(&mut self, py: Python<'_>) -> PyResult<()> {
+        self.take_back();
         match self.s.take() {
             // SAFETY: the closure uses the stream alone.
             Some(s) => unsafe { without_gil(py, || s.close()) }.map_err(err),
@@ -596,22 +626,105 @@ impl Stream {
     }
 }
 
-/// One batch in shared memory (see `raed.Batch`).
-#[pyclass(unsendable, module = "raed._raed")]
+/// Batches let go on a thread other than their stream's, waiting for the
+/// stream to drop them on its own (iceoryx2's ports are single-threaded).
+#[derive(Default)]
+struct Back {
+    /// The stream is gone: what comes back now is leaked (the process's
+    /// copy of shared memory the closed stream no longer uses).
+    closed: bool,
+    batches: Vec<ReceivedBatch>,
+}
+
+type Returns = std::sync::Arc<std::sync::Mutex<Back>>;
+
+fn back(r: &Returns) -> std::sync::MutexGuard<'_, Back> {
+    r.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// A batch's response, on loan from its stream's thread.
+struct Loan {
+    owner: std::thread::ThreadId,
+    got: std::mem::ManuallyDrop<ReceivedBatch>,
+    returns: Returns,
+}
+
+// SAFETY: a `Loan` crosses threads, but its response is used only on the
+// thread that received it: read there when the batch is made, dropped
+// there (directly, or by the stream after a drop elsewhere moved it into
+// `returns`; a move touches none of its state). `returns` is a mutex, and
+// its last owner is either the stream (on its thread) or a loan dropped
+// after the stream closed, when it holds no batch.
+unsafe impl Send for Loan {}
+// SAFETY: shared references read nothing of the response.
+unsafe impl Sync for Loan {}
+
+impl Drop for Loan {
+    fn drop(&mut self) {
+        // SAFETY: taken once, here, and never used after.
+        let got = unsafe { std::mem::ManuallyDrop::take(&mut self.got) };
+        if std::thread::current().id() == self.owner {
+            drop(got);
+            return;
+        }
+        let mut b = back(&self.returns);
+        match b.closed {
+            true => std::mem::forget(got),
+            false => b.batches.push(got),
+        }
+    }
+}
+
+/// One batch in shared memory (see `raed.Batch`). Not bound to a thread:
+/// its arrays can be read, and the batch let go, on any (a loader thread
+/// that receives, a training thread that reads); its response goes back
+/// to its stream's thread.
+#[pyclass(module = "raed._raed")]
 struct Batch {
-    got: ReceivedBatch,
+    _loan: Loan,
     arrays: Arrays,
     batch_size: usize,
+    index: u64,
+    offline: u32,
+    online: u32,
+    env_steps: u64,
+    /// The batch's address and bytes in the response.
+    base: (usize, usize),
 }
 
 impl Batch {
+    /// Reads a batch on its stream's thread.
+    fn new(
+        got: ReceivedBatch,
+        arrays: Arrays,
+        batch_size: usize,
+        returns: Returns,
+    ) -> PyResult<Batch> {
+        let base = {
+            let b = got.batch().map_err(err)?;
+            let first = arrays.first().map(|a| a.0.as_str()).unwrap_or("source");
+            let bytes = b.bytes(first).map_err(|e| RaedError::new_err(e.to_string()))?;
+            let off = arrays.first().map_or(0, |a| a.3);
+            (bytes.as_ptr() as usize - off, b.layout().total_len)
+        };
+        Ok(Batch {
+            index: got.index,
+            offline: got.offline,
+            online: got.online,
+            env_steps: got.env_steps,
+            _loan: Loan {
+                owner: std::thread::current().id(),
+                got: std::mem::ManuallyDrop::new(got),
+                returns,
+            },
+            arrays,
+            batch_size,
+            base,
+        })
+    }
+
     fn base(&self) -> PyResult<(*const u8, usize)> {
-        let b = self.got.batch().map_err(err)?;
-        let first = self.arrays.first().map(|a| a.0.as_str()).unwrap_or("source");
-        let bytes = b.bytes(first).map_err(|e| RaedError::new_err(e.to_string()))?;
-        let off = self.arrays.first().map_or(0, |a| a.3);
-        // SAFETY: the first array lies `off` bytes into the batch.
-        Ok((unsafe { bytes.as_ptr().sub(off) }, b.layout().total_len))
+        Ok((self.base.0 as *const u8, self.base.1))
     }
 }
 
@@ -619,22 +732,22 @@ impl Batch {
 impl Batch {
     #[getter]
     fn index(&self) -> u64 {
-        self.got.index
+        self.index
     }
     /// Offline items (the first `offline` of the batch).
     #[getter]
     fn offline(&self) -> u32 {
-        self.got.offline
+        self.offline
     }
     /// Online items (the rest).
     #[getter]
     fn online(&self) -> u32 {
-        self.got.online
+        self.online
     }
     /// The experiment's environment steps when the daemon sampled it.
     #[getter]
     fn env_steps(&self) -> u64 {
-        self.got.env_steps
+        self.env_steps
     }
     fn __len__(&self) -> usize {
         self.batch_size
@@ -903,6 +1016,24 @@ impl ArchiveWriter {
                     f.stride()
                 )));
             }
+        }
+        // The daemon's rule for actors' steps: every f32 and f64 value
+        // finite, observations included (the writer checks rewards and
+        // discounts itself).
+        let steps = raed_client::steps::Steps { len: length, columns: cols.clone() };
+        if let Err(raed_client::steps::StepsError::NotFinite { field, element }) =
+            steps.check_finite(w.schema())
+        {
+            let per = w
+                .schema()
+                .columns()
+                .iter()
+                .find(|f| f.name == field)
+                .map_or(1, |f| (f.stride() / f.dtype.size()).max(1));
+            return Err(PyValueError::new_err(format!(
+                "step {}: `{field}` holds a value that is not finite (NaN or an infinity), which the daemon refuses from actors too",
+                element / per
+            )));
         }
         let end = if terminal { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
         let rec = w

@@ -193,6 +193,13 @@ CASES = [
     ("NaN reward", lambda f: f["rewards"].__setitem__(150, np.nan), "episode 2 (rows 121..190): reward at step 29 is nan"),
     ("no steps", lambda f: f["timeouts"].__setitem__(41, True), "episode 1 (rows 41..41): an episode with no steps"),
     ("unknown dtype", lambda f: (f.__delitem__("observations"), f.create_dataset("observations", data=np.zeros((300, 5), np.complex64))), "dtype complex64 has no raed column type"),
+    # The daemon refuses such steps from actors: an import too (issue 36,
+    # item 13: they were imported).
+    ("NaN observation", lambda f: f["observations"].__setitem__((60, 2), np.nan), "episode 1 (rows 41..120): step 19: `observation` holds a value that is not finite"),
+    ("infinite action", lambda f: f["actions"].__setitem__((10, 1), np.inf), "episode 0 (rows 0..40): step 10: `action` holds a value that is not finite"),
+    # A file claiming an episode of 656 GiB (sparse: a few kB on disk) is
+    # refused before any of it is read (it tried to allocate it).
+    ("huge episode", lambda f: (f.__delitem__("observations"), f.create_dataset("observations", shape=(300, 2**32), dtype=np.float32, chunks=(1, 2**16))), "episode 0 (rows 0..40): its 41 steps take 656.0 GiB, and raed imports an episode of at most"),
 ]
 
 
@@ -202,6 +209,21 @@ def test_bad_d4rl_input_names_the_file_and_record_and_leaves_no_archive(root, tm
     with pytest.raises(ImportError_) as e:
         import_dataset("d4rl", path, root=root, progress=False)
     assert str(path) in str(e.value) and says in str(e.value), str(e.value)
+    nothing_left(root)
+
+
+def test_an_empty_file_is_refused_and_the_root_may_follow_the_command(root, tmp_path):
+    path = tmp_path / "empty.hdf5"
+    path.write_bytes(b"")
+    r = raed_cli(root, "import", "d4rl", str(path))
+    assert r.returncode == 2 and f"{path}: not a readable HDF5 file" in r.stderr and "Traceback" not in r.stderr, r.stderr
+    nothing_left(root)
+    # `--root` after the command, as the other commands take it (it was
+    # "unrecognized arguments"); it wins over the one before.
+    other = tmp_path / "other"
+    r = raed_cli(root, "import", "d4rl", str(d4rl_file(tmp_path / "d.hdf5")), "-q", "--root", str(other))
+    assert r.returncode == 0, r.stderr
+    assert raed.Archive.find(other, r.stdout.strip()).meta["source"]["format"] == "d4rl"
     nothing_left(root)
 
 

@@ -305,3 +305,82 @@ def test_a_forked_child_cannot_act_for_the_parents_handles(daemon):
     seal = c.close_experiment("forked")["seal"]
     # The parent's episode, whole: 11 steps, not cut by the child's exit.
     assert (seal["episodes"], seal["steps"]) == (1, 11), seal
+
+
+def test_objects_of_one_thread_refuse_another_and_batches_travel(daemon):
+    """A client, writer or stream used on a thread other than its own
+    raises RaedError naming both threads (it was pyo3's PanicException, a
+    BaseException with a Rust backtrace); batches go to any thread, and
+    one let go there frees its loan for the stream (issue 36, item 12)."""
+    c = daemon.client()
+    c.create_experiment("t", SCHEMA)
+    fill(c, "t")
+    w = c.writer("t")
+    s = c.stream("t", batch_size=8, n=1, prefetch=2)
+    raised = []
+
+    def other():
+        for use in (lambda: c.status(), lambda: c.writer("t"), lambda: c.stream("t"), lambda: w.append(x=np.zeros(3, np.float32)),
+                    lambda: s.next(), lambda: next(s), lambda: w.steps_sent):
+            try:
+                use()
+                raised.append(None)
+            except raed.RaedError as e:
+                raised.append(str(e))
+
+    t = threading.Thread(target=other, name="helper")
+    t.start()
+    t.join()
+    assert len(raised) == 7 and all(r is not None and "belongs to thread 'MainThread'" in r and "'helper'" in r for r in raised), raised
+    # Still usable on its own thread.
+    w.append(x=np.zeros(3, np.float32))
+    w.close()
+    # A loader thread receives batches, the main thread reads and drops
+    # them: far more than the borrow limit, so every loan came back.
+    import queue
+
+    q = queue.Queue(maxsize=4)
+
+    def loader():
+        own = c_loader = raed.connect(daemon.root)
+        st = c_loader.stream("t", batch_size=8, n=1, prefetch=2)
+        for _ in range(60):
+            q.put(st.next())
+        q.put(None)
+        while not q.empty():
+            time.sleep(0.01)
+        st.next()  # takes back what the main thread let go
+        st.close()
+        del own
+
+    lt = threading.Thread(target=loader, name="loader")
+    lt.start()
+    seen = 0
+    while (b := q.get()) is not None:
+        assert b.size == 8 and b.offline + b.online == 8 and b["reward"].shape == (8,)
+        assert np.all(b["reward"] == 1.0)
+        seen += 1
+        del b
+    lt.join(timeout=60)
+    assert seen == 60 and not lt.is_alive()
+    s.close()
+
+
+def test_held_batches_past_the_stream_limit_raise_naming_it(daemon):
+    """A stream lends 2·(prefetch + 1)·held batches at once: past that,
+    next() raises RaedError naming the limit and how to raise it (it said
+    only "ExceedsMaxBorrows"); `held` raises it; a batch let go frees its
+    loan (issue 36, item 12)."""
+    c = daemon.client()
+    c.create_experiment("b", SCHEMA)
+    fill(c, "b")
+    for held, lendable in [(None, 12), (4, 24)]:
+        s = c.stream("b", batch_size=8, n=1, prefetch=2, held=held)
+        kept = [s.next() for _ in range(lendable)]
+        with pytest.raises(raed.RaedError, match=f"lends {lendable} at once .* held \\(at most 64\\)"):
+            s.next()
+        kept.pop(0)
+        assert s.next().size == 8  # one let go: one more
+        s.close()
+    with pytest.raises(raed.RefusedError, match="held 65: must be in 1..=64"):
+        c.stream("b", held=65)

@@ -210,6 +210,51 @@ def test_tensorboard_reads_the_daemons_replay_scalars(root):
     assert offline >= 100 and offline % 10 == 0 and online == 3 * offline
 
 
+def test_policy_lag_is_how_many_versions_the_actors_are_behind(root):
+    """Actors name the params version they act with in every chunk; the
+    daemon reads the newest published: status, the metrics and TensorBoard
+    give how far behind the actors are (issue 35: policy lag)."""
+    d = Daemon(root, "--tb-every-ms", "200", "--metrics", "127.0.0.1:0")
+    try:
+        c = d.client()
+        c.create_experiment("lag", SCHEMA)
+        assert next(e for e in c.status()["experiments"] if e["name"] == "lag")["policy"]["newest"] is None
+        pub = raed.ParamsPublisher(root, "lag")
+        for v in range(1, 8):
+            pub.publish(v, b"weights")
+        behind, current, fixed = c.writer("lag"), c.writer("lag"), c.writer("lag")
+        behind.set_policy_version(3)
+        current.set_policy_version(7)
+        # A random or file policy names none: not counted.
+        fixed.set_policy_version(None)
+        for i, w in enumerate([behind, current, fixed]):
+            write_episodes(w, episodes=1, length=20, start=100 * i)
+            w.sync()
+
+        def policy():
+            return next(e for e in c.status()["experiments"] if e["name"] == "lag")["policy"]
+        until("the policy lag", lambda: policy()["actors"] == 2)
+        assert policy() == {"newest": 7, "actors": 2, "lag_max": 4, "lag_mean": 2.0}
+        # A new version: both fall one further behind.
+        pub.publish(8, b"weights")
+        until("version 8", lambda: policy()["newest"] == 8)
+        assert policy() == {"newest": 8, "actors": 2, "lag_max": 5, "lag_mean": 3.0}
+        url = c.status()["daemon"]["metrics"]
+        got, _ = samples(get(url)[1])
+        x = (("experiment", "lag"),)
+        assert got[("raed_policy_newest_version", x)] == 8
+        assert got[("raed_policy_lag_max_versions", x)] == 5 and got[("raed_policy_lag_mean_versions", x)] == 3.0
+        run = root / "tensorboard" / "lag"
+        until("policy/lag_max 5 in TensorBoard", lambda: run.exists() and "policy/lag_max" in scalars_of(run).Tags()["scalars"]
+              and scalars_of(run).Scalars("policy/lag_max")[-1].value == 5)
+        acc = scalars_of(run)
+        assert acc.Scalars("policy/newest_version")[-1].value == 8 and acc.Scalars("policy/lag_mean")[-1].value == 3.0
+        for w in (behind, current, fixed):
+            w.close()
+    finally:
+        d.stop()
+
+
 def chromium():
     exe = shutil.which("chromium") or shutil.which("chromium-browser")
     if exe is None:

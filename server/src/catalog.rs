@@ -83,14 +83,36 @@ impl Catalog {
     /// already. Sealed archives that nobody holds any more are let go.
     /// Refused, naming the limit, where the mappings the daemon would hold
     /// leave less than the reserve of `budget`, or where the kernel refuses
-    /// a mapping or a descriptor.
+    /// a mapping or a descriptor; a refused selection keeps none of the
+    /// archives it opened (those no stream holds are let go at once, not
+    /// at the next selection that succeeds).
+    ///
+    /// Archives left out are named with why, beside the ones opened: those
+    /// chosen that cannot be opened (a damaged index or column), and those
+    /// whose metadata cannot be read (no selection can choose them).
     pub fn open_chosen(
         &mut self,
         selection: &Selection,
         exclude: Option<&str>,
         budget: &Budget,
+    ) -> Result<(Vec<Arc<Archive>>, Vec<String>)> {
+        let mut skipped = Vec::new();
+        let got = self.open_each(selection, exclude, budget, &mut skipped);
+        if got.is_err() {
+            self.sealed.retain(|_, a| Arc::strong_count(a) > 1);
+        }
+        got.map(|a| (a, skipped))
+    }
+
+    fn open_each(
+        &mut self,
+        selection: &Selection,
+        exclude: Option<&str>,
+        budget: &Budget,
+        skipped: &mut Vec<String>,
     ) -> Result<Vec<Arc<Archive>>> {
-        let (list, _bad) = self.listings()?;
+        let (list, bad) = self.listings()?;
+        skipped.extend(bad.iter().map(|e| format!("unreadable, so never chosen: {e}")));
         let list: Vec<Listing> =
             list.into_iter().filter(|l| Some(l.meta.id.as_str()) != exclude).collect();
         self.sealed.retain(|_, a| Arc::strong_count(a) > 1);
@@ -112,7 +134,10 @@ impl Catalog {
                 }
                 // One that cannot be opened is left out, as damaged
                 // archives are of every selection.
-                Err(_) => continue,
+                Err(e) => {
+                    skipped.push(format!("archive {} is left out: {e}", l.meta.id));
+                    continue;
+                }
             };
             maps += a.mappings();
             if maps + RESERVE_MAPS > budget.max_maps {

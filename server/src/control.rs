@@ -663,8 +663,11 @@ impl Control {
             .map_err(|e| anyhow!(e))?;
         // Offline data is resolved now, to check it and record the lineage.
         let mut sources = Vec::new();
+        let mut skipped = Vec::new();
         if !spec.selection.sources.is_empty() {
-            let chosen = self.catalog.open_chosen(&spec.selection, None, &self.settings.budget)?;
+            let chosen;
+            (chosen, skipped) =
+                self.catalog.open_chosen(&spec.selection, None, &self.settings.budget)?;
             let set = OfflineSet::resolve(&spec.selection, &chosen)?;
             for s in &set.sources {
                 let a = &set.archives[s.archive];
@@ -696,10 +699,14 @@ impl Control {
         .map_err(|e| anyhow!(e))?;
         let shared = self.adopt(exp)?;
         eprintln!("raed: experiment {} created (archive {})", shared.name(), shared.archive_id);
+        for why in &skipped {
+            eprintln!("raed: experiment {}: {why}", shared.name());
+        }
         to_answer(Created {
             name: shared.name().to_string(),
             archive: shared.archive_id.clone(),
             ring: shared.ring_path.display().to_string(),
+            skipped,
         })
     }
 
@@ -753,6 +760,14 @@ impl Control {
     }
 
     fn open_stream(&mut self, spec: StreamSpec) -> Result<Value> {
+        if let Some(h) =
+            spec.held.filter(|h| !(1..=raed_client::ipc::control::MAX_HELD).contains(h))
+        {
+            bail!(
+                "held {h}: must be in 1..={} batches per request slot",
+                raed_client::ipc::control::MAX_HELD
+            );
+        }
         if self.streams.len() >= self.settings.max_streams {
             bail!(
                 "{} streams are open, the most this daemon serves (--max-streams {}): close one first, or start the daemon with a higher --max-streams",
@@ -775,8 +790,11 @@ impl Control {
             None
         } else {
             let own = e.shared.archive_id.clone();
-            let chosen =
+            let (chosen, skipped) =
                 self.catalog.open_chosen(&x.selection, Some(&own), &self.settings.budget)?;
+            for why in skipped {
+                eprintln!("raed: a stream of {}: {why}", spec.experiment);
+            }
             Some(OfflineSet::resolve(&x.selection, &chosen)?)
         };
         // (Checked after the archives are mapped, right before the
@@ -812,6 +830,7 @@ impl Control {
                 exp: e.shared.clone(),
                 sampler: Box::new(sampler),
                 prefetch: spec.prefetch,
+                held: spec.held_per_slot(),
                 reply: tx,
             })
             .map_err(|_| anyhow!("the streams thread has stopped"))?;

@@ -102,6 +102,8 @@ pub enum DispatchCmd {
         exp: Arc<ExpShared>,
         sampler: Box<Sampler>,
         prefetch: u32,
+        /// Batches each request slot lends at once (`StreamSpec::held`).
+        held: u32,
         reply: Sender<Result<Arc<StreamShared>, String>>,
     },
     /// Close a stream (the answer: whether it existed).
@@ -156,6 +158,7 @@ impl Stream {
         exp: Arc<ExpShared>,
         sampler: Box<Sampler>,
         prefetch: u32,
+        held: u32,
     ) -> Result<Stream, String> {
         let name = names::stream(id);
         let sn = ServiceName::new(&name).map_err(|e| format!("{e:?}"))?;
@@ -166,6 +169,7 @@ impl Stream {
                 .max_clients(2)
                 .max_active_requests_per_client(prefetch.clamp(1, 16) as usize)
                 .max_response_buffer_size(2)
+                .max_borrowed_responses_per_pending_response(held as usize)
                 .create()
         })
         .map_err(|e| format!("stream service: {e:?}"))?;
@@ -509,9 +513,9 @@ fn run(
         while let Ok(cmd) = rx.try_recv() {
             work += 1;
             match cmd {
-                DispatchCmd::Open { id, exp, sampler, prefetch, reply } => {
+                DispatchCmd::Open { id, exp, sampler, prefetch, held, reply } => {
                     let r = match &node {
-                        Some(n) => Stream::create(n, id, exp, sampler, prefetch).map(|s| {
+                        Some(n) => Stream::create(n, id, exp, sampler, prefetch, held).map(|s| {
                             let shared = s.shared.clone();
                             streams.insert(id, s);
                             shared

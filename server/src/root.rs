@@ -213,3 +213,76 @@ pub fn remove_runtime_if_unused(rt: &raed_client::ipc::Runtime, config: &iceoryx
         eprintln!("raed: removed the runtime directory {}", rt.dir.display());
     }
 }
+
+/// What [`clean`] found in a root's runtime directory and did.
+#[derive(Debug, Default)]
+pub struct Cleaned {
+    /// The runtime directory, if the root has one.
+    pub dir: Option<std::path::PathBuf>,
+    /// Bytes of its files before and after.
+    pub bytes_before: u64,
+    pub bytes_after: u64,
+    /// iceoryx2 nodes of processes still alive (clients of the dead daemon):
+    /// their files stay, and the directory with them.
+    pub live: usize,
+    /// Whether the directory itself is gone.
+    pub removed: bool,
+}
+
+/// Bytes of the files under `dir` (what they hold of /dev/shm).
+fn bytes_under(dir: &Path) -> u64 {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(rd) = std::fs::read_dir(dir) else { return 0 };
+    rd.flatten()
+        .map(|e| match e.file_type() {
+            Ok(t) if t.is_dir() => bytes_under(&e.path()),
+            _ => e.metadata().map(|m| m.blocks() * 512).unwrap_or(0),
+        })
+        .sum()
+}
+
+/// `raed clean`: takes the root's lock (so it refuses while a daemon
+/// runs, and no daemon starts meanwhile), then removes what dead
+/// processes of the root left in /dev/shm: the files of dead iceoryx2
+/// nodes, the rings of dead daemons and, when no process of the root is
+/// left, the whole runtime directory. A daemon killed by a signal leaves
+/// its files until its successor starts; this is for a root that gets
+/// none.
+pub fn clean(root: &Path) -> Result<Cleaned> {
+    if !root.is_dir() {
+        bail!("no data root at {}", root.display());
+    }
+    let _lock = lock_root(root).context(
+        "raed clean is for a root whose daemon is gone (a running daemon cleans up after dead processes itself, and everything at its clean stop)",
+    )?;
+    let rt = match raed_client::ipc::runtime(root) {
+        Ok(rt) => rt,
+        Err(raed_client::ipc::IpcError::NoDaemon { .. }) => return Ok(Cleaned::default()),
+        Err(e) => return Err(anyhow::anyhow!("{e}")),
+    };
+    let mut out = Cleaned {
+        dir: Some(rt.dir.clone()),
+        bytes_before: bytes_under(&rt.dir),
+        ..Cleaned::default()
+    };
+    let config = raed_client::ipc::config_of(&rt).map_err(|e| anyhow::anyhow!("{e}"))?;
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+    let listed = Node::<Svc>::list(&config, |state| {
+        match state {
+            NodeState::Dead(view) => {
+                let _ = view.try_remove_stale_resources();
+            }
+            _ => out.live += 1,
+        }
+        CallbackProgression::Continue
+    });
+    remove_dead_rings(&rt.dir);
+    if listed.is_ok() && out.live == 0 {
+        std::fs::remove_dir_all(&rt.dir)
+            .with_context(|| format!("cannot remove {}", rt.dir.display()))?;
+        out.removed = true;
+    } else {
+        out.bytes_after = bytes_under(&rt.dir);
+    }
+    Ok(out)
+}

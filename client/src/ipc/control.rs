@@ -154,6 +154,35 @@ pub struct StreamSpec {
     /// first batch. A damaged or foreign file refuses the stream.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub priorities: Option<std::path::PathBuf>,
+    /// Batches each of the stream's request slots may lend at once
+    /// (default [`DEFAULT_HELD`], at most [`MAX_HELD`]): a learner holding
+    /// batches in the order it received them may hold
+    /// [`StreamSpec::lendable`] of them; every batch it holds stays in the
+    /// daemon's shared memory.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub held: Option<u32>,
+}
+
+/// Batches a request slot of a stream lends at once by default.
+pub const DEFAULT_HELD: u32 = 2;
+/// The most a stream may ask for.
+pub const MAX_HELD: u32 = 64;
+
+impl StreamSpec {
+    /// The stream's request slots: iceoryx2 gives a client of `prefetch`
+    /// requests in flight 2·(prefetch + 1), reused in turn.
+    pub fn slots(&self) -> u32 {
+        2 * (self.prefetch.clamp(1, 16) + 1)
+    }
+    /// Batches per slot.
+    pub fn held_per_slot(&self) -> u32 {
+        self.held.unwrap_or(DEFAULT_HELD).clamp(1, MAX_HELD)
+    }
+    /// The batches a learner holding them in the order received may hold
+    /// at once (fewer when those it keeps came through the same slot).
+    pub fn lendable(&self) -> u32 {
+        self.slots() * self.held_per_slot()
+    }
 }
 
 fn default_prefetch() -> u32 {
@@ -259,6 +288,11 @@ pub struct Created {
     pub archive: String,
     /// The online ring's file.
     pub ring: String,
+    /// The archives the selection left out, each with why: those chosen
+    /// that cannot be opened (damaged), those whose metadata cannot be
+    /// read. A selection serves from the rest.
+    #[serde(default)]
+    pub skipped: Vec<String>,
 }
 
 /// The answer to `CloseExperiment`.

@@ -429,7 +429,20 @@ impl BatchStream {
             let front = self.pending.front().expect("a request is pending");
             match front {
                 Pending::Local(front) => {
-                    if let Some(r) = front.receive().map_err(ipc_err("receive a batch"))? {
+                    let got = front.receive().map_err(|e| match e {
+                        iceoryx2::port::ReceiveError::ExceedsMaxBorrows => {
+                            IpcError::Ipc(format!(
+                                "too many batches of this stream are held: it lends {} at once (its {} request slots, 2 × (prefetch {} + 1), each {} = held), fewer when those kept came through the same slot; let some go (a batch's arrays keep it), keep copies (Python: batch.copy()), or open the stream with a larger held (at most {}) or prefetch",
+                                self.spec.lendable(),
+                                self.spec.slots(),
+                                self.spec.prefetch.clamp(1, 16),
+                                self.spec.held_per_slot(),
+                                super::control::MAX_HELD
+                            ))
+                        }
+                        e => ipc_err("receive a batch")(e),
+                    })?;
+                    if let Some(r) = got {
                         break Held::Local(r);
                     }
                     if !front.is_connected() && !front.has_response() {

@@ -225,6 +225,29 @@ fn recover_and_seal_marks_recovered() {
     assert!(Archive::open(&path).unwrap().is_sealed());
 }
 
+/// A create that fails at any byte of its files (a full disk) leaves
+/// nothing under `archives/`: before, its `.tmp-<id>` folder stayed for
+/// good.
+#[test]
+fn a_failed_create_leaves_no_folder() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut failed = 0;
+    for budget in 0..4096 {
+        let opts = WriterOptions::new(true).with_fault(FaultPlan::after_bytes(budget));
+        if ArchiveWriter::create(dir.path(), info("full"), small_schema(), opts).is_ok() {
+            break;
+        }
+        failed += 1;
+        let left: Vec<_> = std::fs::read_dir(dir.path().join("archives"))
+            .unwrap()
+            .flatten()
+            .map(|e| e.file_name())
+            .collect();
+        assert!(left.is_empty(), "budget {budget}: {left:?}");
+    }
+    assert!(failed > 0 && failed < 4096, "{failed} failed creates");
+}
+
 /// Total bytes a writer puts through its files for `n` episodes, after
 /// creation.
 fn run_with_fault(
@@ -264,8 +287,11 @@ proptest! {
         let schema = small_schema();
         let (path, acked, crashed) = run_with_fault(dir.path(), budget, sync, 12);
         if path.as_os_str().is_empty() {
-            // Died while creating: no archive may appear.
+            // Died while creating: no archive may appear, nor the half-made
+            // folder (issue 36, item 14: it was left for good).
             prop_assert!(list_archive_dirs(dir.path()).unwrap().is_empty());
+            let left: Vec<_> = std::fs::read_dir(dir.path().join("archives")).unwrap().flatten().map(|e| e.file_name()).collect();
+            prop_assert!(left.is_empty(), "{:?}", left);
             return Ok(());
         }
         if !crashed {

@@ -285,6 +285,25 @@ impl ArchiveWriter {
             .mode(0o700)
             .create(&tmp)
             .map_err(|e| ArchiveError::io(&tmp, e))?;
+        // A create that fails part way (a full disk) leaves nothing behind:
+        // the half-made folder would never be listed, nor ever removed.
+        let made = Self::fill_new(&archives, &tmp, &id, tag, &meta, &opts);
+        if made.is_err() {
+            let _ = std::fs::remove_dir_all(&tmp);
+        }
+        let dir = made?;
+        ArchiveWriter::open_files(dir, meta, opts, false).map(|(w, _)| w)
+    }
+
+    /// Writes a new archive's files into `tmp` and renames it to its id.
+    fn fill_new(
+        archives: &Path,
+        tmp: &Path,
+        id: &str,
+        tag: u64,
+        meta: &ArchiveMeta,
+        opts: &WriterOptions,
+    ) -> Result<PathBuf, ArchiveError> {
         let fields = meta.schema.columns();
         for (f, c) in fields.iter().zip(&meta.columns) {
             let io = open_rw(&tmp.join(&c.file), &opts.fault, true)?;
@@ -299,11 +318,11 @@ impl ArchiveWriter {
         sums.sync()?;
         let text = serde_json::to_vec_pretty(&meta)
             .map_err(|e| ArchiveError::InvalidEpisode { what: e.to_string() })?;
-        write_atomic(&tmp, META_FILE, &text)?;
-        let dir = archives.join(&id);
-        std::fs::rename(&tmp, &dir).map_err(|e| ArchiveError::io(&dir, e))?;
-        sync_dir(&archives)?;
-        ArchiveWriter::open_files(dir, meta, opts, false).map(|(w, _)| w)
+        write_atomic(tmp, META_FILE, &text)?;
+        let dir = archives.join(id);
+        std::fs::rename(tmp, &dir).map_err(|e| ArchiveError::io(&dir, e))?;
+        sync_dir(archives)?;
+        Ok(dir)
     }
 
     /// Reopens an unsealed archive for appending, after its writer died or
