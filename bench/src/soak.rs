@@ -271,7 +271,18 @@ impl Soak {
             .stdout(Stdio::null())
             .stderr(self.log(&format!("daemon-{n}.log"))?)
             .spawn()?;
-        connect(&self.root)?;
+        // Up once this daemon answers (one killed a moment ago cannot).
+        let until = Instant::now() + Duration::from_secs(60);
+        let me = u64::from(child.id());
+        while connect(&self.root)?
+            .call(&ControlRequest::Status)
+            .map_or(true, |st| st["daemon"]["pid"].as_u64() != Some(me))
+        {
+            if Instant::now() > until {
+                bail!("daemon {n} did not answer within 60 s");
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
         Ok(Proc { kind: "daemon", index: 0, generation: n, child })
     }
 
@@ -447,10 +458,23 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         let victim = rng.below(procs.len() as u64 + u64::from(!args.spare_daemon)) as usize;
         if victim == procs.len() {
             daemon.child.kill()?;
-            daemon.child.wait()?;
-            *kills.entry("daemon").or_default() += 1;
-            std::thread::sleep(Duration::from_millis(500));
+            // Every other daemon kill is followed by a start at once, the
+            // killed one not waited for (`kill -9 $D; raed start`): the
+            // new daemon waits for its lock to go.
+            let at_once = rng.unit() < 0.5;
+            let mut killed = None;
+            if at_once {
+                killed = Some(daemon.child);
+                *kills.entry("daemon_restarted_at_once").or_default() += 1;
+            } else {
+                daemon.child.wait()?;
+                *kills.entry("daemon").or_default() += 1;
+                std::thread::sleep(Duration::from_millis(500));
+            }
             daemon = soak.start_daemon()?;
+            if let Some(mut k) = killed {
+                k.wait()?;
+            }
             lives.push((daemon.generation, Vec::new()));
             life_start = Instant::now();
         } else {

@@ -2612,18 +2612,40 @@ fn a_daemon_starts_after_a_kill_while_old_clients_live() {
 /// `kill -9 $D; raed start`: the new daemon waits for the killed one's
 /// lock to go rather than take it for a daemon that runs (issue 36, item
 /// 6: before, "another raed daemon runs" in 11 of 20 tries).
+///
+/// Its clients go on across each restart while the killed daemon is still
+/// a zombie (not yet waited for by its parent, as under a supervisor that
+/// reaps late): before, they took the zombie for a live daemon, the
+/// learner's stream ended with "the daemon closed the stream" and the
+/// actor failed with "chunk reached no daemon" instead of reconnecting
+/// (`raed soak`, restarting at once, found it).
 #[test]
 fn a_daemon_started_at_once_after_a_kill_takes_the_root() {
     let root = Root::new();
     let mut d = Daemon::start(root.path());
-    for _ in 0..8 {
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "z",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let mut w = ActorWriter::connect(&c, "z").unwrap();
+    publish(&mut w, 0, 3).unwrap();
+    let mut s = open_stream(root.path(), "z", 8, 1);
+    s.next().unwrap();
+    for round in 0..8 {
         // SIGKILL, not waited for: the next start races the exit.
         d.child.kill().unwrap();
         let next = Daemon::start(root.path());
-        d.child.wait().unwrap();
         next.control().call(&ControlRequest::Status).unwrap();
+        // The killed daemon is a zombie until the wait below.
+        publish(&mut w, 10 * (round + 1), 3).unwrap_or_else(|e| panic!("round {round}: {e}"));
+        s.next().unwrap_or_else(|e| panic!("round {round}: {e}"));
+        d.child.wait().unwrap();
         d = next;
     }
+    drop((s, w, c));
     d.stop();
 }
 

@@ -11,8 +11,11 @@
 //! in-place views are writable numpy arrays over the loaned chunk, made
 //! read-only by the writer's next call.
 //!
-//! iceoryx2's ports here are single-threaded, so every class is
-//! `unsendable`: an object belongs to the Python thread that made it.
+//! iceoryx2's ports here are single-threaded, so every class but `Batch`
+//! is `unsendable`: an object belongs to the Python thread that made it
+//! (`raed/core.py` checks the thread at each call and raises `RaedError`
+//! before pyo3 would panic). A `Batch` may go to any thread; its response
+//! is dropped on its stream's thread (see `Loan`).
 
 use numpy::npyffi::{self, npy_intp, NpyTypes, PY_ARRAY_API};
 use numpy::{

@@ -158,14 +158,10 @@ pub fn remove_dead_rings(shm_dir: &Path) {
     }
 }
 
-/// Whether a process exists (signal 0).
+/// Whether a process exists and runs (a zombie does not: see
+/// [`raed_client::ipc::process_alive`]).
 pub fn pid_alive(pid: u32) -> bool {
-    if pid == 0 {
-        return true;
-    }
-    // SAFETY: kill with signal 0 only checks permissions and existence.
-    let rc = unsafe { libc::kill(pid as libc::pid_t, 0) };
-    rc == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+    pid == 0 || raed_client::ipc::process_alive(pid)
 }
 
 /// Runs `create` until it succeeds, cleaning up the resources of dead

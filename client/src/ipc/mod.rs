@@ -275,10 +275,7 @@ impl DaemonWatch {
             DaemonWatch::Local { root, pid, checked } => {
                 let Some(pid) = *pid else { return Ok(()) };
                 checked.set(std::time::Instant::now());
-                // SAFETY: signal 0 only checks that the process exists.
-                let gone = unsafe { libc::kill(pid as libc::pid_t, 0) } != 0
-                    && std::io::Error::last_os_error().raw_os_error() == Some(libc::ESRCH);
-                if gone {
+                if !process_alive(pid) {
                     return Err(IpcError::DaemonGone { root: root.clone(), pid });
                 }
                 Ok(())
@@ -333,11 +330,25 @@ pub fn reconnect_wait() -> std::time::Duration {
 /// The default of [`reconnect_wait`].
 pub const DEFAULT_RECONNECT_WAIT: std::time::Duration = std::time::Duration::from_secs(30);
 
-/// Whether process `pid` exists (one of another user counts).
-pub(crate) fn process_alive(pid: u32) -> bool {
+/// Whether process `pid` exists and runs (one of another user counts). A
+/// zombie does not: a daemon killed under a supervisor that has not yet
+/// waited for it is gone, though its pid still answers signal 0 (before,
+/// its clients took it for alive and failed rather than reconnect to the
+/// daemon started at once after it).
+pub fn process_alive(pid: u32) -> bool {
     // SAFETY: signal 0 only checks that the process exists.
     let r = unsafe { libc::kill(pid as libc::pid_t, 0) };
-    r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH)
+    let exists = r == 0 || std::io::Error::last_os_error().raw_os_error() != Some(libc::ESRCH);
+    exists && !zombie(pid)
+}
+
+/// Whether `pid` has exited and waits for its parent (state Z or X in
+/// /proc/PID/stat, the field after the command's closing parenthesis).
+fn zombie(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|s| s.rsplit_once(')').map(|(_, rest)| rest.trim_start().starts_with(['Z', 'X'])))
+        .unwrap_or(false)
 }
 
 /// The pid in `<root>/daemon.lock`, if any.
