@@ -122,6 +122,14 @@ def _ratio(r: Any) -> Any:
     return float(r)
 
 
+def _mine(obj: Any) -> None:
+    """Raises ``RaedError`` when ``obj`` (an object of `_one_thread`) is
+    used on a thread other than the one that made it."""
+    if threading.get_ident() != obj._thread:
+        name = type(obj).__name__
+        raise _raed.RaedError(f"this raed.{name} belongs to thread {obj._thread_name!r}, which made it, and is used on thread {threading.current_thread().name!r}: raed's connections are single-threaded, so make one {name} in each thread that needs one (batches and their arrays may go to any thread)")
+
+
 def _one_thread(cls: type) -> type:
     """Binds every object of ``cls`` to the thread that made it: its
     methods and properties called on another thread raise ``RaedError``
@@ -131,8 +139,7 @@ def _one_thread(cls: type) -> type:
     def guard(f: Any) -> Any:
         @functools.wraps(f)
         def checked(self: Any, *a: Any, **k: Any) -> Any:
-            if threading.get_ident() != self._thread:
-                raise _raed.RaedError(f"this raed.{cls.__name__} belongs to thread {self._thread_name!r}, which made it, and is used on thread {threading.current_thread().name!r}: raed's connections are single-threaded, so make one {cls.__name__} in each thread that needs one (batches and their arrays may go to any thread)")
+            _mine(self)
             return f(self, *a, **k)
 
         return checked
@@ -152,13 +159,6 @@ def _one_thread(cls: type) -> type:
 
     cls.__init__ = bound_init
     return cls
-
-
-def _mine(obj: Any) -> None:
-    """Raises the error of `_one_thread` when ``obj`` (a Client) is used
-    to make something on a thread not its own."""
-    if threading.get_ident() != obj._thread:
-        raise _raed.RaedError(f"this raed.{type(obj).__name__} belongs to thread {obj._thread_name!r}, which made it, and is used on thread {threading.current_thread().name!r}: raed's connections are single-threaded, so make one {type(obj).__name__} in each thread that needs one")
 
 
 @_one_thread

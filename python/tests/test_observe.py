@@ -176,10 +176,12 @@ def test_tensorboard_reads_the_daemons_replay_scalars(root):
         s.close()
     finally:
         d.stop()
-    # One run per experiment open at an interval (`prior` lived shorter
-    # than one, so it may have none).
+    # One run per experiment: `prior` lived shorter than an interval, and
+    # has its run from the final interval its close writes.
     runs = sorted(p.name for p in (root / "tensorboard").iterdir())
-    assert "rae" in runs, runs
+    assert runs == ["prior", "rae"], runs
+    prior = scalars_of(root / "tensorboard" / "prior")
+    assert prior.Scalars("ingest/steps")[-1].value == 120 and prior.Scalars("ingest/episodes")[-1].value == 4
     acc = EventAccumulator(str(root / "tensorboard" / "rae"))
     acc.Reload()
     tags = set(acc.Tags()["scalars"])

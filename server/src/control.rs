@@ -470,6 +470,10 @@ impl Control {
             }
             return;
         };
+        if self.settings.tensorboard.is_some() {
+            // Its final TensorBoard interval, before its streams go.
+            self.snapshots.closing(crate::status::experiment(&e, &self.streams));
+        }
         let _ = self.dispatch.send(DispatchCmd::CloseOf { experiment: name.clone() });
         self.streams.retain(|_, s| s.experiment != name);
         let (tx, rx) = crossbeam_channel::bounded(1);

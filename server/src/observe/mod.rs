@@ -22,6 +22,9 @@ pub struct Snapshots {
     want: AtomicBool,
     latest: Mutex<Option<(Instant, Arc<DaemonStatus>)>>,
     ready: Condvar,
+    /// The last status of each experiment closed since the TensorBoard
+    /// thread last looked (only kept while that thread runs).
+    closed: Mutex<Vec<raed_client::status::ExperimentStatus>>,
 }
 
 /// How long a face waits for the control thread's snapshot.
@@ -47,6 +50,18 @@ impl Snapshots {
     /// Whether a face waits for a snapshot (the flag is taken).
     pub(crate) fn wanted(&self) -> bool {
         self.want.load(Ordering::Acquire) && self.want.swap(false, Ordering::AcqRel)
+    }
+
+    /// The last status of an experiment that closes now, for its final
+    /// TensorBoard interval (an experiment shorter than one interval gets
+    /// its run from it).
+    pub(crate) fn closing(&self, e: raed_client::status::ExperimentStatus) {
+        self.closed.lock().unwrap_or_else(|e| e.into_inner()).push(e);
+    }
+
+    /// The experiments closed since the last call.
+    pub(crate) fn take_closed(&self) -> Vec<raed_client::status::ExperimentStatus> {
+        std::mem::take(&mut *self.closed.lock().unwrap_or_else(|e| e.into_inner()))
     }
 
     /// Hands over a status whose building began at `at`.

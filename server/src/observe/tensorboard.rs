@@ -101,7 +101,13 @@ struct Run {
     archive: String,
     writer: raed_tb::EventWriter,
     last: Last,
+    /// When a snapshot last listed its experiment.
+    seen: Instant,
 }
+
+/// How long a run outlives its experiment's last snapshot, waiting for
+/// the final interval its close hands over.
+const KEEP: Duration = Duration::from_secs(60);
 
 /// The scalars of one experiment at one interval.
 pub fn scalars(e: &ExperimentStatus, last: Option<(&Last, Instant)>) -> Vec<(String, f64)> {
@@ -189,9 +195,10 @@ fn write(
             ages: BTreeMap::new(),
             hists: BTreeMap::new(),
         };
-        runs.insert(e.name.clone(), Run { archive: e.archive.clone(), writer, last });
+        runs.insert(e.name.clone(), Run { archive: e.archive.clone(), writer, last, seen: now });
     }
     let run = runs.get_mut(&e.name).expect("inserted above");
+    run.seen = now;
     let mut v = scalars(e, (!fresh).then_some((&run.last, now)));
     // A new run's first interval holds every item gathered so far.
     let (on, off) = interval_ages(e, &run.last);
@@ -239,21 +246,32 @@ pub fn spawn(
         let mut failing = false;
         let mut next = Instant::now() + every;
         while !stop.load(Ordering::Acquire) {
-            if Instant::now() < next {
+            // Each experiment closed: its final interval, and its run is
+            // done with.
+            let mut err = None;
+            for e in snapshots.take_closed() {
+                if let Err(x) = write(&mut runs, &dir, &e, Instant::now()) {
+                    err = Some(format!("{}: {x}", e.name));
+                }
+                runs.remove(&e.name);
+            }
+            if Instant::now() < next && err.is_none() {
                 std::thread::sleep((next - Instant::now()).min(Duration::from_millis(100)));
                 continue;
             }
-            next += every;
-            let Some(st) = snapshots.fresh() else { continue };
-            let now = Instant::now();
-            let mut err = None;
-            for e in &st.experiments {
-                if let Err(x) = write(&mut runs, &dir, e, now) {
-                    err = Some(format!("{}: {x}", e.name));
+            if Instant::now() >= next {
+                next += every;
+                let Some(st) = snapshots.fresh() else { continue };
+                let now = Instant::now();
+                for e in &st.experiments {
+                    if let Err(x) = write(&mut runs, &dir, e, now) {
+                        err = Some(format!("{}: {x}", e.name));
+                    }
                 }
+                // Runs of experiments gone without a final interval (the
+                // daemon stopping) are let go after a while.
+                runs.retain(|_, r| now.duration_since(r.seen) < KEEP);
             }
-            // Closed experiments' runs are done with.
-            runs.retain(|name, _| st.experiments.iter().any(|e| &e.name == name));
             // Said once when it starts failing (a full disk), once when it
             // recovers: the data path never waits on it.
             match (err, failing) {
