@@ -1,12 +1,26 @@
 //! `raed soak`: the reliability soak (not in CI). Actors and learners run
-//! against a daemon on a scratch root for a while, and every so often one
-//! process (the daemon included) is killed with SIGKILL and started again.
+//! against a daemon on a scratch root for a while, and every so often a
+//! fault strikes:
+//!
+//! - one process (the daemon included) is killed with SIGKILL and started
+//!   again (every other daemon at once, the killed one not waited for);
+//! - an actor forks mid-episode, and its child tries to write with the
+//!   parent's writer (it must be refused) and exits normally (dropping its
+//!   copy of the writer must leave the parent's episode alone);
+//! - an archive of its own, replayed by an experiment of its own, has a
+//!   mapped column cut to 0 under a stream (the daemon must live, report
+//!   it damaged, and fail that stream naming it);
+//! - with `--disk-mib`, the root (a tmpfs of that size) is filled to the
+//!   last page for a few seconds (episodes are lost, and the actors that
+//!   sync are told so).
+//!
 //! At the end the actors stop cleanly, the experiment is closed, and the
 //! soak checks what raed promises:
 //!
 //! - every episode an actor was told is archived is in the archive, once,
-//!   with the values the actor wrote (so is every other episode there: a
-//!   killed actor's open episode is archived truncated, never garbled);
+//!   whole, with the values the actor wrote (so is every other episode
+//!   there: a killed actor's open episode is archived truncated, never
+//!   garbled);
 //! - no file of the root is left in /dev/shm once the daemon stops
 //!   cleanly (its runtime directory, where every one of them lives, is
 //!   gone),
@@ -33,7 +47,7 @@ use raed_client::sampler::SamplerConfig;
 use raed_client::select::{ArchiveSelector, EpisodeFilter, Selection, SourceSpec};
 use raed_client::testing::{self, small_schema};
 use serde_json::{json, Value};
-use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, HashMap, VecDeque};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
@@ -52,13 +66,20 @@ pub struct SoakArgs {
     /// uniformly from half to one and a half times it).
     #[arg(long, default_value_t = 20.0)]
     pub kill_every_s: f64,
+    // (The faults are drawn by weight: each actor and learner 1, the
+    // daemon 2, a fork 2, a truncation 1, a full disk 2.)
     /// Never kill the daemon (kill only actors and learners): one daemon
     /// life, to see its footprint over the whole run.
     #[arg(long)]
     pub spare_daemon: bool,
-    /// Seed of the kill schedule.
+    /// Seed of the fault schedule.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Mount a tmpfs of this many MiB as the root (needs root) and fill it
+    /// now and then: a full disk for 1 to 5 s. Size it for the run: the
+    /// archive takes some 0.6 MiB a second with 8 actors.
+    #[arg(long)]
+    pub disk_mib: Option<u64>,
     /// Scratch directory (the root and the logs); removed at the end
     /// unless `--keep`. Default: /var/tmp/raed-soak-PID.
     #[arg(long)]
@@ -139,10 +160,63 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
     }
 }
 
+/// Whether an error says episodes of the writer were lost (a full disk).
+fn lost(e: &IpcError) -> bool {
+    e.to_string().contains("the archive lost")
+}
+
+/// Forks a child that tries to act for the parent's writer and exits
+/// normally; fails unless the child was refused and exited 0.
+fn fork_child(w: &mut ActorWriter, step: &[&[u8]]) -> Result<()> {
+    // SAFETY: fork in a process with threads; the child calls only the
+    // writer's methods that check its owner first (an atomic load), drops
+    // its copy of the writer (which lets go of nothing the parent owns)
+    // and exits.
+    match unsafe { libc::fork() } {
+        -1 => bail!("fork: {}", std::io::Error::last_os_error()),
+        0 => {
+            let refused = matches!(w.append_step(step), Err(IpcError::Forked { .. }))
+                && matches!(w.sync(), Err(IpcError::Forked { .. }));
+            // SAFETY: the child's own copy of the writer, read out of its
+            // copy of the parent's memory and dropped; `w` is never used
+            // again, the child exits next.
+            drop(unsafe { std::ptr::read(w) });
+            std::process::exit(if refused { 0 } else { 3 });
+        }
+        pid => {
+            let until = Instant::now() + Duration::from_secs(30);
+            let mut status = 0;
+            loop {
+                // SAFETY: waits for the child just made, without blocking.
+                match unsafe { libc::waitpid(pid, &mut status, libc::WNOHANG) } {
+                    0 if Instant::now() < until => std::thread::sleep(Duration::from_millis(5)),
+                    0 => {
+                        // SAFETY: the child is ours and not yet reaped.
+                        unsafe { libc::kill(pid, libc::SIGKILL) };
+                        bail!("the forked child did not exit within 30 s");
+                    }
+                    r if r == pid => break,
+                    _ => bail!("waitpid: {}", std::io::Error::last_os_error()),
+                }
+            }
+            match (libc::WIFEXITED(status), libc::WEXITSTATUS(status)) {
+                (true, 0) => Ok(()),
+                (true, 3) => bail!("a forked child could act for its parent's writer"),
+                _ => bail!("the forked child ended with wait status {status}"),
+            }
+        }
+    }
+}
+
 /// Writes episodes until the stop file appears, then closes (all its
 /// episodes archived); appends to `log` each episode the daemon has said
-/// is archived.
+/// is archived. Syncs every 50 episodes: a sync that says episodes were
+/// lost (a full disk) leaves the episodes not yet said archived out of
+/// the log. Forks mid-episode when its fork file appears (see
+/// [`fork_child`]), and notes each fork in the `forks` file.
 fn actor(root: &Path, k: u64, g: u64, log: &Path, stop: &Path) -> Result<ExitCode> {
+    let fork_flag = stop.with_file_name(format!("fork-{k}"));
+    let forks_log = stop.with_file_name("forks");
     let mut w = {
         let c = connect(root)?;
         ActorWriter::connect(&c, EXP).map_err(ipc)?
@@ -163,12 +237,20 @@ fn actor(root: &Path, k: u64, g: u64, log: &Path, stop: &Path) -> Result<ExitCod
         log.write_all(text.as_bytes())?;
         Ok(())
     };
+    let (mut forks, mut losses) = (0u64, 0u64);
     for e in 0.. {
         let ep = ep_id(k, g, e);
         let len = len_of(ep);
         for s in 0..len {
             testing::step_values(&schema, ep, s, &mut vals);
             let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+            if s == len / 2 && std::fs::remove_file(&fork_flag).is_ok() {
+                fork_child(&mut w, &refs)?;
+                forks += 1;
+                let mut f =
+                    std::fs::OpenOptions::new().create(true).append(true).open(&forks_log)?;
+                f.write_all(format!("{k}\n").as_bytes())?;
+            }
             w.append_step(&refs).map_err(ipc)?;
         }
         let we = w.episode();
@@ -178,13 +260,27 @@ fn actor(root: &Path, k: u64, g: u64, log: &Path, stop: &Path) -> Result<ExitCod
         if stop.exists() {
             break;
         }
+        if e % 50 == 49 {
+            match w.sync() {
+                Err(e) if lost(&e) => (losses, ended) = (losses + 1, VecDeque::new()),
+                r => r.map_err(ipc)?,
+            }
+            note(&mut ended, w.archived_through())?;
+        }
         std::thread::sleep(PACE);
     }
     let reconnects = w.reconnects;
-    w.sync().map_err(ipc)?;
+    match w.sync() {
+        Err(e) if lost(&e) => (losses, ended) = (losses + 1, VecDeque::new()),
+        r => r.map_err(ipc)?,
+    }
     note(&mut ended, w.archived_through())?;
-    w.close().map_err(ipc)?;
-    println!("{}", json!({ "reconnects": reconnects }));
+    // (A close after a sync that reported a loss reports it again.)
+    match w.close() {
+        Err(e) if lost(&e) => {}
+        r => r.map_err(ipc)?,
+    }
+    println!("{}", json!({ "reconnects": reconnects, "forks": forks, "losses_reported": losses }));
     Ok(ExitCode::SUCCESS)
 }
 
@@ -268,6 +364,9 @@ impl Soak {
         let child = Command::new(&self.exe)
             .args(["start", "--root"])
             .arg(&self.root)
+            // Every archive file mapped, none read into memory: a cut
+            // column faults (the truncation fault).
+            .args(["--archive-resident-kib", "0"])
             .stdout(Stdio::null())
             .stderr(self.log(&format!("daemon-{n}.log"))?)
             .spawn()?;
@@ -322,6 +421,169 @@ fn footprint(pid: u32) -> Option<(u64, usize, usize)> {
     Some((rss, fds, maps))
 }
 
+/// A fault of the soak.
+enum Fault {
+    /// SIGKILL actor or learner `i` of the soak's processes.
+    Kill(usize),
+    KillDaemon,
+    /// A fork in a random actor.
+    Fork,
+    Truncate,
+    FillDisk,
+}
+
+impl Fault {
+    /// Draws a fault by weight: each process 1, the daemon 2 (0 when
+    /// spared), a fork 2, a truncation 1, a full disk 2 (0 without a disk).
+    fn draw(rng: &mut Rng, procs: usize, spare_daemon: bool, disk: bool) -> Fault {
+        let weights =
+            [procs as u64, if spare_daemon { 0 } else { 2 }, 2, 1, if disk { 2 } else { 0 }];
+        let mut x = rng.below(weights.iter().sum());
+        for (kind, w) in weights.into_iter().enumerate() {
+            if x >= w {
+                x -= w;
+                continue;
+            }
+            return match kind {
+                0 => Fault::Kill(x as usize),
+                1 => Fault::KillDaemon,
+                2 => Fault::Fork,
+                3 => Fault::Truncate,
+                _ => Fault::FillDisk,
+            };
+        }
+        unreachable!("x is below the weights' sum")
+    }
+}
+
+/// A tmpfs mounted for the soak's root, unmounted when dropped.
+struct Mounted(PathBuf);
+
+impl Mounted {
+    fn tmpfs(at: &Path, mib: u64) -> Result<Mounted> {
+        std::fs::create_dir_all(at)?;
+        let st = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={mib}m,mode=0700"), "tmpfs"])
+            .arg(at)
+            .status()
+            .context("cannot run mount")?;
+        if !st.success() {
+            bail!("--disk-mib: mounting a tmpfs on {} failed ({st}); it needs root", at.display());
+        }
+        Ok(Mounted(at.to_path_buf()))
+    }
+}
+
+impl Drop for Mounted {
+    fn drop(&mut self) {
+        let _ = Command::new("umount").arg("-l").arg(&self.0).status();
+    }
+}
+
+/// Fills the filesystem of `root` to the last page with one file; returns
+/// its bytes.
+fn fill(file: &Path) -> Result<u64> {
+    let mut f = std::fs::File::create(file)?;
+    let mut written = 0u64;
+    for chunk in [1 << 20, 4096, 512] {
+        let buf = vec![7u8; chunk];
+        while f.write_all(&buf).is_ok() {
+            written += chunk as u64;
+        }
+    }
+    Ok(written)
+}
+
+/// The truncation fault, the `n`th: an archive of its own (40 episodes
+/// of a writer here), replayed by an experiment of its own, has its
+/// largest column cut to 0 under a stream. The stream must fail naming
+/// the archive damaged (serving only the archive's own items until
+/// then), and status must list it among the damaged archives.
+fn truncate(root: &Path, n: u64) -> Result<()> {
+    let c = connect(root)?;
+    let prior = format!("victim-{n}");
+    c.call(&ControlRequest::CreateExperiment(spec(
+        &prior,
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .map_err(ipc)?;
+    let mut w = ActorWriter::connect(&c, &prior).map_err(ipc)?;
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    for e in 0..40 {
+        let ep = ep_id(98, n, e);
+        for s in 0..len_of(ep) {
+            testing::step_values(&schema, ep, s, &mut vals);
+            let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+            w.append_step(&refs).map_err(ipc)?;
+        }
+        w.end_episode(end_of(ep)).map_err(ipc)?;
+    }
+    w.close().map_err(ipc)?;
+    let closed = c.call(&ControlRequest::CloseExperiment { name: prior.clone() }).map_err(ipc)?;
+    let id = closed["archive"].as_str().unwrap_or_default().to_string();
+    let run = format!("victimrun-{n}");
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Names(vec![prior]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    c.call(&ControlRequest::CreateExperiment(spec(&run, sel, Schedule::OfflineOnly)))
+        .map_err(ipc)?;
+    let stream_spec = StreamSpec {
+        experiment: run.clone(),
+        sampler: SamplerConfig {
+            batch_size: 32,
+            item: ItemSpec::nstep(3, 0.9),
+            seed: n,
+            ..SamplerConfig::default()
+        },
+        prefetch: 2,
+        priorities: None,
+        held: None,
+    };
+    let mut stream = BatchStream::open(&c, stream_spec, Duration::from_secs(60)).map_err(ipc)?;
+    let check = |got: &raed_client::ipc::learner::ReceivedBatch| -> Result<()> {
+        let batch = got.batch().map_err(ipc)?;
+        let (ids, _) = batch.array::<i64>("obs/id").map_err(|e| anyhow!("{e}"))?;
+        if let Some(p) = ids.chunks(2).find(|p| p[0] as u64 / 1_000_000_000 != 98) {
+            bail!("a batch of archive {id} holds episode {} of another", p[0]);
+        }
+        Ok(())
+    };
+    check(&stream.next().map_err(ipc)?)?;
+    let dir = archive::archive_dir(root, &id);
+    let column = std::fs::read_dir(&dir)?
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with("col-"))
+        .max_by_key(|e| e.metadata().map_or(0, |m| m.len()))
+        .ok_or_else(|| anyhow!("archive {id} has no column file"))?;
+    std::fs::OpenOptions::new().write(true).open(column.path())?.set_len(0)?;
+    let until = Instant::now() + Duration::from_secs(30);
+    let refused = loop {
+        match stream.next() {
+            Ok(got) => check(&got)?,
+            Err(e) => break e.to_string(),
+        }
+        if Instant::now() > until {
+            bail!("the stream of archive {id} kept serving batches 30 s after its column was cut");
+        }
+    };
+    if !(refused.contains("damaged") && refused.contains(&id)) {
+        bail!("the stream of the cut archive {id} failed with: {refused}");
+    }
+    drop(stream);
+    let st = c.call(&ControlRequest::Status).map_err(ipc)?;
+    if !st["damaged_archives"].as_array().is_some_and(|a| a.iter().any(|x| *x == id.as_str())) {
+        bail!("status does not list the cut archive {id} as damaged: {}", st["damaged_archives"]);
+    }
+    c.call(&ControlRequest::CloseExperiment { name: run }).map_err(ipc)?;
+    Ok(())
+}
+
 pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     if args.actors == 0 || args.actors > 32 || args.learners > 16 {
         bail!("--actors must be in 1..=32 and --learners at most 16");
@@ -350,6 +612,13 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         dir: dir.clone(),
         daemons: 0,
     };
+    // (Dropped after the check, which reads the archive on it.)
+    let mounted = match args.disk_mib {
+        Some(mib) if mib < 16 => bail!("--disk-mib {mib}: at least 16"),
+        Some(mib) => Some(Mounted::tmpfs(&soak.root, mib)?),
+        None => None,
+    };
+    let filler = soak.root.join("soak-filler");
     let mut daemon = soak.start_daemon()?;
     // A prior experiment, replayed by the soak's at 1/2.
     let c = connect(&soak.root)?;
@@ -404,6 +673,9 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     let end = started + Duration::from_secs_f64(args.minutes * 60.0);
     let mut next_kill = started + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
     let mut kills: BTreeMap<&str, u64> = BTreeMap::new();
+    let mut faults: BTreeMap<&str, u64> = BTreeMap::new();
+    // While the disk is full: till when (no other fault meanwhile).
+    let mut disk_full: Option<Instant> = None;
     let mut unexpected: Vec<String> = Vec::new();
     // Per daemon life: its generation and samples.
     let mut lives: Vec<(u64, Vec<Sample>)> = vec![(daemon.generation, Vec::new())];
@@ -450,40 +722,80 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             lives.push((daemon.generation, Vec::new()));
             life_start = Instant::now();
         }
+        if let Some(until) = disk_full {
+            if Instant::now() < until {
+                continue;
+            }
+            std::fs::remove_file(&filler)?;
+            disk_full = None;
+        }
         if Instant::now() < next_kill {
             continue;
         }
         next_kill =
             Instant::now() + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
-        let victim = rng.below(procs.len() as u64 + u64::from(!args.spare_daemon)) as usize;
-        if victim == procs.len() {
-            daemon.child.kill()?;
-            // Every other daemon kill is followed by a start at once, the
-            // killed one not waited for (`kill -9 $D; raed start`): the
-            // new daemon waits for its lock to go.
-            let at_once = rng.unit() < 0.5;
-            let mut killed = None;
-            if at_once {
-                killed = Some(daemon.child);
-                *kills.entry("daemon_restarted_at_once").or_default() += 1;
-            } else {
-                daemon.child.wait()?;
-                *kills.entry("daemon").or_default() += 1;
-                std::thread::sleep(Duration::from_millis(500));
+        match Fault::draw(&mut rng, procs.len(), args.spare_daemon, mounted.is_some()) {
+            Fault::Fork => {
+                let k = rng.below(args.actors as u64);
+                std::fs::write(dir.join(format!("fork-{k}")), b"")?;
+                *faults.entry("forks_asked").or_default() += 1;
             }
-            daemon = soak.start_daemon()?;
-            if let Some(mut k) = killed {
-                k.wait()?;
+            Fault::Truncate => {
+                let n = faults.get("truncations").copied().unwrap_or(0);
+                *faults.entry("truncations").or_default() += 1;
+                if let Err(e) = truncate(&soak.root, n) {
+                    unexpected.push(format!("truncation {n}: {e:#}"));
+                }
             }
-            lives.push((daemon.generation, Vec::new()));
-            life_start = Instant::now();
-        } else {
-            let p = &mut procs[victim];
-            p.child.kill()?;
-            p.child.wait()?;
-            *kills.entry(p.kind).or_default() += 1;
-            *p = soak.start(p.kind, p.index, p.generation + 1)?;
+            Fault::FillDisk => {
+                let bytes = fill(&filler)?;
+                let hold = Duration::from_secs_f64(1.0 + 4.0 * rng.unit());
+                disk_full = Some(Instant::now() + hold);
+                *faults.entry("disk_full").or_default() += 1;
+                *faults.entry("disk_full_ms").or_default() += hold.as_millis() as u64;
+                eprintln!(
+                    "raed soak: disk full for {:.1} s ({} MiB of filler)",
+                    hold.as_secs_f64(),
+                    bytes >> 20
+                );
+            }
+            Fault::KillDaemon => {
+                daemon.child.kill()?;
+                // Every other daemon kill is followed by a start at once, the
+                // killed one not waited for (`kill -9 $D; raed start`): the
+                // new daemon waits for its lock to go.
+                let at_once = rng.unit() < 0.5;
+                let mut killed = None;
+                if at_once {
+                    killed = Some(daemon.child);
+                    *kills.entry("daemon_restarted_at_once").or_default() += 1;
+                } else {
+                    daemon.child.wait()?;
+                    *kills.entry("daemon").or_default() += 1;
+                    std::thread::sleep(Duration::from_millis(500));
+                }
+                daemon = soak.start_daemon()?;
+                if let Some(mut k) = killed {
+                    k.wait()?;
+                }
+                lives.push((daemon.generation, Vec::new()));
+                life_start = Instant::now();
+            }
+            Fault::Kill(victim) => {
+                let p = &mut procs[victim];
+                p.child.kill()?;
+                p.child.wait()?;
+                *kills.entry(p.kind).or_default() += 1;
+                *p = soak.start(p.kind, p.index, p.generation + 1)?;
+            }
         }
+    }
+    if disk_full.is_some() {
+        std::fs::remove_file(&filler)?;
+    }
+    // Forks asked of an actor that had not yet taken them are not done.
+    for k in 0..args.actors {
+        let _ = std::fs::remove_file(dir.join(format!("fork-{k}")));
     }
 
     // The end: actors and learners stop cleanly, the experiment closes.
@@ -524,11 +836,12 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     let a = Archive::open(&archive::archive_dir(&soak.root, &archive_id))?;
     let schema = small_schema();
     let ids = a.column_by_name("id").ok_or_else(|| anyhow!("no id column"))?;
-    let (mut seen, mut twice, mut wrong) = (HashSet::new(), 0u64, 0u64);
+    // Each archived episode's length and end.
+    let (mut seen, mut twice, mut wrong) = (HashMap::new(), 0u64, 0u64);
     for r in a.records()? {
         let first = &ids[(r.first_step * 16) as usize..(r.first_step * 16 + 8) as usize];
         let ep = i64::from_le_bytes(first.try_into()?) as u64;
-        if !seen.insert(ep) {
+        if seen.insert(ep, (r.length, r.end)).is_some() {
             twice += 1;
         }
         let want = testing::episode(&schema, ep, r.length, r.end);
@@ -542,7 +855,7 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             }
         }
     }
-    let (mut acked, mut missing) = (0u64, Vec::new());
+    let (mut acked, mut missing, mut cut) = (0u64, Vec::new(), Vec::new());
     for e in std::fs::read_dir(dir.join("acked"))?.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         let parts: Vec<u64> = name.split('-').skip(1).filter_map(|x| x.parse().ok()).collect();
@@ -550,8 +863,14 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         for line in std::fs::read_to_string(e.path())?.lines() {
             let Ok(ep) = line.trim().parse::<u64>() else { continue };
             acked += 1;
-            if !seen.contains(&ep_id(k, g, ep)) {
-                missing.push(format!("episode {ep} of actor {k} generation {g}"));
+            let id = ep_id(k, g, ep);
+            match seen.get(&id) {
+                None => missing.push(format!("episode {ep} of actor {k} generation {g}")),
+                Some(&had) if had != (len_of(id), end_of(id)) => cut.push(format!(
+                    "episode {ep} of actor {k} generation {g}: {had:?}, written {:?}",
+                    (len_of(id), end_of(id))
+                )),
+                Some(_) => {}
             }
         }
     }
@@ -584,7 +903,17 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
                     "fds_first": first.2, "fds_last": last.2, "maps_first": first.3, "maps_last": last.3 })
         })
         .collect();
+    let finals: Vec<Value> =
+        finals.iter().filter_map(|s| serde_json::from_str(s.trim()).ok()).collect();
+    let forks_done = std::fs::read_to_string(dir.join("forks")).map_or(0, |t| t.lines().count());
+    let losses_reported: u64 = finals.iter().filter_map(|v| v["losses_reported"].as_u64()).sum();
+    let last_exp = last_status["experiments"]
+        .as_array()
+        .and_then(|x| x.iter().find(|e| e["name"] == EXP))
+        .cloned()
+        .unwrap_or_default();
     let ok = missing.is_empty()
+        && cut.is_empty()
         && twice == 0
         && wrong == 0
         && leaked.is_empty()
@@ -594,14 +923,20 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         "ok": ok,
         "minutes": started.elapsed().as_secs_f64() / 60.0,
         "actors": args.actors, "learners": args.learners, "kill_every_s": args.kill_every_s, "seed": args.seed, "spare_daemon": args.spare_daemon,
-        "kills": kills, "daemon_starts": soak.daemons,
+        "kills": kills, "faults": faults, "forks_done": forks_done, "daemon_starts": soak.daemons,
+        "disk_mib": args.disk_mib,
         "archive": archive_id, "episodes_archived": seen.len(), "steps_archived": a.steps(),
         "episodes_acknowledged": acked, "acknowledged_missing": missing.len(), "missing_examples": missing.iter().take(5).collect::<Vec<_>>(),
+        "acknowledged_cut": cut.len(), "cut_examples": cut.iter().take(5).collect::<Vec<_>>(),
+        // Syncs of the actors that stopped cleanly that were told of a
+        // loss; episodes the last daemon lost (each counts from its start).
+        "syncs_told_of_a_loss": losses_reported,
+        "episodes_lost_by_the_last_daemon": last_exp["archive_lost_episodes"],
         "episodes_twice": twice, "episodes_with_wrong_bytes": wrong,
         // The last daemon's count (each daemon counts from its start).
-        "duplicates_skipped_by_the_last_daemon": last_status["experiments"].as_array().and_then(|x| x.iter().find(|e| e["name"] == EXP)).map(|e| e["duplicates_skipped"].clone()),
+        "duplicates_skipped_by_the_last_daemon": last_exp["duplicates_skipped"],
         "shm_leaked": leaked, "unexpected": unexpected, "daemon_lives": rss,
-        "final_processes": finals.iter().map(|s| s.trim().to_string()).collect::<Vec<_>>(),
+        "final_processes": finals,
     });
     let text = serde_json::to_string_pretty(&report)?;
     println!("{text}");
@@ -610,6 +945,10 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
     }
     if args.keep || !ok {
         eprintln!("raed soak: kept {}", dir.display());
+        if let Some(m) = mounted {
+            eprintln!("raed soak: its root is still a tmpfs; umount {} when done", m.0.display());
+            std::mem::forget(m);
+        }
         std::mem::forget(scratch);
     }
     Ok(if ok { ExitCode::SUCCESS } else { ExitCode::from(1) })

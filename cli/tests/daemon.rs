@@ -1715,6 +1715,12 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
         (s["archived_episodes"].as_u64().unwrap(), s["archive_lost_episodes"].as_u64().unwrap());
     assert!(archived >= 5 && lost > 20 && archived + lost == 45, "{s}");
     assert!(s["archive_error"].as_str().is_some_and(|e| e.contains("space")), "{s}");
+    // No acknowledgement passed a loss no barrier had reported: the
+    // writer's `archived_through` stops before its first lost episode
+    // (before, the daemon said lost episodes were archived, and the
+    // writer let go of their copies).
+    let told = w.archived_through().map_or(0, |e| e + 1);
+    assert!(told <= archived, "the writer was told {told} episodes are archived, of {archived}");
     // Clients on the full disk: a new control client, the command line.
     let out = Command::new(env!("CARGO_BIN_EXE_raed"))
         .arg("--root")

@@ -98,6 +98,10 @@ impl ArchiveView {
             _ => 0,
         }
     }
+    /// Whether writer `actor` has lost episodes not yet reported to it.
+    pub fn has_unreported(&self, actor: u64) -> bool {
+        lock(&self.unreported).get(&actor).is_some_and(|&n| n > 0)
+    }
     /// An episode was archived: the archive takes episodes again.
     pub fn recovered(&self) {
         self.failing.store(false, Ordering::Release);

@@ -311,9 +311,15 @@ impl Ingest {
     /// Tells `actor` that its chunks up to `seq` are taken and, where
     /// known, up to which episode the archive writer has handled its
     /// episodes (what it may stop keeping for a resend after a crash).
+    /// A writer with a lost episode no barrier has reported yet hears of
+    /// no episode archived after it (which one was lost is not known
+    /// here): its `archived_through` stops before the loss, and it keeps
+    /// its copies, until a failed `sync` or `close` has told it.
     fn acknowledge(&mut self, actor: u64, seq: u64) {
         let done = self.shared.archive.done.load(Ordering::Acquire);
-        if let Some(q) = self.finished.get_mut(&actor) {
+        // (Read after `done`: a loss is counted before its episode is done.)
+        let unreported = self.shared.archive.has_unreported(actor);
+        if let Some(q) = self.finished.get_mut(&actor).filter(|_| !unreported) {
             while let Some(&(episode, need)) = q.front().filter(|(_, need)| *need <= done) {
                 let _ = need;
                 self.archived.insert(actor, episode);
