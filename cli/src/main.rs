@@ -92,6 +92,12 @@ enum Command {
         /// Print the runs it would do and exit.
         #[arg(long)]
         dry_run: bool,
+        /// Serve the live page, the study's progress and curves on it, at
+        /// ADDR:PORT (or a bare PORT on loopback), from the daemon the
+        /// study starts (`raed start --http`). A daemon already running
+        /// on the root shows the study on its own page, if it serves one.
+        #[arg(long, value_name = "ADDR:PORT")]
+        http: Option<String>,
     },
     /// Tables (Markdown, JSON) and learning-curve plots (PNG, SVG) of the
     /// studies' complete runs.
@@ -247,9 +253,9 @@ fn main() -> ExitCode {
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Remote { command } => remotecmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),
-        Command::Run { study, out, dry_run } => {
-            runner::run(&runner::RunOptions { study, root, root_given, out, dry_run }).and_then(
-                |(out, failures)| {
+        Command::Run { study, out, dry_run, http } => {
+            runner::run(&runner::RunOptions { study, root, root_given, out, dry_run, http })
+                .and_then(|(out, failures)| {
                     if dry_run {
                         return Ok(ExitCode::SUCCESS);
                     }
@@ -262,8 +268,7 @@ fn main() -> ExitCode {
                         return Ok(ExitCode::from(1));
                     }
                     reported.map(|_| ExitCode::SUCCESS)
-                },
-            )
+                })
         }
         Command::Report { dirs, out, normalize, bootstrap_reps, bootstrap_seed } => {
             let opts = report::Options {

@@ -63,6 +63,55 @@ fn evals(p: &Path) -> Vec<(u64, f64, bool)> {
         .collect()
 }
 
+/// What the live page showed of study `tinya` while it ran (`seen`, the
+/// answers of `/api/studies`; `dom`, the page once a run had evaluated),
+/// and its progress file at the end: every run complete, its curve every
+/// evaluation of its metrics file.
+fn check_progress(root: &Path, out: &Path, seen: &[Value], dom: Option<&str>) {
+    let runs = ["prior/seed0", "rae/seed0", "rae/seed1"];
+    assert!(!seen.is_empty(), "the live page never answered");
+    let mut last: std::collections::HashMap<String, u64> = Default::default();
+    let mut running = false;
+    for v in seen {
+        let s = &v[0];
+        assert_eq!(s["name"], "tinya", "{v}");
+        let names: Vec<&str> =
+            s["runs"].as_array().unwrap().iter().map(|r| r["run"].as_str().unwrap()).collect();
+        assert_eq!(names, runs, "{v}");
+        for r in s["runs"].as_array().unwrap() {
+            let (name, p) =
+                (r["run"].as_str().unwrap().to_string(), r["progress"].as_u64().unwrap());
+            assert!(p >= last.get(&name).copied().unwrap_or(0), "{name}'s progress fell: {v}");
+            last.insert(name, p);
+            running |= r["state"] == "running" && p > 0 && s["live"] == true;
+        }
+    }
+    assert!(running, "none of {} answers showed a run part way: {:?}", seen.len(), seen.last());
+    let dom = dom.expect("no run had evaluated while the study ran");
+    assert!(dom.contains(r#"data-study="tinya""#), "{dom}");
+    for r in runs {
+        assert!(
+            dom.contains(&format!(r#"class="run" data-run="{r}""#)),
+            "{r} not on the page: {dom}"
+        );
+    }
+    assert!(dom.contains(r#"class="curve" data-run=""#), "no curve drawn: {dom}");
+
+    let dir = root.join(raed_client::status::STUDIES_DIR);
+    let files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().map(|e| e.path()).collect();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let doc: raed_client::status::StudyProgress =
+        serde_json::from_slice(&std::fs::read(&files[0]).unwrap()).unwrap();
+    assert_eq!(doc.state, "complete");
+    for r in &doc.runs {
+        let e = evals(&out.join(&r.run).join("metrics.jsonl"));
+        assert_eq!(r.state, "complete", "{r:?}");
+        assert!(r.progress >= 1500, "{r:?}");
+        let want: Vec<(u64, f64)> = e.iter().map(|x| (x.0, x.1)).collect();
+        assert_eq!(r.curve, want, "{}: the page's curve is not the metrics file's", r.run);
+    }
+}
+
 #[test]
 fn a_study_runs_reports_replays_and_resumes() {
     let root = Root::new();
@@ -74,9 +123,43 @@ fn a_study_runs_reports_replays_and_resumes() {
         format!("name = \"tinya\"\n{COMMON}\n[[condition]]\nname = \"prior\"\nkind = \"scratch\"\n\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nseeds = [0, 1]\nfrom = [\"prior\"]\n"),
     )
     .unwrap();
-    let (ok, log) =
-        raed(root.path(), &["run", study_a.to_str().unwrap(), "--out", out_a.to_str().unwrap()]);
-    assert!(ok, "raed run failed:\n{log}");
+    // The study runs with the live page on (`--http`): its progress is
+    // read from the page's API and, once a run has evaluated, the page
+    // itself in Chromium, while it runs.
+    let port = std::net::TcpListener::bind("127.0.0.1:0").unwrap().local_addr().unwrap().port();
+    common::ensure_programs();
+    let log_path = work.path().join("run-a.log");
+    let mut run = Command::new(env!("CARGO_BIN_EXE_raed"))
+        .arg("--root")
+        .arg(root.path())
+        .args(["run", study_a.to_str().unwrap(), "--out", out_a.to_str().unwrap()])
+        .args(["--http", &format!("127.0.0.1:{port}")])
+        .stdout(std::fs::File::create(&log_path).unwrap())
+        .stderr(std::fs::File::create(work.path().join("run-a.err")).unwrap())
+        .spawn()
+        .unwrap();
+    let (mut seen, mut dom) = (Vec::<Value>::new(), None);
+    let st = loop {
+        if let Some(st) = run.try_wait().unwrap() {
+            break st;
+        }
+        if let Some((200, body)) = common::http_get(port, "/api/studies") {
+            let v: Value = serde_json::from_str(&body).unwrap();
+            let evaluated = v[0]["runs"].as_array().is_some_and(|r| {
+                r.iter()
+                    .any(|r| r["state"] == "running" && r["curve"].as_array().unwrap().len() > 0)
+            });
+            if dom.is_none() && evaluated {
+                dom = Some(common::chromium_dom(&format!("http://127.0.0.1:{port}/")));
+            }
+            seen.push(v);
+        }
+        std::thread::sleep(std::time::Duration::from_millis(250));
+    };
+    let log = std::fs::read_to_string(work.path().join("run-a.err")).unwrap();
+    assert!(st.success(), "raed run failed:\n{log}");
+    assert!(log.contains(&format!("the live page: http://127.0.0.1:{port}/")), "{log}");
+    check_progress(root.path(), &out_a, &seen, dom.as_deref());
 
     // The table and both plots.
     let md = std::fs::read_to_string(out_a.join("report.md")).unwrap();

@@ -270,6 +270,54 @@ pub struct Unsealed {
     pub error: String,
 }
 
+/// Where a study's progress file lives: `ROOT/studies/NAME-HASH.json`,
+/// written by `raed run` as it goes, read by the daemon's live page
+/// (`/api/studies`). HASH tells apart studies of one name in different
+/// directories.
+pub const STUDIES_DIR: &str = "studies";
+
+/// A study's progress, as `raed run` writes it (whole, each time).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StudyProgress {
+    pub name: String,
+    /// The study's directory.
+    pub out: String,
+    /// The `raed run` process writing it.
+    pub pid: u32,
+    pub started_unix_ms: u64,
+    pub updated_unix_ms: u64,
+    /// `running`, `complete`, `failed` (some runs failed) or `interrupted`.
+    pub state: String,
+    /// Whether the runner is alive: filled in by the daemon when it
+    /// serves the file (a runner killed leaves `running` in it).
+    #[serde(default)]
+    pub live: bool,
+    pub runs: Vec<RunProgress>,
+}
+
+/// One run of a study.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RunProgress {
+    /// `label/seedN`: the run's TensorBoard name and directory.
+    pub run: String,
+    /// Its experiment on the daemon (while running, and after).
+    pub experiment: String,
+    /// `online` (budget in env steps) or `offline` (budget in updates).
+    pub phase: String,
+    /// `queued`, `running`, `complete`, `failed` or `interrupted`.
+    pub state: String,
+    pub budget: u64,
+    /// Env steps (online) or updates (offline) so far.
+    pub progress: u64,
+    pub updates: u64,
+    pub offline_share: Option<f64>,
+    /// Its evaluations: (env steps, return), the final one last.
+    pub curve: Vec<(u64, f64)>,
+    pub error: Option<String>,
+}
+
 #[cfg(test)]
 mod tests {
     use super::PolicyLag;

@@ -16,15 +16,22 @@ pub(crate) struct DaemonHandle {
 }
 
 impl DaemonHandle {
-    pub(crate) fn ensure(root: &Path, log: &Path) -> Result<DaemonHandle> {
+    /// `http`: the live page's address for a daemon it starts (`raed start
+    /// --http`); a daemon already running keeps its own, said so.
+    pub(crate) fn ensure(root: &Path, log: &Path, http: Option<&str>) -> Result<DaemonHandle> {
         if status_ok(root) {
+            if let Some(h) = http {
+                eprintln!("raed run: a daemon already runs on {}: --http {h} is not used (its own page, if any, shows the study)", root.display());
+            }
             return Ok(DaemonHandle { child: None, root: root.to_path_buf() });
         }
         std::fs::create_dir_all(root)?;
-        let mut child = Command::new(std::env::current_exe()?)
-            .arg("start")
-            .arg("--root")
-            .arg(root)
+        let mut cmd = Command::new(std::env::current_exe()?);
+        cmd.arg("start").arg("--root").arg(root);
+        if let Some(h) = http {
+            cmd.arg("--http").arg(h);
+        }
+        let mut child = cmd
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(std::fs::File::create(log)?)
@@ -43,6 +50,11 @@ impl DaemonHandle {
             std::thread::sleep(Duration::from_millis(100));
         }
         Ok(DaemonHandle { child: Some(child), root: root.to_path_buf() })
+    }
+
+    /// Where the daemon's live page is, if it serves one.
+    pub(crate) fn page(&self) -> Option<String> {
+        Control::connect(&self.root).and_then(|c| c.status()).ok()?.daemon.http
     }
 
     pub(crate) fn stop(&mut self) {

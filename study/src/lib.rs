@@ -19,6 +19,7 @@ pub mod child;
 pub mod daemon;
 pub mod file;
 pub mod plan;
+mod progress;
 pub mod record;
 pub mod report;
 pub mod runner;

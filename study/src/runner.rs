@@ -13,6 +13,7 @@ use crate::child::{sigterm, terminate};
 use crate::daemon::DaemonHandle;
 use crate::file::Study;
 use crate::plan::{Phase, RunPlan};
+use crate::progress::Progress;
 use crate::record::{read_record, write_record, RunRecord, RunStatus};
 use crate::spawn::{check_agent, program, spawn_actor, task_schema, ACTOR_RESTARTS};
 use anyhow::{anyhow, bail, Context, Result};
@@ -20,7 +21,7 @@ use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
 use raed_client::ipc::control::Closed;
 use raed_client::ipc::control::{Control, ControlRequest, ExperimentSpec, RateLimits};
 use raed_client::select::{ArchiveSelector, Selection, SourceSpec};
-use raed_client::status::ExperimentStatus;
+use raed_client::status::{ExperimentStatus, RunProgress};
 use serde_json::{json, Value};
 use std::io::{Read, Seek, SeekFrom};
 use std::os::unix::process::CommandExt;
@@ -41,6 +42,8 @@ pub struct RunOptions {
     pub out: Option<PathBuf>,
     /// Print the plan and exit.
     pub dry_run: bool,
+    /// The live page's address for the daemon the study starts.
+    pub http: Option<String>,
 }
 
 /// Follows a learner's metrics file.
@@ -54,6 +57,8 @@ struct Tail {
     share: Option<f64>,
     seconds: f64,
     new_eval: bool,
+    /// Every evaluation: (env steps, return).
+    curve: Vec<(u64, f64)>,
 }
 
 impl Tail {
@@ -80,8 +85,19 @@ impl Tail {
             if let Some(r) = v["eval_return"].as_f64() {
                 self.eval = Some(r);
                 self.new_eval = true;
+                self.curve.push((self.env_steps, r));
             }
         }
+    }
+}
+
+impl Tail {
+    /// What the live page shows of a run from its metrics so far.
+    fn fill(&self, r: &mut RunProgress, online: bool) {
+        r.progress = if online { self.env_steps } else { self.update };
+        r.updates = self.update;
+        r.offline_share = self.share;
+        r.curve.clone_from(&self.curve);
     }
 }
 
@@ -568,7 +584,13 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
     for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         signal_hook::flag::register(signal, std::sync::Arc::clone(&STOP))?;
     }
-    let mut daemon = DaemonHandle::ensure(&root, &out.join("daemon.log"))?;
+    let mut daemon = DaemonHandle::ensure(&root, &out.join("daemon.log"), o.http.as_deref())?;
+    if let Some(page) = daemon.page() {
+        eprintln!("raed run: the live page: {page}");
+    }
+    let mut progress =
+        Progress::new(&root, &study.name, &out, &plan.groups.iter().flatten().collect::<Vec<_>>());
+    progress.write(true);
     let mp = MultiProgress::with_draw_target(ProgressDrawTarget::stderr());
     let hidden = mp.is_hidden();
     let total: usize = plan.groups.iter().map(Vec::len).sum();
@@ -580,6 +602,12 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
             for r in g {
                 if read_record(&r.dir).is_some_and(|x| x.status == RunStatus::Complete) {
                     done += 1;
+                    let mut tail = Tail::default();
+                    tail.poll(&r.dir.join("metrics.jsonl"));
+                    progress.update(r, |p| {
+                        tail.fill(p, r.phase == Phase::Online);
+                        p.state = "complete".into();
+                    });
                     eprintln!("raed run: {}/seed{} is complete: skipped", r.label, r.seed);
                 } else {
                     queue.push(r);
@@ -591,9 +619,16 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
                 while active.len() < study.parallel && !STOP.load(Ordering::SeqCst) {
                     let Some(r) = queue.pop() else { break };
                     match start_run(&study, r, &plan.groups, &root, &mp) {
-                        Ok(a) => active.push(a),
+                        Ok(a) => {
+                            progress.update(r, |p| p.state = "running".into());
+                            active.push(a);
+                        }
                         Err(e) => {
                             let line = format!("{}/seed{}: cannot start: {e:#}", r.label, r.seed);
+                            progress.update(r, |p| {
+                                p.state = "failed".into();
+                                p.error = Some(format!("cannot start: {e:#}"));
+                            });
                             eprintln!("raed run: {line}");
                             failures.push(line);
                         }
@@ -604,7 +639,26 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
                 }
                 let mut k = 0;
                 while k < active.len() {
-                    match poll_run(&study, &mut active[k], &root, &mp, hidden) {
+                    let polled = poll_run(&study, &mut active[k], &root, &mp, hidden);
+                    let a = &mut active[k];
+                    if polled.as_ref().is_ok_and(Option::is_some) {
+                        // (The learner's last lines, written as it exited.)
+                        a.tail.poll(&a.plan.dir.join("metrics.jsonl"));
+                    }
+                    progress.update(&a.plan, |p| {
+                        a.tail.fill(p, a.plan.phase == Phase::Online);
+                        match &polled {
+                            Ok(Some(rec)) => {
+                                p.state = rec.status.to_string();
+                                p.error.clone_from(&rec.error);
+                            }
+                            Ok(None) => {}
+                            Err(e) => {
+                                (p.state, p.error) = ("failed".into(), Some(format!("{e:#}")))
+                            }
+                        }
+                    });
+                    match polled {
                         Ok(None) => k += 1,
                         Ok(Some(rec)) => {
                             active.remove(k);
@@ -632,6 +686,12 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
         }
         Ok(())
     })();
+    progress.finish(match &result {
+        Err(_) if STOP.load(Ordering::SeqCst) => "interrupted",
+        Err(_) => "failed",
+        Ok(()) if failures.is_empty() => "complete",
+        Ok(()) => "failed",
+    });
     daemon.stop();
     result?;
     if !failures.is_empty() {

@@ -298,3 +298,33 @@ pub fn tensorboard_run(run: &Path) -> serde_json::Value {
     assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
     serde_json::from_slice(&out.stdout).unwrap()
 }
+
+/// A GET of `path` from an HTTP server on loopback `port`: the status code
+/// and the body (None when nothing answers).
+pub fn http_get(port: u16, path: &str) -> Option<(u16, String)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(("127.0.0.1", port)).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(s, "GET {path} HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\n\r\n").ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    let (head, body) = text.split_once("\r\n\r\n")?;
+    let code = head.split_whitespace().nth(1)?.parse().ok()?;
+    Some((code, body.to_string()))
+}
+
+/// The DOM of a page after its scripts ran, in headless Chromium (which
+/// `./scripts/setup.sh --test` installs).
+pub fn chromium_dom(url: &str) -> String {
+    let exe = ["chromium", "chromium-browser"]
+        .into_iter()
+        .find(|e| Command::new(e).arg("--version").output().is_ok_and(|o| o.status.success()))
+        .expect("chromium is missing: ./scripts/setup.sh --test installs it");
+    let out = Command::new(exe)
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage"])
+        .args(["--virtual-time-budget=4000", "--dump-dom", url])
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}

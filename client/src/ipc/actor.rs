@@ -358,8 +358,12 @@ impl ActorWriter {
     }
 
     /// The last episode of this writer the daemon has said is archived
-    /// (every earlier one is too): what survives any crash from now on.
-    /// Known from the daemon's acknowledgements, and after `sync`.
+    /// (every earlier one is too, but those a failed `sync` or `close`
+    /// reported lost): what survives any crash from now on. Known from
+    /// the daemon's acknowledgements, and after `sync`. After a loss (a
+    /// full disk) it stops before the lost episode until a `sync` or
+    /// `close` has failed saying so, and the copies of the episodes after
+    /// it are kept meanwhile.
     pub fn archived_through(&self) -> Option<u64> {
         self.archived
     }

@@ -1,8 +1,9 @@
 //! The HTTP faces: `/metrics` (OpenMetrics) on `--metrics`, and the live
 //! page on `--http` (`/`, with what it polls: `/api/status`, the daemon's
 //! status as `raed status --json` prints it; `/api/lineage`, the root's
-//! archives and replays; `/api/lineage.svg`, the same drawn; and
-//! `/metrics`). Read-only: only GET and HEAD are served, request bodies
+//! archives and replays; `/api/lineage.svg`, the same drawn;
+//! `/api/studies`, the progress of the studies `raed run` runs on the
+//! root; and `/metrics`). Read-only: only GET and HEAD are served, request bodies
 //! are never read, and a request whose `Host` is not the address served
 //! (a page of another site rebinding a name to loopback) is refused.
 //! One thread per face serves its requests in turn (tiny_http parses
@@ -136,6 +137,7 @@ fn serve(req: Request, routes: Routes, bound: SocketAddr, root: &Path, snapshots
             Ok(l) => json(&l),
             Err(e) => text(500, format!("{e}\n")),
         },
+        (Routes::Page, "/api/studies") => json(&read_studies(root)),
         (Routes::Page, "/api/lineage.svg") => match raed_client::lineage::Lineage::read(root) {
             Ok(l) => {
                 let link = |n: &raed_client::lineage::Node| format!("#archive-row-{}", n.id);
@@ -147,6 +149,45 @@ fn serve(req: Request, routes: Routes, bound: SocketAddr, root: &Path, snapshots
         _ => text(404, format!("no {path} here\n")),
     };
     let _ = req.respond(response.with_header(header("Cache-Control", "no-store")));
+}
+
+/// The most studies the page is shown (the newest), and the largest
+/// progress file read.
+const STUDIES: usize = 20;
+const STUDY_BYTES: u64 = 8 << 20;
+
+/// The studies whose progress files are under the root (`raed run`
+/// writes them), the newest first; `live` where the runner is alive and
+/// wrote in the last minute. Files that cannot be read or parsed are left
+/// out (a runner renames each over the last whole).
+fn read_studies(root: &Path) -> Vec<raed_client::status::StudyProgress> {
+    let dir = root.join(raed_client::status::STUDIES_DIR);
+    let Ok(rd) = std::fs::read_dir(&dir) else { return Vec::new() };
+    let now = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_millis() as u64);
+    // The newest files by their time of writing, read whole.
+    let mut files: Vec<(std::time::SystemTime, std::path::PathBuf)> = rd
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().ends_with(".json"))
+        .filter_map(|e| {
+            let m = e.metadata().ok().filter(|m| m.is_file() && m.len() <= STUDY_BYTES)?;
+            Some((m.modified().ok()?, e.path()))
+        })
+        .collect();
+    files.sort_by(|a, b| b.0.cmp(&a.0));
+    files.truncate(STUDIES);
+    let mut studies: Vec<raed_client::status::StudyProgress> = files
+        .iter()
+        .filter_map(|(_, p)| serde_json::from_slice(&std::fs::read(p).ok()?).ok())
+        .collect();
+    for s in &mut studies {
+        s.live = s.state == "running"
+            && raed_client::ipc::process_alive(s.pid)
+            && now.saturating_sub(s.updated_unix_ms) < 60_000;
+    }
+    studies.sort_by(|a, b| b.started_unix_ms.cmp(&a.started_unix_ms));
+    studies
 }
 
 fn json<T: serde::Serialize>(v: &T) -> Response<std::io::Cursor<Vec<u8>>> {
