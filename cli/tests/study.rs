@@ -147,7 +147,7 @@ fn a_study_runs_reports_replays_and_resumes() {
             let v: Value = serde_json::from_str(&body).unwrap();
             let evaluated = v[0]["runs"].as_array().is_some_and(|r| {
                 r.iter()
-                    .any(|r| r["state"] == "running" && r["curve"].as_array().unwrap().len() > 0)
+                    .any(|r| r["state"] == "running" && !r["curve"].as_array().unwrap().is_empty())
             });
             if dom.is_none() && evaluated {
                 dom = Some(common::chromium_dom(&format!("http://127.0.0.1:{port}/")));

@@ -175,7 +175,7 @@ fn read_studies(root: &Path) -> Vec<raed_client::status::StudyProgress> {
             Some((m.modified().ok()?, e.path()))
         })
         .collect();
-    files.sort_by(|a, b| b.0.cmp(&a.0));
+    files.sort_by_key(|f| std::cmp::Reverse(f.0));
     files.truncate(STUDIES);
     let mut studies: Vec<raed_client::status::StudyProgress> = files
         .iter()
@@ -186,7 +186,7 @@ fn read_studies(root: &Path) -> Vec<raed_client::status::StudyProgress> {
             && raed_client::ipc::process_alive(s.pid)
             && now.saturating_sub(s.updated_unix_ms) < 60_000;
     }
-    studies.sort_by(|a, b| b.started_unix_ms.cmp(&a.started_unix_ms));
+    studies.sort_by_key(|s| std::cmp::Reverse(s.started_unix_ms));
     studies
 }
 
