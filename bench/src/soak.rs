@@ -62,8 +62,8 @@ pub struct SoakArgs {
     pub actors: usize,
     #[arg(long, default_value_t = 4)]
     pub learners: usize,
-    /// Mean time between two kills, in seconds (each wait is drawn
-    /// uniformly from half to one and a half times it).
+    /// Mean time between two faults (kills and the others), in seconds
+    /// (each wait is drawn uniformly from half to one and a half times it).
     #[arg(long, default_value_t = 20.0)]
     pub kill_every_s: f64,
     // (The faults are drawn by weight: each actor and learner 1, the
@@ -508,19 +508,7 @@ fn truncate(root: &Path, n: u64) -> Result<()> {
         Schedule::OnlineOnly,
     )))
     .map_err(ipc)?;
-    let mut w = ActorWriter::connect(&c, &prior).map_err(ipc)?;
-    let schema = w.schema().clone();
-    let mut vals = Vec::new();
-    for e in 0..40 {
-        let ep = ep_id(98, n, e);
-        for s in 0..len_of(ep) {
-            testing::step_values(&schema, ep, s, &mut vals);
-            let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
-            w.append_step(&refs).map_err(ipc)?;
-        }
-        w.end_episode(end_of(ep)).map_err(ipc)?;
-    }
-    w.close().map_err(ipc)?;
+    write_episodes(&c, &prior, 98, n, 40)?;
     let closed = c.call(&ControlRequest::CloseExperiment { name: prior.clone() }).map_err(ipc)?;
     let id = closed["archive"].as_str().unwrap_or_default().to_string();
     let run = format!("victimrun-{n}");
@@ -584,65 +572,32 @@ fn truncate(root: &Path, n: u64) -> Result<()> {
     Ok(())
 }
 
-pub fn run(args: &SoakArgs) -> Result<ExitCode> {
-    if args.actors == 0 || args.actors > 32 || args.learners > 16 {
-        bail!("--actors must be in 1..=32 and --learners at most 16");
-    }
-    // (Durations from NaN, negative or huge seconds would panic.)
-    if !(args.minutes.is_finite() && args.minutes > 0.0 && args.minutes <= 7.0 * 24.0 * 60.0) {
-        bail!("--minutes {}: must be a number in (0, 10080]", args.minutes);
-    }
-    if !(args.kill_every_s.is_finite() && args.kill_every_s >= 1.0 && args.kill_every_s <= 86_400.0)
-    {
-        bail!("--kill-every-s {}: must be a number in [1, 86400]", args.kill_every_s);
-    }
-    let dir = args
-        .dir
-        .clone()
-        .unwrap_or_else(|| PathBuf::from(format!("/var/tmp/raed-soak-{}", std::process::id())));
-    let scratch =
-        ScratchDir::new(dir.clone()).with_context(|| format!("cannot make {}", dir.display()))?;
-    for sub in ["logs", "acked"] {
-        std::fs::create_dir_all(dir.join(sub))?;
-    }
-    let mut soak = Soak {
-        root: dir.join("root"),
-        stop: dir.join("stop"),
-        exe: std::env::current_exe()?,
-        dir: dir.clone(),
-        daemons: 0,
-    };
-    // (Dropped after the check, which reads the archive on it.)
-    let mounted = match args.disk_mib {
-        Some(mib) if mib < 16 => bail!("--disk-mib {mib}: at least 16"),
-        Some(mib) => Some(Mounted::tmpfs(&soak.root, mib)?),
-        None => None,
-    };
-    let filler = soak.root.join("soak-filler");
-    let mut daemon = soak.start_daemon()?;
-    // A prior experiment, replayed by the soak's at 1/2.
-    let c = connect(&soak.root)?;
-    c.call(&ControlRequest::CreateExperiment(spec(
-        "prior",
-        Selection::default(),
-        Schedule::OnlineOnly,
-    )))
-    .map_err(ipc)?;
-    {
-        let mut w = ActorWriter::connect(&c, "prior").map_err(ipc)?;
-        let schema = w.schema().clone();
-        let mut vals = Vec::new();
-        for e in 0..200 {
-            let ep = ep_id(99, 0, e);
-            for s in 0..len_of(ep) {
-                testing::step_values(&schema, ep, s, &mut vals);
-                let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
-                w.append_step(&refs).map_err(ipc)?;
-            }
-            w.end_episode(end_of(ep)).map_err(ipc)?;
+/// Writes episodes `0..n` of actor id `k`, generation `g`, and closes.
+fn write_episodes(c: &Control, experiment: &str, k: u64, g: u64, n: u64) -> Result<()> {
+    let mut w = ActorWriter::connect(c, experiment).map_err(ipc)?;
+    let schema = w.schema().clone();
+    let mut vals = Vec::new();
+    for e in 0..n {
+        let ep = ep_id(k, g, e);
+        for s in 0..len_of(ep) {
+            testing::step_values(&schema, ep, s, &mut vals);
+            let refs: Vec<&[u8]> = vals.iter().map(Vec::as_slice).collect();
+            w.append_step(&refs).map_err(ipc)?;
         }
-        w.close().map_err(ipc)?;
+        w.end_episode(end_of(ep)).map_err(ipc)?;
     }
+    w.close().map_err(ipc)
+}
+
+/// The soak's experiment, replaying a prior one at 1/2; returns its
+/// archive's id.
+fn prepare(root: &Path) -> Result<String> {
+    let c = connect(root)?;
+    let create = |name: &str, sel, schedule| {
+        c.call(&ControlRequest::CreateExperiment(spec(name, sel, schedule))).map_err(ipc)
+    };
+    create("prior", Selection::default(), Schedule::OnlineOnly)?;
+    write_episodes(&c, "prior", 99, 0, 200)?;
     c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).map_err(ipc)?;
     let sel = Selection {
         sources: vec![SourceSpec {
@@ -651,189 +606,220 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             weight: None,
         }],
     };
-    let created = c
-        .call(&ControlRequest::CreateExperiment(spec(
-            EXP,
-            sel,
-            Schedule::Constant { ratio: Ratio::HALF },
-        )))
-        .map_err(ipc)?;
-    let archive_id = created["archive"].as_str().unwrap_or_default().to_string();
-    drop(c);
+    let created = create(EXP, sel, Schedule::Constant { ratio: Ratio::HALF })?;
+    Ok(created["archive"].as_str().unwrap_or_default().to_string())
+}
 
-    let mut procs: Vec<Proc> = Vec::new();
-    for k in 0..args.actors as u64 {
-        procs.push(soak.start("actor", k, 0)?);
-    }
-    for j in 0..args.learners as u64 {
-        procs.push(soak.start("learner", j, 0)?);
-    }
-    let mut rng = Rng::new(args.seed);
-    let started = Instant::now();
-    let end = started + Duration::from_secs_f64(args.minutes * 60.0);
-    let mut next_kill = started + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
-    let mut kills: BTreeMap<&str, u64> = BTreeMap::new();
-    let mut faults: BTreeMap<&str, u64> = BTreeMap::new();
-    // While the disk is full: till when (no other fault meanwhile).
-    let mut disk_full: Option<Instant> = None;
-    let mut unexpected: Vec<String> = Vec::new();
-    // Per daemon life: its generation and samples.
-    let mut lives: Vec<(u64, Vec<Sample>)> = vec![(daemon.generation, Vec::new())];
-    let mut life_start = Instant::now();
-    let mut last_sample = Instant::now() - Duration::from_secs(10);
-    eprintln!(
-        "raed soak: {} actors, {} learners, {:.1} min, a kill every ~{} s, in {}",
-        args.actors,
-        args.learners,
-        args.minutes,
-        args.kill_every_s,
-        dir.display()
-    );
-    while Instant::now() < end {
-        std::thread::sleep(Duration::from_millis(100));
-        if last_sample.elapsed() >= Duration::from_secs(5) {
-            last_sample = Instant::now();
-            if let Some((rss, fds, maps)) = footprint(daemon.child.id()) {
-                lives.last_mut().expect("a life").1.push((
-                    life_start.elapsed().as_secs_f64(),
-                    rss,
-                    fds,
-                    maps,
-                ));
-            }
+/// The soak under way: its processes and what has struck them.
+struct Soaking {
+    soak: Soak,
+    daemon: Proc,
+    procs: Vec<Proc>,
+    rng: Rng,
+    kills: BTreeMap<&'static str, u64>,
+    faults: BTreeMap<&'static str, u64>,
+    /// What went wrong besides the faults (the soak fails).
+    unexpected: Vec<String>,
+    /// Per daemon life: its generation and samples.
+    lives: Vec<(u64, Vec<Sample>)>,
+    life_start: Instant,
+    /// While the disk is full: till when (no other fault meanwhile).
+    disk_full: Option<Instant>,
+    filler: PathBuf,
+}
+
+impl Soaking {
+    /// Samples the daemon's footprint into its life.
+    fn sample(&mut self) {
+        if let Some((rss, fds, maps)) = footprint(self.daemon.child.id()) {
+            let t = self.life_start.elapsed().as_secs_f64();
+            self.lives.last_mut().expect("a life").1.push((t, rss, fds, maps));
         }
-        // A process that ended by itself is a failure of the soak: noted,
-        // and started again.
-        for p in procs.iter_mut() {
+    }
+
+    fn new_life(&mut self) {
+        self.lives.push((self.daemon.generation, Vec::new()));
+        self.life_start = Instant::now();
+    }
+
+    /// A process that ended by itself is a failure of the soak: noted, and
+    /// started again.
+    fn restart_ended(&mut self) -> Result<()> {
+        for p in self.procs.iter_mut() {
             if let Some(st) = p.child.try_wait()? {
-                unexpected.push(format!(
-                    "{}-{}-{} exited {st} (see logs/{}-{}-{}.log)",
-                    p.kind, p.index, p.generation, p.kind, p.index, p.generation
-                ));
-                *p = soak.start(p.kind, p.index, p.generation + 1)?;
+                let name = format!("{}-{}-{}", p.kind, p.index, p.generation);
+                self.unexpected.push(format!("{name} exited {st} (see logs/{name}.log)"));
+                *p = self.soak.start(p.kind, p.index, p.generation + 1)?;
             }
         }
-        if let Some(st) = daemon.child.try_wait()? {
-            unexpected.push(format!(
-                "daemon {} exited {st} (see logs/daemon-{}.log)",
-                daemon.generation, daemon.generation
-            ));
-            daemon = soak.start_daemon()?;
-            lives.push((daemon.generation, Vec::new()));
-            life_start = Instant::now();
+        if let Some(st) = self.daemon.child.try_wait()? {
+            let g = self.daemon.generation;
+            self.unexpected.push(format!("daemon {g} exited {st} (see logs/daemon-{g}.log)"));
+            self.daemon = self.soak.start_daemon()?;
+            self.new_life();
         }
-        if let Some(until) = disk_full {
-            if Instant::now() < until {
-                continue;
-            }
-            std::fs::remove_file(&filler)?;
-            disk_full = None;
-        }
-        if Instant::now() < next_kill {
-            continue;
-        }
-        next_kill =
-            Instant::now() + Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
-        match Fault::draw(&mut rng, procs.len(), args.spare_daemon, mounted.is_some()) {
+        Ok(())
+    }
+
+    fn strike(&mut self, fault: Fault, actors: usize) -> Result<()> {
+        match fault {
             Fault::Fork => {
-                let k = rng.below(args.actors as u64);
-                std::fs::write(dir.join(format!("fork-{k}")), b"")?;
-                *faults.entry("forks_asked").or_default() += 1;
+                let k = self.rng.below(actors as u64);
+                std::fs::write(self.soak.dir.join(format!("fork-{k}")), b"")?;
+                *self.faults.entry("forks_asked").or_default() += 1;
             }
             Fault::Truncate => {
-                let n = faults.get("truncations").copied().unwrap_or(0);
-                *faults.entry("truncations").or_default() += 1;
-                if let Err(e) = truncate(&soak.root, n) {
-                    unexpected.push(format!("truncation {n}: {e:#}"));
+                let n = self.faults.get("truncations").copied().unwrap_or(0);
+                *self.faults.entry("truncations").or_default() += 1;
+                if let Err(e) = truncate(&self.soak.root, n) {
+                    self.unexpected.push(format!("truncation {n}: {e:#}"));
                 }
             }
             Fault::FillDisk => {
-                let bytes = fill(&filler)?;
-                let hold = Duration::from_secs_f64(1.0 + 4.0 * rng.unit());
-                disk_full = Some(Instant::now() + hold);
-                *faults.entry("disk_full").or_default() += 1;
-                *faults.entry("disk_full_ms").or_default() += hold.as_millis() as u64;
-                eprintln!(
-                    "raed soak: disk full for {:.1} s ({} MiB of filler)",
-                    hold.as_secs_f64(),
-                    bytes >> 20
-                );
+                let bytes = fill(&self.filler)?;
+                let hold = Duration::from_secs_f64(1.0 + 4.0 * self.rng.unit());
+                self.disk_full = Some(Instant::now() + hold);
+                *self.faults.entry("disk_full").or_default() += 1;
+                *self.faults.entry("disk_full_ms").or_default() += hold.as_millis() as u64;
+                let secs = hold.as_secs_f64();
+                eprintln!("raed soak: disk full for {secs:.1} s ({} MiB of filler)", bytes >> 20);
             }
             Fault::KillDaemon => {
-                daemon.child.kill()?;
-                // Every other daemon kill is followed by a start at once, the
-                // killed one not waited for (`kill -9 $D; raed start`): the
-                // new daemon waits for its lock to go.
-                let at_once = rng.unit() < 0.5;
-                let mut killed = None;
-                if at_once {
-                    killed = Some(daemon.child);
-                    *kills.entry("daemon_restarted_at_once").or_default() += 1;
+                self.daemon.child.kill()?;
+                // Every other daemon kill is followed by a start at once,
+                // the killed one not waited for (`kill -9 $D; raed start`):
+                // the new daemon waits for its lock to go.
+                if self.rng.unit() < 0.5 {
+                    *self.kills.entry("daemon_restarted_at_once").or_default() += 1;
                 } else {
-                    daemon.child.wait()?;
-                    *kills.entry("daemon").or_default() += 1;
+                    self.daemon.child.wait()?;
+                    *self.kills.entry("daemon").or_default() += 1;
                     std::thread::sleep(Duration::from_millis(500));
                 }
-                daemon = soak.start_daemon()?;
-                if let Some(mut k) = killed {
-                    k.wait()?;
-                }
-                lives.push((daemon.generation, Vec::new()));
-                life_start = Instant::now();
+                let new = self.soak.start_daemon()?;
+                // (Reaped now, if not before.)
+                std::mem::replace(&mut self.daemon, new).child.wait()?;
+                self.new_life();
             }
             Fault::Kill(victim) => {
-                let p = &mut procs[victim];
+                let p = &mut self.procs[victim];
                 p.child.kill()?;
                 p.child.wait()?;
-                *kills.entry(p.kind).or_default() += 1;
-                *p = soak.start(p.kind, p.index, p.generation + 1)?;
+                *self.kills.entry(p.kind).or_default() += 1;
+                *p = self.soak.start(p.kind, p.index, p.generation + 1)?;
             }
         }
-    }
-    if disk_full.is_some() {
-        std::fs::remove_file(&filler)?;
-    }
-    // Forks asked of an actor that had not yet taken them are not done.
-    for k in 0..args.actors {
-        let _ = std::fs::remove_file(dir.join(format!("fork-{k}")));
+        Ok(())
     }
 
-    // The end: actors and learners stop cleanly, the experiment closes.
-    std::fs::write(&soak.stop, b"")?;
-    let mut finals = Vec::new();
-    for mut p in procs {
-        let st = raed_study::child::wait_for(&mut p.child, Duration::from_secs(120));
-        match st {
-            Some(s) if s.success() => finals.push(
-                std::fs::read_to_string(
-                    dir.join("logs").join(format!("{}-{}-{}.out", p.kind, p.index, p.generation)),
-                )
-                .unwrap_or_default(),
-            ),
-            other => {
-                unexpected.push(format!(
-                    "{}-{}-{} did not stop cleanly: {other:?}",
-                    p.kind, p.index, p.generation
-                ));
-                raed_study::child::terminate(&mut p.child, Duration::ZERO);
+    /// Runs the faults until `end`.
+    fn until(&mut self, end: Instant, args: &SoakArgs) -> Result<()> {
+        let every = |rng: &mut Rng| Duration::from_secs_f64(args.kill_every_s * (0.5 + rng.unit()));
+        let mut next = Instant::now() + every(&mut self.rng);
+        let mut last_sample = Instant::now() - Duration::from_secs(10);
+        while Instant::now() < end {
+            std::thread::sleep(Duration::from_millis(100));
+            if last_sample.elapsed() >= Duration::from_secs(5) {
+                last_sample = Instant::now();
+                self.sample();
+            }
+            self.restart_ended()?;
+            if let Some(until) = self.disk_full {
+                if Instant::now() < until {
+                    continue;
+                }
+                std::fs::remove_file(&self.filler)?;
+                self.disk_full = None;
+            }
+            if Instant::now() < next {
+                continue;
+            }
+            next = Instant::now() + every(&mut self.rng);
+            let disk = args.disk_mib.is_some();
+            let fault = Fault::draw(&mut self.rng, self.procs.len(), args.spare_daemon, disk);
+            self.strike(fault, args.actors)?;
+        }
+        if self.disk_full.take().is_some() {
+            std::fs::remove_file(&self.filler)?;
+        }
+        // Forks asked of an actor that had not yet taken them are not done.
+        for k in 0..args.actors {
+            let _ = std::fs::remove_file(self.soak.dir.join(format!("fork-{k}")));
+        }
+        Ok(())
+    }
+
+    /// The end: actors and learners stop cleanly (their last lines, each
+    /// a JSON object, are returned), the experiment closes, the daemon
+    /// stops. Returns the processes' last lines, the daemon's last status
+    /// and whether it stopped cleanly.
+    fn stop(mut self, archive_id: &str) -> Result<Stopped> {
+        std::fs::write(&self.soak.stop, b"")?;
+        let mut finals = Vec::new();
+        for mut p in std::mem::take(&mut self.procs) {
+            let name = format!("{}-{}-{}", p.kind, p.index, p.generation);
+            match raed_study::child::wait_for(&mut p.child, Duration::from_secs(120)) {
+                Some(s) if s.success() => {
+                    let out = self.soak.dir.join("logs").join(format!("{name}.out"));
+                    let text = std::fs::read_to_string(out).unwrap_or_default();
+                    finals.extend(serde_json::from_str::<Value>(text.trim()).ok());
+                }
+                other => {
+                    self.unexpected.push(format!("{name} did not stop cleanly: {other:?}"));
+                    raed_study::child::terminate(&mut p.child, Duration::ZERO);
+                }
             }
         }
+        let c = connect(&self.soak.root)?;
+        let last_status = c.call(&ControlRequest::Status).map_err(ipc)?;
+        let closed = c.call(&ControlRequest::CloseExperiment { name: EXP.into() }).map_err(ipc)?;
+        drop(c);
+        raed_study::child::sigterm(&mut self.daemon.child);
+        let exit = raed_study::child::wait_for(&mut self.daemon.child, Duration::from_secs(60));
+        if closed["archive"].as_str() != Some(archive_id) {
+            self.unexpected.push(format!(
+                "the experiment's archive changed: {archive_id} became {}",
+                closed["archive"]
+            ));
+        }
+        let last_exp = last_status["experiments"]
+            .as_array()
+            .and_then(|x| x.iter().find(|e| e["name"] == EXP))
+            .cloned()
+            .unwrap_or_default();
+        Ok(Stopped {
+            finals,
+            last_exp,
+            daemon_clean: exit.is_some_and(|s| s.success()),
+            soaking: self,
+        })
     }
-    let c = connect(&soak.root)?;
-    let last_status = c.call(&ControlRequest::Status).map_err(ipc)?;
-    let closed = c.call(&ControlRequest::CloseExperiment { name: EXP.into() }).map_err(ipc)?;
-    drop(c);
-    raed_study::child::sigterm(&mut daemon.child);
-    let daemon_exit = raed_study::child::wait_for(&mut daemon.child, Duration::from_secs(60));
-    if closed["archive"].as_str() != Some(archive_id.as_str()) {
-        unexpected.push(format!(
-            "the experiment's archive changed: {} became {}",
-            archive_id, closed["archive"]
-        ));
-    }
+}
 
-    // The check: every acknowledged episode once, every episode's bytes.
-    let a = Archive::open(&archive::archive_dir(&soak.root, &archive_id))?;
+/// What [`Soaking::stop`] leaves.
+struct Stopped {
+    finals: Vec<Value>,
+    /// The soak's experiment in the last daemon's last status.
+    last_exp: Value,
+    daemon_clean: bool,
+    soaking: Soaking,
+}
+
+/// What the archive holds against what the actors were told.
+struct Checked {
+    episodes: usize,
+    steps: u64,
+    acked: u64,
+    missing: Vec<String>,
+    /// Acknowledged episodes archived shorter, or with another end.
+    cut: Vec<String>,
+    twice: u64,
+    wrong: u64,
+}
+
+/// Every acknowledged episode once and whole, every episode's bytes.
+fn check(root: &Path, archive_id: &str, acked_dir: &Path) -> Result<Checked> {
+    let a = Archive::open(&archive::archive_dir(root, archive_id))?;
     let schema = small_schema();
     let ids = a.column_by_name("id").ok_or_else(|| anyhow!("no id column"))?;
     // Each archived episode's length and end.
@@ -856,7 +842,7 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
         }
     }
     let (mut acked, mut missing, mut cut) = (0u64, Vec::new(), Vec::new());
-    for e in std::fs::read_dir(dir.join("acked"))?.flatten() {
+    for e in std::fs::read_dir(acked_dir)?.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         let parts: Vec<u64> = name.split('-').skip(1).filter_map(|x| x.parse().ok()).collect();
         let [k, g] = parts[..] else { continue };
@@ -864,34 +850,41 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
             let Ok(ep) = line.trim().parse::<u64>() else { continue };
             acked += 1;
             let id = ep_id(k, g, ep);
+            let written = (len_of(id), end_of(id));
             match seen.get(&id) {
                 None => missing.push(format!("episode {ep} of actor {k} generation {g}")),
-                Some(&had) if had != (len_of(id), end_of(id)) => cut.push(format!(
-                    "episode {ep} of actor {k} generation {g}: {had:?}, written {:?}",
-                    (len_of(id), end_of(id))
+                Some(&had) if had != written => cut.push(format!(
+                    "episode {ep} of actor {k} generation {g}: {had:?}, written {written:?}"
                 )),
                 Some(_) => {}
             }
         }
     }
-    // Every file of the root in /dev/shm lives in its runtime directory
-    // (other roots' directories, of other processes, are not the soak's).
-    let key =
-        std::fs::read_to_string(soak.root.join(raed_client::ipc::KEY_FILE)).unwrap_or_default();
+    Ok(Checked { episodes: seen.len(), steps: a.steps(), acked, missing, cut, twice, wrong })
+}
+
+/// What the root left in /dev/shm: every file of the root lives in its
+/// runtime directory (other roots' directories, of other processes, are
+/// not the soak's), which a clean stop removes.
+fn leaked(root: &Path) -> Vec<String> {
+    let key = std::fs::read_to_string(root.join(raed_client::ipc::KEY_FILE)).unwrap_or_default();
     let runtime = PathBuf::from(format!("/dev/shm/raed-{}", key.trim()));
-    let leaked: Vec<String> = if runtime.exists() {
-        std::fs::read_dir(&runtime)
-            .map(|rd| rd.flatten().map(|e| e.path().display().to_string()).collect())
-            .unwrap_or_default()
-    } else {
-        Vec::new()
-    };
-    let leaked = if runtime.exists() && leaked.is_empty() {
+    if !runtime.exists() {
+        return Vec::new();
+    }
+    let files: Vec<String> = std::fs::read_dir(&runtime)
+        .map(|rd| rd.flatten().map(|e| e.path().display().to_string()).collect())
+        .unwrap_or_default();
+    if files.is_empty() {
         vec![runtime.display().to_string()]
     } else {
-        leaked
-    };
-    let rss: Vec<Value> = lives
+        files
+    }
+}
+
+/// The daemon's footprint per life, for the report.
+fn lives_report(lives: &[(u64, Vec<Sample>)]) -> Vec<Value> {
+    lives
         .iter()
         .filter(|(_, s)| !s.is_empty())
         .map(|(g, s)| {
@@ -902,40 +895,109 @@ pub fn run(args: &SoakArgs) -> Result<ExitCode> {
                     "rss_kb_first": first.1, "rss_kb_last": last.1, "rss_kb_peak": peak,
                     "fds_first": first.2, "fds_last": last.2, "maps_first": first.3, "maps_last": last.3 })
         })
-        .collect();
-    let finals: Vec<Value> =
-        finals.iter().filter_map(|s| serde_json::from_str(s.trim()).ok()).collect();
+        .collect()
+}
+
+fn check_args(args: &SoakArgs) -> Result<()> {
+    if args.actors == 0 || args.actors > 32 || args.learners > 16 {
+        bail!("--actors must be in 1..=32 and --learners at most 16");
+    }
+    // (Durations from NaN, negative or huge seconds would panic.)
+    if !(args.minutes.is_finite() && args.minutes > 0.0 && args.minutes <= 7.0 * 24.0 * 60.0) {
+        bail!("--minutes {}: must be a number in (0, 10080]", args.minutes);
+    }
+    if !(args.kill_every_s.is_finite() && args.kill_every_s >= 1.0 && args.kill_every_s <= 86_400.0)
+    {
+        bail!("--kill-every-s {}: must be a number in [1, 86400]", args.kill_every_s);
+    }
+    if let Some(mib) = args.disk_mib.filter(|&m| m < 16) {
+        bail!("--disk-mib {mib}: at least 16");
+    }
+    Ok(())
+}
+
+pub fn run(args: &SoakArgs) -> Result<ExitCode> {
+    check_args(args)?;
+    let dir = args
+        .dir
+        .clone()
+        .unwrap_or_else(|| PathBuf::from(format!("/var/tmp/raed-soak-{}", std::process::id())));
+    let scratch =
+        ScratchDir::new(dir.clone()).with_context(|| format!("cannot make {}", dir.display()))?;
+    for sub in ["logs", "acked"] {
+        std::fs::create_dir_all(dir.join(sub))?;
+    }
+    let mut soak = Soak {
+        root: dir.join("root"),
+        stop: dir.join("stop"),
+        exe: std::env::current_exe()?,
+        dir: dir.clone(),
+        daemons: 0,
+    };
+    // (Dropped after the check, which reads the archive on it.)
+    let mounted = args.disk_mib.map(|mib| Mounted::tmpfs(&soak.root, mib)).transpose()?;
+    let daemon = soak.start_daemon()?;
+    let archive_id = prepare(&soak.root)?;
+    let mut procs: Vec<Proc> = Vec::new();
+    for k in 0..args.actors as u64 {
+        procs.push(soak.start("actor", k, 0)?);
+    }
+    for j in 0..args.learners as u64 {
+        procs.push(soak.start("learner", j, 0)?);
+    }
+    let started = Instant::now();
+    eprintln!(
+        "raed soak: {} actors, {} learners, {:.1} min, a fault every ~{} s, in {}",
+        args.actors,
+        args.learners,
+        args.minutes,
+        args.kill_every_s,
+        dir.display()
+    );
+    let mut soaking = Soaking {
+        filler: soak.root.join("soak-filler"),
+        lives: vec![(daemon.generation, Vec::new())],
+        soak,
+        daemon,
+        procs,
+        rng: Rng::new(args.seed),
+        kills: BTreeMap::new(),
+        faults: BTreeMap::new(),
+        unexpected: Vec::new(),
+        life_start: Instant::now(),
+        disk_full: None,
+    };
+    soaking.until(started + Duration::from_secs_f64(args.minutes * 60.0), args)?;
+    let Stopped { finals, last_exp, daemon_clean, soaking } = soaking.stop(&archive_id)?;
+    let root = &soaking.soak.root;
+    let c = check(root, &archive_id, &dir.join("acked"))?;
+    let leaked = leaked(root);
     let forks_done = std::fs::read_to_string(dir.join("forks")).map_or(0, |t| t.lines().count());
     let losses_reported: u64 = finals.iter().filter_map(|v| v["losses_reported"].as_u64()).sum();
-    let last_exp = last_status["experiments"]
-        .as_array()
-        .and_then(|x| x.iter().find(|e| e["name"] == EXP))
-        .cloned()
-        .unwrap_or_default();
-    let ok = missing.is_empty()
-        && cut.is_empty()
-        && twice == 0
-        && wrong == 0
+    let ok = c.missing.is_empty()
+        && c.cut.is_empty()
+        && c.twice == 0
+        && c.wrong == 0
         && leaked.is_empty()
-        && unexpected.is_empty()
-        && daemon_exit.is_some_and(|s| s.success());
+        && soaking.unexpected.is_empty()
+        && daemon_clean;
     let report = json!({
         "ok": ok,
         "minutes": started.elapsed().as_secs_f64() / 60.0,
         "actors": args.actors, "learners": args.learners, "kill_every_s": args.kill_every_s, "seed": args.seed, "spare_daemon": args.spare_daemon,
-        "kills": kills, "faults": faults, "forks_done": forks_done, "daemon_starts": soak.daemons,
+        "kills": soaking.kills, "faults": soaking.faults, "forks_done": forks_done, "daemon_starts": soaking.soak.daemons,
         "disk_mib": args.disk_mib,
-        "archive": archive_id, "episodes_archived": seen.len(), "steps_archived": a.steps(),
-        "episodes_acknowledged": acked, "acknowledged_missing": missing.len(), "missing_examples": missing.iter().take(5).collect::<Vec<_>>(),
-        "acknowledged_cut": cut.len(), "cut_examples": cut.iter().take(5).collect::<Vec<_>>(),
+        "archive": archive_id, "episodes_archived": c.episodes, "steps_archived": c.steps,
+        "episodes_acknowledged": c.acked, "acknowledged_missing": c.missing.len(), "missing_examples": c.missing.iter().take(5).collect::<Vec<_>>(),
+        "acknowledged_cut": c.cut.len(), "cut_examples": c.cut.iter().take(5).collect::<Vec<_>>(),
         // Syncs of the actors that stopped cleanly that were told of a
         // loss; episodes the last daemon lost (each counts from its start).
         "syncs_told_of_a_loss": losses_reported,
         "episodes_lost_by_the_last_daemon": last_exp["archive_lost_episodes"],
-        "episodes_twice": twice, "episodes_with_wrong_bytes": wrong,
+        "episodes_twice": c.twice, "episodes_with_wrong_bytes": c.wrong,
         // The last daemon's count (each daemon counts from its start).
         "duplicates_skipped_by_the_last_daemon": last_exp["duplicates_skipped"],
-        "shm_leaked": leaked, "unexpected": unexpected, "daemon_lives": rss,
+        "shm_leaked": leaked, "unexpected": soaking.unexpected, "daemon_lives": lives_report(&soaking.lives),
         "final_processes": finals,
     });
     let text = serde_json::to_string_pretty(&report)?;
