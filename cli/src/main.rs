@@ -61,6 +61,16 @@ enum Command {
         #[command(subcommand)]
         command: remotecmd::RemoteCommand,
     },
+    /// Serve a daemon's live page on this host, from its control service:
+    /// with RAED_CONNECT (or --connect) and RAED_CREDENTIALS, a daemon on
+    /// another host, behind the same credentials as its other remote
+    /// clients (any role may read it); without, the root's local daemon.
+    /// Binds loopback only; runs until SIGINT or SIGTERM.
+    Page {
+        /// Where to serve it: ADDR:PORT on loopback, or a bare PORT.
+        #[arg(long, value_name = "ADDR:PORT", default_value = "127.0.0.1:8080")]
+        http: String,
+    },
     /// Remove what dead processes of the root left in /dev/shm: a daemon
     /// killed by a signal leaves its rings and iceoryx2 files until the
     /// next daemon of the root starts; this frees them when none will.
@@ -209,6 +219,21 @@ fn clean(root: &std::path::Path) -> anyhow::Result<ExitCode> {
     Ok(ExitCode::SUCCESS)
 }
 
+/// `raed page`: the live page from the daemon's control service.
+fn page(root: &std::path::Path, http: &str) -> anyhow::Result<ExitCode> {
+    let addr = raed_server::settings::http_addr("http", http)?;
+    let c =
+        raed_client::ipc::control::Control::connect(root).map_err(|e| anyhow::anyhow!("{e}"))?;
+    // Reachable, and these credentials may read it: said now, not on the page.
+    c.status().map_err(|e| anyhow::anyhow!("{e}"))?;
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, std::sync::Arc::clone(&stop))?;
+    }
+    raed_server::observe::http::serve_page(addr, &c, &stop)?;
+    Ok(ExitCode::SUCCESS)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if let Some(at) = cli.connect.as_deref().filter(|s| !s.trim().is_empty()) {
@@ -250,6 +275,7 @@ fn main() -> ExitCode {
         Command::Start(args) => start::run(&root, &args),
         Command::Status { json } => status::run(&root, json),
         Command::Clean => clean(&root),
+        Command::Page { http } => page(&root, &http),
         Command::Experiment { command } => expcmd::run(&root, &command),
         Command::Remote { command } => remotecmd::run(&root, &command),
         Command::Bench(args) => bench::run(&args),

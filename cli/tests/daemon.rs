@@ -17,11 +17,13 @@ use raed_client::testing::{self, small_schema};
 use raed_client::wire::{ChunkEnd, ChunkHeader, ChunkKind};
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{child, child_in, child_with_env, result_of, Daemon, Netns, Root, WATCHDOG};
+use common::{
+    child, child_in, child_with_env, result_of, wait_with_watchdog, Daemon, Netns, Root, WATCHDOG,
+};
 
 /// Steps of synthetic episode `ep` (1 to 45).
 fn len_of(ep: u64) -> u64 {
@@ -3003,6 +3005,96 @@ fn raed_cli(args: &[&str]) -> std::process::Output {
     let out = Command::new(env!("CARGO_BIN_EXE_raed")).args(args).output().unwrap();
     assert!(out.status.success(), "raed {args:?}: {}", String::from_utf8_lossy(&out.stderr));
     out
+}
+
+/// A daemon's live page on a client's host (`raed page`), from the
+/// daemon's control service over Zenoh with TLS and a client certificate
+/// (of role actor: any role may read it): the daemon's experiments, the
+/// lineage of its root and its studies, as its own page shows them, in
+/// Chromium too; without credentials `raed page` does not start. (On
+/// loopback; the tests across network namespaces below run the same
+/// sessions between hosts.)
+#[test]
+fn raed_page_shows_a_remote_daemons_page_behind_its_credentials() {
+    let root = Root::new();
+    let r = root.path().to_str().unwrap();
+    raed_cli(&["remote", "init", "--root", r, "--host", "127.0.0.1"]);
+    let creds = root.path().join("creds-v1");
+    let cr = creds.to_str().unwrap();
+    raed_cli(&["remote", "client", "v1", "--role", "actor", "--out", cr, "--root", r]);
+    let at = format!("tls/127.0.0.1:{}", free_port());
+    let d = Daemon::start_with(root.path(), &["--listen", &at]);
+    let c = d.control();
+    c.call(&ControlRequest::CreateExperiment(spec(
+        "prior",
+        Selection::default(),
+        Schedule::OnlineOnly,
+    )))
+    .unwrap();
+    let mut w = ActorWriter::connect(&c, "prior").unwrap();
+    publish(&mut w, 0, 5).unwrap();
+    w.close().unwrap();
+    let prior = c.call(&ControlRequest::CloseExperiment { name: "prior".into() }).unwrap();
+    let sel = Selection {
+        sources: vec![SourceSpec {
+            archives: ArchiveSelector::Names(vec!["prior".into()]),
+            episodes: EpisodeFilter::All,
+            weight: None,
+        }],
+    };
+    let rae = c
+        .call(&ControlRequest::CreateExperiment(spec(
+            "rae",
+            sel,
+            Schedule::Constant { ratio: Ratio::HALF },
+        )))
+        .unwrap();
+    let port = free_port();
+    let page = |creds: Option<&str>| {
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_raed"));
+        cmd.args(["page", "--http", &format!("127.0.0.1:{port}")]).env("RAED_CONNECT", &at);
+        match creds {
+            Some(dir) => cmd.env("RAED_CREDENTIALS", dir),
+            None => cmd.env_remove("RAED_CREDENTIALS"),
+        };
+        cmd.stdout(Stdio::null()).stderr(Stdio::piped()).spawn().unwrap()
+    };
+    let out = page(None).wait_with_output().unwrap();
+    let e = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && e.contains("RAED_CREDENTIALS"), "{e}");
+
+    let mut p = page(Some(cr));
+    let until = Instant::now() + WATCHDOG;
+    let body = loop {
+        if let Some((200, body)) = common::http_get(port, "/api/status") {
+            break body;
+        }
+        assert!(Instant::now() < until, "raed page never served its status");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let st: raed_client::status::DaemonStatus = serde_json::from_str(&body).unwrap();
+    assert_eq!(st.daemon.pid, c.status().unwrap().daemon.pid);
+    assert_eq!(st.experiments.iter().map(|e| e.name.as_str()).collect::<Vec<_>>(), ["rae"]);
+    let (code, lineage) = common::http_get(port, "/api/lineage").unwrap();
+    let l: serde_json::Value = serde_json::from_str(&lineage).unwrap();
+    let (from, to) = (prior["archive"].as_str().unwrap(), rae["archive"].as_str().unwrap());
+    assert_eq!(code, 200);
+    assert!(
+        l["edges"].as_array().unwrap().iter().any(|e| e["from"] == from && e["to"] == to),
+        "{l}"
+    );
+    let (_, svg) = common::http_get(port, "/api/lineage.svg").unwrap();
+    assert!(svg.starts_with("<svg") && svg.contains(&format!("#archive-row-{from}")), "{svg}");
+    assert_eq!(common::http_get(port, "/api/studies").unwrap(), (200, "[]".to_string()));
+    assert_eq!(common::http_get(port, "/metrics").unwrap().0, 404);
+    let dom = common::chromium_dom(&format!("http://127.0.0.1:{port}/"));
+    assert!(dom.contains(r#"data-name="rae""#), "{dom}");
+    assert!(dom.contains(&format!(r#"data-from="{from}" data-to="{to}""#)), "{dom}");
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(p.id() as i32, libc::SIGTERM) };
+    assert!(wait_with_watchdog(&mut p).success());
+    drop(c);
+    d.stop();
 }
 
 /// Two hosts (network namespaces joined by a veth pair): the daemon on

@@ -644,6 +644,8 @@ impl Control {
                 to_answer(ArchiveList { archives, damaged })
             }
             ControlRequest::Status => to_answer(crate::status::daemon(self)),
+            ControlRequest::Lineage => to_answer(crate::observe::http::lineage(&self.root)?),
+            ControlRequest::Studies => to_answer(crate::observe::http::read_studies(&self.root)),
             ControlRequest::Barrier { .. } | ControlRequest::CloseExperiment { .. } => {
                 Err(anyhow!("answered by the loop"))
             }

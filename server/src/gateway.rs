@@ -120,7 +120,7 @@ fn reply(q: &Query, bytes: Vec<u8>) {
 /// saying why, and counts it).
 fn allowed(role: Role, req: &ControlRequest) -> bool {
     use ControlRequest as R;
-    let reading = matches!(req, R::Status | R::ListExperiments);
+    let reading = matches!(req, R::Status | R::ListExperiments | R::Lineage | R::Studies);
     match role {
         Role::Admin => true,
         Role::Actor => reading || matches!(req, R::OpenWriter { .. } | R::Barrier { .. }),

@@ -169,6 +169,18 @@ pub const DEFAULT_HELD: u32 = 2;
 pub const MAX_HELD: u32 = 64;
 
 impl StreamSpec {
+    /// A stream of `experiment`'s batches as `sampler` draws them, with
+    /// the default prefetch (2) and held batches, no priorities restored.
+    pub fn new(experiment: impl Into<String>, sampler: SamplerConfig) -> StreamSpec {
+        StreamSpec {
+            experiment: experiment.into(),
+            sampler,
+            prefetch: default_prefetch(),
+            priorities: None,
+            held: None,
+        }
+    }
+
     /// The stream's request slots: iceoryx2 gives a client of `prefetch`
     /// requests in flight 2·(prefetch + 1), reused in turn.
     pub fn slots(&self) -> u32 {
@@ -231,6 +243,11 @@ pub enum ControlRequest {
     ListExperiments,
     ListArchives,
     Status,
+    /// The root's lineage, as the live page shows it ([`LineageAnswer`]).
+    Lineage,
+    /// The studies `raed run` runs on the root, the newest first
+    /// (`Vec<StudyProgress>`, as the live page shows them).
+    Studies,
     /// Answered once the daemon has taken every chunk of `actor` up to
     /// sequence number `seq` (a writer's flush barrier before it exits).
     Barrier {
@@ -342,6 +359,15 @@ pub struct BarrierPassed {
     /// (the barrier gave up waiting for the archive).
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub pending: bool,
+}
+
+/// The answer to `Lineage`: the root's archives and replays
+/// (`raed_client::lineage::Lineage` as JSON), and the same drawn as SVG,
+/// each archive linked to `#archive-row-ID`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LineageAnswer {
+    pub lineage: serde_json::Value,
+    pub svg: String,
 }
 
 /// The answer to `ListArchives`.
@@ -479,6 +505,8 @@ impl Control {
             ControlRequest::Status
                 | ControlRequest::ListExperiments
                 | ControlRequest::ListArchives
+                | ControlRequest::Lineage
+                | ControlRequest::Studies
                 | ControlRequest::OpenWriter { .. }
                 | ControlRequest::Barrier { .. }
                 | ControlRequest::OpenStream(_)

@@ -10,6 +10,8 @@
 //! them).
 
 use super::Snapshots;
+use raed_client::ipc::control::{ControlRequest, LineageAnswer};
+use raed_client::status::{DaemonStatus, StudyProgress};
 use std::net::SocketAddr;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -51,13 +53,14 @@ impl Server {
             .server_addr()
             .to_ip()
             .ok_or_else(|| anyhow::anyhow!("{what} {addr}: not an IP address"))?;
-        let (root, stop) = (root.to_path_buf(), stop.clone());
+        let source = Daemon { root: root.to_path_buf(), snapshots };
+        let stop = stop.clone();
         let thread = std::thread::Builder::new()
             .name(format!("raed-obs-{what}"))
             .spawn(move || {
                 while !stop.load(Ordering::Acquire) {
                     match server.recv_timeout(Duration::from_millis(200)) {
-                        Ok(Some(req)) => serve(req, routes, bound, &root, &snapshots),
+                        Ok(Some(req)) => serve(req, routes, bound, &source),
                         Ok(None) => {}
                         Err(e) => {
                             eprintln!("raed: {what} {bound}: {e}");
@@ -101,7 +104,97 @@ fn host_allowed(host: &str, bound: SocketAddr) -> bool {
     }
 }
 
-fn serve(req: Request, routes: Routes, bound: SocketAddr, root: &Path, snapshots: &Snapshots) {
+/// Where a face's answers come from: the daemon itself, or (`raed page`)
+/// a daemon's control service, local or remote.
+pub trait Source {
+    /// The status (`/api/status`; `None`: the daemon did not answer).
+    fn status(&self) -> Result<Arc<DaemonStatus>, String>;
+    /// `/metrics` (`None`: not served by this face).
+    fn metrics(&self) -> Option<Result<String, String>>;
+    fn lineage(&self) -> Result<LineageAnswer, String>;
+    fn studies(&self) -> Result<Vec<StudyProgress>, String>;
+}
+
+/// The daemon's own faces: its status snapshots and its root's files.
+struct Daemon {
+    root: std::path::PathBuf,
+    snapshots: Arc<Snapshots>,
+}
+
+const NO_ANSWER: &str = "the daemon's control thread did not answer";
+
+impl Source for Daemon {
+    fn status(&self) -> Result<Arc<DaemonStatus>, String> {
+        self.snapshots.fresh().ok_or_else(|| NO_ANSWER.to_string())
+    }
+    fn metrics(&self) -> Option<Result<String, String>> {
+        Some(
+            self.snapshots
+                .fresh()
+                .map(|st| super::metrics::render(&st, &super::thread_cpu()))
+                .ok_or_else(|| NO_ANSWER.to_string()),
+        )
+    }
+    fn lineage(&self) -> Result<LineageAnswer, String> {
+        lineage(&self.root).map_err(|e| e.to_string())
+    }
+    fn studies(&self) -> Result<Vec<StudyProgress>, String> {
+        Ok(read_studies(&self.root))
+    }
+}
+
+/// A daemon's page through its control service (`raed page`): the same
+/// routes, but `/metrics`, for a client with the daemon's credentials.
+impl Source for raed_client::ipc::control::Control {
+    fn status(&self) -> Result<Arc<DaemonStatus>, String> {
+        raed_client::ipc::control::Control::status(self).map(Arc::new).map_err(|e| e.to_string())
+    }
+    fn metrics(&self) -> Option<Result<String, String>> {
+        None
+    }
+    fn lineage(&self) -> Result<LineageAnswer, String> {
+        self.call_as(&ControlRequest::Lineage).map_err(|e| e.to_string())
+    }
+    fn studies(&self) -> Result<Vec<StudyProgress>, String> {
+        self.call_as(&ControlRequest::Studies).map_err(|e| e.to_string())
+    }
+}
+
+/// The root's lineage as the page shows it, drawn too.
+pub fn lineage(root: &Path) -> anyhow::Result<LineageAnswer> {
+    let l = raed_client::lineage::Lineage::read(root)?;
+    let link = |n: &raed_client::lineage::Node| format!("#archive-row-{}", n.id);
+    Ok(LineageAnswer { svg: l.svg(Some(&link)), lineage: serde_json::to_value(&l)? })
+}
+
+/// Serves the live page on `addr` (loopback only: the page has no
+/// credentials of its own) from `source` until `stop` is set, on this
+/// thread: `raed page`.
+pub fn serve_page(addr: SocketAddr, source: &dyn Source, stop: &AtomicBool) -> anyhow::Result<()> {
+    if !addr.ip().is_loopback() {
+        anyhow::bail!("--http {addr}: the page binds loopback only (it has no credentials of its own; reach it through an SSH tunnel)");
+    }
+    let server = tiny_http::Server::http(addr)
+        .map_err(|e| anyhow::anyhow!("http {addr}: cannot listen: {e}"))?;
+    let bound = server
+        .server_addr()
+        .to_ip()
+        .ok_or_else(|| anyhow::anyhow!("http {addr}: not an IP address"))?;
+    eprintln!("raed: page on http://{bound}/");
+    while !stop.load(Ordering::Acquire) {
+        match server.recv_timeout(Duration::from_millis(200)) {
+            Ok(Some(req)) => serve(req, Routes::Page, bound, source),
+            Ok(None) => {}
+            Err(e) => {
+                eprintln!("raed: http {bound}: {e}");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn serve(req: Request, routes: Routes, bound: SocketAddr, source: &dyn Source) {
     let text = |code: u16, body: String| {
         Response::from_string(body)
             .with_status_code(code)
@@ -121,28 +214,30 @@ fn serve(req: Request, routes: Routes, bound: SocketAddr, root: &Path, snapshots
     }
     let path = req.url().split('?').next().unwrap_or("").to_string();
     let response = match (routes, path.as_str()) {
-        (_, "/metrics") => match snapshots.fresh() {
-            Some(st) => Response::from_string(super::metrics::render(&st, &super::thread_cpu()))
+        (_, "/metrics") => match source.metrics() {
+            Some(Ok(text)) => Response::from_string(text)
                 .with_header(header("Content-Type", super::metrics::CONTENT_TYPE)),
-            None => text(503, "the daemon's control thread did not answer\n".into()),
+            Some(Err(e)) => text(503, format!("{e}\n")),
+            None => text(404, "no /metrics here: scrape the daemon's --metrics\n".into()),
         },
         (Routes::Page, "/") => Response::from_string(PAGE)
             .with_header(header("Content-Type", "text/html; charset=utf-8"))
             .with_header(header("Content-Security-Policy", "default-src 'self'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; img-src 'self' data:")),
-        (Routes::Page, "/api/status") => match snapshots.fresh() {
-            Some(st) => json(&*st),
-            None => text(503, "the daemon's control thread did not answer\n".into()),
+        (Routes::Page, "/api/status") => match source.status() {
+            Ok(st) => json(&*st),
+            Err(e) => text(503, format!("{e}\n")),
         },
-        (Routes::Page, "/api/lineage") => match raed_client::lineage::Lineage::read(root) {
-            Ok(l) => json(&l),
+        (Routes::Page, "/api/studies") => match source.studies() {
+            Ok(s) => json(&s),
+            Err(e) => text(503, format!("{e}\n")),
+        },
+        (Routes::Page, "/api/lineage") => match source.lineage() {
+            Ok(l) => json(&l.lineage),
             Err(e) => text(500, format!("{e}\n")),
         },
-        (Routes::Page, "/api/studies") => json(&read_studies(root)),
-        (Routes::Page, "/api/lineage.svg") => match raed_client::lineage::Lineage::read(root) {
+        (Routes::Page, "/api/lineage.svg") => match source.lineage() {
             Ok(l) => {
-                let link = |n: &raed_client::lineage::Node| format!("#archive-row-{}", n.id);
-                Response::from_string(l.svg(Some(&link)))
-                    .with_header(header("Content-Type", "image/svg+xml"))
+                Response::from_string(l.svg).with_header(header("Content-Type", "image/svg+xml"))
             }
             Err(e) => text(500, format!("{e}\n")),
         },
@@ -160,7 +255,7 @@ const STUDY_BYTES: u64 = 8 << 20;
 /// writes them), the newest first; `live` where the runner is alive and
 /// wrote in the last minute. Files that cannot be read or parsed are left
 /// out (a runner renames each over the last whole).
-fn read_studies(root: &Path) -> Vec<raed_client::status::StudyProgress> {
+pub fn read_studies(root: &Path) -> Vec<StudyProgress> {
     let dir = root.join(raed_client::status::STUDIES_DIR);
     let Ok(rd) = std::fs::read_dir(&dir) else { return Vec::new() };
     let now = std::time::SystemTime::now()
@@ -177,7 +272,7 @@ fn read_studies(root: &Path) -> Vec<raed_client::status::StudyProgress> {
         .collect();
     files.sort_by_key(|f| std::cmp::Reverse(f.0));
     files.truncate(STUDIES);
-    let mut studies: Vec<raed_client::status::StudyProgress> = files
+    let mut studies: Vec<StudyProgress> = files
         .iter()
         .filter_map(|(_, p)| serde_json::from_slice(&std::fs::read(p).ok()?).ok())
         .collect();
