@@ -206,6 +206,173 @@ fn write_observation(
     }
 }
 
+/// Env `i`'s slot: its environment, its writer (unless `--no-publish`:
+/// `control` is `None`) checked against the experiment's schema, and its
+/// policy (random, a policy file, or the learner's params), noisy with
+/// `--noise`.
+fn open_slot<'d>(
+    opts: &ActorOptions,
+    decode: &'d Decoder,
+    control: Option<&Control>,
+    i: usize,
+) -> Result<Slot<'d>, ActorError> {
+    let env = Env::new(&opts.env_config(i))?;
+    let schema = env.schema();
+    let writer = match control {
+        Some(c) => {
+            let w = open_writer(c, opts, &schema)?;
+            w.schema().check_compatible(&schema).map_err(|e| {
+                ActorError::Other(format!(
+                    "experiment {:?} does not take {} steps: {e} (its schema: {}; this task's: {schema})",
+                    opts.experiment,
+                    opts.task,
+                    w.schema()
+                ))
+            })?;
+            Some(w)
+        }
+        None => None,
+    };
+    let columns = schema
+        .observations
+        .iter()
+        .map(|f| env.observation().names().iter().position(|n| *n == f.name))
+        .collect();
+    let pseed = derive_seed(opts.seed, &format!("policy-{i}"));
+    let random = || RandomPolicy::new(env.action_spec(), pseed);
+    let base: Box<dyn Policy> = match &opts.policy {
+        PolicyChoice::Random => Box::new(random()?),
+        PolicyChoice::File(path) => {
+            let blob = read_policy_file(path)?;
+            Box::new(MlpPolicy::decode(&blob)?.bind(env.observation(), env.action_spec(), pseed)?)
+        }
+        PolicyChoice::Params => {
+            let reader = ParamsReader::open(&opts.root, &opts.experiment)?;
+            Box::new(ParamsPolicy::new(
+                reader,
+                decode,
+                Box::new(random()?),
+                env.observation(),
+                env.action_spec(),
+                pseed,
+            ))
+        }
+    };
+    let policy: Box<dyn Policy> = if opts.noise > 0.0 {
+        Box::new(Noisy::new(base, opts.noise, env.action_spec(), derive_seed(pseed, "noise")))
+    } else {
+        base
+    };
+    let na = env.action_spec().len();
+    Ok(Slot {
+        env,
+        writer,
+        policy,
+        action: vec![0.0; na],
+        columns,
+        ret: 0.0,
+        len: 0,
+        eval: false,
+        eval_left: 0,
+        train_done: 0,
+        active: false,
+    })
+}
+
+/// Waits up to `wait` until every slot's policy has the learner's params.
+fn wait_for_params(
+    slots: &mut [Slot<'_>],
+    opts: &ActorOptions,
+    wait: Duration,
+) -> Result<(), ActorError> {
+    let until = Instant::now() + wait;
+    for s in slots.iter_mut() {
+        while s.refresh()?.is_none() {
+            if Instant::now() > until {
+                return Err(ActorError::Other(format!(
+                    "no policy parameters on {:?} within {wait:?}",
+                    opts.experiment
+                )));
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+    Ok(())
+}
+
+/// One step of slot `s`: its policy acts, its env steps; with `publish`,
+/// the observation, action, reward and discount are written in place in
+/// the writer's chunk. The outer error is the writer's, the inner the
+/// env's.
+fn act(s: &mut Slot<'_>, publish: bool) -> Result<Result<TimeStep, EnvError>, ActorError> {
+    let explore = !s.eval;
+    if !publish {
+        s.policy.act(s.env.observation(), explore, &mut s.action);
+        return Ok(s.env.step_f32(&s.action));
+    }
+    let Slot { env, writer, policy, action, columns, .. } = s;
+    let w = writer.as_mut().expect("publishing");
+    let mut slot = w.next_step()?;
+    write_observation(&mut slot, columns, env);
+    policy.act(env.observation(), explore, action);
+    let na = columns.len();
+    for (d, &a) in slot.column(na).chunks_exact_mut(4).zip(action.iter()) {
+        d.copy_from_slice(&a.to_le_bytes());
+    }
+    let r = env.step_f32(action);
+    if let Ok(ts) = &r {
+        slot.column(na + 1).copy_from_slice(&(ts.reward as f32).to_le_bytes());
+        slot.column(na + 2).copy_from_slice(&(ts.discount as f32).to_le_bytes());
+    }
+    Ok(r)
+}
+
+/// The returns of a run's episodes, training and evaluation apart.
+#[derive(Default)]
+struct Returns {
+    train: Vec<f64>,
+    eval: Vec<f64>,
+}
+
+/// Slot `i`'s episode ended (`end`) at the step just taken: the final
+/// observation written, the counts and returns kept, an evaluation
+/// scheduled every `--eval-every` training episodes. Returns the
+/// episode's line for `--episode-lines`.
+fn episode_ended(
+    s: &mut Slot<'_>,
+    i: usize,
+    end: EpisodeEnd,
+    publish: bool,
+    opts: &ActorOptions,
+    summary: &mut ActorSummary,
+    returns: &mut Returns,
+) -> Result<Option<String>, ActorError> {
+    if publish {
+        finish(s, end)?;
+    }
+    s.active = false;
+    if s.eval {
+        s.eval_left -= 1;
+        summary.eval_episodes += 1;
+        returns.eval.push(s.ret);
+    } else {
+        s.train_done += 1;
+        summary.episodes += 1;
+        returns.train.push(s.ret);
+        if opts.eval_every > 0 && s.train_done % opts.eval_every == 0 {
+            s.eval_left = opts.eval_episodes;
+        }
+    }
+    Ok(opts.episode_lines.then(|| {
+        serde_json::json!({
+            "event": "episode", "env": i, "eval": s.eval, "return": s.ret, "steps": s.len,
+            "end": if end == EpisodeEnd::Terminal { "terminal" } else { "truncated" },
+            "policy_version": summary.policy_version,
+        })
+        .to_string()
+    }))
+}
+
 /// Runs the actor. `decode` turns published parameter blobs into policies
 /// (`policy::decode_builtin` knows the portable MLP; a learner crate passes
 /// its own).
@@ -221,79 +388,14 @@ pub fn run(
         return Err(ActorError::Other("a params policy needs a daemon (drop --no-publish)".into()));
     }
     let control = if opts.no_publish { None } else { Some(Control::connect(&opts.root)?) };
-    let mut slots = Vec::with_capacity(opts.envs);
-    for i in 0..opts.envs {
-        let env = Env::new(&opts.env_config(i))?;
-        let schema = env.schema();
-        let writer = match &control {
-            Some(c) => {
-                let w = open_writer(c, opts, &schema)?;
-                w.schema().check_compatible(&schema).map_err(|e| {
-                    ActorError::Other(format!(
-                        "experiment {:?} does not take {} steps: {e} (its schema: {}; this task's: {schema})",
-                        opts.experiment,
-                        opts.task,
-                        w.schema()
-                    ))
-                })?;
-                Some(w)
-            }
-            None => None,
-        };
-        let columns = schema
-            .observations
-            .iter()
-            .map(|f| env.observation().names().iter().position(|n| *n == f.name))
-            .collect();
-        let pseed = derive_seed(opts.seed, &format!("policy-{i}"));
-        let random = || RandomPolicy::new(env.action_spec(), pseed);
-        let base: Box<dyn Policy> = match &opts.policy {
-            PolicyChoice::Random => Box::new(random()?),
-            PolicyChoice::File(path) => {
-                let blob = read_policy_file(path)?;
-                Box::new(MlpPolicy::decode(&blob)?.bind(
-                    env.observation(),
-                    env.action_spec(),
-                    pseed,
-                )?)
-            }
-            PolicyChoice::Params => {
-                let reader = ParamsReader::open(&opts.root, &opts.experiment)?;
-                Box::new(ParamsPolicy::new(
-                    reader,
-                    decode,
-                    Box::new(random()?),
-                    env.observation(),
-                    env.action_spec(),
-                    pseed,
-                ))
-            }
-        };
-        let policy: Box<dyn Policy> = if opts.noise > 0.0 {
-            Box::new(Noisy::new(base, opts.noise, env.action_spec(), derive_seed(pseed, "noise")))
-        } else {
-            base
-        };
-        let na = env.action_spec().len();
-        slots.push(Slot {
-            env,
-            writer,
-            policy,
-            action: vec![0.0; na],
-            columns,
-            ret: 0.0,
-            len: 0,
-            eval: false,
-            eval_left: 0,
-            train_done: 0,
-            active: false,
-        });
-    }
+    let mut slots = (0..opts.envs)
+        .map(|i| open_slot(opts, decode, control.as_ref(), i))
+        .collect::<Result<Vec<_>, _>>()?;
     drop(control);
 
     let mut summary =
         ActorSummary { task: opts.task.clone(), envs: opts.envs, ..Default::default() };
-    let (mut returns, mut eval_returns) = (Vec::new(), Vec::new());
+    let mut returns = Returns::default();
     let mut started = 0u64;
     let mut since_refresh = 0u64;
     let start = Instant::now();
@@ -301,18 +403,7 @@ pub fn run(
         summary.policy_version = s.refresh()?.or(summary.policy_version);
     }
     if let (PolicyChoice::Params, Some(wait)) = (&opts.policy, opts.wait_params) {
-        let until = Instant::now() + wait;
-        for s in slots.iter_mut() {
-            while s.refresh()?.is_none() {
-                if Instant::now() > until {
-                    return Err(ActorError::Other(format!(
-                        "no policy parameters on {:?} within {wait:?}",
-                        opts.experiment
-                    )));
-                }
-                std::thread::sleep(Duration::from_millis(5));
-            }
-        }
+        wait_for_params(&mut slots, opts, wait)?;
         summary.policy_version = slots[0].refresh()?.or(summary.policy_version);
     }
     loop {
@@ -343,28 +434,7 @@ pub fn run(
                 s.active = false;
                 continue;
             }
-            let explore = !s.eval;
-            let outcome: Result<TimeStep, EnvError> = if publish {
-                let Slot { env, writer, policy, action, columns, .. } = &mut *s;
-                let w = writer.as_mut().expect("publishing");
-                let mut slot = w.next_step()?;
-                write_observation(&mut slot, columns, env);
-                policy.act(env.observation(), explore, action);
-                let na = columns.len();
-                for (d, &a) in slot.column(na).chunks_exact_mut(4).zip(action.iter()) {
-                    d.copy_from_slice(&a.to_le_bytes());
-                }
-                let r = env.step_f32(action);
-                if let Ok(ts) = &r {
-                    slot.column(na + 1).copy_from_slice(&(ts.reward as f32).to_le_bytes());
-                    slot.column(na + 2).copy_from_slice(&(ts.discount as f32).to_le_bytes());
-                }
-                r
-            } else {
-                s.policy.act(s.env.observation(), explore, &mut s.action);
-                s.env.step_f32(&s.action)
-            };
-            let ts = match outcome {
+            let ts = match act(s, publish)? {
                 Ok(ts) => ts,
                 Err(EnvError::Physics(e)) => {
                     // A diverged simulation: the step just begun holds the
@@ -391,28 +461,9 @@ pub fn run(
             }
             if ts.last() {
                 let end = if ts.terminal() { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
-                if publish {
-                    finish(s, end)?;
-                }
-                s.active = false;
-                if s.eval {
-                    s.eval_left -= 1;
-                    summary.eval_episodes += 1;
-                    eval_returns.push(s.ret);
-                } else {
-                    s.train_done += 1;
-                    summary.episodes += 1;
-                    returns.push(s.ret);
-                    if opts.eval_every > 0 && s.train_done % opts.eval_every == 0 {
-                        s.eval_left = opts.eval_episodes;
-                    }
-                }
-                if opts.episode_lines {
-                    let line = serde_json::json!({
-                        "event": "episode", "env": i, "eval": s.eval, "return": s.ret, "steps": s.len,
-                        "end": if end == EpisodeEnd::Terminal { "terminal" } else { "truncated" },
-                        "policy_version": summary.policy_version,
-                    });
+                if let Some(line) =
+                    episode_ended(s, i, end, publish, opts, &mut summary, &mut returns)?
+                {
                     let _ = writeln!(out, "{line}");
                 }
             }
@@ -434,8 +485,8 @@ pub fn run(
     }
     let mean =
         |v: &[f64]| if v.is_empty() { None } else { Some(v.iter().sum::<f64>() / v.len() as f64) };
-    summary.mean_return = mean(&returns);
-    summary.mean_eval_return = mean(&eval_returns);
+    summary.mean_return = mean(&returns.train);
+    summary.mean_eval_return = mean(&returns.eval);
     summary.seconds = start.elapsed().as_secs_f64();
     summary.steps_per_s = (summary.steps + summary.eval_steps) as f64 / summary.seconds.max(1e-9);
     Ok(summary)

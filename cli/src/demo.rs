@@ -20,7 +20,7 @@ use raed_client::sampler::{Sampler, SamplerConfig};
 use raed_client::schema::{DType, Field, Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use raed_client::select::{ArchiveSelector, EpisodeFilter, OfflineSet, Selection, SourceSpec};
 use raed_client::steps::StepBuf;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 
@@ -214,12 +214,9 @@ fn info(name: &str, algorithm: &str, seed: u64, sources: Vec<SourceRef>) -> Expe
     }
 }
 
-pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
-    let schema = schema();
-    println!("raed demo: data root {}", root.display());
-    println!("schema    {schema}");
-
-    // [1] Experiment A: random policy, from scratch; every episode archived.
+/// [1] Experiment A: random policy, from scratch; every episode archived.
+/// Returns its archive's id and folder.
+fn experiment_a(root: &Path, schema: &Schema, args: &DemoArgs) -> Result<(String, PathBuf)> {
     let mut wa = ArchiveWriter::create(
         root,
         info("demo-a", "random", args.seed, vec![]),
@@ -227,8 +224,8 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         WriterOptions::default(),
     )
     .with_context(|| format!("cannot create an archive under {}", root.display()))?;
-    let mut actor = Actor::new(&schema, args.seed, Policy::Random, 0);
-    let mut chunk = StepBuf::new(&schema);
+    let mut actor = Actor::new(schema, args.seed, Policy::Random, 0);
+    let mut chunk = StepBuf::new(schema);
     let mut done = 0;
     while done < args.episodes_a {
         if actor.run(usize::MAX, &mut chunk).is_some() {
@@ -243,20 +240,30 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         "[1/4] experiment demo-a (random policy, from scratch): {} episodes, {} steps, mean return {:.2} -> archive {a_id}",
         seal_a.episodes, seal_a.steps, seal_a.returns.mean
     );
+    Ok((a_id, a_dir))
+}
 
-    // [2] Experiment B: two actors stream steps into a ring and B's archive,
-    // while a sampler mixes A's archive and the ring 50/50.
-    let a = Arc::new(Archive::open(&a_dir)?);
+/// [2] Experiment B: two actors stream steps into a ring and B's archive,
+/// while a sampler mixes A's archive and the ring 50/50. Returns B's
+/// archive id.
+fn experiment_b(
+    root: &Path,
+    schema: &Schema,
+    args: &DemoArgs,
+    a_id: &str,
+    a_dir: &Path,
+) -> Result<String> {
+    let a = Arc::new(Archive::open(a_dir)?);
     let sel = Selection {
         sources: vec![SourceSpec {
-            archives: ArchiveSelector::Ids(vec![a_id.clone()]),
+            archives: ArchiveSelector::Ids(vec![a_id.to_string()]),
             episodes: EpisodeFilter::All,
             weight: None,
         }],
     };
     let offline = OfflineSet::resolve(&sel, std::slice::from_ref(&a))?;
     let sources = vec![SourceRef {
-        archive_id: a_id.clone(),
+        archive_id: a_id.to_string(),
         name: "demo-a".into(),
         episodes: EpisodeFilter::All.to_string(),
         weight: 1.0,
@@ -271,7 +278,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     let ring_dir = if shm.is_dir() { shm.to_path_buf() } else { std::env::temp_dir() };
     let ring_path = ring_dir.join(format!("raed-demo-{}", std::process::id()));
     let _ = std::fs::remove_file(&ring_path);
-    let mut ring = RingWriter::create(&ring_path, &schema, 2048)?;
+    let mut ring = RingWriter::create(&ring_path, schema, 2048)?;
     let spec = ItemSpec::nstep(5, 0.99).with_frames("camera", 2);
     let cfg = SamplerConfig {
         batch_size: 256,
@@ -281,11 +288,12 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         selectors: Default::default(),
     };
     let mut sampler =
-        Sampler::new(cfg, &schema, Some(offline), Some(RingReader::open(&ring_path)?))?;
+        Sampler::new(cfg, schema, Some(offline), Some(RingReader::open(&ring_path)?))?;
     let mut buf = BatchBuf::for_layout(sampler.layout());
     let mut actors: Vec<Actor> = (0..ACTORS)
-        .map(|k| Actor::new(&schema, args.seed.wrapping_add(100 + k), Policy::Controller, k))
+        .map(|k| Actor::new(schema, args.seed.wrapping_add(100 + k), Policy::Controller, k))
         .collect();
+    let mut chunk = StepBuf::new(schema);
     let (mut episodes_b, mut steps_since, mut example) = (0u64, 0usize, None);
     let mut turn = 0usize;
     while episodes_b < args.episodes_b {
@@ -345,10 +353,13 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
     );
     drop(sampler);
     drop(ring);
+    Ok(b_id)
+}
 
-    // [3] Reopen and verify both archives.
+/// [3] Reopens and verifies both archives.
+fn verify_both(root: &Path, ids: [&str; 2]) -> Result<()> {
     println!("[3/4] reopened and verified:");
-    for id in [&a_id, &b_id] {
+    for id in ids {
         let dir = archive::archive_dir(root, id);
         let a = Archive::open(&dir)?;
         let rep = archive::verify(&dir);
@@ -364,13 +375,16 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
             }
         );
     }
+    Ok(())
+}
 
-    // [4] The next iteration's view: the lineage of demo-b, best half of
-    // episodes by return, offline only.
+/// [4] The next iteration's view: the lineage of demo-b, best half of
+/// episodes by return, offline only.
+fn next_iteration(root: &Path, schema: &Schema, args: &DemoArgs, b_id: &str) -> Result<()> {
     let (all, _bad) = archive::open_all(root)?;
     let sel = Selection {
         sources: vec![SourceSpec {
-            archives: ArchiveSelector::Lineage(b_id.clone()),
+            archives: ArchiveSelector::Lineage(b_id.to_string()),
             episodes: EpisodeFilter::ReturnQuantile { lo: 0.5, hi: 1.0 },
             weight: None,
         }],
@@ -395,7 +409,7 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         seed: args.seed,
         selectors: Default::default(),
     };
-    let mut s = Sampler::new(cfg, &schema, Some(set), None)?;
+    let mut s = Sampler::new(cfg, schema, Some(set), None)?;
     let mut buf = BatchBuf::for_layout(s.layout());
     for _ in 0..20 {
         s.sample(&mut buf)?;
@@ -416,5 +430,16 @@ pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
         "done. `raed archives list --root {}` shows every archive kept so far.",
         root.display()
     );
+    Ok(())
+}
+
+pub fn run(root: &Path, args: &DemoArgs) -> Result<ExitCode> {
+    let schema = schema();
+    println!("raed demo: data root {}", root.display());
+    println!("schema    {schema}");
+    let (a_id, a_dir) = experiment_a(root, &schema, args)?;
+    let b_id = experiment_b(root, &schema, args, &a_id, &a_dir)?;
+    verify_both(root, [&a_id, &b_id])?;
+    next_iteration(root, &schema, args, &b_id)?;
     Ok(ExitCode::SUCCESS)
 }

@@ -71,7 +71,9 @@ fn check_progress(root: &Path, out: &Path, seen: &[Value], dom: Option<&str>) {
     let runs = ["prior/seed0", "rae/seed0", "rae/seed1"];
     assert!(!seen.is_empty(), "the live page never answered");
     let mut last: std::collections::HashMap<String, u64> = Default::default();
-    let mut running = false;
+    // An answer with a run running, and one with a run complete, while
+    // the study ran (its runner live).
+    let (mut running, mut complete) = (false, false);
     for v in seen {
         let s = &v[0];
         assert_eq!(s["name"], "tinya", "{v}");
@@ -83,10 +85,17 @@ fn check_progress(root: &Path, out: &Path, seen: &[Value], dom: Option<&str>) {
                 (r["run"].as_str().unwrap().to_string(), r["progress"].as_u64().unwrap());
             assert!(p >= last.get(&name).copied().unwrap_or(0), "{name}'s progress fell: {v}");
             last.insert(name, p);
-            running |= r["state"] == "running" && p > 0 && s["live"] == true;
+            let live = s["state"] == "running" && s["live"] == true;
+            running |= live && r["state"] == "running";
+            complete |= live && r["state"] == "complete" && p >= 1500;
         }
     }
-    assert!(running, "none of {} answers showed a run part way: {:?}", seen.len(), seen.last());
+    assert!(
+        running && complete,
+        "none of {} answers showed a run running, or one complete, while the study ran: {:?}",
+        seen.len(),
+        seen.last()
+    );
     let dom = dom.expect("no run had evaluated while the study ran");
     assert!(dom.contains(r#"data-study="tinya""#), "{dom}");
     for r in runs {
@@ -145,10 +154,12 @@ fn a_study_runs_reports_replays_and_resumes() {
         }
         if let Some((200, body)) = common::http_get(port, "/api/studies") {
             let v: Value = serde_json::from_str(&body).unwrap();
-            let evaluated = v[0]["runs"].as_array().is_some_and(|r| {
-                r.iter()
-                    .any(|r| r["state"] == "running" && !r["curve"].as_array().unwrap().is_empty())
-            });
+            // (A run's learner trains for under a second here, its start
+            // takes seconds: the study, not a run, is caught part way.)
+            let evaluated = v[0]["state"] == "running"
+                && v[0]["runs"]
+                    .as_array()
+                    .is_some_and(|r| r.iter().any(|r| !r["curve"].as_array().unwrap().is_empty()));
             if dom.is_none() && evaluated {
                 dom = Some(common::chromium_dom(&format!("http://127.0.0.1:{port}/")));
             }
