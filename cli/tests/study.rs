@@ -163,7 +163,10 @@ fn a_study_runs_reports_replays_and_resumes() {
             if dom.is_none() && evaluated {
                 dom = Some(common::chromium_dom(&format!("http://127.0.0.1:{port}/")));
             }
-            seen.push(v);
+            // (Empty until the runner has written its first progress.)
+            if v.as_array().is_some_and(|a| !a.is_empty()) {
+                seen.push(v);
+            }
         }
         std::thread::sleep(std::time::Duration::from_millis(250));
     };

@@ -24,7 +24,7 @@ use raed_client::schema::DType;
 use raed_policy::Policy;
 use serde::{Deserialize, Serialize};
 use std::io::Write;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -456,11 +456,11 @@ fn check_selectors(opts: &TrainOptions) -> Result<(), TrainError> {
     Ok(())
 }
 
-pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, TrainError> {
-    check_selectors(opts)?;
-    let device = crate::device::open(opts.device, opts.threads, opts.seed)?;
-    let control = Control::connect(&opts.root)?;
-    let spec = StreamSpec {
+/// The learner's stream: the options' batch, item, seed and selectors,
+/// and, resuming a prioritized run, the priorities saved with its
+/// checkpoint.
+fn stream_spec(opts: &TrainOptions) -> Result<StreamSpec, TrainError> {
+    Ok(StreamSpec {
         experiment: opts.experiment.clone(),
         sampler: SamplerConfig {
             batch_size: opts.batch_size,
@@ -479,19 +479,12 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             .map(|p| std::path::absolute(&p).map_err(io(&p)))
             .transpose()?,
         held: None,
-    };
-    let mut stream = Prefetcher::open(&opts.root, spec)?;
-    let schema = stream.info.schema.clone();
-    let archives = stream.info.archives.clone();
-    let env_config = eval_env(opts, &schema)?;
-    let env = Env::new(&env_config)?;
-    let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
-    let features =
-        Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
-    let eval_config = EnvConfig {
-        seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)),
-        ..env_config.clone()
-    };
+    })
+}
+
+/// Says what trains on what: the agent's inputs, and the evaluation's
+/// changed dynamics and action repeat.
+fn describe(out: &mut impl Write, opts: &TrainOptions, features: &Features, env: &Env) {
     let frames = features
         .pixels
         .as_ref()
@@ -516,14 +509,13 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             env.action_repeat()
         );
     }
-    stream.start(features.clone(), device.clone());
-    let mut agent: Box<dyn Agent> =
-        factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
-    if let Some(dir) = &opts.init_from {
-        agent.load(dir)?;
-    }
-    let publisher = ParamsPublisher::open(&opts.root, &opts.experiment)?;
-    let mut metrics = match &opts.metrics {
+}
+
+/// The metrics file (JSON lines, appended), with its path.
+fn open_metrics(
+    opts: &TrainOptions,
+) -> Result<Option<(std::io::BufWriter<std::fs::File>, &Path)>, TrainError> {
+    Ok(match &opts.metrics {
         Some(p) => {
             if let Some(d) = p.parent() {
                 std::fs::create_dir_all(d).map_err(io(d))?;
@@ -536,7 +528,51 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             ))
         }
         None => None,
+    })
+}
+
+/// One metrics line, to the metrics file (flushed) and TensorBoard.
+fn log_line(
+    metrics: &mut Option<(std::io::BufWriter<std::fs::File>, &Path)>,
+    tb: &mut Option<raed_tb::EventWriter>,
+    opts: &TrainOptions,
+    line: &serde_json::Value,
+) -> Result<(), TrainError> {
+    if let Some((m, path)) = metrics.as_mut() {
+        writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
+    }
+    if let (Some(w), Some(dir)) = (tb.as_mut(), &opts.tensorboard) {
+        tb_line(w, line).map_err(io(dir))?;
+    }
+    Ok(())
+}
+
+pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, TrainError> {
+    check_selectors(opts)?;
+    let device = crate::device::open(opts.device, opts.threads, opts.seed)?;
+    let control = Control::connect(&opts.root)?;
+    let spec = stream_spec(opts)?;
+    let mut stream = Prefetcher::open(&opts.root, spec)?;
+    let schema = stream.info.schema.clone();
+    let archives = stream.info.archives.clone();
+    let env_config = eval_env(opts, &schema)?;
+    let env = Env::new(&env_config)?;
+    let pixels = env_config.pixels.as_ref().map(|_| (PIXELS, 1));
+    let features =
+        Features::new(&schema, pixels, &env.action_spec().minimum, &env.action_spec().maximum)?;
+    let eval_config = EnvConfig {
+        seed: opts.eval_seed.unwrap_or(opts.seed.wrapping_add(1_000_003)),
+        ..env_config.clone()
     };
+    describe(&mut out, opts, &features, &env);
+    stream.start(features.clone(), device.clone());
+    let mut agent: Box<dyn Agent> =
+        factory::make(&opts.algorithm, &opts.agent_config, features.clone(), &device)?;
+    if let Some(dir) = &opts.init_from {
+        agent.load(dir)?;
+    }
+    let publisher = ParamsPublisher::open(&opts.root, &opts.experiment)?;
+    let mut metrics = open_metrics(opts)?;
     let mut tb = match &opts.tensorboard {
         Some(d) => Some(raed_tb::EventWriter::create(d).map_err(io(d))?),
         None => None,
@@ -638,12 +674,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
                 "offline_share": share, "stall_share": stall.as_secs_f64() / seconds, "losses": last_metrics,
                 "eval_return": eval.as_ref().map(|e| e.0), "eval_returns": eval.as_ref().map(|e| e.1.clone()),
             });
-            if let Some((m, path)) = metrics.as_mut() {
-                writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
-            }
-            if let (Some(w), Some(dir)) = (tb.as_mut(), &opts.tensorboard) {
-                tb_line(w, &line).map_err(io(dir))?;
-            }
+            log_line(&mut metrics, &mut tb, opts, &line)?;
         }
         if opts.progress_secs > 0.0 && last_progress.elapsed().as_secs_f64() >= opts.progress_secs {
             last_progress = Instant::now();
@@ -667,12 +698,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
             "update": agent.updates(), "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
             "eval_return": mean, "eval_returns": r, "final": true,
         });
-        if let Some((m, path)) = metrics.as_mut() {
-            writeln!(m, "{line}").and_then(|()| m.flush()).map_err(io(path))?;
-        }
-        if let (Some(w), Some(dir)) = (tb.as_mut(), &opts.tensorboard) {
-            tb_line(w, &line).map_err(io(dir))?;
-        }
+        log_line(&mut metrics, &mut tb, opts, &line)?;
     }
     if let Some(dir) = &opts.checkpoint_dir {
         agent.save(dir)?;

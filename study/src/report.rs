@@ -513,14 +513,43 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
         .collect();
     let base: Vec<Option<usize>> =
         (0..conditions.len()).map(|i| scratch_baseline(conditions, i)).collect();
-    let scores =
-        |c: &ConditionResult| [vec![c.final_returns.clone()], vec![c.average_returns.clone()]];
-    // Per task, in return units.
-    for &i in &online {
+    per_task(conditions, &online, &base, b);
+    let n = Normalised { conditions, scale: scales(conditions, &base, opts.normalize) };
+    let mut profiles = n.task_profiles(&online, b);
+    let (across, across_profiles) = n.across_tasks(&online, &base, b);
+    let top =
+        across_profiles.iter().flat_map(|(_, f)| f.iter().flatten().copied()).fold(0.0, f64::max);
+    let t = taus(top);
+    for (label, fin) in across_profiles {
+        let seed = raed_client::rng::derive_seed(b.seed, &format!("across/{label}/profile"));
+        profiles.push(Profile {
+            scope: ACROSS.to_string(),
+            label,
+            taus: t.clone(),
+            share: stats::profile_intervals(&fin, &t, Bootstrap { seed, ..b }),
+        });
+    }
+    (across, profiles)
+}
+
+/// A condition's final and run-average returns, each as one stratum.
+fn scores(c: &ConditionResult) -> [Vec<Vec<f64>>; 2] {
+    [vec![c.final_returns.clone()], vec![c.average_returns.clone()]]
+}
+
+/// Per task, in return units: each online condition's aggregates, and its
+/// improvement over its scratch baseline of the same budget (runs of
+/// another budget, the prior, are not compared with scratch).
+fn per_task(
+    conditions: &mut [ConditionResult],
+    online: &[usize],
+    base: &[Option<usize>],
+    b: Bootstrap,
+) {
+    for &i in online {
         let c = &conditions[i];
         let what = format!("{}/{}", c.study, c.label);
         let [fin, avg] = scores(c);
-        // Runs of another budget (the prior) are not compared with scratch.
         let improvement = base[i]
             .filter(|&j| {
                 j != i
@@ -537,9 +566,17 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
             improvement,
         });
     }
-    // Normalised scores.
-    let scale: Vec<f64> = (0..conditions.len())
-        .map(|i| match opts.normalize {
+}
+
+/// Each condition's factor to normalised scores (NaN: none; its runs are
+/// left out of the normalised figures).
+fn scales(
+    conditions: &[ConditionResult],
+    base: &[Option<usize>],
+    normalize: Normalize,
+) -> Vec<f64> {
+    (0..conditions.len())
+        .map(|i| match normalize {
             Normalize::Max => 1.0 / 1000.0,
             Normalize::ScratchBest => {
                 let best = base[i]
@@ -558,141 +595,154 @@ fn robust(conditions: &mut [ConditionResult], opts: &Options) -> (Vec<AcrossTask
                 }
             }
         })
-        .collect();
-    let norm = |i: usize, v: &[f64]| -> Vec<f64> { v.iter().map(|x| x * scale[i]).collect() };
-    let mut profiles = Vec::new();
-    let mut studies: Vec<&str> = online.iter().map(|&i| conditions[i].study.as_str()).collect();
-    studies.dedup();
-    for study in &studies {
-        let rows: Vec<usize> = online
-            .iter()
-            .copied()
-            .filter(|&i| conditions[i].study == *study && scale[i].is_finite())
-            .collect();
-        let top =
-            rows.iter().flat_map(|&i| norm(i, &conditions[i].final_returns)).fold(0.0, f64::max);
-        let t = taus(top);
-        for &i in &rows {
-            let seed = raed_client::rng::derive_seed(
-                b.seed,
-                &format!("{study}/{}/profile", conditions[i].label),
-            );
-            let share = stats::profile_intervals(
-                &[norm(i, &conditions[i].final_returns)],
-                &t,
-                Bootstrap { seed, ..b },
-            );
-            profiles.push(Profile {
-                scope: study.to_string(),
-                label: conditions[i].label.clone(),
-                taus: t.clone(),
-                share,
-            });
-        }
+        .collect()
+}
+
+/// The conditions with their normalisation.
+struct Normalised<'a> {
+    conditions: &'a [ConditionResult],
+    scale: Vec<f64>,
+}
+
+impl Normalised<'_> {
+    fn norm(&self, i: usize, v: &[f64]) -> Vec<f64> {
+        v.iter().map(|x| x * self.scale[i]).collect()
     }
-    // Across tasks: conditions of the same label in studies of different
-    // tasks, each task one stratum.
-    let mut labels: Vec<&str> = Vec::new();
-    for &i in &online {
-        if !labels.contains(&conditions[i].label.as_str()) {
-            labels.push(&conditions[i].label);
+
+    /// Each study's performance profiles, one per online condition.
+    fn task_profiles(&self, online: &[usize], b: Bootstrap) -> Vec<Profile> {
+        let c = self.conditions;
+        let mut profiles = Vec::new();
+        let mut studies: Vec<&str> = online.iter().map(|&i| c[i].study.as_str()).collect();
+        studies.dedup();
+        for study in &studies {
+            let rows: Vec<usize> = online
+                .iter()
+                .copied()
+                .filter(|&i| c[i].study == *study && self.scale[i].is_finite())
+                .collect();
+            let top =
+                rows.iter().flat_map(|&i| self.norm(i, &c[i].final_returns)).fold(0.0, f64::max);
+            let t = taus(top);
+            for &i in &rows {
+                let seed = raed_client::rng::derive_seed(
+                    b.seed,
+                    &format!("{study}/{}/profile", c[i].label),
+                );
+                let share = stats::profile_intervals(
+                    &[self.norm(i, &c[i].final_returns)],
+                    &t,
+                    Bootstrap { seed, ..b },
+                );
+                profiles.push(Profile {
+                    scope: study.to_string(),
+                    label: c[i].label.clone(),
+                    taus: t.clone(),
+                    share,
+                });
+            }
         }
+        profiles
     }
-    let members = |label: &str| -> Vec<usize> {
+
+    /// The online conditions of label `label` with a normalisation.
+    fn members(&self, online: &[usize], label: &str) -> Vec<usize> {
         online
             .iter()
             .copied()
-            .filter(|&i| conditions[i].label == label && scale[i].is_finite())
+            .filter(|&i| self.conditions[i].label == label && self.scale[i].is_finite())
             .collect()
-    };
-    let tasks_of = |m: &[usize]| -> Vec<String> {
-        let mut t: Vec<String> = m.iter().map(|&i| conditions[i].task.clone()).collect();
+    }
+
+    fn tasks_of(&self, m: &[usize]) -> Vec<String> {
+        let mut t: Vec<String> = m.iter().map(|&i| self.conditions[i].task.clone()).collect();
         t.sort();
         t.dedup();
         t
-    };
-    let strata = |m: &[usize], tasks: &[String], avg: bool| -> Vec<Vec<f64>> {
+    }
+
+    /// Members' normalised final (or run-average) scores, one stratum per task.
+    fn strata(&self, m: &[usize], tasks: &[String], avg: bool) -> Vec<Vec<f64>> {
+        let c = self.conditions;
         tasks
             .iter()
             .map(|t| {
                 m.iter()
-                    .filter(|&&i| &conditions[i].task == t)
+                    .filter(|&&i| &c[i].task == t)
                     .flat_map(|&i| {
-                        norm(
-                            i,
-                            if avg {
-                                &conditions[i].average_returns
-                            } else {
-                                &conditions[i].final_returns
-                            },
-                        )
+                        self.norm(i, if avg { &c[i].average_returns } else { &c[i].final_returns })
                     })
                     .collect()
             })
             .collect()
-    };
-    let mut across = Vec::new();
-    let mut across_profiles = Vec::new();
-    for label in &labels {
-        let m = members(label);
-        let tasks = tasks_of(&m);
-        if tasks.len() < 2 {
-            continue;
-        }
-        let (fin, avg) = (strata(&m, &tasks, false), strata(&m, &tasks, true));
-        let what = format!("across/{label}");
-        // The baseline: the label the members' scratch baselines share.
-        let mut over: Vec<&str> = m
-            .iter()
-            .filter_map(|&i| {
-                base[i]
-                    .filter(|&j| conditions[j].budget == conditions[i].budget)
-                    .map(|j| conditions[j].label.as_str())
-            })
-            .collect();
-        if over.len() < m.len() {
-            over.push(""); // a member without a comparable baseline: no comparison
-        }
-        over.sort();
-        over.dedup();
-        let improvement = match over.as_slice() {
-            [o] if o != label => {
-                let bm = members(o);
-                (tasks_of(&bm) == tasks).then(|| {
-                    Improvement::of(
-                        o,
-                        [&fin, &avg],
-                        [&strata(&bm, &tasks, false), &strata(&bm, &tasks, true)],
-                        b,
-                        &what,
-                    )
-                })
+    }
+
+    /// Across tasks: conditions of the same label in studies of different
+    /// tasks, each task one stratum; with each label's final scores for
+    /// its profile.
+    #[allow(clippy::type_complexity)]
+    fn across_tasks(
+        &self,
+        online: &[usize],
+        base: &[Option<usize>],
+        b: Bootstrap,
+    ) -> (Vec<AcrossTasks>, Vec<(String, Vec<Vec<f64>>)>) {
+        let c = self.conditions;
+        let mut labels: Vec<&str> = Vec::new();
+        for &i in online {
+            if !labels.contains(&c[i].label.as_str()) {
+                labels.push(&c[i].label);
             }
-            _ => None,
-        };
-        across_profiles.push((label.to_string(), fin.clone()));
-        across.push(AcrossTasks {
-            label: label.to_string(),
-            runs: fin.iter().map(Vec::len).sum(),
-            final_score: Aggregates::of(&fin, b, &format!("{what}/final")),
-            average_score: Aggregates::of(&avg, b, &format!("{what}/average")),
-            tasks,
-            improvement,
-        });
+        }
+        let mut across = Vec::new();
+        let mut across_profiles = Vec::new();
+        for label in &labels {
+            let m = self.members(online, label);
+            let tasks = self.tasks_of(&m);
+            if tasks.len() < 2 {
+                continue;
+            }
+            let (fin, avg) = (self.strata(&m, &tasks, false), self.strata(&m, &tasks, true));
+            let what = format!("across/{label}");
+            // The baseline: the label the members' scratch baselines share.
+            let mut over: Vec<&str> = m
+                .iter()
+                .filter_map(|&i| {
+                    base[i].filter(|&j| c[j].budget == c[i].budget).map(|j| c[j].label.as_str())
+                })
+                .collect();
+            if over.len() < m.len() {
+                over.push(""); // a member without a comparable baseline: no comparison
+            }
+            over.sort();
+            over.dedup();
+            let improvement = match over.as_slice() {
+                [o] if o != label => {
+                    let bm = self.members(online, o);
+                    (self.tasks_of(&bm) == tasks).then(|| {
+                        Improvement::of(
+                            o,
+                            [&fin, &avg],
+                            [&self.strata(&bm, &tasks, false), &self.strata(&bm, &tasks, true)],
+                            b,
+                            &what,
+                        )
+                    })
+                }
+                _ => None,
+            };
+            across_profiles.push((label.to_string(), fin.clone()));
+            across.push(AcrossTasks {
+                label: label.to_string(),
+                runs: fin.iter().map(Vec::len).sum(),
+                final_score: Aggregates::of(&fin, b, &format!("{what}/final")),
+                average_score: Aggregates::of(&avg, b, &format!("{what}/average")),
+                tasks,
+                improvement,
+            });
+        }
+        (across, across_profiles)
     }
-    let top =
-        across_profiles.iter().flat_map(|(_, f)| f.iter().flatten().copied()).fold(0.0, f64::max);
-    let t = taus(top);
-    for (label, fin) in across_profiles {
-        let seed = raed_client::rng::derive_seed(b.seed, &format!("across/{label}/profile"));
-        profiles.push(Profile {
-            scope: ACROSS.to_string(),
-            label,
-            taus: t.clone(),
-            share: stats::profile_intervals(&fin, &t, Bootstrap { seed, ..b }),
-        });
-    }
-    (across, profiles)
 }
 
 /// The scope of the across-task profiles.
