@@ -214,7 +214,7 @@ fn info(name: &str, algorithm: &str, seed: u64, sources: Vec<SourceRef>) -> Expe
     }
 }
 
-/// [1] Experiment A: random policy, from scratch; every episode archived.
+/// Step 1 of 4, experiment A: random policy, from scratch; every episode archived.
 /// Returns its archive's id and folder.
 fn experiment_a(root: &Path, schema: &Schema, args: &DemoArgs) -> Result<(String, PathBuf)> {
     let mut wa = ArchiveWriter::create(
@@ -243,7 +243,7 @@ fn experiment_a(root: &Path, schema: &Schema, args: &DemoArgs) -> Result<(String
     Ok((a_id, a_dir))
 }
 
-/// [2] Experiment B: two actors stream steps into a ring and B's archive,
+/// Step 2 of 4, experiment B: two actors stream steps into a ring and B's archive,
 /// while a sampler mixes A's archive and the ring 50/50. Returns B's
 /// archive id.
 fn experiment_b(
@@ -356,7 +356,7 @@ fn experiment_b(
     Ok(b_id)
 }
 
-/// [3] Reopens and verifies both archives.
+/// Step 3 of 4: reopens and verifies both archives.
 fn verify_both(root: &Path, ids: [&str; 2]) -> Result<()> {
     println!("[3/4] reopened and verified:");
     for id in ids {
@@ -378,7 +378,7 @@ fn verify_both(root: &Path, ids: [&str; 2]) -> Result<()> {
     Ok(())
 }
 
-/// [4] The next iteration's view: the lineage of demo-b, best half of
+/// Step 4 of 4, the next iteration's view: the lineage of demo-b, best half of
 /// episodes by return, offline only.
 fn next_iteration(root: &Path, schema: &Schema, args: &DemoArgs, b_id: &str) -> Result<()> {
     let (all, _bad) = archive::open_all(root)?;
