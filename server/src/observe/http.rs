@@ -47,34 +47,50 @@ impl Server {
             Routes::Metrics => "metrics",
             Routes::Page => "http",
         };
-        let server = tiny_http::Server::http(addr)
-            .map_err(|e| anyhow::anyhow!("{what} {addr}: cannot listen: {e}"))?;
-        let bound = server
-            .server_addr()
-            .to_ip()
-            .ok_or_else(|| anyhow::anyhow!("{what} {addr}: not an IP address"))?;
+        let (server, bound) = listen(what, addr)?;
         let source = Daemon { root: root.to_path_buf(), snapshots };
         let stop = stop.clone();
         let thread = std::thread::Builder::new()
             .name(format!("raed-obs-{what}"))
-            .spawn(move || {
-                while !stop.load(Ordering::Acquire) {
-                    match server.recv_timeout(Duration::from_millis(200)) {
-                        Ok(Some(req)) => serve(req, routes, bound, &source),
-                        Ok(None) => {}
-                        Err(e) => {
-                            eprintln!("raed: {what} {bound}: {e}");
-                            std::thread::sleep(Duration::from_millis(200));
-                        }
-                    }
-                }
-            })
+            .spawn(move || serve_until(&server, routes, bound, &source, &stop))
             .map_err(|e| anyhow::anyhow!("cannot start the {what} thread: {e}"))?;
         eprintln!(
             "raed: {what} on http://{bound}/{}",
             if routes == Routes::Metrics { "metrics" } else { "" }
         );
         Ok(Server { addr: bound, thread })
+    }
+}
+
+/// Listens on `addr` for face `what`; returns the server and the address
+/// it listens on (the port resolved when 0 was asked).
+fn listen(what: &str, addr: SocketAddr) -> anyhow::Result<(tiny_http::Server, SocketAddr)> {
+    let server = tiny_http::Server::http(addr)
+        .map_err(|e| anyhow::anyhow!("{what} {addr}: cannot listen: {e}"))?;
+    let bound = server
+        .server_addr()
+        .to_ip()
+        .ok_or_else(|| anyhow::anyhow!("{what} {addr}: not an IP address"))?;
+    Ok((server, bound))
+}
+
+/// Serves `routes` from `source`, one request at a time, until `stop`.
+fn serve_until(
+    server: &tiny_http::Server,
+    routes: Routes,
+    bound: SocketAddr,
+    source: &dyn Source,
+    stop: &AtomicBool,
+) {
+    while !stop.load(Ordering::Acquire) {
+        match server.recv_timeout(Duration::from_millis(200)) {
+            Ok(Some(req)) => serve(req, routes, bound, source),
+            Ok(None) => {}
+            Err(e) => {
+                eprintln!("raed: {bound}: {e}");
+                std::thread::sleep(Duration::from_millis(200));
+            }
+        }
     }
 }
 
@@ -174,23 +190,9 @@ pub fn serve_page(addr: SocketAddr, source: &dyn Source, stop: &AtomicBool) -> a
     if !addr.ip().is_loopback() {
         anyhow::bail!("--http {addr}: the page binds loopback only (it has no credentials of its own; reach it through an SSH tunnel)");
     }
-    let server = tiny_http::Server::http(addr)
-        .map_err(|e| anyhow::anyhow!("http {addr}: cannot listen: {e}"))?;
-    let bound = server
-        .server_addr()
-        .to_ip()
-        .ok_or_else(|| anyhow::anyhow!("http {addr}: not an IP address"))?;
+    let (server, bound) = listen("http", addr)?;
     eprintln!("raed: page on http://{bound}/");
-    while !stop.load(Ordering::Acquire) {
-        match server.recv_timeout(Duration::from_millis(200)) {
-            Ok(Some(req)) => serve(req, Routes::Page, bound, source),
-            Ok(None) => {}
-            Err(e) => {
-                eprintln!("raed: http {bound}: {e}");
-                std::thread::sleep(Duration::from_millis(200));
-            }
-        }
-    }
+    serve_until(&server, Routes::Page, bound, source, stop);
     Ok(())
 }
 
