@@ -1654,6 +1654,32 @@ fn fill(dir: &Path) {
     }
 }
 
+/// The bytes free to an unprivileged writer on the filesystem of `dir`.
+fn room(dir: &Path) -> u64 {
+    let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()).unwrap();
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    assert_eq!(unsafe { libc::statvfs(c.as_ptr(), &mut st) }, 0, "statvfs {}", dir.display());
+    st.f_bavail as u64 * st.f_frsize as u64
+}
+
+/// Removes `dir/filler` and waits until the filesystem has its room back.
+/// (A process another test forks while the filler is open holds it until
+/// its exec; the pages come back only then.)
+fn unfill(dir: &Path) {
+    let filler = dir.join("filler");
+    let want = std::fs::metadata(&filler).unwrap().len() & !4095;
+    std::fs::remove_file(&filler).unwrap();
+    let until = Instant::now() + WATCHDOG;
+    while room(dir) < want {
+        assert!(
+            Instant::now() < until,
+            "{} bytes free after removing a filler of {want}",
+            room(dir)
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 /// Publishes episodes `from..from + n` and asks for a flush barrier.
 fn publish(w: &mut ActorWriter, from: u64, n: u64) -> Result<(), raed_client::ipc::IpcError> {
     let schema = w.schema().clone();
@@ -1744,7 +1770,7 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
     assert!((1..=3).contains(&lines), "{lines} log lines for {lost} lost episodes");
 
     // Room again: the archive takes episodes, its error clears.
-    std::fs::remove_file(root.join("filler")).unwrap();
+    unfill(&root);
     publish(&mut w, 200, 5).unwrap();
     let s = exp(&c);
     assert_eq!(s["archived_episodes"].as_u64().unwrap(), archived + 5, "{s}");
@@ -1759,7 +1785,7 @@ fn a_full_disk_cuts_no_client_off_and_loses_only_what_finds_no_room() {
     assert!(e.contains("could not be sealed"), "{e}");
     let st = c.call(&ControlRequest::Status).unwrap();
     assert_eq!(st["unsealed"][0]["name"], "full", "{st}");
-    std::fs::remove_file(root.join("filler")).unwrap();
+    unfill(&root);
     let v = c.call(&ControlRequest::CloseExperiment { name: "full".into() }).unwrap();
     assert_eq!(v["seal"]["episodes"].as_u64().unwrap(), archived + 5, "{v}");
     assert!(c.call(&ControlRequest::Status).unwrap()["unsealed"].as_array().unwrap().is_empty());
@@ -1836,7 +1862,7 @@ fn every_episode_a_barrier_acknowledged_on_a_filling_disk_is_archived() {
     for phase in 0..per_phase.len() {
         match phase {
             1 => fill(&root),
-            2 => std::fs::remove_file(root.join("filler")).unwrap(),
+            2 => unfill(&root),
             _ => {}
         }
         phases.wait();
