@@ -1657,8 +1657,11 @@ fn fill(dir: &Path) {
 /// The bytes free to an unprivileged writer on the filesystem of `dir`.
 fn room(dir: &Path) -> u64 {
     let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes()).unwrap();
+    // SAFETY: statvfs is plain integers, for which all zeros is a value.
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
-    assert_eq!(unsafe { libc::statvfs(c.as_ptr(), &mut st) }, 0, "statvfs {}", dir.display());
+    // SAFETY: a NUL-terminated path, and a struct statvfs to write.
+    let rc = unsafe { libc::statvfs(c.as_ptr(), &mut st) };
+    assert_eq!(rc, 0, "statvfs {}", dir.display());
     st.f_bavail as u64 * st.f_frsize as u64
 }
 
