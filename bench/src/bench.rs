@@ -69,7 +69,8 @@ pub struct BenchArgs {
     ipc_workloads: Vec<String>,
     /// Measure clients on another host instead: the daemon in one network
     /// namespace, a learner and 4 actors in another, over a veth pair and
-    /// TLS, beside a plain TCP stream on the same link (needs root), and
+    /// TLS, beside a plain TCP stream and a TLS stream (the daemon's
+    /// credentials) of the same bytes on the same link (needs root), and
     /// Reverb's server and client across the same link when
     /// RAED_REVERB_PYTHON names bench/peers' Reverb interpreter.
     #[arg(long)]

@@ -2,8 +2,9 @@
 //! clients in another, over a veth pair, with TLS and client certificates
 //! as a lab runs it (root and iproute2 needed). One JSON object per figure
 //! (with --json), each beside the physical reference measured in the same
-//! run on the same link: `tcp_gbps`, the same bytes over one plain TCP
-//! stream, in the figure's direction.
+//! run on the same link, in the figure's direction: `tcp_gbps`, the same
+//! bytes over one plain TCP stream, and `tls_gbps`, over one TLS 1.3
+//! stream with the daemon's credentials (module [`stream`]).
 //! - `remote_vision`, `remote_state`: mixed 50/50 5-step batches of 256 x
 //!   `u8[84,84,3]` or `f32[24]` to a learner process on the other host;
 //! - `remote_ingest_vision`: 4 actor processes on the other host
@@ -17,13 +18,14 @@
 
 use crate::benchipc::{median, mixed, pixels, prior, role_result, spec, state};
 use crate::netns::Netns;
+use crate::stream::{self, Layer};
 use anyhow::{anyhow, bail, Context, Result};
 use raed_client::ipc::control::{Control, ControlRequest};
 use raed_client::mix::Schedule;
 use raed_client::select::Selection;
 use raed_study::child::ChildGuard;
 use serde_json::{json, Value};
-use std::io::{Read, Write};
+use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitCode, Stdio};
 use std::time::{Duration, Instant};
@@ -108,49 +110,6 @@ impl Reverb {
     }
 }
 
-/// The worker roles of [`role`]: the plain TCP stream's two ends.
-pub(crate) const ROLES: &[&str] = &["tcp-sink", "tcp-source"];
-
-/// `tcp-sink ADDR`: accepts one connection on ADDR and reads it to its
-/// end; prints the bytes and the seconds from the first byte to the last.
-/// `tcp-source ADDR BYTES`: connects and writes BYTES in 1 MiB writes.
-pub fn role(args: &[String]) -> Result<ExitCode> {
-    let addr = args.get(1).ok_or_else(|| anyhow!("{} ADDR ...", args[0]))?;
-    match args[0].as_str() {
-        "tcp-sink" => {
-            let l = std::net::TcpListener::bind(addr)?;
-            // Ready: the driver starts the source once this line is read.
-            println!("listening");
-            std::io::stdout().flush()?;
-            let (mut s, _) = l.accept()?;
-            let mut buf = vec![0u8; 1 << 20];
-            let n = s.read(&mut buf)?;
-            let t = Instant::now();
-            let mut bytes = n as u64;
-            loop {
-                match s.read(&mut buf)? {
-                    0 => break,
-                    k => bytes += k as u64,
-                }
-            }
-            println!("{}", json!({ "bytes": bytes, "seconds": t.elapsed().as_secs_f64() }));
-        }
-        "tcp-source" => {
-            let bytes: u64 = args.get(2).and_then(|b| b.parse().ok()).unwrap_or(1 << 30);
-            let mut s = std::net::TcpStream::connect(addr)?;
-            let buf = vec![7u8; 1 << 20];
-            let mut left = bytes;
-            while left > 0 {
-                let k = left.min(buf.len() as u64) as usize;
-                s.write_all(&buf[..k])?;
-                left -= k as u64;
-            }
-        }
-        other => bail!("unknown role {other}"),
-    }
-    Ok(ExitCode::SUCCESS)
-}
-
 /// This binary in a worker role, in namespace `ns`, with `env`.
 fn spawn_in(ns: &str, args: &[String], env: &[(&str, &str)]) -> Result<Child> {
     Ok(Netns::command(ns, std::env::current_exe()?)
@@ -162,27 +121,23 @@ fn spawn_in(ns: &str, args: &[String], env: &[(&str, &str)]) -> Result<Child> {
         .spawn()?)
 }
 
-/// One plain TCP stream of `bytes` from namespace `from` to a sink at
-/// `to_ip` in namespace `to`: GB/s.
-fn tcp_gbps(from: &str, to: &str, to_ip: &str, bytes: u64) -> Result<f64> {
-    let addr = format!("{to_ip}:7448");
-    let mut sink = spawn_in(to, &["tcp-sink".into(), addr.clone()], &[])?;
-    let mut out = sink.stdout.take().context("the sink's stdout")?;
-    let mut ready = [0u8; 10];
-    out.read_exact(&mut ready)?;
-    let source = spawn_in(from, &["tcp-source".into(), addr, bytes.to_string()], &[])?;
-    let src = source.wait_with_output()?;
-    if !src.status.success() {
-        bail!("the TCP reference's source failed");
+/// The two references of a figure: one plain TCP stream and one TLS
+/// stream of `bytes`, in the figure's direction, as JSON fields.
+fn references(net: &Netns, a_sends: bool, bytes: u64, tls: Layer, gbps: f64) -> Result<Value> {
+    let tcp = stream::measure(net, a_sends, bytes, Layer::Tcp)?.gbps;
+    let t = stream::measure(net, a_sends, bytes, tls)?;
+    Ok(
+        json!({"tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "tls_gbps": t.gbps, "ratio_to_tls": gbps / t.gbps,
+        "tls_cipher_suite": t.cipher_suite}),
+    )
+}
+
+/// `line` with the fields of `more`.
+fn with(mut line: Value, more: &Value) -> Value {
+    if let (Some(l), Some(m)) = (line.as_object_mut(), more.as_object()) {
+        l.extend(m.iter().map(|(k, v)| (k.clone(), v.clone())));
     }
-    let mut rest = String::new();
-    out.read_to_string(&mut rest)?;
-    if !sink.wait()?.success() {
-        bail!("the TCP reference's sink failed");
-    }
-    let v: Value = serde_json::from_str(rest.trim()).context("the sink's result")?;
-    let secs = v["seconds"].as_f64().unwrap_or(0.0).max(1e-9);
-    Ok(v["bytes"].as_u64().unwrap_or(0) as f64 / secs / 1e9)
+    line
 }
 
 fn run_ok(c: &mut Command) -> Result<()> {
@@ -221,6 +176,9 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
     );
     let c = wait_for_daemon(&root)?;
     let env = [("RAED_CONNECT", at.as_str()), ("RAED_CREDENTIALS", cr)];
+    // The daemon's own credentials, where `raed remote init` wrote them.
+    let server_creds = root.join("remote");
+    let tls = Layer::Tls { server: &server_creds, client: &creds };
     let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
     let emit = |v: Value| {
         if a.json {
@@ -269,19 +227,20 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         let bps = median(&mut ours);
         let gbps = bps * batch_bytes as f64 / 1e9;
         // The reference carries the same bytes, the way batches go.
-        let tcp = tcp_gbps(&net.a, &net.b, &net.ip_b, batches * batch_bytes)?;
+        let refs = references(&net, true, batches * batch_bytes, tls, gbps)?;
         let mut line = json!({"workload": format!("remote_{tag}"), "system": "raed", "batches_per_s": bps, "gbps": gbps,
-                "p50_us": median(&mut p50), "p99_us": median(&mut p99),
-                "tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "offline_share": last["offline_share"], "remote_copies": last["remote_copies"],
+                "p50_us": median(&mut p50), "p99_us": median(&mut p99), "offline_share": last["offline_share"], "remote_copies": last["remote_copies"],
                 "batches": batches, "repeats": reps, "link": link, "cores": cores,
                 "how": "a learner process on the other host per repetition: raed BatchStream over Zenoh, 5-step items, prefetch 4; GB/s counts the observation and next observation of each item, as raed bench --ipc does; the medians of the repetitions"});
+        line = with(line, &refs);
         if !theirs.is_empty() {
             let rb = median(&mut theirs);
             line["raed_over_reverb"] = json!(bps / rb);
             emit(line);
+            let rgbps = rb * batch_bytes as f64 / 1e9;
             emit(
-                json!({"workload": format!("remote_{tag}"), "system": "reverb", "batches_per_s": rb, "gbps": rb * batch_bytes as f64 / 1e9,
-                        "tcp_gbps": tcp, "ratio_to_tcp": rb * batch_bytes as f64 / 1e9 / tcp, "table_steps": REVERB_FILL[k].min(steps), "repeats": reps, "link": link,
+                json!({"workload": format!("remote_{tag}"), "system": "reverb", "batches_per_s": rb, "gbps": rgbps,
+                        "tcp_gbps": refs["tcp_gbps"], "ratio_to_tcp": rgbps / refs["tcp_gbps"].as_f64().unwrap_or(f64::NAN), "table_steps": REVERB_FILL[k].min(steps), "repeats": reps, "link": link,
                         "how": "dm-reverb's server on the daemon's host (two uniform tables, offline and online), a consumer on the other host sampling 128 from each with reverb.TrajectoryDataset, as bench/peers does; its gRPC over the same veth, without TLS"}),
             );
         } else {
@@ -329,11 +288,13 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         }
     }
     let gbps = median(&mut ours);
-    let tcp = tcp_gbps(&net.b, &net.a, &net.ip_a, bytes_all)?;
+    let refs = references(&net, false, bytes_all, tls, gbps)?;
+    let tcp = refs["tcp_gbps"].as_f64().unwrap_or(f64::NAN);
     let step_bytes = pixels().step_bytes() as f64;
     let mut line = json!({"workload": "remote_ingest_vision", "system": "raed", "actors": 4, "steps_per_s": gbps * 1e9 / step_bytes, "bytes": bytes_all, "gbps": gbps,
-            "tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "repeats": reps, "link": link, "cores": cores,
+            "repeats": reps, "link": link, "cores": cores,
             "how": "4 actor processes on the other host: ActorWriter over Zenoh (chunks of 32 steps, reliable puts, blocking congestion control) until the daemon has every step (close); the median of the repetitions"});
+    line = with(line, &refs);
     if !theirs.is_empty() {
         let rg = median(&mut theirs);
         line["raed_over_reverb"] = json!(gbps / rg);

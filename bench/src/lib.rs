@@ -9,7 +9,7 @@
 //! - [`benchipc`]: through the daemon, with worker processes;
 //! - [`benchpeers`]: the same workloads as the peers' harness;
 //! - [`benchremote`]: clients on another host (network namespaces), beside
-//!   a plain TCP stream on the same link;
+//!   a plain TCP stream and a TLS stream on the same link ([`stream`]);
 //! - [`netns`]: two hosts on one machine (the remote benchmark's and the
 //!   fault tests');
 //! - [`soak`]: the soak and its checks.
@@ -21,6 +21,7 @@ pub mod benchpeers;
 pub mod benchremote;
 pub mod netns;
 pub mod soak;
+pub mod stream;
 
 use anyhow::{anyhow, bail, Result};
 use std::process::ExitCode;
@@ -34,8 +35,8 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
         benchipc::role(args)
     } else if benchpeers::ROLES.contains(&name) {
         benchpeers::role(args)
-    } else if benchremote::ROLES.contains(&name) {
-        benchremote::role(args)
+    } else if stream::ROLES.contains(&name) {
+        stream::role(args)
     } else if soak::ROLES.contains(&name) {
         soak::role(args)
     } else {
