@@ -121,15 +121,31 @@ fn spawn_in(ns: &str, args: &[String], env: &[(&str, &str)]) -> Result<Child> {
         .spawn()?)
 }
 
-/// The two references of a figure: one plain TCP stream and one TLS
-/// stream of `bytes`, in the figure's direction, as JSON fields.
-fn references(net: &Netns, a_sends: bool, bytes: u64, tls: Layer, gbps: f64) -> Result<Value> {
-    let tcp = stream::measure(net, a_sends, bytes, Layer::Tcp)?.gbps;
-    let t = stream::measure(net, a_sends, bytes, tls)?;
-    Ok(
-        json!({"tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "tls_gbps": t.gbps, "ratio_to_tls": gbps / t.gbps,
-        "tls_cipher_suite": t.cipher_suite}),
-    )
+/// The two references of a figure, measured once per repetition beside
+/// it: one plain TCP stream and one TLS stream of the same bytes, in the
+/// figure's direction.
+#[derive(Default)]
+struct References {
+    tcp: Vec<f64>,
+    tls: Vec<f64>,
+    suite: Option<String>,
+}
+
+impl References {
+    fn measure(&mut self, net: &Netns, a_sends: bool, bytes: u64, tls: Layer) -> Result<()> {
+        self.tcp.push(stream::measure(net, a_sends, bytes, Layer::Tcp)?.gbps);
+        let t = stream::measure(net, a_sends, bytes, tls)?;
+        self.tls.push(t.gbps);
+        self.suite = t.cipher_suite;
+        Ok(())
+    }
+
+    /// Their medians, and a figure of `gbps` as shares of them, as JSON.
+    fn fields(&mut self, gbps: f64) -> Value {
+        let (tcp, tls) = (median(&mut self.tcp), median(&mut self.tls));
+        json!({"tcp_gbps": tcp, "ratio_to_tcp": gbps / tcp, "tls_gbps": tls, "ratio_to_tls": gbps / tls,
+            "tls_cipher_suite": self.suite})
+    }
 }
 
 /// `line` with the fields of `more`.
@@ -209,6 +225,7 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         let reverb_at = format!("{}:{}", net.ip_a, REVERB_PORTS[k]);
         let (mut ours, mut p50, mut p99, mut theirs) = (vec![], vec![], vec![], vec![]);
         let mut last = Value::Null;
+        let mut refs = References::default();
         for _ in 0..reps {
             let args: Vec<String> = ["learner", r, &name, &batches.to_string(), "256", "1"]
                 .iter()
@@ -219,6 +236,8 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
             p50.push(v["p50_us"].as_f64().unwrap_or(0.0));
             p99.push(v["p99_us"].as_f64().unwrap_or(0.0));
             last = v;
+            // The references carry the same bytes, the way batches go.
+            refs.measure(&net, true, batches * batch_bytes, tls)?;
             if let Some(r) = &reverb {
                 let v = r.client(&net.b, "sample", tag, (batches / 4).max(20), &reverb_at)?;
                 theirs.push(v["batches_per_s"].as_f64().unwrap_or(0.0));
@@ -226,8 +245,7 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         }
         let bps = median(&mut ours);
         let gbps = bps * batch_bytes as f64 / 1e9;
-        // The reference carries the same bytes, the way batches go.
-        let refs = references(&net, true, batches * batch_bytes, tls, gbps)?;
+        let refs = refs.fields(gbps);
         let mut line = json!({"workload": format!("remote_{tag}"), "system": "raed", "batches_per_s": bps, "gbps": gbps,
                 "p50_us": median(&mut p50), "p99_us": median(&mut p99), "offline_share": last["offline_share"], "remote_copies": last["remote_copies"],
                 "batches": batches, "repeats": reps, "link": link, "cores": cores,
@@ -259,6 +277,7 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
     // per repetition, and as many of Reverb's producers into its server.
     let per = a.vision_steps.div_ceil(4);
     let (mut ours, mut theirs, mut bytes_all) = (vec![], vec![], 0u64);
+    let mut refs = References::default();
     for rep in 0..reps {
         let exp = format!("ingest-remote-{rep}");
         c.call(&ControlRequest::CreateExperiment(spec(
@@ -280,6 +299,7 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         c.call(&ControlRequest::CloseExperiment { name: exp }).map_err(|e| anyhow!("{e}"))?;
         ours.push(bytes as f64 / slowest.max(1e-9) / 1e9);
         bytes_all = bytes;
+        refs.measure(&net, false, bytes, tls)?;
         if let Some(r) = &reverb {
             let at = format!("{}:{}", net.ip_a, REVERB_PORTS[0]);
             let v = r.client(&net.b, "insert", "vision", per * 4, &at)?;
@@ -288,7 +308,7 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         }
     }
     let gbps = median(&mut ours);
-    let refs = references(&net, false, bytes_all, tls, gbps)?;
+    let refs = refs.fields(gbps);
     let tcp = refs["tcp_gbps"].as_f64().unwrap_or(f64::NAN);
     let step_bytes = pixels().step_bytes() as f64;
     let mut line = json!({"workload": "remote_ingest_vision", "system": "raed", "actors": 4, "steps_per_s": gbps * 1e9 / step_bytes, "bytes": bytes_all, "gbps": gbps,
