@@ -543,141 +543,208 @@ pub(crate) fn rates_median(v: &Value) -> f64 {
     median(&mut r)
 }
 
-pub fn run(a: &IpcArgs) -> Result<ExitCode> {
-    let root = a.dir.join(format!("raed-bench-ipc-{}", std::process::id()));
-    let _cleanup = crate::ScratchDir::new(root.clone())?;
-    let cores = std::thread::available_parallelism().map_or(0, |n| n.get());
-    let mut out = Vec::new();
-    let emit = |v: Value, out: &mut Vec<Value>| {
-        if a.json {
+/// The figures of one run, as they are measured: printed at once as JSON
+/// lines with `--json`, and kept for the table printed at the end.
+struct Figures {
+    json: bool,
+    out: Vec<Value>,
+}
+
+impl Figures {
+    fn emit(&mut self, v: Value) {
+        if self.json {
             println!("{v}");
         }
-        out.push(v);
-    };
-    let workers: Vec<usize> = if a.workers.is_empty() { vec![1] } else { a.workers.clone() };
-    const WORKLOADS: [&str; 6] = ["all", "ingest", "mixed", "latency", "per", "size"];
+        self.out.push(v);
+    }
+}
+
+/// The figures `--ipc-workloads` names.
+const WORKLOADS: [&str; 6] = ["all", "ingest", "mixed", "latency", "per", "size"];
+
+/// What one run measures, and where.
+struct Run<'a> {
+    a: &'a IpcArgs,
+    root: PathBuf,
+    cores: usize,
+    workers: Vec<usize>,
+}
+
+impl Run<'_> {
+    fn want(&self, w: &str) -> bool {
+        self.a.workloads.is_empty() || self.a.workloads.iter().any(|x| x == w || x == "all")
+    }
+}
+
+/// One sampled shape's experiment and what its figures need of it.
+struct Shape<'a> {
+    tag: &'static str,
+    schema: Schema,
+    id: &'a str,
+    arc: &'a Arc<Archive>,
+    steps: u64,
+    batches: u64,
+}
+
+pub fn run(a: &IpcArgs) -> Result<ExitCode> {
     if let Some(bad) = a.workloads.iter().find(|w| !WORKLOADS.contains(&w.as_str())) {
         bail!("--ipc-workloads: unknown figure `{bad}` (known: {})", WORKLOADS.join(", "));
     }
-    let want = |w: &str| a.workloads.is_empty() || a.workloads.iter().any(|x| x == w || x == "all");
-    let (vision_id, state_id) = {
-        let (_d, c) = start_daemon(&root, *workers.iter().max().unwrap_or(&1))?;
-        // The vision archive, written by 4 actor processes: the ingest figure.
-        let (vid, bytes, secs) = prior(&c, &root, "vision-prior", pixels(), a.vision_steps)?;
-        if want("ingest") {
-            let mc = memcpy_gbps((bytes as usize).min(1 << 30));
-            let disk = disk_write_gbps(&root, (bytes as usize).min(2 << 30))?;
-            let gbps = bytes as f64 / secs / 1e9;
-            emit(
-                json!({"workload": "ingest_vision", "threads": 1, "actors": 4, "concurrent_sampling": false, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps,
-                       "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc, "disk_write_gbps": disk, "ratio_to_disk_write": gbps / disk}),
-                &mut out,
-            );
-        }
-        let (sid, _, _) = prior(&c, &root, "state-prior", state(), a.state_steps)?;
-        (vid, sid)
+    let root = a.dir.join(format!("raed-bench-ipc-{}", std::process::id()));
+    let _cleanup = crate::ScratchDir::new(root.clone())?;
+    let r = Run {
+        a,
+        root,
+        cores: std::thread::available_parallelism().map_or(0, |n| n.get()),
+        workers: if a.workers.is_empty() { vec![1] } else { a.workers.clone() },
     };
-    let varc = Arc::new(Archive::open(&raed_client::archive::archive_dir(&root, &vision_id))?);
-    let sarc = Arc::new(Archive::open(&raed_client::archive::archive_dir(&root, &state_id))?);
-    for (k, &w) in workers.iter().enumerate() {
-        let (_d, c) = start_daemon(&root, w)?;
-        for (tag, schema, id, arc, steps, batches) in [
-            ("vision", pixels(), &vision_id, &varc, a.vision_steps, 500u64),
-            ("state", state(), &state_id, &sarc, a.state_steps, 5000),
-        ] {
-            let name = format!("{tag}-mixed-{w}");
-            mixed(&c, &root, &name, schema.clone(), id, steps)?;
-            let v = learner(&root, &name, batches, a.repeats)?;
-            let stride = schema.observations[0].stride();
-            let gather = gather_gbps(arc.column(0), stride, 256, w);
-            let bps = rates_median(&v);
-            let gbps = bps * (2 * stride * 256) as f64 / 1e9;
-            if want("mixed") {
-                emit(
-                    json!({"workload": format!("{tag}_mixed"), "threads": w, "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather,
-                           "memcpy": "random gather of the same blocks from the archive column on as many threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}),
-                    &mut out,
-                );
-            }
-            if want("per") {
-                // The same data, prioritized on both sides, 256 updates a batch.
-                let p = per_learner(&root, &name, batches, a.repeats)?;
-                let pbps = rates_median(&p);
-                let pgbps = pbps * (2 * stride * 256) as f64 / 1e9;
-                let ups = if k == 0 { Some(update_rate(arc)?) } else { None };
-                let mut line = json!({"workload": format!("per_{tag}"), "system": "raed", "threads": w, "batches_per_s": pbps, "gbps": pgbps, "memcpy_gbps": gather, "ratio_to_memcpy": pgbps / gather,
-                       "uniform_batches_per_s": bps, "per_cost": bps / pbps, "updates_per_batch": 256, "p50_us": p["p50_us"], "p99_us": p["p99_us"], "offline_share": p["offline_share"],
-                       "steps_per_side": steps, "updates_per_s_inprocess": ups, "cores": cores,
-                       "how": "a learner process: raed BatchStream, prioritized (alpha 0.6, beta 0.4) on both sides, prefetch 4; after each batch 256 priority updates by the batch's keys (sent with the next request, applied by the daemon before it plans that batch)"});
-                if k + 1 == workers.len() {
-                    let peers = per_peers(tag, steps, batches)?;
-                    let best = peers
-                        .iter()
-                        .filter_map(|v| v["batches_per_s"].as_f64())
-                        .fold(0.0, f64::max);
-                    if best > 0.0 {
-                        line["ratio_to_best_peer"] = json!(pbps / best);
-                    }
-                    emit(line, &mut out);
-                    for pv in peers {
-                        emit(pv, &mut out);
-                    }
-                } else {
-                    emit(line, &mut out);
-                }
-            }
-            if tag == "state" && want("latency") {
-                emit(
-                    json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}),
-                    &mut out,
-                );
-                // The same while 4 actors ingest into the experiment at full speed.
-                let per = (4 * steps).max(400_000);
-                let actors: Vec<ChildGuard> = (0..4)
-                    .map(|_| {
-                        spawn_role(&[
-                            "actor".into(),
-                            root.display().to_string(),
-                            name.clone(),
-                            per.to_string(),
-                        ])
-                        .map(|c| ChildGuard::new(c, Duration::ZERO))
-                    })
-                    .collect::<Result<_>>()?;
-                std::thread::sleep(Duration::from_millis(300));
-                let v = learner(&root, &name, batches, a.repeats)?;
-                drop(actors);
-                let bps = rates_median(&v);
-                let gbps = bps * (2 * stride * 256) as f64 / 1e9;
-                emit(
-                    json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}),
-                    &mut out,
-                );
-            }
-            if tag == "vision" && k + 1 == workers.len() && want("ingest") {
-                // Ingest while a learner samples the same experiment.
-                let load = ChildGuard::new(
-                    spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?,
-                    Duration::ZERO,
-                );
-                std::thread::sleep(Duration::from_millis(300));
-                let (bytes, secs) = publish(&root, &name, a.vision_steps, 4)?;
-                drop(load);
-                let mc = memcpy_gbps((bytes as usize).min(1 << 30));
-                let gbps = bytes as f64 / secs / 1e9;
-                emit(
-                    json!({"workload": "ingest_vision", "threads": w, "actors": 4, "concurrent_sampling": true, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps, "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc}),
-                    &mut out,
-                );
-            }
-            call(&c, &ControlRequest::CloseExperiment { name })?;
+    let mut f = Figures { json: a.json, out: Vec::new() };
+    let (vision_id, state_id) = priors(&r, &mut f)?;
+    let archive = |id: &str| Archive::open(&raed_client::archive::archive_dir(&r.root, id));
+    let varc = Arc::new(archive(&vision_id)?);
+    let sarc = Arc::new(archive(&state_id)?);
+    for (k, &w) in r.workers.iter().enumerate() {
+        let (_d, c) = start_daemon(&r.root, w)?;
+        let shapes = [
+            Shape {
+                tag: "vision",
+                schema: pixels(),
+                id: &vision_id,
+                arc: &varc,
+                steps: a.vision_steps,
+                batches: 500,
+            },
+            Shape {
+                tag: "state",
+                schema: state(),
+                id: &state_id,
+                arc: &sarc,
+                steps: a.state_steps,
+                batches: 5000,
+            },
+        ];
+        for shape in &shapes {
+            daemon_figures(&r, &mut f, &c, shape, k, w)?;
         }
         drop(c);
     }
-    let _ = raed_client::ipc::remove_runtime_of(&root);
-    // Sampling speed against stored offline steps (in process).
-    for &steps in a.sizes.iter().filter(|_| want("size")) {
-        let dirp = root.join(format!("size-{steps}"));
+    let _ = raed_client::ipc::remove_runtime_of(&r.root);
+    if r.want("size") {
+        size_figures(&r, &mut f)?;
+    }
+    if !a.json {
+        print_table(&f.out, r.cores);
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+/// The offline archives every figure samples, the vision one written by 4
+/// actor processes (the ingest figure, beside a memcpy and a buffered
+/// write of the same bytes): their ids.
+fn priors(r: &Run, f: &mut Figures) -> Result<(String, String)> {
+    let a = r.a;
+    let (_d, c) = start_daemon(&r.root, *r.workers.iter().max().unwrap_or(&1))?;
+    let (vid, bytes, secs) = prior(&c, &r.root, "vision-prior", pixels(), a.vision_steps)?;
+    if r.want("ingest") {
+        let mc = memcpy_gbps((bytes as usize).min(1 << 30));
+        let disk = disk_write_gbps(&r.root, (bytes as usize).min(2 << 30))?;
+        let gbps = bytes as f64 / secs / 1e9;
+        f.emit(json!({"workload": "ingest_vision", "threads": 1, "actors": 4, "concurrent_sampling": false, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps,
+                   "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc, "disk_write_gbps": disk, "ratio_to_disk_write": gbps / disk}));
+    }
+    let (sid, _, _) = prior(&c, &r.root, "state-prior", state(), a.state_steps)?;
+    Ok((vid, sid))
+}
+
+/// The figures of one shape through a daemon of `w` sampler workers (the
+/// `k`-th count of `--workers`): mixed batches, prioritized ones, the
+/// state latency, and on the last count ingest while a learner samples.
+fn daemon_figures(
+    r: &Run,
+    f: &mut Figures,
+    c: &Control,
+    shape: &Shape,
+    k: usize,
+    w: usize,
+) -> Result<()> {
+    let (a, root, cores) = (r.a, &r.root, r.cores);
+    let Shape { tag, ref schema, id, arc, steps, batches } = *shape;
+    let last = k + 1 == r.workers.len();
+    let name = format!("{tag}-mixed-{w}");
+    mixed(c, root, &name, schema.clone(), id, steps)?;
+    let v = learner(root, &name, batches, a.repeats)?;
+    let stride = schema.observations[0].stride();
+    let gather = gather_gbps(arc.column(0), stride, 256, w);
+    let bps = rates_median(&v);
+    let gbps = bps * (2 * stride * 256) as f64 / 1e9;
+    if r.want("mixed") {
+        f.emit(json!({"workload": format!("{tag}_mixed"), "threads": w, "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather,
+                   "memcpy": "random gather of the same blocks from the archive column on as many threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}));
+    }
+    if r.want("per") {
+        // The same data, prioritized on both sides, 256 updates a batch.
+        let p = per_learner(root, &name, batches, a.repeats)?;
+        let pbps = rates_median(&p);
+        let pgbps = pbps * (2 * stride * 256) as f64 / 1e9;
+        let ups = if k == 0 { Some(update_rate(arc)?) } else { None };
+        let mut line = json!({"workload": format!("per_{tag}"), "system": "raed", "threads": w, "batches_per_s": pbps, "gbps": pgbps, "memcpy_gbps": gather, "ratio_to_memcpy": pgbps / gather,
+               "uniform_batches_per_s": bps, "per_cost": bps / pbps, "updates_per_batch": 256, "p50_us": p["p50_us"], "p99_us": p["p99_us"], "offline_share": p["offline_share"],
+               "steps_per_side": steps, "updates_per_s_inprocess": ups, "cores": cores,
+               "how": "a learner process: raed BatchStream, prioritized (alpha 0.6, beta 0.4) on both sides, prefetch 4; after each batch 256 priority updates by the batch's keys (sent with the next request, applied by the daemon before it plans that batch)"});
+        let peers = if last { per_peers(tag, steps, batches)? } else { Vec::new() };
+        let best = peers.iter().filter_map(|v| v["batches_per_s"].as_f64()).fold(0.0, f64::max);
+        if best > 0.0 {
+            line["ratio_to_best_peer"] = json!(pbps / best);
+        }
+        f.emit(line);
+        for pv in peers {
+            f.emit(pv);
+        }
+    }
+    if tag == "state" && r.want("latency") {
+        f.emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}));
+        // The same while 4 actors ingest into the experiment at full speed.
+        let per = (4 * steps).max(400_000);
+        let actors: Vec<ChildGuard> = (0..4)
+            .map(|_| {
+                spawn_role(&[
+                    "actor".into(),
+                    root.display().to_string(),
+                    name.clone(),
+                    per.to_string(),
+                ])
+                .map(|c| ChildGuard::new(c, Duration::ZERO))
+            })
+            .collect::<Result<_>>()?;
+        std::thread::sleep(Duration::from_millis(300));
+        let v = learner(root, &name, batches, a.repeats)?;
+        drop(actors);
+        let bps = rates_median(&v);
+        let gbps = bps * (2 * stride * 256) as f64 / 1e9;
+        f.emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}));
+    }
+    if tag == "vision" && last && r.want("ingest") {
+        // Ingest while a learner samples the same experiment.
+        let load = ChildGuard::new(
+            spawn_role(&["sampler".into(), root.display().to_string(), name.clone()])?,
+            Duration::ZERO,
+        );
+        std::thread::sleep(Duration::from_millis(300));
+        let (bytes, secs) = publish(root, &name, a.vision_steps, 4)?;
+        drop(load);
+        let mc = memcpy_gbps((bytes as usize).min(1 << 30));
+        let gbps = bytes as f64 / secs / 1e9;
+        f.emit(json!({"workload": "ingest_vision", "threads": w, "actors": 4, "concurrent_sampling": true, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps, "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc}));
+    }
+    call(c, &ControlRequest::CloseExperiment { name })?;
+    Ok(())
+}
+
+/// Sampling speed against stored offline steps, in process, at each of
+/// `--sizes`.
+fn size_figures(r: &Run, f: &mut Figures) -> Result<()> {
+    for &steps in &r.a.sizes {
+        let dirp = r.root.join(format!("size-{steps}"));
         let mut w = ArchiveWriter::create(
             &dirp,
             ExperimentInfo { name: "size".into(), ..ExperimentInfo::default() },
@@ -712,56 +779,53 @@ pub fn run(a: &IpcArgs) -> Result<ExitCode> {
             None,
         )?;
         let mut buf = BatchBuf::for_layout(s.layout());
-        let mut r = Vec::new();
-        for _ in 0..a.repeats.max(3) {
+        let mut rates = Vec::new();
+        for _ in 0..r.a.repeats.max(3) {
             let t = Instant::now();
             for _ in 0..500 {
                 s.sample(&mut buf)?;
             }
-            r.push(500.0 / t.elapsed().as_secs_f64());
+            rates.push(500.0 / t.elapsed().as_secs_f64());
         }
-        let bps = median(&mut r);
+        let bps = median(&mut rates);
         let gather = gather_gbps(arc.column(0), 96, 256, 1);
         let gbps = bps * (2 * 96 * 256) as f64 / 1e9;
-        emit(
-            json!({"workload": "sampling_by_size", "threads": 1, "stored_steps": steps, "batches_per_s": bps, "ns_per_item": 1e9 / (bps * 256.0), "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}),
-            &mut out,
-        );
+        f.emit(json!({"workload": "sampling_by_size", "threads": 1, "stored_steps": steps, "batches_per_s": bps, "ns_per_item": 1e9 / (bps * 256.0), "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}));
         drop(s);
         let _ = std::fs::remove_dir_all(&dirp);
     }
-    if !a.json {
-        println!(
-            "raed bench --ipc: the daemon with real actor and learner processes ({cores} cores)"
-        );
-        for v in &out {
-            let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
-            match v["workload"].as_str().unwrap_or("") {
-                "ingest_vision" => println!(
-                    "ingest_vision (4 actors, u8[84,84,3]{}): {:.0} steps/s, {:.2} GB/s into ring and archive; memcpy {:.2} GB/s ({:.0}%){}",
-                    if v["concurrent_sampling"] == true { ", a learner sampling" } else { "" },
-                    f("steps_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
-                    if v["disk_write_gbps"].is_f64() { format!("; buffered write of the same bytes {:.2} GB/s ({:.0}%)", f("disk_write_gbps"), 100.0 * f("ratio_to_disk_write")) } else { String::new() }
-                ),
-                "state_latency" => println!("state_latency ({} workers, ingest {}): p50 {:.0} us, p99 {:.0} us at {:.0} batches/s", v["threads"], v["concurrent_ingest"], f("p50_us"), f("p99_us"), f("batches_per_s")),
-                "sampling_by_size" => println!("sampling_by_size ({} steps): {:.0} batches/s, {:.0} ns per item", v["stored_steps"], f("batches_per_s"), f("ns_per_item")),
-                w if w.starts_with("per_") && v["system"] != "raed" => println!(
-                    "{w} {}: {}",
-                    v["system"].as_str().unwrap_or("?"),
-                    match v["error"].as_str() {
-                        Some(e) => format!("failed: {e}"),
-                        None => format!("{:.0} batches/s (sample + 256 updates), updates alone {:.0}/s", f("batches_per_s"), f("updates_per_s")),
-                    }
-                ),
-                w if w.starts_with("per_") => println!(
-                    "{w} raed ({} workers): {:.0} batches/s with 256 updates each; uniform {:.0} (PER costs {:.2}x); {:.2} GB/s, gather {:.2} GB/s ({:.0}%){}{}",
-                    v["threads"], f("batches_per_s"), f("uniform_batches_per_s"), f("per_cost"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
-                    v["updates_per_s_inprocess"].as_f64().map_or(String::new(), |u| format!("; sum-tree updates {u:.0}/s in process")),
-                    v["ratio_to_best_peer"].as_f64().map_or(String::new(), |r| format!("; {r:.2}x the faster peer"))
-                ),
-                w => println!("{w} ({} workers): {:.0} batches/s, {:.2} GB/s; random gather on as many threads {:.2} GB/s ({:.0}%)", v["threads"], f("batches_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy")),
-            }
+    Ok(())
+}
+
+/// The figures as a table, for a reader (without `--json`).
+fn print_table(out: &[Value], cores: usize) {
+    println!("raed bench --ipc: the daemon with real actor and learner processes ({cores} cores)");
+    for v in out {
+        let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        match v["workload"].as_str().unwrap_or("") {
+            "ingest_vision" => println!(
+                "ingest_vision (4 actors, u8[84,84,3]{}): {:.0} steps/s, {:.2} GB/s into ring and archive; memcpy {:.2} GB/s ({:.0}%){}",
+                if v["concurrent_sampling"] == true { ", a learner sampling" } else { "" },
+                f("steps_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
+                if v["disk_write_gbps"].is_f64() { format!("; buffered write of the same bytes {:.2} GB/s ({:.0}%)", f("disk_write_gbps"), 100.0 * f("ratio_to_disk_write")) } else { String::new() }
+            ),
+            "state_latency" => println!("state_latency ({} workers, ingest {}): p50 {:.0} us, p99 {:.0} us at {:.0} batches/s", v["threads"], v["concurrent_ingest"], f("p50_us"), f("p99_us"), f("batches_per_s")),
+            "sampling_by_size" => println!("sampling_by_size ({} steps): {:.0} batches/s, {:.0} ns per item", v["stored_steps"], f("batches_per_s"), f("ns_per_item")),
+            w if w.starts_with("per_") && v["system"] != "raed" => println!(
+                "{w} {}: {}",
+                v["system"].as_str().unwrap_or("?"),
+                match v["error"].as_str() {
+                    Some(e) => format!("failed: {e}"),
+                    None => format!("{:.0} batches/s (sample + 256 updates), updates alone {:.0}/s", f("batches_per_s"), f("updates_per_s")),
+                }
+            ),
+            w if w.starts_with("per_") => println!(
+                "{w} raed ({} workers): {:.0} batches/s with 256 updates each; uniform {:.0} (PER costs {:.2}x); {:.2} GB/s, gather {:.2} GB/s ({:.0}%){}{}",
+                v["threads"], f("batches_per_s"), f("uniform_batches_per_s"), f("per_cost"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
+                v["updates_per_s_inprocess"].as_f64().map_or(String::new(), |u| format!("; sum-tree updates {u:.0}/s in process")),
+                v["ratio_to_best_peer"].as_f64().map_or(String::new(), |r| format!("; {r:.2}x the faster peer"))
+            ),
+            w => println!("{w} ({} workers): {:.0} batches/s, {:.2} GB/s; random gather on as many threads {:.2} GB/s ({:.0}%)", v["threads"], f("batches_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy")),
         }
     }
-    Ok(ExitCode::SUCCESS)
 }
