@@ -69,11 +69,17 @@ pub fn measure(net: &Netns, a_sends: bool, bytes: u64, layer: Layer) -> Result<M
     out_a.read_exact(&mut ready).context("the listener did not start")?;
     let connector = spawn_in(&net.b, &args("connect", way_b, creds_b))?;
     let out_b = connector.wait_with_output()?;
+    if !out_b.status.success() {
+        // It may have failed before the listener accepted it: the listener
+        // would wait for it for ever.
+        let _ = listener.kill();
+        let _ = listener.wait();
+        bail!("the {layer:?} reference stream failed on the connecting end");
+    }
     let mut rest_a = String::new();
     out_a.read_to_string(&mut rest_a)?;
-    let ok_a = listener.wait()?.success();
-    if !(ok_a && out_b.status.success()) {
-        bail!("the {layer:?} reference stream failed");
+    if !listener.wait()?.success() {
+        bail!("the {layer:?} reference stream failed on the listening end");
     }
     let text = if a_sends { String::from_utf8_lossy(&out_b.stdout).into_owned() } else { rest_a };
     let v: Value = serde_json::from_str(text.trim()).context("the receiver's result")?;
