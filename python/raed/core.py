@@ -6,6 +6,7 @@ keyword arguments into its requests and its answers into Python values.
 
 from __future__ import annotations
 
+import atexit
 import functools
 import json
 import os
@@ -122,9 +123,56 @@ def _ratio(r: Any) -> Any:
     return float(r)
 
 
+# What objects of `_one_thread` held when their last reference went on
+# another thread than their own. Their connections are single-threaded:
+# pyo3 would leak them there (with a warning), not close them. So they
+# wait here, by owner thread, and are let go on it: at its next call into
+# raed, when it ends, or at exit (the main thread).
+_graves: dict[int, list[Any]] = {}
+# Re-entrant: a collection inside `_bury` may finalise another one.
+_graves_lock = threading.RLock()
+_ends = threading.local()
+
+
+class _ThreadEnd:
+    """Lives in a thread's `threading.local` until the thread ends, when
+    CPython lets it go on that thread: what waits for the thread goes too."""
+
+    def __del__(self) -> None:
+        try:
+            _let_go_here()
+        except Exception:  # at interpreter shutdown the module may be gone
+            pass
+
+
+def _let_go_here() -> None:
+    """Lets go, on this thread, of what waits for it in `_graves`."""
+    if _graves:
+        with _graves_lock:
+            held = _graves.pop(threading.get_ident(), None)
+        del held
+
+
+def _bury(obj: Any) -> None:
+    """``obj``'s last reference went on a thread not its own: keeps what it
+    holds for its thread (`_graves`)."""
+    owner = obj.__dict__.get("_thread")
+    if owner is None:
+        return
+    held = list(obj.__dict__.values())
+    with _graves_lock:
+        _graves.setdefault(owner, []).append(held)
+    obj.__dict__.clear()
+
+
+atexit.register(_let_go_here)
+
+
 def _mine(obj: Any) -> None:
     """Raises ``RaedError`` when ``obj`` (an object of `_one_thread`) is
-    used on a thread other than the one that made it."""
+    used on a thread other than the one that made it; lets go first of
+    what other threads let go of this thread's objects."""
+    _let_go_here()
     if threading.get_ident() != obj._thread:
         name = type(obj).__name__
         raise _raed.RaedError(f"this raed.{name} belongs to thread {obj._thread_name!r}, which made it, and is used on thread {threading.current_thread().name!r}: raed's connections are single-threaded, so make one {name} in each thread that needs one (batches and their arrays may go to any thread)")
@@ -134,7 +182,10 @@ def _one_thread(cls: type) -> type:
     """Binds every object of ``cls`` to the thread that made it: its
     methods and properties called on another thread raise ``RaedError``
     saying so (iceoryx2's ports are single-threaded; pyo3 would panic).
-    Batches, and their arrays, are not bound: they may go to any thread."""
+    Batches, and their arrays, are not bound: they may go to any thread.
+    One whose last reference goes on another thread is closed on its own
+    thread: at that thread's next call into raed, when it ends, or at exit
+    (`_graves`)."""
 
     def guard(f: Any) -> Any:
         @functools.wraps(f)
@@ -153,11 +204,20 @@ def _one_thread(cls: type) -> type:
 
     @functools.wraps(init)
     def bound_init(self: Any, *a: Any, **k: Any) -> None:
+        _let_go_here()
+        if not hasattr(_ends, "end"):
+            _ends.end = _ThreadEnd()
         self._thread = threading.get_ident()
         self._thread_name = threading.current_thread().name
         init(self, *a, **k)
 
+    def let_go(self: Any) -> None:
+        if self.__dict__.get("_thread") not in (None, threading.get_ident()):
+            _bury(self)
+
+    assert "__del__" not in vars(cls), "a class of _one_thread has no __del__ of its own"
     cls.__init__ = bound_init
+    cls.__del__ = let_go
     return cls
 
 

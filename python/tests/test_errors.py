@@ -366,6 +366,69 @@ def test_objects_of_one_thread_refuse_another_and_batches_travel(daemon):
     s.close()
 
 
+def test_objects_let_go_on_another_thread_are_closed_on_their_own(daemon):
+    """A writer with an episode open and a stream whose last references go
+    on another thread are closed on their own thread at its next call into
+    raed: the episode ends truncated and the stream's slot is freed. Before,
+    pyo3 leaked them there (iceoryx2's ports cannot be dropped on another
+    thread), and both stayed open until the process ended."""
+    c = daemon.client()
+    c.create_experiment("g", SCHEMA)
+    fill(c, "g")
+
+    def exp():
+        return next(e for e in c.status()["experiments"] if e["name"] == "g")
+
+    w = c.writer("g")
+    for t in range(5):
+        w.append(x=np.full(3, t, np.float32), action=[0.0], reward=1.0)
+    w.sync()
+    s = c.stream("g", batch_size=8, n=1, prefetch=1)
+    s.next()
+    before = exp()
+    assert before["connected_actors"] == 1 and before["open_episodes"] == 1 and len(before["streams"]) == 1, before
+    held = [w, s]
+    del w, s
+    t = threading.Thread(target=held.clear, name="dropper")
+    t.start()
+    t.join()
+    assert not held
+    # The main thread's next calls let them go, closing them.
+    deadline = time.monotonic() + 30
+    while True:
+        e = exp()
+        if e["connected_actors"] == 0 and e["open_episodes"] == 0 and not e["streams"]:
+            break
+        assert time.monotonic() < deadline, e
+        time.sleep(0.05)
+    assert e["episodes"] == 4, e
+    # A thread that ends takes its objects' ends with it: a writer made on
+    # a worker thread and let go on the main one closes when the worker ends.
+    go = threading.Event()
+    out = []
+
+    def worker():
+        own = raed.connect(daemon.root)
+        wr = own.writer("g")
+        wr.append(x=np.zeros(3, np.float32), action=[0.0], reward=1.0)
+        wr.sync()
+        out.extend([own, wr])
+        go.wait()
+
+    t = threading.Thread(target=worker, name="worker")
+    t.start()
+    while len(out) < 2:
+        time.sleep(0.01)
+    assert exp()["connected_actors"] == 1
+    out.clear()  # let go on the main thread: kept for the worker
+    go.set()
+    t.join()
+    deadline = time.monotonic() + 30
+    while (e := exp())["connected_actors"] != 0 or e["open_episodes"] != 0:
+        assert time.monotonic() < deadline, e
+        time.sleep(0.05)
+
+
 def test_held_batches_past_the_stream_limit_raise_naming_it(daemon):
     """A stream lends 2·(prefetch + 1)·held batches at once: past that,
     next() raises RaedError naming the limit and how to raise it (it said
