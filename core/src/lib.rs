@@ -25,6 +25,7 @@ pub mod lineage;
 pub mod mix;
 mod prefetch;
 pub mod priority;
+mod racy;
 pub mod ring;
 pub mod rng;
 pub mod sampler;

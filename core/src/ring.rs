@@ -13,6 +13,7 @@
 
 use crate::batch::ItemKind;
 use crate::le::{put_u32, put_u64, u32_at, u64_at};
+use crate::racy;
 use crate::schema::{Schema, FLAG_FIRST, FLAG_LAST, FLAG_TERMINAL};
 use crate::steps::Steps;
 use memmap2::{MmapOptions, MmapRaw};
@@ -32,7 +33,7 @@ pub const RING_VERSION: u32 = 1;
 /// Written last into the `ready` word once the header is complete.
 const READY: u32 = 0x5245_4459;
 /// "No step" in a link.
-pub const NONE: u64 = u64::MAX;
+pub(crate) const NONE: u64 = u64::MAX;
 
 // Header fields, each after the previous.
 const H_MAGIC: usize = 0;
@@ -57,7 +58,10 @@ pub enum RingError {
         #[source]
         source: std::io::Error,
     },
-    #[error("{path}: not enough shared memory for the ring: it needs {needed} bytes, {available} are free")]
+    #[error(
+        "{path}: not enough shared memory for the ring: it needs {needed} bytes, {available} \
+        are free"
+    )]
     NoSpace { path: PathBuf, needed: u64, available: u64 },
     #[error("{path}: not a usable raed ring: {what}")]
     Invalid { path: PathBuf, what: String },
@@ -84,7 +88,7 @@ pub enum LayoutError {
 /// Per-slot metadata. Every word is atomic: the writer may update a
 /// committed slot (its `next` link, or `flags` when an episode is cut).
 #[repr(C)]
-pub struct SlotMeta {
+pub(crate) struct SlotMeta {
     /// Global step number the slot holds.
     pub step: AtomicU64,
     /// Previous step of the episode, or [`NONE`].
@@ -101,9 +105,8 @@ const _: () = assert!(META_LEN == 32);
 /// Where everything lives in the ring file; a pure function of the schema
 /// and the capacity, so readers recompute it.
 #[derive(Clone, Debug)]
-pub struct RingLayout {
+pub(crate) struct RingLayout {
     pub capacity: u64,
-    pub header_len: usize,
     pub meta_offset: usize,
     /// Offsets of the data columns (every schema column but `flags`, whose
     /// bits live in the slot metadata).
@@ -152,14 +155,7 @@ impl RingLayout {
             off = round_up(off.checked_add(bytes).ok_or_else(too_large)?, PAGE)
                 .ok_or_else(too_large)?;
         }
-        Ok(RingLayout {
-            capacity,
-            header_len,
-            meta_offset,
-            column_offsets,
-            strides,
-            total_len: off,
-        })
+        Ok(RingLayout { capacity, meta_offset, column_offsets, strides, total_len: off })
     }
 }
 
@@ -403,14 +399,13 @@ impl RingWriter {
                 let s = self.view.layout.strides[c];
                 let dst = self.view.layout.column_offsets[c] + slot * s;
                 // SAFETY: dst..dst+s lies inside the column of the mapping
-                // (slot < capacity); `data` holds n*s bytes (checked).
-                // Readers may be copying this slot now: `reserved` was
-                // stored (and fenced) first, so each of them finds its copy
-                // torn and redraws (the race is discussed at the readers'
-                // copy, `sampler::gather`'s `BatchOut::copy`).
-                unsafe {
-                    std::ptr::copy_nonoverlapping(data.as_ptr().add(i * s), base.add(dst), s)
-                };
+                // (slot < capacity), whose pages hold the words around it;
+                // `data` holds n*s private bytes (checked). This thread is
+                // the ring's only writer. Readers may be copying this slot
+                // now: `reserved` was stored (and fenced) first, so each of
+                // them finds its copy torn and redraws; both sides copy
+                // through `racy`, so the race is one of atomics.
+                unsafe { racy::store(base.add(dst), data.as_ptr().add(i * s), s) };
             }
             let prev = if f & FLAG_FIRST != 0 {
                 NONE
@@ -527,11 +522,14 @@ impl RingReader {
         let base = map.as_ptr() as *mut u8;
         let copy = |off: usize, n: usize| -> Vec<u8> {
             let mut v = vec![0u8; n];
-            // SAFETY: callers keep off + n within the mapping (checked).
+            // SAFETY: callers keep off + n within the mapping (checked),
+            // in the header's fixed part, written once before `ready`.
             unsafe { std::ptr::copy_nonoverlapping(base.add(off), v.as_mut_ptr(), n) };
             v
         };
-        let b = copy(0, H_SCHEMA);
+        // The fixed fields only: the cursors after them are the writer's
+        // live words, read atomically.
+        let b = copy(0, H_RESERVED);
         if b[H_MAGIC..H_MAGIC + 8] != RING_MAGIC {
             return Err(inval("bad magic".into()));
         }

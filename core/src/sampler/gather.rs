@@ -13,6 +13,7 @@
 use crate::batch::{BatchLayout, ItemKind, ItemSpec};
 use crate::prefetch::prefetch;
 use crate::priority::SumTree;
+use crate::racy;
 use crate::ring::{resolve_ring, Resolved, RingReader};
 use crate::rng::Rng;
 use crate::sampler::picks::Picks;
@@ -87,32 +88,46 @@ impl<'a> BatchOut<'a> {
         self.len == 0
     }
 
+    /// Checks that `dst..dst + n` lies inside the batch buffer.
     #[inline]
-    fn copy(&self, dst: usize, src: *const u8, n: usize) {
+    fn check(&self, dst: usize, n: usize) {
         assert!(
             dst.checked_add(n).is_some_and(|end| end <= self.len),
             "write past the batch buffer"
         );
-        // SAFETY: bounds: `dst..dst + n` is inside the batch buffer
-        // (checked), and the fill contract keeps other writers off those
-        // bytes; `src` points at `n` readable bytes of a mapped column
-        // (`Columns::ptr`) or of a local, never overlapping the buffer.
-        //
-        // The race: for an online item `src` lies in the ring, whose
-        // writer (the ingest thread) may overwrite those very bytes while
-        // they are copied (the seqlock pattern). A torn copy is caught
-        // after the fact (`RingReader::intact_from`, behind an acquire
-        // fence, and each slot's atomic step stamp, `RingReader::holds`)
-        // and the item redrawn, so a torn item is never served, and the
-        // bytes are copied through raw pointers into the caller's buffer,
-        // never read as a typed value or a reference before that check.
-        // Rust's memory model (C++20's) still calls a racing non-atomic
-        // read a data race, undefined even when its value is discarded:
-        // the remedy it offers is relaxed atomic copies on both sides
-        // (C++'s proposed `atomic_load_per_byte_memcpy`), which the ring's
-        // writer and readers do not use yet; this plain copy is what the
-        // seqlocks of crossbeam and of the Linux kernel rely on.
+    }
+
+    /// Copies `n` bytes from memory nobody writes meanwhile (a sealed
+    /// archive's mapped column, or a local) to `dst`.
+    #[inline]
+    fn copy(&self, dst: usize, src: *const u8, n: usize) {
+        self.check(dst, n);
+        // SAFETY: `dst..dst + n` is inside the batch buffer (checked), and
+        // the fill contract keeps other writers off those bytes; `src`
+        // points at `n` readable bytes of a mapped column (`Columns::ptr`)
+        // or of a local, never overlapping the buffer, and not written
+        // while they are read.
         unsafe { std::ptr::copy_nonoverlapping(src, self.ptr.add(dst), n) };
+    }
+
+    /// Copies `n` bytes of the online ring at `src` to `dst`, while the
+    /// ring's writer (the ingest thread) may be overwriting them (the
+    /// seqlock pattern). A torn copy is caught after the fact
+    /// (`RingReader::intact_from`, behind an acquire fence, and each
+    /// slot's atomic step stamp, `RingReader::holds`) and the item
+    /// redrawn, so a torn item is never served; its bytes are never read
+    /// as a value before that check. The copy itself is atomic word by
+    /// word on both sides (`racy`), so the race is not a data race in
+    /// Rust's memory model.
+    #[inline]
+    fn copy_shared(&self, dst: usize, src: *const u8, n: usize) {
+        self.check(dst, n);
+        // SAFETY: `dst..dst + n` is inside the batch buffer (checked), kept
+        // from other writers by the fill contract, and never inside the
+        // ring; `src` points at `n` bytes of one of the ring's column
+        // pages (`Columns::ptr`), which both the writer and readers touch
+        // only through `racy`.
+        unsafe { racy::load(self.ptr.add(dst), src, n) };
     }
 
     #[inline]
@@ -163,12 +178,30 @@ impl Columns {
         }
     }
 
+    /// Copies `n` bytes of column `col` at `step` to the batch at `dst`.
+    #[inline]
+    fn copy_to(&self, out: &BatchOut<'_>, dst: usize, col: usize, step: u64, n: usize) {
+        match self.wrap {
+            Some(_) => out.copy_shared(dst, self.ptr(col, step), n),
+            None => out.copy(dst, self.ptr(col, step), n),
+        }
+    }
+
     #[inline]
     fn f32_at(&self, col: usize, step: u64, k: usize) -> f32 {
-        // SAFETY: as for `ptr`; element k < the field's element count. On
-        // the ring the writer may be overwriting it: the value is used only
-        // once the item is validated (see `BatchOut::copy` on the race).
-        unsafe { std::ptr::read_unaligned((self.ptr(col, step) as *const f32).add(k)) }
+        // SAFETY: as for `ptr`; element k < the field's element count.
+        let src = unsafe { self.ptr(col, step).add(4 * k) };
+        match self.wrap {
+            Some(_) => {
+                // On the ring the writer may be overwriting it: copied as
+                // in `BatchOut::copy_shared`, the value is used only once
+                // the item is validated.
+                // SAFETY: 4 bytes of a ring column page.
+                f32::from_le_bytes(unsafe { racy::load_u32(src) })
+            }
+            // SAFETY: 4 readable bytes of a sealed, mapped column.
+            None => unsafe { std::ptr::read_unaligned(src as *const f32) },
+        }
     }
 }
 
@@ -209,7 +242,7 @@ struct SourceItems {
 }
 
 /// Draws before giving up on one online item.
-pub const MAX_DRAWS: u32 = 10_000;
+pub(crate) const MAX_DRAWS: u32 = 10_000;
 
 /// How many items ahead of the one being copied a fill prefetches.
 const AHEAD: usize = 12;
@@ -493,7 +526,7 @@ impl SamplerCore {
         self.online.as_ref()
     }
     /// Whether the offline set holds at least one item of this kind.
-    pub fn has_offline_items(&self) -> bool {
+    pub(crate) fn has_offline_items(&self) -> bool {
         !self.item_index.is_empty()
     }
     /// Offline items per archive so far.
@@ -613,7 +646,7 @@ impl SamplerCore {
     }
 
     /// Fills the whole batch of `ticket` on this thread.
-    pub fn fill_all(&self, ticket: &Ticket, out: &mut [u8]) -> Result<(), SampleError> {
+    pub(crate) fn fill_all(&self, ticket: &Ticket, out: &mut [u8]) -> Result<(), SampleError> {
         let out = BatchOut::new(out);
         // SAFETY: `out` borrows the buffer exclusively; one fill runs.
         unsafe { self.fill(ticket, 0..ticket.items(), &out) }
@@ -947,7 +980,7 @@ fn write_item(
         // Frames at chain[at - (frames-1) ..= at], oldest first.
         for f in 0..o.frames {
             let s = chain[at + 1 + f - o.frames];
-            out.copy(dst + f * o.stride, cols.ptr(o.col, s), o.stride);
+            cols.copy_to(out, dst + f * o.stride, o.col, s, o.stride);
         }
     };
     match *kind {
@@ -959,7 +992,7 @@ fn write_item(
                 }
             }
             let t = chain[h];
-            out.copy(plan.action.0 + i * plan.action.1, cols.ptr(act_col, t), plan.action.1);
+            cols.copy_to(out, plan.action.0 + i * plan.action.1, act_col, t, plan.action.1);
             let mut ret = [0f32; 64];
             let mut ret_big = Vec::new();
             let ret: &mut [f32] = if plan.reward_elems <= 64 {
@@ -997,17 +1030,21 @@ fn write_item(
             let (astride, rstride) = (plan.action.1 / l, plan.reward.1 / l);
             for j in 0..l {
                 let s = chain[h + j];
-                out.copy(
+                cols.copy_to(
+                    out,
                     plan.action.0 + i * plan.action.1 + j * astride,
-                    cols.ptr(act_col, s),
+                    act_col,
+                    s,
                     astride,
                 );
-                out.copy(
+                cols.copy_to(
+                    out,
                     plan.reward.0 + i * plan.reward.1 + j * rstride,
-                    cols.ptr(rew_col, s),
+                    rew_col,
+                    s,
                     rstride,
                 );
-                out.copy(plan.discount + 4 * (i * l + j), cols.ptr(disc_col, s), 4);
+                cols.copy_to(out, plan.discount + 4 * (i * l + j), disc_col, s, 4);
                 if let Some(fo) = plan.flags {
                     out.put(fo + i * l + j, &[flags(s)]);
                 }
