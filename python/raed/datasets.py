@@ -19,7 +19,8 @@ Formats, each read and written by its maintainers' own library:
 Each episode becomes a raed episode of T + 1 steps (the RLDS convention:
 step t holds o_t, a_t, r_t and the discount after a_t; the last step holds
 only the final observation), terminal or truncated as the source says.
-An import streams one episode at a time (memory stays bounded), writes a
+An import streams one episode at a time (memory stays bounded; a D4RL
+episode larger than the budget goes in parts, `_Parts`), writes a
 new archive in a staging directory and moves it into the root only once
 it is complete and sealed: bad input (missing keys, mismatched lengths,
 NaN rewards, an episode with no steps, unknown dtypes) is an error naming
@@ -48,6 +49,15 @@ EXPORTS = ("minari", "rlds")
 
 class ImportError_(ValueError):
     """Bad input: the message names the file and the record."""
+
+
+class _Parts:
+    """An episode too large to hold whole, read in parts: ``read(a, b)``
+    gives its steps ``a..b-1`` (of ``steps``) as an `_Episode` with
+    ``discount`` (every array b - a rows), at most ``per`` steps at once."""
+
+    def __init__(self, read: Any, steps: int, per: int):
+        self.read, self.steps, self.per = read, steps, per
 
 
 class _Episode:
@@ -128,7 +138,15 @@ class _Sink:
             raise ImportError_(f"{where}: {e}") from None
         self.columns = [(k, np.dtype(d), tuple(s)) for k, d, s in obs] + [("action", np.dtype(act[0]), tuple(act[1])), ("reward", np.dtype(np.float32), tuple(rew)), ("discount", np.dtype(np.float32), ())]
 
-    def add(self, ep: _Episode, where: str) -> None:
+    def add_parts(self, parts: _Parts, where: str) -> None:
+        """Archives an episode part by part (memory: one part)."""
+        for a in range(0, parts.steps, parts.per):
+            b = min(a + parts.per, parts.steps)
+            self.add(parts.read(a, b), where, at=a, last=b == parts.steps)
+
+    def add(self, ep: _Episode, where: str, at: int = 0, last: bool = True) -> None:
+        """Archives an episode, or its part of steps ``at..`` (with
+        ``discount``): the episode ends with the part that is ``last``."""
         full = ep.discount is not None
         t = len(ep.reward) - 1 if full else len(ep.reward)
         if t < 0 or (t == 0 and not full):
@@ -143,7 +161,7 @@ class _Sink:
         bad = ~np.isfinite(np.asarray(ep.reward, dtype=np.float64))
         if bad.any():
             i = int(np.argwhere(bad)[0][0])
-            raise ImportError_(f"{where}: reward at step {i} is {ep.reward[i]}")
+            raise ImportError_(f"{where}: reward at step {at + i} is {ep.reward[i]}")
         if self.w is None:
             self._open(ep, where)
         pad = lambda a, rows: np.concatenate([a, np.zeros((rows,) + a.shape[1:], a.dtype)])  # noqa: E731
@@ -163,10 +181,10 @@ class _Sink:
                 raise ImportError_(f"{where}: {name!r} is {v.dtype}{list(v.shape[1:])}, the first episode's was {dtype}{list(shape)}")
             cols.append(np.ascontiguousarray(v).reshape(-1).view(np.uint8))
         try:
-            self.w.append_episode(cols, t + 1, bool(ep.terminal))
+            self.w.append_episode(cols, t + 1, bool(ep.terminal), at, last)
         except ValueError as e:
             raise ImportError_(f"{where}: {e}") from None
-        self.episodes += 1
+        self.episodes += last
         self.steps += t + 1
 
     def seal(self) -> str:
@@ -202,15 +220,34 @@ def _memory() -> int:
         return 0
 
 
-def _check_fits(where: str, rows: int, datasets: Iterable[Any]) -> None:
-    """Refuses an episode whose rows would take more than a quarter of the
-    machine's memory, before any of it is read (a file may claim an
-    episode of any size)."""
-    need = sum(rows * int(np.prod(d.shape[1:], dtype=np.int64)) * d.dtype.itemsize for d in datasets)
+def _budget() -> int:
+    """Bytes an import holds at once: ``$RAED_IMPORT_BUDGET`` (bytes), else
+    a quarter of the machine's memory (0: no bound known)."""
+    v = os.environ.get("RAED_IMPORT_BUDGET", "").strip()
+    if v:
+        try:
+            b = int(v)
+        except ValueError:
+            b = 0
+        if b < 1:
+            raise ImportError_(f"RAED_IMPORT_BUDGET={v!r}: a number of bytes, at least 1")
+        return b
+    return _memory() // 4
+
+
+def _steps_per_part(where: str, steps: int, datasets: Iterable[Any]) -> int | None:
+    """How many steps of an episode are read at once: None when it fits
+    whole in the budget, else a part's steps (before any of it is read: a
+    file may claim an episode of any size). A step too large for the
+    budget on its own is refused."""
+    row = sum(int(np.prod(d.shape[1:], dtype=np.int64)) * d.dtype.itemsize for d in datasets)
     # Read once, converted to float32 and padded once more: about twice.
-    budget = _memory() // 4
-    if budget and 2 * need > budget:
-        raise ImportError_(f"{where}: its {rows} steps take {need / 2**30:.1f} GiB, and raed imports an episode of at most {budget / 2**31:.1f} GiB on this machine (with its copies, a quarter of the memory); nothing was imported")
+    budget = _budget()
+    if not budget or 2 * row * steps <= budget:
+        return None
+    if 2 * row > budget:
+        raise ImportError_(f"{where}: one step takes {row / 2**30:.1f} GiB, and raed imports at most {budget / 2**31:.1f} GiB at a time on this machine (with its copies, a quarter of the memory, or $RAED_IMPORT_BUDGET); nothing was imported")
+    return budget // (2 * row)
 
 
 def _d4rl_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range | None) -> tuple[Iterator[tuple[str, _Episode]], dict[str, Any]]:
@@ -255,7 +292,36 @@ def _d4rl_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range
         if attr in f.attrs:
             source[attr] = str(f.attrs[attr])
 
-    def episodes() -> Iterator[tuple[str, _Episode]]:
+    def part(w: str, i: int, j: int, t: int, terminal: bool, a: int, b: int) -> _Episode:
+        """Steps a..b-1 of the episode of rows i..j-1 (t transitions kept),
+        as the whole episode's reading below lays them out."""
+        rows = min(b, j - i)
+        ends = b == t + 1
+        obs = {}
+        for name, key in picked:
+            o = _check_dtype(f"{where}: {key}", np.asarray(f[key][i + a : i + rows]))
+            if ends and t == j - i:
+                # The state after the last transition (see below).
+                if key == "observations" and has_next:
+                    last = _check_dtype(f"{where}: next_observations", np.asarray(f["next_observations"][j - 1 : j])).astype(o.dtype)
+                else:
+                    last = _check_dtype(f"{where}: {key}", np.asarray(f[key][j - 1 : j]))
+                o = np.concatenate([o, last])
+            obs[name] = o
+        act = _check_dtype(f"{where}: actions", np.asarray(f["actions"][i + a : i + min(b, t)]))
+        rew = np.asarray(f["rewards"][i + a : i + min(b, t)])
+        if rew.dtype.kind not in "fiu":
+            raise ImportError_(f"{w}: rewards of dtype {rew.dtype}")
+        rew = rew.astype(np.float32)
+        if ends:
+            act = np.concatenate([act, np.zeros((1,) + act.shape[1:], act.dtype)])
+            rew = np.concatenate([rew, np.zeros((1,) + rew.shape[1:], rew.dtype)])
+        discount = np.ones(b - a, np.float32)
+        if terminal and a <= t - 1 < b:
+            discount[t - 1 - a] = 0.0
+        return _Episode(obs, act, rew, terminal, discount)
+
+    def episodes() -> Iterator[tuple[str, _Episode | _Parts]]:
         try:
             start = 0
             for e, stop in enumerate(stops):
@@ -266,8 +332,14 @@ def _d4rl_episodes(path: Path, fields: list[tuple[str, str]] | None, take: range
                         break
                     continue
                 w = f"{where}: episode {e} (rows {i}..{j - 1})"
-                _check_fits(w, j - i, [f[k] for k in keys if k not in ("terminals", "timeouts")])
                 terminal = bool(term[j - 1])
+                # Transitions kept: a timeout's last one has no next
+                # observation without next_observations (see below).
+                t = j - i if (terminal or has_next) else j - i - 1
+                per = _steps_per_part(w, t + 1, [f[k] for k in keys if k not in ("terminals", "timeouts")] + [f["rewards"]])
+                if per is not None:
+                    yield w, _Parts(lambda a, b, i=i, j=j, t=t, terminal=terminal, w=w: part(w, i, j, t, terminal, a, b), t + 1, per)
+                    continue
                 obs = {}
                 for name, key in picked:
                     o = _check_dtype(f"{where}: {key}", np.asarray(f[key][i:j]))
@@ -513,7 +585,10 @@ def import_dataset(
     try:
         for where, ep in eps:
             sink.source = src
-            sink.add(ep, where)
+            if isinstance(ep, _Parts):
+                sink.add_parts(ep, where)
+            else:
+                sink.add(ep, where)
             now = time.monotonic()
             if progress and now - last > 2.0:
                 print(f"raed import: {sink.episodes} episodes, {sink.steps} steps ({sink.steps / (now - t0):.0f} steps/s)", file=sys.stderr)

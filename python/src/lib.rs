@@ -14,8 +14,10 @@
 //! iceoryx2's ports here are single-threaded, so every class but `Batch`
 //! is `unsendable`: an object belongs to the Python thread that made it
 //! (`raed/core.py` checks the thread at each call and raises `RaedError`
-//! before pyo3 would panic). A `Batch` may go to any thread; its response
-//! is dropped on its stream's thread (see `Loan`).
+//! before pyo3 would panic, and lets go of one whose last reference went
+//! on another thread on its own thread, where pyo3 would leak it). A
+//! `Batch` may go to any thread; its response is dropped on its stream's
+//! thread (see `Loan`).
 
 use numpy::npyffi::{self, npy_intp, NpyTypes, PY_ARRAY_API};
 use numpy::{
@@ -50,7 +52,13 @@ create_exception!(
     RaedError,
     "The daemon this client talked to was killed or crashed."
 );
-create_exception!(raed, RefusedError, RaedError, "The daemon refused the request (unknown experiment, schema mismatch, bad value, ...): the message is its reason.");
+create_exception!(
+    raed,
+    RefusedError,
+    RaedError,
+    "The daemon refused the request (unknown \
+    experiment, schema mismatch, bad value, ...): the message is its reason."
+);
 create_exception!(
     raed,
     StreamClosedError,
@@ -378,7 +386,8 @@ impl Writer {
         for ((src, len), (dst, room)) in parts.into_iter().zip(slots) {
             if len != room {
                 return Err(RaedError::new_err(format!(
-                    "a column of {len} bytes for a slot of {room}: the schema and the chunk disagree"
+                    "a column of {len} bytes for a slot of {room}: the schema and the chunk \
+                        disagree"
                 )));
             }
             // SAFETY: `src` holds `len` bytes (a C-contiguous array of the
@@ -988,16 +997,22 @@ impl ArchiveWriter {
         Ok(self.writer()?.id().to_string())
     }
 
-    /// Appends one episode: `columns` holds every column of the schema
-    /// but `flags`, in order, each the raw bytes (1-D uint8) of its
-    /// `length` steps; `terminal` says how it ended. The archive checks
-    /// it whole (sizes, finite values, discounts) and names what misfits.
+    /// Appends one episode, or one part of it: `columns` holds every
+    /// column of the schema but `flags`, in order, each the raw bytes (1-D
+    /// uint8) of its `length` steps; `terminal` says how it ended. A part
+    /// holds the episode's steps from `at` on, and the one that is `last`
+    /// commits it (its record's position is returned; the others return
+    /// None). The archive checks each part (sizes, finite values,
+    /// discounts) and names what misfits.
+    #[pyo3(signature = (columns, length, terminal, at = 0, last = true))]
     fn append_episode(
         &mut self,
         columns: Vec<PyReadonlyArray1<'_, u8>>,
         length: usize,
         terminal: bool,
-    ) -> PyResult<u64> {
+        at: u64,
+        last: bool,
+    ) -> PyResult<Option<u64>> {
         let w = self.writer()?;
         let cols: Vec<&[u8]> =
             columns.iter().map(|c| c.as_slice()).collect::<Result<_, _>>().map_err(|_| {
@@ -1034,15 +1049,26 @@ impl ArchiveWriter {
                 .find(|f| f.name == field)
                 .map_or(1, |f| (f.stride() / f.dtype.size()).max(1));
             return Err(PyValueError::new_err(format!(
-                "step {}: `{field}` holds a value that is not finite (NaN or an infinity), which the daemon refuses from actors too",
-                element / per
+                "step {}: `{field}` holds a value that is not finite (NaN or an infinity), which \
+                    the daemon refuses from actors too",
+                at + (element / per) as u64
             )));
         }
-        let end = if terminal { EpisodeEnd::Terminal } else { EpisodeEnd::Truncated };
+        // The flags of steps at..at + length of the episode.
+        let mut flags = vec![0u8; length];
+        if let (Some(f), 0) = (flags.first_mut(), at) {
+            *f |= raed_client::schema::FLAG_FIRST;
+        }
+        if let (Some(f), true) = (flags.last_mut(), last) {
+            *f |= raed_client::schema::FLAG_LAST
+                | if terminal { raed_client::schema::FLAG_TERMINAL } else { 0 };
+        }
+        let mut cols = cols;
+        cols.push(&flags);
         let rec = w
-            .append_episode_with_end(&cols, length, end, 0)
+            .append_episode_part(&raed_client::steps::Steps { len: length, columns: cols }, 0, 0)
             .map_err(|e| PyValueError::new_err(e.to_string()))?;
-        Ok(rec.position)
+        Ok(rec.map(|r| r.position))
     }
 
     /// Seals the archive (synced to disk), moves it into the root's

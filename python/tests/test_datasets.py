@@ -98,6 +98,41 @@ def test_d4rl_steps_flags_and_boundaries_equal_the_file(root, tmp_path, next_obs
     assert f"imported   d4rl {path.resolve()} (dataset synthetic-medium-v2; episodes all)" in r.stdout, r.stdout
 
 
+@pytest.mark.parametrize("next_obs", [False, True])
+def test_an_episode_larger_than_the_budget_is_imported_in_parts_as_if_whole(root, tmp_path, monkeypatch, next_obs):
+    """An episode larger than the import's memory budget is read and
+    archived in parts of what fits (it was refused): the archive holds the
+    same episodes, steps, flags and returns as a whole import's."""
+    path = d4rl_file(tmp_path / "d.hdf5", next_obs=next_obs)
+    fields = "observation=observations,qpos=infos/qpos"
+    whole = raed.Archive.find(root, import_dataset("d4rl", path, root=root, name="whole", fields=fields, progress=False))
+    # The bytes of a row read: observations 5 f32, qpos 3 f64, actions 2
+    # f32, rewards f64 (and next_observations 5 f32): parts of 13 steps,
+    # so that every episode (42 to 110 steps) is split, and none evenly.
+    row = 20 + 24 + 8 + 8 + (20 if next_obs else 0)
+    monkeypatch.setenv("RAED_IMPORT_BUDGET", str(2 * 13 * row))
+    import raed.datasets as ds
+
+    split, add_parts = [], ds._Sink.add_parts
+    monkeypatch.setattr(ds._Sink, "add_parts", lambda sink, p, w: (split.append(p.per), add_parts(sink, p, w))[1])
+    parts = raed.Archive.find(root, import_dataset("d4rl", path, root=root, name="parts", fields=fields, progress=False))
+    a, b = list(episode_steps(whole)), list(episode_steps(parts))
+    assert len(a) == len(b) == 4 and split == [13] * 4, split
+    for (ea, ca), (eb, cb) in zip(a, b):
+        assert ea["length"] > 13 and ea["length"] % 13 != 0
+        for k in ("first_step", "length", "terminal", "episode_return"):
+            assert ea[k] == eb[k], (k, ea, eb)
+        for k in ca:
+            np.testing.assert_array_equal(ca[k], cb[k], err_msg=k)
+    r = raed_cli(root, "archives", "verify", parts.id)
+    assert r.returncode == 0, r.stdout + r.stderr
+    # A budget smaller than one step refuses the file, naming it.
+    monkeypatch.setenv("RAED_IMPORT_BUDGET", str(row))
+    with pytest.raises(ImportError_) as e:
+        import_dataset("d4rl", path, root=root, name="none", fields=fields, progress=False)
+    assert "episode 0 (rows 0..40): one step takes" in str(e.value), str(e.value)
+
+
 def test_an_imported_archive_serves_as_offline_data(root, tmp_path):
     aid = import_dataset("d4rl", d4rl_file(tmp_path / "d.hdf5"), root=root, name="imported", progress=False)
     d = Daemon(root)
@@ -197,9 +232,10 @@ CASES = [
     # item 13: they were imported).
     ("NaN observation", lambda f: f["observations"].__setitem__((60, 2), np.nan), "episode 1 (rows 41..120): step 19: `observation` holds a value that is not finite"),
     ("infinite action", lambda f: f["actions"].__setitem__((10, 1), np.inf), "episode 0 (rows 0..40): step 10: `action` holds a value that is not finite"),
-    # A file claiming an episode of 656 GiB (sparse: a few kB on disk) is
-    # refused before any of it is read (it tried to allocate it).
-    ("huge episode", lambda f: (f.__delitem__("observations"), f.create_dataset("observations", shape=(300, 2**32), dtype=np.float32, chunks=(1, 2**16))), "episode 0 (rows 0..40): its 41 steps take 656.0 GiB, and raed imports an episode of at most"),
+    # A file claiming steps of 16 GiB each (sparse: a few kB on disk) is
+    # refused before any of it is read (it tried to allocate it); an
+    # episode too large but of smaller steps is imported in parts.
+    ("huge step", lambda f: (f.__delitem__("observations"), f.create_dataset("observations", shape=(300, 2**32), dtype=np.float32, chunks=(1, 2**16))), "episode 0 (rows 0..40): one step takes 16.0 GiB, and raed imports at most"),
 ]
 
 

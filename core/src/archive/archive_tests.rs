@@ -2,6 +2,7 @@
 
 use super::*;
 use crate::schema::Schema;
+use crate::steps::{StepBuf, Steps};
 use crate::testing::{episode, small_schema};
 use proptest::prelude::{any, prop_assert, prop_assert_eq, proptest, ProptestConfig};
 use std::os::unix::fs::PermissionsExt;
@@ -437,4 +438,80 @@ fn archive_ids_carry_the_utc_time_of_creation() {
     assert_eq!(utc_stamp(951_782_400_000 + 999), "20000229-000000"); // a leap day; milliseconds dropped
     assert_eq!(utc_stamp(1_700_000_000_000), "20231114-221320");
     assert_eq!(utc_stamp(u64::MAX), "99991231-235959");
+}
+
+/// `ep`'s steps `a..b` as a part of it.
+fn part<'a>(schema: &Schema, ep: &'a StepBuf, a: usize, b: usize) -> Steps<'a> {
+    let columns = (0..schema.columns().len())
+        .map(|c| {
+            let s = schema.columns()[c].stride();
+            &ep.column(c)[a * s..b * s]
+        })
+        .collect();
+    Steps { len: b - a, columns }
+}
+
+/// Episodes written in parts are the same archive, byte for byte in its
+/// columns and return statistics, as those written whole; an unfinished
+/// one blocks other appends and the seal, and a crash drops it.
+#[test]
+fn episodes_written_in_parts_equal_whole_ones() {
+    let dir = tempfile::tempdir().unwrap();
+    let schema = small_schema();
+    let mut whole =
+        ArchiveWriter::create(dir.path(), info("whole"), schema.clone(), WriterOptions::default())
+            .unwrap();
+    let mut parts =
+        ArchiveWriter::create(dir.path(), info("parts"), schema.clone(), WriterOptions::default())
+            .unwrap();
+    for i in 0..12 {
+        let ep = episode(&schema, i, len_of(i), end_of(i));
+        let want = whole.append_episode(&ep.as_steps(), 3).unwrap();
+        let n = len_of(i) as usize;
+        // Parts of 1, 2, 3, ... steps, the last one shorter.
+        let (mut a, mut k, mut got) = (0, 1, None);
+        while a < n {
+            let b = (a + k).min(n);
+            assert!(got.is_none(), "committed before its last part");
+            got = parts.append_episode_part(&part(&schema, &ep, a, b), 3, 0).unwrap();
+            assert_eq!(parts.partial_steps(), if b < n { b as u64 } else { 0 });
+            (a, k) = (b, k + 1);
+        }
+        let got = got.expect("the last part commits");
+        assert_eq!(
+            (got.first_step, got.length, got.end, got.episode_return, got.data_crc),
+            (want.first_step, want.length, want.end, want.episode_return, want.data_crc),
+            "episode {i}"
+        );
+    }
+    // An unfinished episode refuses a whole one and the seal; a part that
+    // is_first again is refused and changes nothing.
+    let ep = episode(&schema, 12, len_of(12), end_of(12));
+    assert!(len_of(12) > 2);
+    parts.append_episode_part(&part(&schema, &ep, 0, 1), 3, 0).unwrap();
+    let refused = parts.append_episode(&ep.as_steps(), 3).unwrap_err().to_string();
+    assert!(refused.contains("unfinished (1 steps so far)"), "{refused}");
+    let again = parts.append_episode_part(&part(&schema, &ep, 0, 1), 3, 0).unwrap_err();
+    assert!(again.to_string().contains("step 1: flags"), "{again}");
+    assert_eq!(parts.partial_steps(), 1);
+    let path = parts.dir().to_path_buf();
+    // A crash with the episode unfinished: reopening drops its part.
+    drop(parts);
+    let (parts, rec) = ArchiveWriter::reopen(&path, WriterOptions::default()).unwrap();
+    assert_eq!((rec.episodes, parts.partial_steps()), (12, 0));
+    assert!(rec.bytes_cut > 0);
+    parts.seal().unwrap();
+    whole.seal().unwrap();
+    let a = Archive::open(&path).unwrap();
+    check_content(&a, &schema, 12);
+    assert!(verify(&path).ok());
+    let mut refused = ArchiveWriter::create(
+        dir.path(),
+        info("unfinished"),
+        schema.clone(),
+        WriterOptions::default(),
+    )
+    .unwrap();
+    refused.append_episode_part(&part(&schema, &ep, 0, 2), 3, 0).unwrap();
+    assert!(refused.seal().unwrap_err().to_string().contains("unfinished (2 steps so far)"));
 }

@@ -97,7 +97,7 @@ pub(crate) struct ColumnHeader {
 }
 
 impl ColumnHeader {
-    pub fn for_field(f: &Field, tag: u64) -> ColumnHeader {
+    pub(crate) fn for_field(f: &Field, tag: u64) -> ColumnHeader {
         ColumnHeader {
             version: FORMAT_VERSION,
             dtype: f.dtype,
@@ -107,7 +107,7 @@ impl ColumnHeader {
         }
     }
 
-    pub fn encode(&self) -> [u8; HEADER_LEN] {
+    pub(crate) fn encode(&self) -> [u8; HEADER_LEN] {
         let mut b = [0u8; HEADER_LEN];
         b[COL_MAGIC..COL_MAGIC + 8].copy_from_slice(&COLUMN_MAGIC);
         put_u32(&mut b, COL_VERSION, self.version);
@@ -125,7 +125,7 @@ impl ColumnHeader {
 
     /// Decodes a header; the error says what is wrong and at which offset
     /// within the header.
-    pub fn decode(b: &[u8]) -> Result<ColumnHeader, (usize, String)> {
+    pub(crate) fn decode(b: &[u8]) -> Result<ColumnHeader, (usize, String)> {
         if b.len() < HEADER_LEN {
             return Err((
                 b.len(),

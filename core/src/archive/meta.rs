@@ -244,7 +244,7 @@ impl ArchiveMeta {
 }
 
 /// File name of column `i`.
-pub fn column_file_name(i: usize, field: &str) -> String {
+pub(crate) fn column_file_name(i: usize, field: &str) -> String {
     format!("col-{i:02}-{field}.bin")
 }
 

@@ -23,9 +23,10 @@ pub use meta::{
 };
 pub use reader::{Archive, RESIDENT_PER_ARCHIVE};
 pub use verify::{verify, Damage, VerifyReport};
+pub(crate) use writer::writer_holds_lock;
 #[cfg(any(test, feature = "testing"))]
 pub use writer::FaultPlan;
-pub use writer::{writer_holds_lock, ArchiveWriter, Recovery, WriterOptions};
+pub use writer::{ArchiveWriter, Recovery, WriterOptions};
 
 use std::path::{Path, PathBuf};
 use thiserror::Error;
@@ -50,7 +51,10 @@ pub enum ArchiveError {
     Sealed { path: PathBuf },
     #[error("{path}: another process is writing this archive")]
     Locked { path: PathBuf },
-    #[error("{path}: an earlier append failed mid-write; reopen the archive (recovery) before writing or sealing")]
+    #[error(
+        "{path}: an earlier append failed mid-write; reopen the archive (recovery) before \
+        writing or sealing"
+    )]
     Poisoned { path: PathBuf },
     #[error("invalid episode: {what}")]
     InvalidEpisode { what: String },

@@ -162,7 +162,8 @@ pub fn verify(dir: &Path) -> VerifyReport {
                     path: archive.column_path(c).to_path_buf(),
                     offset: a,
                     what: format!(
-                        "bytes {a}..{} (episode {i}, steps {}..{next}) fail their checksum ({g:#010x}, expected {w:#010x})",
+                        "bytes {a}..{} (episode {i}, steps {}..{next}) fail their checksum \
+                            ({g:#010x}, expected {w:#010x})",
                         a + r.length * s,
                         r.first_step
                     ),
@@ -242,7 +243,8 @@ pub fn verify(dir: &Path) -> VerifyReport {
             path: archive.index_path().to_path_buf(),
             offset: stop,
             what: format!(
-                "the committed prefix ends at record {} but the record at byte {at} after it is intact: a record in the middle is damaged",
+                "the committed prefix ends at record {} but the record at byte {at} after it is \
+                    intact: a record in the middle is damaged",
                 archive.episodes()
             ),
         });

@@ -162,6 +162,20 @@ pub struct ArchiveWriter {
     /// a record that is valid on disk but not counted here, so the writer
     /// refuses further appends until reopened (which recovers).
     poisoned: bool,
+    /// The episode being written in parts, if one is
+    /// ([`ArchiveWriter::append_episode_part`]).
+    partial: Option<Partial>,
+}
+
+/// An episode written in parts: its steps so far, after the committed ones,
+/// and the running checksums of its columns. Nothing of it is committed
+/// until its last part.
+struct Partial {
+    len: u64,
+    sums: Vec<u32>,
+    ret: f64,
+    actor: u32,
+    origin: u64,
 }
 
 fn open_rw(path: &Path, fault: &Option<Arc<FaultPlan>>, create: bool) -> Result<Io, ArchiveError> {
@@ -374,6 +388,7 @@ impl ArchiveWriter {
             opts,
             flags_scratch: Vec::new(),
             poisoned: false,
+            partial: None,
         };
         let rec = if recover {
             w.recover()?
@@ -517,29 +532,107 @@ impl ArchiveWriter {
         if self.poisoned {
             return Err(ArchiveError::Poisoned { path: self.dir.clone() });
         }
+        self.refuse_partial()?;
         let (end, ret) = check_episode(&self.meta.schema, steps)?;
         self.poisoned = true;
-        let rec = self.write_episode(steps, actor, origin, end, ret)?;
+        let mut sums = vec![0; self.columns.len()];
+        self.write_columns(steps, 0, &mut sums)?;
+        let rec = self.commit(steps.len as u64, &sums, actor, origin, end, ret)?;
         self.poisoned = false;
         Ok(rec)
     }
 
-    fn write_episode(
+    /// Appends part of an episode too large to hold whole (an import): its
+    /// steps go to disk now, and the episode is committed with its part
+    /// whose last step is `is_last`, which returns its record (the others
+    /// return `None`). Each part is checked as [`Self::append_episode`]
+    /// checks a whole episode: only the episode's first step is_first.
+    /// Until the last part, other appends and [`Self::seal`] are refused,
+    /// and a crash or [`Self::reopen`] drops the parts (nothing of the
+    /// episode was committed). `actor` and `origin` are the first part's.
+    pub fn append_episode_part(
         &mut self,
         steps: &Steps<'_>,
+        actor: u32,
+        origin: u64,
+    ) -> Result<Option<EpisodeRecord>, ArchiveError> {
+        if self.poisoned {
+            return Err(ArchiveError::Poisoned { path: self.dir.clone() });
+        }
+        let (at, ret) = self.partial.as_ref().map_or((0, 0.0), |p| (p.len, p.ret));
+        let (end, ret) = check_part(&self.meta.schema, steps, at, ret)?;
+        let mut p = self.partial.take().unwrap_or(Partial {
+            len: 0,
+            sums: vec![0; self.columns.len()],
+            ret: 0.0,
+            actor,
+            origin,
+        });
+        self.poisoned = true;
+        self.write_columns(steps, p.len, &mut p.sums)?;
+        p.len += steps.len as u64;
+        p.ret = ret;
+        let rec = match end {
+            Some(end) => Some(self.commit(p.len, &p.sums, p.actor, p.origin, end, p.ret)?),
+            None => {
+                self.partial = Some(p);
+                None
+            }
+        };
+        self.poisoned = false;
+        Ok(rec)
+    }
+
+    /// Steps of the episode being written in parts so far (0: none is).
+    pub fn partial_steps(&self) -> u64 {
+        self.partial.as_ref().map_or(0, |p| p.len)
+    }
+
+    fn refuse_partial(&self) -> Result<(), ArchiveError> {
+        match &self.partial {
+            Some(p) => Err(ArchiveError::InvalidEpisode {
+                what: format!(
+                    "an episode written in parts is unfinished ({} steps so far): its last part \
+                     (a last step is_last) comes first",
+                    p.len
+                ),
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes the columns of `steps` after the committed steps and the
+    /// `at` steps of the episode already written, folding them into the
+    /// episode's running column checksums.
+    fn write_columns(
+        &mut self,
+        steps: &Steps<'_>,
+        at: u64,
+        sums: &mut [u32],
+    ) -> Result<(), ArchiveError> {
+        let first = self.steps + at;
+        for (((io, &s), data), sum) in
+            self.columns.iter().zip(&self.strides).zip(&steps.columns).zip(sums.iter_mut())
+        {
+            io.write_at(data, HEADER_LEN as u64 + first * s)?;
+            *sum = crc32c::crc32c_append(*sum, data);
+        }
+        Ok(())
+    }
+
+    /// Commits the episode of `n` steps whose columns are written after
+    /// the committed steps: its checksums, then its index record.
+    fn commit(
+        &mut self,
+        n: u64,
+        sums: &[u32],
         actor: u32,
         origin: u64,
         end: EpisodeEnd,
         ret: f64,
     ) -> Result<EpisodeRecord, ArchiveError> {
         let first = self.steps;
-        let n = steps.len as u64;
-        let mut sums = Vec::with_capacity(self.columns.len());
-        for ((io, &s), data) in self.columns.iter().zip(&self.strides).zip(&steps.columns) {
-            io.write_at(data, HEADER_LEN as u64 + first * s)?;
-            sums.push(crc32c::crc32c(data));
-        }
-        let entry = sums_entry(&sums);
+        let entry = sums_entry(sums);
         self.sums.write_at(&entry, HEADER_LEN as u64 + self.episodes * self.sums_len as u64)?;
         if self.opts.sync {
             for io in self.columns.iter().chain([&self.sums]) {
@@ -597,6 +690,7 @@ impl ArchiveWriter {
         if self.poisoned {
             return Err(ArchiveError::Poisoned { path: self.dir.clone() });
         }
+        self.refuse_partial()?;
         // Exactly the committed bytes, nothing after them.
         for (io, &s) in self.columns.iter().zip(&self.strides) {
             io.set_len(HEADER_LEN as u64 + self.steps * s)?;
@@ -677,7 +771,7 @@ fn crc_of_range(io: &Io, off: u64, len: u64) -> Result<u32, ArchiveError> {
 /// `index` (a writer lives). Read from /proc/locks, which takes no lock and
 /// so never makes a writer's open fail; where it cannot be read, the
 /// answer is a shared lock tried and dropped at once.
-pub fn writer_holds_lock(index: &Path) -> bool {
+pub(crate) fn writer_holds_lock(index: &Path) -> bool {
     use std::os::unix::fs::MetadataExt;
     use std::os::unix::io::AsRawFd;
     let Ok(md) = std::fs::metadata(index) else { return false };
@@ -737,51 +831,85 @@ pub(crate) fn check_episode(
     schema: &Schema,
     steps: &Steps<'_>,
 ) -> Result<(EpisodeEnd, f64), ArchiveError> {
+    match check_part(schema, steps, 0, 0.0)? {
+        (Some(end), ret) => Ok((end, ret)),
+        (None, _) => Err(ArchiveError::InvalidEpisode {
+            what: format!(
+                "step {}: flags {:#04b}: only step 0 is_first, only the last step is_last",
+                steps.len - 1,
+                steps.columns[steps.columns.len() - 1][steps.len - 1]
+            ),
+        }),
+    }
+}
+
+/// Checks `steps` as the part of an episode after its first `at` steps:
+/// the schema, the values, and the flags (only the episode's first step
+/// is_first; is_last, and is_terminal with it, only on the part's last
+/// step, which then ends the episode: its end is returned). Also returns
+/// the episode's return so far: `ret`, the return of its first `at`
+/// steps, plus the first reward element of each step of the part but the
+/// episode's last (added in step order, so that the sum is the same
+/// however the episode is cut).
+pub(crate) fn check_part(
+    schema: &Schema,
+    steps: &Steps<'_>,
+    at: u64,
+    ret: f64,
+) -> Result<(Option<EpisodeEnd>, f64), ArchiveError> {
     let bad = |what: String| ArchiveError::InvalidEpisode { what };
     steps.check(schema).map_err(|e| bad(e.to_string()))?;
     let n = steps.len;
     if n == 0 {
-        return Err(bad("an episode has at least one step".into()));
+        return Err(bad(if at == 0 {
+            "an episode has at least one step".into()
+        } else {
+            "a part of an episode has at least one step".into()
+        }));
     }
     let flags = steps.columns[steps.columns.len() - 1];
     for (i, &f) in flags.iter().enumerate() {
-        let want_first = i == 0;
-        let want_last = i == n - 1;
-        if (f & FLAG_FIRST != 0) != want_first || (f & FLAG_LAST != 0) != want_last {
+        let step = at + i as u64;
+        let want_first = step == 0;
+        let may_last = i == n - 1;
+        let last = f & FLAG_LAST != 0;
+        if (f & FLAG_FIRST != 0) != want_first || (last && !may_last) {
             return Err(bad(format!(
-                "step {i}: flags {f:#04b}: only step 0 is_first, only the last step is_last"
+                "step {step}: flags {f:#04b}: only step 0 is_first, only the last step is_last"
             )));
         }
-        if f & FLAG_TERMINAL != 0 && !want_last {
-            return Err(bad(format!("step {i}: is_terminal on a step that is not the last")));
+        if f & FLAG_TERMINAL != 0 && !last {
+            return Err(bad(format!("step {step}: is_terminal on a step that is not the last")));
         }
         if f & !(FLAG_FIRST | FLAG_LAST | FLAG_TERMINAL) != 0 {
-            return Err(bad(format!("step {i}: unknown flag bits {f:#04b}")));
+            return Err(bad(format!("step {step}: unknown flag bits {f:#04b}")));
         }
     }
-    let end = if flags[n - 1] & FLAG_TERMINAL != 0 {
-        EpisodeEnd::Terminal
-    } else {
-        EpisodeEnd::Truncated
+    let end = match flags[n - 1] {
+        f if f & FLAG_LAST == 0 => None,
+        f if f & FLAG_TERMINAL != 0 => Some(EpisodeEnd::Terminal),
+        _ => Some(EpisodeEnd::Truncated),
     };
+    // The episode's last step's reward is not part of its return.
+    let counted = if end.is_some() { n - 1 } else { n };
     let ncols = steps.columns.len();
     let reward = steps.columns[ncols - 3];
     let discount = steps.columns[ncols - 2];
     let per = schema.reward.elements();
-    let mut ret = 0.0f64;
+    let mut ret = ret;
     for (i, chunk) in reward.chunks_exact(4).enumerate() {
         let r = f32::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3]]);
         if !r.is_finite() {
-            return Err(bad(format!("step {}: reward {r} is not finite", i / per)));
+            return Err(bad(format!("step {}: reward {r} is not finite", at + (i / per) as u64)));
         }
-        if i % per == 0 && i / per < n - 1 {
+        if i % per == 0 && i / per < counted {
             ret += f64::from(r);
         }
     }
     for (i, chunk) in discount.chunks_exact(4).enumerate() {
         let d = f32::from_le_bytes([chunk[0], chunk[1], chunk[2], chunk[3]]);
         if !(0.0..=1.0).contains(&d) {
-            return Err(bad(format!("step {i}: discount {d} is not in [0, 1]")));
+            return Err(bad(format!("step {}: discount {d} is not in [0, 1]", at + i as u64)));
         }
     }
     Ok((end, ret))
