@@ -223,7 +223,8 @@ fn open_slot<'d>(
             let w = open_writer(c, opts, &schema)?;
             w.schema().check_compatible(&schema).map_err(|e| {
                 ActorError::Other(format!(
-                    "experiment {:?} does not take {} steps: {e} (its schema: {}; this task's: {schema})",
+                    "experiment {:?} does not take {} steps: {e} (its schema: {}; this task's: \
+                        {schema})",
                     opts.experiment,
                     opts.task,
                     w.schema()

@@ -70,7 +70,10 @@ pub struct ModelEdit {
 
 #[derive(Debug, thiserror::Error)]
 pub enum EditError {
-    #[error("model edit {text:?}: {why} (the form is FIELD:NAME=VALUE, FIELD one of body_mass, geom_friction, dof_damping, actuator_gear; VALUE X, +X, -X or *X)")]
+    #[error(
+        "model edit {text:?}: {why} (the form is FIELD:NAME=VALUE, FIELD one of body_mass, \
+        geom_friction, dof_damping, actuator_gear; VALUE X, +X, -X or *X)"
+    )]
     Syntax { text: String, why: String },
     #[error("model edit {edit}: {source}")]
     Name {

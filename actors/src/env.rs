@@ -156,13 +156,15 @@ pub struct Env {
 pub fn compute_n_steps(control_timestep: f64, physics_timestep: f64) -> Result<usize, EnvError> {
     if control_timestep < physics_timestep {
         return Err(EnvError::Config(format!(
-            "control timestep {control_timestep} is smaller than the physics timestep {physics_timestep}"
+            "control timestep {control_timestep} is smaller than the physics timestep \
+                {physics_timestep}"
         )));
     }
     let r = control_timestep / physics_timestep;
     if (r - r.round()).abs() > 1e-8 {
         return Err(EnvError::Config(format!(
-            "control timestep {control_timestep} is not a multiple of the physics timestep {physics_timestep}"
+            "control timestep {control_timestep} is not a multiple of the physics timestep \
+                {physics_timestep}"
         )));
     }
     Ok(r.round() as usize)

@@ -31,7 +31,10 @@ pub enum PhysicsError {
     NoSuchName { model: String, kind: &'static str, name: String },
     #[error("the simulation became invalid ({0}); the episode must be reset")]
     Diverged(String),
-    #[error("the Control Suite models are not installed at {0} (run scripts/setup.sh, or set RAED_SUITE_DIR)")]
+    #[error(
+        "the Control Suite models are not installed at {0} (run scripts/setup.sh, or set \
+        RAED_SUITE_DIR)"
+    )]
     NoSuite(PathBuf),
     #[error("{0}")]
     Other(String),

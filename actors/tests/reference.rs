@@ -232,7 +232,10 @@ fn check_from(task: &str, resets: u64, set: &str) -> (f64, f64) {
     if resets > 0 {
         check_resets(task, &mut env, &r["resets"], resets as usize);
     }
-    println!("{task}: {compared} steps match dm_control; largest deviation {dev:e}; rewards {rewards:.3}");
+    println!(
+        "{task}: {compared} steps match dm_control; largest deviation {dev:e}; rewards \
+        {rewards:.3}"
+    );
     (dev, rewards)
 }
 

@@ -281,7 +281,8 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
     let b = args.batch_size;
     if !args.json {
         println!(
-            "raed bench: {b}-item 5-step batches (obs and next obs: two frames per item), median of {} runs of {} batches, one thread, {} cores",
+            "raed bench: {b}-item 5-step batches (obs and next obs: two frames per item), median \
+                of {} runs of {} batches, one thread, {} cores",
             args.repeats,
             args.batches,
             std::thread::available_parallelism().map_or(0, |n| n.get())
@@ -297,7 +298,10 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
         || args.repeats == 0
         || b == 0
     {
-        bail!("--pixel-steps and --state-steps must be at least 2, --batches, --repeats and --batch-size at least 1");
+        bail!(
+            "--pixel-steps and --state-steps must be at least 2, --batches, --repeats and \
+            --batch-size at least 1"
+        );
     }
     for s in shapes(args)? {
         let tmp = crate::ScratchDir::new(base.join(format!(
@@ -378,7 +382,18 @@ pub fn run(args: &BenchArgs) -> Result<ExitCode> {
             }
         }
         if !args.json {
-            println!("{:<20} {:<16} {:>10.0} {:>9.1} {:>9.1} {:>8.2}   ({} stored steps, {} MB per column)", s.name, "memcpy gather", reference.batches_per_s, reference.p50_us, reference.p99_us, reference.gbps, steps, steps as usize * stride / 1_000_000);
+            println!(
+                "{:<20} {:<16} {:>10.0} {:>9.1} {:>9.1} {:>8.2}   ({} stored steps, {} MB per \
+                column)",
+                s.name,
+                "memcpy gather",
+                reference.batches_per_s,
+                reference.p50_us,
+                reference.p99_us,
+                reference.gbps,
+                steps,
+                steps as usize * stride / 1_000_000
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -268,7 +268,14 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             lat.sort_by(|a, b| a.total_cmp(b));
             println!(
                 "{}",
-                json!({ "batches": n * reps as u64, "rates": rates, "p50_us": lat[lat.len() / 2], "p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)], "offline_share": offline as f64 / (n as f64 * reps as f64 * b as f64), "remote_copies": s.remote_copies })
+                json!({
+                    "batches": n * reps as u64,
+                    "rates": rates,
+                    "p50_us": lat[lat.len() / 2],
+                    "p99_us": lat[(lat.len() * 99 / 100).min(lat.len() - 1)],
+                    "offline_share": offline as f64 / (n as f64 * reps as f64 * b as f64),
+                    "remote_copies": s.remote_copies,
+                })
             );
         }
         "sampler" => {
@@ -526,7 +533,11 @@ fn per_peers(shape: &str, steps: u64, batches: u64) -> Result<Vec<Value>> {
         let text = String::from_utf8_lossy(&o.stdout);
         match text.lines().last().and_then(|l| serde_json::from_str::<Value>(l).ok()) {
             Some(v) if o.status.success() => out.push(v),
-            _ => out.push(json!({"workload": format!("per_{shape}"), "system": sys.trim_end_matches("-per"), "error": format!("exit {:?}: {}", o.status.code(), text.lines().last().unwrap_or(""))})),
+            _ => out.push(json!({
+                "workload": format!("per_{shape}"),
+                "system": sys.trim_end_matches("-per"),
+                "error": format!("exit {:?}: {}", o.status.code(), text.lines().last().unwrap_or("")),
+            })),
         }
     }
     Ok(out)
@@ -679,7 +690,8 @@ fn daemon_figures(
     let gbps = bps * (2 * stride * 256) as f64 / 1e9;
     if r.want("mixed") {
         f.emit(json!({"workload": format!("{tag}_mixed"), "threads": w, "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather,
-                   "memcpy": "random gather of the same blocks from the archive column on as many threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}));
+                   "memcpy": "random gather of the same blocks from the archive column on as many \
+                       threads", "p50_us": v["p50_us"], "p99_us": v["p99_us"], "offline_share": v["offline_share"], "cores": cores}));
     }
     if r.want("per") {
         // The same data, prioritized on both sides, 256 updates a batch.
@@ -690,7 +702,10 @@ fn daemon_figures(
         let mut line = json!({"workload": format!("per_{tag}"), "system": "raed", "threads": w, "batches_per_s": pbps, "gbps": pgbps, "memcpy_gbps": gather, "ratio_to_memcpy": pgbps / gather,
                "uniform_batches_per_s": bps, "per_cost": bps / pbps, "updates_per_batch": 256, "p50_us": p["p50_us"], "p99_us": p["p99_us"], "offline_share": p["offline_share"],
                "steps_per_side": steps, "updates_per_s_inprocess": ups, "cores": cores,
-               "how": "a learner process: raed BatchStream, prioritized (alpha 0.6, beta 0.4) on both sides, prefetch 4; after each batch 256 priority updates by the batch's keys (sent with the next request, applied by the daemon before it plans that batch)"});
+               "how": "a learner process: raed BatchStream, prioritized (alpha 0.6, beta 0.4) on \
+                   both sides, prefetch 4; after each batch 256 priority updates by the batch's \
+                   keys (sent with the next request, applied by the daemon before it plans that \
+                   batch)"});
         let peers = if last { per_peers(tag, steps, batches)? } else { Vec::new() };
         let best = peers.iter().filter_map(|v| v["batches_per_s"].as_f64()).fold(0.0, f64::max);
         if best > 0.0 {
@@ -702,7 +717,20 @@ fn daemon_figures(
         }
     }
     if tag == "state" && r.want("latency") {
-        f.emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": false, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}));
+        let latency = |concurrent_ingest: bool, v: &Value, bps: f64, gbps: f64| {
+            json!({
+                "workload": "state_latency",
+                "threads": w,
+                "concurrent_ingest": concurrent_ingest,
+                "p50_us": v["p50_us"],
+                "p99_us": v["p99_us"],
+                "batches_per_s": bps,
+                "gbps": gbps,
+                "memcpy_gbps": gather,
+                "ratio_to_memcpy": gbps / gather,
+            })
+        };
+        f.emit(latency(false, &v, bps, gbps));
         // The same while 4 actors ingest into the experiment at full speed.
         let per = (4 * steps).max(400_000);
         let actors: Vec<ChildGuard> = (0..4)
@@ -721,7 +749,7 @@ fn daemon_figures(
         drop(actors);
         let bps = rates_median(&v);
         let gbps = bps * (2 * stride * 256) as f64 / 1e9;
-        f.emit(json!({"workload": "state_latency", "threads": w, "concurrent_ingest": true, "p50_us": v["p50_us"], "p99_us": v["p99_us"], "batches_per_s": bps, "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}));
+        f.emit(latency(true, &v, bps, gbps));
     }
     if tag == "vision" && last && r.want("ingest") {
         // Ingest while a learner samples the same experiment.
@@ -734,7 +762,17 @@ fn daemon_figures(
         drop(load);
         let mc = memcpy_gbps((bytes as usize).min(1 << 30));
         let gbps = bytes as f64 / secs / 1e9;
-        f.emit(json!({"workload": "ingest_vision", "threads": w, "actors": 4, "concurrent_sampling": true, "steps_per_s": a.vision_steps as f64 / secs, "bytes": bytes, "gbps": gbps, "memcpy_gbps": mc, "ratio_to_memcpy": gbps / mc}));
+        f.emit(json!({
+            "workload": "ingest_vision",
+            "threads": w,
+            "actors": 4,
+            "concurrent_sampling": true,
+            "steps_per_s": a.vision_steps as f64 / secs,
+            "bytes": bytes,
+            "gbps": gbps,
+            "memcpy_gbps": mc,
+            "ratio_to_memcpy": gbps / mc,
+        }));
     }
     call(c, &ControlRequest::CloseExperiment { name })?;
     Ok(())
@@ -790,7 +828,16 @@ fn size_figures(r: &Run, f: &mut Figures) -> Result<()> {
         let bps = median(&mut rates);
         let gather = gather_gbps(arc.column(0), 96, 256, 1);
         let gbps = bps * (2 * 96 * 256) as f64 / 1e9;
-        f.emit(json!({"workload": "sampling_by_size", "threads": 1, "stored_steps": steps, "batches_per_s": bps, "ns_per_item": 1e9 / (bps * 256.0), "gbps": gbps, "memcpy_gbps": gather, "ratio_to_memcpy": gbps / gather}));
+        f.emit(json!({
+            "workload": "sampling_by_size",
+            "threads": 1,
+            "stored_steps": steps,
+            "batches_per_s": bps,
+            "ns_per_item": 1e9 / (bps * 256.0),
+            "gbps": gbps,
+            "memcpy_gbps": gather,
+            "ratio_to_memcpy": gbps / gather,
+        }));
         drop(s);
         let _ = std::fs::remove_dir_all(&dirp);
     }
@@ -804,28 +851,78 @@ fn print_table(out: &[Value], cores: usize) {
         let f = |k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         match v["workload"].as_str().unwrap_or("") {
             "ingest_vision" => println!(
-                "ingest_vision (4 actors, u8[84,84,3]{}): {:.0} steps/s, {:.2} GB/s into ring and archive; memcpy {:.2} GB/s ({:.0}%){}",
+                "ingest_vision (4 actors, u8[84,84,3]{}): {:.0} steps/s, {:.2} GB/s into ring and \
+                    archive; memcpy {:.2} GB/s ({:.0}%){}",
                 if v["concurrent_sampling"] == true { ", a learner sampling" } else { "" },
-                f("steps_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
-                if v["disk_write_gbps"].is_f64() { format!("; buffered write of the same bytes {:.2} GB/s ({:.0}%)", f("disk_write_gbps"), 100.0 * f("ratio_to_disk_write")) } else { String::new() }
+                f("steps_per_s"),
+                f("gbps"),
+                f("memcpy_gbps"),
+                100.0 * f("ratio_to_memcpy"),
+                if v["disk_write_gbps"].is_f64() {
+                    format!(
+                        "; buffered write of the same bytes \
+                    {:.2} GB/s ({:.0}%)",
+                        f("disk_write_gbps"),
+                        100.0 * f("ratio_to_disk_write")
+                    )
+                } else {
+                    String::new()
+                }
             ),
-            "state_latency" => println!("state_latency ({} workers, ingest {}): p50 {:.0} us, p99 {:.0} us at {:.0} batches/s", v["threads"], v["concurrent_ingest"], f("p50_us"), f("p99_us"), f("batches_per_s")),
-            "sampling_by_size" => println!("sampling_by_size ({} steps): {:.0} batches/s, {:.0} ns per item", v["stored_steps"], f("batches_per_s"), f("ns_per_item")),
+            "state_latency" => println!(
+                "state_latency ({} workers, ingest {}): p50 {:.0} us, p99 \
+                {:.0} us at {:.0} batches/s",
+                v["threads"],
+                v["concurrent_ingest"],
+                f("p50_us"),
+                f("p99_us"),
+                f("batches_per_s")
+            ),
+            "sampling_by_size" => println!(
+                "sampling_by_size ({} steps): {:.0} batches/s, {:.0} ns \
+                per item",
+                v["stored_steps"],
+                f("batches_per_s"),
+                f("ns_per_item")
+            ),
             w if w.starts_with("per_") && v["system"] != "raed" => println!(
                 "{w} {}: {}",
                 v["system"].as_str().unwrap_or("?"),
                 match v["error"].as_str() {
                     Some(e) => format!("failed: {e}"),
-                    None => format!("{:.0} batches/s (sample + 256 updates), updates alone {:.0}/s", f("batches_per_s"), f("updates_per_s")),
+                    None => format!(
+                        "{:.0} batches/s (sample + 256 updates), updates alone {:.0}/s",
+                        f("batches_per_s"),
+                        f("updates_per_s")
+                    ),
                 }
             ),
             w if w.starts_with("per_") => println!(
-                "{w} raed ({} workers): {:.0} batches/s with 256 updates each; uniform {:.0} (PER costs {:.2}x); {:.2} GB/s, gather {:.2} GB/s ({:.0}%){}{}",
-                v["threads"], f("batches_per_s"), f("uniform_batches_per_s"), f("per_cost"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy"),
-                v["updates_per_s_inprocess"].as_f64().map_or(String::new(), |u| format!("; sum-tree updates {u:.0}/s in process")),
-                v["ratio_to_best_peer"].as_f64().map_or(String::new(), |r| format!("; {r:.2}x the faster peer"))
+                "{w} raed ({} workers): {:.0} batches/s with 256 updates each; uniform {:.0} (PER \
+                    costs {:.2}x); {:.2} GB/s, gather {:.2} GB/s ({:.0}%){}{}",
+                v["threads"],
+                f("batches_per_s"),
+                f("uniform_batches_per_s"),
+                f("per_cost"),
+                f("gbps"),
+                f("memcpy_gbps"),
+                100.0 * f("ratio_to_memcpy"),
+                v["updates_per_s_inprocess"]
+                    .as_f64()
+                    .map_or(String::new(), |u| format!("; sum-tree updates {u:.0}/s in process")),
+                v["ratio_to_best_peer"]
+                    .as_f64()
+                    .map_or(String::new(), |r| format!("; {r:.2}x the faster peer"))
             ),
-            w => println!("{w} ({} workers): {:.0} batches/s, {:.2} GB/s; random gather on as many threads {:.2} GB/s ({:.0}%)", v["threads"], f("batches_per_s"), f("gbps"), f("memcpy_gbps"), 100.0 * f("ratio_to_memcpy")),
+            w => println!(
+                "{w} ({} workers): {:.0} batches/s, {:.2} GB/s; random gather on as many \
+                threads {:.2} GB/s ({:.0}%)",
+                v["threads"],
+                f("batches_per_s"),
+                f("gbps"),
+                f("memcpy_gbps"),
+                100.0 * f("ratio_to_memcpy")
+            ),
         }
     }
 }

@@ -233,7 +233,11 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 w.close().map_err(|e| anyhow!("{e}"))?;
                 println!(
                     "{}",
-                    json!({"steps": n, "seconds": t.elapsed().as_secs_f64(), "hwm": proc_kb(std::process::id(), "VmHWM")})
+                    json!({
+                        "steps": n,
+                        "seconds": t.elapsed().as_secs_f64(),
+                        "hwm": proc_kb(std::process::id(), "VmHWM"),
+                    })
                 );
             } else {
                 let spec = StreamSpec {
@@ -267,7 +271,12 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
                 std::hint::black_box(sum);
                 println!(
                     "{}",
-                    json!({"batches": n, "seconds": secs, "offline_share": offline as f64 / (n * B as u64) as f64, "hwm": proc_kb(std::process::id(), "VmHWM")})
+                    json!({
+                        "batches": n,
+                        "seconds": secs,
+                        "offline_share": offline as f64 / (n * B as u64) as f64,
+                        "hwm": proc_kb(std::process::id(), "VmHWM"),
+                    })
                 );
             }
         }
@@ -294,7 +303,11 @@ pub fn role(args: &[String]) -> Result<ExitCode> {
             let secs = t.elapsed().as_secs_f64();
             println!(
                 "{}",
-                json!({"seconds": secs, "steps": all.iter().map(|a| a.steps()).sum::<u64>(), "hwm": proc_kb(std::process::id(), "VmHWM")})
+                json!({
+                    "seconds": secs,
+                    "steps": all.iter().map(|a| a.steps()).sum::<u64>(),
+                    "hwm": proc_kb(std::process::id(), "VmHWM"),
+                })
             );
         }
         other => bail!("unknown role {other}"),
@@ -421,12 +434,16 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
             "rss_detail": {"daemon": daemon_rss, "actors_peak": actor_hwm, "learner_peak": v["hwm"]},
             "disk_bytes": disk, "shm_bytes": shm, "ring": created["ring"],
             "step_bytes": step_bytes(&sch), "item_bytes": item_bytes(&sch),
-            "producers": "4 actor processes (ActorWriter, iceoryx2 zero-copy chunks of 32 steps) -> daemon",
-            "consumer": "1 learner process (BatchStream, prefetch 4; batch read in place in shared memory)",
+            "producers": "4 actor processes (ActorWriter, iceoryx2 zero-copy chunks of 32 steps) \
+                -> daemon",
+            "consumer": "1 learner process (BatchStream, prefetch 4; batch read in place in shared \
+                memory)",
         }));
         out.push(json!({
             "system": "raed-lib", "shape": shape, "rep": rep, "batches": batches, "batches_per_s": inproc,
-            "how": "raed_client's Sampler in the consumer's own process over the mapped offline archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 5-step batches",
+            "how": "raed_client's Sampler in the consumer's own process over the mapped offline \
+                archive and the daemon's ring (RingReader), no daemon round trip; the same 50/50 \
+                5-step batches",
         }));
         for (round, (p, r, rbps)) in rounds.into_iter().enumerate() {
             let bps_of =
@@ -437,7 +454,12 @@ fn shape_run(a: &PeerArgs, shape: &str) -> Result<Vec<Value>> {
                 "offline_share": p["offline_share"], "layer_us": p["layer_us"], "arrays": p["arrays"],
                 "overhead_us": (1.0 / pbps - 1.0 / rbps) * 1e6, "rust_batches_per_s": rbps, "learner_peak": p["hwm"],
                 "release_batches_per_s": release_bps, "release_overhead_us": (1.0 / release_bps - 1.0 / rbps) * 1e6,
-                "how": "rounds of a Python learner process (the `raed` package: raed.Stream, prefetch 4) on the same experiment after the Rust learner: holding each batch while it receives the next (`for b in stream`), then releasing each before the next (`del b`, as the Rust learner's loop does), then the Rust learner again (the comparison: same warm state); each batch a raed.Batch whose arrays are numpy views of the shared memory",
+                "how": "rounds of a Python learner process (the `raed` package: raed.Stream, \
+                    prefetch 4) on the same experiment after the Rust learner: holding each batch \
+                    while it receives the next (`for b in stream`), then releasing each before the \
+                    next (`del b`, as the Rust learner's loop does), then the Rust learner again \
+                    (the comparison: same warm state); each batch a raed.Batch whose arrays are \
+                    numpy views of the shared memory",
             }));
         }
         c.call(&ControlRequest::CloseExperiment { name: name.clone() })
@@ -519,7 +541,8 @@ fn open_run(a: &PeerArgs) -> Result<Vec<Value>> {
     for rep in a.first_rep..a.first_rep + a.repeats {
         let v = role_result(spawn_role(&["peer-open".into(), root.display().to_string()])?)?;
         out.push(json!({"system": "raed", "shape": "open", "rep": rep, "steps": v["steps"], "open_first_batch_s": v["seconds"], "rss_bytes": v["hwm"], "disk_bytes": disk, "prepare_s": write_s,
-            "how": "fresh process: open every archive of the root (mmap), resolve the selection, build the sampler, sample one 5-step batch of 256"}));
+            "how": "fresh process: open every archive of the root (mmap), resolve the selection, \
+                build the sampler, sample one 5-step batch of 256"}));
     }
     Ok(out)
 }

@@ -249,7 +249,10 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         let mut line = json!({"workload": format!("remote_{tag}"), "system": "raed", "batches_per_s": bps, "gbps": gbps,
                 "p50_us": median(&mut p50), "p99_us": median(&mut p99), "offline_share": last["offline_share"], "remote_copies": last["remote_copies"],
                 "batches": batches, "repeats": reps, "link": link, "cores": cores,
-                "how": "a learner process on the other host per repetition: raed BatchStream over Zenoh, 5-step items, prefetch 4; GB/s counts the observation and next observation of each item, as raed bench --ipc does; the medians of the repetitions"});
+                "how": "a learner process on the other host per repetition: raed BatchStream over \
+                    Zenoh, 5-step items, prefetch 4; GB/s counts the observation and next \
+                    observation of each item, as raed bench --ipc does; the medians of the \
+                    repetitions"});
         line = with(line, &refs);
         if !theirs.is_empty() {
             let rb = median(&mut theirs);
@@ -259,7 +262,10 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
             emit(
                 json!({"workload": format!("remote_{tag}"), "system": "reverb", "batches_per_s": rb, "gbps": rgbps,
                         "tcp_gbps": refs["tcp_gbps"], "ratio_to_tcp": rgbps / refs["tcp_gbps"].as_f64().unwrap_or(f64::NAN), "table_steps": REVERB_FILL[k].min(steps), "repeats": reps, "link": link,
-                        "how": "dm-reverb's server on the daemon's host (two uniform tables, offline and online), a consumer on the other host sampling 128 from each with reverb.TrajectoryDataset, as bench/peers does; its gRPC over the same veth, without TLS"}),
+                        "how": "dm-reverb's server on the daemon's host (two uniform tables, \
+                            offline and online), a consumer on the other host sampling 128 from \
+                            each with reverb.TrajectoryDataset, as bench/peers does; its gRPC over \
+                            the same veth, without TLS"}),
             );
         } else {
             emit(line);
@@ -313,7 +319,9 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
     let step_bytes = pixels().step_bytes() as f64;
     let mut line = json!({"workload": "remote_ingest_vision", "system": "raed", "actors": 4, "steps_per_s": gbps * 1e9 / step_bytes, "bytes": bytes_all, "gbps": gbps,
             "repeats": reps, "link": link, "cores": cores,
-            "how": "4 actor processes on the other host: ActorWriter over Zenoh (chunks of 32 steps, reliable puts, blocking congestion control) until the daemon has every step (close); the median of the repetitions"});
+            "how": "4 actor processes on the other host: ActorWriter over Zenoh (chunks of 32 \
+                steps, reliable puts, blocking congestion control) until the daemon has every step \
+                (close); the median of the repetitions"});
     line = with(line, &refs);
     if !theirs.is_empty() {
         let rg = median(&mut theirs);
@@ -322,7 +330,9 @@ pub fn run(a: &RemoteArgs) -> Result<ExitCode> {
         emit(
             json!({"workload": "remote_ingest_vision", "system": "reverb", "actors": 4, "steps_per_s": rg * 1e9 / step_bytes, "gbps": rg,
                     "tcp_gbps": tcp, "ratio_to_tcp": rg / tcp, "repeats": reps, "link": link,
-                    "how": "4 producer processes on the other host, each a TrajectoryWriter writing one 5-step item per step into Reverb's online table, as bench/peers does; GB/s counts each step's bytes once"}),
+                    "how": "4 producer processes on the other host, each a TrajectoryWriter \
+                        writing one 5-step item per step into Reverb's online table, as \
+                        bench/peers does; GB/s counts each step's bytes once"}),
         );
     } else {
         emit(line);

@@ -325,7 +325,10 @@ fn learner(root: &Path, j: u64, g: u64, stop: &Path) -> Result<ExitCode> {
                 || (rew[i] - r[0]).abs() > 1e-4
                 || (nids[2 * i] as u64, nids[2 * i + 1] as u64) != (ep, t + n)
             {
-                bail!("batch {batches}, item {i}: episode {ep} step {t} does not match the data the actors wrote");
+                bail!(
+                    "batch {batches}, item {i}: episode {ep} step {t} does not match the data \
+                    the actors wrote"
+                );
             }
         }
         items += used.len() as u64;

@@ -272,7 +272,8 @@ pub fn verify(root: &Path, id: Option<&str>, as_json: bool) -> Result<ExitCode> 
             let name = rep.id.clone().unwrap_or_else(|| d.display().to_string());
             if rep.ok() && rep.live {
                 println!(
-                    "ok       {name}: {} episodes, {} steps, every checksum holds (live: its writer is appending; the tail past these is in progress)",
+                    "ok       {name}: {} episodes, {} steps, every checksum holds (live: its \
+                        writer is appending; the tail past these is in progress)",
                     rep.episodes_checked, rep.steps
                 );
             } else if rep.ok() {

@@ -46,11 +46,16 @@ pub fn run(root: &Path, command: &str, args: &[String]) -> Result<ExitCode> {
     match check {
         Ok(o) if o.status.success() => {}
         Ok(o) => bail!(
-            "raed {command} needs the Python package raed with h5py and Minari, which {} lacks ({}); scripts/setup.sh installs them into .deps/venv, or set RAED_PYTHON",
+            "raed {command} needs the Python package raed with h5py and Minari, which {} lacks \
+                ({}); scripts/setup.sh installs them into .deps/venv, or set RAED_PYTHON",
             py.display(),
             String::from_utf8_lossy(&o.stderr).trim().lines().last().unwrap_or_default()
         ),
-        Err(e) => bail!("raed {command}: cannot run {} ({e}); scripts/setup.sh makes .deps/venv, or set RAED_PYTHON", py.display()),
+        Err(e) => bail!(
+            "raed {command}: cannot run {} ({e}); scripts/setup.sh makes .deps/venv, \
+            or set RAED_PYTHON",
+            py.display()
+        ),
     }
     let status = Command::new(&py)
         .args(["-m", "raed.datasets", "--root"])

@@ -237,7 +237,8 @@ fn experiment_a(root: &Path, schema: &Schema, args: &DemoArgs) -> Result<(String
     let a_dir = wa.dir().to_path_buf();
     let seal_a = wa.seal()?;
     println!(
-        "[1/4] experiment demo-a (random policy, from scratch): {} episodes, {} steps, mean return {:.2} -> archive {a_id}",
+        "[1/4] experiment demo-a (random policy, from scratch): {} episodes, {} steps, mean return \
+            {:.2} -> archive {a_id}",
         seal_a.episodes, seal_a.steps, seal_a.returns.mean
     );
     Ok((a_id, a_dir))
@@ -318,7 +319,8 @@ fn experiment_b(
                 let (used, _) = b.array::<i32>("steps")?;
                 let last = src.len() - 1;
                 example = Some(format!(
-                    "item 0 (offline, archive {}): 5-step return {:.3}, discount {:.4}, {} steps | item {last} (online): return {:.3}, discount {:.4}, {} steps",
+                    "item 0 (offline, archive {}): 5-step return {:.3}, discount {:.4}, {} steps | \
+                        item {last} (online): return {:.3}, discount {:.4}, {} steps",
                     src[0], rew[0], disc[0], used[0], rew[last], disc[last], used[last]
                 ));
             }
@@ -329,7 +331,8 @@ fn experiment_b(
     let st = sampler.stats().clone();
     let served = st.offline_items + st.online_items;
     println!(
-        "[2/4] experiment demo-b (scripted controller, 2 actors, replays demo-a at 1/2): {} episodes, {} steps, mean return {:.2} -> archive {b_id}",
+        "[2/4] experiment demo-b (scripted controller, 2 actors, replays demo-a at 1/2): {} \
+            episodes, {} steps, mean return {:.2} -> archive {b_id}",
         seal_b.episodes, seal_b.steps, seal_b.returns.mean
     );
     println!(
@@ -338,7 +341,8 @@ fn experiment_b(
         ring.capacity()
     );
     println!(
-        "      while it ran: {} batches of 256 5-step items (gamma 0.99, camera stacked 2 frames): {} offline + {} online = realised offline share {:.4}",
+        "      while it ran: {} batches of 256 5-step items (gamma 0.99, camera stacked 2 frames): \
+            {} offline + {} online = realised offline share {:.4}",
         st.batches,
         st.offline_items,
         st.online_items,

@@ -132,7 +132,8 @@ fn spec_of(a: &CreateArgs) -> Result<ExperimentSpec> {
         // Without offline data every batch is online: a ratio there would
         // be silently ignored.
         (None, Some(r)) if r != Ratio::ZERO => bail!(
-            "--ratio {r} needs offline data to mix in: add --offline (all, lineage:X, names:..., tags:..., ids:...)"
+            "--ratio {r} needs offline data to mix in: add --offline (all, lineage:X, names:..., \
+                tags:..., ids:...)"
         ),
         (None, _) => Schedule::OnlineOnly,
         (Some(_), r) => Schedule::Constant { ratio: r.unwrap_or(Ratio::HALF) },
@@ -178,7 +179,8 @@ pub fn run(root: &Path, cmd: &ExperimentCommand) -> Result<ExitCode> {
             let closed = loop {
                 match c.call_as::<Closed>(&req) {
                     Err(IpcError::Timeout { .. }) if start.elapsed() < CLOSE_WAIT => eprintln!(
-                        "raed: closing {name}: the archive is still taking its episodes ({:.0} s so far)",
+                        "raed: closing {name}: the archive is still taking its episodes ({:.0} s \
+                            so far)",
                         start.elapsed().as_secs_f64()
                     ),
                     r => break r.map_err(e)?,
@@ -189,7 +191,8 @@ pub fn run(root: &Path, cmd: &ExperimentCommand) -> Result<ExitCode> {
                 // take it for a clean close.
                 println!("{}", serde_json::to_string_pretty(&closed)?);
                 eprintln!(
-                    "raed: experiment {name} is closed, but its archive lost {} episode(s) (a full disk; the daemon's log says why)",
+                    "raed: experiment {name} is closed, but its archive lost {} episode(s) (a full \
+                        disk; the daemon's log says why)",
                     closed.episodes_lost
                 );
                 return Ok(ExitCode::FAILURE);

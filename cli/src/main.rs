@@ -206,10 +206,15 @@ fn clean(root: &std::path::Path) -> anyhow::Result<ExitCode> {
     match (&c.dir, c.removed) {
         (None, _) => println!("{}: nothing in /dev/shm to clean", root.display()),
         (Some(d), true) => {
-            println!("removed {} ({:.1} MiB): no process of the root was left", d.display(), mib(c.bytes_before))
+            println!(
+                "removed {} ({:.1} MiB): no process of the root was left",
+                d.display(),
+                mib(c.bytes_before)
+            )
         }
         (Some(d), false) => println!(
-            "{}: freed {:.1} MiB of dead processes; {} node(s) of live processes of the root keep {:.1} MiB there",
+            "{}: freed {:.1} MiB of dead processes; {} node(s) of live processes of the root keep \
+                {:.1} MiB there",
             d.display(),
             mib(c.bytes_before.saturating_sub(c.bytes_after)),
             c.live,

@@ -50,7 +50,11 @@ pub fn run(root: &Path, command: &RemoteCommand) -> Result<ExitCode> {
                 "  start the daemon with: raed start --root {} --listen tls/HOST:7447",
                 root.display()
             );
-            println!("  then issue each client's: raed remote client NAME --role actor|learner|admin --out DIR --root {}", root.display());
+            println!(
+                "  then issue each client's: raed remote client NAME --role \
+                actor|learner|admin --out DIR --root {}",
+                root.display()
+            );
         }
         RemoteCommand::Client { name, role, out, days } => {
             let r = Role::parse(role)
@@ -64,9 +68,19 @@ pub fn run(root: &Path, command: &RemoteCommand) -> Result<ExitCode> {
                 out.display()
             );
             println!("  give them to the client's host, owner-only, e.g.:");
-            println!("    scp -r {} CLIENT-HOST:.raed-credentials && ssh CLIENT-HOST chmod -R go-rwx .raed-credentials", out.display());
-            println!("  and there: export RAED_CREDENTIALS=~/.raed-credentials RAED_CONNECT=tls/DAEMON-HOST:7447");
-            println!("  a running daemon takes a new client at its next start (it reads the register then)");
+            println!(
+                "    scp -r {} CLIENT-HOST:.raed-credentials && ssh CLIENT-HOST chmod -R \
+                go-rwx .raed-credentials",
+                out.display()
+            );
+            println!(
+                "  and there: export RAED_CREDENTIALS=~/.raed-credentials \
+                RAED_CONNECT=tls/DAEMON-HOST:7447"
+            );
+            println!(
+                "  a running daemon takes a new client at its next start (it reads the \
+                register then)"
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

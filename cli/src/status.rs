@@ -43,7 +43,8 @@ fn text(v: &DaemonStatus) -> String {
     }
     if let Some(r) = &v.remote {
         out += &format!(
-            "remote clients on {}: {} control calls, {} chunks relayed ({} duplicates and {} after a gap dropped), {} writers gone, {} streams, {} batches, {} refused\n",
+            "remote clients on {}: {} control calls, {} chunks relayed ({} duplicates and {} after \
+                a gap dropped), {} writers gone, {} streams, {} batches, {} refused\n",
             r.listen.join(", "),
             r.control_calls,
             r.chunks,
@@ -60,7 +61,8 @@ fn text(v: &DaemonStatus) -> String {
     }
     for a in &v.damaged_archives {
         out += &format!(
-            "DAMAGED ARCHIVE: {a}: a file was cut short while mapped; streams selecting it fail (`raed archives verify` says where)\n"
+            "DAMAGED ARCHIVE: {a}: a file was cut short while mapped; streams selecting it fail \
+                (`raed archives verify` says where)\n"
         );
     }
     for u in &v.unsealed {
@@ -74,7 +76,8 @@ fn text(v: &DaemonStatus) -> String {
 
 fn experiment(out: &mut String, e: &ExperimentStatus) {
     *out += &format!(
-        "experiment {} (archive {}): {} steps, {} episodes ({} archived), ring {:.0}% of {}, {} actors\n",
+        "experiment {} (archive {}): {} steps, {} episodes ({} archived), ring {:.0}% of {}, {} \
+            actors\n",
         e.name,
         e.archive,
         e.steps_ingested,
@@ -85,7 +88,8 @@ fn experiment(out: &mut String, e: &ExperimentStatus) {
         e.connected_actors
     );
     *out += &format!(
-        "  batches {}: offline {} / online {} items (offline share {}), insert {:.0} steps/s, sample {:.0} items/s\n",
+        "  batches {}: offline {} / online {} items (offline share {}), insert {:.0} steps/s, \
+            sample {:.0} items/s\n",
         e.batches_served,
         e.offline_items,
         e.online_items,
@@ -95,7 +99,8 @@ fn experiment(out: &mut String, e: &ExperimentStatus) {
     );
     if let Some(newest) = e.policy.newest {
         *out += &format!(
-            "  policy: newest params version {newest}; {} actor(s) naming theirs lag {} at most, {:.1} on average\n",
+            "  policy: newest params version {newest}; {} actor(s) naming theirs lag {} at most, \
+                {:.1} on average\n",
             e.policy.actors, e.policy.lag_max, e.policy.lag_mean
         );
     }
@@ -132,7 +137,9 @@ fn stream(out: &mut String, s: &StreamStatus) {
     if off != "uniform" || on != "uniform" {
         let p = &s.priorities;
         *out += &format!(
-            "    selectors: offline {off}, online {on}; priority state {:.1} MiB; updates {} applied, {} stale, {} unknown, {} invalid; {} FIFO/LIFO items overwritten unserved\n",
+            "    selectors: offline {off}, online {on}; priority state {:.1} MiB; updates {} \
+                applied, {} stale, {} unknown, {} invalid; {} FIFO/LIFO items overwritten \
+                unserved\n",
             p.bytes as f64 / (1u64 << 20) as f64,
             p.updates,
             p.stale,

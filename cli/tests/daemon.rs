@@ -320,7 +320,18 @@ fn learner_role(root: &Path, args: &[String]) -> serde_json::Value {
             std::thread::sleep(Duration::from_millis(5));
         }
     }
-    serde_json::json!({ "offline": off, "online": on, "digest": digest, "env_steps": env_steps, "updates_sent": sent, "updates_accounted": accounted, "reconnects": stream.reconnects, "batches": k, "remote_copies": stream.remote_copies, "lost_queries": stream.lost_queries })
+    serde_json::json!({
+        "offline": off,
+        "online": on,
+        "digest": digest,
+        "env_steps": env_steps,
+        "updates_sent": sent,
+        "updates_accounted": accounted,
+        "reconnects": stream.reconnects,
+        "batches": k,
+        "remote_copies": stream.remote_copies,
+        "lost_queries": stream.lost_queries,
+    })
 }
 
 fn unix_ms() -> u64 {
@@ -1207,7 +1218,11 @@ fn eight_actors_four_streams_four_workers_and_a_stopped_learner() {
     }
     for &(k, before, during) in &rates[1..] {
         assert!(before > 0, "learner {k} received nothing before the stop: {rates:?}");
-        assert!(2 * during >= before, "learner {k} slowed below half its rate while learner 0 was stopped (batches before, during): {rates:?}");
+        assert!(
+            2 * during >= before,
+            "learner {k} slowed below half its rate while learner 0 was \
+            stopped (batches before, during): {rates:?}"
+        );
     }
     let mut steps = 0;
     for a in actors {
@@ -1885,7 +1900,8 @@ fn every_episode_a_barrier_acknowledged_on_a_filling_disk_is_archived() {
     assert!(failed > 0, "the full disk failed no barrier ({sealed} archived)");
     assert!(
         missing.is_empty(),
-        "{} of {} acknowledged episodes are not in the archive ({failed} barriers failed): {missing:?}",
+        "{} of {} acknowledged episodes are not in the archive ({failed} barriers failed): \
+            {missing:?}",
         missing.len(),
         acked.len()
     );
@@ -3398,7 +3414,10 @@ fn a_stopped_remote_learner_slows_neither_ingest_nor_the_other_learners() {
     // stop, at least half as many during.
     let (ingest_before, ingest_during) = (steps_at_stop - steps0, steps_at_resume - steps_at_stop);
     let (ms_before, ms_during) = (stopped_at - t0, resumed_at - stopped_at);
-    eprintln!("ingest: {ingest_before} steps in {ms_before} ms before the stop, {ingest_during} in the {ms_during} ms of it");
+    eprintln!(
+        "ingest: {ingest_before} steps in {ms_before} ms before the stop, {ingest_during} in \
+        the {ms_during} ms of it"
+    );
     assert!(
         2 * ingest_during * ms_before >= ingest_before * ms_during,
         "ingest slowed below half its rate while a remote learner was stopped"

@@ -86,10 +86,23 @@ fn child_role() {
 /// it 50-86% of them were saturated after 12 000 steps of this set-up.
 fn agent_config(algo: &str) -> &'static str {
     match algo {
-        "sac" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\nactor_lr = 1e-3\ncritic_lr = 1e-3\nalpha_lr = 1e-3\ninit_alpha = 0.1\n",
-        "d4pg" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\n",
-        "dmpo" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\nnum_samples = 8\nepsilon_mean = 0.05\npre_tanh_penalty = 0.1\n",
-        "crr" => "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr = 1e-3\ntarget_update_period = 20\n",
+        "sac" => {
+            "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\nactor_lr = 1e-3\ncritic_lr = \
+            1e-3\nalpha_lr = 1e-3\ninit_alpha = 0.1\n"
+        }
+        "d4pg" => {
+            "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr \
+            = 1e-3\ntarget_update_period = 20\n"
+        }
+        "dmpo" => {
+            "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr \
+            = 1e-3\ntarget_update_period = 20\nnum_samples = 8\nepsilon_mean = \
+            0.05\npre_tanh_penalty = 0.1\n"
+        }
+        "crr" => {
+            "policy_hidden = [64, 64]\ncritic_hidden = [64, 64]\npolicy_lr = 1e-3\ncritic_lr \
+            = 1e-3\ntarget_update_period = 20\n"
+        }
         "bc" => "policy_hidden = [64, 64]\npolicy_lr = 1e-3\n",
         other => panic!("no test settings for {other}"),
     }
@@ -249,7 +262,11 @@ fn learns_online_with(algo: &str, per: bool) {
         learned_return > random_return,
         "{algo}: learned {learned_return} vs random {random_return}"
     );
-    println!("{algo} on cartpole.balance after {} env steps: learned {learned_return:.1}, random {random_return:.1}", learned["env_steps"]);
+    println!(
+        "{algo} on cartpole.balance after {} env steps: learned {learned_return:.1}, random \
+        {random_return:.1}",
+        learned["env_steps"]
+    );
 }
 
 /// The learner's TensorBoard run, read by TensorBoard's own reader

@@ -129,7 +129,11 @@ fn a_study_runs_reports_replays_and_resumes() {
     let study_a = work.path().join("a.toml");
     std::fs::write(
         &study_a,
-        format!("name = \"tinya\"\n{COMMON}\n[[condition]]\nname = \"prior\"\nkind = \"scratch\"\n\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nseeds = [0, 1]\nfrom = [\"prior\"]\n"),
+        format!(
+            "name = \"tinya\"\n{COMMON}\n[[condition]]\nname = \"prior\"\nkind = \
+            \"scratch\"\n\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nseeds = [0, 1]\nfrom = \
+            [\"prior\"]\n"
+        ),
     )
     .unwrap();
     // The study runs with the live page on (`--http`): its progress is
@@ -358,7 +362,11 @@ fn a_study_runs_reports_replays_and_resumes() {
     let study_b = work.path().join("b.toml");
     std::fs::write(
         &study_b,
-        format!("name = \"tinyb\"\naction_repeat = 2\n{COMMON}\n[[condition]]\nname = \"rae\"\nkind = \"rae\"\nmodel_set = [\"body_mass:pole_1=*1.5\"]\nratio = 0.25\nselect = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"),
+        format!(
+            "name = \"tinyb\"\naction_repeat = 2\n{COMMON}\n[[condition]]\nname = \
+            \"rae\"\nkind = \"rae\"\nmodel_set = [\"body_mass:pole_1=*1.5\"]\nratio = 0.25\nselect \
+            = [{{ archives = {{ tags = [\"tinya/prior\"] }} }}]\n"
+        ),
     )
     .unwrap();
     let (ok, log) =
@@ -470,13 +478,39 @@ fn bad_study_values_are_refused_by_the_dry_run() {
         ("gamma = 5.0\n", scratch, "gamma = 5"),
         ("nstep = 0\n", scratch, "nstep = 0"),
         ("action_repeat = 0\n", scratch, "action_repeat = 0"),
-        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nenv_steps = 0\n", "env_steps must be > 0"),
-        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\n[[condition]]\nname = \"r\"\nkind = \"rae\"\nfrom = [\"s\"]\niterations = 100000\n", "at most 100"),
-        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nalgorithm = \"nosuch\"\n", "unknown algorithm"),
-        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nagent = { no_such_setting = 1 }\n", "no_such_setting"),
+        (
+            "",
+            "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nenv_steps = 0\n",
+            "env_steps must be > 0",
+        ),
+        (
+            "",
+            "[[condition]]\nname = \"s\"\nkind = \"scratch\"\n[[condition]]\nname = \"r\"\nkind = \
+            \"rae\"\nfrom = [\"s\"]\niterations = 100000\n",
+            "at most 100",
+        ),
+        (
+            "",
+            "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nalgorithm = \"nosuch\"\n",
+            "unknown algorithm",
+        ),
+        (
+            "",
+            "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nagent = { no_such_setting = 1 }\n",
+            "no_such_setting",
+        ),
         ("model_set = [\"body_mass:no_such_body=+1\"]\n", scratch, "no_such_body"),
-        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nmodel_set = [\"body_mass:pole_1=-5\"]\n", "a mass must be > 0"),
-        ("", "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nmodel_set = [\"mass:pole_1=1\"]\n", "unknown field"),
+        (
+            "",
+            "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nmodel_set = \
+            [\"body_mass:pole_1=-5\"]\n",
+            "a mass must be > 0",
+        ),
+        (
+            "",
+            "[[condition]]\nname = \"s\"\nkind = \"scratch\"\nmodel_set = [\"mass:pole_1=1\"]\n",
+            "unknown field",
+        ),
     ];
     let mut checked = 0;
     for (i, (top, conditions, want)) in cases.iter().enumerate() {

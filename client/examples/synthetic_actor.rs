@@ -23,7 +23,10 @@ fn arg(args: &[String], name: &str, default: u64) -> u64 {
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     if args.len() < 3 {
-        eprintln!("usage: synthetic_actor ROOT EXPERIMENT [--episodes N] [--len L] [--actor K] [--terminal-every M] [--flush-every F]");
+        eprintln!(
+            "usage: synthetic_actor ROOT EXPERIMENT [--episodes N] [--len L] [--actor K] \
+            [--terminal-every M] [--flush-every F]"
+        );
         std::process::exit(2);
     }
     let root = PathBuf::from(&args[1]);

@@ -96,7 +96,8 @@ impl Locator {
     pub fn parse(s: &str) -> Result<Locator, IpcError> {
         let bad = |why: &str| {
             IpcError::Protocol(format!(
-                "`{s}` is not an endpoint raed accepts ({why}); write tcp/HOST:PORT or tls/HOST:PORT, e.g. tls/10.0.0.2:7447"
+                "`{s}` is not an endpoint raed accepts ({why}); write tcp/HOST:PORT or \
+                    tls/HOST:PORT, e.g. tls/10.0.0.2:7447"
             ))
         };
         let rest = s
@@ -210,7 +211,8 @@ impl Credentials {
     pub fn load(dir: &Path) -> Result<Credentials, IpcError> {
         let bad = |why: String| {
             IpcError::Protocol(format!(
-                "credentials {}: {why} (write them with `raed remote client NAME --role ROLE --out DIR` on the daemon's host)",
+                "credentials {}: {why} (write them with `raed remote client NAME --role ROLE --out \
+                    DIR` on the daemon's host)",
                 dir.display()
             ))
         };
@@ -235,8 +237,7 @@ pub mod keys {
     pub fn control(role: Role) -> String {
         format!("raed/ctl/{}", role.name())
     }
-    pub const ALL_CONTROL: &str = "raed/ctl/*";
-    pub const DAEMONS: &str = "raed/daemon/*/*";
+    pub(crate) const DAEMONS: &str = "raed/daemon/*/*";
     pub fn daemon(pid: u32, instance: u64) -> String {
         format!("raed/daemon/{pid}/{instance:016x}")
     }
@@ -371,9 +372,13 @@ fn access_control(tls: &ServerTls) -> Result<String, IpcError> {
         "declare_liveliness_subscriber",
         "liveliness_query",
     ];
-    let mut rules = vec![
-        json!({"id": "out", "messages": all, "flows": ["egress"], "permission": "allow", "key_exprs": ["raed/**"]}),
-    ];
+    let mut rules = vec![json!({
+        "id": "out",
+        "messages": all,
+        "flows": ["egress"],
+        "permission": "allow",
+        "key_exprs": ["raed/**"],
+    })];
     let (mut subjects, mut policies) = (Vec::new(), Vec::new());
     for role in Role::ALL {
         let names: Vec<&str> =
@@ -384,7 +389,13 @@ fn access_control(tls: &ServerTls) -> Result<String, IpcError> {
         let mut ids = vec!["out".to_string()];
         for (i, (messages, key_exprs)) in acl_rules(role).into_iter().enumerate() {
             let id = format!("{}-{i}", role.name());
-            rules.push(json!({"id": id, "messages": messages, "flows": ["ingress"], "permission": "allow", "key_exprs": key_exprs}));
+            rules.push(json!({
+                "id": id,
+                "messages": messages,
+                "flows": ["ingress"],
+                "permission": "allow",
+                "key_exprs": key_exprs,
+            }));
             ids.push(id);
         }
         subjects.push(json!({"id": role.name(), "cert_common_names": names}));
@@ -437,7 +448,8 @@ fn client_config(at: &Locator, creds: Option<&Credentials>) -> Result<zenoh::Con
     if at.is_tls() {
         let Some(cr) = creds else {
             return Err(IpcError::Protocol(format!(
-                "{} is a TLS endpoint: set {CREDENTIALS_ENV} to a credentials directory (`raed remote client` writes one)",
+                "{} is a TLS endpoint: set {CREDENTIALS_ENV} to a credentials directory (`raed \
+                    remote client` writes one)",
                 at.as_str()
             )));
         };
@@ -541,7 +553,8 @@ impl Link {
         if link.daemon().is_none() {
             return Err(unreachable(
                 at,
-                "a Zenoh router answers there, but no raed daemon is seen (or these credentials may not see it)",
+                "a Zenoh router answers there, but no raed daemon is seen (or these credentials \
+                    may not see it)",
             ));
         }
         Ok(link)
@@ -555,7 +568,7 @@ impl Link {
 
     /// Waits until a daemon other than `not` is seen (or any, with
     /// `None`), until `deadline`.
-    pub fn wait_daemon(&self, not: Option<DaemonId>, deadline: Instant) -> Option<DaemonId> {
+    pub(crate) fn wait_daemon(&self, not: Option<DaemonId>, deadline: Instant) -> Option<DaemonId> {
         loop {
             match self.daemon() {
                 Some(d) if Some(d) != not => return Some(d),
@@ -565,7 +578,7 @@ impl Link {
         }
     }
 
-    pub fn locator(&self) -> &Locator {
+    pub(crate) fn locator(&self) -> &Locator {
         &self.at
     }
 

@@ -238,7 +238,7 @@ impl ChunkLayout {
 /// batch it answers a learner's request with (then `pad` bytes, so that
 /// the batch starts 64-byte aligned, then the batch), or in front of the
 /// reason it could not serve one.
-pub const RESPONSE_MAGIC: u32 = u32::from_le_bytes(*b"RBAT");
+pub(crate) const RESPONSE_MAGIC: u32 = u32::from_le_bytes(*b"RBAT");
 pub const RESPONSE_HEADER_LEN: usize = 64;
 
 // Response header fields, each after the previous.
@@ -376,10 +376,10 @@ impl ResponseHeader {
 /// plans this request's batch) is a 16-byte header, then `n` keys (i64),
 /// `n` sources (i32) and `n` priorities (f32), each array after the
 /// previous, little-endian.
-pub const REQUEST_MAGIC: u32 = u32::from_le_bytes(*b"RPRI");
-pub const REQUEST_HEADER_LEN: usize = 16;
+pub(crate) const REQUEST_MAGIC: u32 = u32::from_le_bytes(*b"RPRI");
+pub(crate) const REQUEST_HEADER_LEN: usize = 16;
 /// Most priority updates one request carries.
-pub const MAX_REQUEST_UPDATES: usize = 1 << 24;
+pub(crate) const MAX_REQUEST_UPDATES: usize = 1 << 24;
 
 // Request header fields, each after the previous.
 const Q_MAGIC: usize = 0;

@@ -26,7 +26,10 @@ pub enum BatchError {
     NoArray(String),
     #[error("array `{name}` is {actual}, not {requested}")]
     WrongType { name: String, actual: DType, requested: DType },
-    #[error("buffer of {len} bytes at alignment {align} cannot hold a {need}-byte batch aligned to {BATCH_ALIGN}")]
+    #[error(
+        "buffer of {len} bytes at alignment {align} cannot hold a {need}-byte batch aligned to \
+        {BATCH_ALIGN}"
+    )]
     Buffer { len: usize, align: usize, need: usize },
 }
 

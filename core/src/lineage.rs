@@ -160,7 +160,8 @@ impl Lineage {
     /// Graphviz dot: a node per archive (its name, short id, steps), an
     /// edge per replay labelled with its selection and weight.
     pub fn dot(&self) -> String {
-        let mut s = String::from("digraph lineage {\n  rankdir=LR;\n  node [shape=box, style=rounded, fontname=\"sans-serif\"];\n  edge [fontname=\"sans-serif\", fontsize=10];\n");
+        let mut s = String::from("digraph lineage \
+            {\n  rankdir=LR;\n  node [shape=box, style=rounded, fontname=\"sans-serif\"];\n  edge [fontname=\"sans-serif\", fontsize=10];\n");
         for n in &self.nodes {
             let _ = writeln!(
                 s,
@@ -209,9 +210,15 @@ impl Lineage {
         let mut s = String::new();
         let _ = writeln!(
             s,
-            "<svg xmlns=\"http://www.w3.org/2000/svg\" class=\"lineage\" width=\"{width:.0}\" height=\"{height:.0}\" viewBox=\"0 0 {width:.0} {height:.0}\" font-family=\"sans-serif\" font-size=\"12\">"
+            "<svg xmlns=\"http://www.w3.org/2000/svg\" class=\"lineage\" width=\"{width:.0}\" \
+                height=\"{height:.0}\" viewBox=\"0 0 {width:.0} {height:.0}\" \
+                font-family=\"sans-serif\" font-size=\"12\">"
         );
-        s.push_str("<defs><marker id=\"arrow\" viewBox=\"0 0 10 10\" refX=\"10\" refY=\"5\" markerWidth=\"7\" markerHeight=\"7\" orient=\"auto-start-reverse\"><path d=\"M 0 0 L 10 5 L 0 10 z\" fill=\"#555\"/></marker></defs>\n");
+        s.push_str(
+            "<defs><marker id=\"arrow\" viewBox=\"0 0 10 10\" refX=\"10\" refY=\"5\" \
+            markerWidth=\"7\" markerHeight=\"7\" orient=\"auto-start-reverse\"><path d=\"M 0 0 L \
+            10 5 L 0 10 z\" fill=\"#555\"/></marker></defs>\n",
+        );
         if self.nodes.is_empty() {
             s.push_str("<text x=\"20\" y=\"50\">no archives</text>\n");
         }
@@ -225,7 +232,11 @@ impl Lineage {
             let mx = (x1 + x2) / 2.0;
             let _ = writeln!(
                 s,
-                "<g class=\"edge\" data-from=\"{}\" data-to=\"{}\"><path d=\"M {x1:.1} {y1:.1} C {mx:.1} {y1:.1}, {mx:.1} {y2:.1}, {x2:.1} {y2:.1}\" fill=\"none\" stroke=\"#555\" stroke-width=\"1.5\" marker-end=\"url(#arrow)\"/><text x=\"{mx:.1}\" y=\"{:.1}\" text-anchor=\"middle\" font-size=\"10\" fill=\"#333\">{}</text></g>",
+                "<g class=\"edge\" data-from=\"{}\" data-to=\"{}\"><path d=\"M {x1:.1} {y1:.1} C \
+                    {mx:.1} {y1:.1}, {mx:.1} {y2:.1}, {x2:.1} {y2:.1}\" fill=\"none\" \
+                    stroke=\"#555\" stroke-width=\"1.5\" marker-end=\"url(#arrow)\"/><text \
+                    x=\"{mx:.1}\" y=\"{:.1}\" text-anchor=\"middle\" font-size=\"10\" \
+                    fill=\"#333\">{}</text></g>",
                 xml_escape(&e.from),
                 xml_escape(&e.to),
                 (y1 + y2) / 2.0 - 4.0,
@@ -241,7 +252,13 @@ impl Lineage {
                 _ => ("#eaf0fa", ""),
             };
             let body = format!(
-                "<g class=\"node\" id=\"archive-{id}\" data-id=\"{id}\" data-state=\"{state}\"><title>{title}</title><rect x=\"{x:.1}\" y=\"{y:.1}\" width=\"{W}\" height=\"{H}\" rx=\"6\" fill=\"{fill}\" stroke=\"#445\"{dash}/><text x=\"{tx:.1}\" y=\"{t1:.1}\" font-weight=\"bold\">{name}</text><text x=\"{tx:.1}\" y=\"{t2:.1}\" fill=\"#444\">{short} · {state}</text><text x=\"{tx:.1}\" y=\"{t3:.1}\" fill=\"#444\">{counts}</text></g>",
+                "<g class=\"node\" id=\"archive-{id}\" data-id=\"{id}\" \
+                    data-state=\"{state}\"><title>{title}</title><rect x=\"{x:.1}\" y=\"{y:.1}\" \
+                    width=\"{W}\" height=\"{H}\" rx=\"6\" fill=\"{fill}\" \
+                    stroke=\"#445\"{dash}/><text x=\"{tx:.1}\" y=\"{t1:.1}\" \
+                    font-weight=\"bold\">{name}</text><text x=\"{tx:.1}\" y=\"{t2:.1}\" \
+                    fill=\"#444\">{short} · {state}</text><text x=\"{tx:.1}\" y=\"{t3:.1}\" \
+                    fill=\"#444\">{counts}</text></g>",
                 id = xml_escape(&n.id),
                 state = n.state,
                 title = xml_escape(&format!("{} ({}), {} {}", n.name, n.id, n.task, n.algorithm)),
@@ -302,7 +319,7 @@ fn dot_escape(s: &str) -> String {
 }
 
 /// Text escaped for XML content and attribute values.
-pub fn xml_escape(s: &str) -> String {
+pub(crate) fn xml_escape(s: &str) -> String {
     let mut o = String::with_capacity(s.len());
     for c in s.chars() {
         match c {

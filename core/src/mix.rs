@@ -108,7 +108,7 @@ impl Ratio {
     }
 
     /// `round(self · items)`, halves rounded up, exactly.
-    pub fn round_mul(self, items: u128) -> u128 {
+    pub(crate) fn round_mul(self, items: u128) -> u128 {
         (2 * u128::from(self.num) * items + u128::from(self.den)) / (2 * u128::from(self.den))
     }
 }
@@ -207,7 +207,7 @@ impl Mixer {
     /// Offline items of the next batch of `b` items. For the shared-pool
     /// phase, `pool` gives the (offline, online) item counts to draw from
     /// and `rng` draws each item's side.
-    pub fn next_quota(&mut self, b: usize, pool: (u64, u64), rng: &mut Rng) -> usize {
+    pub(crate) fn next_quota(&mut self, b: usize, pool: (u64, u64), rng: &mut Rng) -> usize {
         let q = match self.schedule {
             Schedule::Constant { ratio } => {
                 self.items_total += b as u128;

@@ -5,10 +5,10 @@
 //! (N·P(i))^-β, normalised by the batch's largest weight; `fifo` and `lifo`
 //! serve each complete online item once, oldest or newest first.
 //!
-//! Priorities live in a [`SumTree`]: leaves hold p^α as f32 (4 bytes per
+//! Priorities live in a sum tree (`SumTree`): leaves hold p^α as f32 (4 bytes per
 //! item), and blocks of 16 leaves are summed in f64 in a binary tree, so a
 //! draw and an update cost O(log n) and 1e8 items take about 535 MB
-//! ([`SumTree::bytes_for`]).
+//! (`SumTree::bytes_for`).
 //! Block sums are recomputed from their leaves on every update (no drift),
 //! so a tree's state depends only on the sequence of updates.
 
@@ -17,7 +17,7 @@ use std::fmt;
 use thiserror::Error;
 
 /// Priorities below this count as this, so every item stays reachable.
-pub const MIN_PRIORITY: f32 = 1e-6;
+pub(crate) const MIN_PRIORITY: f32 = 1e-6;
 
 /// How one side of a stream picks its items.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -223,7 +223,7 @@ const BLOCK: usize = 16;
 
 /// A sum tree over `n` non-negative f32 leaves; see the module doc.
 #[derive(Clone, Debug)]
-pub struct SumTree {
+pub(crate) struct SumTree {
     leaves: Vec<f32>,
     /// Heap layout: node 1 is the root, `nodes[nb + b]` block b's sum.
     nodes: Vec<f64>,
@@ -247,15 +247,13 @@ impl SumTree {
     pub fn len(&self) -> usize {
         self.leaves.len()
     }
-    pub fn is_empty(&self) -> bool {
-        self.leaves.is_empty()
-    }
     /// Bytes held.
     pub fn bytes(&self) -> usize {
         self.leaves.len() * 4 + self.nodes.len() * 8
     }
     /// Bytes a tree of `n` leaves holds.
-    pub fn bytes_for(n: usize) -> usize {
+    #[cfg(test)]
+    fn bytes_for(n: usize) -> usize {
         n * 4 + 2 * n.div_ceil(BLOCK).max(1).next_power_of_two() * 8
     }
     pub fn total(&self) -> f64 {
@@ -288,7 +286,7 @@ impl SumTree {
     }
 
     /// Every leaf from `values` (as many as the tree has), sums rebuilt.
-    pub fn set_all(&mut self, values: &[f32]) {
+    pub(crate) fn set_all(&mut self, values: &[f32]) {
         self.leaves.copy_from_slice(values);
         for b in 0..self.leaves.len().div_ceil(BLOCK) {
             self.nodes[self.nb + b] = self.block_sum(b);
@@ -307,7 +305,8 @@ impl SumTree {
     /// The leaf whose cumulative range holds `u` (in `[0, total)`): leaf i
     /// with probability `leaf_i / total` for a uniform `u`. Never a zero
     /// leaf while the total is positive. `None` when the total is 0.
-    pub fn find(&self, u: f64) -> Option<usize> {
+    #[cfg(test)]
+    fn find(&self, u: f64) -> Option<usize> {
         if self.total() <= 0.0 {
             return None;
         }
@@ -351,7 +350,7 @@ impl SumTree {
     /// level by level across all of them so that their cache misses
     /// overlap (a batch's draws from a large tree). The same leaves as
     /// `find`, one by one. False (and `out` untouched) when the total is 0.
-    pub fn find_many(&self, us: &[f64], out: &mut [usize]) -> bool {
+    pub(crate) fn find_many(&self, us: &[f64], out: &mut [usize]) -> bool {
         if self.total() <= 0.0 {
             return false;
         }
@@ -387,7 +386,7 @@ impl SumTree {
 }
 
 /// `p` as a leaf value: `max(p, MIN_PRIORITY)^alpha`.
-pub fn leaf_value(p: f32, alpha: f32) -> f32 {
+pub(crate) fn leaf_value(p: f32, alpha: f32) -> f32 {
     (f64::from(p.max(MIN_PRIORITY)).powf(f64::from(alpha)) as f32).max(f32::MIN_POSITIVE)
 }
 

@@ -213,7 +213,7 @@ impl Schema {
     }
 
     /// A schema with an f32 reward of the given shape.
-    pub fn with_reward(
+    pub(crate) fn with_reward(
         observations: Vec<Field>,
         action: (DType, &[usize]),
         reward_shape: &[usize],

@@ -97,6 +97,18 @@ fn main() {
     }
     let mut sorted = rates.clone();
     sorted.sort_by(f64::total_cmp);
-    let line = serde_json::json!({ "impl": "burn", "algo": algo, "threads": threads, "device": choice.to_string(), "batch": b, "obs": d, "act": a, "hidden": hidden, "pixels": pixels, "updates_per_s": rates, "median": sorted[sorted.len() / 2] });
+    let line = serde_json::json!({
+        "impl": "burn",
+        "algo": algo,
+        "threads": threads,
+        "device": choice.to_string(),
+        "batch": b,
+        "obs": d,
+        "act": a,
+        "hidden": hidden,
+        "pixels": pixels,
+        "updates_per_s": rates,
+        "median": sorted[sorted.len() / 2],
+    });
     println!("{line}");
 }

@@ -39,7 +39,8 @@ pub enum DeviceChoice {
 pub enum DeviceError {
     #[error("unknown device {0:?}: use cpu, cuda, cuda:N, wgpu or vulkan")]
     Unknown(String),
-    #[error("device {device}: this build has no {feature} backend (build raed-learner with `--features {feature}`; built in: {built})", built = built_in().join(", "))]
+    #[error("device {device}: this build has no {feature} backend (build raed-learner with \
+        `--features {feature}`; built in: {built})", built = built_in().join(", "))]
     NotBuilt { device: String, feature: &'static str },
     #[error("device {device} is not available: {why}")]
     Unavailable { device: String, why: String },

@@ -151,6 +151,24 @@ pub struct TrainSummary {
     pub priority_updates: u64,
 }
 
+impl TrainSummary {
+    /// The share of offline items among the items trained on so far.
+    fn offline_share(&self) -> f64 {
+        self.offline_items as f64 / (self.offline_items + self.online_items).max(1) as f64
+    }
+
+    /// Counts a batch's items, offline ones by archive (`archives`: the
+    /// stream's archive ids, source tag k + 1 for archive k).
+    fn count(&mut self, got: &Prefetched, archives: &[String]) {
+        for (k, n) in &got.sources {
+            let id = archives.get(*k as usize - 1).map(String::as_str).unwrap_or("unknown");
+            *self.offline_items_by_archive.entry(id.to_string()).or_default() += n;
+        }
+        self.offline_items += u64::from(got.offline);
+        self.online_items += u64::from(got.online);
+    }
+}
+
 /// A batch as the prefetch thread hands it over: read out of shared memory
 /// into the arrays its tensors take over, and those moved onto the
 /// training device (on the thread, so the copy to a GPU overlaps the
@@ -189,7 +207,8 @@ pub enum TrainError {
     Policy(#[from] raed_policy::PolicyError),
     #[error("selectors: {0}")]
     Selectors(#[from] raed_client::priority::SelectorError),
-    #[error("prioritized replay needs an agent that sends priorities back ({known}); {algorithm} does not", known = PRIORITIZED_AGENTS.join(", "))]
+    #[error("prioritized replay needs an agent that sends priorities back ({known}); {algorithm} \
+        does not", known = PRIORITIZED_AGENTS.join(", "))]
     NotPrioritized { algorithm: String },
     #[error("batch size 0")]
     ZeroBatch,
@@ -204,7 +223,10 @@ pub enum TrainError {
     #[error("the prefetch thread stopped")]
     PrefetchStopped,
     /// An update's loss metric was NaN or infinite.
-    #[error("update {update}: the loss metric {metric:?} is not finite ({metrics}); nothing from this update was published or saved")]
+    #[error(
+        "update {update}: the loss metric {metric:?} is not finite ({metrics}); nothing from \
+        this update was published or saved"
+    )]
     Diverged { update: u64, metric: String, metrics: serde_json::Value },
 }
 
@@ -619,12 +641,7 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         // the actors run (the 200 ms poll above covers the waits between
         // batches).
         steps = steps.max(got.env_steps);
-        for (k, n) in &got.sources {
-            let id = archives.get(*k as usize - 1).map(String::as_str).unwrap_or("unknown");
-            *summary.offline_items_by_archive.entry(id.to_string()).or_default() += n;
-        }
-        summary.offline_items += u64::from(got.offline);
-        summary.online_items += u64::from(got.online);
+        summary.count(&got, &archives);
         let keys = got.keys;
         let b = got.batch;
         stall += waited.elapsed();
@@ -655,18 +672,14 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         let at_budget = opts.max_env_steps.is_some_and(|n| steps >= n);
         let eval = if opts.eval_every_steps > 0 && steps >= next_eval && !at_budget {
             next_eval = (steps / opts.eval_every_steps + 1) * opts.eval_every_steps;
-            let mut policy =
-                agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
-            let r = evaluate(&eval_config, &mut policy, opts.eval_episodes)?;
-            let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
+            let (mean, r) = eval_policy(agent.as_ref(), &env, &eval_config, opts)?;
             summary.last_eval_return = Some(mean);
             Some((mean, r))
         } else {
             None
         };
         if eval.is_some() || u % 1000 == 0 {
-            let share = summary.offline_items as f64
-                / (summary.offline_items + summary.online_items).max(1) as f64;
+            let share = summary.offline_share();
             let seconds = start.elapsed().as_secs_f64().max(1e-9);
             let line = serde_json::json!({
                 "update": u, "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
@@ -679,20 +692,13 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
         if opts.progress_secs > 0.0 && last_progress.elapsed().as_secs_f64() >= opts.progress_secs {
             last_progress = Instant::now();
             let ups = (u - start_updates) as f64 / start.elapsed().as_secs_f64();
-            let share = summary.offline_items as f64
-                / (summary.offline_items + summary.online_items).max(1) as f64;
-            let eval =
-                summary.last_eval_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
             let stalled = stall.as_secs_f64() / start.elapsed().as_secs_f64().max(1e-9);
-            let _ = writeln!(out, "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline share {share:.3} | stall {:.1}%", 100.0 * stalled);
+            print_progress(&mut out, u, steps, ups, &summary, stalled);
         }
     }
     // A last evaluation of the final policy.
     if opts.eval_every_steps > 0 && opts.eval_episodes > 0 {
-        let mut policy =
-            agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
-        let r = evaluate(&eval_config, &mut policy, opts.eval_episodes)?;
-        let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
+        let (mean, r) = eval_policy(agent.as_ref(), &env, &eval_config, opts)?;
         summary.last_eval_return = Some(mean);
         let line = serde_json::json!({
             "update": agent.updates(), "env_steps": steps, "seconds": start.elapsed().as_secs_f64(),
@@ -721,6 +727,38 @@ pub fn train(opts: &TrainOptions, mut out: impl Write) -> Result<TrainSummary, T
 /// agent's metrics, `eval/return`, and the evaluation returns as the
 /// histogram `eval/returns`. The names and values are the line's, so the
 /// two files tell the same story.
+/// Evaluates the agent's policy now: the mean return and each episode's.
+fn eval_policy(
+    agent: &dyn Agent,
+    env: &Env,
+    config: &EnvConfig,
+    opts: &TrainOptions,
+) -> Result<(f64, Vec<f64>), TrainError> {
+    let mut policy = agent.export_policy().bind(env.observation(), env.action_spec(), opts.seed)?;
+    let r = evaluate(config, &mut policy, opts.eval_episodes)?;
+    let mean = r.iter().sum::<f64>() / r.len().max(1) as f64;
+    Ok((mean, r))
+}
+
+/// The progress line `--progress-secs` prints.
+fn print_progress(
+    out: &mut impl Write,
+    u: u64,
+    steps: u64,
+    ups: f64,
+    summary: &TrainSummary,
+    stalled: f64,
+) {
+    let eval = summary.last_eval_return.map(|r| format!("{r:.1}")).unwrap_or_else(|| "-".into());
+    let _ = writeln!(
+        out,
+        "update {u} | env steps {steps} | {ups:.0} updates/s | eval return {eval} | offline \
+         share {:.3} | stall {:.1}%",
+        summary.offline_share(),
+        100.0 * stalled
+    );
+}
+
 fn tb_line(w: &mut raed_tb::EventWriter, line: &serde_json::Value) -> std::io::Result<()> {
     let step = line["env_steps"].as_i64().unwrap_or(0);
     let mut scalars: Vec<(String, f64)> = Vec::new();

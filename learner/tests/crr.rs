@@ -330,7 +330,8 @@ fn make_builds_crr_and_bc_from_toml() {
     let f = features(&[-1.0, -1.0], &[1.0, 1.0]);
     let made = raed_learner::factory::make(
         "crr",
-        "policy_hidden = [16]\ncritic_hidden = [16]\nvariant = \"binary\"\nm = 2\nmixture_components = 1\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n",
+        "policy_hidden = [16]\ncritic_hidden = [16]\nvariant = \"binary\"\nm = \
+            2\nmixture_components = 1\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n",
         f.clone(),
         &device,
     )

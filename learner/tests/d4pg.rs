@@ -199,7 +199,10 @@ fn the_pre_tanh_penalty_keeps_the_policy_out_of_saturation() {
     // penalty's balance (|x| ≈ 2.5 for this slope).
     let (free, free_saturation) = pushed_to_the_bounds(None, 3000);
     let (held, held_saturation) = pushed_to_the_bounds(Some(0.01), 3000);
-    eprintln!("mean |x|: {free} without the penalty ({free_saturation} saturated), {held} with it ({held_saturation})");
+    eprintln!(
+        "mean |x|: {free} without the penalty ({free_saturation} saturated), {held} with it \
+        ({held_saturation})"
+    );
     assert!(
         free > 5.0 && free_saturation > 0.9,
         "without the penalty: mean |x| {free}, saturated {free_saturation}"
@@ -275,7 +278,14 @@ fn checkpoints_round_trip() {
     }
     assert_eq!(other.export_policy().encode(), agent.export_policy().encode());
     // A DMPO checkpoint is refused, and `make` builds D4PG from TOML.
-    let made = raed_learner::factory::make("d4pg", "policy_hidden = [16]\ntarget_update_period = 10\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n", f.clone(), &device).unwrap();
+    let made = raed_learner::factory::make(
+        "d4pg",
+        "policy_hidden = [16]\ntarget_update_period = \
+        10\n[atoms]\nv_min = 0.0\nv_max = 1.0\ncount = 11\n",
+        f.clone(),
+        &device,
+    )
+    .unwrap();
     assert_eq!(made.updates(), 0);
     assert!(raed_learner::factory::make("d4pg", "bogus = 1", f, &device).is_err());
 }

@@ -68,7 +68,8 @@ impl Budget {
         }
         if fds + RESERVE_FDS > self.max_fds {
             return Err(format!(
-                "refusing {what}: the daemon holds {fds} file descriptors, and its limit is {} (RLIMIT_NOFILE; raise the hard limit, e.g. `ulimit -n`, before `raed start`)",
+                "refusing {what}: the daemon holds {fds} file descriptors, and its limit is {} \
+                    (RLIMIT_NOFILE; raise the hard limit, e.g. `ulimit -n`, before `raed start`)",
                 self.max_fds
             ));
         }
@@ -81,7 +82,9 @@ impl Budget {
     /// mappings.
     pub fn refusal_maps(&self, what: &str, maps: usize) -> String {
         format!(
-            "refusing {what}: the daemon would hold {maps} memory mappings, and the budget is {} with {RESERVE_MAPS} kept free (vm.max_map_count{}); close experiments or streams, select fewer archives, or raise vm.max_map_count",
+            "refusing {what}: the daemon would hold {maps} memory mappings, and the budget is {} \
+                with {RESERVE_MAPS} kept free (vm.max_map_count{}); close experiments or streams, \
+                select fewer archives, or raise vm.max_map_count",
             self.max_maps,
             if self.max_maps < kernel_max_maps() { ", lowered by --max-mappings" } else { "" }
         )

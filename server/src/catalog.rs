@@ -130,7 +130,12 @@ impl Catalog {
             let a = match Archive::open_resident(&l.dir, allowance) {
                 Ok(a) => Arc::new(a),
                 Err(e) if out_of_resources(&e) => {
-                    bail!("cannot open archive {} of the {} selected: {e} (the daemon holds {maps} memory mappings; vm.max_map_count and RLIMIT_NOFILE bound them)", k + 1, picked.len())
+                    bail!(
+                        "cannot open archive {} of the {} selected: {e} (the daemon holds {maps} \
+                        memory mappings; vm.max_map_count and RLIMIT_NOFILE bound them)",
+                        k + 1,
+                        picked.len()
+                    )
                 }
                 // One that cannot be opened is left out, as damaged
                 // archives are of every selection.

@@ -310,11 +310,17 @@ impl Control {
             self.ports = None;
             match control_service(&self.node) {
                 Ok((svc, server)) => {
-                    eprintln!("raed: the control service was removed under the daemon (a cleanup of a killed daemon's nodes); made again");
+                    eprintln!(
+                        "raed: the control service was removed under the daemon (a cleanup \
+                        of a killed daemon's nodes); made again"
+                    );
                     self.ports = Some((server, svc));
                     self.service_missing = 0;
                 }
-                Err(e) => eprintln!("raed: the control service was removed under the daemon and cannot be made again yet: {e:#}"),
+                Err(e) => eprintln!(
+                    "raed: the control service was removed under the daemon and \
+                    cannot be made again yet: {e:#}"
+                ),
             }
         }
     }
@@ -390,7 +396,10 @@ impl Control {
                         ))),
                         Some(need) if archived >= need && lost > 0 => {
                             let why = shared.archive.last_loss().unwrap_or_default();
-                            Some(Err(anyhow!("the archive lost {lost} episode(s) of this writer since its last flush: {why}")))
+                            Some(Err(anyhow!(
+                                "the archive lost {lost} episode(s) of this writer \
+                                since its last flush: {why}"
+                            )))
                         }
                         Some(need) if archived >= need => {
                             Some(to_answer(BarrierPassed { taken, pending: false }))
@@ -498,11 +507,17 @@ impl Control {
             // after the seal, which is what needs the disk's room.
             crate::live::remove(&root, &id);
             let seal = r.map_err(|why| {
-                eprintln!("raed: experiment {name} closed, but its archive {id} could not be sealed: {why} (close it again once the disk has room)");
+                eprintln!(
+                    "raed: experiment {name} closed, but its archive {id} could not be \
+                    sealed: {why} (close it again once the disk has room)"
+                );
                 let episodes_lost = shared.archive.lost.load(Ordering::Acquire);
                 let u = Unsealed { dir, why: why.clone(), episodes_lost };
                 lock(&unsealed).insert(name.clone(), u);
-                anyhow!("the archive {id} could not be sealed: {why}; the daemon keeps it, and `close {name}` again seals it")
+                anyhow!(
+                    "the archive {id} could not be sealed: {why}; the daemon keeps it, and \
+                    `close {name}` again seals it"
+                )
             })?;
             // Read after the seal: every queued episode is handled by then.
             let episodes_lost = shared.archive.lost.load(Ordering::Acquire);
@@ -551,7 +566,11 @@ impl Control {
                         .file_name()
                         .map(|f| f.to_string_lossy().into_owned())
                         .unwrap_or_default();
-                    eprintln!("raed: experiment {name}: archive {id} sealed on a second close ({} episodes, {} steps)", seal.episodes, seal.steps);
+                    eprintln!(
+                        "raed: experiment {name}: archive {id} sealed on a second close ({} \
+                        episodes, {} steps)",
+                        seal.episodes, seal.steps
+                    );
                     to_answer(Closed { archive: id, seal, episodes_lost, already_closed: false })
                 }
                 Err(why) => {
@@ -755,7 +774,8 @@ impl Control {
         let ring = exp.resumed.as_ref().map_or(0, |_| exp.ring.committed());
         let shared = self.adopt(exp)?;
         eprintln!(
-            "raed: experiment {} resumed (archive {}: {} episodes, {} steps kept, {} uncommitted bytes cut; {ring} steps back in the ring)",
+            "raed: experiment {} resumed (archive {}: {} episodes, {} steps kept, {} uncommitted \
+                bytes cut; {ring} steps back in the ring)",
             shared.name(),
             shared.archive_id,
             recovery.episodes,
@@ -776,7 +796,8 @@ impl Control {
         }
         if self.streams.len() >= self.settings.max_streams {
             bail!(
-                "{} streams are open, the most this daemon serves (--max-streams {}): close one first, or start the daemon with a higher --max-streams",
+                "{} streams are open, the most this daemon serves (--max-streams {}): close one \
+                    first, or start the daemon with a higher --max-streams",
                 self.streams.len(),
                 self.settings.max_streams
             );

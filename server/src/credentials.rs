@@ -137,7 +137,11 @@ fn interface_addresses() -> Vec<String> {
 pub fn init(root: &Path, hosts: &[String], force: bool) -> Result<PathBuf> {
     let d = dir(root);
     if d.join("ca.key").exists() && !force {
-        bail!("{} already holds a CA: every client issued by it would stop working if it were replaced (pass --force to do it)", d.display());
+        bail!(
+            "{} already holds a CA: every client issued by it would stop working if it were \
+            replaced (pass --force to do it)",
+            d.display()
+        );
     }
     if hosts.is_empty() {
         bail!("the daemon's certificate needs at least one host name or address");
@@ -247,7 +251,12 @@ pub fn server_tls(root: &Path) -> Result<ServerTls> {
     let d = dir(root);
     for f in ["ca.pem", "server.pem", "server.key", "clients.json"] {
         if !d.join(f).is_file() {
-            bail!("a tls/ endpoint needs the daemon's credentials, and {} has no {f}: run `raed remote init --root {}`", d.display(), root.display());
+            bail!(
+                "a tls/ endpoint needs the daemon's credentials, and {} has no {f}: run `raed \
+                remote init --root {}`",
+                d.display(),
+                root.display()
+            );
         }
     }
     let now = time::OffsetDateTime::now_utc().unix_timestamp();

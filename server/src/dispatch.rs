@@ -237,7 +237,9 @@ impl Stream {
             let hit = self.sampler.offline().and_then(|o| o.archives.iter().find(|a| a.faulted()));
             self.damaged = hit.map(|a| {
                 format!(
-                    "archive {} is damaged: one of its files was cut short while mapped, so this stream, which selects it, serves no more batches (an experiment without it can)",
+                    "archive {} is damaged: one of its files was cut short while mapped, so this \
+                        stream, which selects it, serves no more batches (an experiment without it \
+                        can)",
                     a.id()
                 )
             });

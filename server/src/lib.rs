@@ -188,8 +188,15 @@ pub fn start(root: &Path, config: &Config) -> Result<ExitCode> {
                 // A clean stop closes: nothing is resumed after it.
                 live::remove(root, &id);
                 match r {
-                    Ok(seal) => eprintln!("raed: {name}: archive {id} sealed ({} episodes, {} steps)", seal.episodes, seal.steps),
-                    Err(err) => eprintln!("raed: {name}: archive {id} not sealed: {err} (recovered at the next start)"),
+                    Ok(seal) => eprintln!(
+                        "raed: {name}: archive {id} sealed ({} episodes, {} \
+                        steps)",
+                        seal.episodes, seal.steps
+                    ),
+                    Err(err) => eprintln!(
+                        "raed: {name}: archive {id} not sealed: {err} (recovered \
+                        at the next start)"
+                    ),
                 }
             }
         }

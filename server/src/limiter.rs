@@ -62,7 +62,11 @@ pub fn validate_stream(l: &RateLimits, batch: u64, chunk_steps: u64) -> Result<(
     if let (Some(spi), false) = (l.samples_per_insert, l.lockstep) {
         let need = batch as f64 + spi * chunk_steps as f64;
         if l.error_buffer < need {
-            return Err(format!("error_buffer {} is too small for batches of {batch} at samples_per_insert {spi} with chunks of {chunk_steps} steps (needs >= {need})", l.error_buffer));
+            return Err(format!(
+                "error_buffer {} is too small for batches of {batch} at \
+                samples_per_insert {spi} with chunks of {chunk_steps} steps (needs >= {need})",
+                l.error_buffer
+            ));
         }
     }
     Ok(())
@@ -123,7 +127,8 @@ impl Limiter {
             let allowed = spi * self.inserted.saturating_sub(min) as f64 + self.limits.error_buffer;
             if (self.sampled + b) as f64 > allowed {
                 return Err(format!(
-                    "samples per insert {spi}: {} items sampled for {} steps inserted (error buffer {}): sampling waits for inserts",
+                    "samples per insert {spi}: {} items sampled for {} steps inserted (error \
+                        buffer {}): sampling waits for inserts",
                     self.sampled, self.inserted, self.limits.error_buffer
                 ));
             }

@@ -34,14 +34,17 @@ pub fn check_ownership(root: &Path) -> Result<()> {
         let what = if dir == root { "the data root" } else { "a directory" };
         if !owner_ok {
             bail!(
-                "{what} {} belongs to uid {}, not to you (uid {me}): another user could change the root under the daemon. Use a root of your own (the default is ~/.local/share/raed), or `chown` it",
+                "{what} {} belongs to uid {}, not to you (uid {me}): another user could change the \
+                    root under the daemon. Use a root of your own (the default is \
+                    ~/.local/share/raed), or `chown` it",
                 dir.display(),
                 m.uid()
             );
         }
         if mode & 0o022 != 0 && !sticky_tmp {
             bail!(
-                "{what} {} is writable by others (mode {mode:04o}): another user could change the root under the daemon. `chmod go-w {}` (or use a root of your own)",
+                "{what} {} is writable by others (mode {mode:04o}): another user could change the \
+                    root under the daemon. `chmod go-w {}` (or use a root of your own)",
                 dir.display(),
                 dir.display()
             );
@@ -249,7 +252,8 @@ pub fn clean(root: &Path) -> Result<Cleaned> {
         bail!("no data root at {}", root.display());
     }
     let _lock = lock_root(root).context(
-        "raed clean is for a root whose daemon is gone (a running daemon cleans up after dead processes itself, and everything at its clean stop)",
+        "raed clean is for a root whose daemon is gone (a running daemon cleans up after dead \
+            processes itself, and everything at its clean stop)",
     )?;
     let rt = match raed_client::ipc::runtime(root) {
         Ok(rt) => rt,

@@ -163,7 +163,11 @@ impl Settings {
         }
         let max_mappings = config.max_mappings;
         if let Some(m) = max_mappings.filter(|&m| m <= crate::budget::RESERVE_MAPS) {
-            bail!("max_mappings {m}: must be above {}, the reserve kept free for one experiment or stream", crate::budget::RESERVE_MAPS);
+            bail!(
+                "max_mappings {m}: must be above {}, the reserve kept free for one experiment or \
+                stream",
+                crate::budget::RESERVE_MAPS
+            );
         }
         let resident_kib = config.archive_resident_kib.unwrap_or(1024);
         if resident_kib > 1 << 20 {
@@ -181,7 +185,10 @@ impl Settings {
         let metrics = config.metrics.as_deref().map(|m| http_addr("metrics", m)).transpose()?;
         let http = config.http.as_deref().map(|m| http_addr("http", m)).transpose()?;
         if let Some(a) = http.filter(|a| !a.ip().is_loopback()) {
-            bail!("http {a}: the live page binds loopback only (it has no credentials yet); reach it from another host through an SSH tunnel");
+            bail!(
+                "http {a}: the live page binds loopback only (it has no credentials yet); reach \
+                it from another host through an SSH tunnel"
+            );
         }
         let every = config.tensorboard_every_ms.unwrap_or(10_000);
         if !(100..=3_600_000).contains(&every) {
@@ -222,10 +229,17 @@ fn listen_endpoints(config: &Config) -> Result<Vec<Locator>> {
             continue;
         }
         if !at.is_loopback() {
-            bail!("listen {l}: a daemon open past loopback must use TLS with client certificates: listen on tls/{} (after `raed remote init`)", l.trim_start_matches("tcp/"));
+            bail!(
+                "listen {l}: a daemon open past loopback must use TLS with client certificates: \
+                listen on tls/{} (after `raed remote init`)",
+                l.trim_start_matches("tcp/")
+            );
         }
         if config.insecure != Some(true) {
-            bail!("listen {l}: serving remote clients without TLS needs --insecure (on loopback only: every local user can connect)");
+            bail!(
+                "listen {l}: serving remote clients without TLS needs --insecure (on loopback \
+                only: every local user can connect)"
+            );
         }
         out.push(at);
     }

@@ -21,7 +21,11 @@ impl DaemonHandle {
     pub(crate) fn ensure(root: &Path, log: &Path, http: Option<&str>) -> Result<DaemonHandle> {
         if status_ok(root) {
             if let Some(h) = http {
-                eprintln!("raed run: a daemon already runs on {}: --http {h} is not used (its own page, if any, shows the study)", root.display());
+                eprintln!(
+                    "raed run: a daemon already runs on {}: --http {h} is not used (its own \
+                    page, if any, shows the study)",
+                    root.display()
+                );
             }
             return Ok(DaemonHandle { child: None, root: root.to_path_buf() });
         }

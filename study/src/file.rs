@@ -421,7 +421,10 @@ impl Study {
             || self.batch_size == 0
             || self.parallel == 0
         {
-            bail!("seeds, env_steps, actors, envs_per_actor, batch_size and parallel must be non-empty / positive");
+            bail!(
+                "seeds, env_steps, actors, envs_per_actor, batch_size and parallel must be \
+                non-empty / positive"
+            );
         }
         raed_client::archive::check_action_repeat(self.action_repeat).map_err(|e| anyhow!(e))?;
         if !(self.updates_per_step.is_finite() && self.updates_per_step > 0.0) {

@@ -200,7 +200,11 @@ impl Study {
         for g in &groups {
             for r in g {
                 if r.experiment.len() > 64 {
-                    bail!("experiment name `{}` is longer than 64 characters: shorten the study or condition name", r.experiment);
+                    bail!(
+                        "experiment name `{}` is longer than 64 characters: shorten the study or \
+                        condition name",
+                        r.experiment
+                    );
                 }
             }
         }

@@ -124,7 +124,8 @@ impl Progress {
             if !self.warned {
                 self.warned = true;
                 eprintln!(
-                    "raed run: cannot write the progress file {} ({e}); the live page will not show this study",
+                    "raed run: cannot write the progress file {} ({e}); the live page will not \
+                        show this study",
                     self.path.display()
                 );
             }

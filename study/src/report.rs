@@ -769,7 +769,10 @@ fn share_by_regime(rows: &[&ConditionResult]) -> String {
     if shares.len() < 2 || regimes.len() < 2 {
         return String::new();
     }
-    let mut s = String::from("Online share × data regime (the paper's Table 1): mean final return as a percentage of scratch; IQM of the final return [95% CI] beside it.\n\n| data regime |");
+    let mut s = String::from(
+        "Online share × data regime (the paper's Table 1): mean final return \
+        as a percentage of scratch; IQM of the final return [95% CI] beside it.\n\n| data regime |",
+    );
     for sh in &shares {
         s += &format!(" {:.0}% online |", 100.0 * (1.0 - sh));
     }
@@ -807,7 +810,11 @@ fn fmt_p(v: Interval) -> String {
 
 fn robust_legend(r: &Report) -> String {
     format!(
-        "IQM: interquartile mean (the mean of the middle half of the runs); run-average: the mean of a run's evaluations over its budget; P(X > base): the probability that a run of the condition beats a run of its scratch baseline (ties count half; Agarwal et al., NeurIPS 2021). Intervals: 95% percentile, stratified bootstrap over runs, {} resamples, seed {}.",
+        "IQM: interquartile mean (the mean of the middle half of the runs); run-average: the mean \
+            of a run's evaluations over its budget; P(X > base): the probability that a run of the \
+            condition beats a run of its scratch baseline (ties count half; Agarwal et al., \
+            NeurIPS 2021). Intervals: 95% percentile, stratified bootstrap over runs, {} \
+            resamples, seed {}.",
         r.bootstrap.reps, r.bootstrap.seed
     )
 }
@@ -824,7 +831,8 @@ pub fn markdown(r: &Report) -> String {
         let rows: Vec<&ConditionResult> =
             r.conditions.iter().filter(|c| c.study == study).collect();
         s += &format!("### {study}: {}\n\n", rows[0].task);
-        s += "| condition | kind | agent | seeds | final return | 95% CI | % of scratch | updates/s | wall-clock (min) |\n";
+        s += "| condition | kind | agent | seeds | final return | 95% CI | % of scratch | \
+            updates/s | wall-clock (min) |\n";
         s += "|---|---|---|---|---|---|---|---|---|\n";
         for c in &rows {
             let kind = match (c.phase, c.iteration) {
@@ -844,11 +852,14 @@ pub fn markdown(r: &Report) -> String {
                 c.mean_wall_seconds / 60.0
             );
         }
-        s += "\nFinal return: the last evaluation of each run (mean over its evaluation episodes), averaged over seeds; 95% CI: Student's t over seeds.\n\n";
+        s +=
+            "\nFinal return: the last evaluation of each run (mean over its evaluation episodes), \
+            averaged over seeds; 95% CI: Student's t over seeds.\n\n";
         let robust: Vec<(&ConditionResult, &Robust)> =
             rows.iter().filter_map(|c| c.robust.as_ref().map(|x| (*c, x))).collect();
         if !robust.is_empty() {
-            s += "| condition | seeds | IQM final [95% CI] | median final | mean final | IQM run-average | P(final > base) | P(run-average > base) | base |\n";
+            s += "| condition | seeds | IQM final [95% CI] | median final | mean final | IQM \
+                run-average | P(final > base) | P(run-average > base) | base |\n";
             s += "|---|---|---|---|---|---|---|---|---|\n";
             for (c, x) in robust {
                 let (pf, pa, over) = match &x.improvement {
@@ -871,7 +882,8 @@ pub fn markdown(r: &Report) -> String {
     }
     if !r.across_tasks.is_empty() {
         s += &format!("### Across tasks (normalised scores: {})\n\n", r.normalization);
-        s += "| condition | tasks | runs | IQM final [95% CI] | median final | mean final | IQM run-average | P(final > base) | P(run-average > base) | base |\n";
+        s += "| condition | tasks | runs | IQM final [95% CI] | median final | mean final | IQM \
+            run-average | P(final > base) | P(run-average > base) | base |\n";
         s += "|---|---|---|---|---|---|---|---|---|---|\n";
         for a in &r.across_tasks {
             let (pf, pa, over) = match &a.improvement {
@@ -906,7 +918,8 @@ static FONT: std::sync::OnceLock<Result<(), String>> = std::sync::OnceLock::new(
 /// which scripts/setup.sh installs if the system lacks it).
 fn font() -> Result<()> {
     FONT.get_or_init(|| {
-        let mut candidates: Vec<PathBuf> = std::env::var_os("RAED_FONT").map(PathBuf::from).into_iter().collect();
+        let mut candidates: Vec<PathBuf> =
+            std::env::var_os("RAED_FONT").map(PathBuf::from).into_iter().collect();
         for p in [
             "/usr/share/fonts/truetype/dejavu/DejaVuSans.ttf",
             "/usr/share/fonts/TTF/DejaVuSans.ttf",
@@ -923,7 +936,9 @@ fn font() -> Result<()> {
                 }
             }
         }
-        Err("no TrueType font for the plots' text: run scripts/setup.sh (it installs fonts-dejavu-core) or set RAED_FONT to a .ttf file".into())
+        Err("no TrueType font for the plots' text: run scripts/setup.sh (it installs \
+            fonts-dejavu-core) or set RAED_FONT to a .ttf file"
+            .into())
     })
     .clone()
     .map_err(|e| anyhow!(e))

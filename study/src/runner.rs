@@ -240,9 +240,12 @@ fn start_run(
     std::fs::write(plan.dir.join("agent.toml"), &plan.agent_config)?;
     std::fs::write(
         plan.dir.join("config.json"),
-        serde_json::to_vec_pretty(
-            &json!({ "plan": plan, "experiment": spec, "sources": sources, "init_from": init_from }),
-        )?,
+        serde_json::to_vec_pretty(&json!({
+            "plan": plan,
+            "experiment": spec,
+            "sources": sources,
+            "init_from": init_from,
+        }))?,
     )?;
     let mut learner = Command::new(program("rae-learner")?);
     learner
@@ -372,7 +375,11 @@ fn poll_run(
     if a.tail.new_eval {
         a.tail.new_eval = false;
         if hidden {
-            eprintln!("raed run: {}/seed{}: env steps {} | updates {} | eval return {eval} | offline share {share}", a.plan.label, a.plan.seed, a.tail.env_steps, a.tail.update);
+            eprintln!(
+                "raed run: {}/seed{}: env steps {} | updates {} | eval return {eval} | \
+                offline share {share}",
+                a.plan.label, a.plan.seed, a.tail.env_steps, a.tail.update
+            );
         }
     }
     let stopping = STOP.load(Ordering::SeqCst);
@@ -681,7 +688,10 @@ pub fn run(o: &RunOptions) -> Result<(PathBuf, Vec<String>)> {
                 std::thread::sleep(Duration::from_millis(250));
             }
             if STOP.load(Ordering::SeqCst) {
-                bail!("interrupted: {done} of {total} runs complete; rerun the same command to continue");
+                bail!(
+                    "interrupted: {done} of {total} runs complete; rerun the same command to \
+                    continue"
+                );
             }
         }
         Ok(())

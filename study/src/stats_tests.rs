@@ -84,7 +84,10 @@ print(json.dumps(out))
 #[test]
 fn every_figure_agrees_with_rliable() {
     let Some(mut python) = rliable() else {
-        eprintln!("SKIPPED: rliable is not installed in .deps/stats (scripts/setup.sh --test installs it)");
+        eprintln!(
+            "SKIPPED: rliable is not installed in .deps/stats (scripts/setup.sh --test \
+            installs it)"
+        );
         return;
     };
     let reps = 5_000;

@@ -388,7 +388,11 @@ fn sampling_a_million_step_archive_does_not_read_it_whole() {
         drop_from_page_cache(&e.unwrap().path());
     }
     let r0 = resident_fraction(&column);
-    assert!(r0 < 0.2, "the page cache kept {r0:.2} of the column after DONTNEED; this file system cannot run the test");
+    assert!(
+        r0 < 0.2,
+        "the page cache kept {r0:.2} of the column after DONTNEED; this file system \
+        cannot run the test"
+    );
     let rss0 = rss_bytes();
     let a = std::sync::Arc::new(Archive::open(&dir).unwrap());
     assert_eq!(a.steps(), 1_000_000);
@@ -410,7 +414,10 @@ fn sampling_a_million_step_archive_does_not_read_it_whole() {
     let r2 = resident_fraction(&column);
     let rss = rss_bytes().saturating_sub(rss0);
     let size = std::fs::metadata(&column).unwrap().len();
-    eprintln!("column {size} bytes: resident {r0:.3} before, {r1:.3} after open, {r2:.3} after 1024 items; RSS grew {rss} bytes");
+    eprintln!(
+        "column {size} bytes: resident {r0:.3} before, {r1:.3} after open, {r2:.3} after \
+        1024 items; RSS grew {rss} bytes"
+    );
     assert!(r2 < 0.3, "sampling 1024 items brought {r2:.2} of the column into memory");
     assert!(rss < size / 2, "RSS grew by {rss} bytes for a {size}-byte column");
 }

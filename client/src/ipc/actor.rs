@@ -756,7 +756,11 @@ impl ActorWriter {
                     continue;
                 }
                 Err(IpcError::Refused(why)) => {
-                    return Err(IpcError::Refused(format!("the daemon of {} is back, without experiment `{}` (it was closed, or not resumed): {why}", self.endpoint, self.experiment)))
+                    return Err(IpcError::Refused(format!(
+                        "the daemon of {} is back, without \
+                        experiment `{}` (it was closed, or not resumed): {why}",
+                        self.endpoint, self.experiment
+                    )))
                 }
                 Err(_) if Instant::now() < deadline => {
                     std::thread::sleep(Duration::from_millis(100));
@@ -933,7 +937,11 @@ impl ActorWriter {
                 (last, progress) = (taken, Instant::now());
             } else if progress.elapsed() > BARRIER_STALL {
                 return Err(IpcError::Timeout {
-                    what: format!("the daemon to take chunk {seq}: it took none of this writer's for {} s (last taken: {last:?})", BARRIER_STALL.as_secs()),
+                    what: format!(
+                        "the daemon to take chunk {seq}: it took none of this writer's \
+                        for {} s (last taken: {last:?})",
+                        BARRIER_STALL.as_secs()
+                    ),
                     waited_ms: start.elapsed().as_millis() as u64,
                 });
             }

@@ -52,14 +52,14 @@ pub struct RateLimits {
 mod finite {
     use serde::{ser::Error, Serializer};
 
-    pub fn value<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+    pub(super) fn value<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
         if !v.is_finite() {
             return Err(S::Error::custom(format!("{v} is not a finite number")));
         }
         s.serialize_f64(*v)
     }
 
-    pub fn option<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
+    pub(super) fn option<S: Serializer>(v: &Option<f64>, s: S) -> Result<S::Ok, S::Error> {
         match v {
             Some(x) => value(x, s),
             None => s.serialize_none(),

@@ -293,7 +293,8 @@ impl BatchStream {
         match control.call_as::<StreamInfo>(&ControlRequest::OpenStream(spec)) {
             Ok(info) => self.adopt(&control, info),
             Err(IpcError::Refused(why)) => Err(IpcError::StreamClosed(format!(
-                "the daemon's gateway no longer serves the stream, and it cannot be opened again: {why}"
+                "the daemon's gateway no longer serves the stream, and it cannot be opened again: \
+                    {why}"
             ))),
             Err(e) => Err(e),
         }
@@ -430,16 +431,19 @@ impl BatchStream {
             match front {
                 Pending::Local(front) => {
                     let got = front.receive().map_err(|e| match e {
-                        iceoryx2::port::ReceiveError::ExceedsMaxBorrows => {
-                            IpcError::Ipc(format!(
-                                "too many batches of this stream are held: it lends {} at once (its {} request slots, 2 × (prefetch {} + 1), each {} = held), fewer when those kept came through the same slot; let some go (a batch's arrays keep it), keep copies (Python: batch.copy()), or open the stream with a larger held (at most {}) or prefetch",
-                                self.spec.lendable(),
-                                self.spec.slots(),
-                                self.spec.prefetch.clamp(1, 16),
-                                self.spec.held_per_slot(),
-                                super::control::MAX_HELD
-                            ))
-                        }
+                        iceoryx2::port::ReceiveError::ExceedsMaxBorrows => IpcError::Ipc(format!(
+                            "too many batches of this stream are held: it lends {} at once \
+                                    (its {} request slots, 2 × (prefetch {} + 1), each {} = held), \
+                                    fewer when those kept came through the same slot; let some go \
+                                    (a batch's arrays keep it), keep copies (Python: \
+                                    batch.copy()), or open the stream with a larger held (at most \
+                                    {}) or prefetch",
+                            self.spec.lendable(),
+                            self.spec.slots(),
+                            self.spec.prefetch.clamp(1, 16),
+                            self.spec.held_per_slot(),
+                            super::control::MAX_HELD
+                        )),
                         e => ipc_err("receive a batch")(e),
                     })?;
                     if let Some(r) = got {

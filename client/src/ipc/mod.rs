@@ -39,7 +39,10 @@ pub enum IpcError {
     StreamClosed(String),
     #[error("the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed")]
     DaemonGone { root: PathBuf, pid: u32 },
-    #[error("the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed, and no daemon came back within {waited_s} s (set RAED_RECONNECT_S to wait longer)")]
+    #[error(
+        "the raed daemon of {root} (pid {pid}) is gone: it was killed or crashed, and no \
+        daemon came back within {waited_s} s (set RAED_RECONNECT_S to wait longer)"
+    )]
     DaemonNotBack { root: PathBuf, pid: u32, waited_s: u64 },
     #[error("the daemon at {endpoint} is unreachable: {detail}")]
     Unreachable { endpoint: String, detail: String },
@@ -51,7 +54,11 @@ pub enum IpcError {
     /// ([`learner::BatchStream::set_interrupt`]).
     #[error("interrupted while waiting for a batch")]
     Interrupted,
-    #[error("this {what} belongs to process {owner}, which forked this one ({pid}): a forked child cannot use its parent's raed handles; connect again in the child (raed.connect, Control::connect)")]
+    #[error(
+        "this {what} belongs to process {owner}, which forked this one ({pid}): a forked child \
+        cannot use its parent's raed handles; connect again in the child (raed.connect, \
+        Control::connect)"
+    )]
     Forked { what: &'static str, owner: u32, pid: u32 },
     #[error("{0}")]
     Io(#[from] std::io::Error),
@@ -307,7 +314,9 @@ impl DaemonWatch {
             if link.wait_daemon(None, deadline).is_none() {
                 return Err(IpcError::Unreachable {
                     endpoint: link.locator().as_str().to_string(),
-                    detail: "no answer and no sign of the daemon (a cut link, or a daemon that is down); set RAED_RECONNECT_S to wait longer".into(),
+                    detail: "no answer and no sign of the daemon (a cut link, or a daemon that is \
+                        down); set RAED_RECONNECT_S to wait longer"
+                        .into(),
                 });
             }
         }
@@ -438,7 +447,10 @@ fn euid() -> u32 {
 
 fn runtime_of(key: &str) -> Result<Runtime, IpcError> {
     if key.len() != 32 || !key.bytes().all(|b| b.is_ascii_hexdigit()) {
-        return Err(IpcError::Protocol(format!("the runtime key is damaged (expected 32 hex digits, found {key:?}); remove {KEY_FILE} with no raed process running on the root")));
+        return Err(IpcError::Protocol(format!(
+            "the runtime key is damaged (expected 32 hex digits, \
+            found {key:?}); remove {KEY_FILE} with no raed process running on the root"
+        )));
     }
     Ok(Runtime { dir: PathBuf::from(format!("/dev/shm/raed-{key}")) })
 }
@@ -453,7 +465,8 @@ fn check_private_dir(dir: &Path) -> Result<(), IpcError> {
     })?;
     if !md.is_dir() || md.uid() != euid() || md.permissions().mode() & 0o077 != 0 {
         return Err(IpcError::Protocol(format!(
-            "refusing the runtime directory {}: it must be a directory of uid {} that only it can enter (found uid {}, mode {:o}{})",
+            "refusing the runtime directory {}: it must be a directory of uid {} that only it can \
+                enter (found uid {}, mode {:o}{})",
             dir.display(),
             euid(),
             md.uid(),
@@ -592,7 +605,8 @@ pub fn node(root: &Path, name: &str) -> Result<Node<Svc>, IpcError> {
         .map_err(|e| match shm_free() {
             // iceoryx2 says only "InternalError" when the tmpfs is full.
             Some(free) if free < SHM_LOW => IpcError::Ipc(format!(
-                "no space in /dev/shm ({free} bytes free), where every raed process meets: free some (another user's files?) and try again ({e:?})"
+                "no space in /dev/shm ({free} bytes free), where every raed process meets: free \
+                    some (another user's files?) and try again ({e:?})"
             )),
             _ => IpcError::Ipc(format!("node: {e:?}")),
         })

@@ -28,7 +28,8 @@ mod picks;
 
 pub use config::SamplerConfig;
 pub use gather::{AgeStats, BatchOut, SamplerCore, Ticket, AGE_BUCKETS};
-pub use picks::{Picker, Picks, PriorityStateError, RestoreReport};
+pub(crate) use picks::Picker;
+pub use picks::{Picks, PriorityStateError, RestoreReport};
 
 #[derive(Debug, Error)]
 #[non_exhaustive]
@@ -49,7 +50,10 @@ pub enum SampleError {
     NoOnline,
     #[error("the offline selection holds no item of this kind (episodes too short?)")]
     NoOfflineItems,
-    #[error("no sampleable online item after {attempts} draws ({committed} steps committed); wait for more data")]
+    #[error(
+        "no sampleable online item after {attempts} draws ({committed} steps committed); wait \
+        for more data"
+    )]
     OnlineStarved { attempts: u32, committed: u64 },
     #[error("{0}")]
     Config(String),
@@ -219,7 +223,7 @@ impl Sampler {
     }
 
     /// Applies priority updates by item (`source` and `key` as a batch
-    /// gives them); see [`Picker::update`]. Returns how many applied.
+    /// gives them); see `Picker::update`. Returns how many applied.
     pub fn update_priorities(&mut self, sources: &[i32], keys: &[i64], priorities: &[f32]) -> u64 {
         self.picker.update(&self.core, sources, keys, priorities)
     }

@@ -76,7 +76,7 @@ struct OnlineSide {
 }
 
 /// A stream's non-uniform selection state; see the module doc.
-pub struct Picker {
+pub(crate) struct Picker {
     offline: Option<OfflineSide>,
     online: Option<OnlineSide>,
     seed: u64,
@@ -411,7 +411,12 @@ impl Picker {
                     OnlineKind::Fifo | OnlineKind::Lifo => {
                         if (o.unserved.len() as u64) < t.online as u64 {
                             let order = if o.kind == OnlineKind::Fifo { "FIFO" } else { "LIFO" };
-                            return Err(SampleError::Waiting(format!("{order}: {} complete online items not yet served; the batch needs {}", o.unserved.len(), t.online)));
+                            return Err(SampleError::Waiting(format!(
+                                "{order}: {} complete online \
+                                items not yet served; the batch needs {}",
+                                o.unserved.len(),
+                                t.online
+                            )));
                         }
                         for _ in 0..t.online {
                             let s = if o.kind == OnlineKind::Fifo {
@@ -460,7 +465,7 @@ impl Picker {
 }
 
 /// The first bytes of a saved priority state.
-pub const PRIORITY_MAGIC: [u8; 8] = *b"RAEDPRI1";
+pub(crate) const PRIORITY_MAGIC: [u8; 8] = *b"RAEDPRI1";
 
 /// An offline source as a saved state names it: (archive id, items, a
 /// digest of its episode spans).
@@ -653,7 +658,8 @@ impl Picker {
                     .collect();
                 if &ours != sources {
                     return Err(PriorityStateError::OtherStream(format!(
-                        "saved for another offline selection ({} sources, first {:?}); this stream has {} (first {:?})",
+                        "saved for another offline selection ({} sources, first {:?}); this stream \
+                            has {} (first {:?})",
                         sources.len(),
                         sources.first().map(|s| (&s.0, s.1)),
                         ours.len(),

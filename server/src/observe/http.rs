@@ -188,7 +188,10 @@ pub fn lineage(root: &Path) -> anyhow::Result<LineageAnswer> {
 /// thread: `raed page`.
 pub fn serve_page(addr: SocketAddr, source: &dyn Source, stop: &AtomicBool) -> anyhow::Result<()> {
     if !addr.ip().is_loopback() {
-        anyhow::bail!("--http {addr}: the page binds loopback only (it has no credentials of its own; reach it through an SSH tunnel)");
+        anyhow::bail!(
+            "--http {addr}: the page binds loopback only (it has no credentials of its \
+            own; reach it through an SSH tunnel)"
+        );
     }
     let (server, bound) = listen("http", addr)?;
     eprintln!("raed: page on http://{bound}/");
@@ -224,7 +227,11 @@ fn serve(req: Request, routes: Routes, bound: SocketAddr, source: &dyn Source) {
         },
         (Routes::Page, "/") => Response::from_string(PAGE)
             .with_header(header("Content-Type", "text/html; charset=utf-8"))
-            .with_header(header("Content-Security-Policy", "default-src 'self'; script-src 'unsafe-inline'; style-src 'unsafe-inline'; img-src 'self' data:")),
+            .with_header(header(
+                "Content-Security-Policy",
+                "default-src 'self'; script-src \
+                'unsafe-inline'; style-src 'unsafe-inline'; img-src 'self' data:",
+            )),
         (Routes::Page, "/api/status") => match source.status() {
             Ok(st) => json(&*st),
             Err(e) => text(503, format!("{e}\n")),

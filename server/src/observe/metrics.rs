@@ -434,7 +434,14 @@ pub fn render(st: &DaemonStatus, cpu: &BTreeMap<&'static str, f64>) -> String {
                 );
             }
             for (side, a) in [("offline", &s.stats.offline_age), ("online", &s.stats.online_age)] {
-                f.ages("raed_stream_item_age_steps", "Ages of the items gathered, in env steps: online, steps the ring committed after the item; offline, steps its archive holds after it.", &[("experiment", &e.name), ("stream", &id), ("side", side)], a);
+                f.ages(
+                    "raed_stream_item_age_steps",
+                    "Ages of the items gathered, in env steps: \
+                    online, steps the ring committed after the item; offline, steps its archive \
+                    holds after it.",
+                    &[("experiment", &e.name), ("stream", &id), ("side", side)],
+                    a,
+                );
             }
             for (side, m) in
                 [("offline", s.priorities.max_offline), ("online", s.priorities.max_online)]

@@ -127,7 +127,10 @@ pub fn spawn(
         let s = http::Server::bind(addr, http::Routes::Metrics, root, snapshots.clone(), stop)?;
         faces.at.metrics = Some(s.addr);
         if !addr.ip().is_loopback() {
-            eprintln!("raed: the metrics endpoint listens past loopback, on {addr}: anyone who reaches it reads the experiments' names and counters");
+            eprintln!(
+                "raed: the metrics endpoint listens past loopback, on {addr}: anyone who \
+                reaches it reads the experiments' names and counters"
+            );
         }
         faces.threads.push(s.thread);
     }
