@@ -2875,9 +2875,15 @@ fn remote_actors_and_learners_through_the_gateway() {
         ["main", "30", "64", "5", "32", "per"].map(String::from).to_vec();
     let far = child_with_env("learner", root.path(), &learner_args, &remote);
     let near = child("learner", root.path(), &learner_args);
+    // Batches of 4096 items arrive in Zenoh's fragments: each is copied
+    // into one buffer, the buffers of dropped batches used again.
+    let big_args: Vec<String> = ["main", "12", "4096", "6", "2048"].map(String::from).to_vec();
+    let big = child_with_env("learner", root.path(), &big_args, &remote);
     for a in actors {
         assert!(result_of(a)["steps"].as_u64().unwrap() > 0);
     }
+    let v = result_of(big);
+    assert_eq!((v["batches"].as_u64(), v["remote_copies"].as_u64()), (Some(12), Some(12)), "{v}");
     for l in [far, near] {
         let v = result_of(l);
         eprintln!("learner: {v}");

@@ -593,6 +593,29 @@ impl Link {
     }
 }
 
+/// Copies the bytes `from..from + out.len()` of the concatenation of
+/// `slices` (the pieces a Zenoh payload arrived in, `ZBytes::slices`)
+/// into `out`, with no joined copy first; false when the slices end first.
+pub fn copy_range<'a>(slices: impl Iterator<Item = &'a [u8]>, from: usize, out: &mut [u8]) -> bool {
+    // `pos`: where the slice at hand begins in the concatenation; `done`:
+    // the bytes of `out` written, which end at `from + done`.
+    let (mut pos, mut done) = (0usize, 0usize);
+    for s in slices {
+        if done == out.len() {
+            break;
+        }
+        let end = pos + s.len();
+        if end > from + done {
+            let start = from + done - pos;
+            let k = (s.len() - start).min(out.len() - done);
+            out[done..done + k].copy_from_slice(&s[start..start + k]);
+            done += k;
+        }
+        pos = end;
+    }
+    done == out.len()
+}
+
 /// Converts a Zenoh error of a remote call.
 pub(crate) fn zerr<'a>(at: &'a Locator, what: &str) -> impl FnOnce(zenoh::Error) -> IpcError + 'a {
     let what = what.to_string();
@@ -602,6 +625,28 @@ pub(crate) fn zerr<'a>(at: &'a Locator, what: &str) -> impl FnOnce(zenoh::Error)
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every range of a buffer, copied from every cut of it into pieces,
+    /// is the range itself; a range past the end is refused.
+    #[test]
+    fn a_range_is_copied_from_pieces_as_from_the_whole() {
+        let whole: Vec<u8> = (0..200u8).collect();
+        for cuts in [vec![], vec![1], vec![64], vec![3, 70, 71, 199], vec![100, 150]] {
+            let mut pieces = Vec::new();
+            let mut at = 0;
+            for &c in cuts.iter().chain([whole.len()].iter()) {
+                pieces.push(&whole[at..c]);
+                at = c;
+            }
+            for (from, len) in [(0, 64), (64, 136), (5, 1), (63, 100), (0, 200), (199, 1), (7, 0)] {
+                let mut out = vec![0u8; len];
+                assert!(copy_range(pieces.iter().copied(), from, &mut out), "{cuts:?} {from}");
+                assert_eq!(out, &whole[from..from + len], "{cuts:?} {from} {len}");
+            }
+            let mut out = vec![0u8; 10];
+            assert!(!copy_range(pieces.iter().copied(), 195, &mut out), "{cuts:?}");
+        }
+    }
 
     #[test]
     fn locators_are_checked() {

@@ -33,7 +33,7 @@ use raed_client::ipc::control::{
 use raed_client::ipc::learner::{BatchStream, REMOTE_RESIDUE};
 use raed_client::ipc::params::{ParamsPublisher, ParamsReader};
 use raed_client::ipc::{names, IpcError};
-use raed_client::remote::{daemon_config, keys, Endpoint, Locator, Role};
+use raed_client::remote::{copy_range, daemon_config, keys, Endpoint, Locator, Role};
 use raed_client::wire::{
     BatchStatus, ChunkEnd, ChunkHeader, ChunkKind, ChunkLayout, PriorityUpdates, ResponseHeader,
     CHUNK_HEADER_LEN, RESPONSE_HEADER_LEN,
@@ -44,6 +44,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
+use zenoh::bytes::ZBytes;
 use zenoh::query::Query;
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Wait;
@@ -112,8 +113,45 @@ fn envelope(r: Result<serde_json::Value, IpcError>) -> Vec<u8> {
     }
 }
 
-fn reply(q: &Query, bytes: Vec<u8>) {
+fn reply(q: &Query, bytes: impl Into<ZBytes>) {
     let _ = q.reply(q.key_expr().clone(), bytes).wait();
+}
+
+/// A stream's reply buffers, back from Zenoh once it has sent them: a
+/// fresh buffer for each multi-MB batch would cost the kernel's zeroing of
+/// its pages besides the copy into it.
+type Replies = Arc<Mutex<Vec<Vec<u8>>>>;
+
+/// Reply buffers a stream keeps: one in Zenoh's hands while the next is
+/// filled, and one to spare.
+const REPLIES_MAX: usize = 2;
+
+/// A reply's bytes in Zenoh's hands, back to its stream's buffers when
+/// Zenoh drops them (unless the stream is gone, or has enough).
+struct ReplyBuf {
+    bytes: Vec<u8>,
+    home: std::sync::Weak<Mutex<Vec<Vec<u8>>>>,
+}
+
+impl AsRef<[u8]> for ReplyBuf {
+    fn as_ref(&self) -> &[u8] {
+        &self.bytes
+    }
+}
+
+impl Drop for ReplyBuf {
+    fn drop(&mut self) {
+        let Some(home) = self.home.upgrade() else { return };
+        let mut spare = lock(&home);
+        if spare.len() < REPLIES_MAX {
+            spare.push(std::mem::take(&mut self.bytes));
+        }
+    }
+}
+
+/// `bytes` as a reply that brings its buffer back to `home`.
+fn pooled(bytes: Vec<u8>, home: &Replies) -> ZBytes {
+    ZBytes::from(bytes::Bytes::from_owner(ReplyBuf { bytes, home: Arc::downgrade(home) }))
 }
 
 /// Whether a client of `role` may send `req` (the daemon refuses the rest,
@@ -540,7 +578,7 @@ impl StreamRelay {
         );
         // Dropped, the query is final: its answer is not held back.
         drop(open);
-        let mut out = Vec::new();
+        let replies = Replies::default();
         while !self.stop.load(Ordering::Acquire) && !mine.load(Ordering::Acquire) {
             // A learner whose token went and stayed gone is dead.
             if lock(&gone).is_some_and(|t| t.elapsed() > GONE_GRACE) {
@@ -552,6 +590,7 @@ impl StreamRelay {
                 Err(RecvTimeoutError::Disconnected) => break,
             };
             let residue = residue_param(q.parameters().get(REMOTE_RESIDUE));
+            let mut out = lock(&replies).pop().unwrap_or_default();
             if let Some(p) = q.payload() {
                 match PriorityUpdates::decode_request(&p.to_bytes()) {
                     Ok(u) if !u.is_empty() => {
@@ -559,7 +598,7 @@ impl StreamRelay {
                         {
                             self.counters.refused.fetch_add(1, Ordering::Relaxed);
                             refusal(&mut out, BatchStatus::Error, &e.to_string());
-                            reply(&q, std::mem::take(&mut out));
+                            reply(&q, out);
                             continue;
                         }
                     }
@@ -567,7 +606,7 @@ impl StreamRelay {
                     Err(e) => {
                         self.counters.refused.fetch_add(1, Ordering::Relaxed);
                         refusal(&mut out, BatchStatus::Error, &e.to_string());
-                        reply(&q, std::mem::take(&mut out));
+                        reply(&q, out);
                         continue;
                     }
                 }
@@ -591,7 +630,7 @@ impl StreamRelay {
                     false
                 }
             };
-            reply(&q, std::mem::take(&mut out));
+            reply(&q, pooled(out, &replies));
             if closed {
                 break;
             }
@@ -720,14 +759,20 @@ impl StepsRelay {
         // not yet seen that its daemon was restarted) is not relayed: it
         // opens the experiment again and resends what it must.
         let first = lock(&self.opened).get(&actor).copied();
-        let bytes = s.payload().to_bytes();
-        let header = ChunkHeader::decode(&bytes);
+        // A multi-MB chunk arrives in pieces (Zenoh's fragments): they are
+        // copied once, into the loan, never joined first.
+        let payload = s.payload();
+        let len = payload.len();
+        let mut head = [0u8; CHUNK_HEADER_LEN];
+        let head = &mut head[..len.min(CHUNK_HEADER_LEN)];
+        copy_range(payload.slices(), 0, head);
+        let header = ChunkHeader::decode(head);
         let last = self.writers.get(&actor).map(|w| w.last_seq);
         // A chunk of an earlier opening (sent to a daemon now gone,
         // delivered late) is not this opening's: the writer sends again
         // what this daemon lacks, from its opening's first seq on.
         let c = &self.counters;
-        let dropped = match chunk_verdict(actor, first, last, bytes.len(), header.as_ref()) {
+        let dropped = match chunk_verdict(actor, first, last, len, header.as_ref()) {
             Verdict::Relay => None,
             Verdict::Unopened => Some(&c.chunks_unopened),
             Verdict::Duplicate => Some(&c.chunks_duplicate),
@@ -738,9 +783,8 @@ impl StepsRelay {
                     .refuse(format_args!("a chunk on {key} says it is of actor {said:016x}"));
             }
             Verdict::Oversized => {
-                let n = bytes.len();
                 return self.refuse(format_args!(
-                    "a chunk on {key} of {n} bytes, larger than its experiment's chunks"
+                    "a chunk on {key} of {len} bytes, larger than its experiment's chunks"
                 ));
             }
         };
@@ -750,34 +794,45 @@ impl StepsRelay {
         }
         // A chunk whose header does not decode goes to the daemon as it
         // is: its validation refuses it and counts it, as a local one.
-        let pid = std::process::id();
-        if let Err(e) = self.send(&experiment, &bytes, header.as_ref().ok().map(|_| pid)) {
+        let pid = header.as_ref().ok().map(|_| std::process::id());
+        if let Err(e) = self.send(&experiment, len, payload.slices(), pid) {
             return self.refuse(format_args!("a chunk of experiment {experiment}: {e}"));
         }
         self.counters.chunks.fetch_add(1, Ordering::Relaxed);
         if let Ok(h) = header {
             let open = h.kind == ChunkKind::Steps && h.end == ChunkEnd::Open;
-            self.writers.insert(
-                actor,
-                WriterState { experiment, last_seq: h.seq, last: h, len: bytes.len(), open },
-            );
+            self.writers
+                .insert(actor, WriterState { experiment, last_seq: h.seq, last: h, len, open });
         }
     }
 
-    /// Sends `bytes` on the experiment's steps service, with the header's
-    /// pid set to `pid` when given.
-    fn send(&mut self, experiment: &str, bytes: &[u8], pid: Option<u32>) -> Result<(), String> {
+    /// Sends the `len` bytes of `pieces` on the experiment's steps service,
+    /// with the header's pid set to `pid` when given.
+    fn send<'a>(
+        &mut self,
+        experiment: &str,
+        len: usize,
+        pieces: impl Iterator<Item = &'a [u8]>,
+        pid: Option<u32>,
+    ) -> Result<(), String> {
         if !self.experiments.contains_key(experiment) {
             let ports = experiment_ports(&self.root, experiment).map_err(|e| e.to_string())?;
             self.experiments.insert(experiment.to_string(), ports);
         }
         let ports = &self.experiments[experiment];
-        let mut c =
-            ports.publisher.loan_slice_uninit(bytes.len()).map_err(|e| format!("loan: {e:?}"))?;
-        for (d, b) in c.payload_mut().iter_mut().zip(bytes) {
-            d.write(*b);
+        let mut c = ports.publisher.loan_slice_uninit(len).map_err(|e| format!("loan: {e:?}"))?;
+        let mut at = 0;
+        for piece in pieces {
+            let Some(to) = c.payload_mut().get_mut(at..at + piece.len()) else {
+                return Err(format!("a payload longer than its {len} bytes"));
+            };
+            to.write_copy_of_slice(piece);
+            at += piece.len();
         }
-        // SAFETY: every byte was written above.
+        if at != len {
+            return Err(format!("a payload of {at} bytes, not its {len}"));
+        }
+        // SAFETY: every byte was written above (the pieces cover 0..len).
         let mut c = unsafe { c.assume_init() };
         if let Some(pid) = pid {
             if let Ok(mut h) = ChunkHeader::decode(c.payload()) {
@@ -813,7 +868,8 @@ impl StepsRelay {
         };
         let mut bytes = vec![0u8; w.len];
         end.encode(&mut bytes[..CHUNK_HEADER_LEN]);
-        if let Err(e) = self.send(&w.experiment, &bytes, Some(std::process::id())) {
+        let pieces = std::iter::once(&bytes[..]);
+        if let Err(e) = self.send(&w.experiment, w.len, pieces, Some(std::process::id())) {
             self.refuse(format_args!("cannot end the episode of a gone writer: {e}"));
         }
     }

@@ -32,6 +32,7 @@ use std::mem::MaybeUninit;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
+use zenoh::bytes::ZBytes;
 use zenoh::handlers::{RingChannel, RingChannelHandler};
 use zenoh::qos::CongestionControl;
 use zenoh::sample::Sample;
@@ -67,7 +68,41 @@ enum Chunk {
 /// A sent chunk kept for a resend: its episode and its bytes.
 struct Kept {
     episode: u64,
-    bytes: Vec<u8>,
+    bytes: KeptBytes,
+}
+
+/// A kept chunk's bytes: a copy of a local chunk (whose shared memory went
+/// to the daemon), or the very buffer a remote chunk went to Zenoh in,
+/// shared with it (no copy: Zenoh's buffers are reference-counted and
+/// never written after they are sent).
+enum KeptBytes {
+    Copy(Vec<u8>),
+    Sent(ZBytes),
+}
+
+impl KeptBytes {
+    fn bytes(&self) -> std::borrow::Cow<'_, [u8]> {
+        match self {
+            KeptBytes::Copy(v) => std::borrow::Cow::Borrowed(v),
+            KeptBytes::Sent(z) => z.to_bytes(),
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            KeptBytes::Copy(v) => v.len(),
+            KeptBytes::Sent(z) => z.len(),
+        }
+    }
+
+    /// A copy's buffer back to `spare` (which keeps at most 4).
+    fn recycle(self, spare: &mut Vec<Vec<u8>>) {
+        if let KeptBytes::Copy(v) = self {
+            if spare.len() < 4 {
+                spare.push(v);
+            }
+        }
+    }
 }
 
 /// The transport side of a writer, made again on reconnection: the
@@ -630,23 +665,13 @@ impl ActorWriter {
         }
         h.seq = self.seq;
         h.encode(&mut self.payload()[..CHUNK_HEADER_LEN]);
+        if matches!(self.chunk, Some(Chunk::Remote(_))) {
+            return self.transmit_remote(h);
+        }
         self.keep(h.episode);
-        let sent = match (self.chunk.take().expect("a chunk is loaned"), &*self.ports) {
-            (Chunk::Local(c), _) => {
-                // SAFETY: every byte was initialised when the chunk was loaned.
-                unsafe { c.assume_init() }.send()
-            }
-            (Chunk::Remote(v), Ports::Remote { publisher, link, .. }) => {
-                // Zenoh takes the buffer as it is (no copy here); whether it
-                // arrived is the acknowledgements' and barriers' business.
-                publisher.put(v).wait().map_err(zerr(link.locator(), "send a chunk"))?;
-                self.count_sent(&h);
-                return Ok(());
-            }
-            (Chunk::Remote(_), Ports::Local { .. }) => {
-                unreachable!("a remote chunk is loaned only with remote ports")
-            }
-        };
+        let Some(Chunk::Local(c)) = self.chunk.take() else { unreachable!("a chunk is loaned") };
+        // SAFETY: every byte was initialised when the chunk was loaned.
+        let sent = unsafe { c.assume_init() }.send();
         if !matches!(sent, Ok(d) if d > 0) {
             if let Err(gone) = self.watch.check_now() {
                 // Sent as far as this writer can tell: its copy goes to the
@@ -678,14 +703,41 @@ impl ActorWriter {
     /// Keeps a copy of the loaned chunk (of `episode`) for a resend,
     /// within the resend limit.
     fn keep(&mut self, episode: u64) {
-        if self.resend_limit == 0 || self.uncovered == Some(episode) {
+        if !self.keeps(episode) {
             return;
         }
         let mut copy = self.spare.pop().unwrap_or_default();
         copy.clear();
         copy.extend_from_slice(self.payload());
-        self.kept_bytes += copy.len();
-        self.kept.push_back(Kept { episode, bytes: copy });
+        self.keep_bytes(episode, KeptBytes::Copy(copy));
+    }
+
+    /// [`Self::transmit`]'s send of a remote chunk: Zenoh takes the buffer
+    /// as it is (no copy here), and the copy kept for a resend is the same
+    /// buffer; whether it arrived is the acknowledgements' and barriers'
+    /// business.
+    fn transmit_remote(&mut self, h: ChunkHeader) -> Result<(), IpcError> {
+        let Some(Chunk::Remote(v)) = self.chunk.take() else { unreachable!("a remote chunk") };
+        let z = ZBytes::from(v);
+        if self.keeps(h.episode) {
+            self.keep_bytes(h.episode, KeptBytes::Sent(z.clone()));
+        }
+        let Ports::Remote { publisher, link, .. } = &*self.ports else {
+            unreachable!("a remote chunk is loaned only with remote ports")
+        };
+        publisher.put(z).wait().map_err(zerr(link.locator(), "send a chunk"))?;
+        self.count_sent(&h);
+        Ok(())
+    }
+
+    /// Whether chunks of `episode` are kept for a resend.
+    fn keeps(&self, episode: u64) -> bool {
+        self.resend_limit > 0 && self.uncovered != Some(episode)
+    }
+
+    fn keep_bytes(&mut self, episode: u64, bytes: KeptBytes) {
+        self.kept_bytes += bytes.len();
+        self.kept.push_back(Kept { episode, bytes });
         self.trim_kept();
     }
 
@@ -711,9 +763,7 @@ impl ActorWriter {
             }
             let k = self.kept.pop_front().expect("just looked");
             self.kept_bytes -= k.bytes.len();
-            if self.spare.len() < 4 {
-                self.spare.push(k.bytes);
-            }
+            k.bytes.recycle(&mut self.spare);
         }
     }
 
@@ -834,16 +884,16 @@ impl ActorWriter {
     /// order, with new sequence numbers; each is kept again as it goes.
     fn resend(&mut self, kept: &mut VecDeque<Kept>) -> Result<(), IpcError> {
         while let Some(k) = kept.front() {
-            let h = ChunkHeader::decode(&k.bytes)
+            let bytes = k.bytes.bytes();
+            let h = ChunkHeader::decode(&bytes)
                 .map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
             self.loan()?;
-            self.payload().copy_from_slice(&k.bytes);
+            self.payload().copy_from_slice(&bytes);
+            drop(bytes);
             self.transmit(h)?;
             self.chunks_resent += 1;
             let k = kept.pop_front().expect("just looked");
-            if self.spare.len() < 4 {
-                self.spare.push(k.bytes);
-            }
+            k.bytes.recycle(&mut self.spare);
         }
         Ok(())
     }
@@ -960,15 +1010,16 @@ impl ActorWriter {
     fn resend_untaken(&mut self, taken: Option<u64>) -> Result<(), IpcError> {
         let Ports::Remote { publisher, link, .. } = &*self.ports else { return Ok(()) };
         for k in &self.kept {
-            let h = ChunkHeader::decode(&k.bytes)
+            let h = ChunkHeader::decode(&k.bytes.bytes())
                 .map_err(|e| IpcError::Protocol(format!("a kept chunk: {e}")))?;
             if taken.is_some_and(|t| h.seq <= t) || h.seq < self.first_seq {
                 continue;
             }
-            publisher
-                .put(k.bytes.clone())
-                .wait()
-                .map_err(zerr(link.locator(), "send a chunk again"))?;
+            let again = match &k.bytes {
+                KeptBytes::Sent(z) => z.clone(),
+                KeptBytes::Copy(v) => ZBytes::from(v.clone()),
+            };
+            publisher.put(again).wait().map_err(zerr(link.locator(), "send a chunk again"))?;
             self.chunks_resent += 1;
         }
         Ok(())

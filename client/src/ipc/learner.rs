@@ -14,7 +14,7 @@
 use super::control::{Control, ControlRequest, StreamInfo, StreamSpec};
 use super::{ipc_err, service_name, IpcError, Svc};
 use crate::batch::{Batch, BatchBuf, BatchLayout, BATCH_ALIGN};
-use crate::remote::{keys, zerr, Endpoint, Link};
+use crate::remote::{copy_range, keys, zerr, Endpoint, Link};
 use iceoryx2::pending_response::PendingResponse;
 use iceoryx2::port::client::Client;
 use iceoryx2::prelude::*;
@@ -49,7 +49,33 @@ enum Held {
     Remote(ZBytes),
     /// A remote response copied into an aligned buffer (it came in pieces,
     /// or misaligned).
-    Copied(BatchBuf),
+    Copied(Pooled),
+}
+
+/// The buffers of a stream's copied remote batches once their batches are
+/// dropped, kept for the next ones: a fresh multi-MB buffer costs a pass
+/// that zeroes it, besides the copy (2% of a remote vision batch's CPU).
+type Spare = Arc<std::sync::Mutex<Vec<BatchBuf>>>;
+
+/// Spare buffers a stream keeps: enough for a learner that drops each
+/// batch before it takes the next, or holds one while it takes another.
+const SPARE_MAX: usize = 2;
+
+/// A copied batch's buffer, back to its stream's spares when dropped
+/// (unless the stream is gone, or has enough).
+struct Pooled {
+    buf: BatchBuf,
+    home: std::sync::Weak<std::sync::Mutex<Vec<BatchBuf>>>,
+}
+
+impl Drop for Pooled {
+    fn drop(&mut self) {
+        let Some(home) = self.home.upgrade() else { return };
+        let mut spare = home.lock().unwrap_or_else(|p| p.into_inner());
+        if spare.len() < SPARE_MAX {
+            spare.push(std::mem::replace(&mut self.buf, BatchBuf::new(0)));
+        }
+    }
 }
 
 /// One received batch, held until dropped (in shared memory, or in the
@@ -76,7 +102,7 @@ impl ReceivedBatch {
         match &*self.held {
             Held::Local(r) => r.payload(),
             Held::Remote(z) => z.slices().next().unwrap_or(&[]),
-            Held::Copied(b) => b.as_bytes(),
+            Held::Copied(b) => b.buf.as_bytes(),
         }
     }
 
@@ -128,6 +154,8 @@ pub struct BatchStream {
     /// Remote responses that had to be copied to align them (or to join
     /// their pieces): zero once the gateway's padding meets the buffers.
     pub remote_copies: u64,
+    /// Buffers for those copies, back from dropped batches.
+    spare: Spare,
     /// Remote requests that ended unanswered while the daemon was in
     /// sight, and were sent again.
     pub lost_queries: u64,
@@ -168,6 +196,7 @@ impl BatchStream {
             request_buf: Vec::new(),
             residue: 0,
             remote_copies: 0,
+            spare: Spare::default(),
             lost_queries: 0,
             interrupt: None,
         };
@@ -551,7 +580,7 @@ impl BatchStream {
         let p: &[u8] = match &held {
             Held::Local(r) => r.payload(),
             Held::Remote(z) => z.slices().next().unwrap_or(&[]),
-            Held::Copied(b) => b.as_bytes(),
+            Held::Copied(b) => b.buf.as_bytes(),
         };
         let h = ResponseHeader::decode(p).map_err(|e| IpcError::Protocol(e.to_string()))?;
         match h.status {
@@ -606,37 +635,21 @@ impl BatchStream {
         // next 64-byte line, which the header (64 bytes) ends on: one copy
         // from the pieces Zenoh received (a multi-MB batch arrives as its
         // fragments), not joined first.
-        let mut buf = BatchBuf::new(RESPONSE_HEADER_LEN + self.layout.total_len);
+        let len = RESPONSE_HEADER_LEN + self.layout.total_len;
+        // A spare is overwritten whole below (or dropped with the error).
+        let spare = self.spare.lock().unwrap_or_else(|p| p.into_inner()).pop();
+        let mut buf = match spare {
+            Some(b) if b.as_bytes().len() == len => b,
+            _ => BatchBuf::new(len),
+        };
         let out = buf.as_bytes_mut();
         out[..RESPONSE_HEADER_LEN].copy_from_slice(&head);
         if !copy_range(z.slices(), at, &mut out[RESPONSE_HEADER_LEN..]) {
             return Err(short("batch"));
         }
         self.remote_copies += 1;
-        Ok(Held::Copied(buf))
+        Ok(Held::Copied(Pooled { buf, home: Arc::downgrade(&self.spare) }))
     }
-}
-
-/// Copies the bytes `from..from + out.len()` of the concatenation of
-/// `slices` into `out`; false when the slices end first.
-fn copy_range<'a>(slices: impl Iterator<Item = &'a [u8]>, from: usize, out: &mut [u8]) -> bool {
-    // `pos`: where the slice at hand begins in the concatenation; `done`:
-    // the bytes of `out` written, which end at `from + done`.
-    let (mut pos, mut done) = (0usize, 0usize);
-    for s in slices {
-        if done == out.len() {
-            break;
-        }
-        let end = pos + s.len();
-        if end > from + done {
-            let start = from + done - pos;
-            let k = (s.len() - start).min(out.len() - done);
-            out[done..done + k].copy_from_slice(&s[start..start + k]);
-            done += k;
-        }
-        pos = end;
-    }
-    done == out.len()
 }
 
 /// How long a remote stream whose query ended unanswered watches the
@@ -676,32 +689,5 @@ impl BatchStream {
             }
         }
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::copy_range;
-
-    /// Every range of a buffer, copied from every cut of it into pieces,
-    /// is the range itself; a range past the end is refused.
-    #[test]
-    fn a_range_is_copied_from_pieces_as_from_the_whole() {
-        let whole: Vec<u8> = (0..200u8).collect();
-        for cuts in [vec![], vec![1], vec![64], vec![3, 70, 71, 199], vec![100, 150]] {
-            let mut pieces = Vec::new();
-            let mut at = 0;
-            for &c in cuts.iter().chain([whole.len()].iter()) {
-                pieces.push(&whole[at..c]);
-                at = c;
-            }
-            for (from, len) in [(0, 64), (64, 136), (5, 1), (63, 100), (0, 200), (199, 1), (7, 0)] {
-                let mut out = vec![0u8; len];
-                assert!(copy_range(pieces.iter().copied(), from, &mut out), "{cuts:?} {from}");
-                assert_eq!(out, &whole[from..from + len], "{cuts:?} {from} {len}");
-            }
-            let mut out = vec![0u8; 10];
-            assert!(!copy_range(pieces.iter().copied(), 195, &mut out), "{cuts:?}");
-        }
     }
 }
