@@ -826,7 +826,9 @@ impl StepsRelay {
             let Some(to) = c.payload_mut().get_mut(at..at + piece.len()) else {
                 return Err(format!("a payload longer than its {len} bytes"));
             };
-            to.write_copy_of_slice(piece);
+            for (d, b) in to.iter_mut().zip(piece) {
+                d.write(*b);
+            }
             at += piece.len();
         }
         if at != len {
